@@ -1,0 +1,159 @@
+"""The manifold protocol: the small set of primitives the generic CLF/CBF construction needs.
+
+Conventions (MATH.md section 1). A configuration ``q`` has shape ``(..., *point_shape)``
+(``(3,)`` on R3 and S2, ``(3, 3)`` on SO3); a velocity ``xi`` is a 3-vector in the manifold's
+velocity coordinates (``qdot`` on R3/S2 -- embedded on S2 -- and the body rate ``W`` on SO3).
+Every primitive broadcasts over leading batch axes, so one state is simply a batch of size 1 and
+the constraint rows are evaluated for all ``l`` constraints at once by broadcasting ``q[..., None]``
+against the ``l`` centres.
+
+A *reference* ``(p, xi_p, a_p)`` is given in its own representation: on R3 ``(q_d, v_d, a_d)``,
+on S2 ``(q_d, v_d, a_d)`` embedded, on SO3 ``(R_d, W_d, Wdot_d)``. Constraint centres are fixed
+references (``xi_p = 0``).
+
+The primitives satisfy, for every trajectory ``q(t)`` with velocity ``xi`` and every reference
+trajectory ``p(t)`` (checked by the contract tests in ``tests/test_manifold_contract.py``):
+
+* ``d/dt psi(q, p) = error(q, p) . (xi - transport(q, p, xi_p))``   (compatibility)
+* ``d/dt error(q, p) = error_rate(q, xi, p, xi_p)``
+* ``d/dt transport(q, p, xi_p) = transport_rate(q, xi, p, xi_p, a_p)``
+* ``d/dt xi = drift(q, xi) + input_matrix(q) @ u``
+* ``input_matrix(q) @ input_pinv(q)`` is the identity on the tangent space.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+__all__ = ["Array", "Manifold", "dot", "matvec"]
+
+
+def dot(a: Array, b: Array) -> Array:
+    """Batched dot product over the last axis."""
+    return np.sum(a * b, axis=-1)
+
+
+def matvec(A: Array, x: Array) -> Array:
+    """Batched ``A @ x`` for ``A (..., 3, 3)`` and ``x (..., 3)``."""
+    return np.matmul(A, x[..., None])[..., 0]
+
+
+class Manifold(ABC):
+    """A configuration manifold with a fully actuated simple mechanical system on it.
+
+    Subclasses hold the physical parameters (mass, inertia, gravity) and implement the primitives.
+    Instances are immutable after construction.
+    """
+
+    name: ClassVar[str]
+    point_shape: ClassVar[tuple[int, ...]]
+    dim: ClassVar[int]
+    """Dimension of the manifold (2 for S2, 3 otherwise)."""
+
+    M: Array
+    """Metric in velocity coordinates, ``<<a, b>> = a @ M @ b`` (constant, SPD)."""
+    M_inv: Array
+
+    # ------------------------------------------------------------------ geometry
+    @abstractmethod
+    def psi(self, q: Array, p: Array) -> Array:
+        """Configuration error function ``Psi(q, p) >= 0`` (zero iff ``q = p``); shape ``(...)``."""
+
+    @abstractmethod
+    def error(self, q: Array, p: Array) -> Array:
+        """Differential of ``Psi(., p)`` at ``q`` in velocity coordinates (``e_q``); ``(..., 3)``."""
+
+    @abstractmethod
+    def error_rate(self, q: Array, xi: Array, p: Array, xi_p: Array) -> Array:
+        """Total time derivative of ``error(q, p)`` when ``q`` moves with ``xi``, ``p`` with ``xi_p``."""
+
+    @abstractmethod
+    def transport(self, q: Array, p: Array, xi_p: Array) -> Array:
+        """Transport ``T(q, p) xi_p`` of the reference velocity to ``q``'s velocity coordinates."""
+
+    @abstractmethod
+    def transport_rate(self, q: Array, xi: Array, p: Array, xi_p: Array, a_p: Array) -> Array:
+        """Total time derivative of ``transport(q, p, xi_p)``."""
+
+    # ------------------------------------------------------------------ dynamics
+    @abstractmethod
+    def drift(self, q: Array, xi: Array) -> Array:
+        """``a0(q, xi)``: the u-free part of ``d xi / dt``; ``(..., 3)``."""
+
+    @abstractmethod
+    def input_matrix(self, q: Array) -> Array:
+        """``B(q)``: ``d xi / dt = a0 + B u``; ``(..., 3, 3)``."""
+
+    @abstractmethod
+    def input_pinv(self, q: Array) -> Array:
+        """A right inverse of ``B(q)`` on the tangent space (``B @ B_pinv = I`` there)."""
+
+    # ------------------------------------------------------------------ membership and maps
+    @abstractmethod
+    def residual(self, q: Array, xi: Array) -> Array:
+        """Distance-like residual of ``(q, xi)`` from the tangent bundle (0 on it); ``(...)``."""
+
+    @abstractmethod
+    def project(self, q: Array, xi: Array) -> tuple[Array, Array]:
+        """Closest state on the tangent bundle (re-projection after an integration step)."""
+
+    @abstractmethod
+    def retract(self, q: Array, dq: Array) -> Array:
+        """Exponential map / retraction: the point reached from ``q`` along tangent ``dq`` (time 1)."""
+
+    @abstractmethod
+    def distance(self, q1: Array, q2: Array) -> Array:
+        """Geodesic distance (R3: Euclidean; S2: great-circle angle; SO3: rotation angle)."""
+
+    @abstractmethod
+    def tangent_project(self, q: Array, xi: Array) -> Array:
+        """Orthogonal projection of a 3-vector onto the velocity space at ``q``."""
+
+    # ------------------------------------------------------------------ sampling
+    @abstractmethod
+    def random_point(
+        self, rng: np.random.Generator, n: int, box: tuple[Array, Array] | None = None
+    ) -> Array:
+        """``n`` points uniform on the manifold (Haar on SO3); R3 needs a ``box`` (lower, upper)."""
+
+    def random_tangent(self, rng: np.random.Generator, q: Array, radius: float) -> Array:
+        """Velocities uniform in the tangent ball ``|xi| <= radius`` at each point of ``q``."""
+        n = q.shape[0]
+        g = self.tangent_project(q, rng.standard_normal((n, 3)))
+        nrm = np.linalg.norm(g, axis=-1, keepdims=True)
+        nrm = np.where(nrm == 0.0, 1.0, nrm)
+        r = radius * rng.random((n, 1)) ** (1.0 / self.dim)
+        return g / nrm * r
+
+    # ------------------------------------------------------------------ integration form
+    @abstractmethod
+    def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
+        """State ``(q, xi)`` -> the form that is integrated (MATH.md section 5)."""
+
+    @abstractmethod
+    def from_flow(self, x: Array, y: Array) -> tuple[Array, Array]:
+        """Inverse of :meth:`to_flow`."""
+
+    @abstractmethod
+    def flow(self, x: Array, y: Array, a: Array) -> tuple[Array, Array]:
+        """Time derivative of the integrated form, given the acceleration ``a = d xi/dt``."""
+
+    @abstractmethod
+    def flow_residual(self, x: Array, y: Array) -> Array:
+        """Manifold error of the integrated form (MATH.md section 5); ``(...)``."""
+
+    # ------------------------------------------------------------------ helpers
+    def metric_norm2(self, xi: Array) -> Array:
+        """``<<xi, xi>>`` (the M-norm squared)."""
+        return dot(xi, matvec(self.M, xi))
+
+    @property
+    def lambda_min(self) -> float:
+        """Smallest eigenvalue of the metric (CLF positivity, MATH.md section 2)."""
+        return float(np.linalg.eigvalsh(self.M)[0])

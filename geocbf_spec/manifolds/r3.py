@@ -1,0 +1,95 @@
+"""R^3: a point mass ``m qddot = u + m g_vec`` (MATH.md section 3, R3)."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .base import Array, Manifold, dot
+
+
+class R3(Manifold):
+    """Point mass in R^3 with metric ``m I`` and a constant gravity vector.
+
+    Parameters
+    ----------
+    mass
+        Mass ``m > 0``.
+    gravity
+        Gravity acceleration vector ``g_vec`` (default zero).
+    """
+
+    name: ClassVar[str] = "R3"
+    point_shape: ClassVar[tuple[int, ...]] = (3,)
+    dim: ClassVar[int] = 3
+
+    def __init__(self, mass: float, gravity: ArrayLike = (0.0, 0.0, 0.0)) -> None:
+        self.mass = float(mass)
+        self.gravity = np.asarray(gravity, dtype=float).reshape(3)
+        self.M = self.mass * np.eye(3)
+        self.M_inv = np.eye(3) / self.mass
+        self._B = np.eye(3) / self.mass
+        self._Bp = self.mass * np.eye(3)
+
+    def psi(self, q: Array, p: Array) -> Array:
+        d = q - p
+        return 0.5 * dot(d, d)
+
+    def error(self, q: Array, p: Array) -> Array:
+        return q - p
+
+    def error_rate(self, q: Array, xi: Array, p: Array, xi_p: Array) -> Array:
+        return xi - xi_p
+
+    def transport(self, q: Array, p: Array, xi_p: Array) -> Array:
+        return np.broadcast_to(xi_p, np.broadcast_shapes(np.shape(q), np.shape(xi_p)))
+
+    def transport_rate(self, q: Array, xi: Array, p: Array, xi_p: Array, a_p: Array) -> Array:
+        return np.broadcast_to(a_p, np.broadcast_shapes(np.shape(q), np.shape(a_p)))
+
+    def drift(self, q: Array, xi: Array) -> Array:
+        return np.broadcast_to(self.gravity, np.shape(xi))
+
+    def input_matrix(self, q: Array) -> Array:
+        return np.broadcast_to(self._B, (*np.shape(q)[:-1], 3, 3))
+
+    def input_pinv(self, q: Array) -> Array:
+        return np.broadcast_to(self._Bp, (*np.shape(q)[:-1], 3, 3))
+
+    def residual(self, q: Array, xi: Array) -> Array:
+        ok = np.isfinite(q).all(axis=-1) & np.isfinite(xi).all(axis=-1)
+        return np.where(ok, 0.0, np.inf)
+
+    def project(self, q: Array, xi: Array) -> tuple[Array, Array]:
+        return q, xi
+
+    def retract(self, q: Array, dq: Array) -> Array:
+        return q + dq
+
+    def distance(self, q1: Array, q2: Array) -> Array:
+        return np.linalg.norm(q1 - q2, axis=-1)
+
+    def tangent_project(self, q: Array, xi: Array) -> Array:
+        return xi
+
+    def random_point(
+        self, rng: np.random.Generator, n: int, box: tuple[Array, Array] | None = None
+    ) -> Array:
+        if box is None:
+            raise ValueError("R3.random_point needs a box (lower, upper): R^3 is unbounded")
+        lo, hi = (np.asarray(b, dtype=float) for b in box)
+        return lo + (hi - lo) * rng.random((n, 3))
+
+    def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
+        return q, xi
+
+    def from_flow(self, x: Array, y: Array) -> tuple[Array, Array]:
+        return x, y
+
+    def flow(self, x: Array, y: Array, a: Array) -> tuple[Array, Array]:
+        return y, a
+
+    def flow_residual(self, x: Array, y: Array) -> Array:
+        return self.residual(x, y)

@@ -1,0 +1,115 @@
+"""S^2: the spherical pendulum ``qdot = w x q``, ``wdot = q x (F/(m l) - (g/l) e3)`` (MATH.md 3, S2).
+
+States are embedded: ``q`` a unit 3-vector, ``xi = qdot`` with ``q . xi = 0``. The metric is the
+dot product (non-dimensionalised, as in the paper). The tangency constraint lives in the dynamics:
+``drift`` contains the centripetal term ``-|v|^2 q`` and ``B = P(q)/(m l)``.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from .base import Array, Manifold, dot
+
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+def _proj(q: Array) -> Array:
+    """``P(q) = I - q q^T`` batched."""
+    return np.eye(3) - q[..., :, None] * q[..., None, :]
+
+
+class S2(Manifold):
+    """Spherical pendulum of mass ``m``, length ``l`` under gravity ``g`` along ``-e3``.
+
+    Parameters
+    ----------
+    mass, length
+        Positive mass and rod length.
+    gravity
+        Gravity magnitude ``g >= 0`` (acting along ``-e3``).
+    """
+
+    name: ClassVar[str] = "S2"
+    point_shape: ClassVar[tuple[int, ...]] = (3,)
+    dim: ClassVar[int] = 2
+
+    def __init__(self, mass: float, length: float, gravity: float = 9.81) -> None:
+        self.mass = float(mass)
+        self.length = float(length)
+        self.gravity = float(gravity)
+        self.M = np.eye(3)
+        self.M_inv = np.eye(3)
+        self._ml = self.mass * self.length
+
+    def psi(self, q: Array, p: Array) -> Array:
+        return 1.0 - dot(q, p)
+
+    def error(self, q: Array, p: Array) -> Array:
+        return dot(q, p)[..., None] * q - p
+
+    def error_rate(self, q: Array, xi: Array, p: Array, xi_p: Array) -> Array:
+        return (dot(xi, p) + dot(q, xi_p))[..., None] * q + dot(q, p)[..., None] * xi - xi_p
+
+    def transport(self, q: Array, p: Array, xi_p: Array) -> Array:
+        w_p = np.cross(p, xi_p)
+        return np.cross(w_p, q)
+
+    def transport_rate(self, q: Array, xi: Array, p: Array, xi_p: Array, a_p: Array) -> Array:
+        w_p = np.cross(p, xi_p)
+        wdot_p = np.cross(p, a_p)
+        return np.cross(wdot_p, q) + np.cross(w_p, xi)
+
+    def drift(self, q: Array, xi: Array) -> Array:
+        # a0 = -|v|^2 q - (g/l) P(q) e3
+        gl = self.gravity / self.length
+        return -dot(xi, xi)[..., None] * q - gl * (_E3 - q[..., 2:3] * q)
+
+    def input_matrix(self, q: Array) -> Array:
+        return _proj(q) / self._ml
+
+    def input_pinv(self, q: Array) -> Array:
+        return _proj(q) * self._ml
+
+    def residual(self, q: Array, xi: Array) -> Array:
+        r = np.maximum(np.abs(np.linalg.norm(q, axis=-1) - 1.0), np.abs(dot(q, xi)))
+        return np.where(np.isfinite(r), r, np.inf)
+
+    def project(self, q: Array, xi: Array) -> tuple[Array, Array]:
+        qn = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        return qn, xi - dot(qn, xi)[..., None] * qn
+
+    def retract(self, q: Array, dq: Array) -> Array:
+        th = np.linalg.norm(dq, axis=-1, keepdims=True)
+        small = th < 1e-8
+        ths = np.where(small, 1.0, th)
+        sinc = np.where(small, 1.0 - th * th / 6.0, np.sin(ths) / ths)
+        return np.cos(th) * q + sinc * dq
+
+    def distance(self, q1: Array, q2: Array) -> Array:
+        return np.arctan2(np.linalg.norm(np.cross(q1, q2), axis=-1), dot(q1, q2))
+
+    def tangent_project(self, q: Array, xi: Array) -> Array:
+        return xi - dot(q, xi)[..., None] * q
+
+    def random_point(
+        self, rng: np.random.Generator, n: int, box: tuple[Array, Array] | None = None
+    ) -> Array:
+        g = rng.standard_normal((n, 3))
+        return g / np.linalg.norm(g, axis=-1, keepdims=True)
+
+    # Integrated form (q, w), w = q x v: |q| and q.w are invariants of this ODE.
+    def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
+        return q, np.cross(q, xi)
+
+    def from_flow(self, x: Array, y: Array) -> tuple[Array, Array]:
+        return x, np.cross(y, x)
+
+    def flow(self, x: Array, y: Array, a: Array) -> tuple[Array, Array]:
+        # qdot = w x q, wdot = q x a (v x v = 0).
+        return np.cross(y, x), np.cross(x, a)
+
+    def flow_residual(self, x: Array, y: Array) -> Array:
+        return np.maximum(np.abs(np.linalg.norm(x, axis=-1) - 1.0), np.abs(dot(x, y)))

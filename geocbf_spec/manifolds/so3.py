@@ -1,0 +1,125 @@
+"""SO(3): rigid body / 3D pendulum ``J Wdot = J W x W + u + tau_g(R)`` (MATH.md section 3, SO3).
+
+Configurations are rotation matrices ``R`` (``(..., 3, 3)``), velocities the body rate ``W``.
+``Psi(R, P) = 1/2 tr(I - P^T R)``; its differential is ``e_R = 1/2 vee(E - E^T)``, ``E = P^T R``.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..lie import exp_so3, hat, project_so3, quaternion_to_matrix, rotation_angle
+from ..lie import rotation_residual as _rotation_residual
+from ..lie import vee
+from .base import Array, Manifold, matvec
+
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+def _T(A: Array) -> Array:
+    return np.swapaxes(A, -1, -2)
+
+
+def _C(E: Array) -> Array:
+    """``C = 1/2 (tr(E) I - E^T)``: ``d/dt e_R = C e_W``."""
+    tr = np.trace(E, axis1=-2, axis2=-1)
+    return 0.5 * (tr[..., None, None] * np.eye(3) - _T(E))
+
+
+class SO3(Manifold):
+    """Rigid body with inertia ``J`` and gravity torque ``tau_g(R) = (R^T e3) x mgrho``.
+
+    Parameters
+    ----------
+    inertia
+        Symmetric positive definite 3x3 inertia ``J`` (or its diagonal).
+    gravity_torque
+        ``mgrho``: m g times the body-frame centre of mass (0 for the free rigid body).
+    """
+
+    name: ClassVar[str] = "SO3"
+    point_shape: ClassVar[tuple[int, ...]] = (3, 3)
+    dim: ClassVar[int] = 3
+
+    def __init__(
+        self, inertia: ArrayLike, gravity_torque: ArrayLike = (0.0, 0.0, 0.0)
+    ) -> None:
+        J = np.asarray(inertia, dtype=float)
+        self.J = np.diag(J) if J.ndim == 1 else J
+        self.J_inv = np.linalg.inv(self.J)
+        self.mgrho = np.asarray(gravity_torque, dtype=float).reshape(3)
+        self.M = self.J
+        self.M_inv = self.J_inv
+
+    def psi(self, q: Array, p: Array) -> Array:
+        E = _T(p) @ q
+        return 0.5 * (3.0 - np.trace(E, axis1=-2, axis2=-1))
+
+    def error(self, q: Array, p: Array) -> Array:
+        return vee(_T(p) @ q)
+
+    def error_rate(self, q: Array, xi: Array, p: Array, xi_p: Array) -> Array:
+        E = _T(p) @ q
+        e_W = xi - matvec(_T(E), xi_p)
+        return matvec(_C(E), e_W)
+
+    def transport(self, q: Array, p: Array, xi_p: Array) -> Array:
+        return matvec(_T(q) @ p, xi_p)  # E^T W_d
+
+    def transport_rate(self, q: Array, xi: Array, p: Array, xi_p: Array, a_p: Array) -> Array:
+        Et = _T(q) @ p
+        W_T = matvec(Et, xi_p)
+        return matvec(Et, a_p) - np.cross(xi, W_T)
+
+    def gravity_torque(self, q: Array) -> Array:
+        """``tau_g(R) = (R^T e3) x mgrho``."""
+        return np.cross(q[..., 2, :], self.mgrho)  # R^T e3 is the third row of R
+
+    def drift(self, q: Array, xi: Array) -> Array:
+        JW = matvec(self.J, xi)
+        return matvec(self.J_inv, np.cross(JW, xi) + self.gravity_torque(q))
+
+    def input_matrix(self, q: Array) -> Array:
+        return np.broadcast_to(self.J_inv, (*np.shape(q)[:-2], 3, 3))
+
+    def input_pinv(self, q: Array) -> Array:
+        return np.broadcast_to(self.J, (*np.shape(q)[:-2], 3, 3))
+
+    def residual(self, q: Array, xi: Array) -> Array:
+        r = _rotation_residual(q)
+        ok = np.isfinite(r) & np.isfinite(xi).all(axis=-1)
+        return np.where(ok, r, np.inf)
+
+    def project(self, q: Array, xi: Array) -> tuple[Array, Array]:
+        return project_so3(q), xi
+
+    def retract(self, q: Array, dq: Array) -> Array:
+        return q @ exp_so3(dq)
+
+    def distance(self, q1: Array, q2: Array) -> Array:
+        return rotation_angle(_T(q1) @ q2)
+
+    def tangent_project(self, q: Array, xi: Array) -> Array:
+        return xi
+
+    def random_point(
+        self, rng: np.random.Generator, n: int, box: tuple[Array, Array] | None = None
+    ) -> Array:
+        # Haar measure: a uniformly random unit quaternion.
+        return quaternion_to_matrix(rng.standard_normal((n, 4)))
+
+    # Integrated form: R's nine entries and W (MATH.md section 5).
+    def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
+        return q, xi
+
+    def from_flow(self, x: Array, y: Array) -> tuple[Array, Array]:
+        return x, y
+
+    def flow(self, x: Array, y: Array, a: Array) -> tuple[Array, Array]:
+        return x @ hat(y), a
+
+    def flow_residual(self, x: Array, y: Array) -> Array:
+        return _rotation_residual(x)

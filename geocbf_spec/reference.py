@@ -1,0 +1,192 @@
+"""Reference trajectories ``t -> (p, xi_p, a_p)`` (SPEC.md "Reference families"), batched over t.
+
+The spec models are pure data; this module turns them into callables. Every family has analytic
+first and second derivatives (no finite differences on the control path).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .lie import exp_so3
+from .manifolds.base import Array, matvec
+from .rows import Reference
+
+__all__ = ["ReferenceTrajectory", "SignalFn", "circle_frame", "make_reference"]
+
+
+@dataclass(frozen=True)
+class SignalFn:
+    """``c + r t + sum_k A_k sin(w_k t + p_k)`` with analytic derivatives."""
+
+    offset: float = 0.0
+    rate: float = 0.0
+    amplitudes: tuple[float, ...] = ()
+    frequencies: tuple[float, ...] = ()
+    phases: tuple[float, ...] = ()
+
+    @classmethod
+    def from_spec(cls, sig: Any) -> SignalFn:
+        """From a bare number or a spec signal (``offset``, ``rate``, ``terms``)."""
+        if isinstance(sig, int | float):
+            return cls(offset=float(sig))
+        terms = getattr(sig, "terms", ()) or ()
+        return cls(
+            offset=float(sig.offset),
+            rate=float(sig.rate),
+            amplitudes=tuple(float(t.amplitude) for t in terms),
+            frequencies=tuple(float(t.frequency) for t in terms),
+            phases=tuple(float(t.phase) for t in terms),
+        )
+
+    def __call__(self, t: ArrayLike) -> tuple[Array, Array, Array]:
+        """Value, first and second time derivatives at ``t`` (any shape)."""
+        t = np.asarray(t, dtype=float)
+        f = self.offset + self.rate * t
+        df = np.full_like(t, self.rate)
+        ddf = np.zeros_like(t)
+        for A, w, p in zip(self.amplitudes, self.frequencies, self.phases, strict=True):
+            arg = w * t + p
+            s, c = np.sin(arg), np.cos(arg)
+            f = f + A * s
+            df = df + A * w * c
+            ddf = ddf - A * w * w * s
+        return f, df, ddf
+
+
+@dataclass(frozen=True)
+class ReferenceTrajectory:
+    """A reference: ``ref(t)`` returns a :class:`~geocbf_spec.rows.Reference` (batched over t)."""
+
+    kind: str
+    fn: Callable[[Array], tuple[Array, Array, Array]]
+    time_varying: bool
+
+    def __call__(self, t: ArrayLike) -> Reference:
+        p, xi, a = self.fn(np.asarray(t, dtype=float))
+        return Reference(p, xi, a)
+
+
+def circle_frame(axis: ArrayLike) -> Array:
+    """Rotation with columns ``(e1', e2', axis)`` of the S2 circle family (SPEC.md)."""
+    n = np.asarray(axis, dtype=float)
+    n = n / np.linalg.norm(n)
+    base = np.array([0.0, 1.0, 0.0]) if abs(n[0]) > 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = base - (base @ n) * n
+    e1 = e1 / np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    return np.column_stack([e1, e2, n])
+
+
+def _const(point: Array, vel_shape: tuple[int, ...] = (3,)) -> Callable:
+    def fn(t: Array) -> tuple[Array, Array, Array]:
+        S = t.shape
+        p = np.broadcast_to(point, (*S, *point.shape))
+        z = np.zeros((*S, *vel_shape))
+        return p, z, z
+
+    return fn
+
+
+def _sines(sx: SignalFn, sy: SignalFn, sz: SignalFn) -> Callable:
+    def fn(t: Array) -> tuple[Array, Array, Array]:
+        x, y, z = sx(t), sy(t), sz(t)
+        return tuple(np.stack([x[k], y[k], z[k]], axis=-1) for k in range(3))  # type: ignore[return-value]
+
+    return fn
+
+
+def _spherical(th: SignalFn, ph: SignalFn, R0: Array) -> Callable:
+    def fn(t: Array) -> tuple[Array, Array, Array]:
+        a, da, dda = th(t)
+        b, db, ddb = ph(t)
+        sa, ca, sb, cb = np.sin(a), np.cos(a), np.sin(b), np.cos(b)
+        z = np.zeros_like(a)
+        u = np.stack([sa * cb, sa * sb, ca], -1)
+        u_a = np.stack([ca * cb, ca * sb, -sa], -1)
+        u_b = np.stack([-sa * sb, sa * cb, z], -1)
+        u_ab = np.stack([-ca * sb, ca * cb, z], -1)
+        u_bb = np.stack([-sa * cb, -sa * sb, z], -1)
+        da_, db_, dda_, ddb_ = (x[..., None] for x in (da, db, dda, ddb))
+        v = da_ * u_a + db_ * u_b
+        acc = dda_ * u_a + ddb_ * u_b - da_**2 * u + 2 * da_ * db_ * u_ab + db_**2 * u_bb
+        return matvec(R0, u), matvec(R0, v), matvec(R0, acc)
+
+    return fn
+
+
+def _rot(axis: int, ang: Array) -> Array:
+    c, s = np.cos(ang), np.sin(ang)
+    o, z = np.ones_like(ang), np.zeros_like(ang)
+    if axis == 0:
+        rows = [[o, z, z], [z, c, -s], [z, s, c]]
+    elif axis == 1:
+        rows = [[c, z, s], [z, o, z], [-s, z, c]]
+    else:
+        rows = [[c, -s, z], [s, c, z], [z, z, o]]
+    return np.stack([np.stack(r, -1) for r in rows], -2)
+
+
+def _zyx(sy: SignalFn, sp: SignalFn, sr: SignalFn, R0: Array) -> Callable:
+    def fn(t: Array) -> tuple[Array, Array, Array]:
+        y, dy, ddy = sy(t)
+        p, dp, ddp = sp(t)
+        r, dr, ddr = sr(t)
+        R = R0 @ _rot(2, y) @ _rot(1, p) @ _rot(0, r)
+        sp_, cp, sr_, cr = np.sin(p), np.cos(p), np.sin(r), np.cos(r)
+        # Body rate of Rz(y) Ry(p) Rx(r) and its derivative.
+        W = np.stack([dr - dy * sp_, dp * cr + dy * sr_ * cp, -dp * sr_ + dy * cr * cp], -1)
+        dW = np.stack(
+            [
+                ddr - ddy * sp_ - dy * dp * cp,
+                ddp * cr - dp * dr * sr_ + ddy * sr_ * cp + dy * (dr * cr * cp - dp * sr_ * sp_),
+                -ddp * sr_ - dp * dr * cr + ddy * cr * cp - dy * (dr * sr_ * cp + dp * cr * sp_),
+            ],
+            -1,
+        )
+        return R, W, dW
+
+    return fn
+
+
+def _spin(R0: Array, omega: Array) -> Callable:
+    def fn(t: Array) -> tuple[Array, Array, Array]:
+        R = R0 @ exp_so3(t[..., None] * omega)
+        W = np.broadcast_to(omega, (*t.shape, 3))
+        return R, W, np.zeros((*t.shape, 3))
+
+    return fn
+
+
+def _mat(x: Sequence | None) -> Array:
+    return np.eye(3) if x is None else np.asarray(x, dtype=float)
+
+
+def make_reference(ref: Any) -> ReferenceTrajectory:
+    """Build a :class:`ReferenceTrajectory` from a spec ``reference`` model."""
+    kind = ref.kind
+    S = SignalFn.from_spec
+    if kind == "constant":
+        point = getattr(ref, "point", None)
+        target = np.asarray(point if point is not None else ref.attitude, dtype=float)
+        return ReferenceTrajectory(kind, _const(target), False)
+    if kind == "sines":
+        return ReferenceTrajectory(kind, _sines(S(ref.x), S(ref.y), S(ref.z)), True)
+    if kind == "spherical":
+        return ReferenceTrajectory(kind, _spherical(S(ref.theta), S(ref.phi), _mat(ref.frame)), True)
+    if kind == "circle":
+        th = SignalFn(offset=float(ref.half_angle))
+        ph = SignalFn(offset=float(ref.phase), rate=float(ref.rate))
+        return ReferenceTrajectory(kind, _spherical(th, ph, circle_frame(ref.axis)), True)
+    if kind == "zyx":
+        fn = _zyx(S(ref.yaw), S(ref.pitch), S(ref.roll), _mat(ref.frame))
+        return ReferenceTrajectory(kind, fn, True)
+    if kind == "spin":
+        omega = np.asarray(ref.omega, dtype=float)
+        return ReferenceTrajectory(kind, _spin(_mat(ref.attitude), omega), True)
+    raise ValueError(f"unknown reference kind {kind!r}")

@@ -1,0 +1,49 @@
+"""Named numerical tolerances, in one place.
+
+Geometry (membership of the manifold), spec validation, solver acceptance and the verifier's audit
+are kept apart: loosening one never silently loosens another.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Tolerances used across geocbf (all absolute unless stated)."""
+
+    # --- spec validation (SPEC.md) ---
+    unit_vector: float = 1e-9
+    """S2 points in a spec: ``| |q| - 1 |`` allowed (never renormalised)."""
+    tangent: float = 1e-9
+    """S2 initial velocity: ``|q . v|`` allowed."""
+    rotation: float = 1e-6
+    """Rotation matrices in a spec: ``||R^T R - I||_F`` and ``|det R - 1|`` allowed."""
+
+    # --- states entering the controller / simulator ---
+    state_manifold: float = 1e-6
+    """Manifold residual accepted for a state passed to ``step``/``evaluate`` (integration drift)."""
+
+    # --- geometry kernels ---
+    small_angle: float = 1e-4
+    """Below this angle, exp/log use Taylor series (no 0/0)."""
+    near_pi: float = 1e-4
+    """Within this of pi, log on SO3 uses the symmetric-part branch."""
+
+    # --- QP ---
+    degenerate_row: float = 1e-10
+    """A constraint row whose u-coefficients have norm below this is treated as a point of D."""
+    qp_residual: float = 1e-7
+    """Accepted primal residual of a QP solution (per unit-normalised row)."""
+    qp_optimality: float = 1e-6
+    """Accepted KKT stationarity residual (relative)."""
+    clf_degenerate: float = 1e-12
+    """``psi0^T H^-1 psi0`` below this is numerically zero (clf_min_norm)."""
+
+    # --- simulation / outputs ---
+    safe_g: float = 1e-9
+    """``summary.safe`` means every ``min_g >= -safe_g``."""
+
+
+DEFAULT = Tolerances()
