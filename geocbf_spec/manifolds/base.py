@@ -31,17 +31,22 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
-__all__ = ["Array", "Manifold", "dot", "matvec"]
+__all__ = ["Array", "Manifold", "cross", "dot", "matvec"]
+
+# Batched kernels. np.vecdot/np.matvec (numpy >= 2.2) are gufuncs: a few times cheaper than
+# sum(a * b) or matmul with expand_dims on the tiny arrays of the single-state control path.
+dot = np.vecdot
+"""Batched dot product over the last axis."""
+matvec = np.matvec
+"""Batched ``A @ x`` for ``A (..., 3, 3)`` and ``x (..., 3)``."""
+
+_I1 = np.array([1, 2, 0])
+_I2 = np.array([2, 0, 1])
 
 
-def dot(a: Array, b: Array) -> Array:
-    """Batched dot product over the last axis."""
-    return np.sum(a * b, axis=-1)
-
-
-def matvec(A: Array, x: Array) -> Array:
-    """Batched ``A @ x`` for ``A (..., 3, 3)`` and ``x (..., 3)``."""
-    return np.matmul(A, x[..., None])[..., 0]
+def cross(a: Array, b: Array) -> Array:
+    """Batched cross product over the last axis (3x cheaper than ``np.cross`` on small arrays)."""
+    return a[..., _I1] * b[..., _I2] - a[..., _I2] * b[..., _I1]
 
 
 class Manifold(ABC):

@@ -11,7 +11,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from .base import Array, Manifold, dot
+from .base import Array, Manifold, cross, dot
 
 _E3 = np.array([0.0, 0.0, 1.0])
 
@@ -54,13 +54,13 @@ class S2(Manifold):
         return (dot(xi, p) + dot(q, xi_p))[..., None] * q + dot(q, p)[..., None] * xi - xi_p
 
     def transport(self, q: Array, p: Array, xi_p: Array) -> Array:
-        w_p = np.cross(p, xi_p)
-        return np.cross(w_p, q)
+        w_p = cross(p, xi_p)
+        return cross(w_p, q)
 
     def transport_rate(self, q: Array, xi: Array, p: Array, xi_p: Array, a_p: Array) -> Array:
-        w_p = np.cross(p, xi_p)
-        wdot_p = np.cross(p, a_p)
-        return np.cross(wdot_p, q) + np.cross(w_p, xi)
+        w_p = cross(p, xi_p)
+        wdot_p = cross(p, a_p)
+        return cross(wdot_p, q) + cross(w_p, xi)
 
     def drift(self, q: Array, xi: Array) -> Array:
         # a0 = -|v|^2 q - (g/l) P(q) e3
@@ -89,7 +89,7 @@ class S2(Manifold):
         return np.cos(th) * q + sinc * dq
 
     def distance(self, q1: Array, q2: Array) -> Array:
-        return np.arctan2(np.linalg.norm(np.cross(q1, q2), axis=-1), dot(q1, q2))
+        return np.arctan2(np.linalg.norm(cross(q1, q2), axis=-1), dot(q1, q2))
 
     def tangent_project(self, q: Array, xi: Array) -> Array:
         return xi - dot(q, xi)[..., None] * q
@@ -102,14 +102,14 @@ class S2(Manifold):
 
     # Integrated form (q, w), w = q x v: |q| and q.w are invariants of this ODE.
     def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
-        return q, np.cross(q, xi)
+        return q, cross(q, xi)
 
     def from_flow(self, x: Array, y: Array) -> tuple[Array, Array]:
-        return x, np.cross(y, x)
+        return x, cross(y, x)
 
     def flow(self, x: Array, y: Array, a: Array) -> tuple[Array, Array]:
         # qdot = w x q, wdot = q x a (v x v = 0).
-        return np.cross(y, x), np.cross(x, a)
+        return cross(y, x), cross(x, a)
 
     def flow_residual(self, x: Array, y: Array) -> Array:
         return np.maximum(np.abs(np.linalg.norm(x, axis=-1) - 1.0), np.abs(dot(x, y)))

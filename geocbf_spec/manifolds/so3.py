@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike
 from ..lie import exp_so3, hat, project_so3, quaternion_to_matrix, rotation_angle
 from ..lie import rotation_residual as _rotation_residual
 from ..lie import vee
-from .base import Array, Manifold, matvec
+from .base import Array, Manifold, cross, matvec
 
 _E3 = np.array([0.0, 0.0, 1.0])
 
@@ -72,15 +72,15 @@ class SO3(Manifold):
     def transport_rate(self, q: Array, xi: Array, p: Array, xi_p: Array, a_p: Array) -> Array:
         Et = _T(q) @ p
         W_T = matvec(Et, xi_p)
-        return matvec(Et, a_p) - np.cross(xi, W_T)
+        return matvec(Et, a_p) - cross(xi, W_T)
 
     def gravity_torque(self, q: Array) -> Array:
         """``tau_g(R) = (R^T e3) x mgrho``."""
-        return np.cross(q[..., 2, :], self.mgrho)  # R^T e3 is the third row of R
+        return cross(q[..., 2, :], self.mgrho)  # R^T e3 is the third row of R
 
     def drift(self, q: Array, xi: Array) -> Array:
         JW = matvec(self.J, xi)
-        return matvec(self.J_inv, np.cross(JW, xi) + self.gravity_torque(q))
+        return matvec(self.J_inv, cross(JW, xi) + self.gravity_torque(q))
 
     def input_matrix(self, q: Array) -> Array:
         return np.broadcast_to(self.J_inv, (*np.shape(q)[:-2], 3, 3))
