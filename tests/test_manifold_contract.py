@@ -173,3 +173,30 @@ def test_metric_helpers():
         assert np.isclose(man.metric_norm2(x), x @ man.M @ x)
         assert man.lambda_min > 0
         assert np.allclose(matvec(man.M_inv, matvec(man.M, x)), x)
+
+
+@pytest.mark.parametrize("name", MANIFOLDS)
+def test_critical_points_are_singular(name):
+    """critical_points(p) lies in {error(q, p) = 0}, the singular set D of a constraint at p."""
+    rng = np.random.default_rng(1)
+    man = make_manifold(name)
+    box = (np.full(3, -1.0), np.full(3, 1.0))
+    p = man.random_point(rng, 1, box=box)[0]
+    qs = man.critical_points(p, rng.random((200, 3)))
+    assert qs.shape == (200, *man.point_shape)
+    assert np.abs(man.error(qs, p)).max() < 1e-12
+    assert man.residual(qs, np.zeros((200, 3))).max() < 1e-9
+    if name == "SO3":  # both components: the centre and the pi-sheet
+        ang = rotation_angle(np.swapaxes(p, -1, -2) @ qs)
+        assert np.any(ang < 1e-9) and np.any(np.abs(ang - np.pi) < 1e-9)
+
+
+@pytest.mark.parametrize("name", MANIFOLDS)
+def test_tangent_basis_is_orthonormal(name):
+    rng = np.random.default_rng(2)
+    man = make_manifold(name)
+    q, _ = random_states(man, rng, 100)
+    E = man.tangent_basis(q)
+    assert E.shape == (100, man.dim, 3)
+    assert np.allclose(E @ np.swapaxes(E, -1, -2), np.eye(man.dim), atol=1e-12)
+    assert np.allclose(man.tangent_project(q[:, None], E), E, atol=1e-12)

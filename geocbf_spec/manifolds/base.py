@@ -121,20 +121,48 @@ class Manifold(ABC):
         """Orthogonal projection of a 3-vector onto the velocity space at ``q``."""
 
     # ------------------------------------------------------------------ sampling
+    cube_dim: ClassVar[int]
+    """Number of unit-cube coordinates :meth:`point_from_cube` consumes."""
+
     @abstractmethod
+    def point_from_cube(self, U: Array, box: tuple[Array, Array] | None = None) -> Array:
+        """Measure-preserving map ``[0, 1)^cube_dim -> manifold``: uniform U gives uniform points
+        (Haar on SO3, area on S2, the ``box`` on R3). Low-discrepancy U stay low-discrepancy."""
+
+    @abstractmethod
+    def tangent_basis(self, q: Array) -> Array:
+        """``(..., dim, 3)`` orthonormal basis of the velocity space at ``q`` (rows)."""
+
+    def tangent_from_cube(self, q: Array, U: Array, radius: float) -> Array:
+        """Map ``U in [0, 1)^dim`` to velocities uniform in the tangent ball ``|xi| <= radius``."""
+        d = self.dim
+        r = radius * U[..., 0] ** (1.0 / d)
+        if d == 2:
+            ang = 2.0 * np.pi * U[..., 1]
+            c = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+        else:
+            z = 2.0 * U[..., 1] - 1.0
+            ang = 2.0 * np.pi * U[..., 2]
+            s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+            c = np.stack([s * np.cos(ang), s * np.sin(ang), z], axis=-1)
+        return r[..., None] * np.einsum("...k,...kj->...j", c, self.tangent_basis(q))
+
     def random_point(
         self, rng: np.random.Generator, n: int, box: tuple[Array, Array] | None = None
     ) -> Array:
         """``n`` points uniform on the manifold (Haar on SO3); R3 needs a ``box`` (lower, upper)."""
+        return self.point_from_cube(rng.random((n, self.cube_dim)), box)
 
     def random_tangent(self, rng: np.random.Generator, q: Array, radius: float) -> Array:
         """Velocities uniform in the tangent ball ``|xi| <= radius`` at each point of ``q``."""
-        n = q.shape[0]
-        g = self.tangent_project(q, rng.standard_normal((n, 3)))
-        nrm = np.linalg.norm(g, axis=-1, keepdims=True)
-        nrm = np.where(nrm == 0.0, 1.0, nrm)
-        r = radius * rng.random((n, 1)) ** (1.0 / self.dim)
-        return g / nrm * r
+        return self.tangent_from_cube(q, rng.random((q.shape[0], self.dim)), radius)
+
+    @abstractmethod
+    def critical_points(self, p: Array, U: Array) -> Array:
+        """Points of ``{q : error(q, p) = 0}`` (the singular set of a constraint centred at
+        ``p``), parametrised by ``U in [0, 1)^k``: R3 ``{p}``, S2 ``{p, -p}``, SO3 ``{p}`` and
+        the sheet ``{p exp(pi hat(a))}``. Returns ``(n, *point_shape)`` for ``U`` of shape
+        ``(n, 3)`` (coordinates a manifold does not need are ignored)."""
 
     # ------------------------------------------------------------------ integration form
     @abstractmethod

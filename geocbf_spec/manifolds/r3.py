@@ -74,13 +74,19 @@ class R3(Manifold):
     def tangent_project(self, q: Array, xi: Array) -> Array:
         return xi
 
-    def random_point(
-        self, rng: np.random.Generator, n: int, box: tuple[Array, Array] | None = None
-    ) -> Array:
+    cube_dim: ClassVar[int] = 3
+
+    def point_from_cube(self, U: Array, box: tuple[Array, Array] | None = None) -> Array:
         if box is None:
-            raise ValueError("R3.random_point needs a box (lower, upper): R^3 is unbounded")
+            raise ValueError("R3 sampling needs a box (lower, upper): R^3 is unbounded")
         lo, hi = (np.asarray(b, dtype=float) for b in box)
-        return lo + (hi - lo) * rng.random((n, 3))
+        return lo + (hi - lo) * U[..., :3]
+
+    def tangent_basis(self, q: Array) -> Array:
+        return np.broadcast_to(np.eye(3), (*np.shape(q)[:-1], 3, 3))
+
+    def critical_points(self, p: Array, U: Array) -> Array:
+        return np.broadcast_to(p, (U.shape[0], 3)).copy()
 
     def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
         return q, xi

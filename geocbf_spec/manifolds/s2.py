@@ -94,11 +94,25 @@ class S2(Manifold):
     def tangent_project(self, q: Array, xi: Array) -> Array:
         return xi - dot(q, xi)[..., None] * q
 
-    def random_point(
-        self, rng: np.random.Generator, n: int, box: tuple[Array, Array] | None = None
-    ) -> Array:
-        g = rng.standard_normal((n, 3))
-        return g / np.linalg.norm(g, axis=-1, keepdims=True)
+    cube_dim: ClassVar[int] = 2
+
+    def point_from_cube(self, U: Array, box: tuple[Array, Array] | None = None) -> Array:
+        # Archimedes: z uniform in [-1, 1] and longitude uniform give the area measure.
+        z = 2.0 * U[..., 0] - 1.0
+        ang = 2.0 * np.pi * U[..., 1]
+        s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+        return np.stack([s * np.cos(ang), s * np.sin(ang), z], axis=-1)
+
+    def tangent_basis(self, q: Array) -> Array:
+        # Any orthonormal frame of the tangent plane; e1 is chosen away from q.
+        ref = np.where((np.abs(q[..., 0]) > 0.9)[..., None], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0])
+        e1 = ref - dot(ref, q)[..., None] * q
+        e1 = e1 / np.linalg.norm(e1, axis=-1, keepdims=True)
+        return np.stack([e1, cross(q, e1)], axis=-2)
+
+    def critical_points(self, p: Array, U: Array) -> Array:
+        sign = np.where(U[..., 0] < 0.5, 1.0, -1.0)
+        return sign[..., None] * p
 
     # Integrated form (q, w), w = q x v: |q| and q.w are invariants of this ODE.
     def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:

@@ -105,11 +105,27 @@ class SO3(Manifold):
     def tangent_project(self, q: Array, xi: Array) -> Array:
         return xi
 
-    def random_point(
-        self, rng: np.random.Generator, n: int, box: tuple[Array, Array] | None = None
-    ) -> Array:
-        # Haar measure: a uniformly random unit quaternion.
-        return quaternion_to_matrix(rng.standard_normal((n, 4)))
+    cube_dim: ClassVar[int] = 3
+
+    def point_from_cube(self, U: Array, box: tuple[Array, Array] | None = None) -> Array:
+        # Shoemake's uniform quaternion: Haar measure on SO(3).
+        u1, u2, u3 = U[..., 0], U[..., 1], U[..., 2]
+        a, b = np.sqrt(1.0 - u1), np.sqrt(u1)
+        t2, t3 = 2.0 * np.pi * u2, 2.0 * np.pi * u3
+        quat = np.stack([b * np.cos(t3), a * np.sin(t2), a * np.cos(t2), b * np.sin(t3)], axis=-1)
+        return quaternion_to_matrix(quat)
+
+    def tangent_basis(self, q: Array) -> Array:
+        return np.broadcast_to(np.eye(3), (*np.shape(q)[:-2], 3, 3))
+
+    def critical_points(self, p: Array, U: Array) -> Array:
+        # U[:, 0] < 1/4: the centre itself; otherwise the pi-sheet p exp(pi hat(a)), a uniform.
+        z = 2.0 * U[..., 1] - 1.0
+        ang = 2.0 * np.pi * U[..., 2]
+        s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+        axis = np.stack([s * np.cos(ang), s * np.sin(ang), z], axis=-1)
+        pis = np.where((U[..., 0] < 0.25)[..., None], 0.0, np.pi)
+        return p @ exp_so3(pis * axis)
 
     # Integrated form: R's nine entries and W (MATH.md section 5).
     def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
