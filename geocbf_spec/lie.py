@@ -86,7 +86,8 @@ def log_so3(R: ArrayLike) -> Array:
     scale = np.where(small, 1.0 + th * th / 6.0, np.where(regular, th / np.sin(ths), 0.0))
     out = scale[..., None] * v
     if np.any(near_pi):
-        # Near pi, sin(th) ~ 0: recover the axis from the symmetric part R + R^T = 2 a a^T (1-c) + 2c I.
+        # Near pi, sin(th) ~ 0: recover the axis from the symmetric part
+        # R + R^T = 2 a a^T (1-c) + 2c I.
         Rn = R[near_pi]
         thn = th[near_pi]
         c = np.cos(thn)

@@ -178,7 +178,9 @@ def make_reference(ref: Any) -> ReferenceTrajectory:
     if kind == "sines":
         return ReferenceTrajectory(kind, _sines(S(ref.x), S(ref.y), S(ref.z)), True)
     if kind == "spherical":
-        return ReferenceTrajectory(kind, _spherical(S(ref.theta), S(ref.phi), _mat(ref.frame)), True)
+        return ReferenceTrajectory(
+            kind, _spherical(S(ref.theta), S(ref.phi), _mat(ref.frame)), True
+        )
     if kind == "circle":
         th = SignalFn(offset=float(ref.half_angle))
         ph = SignalFn(offset=float(ref.phase), rate=float(ref.rate))

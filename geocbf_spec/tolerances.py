@@ -23,7 +23,7 @@ class Tolerances:
 
     # --- states entering the controller / simulator ---
     state_manifold: float = 1e-6
-    """Manifold residual accepted for a state passed to ``step``/``evaluate`` (integration drift)."""
+    """Manifold residual accepted for a state passed to ``step``/``evaluate`` (drift)."""
 
     # --- geometry kernels ---
     small_angle: float = 1e-4

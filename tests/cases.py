@@ -6,6 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from geocbf_spec.integrate import rk4_step
 from geocbf_spec.lie import exp_so3
 from geocbf_spec.manifolds import R3, S2, SO3, Manifold
 from geocbf_spec.reference import ReferenceTrajectory, make_reference
@@ -69,7 +70,9 @@ def random_reference(name: str, rng: np.random.Generator) -> ReferenceTrajectory
         spec = SimpleNamespace(kind="spherical", theta=_sig(rng), phi=_sig(rng), frame=frame)
     else:
         frame = exp_so3(rng.uniform(-2, 2, 3))
-        spec = SimpleNamespace(kind="zyx", yaw=_sig(rng), pitch=_sig(rng), roll=_sig(rng), frame=frame)
+        spec = SimpleNamespace(
+            kind="zyx", yaw=_sig(rng), pitch=_sig(rng), roll=_sig(rng), frame=frame
+        )
     return make_reference(spec)
 
 
@@ -77,18 +80,13 @@ def rk4_flow(man: Manifold, q, xi, accel, t0: float, T: float, steps: int):
     """Integrate ``xi' = accel(t, q, xi)`` in the manifold's flow form (tests only)."""
     x, y = man.to_flow(q, xi)
     h = T / steps
-    t = t0
 
     def f(t, x, y):
         qq, vv = man.from_flow(x, y)
         return man.flow(x, y, accel(t, qq, vv))
 
+    t = t0
     for _ in range(steps):
-        k1 = f(t, x, y)
-        k2 = f(t + h / 2, x + h / 2 * k1[0], y + h / 2 * k1[1])
-        k3 = f(t + h / 2, x + h / 2 * k2[0], y + h / 2 * k2[1])
-        k4 = f(t + h, x + h * k3[0], y + h * k3[1])
-        x = x + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        y = y + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        x, y = rk4_step(man, f, t, x, y, h)
         t += h
     return man.from_flow(x, y)

@@ -44,7 +44,7 @@ def _fd_rows(name, seed, n=300, l=4):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_row_derivatives_match_finite_differences(name, seed):
     """dh_i/dt = phi0_i.u + phi1_i and dV/dt = psi0.u + psi1 along the true dynamics."""
-    man, u, R0, dh, dV = _fd_rows(name, seed)
+    _man, u, R0, dh, dV = _fd_rows(name, seed)
     pred_h = np.einsum("nlk,nk->nl", R0.phi0, u) + R0.phi1
     pred_V = dot(R0.psi0, u) + R0.psi1
     scale_h = 1 + np.abs(pred_h)
@@ -147,7 +147,7 @@ def test_feedforward_conserves_velocity_error_norm(name):
 def test_pd_feedback_matches_math_md(name):
     rng = np.random.default_rng(2)
     man = make_manifold(name)
-    q, xi = random_states(man, rng, 20)
+    q, _xi = random_states(man, rng, 20)
     e_q = man.tangent_project(q, rng.normal(size=(20, 3)))
     e_v = man.tangent_project(q, rng.normal(size=(20, 3)))
     kp, kd = 4.0, 3.0

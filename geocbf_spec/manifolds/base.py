@@ -72,11 +72,14 @@ class Manifold(ABC):
 
     @abstractmethod
     def error(self, q: Array, p: Array) -> Array:
-        """Differential of ``Psi(., p)`` at ``q`` in velocity coordinates (``e_q``); ``(..., 3)``."""
+        """Differential ``e_q`` of ``Psi(., p)`` at ``q`` in velocity coordinates, ``(..., 3)``."""
 
     @abstractmethod
     def error_rate(self, q: Array, xi: Array, p: Array, xi_p: Array) -> Array:
-        """Total time derivative of ``error(q, p)`` when ``q`` moves with ``xi``, ``p`` with ``xi_p``."""
+        """Total time derivative of ``error(q, p)``.
+
+        ``q`` moves with velocity ``xi`` and ``p`` with ``xi_p``.
+        """
 
     @abstractmethod
     def transport(self, q: Array, p: Array, xi_p: Array) -> Array:
@@ -110,7 +113,7 @@ class Manifold(ABC):
 
     @abstractmethod
     def retract(self, q: Array, dq: Array) -> Array:
-        """Exponential map / retraction: the point reached from ``q`` along tangent ``dq`` (time 1)."""
+        """Exponential map / retraction: the point reached from ``q`` along ``dq`` (time 1)."""
 
     @abstractmethod
     def distance(self, q1: Array, q2: Array) -> Array:
@@ -175,7 +178,20 @@ class Manifold(ABC):
 
     @abstractmethod
     def flow(self, x: Array, y: Array, a: Array) -> tuple[Array, Array]:
-        """Time derivative of the integrated form, given the acceleration ``a = d xi/dt``."""
+        """Time derivative of the integrated form, given the acceleration ``a = d xi/dt``.
+
+        ``dy`` is an ordinary derivative; ``dx`` is in the coordinates of :meth:`flow_update`
+        (the ordinary derivative for vector-space forms, the body rate on SO3).
+        """
+
+    def flow_update(self, x: Array, dx: Array) -> Array:
+        """``x`` moved by the increment ``dx`` (``x + dx``; a group action on Lie groups)."""
+        return x + dx
+
+    def flow_dexpinv(self, theta: Array, k: Array) -> Array:
+        """Inverse differential of :meth:`flow_update` at increment ``theta`` applied to ``k``
+        (identity for vector-space forms; the RKMK correction on Lie groups)."""
+        return k
 
     @abstractmethod
     def flow_residual(self, x: Array, y: Array) -> Array:

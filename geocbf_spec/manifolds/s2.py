@@ -1,4 +1,6 @@
-"""S^2: the spherical pendulum ``qdot = w x q``, ``wdot = q x (F/(m l) - (g/l) e3)`` (MATH.md 3, S2).
+"""S^2: the spherical pendulum ``qdot = w x q``, ``wdot = q x (F/(m l) - (g/l) e3)``.
+
+See MATH.md section 3, S2.
 
 States are embedded: ``q`` a unit 3-vector, ``xi = qdot`` with ``q . xi = 0``. The metric is the
 dot product (non-dimensionalised, as in the paper). The tangency constraint lives in the dynamics:

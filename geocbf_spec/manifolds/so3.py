@@ -11,9 +11,8 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..lie import exp_so3, hat, project_so3, quaternion_to_matrix, rotation_angle
+from ..lie import exp_so3, project_so3, quaternion_to_matrix, rotation_angle, vee
 from ..lie import rotation_residual as _rotation_residual
-from ..lie import vee
 from .base import Array, Manifold, cross, matvec
 
 _E3 = np.array([0.0, 0.0, 1.0])
@@ -44,9 +43,7 @@ class SO3(Manifold):
     point_shape: ClassVar[tuple[int, ...]] = (3, 3)
     dim: ClassVar[int] = 3
 
-    def __init__(
-        self, inertia: ArrayLike, gravity_torque: ArrayLike = (0.0, 0.0, 0.0)
-    ) -> None:
+    def __init__(self, inertia: ArrayLike, gravity_torque: ArrayLike = (0.0, 0.0, 0.0)) -> None:
         J = np.asarray(inertia, dtype=float)
         self.J = np.diag(J) if J.ndim == 1 else J
         self.J_inv = np.linalg.inv(self.J)
@@ -127,7 +124,9 @@ class SO3(Manifold):
         pis = np.where((U[..., 0] < 0.25)[..., None], 0.0, np.pi)
         return p @ exp_so3(pis * axis)
 
-    # Integrated form: R's nine entries and W (MATH.md section 5).
+    # Integrated form: (R, W), R advanced by the group action R exp(hat(theta)) (RKMK4, a
+    # Lie-group Runge-Kutta method): R stays on SO(3) to rounding whatever the smoothness of u,
+    # while the classical RK4 on R's nine entries drifts by O(dt^4 |d^4 W|) per step.
     def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
         return q, xi
 
@@ -135,7 +134,17 @@ class SO3(Manifold):
         return x, y
 
     def flow(self, x: Array, y: Array, a: Array) -> tuple[Array, Array]:
-        return x @ hat(y), a
+        return y, a  # Rdot = R hat(W): the body rate is the derivative in group coordinates
+
+    def flow_update(self, x: Array, dx: Array) -> Array:
+        return x @ exp_so3(dx)
+
+    def flow_dexpinv(self, theta: Array, k: Array) -> Array:
+        # R exp(Theta(t)): Theta' = dexp_{-Theta}^{-1}(W)
+        #                       = W + 1/2 Theta x W + 1/12 Theta x (Theta x W)
+        # + O(|Theta|^4): enough for order 4 (Munthe-Kaas).
+        tk = cross(theta, k)
+        return k + 0.5 * tk + cross(theta, tk) / 12.0
 
     def flow_residual(self, x: Array, y: Array) -> Array:
         return _rotation_residual(x)

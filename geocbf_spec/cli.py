@@ -1,0 +1,285 @@
+"""Command-line front end: ``geocbf schema | check | simulate | verify``.
+
+Exit codes (SPEC.md): 0 success / pass, 1 verification failed, 2 invalid input (spec, file,
+options), 3 inconclusive; 4 is an internal error (a bug: please report it). Errors are one
+readable message on stderr, never a traceback (``--debug`` shows it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import GeocbfError, UsageError
+
+EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_INCONCLUSIVE, EXIT_INTERNAL = 0, 1, 2, 3, 4
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises UsageError (exit 2, one line) instead of printing usage and exiting."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(f"{self.prog}: {message} (see --help)")
+
+
+def _progress_printer(label: str) -> Any:
+    """A progress callback printing to stderr (in place on a terminal, every 10% otherwise)."""
+    tty = sys.stderr.isatty()
+    state = {"last": -1}
+
+    def cb(frac: float) -> None:
+        pct = int(frac * 100)
+        step = 1 if tty else 10
+        if pct // step == state["last"]:
+            return
+        state["last"] = pct // step
+        if tty:
+            sys.stderr.write(f"\r{label}: {pct:3d}%")
+            if pct >= 100:
+                sys.stderr.write("\n")
+        else:
+            sys.stderr.write(f"{label}: {pct}%\n")
+        sys.stderr.flush()
+
+    return cb
+
+
+# ---------------------------------------------------------------------------------------- schema
+def cmd_schema(args: argparse.Namespace) -> int:
+    from .io import write_text
+    from .spec import spec_json_schema
+
+    text = json.dumps(spec_json_schema(), indent=2) + "\n"
+    if args.out:
+        write_text(Path(args.out), text)
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------------------- check
+def _fmt(x: Any) -> str:
+    return np.array2string(
+        np.asarray(x, dtype=float), precision=4, suppress_small=True, max_line_width=200
+    )
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from . import compile_spec, load_spec
+    from .build import initial_state
+
+    spec = load_spec(args.spec)
+    ctrl = compile_spec(spec)
+    q0, v0 = initial_state(spec)
+    rows = ctrl.evaluate(0.0, q0, v0)
+    man = ctrl.manifold
+    c1 = ctrl.clf.c1(man.lambda_min)
+    sysd = spec.system.model_dump()
+    print(f"spec      {args.spec}: {spec.name!r} -- OK")
+    print(
+        f"system    {man.name}: "
+        + ", ".join(f"{k}={v}" for k, v in sysd.items() if k != "manifold")
+    )
+    print(f"reference {spec.reference.kind}")
+    print(
+        f"control   {ctrl.kind} (kp={ctrl.kp:g}, kd={ctrl.kd:g}), backend {ctrl.backend_name}, "
+        f"fallback {ctrl.fallback}, bounds "
+        f"{'none' if ctrl.bounds is None else _fmt(ctrl.bounds[0]) + '..' + _fmt(ctrl.bounds[1])}"
+    )
+    print(
+        f"CLF       alpha={ctrl.clf.alpha:g} eps={ctrl.clf.eps:g} eta={ctrl.clf.eta:g}  "
+        f"c1={c1:.4g} (> 0: V is positive definite)"
+    )
+    print(
+        f"initial   V={float(rows.V):.6g}  tracking error "
+        f"{float(man.distance(q0, ctrl.reference(0.0).p)):.4g}"
+    )
+    if ctrl.constraints.size == 0:
+        print("constraints: none")
+    else:
+        print(
+            f"{'constraint':<20}{'keep':<9}{'b':>9}{'gamma':>8}{'mu':>8}{'g(x0)':>12}{'h(x0)':>12}"
+        )
+        cs = ctrl.constraints
+        for i, c in enumerate(spec.constraints):
+            print(
+                f"{cs.names[i]:<20}{c.keep:<9}{cs.b[i]:>9.4g}{cs.gamma[i]:>8.3g}{cs.mu[i]:>8.3g}"
+                f"{float(rows.g[i]):>12.5g}{float(rows.h[i]):>12.5g}"
+            )
+    print("initial state is in the interior of the safe set (Prop. 2 (i)): every g >= 0, h > 0")
+    return EXIT_OK
+
+
+# -------------------------------------------------------------------------------------- simulate
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from . import CONTROLLER_KINDS, load_spec
+    from .api import simulate_spec
+    from .build import input_bounds
+    from .io import ensure_writable_dir, write_json, write_npz
+
+    spec = load_spec(args.spec)
+    kinds: list[str] = []
+    for k in args.controller or [spec.controller.kind]:
+        for part in k.split(","):
+            if part == "all":
+                kinds.extend(CONTROLLER_KINDS)
+            elif part not in CONTROLLER_KINDS:
+                raise UsageError(
+                    f"--controller: expected one of {', '.join(CONTROLLER_KINDS)} "
+                    f"or all, got {part!r}"
+                )
+            else:
+                kinds.append(part)
+    kinds = list(dict.fromkeys(kinds))
+    if args.t_final is not None and not args.t_final > 0:
+        raise UsageError(f"--t-final: expected a positive number, got {args.t_final}")
+    if args.dt is not None and not args.dt > 0:
+        raise UsageError(f"--dt: expected a positive number, got {args.dt}")
+    if args.record_every < 1:
+        raise UsageError(f"--record-every: expected an integer >= 1, got {args.record_every}")
+    out = ensure_writable_dir(Path(args.out))
+    dirs = {k: out if len(kinds) == 1 else out / k for k in kinds}
+    if not args.force:
+        for d in dirs.values():
+            if (d / "summary.json").exists():
+                raise UsageError(
+                    f"--out: {d / 'summary.json'} exists; pass --force to overwrite "
+                    "or choose another folder"
+                )
+    runs = []
+    for k in kinds:
+        d = ensure_writable_dir(dirs[k])
+        progress = None if args.quiet else _progress_printer(f"simulate {k}")
+        r = simulate_spec(
+            spec,
+            kind=k,
+            t_final=args.t_final,
+            dt=args.dt,
+            record_every=args.record_every,
+            progress=progress,
+        )
+        write_npz(
+            d / "trajectory.npz",
+            t=r.t,
+            q=r.q,
+            v=r.v,
+            u=r.u,
+            V=r.V,
+            g=r.g,
+            h=r.h,
+            status=r.status.astype(str),
+            delta=r.delta,
+            tracking_error=r.tracking_error,
+            manifold_error=r.manifold_error,
+            q_ref=r.q_ref,
+            solve_time=r.solve_time,
+        )
+        summary = r.summary()
+        summary["spec"] = str(args.spec)
+        if not args.no_plots:
+            from .plots import plot_all
+
+            summary["plots"] = [str(p.name) for p in plot_all([r], d, spec, input_bounds(spec))]
+        write_json(d / "summary.json", summary)
+        runs.append((r, summary))
+    if len(kinds) > 1:
+        if not args.no_plots:
+            from .plots import plot_all
+
+            plot_all([r for r, _ in runs], out, spec, input_bounds(spec))
+        write_json(out / "comparison.json", [s for _, s in runs])
+    # One-screen summary table.
+    print(f"{spec.name}: t_final={runs[0][0].t[-1]:g}s, outputs in {out}")
+    print(
+        f"{'controller':<15}{'safe':<6}{'min g':>11}{'final err':>11}{'manifold err':>14}"
+        f"{'fallback steps':>16}{'max |u|':>10}{'step us':>9}  stop"
+    )
+    for _r, s in runs:
+        print(
+            f"{s['controller']:<15}{'yes' if s['safe'] else 'NO':<6}"
+            f"{min(s['min_g'], default=float('nan')):>11.4g}{s['final_tracking_error']:>11.3g}"
+            f"{s['max_manifold_error']:>14.2e}{s['infeasible_steps']:>16d}{s['max_abs_u']:>10.3g}"
+            f"{s['median_step_time_us']:>9.0f}  {s['stop_reason']}"
+        )
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="geocbf",
+        description="Geometric CLF-CBF-QP controllers: check, simulate, verify a YAML spec.",
+    )
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("schema", help="print the JSON Schema of the spec format")
+    s.add_argument("--out", help="write to this file instead of stdout")
+    s.set_defaults(func=cmd_schema)
+
+    s = sub.add_parser("check", help="validate a spec and print a summary")
+    s.add_argument("spec")
+    s.set_defaults(func=cmd_check)
+
+    s = sub.add_parser(
+        "simulate", help="closed-loop simulation; trajectory.npz, summary.json, plots"
+    )
+    s.add_argument("spec")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument(
+        "--controller",
+        action="append",
+        help="controller kind (repeat, comma-separate, or 'all'); default: the spec's",
+    )
+    s.add_argument("--t-final", type=float, dest="t_final")
+    s.add_argument("--dt", type=float)
+    s.add_argument("--record-every", type=int, default=1, dest="record_every")
+    s.add_argument("--force", action="store_true", help="overwrite existing results")
+    s.add_argument("--no-plots", action="store_true", dest="no_plots")
+    s.add_argument("--quiet", action="store_true", help="no progress output")
+    s.set_defaults(func=cmd_simulate)
+
+    try:
+        from .verify.cli import add_verify_parser
+    except ImportError:  # verify not installed in this build
+        pass
+    else:
+        add_verify_parser(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``geocbf`` console script; returns the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    try:
+        args = build_parser().parse_args(argv)
+        return int(args.func(args))
+    except GeocbfError as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: one line, the traceback only with --debug
+        if debug:
+            traceback.print_exc()
+        print(
+            f"internal error ({type(exc).__name__}): {exc} -- please report this; rerun with "
+            "--debug for the traceback",
+            file=sys.stderr,
+        )
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

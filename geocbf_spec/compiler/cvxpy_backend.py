@@ -1,0 +1,184 @@
+"""CVXPY + Clarabel backend: the reference implementation of the same canonical problem.
+
+Both problems (the QP and the least-violation LP) are built ONCE, with a ``cp.Parameter`` for
+every per-step quantity and H, lambda as constants, and checked to be DPP: re-solving only
+re-substitutes parameter values into the cached canonicalisation (no rebuild).
+"""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+
+from geocbf_spec.errors import SolverError
+from geocbf_spec.tolerances import DEFAULT, Tolerances
+
+from .qp import (
+    ERROR,
+    INACCURATE,
+    INFEASIBLE,
+    OPTIMAL,
+    QP_DEFAULT,
+    QPBackendBase,
+    QPStructure,
+    QPTolerances,
+)
+
+__all__ = ["CvxpyBackend"]
+
+_STATUS = {
+    cp.OPTIMAL: OPTIMAL,
+    cp.INFEASIBLE: INFEASIBLE,
+    # "almost infeasible": we confirm (or refute) it with the verified LP anyway
+    cp.INFEASIBLE_INACCURATE: INFEASIBLE,
+    cp.OPTIMAL_INACCURATE: INACCURATE,
+    cp.USER_LIMIT: INACCURATE,
+}
+
+
+class CvxpyBackend(QPBackendBase):
+    """Reference backend: a DPP-compiled CVXPY problem solved by Clarabel each step.
+
+    Parameters
+    ----------
+    structure
+        The compiled problem structure.
+    tol
+        Acceptance tolerances (residual, KKT, degenerate rows).
+    qp_tol
+        QP-layer tolerances, including the Clarabel settings.
+
+    Attributes
+    ----------
+    problem
+        The QP (``cp.Problem``), built once; ``problem.is_dpp()`` holds.
+    lp_problem
+        The least-violation LP, built once; DPP too.
+
+    Raises
+    ------
+    SolverError
+        If a problem is not DPP (it would be re-canonicalised every step).
+    """
+
+    name = "cvxpy"
+
+    def __init__(
+        self,
+        structure: QPStructure,
+        *,
+        tol: Tolerances = DEFAULT,
+        qp_tol: QPTolerances = QP_DEFAULT,
+    ) -> None:
+        super().__init__(structure, tol=tol, qp_tol=qp_tol)
+        s = structure
+        ws = self.ws
+        self._settings = dict(qp_tol.clarabel_settings)
+        l = s.n_cbf
+
+        # ---- the QP: the canonical rows, in the canonical order and sign (one-sided "<="), so
+        # that the duals are the canonical multipliers mu >= 0 as they are ----
+        self.v = cp.Variable(3, name="v")
+        objective = 0.5 * cp.quad_form(self.v, np.asarray(s.H))
+        self._qp_cons: list[cp.Constraint] = []
+        if s.has_bounds:
+            self.p_hi = cp.Parameter(3, name="upper")
+            self.p_nlo = cp.Parameter(3, name="minus_lower")
+            self._qp_cons += [self.v <= self.p_hi, -self.v <= self.p_nlo]
+        if ws.has_clf:
+            self.delta = cp.Variable(name="delta")
+            objective = objective + 0.5 * s.lam * cp.square(self.delta)
+            # scaled CLF row a.v + k delta <= b (a = psi0/n_c, k = -1/n_c, b = -c/n_c)
+            self.p_a = cp.Parameter(3, name="clf_a")
+            self.p_k = cp.Parameter(nonpos=True, name="clf_k")
+            self.p_b = cp.Parameter(name="clf_b")
+            self._qp_cons.append(self.p_a @ self.v + self.p_k * self.delta <= self.p_b)
+        else:
+            self.p_f = cp.Parameter(3, name="f")  # -H v_ref: the linear term of the filter
+            objective = objective + self.p_f @ self.v
+        if l:
+            self.p_G = cp.Parameter((l, 3), name="cbf_rows")  # -phi0_i/|phi0_i|
+            self.p_r = cp.Parameter(l, name="cbf_rhs")  # d_i/|phi0_i|
+            self._qp_cons.append(self.p_G @ self.v <= self.p_r)
+        self.problem = cp.Problem(cp.Minimize(objective), self._qp_cons)
+        if not self.problem.is_dpp():  # an assert that survives python -O
+            raise SolverError("CvxpyBackend: the QP is not DPP; this is a bug in geocbf")
+
+        # ---- the least-violation LP: min t s.t. G v - t <= r, -t <= 0, box ----
+        self.lv = cp.Variable(3, name="v_lp")
+        self.t = cp.Variable(name="t")
+        self._lp_cons: list[cp.Constraint] = []
+        if s.has_bounds:
+            self.q_hi = cp.Parameter(3, name="lp_upper")
+            self.q_nlo = cp.Parameter(3, name="lp_minus_lower")
+            self._lp_cons += [self.lv <= self.q_hi, -self.lv <= self.q_nlo]
+        self._lp_cons.append(-self.t <= 0)
+        if l:
+            self.q_G = cp.Parameter((l, 3), name="lp_cbf_rows")
+            self.q_r = cp.Parameter(l, name="lp_cbf_rhs")
+            self._lp_cons.append(self.q_G @ self.lv - self.t <= self.q_r)
+        self.lp_problem = cp.Problem(cp.Minimize(self.t), self._lp_cons)
+        if not self.lp_problem.is_dpp():
+            raise SolverError("CvxpyBackend: the least-violation LP is not DPP; a bug in geocbf")
+        self._mu = np.zeros(ws.M)
+        self._lp_mu = np.zeros(ws.lp_A.shape[0])
+
+    def _run(self, problem: cp.Problem) -> tuple[str, int, str]:
+        problem.solve(solver=cp.CLARABEL, **self._settings)
+        status = problem.status
+        stats = problem.solver_stats
+        iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
+        return _STATUS.get(status, ERROR), iters, f"cvxpy status {status!r}"
+
+    @staticmethod
+    def _duals(constraints: list[cp.Constraint], out: np.ndarray) -> np.ndarray:
+        """Stack the constraints' duals (>= 0 for "<=" rows) into the canonical mu."""
+        k = 0
+        for c in constraints:
+            y = np.atleast_1d(np.asarray(c.dual_value, dtype=float))
+            out[k : k + y.size] = y
+            k += y.size
+        return out.copy()
+
+    def _solve_qp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
+        ws = self.ws
+        # Parameter values are copies: the workspace buffers are rewritten every step.
+        if ws.mb:
+            self.p_hi.value = ws.b[0:3].copy()
+            self.p_nlo.value = ws.b[3:6].copy()
+        if ws.has_clf:
+            self.p_a.value = ws.A_clf[:3].copy()
+            self.p_k.value = float(ws.A_clf[3])
+            self.p_b.value = float(ws.b[ws.i_clf])
+        else:
+            self.p_f.value = ws.f.copy()
+        if ws.l:
+            self.p_G.value = ws.A_cbf.copy()
+            self.p_r.value = ws.b_cbf.copy()
+        outcome, iters, msg = self._run(self.problem)
+        if outcome != OPTIMAL:
+            return None, None, outcome, iters, msg
+        if self.v.value is None or (ws.has_clf and self.delta.value is None):
+            return None, None, ERROR, iters, msg + " without a primal value"
+        z = np.empty(ws.n)
+        z[:3] = self.v.value
+        if ws.has_clf:
+            z[3] = self.delta.value
+        return z, self._duals(self._qp_cons, self._mu), OPTIMAL, iters, ""
+
+    def _solve_lp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
+        ws = self.ws
+        if ws.mb:
+            self.q_hi.value = ws.lp_b[0:3].copy()
+            self.q_nlo.value = ws.lp_b[3:6].copy()
+        self.q_G.value = ws.lp_A[ws.lp_i_cbf :, :3].copy()
+        self.q_r.value = ws.lp_b[ws.lp_i_cbf :].copy()
+        outcome, iters, msg = self._run(self.lp_problem)
+        if outcome != OPTIMAL:
+            return None, None, outcome, iters, msg
+        if self.lv.value is None or self.t.value is None:
+            return None, None, ERROR, iters, msg + " without a primal value"
+        x = np.empty(4)
+        x[:3] = self.lv.value
+        x[3] = self.t.value
+        return x, self._duals(self._lp_cons, self._lp_mu), OPTIMAL, iters, ""

@@ -1,0 +1,115 @@
+"""DAQP backend: the default, real-time path (an exact dual active-set solver, ~us per solve).
+
+All arrays are allocated once by :class:`~geocbf_spec.compiler.qp.QPWorkspace`; a step writes the
+scaled rows into them in place and hands them to ``daqp.solve`` unchanged. daqp's exit flags (from
+its ``api.h``): 1 optimal, 2 soft optimal, -1 infeasible, -2 cycling, -3 unbounded, -4 iteration
+limit, -5 non-convex, -6 overdetermined initial working set.
+"""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+
+from geocbf_spec.tolerances import DEFAULT, Tolerances
+
+from .qp import (
+    ERROR,
+    INACCURATE,
+    INFEASIBLE,
+    OPTIMAL,
+    QP_DEFAULT,
+    QPBackendBase,
+    QPStructure,
+    QPTolerances,
+)
+
+__all__ = ["DaqpBackend"]
+
+_EXITFLAGS = {
+    1: OPTIMAL,
+    -1: INFEASIBLE,
+    -2: INACCURATE,  # cycling: the active-set iteration did not converge
+    -4: INACCURATE,  # iteration limit
+}
+_EXIT_NAMES = {
+    2: "soft optimal",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "non-convex",
+    -6: "overdetermined initial working set",
+}
+
+
+class DaqpBackend(QPBackendBase):
+    """Exact dense active-set backend built on ``daqp.solve``.
+
+    Parameters
+    ----------
+    structure
+        The compiled problem structure.
+    tol
+        Acceptance tolerances (residual, KKT, degenerate rows).
+    qp_tol
+        QP-layer tolerances, including daqp's ``primal_tol`` and iteration limit.
+
+    Notes
+    -----
+    daqp solves ``min 1/2 x'Hx + f'x s.t. blower <= A x <= bupper``. The canonical one-sided
+    rows are passed as they are (``bupper = b``, ``blower = -1e30``; the box as 6 general rows
+    rather than daqp's simple bounds, which costs nothing measurable at this size), so no copy is
+    made and daqp's multipliers (>= 0 for an active upper side) are the canonical ``mu``.
+    """
+
+    name = "daqp"
+
+    def __init__(
+        self,
+        structure: QPStructure,
+        *,
+        tol: Tolerances = DEFAULT,
+        qp_tol: QPTolerances = QP_DEFAULT,
+    ) -> None:
+        super().__init__(structure, tol=tol, qp_tol=qp_tol)
+        self._primal_tol = float(qp_tol.daqp_primal_tol)
+        self._iter_limit = int(qp_tol.daqp_iter_limit)
+
+    def _solve_qp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
+        ws = self.ws
+        x, _, exitflag, info = daqp.solve(
+            ws.P,
+            ws.f,
+            ws.A,
+            ws.b,
+            ws.b_lower,
+            ws.sense,
+            primal_tol=self._primal_tol,
+            iter_limit=self._iter_limit,
+        )
+        if exitflag == 1:
+            return x, info["lam"], OPTIMAL, info["iterations"], ""
+        outcome = _EXITFLAGS.get(exitflag, ERROR)
+        name = _EXIT_NAMES.get(exitflag, "unknown")
+        return x, None, outcome, info["iterations"], f"daqp exitflag {exitflag} ({name})"
+
+    def _solve_lp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
+        ws = self.ws
+        # A zero Hessian makes daqp run its proximal-point LP mode (eps_prox < 0 by default),
+        # which terminates at an exact vertex; its duals are those of the LP.
+        x, _, exitflag, info = daqp.solve(
+            ws.lp_P,
+            ws.lp_f,
+            ws.lp_A,
+            ws.lp_b,
+            ws.lp_b_lower,
+            ws.lp_sense,
+            primal_tol=self._primal_tol,
+            iter_limit=self._iter_limit,
+        )
+        if exitflag == 1:
+            return x, info["lam"], OPTIMAL, info["iterations"], ""
+        outcome = _EXITFLAGS.get(exitflag, ERROR)
+        name = _EXIT_NAMES.get(exitflag, "unknown")
+        return x, None, outcome, info["iterations"], f"daqp exitflag {exitflag} ({name})"

@@ -1,0 +1,180 @@
+"""Figures of closed-loop runs (matplotlib, headless Agg backend).
+
+One function per figure; each takes one or several :class:`~geocbf_spec.simulate.SimResult` (several
+are overlaid, as in the paper's figures) and writes a PNG atomically.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from .simulate import SimResult
+
+__all__ = ["plot_all", "plot_motion_3d", "plot_timeseries"]
+
+_COLORS = {
+    "geometric_pd": "tab:orange",
+    "clf_min_norm": "tab:green",
+    "clf_qp": "tab:purple",
+    "clf_cbf_qp": "tab:blue",
+    "safety_filter": "tab:cyan",
+}
+
+
+def _save(fig: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        plt.close(fig)
+
+
+def plot_timeseries(
+    runs: Sequence[SimResult], path: Path, bounds: tuple[np.ndarray, np.ndarray] | None = None
+) -> None:
+    """g_i(t), h_i(t) with the zero line, tracking error (log), |u| and components, V(t), status."""
+    l = runs[0].g.shape[1]
+    fig, axes = plt.subplots(3, 2, figsize=(12, 10), sharex=True)
+    (ax_g, ax_h), (ax_e, ax_V), (ax_u, ax_s) = axes
+    styles = ["-", "--", ":", "-."]
+    for r in runs:
+        c = _COLORS.get(r.controller, None)
+        for i in range(l):
+            name = r.constraint_names[i] if r.constraint_names else f"c{i}"
+            ls = styles[i % len(styles)]
+            ax_g.plot(r.t, r.g[:, i], ls, color=c, label=f"{r.controller}: {name}")
+            ax_h.plot(r.t, r.h[:, i], ls, color=c)
+        ax_e.semilogy(r.t, np.maximum(r.tracking_error, 1e-16), color=c, label=r.controller)
+        ax_V.semilogy(r.t, np.maximum(r.V, 1e-16), color=c)
+        ax_u.plot(r.t, np.linalg.norm(r.u, axis=1), color=c, lw=1.5, label=f"|u| {r.controller}")
+        if len(runs) == 1:
+            for j in range(3):
+                ax_u.plot(r.t, r.u[:, j], lw=0.8, alpha=0.7, label=f"u{j + 1}")
+        codes = {"optimal": 0, "saturated": 1}
+        y = [codes.get(s, 2) for s in r.status]
+        ax_s.step(r.t, y, where="post", color=c)
+    if bounds is not None:
+        for b in (bounds[0], bounds[1]):
+            for j in range(3):
+                ax_u.axhline(b[j], color="k", ls=":", lw=0.8)
+    for ax in (ax_g, ax_h):
+        ax.axhline(0.0, color="r", lw=1.0)
+    ax_g.set_ylabel("g_i(q)  (safe >= 0)")
+    ax_h.set_ylabel("h_i(q, v)")
+    ax_e.set_ylabel("tracking error d(q, q_d)")
+    ax_V.set_ylabel("V")
+    ax_u.set_ylabel("input u")
+    ax_s.set_ylabel("QP status")
+    ax_s.set_yticks([0, 1, 2], ["optimal", "saturated", "fallback"])
+    ax_u.set_xlabel("t [s]")
+    ax_s.set_xlabel("t [s]")
+    ax_g.legend(fontsize=7, loc="best")
+    ax_e.legend(fontsize=7, loc="best")
+    ax_u.legend(fontsize=7, loc="best", ncol=2)
+    fig.suptitle(f"closed loop: {', '.join(r.controller for r in runs)}")
+    _save(fig, path)
+
+
+def _sphere_wire(ax: Any, center: np.ndarray, radius: float, color: str) -> None:
+    u, v = np.mgrid[0 : 2 * np.pi : 40j, 0 : np.pi : 20j]
+    x = center[0] + radius * np.cos(u) * np.sin(v)
+    y = center[1] + radius * np.sin(u) * np.sin(v)
+    z = center[2] + radius * np.cos(v)
+    ax.plot_wireframe(x, y, z, color=color, alpha=0.15, lw=0.5)
+
+
+def _cone_circle(ax: Any, axis: np.ndarray, half_angle: float, color: str) -> None:
+    """The circle where a cone of half-angle ``half_angle`` about ``axis`` meets the unit sphere."""
+    a = axis / np.linalg.norm(axis)
+    base = np.array([0.0, 1.0, 0.0]) if abs(a[0]) > 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = base - (base @ a) * a
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    s = np.linspace(0, 2 * np.pi, 200)
+    pts = np.cos(half_angle) * a[:, None] + np.sin(half_angle) * (
+        np.cos(s) * e1[:, None] + np.sin(s) * e2[:, None]
+    )
+    ax.plot(pts[0], pts[1], pts[2], color=color, lw=2)
+
+
+def plot_motion_3d(runs: Sequence[SimResult], path: Path, spec: Any) -> None:
+    """3-D picture of the motion with the constraint surfaces.
+
+    R3: the trajectory with the constraint spheres. S2: the path on the unit sphere with the cone
+    circles. SO3: the traces of the body axes ``R e_k`` on the unit sphere with the attitude cones
+    (the image of each constraint's centre axes, and circles of the constraint's rotation angle).
+    """
+    man = spec.system.manifold
+    fig = plt.figure(figsize=(8, 7))
+    ax = fig.add_subplot(111, projection="3d")
+    cons = list(spec.constraints)
+    if man == "R3":
+        for c in cons:
+            r = float(np.sqrt(2.0 * c.b))
+            _sphere_wire(ax, np.asarray(c.center), r, "red" if c.keep == "outside" else "gray")
+        for r in runs:
+            ax.plot(*r.q.T, color=_COLORS.get(r.controller), label=r.controller)
+        ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
+    else:
+        _sphere_wire(ax, np.zeros(3), 1.0, "gray")
+        if man == "S2":
+            for c in cons:
+                th = float(np.arccos(1.0 - c.b))
+                _cone_circle(ax, np.asarray(c.center), th, "red" if c.keep == "outside" else "k")
+            for r in runs:
+                ax.plot(*r.q.T, color=_COLORS.get(r.controller), label=r.controller)
+            ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
+        else:
+            # A rotation within angle theta of R_i moves each body axis by at most theta: draw, for
+            # each constraint, the cone of half-angle theta around R_i e_k (k = 1..3).
+            for c in cons:
+                th = float(np.arccos(1.0 - c.b))
+                Ri = np.asarray(c.center)
+                for k in range(3):
+                    _cone_circle(ax, Ri[:, k], th, "red" if c.keep == "outside" else "k")
+            for r in runs:
+                for k, ls in enumerate(["-", "--", ":"]):
+                    lab = (
+                        f"{r.controller}: body axis {k + 1}"
+                        if len(runs) == 1
+                        else (r.controller if k == 0 else None)
+                    )
+                    ax.plot(*r.q[:, :, k].T, ls, color=_COLORS.get(r.controller), label=lab)
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_zlabel("z")
+    try:
+        ax.set_box_aspect((1, 1, 1))
+    except AttributeError:  # old matplotlib
+        pass
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_title(f"{spec.name}: motion and constraints")
+    _save(fig, path)
+
+
+def plot_all(
+    runs: Sequence[SimResult],
+    out: Path,
+    spec: Any,
+    bounds: tuple[np.ndarray, np.ndarray] | None = None,
+) -> list[Path]:
+    """Write every figure for ``runs`` into ``out``; returns the paths written."""
+    paths = [out / "timeseries.png", out / "motion3d.png"]
+    plot_timeseries(runs, paths[0], bounds)
+    plot_motion_3d(runs, paths[1], spec)
+    return paths

@@ -1,0 +1,254 @@
+"""Closed-loop simulation on the manifold (MATH.md section 5).
+
+Fixed-step classical RK4 on the structure-preserving form of each manifold (R3: ``(q, v)``;
+S2: ``(q, w)``; SO3: ``(R, W)``), the controller evaluated at every stage (continuous closed loop)
+or held over a control period (zero-order hold). Every step is recorded (or every K-th), with the
+manifold error, QP status and safety/QP events.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from .controller import Controller, StepResult
+from .integrate import rk4_step
+from .manifolds import matvec
+
+__all__ = ["SimResult", "simulate"]
+
+_DIVERGED_SPEED = 1e6
+_DIVERGED_MANIFOLD = 1e-3
+
+
+@dataclass
+class SimResult:
+    """Recorded closed-loop trajectory (arrays indexed by recorded step).
+
+    ``u[k]`` is the input applied at the start of the step from ``t[k]`` (for the last sample, the
+    input the controller would apply there).
+    """
+
+    controller: str
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    V: np.ndarray
+    g: np.ndarray
+    h: np.ndarray
+    status: np.ndarray
+    delta: np.ndarray
+    tracking_error: np.ndarray
+    manifold_error: np.ndarray
+    solve_time: np.ndarray
+    q_ref: np.ndarray
+    events: list[dict[str, Any]] = field(default_factory=list)
+    stop_reason: str = "completed"
+    constraint_names: tuple[str, ...] = ()
+    wall_time: float = 0.0
+
+    def summary(self, safe_tol: float = 1e-9) -> dict[str, Any]:
+        """The ``summary.json`` content (SPEC.md "Outputs")."""
+        l = self.g.shape[1]
+        min_g = [float(self.g[:, i].min()) for i in range(l)]
+        min_h = [float(self.h[:, i].min()) for i in range(l)]
+        statuses, counts = np.unique(self.status, return_counts=True)
+        non_opt = int(
+            sum(
+                c
+                for s, c in zip(statuses, counts, strict=True)
+                if s != "optimal" and s != "saturated"
+            )
+        )
+        return {
+            "controller": self.controller,
+            "constraints": list(self.constraint_names),
+            "min_g": min_g,
+            "min_h": min_h,
+            "safe": bool(all(m >= -safe_tol for m in min_g)),
+            "final_tracking_error": float(self.tracking_error[-1]),
+            "max_tracking_error": float(self.tracking_error.max()),
+            "max_manifold_error": float(self.manifold_error.max()),
+            "infeasible_steps": non_opt,
+            "status_counts": {str(s): int(c) for s, c in zip(statuses, counts, strict=True)},
+            "max_abs_u": float(np.abs(self.u).max()),
+            "t_final": float(self.t[-1]),
+            "steps": len(self.t),
+            "stop_reason": self.stop_reason,
+            "median_step_time_us": float(np.median(self.solve_time) * 1e6),
+            "wall_time_s": self.wall_time,
+            "events": self.events[:200],
+        }
+
+
+def simulate(
+    ctrl: Controller,
+    *,
+    t_final: float,
+    dt: float,
+    q0: Any,
+    v0: Any,
+    control_period: float | None = None,
+    project: bool = False,
+    record_every: int = 1,
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
+    """Integrate the closed loop from ``(q0, v0)`` over ``[0, t_final]`` with step ``dt``.
+
+    Parameters
+    ----------
+    ctrl
+        The compiled controller.
+    t_final, dt
+        Horizon and RK4 step.
+    q0, v0
+        Initial state (validated).
+    control_period
+        If given, zero-order hold: ``u`` is recomputed every ``control_period`` seconds
+        (rounded to a whole number of steps) and held in between.
+    project
+        Re-project onto the manifold after each step.
+    record_every
+        Record every K-th step (the first and last are always recorded).
+    progress
+        Called with the fraction done, about every 1%.
+
+    Returns
+    -------
+    SimResult
+        Stops early with ``stop_reason = "diverged: ..."`` (data so far kept) if the state
+        becomes non-finite, leaves the manifold or blows up.
+    """
+    man = ctrl.manifold
+    q, v = ctrl.check_state(q0, v0)
+    n_steps = round(t_final / dt)
+    hold = None if control_period is None else max(1, round(control_period / dt))
+    x, y = man.to_flow(q, v)
+
+    def accel(
+        t: float, qq: np.ndarray, vv: np.ndarray, check: bool
+    ) -> tuple[np.ndarray, StepResult]:
+        r = ctrl.step(t, qq, vv, check=check)
+        return man.drift(qq, vv) + matvec(man.input_matrix(qq), r.u), r
+
+    def f(t: float, x: np.ndarray, y: np.ndarray, u_hold: np.ndarray | None):
+        qq, vv = man.from_flow(x, y)
+        if u_hold is None:
+            a, _ = accel(t, qq, vv, False)
+        else:
+            a = man.drift(qq, vv) + matvec(man.input_matrix(qq), u_hold)
+        return man.flow(x, y, a)
+
+    rec: dict[str, list] = {
+        k: []
+        for k in (
+            "t",
+            "q",
+            "v",
+            "u",
+            "V",
+            "g",
+            "h",
+            "status",
+            "delta",
+            "trk",
+            "merr",
+            "time",
+            "qref",
+        )
+    }
+    events: list[dict[str, Any]] = []
+    violated = np.zeros(ctrl.constraints.size, dtype=bool)
+    last_status = "optimal"
+    stop = "completed"
+    wall0 = time.perf_counter()
+    u_hold = None
+    next_progress = 0.0
+
+    def record(t: float, qq: np.ndarray, vv: np.ndarray, r: StepResult) -> None:
+        ref = ctrl.reference_at(t)
+        rec["t"].append(t)
+        rec["q"].append(qq)
+        rec["v"].append(vv)
+        rec["u"].append(r.u)
+        rec["V"].append(float(r.rows.V))
+        rec["g"].append(r.rows.g)
+        rec["h"].append(r.rows.h)
+        rec["status"].append(r.status)
+        rec["delta"].append(r.delta)
+        rec["trk"].append(float(man.distance(qq, ref.p)))
+        rec["merr"].append(float(man.flow_residual(*man.to_flow(qq, vv))))
+        rec["time"].append(r.solve_time)
+        rec["qref"].append(ref.p)
+
+    for k in range(n_steps + 1):
+        t = k * dt
+        q, v = man.from_flow(x, y)
+        # The integrated state is validated every step: divergence stops the run, data kept.
+        merr = float(man.flow_residual(x, y))
+        if not (np.isfinite(x).all() and np.isfinite(y).all()):
+            stop = f"diverged: non-finite state at t={t:.6g}"
+        elif merr > _DIVERGED_MANIFOLD:
+            stop = f"diverged: manifold error {merr:.3g} at t={t:.6g}"
+        elif np.linalg.norm(v) > _DIVERGED_SPEED:
+            stop = f"diverged: speed {np.linalg.norm(v):.3g} at t={t:.6g}"
+        if stop != "completed":
+            events.append({"t": t, "kind": "stop", "detail": stop})
+            break
+        a, r = accel(t, q, v, False)
+        if r.status != last_status:
+            events.append({"t": t, "kind": "qp_status", "detail": f"{last_status} -> {r.status}"})
+            last_status = r.status
+        newly = (r.rows.g < 0) & ~violated
+        for i in np.flatnonzero(newly):
+            events.append(
+                {
+                    "t": t,
+                    "kind": "safety_violation",
+                    "detail": f"{ctrl.constraints.names[i]}: g = {float(r.rows.g[i]):.3g}",
+                }
+            )
+        violated |= r.rows.g < 0
+        if k % record_every == 0 or k == n_steps:
+            record(t, q, v, r)
+        if k == n_steps:
+            break
+        if hold is not None and k % hold == 0:
+            u_hold = r.u
+        # RK4 (RKMK4 on SO3); the first stage reuses the step's controller evaluation.
+        k1 = man.flow(x, y, a) if hold is None else f(t, x, y, u_hold)
+        x, y = rk4_step(man, partial(f, u_hold=u_hold), t, x, y, dt, k1)
+        if project:
+            qq, vv = man.project(*man.from_flow(x, y))
+            x, y = man.to_flow(qq, vv)
+        if progress is not None and k / n_steps >= next_progress:
+            progress(k / n_steps)
+            next_progress += 0.01
+
+    l = ctrl.constraints.size
+    return SimResult(
+        controller=ctrl.kind,
+        t=np.asarray(rec["t"]),
+        q=np.asarray(rec["q"]),
+        v=np.asarray(rec["v"]),
+        u=np.asarray(rec["u"]),
+        V=np.asarray(rec["V"]),
+        g=np.asarray(rec["g"]).reshape(-1, l),
+        h=np.asarray(rec["h"]).reshape(-1, l),
+        status=np.asarray(rec["status"]),
+        delta=np.asarray(rec["delta"]),
+        tracking_error=np.asarray(rec["trk"]),
+        manifold_error=np.asarray(rec["merr"]),
+        solve_time=np.asarray(rec["time"]),
+        q_ref=np.asarray(rec["qref"]),
+        events=events,
+        stop_reason=stop,
+        constraint_names=ctrl.constraints.names,
+        wall_time=time.perf_counter() - wall0,
+    )

@@ -1,0 +1,585 @@
+"""Load a spec from YAML: safe parsing, line numbers, one :class:`SpecError` for all problems.
+
+The YAML is read with a :class:`yaml.SafeLoader` subclass (never ``full_load``) that records the
+1-based line of every key path, rejects duplicate keys, bounds alias expansion ("billion laughs"),
+and accepts YAML 1.2 floats such as ``1e-3`` (PyYAML alone reads them as strings). Every problem
+becomes one line ``FILE:LINE: KEY.PATH: message`` of a single :class:`SpecError`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+from ..errors import SpecError
+from .models import PROBLEM, REFERENCE_KINDS, Spec, all_keys, format_path, show
+
+__all__ = [
+    "MAX_ALIASES",
+    "MAX_BYTES",
+    "MAX_NODES",
+    "Validator",
+    "load_spec",
+    "parse_spec_text",
+    "parse_yaml",
+    "spec_json_schema",
+    "validate_spec_data",
+]
+
+MAX_BYTES = 2 * 1024 * 1024
+"""Largest accepted spec file (bytes)."""
+MAX_ALIASES = 1000
+"""Most alias uses (``*name``) in one document."""
+MAX_NODES = 1_000_000
+"""Most YAML nodes in one document once aliases are expanded."""
+
+Validator = Callable[[Spec], Sequence[tuple[str, str]]]
+"""A semantic check ``(spec) -> [(key path, message), ...]`` run after the models validate."""
+
+LineMap = dict[str, int]
+_MISSING = object()
+_DISCRIMINATORS = {
+    "manifold": ("R3", "S2", "SO3"),
+    "kind": tuple(dict.fromkeys(k for ks in REFERENCE_KINDS.values() for k in ks)),
+}
+
+
+# --------------------------------------------------------------------------------------------
+# YAML
+# --------------------------------------------------------------------------------------------
+
+
+class _SpecYamlLoader(yaml.SafeLoader):
+    """SafeLoader that counts alias uses (everything else is checked on the composed node tree)."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self.alias_uses = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            self.alias_uses += 1
+        return super().compose_node(parent, index)
+
+
+# YAML 1.2 floats PyYAML misses (1e-3, 1.0e3, .5e1): resolve them as floats (safe: scalars only).
+_SpecYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"^(?:[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+"
+        r"|[-+]?\.[0-9][0-9_]*[eE][-+]?[0-9]+)$"
+    ),
+    list("-+0123456789."),
+)
+
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+class _Fail(Exception):
+    def __init__(self, message: str, line: int | None = None, path: str = "") -> None:
+        super().__init__(message)
+        self.message = message
+        self.line = line
+        self.path = path
+
+
+def _children(node: yaml.Node) -> list[yaml.Node]:
+    if isinstance(node, yaml.MappingNode):
+        return [n for kv in node.value for n in kv]
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    return []
+
+
+def _check_expansion(root: yaml.Node, alias_uses: int) -> None:
+    """Reject recursive aliases and documents that expand to more than MAX_NODES nodes."""
+    if alias_uses > MAX_ALIASES:
+        raise _Fail(
+            f"the YAML uses {alias_uses} aliases (more than {MAX_ALIASES}); refusing to expand it "
+            "(possible alias bomb); write the values out"
+        )
+    size: dict[int, int] = {}
+    on_path: set[int] = set()
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        nid = id(node)
+        if done:
+            on_path.discard(nid)
+            total = 1 + sum(size[id(c)] for c in _children(node))
+            if total > MAX_NODES:
+                raise _Fail(
+                    f"the YAML expands to more than {MAX_NODES} nodes through aliases; refusing "
+                    "to expand it (possible alias bomb)",
+                    node.start_mark.line + 1,
+                )
+            size[nid] = total
+            continue
+        if nid in size:
+            continue
+        on_path.add(nid)
+        stack.append((node, True))
+        for c in _children(node):
+            if id(c) in on_path:
+                raise _Fail(
+                    "recursive YAML alias (a node contains itself); write the value out",
+                    c.start_mark.line + 1,
+                )
+            if id(c) not in size:
+                stack.append((c, False))
+
+
+def _key_text(node: yaml.Node) -> str:
+    return str(node.value) if isinstance(node, yaml.ScalarNode) else f"<{node.id} key>"
+
+
+def _line_map(root: yaml.Node) -> LineMap:
+    """Line of every key path (and list item); rejects duplicate keys."""
+    lines: LineMap = {"": root.start_mark.line + 1}
+    stack: list[tuple[yaml.Node, tuple[str | int, ...]]] = [(root, ())]
+    while stack:
+        node, loc = stack.pop()
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[str, int] = {}
+            for k, v in node.value:
+                if k.tag == _MERGE_TAG:
+                    merged = v.value if isinstance(v, yaml.SequenceNode) else [v]
+                    for mnode in merged:
+                        if isinstance(mnode, yaml.MappingNode):
+                            for mk, _mv in mnode.value:
+                                p = format_path((*loc, _key_text(mk)))
+                                lines.setdefault(p, k.start_mark.line + 1)
+                    continue
+                text = _key_text(k)
+                line = k.start_mark.line + 1
+                child = (*loc, text)
+                path = format_path(child)
+                if text in seen:
+                    raise _Fail(
+                        f"duplicate key {text!r} (first at line {seen[text]}, again at line "
+                        f"{line}); YAML would silently keep only the last one: remove one",
+                        line,
+                        path,
+                    )
+                seen[text] = line
+                lines[path] = line
+                stack.append((v, child))
+        elif isinstance(node, yaml.SequenceNode):
+            for i, item in enumerate(node.value):
+                child = (*loc, i)
+                lines.setdefault(format_path(child), item.start_mark.line + 1)
+                stack.append((item, child))
+    return lines
+
+
+def _decode(raw: bytes) -> str:
+    if len(raw) > MAX_BYTES:
+        raise _Fail(f"the file is too large ({len(raw)} bytes > {MAX_BYTES}); a spec is small text")
+    if b"\x00" in raw:
+        line = raw.count(b"\n", 0, raw.index(b"\x00")) + 1
+        raise _Fail("this is a binary file (it contains NUL bytes), not a YAML spec", line)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        raise _Fail(
+            f"the file is not UTF-8 text (invalid byte 0x{raw[e.start]:02x} at byte {e.start}); "
+            "save it as UTF-8",
+            line,
+        ) from None
+    return text.removeprefix("\ufeff")
+
+
+def parse_yaml(text: str | bytes, *, source: str = "<string>") -> tuple[Any, LineMap]:
+    """Parse YAML safely (the spec loader's rules) without validating it as a spec.
+
+    Returns
+    -------
+    tuple
+        The data (a dict) and the 1-based line of every key path
+        (``{"constraints[1].half_angle": 14, ...}``).
+
+    Raises
+    ------
+    SpecError
+        Binary / non-UTF-8 / oversized input, YAML errors, duplicate keys, alias bombs, an empty
+        document or a top level that is not a mapping.
+    """
+    try:
+        if isinstance(text, bytes | bytearray):
+            text = _decode(bytes(text))
+        return _parse_yaml(text)
+    except _Fail as f:
+        raise _fail_to_spec_error(f, source) from None
+
+
+def _parse_yaml(text: str) -> tuple[Any, LineMap]:
+    if len(text) > MAX_BYTES:
+        raise _Fail(f"the text is too large ({len(text)} characters > {MAX_BYTES})")
+    if "\x00" in text:
+        raise _Fail(
+            "this is binary data (it contains NUL characters), not a YAML spec",
+            text.count("\n", 0, text.index("\x00")) + 1,
+        )
+    loader = _SpecYamlLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            raise _Fail("the spec is empty; it must be a YAML mapping (name: ..., system: ...)")
+        _check_expansion(node, loader.alias_uses)
+        if not isinstance(node, yaml.MappingNode):
+            kind = "a list" if isinstance(node, yaml.SequenceNode) else "a single value"
+            raise _Fail(
+                f"expected a mapping at the top level (name: ..., system: ...), got {kind}",
+                node.start_mark.line + 1,
+            )
+        lines = _line_map(node)
+        data = loader.construct_document(node)
+    except yaml.MarkedYAMLError as e:
+        mark = e.problem_mark or e.context_mark
+        parts = "; ".join(p for p in (e.context, e.problem) if p)
+        if isinstance(e, yaml.constructor.ConstructorError):
+            msg = f"YAML error: {parts} (only plain YAML is accepted: no !!python or custom tags)"
+        elif isinstance(e, yaml.composer.ComposerError):
+            msg = f"YAML error: {parts} (a spec is one YAML document)"
+        else:
+            msg = f"YAML syntax error: {parts} (check indentation, colons, brackets and quotes)"
+        raise _Fail(msg, mark.line + 1 if mark else None) from None
+    except yaml.reader.ReaderError as e:
+        raise _Fail(
+            f"the text contains a character YAML does not accept ({e.character!r}); "
+            "a spec is plain UTF-8 text",
+            text.count("\n", 0, e.position) + 1,
+        ) from None
+    except yaml.YAMLError as e:
+        raise _Fail(f"YAML error: {e}") from None
+    except RecursionError:
+        raise _Fail("the YAML is nested too deeply") from None
+    finally:
+        loader.dispose()
+    return data, lines
+
+
+# --------------------------------------------------------------------------------------------
+# error translation
+# --------------------------------------------------------------------------------------------
+
+_KNOWN_KEYS: set[str] | None = None
+
+
+def _known_keys() -> set[str]:
+    global _KNOWN_KEYS
+    if _KNOWN_KEYS is None:
+        _KNOWN_KEYS = all_keys()
+    return _KNOWN_KEYS
+
+
+def _resolve_loc(loc: Iterable[Any], data: Any) -> tuple[str | int, ...]:
+    """Map a pydantic loc onto the user's data: drop union tags, keep keys the user wrote.
+
+    A key that was given as its ``_deg`` twin is named by the twin; once the walk reaches a scalar
+    (e.g. a bare-number signal that was expanded), the rest of the loc is dropped.
+    """
+    out: list[str | int] = []
+    cur: Any = data
+    keys = _known_keys()
+    for el in loc:
+        if isinstance(cur, dict):
+            if el in cur:
+                out.append(el)
+                cur = cur[el]
+                continue
+            if isinstance(el, str) and f"{el}_deg" in cur:
+                out.append(f"{el}_deg")
+                cur = cur[f"{el}_deg"]
+                continue
+        elif isinstance(cur, list):
+            if isinstance(el, int) and 0 <= el < len(cur):
+                out.append(el)
+                cur = cur[el]
+                continue
+        elif cur is not _MISSING:
+            break  # a scalar the models expanded: its inner loc is not the user's
+        if isinstance(el, int) or el in keys:
+            out.append(el)
+            cur = _MISSING
+        # else: a union tag (S2, circle, rotation-input, H-matrix ...): not part of the path
+    return tuple(out)
+
+
+def _lookup(data: Any, loc: Sequence[Any]) -> Any:
+    cur = data
+    for el in loc:
+        try:
+            cur = cur[el]
+        except (KeyError, IndexError, TypeError):
+            return _MISSING
+    return cur
+
+
+def _describe(
+    err: dict[str, Any], loc: tuple[str | int, ...], data: Any, lengths: dict[tuple, int]
+) -> tuple[tuple, str]:
+    """(resolved loc, message) of one pydantic error (``lengths``: expected tuple lengths)."""
+    t = err["type"]
+    ctx = err.get("ctx") or {}
+    inp = err.get("input")
+    got = show(inp)
+    if t == PROBLEM:
+        return loc, str(err["msg"])
+    if t == "missing":
+        if loc and isinstance(loc[-1], int):  # a fixed-length tuple that is too short
+            vec = _lookup(data, loc[:-1])
+            n = len(vec) if isinstance(vec, list) else "fewer"
+            want = lengths.get(loc[:-1], loc[-1] + 1)
+            return loc[:-1], f"expected a list of {want} items, got {n}: {show(vec)}"
+        key = loc[-1] if loc else "?"
+        parent = format_path(loc[:-1]) or "the top level"
+        return loc, f"missing required key {key!r}; add '{key}: ...' to {parent}"
+    if t == "extra_forbidden":
+        return loc, f"unknown key {loc[-1]!r}" if loc else "unknown key"
+    if t in ("float_type", "float_parsing"):
+        msg = f"expected a number, got {got}"
+        if isinstance(inp, bool):
+            msg += " (true/false is not a number)"
+        elif isinstance(inp, str) and _parses_as_float(inp):
+            msg += " (a quoted string: remove the quotes)"
+        return loc, msg
+    if t == "finite_number":
+        return loc, f"expected a finite number, got {got}"
+    if t in ("int_type", "int_parsing", "int_from_float"):
+        return loc, f"expected an integer, got {got}"
+    if t in ("bool_type", "bool_parsing"):
+        return loc, f"expected true or false, got {got}"
+    if t in ("string_type", "string_sub_type"):
+        return loc, f"expected a string, got {got} (quote it)"
+    if t == "literal_error":
+        return loc, f"expected one of {ctx.get('expected')}, got {got}"
+    bounds = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<"}
+    bounds["less_than_equal"] = "<="
+    if t in bounds:
+        limit = next((ctx[k] for k in ("gt", "ge", "lt", "le") if k in ctx), "?")
+        shown = f"{limit:g}" if isinstance(limit, int | float) else show(limit)
+        return loc, f"expected a number {bounds[t]} {shown}, got {got}"
+    if t in ("tuple_type", "list_type"):
+        return loc, f"expected a list, got {got}"
+    if t in ("too_long", "too_short"):
+        n = ctx.get("max_length") if t == "too_long" else ctx.get("min_length")
+        return loc, f"expected a list of {n} items, got {ctx.get('actual_length')}: {got}"
+    if t in ("model_type", "model_attributes_type", "dict_type"):
+        return loc, f"expected a mapping (key: value, ...), got {got}"
+    if t == "union_tag_invalid":
+        key = str(ctx.get("discriminator", "")).strip("'\"")
+        return (*loc, key), f"expected one of {ctx.get('expected_tags')}, got {ctx.get('tag')!r}"
+    if t == "union_tag_not_found":
+        key = str(ctx.get("discriminator", "")).strip("'\"")
+        options = ", ".join(_DISCRIMINATORS.get(key, ()))
+        return (*loc, key), f"missing required key {key!r}; add it (one of {options})"
+    if t.startswith("geocbf"):
+        return loc, f"{err['msg']}, got {got}"
+    msg = str(err.get("msg", t)).removeprefix("Value error, ")
+    return loc, f"{msg}, got {got}"
+
+
+def _parses_as_float(s: str) -> bool:
+    try:
+        return math.isfinite(float(s))
+    except ValueError:
+        return False
+
+
+def _flatten(err: dict[str, Any], prefix: tuple = ()) -> list[tuple[tuple, dict[str, Any]]]:
+    loc = prefix + tuple(err.get("loc", ()))
+    ctx = err.get("ctx") or {}
+    if err.get("type") == PROBLEM and "problems" in ctx:
+        out = []
+        for p in ctx["problems"]:
+            out.extend(_flatten(p, loc))
+        return out
+    return [(loc, err)]
+
+
+def _path_loc(path: str) -> tuple[str | int, ...]:
+    """``"constraints[1].center"`` -> ``("constraints", 1, "center")``."""
+    out: list[str | int] = []
+    for m in re.finditer(r"([^.\[\]]+)|\[(\d+)\]", path):
+        out.append(int(m.group(2)) if m.group(2) is not None else m.group(1))
+    return tuple(out)
+
+
+def _line_of(loc: tuple[str | int, ...], lines: LineMap) -> int | None:
+    for n in range(len(loc), -1, -1):
+        p = format_path(loc[:n])
+        if p in lines:
+            return lines[p]
+    return None
+
+
+def _raise(problems: list[dict[str, Any]], source: str) -> None:
+    problems.sort(key=lambda p: (p["line"] is None, p["line"] or 0))
+    rendered = [_render(p, source) for p in problems]
+    if len(rendered) == 1:
+        message = rendered[0]
+    else:
+        message = f"{source}: {len(rendered)} problems in the spec:\n" + "\n".join(
+            "  " + r for r in rendered
+        )
+    first = problems[0]
+    raise SpecError(
+        message,
+        path=first["path"],
+        file=source,
+        line=first["line"],
+        errors=[{"path": p["path"], "line": p["line"], "message": p["message"]} for p in problems],
+    )
+
+
+def _render(p: dict[str, Any], source: str) -> str:
+    where = f"{source}:{p['line']}" if p["line"] is not None else source
+    return f"{where}: {p['path']}: {p['message']}" if p["path"] else f"{where}: {p['message']}"
+
+
+def _problems_from_validation(err: ValidationError, data: Any, lines: LineMap) -> list[dict]:
+    out = []
+    seen = set()
+    flat = [x for top in err.errors(include_url=False) for x in _flatten(top)]
+    resolved = [(_resolve_loc(loc, data), e) for loc, e in flat]
+    lengths: dict[tuple, int] = {}  # a short fixed-length tuple reports every missing index
+    for loc, e in resolved:
+        if e["type"] == "missing" and loc and isinstance(loc[-1], int):
+            lengths[loc[:-1]] = max(lengths.get(loc[:-1], 0), loc[-1] + 1)
+    for loc, e in resolved:
+        rloc, msg = _describe(e, loc, data, lengths)
+        rloc = _resolve_loc(rloc, data)
+        path = format_path(rloc)
+        if (path, msg) in seen:
+            continue
+        seen.add((path, msg))
+        out.append({"path": path, "line": _line_of(rloc, lines), "message": msg})
+    return out
+
+
+def _validate(data: Any, lines: LineMap, source: str, validators: Iterable[Validator]) -> Spec:
+    try:
+        spec = Spec.model_validate(data)
+    except ValidationError as err:
+        _raise(_problems_from_validation(err, data, lines), source)
+    problems = []
+    for check in validators:
+        for path, msg in check(spec) or ():
+            rloc = _resolve_loc(_path_loc(path), data)
+            problems.append(
+                {"path": format_path(rloc), "line": _line_of(rloc, lines), "message": msg}
+            )
+    if problems:
+        _raise(problems, source)
+    return spec
+
+
+def _fail_to_spec_error(f: _Fail, source: str) -> SpecError:
+    p = {"path": f.path, "line": f.line, "message": f.message}
+    return SpecError(_render(p, source), path=f.path, file=source, line=f.line, errors=[p])
+
+
+# --------------------------------------------------------------------------------------------
+# public API
+# --------------------------------------------------------------------------------------------
+
+
+def parse_spec_text(
+    text: str | bytes, *, source: str = "<string>", validators: Iterable[Validator] = ()
+) -> Spec:
+    """Parse and validate a spec from YAML text.
+
+    Parameters
+    ----------
+    text
+        The YAML (``bytes`` must be UTF-8).
+    source
+        The name used in messages and as ``SpecError.file``.
+    validators
+        Extra semantic checks ``(spec) -> [(key path, message), ...]``, reported like the
+        models' own problems (with lines).
+
+    Raises
+    ------
+    SpecError
+        On any problem; ``.errors`` lists every problem as ``{path, line, message}``.
+    """
+    try:
+        if isinstance(text, bytes | bytearray):
+            text = _decode(bytes(text))
+        data, lines = _parse_yaml(text)
+    except _Fail as f:
+        raise _fail_to_spec_error(f, source) from None
+    return _validate(data, lines, source, validators)
+
+
+def load_spec(path: str | os.PathLike[str], *, validators: Iterable[Validator] = ()) -> Spec:
+    """Load and validate a spec file (see :func:`parse_spec_text`).
+
+    Raises
+    ------
+    SpecError
+        The file is missing, unreadable, too large, binary, not UTF-8, not YAML, or the spec is
+        invalid.
+    """
+    source = os.fspath(path)
+    try:
+        if not os.path.exists(source):
+            raise _Fail("the spec file does not exist")
+        if os.path.isdir(source):
+            raise _Fail("this is a directory, not a spec file")
+        size = os.path.getsize(source)
+        if size > MAX_BYTES:
+            raise _Fail(f"the file is too large ({size} bytes > {MAX_BYTES}); a spec is small text")
+        try:
+            with open(source, "rb") as fh:
+                raw = fh.read(MAX_BYTES + 1)
+        except OSError as e:
+            raise _Fail(f"cannot read the file: {e.strerror or e}") from None
+        text = _decode(raw)
+        data, lines = _parse_yaml(text)
+    except _Fail as f:
+        raise _fail_to_spec_error(f, source) from None
+    return _validate(data, lines, source, validators)
+
+
+def validate_spec_data(
+    data: Any, *, source: str = "<data>", validators: Iterable[Validator] = ()
+) -> Spec:
+    """Validate already-parsed data (e.g. a dict) into a :class:`Spec`, raising :class:`SpecError`
+    (without line numbers) instead of a pydantic ``ValidationError``."""
+    if not isinstance(data, dict):
+        raise _fail_to_spec_error(
+            _Fail(f"expected a mapping at the top level, got {show(data)}"), source
+        )
+    return _validate(data, {}, source, validators)
+
+
+def spec_json_schema() -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of a spec file, keys by their YAML names.
+
+    It accepts every input form the loader accepts (``lambda``, rotation forms, bare-number
+    signals, ``_deg`` twins, ``max_abs`` ...). Checks that need numerics (unit vectors, SO(3)
+    membership, SPD, c1 > 0, manifold-dependent rules) are left to :func:`load_spec`.
+    """
+    body = Spec.model_json_schema(by_alias=True, mode="validation")
+    body.pop("title", None)
+    body.pop("description", None)
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "geocbf spec",
+        "description": (
+            "A geocbf spec: a geometric CLF-CBF QP controller on R3, S2 or SO3 "
+            "(system, reference, constraints, clf, qp, controller, initial state, simulation "
+            "and verification settings). See SPEC.md."
+        ),
+        **body,
+    }

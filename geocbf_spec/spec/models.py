@@ -1,0 +1,1468 @@
+"""Pydantic models of a geocbf spec (SPEC.md): pure, frozen data.
+
+Every model forbids unknown keys and is immutable. Values are resolved at load time into one
+canonical form, so downstream code never re-interprets user input:
+
+* vectors are ``tuple[float, float, float]``, matrices a tuple of 3 row tuples;
+* every rotation input (a 3x3 matrix, ``{axis, angle | angle_deg}``, ``{quaternion}``) is stored as
+  its 3x3 matrix;
+* ``_deg`` twins (``half_angle_deg``, ``angle_deg``, the circle's ``phase_deg`` / ``rate_deg``)
+  are converted and stored in radians under the name without ``_deg``;
+* a constraint's level is stored as ``b`` whatever form (``b``, ``radius``, ``half_angle``) was
+  given;
+* input bounds are stored as ``lower`` / ``upper`` (``max_abs`` gives ``-max_abs, +max_abs``).
+
+Validation problems are raised as pydantic errors. Problems found by this module's own
+validators are :class:`pydantic_core.PydanticCustomError` of type :data:`PROBLEM` whose
+``ctx["problems"]`` list carries the exact key path of each problem relative to the failing
+model; the loader (:mod:`geocbf_spec.spec.loader`) turns them into one
+:class:`~geocbf_spec.errors.SpecError` with file and line.
+"""
+
+import difflib
+import math
+from collections.abc import Callable, Iterable, Sequence
+from typing import Annotated, Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    AllowInfNan,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Strict,
+    Tag,
+    TypeAdapter,
+    ValidationError,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+
+from ..lie import exp_so3, quaternion_to_matrix, rotation_residual
+from ..tolerances import DEFAULT
+
+__all__ = [
+    "CLF",
+    "PROBLEM",
+    "QP",
+    "AxisAngle",
+    "Box",
+    "CircleReference",
+    "ConstantReference",
+    "Constraint",
+    "Controller",
+    "Initial",
+    "InputBounds",
+    "Matrix3",
+    "QuaternionRotation",
+    "R3System",
+    "Reference",
+    "S2System",
+    "SO3System",
+    "Signal",
+    "Simulation",
+    "SinesReference",
+    "Spec",
+    "SphericalReference",
+    "SpinReference",
+    "System",
+    "Term",
+    "Vector3",
+    "Verification",
+    "ZYXReference",
+    "clf_c1",
+    "format_path",
+    "lambda_min_metric",
+]
+
+PROBLEM = "geocbf_problem"
+"""pydantic error type of the problems raised by this module (``ctx["problems"]`` has the paths)."""
+
+# Tolerances of the spec layer (SPEC.md).
+UNIT_TOL = DEFAULT.unit_vector
+TANGENT_TOL = DEFAULT.tangent
+ROTATION_TOL = DEFAULT.rotation
+SYMMETRY_RTOL = 1e-9
+"""Relative tolerance on ``max|A - A^T| / max|A|`` for symmetric matrices (inertia, H)."""
+ZERO_NORM = 1e-12
+"""A direction / quaternion with a norm below this is "zero"."""
+
+Loc = tuple[str | int, ...]
+Vec = tuple[float, float, float]
+Mat = tuple[Vec, Vec, Vec]
+
+IDENTITY: Mat = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+ZERO3: Vec = (0.0, 0.0, 0.0)
+
+MANIFOLDS = ("R3", "S2", "SO3")
+REFERENCE_KINDS: dict[str, tuple[str, ...]] = {
+    "R3": ("constant", "sines"),
+    "S2": ("constant", "spherical", "circle"),
+    "SO3": ("constant", "zyx", "spin"),
+}
+ROTATION_FORMS = (
+    "a 3x3 matrix (a list of 3 rows), {axis: [x, y, z], angle: radians} (or angle_deg), "
+    "or {quaternion: [w, x, y, z]}"
+)
+
+
+# --------------------------------------------------------------------------------------------
+# problems (errors with exact key paths)
+# --------------------------------------------------------------------------------------------
+
+
+def format_path(loc: Iterable[str | int]) -> str:
+    """Format a key path the YAML way: ``("constraints", 1, "c")`` -> ``constraints[1].c``."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int) and not isinstance(part, bool):
+            out += f"[{part}]"
+        else:
+            out += f".{part}" if out else str(part)
+    return out
+
+
+def _problems(items: Sequence[tuple[Loc, str]]) -> PydanticCustomError:
+    """One pydantic error carrying several problems, each with a path relative to the model."""
+    text = "; ".join(f"{format_path(loc)}: {msg}" if loc else msg for loc, msg in items)
+    problems = [{"type": PROBLEM, "loc": tuple(loc), "msg": msg} for loc, msg in items]
+    return PydanticCustomError(PROBLEM, "{message}", {"message": text, "problems": problems})
+
+
+def _problem(message: str, *loc: str | int) -> PydanticCustomError:
+    return _problems([(tuple(loc), message)])
+
+
+def _forward(err: ValidationError, prefix: Loc = ()) -> PydanticCustomError:
+    """Re-raise the errors of a nested validation (their paths kept) from inside a validator."""
+    problems = []
+    for e in err.errors(include_url=False):
+        p = dict(e)
+        p["loc"] = prefix + tuple(e["loc"])
+        problems.append(p)
+    text = "; ".join(
+        f"{format_path(p['loc'])}: {p['msg']}" if p["loc"] else p["msg"] for p in problems
+    )
+    return PydanticCustomError(PROBLEM, "{message}", {"message": text, "problems": problems})
+
+
+def show(value: Any, limit: int = 60) -> str:
+    """A short YAML-like rendering of a user value for messages (truncated to ``limit``)."""
+    budget = [limit + 10]
+
+    def r(v: Any) -> str:
+        if budget[0] <= 0:
+            return "..."
+        if v is None:
+            s = "null"
+        elif isinstance(v, bool):
+            s = "true" if v else "false"
+        elif isinstance(v, float):
+            s = (
+                ".nan"
+                if math.isnan(v)
+                else (".inf" if v > 0 else "-.inf")
+                if math.isinf(v)
+                else repr(v)
+            )
+        elif isinstance(v, int):
+            s = repr(v) if abs(v) < 10**30 else f"{str(v)[:8]}...({len(str(v))} digits)"
+        elif isinstance(v, str | bytes):
+            s = repr(v[: limit + 10])
+        elif isinstance(v, list | tuple):
+            parts = []
+            for x in v:
+                parts.append(r(x))
+                if budget[0] <= 0:
+                    break
+            s = "[" + ", ".join(parts) + "]"
+        elif isinstance(v, dict):
+            parts = []
+            for k, x in v.items():
+                parts.append(f"{r(k) if not isinstance(k, str) else k}: {r(x)}")
+                if budget[0] <= 0:
+                    break
+            s = "{" + ", ".join(parts) + "}"
+        else:
+            s = repr(v)
+        budget[0] -= len(s)
+        return s
+
+    s = r(value)
+    return s if len(s) <= limit else s[: limit - 3] + "..."
+
+
+def _fmt_vec(v: Iterable[float]) -> str:
+    return "[" + ", ".join(f"{x:.10g}" for x in v) + "]"
+
+
+# --------------------------------------------------------------------------------------------
+# scalar, vector, matrix types
+# --------------------------------------------------------------------------------------------
+
+
+def _unnumpy(v: Any) -> Any:
+    """Accept numpy arrays / scalars from Python callers (YAML never produces them)."""
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _is_finite_number(v: Any) -> bool:
+    return _is_number(v) and math.isfinite(v)
+
+
+def _is_flat_list(v: Any) -> bool:
+    return isinstance(v, list | tuple) and not any(isinstance(x, list | tuple) for x in v)
+
+
+FiniteFloat = Annotated[float, Strict(), AllowInfNan(False), BeforeValidator(_unnumpy)]
+"""A finite float; ints are accepted, bools and strings are not (``True`` never becomes 1.0)."""
+# (the before-validator goes last so that the bounds stay JSON-Schema keywords)
+PositiveFloat = Annotated[
+    float, Strict(), AllowInfNan(False), Field(gt=0), BeforeValidator(_unnumpy)
+]
+NonNegativeFloat = Annotated[
+    float, Strict(), AllowInfNan(False), Field(ge=0), BeforeValidator(_unnumpy)
+]
+PositiveInt = Annotated[int, Strict(), Field(gt=0), BeforeValidator(_unnumpy)]
+NonNegativeInt = Annotated[int, Strict(), Field(ge=0), BeforeValidator(_unnumpy)]
+StrictBool = Annotated[bool, Strict(), BeforeValidator(_unnumpy)]
+StrictStr = Annotated[str, Strict()]
+
+Vector3 = Annotated[tuple[FiniteFloat, FiniteFloat, FiniteFloat], BeforeValidator(_unnumpy)]
+"""A 3-vector, a list ``[x, y, z]`` in YAML, stored as a tuple of floats."""
+PositiveVector3 = Annotated[
+    tuple[PositiveFloat, PositiveFloat, PositiveFloat], BeforeValidator(_unnumpy)
+]
+Matrix3 = Annotated[tuple[Vector3, Vector3, Vector3], BeforeValidator(_unnumpy)]
+"""A 3x3 matrix, a list of 3 rows in YAML, stored as a tuple of 3 row tuples."""
+
+_POSITIVE_DIAGONAL = TypeAdapter(PositiveVector3)
+
+
+def _spd_problem(m: Mat, what: str) -> str | None:
+    """Why ``m`` is not symmetric positive definite (None if it is)."""
+    a = np.array(m, dtype=float)
+    scale = float(np.max(np.abs(a)))
+    asym = float(np.max(np.abs(a - a.T)))
+    if asym > SYMMETRY_RTOL * scale:
+        return (
+            f"expected a symmetric {what} matrix, got max|A - A^T| = {asym:.3g} "
+            f"(> {SYMMETRY_RTOL:g} * max|A|); make it symmetric (or give its diagonal as a list)"
+        )
+    eig = np.linalg.eigvalsh(0.5 * (a + a.T))
+    if not eig[0] > 0:
+        return (
+            f"expected a positive definite {what} matrix, got eigenvalues {_fmt_vec(eig)}; "
+            "every eigenvalue must be > 0"
+        )
+    return None
+
+
+def _check_spd(what: str) -> Callable[[Mat], Mat]:
+    def check(m: Mat) -> Mat:
+        msg = _spd_problem(m, what)
+        if msg:
+            raise _problem(msg)
+        return m
+
+    return check
+
+
+def _diagonal_or_matrix(what: str) -> Callable[[Any], Any]:
+    """Before-validator: a flat list is the diagonal (entries > 0), else a 3x3 matrix."""
+
+    def before(v: Any) -> Any:
+        v = _unnumpy(v)
+        if _is_flat_list(v):
+            try:
+                d = _POSITIVE_DIAGONAL.validate_python(v)
+            except ValidationError as e:
+                raise _forward(e) from None
+            return ((d[0], 0.0, 0.0), (0.0, d[1], 0.0), (0.0, 0.0, d[2]))
+        if not isinstance(v, list | tuple):
+            raise _problem(
+                f"expected {what}: a list of 3 positive diagonal entries or a symmetric positive "
+                f"definite 3x3 matrix (list of 3 rows), got {show(v)}"
+            )
+        return v
+
+    return before
+
+
+Inertia = Annotated[
+    Matrix3,
+    BeforeValidator(
+        _diagonal_or_matrix("an inertia"), json_schema_input_type=PositiveVector3 | Matrix3
+    ),
+    AfterValidator(_check_spd("inertia")),
+]
+"""Inertia: a positive diagonal list or an SPD 3x3 matrix, stored as the 3x3 matrix."""
+
+
+# --------------------------------------------------------------------------------------------
+# base model: unknown keys with hints, _deg twins, schema hooks
+# --------------------------------------------------------------------------------------------
+
+
+def _schema_extra(schema: dict[str, Any], cls: type["_Model"]) -> None:
+    cls._json_schema_hook(schema)
+
+
+class _Model(BaseModel):
+    """Frozen, extra="forbid" base of every spec model."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, json_schema_extra=_schema_extra)
+
+    _WHAT: ClassVar[str] = "this mapping"
+    """How messages name this mapping ("an S2 system", "a constraint", ...)."""
+    _DEG_TWINS: ClassVar[tuple[str, ...]] = ()
+    """Fields (radians) that also accept a ``<name>_deg`` twin (degrees)."""
+
+    @classmethod
+    def allowed_keys(cls) -> list[str]:
+        """The YAML keys of this mapping (aliases and ``_deg`` twins), in declaration order."""
+        keys: list[str] = []
+        for name, field in cls.model_fields.items():
+            keys.append(field.alias or name)
+            if name in cls._DEG_TWINS:
+                keys.append(f"{name}_deg")
+        return keys
+
+    @classmethod
+    def _accepted_keys(cls) -> set[str]:
+        return set(cls.allowed_keys()) | set(cls.model_fields)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _prepare(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        accepted = cls._accepted_keys()
+        unknown = [k for k in data if k not in accepted]
+        if unknown:
+            allowed = cls.allowed_keys()
+            items = []
+            for k in unknown:
+                msg = f"unknown key {k!r} for {cls._WHAT}"
+                close = difflib.get_close_matches(str(k), allowed, n=1)
+                if close:
+                    msg += f" (did you mean {close[0]!r}?)"
+                msg += f"; allowed keys: {', '.join(allowed)}"
+                items.append(((k,), msg))
+            raise _problems(items)
+        data = dict(data)
+        for name in cls._DEG_TWINS:
+            twin = f"{name}_deg"
+            if twin in data:
+                if name in data:
+                    raise _problem(
+                        f"both {name!r} (radians) and {twin!r} (degrees) are given; "
+                        f"keep only one of them",
+                        twin,
+                    )
+                v = _unnumpy(data.pop(twin))
+                # An invalid value passes through unchanged and fails the field's own validation
+                # (the loader reports it under the key the user wrote).
+                data[name] = math.radians(v) if _is_finite_number(v) else v
+        return cls._prepare_input(data)
+
+    @classmethod
+    def _prepare_input(cls, data: dict[str, Any]) -> dict[str, Any]:
+        """Hook: resolve alternative input forms (``data`` is a fresh dict)."""
+        return data
+
+    @classmethod
+    def _json_schema_hook(cls, schema: dict[str, Any]) -> None:
+        props = schema.setdefault("properties", {})
+        required = schema.get("required", [])
+        for name in cls._DEG_TWINS:
+            key = cls.model_fields[name].alias or name
+            twin = f"{key}_deg"
+            unit = "deg/s" if name == "rate" else "degrees"
+            props[twin] = {"type": "number", "title": twin, "description": f"{key} in {unit}"}
+            schema.setdefault("allOf", []).append({"not": {"required": [key, twin]}})
+            if key in required:
+                required.remove(key)
+                schema["allOf"].append({"anyOf": [{"required": [key]}, {"required": [twin]}]})
+        if "required" in schema and not schema["required"]:
+            del schema["required"]
+
+
+# --------------------------------------------------------------------------------------------
+# rotations
+# --------------------------------------------------------------------------------------------
+
+
+def _as_mat(a: np.ndarray) -> Mat:
+    return tuple(tuple(float(x) for x in row) for row in a)  # type: ignore[return-value]
+
+
+class AxisAngle(_Model):
+    """A rotation input ``{axis: [x, y, z], angle: rad}`` (or ``angle_deg``).
+
+    Attributes
+    ----------
+    axis
+        Rotation axis; any nonzero vector (normalised here).
+    angle
+        Rotation angle in radians (right-hand rule).
+    """
+
+    _WHAT: ClassVar[str] = "an axis-angle rotation"
+    _DEG_TWINS: ClassVar[tuple[str, ...]] = ("angle",)
+
+    axis: Vector3
+    angle: FiniteFloat
+
+    @model_validator(mode="after")
+    def _check_axis(self) -> "AxisAngle":
+        n = float(np.linalg.norm(self.axis))
+        if not n > ZERO_NORM:
+            raise _problem(f"expected a nonzero rotation axis, got {_fmt_vec(self.axis)}", "axis")
+        return self
+
+    def matrix(self) -> Mat:
+        """The rotation matrix ``exp(angle hat(axis / |axis|))``."""
+        a = np.array(self.axis) / np.linalg.norm(self.axis)
+        return _as_mat(exp_so3(a * self.angle))
+
+
+class QuaternionRotation(_Model):
+    """A rotation input ``{quaternion: [w, x, y, z]}`` (scalar first; normalised here).
+
+    Attributes
+    ----------
+    quaternion
+        ``[w, x, y, z]``, any nonzero 4-vector.
+    """
+
+    _WHAT: ClassVar[str] = "a quaternion rotation"
+
+    quaternion: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]
+
+    @model_validator(mode="after")
+    def _check_norm(self) -> "QuaternionRotation":
+        if not float(np.linalg.norm(self.quaternion)) > ZERO_NORM:
+            raise _problem(
+                f"expected a nonzero quaternion [w, x, y, z], got {_fmt_vec(self.quaternion)}; "
+                "the identity is [1, 0, 0, 0]",
+                "quaternion",
+            )
+        return self
+
+    def matrix(self) -> Mat:
+        """The rotation matrix of the normalised quaternion."""
+        return _as_mat(quaternion_to_matrix(np.array(self.quaternion)))
+
+
+def _rotation_before(v: Any) -> Any:
+    v = _unnumpy(v)
+    if isinstance(v, dict):
+        cls: type[AxisAngle] | type[QuaternionRotation] = (
+            QuaternionRotation if "quaternion" in v else AxisAngle
+        )
+        try:
+            return cls.model_validate(v).matrix()
+        except ValidationError as e:
+            raise _forward(e) from None
+    if isinstance(v, list | tuple) and len(v) > 0 and _is_flat_list(v):
+        raise _problem(f"expected a rotation ({ROTATION_FORMS}), got the flat list {show(v)}")
+    if not isinstance(v, list | tuple):
+        raise _problem(f"expected a rotation ({ROTATION_FORMS}), got {show(v)}")
+    return v
+
+
+def _rotation_after(m: Mat) -> Mat:
+    res = float(rotation_residual(np.array(m)))
+    if not res <= ROTATION_TOL:
+        a = np.array(m)
+        raise _problem(
+            f"expected a rotation matrix (R^T R = I, det R = +1), got residual "
+            f"max(||R^T R - I||, |det R - 1|) = {res:.3g} > {ROTATION_TOL:g} "
+            f"(det R = {np.linalg.det(a):.6g}); rotations are never silently fixed: give the rows "
+            "with more digits, or use {axis, angle} or {quaternion}"
+        )
+    return m
+
+
+RotationInput = Matrix3 | AxisAngle | QuaternionRotation
+Rotation = Annotated[
+    Matrix3,
+    BeforeValidator(_rotation_before, json_schema_input_type=RotationInput),
+    AfterValidator(_rotation_after),
+]
+"""A rotation in any accepted form, stored as its 3x3 matrix (rows)."""
+
+
+def _vector_or_rotation(v: Any) -> str | None:
+    if isinstance(v, np.ndarray):
+        return "3-vector" if v.ndim == 1 else "rotation-input"
+    if isinstance(v, dict | BaseModel):
+        return "rotation-input"
+    if isinstance(v, list | tuple):
+        return "3-vector" if _is_flat_list(v) else "rotation-input"
+    return None
+
+
+PointOrRotation = Annotated[
+    Annotated[Vector3, Tag("3-vector")] | Annotated[Rotation, Tag("rotation-input")],
+    Discriminator(
+        _vector_or_rotation,
+        custom_error_type="geocbf_point_or_rotation",
+        custom_error_message=(
+            f"expected a 3-vector [x, y, z] (R3, S2) or a rotation (SO3: {ROTATION_FORMS})"
+        ),
+    ),
+]
+"""A point (R3, S2: a 3-vector) or a rotation (SO3); which one is checked against the manifold."""
+
+
+def _is_matrix(value: Any) -> bool:
+    return isinstance(value, tuple) and len(value) > 0 and isinstance(value[0], tuple)
+
+
+# --------------------------------------------------------------------------------------------
+# systems
+# --------------------------------------------------------------------------------------------
+
+
+class R3System(_Model):
+    """Point mass on R^3: ``m qddot = u + m g_vec``.
+
+    Attributes
+    ----------
+    manifold
+        ``"R3"``.
+    mass
+        Mass m > 0.
+    gravity
+        Gravity vector ``g_vec`` (default 0).
+    """
+
+    _WHAT: ClassVar[str] = "an R3 system"
+
+    manifold: Literal["R3"]
+    mass: PositiveFloat
+    gravity: Vector3 = ZERO3
+
+
+class S2System(_Model):
+    """Spherical pendulum on S^2.
+
+    Attributes
+    ----------
+    manifold
+        ``"S2"``.
+    mass
+        Mass m > 0.
+    length
+        Pendulum length l > 0.
+    gravity
+        Gravity g >= 0 along ``-e3`` (default 9.81).
+    """
+
+    _WHAT: ClassVar[str] = "an S2 system"
+
+    manifold: Literal["S2"]
+    mass: PositiveFloat
+    length: PositiveFloat
+    gravity: NonNegativeFloat = 9.81
+
+
+class SO3System(_Model):
+    """Rigid body / 3D pendulum on SO(3): ``J Wdot = J W x W + u + tau_g(R)``.
+
+    Attributes
+    ----------
+    manifold
+        ``"SO3"``.
+    inertia
+        Inertia J, given as a positive diagonal list or an SPD 3x3 matrix; stored as the 3x3
+        matrix.
+    gravity_torque
+        ``mgrho`` = m g times the centre of mass in the body frame (default 0).
+    """
+
+    _WHAT: ClassVar[str] = "an SO3 system"
+
+    manifold: Literal["SO3"]
+    inertia: Inertia
+    gravity_torque: Vector3 = ZERO3
+
+
+System = Annotated[R3System | S2System | SO3System, Field(discriminator="manifold")]
+
+
+def lambda_min_metric(system: R3System | S2System | SO3System) -> float:
+    """Smallest eigenvalue of the metric M: ``mass`` on R3, 1 on S2, ``lambda_min(J)`` on SO3."""
+    if isinstance(system, R3System):
+        return float(system.mass)
+    if isinstance(system, S2System):
+        return 1.0
+    j = np.array(system.inertia)
+    return float(np.linalg.eigvalsh(0.5 * (j + j.T))[0])
+
+
+# --------------------------------------------------------------------------------------------
+# signals and references
+# --------------------------------------------------------------------------------------------
+
+
+class Term(_Model):
+    """One sine term ``amplitude * sin(frequency * t + phase)`` (rad/s, rad).
+
+    Attributes
+    ----------
+    amplitude, frequency
+        Amplitude and angular frequency (rad/s).
+    phase
+        Phase in radians (default 0).
+    """
+
+    _WHAT: ClassVar[str] = "a sine term"
+
+    amplitude: FiniteFloat
+    frequency: FiniteFloat
+    phase: FiniteFloat = 0.0
+
+
+class Signal(_Model):
+    """Scalar signal ``offset + rate t + sum_k A_k sin(w_k t + p_k)``; a bare number is a constant.
+
+    Attributes
+    ----------
+    offset
+        Constant term (default 0).
+    rate
+        Linear rate (default 0).
+    terms
+        Sine terms (default none).
+    """
+
+    _WHAT: ClassVar[str] = "a signal"
+
+    offset: FiniteFloat = 0.0
+    rate: FiniteFloat = 0.0
+    terms: tuple[Term, ...] = ()
+
+    def evaluate(self, t: Any) -> tuple[Any, Any, Any]:
+        """Value and first and second time derivatives at ``t`` (a float or an array).
+
+        Parameters
+        ----------
+        t
+            Time(s); a scalar gives floats, an array gives arrays of its shape.
+
+        Returns
+        -------
+        tuple
+            ``(value, d/dt, d^2/dt^2)``.
+        """
+        ta = np.asarray(t, dtype=float)
+        value = self.offset + self.rate * ta
+        d1 = np.full_like(ta, self.rate)
+        d2 = np.zeros_like(ta)
+        for term in self.terms:
+            arg = term.frequency * ta + term.phase
+            s = np.sin(arg)
+            value = value + term.amplitude * s
+            d1 = d1 + term.amplitude * term.frequency * np.cos(arg)
+            d2 = d2 - term.amplitude * term.frequency**2 * s
+        if ta.ndim == 0:
+            return float(value), float(d1), float(d2)
+        return value, d1, d2
+
+
+def _signal_before(v: Any) -> Any:
+    v = _unnumpy(v)
+    if _is_number(v):
+        return {"offset": v}
+    if not isinstance(v, dict | Signal):
+        raise _problem(
+            "expected a signal: a number (a constant) or {offset: c, rate: r, terms: "
+            f"[{{amplitude: A, frequency: w, phase: p}}, ...]}}, got {show(v)}"
+        )
+    return v
+
+
+SignalField = Annotated[
+    Signal, BeforeValidator(_signal_before, json_schema_input_type=FiniteFloat | Signal)
+]
+"""A :class:`Signal`, or a bare number meaning the constant signal."""
+
+
+def _normalise_direction(v: Vec) -> Vec:
+    n = float(np.linalg.norm(v))
+    if not n > ZERO_NORM:
+        raise _problem(f"expected a nonzero direction, got {_fmt_vec(v)}")
+    return tuple(float(x) / n for x in v)  # type: ignore[return-value]
+
+
+Direction = Annotated[Vector3, AfterValidator(_normalise_direction)]
+"""A nonzero direction, stored normalised."""
+
+
+class ConstantReference(_Model):
+    """Constant reference: ``point`` (R3, S2; unit on S2) or ``attitude`` (SO3).
+
+    Attributes
+    ----------
+    kind
+        ``"constant"``.
+    point
+        The point (R3, S2), else None.
+    attitude
+        The attitude matrix (SO3), else None.
+    """
+
+    _WHAT: ClassVar[str] = "a constant reference"
+
+    kind: Literal["constant"]
+    point: Vector3 | None = None
+    attitude: Rotation | None = None
+
+
+class SinesReference(_Model):
+    """R3 reference ``q_d = (x(t), y(t), z(t))``; each coordinate a :class:`Signal` (default 0)."""
+
+    _WHAT: ClassVar[str] = "a sines reference"
+
+    kind: Literal["sines"]
+    x: SignalField = Signal()
+    y: SignalField = Signal()
+    z: SignalField = Signal()
+
+
+class SphericalReference(_Model):
+    """S2 reference ``q_d = R0 (sin th cos ph, sin th sin ph, cos th)``.
+
+    Attributes
+    ----------
+    theta, phi
+        Polar and azimuth angle signals (rad; default 0).
+    frame
+        The rotation R0 (default identity).
+    """
+
+    _WHAT: ClassVar[str] = "a spherical reference"
+
+    kind: Literal["spherical"]
+    theta: SignalField = Signal()
+    phi: SignalField = Signal()
+    frame: Rotation = IDENTITY
+
+
+class CircleReference(_Model):
+    """S2 circle: the spherical family with ``theta = half_angle``, ``phi = phase + rate t``.
+
+    Attributes
+    ----------
+    axis
+        The circle's axis (normalised).
+    half_angle
+        Cone half-angle in radians (``half_angle_deg`` accepted).
+    rate
+        Angular rate in rad/s about ``axis`` (``rate_deg`` in deg/s accepted; default 0).
+    phase
+        Initial phase in radians (``phase_deg`` accepted; default 0).
+    """
+
+    _WHAT: ClassVar[str] = "a circle reference"
+    _DEG_TWINS: ClassVar[tuple[str, ...]] = ("half_angle", "rate", "phase")
+
+    kind: Literal["circle"]
+    axis: Direction
+    half_angle: FiniteFloat
+    rate: FiniteFloat = 0.0
+    phase: FiniteFloat = 0.0
+
+
+class ZYXReference(_Model):
+    """SO3 reference ``R_d = R0 Rz(yaw) Ry(pitch) Rx(roll)``.
+
+    Attributes
+    ----------
+    yaw, pitch, roll
+        Angle signals (rad; default 0).
+    frame
+        The rotation R0 (default identity).
+    """
+
+    _WHAT: ClassVar[str] = "a zyx reference"
+
+    kind: Literal["zyx"]
+    yaw: SignalField = Signal()
+    pitch: SignalField = Signal()
+    roll: SignalField = Signal()
+    frame: Rotation = IDENTITY
+
+
+class SpinReference(_Model):
+    """SO3 reference ``R_d = R0 exp(t hat(omega))``.
+
+    Attributes
+    ----------
+    attitude
+        R0 (default identity).
+    omega
+        Constant body rate (rad/s).
+    """
+
+    _WHAT: ClassVar[str] = "a spin reference"
+
+    kind: Literal["spin"]
+    attitude: Rotation = IDENTITY
+    omega: Vector3
+
+
+Reference = Annotated[
+    ConstantReference
+    | SinesReference
+    | SphericalReference
+    | CircleReference
+    | ZYXReference
+    | SpinReference,
+    Field(discriminator="kind"),
+]
+
+
+# --------------------------------------------------------------------------------------------
+# constraints
+# --------------------------------------------------------------------------------------------
+
+
+class Constraint(_Model):
+    """One CBF constraint ``g = s (b - Psi(q, center))``.
+
+    Attributes
+    ----------
+    name
+        Name (default ``c<index>``, filled by :class:`Spec`).
+    center
+        R3/S2: the centre point (unit on S2); SO3: the centre rotation (3x3 matrix).
+    keep
+        ``"inside"`` (delta = 0) or ``"outside"`` (delta = 1) the region ``Psi <= b``.
+    b
+        The resolved level (from ``b``, ``radius`` -> ``r^2/2`` or ``half_angle`` ->
+        ``1 - cos(half_angle)``).
+    radius
+        The ball radius if it was given (R3 only; not serialised: ``b`` is canonical).
+    half_angle
+        The half-angle in radians if it was given (S2, SO3; not serialised).
+    gamma, mu
+        Gains of the extended constraint and of the CBF, both > 0.
+    """
+
+    _WHAT: ClassVar[str] = "a constraint"
+    _DEG_TWINS: ClassVar[tuple[str, ...]] = ("half_angle",)
+    _LEVELS: ClassVar[tuple[str, ...]] = ("b", "radius", "half_angle")
+
+    name: StrictStr | None = None
+    center: PointOrRotation
+    keep: Literal["inside", "outside"]
+    b: FiniteFloat
+    radius: PositiveFloat | None = Field(default=None, exclude=True)
+    half_angle: FiniteFloat | None = Field(default=None, exclude=True)
+    gamma: PositiveFloat
+    mu: PositiveFloat
+
+    @classmethod
+    def _prepare_input(cls, data: dict[str, Any]) -> dict[str, Any]:
+        given = [k for k in cls._LEVELS if data.get(k) is not None]
+        if len(given) > 1:
+            raise _problem(
+                f"{' and '.join(repr(k) for k in given)} are both given; give exactly one level: "
+                "b, radius (R3 ball) or half_angle / half_angle_deg (S2, SO3 cone)",
+                given[-1],
+            )
+        if not given:
+            raise _problem(
+                "the level is missing; give exactly one of: b, radius (R3 ball: b = r^2/2), "
+                "half_angle or half_angle_deg (S2, SO3: b = 1 - cos(half_angle))",
+                "b",
+            )
+        level = given[0]
+        v = _unnumpy(data[level])
+        if level == "radius":
+            data["b"] = 0.5 * v * v if _is_finite_number(v) else 0.0  # else: radius fails itself
+        elif level == "half_angle":
+            data["b"] = 1.0 - math.cos(v) if _is_finite_number(v) else 0.0
+        return data
+
+    @property
+    def delta(self) -> int:
+        """0 for ``keep: inside``, 1 for ``keep: outside``."""
+        return 0 if self.keep == "inside" else 1
+
+    @property
+    def sign(self) -> int:
+        """``s = (-1)**delta``: +1 inside, -1 outside."""
+        return 1 if self.keep == "inside" else -1
+
+    @classmethod
+    def _json_schema_hook(cls, schema: dict[str, Any]) -> None:
+        super()._json_schema_hook(schema)
+        req = schema.get("required", [])
+        if "b" in req:
+            req.remove("b")
+        schema.setdefault("allOf", []).append(
+            {"anyOf": [{"required": [k]} for k in ("b", "radius", "half_angle", "half_angle_deg")]}
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# clf, qp, controller, initial, simulation, verification
+# --------------------------------------------------------------------------------------------
+
+
+class CLF(_Model):
+    """CLF ``V = alpha Psi + 1/2 <<e_v, e_v>> + eps <e_q, e_v>`` and its decay rate.
+
+    Attributes
+    ----------
+    alpha
+        Weight of Psi, > 0.
+    eps
+        Cross-term weight, >= 0.
+    eta
+        Decay rate in ``Vdot + eta V <= delta``, > 0.
+    """
+
+    _WHAT: ClassVar[str] = "clf"
+
+    alpha: PositiveFloat
+    eps: NonNegativeFloat
+    eta: PositiveFloat
+
+
+def _H_tag(v: Any) -> str | None:
+    v = _unnumpy(v)
+    if isinstance(v, str):
+        return "H-name" if v == "identity" else None
+    if _is_number(v):
+        return "H-scalar"
+    if isinstance(v, list | tuple):
+        return "H-diagonal" if _is_flat_list(v) else "H-matrix"
+    return None
+
+
+HField = Annotated[
+    Annotated[Literal["identity"], Tag("H-name")]
+    | Annotated[PositiveFloat, Tag("H-scalar")]
+    | Annotated[PositiveVector3, Tag("H-diagonal")]
+    | Annotated[Matrix3, AfterValidator(_check_spd("H")), Tag("H-matrix")],
+    Discriminator(
+        _H_tag,
+        custom_error_type="geocbf_H",
+        custom_error_message=(
+            "expected H: identity, a positive number, a list of 3 positive diagonal entries, "
+            "or a symmetric positive definite 3x3 matrix"
+        ),
+    ),
+]
+
+
+class Box(_Model):
+    """A box ``lower < upper`` (componentwise).
+
+    Attributes
+    ----------
+    lower, upper
+        The corners.
+    """
+
+    _WHAT: ClassVar[str] = "a box {lower, upper}"
+
+    lower: Vector3
+    upper: Vector3
+
+    @model_validator(mode="after")
+    def _check_order(self) -> "Box":
+        bad = [i for i in range(3) if not self.lower[i] < self.upper[i]]
+        if bad:
+            raise _problem(
+                f"expected lower < upper in every component, got lower {_fmt_vec(self.lower)}, "
+                f"upper {_fmt_vec(self.upper)} (component {', '.join(map(str, bad))})",
+                "upper",
+            )
+        return self
+
+
+class InputBounds(Box):
+    """Box bounds on the total input u: ``{max_abs: m}`` or ``{lower: [..], upper: [..]}``.
+
+    Attributes
+    ----------
+    max_abs
+        The symmetric bound if it was given (not serialised: ``lower``/``upper`` are canonical).
+    lower, upper
+        The resolved bounds (``max_abs`` gives ``-max_abs`` and ``+max_abs``).
+    """
+
+    _WHAT: ClassVar[str] = "input_bounds"
+
+    max_abs: PositiveFloat | None = Field(default=None, exclude=True)
+
+    @classmethod
+    def _prepare_input(cls, data: dict[str, Any]) -> dict[str, Any]:
+        if "max_abs" in data:
+            if "lower" in data or "upper" in data:
+                raise _problem(
+                    "give either max_abs or lower and upper, not both",
+                    "max_abs",
+                )
+            m = _unnumpy(data["max_abs"])
+            m = float(m) if _is_finite_number(m) and m > 0 else 1.0  # else: max_abs fails itself
+            data["lower"] = (-m, -m, -m)
+            data["upper"] = (m, m, m)
+        elif "lower" not in data and "upper" not in data:
+            raise _problem(
+                "expected {max_abs: m} or {lower: [..], upper: [..]} (or input_bounds: null)"
+            )
+        return data
+
+    @classmethod
+    def _json_schema_hook(cls, schema: dict[str, Any]) -> None:
+        super()._json_schema_hook(schema)
+        schema.pop("required", None)
+        schema["oneOf"] = [
+            {
+                "required": ["max_abs"],
+                "not": {"anyOf": [{"required": ["lower"]}, {"required": ["upper"]}]},
+            },
+            {"required": ["lower", "upper"], "not": {"required": ["max_abs"]}},
+        ]
+
+
+class QP(_Model):
+    """The CLF-CBF QP settings.
+
+    Attributes
+    ----------
+    H
+        Cost matrix as given: ``"identity"``, a positive scalar, a positive diagonal or an SPD 3x3
+        matrix; see :meth:`H_matrix`.
+    lambda_
+        Relaxation weight of delta (YAML key ``lambda``), > 0.
+    input_bounds
+        Box bounds on u, or None.
+    fallback
+        ``"zero"`` (the paper) or ``"least_violation"`` when the QP is infeasible.
+    backend
+        ``"daqp"`` (default) or ``"cvxpy"``.
+    """
+
+    model_config = ConfigDict(
+        validate_by_name=True, validate_by_alias=True, serialize_by_alias=True
+    )
+    _WHAT: ClassVar[str] = "qp"
+
+    H: HField = "identity"
+    lambda_: PositiveFloat = Field(default=1000.0, alias="lambda")
+    input_bounds: InputBounds | None = None
+    fallback: Literal["zero", "least_violation"] = "zero"
+    backend: Literal["daqp", "cvxpy"] = "daqp"
+
+    def H_matrix(self) -> Mat:
+        """``H`` as a 3x3 matrix (tuple of rows)."""
+        H = self.H
+        if isinstance(H, str):
+            return IDENTITY
+        if isinstance(H, float | int):
+            return _as_mat(float(H) * np.eye(3))
+        if not isinstance(H[0], tuple):
+            return _as_mat(np.diag(np.array(H, dtype=float)))
+        return H  # type: ignore[return-value]
+
+
+class Controller(_Model):
+    """Controller selection and PD gains.
+
+    Attributes
+    ----------
+    kind
+        ``geometric_pd``, ``clf_min_norm``, ``clf_qp``, ``clf_cbf_qp`` (default) or
+        ``safety_filter``.
+    kp, kd
+        PD gains (> 0) of ``geometric_pd`` and ``safety_filter``.
+    """
+
+    _WHAT: ClassVar[str] = "controller"
+
+    kind: Literal["geometric_pd", "clf_min_norm", "clf_qp", "clf_cbf_qp", "safety_filter"] = (
+        "clf_cbf_qp"
+    )
+    kp: PositiveFloat = 4.0
+    kd: PositiveFloat = 3.0
+
+
+class Initial(_Model):
+    """Initial state.
+
+    Attributes
+    ----------
+    q
+        R3: a point; S2: a unit vector; SO3: a rotation (stored as its 3x3 matrix).
+    v
+        R3, S2: the velocity qdot (tangent on S2); SO3: the body rate W. Default 0.
+    """
+
+    _WHAT: ClassVar[str] = "initial"
+
+    q: PointOrRotation
+    v: Vector3 = ZERO3
+
+
+class Simulation(_Model):
+    """Simulation settings.
+
+    Attributes
+    ----------
+    t_final
+        Final time (> 0, default 10).
+    dt
+        Integration step (> 0, <= t_final, default 1e-3).
+    control_period
+        Zero-order-hold period (>= dt), or None for a continuous closed loop.
+    project
+        Re-project the state onto the manifold after each step.
+    """
+
+    _WHAT: ClassVar[str] = "simulation"
+
+    t_final: PositiveFloat = 10.0
+    dt: PositiveFloat = 1e-3
+    control_period: PositiveFloat | None = None
+    project: StrictBool = False
+
+    @model_validator(mode="after")
+    def _check_steps(self) -> "Simulation":
+        items: list[tuple[Loc, str]] = []
+        if self.dt > self.t_final:
+            items.append(
+                (("dt",), f"expected dt <= t_final = {self.t_final:g}, got dt = {self.dt:g}")
+            )
+        if self.control_period is not None and self.control_period < self.dt:
+            items.append(
+                (
+                    ("control_period",),
+                    f"expected control_period >= dt = {self.dt:g}, got {self.control_period:g}; "
+                    "the controller cannot be sampled faster than the integration step "
+                    "(use null for a continuous closed loop)",
+                )
+            )
+        if items:
+            raise _problems(items)
+        return self
+
+
+class Verification(_Model):
+    """Settings of ``geocbf verify``.
+
+    Attributes
+    ----------
+    samples
+        Number of sampled states (> 0).
+    seed
+        Random seed (>= 0).
+    velocity_bound
+        Bound on ``|v|`` (``|W|`` on SO3) of sampled states, > 0.
+    input_bound
+        Per-component bound on u when ``qp.input_bounds`` is null, > 0.
+    position_bounds
+        R3 only: a box sampled for q when no keep-inside ball bounds it.
+    """
+
+    _WHAT: ClassVar[str] = "verification"
+
+    samples: PositiveInt = 20000
+    seed: NonNegativeInt = 0
+    velocity_bound: PositiveFloat = 3.0
+    input_bound: PositiveFloat = 50.0
+    position_bounds: Box | None = None
+
+
+# --------------------------------------------------------------------------------------------
+# root
+# --------------------------------------------------------------------------------------------
+
+
+def clf_c1(spec: "Spec") -> float:
+    """``c1 = (alpha+1)/2 - sqrt(((alpha-1)/2)^2 + eps^2/lambda_min(M))`` (MATH.md section 2).
+
+    ``V >= c1 (Psi + 1/2 ||e_v||_M^2)``; the spec is valid only if ``c1 > 0``.
+    """
+    return _c1(spec.clf.alpha, spec.clf.eps, lambda_min_metric(spec.system))
+
+
+def _c1(alpha: float, eps: float, lam: float) -> float:
+    return (alpha + 1.0) / 2.0 - math.sqrt(((alpha - 1.0) / 2.0) ** 2 + eps * eps / lam)
+
+
+class Spec(_Model):
+    """A geocbf spec: system, reference, constraints, controller and run settings (SPEC.md).
+
+    Attributes
+    ----------
+    name
+        Free text.
+    system
+        :class:`R3System`, :class:`S2System` or :class:`SO3System` (by ``manifold``).
+    reference
+        One of the reference families allowed on the manifold.
+    constraints
+        The CBF constraints (names filled as ``c<index>`` when absent).
+    clf, qp, controller, initial, simulation, verification
+        See the submodels.
+    """
+
+    _WHAT: ClassVar[str] = "the spec (top level)"
+
+    name: StrictStr
+    system: System
+    reference: Reference
+    constraints: tuple[Constraint, ...] = ()
+    clf: CLF
+    qp: QP = Field(default_factory=QP)
+    controller: Controller = Field(default_factory=Controller)
+    initial: Initial
+    simulation: Simulation = Field(default_factory=Simulation)
+    verification: Verification = Field(default_factory=Verification)
+
+    @property
+    def manifold(self) -> str:
+        """``"R3"``, ``"S2"`` or ``"SO3"``."""
+        return self.system.manifold
+
+    @classmethod
+    def _prepare_input(cls, data: dict[str, Any]) -> dict[str, Any]:
+        # A reference kind of another manifold would otherwise surface as a list of unknown keys.
+        system, ref = data.get("system"), data.get("reference")
+        if isinstance(system, dict) and isinstance(ref, dict):
+            m, kind = system.get("manifold"), ref.get("kind")
+            if m in REFERENCE_KINDS and isinstance(kind, str) and kind not in REFERENCE_KINDS[m]:
+                if any(kind in kinds for kinds in REFERENCE_KINDS.values()):
+                    raise _problems(_check_reference_kind(m, kind))
+        cons = data.get("constraints")
+        if cons is None and "constraints" in data:
+            data["constraints"] = ()
+        elif isinstance(cons, list | tuple):
+            filled = []
+            for i, c in enumerate(cons):
+                if isinstance(c, dict) and c.get("name") is None:
+                    c = {**c, "name": f"c{i}"}
+                elif isinstance(c, Constraint) and c.name is None:
+                    c = c.model_copy(update={"name": f"c{i}"})
+                filled.append(c)
+            data["constraints"] = filled
+        return data
+
+    @model_validator(mode="after")
+    def _check_manifold(self) -> "Spec":
+        items: list[tuple[Loc, str]] = []
+        m = self.system.manifold
+        items += _check_reference(m, self.reference)
+        names: dict[str, int] = {}
+        for i, c in enumerate(self.constraints):
+            items += _check_constraint(m, i, c)
+            if c.name in names:
+                items.append(
+                    (
+                        ("constraints", i, "name"),
+                        f"duplicate constraint name {c.name!r} (also constraints[{names[c.name]}]);"
+                        " names must be unique",
+                    )
+                )
+            names.setdefault(c.name or "", i)
+        items += _check_initial(m, self.initial)
+        c1 = _c1(self.clf.alpha, self.clf.eps, lambda_min_metric(self.system))
+        if not c1 > 0:
+            lam = lambda_min_metric(self.system)
+            need = self.clf.eps**2 / lam
+            items.append(
+                (
+                    ("clf",),
+                    f"the CLF is not positive definite: c1 = {c1:.6g} <= 0 with alpha = "
+                    f"{self.clf.alpha:g}, eps = {self.clf.eps:g}, lambda_min(M) = {lam:.6g}; "
+                    f"c1 > 0 needs alpha > eps^2/lambda_min(M) = {need:.6g}: increase alpha or "
+                    f"decrease eps below sqrt(alpha lambda_min(M)) = "
+                    f"{math.sqrt(self.clf.alpha * lam):.6g}",
+                )
+            )
+        if m != "R3" and self.verification.position_bounds is not None:
+            items.append(
+                (
+                    ("verification", "position_bounds"),
+                    f"position_bounds applies to R3 only (the {m} configuration space is compact); "
+                    "remove it or set it to null",
+                )
+            )
+        if items:
+            raise _problems(items)
+        return self
+
+
+def _unit_problem(v: Vec) -> str | None:
+    n = float(np.linalg.norm(v))
+    if abs(n - 1.0) <= UNIT_TOL:
+        return None
+    hint = f"use {_fmt_vec(np.array(v) / n)}" if n > ZERO_NORM else "give a unit vector"
+    return (
+        f"expected a unit vector on S2 (| |q| - 1 | <= {UNIT_TOL:g}), got norm {n:.12g}; points "
+        f"on S2 are never renormalised: {hint}"
+    )
+
+
+def _shape_problem(m: str, value: Any) -> str | None:
+    if m == "SO3" and not _is_matrix(value):
+        return f"expected a rotation on SO3 ({ROTATION_FORMS}), got the 3-vector {_fmt_vec(value)}"
+    if m != "SO3" and _is_matrix(value):
+        return f"expected a 3-vector [x, y, z] on {m}, got a rotation (3x3 matrix)"
+    if m == "S2":
+        return _unit_problem(value)
+    return None
+
+
+def _check_reference_kind(m: str, kind: str) -> list[tuple[Loc, str]]:
+    allowed = REFERENCE_KINDS[m]
+    if kind in allowed:
+        return []
+    return [
+        (
+            ("reference", "kind"),
+            f"reference kind {kind!r} is not available on {m}; allowed kinds on {m}: "
+            f"{', '.join(allowed)}",
+        )
+    ]
+
+
+def _check_reference(m: str, ref: Any) -> list[tuple[Loc, str]]:
+    bad_kind = _check_reference_kind(m, ref.kind)
+    if bad_kind:
+        return bad_kind
+    items: list[tuple[Loc, str]] = []
+    if isinstance(ref, ConstantReference):
+        want, other = ("attitude", "point") if m == "SO3" else ("point", "attitude")
+        if getattr(ref, other) is not None:
+            items.append(
+                (
+                    ("reference", other),
+                    f"a constant reference on {m} takes {want!r} "
+                    + ("(a rotation)" if m == "SO3" else "(a point [x, y, z])")
+                    + f", not {other!r}",
+                )
+            )
+        elif getattr(ref, want) is None:
+            items.append(
+                (
+                    ("reference", want),
+                    f"missing required key {want!r}: a constant reference on {m} needs "
+                    + ("an attitude (a rotation)" if m == "SO3" else "a point [x, y, z]"),
+                )
+            )
+        elif m == "S2":
+            msg = _unit_problem(ref.point)
+            if msg:
+                items.append((("reference", "point"), msg))
+    return items
+
+
+def _check_constraint(m: str, i: int, c: Constraint) -> list[tuple[Loc, str]]:
+    items: list[tuple[Loc, str]] = []
+    msg = _shape_problem(m, c.center)
+    if msg:
+        items.append((("constraints", i, "center"), msg))
+    level_key = (
+        "radius" if c.radius is not None else "half_angle" if c.half_angle is not None else "b"
+    )
+    if m == "R3" and c.half_angle is not None:
+        items.append(
+            (
+                ("constraints", i, "half_angle"),
+                "half_angle is for cones on S2 and SO3; on R3 give radius (a ball: b = r^2/2) or b",
+            )
+        )
+        return items
+    if m != "R3" and c.radius is not None:
+        items.append(
+            (
+                ("constraints", i, "radius"),
+                f"radius is for balls on R3; on {m} give half_angle (or half_angle_deg: "
+                "b = 1 - cos(half_angle)) or b",
+            )
+        )
+        return items
+    what = "ball" if m == "R3" else "cone" if m == "S2" else "rotation cone"
+    if not c.b > 0:
+        effect = "the safe set is empty" if c.keep == "inside" else "the constraint is vacuous"
+        items.append(
+            (
+                ("constraints", i, level_key),
+                f"expected a level b > 0, got b = {c.b:.6g}: {effect} (keep {c.keep}); "
+                f"give a positive b (or a {'radius' if m == 'R3' else 'half_angle'} > 0)",
+            )
+        )
+    elif m != "R3" and not c.b < 2:
+        effect = (
+            "the constraint is vacuous (the whole manifold)"
+            if c.keep == "inside"
+            else "the safe set is empty"
+        )
+        items.append(
+            (
+                ("constraints", i, level_key),
+                f"expected a level b < 2 on {m} (Psi <= 2 everywhere), got b = {c.b:.6g}: "
+                f"{effect} (keep {c.keep}); give a {what} half-angle below 180 degrees",
+            )
+        )
+    if c.half_angle is not None and not 0 < c.half_angle < math.pi and not items:
+        items.append(
+            (
+                ("constraints", i, "half_angle"),
+                f"expected a half-angle in (0, pi) radians, got {c.half_angle:.6g}",
+            )
+        )
+    return items
+
+
+def _check_initial(m: str, init: Initial) -> list[tuple[Loc, str]]:
+    msg = _shape_problem(m, init.q)
+    if msg:
+        return [(("initial", "q"), msg)]
+    if m == "S2":
+        q = np.array(init.q)
+        v = np.array(init.v)
+        d = float(q @ v)
+        if abs(d) > TANGENT_TOL:
+            return [
+                (
+                    ("initial", "v"),
+                    f"expected a velocity tangent to S2 at q (|q.v| <= {TANGENT_TOL:g}), got "
+                    f"q.v = {d:.6g}; remove the normal part: v - (q.v) q = "
+                    f"{_fmt_vec(v - d * q)}",
+                )
+            ]
+    return []
+
+
+def all_keys() -> set[str]:
+    """Every YAML key of every spec model (used by the loader to tell keys from union tags)."""
+    keys: set[str] = set()
+    todo: list[type[_Model]] = [_Model]
+    while todo:
+        cls = todo.pop()
+        todo.extend(cls.__subclasses__())
+        if cls is not _Model:
+            keys |= cls._accepted_keys()
+    return keys
