@@ -25,18 +25,50 @@ from .spec import parse_spec_text as _parse_spec_text
 __all__ = ["compile_spec", "load_spec", "loads_spec", "simulate_spec"]
 
 
+def initial_feasibility_problems(spec: Spec) -> list[tuple[str, str]]:
+    """Incompatible constraints: the hard CBF rows (and input bounds) empty at the initial state.
+
+    Runs after :func:`initial_state_problems` (nothing to add when that one already failed).
+    """
+    if not spec.constraints or initial_state_problems(spec):
+        return []
+    from .compiler.feasibility import hard_rows_feasibility
+    from .rows import evaluate_rows
+
+    man, cs = build_manifold(spec.system), build_constraints(spec)
+    q0, v0 = initial_state(spec)
+    rows = evaluate_rows(man, cs, build_clf(spec), q0, v0, make_reference(spec.reference)(0.0))
+    bounds = input_bounds(spec)
+    ok, detail = hard_rows_feasibility(rows.phi0, rows.phi1 + cs.mu * rows.h**3, bounds)
+    if ok is not False:
+        return []
+    within = " within qp.input_bounds" if bounds is not None else ""
+    return [
+        (
+            "constraints",
+            f"the constraints are incompatible at the initial state: no input{within} satisfies "
+            f"every CBF row phi0_i.u + phi1_i + mu_i h_i^3 >= 0 ({detail}), so the QP is "
+            "infeasible at t = 0; widen the input bounds, move initial.q / lower initial.v, or "
+            "change gamma / mu",
+        )
+    ]
+
+
+_VALIDATORS = (initial_state_problems, initial_feasibility_problems)
+
+
 def load_spec(path: str | Path) -> Spec:
     """Load and validate a YAML spec file.
 
     Every problem (YAML, types, unknown keys, values, CLF positivity, initial state outside the
     safe set) raises one :class:`~geocbf_spec.errors.SpecError` naming the file, key path and line.
     """
-    return _load_spec(path, validators=(initial_state_problems,))
+    return _load_spec(path, validators=_VALIDATORS)
 
 
 def loads_spec(text: str, source: str = "<string>") -> Spec:
     """Like :func:`load_spec` for YAML text."""
-    return _parse_spec_text(text, source=source, validators=(initial_state_problems,))
+    return _parse_spec_text(text, source=source, validators=_VALIDATORS)
 
 
 def compile_spec(spec: Spec, *, kind: str | None = None, backend: str | None = None) -> Controller:

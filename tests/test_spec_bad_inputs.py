@@ -559,6 +559,51 @@ CASES = [
     Case("too-many-aliases", "", "", MANY_ALIASES, "", None),
     Case("recursive-alias", "", "", "a: &a [1, *a]\n", "", 1),
     Case("nul-in-text", "", "", "name: a\x00b\n", "", 1),
+    Case("control-character", "R3", "name: base-r3", "name: base\x07r3", "", 1),
+    Case("key-not-text-int", "R3", "", "1: one\n", "1", "1: one"),
+    Case("key-not-text-null", "S2", "mass: 1.0", "mass: 1.0\n  null: 2", "system.null", "null:"),
+    Case("key-is-a-list", "R3", "", "? [a, b]\n: 1\n", "", "? [a"),
+    # --- magnitudes and ranges ---------------------------------------------------------------
+    Case("mass-huge", "R3", "mass: 1.0", "mass: 1.0e+300", "system.mass", "mass:"),
+    Case("mass-tiny", "R3", "mass: 1.0", "mass: 1.0e-300", "system.mass", "mass:"),
+    Case("H-huge", "S2", "H: identity", "H: 1.0e+308", "qp.H", "H:"),
+    Case("q-huge", "R3", "q: [0.5, 0, 0]", "q: [1.0e+200, 0, 0]", "initial.q[0]", "q: [1.0e"),
+    Case(
+        "frequency-huge",
+        "R3",
+        "frequency: 1.0",
+        "frequency: 1.0e+300",
+        "reference.x.terms[0].frequency",
+        "x: {offset",
+    ),
+    Case("angle-huge", "SO3", "angle_deg: 10}", "angle_deg: 1.0e+306}", "initial.q.angle_deg", 18),
+    Case("radius-huge", "R3", "radius: 3.0", "radius: 1.0e+7", "constraints[0].radius", "radius:"),
+    Case(
+        "circle-half-angle-400",
+        "S2",
+        "half_angle_deg: 45",
+        "half_angle_deg: 400",
+        "reference.half_angle_deg",
+        "half_angle_deg: 400",
+    ),
+    Case(
+        "circle-half-angle-negative",
+        "S2",
+        "half_angle_deg: 45",
+        "half_angle: -0.5",
+        "reference.half_angle",
+        "half_angle: -0.5",
+    ),
+    Case(
+        "s2-half-angle-over-pi",
+        "S2",
+        "half_angle_deg: 30",
+        "half_angle_deg: 200",
+        "constraints[0].half_angle_deg",
+        "half_angle_deg: 200",
+    ),
+    Case("samples-huge", "S2", "samples: 100", "samples: 1" + "0" * 30, "verification.samples", 30),
+    Case("too-many-steps", "R3", "dt: 0.001", "dt: 1.0e-9", "simulation.dt", "simulation:"),
 ]
 
 
@@ -687,3 +732,11 @@ def test_file_problem_has_file_and_line(tmp_path) -> None:
     err = info.value
     assert (err.path, err.line, err.file) == ("constraints[0].gamma", 16, os.fspath(p))
     assert str(err).startswith(f"{p}:16: constraints[0].gamma: expected a number > 0, got -3.0")
+
+
+def test_utf16_file(tmp_path) -> None:
+    p = tmp_path / "spec.yaml"
+    p.write_bytes(S2.encode("utf-16"))
+    with pytest.raises(SpecError, match="UTF-16") as info:
+        load_spec(p)
+    assert info.value.path == "" and info.value.line == 1

@@ -18,7 +18,7 @@ import yaml
 from pydantic import ValidationError
 
 from ..errors import SpecError
-from .models import PROBLEM, REFERENCE_KINDS, Spec, all_keys, format_path, show
+from .models import MAX_MAGNITUDE, PROBLEM, REFERENCE_KINDS, Spec, all_keys, format_path, show
 
 __all__ = [
     "MAX_ALIASES",
@@ -135,6 +135,16 @@ def _check_expansion(root: yaml.Node, alias_uses: int) -> None:
                 stack.append((c, False))
 
 
+_STR_TAG = "tag:yaml.org,2002:str"
+
+
+def _describe_key(node: yaml.Node) -> str:
+    if isinstance(node, yaml.ScalarNode):
+        kind = node.tag.rsplit(":", 1)[-1]
+        return f"the {kind} {node.value!r}"
+    return "a list" if isinstance(node, yaml.SequenceNode) else "a mapping"
+
+
 def _key_text(node: yaml.Node) -> str:
     return str(node.value) if isinstance(node, yaml.ScalarNode) else f"<{node.id} key>"
 
@@ -160,6 +170,14 @@ def _line_map(root: yaml.Node) -> LineMap:
                 line = k.start_mark.line + 1
                 child = (*loc, text)
                 path = format_path(child)
+                if not (isinstance(k, yaml.ScalarNode) and k.tag == _STR_TAG):
+                    where = format_path(loc) or "the top level"
+                    raise _Fail(
+                        f"expected a key name (text) in {where}, got {_describe_key(k)}; "
+                        "keys are names such as 'mass' (quote it if it must be a number)",
+                        line,
+                        path if isinstance(k, yaml.ScalarNode) else format_path(loc),
+                    )
                 if text in seen:
                     raise _Fail(
                         f"duplicate key {text!r} (first at line {seen[text]}, again at line "
@@ -178,9 +196,20 @@ def _line_map(root: yaml.Node) -> LineMap:
     return lines
 
 
+_BOMS = (
+    (b"\x00\x00\xfe\xff", "UTF-32"),
+    (b"\xff\xfe\x00\x00", "UTF-32"),
+    (b"\xfe\xff", "UTF-16"),
+    (b"\xff\xfe", "UTF-16"),
+)
+
+
 def _decode(raw: bytes) -> str:
     if len(raw) > MAX_BYTES:
         raise _Fail(f"the file is too large ({len(raw)} bytes > {MAX_BYTES}); a spec is small text")
+    for bom, enc in _BOMS:
+        if raw.startswith(bom):
+            raise _Fail(f"the file is {enc} text (byte-order mark); save it as UTF-8", 1)
     if b"\x00" in raw:
         line = raw.count(b"\n", 0, raw.index(b"\x00")) + 1
         raise _Fail("this is a binary file (it contains NUL bytes), not a YAML spec", line)
@@ -194,6 +223,17 @@ def _decode(raw: bytes) -> str:
             line,
         ) from None
     return text.removeprefix("\ufeff")
+
+
+def _reader_fail(e: yaml.reader.ReaderError, text: str) -> _Fail:
+    ch = e.character
+    code = ord(ch) if isinstance(ch, str) else ch if isinstance(ch, int) else None
+    shown = f"U+{code:04X}" if code is not None else repr(ch)
+    return _Fail(
+        f"the text contains a character YAML does not accept ({shown}, a control character); "
+        "a spec is plain UTF-8 text: remove it",
+        text.count("\n", 0, e.position) + 1,
+    )
 
 
 def parse_yaml(text: str | bytes, *, source: str = "<string>") -> tuple[Any, LineMap]:
@@ -227,7 +267,11 @@ def _parse_yaml(text: str) -> tuple[Any, LineMap]:
             "this is binary data (it contains NUL characters), not a YAML spec",
             text.count("\n", 0, text.index("\x00")) + 1,
         )
-    loader = _SpecYamlLoader(text)
+    try:
+        # The reader checks the characters already in the constructor (ReaderError).
+        loader = _SpecYamlLoader(text)
+    except yaml.reader.ReaderError as e:
+        raise _reader_fail(e, text) from None
     try:
         node = loader.get_single_node()
         if node is None:
@@ -252,11 +296,7 @@ def _parse_yaml(text: str) -> tuple[Any, LineMap]:
             msg = f"YAML syntax error: {parts} (check indentation, colons, brackets and quotes)"
         raise _Fail(msg, mark.line + 1 if mark else None) from None
     except yaml.reader.ReaderError as e:
-        raise _Fail(
-            f"the text contains a character YAML does not accept ({e.character!r}); "
-            "a spec is plain UTF-8 text",
-            text.count("\n", 0, e.position) + 1,
-        ) from None
+        raise _reader_fail(e, text) from None
     except yaml.YAMLError as e:
         raise _Fail(f"YAML error: {e}") from None
     except RecursionError:
@@ -366,7 +406,13 @@ def _describe(
     if t in bounds:
         limit = next((ctx[k] for k in ("gt", "ge", "lt", "le") if k in ctx), "?")
         shown = f"{limit:g}" if isinstance(limit, int | float) else show(limit)
-        return loc, f"expected a number {bounds[t]} {shown}, got {got}"
+        msg = f"expected a number {bounds[t]} {shown}, got {got}"
+        if isinstance(limit, float) and abs(limit) == MAX_MAGNITUDE:
+            msg += (
+                f" (|x| <= {MAX_MAGNITUDE:g}: spec values are physical quantities in SI units; "
+                "larger ones overflow the CLF/CBF rows)"
+            )
+        return loc, msg
     if t in ("tuple_type", "list_type"):
         return loc, f"expected a list, got {got}"
     if t in ("too_long", "too_short"):

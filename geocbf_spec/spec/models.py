@@ -225,14 +225,47 @@ def _is_flat_list(v: Any) -> bool:
     return isinstance(v, list | tuple) and not any(isinstance(x, list | tuple) for x in v)
 
 
-FiniteFloat = Annotated[float, Strict(), AllowInfNan(False), BeforeValidator(_unnumpy)]
-"""A finite float; ints are accepted, bools and strings are not (``True`` never becomes 1.0)."""
+MAX_MAGNITUDE = 1e12
+"""Largest magnitude of any number in a spec. Spec values are physical quantities in SI units;
+beyond this the CLF/CBF rows (quadratic in the state, cubic in h) overflow double precision."""
+MIN_POSITIVE = 1e-12
+"""Smallest accepted value of a positive quantity (mass, gains, H, dt, ...): below it the
+quantity is numerically zero and its inverse (``B = I/m``, ``H^-1``) overflows."""
+MAX_SAMPLES = 10**9
+"""Most verification samples (beyond it the sample arrays cannot be allocated)."""
+MAX_STEPS = 10**9
+"""Most integration steps ``t_final / dt`` of one simulation."""
+
+
+def _not_tiny(x: float) -> float:
+    if x < MIN_POSITIVE:
+        raise _problem(
+            f"expected a number >= {MIN_POSITIVE:g} (a positive quantity this small is "
+            f"numerically zero), got {x!r}"
+        )
+    return x
+
+
+FiniteFloat = Annotated[
+    float,
+    Strict(),
+    AllowInfNan(False),
+    Field(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE),
+    BeforeValidator(_unnumpy),
+]
+"""A finite float with ``|x| <= MAX_MAGNITUDE``; ints are accepted, bools and strings are not
+(``True`` never becomes 1.0)."""
 # (the before-validator goes last so that the bounds stay JSON-Schema keywords)
 PositiveFloat = Annotated[
-    float, Strict(), AllowInfNan(False), Field(gt=0), BeforeValidator(_unnumpy)
+    float,
+    Strict(),
+    AllowInfNan(False),
+    Field(gt=0, le=MAX_MAGNITUDE),
+    AfterValidator(_not_tiny),
+    BeforeValidator(_unnumpy),
 ]
 NonNegativeFloat = Annotated[
-    float, Strict(), AllowInfNan(False), Field(ge=0), BeforeValidator(_unnumpy)
+    float, Strict(), AllowInfNan(False), Field(ge=0, le=MAX_MAGNITUDE), BeforeValidator(_unnumpy)
 ]
 PositiveInt = Annotated[int, Strict(), Field(gt=0), BeforeValidator(_unnumpy)]
 NonNegativeInt = Annotated[int, Strict(), Field(ge=0), BeforeValidator(_unnumpy)]
@@ -787,6 +820,17 @@ class CircleReference(_Model):
     rate: FiniteFloat = 0.0
     phase: FiniteFloat = 0.0
 
+    @model_validator(mode="after")
+    def _check_half_angle(self) -> "CircleReference":
+        if not 0.0 <= self.half_angle <= math.pi:
+            raise _problem(
+                f"expected a circle half-angle in [0, pi] radians ([0, 180] degrees), got "
+                f"{self.half_angle:.6g} rad ({math.degrees(self.half_angle):.6g} deg); the "
+                "polar angle from the axis (reverse the axis for the other side)",
+                "half_angle",
+            )
+        return self
+
 
 class ZYXReference(_Model):
     """SO3 reference ``R_d = R0 Rz(yaw) Ry(pitch) Rx(roll)``.
@@ -895,6 +939,12 @@ class Constraint(_Model):
         level = given[0]
         v = _unnumpy(data[level])
         if level == "radius":
+            if _is_finite_number(v) and 0.5 * v * v > MAX_MAGNITUDE:
+                raise _problem(
+                    f"expected a radius <= {math.sqrt(2 * MAX_MAGNITUDE):.6g} (b = r^2/2 <= "
+                    f"{MAX_MAGNITUDE:g}), got {v!r}",
+                    "radius",
+                )
             data["b"] = 0.5 * v * v if _is_finite_number(v) else 0.0  # else: radius fails itself
         elif level == "half_angle":
             data["b"] = 1.0 - math.cos(v) if _is_finite_number(v) else 0.0
@@ -1153,6 +1203,15 @@ class Simulation(_Model):
             items.append(
                 (("dt",), f"expected dt <= t_final = {self.t_final:g}, got dt = {self.dt:g}")
             )
+        elif self.t_final / self.dt > MAX_STEPS:
+            items.append(
+                (
+                    ("dt",),
+                    f"expected at most {MAX_STEPS:g} steps t_final/dt, got "
+                    f"{self.t_final / self.dt:.3g} (t_final = {self.t_final:g}, dt = "
+                    f"{self.dt:g}); increase dt or shorten t_final",
+                )
+            )
         if self.control_period is not None and self.control_period < self.dt:
             items.append(
                 (
@@ -1186,7 +1245,9 @@ class Verification(_Model):
 
     _WHAT: ClassVar[str] = "verification"
 
-    samples: PositiveInt = 20000
+    samples: Annotated[int, Strict(), Field(gt=0, le=MAX_SAMPLES), BeforeValidator(_unnumpy)] = (
+        20000
+    )
     seed: NonNegativeInt = 0
     velocity_bound: PositiveFloat = 3.0
     input_bound: PositiveFloat = 50.0
