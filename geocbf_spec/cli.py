@@ -138,12 +138,23 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             else:
                 kinds.append(part)
     kinds = list(dict.fromkeys(kinds))
-    if args.t_final is not None and not args.t_final > 0:
+    if args.t_final is not None and not 0 < args.t_final < float("inf"):
         raise UsageError(f"--t-final: expected a positive number, got {args.t_final}")
-    if args.dt is not None and not args.dt > 0:
+    if args.dt is not None and not 0 < args.dt < float("inf"):
         raise UsageError(f"--dt: expected a positive number, got {args.dt}")
     if args.record_every < 1:
         raise UsageError(f"--record-every: expected an integer >= 1, got {args.record_every}")
+    t_final = args.t_final if args.t_final is not None else spec.simulation.t_final
+    dt = args.dt if args.dt is not None else spec.simulation.dt
+    if dt > t_final:
+        raise UsageError(f"--dt: expected dt <= t_final = {t_final:g}, got dt = {dt:g}")
+    from .spec.models import MAX_STEPS
+
+    if t_final / dt > MAX_STEPS:
+        raise UsageError(
+            f"--dt/--t-final: expected at most {MAX_STEPS:g} steps t_final/dt, got "
+            f"{t_final / dt:.3g}; increase --dt or shorten --t-final"
+        )
     out = ensure_writable_dir(Path(args.out))
     dirs = {k: out if len(kinds) == 1 else out / k for k in kinds}
     if not args.force:

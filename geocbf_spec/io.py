@@ -22,7 +22,15 @@ __all__ = ["atomic_write", "ensure_writable_dir", "write_json", "write_npz", "wr
 def atomic_write(path: Path, writer: Callable[[Any], None], mode: str = "w") -> None:
     """Call ``writer(fileobj)`` to a temp file beside ``path``, then rename it over ``path``."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    if path.is_dir():
+        raise UsageError(f"cannot write {path}: it is a folder; choose a file name")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise UsageError(
+            f"cannot write {path}: {exc.strerror or exc} (in folder {path.parent}); choose "
+            "another path"
+        ) from None
     try:
         with os.fdopen(fd, mode) as fh:
             writer(fh)
