@@ -26,6 +26,9 @@ from .qp import (
 
 __all__ = ["CvxpyBackend"]
 
+_MAX_CAP_ROUNDS = 12
+"""Right-hand-side cap rounds (x10 each) before a huge |v| is reported as inaccurate."""
+
 _STATUS = {
     cp.OPTIMAL: OPTIMAL,
     cp.INFEASIBLE: INFEASIBLE,
@@ -124,7 +127,13 @@ class CvxpyBackend(QPBackendBase):
         self._lp_mu = np.zeros(ws.lp_A.shape[0])
 
     def _run(self, problem: cp.Problem) -> tuple[str, int, str]:
-        problem.solve(solver=cp.CLARABEL, **self._settings)
+        try:
+            problem.solve(solver=cp.CLARABEL, **self._settings)
+        except cp.error.SolverError:
+            # Clarabel stops with "InsufficientProgress" on ~0.1% of well-posed random QPs;
+            # without its equilibration all of those we found solve. Retry once that way.
+            # Nothing is trusted: the caller recomputes residuals and KKT conditions.
+            problem.solve(solver=cp.CLARABEL, equilibrate_enable=False, **self._settings)
         status = problem.status
         stats = problem.solver_stats
         iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
@@ -152,9 +161,45 @@ class CvxpyBackend(QPBackendBase):
             self.p_b.value = float(ws.b[ws.i_clf])
         else:
             self.p_f.value = ws.f.copy()
-        if ws.l:
-            self.p_G.value = ws.A_cbf.copy()
-            self.p_r.value = ws.b_cbf.copy()
+        if not ws.l:
+            return self._solve_qp_once(None)
+        G = ws.A_cbf.copy()
+        if ws.any_dropped:
+            # A zero row (a dropped point-of-D row, 0 <= 1) stalls Clarabel's equilibration;
+            # give it a unit direction: with the rhs capped below it stays inactive.
+            G[ws.dropped] = (1.0, 0.0, 0.0)
+        self.p_G.value = G
+        # Rows are unit-norm in v, so a row whose right-hand side exceeds |v| is inactive.
+        # Interior-point methods lose accuracy on such rows (rhs ~1e6 after scaling, MATH.md
+        # section 4: Clarabel stalls with "InsufficientProgress"), so solve with the rhs capped
+        # and accept only if |v| stays below every cap: capping shrinks the feasible set, so a
+        # solution at which no capped row is active is the optimum of the original problem.
+        r = np.where(ws.dropped, np.inf, ws.b_cbf) if ws.any_dropped else ws.b_cbf
+        scale = max(
+            float(np.max(np.abs(ws.b[: ws.i_cbf]), initial=0.0)),
+            float(np.max(np.abs(ws.f), initial=0.0)) if not ws.has_clf else 0.0,
+        )
+        cap = 10.0 * (1.0 + scale)
+        iters = 0
+        for _ in range(_MAX_CAP_ROUNDS):
+            capped = r > cap
+            self.p_r.value = np.where(capped, cap, r)
+            z, mu, outcome, it, msg = self._solve_qp_once(capped)
+            iters += it
+            if not capped.any() or (z is not None and np.linalg.norm(z[:3]) < 0.5 * cap):
+                break
+            # the cap might bind (or made the rows infeasible): relax it and re-solve
+            cap *= 10.0
+        else:
+            if z is not None:  # |v| beyond every cap tried: not verified optimal
+                outcome, msg = INACCURATE, f"|v| = {np.linalg.norm(z[:3]):.3g} beyond the rhs cap"
+                z = mu = None
+        return z, mu, outcome, iters, msg
+
+    def _solve_qp_once(
+        self, capped: np.ndarray | None
+    ) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
+        ws = self.ws
         outcome, iters, msg = self._run(self.problem)
         if outcome != OPTIMAL:
             return None, None, outcome, iters, msg
@@ -164,7 +209,10 @@ class CvxpyBackend(QPBackendBase):
         z[:3] = self.v.value
         if ws.has_clf:
             z[3] = self.delta.value
-        return z, self._duals(self._qp_cons, self._mu), OPTIMAL, iters, ""
+        mu = self._duals(self._qp_cons, self._mu)
+        if capped is not None and capped.any():
+            mu[ws.i_cbf :][capped] = 0.0  # capped rows are inactive (checked by the caller)
+        return z, mu, OPTIMAL, iters, ""
 
     def _solve_lp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
         ws = self.ws
