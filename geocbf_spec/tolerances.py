@@ -41,6 +41,15 @@ class Tolerances:
     clf_degenerate: float = 1e-12
     """``psi0^T H^-1 psi0`` below this is numerically zero (clf_min_norm)."""
 
+    # --- verification audit (geocbf verify) ---
+    audit_margin: float = 1e-9
+    """A sampled state is infeasible when its exact margin (unit-scaled rows, input units) is
+    below ``-audit_margin``; ``|m| <= audit_margin`` is counted as marginal, not as a failure."""
+    audit_active_bound: float = 1e-7
+    """Lipschitz audit: an input bound is active when ``|u_j - bound_j| <= audit_active_bound``."""
+    audit_licq: float = 1e-6
+    """Lipschitz audit: LICQ fails when the smallest singular value of the active rows is below."""
+
     # --- simulation / outputs ---
     safe_g: float = 1e-9
     """``summary.safe`` means every ``min_g >= -safe_g``."""

@@ -1,0 +1,118 @@
+"""The numerical objects a verification run needs, rebuilt identically in every worker process."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..build import build_clf, build_constraints, build_manifold, input_bounds
+from ..manifolds.base import Array, Manifold
+from ..reference import make_reference
+from ..rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows
+from ..tolerances import DEFAULT, Tolerances
+from .margin import MarginResult, box_margin, scaled_rows
+from .sampling import Domain
+
+__all__ = ["Analysis", "VerifyContext", "distance_to_dcbf"]
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """Everything the checks need at a batch of states (leading axis ``S``).
+
+    Attributes
+    ----------
+    rows
+        The CLF/CBF rows (at ``t = 0``; the CBF rows and the box do not depend on t).
+    in_c : (S,) bool
+        ``g_i >= 0`` and ``h_i >= 0`` for every i.
+    phi0_norm : (S, l)
+        ``|phi0_i|`` (0 on D_CBF,i).
+    psi0_norm : (S,)
+        ``|psi0|`` (0 on D_CLF).
+    margin : MarginResult
+        The exact margins (module :mod:`.margin`).
+    """
+
+    rows: Rows
+    in_c: Array
+    phi0_norm: Array
+    psi0_norm: Array
+    margin: MarginResult
+
+
+class VerifyContext:
+    """Manifold, constraints, CLF gains, reference at t = 0, input box and sampled domain.
+
+    Parameters
+    ----------
+    spec
+        A validated spec.
+    seed
+        The verification seed (it sets the Cranley-Patterson shift of the sampling).
+    tolerances
+        Named tolerances (``degenerate_row`` decides which rows are points of D).
+    """
+
+    def __init__(self, spec: Any, seed: int, tolerances: Tolerances = DEFAULT) -> None:
+        self.spec = spec
+        self.seed = int(seed)
+        self.tol = tolerances
+        self.manifold: Manifold = build_manifold(spec.system)
+        self.constraints: ConstraintSet = build_constraints(spec)
+        self.clf: CLFParams = build_clf(spec)
+        self.reference = make_reference(spec.reference)
+        self.ref0: Reference = self.reference(0.0)
+        bounds = input_bounds(spec)
+        if bounds is None:
+            ib = float(spec.verification.input_bound)
+            self.lo, self.hi = np.full(3, -ib), np.full(3, ib)
+            self.box_source = f"verification.input_bound = {ib:g} (qp.input_bounds is null)"
+        else:
+            self.lo, self.hi = bounds
+            self.box_source = "qp.input_bounds"
+        self.domain = Domain.from_spec(spec, self.manifold, self.seed)
+
+    def aux_domain(self, stream: int) -> Domain:
+        """A domain with another seed-derived shift (independent auxiliary point sets)."""
+        d = self.domain
+        shift = np.random.default_rng([self.seed, 0x6765, int(stream)]).random(d.dim)
+        return Domain(d.manifold, d.box, d.velocity_bound, shift)
+
+    def rows(self, q: Array, v: Array) -> Rows:
+        """Batched rows at ``t = 0``."""
+        return evaluate_rows(self.manifold, self.constraints, self.clf, q, v, self.ref0)
+
+    def analyse(self, q: Array, v: Array) -> Analysis:
+        """Rows, membership of C, distances to D and margins at a batch of states."""
+        r = self.rows(q, v)
+        S = r.g.shape[0]
+        if self.constraints.size:
+            in_c = (r.g >= 0.0).all(axis=-1) & (r.h >= 0.0).all(axis=-1)
+        else:
+            in_c = np.ones(S, dtype=bool)
+        a, b, norm = scaled_rows(r.phi0, r.phi1, r.h, self.constraints.mu, self.tol.degenerate_row)
+        m = box_margin(a, b, self.lo, self.hi)
+        return Analysis(r, in_c, norm, np.linalg.norm(r.psi0, axis=-1), m)
+
+    def scaled(self, r: Rows) -> tuple[Array, Array]:
+        """Unit-scaled rows ``(a, b)`` of a batch of rows."""
+        a, b, _ = scaled_rows(r.phi0, r.phi1, r.h, self.constraints.mu, self.tol.degenerate_row)
+        return a, b
+
+
+def distance_to_dcbf(man: Manifold, q: Array, centers: Array) -> Array:
+    """Geodesic distance of each ``q`` to the configuration part of D_CBF (min over constraints).
+
+    R3: ``|q - q_i|``; S2: ``min(theta, pi - theta)`` (the centre and its antipode); SO3:
+    ``min(theta, pi - theta)`` with theta the angle of ``R_i^T R`` (the centre and the pi-sheet).
+    """
+    if centers.shape[0] == 0:
+        return np.full(q.shape[0], np.inf)
+    nd = len(man.point_shape)
+    th = man.distance(np.expand_dims(q, -1 - nd), centers)  # (S, l)
+    if man.name != "R3":
+        th = np.minimum(th, np.pi - th)
+    return th.min(axis=-1)

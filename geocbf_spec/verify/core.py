@@ -1,0 +1,960 @@
+"""``verify_spec``: check Proposition 2's assumptions and Remark 5 on the safe set, with evidence.
+
+Checks (each PASS / FAIL / INCONCLUSIVE, with figures):
+
+* ``feasibility`` (P2-iii): exact margins (:mod:`.margin`) at ``samples`` low-discrepancy states
+  of K kept in C (:mod:`.sampling`); FAIL on any state with ``margin < -audit_margin``, PASS only
+  when the certificate below holds, INCONCLUSIVE when the evidence is only statistical.
+* ``singular_set`` (P2-ii): near-D fractions for a decade of tau and their scaling exponent, and
+  targeted states ON D (critical points of every centre x the velocity ball, and the section
+  ``psi0 = 0`` of D_CLF): FAIL when the hard rows are infeasible at a state of D in C (a real
+  counterexample, distance to D = 0); INCONCLUSIVE when D_CBF meets the boundary of C (the
+  assumption fails, but no counterexample) or the near-D fraction does not shrink; else PASS.
+  D_CLF is reported but cannot make the QP infeasible (the CLF row is relaxed).
+* ``lipschitz`` (Remark 5): ``|u(x) - u(x')| / d(x, x')`` at three shrinking distances with the
+  spec's controller; slope of ``log max ratio`` against ``log rho``: PASS when >= -0.25 and every
+  solve was optimal, INCONCLUSIVE otherwise (finite differences cannot prove a jump).
+* ``initial_state`` (P2-i): on the manifold, ``min h > 0``, ``min g >= 0``: PASS or FAIL.
+
+Verdict rule: ``fail`` if any check FAILs (every FAIL carries a counterexample that is re-checked
+by an independent LP), ``pass`` if every check PASSes, ``inconclusive`` otherwise.
+
+Certificate: with ``r`` the estimated covering radius of the accepted samples (probe points,
+product metric of :mod:`.sampling`) and ``L`` an *estimate* of the Lipschitz constant of the
+margin (largest finite-difference slope over sample pairs, times a safety factor), the margin is
+certified positive on ``(K cap C)`` minus the tau-neighbourhood ``{min_i |phi0_i| < tau}`` of D
+when ``min m - L r > 0`` there. Every assumption is listed in the report: it is not a proof
+unless ``L`` and ``r`` are bounds. Otherwise a statistical statement is made (Clopper-Pearson).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from ..controller import Controller
+from ..errors import StateError, UsageError
+from ..manifolds.base import Array, matvec
+from ..tolerances import DEFAULT
+from .context import VerifyContext, distance_to_dcbf
+from .feasibility import CLUSTER_EDGES, ChunkSummary, merge_summaries, run_chunk, run_chunks
+from .margin import margin_linprog
+from .report import VerifyReport
+from .sampling import r_sequence_alpha, state_distance
+
+__all__ = ["VerifySettings", "verify_spec"]
+
+PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
+
+_EXPECTED_CODIM = {"R3": 3, "S2": 2, "SO3": 1}
+"""Codimension of D_CBF,i in Q (SO3: the pi-sheet, codim 1, dominates the identity point)."""
+_EXPECTED_CODIM_CLF = {"R3": 3, "S2": 2, "SO3": 3}
+
+
+@dataclass(frozen=True)
+class VerifySettings:
+    """Settings of a verification run (defaults from ``spec.verification`` where it has them).
+
+    Attributes
+    ----------
+    samples
+        Number of states drawn from K (those in C are checked: ``feasibility.samples``).
+    seed
+        Seed of the Cranley-Patterson shifts.
+    workers
+        Processes over deterministic index chunks (identical reports for any value).
+    probes
+        Probe states (in C) for the covering-radius estimate.
+    lipschitz_pairs
+        Base states of the controller Lipschitz audit (each perturbed at every rho).
+    margin_pairs
+        Base states of the margin Lipschitz estimate (vectorised).
+    on_d_samples
+        States drawn on each component of D.
+    rhos
+        Perturbation distances of the Lipschitz audits.
+    taus
+        Thresholds of the near-D fractions; ``taus[0]`` is the certificate's neighbourhood.
+    confidence
+        Confidence ``1 - beta`` of the statistical statement.
+    max_counterexamples
+        Counterexamples listed (the worst first).
+    chunk
+        Fixed chunk size of the sampling (part of the definition of a run: keep it fixed).
+    tail
+        Smallest ``|phi0|``/``|psi0|`` values kept for the scaling-exponent estimate.
+    lipschitz_safety
+        Factor applied to the largest observed margin slope to obtain ``L``.
+    """
+
+    samples: int
+    seed: int
+    workers: int = 1
+    probes: int = 256
+    lipschitz_pairs: int = 60
+    margin_pairs: int = 2000
+    on_d_samples: int = 1000
+    rhos: tuple[float, ...] = (1e-2, 1e-3, 1e-4)
+    taus: tuple[float, ...] = (1e-1, 1e-2, 1e-3)
+    confidence: float = 0.95
+    max_counterexamples: int = 10
+    chunk: int = 8192
+    tail: int = 64
+    lipschitz_safety: float = 2.0
+
+    def validate(self) -> VerifySettings:
+        """Raise :class:`UsageError` on impossible settings; return self."""
+        checks = [
+            ("samples", self.samples >= 1, "an integer >= 1"),
+            ("seed", self.seed >= 0, "an integer >= 0"),
+            ("workers", self.workers >= 1, "an integer >= 1"),
+            ("probes", self.probes >= 1, "an integer >= 1"),
+            ("lipschitz_pairs", self.lipschitz_pairs >= 0, "an integer >= 0"),
+            ("margin_pairs", self.margin_pairs >= 0, "an integer >= 0"),
+            ("on_d_samples", self.on_d_samples >= 1, "an integer >= 1"),
+            ("confidence", 0.0 < self.confidence < 1.0, "a number in (0, 1)"),
+            ("chunk", self.chunk >= 16, "an integer >= 16"),
+            ("rhos", len(self.rhos) >= 2 and all(r > 0 for r in self.rhos), "2+ positive"),
+            ("taus", len(self.taus) >= 1 and all(t > 0 for t in self.taus), "positive numbers"),
+        ]
+        for name, ok, what in checks:
+            if not ok:
+                raise UsageError(
+                    f"verify settings: {name} must be {what}, got {getattr(self, name)!r}"
+                )
+        return self
+
+
+def _num(x: Any) -> float | None:
+    """JSON-safe float (None for None, inf, NaN)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _state_json(man, q: Array, v: Array) -> dict[str, Any]:
+    return {"q": np.asarray(q).tolist(), "v": np.asarray(v).tolist(), "t": 0.0}
+
+
+# ------------------------------------------------------------------------------------ helpers
+def _draw_in_c(
+    ctx: VerifyContext, stream: int, n: int, cap_factor: int = 200
+) -> tuple[Array, Array, int]:
+    """``n`` states of an auxiliary sequence that are in C (fewer if C is tiny)."""
+    dom = ctx.aux_domain(stream)
+    qs, vs = [], []
+    got = drawn = 0
+    batch = max(256, 4 * n)
+    while got < n and drawn < cap_factor * max(n, 64):
+        idx = np.arange(drawn, drawn + batch)
+        q, v = dom.states(idx)
+        r = ctx.rows(q, v)
+        inc = (
+            (r.g >= 0).all(-1) & (r.h >= 0).all(-1)
+            if ctx.constraints.size
+            else np.ones(len(idx), bool)
+        )
+        qs.append(q[inc])
+        vs.append(v[inc])
+        got += int(inc.sum())
+        drawn += batch
+    q = np.concatenate(qs)[:n]
+    v = np.concatenate(vs)[:n]
+    return q, v, drawn
+
+
+def _perturb(ctx: VerifyContext, q: Array, v: Array, rho: float, U: Array) -> tuple[Array, Array]:
+    """States at (about) distance ``rho`` from ``(q, v)`` along directions given by ``U``.
+
+    The direction is uniform on the unit sphere of ``T_q Q x T_q Q`` (via ``tangent_from_cube``
+    with radius 1 on the first coordinate set to 1), split between q and v.
+    """
+    man = ctx.manifold
+    d = man.dim
+    Uq = U[:, :d].copy()
+    Uq[:, 0] = 1.0
+    Uv = U[:, d : 2 * d].copy()
+    Uv[:, 0] = 1.0
+    dq = man.tangent_from_cube(q, Uq, 1.0)
+    dv = man.tangent_from_cube(q, Uv, 1.0)
+    ang = 0.5 * np.pi * U[:, 2 * d]
+    q2 = man.retract(q, rho * np.cos(ang)[:, None] * dq)
+    v2 = man.tangent_project(q2, v + rho * np.sin(ang)[:, None] * dv)
+    return q2, v2
+
+
+def _rseq(seed: int, stream: int, n: int, d: int) -> Array:
+    shift = np.random.default_rng([seed, 0x6765, stream]).random(d)
+    x = shift + np.outer(np.arange(n, dtype=float), r_sequence_alpha(d))
+    return x - np.floor(x)
+
+
+def _hill(tail: Array) -> float | None:
+    """Hill estimate of ``a`` in ``P(X < t) ~ c t^a`` from the smallest order statistics."""
+    x = np.sort(np.asarray(tail, dtype=float))
+    if x.size < 8:
+        return None
+    thr = x[-1]
+    xs = np.maximum(x[:-1], 1e-300)
+    if thr <= 0:
+        return None
+    s = np.log(thr / xs).sum()
+    return float((x.size - 1) / s) if s > 0 else None
+
+
+def _fit_slope(x: Array, y: Array) -> float | None:
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 2:
+        return None
+    return float(np.polyfit(x[ok], y[ok], 1)[0])
+
+
+def _binding_names(ctx: VerifyContext, lam: Array) -> list[str]:
+    return [ctx.constraints.names[i] for i in np.flatnonzero(lam > 1e-9)]
+
+
+def _audit_controller(ctx: VerifyContext) -> Controller:
+    """The paper's hard QP (clf_cbf_qp) with the verification box: the re-check of a state."""
+    spec = ctx.spec
+    return Controller(
+        ctx.manifold,
+        ctx.constraints,
+        ctx.clf,
+        ctx.reference,
+        kind="clf_cbf_qp",
+        H=np.asarray(spec.qp.H_matrix(), dtype=float),
+        lam=spec.qp.lambda_,
+        bounds=(ctx.lo, ctx.hi),
+        fallback="zero",
+        backend=spec.qp.backend,
+    )
+
+
+def recheck_state(ctx: VerifyContext, q: Array, v: Array, qp: Controller | None = None) -> dict:
+    """Independent re-check of one state: linprog margin and the QP backend's verdict."""
+    r = ctx.rows(q[None], v[None])
+    a, b = ctx.scaled(r)
+    lp = margin_linprog(a[0], b[0], ctx.lo, ctx.hi)
+    out: dict[str, Any] = {"linprog_margin": _num(lp)}
+    if qp is not None:
+        try:
+            res = qp.step(0.0, q, v)
+            out["qp_status"] = res.status
+            out["qp_feasible"] = bool(res.feasible)
+        except StateError as exc:  # pragma: no cover - states come from the manifold maps
+            out["qp_status"] = f"state_error: {exc}"
+            out["qp_feasible"] = None
+    return out
+
+
+def _counterexample(
+    ctx: VerifyContext,
+    q: Array,
+    v: Array,
+    margin: float,
+    lam: Array,
+    *,
+    qp: Controller | None,
+    where: str,
+    dist_d: float | None = None,
+) -> dict[str, Any]:
+    r = ctx.rows(q[None], v[None])
+    ce = _state_json(ctx.manifold, q, v)
+    ce["margin"] = float(margin)
+    ce["binding_rows"] = _binding_names(ctx, lam)
+    ce["where"] = where
+    if dist_d is None:
+        dist_d = float(distance_to_dcbf(ctx.manifold, q[None], ctx.constraints.centers)[0])
+    ce["distance_to_D"] = _num(dist_d)
+    ce["phi0_norm"] = np.linalg.norm(r.phi0[0], axis=-1).tolist()
+    ce["g"] = r.g[0].tolist()
+    ce["h"] = r.h[0].tolist()
+    ce.update(recheck_state(ctx, q, v, qp))
+    return ce
+
+
+# ----------------------------------------------------------------------------- feasibility
+def _run_feasibility(
+    ctx: VerifyContext,
+    st: VerifySettings,
+    probes: tuple[Array, Array],
+    progress: Callable[[float], None] | None,
+) -> ChunkSummary:
+    N = st.samples
+    ranges = [(n0, min(n0 + st.chunk, N)) for n0 in range(0, N, st.chunk)]
+    keep = max(st.max_counterexamples, st.lipschitz_pairs, 16)
+    kw = dict(
+        taus=tuple(st.taus),
+        keep=keep,
+        tail=st.tail,
+        tau_away=st.taus[0],
+        margin_tol=ctx.tol.audit_margin,
+    )
+    parts: list[ChunkSummary] = []
+    if st.workers == 1 or len(ranges) == 1:
+        for i, (n0, n1) in enumerate(ranges):
+            parts.append(run_chunk(ctx, n0, n1, probes, **kw))
+            if progress:
+                progress((i + 1) / len(ranges))
+    else:
+        import multiprocessing as mp
+
+        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+        tasks = [(ctx.spec, ctx.seed, [rg], probes, kw) for rg in ranges]
+        with ProcessPoolExecutor(max_workers=st.workers, mp_context=mp.get_context(method)) as ex:
+            for i, res in enumerate(ex.map(run_chunks, tasks)):
+                parts.extend(res)
+                if progress:
+                    progress((i + 1) / len(ranges))
+    return merge_summaries(parts, keep, st.tail)
+
+
+# ---------------------------------------------------------------------------- singular set
+def _singular_set(
+    ctx: VerifyContext, st: VerifySettings, merged: ChunkSummary, qp: Controller
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    man = ctx.manifold
+    cs = ctx.constraints
+    tol = ctx.tol
+    out: dict[str, Any] = {}
+    # near-D fractions over K and the scaling exponent
+    taus = list(st.taus)
+    counts = merged.near_d_counts
+    drawn = max(merged.drawn, 1)
+    near = []
+    for i in range(cs.size + 1):
+        name = cs.names[i] if i < cs.size else "CLF"
+        frac = counts[i] / drawn
+        tail = merged.tail_phi0[i] if i < cs.size else merged.tail_psi0
+        ok = counts[i] >= 10
+        slope = (
+            _fit_slope(np.log(np.asarray(taus)[ok]), np.log(frac[ok])) if ok.sum() >= 2 else None
+        )
+        near.append(
+            {
+                "row": name,
+                "set": f"D_CBF,{name}" if i < cs.size else "D_CLF",
+                "tau": taus,
+                "count": counts[i].tolist(),
+                "fraction": frac.tolist(),
+                "exponent_fit": slope,
+                "exponent_hill": _hill(tail),
+                "expected_codimension": (
+                    _EXPECTED_CODIM[man.name] if i < cs.size else _EXPECTED_CODIM_CLF[man.name]
+                ),
+                "min_norm": _num(tail[0]) if len(tail) else None,
+            }
+        )
+    out["near_D"] = near
+    out["near_D_note"] = (
+        "fraction of the drawn states of K with |phi0_i| < tau (|psi0| < tau for D_CLF); "
+        "exponent_hill is the Hill estimate of a in P(|phi0_i| < t) ~ c t^a from the "
+        f"{st.tail} smallest values (a > 0: D has measure zero; expected = codimension)"
+    )
+    # targeted states on D
+    d = man.dim
+    ce: list[dict[str, Any]] = []
+    comps = []
+    U = _rseq(ctx.seed, 7, st.on_d_samples, 3 + d)
+    for i in range(cs.size):
+        qd = man.critical_points(cs.centers[i], U[:, :3])
+        vd = man.tangent_from_cube(qd, U[:, 3:], ctx.domain.velocity_bound)
+        dist_c = man.distance(qd, cs.centers[i])
+        at_centre = dist_c < 1e-6
+        an = ctx.analyse(qd, vd)
+        other = {"R3": "centre", "S2": "antipode", "SO3": "pi-sheet"}[man.name]
+        for label, sel in (("centre", at_centre), (other, ~at_centre)):
+            if label == other and man.name == "R3":
+                continue
+            n = int(sel.sum())
+            if n == 0:
+                continue
+            inc = an.in_c & sel
+            nin = int(inc.sum())
+            m = an.margin.margin
+            bad = inc & (m < -tol.audit_margin)
+            gh = np.minimum(an.rows.g.min(-1), an.rows.h.min(-1))
+            meets_boundary = bool(0 < nin < n) or bool(
+                nin and np.abs(gh[inc]).min() <= tol.audit_margin
+            )
+            comp: dict[str, Any] = {
+                "set": f"D_CBF,{cs.names[i]}",
+                "component": label,
+                "samples": n,
+                "in_C": nin,
+                "meets_C": nin > 0,
+                "meets_boundary_of_C": meets_boundary,
+                "infeasible": int(bad.sum()),
+                "min_margin": _num(m[inc].min()) if nin else None,
+            }
+            if label == "centre" and cs.sign[i] > 0:
+                lim = float(np.sqrt(cs.mu[i] * (cs.gamma[i] * cs.b[i]) ** 3))
+                comp["speed_limit"] = lim
+                comp["speed_limit_note"] = (
+                    "MATH.md 6: at the centre of a keep-inside the row is -|v|^2 + mu (gamma b)^3 "
+                    f">= 0: infeasible once |v| > {lim:.4g}; "
+                    f"velocity_bound = {ctx.domain.velocity_bound:g}"
+                )
+            comps.append(comp)
+            for j in np.flatnonzero(bad)[np.argsort(m[bad])][: st.max_counterexamples]:
+                ce.append(
+                    _counterexample(
+                        ctx,
+                        qd[j],
+                        vd[j],
+                        m[j],
+                        an.margin.lam[j],
+                        qp=qp,
+                        where=f"on D_CBF,{cs.names[i]} ({label})",
+                        dist_d=0.0,
+                    )
+                )
+    # D_CLF: the section e_v = -eps M^-1 e_q at t = 0
+    Uc = _rseq(ctx.seed, 8, st.on_d_samples, man.cube_dim)
+    qc = man.point_from_cube(Uc, ctx.domain.box)
+    ref = ctx.ref0
+    e_q = man.error(qc, ref.p)
+    vc = man.transport(qc, ref.p, ref.xi) - ctx.clf.eps * matvec(man.M_inv, e_q)
+    vc = man.tangent_project(qc, vc)
+    within = np.linalg.norm(vc, axis=-1) <= ctx.domain.velocity_bound
+    an = ctx.analyse(qc, vc)
+    inc = an.in_c & within
+    nin = int(inc.sum())
+    m = an.margin.margin
+    bad = inc & (m < -tol.audit_margin)
+    comps.append(
+        {
+            "set": "D_CLF",
+            "component": "psi0 = 0 at t = 0",
+            "samples": int(within.sum()),
+            "in_C": nin,
+            "meets_C": nin > 0,
+            "meets_boundary_of_C": bool(0 < nin < int(within.sum())),
+            "infeasible": int(bad.sum()),
+            "min_margin": _num(m[inc].min()) if nin else None,
+            "max_psi0_norm": _num(an.psi0_norm[within].max()) if within.any() else None,
+        }
+    )
+    for j in np.flatnonzero(bad)[np.argsort(m[bad])][: st.max_counterexamples]:
+        ce.append(
+            _counterexample(ctx, qc[j], vc[j], m[j], an.margin.lam[j], qp=qp, where="on D_CLF")
+        )
+    out["components"] = comps
+    cbf = [c for c in comps if c["set"] != "D_CLF"]
+    out["D_meets_C"] = any(c["meets_C"] for c in cbf)
+    out["D_meets_boundary_of_C"] = any(c["meets_boundary_of_C"] for c in cbf)
+    out["D_CLF_meets_boundary_of_C"] = comps[-1]["meets_boundary_of_C"]
+    out["infeasible_on_D"] = int(sum(c["infeasible"] for c in comps))
+    out["qp_feasible_on_D"] = out["infeasible_on_D"] == 0
+    out["counterexamples"] = ce[: st.max_counterexamples]
+    exps = [e["exponent_hill"] for e in near[: cs.size]]
+    shrinking = all(e is None or e > 0.5 for e in exps)
+    if out["infeasible_on_D"]:
+        status = FAIL
+        why = f"the hard QP is infeasible at {out['infeasible_on_D']} sampled states on D in C"
+    elif out["D_meets_boundary_of_C"]:
+        status = INCONCLUSIVE
+        why = "D_CBF meets the boundary of C (Prop. 2 (ii) fails; no counterexample found on D)"
+    elif not shrinking:
+        status = INCONCLUSIVE
+        why = "the near-D fraction does not shrink with tau (exponent <= 0.5)"
+    else:
+        status = PASS
+        why = (
+            "QP feasible at every sampled state of D in C; D_CBF does not meet the boundary of C"
+            if out["D_meets_C"]
+            else "D_CBF does not meet C"
+        )
+    out["status"] = status
+    out["summary"] = why
+    return out, ce
+
+
+# ------------------------------------------------------------------------------- lipschitz
+def _margin_lipschitz(
+    ctx: VerifyContext, st: VerifySettings, worst: tuple[Array, Array], cap: float
+) -> dict[str, Any]:
+    """Largest finite-difference slope of the capped margin ``min(m, cap)`` away from D.
+
+    Only the sign of m matters, so the certificate uses ``min(m, cap)`` (same sign, same minimum
+    over the samples when ``cap`` exceeds it, and a Lipschitz constant no larger than m's): the
+    huge slopes of m where no row is threatened (``mu h^3`` terms) do not count.
+    """
+    q, v, _ = _draw_in_c(ctx, 3, st.margin_pairs)
+    if worst[0].shape[0]:
+        q = np.concatenate([q, worst[0]])
+        v = np.concatenate([v, worst[1]])
+    best = 0.0
+    per_rho = []
+    if q.shape[0] == 0:
+        return {"estimate": None, "per_rho": [], "pairs": 0}
+    a0 = ctx.analyse(q, v)
+    d = ctx.manifold.dim
+    U = _rseq(ctx.seed, 9, q.shape[0], 2 * d + 1)
+    pairs = 0
+    for rho in st.rhos:
+        q2, v2 = _perturb(ctx, q, v, rho, U)
+        a1 = ctx.analyse(q2, v2)
+        dist = state_distance(ctx.manifold, q, v, q2, v2)
+        ok = a0.in_c & a1.in_c & (dist > 0)
+        if ctx.constraints.size:
+            ok &= (a0.phi0_norm >= st.taus[0]).all(-1) & (a1.phi0_norm >= st.taus[0]).all(-1)
+        ok &= np.isfinite(a0.margin.margin) & np.isfinite(a1.margin.margin)
+        m0 = np.minimum(a0.margin.margin, cap)
+        m1 = np.minimum(a1.margin.margin, cap)
+        ratio = np.abs(m1 - m0)[ok] / dist[ok]
+        mx = float(ratio.max()) if ratio.size else 0.0
+        per_rho.append({"rho": rho, "pairs": int(ok.sum()), "max_slope": mx})
+        pairs += int(ok.sum())
+        best = max(best, mx)
+    return {"estimate": best, "cap": _num(cap), "per_rho": per_rho, "pairs": pairs}
+
+
+def _active_rows(ctx: VerifyContext, ctrl: Controller, res: Any) -> Array:
+    rows = []
+    r = res.rows
+    if ctrl.constraints.size and res.active is not None and np.any(res.active):
+        ph = r.phi0[np.asarray(res.active, bool)]
+        nrm = np.linalg.norm(ph, axis=-1, keepdims=True)
+        rows.append(ph / np.maximum(nrm, 1e-300))
+    if ctrl.bounds is not None:
+        lo, hi = ctrl.bounds
+        at = (np.abs(res.u - lo) <= ctx.tol.audit_active_bound) | (
+            np.abs(res.u - hi) <= ctx.tol.audit_active_bound
+        )
+        if at.any():
+            rows.append(np.eye(3)[at])
+    return np.concatenate(rows) if rows else np.zeros((0, 3))
+
+
+def _sigma_min(A: Array) -> float | None:
+    k = A.shape[0]
+    if k == 0:
+        return None
+    if k > 3:
+        return 0.0
+    return float(np.linalg.svd(A, compute_uv=False)[-1])
+
+
+def _lipschitz(
+    ctx: VerifyContext, st: VerifySettings, worst: tuple[Array, Array]
+) -> dict[str, Any]:
+    from ..api import compile_spec
+
+    ctrl = compile_spec(ctx.spec)
+    n_uniform = st.lipschitz_pairs - st.lipschitz_pairs // 2
+    qu, vu, _ = _draw_in_c(ctx, 4, n_uniform)
+    nw = st.lipschitz_pairs - qu.shape[0]
+    q = np.concatenate([worst[0][:nw], qu]) if nw > 0 else qu
+    v = np.concatenate([worst[1][:nw], vu]) if nw > 0 else vu
+    out: dict[str, Any] = {"controller": ctrl.kind, "backend": ctrl.backend_name}
+    if q.shape[0] == 0 or (ctrl.kind == "geometric_pd" and False):
+        out.update(status=INCONCLUSIVE, summary="no states in C to audit", pairs=0)
+        return out
+    d = ctx.manifold.dim
+    U = _rseq(ctx.seed, 10, q.shape[0], 2 * d + 1)
+    base = []
+    sig = []
+    statuses: dict[str, int] = {}
+    for j in range(q.shape[0]):
+        res = ctrl.step(0.0, q[j], v[j], check=False)
+        base.append(res)
+        statuses[res.status] = statuses.get(res.status, 0) + 1
+        s = _sigma_min(_active_rows(ctx, ctrl, res))
+        if s is not None:
+            sig.append(s)
+    per_rho = []
+    worst_pairs: list[dict[str, Any]] = []
+    switches = 0
+    total = 0
+    for rho in st.rhos:
+        q2, v2 = _perturb(ctx, q, v, rho, U)
+        an2 = ctx.analyse(q2, v2)
+        dist = state_distance(ctx.manifold, q, v, q2, v2)
+        ratios = []
+        for j in range(q.shape[0]):
+            if not an2.in_c[j] or not dist[j] > 0:
+                continue
+            r2 = ctrl.step(0.0, q2[j], v2[j], check=False)
+            statuses[r2.status] = statuses.get(r2.status, 0) + 1
+            ratio = float(np.linalg.norm(r2.u - base[j].u) / dist[j])
+            ratios.append(ratio)
+            total += 1
+            if not np.array_equal(np.asarray(r2.active), np.asarray(base[j].active)):
+                switches += 1
+            worst_pairs.append(
+                {
+                    "rho": rho,
+                    "ratio": ratio,
+                    "x": _state_json(ctx.manifold, q[j], v[j]),
+                    "x_prime": _state_json(ctx.manifold, q2[j], v2[j]),
+                    "distance": float(dist[j]),
+                    "status": [base[j].status, r2.status],
+                }
+            )
+        ra = np.asarray(ratios)
+        per_rho.append(
+            {
+                "rho": rho,
+                "pairs": int(ra.size),
+                "max_ratio": _num(ra.max()) if ra.size else None,
+                "median_ratio": _num(np.median(ra)) if ra.size else None,
+            }
+        )
+    mx = np.array([p["max_ratio"] if p["max_ratio"] is not None else np.nan for p in per_rho])
+    rh = np.asarray(st.rhos, dtype=float)
+    pos = mx > 0
+    slope = _fit_slope(np.log(rh[pos]), np.log(mx[pos])) if pos.sum() >= 2 else 0.0
+    worst_pairs.sort(key=lambda p: -p["ratio"])
+    licq_fail = int(sum(1 for s in sig if s < ctx.tol.audit_licq))
+    nonopt = sum(n for k, n in statuses.items() if k not in ("optimal", "saturated"))
+    out.update(
+        pairs=total,
+        base_states=int(q.shape[0]),
+        per_rho=per_rho,
+        slope=slope,
+        slope_note=(
+            "slope of log(max ratio) vs log(rho): ~0 Lipschitz, ~-1/2 LICQ failure, ~-1 jump"
+        ),
+        licq_margin=_num(min(sig)) if sig else None,
+        licq_states_with_active_rows=len(sig),
+        licq_failures=licq_fail,
+        active_set_switches=switches,
+        statuses=statuses,
+        worst_pairs=worst_pairs[:5],
+    )
+    if slope is not None and slope < -0.25:
+        kind = "jump" if slope < -0.75 else "LICQ failure"
+        out["status"] = INCONCLUSIVE
+        out["summary"] = f"slope {slope:.2f}: suspected {kind} (finite differences, not a proof)"
+    elif nonopt:
+        out["status"] = INCONCLUSIVE
+        out["summary"] = (
+            f"{nonopt} solves were not optimal (fallbacks): the law is not the QP's there"
+        )
+    else:
+        out["status"] = PASS
+        out["summary"] = f"slope {slope:.2f} (Lipschitz-consistent) over {total} pairs"
+    return out
+
+
+# ---------------------------------------------------------------------------- initial state
+def _initial_state(ctx: VerifyContext) -> dict[str, Any]:
+    from ..build import initial_state
+
+    q0, v0 = initial_state(ctx.spec)
+    man = ctx.manifold
+    res = float(man.residual(q0, v0))
+    out: dict[str, Any] = {"q": q0.tolist(), "v": v0.tolist(), "manifold_residual": res}
+    on = res <= ctx.tol.state_manifold
+    if ctx.constraints.size:
+        r = ctx.rows(q0, v0)
+        out["g"] = r.g.tolist()
+        out["h"] = r.h.tolist()
+        out["min_g"] = float(r.g.min())
+        out["min_h"] = float(r.h.min())
+        inside = bool(r.h.min() > 0 and r.g.min() >= 0)
+    else:
+        out["min_g"] = out["min_h"] = None
+        inside = True
+    out["on_manifold"] = bool(on)
+    out["in_interior"] = inside
+    if on and inside:
+        out["status"] = PASS
+        out["summary"] = "on the manifold, min h > 0, min g >= 0"
+    else:
+        out["status"] = FAIL
+        out["summary"] = (
+            f"manifold residual {res:.3g}" if not on else "x0 is not in the interior of C"
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------- certificate
+def _certificate(
+    ctx: VerifyContext,
+    st: VerifySettings,
+    merged: ChunkSummary,
+    r_cov: float | None,
+    L_est: dict[str, Any],
+) -> dict[str, Any]:
+    from scipy.stats import beta as beta_dist
+
+    N = merged.accepted
+    k = merged.infeasible
+    b = 1.0 - st.confidence
+    if N == 0:
+        p_up = 1.0
+    elif k == 0:
+        p_up = 1.0 - b ** (1.0 / N)
+    else:
+        p_up = float(beta_dist.ppf(1.0 - b, k + 1, N - k)) if k < N else 1.0
+    stat = (
+        f"{N} states of C checked, {k} infeasible: the infeasible fraction of C (within K) is "
+        f"below {p_up:.3g} at confidence {st.confidence:g} "
+        f"({'1 - beta^(1/N)' if k == 0 else 'Clopper-Pearson'}; treats the randomly shifted "
+        "low-discrepancy states as independent uniform draws -- each is uniform, they are not "
+        "independent)"
+    )
+    L = None if L_est.get("estimate") is None else st.lipschitz_safety * L_est["estimate"]
+    m_away = merged.min_margin_away
+    out: dict[str, Any] = {
+        "statistical": stat,
+        "fraction_upper_bound": p_up,
+        "confidence": st.confidence,
+        "L": _num(L) if L is not None else None,
+        "L_source": (
+            f"largest finite-difference slope of min(m, {L_est.get('cap')}) over "
+            f"{L_est.get('pairs', 0)} pairs at rho in {list(st.rhos)} away from D, times "
+            f"{st.lipschitz_safety:g} -- an estimate, not a bound"
+        ),
+        "covering_radius": _num(r_cov) if r_cov is not None else None,
+        "min_margin_away_from_D": _num(m_away),
+        "tau": st.taus[0],
+    }
+    bound = None
+    if k == 0 and L is not None and r_cov is not None and math.isfinite(m_away):
+        bound = m_away - L * r_cov
+    out["bound"] = _num(bound) if bound is not None else None
+    assumptions = [
+        "the model is exact (MATH.md rows; dynamics, gains and centres as in the spec)",
+        f"the input box is {ctx.box_source}: {ctx.lo.tolist()} .. {ctx.hi.tolist()}",
+        f"K = {ctx.domain.volume_note()}",
+        f"L = {out['L']} is the margin's Lipschitz constant on K cap C minus the tau-neighbourhood "
+        f"(source: {out['L_source']})",
+        f"r = {out['covering_radius']} is the covering radius of the samples in C in the metric "
+        "d^2 = dist_Q^2 + |dv|^2 (estimated from probe states: a lower estimate of the true one)",
+        f"the tau-neighbourhood of D is {{min_i |phi0_i| < {st.taus[0]:g}}} and is excluded",
+        "numerical error of the margins is below 1e-9 (exact vertex enumeration in float64, "
+        "cross-checked against HiGHS in the tests)",
+    ]
+    out["assumptions"] = assumptions
+    if bound is not None and bound > 0:
+        out["kind"] = "certified"
+        out["statement"] = (
+            f"certified on K minus a tau-neighbourhood of D (tau = {st.taus[0]:g}): "
+            f"min margin {m_away:.4g} - L r = {m_away:.4g} - {L:.4g} * {r_cov:.4g} = "
+            f"{bound:.4g} > 0, under the assumptions listed"
+        )
+    else:
+        out["kind"] = "statistical"
+        out["statement"] = stat + (
+            f"; no certificate: min margin - L r = {bound:.4g} <= 0" if bound is not None else ""
+        )
+    return out
+
+
+# --------------------------------------------------------------------------------- driver
+def verify_spec(
+    spec: Any,
+    samples: int | None = None,
+    seed: int | None = None,
+    workers: int = 1,
+    *,
+    progress: Callable[[float], None] | None = None,
+    source: str | None = None,
+    **options: Any,
+) -> VerifyReport:
+    """Verify Proposition 2's assumptions and Remark 5 for ``spec`` (module doc).
+
+    Parameters
+    ----------
+    spec
+        A validated spec (:func:`geocbf_spec.load_spec`).
+    samples, seed
+        Override ``spec.verification.samples`` / ``.seed``.
+    workers
+        Processes over fixed index chunks; the report does not depend on it.
+    progress
+        Called with the completed fraction of the feasibility sampling.
+    source
+        The spec file (recorded in the report).
+    **options
+        Further :class:`VerifySettings` fields (``probes``, ``lipschitz_pairs``, ...).
+
+    Returns
+    -------
+    VerifyReport
+    """
+    t_start = time.perf_counter()
+    vs = spec.verification
+    st = VerifySettings(
+        samples=int(samples if samples is not None else vs.samples),
+        seed=int(seed if seed is not None else vs.seed),
+        workers=int(workers),
+    )
+    if options:
+        unknown = set(options) - set(VerifySettings.__dataclass_fields__)
+        if unknown:
+            raise UsageError(f"verify_spec: unknown options {sorted(unknown)}")
+        st = replace(st, **options)
+    st.validate()
+    ctx = VerifyContext(spec, st.seed, DEFAULT)
+    man = ctx.manifold
+    qp = _audit_controller(ctx)
+    probes_q, probes_v, _ = _draw_in_c(ctx, 1, st.probes)
+    t_feas = time.perf_counter()
+    merged = _run_feasibility(ctx, st, (probes_q, probes_v), progress)
+    t_feas = time.perf_counter() - t_feas
+    # covering radius
+    r_cov = None
+    if merged.probe_nn is not None and merged.probe_nn.size:
+        r_cov = float(merged.probe_nn.max()) if np.isfinite(merged.probe_nn).all() else None
+    # counterexamples (worst first) and feasibility figures
+    worst_idx = merged.worst_idx
+    wq, wv = ctx.domain.states(worst_idx) if worst_idx.size else (None, None)
+    ces = []
+    if worst_idx.size:
+        an = ctx.analyse(wq, wv)
+        for j in range(worst_idx.size):
+            if merged.worst_m[j] < -ctx.tol.audit_margin and len(ces) < st.max_counterexamples:
+                ce = _counterexample(
+                    ctx,
+                    wq[j],
+                    wv[j],
+                    an.margin.margin[j],
+                    an.margin.lam[j],
+                    qp=qp,
+                    where="sampled state of K in C",
+                )
+                ce["index"] = int(worst_idx[j])
+                ces.append(ce)
+        feas_mask = merged.worst_m >= -ctx.tol.audit_margin
+        worst_feasible = (wq[feas_mask], wv[feas_mask])
+    else:
+        worst_feasible = (np.zeros((0, *man.point_shape)), np.zeros((0, 3)))
+    m_away = float(merged.min_margin_away)
+    cap = 2.0 * m_away if np.isfinite(m_away) and m_away > 0 else np.inf
+    L_est = _margin_lipschitz(ctx, st, worst_feasible, cap)
+    cert = _certificate(ctx, st, merged, r_cov, L_est)
+    N = merged.accepted
+    feas: dict[str, Any] = {
+        "samples": N,
+        "drawn": merged.drawn,
+        "infeasible": merged.infeasible,
+        "infeasible_fraction": merged.infeasible / N if N else 0.0,
+        "marginal": merged.marginal,
+        "min_margin": _num(merged.worst_m[0]) if merged.worst_m.size else None,
+        "min_margin_away_from_D": _num(merged.min_margin_away),
+        "margin_note": (
+            "m = max over the box of min_i (phi0_i.u + phi1_i + mu_i h_i^3)/|phi0_i| (input units; "
+            "rows with |phi0_i| < degenerate_row unscaled); negative = infeasible"
+        ),
+        "binding_rows": {
+            n: int(c) for n, c in zip(ctx.constraints.names, merged.binding, strict=True)
+        },
+        "clusters": {
+            "what": "configuration distance to D_CBF of the infeasible states",
+            "edges": [_num(e) for e in CLUSTER_EDGES],
+            "counts": merged.cluster.tolist(),
+            "min_distance_to_D": _num(merged.dist_d_min),
+            "max_distance_to_D": _num(merged.dist_d_max),
+        },
+        "counterexamples": ces,
+        "margin_lipschitz": L_est,
+    }
+    if merged.infeasible:
+        feas["status"] = FAIL
+        feas["summary"] = (
+            f"{merged.infeasible}/{N} states of C infeasible (fraction "
+            f"{merged.infeasible / N:.3g}), min margin {feas['min_margin']:.4g}"
+        )
+    elif cert["kind"] == "certified":
+        feas["status"] = PASS
+        feas["summary"] = f"0/{N} infeasible, {cert['statement']}"
+    else:
+        feas["status"] = INCONCLUSIVE
+        mm = feas["min_margin"]
+        feas["summary"] = (
+            f"0/{N} infeasible, min margin {mm if mm is None else format(mm, '.4g')}; "
+            f"only statistical: fraction < {cert['fraction_upper_bound']:.3g} at "
+            f"{st.confidence:g}"
+        )
+    sing, _ = _singular_set(ctx, st, merged, qp)
+    lip = _lipschitz(ctx, st, worst_feasible)
+    init = _initial_state(ctx)
+    checks = {
+        "feasibility": feas["status"],
+        "singular_set": sing["status"],
+        "lipschitz": lip["status"],
+        "initial_state": init["status"],
+    }
+    if FAIL in checks.values():
+        verdict = "fail"
+    elif all(s == PASS for s in checks.values()):
+        verdict = "pass"
+    else:
+        verdict = "inconclusive"
+    elapsed = time.perf_counter() - t_start
+    data: dict[str, Any] = {
+        "schema_version": 1,
+        "verdict": verdict,
+        "verdict_rule": (
+            "fail if any check FAILs (a re-checked counterexample); pass if every check PASSes "
+            "(feasibility PASS needs the certificate); inconclusive otherwise"
+        ),
+        "spec": {
+            "name": spec.name,
+            "source": source,
+            "manifold": man.name,
+            "constraints": list(ctx.constraints.names),
+            "controller": spec.controller.kind,
+        },
+        "settings": {
+            "samples": st.samples,
+            "seed": st.seed,
+            "probes": st.probes,
+            "lipschitz_pairs": st.lipschitz_pairs,
+            "margin_pairs": st.margin_pairs,
+            "on_d_samples": st.on_d_samples,
+            "rhos": list(st.rhos),
+            "taus": list(st.taus),
+            "confidence": st.confidence,
+            "chunk": st.chunk,
+            "velocity_bound": ctx.domain.velocity_bound,
+        },
+        "domain": {
+            "description": ctx.domain.volume_note(),
+            "sampling": (
+                "Roberts R-sequence (generalised golden ratio) in dimension "
+                f"{ctx.domain.dim} with a seed-derived Cranley-Patterson shift, mapped by "
+                "point_from_cube / tangent_from_cube; t = 0 (feasibility does not depend on t)"
+            ),
+            "drawn": merged.drawn,
+            "accepted": N,
+            "acceptance_ratio": N / merged.drawn if merged.drawn else 0.0,
+            "input_box": {
+                "lower": ctx.lo.tolist(),
+                "upper": ctx.hi.tolist(),
+                "source": ctx.box_source,
+            },
+            "metric": "d((q,v),(q',v'))^2 = dist_Q(q,q')^2 + |v - v'|^2",
+            "covering_radius": _num(r_cov) if r_cov is not None else None,
+            "covering_probes": int(probes_q.shape[0]),
+        },
+        "checks": {
+            "feasibility": {"status": feas["status"], "summary": feas["summary"]},
+            "singular_set": {"status": sing["status"], "summary": sing["summary"]},
+            "lipschitz": {"status": lip["status"], "summary": lip["summary"]},
+            "initial_state": {"status": init["status"], "summary": init["summary"]},
+        },
+        "feasibility": feas,
+        "singular_set": sing,
+        "lipschitz": lip,
+        "initial_state": init,
+        "certificate": cert,
+        "run": {
+            "workers": st.workers,
+            "elapsed_s": elapsed,
+            "feasibility_s": t_feas,
+            "feasibility_samples_per_s": merged.drawn / t_feas if t_feas > 0 else None,
+        },
+    }
+    return VerifyReport(data)

@@ -1,0 +1,150 @@
+"""The verification report: JSON data (validated against the shipped schema) and its text form."""
+
+from __future__ import annotations
+
+import copy
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ..io import write_json
+
+__all__ = ["EXIT_CODES", "VerifyReport", "report_schema", "validate_report"]
+
+EXIT_CODES = {"pass": 0, "fail": 1, "inconclusive": 3}
+"""SPEC.md exit codes of a verdict."""
+
+
+def report_schema() -> dict[str, Any]:
+    """The JSON Schema of a verification report (``schemas/verify_report.schema.json``)."""
+    text = resources.files("geocbf_spec").joinpath("schemas/verify_report.schema.json").read_text()
+    return json.loads(text)
+
+
+def validate_report(data: dict[str, Any]) -> None:
+    """Raise ``jsonschema.ValidationError`` if ``data`` does not follow the report schema."""
+    import jsonschema
+
+    jsonschema.validate(data, report_schema())
+
+
+def _fmt(x: Any, spec: str = ".4g") -> str:
+    return "n/a" if x is None else format(x, spec)
+
+
+class VerifyReport:
+    """Result of :func:`geocbf_spec.verify.verify_spec`.
+
+    Attributes
+    ----------
+    data
+        The JSON-ready report (see ``verify_report.schema.json``).
+    """
+
+    def __init__(self, data: dict[str, Any]) -> None:
+        self.data = data
+
+    @property
+    def verdict(self) -> str:
+        """``"pass"``, ``"fail"`` or ``"inconclusive"``."""
+        return self.data["verdict"]
+
+    @property
+    def exit_code(self) -> int:
+        """SPEC.md exit code of the verdict (0 / 1 / 3)."""
+        return EXIT_CODES[self.verdict]
+
+    @property
+    def checks(self) -> dict[str, str]:
+        """Status of every check (``PASS`` / ``FAIL`` / ``INCONCLUSIVE``)."""
+        return {k: v["status"] for k, v in self.data["checks"].items()}
+
+    @property
+    def counterexamples(self) -> list[dict[str, Any]]:
+        """Every reported counterexample (feasibility, on D, initial state)."""
+        out = list(self.data["feasibility"]["counterexamples"])
+        out += self.data["singular_set"]["counterexamples"]
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        """A deep copy of the JSON data."""
+        return copy.deepcopy(self.data)
+
+    def write(self, path: str | Path) -> None:
+        """Write the report as JSON (atomically)."""
+        write_json(Path(path), self.data)
+
+    def text(self, replay: str | None = None) -> str:
+        """The readable report: a line per check, the worst counterexamples, the verdict.
+
+        Parameters
+        ----------
+        replay
+            Command prefix for replaying a state, e.g. ``"geocbf verify SPEC --replay"``; the
+            state's JSON is appended in single quotes.
+        """
+        d = self.data
+        dom = d["domain"]
+        lines = [
+            f"verify {d['spec']['name']!r} on {d['spec']['manifold']} "
+            f"({d['spec']['source'] or '<spec>'})",
+            f"domain      {dom['description']}; drawn {dom['drawn']}, in C {dom['accepted']} "
+            f"(acceptance {dom['acceptance_ratio']:.3f}), covering radius "
+            f"{_fmt(dom['covering_radius'])}; input box {dom['input_box']['source']}",
+        ]
+        for name in ("feasibility", "singular_set", "lipschitz", "initial_state"):
+            c = d["checks"][name]
+            lines.append(f"{c['status']:<13}{name:<15}{c['summary']}")
+        f = d["feasibility"]
+        if f["infeasible"]:
+            cl = f["clusters"]
+            lines.append(
+                "             infeasible states: distance to D in "
+                f"[{_fmt(cl['min_distance_to_D'])}, "
+                f"{_fmt(cl['max_distance_to_D'])}]; binding rows {f['binding_rows']}"
+            )
+        sing = d["singular_set"]
+        for comp in sing["components"]:
+            extra = ""
+            if "speed_limit" in comp:
+                extra = f", speed limit {comp['speed_limit']:.4g}"
+            lines.append(
+                f"             {comp['set']} ({comp['component']}): {comp['in_C']}/"
+                f"{comp['samples']} in C, meets boundary {comp['meets_boundary_of_C']}, "
+                f"infeasible {comp['infeasible']}{extra}"
+            )
+        lip = d["lipschitz"]
+        if "per_rho" in lip:
+            lines.append(
+                "             ratios "
+                + ", ".join(f"rho={p['rho']:g}: max {_fmt(p['max_ratio'])}" for p in lip["per_rho"])
+                + f"; LICQ margin {_fmt(lip.get('licq_margin'))}, switches "
+                f"{lip.get('active_set_switches')}"
+            )
+        cert = d["certificate"]
+        lines.append(f"certificate  {cert['statement']}")
+        if cert["kind"] == "certified":
+            lines.append("             assumptions:")
+            lines.extend(f"               - {a}" for a in cert["assumptions"])
+        ces = self.counterexamples
+        if ces:
+            lines.append(f"worst counterexamples ({len(ces)} listed):")
+            for ce in ces[:5]:
+                lines.append(
+                    f"  margin {ce['margin']:.4g} (linprog {_fmt(ce.get('linprog_margin'))}, QP "
+                    f"{ce.get('qp_status')}) {ce['where']}, distance to D "
+                    f"{_fmt(ce['distance_to_D'])}, rows {ce['binding_rows']}"
+                )
+                state = json.dumps({"q": ce["q"], "v": ce["v"], "t": ce["t"]})
+                lines.append(f"    replay: {replay} '{state}'" if replay else f"    state: {state}")
+        camp = d.get("campaign")
+        verdict_line = f"verdict: {d['verdict'].upper()}"
+        lines.append(verdict_line)
+        if camp:
+            lines.append(
+                f"campaign {camp['name']}: expected {'/'.join(camp['expected_verdicts'])}, got "
+                f"{d['verdict']} -- {'MATCHES' if camp['matches'] else 'DOES NOT MATCH'}"
+                + ("" if not camp["mismatches"] else f" ({'; '.join(camp['mismatches'])})")
+            )
+        return "\n".join(lines)

@@ -1,0 +1,157 @@
+"""Sampling of the verification domain K (states ``(q, v)`` on the tangent bundle) by index.
+
+State ``n`` is ``x_n = Phi(frac(shift + n alpha))`` where ``alpha`` is the R-sequence of Roberts
+(the generalised golden ratio in dimension ``d = cube_dim + dim``: ``alpha_j = phi_d^-(j+1)`` with
+``phi_d`` the real root of ``x^(d+1) = x + 1``), ``shift`` a seed-derived uniform random vector
+(Cranley-Patterson rotation: every index set is an unbiased sample of K), and ``Phi`` the
+measure-preserving map of the manifold (``point_from_cube``: Haar on SO3, area on S2, the box on
+R3) followed by ``tangent_from_cube`` (uniform in the tangent ball ``|v| <= velocity_bound``).
+Index-based: any shard ``[n0, n1)`` is computed on its own, so results do not depend on how the
+indices are split over workers.
+
+Metric on TM used for covering radii and Lipschitz ratios (documented, not canonical)::
+
+    d((q, v), (q', v'))^2 = dist_Q(q, q')^2 + |v - v'|^2
+
+with ``dist_Q`` the manifold's geodesic distance (R3: Euclidean; S2: great-circle angle; SO3:
+rotation angle) and ``v`` compared as 3-vectors (embedded on S2, body rates on SO3), i.e. one
+second converts velocities to configuration units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import UsageError
+from ..manifolds.base import Array, Manifold
+
+__all__ = ["Domain", "r_sequence_alpha", "state_distance", "state_distance_matrix"]
+
+
+def r_sequence_alpha(d: int) -> Array:
+    """Roberts' R_d increments ``alpha_j = phi_d^-(j+1)``, ``j = 0..d-1``."""
+    x = 2.0
+    for _ in range(60):  # Newton on x^(d+1) - x - 1
+        x -= (x ** (d + 1) - x - 1.0) / ((d + 1) * x**d - 1.0)
+    return (1.0 / x) ** np.arange(1, d + 1)
+
+
+@dataclass(frozen=True)
+class Domain:
+    """The sampled domain K: the manifold (a box on R3) times the tangent velocity ball.
+
+    Attributes
+    ----------
+    manifold
+        The configuration manifold.
+    box
+        ``(lower, upper)`` on R3, None otherwise.
+    velocity_bound
+        Radius of the tangent ball.
+    shift
+        Cranley-Patterson shift, ``(cube_dim + dim,)``.
+    """
+
+    manifold: Manifold
+    box: tuple[Array, Array] | None
+    velocity_bound: float
+    shift: Array
+
+    @classmethod
+    def from_spec(cls, spec, manifold: Manifold, seed: int) -> Domain:
+        """The domain of ``spec.verification`` for ``seed`` (R3 box rules in :func:`r3_box`)."""
+        vb = float(spec.verification.velocity_bound)
+        box = r3_box(spec) if manifold.name == "R3" else None
+        d = manifold.cube_dim + manifold.dim
+        shift = np.random.default_rng([int(seed), 0x6765]).random(d)
+        return cls(manifold, box, vb, shift)
+
+    @property
+    def dim(self) -> int:
+        """Dimension of the cube (``cube_dim + dim``)."""
+        return self.manifold.cube_dim + self.manifold.dim
+
+    def cube(self, idx: Array) -> Array:
+        """The shifted R-sequence points of the indices ``idx`` in ``[0, 1)^d``."""
+        idx = np.asarray(idx, dtype=np.int64)
+        alpha = r_sequence_alpha(self.dim)
+        # n * alpha mod 1 with the integer part removed first keeps ~1e-16 * n absolute error.
+        x = self.shift + np.outer(idx.astype(float), alpha)
+        return x - np.floor(x)
+
+    def states(self, idx: Array) -> tuple[Array, Array]:
+        """States ``(q, v)`` of the indices ``idx``: ``q (n, *point_shape)``, ``v (n, 3)``."""
+        U = self.cube(idx)
+        return self.from_cube(U)
+
+    def from_cube(self, U: Array) -> tuple[Array, Array]:
+        """Map cube points to states (``point_from_cube`` then ``tangent_from_cube``)."""
+        man = self.manifold
+        q = man.point_from_cube(U[:, : man.cube_dim], self.box)
+        v = man.tangent_from_cube(q, U[:, man.cube_dim :], self.velocity_bound)
+        return q, v
+
+    def volume_note(self) -> str:
+        """A one-line description of K."""
+        if self.box is not None:
+            lo, hi = self.box
+            return (
+                f"q in the box {np.round(lo, 6).tolist()}..{np.round(hi, 6).tolist()}, "
+                f"|v| <= {self.velocity_bound:g}"
+            )
+        what = {"S2": "uniform on S2", "SO3": "Haar on SO3"}[self.manifold.name]
+        return f"q {what}, |v| <= {self.velocity_bound:g}"
+
+
+def r3_box(spec) -> tuple[Array, Array]:
+    """The R3 sampling box: ``verification.position_bounds`` if given, else the bounding box of
+    the intersection of the keep-inside balls; a :class:`UsageError` if there is neither."""
+    pb = spec.verification.position_bounds
+    if pb is not None:
+        return np.asarray(pb.lower, dtype=float), np.asarray(pb.upper, dtype=float)
+    lo = np.full(3, -np.inf)
+    hi = np.full(3, np.inf)
+    for c in spec.constraints:
+        if c.keep == "inside":
+            ctr = np.asarray(c.center, dtype=float)
+            r = float(np.sqrt(2.0 * c.b))
+            lo = np.maximum(lo, ctr - r)
+            hi = np.minimum(hi, ctr + r)
+    if not np.isfinite(lo).all():
+        raise UsageError(
+            "verification.position_bounds: R3 is unbounded and no keep-inside ball bounds q; "
+            "set verification.position_bounds: {lower: [..], upper: [..]} in the spec"
+        )
+    if not (hi > lo).all():
+        raise UsageError(
+            "verification: the keep-inside balls do not intersect, the safe set is empty; "
+            "check the constraints or set verification.position_bounds"
+        )
+    return lo, hi
+
+
+def _config_cos_or_sq(man: Manifold, q1: Array, q2: Array) -> Array:
+    """Pairwise squared configuration distances ``(n1, n2)`` via matrix products."""
+    if man.name == "R3":
+        d2 = (q1 * q1).sum(-1)[:, None] + (q2 * q2).sum(-1)[None, :] - 2.0 * q1 @ q2.T
+        return np.maximum(d2, 0.0)
+    if man.name == "S2":
+        c = np.clip(q1 @ q2.T, -1.0, 1.0)
+        return np.arccos(c) ** 2
+    # SO3: cos(angle) = (tr(R1^T R2) - 1) / 2 = (sum(R1 * R2) - 1) / 2
+    c = np.clip((q1.reshape(-1, 9) @ q2.reshape(-1, 9).T - 1.0) / 2.0, -1.0, 1.0)
+    return np.arccos(c) ** 2
+
+
+def state_distance_matrix(man: Manifold, q1: Array, v1: Array, q2: Array, v2: Array) -> Array:
+    """Pairwise product-metric distances (module doc) between two sets of states, ``(n1, n2)``."""
+    dv2 = (v1 * v1).sum(-1)[:, None] + (v2 * v2).sum(-1)[None, :] - 2.0 * v1 @ v2.T
+    return np.sqrt(_config_cos_or_sq(man, q1, q2) + np.maximum(dv2, 0.0))
+
+
+def state_distance(man: Manifold, q1: Array, v1: Array, q2: Array, v2: Array) -> Array:
+    """Elementwise product-metric distance between paired states."""
+    dq = man.distance(q1, q2)
+    return np.sqrt(dq**2 + ((v1 - v2) ** 2).sum(-1))
