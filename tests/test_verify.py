@@ -289,7 +289,10 @@ def test_cli_spec_json_and_replay(tmp_path, capsys):
 def test_cli_exit_codes_for_specs_and_bad_input(tmp_path, capsys):
     spec = ROOT / "specs/paper_fig2_point_mass.yaml"
     assert main(["verify", str(spec), "--samples", "1500", "--quiet"]) == 3
-    assert "verdict: INCONCLUSIVE" in capsys.readouterr().out
+    cap = capsys.readouterr()
+    assert "verdict: INCONCLUSIVE" in cap.out and cap.err == ""
+    assert main(["verify", str(spec), "--samples", "1500"]) == 3
+    assert "verify: feasibility sampling: 100%" in capsys.readouterr().err
     assert main(["verify", str(spec), "--samples", "0"]) == 2
     assert main(["verify", str(spec), "--workers", "0"]) == 2
     assert main(["verify", str(tmp_path / "missing.yaml")]) == 2

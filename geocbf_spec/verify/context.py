@@ -85,8 +85,12 @@ class VerifyContext:
         """Batched rows at ``t = 0``."""
         return evaluate_rows(self.manifold, self.constraints, self.clf, q, v, self.ref0)
 
-    def analyse(self, q: Array, v: Array) -> Analysis:
-        """Rows, membership of C, distances to D and margins at a batch of states."""
+    def analyse(self, q: Array, v: Array, *, only_in_c: bool = False) -> Analysis:
+        """Rows, membership of C, distances to D and margins at a batch of states.
+
+        With ``only_in_c`` the margins are computed for the states in C only (NaN elsewhere,
+        multipliers 0): the sampling pipeline rejects the others anyway.
+        """
         r = self.rows(q, v)
         S = r.g.shape[0]
         if self.constraints.size:
@@ -94,7 +98,15 @@ class VerifyContext:
         else:
             in_c = np.ones(S, dtype=bool)
         a, b, norm = scaled_rows(r.phi0, r.phi1, r.h, self.constraints.mu, self.tol.degenerate_row)
-        m = box_margin(a, b, self.lo, self.hi)
+        if only_in_c and not in_c.all():
+            sub = box_margin(a[in_c], b[in_c], self.lo, self.hi)
+            margin = np.full(S, np.nan)
+            margin[in_c] = sub.margin
+            lam = np.zeros(b.shape)
+            lam[in_c] = sub.lam
+            m = MarginResult(margin, lam)
+        else:
+            m = box_margin(a, b, self.lo, self.hi)
         return Analysis(r, in_c, norm, np.linalg.norm(r.psi0, axis=-1), m)
 
     def scaled(self, r: Rows) -> tuple[Array, Array]:

@@ -65,7 +65,7 @@ def run_chunk(
     """Summary of the sample indices ``[n0, n1)`` (vectorised over the chunk)."""
     idx = np.arange(n0, n1, dtype=np.int64)
     q, v = ctx.domain.states(idx)
-    an = ctx.analyse(q, v)
+    an = ctx.analyse(q, v, only_in_c=True)
     l = ctx.constraints.size
     s = ChunkSummary(drawn=int(idx.size))
     taus_a = np.asarray(taus)

@@ -1,0 +1,147 @@
+"""Throughput of ``geocbf verify``'s feasibility core (issue 4): samples per second per core.
+
+Reproduce (one core, from the repository root)::
+
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/bench_verify.py
+
+Measured, in the same run, for each manifold with ``l = 2`` (the example specs) and ``l = 4``
+constraints with input bounds ``|u_j| <= 20``:
+
+* ``drawn/s``: the whole per-sample pipeline of a verification run (R-sequence state generation,
+  batched rows, membership of C, exact margins, near-D statistics, covering-probe distances to 64
+  probes), as ``verify`` runs it, over N = 1e3, 1e4, 1e5 drawn states (growth with N);
+  ``in C/s`` = drawn/s x acceptance ratio: the states of C whose feasibility is decided per second
+  (margins are computed for those only);
+* ``margin/s``: the exact box margin alone (vertex enumeration), on all N states;
+* ``loop``: the per-sample baseline: one ``evaluate_rows`` and one HiGHS ``linprog`` per state
+  (what a straightforward verifier does), on 300 states; ``ratio`` = drawn/s / loop/s.
+
+The issue's target is >= 20k feasibility samples/s per core for l <= 4 with input bounds
+(stretch 100k). No timing is asserted in the tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from geocbf_spec.build import initial_state_problems  # noqa: E402
+from geocbf_spec.spec import parse_yaml, validate_spec_data  # noqa: E402
+from geocbf_spec.verify.campaign import deep_merge  # noqa: E402
+from geocbf_spec.verify.context import VerifyContext  # noqa: E402
+from geocbf_spec.verify.feasibility import run_chunk  # noqa: E402
+from geocbf_spec.verify.margin import box_margin, margin_linprog  # noqa: E402
+
+SPECS = {
+    "R3": "specs/paper_fig2_point_mass.yaml",
+    "S2": "specs/paper_fig3_spherical_pendulum.yaml",
+    "SO3": "specs/so3_rigid_body_cones.yaml",
+}
+EXTRA = {  # two more constraints per manifold (l = 4), chosen so that C stays non-empty
+    "R3": [
+        {"name": "obs_a", "center": [0.0, 0.0, 2.0], "keep": "outside", "radius": 0.3},
+        {"name": "obs_b", "center": [0.0, 2.0, 0.0], "keep": "outside", "radius": 0.3},
+    ],
+    "S2": [
+        {"name": "cone_a", "center": [1.0, 0.0, 0.0], "keep": "outside", "half_angle_deg": 10},
+        {"name": "cone_b", "center": [0.0, -1.0, 0.0], "keep": "outside", "half_angle_deg": 10},
+    ],
+    "SO3": [
+        {
+            "name": "att_a",
+            "center": {"axis": [1, 0, 0], "angle_deg": 90},
+            "keep": "outside",
+            "half_angle_deg": 15,
+        },
+        {
+            "name": "att_b",
+            "center": {"axis": [0, 1, 0], "angle_deg": 90},
+            "keep": "outside",
+            "half_angle_deg": 15,
+        },
+    ],
+}
+
+
+def load(man: str, l4: bool):
+    data, _ = parse_yaml((ROOT / SPECS[man]).read_bytes())
+    if l4:
+        cons = list(data["constraints"]) + [dict(c, gamma=2.0, mu=10.0) for c in EXTRA[man]]
+        data = deep_merge(data, {"constraints": cons, "qp": {"input_bounds": {"max_abs": 20.0}}})
+    return validate_spec_data(data, validators=(initial_state_problems,))
+
+
+def best_of(fn, repeat: int) -> float:
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return min(ts)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="1000,10000,100000")
+    ap.add_argument("--loop", type=int, default=300, help="states of the per-sample baseline")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",")]
+    print(
+        f"geocbf verify feasibility throughput (samples/s, 1 process; "
+        f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})"
+    )
+    head = f"{'case':<20}{'N':>7}{'accept':>7}{'drawn/s':>10}{'in C/s':>9}{'margin/s':>10}"
+    print(head + f"{'loop/s':>8}{'ratio':>7}")
+    for man in ("R3", "S2", "SO3"):
+        for l4 in (False, True):
+            spec = load(man, l4)
+            ctx = VerifyContext(spec, 0)
+            l = ctx.constraints.size
+            bounds = "bounds" if spec.qp.input_bounds is not None else "box"
+            label = f"{man} l={l} {bounds}"
+            rng = np.random.default_rng(0)
+            pq, pv = ctx.domain.states(rng.integers(0, 10**6, 64))
+            # per-sample baseline
+            qs, vs = ctx.domain.states(np.arange(args.loop))
+
+            def loop(qs=qs, vs=vs, ctx=ctx):
+                for j in range(qs.shape[0]):
+                    r = ctx.rows(qs[j][None], vs[j][None])
+                    a, b = ctx.scaled(r)
+                    margin_linprog(a[0], b[0], ctx.lo, ctx.hi)
+
+            t_loop = best_of(loop, 1)
+            loop_rate = args.loop / t_loop
+            for N in sizes:
+                kw = dict(taus=(1e-1, 1e-2, 1e-3), keep=64, tail=64, tau_away=0.1, margin_tol=1e-9)
+
+                def chunk(N=N, ctx=ctx, kw=kw, pq=pq, pv=pv):
+                    for n0 in range(0, N, 8192):
+                        run_chunk(ctx, n0, min(n0 + 8192, N), (pq, pv), **kw)
+
+                t_chunk = best_of(chunk, args.repeat)
+                q, v = ctx.domain.states(np.arange(N))
+                rows = ctx.rows(q, v)
+                acc = float(((rows.g >= 0).all(-1) & (rows.h >= 0).all(-1)).mean())
+                a, b = ctx.scaled(rows)
+                t_m = best_of(
+                    lambda a=a, b=b, ctx=ctx: box_margin(a, b, ctx.lo, ctx.hi), args.repeat
+                )
+                rate = N / t_chunk
+                print(
+                    f"{label:<20}{N:>7}{acc:>7.3f}{rate:>10.0f}{acc * rate:>9.0f}{N / t_m:>10.0f}"
+                    f"{loop_rate:>8.0f}{rate / loop_rate:>7.0f}"
+                )
+
+
+if __name__ == "__main__":
+    main()
