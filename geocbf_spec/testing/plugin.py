@@ -1,0 +1,136 @@
+"""pytest plugin ``geocbf`` (entry point ``pytest11``): run the spec properties as test items.
+
+``pytest --geocbf-specs specs/`` collects every ``*.yaml`` / ``*.yml`` file under the given
+paths and runs every property of :data:`geocbf_spec.testing.properties.PROPERTIES` as one item
+``<spec file>::<property>``, with hypothesis shrinking; a failure prints the shrunk case and a
+``replay(...)`` command. Without positional arguments only the specs are collected; with them,
+the specs are collected in addition. ``--geocbf-properties a,b`` runs a subset.
+
+Hypothesis profiles ``geocbf-ci`` (the default for these items) and ``geocbf-thorough``
+(``--hypothesis-profile geocbf-thorough``) are registered here, unless already registered.
+
+Without ``--geocbf-specs`` (and without a ``geocbf-*`` profile) every hook returns at once and
+nothing heavy (numpy, hypothesis, geocbf) is imported: normal test runs do not pay for it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+_OPT = "geocbf_specs"
+_SUFFIXES = (".yaml", ".yml")
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("geocbf", "geocbf spec properties")
+    group.addoption(
+        "--geocbf-specs",
+        action="append",
+        default=[],
+        dest=_OPT,
+        metavar="PATH",
+        help="collect geocbf spec files (a file or a folder; repeatable) and run every "
+        "property of geocbf_spec.testing on each",
+    )
+    group.addoption(
+        "--geocbf-properties",
+        default=None,
+        dest="geocbf_properties",
+        metavar="NAMES",
+        help="comma-separated subset of the properties (default: all)",
+    )
+
+
+def _wants_profiles(config: pytest.Config) -> bool:
+    prof = config.getoption("hypothesis_profile", None) if _has_option(config) else None
+    return bool(config.getoption(_OPT)) or (isinstance(prof, str) and prof.startswith("geocbf"))
+
+
+def _has_option(config: pytest.Config) -> bool:
+    try:
+        config.getoption("hypothesis_profile")
+    except ValueError:
+        return False
+    return True
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_configure(config: pytest.Config) -> None:
+    # tryfirst: the profiles must exist before hypothesis' own plugin loads --hypothesis-profile
+    if not _wants_profiles(config):
+        return
+    from .runner import register_profiles
+
+    register_profiles()
+    paths = [str(Path(p)) for p in config.getoption(_OPT)]
+    if not paths:
+        return
+    for p in paths:
+        if not Path(p).exists():
+            raise pytest.UsageError(f"--geocbf-specs: {p} does not exist")
+    config._geocbf_roots = [Path(p).resolve() for p in paths]  # type: ignore[attr-defined]
+    explicit = getattr(config, "args_source", None) == pytest.Config.ArgsSource.ARGS
+    config.args = [*config.args, *paths] if explicit else paths
+
+
+def _selected(config: pytest.Config) -> list[str]:
+    from .properties import PROPERTIES
+
+    raw = config.getoption("geocbf_properties")
+    if not raw:
+        return list(PROPERTIES)
+    names = [n.strip() for n in raw.split(",") if n.strip()]
+    unknown = [n for n in names if n not in PROPERTIES]
+    if unknown:
+        raise pytest.UsageError(
+            f"--geocbf-properties: unknown {', '.join(unknown)}; expected some of "
+            f"{', '.join(PROPERTIES)}"
+        )
+    return names
+
+
+def pytest_collect_file(file_path: Path, parent: pytest.Collector) -> Any:
+    roots = getattr(parent.config, "_geocbf_roots", None)
+    if not roots or file_path.suffix not in _SUFFIXES:
+        return None
+    fp = file_path.resolve()
+    if any(fp == r or r in fp.parents for r in roots):
+        return SpecFile.from_parent(parent, path=file_path)
+    return None
+
+
+class SpecFile(pytest.File):
+    """One spec file: loads and compiles it, yields one item per property."""
+
+    def collect(self) -> Any:
+        from .harness import SpecHarness
+
+        harness = SpecHarness.from_path(self.path)
+        for name in _selected(self.config):
+            yield PropertyItem.from_parent(self, name=name, harness=harness)
+
+
+class PropertyItem(pytest.Item):
+    """One property of one spec, run with hypothesis."""
+
+    def __init__(self, *, harness: Any, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.harness = harness
+
+    def runtest(self) -> None:
+        from .runner import run_property
+
+        run_property(self.harness, self.name)
+
+    def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException], style: Any = None) -> Any:
+        from .harness import PropertyFailure
+
+        if isinstance(excinfo.value, PropertyFailure | AssertionError):
+            return str(excinfo.value)
+        return super().repr_failure(excinfo)
+
+    def reportinfo(self) -> tuple[Any, int | None, str]:
+        return self.path, None, f"{self.path.name}::{self.name}"

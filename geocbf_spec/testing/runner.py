@@ -1,0 +1,146 @@
+"""Run a property under hypothesis, and replay one case.
+
+Hypothesis profiles (:func:`register_profiles`): ``geocbf-ci`` (fast, derandomised, no example
+database: the same cases on every run) and ``geocbf-thorough`` (many more cases). Select one
+with pytest's ``--hypothesis-profile``; without one, the properties run with ``geocbf-ci``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from hypothesis import HealthCheck, Phase, event, given, settings
+
+from .harness import Case, SpecHarness
+from .properties import PROPERTIES, TOL, Property, Tol
+
+__all__ = [
+    "PROFILES",
+    "property_settings",
+    "register_profiles",
+    "replay",
+    "run_property",
+]
+
+_SUPPRESS = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much]
+
+PROFILES: dict[str, dict[str, Any]] = {
+    "geocbf-ci": {
+        "max_examples": 20,
+        "deadline": None,
+        "derandomize": True,
+        "database": None,
+        "suppress_health_check": _SUPPRESS,
+        "print_blob": False,
+    },
+    "geocbf-thorough": {
+        "max_examples": 400,
+        "deadline": None,
+        "suppress_health_check": _SUPPRESS,
+    },
+}
+
+
+def register_profiles() -> None:
+    """Register the geocbf profiles unless a profile of that name already exists (idempotent;
+    a user's own definition, e.g. in a conftest, wins)."""
+    for name, kw in PROFILES.items():
+        try:
+            settings.get_profile(name)
+        except Exception:  # hypothesis raises InvalidArgument for unknown profiles
+            settings.register_profile(name, **kw)
+
+
+def _active_profile() -> str:
+    return str(getattr(settings, "_current_profile", None) or "default")
+
+
+def property_settings(prop: str | Property, base: settings | None = None) -> settings:
+    """Settings for one property: ``base`` (default: the loaded profile, or ``geocbf-ci`` when
+    hypothesis' own default profile is active), with the example count divided by the
+    property's cost and the deadline / slow-data health checks off."""
+    register_profiles()
+    p = PROPERTIES[prop] if isinstance(prop, str) else prop
+    if base is None:
+        name = _active_profile()
+        base = settings.get_profile("geocbf-ci") if name == "default" else settings.default
+    n = max(3, round(base.max_examples / p.cost))
+    return settings(
+        base,
+        max_examples=n,
+        deadline=None,
+        suppress_health_check=list(base.suppress_health_check) + _SUPPRESS,
+    )
+
+
+def run_property(
+    harness: SpecHarness,
+    prop: str | Property,
+    settings_: settings | None = None,
+    *,
+    tol: Tol = TOL,
+    require_applicable: bool = True,
+) -> dict[str, int]:
+    """Run one property over its strategy with hypothesis (shrinking on failure).
+
+    ``tol`` replaces the properties' tolerances and horizons (:class:`Tol`).
+
+    Raises
+    ------
+    PropertyFailure
+        The shrunk counterexample's replayable report (hypothesis also prints the
+        "Falsifying example").
+    AssertionError
+        When ``require_applicable`` and no drawn case was applicable (a vacuous run).
+
+    Returns
+    -------
+    dict
+        ``{"examples": n, "applicable": k}``.
+    """
+    p = PROPERTIES[prop] if isinstance(prop, str) else prop
+    s = settings_ if settings_ is not None else property_settings(p)
+    counts = {"examples": 0, "applicable": 0}
+    strategy = p.strategy(harness)
+
+    def check(case: Case) -> None:
+        counts["examples"] += 1
+        why = p.check(harness, case, tol)
+        if why is None:
+            counts["applicable"] += 1
+        else:
+            event(f"not applicable: {why}")
+
+    safe = "".join(ch if ch.isalnum() else "_" for ch in harness.name)
+    check.__name__ = check.__qualname__ = f"{p.name}__{safe}"
+    given(case=strategy)(s(check))()
+    phases = s.phases
+    if (
+        require_applicable
+        and Phase.generate in phases
+        and counts["examples"] >= 5
+        and counts["applicable"] == 0
+    ):
+        raise AssertionError(
+            f"geocbf property {p.name!r} was not applicable to any of {counts['examples']} "
+            f"cases of spec {harness.name!r}: the test is vacuous (check the strategy)"
+        )
+    return counts
+
+
+def replay(
+    spec_path: str | Path,
+    prop: str,
+    *,
+    t: float,
+    q: Any,
+    v: Any,
+    params: dict[str, Any] | None = None,
+) -> str | None:
+    """Re-run ``prop`` on one case of the spec at ``spec_path`` (as printed by a failure).
+
+    Returns what the check returned (None: it held); raises its PropertyFailure otherwise.
+    """
+    harness = SpecHarness.from_path(spec_path)
+    return PROPERTIES[prop].check(harness, Case.from_kwargs(t, q, v, params))
