@@ -319,3 +319,42 @@ def test_recheck_state_matches_report():
     q, v = np.eye(3), np.array([0.0, 0.0, 2.0])
     out = recheck_state(ctx, q, v, _audit_controller(ctx))
     assert out["linprog_margin"] > 0 and out["qp_feasible"]
+
+
+def test_lipschitz_audit_confirms_the_fallback_jump():
+    """Where the hard QP turns infeasible the zero fallback makes u jump: the bisection of the
+    worst pair keeps an O(1) change across a distance ~1e-11 (a confirmed discontinuity)."""
+    _camp, spec, _ = load_campaign(ROOT / "verify/fault_unequal_gamma_spheres.yaml")
+    rep = verify_spec(spec, samples=4000, **dict(SMALL, lipschitz_pairs=60))
+    lip = rep.data["lipschitz"]
+    assert lip["status"] == "INCONCLUSIVE" and lip["jumps_confirmed"] >= 1
+    jp = max(lip["jump_probes"], key=lambda p: p["final_change"])
+    assert jp["final_change"] > 1.0 and jp["final_distance"] < 1e-9
+    assert "infeasible_fallback" in jp["statuses"]
+    # clean specs: every probe collapses (Lipschitz)
+    _, spec2, _ = load_campaign(ROOT / "verify/clean_fig2_point_mass.yaml")
+    lip2 = verify_spec(spec2, samples=2000, **SMALL).data["lipschitz"]
+    assert lip2["jumps_confirmed"] == 0 and lip2["status"] == "PASS"
+    assert abs(lip2["slope"]) < 0.25
+
+
+def test_certificate_logic_is_exactly_as_computed():
+    from geocbf_spec.verify.core import VerifySettings, _certificate
+    from geocbf_spec.verify.feasibility import ChunkSummary
+
+    spec = gc.load_spec(ROOT / "specs/paper_fig3_spherical_pendulum.yaml")
+    ctx = VerifyContext(spec, 0)
+    st = VerifySettings(samples=1000, seed=0)
+    ok = ChunkSummary(drawn=1000, accepted=500, infeasible=0, min_margin_away=10.0)
+    cert = _certificate(ctx, st, ok, 0.5, {"estimate": 4.0, "pairs": 10, "cap": 20.0})
+    assert cert["kind"] == "certified" and cert["bound"] == pytest.approx(10.0 - 8.0 * 0.5)
+    assert "certified on K minus a tau-neighbourhood of D" in cert["statement"]
+    assert any("estimate, not a bound" in a for a in cert["assumptions"])
+    cert = _certificate(ctx, st, ok, 0.5, {"estimate": 20.0, "pairs": 10, "cap": 20.0})
+    assert cert["kind"] == "statistical" and cert["bound"] < 0
+    bad = ChunkSummary(drawn=1000, accepted=500, infeasible=3, min_margin_away=10.0)
+    cert = _certificate(ctx, st, bad, 0.01, {"estimate": 0.0, "pairs": 10, "cap": 20.0})
+    assert cert["kind"] == "statistical" and cert["bound"] is None
+    from scipy.stats import beta
+
+    assert cert["fraction_upper_bound"] == pytest.approx(beta.ppf(0.95, 4, 497))

@@ -597,6 +597,7 @@ def _lipschitz(
                     "x_prime": _state_json(ctx.manifold, q2[j], v2[j]),
                     "distance": float(dist[j]),
                     "status": [base[j].status, r2.status],
+                    "_j": j,
                 }
             )
         ra = np.asarray(ratios)
@@ -613,6 +614,16 @@ def _lipschitz(
     pos = mx > 0
     slope = _fit_slope(np.log(rh[pos]), np.log(mx[pos])) if pos.sum() >= 2 else 0.0
     worst_pairs.sort(key=lambda p: -p["ratio"])
+    probes = [
+        _bisect_jump(ctx, ctrl, q[p["_j"]], v[p["_j"]], U[p["_j"]], p["rho"])
+        for p in worst_pairs[:3]
+        if p["ratio"] > 0
+    ]
+    for p in worst_pairs:
+        p.pop("_j")
+    jumps = [p for p in probes if p["jump"]]
+    finite = mx[np.isfinite(mx) & (mx > 0)]
+    spread = float(finite.max() / finite.min()) if finite.size >= 2 else 1.0
     licq_fail = int(sum(1 for s in sig if s < ctx.tol.audit_licq))
     nonopt = sum(n for k, n in statuses.items() if k not in ("optimal", "saturated"))
     out.update(
@@ -629,8 +640,18 @@ def _lipschitz(
         active_set_switches=switches,
         statuses=statuses,
         worst_pairs=worst_pairs[:5],
+        ratio_spread=spread,
+        jump_probes=probes,
+        jumps_confirmed=len(jumps),
     )
-    if slope is not None and slope < -0.25:
+    if jumps:
+        jp = max(jumps, key=lambda p: p["final_change"])
+        out["status"] = INCONCLUSIVE
+        out["summary"] = (
+            f"discontinuity: bisection keeps |du| = {jp['final_change']:.3g} across "
+            f"d = {jp['final_distance']:.2g} (statuses {jp['statuses']}); slope {slope:.2f}"
+        )
+    elif slope is not None and slope < -0.25:
         kind = "jump" if slope < -0.75 else "LICQ failure"
         out["status"] = INCONCLUSIVE
         out["summary"] = f"slope {slope:.2f}: suspected {kind} (finite differences, not a proof)"
@@ -639,10 +660,70 @@ def _lipschitz(
         out["summary"] = (
             f"{nonopt} solves were not optimal (fallbacks): the law is not the QP's there"
         )
+    elif spread > 10.0:
+        out["status"] = INCONCLUSIVE
+        out["summary"] = (
+            f"max ratio varies {spread:.3g}x over rho (slope {slope:.2f}): a jump or kink "
+            "caught at the larger rho only"
+        )
     else:
         out["status"] = PASS
         out["summary"] = f"slope {slope:.2f} (Lipschitz-consistent) over {total} pairs"
     return out
+
+
+def _bisect_jump(
+    ctx: VerifyContext,
+    ctrl: Controller,
+    q: Array,
+    v: Array,
+    U: Array,
+    rho: float,
+    iters: int = 30,
+) -> dict[str, Any]:
+    """Bisect the perturbation path of a pair, keeping the half where u changes more.
+
+    The kept half carries at least half of the change (triangle inequality). After ``iters``
+    halvings a Lipschitz law leaves ``|du| <= L rho 2^-iters`` (~0), while a jump of size J stays
+    in the kept half (its change is >= J minus the continuous part): a jump is *confirmed* when
+    the final change is at least a quarter of the initial one across ``d ~ rho 2^-iters``.
+    """
+
+    def point(s: float) -> tuple[Array, Array]:
+        if s == 0.0:
+            return q, v
+        q2, v2 = _perturb(ctx, q[None], v[None], s * rho, U[None])
+        return q2[0], v2[0]
+
+    def u_at(s: float) -> tuple[Array, str]:
+        qs, vs = point(s)
+        r = ctrl.step(0.0, qs, vs, check=False)
+        return r.u, r.status
+
+    a, b = 0.0, 1.0
+    (ua, sa), (ub, sb) = u_at(a), u_at(b)
+    du0 = float(np.linalg.norm(ub - ua))
+    for _ in range(iters):
+        m = 0.5 * (a + b)
+        um, sm = u_at(m)
+        if np.linalg.norm(um - ua) >= np.linalg.norm(ub - um):
+            b, ub, sb = m, um, sm
+        else:
+            a, ua, sa = m, um, sm
+    qa, va = point(a)
+    qb, vb = point(b)
+    d = float(state_distance(ctx.manifold, qa[None], va[None], qb[None], vb[None])[0])
+    du = float(np.linalg.norm(ub - ua))
+    return {
+        "rho": rho,
+        "initial_change": du0,
+        "final_change": du,
+        "final_distance": d,
+        "statuses": [sa, sb],
+        "x": _state_json(ctx.manifold, qa, va),
+        "x_prime": _state_json(ctx.manifold, qb, vb),
+        "jump": bool(du0 > 0 and du >= 0.25 * du0 and du > 1e-6),
+    }
 
 
 # ---------------------------------------------------------------------------- initial state

@@ -114,6 +114,11 @@ class VerifyReport:
                 f"{comp['samples']} in C, meets boundary {comp['meets_boundary_of_C']}, "
                 f"infeasible {comp['infeasible']}{extra}"
             )
+        near = ", ".join(
+            f"{n['set']} {_fmt(n['exponent_hill'], '.2f')} (codim {n['expected_codimension']})"
+            for n in sing["near_D"]
+        )
+        lines.append(f"             near-D scaling exponents: {near}")
         lip = d["lipschitz"]
         if "per_rho" in lip:
             lines.append(
