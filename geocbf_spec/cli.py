@@ -257,12 +257,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress output")
     s.set_defaults(func=cmd_simulate)
 
-    try:
-        from .verify.cli import add_verify_parser
-    except ImportError:  # verify not installed in this build
-        pass
-    else:
-        add_verify_parser(sub)
+    from .testing.cli import add_testgen_parser
+    from .verify.cli import add_verify_parser
+
+    add_verify_parser(sub)
+    add_testgen_parser(sub)
     return p
 
 

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from .controller import Controller, StepResult
+from .errors import StateError
 from .integrate import rk4_step
 from .manifolds import matvec
 
@@ -171,12 +172,12 @@ def simulate(
     u_hold = None
     next_progress = 0.0
 
-    def record(t: float, qq: np.ndarray, vv: np.ndarray, r: StepResult) -> None:
+    def record(t: float, qq: np.ndarray, vv: np.ndarray, r: StepResult, u: np.ndarray) -> None:
         ref = ctrl.reference_at(t)
         rec["t"].append(t)
         rec["q"].append(qq)
         rec["v"].append(vv)
-        rec["u"].append(r.u)
+        rec["u"].append(u)
         rec["V"].append(float(r.rows.V))
         rec["g"].append(r.rows.g)
         rec["h"].append(r.rows.h)
@@ -201,7 +202,12 @@ def simulate(
         if stop != "completed":
             events.append({"t": t, "kind": "stop", "detail": stop})
             break
-        a, r = accel(t, q, v, False)
+        try:
+            a, r = accel(t, q, v, False)
+        except StateError as exc:  # a non-finite control at a finite state: stop, keep the data
+            stop = f"diverged: {exc}"
+            events.append({"t": t, "kind": "stop", "detail": stop})
+            break
         if r.status != last_status:
             events.append({"t": t, "kind": "qp_status", "detail": f"{last_status} -> {r.status}"})
             last_status = r.status
@@ -215,15 +221,21 @@ def simulate(
                 }
             )
         violated |= r.rows.g < 0
-        if k % record_every == 0 or k == n_steps:
-            record(t, q, v, r)
-        if k == n_steps:
-            break
         if hold is not None and k % hold == 0:
             u_hold = r.u
+        if k % record_every == 0 or k == n_steps:
+            # under zero-order hold the applied input is the held one (rows are fresh: logging)
+            record(t, q, v, r, r.u if u_hold is None else u_hold)
+        if k == n_steps:
+            break
         # RK4 (RKMK4 on SO3); the first stage reuses the step's controller evaluation.
         k1 = man.flow(x, y, a) if hold is None else f(t, x, y, u_hold)
-        x, y = rk4_step(man, partial(f, u_hold=u_hold), t, x, y, dt, k1)
+        try:
+            x, y = rk4_step(man, partial(f, u_hold=u_hold), t, x, y, dt, k1)
+        except StateError as exc:  # a Runge-Kutta stage blew up: stop, keep the data so far
+            stop = f"diverged: in the step from t={t:.6g}: {exc}"
+            events.append({"t": t, "kind": "stop", "detail": stop})
+            break
         if project:
             qq, vv = man.project(*man.from_flow(x, y))
             x, y = man.to_flow(qq, vv)
@@ -239,8 +251,8 @@ def simulate(
         v=np.asarray(rec["v"]),
         u=np.asarray(rec["u"]),
         V=np.asarray(rec["V"]),
-        g=np.asarray(rec["g"]).reshape(-1, l),
-        h=np.asarray(rec["h"]).reshape(-1, l),
+        g=np.asarray(rec["g"]).reshape(len(rec["t"]), l),
+        h=np.asarray(rec["h"]).reshape(len(rec["t"]), l),
         status=np.asarray(rec["status"]),
         delta=np.asarray(rec["delta"]),
         tracking_error=np.asarray(rec["trk"]),

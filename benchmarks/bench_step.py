@@ -1,0 +1,127 @@
+"""Per-step latency of the compiled controller, against a bare solver call on the same QP data.
+
+Run::
+
+    .venv/bin/python benchmarks/bench_step.py            # ~1 min
+    .venv/bin/python benchmarks/bench_step.py --quick    # fewer repetitions
+
+For every backend, l in {1, 4, 10} CBF rows, without and with input bounds, it times
+
+* ``step``: the full control step ``ctrl.step(t, q, v)`` (state check, reference, rows, row
+  scaling, QP, residual/KKT re-check, result),
+* ``rows``: the row evaluation alone,
+* ``bare``: one ``daqp.solve`` call on the canonical arrays the step built (the baseline; the
+  same data, measured in the same run, interleaved with the steps),
+
+on 400 states of a real closed-loop run (the Fig. 3 spherical pendulum; the extra constraints are
+keep-out cones elsewhere on the sphere), and prints median and p99 in microseconds and the ratio
+step / bare. The states come from a simulation, so active sets are realistic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import daqp
+import numpy as np
+
+import geocbf_spec as gc
+from geocbf_spec.build import initial_state
+from geocbf_spec.rows import ConstraintSet, evaluate_rows
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def constraint_set(base: ConstraintSet, l: int) -> ConstraintSet:
+    """The spec's two cones, plus keep-out cones of 10 deg around upward directions."""
+    if l <= base.size:
+        sl = slice(0, l)
+        return ConstraintSet(
+            base.names[sl],
+            base.centers[sl],
+            base.b[sl],
+            base.sign[sl],
+            base.gamma[sl],
+            base.mu[sl],
+        )
+    extra = l - base.size
+    ang = np.linspace(0, 2 * np.pi, extra, endpoint=False)
+    centers = np.stack([0.5 * np.cos(ang), 0.5 * np.sin(ang), np.full(extra, 0.75)], axis=-1)
+    centers /= np.linalg.norm(centers, axis=-1, keepdims=True)
+    b = np.full(extra, 1 - np.cos(np.radians(10)))
+    return ConstraintSet(
+        base.names + tuple(f"keep_out_{k}" for k in range(extra)),
+        np.concatenate([base.centers, centers]),
+        np.concatenate([base.b, b]),
+        np.concatenate([base.sign, -np.ones(extra)]),
+        np.concatenate([base.gamma, np.full(extra, 3.0)]),
+        np.concatenate([base.mu, np.full(extra, 10.0)]),
+    )
+
+
+def pct(xs: list[float], p: float) -> float:
+    return float(np.percentile(np.asarray(xs), p))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    reps = 3 if args.quick else 10
+
+    spec = gc.load_spec(ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml")
+    base = gc.compile_spec(spec)
+    q0, v0 = initial_state(spec)
+    run = gc.simulate(base, t_final=4.0, dt=1e-2, q0=q0, v0=v0)
+    states = [(float(t), q, v) for t, q, v in zip(run.t, run.q, run.v, strict=True)][:400]
+
+    print(
+        f"{'backend':<7} {'l':>3} {'bounds':<6} {'step med':>9} {'step p99':>9} "
+        f"{'rows med':>9} {'bare med':>9} {'bare p99':>9} {'step/bare':>10}"
+    )
+    for backend in ("daqp", "cvxpy"):
+        for l in (1, 4, 10):
+            for bounds in (None, (np.full(3, -40.0), np.full(3, 40.0))):
+                ctrl = gc.Controller(
+                    base.manifold,
+                    constraint_set(base.constraints, l),
+                    base.clf,
+                    base.reference,
+                    kind="clf_cbf_qp",
+                    H=base.H,
+                    lam=base.lam,
+                    bounds=bounds,
+                    backend=backend,
+                )
+                ws = ctrl._qp.ws  # the canonical arrays the step just built
+                step_t: list[float] = []
+                rows_t: list[float] = []
+                bare_t: list[float] = []
+                n_reps = reps if backend == "daqp" else 1
+                for t, q, v in states * n_reps:
+                    t0 = time.perf_counter()
+                    ctrl.step(t, q, v)
+                    t1 = time.perf_counter()
+                    evaluate_rows(
+                        ctrl.manifold, ctrl.constraints, ctrl.clf, q, v, ctrl.reference_at(t)
+                    )
+                    t2 = time.perf_counter()
+                    daqp.solve(ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense)
+                    t3 = time.perf_counter()
+                    step_t.append(t1 - t0)
+                    rows_t.append(t2 - t1)
+                    bare_t.append(t3 - t2)
+                us = 1e6
+                sm, bm = statistics.median(step_t), statistics.median(bare_t)
+                print(
+                    f"{backend:<7} {l:>3} {'yes' if bounds else 'no':<6} {sm * us:9.1f} "
+                    f"{pct(step_t, 99) * us:9.1f} {statistics.median(rows_t) * us:9.1f} "
+                    f"{bm * us:9.1f} {pct(bare_t, 99) * us:9.1f} {sm / bm:10.1f}"
+                )
+
+
+if __name__ == "__main__":
+    main()
