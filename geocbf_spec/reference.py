@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .lie import exp_so3
-from .manifolds.base import Array, matvec
+from .manifolds.base import Array, matvec, stack_last
 from .rows import Reference
 
 __all__ = ["ReferenceTrajectory", "SignalFn", "circle_frame", "make_reference"]
@@ -96,7 +96,7 @@ def _const(point: Array, vel_shape: tuple[int, ...] = (3,)) -> Callable:
 def _sines(sx: SignalFn, sy: SignalFn, sz: SignalFn) -> Callable:
     def fn(t: Array) -> tuple[Array, Array, Array]:
         x, y, z = sx(t), sy(t), sz(t)
-        return tuple(np.stack([x[k], y[k], z[k]], axis=-1) for k in range(3))  # type: ignore[return-value]
+        return tuple(stack_last([x[k], y[k], z[k]]) for k in range(3))  # type: ignore[return-value]
 
     return fn
 
@@ -107,11 +107,11 @@ def _spherical(th: SignalFn, ph: SignalFn, R0: Array) -> Callable:
         b, db, ddb = ph(t)
         sa, ca, sb, cb = np.sin(a), np.cos(a), np.sin(b), np.cos(b)
         z = np.zeros_like(a)
-        u = np.stack([sa * cb, sa * sb, ca], -1)
-        u_a = np.stack([ca * cb, ca * sb, -sa], -1)
-        u_b = np.stack([-sa * sb, sa * cb, z], -1)
-        u_ab = np.stack([-ca * sb, ca * cb, z], -1)
-        u_bb = np.stack([-sa * cb, -sa * sb, z], -1)
+        u = stack_last([sa * cb, sa * sb, ca])
+        u_a = stack_last([ca * cb, ca * sb, -sa])
+        u_b = stack_last([-sa * sb, sa * cb, z])
+        u_ab = stack_last([-ca * sb, ca * cb, z])
+        u_bb = stack_last([-sa * cb, -sa * sb, z])
         da_, db_, dda_, ddb_ = (x[..., None] for x in (da, db, dda, ddb))
         v = da_ * u_a + db_ * u_b
         acc = dda_ * u_a + ddb_ * u_b - da_**2 * u + 2 * da_ * db_ * u_ab + db_**2 * u_bb
@@ -140,14 +140,13 @@ def _zyx(sy: SignalFn, sp: SignalFn, sr: SignalFn, R0: Array) -> Callable:
         R = R0 @ _rot(2, y) @ _rot(1, p) @ _rot(0, r)
         sp_, cp, sr_, cr = np.sin(p), np.cos(p), np.sin(r), np.cos(r)
         # Body rate of Rz(y) Ry(p) Rx(r) and its derivative.
-        W = np.stack([dr - dy * sp_, dp * cr + dy * sr_ * cp, -dp * sr_ + dy * cr * cp], -1)
-        dW = np.stack(
+        W = stack_last([dr - dy * sp_, dp * cr + dy * sr_ * cp, -dp * sr_ + dy * cr * cp])
+        dW = stack_last(
             [
                 ddr - ddy * sp_ - dy * dp * cp,
                 ddp * cr - dp * dr * sr_ + ddy * sr_ * cp + dy * (dr * cr * cp - dp * sr_ * sp_),
                 -ddp * sr_ - dp * dr * cr + ddy * cr * cp - dy * (dr * sr_ * cp + dp * cr * sp_),
-            ],
-            -1,
+            ]
         )
         return R, W, dW
 

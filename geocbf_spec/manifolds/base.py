@@ -24,6 +24,7 @@ trajectory ``p(t)`` (checked by the contract tests in ``tests/test_manifold_cont
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
@@ -47,6 +48,12 @@ _I2 = np.array([2, 0, 1])
 def cross(a: Array, b: Array) -> Array:
     """Batched cross product over the last axis (3x cheaper than ``np.cross`` on small arrays)."""
     return a[..., _I1] * b[..., _I2] - a[..., _I2] * b[..., _I1]
+
+
+def stack_last(xs: Sequence[Array]) -> Array:
+    """``np.stack(xs, axis=-1)`` for equally shaped arrays (~10x cheaper on 0-d inputs)."""
+    out = np.array(xs)
+    return out if out.ndim == 1 else np.moveaxis(out, 0, -1)
 
 
 class Manifold(ABC):

@@ -16,11 +16,12 @@ import numpy as np
 from .base import Array, Manifold, cross, dot
 
 _E3 = np.array([0.0, 0.0, 1.0])
+_I3 = np.eye(3)
 
 
 def _proj(q: Array) -> Array:
     """``P(q) = I - q q^T`` batched."""
-    return np.eye(3) - q[..., :, None] * q[..., None, :]
+    return _I3 - q[..., :, None] * q[..., None, :]
 
 
 class S2(Manifold):
