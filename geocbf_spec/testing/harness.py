@@ -80,7 +80,14 @@ class Case:
 
 
 class PropertyFailure(AssertionError):
-    """A property does not hold at a case; the message is a replayable report."""
+    """A property does not hold at a case; the message is a replayable report.
+
+    Attributes ``prop`` (the property's name) and ``case`` (the :class:`Case`) are set by
+    :meth:`SpecHarness.fail`.
+    """
+
+    prop: str = ""
+    case: Case | None = None
 
 
 def rebuild(ctrl: Controller, **overrides: Any) -> Controller:
@@ -188,4 +195,6 @@ class SpecHarness:
             + (f"  params: {kw['params']!r}\n" if kw["params"] else "")
             + f'  replay: python -c "{call}"'
         )
-        return PropertyFailure(msg)
+        exc = PropertyFailure(msg)
+        exc.prop, exc.case = prop, case
+        return exc

@@ -79,7 +79,9 @@ class Tol:
     dt = 3.1e-4). A genuinely unsafe loop violates C by far more than its discretisation
     error."""
     manifold_dt: float = 5e-4
-    """RK4 step of :func:`manifold_invariants` (over 0.1 s; the S2 invariants drift as dt^5)."""
+    """RK4 step of :func:`manifold_invariants` (the S2 invariants drift as dt^5)."""
+    manifold_horizon: float = 0.1
+    """Closed-loop horizon (s) of :func:`manifold_invariants`."""
     row: float = 1e-6
     """Allowed violation of a unit-normalised CBF / bound row (a distance in input space)."""
     kkt: float = 1e-5
@@ -257,16 +259,18 @@ def row_consistency(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
 def manifold_invariants(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
     """The closed loop stays on the manifold (the integrated form preserves its invariants).
 
-    Over ``0.1 s`` at ``dt = tol.manifold_dt`` the manifold error (``||q| - 1|``, ``|q.w|`` on
-    S2; ``||R^T R - I||``, ``|det R - 1|`` on SO3) must stay below ``tol.manifold``, or else
-    shrink at least 8-fold when dt is halved (RK4 keeps the S2 invariants to O(dt^5) per step;
-    a flow that leaks off the manifold does not converge). Statuses must be known ones. Loops
-    that need unbounded input (``|u| > 1e6``: near D, MATH.md section 6) are not applicable.
+    Over ``tol.manifold_horizon`` (0.1 s) at ``tol.manifold_dt`` the manifold error
+    (``||q| - 1|``, ``|q.w|`` on S2; ``||R^T R - I||``, ``|det R - 1|`` on SO3) must stay
+    below ``tol.manifold``, or else shrink at least 8-fold when dt is halved (RK4 keeps the
+    S2 invariants to O(dt^5) per step; a flow that leaks off the manifold does not converge).
+    Statuses must be known ones. Loops that need unbounded input (``|u| > 1e6``: near D,
+    MATH.md section 6) are not applicable.
     """
     from ..compiler import STATUSES
 
     ctrl = H.ctrl
-    res = closed_loop(ctrl, case.t, case.q, case.v, 0.1, tol.manifold_dt)
+    T = tol.manifold_horizon
+    res = closed_loop(ctrl, case.t, case.q, case.v, T, tol.manifold_dt)
     if res["u_max"] > 1e6:
         return f"unbounded input near D (|u| = {res['u_max']:.3g})"
     bad = [s for s in res["status"] if s not in (*STATUSES, "saturated")]
@@ -275,7 +279,7 @@ def manifold_invariants(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | Non
     m = float(res["manifold_error"].max())
     if m <= tol.manifold:
         return None
-    fine = closed_loop(ctrl, case.t, case.q, case.v, 0.1, tol.manifold_dt / 2)
+    fine = closed_loop(ctrl, case.t, case.q, case.v, T, tol.manifold_dt / 2)
     mf = float(fine["manifold_error"].max())
     if not mf <= m / 8.0:
         k = int(np.argmax(res["manifold_error"]))

@@ -33,10 +33,12 @@ PROFILES: dict[str, dict[str, Any]] = {
         "database": None,
         "suppress_health_check": _SUPPRESS,
         "print_blob": False,
+        "report_multiple_bugs": False,
     },
     "geocbf-thorough": {
         "max_examples": 400,
         "deadline": None,
+        "report_multiple_bugs": False,
         "suppress_health_check": _SUPPRESS,
     },
 }
@@ -70,6 +72,7 @@ def property_settings(prop: str | Property, base: settings | None = None) -> set
         base,
         max_examples=n,
         deadline=None,
+        report_multiple_bugs=False,
         suppress_health_check=list(base.suppress_health_check) + _SUPPRESS,
     )
 
@@ -80,11 +83,13 @@ def run_property(
     settings_: settings | None = None,
     *,
     tol: Tol = TOL,
+    strategy: Any = None,
     require_applicable: bool = True,
 ) -> dict[str, int]:
     """Run one property over its strategy with hypothesis (shrinking on failure).
 
-    ``tol`` replaces the properties' tolerances and horizons (:class:`Tol`).
+    ``tol`` replaces the properties' tolerances and horizons (:class:`Tol`); ``strategy``
+    replaces the property's strategy of cases (e.g. a narrower one, to shrink faster).
 
     Raises
     ------
@@ -102,7 +107,8 @@ def run_property(
     p = PROPERTIES[prop] if isinstance(prop, str) else prop
     s = settings_ if settings_ is not None else property_settings(p)
     counts = {"examples": 0, "applicable": 0}
-    strategy = p.strategy(harness)
+    if strategy is None:
+        strategy = p.strategy(harness)
 
     def check(case: Case) -> None:
         counts["examples"] += 1
