@@ -142,8 +142,11 @@ class Controller:
     # ------------------------------------------------------------------ inspection
     def check_state(self, q: Any, v: Any) -> tuple[np.ndarray, np.ndarray]:
         """Validate one state: finite and on the tangent bundle (else :class:`StateError`)."""
-        q = np.asarray(q, dtype=float)
-        v = np.asarray(v, dtype=float)
+        try:
+            q = np.asarray(q, dtype=float)
+            v = np.asarray(v, dtype=float)
+        except (TypeError, ValueError) as exc:  # strings, ragged lists, None ...
+            raise StateError(f"state: expected numeric arrays q and v, got {exc}") from None
         man = self.manifold
         if q.shape != man.point_shape or v.shape != (3,):
             raise StateError(

@@ -58,3 +58,10 @@ class SolverError(GeocbfError, RuntimeError):
 
 class UsageError(GeocbfError, ValueError):
     """Invalid command-line options or output locations (exit code 2)."""
+
+
+class OutputError(UsageError):
+    """An output file could not be written (no such folder, no space, permissions): exit code 2.
+
+    Outputs are written atomically, so the previous file (if any) is left untouched.
+    """

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import UsageError
+from .errors import OutputError, UsageError
 
 __all__ = ["atomic_write", "ensure_writable_dir", "write_json", "write_npz", "write_text"]
 
@@ -23,11 +23,11 @@ def atomic_write(path: Path, writer: Callable[[Any], None], mode: str = "w") -> 
     """Call ``writer(fileobj)`` to a temp file beside ``path``, then rename it over ``path``."""
     path = Path(path)
     if path.is_dir():
-        raise UsageError(f"cannot write {path}: it is a folder; choose a file name")
+        raise OutputError(f"cannot write {path}: it is a folder; choose a file name")
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError as exc:
-        raise UsageError(
+        raise OutputError(
             f"cannot write {path}: {exc.strerror or exc} (in folder {path.parent}); choose "
             "another path"
         ) from None
@@ -37,9 +37,14 @@ def atomic_write(path: Path, writer: Callable[[Any], None], mode: str = "w") -> 
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError):  # disk full, quota, permissions: the old file is intact
+            raise OutputError(
+                f"cannot write {path}: {exc.strerror or exc}; the previous file (if any) is "
+                "unchanged: free some space or choose another folder"
+            ) from exc
         raise
 
 

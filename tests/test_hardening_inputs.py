@@ -29,7 +29,7 @@ from test_spec_bad_inputs import CASES as SPEC_CASES
 from test_spec_bad_inputs import R3, S2, SO3
 
 from geocbf_spec import cli
-from geocbf_spec.errors import GeocbfError, SpecError, UsageError
+from geocbf_spec.errors import GeocbfError, OutputError, SpecError, UsageError
 
 # A spec that simulates in a few milliseconds (for the output-folder and option rows).
 FAST = R3.replace("t_final: 5.0", "t_final: 0.01")
@@ -305,7 +305,7 @@ FILES = [
     Row(
         "schema-out-under-a-file",
         ("schema", "--out", "{d}/blocker/schema.json"),
-        UsageError,
+        OutputError,
         files={"x": _make_file_in_the_way},
         contains="cannot write",
     ),

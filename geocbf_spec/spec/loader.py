@@ -18,7 +18,16 @@ import yaml
 from pydantic import ValidationError
 
 from ..errors import SpecError
-from .models import MAX_MAGNITUDE, PROBLEM, REFERENCE_KINDS, Spec, all_keys, format_path, show
+from .models import (
+    MAX_MAGNITUDE,
+    MIN_POSITIVE,
+    PROBLEM,
+    REFERENCE_KINDS,
+    Spec,
+    all_keys,
+    format_path,
+    show,
+)
 
 __all__ = [
     "MAX_ALIASES",
@@ -609,6 +618,18 @@ def validate_spec_data(
     return _validate(data, {}, source, validators)
 
 
+def _with_min_positive(node: Any) -> Any:
+    """Every positive quantity (``exclusiveMinimum: 0``) is also ``>= MIN_POSITIVE``."""
+    if isinstance(node, list):
+        return [_with_min_positive(x) for x in node]
+    if not isinstance(node, dict):
+        return node
+    out = {k: _with_min_positive(v) for k, v in node.items()}
+    if out.get("exclusiveMinimum") == 0 and out.get("type") == "number":
+        out["minimum"] = MIN_POSITIVE
+    return out
+
+
 def spec_json_schema() -> dict[str, Any]:
     """The JSON Schema (draft 2020-12) of a spec file, keys by their YAML names.
 
@@ -616,7 +637,7 @@ def spec_json_schema() -> dict[str, Any]:
     signals, ``_deg`` twins, ``max_abs`` ...). Checks that need numerics (unit vectors, SO(3)
     membership, SPD, c1 > 0, manifold-dependent rules) are left to :func:`load_spec`.
     """
-    body = Spec.model_json_schema(by_alias=True, mode="validation")
+    body = _with_min_positive(Spec.model_json_schema(by_alias=True, mode="validation"))
     body.pop("title", None)
     body.pop("description", None)
     return {
