@@ -357,4 +357,10 @@ def test_certificate_logic_is_exactly_as_computed():
     assert cert["kind"] == "statistical" and cert["bound"] is None
     from scipy.stats import beta
 
-    assert cert["fraction_upper_bound"] == pytest.approx(beta.ppf(0.95, 4, 497))
+    assert cert["fraction_upper_bound"] == pytest.approx(beta.ppf(0.95, 4, 497), rel=1e-9)
+    from geocbf_spec.verify.core import clopper_pearson_upper
+
+    for k, n in [(1, 10), (5, 100), (50, 20000), (999, 1000)]:
+        assert clopper_pearson_upper(k, n, 0.05) == pytest.approx(
+            beta.ppf(0.95, k + 1, n - k), rel=1e-9
+        )

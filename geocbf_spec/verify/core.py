@@ -144,6 +144,37 @@ def _state_json(man, q: Array, v: Array) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------------ helpers
+def clopper_pearson_upper(k: int, n: int, beta: float) -> float:
+    """One-sided Clopper-Pearson upper bound: the p with ``P(X <= k | n, p) = beta``.
+
+    ``1 - beta^(1/n)`` when ``k = 0``; otherwise bisection on the binomial CDF (log space, no
+    scipy needed; equals ``scipy.stats.beta.ppf(1 - beta, k + 1, n - k)``).
+    """
+    if k >= n:
+        return 1.0
+    if k == 0:
+        return 1.0 - beta ** (1.0 / n)
+    i = np.arange(k + 1, dtype=float)
+    lg = np.frompyfunc(math.lgamma, 1, 1)
+    logc = float(math.lgamma(n + 1)) - lg(i + 1).astype(float) - lg(n - i + 1).astype(float)
+
+    def cdf(p: float) -> float:
+        t = logc + i * math.log(p) + (n - i) * math.log1p(-p)
+        mx = t.max()
+        return float(math.exp(mx) * np.exp(t - mx).sum())
+
+    lo, hi = k / n, 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if cdf(mid) > beta:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-15:
+            break
+    return hi
+
+
 def _draw_in_c(
     ctx: VerifyContext, stream: int, n: int, cap_factor: int = 200
 ) -> tuple[Array, Array, int]:
@@ -241,7 +272,10 @@ def recheck_state(ctx: VerifyContext, q: Array, v: Array, qp: Controller | None 
     """Independent re-check of one state: linprog margin and the QP backend's verdict."""
     r = ctx.rows(q[None], v[None])
     a, b = ctx.scaled(r)
-    lp = margin_linprog(a[0], b[0], ctx.lo, ctx.hi)
+    try:
+        lp: float | None = margin_linprog(a[0], b[0], ctx.lo, ctx.hi)
+    except ImportError:  # scipy is optional at run time: the QP backends still re-check
+        lp = None
     out: dict[str, Any] = {"linprog_margin": _num(lp)}
     if qp is not None:
         try:
@@ -436,7 +470,9 @@ def _singular_set(
             "samples": int(within.sum()),
             "in_C": nin,
             "meets_C": nin > 0,
-            "meets_boundary_of_C": bool(0 < nin < int(within.sum())),
+            # the section over the (connected) Q is connected: it meets the boundary of C iff it
+            # has states both in and out of C (the velocity ball is not applied to this claim)
+            "meets_boundary_of_C": bool(0 < int(an.in_c.sum()) < len(qc)),
             "infeasible": int(bad.sum()),
             "min_margin": _num(m[inc].min()) if nin else None,
             "max_psi0_norm": _num(an.psi0_norm[within].max()) if within.any() else None,
@@ -766,8 +802,6 @@ def _certificate(
     r_cov: float | None,
     L_est: dict[str, Any],
 ) -> dict[str, Any]:
-    from scipy.stats import beta as beta_dist
-
     N = merged.accepted
     k = merged.infeasible
     b = 1.0 - st.confidence
@@ -776,7 +810,7 @@ def _certificate(
     elif k == 0:
         p_up = 1.0 - b ** (1.0 / N)
     else:
-        p_up = float(beta_dist.ppf(1.0 - b, k + 1, N - k)) if k < N else 1.0
+        p_up = clopper_pearson_upper(k, N, b)
     stat = (
         f"{N} states of C checked, {k} infeasible: the infeasible fraction of C (within K) is "
         f"below {p_up:.3g} at confidence {st.confidence:g} "
