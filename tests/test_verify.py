@@ -364,3 +364,10 @@ def test_certificate_logic_is_exactly_as_computed():
         assert clopper_pearson_upper(k, n, 0.05) == pytest.approx(
             beta.ppf(0.95, k + 1, n - k), rel=1e-9
         )
+
+
+def test_no_constraints_is_an_exact_pass():
+    spec = gc.load_spec(ROOT / "tests/data/s2_minimal.yaml")
+    rep = verify_spec(spec, samples=1000, **SMALL)
+    assert rep.verdict == "pass" and rep.data["certificate"]["kind"] == "certified"
+    validate_report(json.loads(json.dumps(rep.to_json())))

@@ -947,8 +947,18 @@ def verify_spec(
         worst_feasible = (np.zeros((0, *man.point_shape)), np.zeros((0, 3)))
     m_away = float(merged.min_margin_away)
     cap = 2.0 * m_away if np.isfinite(m_away) and m_away > 0 else np.inf
-    L_est = _margin_lipschitz(ctx, st, worst_feasible, cap)
-    cert = _certificate(ctx, st, merged, r_cov, L_est)
+    if ctx.constraints.size:
+        L_est = _margin_lipschitz(ctx, st, worst_feasible, cap)
+        cert = _certificate(ctx, st, merged, r_cov, L_est)
+    else:  # no hard rows: the QP (CLF row relaxed) is feasible everywhere, exactly
+        L_est = {"estimate": None, "cap": None, "per_rho": [], "pairs": 0}
+        cert = _certificate(ctx, st, merged, r_cov, L_est)
+        cert["kind"] = "certified"
+        cert["statement"] = (
+            "no constraints: the QP has no hard rows (the CLF row is relaxed), so it is "
+            "feasible at every state -- exact, no sampling argument needed"
+        )
+        cert["assumptions"] = ["the model is exact (MATH.md section 4: only CBF rows are hard)"]
     N = merged.accepted
     feas: dict[str, Any] = {
         "samples": N,
