@@ -7,12 +7,40 @@
 Two front ends: the pytest plugin (``pytest --geocbf-specs specs/``, see
 :mod:`geocbf_spec.testing.plugin`) and ``geocbf testgen SPEC -o tests/test_<name>.py``
 (:mod:`geocbf_spec.testing.testgen`). Needs the ``test`` extra (hypothesis).
+
+The names below are imported lazily: the pytest plugin lives in this package and is loaded by
+every pytest run, which must not pay for hypothesis and the strategies unless they are used.
 """
 
-from .harness import Case, PropertyFailure, SpecHarness, rebuild
-from .properties import PROPERTIES, TOL, Property, Tol, closed_loop
-from .runner import PROFILES, property_settings, register_profiles, replay, run_property
-from .strategies import SpecStrategies, unit_floats
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .harness import Case, PropertyFailure, SpecHarness, rebuild
+    from .properties import PROPERTIES, TOL, Property, Tol, closed_loop
+    from .runner import PROFILES, property_settings, register_profiles, replay, run_property
+    from .strategies import SpecStrategies, unit_floats
+
+_EXPORTS = {
+    "Case": "harness",
+    "PropertyFailure": "harness",
+    "SpecHarness": "harness",
+    "rebuild": "harness",
+    "PROPERTIES": "properties",
+    "TOL": "properties",
+    "Property": "properties",
+    "Tol": "properties",
+    "closed_loop": "properties",
+    "PROFILES": "runner",
+    "property_settings": "runner",
+    "register_profiles": "runner",
+    "replay": "runner",
+    "run_property": "runner",
+    "SpecStrategies": "strategies",
+    "unit_floats": "strategies",
+}
 
 __all__ = [
     "PROFILES",
@@ -32,3 +60,16 @@ __all__ = [
     "run_property",
     "unit_floats",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    mod = _EXPORTS.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])

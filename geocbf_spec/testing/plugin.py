@@ -128,8 +128,10 @@ class PropertyItem(pytest.Item):
     def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException], style: Any = None) -> Any:
         from .harness import PropertyFailure
 
-        if isinstance(excinfo.value, PropertyFailure | AssertionError):
-            return str(excinfo.value)
+        exc = excinfo.value
+        if isinstance(exc, PropertyFailure | AssertionError):
+            notes = [n for n in getattr(exc, "__notes__", ()) if n.strip()]  # hypothesis' own
+            return "\n".join([str(exc), *notes])
         return super().repr_failure(excinfo)
 
     def reportinfo(self) -> tuple[Any, int | None, str]:

@@ -24,6 +24,7 @@ __all__ = [
 ]
 
 _SUPPRESS = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much]
+_PHASES = [Phase.explicit, Phase.reuse, Phase.generate, Phase.target, Phase.shrink]  # no explain
 
 PROFILES: dict[str, dict[str, Any]] = {
     "geocbf-ci": {
@@ -34,11 +35,13 @@ PROFILES: dict[str, dict[str, Any]] = {
         "suppress_health_check": _SUPPRESS,
         "print_blob": False,
         "report_multiple_bugs": False,
+        "phases": _PHASES,
     },
     "geocbf-thorough": {
         "max_examples": 400,
         "deadline": None,
         "report_multiple_bugs": False,
+        "phases": _PHASES,
         "suppress_health_check": _SUPPRESS,
     },
 }

@@ -32,6 +32,7 @@ from .harness import Case
 __all__ = ["SpecStrategies", "unit_floats"]
 
 _BISECT = 48  # bisection steps: the boundary is found to 2^-48 of the path length
+_G_MARGIN = 1e-12  # g kept by the bisection (robust to re-projection rounding)
 
 
 def unit_floats(n: int) -> st.SearchStrategy[Array]:
@@ -102,7 +103,7 @@ class SpecStrategies:
         self.box = self._position_box(spec)
         self.specials = self._special_points(q0)
         anchors = [q0, *self.specials] if self.in_G(q0) else list(self.specials)
-        good = [p for p in anchors if self.in_G(p)]
+        good = [p for p in anchors if self.in_G(p, _G_MARGIN)]
         self.anchor = good[0] if good else q0
 
     # ------------------------------------------------------------------ geometry helpers
@@ -178,13 +179,17 @@ class SpecStrategies:
         return bool(np.all(g >= 0.0) and np.all(h > 0.0))
 
     def pull_into_G(self, q: Array) -> Array:
-        """``q`` itself if in G, else the last point of G on the geodesic from the anchor."""
+        """``q`` itself if in G, else the last point of G on the geodesic from the anchor.
+
+        The bisection keeps ``g > 1e-12`` (not 0): re-projecting the point onto the manifold
+        moves g by ~1e-16 and must not push a boundary point out of C.
+        """
         if self.in_G(q):
             return q
         lo, hi = 0.0, 1.0
         for _ in range(_BISECT):
             mid = 0.5 * (lo + hi)
-            if self.in_G(_geodesic(self.man, self.anchor, q, mid)):
+            if self.in_G(_geodesic(self.man, self.anchor, q, mid), _G_MARGIN):
                 lo = mid
             else:
                 hi = mid
