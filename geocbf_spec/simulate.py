@@ -91,10 +91,10 @@ class SimResult:
 def simulate(
     ctrl: Controller,
     *,
-    t_final: float,
-    dt: float,
-    q0: Any,
-    v0: Any,
+    t_final: float | None = None,
+    dt: float | None = None,
+    q0: Any = None,
+    v0: Any = None,
     control_period: float | None = None,
     project: bool = False,
     record_every: int = 1,
@@ -107,9 +107,9 @@ def simulate(
     ctrl
         The compiled controller.
     t_final, dt
-        Horizon and RK4 step.
+        Horizon and RK4 step (default: the spec's ``simulation`` settings).
     q0, v0
-        Initial state (validated).
+        Initial state, validated (default: the spec's ``initial``).
     control_period
         If given, zero-order hold: ``u`` is recomputed every ``control_period`` seconds
         (rounded to a whole number of steps) and held in between.
@@ -127,6 +127,24 @@ def simulate(
         becomes non-finite, leaves the manifold or blows up.
     """
     man = ctrl.manifold
+    spec = ctrl.spec
+    if spec is None and None in (t_final, dt, q0, v0):
+        raise ValueError(
+            "simulate: t_final, dt, q0 and v0 are required for a controller built without a "
+            "spec (use compile_spec, or pass them)"
+        )
+    if t_final is None:
+        t_final = float(spec.simulation.t_final)
+    if dt is None:
+        dt = float(spec.simulation.dt)
+    if q0 is None:
+        q0 = spec.initial.q
+    if v0 is None:
+        v0 = spec.initial.v
+    if not (0.0 < dt <= t_final < float("inf")):
+        raise ValueError(
+            f"simulate: expected 0 < dt <= t_final < inf, got dt={dt}, t_final={t_final}"
+        )
     q, v = ctrl.check_state(q0, v0)
     n_steps = round(t_final / dt)
     hold = None if control_period is None else max(1, round(control_period / dt))

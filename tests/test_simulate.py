@@ -197,3 +197,17 @@ def test_rkmk_agrees_with_nine_entry_rk4_on_so3():
     Rl, Wl = man.from_flow(xr, yr)
     assert np.abs(R9 - Rl).max() < 1e-9 and np.abs(x[9:] - Wl).max() < 1e-9
     assert np.abs(Rl.T @ Rl - np.eye(3)).max() < 1e-13  # and stays on SO(3) to roundoff
+
+
+def test_simulate_defaults_come_from_the_spec():
+    spec = gc.load_spec(SPECS[1])
+    data = spec.model_dump(mode="json", by_alias=True)
+    short = spec.model_validate({**data, "simulation": {"t_final": 0.05, "dt": 0.01}})
+    ctrl = gc.compile_spec(short)
+    r = gc.simulate(ctrl)
+    assert len(r.t) == 6 and np.allclose(r.q[0], short.initial.q)
+    bare = gc.Controller(ctrl.manifold, ctrl.constraints, ctrl.clf, ctrl.reference)
+    with pytest.raises(ValueError, match="required"):
+        gc.simulate(bare)
+    with pytest.raises(ValueError, match="dt"):
+        gc.simulate(ctrl, dt=-1.0)
