@@ -65,35 +65,6 @@ def scaled_rows(
     return a, rhs / scale, norm
 
 
-@lru_cache(maxsize=64)
-def _candidates(l: int) -> tuple[tuple[tuple[int, ...], tuple[int, ...]], ...]:
-    """Vertex candidates ``(support, zero coordinates)`` of the dual for ``l`` rows."""
-    out = []
-    for k in range(1, min(l, 4) + 1):
-        for S in combinations(range(l), k):
-            for J in combinations(range(3), k - 1):
-                out.append((S, J))
-    return tuple(out)
-
-
-def _solve_weights(cols: list[Array], k: int) -> tuple[Array, Array]:
-    """``w`` with ``w . col = 0`` for every col (``k - 1`` vectors of length ``k``, batched),
-    and ``s = sum(w)``; then ``lambda = w / s`` (singular when ``s`` ~ 0)."""
-    if k == 2:
-        (c,) = cols  # (N, 2): lambda . c = 0
-        w = np.stack([c[:, 1], -c[:, 0]], axis=-1)
-    elif k == 3:
-        w = np.cross(cols[0], cols[1])
-    else:  # k == 4: generalised cross product of three 4-vectors
-        M = np.stack(cols, axis=-2)  # (N, 3, 4)
-        ws = []
-        for i in range(4):
-            idx = [j for j in range(4) if j != i]
-            ws.append((-1) ** i * np.linalg.det(M[:, :, idx]))
-        w = np.stack(ws, axis=-1)
-    return w, w.sum(axis=-1)
-
-
 @dataclass(frozen=True)
 class MarginResult:
     """Margins of a batch of states.
@@ -110,8 +81,52 @@ class MarginResult:
     lam: Array
 
 
+def _sum_last(x: Array) -> Array:
+    """Sum over a short last axis (explicit adds: numpy's reduce is slow on tiny inner axes)."""
+    out = x[..., 0].copy()
+    for i in range(1, x.shape[-1]):
+        out += x[..., i]
+    return out
+
+
+def _group_eval(
+    lam: Array, A: Array, B: Array, ok: Array, lo: Array, hi: Array
+) -> tuple[Array, Array]:
+    """``F`` of candidate multipliers ``lam (S, m, k)`` on rows ``A (S, m, k, 3)``, ``B (S, m, k)``
+    (``+inf`` where ``ok`` is False), and the clipped, renormalised multipliers."""
+    lam = np.maximum(lam, 0.0)
+    lam /= np.maximum(_sum_last(lam), 1e-300)[..., None]
+    k = lam.shape[-1]
+    c = lam[..., 0, None] * A[..., 0, :]
+    F = lam[..., 0] * B[..., 0]
+    for i in range(1, k):
+        c += lam[..., i, None] * A[..., i, :]
+        F += lam[..., i] * B[..., i]
+    F += _sum_last(np.maximum(lo * c, hi * c))
+    return np.where(ok, F, np.inf), lam
+
+
+def _normalise(w: Array, s: Array) -> tuple[Array, Array]:
+    """``lambda = w / s`` and the mask of usable candidates (``s`` not ~0, ``lambda >= 0``)."""
+    scale = _sum_last(np.abs(w))
+    ok = np.abs(s) > 1e-13 * np.maximum(scale, 1e-300)
+    lam = w / np.where(ok, s, 1.0)[..., None]
+    for i in range(w.shape[-1]):
+        ok &= lam[..., i] >= -_LAMBDA_TOL
+    return lam, ok
+
+
+@lru_cache(maxsize=64)
+def _subsets(l: int, k: int) -> Array:
+    return np.array(list(combinations(range(l), k)), dtype=np.intp).reshape(-1, k)
+
+
 def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
     """Exact ``m = max_{lo <= u <= hi} min_i (a_i . u + b_i)`` for every state (module doc).
+
+    All candidates of one support size are evaluated in one vectorised pass (``k = 1``: unit
+    multipliers; ``k = 2``: ratios; ``k = 3``: cross products; ``k = 4``: the 4-D generalised
+    cross product from 3x3 triple products).
 
     Parameters
     ----------
@@ -131,31 +146,58 @@ def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
     hi = np.asarray(hi, dtype=float)
     if l == 0:
         return MarginResult(np.full(S, np.inf), np.zeros((S, 0)))
+    groups: list[tuple[Array, Array, Array]] = []  # (F (S, m), lam (S, m, k), supports (m, k))
+    # k = 1: lambda = e_i
+    F1 = b + _sum_last(np.maximum(lo * a, hi * a))
+    groups.append((F1, np.ones((S, l, 1)), _subsets(l, 1)))
+    if l >= 2:  # k = 2, one zero coordinate j: lambda_1 a_1j + lambda_2 a_2j = 0
+        P = _subsets(l, 2)
+        A = a[:, P, :]  # (S, np, 2, 3)
+        a1, a2 = A[:, :, 0, :], A[:, :, 1, :]  # (S, np, 3) over j
+        w = np.stack([a2, -a1], axis=-1)  # (S, np, 3j, 2)
+        lam, ok = _normalise(w, a2 - a1)
+        m = P.shape[0] * 3
+        Ab = np.broadcast_to(A[:, :, None], (S, P.shape[0], 3, 2, 3)).reshape(S, m, 2, 3)
+        Bb = np.broadcast_to(b[:, P][:, :, None], (S, P.shape[0], 3, 2)).reshape(S, m, 2)
+        F, lam = _group_eval(lam.reshape(S, m, 2), Ab, Bb, ok.reshape(S, m), lo, hi)
+        groups.append((F, lam, np.repeat(P, 3, axis=0)))
+    if l >= 3:  # k = 3, two zero coordinates: lambda orthogonal to two columns
+        T = _subsets(l, 3)
+        A = a[:, T, :]  # (S, nt, 3 supp, 3 coord)
+        ws = [np.cross(A[..., j1], A[..., j2]) for j1, j2 in ((0, 1), (0, 2), (1, 2))]
+        w = np.stack(ws, axis=2)  # (S, nt, 3J, 3)
+        lam, ok = _normalise(w, _sum_last(w))
+        m = T.shape[0] * 3
+        Ab = np.broadcast_to(A[:, :, None], (S, T.shape[0], 3, 3, 3)).reshape(S, m, 3, 3)
+        Bb = np.broadcast_to(b[:, T][:, :, None], (S, T.shape[0], 3, 3)).reshape(S, m, 3)
+        F, lam = _group_eval(lam.reshape(S, m, 3), Ab, Bb, ok.reshape(S, m), lo, hi)
+        groups.append((F, lam, np.repeat(T, 3, axis=0)))
+    if l >= 4:  # k = 4, all three coordinates zero: the generalised cross product
+        Q = _subsets(l, 4)
+        A = a[:, Q, :]  # (S, nq, 4 supp, 3 coord)
+        cols = np.swapaxes(A, -1, -2)  # (S, nq, 3 coord, 4 supp)
+        ws = []
+        for i in range(4):
+            idx = [k for k in range(4) if k != i]
+            r = cols[..., idx]  # (S, nq, 3, 3): rows are the coordinates
+            det = _sum_last(r[..., 0, :] * np.cross(r[..., 1, :], r[..., 2, :]))
+            ws.append((-1) ** i * det)
+        w = np.stack(ws, axis=-1)  # (S, nq, 4)
+        lam, ok = _normalise(w, _sum_last(w))
+        F, lam = _group_eval(lam, A, b[:, Q], ok, lo, hi)
+        groups.append((F, lam, Q))
     best = np.full(S, np.inf)
     best_lam = np.zeros((S, l))
-    for supp, J in _candidates(l):
-        k = len(supp)
-        sidx = list(supp)
-        if k == 1:
-            lam_s = np.ones((S, 1))
-            ok = np.ones(S, dtype=bool)
-        else:
-            cols = [a[:, sidx, j] for j in J]
-            w, s = _solve_weights(cols, k)
-            scale = np.abs(w).sum(axis=-1)
-            ok = np.abs(s) > 1e-13 * np.maximum(scale, 1e-300)
-            lam_s = w / np.where(ok, s, 1.0)[:, None]
-            ok &= (lam_s >= -_LAMBDA_TOL).all(axis=-1)
-            lam_s = np.maximum(lam_s, 0.0)
-            lam_s /= np.maximum(lam_s.sum(axis=-1, keepdims=True), 1e-300)
-        c = np.einsum("sk,skj->sj", lam_s, a[:, sidx, :])
-        F = np.einsum("sk,sk->s", lam_s, b[:, sidx]) + np.maximum(lo * c, hi * c).sum(axis=-1)
-        better = ok & (F < best)
+    rows = np.arange(S)
+    for F, lam, supp in groups:
+        j = np.argmin(F, axis=1)
+        Fj = F[rows, j]
+        better = Fj < best
         if better.any():
-            best = np.where(better, F, best)
-            full = np.zeros((S, l))
-            full[:, sidx] = lam_s
-            best_lam = np.where(better[:, None], full, best_lam)
+            best = np.where(better, Fj, best)
+            r = rows[better]
+            best_lam[r] = 0.0
+            best_lam[r[:, None], supp[j[better]]] = lam[r, j[better]]
     return MarginResult(best, best_lam)
 
 
