@@ -18,6 +18,16 @@ constraints with input bounds ``|u_j| <= 20``:
 
 The issue's target is >= 20k feasibility samples/s per core for l <= 4 with input bounds
 (stretch 100k). No timing is asserted in the tests.
+
+Measured 2026-12-15 on the shared 2-core development box (load average ~3, so +-30%)::
+
+    case                      N accept   drawn/s   in C/s  margin/s  loop/s  ratio
+    R3 l=4 bounds        100000  0.306    201773    61751     69552     310    651
+    S2 l=4 bounds        100000  0.044    334610    14770     80047     411    815
+    SO3 l=4 bounds       100000  0.121    154323    18736     76736     339    455
+    R3 l=2 box           100000  0.344    413777   142224   1183488     248   1668
+
+Run time is linear in N from 1e4 on (fixed 8192-state chunks); below that, fixed costs show.
 """
 
 from __future__ import annotations
