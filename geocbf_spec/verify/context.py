@@ -6,14 +6,18 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..build import build_clf, build_constraints, build_manifold, input_bounds
-from ..manifolds.base import Array, Manifold
+from ..manifolds.base import Manifold
 from ..reference import make_reference
 from ..rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows
 from ..tolerances import DEFAULT, Tolerances
 from .margin import MarginResult, box_margin, scaled_rows
 from .sampling import Domain
+
+Array = NDArray[Any]
+"""Any numpy array (float, bool or integer)."""
 
 __all__ = ["Analysis", "VerifyContext", "distance_to_dcbf"]
 
@@ -107,7 +111,7 @@ class VerifyContext:
             m = MarginResult(margin, lam)
         else:
             m = box_margin(a, b, self.lo, self.hi)
-        return Analysis(r, in_c, norm, np.linalg.norm(r.psi0, axis=-1), m)
+        return Analysis(r, np.asarray(in_c), norm, np.linalg.norm(r.psi0, axis=-1), m)
 
     def scaled(self, r: Rows) -> tuple[Array, Array]:
         """Unit-scaled rows ``(a, b)`` of a batch of rows."""

@@ -37,16 +37,20 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..controller import Controller
 from ..errors import StateError, UsageError
-from ..manifolds.base import Array, matvec
+from ..manifolds.base import matvec
 from ..tolerances import DEFAULT
 from .context import VerifyContext, distance_to_dcbf
 from .feasibility import CLUSTER_EDGES, ChunkSummary, merge_summaries, run_chunk, run_chunks
 from .margin import margin_linprog
 from .report import VerifyReport
 from .sampling import r_sequence_alpha, state_distance
+
+Array = NDArray[Any]
+"""Any numpy array (float, bool or integer)."""
 
 __all__ = ["VerifySettings", "verify_spec"]
 
@@ -324,7 +328,7 @@ def _run_feasibility(
     N = st.samples
     ranges = [(n0, min(n0 + st.chunk, N)) for n0 in range(0, N, st.chunk)]
     keep = max(st.max_counterexamples, st.lipschitz_pairs, 16)
-    kw = dict(
+    kw: dict[str, Any] = dict(
         taus=tuple(st.taus),
         keep=keep,
         tail=st.tail,
@@ -924,8 +928,8 @@ def verify_spec(
         r_cov = float(merged.probe_nn.max()) if np.isfinite(merged.probe_nn).all() else None
     # counterexamples (worst first) and feasibility figures
     worst_idx = merged.worst_idx
-    wq, wv = ctx.domain.states(worst_idx) if worst_idx.size else (None, None)
-    ces = []
+    wq, wv = ctx.domain.states(worst_idx)
+    ces: list[dict[str, Any]] = []
     if worst_idx.size:
         an = ctx.analyse(wq, wv)
         for j in range(worst_idx.size):

@@ -13,10 +13,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from ..manifolds.base import Array
 from .context import VerifyContext, distance_to_dcbf
 from .sampling import state_distance_matrix
+
+Array = NDArray[Any]
+"""Any numpy array (float, bool or integer)."""
 
 __all__ = ["CLUSTER_EDGES", "ChunkSummary", "merge_summaries", "run_chunk"]
 
@@ -35,10 +38,13 @@ class ChunkSummary:
     worst_idx: Array = field(default_factory=lambda: np.zeros(0, np.int64))
     worst_m: Array = field(default_factory=lambda: np.zeros(0))
     min_margin_away: float = np.inf
-    near_d_counts: Array | None = None  # (l + 1, ntau): |phi0_i| < tau, |psi0| < tau, over K
-    tail_phi0: Array | None = None  # (l, tail) smallest |phi0_i| over K
+    near_d_counts: Array = field(default_factory=lambda: np.zeros((0, 0), np.int64))
+    """(l + 1, ntau): states of K with |phi0_i| < tau (rows i < l) and |psi0| < tau (row l)."""
+    tail_phi0: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    """(l, tail): smallest |phi0_i| over K."""
     tail_psi0: Array = field(default_factory=lambda: np.zeros(0))
-    binding: Array | None = None  # (l,) infeasible samples in which row i binds
+    binding: Array = field(default_factory=lambda: np.zeros(0, np.int64))
+    """(l,): infeasible samples in which row i binds."""
     cluster: Array = field(default_factory=lambda: np.zeros(len(CLUSTER_EDGES) - 1, np.int64))
     dist_d_min: float = np.inf
     dist_d_max: float = 0.0
@@ -113,15 +119,16 @@ def merge_summaries(parts: list[ChunkSummary], keep: int, tail: int) -> ChunkSum
     wi = np.concatenate([p.worst_idx for p in parts])
     out.worst_m, out.worst_idx = _smallest(wm, wi, keep)
     out.min_margin_away = min((p.min_margin_away for p in parts), default=np.inf)
-    out.near_d_counts = sum(p.near_d_counts for p in parts)  # type: ignore[assignment]
+    out.near_d_counts = np.sum([p.near_d_counts for p in parts], axis=0)
     out.tail_phi0 = np.sort(np.concatenate([p.tail_phi0 for p in parts], axis=1), axis=1)[:, :tail]
     out.tail_psi0 = np.sort(np.concatenate([p.tail_psi0 for p in parts]))[:tail]
-    out.binding = sum(p.binding for p in parts)  # type: ignore[assignment]
-    out.cluster = sum(p.cluster for p in parts)  # type: ignore[assignment]
+    out.binding = np.sum([p.binding for p in parts], axis=0)
+    out.cluster = np.sum([p.cluster for p in parts], axis=0)
     out.dist_d_min = min(p.dist_d_min for p in parts)
     out.dist_d_max = max(p.dist_d_max for p in parts)
-    if parts and parts[0].probe_nn is not None:
-        out.probe_nn = np.minimum.reduce([p.probe_nn for p in parts])
+    nn = [p.probe_nn for p in parts if p.probe_nn is not None]
+    if nn:
+        out.probe_nn = np.minimum.reduce(nn)
     return out
 
 

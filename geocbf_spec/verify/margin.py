@@ -28,10 +28,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 from itertools import combinations
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from ..manifolds.base import Array
+Array = NDArray[Any]
+"""Any numpy array (float, bool or integer)."""
 
 __all__ = ["MarginResult", "box_margin", "margin_linprog", "scaled_rows"]
 

@@ -21,11 +21,16 @@ second converts velocities to configuration units.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..errors import UsageError
-from ..manifolds.base import Array, Manifold
+from ..manifolds.base import Manifold
+
+Array = NDArray[Any]
+"""Any numpy array (float, bool or integer)."""
 
 __all__ = ["Domain", "r_sequence_alpha", "state_distance", "state_distance_matrix"]
 
