@@ -143,8 +143,8 @@ def _num(x: Any) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _state_json(man, q: Array, v: Array) -> dict[str, Any]:
-    return {"q": np.asarray(q).tolist(), "v": np.asarray(v).tolist(), "t": 0.0}
+def _state_json(man: Any, q: Array, v: Array, t: float = 0.0) -> dict[str, Any]:
+    return {"q": np.asarray(q).tolist(), "v": np.asarray(v).tolist(), "t": float(t)}
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -594,17 +594,23 @@ def _lipschitz(
     nw = st.lipschitz_pairs - qu.shape[0]
     q = np.concatenate([worst[0][:nw], qu]) if nw > 0 else qu
     v = np.concatenate([worst[1][:nw], vu]) if nw > 0 else vu
-    out: dict[str, Any] = {"controller": ctrl.kind, "backend": ctrl.backend_name}
+    out: dict[str, Any] = {
+        "controller": ctrl.kind,
+        "backend": ctrl.backend_name,
+        "times": "t of each pair: low-discrepancy in [0, simulation.t_final] (u depends on t)",
+    }
     if q.shape[0] == 0 or (ctrl.kind == "geometric_pd" and False):
         out.update(status=INCONCLUSIVE, summary="no states in C to audit", pairs=0)
         return out
     d = ctx.manifold.dim
-    U = _rseq(ctx.seed, 10, q.shape[0], 2 * d + 1)
+    U = _rseq(ctx.seed, 10, q.shape[0], 2 * d + 2)
+    # the control law depends on t through the reference: audit at times spread over the run
+    T = float(ctx.spec.simulation.t_final) * U[:, -1]
     base = []
     sig = []
     statuses: dict[str, int] = {}
     for j in range(q.shape[0]):
-        res = ctrl.step(0.0, q[j], v[j], check=False)
+        res = ctrl.step(T[j], q[j], v[j], check=False)
         base.append(res)
         statuses[res.status] = statuses.get(res.status, 0) + 1
         s = _sigma_min(_active_rows(ctx, ctrl, res))
@@ -622,7 +628,7 @@ def _lipschitz(
         for j in range(q.shape[0]):
             if not an2.in_c[j] or not dist[j] > 0:
                 continue
-            r2 = ctrl.step(0.0, q2[j], v2[j], check=False)
+            r2 = ctrl.step(T[j], q2[j], v2[j], check=False)
             statuses[r2.status] = statuses.get(r2.status, 0) + 1
             ratio = float(np.linalg.norm(r2.u - base[j].u) / dist[j])
             ratios.append(ratio)
@@ -633,8 +639,8 @@ def _lipschitz(
                 {
                     "rho": rho,
                     "ratio": ratio,
-                    "x": _state_json(ctx.manifold, q[j], v[j]),
-                    "x_prime": _state_json(ctx.manifold, q2[j], v2[j]),
+                    "x": _state_json(ctx.manifold, q[j], v[j], T[j]),
+                    "x_prime": _state_json(ctx.manifold, q2[j], v2[j], T[j]),
                     "distance": float(dist[j]),
                     "status": [base[j].status, r2.status],
                     "_j": j,
@@ -655,7 +661,7 @@ def _lipschitz(
     slope = _fit_slope(np.log(rh[pos]), np.log(mx[pos])) if pos.sum() >= 2 else 0.0
     worst_pairs.sort(key=lambda p: -p["ratio"])
     probes = [
-        _bisect_jump(ctx, ctrl, q[p["_j"]], v[p["_j"]], U[p["_j"]], p["rho"])
+        _bisect_jump(ctx, ctrl, q[p["_j"]], v[p["_j"]], U[p["_j"]], p["rho"], T[p["_j"]])
         for p in worst_pairs[:3]
         if p["ratio"] > 0
     ]
@@ -719,6 +725,7 @@ def _bisect_jump(
     v: Array,
     U: Array,
     rho: float,
+    t: float = 0.0,
     iters: int = 30,
 ) -> dict[str, Any]:
     """Bisect the perturbation path of a pair, keeping the half where u changes more.
@@ -737,7 +744,7 @@ def _bisect_jump(
 
     def u_at(s: float) -> tuple[Array, str]:
         qs, vs = point(s)
-        r = ctrl.step(0.0, qs, vs, check=False)
+        r = ctrl.step(t, qs, vs, check=False)
         return r.u, r.status
 
     a, b = 0.0, 1.0
@@ -760,8 +767,8 @@ def _bisect_jump(
         "final_change": du,
         "final_distance": d,
         "statuses": [sa, sb],
-        "x": _state_json(ctx.manifold, qa, va),
-        "x_prime": _state_json(ctx.manifold, qb, vb),
+        "x": _state_json(ctx.manifold, qa, va, t),
+        "x_prime": _state_json(ctx.manifold, qb, vb, t),
         "jump": bool(du0 > 0 and du >= 0.25 * du0 and du > 1e-6),
     }
 
