@@ -371,3 +371,32 @@ def test_no_constraints_is_an_exact_pass():
     rep = verify_spec(spec, samples=1000, **SMALL)
     assert rep.verdict == "pass" and rep.data["certificate"]["kind"] == "certified"
     validate_report(json.loads(json.dumps(rep.to_json())))
+
+
+def test_margin_property_against_highs():
+    """Hypothesis: arbitrary rows (including zero rows = points of D) and boxes."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as hs
+
+    fl = hs.floats(-5.0, 5.0, allow_nan=False, allow_infinity=False)
+
+    @settings(max_examples=150, deadline=None)
+    @given(
+        l=hs.integers(1, 4),
+        data=hs.lists(fl, min_size=16, max_size=16),
+        box=hs.lists(hs.floats(0.01, 10.0), min_size=6, max_size=6),
+        zero=hs.integers(-1, 3),
+    )
+    def check(l, data, box, zero):
+        a = np.array(data[: 3 * l]).reshape(1, l, 3)
+        b = np.array(data[12 : 12 + l]).reshape(1, l)
+        if 0 <= zero < l:
+            a[0, zero] = 0.0
+        lo = -np.array(box[:3])
+        hi = np.array(box[3:]) * np.sign(np.array(data[12:15]) + 0.5)  # box may exclude 0
+        lo, hi = np.minimum(lo, hi - 0.01), np.maximum(lo + 0.01, hi)
+        got = box_margin(a, b, lo, hi).margin[0]
+        ref = margin_linprog(a[0], b[0], lo, hi)
+        assert abs(got - ref) <= 1e-8 * max(1.0, abs(ref))
+
+    check()
