@@ -44,7 +44,14 @@ from ..errors import StateError, UsageError
 from ..manifolds.base import matvec
 from ..tolerances import DEFAULT
 from .context import VerifyContext, distance_to_dcbf
-from .feasibility import CLUSTER_EDGES, ChunkSummary, merge_summaries, run_chunk, run_chunks
+from .feasibility import (
+    CLUSTER_EDGES,
+    ChunkSummary,
+    init_worker,
+    merge_summaries,
+    run_chunk,
+    run_ranges,
+)
 from .margin import margin_linprog
 from .report import VerifyReport
 from .sampling import r_sequence_alpha, state_distance
@@ -345,12 +352,22 @@ def _run_feasibility(
         import multiprocessing as mp
 
         method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-        tasks = [(ctx.spec, ctx.seed, [rg], probes, kw) for rg in ranges]
-        with ProcessPoolExecutor(max_workers=st.workers, mp_context=mp.get_context(method)) as ex:
-            for i, res in enumerate(ex.map(run_chunks, tasks)):
+        # a few tasks per worker (load balance, progress) of consecutive chunks; the chunks
+        # themselves are fixed, so the grouping cannot change the result
+        per = max(1, math.ceil(len(ranges) / (4 * st.workers)))
+        groups = [ranges[i : i + per] for i in range(0, len(ranges), per)]
+        with ProcessPoolExecutor(
+            max_workers=st.workers,
+            mp_context=mp.get_context(method),
+            initializer=init_worker,
+            initargs=(ctx.spec, ctx.seed, probes, kw),
+        ) as ex:
+            done = 0
+            for res in ex.map(run_ranges, groups):
                 parts.extend(res)
+                done += len(res)
                 if progress:
-                    progress((i + 1) / len(ranges))
+                    progress(done / len(ranges))
     return merge_summaries(parts, keep, st.tail)
 
 

@@ -133,7 +133,25 @@ def merge_summaries(parts: list[ChunkSummary], keep: int, tail: int) -> ChunkSum
 
 
 def run_chunks(args: tuple[Any, ...]) -> list[ChunkSummary]:
-    """Worker entry point: ``(spec, seed, ranges, probes, kwargs)`` -> summaries (in order)."""
+    """Self-contained task: ``(spec, seed, ranges, probes, kwargs)`` -> summaries (in order).
+
+    Everything a remote worker needs travels with the task (picklable), for executors that do not
+    run an initializer (e.g. a Dask cluster).
+    """
     spec, seed, ranges, probes, kw = args
     ctx = VerifyContext(spec, seed)
     return [run_chunk(ctx, n0, n1, probes, **kw) for n0, n1 in ranges]
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def init_worker(spec: Any, seed: int, probes: Any, kw: dict[str, Any]) -> None:
+    """Process-pool initializer: build the context once per worker process."""
+    _WORKER.update(ctx=VerifyContext(spec, seed), probes=probes, kw=kw)
+
+
+def run_ranges(ranges: list[tuple[int, int]]) -> list[ChunkSummary]:
+    """Task of an initialised worker process: the summaries of ``ranges`` (in order)."""
+    ctx = _WORKER["ctx"]
+    return [run_chunk(ctx, n0, n1, _WORKER["probes"], **_WORKER["kw"]) for n0, n1 in ranges]
