@@ -141,7 +141,8 @@ def _step(ctrl: Controller, case: Case) -> StepResult:
 
 def _close(a: Array, b: Array, rtol: float) -> float:
     """Relative distance ``|a - b| / (1 + max(|a|, |b|))``."""
-    return float(np.linalg.norm(a - b)) / (1.0 + max(np.linalg.norm(a), np.linalg.norm(b)))
+    scale = 1.0 + max(float(np.linalg.norm(a)), float(np.linalg.norm(b)))
+    return float(np.linalg.norm(a - b)) / scale
 
 
 def closed_loop(
@@ -161,14 +162,17 @@ def closed_loop(
 def _closed_loop(
     ctrl: Controller, man: Manifold, t0: float, q: Array, v: Array, T: float, dt: float
 ) -> dict[str, Any]:
+    umax = [0.0]  # over every stage evaluation: a blow-up can happen inside one RK4 step
+
     def field(t: float, x: Array, y: Array) -> tuple[Array, Array]:
         qq, vv = man.from_flow(x, y)
         r = ctrl.step(t, qq, vv, check=False)
+        umax[0] = max(umax[0], float(np.abs(r.u).max()))
         return man.flow(x, y, man.drift(qq, vv) + matvec(man.input_matrix(qq), r.u))
 
     n = max(1, round(T / dt))
     x, y = man.to_flow(np.asarray(q, float), np.asarray(v, float))
-    gs, hs, sts, merr, umax = [], [], [], [], 0.0
+    gs, hs, sts, merr = [], [], [], []
     t = float(t0)
     for k in range(n + 1):
         qq, vv = man.from_flow(x, y)
@@ -180,7 +184,7 @@ def _closed_loop(
         gs.append(r.rows.g)
         hs.append(r.rows.h)
         sts.append(r.status)
-        umax = max(umax, float(np.abs(r.u).max()))
+        umax[0] = max(umax[0], float(np.abs(r.u).max()))
         if k == n:
             break
         a = man.drift(qq, vv) + matvec(man.input_matrix(qq), r.u)
@@ -192,7 +196,7 @@ def _closed_loop(
         "h": np.asarray(hs).reshape(-1, l),
         "status": sts,
         "manifold_error": np.asarray(merr),
-        "u_max": umax,
+        "u_max": umax[0],
         "t_end": t,
         "final": man.from_flow(x, y),
     }
@@ -498,7 +502,7 @@ def _rotated_reference(ref: ReferenceTrajectory, tp: Callable, tx: Callable) -> 
     return ReferenceTrajectory(ref.kind, fn, ref.time_varying)
 
 
-def _box_ok(Q: Array, bounds: tuple[Array, Array] | None) -> bool:
+def _box_ok(Q: Array, bounds: Any) -> bool:
     if bounds is None:
         return True
     lo, hi = bounds

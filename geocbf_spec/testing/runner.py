@@ -58,7 +58,9 @@ def register_profiles() -> None:
 
 
 def _active_profile() -> str:
-    return str(getattr(settings, "_current_profile", None) or "default")
+    getter = getattr(settings, "get_current_profile_name", None)  # hypothesis >= 6.121
+    name = getter() if getter is not None else getattr(settings, "_current_profile", None)
+    return str(name or "default")
 
 
 def property_settings(prop: str | Property, base: settings | None = None) -> settings:
@@ -70,6 +72,7 @@ def property_settings(prop: str | Property, base: settings | None = None) -> set
     if base is None:
         name = _active_profile()
         base = settings.get_profile("geocbf-ci") if name == "default" else settings.default
+    assert base is not None
     n = max(3, round(base.max_examples / p.cost))
     return settings(
         base,
