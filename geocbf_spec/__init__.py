@@ -15,6 +15,7 @@ from .rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows
 from .simulate import SimResult, simulate
 from .tolerances import DEFAULT as TOLERANCES
 from .tolerances import Tolerances
+from .verify import VerifyReport, verify_spec
 
 __version__ = "0.1.0"
 
@@ -38,10 +39,12 @@ __all__ = [
     "StepResult",
     "Tolerances",
     "UsageError",
+    "VerifyReport",
     "compile_spec",
     "evaluate_rows",
     "load_spec",
     "loads_spec",
     "simulate",
     "simulate_spec",
+    "verify_spec",
 ]
