@@ -81,7 +81,9 @@ def test_plugin_fails_with_a_shrunk_replayable_counterexample(pytester):
 
 
 def test_plugin_profiles_and_a_user_defined_profile(pytester):
-    res = pytester.runpytest(
+    # subprocesses: --hypothesis-profile loads a profile globally, which must not leak into
+    # this session's other hypothesis tests
+    res = pytester.runpytest_subprocess(
         *BASE, "--co", "--geocbf-specs", str(R3_SPEC), "--hypothesis-profile", "geocbf-thorough"
     )
     assert res.ret == 0, res.stdout.str()
@@ -90,7 +92,7 @@ def test_plugin_profiles_and_a_user_defined_profile(pytester):
         "from hypothesis import settings\n"
         "settings.register_profile('geocbf-ci', max_examples=3, deadline=None, database=None)\n"
     )
-    res = pytester.runpytest(
+    res = pytester.runpytest_subprocess(
         *BASE,
         "--geocbf-specs",
         str(R3_SPEC),
