@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -17,6 +18,9 @@ import numpy as np
 from .errors import OutputError, UsageError
 
 __all__ = ["atomic_write", "ensure_writable_dir", "write_json", "write_npz", "write_text"]
+
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
 
 
 def atomic_write(path: Path, writer: Callable[[Any], None], mode: str = "w") -> None:
@@ -32,7 +36,14 @@ def atomic_write(path: Path, writer: Callable[[Any], None], mode: str = "w") -> 
             "another path"
         ) from None
     try:
+        # mkstemp makes the file 0600; give the output the mode an ordinary write would (the
+        # mode of the file it replaces, else 0666 less the umask).
+        try:
+            bits = stat.S_IMODE(os.stat(path).st_mode)
+        except OSError:
+            bits = 0o666 & ~_UMASK
         with os.fdopen(fd, mode) as fh:
+            os.fchmod(fh.fileno(), bits)
             writer(fh)
             fh.flush()
             os.fsync(fh.fileno())

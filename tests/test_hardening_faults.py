@@ -469,3 +469,33 @@ def test_atomic_write_failure_leaves_old_file_and_no_temp(tmp_path: Path) -> Non
     with pytest.raises(OutputError):
         io.write_text(tmp_path / "missing" / "x.txt", "x")
     assert sorted(x.name for x in tmp_path.iterdir()) == ["summary.json"]
+
+
+def test_outputs_get_ordinary_permissions(tmp_path: Path) -> None:
+    """The temporary file is 0600; the output gets 0666 less the umask (or the old file's mode)."""
+    p = tmp_path / "report.json"
+    io.write_json(p, {"a": 1})
+    assert (p.stat().st_mode & 0o777) == 0o666 & ~io._UMASK
+    p.chmod(0o640)
+    io.write_json(p, {"a": 2})
+    assert (p.stat().st_mode & 0o777) == 0o640
+
+
+def test_interrupted_verify_keeps_the_previous_report(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(FAST.replace("samples: 100", "samples: 50"))
+    report = tmp_path / "report.json"
+    argv = ["verify", str(spec), "--json", str(report), "--quiet"]
+    assert cli.main(argv) in (0, 1, 3)
+    before = report.read_bytes()
+    assert json.loads(before)["verdict"] in ("pass", "fail", "inconclusive")
+
+    def interrupted(fd: int) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(io.os, "fsync", interrupted)
+    assert cli.main(argv) == 130
+    assert report.read_bytes() == before
+    _no_temp_files(tmp_path)

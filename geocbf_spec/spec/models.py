@@ -1312,7 +1312,8 @@ class Spec(_Model):
         system, ref = data.get("system"), data.get("reference")
         if isinstance(system, dict) and isinstance(ref, dict):
             m, kind = system.get("manifold"), ref.get("kind")
-            if m in REFERENCE_KINDS and isinstance(kind, str) and kind not in REFERENCE_KINDS[m]:
+            known = isinstance(m, str) and m in REFERENCE_KINDS  # m may be any YAML value
+            if known and isinstance(kind, str) and kind not in REFERENCE_KINDS[m]:
                 if any(kind in kinds for kinds in REFERENCE_KINDS.values()):
                     raise _problems(_check_reference_kind(m, kind))
         cons = data.get("constraints")
