@@ -265,8 +265,11 @@ def manifold_invariants(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | Non
 
     Over ``tol.manifold_horizon`` (0.1 s) at ``tol.manifold_dt`` the manifold error
     (``||q| - 1|``, ``|q.w|`` on S2; ``||R^T R - I||``, ``|det R - 1|`` on SO3) must stay
-    below ``tol.manifold``, or else shrink at least 8-fold when dt is halved (RK4 keeps the
-    S2 invariants to O(dt^5) per step; a flow that leaks off the manifold does not converge).
+    below ``tol.manifold``, or else shrink at least 2-fold when dt is halved: RK4 keeps the
+    S2 invariants only to O((|w| dt)^5) per step, and fast states (measured: ``|u| ~ 340``
+    from rest outside C on the spherical pendulum) drift by 1e-6 in 0.1 s at dt = 5e-4,
+    converging 2.6-fold per halving before the asymptotic regime; an integrated form that
+    leaks off the manifold has an error independent of dt.
     Statuses must be known ones. Loops that need unbounded input (``|u| > 1e6``: near D,
     MATH.md section 6) are not applicable.
     """
@@ -285,7 +288,7 @@ def manifold_invariants(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | Non
         return None
     fine = closed_loop(ctrl, case.t, case.q, case.v, T, tol.manifold_dt / 2)
     mf = float(fine["manifold_error"].max())
-    if not mf <= m / 8.0:
+    if not mf <= m / 2.0:
         k = int(np.argmax(res["manifold_error"]))
         raise H.fail(
             "manifold_invariants",
