@@ -12,14 +12,20 @@ from typing import Any
 
 import numpy as np
 
-from .compiler import QPData, QPStructure, clf_min_norm, make_backend
+from .compiler import QPData, QPStructure, make_backend
 from .errors import StateError
-from .manifolds import Manifold, dot
+from .manifolds import Manifold, dot, matvec
 from .reference import ReferenceTrajectory
 from .rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows, pd_feedback
 from .tolerances import DEFAULT, Tolerances
 
-__all__ = ["CONTROLLER_KINDS", "Controller", "StepResult"]
+__all__ = [
+    "CONTROLLER_KINDS",
+    "Controller",
+    "StepResult",
+    "closed_form_status",
+    "min_norm_feedback",
+]
 
 CONTROLLER_KINDS = ("geometric_pd", "clf_min_norm", "clf_qp", "clf_cbf_qp", "safety_filter")
 _QP_KINDS = ("clf_qp", "clf_cbf_qp", "safety_filter")
@@ -174,13 +180,62 @@ class Controller:
         """Geometric PD feedback ``v_pd`` at the rows' tracking errors."""
         return pd_feedback(self.manifold, q, rows.e_q, rows.e_v, self.kp, self.kd)
 
+    # ------------------------------------------------------------------ shared law pieces
+    # Batched over any leading shape (a single state is the empty shape): ``step`` and
+    # :func:`geocbf_spec.batch.step_batch` both use these, so the law is written once.
+    def qp_inputs(
+        self, rows: Rows, q: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray]:
+        """QP data of MATH.md section 4 at (batched) rows: ``c, d, lower, upper, v_ref``.
+
+        ``c = psi0.u_ff + psi1 + eta V``, ``d_i = phi0_i.u_ff + phi1_i + mu_i h_i^3``, the box on
+        ``v`` is ``u_min - u_ff .. u_max - u_ff`` (None without bounds) and ``v_ref`` is the PD
+        feedback for the safety filter (zeros otherwise).
+        """
+        u_ff = rows.u_ff
+        c = dot(rows.psi0, u_ff) + rows.psi1 + self.clf.eta * rows.V
+        d = dot(rows.phi0, u_ff[..., None, :]) + rows.phi1 + self.constraints.mu * rows.h**3
+        if self.bounds is not None:
+            lower, upper = self.bounds[0] - u_ff, self.bounds[1] - u_ff
+        else:
+            lower = upper = None
+        if self.kind == "safety_filter":
+            v_ref = self.feedback_pd(rows, q)
+        else:
+            v_ref = np.zeros(u_ff.shape)
+        return c, d, lower, upper, v_ref
+
+    def closed_form(self, rows: Rows, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The closed-form laws (geometric_pd, clf_min_norm) with the bounds clipping, batched.
+
+        Returns
+        -------
+        fb, feasible, saturated
+            Feedback ``v`` (after clipping ``u_ff + v`` into the input bounds), whether the hard
+            CLF row was satisfiable (always True for geometric_pd), and whether it was clipped.
+        """
+        u_ff = rows.u_ff
+        if self.kind == "geometric_pd":
+            fb = self.feedback_pd(rows, q)
+            feasible = np.ones(fb.shape[:-1], dtype=bool)
+        else:
+            c = dot(rows.psi0, u_ff) + rows.psi1 + self.clf.eta * rows.V
+            fb, feasible = min_norm_feedback(rows.psi0, c, self.H_inv)
+        if self.bounds is None:
+            return fb, feasible, np.zeros(feasible.shape, dtype=bool)
+        u = u_ff + fb
+        clipped = np.clip(u, self.bounds[0], self.bounds[1])
+        saturated = (clipped != u).any(axis=-1)
+        return np.where(saturated[..., None], clipped - u_ff, fb), feasible, saturated
+
     # ------------------------------------------------------------------ control law
     def step(self, t: float, q: Any, v: Any, *, check: bool = True) -> StepResult:
         """One control step: ``u = u_ff + v`` for the configured controller kind.
 
         ``check=False`` skips the state validation; the simulator uses it for Runge-Kutta stage
         points, which are off the manifold by O(dt^2) by construction (the integrated state
-        itself is validated every step).
+        itself is validated every step). The batch of many states is
+        :func:`geocbf_spec.batch.step_batch` (same law pieces, same statuses).
         """
         t0 = time.perf_counter()
         if check:
@@ -189,40 +244,28 @@ class Controller:
             self.manifold, self.constraints, self.clf, q, v, self.reference_at(float(t))
         )
         u_ff = rows.u_ff
-        kind = self.kind
         delta = 0.0
         active = self._no_active
-        feasible = True
-        status = "optimal"
-        if kind == "geometric_pd":
-            fb = self.feedback_pd(rows, q)
-        elif kind == "clf_min_norm":
-            c = float(dot(rows.psi0, u_ff) + rows.psi1 + self.clf.eta * rows.V)
-            fb, feasible = clf_min_norm(rows.psi0, c, self.H_inv)
-            if not feasible:
-                status = "infeasible_fallback"
+        if self._qp is None:
+            fb, feas, sat = self.closed_form(rows, q)
+            feasible = bool(feas)
+            status = closed_form_status(feasible, bool(sat))
         else:
-            c = float(dot(rows.psi0, u_ff) + rows.psi1 + self.clf.eta * rows.V)
-            d = rows.phi0 @ u_ff + rows.phi1 + self.constraints.mu * rows.h**3
-            if self.bounds is not None:
-                lower, upper = self.bounds[0] - u_ff, self.bounds[1] - u_ff
-            else:
-                lower = upper = None
-            v_ref = self.feedback_pd(rows, q) if kind == "safety_filter" else np.zeros(3)
-            res = self._qp.solve(  # type: ignore[union-attr]
+            c, d, lower, upper, v_ref = self.qp_inputs(rows, q)
+            res = self._qp.solve(
                 QPData(
-                    psi0=rows.psi0, c=c, phi0=rows.phi0, d=d, lower=lower, upper=upper, v_ref=v_ref
+                    psi0=rows.psi0,
+                    c=float(c),
+                    phi0=rows.phi0,
+                    d=d,
+                    lower=lower,
+                    upper=upper,
+                    v_ref=v_ref,
                 )
             )
             fb, delta, status, feasible = res.v, float(res.delta), res.status, res.feasible
-            if kind != "clf_qp":
+            if self.kind != "clf_qp":
                 active = res.active
-        if kind in ("geometric_pd", "clf_min_norm") and self.bounds is not None:
-            clipped = np.clip(u_ff + fb, self.bounds[0], self.bounds[1])
-            if not np.array_equal(clipped, u_ff + fb):
-                fb = clipped - u_ff
-                if status == "optimal":
-                    status = "saturated"
         u = u_ff + fb
         if not np.isfinite(u).all():  # defensive: never hand out a NaN control
             raise StateError(f"non-finite control {u.tolist()} at t={t}; rows V={rows.V}")
@@ -255,3 +298,43 @@ class Controller:
             tolerances=self.tol,
             spec=self.spec,
         )
+
+
+def min_norm_feedback(
+    psi0: np.ndarray, c: np.ndarray, H_inv: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form hard CLF (clf_min_norm, MATH.md section 4), batched over leading axes.
+
+    ``v = -max(0, c) H^-1 psi0 / (psi0^T H^-1 psi0)``; where ``psi0^T H^-1 psi0 <=
+    clf_degenerate`` (on D_CLF) ``v = 0`` and the row is feasible iff ``c <= 0``; non-finite
+    inputs give ``v = 0`` and infeasible (the semantics of
+    :func:`geocbf_spec.compiler.clf_min_norm`, vectorised).
+    """
+    Hp = matvec(H_inv, psi0)
+    qn = dot(psi0, Hp)
+    c = np.asarray(c, dtype=float)
+    finite = np.isfinite(qn) & np.isfinite(c) & np.isfinite(Hp).all(axis=-1)
+    regular = finite & (qn > DEFAULT.clf_degenerate)
+    push = regular & (c > 0.0)
+    with np.errstate(all="ignore"):
+        v = Hp * (-c / np.where(push, qn, 1.0))[..., None]
+    v = np.where(push[..., None], v, 0.0)
+    feasible = regular | (finite & (c <= 0.0))
+    return v, feasible
+
+
+def closed_form_status(feasible: Any, saturated: Any) -> Any:
+    """Status of a closed-form law: ``infeasible_fallback`` / ``saturated`` / ``optimal``.
+
+    Works on scalars (returns a str) and on arrays (returns an array of str).
+    """
+    if np.ndim(feasible) == 0 and np.ndim(saturated) == 0:
+        if not feasible:
+            return "infeasible_fallback"
+        return "saturated" if saturated else "optimal"
+    out = np.where(
+        np.logical_not(feasible),
+        "infeasible_fallback",
+        np.where(saturated, "saturated", "optimal"),
+    )
+    return out.astype(object)

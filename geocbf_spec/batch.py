@@ -1,0 +1,445 @@
+"""The control law and the closed loop over a batch of N states (leading batch axis).
+
+* :func:`step_batch` is :meth:`Controller.step <geocbf_spec.controller.Controller.step>` for N
+  states at once: the rows in one batched :func:`~geocbf_spec.rows.evaluate_rows` call, the
+  closed-form laws (geometric_pd, clf_min_norm, bounds clipping) vectorised, and the QP kinds
+  solved per state in a tight loop over the controller's own backend. Both paths use the same
+  law pieces (:meth:`Controller.qp_inputs`, :meth:`Controller.closed_form`,
+  :func:`~geocbf_spec.controller.closed_form_status`): same semantics, statuses and fallbacks.
+* :func:`simulate_many` integrates N initial states at once with the same RK4 (RKMK4 on SO3)
+  and flow forms as :func:`geocbf_spec.simulate.simulate`, the batched step evaluated at every
+  stage. A trajectory that diverges is frozen and flagged; the others continue.
+
+>>> import numpy as np, geocbf_spec as gc  # doctest: +SKIP
+>>> ctrl = gc.compile_spec(gc.load_spec("specs/paper_fig2_point_mass.yaml"))  # doctest: +SKIP
+>>> res = simulate_many(ctrl, 2.0, 1e-2, Q0, V0)  # doctest: +SKIP
+>>> res.safe, res.min_g.min(axis=1)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .compiler import QPData
+from .controller import Controller, closed_form_status
+from .errors import StateError
+from .integrate import rk4_step
+from .manifolds import matvec
+from .rows import Rows, evaluate_rows
+
+Array = NDArray[Any]
+"""Any numpy array."""
+
+__all__ = ["BatchSimResult", "BatchStep", "simulate_many", "step_batch"]
+
+# the divergence tests of simulate (kept identical)
+_DIVERGED_SPEED = 1e6
+_DIVERGED_MANIFOLD = 1e-3
+
+
+@dataclass(frozen=True)
+class BatchStep:
+    """N control steps (see :class:`geocbf_spec.controller.StepResult`).
+
+    Attributes
+    ----------
+    u, v : (N, 3)
+        Total input ``u_ff + v`` and feedback.
+    delta : (N,)
+        CLF relaxation (0 where there is none).
+    status : (N,) object array of str
+        The statuses of ``Controller.step``.
+    active : (N, l) bool
+        CBF rows active at the solution.
+    feasible : (N,) bool
+        Whether the hard rows were satisfiable.
+    finite : (N,) bool
+        Whether ``u`` is finite (``Controller.step`` raises :class:`StateError` where it is not;
+        the batch reports it instead).
+    solve_time : float
+        Wall time of the whole batch, seconds.
+    rows : Rows
+        The batched rows.
+    """
+
+    u: Array
+    v: Array
+    delta: Array
+    status: Array
+    active: Array
+    feasible: Array
+    finite: Array
+    solve_time: float
+    rows: Rows = field(repr=False)
+
+
+def check_states(ctrl: Controller, Q: Any, V: Any) -> tuple[Array, Array]:
+    """Validate a batch of states (finite, on the tangent bundle), vectorised.
+
+    Raises
+    ------
+    StateError
+        Naming the first offending index.
+    """
+    man = ctrl.manifold
+    try:
+        Q = np.asarray(Q, dtype=float)
+        V = np.asarray(V, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise StateError(f"states: expected numeric arrays Q and V, got {exc}") from None
+    ps = man.point_shape
+    if Q.ndim != 1 + len(ps) or Q.shape[1:] != ps or V.shape != (Q.shape[0], 3):
+        raise StateError(
+            f"states: expected Q of shape (N, {', '.join(map(str, ps))}) and V of shape (N, 3) on "
+            f"{man.name}, got {Q.shape} and {V.shape}"
+        )
+    fin = np.isfinite(Q).reshape(Q.shape[0], -1).all(-1) & np.isfinite(V).all(-1)
+    if not fin.all():
+        i = int(np.flatnonzero(~fin)[0])
+        raise StateError(f"states[{i}]: expected finite q and v, got q={Q[i].tolist()}")
+    res = np.asarray(man.residual(Q, V))
+    bad = ~(res <= ctrl.tol.state_manifold)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise StateError(
+            f"states[{i}]: (q, v) is not on T{man.name} (residual {float(res[i]):.3g} > "
+            f"{ctrl.tol.state_manifold:g}); project it first (manifold.project)"
+        )
+    return Q, V
+
+
+def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False) -> BatchStep:
+    """``Controller.step`` at N states at once.
+
+    Parameters
+    ----------
+    ctrl
+        The compiled controller (its own QP backend is used).
+    t
+        A time, or ``(N,)`` times (one per state).
+    Q, V
+        ``(N, *point_shape)`` configurations and ``(N, 3)`` velocities.
+    check
+        Validate the states first (:func:`check_states`); off by default, like the simulator's
+        stage evaluations.
+
+    Returns
+    -------
+    BatchStep
+        ``u[i]`` equals ``ctrl.step(t[i], Q[i], V[i]).u`` (to rounding) with the same status.
+    """
+    t0 = time.perf_counter()
+    if check:
+        Q, V = check_states(ctrl, Q, V)
+    else:
+        Q = np.asarray(Q, dtype=float)
+        V = np.asarray(V, dtype=float)
+    tt = np.asarray(t, dtype=float)
+    ref = ctrl.reference_at(float(tt)) if tt.ndim == 0 else ctrl.reference(tt)
+    N = V.shape[0]
+    l = ctrl.constraints.size
+    with np.errstate(all="ignore"):
+        rows = evaluate_rows(ctrl.manifold, ctrl.constraints, ctrl.clf, Q, V, ref)
+        u_ff = rows.u_ff
+        delta = np.zeros(N)
+        active = np.zeros((N, l), dtype=bool)
+        if ctrl._qp is None:
+            fb, feasible, sat = ctrl.closed_form(rows, Q)
+            status = closed_form_status(feasible, sat)
+        else:
+            c, d, lower, upper, v_ref = ctrl.qp_inputs(rows, Q)
+            fb = np.empty((N, 3))
+            feasible = np.empty(N, dtype=bool)
+            status = np.empty(N, dtype=object)
+            solve = ctrl._qp.solve
+            psi0, phi0 = rows.psi0, rows.phi0
+            with_active = ctrl.kind != "clf_qp"
+            cl = c.tolist()
+            for i in range(N):
+                res = solve(
+                    QPData(
+                        psi0=psi0[i],
+                        c=cl[i],
+                        phi0=phi0[i],
+                        d=d[i],
+                        lower=None if lower is None else lower[i],
+                        upper=None if upper is None else upper[i],
+                        v_ref=v_ref[i],
+                    )
+                )
+                fb[i] = res.v
+                delta[i] = res.delta
+                status[i] = res.status
+                feasible[i] = res.feasible
+                if with_active:
+                    active[i] = res.active
+        u = u_ff + fb
+    finite = np.isfinite(u).all(axis=-1)
+    return BatchStep(
+        u=u,
+        v=fb,
+        delta=delta,
+        status=status,
+        active=active,
+        feasible=np.asarray(feasible, dtype=bool),
+        finite=finite,
+        solve_time=time.perf_counter() - t0,
+        rows=rows,
+    )
+
+
+@dataclass
+class BatchSimResult:
+    """Per-trajectory outcome of :func:`simulate_many` (every integration step counted).
+
+    Attributes
+    ----------
+    min_g, min_h : (N, l)
+        Minimum of ``g_i`` / ``h_i`` over the trajectory's steps (up to its stop).
+    safe : (N,)
+        Every ``min_g >= -safe_tol`` (SPEC.md ``summary.json``).
+    final_tracking_error : (N,)
+        ``dist(q, q_d)`` at the last step.
+    max_manifold_error : (N,)
+        Largest manifold error of the integrated form.
+    infeasible_steps : (N,)
+        Steps whose status is neither ``optimal`` nor ``saturated``.
+    diverged : (N,)
+        Frozen early (non-finite state or control, left the manifold, or blew up).
+    stop_reason : list of str
+        ``"completed"`` or ``"diverged: ..."`` (the messages of ``simulate``).
+    t_stop : (N,)
+        Time of the last recorded step.
+    q_final, v_final
+        State at the last recorded step.
+    steps : (N,)
+        Recorded steps.
+    wall_time : float
+        Seconds.
+    """
+
+    min_g: Array
+    min_h: Array
+    safe: Array
+    final_tracking_error: Array
+    max_manifold_error: Array
+    infeasible_steps: Array
+    diverged: Array
+    stop_reason: list[str]
+    t_stop: Array
+    q_final: Array
+    v_final: Array
+    steps: Array
+    wall_time: float = 0.0
+
+    def summaries(self) -> list[dict[str, Any]]:
+        """One dict per trajectory with the keys of ``SimResult.summary`` it has."""
+        out = []
+        for i in range(len(self.safe)):
+            out.append(
+                {
+                    "min_g": self.min_g[i].tolist(),
+                    "min_h": self.min_h[i].tolist(),
+                    "safe": bool(self.safe[i]),
+                    "final_tracking_error": float(self.final_tracking_error[i]),
+                    "max_manifold_error": float(self.max_manifold_error[i]),
+                    "infeasible_steps": int(self.infeasible_steps[i]),
+                    "stop_reason": self.stop_reason[i],
+                    "t_final": float(self.t_stop[i]),
+                    "steps": int(self.steps[i]),
+                }
+            )
+        return out
+
+
+def simulate_many(
+    ctrl: Controller,
+    t_final: float | None = None,
+    dt: float | None = None,
+    Q0: Any = None,
+    V0: Any = None,
+    *,
+    control_period: float | None = None,
+    project: bool = False,
+    safe_tol: float = 1e-9,
+) -> BatchSimResult:
+    """Integrate the closed loop from N initial states at once (see the module doc).
+
+    Parameters
+    ----------
+    ctrl
+        The compiled controller.
+    t_final, dt
+        Horizon and RK4 step (default: the spec's ``simulation`` settings).
+    Q0, V0
+        ``(N, *point_shape)`` and ``(N, 3)`` initial states, validated (default: the spec's
+        ``initial`` state, N = 1).
+    control_period
+        Zero-order hold period (rounded to whole steps), as in ``simulate``.
+    project
+        Re-project onto the manifold after each step.
+    safe_tol
+        Tolerance of the ``safe`` flag.
+
+    Returns
+    -------
+    BatchSimResult
+        Trajectory i equals ``simulate(ctrl, q0=Q0[i], v0=V0[i], ...)`` (its summary figures).
+    """
+    man = ctrl.manifold
+    spec = ctrl.spec
+    if spec is None and (t_final is None or dt is None or Q0 is None or V0 is None):
+        raise ValueError(
+            "simulate_many: t_final, dt, Q0 and V0 are required for a controller built without "
+            "a spec (use compile_spec, or pass them)"
+        )
+    t_final = float(spec.simulation.t_final) if t_final is None else float(t_final)
+    dt = float(spec.simulation.dt) if dt is None else float(dt)
+    if Q0 is None or V0 is None:
+        Q0 = np.asarray(spec.initial.q, dtype=float)[None]
+        V0 = np.asarray(spec.initial.v, dtype=float)[None]
+    if not (0.0 < dt <= t_final < float("inf")):
+        raise ValueError(
+            f"simulate_many: expected 0 < dt <= t_final < inf, got dt={dt}, t_final={t_final}"
+        )
+    Q, V = check_states(ctrl, Q0, V0)
+    N = Q.shape[0]
+    l = ctrl.constraints.size
+    n_steps = round(t_final / dt)
+    hold = None if control_period is None else max(1, round(control_period / dt))
+    x, y = man.to_flow(Q, V)
+    x = np.array(x, dtype=float)
+    y = np.array(y, dtype=float)
+    xaxes = tuple(range(1, x.ndim))
+    alive = np.ones(N, dtype=bool)
+    min_g = np.full((N, l), np.inf)
+    min_h = np.full((N, l), np.inf)
+    max_merr = np.zeros(N)
+    trk = np.full(N, np.nan)
+    nonopt = np.zeros(N, dtype=np.int64)
+    steps = np.zeros(N, dtype=np.int64)
+    t_stop = np.zeros(N)
+    q_fin = np.array(Q, dtype=float)
+    v_fin = np.array(V, dtype=float)
+    reason = ["completed"] * N
+    u_hold = np.zeros((N, 3))
+    wall0 = time.perf_counter()
+
+    def accel(qq: Array, vv: Array, u: Array) -> Array:
+        return man.drift(qq, vv) + matvec(man.input_matrix(qq), u)
+
+    def freeze(ids: Array, why: str) -> None:
+        for i in ids.tolist():
+            reason[i] = why
+        alive[ids] = False
+
+    for k in range(n_steps + 1):
+        t = k * dt
+        idx = np.flatnonzero(alive)
+        if idx.size == 0:
+            break
+        xa, ya = x[idx], y[idx]
+        with np.errstate(all="ignore"):
+            q, v = man.from_flow(xa, ya)
+            nonfin = ~(np.isfinite(xa).all(axis=xaxes) & np.isfinite(ya).all(axis=-1))
+            merr = np.asarray(man.flow_residual(xa, ya))
+            speed = np.linalg.norm(v, axis=-1)
+        bad_m = ~nonfin & (merr > _DIVERGED_MANIFOLD)
+        bad_s = ~nonfin & ~bad_m & (speed > _DIVERGED_SPEED)
+        for j in np.flatnonzero(nonfin | bad_m | bad_s).tolist():
+            if nonfin[j]:
+                what = "non-finite state"
+            elif bad_m[j]:
+                what = f"manifold error {merr[j]:.3g}"
+            else:
+                what = f"speed {speed[j]:.3g}"
+            freeze(idx[j : j + 1], f"diverged: {what} at t={t:.6g}")
+        ok = ~(nonfin | bad_m | bad_s)
+        if not ok.all():
+            idx, xa, ya, q, v = idx[ok], xa[ok], ya[ok], q[ok], v[ok]
+            if idx.size == 0:
+                break
+        r = step_batch(ctrl, t, q, v)
+        if not r.finite.all():
+            for j in np.flatnonzero(~r.finite).tolist():
+                freeze(
+                    idx[j : j + 1],
+                    f"diverged: non-finite control {r.u[j].tolist()} at t={t}; "
+                    f"rows V={r.rows.V[j]}",
+                )
+            keep = r.finite
+            idx, xa, ya, q, v = idx[keep], xa[keep], ya[keep], q[keep], v[keep]
+            if idx.size == 0:
+                break
+            u0 = r.u[keep]
+            g, h, status = r.rows.g[keep], r.rows.h[keep], r.status[keep]
+        else:
+            u0, g, h, status = r.u, r.rows.g, r.rows.h, r.status
+        # record step k (every step: the summaries of simulate with record_every = 1)
+        ref = ctrl.reference_at(t)
+        min_g[idx] = np.minimum(min_g[idx], g)
+        min_h[idx] = np.minimum(min_h[idx], h)
+        with np.errstate(all="ignore"):
+            me = np.asarray(man.flow_residual(*man.to_flow(q, v)))
+        max_merr[idx] = np.maximum(max_merr[idx], me)
+        trk[idx] = man.distance(q, ref.p)
+        nonopt[idx] += ~np.isin(status.astype(str), ("optimal", "saturated"))
+        steps[idx] += 1
+        t_stop[idx] = t
+        q_fin[idx] = q
+        v_fin[idx] = v
+        if hold is not None and k % hold == 0:
+            u_hold[idx] = u0
+        if k == n_steps:
+            break
+        stage_bad = np.zeros(idx.size, dtype=bool)
+        uh = u_hold[idx] if hold is not None else None
+
+        def f(tt: float, xs: Array, ys: Array, uh: Array | None = uh, sb: Array = stage_bad):
+            qq, vv = man.from_flow(xs, ys)
+            if uh is None:
+                rs = step_batch(ctrl, tt, qq, vv)
+                sb |= ~rs.finite
+                u = np.where(rs.finite[:, None], rs.u, 0.0)
+            else:
+                u = uh
+            with np.errstate(all="ignore"):
+                return man.flow(xs, ys, accel(qq, vv, u))
+
+        if hold is None:
+            k1 = man.flow(xa, ya, accel(q, v, u0))
+        else:
+            k1 = f(t, xa, ya)
+        xn, yn = rk4_step(man, f, t, xa, ya, dt, k1)
+        if stage_bad.any():
+            for j in np.flatnonzero(stage_bad).tolist():
+                freeze(idx[j : j + 1], f"diverged: in the step from t={t:.6g}: non-finite control")
+            good = ~stage_bad
+            idx, xn, yn = idx[good], xn[good], yn[good]
+        if project and idx.size:
+            qq, vv = man.project(*man.from_flow(xn, yn))
+            xn, yn = man.to_flow(qq, vv)
+        x[idx] = xn
+        y[idx] = yn
+
+    safe = (min_g >= -safe_tol).all(axis=-1) if l else np.ones(N, dtype=bool)
+    return BatchSimResult(
+        min_g=min_g,
+        min_h=min_h,
+        safe=safe,
+        final_tracking_error=trk,
+        max_manifold_error=max_merr,
+        infeasible_steps=nonopt,
+        diverged=np.array([s != "completed" for s in reason]),
+        stop_reason=reason,
+        t_stop=t_stop,
+        q_final=q_fin,
+        v_final=v_fin,
+        steps=steps,
+        wall_time=time.perf_counter() - wall0,
+    )
