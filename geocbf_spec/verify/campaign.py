@@ -12,6 +12,7 @@ expect:
   verdict: fail                                # or a list: [pass, inconclusive]
   checks: {feasibility: FAIL}                  # optional, per check (a status or a list)
   counterexamples: true                        # optional: at least one (true) / none (false)
+sweep: {gamma: [1, 2, 4], clf.eta: [0.5, 1]}   # optional: a grid of variants (module .sweep)
 ```
 
 ``geocbf verify verify/X.yaml`` runs the campaign and exits 0 when the result matches the
@@ -30,7 +31,14 @@ from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError,
 from ..errors import SpecError
 from ..spec import parse_yaml, validate_spec_data
 
-__all__ = ["Campaign", "compare", "deep_merge", "is_campaign", "load_campaign"]
+__all__ = [
+    "Campaign",
+    "campaign_base_data",
+    "compare",
+    "deep_merge",
+    "is_campaign",
+    "load_campaign",
+]
 
 Verdict = Literal["pass", "fail", "inconclusive"]
 Status = Literal["PASS", "FAIL", "INCONCLUSIVE"]
@@ -85,6 +93,17 @@ class Campaign(_M):
     overrides: dict[str, Any] = Field(default_factory=dict)
     settings: CampaignSettings = Field(default_factory=CampaignSettings)
     expect: Expectation
+    sweep: dict[str, list[Any]] = Field(default_factory=dict)
+    """Optional grid ``{key: [values]}`` (module :mod:`.sweep`): every variant is verified and
+    compared with ``expect``; the exit code is then the sweep's (0 all pass / 1 any fail / 3)."""
+
+    @field_validator("sweep")
+    @classmethod
+    def _sweep_values(cls, v: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        for k, vals in v.items():
+            if not vals:
+                raise ValueError(f"sweep.{k}: expected at least one value")
+        return v
 
 
 def deep_merge(base: Any, over: Any) -> Any:
@@ -108,6 +127,13 @@ def _errors(err: ValidationError) -> str:
         loc = ".".join(str(x) for x in e["loc"])
         parts.append(f"{loc}: {e['msg']}" if loc else e["msg"])
     return "; ".join(parts)
+
+
+def campaign_base_data(path: str | Path, camp: Campaign) -> dict[str, Any]:
+    """The raw spec mapping of a campaign (its spec file with the overrides merged)."""
+    spec_path = (Path(path).parent / camp.spec).resolve()
+    base, _ = parse_yaml(spec_path.read_bytes(), source=str(spec_path))
+    return deep_merge(base, camp.overrides)
 
 
 def load_campaign(path: str | Path, data: Any = None) -> tuple[Campaign, Any, str]:

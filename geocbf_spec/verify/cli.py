@@ -1,8 +1,14 @@
 """``geocbf verify SPEC_OR_CAMPAIGN``: the command-line front end of the verifier.
 
 Exit codes: a spec exits with its verdict's code (0 pass, 1 fail, 3 inconclusive); a campaign
-exits 0 when the result matches its expectation and 1 when it does not; ``--replay`` exits 1 when
-the replayed state is infeasible and 0 otherwise; 2 is invalid input (spec, campaign, options).
+exits 0 when the result matches its expectation and 1 when it does not; a sweep (``--sweep`` or a
+campaign with a ``sweep:`` block) exits 0 if every variant passes, 1 if any fails and 3
+otherwise; ``--replay`` exits 1 when the replayed state is infeasible and 0 otherwise; 2 is
+invalid input (spec, campaign, options, a sweep variant that does not validate).
+
+Scale: ``--workers K`` (processes) or ``--scheduler tcp://host:8786`` (an existing Dask cluster)
+run the deterministic feasibility shards; ``--out DIR`` keeps every finished shard under
+``DIR/shards`` so a rerun resumes (the report is identical in every case).
 """
 
 from __future__ import annotations
@@ -39,6 +45,27 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
     s.add_argument("--json", dest="json_path", metavar="PATH", help="write the JSON report here")
     s.add_argument(
         "--workers", type=int, default=1, help="processes (the report does not depend on it)"
+    )
+    s.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the feasibility shards on an existing Dask cluster, e.g. tcp://host:8786 "
+        "(needs geocbf[dask]; the report does not depend on it)",
+    )
+    s.add_argument(
+        "--out",
+        metavar="DIR",
+        help="output folder: finished shards (DIR/shards, reused by a rerun: resume), "
+        "report.json, and the sweep table and plot",
+    )
+    s.add_argument(
+        "--sweep",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="verify a grid of variants (repeatable): gamma=1,2,4, mu=1,10 (every "
+        "constraint), constraints[0].gamma=..., clf.eta=..., qp.input_bounds.max_abs=...; "
+        "needs --out",
     )
     s.add_argument("--quiet", action="store_true", help="no progress output on stderr")
     s.add_argument(
@@ -150,6 +177,13 @@ def cmd_verify(args: argparse.Namespace) -> int:
             raise UsageError(f"--json: {json_path} is a folder; give a file path")
         if not json_path.parent.exists():
             raise UsageError(f"--json: folder {json_path.parent} does not exist; create it first")
+    out_dir = None
+    if args.out:
+        from ..io import ensure_writable_dir
+
+        out_dir = ensure_writable_dir(Path(args.out), "--out")
+    if args.scheduler is not None and args.workers > 1:
+        raise UsageError("--scheduler and --workers: give one (the cluster has its own workers)")
     camp, spec, source = _load(args.target)
     if args.replay is not None:
         try:
@@ -176,14 +210,45 @@ def cmd_verify(args: argparse.Namespace) -> int:
     options.pop("samples", None)
     options.pop("seed", None)
     progress = None if args.quiet else _progress("verify: feasibility sampling")
-    report = verify_spec(
-        spec,
+    verify_kw: dict[str, Any] = dict(
         samples=samples,
         seed=seed,
         workers=args.workers,
         progress=progress,
-        source=source,
+        scheduler=args.scheduler,
         **options,
+    )
+    from .sweep import parse_sweep, run_sweep
+
+    grid = parse_sweep(args.sweep)
+    if camp is not None and camp.sweep:
+        grid = {**{k: list(v) for k, v in camp.sweep.items()}, **grid}
+    if grid:
+        if out_dir is None:
+            raise UsageError("--sweep: give --out DIR for the table, the plot and the reports")
+        if camp is not None:
+            from .campaign import campaign_base_data
+
+            base = campaign_base_data(args.target, camp)
+        else:
+            from ..spec import parse_yaml
+
+            base, _ = parse_yaml(Path(args.target).read_bytes(), source=args.target)
+        code, _rows = run_sweep(
+            base,
+            grid,
+            out_dir,
+            source=source,
+            campaign=camp,
+            campaign_path=args.target,
+            verify_kw=verify_kw,
+        )
+        return code
+    report = verify_spec(
+        spec,
+        source=source,
+        shard_dir=None if out_dir is None else out_dir / "shards",
+        **verify_kw,
     )
     code = report.exit_code
     if camp is not None:
@@ -191,6 +256,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
         code = 0 if report.data["campaign"]["matches"] else 1
     if json_path is not None:
         report.write(json_path)
+    if out_dir is not None:
+        report.write(out_dir / "report.json")
     replay = f"geocbf verify {shlex.quote(args.target)} --replay"
     print(report.text(replay=replay))
     return code

@@ -32,7 +32,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -44,17 +43,11 @@ from ..errors import StateError, UsageError
 from ..manifolds.base import matvec
 from ..tolerances import DEFAULT
 from .context import VerifyContext, distance_to_dcbf
-from .feasibility import (
-    CLUSTER_EDGES,
-    ChunkSummary,
-    init_worker,
-    merge_summaries,
-    run_chunk,
-    run_ranges,
-)
+from .feasibility import CLUSTER_EDGES, ChunkSummary, merge_summaries
 from .margin import margin_linprog
 from .report import VerifyReport
 from .sampling import r_sequence_alpha, state_distance
+from .shards import ShardHook, ShardStore, execute_shards, make_shards, run_key
 
 Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
@@ -98,6 +91,9 @@ class VerifySettings:
         Counterexamples listed (the worst first).
     chunk
         Fixed chunk size of the sampling (part of the definition of a run: keep it fixed).
+    shard_chunks
+        Chunks per shard (the unit of parallel work, progress and resume; any value gives the
+        same report).
     tail
         Smallest ``|phi0|``/``|psi0|`` values kept for the scaling-exponent estimate.
     lipschitz_safety
@@ -116,6 +112,7 @@ class VerifySettings:
     confidence: float = 0.95
     max_counterexamples: int = 10
     chunk: int = 8192
+    shard_chunks: int = 4
     tail: int = 64
     lipschitz_safety: float = 2.0
 
@@ -131,6 +128,7 @@ class VerifySettings:
             ("on_d_samples", self.on_d_samples >= 1, "an integer >= 1"),
             ("confidence", 0.0 < self.confidence < 1.0, "a number in (0, 1)"),
             ("chunk", self.chunk >= 16, "an integer >= 16"),
+            ("shard_chunks", self.shard_chunks >= 1, "an integer >= 1"),
             ("rhos", len(self.rhos) >= 2 and all(r > 0 for r in self.rhos), "2+ positive"),
             ("taus", len(self.taus) >= 1 and all(t > 0 for t in self.taus), "positive numbers"),
         ]
@@ -331,9 +329,12 @@ def _run_feasibility(
     st: VerifySettings,
     probes: tuple[Array, Array],
     progress: Callable[[float], None] | None,
-) -> ChunkSummary:
-    N = st.samples
-    ranges = [(n0, min(n0 + st.chunk, N)) for n0 in range(0, N, st.chunk)]
+    *,
+    scheduler: Any = None,
+    shard_dir: Any = None,
+    on_shard: ShardHook | None = None,
+) -> tuple[ChunkSummary, dict[str, Any]]:
+    """Feasibility summaries over deterministic shards (module :mod:`.shards`), merged in order."""
     keep = max(st.max_counterexamples, st.lipschitz_pairs, 16)
     kw: dict[str, Any] = dict(
         taus=tuple(st.taus),
@@ -342,33 +343,54 @@ def _run_feasibility(
         tau_away=st.taus[0],
         margin_tol=ctx.tol.audit_margin,
     )
-    parts: list[ChunkSummary] = []
-    if st.workers == 1 or len(ranges) == 1:
-        for i, (n0, n1) in enumerate(ranges):
-            parts.append(run_chunk(ctx, n0, n1, probes, **kw))
-            if progress:
-                progress((i + 1) / len(ranges))
-    else:
-        import multiprocessing as mp
+    shards = make_shards(st.samples, st.chunk, st.shard_chunks)
+    key = run_key(ctx.spec, ctx.seed, st.chunk, kw, probes)
+    store = None if shard_dir is None else ShardStore(shard_dir, key, ctx.spec.name, ctx.seed)
+    results: dict[tuple[int, int], list[ChunkSummary]] = {}
+    todo = []
+    for shard in shards:
+        got = store.load(shard) if store is not None else None
+        if got is not None:
+            results[shard[0]] = got
+        else:
+            todo.append(shard)
+    resumed = len(results)
+    total = len(shards)
+    if progress and resumed:
+        progress(resumed / total)
 
-        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-        # a few tasks per worker (load balance, progress) of consecutive chunks; the chunks
-        # themselves are fixed, so the grouping cannot change the result
-        per = max(1, math.ceil(len(ranges) / (4 * st.workers)))
-        groups = [ranges[i : i + per] for i in range(0, len(ranges), per)]
-        with ProcessPoolExecutor(
-            max_workers=st.workers,
-            mp_context=mp.get_context(method),
-            initializer=init_worker,
-            initargs=(ctx.spec, ctx.seed, probes, kw),
-        ) as ex:
-            done = 0
-            for res in ex.map(run_ranges, groups):
-                parts.extend(res)
-                done += len(res)
-                if progress:
-                    progress(done / len(ranges))
-    return merge_summaries(parts, keep, st.tail)
+    def done(shard: list[tuple[int, int]], parts: list[ChunkSummary]) -> None:
+        results[shard[0]] = parts
+        if store is not None:
+            store.save(shard, parts)
+        if progress:
+            progress(len(results) / total)
+        if on_shard is not None:
+            on_shard(len(results), total, (shard[0][0], shard[-1][1]))
+
+    execute_shards(
+        todo,
+        ctx=ctx,
+        probes=probes,
+        kw=kw,
+        workers=st.workers,
+        scheduler=scheduler,
+        key=key,
+        done_cb=done,
+    )
+    parts = [p for shard in shards for p in results[shard[0]]]
+    info = {
+        "shards": total,
+        "shards_resumed": resumed,
+        "shard_samples": st.chunk * st.shard_chunks,
+        "run_key": key,
+        "executor": (
+            "dask" if scheduler is not None else ("processes" if st.workers > 1 else "serial")
+        ),
+    }
+    if store is not None:
+        info["shard_dir"] = str(store.folder)
+    return merge_summaries(parts, keep, st.tail), info
 
 
 # ---------------------------------------------------------------------------- singular set
@@ -903,6 +925,9 @@ def verify_spec(
     *,
     progress: Callable[[float], None] | None = None,
     source: str | None = None,
+    scheduler: Any = None,
+    shard_dir: Any = None,
+    on_shard: ShardHook | None = None,
     **options: Any,
 ) -> VerifyReport:
     """Verify Proposition 2's assumptions and Remark 5 for ``spec`` (module doc).
@@ -916,9 +941,18 @@ def verify_spec(
     workers
         Processes over fixed index chunks; the report does not depend on it.
     progress
-        Called with the completed fraction of the feasibility sampling.
+        Called with the completed fraction of the feasibility shards.
     source
         The spec file (recorded in the report).
+    scheduler
+        A Dask scheduler address (``tcp://host:8786``) or a ``dask.distributed.Client``: run
+        the feasibility shards on that cluster (needs ``geocbf[dask]``).
+    shard_dir
+        Folder of finished shards: stored as they finish, reused by a rerun (resume). Only
+        shards of the same validated spec, seed and settings are reused (module
+        :mod:`.shards`).
+    on_shard
+        ``on_shard(done, total, (n0, n1))`` after each shard is finished and stored.
     **options
         Further :class:`VerifySettings` fields (``probes``, ``lipschitz_pairs``, ...).
 
@@ -944,7 +978,15 @@ def verify_spec(
     qp = _audit_controller(ctx)
     probes_q, probes_v, _ = _draw_in_c(ctx, 1, st.probes)
     t_feas = time.perf_counter()
-    merged = _run_feasibility(ctx, st, (probes_q, probes_v), progress)
+    merged, shard_info = _run_feasibility(
+        ctx,
+        st,
+        (probes_q, probes_v),
+        progress,
+        scheduler=scheduler,
+        shard_dir=shard_dir,
+        on_shard=on_shard,
+    )
     t_feas = time.perf_counter() - t_feas
     # covering radius
     r_cov = None
@@ -1108,6 +1150,7 @@ def verify_spec(
             "elapsed_s": elapsed,
             "feasibility_s": t_feas,
             "feasibility_samples_per_s": merged.drawn / t_feas if t_feas > 0 else None,
+            **shard_info,
         },
     }
     return VerifyReport(data)
