@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..batch import step_batch
 from ..controller import Controller
 from ..errors import StateError, UsageError
 from ..manifolds.base import matvec
@@ -596,17 +597,17 @@ def _margin_lipschitz(
     return {"estimate": best, "cap": _num(cap), "per_rho": per_rho, "pairs": pairs}
 
 
-def _active_rows(ctx: VerifyContext, ctrl: Controller, res: Any) -> Array:
+def _active_rows(ctx: VerifyContext, ctrl: Controller, phi0: Array, active: Any, u: Array) -> Array:
+    """Unit rows of the active CBF constraints and of the active input bounds at one state."""
     rows = []
-    r = res.rows
-    if ctrl.constraints.size and res.active is not None and np.any(res.active):
-        ph = r.phi0[np.asarray(res.active, bool)]
+    if ctrl.constraints.size and active is not None and np.any(active):
+        ph = phi0[np.asarray(active, bool)]
         nrm = np.linalg.norm(ph, axis=-1, keepdims=True)
         rows.append(ph / np.maximum(nrm, 1e-300))
     if ctrl.bounds is not None:
         lo, hi = ctrl.bounds
-        at = (np.abs(res.u - lo) <= ctx.tol.audit_active_bound) | (
-            np.abs(res.u - hi) <= ctx.tol.audit_active_bound
+        at = (np.abs(u - lo) <= ctx.tol.audit_active_bound) | (
+            np.abs(u - hi) <= ctx.tol.audit_active_bound
         )
         if at.any():
             rows.append(np.eye(3)[at])
@@ -645,14 +646,14 @@ def _lipschitz(
     U = _rseq(ctx.seed, 10, q.shape[0], 2 * d + 2)
     # the control law depends on t through the reference: audit at times spread over the run
     T = float(ctx.spec.simulation.t_final) * U[:, -1]
-    base = []
-    sig = []
+    # one batched step per rho (geocbf_spec.batch: same law and statuses as Controller.step)
+    base = step_batch(ctrl, T, q, v)
     statuses: dict[str, int] = {}
+    for stt in base.status:
+        statuses[stt] = statuses.get(stt, 0) + 1
+    sig = []
     for j in range(q.shape[0]):
-        res = ctrl.step(T[j], q[j], v[j], check=False)
-        base.append(res)
-        statuses[res.status] = statuses.get(res.status, 0) + 1
-        s = _sigma_min(_active_rows(ctx, ctrl, res))
+        s = _sigma_min(_active_rows(ctx, ctrl, base.rows.phi0[j], base.active[j], base.u[j]))
         if s is not None:
             sig.append(s)
     per_rho = []
@@ -663,16 +664,15 @@ def _lipschitz(
         q2, v2 = _perturb(ctx, q, v, rho, U)
         an2 = ctx.analyse(q2, v2)
         dist = state_distance(ctx.manifold, q, v, q2, v2)
+        sel = np.flatnonzero(an2.in_c & (dist > 0))
+        r2 = step_batch(ctrl, T[sel], q2[sel], v2[sel])
         ratios = []
-        for j in range(q.shape[0]):
-            if not an2.in_c[j] or not dist[j] > 0:
-                continue
-            r2 = ctrl.step(T[j], q2[j], v2[j], check=False)
-            statuses[r2.status] = statuses.get(r2.status, 0) + 1
-            ratio = float(np.linalg.norm(r2.u - base[j].u) / dist[j])
+        for k, j in enumerate(sel.tolist()):
+            statuses[r2.status[k]] = statuses.get(r2.status[k], 0) + 1
+            ratio = float(np.linalg.norm(r2.u[k] - base.u[j]) / dist[j])
             ratios.append(ratio)
             total += 1
-            if not np.array_equal(np.asarray(r2.active), np.asarray(base[j].active)):
+            if not np.array_equal(r2.active[k], base.active[j]):
                 switches += 1
             worst_pairs.append(
                 {
@@ -681,7 +681,7 @@ def _lipschitz(
                     "x": _state_json(ctx.manifold, q[j], v[j], T[j]),
                     "x_prime": _state_json(ctx.manifold, q2[j], v2[j], T[j]),
                     "distance": float(dist[j]),
-                    "status": [base[j].status, r2.status],
+                    "status": [str(base.status[j]), str(r2.status[k])],
                     "_j": j,
                 }
             )
