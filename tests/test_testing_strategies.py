@@ -52,7 +52,8 @@ def test_state_strategies_keep_their_promises(spec):
         _on_manifold(H, b)
         assert ss.in_C(b.q, b.v), b
         g, h, _ = ss.gh_of(b.q, b.v)
-        assert min(g.min(), h.min()) <= 2e-3 * (1 + np.linalg.norm(b.v)), b
+        # within 1e-3 (geodesic) of a level set: |g| <= 1e-3 * |dPsi| (R3: up to radius 3)
+        assert min(g.min(), h.min()) <= 4e-3 * (1 + np.linalg.norm(b.v)), b
         d = data.draw(ss.singular_states())
         _on_manifold(H, d)
         rows = H.ctrl.evaluate(d.t, d.q, d.v)

@@ -184,7 +184,7 @@ class SpecStrategies:
         The bisection keeps ``g > 1e-12`` (not 0): re-projecting the point onto the manifold
         moves g by ~1e-16 and must not push a boundary point out of C.
         """
-        if self.in_G(q):
+        if self.in_G(q, _G_MARGIN):
             return q
         lo, hi = 0.0, 1.0
         for _ in range(_BISECT):
@@ -211,6 +211,16 @@ class SpecStrategies:
         """Exactly on the tangent bundle (tiny rounding of constructions removed)."""
         qq, vv = self.man.project(q, v)
         return np.asarray(qq, dtype=float), np.asarray(vv, dtype=float)
+
+    def _settle(self, q: Array, v: Array) -> tuple[Array, Array]:
+        """``(q, v)`` on the bundle and in C: at the very boundary, rounding of the projection
+        can make ``h_i`` (~1e-15) non-positive; then ``v`` is halved, then zeroed (``h_i =
+        gamma_i g_i > 0``), and only as a last resort the anchor at rest is returned."""
+        for s in (1.0, 0.5, 0.0):
+            qq, vv = self._bundle(q, s * v)
+            if self.in_C(qq, vv):
+                return qq, vv
+        return self._bundle(self.anchor, np.zeros(3))
 
     # ------------------------------------------------------------------ basic strategies
     def times(self) -> st.SearchStrategy[float]:
@@ -270,9 +280,7 @@ class SpecStrategies:
         def build(draw: Any) -> Case:
             q = self.pull_into_G(draw(self.points()))
             v = self.shrink_into_H(q, draw(self.tangents(q)))
-            q, v = self._bundle(q, v)
-            if not self.in_C(q, v):  # rounding at the very boundary: the anchor at rest
-                q, v = self._bundle(self.anchor, np.zeros(3))
+            q, v = self._settle(q, v)
             return Case(draw(self.times()), q, v, label="in_C")
 
         return build()
@@ -305,10 +313,7 @@ class SpecStrategies:
                     v2 = v + ((tau - h[i]) / nn) * n
                     if self.in_C(q, v2):
                         v = v2
-            v = self.shrink_into_H(q, v)
-            q, v = self._bundle(q, v)
-            if not self.in_C(q, v):
-                q, v = self._bundle(self.anchor, np.zeros(3))
+            q, v = self._settle(q, self.shrink_into_H(q, v))
             return Case(draw(self.times()), q, v, label=f"boundary_{mode}[{cs.names[i]}]")
 
         return build()
