@@ -346,7 +346,9 @@ def simulate_many(
         xa, ya = x[idx], y[idx]
         with np.errstate(all="ignore"):
             q, v = man.from_flow(xa, ya)
-            nonfin = ~(np.isfinite(xa).all(axis=xaxes) & np.isfinite(ya).all(axis=-1))
+            nonfin = np.asarray(
+                ~(np.isfinite(xa).all(axis=xaxes) & np.isfinite(ya).all(axis=-1)), dtype=bool
+            )
             merr = np.asarray(man.flow_residual(xa, ya))
             speed = np.linalg.norm(v, axis=-1)
         bad_m = ~nonfin & (merr > _DIVERGED_MANIFOLD)
@@ -427,7 +429,7 @@ def simulate_many(
         x[idx] = xn
         y[idx] = yn
 
-    safe = (min_g >= -safe_tol).all(axis=-1) if l else np.ones(N, dtype=bool)
+    safe = np.asarray((min_g >= -safe_tol).all(axis=-1), dtype=bool)
     return BatchSimResult(
         min_g=min_g,
         min_h=min_h,

@@ -195,6 +195,8 @@ class Controller:
         u_ff = rows.u_ff
         c = dot(rows.psi0, u_ff) + rows.psi1 + self.clf.eta * rows.V
         d = dot(rows.phi0, u_ff[..., None, :]) + rows.phi1 + self.constraints.mu * rows.h**3
+        lower: np.ndarray | None
+        upper: np.ndarray | None
         if self.bounds is not None:
             lower, upper = self.bounds[0] - u_ff, self.bounds[1] - u_ff
         else:

@@ -177,12 +177,10 @@ class ShardStore:
         fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=self.folder)
         try:
             with os.fdopen(fd, "wb") as fh:
-                np.savez(
-                    fh,
-                    key=np.asarray(self.key),
-                    ranges=np.asarray(shard, dtype=np.int64),
-                    **_to_arrays(parts),
-                )
+                arrays = _to_arrays(parts)
+                arrays["key"] = np.asarray(self.key)
+                arrays["ranges"] = np.asarray(shard, dtype=np.int64)
+                np.savez(fh, **arrays)  # type: ignore[arg-type]
             os.replace(tmp, p)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -235,7 +233,7 @@ def execute_shards(
         from dask.distributed import as_completed
 
         try:
-            futs = {}
+            dfuts: dict[Any, Shard] = {}
             for shard in todo:
                 fut = client.submit(
                     run_chunks,
@@ -244,9 +242,9 @@ def execute_shards(
                     retries=3,
                     pure=False,
                 )
-                futs[fut] = shard
-            for fut in as_completed(list(futs)):
-                done_cb(futs[fut], fut.result())
+                dfuts[fut] = shard
+            for fut in as_completed(list(dfuts)):
+                done_cb(dfuts[fut], fut.result())
         finally:
             if own:
                 client.close()
