@@ -64,14 +64,23 @@ def test_report_independent_of_shard_size_and_processes(s2_spec, reference):
     assert _strip(procs) == _strip(reference)
 
 
-def test_local_dask_cluster_gives_the_identical_report(s2_spec, reference):
+def test_local_dask_cluster_gives_the_identical_report(s2_spec, reference, tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
     ) as cluster:
         rep = verify_spec(s2_spec, scheduler=cluster.scheduler_address, **KW)
+        # the command line, pointed at the cluster, writes the same report as a serial run
+        cli = tmp_path / "dask.json"
+        ser = tmp_path / "serial.json"
+        base = ["verify", str(R3), "--samples", "3000", "--quiet"]
+        code = main([*base, "--scheduler", cluster.scheduler_address, "--json", str(cli)])
+        assert code == main([*base, "--json", str(ser)])
     assert rep.data["run"]["executor"] == "dask"
     assert _strip(rep) == _strip(reference)
+    a, b = (json.loads(p.read_text()) for p in (cli, ser))
+    assert a.pop("run")["executor"] == "dask" and b.pop("run")["executor"] == "serial"
+    assert a == b
 
 
 def test_interrupted_then_resumed_equals_uninterrupted(s2_spec, reference, tmp_path):
@@ -117,6 +126,9 @@ def test_shards_of_another_spec_or_settings_are_not_reused(s2_spec, tmp_path):
     other = gc.loads_spec(yaml.safe_dump(data))
     rep = verify_spec(other, shard_dir=tmp_path, **small)
     assert rep.data["run"]["shards_resumed"] == 0
+    # more samples of the same run reuse the full shards already done
+    longer = verify_spec(s2_spec, shard_dir=tmp_path, **dict(small, samples=8192))
+    assert longer.data["run"]["shards_resumed"] == 2
     for changed in (dict(small, seed=6), dict(small, taus=(0.2, 0.02)), dict(small, chunk=2048)):
         assert (
             verify_spec(s2_spec, shard_dir=tmp_path, **changed).data["run"]["shards_resumed"] == 0
@@ -126,7 +138,7 @@ def test_shards_of_another_spec_or_settings_are_not_reused(s2_spec, tmp_path):
     assert mine.data["run"]["shards_resumed"] == 2
     key = mine.data["run"]["run_key"]
     theirs = next(p for p in tmp_path.glob("*.npz") if key[:16] not in p.name)
-    victim = next(p for p in tmp_path.glob("*.npz") if key[:16] in p.name)
+    victim = next(p for p in tmp_path.glob(f"*{key[:16]}*-000000000000-*.npz"))
     victim.write_bytes(theirs.read_bytes())
     assert verify_spec(s2_spec, shard_dir=tmp_path, **small).data["run"]["shards_resumed"] == 1
 
