@@ -21,10 +21,21 @@ stated:
 4. *simulate_many*: N closed-loop runs of clf_cbf_qp at once against a loop of ``simulate``
    (same horizon and step; the per-state QP solves are the same in both).
 
-No timing is asserted in the tests. Measured 2026-12-15 on the shared 2-core box (other
-sessions running: +-30%)::
+No timing is asserted in the tests. Measured 2026-12-15 04:20 UTC on the shared 2-core box while
+two other sessions' pytest runs kept both cores busy (load average 3.4), so the executor rows
+measure contention, not scaling: with no free core, 2 processes or 2 Dask workers cannot beat 1
+(the reports are identical in every case, which is what the tests check)::
 
-    see the table printed by the command above (the numbers are in the issue-6 report)
+    1. executors (S2, l=2, N = 400000)       samples/s   identical report
+       1 process                                347697   yes
+       2 processes                              296156   yes
+       LocalCluster 2x1 (processes, loopback)   186616   yes
+    2. growth (S2, 1 process)     N = 1e4: 0.024 s, 1e5: 0.219 s, 1e6: 2.296 s
+       fitted exponent 0.993 (local 0.965, 1.020): linear
+    3. batched vs per-state loop  R3 186899/s vs 2331/s (80x), S2 222010/s vs 1849/s (120x),
+                                  SO3 64566/s vs 747/s (86x)   (target >= 20x)
+    4. simulate_many (64 runs, 2 s, dt 1e-2): 5.5 s vs 38.4 s for the loop (7.0x), max
+       difference of the final tracking error 0.0
 """
 
 from __future__ import annotations
