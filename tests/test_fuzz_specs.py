@@ -32,6 +32,7 @@ from test_spec_bad_inputs import R3, S2, SO3
 
 import geocbf_spec as gc
 from geocbf_spec import cli
+from geocbf_spec.build import initial_state
 from geocbf_spec.spec import spec_json_schema
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,8 +135,11 @@ def run_case(content: str | bytes, counts: Counter[str] | None = None) -> str:
         content = content.encode("utf-8", "surrogatepass")
     path.write_bytes(content)
     try:
-        gc.load_spec(path)
+        spec = gc.load_spec(path)
         outcome = "accepted"
+        # a loaded spec compiles and gives a finite control at its initial state
+        res = gc.compile_spec(spec).step(0.0, *initial_state(spec))
+        assert all(math.isfinite(x) for x in res.u), res
     except gc.SpecError as exc:
         assert str(exc) and exc.errors, "a SpecError must carry a message and its problems"
         outcome = "rejected"
@@ -286,7 +290,8 @@ def mutate_data(data: Any, rng: random.Random) -> Any:
 TOKENS = [": ", "\n", "  ", "- ", "[", "]", "{", "}", ",", "&a ", "*a", "!!python/object:os.system",
           "!!binary", "!!set", "? ", "---", "...", "'", '"', "#", "|", ">", "\t", "\x00", "\x07",
           "mass", "system", "manifold", "S2", "1e-3", ".nan", ".inf", "null", "~", "yes", "0x1F",
-          "1_000", "2001-01-01", "<<: *a", "%YAML 1.1", "\ufeff", "é"]  # fmt: skip
+          "1_000", "2001-01-01", "<<: *a", "%YAML 1.1", "\ufeff", "é", "9" * 5000,
+          "0x" + "f" * 300, "1" + "0" * 400]  # fmt: skip
 
 
 def mutate_text(text: str, rng: random.Random) -> str | bytes:

@@ -604,6 +604,27 @@ CASES = [
     ),
     Case("samples-huge", "S2", "samples: 100", "samples: 1" + "0" * 30, "verification.samples", 30),
     Case("too-many-steps", "R3", "dt: 0.001", "dt: 1.0e-9", "simulation.dt", "simulation:"),
+    # found by the fuzzer: an unhashable manifold crashed the reference-kind pre-check
+    Case("manifold-list", "R3", "manifold: R3", "manifold: [R3]", "system.manifold", "manifold:"),
+    Case("manifold-mapping", "S2", "manifold: S2", "manifold: {S2: 1}", "system.manifold", 3),
+    # found by the fuzzer: integers beyond the float range / Python's 4300-digit str limit
+    Case("int-5000-digits", "R3", "mass: 1.0", "mass: " + "1" * 5000, "system.mass", "mass:"),
+    Case(
+        "hex-5000-digits",
+        "R3",
+        "q: [0.5, 0, 0]",
+        "q: [0.5, 0, 0x" + "f" * 5000 + "]",
+        "initial.q[2]",
+        "q: [0.5",
+    ),
+    Case(
+        "deg-400-digits",
+        "S2",
+        "half_angle_deg: 45",
+        "half_angle_deg: 1" + "0" * 400,
+        "reference.half_angle_deg",
+        "half_angle_deg: 1",
+    ),
 ]
 
 

@@ -87,6 +87,25 @@ _SpecYamlLoader.add_implicit_resolver(
     list("-+0123456789."),
 )
 
+MAX_SCALAR = 1000
+"""Longest number literal accepted (characters): a spec number is at most 1e12 anyway, and Python
+refuses to convert integer literals beyond 4300 digits."""
+
+
+def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> Any:
+    if len(node.value) > MAX_SCALAR:
+        fail = _Fail(
+            f"expected a number, got an integer literal of {len(node.value)} characters "
+            f"(a spec number is at most {MAX_MAGNITUDE:g} in magnitude)",
+            node.start_mark.line + 1,
+        )
+        fail.node = node
+        raise fail
+    return yaml.SafeLoader.construct_yaml_int(loader, node)
+
+
+_SpecYamlLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
+
 _MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
@@ -96,6 +115,25 @@ class _Fail(Exception):
         self.message = message
         self.line = line
         self.path = path
+        self.node: yaml.Node | None = None
+
+
+def _node_path(root: yaml.Node, target: yaml.Node) -> tuple[str | int, ...]:
+    """The key path of ``target`` in the tree under ``root`` (() if not found)."""
+    stack: list[tuple[yaml.Node, tuple[str | int, ...]]] = [(root, ())]
+    seen: set[int] = set()
+    while stack:
+        node, loc = stack.pop()
+        if node is target:
+            return loc
+        if id(node) in seen:
+            continue
+        seen.add(id(node))
+        if isinstance(node, yaml.MappingNode):
+            stack.extend((v, (*loc, _key_text(k))) for k, v in node.value)
+        elif isinstance(node, yaml.SequenceNode):
+            stack.extend((v, (*loc, i)) for i, v in enumerate(node.value))
+    return ()
 
 
 def _children(node: yaml.Node) -> list[yaml.Node]:
@@ -293,7 +331,12 @@ def _parse_yaml(text: str) -> tuple[Any, LineMap]:
                 node.start_mark.line + 1,
             )
         lines = _line_map(node)
-        data = loader.construct_document(node)
+        try:
+            data = loader.construct_document(node)
+        except _Fail as f:  # a constructor's problem: name the key path of its node
+            if not f.path and f.node is not None:
+                f.path = format_path(_node_path(node, f.node))
+            raise
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         parts = "; ".join(p for p in (e.context, e.problem) if p)
@@ -310,6 +353,8 @@ def _parse_yaml(text: str) -> tuple[Any, LineMap]:
         raise _Fail(f"YAML error: {e}") from None
     except RecursionError:
         raise _Fail("the YAML is nested too deeply") from None
+    except ValueError as e:  # e.g. a scalar the YAML constructors cannot convert
+        raise _Fail(f"YAML error: a value cannot be read ({e})") from None
     finally:
         loader.dispose()
     return data, lines

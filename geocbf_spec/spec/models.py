@@ -149,6 +149,10 @@ def _forward(err: ValidationError, prefix: Loc = ()) -> PydanticCustomError:
     return PydanticCustomError(PROBLEM, "{message}", {"message": text, "problems": problems})
 
 
+def _digits(v: int) -> int:
+    return int(abs(v).bit_length() * 0.30102999566398120) + 1
+
+
 def show(value: Any, limit: int = 60) -> str:
     """A short YAML-like rendering of a user value for messages (truncated to ``limit``)."""
     budget = [limit + 10]
@@ -169,7 +173,8 @@ def show(value: Any, limit: int = 60) -> str:
                 else repr(v)
             )
         elif isinstance(v, int):
-            s = repr(v) if abs(v) < 10**30 else f"{str(v)[:8]}...({len(str(v))} digits)"
+            # (str() of an int beyond 4300 digits raises ValueError: estimate the length)
+            s = repr(v) if abs(v) < 10**30 else f"an integer of ~{_digits(v)} digits"
         elif isinstance(v, str | bytes):
             s = repr(v[: limit + 10])
         elif isinstance(v, list | tuple):
@@ -218,7 +223,12 @@ def _is_number(v: Any) -> bool:
 
 
 def _is_finite_number(v: Any) -> bool:
-    return _is_number(v) and math.isfinite(v)
+    if not _is_number(v):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an int beyond the float range (YAML ints are unbounded)
+        return False
 
 
 def _is_flat_list(v: Any) -> bool:
