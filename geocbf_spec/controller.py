@@ -207,7 +207,7 @@ class Controller:
             v_ref = np.zeros(u_ff.shape)
         return c, d, lower, upper, v_ref
 
-    def closed_form(self, rows: Rows, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def closed_form(self, rows: Rows, q: np.ndarray) -> tuple[np.ndarray, Any, Any]:
         """The closed-form laws (geometric_pd, clf_min_norm) with the bounds clipping, batched.
 
         Returns
@@ -219,16 +219,18 @@ class Controller:
         u_ff = rows.u_ff
         if self.kind == "geometric_pd":
             fb = self.feedback_pd(rows, q)
-            feasible = np.ones(fb.shape[:-1], dtype=bool)
+            feasible = np.ones(fb.shape[:-1], dtype=bool) if fb.ndim > 1 else np.True_
         else:
             c = dot(rows.psi0, u_ff) + rows.psi1 + self.clf.eta * rows.V
             fb, feasible = min_norm_feedback(rows.psi0, c, self.H_inv)
         if self.bounds is None:
-            return fb, feasible, np.zeros(feasible.shape, dtype=bool)
+            return fb, feasible, np.zeros(fb.shape[:-1], dtype=bool) if fb.ndim > 1 else np.False_
         u = u_ff + fb
         clipped = np.clip(u, self.bounds[0], self.bounds[1])
         saturated = (clipped != u).any(axis=-1)
-        return np.where(saturated[..., None], clipped - u_ff, fb), feasible, saturated
+        if saturated.any():
+            fb = np.where(saturated[..., None], clipped - u_ff, fb)
+        return fb, feasible, saturated
 
     # ------------------------------------------------------------------ control law
     def step(self, t: float, q: Any, v: Any, *, check: bool = True) -> StepResult:
@@ -315,14 +317,14 @@ def min_norm_feedback(
     Hp = matvec(H_inv, psi0)
     qn = dot(psi0, Hp)
     c = np.asarray(c, dtype=float)
-    finite = np.isfinite(qn) & np.isfinite(c) & np.isfinite(Hp).all(axis=-1)
-    regular = finite & (qn > DEFAULT.clf_degenerate)
-    push = regular & (c > 0.0)
-    with np.errstate(all="ignore"):
-        v = Hp * (-c / np.where(push, qn, 1.0))[..., None]
-    v = np.where(push[..., None], v, 0.0)
-    feasible = regular | (finite & (c <= 0.0))
-    return v, feasible
+    # a finite psi0^T H^-1 psi0 implies a finite H^-1 psi0 (an inf or NaN entry makes it NaN/inf)
+    finite = np.isfinite(qn) & np.isfinite(c)
+    if not finite.all():
+        Hp = np.where(finite[..., None], Hp, 0.0)
+    regular = qn > DEFAULT.clf_degenerate
+    push = finite & regular & (c > 0.0)
+    scale = np.where(push, -c / np.where(push, qn, 1.0), 0.0)
+    return Hp * scale[..., None], finite & (regular | (c <= 0.0))
 
 
 def closed_form_status(feasible: Any, saturated: Any) -> Any:
@@ -330,7 +332,7 @@ def closed_form_status(feasible: Any, saturated: Any) -> Any:
 
     Works on scalars (returns a str) and on arrays (returns an array of str).
     """
-    if np.ndim(feasible) == 0 and np.ndim(saturated) == 0:
+    if isinstance(feasible, bool | np.bool_) and isinstance(saturated, bool | np.bool_):
         if not feasible:
             return "infeasible_fallback"
         return "saturated" if saturated else "optimal"
