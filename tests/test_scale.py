@@ -196,6 +196,11 @@ def test_sweep_cli_table_plot_and_exit_code(tmp_path, capsys):
     assert js["exit_code"] == 1 and len(js["rows"]) == 4
     assert (out / "sweep.png").stat().st_size > 1000
     assert len(list((out / "variants").glob("variant_*.json"))) == 4
+    from geocbf_spec.verify import validate_report
+
+    v1 = json.loads((out / "variants/variant_1.json").read_text())
+    validate_report(v1)
+    assert v1["sweep"]["parameters"] == {"qp.input_bounds.max_abs": 5, "mu": 10}
     # no fail: exit 3 (inconclusive); the shards of the first run are reused
     assert main([*args, "--sweep", "qp.input_bounds.max_abs=50", "--sweep", "mu=1,10"]) == 3
     rep = json.loads((out / "variants/variant_0.json").read_text())

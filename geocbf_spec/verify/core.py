@@ -19,6 +19,11 @@ Checks (each PASS / FAIL / INCONCLUSIVE, with figures):
 Verdict rule: ``fail`` if any check FAILs (every FAIL carries a counterexample that is re-checked
 by an independent LP), ``pass`` if every check PASSes, ``inconclusive`` otherwise.
 
+Execution: the feasibility sampling runs in deterministic shards of fixed index chunks
+(:mod:`.shards`) -- here, in a process pool (``workers``) or on a Dask cluster (``scheduler``),
+optionally stored in and resumed from a shard folder (``shard_dir``) -- and every chunk summary
+is merged in index order, so the report (minus its ``run`` block) never depends on how it ran.
+
 Certificate: with ``r`` the estimated covering radius of the accepted samples (probe points,
 product metric of :mod:`.sampling`) and ``L`` an *estimate* of the Lipschitz constant of the
 margin (largest finite-difference slope over sample pairs, times a safety factor), the margin is
