@@ -362,7 +362,9 @@ def test_corpus_is_valid(text: str) -> None:
     assert run_case(text) == "accepted"
 
 
-@settings(FUZZ, max_examples=40)
+# hypothesis-jsonschema needs ~0.3 s per whole spec (its object strategy is slow on a schema of
+# this size), so the two schema-driven tests draw fewer examples than the mutation tests.
+@settings(FUZZ, max_examples=25)
 @given(from_schema(SCHEMA))
 def test_specs_from_the_json_schema(data: dict[str, Any]) -> None:
     run_case(dump(data))
@@ -376,7 +378,7 @@ _SECTION = st.sampled_from(SECTIONS).flatmap(
 )
 
 
-@settings(FUZZ, max_examples=120)
+@settings(FUZZ, max_examples=60)
 @given(st.integers(0, len(BASE_DATA) - 1), _SECTION)
 def test_one_schema_section_in_a_valid_spec(base: int, section: tuple[str, Any]) -> None:
     data = json.loads(json.dumps(BASE_DATA[base]))
