@@ -29,7 +29,7 @@ from test_spec_bad_inputs import CASES as SPEC_CASES
 from test_spec_bad_inputs import R3, S2, SO3
 
 from geocbf_spec import cli
-from geocbf_spec.errors import GeocbfError, OutputError, SpecError, UsageError
+from geocbf_spec.errors import GeocbfError, OutputError, SpecError, StateError, UsageError
 
 # A spec that simulates in a few milliseconds (for the output-folder and option rows).
 FAST = R3.replace("t_final: 5.0", "t_final: 0.01")
@@ -402,6 +402,38 @@ OPTIONS = [
         files=simulate()[1],
         contains="steps",
     ),
+]
+
+VERIFY_SPEC = {"spec.yaml": FAST.replace("samples: 100", "samples: 50")}
+
+
+def verify(*extra: str) -> tuple[str, ...]:
+    return ("verify", "{d}/spec.yaml", "--quiet", *extra)
+
+
+OPTIONS += [
+    Row("verify-missing-spec", ("verify", "{d}/nope.yaml"), SpecError, "", contains="not exist"),
+    Row("verify-samples-zero", verify("--samples", "0"), UsageError, files=VERIFY_SPEC),
+    Row("verify-samples-text", verify("--samples", "x"), UsageError, files=VERIFY_SPEC),
+    Row("verify-seed-negative", verify("--seed", "-1"), UsageError, files=VERIFY_SPEC),
+    Row("verify-workers-zero", verify("--workers", "0"), UsageError, files=VERIFY_SPEC),
+    Row(
+        "verify-json-missing-folder",
+        verify("--json", "{d}/missing/report.json"),
+        UsageError,
+        files=VERIFY_SPEC,
+        contains="--json",
+    ),
+    Row("verify-replay-not-json", verify("--replay", "{{x"), UsageError, files=VERIFY_SPEC),
+    Row("verify-replay-list", verify("--replay", "[1]"), UsageError, files=VERIFY_SPEC),
+    Row(
+        "verify-replay-nan-state",
+        verify("--replay", '{{"q": [NaN, 0, 0], "v": [0, 0, 0]}}'),
+        StateError,
+        files=VERIFY_SPEC,
+        contains="finite",
+    ),
+    Row("schema-out-is-a-folder", ("schema", "--out", "{d}"), OutputError, contains="folder"),
 ]
 
 TABLE: list[Row] = REUSED + UNTRUSTED + VALUES + FILES + OPTIONS
