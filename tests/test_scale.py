@@ -12,7 +12,7 @@ import geocbf_spec as gc
 from geocbf_spec.cli import main
 from geocbf_spec.errors import SpecError, UsageError
 from geocbf_spec.verify import verify_spec
-from geocbf_spec.verify.shards import make_shards
+from geocbf_spec.verify.shards import iter_shards, make_shards, shard_total
 from geocbf_spec.verify.sweep import apply_assignment, parse_sweep, sweep_exit_code, variants
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,6 +53,11 @@ def test_shards_are_fixed_chunks():
     assert [s[0][0] for s in sh] == [0, 4096, 8192]
     assert sh[-1][-1] == (9216, 10000)
     assert [r for s in sh for r in s] == [r for s in make_shards(10000, 1024, 1) for r in s]
+    for n in (1, 1023, 1024, 4096, 4097, 10000):
+        assert shard_total(n, 1024, 4) == len(make_shards(n, 1024, 4))
+    # lazy: a run of 1e14 samples never materialises its shard list
+    first = next(iter_shards(10**14, 8192, 4))
+    assert first[0] == (0, 8192) and len(first) == 4 and shard_total(10**14, 8192, 4) > 3e9
 
 
 def test_report_independent_of_shard_size_and_processes(s2_spec, reference):

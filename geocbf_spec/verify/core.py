@@ -53,7 +53,7 @@ from .feasibility import CLUSTER_EDGES, ChunkSummary, merge_summaries
 from .margin import margin_linprog
 from .report import VerifyReport
 from .sampling import r_sequence_alpha, state_distance
-from .shards import ShardHook, ShardStore, execute_shards, make_shards, run_key
+from .shards import ShardHook, ShardStore, execute_shards, iter_shards, run_key, shard_total
 
 Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
@@ -349,33 +349,34 @@ def _run_feasibility(
         tau_away=st.taus[0],
         margin_tol=ctx.tol.audit_margin,
     )
-    shards = make_shards(st.samples, st.chunk, st.shard_chunks)
+    total = shard_total(st.samples, st.chunk, st.shard_chunks)
     key = run_key(ctx.spec, ctx.seed, st.chunk, kw, probes)
     store = None if shard_dir is None else ShardStore(shard_dir, key, ctx.spec.name, ctx.seed)
-    results: dict[tuple[int, int], list[ChunkSummary]] = {}
-    todo = []
-    for shard in shards:
-        got = store.load(shard) if store is not None else None
-        if got is not None:
-            results[shard[0]] = got
-        else:
-            todo.append(shard)
-    resumed = len(results)
-    total = len(shards)
-    if progress and resumed:
-        progress(resumed / total)
+    # Shards finish in any order; they are merged into ``acc`` strictly in index order as soon
+    # as they are contiguous (merging is exact: sums of counts, minima, sorted top-k), so
+    # memory stays bounded and the result does not depend on the completion order.
+    state: dict[str, Any] = {"acc": None, "next": 0, "done": 0, "resumed": 0}
+    waiting: dict[int, list[ChunkSummary]] = {}
 
-    def done(shard: list[tuple[int, int]], parts: list[ChunkSummary]) -> None:
-        results[shard[0]] = parts
-        if store is not None:
+    def done(i: int, shard: list[tuple[int, int]], parts: list[ChunkSummary], old: bool) -> None:
+        if old:
+            state["resumed"] += 1
+        elif store is not None:
             store.save(shard, parts)
+        waiting[i] = parts
+        while state["next"] in waiting:
+            ps = waiting.pop(state["next"])
+            acc = state["acc"]
+            state["acc"] = merge_summaries(ps if acc is None else [acc, *ps], keep, st.tail)
+            state["next"] += 1
+        state["done"] += 1
         if progress:
-            progress(len(results) / total)
-        if on_shard is not None:
-            on_shard(len(results), total, (shard[0][0], shard[-1][1]))
+            progress(state["done"] / total)
+        if on_shard is not None and not old:
+            on_shard(state["done"], total, (shard[0][0], shard[-1][1]))
 
     execute_shards(
-        todo,
+        iter_shards(st.samples, st.chunk, st.shard_chunks),
         ctx=ctx,
         probes=probes,
         kw=kw,
@@ -383,8 +384,9 @@ def _run_feasibility(
         scheduler=scheduler,
         key=key,
         done_cb=done,
+        store=store,
     )
-    parts = [p for shard in shards for p in results[shard[0]]]
+    resumed = state["resumed"]
     info = {
         "shards": total,
         "shards_resumed": resumed,
@@ -396,7 +398,7 @@ def _run_feasibility(
     }
     if store is not None:
         info["shard_dir"] = str(store.folder)
-    return merge_summaries(parts, keep, st.tail), info
+    return state["acc"], info
 
 
 # ---------------------------------------------------------------------------- singular set

@@ -16,11 +16,12 @@ it matches too, so shards of another spec, seed or settings are never reused.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 import re
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import fields
@@ -36,8 +37,10 @@ __all__ = [
     "SHARD_FORMAT",
     "ShardStore",
     "execute_shards",
+    "iter_shards",
     "make_shards",
     "run_key",
+    "shard_total",
 ]
 
 SHARD_FORMAT = 1
@@ -49,10 +52,23 @@ ShardHook = Callable[[int, int, Range], None]
 """``on_shard(done, total, (n0, n1))``, called in the driver after each shard is stored."""
 
 
+def iter_shards(samples: int, chunk: int, shard_chunks: int) -> Iterator[Shard]:
+    """The fixed chunks ``[n0, n0 + chunk)`` of ``range(samples)``, grouped ``shard_chunks`` per
+    shard, generated lazily (a run of 1e12 samples never holds its shard list in memory)."""
+    step = chunk * shard_chunks
+    for s0 in range(0, samples, step):
+        yield [(n0, min(n0 + chunk, samples)) for n0 in range(s0, min(s0 + step, samples), chunk)]
+
+
 def make_shards(samples: int, chunk: int, shard_chunks: int) -> list[Shard]:
-    """The fixed chunks ``[n0, n0 + chunk)`` of ``range(samples)``, grouped ``shard_chunks``."""
-    ranges = [(n0, min(n0 + chunk, samples)) for n0 in range(0, samples, chunk)]
-    return [ranges[i : i + shard_chunks] for i in range(0, len(ranges), shard_chunks)]
+    """:func:`iter_shards` as a list."""
+    return list(iter_shards(samples, chunk, shard_chunks))
+
+
+def shard_total(samples: int, chunk: int, shard_chunks: int) -> int:
+    """Number of shards of a run."""
+    step = chunk * shard_chunks
+    return -(-samples // step)
 
 
 def _canon(x: Any) -> Any:
@@ -208,7 +224,7 @@ def _connect(scheduler: Any) -> tuple[Any, bool]:
 
 
 def execute_shards(
-    todo: list[Shard],
+    shards: Iterable[Shard],
     *,
     ctx: Any,
     probes: Any,
@@ -216,69 +232,130 @@ def execute_shards(
     workers: int,
     scheduler: Any,
     key: str,
-    done_cb: Callable[[Shard, list[ChunkSummary]], None],
+    done_cb: Callable[[int, Shard, list[ChunkSummary], bool], None],
+    store: ShardStore | None = None,
+    window: int | None = None,
 ) -> None:
-    """Run the shards in ``todo``; call ``done_cb(shard, parts)`` (in the driver) as each ends.
+    """Run every shard; call ``done_cb(i, shard, parts, resumed)`` in the driver as each ends.
 
-    ``scheduler`` (an address or a ``dask.distributed.Client``) runs self-contained tasks on a
-    Dask cluster with retries (a worker that dies only re-runs its shard); ``workers > 1`` uses
-    a process pool whose workers build the context once (initializer) and which is restarted,
-    with only the unfinished shards resubmitted, if a worker process dies; otherwise the shards
-    run here.
+    Shards are consumed lazily with at most ``window`` in flight (default: 4 per worker), so
+    memory does not grow with the number of shards. A shard found in ``store`` is not run
+    (``resumed=True``). ``scheduler`` (an address or a ``dask.distributed.Client``) runs
+    self-contained tasks on a Dask cluster with retries (a worker that dies only re-runs its
+    shard); ``workers > 1`` uses a process pool whose workers build the context once
+    (initializer) and which is restarted, with only the unfinished shards resubmitted, if a
+    worker process dies; otherwise the shards run here.
     """
-    if not todo:
-        return
+    todo = _pending(enumerate(shards), store, done_cb)
     if scheduler is not None:
-        client, own = _connect(scheduler)
-        from dask.distributed import as_completed
+        _run_dask(todo, scheduler, ctx, probes, kw, key, done_cb, window)
+    elif workers <= 1:
+        for i, shard in todo:
+            done_cb(i, shard, [run_chunk(ctx, n0, n1, probes, **kw) for n0, n1 in shard], False)
+    else:
+        _run_pool(todo, workers, ctx, probes, kw, done_cb, window or 4 * workers)
 
-        try:
-            dfuts: dict[Any, Shard] = {}
-            for shard in todo:
-                fut = client.submit(
-                    run_chunks,
-                    (ctx.spec, ctx.seed, shard, probes, kw),
-                    key=f"geocbf-verify-{key[:16]}-{shard[0][0]}-{shard[-1][1]}",
-                    retries=3,
-                    pure=False,
-                )
-                dfuts[fut] = shard
-            for fut in as_completed(list(dfuts)):
-                done_cb(dfuts[fut], fut.result())
-        finally:
-            if own:
-                client.close()
-        return
-    if workers <= 1 or len(todo) == 1:
-        for shard in todo:
-            done_cb(shard, [run_chunk(ctx, n0, n1, probes, **kw) for n0, n1 in shard])
-        return
+
+def _pending(
+    items: Iterator[tuple[int, Shard]],
+    store: ShardStore | None,
+    done_cb: Callable[[int, Shard, list[ChunkSummary], bool], None],
+) -> Iterator[tuple[int, Shard]]:
+    """The shards still to run; stored ones are handed to ``done_cb`` on the way."""
+    for i, shard in items:
+        got = store.load(shard) if store is not None else None
+        if got is not None:
+            done_cb(i, shard, got, True)
+        else:
+            yield i, shard
+
+
+def _run_dask(
+    todo: Iterator[tuple[int, Shard]],
+    scheduler: Any,
+    ctx: Any,
+    probes: Any,
+    kw: dict[str, Any],
+    key: str,
+    done_cb: Callable[[int, Shard, list[ChunkSummary], bool], None],
+    window: int | None,
+) -> None:
+    client, own = _connect(scheduler)
+    from dask.distributed import as_completed
+
+    try:
+        if window is None:
+            try:
+                window = max(8, 4 * sum(client.nthreads().values()))
+            except Exception:  # pragma: no cover - an exotic client
+                window = 64
+        live: dict[Any, tuple[int, Shard]] = {}
+
+        def submit(item: tuple[int, Shard]) -> Any:
+            shard = item[1]
+            fut = client.submit(
+                run_chunks,
+                (ctx.spec, ctx.seed, shard, probes, kw),
+                key=f"geocbf-verify-{key[:16]}-{shard[0][0]}-{shard[-1][1]}",
+                retries=3,
+                pure=False,
+            )
+            live[fut] = item
+            return fut
+
+        ac = as_completed([submit(it) for it in itertools.islice(todo, window)])
+        for fut in ac:
+            i, shard = live.pop(fut)
+            done_cb(i, shard, fut.result(), False)
+            nxt = next(todo, None)
+            if nxt is not None:
+                ac.add(submit(nxt))
+    finally:
+        if own:
+            client.close()
+
+
+def _run_pool(
+    todo: Iterator[tuple[int, Shard]],
+    workers: int,
+    ctx: Any,
+    probes: Any,
+    kw: dict[str, Any],
+    done_cb: Callable[[int, Shard, list[ChunkSummary], bool], None],
+    window: int,
+) -> None:
     import multiprocessing as mp
 
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-    pending = list(todo)
+    retry: list[tuple[int, Shard]] = []  # in flight when a pool died: resubmitted first
     for _attempt in range(3):
         ex = ProcessPoolExecutor(
-            max_workers=min(workers, len(pending)),
+            max_workers=workers,
             mp_context=mp.get_context(method),
             initializer=init_worker,
             initargs=(ctx.spec, ctx.seed, probes, kw),
         )
-        futs = {ex.submit(run_ranges, shard): i for i, shard in enumerate(pending)}
-        finished: set[int] = set()
+        source = itertools.chain(retry, todo)
+        retry = []
+        live: dict[Any, tuple[int, Shard]] = {}
         try:
-            live = set(futs)
+            for item in itertools.islice(source, window):
+                live[ex.submit(run_ranges, item[1])] = item
             while live:
-                done, live = wait(live, return_when=FIRST_COMPLETED)
+                done, _ = wait(list(live), return_when=FIRST_COMPLETED)
                 for fut in done:
-                    i = futs[fut]
-                    done_cb(pending[i], fut.result())
-                    finished.add(i)
+                    parts = fut.result()  # raises BrokenProcessPool before the shard is dropped
+                    i, shard = live.pop(fut)
+                    done_cb(i, shard, parts, False)
+                    nxt = next(source, None)
+                    if nxt is not None:
+                        live[ex.submit(run_ranges, nxt[1])] = nxt
             ex.shutdown()
             return
         except BrokenProcessPool:
             ex.shutdown(wait=False, cancel_futures=True)
-            pending = [s for i, s in enumerate(pending) if i not in finished]
+            retry = sorted(live.values())
+            todo = source  # type: ignore[assignment]
         except BaseException:
             ex.shutdown(wait=False, cancel_futures=True)
             raise
