@@ -36,7 +36,9 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
             "Verify a spec (or run a campaign file from verify/): exact QP feasibility margins "
             "on sampled states of the safe set, the singular set D, a Lipschitz audit of the "
             "controller and the initial state. Exit 0 pass / 1 fail / 3 inconclusive (a "
-            "campaign: 0 when it matches its expectation, 1 when not)."
+            "campaign: 0 when it matches its expectation, 1 when not; a sweep: 0 when every "
+            "variant passes, 1 when any fails, 3 otherwise; 2 invalid input). The report is "
+            "identical for any --workers, --scheduler or resumed --out run."
         ),
     )
     s.add_argument("target", metavar="SPEC_OR_CAMPAIGN", help="a spec YAML or a campaign YAML")
