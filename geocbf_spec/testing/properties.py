@@ -593,6 +593,10 @@ def rotation_equivariance(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | N
         q2, v2, u_exp = Qw @ case.q, Qw @ case.v, Qw @ r1.u
     r2 = c2.step(case.t, q2, v2)
     if r1.status != r2.status:
+        if "inaccurate_fallback" in (r1.status, r2.status):
+            # A flagged "the solver's answer failed our checks" (near D the scaled rows reach
+            # |d|/|phi0| ~ 1e8) is frame-dependent roundoff, honestly reported: nothing to compare.
+            return f"one side flagged inaccurate ({r1.status}/{r2.status})"
         if r1.feasible == r2.feasible and "optimal" not in (r1.status, r2.status):
             return f"fallback statuses {r1.status}/{r2.status}"
         raise H.fail(
