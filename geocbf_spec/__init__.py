@@ -8,6 +8,7 @@
 """
 
 from .api import compile_spec, load_spec, loads_spec, simulate_spec
+from .batch import BatchStep, simulate_many, step_batch
 from .controller import CONTROLLER_KINDS, Controller, StepResult
 from .errors import GeocbfError, SolverError, SpecError, StateError, UsageError
 from .manifolds import R3, S2, SO3, Manifold
@@ -25,6 +26,7 @@ __all__ = [
     "S2",
     "SO3",
     "TOLERANCES",
+    "BatchStep",
     "CLFParams",
     "ConstraintSet",
     "Controller",
@@ -45,6 +47,8 @@ __all__ = [
     "load_spec",
     "loads_spec",
     "simulate",
+    "simulate_many",
     "simulate_spec",
+    "step_batch",
     "verify_spec",
 ]
