@@ -55,10 +55,19 @@ class SimResult:
     wall_time: float = 0.0
 
     def summary(self, safe_tol: float = 1e-9) -> dict[str, Any]:
-        """The ``summary.json`` content (SPEC.md "Outputs")."""
+        """The ``summary.json`` content (SPEC.md "Outputs").
+
+        A run that stopped before recording anything reports ``None`` for every statistic and
+        ``safe = False`` (nothing was shown), never NaN.
+        """
         l = self.g.shape[1]
-        min_g = [float(self.g[:, i].min()) for i in range(l)]
-        min_h = [float(self.h[:, i].min()) for i in range(l)]
+        n = len(self.t)
+
+        def stat(f: Callable[[np.ndarray], Any], x: np.ndarray) -> float | None:
+            return float(f(x)) if n else None
+
+        min_g = [stat(np.min, self.g[:, i]) for i in range(l)]
+        min_h = [stat(np.min, self.h[:, i]) for i in range(l)]
         statuses, counts = np.unique(self.status, return_counts=True)
         non_opt = int(
             sum(
@@ -72,17 +81,17 @@ class SimResult:
             "constraints": list(self.constraint_names),
             "min_g": min_g,
             "min_h": min_h,
-            "safe": bool(all(m >= -safe_tol for m in min_g)),
-            "final_tracking_error": float(self.tracking_error[-1]),
-            "max_tracking_error": float(self.tracking_error.max()),
-            "max_manifold_error": float(self.manifold_error.max()),
+            "safe": bool(n > 0 and all(m is not None and m >= -safe_tol for m in min_g)),
+            "final_tracking_error": stat(lambda x: x[-1], self.tracking_error),
+            "max_tracking_error": stat(np.max, self.tracking_error),
+            "max_manifold_error": stat(np.max, self.manifold_error),
             "infeasible_steps": non_opt,
             "status_counts": {str(s): int(c) for s, c in zip(statuses, counts, strict=True)},
-            "max_abs_u": float(np.abs(self.u).max()),
-            "t_final": float(self.t[-1]),
-            "steps": len(self.t),
+            "max_abs_u": stat(lambda x: np.abs(x).max(), self.u),
+            "t_final": stat(lambda x: x[-1], self.t),
+            "steps": n,
             "stop_reason": self.stop_reason,
-            "median_step_time_us": float(np.median(self.solve_time) * 1e6),
+            "median_step_time_us": stat(lambda x: np.median(x) * 1e6, self.solve_time),
             "wall_time_s": self.wall_time,
             "events": self.events[:200],
         }

@@ -211,3 +211,29 @@ def test_simulate_defaults_come_from_the_spec():
         gc.simulate(bare)
     with pytest.raises(ValueError, match="dt"):
         gc.simulate(ctrl, dt=-1.0)
+
+
+def test_summary_of_an_empty_run_has_no_nan():
+    from geocbf_spec.simulate import SimResult
+
+    z = np.zeros((0, 3))
+    r = SimResult(
+        "clf_cbf_qp",
+        np.zeros(0),
+        z,
+        z,
+        z,
+        np.zeros(0),
+        np.zeros((0, 2)),
+        np.zeros((0, 2)),
+        np.zeros(0, dtype=str),
+        np.zeros(0),
+        np.zeros(0),
+        np.zeros(0),
+        np.zeros(0),
+        z,
+        stop_reason="diverged: at t=0",
+    )
+    s = r.summary()
+    assert s["safe"] is False and s["steps"] == 0 and s["min_g"] == [None, None]
+    assert s["final_tracking_error"] is None

@@ -76,17 +76,17 @@ class DaqpBackend(QPBackendBase):
         self._primal_tol = float(qp_tol.daqp_primal_tol)
         self._iter_limit = int(qp_tol.daqp_iter_limit)
 
-    def _solve_qp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
-        ws = self.ws
+    def _call(
+        self,
+        P: np.ndarray,
+        f: np.ndarray,
+        A: np.ndarray,
+        b: np.ndarray,
+        blo: np.ndarray,
+        sense: np.ndarray,
+    ) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
         x, _, exitflag, info = daqp.solve(
-            ws.P,
-            ws.f,
-            ws.A,
-            ws.b,
-            ws.b_lower,
-            ws.sense,
-            primal_tol=self._primal_tol,
-            iter_limit=self._iter_limit,
+            P, f, A, b, blo, sense, primal_tol=self._primal_tol, iter_limit=self._iter_limit
         )
         if exitflag == 1:
             return x, info["lam"], OPTIMAL, info["iterations"], ""
@@ -94,22 +94,12 @@ class DaqpBackend(QPBackendBase):
         name = _EXIT_NAMES.get(exitflag, "unknown")
         return x, None, outcome, info["iterations"], f"daqp exitflag {exitflag} ({name})"
 
+    def _solve_qp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
+        ws = self.ws
+        return self._call(ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense)
+
     def _solve_lp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
         ws = self.ws
         # A zero Hessian makes daqp run its proximal-point LP mode (eps_prox < 0 by default),
         # which terminates at an exact vertex; its duals are those of the LP.
-        x, _, exitflag, info = daqp.solve(
-            ws.lp_P,
-            ws.lp_f,
-            ws.lp_A,
-            ws.lp_b,
-            ws.lp_b_lower,
-            ws.lp_sense,
-            primal_tol=self._primal_tol,
-            iter_limit=self._iter_limit,
-        )
-        if exitflag == 1:
-            return x, info["lam"], OPTIMAL, info["iterations"], ""
-        outcome = _EXITFLAGS.get(exitflag, ERROR)
-        name = _EXIT_NAMES.get(exitflag, "unknown")
-        return x, None, outcome, info["iterations"], f"daqp exitflag {exitflag} ({name})"
+        return self._call(ws.lp_P, ws.lp_f, ws.lp_A, ws.lp_b, ws.lp_b_lower, ws.lp_sense)

@@ -125,7 +125,8 @@ class VerifySettings:
     def validate(self) -> VerifySettings:
         """Raise :class:`UsageError` on impossible settings; return self."""
         checks = [
-            ("samples", self.samples >= 1, "an integer >= 1"),
+            # 1e12 states is ~1e2 core-years at 3e5 states/s: anything larger is a typo
+            ("samples", 1 <= self.samples <= 10**12, "an integer in [1, 1e12]"),
             ("seed", self.seed >= 0, "an integer >= 0"),
             ("workers", self.workers >= 1, "an integer >= 1"),
             ("probes", self.probes >= 1, "an integer >= 1"),
