@@ -542,8 +542,7 @@ def test_bad_input_in_a_real_process(rid: str, how: str, tmp_path: Path) -> None
         cmd = [sys.executable, "-m", "geocbf_spec.cli", *argv]
     else:
         script = _geocbf_script()
-        if script is None:
-            pytest.skip("the geocbf console script is not installed")
+        assert script is not None, "the geocbf console script is not installed (pip install -e .)"
         cmd = [script, *argv]
     env = {**os.environ, "PYTHONWARNINGS": "error::RuntimeWarning"}
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env, check=False)

@@ -70,7 +70,8 @@ def test_report_independent_of_shard_size_and_processes(s2_spec, reference):
 
 
 def test_local_dask_cluster_gives_the_identical_report(s2_spec, reference, tmp_path):
-    distributed = pytest.importorskip("dask.distributed")
+    import dask.distributed as distributed  # a test dependency: a missing one fails, not skips
+
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
     ) as cluster:

@@ -161,8 +161,6 @@ def test_testgen_subcommand_via_argparse(tmp_path, capsys):
 def test_testgen_through_the_geocbf_cli(tmp_path, capsys):
     from geocbf_spec import cli
 
-    if "testgen" not in Path(cli.__file__).read_text():
-        pytest.skip("testgen is not wired into geocbf_spec/cli.py yet")
     out = tmp_path / "test_gen.py"
     assert cli.main(["testgen", str(R3_SPEC), "-o", str(out)]) == 0
     assert cli.main(["testgen", str(R3_SPEC), "-o", str(out)]) == 2  # exists, no --force
