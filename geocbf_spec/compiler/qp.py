@@ -27,9 +27,10 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal, Protocol, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from geocbf_spec.tolerances import DEFAULT, Tolerances
 
@@ -237,7 +238,7 @@ class QPData:
             Naming the offending field, the expected and the given shape.
         """
 
-        def shape(name: str, x: object, expected: tuple[int, ...]) -> None:
+        def shape(name: str, x: ArrayLike | None, expected: tuple[int, ...]) -> None:
             got = np.shape(x) if x is not None else None
             if got != expected:
                 raise ValueError(f"QPData.{name}: expected shape {expected}, got {got}")
@@ -462,9 +463,12 @@ class QPWorkspace:
         """
         self.data = data
         if self.mb:
-            np.copyto(self.b_hi, data.upper)
-            np.negative(data.lower, out=self.b_lo)
+            assert self.b_hi is not None and self.b_lo is not None  # views exist when mb
+            # cast, not assert: a None bound must still fail below with TypeError (-> validate).
+            np.copyto(self.b_hi, cast("np.ndarray", data.upper))
+            np.negative(cast("np.ndarray", data.lower), out=self.b_lo)
         if self.has_clf:
+            assert self.A_clf is not None  # the CLF row view exists when has_clf
             p0, p1, p2 = data.psi0.tolist()  # scalar work is cheaper in Python than in numpy
             inv = 1.0 / math.sqrt(1.0 + p0 * p0 + p1 * p1 + p2 * p2)
             self.A_clf[:] = (p0 * inv, p1 * inv, p2 * inv, -inv)
@@ -682,6 +686,7 @@ class QPWorkspace:
         """The zero fallback: ``v = 0``, clipped into the bounds so that ``u`` respects them."""
         v = np.zeros(3)
         if self.mb:
+            assert self.b_lo is not None and self.b_hi is not None  # views exist when mb
             lo, hi = -self.b_lo, self.b_hi
             if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
                 v = np.minimum(np.maximum(v, lo), hi)
@@ -690,6 +695,7 @@ class QPWorkspace:
     def clip_to_box(self, v: np.ndarray) -> np.ndarray:
         """``v`` clipped into the bounds (identity without bounds)."""
         if self.mb:
+            assert self.b_lo is not None and self.b_hi is not None  # views exist when mb
             return np.minimum(np.maximum(v, -self.b_lo), self.b_hi)
         return v
 
@@ -773,6 +779,9 @@ class QPBackendBase:
         except Exception as exc:  # any solver exception becomes a flagged fallback
             return self._recover(ERROR, f"{self.name} raised {type(exc).__name__}: {exc}", t0, 0)
         if outcome == OPTIMAL:
+            # Backends return arrays with OPTIMAL. cast, not assert: a backend breaking that
+            # contract fails exactly as it did before (no new AssertionError path).
+            z, lam = cast("np.ndarray", z), cast("np.ndarray", lam)
             residual, kkt = ws.check(z, lam)
             if residual <= self._res_tol and kkt <= self._kkt_tol:
                 return ws.optimal_result(z, residual, kkt, iters, t0)
@@ -796,6 +805,7 @@ class QPBackendBase:
                 return None, 0, f"raised {type(exc).__name__}: {exc}"
             if outcome != OPTIMAL:
                 return None, iters, f"{outcome} ({msg})"
+            z, lam = cast("np.ndarray", z), cast("np.ndarray", lam)  # arrays with OPTIMAL
             residual, kkt = ws.check(z, lam)
             if not (residual <= self._res_tol and kkt <= self._kkt_tol):
                 return None, iters, f"residual {residual:.3g} / KKT {kkt:.3g} failed"
