@@ -47,9 +47,11 @@ class SignalFn:
     def __call__(self, t: ArrayLike) -> tuple[Array, Array, Array]:
         """Value, first and second time derivatives at ``t`` (any shape)."""
         t = np.asarray(t, dtype=float)
+        if t.ndim == 0:
+            t = t[()]  # a numpy scalar: the same arithmetic, ~2x cheaper than on 0-d arrays
         f = self.offset + self.rate * t
-        df = np.full_like(t, self.rate)
-        ddf = np.zeros_like(t)
+        df = self.rate + 0.0 * t
+        ddf = 0.0 * t
         for A, w, p in zip(self.amplitudes, self.frequencies, self.phases, strict=True):
             arg = w * t + p
             s, c = np.sin(arg), np.cos(arg)
@@ -129,7 +131,8 @@ def _rot(axis: int, ang: Array) -> Array:
         rows = [[c, z, s], [z, o, z], [-s, z, c]]
     else:
         rows = [[c, -s, z], [s, c, z], [z, z, o]]
-    return np.stack([np.stack(r, -1) for r in rows], -2)
+    m = np.array(rows)  # (3, 3, *S)
+    return m if m.ndim == 2 else np.moveaxis(m, (0, 1), (-2, -1))
 
 
 def _zyx(sy: SignalFn, sp: SignalFn, sr: SignalFn, R0: Array) -> Callable:
