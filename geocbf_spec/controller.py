@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from .compiler import QPData, QPStructure, make_backend
+from .compiler.qp import Fallback, Kind
 from .errors import StateError
 from .manifolds import Manifold, dot, matvec
 from .reference import ReferenceTrajectory
@@ -28,7 +29,7 @@ __all__ = [
 ]
 
 CONTROLLER_KINDS = ("geometric_pd", "clf_min_norm", "clf_qp", "clf_cbf_qp", "safety_filter")
-_QP_KINDS = ("clf_qp", "clf_cbf_qp", "safety_filter")
+_QP_KINDS: tuple[Kind, ...] = ("clf_qp", "clf_cbf_qp", "safety_filter")  # narrows kind to Kind
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,7 @@ class Controller:
         H: np.ndarray | None = None,
         lam: float = 1000.0,
         bounds: tuple[np.ndarray, np.ndarray] | None = None,
-        fallback: str = "zero",
+        fallback: Fallback = "zero",
         backend: str = "daqp",
         tolerances: Tolerances = DEFAULT,
         spec: Any = None,
@@ -115,7 +116,11 @@ class Controller:
         self.H = np.eye(3) if H is None else np.asarray(H, dtype=float)
         self.H_inv = np.linalg.inv(self.H)
         self.lam = float(lam)
-        self.bounds = None if bounds is None else tuple(np.asarray(b, float) for b in bounds)
+        self.bounds = (
+            None
+            if bounds is None
+            else cast("tuple[np.ndarray, np.ndarray]", tuple(np.asarray(b, float) for b in bounds))
+        )
         self.fallback = fallback
         self.backend_name = backend
         self.tol = tolerances
