@@ -156,6 +156,7 @@ class CvxpyBackend(QPBackendBase):
             self.p_hi.value = ws.b[0:3].copy()
             self.p_nlo.value = ws.b[3:6].copy()
         if ws.has_clf:
+            assert ws.A_clf is not None  # the CLF row view exists when has_clf
             self.p_a.value = ws.A_clf[:3].copy()
             self.p_k.value = float(ws.A_clf[3])
             self.p_b.value = float(ws.b[ws.i_clf])
