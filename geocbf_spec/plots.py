@@ -125,8 +125,8 @@ def plot_motion_3d(runs: Sequence[SimResult], path: Path, spec: Any) -> None:
     cons = list(spec.constraints)
     if man == "R3":
         for c in cons:
-            r = float(np.sqrt(2.0 * c.b))
-            _sphere_wire(ax, np.asarray(c.center), r, "red" if c.keep == "outside" else "gray")
+            radius = float(np.sqrt(2.0 * c.b))
+            _sphere_wire(ax, np.asarray(c.center), radius, "red" if c.keep == "outside" else "gray")
         for r in runs:
             ax.plot(*r.q.T, color=_COLORS.get(r.controller), label=r.controller)
         ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
