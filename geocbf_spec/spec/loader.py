@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import os
 import re
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import yaml
@@ -418,7 +418,7 @@ def _lookup(data: Any, loc: Sequence[Any]) -> Any:
 
 
 def _describe(
-    err: dict[str, Any], loc: tuple[str | int, ...], data: Any, lengths: dict[tuple, int]
+    err: Mapping[str, Any], loc: tuple[str | int, ...], data: Any, lengths: dict[tuple, int]
 ) -> tuple[tuple, str]:
     """(resolved loc, message) of one pydantic error (``lengths``: expected tuple lengths)."""
     t = err["type"]
@@ -470,8 +470,8 @@ def _describe(
     if t in ("tuple_type", "list_type"):
         return loc, f"expected a list, got {got}"
     if t in ("too_long", "too_short"):
-        n = ctx.get("max_length") if t == "too_long" else ctx.get("min_length")
-        return loc, f"expected a list of {n} items, got {ctx.get('actual_length')}: {got}"
+        length = ctx.get("max_length") if t == "too_long" else ctx.get("min_length")
+        return loc, f"expected a list of {length} items, got {ctx.get('actual_length')}: {got}"
     if t in ("model_type", "model_attributes_type", "dict_type"):
         return loc, f"expected a mapping (key: value, ...), got {got}"
     if t == "union_tag_invalid":
@@ -494,7 +494,7 @@ def _parses_as_float(s: str) -> bool:
         return False
 
 
-def _flatten(err: dict[str, Any], prefix: tuple = ()) -> list[tuple[tuple, dict[str, Any]]]:
+def _flatten(err: Mapping[str, Any], prefix: tuple = ()) -> list[tuple[tuple, Mapping[str, Any]]]:
     loc = prefix + tuple(err.get("loc", ()))
     ctx = err.get("ctx") or {}
     if err.get("type") == PROBLEM and "problems" in ctx:
