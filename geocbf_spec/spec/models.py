@@ -138,9 +138,9 @@ def _problem(message: str, *loc: str | int) -> PydanticCustomError:
 
 def _forward(err: ValidationError, prefix: Loc = ()) -> PydanticCustomError:
     """Re-raise the errors of a nested validation (their paths kept) from inside a validator."""
-    problems = []
+    problems: list[dict[str, Any]] = []
     for e in err.errors(include_url=False):
-        p = dict(e)
+        p: dict[str, Any] = dict(e)
         p["loc"] = prefix + tuple(e["loc"])
         problems.append(p)
     text = "; ".join(
@@ -1322,8 +1322,13 @@ class Spec(_Model):
         system, ref = data.get("system"), data.get("reference")
         if isinstance(system, dict) and isinstance(ref, dict):
             m, kind = system.get("manifold"), ref.get("kind")
-            known = isinstance(m, str) and m in REFERENCE_KINDS  # m may be any YAML value
-            if known and isinstance(kind, str) and kind not in REFERENCE_KINDS[m]:
+            # m may be any YAML value; the isinstance tests stay inline so that mypy narrows m.
+            if (
+                isinstance(m, str)
+                and m in REFERENCE_KINDS
+                and isinstance(kind, str)
+                and kind not in REFERENCE_KINDS[m]
+            ):
                 if any(kind in kinds for kinds in REFERENCE_KINDS.values()):
                     raise _problems(_check_reference_kind(m, kind))
         cons = data.get("constraints")
@@ -1444,6 +1449,7 @@ def _check_reference(m: str, ref: Any) -> list[tuple[Loc, str]]:
                 )
             )
         elif m == "S2":
+            assert ref.point is not None  # want == "point" on S2: the branch above saw it set
             msg = _unit_problem(ref.point)
             if msg:
                 items.append((("reference", "point"), msg))
