@@ -16,6 +16,8 @@ from ..lie import rotation_residual as _rotation_residual
 from .base import Array, Manifold, cross, matvec
 
 _E3 = np.array([0.0, 0.0, 1.0])
+_I3 = np.eye(3)
+_I3.setflags(write=False)
 
 
 def _T(A: Array) -> Array:
@@ -25,7 +27,7 @@ def _T(A: Array) -> Array:
 def _C(E: Array) -> Array:
     """``C = 1/2 (tr(E) I - E^T)``: ``d/dt e_R = C e_W``."""
     tr = np.trace(E, axis1=-2, axis2=-1)
-    return 0.5 * (tr[..., None, None] * np.eye(3) - _T(E))
+    return 0.5 * (tr[..., None, None] * _I3 - _T(E))
 
 
 class SO3(Manifold):
@@ -44,10 +46,12 @@ class SO3(Manifold):
     dim: ClassVar[int] = 3
 
     def __init__(self, inertia: ArrayLike, gravity_torque: ArrayLike = (0.0, 0.0, 0.0)) -> None:
-        J = np.asarray(inertia, dtype=float)
+        J = np.array(inertia, dtype=float)  # a copy: frozen below
         self.J = np.diag(J) if J.ndim == 1 else J
         self.J_inv = np.linalg.inv(self.J)
         self.mgrho = np.asarray(gravity_torque, dtype=float).reshape(3)
+        for A in (self.J, self.J_inv):
+            A.setflags(write=False)  # handed out without copies on the single-state path
         self.M = self.J
         self.M_inv = self.J_inv
 
@@ -80,9 +84,13 @@ class SO3(Manifold):
         return matvec(self.J_inv, cross(JW, xi) + self.gravity_torque(q))
 
     def input_matrix(self, q: Array) -> Array:
+        if np.ndim(q) == 2:
+            return self.J_inv
         return np.broadcast_to(self.J_inv, (*np.shape(q)[:-2], 3, 3))
 
     def input_pinv(self, q: Array) -> Array:
+        if np.ndim(q) == 2:
+            return self.J
         return np.broadcast_to(self.J, (*np.shape(q)[:-2], 3, 3))
 
     def residual(self, q: Array, xi: Array) -> Array:
