@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Literal, Protocol, cast
+from typing import TYPE_CHECKING, Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -464,9 +464,10 @@ class QPWorkspace:
         self.data = data
         if self.mb:
             assert self.b_hi is not None and self.b_lo is not None  # views exist when mb
-            # cast, not assert: a None bound must still fail below with TypeError (-> validate).
-            np.copyto(self.b_hi, cast("np.ndarray", data.upper))
-            np.negative(cast("np.ndarray", data.lower), out=self.b_lo)
+            if TYPE_CHECKING:  # static claim only: a None bound must still raise TypeError below
+                assert data.upper is not None and data.lower is not None  # (-> data.validate)
+            np.copyto(self.b_hi, data.upper)
+            np.negative(data.lower, out=self.b_lo)
         if self.has_clf:
             assert self.A_clf is not None  # the CLF row view exists when has_clf
             p0, p1, p2 = data.psi0.tolist()  # scalar work is cheaper in Python than in numpy
@@ -779,9 +780,10 @@ class QPBackendBase:
         except Exception as exc:  # any solver exception becomes a flagged fallback
             return self._recover(ERROR, f"{self.name} raised {type(exc).__name__}: {exc}", t0, 0)
         if outcome == OPTIMAL:
-            # Backends return arrays with OPTIMAL. cast, not assert: a backend breaking that
-            # contract fails exactly as it did before (no new AssertionError path).
-            z, lam = cast("np.ndarray", z), cast("np.ndarray", lam)
+            # Backends return arrays with OPTIMAL. A static-only claim (no runtime check on the
+            # hot path): a backend breaking the contract fails exactly as it did before.
+            if TYPE_CHECKING:
+                assert z is not None and lam is not None
             residual, kkt = ws.check(z, lam)
             if residual <= self._res_tol and kkt <= self._kkt_tol:
                 return ws.optimal_result(z, residual, kkt, iters, t0)
@@ -805,7 +807,8 @@ class QPBackendBase:
                 return None, 0, f"raised {type(exc).__name__}: {exc}"
             if outcome != OPTIMAL:
                 return None, iters, f"{outcome} ({msg})"
-            z, lam = cast("np.ndarray", z), cast("np.ndarray", lam)  # arrays with OPTIMAL
+            if TYPE_CHECKING:  # arrays with OPTIMAL (static claim only, as in solve)
+                assert z is not None and lam is not None
             residual, kkt = ws.check(z, lam)
             if not (residual <= self._res_tol and kkt <= self._kkt_tol):
                 return None, iters, f"residual {residual:.3g} / KKT {kkt:.3g} failed"
