@@ -69,7 +69,7 @@ INFEASIBLE = "infeasible"  # the solver claims infeasibility (we confirm it with
 INACCURATE = "inaccurate"  # iteration limit, "optimal_inaccurate", or our checks failed
 ERROR = "error"  # the solver raised, or returned an unusable status
 
-_BASE_STATUS = {
+_BASE_STATUS: dict[str, Status] = {
     INFEASIBLE: "infeasible_fallback",
     INACCURATE: "inaccurate_fallback",
     ERROR: "solver_error_fallback",
@@ -855,7 +855,7 @@ class QPBackendBase:
         """Everything that is not a verified optimum ends here (off the hot path)."""
         ws = self.ws
         fb = self.structure.fallback
-        status: Status = _BASE_STATUS[outcome]  # type: ignore[assignment]
+        status: Status = _BASE_STATUS[outcome]
         if not ws.data_finite():
             return ws.general_result(
                 ws.zero_v(), None, "solver_error_fallback", False, math.nan, iters, t0,
