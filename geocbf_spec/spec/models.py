@@ -1143,7 +1143,7 @@ class QP(_Model):
             return _as_mat(float(H) * np.eye(3))
         if not isinstance(H[0], tuple):
             return _as_mat(np.diag(np.array(H, dtype=float)))
-        return H  # type: ignore[return-value]
+        return H
 
 
 class Controller(_Model):
