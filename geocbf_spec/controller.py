@@ -116,11 +116,20 @@ class Controller:
         self.H = np.eye(3) if H is None else np.asarray(H, dtype=float)
         self.H_inv = np.linalg.inv(self.H)
         self.lam = float(lam)
-        self.bounds = (
-            None
-            if bounds is None
-            else cast("tuple[np.ndarray, np.ndarray]", tuple(np.asarray(b, float) for b in bounds))
-        )
+        self.bounds = None
+        if bounds is not None:
+            pair = tuple(np.asarray(b, float) for b in bounds)
+            if (
+                len(pair) != 2
+                or any(b.shape != (3,) for b in pair)
+                or not (np.all(np.isfinite(pair[0])) and np.all(np.isfinite(pair[1])))
+                or np.any(pair[0] > pair[1])
+            ):
+                raise ValueError(
+                    "Controller bounds: expected (u_min, u_max), two finite 3-vectors with "
+                    f"u_min <= u_max, got {[b.tolist() for b in pair]}"
+                )
+            self.bounds = cast("tuple[np.ndarray, np.ndarray]", pair)
         self.fallback = fallback
         self.backend_name = backend
         self.tol = tolerances

@@ -202,3 +202,19 @@ def test_build_objects_match_spec(spec):
     for i, c in enumerate(spec.constraints):
         assert cs.sign[i] == (1.0 if c.keep == "inside" else -1.0)
         assert cs.b[i] == pytest.approx(c.b)
+
+
+@pytest.mark.parametrize(
+    "bounds",
+    [
+        (np.ones(3),),
+        (np.ones(3), np.zeros(3)),
+        (np.zeros(2), np.ones(2)),
+        (-np.ones(3), [1, 1, np.inf]),
+    ],
+    ids=["one", "crossed", "short", "inf"],
+)
+def test_controller_rejects_malformed_bounds(spec, bounds):
+    ctrl = gc.compile_spec(spec)
+    with pytest.raises(ValueError, match="u_min"):
+        gc.Controller(ctrl.manifold, ctrl.constraints, ctrl.clf, ctrl.reference, bounds=bounds)

@@ -222,3 +222,14 @@ def test_rows_are_scaled_so_huge_rhs_do_not_hurt():
             v_cf = -1000.0 * c * psi0 / (1.0 + 1000.0 * psi0 @ psi0)
             if phi0[0] @ v_cf + d[0] >= 0:
                 assert np.allclose(res.v, v_cf, atol=1e-7), (name, res.v, v_cf)
+
+
+@pytest.mark.parametrize("bad", [(None, None), (np.zeros(2), np.zeros(1))], ids=["none", "shape"])
+def test_optimal_claim_without_usable_arrays_is_a_flagged_fallback(bad, monkeypatch):
+    """A backend saying "optimal" with missing or misshapen output is not trusted."""
+    s = QPStructure(kind="clf_cbf_qp", H=np.eye(3), lam=10.0, n_cbf=1)
+    be = make_backend("daqp", s)
+    monkeypatch.setattr(be, "_solve_qp", lambda: (*bad, "optimal", 1, ""))
+    res = be.solve(QPData(psi0=np.ones(3), c=1.0, phi0=np.ones((1, 3)), d=np.ones(1)))
+    assert res.status == "solver_error_fallback" and np.all(np.isfinite(res.v))
+    assert "unusable" in res.message

@@ -780,11 +780,15 @@ class QPBackendBase:
         except Exception as exc:  # any solver exception becomes a flagged fallback
             return self._recover(ERROR, f"{self.name} raised {type(exc).__name__}: {exc}", t0, 0)
         if outcome == OPTIMAL:
-            # Backends return arrays with OPTIMAL. A static-only claim (no runtime check on the
-            # hot path): a backend breaking the contract fails exactly as it did before.
-            if TYPE_CHECKING:
-                assert z is not None and lam is not None
-            residual, kkt = ws.check(z, lam)
+            # "optimal" without usable arrays is a broken solver answer, never trusted
+            try:
+                residual, kkt = ws.check(z, lam)  # type: ignore[arg-type]
+            except (TypeError, ValueError, IndexError) as exc:
+                return self._recover(
+                    ERROR, f"{self.name} reported optimal with unusable output: {exc}", t0, iters
+                )
+            if TYPE_CHECKING:  # check() succeeded, so z is an array
+                assert z is not None
             if residual <= self._res_tol and kkt <= self._kkt_tol:
                 return ws.optimal_result(z, residual, kkt, iters, t0)
             outcome = INACCURATE
