@@ -12,6 +12,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from .tolerances import DEFAULT
 
+_I3 = np.eye(3)
+_I3.setflags(write=False)
+
 Array = NDArray[np.float64]
 
 __all__ = [
@@ -45,10 +48,11 @@ def hat(w: ArrayLike) -> Array:
 def vee(S: ArrayLike) -> Array:
     """Inverse of :func:`hat` applied to the skew part of ``S``: ``(..., 3, 3) -> (..., 3)``."""
     S = np.asarray(S, dtype=float)
-    return 0.5 * np.stack(
-        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]],
-        axis=-1,
+    # np.array + moveaxis: the same values as np.stack(axis=-1), ~5x cheaper for one matrix
+    out = 0.5 * np.array(
+        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]]
     )
+    return out if out.ndim == 1 else np.moveaxis(out, 0, -1)
 
 
 def exp_so3(w: ArrayLike) -> Array:
@@ -143,5 +147,5 @@ def project_so3(M: ArrayLike) -> Array:
 def rotation_residual(R: ArrayLike) -> Array:
     """``max(||R^T R - I||_F, |det R - 1|)``: 0 on SO(3)."""
     R = np.asarray(R, dtype=float)
-    orth = np.linalg.norm(np.swapaxes(R, -1, -2) @ R - np.eye(3), axis=(-2, -1))
+    orth = np.linalg.norm(R.swapaxes(-1, -2) @ R - _I3, axis=(-2, -1))
     return np.maximum(orth, np.abs(np.linalg.det(R) - 1.0))

@@ -21,12 +21,12 @@ _I3.setflags(write=False)
 
 
 def _T(A: Array) -> Array:
-    return np.swapaxes(A, -1, -2)
+    return A.swapaxes(-1, -2)
 
 
 def _C(E: Array) -> Array:
     """``C = 1/2 (tr(E) I - E^T)``: ``d/dt e_R = C e_W``."""
-    tr = np.trace(E, axis1=-2, axis2=-1)
+    tr = E.trace(axis1=-2, axis2=-1)
     return 0.5 * (tr[..., None, None] * _I3 - _T(E))
 
 
@@ -57,7 +57,7 @@ class SO3(Manifold):
 
     def psi(self, q: Array, p: Array) -> Array:
         E = _T(p) @ q
-        return 0.5 * (3.0 - np.trace(E, axis1=-2, axis2=-1))
+        return 0.5 * (3.0 - E.trace(axis1=-2, axis2=-1))
 
     def error(self, q: Array, p: Array) -> Array:
         return vee(_T(p) @ q)
