@@ -84,7 +84,7 @@ def compile_spec(spec: Spec, *, kind: str | None = None, backend: str | None = N
         Override ``spec.qp.backend`` (``"daqp"`` or ``"cvxpy"``).
     """
     return Controller(
-        build_manifold(spec.system),
+        build_manifold(spec.system, spec.simulation.integrator),
         build_constraints(spec),
         build_clf(spec),
         make_reference(spec.reference),

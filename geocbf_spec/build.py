@@ -26,14 +26,22 @@ __all__ = [
 ]
 
 
-def build_manifold(system: Any) -> Manifold:
-    """The manifold (with its physical parameters) of ``spec.system``."""
+def build_manifold(system: Any, integrator: str = "rk4") -> Manifold:
+    """The manifold (with its physical parameters) of ``spec.system``.
+
+    ``integrator`` (``spec.simulation.integrator``) selects the integrated form on SO3:
+    ``"rkmk4"`` advances R by the group action (Lie-group RK), ``"rk4"`` R's nine entries.
+    """
     if system.manifold == "R3":
         return R3(system.mass, system.gravity)
     if system.manifold == "S2":
         return S2(system.mass, system.length, system.gravity)
     if system.manifold == "SO3":
-        return SO3(np.asarray(system.inertia, dtype=float), system.gravity_torque)
+        return SO3(
+            np.asarray(system.inertia, dtype=float),
+            system.gravity_torque,
+            lie_group_flow=integrator == "rkmk4",
+        )
     raise ValueError(f"unknown manifold {system.manifold!r}")
 
 

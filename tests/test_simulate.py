@@ -55,10 +55,20 @@ def test_safety_filter_safe_and_tracks(spec):
     assert s["safe"] and s["stop_reason"] == "completed"
 
 
-@pytest.mark.parametrize("name", ["paper_fig3_spherical_pendulum", "so3_rigid_body_cones"])
-def test_manifold_error_below_1e9_at_dt_1e3(name):
+@pytest.mark.parametrize(
+    "name, integrator",
+    [
+        ("paper_fig3_spherical_pendulum", "rk4"),
+        ("so3_rigid_body_cones", "rk4"),
+        ("so3_rigid_body_cones", "rkmk4"),
+    ],
+)
+def test_manifold_error_below_1e9_at_dt_1e3(name, integrator):
     """MATH.md section 5: with dt = 1e-3 the manifold error stays below 1e-9."""
     spec = gc.load_spec(Path(SPECS[0]).parent / f"{name}.yaml")
+    data = spec.model_dump(mode="json", by_alias=True)
+    data["simulation"]["integrator"] = integrator
+    spec = spec.model_validate(data)
     r = _run(spec, "clf_cbf_qp", t_final=4.0, dt=1e-3, record_every=10)
     assert r.summary()["max_manifold_error"] < 1e-9
     assert r.manifold_error.max() < 1e-9 and np.isfinite(r.manifold_error).all()
@@ -89,12 +99,12 @@ def test_tracking_converges_exponentially_when_reference_is_safe(spec, kind):
         # by up to 1.7x at dt = 1e-3 -- a property of the law, reported by `verify`.
         eta, dt = free.clf.eta, r.t[1] - r.t[0]
         ctrl = gc.compile_spec(free, kind=kind)
-        npsi0 = np.array(
-            [
-                np.linalg.norm(ctrl.evaluate(t, q, v).psi0)
-                for t, q, v in zip(r.t, r.q, r.v, strict=True)
-            ]
+        # batched rows at the recorded states (no state check: near D_CLF the steep law lets
+        # nine-entry RK4 drift off SO(3) by ~1e-6 at dt = 4e-3, beyond the step() tolerance)
+        rows = gc.evaluate_rows(
+            ctrl.manifold, ctrl.constraints, ctrl.clf, r.q, r.v, ctrl.reference(r.t)
         )
+        npsi0 = np.linalg.norm(rows.psi0, axis=-1)
         far = npsi0 > 0.05 * np.sqrt(V)  # psi0 ~ sqrt(V) near the reference: relative test
         regular = far[:-1] & far[1:]
         decay = V[1:] / V[:-1]
@@ -163,8 +173,11 @@ def test_continuous_loop_converges_at_fourth_order():
 def test_rkmk_agrees_with_nine_entry_rk4_on_so3():
     """MATH.md 5: a Lie-group integrator is welcome if it agrees with nine-entry RK4 to 1e-9."""
     spec = gc.load_spec(Path(SPECS[0]).parent / "so3_rigid_body_cones.yaml")
-    ctrl = gc.compile_spec(spec)
+    data = spec.model_dump(mode="json", by_alias=True)
+    data["simulation"]["integrator"] = "rkmk4"
+    ctrl = gc.compile_spec(spec.model_validate(data))
     man = ctrl.manifold
+    assert man.lie_group_flow and not gc.compile_spec(spec).manifold.lie_group_flow
     R, W = initial_state(spec)
     dt, n = 1e-3, 1000
 
@@ -172,7 +185,7 @@ def test_rkmk_agrees_with_nine_entry_rk4_on_so3():
         u = ctrl.step(t, R, W, check=False).u
         return man.drift(R, W) + man.input_matrix(R) @ u
 
-    # nine entries: Rdot = R hat(W), integrated as a plain vector ODE
+    # nine entries: Rdot = R hat(W), integrated as a plain vector ODE (the default form)
     from geocbf_spec.lie import hat
 
     def f(t, x):

@@ -11,7 +11,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..lie import exp_so3, project_so3, quaternion_to_matrix, rotation_angle, vee
+from ..lie import exp_so3, hat, project_so3, quaternion_to_matrix, rotation_angle, vee
 from ..lie import rotation_residual as _rotation_residual
 from .base import Array, Manifold, cross, matvec
 
@@ -45,7 +45,13 @@ class SO3(Manifold):
     point_shape: ClassVar[tuple[int, ...]] = (3, 3)
     dim: ClassVar[int] = 3
 
-    def __init__(self, inertia: ArrayLike, gravity_torque: ArrayLike = (0.0, 0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        inertia: ArrayLike,
+        gravity_torque: ArrayLike = (0.0, 0.0, 0.0),
+        *,
+        lie_group_flow: bool = False,
+    ) -> None:
         J = np.array(inertia, dtype=float)  # a copy: frozen below
         self.J = np.diag(J) if J.ndim == 1 else J
         self.J_inv = np.linalg.inv(self.J)
@@ -54,6 +60,7 @@ class SO3(Manifold):
             A.setflags(write=False)  # handed out without copies on the single-state path
         self.M = self.J
         self.M_inv = self.J_inv
+        self.lie_group_flow = bool(lie_group_flow)
 
     def psi(self, q: Array, p: Array) -> Array:
         E = _T(p) @ q
@@ -132,9 +139,11 @@ class SO3(Manifold):
         pis = np.where((U[..., 0] < 0.25)[..., None], 0.0, np.pi)
         return p @ exp_so3(pis * axis)
 
-    # Integrated form: (R, W), R advanced by the group action R exp(hat(theta)) (RKMK4, a
-    # Lie-group Runge-Kutta method): R stays on SO(3) to rounding whatever the smoothness of u,
-    # while the classical RK4 on R's nine entries drifts by O(dt^4 |d^4 W|) per step.
+    # Integrated form: (R, W). By default (MATH.md section 5) classical RK4 on R's nine entries,
+    # Rdot = R hat(W). With ``lie_group_flow`` R is advanced by the group action R exp(hat(theta))
+    # (RKMK4, a Lie-group Runge-Kutta method): R stays on SO(3) to rounding whatever the
+    # smoothness of u, while nine-entry RK4 drifts by O(dt^4) per step (~1e-13 over 20 s in the
+    # example specs at dt = 1e-3; the two agree to ~2e-9 there).
     def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
         return q, xi
 
@@ -142,12 +151,16 @@ class SO3(Manifold):
         return x, y
 
     def flow(self, x: Array, y: Array, a: Array) -> tuple[Array, Array]:
-        return y, a  # Rdot = R hat(W): the body rate is the derivative in group coordinates
+        if self.lie_group_flow:
+            return y, a  # the body rate is the derivative in group coordinates
+        return x @ hat(y), a
 
     def flow_update(self, x: Array, dx: Array) -> Array:
-        return x @ exp_so3(dx)
+        return x @ exp_so3(dx) if self.lie_group_flow else x + dx
 
     def flow_dexpinv(self, theta: Array, k: Array) -> Array:
+        if not self.lie_group_flow:
+            return k
         # R exp(Theta(t)): Theta' = dexp_{-Theta}^{-1}(W)
         #                       = W + 1/2 Theta x W + 1/12 Theta x (Theta x W)
         # + O(|Theta|^4): enough for order 4 (Munthe-Kaas).

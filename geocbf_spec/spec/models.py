@@ -1197,6 +1197,10 @@ class Simulation(_Model):
         Zero-order-hold period (>= dt), or None for a continuous closed loop.
     project
         Re-project the state onto the manifold after each step.
+    integrator
+        ``rk4`` (MATH.md section 5: classical RK4; on SO3 on R's nine entries) or ``rkmk4``
+        (on SO3 the Runge-Kutta-Munthe-Kaas Lie-group method: R stays on SO(3) to rounding;
+        elsewhere the same as rk4).
     """
 
     _WHAT: ClassVar[str] = "simulation"
@@ -1205,6 +1209,7 @@ class Simulation(_Model):
     dt: PositiveFloat = 1e-3
     control_period: PositiveFloat | None = None
     project: StrictBool = False
+    integrator: Literal["rk4", "rkmk4"] = "rk4"
 
     @model_validator(mode="after")
     def _check_steps(self) -> "Simulation":

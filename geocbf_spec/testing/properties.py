@@ -559,7 +559,7 @@ def rotated_controller(ctrl: Controller, Qw: Array, Qb: Array | None = None) -> 
     man, cs = ctrl.manifold, ctrl.constraints
     if isinstance(man, SO3):
         Qb = np.eye(3) if Qb is None else Qb
-        man2: Manifold = SO3(Qb.T @ man.J @ Qb, Qb.T @ man.mgrho)
+        man2: Manifold = SO3(Qb.T @ man.J @ Qb, Qb.T @ man.mgrho, lie_group_flow=man.lie_group_flow)
         centers = Qw @ cs.centers @ Qb
         ref = _rotated_reference(ctrl.reference, lambda p: Qw @ p @ Qb, lambda x: x @ Qb)
         Hm = Qb.T @ ctrl.H @ Qb
