@@ -26,20 +26,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .compiler import QPData
-from .controller import Controller, closed_form_status
-from .errors import StateError
+from .controller import Controller, closed_form_status, validate_states
 from .integrate import rk4_step
 from .manifolds import matvec
 from .rows import Rows, evaluate_rows
+from .simulate import run_settings
 
 Array = NDArray[Any]
 """Any numpy array."""
 
 __all__ = ["BatchSimResult", "BatchStep", "simulate_many", "step_batch"]
-
-# the divergence tests of simulate (kept identical)
-_DIVERGED_SPEED = 1e6
-_DIVERGED_MANIFOLD = 1e-3
 
 
 @dataclass(frozen=True)
@@ -86,31 +82,7 @@ def check_states(ctrl: Controller, Q: Any, V: Any) -> tuple[Array, Array]:
     StateError
         Naming the first offending index.
     """
-    man = ctrl.manifold
-    try:
-        Q = np.asarray(Q, dtype=float)
-        V = np.asarray(V, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise StateError(f"states: expected numeric arrays Q and V, got {exc}") from None
-    ps = man.point_shape
-    if Q.ndim != 1 + len(ps) or Q.shape[1:] != ps or V.shape != (Q.shape[0], 3):
-        raise StateError(
-            f"states: expected Q of shape (N, {', '.join(map(str, ps))}) and V of shape (N, 3) on "
-            f"{man.name}, got {Q.shape} and {V.shape}"
-        )
-    fin = np.isfinite(Q).reshape(Q.shape[0], -1).all(-1) & np.isfinite(V).all(-1)
-    if not fin.all():
-        i = int(np.flatnonzero(~fin)[0])
-        raise StateError(f"states[{i}]: expected finite q and v, got q={Q[i].tolist()}")
-    res = np.asarray(man.residual(Q, V))
-    bad = ~(res <= ctrl.tol.state_manifold)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise StateError(
-            f"states[{i}]: (q, v) is not on T{man.name} (residual {float(res[i]):.3g} > "
-            f"{ctrl.tol.state_manifold:g}); project it first (manifold.project)"
-        )
-    return Q, V
+    return validate_states(ctrl.manifold, Q, V, ctrl.tol.state_manifold, batch=True)
 
 
 def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False) -> BatchStep:
@@ -292,21 +264,11 @@ def simulate_many(
         Trajectory i equals ``simulate(ctrl, q0=Q0[i], v0=V0[i], ...)`` (its summary figures).
     """
     man = ctrl.manifold
-    spec = ctrl.spec
-    if spec is None and (t_final is None or dt is None or Q0 is None or V0 is None):
-        raise ValueError(
-            "simulate_many: t_final, dt, Q0 and V0 are required for a controller built without "
-            "a spec (use compile_spec, or pass them)"
-        )
-    t_final = float(spec.simulation.t_final) if t_final is None else float(t_final)
-    dt = float(spec.simulation.dt) if dt is None else float(dt)
-    if Q0 is None or V0 is None:
-        Q0 = np.asarray(spec.initial.q, dtype=float)[None]
-        V0 = np.asarray(spec.initial.v, dtype=float)[None]
-    if not (0.0 < dt <= t_final < float("inf")):
-        raise ValueError(
-            f"simulate_many: expected 0 < dt <= t_final < inf, got dt={dt}, t_final={t_final}"
-        )
+    if Q0 is None or V0 is None:  # the spec's initial state, as a batch of one
+        Q0 = V0 = None
+    t_final, dt, Q0, V0 = run_settings(ctrl, t_final, dt, Q0, V0, who="simulate_many")
+    if np.ndim(V0) == 1:
+        Q0, V0 = np.asarray(Q0, dtype=float)[None], np.asarray(V0, dtype=float)[None]
     Q, V = check_states(ctrl, Q0, V0)
     N = Q.shape[0]
     l = ctrl.constraints.size
@@ -351,8 +313,8 @@ def simulate_many(
             )
             merr = np.asarray(man.flow_residual(xa, ya))
             speed = np.linalg.norm(v, axis=-1)
-        bad_m = ~nonfin & (merr > _DIVERGED_MANIFOLD)
-        bad_s = ~nonfin & ~bad_m & (speed > _DIVERGED_SPEED)
+        bad_m = ~nonfin & (merr > ctrl.tol.diverged_manifold)
+        bad_s = ~nonfin & ~bad_m & (speed > ctrl.tol.diverged_speed)
         for j in np.flatnonzero(nonfin | bad_m | bad_s).tolist():
             if nonfin[j]:
                 what = "non-finite state"
@@ -363,7 +325,7 @@ def simulate_many(
             freeze(idx[j : j + 1], f"diverged: {what} at t={t:.6g}")
         ok = ~(nonfin | bad_m | bad_s)
         if not ok.all():
-            idx, xa, ya, q, v = idx[ok], xa[ok], ya[ok], q[ok], v[ok]
+            idx, xa, ya, q, v, merr = idx[ok], xa[ok], ya[ok], q[ok], v[ok], merr[ok]
             if idx.size == 0:
                 break
         r = step_batch(ctrl, t, q, v)
@@ -375,7 +337,7 @@ def simulate_many(
                     f"rows V={r.rows.V[j]}",
                 )
             keep = r.finite
-            idx, xa, ya, q, v = idx[keep], xa[keep], ya[keep], q[keep], v[keep]
+            idx, xa, ya, q, v, merr = idx[keep], xa[keep], ya[keep], q[keep], v[keep], merr[keep]
             if idx.size == 0:
                 break
             u0 = r.u[keep]
@@ -386,9 +348,7 @@ def simulate_many(
         ref = ctrl.reference_at(t)
         min_g[idx] = np.minimum(min_g[idx], g)
         min_h[idx] = np.minimum(min_h[idx], h)
-        with np.errstate(all="ignore"):
-            me = np.asarray(man.flow_residual(*man.to_flow(q, v)))
-        max_merr[idx] = np.maximum(max_merr[idx], me)
+        max_merr[idx] = np.maximum(max_merr[idx], merr)  # of the integrated form, as simulate
         trk[idx] = man.distance(q, ref.p)
         nonopt[idx] += ~np.isin(status.astype(str), ("optimal", "saturated"))
         steps[idx] += 1

@@ -26,6 +26,7 @@ __all__ = [
     "StepResult",
     "closed_form_status",
     "min_norm_feedback",
+    "validate_states",
 ]
 
 CONTROLLER_KINDS = ("geometric_pd", "clf_min_norm", "clf_qp", "clf_cbf_qp", "safety_filter")
@@ -66,6 +67,47 @@ class StepResult:
     solve_time: float
     feasible: bool
     rows: Rows = field(repr=False)
+
+
+def validate_states(
+    man: Manifold, q: Any, v: Any, tol: float, *, batch: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Check states are numeric, finite and on the tangent bundle (residual <= ``tol``).
+
+    One state (``q`` of ``man.point_shape``, ``v`` of shape (3,)) or, with ``batch``, N of them
+    on a leading axis; messages name the first offending index. Raises :class:`StateError`.
+    """
+    what = "states" if batch else "state"
+    try:
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+    except (TypeError, ValueError) as exc:  # strings, ragged lists, None ...
+        raise StateError(f"{what}: expected numeric arrays q and v, got {exc}") from None
+    ps = man.point_shape
+    lead = q.shape[:1] if batch else ()
+    if q.shape != (*lead, *ps) or v.shape != (*lead, 3) or (batch and q.ndim != 1 + len(ps)):
+        shape = f"(N, {', '.join(map(str, ps))}) and (N, 3)" if batch else f"{ps} and (3,)"
+        raise StateError(
+            f"{what}: expected q and v of shapes {shape} on {man.name}, got {q.shape} and {v.shape}"
+        )
+    fin = np.isfinite(q).reshape(*lead, -1).all(-1) & np.isfinite(v).all(-1)
+    if fin.all():
+        res = np.asarray(man.residual(q, v))
+    else:
+        with np.errstate(all="ignore"):  # non-finite states are reported below, not warned
+            res = np.asarray(man.residual(q, v))
+    bad = ~fin | ~(res <= tol)  # NaN residuals count as bad
+    if bad.any() if batch else bool(bad):
+        i = int(np.flatnonzero(bad)[0]) if batch else 0
+        at = f"{what}[{i}]" if batch else what
+        qi, vi, ri = (q[i], v[i], float(res[i])) if batch else (q, v, float(res))
+        if not (fin[i] if batch else fin):
+            raise StateError(f"{at}: expected finite q and v, got q={qi.tolist()}, v={vi.tolist()}")
+        raise StateError(
+            f"{at}: (q, v) is not on T{man.name} (residual {ri:.3g} > {tol:g}); project it "
+            "first (manifold.project)"
+        )
+    return q, v
 
 
 class Controller:
@@ -162,26 +204,7 @@ class Controller:
     # ------------------------------------------------------------------ inspection
     def check_state(self, q: Any, v: Any) -> tuple[np.ndarray, np.ndarray]:
         """Validate one state: finite and on the tangent bundle (else :class:`StateError`)."""
-        try:
-            q = np.asarray(q, dtype=float)
-            v = np.asarray(v, dtype=float)
-        except (TypeError, ValueError) as exc:  # strings, ragged lists, None ...
-            raise StateError(f"state: expected numeric arrays q and v, got {exc}") from None
-        man = self.manifold
-        if q.shape != man.point_shape or v.shape != (3,):
-            raise StateError(
-                f"state: expected q of shape {man.point_shape} and v of shape (3,) on "
-                f"{man.name}, got {q.shape} and {v.shape}"
-            )
-        if not (np.isfinite(q).all() and np.isfinite(v).all()):
-            raise StateError(f"state: expected finite q and v, got q={q.tolist()}, v={v.tolist()}")
-        res = float(man.residual(q, v))
-        if res > self.tol.state_manifold:
-            raise StateError(
-                f"state: (q, v) is not on T{man.name} (residual {res:.3g} > "
-                f"{self.tol.state_manifold:g}); project it first (manifold.project)"
-            )
-        return q, v
+        return validate_states(self.manifold, q, v, self.tol.state_manifold)
 
     def evaluate(self, t: float, q: Any, v: Any) -> Rows:
         """The CLF/CBF rows at ``(t, q, v)`` (MATH.md section 2)."""

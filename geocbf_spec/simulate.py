@@ -23,9 +23,6 @@ from .manifolds import matvec
 
 __all__ = ["SimResult", "simulate"]
 
-_DIVERGED_SPEED = 1e6
-_DIVERGED_MANIFOLD = 1e-3
-
 
 @dataclass
 class SimResult:
@@ -97,6 +94,32 @@ class SimResult:
         }
 
 
+def run_settings(
+    ctrl: Controller,
+    t_final: float | None,
+    dt: float | None,
+    q0: Any,
+    v0: Any,
+    who: str = "simulate",
+) -> tuple[float, float, Any, Any]:
+    """Horizon, step and initial state of a run: the given ones, else the spec's (checked)."""
+    spec = ctrl.spec
+    if spec is None and None in (t_final, dt, q0, v0):
+        raise ValueError(
+            f"{who}: t_final, dt and the initial state are required for a controller built "
+            "without a spec (use compile_spec, or pass them)"
+        )
+    t_final = float(spec.simulation.t_final) if t_final is None else float(t_final)
+    dt = float(spec.simulation.dt) if dt is None else float(dt)
+    if q0 is None:
+        q0 = spec.initial.q
+    if v0 is None:
+        v0 = spec.initial.v
+    if not (0.0 < dt <= t_final < float("inf")):
+        raise ValueError(f"{who}: expected 0 < dt <= t_final < inf, got dt={dt}, t_final={t_final}")
+    return t_final, dt, q0, v0
+
+
 def simulate(
     ctrl: Controller,
     *,
@@ -136,24 +159,7 @@ def simulate(
         becomes non-finite, leaves the manifold or blows up.
     """
     man = ctrl.manifold
-    spec = ctrl.spec
-    if spec is None and None in (t_final, dt, q0, v0):
-        raise ValueError(
-            "simulate: t_final, dt, q0 and v0 are required for a controller built without a "
-            "spec (use compile_spec, or pass them)"
-        )
-    if t_final is None:
-        t_final = float(spec.simulation.t_final)
-    if dt is None:
-        dt = float(spec.simulation.dt)
-    if q0 is None:
-        q0 = spec.initial.q
-    if v0 is None:
-        v0 = spec.initial.v
-    if not (0.0 < dt <= t_final < float("inf")):
-        raise ValueError(
-            f"simulate: expected 0 < dt <= t_final < inf, got dt={dt}, t_final={t_final}"
-        )
+    t_final, dt, q0, v0 = run_settings(ctrl, t_final, dt, q0, v0)
     q, v = ctrl.check_state(q0, v0)
     n_steps = round(t_final / dt)
     hold = None if control_period is None else max(1, round(control_period / dt))
@@ -199,7 +205,9 @@ def simulate(
     u_hold = None
     next_progress = 0.0
 
-    def record(t: float, qq: np.ndarray, vv: np.ndarray, r: StepResult, u: np.ndarray) -> None:
+    def record(
+        t: float, qq: np.ndarray, vv: np.ndarray, r: StepResult, u: np.ndarray, merr: float
+    ) -> None:
         ref = ctrl.reference_at(t)
         rec["t"].append(t)
         rec["q"].append(qq)
@@ -211,7 +219,7 @@ def simulate(
         rec["status"].append(r.status)
         rec["delta"].append(r.delta)
         rec["trk"].append(float(man.distance(qq, ref.p)))
-        rec["merr"].append(float(man.flow_residual(*man.to_flow(qq, vv))))
+        rec["merr"].append(merr)
         rec["time"].append(r.solve_time)
         rec["qref"].append(ref.p)
 
@@ -222,9 +230,9 @@ def simulate(
         merr = float(man.flow_residual(x, y))
         if not (np.isfinite(x).all() and np.isfinite(y).all()):
             stop = f"diverged: non-finite state at t={t:.6g}"
-        elif merr > _DIVERGED_MANIFOLD:
+        elif merr > ctrl.tol.diverged_manifold:
             stop = f"diverged: manifold error {merr:.3g} at t={t:.6g}"
-        elif np.linalg.norm(v) > _DIVERGED_SPEED:
+        elif np.linalg.norm(v) > ctrl.tol.diverged_speed:
             stop = f"diverged: speed {np.linalg.norm(v):.3g} at t={t:.6g}"
         if stop != "completed":
             events.append({"t": t, "kind": "stop", "detail": stop})
@@ -252,7 +260,7 @@ def simulate(
             u_hold = r.u
         if k % record_every == 0 or k == n_steps:
             # under zero-order hold the applied input is the held one (rows are fresh: logging)
-            record(t, q, v, r, r.u if u_hold is None else u_hold)
+            record(t, q, v, r, r.u if u_hold is None else u_hold, merr)
         if k == n_steps:
             break
         # RK4 (RKMK4 on SO3); the first stage reuses the step's controller evaluation.

@@ -53,6 +53,10 @@ class Tolerances:
     # --- simulation / outputs ---
     safe_g: float = 1e-9
     """``summary.safe`` means every ``min_g >= -safe_g``."""
+    diverged_manifold: float = 1e-3
+    """A simulation stops as diverged when the manifold error of its state exceeds this."""
+    diverged_speed: float = 1e6
+    """... or when the speed ``|v|`` exceeds this."""
 
 
 DEFAULT = Tolerances()
