@@ -200,3 +200,17 @@ def test_tangent_basis_is_orthonormal(name):
     assert E.shape == (100, man.dim, 3)
     assert np.allclose(E @ np.swapaxes(E, -1, -2), np.eye(man.dim), atol=1e-12)
     assert np.allclose(man.tangent_project(q[:, None], E), E, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", MANIFOLDS)
+def test_pairwise_sq_distance_matches_distance(name):
+    """The matrix-product pairwise form agrees with the geodesic distance, incl. q1 == q2."""
+    rng = np.random.default_rng(7)
+    man = make_manifold(name)
+    q1, _ = random_states(man, rng, 40)
+    q2, _ = random_states(man, rng, 30)
+    q2[0] = q1[0]
+    D2 = man.pairwise_sq_distance(q1, q2)
+    ref = man.distance(q1[:, None], q2[None, :]) ** 2
+    assert D2.shape == (40, 30)
+    assert np.allclose(D2, ref, atol=1e-6) and D2[0, 0] < 1e-12 and np.all(D2 >= 0)

@@ -132,6 +132,11 @@ class Manifold(ABC):
         """Geodesic distance (R3: Euclidean; S2: great-circle angle; SO3: rotation angle)."""
 
     @abstractmethod
+    def pairwise_sq_distance(self, q1: Array, q2: Array) -> Array:
+        """``distance(q1[i], q2[j])**2`` for all pairs, ``(n1, n2)``, through one matrix product
+        (for covering radii over large sample sets)."""
+
+    @abstractmethod
     def tangent_project(self, q: Array, xi: Array) -> Array:
         """Orthogonal projection of a 3-vector onto the velocity space at ``q``."""
 

@@ -71,6 +71,10 @@ class R3(Manifold):
     def distance(self, q1: Array, q2: Array) -> Array:
         return np.linalg.norm(q1 - q2, axis=-1)
 
+    def pairwise_sq_distance(self, q1: Array, q2: Array) -> Array:
+        d2 = (q1 * q1).sum(-1)[:, None] + (q2 * q2).sum(-1)[None, :] - 2.0 * q1 @ q2.T
+        return np.maximum(d2, 0.0)
+
     def tangent_project(self, q: Array, xi: Array) -> Array:
         return xi
 

@@ -94,6 +94,9 @@ class S2(Manifold):
     def distance(self, q1: Array, q2: Array) -> Array:
         return np.arctan2(np.linalg.norm(cross(q1, q2), axis=-1), dot(q1, q2))
 
+    def pairwise_sq_distance(self, q1: Array, q2: Array) -> Array:
+        return np.arccos(np.clip(q1 @ q2.T, -1.0, 1.0)) ** 2
+
     def tangent_project(self, q: Array, xi: Array) -> Array:
         return xi - dot(q, xi)[..., None] * q
 

@@ -114,6 +114,11 @@ class SO3(Manifold):
     def distance(self, q1: Array, q2: Array) -> Array:
         return rotation_angle(_T(q1) @ q2)
 
+    def pairwise_sq_distance(self, q1: Array, q2: Array) -> Array:
+        # cos(angle) = (tr(R1^T R2) - 1) / 2, and tr(R1^T R2) = sum(R1 * R2)
+        c = (q1.reshape(-1, 9) @ q2.reshape(-1, 9).T - 1.0) / 2.0
+        return np.arccos(np.clip(c, -1.0, 1.0)) ** 2
+
     def tangent_project(self, q: Array, xi: Array) -> Array:
         return xi
 

@@ -137,23 +137,10 @@ def r3_box(spec) -> tuple[Array, Array]:
     return lo, hi
 
 
-def _config_cos_or_sq(man: Manifold, q1: Array, q2: Array) -> Array:
-    """Pairwise squared configuration distances ``(n1, n2)`` via matrix products."""
-    if man.name == "R3":
-        d2 = (q1 * q1).sum(-1)[:, None] + (q2 * q2).sum(-1)[None, :] - 2.0 * q1 @ q2.T
-        return np.maximum(d2, 0.0)
-    if man.name == "S2":
-        c = np.clip(q1 @ q2.T, -1.0, 1.0)
-        return np.arccos(c) ** 2
-    # SO3: cos(angle) = (tr(R1^T R2) - 1) / 2 = (sum(R1 * R2) - 1) / 2
-    c = np.clip((q1.reshape(-1, 9) @ q2.reshape(-1, 9).T - 1.0) / 2.0, -1.0, 1.0)
-    return np.arccos(c) ** 2
-
-
 def state_distance_matrix(man: Manifold, q1: Array, v1: Array, q2: Array, v2: Array) -> Array:
     """Pairwise product-metric distances (module doc) between two sets of states, ``(n1, n2)``."""
     dv2 = (v1 * v1).sum(-1)[:, None] + (v2 * v2).sum(-1)[None, :] - 2.0 * v1 @ v2.T
-    return np.sqrt(_config_cos_or_sq(man, q1, q2) + np.maximum(dv2, 0.0))
+    return np.sqrt(man.pairwise_sq_distance(q1, q2) + np.maximum(dv2, 0.0))
 
 
 def state_distance(man: Manifold, q1: Array, v1: Array, q2: Array, v2: Array) -> Array:
