@@ -5,17 +5,21 @@ Run::
     .venv/bin/python benchmarks/bench_step.py            # ~1 min
     .venv/bin/python benchmarks/bench_step.py --quick    # fewer repetitions
 
-For every backend, l in {1, 4, 10} CBF rows, without and with input bounds, it times
+Table 1: for every backend, l in {1, 4, 10} CBF rows, without and with input bounds, it times
 
 * ``step``: the full control step ``ctrl.step(t, q, v)`` (state check, reference, rows, row
-  scaling, QP, residual/KKT re-check, result),
-* ``rows``: the row evaluation alone,
+  scaling, QP, residual/KKT re-check, result). ``daqp`` is the default (compiled step,
+  :mod:`geocbf_spec.fast`), ``daqp-ref`` the same backend on the reference numpy path
+  (``compiled=False``), ``cvxpy`` the reference backend;
 * ``bare``: one ``daqp.solve`` call on the canonical arrays the step built (the baseline; the
   same data, measured in the same run, interleaved with the steps),
 
 on 400 states of a real closed-loop run (the Fig. 3 spherical pendulum; the extra constraints are
 keep-out cones elsewhere on the sphere), and prints median and p99 in microseconds and the ratio
 step / bare. The states come from a simulation, so active sets are realistic.
+
+Table 2: the same for every example spec in ``specs/`` (its own manifold, constraints, bounds and
+reference), compiled and reference path.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import numpy as np
 
 import geocbf_spec as gc
 from geocbf_spec.build import initial_state
-from geocbf_spec.rows import ConstraintSet, evaluate_rows
+from geocbf_spec.rows import ConstraintSet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,6 +70,43 @@ def pct(xs: list[float], p: float) -> float:
     return float(np.percentile(np.asarray(xs), p))
 
 
+def measure(ctrl: gc.Controller, states: list, reps: int) -> tuple[list[float], list[float]]:
+    """Step and bare-solve times (s), interleaved state by state."""
+    ws = ctrl._qp.ws  # the canonical arrays the step just built
+    step_t: list[float] = []
+    bare_t: list[float] = []
+    for t, q, v in states * reps:
+        t0 = time.perf_counter()
+        ctrl.step(t, q, v)
+        t1 = time.perf_counter()
+        daqp.solve(ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense)
+        t2 = time.perf_counter()
+        step_t.append(t1 - t0)
+        bare_t.append(t2 - t1)
+    return step_t, bare_t
+
+
+def row(label: str, l: int, bounds: bool, step_t: list[float], bare_t: list[float]) -> str:
+    us = 1e6
+    sm, bm = statistics.median(step_t), statistics.median(bare_t)
+    return (
+        f"{label:<24} {l:>3} {'yes' if bounds else 'no':<6} {sm * us:9.1f} "
+        f"{pct(step_t, 99) * us:9.1f} {bm * us:9.1f} {pct(bare_t, 99) * us:9.1f} {sm / bm:10.1f}"
+    )
+
+
+HEADER = (
+    f"{'backend':<24} {'l':>3} {'bounds':<6} {'step med':>9} {'step p99':>9} "
+    f"{'bare med':>9} {'bare p99':>9} {'step/bare':>10}"
+)
+
+
+def closed_loop_states(ctrl: gc.Controller, spec: object, n: int = 400) -> list:
+    q0, v0 = initial_state(spec)
+    run = gc.simulate(ctrl, t_final=4.0, dt=1e-2, q0=q0, v0=v0)
+    return [(float(t), q, v) for t, q, v in zip(run.t, run.q, run.v, strict=True)][:n]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
@@ -74,15 +115,10 @@ def main() -> None:
 
     spec = gc.load_spec(ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml")
     base = gc.compile_spec(spec)
-    q0, v0 = initial_state(spec)
-    run = gc.simulate(base, t_final=4.0, dt=1e-2, q0=q0, v0=v0)
-    states = [(float(t), q, v) for t, q, v in zip(run.t, run.q, run.v, strict=True)][:400]
-
-    print(
-        f"{'backend':<7} {'l':>3} {'bounds':<6} {'step med':>9} {'step p99':>9} "
-        f"{'rows med':>9} {'bare med':>9} {'bare p99':>9} {'step/bare':>10}"
-    )
-    for backend in ("daqp", "cvxpy"):
+    states = closed_loop_states(base, spec)
+    print("Fig. 3 states, l constraints (microseconds)")
+    print(HEADER)
+    for backend, compiled in (("daqp", True), ("daqp-ref", False), ("cvxpy", False)):
         for l in (1, 4, 10):
             for bounds in (None, (np.full(3, -40.0), np.full(3, 40.0))):
                 ctrl = gc.Controller(
@@ -94,33 +130,26 @@ def main() -> None:
                     H=base.H,
                     lam=base.lam,
                     bounds=bounds,
-                    backend=backend,
+                    backend=backend.split("-")[0],
+                    compiled=compiled,
                 )
-                ws = ctrl._qp.ws  # the canonical arrays the step just built
-                step_t: list[float] = []
-                rows_t: list[float] = []
-                bare_t: list[float] = []
-                n_reps = reps if backend == "daqp" else 1
-                for t, q, v in states * n_reps:
-                    t0 = time.perf_counter()
-                    ctrl.step(t, q, v)
-                    t1 = time.perf_counter()
-                    evaluate_rows(
-                        ctrl.manifold, ctrl.constraints, ctrl.clf, q, v, ctrl.reference_at(t)
-                    )
-                    t2 = time.perf_counter()
-                    daqp.solve(ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense)
-                    t3 = time.perf_counter()
-                    step_t.append(t1 - t0)
-                    rows_t.append(t2 - t1)
-                    bare_t.append(t3 - t2)
-                us = 1e6
-                sm, bm = statistics.median(step_t), statistics.median(bare_t)
-                print(
-                    f"{backend:<7} {l:>3} {'yes' if bounds else 'no':<6} {sm * us:9.1f} "
-                    f"{pct(step_t, 99) * us:9.1f} {statistics.median(rows_t) * us:9.1f} "
-                    f"{bm * us:9.1f} {pct(bare_t, 99) * us:9.1f} {sm / bm:10.1f}"
-                )
+                ctrl.step(*states[0])  # compile / warm up outside the timing
+                n_reps = reps if backend != "cvxpy" else 1
+                print(row(backend, l, bounds is not None, *measure(ctrl, states, n_reps)))
+
+    print("\nEvery example spec, its own controller (microseconds)")
+    print(HEADER)
+    for path in sorted((ROOT / "specs").glob("*.yaml")):
+        spec = gc.load_spec(path)
+        base = gc.compile_spec(spec)
+        states = closed_loop_states(base, spec)
+        for compiled in (True, False):
+            ctrl = base.replace(compiled=compiled)
+            ctrl.step(*states[0])
+            label = f"{path.stem[:19]}{'' if compiled else '-ref'}"
+            bounded = ctrl.bounds is not None
+            n = ctrl.constraints.size
+            print(row(label, n, bounded, *measure(ctrl, states, reps if compiled else 1)))
 
 
 if __name__ == "__main__":

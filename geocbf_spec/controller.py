@@ -15,6 +15,7 @@ import numpy as np
 from .compiler import QPData, QPStructure, make_backend
 from .compiler.qp import Fallback, Kind
 from .errors import StateError
+from .fast import make_fast_step
 from .manifolds import Manifold, dot, matvec
 from .reference import ReferenceTrajectory
 from .rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows, pd_feedback
@@ -30,6 +31,7 @@ __all__ = [
 ]
 
 CONTROLLER_KINDS = ("geometric_pd", "clf_min_norm", "clf_qp", "clf_cbf_qp", "safety_filter")
+_new = object.__new__
 _QP_KINDS: tuple[Kind, ...] = ("clf_qp", "clf_cbf_qp", "safety_filter")  # narrows kind to Kind
 
 
@@ -127,6 +129,13 @@ class Controller:
         ``(u_min, u_max)`` on the total input, or None.
     fallback, backend
         Infeasibility fallback (``"zero"`` or ``"least_violation"``) and QP backend name.
+    tolerances
+        Numerical tolerances (:mod:`geocbf_spec.tolerances`).
+    spec
+        The spec this controller was compiled from (kept for reports), or None.
+    compiled
+        Use the compiled single-state step (:mod:`geocbf_spec.fast`) where it applies (QP kinds
+        on the daqp backend); ``False`` keeps the reference numpy path for every step.
     """
 
     def __init__(
@@ -146,6 +155,7 @@ class Controller:
         backend: str = "daqp",
         tolerances: Tolerances = DEFAULT,
         spec: Any = None,
+        compiled: bool = True,
     ) -> None:
         if kind not in CONTROLLER_KINDS:
             raise ValueError(f"controller kind must be one of {CONTROLLER_KINDS}, got {kind!r}")
@@ -187,6 +197,13 @@ class Controller:
                 fallback=fallback,
             )
             self._qp = make_backend(backend, structure)
+        self.compiled = bool(compiled)
+        self._fast = None
+        if self.compiled and self._qp is not None:
+            self._fast = make_fast_step(
+                manifold, constraints, clf, reference, kind, self.kp, self.kd, self.H,
+                self.bounds, self._qp, tolerances,
+            )  # fmt: skip
         self._no_active = np.zeros(constraints.size, dtype=bool)
         # Memo of the last reference samples: RK4 evaluates stages 2 and 3 at the same time, and
         # stage 4 of one step at the time of stage 1 of the next. Pure function: safe to cache.
@@ -279,6 +296,25 @@ class Controller:
         :func:`geocbf_spec.batch.step_batch` (same law pieces, same statuses).
         """
         t0 = time.perf_counter()
+        fast = self._fast
+        if fast is not None:
+            # compiled rows + QP; None: it declined before solving (input not float64 of the
+            # right shape, off the manifold, a point of D, non-finite) -- the path below decides
+            r = fast.run(float(t), q, v, check, t0)
+            if r is not None:
+                rows, fb, delta, status, feasible, active = r
+                # StepResult is frozen; filling its dict directly is ~1 us cheaper than __init__
+                step = _new(StepResult)
+                rec = step.__dict__
+                rec["u"] = rows.u_ff + fb
+                rec["v"] = fb
+                rec["delta"] = delta
+                rec["status"] = status
+                rec["active"] = active
+                rec["feasible"] = feasible
+                rec["rows"] = rows
+                rec["solve_time"] = time.perf_counter() - t0
+                return step
         if check:
             q, v = self.check_state(q, v)
         rows = evaluate_rows(
@@ -323,12 +359,19 @@ class Controller:
 
     def with_kind(self, kind: str) -> Controller:
         """The same system and gains with another controller kind (for comparisons)."""
-        return Controller(
-            self.manifold,
-            self.constraints,
-            self.clf,
-            self.reference,
-            kind=kind,
+        return self.replace(kind=kind)
+
+    def replace(self, **changes: Any) -> Controller:
+        """A new controller with some constructor arguments changed (``dataclasses.replace``).
+
+        Example: ``ctrl.replace(kind="safety_filter", compiled=False)``.
+        """
+        args: dict[str, Any] = dict(
+            manifold=self.manifold,
+            constraints=self.constraints,
+            clf=self.clf,
+            reference=self.reference,
+            kind=self.kind,
             kp=self.kp,
             kd=self.kd,
             H=self.H,
@@ -338,7 +381,17 @@ class Controller:
             backend=self.backend_name,
             tolerances=self.tol,
             spec=self.spec,
+            compiled=self.compiled,
         )
+        unknown = set(changes) - set(args)
+        if unknown:
+            raise TypeError(
+                f"Controller.replace: unknown argument(s) {sorted(unknown)}; expected some of "
+                f"{sorted(args)}"
+            )
+        args.update(changes)
+        pos = [args.pop(k) for k in ("manifold", "constraints", "clf", "reference")]
+        return Controller(*pos, **args)
 
 
 def min_norm_feedback(

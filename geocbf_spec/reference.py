@@ -68,6 +68,9 @@ class ReferenceTrajectory:
     kind: str
     fn: Callable[[Array], tuple[Array, Array, Array]]
     time_varying: bool
+    family: tuple[str, tuple[Any, ...]] | None = None
+    """The family and its parameters (``make_reference``), for the compiled step kernel; None
+    for a user-made ``fn`` (the kernel then receives each sample from ``fn``)."""
 
     def __call__(self, t: ArrayLike) -> Reference:
         p, xi, a = self.fn(np.asarray(t, dtype=float))
@@ -176,21 +179,22 @@ def make_reference(ref: Any) -> ReferenceTrajectory:
     if kind == "constant":
         point = getattr(ref, "point", None)
         target = np.asarray(point if point is not None else ref.attitude, dtype=float)
-        return ReferenceTrajectory(kind, _const(target), False)
+        return ReferenceTrajectory(kind, _const(target), False, ("constant", (target,)))
     if kind == "sines":
-        return ReferenceTrajectory(kind, _sines(S(ref.x), S(ref.y), S(ref.z)), True)
+        sig = (S(ref.x), S(ref.y), S(ref.z))
+        return ReferenceTrajectory(kind, _sines(*sig), True, ("sines", sig))
     if kind == "spherical":
-        return ReferenceTrajectory(
-            kind, _spherical(S(ref.theta), S(ref.phi), _mat(ref.frame)), True
-        )
+        sph = (S(ref.theta), S(ref.phi), _mat(ref.frame))
+        return ReferenceTrajectory(kind, _spherical(*sph), True, ("spherical", sph))
     if kind == "circle":
         th = SignalFn(offset=float(ref.half_angle))
         ph = SignalFn(offset=float(ref.phase), rate=float(ref.rate))
-        return ReferenceTrajectory(kind, _spherical(th, ph, circle_frame(ref.axis)), True)
+        sph = (th, ph, circle_frame(ref.axis))
+        return ReferenceTrajectory(kind, _spherical(*sph), True, ("spherical", sph))
     if kind == "zyx":
-        fn = _zyx(S(ref.yaw), S(ref.pitch), S(ref.roll), _mat(ref.frame))
-        return ReferenceTrajectory(kind, fn, True)
+        zyx = (S(ref.yaw), S(ref.pitch), S(ref.roll), _mat(ref.frame))
+        return ReferenceTrajectory(kind, _zyx(*zyx), True, ("zyx", zyx))
     if kind == "spin":
-        omega = np.asarray(ref.omega, dtype=float)
-        return ReferenceTrajectory(kind, _spin(_mat(ref.attitude), omega), True)
+        spin = (_mat(ref.attitude), np.asarray(ref.omega, dtype=float))
+        return ReferenceTrajectory(kind, _spin(*spin), True, ("spin", spin))
     raise ValueError(f"unknown reference kind {kind!r}")

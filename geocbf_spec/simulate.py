@@ -104,7 +104,7 @@ def run_settings(
 ) -> tuple[float, float, Any, Any]:
     """Horizon, step and initial state of a run: the given ones, else the spec's (checked)."""
     spec = ctrl.spec
-    if spec is None and None in (t_final, dt, q0, v0):
+    if spec is None and any(x is None for x in (t_final, dt, q0, v0)):  # `in` breaks on arrays
         raise ValueError(
             f"{who}: t_final, dt and the initial state are required for a controller built "
             "without a spec (use compile_spec, or pass them)"

@@ -106,7 +106,11 @@ def _initials(ctrl, n, seed=1):
 
 @pytest.mark.parametrize("kind", ["clf_cbf_qp", "safety_filter", "geometric_pd"])
 def test_simulate_many_equals_simulate(base, kind):
-    ctrl = base.with_kind(kind)
+    # Both loops on the reference (numpy) step: simulate_many's batched rows are the same
+    # arithmetic, so the two loops agree to 1e-9 even at this coarse dt, where the SO3 loops
+    # amplify rounding (a compiled step's 1e-16 differences reach 1e-3 within 1 s at dt = 1e-2;
+    # at the specs' dt = 1e-3 they stay at rounding: tests/test_fast_step.py).
+    ctrl = base.replace(kind=kind, compiled=False)
     Q, V = _initials(ctrl, 4)
     res = simulate_many(ctrl, 1.0, 1e-2, Q, V)
     for i in range(4):

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 import geocbf_spec.controller as controller_mod
 from geocbf_spec.controller import Controller
+from geocbf_spec.fast import FastStep
 from geocbf_spec.manifolds import S2
 from geocbf_spec.rows import ConstraintSet
 from geocbf_spec.testing import (
@@ -100,6 +101,9 @@ def _patch_rows(monkeypatch, fn):
         return fn(real(*args, **kw))
 
     monkeypatch.setattr(controller_mod, "evaluate_rows", broken)
+    # the compiled step has its own rows (pinned to evaluate_rows by tests/test_fast_step.py):
+    # steps must take the reference path to see the planted fault
+    monkeypatch.setattr(FastStep, "run", lambda self, *a: None)
 
 
 def test_row_consistency_fails_when_phi1_sign_is_flipped(monkeypatch):
@@ -146,6 +150,7 @@ def _perturb_solver(ctrl: Controller, fn) -> None:
         return fn(real(data))
 
     ctrl._qp.solve = solve  # instance attribute: only this controller is affected
+    ctrl._fast = None  # the compiled step solves without backend.solve: take the wrapped path
 
 
 def _nudge(res):
@@ -249,6 +254,7 @@ def test_passthrough_fails_when_the_filter_tracks_a_wrong_pd(monkeypatch):
     H = SpecHarness.from_path(S2_SPEC)
     real = Controller.feedback_pd
     monkeypatch.setattr(Controller, "feedback_pd", lambda self, rows, q: 0.9 * real(self, rows, q))
+    monkeypatch.setattr(FastStep, "run", lambda self, *a: None)  # its PD target is compiled
     assert "safety filter returns" in str(_fails(H, "safety_filter_passthrough"))
 
 

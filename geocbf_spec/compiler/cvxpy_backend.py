@@ -7,6 +7,8 @@ re-substitutes parameter values into the cached canonicalisation (no rebuild).
 
 from __future__ import annotations
 
+import warnings
+
 import cvxpy as cp
 import numpy as np
 
@@ -127,13 +129,17 @@ class CvxpyBackend(QPBackendBase):
         self._lp_mu = np.zeros(ws.lp_A.shape[0])
 
     def _run(self, problem: cp.Problem) -> tuple[str, int, str]:
-        try:
-            problem.solve(solver=cp.CLARABEL, **self._settings)
-        except cp.error.SolverError:
-            # Clarabel stops with "InsufficientProgress" on ~0.1% of well-posed random QPs;
-            # without its equilibration all of those we found solve. Retry once that way.
-            # Nothing is trusted: the caller recomputes residuals and KKT conditions.
-            problem.solve(solver=cp.CLARABEL, equilibrate_enable=False, **self._settings)
+        # cvxpy warns "Solution may be inaccurate" on optimal_inaccurate; that status is ours
+        # to report (an inaccurate_fallback with its message), not a stray stderr line per step
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            try:
+                problem.solve(solver=cp.CLARABEL, **self._settings)
+            except cp.error.SolverError:
+                # Clarabel stops with "InsufficientProgress" on ~0.1% of well-posed random QPs;
+                # without its equilibration all of those we found solve. Retry once that way.
+                # Nothing is trusted: the caller recomputes residuals and KKT conditions.
+                problem.solve(solver=cp.CLARABEL, equilibrate_enable=False, **self._settings)
         status = problem.status
         stats = problem.solver_stats
         iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0

@@ -776,9 +776,26 @@ class QPBackendBase:
                 certified=True,
             )
         try:
-            z, lam, outcome, iters, msg = self._solve_qp()
+            solved = self._solve_qp()
         except Exception as exc:  # any solver exception becomes a flagged fallback
-            return self._recover(ERROR, f"{self.name} raised {type(exc).__name__}: {exc}", t0, 0)
+            return self.conclude_exception(exc, t0)
+        return self.conclude(solved, t0)
+
+    def conclude_exception(self, exc: Exception, t0: float) -> QPResult:
+        """The result when the solver raised on the loaded arrays (a flagged fallback)."""
+        return self._recover(ERROR, f"{self.name} raised {type(exc).__name__}: {exc}", t0, 0)
+
+    def conclude(
+        self, solved: tuple[np.ndarray | None, np.ndarray | None, str, int, str], t0: float
+    ) -> QPResult:
+        """The result of a solve of the loaded arrays: verified optimum, or recovery.
+
+        ``solved`` is what ``_solve_qp`` returned. Public for the compiled step
+        (:mod:`geocbf_spec.fast`), which loads the arrays itself and hands over every solve it
+        cannot accept, so statuses and fallbacks are decided here only.
+        """
+        ws = self.ws
+        z, lam, outcome, iters, msg = solved
         if outcome == OPTIMAL:
             # "optimal" without usable arrays is a broken solver answer, never trusted
             try:

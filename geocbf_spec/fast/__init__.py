@@ -1,0 +1,303 @@
+"""The compiled real-time path of :meth:`geocbf_spec.Controller.step` (see :mod:`.kernels`).
+
+:func:`make_fast_step` packs a controller's numerical objects into flat arrays once;
+:meth:`FastStep.run` then does a step in two compiled calls around one ``daqp.solve``. It only
+ever returns a verified optimum; everything else returns None and the controller takes the
+reference path (same semantics, every message and fallback), so the two cannot disagree on
+anything but rounding (``tests/test_fast_step.py``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..compiler.daqp_backend import DaqpBackend
+from ..compiler.qp import OPTIMAL, QPData, QPResult
+from ..manifolds import R3, S2, SO3, Manifold
+from ..reference import ReferenceTrajectory, SignalFn
+from ..rows import CLFParams, ConstraintSet, Rows
+from ..tolerances import DEFAULT, Tolerances
+from . import kernels as K
+
+__all__ = ["FastStep", "make_fast_step"]
+
+_KINDS = {
+    "clf_qp": K.KIND_CLF_QP,
+    "clf_cbf_qp": K.KIND_CLF_CBF_QP,
+    "safety_filter": K.KIND_SAFETY_FILTER,
+}
+_F64 = np.dtype(np.float64)
+_new = object.__new__
+
+
+def _manifold_params(man: Manifold) -> tuple[int, np.ndarray] | None:
+    # exact types: a subclass may override a primitive the kernel would not see
+    if type(man) is R3:
+        return K.R3, np.array([man.mass, *man.gravity], dtype=float)
+    if type(man) is S2:
+        return K.S2, np.array([man.mass, man.length, man.gravity], dtype=float)
+    if type(man) is SO3:
+        return K.SO3, np.concatenate([man.J.ravel(), man.J_inv.ravel(), man.mgrho])
+    return None
+
+
+def _signal(s: SignalFn) -> list[float]:
+    out = [s.offset, s.rate, float(len(s.amplitudes))]
+    for A, w, p in zip(s.amplitudes, s.frequencies, s.phases, strict=True):
+        out += [A, w, p]
+    return out
+
+
+def _flat(x: Any) -> list[float]:
+    return [float(v) for v in np.asarray(x, dtype=float).ravel()]
+
+
+def _reference_params(ref: ReferenceTrajectory) -> tuple[int, np.ndarray]:
+    fam = ref.family
+    name, parts = fam if fam is not None else ("given", ())
+    if name == "constant":
+        code, vals = K.REF_CONSTANT, _flat(parts[0])
+    elif name == "sines":
+        code, vals = K.REF_SINES, [x for s in parts for x in _signal(s)]
+    elif name == "spherical":
+        code, vals = K.REF_SPHERICAL, _signal(parts[0]) + _signal(parts[1]) + _flat(parts[2])
+    elif name == "zyx":
+        code, vals = K.REF_ZYX, [x for s in parts[:3] for x in _signal(s)] + _flat(parts[3])
+    elif name == "spin":
+        code, vals = K.REF_SPIN, _flat(parts[0]) + _flat(parts[1])
+    else:
+        code, vals = K.REF_GIVEN, []
+    return code, np.array(vals + [0.0] * 12, dtype=float)  # padding: reads never run off
+
+
+class FastStep:
+    """Flat arrays of one controller and the compiled step around its DAQP workspace.
+
+    Build it with :func:`make_fast_step`; see :mod:`geocbf_spec.fast.kernels` for the layouts.
+    """
+
+    def __init__(
+        self,
+        manifold: Manifold,
+        constraints: ConstraintSet,
+        clf: CLFParams,
+        reference: ReferenceTrajectory,
+        kind: str,
+        kp: float,
+        kd: float,
+        H: np.ndarray,
+        bounds: tuple[np.ndarray, np.ndarray] | None,
+        backend: DaqpBackend,
+        tol: Tolerances,
+        mcode: int,
+        mp: np.ndarray,
+    ) -> None:
+        self.point_shape = manifold.point_shape
+        self.bounds = bounds
+        self.reference = reference
+        self.l = l = constraints.size
+        rcode, self.rp = _reference_params(reference)
+        self.given = rcode == K.REF_GIVEN
+        self.sample = np.zeros(15)
+        self.mp = mp
+        ip = np.zeros(K.IP_SIZE, dtype=np.int64)
+        ip[K.IP_MANIFOLD] = mcode
+        ip[K.IP_REFERENCE] = rcode
+        ip[K.IP_KIND] = _KINDS[kind]
+        ip[K.IP_BOUNDS] = bounds is not None
+        ip[K.IP_L] = l
+        self.ip_check = ip.copy()
+        self.ip_check[K.IP_CHECK] = 1
+        self.ip_nocheck = ip
+        gp = np.zeros(K.GP_SIZE)
+        gp[K.GP_ALPHA], gp[K.GP_EPS], gp[K.GP_ETA] = clf.alpha, clf.eps, clf.eta
+        gp[K.GP_KP], gp[K.GP_KD] = kp, kd
+        gp[K.GP_STATE_TOL] = tol.state_manifold
+        gp[K.GP_DEGENERATE] = tol.degenerate_row
+        gp[K.GP_SMALL_ANGLE] = DEFAULT.small_angle  # what lie.exp_so3 (the reference) uses
+        if bounds is not None:
+            gp[K.GP_LOWER : K.GP_LOWER + 3] = bounds[0]
+            gp[K.GP_UPPER : K.GP_UPPER + 3] = bounds[1]
+        gp[K.GP_NEG_H : K.GP_NEG_H + 9] = (-np.asarray(H, dtype=float)).ravel()
+        self.gp = gp
+        centers = np.zeros((l, 9))
+        npt = int(np.prod(self.point_shape))
+        centers[:, :npt] = np.asarray(constraints.centers, dtype=float).reshape(l, npt)
+        self.centers = centers
+        cpar = np.zeros((l, 4))
+        for k, x in enumerate((constraints.b, constraints.sign, constraints.gamma, constraints.mu)):
+            cpar[:, k] = x
+        self.cpar = cpar
+        self.backend = backend
+        ws = backend.ws
+        self.ws = ws
+        self.nout = K.out_size(l)
+        self.l_qp = ws.l
+        self.has_clf = bool(ws.has_clf)
+        ap = np.zeros(K.AP_SIZE)
+        ap[K.AP_SF] = float(ws.sf)
+        ap[K.AP_LAM_MAX] = ws.lam_max
+        ap[K.AP_I_CBF] = ws.i_cbf
+        ap[K.AP_L] = ws.l
+        ap[K.AP_NEG_ACTIVE] = -ws.qtol.active
+        ap[K.AP_RES_TOL] = tol.qp_residual
+        ap[K.AP_KKT_TOL] = tol.qp_optimality
+        self.ap = ap
+        self.no_active = np.zeros(l, dtype=bool)
+        o = K.OUT_G
+        self._sl = (
+            slice(K.OUT_PSI0, K.OUT_PSI0 + 3),
+            slice(K.OUT_UFF, K.OUT_UFF + 3),
+            slice(o, o + l),
+            slice(o + l, o + 2 * l),
+            slice(o + 3 * l, o + 6 * l),
+            slice(o + 2 * l, o + 3 * l),
+            slice(K.OUT_EQ, K.OUT_EQ + 3),
+            slice(K.OUT_EV, K.OUT_EV + 3),
+        )
+
+    def run(self, t: float, q: Any, v: Any, check: bool, t0: float) -> tuple[Any, ...] | None:
+        """One step: ``(rows, v_feedback, delta, status, feasible, active)``, or None.
+
+        None means "take the reference path" (nothing was solved yet): a non-float64 or
+        misshapen input, a state off the manifold (``check``), a degenerate CBF row or
+        non-finite data. A solve the compiled acceptance test does not pass is handed to the
+        backend's :meth:`~geocbf_spec.compiler.qp.QPBackendBase.conclude` (statuses and
+        fallbacks live there only).
+        """
+        if (
+            type(q) is not np.ndarray
+            or type(v) is not np.ndarray
+            or q.dtype != _F64
+            or v.dtype != _F64
+            or q.shape != self.point_shape
+            or v.shape != (3,)
+        ):
+            return None
+        if q.ndim == 2:
+            q = q.reshape(9)
+        if not v.flags.c_contiguous:
+            v = np.ascontiguousarray(v)  # one compiled specialisation, not one per layout
+        if self.given:
+            ref = self.reference(t)
+            s = self.sample
+            s[: ref.p.size] = ref.p.ravel()
+            s[9:12] = ref.xi
+            s[12:15] = ref.a
+        ws = self.ws
+        out = np.empty(self.nout)
+        code = K.rows_kernel(
+            t,
+            q,
+            v,
+            self.ip_check if check else self.ip_nocheck,
+            self.mp,
+            self.rp,
+            self.sample,
+            self.centers,
+            self.cpar,
+            self.gp,
+            ws.A,
+            ws.b,
+            ws.f,
+            out,
+        )
+        if code != K.OK:
+            return None
+        if ws.any_dropped:  # flags of a degenerate step on the reference path: none here
+            ws.dropped.fill(False)
+            ws.any_dropped = False
+        rows = self._rows(out)
+        backend = self.backend
+        try:
+            solved = backend._solve_qp()  # through the backend: one place talks to the solver
+        except Exception as exc:
+            ws.data = self.qp_data(out)
+            return self._concluded(rows, backend.conclude_exception(exc, t0))
+        x: Any = solved[0]
+        mu, outcome = solved[1], solved[2]
+        active = np.empty(self.l_qp, dtype=bool)
+        if outcome != OPTIMAL or not self._accept(x, mu, active):
+            ws.data = self.qp_data(out)  # what the recovery reads (delta of a fallback v)
+            return self._concluded(rows, backend.conclude(solved, t0))
+        if self.l_qp == 0:
+            active = self.no_active
+        return rows, x[:3], float(x[3]) if self.has_clf else 0.0, "optimal", True, active
+
+    def _accept(self, x: Any, mu: Any, active: np.ndarray) -> bool:
+        ws = self.ws
+        try:
+            return bool(K.accept_kernel(x, mu, ws.P, ws.A, ws.b, ws.f, self.ap, active))
+        except Exception:  # not float arrays of the right shape: the backend's checks decide
+            return False
+
+    def _rows(self, out: np.ndarray) -> Rows:
+        sl = self._sl
+        # Rows is frozen: its __init__ costs ~1.9 us through object.__setattr__; filling the
+        # instance dict directly gives the same object in ~0.6 us
+        rows = _new(Rows)
+        d = rows.__dict__
+        d["V"] = out[K.OUT_V]
+        d["psi0"] = out[sl[0]]
+        d["psi1"] = out[K.OUT_PSI1]
+        d["u_ff"] = out[sl[1]]
+        d["g"] = out[sl[2]]
+        d["h"] = out[sl[3]]
+        d["phi0"] = out[sl[4]].reshape(self.l, 3)
+        d["phi1"] = out[sl[5]]
+        d["e_q"] = out[sl[6]]
+        d["e_v"] = out[sl[7]]
+        d["psi"] = out[K.OUT_PSI]
+        return rows
+
+    def _concluded(self, rows: Rows, res: QPResult) -> tuple[Any, ...]:
+        active = res.active if self.l_qp else self.no_active
+        return rows, res.v, float(res.delta), res.status, res.feasible, active
+
+    def qp_data(self, out: np.ndarray) -> QPData:
+        """The :class:`QPData` of a rows buffer (what the reference path would hand the QP)."""
+        l = self.l
+        u_ff = out[K.OUT_UFF : K.OUT_UFF + 3]
+        lower = upper = None
+        if self.bounds is not None:
+            lower, upper = self.bounds[0] - u_ff, self.bounds[1] - u_ff
+        o = K.OUT_G
+        return QPData(
+            psi0=out[K.OUT_PSI0 : K.OUT_PSI0 + 3],
+            c=float(out[K.OUT_C]),
+            phi0=out[o + 3 * l : o + 6 * l].reshape(l, 3),
+            d=out[o + 6 * l : o + 7 * l],
+            lower=lower,
+            upper=upper,
+            v_ref=out[K.OUT_VREF : K.OUT_VREF + 3],
+        )
+
+
+def make_fast_step(
+    manifold: Manifold,
+    constraints: ConstraintSet,
+    clf: CLFParams,
+    reference: ReferenceTrajectory,
+    kind: str,
+    kp: float,
+    kd: float,
+    H: np.ndarray,
+    bounds: tuple[np.ndarray, np.ndarray] | None,
+    backend: Any,
+    tol: Tolerances,
+) -> FastStep | None:
+    """The compiled step for a controller, or None where it does not apply.
+
+    It applies to the QP kinds on the DAQP backend with the three built-in manifolds; other
+    controllers keep the reference path (the closed-form laws are a handful of numpy calls).
+    """
+    if kind not in _KINDS or type(backend) is not DaqpBackend:
+        return None
+    mpar = _manifold_params(manifold)
+    if mpar is None:
+        return None
+    return FastStep(
+        manifold, constraints, clf, reference, kind, kp, kd, H, bounds, backend, tol, *mpar
+    )

@@ -1,0 +1,594 @@
+"""Compiled single-state kernels of the control step (numba): the real-time path of ``step``.
+
+Why a second path: the reference implementation (``rows.py`` over the batched manifold
+primitives, ``compiler/qp.py``) is a few hundred tiny numpy calls per step, ~0.3-1 us each,
+which puts a Python step at ~25x a bare DAQP solve. Here the same mathematics runs as one
+compiled call before the solver and one after it.
+
+What is written where (the coordinate-free construction is still written once):
+
+* per manifold, only the primitives of ``manifolds/base.py`` (``_psi``, ``_error``,
+  ``_error_rate``, ``_transport``, ``_transport_rate``, ``_drift``, ``_input``, ``_residual``),
+  each a branch on the manifold code -- the same formulas as the numpy classes;
+* per reference family, its analytic ``(p, xi_p, a_p)`` (``_reference``), as in ``reference.py``;
+* once, generic over both: the CLF/CBF rows of MATH.md section 2 (``rows_kernel``), the QP data
+  and the scaled canonical rows of ``compiler/qp.py`` (written straight into the workspace
+  arrays), and the acceptance test (``accept_kernel``: recomputed residual and KKT).
+
+Values are plain float tuples (no allocation): a point is a 9-tuple (R3/S2 use the first three
+entries, SO3 the row-major rotation), a velocity a 3-tuple, a 3x3 matrix a row-major 9-tuple.
+The tests (``tests/test_fast_step.py``) check every primitive, reference family and step
+against the numpy reference path.
+
+Anything off the verified hot path (a state off the manifold, a degenerate CBF row, non-finite
+data, a solver exit other than optimal, a failed check) is reported by a code, and the caller
+re-runs the reference path, which owns every error message and fallback.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Manifold codes
+R3, S2, SO3 = 0, 1, 2
+# Reference family codes ("given": the sample is passed in, for user-made references)
+REF_CONSTANT, REF_SINES, REF_SPHERICAL, REF_ZYX, REF_SPIN, REF_GIVEN = 0, 1, 2, 3, 4, 5
+# Controller kinds with a QP
+KIND_CLF_QP, KIND_CLF_CBF_QP, KIND_SAFETY_FILTER = 0, 1, 2
+# Integer configuration vector ``ip``
+IP_MANIFOLD, IP_REFERENCE, IP_KIND, IP_BOUNDS, IP_L, IP_CHECK, IP_SIZE = 0, 1, 2, 3, 4, 5, 6
+# Float configuration vector ``gp``
+GP_ALPHA, GP_EPS, GP_ETA, GP_KP, GP_KD, GP_STATE_TOL, GP_DEGENERATE = 0, 1, 2, 3, 4, 5, 6
+GP_LOWER, GP_UPPER, GP_NEG_H, GP_SMALL_ANGLE, GP_SIZE = 7, 10, 13, 22, 23
+# Float parameters ``ap`` of accept_kernel
+AP_SF, AP_LAM_MAX, AP_I_CBF, AP_L, AP_NEG_ACTIVE, AP_RES_TOL, AP_KKT_TOL, AP_SIZE = range(8)
+# Return codes of rows_kernel
+OK, BAD_STATE, DEGENERATE_ROW, NOT_FINITE = 0, 1, 2, 3
+# Layout of the rows buffer ``out`` (CBF blocks of length l follow OUT_G)
+OUT_V, OUT_PSI, OUT_PSI1, OUT_C = 0, 1, 2, 3
+OUT_PSI0, OUT_UFF, OUT_EQ, OUT_EV, OUT_VREF, OUT_G = 4, 7, 10, 13, 16, 19
+
+
+def out_size(l: int) -> int:
+    """Length of the rows buffer for ``l`` constraints (g, h, phi1, phi0 (3l), d)."""
+    return OUT_G + 7 * l
+
+
+# ---------------------------------------------------------------------- small linear algebra
+@njit(cache=True)
+def _dot(a, b):  # type: ignore[no-untyped-def]
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True)
+def _cross(a, b):  # type: ignore[no-untyped-def]
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(cache=True)
+def _add(a, b):  # type: ignore[no-untyped-def]
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@njit(cache=True)
+def _sub(a, b):  # type: ignore[no-untyped-def]
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@njit(cache=True)
+def _scale(s, a):  # type: ignore[no-untyped-def]
+    return (s * a[0], s * a[1], s * a[2])
+
+
+@njit(cache=True)
+def _mv(M, x):  # type: ignore[no-untyped-def]
+    """``M @ x`` for a row-major 9-tuple ``M``."""
+    return (
+        M[0] * x[0] + M[1] * x[1] + M[2] * x[2],
+        M[3] * x[0] + M[4] * x[1] + M[5] * x[2],
+        M[6] * x[0] + M[7] * x[1] + M[8] * x[2],
+    )
+
+
+@njit(cache=True)
+def _mtv(M, x):  # type: ignore[no-untyped-def]
+    """``M^T @ x``."""
+    return (
+        M[0] * x[0] + M[3] * x[1] + M[6] * x[2],
+        M[1] * x[0] + M[4] * x[1] + M[7] * x[2],
+        M[2] * x[0] + M[5] * x[1] + M[8] * x[2],
+    )
+
+
+@njit(cache=True)
+def _mm(A, B):  # type: ignore[no-untyped-def]
+    """``A @ B``."""
+    return (
+        A[0] * B[0] + A[1] * B[3] + A[2] * B[6],
+        A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
+        A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
+        A[3] * B[0] + A[4] * B[3] + A[5] * B[6],
+        A[3] * B[1] + A[4] * B[4] + A[5] * B[7],
+        A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
+        A[6] * B[0] + A[7] * B[3] + A[8] * B[6],
+        A[6] * B[1] + A[7] * B[4] + A[8] * B[7],
+        A[6] * B[2] + A[7] * B[5] + A[8] * B[8],
+    )
+
+
+@njit(cache=True)
+def _tm(A, B):  # type: ignore[no-untyped-def]
+    """``A^T @ B``."""
+    return (
+        A[0] * B[0] + A[3] * B[3] + A[6] * B[6],
+        A[0] * B[1] + A[3] * B[4] + A[6] * B[7],
+        A[0] * B[2] + A[3] * B[5] + A[6] * B[8],
+        A[1] * B[0] + A[4] * B[3] + A[7] * B[6],
+        A[1] * B[1] + A[4] * B[4] + A[7] * B[7],
+        A[1] * B[2] + A[4] * B[5] + A[7] * B[8],
+        A[2] * B[0] + A[5] * B[3] + A[8] * B[6],
+        A[2] * B[1] + A[5] * B[4] + A[8] * B[7],
+        A[2] * B[2] + A[5] * B[5] + A[8] * B[8],
+    )
+
+
+@njit(cache=True)
+def _mat(a, k):  # type: ignore[no-untyped-def]
+    """The row-major 9-tuple ``a[k:k+9]``."""
+    return (a[k], a[k + 1], a[k + 2], a[k + 3], a[k + 4], a[k + 5], a[k + 6], a[k + 7], a[k + 8])
+
+
+@njit(cache=True)
+def _vec(a, k):  # type: ignore[no-untyped-def]
+    return (a[k], a[k + 1], a[k + 2])
+
+
+@njit(cache=True)
+def _point(a, k, mc):  # type: ignore[no-untyped-def]
+    """A point read from ``a[k:]``: 9 entries on SO3, 3 (zero padded) otherwise."""
+    if mc == SO3:
+        return _mat(a, k)
+    return (a[k], a[k + 1], a[k + 2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+_Z3 = (0.0, 0.0, 0.0)
+
+
+# ---------------------------------------------------------------------- manifold primitives
+# mp: R3 (m, g_vec); S2 (m, l, g); SO3 (J (9), J^-1 (9), mgrho (3)). Formulas: manifolds/*.py.
+@njit(cache=True)
+def _psi(mc, mp, q, p):  # type: ignore[no-untyped-def]
+    if mc == R3:
+        d = _sub(q, p)
+        return 0.5 * _dot(d, d)
+    if mc == S2:
+        return 1.0 - _dot(q, p)
+    E = _tm(p, q)
+    return 0.5 * (3.0 - (E[0] + E[4] + E[8]))
+
+
+@njit(cache=True)
+def _error(mc, mp, q, p):  # type: ignore[no-untyped-def]
+    if mc == R3:
+        return _sub(q, p)
+    if mc == S2:
+        return _sub(_scale(_dot(q, p), q), p)
+    E = _tm(p, q)
+    return (0.5 * (E[7] - E[5]), 0.5 * (E[2] - E[6]), 0.5 * (E[3] - E[1]))
+
+
+@njit(cache=True)
+def _error_rate(mc, mp, q, xi, p, xi_p):  # type: ignore[no-untyped-def]
+    if mc == R3:
+        return _sub(xi, xi_p)
+    if mc == S2:
+        a = _scale(_dot(xi, p) + _dot(q, xi_p), q)
+        return _sub(_add(a, _scale(_dot(q, p), xi)), xi_p)
+    E = _tm(p, q)
+    e_w = _sub(xi, _mtv(E, xi_p))
+    tr = E[0] + E[4] + E[8]
+    # C e_W with C = 1/2 (tr(E) I - E^T)
+    Et = _mtv(E, e_w)
+    return (
+        0.5 * (tr * e_w[0] - Et[0]),
+        0.5 * (tr * e_w[1] - Et[1]),
+        0.5 * (tr * e_w[2] - Et[2]),
+    )
+
+
+@njit(cache=True)
+def _transport(mc, mp, q, p, xi_p):  # type: ignore[no-untyped-def]
+    if mc == R3:
+        return xi_p
+    if mc == S2:
+        return _cross(_cross(p, xi_p), q)
+    return _mv(_tm(q, p), xi_p)
+
+
+@njit(cache=True)
+def _transport_rate(mc, mp, q, xi, p, xi_p, a_p):  # type: ignore[no-untyped-def]
+    if mc == R3:
+        return a_p
+    if mc == S2:
+        return _add(_cross(_cross(p, a_p), q), _cross(_cross(p, xi_p), xi))
+    Et = _tm(q, p)
+    return _sub(_mv(Et, a_p), _cross(xi, _mv(Et, xi_p)))
+
+
+@njit(cache=True)
+def _drift(mc, mp, q, xi):  # type: ignore[no-untyped-def]
+    if mc == R3:
+        return (mp[1], mp[2], mp[3])
+    if mc == S2:
+        gl = mp[2] / mp[1]
+        a = _scale(-_dot(xi, xi), q)
+        return _sub(a, _scale(gl, _sub((0.0, 0.0, 1.0), _scale(q[2], q))))
+    J = _mat(mp, 0)
+    tau = _cross((q[6], q[7], q[8]), _vec(mp, 18))
+    return _mv(_mat(mp, 9), _add(_cross(_mv(J, xi), xi), tau))
+
+
+@njit(cache=True)
+def _input(mc, mp, q):  # type: ignore[no-untyped-def]
+    """``(B, B_pinv, M, M^-1)`` at ``q`` as 9-tuples."""
+    if mc == R3:
+        m = mp[0]
+        r = 1.0 / m
+        B = (r, 0.0, 0.0, 0.0, r, 0.0, 0.0, 0.0, r)
+        Bp = (m, 0.0, 0.0, 0.0, m, 0.0, 0.0, 0.0, m)
+        return B, Bp, Bp, B
+    if mc == S2:
+        ml = mp[0] * mp[1]
+        P = (
+            1.0 - q[0] * q[0], -q[0] * q[1], -q[0] * q[2],
+            -q[1] * q[0], 1.0 - q[1] * q[1], -q[1] * q[2],
+            -q[2] * q[0], -q[2] * q[1], 1.0 - q[2] * q[2],
+        )  # fmt: skip
+        B = (P[0] / ml, P[1] / ml, P[2] / ml, P[3] / ml, P[4] / ml,
+             P[5] / ml, P[6] / ml, P[7] / ml, P[8] / ml)  # fmt: skip
+        Bp = (P[0] * ml, P[1] * ml, P[2] * ml, P[3] * ml, P[4] * ml,
+              P[5] * ml, P[6] * ml, P[7] * ml, P[8] * ml)  # fmt: skip
+        eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        return B, Bp, eye, eye
+    J = _mat(mp, 0)
+    Ji = _mat(mp, 9)
+    return Ji, J, J, Ji
+
+
+@njit(cache=True)
+def _residual(mc, q, xi):  # type: ignore[no-untyped-def]
+    """Distance from the tangent bundle (inf when not finite); ``Manifold.residual``."""
+    s = 0.0
+    for k in range(3):
+        s += xi[k]
+    for k in range(9):
+        s += q[k]
+    if not math.isfinite(s):  # inf - inf or NaN anywhere
+        return math.inf
+    if mc == R3:
+        return 0.0
+    if mc == S2:
+        return max(abs(math.sqrt(_dot(q, q)) - 1.0), abs(_dot(q, xi)))
+    G = _tm(q, q)
+    f = 0.0
+    for k in range(9):
+        d = G[k] - (1.0 if k % 4 == 0 else 0.0)
+        f += d * d
+    det = (
+        q[0] * (q[4] * q[8] - q[5] * q[7])
+        - q[1] * (q[3] * q[8] - q[5] * q[6])
+        + q[2] * (q[3] * q[7] - q[4] * q[6])
+    )
+    return max(math.sqrt(f), abs(det - 1.0))
+
+
+# ---------------------------------------------------------------------- reference families
+@njit(cache=True)
+def _signal(rp, k, t):  # type: ignore[no-untyped-def]
+    """``offset + rate t + sum A sin(w t + phase)`` and derivatives from ``rp[k:]``; next index.
+
+    Layout: ``offset, rate, K, (A, w, phase) * K`` (``reference.SignalFn``).
+    """
+    rate = rp[k + 1]
+    f = rp[k] + rate * t
+    df = rate + 0.0
+    ddf = 0.0
+    n = int(rp[k + 2])
+    k += 3
+    for _ in range(n):
+        A, w, ph = rp[k], rp[k + 1], rp[k + 2]
+        k += 3
+        arg = w * t + ph
+        s, c = math.sin(arg), math.cos(arg)
+        f = f + A * s
+        df = df + A * w * c
+        ddf = ddf - A * w * w * s
+    return f, df, ddf, k
+
+
+@njit(cache=True)
+def _rot(axis, c, s):  # type: ignore[no-untyped-def]
+    if axis == 0:
+        return (1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+    if axis == 1:
+        return (c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
+    return (c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+
+
+@njit(cache=True)
+def _exp_so3(w, small):  # type: ignore[no-untyped-def]
+    """Rodrigues (``lie.exp_so3``), series below ``small``."""
+    th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    th = math.sqrt(th2)
+    if th < small:
+        A = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
+        Bc = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
+    else:
+        A = math.sin(th) / th
+        Bc = (1.0 - math.cos(th)) / (th * th)
+    K = (0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0)
+    KK = _mm(K, K)
+    return (
+        1.0 + A * K[0] + Bc * KK[0], 0.0 + A * K[1] + Bc * KK[1], 0.0 + A * K[2] + Bc * KK[2],
+        0.0 + A * K[3] + Bc * KK[3], 1.0 + A * K[4] + Bc * KK[4], 0.0 + A * K[5] + Bc * KK[5],
+        0.0 + A * K[6] + Bc * KK[6], 0.0 + A * K[7] + Bc * KK[7], 1.0 + A * K[8] + Bc * KK[8],
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _pad(a):  # type: ignore[no-untyped-def]
+    return (a[0], a[1], a[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@njit(cache=True)
+def _reference(rc, rp, given, t, mc, small):  # type: ignore[no-untyped-def]
+    """The reference sample ``(p, xi_p, a_p)`` at ``t`` (``reference.py``)."""
+    if rc == REF_CONSTANT:
+        return _point(rp, 0, mc), _Z3, _Z3
+    if rc == REF_SINES:
+        x, dx, ddx, k = _signal(rp, 0, t)
+        y, dy, ddy, k = _signal(rp, k, t)
+        z, dz, ddz, k = _signal(rp, k, t)
+        return (x, y, z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (dx, dy, dz), (ddx, ddy, ddz)
+    if rc == REF_SPHERICAL:
+        a, da, dda, k = _signal(rp, 0, t)
+        b, db, ddb, k = _signal(rp, k, t)
+        R0 = _mat(rp, k)
+        sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+        u = (sa * cb, sa * sb, ca)
+        u_a = (ca * cb, ca * sb, -sa)
+        u_b = (-sa * sb, sa * cb, 0.0)
+        u_ab = (-ca * sb, ca * cb, 0.0)
+        u_bb = (-sa * cb, -sa * sb, 0.0)
+        v = _add(_scale(da, u_a), _scale(db, u_b))
+        acc = _add(
+            _add(
+                _sub(_add(_scale(dda, u_a), _scale(ddb, u_b)), _scale(da**2, u)),
+                _scale(2 * da * db, u_ab),
+            ),
+            _scale(db**2, u_bb),
+        )
+        return _pad(_mv(R0, u)), _mv(R0, v), _mv(R0, acc)
+    if rc == REF_ZYX:
+        y, dy, ddy, k = _signal(rp, 0, t)
+        p, dp, ddp, k = _signal(rp, k, t)
+        r, dr, ddr, k = _signal(rp, k, t)
+        R0 = _mat(rp, k)
+        R = _mm(
+            _mm(_mm(R0, _rot(2, math.cos(y), math.sin(y))), _rot(1, math.cos(p), math.sin(p))),
+            _rot(0, math.cos(r), math.sin(r)),
+        )
+        sp_, cp, sr_, cr = math.sin(p), math.cos(p), math.sin(r), math.cos(r)
+        W = (dr - dy * sp_, dp * cr + dy * sr_ * cp, -dp * sr_ + dy * cr * cp)
+        dW = (
+            ddr - ddy * sp_ - dy * dp * cp,
+            ddp * cr - dp * dr * sr_ + ddy * sr_ * cp + dy * (dr * cr * cp - dp * sr_ * sp_),
+            -ddp * sr_ - dp * dr * cr + ddy * cr * cp - dy * (dr * sr_ * cp + dp * cr * sp_),
+        )
+        return R, W, dW
+    if rc == REF_SPIN:
+        R0 = _mat(rp, 0)
+        om = _vec(rp, 9)
+        return _mm(R0, _exp_so3(_scale(t, om), small)), om, _Z3
+    return _point(given, 0, mc), _vec(given, 9), _vec(given, 12)
+
+
+# ---------------------------------------------------------------------- the step
+@njit(cache=True)
+def rows_kernel(t, q_in, v_in, ip, mp, rp, given, centers, cpar, gp, A, b, f, out):  # type: ignore[no-untyped-def]
+    """Rows, QP data and the scaled canonical QP of one state, written in place.
+
+    Parameters
+    ----------
+    t, q_in, v_in
+        Time, configuration (3 or 9 entries) and velocity.
+    ip, gp
+        Integer / float configuration (``IP_*``, ``GP_*`` layouts).
+    mp, rp, given
+        Manifold parameters, reference parameters, a given reference sample (``REF_GIVEN``).
+    centers, cpar
+        ``(l, 9)`` constraint centres and ``(l, 4)`` ``(b, sign, gamma, mu)``.
+    A, b, f
+        The workspace's canonical arrays (``compiler.qp.QPWorkspace``), overwritten.
+    out
+        Rows buffer (``OUT_*`` layout).
+
+    Returns
+    -------
+    int
+        ``OK``, or why the caller must take the reference path.
+    """
+    mc = ip[IP_MANIFOLD]
+    l = ip[IP_L]
+    q = _point(q_in, 0, mc)
+    xi = (v_in[0], v_in[1], v_in[2])
+    if ip[IP_CHECK] != 0 and not (_residual(mc, q, xi) <= gp[GP_STATE_TOL]):
+        return BAD_STATE
+    p, xi_p, a_p = _reference(ip[IP_REFERENCE], rp, given, t, mc, gp[GP_SMALL_ANGLE])
+    a0 = _drift(mc, mp, q, xi)
+    B, Bp, M, Mi = _input(mc, mp, q)
+
+    # CLF rows (rows.clf_rows)
+    alpha, eps, eta = gp[GP_ALPHA], gp[GP_EPS], gp[GP_ETA]
+    psi = _psi(mc, mp, q, p)
+    e_q = _error(mc, mp, q, p)
+    e_v = _sub(xi, _transport(mc, mp, q, p, xi_p))
+    Tdot = _transport_rate(mc, mp, q, xi, p, xi_p, a_p)
+    edot = _error_rate(mc, mp, q, xi, p, xi_p)
+    Mev = _mv(M, e_v)
+    w = _add(Mev, _scale(eps, e_q))
+    V = alpha * psi + 0.5 * _dot(e_v, Mev) + eps * _dot(e_q, e_v)
+    psi0 = _mtv(B, w)
+    psi1 = alpha * _dot(e_q, e_v) + _dot(w, _sub(a0, Tdot)) + eps * _dot(edot, e_v)
+    u_ff = _mv(Bp, _sub(Tdot, a0))
+    c = _dot(psi0, u_ff) + psi1 + eta * V
+    # PD feedback (rows.pd_feedback): the safety filter's target
+    kp, kd = gp[GP_KP], gp[GP_KD]
+    acc = _sub(_scale(-1.0, _mv(Mi, _scale(kp, e_q))), _scale(kd, e_v))
+    v_ref = _mv(Bp, acc)
+
+    out[OUT_V] = V
+    out[OUT_PSI] = psi
+    out[OUT_PSI1] = psi1
+    out[OUT_C] = c
+    for k in range(3):
+        out[OUT_PSI0 + k] = psi0[k]
+        out[OUT_UFF + k] = u_ff[k]
+        out[OUT_EQ + k] = e_q[k]
+        out[OUT_EV + k] = e_v[k]
+        out[OUT_VREF + k] = v_ref[k]
+
+    # CBF rows (rows.cbf_rows) and d_i = phi0_i.u_ff + phi1_i + mu_i h_i^3
+    og, oh, op1, op0, od = OUT_G, OUT_G + l, OUT_G + 2 * l, OUT_G + 3 * l, OUT_G + 6 * l
+    for i in range(l):
+        ci = _point(centers[i], 0, mc)
+        s, gam = cpar[i, 1], cpar[i, 2]
+        e = _error(mc, mp, q, ci)
+        ed = _error_rate(mc, mp, q, xi, ci, _Z3)
+        g = s * (cpar[i, 0] - _psi(mc, mp, q, ci))
+        dg = _scale(-s, e)
+        dgxi = _dot(dg, xi)
+        h = gam * g + dgxi
+        phi0 = _mtv(B, dg)
+        phi1 = gam * dgxi - s * (_dot(ed, xi) + _dot(e, a0))
+        out[og + i] = g
+        out[oh + i] = h
+        out[op1 + i] = phi1
+        for k in range(3):
+            out[op0 + 3 * i + k] = phi0[k]
+        out[od + i] = _dot(phi0, u_ff) + phi1 + cpar[i, 3] * h**3
+
+    # Canonical scaled QP (compiler.qp.QPWorkspace.load)
+    kind = ip[IP_KIND]
+    mb = 6 if ip[IP_BOUNDS] != 0 else 0
+    if mb:
+        for k in range(3):
+            b[k] = gp[GP_UPPER + k] - u_ff[k]
+            b[3 + k] = -(gp[GP_LOWER + k] - u_ff[k])
+    i_cbf = mb
+    if kind == KIND_SAFETY_FILTER:
+        for k in range(3):
+            f[k] = (
+                gp[GP_NEG_H + 3 * k] * v_ref[0]
+                + gp[GP_NEG_H + 3 * k + 1] * v_ref[1]
+                + gp[GP_NEG_H + 3 * k + 2] * v_ref[2]
+            )
+    else:
+        inv = 1.0 / math.sqrt(1.0 + psi0[0] * psi0[0] + psi0[1] * psi0[1] + psi0[2] * psi0[2])
+        A[mb, 0] = psi0[0] * inv
+        A[mb, 1] = psi0[1] * inv
+        A[mb, 2] = psi0[2] * inv
+        A[mb, 3] = -inv
+        b[mb] = -c * inv
+        i_cbf = mb + 1
+    if kind != KIND_CLF_QP:
+        tol = gp[GP_DEGENERATE]
+        for i in range(l):
+            x0, x1, x2 = out[op0 + 3 * i], out[op0 + 3 * i + 1], out[op0 + 3 * i + 2]
+            nrm = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+            if not nrm >= tol:
+                return DEGENERATE_ROW
+            b[i_cbf + i] = out[od + i] / nrm
+            A[i_cbf + i, 0] = x0 / -nrm
+            A[i_cbf + i, 1] = x1 / -nrm
+            A[i_cbf + i, 2] = x2 / -nrm
+    # finite data, rhs below daqp's "no bound" (QPWorkspace.data_finite)
+    for r in range(A.shape[0]):
+        if not abs(b[r]) < 1e30:
+            return NOT_FINITE
+        for k in range(A.shape[1]):
+            if not math.isfinite(A[r, k]):
+                return NOT_FINITE
+    for k in range(f.shape[0]):
+        if not math.isfinite(f[k]):
+            return NOT_FINITE
+    for k in range(OUT_G):
+        if not math.isfinite(out[k]):
+            return NOT_FINITE
+    return OK
+
+
+@njit(cache=True)
+def accept_kernel(z, mu, P, A, b, f, ap, active):  # type: ignore[no-untyped-def]
+    """The acceptance test of ``QPWorkspace.check`` on a solver's ``(z, mu)``; fills ``active``.
+
+    ``ap`` holds ``AP_*``: safety-filter flag, ``lam_max(P)``, first CBF row, number of CBF
+    rows, ``-active`` tolerance, residual and KKT tolerances. Returns True iff the recomputed
+    primal residual is ``<= res_tol`` and the relative KKT residual ``<= kkt_tol`` (NaN anywhere
+    fails).
+    """
+    sf = ap[AP_SF] != 0.0
+    lam_max = ap[AP_LAM_MAX]
+    i_cbf = int(ap[AP_I_CBF])
+    l = int(ap[AP_L])
+    neg_active = ap[AP_NEG_ACTIVE]
+    res_tol = ap[AP_RES_TOL]
+    kkt_tol = ap[AP_KKT_TOL]
+    n = z.shape[0]
+    m = A.shape[0]
+    if mu.shape[0] != m:
+        return False
+    zPz = 0.0
+    g = np.empty(n)
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += P[i, j] * z[j]
+        g[i] = s
+        zPz += z[i] * s
+    residual = 0.0
+    gap = 0.0
+    dual = 0.0
+    for r in range(m):
+        w = 0.0
+        for j in range(n):
+            w += A[r, j] * z[j]
+        viol = w - b[r]
+        if not math.isfinite(viol):
+            return False
+        if viol > residual:
+            residual = viol
+        gap += mu[r] * viol
+        if -mu[r] > dual:
+            dual = -mu[r]
+        for j in range(n):
+            g[j] += A[r, j] * mu[r]
+        if r >= i_cbf and r < i_cbf + l:
+            active[r - i_cbf] = viol >= neg_active
+    if sf:
+        for j in range(n):
+            g[j] += f[j]
+    gscale = 1.0 + math.sqrt(lam_max * abs(zPz))
+    gg = 0.0
+    for j in range(n):
+        gg += g[j] * g[j]
+    stat = math.sqrt(gg) / gscale
+    gap = abs(gap) / (1.0 + abs(zPz))
+    dual = dual / gscale
+    kkt = max(stat, max(gap, dual))
+    if not math.isfinite(kkt + residual):
+        return False
+    return residual <= res_tol and kkt <= kkt_tol
