@@ -103,8 +103,10 @@ HEADER = (
 
 def closed_loop_states(ctrl: gc.Controller, spec: object, n: int = 400) -> list:
     q0, v0 = initial_state(spec)
-    run = gc.simulate(ctrl, t_final=4.0, dt=1e-2, q0=q0, v0=v0)
-    return [(float(t), q, v) for t, q, v in zip(run.t, run.q, run.v, strict=True)][:n]
+    # dt = 2e-3: nine-entry RK4 on SO3 leaves the 1e-6 state tolerance at dt = 1e-2 (MATH.md 5)
+    run = gc.simulate(ctrl, t_final=4.0, dt=2e-3, q0=q0, v0=v0)
+    idx = np.linspace(0, len(run.t) - 1, n).astype(int)
+    return [(float(run.t[i]), run.q[i], run.v[i]) for i in idx]
 
 
 def main() -> None:

@@ -199,7 +199,7 @@ class Controller:
             self._qp = make_backend(backend, structure)
         self.compiled = bool(compiled)
         self._fast = None
-        if self.compiled and self._qp is not None:
+        if self.compiled:
             self._fast = make_fast_step(
                 manifold, constraints, clf, reference, kind, self.kp, self.kd, self.H,
                 self.bounds, self._qp, tolerances,

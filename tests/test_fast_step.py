@@ -226,7 +226,7 @@ def base(request):
     return gc.compile_spec(gc.load_spec(request.param))
 
 
-@pytest.mark.parametrize("kind", ["clf_qp", "clf_cbf_qp", "safety_filter"])
+@pytest.mark.parametrize("kind", gc.CONTROLLER_KINDS)
 @pytest.mark.parametrize("bounds", ["spec", "tight", None])
 def test_compiled_step_equals_reference_step(base, kind, bounds):
     if bounds == "tight":  # a box that is active at many states (and makes some infeasible)
@@ -334,9 +334,11 @@ def test_closed_loops_agree(path):
 def test_only_supported_controllers_compile():
     spec = gc.load_spec(SPECS[0])
     base = gc.compile_spec(spec)
-    assert base.with_kind("geometric_pd")._fast is None  # closed form: the reference path
+    assert base.with_kind("geometric_pd")._fast is not None  # closed forms: compiled too
     cv = gc.Controller(base.manifold, base.constraints, base.clf, base.reference, backend="cvxpy")
-    assert cv._fast is None
+    assert cv._fast is None  # the reference backend solves through cvxpy
+    assert cv.with_kind("clf_min_norm")._fast is not None  # no QP: the backend is irrelevant
+    assert base.replace(compiled=False)._fast is None
 
     class MyR3(R3):
         pass

@@ -27,7 +27,10 @@ _KINDS = {
     "clf_qp": K.KIND_CLF_QP,
     "clf_cbf_qp": K.KIND_CLF_CBF_QP,
     "safety_filter": K.KIND_SAFETY_FILTER,
+    "geometric_pd": K.KIND_PD,
+    "clf_min_norm": K.KIND_MIN_NORM,
 }
+_STATUS = ("infeasible_fallback", "infeasible_fallback", "optimal", "saturated")  # closed form
 _F64 = np.dtype(np.float64)
 _new = object.__new__
 
@@ -89,7 +92,7 @@ class FastStep:
         kd: float,
         H: np.ndarray,
         bounds: tuple[np.ndarray, np.ndarray] | None,
-        backend: DaqpBackend,
+        backend: DaqpBackend | None,
         tol: Tolerances,
         mcode: int,
         mp: np.ndarray,
@@ -130,22 +133,11 @@ class FastStep:
         for k, x in enumerate((constraints.b, constraints.sign, constraints.gamma, constraints.mu)):
             cpar[:, k] = x
         self.cpar = cpar
-        self.backend = backend
-        ws = backend.ws
-        self.ws = ws
-        self.nout = K.out_size(l)
-        self.l_qp = ws.l
-        self.has_clf = bool(ws.has_clf)
-        ap = np.zeros(K.AP_SIZE)
-        ap[K.AP_SF] = float(ws.sf)
-        ap[K.AP_LAM_MAX] = ws.lam_max
-        ap[K.AP_I_CBF] = ws.i_cbf
-        ap[K.AP_L] = ws.l
-        ap[K.AP_NEG_ACTIVE] = -ws.qtol.active
-        ap[K.AP_RES_TOL] = tol.qp_residual
-        ap[K.AP_KKT_TOL] = tol.qp_optimality
-        self.ap = ap
+        gp[K.GP_H_INV : K.GP_H_INV + 9] = np.linalg.inv(np.asarray(H, dtype=float)).ravel()
+        gp[K.GP_CLF_DEGENERATE] = DEFAULT.clf_degenerate  # what min_norm_feedback uses
+        self.closed_form = backend is None
         self.no_active = np.zeros(l, dtype=bool)
+        self.nout = K.out_size(l)
         o = K.OUT_G
         self._sl = (
             slice(K.OUT_PSI0, K.OUT_PSI0 + 3),
@@ -157,6 +149,24 @@ class FastStep:
             slice(K.OUT_EQ, K.OUT_EQ + 3),
             slice(K.OUT_EV, K.OUT_EV + 3),
         )
+        if backend is None:  # closed-form law: no QP arrays
+            self.A, self.b, self.f = np.zeros((0, 4)), np.zeros(0), np.zeros(0)
+            return
+        self.backend = backend
+        ws = backend.ws
+        self.ws = ws
+        self.A, self.b, self.f = ws.A, ws.b, ws.f
+        self.l_qp = ws.l
+        self.has_clf = bool(ws.has_clf)
+        ap = np.zeros(K.AP_SIZE)
+        ap[K.AP_SF] = float(ws.sf)
+        ap[K.AP_LAM_MAX] = ws.lam_max
+        ap[K.AP_I_CBF] = ws.i_cbf
+        ap[K.AP_L] = ws.l
+        ap[K.AP_NEG_ACTIVE] = -ws.qtol.active
+        ap[K.AP_RES_TOL] = tol.qp_residual
+        ap[K.AP_KKT_TOL] = tol.qp_optimality
+        self.ap = ap
 
     def run(self, t: float, q: Any, v: Any, check: bool, t0: float) -> tuple[Any, ...] | None:
         """One step: ``(rows, v_feedback, delta, status, feasible, active)``, or None.
@@ -186,7 +196,6 @@ class FastStep:
             s[: ref.p.size] = ref.p.ravel()
             s[9:12] = ref.xi
             s[12:15] = ref.a
-        ws = self.ws
         out = np.empty(self.nout)
         code = K.rows_kernel(
             t,
@@ -199,13 +208,19 @@ class FastStep:
             self.centers,
             self.cpar,
             self.gp,
-            ws.A,
-            ws.b,
-            ws.f,
+            self.A,
+            self.b,
+            self.f,
             out,
         )
         if code != K.OK:
             return None
+        if self.closed_form:
+            feasible = out[K.OUT_FEASIBLE] != 0.0
+            status = _STATUS[2 * feasible + (out[K.OUT_SATURATED] != 0.0)]
+            fb = out[K.OUT_FB : K.OUT_FB + 3]
+            return self._rows(out), fb, 0.0, status, bool(feasible), self.no_active
+        ws = self.ws
         if ws.any_dropped:  # flags of a degenerate step on the reference path: none here
             ws.dropped.fill(False)
             ws.any_dropped = False
@@ -290,10 +305,12 @@ def make_fast_step(
 ) -> FastStep | None:
     """The compiled step for a controller, or None where it does not apply.
 
-    It applies to the QP kinds on the DAQP backend with the three built-in manifolds; other
-    controllers keep the reference path (the closed-form laws are a handful of numpy calls).
+    It applies to the three built-in manifolds with the closed-form laws (``backend`` None) or
+    the QP kinds on the DAQP backend; other controllers keep the reference path.
     """
-    if kind not in _KINDS or type(backend) is not DaqpBackend:
+    if kind not in _KINDS or (backend is not None and type(backend) is not DaqpBackend):
+        return None
+    if (backend is None) != (_KINDS[kind] >= K.KIND_PD):
         return None
     mpar = _manifold_params(manifold)
     if mpar is None:

@@ -36,20 +36,23 @@ from numba import njit
 R3, S2, SO3 = 0, 1, 2
 # Reference family codes ("given": the sample is passed in, for user-made references)
 REF_CONSTANT, REF_SINES, REF_SPHERICAL, REF_ZYX, REF_SPIN, REF_GIVEN = 0, 1, 2, 3, 4, 5
-# Controller kinds with a QP
-KIND_CLF_QP, KIND_CLF_CBF_QP, KIND_SAFETY_FILTER = 0, 1, 2
+# Controller kinds: three with a QP, then the closed-form laws
+KIND_CLF_QP, KIND_CLF_CBF_QP, KIND_SAFETY_FILTER, KIND_PD, KIND_MIN_NORM = 0, 1, 2, 3, 4
 # Integer configuration vector ``ip``
 IP_MANIFOLD, IP_REFERENCE, IP_KIND, IP_BOUNDS, IP_L, IP_CHECK, IP_SIZE = 0, 1, 2, 3, 4, 5, 6
 # Float configuration vector ``gp``
 GP_ALPHA, GP_EPS, GP_ETA, GP_KP, GP_KD, GP_STATE_TOL, GP_DEGENERATE = 0, 1, 2, 3, 4, 5, 6
-GP_LOWER, GP_UPPER, GP_NEG_H, GP_SMALL_ANGLE, GP_SIZE = 7, 10, 13, 22, 23
+GP_LOWER, GP_UPPER, GP_NEG_H, GP_SMALL_ANGLE, GP_H_INV, GP_CLF_DEGENERATE = 7, 10, 13, 22, 23, 32
+GP_SIZE = 33
 # Float parameters ``ap`` of accept_kernel
 AP_SF, AP_LAM_MAX, AP_I_CBF, AP_L, AP_NEG_ACTIVE, AP_RES_TOL, AP_KKT_TOL, AP_SIZE = range(8)
 # Return codes of rows_kernel
 OK, BAD_STATE, DEGENERATE_ROW, NOT_FINITE = 0, 1, 2, 3
 # Layout of the rows buffer ``out`` (CBF blocks of length l follow OUT_G)
 OUT_V, OUT_PSI, OUT_PSI1, OUT_C = 0, 1, 2, 3
-OUT_PSI0, OUT_UFF, OUT_EQ, OUT_EV, OUT_VREF, OUT_G = 4, 7, 10, 13, 16, 19
+OUT_PSI0, OUT_UFF, OUT_EQ, OUT_EV, OUT_VREF = 4, 7, 10, 13, 16
+# closed-form laws: feedback, feasible and saturated flags (1.0 / 0.0)
+OUT_FB, OUT_FEASIBLE, OUT_SATURATED, OUT_G = 19, 22, 23, 24
 
 
 def out_size(l: int) -> int:
@@ -481,8 +484,11 @@ def rows_kernel(t, q_in, v_in, ip, mp, rp, given, centers, cpar, gp, A, b, f, ou
             out[op0 + 3 * i + k] = phi0[k]
         out[od + i] = _dot(phi0, u_ff) + phi1 + cpar[i, 3] * h**3
 
-    # Canonical scaled QP (compiler.qp.QPWorkspace.load)
     kind = ip[IP_KIND]
+    if kind >= KIND_PD:
+        return _closed_form(kind, psi0, c, v_ref, u_ff, ip, gp, out)
+
+    # Canonical scaled QP (compiler.qp.QPWorkspace.load)
     mb = 6 if ip[IP_BOUNDS] != 0 else 0
     if mb:
         for k in range(3):
@@ -525,6 +531,46 @@ def rows_kernel(t, q_in, v_in, ip, mp, rp, given, centers, cpar, gp, A, b, f, ou
     for k in range(f.shape[0]):
         if not math.isfinite(f[k]):
             return NOT_FINITE
+    for k in range(OUT_G):
+        if not math.isfinite(out[k]):
+            return NOT_FINITE
+    return OK
+
+
+@njit(cache=True)
+def _closed_form(kind, psi0, c, v_ref, u_ff, ip, gp, out):  # type: ignore[no-untyped-def]
+    """geometric_pd / clf_min_norm with the bounds clipping (``Controller.closed_form``)."""
+    if kind == KIND_PD:
+        fb = v_ref
+        feasible = True
+    else:  # controller.min_norm_feedback
+        Hp = _mv(_mat(gp, GP_H_INV), psi0)
+        qn = _dot(psi0, Hp)
+        finite = math.isfinite(qn) and math.isfinite(c)
+        regular = qn > gp[GP_CLF_DEGENERATE]
+        if finite and regular and c > 0.0:
+            fb = _scale(-c / qn, Hp)
+        else:
+            fb = _Z3
+        feasible = finite and (regular or c <= 0.0)
+    saturated = False
+    if ip[IP_BOUNDS] != 0:
+        u = _add(u_ff, fb)
+        lo, hi = _vec(gp, GP_LOWER), _vec(gp, GP_UPPER)
+        cl = (
+            min(max(u[0], lo[0]), hi[0]),
+            min(max(u[1], lo[1]), hi[1]),
+            min(max(u[2], lo[2]), hi[2]),
+        )
+        saturated = cl[0] != u[0] or cl[1] != u[1] or cl[2] != u[2]
+        if saturated:
+            fb = _sub(cl, u_ff)
+    for k in range(3):
+        if not math.isfinite(fb[k]):
+            return NOT_FINITE
+        out[OUT_FB + k] = fb[k]
+    out[OUT_FEASIBLE] = 1.0 if feasible else 0.0
+    out[OUT_SATURATED] = 1.0 if saturated else 0.0
     for k in range(OUT_G):
         if not math.isfinite(out[k]):
             return NOT_FINITE
