@@ -345,3 +345,32 @@ def test_only_supported_controllers_compile():
 
     mine = gc.Controller(MyR3(1.0), base.constraints, base.clf, base.reference)
     assert mine._fast is None  # a subclass may override a primitive the kernel cannot see
+
+
+@pytest.mark.parametrize("kind", gc.CONTROLLER_KINDS)
+def test_clean_closed_loops_never_leave_the_compiled_path(base, kind):
+    """On a closed loop every step is served compiled, but at points of D (there the reference
+    path drops the degenerate row). The buffer is poisoned with NaN: nothing the kernel does not
+    write may send a step to the slow path."""
+    ctrl = base.replace(kind=kind)
+    fs = ctrl._fast
+    fs._alloc = lambda n: np.full(n, np.nan)
+    served, declined = [0], []
+    real = fs.run
+
+    def counting(t, q, v, check, t0):
+        r = real(t, q, v, check, t0)
+        if r is None:
+            declined.append((t, q.copy(), v.copy()))
+        else:
+            served[0] += 1
+        return r
+
+    fs.run = counting
+    q0, v0 = initial_state(base.spec)
+    gc.simulate(ctrl, t_final=0.3, dt=1e-3, q0=q0, v0=v0)
+    assert served[0] > 1000
+    qp_rows = kind in ("clf_cbf_qp", "safety_filter")
+    for t, q, v in declined:  # the initial attitude of so3_rigid_body_cones lies on D
+        rows = ctrl.evaluate(t, ctrl.manifold.project(q, v)[0], v)
+        assert qp_rows and np.linalg.norm(rows.phi0, axis=-1).min() < 1e-8, (t, q, v)

@@ -151,6 +151,7 @@ class FastStep:
         )
         if backend is None:  # closed-form law: no QP arrays
             self.A, self.b, self.f = np.zeros((0, 4)), np.zeros(0), np.zeros(0)
+            self._bind()
             return
         self.backend = backend
         ws = backend.ws
@@ -167,6 +168,16 @@ class FastStep:
         ap[K.AP_RES_TOL] = tol.qp_residual
         ap[K.AP_KKT_TOL] = tol.qp_optimality
         self.ap = ap
+        self._bind()
+
+    def _bind(self) -> None:
+        # the kernel's fixed arguments, bound once (14 attribute lookups per step otherwise)
+        fixed = (self.mp, self.rp, self.sample, self.centers, self.cpar, self.gp)
+        qp = (self.A, self.b, self.f)
+        self._args_check = (self.ip_check, *fixed, *qp)
+        self._args_nocheck = (self.ip_nocheck, *fixed, *qp)
+        self._kernel = K.step_kernel
+        self._alloc = np.empty  # a fresh rows buffer per step (tests poison it with NaN)
 
     def run(self, t: float, q: Any, v: Any, check: bool, t0: float) -> tuple[Any, ...] | None:
         """One step: ``(rows, v_feedback, delta, status, feasible, active)``, or None.
@@ -196,23 +207,8 @@ class FastStep:
             s[: ref.p.size] = ref.p.ravel()
             s[9:12] = ref.xi
             s[12:15] = ref.a
-        out = np.empty(self.nout)
-        code = K.rows_kernel(
-            t,
-            q,
-            v,
-            self.ip_check if check else self.ip_nocheck,
-            self.mp,
-            self.rp,
-            self.sample,
-            self.centers,
-            self.cpar,
-            self.gp,
-            self.A,
-            self.b,
-            self.f,
-            out,
-        )
+        out = self._alloc(self.nout)
+        code = self._kernel(t, q, v, out, *(self._args_check if check else self._args_nocheck))
         if code != K.OK:
             return None
         if self.closed_form:

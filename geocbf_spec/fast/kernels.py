@@ -11,7 +11,7 @@ What is written where (the coordinate-free construction is still written once):
   ``_error_rate``, ``_transport``, ``_transport_rate``, ``_drift``, ``_input``, ``_residual``),
   each a branch on the manifold code -- the same formulas as the numpy classes;
 * per reference family, its analytic ``(p, xi_p, a_p)`` (``_reference``), as in ``reference.py``;
-* once, generic over both: the CLF/CBF rows of MATH.md section 2 (``rows_kernel``), the QP data
+* once, generic over both: the CLF/CBF rows of MATH.md section 2 (``step_kernel``), the QP data
   and the scaled canonical rows of ``compiler/qp.py`` (written straight into the workspace
   arrays), and the acceptance test (``accept_kernel``: recomputed residual and KKT).
 
@@ -46,7 +46,7 @@ GP_LOWER, GP_UPPER, GP_NEG_H, GP_SMALL_ANGLE, GP_H_INV, GP_CLF_DEGENERATE = 7, 1
 GP_SIZE = 33
 # Float parameters ``ap`` of accept_kernel
 AP_SF, AP_LAM_MAX, AP_I_CBF, AP_L, AP_NEG_ACTIVE, AP_RES_TOL, AP_KKT_TOL, AP_SIZE = range(8)
-# Return codes of rows_kernel
+# Return codes of step_kernel
 OK, BAD_STATE, DEGENERATE_ROW, NOT_FINITE = 0, 1, 2, 3
 # Layout of the rows buffer ``out`` (CBF blocks of length l follow OUT_G)
 OUT_V, OUT_PSI, OUT_PSI1, OUT_C = 0, 1, 2, 3
@@ -401,13 +401,15 @@ def _reference(rc, rp, given, t, mc, small):  # type: ignore[no-untyped-def]
 
 # ---------------------------------------------------------------------- the step
 @njit(cache=True)
-def rows_kernel(t, q_in, v_in, ip, mp, rp, given, centers, cpar, gp, A, b, f, out):  # type: ignore[no-untyped-def]
+def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, centers, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]
     """Rows, QP data and the scaled canonical QP of one state, written in place.
 
     Parameters
     ----------
     t, q_in, v_in
         Time, configuration (3 or 9 entries) and velocity.
+    out
+        Rows buffer (``OUT_*`` layout).
     ip, gp
         Integer / float configuration (``IP_*``, ``GP_*`` layouts).
     mp, rp, given
@@ -416,8 +418,6 @@ def rows_kernel(t, q_in, v_in, ip, mp, rp, given, centers, cpar, gp, A, b, f, ou
         ``(l, 9)`` constraint centres and ``(l, 4)`` ``(b, sign, gamma, mu)``.
     A, b, f
         The workspace's canonical arrays (``compiler.qp.QPWorkspace``), overwritten.
-    out
-        Rows buffer (``OUT_*`` layout).
 
     Returns
     -------
@@ -531,7 +531,7 @@ def rows_kernel(t, q_in, v_in, ip, mp, rp, given, centers, cpar, gp, A, b, f, ou
     for k in range(f.shape[0]):
         if not math.isfinite(f[k]):
             return NOT_FINITE
-    for k in range(OUT_G):
+    for k in range(OUT_FB):  # the slots a QP step wrote (OUT_FB.. are the closed forms')
         if not math.isfinite(out[k]):
             return NOT_FINITE
     return OK
