@@ -304,7 +304,9 @@ def make_fast_step(
     It applies to the three built-in manifolds with the closed-form laws (``backend`` None) or
     the QP kinds on the DAQP backend; other controllers keep the reference path.
     """
-    if kind not in _KINDS or (backend is not None and type(backend) is not DaqpBackend):
+    if not K.AVAILABLE or kind not in _KINDS:
+        return None
+    if backend is not None and type(backend) is not DaqpBackend:
         return None
     if (backend is None) != (_KINDS[kind] >= K.KIND_PD):
         return None

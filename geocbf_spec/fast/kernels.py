@@ -30,7 +30,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is a declared dependency
+    # Without numba the kernels are plain Python (same results, no speed): make_fast_step then
+    # keeps every controller on the numpy reference path, and the kernel tests still run.
+    AVAILABLE = False
+
+    def njit(*args: object, **kwargs: object):  # type: ignore[no-redef,no-untyped-def]
+        return lambda f: f
+else:
+    AVAILABLE = True
 
 # Manifold codes
 R3, S2, SO3 = 0, 1, 2
