@@ -215,8 +215,19 @@ class Controller:
         if ref is None:
             if len(self._ref_cache) >= 4:
                 self._ref_cache.clear()
-            ref = self._ref_cache[t] = self.reference(t)
+            # the compiled sample when there is one (~10x cheaper; equal to rounding)
+            fast = self._fast.reference_sample(t) if self._fast is not None else None
+            ref = self._ref_cache[t] = fast if fast is not None else self.reference(t)
         return ref
+
+    def acceleration(self, q: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``d xi/dt = a0(q, v) + B(q) u`` under the input ``u`` (what the simulator integrates)."""
+        if self._fast is not None:
+            a = self._fast.acceleration(q, v, u)
+            if a is not None:
+                return a
+        man = self.manifold
+        return man.drift(q, v) + matvec(man.input_matrix(q), u)
 
     # ------------------------------------------------------------------ inspection
     def check_state(self, q: Any, v: Any) -> tuple[np.ndarray, np.ndarray]:

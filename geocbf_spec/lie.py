@@ -33,6 +33,9 @@ __all__ = [
 def hat(w: ArrayLike) -> Array:
     """Skew matrix of ``w``: ``hat(w) @ x == cross(w, x)``; shape ``(..., 3) -> (..., 3, 3)``."""
     w = np.asarray(w, dtype=float)
+    if w.shape == (3,):  # one vector (the simulator's SO3 flow): ~10x cheaper than the stacks
+        a, b, c = w.tolist()
+        return np.array([[0.0, -c, b], [c, 0.0, -a], [-b, a, 0.0]])
     z = np.zeros(w.shape[:-1])
     x, y, zz = w[..., 0], w[..., 1], w[..., 2]
     return np.stack(

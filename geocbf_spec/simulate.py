@@ -19,7 +19,6 @@ import numpy as np
 from .controller import Controller, StepResult
 from .errors import StateError
 from .integrate import rk4_step
-from .manifolds import matvec
 
 __all__ = ["SimResult", "simulate"]
 
@@ -169,14 +168,14 @@ def simulate(
         t: float, qq: np.ndarray, vv: np.ndarray, check: bool
     ) -> tuple[np.ndarray, StepResult]:
         r = ctrl.step(t, qq, vv, check=check)
-        return man.drift(qq, vv) + matvec(man.input_matrix(qq), r.u), r
+        return ctrl.acceleration(qq, vv, r.u), r
 
     def f(t: float, x: np.ndarray, y: np.ndarray, u_hold: np.ndarray | None):
         qq, vv = man.from_flow(x, y)
         if u_hold is None:
             a, _ = accel(t, qq, vv, False)
         else:
-            a = man.drift(qq, vv) + matvec(man.input_matrix(qq), u_hold)
+            a = ctrl.acceleration(qq, vv, u_hold)
         return man.flow(x, y, a)
 
     rec: dict[str, list] = {

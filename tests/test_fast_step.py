@@ -374,3 +374,23 @@ def test_clean_closed_loops_never_leave_the_compiled_path(base, kind):
     for t, q, v in declined:  # the initial attitude of so3_rigid_body_cones lies on D
         rows = ctrl.evaluate(t, ctrl.manifold.project(q, v)[0], v)
         assert qp_rows and np.linalg.norm(rows.phi0, axis=-1).min() < 1e-8, (t, q, v)
+
+
+def test_compiled_acceleration_and_reference_sample_equal_numpy(base):
+    """The simulator's a0 + B u and the memoised reference sample, compiled vs numpy."""
+    fast, slow = _pair(base, "clf_cbf_qp")
+    man = base.manifold
+    rng = np.random.default_rng(2)
+    for t, q, v in _states(base, 40, seed=3):
+        u = 5.0 * rng.standard_normal(3)
+        _close(fast.acceleration(q, v, u), man.drift(q, v) + man.input_matrix(q) @ u)
+        assert np.array_equal(slow.acceleration(q, v, u), man.drift(q, v) + man.input_matrix(q) @ u)
+        a, b = fast.reference_at(t + 0.1), slow.reference_at(t + 0.1)
+        for x, y in ((a.p, b.p), (a.xi, b.xi), (a.a, b.a)):
+            _close(x, y)
+    # lists are accepted (the numpy fallback)
+    q0, v0 = initial_state(base.spec)
+    _close(
+        fast.acceleration(q0, v0, [1.0, 2.0, 3.0]),
+        slow.acceleration(np.asarray(q0, float), np.asarray(v0, float), np.array([1.0, 2.0, 3.0])),
+    )

@@ -306,18 +306,20 @@ def test_huge_gain_diverges_and_keeps_the_data() -> None:
 def test_dynamics_producing_inf_stop_the_run(
     manifold: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The drift returns inf after a while (mid Runge-Kutta step): stopped, data kept."""
+    """The dynamics return inf after a while (mid Runge-Kutta step): stopped, data kept.
+
+    The fault is planted in ``Controller.acceleration`` (a0 + B u), the one place the
+    simulator evaluates the dynamics (compiled or not)."""
     ctrl = controller(manifold)
-    man = ctrl.manifold
-    original = man.drift
+    original = ctrl.acceleration
     calls = {"n": 0}
 
-    def drift(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def acceleration(q: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
         calls["n"] += 1
-        a = original(q, v)
+        a = original(q, v, u)
         return a if calls["n"] < 42 else np.full_like(a, math.inf)
 
-    monkeypatch.setattr(man, "drift", drift)
+    monkeypatch.setattr(ctrl, "acceleration", acceleration)
     q, v = x0(ctrl)
     with np.errstate(all="ignore"):
         r = gc.simulate(ctrl, t_final=0.1, dt=0.001, q0=q, v0=v)

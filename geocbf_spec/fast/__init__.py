@@ -17,7 +17,7 @@ from ..compiler.daqp_backend import DaqpBackend
 from ..compiler.qp import OPTIMAL, QPData, QPResult
 from ..manifolds import R3, S2, SO3, Manifold
 from ..reference import ReferenceTrajectory, SignalFn
-from ..rows import CLFParams, ConstraintSet, Rows
+from ..rows import CLFParams, ConstraintSet, Reference, Rows
 from ..tolerances import DEFAULT, Tolerances
 from . import kernels as K
 
@@ -103,6 +103,7 @@ class FastStep:
         self.l = l = constraints.size
         rcode, self.rp = _reference_params(reference)
         self.given = rcode == K.REF_GIVEN
+        self.rcode, self.mcode = rcode, mcode
         self.sample = np.zeros(15)
         self.mp = mp
         ip = np.zeros(K.IP_SIZE, dtype=np.int64)
@@ -120,6 +121,7 @@ class FastStep:
         gp[K.GP_STATE_TOL] = tol.state_manifold
         gp[K.GP_DEGENERATE] = tol.degenerate_row
         gp[K.GP_SMALL_ANGLE] = DEFAULT.small_angle  # what lie.exp_so3 (the reference) uses
+        self._small = float(DEFAULT.small_angle)
         if bounds is not None:
             gp[K.GP_LOWER : K.GP_LOWER + 3] = bounds[0]
             gp[K.GP_UPPER : K.GP_UPPER + 3] = bounds[1]
@@ -169,6 +171,30 @@ class FastStep:
         ap[K.AP_KKT_TOL] = tol.qp_optimality
         self.ap = ap
         self._bind()
+
+    def reference_sample(self, t: float) -> Reference | None:
+        """The compiled reference sample at ``t`` (None for a user-made reference)."""
+        if self.given:
+            return None
+        p, xi, a = K._reference(self.rcode, self.rp, self.sample, t, self.mcode, self._small)
+        P = np.array(p).reshape(3, 3) if self.mcode == K.SO3 else np.array(p[:3])
+        return Reference(P, np.array(xi), np.array(a))
+
+    def acceleration(self, q: Any, v: Any, u: Any) -> np.ndarray | None:
+        """Compiled ``a0(q, v) + B(q) u`` (None unless float64 arrays of the right shapes)."""
+        if (
+            type(q) is not np.ndarray
+            or type(v) is not np.ndarray
+            or type(u) is not np.ndarray
+            or q.dtype != _F64
+            or v.dtype != _F64
+            or u.dtype != _F64
+            or q.shape != self.point_shape
+            or v.shape != (3,)
+            or u.shape != (3,)
+        ):
+            return None
+        return K.accel_kernel(q.reshape(9) if q.ndim == 2 else q, v, u, self.ip_check, self.mp)
 
     def _bind(self) -> None:
         # the kernel's fixed arguments, bound once (14 attribute lookups per step otherwise)

@@ -549,6 +549,18 @@ def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, centers, cpar, gp, A, b, 
 
 
 @njit(cache=True)
+def accel_kernel(q_in, v_in, u, ip, mp):  # type: ignore[no-untyped-def]
+    """``a0(q, v) + B(q) u``: the closed-loop acceleration the simulator integrates."""
+    mc = ip[IP_MANIFOLD]
+    q = _point(q_in, 0, mc)
+    xi = (v_in[0], v_in[1], v_in[2])
+    a = _add(_drift(mc, mp, q, xi), _mv(_input(mc, mp, q)[0], (u[0], u[1], u[2])))
+    out = np.empty(3)
+    out[0], out[1], out[2] = a
+    return out
+
+
+@njit(cache=True)
 def _closed_form(kind, psi0, c, v_ref, u_ff, ip, gp, out):  # type: ignore[no-untyped-def]
     """geometric_pd / clf_min_norm with the bounds clipping (``Controller.closed_form``)."""
     if kind == KIND_PD:
