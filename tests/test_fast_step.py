@@ -394,3 +394,52 @@ def test_compiled_acceleration_and_reference_sample_equal_numpy(base):
         fast.acceleration(q0, v0, [1.0, 2.0, 3.0]),
         slow.acceleration(np.asarray(q0, float), np.asarray(v0, float), np.array([1.0, 2.0, 3.0])),
     )
+
+
+@pytest.mark.parametrize(
+    "answer",
+    [
+        lambda x, mu: (x[:2], mu),  # too short
+        lambda x, mu: (np.append(x, 1.0), mu),  # too long
+        lambda x, mu: (x, mu[:-1]),  # multipliers missing
+        lambda x, mu: (x.astype(np.float32), mu),
+        lambda x, mu: (x + 1e-3, mu),  # suboptimal
+    ],
+)
+def test_broken_solver_answers_are_concluded_like_the_reference_path(answer):
+    """A solver claiming 'optimal' with unusable or wrong arrays: the same flagged result."""
+    base = gc.compile_spec(gc.load_spec(SPECS[1]))
+    q0, v0 = (np.asarray(x, float) for x in initial_state(base.spec))
+    results = []
+    for compiled in (True, False):
+        ctrl = base.replace(compiled=compiled)
+        real = ctrl._qp._solve_qp
+
+        def broken(real=real):
+            x, mu, outcome, iters, msg = real()
+            return (*answer(x, mu), outcome, iters, msg)
+
+        ctrl._qp._solve_qp = broken
+        results.append(ctrl.step(0.1, q0, v0))
+    a, b = results
+    assert a.status == b.status != "optimal"
+    _close(a.u, b.u)
+
+
+def test_a_solver_answer_as_a_list_is_checked_and_returned_as_arrays():
+    base = gc.compile_spec(gc.load_spec(SPECS[1]))
+    q0, v0 = (np.asarray(x, float) for x in initial_state(base.spec))
+    out = []
+    for compiled in (True, False):
+        ctrl = base.replace(compiled=compiled)
+        real = ctrl._qp._solve_qp
+
+        def listed(real=real):
+            x, mu, outcome, iters, msg = real()
+            return list(x), list(mu), outcome, iters, msg
+
+        ctrl._qp._solve_qp = listed
+        out.append(ctrl.step(0.1, q0, v0))
+    for r in out:
+        assert r.status == "optimal" and isinstance(r.v, np.ndarray) and r.v.shape == (3,)
+    _same_step(*out)

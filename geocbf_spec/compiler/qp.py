@@ -799,7 +799,9 @@ class QPBackendBase:
         if outcome == OPTIMAL:
             # "optimal" without usable arrays is a broken solver answer, never trusted
             try:
-                residual, kkt = ws.check(z, lam)  # type: ignore[arg-type]
+                z = np.asarray(z, dtype=float)  # whatever came back: arrays from here on
+                lam = np.asarray(lam, dtype=float)
+                residual, kkt = ws.check(z, lam)
             except (TypeError, ValueError, IndexError) as exc:
                 return self._recover(
                     ERROR, f"{self.name} reported optimal with unusable output: {exc}", t0, iters

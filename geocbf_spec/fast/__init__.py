@@ -1,9 +1,10 @@
 """The compiled real-time path of :meth:`geocbf_spec.Controller.step` (see :mod:`.kernels`).
 
 :func:`make_fast_step` packs a controller's numerical objects into flat arrays once;
-:meth:`FastStep.run` then does a step in two compiled calls around one ``daqp.solve``. It only
-ever returns a verified optimum; everything else returns None and the controller takes the
-reference path (same semantics, every message and fallback), so the two cannot disagree on
+:meth:`FastStep.run` then does a step in two compiled calls around the backend's DAQP solve.
+Before the solve it declines (returns None) on anything unusual -- the controller then takes the
+reference numpy path, which owns every error message; after the solve, anything but a verified
+optimum is concluded by the backend's own recovery code. So the two paths cannot disagree on
 anything but rounding (``tests/test_fast_step.py``).
 """
 
@@ -265,6 +266,11 @@ class FastStep:
 
     def _accept(self, x: Any, mu: Any, active: np.ndarray) -> bool:
         ws = self.ws
+        # the kernel does not bounds-check: a solver answer of the wrong shape is not accepted
+        if type(x) is not np.ndarray or x.shape != (ws.n,) or x.dtype != _F64:
+            return False
+        if type(mu) is not np.ndarray or mu.shape != (ws.M,) or mu.dtype != _F64:
+            return False
         try:
             return bool(K.accept_kernel(x, mu, ws.P, ws.A, ws.b, ws.f, self.ap, active))
         except Exception:  # not float arrays of the right shape: the backend's checks decide
