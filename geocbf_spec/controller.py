@@ -134,8 +134,9 @@ class Controller:
     spec
         The spec this controller was compiled from (kept for reports), or None.
     compiled
-        Use the compiled single-state step (:mod:`geocbf_spec.fast`) where it applies (QP kinds
-        on the daqp backend); ``False`` keeps the reference numpy path for every step.
+        Use the compiled single-state step (:mod:`geocbf_spec.fast`) where it applies (the
+        built-in manifolds; closed-form laws, and QP kinds on the daqp backend); ``False`` keeps
+        the reference numpy path for every step.
     """
 
     def __init__(
@@ -198,12 +199,7 @@ class Controller:
             )
             self._qp = make_backend(backend, structure)
         self.compiled = bool(compiled)
-        self._fast = None
-        if self.compiled:
-            self._fast = make_fast_step(
-                manifold, constraints, clf, reference, kind, self.kp, self.kd, self.H,
-                self.bounds, self._qp, tolerances,
-            )  # fmt: skip
+        self._fast = make_fast_step(self) if self.compiled else None
         self._no_active = np.zeros(constraints.size, dtype=bool)
         # Memo of the last reference samples: RK4 evaluates stages 2 and 3 at the same time, and
         # stage 4 of one step at the time of stage 1 of the next. Pure function: safe to cache.

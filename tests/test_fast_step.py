@@ -396,6 +396,24 @@ def test_compiled_acceleration_and_reference_sample_equal_numpy(base):
     )
 
 
+def _steps_with_answer(answer):
+    """One step, compiled and on the numpy path, with the solver's ``(x, mu)`` rewritten."""
+    base = gc.compile_spec(gc.load_spec(SPECS[1]))
+    q0, v0 = (np.asarray(x, float) for x in initial_state(base.spec))
+    results = []
+    for compiled in (True, False):
+        ctrl = base.replace(compiled=compiled)
+        real = ctrl._qp._solve_qp
+
+        def rewritten(real=real):
+            x, mu, outcome, iters, msg = real()
+            return (*answer(x, mu), outcome, iters, msg)
+
+        ctrl._qp._solve_qp = rewritten
+        results.append(ctrl.step(0.1, q0, v0))
+    return results
+
+
 @pytest.mark.parametrize(
     "answer",
     [
@@ -408,38 +426,13 @@ def test_compiled_acceleration_and_reference_sample_equal_numpy(base):
 )
 def test_broken_solver_answers_are_concluded_like_the_reference_path(answer):
     """A solver claiming 'optimal' with unusable or wrong arrays: the same flagged result."""
-    base = gc.compile_spec(gc.load_spec(SPECS[1]))
-    q0, v0 = (np.asarray(x, float) for x in initial_state(base.spec))
-    results = []
-    for compiled in (True, False):
-        ctrl = base.replace(compiled=compiled)
-        real = ctrl._qp._solve_qp
-
-        def broken(real=real):
-            x, mu, outcome, iters, msg = real()
-            return (*answer(x, mu), outcome, iters, msg)
-
-        ctrl._qp._solve_qp = broken
-        results.append(ctrl.step(0.1, q0, v0))
-    a, b = results
+    a, b = _steps_with_answer(answer)
     assert a.status == b.status != "optimal"
     _close(a.u, b.u)
 
 
 def test_a_solver_answer_as_a_list_is_checked_and_returned_as_arrays():
-    base = gc.compile_spec(gc.load_spec(SPECS[1]))
-    q0, v0 = (np.asarray(x, float) for x in initial_state(base.spec))
-    out = []
-    for compiled in (True, False):
-        ctrl = base.replace(compiled=compiled)
-        real = ctrl._qp._solve_qp
-
-        def listed(real=real):
-            x, mu, outcome, iters, msg = real()
-            return list(x), list(mu), outcome, iters, msg
-
-        ctrl._qp._solve_qp = listed
-        out.append(ctrl.step(0.1, q0, v0))
+    out = _steps_with_answer(lambda x, mu: (list(x), list(mu)))
     for r in out:
         assert r.status == "optimal" and isinstance(r.v, np.ndarray) and r.v.shape == (3,)
     _same_step(*out)

@@ -18,8 +18,8 @@ from ..compiler.daqp_backend import DaqpBackend
 from ..compiler.qp import OPTIMAL, QPData, QPResult
 from ..manifolds import R3, S2, SO3, Manifold
 from ..reference import ReferenceTrajectory, SignalFn
-from ..rows import CLFParams, ConstraintSet, Reference, Rows
-from ..tolerances import DEFAULT, Tolerances
+from ..rows import Reference, Rows
+from ..tolerances import DEFAULT
 from . import kernels as K
 
 __all__ = ["FastStep", "make_fast_step"]
@@ -82,22 +82,11 @@ class FastStep:
     Build it with :func:`make_fast_step`; see :mod:`geocbf_spec.fast.kernels` for the layouts.
     """
 
-    def __init__(
-        self,
-        manifold: Manifold,
-        constraints: ConstraintSet,
-        clf: CLFParams,
-        reference: ReferenceTrajectory,
-        kind: str,
-        kp: float,
-        kd: float,
-        H: np.ndarray,
-        bounds: tuple[np.ndarray, np.ndarray] | None,
-        backend: DaqpBackend | None,
-        tol: Tolerances,
-        mcode: int,
-        mp: np.ndarray,
-    ) -> None:
+    def __init__(self, ctrl: Any, mcode: int, mp: np.ndarray) -> None:
+        # ctrl is a geocbf_spec.Controller (not imported: the controller builds this module's
+        # objects, never the other way round)
+        manifold, constraints, clf = ctrl.manifold, ctrl.constraints, ctrl.clf
+        reference, bounds, tol, backend = ctrl.reference, ctrl.bounds, ctrl.tol, ctrl._qp
         self.point_shape = manifold.point_shape
         self.bounds = bounds
         self.reference = reference
@@ -110,7 +99,7 @@ class FastStep:
         ip = np.zeros(K.IP_SIZE, dtype=np.int64)
         ip[K.IP_MANIFOLD] = mcode
         ip[K.IP_REFERENCE] = rcode
-        ip[K.IP_KIND] = _KINDS[kind]
+        ip[K.IP_KIND] = _KINDS[ctrl.kind]
         ip[K.IP_BOUNDS] = bounds is not None
         ip[K.IP_L] = l
         self.ip_check = ip.copy()
@@ -118,7 +107,7 @@ class FastStep:
         self.ip_nocheck = ip
         gp = np.zeros(K.GP_SIZE)
         gp[K.GP_ALPHA], gp[K.GP_EPS], gp[K.GP_ETA] = clf.alpha, clf.eps, clf.eta
-        gp[K.GP_KP], gp[K.GP_KD] = kp, kd
+        gp[K.GP_KP], gp[K.GP_KD] = ctrl.kp, ctrl.kd
         gp[K.GP_STATE_TOL] = tol.state_manifold
         gp[K.GP_DEGENERATE] = tol.degenerate_row
         gp[K.GP_SMALL_ANGLE] = DEFAULT.small_angle  # what lie.exp_so3 (the reference) uses
@@ -126,7 +115,7 @@ class FastStep:
         if bounds is not None:
             gp[K.GP_LOWER : K.GP_LOWER + 3] = bounds[0]
             gp[K.GP_UPPER : K.GP_UPPER + 3] = bounds[1]
-        gp[K.GP_NEG_H : K.GP_NEG_H + 9] = (-np.asarray(H, dtype=float)).ravel()
+        gp[K.GP_NEG_H : K.GP_NEG_H + 9] = (-ctrl.H).ravel()
         self.gp = gp
         centers = np.zeros((l, 9))
         npt = int(np.prod(self.point_shape))
@@ -136,7 +125,7 @@ class FastStep:
         for k, x in enumerate((constraints.b, constraints.sign, constraints.gamma, constraints.mu)):
             cpar[:, k] = x
         self.cpar = cpar
-        gp[K.GP_H_INV : K.GP_H_INV + 9] = np.linalg.inv(np.asarray(H, dtype=float)).ravel()
+        gp[K.GP_H_INV : K.GP_H_INV + 9] = ctrl.H_inv.ravel()
         gp[K.GP_CLF_DEGENERATE] = DEFAULT.clf_degenerate  # what min_norm_feedback uses
         self.closed_form = backend is None
         self.no_active = np.zeros(l, dtype=bool)
@@ -318,33 +307,18 @@ class FastStep:
         )
 
 
-def make_fast_step(
-    manifold: Manifold,
-    constraints: ConstraintSet,
-    clf: CLFParams,
-    reference: ReferenceTrajectory,
-    kind: str,
-    kp: float,
-    kd: float,
-    H: np.ndarray,
-    bounds: tuple[np.ndarray, np.ndarray] | None,
-    backend: Any,
-    tol: Tolerances,
-) -> FastStep | None:
-    """The compiled step for a controller, or None where it does not apply.
+def make_fast_step(ctrl: Any) -> FastStep | None:
+    """The compiled step for a :class:`geocbf_spec.Controller`, or None where it does not apply.
 
-    It applies to the three built-in manifolds with the closed-form laws (``backend`` None) or
-    the QP kinds on the DAQP backend; other controllers keep the reference path.
+    It applies to the three built-in manifolds with the closed-form laws (no QP backend) or the
+    QP kinds on the DAQP backend; other controllers keep the reference path.
     """
-    if not K.AVAILABLE or kind not in _KINDS:
+    backend = ctrl._qp
+    if not K.AVAILABLE or ctrl.kind not in _KINDS:
         return None
     if backend is not None and type(backend) is not DaqpBackend:
         return None
-    if (backend is None) != (_KINDS[kind] >= K.KIND_PD):
-        return None
-    mpar = _manifold_params(manifold)
+    mpar = _manifold_params(ctrl.manifold)
     if mpar is None:
         return None
-    return FastStep(
-        manifold, constraints, clf, reference, kind, kp, kd, H, bounds, backend, tol, *mpar
-    )
+    return FastStep(ctrl, *mpar)
