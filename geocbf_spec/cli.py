@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from .errors import GeocbfError, UsageError
+from .textsafe import for_terminal, message_for_terminal, tolerant_streams
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_INCONCLUSIVE, EXIT_INTERNAL = 0, 1, 2, 3, 4
 
@@ -82,7 +83,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     man = ctrl.manifold
     c1 = ctrl.clf.c1(man.lambda_min)
     sysd = spec.system.model_dump()
-    print(f"spec      {args.spec}: {spec.name!r} -- OK")
+    print(f"spec      {for_terminal(args.spec)}: {for_terminal(repr(spec.name))} -- OK")
     print(
         f"system    {man.name}: "
         + ", ".join(f"{k}={v}" for k, v in sysd.items() if k != "manifold")
@@ -110,7 +111,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         cs = ctrl.constraints
         for i, c in enumerate(spec.constraints):
             print(
-                f"{cs.names[i]:<20}{c.keep:<9}{cs.b[i]:>9.4g}{cs.gamma[i]:>8.3g}{cs.mu[i]:>8.3g}"
+                f"{for_terminal(cs.names[i]):<20}{c.keep:<9}"
+                f"{cs.b[i]:>9.4g}{cs.gamma[i]:>8.3g}{cs.mu[i]:>8.3g}"
                 f"{float(rows.g[i]):>12.5g}{float(rows.h[i]):>12.5g}"
             )
     print("initial state is in the interior of the safe set (Prop. 2 (i)): every g >= 0, h > 0")
@@ -207,7 +209,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             plot_all([r for r, _ in runs], out, spec, input_bounds(spec))
         write_json(out / "comparison.json", [s for _, s in runs])
     # One-screen summary table.
-    print(f"{spec.name}: t_final={runs[0][0].t[-1]:g}s, outputs in {out}")
+    print(
+        f"{for_terminal(spec.name)}: t_final={runs[0][0].t[-1]:g}s, outputs in {for_terminal(out)}"
+    )
     print(
         f"{'controller':<15}{'safe':<6}{'min g':>11}{'final err':>11}{'manifold err':>14}"
         f"{'fallback steps':>16}{'max |u|':>10}{'step us':>9}  stop"
@@ -269,13 +273,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``geocbf`` console script; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
+    tolerant_streams()
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args))
     except GeocbfError as exc:
         if debug:
             traceback.print_exc()
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {message_for_terminal(exc)}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
@@ -284,7 +289,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if debug:
             traceback.print_exc()
         print(
-            f"internal error ({type(exc).__name__}): {exc} -- please report this; rerun with "
+            f"internal error ({type(exc).__name__}): {message_for_terminal(exc)} -- please "
+            "report this; rerun with "
             "--debug for the traceback",
             file=sys.stderr,
         )

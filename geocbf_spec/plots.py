@@ -1,14 +1,18 @@
 """Figures of closed-loop runs (matplotlib, headless Agg backend).
 
 One function per figure; each takes one or several :class:`~geocbf_spec.simulate.SimResult` (several
-are overlaid, as in the paper's figures) and writes a PNG atomically.
+are overlaid, as in the paper's figures) and writes a PNG atomically (:func:`save_figure`, with the
+mode of any other output: ``0666`` less the umask).
+
+Every string that comes from a spec (names) goes through :func:`literal`: it is drawn as written,
+never as mathtext or TeX (``$\\foo$`` would otherwise crash the figure), with control characters
+made visible and its length bounded.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +23,19 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from .simulate import SimResult
+from .textsafe import for_terminal
 
-__all__ = ["plot_all", "plot_motion_3d", "plot_timeseries"]
+__all__ = [
+    "MAX_FIGURE_TEXT",
+    "literal",
+    "plot_all",
+    "plot_motion_3d",
+    "plot_timeseries",
+    "save_figure",
+]
+
+MAX_FIGURE_TEXT = 100
+"""Characters of one piece of user text (a spec or constraint name) drawn in a figure."""
 
 _COLORS = {
     "geometric_pd": "tab:orange",
@@ -31,19 +46,43 @@ _COLORS = {
 }
 
 
-def _save(fig: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
+def literal(text: object) -> str:
+    """``text`` for a matplotlib title, label or legend entry, drawn exactly as written.
+
+    ``$`` is escaped (no mathtext; matplotlib turns ``\\$`` back into ``$``), control characters
+    are written as escapes (no extra lines) and the text is cut after :data:`MAX_FIGURE_TEXT`
+    characters. The figures are drawn with ``text.usetex`` off, so nothing else is special.
+    """
+    return for_terminal(text, MAX_FIGURE_TEXT).replace("$", r"\$")
+
+
+def _plain_text(func: Callable[..., Any]) -> Callable[..., Any]:
+    """Draw (and save) the figure with TeX off whatever the user's matplotlibrc says."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        with matplotlib.rc_context({"text.usetex": False}):
+            return func(*args, **kwargs)
+
+    return wrapper
+
+
+def save_figure(fig: Any, path: Path, **savefig_kw: Any) -> None:
+    """Write ``fig`` as a PNG atomically (:func:`geocbf_spec.io.atomic_write`) and close it."""
+    from .io import atomic_write
+
     try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, path)
+        atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", **savefig_kw), mode="wb")
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
         plt.close(fig)
 
 
+def _save(fig: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, path, dpi=110, bbox_inches="tight")
+
+
+@_plain_text
 def plot_timeseries(
     runs: Sequence[SimResult], path: Path, bounds: tuple[np.ndarray, np.ndarray] | None = None
 ) -> None:
@@ -57,11 +96,17 @@ def plot_timeseries(
         for i in range(l):
             name = r.constraint_names[i] if r.constraint_names else f"c{i}"
             ls = styles[i % len(styles)]
-            ax_g.plot(r.t, r.g[:, i], ls, color=c, label=f"{r.controller}: {name}")
+            ax_g.plot(
+                r.t, r.g[:, i], ls, color=c, label=f"{literal(r.controller)}: {literal(name)}"
+            )
             ax_h.plot(r.t, r.h[:, i], ls, color=c)
-        ax_e.semilogy(r.t, np.maximum(r.tracking_error, 1e-16), color=c, label=r.controller)
+        ax_e.semilogy(
+            r.t, np.maximum(r.tracking_error, 1e-16), color=c, label=literal(r.controller)
+        )
         ax_V.semilogy(r.t, np.maximum(r.V, 1e-16), color=c)
-        ax_u.plot(r.t, np.linalg.norm(r.u, axis=1), color=c, lw=1.5, label=f"|u| {r.controller}")
+        ax_u.plot(
+            r.t, np.linalg.norm(r.u, axis=1), color=c, lw=1.5, label=f"|u| {literal(r.controller)}"
+        )
         if len(runs) == 1:
             for j in range(3):
                 ax_u.plot(r.t, r.u[:, j], lw=0.8, alpha=0.7, label=f"u{j + 1}")
@@ -86,7 +131,7 @@ def plot_timeseries(
     ax_g.legend(fontsize=7, loc="best")
     ax_e.legend(fontsize=7, loc="best")
     ax_u.legend(fontsize=7, loc="best", ncol=2)
-    fig.suptitle(f"closed loop: {', '.join(r.controller for r in runs)}")
+    fig.suptitle("closed loop: " + ", ".join(literal(r.controller) for r in runs))
     _save(fig, path)
 
 
@@ -112,6 +157,7 @@ def _cone_circle(ax: Any, axis: np.ndarray, half_angle: float, color: str) -> No
     ax.plot(pts[0], pts[1], pts[2], color=color, lw=2)
 
 
+@_plain_text
 def plot_motion_3d(runs: Sequence[SimResult], path: Path, spec: Any) -> None:
     """3-D picture of the motion with the constraint surfaces.
 
@@ -128,7 +174,7 @@ def plot_motion_3d(runs: Sequence[SimResult], path: Path, spec: Any) -> None:
             radius = float(np.sqrt(2.0 * c.b))
             _sphere_wire(ax, np.asarray(c.center), radius, "red" if c.keep == "outside" else "gray")
         for r in runs:
-            ax.plot(*r.q.T, color=_COLORS.get(r.controller), label=r.controller)
+            ax.plot(*r.q.T, color=_COLORS.get(r.controller), label=literal(r.controller))
         ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
     else:
         _sphere_wire(ax, np.zeros(3), 1.0, "gray")
@@ -137,7 +183,7 @@ def plot_motion_3d(runs: Sequence[SimResult], path: Path, spec: Any) -> None:
                 th = float(np.arccos(1.0 - c.b))
                 _cone_circle(ax, np.asarray(c.center), th, "red" if c.keep == "outside" else "k")
             for r in runs:
-                ax.plot(*r.q.T, color=_COLORS.get(r.controller), label=r.controller)
+                ax.plot(*r.q.T, color=_COLORS.get(r.controller), label=literal(r.controller))
             ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
         else:
             # A rotation within angle theta of R_i moves each body axis by at most theta: draw, for
@@ -150,9 +196,9 @@ def plot_motion_3d(runs: Sequence[SimResult], path: Path, spec: Any) -> None:
             for r in runs:
                 for k, ls in enumerate(["-", "--", ":"]):
                     lab = (
-                        f"{r.controller}: body axis {k + 1}"
+                        f"{literal(r.controller)}: body axis {k + 1}"
                         if len(runs) == 1
-                        else (r.controller if k == 0 else None)
+                        else (literal(r.controller) if k == 0 else None)
                     )
                     ax.plot(*r.q[:, :, k].T, ls, color=_COLORS.get(r.controller), label=lab)
     ax.set_xlabel("x")
@@ -163,7 +209,7 @@ def plot_motion_3d(runs: Sequence[SimResult], path: Path, spec: Any) -> None:
     except AttributeError:  # old matplotlib
         pass
     ax.legend(fontsize=7, loc="upper left")
-    ax.set_title(f"{spec.name}: motion and constraints")
+    ax.set_title(f"{literal(spec.name)}: motion and constraints")
     _save(fig, path)
 
 

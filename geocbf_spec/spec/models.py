@@ -245,6 +245,9 @@ MAX_SAMPLES = 10**9
 """Most verification samples (beyond it the sample arrays cannot be allocated)."""
 MAX_STEPS = 10**9
 """Most integration steps ``t_final / dt`` of one simulation."""
+MAX_NAME_LENGTH = 200
+"""Longest spec or constraint name, in characters (names label the terminal output and figures;
+laying out a figure title of tens of kB took minutes)."""
 
 
 def _not_tiny(x: float) -> float:
@@ -281,6 +284,31 @@ PositiveInt = Annotated[int, Strict(), Field(gt=0), BeforeValidator(_unnumpy)]
 NonNegativeInt = Annotated[int, Strict(), Field(ge=0), BeforeValidator(_unnumpy)]
 StrictBool = Annotated[bool, Strict(), BeforeValidator(_unnumpy)]
 StrictStr = Annotated[str, Strict()]
+
+
+def _short_name(s: str) -> str:
+    if len(s) > MAX_NAME_LENGTH:
+        raise _problem(
+            f"expected a name of at most {MAX_NAME_LENGTH} characters, got {len(s)} characters "
+            f"(starting {s[:20]!r}); shorten it"
+        )
+    if not s.isprintable():
+        bad = next((ch for ch in s if "\ud800" <= ch <= "\udfff"), None)
+        if bad is not None:  # not text: cannot be written as UTF-8 (JSON, YAML, reports)
+            raise _problem(
+                f"expected text, got a lone surrogate {bad!r} (half of a UTF-16 pair, not a "
+                f"character) at position {s.index(bad)}; remove it"
+            )
+    return s
+
+
+Name = Annotated[
+    str,
+    Strict(),
+    AfterValidator(_short_name),
+    Field(json_schema_extra={"maxLength": MAX_NAME_LENGTH}),
+]
+"""A spec or constraint name: free text of at most ``MAX_NAME_LENGTH`` characters."""
 
 Vector3 = Annotated[tuple[FiniteFloat, FiniteFloat, FiniteFloat], BeforeValidator(_unnumpy)]
 """A 3-vector, a list ``[x, y, z]`` in YAML, stored as a tuple of floats."""
@@ -922,7 +950,7 @@ class Constraint(_Model):
     _DEG_TWINS: ClassVar[tuple[str, ...]] = ("half_angle",)
     _LEVELS: ClassVar[tuple[str, ...]] = ("b", "radius", "half_angle")
 
-    name: StrictStr | None = None
+    name: Name | None = None
     center: PointOrRotation
     keep: Literal["inside", "outside"]
     b: FiniteFloat
@@ -1305,7 +1333,7 @@ class Spec(_Model):
 
     _WHAT: ClassVar[str] = "the spec (top level)"
 
-    name: StrictStr
+    name: Name
     system: System
     reference: Reference
     constraints: tuple[Constraint, ...] = ()

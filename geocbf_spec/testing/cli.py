@@ -12,6 +12,7 @@ __all__ = ["add_testgen_parser", "cmd_testgen"]
 
 def cmd_testgen(args: argparse.Namespace) -> int:
     """Write the test module; returns the exit code (0). Errors are GeocbfError subclasses."""
+    from ..textsafe import for_terminal
     from .testgen import write_module
 
     props = None
@@ -20,10 +21,12 @@ def cmd_testgen(args: argparse.Namespace) -> int:
     out = write_module(args.spec, args.out, force=args.force, properties=props)
     if not out.name.startswith("test_"):
         print(
-            f"warning: {out.name} does not start with test_: pytest will not collect it by default",
+            f"warning: {for_terminal(out.name)} does not start with test_: pytest will not "
+            "collect it by default",
             file=sys.stderr,
         )
-    print(f"wrote {out} (run: pytest {out})")
+    shown = for_terminal(out)
+    print(f"wrote {shown} (run: pytest {shown})")
     return 0
 
 

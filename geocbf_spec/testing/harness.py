@@ -8,6 +8,7 @@ controller's class so that a test double stays a test double in every variant.
 
 from __future__ import annotations
 
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -193,7 +194,7 @@ class SpecHarness:
             f"  reason: {reason}\n"
             f"  state ({case.label or 'drawn'}): t={kw['t']!r}, q={kw['q']!r}, v={kw['v']!r}\n"
             + (f"  params: {kw['params']!r}\n" if kw["params"] else "")
-            + f'  replay: python -c "{call}"'
+            + f"  replay: python -c {shlex.quote(call)}"  # safe to paste: the path is user text
         )
         exc = PropertyFailure(msg)
         exc.prop, exc.case = prop, case

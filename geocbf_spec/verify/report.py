@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ..io import write_json
+from ..textsafe import for_terminal
 
 __all__ = ["EXIT_CODES", "VerifyReport", "report_schema", "validate_report"]
 
@@ -83,11 +84,14 @@ class VerifyReport:
         replay
             Command prefix for replaying a state, e.g. ``"geocbf verify SPEC --replay"``; the
             state's JSON is appended in single quotes.
+
+        Text from the spec or the campaign (names, file names) is shown with its control
+        characters escaped (:func:`geocbf_spec.textsafe.for_terminal`): one line stays one line.
         """
         d = self.data
         dom = d["domain"]
         lines = [
-            f"verify {d['spec']['name']!r} on {d['spec']['manifold']} "
+            f"verify {for_terminal(repr(d['spec']['name']))} on {d['spec']['manifold']} "
             f"({d['spec']['source'] or '<spec>'})",
             f"domain      {dom['description']}; drawn {dom['drawn']}, in C {dom['accepted']} "
             f"(acceptance {dom['acceptance_ratio']:.3f}), covering radius "
@@ -148,8 +152,9 @@ class VerifyReport:
         lines.append(verdict_line)
         if camp:
             lines.append(
-                f"campaign {camp['name']}: expected {'/'.join(camp['expected_verdicts'])}, got "
+                f"campaign {for_terminal(camp['name'])}: expected "
+                f"{'/'.join(camp['expected_verdicts'])}, got "
                 f"{d['verdict']} -- {'MATCHES' if camp['matches'] else 'DOES NOT MATCH'}"
                 + ("" if not camp["mismatches"] else f" ({'; '.join(camp['mismatches'])})")
             )
-        return "\n".join(lines)
+        return "\n".join(for_terminal(line, None) for line in lines)

@@ -185,12 +185,15 @@ def _row(k: int, params: dict[str, Any], rep: Any, extra: dict[str, Any]) -> dic
 def _table_text(rows: list[dict[str, Any]], keys: list[str]) -> str:
     cols = ["variant", *keys, *_COLS] + [c for c in rows[0] if c not in ("variant", *keys, *_COLS)]
 
+    from ..textsafe import for_terminal
+
     def fmt(x: Any) -> str:
         if isinstance(x, float):
             return f"{x:.4g}"
-        return "n/a" if x is None else str(x)
+        return "n/a" if x is None else for_terminal(x)  # grid values are user text
 
     cells = [[fmt(r.get(c)) for c in cols] for r in rows]
+    cols = [for_terminal(c) for c in cols]
     w = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(cols)]
     out = io.StringIO()
     out.write("  ".join(c.ljust(w[i]) for i, c in enumerate(cols)).rstrip() + "\n")
@@ -203,8 +206,18 @@ def _plot(rows: list[dict[str, Any]], keys: list[str], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
+    from ..plots import save_figure
+
+    with matplotlib.rc_context({"text.usetex": False}):  # user text is drawn as written
+        fig = _figure(rows, keys)
+    save_figure(fig, path, dpi=110)
+
+
+def _figure(rows: list[dict[str, Any]], keys: list[str]) -> Any:
     import matplotlib.pyplot as plt
     import numpy as np
+
+    from ..plots import literal  # every string from the grid (keys, values): no mathtext
 
     colors = {"pass": "tab:green", "fail": "tab:red", "inconclusive": "tab:orange"}
     x_key = keys[0]
@@ -219,26 +232,24 @@ def _plot(rows: list[dict[str, Any]], keys: list[str], path: Path) -> None:
     for gi, (name, grp) in enumerate(groups.items()):
         xs = [g[x_key] if numeric else xticks.index(str(g[x_key])) for g in grp]
         ys = [np.nan if g["min_margin"] is None else g["min_margin"] for g in grp]
-        ax.plot(xs, ys, "-", color=cycle[gi % len(cycle)], lw=1.2, zorder=1, label=name)
+        ax.plot(xs, ys, "-", color=cycle[gi % len(cycle)], lw=1.2, zorder=1, label=literal(name))
         ax.scatter(xs, ys, c=[colors[g["verdict"]] for g in grp], s=55, zorder=2, edgecolors="k")
     ax.axhline(0.0, color="k", lw=0.8, ls="--")
     ax.set_yscale("symlog", linthresh=1e-2)
     if numeric and all(x > 0 for x in xs_raw) and max(xs_raw) / min(xs_raw) >= 10:
         ax.set_xscale("log")
     if not numeric:
-        ax.set_xticks(range(len(xticks)), xticks)
-    ax.set_xlabel(x_key)
+        ax.set_xticks(range(len(xticks)), [literal(x) for x in xticks])
+    ax.set_xlabel(literal(x_key))
     ax.set_ylabel("min margin (negative = infeasible)")
-    lines = ax.legend(title=", ".join(keys[1:]) or None, fontsize=7, loc="lower right")
+    title = ", ".join(literal(k) for k in keys[1:]) or None
+    lines = ax.legend(title=title, fontsize=7, loc="lower right")
     ax.add_artist(lines)
     handles = [ax.scatter([], [], c=c, edgecolors="k", label=v) for v, c in colors.items()]
     ax.legend(handles=handles, title="verdict", fontsize=7, loc="best")
     ax.set_title("geocbf verify sweep: verdict and minimum margin", fontsize=10)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    return fig
 
 
 def run_sweep(
@@ -262,6 +273,7 @@ def run_sweep(
         :func:`sweep_exit_code` of the verdicts and the table rows.
     """
     from ..io import write_json, write_text
+    from ..textsafe import for_terminal
     from .campaign import compare
     from .core import verify_spec
 
@@ -273,7 +285,7 @@ def run_sweep(
     (out / "variants").mkdir(parents=True, exist_ok=True)
     rows = []
     for k, (params, spec) in enumerate(zip(combos, specs, strict=True)):
-        echo(f"sweep variant {k + 1}/{len(combos)}: {_label(params)}")
+        echo(f"sweep variant {k + 1}/{len(combos)}: {for_terminal(_label(params))}")
         rep = verify_spec(
             spec, source=f"{source} [{_label(params)}]", shard_dir=out / "shards", **verify_kw
         )
