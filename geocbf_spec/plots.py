@@ -27,6 +27,7 @@ from .textsafe import for_terminal
 
 __all__ = [
     "MAX_FIGURE_TEXT",
+    "MAX_LEGEND_ROWS",
     "literal",
     "plot_all",
     "plot_motion_3d",
@@ -36,6 +37,8 @@ __all__ = [
 
 MAX_FIGURE_TEXT = 100
 """Characters of one piece of user text (a spec or constraint name) drawn in a figure."""
+MAX_LEGEND_ROWS = 12
+"""Constraints listed by name in a legend (per run); the others are counted in one more row."""
 
 _COLORS = {
     "geometric_pd": "tab:orange",
@@ -96,9 +99,8 @@ def plot_timeseries(
         for i in range(l):
             name = r.constraint_names[i] if r.constraint_names else f"c{i}"
             ls = styles[i % len(styles)]
-            ax_g.plot(
-                r.t, r.g[:, i], ls, color=c, label=f"{literal(r.controller)}: {literal(name)}"
-            )
+            label = f"{literal(r.controller)}: {literal(name)}" if i < MAX_LEGEND_ROWS else None
+            ax_g.plot(r.t, r.g[:, i], ls, color=c, label=label)
             ax_h.plot(r.t, r.h[:, i], ls, color=c)
         ax_e.semilogy(
             r.t, np.maximum(r.tracking_error, 1e-16), color=c, label=literal(r.controller)
@@ -113,6 +115,8 @@ def plot_timeseries(
         codes = {"optimal": 0, "saturated": 1}
         y = [codes.get(s, 2) for s in r.status]
         ax_s.step(r.t, y, where="post", color=c)
+    if l > MAX_LEGEND_ROWS:  # a legend of every constraint grows the figure without bound
+        ax_g.plot([], [], " ", label=f"... and {l - MAX_LEGEND_ROWS} more constraints")
     if bounds is not None:
         for b in (bounds[0], bounds[1]):
             for j in range(3):

@@ -29,7 +29,13 @@ from geocbf_spec import load_spec, loads_spec
 from geocbf_spec.api import simulate_spec
 from geocbf_spec.cli import main
 from geocbf_spec.errors import SpecError
-from geocbf_spec.plots import MAX_FIGURE_TEXT, literal, plot_motion_3d, plot_timeseries
+from geocbf_spec.plots import (
+    MAX_FIGURE_TEXT,
+    MAX_LEGEND_ROWS,
+    literal,
+    plot_motion_3d,
+    plot_timeseries,
+)
 from geocbf_spec.spec.models import MAX_NAME_LENGTH
 from geocbf_spec.testing.harness import Case, SpecHarness
 from geocbf_spec.testing.testgen import MAX_IDENT_LENGTH, default_output, write_module
@@ -255,6 +261,28 @@ def test_figures_ignore_usetex_in_the_users_matplotlibrc(tmp_path):
         plot_timeseries([r], tmp_path / "t.png")
         plot_motion_3d([r], tmp_path / "m.png", spec)
     assert (tmp_path / "m.png").stat().st_size > 1000
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    head = path.read_bytes()[16:24]
+    return int.from_bytes(head[:4], "big"), int.from_bytes(head[4:], "big")
+
+
+def test_timeseries_legend_is_bounded_with_many_constraints(tmp_path):
+    """600 constraints gave a 1685 x 10548 px figure and 25 s of layout: the legend is capped."""
+    sizes = []
+    for n in (MAX_LEGEND_ROWS + 1, 40):
+        d = _spec_data(t_final=0.01)
+        c0 = d["constraints"][0]
+        d["constraints"] = [
+            {**c0, "name": f"obstacle-{i:03d}", "center": [-2.0 - 0.01 * i, 3.0, 3.0],
+             "radius": 0.1}
+            for i in range(n)
+        ]  # fmt: skip
+        spec = loads_spec(yaml.safe_dump(d))
+        plot_timeseries([simulate_spec(spec)], tmp_path / f"t{n}.png")
+        sizes.append(_png_size(tmp_path / f"t{n}.png"))
+    assert sizes[0] == sizes[1]
 
 
 # ------------------------------------------------------------------------------ names (item 3)
