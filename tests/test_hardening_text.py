@@ -375,6 +375,15 @@ def test_check_simulate_verify_print_names_escaped(tmp_path, capsys):
     assert "red\\x1b[31mRED" in out
 
 
+def test_verify_replay_prints_the_path_escaped(tmp_path, capsys):
+    spec = _write_spec(tmp_path / "r\x1b[31m\nforged line.yaml", constraint_names=(NASTY, "b"))
+    state = '{"q": [2, 0, 0], "v": [0, 0, 0], "t": 0}'
+    assert main(["verify", str(spec), "--replay", state]) in (0, 1)
+    out = capsys.readouterr().out
+    _assert_clean(out)
+    assert out.count("\n") == 1
+
+
 def test_error_messages_are_escaped_once(tmp_path, capsys):
     bad = tmp_path / "no\x1b[2Jsuch\nforged line.yaml"
     assert main(["check", str(bad)]) == 2

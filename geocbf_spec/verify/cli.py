@@ -195,8 +195,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
         if not isinstance(state, dict):
             raise UsageError(f"--replay: expected a JSON object with q and v, got {args.replay!r}")
         out = replay_state(spec, state)
+        from ..textsafe import for_terminal
+
         print(
-            f"replay {args.target}: margin {out['margin']:.6g} (linprog "
+            f"replay {for_terminal(args.target)}: margin {out['margin']:.6g} (linprog "
             f"{out['linprog_margin']:.6g}), QP {out.get('qp_status')} "
             f"(feasible {out.get('qp_feasible')}), in C {out['in_C']}, binding "
             f"{out['binding_rows']} -> {'INFEASIBLE' if out['infeasible'] else 'feasible'}"
