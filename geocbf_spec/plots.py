@@ -11,8 +11,10 @@ made visible and its length bounded.
 
 from __future__ import annotations
 
+import contextlib
 import functools
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +31,7 @@ __all__ = [
     "MAX_FIGURE_TEXT",
     "MAX_LEGEND_ROWS",
     "literal",
+    "plain_text",
     "plot_all",
     "plot_motion_3d",
     "plot_timeseries",
@@ -59,12 +62,22 @@ def literal(text: object) -> str:
     return for_terminal(text, MAX_FIGURE_TEXT).replace("$", r"\$")
 
 
+@contextlib.contextmanager
+def plain_text() -> Iterator[None]:
+    """Draw with TeX off whatever the user's matplotlibrc says, and without a warning per
+    character the font lacks (a name in another script is drawn with boxes, not 8 lines of
+    warnings on the terminal)."""
+    with matplotlib.rc_context({"text.usetex": False}), warnings.catch_warnings():
+        warnings.filterwarnings("ignore", r"Glyph \d+ .*missing from font", UserWarning)
+        yield
+
+
 def _plain_text(func: Callable[..., Any]) -> Callable[..., Any]:
-    """Draw (and save) the figure with TeX off whatever the user's matplotlibrc says."""
+    """Draw (and save) the figure inside :func:`plain_text`."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        with matplotlib.rc_context({"text.usetex": False}):
+        with plain_text():
             return func(*args, **kwargs)
 
     return wrapper

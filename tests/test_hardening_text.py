@@ -263,6 +263,14 @@ def test_figures_ignore_usetex_in_the_users_matplotlibrc(tmp_path):
     assert (tmp_path / "m.png").stat().st_size > 1000
 
 
+def test_names_in_other_scripts_give_no_glyph_warnings(tmp_path, recwarn):
+    spec = loads_spec(yaml.safe_dump(_spec_data(name="漢字 🙂", constraint_names=("💩", "ß"))))
+    r = simulate_spec(spec, t_final=0.02)
+    plot_timeseries([r], tmp_path / "t.png")
+    plot_motion_3d([r], tmp_path / "m.png", spec)
+    assert not [w for w in recwarn if "Glyph" in str(w.message)]  # 8 lines on stderr before
+
+
 def _png_size(path: Path) -> tuple[int, int]:
     head = path.read_bytes()[16:24]
     return int.from_bytes(head[:4], "big"), int.from_bytes(head[4:], "big")

@@ -206,11 +206,10 @@ def _plot(rows: list[dict[str, Any]], keys: list[str], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-    from ..plots import save_figure
+    from ..plots import plain_text, save_figure
 
-    with matplotlib.rc_context({"text.usetex": False}):  # user text is drawn as written
-        fig = _figure(rows, keys)
-    save_figure(fig, path, dpi=110)
+    with plain_text():  # user text is drawn as written
+        save_figure(_figure(rows, keys), path, dpi=110)
 
 
 def _figure(rows: list[dict[str, Any]], keys: list[str]) -> Any:
