@@ -22,6 +22,8 @@ import matplotlib
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 matplotlib.use("Agg")
 
@@ -38,7 +40,7 @@ from geocbf_spec.plots import (
 )
 from geocbf_spec.spec.models import MAX_NAME_LENGTH
 from geocbf_spec.testing.harness import Case, SpecHarness
-from geocbf_spec.testing.testgen import MAX_IDENT_LENGTH, default_output, write_module
+from geocbf_spec.testing.testgen import MAX_IDENT_LENGTH, _literal, default_output, write_module
 from geocbf_spec.textsafe import MAX_SHOWN_TEXT, for_terminal
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -137,6 +139,16 @@ def _assert_only_literals(src: str, benign: str, name: str, spec_path: Path, out
     # the only string constants that differ from the benign module's are those two
     differ = [a for a, b in zip(_strings(src), _strings(benign), strict=True) if a != b]
     assert set(differ) <= {consts["SPEC_NAME"], consts["SPEC_FILE"]}
+
+
+@given(st.text(alphabet=st.characters(exclude_categories=())))  # surrogates too
+@settings(max_examples=300, deadline=None)
+def test_literal_is_an_exact_ascii_python_literal(text):
+    lit = _literal(text)
+    assert lit.isascii() and lit.isprintable()
+    assert ast.literal_eval(lit) == text
+    tree = ast.parse(f"X = {lit}")
+    assert isinstance(tree.body[0].value, ast.Constant)  # one literal, nothing else
 
 
 @pytest.mark.parametrize("name", HOSTILE_NAMES, ids=range(len(HOSTILE_NAMES)))

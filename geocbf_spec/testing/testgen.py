@@ -46,8 +46,16 @@ def default_output(spec_path: str | Path) -> Path:
 
 def _literal(text: str) -> str:
     """``text`` as a Python string literal in pure ASCII (``ascii()``: quotes, backslashes, line
-    breaks, NUL, bidirectional controls and every non-ASCII character are escapes)."""
-    return ascii(str(text))
+    breaks, NUL, bidirectional controls and every non-ASCII character are escapes).
+
+    Double-quoted (the project's style) when the text has no double quote: ``ascii`` then
+    single-quotes only text without any quote, whose escapes are the same in both forms.
+    """
+    text = str(text)
+    lit = ascii(text)
+    if lit.startswith("'") and '"' not in text:
+        lit = f'"{lit[1:-1]}"'
+    return lit
 
 
 def _docstring(text: str) -> str:
