@@ -333,20 +333,31 @@ def test_lone_surrogate_name_is_refused():
 
 # -------------------------------------------------------------------------- file modes (item 4)
 @pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
-def test_every_simulate_output_follows_the_umask(tmp_path, umask):
+def test_every_output_follows_the_umask(tmp_path, umask):
+    """simulate (PNGs were 0600), verify --out (shards were 0600), a sweep and testgen."""
     spec = _write_spec(tmp_path / "s.yaml", t_final=0.05)
-    out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "geocbf_spec.cli", "simulate", str(spec), "--out", str(out),
-           "--quiet", "--controller", "clf_cbf_qp,geometric_pd"]  # fmt: skip
-    r = subprocess.run(
-        cmd, env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=600,
-        preexec_fn=lambda: os.umask(umask),
-    )  # fmt: skip
-    assert r.returncode == 0, r.stderr
+    out = tmp_path / "out"
+    cli = [sys.executable, "-m", "geocbf_spec.cli"]
+    runs = [
+        ["simulate", str(spec), "--out", str(out / "sim"), "--quiet",
+         "--controller", "clf_cbf_qp,geometric_pd"],
+        ["verify", str(spec), "--out", str(out / "ver"), "--samples", "100", "--quiet",
+         "--json", str(out / "report.json")],
+        ["verify", str(spec), "--out", str(out / "sweep"), "--samples", "100", "--quiet",
+         "--sweep", "gamma=1,2"],
+        ["testgen", str(spec), "-o", str(out / "tests" / "test_s.py")],
+    ]  # fmt: skip
+    for argv in runs:
+        r = subprocess.run(
+            cli + argv, env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=600,
+            preexec_fn=lambda: os.umask(umask),
+        )  # fmt: skip
+        assert r.returncode in (0, 1, 3), r.stderr
     files = [p for p in out.rglob("*") if p.is_file()]
-    assert {p.suffix for p in files} >= {".png", ".json", ".npz"}
+    assert {p.suffix for p in files} >= {".png", ".json", ".npz", ".csv", ".py"}
+    assert any(p.parent.name == "shards" for p in files)
     for p in files:
-        assert oct(p.stat().st_mode & 0o777) == oct(0o666 & ~umask), p  # PNGs were 0600
+        assert oct(p.stat().st_mode & 0o777) == oct(0o666 & ~umask), p
 
 
 # ---------------------------------------------------------------------- terminal text (item 5)

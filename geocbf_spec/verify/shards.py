@@ -193,6 +193,9 @@ class ShardStore:
         fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=self.folder)
         try:
             with os.fdopen(fd, "wb") as fh:
+                from ..io import _UMASK  # mkstemp makes 0600: give the umask's mode like io
+
+                os.fchmod(fh.fileno(), 0o666 & ~_UMASK)
                 arrays = _to_arrays(parts)
                 arrays["key"] = np.asarray(self.key)
                 arrays["ranges"] = np.asarray(shard, dtype=np.int64)
