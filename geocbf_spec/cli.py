@@ -118,6 +118,27 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 # -------------------------------------------------------------------------------------- simulate
+def _count(text: str) -> int:
+    """argparse type of a step count: a positive integer, also written as 5e7 or 50_000_000."""
+    try:
+        value = float(text)
+        ok = value.is_integer() and value >= 1
+    except (ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise argparse.ArgumentTypeError(
+            f"expected a positive integer number of steps (e.g. 50000000 or 5e7), got {text!r}"
+        )
+    return int(value)
+
+
+def _max_steps_option(api: Any, max_steps: int) -> dict[str, int]:
+    """``{"max_steps": N}`` if the simulate API takes that limit (so that it agrees with ours)."""
+    import inspect
+
+    return {"max_steps": max_steps} if "max_steps" in inspect.signature(api).parameters else {}
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from . import CONTROLLER_KINDS, load_spec
     from .api import simulate_spec
@@ -148,12 +169,28 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     dt = args.dt if args.dt is not None else spec.simulation.dt
     if dt > t_final:
         raise UsageError(f"--dt: expected dt <= t_final = {t_final:g}, got dt = {dt:g}")
-    from .spec.models import MAX_STEPS
+    from .spec.models import INTERACTIVE_MAX_STEPS, MAX_RECORDS, MAX_STEPS
 
     if t_final / dt > MAX_STEPS:
         raise UsageError(
             f"--dt/--t-final: expected at most {MAX_STEPS:g} steps t_final/dt, got "
             f"{t_final / dt:.3g}; increase --dt or shorten --t-final"
+        )
+    n_steps = round(t_final / dt)  # per controller, as simulate() counts them
+    max_steps = INTERACTIVE_MAX_STEPS if args.max_steps is None else args.max_steps
+    if n_steps * len(kinds) > max_steps:
+        raise UsageError(
+            f"simulate: the run needs about {n_steps * len(kinds):.3g} steps (t_final/dt = "
+            f"{t_final:g}/{dt:g} = {n_steps:.3g} for each of {len(kinds)} controller(s)), more "
+            f"than the limit {max_steps:.3g}; pass --max-steps {n_steps * len(kinds)} to run "
+            "it anyway, or increase --dt / shorten --t-final"
+        )
+    records = (n_steps // args.record_every + 2) * len(kinds)
+    if records > MAX_RECORDS:
+        every = n_steps // (MAX_RECORDS // len(kinds) - 1) + 1
+        raise UsageError(
+            f"--record-every: the run would keep about {records:.3g} recorded states in memory "
+            f"(more than {MAX_RECORDS:.3g}, several GB); pass --record-every {every} or more"
         )
     out = ensure_writable_dir(Path(args.out))
     dirs = {k: out if len(kinds) == 1 else out / k for k in kinds}
@@ -168,6 +205,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for k in kinds:
         d = ensure_writable_dir(dirs[k])
         progress = None if args.quiet else _progress_printer(f"simulate {k}")
+        if not args.quiet:
+            print(
+                f"simulate {k}: {n_steps} steps (dt = {dt:g} s to t = {t_final:g} s)",
+                file=sys.stderr,
+            )
         r = simulate_spec(
             spec,
             kind=k,
@@ -175,6 +217,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             dt=args.dt,
             record_every=args.record_every,
             progress=progress,
+            **_max_steps_option(simulate_spec, max_steps),
         )
         write_npz(
             d / "trajectory.npz",
@@ -223,12 +266,27 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------------- parser
+def _version() -> str:
+    """The installed distribution's version, else the package's ``__version__``."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("geocbf")
+    except PackageNotFoundError:
+        from . import __version__
+
+        return __version__
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from .spec.models import INTERACTIVE_MAX_STEPS
+
     p = _Parser(
         prog="geocbf",
         description="Geometric CLF-CBF-QP controllers: check, simulate, verify a YAML spec.",
     )
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    p.add_argument("--version", action="version", version=f"geocbf {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("schema", help="print the JSON Schema of the spec format")
@@ -252,6 +310,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--t-final", type=float, dest="t_final")
     s.add_argument("--dt", type=float)
     s.add_argument("--record-every", type=int, default=1, dest="record_every")
+    s.add_argument(
+        "--max-steps",
+        type=_count,
+        dest="max_steps",
+        help="refuse runs of more integration steps (t_final/dt times the number of "
+        f"controllers) than this; default {INTERACTIVE_MAX_STEPS:.3g}",
+    )
     s.add_argument("--force", action="store_true", help="overwrite existing results")
     s.add_argument("--no-plots", action="store_true", dest="no_plots")
     s.add_argument("--quiet", action="store_true", help="no progress output")

@@ -8,11 +8,13 @@
 from .loader import (
     MAX_ALIASES,
     MAX_BYTES,
+    MAX_LISTED_PROBLEMS,
     MAX_NODES,
     Validator,
     load_spec,
     parse_spec_text,
     parse_yaml,
+    read_spec_bytes,
     spec_json_schema,
     validate_spec_data,
 )
@@ -50,6 +52,7 @@ __all__ = [
     "CLF",
     "MAX_ALIASES",
     "MAX_BYTES",
+    "MAX_LISTED_PROBLEMS",
     "MAX_NODES",
     "QP",
     "AxisAngle",
@@ -81,6 +84,7 @@ __all__ = [
     "load_spec",
     "parse_spec_text",
     "parse_yaml",
+    "read_spec_bytes",
     "spec_json_schema",
     "validate_spec_data",
 ]

@@ -3,14 +3,28 @@
 The YAML is read with a :class:`yaml.SafeLoader` subclass (never ``full_load``) that records the
 1-based line of every key path, rejects duplicate keys, bounds alias expansion ("billion laughs"),
 and accepts YAML 1.2 floats such as ``1e-3`` (PyYAML alone reads them as strings). Every problem
-becomes one line ``FILE:LINE: KEY.PATH: message`` of a single :class:`SpecError`.
+becomes one line ``FILE:LINE: KEY.PATH: message`` of a single :class:`SpecError` (the message lists
+at most :data:`MAX_LISTED_PROBLEMS` of them).
+
+YAML 1.1 readings that would silently change what was written are not used: only ``true`` /
+``false`` are booleans (``yes``, ``no``, ``on``, ``off`` are text, so ``on:`` is a key and
+``name: no`` a name), dates and ``=`` are text, and base-60 numbers (``1:30``, which YAML 1.1 reads
+as 90) and integers with a leading zero (``010``, octal 8 in YAML 1.1, 10 in YAML 1.2) are
+refused: numbers are written in decimal. Hex (``0x1F``), binary (``0b101``) and underscores
+(``1_000``) mean the same in every reading and are accepted. Only plain YAML tags are accepted
+(``!!str``, ``!!int``, ``!!float``, ``!!bool``, ``!!null``, ``!!map``, ``!!seq``), at every
+level including the top. Files are read by :func:`read_spec_bytes`: regular files only, size
+checked before reading, never blocking on a FIFO.
 """
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import re
+import reprlib
+import stat
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
@@ -32,11 +46,13 @@ from .models import (
 __all__ = [
     "MAX_ALIASES",
     "MAX_BYTES",
+    "MAX_LISTED_PROBLEMS",
     "MAX_NODES",
     "Validator",
     "load_spec",
     "parse_spec_text",
     "parse_yaml",
+    "read_spec_bytes",
     "spec_json_schema",
     "validate_spec_data",
 ]
@@ -47,6 +63,9 @@ MAX_ALIASES = 1000
 """Most alias uses (``*name``) in one document."""
 MAX_NODES = 1_000_000
 """Most YAML nodes in one document once aliases are expanded."""
+MAX_LISTED_PROBLEMS = 20
+"""Most problems listed in one :class:`SpecError` message (the rest are counted as "... and N
+more problems"; ``SpecError.errors`` keeps them all)."""
 
 Validator = Callable[[Spec], Sequence[tuple[str, str]]]
 """A semantic check ``(spec) -> [(key path, message), ...]`` run after the models validate."""
@@ -87,24 +106,104 @@ _SpecYamlLoader.add_implicit_resolver(
     list("-+0123456789."),
 )
 
+_BOOL_TAG = "tag:yaml.org,2002:bool"
+_INT_TAG = "tag:yaml.org,2002:int"
+_FLOAT_TAG = "tag:yaml.org,2002:float"
+# YAML 1.1 resolutions that silently change what was written: yes/no/on/off as booleans, dates,
+# '=' as a "value" key. Drop them (the scalars stay text); booleans are YAML 1.2's true/false.
+_DROPPED = {_BOOL_TAG, "tag:yaml.org,2002:timestamp", "tag:yaml.org,2002:value"}
+_SpecYamlLoader.yaml_implicit_resolvers = {
+    ch: [(tag, rx) for tag, rx in resolvers if tag not in _DROPPED]
+    for ch, resolvers in _SpecYamlLoader.yaml_implicit_resolvers.items()
+}
+_SpecYamlLoader.add_implicit_resolver(
+    _BOOL_TAG, re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF")
+)
+# Integers with a leading zero that are not octal (09, 0189) resolve as integers too, so that the
+# constructor refuses them like 010 instead of reading them as the text "09".
+_SpecYamlLoader.add_implicit_resolver(_INT_TAG, re.compile(r"^[-+]?0[0-9_]+$"), list("-+0"))
+
+_PLAIN_TAGS = frozenset(
+    f"tag:yaml.org,2002:{t}" for t in ("str", "int", "float", "bool", "null", "map", "seq")
+)
+"""The only tags a spec node may carry (the merge key ``<<`` is handled by the constructor)."""
+
 MAX_SCALAR = 1000
 """Longest number literal accepted (characters): a spec number is at most 1e12 anyway, and Python
 refuses to convert integer literals beyond 4300 digits."""
 
 
+def _node_fail(message: str, node: yaml.Node) -> _Fail:
+    fail = _Fail(message, node.start_mark.line + 1)
+    fail.node = node
+    return fail
+
+
+def _not_decimal(node: yaml.ScalarNode, loader: yaml.SafeLoader) -> _Fail | None:
+    """A problem if the number is written in base 60 or with a leading zero (None if fine)."""
+    text = str(node.value)
+    body = text.replace("_", "").lstrip("+-")
+    sign = "-" if text.startswith("-") else ""
+    if ":" in body:
+        try:
+            if node.tag == _INT_TAG:
+                meant = f"{yaml.SafeLoader.construct_yaml_int(loader, node)}"
+            else:
+                meant = f"{yaml.SafeLoader.construct_yaml_float(loader, node)!r}"
+        except ValueError:
+            meant = "a base-60 number"
+        return _node_fail(
+            f"expected a decimal number, got {text} (YAML 1.1 reads it as base 60: {meant}); "
+            f"numbers must be written in decimal: write {meant}, or quote the text if it is a "
+            "name",
+            node,
+        )
+    if node.tag == _INT_TAG and len(body) > 1 and body[0] == "0" and body[1].isdigit():
+        decimal = f"{sign}{int(body, 10)}"
+        return _node_fail(
+            f"expected a decimal number, got {text} (a leading zero: YAML 1.1 reads it as "
+            f"octal, YAML 1.2 as {decimal}); numbers must be written in decimal: write "
+            f"{decimal} without the leading zero, or quote the text if it is a name",
+            node,
+        )
+    return None
+
+
 def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> Any:
     if len(node.value) > MAX_SCALAR:
-        fail = _Fail(
+        raise _node_fail(
             f"expected a number, got an integer literal of {len(node.value)} characters "
             f"(a spec number is at most {MAX_MAGNITUDE:g} in magnitude)",
-            node.start_mark.line + 1,
+            node,
         )
-        fail.node = node
+    fail = _not_decimal(node, loader)
+    if fail is not None:
         raise fail
     return yaml.SafeLoader.construct_yaml_int(loader, node)
 
 
-_SpecYamlLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
+def _construct_float(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> Any:
+    if len(node.value) > MAX_SCALAR:
+        raise _node_fail(
+            f"expected a number, got a number literal of {len(node.value)} characters "
+            f"(a spec number is at most {MAX_MAGNITUDE:g} in magnitude)",
+            node,
+        )
+    fail = _not_decimal(node, loader)
+    if fail is not None:
+        raise fail
+    value = yaml.SafeLoader.construct_yaml_float(loader, node)
+    if math.isinf(value) and "inf" not in str(node.value).lower():
+        raise _node_fail(
+            f"expected a number, got {node.value} (beyond the double-precision range: it would "
+            f"read as infinity); spec numbers are at most {MAX_MAGNITUDE:g} in magnitude",
+            node,
+        )
+    return value
+
+
+_SpecYamlLoader.add_constructor(_INT_TAG, _construct_int)
+_SpecYamlLoader.add_constructor(_FLOAT_TAG, _construct_float)
 
 _MERGE_TAG = "tag:yaml.org,2002:merge"
 
@@ -180,6 +279,30 @@ def _check_expansion(root: yaml.Node, alias_uses: int) -> None:
                 )
             if id(c) not in size:
                 stack.append((c, False))
+
+
+def _check_tags(root: yaml.Node) -> None:
+    """Refuse any node (the top-level one included) whose tag is not plain YAML."""
+    stack = [root]
+    seen: set[int] = set()
+    while stack:
+        node = stack.pop()
+        if id(node) in seen:
+            continue
+        seen.add(id(node))
+        tag = node.tag
+        if tag not in _PLAIN_TAGS and tag != _MERGE_TAG:
+            shown = repr(f"!!{tag[18:]}" if tag.startswith("tag:yaml.org,2002:") else tag)
+            what = (
+                f"the tag {shown} is not accepted in a spec"
+                if tag in yaml.SafeLoader.yaml_constructors
+                else f"could not determine a constructor for the tag {shown}"
+            )
+            raise _Fail(f"YAML error: {what}{_TAG_HINT}", node.start_mark.line + 1)
+        stack.extend(reversed(_children(node)))
+
+
+_TAG_HINT = " (only plain YAML is accepted: no !!python or custom tags)"
 
 
 _STR_TAG = "tag:yaml.org,2002:str"
@@ -324,6 +447,7 @@ def _parse_yaml(text: str) -> tuple[Any, LineMap]:
         if node is None:
             raise _Fail("the spec is empty; it must be a YAML mapping (name: ..., system: ...)")
         _check_expansion(node, loader.alias_uses)
+        _check_tags(node)
         if not isinstance(node, yaml.MappingNode):
             kind = "a list" if isinstance(node, yaml.SequenceNode) else "a single value"
             raise _Fail(
@@ -341,7 +465,7 @@ def _parse_yaml(text: str) -> tuple[Any, LineMap]:
         mark = e.problem_mark or e.context_mark
         parts = "; ".join(p for p in (e.context, e.problem) if p)
         if isinstance(e, yaml.constructor.ConstructorError):
-            msg = f"YAML error: {parts} (only plain YAML is accepted: no !!python or custom tags)"
+            msg = f"YAML error: {parts}{_TAG_HINT}"
         elif isinstance(e, yaml.composer.ComposerError):
             msg = f"YAML error: {parts} (a spec is one YAML document)"
         else:
@@ -393,7 +517,7 @@ def _resolve_loc(loc: Iterable[Any], data: Any) -> tuple[str | int, ...]:
                 out.append(f"{el}_deg")
                 cur = cur[f"{el}_deg"]
                 continue
-        elif isinstance(cur, list):
+        elif isinstance(cur, list | tuple) or _is_array(cur):
             if isinstance(el, int) and 0 <= el < len(cur):
                 out.append(el)
                 cur = cur[el]
@@ -405,6 +529,11 @@ def _resolve_loc(loc: Iterable[Any], data: Any) -> tuple[str | int, ...]:
             cur = _MISSING
         # else: a union tag (S2, circle, rotation-input, H-matrix ...): not part of the path
     return tuple(out)
+
+
+def _is_array(x: Any) -> bool:
+    """A numpy array with at least one axis (the API accepts arrays where YAML has lists)."""
+    return type(x).__module__ == "numpy" and getattr(x, "ndim", 0) > 0
 
 
 def _lookup(data: Any, loc: Sequence[Any]) -> Any:
@@ -430,7 +559,7 @@ def _describe(
     if t == "missing":
         if loc and isinstance(loc[-1], int):  # a fixed-length tuple that is too short
             vec = _lookup(data, loc[:-1])
-            n = len(vec) if isinstance(vec, list) else "fewer"
+            n = len(vec) if isinstance(vec, list | tuple) or _is_array(vec) else "fewer"
             want = lengths.get(loc[:-1], loc[-1] + 1)
             return loc[:-1], f"expected a list of {want} items, got {n}: {show(vec)}"
         key = loc[-1] if loc else "?"
@@ -442,6 +571,8 @@ def _describe(
         msg = f"expected a number, got {got}"
         if isinstance(inp, bool):
             msg += " (true/false is not a number)"
+        elif isinstance(inp, complex):
+            msg += " (a complex number; spec values are real numbers)"
         elif isinstance(inp, str) and _parses_as_float(inp):
             msg += " (a quoted string: remove the quotes)"
         return loc, msg
@@ -523,13 +654,16 @@ def _line_of(loc: tuple[str | int, ...], lines: LineMap) -> int | None:
 
 def _raise(problems: list[dict[str, Any]], source: str) -> None:
     problems.sort(key=lambda p: (p["line"] is None, p["line"] or 0))
-    rendered = [_render(p, source) for p in problems]
-    if len(rendered) == 1:
+    rendered = [_render(p, source) for p in problems[:MAX_LISTED_PROBLEMS]]
+    if len(problems) == 1:
         message = rendered[0]
     else:
-        message = f"{source}: {len(rendered)} problems in the spec:\n" + "\n".join(
+        message = f"{source}: {len(problems)} problems in the spec:\n" + "\n".join(
             "  " + r for r in rendered
         )
+        more = len(problems) - len(rendered)
+        if more:
+            message += f"\n  ... and {more} more problem{'s' if more > 1 else ''}"
     first = problems[0]
     raise SpecError(
         message,
@@ -621,31 +755,148 @@ def parse_spec_text(
     return _validate(data, lines, source, validators)
 
 
-def load_spec(path: str | os.PathLike[str], *, validators: Iterable[Validator] = ()) -> Spec:
-    """Load and validate a spec file (see :func:`parse_spec_text`).
+def _path_text(path: Any) -> str:
+    """``path`` as text for messages and ``SpecError.file`` (a bad path type is a SpecError)."""
+    try:
+        raw = os.fspath(path)
+    except TypeError:
+        raise SpecError(
+            f"expected a file path (str or os.PathLike), got {type(path).__name__} "
+            f"{reprlib.repr(path)}"
+        ) from None
+    return os.fsdecode(raw)
+
+
+def _open_problem(e: OSError, source: str, what: str) -> str:
+    code = e.errno
+    if code == errno.ENOENT:
+        if os.path.islink(source):
+            return (
+                f"the {what} file is a symlink to a missing file ({os.readlink(source)}); "
+                "fix the link or give the file itself"
+            )
+        return f"the {what} file does not exist; check the path"
+    if code == errno.ELOOP:
+        return (
+            "the path is a symlink loop (too many levels of symbolic links); "
+            f"give the {what} file itself"
+        )
+    if code in (errno.EACCES, errno.EPERM):
+        return f"permission denied: cannot read the {what} file; check its permissions"
+    if code == errno.ENOTDIR:
+        return "a component of the path is not a folder; check the path"
+    if code == errno.ENAMETOOLONG:
+        return "the path is too long (File name too long); check the path"
+    return f"cannot open the {what} file: {e.strerror or e}"
+
+
+_KINDS = (
+    (stat.S_ISDIR, "a folder (directory)"),
+    (stat.S_ISFIFO, "a FIFO (named pipe)"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+)
+
+
+def _not_regular(mode: int, what: str) -> _Fail | None:
+    if stat.S_ISREG(mode):
+        return None
+    kind = next((k for test, k in _KINDS if test(mode)), "not a regular file")
+    return _Fail(f"this is {kind}, not a regular file; give the {what} file itself")
+
+
+def read_spec_bytes(
+    path: str | os.PathLike[str], what: str = "spec", *, max_bytes: int = MAX_BYTES
+) -> bytes:
+    """Read a small input file (a spec, a campaign, a verify target) safely, as bytes.
+
+    Only a regular file is read: folders, FIFOs, devices and sockets are refused from a ``stat``
+    before opening (a FIFO would block forever), and the file is then opened non-blocking and
+    checked again with ``fstat`` (no race with a swap). The size is checked before reading, and at
+    most ``max_bytes + 1`` bytes are ever read.
+
+    Parameters
+    ----------
+    path
+        The file.
+    what
+        What the file is, for messages ("spec", "campaign", ...).
+    max_bytes
+        Largest accepted size (default :data:`MAX_BYTES`).
 
     Raises
     ------
     SpecError
-        The file is missing, unreadable, too large, binary, not UTF-8, not YAML, or the spec is
-        invalid.
+        The path is malformed (NUL byte), the file is missing, a dangling symlink or a symlink
+        loop, unreadable, not a regular file, or too large. ``.file`` is the path.
     """
-    source = os.fspath(path)
+    source = _path_text(path)
+    shown = source
     try:
-        if not os.path.exists(source):
-            raise _Fail("the spec file does not exist")
-        if os.path.isdir(source):
-            raise _Fail("this is a directory, not a spec file")
-        size = os.path.getsize(source)
-        if size > MAX_BYTES:
-            raise _Fail(f"the file is too large ({size} bytes > {MAX_BYTES}); a spec is small text")
+        if "\x00" in source:
+            shown = repr(source)
+            raise _Fail(f"the {what} path contains a NUL byte; give a valid file path")
+        if not source:
+            shown = repr(source)
+            raise _Fail(f"the {what} path is empty; give a file path")
         try:
-            with open(source, "rb") as fh:
-                raw = fh.read(MAX_BYTES + 1)
+            st = os.stat(source)
         except OSError as e:
-            raise _Fail(f"cannot read the file: {e.strerror or e}") from None
-        text = _decode(raw)
-        data, lines = _parse_yaml(text)
+            raise _Fail(_open_problem(e, source, what)) from None
+        except ValueError as e:  # e.g. a path the OS cannot encode
+            raise _Fail(f"the {what} path is not valid ({e}); give a valid file path") from None
+        fail = _not_regular(st.st_mode, what)
+        if fail is not None:
+            raise fail
+        if st.st_size > max_bytes:
+            raise _Fail(
+                f"the file is too large ({st.st_size} bytes > {max_bytes}); a {what} is small text"
+            )
+        flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+        flags |= getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+        try:
+            fd = os.open(source, flags)
+        except OSError as e:
+            raise _Fail(_open_problem(e, source, what)) from None
+        try:
+            fail = _not_regular(os.fstat(fd).st_mode, what)  # swapped since the stat?
+            if fail is not None:
+                raise fail
+            chunks: list[bytes] = []
+            total = 0
+            while total <= max_bytes:
+                chunk = os.read(fd, max_bytes + 1 - total)
+                if not chunk:
+                    break
+                chunks.append(chunk)
+                total += len(chunk)
+        except OSError as e:
+            raise _Fail(f"cannot read the {what} file: {e.strerror or e}") from None
+        finally:
+            os.close(fd)
+        if total > max_bytes:
+            raise _Fail(
+                f"the file is too large (more than {max_bytes} bytes); a {what} is small text"
+            )
+    except _Fail as f:
+        raise _fail_to_spec_error(f, shown) from None
+    return b"".join(chunks)
+
+
+def load_spec(path: str | os.PathLike[str], *, validators: Iterable[Validator] = ()) -> Spec:
+    """Load and validate a spec file (see :func:`parse_spec_text` and :func:`read_spec_bytes`).
+
+    Raises
+    ------
+    SpecError
+        The file is missing, unreadable, not a regular file, too large, binary, not UTF-8, not
+        YAML, or the spec is invalid.
+    """
+    raw = read_spec_bytes(path)
+    source = _path_text(path)
+    try:
+        data, lines = _parse_yaml(_decode(raw))
     except _Fail as f:
         raise _fail_to_spec_error(f, source) from None
     return _validate(data, lines, source, validators)

@@ -245,6 +245,12 @@ MAX_SAMPLES = 10**9
 """Most verification samples (beyond it the sample arrays cannot be allocated)."""
 MAX_STEPS = 10**9
 """Most integration steps ``t_final / dt`` of one simulation."""
+INTERACTIVE_MAX_STEPS = 2 * 10**7
+"""Most integration steps (``t_final / dt`` times the number of controllers) ``geocbf simulate``
+runs without ``--max-steps``: at ~50-200 us a step that is up to about an hour."""
+MAX_RECORDS = 5 * 10**6
+"""Most recorded states ``geocbf simulate`` keeps in memory over all its runs (a recorded state
+takes ~1.5 kB while the run lasts, so this is several GB); ``--record-every`` lowers the count."""
 
 
 def _not_tiny(x: float) -> float:
