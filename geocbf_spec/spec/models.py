@@ -248,6 +248,12 @@ MAX_STEPS = 10**9
 MAX_NAME_LENGTH = 200
 """Longest spec or constraint name, in characters (names label the terminal output and figures;
 laying out a figure title of tens of kB took minutes)."""
+INTERACTIVE_MAX_STEPS = 2 * 10**7
+"""Most integration steps (``t_final / dt`` times the number of controllers) ``geocbf simulate``
+runs without ``--max-steps``: at ~50-200 us a step that is up to about an hour."""
+MAX_RECORDS = 5 * 10**6
+"""Most recorded states ``geocbf simulate`` keeps in memory over all its runs (a recorded state
+takes ~1.5 kB while the run lasts, so this is several GB); ``--record-every`` lowers the count."""
 
 
 def _not_tiny(x: float) -> float:
