@@ -1,14 +1,19 @@
 """Command-line front end: ``geocbf schema | check | simulate | verify``.
 
 Exit codes (SPEC.md): 0 success / pass, 1 verification failed, 2 invalid input (spec, file,
-options), 3 inconclusive; 4 is an internal error (a bug: please report it). Errors are one
-readable message on stderr, never a traceback (``--debug`` shows it).
+options, outputs; also a full disk under stdout), 3 inconclusive; 4 is an internal error (a bug:
+please report it); 130 interrupted; 141 stdout closed early (``| head``), quietly, as for a
+program killed by SIGPIPE. Errors are one readable message on stderr, never a traceback
+(``--debug`` shows it).
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
+import io
 import json
+import os
 import sys
 import traceback
 from collections.abc import Sequence
@@ -18,8 +23,12 @@ from typing import Any
 import numpy as np
 
 from .errors import GeocbfError, UsageError
+from .io import check_path_args
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_INCONCLUSIVE, EXIT_INTERNAL = 0, 1, 2, 3, 4
+EXIT_BROKEN_PIPE = 141
+"""stdout closed before the output was written (``geocbf ... | head``): 128 + SIGPIPE, the
+status a shell shows for a program killed by SIGPIPE; nothing is printed."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,7 +66,7 @@ def cmd_schema(args: argparse.Namespace) -> int:
     from .spec import spec_json_schema
 
     text = json.dumps(spec_json_schema(), indent=2) + "\n"
-    if args.out:
+    if args.out is not None:  # a file, a device, a FIFO or - (stdout)
         write_text(Path(args.out), text)
     else:
         sys.stdout.write(text)
@@ -122,7 +131,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from . import CONTROLLER_KINDS, load_spec
     from .api import simulate_spec
     from .build import input_bounds
-    from .io import ensure_writable_dir, write_json, write_npz
+    from .io import write_json, write_npz
 
     spec = load_spec(args.spec)
     kinds: list[str] = []
@@ -155,57 +164,62 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"--dt/--t-final: expected at most {MAX_STEPS:g} steps t_final/dt, got "
             f"{t_final / dt:.3g}; increase --dt or shorten --t-final"
         )
-    out = ensure_writable_dir(Path(args.out))
-    dirs = {k: out if len(kinds) == 1 else out / k for k in kinds}
-    if not args.force:
-        for d in dirs.values():
-            if (d / "summary.json").exists():
-                raise UsageError(
-                    f"--out: {d / 'summary.json'} exists; pass --force to overwrite "
-                    "or choose another folder"
-                )
-    runs = []
-    for k in kinds:
-        d = ensure_writable_dir(dirs[k])
-        progress = None if args.quiet else _progress_printer(f"simulate {k}")
-        r = simulate_spec(
-            spec,
-            kind=k,
-            t_final=args.t_final,
-            dt=args.dt,
-            record_every=args.record_every,
-            progress=progress,
-        )
-        write_npz(
-            d / "trajectory.npz",
-            t=r.t,
-            q=r.q,
-            v=r.v,
-            u=r.u,
-            V=r.V,
-            g=r.g,
-            h=r.h,
-            status=r.status.astype(str),
-            delta=r.delta,
-            tracking_error=r.tracking_error,
-            manifold_error=r.manifold_error,
-            q_ref=r.q_ref,
-            solve_time=r.solve_time,
-        )
-        summary = r.summary()
-        summary["spec"] = str(args.spec)
-        if not args.no_plots:
-            from .plots import plot_all
+    from .io import RunFolder
 
-            summary["plots"] = [str(p.name) for p in plot_all([r], d, spec, input_bounds(spec))]
-        write_json(d / "summary.json", summary)
-        runs.append((r, summary))
-    if len(kinds) > 1:
-        if not args.no_plots:
-            from .plots import plot_all
+    out = Path(args.out)
+    with RunFolder(
+        out,
+        command="simulate",
+        spec_path=args.spec,
+        force=args.force,
+        argv=getattr(args, "argv", None),
+    ) as run:  # refuses another run's folder before anything runs; swapped in whole at the end
+        base = run.staging
+        dirs = {k: base if len(kinds) == 1 else base / k for k in kinds}
+        runs = []
+        for k in kinds:
+            d = dirs[k]
+            d.mkdir(exist_ok=True)
+            progress = None if args.quiet else _progress_printer(f"simulate {k}")
+            r = simulate_spec(
+                spec,
+                kind=k,
+                t_final=args.t_final,
+                dt=args.dt,
+                record_every=args.record_every,
+                progress=progress,
+            )
+            write_npz(
+                d / "trajectory.npz",
+                t=r.t,
+                q=r.q,
+                v=r.v,
+                u=r.u,
+                V=r.V,
+                g=r.g,
+                h=r.h,
+                status=r.status.astype(str),
+                delta=r.delta,
+                tracking_error=r.tracking_error,
+                manifold_error=r.manifold_error,
+                q_ref=r.q_ref,
+                solve_time=r.solve_time,
+            )
+            summary = r.summary()
+            summary["spec"] = str(args.spec)
+            if not args.no_plots:
+                from .plots import plot_all
 
-            plot_all([r for r, _ in runs], out, spec, input_bounds(spec))
-        write_json(out / "comparison.json", [s for _, s in runs])
+                summary["plots"] = [str(p.name) for p in plot_all([r], d, spec, input_bounds(spec))]
+            write_json(d / "summary.json", summary)
+            runs.append((r, summary))
+        if len(kinds) > 1:
+            if not args.no_plots:
+                from .plots import plot_all
+
+                plot_all([r for r, _ in runs], base, spec, input_bounds(spec))
+            write_json(base / "comparison.json", [s for _, s in runs])
+        run.commit({"spec_name": spec.name, "controllers": kinds})
     # One-screen summary table.
     print(f"{spec.name}: t_final={runs[0][0].t[-1]:g}s, outputs in {out}")
     print(
@@ -220,6 +234,28 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"{s['median_step_time_us']:>9.0f}  {s['stop_reason']}"
         )
     return EXIT_OK
+
+
+# ------------------------------------------------------------------------------------ stdout
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that Python's final flush does not fail a second time."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        pass  # stdout is not a file (captured): nothing to silence
+
+
+def _stdout_full(exc: BaseException) -> bool:
+    """Report a full disk under stdout (an OSError without a file name) and silence stdout."""
+    if not (isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)):
+        return False
+    if exc.filename is not None:
+        return False
+    print("error: no space left on device while writing stdout", file=sys.stderr)
+    _silence_stdout()
+    return True
 
 
 # ---------------------------------------------------------------------------------------- parser
@@ -271,7 +307,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     debug = "--debug" in argv
     try:
         args = build_parser().parse_args(argv)
-        return int(args.func(args))
+        check_path_args(args)  # no empty path, no NUL byte, for every path option
+        args.argv = argv  # recorded in run manifests
+        code = int(args.func(args))
+        sys.stdout.flush()  # a full disk or a closed pipe on stdout shows here, not at exit
+        return code
     except GeocbfError as exc:
         if debug:
             traceback.print_exc()
@@ -280,7 +320,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # stdout closed early (| head): quiet, like a program SIGPIPE kills
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
     except Exception as exc:  # a bug: one line, the traceback only with --debug
+        if _stdout_full(exc):
+            return EXIT_INPUT
         if debug:
             traceback.print_exc()
         print(
@@ -289,6 +334,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return EXIT_INTERNAL
+    finally:  # stdout already failed (reported above): keep Python's exit flush from failing
+        try:
+            sys.stdout.flush()
+        except (OSError, ValueError):
+            _silence_stdout()
 
 
 if __name__ == "__main__":

@@ -447,10 +447,12 @@ def test_disk_full_mid_write_keeps_previous_results(
     rc = _run(out, spec, "--force")
     err = capsys.readouterr().err
     assert rc == 2, err
-    assert err.count("\n") == 1 and err.startswith("error: cannot write ")
-    assert "No space left on device" in err and "Traceback" not in err
-    assert _snapshot(out)[target] == snap[target]
-    _no_temp_files(out)
+    # issue 11: the message says what happened and names the output (not the staging) path
+    assert err.count("\n") == 1
+    assert err.startswith(f"error: no space left on device while writing {out / target};")
+    assert "Traceback" not in err
+    assert _snapshot(out) == snap  # the whole previous run, not only the file that failed
+    _no_temp_files(out.parent)
 
 
 def test_atomic_write_failure_leaves_old_file_and_no_temp(tmp_path: Path) -> None:

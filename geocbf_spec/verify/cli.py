@@ -14,7 +14,9 @@ run the deterministic feasibility shards; ``--out DIR`` keeps every finished sha
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -74,6 +76,12 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--replay",
         metavar="STATE_JSON",
         help='re-check one state, e.g. \'{"q": [..], "v": [..], "t": 0}\' (from a report)',
+    )
+    s.add_argument(
+        "--force",
+        action="store_true",
+        help="replace another run's --out folder or an existing --json file that is not a "
+        "verify report",
     )
     s.set_defaults(func=cmd_verify)
     return s
@@ -172,18 +180,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
         raise UsageError(f"--seed: expected an integer >= 0, got {args.seed}")
     if args.workers < 1:
         raise UsageError(f"--workers: expected an integer >= 1, got {args.workers}")
-    json_path = None
-    if args.json_path:
-        json_path = Path(args.json_path)
-        if json_path.is_dir():
-            raise UsageError(f"--json: {json_path} is a folder; give a file path")
-        if not json_path.parent.exists():
-            raise UsageError(f"--json: folder {json_path.parent} does not exist; create it first")
-    out_dir = None
-    if args.out:
-        from ..io import ensure_writable_dir
-
-        out_dir = ensure_writable_dir(Path(args.out), "--out")
+    json_path, out_dir = _check_outputs(args)
     if args.scheduler is not None and args.workers > 1:
         raise UsageError("--scheduler and --workers: give one (the cluster has its own workers)")
     camp, spec, source = _load(args.target)
@@ -225,41 +222,95 @@ def cmd_verify(args: argparse.Namespace) -> int:
     grid = parse_sweep(args.sweep)
     if camp is not None and camp.sweep:
         grid = {**{k: list(v) for k, v in camp.sweep.items()}, **grid}
-    if grid:
-        if out_dir is None:
-            raise UsageError("--sweep: give --out DIR for the table, the plot and the reports")
-        if camp is not None:
-            from .campaign import campaign_base_data
+    if grid and out_dir is None:
+        raise UsageError("--sweep: give --out DIR for the table, the plot and the reports")
+    from ..io import RunFolder
 
-            base = campaign_base_data(args.target, camp)
-        else:
-            from ..spec import parse_yaml
-
-            base, _ = parse_yaml(Path(args.target).read_bytes(), source=args.target)
-        code, _rows = run_sweep(
-            base,
-            grid,
+    run = None
+    if out_dir is not None:  # refuses another spec's folder; swapped in whole at the end
+        run = RunFolder(
             out_dir,
-            source=source,
-            campaign=camp,
-            campaign_path=args.target,
-            verify_kw=verify_kw,
+            command="verify",
+            spec_path=args.target,
+            force=args.force,
+            argv=getattr(args, "argv", None),
+            resumable=True,
         )
-        return code
-    report = verify_spec(
-        spec,
-        source=source,
-        shard_dir=None if out_dir is None else out_dir / "shards",
-        **verify_kw,
-    )
-    code = report.exit_code
-    if camp is not None:
-        report.data["campaign"] = compare(camp, report, args.target)
-        code = 0 if report.data["campaign"]["matches"] else 1
-    if json_path is not None:
+    with run if run is not None else contextlib.nullcontext():
+        if grid:
+            assert run is not None
+            if camp is not None:
+                from .campaign import campaign_base_data
+
+                base = campaign_base_data(args.target, camp)
+            else:
+                from ..spec import parse_yaml
+
+                base, _ = parse_yaml(Path(args.target).read_bytes(), source=args.target)
+            code, _rows = run_sweep(
+                base,
+                grid,
+                run.staging,
+                source=source,
+                campaign=camp,
+                campaign_path=args.target,
+                verify_kw=verify_kw,
+                shard_dir=run.shards,
+                shown=run.final,
+            )
+            run.commit({"kind": "sweep", "spec_name": spec.name})
+            return code
+        report = verify_spec(
+            spec,
+            source=source,
+            shard_dir=None if run is None else run.shards,
+            **verify_kw,
+        )
+        code = report.exit_code
+        if camp is not None:
+            report.data["campaign"] = compare(camp, report, args.target)
+            code = 0 if report.data["campaign"]["matches"] else 1
+        if run is not None:
+            report.write(run.staging / "report.json")
+            run.commit({"kind": "report", "spec_name": spec.name})
+    if json_path is not None:  # after the commit: never inside a folder about to be swapped
         report.write(json_path)
-    if out_dir is not None:
-        report.write(out_dir / "report.json")
     replay = f"geocbf verify {shlex.quote(args.target)} --replay"
     print(report.text(replay=replay))
     return code
+
+
+def _is_verify_output(data: Any) -> bool:
+    """A previous ``verify --json`` output: a report or a replayed state."""
+    return isinstance(data, dict) and (
+        {"verdict", "checks", "feasibility"} <= data.keys()
+        or {"margin", "linprog_margin", "infeasible"} <= data.keys()
+    )
+
+
+def _check_outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
+    """``(json path, out folder)``, refused before the run when writing them would lose data."""
+    from ..io import check_output_file
+
+    json_path = None
+    if args.json_path is not None:
+        json_path = Path(args.json_path)
+        if args.json_path != "-" and not json_path.parent.is_dir():
+            raise UsageError(f"--json: folder {json_path.parent} does not exist; create it first")
+        check_output_file(
+            args.json_path,
+            "--json",
+            force=args.force,
+            ours=_is_verify_output,
+            what="a geocbf verify report",
+        )
+    out_dir = None if args.out is None else Path(args.out)
+    if json_path is not None and out_dir is not None and args.json_path != "-":
+        j = Path(os.path.realpath(json_path))
+        o = Path(os.path.realpath(out_dir))
+        if j.is_relative_to(o):
+            raise UsageError(
+                f"--json: {json_path} is inside --out {out_dir}, which holds the run's own "
+                f"report.json; give a path outside it"
+            )
+    return json_path, out_dir

@@ -398,7 +398,9 @@ def _run_feasibility(
         ),
     }
     if store is not None:
-        info["shard_dir"] = str(store.folder)
+        from ..io import display_path
+
+        info["shard_dir"] = display_path(store.folder)  # a staged run: the folder it becomes
     return state["acc"], info
 
 

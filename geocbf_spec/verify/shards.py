@@ -20,7 +20,6 @@ import itertools
 import json
 import os
 import re
-import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -188,19 +187,22 @@ class ShardStore:
             return None
 
     def save(self, shard: Shard, parts: list[ChunkSummary]) -> None:
-        """Store a finished shard atomically (temp file in the folder, then rename)."""
-        p = self.path(shard)
-        fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=self.folder)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                arrays = _to_arrays(parts)
-                arrays["key"] = np.asarray(self.key)
-                arrays["ranges"] = np.asarray(shard, dtype=np.int64)
-                np.savez(fh, **arrays)  # type: ignore[arg-type]
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        """Store a finished shard atomically (temp file in the folder, then rename).
+
+        A full disk is an :class:`~geocbf_spec.errors.OutputError` naming the file; the shards
+        already stored stay, so a rerun resumes from them.
+        """
+        from ..io import atomic_write
+
+        arrays = _to_arrays(parts)
+        arrays["key"] = np.asarray(self.key)
+        arrays["ranges"] = np.asarray(shard, dtype=np.int64)
+        atomic_write(
+            self.path(shard),
+            lambda fh: np.savez(fh, **arrays),  # type: ignore[arg-type]
+            "wb",
+            regular_only=True,
+        )
 
 
 def _connect(scheduler: Any) -> tuple[Any, bool]:

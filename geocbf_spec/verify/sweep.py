@@ -251,10 +251,14 @@ def run_sweep(
     campaign_path: str | None = None,
     verify_kw: dict[str, Any],
     echo: Any = print,
+    shard_dir: Path | None = None,
+    shown: Path | None = None,
 ) -> tuple[int, list[dict[str, Any]]]:
     """Verify every variant of ``grid`` applied to the raw spec ``base``; write the outputs.
 
     Every variant is validated before the first verification runs (a bad variant fails fast).
+    Shards go to ``shard_dir`` (default ``out/shards``); messages name ``shown`` (default
+    ``out``), the folder a staged ``out`` becomes.
 
     Returns
     -------
@@ -275,7 +279,10 @@ def run_sweep(
     for k, (params, spec) in enumerate(zip(combos, specs, strict=True)):
         echo(f"sweep variant {k + 1}/{len(combos)}: {_label(params)}")
         rep = verify_spec(
-            spec, source=f"{source} [{_label(params)}]", shard_dir=out / "shards", **verify_kw
+            spec,
+            source=f"{source} [{_label(params)}]",
+            shard_dir=out / "shards" if shard_dir is None else shard_dir,
+            **verify_kw,
         )
         extra: dict[str, Any] = {}
         if campaign is not None:
@@ -308,6 +315,6 @@ def run_sweep(
     echo(
         f"sweep: {len(rows)} variants, {verdicts.count('pass')} pass, {verdicts.count('fail')} "
         f"fail, {verdicts.count('inconclusive')} inconclusive -> exit {code}; table and plot in "
-        f"{out}"
+        f"{out if shown is None else shown}"
     )
     return code, rows
