@@ -79,6 +79,8 @@ PATH_OPTIONS = {"spec": "SPEC", "target": "SPEC_OR_CAMPAIGN", "out": "--out", "j
 """argparse destinations holding a path, and the option name used in messages."""
 
 _STAGE = ".geocbf-stage-"
+_NAME = 64
+"""Characters of a name kept in the names of temporary files (a 255-byte name still works)."""
 _OLD = ".geocbf-old-"
 _DISPLAY: dict[str, str] = {}
 """Staging folder -> the output folder it becomes (messages name the final path)."""
@@ -259,7 +261,7 @@ def atomic_write(
         return _write_into(path_s, writer, mode, kind, shown)
     real = Path(where)
     try:
-        fd, tmp = tempfile.mkstemp(dir=real.parent, prefix=f".{real.name}.", suffix=".tmp")
+        fd, tmp = tempfile.mkstemp(dir=real.parent, prefix=f".{real.name[:_NAME]}.", suffix=".tmp")
     except OSError as exc:
         raise OutputError(
             f"{_why(exc, shown)} (in folder {display_path(real.parent)}); choose another path"
@@ -539,7 +541,8 @@ class RunFolder:
         resumable: bool = False,
         option: str = "--out",
     ) -> None:
-        self.final = Path(check_path(os.fspath(path), option))
+        # the real folder: a link to a folder stays a link, '..' and '.' are named by the folder
+        self.final = Path(os.path.realpath(check_path(os.fspath(path), option)))
         if os.fspath(path) == "-":
             raise UsageError(f"{option}: expected a folder, got '-' (stdout holds one file)")
         self.command = command
@@ -558,6 +561,12 @@ class RunFolder:
 
     # ------------------------------------------------------------------------------- enter
     def __enter__(self) -> RunFolder:
+        for p in self.final.parents:  # out/clf_qp of a run would mix two runs in one folder
+            if os.path.isfile(p / RUN_MANIFEST):
+                raise UsageError(
+                    f"{self.option}: {self.final} is inside the geocbf run folder {p}; choose a "
+                    "folder outside it"
+                )
         for p in [self.final, *self.final.parents]:
             if os.path.lexists(p):
                 break
@@ -668,13 +677,13 @@ class RunFolder:
         )
         # stale staging of killed runs: safe to remove, we hold the lock of this folder
         for d in (parent, final):
-            prefix = f".{final.name}" if d == parent else ""
+            prefix = f".{final.name[:_NAME]}" if d == parent else ""
             with contextlib.suppress(OSError):
                 for n in os.listdir(d):
                     if n.startswith((prefix + _STAGE, prefix + _OLD)):
                         _rmtree(d / n)
         where = final if self._inplace else parent
-        prefix = _STAGE if self._inplace else f".{final.name}{_STAGE}"
+        prefix = _STAGE if self._inplace else f".{final.name[:_NAME]}{_STAGE}"
         try:
             self.staging = Path(tempfile.mkdtemp(dir=where, prefix=prefix))
             os.chmod(self.staging, stat.S_IMODE(os.stat(final).st_mode))
@@ -721,7 +730,9 @@ class RunFolder:
             if _exchange(staging, final):
                 old = staging  # now holds the previous run
             else:  # no atomic exchange here: two renames (a reader may briefly see no folder)
-                old = Path(tempfile.mkdtemp(dir=staging.parent, prefix=f".{final.name}{_OLD}"))
+                old = Path(
+                    tempfile.mkdtemp(dir=staging.parent, prefix=f".{final.name[:_NAME]}{_OLD}")
+                )
                 os.rename(final, old / "run")
                 os.rename(staging, final)
         except BaseException:

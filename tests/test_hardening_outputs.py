@@ -410,6 +410,50 @@ def test_verify_json_never_replaces_an_unrelated_file(tmp_path: Path, specs, cap
     _one_error(capsys.readouterr().err, "inside --out")
 
 
+def test_out_inside_another_run_is_refused(tmp_path: Path, specs, capsys) -> None:
+    out = tmp_path / "out"
+    assert _sim(specs[0], out, "--controller", "geometric_pd,clf_qp") == 0
+    before = _tree(out)
+    capsys.readouterr()
+    assert _sim(specs[1], out / "clf_qp", "--force") == 2
+    _one_error(capsys.readouterr().err, "inside the geocbf run folder", str(out))
+    assert cli.main(["verify", str(specs[0]), "--quiet", "--out", str(out / "shards")]) == 2
+    assert _tree(out) == before
+
+
+def test_out_through_a_symlink_replaces_the_folder_and_keeps_the_link(
+    tmp_path: Path, specs
+) -> None:
+    (tmp_path / "real").mkdir()
+    link = tmp_path / "link"
+    link.symlink_to("real")
+    assert _sim(specs[0], link) == 0
+    assert _sim(specs[1], link, "--force") == 0
+    assert link.is_symlink() and os.readlink(link) == "real"
+    assert json.loads((tmp_path / "real" / "summary.json").read_text())["spec"] == str(specs[1])
+    _no_leftovers(tmp_path)
+
+
+def test_staging_left_by_a_killed_run_is_removed_by_the_next(tmp_path: Path, specs) -> None:
+    out = tmp_path / "out"
+    assert _sim(specs[0], out) == 0
+    before = _tree(out)
+    stale = tmp_path / ".out.geocbf-stage-killed"  # what kill -9 mid-run leaves
+    (stale / "clf_qp").mkdir(parents=True)
+    (stale / "clf_qp" / "summary.json").write_text("{}")
+    assert _tree(out) == before  # the killed run never touched the folder itself
+    assert _sim(specs[1], out, "--force") == 0
+    assert not stale.exists()
+    _no_leftovers(tmp_path)
+
+
+def test_names_of_255_bytes_still_work(tmp_path: Path, specs) -> None:
+    long = "n" * 255
+    assert _sim(specs[0], tmp_path / long) == 0
+    assert cli.main(["schema", "--out", str(tmp_path / (long[:250] + ".json"))]) == 0
+    _no_leftovers(tmp_path)
+
+
 # ------------------------------------------------------------------------ concurrency
 def test_a_folder_in_use_is_refused_naming_the_holder(tmp_path: Path, specs, capsys) -> None:
     out = tmp_path / "out"
