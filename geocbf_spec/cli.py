@@ -288,7 +288,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--t-final", type=float, dest="t_final")
     s.add_argument("--dt", type=float)
     s.add_argument("--record-every", type=int, default=1, dest="record_every")
-    s.add_argument("--force", action="store_true", help="overwrite existing results")
+    s.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the run already in --out, whole (never a folder of non-geocbf files)",
+    )
     s.add_argument("--no-plots", action="store_true", dest="no_plots")
     s.add_argument("--quiet", action="store_true", help="no progress output")
     s.set_defaults(func=cmd_simulate)

@@ -8,7 +8,9 @@ invalid input (spec, campaign, options, a sweep variant that does not validate).
 
 Scale: ``--workers K`` (processes) or ``--scheduler tcp://host:8786`` (an existing Dask cluster)
 run the deterministic feasibility shards; ``--out DIR`` keeps every finished shard under
-``DIR/shards`` so a rerun resumes (the report is identical in every case).
+``DIR/shards`` so a rerun resumes (the report is identical in every case). ``--out`` refuses a
+folder of another spec's run and ``--json`` an existing file that is not a verify report, unless
+``--force`` (:class:`geocbf_spec.io.RunFolder`).
 """
 
 from __future__ import annotations
