@@ -13,7 +13,7 @@ from ..manifolds.base import Manifold
 from ..reference import make_reference
 from ..rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows
 from ..tolerances import DEFAULT, Tolerances
-from .margin import MarginResult, box_margin, scaled_rows
+from .margin import MarginResult, box_margin, check_margin_size, scaled_rows
 from .sampling import Domain
 
 Array = NDArray[Any]
@@ -66,6 +66,7 @@ class VerifyContext:
         self.tol = tolerances
         self.manifold: Manifold = build_manifold(spec.system)
         self.constraints: ConstraintSet = build_constraints(spec)
+        self.candidates = check_margin_size(self.constraints.size)  # refuse before any work
         self.clf: CLFParams = build_clf(spec)
         self.reference = make_reference(spec.reference)
         self.ref0: Reference = self.reference(0.0)

@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 from itertools import combinations
+from math import comb
 from typing import Any
 
 import numpy as np
@@ -36,7 +37,14 @@ from numpy.typing import NDArray
 Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
 
-__all__ = ["MarginResult", "box_margin", "margin_linprog", "scaled_rows"]
+__all__ = [
+    "MarginResult",
+    "box_margin",
+    "check_margin_size",
+    "margin_candidates",
+    "margin_linprog",
+    "scaled_rows",
+]
 
 _LAMBDA_TOL = 1e-12
 """A candidate multiplier counts as non-negative when ``lambda_i >= -_LAMBDA_TOL``."""
@@ -119,6 +127,48 @@ def _normalise(w: Array, s: Array) -> tuple[Array, Array]:
     return lam, ok
 
 
+def margin_candidates(l: int) -> int:
+    """Candidate multipliers per state of the vertex enumeration for ``l`` rows (module doc):
+    ``l`` unit vectors, ``3 C(l,2)`` ratios, ``3 C(l,3)`` cross products, ``C(l,4)`` 4-D ones."""
+    return l + 3 * comb(l, 2) + 3 * comb(l, 3) + comb(l, 4)
+
+
+def check_margin_size(l: int, *, what: str = "verify") -> int:
+    """Refuse (:class:`~geocbf_spec.errors.UsageError`) a margin whose enumeration cannot be
+    done in bounded memory and time: more than ``MAX_MARGIN_CANDIDATES`` candidates per state.
+
+    Returns the candidate count otherwise.
+    """
+    from ..errors import UsageError
+    from .limits import (
+        MARGIN_BYTES_PER_CANDIDATE,
+        MARGIN_SECONDS_PER_CANDIDATE,
+        MAX_MARGIN_CANDIDATES,
+    )
+
+    n = margin_candidates(int(l))
+    if n > MAX_MARGIN_CANDIDATES:
+        most = max(k for k in range(1, 64) if margin_candidates(k) <= MAX_MARGIN_CANDIDATES)
+        need = n * MARGIN_BYTES_PER_CANDIDATE
+        secs = n * MARGIN_SECONDS_PER_CANDIDATE
+        mem = f"{need / 2**30:.3g} GiB" if need >= 2**30 else f"{need / 2**20:.3g} MiB"
+        raise UsageError(
+            f"{what}: {l} constraints need {n:.3g} candidate multipliers per state in the exact "
+            f"margin (l + 3 C(l,2) + 3 C(l,3) + C(l,4); about {mem} and {secs:.3g} s per sampled "
+            f"state), above the limit MAX_MARGIN_CANDIDATES = {MAX_MARGIN_CANDIDATES} (at most "
+            f"{most} constraints); verify a spec with at most {most} constraints (check and "
+            "simulate have no such limit)"
+        )
+    return n
+
+
+def _block_size(l: int) -> int:
+    """States per block of :func:`box_margin` (working memory below ``MARGIN_BLOCK_BYTES``)."""
+    from .limits import MARGIN_BLOCK_BYTES, MARGIN_BYTES_PER_CANDIDATE
+
+    return max(1, MARGIN_BLOCK_BYTES // (MARGIN_BYTES_PER_CANDIDATE * margin_candidates(l)))
+
+
 @lru_cache(maxsize=64)
 def _subsets(l: int, k: int) -> Array:
     return np.array(list(combinations(range(l), k)), dtype=np.intp).reshape(-1, k)
@@ -149,6 +199,19 @@ def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
     hi = np.asarray(hi, dtype=float)
     if l == 0:
         return MarginResult(np.full(S, np.inf), np.zeros((S, 0)))
+    check_margin_size(l, what="box_margin")
+    block = _block_size(l)
+    if S > block:  # exact: every state is independent; bounded memory, cache-sized blocks
+        parts = [box_margin(a[i : i + block], b[i : i + block], lo, hi) for i in range(0, S, block)]
+        return MarginResult(
+            np.concatenate([p.margin for p in parts]), np.concatenate([p.lam for p in parts])
+        )
+    return _box_margin(a, b, lo, hi)
+
+
+def _box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
+    """:func:`box_margin` of one block of states."""
+    S, l = b.shape
     groups: list[tuple[Array, Array, Array]] = []  # (F (S, m), lam (S, m, k), supports (m, k))
     # k = 1: lambda = e_i
     F1 = b + _sum_last(np.maximum(lo * a, hi * a))
