@@ -203,8 +203,109 @@ class ShardStore:
             raise
 
 
-def _connect(scheduler: Any) -> tuple[Any, bool]:
+_ADDRESS = re.compile(
+    r"tcp://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9](?:[A-Za-z0-9._-]*[A-Za-z0-9])?)"
+    r":(?P<port>[0-9]{1,5})"
+)
+_ADDRESS_FORM = "tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786"
+
+
+def _shown(x: Any, limit: int = 80) -> str:
+    r = repr(x)
+    return r if len(r) <= limit else r[: limit - 3] + "..." + f" ({len(r)} characters)"
+
+
+_INPROC = re.compile(r"inproc://[^/\s]+/(?P<pid>[0-9]+)/[0-9]+")
+
+
+def check_scheduler_address(address: Any, what: str = "--scheduler") -> tuple[str, int] | None:
+    """``(host, port)`` of a Dask scheduler address ``tcp://HOST:PORT``, else UsageError.
+
+    Only ``tcp://`` addresses are accepted as text, and the ``inproc://`` address of a
+    ``LocalCluster(processes=False)`` of this very process (then None is returned). A TLS or
+    other cluster: pass a configured ``dask.distributed.Client`` to
+    :func:`~geocbf_spec.verify.verify_spec` instead.
+    """
+    if not isinstance(address, str):
+        raise UsageError(
+            f"{what}: expected an address {_ADDRESS_FORM} (or, from Python, a "
+            f"dask.distributed.Client), got {type(address).__name__} {_shown(address)}"
+        )
+    inproc = _INPROC.fullmatch(address)
+    if inproc is not None and int(inproc["pid"]) == os.getpid():
+        return None
+    m = _ADDRESS.fullmatch(address)
+    port = int(m["port"]) if m else 0
+    if m is None or not 1 <= port <= 65535:
+        hint = ""
+        if inproc is not None:
+            hint = " (an inproc:// address only works inside the process that made the cluster)"
+        elif "://" in address and not address.startswith("tcp://"):
+            hint = f" (the scheme {address.split('://', 1)[0]!r} is not supported here)"
+        elif m is None and address.startswith("tcp://") and ":" not in address[6:].strip("[]"):
+            hint = " (the port is missing)"
+        elif m is not None:
+            hint = " (the port must be 1..65535)"
+        raise UsageError(
+            f"{what}: expected a Dask scheduler address {_ADDRESS_FORM}{hint}, got "
+            f"{_shown(address)}; start one with `dask scheduler` (it prints its address)"
+        )
+    return m["host"].strip("[]"), port
+
+
+def _probe(address: str, host: str, port: int, timeout: float) -> None:
+    """Connect to the scheduler and wait for the first bytes of its handshake (a Dask scheduler
+    sends it at once): an address that accepts and never answers fails after ``timeout`` s
+    (dask's own handshake read has no timeout)."""
+    import socket
+    import time
+
+    how = f"(--scheduler-timeout {timeout:g} s; raise it with --scheduler-timeout SECONDS)"
+    deadline = time.monotonic() + timeout
+    try:
+        sock = socket.create_connection((host, port), timeout=timeout)
+    except TimeoutError:
+        raise UsageError(
+            f"--scheduler: no connection to {address} within {timeout:g} s {how}; is a Dask "
+            "scheduler running there (`dask scheduler`)?"
+        ) from None
+    except OSError as exc:
+        raise UsageError(
+            f"--scheduler: cannot connect to the Dask scheduler at {address} "
+            f"({exc.strerror or exc}); start one with `dask scheduler` and workers with "
+            f"`dask worker {address}`"
+        ) from None
+    with sock:
+        got = 0
+        while got < 8:  # the size header of the scheduler's handshake message
+            left = deadline - time.monotonic()
+            try:
+                if left <= 0:
+                    raise TimeoutError
+                sock.settimeout(left)
+                chunk = sock.recv(8 - got)
+            except TimeoutError:
+                raise UsageError(
+                    f"--scheduler: {address} accepted the connection but sent no Dask handshake "
+                    f"within {timeout:g} s {how}; is it a Dask scheduler?"
+                ) from None
+            except OSError as exc:
+                raise UsageError(
+                    f"--scheduler: the connection to {address} failed ({exc.strerror or exc})"
+                ) from None
+            if not chunk:
+                raise UsageError(
+                    f"--scheduler: {address} closed the connection without a Dask handshake; "
+                    "is it a Dask scheduler?"
+                )
+            got += len(chunk)
+
+
+def _connect(scheduler: Any, timeout: float | None = None) -> tuple[Any, bool]:
     """A dask.distributed Client (and whether we own it) for an address or a Client."""
+    from .limits import SCHEDULER_TIMEOUT
+
+    timeout = SCHEDULER_TIMEOUT if timeout is None else float(timeout)
     try:
         from dask.distributed import Client
     except ImportError:
@@ -214,12 +315,16 @@ def _connect(scheduler: Any) -> tuple[Any, bool]:
         ) from None
     if isinstance(scheduler, Client):
         return scheduler, False
+    where = check_scheduler_address(scheduler)
+    if where is not None:  # tcp (an in-process inproc:// cluster cannot hang on a socket)
+        _probe(scheduler, *where, timeout)
     try:
-        return Client(str(scheduler), timeout="10s"), True
-    except (OSError, TimeoutError) as exc:
+        return Client(scheduler, timeout=f"{timeout}s"), True
+    except (OSError, TimeoutError, ValueError) as exc:
         raise UsageError(
-            f"--scheduler: cannot connect to the Dask scheduler at {scheduler!r} ({exc}); start "
-            "one with `dask scheduler` and workers with `dask worker tcp://HOST:8786`"
+            f"--scheduler: cannot connect to the Dask scheduler at {scheduler!r} ({exc}) within "
+            f"{timeout:g} s (--scheduler-timeout); start one with `dask scheduler` and workers "
+            f"with `dask worker {scheduler}`"
         ) from None
 
 
@@ -235,6 +340,7 @@ def execute_shards(
     done_cb: Callable[[int, Shard, list[ChunkSummary], bool], None],
     store: ShardStore | None = None,
     window: int | None = None,
+    scheduler_timeout: float | None = None,
 ) -> None:
     """Run every shard; call ``done_cb(i, shard, parts, resumed)`` in the driver as each ends.
 
@@ -244,11 +350,13 @@ def execute_shards(
     self-contained tasks on a Dask cluster with retries (a worker that dies only re-runs its
     shard); ``workers > 1`` uses a process pool whose workers build the context once
     (initializer) and which is restarted, with only the unfinished shards resubmitted, if a
-    worker process dies; otherwise the shards run here.
+    worker process dies; otherwise the shards run here. ``scheduler_timeout`` (seconds, default
+    ``limits.SCHEDULER_TIMEOUT``) bounds the connection to the scheduler. The pool's workers die
+    with this process (:func:`_init_pool_worker`).
     """
     todo = _pending(enumerate(shards), store, done_cb)
     if scheduler is not None:
-        _run_dask(todo, scheduler, ctx, probes, kw, key, done_cb, window)
+        _run_dask(todo, scheduler, ctx, probes, kw, key, done_cb, window, scheduler_timeout)
     elif workers <= 1:
         for i, shard in todo:
             done_cb(i, shard, [run_chunk(ctx, n0, n1, probes, **kw) for n0, n1 in shard], False)
@@ -279,8 +387,9 @@ def _run_dask(
     key: str,
     done_cb: Callable[[int, Shard, list[ChunkSummary], bool], None],
     window: int | None,
+    timeout: float | None = None,
 ) -> None:
-    client, own = _connect(scheduler)
+    client, own = _connect(scheduler, timeout)
     from dask.distributed import as_completed
 
     try:
@@ -315,6 +424,47 @@ def _run_dask(
             client.close()
 
 
+_PR_SET_PDEATHSIG = 1
+"""``prctl`` option of Linux: the signal a process gets when its parent dies."""
+
+
+def _die_with_parent(parent: int) -> None:
+    """Make this worker process end when the driver ``parent`` dies, even by SIGKILL.
+
+    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``. Everywhere: a daemon thread polling
+    ``os.getppid()`` (an orphan is re-parented) every 0.5 s.
+    """
+    import signal
+    import sys
+    import threading
+    import time
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the thread remains
+            pass
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(0.5)
+
+    if os.getppid() != parent:  # the driver died before the death signal was armed
+        os._exit(1)
+    threading.Thread(target=watch, name="geocbf-parent-watch", daemon=True).start()
+
+
+def _init_pool_worker(parent: int, *args: Any) -> None:
+    """Initializer of the pool's workers: die with the driver, then build the context."""
+    _die_with_parent(parent)
+    init_worker(*args)
+
+
 def _run_pool(
     todo: Iterator[tuple[int, Shard]],
     workers: int,
@@ -332,8 +482,8 @@ def _run_pool(
         ex = ProcessPoolExecutor(
             max_workers=workers,
             mp_context=mp.get_context(method),
-            initializer=init_worker,
-            initargs=(ctx.spec, ctx.seed, probes, kw),
+            initializer=_init_pool_worker,
+            initargs=(os.getpid(), ctx.spec, ctx.seed, probes, kw),
         )
         source = itertools.chain(retry, todo)
         retry = []
