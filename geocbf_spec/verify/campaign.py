@@ -23,6 +23,8 @@ is in the report and its JSON.
 from __future__ import annotations
 
 import copy
+import os
+import stat
 from pathlib import Path
 from typing import Any, Literal
 
@@ -30,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError,
 
 from ..errors import SpecError
 from ..spec import parse_yaml, validate_spec_data
+from .limits import MAX_SAMPLES, MAX_SEED
 
 __all__ = [
     "Campaign",
@@ -38,6 +41,7 @@ __all__ = [
     "deep_merge",
     "is_campaign",
     "load_campaign",
+    "read_input",
 ]
 
 Verdict = Literal["pass", "fail", "inconclusive"]
@@ -50,10 +54,14 @@ class _M(BaseModel):
 
 
 class CampaignSettings(_M):
-    """Verification settings of a campaign (see :class:`~geocbf_spec.verify.VerifySettings`)."""
+    """Verification settings of a campaign (see :class:`~geocbf_spec.verify.VerifySettings`).
 
-    samples: PositiveInt | None = None
-    seed: int | None = Field(default=None, ge=0)
+    Strict: ``seed: true`` or ``samples: "100"`` are refused, not converted."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    samples: PositiveInt | None = Field(default=None, le=MAX_SAMPLES)
+    seed: int | None = Field(default=None, ge=0, le=MAX_SEED)
     probes: PositiveInt | None = None
     lipschitz_pairs: int | None = Field(default=None, ge=0)
     margin_pairs: int | None = Field(default=None, ge=0)
@@ -106,6 +114,47 @@ class Campaign(_M):
         return v
 
 
+def read_input(path: str | Path) -> bytes:
+    """The bytes of a spec or campaign file, checked before reading: a regular file (not a FIFO,
+    device or folder) of at most ``spec.loader.MAX_BYTES`` (never reads more than that)."""
+    from ..spec.loader import MAX_BYTES
+
+    name = os.fspath(path)
+
+    def fail(why: str) -> SpecError:
+        return SpecError(f"{name}: {why}", file=name)
+
+    try:
+        fd = os.open(name, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))  # a FIFO cannot block
+    except FileNotFoundError:
+        raise fail("the file does not exist") from None
+    except IsADirectoryError:
+        raise fail("this is a folder; give a spec or campaign YAML file") from None
+    except (OSError, ValueError) as exc:  # ELOOP, EACCES, ENAMETOOLONG, a NUL byte
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise fail(f"cannot open the file ({why})") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise fail("this is a folder; give a spec or campaign YAML file")
+        if not stat.S_ISREG(st.st_mode):
+            raise fail("not a regular file (a FIFO, device or socket); give a YAML file")
+        if st.st_size > MAX_BYTES:
+            raise fail(f"the file is too large ({st.st_size} bytes > {MAX_BYTES}); a spec is small")
+        fh = os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+    with fh:
+        try:
+            raw = fh.read(MAX_BYTES + 1)
+        except OSError as exc:
+            raise fail(f"cannot read the file ({exc.strerror or exc})") from None
+    if len(raw) > MAX_BYTES:
+        raise fail(f"the file is too large (more than {MAX_BYTES} bytes); a spec is small")
+    return raw
+
+
 def deep_merge(base: Any, over: Any) -> Any:
     """``over`` merged into ``base``: mappings key by key (recursively); anything else replaces."""
     if isinstance(base, dict) and isinstance(over, dict):
@@ -132,7 +181,7 @@ def _errors(err: ValidationError) -> str:
 def campaign_base_data(path: str | Path, camp: Campaign) -> dict[str, Any]:
     """The raw spec mapping of a campaign (its spec file with the overrides merged)."""
     spec_path = (Path(path).parent / camp.spec).resolve()
-    base, _ = parse_yaml(spec_path.read_bytes(), source=str(spec_path))
+    base, _ = parse_yaml(read_input(spec_path), source=str(spec_path))
     return deep_merge(base, camp.overrides)
 
 
@@ -152,20 +201,20 @@ def load_campaign(path: str | Path, data: Any = None) -> tuple[Campaign, Any, st
     """
     path = Path(path)
     if data is None:
-        data, _ = parse_yaml(path.read_bytes(), source=str(path))
+        data, _ = parse_yaml(read_input(path), source=str(path))
     try:
         camp = Campaign.model_validate(data)
     except ValidationError as err:
         raise SpecError(f"{path}: invalid campaign: {_errors(err)}", file=str(path)) from None
     spec_path = (path.parent / camp.spec).resolve()
-    if not spec_path.is_file():
+    if not spec_path.exists():
         raise SpecError(
             f"{path}: spec: the spec file {camp.spec} (resolved to {spec_path}) does not exist; "
             "paths are relative to the campaign file",
             path="spec",
             file=str(path),
         )
-    base, _ = parse_yaml(spec_path.read_bytes(), source=str(spec_path))
+    base, _ = parse_yaml(read_input(spec_path), source=str(spec_path))
     merged = deep_merge(base, camp.overrides)
     from ..build import initial_state_problems
 

@@ -6,17 +6,22 @@ campaign with a ``sweep:`` block) exits 0 if every variant passes, 1 if any fail
 otherwise; ``--replay`` exits 1 when the replayed state is infeasible and 0 otherwise; 2 is
 invalid input (spec, campaign, options, a sweep variant that does not validate).
 
-Scale: ``--workers K`` (processes) or ``--scheduler tcp://host:8786`` (an existing Dask cluster)
-run the deterministic feasibility shards; ``--out DIR`` keeps every finished shard under
-``DIR/shards`` so a rerun resumes (the report is identical in every case).
+Scale: ``--workers K`` (processes, at most one per shard) or ``--scheduler tcp://host:8786`` (an
+existing Dask cluster; ``--scheduler-timeout`` bounds the connection) run the deterministic
+feasibility shards; ``--out DIR`` keeps every finished shard under ``DIR/shards`` so a rerun
+resumes (the report is identical in every case). Unless ``--quiet``, the planned work (samples,
+shards, constraints, variants) and an ETA are printed on stderr before the run, then its progress.
+Limits (refused up front with the estimate): :mod:`geocbf_spec.verify.limits`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +29,24 @@ import numpy as np
 
 from ..errors import UsageError
 
-__all__ = ["add_verify_parser", "cmd_verify", "replay_state"]
+__all__ = ["add_verify_parser", "cmd_verify", "parse_replay", "replay_state"]
+
+
+def _integer(text: str) -> int:
+    """argparse type: an integer, also written ``2e4`` or ``20_000``."""
+    t = text.strip()
+    try:
+        return int(t)
+    except ValueError:
+        pass
+    try:
+        x = float(t)
+    except ValueError:
+        x = math.nan
+    if not math.isfinite(x) or not x.is_integer():
+        shown = repr(text) if len(text) <= 40 else repr(text[:37]) + "..."
+        raise argparse.ArgumentTypeError(f"expected an integer, got {shown}")
+    return int(x)
 
 
 def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -42,17 +64,32 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
         ),
     )
     s.add_argument("target", metavar="SPEC_OR_CAMPAIGN", help="a spec YAML or a campaign YAML")
-    s.add_argument("--samples", type=int, help="states drawn from K (default: the spec's)")
-    s.add_argument("--seed", type=int, help="sampling seed (default: the spec's)")
+    s.add_argument(
+        "--samples", type=_integer, help="states drawn from K, at most 1e9 (default: the spec's)"
+    )
+    s.add_argument(
+        "--seed", type=_integer, help="sampling seed, 0 <= seed < 2**63 (default: the spec's)"
+    )
     s.add_argument("--json", dest="json_path", metavar="PATH", help="write the JSON report here")
     s.add_argument(
-        "--workers", type=int, default=1, help="processes (the report does not depend on it)"
+        "--workers",
+        type=_integer,
+        default=1,
+        help="processes, at most one per shard (the report does not depend on it)",
     )
     s.add_argument(
         "--scheduler",
         metavar="ADDRESS",
-        help="run the feasibility shards on an existing Dask cluster, e.g. tcp://host:8786 "
-        "(needs geocbf[dask]; the report does not depend on it)",
+        help="run the feasibility shards on an existing Dask cluster, tcp://HOST:PORT, e.g. "
+        "tcp://127.0.0.1:8786 (needs geocbf[dask]; the report does not depend on it)",
+    )
+    s.add_argument(
+        "--scheduler-timeout",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        dest="scheduler_timeout",
+        help="seconds allowed to connect to --scheduler (default 10)",
     )
     s.add_argument(
         "--out",
@@ -80,19 +117,29 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _progress(label: str) -> Any:
+    """Progress on stderr with an ETA: in place on a terminal (every 1%), else every 25% and at
+    least every minute."""
+    from .core import _duration
+
     tty = sys.stderr.isatty()
-    last = {"p": -1}
+    t0 = time.monotonic()
+    last = {"p": -1, "t": t0}
 
     def cb(frac: float) -> None:
         pct = int(100 * frac)
         step = 1 if tty else 25
-        if pct // step == last["p"]:
+        now = time.monotonic()
+        if pct // step == last["p"] and (tty or now - last["t"] < 60.0):
             return
         last["p"] = pct // step
+        last["t"] = now
+        eta = ""
+        if 0 < frac < 1:
+            eta = f", ETA {_duration((now - t0) * (1 - frac) / frac)}"
         if tty:
-            sys.stderr.write(f"\r{label}: {pct:3d}%" + ("\n" if pct >= 100 else ""))
+            sys.stderr.write(f"\r{label}: {pct:3d}%{eta}\033[K" + ("\n" if pct >= 100 else ""))
         else:
-            sys.stderr.write(f"{label}: {pct}%\n")
+            sys.stderr.write(f"{label}: {pct}%{eta}\n")
         sys.stderr.flush()
 
     return cb
@@ -101,18 +148,90 @@ def _progress(label: str) -> Any:
 def _load(target: str) -> tuple[Any, Any, str]:
     """``(campaign or None, spec, source)``."""
     from ..api import load_spec
-    from ..errors import SpecError
     from ..spec import parse_yaml
-    from .campaign import is_campaign, load_campaign
+    from .campaign import is_campaign, load_campaign, read_input
 
     p = Path(target)
-    if not p.is_file():
-        raise SpecError(f"{target}: the file does not exist", file=target)
-    data, _ = parse_yaml(p.read_bytes(), source=target)
+    data, _ = parse_yaml(read_input(p), source=target)  # stat first: size, regular file
     if is_campaign(data):
         camp, spec, source = load_campaign(p, data)
         return camp, spec, source
     return None, load_spec(p), target
+
+
+def parse_replay(text: str) -> dict[str, Any]:
+    """The ``--replay`` JSON text as a mapping (bounded length and depth, no duplicate keys);
+    :func:`replay_state` validates the values."""
+    from .limits import MAX_REPLAY_CHARS
+
+    form = '{"q": [...], "v": [...], "t": 0}'
+    if len(text) > MAX_REPLAY_CHARS:
+        raise UsageError(
+            f"--replay: expected a JSON state {form} of at most {MAX_REPLAY_CHARS} characters, "
+            f"got {len(text)} characters"
+        )
+
+    def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in items:
+            if k in out:
+                raise UsageError(f"--replay: the key {k!r} is given twice; expected {form}")
+            out[k] = v
+        return out
+
+    try:
+        state = json.loads(text, object_pairs_hook=pairs)
+    except UsageError:
+        raise
+    except RecursionError:
+        raise UsageError(f"--replay: the JSON is nested too deeply; expected {form}") from None
+    except ValueError as exc:  # JSONDecodeError, or an integer beyond 4300 digits
+        msg = exc.msg if isinstance(exc, json.JSONDecodeError) else "a number of over 4300 digits"
+        raise UsageError(f"--replay: not valid JSON ({msg}); expected {form}") from None
+    if not isinstance(state, dict):
+        raise UsageError(
+            f"--replay: expected a JSON object {form}, got a JSON {type(state).__name__}"
+        )
+    return state
+
+
+def _state_numbers(name: str, x: Any) -> np.ndarray:
+    """A replayed q, v or t as a float array: numbers only (no bool, no string), finite, at most
+    ``MAX_MAGNITUDE`` in magnitude, at most 2 levels of lists."""
+    from ..errors import StateError
+    from ..spec.models import MAX_MAGNITUDE
+    from .core import _is_real
+
+    def walk(y: Any, depth: int) -> Any:
+        if isinstance(y, list | tuple):
+            if depth >= 2:
+                raise UsageError(
+                    f"--replay: {name}: expected a list of numbers (a 3x3 matrix on SO3), got "
+                    "lists nested deeper"
+                )
+            return [walk(z, depth + 1) for z in y]
+        if isinstance(y, bool) or not isinstance(y, int | float):
+            raise UsageError(
+                f"--replay: {name}: expected numbers, got {type(y).__name__} {str(y)[:40]!r}"
+            )
+        if not _is_real(y):
+            what = f"an integer of {len(str(abs(y)))} digits" if isinstance(y, int) else repr(y)
+            raise StateError(f"--replay: {name}: expected finite numbers, got {what}")
+        if abs(y) > MAX_MAGNITUDE:
+            raise StateError(
+                f"--replay: {name}: expected numbers of magnitude at most {MAX_MAGNITUDE:g}, got "
+                f"{float(y):.3g}"
+            )
+        return float(y)
+
+    vals = walk(x, 0)
+    try:
+        return np.asarray(vals, dtype=float)
+    except ValueError:
+        raise UsageError(
+            f"--replay: {name}: expected a vector (or a 3x3 matrix on SO3), got rows of "
+            "different lengths"
+        ) from None
 
 
 def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
@@ -135,17 +254,38 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
     from .context import VerifyContext
     from .core import _audit_controller, _binding_names, recheck_state
 
+    if not isinstance(state, dict):
+        raise UsageError(
+            f"--replay: expected a mapping {{'q': [...], 'v': [...], 't': 0}}, got "
+            f"{type(state).__name__}"
+        )
+    keys = [str(k) for k in state]
+    missing = [k for k in ("q", "v") if k not in state]
+    extra = [k for k in keys if k not in ("q", "v", "t")]
+    if missing or extra:
+        got = ", ".join(repr(k[:40]) for k in keys[:10]) or "no keys"
+        raise UsageError(
+            f"--replay: expected exactly the keys q, v and optionally t, got {got}"
+            + (f" (missing {', '.join(missing)})" if missing else "")
+        )
+    q = _state_numbers("q", state["q"])
+    v = _state_numbers("v", state["v"])
+    t = _state_numbers("t", state.get("t", 0.0))
+    if t.ndim:
+        raise UsageError("--replay: t: expected one number (seconds)")
     ctx = VerifyContext(spec, 0)
-    try:
-        q = np.asarray(state["q"], dtype=float)
-        v = np.asarray(state["v"], dtype=float)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise UsageError(f"--replay: expected {{'q': [...], 'v': [...]}}, got {state!r}") from exc
     qp = _audit_controller(ctx)
-    qp.check_state(q, v)  # StateError (exit 2) when not on the manifold
-    an = ctx.analyse(q[None], v[None])
+    qp.check_state(q, v)  # StateError (exit 2) when of the wrong shape or not on the manifold
+    with np.errstate(all="ignore"):
+        an = ctx.analyse(q[None], v[None])
+    rows_ok = np.isfinite(an.rows.g).all() and np.isfinite(an.rows.h).all()
+    if not (rows_ok and np.isfinite(an.margin.margin).all()):
+        raise StateError(
+            "--replay: the constraint rows overflow at this state (not finite); replay a state "
+            "of the verification domain (a report's counterexample)"
+        )
     out = {
-        "t": float(state.get("t", 0.0)),
+        "t": float(t),
         "margin": float(an.margin.margin[0]),
         "binding_rows": _binding_names(ctx, an.margin.lam[0]),
         "in_C": bool(an.in_c[0]),
@@ -164,14 +304,32 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
 def cmd_verify(args: argparse.Namespace) -> int:
     """Run ``geocbf verify`` (see the module doc for the exit codes)."""
     from .campaign import compare
-    from .core import verify_spec
+    from .core import _shown, plan_text, verify_spec
+    from .limits import MAX_SAMPLES, MAX_SCHEDULER_TIMEOUT, MAX_SEED, MAX_WORKERS
+    from .shards import check_scheduler_address
 
-    if args.samples is not None and args.samples < 1:
-        raise UsageError(f"--samples: expected an integer >= 1, got {args.samples}")
-    if args.seed is not None and args.seed < 0:
-        raise UsageError(f"--seed: expected an integer >= 0, got {args.seed}")
-    if args.workers < 1:
-        raise UsageError(f"--workers: expected an integer >= 1, got {args.workers}")
+    if args.samples is not None and not 1 <= args.samples <= MAX_SAMPLES:
+        raise UsageError(
+            f"--samples: expected an integer in [1, {MAX_SAMPLES:g}] (MAX_SAMPLES), got "
+            f"{_shown(args.samples)}"
+        )
+    if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
+        raise UsageError(
+            f"--seed: expected an integer with 0 <= seed < 2**63, got {_shown(args.seed)}"
+        )
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise UsageError(
+            f"--workers: expected an integer in [1, {MAX_WORKERS}], got {_shown(args.workers)}"
+        )
+    if args.scheduler is not None:
+        check_scheduler_address(args.scheduler)
+    if args.scheduler_timeout is not None and not (
+        0 < args.scheduler_timeout <= MAX_SCHEDULER_TIMEOUT
+    ):
+        raise UsageError(
+            f"--scheduler-timeout: expected seconds in (0, {MAX_SCHEDULER_TIMEOUT:g}], got "
+            f"{args.scheduler_timeout}"
+        )
     json_path = None
     if args.json_path:
         json_path = Path(args.json_path)
@@ -188,13 +346,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
         raise UsageError("--scheduler and --workers: give one (the cluster has its own workers)")
     camp, spec, source = _load(args.target)
     if args.replay is not None:
-        try:
-            state = json.loads(args.replay)
-        except json.JSONDecodeError as exc:
-            raise UsageError(f"--replay: not valid JSON ({exc.msg}): {args.replay!r}") from None
-        if not isinstance(state, dict):
-            raise UsageError(f"--replay: expected a JSON object with q and v, got {args.replay!r}")
-        out = replay_state(spec, state)
+        out = replay_state(spec, parse_replay(args.replay))
         print(
             f"replay {args.target}: margin {out['margin']:.6g} (linprog "
             f"{out['linprog_margin']:.6g}), QP {out.get('qp_status')} "
@@ -212,20 +364,34 @@ def cmd_verify(args: argparse.Namespace) -> int:
     options.pop("samples", None)
     options.pop("seed", None)
     progress = None if args.quiet else _progress("verify: feasibility sampling")
+
+    def plan(p: dict[str, Any]) -> None:
+        print(plan_text(p), file=sys.stderr, flush=True)
+
     verify_kw: dict[str, Any] = dict(
         samples=samples,
         seed=seed,
         workers=args.workers,
         progress=progress,
         scheduler=args.scheduler,
+        scheduler_timeout=args.scheduler_timeout,
+        on_plan=None if args.quiet else plan,
         **options,
     )
-    from .sweep import parse_sweep, run_sweep
+    from .sweep import check_grid_size, parse_sweep, run_sweep
 
     grid = parse_sweep(args.sweep)
     if camp is not None and camp.sweep:
         grid = {**{k: list(v) for k, v in camp.sweep.items()}, **grid}
     if grid:
+        n_var = check_grid_size(grid)
+        if not args.quiet:
+            print(
+                f"sweep plan: {n_var} variant(s) of {', '.join(grid)}, each a full verification "
+                "(the plan of each follows)",
+                file=sys.stderr,
+                flush=True,
+            )
         if out_dir is None:
             raise UsageError("--sweep: give --out DIR for the table, the plot and the reports")
         if camp is not None:
@@ -234,8 +400,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
             base = campaign_base_data(args.target, camp)
         else:
             from ..spec import parse_yaml
+            from .campaign import read_input
 
-            base, _ = parse_yaml(Path(args.target).read_bytes(), source=args.target)
+            base, _ = parse_yaml(read_input(Path(args.target)), source=args.target)
         code, _rows = run_sweep(
             base,
             grid,

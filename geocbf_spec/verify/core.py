@@ -35,6 +35,7 @@ unless ``L`` and ``r`` are bounds. Otherwise a statistical statement is made (Cl
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -50,15 +51,24 @@ from ..manifolds.base import matvec
 from ..tolerances import DEFAULT
 from .context import VerifyContext, distance_to_dcbf
 from .feasibility import CLUSTER_EDGES, ChunkSummary, merge_summaries
+from .limits import MAX_SCHEDULER_TIMEOUT, MAX_SEED
 from .margin import margin_linprog
 from .report import VerifyReport
 from .sampling import r_sequence_alpha, state_distance
-from .shards import ShardHook, ShardStore, execute_shards, iter_shards, run_key, shard_total
+from .shards import (
+    ShardHook,
+    ShardStore,
+    check_scheduler_address,
+    execute_shards,
+    iter_shards,
+    run_key,
+    shard_total,
+)
 
 Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
 
-__all__ = ["VerifySettings", "verify_spec"]
+__all__ = ["VerifySettings", "plan_text", "verify_spec"]
 
 PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
 
@@ -123,28 +133,84 @@ class VerifySettings:
     lipschitz_safety: float = 2.0
 
     def validate(self) -> VerifySettings:
-        """Raise :class:`UsageError` on impossible settings; return self."""
-        checks = [
-            # 1e12 states is ~1e2 core-years at 3e5 states/s: anything larger is a typo
-            ("samples", 1 <= self.samples <= 10**12, "an integer in [1, 1e12]"),
-            ("seed", self.seed >= 0, "an integer >= 0"),
-            ("workers", self.workers >= 1, "an integer >= 1"),
-            ("probes", self.probes >= 1, "an integer >= 1"),
-            ("lipschitz_pairs", self.lipschitz_pairs >= 0, "an integer >= 0"),
-            ("margin_pairs", self.margin_pairs >= 0, "an integer >= 0"),
-            ("on_d_samples", self.on_d_samples >= 1, "an integer >= 1"),
-            ("confidence", 0.0 < self.confidence < 1.0, "a number in (0, 1)"),
-            ("chunk", self.chunk >= 16, "an integer >= 16"),
-            ("shard_chunks", self.shard_chunks >= 1, "an integer >= 1"),
-            ("rhos", len(self.rhos) >= 2 and all(r > 0 for r in self.rhos), "2+ positive"),
-            ("taus", len(self.taus) >= 1 and all(t > 0 for t in self.taus), "positive numbers"),
+        """Raise :class:`UsageError` on impossible settings (wrong types too); return self."""
+        from .limits import (
+            MAX_AUX_STATES,
+            MAX_CHUNK,
+            MAX_PROBES,
+            MAX_SAMPLES,
+            MAX_SEED,
+            MAX_WORKERS,
+        )
+
+        ints = [
+            ("samples", 1, MAX_SAMPLES),
+            ("seed", 0, MAX_SEED),
+            ("workers", 1, MAX_WORKERS),
+            ("probes", 1, MAX_PROBES),
+            ("lipschitz_pairs", 0, MAX_AUX_STATES),
+            ("margin_pairs", 0, MAX_AUX_STATES),
+            ("on_d_samples", 1, MAX_AUX_STATES),
+            ("max_counterexamples", 0, 10**4),
+            ("chunk", 16, MAX_CHUNK),
+            ("shard_chunks", 1, 10**6),
+            ("tail", 1, 10**5),
         ]
-        for name, ok, what in checks:
+        for name, lo, hi in ints:
+            x = getattr(self, name)
+            if not _is_int(x) or not lo <= x <= hi:
+                raise UsageError(
+                    f"verify settings: {name} must be an integer in [{lo}, {_big(hi)}], got "
+                    f"{_shown(x)}"
+                )
+        reals = [
+            ("confidence", _is_real(self.confidence) and 0.0 < self.confidence < 1.0, "in (0, 1)"),
+            (
+                "lipschitz_safety",
+                _is_real(self.lipschitz_safety) and 1.0 <= self.lipschitz_safety < 1e6,
+                "in [1, 1e6)",
+            ),
+        ]
+        for name, seq, least in (("rhos", self.rhos, 2), ("taus", self.taus, 1)):
+            ok = isinstance(seq, tuple | list) and len(seq) >= least and len(seq) <= 100
+            ok = ok and all(_is_real(r) and 0.0 < r < 1e12 for r in seq)
+            reals.append((name, ok, f"{least}+ (at most 100) positive finite numbers"))
+        for name, ok, what in reals:
             if not ok:
                 raise UsageError(
-                    f"verify settings: {name} must be {what}, got {getattr(self, name)!r}"
+                    f"verify settings: {name} must be {what}, got {_shown(getattr(self, name))}"
                 )
         return self
+
+
+def _is_int(x: Any) -> bool:
+    """An integer, not a bool (numpy integers count)."""
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool | np.bool_)
+
+
+def _is_real(x: Any) -> bool:
+    """A finite real number, not a bool."""
+    if not isinstance(x, numbers.Real) or isinstance(x, bool | np.bool_):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # an int beyond the float range
+        return False
+
+
+def _big(n: int) -> str:
+    return f"2**{n.bit_length()} - 1" if n > 10**12 and (n + 1) & n == 0 else f"{n:g}"
+
+
+def _shown(x: Any, limit: int = 60) -> str:
+    """``repr`` of a given value, shortened (a 250-digit seed does not fill the terminal)."""
+    r = repr(x)
+    kind = "" if isinstance(x, int | float | str | tuple | list) else f" ({type(x).__name__})"
+    if isinstance(x, bool | str):
+        kind = f" ({type(x).__name__})"
+    if len(r) > limit:
+        r = r[: limit - 3] + f"... ({len(r)} characters)"
+    return r + kind
 
 
 def _num(x: Any) -> float | None:
@@ -340,8 +406,12 @@ def _run_feasibility(
     scheduler: Any = None,
     shard_dir: Any = None,
     on_shard: ShardHook | None = None,
+    scheduler_timeout: float | None = None,
+    on_plan: Callable[[dict[str, Any]], None] | None = None,
 ) -> tuple[ChunkSummary, dict[str, Any]]:
-    """Feasibility summaries over deterministic shards (module :mod:`.shards`), merged in order."""
+    """Feasibility summaries over deterministic shards (module :mod:`.shards`), merged in order.
+
+    At most one process per shard runs (``workers`` is capped by the shard count)."""
     keep = max(st.max_counterexamples, st.lipschitz_pairs, 16)
     kw: dict[str, Any] = dict(
         taus=tuple(st.taus),
@@ -351,6 +421,9 @@ def _run_feasibility(
         margin_tol=ctx.tol.audit_margin,
     )
     total = shard_total(st.samples, st.chunk, st.shard_chunks)
+    workers = min(st.workers, total)
+    if on_plan is not None:
+        on_plan(_plan(ctx, st, probes, kw, total, workers, scheduler))
     key = run_key(ctx.spec, ctx.seed, st.chunk, kw, probes)
     store = None if shard_dir is None else ShardStore(shard_dir, key, ctx.spec.name, ctx.seed)
     # Shards finish in any order; they are merged into ``acc`` strictly in index order as soon
@@ -381,11 +454,12 @@ def _run_feasibility(
         ctx=ctx,
         probes=probes,
         kw=kw,
-        workers=st.workers,
+        workers=workers,
         scheduler=scheduler,
         key=key,
         done_cb=done,
         store=store,
+        scheduler_timeout=scheduler_timeout,
     )
     resumed = state["resumed"]
     info = {
@@ -394,12 +468,80 @@ def _run_feasibility(
         "shard_samples": st.chunk * st.shard_chunks,
         "run_key": key,
         "executor": (
-            "dask" if scheduler is not None else ("processes" if st.workers > 1 else "serial")
+            "dask" if scheduler is not None else ("processes" if workers > 1 else "serial")
         ),
+        "processes": 1 if scheduler is not None else workers,
     }
     if store is not None:
         info["shard_dir"] = str(store.folder)
     return state["acc"], info
+
+
+def _plan(
+    ctx: VerifyContext,
+    st: VerifySettings,
+    probes: tuple[Array, Array],
+    kw: dict[str, Any],
+    total: int,
+    workers: int,
+    scheduler: Any,
+) -> dict[str, Any]:
+    """The planned work of a run and an ETA measured on a short calibration chunk."""
+    import os
+
+    from .feasibility import run_chunk
+
+    l = ctx.constraints.size
+    n_cal = int(min(st.samples, st.chunk, max(64, min(2048, 200_000 // max(ctx.candidates, 1)))))
+    t0 = time.perf_counter()
+    run_chunk(ctx, 0, n_cal, probes, **kw)
+    rate = n_cal / max(time.perf_counter() - t0, 1e-9)  # states per second and process
+    par = 1 if scheduler is not None else max(1, min(workers, os.cpu_count() or 1))
+    aux = (st.margin_pairs + st.lipschitz_pairs) * (1 + len(st.rhos)) + st.on_d_samples * (l + 1)
+    feas_s = st.samples / rate / par
+    other_s = aux / rate
+    return {
+        "samples": st.samples,
+        "shards": total,
+        "shard_samples": st.chunk * st.shard_chunks,
+        "constraints": l,
+        "candidates_per_state": ctx.candidates,
+        "executor": (
+            "dask" if scheduler is not None else ("processes" if workers > 1 else "serial")
+        ),
+        "processes": None if scheduler is not None else workers,
+        "calibration_states": n_cal,
+        "states_per_s": rate,
+        "feasibility_eta_s": feas_s,
+        "other_checks_eta_s": other_s,
+        "eta_s": feas_s + other_s,
+    }
+
+
+def plan_text(plan: dict[str, Any]) -> str:
+    """One line of the planned work (:func:`verify_spec` ``on_plan``)."""
+    ex = plan["executor"]
+    who = "on the Dask cluster" if ex == "dask" else f"in {plan['processes']} process(es)"
+    eta = _duration(plan["eta_s"])
+    note = " (serial rate; the cluster's is higher)" if ex == "dask" else ""
+    return (
+        f"verify plan: {plan['samples']} samples in {plan['shards']} shard(s) of up "
+        f"to {plan['shard_samples']} {who}, {plan['constraints']} constraint(s) "
+        f"({plan['candidates_per_state']} margin candidates per state); "
+        f"{plan['states_per_s']:.3g} states/s per process -> ETA {eta}{note}"
+    )
+
+
+def _duration(s: float) -> str:
+    if s < 1:
+        return "< 1 s"
+    if s < 120:
+        return f"{s:.0f} s"
+    if s < 7200:
+        return f"{s / 60:.0f} min"
+    if s < 2 * 86400:
+        return f"{s / 3600:.1f} h"
+    return f"{s / 86400:.1f} days"
 
 
 # ---------------------------------------------------------------------------- singular set
@@ -936,6 +1078,8 @@ def verify_spec(
     scheduler: Any = None,
     shard_dir: Any = None,
     on_shard: ShardHook | None = None,
+    scheduler_timeout: float | None = None,
+    on_plan: Callable[[dict[str, Any]], None] | None = None,
     **options: Any,
 ) -> VerifyReport:
     """Verify Proposition 2's assumptions and Remark 5 for ``spec`` (module doc).
@@ -961,6 +1105,12 @@ def verify_spec(
         :mod:`.shards`).
     on_shard
         ``on_shard(done, total, (n0, n1))`` after each shard is finished and stored.
+    scheduler_timeout
+        Seconds allowed to connect to ``scheduler`` (default ``limits.SCHEDULER_TIMEOUT``).
+    on_plan
+        Called once before the sampling starts with the planned work (:func:`plan_text`):
+        samples, shards, constraints, margin candidates per state, processes and an ETA measured
+        on a short calibration run (only done when ``on_plan`` is given).
     **options
         Further :class:`VerifySettings` fields (``probes``, ``lipschitz_pairs``, ...).
 
@@ -970,18 +1120,39 @@ def verify_spec(
     """
     t_start = time.perf_counter()
     vs = spec.verification
+    given = {"samples": samples, "seed": seed, "workers": workers}
+    for name, x in given.items():
+        if x is not None and not _is_int(x):
+            raise UsageError(
+                f"verify_spec: {name} must be an integer, got {_shown(x)}; pass e.g. "
+                f"{name}={int(x) if _is_real(x) and float(x).is_integer() else 1}"
+            )
     st = VerifySettings(
         samples=int(samples if samples is not None else vs.samples),
         seed=int(seed if seed is not None else vs.seed),
         workers=int(workers),
     )
+    if seed is None and vs.seed > MAX_SEED:
+        raise UsageError(
+            f"verification.seed: expected an integer in [0, 2**63), got {_shown(vs.seed)}; pass "
+            "a smaller seed (seed=... or --seed)"
+        )
     if options:
         unknown = set(options) - set(VerifySettings.__dataclass_fields__)
         if unknown:
             raise UsageError(f"verify_spec: unknown options {sorted(unknown)}")
         st = replace(st, **options)
     st.validate()
-    ctx = VerifyContext(spec, st.seed, DEFAULT)
+    if scheduler is not None and isinstance(scheduler, str):
+        check_scheduler_address(scheduler, "verify_spec: scheduler")
+    if scheduler_timeout is not None and not (
+        _is_real(scheduler_timeout) and 0 < scheduler_timeout <= MAX_SCHEDULER_TIMEOUT
+    ):
+        raise UsageError(
+            f"verify_spec: scheduler_timeout must be a number of seconds in (0, "
+            f"{MAX_SCHEDULER_TIMEOUT:g}], got {_shown(scheduler_timeout)}"
+        )
+    ctx = VerifyContext(spec, st.seed, DEFAULT)  # refuses a margin that cannot be enumerated
     man = ctx.manifold
     qp = _audit_controller(ctx)
     probes_q, probes_v, _ = _draw_in_c(ctx, 1, st.probes)
@@ -994,6 +1165,8 @@ def verify_spec(
         scheduler=scheduler,
         shard_dir=shard_dir,
         on_shard=on_shard,
+        scheduler_timeout=scheduler_timeout,
+        on_plan=on_plan,
     )
     t_feas = time.perf_counter() - t_feas
     # covering radius

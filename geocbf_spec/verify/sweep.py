@@ -29,7 +29,14 @@ import yaml
 
 from ..errors import SpecError, UsageError
 
-__all__ = ["apply_assignment", "parse_sweep", "run_sweep", "sweep_exit_code", "variants"]
+__all__ = [
+    "apply_assignment",
+    "check_grid_size",
+    "parse_sweep",
+    "run_sweep",
+    "sweep_exit_code",
+    "variants",
+]
 
 _BARE = {"gamma": "constraints[*].gamma", "mu": "constraints[*].mu"}
 _TOKEN = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)|\[(\d+|\*)\]|(\.)")
@@ -112,6 +119,24 @@ def apply_assignment(data: dict[str, Any], key: str, value: Any) -> None:
                 walk(node[j], i + 1, f"{where}[{j}]")
 
     walk(data, 0, "")
+
+
+def check_grid_size(grid: dict[str, list[Any]]) -> int:
+    """The number of variants of ``grid`` (without building them); UsageError above
+    ``MAX_SWEEP_VARIANTS``."""
+    from math import prod
+
+    from .limits import MAX_SWEEP_VARIANTS
+
+    n = prod(len(v) for v in grid.values())
+    if n > MAX_SWEEP_VARIANTS:
+        sizes = " x ".join(f"{len(v)} ({k})" for k, v in grid.items())
+        raise UsageError(
+            f"--sweep: the grid has {n:.4g} variants ({sizes}), above the limit "
+            f"MAX_SWEEP_VARIANTS = {MAX_SWEEP_VARIANTS}; each variant is a full verification: "
+            "sweep fewer values"
+        )
+    return n
 
 
 def variants(grid: dict[str, list[Any]]) -> list[dict[str, Any]]:
@@ -268,6 +293,7 @@ def run_sweep(
     if not grid:
         raise UsageError("sweep: no parameters to sweep")
     keys = list(grid)
+    check_grid_size(grid)
     combos = variants(grid)
     specs = [build_variant(base, p, source=source, campaign=campaign is not None) for p in combos]
     (out / "variants").mkdir(parents=True, exist_ok=True)
