@@ -8,6 +8,7 @@ API), never a traceback, a hang or an unbounded allocation.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -122,9 +123,11 @@ def test_bad_scheduler_timeout_option(value, capsys):
 
 
 class _SilentServer:
-    """A TCP server on 127.0.0.1 that accepts every connection and never sends a byte."""
+    """A TCP server on 127.0.0.1 that accepts every connection and never sends a byte (or sends
+    ``reply``, then maybe closes)."""
 
-    def __init__(self) -> None:
+    def __init__(self, reply: bytes = b"", close: bool = False) -> None:
+        self.reply, self.close = reply, close
         self.sock = socket.socket()
         self.sock.bind(("127.0.0.1", 0))
         self.sock.listen(16)
@@ -139,6 +142,10 @@ class _SilentServer:
             try:
                 conn, _ = self.sock.accept()
                 self.accepted.append(conn)
+                if self.reply:
+                    conn.sendall(self.reply)
+                if self.close:
+                    conn.close()
             except OSError:
                 pass
 
@@ -178,6 +185,21 @@ def test_scheduler_that_accepts_and_never_answers_times_out(r3_spec):
         with pytest.raises(UsageError, match=r"within 1 s"):
             verify_spec(r3_spec, scheduler=address, scheduler_timeout=1, **KW)
         assert srv.accepted  # it really connected: the timeout is the handshake's
+
+
+@pytest.mark.parametrize(
+    "reply,close,needle",
+    [
+        (b"HTTP/1.1 400 Bad Request\r\n\r\n", False, "not a Dask handshake"),  # was MemoryError
+        (b"\xff" * 8, False, "not a Dask handshake"),  # was ValueError
+        (b"abc", True, "closed the connection without a Dask handshake"),
+        (b"\x10" + b"\x00" * 7, False, "no Dask handshake within 1 s"),  # a size, then silence
+    ],
+)
+def test_scheduler_that_answers_junk(r3_spec, reply, close, needle):
+    with _SilentServer(reply, close) as srv:
+        with pytest.raises(UsageError, match=needle):
+            verify_spec(r3_spec, scheduler=f"tcp://127.0.0.1:{srv.port}", scheduler_timeout=1, **KW)
 
 
 def test_refused_scheduler_port_is_a_usage_error(capsys):
@@ -258,6 +280,15 @@ def test_replay_off_the_manifold_and_valid_states(capsys):
     assert main(["verify", str(SO3), "--replay", good]) in (0, 1)
     assert "replay" in capsys.readouterr().out
     assert main(["verify", str(R3), "--replay", '{"q": [2, 0, 0], "v": [0, 0, 0], "t": 3}']) == 0
+
+
+def test_replay_of_a_far_state_is_not_an_internal_error(tmp_path, capsys):
+    far = '{"q": [1e12, 0, 0], "v": [1e12, 0, 0]}'  # HiGHS cannot take its rows (|b| ~ 1e36)
+    out = tmp_path / "r.json"
+    assert main(["verify", str(R3), "--replay", far, "--json", str(out)]) == 1
+    assert "linprog n/a" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert data["linprog_margin"] is None and "linprog" in data["linprog_note"]
 
 
 def test_replay_api_raises_typed_errors(r3_spec):
@@ -475,6 +506,20 @@ def test_verify_spec_raises_typed_errors(r3_spec, kw, name):
     assert isinstance(info.value, GeocbfError)
 
 
+@pytest.mark.parametrize(
+    "kw,name",
+    [
+        ({"progress": "x"}, "progress"),
+        ({"on_plan": 5}, "on_plan"),
+        ({"on_shard": 3}, "on_shard"),
+        ({"shard_dir": 123}, "shard_dir"),
+    ],
+)
+def test_verify_spec_refuses_bad_callbacks_and_folders(r3_spec, kw, name):
+    with pytest.raises(UsageError, match=name):
+        verify_spec(r3_spec, **{**KW, **kw})
+
+
 def test_numpy_integers_are_accepted(r3_spec):
     rep = verify_spec(r3_spec, **{**KW, "samples": np.int64(600), "seed": np.int32(2)})
     assert rep.data["settings"]["samples"] == 600 and rep.data["settings"]["seed"] == 2
@@ -515,7 +560,8 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_workers_die_with_a_killed_driver():
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_workers_die_with_a_killed_driver(sig):
     argv = ["verify", str(R3), "--quiet", "--samples", "100000000", "--workers", "2"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "geocbf_spec.cli", *argv],
@@ -532,7 +578,7 @@ def test_workers_die_with_a_killed_driver():
             kids = _children(proc.pid)
         assert len(kids) >= 2, "the worker pool never started"
         time.sleep(0.5)  # let the workers finish their initializer
-        os.kill(proc.pid, signal.SIGKILL)
+        os.kill(proc.pid, sig)
         proc.wait(30)
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and any(_alive(k) for k in kids):

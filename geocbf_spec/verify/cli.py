@@ -347,9 +347,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
     camp, spec, source = _load(args.target)
     if args.replay is not None:
         out = replay_state(spec, parse_replay(args.replay))
+        lp = out["linprog_margin"]
         print(
             f"replay {args.target}: margin {out['margin']:.6g} (linprog "
-            f"{out['linprog_margin']:.6g}), QP {out.get('qp_status')} "
+            f"{'n/a' if lp is None else format(lp, '.6g')}), QP {out.get('qp_status')} "
             f"(feasible {out.get('qp_feasible')}), in C {out['in_C']}, binding "
             f"{out['binding_rows']} -> {'INFEASIBLE' if out['infeasible'] else 'feasible'}"
         )

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -354,11 +355,16 @@ def recheck_state(ctx: VerifyContext, q: Array, v: Array, qp: Controller | None 
     """Independent re-check of one state: linprog margin and the QP backend's verdict."""
     r = ctx.rows(q[None], v[None])
     a, b = ctx.scaled(r)
+    note = None
     try:
         lp: float | None = margin_linprog(a[0], b[0], ctx.lo, ctx.hi)
     except ImportError:  # scipy is optional at run time: the QP backends still re-check
         lp = None
+    except (RuntimeError, ValueError) as exc:  # HiGHS refuses rows beyond its range (|b| ~ 1e20)
+        lp, note = None, f"linprog could not solve this state: {str(exc)[:200]}"
     out: dict[str, Any] = {"linprog_margin": _num(lp)}
+    if note is not None:
+        out["linprog_note"] = note
     if qp is not None:
         try:
             res = qp.step(0.0, q, v)
@@ -487,8 +493,6 @@ def _plan(
     scheduler: Any,
 ) -> dict[str, Any]:
     """The planned work of a run and an ETA measured on a short calibration chunk."""
-    import os
-
     from .feasibility import run_chunk
 
     l = ctx.constraints.size
@@ -1127,6 +1131,11 @@ def verify_spec(
                 f"verify_spec: {name} must be an integer, got {_shown(x)}; pass e.g. "
                 f"{name}={int(x) if _is_real(x) and float(x).is_integer() else 1}"
             )
+    for name, fn in (("progress", progress), ("on_shard", on_shard), ("on_plan", on_plan)):
+        if fn is not None and not callable(fn):
+            raise UsageError(f"verify_spec: {name} must be a callable or None, got {_shown(fn)}")
+    if shard_dir is not None and not isinstance(shard_dir, str | os.PathLike):
+        raise UsageError(f"verify_spec: shard_dir must be a folder path, got {_shown(shard_dir)}")
     st = VerifySettings(
         samples=int(samples if samples is not None else vs.samples),
         seed=int(seed if seed is not None else vs.seed),

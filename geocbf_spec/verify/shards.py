@@ -20,6 +20,7 @@ import itertools
 import json
 import os
 import re
+import struct
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -254,9 +255,10 @@ def check_scheduler_address(address: Any, what: str = "--scheduler") -> tuple[st
 
 
 def _probe(address: str, host: str, port: int, timeout: float) -> None:
-    """Connect to the scheduler and wait for the first bytes of its handshake (a Dask scheduler
-    sends it at once): an address that accepts and never answers fails after ``timeout`` s
-    (dask's own handshake read has no timeout)."""
+    """Connect to the scheduler and read its handshake message (a Dask scheduler sends it at
+    once: a size of 8 bytes, then that many bytes) within ``timeout`` s: an address that accepts
+    and never answers, or answers junk, fails here (dask's own handshake read has no timeout and
+    allocates whatever size junk announces)."""
     import socket
     import time
 
@@ -275,30 +277,40 @@ def _probe(address: str, host: str, port: int, timeout: float) -> None:
             f"({exc.strerror or exc}); start one with `dask scheduler` and workers with "
             f"`dask worker {address}`"
         ) from None
-    with sock:
-        got = 0
-        while got < 8:  # the size header of the scheduler's handshake message
+
+    def fail_read(why: str) -> UsageError:
+        return UsageError(f"--scheduler: {address} {why}; is it a Dask scheduler?")
+
+    def read(n: int) -> bytes:
+        buf = b""
+        while len(buf) < n:
             left = deadline - time.monotonic()
             try:
                 if left <= 0:
                     raise TimeoutError
                 sock.settimeout(left)
-                chunk = sock.recv(8 - got)
+                chunk = sock.recv(min(n - len(buf), 65536))
             except TimeoutError:
-                raise UsageError(
-                    f"--scheduler: {address} accepted the connection but sent no Dask handshake "
-                    f"within {timeout:g} s {how}; is it a Dask scheduler?"
+                raise fail_read(
+                    f"accepted the connection but sent no Dask handshake within {timeout:g} s {how}"
                 ) from None
             except OSError as exc:
-                raise UsageError(
-                    f"--scheduler: the connection to {address} failed ({exc.strerror or exc})"
-                ) from None
+                raise fail_read(f"broke the connection ({exc.strerror or exc})") from None
             if not chunk:
-                raise UsageError(
-                    f"--scheduler: {address} closed the connection without a Dask handshake; "
-                    "is it a Dask scheduler?"
-                )
-            got += len(chunk)
+                raise fail_read("closed the connection without a Dask handshake")
+            buf += chunk
+        return buf
+
+    with sock:
+        # the handshake message: its size (8 bytes, as dask writes it), then that many bytes
+        (size,) = struct.unpack("Q", read(8))
+        if not 0 < size <= _MAX_HANDSHAKE:
+            raise fail_read(f"answered with something that is not a Dask handshake (size {size})")
+        read(size)
+
+
+_MAX_HANDSHAKE = 1 << 20
+"""Largest accepted handshake message of a scheduler (bytes; a real one is a few hundred)."""
 
 
 def _connect(scheduler: Any, timeout: float | None = None) -> tuple[Any, bool]:
@@ -320,9 +332,10 @@ def _connect(scheduler: Any, timeout: float | None = None) -> tuple[Any, bool]:
         _probe(scheduler, *where, timeout)
     try:
         return Client(scheduler, timeout=f"{timeout}s"), True
-    except (OSError, TimeoutError, ValueError) as exc:
+    except Exception as exc:  # dask raises OSError, ValueError, even MemoryError on junk
         raise UsageError(
-            f"--scheduler: cannot connect to the Dask scheduler at {scheduler!r} ({exc}) within "
+            f"--scheduler: cannot connect to the Dask scheduler at {scheduler!r} "
+            f"({type(exc).__name__}: {str(exc)[:200]}) within "
             f"{timeout:g} s (--scheduler-timeout); start one with `dask scheduler` and workers "
             f"with `dask worker {scheduler}`"
         ) from None
