@@ -625,7 +625,7 @@ def test_fifo_target_is_refused_without_blocking(tmp_path):
         ("{d}", "this is a folder"),
         ("{d}/missing.yaml", "does not exist"),
         ("{d}/loop.yaml", "symbolic links"),
-        ("{d}/a\x00b", "null byte"),
+        ("{d}/a\x00b", "NUL byte"),
     ],
 )
 def test_other_bad_targets(target, needle, tmp_path, capsys):

@@ -23,8 +23,6 @@ is in the report and its JSON.
 from __future__ import annotations
 
 import copy
-import os
-import stat
 from pathlib import Path
 from typing import Any, Literal
 
@@ -114,45 +112,12 @@ class Campaign(_M):
         return v
 
 
-def read_input(path: str | Path) -> bytes:
-    """The bytes of a spec or campaign file, checked before reading: a regular file (not a FIFO,
-    device or folder) of at most ``spec.loader.MAX_BYTES`` (never reads more than that)."""
-    from ..spec.loader import MAX_BYTES
+def read_input(path: str | Path, what: str = "spec or campaign") -> bytes:
+    """The bytes of a spec or campaign file (:func:`geocbf_spec.spec.read_spec_bytes`: a regular
+    file of bounded size, checked before reading)."""
+    from ..spec import read_spec_bytes
 
-    name = os.fspath(path)
-
-    def fail(why: str) -> SpecError:
-        return SpecError(f"{name}: {why}", file=name)
-
-    try:
-        fd = os.open(name, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))  # a FIFO cannot block
-    except FileNotFoundError:
-        raise fail("the file does not exist") from None
-    except IsADirectoryError:
-        raise fail("this is a folder; give a spec or campaign YAML file") from None
-    except (OSError, ValueError) as exc:  # ELOOP, EACCES, ENAMETOOLONG, a NUL byte
-        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        raise fail(f"cannot open the file ({why})") from None
-    try:
-        st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise fail("this is a folder; give a spec or campaign YAML file")
-        if not stat.S_ISREG(st.st_mode):
-            raise fail("not a regular file (a FIFO, device or socket); give a YAML file")
-        if st.st_size > MAX_BYTES:
-            raise fail(f"the file is too large ({st.st_size} bytes > {MAX_BYTES}); a spec is small")
-        fh = os.fdopen(fd, "rb")
-    except BaseException:
-        os.close(fd)
-        raise
-    with fh:
-        try:
-            raw = fh.read(MAX_BYTES + 1)
-        except OSError as exc:
-            raise fail(f"cannot read the file ({exc.strerror or exc})") from None
-    if len(raw) > MAX_BYTES:
-        raise fail(f"the file is too large (more than {MAX_BYTES} bytes); a spec is small")
-    return raw
+    return read_spec_bytes(path, what)
 
 
 def deep_merge(base: Any, over: Any) -> Any:
