@@ -3,6 +3,13 @@
 Both problems (the QP and the least-violation LP) are built ONCE, with a ``cp.Parameter`` for
 every per-step quantity and H, lambda as constants, and checked to be DPP: re-solving only
 re-substitutes parameter values into the cached canonicalisation (no rebuild).
+
+Each has a twin over the same variables, parameters and constraints, solved with Clarabel's
+equilibration off: the retry when Clarabel fails. A ``cp.Problem`` caches its Clarabel solver
+and later solves update that solver's settings in place; equilibration is an immutable setting,
+which cvxpy 1.7 refuses to change ("Attempt to modify immutable setting") and cvxpy 1.9 rebuilds
+the solver for. Solving each problem always with the same options keeps every cvxpy version on
+the plain data-update path.
 """
 
 from __future__ import annotations
@@ -59,6 +66,9 @@ class CvxpyBackend(QPBackendBase):
         The QP (``cp.Problem``), built once; ``problem.is_dpp()`` holds.
     lp_problem
         The least-violation LP, built once; DPP too.
+    retry_problem, lp_retry_problem
+        The same problems (shared variables, parameters and constraints) for the retry without
+        equilibration: each ``cp.Problem`` is always solved with the same solver options.
 
     Raises
     ------
@@ -79,6 +89,7 @@ class CvxpyBackend(QPBackendBase):
         s = structure
         ws = self.ws
         self._settings = dict(qp_tol.clarabel_settings)
+        self._retry_settings = {**self._settings, "equilibrate_enable": False}
         l = s.n_cbf
 
         # ---- the QP: the canonical rows, in the canonical order and sign (one-sided "<="), so
@@ -125,10 +136,13 @@ class CvxpyBackend(QPBackendBase):
         self.lp_problem = cp.Problem(cp.Minimize(self.t), self._lp_cons)
         if not self.lp_problem.is_dpp():
             raise SolverError("CvxpyBackend: the least-violation LP is not DPP; a bug in geocbf")
+        # the retry twins: their canonicalisation (and Clarabel solver) is cached on first use
+        self.retry_problem = cp.Problem(self.problem.objective, self._qp_cons)
+        self.lp_retry_problem = cp.Problem(self.lp_problem.objective, self._lp_cons)
         self._mu = np.zeros(ws.M)
         self._lp_mu = np.zeros(ws.lp_A.shape[0])
 
-    def _run(self, problem: cp.Problem) -> tuple[str, int, str]:
+    def _run(self, problem: cp.Problem, retry: cp.Problem) -> tuple[str, int, str]:
         # cvxpy warns "Solution may be inaccurate" on optimal_inaccurate; that status is ours
         # to report (an inaccurate_fallback with its message), not a stray stderr line per step
         with warnings.catch_warnings():
@@ -137,9 +151,14 @@ class CvxpyBackend(QPBackendBase):
                 problem.solve(solver=cp.CLARABEL, **self._settings)
             except cp.error.SolverError:
                 # Clarabel stops with "InsufficientProgress" on ~0.1% of well-posed random QPs;
-                # without its equilibration all of those we found solve. Retry once that way.
+                # without its equilibration all of those we found solve. Retry once that way, on
+                # the twin problem (never by changing this problem's settings: module docstring).
                 # Nothing is trusted: the caller recomputes residuals and KKT conditions.
-                problem.solve(solver=cp.CLARABEL, equilibrate_enable=False, **self._settings)
+                problem = retry
+                try:
+                    problem.solve(solver=cp.CLARABEL, **self._retry_settings)
+                except cp.error.SolverError as exc:
+                    return ERROR, 0, f"Clarabel failed with and without equilibration: {exc}"
         status = problem.status
         stats = problem.solver_stats
         iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
@@ -207,7 +226,7 @@ class CvxpyBackend(QPBackendBase):
         self, capped: np.ndarray | None
     ) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
         ws = self.ws
-        outcome, iters, msg = self._run(self.problem)
+        outcome, iters, msg = self._run(self.problem, self.retry_problem)
         if outcome != OPTIMAL:
             return None, None, outcome, iters, msg
         if self.v.value is None or (ws.has_clf and self.delta.value is None):
@@ -228,7 +247,7 @@ class CvxpyBackend(QPBackendBase):
             self.q_nlo.value = ws.lp_b[3:6].copy()
         self.q_G.value = ws.lp_A[ws.lp_i_cbf :, :3].copy()
         self.q_r.value = ws.lp_b[ws.lp_i_cbf :].copy()
-        outcome, iters, msg = self._run(self.lp_problem)
+        outcome, iters, msg = self._run(self.lp_problem, self.lp_retry_problem)
         if outcome != OPTIMAL:
             return None, None, outcome, iters, msg
         if self.lv.value is None or self.t.value is None:
