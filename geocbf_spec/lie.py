@@ -81,34 +81,68 @@ def rotation_angle(R: ArrayLike) -> Array:
     return np.arctan2(s, c)
 
 
+def _quaternion(R: Array) -> Array:
+    """Unit quaternion ``[w, x, y, z]`` with ``w >= 0`` of ``R`` (Markley's method).
+
+    For a rotation, ``K = 4 q q^T`` has entries that are sums (symmetric part) and differences
+    (skew part) of entries of ``R``; its row ``k`` with the largest diagonal entry
+    (``4 q_k^2 >= 1``), divided by its norm, is ``q`` to a few ulp at every angle. Near pi the
+    axis comes from the symmetric part and ``w`` (the sign) from the skew part, with no division
+    by sin(theta). At ``w = 0`` (angle pi) the axis component of largest magnitude is positive.
+    """
+    if R.shape == (3, 3):  # one matrix: plain floats, ~5x cheaper than the stacks
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+        tr = r00 + r11 + r22
+        sx, sy, sz = r21 - r12, r02 - r20, r10 - r01
+        pxy, pxz, pyz = r01 + r10, r02 + r20, r12 + r21
+        d = max(tr, r00, r11, r22)
+        if d == tr:
+            row = [1.0 + tr, sx, sy, sz]
+        elif d == r00:
+            row = [sx, 1.0 + r00 - r11 - r22, pxy, pxz]
+        elif d == r11:
+            row = [sy, pxy, 1.0 - r00 + r11 - r22, pyz]
+        else:  # r22 (or NaN: every row holds all nine entries, so NaN propagates)
+            row = [sz, pxz, pyz, 1.0 - r00 - r11 + r22]
+        q1 = np.array(row)
+        q1 /= np.sqrt(q1 @ q1)
+        return -q1 if q1[0] < 0.0 else q1
+    shape = R.shape[:-2]
+    # one contiguous row per entry: ~2x cheaper than strided R[..., i, j] views
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.reshape(-1, 9).T.copy()
+    tr = r00 + r11 + r22
+    K = np.empty((4, 4, tr.size))
+    K[0, 0] = 1.0 + tr
+    K[1, 1] = 1.0 + r00 - r11 - r22
+    K[2, 2] = 1.0 - r00 + r11 - r22
+    K[3, 3] = 1.0 - r00 - r11 + r22
+    K[0, 1] = K[1, 0] = r21 - r12  # skew part: 4 w (x, y, z)
+    K[0, 2] = K[2, 0] = r02 - r20
+    K[0, 3] = K[3, 0] = r10 - r01
+    K[1, 2] = K[2, 1] = r01 + r10  # symmetric part: 4 (xy, xz, yz)
+    K[1, 3] = K[3, 1] = r02 + r20
+    K[2, 3] = K[3, 2] = r12 + r21
+    k = np.argmax(np.stack([tr, r00, r11, r22]), axis=0)  # as the one-matrix path
+    q = K[k, :, np.arange(tr.size)]  # (N, 4): row k of each K
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    np.negative(q, out=q, where=q[:, :1] < 0.0)
+    return q.reshape(*shape, 4)
+
+
 def log_so3(R: ArrayLike) -> Array:
-    """``vee(log R)`` in the ball of radius pi; safe small-angle and near-pi branches."""
-    R = np.asarray(R, dtype=float)
-    th = rotation_angle(R)
-    v = vee(R)  # = sin(th) * axis
-    small = th < DEFAULT.small_angle
-    near_pi = th > np.pi - DEFAULT.near_pi
-    regular = ~(small | near_pi)
-    ths = np.where(regular, th, 1.0)
-    scale = np.where(small, 1.0 + th * th / 6.0, np.where(regular, th / np.sin(ths), 0.0))
-    out = scale[..., None] * v
-    if np.any(near_pi):
-        # Near pi, sin(th) ~ 0: recover the axis from the symmetric part
-        # R + R^T = 2 a a^T (1-c) + 2c I.
-        Rn = R[near_pi]
-        thn = th[near_pi]
-        c = np.cos(thn)
-        Bm = (Rn + np.swapaxes(Rn, -1, -2)) / 2.0 - c[..., None, None] * np.eye(3)
-        Bm = Bm / (1.0 - c)[..., None, None]
-        diag = np.diagonal(Bm, axis1=-2, axis2=-1)
-        k = np.argmax(diag, axis=-1)
-        idx = np.arange(len(k))
-        a = Bm[idx, :, k] / np.sqrt(np.maximum(diag[idx, k], 1e-300))[..., None]
-        # Fix the sign with the (small) antisymmetric part when it is informative.
-        sgn = np.sign(np.sum(a * v[near_pi], axis=-1))
-        sgn = np.where(sgn == 0, 1.0, sgn)
-        out[near_pi] = (sgn * thn)[..., None] * a
-    return out
+    """``vee(log R)`` in the ball of radius pi, accurate to a few ulp at every angle.
+
+    From the quaternion of :func:`_quaternion`: ``theta = 2 atan2(|(x, y, z)|, w)`` with
+    ``w >= 0``, so ``theta`` is in ``[0, pi]``; at ``theta = pi`` (``w = 0``) the sign is the
+    one that makes the largest component of the axis positive.
+    """
+    q = _quaternion(np.asarray(R, dtype=float))
+    v = q[..., 1:]
+    n = np.sqrt(np.sum(v * v, axis=-1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # 2 atan2(n, w) / n -> 2 / w = 2 as n -> 0: no 0/0 at the identity
+        scale = np.where(n > 0.0, 2.0 * np.arctan2(n, q[..., 0]) / n, 2.0)
+    return scale[..., None] * v
 
 
 def quaternion_to_matrix(q: ArrayLike) -> Array:
@@ -129,13 +163,11 @@ def quaternion_to_matrix(q: ArrayLike) -> Array:
 
 
 def matrix_to_quaternion(R: ArrayLike) -> Array:
-    """Unit quaternion ``[w, x, y, z]`` (w >= 0) of the rotation ``R``."""
-    w = log_so3(R)
-    th = np.linalg.norm(w, axis=-1)
-    ths = np.where(th < 1e-300, 1.0, th)
-    axis = w / ths[..., None]
-    q = np.concatenate([np.cos(th / 2)[..., None], np.sin(th / 2)[..., None] * axis], axis=-1)
-    return q
+    """Unit quaternion ``[w, x, y, z]`` (w >= 0) of the rotation ``R``, to a few ulp.
+
+    At ``w = 0`` (angle pi) the sign is the one :func:`log_so3` uses.
+    """
+    return _quaternion(np.asarray(R, dtype=float))
 
 
 def project_so3(M: ArrayLike) -> Array:

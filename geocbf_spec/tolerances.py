@@ -27,9 +27,7 @@ class Tolerances:
 
     # --- geometry kernels ---
     small_angle: float = 1e-4
-    """Below this angle, exp/log use Taylor series (no 0/0)."""
-    near_pi: float = 1e-4
-    """Within this of pi, log on SO3 uses the symmetric-part branch."""
+    """Below this angle, exp on SO3 uses Taylor series (no 0/0)."""
 
     # --- QP ---
     degenerate_row: float = 1e-10

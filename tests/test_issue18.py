@@ -130,7 +130,7 @@ def test_cvxpy_every_problem_is_always_solved_with_the_same_options(monkeypatch)
     assert state["failed"] >= 2
     ids = {id(be.problem), id(be.retry_problem), id(be.lp_problem), id(be.lp_retry_problem)}
     assert ids <= set(seen)  # all four were solved ...
-    for pid, options in seen.items():
+    for options in seen.values():
         assert len(set(options)) == 1, options  # ... each with one set of options only
 
 
@@ -158,7 +158,9 @@ def test_cvxpy_real_clarabel_failure_point_mass():
     d["controller"]["kind"] = "safety_filter"
     spec = type(spec).model_validate(d)
     ref = gc.compile_spec(spec)
-    warm = (6.066357757671799, [0.25146044, -0.26420973, 1.2808453], [0.31470035, -1.60700812, 1.08478516])  # fmt: skip
+    # the state before (the one the cached solver's equilibration was computed for)
+    warm = (6.066357757671799, [0.25146044, -0.26420973, 1.2808453],
+            [0.31470035, -1.60700812, 1.08478516])  # fmt: skip
     states = [
         (3.8515232422627244, [-0.3368197455071722, -2.5985197402615574, 2.531086185192322],
          [1.4315357337417958, -7.549019145010653, -0.9395703165896325]),
@@ -173,3 +175,119 @@ def test_cvxpy_real_clarabel_failure_point_mass():
         res, want = ctrl.step(t, np.array(q), np.array(v)), ref.step(t, np.array(q), np.array(v))
         assert res.status == "optimal" and want.status == "optimal", (t, res.status)
         assert np.allclose(res.u, want.u, atol=1e-7), (res.u, want.u)
+
+
+# ---------------------------------------------------------------------------- 2. log on SO(3)
+mp.mp.dps = 50
+_DIST = [10.0**-k for k in range(1, 13)] + [3e-2, 3e-3, 3e-4, 3e-5]  # 3e-4: the worst before
+ANGLES = (
+    [mp.mpf(x) for x in _DIST]  # from 0
+    + [mp.pi - mp.mpf(x) for x in _DIST]  # from pi
+    + [mp.mpf(x) for x in (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)]
+)
+
+
+def _axes(seed: int, n: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    special = [np.eye(3)[i] for i in range(3)] + [
+        np.array([1.0, 1e-9, 0.0]),  # two diagonal entries almost tied near pi
+        np.array([1.0, 1.0, 1.0]),  # all three tied
+        np.array([0.0, -1.0, 1.0 + 1e-12]),
+    ]
+    return special + [rng.normal(size=3) for _ in range(n)]
+
+
+def _reference(theta: mp.mpf, axis: np.ndarray):
+    """(R rounded to float64, 50-digit log, 50-digit quaternion with w >= 0)."""
+    a = [mp.mpf(float(x)) for x in axis]
+    norm = mp.sqrt(sum(x * x for x in a))
+    x, y, z = (e / norm for e in a)
+    c, s = mp.cos(theta), mp.sin(theta)
+    C = 1 - c
+    R = [
+        [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+        [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+        [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
+    ]
+    w = [theta * e for e in (x, y, z)]
+    h = theta / 2
+    q = [mp.cos(h)] + [mp.sin(h) * e for e in (x, y, z)]
+    return np.array([[float(e) for e in row] for row in R]), w, q
+
+
+def _cases(seed: int, n_axes: int):
+    Rs, logs, quats = [], [], []
+    for theta in ANGLES:
+        for axis in _axes(seed, n_axes):
+            R, w, q = _reference(theta, axis)
+            Rs.append(R)
+            logs.append(w)
+            quats.append(q)
+    return np.array(Rs), logs, quats
+
+
+def _err(got: np.ndarray, ref: list) -> tuple[float, float]:
+    """(max abs error, norm of the reference), both in 50 digits then rounded."""
+    e = max(abs(mp.mpf(float(g)) - r) for g, r in zip(got, ref, strict=True))
+    return float(e), float(mp.sqrt(sum(r * r for r in ref)))
+
+
+def test_log_so3_matches_50_digit_mpmath_near_0_and_pi():
+    """Relative error <= 1e-15 (4.5 ulp) at every angle, batched and one matrix at a time
+    (before: 4.4e-13 relative, 1.4e-12 absolute, at 3e-4 from pi; scipy gets ~2e-16)."""
+    Rs, logs, _ = _cases(18, 6)
+    batch = log_so3(Rs)
+    worst = 0.0
+    for R, got, ref in zip(Rs, batch, logs, strict=True):
+        one = log_so3(R)
+        assert np.allclose(one, got, rtol=4 * EPS, atol=0.0)  # one matrix == batch, to ulps
+        e, n = _err(got, ref)
+        assert e <= 1e-15 * n, (float(mp.norm(ref)), e / n)
+        worst = max(worst, e / n)
+    assert worst > 0.0  # the comparison is real (not float == float)
+
+
+def test_matrix_to_quaternion_matches_50_digit_mpmath():
+    """Absolute error <= 5e-16 on q, and <= 1e-15 relative on its vector part (small near 0);
+    before: 8e-13 at 3e-4 from pi."""
+    Rs, _, quats = _cases(181, 4)
+    got = matrix_to_quaternion(Rs)
+    for R, g, ref in zip(Rs, got, quats, strict=True):
+        assert np.allclose(matrix_to_quaternion(R), g, rtol=0.0, atol=2 * EPS)  # == batch
+        e, _ = _err(g, ref)
+        assert e <= 5e-16, e
+        ev, nv = _err(g[1:], ref[1:])
+        assert ev <= 1e-15 * nv, ev / nv
+        assert g[0] >= 0.0
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_log_so3_pi_sheet(seed):
+    """Angle exactly pi (R symmetric, no skew part to fix a sign): |log R| = pi, exp(log R) = R,
+    the axis' largest component is positive, and the quaternion is [0, axis]."""
+    rng = np.random.default_rng(seed)
+    axes = rng.normal(size=(50, 3))
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    R = 2.0 * axes[:, :, None] * axes[:, None, :] - np.eye(3)  # rotation by pi, exactly symmetric
+    w = log_so3(R)
+    q = matrix_to_quaternion(R)
+    assert np.allclose(np.linalg.norm(w, axis=-1), np.pi, rtol=0, atol=4e-15)
+    assert np.allclose(exp_so3(w), R, rtol=0, atol=4e-15)
+    k = np.argmax(np.abs(w), axis=-1)
+    assert np.all(np.take_along_axis(w, k[:, None], -1) > 0)
+    assert np.all(q[:, 0] == 0.0) and np.allclose(q[:, 1:] * np.pi, w, atol=4e-15)
+    assert np.allclose(quaternion_to_matrix(q), R, atol=4e-15)
+    for i in range(5):  # one matrix at a time: the same sign convention
+        assert np.allclose(log_so3(R[i]), w[i], atol=4e-15)
+
+
+def test_log_so3_identity_nan_and_shapes():
+    assert np.array_equal(log_so3(np.eye(3)), np.zeros(3))
+    assert np.array_equal(matrix_to_quaternion(np.eye(3)), [1.0, 0.0, 0.0, 0.0])
+    assert np.all(np.isnan(log_so3(np.full((3, 3), np.nan))))
+    bad = np.eye(3)
+    bad[0, 1] = np.nan
+    assert np.all(np.isnan(log_so3(bad))) and np.all(np.isnan(log_so3(bad[None])))
+    assert log_so3(np.zeros((0, 3, 3))).shape == (0, 3)
+    assert log_so3(np.broadcast_to(np.eye(3), (2, 4, 3, 3))).shape == (2, 4, 3)
+    assert matrix_to_quaternion(np.broadcast_to(np.eye(3), (5, 3, 3))).shape == (5, 4)
