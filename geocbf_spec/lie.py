@@ -7,6 +7,8 @@ inputs) and the manifolds can use it.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -105,7 +107,10 @@ def _quaternion(R: Array) -> Array:
         else:  # r22 (or NaN: every row holds all nine entries, so NaN propagates)
             row = [sz, pxz, pyz, 1.0 - r00 - r11 + r22]
         q1 = np.array(row)
-        q1 /= np.sqrt(q1 @ q1)
+        n1 = float(np.sqrt(q1 @ q1))
+        if not math.isfinite(n1):  # inf or NaN anywhere in R: all NaN, never a partial answer
+            return np.full(4, math.nan)
+        q1 /= n1
         return -q1 if q1[0] < 0.0 else q1
     shape = R.shape[:-2]
     # one contiguous row per entry: ~2x cheaper than strided R[..., i, j] views
@@ -124,7 +129,9 @@ def _quaternion(R: Array) -> Array:
     K[2, 3] = K[3, 2] = r12 + r21
     k = np.argmax(np.stack([tr, r00, r11, r22]), axis=0)  # as the one-matrix path
     q = K[k, :, np.arange(tr.size)]  # (N, 4): row k of each K
-    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    n = np.sqrt(np.einsum("ij,ij->i", q, q))
+    n[~np.isfinite(n)] = np.nan  # inf or NaN anywhere in R: all NaN, never a partial answer
+    q /= n[:, None]
     np.negative(q, out=q, where=q[:, :1] < 0.0)
     return q.reshape(*shape, 4)
 

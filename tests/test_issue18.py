@@ -288,6 +288,9 @@ def test_log_so3_identity_nan_and_shapes():
     bad = np.eye(3)
     bad[0, 1] = np.nan
     assert np.all(np.isnan(log_so3(bad))) and np.all(np.isnan(log_so3(bad[None])))
+    bad[0, 1] = np.inf  # before: [-0, 0, nan], a partial answer
+    assert np.all(np.isnan(log_so3(bad))) and np.all(np.isnan(log_so3(bad[None])))
+    assert np.all(np.isnan(matrix_to_quaternion(bad)))
     assert log_so3(np.zeros((0, 3, 3))).shape == (0, 3)
     assert log_so3(np.broadcast_to(np.eye(3), (2, 4, 3, 3))).shape == (2, 4, 3)
     assert matrix_to_quaternion(np.broadcast_to(np.eye(3), (5, 3, 3))).shape == (5, 4)
