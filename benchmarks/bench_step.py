@@ -4,6 +4,7 @@ Run::
 
     .venv/bin/python benchmarks/bench_step.py            # ~1 min
     .venv/bin/python benchmarks/bench_step.py --quick    # fewer repetitions
+    .venv/bin/python benchmarks/bench_step.py --inputs-only   # table 3 only
 
 Table 1: for every backend, l in {1, 4, 10} CBF rows, without and with input bounds, it times
 
@@ -20,6 +21,10 @@ step / bare. The states come from a simulation, so active sets are realistic.
 
 Table 2: the same for every example spec in ``specs/`` (its own manifold, constraints, bounds and
 reference), compiled and reference path.
+
+Table 3: the compiled step with the inputs a user naturally passes -- ``q`` and ``v`` as Python
+lists, tuples, float32 arrays, read-only arrays -- against float64 arrays, interleaved state by
+state in the same run, as the ratio of medians (issue 11 item 8: lists within 1.3x).
 """
 
 from __future__ import annotations
@@ -101,6 +106,61 @@ HEADER = (
 )
 
 
+INPUT_LIMIT = 1.3
+"""A list-input step must stay within this factor of the float64-array step (issue 11)."""
+
+
+def _read_only(x: np.ndarray) -> np.ndarray:
+    y = np.array(x)
+    y.setflags(write=False)
+    return y
+
+
+INPUTS = {
+    "float64 array": lambda x: x,
+    "list": lambda x: x.tolist(),
+    "tuple": lambda x: tuple(map(tuple, x)) if x.ndim == 2 else tuple(x.tolist()),
+    "float32 array": lambda x: x.astype(np.float32),
+    "read-only array": _read_only,
+}
+
+
+def measure_inputs(ctrl: gc.Controller, states: list, reps: int) -> dict[str, list[float]]:
+    """Step times (s) per input form, interleaved: every form at one state, then the next."""
+    forms = [(t, {k: (f(q), f(v)) for k, f in INPUTS.items()}) for t, q, v in states]
+    out: dict[str, list[float]] = {k: [] for k in INPUTS}
+    clock = time.perf_counter
+    memo = ctrl._ref_cache  # the reference samples of the last times: each form pays its own
+    for t, by_form in forms * reps:
+        for k, (q, v) in by_form.items():
+            memo.clear()
+            t0 = clock()
+            ctrl.step(t, q, v)
+            out[k].append(clock() - t0)
+    return out
+
+
+def input_table(reps: int) -> None:
+    print("\nInput forms of q and v, compiled step (microseconds; ratio to float64 arrays)")
+    print(f"{'spec':<24} {'input':<16} {'step med':>9} {'step p99':>9} {'ratio':>7}")
+    for name in ("paper_fig3_spherical_pendulum", "paper_fig2_point_mass"):
+        spec = gc.load_spec(ROOT / "specs" / f"{name}.yaml")
+        ctrl = gc.compile_spec(spec)
+        states = closed_loop_states(ctrl, spec, 200)
+        measure_inputs(ctrl, states[:5], 1)  # warm up every form
+        times = measure_inputs(ctrl, states, reps)
+        base = statistics.median(times["float64 array"])
+        for k, ts in times.items():
+            m = statistics.median(ts)
+            flag = ""
+            if k == "list":
+                flag = "  ok" if m / base <= INPUT_LIMIT else f"  ABOVE {INPUT_LIMIT}x"
+            print(
+                f"{name[:24]:<24} {k:<16} {m * 1e6:9.1f} {pct(ts, 99) * 1e6:9.1f} "
+                f"{m / base:7.2f}{flag}"
+            )
+
+
 def closed_loop_states(ctrl: gc.Controller, spec: object, n: int = 400) -> list:
     q0, v0 = initial_state(spec)
     # dt = 2e-3: nine-entry RK4 on SO3 leaves the 1e-6 state tolerance at dt = 1e-2 (MATH.md 5)
@@ -112,8 +172,12 @@ def closed_loop_states(ctrl: gc.Controller, spec: object, n: int = 400) -> list:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--inputs-only", action="store_true", help="only table 3 (input forms)")
     args = ap.parse_args()
     reps = 3 if args.quick else 10
+    if args.inputs_only:
+        input_table(reps)
+        return
 
     spec = gc.load_spec(ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml")
     base = gc.compile_spec(spec)
@@ -152,6 +216,8 @@ def main() -> None:
             bounded = ctrl.bounds is not None
             n = ctrl.constraints.size
             print(row(label, n, bounded, *measure(ctrl, states, reps if compiled else 1)))
+
+    input_table(reps)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from .build import (
     input_bounds,
 )
 from .controller import Controller
+from .errors import UsageError
 from .reference import make_reference
 from .simulate import SimResult, simulate
 from .spec import Spec
@@ -83,6 +84,7 @@ def compile_spec(spec: Spec, *, kind: str | None = None, backend: str | None = N
     backend
         Override ``spec.qp.backend`` (``"daqp"`` or ``"cvxpy"``).
     """
+    _check_spec(spec, "compile_spec")
     return Controller(
         build_manifold(spec.system, spec.simulation.integrator),
         build_constraints(spec),
@@ -100,6 +102,14 @@ def compile_spec(spec: Spec, *, kind: str | None = None, backend: str | None = N
     )
 
 
+def _check_spec(spec: Any, who: str) -> None:
+    if not isinstance(spec, Spec):
+        raise UsageError(
+            f"{who}: spec: expected a Spec (from load_spec or loads_spec), got "
+            f"{type(spec).__name__}"
+        )
+
+
 def simulate_spec(
     spec: Spec,
     *,
@@ -108,8 +118,16 @@ def simulate_spec(
     dt: float | None = None,
     record_every: int = 1,
     progress: Any = None,
+    max_steps: int | None = None,
 ) -> SimResult:
-    """Compile ``spec`` and simulate it with its simulation settings (overridable)."""
+    """Compile ``spec`` and simulate it with its simulation settings (overridable).
+
+    The arguments are checked as :func:`geocbf_spec.simulate` checks them (:class:`UsageError`
+    naming the argument); a run of more than ``max_steps`` steps ``t_final / dt`` (default
+    :data:`geocbf_spec.spec.models.MAX_STEPS`) is refused with the estimate unless
+    ``max_steps`` is raised.
+    """
+    _check_spec(spec, "simulate_spec")
     ctrl = compile_spec(spec, kind=kind)
     sim = spec.simulation
     q0, v0 = initial_state(spec)
@@ -123,4 +141,5 @@ def simulate_spec(
         project=sim.project,
         record_every=record_every,
         progress=progress,
+        max_steps=max_steps,
     )

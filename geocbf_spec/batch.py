@@ -26,11 +26,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .compiler import QPData
-from .controller import Controller, closed_form_status, validate_states
+from .controller import Controller, as_real_array, as_time, closed_form_status, validate_states
+from .errors import StateError
 from .integrate import rk4_step
 from .manifolds import matvec
 from .rows import Rows, evaluate_rows
-from .simulate import run_settings
+from .simulate import run_options, run_settings
 
 Array = NDArray[Any]
 """Any numpy array."""
@@ -108,11 +109,27 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
     t0 = time.perf_counter()
     if check:
         Q, V = check_states(ctrl, Q, V)
+    else:  # real numbers of the right shapes even unchecked (no manifold test)
+        Q = as_real_array(Q, "Q", "states")
+        V = as_real_array(V, "V", "states")
+        ps = ctrl.manifold.point_shape
+        if V.ndim != 2 or V.shape[1] != 3:
+            raise StateError(f"states: V: expected shape (N, 3), got {V.shape}")
+        if Q.shape != (V.shape[0], *ps):
+            raise StateError(
+                f"states: Q: expected shape {(V.shape[0], *ps)} on {ctrl.manifold.name} (N = "
+                f"{V.shape[0]} velocities), got {Q.shape}"
+            )
+    tt = as_real_array(t, "t", "step_batch") if isinstance(t, list | tuple | np.ndarray) else t
+    if np.ndim(tt) == 0:
+        ref = ctrl.reference_at(as_time(tt, "step_batch"))
+    elif tt.shape == V.shape[:1] and np.isfinite(tt).all():
+        ref = ctrl.reference(tt)
     else:
-        Q = np.asarray(Q, dtype=float)
-        V = np.asarray(V, dtype=float)
-    tt = np.asarray(t, dtype=float)
-    ref = ctrl.reference_at(float(tt)) if tt.ndim == 0 else ctrl.reference(tt)
+        raise StateError(
+            f"step_batch: t: expected one finite time or {V.shape[0]} of them, got "
+            f"{'shape ' + str(tt.shape) if tt.shape != V.shape[:1] else 'non-finite times'}"
+        )
     N = V.shape[0]
     l = ctrl.constraints.size
     with np.errstate(all="ignore"):
@@ -239,6 +256,7 @@ def simulate_many(
     control_period: float | None = None,
     project: bool = False,
     safe_tol: float = 1e-9,
+    max_steps: int | None = None,
 ) -> BatchSimResult:
     """Integrate the closed loop from N initial states at once (see the module doc).
 
@@ -257,6 +275,8 @@ def simulate_many(
         Re-project onto the manifold after each step.
     safe_tol
         Tolerance of the ``safe`` flag.
+    max_steps
+        Refuse runs of more than this many steps (as ``simulate``).
 
     Returns
     -------
@@ -266,14 +286,16 @@ def simulate_many(
     man = ctrl.manifold
     if Q0 is None or V0 is None:  # the spec's initial state, as a batch of one
         Q0 = V0 = None
-    t_final, dt, Q0, V0 = run_settings(ctrl, t_final, dt, Q0, V0, who="simulate_many")
+    t_final, dt, Q0, V0 = run_settings(
+        ctrl, t_final, dt, Q0, V0, who="simulate_many", max_steps=max_steps
+    )
+    hold = run_options(dt, control_period, project, who="simulate_many")
     if np.ndim(V0) == 1:
         Q0, V0 = np.asarray(Q0, dtype=float)[None], np.asarray(V0, dtype=float)[None]
     Q, V = check_states(ctrl, Q0, V0)
     N = Q.shape[0]
     l = ctrl.constraints.size
     n_steps = round(t_final / dt)
-    hold = None if control_period is None else max(1, round(control_period / dt))
     x, y = man.to_flow(Q, V)
     x = np.array(x, dtype=float)
     y = np.array(y, dtype=float)

@@ -6,25 +6,34 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from typing import Any, cast
 
 import numpy as np
+from pydantic import ValidationError
 
 from .compiler import QPData, QPStructure, make_backend
 from .compiler.qp import Fallback, Kind
-from .errors import StateError
+from .errors import StateError, UsageError
 from .fast import make_fast_step
 from .manifolds import Manifold, dot, matvec
 from .reference import ReferenceTrajectory
 from .rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows, pd_feedback
+from .spec import models as _models
+from .spec.loader import _problems_from_validation
+from .spec.models import show
 from .tolerances import DEFAULT, Tolerances
 
 __all__ = [
     "CONTROLLER_KINDS",
     "Controller",
     "StepResult",
+    "as_real_array",
+    "as_time",
     "closed_form_status",
     "min_norm_feedback",
     "validate_states",
@@ -33,6 +42,97 @@ __all__ = [
 CONTROLLER_KINDS = ("geometric_pd", "clf_min_norm", "clf_qp", "clf_cbf_qp", "safety_filter")
 _new = object.__new__
 _QP_KINDS: tuple[Kind, ...] = ("clf_qp", "clf_cbf_qp", "safety_filter")  # narrows kind to Kind
+_ndarray = np.ndarray
+_F64 = np.dtype(np.float64)
+_BOOL = np.bool_
+
+
+def _holds_bool(x: list | tuple) -> bool:
+    # np.asarray([True, 0.0, 0.0]) silently gives [1.0, 0.0, 0.0]: bools mixed into numbers
+    # are found element by element (~0.1 us for a 3-vector); strings or complex numbers mixed
+    # in give a str / complex dtype, refused below
+    for e in x:
+        te = type(e)
+        if te is float or te is int:
+            continue
+        if te is bool or te is _BOOL:
+            return True
+        if isinstance(e, list | tuple) and _holds_bool(e):
+            return True
+    return False
+
+
+def as_real_array(x: Any, name: str, what: str = "state") -> np.ndarray:
+    """``x`` as a float64 array, refusing anything that is not real numbers.
+
+    Lists, tuples and arrays of any real dtype (float32, ints, ...) are converted; bools,
+    complex numbers, strings, None and other objects raise :class:`StateError` naming ``name``
+    (``q``, ``v``, ``t``, ...). The result is ``x`` itself when it already is a float64 array.
+    """
+    if type(x) is _ndarray:
+        if x.dtype == _F64:
+            return x
+        a = x
+    else:
+        if isinstance(x, list | tuple) and _holds_bool(x):
+            raise StateError(
+                f"{what}: {name}: expected real numbers, got {show(x)} (true/false is not a number)"
+            )
+        try:
+            a = np.asarray(x)
+        except Exception as exc:  # ragged lists, objects whose __array__ raises
+            raise StateError(
+                f"{what}: {name}: expected an array of real numbers, got {_show(x)} "
+                f"({' '.join(str(exc).split())[:200]})"
+            ) from None
+    kind = a.dtype.kind
+    if kind == "f" or kind == "i" or kind == "u":
+        if a.dtype == _F64:
+            return a
+        if a.dtype.itemsize <= 8:
+            return a.astype(np.float64)
+        with np.errstate(over="ignore"):  # float128 beyond the double range: inf, refused later
+            return a.astype(np.float64)
+    if kind == "O" and a.size and all(_is_real(e) for e in a.flat):
+        try:  # e.g. Fractions or ints beyond int64: real numbers numpy keeps as objects
+            return a.astype(np.float64)
+        except (OverflowError, TypeError, ValueError):
+            pass
+    raise StateError(
+        f"{what}: {name}: expected real numbers (a float array), got dtype {a.dtype}: "
+        f"{_show(x)}; convert it with np.asarray({name}, dtype=float)"
+    )
+
+
+def _show(x: Any) -> str:
+    """A one-line rendering of a user value (arrays by their first entries, dtype and shape)."""
+    if isinstance(x, np.ndarray):
+        head = show(x.ravel()[:6].tolist(), 40)
+        return f"{head} (an array of dtype {x.dtype} and shape {x.shape})"
+    return " ".join(show(x).split())  # one line whatever the object's repr
+
+
+def _is_real(e: Any) -> bool:
+    return isinstance(e, numbers.Real) and not isinstance(e, bool | np.bool_)
+
+
+def as_time(t: Any, who: str = "step") -> float:
+    """``t`` as a finite float; bools, strings, None, NaN and inf raise :class:`StateError`."""
+    real = (
+        type(t) is float
+        or type(t) is int
+        or (isinstance(t, numbers.Real) and not isinstance(t, bool))  # numpy scalars, Fraction
+        or (isinstance(t, np.ndarray) and t.shape == () and t.dtype.kind in "fiu")
+    )
+    try:
+        tf = float(t) if real else math.nan
+    except (OverflowError, TypeError, ValueError):
+        real = False
+    if not real:
+        raise StateError(f"{who}: t: expected a real number (a time), got {_show(t)}")
+    if not math.isfinite(tf):
+        raise StateError(f"{who}: t: expected a finite time, got {show(tf)}")
+    return tf
 
 
 @dataclass(frozen=True)
@@ -80,11 +180,8 @@ def validate_states(
     on a leading axis; messages name the first offending index. Raises :class:`StateError`.
     """
     what = "states" if batch else "state"
-    try:
-        q = np.asarray(q, dtype=float)
-        v = np.asarray(v, dtype=float)
-    except (TypeError, ValueError) as exc:  # strings, ragged lists, None ...
-        raise StateError(f"{what}: expected numeric arrays q and v, got {exc}") from None
+    q = as_real_array(q, "Q" if batch else "q", what)  # strings, bools, complex, None ...
+    v = as_real_array(v, "V" if batch else "v", what)
     ps = man.point_shape
     lead = q.shape[:1] if batch else ()
     if q.shape != (*lead, *ps) or v.shape != (*lead, 3) or (batch and q.ndim != 1 + len(ps)):
@@ -137,6 +234,20 @@ class Controller:
         Use the compiled single-state step (:mod:`geocbf_spec.fast`) where it applies (the
         built-in manifolds; closed-form laws, and QP kinds on the daqp backend); ``False`` keeps
         the reference numpy path for every step.
+
+    Raises
+    ------
+    UsageError
+        On an invalid argument, naming it. The settings are checked exactly as the spec's
+        ``controller`` and ``qp`` keys are (positive finite gains, an SPD ``H`` in any form
+        ``qp.H`` accepts, the known kinds, fallbacks and backends).
+
+    Notes
+    -----
+    A Controller is immutable: setting or deleting an attribute raises :class:`UsageError`
+    (the compiled step packs the settings into its own arrays at construction, so a changed
+    attribute would make the two paths disagree), and its arrays (``H``, ``bounds``, the
+    constraints' arrays -- private copies) are read-only. :meth:`replace` builds a new one.
     """
 
     def __init__(
@@ -158,31 +269,24 @@ class Controller:
         spec: Any = None,
         compiled: bool = True,
     ) -> None:
-        if kind not in CONTROLLER_KINDS:
-            raise ValueError(f"controller kind must be one of {CONTROLLER_KINDS}, got {kind!r}")
+        _check_objects(manifold, constraints, clf, reference, tolerances, compiled)
+        kind, kp, kd, H, lam, fallback, backend = _check_settings(
+            kind, kp, kd, H, lam, fallback, backend
+        )
         self.manifold = manifold
-        self.constraints = constraints
+        # a private copy with read-only arrays: nothing can change the rows behind the
+        # compiled step's back (it packs its own copy of them at construction)
+        self.constraints = constraints = _frozen_constraints(constraints)
         self.clf = clf
         self.reference = reference
         self.kind = kind
-        self.kp, self.kd = float(kp), float(kd)
-        self.H = np.eye(3) if H is None else np.asarray(H, dtype=float)
-        self.H_inv = np.linalg.inv(self.H)
-        self.lam = float(lam)
+        self.kp, self.kd = kp, kd
+        self.H = _read_only(H)
+        self.H_inv = _read_only(np.linalg.inv(self.H))
+        self.lam = lam
         self.bounds = None
         if bounds is not None:
-            pair = tuple(np.asarray(b, float) for b in bounds)
-            if (
-                len(pair) != 2
-                or any(b.shape != (3,) for b in pair)
-                or not (np.all(np.isfinite(pair[0])) and np.all(np.isfinite(pair[1])))
-                or np.any(pair[0] > pair[1])
-            ):
-                raise ValueError(
-                    "Controller bounds: expected (u_min, u_max), two finite 3-vectors with "
-                    f"u_min <= u_max, got {[b.tolist() for b in pair]}"
-                )
-            self.bounds = cast("tuple[np.ndarray, np.ndarray]", pair)
+            self.bounds = _check_bounds(bounds)
         self.fallback = fallback
         self.backend_name = backend
         self.tol = tolerances
@@ -204,6 +308,18 @@ class Controller:
         # Memo of the last reference samples: RK4 evaluates stages 2 and 3 at the same time, and
         # stage 4 of one step at the time of stage 1 of the next. Pure function: safe to cache.
         self._ref_cache: dict[float, Reference] = {}
+        object.__setattr__(self, "_frozen", True)
+
+    # A Controller is immutable: the compiled step packs the gains, weights, bounds and rows
+    # into its own arrays at construction, so a changed attribute would make the compiled and
+    # the reference path disagree. ``replace`` builds a new one.
+    def __setattr__(self, name: str, value: Any) -> None:
+        if "_frozen" in self.__dict__:
+            raise UsageError(_immutable(name))
+        object.__setattr__(self, name, value)
+
+    def __delattr__(self, name: str) -> None:
+        raise UsageError(_immutable(name))
 
     def reference_at(self, t: float) -> Reference:
         """The reference sample at time ``t`` (memoised for the last few times)."""
@@ -232,10 +348,9 @@ class Controller:
 
     def evaluate(self, t: float, q: Any, v: Any) -> Rows:
         """The CLF/CBF rows at ``(t, q, v)`` (MATH.md section 2)."""
+        t = as_time(t, "evaluate")
         q, v = self.check_state(q, v)
-        return evaluate_rows(
-            self.manifold, self.constraints, self.clf, q, v, self.reference_at(float(t))
-        )
+        return evaluate_rows(self.manifold, self.constraints, self.clf, q, v, self.reference_at(t))
 
     def feedback_pd(self, rows: Rows, q: np.ndarray) -> np.ndarray:
         """Geometric PD feedback ``v_pd`` at the rows' tracking errors."""
@@ -297,17 +412,29 @@ class Controller:
     def step(self, t: float, q: Any, v: Any, *, check: bool = True) -> StepResult:
         """One control step: ``u = u_ff + v`` for the configured controller kind.
 
-        ``check=False`` skips the state validation; the simulator uses it for Runge-Kutta stage
-        points, which are off the manifold by O(dt^2) by construction (the integrated state
-        itself is validated every step). The batch of many states is
+        ``q`` and ``v`` may be arrays of any real dtype, lists or tuples (converted once, and
+        served by the compiled step all the same); ``t`` a real finite number. Anything else
+        (strings, bools, complex numbers, None) raises :class:`StateError` naming it.
+        ``check=False`` skips the manifold test only; the simulator uses it for Runge-Kutta
+        stage points, which are off the manifold by O(dt^2) by construction (the integrated
+        state itself is validated every step). The batch of many states is
         :func:`geocbf_spec.batch.step_batch` (same law pieces, same statuses).
         """
         t0 = time.perf_counter()
+        # Inputs a user naturally passes (lists, tuples, float32 or int arrays) are converted
+        # here, once, and stay on the compiled path; anything that is not real numbers is a
+        # StateError naming t, q or v (whatever ``check`` says: it only skips the manifold test)
+        if type(t) is not float or t - t != 0.0:
+            t = as_time(t)
+        if type(q) is not _ndarray or q.dtype != _F64:
+            q = as_real_array(q, "q")
+        if type(v) is not _ndarray or v.dtype != _F64:
+            v = as_real_array(v, "v")
         fast = self._fast
         if fast is not None:
-            # compiled rows + QP; None: it declined before solving (input not float64 of the
-            # right shape, off the manifold, a point of D, non-finite) -- the path below decides
-            r = fast.run(float(t), q, v, check, t0)
+            # compiled rows + QP; None: it declined before solving (input of the wrong shape,
+            # off the manifold, a point of D, non-finite) -- the path below decides
+            r = fast.run(t, q, v, check, t0)
             if r is not None:
                 rows, fb, delta, status, feasible, active = r
                 # StepResult is frozen; filling its dict directly is ~1 us cheaper than __init__
@@ -324,9 +451,7 @@ class Controller:
                 return step
         if check:
             q, v = self.check_state(q, v)
-        rows = evaluate_rows(
-            self.manifold, self.constraints, self.clf, q, v, self.reference_at(float(t))
-        )
+        rows = evaluate_rows(self.manifold, self.constraints, self.clf, q, v, self.reference_at(t))
         u_ff = rows.u_ff
         delta = 0.0
         active = self._no_active
@@ -392,13 +517,121 @@ class Controller:
         )
         unknown = set(changes) - set(args)
         if unknown:
-            raise TypeError(
-                f"Controller.replace: unknown argument(s) {sorted(unknown)}; expected some of "
-                f"{sorted(args)}"
+            raise UsageError(
+                f"Controller.replace: unknown argument(s) {sorted(map(str, unknown))}; expected "
+                f"some of {sorted(args)}"
             )
         args.update(changes)
         pos = [args.pop(k) for k in ("manifold", "constraints", "clf", "reference")]
-        return Controller(*pos, **args)
+        return Controller(*pos, **args)  # validates the changes as compile_spec does the spec
+
+
+_REPLACE_ARGS = (
+    "manifold", "constraints", "clf", "reference", "kind", "kp", "kd", "H", "lam", "bounds",
+    "fallback", "backend", "tolerances", "spec", "compiled",
+)  # fmt: skip
+_SPEC_KEYS = {"lambda": "lam", "input_bounds": "bounds"}  # spec key -> Controller argument
+
+
+def _immutable(name: str) -> str:
+    how = f"ctrl.replace({name}=...)" if name in _REPLACE_ARGS else "ctrl.replace(...)"
+    return (
+        f"Controller is immutable: cannot set or delete attribute {show(name)}; use {how} for a "
+        "new controller with other settings"
+    )
+
+
+def _check_settings(
+    kind: Any, kp: Any, kd: Any, H: Any, lam: Any, fallback: Any, backend: Any
+) -> tuple[Any, float, float, np.ndarray, float, Any, str]:
+    """Validate the settings exactly as the spec's ``controller`` and ``qp`` keys are.
+
+    The same pydantic fields (so the same messages: positive finite gains within the spec's
+    magnitude limits, an SPD ``H`` -- any form ``qp.H`` accepts --, the known kinds, fallbacks and
+    backends). Raises :class:`UsageError` naming the argument.
+    """
+    if isinstance(H, np.ndarray):
+        H = H.tolist()
+    given = (
+        (_models.Controller, {"kind": kind, "kp": kp, "kd": kd}),
+        (_models.QP, {"H": "identity" if H is None else H, "lambda": lam, "fallback": fallback,
+                      "backend": backend}),
+    )  # fmt: skip
+    done: list[Any] = []
+    problems: list[str] = []
+    for model, data in given:
+        try:
+            done.append(model.model_validate(data))
+        except ValidationError as err:
+            for p in _problems_from_validation(err, data, {}):
+                head, _, rest = p["path"].partition(".")
+                arg = _SPEC_KEYS.get(head, head) + (f".{rest}" if rest else "")
+                problems.append(f"{arg}: {p['message']}")
+    if problems:
+        raise UsageError(f"Controller: {'; '.join(problems)}")
+    c, qp = done
+    Hm = np.array(qp.H_matrix(), dtype=float)
+    return c.kind, c.kp, c.kd, 0.5 * (Hm + Hm.T), qp.lambda_, qp.fallback, qp.backend
+
+
+def _check_objects(
+    manifold: Any, constraints: Any, clf: Any, reference: Any, tolerances: Any, compiled: Any
+) -> None:
+    """The numerical objects must be the built ones (else :class:`UsageError` naming them)."""
+    for name, x, cls in (
+        ("manifold", manifold, Manifold),
+        ("constraints", constraints, ConstraintSet),
+        ("clf", clf, CLFParams),
+        ("reference", reference, ReferenceTrajectory),
+        ("tolerances", tolerances, Tolerances),
+    ):
+        if not isinstance(x, cls):
+            raise UsageError(
+                f"Controller: {name}: expected a {cls.__name__}, got {type(x).__name__}; build "
+                f"controllers with compile_spec, or pass the {name} of one"
+            )
+    if not isinstance(compiled, bool | np.bool_):
+        raise UsageError(f"Controller: compiled: expected True or False, got {_show(compiled)}")
+    l = constraints.size
+    shapes = {"centers": (l, *manifold.point_shape)} | {
+        k: (l,) for k in ("b", "sign", "gamma", "mu")
+    }
+    for key, shape in shapes.items():
+        got = np.shape(getattr(constraints, key))
+        if got != shape:
+            raise UsageError(
+                f"Controller: constraints.{key}: expected shape {shape} for {l} constraints on "
+                f"{manifold.name}, got {got}"
+            )
+
+
+def _check_bounds(bounds: Any) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        pair = tuple(as_real_array(b, "bounds", "Controller") for b in bounds)
+    except (StateError, TypeError):
+        pair = ()
+    if (
+        len(pair) != 2
+        or any(b.shape != (3,) for b in pair)
+        or not (np.all(np.isfinite(pair[0])) and np.all(np.isfinite(pair[1])))
+        or np.any(pair[0] > pair[1])
+    ):
+        raise UsageError(
+            "Controller: bounds: expected (u_min, u_max), two finite 3-vectors with "
+            f"u_min <= u_max, got {_show(bounds) if not pair else show([b.tolist() for b in pair])}"
+        )
+    return cast("tuple[np.ndarray, np.ndarray]", (_read_only(pair[0]), _read_only(pair[1])))
+
+
+def _read_only(a: Any) -> np.ndarray:
+    out = np.array(a, dtype=float)  # a copy: the caller's array is left alone
+    out.setflags(write=False)
+    return out
+
+
+def _frozen_constraints(cs: ConstraintSet) -> ConstraintSet:
+    arrays = {k: _read_only(getattr(cs, k)) for k in ("centers", "b", "sign", "gamma", "mu")}
+    return dataclasses.replace(cs, names=tuple(cs.names), **arrays)
 
 
 def min_norm_feedback(

@@ -57,7 +57,7 @@ class SolverError(GeocbfError, RuntimeError):
 
 
 class UsageError(GeocbfError, ValueError):
-    """Invalid command-line options or output locations (exit code 2)."""
+    """Invalid command-line options, Python API arguments or output locations (exit code 2)."""
 
 
 class OutputError(UsageError):

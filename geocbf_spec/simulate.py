@@ -8,6 +8,8 @@ manifold error, QP status and safety/QP events.
 
 from __future__ import annotations
 
+import math
+import numbers
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -16,9 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from .controller import Controller, StepResult
-from .errors import StateError
+from .controller import Controller, StepResult, _show
+from .errors import StateError, UsageError
 from .integrate import rk4_step
+from .spec.models import MAX_STEPS
 
 __all__ = ["SimResult", "simulate"]
 
@@ -93,6 +96,27 @@ class SimResult:
         }
 
 
+def _positive(x: Any, name: str, who: str) -> float:
+    """A positive finite real number (not a bool or a string), else :class:`UsageError`."""
+    ok = isinstance(x, numbers.Real) and not isinstance(x, bool | np.bool_)
+    try:
+        f = float(x) if ok else math.nan
+    except (OverflowError, TypeError, ValueError):
+        f = math.nan
+    if not (ok and math.isfinite(f) and f > 0.0):
+        raise UsageError(f"{who}: {name}: expected a positive finite number, got {_show(x)}")
+    return f
+
+
+def _count(x: Any, name: str, who: str, minimum: int) -> int:
+    """An integer >= ``minimum`` (not a bool or a float), else :class:`UsageError`."""
+    if isinstance(x, numbers.Integral) and not isinstance(x, bool | np.bool_):
+        n = int(x)
+        if n >= minimum:
+            return n
+    raise UsageError(f"{who}: {name}: expected an integer >= {minimum}, got {_show(x)}")
+
+
 def run_settings(
     ctrl: Controller,
     t_final: float | None,
@@ -100,23 +124,74 @@ def run_settings(
     q0: Any,
     v0: Any,
     who: str = "simulate",
+    *,
+    max_steps: int | None = None,
 ) -> tuple[float, float, Any, Any]:
-    """Horizon, step and initial state of a run: the given ones, else the spec's (checked)."""
+    """Horizon, step and initial state of a run: the given ones, else the spec's (checked).
+
+    ``t_final`` and ``dt`` must be positive finite numbers with ``dt <= t_final``, and the run
+    at most ``max_steps`` steps (default :data:`geocbf_spec.spec.models.MAX_STEPS`); else
+    :class:`UsageError`, naming the argument and, for the step count, the estimate.
+    """
     spec = ctrl.spec
     if spec is None and any(x is None for x in (t_final, dt, q0, v0)):  # `in` breaks on arrays
-        raise ValueError(
+        raise UsageError(
             f"{who}: t_final, dt and the initial state are required for a controller built "
             "without a spec (use compile_spec, or pass them)"
         )
-    t_final = float(spec.simulation.t_final) if t_final is None else float(t_final)
-    dt = float(spec.simulation.dt) if dt is None else float(dt)
+    t_final = (
+        float(spec.simulation.t_final) if t_final is None else _positive(t_final, "t_final", who)
+    )
+    dt = float(spec.simulation.dt) if dt is None else _positive(dt, "dt", who)
     if q0 is None:
         q0 = spec.initial.q
     if v0 is None:
         v0 = spec.initial.v
-    if not (0.0 < dt <= t_final < float("inf")):
-        raise ValueError(f"{who}: expected 0 < dt <= t_final < inf, got dt={dt}, t_final={t_final}")
+    if dt > t_final:
+        raise UsageError(
+            f"{who}: dt: expected dt <= t_final = {t_final:g}, got dt = {dt:g}; shorten dt or "
+            "lengthen t_final"
+        )
+    limit = MAX_STEPS if max_steps is None else _count(max_steps, "max_steps", who, 1)
+    steps = t_final / dt
+    if steps > limit + 0.5:  # the run takes round(steps) steps
+        raise UsageError(
+            f"{who}: t_final/dt = {t_final:g}/{dt:g} is about {steps:.3g} steps, above the "
+            f"limit max_steps = {limit:g}; increase dt, shorten t_final, or pass "
+            f"max_steps={math.ceil(steps)} to run it anyway"
+        )
     return t_final, dt, q0, v0
+
+
+def run_options(
+    dt: float,
+    control_period: Any,
+    project: Any,
+    record_every: Any = 1,
+    progress: Any = None,
+    who: str = "simulate",
+) -> int | None:
+    """Check the options of a run; returns the zero-order-hold period in steps (or None).
+
+    ``control_period`` None or a positive number >= ``dt`` (as the spec's
+    ``simulation.control_period``), ``project`` a bool, ``record_every`` an integer >= 1,
+    ``progress`` None or a callable; else :class:`UsageError` naming the argument.
+    """
+    if not isinstance(project, bool | np.bool_):
+        raise UsageError(f"{who}: project: expected True or False, got {_show(project)}")
+    _count(record_every, "record_every", who, 1)
+    if progress is not None and not callable(progress):
+        raise UsageError(f"{who}: progress: expected a callable or None, got {_show(progress)}")
+    if control_period is None:
+        return None
+    period = _positive(control_period, "control_period", who)
+    if period < dt:
+        raise UsageError(
+            f"{who}: control_period: expected control_period >= dt = {dt:g}, got {period:g}; the "
+            "controller cannot be sampled faster than the integration step (None for a "
+            "continuous closed loop)"
+        )
+    return max(1, round(period / dt))
 
 
 def simulate(
@@ -130,6 +205,7 @@ def simulate(
     project: bool = False,
     record_every: int = 1,
     progress: Callable[[float], None] | None = None,
+    max_steps: int | None = None,
 ) -> SimResult:
     """Integrate the closed loop from ``(q0, v0)`` over ``[0, t_final]`` with step ``dt``.
 
@@ -150,18 +226,30 @@ def simulate(
         Record every K-th step (the first and last are always recorded).
     progress
         Called with the fraction done, about every 1%.
+    max_steps
+        Refuse runs of more than this many steps ``t_final / dt`` (default
+        :data:`geocbf_spec.spec.models.MAX_STEPS`, the spec's own limit); raise it to run a
+        longer one deliberately.
 
     Returns
     -------
     SimResult
         Stops early with ``stop_reason = "diverged: ..."`` (data so far kept) if the state
-        becomes non-finite, leaves the manifold or blows up.
+        becomes non-finite, leaves the manifold or blows up. The initial state is always
+        recorded, however short the run.
+
+    Raises
+    ------
+    UsageError
+        On an invalid argument (named), or a run longer than ``max_steps``.
+    StateError
+        On an invalid initial state, or a non-finite control at it.
     """
     man = ctrl.manifold
-    t_final, dt, q0, v0 = run_settings(ctrl, t_final, dt, q0, v0)
+    t_final, dt, q0, v0 = run_settings(ctrl, t_final, dt, q0, v0, max_steps=max_steps)
+    hold = run_options(dt, control_period, project, record_every, progress)
     q, v = ctrl.check_state(q0, v0)
-    n_steps = round(t_final / dt)
-    hold = None if control_period is None else max(1, round(control_period / dt))
+    n_steps = max(1, round(t_final / dt))
     x, y = man.to_flow(q, v)
 
     def accel(
@@ -233,13 +321,22 @@ def simulate(
             stop = f"diverged: manifold error {merr:.3g} at t={t:.6g}"
         elif np.linalg.norm(v) > ctrl.tol.diverged_speed:
             stop = f"diverged: speed {np.linalg.norm(v):.3g} at t={t:.6g}"
-        if stop != "completed":
+        if stop != "completed" and k > 0:
             events.append({"t": t, "kind": "stop", "detail": stop})
             break
         try:
             a, r = accel(t, q, v, False)
         except StateError as exc:  # a non-finite control at a finite state: stop, keep the data
+            if k == 0:  # nothing to keep: the run cannot start (a validated initial state)
+                raise StateError(
+                    f"simulate: the controller gives no finite control at the initial state "
+                    f"({exc}); check the gains and the initial state"
+                ) from None
             stop = f"diverged: {exc}"
+            events.append({"t": t, "kind": "stop", "detail": stop})
+            break
+        if stop != "completed":  # diverged at t = 0 (e.g. a huge initial speed): one record
+            record(t, q, v, r, r.u, merr)
             events.append({"t": t, "kind": "stop", "detail": stop})
             break
         if r.status != last_status:

@@ -311,15 +311,20 @@ def test_dynamics_producing_inf_stop_the_run(
     The fault is planted in ``Controller.acceleration`` (a0 + B u), the one place the
     simulator evaluates the dynamics (compiled or not)."""
     ctrl = controller(manifold)
-    original = ctrl.acceleration
+    original = gc.Controller.acceleration
     calls = {"n": 0}
 
-    def acceleration(q: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def acceleration(
+        self: gc.Controller, q: np.ndarray, v: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        a = original(self, q, v, u)
+        if self is not ctrl:
+            return a
         calls["n"] += 1
-        a = original(q, v, u)
         return a if calls["n"] < 42 else np.full_like(a, math.inf)
 
-    monkeypatch.setattr(ctrl, "acceleration", acceleration)
+    # on the class: a Controller is immutable (its instance attributes cannot be replaced)
+    monkeypatch.setattr(gc.Controller, "acceleration", acceleration)
     q, v = x0(ctrl)
     with np.errstate(all="ignore"):
         r = gc.simulate(ctrl, t_final=0.1, dt=0.001, q0=q, v0=v)

@@ -150,7 +150,9 @@ def _perturb_solver(ctrl: Controller, fn) -> None:
         return fn(real(data))
 
     ctrl._qp.solve = solve  # instance attribute: only this controller is affected
-    ctrl._fast = None  # the compiled step solves without backend.solve: take the wrapped path
+    # the compiled step solves without backend.solve: take the wrapped path (a Controller is
+    # immutable; this test reaches past that on purpose)
+    object.__setattr__(ctrl, "_fast", None)
 
 
 def _nudge(res):

@@ -8,6 +8,8 @@ limit, -5 non-convex, -6 overdetermined initial working set.
 
 from __future__ import annotations
 
+import operator
+
 import daqp
 import numpy as np
 
@@ -85,21 +87,26 @@ class DaqpBackend(QPBackendBase):
         blo: np.ndarray,
         sense: np.ndarray,
     ) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
+        # Nothing returned is trusted: an exit flag that is not a plain int, or an info that is
+        # not a mapping with integer iterations, raises here (the caller's fallback handles it);
+        # the arrays are checked by the QP layer against data the solver never saw.
         x, _, exitflag, info = daqp.solve(
             P, f, A, b, blo, sense, primal_tol=self._primal_tol, iter_limit=self._iter_limit
         )
-        if exitflag == 1:
-            return x, info["lam"], OPTIMAL, info["iterations"], ""
-        outcome = _EXITFLAGS.get(exitflag, ERROR)
-        name = _EXIT_NAMES.get(exitflag, "unknown")
-        return x, None, outcome, info["iterations"], f"daqp exitflag {exitflag} ({name})"
+        flag = operator.index(exitflag)
+        iterations = operator.index(info["iterations"])
+        if flag == 1:
+            return x, info["lam"], OPTIMAL, iterations, ""
+        outcome = _EXITFLAGS.get(flag, ERROR)
+        name = _EXIT_NAMES.get(flag, "unknown")
+        return x, None, outcome, iterations, f"daqp exitflag {flag} ({name})"
 
     def _solve_qp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
-        ws = self.ws
-        return self._call(ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense)
+        # fresh copies of the canonical arrays: a solver writing into its inputs cannot change
+        # what its answer is checked against
+        return self._call(*self.ws.solver_qp())
 
     def _solve_lp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
-        ws = self.ws
         # A zero Hessian makes daqp run its proximal-point LP mode (eps_prox < 0 by default),
         # which terminates at an exact vertex; its duals are those of the LP.
-        return self._call(ws.lp_P, ws.lp_f, ws.lp_A, ws.lp_b, ws.lp_b_lower, ws.lp_sense)
+        return self._call(*self.ws.solver_lp())

@@ -25,6 +25,7 @@ relaxed second stage, the zero fallback -- lives here, once, so the two backends
 from __future__ import annotations
 
 import math
+import operator
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, Protocol
@@ -356,6 +357,59 @@ def clf_min_norm(psi0: np.ndarray, c: float, H_inv: np.ndarray) -> tuple[np.ndar
     return Hp * (-c / q), True
 
 
+_OUTCOMES = (OPTIMAL, INFEASIBLE, INACCURATE, ERROR)
+
+
+def _unpack(solved: object) -> tuple[object, object, str, int, str]:
+    """A backend's ``(z, mu, outcome, iterations, message)``, whatever it returned.
+
+    Anything but a 5-tuple with a known outcome is an ``"error"`` outcome; iterations that are
+    not a non-negative integer count as 0 (the arrays are checked by :func:`_answer`).
+    """
+    if type(solved) is not tuple or len(solved) != 5:
+        return None, None, ERROR, 0, f"unusable solver output {type(solved).__name__}"
+    z, lam, outcome, iters, msg = solved
+    if not (type(outcome) is str and outcome in _OUTCOMES):
+        return z, lam, ERROR, 0, f"unknown solver outcome {outcome!r:.60}"
+    if type(iters) is not int:
+        try:
+            iters = operator.index(iters)  # type: ignore[call-overload]
+        except TypeError:
+            iters = 0
+    return z, lam, outcome, max(iters, 0), msg if type(msg) is str else repr(msg)[:200]
+
+
+def _answer(
+    z: object, lam: object, n: int, m: int
+) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """The solver's ``(z, mu)`` as fresh float64 arrays of shapes ``(n,)`` and ``(m,)``.
+
+    ``(None, None, why)`` for anything else (None, wrong shapes, complex, strings, objects):
+    an answer that cannot be checked is never accepted, and never raises.
+    """
+    out = []
+    for name, x, size in (("z", z, n), ("mu", lam, m)):
+        try:
+            a = np.asarray(x)
+        except Exception as exc:  # an arbitrary object from the solver
+            return None, None, f"{name}: {type(exc).__name__}"
+        if a.dtype.kind not in "fiu" or a.shape != (size,):
+            return None, None, f"{name} of dtype {a.dtype} and shape {a.shape}, expected ({size},)"
+        out.append(np.array(a, dtype=np.float64))  # a copy: later solver writes cannot reach it
+    return out[0], out[1], ""
+
+
+def _buffer(*shapes: tuple[int, ...]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """One zeroed float buffer and C-contiguous views of it of the given shapes, in order."""
+    sizes = [math.prod(s) for s in shapes]
+    buf = np.zeros(sum(sizes))
+    views, o = [], 0
+    for shape, size in zip(shapes, sizes, strict=True):
+        views.append(buf[o : o + size].reshape(shape))
+        o += size
+    return buf, views
+
+
 @dataclass(slots=True)
 class _Solution:
     """A verified solve of one of the subproblems (internal)."""
@@ -398,21 +452,26 @@ class QPWorkspace:
         self.i_clf = mb  # row of the CLF (when present)
         self.i_cbf = mb + mc  # first CBF row
 
-        self.P = np.zeros((n, n))
+        # The problem's arrays (P, f, A, b, daqp's blower) are views of one buffer, what every
+        # check reads; a solver is only ever handed a fresh copy of it (see ``solver_qp``), so
+        # a solver that writes into its inputs cannot change the data its answer is checked on.
+        self._qp_buf, (self.P, self.f, self.A, self.b, self.b_lower) = _buffer(
+            (n, n), (n,), (M, n), (M,), (M,)
+        )
+        self._qp_copy, self._qp_solver = _buffer((n, n), (n,), (M, n), (M,), (M,))
         self.P[:3, :3] = s.H
         if self.has_clf:
             self.P[3, 3] = s.lam
         self.lam_max = float(np.linalg.eigvalsh(self.P).max())
         self.negH = -np.asarray(s.H)
-        self.f = np.zeros(n)
-        self.A = np.zeros((M, n))
         if mb:
             self.A[0:3, 0:3] = np.eye(3)
             self.A[3:6, 0:3] = -np.eye(3)
         self.AT = self.A.T
-        self.b = np.zeros(M)
-        self.b_lower = np.full(M, -BIG)  # daqp's blower: constant, never rewritten
+        self.b_lower.fill(-BIG)  # daqp's blower: constant, never rewritten
         self.sense = np.zeros(M, dtype=np.int32)
+        self._sense_solver = np.zeros(M, dtype=np.int32)
+        self._qp_args = (*self._qp_solver, self._sense_solver)
         # views
         self.b_hi = self.b[0:3] if mb else None
         self.b_lo = self.b[3:6] if mb else None  # holds -lower
@@ -439,17 +498,37 @@ class QPWorkspace:
         # Least-violation LP over x = [v, t]: min t s.t. -a_i.v - t <= r_i, -t <= 0, the box.
         mlp = mb + 1 + l
         self.lp_i_cbf = mb + 1
-        self.lp_f = np.array([0.0, 0.0, 0.0, 1.0])
-        self.lp_P = np.zeros((4, 4))
-        self.lp_A = np.zeros((mlp, 4))
+        lp_shapes = ((4, 4), (4,), (mlp, 4), (mlp,), (mlp,))
+        self._lp_buf, (self.lp_P, self.lp_f, self.lp_A, self.lp_b, self.lp_b_lower) = _buffer(
+            *lp_shapes
+        )
+        self._lp_copy, self._lp_solver = _buffer(*lp_shapes)
+        self.lp_f[3] = 1.0
         if mb:
             self.lp_A[0:3, 0:3] = np.eye(3)
             self.lp_A[3:6, 0:3] = -np.eye(3)
         self.lp_A[mb, 3] = -1.0
         self.lp_A[mb + 1 :, 3] = -1.0
-        self.lp_b = np.zeros(mlp)
-        self.lp_b_lower = np.full(mlp, -BIG)
+        self.lp_b_lower.fill(-BIG)
         self.lp_sense = np.zeros(mlp, dtype=np.int32)
+        self._lp_sense_solver = np.zeros(mlp, dtype=np.int32)
+        self._lp_args = (*self._lp_solver, self._lp_sense_solver)
+
+    # ------------------------------------------------------------------ solver inputs
+    def solver_qp(self) -> tuple[np.ndarray, ...]:
+        """Fresh copies of ``(P, f, A, b, b_lower, sense)`` to hand to a solver.
+
+        Nothing a solver does to them reaches the arrays its answer is checked on (~0.3 us).
+        """
+        np.copyto(self._qp_copy, self._qp_buf)
+        np.copyto(self._sense_solver, self.sense)
+        return self._qp_args
+
+    def solver_lp(self) -> tuple[np.ndarray, ...]:
+        """Fresh copies of the least-violation LP's arrays (as :meth:`solver_qp`)."""
+        np.copyto(self._lp_copy, self._lp_buf)
+        np.copyto(self._lp_sense_solver, self.lp_sense)
+        return self._lp_args
 
     # ------------------------------------------------------------------ loading
     def load(self, data: QPData) -> int:
@@ -795,19 +874,15 @@ class QPBackendBase:
         cannot accept, so statuses and fallbacks are decided here only.
         """
         ws = self.ws
-        z, lam, outcome, iters, msg = solved
+        z, lam, outcome, iters, msg = _unpack(solved)
         if outcome == OPTIMAL:
             # "optimal" without usable arrays is a broken solver answer, never trusted
-            try:
-                z = np.asarray(z, dtype=float)  # whatever came back: arrays from here on
-                lam = np.asarray(lam, dtype=float)
-                residual, kkt = ws.check(z, lam)
-            except (TypeError, ValueError, IndexError) as exc:
+            z, lam, why = _answer(z, lam, ws.n, ws.M)
+            if z is None or lam is None:
                 return self._recover(
-                    ERROR, f"{self.name} reported optimal with unusable output: {exc}", t0, iters
+                    ERROR, f"{self.name} reported optimal with unusable output: {why}", t0, iters
                 )
-            if TYPE_CHECKING:  # check() succeeded, so z is an array
-                assert z is not None
+            residual, kkt = ws.check(z, lam)
             if residual <= self._res_tol and kkt <= self._kkt_tol:
                 return ws.optimal_result(z, residual, kkt, iters, t0)
             outcome = INACCURATE
@@ -825,17 +900,18 @@ class QPBackendBase:
         ws.b_cbf += tau
         try:
             try:
-                z, lam, outcome, iters, msg = self._solve_qp()
+                z, lam, outcome, iters, msg = _unpack(self._solve_qp())
             except Exception as exc:
                 return None, 0, f"raised {type(exc).__name__}: {exc}"
             if outcome != OPTIMAL:
                 return None, iters, f"{outcome} ({msg})"
-            if TYPE_CHECKING:  # arrays with OPTIMAL (static claim only, as in solve)
-                assert z is not None and lam is not None
+            z, lam, why = _answer(z, lam, ws.n, ws.M)
+            if z is None or lam is None:
+                return None, iters, f"unusable output: {why}"
             residual, kkt = ws.check(z, lam)
             if not (residual <= self._res_tol and kkt <= self._kkt_tol):
                 return None, iters, f"residual {residual:.3g} / KKT {kkt:.3g} failed"
-            return _Solution(np.array(z, dtype=float), kkt, iters), iters, ""
+            return _Solution(z, kkt, iters), iters, ""
         finally:
             ws.b_cbf[:] = saved
 
@@ -852,13 +928,15 @@ class QPBackendBase:
             return 0.0, 0, ""
         ws.load_lp()
         try:
-            x, lam, outcome, iters, msg = self._solve_lp()
+            x, lam, outcome, iters, msg = _unpack(self._solve_lp())
         except Exception as exc:
             return None, 0, f"LP raised {type(exc).__name__}: {exc}"
         if outcome != OPTIMAL:
             return None, iters, f"LP {outcome} ({msg})"
-        x = np.asarray(x, dtype=float)
-        residual, kkt = ws.check_lp(x, np.asarray(lam, dtype=float))
+        x, lam, why = _answer(x, lam, 4, ws.lp_A.shape[0])
+        if x is None or lam is None:
+            return None, iters, f"LP unusable output: {why}"
+        residual, kkt = ws.check_lp(x, lam)
         if not (residual <= self._res_tol and kkt <= self._kkt_tol):
             return None, iters, f"LP residual {residual:.3g} / KKT {kkt:.3g} failed"
         v = ws.clip_to_box(x[:3])

@@ -184,6 +184,13 @@ class FastStep:
             or u.shape != (3,)
         ):
             return None
+        # one compiled specialisation: C-contiguous, aligned, writable (see ``run``)
+        if not q.flags.carray:
+            q = q.copy()
+        if not v.flags.carray:
+            v = v.copy()
+        if not u.flags.carray:
+            u = u.copy()
         return K.accel_kernel(q.reshape(9) if q.ndim == 2 else q, v, u, self.ip_check, self.mp)
 
     def _bind(self) -> None:
@@ -198,25 +205,25 @@ class FastStep:
     def run(self, t: float, q: Any, v: Any, check: bool, t0: float) -> tuple[Any, ...] | None:
         """One step: ``(rows, v_feedback, delta, status, feasible, active)``, or None.
 
-        None means "take the reference path" (nothing was solved yet): a non-float64 or
-        misshapen input, a state off the manifold (``check``), a degenerate CBF row or
-        non-finite data. A solve the compiled acceptance test does not pass is handed to the
-        backend's :meth:`~geocbf_spec.compiler.qp.QPBackendBase.conclude` (statuses and
-        fallbacks live there only).
+        ``q`` and ``v`` are float64 arrays (:meth:`Controller.step
+        <geocbf_spec.controller.Controller.step>` converts lists, tuples and other real dtypes).
+        None means "take the reference path" (nothing was solved yet): a misshapen input, a
+        state off the manifold (``check``), a degenerate CBF row or non-finite data. A solve
+        the compiled acceptance test does not pass is handed to the backend's
+        :meth:`~geocbf_spec.compiler.qp.QPBackendBase.conclude` (statuses and fallbacks live
+        there only).
         """
-        if (
-            type(q) is not np.ndarray
-            or type(v) is not np.ndarray
-            or q.dtype != _F64
-            or v.dtype != _F64
-            or q.shape != self.point_shape
-            or v.shape != (3,)
-        ):
+        if q.shape != self.point_shape or v.shape != (3,):
             return None
+        # One compiled specialisation, not one per layout: numba types read-only, unaligned
+        # and non-contiguous arrays apart (each a new compilation on first use); ``carray`` is
+        # C-contiguous + aligned + writable. A copy of 3 or 9 numbers costs ~0.2 us.
+        if not q.flags.carray:
+            q = q.copy()
+        if not v.flags.carray:
+            v = v.copy()
         if q.ndim == 2:
             q = q.reshape(9)
-        if not v.flags.c_contiguous:
-            v = np.ascontiguousarray(v)  # one compiled specialisation, not one per layout
         if self.given:
             ref = self.reference(t)
             s = self.sample
@@ -243,8 +250,11 @@ class FastStep:
         except Exception as exc:
             ws.data = self.qp_data(out)
             return self._concluded(rows, backend.conclude_exception(exc, t0))
-        x: Any = solved[0]
-        mu, outcome = solved[1], solved[2]
+        if type(solved) is tuple and len(solved) == 5:
+            x: Any = solved[0]
+            mu, outcome = solved[1], solved[2]
+        else:  # not even the backend's tuple: conclude() says so
+            x = mu = outcome = None
         active = np.empty(self.l_qp, dtype=bool)
         if outcome != OPTIMAL or not self._accept(x, mu, active):
             ws.data = self.qp_data(out)  # what the recovery reads (delta of a fallback v)
