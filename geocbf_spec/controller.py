@@ -269,7 +269,7 @@ class Controller:
         spec: Any = None,
         compiled: bool = True,
     ) -> None:
-        _check_objects(manifold, constraints, clf, reference, tolerances, compiled)
+        _check_objects(manifold, constraints, clf, reference, tolerances, compiled, spec)
         kind, kp, kd, H, lam, fallback, backend = _check_settings(
             kind, kp, kd, H, lam, fallback, backend
         )
@@ -323,6 +323,8 @@ class Controller:
 
     def reference_at(self, t: float) -> Reference:
         """The reference sample at time ``t`` (memoised for the last few times)."""
+        if type(t) is not float:
+            t = as_time(t, "reference_at")
         ref = self._ref_cache.get(t)
         if ref is None:
             if len(self._ref_cache) >= 4:
@@ -575,7 +577,13 @@ def _check_settings(
 
 
 def _check_objects(
-    manifold: Any, constraints: Any, clf: Any, reference: Any, tolerances: Any, compiled: Any
+    manifold: Any,
+    constraints: Any,
+    clf: Any,
+    reference: Any,
+    tolerances: Any,
+    compiled: Any,
+    spec: Any,
 ) -> None:
     """The numerical objects must be the built ones (else :class:`UsageError` naming them)."""
     for name, x, cls in (
@@ -590,6 +598,11 @@ def _check_objects(
                 f"Controller: {name}: expected a {cls.__name__}, got {type(x).__name__}; build "
                 f"controllers with compile_spec, or pass the {name} of one"
             )
+    if spec is not None and not isinstance(spec, _models.Spec):
+        raise UsageError(
+            f"Controller: spec: expected None or a Spec (load_spec / loads_spec), got "
+            f"{type(spec).__name__}"
+        )
     if not isinstance(compiled, bool | np.bool_):
         raise UsageError(f"Controller: compiled: expected True or False, got {_show(compiled)}")
     l = constraints.size

@@ -155,10 +155,16 @@ def run_settings(
     limit = MAX_STEPS if max_steps is None else _count(max_steps, "max_steps", who, 1)
     steps = t_final / dt
     if steps > limit + 0.5:  # the run takes round(steps) steps
+        if math.isfinite(steps):
+            est, how = (
+                f"about {steps:.3g} steps",
+                f", or pass max_steps >= {steps:.3g} to run it anyway",
+            )
+        else:
+            est, how = "more steps than a float can count", ""
         raise UsageError(
-            f"{who}: t_final/dt = {t_final:g}/{dt:g} is about {steps:.3g} steps, above the "
-            f"limit max_steps = {limit:g}; increase dt, shorten t_final, or pass "
-            f"max_steps={math.ceil(steps)} to run it anyway"
+            f"{who}: max_steps: t_final/dt = {t_final:g}/{dt:g} is {est}, above the limit "
+            f"max_steps = {limit:g}; increase dt or shorten t_final{how}"
         )
     return t_final, dt, q0, v0
 

@@ -386,6 +386,7 @@ CASES: list[tuple[str, Callable[[], Any], type[GeocbfError], str]] = [
     ("step t list", lambda: step([0.0], Q0, V0), StateError, "t"),
     ("step t huge int", lambda: step(10**400, Q0, V0), StateError, "t"),
     ("evaluate t str", lambda: evaluate("0", Q0, V0), StateError, "t"),
+    ("reference_at t str", lambda: S2_CTRL.reference_at("0"), StateError, "t"),
     ("batch t str", lambda: step_batch(S2_CTRL, "0", QB, VB), StateError, "t"),
     ("batch t wrong length", lambda: step_batch(S2_CTRL, np.zeros(3), QB, VB), StateError, "t"),
     ("batch t nan array", lambda: step_batch(S2_CTRL, [0.0, math.nan], QB, VB), StateError, "t"),
@@ -452,6 +453,10 @@ CASES: list[tuple[str, Callable[[], Any], type[GeocbfError], str]] = [
     ("replace reference fn", _replace(reference=lambda t: t), UsageError, "reference"),
     ("replace tolerances", _replace(tolerances=1e-6), UsageError, "tolerances"),
     ("replace compiled str", _replace(compiled="no"), UsageError, "compiled"),
+    ("replace spec str", _replace(spec="specs/x.yaml"), UsageError, "spec"),
+    ("sim t_final/dt overflows", _sim(t_final=1e10, dt=1e-320, progress=_started), UsageError,
+     "max_steps"),
+    ("sim t_final huge int", _sim(t_final=10**400), UsageError, "t_final"),
     ("replace unknown", _replace(gain=1.0), UsageError, "gain"),
     ("replace R3 constraints on S2", _replace(constraints=controller("SO3").constraints),
      UsageError, "constraints"),
@@ -476,7 +481,7 @@ def test_too_many_steps_gives_the_estimate_and_can_be_overridden() -> None:
     with pytest.raises(UsageError) as info:
         gc.simulate_spec(SPEC, t_final=1e7, progress=_started)
     msg = str(info.value)
-    assert "1e+10 steps" in msg and f"max_steps = {MAX_STEPS:g}" in msg and "max_steps=" in msg
+    assert "1e+10 steps" in msg and f"max_steps = {MAX_STEPS:g}" in msg and "max_steps >=" in msg
     with pytest.raises(UsageError, match="about 50 steps"):
         gc.simulate(S2_CTRL, t_final=0.05, dt=1e-3, max_steps=49)
     r = gc.simulate(S2_CTRL, t_final=0.05, dt=1e-3, max_steps=50)

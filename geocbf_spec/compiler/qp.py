@@ -400,12 +400,18 @@ def _answer(
 
 
 def _buffer(*shapes: tuple[int, ...]) -> tuple[np.ndarray, list[np.ndarray]]:
-    """One zeroed float buffer and C-contiguous views of it of the given shapes, in order."""
-    sizes = [math.prod(s) for s in shapes]
-    buf = np.zeros(sum(sizes))
+    """One zeroed byte buffer and C-contiguous views of it: float64 arrays of the given shapes,
+    in order, then an int32 array of ``shapes[-1]`` (daqp's ``sense``).
+
+    One buffer, so that a fresh copy of every array a solver is handed is one slice assignment
+    (~0.3 us; each separate ``np.copyto`` costs ~0.45 us).
+    """
+    nbytes = [8 * math.prod(s) for s in shapes] + [4 * math.prod(shapes[-1])]
+    buf = np.zeros(sum(nbytes), dtype=np.uint8)
     views, o = [], 0
-    for shape, size in zip(shapes, sizes, strict=True):
-        views.append(buf[o : o + size].reshape(shape))
+    for k, (shape, size) in enumerate(zip((*shapes, shapes[-1]), nbytes, strict=True)):
+        dtype = np.float64 if k < len(shapes) else np.int32
+        views.append(buf[o : o + size].view(dtype).reshape(shape))
         o += size
     return buf, views
 
@@ -455,10 +461,12 @@ class QPWorkspace:
         # The problem's arrays (P, f, A, b, daqp's blower) are views of one buffer, what every
         # check reads; a solver is only ever handed a fresh copy of it (see ``solver_qp``), so
         # a solver that writes into its inputs cannot change the data its answer is checked on.
-        self._qp_buf, (self.P, self.f, self.A, self.b, self.b_lower) = _buffer(
-            (n, n), (n,), (M, n), (M,), (M,)
+        qp_shapes = ((n, n), (n,), (M, n), (M,), (M,))
+        self._qp_buf, (self.P, self.f, self.A, self.b, self.b_lower, self.sense) = _buffer(
+            *qp_shapes
         )
-        self._qp_copy, self._qp_solver = _buffer((n, n), (n,), (M, n), (M,), (M,))
+        self._qp_copy, solver = _buffer(*qp_shapes)
+        self._qp_args = tuple(solver)
         self.P[:3, :3] = s.H
         if self.has_clf:
             self.P[3, 3] = s.lam
@@ -469,9 +477,6 @@ class QPWorkspace:
             self.A[3:6, 0:3] = -np.eye(3)
         self.AT = self.A.T
         self.b_lower.fill(-BIG)  # daqp's blower: constant, never rewritten
-        self.sense = np.zeros(M, dtype=np.int32)
-        self._sense_solver = np.zeros(M, dtype=np.int32)
-        self._qp_args = (*self._qp_solver, self._sense_solver)
         # views
         self.b_hi = self.b[0:3] if mb else None
         self.b_lo = self.b[3:6] if mb else None  # holds -lower
@@ -499,10 +504,10 @@ class QPWorkspace:
         mlp = mb + 1 + l
         self.lp_i_cbf = mb + 1
         lp_shapes = ((4, 4), (4,), (mlp, 4), (mlp,), (mlp,))
-        self._lp_buf, (self.lp_P, self.lp_f, self.lp_A, self.lp_b, self.lp_b_lower) = _buffer(
-            *lp_shapes
-        )
-        self._lp_copy, self._lp_solver = _buffer(*lp_shapes)
+        self._lp_buf, lp = _buffer(*lp_shapes)
+        self.lp_P, self.lp_f, self.lp_A, self.lp_b, self.lp_b_lower, self.lp_sense = lp
+        self._lp_copy, solver = _buffer(*lp_shapes)
+        self._lp_args = tuple(solver)
         self.lp_f[3] = 1.0
         if mb:
             self.lp_A[0:3, 0:3] = np.eye(3)
@@ -510,9 +515,6 @@ class QPWorkspace:
         self.lp_A[mb, 3] = -1.0
         self.lp_A[mb + 1 :, 3] = -1.0
         self.lp_b_lower.fill(-BIG)
-        self.lp_sense = np.zeros(mlp, dtype=np.int32)
-        self._lp_sense_solver = np.zeros(mlp, dtype=np.int32)
-        self._lp_args = (*self._lp_solver, self._lp_sense_solver)
 
     # ------------------------------------------------------------------ solver inputs
     def solver_qp(self) -> tuple[np.ndarray, ...]:
@@ -520,14 +522,12 @@ class QPWorkspace:
 
         Nothing a solver does to them reaches the arrays its answer is checked on (~0.3 us).
         """
-        np.copyto(self._qp_copy, self._qp_buf)
-        np.copyto(self._sense_solver, self.sense)
+        self._qp_copy[:] = self._qp_buf
         return self._qp_args
 
     def solver_lp(self) -> tuple[np.ndarray, ...]:
         """Fresh copies of the least-violation LP's arrays (as :meth:`solver_qp`)."""
-        np.copyto(self._lp_copy, self._lp_buf)
-        np.copyto(self._lp_sense_solver, self.lp_sense)
+        self._lp_copy[:] = self._lp_buf
         return self._lp_args
 
     # ------------------------------------------------------------------ loading
