@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from .errors import GeocbfError, UsageError
-from .io import check_path_args
+from .io import check_path_args, package_version
 from .textsafe import for_terminal, message_for_terminal, tolerant_streams
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_INCONCLUSIVE, EXIT_INTERNAL = 0, 1, 2, 3, 4
@@ -306,18 +306,6 @@ def _stdout_full(exc: BaseException) -> bool:
 
 
 # ---------------------------------------------------------------------------------------- parser
-def _version() -> str:
-    """The installed distribution's version, else the package's ``__version__``."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("geocbf")
-    except PackageNotFoundError:
-        from . import __version__
-
-        return __version__
-
-
 def build_parser() -> argparse.ArgumentParser:
     from .spec.models import INTERACTIVE_MAX_STEPS
 
@@ -326,7 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Geometric CLF-CBF-QP controllers: check, simulate, verify a YAML spec.",
     )
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    p.add_argument("--version", action="version", version=f"geocbf {_version()}")
+    p.add_argument("--version", action="version", version=f"geocbf {package_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("schema", help="print the JSON Schema of the spec format")

@@ -487,12 +487,13 @@ def _rmtree(p: Path) -> None:
         shutil.rmtree(p, ignore_errors=True)
 
 
-def _version() -> str:
+def package_version() -> str:
+    """The installed distribution's version, else the package's ``__version__``."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:
         return version("geocbf")
-    except PackageNotFoundError:  # pragma: no cover - a source tree
+    except PackageNotFoundError:  # a source tree that was never installed
         from . import __version__
 
         return __version__
@@ -700,7 +701,7 @@ class RunFolder:
         manifest = {
             "geocbf_run": MANIFEST_FORMAT,
             "command": self.command,
-            "version": _version(),
+            "version": package_version(),
             "argv": ["geocbf", *self.argv],
             "spec": self.spec_path,
             "spec_resolved": os.path.realpath(self.spec_path),

@@ -17,6 +17,7 @@ __all__ = [
     "MAX_SHOWN_TEXT",
     "for_terminal",
     "message_for_terminal",
+    "shown_value",
     "tolerant_streams",
 ]
 
@@ -101,3 +102,18 @@ def tolerant_streams() -> None:
                 reconfigure(errors="backslashreplace")
             except (ValueError, OSError):  # a closed or detached stream: leave it
                 pass
+
+
+def shown_value(x: object, limit: int = 60) -> str:
+    """``repr`` of a user-given value for a message: shortened (a 250-digit seed does not fill
+    the terminal) and, for anything but plain numbers, lists and tuples, tagged with its type."""
+    try:
+        r = repr(x)
+    except ValueError:  # an int beyond sys.get_int_max_str_digits()
+        r = f"an integer of about {int(x.bit_length() * 0.30103) + 1} digits"  # type: ignore[attr-defined]
+    kind = "" if isinstance(x, int | float | tuple | list) else f" ({type(x).__name__})"
+    if isinstance(x, bool):
+        kind = " (bool)"
+    if len(r) > limit:
+        r = r[: limit - 3] + f"... ({len(r)} characters)"
+    return r + kind

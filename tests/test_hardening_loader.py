@@ -19,6 +19,7 @@ from test_spec_bad_inputs import R3
 import geocbf_spec
 from geocbf_spec import cli
 from geocbf_spec.errors import SpecError, UsageError
+from geocbf_spec.io import package_version
 from geocbf_spec.spec import (
     MAX_BYTES,
     MAX_LISTED_PROBLEMS,
@@ -455,7 +456,7 @@ def test_max_steps_is_passed_to_an_api_that_takes_it() -> None:
 def test_version() -> None:
     res = run_cli("--version")
     assert res.returncode == 0, res.stderr
-    assert res.stdout.strip() == f"geocbf {cli._version()}"
+    assert res.stdout.strip() == f"geocbf {package_version()}"
     assert res.stdout.strip().split()[1] == geocbf_spec.__version__
 
 
@@ -466,7 +467,7 @@ def test_version_without_installed_metadata(monkeypatch) -> None:
         raise md.PackageNotFoundError(name)
 
     monkeypatch.setattr(md, "version", missing)
-    assert cli._version() == geocbf_spec.__version__
+    assert package_version() == geocbf_spec.__version__
 
 
 # --- item 10: hostile initial states are SpecErrors with the right path ---

@@ -313,8 +313,9 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
 
 def cmd_verify(args: argparse.Namespace) -> int:
     """Run ``geocbf verify`` (see the module doc for the exit codes)."""
+    from ..textsafe import shown_value as _shown
     from .campaign import compare
-    from .core import _shown, plan_text, verify_spec
+    from .core import plan_text, verify_spec
     from .limits import MAX_SAMPLES, MAX_SCHEDULER_TIMEOUT, MAX_SEED, MAX_WORKERS
     from .shards import check_scheduler_address
 

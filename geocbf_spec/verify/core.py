@@ -49,6 +49,7 @@ from ..batch import step_batch
 from ..controller import Controller
 from ..errors import StateError, UsageError
 from ..manifolds.base import matvec
+from ..textsafe import shown_value as _shown
 from ..tolerances import DEFAULT
 from .context import VerifyContext, distance_to_dcbf
 from .feasibility import CLUSTER_EDGES, ChunkSummary, merge_summaries
@@ -201,17 +202,6 @@ def _is_real(x: Any) -> bool:
 
 def _big(n: int) -> str:
     return f"2**{n.bit_length()} - 1" if n > 10**12 and (n + 1) & n == 0 else f"{n:g}"
-
-
-def _shown(x: Any, limit: int = 60) -> str:
-    """``repr`` of a given value, shortened (a 250-digit seed does not fill the terminal)."""
-    r = repr(x)
-    kind = "" if isinstance(x, int | float | str | tuple | list) else f" ({type(x).__name__})"
-    if isinstance(x, bool | str):
-        kind = f" ({type(x).__name__})"
-    if len(r) > limit:
-        r = r[: limit - 3] + f"... ({len(r)} characters)"
-    return r + kind
 
 
 def _num(x: Any) -> float | None:

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import UsageError
+from ..textsafe import shown_value as _shown
 from .feasibility import ChunkSummary, init_worker, run_chunk, run_chunks, run_ranges
 
 __all__ = [
@@ -211,11 +212,6 @@ _ADDRESS = re.compile(
     r":(?P<port>[0-9]{1,5})"
 )
 _ADDRESS_FORM = "tcp://HOST:PORT, e.g. tcp://127.0.0.1:8786"
-
-
-def _shown(x: Any, limit: int = 80) -> str:
-    r = repr(x)
-    return r if len(r) <= limit else r[: limit - 3] + "..." + f" ({len(r)} characters)"
 
 
 _INPROC = re.compile(r"inproc://[^/\s]+/(?P<pid>[0-9]+)/[0-9]+")
