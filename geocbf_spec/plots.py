@@ -68,7 +68,8 @@ def plain_text() -> Iterator[None]:
     character the font lacks (a name in another script is drawn with boxes, not 8 lines of
     warnings on the terminal)."""
     with matplotlib.rc_context({"text.usetex": False}), warnings.catch_warnings():
-        warnings.filterwarnings("ignore", r"Glyph \d+ .*missing from font", UserWarning)
+        # "missing from current font" (matplotlib 3.8), "missing from font(s) X" (3.9+)
+        warnings.filterwarnings("ignore", r"Glyph \d+ .*missing from", UserWarning)
         yield
 
 
