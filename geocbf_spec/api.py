@@ -7,17 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from .build import (
-    build_clf,
-    build_constraints,
-    build_manifold,
-    initial_state,
-    initial_state_problems,
-    input_bounds,
-)
+from .build import build_spec, initial_state, initial_state_problems, take_built
 from .controller import Controller
 from .errors import UsageError
-from .reference import make_reference
 from .simulate import SimResult, simulate
 from .spec import Spec
 from .spec import load_spec as _load_spec
@@ -30,16 +22,19 @@ def initial_feasibility_problems(spec: Spec) -> list[tuple[str, str]]:
     """Incompatible constraints: the hard CBF rows (and input bounds) empty at the initial state.
 
     Runs after :func:`initial_state_problems` (nothing to add when that one already failed).
+    Both work on the objects and initial rows of :func:`~geocbf_spec.build.build_spec` (built
+    once per spec).
     """
     if not spec.constraints or initial_state_problems(spec):
         return []
-    from .compiler.feasibility import hard_rows_feasibility
-    from .rows import evaluate_rows
+    return _feasibility_problems(spec)
 
-    man, cs = build_manifold(spec.system), build_constraints(spec)
-    q0, v0 = initial_state(spec)
-    rows = evaluate_rows(man, cs, build_clf(spec), q0, v0, make_reference(spec.reference)(0.0))
-    bounds = input_bounds(spec)
+
+def _feasibility_problems(spec: Spec) -> list[tuple[str, str]]:
+    from .compiler.feasibility import hard_rows_feasibility
+
+    built = build_spec(spec)
+    rows, cs, bounds = built.initial_rows, built.constraints, built.bounds
     ok, detail = hard_rows_feasibility(rows.phi0, rows.phi1 + cs.mu * rows.h**3, bounds)
     if ok is not False:
         return []
@@ -55,7 +50,15 @@ def initial_feasibility_problems(spec: Spec) -> list[tuple[str, str]]:
     ]
 
 
-_VALIDATORS = (initial_state_problems, initial_feasibility_problems)
+def _initial_problems(spec: Spec) -> list[tuple[str, str]]:
+    """The load-time semantic checks: the initial state, then (if it is fine) feasibility."""
+    problems = initial_state_problems(spec)
+    if problems or not spec.constraints:
+        return problems
+    return _feasibility_problems(spec)
+
+
+_VALIDATORS = (_initial_problems,)
 
 
 def load_spec(path: str | Path) -> Spec:
@@ -75,6 +78,9 @@ def loads_spec(text: str, source: str = "<string>") -> Spec:
 def compile_spec(spec: Spec, *, kind: str | None = None, backend: str | None = None) -> Controller:
     """Build the controller of ``spec`` once (immutable; the per-step path never re-validates).
 
+    The manifold, constraints, CLF gains and reference are the ones :func:`load_spec` built for
+    its checks (:func:`~geocbf_spec.build.take_built`): nothing is built twice.
+
     Parameters
     ----------
     spec
@@ -85,17 +91,18 @@ def compile_spec(spec: Spec, *, kind: str | None = None, backend: str | None = N
         Override ``spec.qp.backend`` (``"daqp"`` or ``"cvxpy"``).
     """
     _check_spec(spec, "compile_spec")
+    built = take_built(spec)
     return Controller(
-        build_manifold(spec.system, spec.simulation.integrator),
-        build_constraints(spec),
-        build_clf(spec),
-        make_reference(spec.reference),
+        built.manifold,
+        built.constraints,
+        built.clf,
+        built.reference,
         kind=kind or spec.controller.kind,
         kp=spec.controller.kp,
         kd=spec.controller.kd,
         H=np.asarray(spec.qp.H_matrix(), dtype=float),
         lam=spec.qp.lambda_,
-        bounds=input_bounds(spec),
+        bounds=built.bounds,
         fallback=spec.qp.fallback,
         backend=backend or spec.qp.backend,
         spec=spec,
