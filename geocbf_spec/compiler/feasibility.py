@@ -8,8 +8,6 @@ constraints are incompatible there (the QP infeasible at t = 0) is rejected.
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
 from .qp import QPData, QPStructure
@@ -68,7 +66,8 @@ def hard_rows_feasibility(
     if res.status == "optimal" or res.feasible:
         return True, ""
     if res.status == "infeasible_fallback":
-        m = re.search(r"t\* = ([^;:, ]+)", res.message)
-        detail = f"the least violation of the rows is t* = {m.group(1)}" if m else res.message
-        return False, detail
+        t_star = res.least_violation  # the LP's value, passed as a number (not read from text)
+        if t_star is None:
+            return False, res.message
+        return False, f"the least violation of the rows is t* = {t_star:.3g}"
     return None, res.message

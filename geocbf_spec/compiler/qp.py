@@ -295,6 +295,10 @@ class QPResult:
         Empty when optimal; otherwise what happened and what was applied.
     fallback
         The fallback applied (``"zero"`` / ``"least_violation"``), None when optimal.
+    least_violation
+        ``t*``, the verified value of the least-violation LP (the smallest uniform relaxation of
+        the scaled CBF rows that makes them satisfiable), when the recovery solved it; None
+        otherwise (optimal steps, a zero fallback of certified infeasibility, a failed LP).
     """
 
     v: np.ndarray
@@ -308,6 +312,7 @@ class QPResult:
     solve_time: float
     message: str = ""
     fallback: str | None = None
+    least_violation: float | None = None
 
 
 class Backend(Protocol):
@@ -727,6 +732,7 @@ class QPWorkspace:
         t0: float,
         message: str,
         fallback: str | None,
+        least_violation: float | None = None,
     ) -> QPResult:
         """Result off the hot path: recomputes residual and active set on the unrelaxed rows.
 
@@ -760,6 +766,7 @@ class QPWorkspace:
             time.perf_counter() - t0,
             message,
             fallback,
+            least_violation,
         )
 
     def zero_v(self) -> np.ndarray:
@@ -818,6 +825,15 @@ class QPBackendBase:
         raise NotImplementedError
 
     # public ----------------------------------------------------------------
+    def solve_loaded(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
+        """Solve the arrays loaded in ``self.ws``: ``(z, mu, outcome, iterations, message)``.
+
+        The solver's raw answer, not trusted: :meth:`conclude` verifies it (or recovers). For
+        the compiled step (:mod:`geocbf_spec.fast`), which loads ``ws`` itself; it may raise
+        (then :meth:`conclude_exception`).
+        """
+        return self._solve_qp()
+
     def solve(self, data: QPData) -> QPResult:
         """Solve one step of the QP.
 
@@ -989,7 +1005,7 @@ class QPBackendBase:
                 return ws.general_result(
                     sol.z[:3], float(sol.z[3]) if ws.has_clf else 0.0, "optimal", True, sol.kkt,
                     iters, t0, f"{reason}, but the least-violation LP gives t* = {t_star:.3g}: "
-                    f"solved with the rows relaxed by {tau:.3g}", None,
+                    f"solved with the rows relaxed by {tau:.3g}", None, t_star,
                 )  # fmt: skip
             status = "solver_error_fallback"
             reason = f"{reason}; LP t* = {t_star:.3g} says feasible, relaxed QP failed: {msg}"
@@ -1005,12 +1021,12 @@ class QPBackendBase:
                 return ws.general_result(
                     sol.z[:3], float(sol.z[3]) if ws.has_clf else 0.0, status, feasible, sol.kkt,
                     iters, t0, f"{reason}; applied fallback 'least_violation' (rows relaxed by "
-                    f"{tau:.3g})", "least_violation",
+                    f"{tau:.3g})", "least_violation", t_star,
                 )  # fmt: skip
             if status == "infeasible_fallback":
                 status = "solver_error_fallback"
             reason = f"{reason}; least_violation second stage failed ({msg})"
         return ws.general_result(
             ws.zero_v(), None, status, feasible, math.nan, iters, t0,
-            f"{reason}; applied fallback 'zero'", "zero",
+            f"{reason}; applied fallback 'zero'", "zero", t_star,
         )  # fmt: skip
