@@ -24,11 +24,12 @@ from .manifolds import Manifold, dot, matvec
 from .reference import ReferenceTrajectory
 from .rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows, pd_feedback
 from .spec import models as _models
-from .spec.loader import _problems_from_validation
+from .spec.loader import validation_problems
 from .spec.models import show
 from .tolerances import DEFAULT, Tolerances
 
 __all__ = [
+    "CONFIG_FIELDS",
     "CONTROLLER_KINDS",
     "Controller",
     "StepResult",
@@ -40,6 +41,14 @@ __all__ = [
 ]
 
 CONTROLLER_KINDS = ("geometric_pd", "clf_min_norm", "clf_qp", "clf_cbf_qp", "safety_filter")
+CONFIG_FIELDS: tuple[str, ...] = (
+    "manifold", "constraints", "clf", "reference", "kind", "kp", "kd", "H", "lam", "bounds",
+    "fallback", "backend", "tolerances", "spec", "compiled",
+)  # fmt: skip
+"""The configuration of a :class:`Controller`: its constructor arguments, in order, and the one
+list of them. :meth:`Controller.config` returns them, :meth:`Controller.replace` and
+:func:`geocbf_spec.testing.rebuild` carry every one of them over."""
+_CONFIG_ATTRS = {"backend": "backend_name", "tolerances": "tol"}  # argument -> attribute
 _new = object.__new__
 _QP_KINDS: tuple[Kind, ...] = ("clf_qp", "clf_cbf_qp", "safety_filter")  # narrows kind to Kind
 _ndarray = np.ndarray
@@ -104,12 +113,15 @@ def as_real_array(x: Any, name: str, what: str = "state") -> np.ndarray:
     )
 
 
-def _show(x: Any) -> str:
-    """A one-line rendering of a user value (arrays by their first entries, dtype and shape)."""
+def show_input(x: Any) -> str:
+    """A one-line rendering of a user value for messages (arrays by first entries, dtype, shape)."""
     if isinstance(x, np.ndarray):
         head = show(x.ravel()[:6].tolist(), 40)
         return f"{head} (an array of dtype {x.dtype} and shape {x.shape})"
     return " ".join(show(x).split())  # one line whatever the object's repr
+
+
+_show = show_input
 
 
 def _is_real(e: Any) -> bool:
@@ -321,6 +333,22 @@ class Controller:
     def __delattr__(self, name: str) -> None:
         raise UsageError(_immutable(name))
 
+    @property
+    def qp_backend(self) -> Any:
+        """The compiled QP backend (:mod:`geocbf_spec.compiler`), None for the closed-form kinds.
+
+        Read-only; the compiled step (:mod:`geocbf_spec.fast`) and
+        :func:`geocbf_spec.batch.step_batch` solve through it.
+        """
+        return self._qp
+
+    def config(self) -> dict[str, Any]:
+        """The constructor arguments of this controller, by :data:`CONFIG_FIELDS` name.
+
+        ``Controller(**ctrl.config())`` builds an equal controller; :meth:`replace` changes some.
+        """
+        return {k: getattr(self, _CONFIG_ATTRS.get(k, k)) for k in CONFIG_FIELDS}
+
     def reference_at(self, t: float) -> Reference:
         """The reference sample at time ``t`` (memoised for the last few times)."""
         if type(t) is not float:
@@ -500,23 +528,7 @@ class Controller:
 
         Example: ``ctrl.replace(kind="safety_filter", compiled=False)``.
         """
-        args: dict[str, Any] = dict(
-            manifold=self.manifold,
-            constraints=self.constraints,
-            clf=self.clf,
-            reference=self.reference,
-            kind=self.kind,
-            kp=self.kp,
-            kd=self.kd,
-            H=self.H,
-            lam=self.lam,
-            bounds=self.bounds,
-            fallback=self.fallback,
-            backend=self.backend_name,
-            tolerances=self.tol,
-            spec=self.spec,
-            compiled=self.compiled,
-        )
+        args = self.config()
         unknown = set(changes) - set(args)
         if unknown:
             raise UsageError(
@@ -524,19 +536,14 @@ class Controller:
                 f"some of {sorted(args)}"
             )
         args.update(changes)
-        pos = [args.pop(k) for k in ("manifold", "constraints", "clf", "reference")]
-        return Controller(*pos, **args)  # validates the changes as compile_spec does the spec
+        return Controller(**args)  # validates the changes as compile_spec does the spec
 
 
-_REPLACE_ARGS = (
-    "manifold", "constraints", "clf", "reference", "kind", "kp", "kd", "H", "lam", "bounds",
-    "fallback", "backend", "tolerances", "spec", "compiled",
-)  # fmt: skip
 _SPEC_KEYS = {"lambda": "lam", "input_bounds": "bounds"}  # spec key -> Controller argument
 
 
 def _immutable(name: str) -> str:
-    how = f"ctrl.replace({name}=...)" if name in _REPLACE_ARGS else "ctrl.replace(...)"
+    how = f"ctrl.replace({name}=...)" if name in CONFIG_FIELDS else "ctrl.replace(...)"
     return (
         f"Controller is immutable: cannot set or delete attribute {show(name)}; use {how} for a "
         "new controller with other settings"
@@ -565,7 +572,7 @@ def _check_settings(
         try:
             done.append(model.model_validate(data))
         except ValidationError as err:
-            for p in _problems_from_validation(err, data, {}):
+            for p in validation_problems(err, data):
                 head, _, rest = p["path"].partition(".")
                 arg = _SPEC_KEYS.get(head, head) + (f".{rest}" if rest else "")
                 problems.append(f"{arg}: {p['message']}")

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..controller import Controller
+from ..controller import CONFIG_FIELDS, Controller
 
 __all__ = ["Case", "PropertyFailure", "SpecHarness", "rebuild"]
 
@@ -94,26 +94,13 @@ class PropertyFailure(AssertionError):
 def rebuild(ctrl: Controller, **overrides: Any) -> Controller:
     """A controller like ``ctrl`` with some constructor arguments replaced.
 
-    The class of ``ctrl`` is kept (a test double stays a double in every variant).
+    Every other argument of :data:`~geocbf_spec.controller.CONFIG_FIELDS` is carried over
+    (:meth:`Controller.config <geocbf_spec.Controller.config>`), and the class of ``ctrl`` is
+    kept (a test double stays a double in every variant).
     """
-    kw: dict[str, Any] = {
-        "manifold": ctrl.manifold,
-        "constraints": ctrl.constraints,
-        "clf": ctrl.clf,
-        "reference": ctrl.reference,
-        "kind": ctrl.kind,
-        "kp": ctrl.kp,
-        "kd": ctrl.kd,
-        "H": ctrl.H,
-        "lam": ctrl.lam,
-        "bounds": ctrl.bounds,
-        "fallback": ctrl.fallback,
-        "backend": ctrl.backend_name,
-        "tolerances": ctrl.tol,
-        "spec": ctrl.spec,
-    }
+    kw = ctrl.config()
     kw.update(overrides)
-    pos = [kw.pop(k) for k in ("manifold", "constraints", "clf", "reference")]
+    pos = [kw.pop(k) for k in CONFIG_FIELDS[:4]]  # manifold, constraints, clf, reference
     return type(ctrl)(*pos, **kw)
 
 
