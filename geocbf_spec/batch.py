@@ -137,7 +137,7 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
         u_ff = rows.u_ff
         delta = np.zeros(N)
         active = np.zeros((N, l), dtype=bool)
-        if ctrl._qp is None:
+        if ctrl.qp_backend is None:
             fb, feasible, sat = ctrl.closed_form(rows, Q)
             status = closed_form_status(feasible, sat)
         else:
@@ -145,7 +145,7 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
             fb = np.empty((N, 3))
             feasible = np.empty(N, dtype=bool)
             status = np.empty(N, dtype=object)
-            solve = ctrl._qp.solve
+            solve = ctrl.qp_backend.solve
             psi0, phi0 = rows.psi0, rows.phi0
             with_active = ctrl.kind != "clf_qp"
             cl = c.tolist()

@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from .controller import Controller, StepResult, _show
+from .controller import Controller, StepResult
+from .controller import show_input as _show
 from .errors import StateError, UsageError
 from .integrate import rk4_step
 from .spec.models import MAX_STEPS

@@ -86,7 +86,7 @@ class FastStep:
         # ctrl is a geocbf_spec.Controller (not imported: the controller builds this module's
         # objects, never the other way round)
         manifold, constraints, clf = ctrl.manifold, ctrl.constraints, ctrl.clf
-        reference, bounds, tol, backend = ctrl.reference, ctrl.bounds, ctrl.tol, ctrl._qp
+        reference, bounds, tol, backend = ctrl.reference, ctrl.bounds, ctrl.tol, ctrl.qp_backend
         self.point_shape = manifold.point_shape
         self.bounds = bounds
         self.reference = reference
@@ -166,7 +166,7 @@ class FastStep:
         """The compiled reference sample at ``t`` (None for a user-made reference)."""
         if self.given:
             return None
-        p, xi, a = K._reference(self.rcode, self.rp, self.sample, t, self.mcode, self._small)
+        p, xi, a = K.reference_kernel(self.rcode, self.rp, self.sample, t, self.mcode, self._small)
         P = np.array(p).reshape(3, 3) if self.mcode == K.SO3 else np.array(p[:3])
         return Reference(P, np.array(xi), np.array(a))
 
@@ -246,7 +246,7 @@ class FastStep:
         rows = self._rows(out)
         backend = self.backend
         try:
-            solved = backend._solve_qp()  # through the backend: one place talks to the solver
+            solved = backend.solve_loaded()  # through the backend: one place talks to the solver
         except Exception as exc:
             ws.data = self.qp_data(out)
             return self._concluded(rows, backend.conclude_exception(exc, t0))
@@ -323,7 +323,7 @@ def make_fast_step(ctrl: Any) -> FastStep | None:
     It applies to the three built-in manifolds with the closed-form laws (no QP backend) or the
     QP kinds on the DAQP backend; other controllers keep the reference path.
     """
-    backend = ctrl._qp
+    backend = ctrl.qp_backend
     if not K.AVAILABLE or ctrl.kind not in _KINDS:
         return None
     if backend is not None and type(backend) is not DaqpBackend:

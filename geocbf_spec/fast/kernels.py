@@ -410,6 +410,11 @@ def _reference(rc, rp, given, t, mc, small):  # type: ignore[no-untyped-def]
     return _point(given, 0, mc), _vec(given, 9), _vec(given, 12)
 
 
+reference_kernel = _reference
+"""Public name of the compiled reference sample ``(rc, rp, given, t, mc, small) -> (p, xi_p,
+a_p)`` (what :meth:`geocbf_spec.fast.FastStep.reference_sample` calls)."""
+
+
 # ---------------------------------------------------------------------- the step
 @njit(cache=True)
 def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, centers, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]

@@ -55,6 +55,7 @@ __all__ = [
     "read_spec_bytes",
     "spec_json_schema",
     "validate_spec_data",
+    "validation_problems",
 ]
 
 MAX_BYTES = 2 * 1024 * 1024
@@ -679,7 +680,17 @@ def _render(p: dict[str, Any], source: str) -> str:
     return f"{where}: {p['path']}: {p['message']}" if p["path"] else f"{where}: {p['message']}"
 
 
-def _problems_from_validation(err: ValidationError, data: Any, lines: LineMap) -> list[dict]:
+def validation_problems(
+    err: ValidationError, data: Any, lines: LineMap | None = None
+) -> list[dict[str, Any]]:
+    """The problems of a pydantic ``ValidationError`` of ``data``, in the loader's words.
+
+    One ``{"path", "line", "message"}`` per problem (duplicates dropped), exactly what a
+    :class:`SpecError` lists in ``.errors``: ``path`` is the spec key path (YAML names),
+    ``line`` its line in ``lines`` (None without one). :class:`~geocbf_spec.Controller` checks
+    its arguments with the spec's own models and reports them through this.
+    """
+    lines = {} if lines is None else lines
     out = []
     seen = set()
     flat = [x for top in err.errors(include_url=False) for x in _flatten(top)]
@@ -703,7 +714,7 @@ def _validate(data: Any, lines: LineMap, source: str, validators: Iterable[Valid
     try:
         spec = Spec.model_validate(data)
     except ValidationError as err:
-        _raise(_problems_from_validation(err, data, lines), source)
+        _raise(validation_problems(err, data, lines), source)
     problems = []
     for check in validators:
         for path, msg in check(spec) or ():

@@ -21,6 +21,8 @@ from typing import Any
 import pytest
 
 _OPT = "geocbf_specs"
+_ROOTS = pytest.StashKey[list[Path]]()
+"""The resolved ``--geocbf-specs`` roots, in the pytest config's stash."""
 _SUFFIXES = (".yaml", ".yml")
 
 
@@ -71,7 +73,7 @@ def pytest_configure(config: pytest.Config) -> None:
     for p in paths:
         if not Path(p).exists():
             raise pytest.UsageError(f"--geocbf-specs: {p} does not exist")
-    config._geocbf_roots = [Path(p).resolve() for p in paths]  # type: ignore[attr-defined]
+    config.stash[_ROOTS] = [Path(p).resolve() for p in paths]
     explicit = getattr(config, "args_source", None) == pytest.Config.ArgsSource.ARGS
     config.args = [*config.args, *paths] if explicit else paths
 
@@ -93,7 +95,7 @@ def _selected(config: pytest.Config) -> list[str]:
 
 
 def pytest_collect_file(file_path: Path, parent: pytest.Collector) -> Any:
-    roots = getattr(parent.config, "_geocbf_roots", None)
+    roots = parent.config.stash.get(_ROOTS, None)
     if not roots or file_path.suffix not in _SUFFIXES:
         return None
     fp = file_path.resolve()

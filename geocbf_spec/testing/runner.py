@@ -58,8 +58,7 @@ def register_profiles() -> None:
 
 
 def _active_profile() -> str:
-    getter = getattr(settings, "get_current_profile_name", None)  # hypothesis >= 6.121
-    name = getter() if getter is not None else getattr(settings, "_current_profile", None)
+    name = settings.get_current_profile_name()  # public since hypothesis 6.121 (we need 6.170)
     return str(name or "default")
 
 

@@ -129,7 +129,7 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
 def _progress(label: str) -> Any:
     """Progress on stderr with an ETA: in place on a terminal (every 1%), else every 25% and at
     least every minute."""
-    from .core import _duration
+    from .core import format_duration
 
     tty = sys.stderr.isatty()
     t0 = time.monotonic()
@@ -145,7 +145,7 @@ def _progress(label: str) -> Any:
         last["t"] = now
         eta = ""
         if 0 < frac < 1:
-            eta = f", ETA {_duration((now - t0) * (1 - frac) / frac)}"
+            eta = f", ETA {format_duration((now - t0) * (1 - frac) / frac)}"
         if tty:
             sys.stderr.write(f"\r{label}: {pct:3d}%{eta}\033[K" + ("\n" if pct >= 100 else ""))
         else:
@@ -210,7 +210,7 @@ def _state_numbers(name: str, x: Any) -> np.ndarray:
     ``MAX_MAGNITUDE`` in magnitude, at most 2 levels of lists."""
     from ..errors import StateError
     from ..spec.models import MAX_MAGNITUDE
-    from .core import _is_real
+    from .core import is_finite_real
 
     def walk(y: Any, depth: int) -> Any:
         if isinstance(y, list | tuple):
@@ -224,7 +224,7 @@ def _state_numbers(name: str, x: Any) -> np.ndarray:
             raise UsageError(
                 f"--replay: {name}: expected numbers, got {type(y).__name__} {str(y)[:40]!r}"
             )
-        if not _is_real(y):
+        if not is_finite_real(y):
             what = f"an integer of {len(str(abs(y)))} digits" if isinstance(y, int) else repr(y)
             raise StateError(f"--replay: {name}: expected finite numbers, got {what}")
         if abs(y) > MAX_MAGNITUDE:
@@ -262,7 +262,7 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
     """
     from ..errors import StateError
     from .context import VerifyContext
-    from .core import _audit_controller, _binding_names, recheck_state
+    from .core import audit_controller, binding_names, recheck_state
 
     if not isinstance(state, dict):
         raise UsageError(
@@ -284,7 +284,7 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
     if t.ndim:
         raise UsageError("--replay: t: expected one number (seconds)")
     ctx = VerifyContext(spec, 0)
-    qp = _audit_controller(ctx)
+    qp = audit_controller(ctx)
     qp.check_state(q, v)  # StateError (exit 2) when of the wrong shape or not on the manifold
     with np.errstate(all="ignore"):
         an = ctx.analyse(q[None], v[None])
@@ -297,7 +297,7 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
     out = {
         "t": float(t),
         "margin": float(an.margin.margin[0]),
-        "binding_rows": _binding_names(ctx, an.margin.lam[0]),
+        "binding_rows": binding_names(ctx, an.margin.lam[0]),
         "in_C": bool(an.in_c[0]),
         "g": an.rows.g[0].tolist(),
         "h": an.rows.h[0].tolist(),

@@ -190,14 +190,17 @@ def _is_int(x: Any) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, bool | np.bool_)
 
 
-def _is_real(x: Any) -> bool:
-    """A finite real number, not a bool."""
+def is_finite_real(x: Any) -> bool:
+    """A finite real number, not a bool (what a replayed state entry must be)."""
     if not isinstance(x, numbers.Real) or isinstance(x, bool | np.bool_):
         return False
     try:
         return math.isfinite(x)
     except OverflowError:  # an int beyond the float range
         return False
+
+
+_is_real = is_finite_real
 
 
 def _big(n: int) -> str:
@@ -320,11 +323,15 @@ def _fit_slope(x: Array, y: Array) -> float | None:
     return float(np.polyfit(x[ok], y[ok], 1)[0])
 
 
-def _binding_names(ctx: VerifyContext, lam: Array) -> list[str]:
+def binding_names(ctx: VerifyContext, lam: Array) -> list[str]:
+    """The names of the constraints whose multiplier in ``lam`` is positive (binding rows)."""
     return [ctx.constraints.names[i] for i in np.flatnonzero(lam > 1e-9)]
 
 
-def _audit_controller(ctx: VerifyContext) -> Controller:
+_binding_names = binding_names
+
+
+def audit_controller(ctx: VerifyContext) -> Controller:
     """The paper's hard QP (clf_cbf_qp) with the verification box: the re-check of a state."""
     spec = ctx.spec
     return Controller(
@@ -339,6 +346,9 @@ def _audit_controller(ctx: VerifyContext) -> Controller:
         fallback="zero",
         backend=spec.qp.backend,
     )
+
+
+_audit_controller = audit_controller
 
 
 def recheck_state(ctx: VerifyContext, q: Array, v: Array, qp: Controller | None = None) -> dict:
@@ -528,7 +538,8 @@ def plan_text(plan: dict[str, Any]) -> str:
     )
 
 
-def _duration(s: float) -> str:
+def format_duration(s: float) -> str:
+    """A duration in seconds as short text (``"< 1 s"``, ``"42 s"``, ``"3 min"``, ``"1.5 h"``)."""
     if s < 1:
         return "< 1 s"
     if s < 120:
@@ -538,6 +549,9 @@ def _duration(s: float) -> str:
     if s < 2 * 86400:
         return f"{s / 3600:.1f} h"
     return f"{s / 86400:.1f} days"
+
+
+_duration = format_duration
 
 
 # ---------------------------------------------------------------------------- singular set
