@@ -34,9 +34,14 @@ BUILDERS = (
     "input_bounds",
     "evaluate_rows",
 )
-INCOMPATIBLE = R3.replace(
-    "input_bounds: {lower: [-10, -10, -10], upper: [10, 10, 10]}", "input_bounds: {max_abs: 0.1}"
-).replace("q: [0.5, 0, 0]", "q: [2.9, 0, 0]").replace("v: [0, 0, 0]", "v: [0.2, 0, 0]")
+INCOMPATIBLE = (
+    R3.replace(
+        "input_bounds: {lower: [-10, -10, -10], upper: [10, 10, 10]}",
+        "input_bounds: {max_abs: 0.1}",
+    )
+    .replace("q: [0.5, 0, 0]", "q: [2.9, 0, 0]")
+    .replace("v: [0, 0, 0]", "v: [0.2, 0, 0]")
+)
 
 
 def _count_builds(monkeypatch: pytest.MonkeyPatch) -> dict[str, list[Any]]:
