@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from .manifolds import R3, S2, SO3, Manifold
+from .manifolds import Manifold
+from .manifolds import entry as manifold_entry
 from .reference import make_reference
 from .rows import CLFParams, ConstraintSet, evaluate_rows
 from .tolerances import DEFAULT
@@ -32,23 +33,13 @@ def build_manifold(system: Any, integrator: str = "rk4") -> Manifold:
     ``integrator`` (``spec.simulation.integrator``) selects the integrated form on SO3:
     ``"rkmk4"`` advances R by the group action (Lie-group RK), ``"rk4"`` R's nine entries.
     """
-    if system.manifold == "R3":
-        return R3(system.mass, system.gravity)
-    if system.manifold == "S2":
-        return S2(system.mass, system.length, system.gravity)
-    if system.manifold == "SO3":
-        return SO3(
-            np.asarray(system.inertia, dtype=float),
-            system.gravity_torque,
-            lie_group_flow=integrator == "rkmk4",
-        )
-    raise ValueError(f"unknown manifold {system.manifold!r}")
+    return manifold_entry(system.manifold).build(system, integrator)
 
 
 def build_constraints(spec: Any) -> ConstraintSet:
     """The :class:`ConstraintSet` of ``spec.constraints`` (levels resolved by the spec layer)."""
     cons = list(spec.constraints)
-    man_shape = (3, 3) if spec.system.manifold == "SO3" else (3,)
+    man_shape = manifold_entry(spec.system.manifold).point_shape
     centers = np.array([np.asarray(c.center, dtype=float) for c in cons]).reshape(
         len(cons), *man_shape
     )

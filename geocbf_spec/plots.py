@@ -16,6 +16,7 @@ import functools
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import matplotlib
@@ -24,6 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from .manifolds import entry as manifold_entry
 from .simulate import SimResult
 from .textsafe import for_terminal
 
@@ -174,6 +176,12 @@ def _cone_circle(ax: Any, axis: np.ndarray, half_angle: float, color: str) -> No
     ax.plot(pts[0], pts[1], pts[2], color=color, lw=2)
 
 
+_DRAW = SimpleNamespace(
+    sphere_wire=_sphere_wire, cone_circle=_cone_circle, color=_COLORS.get, literal=literal
+)
+"""The plotting toolkit handed to a manifold entry's ``plot_motion`` hook."""
+
+
 @_plain_text
 def plot_motion_3d(runs: Sequence[SimResult], path: Path, spec: Any) -> None:
     """3-D picture of the motion with the constraint surfaces.
@@ -182,42 +190,11 @@ def plot_motion_3d(runs: Sequence[SimResult], path: Path, spec: Any) -> None:
     circles. SO3: the traces of the body axes ``R e_k`` on the unit sphere with the attitude cones
     (the image of each constraint's centre axes, and circles of the constraint's rotation angle).
     """
-    man = spec.system.manifold
+    man = manifold_entry(spec.system.manifold)
     fig = plt.figure(figsize=(8, 7))
     ax = fig.add_subplot(111, projection="3d")
     cons = list(spec.constraints)
-    if man == "R3":
-        for c in cons:
-            radius = float(np.sqrt(2.0 * c.b))
-            _sphere_wire(ax, np.asarray(c.center), radius, "red" if c.keep == "outside" else "gray")
-        for r in runs:
-            ax.plot(*r.q.T, color=_COLORS.get(r.controller), label=literal(r.controller))
-        ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
-    else:
-        _sphere_wire(ax, np.zeros(3), 1.0, "gray")
-        if man == "S2":
-            for c in cons:
-                th = float(np.arccos(1.0 - c.b))
-                _cone_circle(ax, np.asarray(c.center), th, "red" if c.keep == "outside" else "k")
-            for r in runs:
-                ax.plot(*r.q.T, color=_COLORS.get(r.controller), label=literal(r.controller))
-            ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
-        else:
-            # A rotation within angle theta of R_i moves each body axis by at most theta: draw, for
-            # each constraint, the cone of half-angle theta around R_i e_k (k = 1..3).
-            for c in cons:
-                th = float(np.arccos(1.0 - c.b))
-                Ri = np.asarray(c.center)
-                for k in range(3):
-                    _cone_circle(ax, Ri[:, k], th, "red" if c.keep == "outside" else "k")
-            for r in runs:
-                for k, ls in enumerate(["-", "--", ":"]):
-                    lab = (
-                        f"{literal(r.controller)}: body axis {k + 1}"
-                        if len(runs) == 1
-                        else (literal(r.controller) if k == 0 else None)
-                    )
-                    ax.plot(*r.q[:, :, k].T, ls, color=_COLORS.get(r.controller), label=lab)
+    man.plot_motion(ax, _DRAW, cons, runs)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")

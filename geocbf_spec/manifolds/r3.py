@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from typing import ClassVar
+import math
+from collections.abc import Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .base import Array, Manifold, dot
+from .registry import ManifoldEntry, RotationAction, register, world_point, world_weight
 
 
 class R3(Manifold):
@@ -103,3 +106,67 @@ class R3(Manifold):
 
     def flow_residual(self, x: Array, y: Array) -> Array:
         return self.residual(x, y)
+
+
+# ---------------------------------------------------------------------------------- registration
+def _build(system: Any, integrator: str) -> R3:
+    return R3(system.mass, system.gravity)
+
+
+def _line(man: Manifold, q0: Array, q1: Array, s: float) -> Array:
+    return q0 + s * (q1 - q0)
+
+
+def _special_points(centers: Array) -> list[Array]:
+    return [np.zeros(3), *(c.copy() for c in centers)]
+
+
+def _plot_motion(ax: Any, draw: Any, cons: Sequence[Any], runs: Sequence[Any]) -> None:
+    # the trajectory with the constraint spheres
+    for c in cons:
+        radius = float(np.sqrt(2.0 * c.b))
+        draw.sphere_wire(ax, np.asarray(c.center), radius, "red" if c.keep == "outside" else "gray")
+    for r in runs:
+        ax.plot(*r.q.T, color=draw.color(r.controller), label=draw.literal(r.controller))
+    ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
+
+
+ROTATION = RotationAction(
+    body_frame=False,
+    fixes_e3=lambda man, bounded: False,  # gravity is a vector parameter: it rotates too
+    manifold=lambda man, Qw, Qb: R3(man.mass, Qw @ man.gravity),
+    point=world_point,
+    velocity=world_point,
+    weight=world_weight,
+)
+
+
+ENTRY = register(
+    ManifoldEntry(
+        name=R3.name,
+        cls=R3,
+        build=_build,
+        metric_lambda_min=lambda system: float(system.mass),
+        point_form="vector",
+        unit_points=False,
+        tangent_velocity=False,
+        level_form="radius",
+        level_max=math.inf,
+        level_radius=lambda b: float(np.sqrt(2.0 * b)),
+        constraint_word="ball",
+        reference_kinds=("constant", "sines"),
+        compact=False,
+        sampling_note="",
+        singular_components=(("centre", 3),),
+        clf_codim=3,
+        # Before the registry, verify's name switch skipped both R3 components (its "other"
+        # label was "centre" too), so R3 reports never listed the centre. Kept as it was so that
+        # reports are unchanged; switching it on is this one flag.
+        audit_singular_set=False,
+        singular_distance=lambda theta: theta,
+        rotation_action=ROTATION,
+        geodesic=_line,
+        special_points=_special_points,
+        plot_motion=_plot_motion,
+    )
+)

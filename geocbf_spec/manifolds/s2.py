@@ -9,11 +9,13 @@ dot product (non-dimensionalised, as in the paper). The tangency constraint live
 
 from __future__ import annotations
 
-from typing import ClassVar
+from collections.abc import Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 
 from .base import Array, Manifold, cross, dot
+from .registry import ManifoldEntry, RotationAction, register, world_point, world_weight
 
 _E3 = np.array([0.0, 0.0, 1.0])
 _I3 = np.eye(3)
@@ -133,3 +135,79 @@ class S2(Manifold):
 
     def flow_residual(self, x: Array, y: Array) -> Array:
         return np.maximum(np.abs(np.linalg.norm(x, axis=-1) - 1.0), np.abs(dot(x, y)))
+
+
+# ---------------------------------------------------------------------------------- registration
+def _build(system: Any, integrator: str) -> S2:
+    return S2(system.mass, system.length, system.gravity)
+
+
+def _great_circle(man: Manifold, q0: Array, q1: Array, s: float) -> Array:
+    w = q1 - dot(q0, q1) * q0
+    nw = float(np.linalg.norm(w))
+    if nw < 1e-12:
+        w, nw = man.tangent_basis(q0)[0], 1.0
+    return man.retract(q0, s * float(man.distance(q0, q1)) * w / nw)
+
+
+def _special_points(centers: Array) -> list[Array]:
+    pts = [sgn * np.eye(3)[k] for k in range(3) for sgn in (1.0, -1.0)]
+    for c in centers:
+        pts.extend([c.copy(), -c])
+    return pts
+
+
+def _plot_motion(ax: Any, draw: Any, cons: Sequence[Any], runs: Sequence[Any]) -> None:
+    # the path on the unit sphere with the cone circles
+    draw.sphere_wire(ax, np.zeros(3), 1.0, "gray")
+    for c in cons:
+        th = float(np.arccos(1.0 - c.b))
+        draw.cone_circle(ax, np.asarray(c.center), th, "red" if c.keep == "outside" else "k")
+    for r in runs:
+        ax.plot(*r.q.T, color=draw.color(r.controller), label=draw.literal(r.controller))
+    ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
+
+
+def _fold(theta: Array) -> Array:
+    # the centre and its antipode: x -> -x maps one onto the other
+    return np.minimum(theta, np.pi - theta)
+
+
+ROTATION = RotationAction(
+    body_frame=False,
+    # gravity acts along -e3 (not a parameter that rotates); with input bounds only the
+    # signed permutations fixing e3 keep the problem's box (as before the registry)
+    fixes_e3=lambda man, bounded: man.gravity != 0.0 or bounded,
+    manifold=lambda man, Qw, Qb: man,
+    point=world_point,
+    velocity=world_point,
+    weight=world_weight,
+)
+
+
+ENTRY = register(
+    ManifoldEntry(
+        name=S2.name,
+        cls=S2,
+        build=_build,
+        metric_lambda_min=lambda system: 1.0,
+        point_form="vector",
+        unit_points=True,
+        tangent_velocity=True,
+        level_form="half_angle",
+        level_max=2.0,
+        level_radius=lambda b: float(np.arccos(np.clip(1.0 - b, -1.0, 1.0))),
+        constraint_word="cone",
+        reference_kinds=("constant", "spherical", "circle"),
+        compact=True,
+        sampling_note="uniform on S2",
+        singular_components=(("centre", 2), ("antipode", 2)),
+        audit_singular_set=True,
+        clf_codim=2,
+        singular_distance=_fold,
+        rotation_action=ROTATION,
+        geodesic=_great_circle,
+        special_points=_special_points,
+        plot_motion=_plot_motion,
+    )
+)

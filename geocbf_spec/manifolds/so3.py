@@ -6,14 +6,16 @@ Configurations are rotation matrices ``R`` (``(..., 3, 3)``), velocities the bod
 
 from __future__ import annotations
 
-from typing import ClassVar
+from collections.abc import Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..lie import exp_so3, hat, project_so3, quaternion_to_matrix, rotation_angle, vee
+from ..lie import exp_so3, hat, log_so3, project_so3, quaternion_to_matrix, rotation_angle, vee
 from ..lie import rotation_residual as _rotation_residual
 from .base import Array, Manifold, cross, matvec
+from .registry import ManifoldEntry, RotationAction, register
 
 _E3 = np.array([0.0, 0.0, 1.0])
 _I3 = np.eye(3)
@@ -174,3 +176,105 @@ class SO3(Manifold):
 
     def flow_residual(self, x: Array, y: Array) -> Array:
         return _rotation_residual(x)
+
+
+# ---------------------------------------------------------------------------------- registration
+def _build(system: Any, integrator: str) -> SO3:
+    return SO3(
+        np.asarray(system.inertia, dtype=float),
+        system.gravity_torque,
+        lie_group_flow=integrator == "rkmk4",
+    )
+
+
+def _lambda_min(system: Any) -> float:
+    j = np.array(system.inertia)
+    return float(np.linalg.eigvalsh(0.5 * (j + j.T))[0])
+
+
+def _geodesic(man: Manifold, q0: Array, q1: Array, s: float) -> Array:
+    return q0 @ exp_so3(s * log_so3(q0.T @ q1))
+
+
+def special_rotations() -> list[Array]:
+    """The identity, half-turns about five axes and a quarter-turn (test strategies' firsts)."""
+    out = [np.eye(3)]
+    for ax in ([1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 1, 1]):
+        a = np.asarray(ax, dtype=float)
+        out.append(exp_so3(np.pi * a / np.linalg.norm(a)))
+    out.append(exp_so3(np.array([0.0, 0.0, np.pi / 2])))
+    return out
+
+
+def _special_points(centers: Array) -> list[Array]:
+    pts = special_rotations()
+    for c in centers:
+        pts.append(c.copy())
+        pts.extend(c @ R for R in special_rotations()[1:4])
+    return pts
+
+
+def _plot_motion(ax: Any, draw: Any, cons: Sequence[Any], runs: Sequence[Any]) -> None:
+    # the traces of the body axes R e_k on the unit sphere with the attitude cones. A rotation
+    # within angle theta of R_i moves each body axis by at most theta: draw, for each
+    # constraint, the cone of half-angle theta around R_i e_k (k = 1..3).
+    draw.sphere_wire(ax, np.zeros(3), 1.0, "gray")
+    for c in cons:
+        th = float(np.arccos(1.0 - c.b))
+        Ri = np.asarray(c.center)
+        for k in range(3):
+            draw.cone_circle(ax, Ri[:, k], th, "red" if c.keep == "outside" else "k")
+    for r in runs:
+        for k, ls in enumerate(["-", "--", ":"]):
+            lab = (
+                f"{draw.literal(r.controller)}: body axis {k + 1}"
+                if len(runs) == 1
+                else (draw.literal(r.controller) if k == 0 else None)
+            )
+            ax.plot(*r.q[:, :, k].T, ls, color=draw.color(r.controller), label=lab)
+
+
+def _fold(theta: Array) -> Array:
+    # the centre and the pi-sheet: the rotation angle of R_i^T R folded about pi/2
+    return np.minimum(theta, np.pi - theta)
+
+
+ROTATION = RotationAction(
+    body_frame=True,
+    fixes_e3=lambda man, bounded: bool(np.any(man.mgrho != 0.0)),
+    # R -> Qw R Qb, W -> Qb^T W, J -> Qb^T J Qb, mgrho -> Qb^T mgrho
+    manifold=lambda man, Qw, Qb: SO3(
+        Qb.T @ man.J @ Qb, Qb.T @ man.mgrho, lie_group_flow=man.lie_group_flow
+    ),
+    point=lambda R, Qw, Qb: Qw @ R @ Qb,
+    velocity=lambda x, Qw, Qb: x @ Qb,
+    weight=lambda H, Qw, Qb: Qb.T @ H @ Qb,
+)
+
+
+ENTRY = register(
+    ManifoldEntry(
+        name=SO3.name,
+        cls=SO3,
+        build=_build,
+        metric_lambda_min=_lambda_min,
+        point_form="rotation",
+        unit_points=False,
+        tangent_velocity=False,
+        level_form="half_angle",
+        level_max=2.0,
+        level_radius=lambda b: float(np.arccos(np.clip(1.0 - b, -1.0, 1.0))),
+        constraint_word="rotation cone",
+        reference_kinds=("constant", "zyx", "spin"),
+        compact=True,
+        sampling_note="Haar on SO3",
+        singular_components=(("centre", 3), ("pi-sheet", 1)),
+        audit_singular_set=True,
+        clf_codim=3,
+        singular_distance=_fold,
+        rotation_action=ROTATION,
+        geodesic=_geodesic,
+        special_points=_special_points,
+        plot_motion=_plot_motion,
+    )
+)

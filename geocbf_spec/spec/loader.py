@@ -33,6 +33,7 @@ from pydantic import ValidationError
 
 from ..errors import SpecError
 from .models import (
+    MANIFOLDS,
     MAX_MAGNITUDE,
     MIN_POSITIVE,
     PROBLEM,
@@ -73,7 +74,7 @@ Validator = Callable[[Spec], Sequence[tuple[str, str]]]
 LineMap = dict[str, int]
 _MISSING = object()
 _DISCRIMINATORS = {
-    "manifold": ("R3", "S2", "SO3"),
+    "manifold": MANIFOLDS,
     "kind": tuple(dict.fromkeys(k for ks in REFERENCE_KINDS.values() for k in ks)),
 }
 

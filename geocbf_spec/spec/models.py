@@ -22,7 +22,7 @@ model; the loader (:mod:`geocbf_spec.spec.loader`) turns them into one
 import difflib
 import math
 from collections.abc import Callable, Iterable, Sequence
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, get_args
 
 import numpy as np
 from pydantic import (
@@ -42,6 +42,9 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from ..lie import exp_so3, quaternion_to_matrix, rotation_residual
+from ..manifolds.registry import RegistrationError
+from ..manifolds.registry import entry as manifold_entry
+from ..manifolds.registry import names as manifold_names
 from ..tolerances import DEFAULT
 
 __all__ = [
@@ -97,12 +100,12 @@ Mat = tuple[Vec, Vec, Vec]
 IDENTITY: Mat = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 ZERO3: Vec = (0.0, 0.0, 0.0)
 
-MANIFOLDS = ("R3", "S2", "SO3")
+MANIFOLDS = manifold_names()
+"""The registered manifold names (:mod:`geocbf_spec.manifolds.registry`)."""
 REFERENCE_KINDS: dict[str, tuple[str, ...]] = {
-    "R3": ("constant", "sines"),
-    "S2": ("constant", "spherical", "circle"),
-    "SO3": ("constant", "zyx", "spin"),
+    m: manifold_entry(m).reference_kinds for m in MANIFOLDS
 }
+"""The reference families allowed on each manifold (from its registry entry)."""
 ROTATION_FORMS = (
     "a 3x3 matrix (a list of 3 rows), {axis: [x, y, z], angle: radians} (or angle_deg), "
     "or {quaternion: [w, x, y, z]}"
@@ -680,15 +683,23 @@ class SO3System(_Model):
 
 System = Annotated[R3System | S2System | SO3System, Field(discriminator="manifold")]
 
+# pydantic needs one literal tag per system model (the discriminated union above); everything
+# else about a manifold comes from its registry entry. The tags must be the registered names.
+SYSTEM_MODELS: dict[str, type[_Model]] = {
+    get_args(cls.model_fields["manifold"].annotation)[0]: cls
+    for cls in (R3System, S2System, SO3System)
+}
+"""The spec system model of each registered manifold (by its ``manifold`` tag)."""
+if set(SYSTEM_MODELS) != set(MANIFOLDS):
+    raise RegistrationError(
+        f"spec system models {sorted(SYSTEM_MODELS)} do not match the registered manifolds "
+        f"{sorted(MANIFOLDS)}: add the manifold's system model to spec/models.py System"
+    )
+
 
 def lambda_min_metric(system: R3System | S2System | SO3System) -> float:
     """Smallest eigenvalue of the metric M: ``mass`` on R3, 1 on S2, ``lambda_min(J)`` on SO3."""
-    if isinstance(system, R3System):
-        return float(system.mass)
-    if isinstance(system, S2System):
-        return 1.0
-    j = np.array(system.inertia)
-    return float(np.linalg.eigvalsh(0.5 * (j + j.T))[0])
+    return manifold_entry(system.manifold).metric_lambda_min(system)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1352,7 +1363,7 @@ class Spec(_Model):
 
     @property
     def manifold(self) -> str:
-        """``"R3"``, ``"S2"`` or ``"SO3"``."""
+        """The registry name of the system's manifold (one of :data:`MANIFOLDS`)."""
         return self.system.manifold
 
     @classmethod
@@ -1416,7 +1427,7 @@ class Spec(_Model):
                     f"{math.sqrt(self.clf.alpha * lam):.6g}",
                 )
             )
-        if m != "R3" and self.verification.position_bounds is not None:
+        if manifold_entry(m).compact and self.verification.position_bounds is not None:
             items.append(
                 (
                     ("verification", "position_bounds"),
@@ -1429,25 +1440,36 @@ class Spec(_Model):
         return self
 
 
-def _unit_problem(v: Vec) -> str | None:
+def _unit_problem(v: Vec, m: str) -> str | None:
     n = float(np.linalg.norm(v))
     if abs(n - 1.0) <= UNIT_TOL:
         return None
     hint = f"use {_fmt_vec(np.array(v) / n)}" if n > ZERO_NORM else "give a unit vector"
     return (
-        f"expected a unit vector on S2 (| |q| - 1 | <= {UNIT_TOL:g}), got norm {n:.12g}; points "
-        f"on S2 are never renormalised: {hint}"
+        f"expected a unit vector on {m} (| |q| - 1 | <= {UNIT_TOL:g}), got norm {n:.12g}; points "
+        f"on {m} are never renormalised: {hint}"
     )
 
 
+def _is_rotation_point(m: str) -> bool:
+    """Points of ``m`` are rotations (attitudes), not 3-vectors."""
+    return manifold_entry(m).point_form == "rotation"
+
+
 def _shape_problem(m: str, value: Any) -> str | None:
-    if m == "SO3" and not _is_matrix(value):
-        return f"expected a rotation on SO3 ({ROTATION_FORMS}), got the 3-vector {_fmt_vec(value)}"
-    if m != "SO3" and _is_matrix(value):
+    rotation = _is_rotation_point(m)
+    if rotation and not _is_matrix(value):
+        return f"expected a rotation on {m} ({ROTATION_FORMS}), got the 3-vector {_fmt_vec(value)}"
+    if not rotation and _is_matrix(value):
         return f"expected a 3-vector [x, y, z] on {m}, got a rotation (3x3 matrix)"
-    if m == "S2":
-        return _unit_problem(value)
+    if manifold_entry(m).unit_points:
+        return _unit_problem(value, m)
     return None
+
+
+def _level_owners(form: str) -> str:
+    """The manifolds whose level form is ``form`` (``"S2 and SO3"``), for messages."""
+    return " and ".join(n for n in MANIFOLDS if manifold_entry(n).level_form == form)
 
 
 def _check_reference_kind(m: str, kind: str) -> list[tuple[Loc, str]]:
@@ -1469,13 +1491,14 @@ def _check_reference(m: str, ref: Any) -> list[tuple[Loc, str]]:
         return bad_kind
     items: list[tuple[Loc, str]] = []
     if isinstance(ref, ConstantReference):
-        want, other = ("attitude", "point") if m == "SO3" else ("point", "attitude")
+        rotation = _is_rotation_point(m)
+        want, other = ("attitude", "point") if rotation else ("point", "attitude")
         if getattr(ref, other) is not None:
             items.append(
                 (
                     ("reference", other),
                     f"a constant reference on {m} takes {want!r} "
-                    + ("(a rotation)" if m == "SO3" else "(a point [x, y, z])")
+                    + ("(a rotation)" if rotation else "(a point [x, y, z])")
                     + f", not {other!r}",
                 )
             )
@@ -1484,12 +1507,12 @@ def _check_reference(m: str, ref: Any) -> list[tuple[Loc, str]]:
                 (
                     ("reference", want),
                     f"missing required key {want!r}: a constant reference on {m} needs "
-                    + ("an attitude (a rotation)" if m == "SO3" else "a point [x, y, z]"),
+                    + ("an attitude (a rotation)" if rotation else "a point [x, y, z]"),
                 )
             )
-        elif m == "S2":
-            assert ref.point is not None  # want == "point" on S2: the branch above saw it set
-            msg = _unit_problem(ref.point)
+        elif manifold_entry(m).unit_points:
+            assert ref.point is not None  # want == "point" here: the branch above saw it set
+            msg = _unit_problem(ref.point, m)
             if msg:
                 items.append((("reference", "point"), msg))
     return items
@@ -1503,34 +1526,36 @@ def _check_constraint(m: str, i: int, c: Constraint) -> list[tuple[Loc, str]]:
     level_key = (
         "radius" if c.radius is not None else "half_angle" if c.half_angle is not None else "b"
     )
-    if m == "R3" and c.half_angle is not None:
+    e = manifold_entry(m)
+    if e.level_form == "radius" and c.half_angle is not None:
         items.append(
             (
                 ("constraints", i, "half_angle"),
-                "half_angle is for cones on S2 and SO3; on R3 give radius (a ball: b = r^2/2) or b",
+                f"half_angle is for cones on {_level_owners('half_angle')}; on {m} give radius "
+                f"(a {e.constraint_word}: b = r^2/2) or b",
             )
         )
         return items
-    if m != "R3" and c.radius is not None:
+    if e.level_form == "half_angle" and c.radius is not None:
         items.append(
             (
                 ("constraints", i, "radius"),
-                f"radius is for balls on R3; on {m} give half_angle (or half_angle_deg: "
-                "b = 1 - cos(half_angle)) or b",
+                f"radius is for balls on {_level_owners('radius')}; on {m} give half_angle (or "
+                "half_angle_deg: b = 1 - cos(half_angle)) or b",
             )
         )
         return items
-    what = "ball" if m == "R3" else "cone" if m == "S2" else "rotation cone"
+    what = e.constraint_word
     if not c.b > 0:
         effect = "the safe set is empty" if c.keep == "inside" else "the constraint is vacuous"
         items.append(
             (
                 ("constraints", i, level_key),
                 f"expected a level b > 0, got b = {c.b:.6g}: {effect} (keep {c.keep}); "
-                f"give a positive b (or a {'radius' if m == 'R3' else 'half_angle'} > 0)",
+                f"give a positive b (or a {e.level_form} > 0)",
             )
         )
-    elif m != "R3" and not c.b < 2:
+    elif math.isfinite(e.level_max) and not c.b < e.level_max:
         effect = (
             "the constraint is vacuous (the whole manifold)"
             if c.keep == "inside"
@@ -1539,7 +1564,8 @@ def _check_constraint(m: str, i: int, c: Constraint) -> list[tuple[Loc, str]]:
         items.append(
             (
                 ("constraints", i, level_key),
-                f"expected a level b < 2 on {m} (Psi <= 2 everywhere), got b = {c.b:.6g}: "
+                f"expected a level b < {e.level_max:g} on {m} (Psi <= {e.level_max:g} "
+                f"everywhere), got b = {c.b:.6g}: "
                 f"{effect} (keep {c.keep}); give a {what} half-angle below 180 degrees",
             )
         )
@@ -1557,7 +1583,7 @@ def _check_initial(m: str, init: Initial) -> list[tuple[Loc, str]]:
     msg = _shape_problem(m, init.q)
     if msg:
         return [(("initial", "q"), msg)]
-    if m == "S2":
+    if manifold_entry(m).tangent_velocity:
         q = np.array(init.q)
         v = np.array(init.v)
         d = float(q @ v)
@@ -1565,7 +1591,7 @@ def _check_initial(m: str, init: Initial) -> list[tuple[Loc, str]]:
             return [
                 (
                     ("initial", "v"),
-                    f"expected a velocity tangent to S2 at q (|q.v| <= {TANGENT_TOL:g}), got "
+                    f"expected a velocity tangent to {m} at q (|q.v| <= {TANGENT_TOL:g}), got "
                     f"q.v = {d:.6g}; remove the normal part: v - (q.v) q = "
                     f"{_fmt_vec(v - d * q)}",
                 )

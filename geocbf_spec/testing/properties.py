@@ -26,7 +26,8 @@ from hypothesis import strategies as st
 from ..controller import Controller, StepResult
 from ..integrate import rk4_step
 from ..lie import exp_so3
-from ..manifolds import R3, S2, SO3, Manifold
+from ..manifolds import Manifold
+from ..manifolds import entry as manifold_entry
 from ..manifolds.base import Array, dot, matvec
 from ..reference import ReferenceTrajectory
 from ..rows import CLFParams, ConstraintSet, Rows, pd_feedback
@@ -535,9 +536,8 @@ def rotation_symmetries(H: SpecHarness) -> st.SearchStrategy[dict[str, Any]]:
         return exp_so3(np.array([0.0, 0.0, 2.0 * np.pi * x]))
 
     e3 = np.array([0.0, 0.0, 1.0])
-    fix_e3 = (isinstance(man, S2) and man.gravity != 0.0) or (
-        isinstance(man, SO3) and bool(np.any(man.mgrho != 0.0))
-    )
+    act = manifold_entry(man).rotation_action
+    fix_e3 = act.fixes_e3(man, bounds is not None)
     unit = st.floats(0.0, 1.0, exclude_max=True)
     if fix_e3:
         world = unit.map(about_e3) if bounds is None else st.sampled_from(
@@ -545,11 +545,9 @@ def rotation_symmetries(H: SpecHarness) -> st.SearchStrategy[dict[str, Any]]:
         )  # fmt: skip
     else:
         world = ss.rotations() if bounds is None else st.sampled_from(perms or [np.eye(3)])
-    if isinstance(man, SO3):
+    if act.body_frame:
         body = ss.rotations() if bounds is None else st.sampled_from(perms or [np.eye(3)])
         return st.fixed_dictionaries({"Qw": world, "Qb": body})
-    if isinstance(man, S2) and bounds is not None:
-        world = st.sampled_from([P for P in perms if np.allclose(P @ e3, e3)] or [np.eye(3)])
     return st.fixed_dictionaries({"Qw": world})
 
 
@@ -557,17 +555,14 @@ def rotated_controller(ctrl: Controller, Qw: Array, Qb: Array | None = None) -> 
     """The whole problem rotated: manifold parameters, centres, reference, H (see
     :func:`rotation_equivariance`)."""
     man, cs = ctrl.manifold, ctrl.constraints
-    if isinstance(man, SO3):
-        Qb = np.eye(3) if Qb is None else Qb
-        man2: Manifold = SO3(Qb.T @ man.J @ Qb, Qb.T @ man.mgrho, lie_group_flow=man.lie_group_flow)
-        centers = Qw @ cs.centers @ Qb
-        ref = _rotated_reference(ctrl.reference, lambda p: Qw @ p @ Qb, lambda x: x @ Qb)
-        Hm = Qb.T @ ctrl.H @ Qb
-    else:
-        man2 = R3(man.mass, Qw @ man.gravity) if isinstance(man, R3) else man
-        centers = cs.centers @ Qw.T
-        ref = _rotated_reference(ctrl.reference, lambda p: p @ Qw.T, lambda x: x @ Qw.T)
-        Hm = Qw @ ctrl.H @ Qw.T
+    act = manifold_entry(man).rotation_action
+    Qb = np.eye(3) if Qb is None else Qb
+    man2 = act.manifold(man, Qw, Qb)
+    centers = act.point(cs.centers, Qw, Qb)
+    ref = _rotated_reference(
+        ctrl.reference, lambda p: act.point(p, Qw, Qb), lambda x: act.velocity(x, Qw, Qb)
+    )
+    Hm = act.weight(ctrl.H, Qw, Qb)
     cs2 = ConstraintSet(cs.names, centers, cs.b, cs.sign, cs.gamma, cs.mu)
     return rebuild(ctrl, manifold=man2, constraints=cs2, reference=ref, H=Hm)
 
@@ -587,10 +582,9 @@ def rotation_equivariance(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | N
     Qb = np.asarray(case.params.get("Qb", np.eye(3)), dtype=float)
     c2 = rotated_controller(ctrl, Qw, Qb)
     r1 = _step(ctrl, case)
-    if isinstance(ctrl.manifold, SO3):
-        q2, v2, u_exp = Qw @ case.q @ Qb, Qb.T @ case.v, Qb.T @ r1.u
-    else:
-        q2, v2, u_exp = Qw @ case.q, Qw @ case.v, Qw @ r1.u
+    act = manifold_entry(ctrl.manifold).rotation_action
+    q2 = act.point(case.q, Qw, Qb)
+    v2, u_exp = act.velocity(case.v, Qw, Qb), act.velocity(r1.u, Qw, Qb)
     r2 = c2.step(case.t, q2, v2)
     if r1.status != r2.status:
         if "inaccurate_fallback" in (r1.status, r2.status):
@@ -697,10 +691,10 @@ def redundant_constraint(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | No
     U = np.asarray(case.params["dir"], dtype=float)
     d = man.tangent_from_cube(case.q, np.concatenate([[1.0 - 1e-12], U[1:]]), 1.0)
     d = d / max(float(np.linalg.norm(d)), 1e-300)
-    if isinstance(man, R3):
-        p, b = case.q + 3.0 * d, 0.5
-    else:
+    if manifold_entry(man).compact:
         p, b = np.asarray(man.retract(case.q, 2.0 * d)), 1.0 - math.cos(0.5)
+    else:
+        p, b = case.q + 3.0 * d, 0.5
     cs2 = ConstraintSet(
         (*cs.names, "redundant"),
         np.concatenate([cs.centers, p[None]]),

@@ -24,7 +24,7 @@ import numpy as np
 from hypothesis import strategies as st
 
 from ..controller import Controller
-from ..lie import exp_so3, log_so3
+from ..manifolds import entry as manifold_entry
 from ..manifolds.base import Array, Manifold, dot, matvec
 from ..rows import cbf_rows
 from .harness import Case
@@ -44,31 +44,12 @@ def unit_floats(n: int) -> st.SearchStrategy[Array]:
 
 def _geodesic(man: Manifold, q0: Array, q1: Array, s: float) -> Array:
     """The point at fraction ``s`` of a shortest path from ``q0`` to ``q1``."""
-    if man.name == "SO3":
-        return q0 @ exp_so3(s * log_so3(q0.T @ q1))
-    if man.name == "S2":
-        w = q1 - dot(q0, q1) * q0
-        nw = float(np.linalg.norm(w))
-        if nw < 1e-12:
-            w, nw = man.tangent_basis(q0)[0], 1.0
-        return man.retract(q0, s * float(man.distance(q0, q1)) * w / nw)
-    return q0 + s * (q1 - q0)
+    return manifold_entry(man).geodesic(man, q0, q1, s)
 
 
 def _level_radius(man: Manifold, b: float) -> float:
     """Geodesic radius ``theta`` of ``{Psi(., p) = b}`` (R3 ``sqrt(2b)``, S2/SO3 ``acos(1-b)``)."""
-    if man.name == "R3":
-        return float(np.sqrt(2.0 * b))
-    return float(np.arccos(np.clip(1.0 - b, -1.0, 1.0)))
-
-
-def _special_rotations() -> list[Array]:
-    out = [np.eye(3)]
-    for ax in ([1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 1, 1]):
-        a = np.asarray(ax, dtype=float)
-        out.append(exp_so3(np.pi * a / np.linalg.norm(a)))
-    out.append(exp_so3(np.array([0.0, 0.0, np.pi / 2])))
-    return out
+    return manifold_entry(man).level_radius(b)
 
 
 class SpecStrategies:
@@ -108,7 +89,7 @@ class SpecStrategies:
 
     # ------------------------------------------------------------------ geometry helpers
     def _position_box(self, spec: Any) -> tuple[Array, Array] | None:
-        if self.man.name != "R3":
+        if manifold_entry(self.man).compact:
             return None
         pb = getattr(getattr(spec, "verification", None), "position_bounds", None)
         if pb is not None:
@@ -132,22 +113,9 @@ class SpecStrategies:
         pts: list[Array] = [np.asarray(q0, dtype=float)]
         p_ref = np.asarray(self.ctrl.reference_at(0.0).p, dtype=float)
         pts.append(p_ref)
-        if man.name == "S2":
-            for k in range(3):
-                for sgn in (1.0, -1.0):
-                    pts.append(sgn * np.eye(3)[k])
-            for c in cs.centers:
-                pts.extend([c.copy(), -c])
-        elif man.name == "SO3":
-            pts.extend(_special_rotations())
-            for c in cs.centers:
-                pts.append(c.copy())
-                pts.extend(c @ R for R in _special_rotations()[1:4])
-        else:
-            pts.append(np.zeros(3))
-            pts.extend(c.copy() for c in cs.centers)
-            if self.box is not None:
-                pts.extend([self.box[0].copy(), self.box[1].copy()])
+        pts.extend(manifold_entry(man).special_points(cs.centers))
+        if self.box is not None:
+            pts.extend([self.box[0].copy(), self.box[1].copy()])
         return pts
 
     def g_of(self, q: Array) -> Array:
@@ -254,11 +222,11 @@ class SpecStrategies:
 
     def rotations(self) -> st.SearchStrategy[Array]:
         """Rotation matrices (Haar from the cube) with the identity and pi-rotations first."""
-        from ..manifolds import SO3
+        from ..manifolds.so3 import SO3, special_rotations
 
         so3 = SO3(np.eye(3))
         cube = unit_floats(3).map(lambda U: np.asarray(so3.point_from_cube(U)))
-        return st.one_of(st.sampled_from(_special_rotations()), cube)
+        return st.one_of(st.sampled_from(special_rotations()), cube)
 
     # ------------------------------------------------------------------ states
     def states(self) -> st.SearchStrategy[Case]:

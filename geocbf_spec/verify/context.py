@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..build import build_clf, build_constraints, build_manifold, input_bounds
+from ..manifolds import entry as manifold_entry
 from ..manifolds.base import Manifold
 from ..reference import make_reference
 from ..rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows
@@ -130,6 +131,5 @@ def distance_to_dcbf(man: Manifold, q: Array, centers: Array) -> Array:
         return np.full(q.shape[0], np.inf)
     nd = len(man.point_shape)
     th = man.distance(np.expand_dims(q, -1 - nd), centers)  # (S, l)
-    if man.name != "R3":
-        th = np.minimum(th, np.pi - th)
+    th = manifold_entry(man).singular_distance(th)
     return th.min(axis=-1)

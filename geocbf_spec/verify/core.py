@@ -48,6 +48,7 @@ from numpy.typing import NDArray
 from ..batch import step_batch
 from ..controller import Controller
 from ..errors import StateError, UsageError
+from ..manifolds import entry as manifold_entry
 from ..manifolds.base import matvec
 from ..textsafe import shown_value as _shown
 from ..tolerances import DEFAULT
@@ -73,10 +74,6 @@ Array = NDArray[Any]
 __all__ = ["VerifySettings", "plan_text", "verify_spec"]
 
 PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
-
-_EXPECTED_CODIM = {"R3": 3, "S2": 2, "SO3": 1}
-"""Codimension of D_CBF,i in Q (SO3: the pi-sheet, codim 1, dominates the identity point)."""
-_EXPECTED_CODIM_CLF = {"R3": 3, "S2": 2, "SO3": 3}
 
 
 @dataclass(frozen=True)
@@ -545,6 +542,7 @@ def _singular_set(
     ctx: VerifyContext, st: VerifySettings, merged: ChunkSummary, qp: Controller
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     man = ctx.manifold
+    mentry = manifold_entry(man)
     cs = ctx.constraints
     tol = ctx.tol
     out: dict[str, Any] = {}
@@ -570,9 +568,7 @@ def _singular_set(
                 "fraction": frac.tolist(),
                 "exponent_fit": slope,
                 "exponent_hill": _hill(tail),
-                "expected_codimension": (
-                    _EXPECTED_CODIM[man.name] if i < cs.size else _EXPECTED_CODIM_CLF[man.name]
-                ),
+                "expected_codimension": (mentry.cbf_codim if i < cs.size else mentry.clf_codim),
                 "min_norm": _num(tail[0]) if len(tail) else None,
             }
         )
@@ -593,10 +589,9 @@ def _singular_set(
         dist_c = man.distance(qd, cs.centers[i])
         at_centre = dist_c < 1e-6
         an = ctx.analyse(qd, vd)
-        other = {"R3": "centre", "S2": "antipode", "SO3": "pi-sheet"}[man.name]
-        for label, sel in (("centre", at_centre), (other, ~at_centre)):
-            if label == other and man.name == "R3":
-                continue
+        # the centre, then (if the manifold has one) the other component of critical_points
+        labels = mentry.singular_labels if mentry.audit_singular_set else ()
+        for label, sel in zip(labels, (at_centre, ~at_centre), strict=False):
             n = int(sel.sum())
             if n == 0:
                 continue

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import UsageError
+from ..manifolds import entry as manifold_entry
 from ..manifolds.base import Manifold
 
 Array = NDArray[Any]
@@ -68,7 +69,7 @@ class Domain:
     def from_spec(cls, spec, manifold: Manifold, seed: int) -> Domain:
         """The domain of ``spec.verification`` for ``seed`` (R3 box rules in :func:`r3_box`)."""
         vb = float(spec.verification.velocity_bound)
-        box = r3_box(spec) if manifold.name == "R3" else None
+        box = None if manifold_entry(manifold).compact else r3_box(spec)
         d = manifold.cube_dim + manifold.dim
         shift = np.random.default_rng([int(seed), 0x6765]).random(d)
         return cls(manifold, box, vb, shift)
@@ -106,7 +107,7 @@ class Domain:
                 f"q in the box {np.round(lo, 6).tolist()}..{np.round(hi, 6).tolist()}, "
                 f"|v| <= {self.velocity_bound:g}"
             )
-        what = {"S2": "uniform on S2", "SO3": "Haar on SO3"}[self.manifold.name]
+        what = manifold_entry(self.manifold).sampling_note
         return f"q {what}, |v| <= {self.velocity_bound:g}"
 
 
