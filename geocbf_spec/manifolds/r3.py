@@ -159,10 +159,6 @@ ENTRY = register(
         sampling_note="",
         singular_components=(("centre", 3),),
         clf_codim=3,
-        # Before the registry, verify's name switch skipped both R3 components (its "other"
-        # label was "centre" too), so R3 reports never listed the centre. Kept as it was so that
-        # reports are unchanged; switching it on is this one flag.
-        audit_singular_set=False,
         singular_distance=lambda theta: theta,
         rotation_action=ROTATION,
         geodesic=_line,

@@ -152,10 +152,6 @@ class ManifoldEntry:
         constraint centre), an optional second the rest of ``critical_points``.
     clf_codim
         Codimension of ``D_CLF`` (the CLF singular set) in Q.
-    audit_singular_set
-        ``geocbf verify`` draws targeted states on ``D_CBF,i`` (its ``singular_set.components``).
-        False on R3, as before the registry (the name switch there skipped every R3 component;
-        kept so that reports are unchanged; see the note in ``manifolds/r3.py``).
     singular_distance
         The fold: ``theta -> `` distance to ``D_CBF,i`` given the geodesic distance ``theta``
         to its centre (identity, or the fold ``min(theta, pi - theta)``).
@@ -189,7 +185,6 @@ class ManifoldEntry:
     sampling_note: str = MISSING
     singular_components: tuple[tuple[str, int], ...] = MISSING
     clf_codim: int = MISSING
-    audit_singular_set: bool = MISSING
     singular_distance: Callable[[Array], Array] = MISSING
     rotation_action: RotationAction = MISSING
     geodesic: Callable[[Manifold, Array, Array, float], Array] = MISSING

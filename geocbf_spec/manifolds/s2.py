@@ -202,7 +202,6 @@ ENTRY = register(
         compact=True,
         sampling_note="uniform on S2",
         singular_components=(("centre", 2), ("antipode", 2)),
-        audit_singular_set=True,
         clf_codim=2,
         singular_distance=_fold,
         rotation_action=ROTATION,

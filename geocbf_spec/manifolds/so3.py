@@ -269,7 +269,6 @@ ENTRY = register(
         compact=True,
         sampling_note="Haar on SO3",
         singular_components=(("centre", 3), ("pi-sheet", 1)),
-        audit_singular_set=True,
         clf_codim=3,
         singular_distance=_fold,
         rotation_action=ROTATION,

@@ -604,8 +604,7 @@ def _singular_set(
         at_centre = dist_c < 1e-6
         an = ctx.analyse(qd, vd)
         # the centre, then (if the manifold has one) the other component of critical_points
-        labels = mentry.singular_labels if mentry.audit_singular_set else ()
-        for label, sel in zip(labels, (at_centre, ~at_centre), strict=False):
+        for label, sel in zip(mentry.singular_labels, (at_centre, ~at_centre), strict=False):
             n = int(sel.sum())
             if n == 0:
                 continue
