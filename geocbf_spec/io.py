@@ -60,6 +60,7 @@ __all__ = [
     "check_path_args",
     "display_path",
     "ensure_writable_dir",
+    "json_text",
     "write_json",
     "write_npz",
     "write_text",
@@ -298,9 +299,14 @@ def _default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def json_text(data: Any, *, allow_nan: bool = False) -> str:
+    """``data`` as the indented JSON text :func:`write_json` writes (numpy arrays become lists)."""
+    return json.dumps(data, indent=2, default=_default, allow_nan=allow_nan)
+
+
 def write_json(path: Path, data: Any) -> None:
     """Write ``data`` as indented JSON atomically (numpy arrays become lists; NaN is refused)."""
-    text = json.dumps(data, indent=2, default=_default, allow_nan=False)
+    text = json_text(data)
     atomic_write(path, lambda fh: fh.write(text + "\n"))
 
 

@@ -1335,4 +1335,4 @@ def verify_spec(
             **shard_info,
         },
     }
-    return VerifyReport(data)
+    return VerifyReport(data).check()  # the typed model of the schema (.report_model)

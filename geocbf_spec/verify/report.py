@@ -1,4 +1,9 @@
-"""The verification report: JSON data (validated against the shipped schema) and its text form."""
+"""The verification report: JSON data (checked against its typed model) and its text form.
+
+The JSON Schema shipped in ``schemas/verify_report.schema.json`` is generated from the typed model
+(:mod:`.report_model`); the report is checked against that model where it is produced and again
+before it is written.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ..io import write_json
+from ..io import json_text, write_text
 from ..textsafe import for_terminal
 
 __all__ = ["EXIT_CODES", "VerifyReport", "report_schema", "validate_report"]
@@ -24,7 +29,10 @@ def report_schema() -> dict[str, Any]:
 
 
 def validate_report(data: dict[str, Any]) -> None:
-    """Raise ``jsonschema.ValidationError`` if ``data`` does not follow the report schema."""
+    """Raise ``jsonschema.ValidationError`` if ``data`` does not follow the shipped report schema.
+
+    (The producer checks its reports against the typed model instead: :meth:`VerifyReport.check`.)
+    """
     import jsonschema
 
     jsonschema.validate(data, report_schema())
@@ -68,13 +76,29 @@ class VerifyReport:
         out += self.data["singular_set"]["counterexamples"]
         return out
 
+    def check(self) -> VerifyReport:
+        """Check the JSON data against the typed model (:mod:`.report_model`); return self.
+
+        Raises ``pydantic.ValidationError`` (a bug of geocbf, not of the input) when the data does
+        not follow the model: a key the model does not know, a missing key or a wrong type. A
+        NaN passes where the model sets no bound; writing refuses it (``io.write_json``).
+        """
+        from .report_model import check_report_data  # lazy: keeps `python -m` of it clean
+
+        check_report_data(json_text(self.data, allow_nan=True))
+        return self
+
     def to_json(self) -> dict[str, Any]:
         """A deep copy of the JSON data."""
         return copy.deepcopy(self.data)
 
     def write(self, path: str | Path) -> None:
-        """Write the report as JSON (atomically)."""
-        write_json(Path(path), self.data)
+        """Write the report as JSON (atomically), after checking it against the typed model."""
+        from .report_model import check_report_data
+
+        text = json_text(self.data)
+        check_report_data(text)
+        write_text(Path(path), text + "\n")
 
     def text(self, replay: str | None = None) -> str:
         """The readable report: a line per check, the worst counterexamples, the verdict.
