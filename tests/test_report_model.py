@@ -286,6 +286,7 @@ def _drop(d: dict[str, Any], path: str) -> dict[str, Any]:
         ("domain.acceptance_ratio", 1.5),  # a fraction above 1
         ("verdict", "PASS"),  # wrong case
         ("schema_version", 2),
+        ("schema_version", True),  # const 1, not true
         ("spec.manifold", "S3"),
         ("feasibility.counterexamples.0.margin", 0.0),  # a counterexample is infeasible
         ("feasibility.counterexamples.0.linprog_note", None),  # absent, never null
@@ -364,3 +365,17 @@ def test_model_is_frozen(reports):
     with pytest.raises(ValidationError):
         model.verdict = "fail"  # type: ignore[misc]
     assert model.spec.constraints == [] and model.initial_state.g is None
+
+
+def test_a_file_name_that_is_not_utf8_is_written(tmp_path, capsys):
+    """argv and file names that are not UTF-8 carry \\udcXX surrogates into ``spec.source``:
+    json writes and reads them back; the check must not refuse them (pydantic's JSON parser
+    does)."""
+    name = tmp_path / "x\udcff.yaml"
+    name.write_bytes((ROOT / "tests/data/s2_minimal.yaml").read_bytes())
+    out = tmp_path / "r.json"
+    code = main(["verify", str(name), "--samples", "100", "--json", str(out), "--quiet"])
+    data = json.loads(out.read_text())
+    assert code == 0 and data["spec"]["source"] == str(name)
+    _both(data)
+    capsys.readouterr()

@@ -9,9 +9,10 @@ before writing, after the CLI or a sweep added its ``campaign`` / ``sweep`` bloc
     python -m geocbf_spec.verify.report_model          # write it
     python -m geocbf_spec.verify.report_model --check  # exit 1 if it is stale
 
-Every model is frozen and forbids unknown keys. The report is validated as the JSON text it is
-written as (strict types: a JSON integer is a number, nothing else is coerced). A key the report
-may leave out is *absent*, never ``null``, unless its description says it can be null.
+Every model is frozen and forbids unknown keys. The report is validated as the JSON it is
+written as, read back by :mod:`json` (strict types: a JSON integer is a number, nothing else is
+coerced). A key the report may leave out is *absent*, never ``null``, unless its description
+says it can be null.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from pydantic.json_schema import GenerateJsonSchema
 
 __all__ = [
@@ -457,6 +458,13 @@ class VerifyReportModel(_Block):
     campaign: CampaignBlock | None = absent("Campaign expectation (verify CAMPAIGN).")
     sweep: SweepBlock | None = absent("Sweep variant (verify --sweep).")
 
+    @field_validator("schema_version", mode="before")
+    @classmethod
+    def _not_a_bool(cls, v: Any) -> Any:
+        if isinstance(v, bool):  # Literal[1] alone would take true
+            raise ValueError("schema_version must be the integer 1")
+        return v
+
     @model_validator(mode="after")
     def _fail_has_evidence(self) -> VerifyReportModel:
         if self.verdict == "fail" and not (
@@ -488,8 +496,13 @@ def schema_text() -> str:
 
 
 def check_report_data(text: str) -> VerifyReportModel:
-    """Validate a report's JSON text against the model; raise ``pydantic.ValidationError``."""
-    return VerifyReportModel.model_validate_json(text)
+    """Validate a report's JSON text against the model; raise ``pydantic.ValidationError``.
+
+    The text is parsed by :mod:`json` (as a reader of the file would) and the values validated
+    strictly: pydantic's own JSON parser refuses the ``\\udcXX`` escapes of a file name that is
+    not UTF-8, which :func:`json.dumps` writes and :func:`json.loads` reads back.
+    """
+    return VerifyReportModel.model_validate(json.loads(text))
 
 
 def _shipped_path() -> Path:
