@@ -25,11 +25,12 @@ import geocbf_spec as gc
 from geocbf_spec.cli import main
 from geocbf_spec.errors import GeocbfError, SpecError, StateError, UsageError
 from geocbf_spec.verify import box_margin, verify_spec
+from geocbf_spec.verify import limits as limits_mod
 from geocbf_spec.verify import margin as margin_mod
 from geocbf_spec.verify import shards as shards_mod
 from geocbf_spec.verify.cli import _progress, parse_replay, replay_state
-from geocbf_spec.verify.limits import MAX_MARGIN_CANDIDATES, MAX_SEED, MAX_SWEEP_VARIANTS
-from geocbf_spec.verify.margin import margin_candidates
+from geocbf_spec.verify.limits import MAX_SEED, MAX_SWEEP_VARIANTS
+from geocbf_spec.verify.margin import check_margin_size, margin_candidates, margin_linprog
 from geocbf_spec.verify.sweep import check_grid_size
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -367,25 +368,43 @@ def _many_constraints(n: int, samples: int = 600) -> str:
     )
 
 
-def test_500_constraints_fail_fast_with_the_limit_and_the_estimate(tmp_path, capsys):
-    p = tmp_path / "c500.yaml"
-    p.write_text(_many_constraints(500))
-    t0 = time.perf_counter()
-    assert main(["verify", str(p)]) == 2
-    last = _one_error(capsys, "500 constraints", "MAX_MARGIN_CANDIDATES", "GiB", "at most 16")
-    assert "2.64e+09" in last  # the estimate: candidates per state
-    assert main(["verify", str(p), "--replay", '{"q": [0, 0, 0], "v": [0, 0, 0]}']) == 2
-    _one_error(capsys, "500 constraints")
-    assert time.perf_counter() - t0 < 60  # generous: it must not start the enumeration at all
+def test_500_constraints_have_an_exact_margin_in_bounded_memory():
+    # issue 12: the enumeration tried to allocate 139 GiB here; the simplex needs a 504 x 5
+    # tableau per state (polynomial in l) and is certified against HiGHS
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(40, 500, 3))
+    a /= np.linalg.norm(a, axis=-1, keepdims=True)
+    b = rng.normal(size=(40, 500)) + 2.0
+    lo, hi = -np.ones(3), np.ones(3)
+    got = box_margin(a, b, lo, hi)
+    ref = np.array([margin_linprog(a[i], b[i], lo, hi) for i in range(40)])
+    assert np.abs(got.margin - ref).max() <= 1e-9
+    assert check_margin_size(500) < 10**7
+
+
+def test_absurd_constraint_counts_fail_fast_with_the_limit_and_the_estimate(
+    tmp_path, capsys, monkeypatch
+):
+    with pytest.raises(UsageError, match="MAX_MARGIN_SECONDS_PER_STATE") as e:
+        check_margin_size(10**5)
+    assert "100000 constraints" in str(e.value) and "100004 x 5" in str(e.value)
     # box_margin itself refuses before allocating anything
-    with pytest.raises(UsageError, match="MAX_MARGIN_CANDIDATES"):
-        box_margin(np.zeros((1, 500, 3)), np.zeros((1, 500)), -np.ones(3), np.ones(3))
+    with pytest.raises(UsageError, match="MARGIN_BLOCK_BYTES"):
+        box_margin(np.zeros((1, 10**6, 3)), np.zeros((1, 10**6)), -np.ones(3), np.ones(3))
+    # and verify refuses up front (a small limit stands in for an absurd spec)
+    monkeypatch.setattr(limits_mod, "MAX_MARGIN_SECONDS_PER_STATE", 1e-6)
+    p = tmp_path / "c20.yaml"
+    p.write_text(_many_constraints(20))
+    assert main(["verify", str(p)]) == 2
+    _one_error(capsys, "20 constraints", "MAX_MARGIN_SECONDS_PER_STATE", "MiB", "per sampled")
+    assert main(["verify", str(p), "--replay", '{"q": [0, 0, 0], "v": [0, 0, 0]}']) == 2
+    _one_error(capsys, "20 constraints")
 
 
-def test_the_limit_is_where_it_says():
-    assert margin_candidates(16) <= MAX_MARGIN_CANDIDATES < margin_candidates(17)
+def test_the_enumeration_counts_candidates():
     assert margin_candidates(2) == 2 + 3 + 0 + 0
     assert [margin_candidates(k) for k in (3, 4)] == [3 + 9 + 3, 4 + 18 + 12 + 1]
+    assert check_margin_size(2) == margin_candidates(2)  # the fast path's count in the plan
 
 
 def test_modest_constraint_count_still_verifies(tmp_path, capsys):
@@ -408,6 +427,7 @@ def test_margin_blocks_are_exact(monkeypatch):
     lo, hi = -np.ones(3), np.ones(3)
     whole = box_margin(a, b, lo, hi)
     monkeypatch.setattr(margin_mod, "_block_size", lambda l: 7)
+    monkeypatch.setattr(margin_mod, "_simplex_block_size", lambda l, n: 7)
     blocked = box_margin(a, b, lo, hi)
     assert np.array_equal(whole.margin, blocked.margin)
     assert np.array_equal(whole.lam, blocked.lam)

@@ -66,7 +66,6 @@ class VerifyContext:
         self.tol = tolerances
         self.manifold: Manifold = build_manifold(spec.system)
         self.constraints: ConstraintSet = build_constraints(spec)
-        self.candidates = check_margin_size(self.constraints.size)  # refuse before any work
         self.clf: CLFParams = build_clf(spec)
         self.reference = make_reference(spec.reference)
         self.ref0: Reference = self.reference(0.0)
@@ -78,6 +77,8 @@ class VerifyContext:
         else:
             self.lo, self.hi = bounds
             self.box_source = "qp.input_bounds"
+        # refuse before any work
+        self.candidates = check_margin_size(self.constraints.size, self.lo.shape[0])
         self.domain = Domain.from_spec(spec, self.manifold, self.seed)
 
     def aux_domain(self, stream: int) -> Domain:

@@ -10,12 +10,21 @@ from __future__ import annotations
 from ..spec.models import MAX_SAMPLES
 
 __all__ = [
+    "MARGIN_BLAND_AFTER",
     "MARGIN_BLOCK_BYTES",
     "MARGIN_BYTES_PER_CANDIDATE",
-    "MARGIN_SECONDS_PER_CANDIDATE",
+    "MARGIN_BYTES_PER_ENTRY",
+    "MARGIN_CERTIFICATE_GAP",
+    "MARGIN_ENUMERATION_MAX_ROWS",
+    "MARGIN_PIVOTS_PER_ROW",
+    "MARGIN_PIVOT_TOL",
+    "MARGIN_RATIO_TIE",
+    "MARGIN_REDUCED_COST_TOL",
+    "MARGIN_SECONDS_PER_ENTRY_PIVOT",
+    "MARGIN_SIMPLEX_BLOCK_BYTES",
     "MAX_AUX_STATES",
     "MAX_CHUNK",
-    "MAX_MARGIN_CANDIDATES",
+    "MAX_MARGIN_SECONDS_PER_STATE",
     "MAX_PROBES",
     "MAX_REPLAY_CHARS",
     "MAX_SAMPLES",
@@ -29,22 +38,64 @@ __all__ = [
 MAX_SEED = 2**63 - 1
 """Largest verification seed (``0 <= seed < 2**63``; the seed is part of the shard file names)."""
 
-MAX_MARGIN_CANDIDATES = 4000
-"""Most candidate multipliers of the exact margin per state (:func:`.margin.margin_candidates`,
-``l + 3 C(l,2) + 3 C(l,3) + C(l,4)`` for ``l`` constraints: 16 constraints give 3876, 17 give
-4845). The vertex enumeration costs about 0.3-1 us and ``MARGIN_BYTES_PER_CANDIDATE`` bytes per
-candidate and state, so beyond this one sampled state costs milliseconds and a default run
-minutes to hours; refused up front until the margin scales (polynomially) in ``l``."""
+MARGIN_ENUMERATION_MAX_ROWS = 2
+"""The exact margin uses the closed-form vertex enumeration (:func:`.margin.margin_candidates`,
+``l + 3 C(l,2) + 3 C(l,3) + C(l,4)`` candidates per state, 3-D inputs only) up to this many
+constraints, where it is 4-10x faster than the simplex and gives the earlier releases' bits (the
+example specs have 1 or 2 constraints); the batched simplex (any input dimension, polynomial in
+``l``, faster from 3 constraints on: ``benchmarks/bench_margin.py``) beyond."""
+
+MAX_MARGIN_SECONDS_PER_STATE = 1.0
+"""The margin of one sampled state may take at most this long by the estimate
+(``MARGIN_SECONDS_PER_ENTRY_PIVOT`` per tableau entry and pivot); larger sizes are refused up
+front. A 3-D input passes up to about 6000 constraints."""
+
+MARGIN_BYTES_PER_ENTRY = 32
+"""Working memory of the simplex per tableau entry and state (the tableau, its pivot update and
+the compaction copies: 4 doubles)."""
+
+MARGIN_SECONDS_PER_ENTRY_PIVOT = 5e-9
+"""Typical time of the simplex per tableau entry, state and pivot (measured: 1-4 ns in batches),
+for estimates."""
+
+MARGIN_SIMPLEX_BLOCK_BYTES = 8 * 1024 * 1024
+"""The simplex runs on blocks of states whose working memory stays below this (exact: every state
+pivots on its own; small blocks stay in cache)."""
+
+MARGIN_PIVOTS_PER_ROW = 20
+"""Pivot budget of one state: ``MARGIN_PIVOTS_PER_ROW * (l + 2 n) + 50`` (typically it needs
+fewer than ``l + 2 n``); a state still pivoting then is solved by HiGHS."""
+
+MARGIN_BLAND_AFTER = 3
+"""The simplex uses Dantzig's rule for ``MARGIN_BLAND_AFTER * (l + 2 n) + 20`` pivots, then
+Bland's rule (which cannot cycle)."""
+
+MARGIN_PIVOT_TOL = 1e-10
+"""Smallest pivot element of the simplex ratio test (the rows are unit vectors, so entries of the
+tableau are of order one; a smaller one is treated as zero and cannot block)."""
+
+MARGIN_RATIO_TIE = 1e-12
+"""Ratios within this relative distance of the smallest tie in the simplex ratio test; the tie
+goes to the smallest label (Bland)."""
+
+MARGIN_REDUCED_COST_TOL = 1e-12
+"""A reduced cost below ``-MARGIN_REDUCED_COST_TOL`` still improves the margin (the entering
+test; the multipliers it stands for sum to one)."""
+
+MARGIN_CERTIFICATE_GAP = 1e-11
+"""Every simplex margin is certified: the dual bound ``F(lambda)`` and the primal value of the
+returned ``u`` differ by at most this times ``1 + max |row value over the box|``."""
 
 MARGIN_BYTES_PER_CANDIDATE = 320
-"""Peak working memory of the margin per candidate and state (measured: 114-293 bytes)."""
+"""Peak working memory of the enumeration per candidate and state (measured: 114-293 bytes)."""
 
 MARGIN_SECONDS_PER_CANDIDATE = 0.5e-6
-"""Typical time of the margin per candidate and state (measured: 0.2-1.3 us), for estimates."""
+"""Typical time of the enumeration per candidate and state (measured: 0.2-1.3 us)."""
 
 MARGIN_BLOCK_BYTES = 32 * 1024 * 1024
-"""The margin of a batch is computed in blocks of states whose working memory stays below this
-(exact: states are independent); small blocks are also the fastest (they fit in cache)."""
+"""The enumeration runs on blocks of states whose working memory stays below this (exact: states
+are independent); small blocks are also the fastest (they fit in cache). One state's simplex
+tableau must fit in it (else the size is refused)."""
 
 MAX_PROBES = 4096
 """Most covering probes (every chunk computes a chunk x probes distance matrix)."""

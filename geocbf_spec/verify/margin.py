@@ -1,7 +1,7 @@
 """Exact feasibility margin of the hard CBF rows over an input box, batched over states.
 
 For one state with unit-scaled rows ``a_i . u + b_i >= 0`` (``a_i = phi0_i / |phi0_i|``,
-``b_i = (phi1_i + mu_i h_i^3) / |phi0_i|``) and the box ``lo <= u <= hi``, the margin is
+``b_i = (phi1_i + mu_i h_i^3) / |phi0_i|``) and the box ``lo <= u <= hi`` in ``R^n``, the margin is
 
     m = max_{u in box} min_i (a_i . u + b_i).
 
@@ -11,13 +11,23 @@ u-space, in input units). By LP duality (min-max over two compact convex sets, b
     m = min_{lambda in simplex} F(lambda),
     F(lambda) = sum_i lambda_i b_i + sum_j max(lo_j c_j, hi_j c_j),   c = sum_i lambda_i a_i.
 
-``F`` is convex and piecewise linear; its pieces are the sign patterns of ``c``. Its minimum over
-the simplex is attained at a vertex of that arrangement: a support ``S`` (``|S| = k``) and ``k - 1``
-coordinates ``j`` with ``c_j = 0`` (with ``sum lambda = 1``, ``k`` equations in ``k`` unknowns).
-There are 3 coordinates, so ``k <= 4``. Every such ``lambda`` with ``lambda >= 0`` gives an upper
-bound ``F(lambda) >= m`` (weak duality) and the smallest one is ``m``. The candidates are solved
-in closed form (``k = 1``: a unit vector; ``k = 2``: a ratio; ``k = 3``: a cross product;
-``k = 4``: the 4-D generalised cross product), all vectorised over states: no per-state Python.
+Every ``lambda`` of the simplex gives an upper bound ``F(lambda) >= m`` (weak duality) and every
+``u`` of the box a lower bound ``min_i (a_i . u + b_i) <= m``.
+
+Two exact solvers, both vectorised over states (no per-state Python) in memory-bounded blocks:
+
+* **the batched simplex** (any ``n``, any ``l``): the LP ``max s`` s.t. ``s <= a_i . u + b_i`` in
+  ``n + 1`` variables, one dense compact tableau of ``(l + n + 1) x (n + 2)`` per state, all
+  states pivoting in lock-step (Dantzig's rule, then Bland's rule so it terminates). A pivot
+  costs ``O((l + n) n)`` per state. Every answer is certified: the returned margin is ``F`` of
+  the optimal multipliers and must agree with the primal value of the optimal ``u`` to
+  ``MARGIN_CERTIFICATE_GAP``; a state that fails (never seen on the tests) is re-solved by HiGHS.
+* **the closed-form vertex enumeration** (``n = 3``, ``l <= MARGIN_ENUMERATION_MAX_ROWS``, where it
+  is cheap, and the reference of the earlier releases): ``F`` is convex and piecewise linear, its
+  minimum is attained at a support ``S`` (``|S| = k <= 4``) with ``k - 1`` coordinates of ``c``
+  zero; the ``l + 3 C(l,2) + 3 C(l,3) + C(l,4)`` candidates are solved in closed form (a unit
+  vector, a ratio, a cross product, the 4-D generalised cross product) and the smallest ``F``
+  of the non-negative ones is ``m``.
 
 A row whose coefficients are below ``degenerate`` in norm is a point of the singular set D: it is
 kept unscaled (``a_i = 0``, ``b_i = phi1_i + mu_i h_i^3``) so only its sign matters.
@@ -41,7 +51,9 @@ __all__ = [
     "MarginResult",
     "box_margin",
     "check_margin_size",
+    "dual_value",
     "margin_candidates",
+    "margin_cost",
     "margin_linprog",
     "scaled_rows",
 ]
@@ -57,7 +69,7 @@ def scaled_rows(
 
     Parameters
     ----------
-    phi0 : (S, l, 3)
+    phi0 : (S, l, n)
     phi1, h : (S, l)
     mu : (l,)
     degenerate
@@ -65,7 +77,7 @@ def scaled_rows(
 
     Returns
     -------
-    a : (S, l, 3), b : (S, l), norm : (S, l)
+    a : (S, l, n), b : (S, l), norm : (S, l)
         ``norm`` is ``|phi0_i|`` (the distance-like measure of D_CBF,i).
     """
     norm = np.linalg.norm(phi0, axis=-1)
@@ -128,38 +140,298 @@ def _normalise(w: Array, s: Array) -> tuple[Array, Array]:
 
 
 def margin_candidates(l: int) -> int:
-    """Candidate multipliers per state of the vertex enumeration for ``l`` rows (module doc):
-    ``l`` unit vectors, ``3 C(l,2)`` ratios, ``3 C(l,3)`` cross products, ``C(l,4)`` 4-D ones."""
+    """Candidate multipliers per state of the 3-D vertex enumeration (the fast path) for ``l``
+    rows: ``l`` unit vectors, ``3 C(l,2)`` ratios, ``3 C(l,3)`` cross products, ``C(l,4)`` 4-D
+    ones."""
     return l + 3 * comb(l, 2) + 3 * comb(l, 3) + comb(l, 4)
 
 
-def check_margin_size(l: int, *, what: str = "verify") -> int:
-    """Refuse (:class:`~geocbf_spec.errors.UsageError`) a margin whose enumeration cannot be
-    done in bounded memory and time: more than ``MAX_MARGIN_CANDIDATES`` candidates per state.
+def _uses_enumeration(l: int, n: int) -> bool:
+    """The closed-form enumeration is used for ``n = 3`` and ``l <= MARGIN_ENUMERATION_MAX_ROWS``
+    (where it is cheap); the batched simplex everywhere else."""
+    from .limits import MARGIN_ENUMERATION_MAX_ROWS
 
-    Returns the candidate count otherwise.
+    return n == 3 and 1 <= l <= MARGIN_ENUMERATION_MAX_ROWS
+
+
+def _tableau_entries(l: int, n: int) -> int:
+    """Entries of one state's simplex tableau: ``l + n`` rows and the objective, ``n + 2``
+    columns (the margin, the ``n`` box coordinates and the right-hand side)."""
+    return (l + n + 1) * (n + 2)
+
+
+def _max_pivots(l: int, n: int) -> int:
+    """Pivot budget of one state (a state still iterating after it goes to HiGHS)."""
+    from .limits import MARGIN_PIVOTS_PER_ROW
+
+    return MARGIN_PIVOTS_PER_ROW * (l + 2 * n) + 50
+
+
+def margin_cost(l: int, n: int = 3) -> int:
+    """Work units per state of the exact margin (the ``candidates_per_state`` of the verify
+    plan): the candidate count on the enumeration path, else the tableau entries times a typical
+    pivot count ``l + 2 n``. Polynomial: ``O((l + n)^2 n)``."""
+    l, n = int(l), int(n)
+    if _uses_enumeration(l, n):
+        return margin_candidates(l)
+    return _tableau_entries(l, n) * (l + 2 * n + 1)
+
+
+def check_margin_size(l: int, n: int = 3, *, what: str = "verify") -> int:
+    """Refuse (:class:`~geocbf_spec.errors.UsageError`) a margin whose one state would not fit
+    the block memory (``MARGIN_BLOCK_BYTES``) or take more than ``MAX_MARGIN_SECONDS_PER_STATE``
+    by the estimate (only absurd sizes: 10^5 constraints with a 3-D input are accepted).
+
+    Returns :func:`margin_cost` otherwise.
     """
     from ..errors import UsageError
     from .limits import (
-        MARGIN_BYTES_PER_CANDIDATE,
-        MARGIN_SECONDS_PER_CANDIDATE,
-        MAX_MARGIN_CANDIDATES,
+        MARGIN_BLOCK_BYTES,
+        MARGIN_BYTES_PER_ENTRY,
+        MARGIN_SECONDS_PER_ENTRY_PIVOT,
+        MAX_MARGIN_SECONDS_PER_STATE,
     )
 
-    n = margin_candidates(int(l))
-    if n > MAX_MARGIN_CANDIDATES:
-        most = max(k for k in range(1, 64) if margin_candidates(k) <= MAX_MARGIN_CANDIDATES)
-        need = n * MARGIN_BYTES_PER_CANDIDATE
-        secs = n * MARGIN_SECONDS_PER_CANDIDATE
+    l, n = int(l), int(n)
+    cost = margin_cost(l, n)
+    if _uses_enumeration(l, n):
+        return cost
+    need = _tableau_entries(l, n) * MARGIN_BYTES_PER_ENTRY
+    secs = cost * MARGIN_SECONDS_PER_ENTRY_PIVOT
+    if need > MARGIN_BLOCK_BYTES or secs > MAX_MARGIN_SECONDS_PER_STATE:
         mem = f"{need / 2**30:.3g} GiB" if need >= 2**30 else f"{need / 2**20:.3g} MiB"
         raise UsageError(
-            f"{what}: {l} constraints need {n:.3g} candidate multipliers per state in the exact "
-            f"margin (l + 3 C(l,2) + 3 C(l,3) + C(l,4); about {mem} and {secs:.3g} s per sampled "
-            f"state), above the limit MAX_MARGIN_CANDIDATES = {MAX_MARGIN_CANDIDATES} (at most "
-            f"{most} constraints); verify a spec with at most {most} constraints (check and "
-            "simulate have no such limit)"
+            f"{what}: {l} constraints with a {n}-dimensional input need a {l + n + 1} x {n + 2} "
+            f"simplex tableau per state in the exact margin (about {mem} and {secs:.3g} s per "
+            f"sampled state), above the limits MARGIN_BLOCK_BYTES = {MARGIN_BLOCK_BYTES} bytes "
+            f"and MAX_MARGIN_SECONDS_PER_STATE = {MAX_MARGIN_SECONDS_PER_STATE:g} s; verify a "
+            "spec with fewer constraints (check and simulate have no such limit)"
         )
-    return n
+    return cost
+
+
+def _simplex_block_size(l: int, n: int) -> int:
+    """States per block of the simplex (working memory below ``MARGIN_SIMPLEX_BLOCK_BYTES``)."""
+    from .limits import MARGIN_BYTES_PER_ENTRY, MARGIN_SIMPLEX_BLOCK_BYTES
+
+    per_state = MARGIN_BYTES_PER_ENTRY * (_tableau_entries(l, n) + 2 * l * n)
+    return max(1, MARGIN_SIMPLEX_BLOCK_BYTES // per_state)
+
+
+def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
+    """Exact ``m = max_{lo <= u <= hi} min_i (a_i . u + b_i)`` for every state (module doc).
+
+    For ``n = 3`` and few rows the closed-form vertex enumeration of the dual; otherwise a
+    batched simplex (:func:`_simplex_margin`) whose every answer is certified by a primal point
+    and a dual multiplier (a state whose certificate fails is re-solved by HiGHS). Both are
+    exact to rounding and vectorised over states in memory-bounded blocks.
+
+    Parameters
+    ----------
+    a : (S, l, n), b : (S, l)
+        Rows (any positive scaling; use :func:`scaled_rows`).
+    lo, hi : (n,)
+        The input box (finite, ``lo <= hi``).
+
+    Returns
+    -------
+    MarginResult
+    """
+    from ..errors import UsageError
+
+    b = np.asarray(b, dtype=float)
+    if b.ndim != 2:
+        raise UsageError(f"box_margin: expected b of shape (S, l), got shape {b.shape}")
+    S, l = b.shape
+    lo = np.asarray(lo, dtype=float).reshape(-1)
+    hi = np.asarray(hi, dtype=float).reshape(-1)
+    n = lo.shape[0]
+    a = np.asarray(a, dtype=float)
+    if a.shape != (S, l, n) or hi.shape != (n,):
+        raise UsageError(
+            f"box_margin: expected a of shape (S, l, n) = ({S}, {l}, {n}) and lo, hi of shape "
+            f"({n},), got a {a.shape}, lo {lo.shape}, hi {hi.shape}"
+        )
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+        raise UsageError(
+            "box_margin: expected a finite input box with lo <= hi, got "
+            f"lo {np.array2string(lo, precision=4)}, hi {np.array2string(hi, precision=4)}"
+        )
+    if l == 0:
+        return MarginResult(np.full(S, np.inf), np.zeros((S, 0)))
+    check_margin_size(l, n, what="box_margin")
+    if _uses_enumeration(l, n):
+        block, solve = _block_size(l), _box_margin
+    else:
+        block, solve = _simplex_block_size(l, n), _simplex_margin
+    if S > block:  # exact: every state is independent; bounded memory, cache-sized blocks
+        parts = [solve(a[i : i + block], b[i : i + block], lo, hi) for i in range(0, S, block)]
+        return MarginResult(
+            np.concatenate([p.margin for p in parts]), np.concatenate([p.lam for p in parts])
+        )
+    return solve(a, b, lo, hi)
+
+
+STATS: dict[str, int] = {"blocks": 0, "states": 0, "pivots": 0, "fallbacks": 0}
+"""Counters of the simplex path (blocks, states solved, lock-step pivots, HiGHS fallbacks); for
+the benchmark and the tests, not part of any result."""
+
+
+def dual_value(lam: Array, a: Array, b: Array, lo: Array, hi: Array) -> Array:
+    """``F(lambda) = lambda . b + sum_j max(lo_j c_j, hi_j c_j)``, ``c = lambda^T a`` (module
+    doc), batched: an upper bound of the margin for every ``lambda`` in the simplex."""
+    c = np.einsum("sl,slj->sj", lam, a)
+    return np.einsum("sl,sl->s", lam, b) + np.maximum(lo * c, hi * c).sum(axis=-1)
+
+
+def _simplex_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
+    """:func:`box_margin` of one block by the batched simplex, certified state by state.
+
+    The LP ``max s`` s.t. ``s <= a_i . u + b_i`` in a compact (Tucker) tableau: ``u = c + sgn w``
+    from a box corner ``c`` (the corner maximising the row of the smallest single-row bound),
+    ``0 <= w <= hi - lo`` with slack rows ``z_j = (hi_j - lo_j) - w_j``, slacks ``y_i`` of the
+    rows. The free ``s`` enters first on the row of the smallest value at the corner (which
+    makes the basis feasible) and never leaves. Then Dantzig's rule, switched to Bland's rule
+    (smallest label enters and leaves) after ``MARGIN_BLAND_AFTER`` pivots per row so no cycle
+    can last; every state pivots in lock-step and leaves the batch when optimal.
+
+    Certificate of every state: the primal point ``u`` (clipped to the box) gives the lower bound
+    ``P = min_i (a_i . u + b_i)``, the multipliers of the row slacks (normalised) the upper bound
+    ``F(lambda)``; the margin is ``F`` when ``F - P <= MARGIN_CERTIFICATE_GAP * scale``, else the
+    state is re-solved by HiGHS (:func:`_linprog_state`).
+    """
+    from .limits import (
+        MARGIN_BLAND_AFTER,
+        MARGIN_CERTIFICATE_GAP,
+        MARGIN_PIVOT_TOL,
+        MARGIN_RATIO_TIE,
+        MARGIN_REDUCED_COST_TOL,
+    )
+
+    S, l = b.shape
+    n = lo.shape[0]
+    margin = np.full(S, np.nan)
+    lam_out = np.zeros((S, l))
+    finite = np.isfinite(a).all(axis=(1, 2)) & np.isfinite(b).all(axis=1)
+    if not finite.all():  # NaN/inf rows have no margin (NaN, no binding rows)
+        sub = _simplex_margin(a[finite], b[finite], lo, hi) if finite.any() else None
+        if sub is not None:
+            margin[finite], lam_out[finite] = sub.margin, sub.lam
+        return MarginResult(margin, lam_out)
+    if S == 0:
+        return MarginResult(margin, lam_out)
+    R = l + n
+    rhs = n + 1
+    ar_n = np.arange(n)
+    # the start corner: maximise the row whose single-row bound F(e_i) is smallest
+    F1 = b + np.maximum(lo * a, hi * a).sum(axis=-1)
+    i1 = np.argmin(F1, axis=1)
+    up = a[np.arange(S), i1] > 0.0
+    corner = np.where(up, hi, lo)
+    sgn = np.where(up, -1.0, 1.0)
+    r0 = np.einsum("slj,sj->sl", a, corner) + b
+    T = np.zeros((S, R + 1, n + 2))
+    T[:, :l, 0] = 1.0
+    T[:, :l, 1 : n + 1] = -(a * sgn[:, None, :])
+    T[:, :l, rhs] = r0
+    T[:, l + ar_n, 1 + ar_n] = 1.0
+    T[:, l:R, rhs] = hi - lo
+    T[:, R, 0] = -1.0
+    # labels: s = 0, w_j = 1 + j, y_i = 1 + n + i, z_j = 1 + n + l + j
+    basic = np.broadcast_to(1 + n + np.arange(R), (S, R)).copy()
+    nonb = np.broadcast_to(np.arange(n + 1), (S, n + 1)).copy()
+    srow = np.argmin(r0, axis=1)  # s enters here (its row never leaves)
+    _pivot(T, basic, nonb, srow, np.zeros(S, dtype=np.intp))
+    idx = np.arange(S)
+    big = np.iinfo(np.intp).max
+    u = np.zeros((S, n))
+    solved = np.zeros(S, dtype=bool)
+    it, maxit, bland_at = 0, _max_pivots(l, n), MARGIN_BLAND_AFTER * (l + 2 * n) + 20
+    while idx.size and it < maxit:
+        d = T[:, R, : n + 1]
+        if it < bland_at:
+            k = np.argmin(d, axis=1)
+            rows = np.arange(idx.size)
+            enter = d[rows, k] < -MARGIN_REDUCED_COST_TOL
+        else:
+            neg = d < -MARGIN_REDUCED_COST_TOL
+            k = np.argmin(np.where(neg, nonb, big), axis=1)
+            enter = neg.any(axis=1)
+            rows = np.arange(idx.size)
+        col = T[rows, :R, k]
+        elig = col > MARGIN_PIVOT_TOL
+        elig[rows, srow] = False
+        stuck = enter & ~elig.any(axis=1)  # no blocking row: rounding (the LP is bounded)
+        done = ~enter | stuck
+        if done.any():
+            lam_d, w_d = _extract(T[done], basic[done], nonb[done], l, n)
+            j = idx[done]
+            lam_out[j] = lam_d
+            u[j] = corner[j] + sgn[j] * w_d
+            solved[j] = ~stuck[done]
+            keep = ~done
+            if not keep.any():
+                idx = idx[keep]
+                break
+            T, basic, nonb, srow, idx = T[keep], basic[keep], nonb[keep], srow[keep], idx[keep]
+            k, col, elig = k[keep], col[keep], elig[keep]
+            rows = np.arange(idx.size)
+        ratio = np.where(elig, np.maximum(T[:, :R, rhs], 0.0) / np.where(elig, col, 1.0), np.inf)
+        rmin = ratio.min(axis=1, keepdims=True)
+        tie = ratio <= rmin * (1.0 + MARGIN_RATIO_TIE) + 1e-300
+        r = np.argmin(np.where(tie, basic, big), axis=1)
+        _pivot(T, basic, nonb, r, k)
+        it += 1
+    STATS["blocks"] += 1
+    STATS["states"] += S
+    STATS["pivots"] += it + 1
+    # certify: primal point and dual multipliers in the original data
+    u = np.clip(u, lo, hi)
+    P = (np.einsum("slj,sj->sl", a, u) + b).min(axis=1)
+    lam_out = np.maximum(lam_out, 0.0)
+    tot = lam_out.sum(axis=1)
+    good = solved & (tot > 0.5)
+    lam_out /= np.where(good, tot, 1.0)[:, None]
+    F = dual_value(lam_out, a, b, lo, hi)
+    umax = np.maximum(np.abs(lo), np.abs(hi))
+    scale = 1.0 + np.abs(b).max(axis=1) + (np.abs(a) * umax).sum(axis=2).max(axis=1)
+    good &= np.abs(F - P) <= MARGIN_CERTIFICATE_GAP * scale
+    margin[good] = F[good]
+    for s in np.flatnonzero(~good):  # not certified (or out of pivots): HiGHS, per state
+        STATS["fallbacks"] += 1
+        margin[s], lam_out[s] = _linprog_state(a[s], b[s], lo, hi)
+    return MarginResult(margin, lam_out)
+
+
+def _pivot(T: Array, basic: Array, nonb: Array, r: Array, k: Array) -> None:
+    """Exchange step of every compact tableau ``T[s]`` on ``(r_s, k_s)``, in place (``basic_r =
+    rhs_r - sum_k T[r, k] x_k``; the last row is the objective in the same form)."""
+    rows = np.arange(T.shape[0])
+    p = T[rows, r, k]
+    prow = T[rows, r, :] / p[:, None]
+    prow[rows, k] = 1.0 / p
+    pcol = T[rows, :, k].copy()
+    T -= pcol[:, :, None] * prow[:, None, :]
+    T[rows, :, k] = -pcol / p[:, None]
+    T[rows, r, :] = prow
+    lab = basic[rows, r].copy()
+    basic[rows, r] = nonb[rows, k]
+    nonb[rows, k] = lab
+
+
+def _extract(T: Array, basic: Array, nonb: Array, l: int, n: int) -> tuple[Array, Array]:
+    """Row multipliers (reduced costs of the nonbasic row slacks) and ``w`` of optimal tableaux."""
+    S = T.shape[0]
+    R = l + n
+    lam = np.zeros((S, l))
+    isy = (nonb > n) & (nonb <= n + l)
+    s, k = np.nonzero(isy)
+    lam[s, nonb[s, k] - 1 - n] = T[s, R, k]
+    w = np.zeros((S, n))
+    isw = (basic >= 1) & (basic <= n)
+    s, r = np.nonzero(isw)
+    w[s, basic[s, r] - 1] = T[s, r, n + 1]
+    return lam, w
 
 
 def _block_size(l: int) -> int:
@@ -172,41 +444,6 @@ def _block_size(l: int) -> int:
 @lru_cache(maxsize=64)
 def _subsets(l: int, k: int) -> Array:
     return np.array(list(combinations(range(l), k)), dtype=np.intp).reshape(-1, k)
-
-
-def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
-    """Exact ``m = max_{lo <= u <= hi} min_i (a_i . u + b_i)`` for every state (module doc).
-
-    All candidates of one support size are evaluated in one vectorised pass (``k = 1``: unit
-    multipliers; ``k = 2``: ratios; ``k = 3``: cross products; ``k = 4``: the 4-D generalised
-    cross product from 3x3 triple products).
-
-    Parameters
-    ----------
-    a : (S, l, 3), b : (S, l)
-        Rows (any positive scaling; use :func:`scaled_rows`).
-    lo, hi : (3,)
-        The input box.
-
-    Returns
-    -------
-    MarginResult
-    """
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    S, l = b.shape
-    lo = np.asarray(lo, dtype=float)
-    hi = np.asarray(hi, dtype=float)
-    if l == 0:
-        return MarginResult(np.full(S, np.inf), np.zeros((S, 0)))
-    check_margin_size(l, what="box_margin")
-    block = _block_size(l)
-    if S > block:  # exact: every state is independent; bounded memory, cache-sized blocks
-        parts = [box_margin(a[i : i + block], b[i : i + block], lo, hi) for i in range(0, S, block)]
-        return MarginResult(
-            np.concatenate([p.margin for p in parts]), np.concatenate([p.lam for p in parts])
-        )
-    return _box_margin(a, b, lo, hi)
 
 
 def _box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
@@ -267,21 +504,18 @@ def _box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
     return MarginResult(best, best_lam)
 
 
-def margin_linprog(a: Array, b: Array, lo: Array, hi: Array) -> float:
-    """The same margin for ONE state by an independent LP (scipy HiGHS): ``max t`` subject to
-    ``t <= a_i . u + b_i`` and the box. For tests and the replay command, not the hot path."""
+def _linprog_state(a: Array, b: Array, lo: Array, hi: Array) -> tuple[float, Array]:
+    """Margin and row multipliers of ONE state by HiGHS (``a (l, n)``, ``b (l,)``)."""
     from scipy.optimize import linprog
 
-    a = np.asarray(a, dtype=float).reshape(-1, 3)
-    b = np.asarray(b, dtype=float).reshape(-1)
-    l = b.shape[0]
-    if l == 0:
-        return float("inf")
-    # variables (u0, u1, u2, t); minimise -t; rows: t - a_i.u <= b_i
+    l, n = a.shape
+    # variables (u_0 .. u_{n-1}, t); minimise -t; rows: t - a_i.u <= b_i
     A = np.hstack([-a, np.ones((l, 1))])
-    bounds = [(float(lo[j]), float(hi[j])) for j in range(3)] + [(None, None)]
+    bounds = [(float(lo[j]), float(hi[j])) for j in range(n)] + [(None, None)]
+    c = np.zeros(n + 1)
+    c[-1] = -1.0
     res = linprog(
-        c=[0.0, 0.0, 0.0, -1.0],
+        c=c,
         A_ub=A,
         b_ub=b,
         bounds=bounds,
@@ -290,4 +524,17 @@ def margin_linprog(a: Array, b: Array, lo: Array, hi: Array) -> float:
     )
     if res.status != 0:  # pragma: no cover - the LP is always feasible and bounded
         raise RuntimeError(f"linprog failed: {res.message}")
-    return float(-res.fun)
+    lam = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=float), 0.0)
+    return float(-res.fun), lam / max(lam.sum(), 1e-300)
+
+
+def margin_linprog(a: Array, b: Array, lo: Array, hi: Array) -> float:
+    """The same margin for ONE state by an independent LP (scipy HiGHS): ``max t`` subject to
+    ``t <= a_i . u + b_i`` and the box (any input dimension ``n = len(lo)``). For tests and the
+    replay command, not the hot path."""
+    lo = np.asarray(lo, dtype=float).reshape(-1)
+    a = np.asarray(a, dtype=float).reshape(-1, lo.shape[0])
+    b = np.asarray(b, dtype=float).reshape(-1)
+    if b.shape[0] == 0:
+        return float("inf")
+    return _linprog_state(a, b, lo, np.asarray(hi, dtype=float).reshape(-1))[0]

@@ -1,0 +1,126 @@
+"""Throughput of the exact verify margin (issue 12 item 4): states per second against HiGHS.
+
+Reproduce (one core, from the repository root)::
+
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/bench_margin.py
+
+For every input dimension ``n`` in {3, 6, 24} and constraint count ``l`` in {1, 4, 20, 100}, on
+random unit rows ``a_i`` and offsets ``b_i ~ N(0.5, 1)`` (mixed signs of the margin) in the box
+``[-2, 2]^n``, measured in the same run:
+
+* ``margin/s``: :func:`box_margin` over ``S`` states (the path it takes: ``enum`` = the closed-form
+  3-D enumeration, ``simplex`` = the batched certified simplex), best of ``--repeat``;
+* ``highs/s``: one HiGHS ``linprog`` per state (:func:`margin_linprog`) on up to 200 states;
+  ``ratio`` = margin/s / highs/s;
+* ``pivots``: lock-step simplex pivots per block, ``fallback``: states re-solved by HiGHS, and
+  ``err``: ``max |m - m_HiGHS|`` on the HiGHS states (exactness check);
+* for ``n = 3``, ``l = 4`` the enumeration is also timed (``enum`` row) for the crossover.
+
+No timing is asserted in the tests.
+
+Measured 2026-12-17 on the shared 2-core development box (other jobs running, so +-30%)::
+
+      n    l path          S   margin/s   highs/s   ratio  pivots fallback      err
+      3    1 enum      20000  1.951e+07     314.5 6.2e+04     0.0        0  0.0e+00
+      3    4 simplex   20000  2.062e+05     572.5     360     8.0        0  1.4e-15
+      3    4 enum      20000  1.798e+05     572.5     314     0.0        0  7.8e-16
+      3   20 simplex   12345  1.028e+05       655     157    10.8        0  1.1e-14
+      3  100 simplex     718  2.417e+04     590.5    40.9    11.8        0  1.0e-14
+      6    1 simplex   20000  9.531e+05     720.9 1.32e+03     1.0        0  0.0e+00
+      6    4 simplex   20000  1.789e+05     674.8     265    11.2        0  1.8e-15
+      6   20 simplex    5611  4.967e+04     544.9    91.2    17.4        0  1.5e-14
+      6  100 simplex     500  1.084e+04     389.2    27.8    21.5        0  1.4e-14
+     24    1 simplex    1183  2.004e+05     529.7     378     1.0        0  3.6e-15
+     24    4 simplex    1000  1.874e+04     455.3    41.2    25.5        0  2.7e-15
+     24   20 simplex     500       3809     412.8    9.23    51.6        0  2.0e-14
+     24  100 simplex     500       1038       224    4.63    78.2        0  3.6e-14
+
+Pivots grow about linearly in ``l + n`` and one pivot costs ``O((l + n) n)`` per state, so the
+cost per state is ``O((l + n)^2 n)`` at worst; the enumeration it replaces grew as ``l^4`` and
+was refused beyond 16 constraints. The fast path (enumeration, n = 3, l <= 2) is kept where it is
+4-10x faster.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from geocbf_spec.verify import limits  # noqa: E402
+from geocbf_spec.verify import margin as M  # noqa: E402
+
+
+def _rows(rng: np.random.Generator, S: int, l: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    a = rng.normal(size=(S, l, n))
+    a /= np.linalg.norm(a, axis=-1, keepdims=True)
+    return a, rng.normal(size=(S, l)) + 0.5
+
+
+def _best(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, repeat: int) -> float:
+    """Best wall time of :func:`box_margin` over ``repeat`` runs."""
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        M.box_margin(a, b, lo, hi)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument(
+        "--states", type=int, default=20000, help="states per case (scaled down for big l n)"
+    )
+    ap.add_argument("--highs", type=int, default=200, help="states solved by HiGHS per case")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--dims", type=int, nargs="*", default=[3, 6, 24])
+    ap.add_argument("--rows", type=int, nargs="*", default=[1, 4, 20, 100])
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(0)
+    head = f"{'n':>3} {'l':>4} {'path':<8} {'S':>6} {'margin/s':>10} {'highs/s':>9} {'ratio':>7}"
+    print(head + f" {'pivots':>7} {'fallback':>8} {'err':>8}")
+    for n in args.dims:
+        for l in args.rows:
+            entries = M._tableau_entries(l, n) * (l + 2 * n + 1)
+            S = int(max(500, min(args.states, args.states * 2000 // entries)))
+            a, b = _rows(rng, S, l, n)
+            lo, hi = np.full(n, -2.0), np.full(n, 2.0)
+            k = min(args.highs, S)
+            t0 = time.perf_counter()
+            ref = np.array([M.margin_linprog(a[i], b[i], lo, hi) for i in range(k)])
+            t_h = time.perf_counter() - t0
+            paths = ["auto"]
+            if n == 3 and l == 4:
+                paths.append("enum")
+            for path in paths:
+                saved = limits.MARGIN_ENUMERATION_MAX_ROWS
+                if path == "enum":
+                    limits.MARGIN_ENUMERATION_MAX_ROWS = l
+                try:
+                    name = "enum" if M._uses_enumeration(l, n) else "simplex"
+                    M.STATS.update(blocks=0, states=0, pivots=0, fallbacks=0)
+                    t = _best(a, b, lo, hi, args.repeat)
+                    piv = M.STATS["pivots"] / max(1, M.STATS["blocks"])
+                    fb = M.STATS["fallbacks"] // args.repeat
+                    got = M.box_margin(a[:k], b[:k], lo, hi).margin
+                finally:
+                    limits.MARGIN_ENUMERATION_MAX_ROWS = saved
+                rate, hrate = S / t, k / t_h
+                err = float(np.abs(got - ref).max())
+                print(
+                    f"{n:>3} {l:>4} {name:<8} {S:>6} {rate:>10.4g} {hrate:>9.4g} "
+                    f"{rate / hrate:>7.3g} {piv:>7.1f} {fb:>8d} {err:>8.1e}",
+                    flush=True,
+                )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
