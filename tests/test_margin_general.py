@@ -188,17 +188,43 @@ def test_uncertified_states_go_to_highs(monkeypatch, force_simplex):
     a, b = _rows(rng, 10, 8, 4)
     lo, hi = _box(rng, 4)
     ref = _highs(a, b, lo, hi)
-    monkeypatch.setattr(M, "STATS", {"blocks": 0, "states": 0, "pivots": 0, "fallbacks": 0})
+    monkeypatch.setattr(
+        M, "STATS", {"blocks": 0, "states": 0, "pivots": 0, "fallbacks": 0, "gap": 0}
+    )
     monkeypatch.setattr(limits, "MARGIN_CERTIFICATE_GAP", -1.0)  # no certificate passes
     got = M.box_margin(a, b, lo, hi)
     assert M.STATS["fallbacks"] == 10
     assert np.abs(got.margin - ref).max() <= 1e-9
     _check_certificate(got, a, b, lo, hi, tol=1e-8)
-    monkeypatch.setattr(limits, "MARGIN_CERTIFICATE_GAP", 1e-11)
+    monkeypatch.setattr(limits, "MARGIN_CERTIFICATE_GAP", 1e-12)
     monkeypatch.setattr(M, "_max_pivots", lambda l, n: 0)  # out of pivots
     got = M.box_margin(a, b, lo, hi)
     assert M.STATS["fallbacks"] == 20
     assert np.abs(got.margin - ref).max() <= 1e-9
+
+
+def test_badly_scaled_rows_are_certified_or_re_solved(force_simplex):
+    # box_margin takes rows of any positive scaling: norms 1e-6 .. 1e6 in one state
+    rng = np.random.default_rng(1)
+    scale = np.array([1e-6, 1, 1e6, 1, 1, 1, 1, 1, 1, 1])[None, :, None]
+    a = rng.normal(size=(50, 10, 4)) * scale
+    b = rng.normal(size=(50, 10))
+    lo, hi = -np.ones(4), np.ones(4)
+    got = M.box_margin(a, b, lo, hi)
+    ref = _highs(a, b, lo, hi)
+    assert np.abs(got.margin - ref).max() <= 1e-9
+    _check_certificate(got, a, b, lo, hi)
+
+
+def test_the_certificate_gap_is_tiny_on_unit_rows(monkeypatch, force_simplex):
+    monkeypatch.setattr(
+        M, "STATS", {"blocks": 0, "states": 0, "pivots": 0, "fallbacks": 0, "gap": 0}
+    )
+    rng = np.random.default_rng(11)
+    for n, l in [(3, 100), (24, 100), (12, 300)]:
+        a, b = _rows(rng, 50, l, n)
+        M.box_margin(a, b, -np.ones(n), np.ones(n))
+    assert M.STATS["fallbacks"] == 0 and M.STATS["gap"] < 1e-13
 
 
 def test_nonfinite_rows_have_no_margin(force_simplex):

@@ -82,9 +82,13 @@ MARGIN_REDUCED_COST_TOL = 1e-12
 """A reduced cost below ``-MARGIN_REDUCED_COST_TOL`` still improves the margin (the entering
 test; the multipliers it stands for sum to one)."""
 
-MARGIN_CERTIFICATE_GAP = 1e-11
-"""Every simplex margin is certified: the dual bound ``F(lambda)`` and the primal value of the
-returned ``u`` differ by at most this times ``1 + max |row value over the box|``."""
+MARGIN_CERTIFICATE_GAP = 1e-13
+"""Every simplex margin is certified: the dual bound ``F(lambda)`` and the primal value ``P`` of
+the returned ``u`` differ by at most this times the size of the terms of ``F`` (``1 + sum_i
+lambda_i (|b_i| + |a_i| . max(|lo|, |hi|))``; by complementary slackness the row of ``P`` is among
+them). Measured on the example specs and random unit rows up to l = 1000, n = 24: below 2e-14;
+a state above it goes to HiGHS (rows of norms 1e-6 and 1e6 in one state: errors up to 3e-6,
+caught)."""
 
 MARGIN_BYTES_PER_CANDIDATE = 320
 """Peak working memory of the enumeration per candidate and state (measured: 114-293 bytes)."""

@@ -272,9 +272,10 @@ def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
     return solve(a, b, lo, hi)
 
 
-STATS: dict[str, int] = {"blocks": 0, "states": 0, "pivots": 0, "fallbacks": 0}
-"""Counters of the simplex path (blocks, states solved, lock-step pivots, HiGHS fallbacks); for
-the benchmark and the tests, not part of any result."""
+STATS: dict[str, float] = {"blocks": 0, "states": 0, "pivots": 0, "fallbacks": 0, "gap": 0.0}
+"""Counters of the simplex path (blocks, states solved, lock-step pivots, HiGHS fallbacks, the
+largest certificate gap ``(F - P) / scale`` seen); for the benchmark and the tests, not part of
+any result."""
 
 
 def dual_value(lam: Array, a: Array, b: Array, lo: Array, hi: Array) -> Array:
@@ -393,9 +394,13 @@ def _simplex_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
     good = solved & (tot > 0.5)
     lam_out /= np.where(good, tot, 1.0)[:, None]
     F = dual_value(lam_out, a, b, lo, hi)
-    umax = np.maximum(np.abs(lo), np.abs(hi))
-    scale = 1.0 + np.abs(b).max(axis=1) + (np.abs(a) * umax).sum(axis=2).max(axis=1)
-    good &= np.abs(F - P) <= MARGIN_CERTIFICATE_GAP * scale
+    # the size of the terms of F (its rounding scale); at the optimum P's row is among them
+    size = np.abs(b) + np.abs(a) @ np.maximum(np.abs(lo), np.abs(hi))
+    scale = 1.0 + (lam_out * size).sum(axis=1)
+    rel = np.where(good, np.abs(F - P) / scale, np.inf)
+    good &= rel <= MARGIN_CERTIFICATE_GAP
+    if good.any():
+        STATS["gap"] = max(STATS["gap"], float(rel[good].max()))
     margin[good] = F[good]
     for s in np.flatnonzero(~good):  # not certified (or out of pivots): HiGHS, per state
         STATS["fallbacks"] += 1
