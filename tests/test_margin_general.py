@@ -227,10 +227,11 @@ def test_the_certificate_gap_is_tiny_on_unit_rows(monkeypatch, force_simplex):
     assert M.STATS["fallbacks"] == 0 and M.STATS["gap"] < 1e-13
 
 
-def test_nonfinite_rows_have_no_margin(force_simplex):
+@pytest.mark.parametrize("l", [2, 4])  # both paths: the enumeration returned +inf here
+def test_nonfinite_rows_have_no_margin(l):
     rng = np.random.default_rng(6)
-    a, b = _rows(rng, 5, 4, 3)
-    b[1, 2] = np.nan
+    a, b = _rows(rng, 5, l, 3)
+    b[1, 1] = np.nan
     a[3, 0, 1] = np.inf
     got = M.box_margin(a, b, -np.ones(3), np.ones(3))
     assert np.isnan(got.margin[[1, 3]]).all() and (got.lam[[1, 3]] == 0).all()

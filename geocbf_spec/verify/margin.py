@@ -180,7 +180,7 @@ def margin_cost(l: int, n: int = 3) -> int:
 def check_margin_size(l: int, n: int = 3, *, what: str = "verify") -> int:
     """Refuse (:class:`~geocbf_spec.errors.UsageError`) a margin whose one state would not fit
     the block memory (``MARGIN_BLOCK_BYTES``) or take more than ``MAX_MARGIN_SECONDS_PER_STATE``
-    by the estimate (only absurd sizes: 10^5 constraints with a 3-D input are accepted).
+    by the estimate (only absurd sizes: up to about 6000 constraints with a 3-D input pass).
 
     Returns :func:`margin_cost` otherwise.
     """
@@ -261,7 +261,7 @@ def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
         return MarginResult(np.full(S, np.inf), np.zeros((S, 0)))
     check_margin_size(l, n, what="box_margin")
     if _uses_enumeration(l, n):
-        block, solve = _block_size(l), _box_margin
+        block, solve = _block_size(l), _enum_margin
     else:
         block, solve = _simplex_block_size(l, n), _simplex_margin
     if S > block:  # exact: every state is independent; bounded memory, cache-sized blocks
@@ -451,8 +451,19 @@ def _subsets(l: int, k: int) -> Array:
     return np.array(list(combinations(range(l), k)), dtype=np.intp).reshape(-1, k)
 
 
+def _enum_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
+    """:func:`_box_margin`, with NaN (and no binding rows) for a state whose rows are not finite,
+    as on the simplex path."""
+    res = _box_margin(a, b, lo, hi)
+    bad = ~(np.isfinite(a).all(axis=(1, 2)) & np.isfinite(b).all(axis=1))
+    if bad.any():
+        res.margin[bad] = np.nan
+        res.lam[bad] = 0.0
+    return res
+
+
 def _box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
-    """:func:`box_margin` of one block of states."""
+    """:func:`box_margin` of one block of states (the enumeration)."""
     S, l = b.shape
     groups: list[tuple[Array, Array, Array]] = []  # (F (S, m), lam (S, m, k), supports (m, k))
     # k = 1: lambda = e_i
