@@ -21,19 +21,19 @@ No timing is asserted in the tests.
 Measured 2026-12-17 on the shared 2-core development box (other jobs running, so +-30%)::
 
       n    l path          S   margin/s   highs/s   ratio  pivots fallback      err
-      3    1 enum      20000  1.951e+07     314.5 6.2e+04     0.0        0  0.0e+00
-      3    4 simplex   20000  2.062e+05     572.5     360     8.0        0  1.4e-15
-      3    4 enum      20000  1.798e+05     572.5     314     0.0        0  7.8e-16
-      3   20 simplex   12345  1.028e+05       655     157    10.8        0  1.1e-14
-      3  100 simplex     718  2.417e+04     590.5    40.9    11.8        0  1.0e-14
-      6    1 simplex   20000  9.531e+05     720.9 1.32e+03     1.0        0  0.0e+00
-      6    4 simplex   20000  1.789e+05     674.8     265    11.2        0  1.8e-15
-      6   20 simplex    5611  4.967e+04     544.9    91.2    17.4        0  1.5e-14
-      6  100 simplex     500  1.084e+04     389.2    27.8    21.5        0  1.4e-14
-     24    1 simplex    1183  2.004e+05     529.7     378     1.0        0  3.6e-15
-     24    4 simplex    1000  1.874e+04     455.3    41.2    25.5        0  2.7e-15
-     24   20 simplex     500       3809     412.8    9.23    51.6        0  2.0e-14
-     24  100 simplex     500       1038       224    4.63    78.2        0  3.6e-14
+      3    1 enum      20000  1.651e+07     428.8 3.85e+04     0.0        0  0.0e+00
+      3    4 simplex   20000  3.179e+05     699.5     454     8.0        0  1.4e-15
+      3    4 enum      20000  1.755e+05     699.5     251     0.0        0  7.8e-16
+      3   20 simplex   12345  1.043e+05     693.9     150    10.8        0  1.1e-14
+      3  100 simplex     718  2.702e+04     581.1    46.5    11.8        0  1.0e-14
+      6    1 simplex   20000  9.883e+05     730.4 1.35e+03     1.0        0  0.0e+00
+      6    4 simplex   20000  1.873e+05     720.2     260    11.2        0  1.8e-15
+      6   20 simplex    5611  5.099e+04     653.2    78.1    17.4        0  1.5e-14
+      6  100 simplex     500  1.295e+04     550.2    23.5    21.5        0  1.4e-14
+     24    1 simplex    1183  2.223e+05     747.9     297     1.0        0  3.6e-15
+     24    4 simplex    1000  2.259e+04     660.9    34.2    25.5        0  2.7e-15
+     24   20 simplex     500       6327     578.1    10.9    51.6        0  2.0e-14
+     24  100 simplex     500       1567     300.4    5.22    78.2        0  3.6e-14
 
 Pivots grow about linearly in ``l + n`` and one pivot costs ``O((l + n) n)`` per state, so the
 cost per state is ``O((l + n)^2 n)`` at worst; the enumeration it replaces grew as ``l^4`` and
