@@ -171,29 +171,26 @@ def _not_decimal(node: yaml.ScalarNode, loader: yaml.SafeLoader) -> _Fail | None
     return None
 
 
-def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> Any:
+def _check_number_literal(loader: yaml.SafeLoader, node: yaml.ScalarNode, what: str) -> None:
+    """Refuse an over-long or non-decimal number literal before YAML converts it."""
     if len(node.value) > MAX_SCALAR:
         raise _node_fail(
-            f"expected a number, got an integer literal of {len(node.value)} characters "
+            f"expected a number, got {what} literal of {len(node.value)} characters "
             f"(a spec number is at most {MAX_MAGNITUDE:g} in magnitude)",
             node,
         )
     fail = _not_decimal(node, loader)
     if fail is not None:
         raise fail
+
+
+def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> Any:
+    _check_number_literal(loader, node, "an integer")
     return yaml.SafeLoader.construct_yaml_int(loader, node)
 
 
 def _construct_float(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> Any:
-    if len(node.value) > MAX_SCALAR:
-        raise _node_fail(
-            f"expected a number, got a number literal of {len(node.value)} characters "
-            f"(a spec number is at most {MAX_MAGNITUDE:g} in magnitude)",
-            node,
-        )
-    fail = _not_decimal(node, loader)
-    if fail is not None:
-        raise fail
+    _check_number_literal(loader, node, "a number")
     value = yaml.SafeLoader.construct_yaml_float(loader, node)
     if math.isinf(value) and "inf" not in str(node.value).lower():
         raise _node_fail(
