@@ -450,3 +450,27 @@ def test_output_on_an_ascii_terminal_does_not_crash(tmp_path):
     assert r.returncode == 0, r.stderr  # UnicodeEncodeError, exit 4, before
     out = r.stdout.decode("ascii")
     assert "\\xfcn\\xefc\\xf6d\\xe9" in out and "\\u6f22" in out
+
+
+def test_sweep_csv_cells_are_not_formulas(tmp_path, capsys):
+    """A swept name that a spreadsheet would run (``=HYPERLINK(...)``) is written with ``'``;
+    numbers (negative ones too) stay numbers."""
+    import csv
+
+    from geocbf_spec.cli import main
+
+    spec = Path(__file__).resolve().parent.parent / "specs" / "paper_fig2_point_mass.yaml"
+    out = tmp_path / "sweep"
+    code = main(
+        [
+            "verify", str(spec), "--samples", "200", "--quiet", "--out", str(out),
+            "--sweep", 'name==HYPERLINK("http://x"),+SUM(1),-2+3,plain',
+        ]
+    )  # fmt: skip
+    capsys.readouterr()
+    assert code in (0, 1, 3)
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    names = [r["name"] for r in rows]
+    assert names == ["'=HYPERLINK(\"http://x\")", "'+SUM(1)", "'-2+3", "plain"]
+    assert all(not v.startswith(("=", "+", "@")) for r in rows for v in r.values())
+    assert all(float(r["variant"]) >= 0 for r in rows)

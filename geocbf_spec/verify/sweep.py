@@ -276,6 +276,20 @@ def _figure(rows: list[dict[str, Any]], keys: list[str]) -> Any:
     return fig
 
 
+_CSV_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def _csv_cell(v: Any) -> Any:
+    """A sweep table cell: text a spreadsheet would run as a formula (a value from the spec or the
+    command line starting with ``= + - @``, a tab or CR) is written with a leading ``'``, the
+    usual guard; numbers are written as they are."""
+    if v is None:
+        return ""
+    if isinstance(v, str) and v.startswith(_CSV_FORMULA_START):
+        return "'" + v
+    return v
+
+
 def run_sweep(
     base: dict[str, Any],
     grid: dict[str, list[Any]],
@@ -334,7 +348,7 @@ def run_sweep(
     wr = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
     wr.writeheader()
     for r in rows:
-        wr.writerow({c: "" if v is None else v for c, v in r.items()})
+        wr.writerow({c: _csv_cell(v) for c, v in r.items()})
     write_text(out / "sweep.csv", buf.getvalue())
     write_json(
         out / "sweep.json",
