@@ -471,6 +471,6 @@ def test_sweep_csv_cells_are_not_formulas(tmp_path, capsys):
     assert code in (0, 1, 3)
     rows = list(csv.DictReader((out / "sweep.csv").open()))
     names = [r["name"] for r in rows]
-    assert names == ["'=HYPERLINK(\"http://x\")", "'+SUM(1)", "'-2+3", "plain"]
+    assert names == ['\'=HYPERLINK("http://x")', "'+SUM(1)", "'-2+3", "plain"]
     assert all(not v.startswith(("=", "+", "@")) for r in rows for v in r.values())
     assert all(float(r["variant"]) >= 0 for r in rows)
