@@ -21,10 +21,18 @@ import json
 import sys
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from pydantic.json_schema import GenerateJsonSchema
+
+from .. import manifolds as _registered  # noqa: F401  (every built-in manifold registers itself)
+from ..manifolds import registry as _registry
+
+if TYPE_CHECKING:
+    ManifoldName = str
+else:  # the registered names, not a second list of them
+    ManifoldName = Literal[_registry.names()]
 
 __all__ = [
     "SCHEMA_DIALECT",
@@ -102,7 +110,7 @@ class SpecBlock(_Block):
 
     name: str = _d("The spec's name.")
     source: str | None = _d("The spec file (null for a spec given in Python).")
-    manifold: Literal["R3", "S2", "SO3"] = _d("The configuration manifold Q.")
+    manifold: ManifoldName = _d("The configuration manifold Q (a registered manifold name).")
     constraints: list[str] = _d("Names of the CBF constraints, in row order.")
     controller: str = _d("The controller kind of the spec.")
 
