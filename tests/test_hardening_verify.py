@@ -663,3 +663,13 @@ def test_errors_are_spec_errors_for_files(tmp_path):
     p = tmp_path / "x.yaml"
     p.write_bytes(b"name: x\n")
     assert read_input(p) == b"name: x\n"
+
+
+@pytest.mark.parametrize("name", ["-rf", "..", ".hidden", "--force x", "-", "ok-name"])
+def test_shard_names_are_neither_hidden_nor_options(tmp_path, name):
+    from geocbf_spec.verify.shards import ShardStore
+
+    store = ShardStore(tmp_path / "shards", "0123456789abcdef" * 2, name, 0)
+    f = store.path(((0, 10),)).name
+    assert not f.startswith((".", "-")), f
+    assert "/" not in f

@@ -164,7 +164,8 @@ class ShardStore:
         if not os.access(self.folder, os.W_OK):
             raise UsageError(f"--out: folder {self.folder} is not writable")
         self.key = key
-        slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(name))[:40] or "spec"
+        # no leading "." or "-": never a hidden file, nor read as an option through a shell glob
+        slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(name))[:40].lstrip(".-") or "spec"
         self.prefix = f"{slug}-{key[:16]}-s{int(seed)}"
 
     def path(self, shard: Shard) -> Path:
