@@ -18,19 +18,8 @@ from .spec import parse_spec_text as _parse_spec_text
 __all__ = ["compile_spec", "load_spec", "loads_spec", "simulate_spec"]
 
 
-def initial_feasibility_problems(spec: Spec) -> list[tuple[str, str]]:
-    """Incompatible constraints: the hard CBF rows (and input bounds) empty at the initial state.
-
-    Runs after :func:`initial_state_problems` (nothing to add when that one already failed).
-    Both work on the objects and initial rows of :func:`~geocbf_spec.build.build_spec` (built
-    once per spec).
-    """
-    if not spec.constraints or initial_state_problems(spec):
-        return []
-    return _feasibility_problems(spec)
-
-
 def _feasibility_problems(spec: Spec) -> list[tuple[str, str]]:
+    """Incompatible constraints: no input satisfies the hard CBF rows at the initial state."""
     from .compiler.feasibility import hard_rows_feasibility
 
     built = build_spec(spec)
