@@ -24,6 +24,7 @@ import numpy as np
 
 from .errors import GeocbfError, UsageError
 from .io import check_path_args, package_version
+from .progress import progress_printer
 from .textsafe import for_terminal, message_for_terminal, tolerant_streams
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_INCONCLUSIVE, EXIT_INTERNAL = 0, 1, 2, 3, 4
@@ -37,28 +38,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise UsageError(f"{self.prog}: {message} (see --help)")
-
-
-def _progress_printer(label: str) -> Any:
-    """A progress callback printing to stderr (in place on a terminal, every 10% otherwise)."""
-    tty = sys.stderr.isatty()
-    state = {"last": -1}
-
-    def cb(frac: float) -> None:
-        pct = int(frac * 100)
-        step = 1 if tty else 10
-        if pct // step == state["last"]:
-            return
-        state["last"] = pct // step
-        if tty:
-            sys.stderr.write(f"\r{label}: {pct:3d}%")
-            if pct >= 100:
-                sys.stderr.write("\n")
-        else:
-            sys.stderr.write(f"{label}: {pct}%\n")
-        sys.stderr.flush()
-
-    return cb
 
 
 # ---------------------------------------------------------------------------------------- schema
@@ -219,7 +198,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         for k in kinds:
             d = dirs[k]
             d.mkdir(exist_ok=True)
-            progress = None if args.quiet else _progress_printer(f"simulate {k}")
+            progress = None if args.quiet else progress_printer(f"simulate {k}")
             if not args.quiet:
                 print(
                     f"simulate {k}: {n_steps} steps (dt = {dt:g} s to t = {t_final:g} s)",

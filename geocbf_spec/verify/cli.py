@@ -25,7 +25,6 @@ import math
 import os
 import shlex
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -127,32 +126,10 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _progress(label: str) -> Any:
-    """Progress on stderr with an ETA: in place on a terminal (every 1%), else every 25% and at
-    least every minute."""
-    from .core import format_duration
+    """Verify's progress on stderr (a line every 25% off a terminal, with an ETA)."""
+    from ..progress import progress_printer
 
-    tty = sys.stderr.isatty()
-    t0 = time.monotonic()
-    last = {"p": -1, "t": t0}
-
-    def cb(frac: float) -> None:
-        pct = int(100 * frac)
-        step = 1 if tty else 25
-        now = time.monotonic()
-        if pct // step == last["p"] and (tty or now - last["t"] < 60.0):
-            return
-        last["p"] = pct // step
-        last["t"] = now
-        eta = ""
-        if 0 < frac < 1:
-            eta = f", ETA {format_duration((now - t0) * (1 - frac) / frac)}"
-        if tty:
-            sys.stderr.write(f"\r{label}: {pct:3d}%{eta}\033[K" + ("\n" if pct >= 100 else ""))
-        else:
-            sys.stderr.write(f"{label}: {pct}%{eta}\n")
-        sys.stderr.flush()
-
-    return cb
+    return progress_printer(label, every=25)
 
 
 def _load(target: str) -> tuple[Any, Any, str]:

@@ -50,6 +50,7 @@ from ..controller import Controller
 from ..errors import StateError, UsageError
 from ..manifolds import entry as manifold_entry
 from ..manifolds.base import matvec
+from ..progress import format_duration
 from ..textsafe import shown_value as _shown
 from ..tolerances import DEFAULT
 from .context import VerifyContext, distance_to_dcbf
@@ -525,7 +526,7 @@ def plan_text(plan: dict[str, Any]) -> str:
     """One line of the planned work (:func:`verify_spec` ``on_plan``)."""
     ex = plan["executor"]
     who = "on the Dask cluster" if ex == "dask" else f"in {plan['processes']} process(es)"
-    eta = _duration(plan["eta_s"])
+    eta = format_duration(plan["eta_s"])
     note = " (serial rate; the cluster's is higher)" if ex == "dask" else ""
     return (
         f"verify plan: {plan['samples']} samples in {plan['shards']} shard(s) of up "
@@ -533,22 +534,6 @@ def plan_text(plan: dict[str, Any]) -> str:
         f"({plan['candidates_per_state']} margin candidates per state); "
         f"{plan['states_per_s']:.3g} states/s per process -> ETA {eta}{note}"
     )
-
-
-def format_duration(s: float) -> str:
-    """A duration in seconds as short text (``"< 1 s"``, ``"42 s"``, ``"3 min"``, ``"1.5 h"``)."""
-    if s < 1:
-        return "< 1 s"
-    if s < 120:
-        return f"{s:.0f} s"
-    if s < 7200:
-        return f"{s / 60:.0f} min"
-    if s < 2 * 86400:
-        return f"{s / 3600:.1f} h"
-    return f"{s / 86400:.1f} days"
-
-
-_duration = format_duration
 
 
 # ---------------------------------------------------------------------------- singular set
