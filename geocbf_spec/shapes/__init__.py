@@ -1,0 +1,25 @@
+"""Constraint shapes (MATH.md section 8): the protocol, the registry and the registered shapes."""
+
+from .base import (
+    AmbientShape,
+    Picture,
+    RegistrationError,
+    Shape,
+    ShapeEntry,
+    SingularComponent,
+    register,
+    shape_entry,
+    shape_names,
+)
+
+__all__ = [
+    "AmbientShape",
+    "Picture",
+    "RegistrationError",
+    "Shape",
+    "ShapeEntry",
+    "SingularComponent",
+    "register",
+    "shape_entry",
+    "shape_names",
+]

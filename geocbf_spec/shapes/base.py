@@ -1,0 +1,245 @@
+"""The constraint-shape protocol (MATH.md section 8, general form) and its registry.
+
+A *shape* is a smooth ``g(t, q)`` of time and the ambient point whose safe set is ``g >= 0``. One
+:class:`Shape` instance holds the stacked parameters of ``k`` constraints of that shape (a
+*block*); a :class:`ConstraintSet` is an ordered list of blocks, each with the positions of its
+constraints in the user's order. Everything downstream (rows, QP, verify, strategies, plots) is
+generic over shapes: it only calls the methods below.
+
+Shapes of relative degree 2 written in the ambient general form subclass :class:`AmbientShape`
+and supply ``g, g_t, g_tt, G, G_t`` and ``Hess g[qd, qd]``; the rows ``h, phi0, phi1`` are then
+assembled once, in :meth:`AmbientShape.rows`, from three manifold primitives
+(``ambient_velocity``, ``ambient_drift``, ``covector``). The paper's ``ball`` keeps its own
+(equivalent, cheaper) form through ``error``/``error_rate``/``transport``, and ``speed`` has
+relative degree 1.
+
+Array conventions: ``q`` has shape ``(*S, *point_shape)``, ``xi`` and ``a0`` ``(*S, n)`` with
+``n = man.input_dim``, ``B`` ``(*S, n, n)``; ``t`` is a float or an array broadcastable to ``S``.
+A block's outputs have shapes ``(*S, k)`` (``phi0``: ``(*S, k, n)``).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..errors import GeocbfError, UsageError
+from ..manifolds.base import Array, Manifold
+
+__all__ = [
+    "AmbientShape",
+    "Picture",
+    "RegistrationError",
+    "Shape",
+    "ShapeEntry",
+    "SingularComponent",
+    "register",
+    "shape_entry",
+    "shape_names",
+]
+
+
+@dataclass(frozen=True)
+class SingularComponent:
+    """One component of ``D_CBF,i = {B^T c_i = 0}`` of one constraint of a block.
+
+    Attributes
+    ----------
+    index
+        The constraint's position inside its block (``0 <= index < k``).
+    label
+        Short name printed by ``verify`` (``"centre"``, ``"pi-sheet"``, ``"axis"``,
+        ``"aligned"``, ``"anti-aligned"``, ``"rest"``).
+    codim
+        Codimension of the component in Q (in TQ for ``speed``: the velocity part).
+    in_c
+        ``True`` if the component lies in the safe set ``C`` (there the hard row reduces to
+        ``phi1 + mu h^3 >= 0`` and may fail), ``False`` if outside, ``None`` if it depends on
+        ``t`` (moving shapes: ``verify`` then evaluates ``g`` on the samples).
+    cube_dim
+        Number of unit-cube coordinates :attr:`sample` consumes (0 for a single point).
+    sample
+        ``(U, t) -> points``: ``U`` of shape ``(m, cube_dim)`` in ``[0, 1)`` and a time ``t``
+        (float or ``(m,)``) give ``m`` configurations ``(m, *point_shape)`` on the component.
+    velocity_zero
+        The component is in the velocity (``speed``: ``v = 0``), any configuration.
+    """
+
+    index: int
+    label: str
+    codim: int
+    in_c: bool | None
+    cube_dim: int
+    sample: Callable[[Array, Any], Array]
+    velocity_zero: bool = False
+
+
+@dataclass(frozen=True)
+class Picture:
+    """What a plot draws for one constraint (in the manifold's plot space at time ``t``).
+
+    ``kind`` is a drawing primitive of :mod:`geocbf_spec.plots` (``"surface"``: ``X, Y, Z`` mesh
+    arrays in ``data``; ``"curve"``: ``X, Y, Z`` polylines; ``"none"``: nothing to draw, e.g.
+    ``speed``). ``label`` is literal text (the constraint's name: data, never markup).
+    """
+
+    kind: str
+    label: str
+    keep: str
+    t: float = 0.0
+    data: dict[str, Array] = field(default_factory=dict)
+
+
+class Shape(ABC):
+    """A block of ``k`` constraints of one registered shape (stacked parameters).
+
+    Subclasses set :attr:`name` (the spec's ``shape:`` keyword) and implement the abstract
+    methods. Instances are immutable (arrays read-only).
+    """
+
+    name: ClassVar[str]
+    relative_degree: ClassVar[int] = 2
+    """2 for configuration constraints (``h = gamma g + gdot``), 1 for ``speed`` (``h = g``)."""
+
+    sign: Array
+    """``(k,)`` ``+1`` keep inside, ``-1`` keep outside (``+1`` for one-sided shapes)."""
+
+    @property
+    @abstractmethod
+    def size(self) -> int:
+        """Number of constraints ``k`` in the block."""
+
+    @property
+    def moving(self) -> bool:
+        """``g`` depends on ``t`` (a moving centre or direction)."""
+        return False
+
+    @abstractmethod
+    def values(self, man: Manifold, t: Any, q: Array) -> Array:
+        """``g`` only, ``(*S, k)`` (sampling the safe set; cheaper than :meth:`rows`)."""
+
+    @abstractmethod
+    def rows(
+        self, man: Manifold, t: Any, q: Array, xi: Array, a0: Array, B: Array, gamma: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        """``g, h, phi0, phi1`` of the block (MATH.md section 8); ``gamma`` is ``(k,)``.
+
+        ``dh/dt = phi0 . u + phi1`` along ``xi' = a0 + B u``; ``phi1`` excludes ``mu h^3``.
+        """
+
+    @abstractmethod
+    def singular_components(self, man: Manifold) -> list[SingularComponent]:
+        """The components of ``D_CBF,i`` of every constraint of the block (may be empty)."""
+
+    @abstractmethod
+    def singular_distance(self, man: Manifold, t: Any, q: Array) -> Array:
+        """``(*S, k)`` distance of ``q`` to each constraint's configuration part of ``D_CBF``
+        (geodesic on the manifold; ``inf`` where the set is empty or in the velocity)."""
+
+    @abstractmethod
+    def boundary_points(self, man: Manifold, t: Any, index: int, U: Array) -> Array:
+        """``(m, *point_shape)`` configurations on ``{g_index = 0}`` from ``U (m, man.cube_dim)``
+        in ``[0, 1)`` (test strategies and verify start near the boundary from these). A
+        relative-degree-1 shape returns any configurations (its boundary is in the velocity)."""
+
+    @abstractmethod
+    def picture(self, man: Manifold, t: float, names: tuple[str, ...]) -> list[Picture]:
+        """One :class:`Picture` per constraint of the block at time ``t``."""
+
+    def describe(self, index: int) -> str:
+        """One line for ``geocbf check`` (shape, keep, parameters in natural units)."""
+        return self.name
+
+
+class AmbientShape(Shape):
+    """A relative-degree-2 shape in the ambient general form of MATH.md section 8.
+
+    Subclasses implement :meth:`ambient` and :meth:`hessian`; :meth:`rows` is written once here.
+    """
+
+    @abstractmethod
+    def ambient(self, t: Any, q: Array) -> tuple[Array, Array, Array, Array, Array]:
+        """``g, g_t, g_tt`` ``(*S, k)`` and ``G = dg/dq, G_t = d/dt G`` ``(*S, k, *point_shape)``."""
+
+    @abstractmethod
+    def hessian(self, t: Any, q: Array, qd: Array) -> Array:
+        """``Hess g[qd, qd]`` ``(*S, k)`` for the ambient velocity ``qd`` ``(*S, *point_shape)``."""
+
+    def values(self, man: Manifold, t: Any, q: Array) -> Array:
+        return self.ambient(t, q)[0]
+
+    def rows(
+        self, man: Manifold, t: Any, q: Array, xi: Array, a0: Array, B: Array, gamma: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        raise NotImplementedError  # implemented with the general-form assembly (issue 13)
+
+
+class RegistrationError(GeocbfError, TypeError):
+    """A :class:`ShapeEntry` that is incomplete or inconsistent (a programming error)."""
+
+
+@dataclass(frozen=True)
+class ShapeEntry:
+    """A registered shape.
+
+    Attributes
+    ----------
+    name
+        The spec keyword (``shape: ...``).
+    cls
+        The :class:`Shape` subclass (``cls.name == name``).
+    manifolds
+        Names of the manifolds the shape is defined on (``None``: every registered manifold).
+    build
+        ``(man, constraints, families) -> Shape``: the block of the validated spec constraint
+        models ``constraints`` (all of this shape, in order); ``families`` maps a moving
+        centre/direction model to its :class:`~geocbf_spec.reference.ReferenceTrajectory`.
+    """
+
+    name: str
+    cls: type[Shape]
+    manifolds: frozenset[str] | None
+    build: Callable[[Manifold, list[Any], Callable[[Any], Any]], Shape]
+
+    def __post_init__(self) -> None:
+        if getattr(self.cls, "name", None) != self.name:
+            raise RegistrationError(
+                f"shape entry {self.name!r}: its class {self.cls.__name__} has name "
+                f"{getattr(self.cls, 'name', None)!r}; they must agree"
+            )
+
+
+_REGISTRY: dict[str, ShapeEntry] = {}
+
+
+def register(e: ShapeEntry) -> ShapeEntry:
+    """Add a shape to the registry (once per name)."""
+    if e.name in _REGISTRY:
+        raise RegistrationError(f"shape {e.name!r} is registered twice")
+    _REGISTRY[e.name] = e
+    return e
+
+
+def shape_names() -> tuple[str, ...]:
+    """Registered shape names, in registration order."""
+    return tuple(_REGISTRY)
+
+
+def shape_entry(name: str) -> ShapeEntry:
+    """The entry of a registered shape (a :class:`UsageError` naming the known ones otherwise)."""
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise UsageError(
+            f"unknown constraint shape {name!r}; registered shapes: {', '.join(_REGISTRY)}"
+        ) from None
+
+
+def read_only(*arrays: Array) -> None:
+    """Mark fresh parameter arrays read-only (blocks are shared by controllers and checks)."""
+    for a in arrays:
+        np.asarray(a).setflags(write=False)
