@@ -163,7 +163,8 @@ class AmbientShape(Shape):
 
     @abstractmethod
     def ambient(self, t: Any, q: Array) -> tuple[Array, Array, Array, Array, Array]:
-        """``g, g_t, g_tt`` ``(*S, k)`` and ``G = dg/dq, G_t = d/dt G`` ``(*S, k, *point_shape)``."""
+        """``g, g_t, g_tt`` of shape ``(*S, k)`` and ``G = dg/dq``, ``G_t = d/dt G`` of shape
+        ``(*S, k, *point_shape)``."""
 
     @abstractmethod
     def hessian(self, t: Any, q: Array, qd: Array) -> Array:
