@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from geocbf_spec.lie import exp_so3, hat, log_so3, rotation_angle, vee
-from geocbf_spec.manifolds import dot, matvec
+from geocbf_spec.manifolds import Manifold, dot, matvec
 
 finite = st.floats(-3.0, 3.0, allow_nan=False, allow_infinity=False)
 vec3 = st.tuples(finite, finite, finite).map(np.array)
@@ -214,3 +214,52 @@ def test_pairwise_sq_distance_matches_distance(name):
     ref = man.distance(q1[:, None], q2[None, :]) ** 2
     assert D2.shape == (40, 30)
     assert np.allclose(D2, ref, atol=1e-6) and D2[0, 0] < 1e-12 and np.all(D2 >= 0)
+
+
+# ------------------------------------------------------------- ambient primitives (MATH.md 8)
+@pytest.mark.parametrize("name", MANIFOLDS)
+def test_input_dim_is_declared(name):
+    """``input_dim`` is a ClassVar of every manifold, with no default on the protocol."""
+    man = make_manifold(name)
+    assert "input_dim" not in vars(Manifold) and "input_dim" in Manifold.__annotations__
+    assert "input_dim" in vars(type(man)) and type(man).input_dim == 3
+    q, xi = random_states(man, np.random.default_rng(0), 4)
+    assert man.input_matrix(q).shape == (4, man.input_dim, man.input_dim)
+    assert man.covector(q, man.ambient_velocity(q, xi)).shape == (4, man.input_dim)
+
+
+@pytest.mark.parametrize("name", MANIFOLDS)
+def test_covector_pairs_with_the_ambient_velocity(name):
+    """``<G, ambient_velocity(q, xi)> = covector(q, G) . xi`` for random ambient ``G``."""
+    rng = np.random.default_rng(11)
+    man = make_manifold(name)
+    q, xi = random_states(man, rng, 300)
+    G = rng.normal(size=q.shape)
+    axes = tuple(range(1, q.ndim))
+    lhs = (G * man.ambient_velocity(q, xi)).sum(axis=axes)
+    rhs = dot(man.covector(q, G), xi)
+    assert np.allclose(lhs, rhs, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", MANIFOLDS)
+def test_ambient_velocity_is_dq_dt_and_its_rate_is_the_drift_plus_the_input_part(name):
+    """Along ``xi' = a0 + B u`` (constant u): ``d/dt q = ambient_velocity`` and
+    ``d/dt ambient_velocity = ambient_drift(q, xi, a0) + ambient_velocity(q, B u)``."""
+    rng = np.random.default_rng(12)
+    man = make_manifold(name)
+    n = 300
+    q0, xi0 = random_states(man, rng, n)
+    u = rng.uniform(-4, 4, (n, man.input_dim))
+    h = 1e-5
+
+    def accel(t, q, xi):
+        return man.drift(q, xi) + matvec(man.input_matrix(q), u)
+
+    qp_, xip = rk4_flow(man, q0, xi0, accel, 0.0, h, 4)
+    qm_, xim = rk4_flow(man, q0, xi0, accel, 0.0, -h, 4)
+    qd0 = man.ambient_velocity(q0, xi0)
+    assert np.allclose((qp_ - qm_) / (2 * h), qd0, rtol=1e-7, atol=1e-7)
+    fd = (man.ambient_velocity(qp_, xip) - man.ambient_velocity(qm_, xim)) / (2 * h)
+    a0, B = man.drift(q0, xi0), man.input_matrix(q0)
+    rhs = man.ambient_drift(q0, xi0, a0) + man.ambient_velocity(q0, matvec(B, u))
+    assert np.allclose(fd, rhs, rtol=1e-6, atol=1e-6)

@@ -19,6 +19,13 @@ trajectory ``p(t)`` (checked by the contract tests in ``tests/test_manifold_cont
 * ``d/dt transport(q, p, xi_p) = transport_rate(q, xi, p, xi_p, a_p)``
 * ``d/dt xi = drift(q, xi) + input_matrix(q) @ u``
 * ``input_matrix(q) @ input_pinv(q)`` is the identity on the tangent space.
+
+The constraint shapes' general form (MATH.md section 8) adds three primitives between the
+velocity coordinates and the *ambient* space (R^3 on R3/S2, R^{3x3} on SO3): the ambient velocity
+``qd = ambient_velocity(q, xi)``, its u-free rate ``ambient_drift(q, xi, a0)`` (so that
+``d/dt qd = ambient_drift(q, xi, a0) + ambient_velocity(q, B u)`` along ``xi' = a0 + B u``), and
+the covector ``c = covector(q, G)`` of an ambient gradient ``G`` (``<G, qd> = c . xi``, the
+Frobenius product on SO3).
 """
 
 from __future__ import annotations
@@ -72,6 +79,9 @@ class Manifold(ABC):
     point_shape: ClassVar[tuple[int, ...]]
     dim: ClassVar[int]
     """Dimension of the manifold (2 for S2, 3 otherwise)."""
+    input_dim: ClassVar[int]
+    """Number ``n`` of inputs and of velocity coordinates (``u``, ``xi`` and ``a0`` are
+    ``(..., n)``, ``B`` is ``(..., n, n)``). No default: every manifold declares it."""
 
     M: Array
     """Metric in velocity coordinates, ``<<a, b>> = a @ M @ b`` (constant, SPD)."""
@@ -113,6 +123,21 @@ class Manifold(ABC):
     @abstractmethod
     def input_pinv(self, q: Array) -> Array:
         """A right inverse of ``B(q)`` on the tangent space (``B @ B_pinv = I`` there)."""
+
+    # ------------------------------------------------------------------ ambient form (MATH.md 8)
+    @abstractmethod
+    def ambient_velocity(self, q: Array, xi: Array) -> Array:
+        """``qd = d/dt q`` in the ambient space, ``(..., *point_shape)`` (linear in ``xi``)."""
+
+    @abstractmethod
+    def ambient_drift(self, q: Array, xi: Array, a0: Array) -> Array:
+        """The u-free part of ``d/dt qd`` when ``xi' = a0 + B u``, ``(..., *point_shape)``; the
+        u part is ``ambient_velocity(q, B u)``."""
+
+    @abstractmethod
+    def covector(self, q: Array, G: Array) -> Array:
+        """``c`` (``(..., n)``) with ``<G, ambient_velocity(q, xi)> = c . xi`` for every ``xi``;
+        ``G`` is an ambient gradient ``(..., *point_shape)`` (Frobenius product on SO3)."""
 
     # ------------------------------------------------------------------ membership and maps
     @abstractmethod

@@ -27,6 +27,7 @@ class R3(Manifold):
     name: ClassVar[str] = "R3"
     point_shape: ClassVar[tuple[int, ...]] = (3,)
     dim: ClassVar[int] = 3
+    input_dim: ClassVar[int] = 3
 
     def __init__(self, mass: float, gravity: ArrayLike = (0.0, 0.0, 0.0)) -> None:
         self.mass = float(mass)
@@ -60,6 +61,15 @@ class R3(Manifold):
 
     def input_pinv(self, q: Array) -> Array:
         return np.broadcast_to(self._Bp, (*np.shape(q)[:-1], 3, 3))
+
+    def ambient_velocity(self, q: Array, xi: Array) -> Array:
+        return xi
+
+    def ambient_drift(self, q: Array, xi: Array, a0: Array) -> Array:
+        return a0
+
+    def covector(self, q: Array, G: Array) -> Array:
+        return G
 
     def residual(self, q: Array, xi: Array) -> Array:
         ok = np.isfinite(q).all(axis=-1) & np.isfinite(xi).all(axis=-1)

@@ -40,6 +40,7 @@ class S2(Manifold):
     name: ClassVar[str] = "S2"
     point_shape: ClassVar[tuple[int, ...]] = (3,)
     dim: ClassVar[int] = 2
+    input_dim: ClassVar[int] = 3
 
     def __init__(self, mass: float, length: float, gravity: float = 9.81) -> None:
         self.mass = float(mass)
@@ -77,6 +78,16 @@ class S2(Manifold):
 
     def input_pinv(self, q: Array) -> Array:
         return _proj(q) * self._ml
+
+    # embedded: the ambient velocity is v itself (a0 already holds the centripetal term)
+    def ambient_velocity(self, q: Array, xi: Array) -> Array:
+        return xi
+
+    def ambient_drift(self, q: Array, xi: Array, a0: Array) -> Array:
+        return a0
+
+    def covector(self, q: Array, G: Array) -> Array:
+        return G
 
     def residual(self, q: Array, xi: Array) -> Array:
         r = np.maximum(np.abs(np.linalg.norm(q, axis=-1) - 1.0), np.abs(dot(q, xi)))

@@ -46,6 +46,7 @@ class SO3(Manifold):
     name: ClassVar[str] = "SO3"
     point_shape: ClassVar[tuple[int, ...]] = (3, 3)
     dim: ClassVar[int] = 3
+    input_dim: ClassVar[int] = 3
 
     def __init__(
         self,
@@ -101,6 +102,18 @@ class SO3(Manifold):
         if np.ndim(q) == 2:
             return self.J
         return np.broadcast_to(self.J, (*np.shape(q)[:-2], 3, 3))
+
+    def ambient_velocity(self, q: Array, xi: Array) -> Array:
+        return q @ hat(xi)  # Rdot = R hat(W)
+
+    def ambient_drift(self, q: Array, xi: Array, a0: Array) -> Array:
+        K = hat(xi)
+        return q @ (K @ K + hat(a0))  # Rddot = R hat(W)^2 + R hat(Wdot), u-free part
+
+    def covector(self, q: Array, G: Array) -> Array:
+        # <G, R hat(W)> = tr(A^T hat(W)) = vee(A - A^T) . W with A = R^T G (lie.vee halves the
+        # skew part, so vee(A - A^T) = 2 vee(A))
+        return 2.0 * vee(_T(q) @ G)
 
     def residual(self, q: Array, xi: Array) -> Array:
         r = _rotation_residual(q)
