@@ -176,7 +176,34 @@ class AmbientShape(Shape):
     def rows(
         self, man: Manifold, t: Any, q: Array, xi: Array, a0: Array, B: Array, gamma: Array
     ) -> tuple[Array, Array, Array, Array]:
-        raise NotImplementedError  # implemented with the general-form assembly (issue 13)
+        """The general form of MATH.md section 8, once for every ambient shape.
+
+        ``qd = ambient_velocity``, ``gdot = g_t + <G, qd>``, ``h = gamma g + gdot``,
+        ``phi0 = B^T c`` with ``c = covector(q, G)``, ``phi1 = gamma gdot + g_tt + 2 <G_t, qd> +
+        Hess g[qd, qd] + <G, ambient_drift(q, xi, a0)>`` (``<,>`` summed over the point axes:
+        the Frobenius product on SO3).
+        """
+        nd = len(man.point_shape)
+        qd = man.ambient_velocity(q, xi)
+        qdd0 = man.ambient_drift(q, xi, a0)
+        g, g_t, g_tt, G, G_t = self.ambient(t, q)
+        # (*S, *ps) -> (*S, 1, *ps) against the block's (*S, k, *ps)
+        qdb = qd.reshape((*qd.shape[: qd.ndim - nd], 1, *qd.shape[qd.ndim - nd :]))
+        qddb = qdd0.reshape((*qdd0.shape[: qdd0.ndim - nd], 1, *qdd0.shape[qdd0.ndim - nd :]))
+        qb = q.reshape((*q.shape[: q.ndim - nd], 1, *q.shape[q.ndim - nd :]))
+        axes = tuple(range(-nd, 0))
+        gdot = g_t + (G * qdb).sum(axis=axes)
+        h = gamma * g + gdot
+        c = man.covector(qb, G)  # (*S, k, n)
+        phi0 = np.matmul(c, B)  # rows c^T B  <=>  B^T c
+        phi1 = (
+            gamma * gdot
+            + g_tt
+            + 2.0 * (G_t * qdb).sum(axis=axes)
+            + self.hessian(t, q, qd)
+            + (G * qddb).sum(axis=axes)
+        )
+        return g, h, phi0, phi1
 
 
 class RegistrationError(GeocbfError, TypeError):
@@ -244,3 +271,79 @@ def read_only(*arrays: Array) -> None:
     """Mark fresh parameter arrays read-only (blocks are shared by controllers and checks)."""
     for a in arrays:
         np.asarray(a).setflags(write=False)
+
+
+# ------------------------------------------------------------------ constructor helpers
+SCENE_HALF_WIDTH = 5.0
+"""Half-width (m) of what is drawn and sampled of an unbounded shape on R3: a halfspace's plane
+patch around the foot of the origin, a cylinder's length either side of its point, the box of
+configurations a ``speed`` constraint samples (plots clip the drawings to their scene)."""
+
+
+def parameter(shape: str, field: str, value: Any, tail: tuple[int, ...], k: int | None) -> Array:
+    """A fresh finite float array ``(k, *tail)`` of a shape's parameter (``k`` from the first
+    parameter when ``None``); a :class:`UsageError` naming the shape and field otherwise."""
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise UsageError(
+            f"{shape}: {field} must be numbers of shape (k, {', '.join(map(str, tail))}); "
+            f"got a value of type {type(value).__name__}"
+        ) from None
+    want = "(k" + "".join(f", {d}" for d in tail) + ")"
+    if a.ndim != 1 + len(tail) or a.shape[1:] != tail or (k is not None and a.shape[0] != k):
+        raise UsageError(
+            f"{shape}: {field} must have shape {want}"
+            + (f" with k = {k}" if k is not None else "")
+            + f"; got shape {a.shape}"
+        )
+    if not np.isfinite(a).all():
+        raise UsageError(f"{shape}: {field} must be finite; got a NaN or infinite entry")
+    return a
+
+
+def positive(shape: str, field: str, a: Array) -> Array:
+    """``a`` itself if every entry is ``> 0`` (a :class:`UsageError` otherwise)."""
+    if not (a > 0.0).all():
+        raise UsageError(
+            f"{shape}: every {field} must be > 0; got {float(a[~(a > 0.0)].flat[0])!r}"
+        )
+    return a
+
+
+def unit_rows(shape: str, field: str, a: Array) -> Array:
+    """Rows of ``a`` (``(k, 3)``) normalised to unit length (a zero row: a :class:`UsageError`)."""
+    n = np.linalg.norm(a, axis=-1)
+    if not (n > 0.0).all():
+        raise UsageError(f"{shape}: every {field} must be a nonzero vector; got [0, 0, 0]")
+    return a / n[:, None]
+
+
+def signs(shape: str, sign: Any, k: int) -> Array:
+    """``(k,)`` signs, each ``+1`` (keep inside) or ``-1`` (keep outside)."""
+    s = parameter(shape, "sign", sign, (), k)
+    if not np.isin(s, (-1.0, 1.0)).all():
+        raise UsageError(
+            f"{shape}: sign must be +1 (keep inside) or -1 (keep outside); got {s.tolist()}"
+        )
+    return s
+
+
+def keep_word(s: float) -> str:
+    """``"inside"`` for ``s = +1``, ``"outside"`` for ``-1``."""
+    return "inside" if s > 0 else "outside"
+
+
+def keep_sign(keep: str) -> float:
+    """``+1.0`` for ``keep: inside``, ``-1.0`` for ``keep: outside`` (a spec model's ``keep``)."""
+    return 1.0 if keep == "inside" else -1.0
+
+
+def batch_shape(man: Manifold, q: Array) -> tuple[int, ...]:
+    """``S`` of ``q (*S, *point_shape)``."""
+    return q.shape[: q.ndim - len(man.point_shape)]
+
+
+def vec(x: Array) -> str:
+    """A 3-vector in natural units for :meth:`Shape.describe` (numbers only, never user text)."""
+    return "(" + ", ".join(f"{float(v):.4g}" for v in x) + ")"
