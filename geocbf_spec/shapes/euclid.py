@@ -1,0 +1,354 @@
+"""Euclidean shapes on R3 (MATH.md section 8): ``halfspace``, ``ellipsoid``, ``cylinder``.
+
+All three are fixed (``g`` does not depend on ``t``) and written in the ambient general form
+(:class:`~geocbf_spec.shapes.base.AmbientShape`): each supplies ``g``, ``G = dg/dq`` and
+``Hess g[qd, qd]``; the rows come from :meth:`AmbientShape.rows`.
+
+* ``halfspace``: keep ``N.q <= offset``; ``g = (offset - N.q) / |N| = d - n.q`` with ``n = N/|N|``
+  and ``d = offset/|N|`` (g in metres), ``G = -n``, ``Hess = 0``; ``D_CBF`` is empty.
+* ``ellipsoid``: ``g = s (1 - (q - c)^T A (q - c)) / 2``, ``A = Q diag(1/a_k^2) Q^T``;
+  ``G = -s A (q - c)``, ``Hess = -s qd^T A qd``; ``D_CBF = {q = c}`` (codim 3).
+* ``cylinder`` (infinite, axis ``n`` through ``p``, radius ``r``):
+  ``g = s (r^2 - |P_n (q - p)|^2) / 2``; ``G = -s P_n (q - p)``, ``Hess = -s |P_n qd|^2``;
+  ``D_CBF`` = the axis line (codim 2).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..errors import UsageError
+from ..lie import rotation_residual
+from ..manifolds.base import Array, Manifold, cross, dot, matvec
+from ..tolerances import DEFAULT
+from .base import (
+    SCENE_HALF_WIDTH,
+    AmbientShape,
+    Picture,
+    ShapeEntry,
+    SingularComponent,
+    keep_sign,
+    keep_word,
+    parameter,
+    positive,
+    read_only,
+    register,
+    signs,
+    unit_rows,
+    vec,
+)
+
+__all__ = ["Cylinder", "Ellipsoid", "HalfSpace"]
+
+MESH = 25
+"""Grid points per direction of a drawn surface."""
+
+_R3 = frozenset({"R3"})
+
+
+def _perp_frame(n: Array) -> tuple[Array, Array]:
+    """Two unit vectors ``e1, e2`` with ``(e1, e2, n)`` a right-handed orthonormal frame
+    (``n (..., 3)`` unit)."""
+    base = np.where((np.abs(n[..., 0]) > 0.9)[..., None], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0])
+    e1 = base - dot(base, n)[..., None] * n
+    e1 = e1 / np.linalg.norm(e1, axis=-1, keepdims=True)
+    return e1, cross(n, e1)
+
+
+def _sphere_dirs(U: Array) -> Array:
+    """Area-uniform unit vectors from ``U (m, >= 2)``."""
+    z = 2.0 * U[:, 0] - 1.0
+    ang = 2.0 * np.pi * U[:, 1]
+    s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    return np.stack([s * np.cos(ang), s * np.sin(ang), z], axis=-1)
+
+
+def _full(x: Array, S: tuple[int, ...]) -> Array:
+    return np.broadcast_to(x, (*S, *x.shape))
+
+
+class _R3Shape(AmbientShape):
+    """Common parts of the fixed R3 shapes (``g`` has no ``t``)."""
+
+    def _zeros(self, q: Array) -> Array:
+        return np.zeros((*q.shape[:-1], self.size))
+
+
+class HalfSpace(_R3Shape):
+    """``k`` halfspaces: keep ``normal_i . q <= offset_i`` (``normal`` need not be unit).
+
+    ``g = (offset - N.q) / |N|`` is the signed distance to the plane in metres.
+    """
+
+    name: ClassVar[str] = "halfspace"
+
+    def __init__(self, normal: Any, offset: Any) -> None:
+        N = parameter(self.name, "normal", normal, (3,), None)
+        k = N.shape[0]
+        off = parameter(self.name, "offset", offset, (), k)
+        scale = np.linalg.norm(N, axis=-1)
+        self.normal = unit_rows(self.name, "normal", N)
+        self.offset = off / scale  # the plane n.q = offset in metres
+        self.sign = np.ones(k)
+        read_only(self.normal, self.offset, self.sign)
+
+    @property
+    def size(self) -> int:
+        return int(self.normal.shape[0])
+
+    def ambient(self, t: Any, q: Array) -> tuple[Array, Array, Array, Array, Array]:
+        g = self.offset - dot(q[..., None, :], self.normal)
+        z = self._zeros(q)
+        G = _full(-self.normal, q.shape[:-1])
+        return g, z, z, G, np.zeros_like(G)
+
+    def hessian(self, t: Any, q: Array, qd: Array) -> Array:
+        return self._zeros(q)
+
+    def singular_components(self, man: Manifold) -> list[SingularComponent]:
+        return []  # B^T G = -n/m never vanishes
+
+    def singular_distance(self, man: Manifold, t: Any, q: Array) -> Array:
+        return np.full((*q.shape[:-1], self.size), np.inf)
+
+    def _foot(self, i: int) -> Array:
+        return self.offset[i] * self.normal[i]
+
+    def boundary_points(self, man: Manifold, t: Any, index: int, U: Array) -> Array:
+        # the plane patch of half-width SCENE_HALF_WIDTH around the foot of the origin
+        e1, e2 = _perp_frame(self.normal[index])
+        a = SCENE_HALF_WIDTH * (2.0 * U[:, 0:1] - 1.0)
+        b = SCENE_HALF_WIDTH * (2.0 * U[:, 1:2] - 1.0)
+        return self._foot(index) + a * e1 + b * e2
+
+    def picture(self, man: Manifold, t: float, names: tuple[str, ...]) -> list[Picture]:
+        out = []
+        for i in range(self.size):
+            e1, e2 = _perp_frame(self.normal[i])
+            ab = SCENE_HALF_WIDTH * np.array([-1.0, 1.0])
+            P = self._foot(i) + ab[:, None, None] * e1 + ab[None, :, None] * e2  # (2, 2, 3)
+            data = {
+                "X": P[..., 0],
+                "Y": P[..., 1],
+                "Z": P[..., 2],
+                "normal": self.normal[i].copy(),
+                "point": self._foot(i),
+            }
+            out.append(Picture("surface", names[i], "inside", float(t), data))
+        return out
+
+    def describe(self, index: int) -> str:
+        return (
+            f"halfspace keep n.q <= {float(self.offset[index]):.4g} m, "
+            f"unit normal n = {vec(self.normal[index])}"
+        )
+
+
+class Ellipsoid(_R3Shape):
+    """``k`` ellipsoids ``(q - c)^T A (q - c) <= 1`` with ``A = Q diag(1/a^2) Q^T``.
+
+    Parameters
+    ----------
+    center
+        ``(k, 3)`` centres ``c``.
+    semi_axes
+        ``(k, 3)`` positive semi-axes ``a`` (along the columns of ``Q``).
+    orientation
+        ``(k, 3, 3)`` rotations ``Q`` (columns: the axes' directions).
+    sign
+        ``(k,)`` ``+1`` keep inside, ``-1`` keep outside.
+    """
+
+    name: ClassVar[str] = "ellipsoid"
+
+    def __init__(self, center: Any, semi_axes: Any, orientation: Any, sign: Any) -> None:
+        c = parameter(self.name, "center", center, (3,), None)
+        k = c.shape[0]
+        a = positive(self.name, "semi_axes", parameter(self.name, "semi_axes", semi_axes, (3,), k))
+        Q = parameter(self.name, "orientation", orientation, (3, 3), k)
+        bad = rotation_residual(Q) > DEFAULT.rotation
+        if bad.any():
+            raise UsageError(
+                f"{self.name}: orientation {int(np.argmax(bad))} must be a rotation matrix "
+                f"(Q^T Q = I, det Q = 1 within {DEFAULT.rotation:g}); "
+                f"got residual {float(rotation_residual(Q).max()):.3g}"
+            )
+        self.center, self.semi_axes, self.orientation = c, a, Q
+        self.sign = signs(self.name, sign, k)
+        self.A = (Q / a[:, None, :] ** 2) @ Q.swapaxes(-1, -2)
+        read_only(self.center, self.semi_axes, self.orientation, self.sign, self.A)
+
+    @property
+    def size(self) -> int:
+        return int(self.center.shape[0])
+
+    def ambient(self, t: Any, q: Array) -> tuple[Array, Array, Array, Array, Array]:
+        d = q[..., None, :] - self.center  # (*S, k, 3)
+        Ad = matvec(self.A, d)
+        g = 0.5 * self.sign * (1.0 - dot(d, Ad))
+        G = -self.sign[:, None] * Ad
+        z = self._zeros(q)
+        return g, z, z, G, np.zeros_like(G)
+
+    def hessian(self, t: Any, q: Array, qd: Array) -> Array:
+        v = qd[..., None, :]
+        return -self.sign * dot(v, matvec(self.A, v))
+
+    def singular_components(self, man: Manifold) -> list[SingularComponent]:
+        out = []
+        for i in range(self.size):
+            c = self.center[i]
+
+            def sample(U: Array, t: Any, c: Array = c) -> Array:
+                return np.broadcast_to(c, (U.shape[0], 3)).copy()
+
+            # g(c) = s/2: the centre is in C iff keep inside
+            out.append(SingularComponent(i, "centre", 3, bool(self.sign[i] > 0), 0, sample))
+        return out
+
+    def singular_distance(self, man: Manifold, t: Any, q: Array) -> Array:
+        return np.linalg.norm(q[..., None, :] - self.center, axis=-1)
+
+    def _surface(self, i: int, u: Array) -> Array:
+        """Points ``c + Q (a * u)`` of the surface for unit vectors ``u (..., 3)``."""
+        return self.center[i] + matvec(self.orientation[i], self.semi_axes[i] * u)
+
+    def boundary_points(self, man: Manifold, t: Any, index: int, U: Array) -> Array:
+        return self._surface(index, _sphere_dirs(U))
+
+    def picture(self, man: Manifold, t: float, names: tuple[str, ...]) -> list[Picture]:
+        th = np.linspace(0.0, np.pi, MESH)[:, None]
+        ph = np.linspace(0.0, 2.0 * np.pi, MESH)[None, :]
+        u = np.stack(
+            np.broadcast_arrays(np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)),
+            axis=-1,
+        )
+        out = []
+        for i in range(self.size):
+            P = self._surface(i, u)
+            data = {"X": P[..., 0], "Y": P[..., 1], "Z": P[..., 2], "center": self.center[i].copy()}
+            out.append(Picture("surface", names[i], keep_word(self.sign[i]), float(t), data))
+        return out
+
+    def describe(self, index: int) -> str:
+        i = index
+        return (
+            f"ellipsoid keep {keep_word(self.sign[i])}, centre {vec(self.center[i])}, "
+            f"semi-axes {vec(self.semi_axes[i])} m"
+        )
+
+
+class Cylinder(_R3Shape):
+    """``k`` infinite cylinders: axis ``n`` (unit-normalised) through ``point``, ``radius``."""
+
+    name: ClassVar[str] = "cylinder"
+
+    def __init__(self, point: Any, axis: Any, radius: Any, sign: Any) -> None:
+        p = parameter(self.name, "point", point, (3,), None)
+        k = p.shape[0]
+        self.point = p
+        self.axis = unit_rows(self.name, "axis", parameter(self.name, "axis", axis, (3,), k))
+        self.radius = positive(self.name, "radius", parameter(self.name, "radius", radius, (), k))
+        self.sign = signs(self.name, sign, k)
+        self.P = np.eye(3) - self.axis[:, :, None] * self.axis[:, None, :]  # (k, 3, 3)
+        read_only(self.point, self.axis, self.radius, self.sign, self.P)
+
+    @property
+    def size(self) -> int:
+        return int(self.point.shape[0])
+
+    def _radial(self, q: Array) -> Array:
+        return matvec(self.P, q[..., None, :] - self.point)  # P_n (q - p), (*S, k, 3)
+
+    def ambient(self, t: Any, q: Array) -> tuple[Array, Array, Array, Array, Array]:
+        d = self._radial(q)
+        g = 0.5 * self.sign * (self.radius**2 - dot(d, d))
+        G = -self.sign[:, None] * d
+        z = self._zeros(q)
+        return g, z, z, G, np.zeros_like(G)
+
+    def hessian(self, t: Any, q: Array, qd: Array) -> Array:
+        w = matvec(self.P, qd[..., None, :])
+        return -self.sign * dot(w, w)
+
+    def singular_components(self, man: Manifold) -> list[SingularComponent]:
+        out = []
+        for i in range(self.size):
+            p, n = self.point[i], self.axis[i]
+
+            def sample(U: Array, t: Any, p: Array = p, n: Array = n) -> Array:
+                return p + SCENE_HALF_WIDTH * (2.0 * U[:, 0:1] - 1.0) * n
+
+            # g on the axis is s r^2 / 2: the axis is in C iff keep inside
+            out.append(SingularComponent(i, "axis", 2, bool(self.sign[i] > 0), 1, sample))
+        return out
+
+    def singular_distance(self, man: Manifold, t: Any, q: Array) -> Array:
+        return np.linalg.norm(self._radial(q), axis=-1)
+
+    def _surface(self, i: int, ang: Array, s: Array) -> Array:
+        e1, e2 = _perp_frame(self.axis[i])
+        r = self.radius[i]
+        rad = np.cos(ang)[..., None] * e1 + np.sin(ang)[..., None] * e2
+        return self.point[i] + r * rad + s[..., None] * self.axis[i]
+
+    def boundary_points(self, man: Manifold, t: Any, index: int, U: Array) -> Array:
+        return self._surface(index, 2.0 * np.pi * U[:, 0], SCENE_HALF_WIDTH * (2.0 * U[:, 1] - 1.0))
+
+    def picture(self, man: Manifold, t: float, names: tuple[str, ...]) -> list[Picture]:
+        ang = np.linspace(0.0, 2.0 * np.pi, MESH)[None, :]
+        s = SCENE_HALF_WIDTH * np.linspace(-1.0, 1.0, 2)[:, None]
+        ang, s = np.broadcast_arrays(ang, s)
+        out = []
+        for i in range(self.size):
+            P = self._surface(i, ang, s)
+            data = {
+                "X": P[..., 0],
+                "Y": P[..., 1],
+                "Z": P[..., 2],
+                "point": self.point[i].copy(),
+                "axis": self.axis[i].copy(),
+            }
+            out.append(Picture("surface", names[i], keep_word(self.sign[i]), float(t), data))
+        return out
+
+    def describe(self, index: int) -> str:
+        i = index
+        return (
+            f"cylinder keep {keep_word(self.sign[i])}, axis {vec(self.axis[i])} through "
+            f"{vec(self.point[i])}, radius {float(self.radius[i]):.4g} m"
+        )
+
+
+# ---------------------------------------------------------------------------------- registration
+def _build_halfspace(man: Manifold, models: list[Any], make_reference: Any) -> HalfSpace:
+    return HalfSpace([m.normal for m in models], [m.offset for m in models])
+
+
+def _build_ellipsoid(man: Manifold, models: list[Any], make_reference: Any) -> Ellipsoid:
+    def Q(m: Any) -> Any:
+        o = getattr(m, "orientation_matrix", None)
+        return np.eye(3) if o is None else o
+
+    return Ellipsoid(
+        [m.center for m in models],
+        [m.semi_axes for m in models],
+        [Q(m) for m in models],
+        [keep_sign(m.keep) for m in models],
+    )
+
+
+def _build_cylinder(man: Manifold, models: list[Any], make_reference: Any) -> Cylinder:
+    return Cylinder(
+        [m.point for m in models],
+        [m.axis for m in models],
+        [m.radius for m in models],
+        [keep_sign(m.keep) for m in models],
+    )
+
+
+HALFSPACE = register(ShapeEntry("halfspace", HalfSpace, _R3, _build_halfspace))
+ELLIPSOID = register(ShapeEntry("ellipsoid", Ellipsoid, _R3, _build_ellipsoid))
+CYLINDER = register(ShapeEntry("cylinder", Cylinder, _R3, _build_cylinder))
