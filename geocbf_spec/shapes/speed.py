@@ -1,0 +1,94 @@
+"""``speed`` (MATH.md section 8): a velocity limit ``|v| <= vmax`` (``|W|`` on SO3), every manifold.
+
+Relative degree 1: ``g = vmax^2 - |xi|^2``, ``h = g`` (no gamma), and along ``xi' = a0 + B u``
+``dh/dt = -2 xi.(a0 + B u)``, so ``phi0 = -2 B^T xi`` and ``phi1 = -2 xi.a0``. ``D_CBF = {xi = 0}``
+(any configuration), inside ``C``; there the hard row is ``mu vmax^6 >= 0``: always feasible.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..manifolds.base import Array, Manifold, dot, matvec
+from .base import (
+    SCENE_HALF_WIDTH,
+    Picture,
+    Shape,
+    ShapeEntry,
+    SingularComponent,
+    batch_shape,
+    parameter,
+    positive,
+    read_only,
+    register,
+)
+
+__all__ = ["Speed"]
+
+
+def _configurations(man: Manifold, U: Array) -> Array:
+    """Configurations from the unit cube (R3: the box of half-width ``SCENE_HALF_WIDTH``)."""
+    box = (np.full(3, -SCENE_HALF_WIDTH), np.full(3, SCENE_HALF_WIDTH))
+    return man.point_from_cube(U, box)
+
+
+class Speed(Shape):
+    """``k`` speed limits ``|xi| <= vmax_i`` (the Euclidean norm of the velocity coordinates)."""
+
+    name: ClassVar[str] = "speed"
+    relative_degree: ClassVar[int] = 1
+
+    def __init__(self, vmax: Any) -> None:
+        self.vmax = positive(self.name, "vmax", parameter(self.name, "vmax", vmax, (), None))
+        self.sign = np.ones_like(self.vmax)
+        read_only(self.vmax, self.sign)
+
+    @property
+    def size(self) -> int:
+        return int(self.vmax.shape[0])
+
+    def values(self, man: Manifold, t: Any, q: Array) -> Array:
+        """``g`` at rest (``vmax^2``): every configuration is in the projection of ``C``."""
+        return np.broadcast_to(self.vmax**2, (*batch_shape(man, q), self.size)).copy()
+
+    def rows(
+        self, man: Manifold, t: Any, q: Array, xi: Array, a0: Array, B: Array, gamma: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        S = xi.shape[:-1]
+        k = self.size
+        g = self.vmax**2 - dot(xi, xi)[..., None]
+        c = -2.0 * matvec(B.swapaxes(-1, -2), xi)  # -2 B^T xi, (*S, n)
+        phi0 = np.broadcast_to(c[..., None, :], (*S, k, c.shape[-1])).copy()
+        phi1 = np.broadcast_to(-2.0 * dot(xi, a0)[..., None], (*S, k)).copy()
+        return g, g.copy(), phi0, phi1
+
+    def singular_components(self, man: Manifold) -> list[SingularComponent]:
+        def sample(U: Array, t: Any) -> Array:
+            return _configurations(man, U)
+
+        # {xi = 0}: codim dim in the velocity, inside C (g = vmax^2 > 0)
+        return [
+            SingularComponent(i, "rest", man.dim, True, man.cube_dim, sample, velocity_zero=True)
+            for i in range(self.size)
+        ]
+
+    def singular_distance(self, man: Manifold, t: Any, q: Array) -> Array:
+        return np.full((*batch_shape(man, q), self.size), np.inf)  # D is in the velocity
+
+    def boundary_points(self, man: Manifold, t: Any, index: int, U: Array) -> Array:
+        return _configurations(man, U)  # the boundary |xi| = vmax is in the velocity
+
+    def picture(self, man: Manifold, t: float, names: tuple[str, ...]) -> list[Picture]:
+        return [Picture("none", names[i], "inside", float(t)) for i in range(self.size)]
+
+    def describe(self, index: int) -> str:
+        return f"speed keep |v| <= {float(self.vmax[index]):.4g} (the body rate |W| on SO3)"
+
+
+def _build(man: Manifold, models: list[Any], make_reference: Any) -> Speed:
+    return Speed([m.max for m in models])
+
+
+SPEED = register(ShapeEntry("speed", Speed, None, _build))
