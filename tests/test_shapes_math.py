@@ -494,3 +494,42 @@ def test_registered_entries_build_from_spec_models():
     assert "moving direction (circle)" in pt.describe(1)
     sp = shape_entry("speed").build(so3, [M(max=2.0)], make_reference)
     assert shape_entry("speed").manifolds is None and np.allclose(sp.vmax, [2.0])
+
+
+def _every_block(rng: np.random.Generator):
+    yield "R3", random_halfspace(rng)
+    yield "R3", random_ellipsoid(rng)
+    yield "R3", random_cylinder(rng)
+    yield "SO3", random_pointing(rng)
+    yield "SO3", random_pointing(rng, moving=True)
+    for name in MANIFOLDS:
+        yield name, Speed([1.0, 2.0])
+
+
+def test_rows_broadcast_over_any_batch_shape_and_one_state():
+    """One state (no batch axes), a flat batch and a 2-D batch give the same numbers; t may be
+    a float or an array over the batch; outputs are fresh writable arrays."""
+    rng = np.random.default_rng(60)
+    for name, shape in _every_block(rng):
+        man = make_manifold(name)
+        k, n = shape.size, man.input_dim
+        q, xi = _states(man, rng, 6)
+        t = rng.uniform(0, 2, 6)
+        gamma = rng.uniform(0.5, 2.0, k)
+
+        def rows(q, xi, t, man=man, shape=shape, gamma=gamma):
+            return shape.rows(man, t, q, xi, man.drift(q, xi), man.input_matrix(q), gamma)
+
+        flat = rows(q, xi, t)
+        grid = rows(q.reshape(2, 3, *q.shape[1:]), xi.reshape(2, 3, 3), t.reshape(2, 3))
+        for a, b in zip(flat, grid, strict=True):
+            assert b.shape == (2, 3, *a.shape[1:]) and np.array_equal(b.reshape(a.shape), a)
+        for j in range(6):
+            one = rows(q[j], xi[j], float(t[j]))
+            assert one[0].shape == (k,) and one[2].shape == (k, n)
+            for a, b in zip(flat, one, strict=True):
+                assert np.allclose(a[j], b, rtol=0.0, atol=EXACT)
+        for out in flat:
+            out[...] = 0.0  # writable: the caller may scatter or scale in place
+        v = shape.values(man, t, q)
+        assert v.shape == (6, k) and v.flags.writeable

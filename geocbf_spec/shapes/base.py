@@ -163,8 +163,10 @@ class AmbientShape(Shape):
 
     @abstractmethod
     def ambient(self, t: Any, q: Array) -> tuple[Array, Array, Array, Array, Array]:
-        """``g, g_t, g_tt`` of shape ``(*S, k)`` and ``G = dg/dq``, ``G_t = d/dt G`` of shape
-        ``(*S, k, *point_shape)``."""
+        """``g, g_t, g_tt`` of shape ``(*S, k)`` and ``G = dg/dq``, ``G_t`` of shape
+        ``(*S, k, *point_shape)``. Time derivatives are *partial* (at fixed ``q``): ``G_t =
+        d/dt G`` of MATH.md 8 is ``dG/dt`` at fixed ``q`` -- the ``q``-motion enters ``phi1``
+        through ``Hess g[qd, qd]`` (and ``<d g_t/dq, qd> = <G_t, qd>`` gives the factor 2)."""
 
     @abstractmethod
     def hessian(self, t: Any, q: Array, qd: Array) -> Array:

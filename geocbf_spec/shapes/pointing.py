@@ -52,6 +52,11 @@ def _frame(n: Array) -> Array:
     return np.stack([e1, cross(n, e1), n], axis=-1)
 
 
+def _fresh(x: Array, S: tuple[int, ...]) -> Array:
+    """``x`` broadcast to ``S`` as a writable array (a copy only when the shape grows)."""
+    return x if x.shape == S else np.broadcast_to(x, S).copy()
+
+
 def align(b: Array, d: Array) -> Array:
     """A rotation ``R`` with ``R b = d`` (unit ``b (3,)``, ``d (..., 3)``)."""
     return _frame(d) @ _frame(b).T
@@ -144,13 +149,7 @@ class Pointing(AmbientShape):
         b = self.body_axis[:, None, :]  # (k, 1, 3)
         G = np.broadcast_to(s[:, None, None] * r[..., :, None] * b, (*S, 3, 3))
         G_t = np.broadcast_to(s[:, None, None] * rd[..., :, None] * b, (*S, 3, 3))
-        return (
-            np.broadcast_to(g, S),
-            np.broadcast_to(g_t, S),
-            np.broadcast_to(g_tt, S),
-            G,
-            G_t,
-        )
+        return _fresh(g, S), _fresh(g_t, S), _fresh(g_tt, S), G, G_t
 
     def hessian(self, t: Any, q: Array, qd: Array) -> Array:
         return np.zeros((*q.shape[:-2], self.size))
