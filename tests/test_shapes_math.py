@@ -533,3 +533,21 @@ def test_rows_broadcast_over_any_batch_shape_and_one_state():
             out[...] = 0.0  # writable: the caller may scatter or scale in place
         v = shape.values(man, t, q)
         assert v.shape == (6, k) and v.flags.writeable
+
+
+def test_extreme_magnitudes_are_normalised_or_rejected():
+    """A huge or tiny (nonzero) normal/axis normalises exactly; a square that overflows is an
+    error, not a silent inf in g."""
+    hs = HalfSpace([[0.0, 0.0, 1e300], [1e-320, 0.0, 0.0]], [2e300, 1e-320])
+    assert np.allclose(hs.normal, [[0, 0, 1], [1, 0, 0]]) and np.allclose(hs.offset, [2.0, 1.0])
+    pt = Pointing([[1e200, 1e200, 0.0]], [[0.0, -1e-310, 0.0]], [0.5], [1.0])
+    assert np.allclose(pt.body_axis, [[2**-0.5, 2**-0.5, 0]]) and np.allclose(
+        pt.direction[0], [0, -1, 0]
+    )
+    for make in (
+        lambda: Cylinder([[0, 0, 0]], [[0, 0, 1]], [1e200], [1]),
+        lambda: Ellipsoid([[0, 0, 0]], [[1e-200, 1, 1]], [np.eye(3)], [1]),
+        lambda: Speed([1e160]),
+    ):
+        with pytest.raises(UsageError, match="out of range"):
+            make()

@@ -315,10 +315,29 @@ def positive(shape: str, field: str, a: Array) -> Array:
 
 def unit_rows(shape: str, field: str, a: Array) -> Array:
     """Rows of ``a`` (``(k, 3)``) normalised to unit length (a zero row: a :class:`UsageError`)."""
-    n = np.linalg.norm(a, axis=-1)
-    if not (n > 0.0).all():
+    m, nb = row_scale(shape, field, a)
+    return (a / m[:, None]) / nb[:, None]
+
+
+def row_scale(shape: str, field: str, a: Array) -> tuple[Array, Array]:
+    """``(m, nb)`` with ``|a_i| = m_i nb_i`` for nonzero rows, computed without overflow or
+    underflow (``m`` the largest entry's magnitude, ``nb`` in ``[1, sqrt(3)]``)."""
+    m = np.abs(a).max(axis=-1)
+    if not (m > 0.0).all():
         raise UsageError(f"{shape}: every {field} must be a nonzero vector; got [0, 0, 0]")
-    return a / n[:, None]
+    return m, np.linalg.norm(a / m[:, None], axis=-1)
+
+
+def finite_square(shape: str, field: str, a: Array) -> Array:
+    """``a`` itself if ``a**2`` (or ``1/a**2``) stays finite (a :class:`UsageError` otherwise)."""
+    with np.errstate(over="ignore", divide="ignore"):
+        ok = np.isfinite(a * a) & np.isfinite(1.0 / (a * a))
+    if not ok.all():
+        raise UsageError(
+            f"{shape}: {field} {float(a[~ok].flat[0])!r} is out of range (its square over- or "
+            "underflows); give it in natural units, between 1e-150 and 1e150"
+        )
+    return a
 
 
 def signs(shape: str, sign: Any, k: int) -> Array:

@@ -29,12 +29,14 @@ from .base import (
     Picture,
     ShapeEntry,
     SingularComponent,
+    finite_square,
     keep_sign,
     keep_word,
     parameter,
     positive,
     read_only,
     register,
+    row_scale,
     signs,
     unit_rows,
     vec,
@@ -88,9 +90,9 @@ class HalfSpace(_R3Shape):
         N = parameter(self.name, "normal", normal, (3,), None)
         k = N.shape[0]
         off = parameter(self.name, "offset", offset, (), k)
-        scale = np.linalg.norm(N, axis=-1)
-        self.normal = unit_rows(self.name, "normal", N)
-        self.offset = off / scale  # the plane n.q = offset in metres
+        m, nb = row_scale(self.name, "normal", N)  # |N| = m nb (no overflow for huge N)
+        self.normal = (N / m[:, None]) / nb[:, None]
+        self.offset = (off / m) / nb  # the plane n.q = offset in metres
         self.sign = np.ones(k)
         read_only(self.normal, self.offset, self.sign)
 
@@ -167,6 +169,7 @@ class Ellipsoid(_R3Shape):
         c = parameter(self.name, "center", center, (3,), None)
         k = c.shape[0]
         a = positive(self.name, "semi_axes", parameter(self.name, "semi_axes", semi_axes, (3,), k))
+        finite_square(self.name, "semi_axes", a)
         Q = parameter(self.name, "orientation", orientation, (3, 3), k)
         bad = rotation_residual(Q) > DEFAULT.rotation
         if bad.any():
@@ -251,6 +254,7 @@ class Cylinder(_R3Shape):
         self.point = p
         self.axis = unit_rows(self.name, "axis", parameter(self.name, "axis", axis, (3,), k))
         self.radius = positive(self.name, "radius", parameter(self.name, "radius", radius, (), k))
+        finite_square(self.name, "radius", self.radius)
         self.sign = signs(self.name, sign, k)
         self.P = np.eye(3) - self.axis[:, :, None] * self.axis[:, None, :]  # (k, 3, 3)
         read_only(self.point, self.axis, self.radius, self.sign, self.P)

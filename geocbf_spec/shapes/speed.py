@@ -19,6 +19,7 @@ from .base import (
     ShapeEntry,
     SingularComponent,
     batch_shape,
+    finite_square,
     parameter,
     positive,
     read_only,
@@ -42,6 +43,7 @@ class Speed(Shape):
 
     def __init__(self, vmax: Any) -> None:
         self.vmax = positive(self.name, "vmax", parameter(self.name, "vmax", vmax, (), None))
+        finite_square(self.name, "vmax", self.vmax)
         self.sign = np.ones_like(self.vmax)
         read_only(self.vmax, self.sign)
 
