@@ -446,6 +446,17 @@ def test_constructors_reject_bad_parameters(make, match):
         make()
 
 
+def test_pointing_motion_must_be_an_s2_reference():
+    """An R3 family (not unit) as a moving direction is an error, not a wrong g."""
+    from types import SimpleNamespace as M
+
+    from geocbf_spec.reference import make_reference
+
+    sines = make_reference(M(kind="sines", x=2.0, y=0.0, z=0.0))
+    with pytest.raises(UsageError, match=r"motion\[0\] must be an S2 reference"):
+        Pointing([[0, 0, 1]], [[1, 0, 0]], [0.5], [1.0], motion=(sines,))
+
+
 def test_parameters_are_unit_normalised_and_read_only():
     cy = Cylinder([[0, 0, 0]], [[0, 0, 5]], [1.0], [1])
     pt = Pointing([[0, 3, 0]], [[0, 0, -2]], [0.3], [1])

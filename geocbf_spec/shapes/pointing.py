@@ -23,6 +23,7 @@ import numpy as np
 from ..errors import UsageError
 from ..lie import exp_so3
 from ..manifolds.base import Array, Manifold, cross, dot, matvec
+from ..tolerances import DEFAULT
 from .base import (
     AmbientShape,
     Picture,
@@ -108,6 +109,16 @@ class Pointing(AmbientShape):
                 f"{self.name}: motion must give one trajectory or None per constraint "
                 f"({k}); got {len(mo)}"
             )
+        for i, m in enumerate(mo):
+            if m is None:
+                continue
+            r0 = np.asarray(m(0.0).p, dtype=float)
+            if r0.shape != (3,) or not abs(float(np.linalg.norm(r0)) - 1.0) <= DEFAULT.unit_vector:
+                raise UsageError(
+                    f"{self.name}: motion[{i}] must be an S2 reference (unit directions r(t)); "
+                    f"got r(0) of shape {r0.shape} and norm {float(np.linalg.norm(r0)):.6g}: "
+                    "use an S2 family (constant, circle, spherical)"
+                )
         self.motion = mo
         read_only(self.body_axis, self.direction, self.half_angle, self.cos, self.sign)
 
