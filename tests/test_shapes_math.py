@@ -16,7 +16,7 @@ import pytest
 from cases import MANIFOLDS, make_manifold, random_constraints, random_reference, rk4_flow
 
 from geocbf_spec.errors import UsageError
-from geocbf_spec.lie import exp_so3, hat
+from geocbf_spec.lie import exp_so3, hat, vee
 from geocbf_spec.manifolds import Manifold, cross, dot, matvec
 from geocbf_spec.rows import cbf_rows
 from geocbf_spec.shapes import AmbientShape, shape_entry
@@ -562,3 +562,93 @@ def test_extreme_magnitudes_are_normalised_or_rejected():
     ):
         with pytest.raises(UsageError, match="out of range"):
             make()
+
+
+# ------------------------------------------------------------------ closed loop (invariance)
+def _filtered_run(man, shape, q, xi, nominal, gamma, mu, T, dt, filtered):
+    """RK4 closed loop with the one-row CBF filter ``min |u - u_nom|^2`` subject to
+    ``phi0.u + phi1 + mu h^3 >= 0`` (closed form, evaluated at every stage); returns min g."""
+    from geocbf_spec.integrate import rk4_step
+
+    def control(t, q, xi):
+        u = nominal(t, q, xi)
+        if not filtered:
+            return u
+        a0, B = man.drift(q, xi), man.input_matrix(q)
+        _, h, phi0, phi1 = shape.rows(man, t, q, xi, a0, B, gamma)
+        p = phi0[0]
+        viol = -(p @ u + phi1[0] + mu * h[0] ** 3)
+        return u if viol <= 0.0 else u + viol * p / (p @ p)
+
+    def field(t, x, y):
+        qq, vv = man.from_flow(x, y)
+        return man.flow(x, y, man.drift(qq, vv) + man.input_matrix(qq) @ control(t, qq, vv))
+
+    x, y = man.to_flow(q, xi)
+    min_g, t = np.inf, 0.0
+    for _ in range(round(T / dt)):
+        x, y = rk4_step(man, field, t, x, y, dt)
+        t += dt
+        qq, vv = man.from_flow(x, y)
+        g = shape.rows(man, t, qq, vv, man.drift(qq, vv), man.input_matrix(qq), gamma)[0]
+        min_g = min(min_g, float(g[0]))
+    return min_g
+
+
+def _closed_loop_cases():
+    from geocbf_spec.manifolds import R3, SO3
+
+    r3 = R3(1.5, (0.0, 0.0, -9.81))
+    target = np.array([3.0, 0.5, 0.2])
+
+    def pd_r3(t, q, v):  # gravity-compensated PD to a target beyond the constraint
+        return r3.mass * (-4.0 * (q - target) - 3.0 * v) - r3.mass * r3.gravity
+
+    yield "halfspace", r3, HalfSpace([[2.0, 0.0, 0.0]], [3.0]), np.zeros(3), pd_r3
+    yield (
+        "ellipsoid",
+        r3,
+        Ellipsoid([[0.5, 0.0, 0.0]], [[2.0, 1.0, 0.8]], [exp_so3(np.array([0, 0, 0.4]))], [1.0]),
+        np.zeros(3),
+        pd_r3,
+    )
+    yield (
+        "cylinder",
+        r3,
+        Cylinder([[1.5, 0.3, 0.0]], [[0, 0, 1]], [0.5], [-1.0]),
+        np.zeros(3),
+        pd_r3,
+    )
+    so3 = SO3(np.diag([1.0, 1.2, 0.8]))
+    Rt = exp_so3(np.array([0.0, 2.0, 0.0]))  # a slew that sweeps the body z axis through +x
+
+    def pd_so3(t, R, W):
+        return -3.0 * vee(Rt.T @ R - R.T @ Rt) / 2.0 - 2.5 * so3.J @ W + np.cross(W, so3.J @ W)
+
+    sun = Pointing([[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.3]], [np.radians(25.0)], [-1.0])
+    yield "pointing", so3, sun, np.eye(3), pd_so3
+
+
+@pytest.mark.parametrize("case", list(_closed_loop_cases()), ids=lambda c: c[0])
+def test_cbf_filter_keeps_every_shape_safe_where_the_nominal_crosses(case):
+    _, man, shape, q0, nominal = case
+    xi0 = np.zeros(3)
+    gamma = np.array([2.0])
+    run = lambda filtered: _filtered_run(  # noqa: E731
+        man, shape, q0, xi0, nominal, gamma, 5.0, 4.0, 5e-3, filtered
+    )
+    assert shape.values(man, 0.0, q0)[0] > 0
+    free, safe = run(False), run(True)
+    assert free < -1e-2  # the nominal controller leaves C
+    assert safe >= -1e-9  # the filtered one stays in C
+
+
+def test_speed_filter_keeps_the_rate_limit():
+    man = make_manifold("SO3")
+    shape = Speed([1.5])
+    push = lambda t, R, W: np.array([3.0, -2.0, 1.0])  # noqa: E731  (spins up without bound)
+    q0 = np.eye(3)
+    run = lambda filtered: _filtered_run(  # noqa: E731
+        man, shape, q0, np.zeros(3), push, np.zeros(1), 5.0, 2.0, 5e-3, filtered
+    )
+    assert run(False) < -1.0 and run(True) >= -1e-9
