@@ -628,6 +628,24 @@ def _closed_loop_cases():
     sun = Pointing([[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.3]], [np.radians(25.0)], [-1.0])
     yield "pointing", so3, sun, np.eye(3), pd_so3
 
+    from types import SimpleNamespace
+
+    from geocbf_spec.reference import make_reference
+
+    # a keep-out direction sweeping through the body z axis of a body that holds its attitude
+    circle = SimpleNamespace(
+        kind="circle", axis=[1, 0, 0], half_angle=np.pi / 2, phase=-0.3, rate=0.6
+    )
+    sweep = Pointing(
+        [[0.0, 0.0, 1.0]], [[0.0, 1.0, 0.0]], [np.radians(20.0)], [-1.0],
+        motion=(make_reference(circle),),
+    )  # fmt: skip
+
+    def hold(t, R, W):
+        return -3.0 * vee(R - R.T) / 2.0 - 2.5 * so3.J @ W + np.cross(W, so3.J @ W)
+
+    yield "moving-pointing", so3, sweep, np.eye(3), hold
+
 
 @pytest.mark.parametrize("case", list(_closed_loop_cases()), ids=lambda c: c[0])
 def test_cbf_filter_keeps_every_shape_safe_where_the_nominal_crosses(case):
