@@ -1609,3 +1609,9 @@ def all_keys() -> set[str]:
         if cls is not _Model:
             keys |= cls._accepted_keys()
     return keys
+
+
+# Descriptions, units and examples of every field (docs and JSON Schema): spec/fielddocs.py
+from .fielddocs import apply_field_docs  # noqa: E402
+
+apply_field_docs(globals())
