@@ -179,9 +179,8 @@ def test_spec_reference_lists_every_field_with_its_doc() -> None:
             assert desc.replace("\\|", "|") == " ".join(doc.description.split())
             assert units == doc.units
             assert json.loads(example.strip("`")) == doc.example
-        for twin in getattr(cls, "_DEG_TWINS", ()):
-            key = cls.model_fields[twin].alias or twin
-            assert (cls.__name__, f"{key}_deg") in rows
+        for key in cls.allowed_keys():
+            assert (cls.__name__, key) in rows, f"{cls.__name__}.{key} missing from the reference"
     assert "**undocumented**" not in text
 
 

@@ -443,12 +443,16 @@ FIELD_DOCS: dict[tuple[str, str], FieldDoc] = {
 
 
 def model_classes(namespace: Mapping[str, Any] | None = None) -> list[type]:
-    """Every spec model class (subclasses of ``models._Model``), in definition order."""
+    """Every spec model class, in definition order.
+
+    The spec models are the subclasses of the common base of :class:`~geocbf_spec.spec.models.Spec`
+    (its direct base class), including any defined outside ``models.py``.
+    """
     if namespace is None:
         from . import models
 
         namespace = vars(models)
-    base = namespace["_Model"]
+    base = namespace["Spec"].__base__
     seen: dict[type, None] = {}
     for obj in namespace.values():
         if isinstance(obj, type) and issubclass(obj, base) and obj is not base:
@@ -481,8 +485,11 @@ def apply_field_docs(namespace: Mapping[str, Any]) -> None:
             extra["units"] = doc.units
             extra["examples"] = [doc.example]
             info.json_schema_extra = extra
+    types_namespace = dict(
+        namespace
+    )  # resolves the annotations without inspecting frames (2x faster)
     for cls in classes:
-        cls.model_rebuild(force=True)  # type: ignore[attr-defined]
+        cls.model_rebuild(force=True, _types_namespace=types_namespace)  # type: ignore[attr-defined]
 
 
 def missing_field_docs() -> list[tuple[str, str]]:
@@ -601,7 +608,8 @@ def _field_rows(cls: type, node: dict[str, Any], defs: dict[str, Any]) -> Iterat
     props = node.get("properties", {})
     required = set(node.get("required", []))
     fields = cls.model_fields  # type: ignore[attr-defined]
-    twins = getattr(cls, "_DEG_TWINS", ())
+    keys = set(cls.allowed_keys())  # type: ignore[attr-defined]
+    twins = {n for n, i in fields.items() if f"{i.alias or n}_deg" in keys}
     for name, info in fields.items():
         key = info.alias or name
         doc = FIELD_DOCS.get((cls.__name__, name))
