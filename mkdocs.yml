@@ -34,6 +34,7 @@ plugins:
             filters: ["!^_"]
 markdown_extensions:
   - admonition
+  - def_list             # the "term / :   definition" lists of math.md and the report page
   - tables
   - toc:
       permalink: true
