@@ -93,11 +93,14 @@ def test_schema_carries_the_field_docs() -> None:
             assert prop["units"] == doc.units, (cls.__name__, name)
             assert prop["examples"] == [doc.example], (cls.__name__, name)
             checked += 1
-    assert checked == len(FIELD_DOCS)
+    assert checked == len(FIELD_DOCS) - len(fielddocs.awaited_field_docs())
 
 
 def test_model_fields_carry_the_field_docs() -> None:
+    awaited = set(fielddocs.awaited_field_docs())
     for (cls_name, field), doc in FIELD_DOCS.items():
+        if (cls_name, field) in awaited:
+            continue
         info = getattr(models, cls_name).model_fields[field]
         assert info.description == doc.description
 
@@ -152,6 +155,41 @@ def test_missing_docs_are_reported_for_a_new_model() -> None:
 
         gc.collect()
     assert fielddocs.missing_field_docs() == []
+
+
+def test_awaited_entries_are_only_the_declared_ones() -> None:
+    """Entries written ahead of a model (the shapes of this round) are declared as such."""
+    for cls_name, field in fielddocs.awaited_field_docs():
+        assert cls_name in fielddocs.AWAITED_MODELS or (cls_name, field) in fielddocs.AWAITED_FIELDS
+        assert not hasattr(models, cls_name) or (cls_name, field) in fielddocs.AWAITED_FIELDS
+
+
+def test_an_awaited_model_that_lands_is_checked_strictly(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Entries of an awaited model are skipped until it exists, then checked like all others."""
+    awaited = fielddocs.AWAITED_MODELS | {"ProbeShapeConstraint"}
+    monkeypatch.setattr(fielddocs, "AWAITED_MODELS", awaited)
+    before = fielddocs.awaited_field_docs()
+    for field in ("name", "max"):
+        doc = fielddocs.FieldDoc(f"{field}.", "-", "x")
+        monkeypatch.setitem(FIELD_DOCS, ("ProbeShapeConstraint", field), doc)
+    assert fielddocs.unknown_field_docs() == []  # not landed: skipped
+    assert ("ProbeShapeConstraint", "max") in fielddocs.awaited_field_docs()
+
+    class ProbeShapeConstraint(models._Model):  # lands, with "max" renamed and no "name"
+        maximum: float
+
+    try:
+        assert fielddocs.unknown_field_docs() == [
+            ("ProbeShapeConstraint", "max"),
+            ("ProbeShapeConstraint", "name"),
+        ]
+        assert ("ProbeShapeConstraint", "maximum") in fielddocs.missing_field_docs()
+        assert fielddocs.awaited_field_docs() == before
+    finally:
+        del ProbeShapeConstraint
+        import gc
+
+        gc.collect()
 
 
 # ----------------------------------------------------------------------- generated reference

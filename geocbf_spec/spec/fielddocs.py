@@ -29,6 +29,7 @@ __all__ = [
     "FIELD_DOCS",
     "FieldDoc",
     "apply_field_docs",
+    "awaited_field_docs",
     "missing_field_docs",
     "model_classes",
     "spec_reference_markdown",
@@ -437,6 +438,144 @@ FIELD_DOCS: dict[tuple[str, str], FieldDoc] = {
 }
 
 
+_G = "1/s"
+_MU = "s/[g]^2 (see the shapes page)"
+AWAITED_MODELS: frozenset[str] = frozenset(
+    {
+        "HalfSpaceConstraint",
+        "EllipsoidConstraint",
+        "CylinderConstraint",
+        "PointingConstraint",
+        "SpeedConstraint",
+    }
+)
+"""Models whose entries are written before the model is in the package (the constraint shapes of
+this development round). Until a model exists its entries are skipped; once it exists they are
+checked like every other entry. Remove a name once its model has landed."""
+AWAITED_FIELDS: frozenset[tuple[str, str]] = frozenset({("Constraint", "shape")})
+"""Fields of existing models, documented before they land (same rule as :data:`AWAITED_MODELS`)."""
+
+FIELD_DOCS.update(
+    {
+        ("Constraint", "shape"): _d(
+            "The constraint's shape; `ball` (the default when absent: the paper's region "
+            "around a centre), `halfspace`, `ellipsoid`, `cylinder`, `pointing` or `speed`.",
+            "-",
+            "ball",
+        ),
+        # halfspace (R3)
+        ("HalfSpaceConstraint", "name"): _d(
+            "Name shown in tables, plots and reports (default `c<index>`).", "-", "floor"
+        ),
+        ("HalfSpaceConstraint", "shape"): _d(
+            "`halfspace` (R3): keep `normal . q <= offset`; one-sided, so no `keep`.",
+            "-",
+            "halfspace",
+        ),
+        ("HalfSpaceConstraint", "normal"): _d(
+            "Outward normal N, any nonzero length; `g = (offset - N . q)/|N|` is in metres.",
+            "1",
+            [0.0, 0.0, -1.0],
+        ),
+        ("HalfSpaceConstraint", "offset"): _d(
+            "Offset of the plane `N . q = offset` (scaled with N).", "m (for a unit N)", 0.0
+        ),
+        ("HalfSpaceConstraint", "gamma"): _d("Gain gamma_i of the extended constraint.", _G, 2.0),
+        ("HalfSpaceConstraint", "mu"): _d("Gain mu_i of the hard CBF row.", "s/m^2", 10.0),
+        # ellipsoid (R3)
+        ("EllipsoidConstraint", "name"): _d(
+            "Name shown in tables, plots and reports (default `c<index>`).", "-", "tank"
+        ),
+        ("EllipsoidConstraint", "shape"): _d(
+            "`ellipsoid` (R3): `g = s (1 - (q - c)^T A (q - c))/2`.", "-", "ellipsoid"
+        ),
+        ("EllipsoidConstraint", "center"): _d("Centre c of the ellipsoid.", "m", [0.0, 0.0, 1.0]),
+        ("EllipsoidConstraint", "semi_axes"): _d(
+            "Semi-axes a_k > 0 along the columns of `orientation`.", "m", [3.0, 2.0, 1.0]
+        ),
+        ("EllipsoidConstraint", "orientation"): _d(
+            "Rotation Q whose columns are the semi-axes' directions (default identity).",
+            "-",
+            {"axis": [0.0, 0.0, 1.0], "angle_deg": 30.0},
+        ),
+        ("EllipsoidConstraint", "keep"): _d(
+            "`inside` keeps q in the ellipsoid, `outside` keeps it out.", "-", "inside"
+        ),
+        ("EllipsoidConstraint", "gamma"): _d("Gain gamma_i of the extended constraint.", _G, 2.0),
+        ("EllipsoidConstraint", "mu"): _d("Gain mu_i of the hard CBF row.", "s", 10.0),
+        # cylinder (R3)
+        ("CylinderConstraint", "name"): _d(
+            "Name shown in tables, plots and reports (default `c<index>`).", "-", "pillar"
+        ),
+        ("CylinderConstraint", "shape"): _d(
+            "`cylinder` (R3): an infinite circular cylinder about a line.", "-", "cylinder"
+        ),
+        ("CylinderConstraint", "point"): _d("A point p on the axis line.", "m", [2.0, 1.0, 0.0]),
+        ("CylinderConstraint", "axis"): _d(
+            "Direction n of the axis line, any nonzero length.", "1", [0.0, 0.0, 1.0]
+        ),
+        ("CylinderConstraint", "radius"): _d("Radius r of the cylinder.", "m", 0.4),
+        ("CylinderConstraint", "keep"): _d(
+            "`inside` keeps q within r of the axis, `outside` keeps it farther.", "-", "outside"
+        ),
+        ("CylinderConstraint", "gamma"): _d("Gain gamma_i of the extended constraint.", _G, 2.0),
+        ("CylinderConstraint", "mu"): _d("Gain mu_i of the hard CBF row.", "s/m^4", 10.0),
+        # pointing (SO3)
+        ("PointingConstraint", "name"): _d(
+            "Name shown in tables, plots and reports (default `c<index>`).", "-", "sun"
+        ),
+        ("PointingConstraint", "shape"): _d(
+            "`pointing` (SO3): the angle between a body axis and an inertial direction.",
+            "-",
+            "pointing",
+        ),
+        ("PointingConstraint", "body_axis"): _d(
+            "Body-frame axis b (seen in the world as R b), any nonzero length.",
+            "1",
+            [0.0, 0.0, 1.0],
+        ),
+        ("PointingConstraint", "direction"): _d(
+            "Inertial direction r: a nonzero 3-vector, or an S2 reference family (a moving "
+            "direction).",
+            "1",
+            [1.0, 0.0, 0.0],
+        ),
+        ("PointingConstraint", "half_angle"): _d(
+            "Cone half-angle theta about r, in (0, pi) (or `half_angle_deg`).",
+            "rad",
+            0.6981317007977318,
+        ),
+        ("PointingConstraint", "keep"): _d(
+            "`inside` keeps R b within theta of r, `outside` keeps it at least theta away.",
+            "-",
+            "outside",
+        ),
+        ("PointingConstraint", "gamma"): _d("Gain gamma_i of the extended constraint.", _G, 1.0),
+        ("PointingConstraint", "mu"): _d("Gain mu_i of the hard CBF row.", "s", 5.0),
+        # speed (every manifold)
+        ("SpeedConstraint", "name"): _d(
+            "Name shown in tables, plots and reports (default `c<index>`).", "-", "rate_limit"
+        ),
+        ("SpeedConstraint", "shape"): _d(
+            "`speed`: `|v| <= max` (`|W|` on SO3); relative degree 1, so no `gamma` or `keep`.",
+            "-",
+            "speed",
+        ),
+        ("SpeedConstraint", "max"): _d("The speed bound.", "m/s (R3), rad/s (S2, SO3)", 2.0),
+        ("SpeedConstraint", "mu"): _d(
+            "Gain mu_i of the hard row `dh/dt + mu h^3 >= 0` with `h = max^2 - |v|^2`.",
+            "s^3/m^4 (R3), s^3 (S2, SO3)",
+            5.0,
+        ),
+    }
+)
+
+
+def _awaited(key: tuple[str, str], known_classes: set[str]) -> bool:
+    """An entry of a model or field that has not landed yet (see :data:`AWAITED_MODELS`)."""
+    return (key[0] in AWAITED_MODELS and key[0] not in known_classes) or key in AWAITED_FIELDS
+
+
 # ------------------------------------------------------------------------------------------------
 # applying the table to the models
 # ------------------------------------------------------------------------------------------------
@@ -503,13 +642,23 @@ def missing_field_docs() -> list[tuple[str, str]]:
 
 
 def unknown_field_docs() -> list[tuple[str, str]]:
-    """:data:`FIELD_DOCS` keys that name no field of any spec model."""
+    """:data:`FIELD_DOCS` keys that name no field of any spec model (awaited ones excepted)."""
+    classes = model_classes()
     known = {
         (cls.__name__, name)
-        for cls in model_classes()
+        for cls in classes
         for name in cls.model_fields  # type: ignore[attr-defined]
     }
-    return sorted(k for k in FIELD_DOCS if k not in known)
+    names = {cls.__name__ for cls in classes}
+    return sorted(k for k in FIELD_DOCS if k not in known and not _awaited(k, names))
+
+
+def awaited_field_docs() -> list[tuple[str, str]]:
+    """Entries written ahead of their model or field (skipped until it exists)."""
+    classes = model_classes()
+    known = {(c.__name__, n) for c in classes for n in c.model_fields}  # type: ignore[attr-defined]
+    names = {cls.__name__ for cls in classes}
+    return sorted(k for k in FIELD_DOCS if k not in known and _awaited(k, names))
 
 
 # ------------------------------------------------------------------------------------------------
