@@ -32,6 +32,8 @@ plugins:
             separate_signature: true
             members_order: source
             filters: ["!^_"]
+extra_css:
+  - stylesheets/extra.css  # local file: wider pages for the reference tables
 markdown_extensions:
   - admonition
   - def_list             # the "term / :   definition" lists of math.md and the report page
