@@ -122,7 +122,8 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
             )
     tt = as_real_array(t, "t", "step_batch") if isinstance(t, list | tuple | np.ndarray) else t
     if np.ndim(tt) == 0:
-        ref = ctrl.reference_at(as_time(tt, "step_batch"))
+        tt = as_time(tt, "step_batch")
+        ref = ctrl.reference_at(tt)
     elif tt.shape == V.shape[:1] and np.isfinite(tt).all():
         ref = ctrl.reference(tt)
     else:
@@ -133,7 +134,7 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
     N = V.shape[0]
     l = ctrl.constraints.size
     with np.errstate(all="ignore"):
-        rows = evaluate_rows(ctrl.manifold, ctrl.constraints, ctrl.clf, Q, V, ref)
+        rows = evaluate_rows(ctrl.manifold, ctrl.constraints, ctrl.clf, Q, V, ref, tt)
         u_ff = rows.u_ff
         delta = np.zeros(N)
         active = np.zeros((N, l), dtype=bool)
@@ -142,7 +143,7 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
             status = closed_form_status(feasible, sat)
         else:
             c, d, lower, upper, v_ref = ctrl.qp_inputs(rows, Q)
-            fb = np.empty((N, 3))
+            fb = np.empty((N, u_ff.shape[-1]))
             feasible = np.empty(N, dtype=bool)
             status = np.empty(N, dtype=object)
             solve = ctrl.qp_backend.solve
@@ -311,7 +312,7 @@ def simulate_many(
     q_fin = np.array(Q, dtype=float)
     v_fin = np.array(V, dtype=float)
     reason = ["completed"] * N
-    u_hold = np.zeros((N, 3))
+    u_hold = np.zeros((N, man.input_matrix(q_fin[:1]).shape[-1]))
     wall0 = time.perf_counter()
 
     def accel(qq: Array, vv: Array, u: Array) -> Array:

@@ -93,15 +93,13 @@ def cmd_check(args: argparse.Namespace) -> int:
     if ctrl.constraints.size == 0:
         print("constraints: none")
     else:
-        print(
-            f"{'constraint':<20}{'keep':<9}{'b':>9}{'gamma':>8}{'mu':>8}{'g(x0)':>12}{'h(x0)':>12}"
-        )
+        print(f"{'constraint':<20}{'gamma':>8}{'mu':>8}{'g(x0)':>12}{'h(x0)':>12}  shape")
         cs = ctrl.constraints
-        for i, c in enumerate(spec.constraints):
+        for i in range(cs.size):
             print(
-                f"{for_terminal(cs.names[i]):<20}{c.keep:<9}"
-                f"{cs.b[i]:>9.4g}{cs.gamma[i]:>8.3g}{cs.mu[i]:>8.3g}"
-                f"{float(rows.g[i]):>12.5g}{float(rows.h[i]):>12.5g}"
+                f"{for_terminal(cs.names[i]):<20}{cs.gamma[i]:>8.3g}{cs.mu[i]:>8.3g}"
+                f"{float(rows.g[i]):>12.5g}{float(rows.h[i]):>12.5g}  "
+                f"{for_terminal(cs.describe(i))}"
             )
     print("initial state is in the interior of the safe set (Prop. 2 (i)): every g >= 0, h > 0")
     return EXIT_OK

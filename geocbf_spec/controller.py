@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import numbers
 import time
@@ -19,10 +18,12 @@ from pydantic import ValidationError
 from .compiler import QPData, QPStructure, make_backend
 from .compiler.qp import Fallback, Kind
 from .errors import StateError, UsageError
-from .fast import make_fast_step
+from .fast import fast_support, make_fast_step
 from .manifolds import Manifold, dot, matvec
+from .manifolds.registry import entry as manifold_entry
 from .reference import ReferenceTrajectory
 from .rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows, pd_feedback
+from .shapes import shape_entry
 from .spec import models as _models
 from .spec.loader import validation_problems
 from .spec.models import show
@@ -288,7 +289,7 @@ class Controller:
         self.manifold = manifold
         # a private copy with read-only arrays: nothing can change the rows behind the
         # compiled step's back (it packs its own copy of them at construction)
-        self.constraints = constraints = _frozen_constraints(constraints)
+        self.constraints = constraints = _frozen_constraints(constraints, manifold)
         self.clf = clf
         self.reference = reference
         self.kind = kind
@@ -380,7 +381,26 @@ class Controller:
         """The CLF/CBF rows at ``(t, q, v)`` (MATH.md section 2)."""
         t = as_time(t, "evaluate")
         q, v = self.check_state(q, v)
-        return evaluate_rows(self.manifold, self.constraints, self.clf, q, v, self.reference_at(t))
+        return evaluate_rows(
+            self.manifold, self.constraints, self.clf, q, v, self.reference_at(t), t
+        )
+
+    @property
+    def fast_reason(self) -> str | None:
+        """Why :meth:`step` runs on the numpy path rather than the compiled step (None: it runs
+        compiled where the state allows)."""
+        if self._fast is not None:
+            return None
+        if not self.compiled:
+            return "compiled=False"
+        why = fast_support(self.constraints)
+        if why is not None:
+            return why
+        return (
+            f"the compiled step does not apply to kind {self.kind!r} on backend "
+            f"{self.backend_name!r} on {type(self.manifold).__name__} (or the kernels are not "
+            "available)"
+        )
 
     def feedback_pd(self, rows: Rows, q: np.ndarray) -> np.ndarray:
         """Geometric PD feedback ``v_pd`` at the rows' tracking errors."""
@@ -481,7 +501,9 @@ class Controller:
                 return step
         if check:
             q, v = self.check_state(q, v)
-        rows = evaluate_rows(self.manifold, self.constraints, self.clf, q, v, self.reference_at(t))
+        rows = evaluate_rows(
+            self.manifold, self.constraints, self.clf, q, v, self.reference_at(t), t
+        )
         u_ff = rows.u_ff
         delta = 0.0
         active = self._no_active
@@ -612,17 +634,17 @@ def _check_objects(
         )
     if not isinstance(compiled, bool | np.bool_):
         raise UsageError(f"Controller: compiled: expected True or False, got {_show(compiled)}")
-    l = constraints.size
-    shapes = {"centers": (l, *manifold.point_shape)} | {
-        k: (l,) for k in ("b", "sign", "gamma", "mu")
-    }
-    for key, shape in shapes.items():
-        got = np.shape(getattr(constraints, key))
-        if got != shape:
-            raise UsageError(
-                f"Controller: constraints.{key}: expected shape {shape} for {l} constraints on "
-                f"{manifold.name}, got {got}"
-            )
+    try:
+        constraints.with_manifold(manifold)  # the balls' centres have the manifold's shape
+        for blk in constraints.blocks:
+            on = shape_entry(blk.shape.name).manifolds
+            if on is not None and manifold_entry(manifold).name not in on:
+                raise UsageError(
+                    f"shape {blk.shape.name!r} is defined on {', '.join(sorted(on))} only, not "
+                    f"on {manifold.name}"
+                )
+    except UsageError as err:
+        raise UsageError(f"Controller: constraints: {err}") from None
 
 
 def _check_bounds(bounds: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -649,9 +671,10 @@ def _read_only(a: Any) -> np.ndarray:
     return out
 
 
-def _frozen_constraints(cs: ConstraintSet) -> ConstraintSet:
-    arrays = {k: _read_only(getattr(cs, k)) for k in ("centers", "b", "sign", "gamma", "mu")}
-    return dataclasses.replace(cs, names=tuple(cs.names), **arrays)
+def _frozen_constraints(cs: ConstraintSet, man: Manifold) -> ConstraintSet:
+    # a ConstraintSet is immutable with read-only private arrays: sharing it is safe; its
+    # legacy balls are bound to the manifold (for describe)
+    return cs.with_manifold(man)
 
 
 def min_norm_feedback(

@@ -300,7 +300,11 @@ def test_controller_is_immutable() -> None:
     lower = np.full(3, -30.0)
     mine = gc.Controller(base.manifold, cs, base.clf, base.reference, bounds=(lower, -lower))
     assert not mine.constraints.mu.flags.writeable and not mine.bounds[0].flags.writeable
-    assert cs.mu.flags.writeable and lower.flags.writeable  # the controller made its own copies
+    assert lower.flags.writeable  # the controller made its own copy of the bounds
+    # a ConstraintSet copies what it is given into read-only arrays at construction
+    mu = np.array(cs.mu)
+    cs2 = gc.ConstraintSet(cs.names, cs.centers, cs.b, cs.sign, cs.gamma, mu)
+    assert mu.flags.writeable and not cs.mu.flags.writeable and not cs2.mu.flags.writeable
     # nothing changed: both paths still agree with the first answer
     np.testing.assert_array_equal(ctrl.step(t, q, v).u, before)
     np.testing.assert_allclose(ctrl.replace(compiled=False).step(t, q, v).u, before, rtol=1e-9)

@@ -22,7 +22,7 @@ from ..rows import Reference, Rows
 from ..tolerances import DEFAULT
 from . import kernels as K
 
-__all__ = ["FastStep", "make_fast_step"]
+__all__ = ["FastStep", "fast_support", "make_fast_step"]
 
 _KINDS = {
     "clf_qp": K.KIND_CLF_QP,
@@ -317,6 +317,23 @@ class FastStep:
         )
 
 
+def fast_support(cs: Any) -> str | None:
+    """Why the compiled step does not take the constraint set ``cs`` (None: it does).
+
+    The kernel computes the rows of fixed balls only; every other shape (and a moving centre)
+    runs on the reference numpy path, which is generic over shapes.
+    """
+    if cs.fixed_balls:
+        return None
+    other = sorted(
+        {b.shape.name + (" (moving)" if b.shape.moving else "") for b in cs.blocks} - {"ball"}
+    )
+    return (
+        "the compiled step handles fixed balls only; this constraint set has "
+        f"{', '.join(other)} constraints (they run on the numpy path)"
+    )
+
+
 def make_fast_step(ctrl: Any) -> FastStep | None:
     """The compiled step for a :class:`geocbf_spec.Controller`, or None where it does not apply.
 
@@ -329,6 +346,6 @@ def make_fast_step(ctrl: Any) -> FastStep | None:
     if backend is not None and type(backend) is not DaqpBackend:
         return None
     mpar = _manifold_params(ctrl.manifold)
-    if mpar is None:
+    if mpar is None or fast_support(ctrl.constraints) is not None:
         return None
     return FastStep(ctrl, *mpar)

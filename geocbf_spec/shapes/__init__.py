@@ -1,5 +1,6 @@
 """Constraint shapes (MATH.md section 8): the protocol, the registry and the registered shapes."""
 
+from .ball import Ball
 from .base import (
     AmbientShape,
     Picture,
@@ -14,6 +15,7 @@ from .base import (
 
 __all__ = [
     "AmbientShape",
+    "Ball",
     "Picture",
     "RegistrationError",
     "Shape",
