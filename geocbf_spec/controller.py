@@ -299,7 +299,9 @@ class Controller:
         self.lam = lam
         self.bounds = None
         if bounds is not None:
-            self.bounds = _check_bounds(bounds)
+            # the input width: B's columns at a point of the manifold (the reference at t = 0)
+            n_u = int(manifold.input_matrix(np.asarray(reference(0.0).p)).shape[-1])
+            self.bounds = _check_bounds(bounds, n_u)
         self.fallback = fallback
         self.backend_name = backend
         self.tol = tolerances
@@ -647,19 +649,19 @@ def _check_objects(
         raise UsageError(f"Controller: constraints: {err}") from None
 
 
-def _check_bounds(bounds: Any) -> tuple[np.ndarray, np.ndarray]:
+def _check_bounds(bounds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
     try:
         pair = tuple(as_real_array(b, "bounds", "Controller") for b in bounds)
     except (StateError, TypeError):
         pair = ()
     if (
         len(pair) != 2
-        or any(b.shape != (3,) for b in pair)
+        or any(b.shape != (n,) for b in pair)
         or not (np.all(np.isfinite(pair[0])) and np.all(np.isfinite(pair[1])))
         or np.any(pair[0] > pair[1])
     ):
         raise UsageError(
-            "Controller: bounds: expected (u_min, u_max), two finite 3-vectors with "
+            f"Controller: bounds: expected (u_min, u_max), two finite {n}-vectors with "
             f"u_min <= u_max, got {_show(bounds) if not pair else show([b.tolist() for b in pair])}"
         )
     return cast("tuple[np.ndarray, np.ndarray]", (_read_only(pair[0]), _read_only(pair[1])))

@@ -149,11 +149,16 @@ class ConstraintSet:
         g = _params(gamma, "gamma", l)
         m = _params(mu, "mu", l)
         if blocks is None:
-            ball = Ball(None, centers, b, s)
-            if ball.size != l:
+            try:
+                shp: tuple[int, ...] | None = np.shape(centers)
+            except ValueError:  # ragged: Ball names it
+                shp = None
+            if shp is not None and (not shp or shp[0] != l):
                 raise UsageError(
-                    f"ConstraintSet: centers: expected {l} centres for {l} names, got {ball.size}"
+                    f"ConstraintSet: centers: expected {l} centres (shape ({l}, *point_shape)) "
+                    f"for {l} names, got shape {np.shape(centers)}"
                 )
+            ball = Ball(None, centers, b, s)
             bl: tuple[ShapeBlock, ...] = (ShapeBlock(ball, np.arange(l)),)
         else:
             if centers is not None or b is not None:

@@ -19,7 +19,7 @@ from cases import (
 )
 
 import geocbf_spec as gc
-from geocbf_spec.batch import step_batch
+from geocbf_spec.batch import simulate_many, step_batch
 from geocbf_spec.errors import UsageError
 from geocbf_spec.manifolds import dot, entry, matvec
 from geocbf_spec.reference import make_reference
@@ -284,7 +284,9 @@ def test_ball_geometry_methods(name):
         e = man.error(pts, ball.centers[c.index])
         np.testing.assert_allclose(e, 0.0, atol=1e-9)
         assert c.in_c == bool(ball.values(man, 0.0, pts[:1])[0, c.index] >= 0)
-    assert all(c.in_c is None for c in mball.singular_components(man))
+    # the moving centre's components depend on t; the fixed ones of the same block do not
+    for c in mball.singular_components(man):
+        assert (c.in_c is None) == (c.index == 0)
     # pictures and describe
     pics = ball.picture(man, 0.0, ("a", "b", "c"))
     assert [p.label for p in pics] == ["a", "b", "c"]
@@ -309,6 +311,17 @@ def test_ball_refuses_bad_parameters():
         Ball(man, np.zeros((1, 3)), [1.0], [1.0], motion=(None, None))
     with pytest.raises(UsageError, match="finite"):
         Ball(man, np.full((1, 3), np.nan), [1.0], [1.0])
+    with pytest.raises(UsageError, match="centers: expected an array"):
+        Ball(man, None, [1.0], [1.0])
+    # a moving centre must move on the ball's manifold (an R3 family on S2 is refused)
+    r3_family = _line()
+    s2_family = random_reference("S2", np.random.default_rng(0))
+    with pytest.raises(UsageError, match=r"motion\[0\]: expected a trajectory on SO3"):
+        Ball(make_manifold("SO3"), np.eye(3)[None], [1.0], [1.0], motion=(s2_family,))
+    assert Ball(man, np.array([[0.0, 0.0, 1.0]]), [1.0], [1.0], motion=(s2_family,)).moving
+    assert Ball(make_manifold("R3"), np.zeros((1, 3)), [1.0], [1.0], motion=(r3_family,)).moving
+    with pytest.raises(UsageError, match=r"ConstraintSet: centers: expected 2 centres"):
+        ConstraintSet(("a", "b"), np.zeros((3, 3)), [1, 1], [1, 1], [1, 1], [1, 1])
     b = Ball(man, np.array([[0.0, 0.0, 1.0]]), [1.0], [1.0])
     with pytest.raises(UsageError, match="immutable"):
         b.b = np.ones(1)
@@ -397,3 +410,33 @@ def test_evaluate_rows_without_constraints_has_the_input_width():
     R = evaluate_rows(man, cs, random_clf(np.random.default_rng(3)), q, xi, ref(np.zeros(4)))
     assert R.phi0.shape == (4, 0, man.input_matrix(q).shape[-1]) and R.g.shape == (4, 0)
     assert gc.ConstraintSet is ConstraintSet
+
+
+def test_simulate_and_simulate_many_read_moving_centres_at_each_step(r3_ctrl):
+    """The recorded g of a closed loop is the moving ball's g at each step's own t."""
+    ctrl = r3_ctrl
+    cs = ctrl.constraints
+    ball = cs.blocks[0].shape
+    # the inner (keep-outside) sphere drifts along +x: g changes with t at a fixed state
+    motion = tuple(_line(v=(0.4, 0.0, 0.0), p0=(0.0, 0.0, 0.0)) if s < 0 else None
+                   for s in ball.sign)  # fmt: skip
+    mcs = ConstraintSet(
+        cs.names,
+        sign=cs.sign,
+        gamma=cs.gamma,
+        mu=cs.mu,
+        blocks=(
+            ShapeBlock(Ball(None, ball.centers, ball.b, ball.sign, motion), np.arange(cs.size)),
+        ),
+    )
+    mc = ctrl.replace(constraints=mcs)
+    res = gc.simulate(mc, t_final=0.2, dt=0.01)
+    shape = mc.constraints.blocks[0].shape
+    for k in range(len(res.t)):
+        np.testing.assert_allclose(
+            res.g[k], shape.values(mc.manifold, res.t[k], res.q[k]), rtol=1e-12, atol=1e-12
+        )
+    fixed = gc.simulate(ctrl, t_final=0.2, dt=0.01)
+    assert np.max(np.abs(fixed.g - res.g)) > 1e-3  # the motion changed the run
+    many = simulate_many(mc, t_final=0.2, dt=0.01, Q0=res.q[:1], V0=res.v[:1])
+    np.testing.assert_allclose(many.min_g[0], res.g.min(axis=0), rtol=1e-9, atol=1e-9)

@@ -31,10 +31,14 @@ __all__ = ["Ball"]
 
 _MESH = 24
 """Points per angle of a picture's mesh or circle."""
+_SHOW_ZERO = 1e-12
+"""``describe`` shows centre coordinates below this (rounding noise) as 0."""
 
 
 def _array(x: Any, name: str, shape: tuple[int, ...] | None = None) -> Array:
     try:
+        if x is None or isinstance(x, str | bytes):
+            raise TypeError
         a = np.array(x, dtype=float)
     except (TypeError, ValueError):
         raise UsageError(
@@ -94,6 +98,11 @@ class Ball(Shape):
             )
         mot: tuple[Any, ...] | None = None
         if motion is not None:
+            if isinstance(motion, str) or not isinstance(motion, Sequence):
+                raise UsageError(
+                    f"Ball: motion: expected None or a tuple of {k} trajectories-or-None, got "
+                    f"{type(motion).__name__}"
+                )
             mot = tuple(motion)
             if len(mot) != k:
                 raise UsageError(
@@ -108,6 +117,8 @@ class Ball(Shape):
                 )
             if all(m is None for m in mot):
                 mot = None
+            elif man is not None:
+                _check_motion(man, mot)
         read_only(c, bb, s)
         self.man = man
         self.centers = c
@@ -232,8 +243,8 @@ class Ball(Shape):
             u0 = 0.0 if which == 0 else 1.0 - 1e-9
             for i in range(self.size):
                 sample = _component_sampler(self, man, i, u0, cube)
-                in_c: bool | None = None
-                if not self.moving:
+                in_c: bool | None = None  # a moving centre: D moves, verify samples t
+                if self.motion is None or self.motion[i] is None:
                     g = self.values(man, 0.0, sample(np.zeros((1, cube)), 0.0))[0, i]
                     in_c = bool(g >= 0.0)
                 out.append(SingularComponent(i, label, codim, in_c, cube, sample))
@@ -291,7 +302,7 @@ class Ball(Shape):
             kind = getattr(self.motion[index], "kind", "trajectory")  # type: ignore[index]
             centre = f"moving ({kind})"
         else:
-            centre = np.array2string(self.centers[index].ravel(), precision=4, separator=", ")
+            centre = _fmt(self.centers[index])
         b = float(self.b[index])
         text = f"ball keep {keep} centre {centre} b {b:.4g}"
         if self.man is not None:
@@ -302,6 +313,30 @@ class Ball(Shape):
             else:
                 text += f" (half-angle {np.degrees(r):.4g} deg)"
         return text
+
+
+def _fmt(x: Array) -> str:
+    """``[1, 0, 0]`` (rows ``[[..], ..]`` for a matrix), 4 significant digits, rounding noise
+    below 1e-12 shown as 0."""
+    if x.ndim > 1:
+        return "[" + ", ".join(_fmt(r) for r in x) + "]"
+    return "[" + ", ".join(f"{(v if abs(v) > _SHOW_ZERO else 0.0):.4g}" for v in x.tolist()) + "]"
+
+
+def _check_motion(man: Manifold, motion: tuple[Any, ...]) -> None:
+    """Each trajectory's sample at ``t = 0`` has the manifold's point and velocity shapes."""
+    n = man.M.shape[-1]  # velocity coordinates
+    for i, m in enumerate(motion):
+        if m is None:
+            continue
+        r = m(np.asarray(0.0))
+        got = tuple(np.shape(x) for x in (r.p, r.xi, r.a))
+        want = (man.point_shape, (n,), (n,))
+        if got != want:
+            raise UsageError(
+                f"Ball: motion[{i}]: expected a trajectory on {man.name} (p, xi_p, a_p of shapes "
+                f"{want}), got shapes {got}; use a reference family of {man.name}"
+            )
 
 
 def _unit_tangent(man: Manifold, p: Array, U: Array) -> Array:
