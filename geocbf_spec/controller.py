@@ -23,7 +23,7 @@ from .manifolds import Manifold, dot, matvec
 from .manifolds.registry import entry as manifold_entry
 from .reference import ReferenceTrajectory
 from .rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows, pd_feedback
-from .shapes import shape_entry
+from .shapes import shape_entry, shape_names
 from .spec import models as _models
 from .spec.loader import validation_problems
 from .spec.models import show
@@ -639,6 +639,8 @@ def _check_objects(
     try:
         constraints.with_manifold(manifold)  # the balls' centres have the manifold's shape
         for blk in constraints.blocks:
+            if blk.shape.name not in shape_names():
+                continue  # a user's own Shape: its methods take the manifold
             on = shape_entry(blk.shape.name).manifolds
             if on is not None and manifold_entry(manifold).name not in on:
                 raise UsageError(

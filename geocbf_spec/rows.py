@@ -93,8 +93,9 @@ class ConstraintSet:
 
     * ``ConstraintSet(names, centers, b, sign, gamma, mu)`` (the paper's form): one block of
       fixed :class:`~geocbf_spec.shapes.ball.Ball` constraints ``g_i = s_i (b_i - Psi(q, q_i))``;
-    * ``ConstraintSet(names, sign=..., gamma=..., mu=..., blocks=(ShapeBlock(...), ...))``: any
-      shapes; the blocks' indices together are a permutation of ``0 .. l-1``.
+    * ``ConstraintSet(names, sign, gamma, mu, blocks=(ShapeBlock(...), ...))`` (``sign``,
+      ``gamma``, ``mu`` positional or by keyword): any shapes; the blocks' indices together are a
+      permutation of ``0 .. l-1``.
 
     Attributes
     ----------
@@ -137,6 +138,9 @@ class ConstraintSet:
         if not all(isinstance(n, str) for n in nm):
             raise UsageError("ConstraintSet: names: expected strings only")
         l = len(nm)
+        if blocks is not None and gamma is None and mu is None and sign is not None:
+            # the block form written positionally: ConstraintSet(names, sign, gamma, mu, blocks=)
+            centers, b, sign, gamma, mu = None, None, centers, b, sign
         missing = [k for k, v in (("sign", sign), ("gamma", gamma), ("mu", mu)) if v is None]
         if blocks is None:
             missing += [k for k, v in (("centers", centers), ("b", b)) if v is None]

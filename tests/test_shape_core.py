@@ -24,7 +24,7 @@ from geocbf_spec.errors import UsageError
 from geocbf_spec.manifolds import dot, entry, matvec
 from geocbf_spec.reference import make_reference
 from geocbf_spec.rows import ConstraintSet, ShapeBlock, cbf_rows, evaluate_rows
-from geocbf_spec.shapes import Ball, shape_entry
+from geocbf_spec.shapes import Ball, Shape, shape_entry
 from geocbf_spec.verify.context import distance_to_dcbf
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,6 +92,10 @@ def test_legacy_constructor_equals_block_form(name):
         mu=cs.mu,
         blocks=(ShapeBlock(Ball(man, cs.centers, cs.b, cs.sign), np.arange(4)),),
     )
+    pos = ConstraintSet(cs.names, cs.sign, cs.gamma, cs.mu, blocks=blk.blocks)  # positional
+    np.testing.assert_array_equal(pos.mu, cs.mu)
+    np.testing.assert_array_equal(pos.gamma, cs.gamma)
+    assert pos.blocks == blk.blocks
     assert blk.in_order and cs.in_order and not cs.moving and blk.size == cs.size == 4
     np.testing.assert_array_equal(blk.centers, cs.centers)
     np.testing.assert_array_equal(blk.b, cs.b)
@@ -440,3 +444,69 @@ def test_simulate_and_simulate_many_read_moving_centres_at_each_step(r3_ctrl):
     assert np.max(np.abs(fixed.g - res.g)) > 1e-3  # the motion changed the run
     many = simulate_many(mc, t_final=0.2, dt=0.01, Q0=res.q[:1], V0=res.v[:1])
     np.testing.assert_allclose(many.min_g[0], res.g.min(axis=0), rtol=1e-9, atol=1e-9)
+
+
+class _Disguised(Shape):
+    """A shape the compiled step does not know: the fixed balls under another name."""
+
+    name = "disguised_ball"
+
+    def __init__(self, ball):
+        self.ball = ball
+        self.sign = ball.sign
+
+    @property
+    def size(self):
+        return self.ball.size
+
+    def values(self, man, t, q):
+        return self.ball.values(man, t, q)
+
+    def rows(self, man, t, q, xi, a0, B, gamma):
+        return self.ball.rows(man, t, q, xi, a0, B, gamma)
+
+    def singular_components(self, man):
+        return self.ball.singular_components(man)
+
+    def singular_distance(self, man, t, q):
+        return self.ball.singular_distance(man, t, q)
+
+    def boundary_points(self, man, t, index, U):
+        return self.ball.boundary_points(man, t, index, U)
+
+    def picture(self, man, t, names):
+        return self.ball.picture(man, t, names)
+
+
+@pytest.mark.parametrize("kind", ["clf_cbf_qp", "safety_filter", "clf_min_norm"])
+def test_other_shapes_take_the_generic_numpy_path(r3_ctrl, kind):
+    ctrl = r3_ctrl.with_kind(kind)
+    cs = ctrl.constraints
+    ball = cs.blocks[0].shape
+    # constraint 1 as a foreign shape, constraint 0 a ball: mixed blocks in permuted order
+    b0 = Ball(None, ball.centers[:1], ball.b[:1], ball.sign[:1])
+    b1 = _Disguised(Ball(None, ball.centers[1:], ball.b[1:], ball.sign[1:]))
+    mixed = ConstraintSet(
+        cs.names, cs.sign, cs.gamma, cs.mu, blocks=(ShapeBlock(b1, [1]), ShapeBlock(b0, [0]))
+    )
+    mc = ctrl.replace(constraints=mixed)
+    assert mc._fast is None and "disguised_ball constraints" in mc.fast_reason
+    assert ctrl._fast is not None
+    with pytest.raises(UsageError, match=r"fixed balls.*disguised_ball"):
+        mixed.centers  # noqa: B018
+    rng = np.random.default_rng(11)
+    q, v = random_states(ctrl.manifold, rng, 20)
+    for i in range(20):
+        a, b = mc.step(0.1 * i, q[i], v[i]), ctrl.step(0.1 * i, q[i], v[i])
+        assert a.status == b.status
+        np.testing.assert_allclose(a.u, b.u, rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(a.rows.h, b.rows.h, rtol=1e-12, atol=1e-12)
+
+
+def test_check_prints_each_constraints_shape(capsys):
+    from geocbf_spec import cli
+
+    assert cli.main(["check", str(ROOT / "specs" / "paper_fig2_point_mass.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert "inner_sphere" in out and "ball keep outside centre [0, 0, 0] b 0.5 (radius 1)" in out
+    assert "ball keep inside centre [0, 0, 0] b 4.5 (radius 3)" in out

@@ -327,7 +327,7 @@ def fast_support(cs: Any) -> str | None:
         return None
     other = sorted(
         {b.shape.name + (" (moving)" if b.shape.moving else "") for b in cs.blocks} - {"ball"}
-    )
+    ) or ["subclassed ball"]  # a Ball subclass may override what the kernel computes
     return (
         "the compiled step handles fixed balls only; this constraint set has "
         f"{', '.join(other)} constraints (they run on the numpy path)"

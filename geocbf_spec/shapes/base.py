@@ -83,8 +83,7 @@ class Picture:
     """What a plot draws for one constraint (in the manifold's plot space at time ``t``).
 
     ``kind`` is a drawing primitive of :mod:`geocbf_spec.plots` (``"surface"``: ``X, Y, Z`` mesh
-    arrays in ``data``; ``"curve"``: ``X, Y, Z`` polylines; ``"attitude"``: ``R`` (3, 3) and
-    ``half_angle`` (radians), an attitude ball on SO3; ``"none"``: nothing to draw, e.g.
+    arrays in ``data``; ``"curve"``: ``X, Y, Z`` polylines; ``"none"``: nothing to draw, e.g.
     ``speed``). ``label`` is literal text (the constraint's name: data, never markup).
     """
 
