@@ -470,8 +470,8 @@ def test_parameters_are_unit_normalised_and_read_only():
 def test_registered_entries_build_from_spec_models():
     from types import SimpleNamespace as M
 
+    import geocbf_spec.shapes  # noqa: F401  (the import registers every shape)
     from geocbf_spec.reference import make_reference
-    from geocbf_spec.shapes import _registered  # noqa: F401  (the import registers)
 
     r3, so3 = make_manifold("R3"), make_manifold("SO3")
     e = shape_entry("halfspace")
