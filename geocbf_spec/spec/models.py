@@ -22,7 +22,7 @@ model; the loader (:mod:`geocbf_spec.spec.loader`) turns them into one
 import difflib
 import math
 from collections.abc import Callable, Iterable, Sequence
-from typing import Annotated, Any, ClassVar, Literal, get_args
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, get_args
 
 import numpy as np
 from pydantic import (
@@ -51,15 +51,22 @@ __all__ = [
     "CLF",
     "PROBLEM",
     "QP",
+    "SHAPES",
+    "AnyConstraint",
     "AxisAngle",
+    "BallConstraint",
     "Box",
     "CircleReference",
     "ConstantReference",
     "Constraint",
     "Controller",
+    "CylinderConstraint",
+    "EllipsoidConstraint",
+    "HalfSpaceConstraint",
     "Initial",
     "InputBounds",
     "Matrix3",
+    "PointingConstraint",
     "QuaternionRotation",
     "R3System",
     "Reference",
@@ -69,6 +76,7 @@ __all__ = [
     "Simulation",
     "SinesReference",
     "Spec",
+    "SpeedConstraint",
     "SphericalReference",
     "SpinReference",
     "System",
@@ -395,6 +403,14 @@ Inertia = Annotated[
 # --------------------------------------------------------------------------------------------
 
 
+def _unknown_key_message(what: str, key: Any, allowed: list[str]) -> str:
+    msg = f"unknown key {key!r} for {what}"
+    close = difflib.get_close_matches(str(key), allowed, n=1)
+    if close:
+        msg += f" (did you mean {close[0]!r}?)"
+    return msg + f"; allowed keys: {', '.join(allowed)}"
+
+
 def _schema_extra(schema: dict[str, Any], cls: type["_Model"]) -> None:
     cls._json_schema_hook(schema)
 
@@ -432,15 +448,7 @@ class _Model(BaseModel):
         unknown = [k for k in data if k not in accepted]
         if unknown:
             allowed = cls.allowed_keys()
-            items = []
-            for k in unknown:
-                msg = f"unknown key {k!r} for {cls._WHAT}"
-                close = difflib.get_close_matches(str(k), allowed, n=1)
-                if close:
-                    msg += f" (did you mean {close[0]!r}?)"
-                msg += f"; allowed keys: {', '.join(allowed)}"
-                items.append(((k,), msg))
-            raise _problems(items)
+            raise _problems([((k,), cls._unknown_key(k, allowed)) for k in unknown])
         data = dict(data)
         for name in cls._DEG_TWINS:
             twin = f"{name}_deg"
@@ -456,6 +464,11 @@ class _Model(BaseModel):
                 # (the loader reports it under the key the user wrote).
                 data[name] = math.radians(v) if _is_finite_number(v) else v
         return cls._prepare_input(data)
+
+    @classmethod
+    def _unknown_key(cls, key: Any, allowed: list[str]) -> str:
+        """The message for a key this mapping does not take (``allowed``: its keys)."""
+        return _unknown_key_message(cls._WHAT, key, allowed)
 
     @classmethod
     def _prepare_input(cls, data: dict[str, Any]) -> dict[str, Any]:
@@ -941,15 +954,160 @@ Reference = Annotated[
 # --------------------------------------------------------------------------------------------
 
 
-class Constraint(_Model):
-    """One CBF constraint ``g = s (b - Psi(q, center))``.
+def _center_tag(v: Any) -> str | None:
+    if isinstance(v, dict) and "kind" in v:
+        return "family"
+    if isinstance(v, BaseModel) and "kind" in type(v).model_fields:
+        return "family"
+    return _vector_or_rotation(v)
+
+
+Center = Annotated[
+    Annotated[Vector3, Tag("3-vector")]
+    | Annotated[Rotation, Tag("rotation-input")]
+    | Annotated[Reference, Tag("family")],
+    Discriminator(
+        _center_tag,
+        custom_error_type="geocbf_point_or_rotation",
+        custom_error_message=(
+            f"expected a 3-vector [x, y, z] (R3, S2) or a rotation (SO3: {ROTATION_FORMS})"
+        ),
+    ),
+]
+"""A ball's centre: a fixed point / rotation (as :data:`PointOrRotation`) or a reference family
+of the manifold (a mapping with ``kind``: a moving centre)."""
+
+ShapePositive = Annotated[
+    float,
+    Strict(),
+    AllowInfNan(False),
+    Field(le=MAX_MAGNITUDE, json_schema_extra={"exclusiveMinimum": 0}),
+    BeforeValidator(_unnumpy),
+]
+"""A positive shape parameter (semi-axis, radius, max): checked > 0 by the shape's model, whose
+message names the shape (the schema says ``> 0`` too)."""
+ShapePositiveVector3 = Annotated[
+    tuple[ShapePositive, ShapePositive, ShapePositive], BeforeValidator(_unnumpy)
+]
+
+
+class _ConstraintModel(_Model):
+    """Common base of the constraint models (one per registered shape, see :data:`SHAPES`).
+
+    Every model has ``name``, ``shape``, ``keep`` (``"inside"`` for one-sided shapes), ``gamma``
+    (None for ``speed``) and ``mu``; the shape's own keys follow its class.
+    """
+
+    SHAPE_NAME: ClassVar[str] = ""
+    """The ``shape:`` keyword of the model."""
+    ON_MANIFOLDS: ClassVar[tuple[str, ...] | None] = None
+    """The manifolds the shape is defined on (None: every manifold)."""
+    ONE_SIDED: ClassVar[str] = ""
+    """Why the shape takes no ``keep`` (its one side), empty when it has two sides."""
+
+    if TYPE_CHECKING:  # fields of every subclass (declared there, in the YAML key order)
+        name: str | None
+        shape: str
+        mu: float
+
+        @property
+        def keep(self) -> str: ...  # a field, or "inside" on one-sided shapes
+
+        @property
+        def gamma(self) -> float | None: ...  # a field, or None on speed
+
+    @property
+    def delta(self) -> int:
+        """0 for ``keep: inside``, 1 for ``keep: outside``."""
+        return 0 if self.keep == "inside" else 1
+
+    @property
+    def sign(self) -> int:
+        """``s = (-1)**delta``: +1 inside, -1 outside."""
+        return 1 if self.keep == "inside" else -1
+
+    @property
+    def moving(self) -> bool:
+        """The constraint depends on time (a moving centre or direction)."""
+        return False
+
+    @classmethod
+    def _unknown_key(cls, key: Any, allowed: list[str]) -> str:
+        hint = ""
+        if key == "keep" and cls.ONE_SIDED:
+            hint = f" ({cls.ONE_SIDED})"
+        elif key == "gamma" and "gamma" not in allowed:
+            hint = " (speed is a velocity constraint of relative degree 1: h = g, no gamma)"
+        else:
+            owners = [
+                s for s, m in SHAPES.items() if s != cls.SHAPE_NAME and key in m.allowed_keys()
+            ]
+            if owners:
+                hint = f" ({key!r} is a key of {', '.join(owners)})"
+        if not hint:
+            close = difflib.get_close_matches(str(key), allowed, n=1)
+            if close:
+                hint = f" (did you mean {close[0]!r}?)"
+        return f"{cls.SHAPE_NAME} does not take {key!r}{hint}; its keys are {', '.join(allowed)}"
+
+    def check(self, m: str) -> list[tuple[Loc, str]]:
+        """Problems that depend on the system's manifold ``m`` (paths relative to the model)."""
+        return []
+
+
+def _positive_problems(shape: str, key: str, values: Any, what: str) -> list[tuple[Loc, str]]:
+    """``values`` (a float or a 3-tuple) must be >= MIN_POSITIVE, with messages naming the shape."""
+    items: list[tuple[Loc, str]] = []
+    many = isinstance(values, tuple)
+    for j, x in enumerate(values if many else (values,)):
+        if not x >= MIN_POSITIVE:
+            loc: Loc = (key, j) if many else (key,)
+            tiny = " (a positive quantity this small is numerically zero)" if x > 0 else ""
+            items.append(
+                (loc, f"expected {shape} {what} > 0 (>= {MIN_POSITIVE:g}), got {x!r}{tiny}")
+            )
+    return items
+
+
+def _nonzero_problem(shape: str, key: str, v: Vec, what: str) -> list[tuple[Loc, str]]:
+    if float(np.linalg.norm(v)) > ZERO_NORM:
+        return []
+    return [
+        (
+            (key,),
+            f"expected a nonzero {what} for {shape} (any length: it is normalised), got "
+            f"{_fmt_vec(v)}",
+        )
+    ]
+
+
+def _check_family(m: str, family: Any, key: str, what: str) -> list[tuple[Loc, str]]:
+    """A moving centre / direction ``family`` must be a reference family of manifold ``m``."""
+    allowed = REFERENCE_KINDS[m]
+    if family.kind not in allowed:
+        owners = [n for n in MANIFOLDS if family.kind in REFERENCE_KINDS[n]]
+        return [
+            (
+                (key, "kind"),
+                f"{what} follows a reference family of {m} ({', '.join(allowed)}); got "
+                f"{family.kind!r}, a family of {' and '.join(owners)}",
+            )
+        ]
+    return [(((key, *loc[1:])), msg) for loc, msg in _check_reference(m, family)]
+
+
+class Constraint(_ConstraintModel):
+    """One ``ball`` constraint (the paper's shape, the default) ``g = s (b - Psi(q, center))``.
 
     Attributes
     ----------
     name
         Name (default ``c<index>``, filled by :class:`Spec`).
+    shape
+        ``"ball"`` (the default when ``shape`` is absent; not serialised).
     center
-        R3/S2: the centre point (unit on S2); SO3: the centre rotation (3x3 matrix).
+        R3/S2: the centre point (unit on S2); SO3: the centre rotation (3x3 matrix); or a
+        reference family model of the manifold (a moving centre, has ``kind``).
     keep
         ``"inside"`` (delta = 0) or ``"outside"`` (delta = 1) the region ``Psi <= b``.
     b
@@ -964,17 +1122,35 @@ class Constraint(_Model):
     """
 
     _WHAT: ClassVar[str] = "a constraint"
+    SHAPE_NAME: ClassVar[str] = "ball"
     _DEG_TWINS: ClassVar[tuple[str, ...]] = ("half_angle",)
     _LEVELS: ClassVar[tuple[str, ...]] = ("b", "radius", "half_angle")
 
     name: Name | None = None
-    center: PointOrRotation
+    shape: Literal["ball"] = Field(default="ball", exclude=True)
+    center: Center
     keep: Literal["inside", "outside"]
     b: FiniteFloat
     radius: PositiveFloat | None = Field(default=None, exclude=True)
     half_angle: FiniteFloat | None = Field(default=None, exclude=True)
     gamma: PositiveFloat
     mu: PositiveFloat
+
+    @property
+    def moving(self) -> bool:
+        """The centre follows a reference family (``center`` has ``kind``)."""
+        return not isinstance(self.center, tuple)
+
+    @classmethod
+    def _unknown_key(cls, key: Any, allowed: list[str]) -> str:
+        msg = _unknown_key_message(cls._WHAT, key, allowed)
+        owners = [s for s, m in SHAPES.items() if s != "ball" and key in m.allowed_keys()]
+        if owners:  # a key of another shape on a constraint without (or with a wrong) shape
+            msg += (
+                f" ({key!r} is a key of {', '.join(owners)}: a constraint without shape is a "
+                f"ball; give shape: {owners[0]})"
+            )
+        return msg
 
     @classmethod
     def _prepare_input(cls, data: dict[str, Any]) -> dict[str, Any]:
@@ -1005,15 +1181,11 @@ class Constraint(_Model):
             data["b"] = 1.0 - math.cos(v) if _is_finite_number(v) else 0.0
         return data
 
-    @property
-    def delta(self) -> int:
-        """0 for ``keep: inside``, 1 for ``keep: outside``."""
-        return 0 if self.keep == "inside" else 1
-
-    @property
-    def sign(self) -> int:
-        """``s = (-1)**delta``: +1 inside, -1 outside."""
-        return 1 if self.keep == "inside" else -1
+    def check(self, m: str) -> list[tuple[Loc, str]]:
+        if self.moving:
+            return _check_family(m, self.center, "center", f"a moving centre on {m}")
+        msg = _shape_problem(m, self.center)
+        return [(("center",), msg)] if msg else []
 
     @classmethod
     def _json_schema_hook(cls, schema: dict[str, Any]) -> None:
@@ -1024,6 +1196,330 @@ class Constraint(_Model):
         schema.setdefault("allOf", []).append(
             {"anyOf": [{"required": [k]} for k in ("b", "radius", "half_angle", "half_angle_deg")]}
         )
+
+
+BallConstraint = Constraint
+
+
+class HalfSpaceConstraint(_ConstraintModel):
+    """A ``halfspace`` constraint (R3): keep ``normal . q <= offset``.
+
+    Attributes
+    ----------
+    normal
+        The outward normal N (any nonzero length; the shape normalises it and scales the offset
+        with it, so ``g = (offset - N.q)/|N|`` is in metres).
+    offset
+        The offset.
+    keep
+        Always ``"inside"`` (one side; flip the normal for the other).
+    gamma, mu
+        Gains, > 0.
+    """
+
+    _WHAT: ClassVar[str] = "a halfspace constraint"
+    SHAPE_NAME: ClassVar[str] = "halfspace"
+    ON_MANIFOLDS: ClassVar[tuple[str, ...] | None] = ("R3",)
+    ONE_SIDED: ClassVar[str] = (
+        "a half-space has one side: it keeps normal.q <= offset; for the other side negate "
+        "normal and offset"
+    )
+
+    name: Name | None = None
+    shape: Literal["halfspace"]
+    normal: Vector3
+    offset: FiniteFloat
+    gamma: PositiveFloat
+    mu: PositiveFloat
+
+    @property
+    def keep(self) -> str:
+        """``"inside"``: a half-space has one side."""
+        return "inside"
+
+    @model_validator(mode="after")
+    def _check_values(self) -> "HalfSpaceConstraint":
+        items = _nonzero_problem("halfspace", "normal", self.normal, "normal")
+        if items:
+            raise _problems(items)
+        return self
+
+
+class EllipsoidConstraint(_ConstraintModel):
+    """An ``ellipsoid`` constraint (R3): ``(q - c)^T A (q - c) <= 1``, ``A = Q diag(1/a^2) Q^T``.
+
+    Attributes
+    ----------
+    center
+        The centre c.
+    semi_axes
+        The semi-axes a (> 0), along the columns of the orientation Q.
+    orientation
+        Q as given (any rotation form, stored as its matrix), or None; see
+        :attr:`orientation_matrix`.
+    keep
+        ``"inside"`` or ``"outside"``.
+    gamma, mu
+        Gains, > 0.
+    """
+
+    _WHAT: ClassVar[str] = "an ellipsoid constraint"
+    SHAPE_NAME: ClassVar[str] = "ellipsoid"
+    ON_MANIFOLDS: ClassVar[tuple[str, ...] | None] = ("R3",)
+
+    name: Name | None = None
+    shape: Literal["ellipsoid"]
+    center: Vector3
+    semi_axes: ShapePositiveVector3
+    orientation: Rotation | None = None
+    keep: Literal["inside", "outside"]
+    gamma: PositiveFloat
+    mu: PositiveFloat
+
+    @property
+    def orientation_matrix(self) -> Mat:
+        """Q (identity when ``orientation`` is omitted)."""
+        return IDENTITY if self.orientation is None else self.orientation
+
+    @model_validator(mode="after")
+    def _check_values(self) -> "EllipsoidConstraint":
+        items = _positive_problems("ellipsoid", "semi_axes", self.semi_axes, "semi-axes")
+        if items:
+            raise _problems(items)
+        return self
+
+
+class CylinderConstraint(_ConstraintModel):
+    """A ``cylinder`` constraint (R3): the infinite cylinder ``|P_n (q - point)| <= radius``.
+
+    Attributes
+    ----------
+    point
+        A point on the axis.
+    axis
+        The axis direction n (any nonzero length; normalised by the shape).
+    radius
+        The radius (> 0).
+    keep
+        ``"inside"`` or ``"outside"``.
+    gamma, mu
+        Gains, > 0.
+    """
+
+    _WHAT: ClassVar[str] = "a cylinder constraint"
+    SHAPE_NAME: ClassVar[str] = "cylinder"
+    ON_MANIFOLDS: ClassVar[tuple[str, ...] | None] = ("R3",)
+
+    name: Name | None = None
+    shape: Literal["cylinder"]
+    point: Vector3
+    axis: Vector3
+    radius: ShapePositive
+    keep: Literal["inside", "outside"]
+    gamma: PositiveFloat
+    mu: PositiveFloat
+
+    @model_validator(mode="after")
+    def _check_values(self) -> "CylinderConstraint":
+        items = _nonzero_problem("cylinder", "axis", self.axis, "axis")
+        items += _positive_problems("cylinder", "radius", self.radius, "radius")
+        if items:
+            raise _problems(items)
+        return self
+
+
+def _direction_tag(v: Any) -> str | None:
+    if isinstance(v, dict) or (isinstance(v, BaseModel) and "kind" in type(v).model_fields):
+        return "family"
+    if isinstance(v, list | tuple | np.ndarray):
+        return "3-vector"
+    return None
+
+
+PointingDirection = Annotated[
+    Annotated[Vector3, Tag("3-vector")] | Annotated[Reference, Tag("family")],
+    Discriminator(
+        _direction_tag,
+        custom_error_type="geocbf_direction",
+        custom_error_message=(
+            "expected a direction: a nonzero 3-vector [x, y, z] or an S2 reference family "
+            "(a mapping with kind: circle, spherical or constant)"
+        ),
+    ),
+]
+"""A pointing direction: a fixed vector or an S2 reference family (a moving direction)."""
+
+POINTING_FAMILY_MANIFOLD = "S2"
+"""A moving pointing direction is a unit vector: it follows a reference family of S2."""
+
+
+class PointingConstraint(_ConstraintModel):
+    """A ``pointing`` constraint (SO3): ``g = s (r . (R b) - cos(half_angle))``.
+
+    Attributes
+    ----------
+    body_axis
+        The body-frame axis b (any nonzero length; normalised by the shape).
+    direction
+        The inertial direction r: a nonzero 3-vector (normalised by the shape) or an S2
+        reference family model (a moving direction, has ``kind``).
+    half_angle
+        Cone half-angle in radians, in (0, pi) (``half_angle_deg`` accepted).
+    keep
+        ``"inside"`` (keep b within half_angle of r) or ``"outside"`` (keep it away).
+    gamma, mu
+        Gains, > 0.
+    """
+
+    _WHAT: ClassVar[str] = "a pointing constraint"
+    SHAPE_NAME: ClassVar[str] = "pointing"
+    ON_MANIFOLDS: ClassVar[tuple[str, ...] | None] = ("SO3",)
+    _DEG_TWINS: ClassVar[tuple[str, ...]] = ("half_angle",)
+
+    name: Name | None = None
+    shape: Literal["pointing"]
+    body_axis: Vector3
+    direction: PointingDirection
+    half_angle: FiniteFloat
+    keep: Literal["inside", "outside"]
+    gamma: PositiveFloat
+    mu: PositiveFloat
+
+    @property
+    def moving(self) -> bool:
+        """The direction follows an S2 reference family."""
+        return not isinstance(self.direction, tuple)
+
+    @model_validator(mode="after")
+    def _check_values(self) -> "PointingConstraint":
+        items = _nonzero_problem("pointing", "body_axis", self.body_axis, "body_axis")
+        if isinstance(self.direction, tuple):
+            items += _nonzero_problem("pointing", "direction", self.direction, "direction")
+        if not 0.0 < self.half_angle < math.pi:
+            items.append(
+                (
+                    ("half_angle",),
+                    f"expected a pointing half-angle in (0, pi) radians ((0, 180) degrees), got "
+                    f"{self.half_angle:.6g} rad ({math.degrees(self.half_angle):.6g} deg)",
+                )
+            )
+        if items:
+            raise _problems(items)
+        return self
+
+    def check(self, m: str) -> list[tuple[Loc, str]]:
+        if not self.moving:
+            return []
+        fm = POINTING_FAMILY_MANIFOLD
+        return _check_family(fm, self.direction, "direction", "a moving pointing direction")
+
+
+class SpeedConstraint(_ConstraintModel):
+    """A ``speed`` constraint (every manifold): ``|v| <= max`` (``|W|`` on SO3).
+
+    Relative degree 1: ``h = g = max^2 - |v|^2``, so there is no ``gamma`` (:attr:`gamma` is
+    None) and no ``keep`` (always ``"inside"``).
+
+    Attributes
+    ----------
+    max
+        The speed bound (> 0; rad/s on SO3).
+    mu
+        CBF gain, > 0.
+    """
+
+    _WHAT: ClassVar[str] = "a speed constraint"
+    SHAPE_NAME: ClassVar[str] = "speed"
+    ONE_SIDED: ClassVar[str] = "a speed limit has one side: |v| <= max"
+
+    name: Name | None = None
+    shape: Literal["speed"]
+    max: ShapePositive
+    mu: PositiveFloat
+
+    @property
+    def keep(self) -> str:
+        """``"inside"``: a speed limit has one side."""
+        return "inside"
+
+    @property
+    def gamma(self) -> None:
+        """None: a relative-degree-1 constraint has no gamma."""
+        return None
+
+    @model_validator(mode="after")
+    def _check_values(self) -> "SpeedConstraint":
+        items = _positive_problems("speed", "max", self.max, "max")
+        if items:
+            raise _problems(items)
+        return self
+
+
+SHAPES: dict[str, type[_ConstraintModel]] = {
+    cls.SHAPE_NAME: cls
+    for cls in (
+        Constraint,
+        HalfSpaceConstraint,
+        EllipsoidConstraint,
+        CylinderConstraint,
+        PointingConstraint,
+        SpeedConstraint,
+    )
+}
+"""The constraint model of each shape, by its ``shape:`` keyword (the spec layer's list of
+shapes; it must equal the shape registry's :func:`geocbf_spec.shapes.shape_names`)."""
+DEFAULT_SHAPE = "ball"
+"""The shape of a constraint without ``shape``."""
+
+
+def _constraint_tag(v: Any) -> str | None:
+    if isinstance(v, _ConstraintModel):
+        return v.shape
+    if isinstance(v, dict):
+        s = v.get("shape", DEFAULT_SHAPE)
+        return s if isinstance(s, str) and s in SHAPES else None
+    return None
+
+
+def _constraint_before(v: Any) -> Any:
+    if isinstance(v, _ConstraintModel):
+        return v
+    if not isinstance(v, dict):
+        raise _problem(f"expected a mapping (key: value, ...), got {show(v)}")
+    s = v.get("shape", DEFAULT_SHAPE)
+    if not isinstance(s, str) or s not in SHAPES:
+        msg = (
+            f"unknown constraint shape {show(s)}"
+            if isinstance(s, str)
+            else f"expected a constraint shape name (text), got {show(s)}"
+        )
+        close = difflib.get_close_matches(str(s), list(SHAPES), n=1)
+        if close:
+            msg += f" (did you mean {close[0]!r}?)"
+        raise _problem(
+            msg + f"; registered shapes: {', '.join(SHAPES)} (without shape: {DEFAULT_SHAPE})",
+            "shape",
+        )
+    return v
+
+
+AnyConstraint = Annotated[
+    Annotated[
+        Annotated[Constraint, Tag("ball")]
+        | Annotated[HalfSpaceConstraint, Tag("halfspace")]
+        | Annotated[EllipsoidConstraint, Tag("ellipsoid")]
+        | Annotated[CylinderConstraint, Tag("cylinder")]
+        | Annotated[PointingConstraint, Tag("pointing")]
+        | Annotated[SpeedConstraint, Tag("speed")],
+        Discriminator(
+            _constraint_tag,
+            custom_error_type="geocbf_constraint",
+            custom_error_message="expected a constraint mapping with a registered shape",
+        ),
+    ],
+    BeforeValidator(_constraint_before),
+]
+"""A constraint of any shape, chosen by its ``shape`` key (``ball`` when absent)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -1353,7 +1849,7 @@ class Spec(_Model):
     name: Name
     system: System
     reference: Reference
-    constraints: tuple[Constraint, ...] = ()
+    constraints: tuple[AnyConstraint, ...] = ()
     clf: CLF
     qp: QP = Field(default_factory=QP)
     controller: Controller = Field(default_factory=Controller)
@@ -1389,7 +1885,7 @@ class Spec(_Model):
             for i, c in enumerate(cons):
                 if isinstance(c, dict) and c.get("name") is None:
                     c = {**c, "name": f"c{i}"}
-                elif isinstance(c, Constraint) and c.name is None:
+                elif isinstance(c, _ConstraintModel) and c.name is None:
                     c = c.model_copy(update={"name": f"c{i}"})
                 filled.append(c)
             data["constraints"] = filled
@@ -1518,11 +2014,26 @@ def _check_reference(m: str, ref: Any) -> list[tuple[Loc, str]]:
     return items
 
 
-def _check_constraint(m: str, i: int, c: Constraint) -> list[tuple[Loc, str]]:
+def _check_constraint(m: str, i: int, c: "_ConstraintModel") -> list[tuple[Loc, str]]:
+    on = c.ON_MANIFOLDS
+    if on is not None and m not in on:
+        here = [s for s, cls in SHAPES.items() if cls.ON_MANIFOLDS is None or m in cls.ON_MANIFOLDS]
+        return [
+            (
+                ("constraints", i, "shape"),
+                f"{c.SHAPE_NAME} is for {' and '.join(on)}; this system is {m} (shapes on {m}: "
+                f"{', '.join(here)})",
+            )
+        ]
+    items = [(("constraints", i, *loc), msg) for loc, msg in c.check(m)]
+    if isinstance(c, Constraint):
+        items += _check_ball_level(m, i, c, bool(items))
+    return items
+
+
+def _check_ball_level(m: str, i: int, c: Constraint, seen: bool) -> list[tuple[Loc, str]]:
+    """The level rules of a ball (``seen``: a problem with its centre was already found)."""
     items: list[tuple[Loc, str]] = []
-    msg = _shape_problem(m, c.center)
-    if msg:
-        items.append((("constraints", i, "center"), msg))
     level_key = (
         "radius" if c.radius is not None else "half_angle" if c.half_angle is not None else "b"
     )
@@ -1569,7 +2080,7 @@ def _check_constraint(m: str, i: int, c: Constraint) -> list[tuple[Loc, str]]:
                 f"{effect} (keep {c.keep}); give a {what} half-angle below 180 degrees",
             )
         )
-    if c.half_angle is not None and not 0 < c.half_angle < math.pi and not items:
+    if c.half_angle is not None and not 0 < c.half_angle < math.pi and not (items or seen):
         items.append(
             (
                 ("constraints", i, "half_angle"),
