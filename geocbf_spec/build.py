@@ -13,6 +13,7 @@ cannot go stale) and dropped with the spec.
 
 from __future__ import annotations
 
+import math
 import weakref
 from dataclasses import dataclass
 from functools import cached_property, partial
@@ -23,8 +24,9 @@ import numpy as np
 from .manifolds import Manifold
 from .manifolds import entry as manifold_entry
 from .reference import ReferenceTrajectory, make_reference
-from .rows import CLFParams, ConstraintSet, Rows, evaluate_rows
-from .spec.models import Spec
+from .rows import CLFParams, ConstraintSet, Rows, ShapeBlock, evaluate_rows
+from .shapes import shape_entry
+from .spec.models import DEFAULT_SHAPE, Spec
 from .tolerances import DEFAULT
 
 __all__ = [
@@ -36,6 +38,7 @@ __all__ = [
     "initial_state",
     "initial_state_problems",
     "input_bounds",
+    "moving_reference_conflicts",
     "take_built",
 ]
 
@@ -49,20 +52,34 @@ def build_manifold(system: Any, integrator: str = "rk4") -> Manifold:
     return manifold_entry(system.manifold).build(system, integrator)
 
 
-def build_constraints(spec: Any) -> ConstraintSet:
-    """The :class:`ConstraintSet` of ``spec.constraints`` (levels resolved by the spec layer)."""
+def build_constraints(spec: Any, man: Manifold | None = None) -> ConstraintSet:
+    """The :class:`ConstraintSet` of ``spec.constraints`` (levels resolved by the spec layer).
+
+    The constraints are grouped by shape, one :class:`ShapeBlock` per shape in the order of first
+    appearance, each built by its registry entry (``shape_entry(name).build``) from the spec's
+    validated constraint models; the set keeps the user's order (``names``, ``sign``, ``gamma``,
+    ``mu``; ``gamma`` is 0 for a shape without one, ``speed``). ``man`` is the system's manifold
+    (built from ``spec.system`` when not given).
+    """
     cons = list(spec.constraints)
-    man_shape = manifold_entry(spec.system.manifold).point_shape
-    centers = np.array([np.asarray(c.center, dtype=float) for c in cons]).reshape(
-        len(cons), *man_shape
+    if man is None:
+        man = build_manifold(spec.system)
+    groups: dict[str, list[int]] = {}
+    for i, c in enumerate(cons):
+        groups.setdefault(getattr(c, "shape", DEFAULT_SHAPE), []).append(i)
+    blocks = tuple(
+        ShapeBlock(
+            shape_entry(name).build(man, [cons[i] for i in index], make_reference),
+            np.array(index, dtype=np.intp),
+        )
+        for name, index in groups.items()
     )
     return ConstraintSet(
         names=tuple(c.name or f"c{i}" for i, c in enumerate(cons)),
-        centers=centers,
-        b=np.array([c.b for c in cons], dtype=float),
         sign=np.array([1.0 if c.keep == "inside" else -1.0 for c in cons]),
-        gamma=np.array([c.gamma for c in cons], dtype=float),
+        gamma=np.array([0.0 if c.gamma is None else c.gamma for c in cons], dtype=float),
         mu=np.array([c.mu for c in cons], dtype=float),
+        blocks=blocks,
     )
 
 
@@ -132,10 +149,10 @@ def _forget(key: int, ref: weakref.ref[Any]) -> None:
 
 def _build(spec: Any) -> BuiltSpec:
     manifold = build_manifold(spec.system, spec.simulation.integrator)
-    cs = build_constraints(spec)
+    cs = build_constraints(spec, manifold)
     bounds = input_bounds(spec)
     q0, v0 = initial_state(spec)
-    for a in (cs.centers, cs.b, cs.sign, cs.gamma, cs.mu, q0, v0, *(bounds or ())):
+    for a in (q0, v0, *(bounds or ())):
         a.setflags(write=False)  # fresh arrays, shared by the checks and the controller
     return BuiltSpec(
         manifold,
@@ -193,26 +210,92 @@ def initial_state_problems(spec: Any) -> list[tuple[str, str]]:
     cs = built.constraints
     # Rows at t = 0: g and h do not depend on the reference.
     rows = built.initial_rows
+    degree = np.full(cs.size, 2)
+    for blk in cs.blocks:
+        degree[blk.index] = blk.shape.relative_degree
     problems = []
-    for i, name in enumerate(cs.names):
+    for i, (name, c) in enumerate(zip(cs.names, spec.constraints, strict=True)):
         g, h = float(rows.g[i]), float(rows.h[i])
-        if g < 0:
+        shape = getattr(c, "shape", DEFAULT_SHAPE)
+        what = f"{name!r}" if shape == DEFAULT_SHAPE else f"{name!r} ({shape})"
+        if g < 0 and degree[i] == 1:
             problems.append(
                 (
                     f"constraints[{i}]",
-                    f"initial state violates constraint {name!r}: g = {g:.6g} < 0 (q0 is "
+                    f"initial state violates constraint {what}: g = {g:.6g} < 0 (initial.v is "
+                    "outside the velocity set it must keep inside); lower initial.v or change "
+                    "the constraint",
+                )
+            )
+        elif g < 0:
+            problems.append(
+                (
+                    f"constraints[{i}]",
+                    f"initial state violates constraint {what}: g = {g:.6g} < 0 (q0 is "
                     f"{'outside' if cs.sign[i] > 0 else 'inside'} the region it must keep "
                     f"{'inside' if cs.sign[i] > 0 else 'outside'}); move initial.q or change "
                     "the constraint",
+                )
+            )
+        elif not h > 0 and degree[i] == 1:
+            problems.append(
+                (
+                    f"constraints[{i}]",
+                    f"initial state is not in the interior of C for constraint {what}: "
+                    f"h = g = {h:.6g} <= 0 (on the boundary; Prop. 2 (i)); lower initial.v",
                 )
             )
         elif not h > 0:
             problems.append(
                 (
                     f"constraints[{i}]",
-                    f"initial state is not in the interior of C for constraint {name!r}: "
+                    f"initial state is not in the interior of C for constraint {what}: "
                     f"h = gamma g + <dg, v> = {h:.6g} <= 0 (Prop. 2 (i)); reduce the initial "
                     "velocity towards the boundary or raise gamma",
                 )
             )
     return problems
+
+
+MOVING_CHECK_MAX_SAMPLES = 100_001
+"""Most times :func:`moving_reference_conflicts` samples in ``[0, t_final]`` (it samples at the
+simulation step ``dt`` when that gives fewer)."""
+
+
+def moving_reference_conflicts(
+    spec: Any, man: Manifold, cs: ConstraintSet, reference: ReferenceTrajectory
+) -> list[str]:
+    """Warnings for ``geocbf check``: moving constraints whose unsafe set meets the reference.
+
+    For every moving constraint (a ball centre or a pointing direction that follows a family),
+    ``g(t, q_d(t))`` is sampled over ``[0, t_final]`` (step ``simulation.dt``, at most
+    :data:`MOVING_CHECK_MAX_SAMPLES` samples). Where it is negative, tracking the reference
+    would violate the constraint: the controller must leave the reference there. One line per
+    such constraint, naming it, its shape and the first sampled time. Not an error: a moving
+    obstacle crossing the path is what the CBF is for.
+    """
+    if not cs.moving:
+        return []
+    t_final, dt = float(spec.simulation.t_final), float(spec.simulation.dt)
+    n = min(MOVING_CHECK_MAX_SAMPLES, math.ceil(t_final / dt) + 1)
+    t = np.linspace(0.0, t_final, n)
+    p = reference(t).p
+    out = []
+    for blk in cs.blocks:
+        if not blk.shape.moving:
+            continue
+        g = np.asarray(blk.shape.values(man, t, p))  # (n, k)
+        for j, i in enumerate(blk.index):
+            c = spec.constraints[i]
+            if not getattr(c, "moving", False):
+                continue
+            bad = np.flatnonzero(~(g[:, j] >= 0))
+            if bad.size:
+                k = int(bad[0])
+                out.append(
+                    f"moving constraint {cs.names[i]!r} ({blk.shape.name}) meets the reference "
+                    f"at t = {t[k]:.6g} (g(t, q_d(t)) = {g[k, j]:.3g} < 0; first of "
+                    f"{bad.size} of {n} sampled times in [0, {t_final:g}]): the reference is "
+                    "not safe there, so the controller must leave it"
+                )
+    return out

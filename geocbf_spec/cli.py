@@ -104,6 +104,10 @@ def cmd_check(args: argparse.Namespace) -> int:
                 f"{float(rows.g[i]):>12.5g}{float(rows.h[i]):>12.5g}"
             )
     print("initial state is in the interior of the safe set (Prop. 2 (i)): every g >= 0, h > 0")
+    from .build import moving_reference_conflicts
+
+    for note in moving_reference_conflicts(spec, man, ctrl.constraints, ctrl.reference):
+        print(f"warning   {for_terminal(note)}")  # moving constraints: a warning, not a failure
     return EXIT_OK
 
 

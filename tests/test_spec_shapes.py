@@ -8,6 +8,9 @@ end-to-end load, check and step of one spec per shape.
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -74,7 +77,7 @@ GOOD = {
     ),
     "moving-ball-s2": (
         "S2",
-        "{name: spot, center: {kind: circle, axis: [0, 0, 1], half_angle_deg: 80, rate: 0.3}, "
+        "{name: spot, center: {kind: circle, axis: [0, 0, 1], half_angle_deg: 40, rate: 0.3}, "
         "keep: outside, half_angle_deg: 10, gamma: 3, mu: 10}",
     ),
     "moving-ball-so3": (
@@ -574,3 +577,183 @@ def test_json_schema_lists_every_shape() -> None:
     assert "gamma" not in schema["$defs"]["SpeedConstraint"]["properties"]
     assert "keep" not in schema["$defs"]["HalfSpaceConstraint"]["properties"]
     assert "half_angle_deg" in schema["$defs"]["PointingConstraint"]["properties"]
+
+
+# --- end to end: load (with the initial-state checks), build, check, step -------------------
+
+
+@pytest.mark.parametrize("case", GOOD, ids=str)
+def test_end_to_end_load_compile_step(case: str) -> None:
+    import geocbf_spec as gc
+    from geocbf_spec.build import initial_state
+
+    manifold, item = GOOD[case]
+    spec = gc.loads_spec(with_constraints(manifold, f"  - {item}\n"))
+    ctrl = gc.compile_spec(spec)
+    (blk,) = ctrl.constraints.blocks  # one constraint: one block of its shape
+    shape = spec.constraints[0].shape
+    assert blk.shape.name == shape and list(blk.index) == [0]
+    assert ctrl.constraints.moving == spec.constraints[0].moving
+    q0, v0 = initial_state(spec)
+    rows = ctrl.evaluate(0.0, q0, v0)
+    assert float(rows.g[0]) > 0 and float(rows.h[0]) > 0
+    res = gc.simulate_spec(spec, t_final=0.05, dt=0.001)
+    assert res.g.shape[1] == 1 and np.all(np.isfinite(res.g)) and np.min(res.g) >= 0
+
+
+def test_blocks_group_by_shape_in_order_of_first_appearance() -> None:
+    import geocbf_spec as gc
+
+    items = [
+        GOOD["speed"][1],
+        GOOD["halfspace"][1],
+        GOOD["ball"][1],
+        GOOD["cylinder"][1].replace("pillar", "pillar2"),
+        GOOD["moving-ball-r3"][1],
+        GOOD["cylinder"][1],
+        GOOD["halfspace"][1].replace("floor", "ceiling").replace("[0, 0, -2]", "[0, 0, 1]"),
+    ]
+    spec = gc.loads_spec(with_constraints("R3", "".join(f"  - {x}\n" for x in items)))
+    cs = gc.compile_spec(spec).constraints
+    assert [b.shape.name for b in cs.blocks] == ["speed", "halfspace", "ball", "cylinder"]
+    assert [list(b.index) for b in cs.blocks] == [[0], [1, 6], [2, 4], [3, 5]]
+    assert cs.names == ("rate_limit", "floor", "post", "pillar2", "intruder", "pillar", "ceiling")
+    np.testing.assert_array_equal(cs.sign, [1, 1, -1, -1, -1, -1, 1])
+    np.testing.assert_array_equal(cs.gamma, [0, 2, 2, 2, 2, 2, 2])  # speed has no gamma: 0
+    np.testing.assert_array_equal(cs.mu, [5, 10, 10, 10, 10, 10, 10])
+    assert cs.moving
+
+
+INITIAL_BAD = [
+    (
+        "halfspace",
+        "R3",
+        "{name: floor, shape: halfspace, normal: [0, 0, -2], offset: -1.0, gamma: 2, mu: 10}",
+        ["violates constraint 'floor' (halfspace): g = -0.5 < 0", "move initial.q"],
+    ),
+    (
+        "ellipsoid",
+        "R3",
+        "{name: tank, shape: ellipsoid, center: [0, 0, 0], semi_axes: [0.4, 2, 1], keep: inside, "
+        "gamma: 2, mu: 10}",
+        ["violates constraint 'tank' (ellipsoid)", "outside the region it must keep inside"],
+    ),
+    (
+        "cylinder",
+        "R3",
+        "{name: pillar, shape: cylinder, point: [0, 0, 0], axis: [0, 0, 1], radius: 0.6, "
+        "keep: outside, gamma: 2, mu: 10}",
+        ["violates constraint 'pillar' (cylinder)", "inside the region it must keep outside"],
+    ),
+    (
+        "speed",
+        "S2",
+        "{name: slow, shape: speed, max: 1.0, mu: 5}",
+        ["violates constraint 'slow' (speed): g = -8 < 0", "initial.v", "lower initial.v"],
+    ),
+    (
+        "pointing",
+        "SO3",
+        "{name: sun, shape: pointing, body_axis: [0, 0, 1], direction: [0, 0.2, 1], "
+        "half_angle_deg: 30, keep: outside, gamma: 1, mu: 5}",
+        ["violates constraint 'sun' (pointing)", "inside the region it must keep outside"],
+    ),
+    (
+        "moving-ball",
+        "R3",
+        "{name: intruder, keep: outside, radius: 0.5, gamma: 2, mu: 10, "
+        "center: {kind: sines, x: {offset: 0.6, rate: -0.5}}}",
+        ["violates constraint 'intruder': g = "],
+    ),
+]
+
+
+@pytest.mark.parametrize("case", INITIAL_BAD, ids=lambda c: c[0])
+def test_initial_state_rule_holds_for_every_shape(case: tuple[str, str, str, list[str]]) -> None:
+    import geocbf_spec as gc
+
+    _id, manifold, item, parts = case
+    text = with_constraints(manifold, f"  - {item}\n")
+    with pytest.raises(SpecError) as info:
+        gc.loads_spec(text, source="x.yaml")
+    err = info.value
+    assert err.path == "constraints[0]" and err.line == text.splitlines().index(f"  - {item}") + 1
+    for p in parts:
+        assert p in err.errors[0]["message"], (p, str(err))
+
+
+def test_initial_h_rule_for_a_moving_ball() -> None:
+    """h > 0 at t = 0 includes the centre's own velocity (a ball closing in on q0)."""
+    import geocbf_spec as gc
+
+    # q0 = (0.5, 0, 0) at rest; the centre starts 0.6 away and rushes at it: g > 0, h < 0.
+    item = (
+        "{name: intruder, keep: outside, radius: 0.5, gamma: 0.1, mu: 10, "
+        "center: {kind: sines, x: {offset: 1.1, rate: -20}}}"
+    )
+    with pytest.raises(SpecError) as info:
+        gc.loads_spec(with_constraints("R3", f"  - {item}\n"))
+    assert "not in the interior of C for constraint 'intruder'" in str(info.value)
+    fixed = item.replace("rate: -20", "rate: 0")
+    gc.loads_spec(with_constraints("R3", f"  - {fixed}\n"))  # the same ball at rest is fine
+
+
+def _geocbf(*args: str) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
+    return subprocess.run(
+        [sys.executable, "-m", "geocbf_spec.cli", *args],
+        cwd=ROOT,
+        env=env,
+        timeout=120,
+        capture_output=True,
+        text=True,
+    )
+
+
+def test_check_warns_when_a_moving_obstacle_meets_the_reference(tmp_path: Path) -> None:
+    # The reference is x = 1 + 0.5 sin t, y = z = 0 (t in [0, 5]); the intruder's centre moves
+    # along x = 4 - t at y = 0.2: it is within 0.5 of the reference for t in about [2.2, 3.1].
+    crossing = (
+        "{name: intruder, keep: outside, radius: 0.5, gamma: 2, mu: 10, "
+        "center: {kind: sines, x: {offset: 4, rate: -1}, y: 0.2}}"
+    )
+    away = crossing.replace("intruder", "far").replace("y: 0.2", "y: 0.2, z: 3")
+    spec = tmp_path / "moving.yaml"
+    spec.write_text(with_constraints("R3", f"  - {crossing}\n  - {away}\n"))
+    out = _geocbf("check", str(spec))
+    assert out.returncode == 0, out.stderr
+    warnings = [x for x in out.stdout.splitlines() if x.startswith("warning")]
+    assert len(warnings) == 1, out.stdout
+    assert "moving constraint 'intruder' (ball) meets the reference at t = " in warnings[0]
+    t = float(warnings[0].split("at t = ")[1].split()[0])
+    # first time |p(t) - q_d(t)| < 0.5, on the simulation's dt grid
+    ts = np.arange(0, 5.0 + 1e-12, 0.001)
+    d = np.hypot(4 - ts - (1 + 0.5 * np.sin(ts)), 0.2)
+    assert t == pytest.approx(ts[np.argmax(d < 0.5)], abs=1.5e-3)
+    assert 2.0 < t < 2.6
+    # the same spec without the crossing obstacle: no warning
+    spec.write_text(with_constraints("R3", f"  - {away}\n"))
+    out = _geocbf("check", str(spec))
+    assert out.returncode == 0 and "warning" not in out.stdout, out.stdout
+
+
+def test_moving_pointing_direction_warning() -> None:
+    """A pointing keep-out whose direction sweeps onto the reference attitude's body axis."""
+    import geocbf_spec as gc
+    from geocbf_spec.build import moving_reference_conflicts
+
+    # Reference: a spin about z from the identity, so the body z axis stays e3. The sun moves
+    # along the spherical family theta = 1.5 - 0.5 t, phi = 0: its angle to e3 is theta(t).
+    item = (
+        "{name: sun, shape: pointing, body_axis: [0, 0, 1], "
+        "direction: {kind: spherical, theta: {offset: 1.5, rate: -0.5}}, half_angle_deg: 20, "
+        "keep: outside, gamma: 1, mu: 5}"
+    )
+    text = with_constraints("SO3", f"  - {item}\n") + "simulation: {t_final: 4.0, dt: 0.01}\n"
+    spec = gc.loads_spec(text)
+    ctrl = gc.compile_spec(spec)
+    (w,) = moving_reference_conflicts(spec, ctrl.manifold, ctrl.constraints, ctrl.reference)
+    assert "moving constraint 'sun' (pointing)" in w
+    t = float(w.split("at t = ")[1].split()[0])
+    # theta(t) = 1.5 - 0.5 t is below the 20 deg half-angle from t = 2.30
+    assert t == pytest.approx((1.5 - math.radians(20)) / 0.5, abs=0.011)
