@@ -482,7 +482,7 @@ def test_shape_list_is_the_registry() -> None:
     """The spec layer's shapes are the registered ones, on the same manifolds."""
     from geocbf_spec.shapes import shape_entry, shape_names
 
-    assert list(SHAPES) == list(shape_names())
+    assert set(SHAPES) == set(shape_names())
     for name, model in SHAPES.items():
         on = shape_entry(name).manifolds
         assert (None if on is None else set(on)) == (

@@ -1075,8 +1075,8 @@ def _nonzero_problem(shape: str, key: str, v: Vec, what: str) -> list[tuple[Loc,
     return [
         (
             (key,),
-            f"expected a nonzero {what} for {shape} (any length: it is normalised), got "
-            f"{_fmt_vec(v)}",
+            f"expected a nonzero {what} for {shape} (any length above {ZERO_NORM:g}: it is "
+            f"normalised), got {_fmt_vec(v)}",
         )
     ]
 
