@@ -38,6 +38,7 @@ from .models import (
     MIN_POSITIVE,
     PROBLEM,
     REFERENCE_KINDS,
+    SHAPES,
     Spec,
     all_keys,
     format_path,
@@ -950,8 +951,8 @@ def spec_json_schema() -> dict[str, Any]:
         "title": "geocbf spec",
         "description": (
             "A geocbf spec: a geometric CLF-CBF QP controller on R3, S2 or SO3 "
-            "(system, reference, constraints, clf, qp, controller, initial state, simulation "
-            "and verification settings). See SPEC.md."
+            "(system, reference, constraints (shapes: " + ", ".join(SHAPES) + "), clf, qp, "
+            "controller, initial state, simulation and verification settings). See SPEC.md."
         ),
         **body,
     }

@@ -1004,6 +1004,8 @@ class _ConstraintModel(_Model):
     """The manifolds the shape is defined on (None: every manifold)."""
     ONE_SIDED: ClassVar[str] = ""
     """Why the shape takes no ``keep`` (its one side), empty when it has two sides."""
+    NO_GAMMA: ClassVar[str] = ""
+    """Why the shape takes no ``gamma``, empty when it takes one."""
 
     if TYPE_CHECKING:  # fields of every subclass (declared there, in the YAML key order)
         name: str | None
@@ -1036,8 +1038,8 @@ class _ConstraintModel(_Model):
         hint = ""
         if key == "keep" and cls.ONE_SIDED:
             hint = f" ({cls.ONE_SIDED})"
-        elif key == "gamma" and "gamma" not in allowed:
-            hint = " (speed is a velocity constraint of relative degree 1: h = g, no gamma)"
+        elif key == "gamma" and cls.NO_GAMMA:
+            hint = f" ({cls.NO_GAMMA})"
         else:
             owners = [
                 s for s, m in SHAPES.items() if s != cls.SHAPE_NAME and key in m.allowed_keys()
@@ -1431,6 +1433,9 @@ class SpeedConstraint(_ConstraintModel):
     _WHAT: ClassVar[str] = "a speed constraint"
     SHAPE_NAME: ClassVar[str] = "speed"
     ONE_SIDED: ClassVar[str] = "a speed limit has one side: |v| <= max"
+    NO_GAMMA: ClassVar[str] = (
+        "speed is a velocity constraint of relative degree 1: h = g = max^2 - |v|^2, no gamma"
+    )
 
     name: Name | None = None
     shape: Literal["speed"]
