@@ -24,7 +24,7 @@ import numpy as np
 from .manifolds import Manifold
 from .manifolds import entry as manifold_entry
 from .reference import ReferenceTrajectory, make_reference
-from .rows import CLFParams, ConstraintSet, Rows, evaluate_rows
+from .rows import CLFParams, ConstraintSet, Rows, ShapeBlock, evaluate_rows
 from .shapes import shape_entry
 from .spec.models import DEFAULT_SHAPE, Spec
 from .tolerances import DEFAULT
@@ -61,8 +61,6 @@ def build_constraints(spec: Any, man: Manifold | None = None) -> ConstraintSet:
     ``mu``; ``gamma`` is 0 for a shape without one, ``speed``). ``man`` is the system's manifold
     (built from ``spec.system`` when not given).
     """
-    from .rows import ShapeBlock  # TEMP until s1 lands
-
     cons = list(spec.constraints)
     if man is None:
         man = build_manifold(spec.system)

@@ -1,5 +1,7 @@
 """Constraint shapes (MATH.md section 8): the protocol, the registry and the registered shapes."""
 
+# The shape modules register their shapes on import, in this order (ball first).
+from . import ball, euclid, pointing, speed
 from .ball import Ball
 from .base import (
     AmbientShape,
@@ -21,7 +23,11 @@ __all__ = [
     "Shape",
     "ShapeEntry",
     "SingularComponent",
+    "ball",
+    "euclid",
+    "pointing",
     "register",
     "shape_entry",
     "shape_names",
+    "speed",
 ]
