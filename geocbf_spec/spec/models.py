@@ -1149,8 +1149,8 @@ class Constraint(_ConstraintModel):
         owners = [s for s, m in SHAPES.items() if s != "ball" and key in m.allowed_keys()]
         if owners:  # a key of another shape on a constraint without (or with a wrong) shape
             msg += (
-                f" ({key!r} is a key of {', '.join(owners)}: a constraint without shape is a "
-                f"ball; give shape: {owners[0]})"
+                f" ({key!r} is a key of {', '.join(owners)}: this constraint is a ball, the "
+                f"shape of a constraint without shape; give shape: {owners[0]})"
             )
         return msg
 
