@@ -292,9 +292,10 @@ def moving_reference_conflicts(
             bad = np.flatnonzero(~(g[:, j] >= 0))
             if bad.size:
                 k = int(bad[0])
+                rel = "<" if g[k, j] < 0 else "is not >="  # (nan: not a number)
                 out.append(
                     f"moving constraint {cs.names[i]!r} ({blk.shape.name}) meets the reference "
-                    f"at t = {t[k]:.6g} (g(t, q_d(t)) = {g[k, j]:.3g} < 0; first of "
+                    f"at t = {t[k]:.6g} (g(t, q_d(t)) = {g[k, j]:.3g} {rel} 0; first of "
                     f"{bad.size} of {n} sampled times in [0, {t_final:g}]): the reference is "
                     "not safe there, so the controller must leave it"
                 )
