@@ -757,3 +757,34 @@ def test_moving_pointing_direction_warning() -> None:
     t = float(w.split("at t = ")[1].split()[0])
     # theta(t) = 1.5 - 0.5 t is below the 20 deg half-angle from t = 2.30
     assert t == pytest.approx((1.5 - math.radians(20)) / 0.5, abs=0.011)
+
+
+def test_initial_speed_on_its_limit_is_not_interior() -> None:
+    """Relative degree 1: h = g, so |v0| = max (g = 0) fails Prop. 2 (i) with its own words."""
+    import geocbf_spec as gc
+
+    item = "{name: slow, shape: speed, max: 3.0, mu: 5}"  # the S2 base starts at |v| = 3
+    with pytest.raises(SpecError) as info:
+        gc.loads_spec(with_constraints("S2", f"  - {item}\n"))
+    msg = info.value.errors[0]["message"]
+    assert "not in the interior of C for constraint 'slow' (speed): h = g = 0 <= 0" in msg
+    assert "gamma" not in msg and "lower initial.v" in msg
+    gc.loads_spec(with_constraints("S2", f"  - {item.replace('3.0', '3.01')}\n"))
+
+
+@pytest.mark.parametrize("manifold", ["R3", "S2", "SO3"])
+def test_geocbf_check_lists_every_shape(manifold: str, tmp_path: Path) -> None:
+    """One ``geocbf check`` per manifold with every shape of it: one table row per constraint,
+    in the user's order, each naming its shape."""
+    cases = [k for k, (m, _item) in GOOD.items() if m == manifold and k != "ball-explicit"]
+    items = [GOOD[k][1].replace("{name: ", f"{{name: n{j}-", 1) for j, k in enumerate(cases)]
+    path = tmp_path / "all.yaml"
+    path.write_text(with_constraints(manifold, "".join(f"  - {x}\n" for x in items)))
+    out = _geocbf("check", str(path))
+    assert out.returncode == 0 and "Traceback" not in out.stderr, out.stderr
+    lines = out.stdout.splitlines()
+    rows = [x for x in lines if x.startswith("n") and x[1 : x.find("-")].isdigit()]
+    assert [int(r[1 : r.find("-")]) for r in rows] == list(range(len(cases)))
+    for row, k in zip(rows, cases, strict=True):
+        shape = "ball" if k.startswith("moving-ball") else k.split("-")[0]
+        assert row.split()[-1] != "" and f"  {shape} " in row, row
