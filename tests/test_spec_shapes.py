@@ -788,3 +788,21 @@ def test_geocbf_check_lists_every_shape(manifold: str, tmp_path: Path) -> None:
     for row, k in zip(rows, cases, strict=True):
         shape = "ball" if k.startswith("moving-ball") else k.split("-")[0]
         assert row.split()[-1] != "" and f"  {shape} " in row, row
+
+
+def test_geocbf_simulate_a_spec_with_every_r3_shape(tmp_path: Path) -> None:
+    import json
+
+    cases = [k for k, (m, _item) in GOOD.items() if m == "R3" and k != "ball-explicit"]
+    items = [GOOD[k][1].replace("{name: ", f"{{name: n{j}-", 1) for j, k in enumerate(cases)]
+    path = tmp_path / "all.yaml"
+    path.write_text(with_constraints("R3", "".join(f"  - {x}\n" for x in items)))
+    # (--no-plots: drawing the new shapes is another part of issue 13)
+    out = _geocbf(
+        "simulate", str(path), "--out", str(tmp_path / "run"), "--t-final", "0.1", "--no-plots"
+    )
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    text = json.dumps(summary)
+    assert all(f"n{j}-" in text for j in range(len(cases))), text[:500]
+    assert '"safe": true' in text
