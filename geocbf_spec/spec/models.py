@@ -8,8 +8,9 @@ canonical form, so downstream code never re-interprets user input:
   its 3x3 matrix;
 * ``_deg`` twins (``half_angle_deg``, ``angle_deg``, the circle's ``phase_deg`` / ``rate_deg``)
   are converted and stored in radians under the name without ``_deg``;
-* a constraint's level is stored as ``b`` whatever form (``b``, ``radius``, ``half_angle``) was
-  given;
+* a constraint is one model per shape (:data:`SHAPES`, chosen by ``shape``; ``ball`` when it is
+  absent); a ball's level is stored as ``b`` whatever form (``b``, ``radius``, ``half_angle``) was
+  given; normals, axes and directions are stored as given (nonzero; the shapes normalise them);
 * input bounds are stored as ``lower`` / ``upper`` (``max_abs`` gives ``-max_abs, +max_abs``).
 
 Validation problems are raised as pydantic errors. Problems found by this module's own
@@ -1844,7 +1845,8 @@ class Spec(_Model):
     reference
         One of the reference families allowed on the manifold.
     constraints
-        The CBF constraints (names filled as ``c<index>`` when absent).
+        The CBF constraints, one model of its shape each (:data:`AnyConstraint`; names filled as
+        ``c<index>`` when absent).
     clf, qp, controller, initial, simulation, verification
         See the submodels.
     """
