@@ -102,6 +102,10 @@ def cmd_check(args: argparse.Namespace) -> int:
                 f"{for_terminal(cs.describe(i))}"
             )
     print("initial state is in the interior of the safe set (Prop. 2 (i)): every g >= 0, h > 0")
+    from .build import moving_reference_conflicts
+
+    for note in moving_reference_conflicts(spec, man, ctrl.constraints, ctrl.reference):
+        print(f"warning   {for_terminal(note)}")  # moving constraints: a warning, not a failure
     return EXIT_OK
 
 
