@@ -293,7 +293,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Geometric CLF-CBF-QP controllers: check, simulate, verify a YAML spec.",
     )
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    p.add_argument("--version", action="version", version=f"geocbf {package_version()}")
+    from .fast.cdaqp import status_line  # which solve the compiled step uses (issue 17)
+
+    p.add_argument(
+        "--version", action="version", version=f"geocbf {package_version()}; {status_line()}"
+    )
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("schema", help="print the JSON Schema of the spec format")

@@ -19,7 +19,8 @@ from pydantic import ValidationError
 from .compiler import QPData, QPStructure, make_backend
 from .compiler.qp import Fallback, Kind
 from .errors import StateError, UsageError
-from .fast import make_fast_step
+from .fast import StepOutput, make_fast_step
+from .fast.kernels import out_size
 from .manifolds import Manifold, dot, matvec
 from .reference import ReferenceTrajectory
 from .rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows, pd_feedback
@@ -518,6 +519,46 @@ class Controller:
             feasible=feasible,
             rows=rows,
         )
+
+    def step_output(self) -> StepOutput:
+        """A preallocated :class:`~geocbf_spec.fast.StepOutput` for :meth:`step_into`."""
+        fast = self._fast
+        l = self.constraints.size
+        return StepOutput(fast, l, fast.nout if fast is not None else out_size(l))
+
+    def step_into(self, out: StepOutput, t: float, q: Any, v: Any, *, check: bool = True) -> str:
+        """:meth:`step` writing into ``out`` (from :meth:`step_output`); returns the status.
+
+        When to use which: ``step`` returns a new :class:`StepResult` (with its rows) you can
+        keep -- for scripts, logging, tests. ``step_into`` allocates no arrays on the compiled
+        path: it overwrites ``out.u``, ``out.v``, ``out.active`` in place and sets
+        ``out.delta``, ``out.status``, ``out.feasible``, ``out.solve_time`` -- for control loops
+        that read the input and move on (no rows; copy what you keep). Same law, statuses,
+        fallbacks and errors as ``step``; where the compiled step does not conclude (a declined
+        input, a rare recovery, the reference path), the result of ``step`` is copied in.
+        """
+        if not isinstance(out, StepOutput) or out.active.shape != (self.constraints.size,):
+            raise UsageError(
+                f"step_into: out: expected the StepOutput of this controller (ctrl.step_output()), "
+                f"got {_show(out)}"
+            )
+        t0 = time.perf_counter()
+        if type(t) is not float or t - t != 0.0:
+            t = as_time(t, "step_into")
+        if type(q) is not _ndarray or q.dtype != _F64:
+            q = as_real_array(q, "q")
+        if type(v) is not _ndarray or v.dtype != _F64:
+            v = as_real_array(v, "v")
+        fast = self._fast
+        if fast is not None and fast.run_into(out, t, q, v, check, t0):
+            return out.status
+        r = self.step(t, q, v, check=check)
+        out.u[:] = r.u
+        out.v[:] = r.v
+        out.active[:] = r.active
+        out.delta, out.status, out.feasible = r.delta, r.status, r.feasible
+        out.solve_time = r.solve_time
+        return r.status
 
     def with_kind(self, kind: str) -> Controller:
         """The same system and gains with another controller kind (for comparisons)."""

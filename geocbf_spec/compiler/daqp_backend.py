@@ -9,6 +9,7 @@ limit, -5 non-convex, -6 overdetermined initial working set.
 from __future__ import annotations
 
 import operator
+from typing import Any
 
 import daqp
 import numpy as np
@@ -95,11 +96,51 @@ class DaqpBackend(QPBackendBase):
         )
         flag = operator.index(exitflag)
         iterations = operator.index(info["iterations"])
+        return self.answer(x, info["lam"] if flag == 1 else None, flag, iterations)
+
+    @property
+    def primal_tol(self) -> float:
+        """daqp's ``primal_tol`` for every solve of this backend."""
+        return self._primal_tol
+
+    @property
+    def iter_limit(self) -> int:
+        """daqp's ``iter_limit`` for every solve of this backend."""
+        return self._iter_limit
+
+    def solves_through_daqp(self) -> bool:
+        """Whether this backend's solves are the shipped ``daqp.solve`` calls.
+
+        False when ``daqp.solve`` or a solver hook (``_call``, ``_solve_qp``, ``_solve_lp``,
+        ``solve_loaded``) was replaced -- on the instance or the class, as fault-injection tests
+        do. The compiled step's C call stands in for ``daqp.solve`` only while this is True.
+        """
+        d = self.__dict__
+        if daqp.solve is not _SHIPPED_SOLVE or "_solve_qp" in d or "_solve_lp" in d:
+            return False
+        if "solve_loaded" in d or "_call" in d:
+            return False
+        for name, fn in _SHIPPED_HOOKS:
+            if getattr(getattr(self, name), "__func__", None) is not fn:
+                return False
+        return True
+
+    def answer(
+        self, x: np.ndarray | None, lam: np.ndarray | None, exitflag: Any, iterations: Any
+    ) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
+        """daqp's raw answer as ``(z, mu, outcome, iterations, message)`` for :meth:`conclude`.
+
+        One place for both callers of daqp: ``daqp.solve`` here, and the compiled step's C
+        call (:mod:`geocbf_spec.fast.fused`), which hands over every solve it does not
+        conclude itself. Raises TypeError for a flag or count that is not an integer.
+        """
+        flag = operator.index(exitflag)
+        iters = operator.index(iterations)
         if flag == 1:
-            return x, info["lam"], OPTIMAL, iterations, ""
+            return x, lam, OPTIMAL, iters, ""
         outcome = _EXITFLAGS.get(flag, ERROR)
         name = _EXIT_NAMES.get(flag, "unknown")
-        return x, None, outcome, iterations, f"daqp exitflag {flag} ({name})"
+        return x, None, outcome, iters, f"daqp exitflag {flag} ({name})"
 
     def _solve_qp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
         # fresh copies of the canonical arrays: a solver writing into its inputs cannot change
@@ -110,3 +151,15 @@ class DaqpBackend(QPBackendBase):
         # A zero Hessian makes daqp run its proximal-point LP mode (eps_prox < 0 by default),
         # which terminates at an exact vertex; its duals are those of the LP.
         return self._call(*self.ws.solver_lp())
+
+
+_SHIPPED_SOLVE = daqp.solve
+_SHIPPED_HOOKS = tuple(
+    (name, vars(cls)[name])
+    for name, cls in (
+        ("_call", DaqpBackend),
+        ("_solve_qp", DaqpBackend),
+        ("_solve_lp", DaqpBackend),
+        ("solve_loaded", QPBackendBase),
+    )
+)

@@ -535,6 +535,17 @@ class QPWorkspace:
         self._lp_copy[:] = self._lp_buf
         return self._lp_args
 
+    def solver_buffers(self) -> tuple[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]], ...]:
+        """``((buffer, solver_copy, solver_arrays), ...)`` of the QP and the LP, in that order.
+
+        What :meth:`solver_qp` / :meth:`solver_lp` copy and return, for the compiled step
+        (:mod:`geocbf_spec.fast`), which does that copy itself before its own solver call.
+        """
+        return (
+            (self._qp_buf, self._qp_copy, self._qp_args),
+            (self._lp_buf, self._lp_copy, self._lp_args),
+        )
+
     # ------------------------------------------------------------------ loading
     def load(self, data: QPData) -> int:
         """Scale ``data`` into the canonical arrays.

@@ -1,15 +1,19 @@
 """The compiled real-time path of :meth:`geocbf_spec.Controller.step` (see :mod:`.kernels`).
 
 :func:`make_fast_step` packs a controller's numerical objects into flat arrays once;
-:meth:`FastStep.run` then does a step in two compiled calls around the backend's DAQP solve.
-Before the solve it declines (returns None) on anything unusual -- the controller then takes the
-reference numpy path, which owns every error message; after the solve, anything but a verified
-optimum is concluded by the backend's own recovery code. So the two paths cannot disagree on
-anything but rounding (``tests/test_fast_step.py``).
+:meth:`FastStep.run` then does a step in one compiled call (:func:`.fused.qp_step`: rows, QP
+data, DAQP's C solver through :mod:`.cdaqp`, the acceptance test and, for an infeasible QP, the
+fallback). Where the C path is off (:data:`.cdaqp.NOTE` says why) it does today's two compiled
+calls around the backend's ``daqp.solve``. Before the solve it declines (returns None) on
+anything unusual -- the controller then takes the reference numpy path, which owns every error
+message; after the solve, anything the compiled code does not conclude is concluded by the
+backend's own recovery code. So the two paths cannot disagree on anything but rounding
+(``tests/test_fast_step.py``, ``tests/test_fast_cdaqp.py``).
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -20,9 +24,10 @@ from ..manifolds import R3, S2, SO3, Manifold
 from ..reference import ReferenceTrajectory, SignalFn
 from ..rows import Reference, Rows
 from ..tolerances import DEFAULT
+from . import cdaqp
 from . import kernels as K
 
-__all__ = ["FastStep", "make_fast_step"]
+__all__ = ["FastStep", "StepOutput", "make_fast_step"]
 
 _KINDS = {
     "clf_qp": K.KIND_CLF_QP,
@@ -32,6 +37,7 @@ _KINDS = {
     "clf_min_norm": K.KIND_MIN_NORM,
 }
 _STATUS = ("infeasible_fallback", "infeasible_fallback", "optimal", "saturated")  # closed form
+_QP_STATUS = ("optimal", "infeasible_fallback")  # fused.ST_* (QP steps concluded compiled)
 _F64 = np.dtype(np.float64)
 _new = object.__new__
 
@@ -160,7 +166,86 @@ class FastStep:
         ap[K.AP_RES_TOL] = tol.qp_residual
         ap[K.AP_KKT_TOL] = tol.qp_optimality
         self.ap = ap
+        self.c_path = False
+        if cdaqp.AVAILABLE and _C_PATH[0]:
+            self._pack_c(ws, backend, ctrl.fallback)
         self._bind()
+
+    def _pack_c(self, ws: Any, backend: DaqpBackend, fallback: str) -> None:
+        """Everything :func:`.fused.qp_step` reads, in one int64 and one float64 array."""
+        from . import fused as F
+
+        qt = ws.qtol
+        ap = np.concatenate([self.ap, [qt.feasible, qt.lv_margin, qt.active]])
+        n, M, mlp = ws.n, ws.M, ws.lp_A.shape[0]
+        blocks = {
+            "mp": self.mp, "rp": self.rp, "given": self.sample, "centers": self.centers.ravel(),
+            "cpar": self.cpar.ravel(), "gp": self.gp, "ap": ap, "xq": np.zeros(n),
+            "lamq": np.zeros(M), "xl": np.zeros(4), "laml": np.zeros(mlp),
+            "resq": np.zeros(F.RES_SLOTS), "resl": np.zeros(F.RES_SLOTS), "first": np.zeros(2),
+        }  # fmt: skip
+        offs, o = {}, 0
+        for name, a in blocks.items():
+            offs[name] = o
+            o += a.size
+        fb = np.zeros(o)
+        views = {}
+        for name, a in blocks.items():
+            views[name] = fb[offs[name] : offs[name] + a.size]
+            views[name][:] = a
+        # the kernels' fixed arrays become views of fb (what both paths read)
+        self.mp, self.rp, self.sample, self.gp = (
+            views["mp"],
+            views["rp"],
+            views["given"],
+            views["gp"],
+        )
+        self.centers = views["centers"].reshape(self.centers.shape)
+        self.cpar = views["cpar"].reshape(self.cpar.shape)
+        fns = cdaqp.FUNCTIONS
+        assert fns is not None  # cdaqp.AVAILABLE
+        settings = cdaqp.make_settings(fns, backend.primal_tol, backend.iter_limit)
+        fn = fns["daqp_quadprog"]
+        (qb, qc, q_args), (lb, lc, l_args) = ws.solver_buffers()
+        self._cq = cdaqp.CSolver(
+            fn, settings, q_args, views["xq"], views["lamq"], views["resq"].view(np.int64)
+        )
+        self._cl = cdaqp.CSolver(
+            fn, settings, l_args, views["xl"], views["laml"], views["resl"].view(np.int64)
+        )
+        self._first = views["first"]
+        ib = np.zeros(F.I_SIZE, dtype=np.int64)
+        ib[: K.IP_SIZE] = self.ip_nocheck
+        for i, name in (
+            (F.I_MP, "mp"), (F.I_RP, "rp"), (F.I_GIVEN, "given"), (F.I_CENTERS, "centers"),
+            (F.I_CPAR, "cpar"), (F.I_GP, "gp"), (F.I_AP, "ap"), (F.I_XQ, "xq"),
+            (F.I_LAMQ, "lamq"), (F.I_XL, "xl"), (F.I_LAML, "laml"), (F.I_RESQ, "resq"),
+            (F.I_RESL, "resl"), (F.I_FIRST, "first"),
+        ):  # fmt: skip
+            ib[i] = offs[name]
+        for i, buf, a in (
+            (F.I_P, qb, ws.P), (F.I_F, qb, ws.f), (F.I_A, qb, ws.A), (F.I_B, qb, ws.b),
+            (F.I_LPA, lb, ws.lp_A), (F.I_LPB, lb, ws.lp_b), (F.I_LPF, lb, ws.lp_f),
+        ):  # fmt: skip
+            off = a.ctypes.data - buf.ctypes.data
+            if not (0 <= off and off + a.nbytes <= buf.nbytes and a.flags.c_contiguous):
+                return  # not the workspace layout this was written for: today's path
+            ib[i] = off
+        ib[F.I_N], ib[F.I_M], ib[F.I_MLP], ib[F.I_L] = n, M, mlp, ws.l
+        ib[F.I_ICBF], ib[F.I_MB], ib[F.I_CLF] = ws.i_cbf, ws.mb, ws.has_clf
+        ib[F.I_LV] = fallback == "least_violation"
+        ib[F.I_LPICBF] = ws.lp_i_cbf
+        ib[F.I_NMP], ib[F.I_NRP] = self.mp.size, self.rp.size
+        ib[F.I_CQ : F.I_CQ + 4] = self._cq.addr
+        ib[F.I_CL : F.I_CL + 4] = self._cl.addr
+        self._ib_nocheck = ib
+        self._ib_check = ib.copy()
+        self._ib_check[K.IP_CHECK] = 1
+        self._fb = fb
+        self._bufs = (qb, qc, lb, lc)
+        self._qp_kernel = F.qp_step
+        self._handoff = F.HANDOFF
+        self.c_path = True
 
     def reference_sample(self, t: float) -> Reference | None:
         """The compiled reference sample at ``t`` (None for a user-made reference)."""
@@ -243,6 +328,8 @@ class FastStep:
         if ws.any_dropped:  # flags of a degenerate step on the reference path: none here
             ws.dropped.fill(False)
             ws.any_dropped = False
+        if self.c_path and self.backend.solves_through_daqp():
+            return self._run_c(t, q, v, check, t0, out, np.empty(self.l_qp, dtype=bool))
         rows = self._rows(out)
         backend = self.backend
         try:
@@ -262,6 +349,80 @@ class FastStep:
         if self.l_qp == 0:
             active = self.no_active
         return rows, x[:3], float(x[3]) if self.has_clf else 0.0, "optimal", True, active
+
+    def _run_c(
+        self, t: float, q: np.ndarray, v: np.ndarray, check: bool, t0: float, out: np.ndarray,
+        active: np.ndarray,
+    ) -> tuple[Any, ...] | None:  # fmt: skip
+        """``run`` on the C path: one compiled call; a HANDOFF goes to ``backend.conclude``."""
+        ib = self._ib_check if check else self._ib_nocheck
+        code = self._qp_kernel(t, q, v, out, active, ib, self._fb, *self._bufs)
+        if code == K.OK:
+            return (
+                self._rows(out),
+                out[K.OUT_FB : K.OUT_FB + 3],
+                float(out[K.OUT_DELTA]),
+                _QP_STATUS[int(out[K.OUT_STATUS])],
+                bool(out[K.OUT_FEASIBLE] != 0.0),
+                active if self.l_qp else self.no_active,
+            )
+        if code != self._handoff:
+            return None  # declined before solving: the reference path decides
+        rows = self._rows(out)
+        self.ws.data = self.qp_data(out)  # what the recovery reads (delta of a fallback v)
+        flag, iters = int(self._first[0]), int(self._first[1])
+        solved = self.backend.answer(self._cq.x.copy(), self._cq.lam.copy(), flag, iters)
+        return self._concluded(rows, self.backend.conclude(solved, t0))
+
+    def run_into(self, res: StepOutput, t: float, q: Any, v: Any, check: bool, t0: float) -> bool:
+        """:meth:`run` writing into ``res`` (no arrays allocated); False: use ``step`` instead.
+
+        True only for a step concluded in compiled code (C path, or a closed-form law); anything
+        else (a declined input, a HANDOFF, the C path off) returns False before writing, and
+        :meth:`Controller.step_into <geocbf_spec.controller.Controller.step_into>` copies the
+        result of ``step``.
+        """
+        if res.owner is not self or not (
+            self.closed_form or (self.c_path and self.backend.solves_through_daqp())
+        ):
+            return False
+        if q.shape != self.point_shape or v.shape != (3,):
+            return False
+        if not q.flags.carray:
+            q = q.copy()
+        if not v.flags.carray:
+            v = v.copy()
+        if q.ndim == 2:
+            q = q.reshape(9)
+        if self.given:
+            ref = self.reference(t)
+            s = self.sample
+            s[: ref.p.size] = ref.p.ravel()
+            s[9:12] = ref.xi
+            s[12:15] = ref.a
+        out = res.buffer
+        if self.closed_form:
+            code = self._kernel(t, q, v, out, *(self._args_check if check else self._args_nocheck))
+            if code != K.OK:
+                return False
+            feasible = out[K.OUT_FEASIBLE] != 0.0
+            res.status = _STATUS[2 * feasible + (out[K.OUT_SATURATED] != 0.0)]
+            res.delta = 0.0
+            res.feasible = bool(feasible)
+            res.solve_time = time.perf_counter() - t0
+            return True
+        ws = self.ws
+        if ws.any_dropped:
+            ws.dropped.fill(False)
+            ws.any_dropped = False
+        ib = self._ib_check if check else self._ib_nocheck
+        if self._qp_kernel(t, q, v, out, res.active, ib, self._fb, *self._bufs) != K.OK:
+            return False
+        res.status = _QP_STATUS[int(out[K.OUT_STATUS])]
+        res.delta = float(out[K.OUT_DELTA])
+        res.feasible = bool(out[K.OUT_FEASIBLE] != 0.0)
+        res.solve_time = time.perf_counter() - t0
+        return True
 
     def _accept(self, x: Any, mu: Any, active: np.ndarray) -> bool:
         ws = self.ws
@@ -315,6 +476,40 @@ class FastStep:
             upper=upper,
             v_ref=out[K.OUT_VREF : K.OUT_VREF + 3],
         )
+
+
+class StepOutput:
+    """Preallocated result of :meth:`Controller.step_into <geocbf_spec.Controller.step_into>`.
+
+    Make it once with :meth:`Controller.step_output <geocbf_spec.Controller.step_output>`;
+    every ``step_into`` overwrites it. ``u``, ``v`` (3,) and ``active`` (l,) are arrays that
+    keep their identity (``u`` and ``v`` are views of ``buffer``, the compiled step's rows
+    buffer); ``delta``, ``status``, ``feasible`` and ``solve_time`` are as in
+    :class:`~geocbf_spec.controller.StepResult`. Copy what you keep: the next step overwrites it.
+    """
+
+    __slots__ = ("active", "buffer", "delta", "feasible", "owner", "solve_time", "status", "u", "v")
+
+    def __init__(self, owner: FastStep | None, n_active: int, nout: int) -> None:
+        self.owner = owner
+        self.buffer = np.zeros(nout)
+        self.u = self.buffer[K.OUT_U : K.OUT_U + 3]
+        self.v = self.buffer[K.OUT_FB : K.OUT_FB + 3]
+        self.active = np.zeros(n_active, dtype=bool)
+        self.delta = 0.0
+        self.status = ""
+        self.feasible = False
+        self.solve_time = 0.0
+
+    def __repr__(self) -> str:
+        return (
+            f"StepOutput(u={self.u.tolist()}, v={self.v.tolist()}, delta={self.delta!r}, "
+            f"status={self.status!r}, feasible={self.feasible!r})"
+        )
+
+
+_C_PATH = [True]
+"""Whether new compiled steps may use the C path (tests switch it off to compare the paths)."""
 
 
 def make_fast_step(ctrl: Any) -> FastStep | None:

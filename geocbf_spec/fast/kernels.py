@@ -62,8 +62,10 @@ OK, BAD_STATE, DEGENERATE_ROW, NOT_FINITE = 0, 1, 2, 3
 # Layout of the rows buffer ``out`` (CBF blocks of length l follow OUT_G)
 OUT_V, OUT_PSI, OUT_PSI1, OUT_C = 0, 1, 2, 3
 OUT_PSI0, OUT_UFF, OUT_EQ, OUT_EV, OUT_VREF = 4, 7, 10, 13, 16
-# closed-form laws: feedback, feasible and saturated flags (1.0 / 0.0)
-OUT_FB, OUT_FEASIBLE, OUT_SATURATED, OUT_G = 19, 22, 23, 24
+# the result: feedback v, feasible and saturated flags (1.0 / 0.0), delta, a status code and
+# u = u_ff + v (closed-form laws here; QP steps concluded in compiled code, ``fused.py``)
+OUT_FB, OUT_FEASIBLE, OUT_SATURATED, OUT_DELTA, OUT_STATUS, OUT_U = 19, 22, 23, 24, 25, 26
+OUT_G = 29
 
 
 def out_size(l: int) -> int:
@@ -599,6 +601,10 @@ def _closed_form(kind, psi0, c, v_ref, u_ff, ip, gp, out):  # type: ignore[no-un
         out[OUT_FB + k] = fb[k]
     out[OUT_FEASIBLE] = 1.0 if feasible else 0.0
     out[OUT_SATURATED] = 1.0 if saturated else 0.0
+    out[OUT_DELTA] = 0.0
+    out[OUT_STATUS] = 0.0
+    for k in range(3):
+        out[OUT_U + k] = u_ff[k] + fb[k]
     for k in range(OUT_G):
         if not math.isfinite(out[k]):
             return NOT_FINITE

@@ -1,0 +1,229 @@
+"""The whole QP step in one compiled call: rows, QP data, DAQP's C solve, checks, conclusion.
+
+:func:`qp_step` runs :func:`~geocbf_spec.fast.kernels.step_kernel` (state check, reference,
+rows, the scaled canonical QP written into the workspace arrays), copies those arrays into the
+solver's own buffer (so a solver writing into its inputs cannot change what its answer is
+checked on), calls ``daqp_quadprog`` (:mod:`.cdaqp`) and runs the acceptance test
+(:func:`~geocbf_spec.fast.kernels.accept_kernel`). A verified optimum is written to the rows
+buffer (``OUT_FB``, ``OUT_DELTA``, ``OUT_FEASIBLE``, ``OUT_STATUS``).
+
+An infeasible QP (daqp exit flag -1) is concluded here too, on the main line of
+``QPBackendBase._recover``: the least-violation LP (its own C solve, the same arrays as
+``QPWorkspace.load_lp``), its check (``check_lp``), ``t*`` at the box-clipped LP point, then
+the ``zero`` fallback, or ``least_violation``'s relaxed QP (a third C solve, verified on the
+relaxed rows). Anything else -- another exit flag, a failed check, an LP that fails or says the
+rows are satisfiable after all -- returns :data:`HANDOFF`: the caller hands the first solve's
+answer to the backend's ``conclude``, the one place that concludes everything.
+
+All fixed data are views of two flat arrays (``ib``: int64 configuration and offsets, ``fb``:
+float64 parameters, solver outputs and the C result structs), so a call unboxes 11 arguments.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import kernels as K
+from .cdaqp import RES_EXIT, RES_ITER, ccall3
+from .kernels import njit
+
+HANDOFF = 4
+"""Return code: solved, but not concluded here (``backend.conclude`` decides)."""
+ST_OPTIMAL, ST_INFEASIBLE = 0, 1
+"""Status codes in ``out[OUT_STATUS]``: ``optimal``, ``infeasible_fallback``."""
+
+# ``ib`` layout (int64): ip (IP_SIZE entries), then offsets into fb / byte offsets into the
+# workspace buffers, sizes and the two C calls' addresses
+(
+    I_MP, I_RP, I_GIVEN, I_CENTERS, I_CPAR, I_GP, I_AP, I_XQ, I_LAMQ, I_XL, I_LAML, I_RESQ,
+    I_RESL, I_P, I_F, I_A, I_B, I_LPA, I_LPB, I_LPF, I_N, I_M, I_MLP, I_L, I_ICBF, I_MB,
+    I_CLF, I_LV, I_LPICBF, I_NMP, I_NRP, I_FIRST, I_CQ,
+) = range(K.IP_SIZE, K.IP_SIZE + 33)  # fmt: skip
+I_CL = I_CQ + 4  # each C call: [daqp_quadprog, &result, &problem, &settings]
+I_SIZE = I_CL + 4
+# ``ap`` extension (after kernels.AP_*): tolerances of the recovery (compiler/qp.py)
+AP_FEASIBLE, AP_LV_MARGIN, AP_ACTIVE, AP_FULL = (
+    K.AP_SIZE,
+    K.AP_SIZE + 1,
+    K.AP_SIZE + 2,
+    K.AP_SIZE + 3,
+)
+RES_SLOTS = 40
+"""float64 slots reserved in ``fb`` for one C result struct (64 bytes and slack)."""
+
+
+@njit(cache=True)
+def _f64(buf, off, size):  # type: ignore[no-untyped-def]
+    return buf[off : off + 8 * size].view(np.float64)
+
+
+@njit(cache=True)
+def _c_solve(ib, fb, k, r, src, dst):  # type: ignore[no-untyped-def]
+    """Copy the problem buffer ``src`` into the solver's ``dst``, call daqp_quadprog with the
+    addresses at ``ib[k:k+4]``; its exit flag and iterations (result struct at ``fb[ib[r]:]``)."""
+    dst[:] = src
+    res = fb[ib[r] : ib[r] + RES_SLOTS].view(np.int32)
+    res[RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
+    ccall3(ib[k], ib[k + 1], ib[k + 2], ib[k + 3])
+    return res[RES_EXIT // 4], res[RES_ITER // 4]
+
+
+@njit(cache=True)
+def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
+    """One QP step (see the module docstring). Returns ``kernels.OK`` (concluded), a decline
+    code of ``step_kernel`` (nothing solved: the reference path decides) or :data:`HANDOFF`."""
+    ip = ib[0 : K.IP_SIZE]
+    l_all = ip[K.IP_L]
+    n, M = ib[I_N], ib[I_M]
+    mp = fb[ib[I_MP] : ib[I_MP] + ib[I_NMP]]
+    rp = fb[ib[I_RP] : ib[I_RP] + ib[I_NRP]]
+    given = fb[ib[I_GIVEN] : ib[I_GIVEN] + 15]
+    centers = fb[ib[I_CENTERS] : ib[I_CENTERS] + 9 * l_all].reshape(l_all, 9)
+    cpar = fb[ib[I_CPAR] : ib[I_CPAR] + 4 * l_all].reshape(l_all, 4)
+    gp = fb[ib[I_GP] : ib[I_GP] + K.GP_SIZE]
+    ap = fb[ib[I_AP] : ib[I_AP] + AP_FULL]
+    P = _f64(qb, ib[I_P], n * n).reshape(n, n)
+    f = _f64(qb, ib[I_F], n)
+    A = _f64(qb, ib[I_A], M * n).reshape(M, n)
+    b = _f64(qb, ib[I_B], M)
+    code = K.step_kernel(t, q, v, out, ip, mp, rp, given, centers, cpar, gp, A, b, f)
+    if code != K.OK:
+        return code
+    x = fb[ib[I_XQ] : ib[I_XQ] + n]
+    lam = fb[ib[I_LAMQ] : ib[I_LAMQ] + M]
+    flag, iters = _c_solve(ib, fb, I_CQ, I_RESQ, qb, qc)
+    fb[ib[I_FIRST]] = flag  # what a HANDOFF hands over (later solves overwrite the struct)
+    fb[ib[I_FIRST] + 1] = iters
+    has_clf = ib[I_CLF] != 0
+    if flag == 1:
+        if K.accept_kernel(x, lam, P, A, b, f, ap, active):
+            for k in range(3):
+                out[K.OUT_FB + k] = x[k]
+                out[K.OUT_U + k] = out[K.OUT_UFF + k] + x[k]
+            out[K.OUT_DELTA] = x[3] if has_clf else 0.0
+            out[K.OUT_FEASIBLE] = 1.0
+            out[K.OUT_STATUS] = ST_OPTIMAL
+            return K.OK
+        return HANDOFF
+    if flag != -1:
+        return HANDOFF
+    return _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf)
+
+
+@njit(cache=True)
+def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  # type: ignore[no-untyped-def]
+    """``_recover(INFEASIBLE)`` on its main line (``compiler/qp.py``); HANDOFF off it."""
+    l, i_cbf, mb = ib[I_L], ib[I_ICBF], ib[I_MB]
+    if l == 0:
+        return HANDOFF  # t* = 0: "feasible after all", the rare branch
+    res_tol, kkt_tol = ap[K.AP_RES_TOL], ap[K.AP_KKT_TOL]
+    # least-violation LP over [v, t] (QPWorkspace.load_lp)
+    mlp, j0 = ib[I_MLP], ib[I_LPICBF]
+    lpA = _f64(lb, ib[I_LPA], mlp * 4).reshape(mlp, 4)
+    lpb = _f64(lb, ib[I_LPB], mlp)
+    lpf = _f64(lb, ib[I_LPF], 4)
+    for i in range(l):
+        for k in range(3):
+            lpA[j0 + i, k] = A[i_cbf + i, k]
+        lpb[j0 + i] = b[i_cbf + i]
+    for r in range(mb):
+        lpb[r] = b[r]
+    flag, _ = _c_solve(ib, fb, I_CL, I_RESL, lb, lc)
+    if flag != 1:
+        return HANDOFF
+    xl = fb[ib[I_XL] : ib[I_XL] + 4]
+    ml = fb[ib[I_LAML] : ib[I_LAML] + mlp]
+    # check_lp: residual and KKT relative to 1 + |t|
+    scale = 1.0 + abs(xl[3])
+    worst = -math.inf
+    gap = 0.0
+    dual = 0.0
+    g = np.empty(4)
+    for k in range(4):
+        g[k] = lpf[k]
+    for r in range(mlp):
+        w = lpA[r, 0] * xl[0] + lpA[r, 1] * xl[1] + lpA[r, 2] * xl[2] + lpA[r, 3] * xl[3]
+        viol = w - lpb[r]
+        if viol > worst or viol != viol:
+            worst = viol
+        gap += ml[r] * viol
+        if -ml[r] > dual or ml[r] != ml[r]:
+            dual = -ml[r]
+        for k in range(4):
+            g[k] += lpA[r, k] * ml[r]
+    stat = 0.0
+    for k in range(4):
+        if abs(g[k]) > stat or g[k] != g[k]:
+            stat = abs(g[k])
+    residual = max(worst, 0.0) / scale
+    gap = abs(gap) / scale
+    if not math.isfinite(stat + gap + dual + residual):
+        return HANDOFF
+    if not (residual <= res_tol and max(stat, max(gap, dual)) <= kkt_tol):
+        return HANDOFF
+    # t* at the box-clipped LP point
+    vv = (xl[0], xl[1], xl[2])
+    if mb:
+        vv = (
+            min(max(vv[0], -b[3]), b[0]),
+            min(max(vv[1], -b[4]), b[1]),
+            min(max(vv[2], -b[5]), b[2]),
+        )
+    smin = math.inf
+    for i in range(l):
+        s = b[i_cbf + i] - (
+            A[i_cbf + i, 0] * vv[0] + A[i_cbf + i, 1] * vv[1] + A[i_cbf + i, 2] * vv[2]
+        )
+        if s < smin or s != s:
+            smin = s
+    t_star = max(0.0, -smin)
+    if not math.isfinite(t_star) or t_star > max(xl[3], 0.0) + 10 * res_tol * (1.0 + abs(xl[3])):
+        return HANDOFF
+    if t_star <= ap[AP_FEASIBLE]:
+        return HANDOFF  # the LP contradicts the solver's infeasibility claim: the rare branch
+    tau = t_star + ap[AP_LV_MARGIN] * (1.0 + t_star)
+    if ib[I_LV] != 0:  # least_violation: the QP with the CBF rows relaxed by tau, verified
+        saved = b[i_cbf:].copy()
+        for i in range(l):
+            b[i_cbf + i] += tau
+        flag, _ = _c_solve(ib, fb, I_CQ, I_RESQ, qb, qc)
+        x = fb[ib[I_XQ] : ib[I_XQ] + ib[I_N]]
+        lam = fb[ib[I_LAMQ] : ib[I_LAMQ] + ib[I_M]]
+        ok = flag == 1 and K.accept_kernel(x, lam, P, A, b, f, ap, active)
+        b[i_cbf:] = saved
+        if not ok:
+            return HANDOFF
+        v0, v1, v2 = x[0], x[1], x[2]
+        delta = x[3] if has_clf else 0.0
+        if not (math.isfinite(v0) and math.isfinite(v1) and math.isfinite(v2)):
+            return HANDOFF
+        if not math.isfinite(delta):
+            delta = 0.0
+    else:  # zero: v = 0 clipped into the box, the best delta for it
+        v0 = v1 = v2 = 0.0
+        if mb:
+            v0 = min(max(0.0, -b[3]), b[0])
+            v1 = min(max(0.0, -b[4]), b[1])
+            v2 = min(max(0.0, -b[5]), b[2])
+        delta = 0.0
+        if has_clf:
+            p0 = out[K.OUT_PSI0 : K.OUT_PSI0 + 3]
+            delta = max(0.0, p0[0] * v0 + p0[1] * v1 + p0[2] * v2 + out[K.OUT_C])
+            if not math.isfinite(delta):
+                delta = 0.0
+    # general_result: active set on the unrelaxed rows
+    act = ap[AP_ACTIVE]
+    for i in range(l):
+        s = b[i_cbf + i] - (A[i_cbf + i, 0] * v0 + A[i_cbf + i, 1] * v1 + A[i_cbf + i, 2] * v2)
+        active[i] = abs(s) <= act
+    out[K.OUT_FB] = v0
+    out[K.OUT_FB + 1] = v1
+    out[K.OUT_FB + 2] = v2
+    for k in range(3):
+        out[K.OUT_U + k] = out[K.OUT_UFF + k] + out[K.OUT_FB + k]
+    out[K.OUT_DELTA] = delta
+    out[K.OUT_FEASIBLE] = 0.0
+    out[K.OUT_STATUS] = ST_INFEASIBLE
+    return K.OK

@@ -1,0 +1,254 @@
+"""Issue 17: the whole step in one compiled call, DAQP's C solver called from numba.
+
+* the C call (geocbf_spec.fast.cdaqp): pinned version, layout check against the wrapper, and
+  every way it can be refused (hidden symbol, another version, a settings layout that does not
+  match) -- each gives a one-line note, and the controllers keep today's path with the same
+  answers;
+* the fused step (geocbf_spec.fast.fused) equals the reference numpy path on random states of a
+  4-constraint S2 spec with input bounds (~10% infeasible QPs), for both fallbacks, and the
+  infeasible steps are concluded in compiled code (no hand-over to the backend);
+* what the compiled code does not conclude still goes to ``backend.conclude``;
+* ``step_into`` writes the same result as ``step`` into preallocated arrays.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import geocbf_spec as gc
+import geocbf_spec.fast as fast_mod
+from geocbf_spec.errors import StateError, UsageError
+from geocbf_spec.fast import cdaqp
+from geocbf_spec.fast import kernels as K
+from geocbf_spec.rows import ConstraintSet
+
+ROOT = Path(__file__).resolve().parents[1]
+FIG3 = ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml"
+RTOL = 1e-12
+
+
+def _close(a, b, rtol=RTOL):
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    assert a.shape == b.shape
+    assert np.abs(a - b).max(initial=0.0) <= rtol * (1.0 + np.abs(b).max(initial=0.0)), (a, b)
+
+
+def _same(a, b):
+    _close(a.u, b.u)
+    _close(a.v, b.v)
+    _close(a.delta, b.delta)
+    assert a.status == b.status
+    assert a.feasible == b.feasible
+    assert np.array_equal(a.active, b.active)
+
+
+def _four_cones(base: ConstraintSet) -> ConstraintSet:
+    """The Fig. 3 spec's two cones and two keep-out cones (the benchmark's l = 4 set)."""
+    ang = np.array([0.0, np.pi])
+    c = np.stack([0.5 * np.cos(ang), 0.5 * np.sin(ang), np.full(2, 0.75)], axis=-1)
+    c /= np.linalg.norm(c, axis=-1, keepdims=True)
+    return ConstraintSet(
+        (*base.names, "keep_out_0", "keep_out_1"),
+        np.concatenate([base.centers, c]),
+        np.concatenate([base.b, np.full(2, 1 - np.cos(np.radians(10)))]),
+        np.concatenate([base.sign, -np.ones(2)]),
+        np.concatenate([base.gamma, np.full(2, 3.0)]),
+        np.concatenate([base.mu, np.full(2, 10.0)]),
+    )
+
+
+@pytest.fixture(scope="module")
+def fig3():
+    return gc.compile_spec(gc.load_spec(FIG3))
+
+
+def _controller(base, fallback="zero", kind="clf_cbf_qp", compiled=True, bound=40.0):
+    return gc.Controller(
+        base.manifold,
+        _four_cones(base.constraints),
+        base.clf,
+        base.reference,
+        kind=kind,
+        H=base.H,
+        lam=base.lam,
+        bounds=(np.full(3, -bound), np.full(3, bound)),
+        fallback=fallback,
+        compiled=compiled,
+    )
+
+
+def _random_states(man, n, seed):
+    rng = np.random.default_rng(seed)
+    Q = man.random_point(rng, n)
+    V = man.random_tangent(rng, Q, 4.0)
+    t = rng.uniform(0.0, 5.0, n)
+    return [(float(t[i]), Q[i], V[i]) for i in range(n)]
+
+
+def _count_conclude(ctrl, monkeypatch):
+    calls = []
+    real = ctrl.qp_backend.conclude
+
+    def counting(solved, t0):
+        calls.append(solved[2])
+        return real(solved, t0)
+
+    monkeypatch.setattr(ctrl.qp_backend, "conclude", counting)
+    return calls
+
+
+# ------------------------------------------------------------------------------- the C call
+def test_the_pinned_daqp_passes_the_layout_check():
+    assert cdaqp.AVAILABLE and cdaqp.NOTE == ""
+    assert cdaqp.check()[1] == ""
+    assert "C solver" in cdaqp.status_line()
+
+
+def test_version_output_names_the_solve_path():
+    out = subprocess.run(
+        [sys.executable, "-m", "geocbf_spec.cli", "--version"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+        check=True,
+    ).stdout
+    assert out.startswith("geocbf ") and "compiled step:" in out and len(out.splitlines()) == 1
+
+
+def test_a_hidden_symbol_turns_the_c_path_off_with_a_note():
+    def hiding():
+        raise KeyError("daqp_quadprog")
+
+    fns, note = cdaqp.check(symbols=hiding)
+    assert fns is None and "does not export" in note and "daqp_quadprog" in note
+
+
+def test_another_daqp_version_is_refused(monkeypatch):
+    monkeypatch.setattr(cdaqp, "SUPPORTED_DAQP", ("0.0.1",))
+    fns, note = cdaqp.check()
+    assert fns is None and "not a pinned version" in note
+
+
+def test_a_settings_layout_mismatch_is_refused(monkeypatch):
+    # a field read at the wrong offset (what a changed struct would look like)
+    fields = list(cdaqp.SETTINGS)
+    fields[1], fields[2] = ("dual_tol", 16, "d"), ("zero_tol", 8, "d")
+    monkeypatch.setattr(cdaqp, "SETTINGS", tuple(fields))
+    fns, note = cdaqp.check()
+    assert fns is None and "DAQPSettings.dual_tol" in note
+
+
+def test_a_wrong_answer_of_the_c_call_is_refused(monkeypatch):
+    # the known-QP comparison: a struct read at the wrong place gives other answers
+    monkeypatch.setattr(cdaqp, "RES_ITER", cdaqp.RES_EXIT)
+    fns, note = cdaqp.check()
+    assert fns is None and "known QP" in note
+
+
+@pytest.mark.parametrize("fallback", ["zero", "least_violation"])
+def test_with_the_c_path_off_the_answers_are_the_same(fig3, fallback, monkeypatch):
+    """Symbol hidden / layout refused: the compiled step keeps today's path, same results."""
+    with_c = _controller(fig3, fallback)
+    monkeypatch.setattr(cdaqp, "AVAILABLE", False)
+    without = _controller(fig3, fallback)
+    assert with_c._fast.c_path and not without._fast.c_path
+    statuses = set()
+    for t, q, v in _random_states(fig3.manifold, 150, seed=5):
+        a, b = with_c.step(t, q, v), without.step(t, q, v)
+        _same(a, b)
+        statuses.add(a.status)
+    assert {"optimal", "infeasible_fallback"} <= statuses
+
+
+# ------------------------------------------------------------------------------- the fused step
+@pytest.mark.parametrize("fallback", ["zero", "least_violation"])
+@pytest.mark.parametrize("kind", ["clf_cbf_qp", "safety_filter"])
+def test_fused_step_equals_reference_on_random_states(fig3, fallback, kind, monkeypatch):
+    fast = _controller(fig3, fallback, kind)
+    slow = _controller(fig3, fallback, kind, compiled=False)
+    handed = _count_conclude(fast, monkeypatch)
+    n_inf = 0
+    for t, q, v in _random_states(fig3.manifold, 300, seed=17):
+        a, b = fast.step(t, q, v), slow.step(t, q, v)
+        _same(a, b)
+        n_inf += a.status == "infeasible_fallback"
+        # RK4 stage points: unchecked, off the manifold
+        a, b = fast.step(t, 1.001 * q, v, check=False), slow.step(t, 1.001 * q, v, check=False)
+        _same(a, b)
+    assert n_inf >= 10  # the infeasible steps are exercised ...
+    assert handed == []  # ... and concluded in compiled code, like the optima
+
+
+def test_what_compiled_code_does_not_conclude_goes_to_the_backend(fig3, monkeypatch):
+    """A failed acceptance test (here: forced by a negative tolerance) is a HANDOFF; the backend
+    concludes it on its own checks, exactly as the reference path does."""
+    fast = _controller(fig3)
+    slow = _controller(fig3, compiled=False)
+    handed = _count_conclude(fast, monkeypatch)
+    fs = fast._fast
+    fs._fb[fs._ib_check[fast_mod.fused.I_AP] + K.AP_RES_TOL] = -1.0
+    for t, q, v in _random_states(fig3.manifold, 60, seed=2):
+        _same(fast.step(t, q, v), slow.step(t, q, v))
+    assert "optimal" in handed and "infeasible" in handed
+
+
+def test_the_solver_gets_a_copy_and_the_check_reads_the_original(fig3):
+    fast = _controller(fig3)
+    ws = fast.qp_backend.ws
+    (qb, qc, _), _ = ws.solver_buffers()
+    t, q, v = _random_states(fig3.manifold, 1, seed=3)[0]
+    fast.step(t, q, v)
+    assert not np.shares_memory(qb, qc)
+    assert np.array_equal(qb, qc)  # the copy handed to daqp was the data checked
+
+
+def test_closed_loop_is_unchanged(fig3, monkeypatch):
+    q0, v0 = gc.build.initial_state(fig3.spec)
+    a = gc.simulate(fig3, t_final=1.0, dt=2e-3, q0=q0, v0=v0)
+    monkeypatch.setattr(fast_mod, "_C_PATH", [False])
+    ctrl = fig3.replace()
+    assert not ctrl._fast.c_path
+    b = gc.simulate(ctrl, t_final=1.0, dt=2e-3, q0=q0, v0=v0)
+    for x, y in ((a.q, b.q), (a.v, b.v), (a.u, b.u)):
+        assert np.abs(x - y).max() <= 1e-9
+
+
+# ------------------------------------------------------------------------------- step_into
+@pytest.mark.parametrize("kind", gc.CONTROLLER_KINDS)
+def test_step_into_writes_what_step_returns(fig3, kind):
+    ctrl = _controller(fig3, "least_violation", kind)
+    out = ctrl.step_output()
+    u, v_, active, buf = out.u, out.v, out.active, out.buffer
+    for t, q, v in _random_states(fig3.manifold, 80, seed=9):
+        r = ctrl.step(t, q, v)
+        status = ctrl.step_into(out, t, q, v)
+        assert status == out.status == r.status
+        _same(out, r)
+        assert out.u is u and out.v is v_ and out.active is active and out.buffer is buf
+    # inputs the compiled step declines (lists) and bounds-free controllers: the same
+    t, q, v = _random_states(fig3.manifold, 1, seed=1)[0]
+    ctrl.step_into(out, t, q.tolist(), tuple(v))
+    _same(out, ctrl.step(t, q, v))
+
+
+def test_step_into_raises_what_step_raises(fig3):
+    ctrl = _controller(fig3)
+    out = ctrl.step_output()
+    t, q, v = _random_states(fig3.manifold, 1, seed=4)[0]
+    for args in ((t, 1.01 * q, v), (t, q, np.array([np.nan, 0.0, 0.0])), ("x", q, v)):
+        with pytest.raises(StateError) as e1:
+            ctrl.step(*args)
+        with pytest.raises(StateError) as e2:
+            ctrl.step_into(out, *args)
+        assert str(e1.value).split(":", 1)[1] == str(e2.value).split(":", 1)[1]
+    other = fig3.step_output()  # two constraints, not four
+    with pytest.raises(UsageError, match="step_into: out"):
+        ctrl.step_into(other, t, q, v)
+    with pytest.raises(UsageError, match="step_into: out"):
+        ctrl.step_into(None, t, q, v)  # type: ignore[arg-type]
