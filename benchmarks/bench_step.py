@@ -30,6 +30,7 @@ state in the same run, as the ratio of medians (issue 11 item 8: lists within 1.
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from pathlib import Path
@@ -169,14 +170,129 @@ def closed_loop_states(ctrl: gc.Controller, spec: object, n: int = 400) -> list:
     return [(float(run.t[i]), run.q[i], run.v[i]) for i in idx]
 
 
+def random_states(man: object, n: int, seed: int) -> list:
+    rng = np.random.default_rng(seed)
+    Q = man.random_point(rng, n)  # type: ignore[attr-defined]
+    V = man.random_tangent(rng, Q, 4.0)  # type: ignore[attr-defined]
+    t = rng.uniform(0.0, 5.0, n)
+    return [(float(t[i]), Q[i], V[i]) for i in range(n)]
+
+
+def measure_fused(ctrl: gc.Controller, states: list, reps: int) -> dict[str, list]:
+    """step, step_into, bare daqp.solve, the C solve alone; interleaved state by state."""
+    ws = ctrl.qp_backend.ws
+    fs = ctrl._fast
+    out = ctrl.step_output()
+    clock = time.perf_counter
+    rec: dict[str, list] = {k: [] for k in ("step", "into", "bare", "c", "c_in", "status")}
+    cs = fs._cq if fs.c_path else None
+    for t, q, v in states * reps:
+        t0 = clock()
+        r = ctrl.step(t, q, v)
+        t1 = clock()
+        ctrl.step_into(out, t, q, v)
+        t2 = clock()
+        daqp.solve(ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense, primal_tol=1e-9, iter_limit=1000)
+        t3 = clock()
+        if cs is not None:
+            ws.solver_qp()  # the step's QP, fresh copy
+            t4 = clock()
+            cs.solve()
+            t5 = clock()
+            rec["c"].append(t5 - t4)
+            res = cs.result_buf.view(np.float64)
+            rec["c_in"].append(res[6] + res[7])  # daqp's own solve_time + setup_time
+        rec["step"].append(t1 - t0)
+        rec["into"].append(t2 - t1)
+        rec["bare"].append(t3 - t2)
+        rec["status"].append(r.status)
+    return rec
+
+
+def fused_table(reps: int) -> None:
+    """Issue 17: random states of a 4-constraint S2 spec with input bounds (~10% infeasible)."""
+    from geocbf_spec.fast import cdaqp
+
+    print(f"\nIssue 17 (one compiled call). {cdaqp.status_line()}")
+    spec = gc.load_spec(ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml")
+    base = gc.compile_spec(spec)
+    states = random_states(base.manifold, 400, seed=17)
+    us = 1e6
+    print(
+        f"{'fallback':<16} {'states':<11} {'n':>5} {'step med':>9} {'step p99':>9} "
+        f"{'mean':>7} {'into med':>9} {'bare med':>9} {'bare p99':>9} {'step/bare':>9} "
+        f"{'C call':>7} {'C in':>6}"
+    )
+    for fallback in ("zero", "least_violation"):
+        ctrl = gc.Controller(
+            base.manifold, constraint_set(base.constraints, 4), base.clf, base.reference,
+            kind="clf_cbf_qp", H=base.H, lam=base.lam,
+            bounds=(np.full(3, -40.0), np.full(3, 40.0)), fallback=fallback,
+        )  # fmt: skip
+        measure_fused(ctrl, states[:20], 1)  # compile / warm up
+        rec = measure_fused(ctrl, states, reps)
+        st = np.array(rec["status"])
+        for label, mask in (
+            ("all", np.ones(len(st), bool)),
+            ("optimal", st == "optimal"),
+            ("infeasible", st != "optimal"),
+        ):
+            if not mask.any():
+                continue
+            pick = {k: np.asarray(v)[mask] for k, v in rec.items() if k != "status" and v}
+            s, b = pick["step"], pick["bare"]
+            c = (
+                f"{np.median(pick['c']) * us:7.2f} {np.median(pick['c_in']) * us:6.2f}"
+                if "c" in pick
+                else ""
+            )
+            print(
+                f"{fallback:<16} {label:<11} {int(mask.sum()):>5} {np.median(s) * us:9.1f} "
+                f"{np.percentile(s, 99) * us:9.1f} {s.mean() * us:7.1f} "
+                f"{np.median(pick['into']) * us:9.1f} {np.median(b) * us:9.1f} "
+                f"{np.percentile(b, 99) * us:9.1f} {np.median(s) / np.median(b):9.2f} {c}"
+            )
+    print(
+        "  (step/bare: ratio of medians; 'C call': one daqp_quadprog through the compiled "
+        "call from Python; 'C in': daqp's own solve+setup time, the floor)"
+    )
+
+
+def simulate_table() -> None:
+    """Per-RK4-step cost of simulate, C path on and off (Fig. 3 spec, 4 s at dt = 1e-3)."""
+    import geocbf_spec.fast as fast_mod
+
+    spec = gc.load_spec(ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml")
+    q0, v0 = initial_state(spec)
+    print("\nsimulate, per RK4 step (Fig. 3 spec, 4000 steps; microseconds)")
+    for label, on in (("C path", True), ("daqp.solve path", False)):
+        fast_mod._C_PATH[0] = on
+        try:
+            ctrl = gc.compile_spec(spec)
+            gc.simulate(ctrl, t_final=0.05, dt=1e-3, q0=q0, v0=v0)  # warm up
+            best = math.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                run = gc.simulate(ctrl, t_final=4.0, dt=1e-3, q0=q0, v0=v0)
+                best = min(best, (time.perf_counter() - t0) / (len(run.t) - 1))
+        finally:
+            fast_mod._C_PATH[0] = True
+        print(f"  {label:<18} {best * 1e6:8.1f}  (best of 3)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--inputs-only", action="store_true", help="only table 3 (input forms)")
+    ap.add_argument("--fused-only", action="store_true", help="only the issue 17 tables")
     args = ap.parse_args()
     reps = 3 if args.quick else 10
     if args.inputs_only:
         input_table(reps)
+        return
+    if args.fused_only:
+        fused_table(reps)
+        simulate_table()
         return
 
     spec = gc.load_spec(ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml")
@@ -218,6 +334,8 @@ def main() -> None:
             print(row(label, n, bounded, *measure(ctrl, states, reps if compiled else 1)))
 
     input_table(reps)
+    fused_table(reps)
+    simulate_table()
 
 
 if __name__ == "__main__":

@@ -118,6 +118,9 @@ def test_natural_inputs_stay_on_the_compiled_path(base: str, form: str) -> None:
         return code
 
     fs._kernel = counting  # the FastStep is internal (not frozen); the Controller is
+    if fs.c_path:  # issue 17: QP kinds run rows + C solve in the one fused kernel
+        real = fs._qp_kernel
+        fs._qp_kernel = counting
     for t, q, v in states(ctrl):
         qq, vv = FORMS[form](q), FORMS[form](v)
         # the same numbers as float64 arrays (float32 rounds the state: compare like with like)

@@ -118,10 +118,10 @@ class DaqpBackend(QPBackendBase):
         d = self.__dict__
         if daqp.solve is not _SHIPPED_SOLVE or "_solve_qp" in d or "_solve_lp" in d:
             return False
-        if "solve_loaded" in d or "_call" in d:
+        if "solve_loaded" in d or "_call" in d or "solve_loaded" in _OWN:
             return False
-        for name, fn in _SHIPPED_HOOKS:
-            if getattr(getattr(self, name), "__func__", None) is not fn:
+        for cls_dict, name, fn in _SHIPPED_HOOKS:  # ~30 ns each: live views of the class dicts
+            if cls_dict.get(name) is not fn:
                 return False
         return True
 
@@ -154,8 +154,9 @@ class DaqpBackend(QPBackendBase):
 
 
 _SHIPPED_SOLVE = daqp.solve
+_OWN = vars(DaqpBackend)
 _SHIPPED_HOOKS = tuple(
-    (name, vars(cls)[name])
+    (vars(cls), name, vars(cls)[name])
     for name, cls in (
         ("_call", DaqpBackend),
         ("_solve_qp", DaqpBackend),

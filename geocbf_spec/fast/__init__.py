@@ -134,6 +134,7 @@ class FastStep:
         gp[K.GP_H_INV : K.GP_H_INV + 9] = ctrl.H_inv.ravel()
         gp[K.GP_CLF_DEGENERATE] = DEFAULT.clf_degenerate  # what min_norm_feedback uses
         self.closed_form = backend is None
+        self.c_path = False  # set by _pack_c (QP kinds, the C path available)
         self.no_active = np.zeros(l, dtype=bool)
         self.nout = K.out_size(l)
         o = K.OUT_G
@@ -166,7 +167,6 @@ class FastStep:
         ap[K.AP_RES_TOL] = tol.qp_residual
         ap[K.AP_KKT_TOL] = tol.qp_optimality
         self.ap = ap
-        self.c_path = False
         if cdaqp.AVAILABLE and _C_PATH[0]:
             self._pack_c(ws, backend, ctrl.fallback)
         self._bind()
@@ -316,6 +316,12 @@ class FastStep:
             s[9:12] = ref.xi
             s[12:15] = ref.a
         out = self._alloc(self.nout)
+        if self.c_path and self.backend.solves_through_daqp():
+            ws = self.ws
+            if ws.any_dropped:  # flags of a degenerate step on the reference path: none here
+                ws.dropped.fill(False)
+                ws.any_dropped = False
+            return self._run_c(t, q, v, check, t0, out, np.empty(self.l_qp, dtype=bool))
         code = self._kernel(t, q, v, out, *(self._args_check if check else self._args_nocheck))
         if code != K.OK:
             return None
@@ -328,8 +334,6 @@ class FastStep:
         if ws.any_dropped:  # flags of a degenerate step on the reference path: none here
             ws.dropped.fill(False)
             ws.any_dropped = False
-        if self.c_path and self.backend.solves_through_daqp():
-            return self._run_c(t, q, v, check, t0, out, np.empty(self.l_qp, dtype=bool))
         rows = self._rows(out)
         backend = self.backend
         try:
