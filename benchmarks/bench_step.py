@@ -216,7 +216,7 @@ def fused_table(reps: int) -> None:
     print(f"\nIssue 17 (one compiled call). {cdaqp.status_line()}")
     spec = gc.load_spec(ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml")
     base = gc.compile_spec(spec)
-    states = random_states(base.manifold, 400, seed=17)
+    pool = random_states(base.manifold, 2000, seed=17)
     us = 1e6
     print(
         f"{'fallback':<16} {'states':<11} {'n':>5} {'step med':>9} {'step p99':>9} "
@@ -229,11 +229,16 @@ def fused_table(reps: int) -> None:
             kind="clf_cbf_qp", H=base.H, lam=base.lam,
             bounds=(np.full(3, -40.0), np.full(3, 40.0)), fallback=fallback,
         )  # fmt: skip
+        # a state set in which 10% of the QPs are infeasible (uniform random states: ~45%)
+        ok = [x for x in pool if ctrl.step(*x).status == "optimal"]
+        bad = [x for x in pool if ctrl.step(*x).status != "optimal"]
+        states = ok[:360] + bad[:40]
+        np.random.default_rng(0).shuffle(states)  # type: ignore[arg-type]
         measure_fused(ctrl, states[:20], 1)  # compile / warm up
         rec = measure_fused(ctrl, states, reps)
         st = np.array(rec["status"])
         for label, mask in (
-            ("all", np.ones(len(st), bool)),
+            ("10% infeas.", np.ones(len(st), bool)),
             ("optimal", st == "optimal"),
             ("infeasible", st != "optimal"),
         ):
@@ -325,8 +330,10 @@ def main() -> None:
         spec = gc.load_spec(path)
         base = gc.compile_spec(spec)
         states = closed_loop_states(base, spec)
-        for compiled in (True, False):
-            ctrl = base.replace(compiled=compiled)
+        variants = [(True, base.bounds), (False, base.bounds)]
+        variants += [(True, None)] if base.bounds is not None else []
+        for compiled, bounds in variants:
+            ctrl = base.replace(compiled=compiled, bounds=bounds)
             ctrl.step(*states[0])
             label = f"{path.stem[:19]}{'' if compiled else '-ref'}"
             bounded = ctrl.bounds is not None
