@@ -334,6 +334,11 @@ class Controller:
     def __delattr__(self, name: str) -> None:
         raise UsageError(_immutable(name))
 
+    def __reduce__(self) -> tuple[Any, tuple[dict[str, Any]]]:
+        # copy.deepcopy and pickle rebuild from the configuration: the compiled step holds the
+        # addresses of its own buffers (and views into one workspace), which a copy would share
+        return (_rebuild, (self.config(),))
+
     @property
     def qp_backend(self) -> Any:
         """The compiled QP backend (:mod:`geocbf_spec.compiler`), None for the closed-form kinds.
@@ -581,6 +586,10 @@ class Controller:
 
 
 _SPEC_KEYS = {"lambda": "lam", "input_bounds": "bounds"}  # spec key -> Controller argument
+
+
+def _rebuild(config: dict[str, Any]) -> Controller:
+    return Controller(**config)
 
 
 def _immutable(name: str) -> str:

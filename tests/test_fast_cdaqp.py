@@ -252,3 +252,25 @@ def test_step_into_raises_what_step_raises(fig3):
         ctrl.step_into(other, t, q, v)
     with pytest.raises(UsageError, match="step_into: out"):
         ctrl.step_into(None, t, q, v)  # type: ignore[arg-type]
+
+
+def test_step_output_arrays_cannot_be_swapped(fig3):
+    out = _controller(fig3).step_output()
+    for name in ("u", "v", "active", "buffer"):
+        with pytest.raises(AttributeError):
+            setattr(out, name, np.zeros(3))
+
+
+def test_a_deep_copy_is_a_rebuilt_controller(fig3):
+    """copy.deepcopy used to copy the workspace's views apart from their buffer (the solver then
+    saw stale data); with the C path it would share raw addresses. It now rebuilds."""
+    import copy
+
+    ctrl = _controller(fig3, "least_violation")
+    ref = _controller(fig3, "least_violation", compiled=False)
+    twin = copy.deepcopy(ctrl)
+    assert twin is not ctrl and twin._fast is not ctrl._fast
+    assert not np.shares_memory(twin._fast._fb, ctrl._fast._fb)
+    del ctrl
+    for t, q, v in _random_states(fig3.manifold, 60, seed=8):
+        _same(twin.step(t, q, v), ref.step(t, q, v))

@@ -492,18 +492,45 @@ class StepOutput:
     :class:`~geocbf_spec.controller.StepResult`. Copy what you keep: the next step overwrites it.
     """
 
-    __slots__ = ("active", "buffer", "delta", "feasible", "owner", "solve_time", "status", "u", "v")
+    __slots__ = ("_active", "_buffer", "_owner", "_u", "_v", "delta", "feasible", "solve_time",
+                 "status")  # fmt: skip
 
     def __init__(self, owner: FastStep | None, n_active: int, nout: int) -> None:
-        self.owner = owner
-        self.buffer = np.zeros(nout)
-        self.u = self.buffer[K.OUT_U : K.OUT_U + 3]
-        self.v = self.buffer[K.OUT_FB : K.OUT_FB + 3]
-        self.active = np.zeros(n_active, dtype=bool)
+        self._owner = owner
+        self._buffer = np.zeros(nout)
+        self._u = self._buffer[K.OUT_U : K.OUT_U + 3]
+        self._v = self._buffer[K.OUT_FB : K.OUT_FB + 3]
+        self._active = np.zeros(n_active, dtype=bool)
         self.delta = 0.0
         self.status = ""
         self.feasible = False
         self.solve_time = 0.0
+
+    # the arrays are fixed (read-only attributes): the compiled step writes into these objects
+    @property
+    def u(self) -> np.ndarray:
+        """(3,) total input ``u_ff + v``."""
+        return self._u
+
+    @property
+    def v(self) -> np.ndarray:
+        """(3,) feedback part."""
+        return self._v
+
+    @property
+    def active(self) -> np.ndarray:
+        """(l,) bool, CBF rows active at the solution."""
+        return self._active
+
+    @property
+    def buffer(self) -> np.ndarray:
+        """The compiled step's rows buffer (``kernels.OUT_*`` layout)."""
+        return self._buffer
+
+    @property
+    def owner(self) -> FastStep | None:
+        """The compiled step this output belongs to (None without one)."""
+        return self._owner
 
     def __repr__(self) -> str:
         return (
