@@ -296,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .fast.cdaqp import status_line  # which solve the compiled step uses (issue 17)
 
     p.add_argument(
-        "--version", action="version", version=f"geocbf {package_version()}; {status_line()}"
+        "--version", action="version", version=f"geocbf {package_version()} ({status_line()})"
     )
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 

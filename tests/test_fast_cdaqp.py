@@ -118,7 +118,7 @@ def test_version_output_names_the_solve_path():
         env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
         check=True,
     ).stdout
-    assert out.startswith("geocbf ") and "compiled step:" in out and len(out.splitlines()) == 1
+    assert out.startswith("geocbf ") and "(compiled step:" in out and len(out.splitlines()) == 1
 
 
 def test_a_hidden_symbol_turns_the_c_path_off_with_a_note():

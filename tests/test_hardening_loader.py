@@ -19,6 +19,7 @@ from test_spec_bad_inputs import R3
 import geocbf_spec
 from geocbf_spec import cli
 from geocbf_spec.errors import SpecError, UsageError
+from geocbf_spec.fast.cdaqp import status_line
 from geocbf_spec.io import package_version
 from geocbf_spec.spec import (
     MAX_BYTES,
@@ -456,7 +457,8 @@ def test_max_steps_is_passed_to_an_api_that_takes_it() -> None:
 def test_version() -> None:
     res = run_cli("--version")
     assert res.returncode == 0, res.stderr
-    assert res.stdout.strip() == f"geocbf {package_version()}"
+    # issue 17: the one-line note on which solve the compiled step uses
+    assert res.stdout.strip() == f"geocbf {package_version()} ({status_line()})"
     assert res.stdout.strip().split()[1] == geocbf_spec.__version__
 
 

@@ -287,5 +287,5 @@ def status_line() -> str:
     except Exception:
         version = "?"
     if AVAILABLE:
-        return f"compiled step: DAQP's C solver (daqp {version})"
-    return f"compiled step: daqp.solve through Python (the C path is off: {NOTE})"
+        return f"compiled step: DAQP's C solver, daqp {version}"
+    return f"compiled step: daqp.solve through Python, daqp {version}; the C path is off: {NOTE}"
