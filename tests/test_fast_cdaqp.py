@@ -104,7 +104,8 @@ def _count_conclude(ctrl, monkeypatch):
 
 # ------------------------------------------------------------------------------- the C call
 def test_the_pinned_daqp_passes_the_layout_check():
-    assert cdaqp.AVAILABLE and cdaqp.NOTE == ""
+    fns, note = cdaqp.state()
+    assert fns is not None and note == "" and set(fns) == set(cdaqp.SYMBOLS)
     assert cdaqp.check()[1] == ""
     assert "C solver" in cdaqp.status_line()
 
@@ -155,7 +156,7 @@ def test_a_wrong_answer_of_the_c_call_is_refused(monkeypatch):
 def test_with_the_c_path_off_the_answers_are_the_same(fig3, fallback, monkeypatch):
     """Symbol hidden / layout refused: the compiled step keeps today's path, same results."""
     with_c = _controller(fig3, fallback)
-    monkeypatch.setattr(cdaqp, "AVAILABLE", False)
+    monkeypatch.setattr(cdaqp, "_STATE", [(None, "daqp's shared library does not export x")])
     without = _controller(fig3, fallback)
     assert with_c._fast.c_path and not without._fast.c_path
     statuses = set()

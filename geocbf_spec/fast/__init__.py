@@ -3,7 +3,7 @@
 :func:`make_fast_step` packs a controller's numerical objects into flat arrays once;
 :meth:`FastStep.run` then does a step in one compiled call (:func:`.fused.qp_step`: rows, QP
 data, DAQP's C solver through :mod:`.cdaqp`, the acceptance test and, for an infeasible QP, the
-fallback). Where the C path is off (:data:`.cdaqp.NOTE` says why) it does today's two compiled
+fallback). Where the C path is off (:func:`.cdaqp.state` says why) it does today's two compiled
 calls around the backend's ``daqp.solve``. Before the solve it declines (returns None) on
 anything unusual -- the controller then takes the reference numpy path, which owns every error
 message; after the solve, anything the compiled code does not conclude is concluded by the
@@ -167,11 +167,12 @@ class FastStep:
         ap[K.AP_RES_TOL] = tol.qp_residual
         ap[K.AP_KKT_TOL] = tol.qp_optimality
         self.ap = ap
-        if cdaqp.AVAILABLE and _C_PATH[0]:
-            self._pack_c(ws, backend, ctrl.fallback)
+        fns = cdaqp.state()[0] if _C_PATH[0] else None
+        if fns is not None:
+            self._pack_c(ws, backend, ctrl.fallback, fns)
         self._bind()
 
-    def _pack_c(self, ws: Any, backend: DaqpBackend, fallback: str) -> None:
+    def _pack_c(self, ws: Any, backend: DaqpBackend, fallback: str, fns: dict[str, int]) -> None:
         """Everything :func:`.fused.qp_step` reads, in one int64 and one float64 array."""
         from . import fused as F
 
@@ -202,8 +203,6 @@ class FastStep:
         )
         self.centers = views["centers"].reshape(self.centers.shape)
         self.cpar = views["cpar"].reshape(self.cpar.shape)
-        fns = cdaqp.FUNCTIONS
-        assert fns is not None  # cdaqp.AVAILABLE
         settings = cdaqp.make_settings(fns, backend.primal_tol, backend.iter_limit)
         fn = fns["daqp_quadprog"]
         (qb, qc, q_args), (lb, lc, l_args) = ws.solver_buffers()

@@ -6,12 +6,13 @@ numba's nopython mode by its address, so the compiled step (:mod:`geocbf_spec.fa
 build the rows, solve and check in one call, without daqp's Python wrapper.
 
 The C structs (``DAQPProblem``, ``DAQPSettings``, ``DAQPResult``) are laid out here by hand, so
-the layout is pinned (:data:`SUPPORTED_DAQP`) and checked when this module is imported
-(:func:`check`): the default settings must be the Python wrapper's defaults at the expected
-offsets, and a few known QPs (optimal with active rows, infeasible, the zero-Hessian LP) must give
-bit-for-bit the wrapper's ``x``, multipliers, exit flag and iteration count. On any mismatch, a
-missing symbol or another daqp version, :data:`NOTE` says why in one line (``geocbf --version``
-and the benchmark print it) and the compiled step keeps today's path (``daqp.solve``).
+the layout is pinned (:data:`SUPPORTED_DAQP`) and checked before the first use (:func:`check`,
+run once by :func:`state`): the default settings must be the Python wrapper's defaults at the
+expected offsets, and a few known QPs (optimal with active rows, infeasible, the zero-Hessian
+LP) must give bit for bit the wrapper's ``x``, multipliers, exit flag and iteration count. On
+any mismatch, a missing symbol or another daqp version, :func:`state` says why in one line
+(``geocbf --version`` and the benchmark print it) and the compiled step keeps today's path
+(``daqp.solve``).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "NOTE", "SUPPORTED_DAQP", "CSolver", "ccall3", "check", "status_line"]
+__all__ = ["SUPPORTED_DAQP", "CSolver", "ccall3", "check", "state", "status_line"]
 
 SUPPORTED_DAQP: tuple[str, ...] = ("0.11.0",)
 """daqp versions whose struct layouts (below) were read off and verified (x86-64, LP64)."""
@@ -276,8 +277,16 @@ def check(symbols: Any = None) -> tuple[dict[str, int] | None, str]:
     return fns, ""
 
 
-FUNCTIONS, NOTE = check()
-AVAILABLE = FUNCTIONS is not None
+_STATE: list[tuple[dict[str, int] | None, str]] = []
+
+
+def state() -> tuple[dict[str, int] | None, str]:
+    """:func:`check`, run once, on first use (the first compiled QP step built, or
+    :func:`status_line`): ``(addresses, "")`` or ``(None, note)``. Checking at first use rather
+    than at import spares commands that never step (``geocbf schema``, ...) numba's start-up."""
+    if not _STATE:
+        _STATE.append(check())
+    return _STATE[0]
 
 
 def status_line() -> str:
@@ -286,6 +295,7 @@ def status_line() -> str:
         version = metadata.version("daqp")
     except Exception:
         version = "?"
-    if AVAILABLE:
+    fns, note = state()
+    if fns is not None:
         return f"compiled step: DAQP's C solver, daqp {version}"
-    return f"compiled step: daqp.solve through Python, daqp {version}; the C path is off: {NOTE}"
+    return f"compiled step: daqp.solve through Python, daqp {version}; the C path is off: {note}"
