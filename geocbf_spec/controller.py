@@ -334,10 +334,10 @@ class Controller:
     def __delattr__(self, name: str) -> None:
         raise UsageError(_immutable(name))
 
-    def __reduce__(self) -> tuple[Any, tuple[dict[str, Any]]]:
+    def __reduce__(self) -> tuple[Any, tuple[type, dict[str, Any]]]:
         # copy.deepcopy and pickle rebuild from the configuration: the compiled step holds the
         # addresses of its own buffers (and views into one workspace), which a copy would share
-        return (_rebuild, (self.config(),))
+        return (_rebuild, (type(self), self.config()))
 
     @property
     def qp_backend(self) -> Any:
@@ -588,8 +588,8 @@ class Controller:
 _SPEC_KEYS = {"lambda": "lam", "input_bounds": "bounds"}  # spec key -> Controller argument
 
 
-def _rebuild(config: dict[str, Any]) -> Controller:
-    return Controller(**config)
+def _rebuild(cls: type[Controller], config: dict[str, Any]) -> Controller:
+    return cls(**config)
 
 
 def _immutable(name: str) -> str:

@@ -275,3 +275,14 @@ def test_a_deep_copy_is_a_rebuilt_controller(fig3):
     del ctrl
     for t, q, v in _random_states(fig3.manifold, 60, seed=8):
         _same(twin.step(t, q, v), ref.step(t, q, v))
+
+
+def test_a_deep_copy_keeps_the_class(fig3):
+    import copy
+
+    class Mine(gc.Controller):
+        pass
+
+    mine = Mine(**fig3.config())
+    twin = copy.deepcopy(mine)
+    assert type(twin) is Mine and twin.config().keys() == mine.config().keys()
