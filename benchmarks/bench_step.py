@@ -223,12 +223,17 @@ def fused_table(reps: int) -> None:
         f"{'mean':>7} {'into med':>9} {'bare med':>9} {'bare p99':>9} {'step/bare':>9} "
         f"{'C call':>7} {'C in':>6}"
     )
-    for fallback in ("zero", "least_violation"):
+    import geocbf_spec.fast as fast_mod
+
+    for fallback, c_on in (("zero", True), ("least_violation", True), ("zero", False)):
+        fast_mod._C_PATH[0] = c_on  # off: today's path (daqp.solve, numpy conclusion)
         ctrl = gc.Controller(
             base.manifold, constraint_set(base.constraints, 4), base.clf, base.reference,
             kind="clf_cbf_qp", H=base.H, lam=base.lam,
             bounds=(np.full(3, -40.0), np.full(3, 40.0)), fallback=fallback,
         )  # fmt: skip
+        fast_mod._C_PATH[0] = True
+        label_fb = fallback if c_on else f"{fallback} (no C)"
         # a state set in which 10% of the QPs are infeasible (uniform random states: ~45%)
         ok = [x for x in pool if ctrl.step(*x).status == "optimal"]
         bad = [x for x in pool if ctrl.step(*x).status != "optimal"]
@@ -252,7 +257,7 @@ def fused_table(reps: int) -> None:
                 else ""
             )
             print(
-                f"{fallback:<16} {label:<11} {int(mask.sum()):>5} {np.median(s) * us:9.1f} "
+                f"{label_fb:<16} {label:<11} {int(mask.sum()):>5} {np.median(s) * us:9.1f} "
                 f"{np.percentile(s, 99) * us:9.1f} {s.mean() * us:7.1f} "
                 f"{np.median(pick['into']) * us:9.1f} {np.median(b) * us:9.1f} "
                 f"{np.percentile(b, 99) * us:9.1f} {np.median(s) / np.median(b):9.2f} {c}"
