@@ -154,6 +154,15 @@ class Shape(ABC):
         """One line for ``geocbf check`` (shape, keep, parameters in natural units)."""
         return self.name
 
+    def singular_speed_limit(
+        self, man: Manifold, component: SingularComponent, gamma: float, mu: float
+    ) -> tuple[float, str] | None:
+        """On a component of D in C, where ``phi0 = 0`` and the hard row reduces to
+        ``phi1 + mu h^3 >= 0`` for every input: the speed above which it fails and the reduced
+        row in words, for ``verify``'s report. None (the default) when there is no closed form;
+        ``verify`` samples the component either way."""
+        return None
+
 
 class AmbientShape(Shape):
     """A relative-degree-2 shape in the ambient general form of MATH.md section 8.

@@ -229,7 +229,8 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
     spec
         The spec.
     state
-        ``{"q": ..., "v": ..., "t": ...}`` (``t`` is recorded; feasibility does not depend on it).
+        ``{"q": ..., "v": ..., "t": ...}``: the constraints are evaluated at ``t`` when one of
+        them moves (otherwise ``t`` is only recorded: feasibility does not depend on it).
 
     Returns
     -------
@@ -264,7 +265,7 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
     qp = audit_controller(ctx)
     qp.check_state(q, v)  # StateError (exit 2) when of the wrong shape or not on the manifold
     with np.errstate(all="ignore"):
-        an = ctx.analyse(q[None], v[None])
+        an = ctx.analyse(q[None], v[None], float(t))
     rows_ok = np.isfinite(an.rows.g).all() and np.isfinite(an.rows.h).all()
     if not (rows_ok and np.isfinite(an.margin.margin).all()):
         raise StateError(
@@ -281,7 +282,7 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
         "input_box": {"lower": ctx.lo.tolist(), "upper": ctx.hi.tolist()},
     }
     try:
-        out.update(recheck_state(ctx, q, v, qp))
+        out.update(recheck_state(ctx, q, v, qp, float(t)))
     except StateError as exc:  # pragma: no cover
         raise UsageError(f"--replay: {exc}") from exc
     out["infeasible"] = out["margin"] < -ctx.tol.audit_margin

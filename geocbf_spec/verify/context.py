@@ -30,7 +30,9 @@ class Analysis:
     Attributes
     ----------
     rows
-        The CLF/CBF rows (at ``t = 0``; the CBF rows and the box do not depend on t).
+        The CLF/CBF rows: the CLF at the reference at ``t = 0``, the CBF rows at the states'
+        times (``t = 0`` when no constraint moves: the CBF rows and the box then do not depend
+        on t).
     in_c : (S,) bool
         ``g_i >= 0`` and ``h_i >= 0`` for every i.
     phi0_norm : (S, l)
@@ -67,6 +69,9 @@ class VerifyContext:
         self.tol = tolerances
         self.manifold: Manifold = build_manifold(spec.system)
         self.constraints: ConstraintSet = build_constraints(spec)
+        self.moving = bool(self.constraints.moving)
+        """Some constraint moves: feasibility depends on t (states carry a time)."""
+        self.t_final = float(spec.simulation.t_final)
         self.clf: CLFParams = build_clf(spec)
         self.reference = make_reference(spec.reference)
         self.ref0: Reference = self.reference(0.0)
@@ -80,25 +85,33 @@ class VerifyContext:
             self.box_source = "qp.input_bounds"
         # refuse before any work
         self.candidates = check_margin_size(self.constraints.size, self.lo.shape[0])
-        self.domain = Domain.from_spec(spec, self.manifold, self.seed)
+        self.domain = Domain.from_spec(
+            spec, self.manifold, self.seed, self.t_final if self.moving else None
+        )
 
     def aux_domain(self, stream: int) -> Domain:
         """A domain with another seed-derived shift (independent auxiliary point sets)."""
         d = self.domain
         shift = np.random.default_rng([self.seed, 0x6765, int(stream)]).random(d.dim)
-        return Domain(d.manifold, d.box, d.velocity_bound, shift)
+        return Domain(d.manifold, d.box, d.velocity_bound, shift, d.t_final)
 
-    def rows(self, q: Array, v: Array) -> Rows:
-        """Batched rows at ``t = 0``."""
-        return evaluate_rows(self.manifold, self.constraints, self.clf, q, v, self.ref0)
+    def times(self, t: Any) -> Any:
+        """The time argument of the constraint rows: ``t`` when a constraint moves, else 0.0."""
+        return t if self.moving else 0.0
 
-    def analyse(self, q: Array, v: Array, *, only_in_c: bool = False) -> Analysis:
-        """Rows, membership of C, distances to D and margins at a batch of states.
+    def rows(self, q: Array, v: Array, t: Any = 0.0) -> Rows:
+        """Batched rows; the constraints at ``t`` (float or ``(S,)``) when one moves."""
+        return evaluate_rows(
+            self.manifold, self.constraints, self.clf, q, v, self.ref0, t=self.times(t)
+        )
+
+    def analyse(self, q: Array, v: Array, t: Any = 0.0, *, only_in_c: bool = False) -> Analysis:
+        """Rows, membership of C, distances to D and margins at a batch of states (at ``t``).
 
         With ``only_in_c`` the margins are computed for the states in C only (NaN elsewhere,
         multipliers 0): the sampling pipeline rejects the others anyway.
         """
-        r = self.rows(q, v)
+        r = self.rows(q, v, t)
         S = r.g.shape[0]
         if self.constraints.size:
             in_c = (r.g >= 0.0).all(axis=-1) & (r.h >= 0.0).all(axis=-1)
@@ -120,6 +133,19 @@ class VerifyContext:
         """Unit-scaled rows ``(a, b)`` of a batch of rows."""
         a, b, _ = scaled_rows(r.phi0, r.phi1, r.h, self.constraints.mu, self.tol.degenerate_row)
         return a, b
+
+    def distance_to_d(self, q: Array, t: Any = 0.0) -> Array:
+        """``(S,)`` configuration distance of ``q`` (at ``t``) to D_CBF: the smallest
+        ``shape.singular_distance`` over every block (``inf`` where no block has a
+        configuration part of D)."""
+        S = q.shape[0]
+        out = np.full(S, np.inf)
+        tt = self.times(t)
+        for blk in self.constraints.blocks:
+            d = np.asarray(blk.shape.singular_distance(self.manifold, tt, q), dtype=float)
+            if d.size:
+                out = np.minimum(out, d.reshape(S, -1).min(axis=-1))
+        return out
 
 
 def distance_to_dcbf(man: Manifold, q: Array, centers: Array) -> Array:

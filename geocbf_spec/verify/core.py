@@ -53,7 +53,7 @@ from ..manifolds.base import matvec
 from ..progress import format_duration
 from ..textsafe import shown_value as _shown
 from ..tolerances import DEFAULT
-from .context import VerifyContext, distance_to_dcbf
+from .context import VerifyContext
 from .feasibility import CLUSTER_EDGES, ChunkSummary, merge_summaries
 from .limits import MAX_SCHEDULER_TIMEOUT, MAX_SEED
 from .margin import margin_linprog
@@ -251,16 +251,17 @@ def clopper_pearson_upper(k: int, n: int, beta: float) -> float:
 
 def _draw_in_c(
     ctx: VerifyContext, stream: int, n: int, cap_factor: int = 200
-) -> tuple[Array, Array, int]:
-    """``n`` states of an auxiliary sequence that are in C (fewer if C is tiny)."""
+) -> tuple[Array, Array, Any, int]:
+    """``n`` states ``(q, v, t)`` of an auxiliary sequence that are in C (fewer if C is tiny);
+    ``t`` is ``(n,)`` when a constraint moves, else 0.0."""
     dom = ctx.aux_domain(stream)
-    qs, vs = [], []
+    qs, vs, ts = [], [], []
     got = drawn = 0
     batch = max(256, 4 * n)
     while got < n and drawn < cap_factor * max(n, 64):
         idx = np.arange(drawn, drawn + batch)
-        q, v = dom.states(idx)
-        r = ctx.rows(q, v)
+        q, v, t = dom.timed_states(idx)
+        r = ctx.rows(q, v, t)
         inc = (
             (r.g >= 0).all(-1) & (r.h >= 0).all(-1)
             if ctx.constraints.size
@@ -268,11 +269,19 @@ def _draw_in_c(
         )
         qs.append(q[inc])
         vs.append(v[inc])
+        if np.ndim(t):
+            ts.append(t[inc])
         got += int(inc.sum())
         drawn += batch
     q = np.concatenate(qs)[:n]
     v = np.concatenate(vs)[:n]
-    return q, v, drawn
+    t_out: Any = np.concatenate(ts)[:n] if ts else 0.0
+    return q, v, t_out, drawn
+
+
+def _at(t: Any, sel: Any) -> Any:
+    """``t[sel]`` for an array of times, ``t`` itself for the float of a static set."""
+    return t[sel] if np.ndim(t) else t
 
 
 def _perturb(ctx: VerifyContext, q: Array, v: Array, rho: float, U: Array) -> tuple[Array, Array]:
@@ -349,9 +358,13 @@ def audit_controller(ctx: VerifyContext) -> Controller:
 _audit_controller = audit_controller
 
 
-def recheck_state(ctx: VerifyContext, q: Array, v: Array, qp: Controller | None = None) -> dict:
-    """Independent re-check of one state: linprog margin and the QP backend's verdict."""
-    r = ctx.rows(q[None], v[None])
+def recheck_state(
+    ctx: VerifyContext, q: Array, v: Array, qp: Controller | None = None, t: float = 0.0
+) -> dict:
+    """Independent re-check of one state (at ``t`` when a constraint moves): linprog margin and
+    the QP backend's verdict."""
+    t = float(ctx.times(t))
+    r = ctx.rows(q[None], v[None], t)
     a, b = ctx.scaled(r)
     note = None
     try:
@@ -365,7 +378,7 @@ def recheck_state(ctx: VerifyContext, q: Array, v: Array, qp: Controller | None 
         out["linprog_note"] = note
     if qp is not None:
         try:
-            res = qp.step(0.0, q, v)
+            res = qp.step(t, q, v)
             out["qp_status"] = res.status
             out["qp_feasible"] = bool(res.feasible)
         except StateError as exc:  # pragma: no cover - states come from the manifold maps
@@ -384,19 +397,21 @@ def _counterexample(
     qp: Controller | None,
     where: str,
     dist_d: float | None = None,
+    t: float = 0.0,
 ) -> dict[str, Any]:
-    r = ctx.rows(q[None], v[None])
-    ce = _state_json(ctx.manifold, q, v)
+    t = float(ctx.times(t))
+    r = ctx.rows(q[None], v[None], t)
+    ce = _state_json(ctx.manifold, q, v, t)
     ce["margin"] = float(margin)
     ce["binding_rows"] = _binding_names(ctx, lam)
     ce["where"] = where
     if dist_d is None:
-        dist_d = float(distance_to_dcbf(ctx.manifold, q[None], ctx.constraints.centers)[0])
+        dist_d = float(ctx.distance_to_d(q[None], t)[0])
     ce["distance_to_D"] = _num(dist_d)
     ce["phi0_norm"] = np.linalg.norm(r.phi0[0], axis=-1).tolist()
     ce["g"] = r.g[0].tolist()
     ce["h"] = r.h[0].tolist()
-    ce.update(recheck_state(ctx, q, v, qp))
+    ce.update(recheck_state(ctx, q, v, qp, t))
     return ce
 
 
@@ -537,6 +552,152 @@ def plan_text(plan: dict[str, Any]) -> str:
 
 
 # ---------------------------------------------------------------------------- singular set
+def _d_components(ctx: VerifyContext) -> list[tuple[int, Any, list[Any]]]:
+    """``(i, shape, components)`` for every constraint ``i`` (user order): the components of
+    D_CBF,i from its block's ``shape.singular_components`` (possibly none)."""
+    by_i: dict[int, tuple[Any, list[Any]]] = {}
+    for blk in ctx.constraints.blocks:
+        for j, i in enumerate(blk.index.tolist()):
+            by_i[int(i)] = (blk.shape, [])
+        for comp in blk.shape.singular_components(ctx.manifold):
+            by_i[int(blk.index[comp.index])][1].append(comp)
+    return [(i, *by_i[i]) for i in sorted(by_i)]
+
+
+def _expected_codims(ctx: VerifyContext) -> list[int | None]:
+    """Per constraint: the smallest codimension of its D components (None: D is empty)."""
+    out: list[int | None] = []
+    for _, _, clist in _d_components(ctx):
+        out.append(min((c.codim for c in clist), default=None))
+    return out
+
+
+def _component_shares(man: Any, clist: list[Any]) -> Array:
+    """Cumulative shares of the on-D samples of one constraint's components: proportional to
+    ``1 + dim`` of each component (``dim = dim Q - codim``; the velocity component of a
+    relative-degree-1 shape counts as a point), so a point gets one part and a surface three."""
+    w = np.array([1.0 + max(0, man.dim - c.codim) for c in clist])
+    return np.cumsum(w / w.sum())
+
+
+def _on_d_states(
+    ctx: VerifyContext,
+    st: VerifySettings,
+    i: int,
+    shape: Any,
+    clist: list[Any],
+    qp: Controller,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The report entries of the components of D_CBF,i and their counterexamples.
+
+    ``on_d_samples`` states per constraint from the stream-7 sequence: the first coordinate
+    picks the component (:func:`_component_shares`), the next ones place the point on it
+    (``component.sample``; a ``velocity_zero`` component: any point of K's configurations, with
+    ``v = 0``), then a velocity uniform in the ball of radius ``velocity_bound`` and, when a
+    constraint moves, the time ``t_final U_last`` (the component is sampled at that time).
+    """
+    man = ctx.manifold
+    cs = ctx.constraints
+    tol = ctx.tol
+    d = man.dim
+    name = cs.names[i]
+    if not clist:
+        return [], []
+    C = max([2, *(c.cube_dim for c in clist), *(man.cube_dim for c in clist if c.velocity_zero)])
+    U = _rseq(ctx.seed, 7, st.on_d_samples, 1 + C + d + int(ctx.moving))
+    t: Any = ctx.t_final * U[:, -1] if ctx.moving else 0.0
+    edges = _component_shares(man, clist)
+    which = np.searchsorted(edges[:-1], U[:, 0], side="right")  # component of each sample
+    qd = np.empty((U.shape[0], *man.point_shape))
+    for k, comp in enumerate(clist):
+        sel = which == k
+        if not sel.any():
+            continue
+        if comp.velocity_zero:
+            qd[sel] = man.point_from_cube(U[sel, 1 : 1 + man.cube_dim], ctx.domain.box)
+        else:
+            qd[sel] = comp.sample(U[sel, 1 : 1 + comp.cube_dim], _at(t, sel))
+    vd = man.tangent_from_cube(qd, U[:, 1 + C : 1 + C + d], ctx.domain.velocity_bound)
+    for k, comp in enumerate(clist):
+        if comp.velocity_zero:
+            vd[which == k] = 0.0
+    an = ctx.analyse(qd, vd, t)
+    m = an.margin.margin
+    gh = np.minimum(an.rows.g.min(-1), an.rows.h.min(-1))
+    out: list[dict[str, Any]] = []
+    ces: list[dict[str, Any]] = []
+    for k, comp in enumerate(clist):
+        sel = which == k
+        n = int(sel.sum())
+        if n == 0:
+            continue
+        label = comp.label
+        inc = an.in_c & sel
+        nin = int(inc.sum())
+        bad = inc & (m < -tol.audit_margin)
+        meets_boundary = bool(0 < nin < n) or bool(
+            nin and np.abs(gh[inc]).min() <= tol.audit_margin
+        )
+        entry: dict[str, Any] = {
+            "set": f"D_CBF,{name}",
+            "component": label,
+            "samples": n,
+            "in_C": nin,
+            "meets_C": nin > 0,
+            "meets_boundary_of_C": meets_boundary,
+            "infeasible": int(bad.sum()),
+            "min_margin": _num(m[inc].min()) if nin else None,
+        }
+        limit = shape.singular_speed_limit(man, comp, float(cs.gamma[i]), float(cs.mu[i]))
+        if limit is not None:
+            lim, why = limit
+            entry["speed_limit"] = lim
+            entry["speed_limit_note"] = (
+                f"{why}: infeasible once |v| > {lim:.4g}; "
+                f"velocity_bound = {ctx.domain.velocity_bound:g}"
+            )
+        if not cs.fixed_balls:
+            entry["shape"] = shape.name
+            entry["codimension"] = int(comp.codim)
+            entry["expected_in_C"] = comp.in_c
+            if ctx.moving and nin:
+                entry["worst_t"] = float(np.asarray(t)[inc][np.argmin(m[inc])])
+        out.append(entry)
+        for j in np.flatnonzero(bad)[np.argsort(m[bad])][: st.max_counterexamples]:
+            ces.append(
+                _counterexample(
+                    ctx,
+                    qd[j],
+                    vd[j],
+                    m[j],
+                    an.margin.lam[j],
+                    qp=qp,
+                    where=f"on D_CBF,{name} ({label})",
+                    dist_d=0.0,
+                    t=_at(t, j),
+                )
+            )
+    return out, ces
+
+
+def _per_constraint(
+    ctx: VerifyContext, i: int, shape: Any, clist: list[Any], got: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """The D summary of constraint ``i``: its shape, D's components with their codimension,
+    whether D meets C or its boundary and whether the hard QP is feasible there."""
+    return {
+        "constraint": ctx.constraints.names[i],
+        "shape": shape.name,
+        "moving": bool(shape.moving),
+        "components": [{"component": c.label, "codimension": int(c.codim)} for c in clist],
+        "D_empty": not clist,
+        "D_meets_C": any(c["meets_C"] for c in got),
+        "D_meets_boundary_of_C": any(c["meets_boundary_of_C"] for c in got),
+        "qp_feasible_on_D": all(c["infeasible"] == 0 for c in got),
+        "samples": int(sum(c["samples"] for c in got)),
+    }
+
+
 def _singular_set(
     ctx: VerifyContext, st: VerifySettings, merged: ChunkSummary, qp: Controller
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -546,6 +707,7 @@ def _singular_set(
     tol = ctx.tol
     out: dict[str, Any] = {}
     # near-D fractions over K and the scaling exponent
+    codims = _expected_codims(ctx)
     taus = list(st.taus)
     counts = merged.near_d_counts
     drawn = max(merged.drawn, 1)
@@ -567,7 +729,7 @@ def _singular_set(
                 "fraction": frac.tolist(),
                 "exponent_fit": slope,
                 "exponent_hill": _hill(tail),
-                "expected_codimension": (mentry.cbf_codim if i < cs.size else mentry.clf_codim),
+                "expected_codimension": (codims[i] if i < cs.size else mentry.clf_codim),
                 "min_norm": _num(tail[0]) if len(tail) else None,
             }
         )
@@ -577,62 +739,16 @@ def _singular_set(
         "exponent_hill is the Hill estimate of a in P(|phi0_i| < t) ~ c t^a from the "
         f"{st.tail} smallest values (a > 0: D has measure zero; expected = codimension)"
     )
-    # targeted states on D
-    d = man.dim
+    # targeted states on D: every component of D_CBF,i of every shape (shape.singular_components)
     ce: list[dict[str, Any]] = []
-    comps = []
-    U = _rseq(ctx.seed, 7, st.on_d_samples, 3 + d)
-    for i in range(cs.size):
-        qd = man.critical_points(cs.centers[i], U[:, :3])
-        vd = man.tangent_from_cube(qd, U[:, 3:], ctx.domain.velocity_bound)
-        dist_c = man.distance(qd, cs.centers[i])
-        at_centre = dist_c < 1e-6
-        an = ctx.analyse(qd, vd)
-        # the centre, then (if the manifold has one) the other component of critical_points
-        for label, sel in zip(mentry.singular_labels, (at_centre, ~at_centre), strict=False):
-            n = int(sel.sum())
-            if n == 0:
-                continue
-            inc = an.in_c & sel
-            nin = int(inc.sum())
-            m = an.margin.margin
-            bad = inc & (m < -tol.audit_margin)
-            gh = np.minimum(an.rows.g.min(-1), an.rows.h.min(-1))
-            meets_boundary = bool(0 < nin < n) or bool(
-                nin and np.abs(gh[inc]).min() <= tol.audit_margin
-            )
-            comp: dict[str, Any] = {
-                "set": f"D_CBF,{cs.names[i]}",
-                "component": label,
-                "samples": n,
-                "in_C": nin,
-                "meets_C": nin > 0,
-                "meets_boundary_of_C": meets_boundary,
-                "infeasible": int(bad.sum()),
-                "min_margin": _num(m[inc].min()) if nin else None,
-            }
-            if label == "centre" and cs.sign[i] > 0:
-                lim = float(np.sqrt(cs.mu[i] * (cs.gamma[i] * cs.b[i]) ** 3))
-                comp["speed_limit"] = lim
-                comp["speed_limit_note"] = (
-                    "MATH.md 6: at the centre of a keep-inside the row is -|v|^2 + mu (gamma b)^3 "
-                    f">= 0: infeasible once |v| > {lim:.4g}; "
-                    f"velocity_bound = {ctx.domain.velocity_bound:g}"
-                )
-            comps.append(comp)
-            for j in np.flatnonzero(bad)[np.argsort(m[bad])][: st.max_counterexamples]:
-                ce.append(
-                    _counterexample(
-                        ctx,
-                        qd[j],
-                        vd[j],
-                        m[j],
-                        an.margin.lam[j],
-                        qp=qp,
-                        where=f"on D_CBF,{cs.names[i]} ({label})",
-                        dist_d=0.0,
-                    )
-                )
+    comps: list[dict[str, Any]] = []
+    per: list[dict[str, Any]] = []
+    for i, shape, clist in _d_components(ctx):
+        got, bad_ce = _on_d_states(ctx, st, i, shape, clist, qp)
+        comps.extend(got)
+        ce.extend(bad_ce)
+        if not cs.fixed_balls:
+            per.append(_per_constraint(ctx, i, shape, clist, got))
     # D_CLF: the section e_v = -eps M^-1 e_q at t = 0
     Uc = _rseq(ctx.seed, 8, st.on_d_samples, man.cube_dim)
     qc = man.point_from_cube(Uc, ctx.domain.box)
@@ -666,6 +782,8 @@ def _singular_set(
             _counterexample(ctx, qc[j], vc[j], m[j], an.margin.lam[j], qp=qp, where="on D_CLF")
         )
     out["components"] = comps
+    if not cs.fixed_balls:  # shapes beyond the paper's fixed balls: D per constraint and shape
+        out["per_constraint"] = per
     cbf = [c for c in comps if c["set"] != "D_CLF"]
     out["D_meets_C"] = any(c["meets_C"] for c in cbf)
     out["D_meets_boundary_of_C"] = any(c["meets_boundary_of_C"] for c in cbf)
@@ -673,7 +791,8 @@ def _singular_set(
     out["infeasible_on_D"] = int(sum(c["infeasible"] for c in comps))
     out["qp_feasible_on_D"] = out["infeasible_on_D"] == 0
     out["counterexamples"] = ce[: st.max_counterexamples]
-    exps = [e["exponent_hill"] for e in near[: cs.size]]
+    # constraints whose D is empty (a halfspace) have no near-D scaling to check
+    exps = [e["exponent_hill"] for e, c in zip(near[: cs.size], codims, strict=True) if c]
     shrinking = all(e is None or e > 0.5 for e in exps)
     if out["infeasible_on_D"]:
         status = FAIL
@@ -697,8 +816,13 @@ def _singular_set(
 
 
 # ------------------------------------------------------------------------------- lipschitz
+def _cat_times(ctx: VerifyContext, a: Any, b: Any) -> Any:
+    """Concatenated times of two state sets (0.0 when no constraint moves)."""
+    return np.concatenate([np.atleast_1d(a), np.atleast_1d(b)]) if ctx.moving else 0.0
+
+
 def _margin_lipschitz(
-    ctx: VerifyContext, st: VerifySettings, worst: tuple[Array, Array], cap: float
+    ctx: VerifyContext, st: VerifySettings, worst: tuple[Array, Array, Any], cap: float
 ) -> dict[str, Any]:
     """Largest finite-difference slope of the capped margin ``min(m, cap)`` away from D.
 
@@ -706,21 +830,22 @@ def _margin_lipschitz(
     over the samples when ``cap`` exceeds it, and a Lipschitz constant no larger than m's): the
     huge slopes of m where no row is threatened (``mu h^3`` terms) do not count.
     """
-    q, v, _ = _draw_in_c(ctx, 3, st.margin_pairs)
+    q, v, t, _ = _draw_in_c(ctx, 3, st.margin_pairs)
     if worst[0].shape[0]:
         q = np.concatenate([q, worst[0]])
         v = np.concatenate([v, worst[1]])
+        t = _cat_times(ctx, t, worst[2])
     best = 0.0
     per_rho = []
     if q.shape[0] == 0:
         return {"estimate": None, "per_rho": [], "pairs": 0}
-    a0 = ctx.analyse(q, v)
+    a0 = ctx.analyse(q, v, t)
     d = ctx.manifold.dim
     U = _rseq(ctx.seed, 9, q.shape[0], 2 * d + 1)
     pairs = 0
     for rho in st.rhos:
-        q2, v2 = _perturb(ctx, q, v, rho, U)
-        a1 = ctx.analyse(q2, v2)
+        q2, v2 = _perturb(ctx, q, v, rho, U)  # at the same time t
+        a1 = ctx.analyse(q2, v2, t)
         dist = state_distance(ctx.manifold, q, v, q2, v2)
         ok = a0.in_c & a1.in_c & (dist > 0)
         if ctx.constraints.size:
@@ -763,16 +888,17 @@ def _sigma_min(A: Array) -> float | None:
 
 
 def _lipschitz(
-    ctx: VerifyContext, st: VerifySettings, worst: tuple[Array, Array]
+    ctx: VerifyContext, st: VerifySettings, worst: tuple[Array, Array, Any]
 ) -> dict[str, Any]:
     from ..api import compile_spec
 
     ctrl = compile_spec(ctx.spec)
     n_uniform = st.lipschitz_pairs - st.lipschitz_pairs // 2
-    qu, vu, _ = _draw_in_c(ctx, 4, n_uniform)
+    qu, vu, tu, _ = _draw_in_c(ctx, 4, n_uniform)
     nw = st.lipschitz_pairs - qu.shape[0]
     q = np.concatenate([worst[0][:nw], qu]) if nw > 0 else qu
     v = np.concatenate([worst[1][:nw], vu]) if nw > 0 else vu
+    tc = _cat_times(ctx, _at(worst[2], slice(0, max(nw, 0))), tu) if nw > 0 else tu
     out: dict[str, Any] = {
         "controller": ctrl.kind,
         "backend": ctrl.backend_name,
@@ -784,7 +910,10 @@ def _lipschitz(
     d = ctx.manifold.dim
     U = _rseq(ctx.seed, 10, q.shape[0], 2 * d + 2)
     # the control law depends on t through the reference: audit at times spread over the run
+    # (a moving constraint: at the times the states were drawn in C at)
     T = float(ctx.spec.simulation.t_final) * U[:, -1]
+    if ctx.moving:
+        T = np.asarray(tc, dtype=float)
     # one batched step per rho (geocbf_spec.batch: same law and statuses as Controller.step)
     base = step_batch(ctrl, T, q, v)
     statuses: dict[str, int] = {}
@@ -801,7 +930,7 @@ def _lipschitz(
     total = 0
     for rho in st.rhos:
         q2, v2 = _perturb(ctx, q, v, rho, U)
-        an2 = ctx.analyse(q2, v2)
+        an2 = ctx.analyse(q2, v2, T)
         dist = state_distance(ctx.manifold, q, v, q2, v2)
         sel = np.flatnonzero(an2.in_c & (dist > 0))
         r2 = step_batch(ctrl, T[sel], q2[sel], v2[sel])
@@ -1149,12 +1278,15 @@ def verify_spec(
     ctx = VerifyContext(spec, st.seed, DEFAULT)  # refuses a margin that cannot be enumerated
     man = ctx.manifold
     qp = _audit_controller(ctx)
-    probes_q, probes_v, _ = _draw_in_c(ctx, 1, st.probes)
+    probes_q, probes_v, probes_t, _ = _draw_in_c(ctx, 1, st.probes)
+    # the probes carry their times only when a constraint moves (the run key of a static set
+    # is unchanged)
+    probes = (probes_q, probes_v, probes_t) if ctx.moving else (probes_q, probes_v)
     t_feas = time.perf_counter()
     merged, shard_info = _run_feasibility(
         ctx,
         st,
-        (probes_q, probes_v),
+        probes,
         progress,
         scheduler=scheduler,
         shard_dir=shard_dir,
@@ -1169,10 +1301,11 @@ def verify_spec(
         r_cov = float(merged.probe_nn.max()) if np.isfinite(merged.probe_nn).all() else None
     # counterexamples (worst first) and feasibility figures
     worst_idx = merged.worst_idx
-    wq, wv = ctx.domain.states(worst_idx)
+    wq, wv, wt = ctx.domain.timed_states(worst_idx)
     ces: list[dict[str, Any]] = []
+    worst_feasible: tuple[Array, Array, Any]
     if worst_idx.size:
-        an = ctx.analyse(wq, wv)
+        an = ctx.analyse(wq, wv, wt)
         for j in range(worst_idx.size):
             if merged.worst_m[j] < -ctx.tol.audit_margin and len(ces) < st.max_counterexamples:
                 ce = _counterexample(
@@ -1183,13 +1316,18 @@ def verify_spec(
                     an.margin.lam[j],
                     qp=qp,
                     where="sampled state of K in C",
+                    t=_at(wt, j),
                 )
                 ce["index"] = int(worst_idx[j])
                 ces.append(ce)
         feas_mask = merged.worst_m >= -ctx.tol.audit_margin
-        worst_feasible = (wq[feas_mask], wv[feas_mask])
+        worst_feasible = (wq[feas_mask], wv[feas_mask], _at(wt, feas_mask))
     else:
-        worst_feasible = (np.zeros((0, *man.point_shape)), np.zeros((0, 3)))
+        worst_feasible = (
+            np.zeros((0, *man.point_shape)),
+            np.zeros((0, 3)),
+            np.zeros(0) if ctx.moving else 0.0,
+        )
     m_away = float(merged.min_margin_away)
     cap = 2.0 * m_away if np.isfinite(m_away) and m_away > 0 else np.inf
     if ctx.constraints.size:
@@ -1230,6 +1368,8 @@ def verify_spec(
         "counterexamples": ces,
         "margin_lipschitz": L_est,
     }
+    if ctx.moving and worst_idx.size:  # feasibility depends on t: the time of the worst state
+        feas["worst_t"] = float(_at(wt, 0))
     if merged.infeasible:
         feas["status"] = FAIL
         feas["summary"] = (
@@ -1295,7 +1435,12 @@ def verify_spec(
             "sampling": (
                 "Roberts R-sequence (generalised golden ratio) in dimension "
                 f"{ctx.domain.dim} with a seed-derived Cranley-Patterson shift, mapped by "
-                "point_from_cube / tangent_from_cube; t = 0 (feasibility does not depend on t)"
+                "point_from_cube / tangent_from_cube; "
+                + (
+                    "t = t_final U (a constraint moves: feasibility depends on t)"
+                    if ctx.moving
+                    else "t = 0 (feasibility does not depend on t)"
+                )
             ),
             "drawn": merged.drawn,
             "accepted": N,
@@ -1305,7 +1450,8 @@ def verify_spec(
                 "upper": ctx.hi.tolist(),
                 "source": ctx.box_source,
             },
-            "metric": "d((q,v),(q',v'))^2 = dist_Q(q,q')^2 + |v - v'|^2",
+            "metric": "d((q,v),(q',v'))^2 = dist_Q(q,q')^2 + |v - v'|^2"
+            + (" + (t - t')^2 (states carry their time)" if ctx.moving else ""),
             "covering_radius": _num(r_cov) if r_cov is not None else None,
             "covering_probes": int(probes_q.shape[0]),
         },

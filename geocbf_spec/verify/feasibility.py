@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .context import VerifyContext, distance_to_dcbf
+from .context import VerifyContext
 from .sampling import state_distance_matrix
 
 Array = NDArray[Any]
@@ -61,7 +61,7 @@ def run_chunk(
     ctx: VerifyContext,
     n0: int,
     n1: int,
-    probes: tuple[Array, Array] | None,
+    probes: tuple[Array, ...] | None,
     taus: tuple[float, ...],
     keep: int,
     tail: int,
@@ -70,8 +70,8 @@ def run_chunk(
 ) -> ChunkSummary:
     """Summary of the sample indices ``[n0, n1)`` (vectorised over the chunk)."""
     idx = np.arange(n0, n1, dtype=np.int64)
-    q, v = ctx.domain.states(idx)
-    an = ctx.analyse(q, v, only_in_c=True)
+    q, v, t = ctx.domain.timed_states(idx)  # t: (S,) when a constraint moves, else 0.0
+    an = ctx.analyse(q, v, t, only_in_c=True)
     l = ctx.constraints.size
     s = ChunkSummary(drawn=int(idx.size))
     taus_a = np.asarray(taus)
@@ -93,15 +93,18 @@ def run_chunk(
         s.binding = (an.margin.lam[inc][bad] > 1e-9).sum(axis=0).astype(np.int64)
         if bad.any():
             qi = q[inc][bad]
-            dd = distance_to_dcbf(ctx.manifold, qi, ctx.constraints.centers)
+            ti = t[inc][bad] if np.ndim(t) else t
+            dd = ctx.distance_to_d(qi, ti)
             s.cluster = np.histogram(dd, bins=np.asarray(CLUSTER_EDGES))[0].astype(np.int64)
             s.dist_d_min, s.dist_d_max = float(dd.min()), float(dd.max())
     else:
         s.binding = np.zeros(0, np.int64)
     if probes is not None:
-        pq, pv = probes
+        pq, pv = probes[0], probes[1]
+        pt = probes[2] if len(probes) > 2 else 0.0  # timed probes only when a constraint moves
         if s.accepted:
-            D = state_distance_matrix(ctx.manifold, pq, pv, q[inc], v[inc])
+            tin = t[inc] if np.ndim(t) else t
+            D = state_distance_matrix(ctx.manifold, pq, pv, q[inc], v[inc], pt, tin)
             s.probe_nn = D.min(axis=1)
         else:
             s.probe_nn = np.full(pq.shape[0], np.inf)

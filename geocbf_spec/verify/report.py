@@ -131,12 +131,24 @@ class VerifyReport:
                 "             infeasible states: distance to D in "
                 f"[{_fmt(cl['min_distance_to_D'])}, "
                 f"{_fmt(cl['max_distance_to_D'])}]; binding rows {f['binding_rows']}"
+                + (f"; worst at t = {f['worst_t']:.4g}" if "worst_t" in f else "")
             )
         sing = d["singular_set"]
+        for pc in sing.get("per_constraint", []):
+            parts = ", ".join(
+                f"{c['component']} (codim {c['codimension']})" for c in pc["components"]
+            )
+            lines.append(
+                f"             {pc['constraint']}: {pc['shape']}{' (moving)' if pc['moving'] else ''}"
+                f", D = {parts or 'empty'}; meets C {pc['D_meets_C']}, meets boundary "
+                f"{pc['D_meets_boundary_of_C']}, QP feasible on D {pc['qp_feasible_on_D']}"
+            )
         for comp in sing["components"]:
             extra = ""
             if "speed_limit" in comp:
                 extra = f", speed limit {comp['speed_limit']:.4g}"
+            if "worst_t" in comp:
+                extra += f", worst at t = {comp['worst_t']:.4g}"
             lines.append(
                 f"             {comp['set']} ({comp['component']}): {comp['in_C']}/"
                 f"{comp['samples']} in C, meets boundary {comp['meets_boundary_of_C']}, "
@@ -145,6 +157,7 @@ class VerifyReport:
         near = ", ".join(
             f"{n['set']} {_fmt(n['exponent_hill'], '.2f')} (codim {n['expected_codimension']})"
             for n in sing["near_D"]
+            if n["expected_codimension"] is not None
         )
         lines.append(f"             near-D scaling exponents: {near}")
         lip = d["lipschitz"]

@@ -236,6 +236,9 @@ class FeasibilityBlock(_Block):
     clusters: Clusters = _d("Infeasible states by distance to D.")
     counterexamples: list[Counterexample] = _d("Worst infeasible states, worst first.")
     margin_lipschitz: MarginLipschitz = _d("The margin's Lipschitz estimate.")
+    worst_t: float | None = absent(
+        "Time of the state of smallest margin (a constraint moves: states carry a time)."
+    )
     status: Status = _d("Outcome of the check.")
     summary: str = _d("One line on why.")
 
@@ -250,7 +253,10 @@ class NearD(_Block):
     fraction: list[Fraction] = _d("count / drawn.")
     exponent_fit: float | None = _d("Least-squares exponent of fraction vs tau (null: too few).")
     exponent_hill: float | None = _d("Hill estimate of the exponent (null: too few values).")
-    expected_codimension: int = _d("Codimension of the set (the expected exponent).")
+    expected_codimension: int | None = _d(
+        "Codimension of the set (the expected exponent; the smallest of its components'); null: "
+        "the constraint's D is empty (e.g. a halfspace)."
+    )
     min_norm: float | None = _d("Smallest norm seen.")
 
 
@@ -266,8 +272,42 @@ class Component(_Block):
     infeasible: Count = _d("States in C where the hard QP is infeasible.")
     min_margin: float | None = _d("Smallest margin in C (null: none in C).")
     max_psi0_norm: float | None = absent_or_null("Largest |psi0| (D_CLF only).")
-    speed_limit: float | None = absent("Speed above which a keep-inside centre is infeasible.")
+    speed_limit: float | None = absent(
+        "Speed above which the hard row fails on this component for every input (a keep-inside "
+        "ball's centre: sqrt(mu (gamma b)^3)); only where the shape has a closed form."
+    )
     speed_limit_note: str | None = absent("The speed limit explained.")
+    shape: str | None = absent(
+        "The constraint's shape (written for sets beyond the paper's fixed balls)."
+    )
+    codimension: Positive | None = absent(
+        "Codimension of the component (in Q; of the velocity part for a relative-degree-1 shape)."
+    )
+    expected_in_C: bool | None = absent_or_null(
+        "The shape's own claim that the component lies in C (null: it depends on t)."
+    )
+    worst_t: float | None = absent("Time of the state of smallest margin (moving constraints).")
+
+
+class DComponentName(_Block):
+    """A component of a constraint's singular set."""
+
+    component: str = _d("Its label.")
+    codimension: Positive = _d("Its codimension.")
+
+
+class PerConstraintD(_Block):
+    """The singular set of one constraint: its shape, components and the hard QP there."""
+
+    constraint: str = _d("The constraint.")
+    shape: str = _d("Its shape.")
+    moving: bool = _d("The constraint depends on t (D moves; sampled at drawn times).")
+    components: list[DComponentName] = _d("Components of D_CBF,i (empty: D is empty).")
+    D_empty: bool = _d("D_CBF,i is empty.")
+    D_meets_C: bool = _d("Some sampled state of D_CBF,i is in C.")
+    D_meets_boundary_of_C: bool = _d("D_CBF,i meets the boundary of C.")
+    qp_feasible_on_D: bool = _d("The hard QP is feasible at every sampled state of D in C.")
+    samples: Count = _d("States sampled on D_CBF,i (velocities up to velocity_bound).")
 
 
 class SingularSetBlock(_Block):
@@ -276,6 +316,9 @@ class SingularSetBlock(_Block):
     near_D: list[NearD] = _d("Near-D fractions and scaling exponents, per row.")
     near_D_note: str = _d("What the near-D figures are.")
     components: list[Component] = _d("Per component of D: states drawn on it.")
+    per_constraint: list[PerConstraintD] | None = absent(
+        "Per constraint: shape, D's components and the QP there (sets beyond fixed balls)."
+    )
     D_meets_C: bool = _d("D_CBF meets C.")
     D_meets_boundary_of_C: bool = _d("D_CBF meets the boundary of C.")
     D_CLF_meets_boundary_of_C: bool = _d("D_CLF meets the boundary of C.")

@@ -16,6 +16,10 @@ Metric on TM used for covering radii and Lipschitz ratios (documented, not canon
 with ``dist_Q`` the manifold's geodesic distance (R3: Euclidean; S2: great-circle angle; SO3:
 rotation angle) and ``v`` compared as 3-vectors (embedded on S2, body rates on SO3), i.e. one
 second converts velocities to configuration units.
+
+Moving constraints (MATH.md 8: feasibility then depends on ``t``): the domain has one more cube
+coordinate, the last, mapped to ``t = t_final U`` (uniform in ``[0, t_final]``), and the metric
+gains ``+ (t - t')^2`` (one second of time counts as one unit).
 """
 
 from __future__ import annotations
@@ -57,27 +61,39 @@ class Domain:
     velocity_bound
         Radius of the tangent ball.
     shift
-        Cranley-Patterson shift, ``(cube_dim + dim,)``.
+        Cranley-Patterson shift, ``(dim,)``.
+    t_final
+        ``None``: states only (no constraint moves; feasibility does not depend on t). A number:
+        each state also gets a time ``t = t_final U_last`` (module doc).
     """
 
     manifold: Manifold
     box: tuple[Array, Array] | None
     velocity_bound: float
     shift: Array
+    t_final: float | None = None
 
     @classmethod
-    def from_spec(cls, spec, manifold: Manifold, seed: int) -> Domain:
-        """The domain of ``spec.verification`` for ``seed`` (R3 box rules in :func:`r3_box`)."""
+    def from_spec(
+        cls, spec: Any, manifold: Manifold, seed: int, t_final: float | None = None
+    ) -> Domain:
+        """The domain of ``spec.verification`` for ``seed`` (R3 box rules in :func:`r3_box`);
+        ``t_final`` adds the time coordinate (moving constraints)."""
         vb = float(spec.verification.velocity_bound)
         box = None if manifold_entry(manifold).compact else r3_box(spec)
-        d = manifold.cube_dim + manifold.dim
+        d = manifold.cube_dim + manifold.dim + (t_final is not None)
         shift = np.random.default_rng([int(seed), 0x6765]).random(d)
-        return cls(manifold, box, vb, shift)
+        return cls(manifold, box, vb, shift, None if t_final is None else float(t_final))
 
     @property
     def dim(self) -> int:
-        """Dimension of the cube (``cube_dim + dim``)."""
-        return self.manifold.cube_dim + self.manifold.dim
+        """Dimension of the cube (``cube_dim + dim``, plus 1 with a time coordinate)."""
+        return self.manifold.cube_dim + self.manifold.dim + (self.t_final is not None)
+
+    @property
+    def timed(self) -> bool:
+        """The states carry a time (moving constraints)."""
+        return self.t_final is not None
 
     def cube(self, idx: Array) -> Array:
         """The shifted R-sequence points of the indices ``idx`` in ``[0, 1)^d``."""
@@ -92,11 +108,25 @@ class Domain:
         U = self.cube(idx)
         return self.from_cube(U)
 
+    def timed_states(self, idx: Array) -> tuple[Array, Array, Array | float]:
+        """``(q, v, t)`` of the indices ``idx``: ``t`` is ``(n,)`` on a timed domain, else the
+        float 0.0 (rows of static constraints do not depend on t)."""
+        U = self.cube(idx)
+        q, v = self.from_cube(U)
+        return q, v, self.times(U)
+
+    def times(self, U: Array) -> Array | float:
+        """The times of cube points (``t_final U_last``; 0.0 on an untimed domain)."""
+        if self.t_final is None:
+            return 0.0
+        return self.t_final * U[:, -1]
+
     def from_cube(self, U: Array) -> tuple[Array, Array]:
         """Map cube points to states (``point_from_cube`` then ``tangent_from_cube``)."""
         man = self.manifold
         q = man.point_from_cube(U[:, : man.cube_dim], self.box)
-        v = man.tangent_from_cube(q, U[:, man.cube_dim :], self.velocity_bound)
+        vcols = U[:, man.cube_dim : man.cube_dim + man.dim]
+        v = man.tangent_from_cube(q, vcols, self.velocity_bound)
         return q, v
 
     def volume_note(self) -> str:
@@ -105,22 +135,30 @@ class Domain:
             lo, hi = self.box
             return (
                 f"q in the box {np.round(lo, 6).tolist()}..{np.round(hi, 6).tolist()}, "
-                f"|v| <= {self.velocity_bound:g}"
+                f"|v| <= {self.velocity_bound:g}{self.time_note()}"
             )
         what = manifold_entry(self.manifold).sampling_note
-        return f"q {what}, |v| <= {self.velocity_bound:g}"
+        return f"q {what}, |v| <= {self.velocity_bound:g}{self.time_note()}"
+
+    def time_note(self) -> str:
+        """``", t in [0, T]"`` on a timed domain, else ``""``."""
+        return "" if self.t_final is None else f", t uniform in [0, {self.t_final:g}]"
 
 
 def r3_box(spec) -> tuple[Array, Array]:
     """The R3 sampling box: ``verification.position_bounds`` if given, else the bounding box of
-    the intersection of the keep-inside balls; a :class:`UsageError` if there is neither."""
+    the intersection of the fixed keep-inside balls; a :class:`UsageError` if there is neither.
+
+    Other shapes (and moving balls) do not bound the box: a spec bounded only by them needs
+    ``verification.position_bounds``."""
     pb = spec.verification.position_bounds
     if pb is not None:
         return np.asarray(pb.lower, dtype=float), np.asarray(pb.upper, dtype=float)
     lo = np.full(3, -np.inf)
     hi = np.full(3, np.inf)
     for c in spec.constraints:
-        if c.keep == "inside":
+        fixed_ball = getattr(c, "shape", "ball") == "ball" and not hasattr(c.center, "kind")
+        if fixed_ball and c.keep == "inside":
             ctr = np.asarray(c.center, dtype=float)
             r = float(np.sqrt(2.0 * c.b))
             lo = np.maximum(lo, ctr - r)
@@ -138,10 +176,22 @@ def r3_box(spec) -> tuple[Array, Array]:
     return lo, hi
 
 
-def state_distance_matrix(man: Manifold, q1: Array, v1: Array, q2: Array, v2: Array) -> Array:
-    """Pairwise product-metric distances (module doc) between two sets of states, ``(n1, n2)``."""
+def state_distance_matrix(
+    man: Manifold,
+    q1: Array,
+    v1: Array,
+    q2: Array,
+    v2: Array,
+    t1: Array | float = 0.0,
+    t2: Array | float = 0.0,
+) -> Array:
+    """Pairwise product-metric distances (module doc) between two sets of states, ``(n1, n2)``
+    (times ``t1 (n1,)``, ``t2 (n2,)`` on a timed domain; floats add nothing)."""
     dv2 = (v1 * v1).sum(-1)[:, None] + (v2 * v2).sum(-1)[None, :] - 2.0 * v1 @ v2.T
-    return np.sqrt(man.pairwise_sq_distance(q1, q2) + np.maximum(dv2, 0.0))
+    d2 = man.pairwise_sq_distance(q1, q2) + np.maximum(dv2, 0.0)
+    if np.ndim(t1) or np.ndim(t2):
+        d2 = d2 + (np.reshape(t1, (-1, 1)) - np.reshape(t2, (1, -1))) ** 2
+    return np.sqrt(d2)
 
 
 def state_distance(man: Manifold, q1: Array, v1: Array, q2: Array, v2: Array) -> Array:
