@@ -557,7 +557,7 @@ def _d_components(ctx: VerifyContext) -> list[tuple[int, Any, list[Any]]]:
     D_CBF,i from its block's ``shape.singular_components`` (possibly none)."""
     by_i: dict[int, tuple[Any, list[Any]]] = {}
     for blk in ctx.constraints.blocks:
-        for j, i in enumerate(blk.index.tolist()):
+        for i in blk.index.tolist():
             by_i[int(i)] = (blk.shape, [])
         for comp in blk.shape.singular_components(ctx.manifold):
             by_i[int(blk.index[comp.index])][1].append(comp)

@@ -138,9 +138,10 @@ class VerifyReport:
             parts = ", ".join(
                 f"{c['component']} (codim {c['codimension']})" for c in pc["components"]
             )
+            moving = " (moving)" if pc["moving"] else ""
             lines.append(
-                f"             {pc['constraint']}: {pc['shape']}{' (moving)' if pc['moving'] else ''}"
-                f", D = {parts or 'empty'}; meets C {pc['D_meets_C']}, meets boundary "
+                f"             {pc['constraint']}: {pc['shape']}{moving}, D = "
+                f"{parts or 'empty'}; meets C {pc['D_meets_C']}, meets boundary "
                 f"{pc['D_meets_boundary_of_C']}, QP feasible on D {pc['qp_feasible_on_D']}"
             )
         for comp in sing["components"]:
