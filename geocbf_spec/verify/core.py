@@ -273,6 +273,10 @@ def _draw_in_c(
             ts.append(t[inc])
         got += int(inc.sum())
         drawn += batch
+    if not qs:  # n = 0 (e.g. lipschitz_pairs = 0): nothing drawn
+        qs = [np.zeros((0, *ctx.manifold.point_shape))]
+        vs = [np.zeros((0, ctx.manifold.input_dim))]
+        ts = [np.zeros(0)] if ctx.moving else []
     q = np.concatenate(qs)[:n]
     v = np.concatenate(vs)[:n]
     t_out: Any = np.concatenate(ts)[:n] if ts else 0.0
