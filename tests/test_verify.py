@@ -166,7 +166,7 @@ def test_every_counterexample_is_real(fault_reports):
             q = np.asarray(ce["q"])
             v = np.asarray(ce["v"])
             assert float(ctx.manifold.residual(q, v)) < 1e-9
-            r = ctx.rows(q[None], v[None])
+            r = ctx.rows(q[None], v[None], ce["t"])  # a moving constraint: at its t
             assert (r.g >= 0).all() and (r.h >= 0).all()
             a, b = ctx.scaled(r)
             assert margin_linprog(a[0], b[0], ctx.lo, ctx.hi) < 0

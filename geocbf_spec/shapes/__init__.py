@@ -25,3 +25,6 @@ __all__ = [
     "shape_entry",
     "shape_names",
 ]
+
+# the other shapes register after ball (registration order = shape_names() order)
+from . import _registered  # noqa: F401

@@ -244,6 +244,19 @@ class Ball(Shape):
         th = man.distance(self._expand(man, q), self.positions(t))
         return np.asarray(manifold_entry(man).singular_distance(th))
 
+    def singular_speed_limit(
+        self, man: Manifold, component: SingularComponent, gamma: float, mu: float
+    ) -> tuple[float, str] | None:
+        """The centre of a fixed keep-inside ball (MATH.md 6): ``phi0 = 0``, ``h = gamma b`` and
+        the row is ``-|v|^2 + mu (gamma b)^3 >= 0``: infeasible once ``|v| > sqrt(mu (gamma
+        b)^3)``. (A moving centre's limit is on the velocity relative to it: not given.)"""
+        i = component.index
+        if component.label != "centre" or self.sign[i] <= 0 or self.moving:
+            return None
+        lim = float(np.sqrt(mu * (gamma * self.b[i]) ** 3))
+        why = "MATH.md 6: at the centre of a keep-inside the row is -|v|^2 + mu (gamma b)^3 >= 0"
+        return lim, why
+
     def boundary_points(self, man: Manifold, t: Any, index: int, U: Array) -> Array:
         U = np.asarray(U, dtype=float)
         p = self.center_of(man, t, index)
