@@ -423,7 +423,7 @@ def _counterexample(
 def _run_feasibility(
     ctx: VerifyContext,
     st: VerifySettings,
-    probes: tuple[Array, Array],
+    probes: tuple[Array, ...],
     progress: Callable[[float], None] | None,
     *,
     scheduler: Any = None,
@@ -505,7 +505,7 @@ def _run_feasibility(
 def _plan(
     ctx: VerifyContext,
     st: VerifySettings,
-    probes: tuple[Array, Array],
+    probes: tuple[Array, ...],
     kw: dict[str, Any],
     total: int,
     workers: int,

@@ -108,14 +108,14 @@ class Domain:
         U = self.cube(idx)
         return self.from_cube(U)
 
-    def timed_states(self, idx: Array) -> tuple[Array, Array, Array | float]:
+    def timed_states(self, idx: Array) -> tuple[Array, Array, Any]:
         """``(q, v, t)`` of the indices ``idx``: ``t`` is ``(n,)`` on a timed domain, else the
         float 0.0 (rows of static constraints do not depend on t)."""
         U = self.cube(idx)
         q, v = self.from_cube(U)
         return q, v, self.times(U)
 
-    def times(self, U: Array) -> Array | float:
+    def times(self, U: Array) -> Any:
         """The times of cube points (``t_final U_last``; 0.0 on an untimed domain)."""
         if self.t_final is None:
             return 0.0
