@@ -252,3 +252,19 @@ def test_lipschitz_pairs_zero_runs():
     """lipschitz_pairs = 0 is a valid setting (it crashed: np.concatenate of nothing)."""
     rep = verify_spec(gc.load_spec(str(SPECS[0])), samples=500, probes=16, lipschitz_pairs=0)
     assert rep.data["lipschitz"]["pairs"] == 0
+
+
+def test_bare_gamma_sweep_skips_speed():
+    """``--sweep gamma=...`` sets the gain of every constraint that has one; it gave speed a
+    gamma, which the spec refuses (every variant of a spec with a speed limit was invalid)."""
+    from geocbf_spec.verify.sweep import apply_assignment, build_variant
+
+    camp, _, _ = load_campaign(CONTROL)
+    base = campaign_base_data(CONTROL, camp)
+    data = json.loads(json.dumps(base))
+    apply_assignment(data, "gamma", 3.0)
+    assert data["constraints"][0]["gamma"] == 3.0 and "gamma" not in data["constraints"][1]
+    apply_assignment(data, "mu", 2.0)
+    assert [c["mu"] for c in data["constraints"]] == [2.0, 2.0]
+    spec = build_variant(base, {"gamma": 3.0}, source="x", campaign=False)
+    assert spec.constraints[0].gamma == 3.0

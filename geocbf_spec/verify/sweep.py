@@ -87,6 +87,18 @@ def _tokens(key: str) -> list[str | int]:
     return toks
 
 
+def _has_gamma(constraint: Any) -> bool:
+    """A raw constraint mapping whose shape (default ``ball``; an unknown one is left to the
+    spec validation) takes a ``gamma`` (relative degree 2)."""
+    from ..shapes import shape_entry
+
+    name = constraint.get("shape", "ball") if isinstance(constraint, dict) else "ball"
+    try:
+        return bool(shape_entry(str(name)).cls.relative_degree != 1)
+    except UsageError:
+        return True
+
+
 def apply_assignment(data: dict[str, Any], key: str, value: Any) -> None:
     """Set ``key`` (module doc) to ``value`` in the raw spec mapping ``data`` (in place)."""
     toks = _tokens(key)
@@ -107,6 +119,10 @@ def apply_assignment(data: dict[str, Any], key: str, value: Any) -> None:
         if not isinstance(node, list):
             raise SpecError(f"sweep {key}: {where} is not a list")
         idx = range(len(node)) if tok == -1 else [tok]
+        if tok == -1 and key == "gamma" and where == "constraints":
+            # a bare gamma is the gain of every constraint that has one: relative-degree-1
+            # shapes (speed) have none
+            idx = [j for j in idx if _has_gamma(node[j])]
         if tok != -1 and not 0 <= tok < len(node):
             raise SpecError(
                 f"sweep {key}: {where}[{tok}] does not exist ({where} has {len(node)} entries)",
