@@ -268,3 +268,21 @@ def test_bare_gamma_sweep_skips_speed():
     assert [c["mu"] for c in data["constraints"]] == [2.0, 2.0]
     spec = build_variant(base, {"gamma": 3.0}, source="x", campaign=False)
     assert spec.constraints[0].gamma == 3.0
+
+
+def test_per_constraint_moving_flag_is_per_constraint():
+    """A fixed ball in the same block as a moving one is not reported as moving."""
+    from geocbf_spec.spec import parse_yaml
+
+    raw, _ = parse_yaml((ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml").read_bytes())
+    raw["constraints"][0]["center"] = {
+        "kind": "circle",
+        "axis": [0, 0, 1],
+        "half_angle_deg": 90,
+        "rate": 0.5,
+    }
+    ctx = VerifyContext(validate_spec_data(raw), 0)
+    assert ctx.moving and len(ctx.constraints.blocks) == 1
+    assert ctx.moving_constraints().tolist() == [True, False]
+    rep = verify_spec(validate_spec_data(raw), samples=1000, **SMALL)
+    assert [p["moving"] for p in rep.data["singular_set"]["per_constraint"]] == [True, False]

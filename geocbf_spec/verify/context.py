@@ -134,6 +134,24 @@ class VerifyContext:
         a, b, _ = scaled_rows(r.phi0, r.phi1, r.h, self.constraints.mu, self.tol.degenerate_row)
         return a, b
 
+    def moving_constraints(self) -> Array:
+        """``(l,)`` bool: constraint ``i`` depends on t. A block is moving as a whole, so this is
+        decided per constraint from its values at a few fixed points and times (a constraint
+        that moves is caught unless its g agrees at all of them)."""
+        cs = self.constraints
+        out = np.zeros(cs.size, dtype=bool)
+        if not self.moving:
+            return out
+        U = np.random.default_rng([self.seed, 0x6765, 99]).random((8, self.manifold.cube_dim))
+        q = self.manifold.point_from_cube(U, self.domain.box)
+        times = self.t_final * np.array([0.0, 0.2113, 0.5, 0.7887, 1.0])
+        for blk in cs.blocks:
+            if not blk.shape.moving:
+                continue
+            g = np.stack([blk.shape.values(self.manifold, float(t), q) for t in times])
+            out[blk.index] = (np.abs(g - g[0]) > 0.0).any(axis=(0, 1))
+        return out
+
     def distance_to_d(self, q: Array, t: Any = 0.0) -> Array:
         """``(S,)`` configuration distance of ``q`` (at ``t``) to D_CBF: the smallest
         ``shape.singular_distance`` over every block (``inf`` where no block has a

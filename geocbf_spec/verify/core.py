@@ -685,14 +685,19 @@ def _on_d_states(
 
 
 def _per_constraint(
-    ctx: VerifyContext, i: int, shape: Any, clist: list[Any], got: list[dict[str, Any]]
+    ctx: VerifyContext,
+    i: int,
+    shape: Any,
+    clist: list[Any],
+    got: list[dict[str, Any]],
+    moving: bool,
 ) -> dict[str, Any]:
     """The D summary of constraint ``i``: its shape, D's components with their codimension,
     whether D meets C or its boundary and whether the hard QP is feasible there."""
     return {
         "constraint": ctx.constraints.names[i],
         "shape": shape.name,
-        "moving": bool(shape.moving),
+        "moving": moving,
         "components": [{"component": c.label, "codimension": int(c.codim)} for c in clist],
         "D_empty": not clist,
         "D_meets_C": any(c["meets_C"] for c in got),
@@ -747,12 +752,13 @@ def _singular_set(
     ce: list[dict[str, Any]] = []
     comps: list[dict[str, Any]] = []
     per: list[dict[str, Any]] = []
+    moving = ctx.moving_constraints()
     for i, shape, clist in _d_components(ctx):
         got, bad_ce = _on_d_states(ctx, st, i, shape, clist, qp)
         comps.extend(got)
         ce.extend(bad_ce)
         if not cs.fixed_balls:
-            per.append(_per_constraint(ctx, i, shape, clist, got))
+            per.append(_per_constraint(ctx, i, shape, clist, got, bool(moving[i])))
     # D_CLF: the section e_v = -eps M^-1 e_q at t = 0
     Uc = _rseq(ctx.seed, 8, st.on_d_samples, man.cube_dim)
     qc = man.point_from_cube(Uc, ctx.domain.box)
