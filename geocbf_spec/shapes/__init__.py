@@ -27,4 +27,4 @@ __all__ = [
 ]
 
 # the other shapes register after ball (registration order = shape_names() order)
-from . import _registered  # noqa: F401
+from . import euclid, pointing, speed  # noqa: F401

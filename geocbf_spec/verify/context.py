@@ -167,7 +167,9 @@ class VerifyContext:
 
 
 def distance_to_dcbf(man: Manifold, q: Array, centers: Array) -> Array:
-    """Geodesic distance of each ``q`` to the configuration part of D_CBF (min over constraints).
+    """Geodesic distance of each ``q`` to the configuration part of D_CBF of fixed balls centred
+    at ``centers`` (min over constraints). ``verify`` itself uses
+    :meth:`VerifyContext.distance_to_d` (every shape, through ``shape.singular_distance``).
 
     R3: ``|q - q_i|``; S2: ``min(theta, pi - theta)`` (the centre and its antipode); SO3:
     ``min(theta, pi - theta)`` with theta the angle of ``R_i^T R`` (the centre and the pi-sheet).
