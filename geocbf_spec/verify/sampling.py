@@ -165,12 +165,13 @@ def r3_box(spec) -> tuple[Array, Array]:
             hi = np.minimum(hi, ctr + r)
     if not np.isfinite(lo).all():
         raise UsageError(
-            "verification.position_bounds: R3 is unbounded and no keep-inside ball bounds q; "
-            "set verification.position_bounds: {lower: [..], upper: [..]} in the spec"
+            "verification.position_bounds: R3 is unbounded and no fixed keep-inside ball bounds "
+            "q (other shapes and moving balls do not bound the sampling box); set "
+            "verification.position_bounds: {lower: [..], upper: [..]} in the spec"
         )
     if not (hi > lo).all():
         raise UsageError(
-            "verification: the keep-inside balls do not intersect, the safe set is empty; "
+            "verification: the fixed keep-inside balls do not intersect, the safe set is empty; "
             "check the constraints or set verification.position_bounds"
         )
     return lo, hi
