@@ -24,7 +24,7 @@ import numpy as np
 from .manifolds import Manifold
 from .manifolds import entry as manifold_entry
 from .reference import ReferenceTrajectory, make_reference
-from .rows import CLFParams, ConstraintSet, Rows, evaluate_rows
+from .rows import CLFParams, ConstraintSet, Rows, ShapeBlock, evaluate_rows
 from .shapes import shape_entry
 from .spec.models import DEFAULT_SHAPE, Spec
 from .tolerances import DEFAULT
@@ -61,8 +61,6 @@ def build_constraints(spec: Any, man: Manifold | None = None) -> ConstraintSet:
     ``mu``; ``gamma`` is 0 for a shape without one, ``speed``). ``man`` is the system's manifold
     (built from ``spec.system`` when not given).
     """
-    from .rows import ShapeBlock  # TEMP until s1 lands
-
     cons = list(spec.constraints)
     if man is None:
         man = build_manifold(spec.system)
@@ -294,9 +292,10 @@ def moving_reference_conflicts(
             bad = np.flatnonzero(~(g[:, j] >= 0))
             if bad.size:
                 k = int(bad[0])
+                rel = "<" if g[k, j] < 0 else "is not >="  # (nan: not a number)
                 out.append(
                     f"moving constraint {cs.names[i]!r} ({blk.shape.name}) meets the reference "
-                    f"at t = {t[k]:.6g} (g(t, q_d(t)) = {g[k, j]:.3g} < 0; first of "
+                    f"at t = {t[k]:.6g} (g(t, q_d(t)) = {g[k, j]:.3g} {rel} 0; first of "
                     f"{bad.size} of {n} sampled times in [0, {t_final:g}]): the reference is "
                     "not safe there, so the controller must leave it"
                 )

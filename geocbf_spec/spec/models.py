@@ -8,8 +8,9 @@ canonical form, so downstream code never re-interprets user input:
   its 3x3 matrix;
 * ``_deg`` twins (``half_angle_deg``, ``angle_deg``, the circle's ``phase_deg`` / ``rate_deg``)
   are converted and stored in radians under the name without ``_deg``;
-* a constraint's level is stored as ``b`` whatever form (``b``, ``radius``, ``half_angle``) was
-  given;
+* a constraint is one model per shape (:data:`SHAPES`, chosen by ``shape``; ``ball`` when it is
+  absent); a ball's level is stored as ``b`` whatever form (``b``, ``radius``, ``half_angle``) was
+  given; normals, axes and directions are stored as given (nonzero; the shapes normalise them);
 * input bounds are stored as ``lower`` / ``upper`` (``max_abs`` gives ``-max_abs, +max_abs``).
 
 Validation problems are raised as pydantic errors. Problems found by this module's own
@@ -1004,6 +1005,8 @@ class _ConstraintModel(_Model):
     """The manifolds the shape is defined on (None: every manifold)."""
     ONE_SIDED: ClassVar[str] = ""
     """Why the shape takes no ``keep`` (its one side), empty when it has two sides."""
+    NO_GAMMA: ClassVar[str] = ""
+    """Why the shape takes no ``gamma``, empty when it takes one."""
 
     if TYPE_CHECKING:  # fields of every subclass (declared there, in the YAML key order)
         name: str | None
@@ -1036,8 +1039,8 @@ class _ConstraintModel(_Model):
         hint = ""
         if key == "keep" and cls.ONE_SIDED:
             hint = f" ({cls.ONE_SIDED})"
-        elif key == "gamma" and "gamma" not in allowed:
-            hint = " (speed is a velocity constraint of relative degree 1: h = g, no gamma)"
+        elif key == "gamma" and cls.NO_GAMMA:
+            hint = f" ({cls.NO_GAMMA})"
         else:
             owners = [
                 s for s, m in SHAPES.items() if s != cls.SHAPE_NAME and key in m.allowed_keys()
@@ -1147,8 +1150,8 @@ class Constraint(_ConstraintModel):
         owners = [s for s, m in SHAPES.items() if s != "ball" and key in m.allowed_keys()]
         if owners:  # a key of another shape on a constraint without (or with a wrong) shape
             msg += (
-                f" ({key!r} is a key of {', '.join(owners)}: a constraint without shape is a "
-                f"ball; give shape: {owners[0]})"
+                f" ({key!r} is a key of {', '.join(owners)}: this constraint is a ball, the "
+                f"shape of a constraint without shape; give shape: {owners[0]})"
             )
         return msg
 
@@ -1431,6 +1434,9 @@ class SpeedConstraint(_ConstraintModel):
     _WHAT: ClassVar[str] = "a speed constraint"
     SHAPE_NAME: ClassVar[str] = "speed"
     ONE_SIDED: ClassVar[str] = "a speed limit has one side: |v| <= max"
+    NO_GAMMA: ClassVar[str] = (
+        "speed is a velocity constraint of relative degree 1: h = g = max^2 - |v|^2, no gamma"
+    )
 
     name: Name | None = None
     shape: Literal["speed"]
@@ -1839,7 +1845,8 @@ class Spec(_Model):
     reference
         One of the reference families allowed on the manifold.
     constraints
-        The CBF constraints (names filled as ``c<index>`` when absent).
+        The CBF constraints, one model of its shape each (:data:`AnyConstraint`; names filled as
+        ``c<index>`` when absent).
     clf, qp, controller, initial, simulation, verification
         See the submodels.
     """
