@@ -31,6 +31,3 @@ __all__ = [
     "shape_names",
     "speed",
 ]
-
-# the other shapes register after ball (registration order = shape_names() order)
-from . import euclid, pointing, speed  # noqa: F401
