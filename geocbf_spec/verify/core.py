@@ -4,11 +4,14 @@ Checks (each PASS / FAIL / INCONCLUSIVE, with figures):
 
 * ``feasibility`` (P2-iii): exact margins (:mod:`.margin`) at ``samples`` low-discrepancy states
   of K kept in C (:mod:`.sampling`); FAIL on any state with ``margin < -audit_margin``, PASS only
-  when the certificate below holds, INCONCLUSIVE when the evidence is only statistical.
+  when the certificate below holds, INCONCLUSIVE when the evidence is only statistical. When a
+  constraint moves (MATH.md 8) feasibility depends on t: every state carries a time drawn in
+  ``[0, t_final]``, the worst state's t is reported and counterexamples replay at their t.
 * ``singular_set`` (P2-ii): near-D fractions for a decade of tau and their scaling exponent, and
-  targeted states ON D (critical points of every centre x the velocity ball, and the section
-  ``psi0 = 0`` of D_CLF): FAIL when the hard rows are infeasible at a state of D in C (a real
-  counterexample, distance to D = 0); INCONCLUSIVE when D_CBF meets the boundary of C (the
+  targeted states ON D (every component of each constraint's D_CBF, from its shape's
+  ``singular_components``, x the velocity ball -- at drawn times when a constraint moves -- and
+  the section ``psi0 = 0`` of D_CLF): FAIL when the hard rows are infeasible at a state of D in
+  C (a real counterexample, distance to D = 0); INCONCLUSIVE when D_CBF meets the boundary of C (the
   assumption fails, but no counterexample) or the near-D fraction does not shrink; else PASS.
   D_CLF is reported but cannot make the QP infeasible (the CLF row is relaxed).
 * ``lipschitz`` (Remark 5): ``|u(x) - u(x')| / d(x, x')`` at three shrinking distances with the
