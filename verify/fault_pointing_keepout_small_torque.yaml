@@ -11,8 +11,10 @@
 # once w^2 > 2 sqrt(3) 0.25 / tan(20 deg) = 2.38, i.e. w > 1.55 (margin <= -1.2 at w = 3). By
 # continuity the row also fails on an open set of states with g > 0, h > 0 (C's interior), which
 # the sampling of K (|W| <= 3) finds. On the anti-aligned D (R b = -r, in C) the row is
-# -|W x b|^2 + mu (gamma (1 + cos theta))^3 = -|W x b|^2 + 27.5: feasible for |W| <= 3, so
-# infeasibility there is found only near D (phi0 small, the row scaled by 1/|phi0|).
+# -|W x b|^2 + mu (gamma (1 + cos theta))^3 = -|W x b|^2 + 27.5: feasible for |W| <= 3. Near it
+# (not on it) gdot = W.phi0 < 0 lowers h, the curvature term still reaches -(1 - cos phi)/2 |W|^2,
+# and the torque available along phi0 vanishes with sin phi: the worst counterexamples lie there
+# (phi about 145-160 deg; margins are scaled by 1/|phi0|).
 name: fault-pointing-keepout-small-torque
 spec: ../specs/so3_rigid_body_cones.yaml
 overrides:
