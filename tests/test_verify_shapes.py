@@ -286,3 +286,22 @@ def test_per_constraint_moving_flag_is_per_constraint():
     assert ctx.moving_constraints().tolist() == [True, False]
     rep = verify_spec(validate_spec_data(raw), samples=1000, **SMALL)
     assert [p["moving"] for p in rep.data["singular_set"]["per_constraint"]] == [True, False]
+
+
+def test_replay_of_a_moving_spec_without_t_says_so():
+    import os
+    import subprocess
+    import sys
+
+    _, spec, _ = load_campaign(MOVING)
+    state = {"q": [2.9, 0.0, 0.0], "v": [1.0, 0.0, 0.0]}
+    assert "t_note" in replay_state(spec, state)
+    assert "t_note" not in replay_state(spec, {**state, "t": 1.5})
+    static = gc.load_spec(str(SPECS[0]))
+    assert "t_note" not in replay_state(static, {"q": [2.0, 0, 0], "v": [0, 0, 0]})
+    r = subprocess.run(
+        [sys.executable, "-m", "geocbf_spec.cli", "verify", str(MOVING), "--replay",
+         json.dumps(state)],
+        cwd=ROOT, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )  # fmt: skip
+    assert r.returncode in (0, 1) and "no t was given" in r.stderr

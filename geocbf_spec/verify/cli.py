@@ -286,6 +286,11 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
     except StateError as exc:  # pragma: no cover
         raise UsageError(f"--replay: {exc}") from exc
     out["infeasible"] = out["margin"] < -ctx.tol.audit_margin
+    if ctx.moving and "t" not in state:
+        out["t_note"] = (
+            "a constraint moves and no t was given: the state was checked at t = 0; give the "
+            "counterexample's t (its 't' field)"
+        )
     return out
 
 
@@ -334,6 +339,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
             f"(feasible {out.get('qp_feasible')}), in C {out['in_C']}, binding "
             f"{out['binding_rows']} -> {'INFEASIBLE' if out['infeasible'] else 'feasible'}"
         )
+        if "t_note" in out:
+            print(f"note: {out['t_note']}", file=sys.stderr)
         if json_path is not None:
             from ..io import write_json
 
