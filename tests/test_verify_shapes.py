@@ -1,7 +1,9 @@
 """``geocbf verify`` generic over constraint shapes (issue 13 item 2, MATH.md 6 and 8).
 
 * the reports of the example specs (fixed balls) are unchanged: golden files written by main's
-  code before the shape work (``tests/data/verify_golden``, small settings, timings removed);
+  code before the shape work (``tests/data/verify_golden``, small settings, timings and the
+  version-dependent run key removed). A deliberate change of verify's numbers regenerates them:
+  ``json.dumps(_strip(verify_spec(spec, **GOLDEN_SETTINGS).data), indent=1) + "\n"`` per spec;
 * D per shape (``shape.singular_components``), the per-constraint D summary, a shape whose D is
   empty (halfspace), speed rows in the margin LP;
 * moving shapes: states carry a time, the worst t is reported, counterexamples replay at their t;
