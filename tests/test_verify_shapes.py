@@ -307,3 +307,15 @@ def test_replay_of_a_moving_spec_without_t_says_so():
         cwd=ROOT, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
     )  # fmt: skip
     assert r.returncode in (0, 1) and "no t was given" in r.stderr
+
+
+def test_moving_margin_lipschitz_includes_the_time_direction(campaign_reports):
+    """The covering radius of a timed domain includes dt, so L must too."""
+    _, _, rep = campaign_reports[MOVING.stem]
+    cert = rep.data["certificate"]
+    assert "in t" in cert["L_source"] and any("dt^2" in a for a in cert["assumptions"])
+    assert "+ (t - t')^2" in rep.data["domain"]["metric"]
+    # pairs: (q, v) perturbations plus one time perturbation per base state and rho
+    ml = rep.data["feasibility"]["margin_lipschitz"]
+    _, _, static = campaign_reports[POINTING.stem]
+    assert ml["pairs"] > static.data["feasibility"]["margin_lipschitz"]["pairs"]

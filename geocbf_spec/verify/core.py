@@ -856,20 +856,25 @@ def _margin_lipschitz(
     d = ctx.manifold.dim
     U = _rseq(ctx.seed, 9, q.shape[0], 2 * d + 1)
     pairs = 0
-    for rho in st.rhos:
-        q2, v2 = _perturb(ctx, q, v, rho, U)  # at the same time t
-        a1 = ctx.analyse(q2, v2, t)
-        dist = state_distance(ctx.manifold, q, v, q2, v2)
+    m0 = np.minimum(a0.margin.margin, cap)
+
+    def slopes(a1: Any, dist: Array) -> Array:
         ok = a0.in_c & a1.in_c & (dist > 0)
         if ctx.constraints.size:
             ok &= (a0.phi0_norm >= st.taus[0]).all(-1) & (a1.phi0_norm >= st.taus[0]).all(-1)
         ok &= np.isfinite(a0.margin.margin) & np.isfinite(a1.margin.margin)
-        m0 = np.minimum(a0.margin.margin, cap)
         m1 = np.minimum(a1.margin.margin, cap)
-        ratio = np.abs(m1 - m0)[ok] / dist[ok]
+        return np.asarray(np.abs(m1 - m0)[ok] / dist[ok])
+
+    for rho in st.rhos:
+        q2, v2 = _perturb(ctx, q, v, rho, U)  # at the same time t
+        ratio = slopes(ctx.analyse(q2, v2, t), state_distance(ctx.manifold, q, v, q2, v2))
+        if ctx.moving:  # the time direction of the metric too: (q, v, t) against (q, v, t +- rho)
+            t2 = np.where(t + rho <= ctx.t_final, t + rho, t - rho)
+            ratio = np.concatenate([ratio, slopes(ctx.analyse(q, v, t2), np.abs(t2 - t))])
         mx = float(ratio.max()) if ratio.size else 0.0
-        per_rho.append({"rho": rho, "pairs": int(ok.sum()), "max_slope": mx})
-        pairs += int(ok.sum())
+        per_rho.append({"rho": rho, "pairs": int(ratio.size), "max_slope": mx})
+        pairs += int(ratio.size)
         best = max(best, mx)
     return {"estimate": best, "cap": _num(cap), "per_rho": per_rho, "pairs": pairs}
 
@@ -915,7 +920,12 @@ def _lipschitz(
     out: dict[str, Any] = {
         "controller": ctrl.kind,
         "backend": ctrl.backend_name,
-        "times": "t of each pair: low-discrepancy in [0, simulation.t_final] (u depends on t)",
+        "times": (
+            "t of each pair: the time its base state was drawn in C at, in [0, "
+            "simulation.t_final] (a constraint moves: C depends on t)"
+            if ctx.moving
+            else "t of each pair: low-discrepancy in [0, simulation.t_final] (u depends on t)"
+        ),
     }
     if q.shape[0] == 0 or (ctrl.kind == "geometric_pd" and False):
         out.update(status=INCONCLUSIVE, summary="no states in C to audit", pairs=0)
@@ -1158,8 +1168,9 @@ def _certificate(
         "L": _num(L) if L is not None else None,
         "L_source": (
             f"largest finite-difference slope of min(m, {L_est.get('cap')}) over "
-            f"{L_est.get('pairs', 0)} pairs at rho in {list(st.rhos)} away from D, times "
-            f"{st.lipschitz_safety:g} -- an estimate, not a bound"
+            f"{L_est.get('pairs', 0)} pairs at rho in {list(st.rhos)} away from D"
+            + (" (in (q, v) and in t)" if ctx.moving else "")
+            + f", times {st.lipschitz_safety:g} -- an estimate, not a bound"
         ),
         "covering_radius": _num(r_cov) if r_cov is not None else None,
         "min_margin_away_from_D": _num(m_away),
@@ -1176,7 +1187,9 @@ def _certificate(
         f"L = {out['L']} is the margin's Lipschitz constant on K cap C minus the tau-neighbourhood "
         f"(source: {out['L_source']})",
         f"r = {out['covering_radius']} is the covering radius of the samples in C in the metric "
-        "d^2 = dist_Q^2 + |dv|^2 (estimated from probe states: a lower estimate of the true one)",
+        "d^2 = dist_Q^2 + |dv|^2"
+        + (" + dt^2" if ctx.moving else "")
+        + " (estimated from probe states: a lower estimate of the true one)",
         f"the tau-neighbourhood of D is {{min_i |phi0_i| < {st.taus[0]:g}}} and is excluded",
         "numerical error of the margins is below 1e-9 (exact vertex enumeration in float64, "
         "cross-checked against HiGHS in the tests)",
