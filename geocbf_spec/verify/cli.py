@@ -229,7 +229,8 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
     spec
         The spec.
     state
-        ``{"q": ..., "v": ..., "t": ...}`` (``t`` is recorded; feasibility does not depend on it).
+        ``{"q": ..., "v": ..., "t": ...}``: the constraints are evaluated at ``t`` when one of
+        them moves (otherwise ``t`` is only recorded: feasibility does not depend on it).
 
     Returns
     -------
@@ -264,7 +265,7 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
     qp = audit_controller(ctx)
     qp.check_state(q, v)  # StateError (exit 2) when of the wrong shape or not on the manifold
     with np.errstate(all="ignore"):
-        an = ctx.analyse(q[None], v[None])
+        an = ctx.analyse(q[None], v[None], float(t))
     rows_ok = np.isfinite(an.rows.g).all() and np.isfinite(an.rows.h).all()
     if not (rows_ok and np.isfinite(an.margin.margin).all()):
         raise StateError(
@@ -281,10 +282,15 @@ def replay_state(spec: Any, state: dict[str, Any]) -> dict[str, Any]:
         "input_box": {"lower": ctx.lo.tolist(), "upper": ctx.hi.tolist()},
     }
     try:
-        out.update(recheck_state(ctx, q, v, qp))
+        out.update(recheck_state(ctx, q, v, qp, float(t)))
     except StateError as exc:  # pragma: no cover
         raise UsageError(f"--replay: {exc}") from exc
     out["infeasible"] = out["margin"] < -ctx.tol.audit_margin
+    if ctx.moving and "t" not in state:
+        out["t_note"] = (
+            "a constraint moves and no t was given: the state was checked at t = 0; give the "
+            "counterexample's t (its 't' field)"
+        )
     return out
 
 
@@ -333,6 +339,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
             f"(feasible {out.get('qp_feasible')}), in C {out['in_C']}, binding "
             f"{out['binding_rows']} -> {'INFEASIBLE' if out['infeasible'] else 'feasible'}"
         )
+        if "t_note" in out:
+            print(f"note: {out['t_note']}", file=sys.stderr)
         if json_path is not None:
             from ..io import write_json
 
