@@ -64,10 +64,15 @@ def test_load_and_compile_build_each_object_once(monkeypatch, path):
     made = _count_builds(monkeypatch)
     spec = gc_.load_spec(path)
     ctrl = gc_.compile_spec(spec)
-    assert {k: len(v) for k, v in made.items()} == dict.fromkeys(BUILDERS, 1)
+    # one trajectory for the reference and one per moving centre or direction
+    moving = sum(bool(getattr(c, "moving", False)) for c in spec.constraints)
+    assert {k: len(v) for k, v in made.items()} == {
+        **dict.fromkeys(BUILDERS, 1),
+        "make_reference": 1 + moving,
+    }
     # the controller runs on the very objects the load-time checks were made with
     assert ctrl.manifold is made["build_manifold"][0]
-    assert ctrl.reference is made["make_reference"][0]
+    assert any(ctrl.reference is r for r in made["make_reference"])
     assert ctrl.clf is made["build_clf"][0]
 
 
