@@ -26,6 +26,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from .manifolds import entry as manifold_entry
+from .shapes.base import Picture
 from .simulate import SimResult
 from .textsafe import for_terminal
 
@@ -163,18 +164,37 @@ def _sphere_wire(ax: Any, center: np.ndarray, radius: float, color: str) -> None
     ax.plot_wireframe(x, y, z, color=color, alpha=0.15, lw=0.5)
 
 
-def _cone_circle(ax: Any, axis: np.ndarray, half_angle: float, color: str) -> None:
-    """The circle where a cone of half-angle ``half_angle`` about ``axis`` meets the unit sphere."""
-    a = axis / np.linalg.norm(axis)
+def _circle_frame(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
     base = np.array([0.0, 1.0, 0.0]) if abs(a[0]) > 0.9 else np.array([1.0, 0.0, 0.0])
     e1 = base - (base @ a) * a
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(a, e1)
+    return a, e1, np.cross(a, e1)
+
+
+def _cone_circle(
+    ax: Any, axis: np.ndarray, half_angle: float, color: str, **kw: Any
+) -> list[Any]:
+    """The circle where a cone of half-angle ``half_angle`` about ``axis`` meets the unit sphere."""
+    a, e1, e2 = _circle_frame(axis)
     s = np.linspace(0, 2 * np.pi, 200)
     pts = np.cos(half_angle) * a[:, None] + np.sin(half_angle) * (
         np.cos(s) * e1[:, None] + np.sin(s) * e2[:, None]
     )
-    ax.plot(pts[0], pts[1], pts[2], color=color, lw=2)
+    return list(ax.plot(pts[0], pts[1], pts[2], color=color, lw=kw.pop("lw", 2), **kw))
+
+
+def _cap_surface(ax: Any, axis: np.ndarray, half_angle: float, color: str, alpha: float) -> None:
+    """The spherical cap ``{x on S2: angle(x, axis) <= half_angle}``, shaded."""
+    a, e1, e2 = _circle_frame(axis)
+    th = np.linspace(0.0, half_angle, 16)[:, None]
+    ph = np.linspace(0.0, 2 * np.pi, 48)[None, :]
+    pts = [
+        1.002 * (np.cos(th) * a[k] + np.sin(th) * (np.cos(ph) * e1[k] + np.sin(ph) * e2[k]))
+        for k in range(3)
+    ]
+    ax.plot_surface(*pts, color=color, alpha=alpha, linewidth=0, shade=False)
 
 
 _DRAW = SimpleNamespace(
@@ -182,29 +202,376 @@ _DRAW = SimpleNamespace(
 )
 """The plotting toolkit handed to a manifold entry's ``plot_motion`` hook."""
 
+_SAFE, _UNSAFE = "tab:green", "tab:red"
+"""Colours of keep-inside (the safe region drawn) and keep-outside (the forbidden region drawn)."""
+MOTION_TIMES = 4
+"""Times (evenly spaced over the run) at which a moving constraint is drawn."""
+
+
+def _keep_color(keep: str) -> str:
+    return _UNSAFE if keep == "outside" else _SAFE
+
+
+class _Scene:
+    """The scene box of a non-compact manifold's picture (trajectories with a margin)."""
+
+    def __init__(self, pts: np.ndarray) -> None:
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        half = np.full(3, 1.15 * float(half.max()) + 0.5)  # a cube: walls near the path show
+        self.lo, self.hi = mid - half, mid + half
+
+    def mask(self, X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The mesh with the points outside the box set to NaN (not drawn)."""
+        P = np.stack([X, Y, Z], axis=-1)
+        out = np.any((P < self.lo) | (P > self.hi), axis=-1)
+        return tuple(np.where(out, np.nan, np.asarray(c, dtype=float)) for c in (X, Y, Z))
+
+    def clip_polygon(self, poly: np.ndarray) -> np.ndarray:
+        """A planar polygon ``(m, 3)`` clipped to the box (Sutherland-Hodgman, 6 planes)."""
+        for k in range(3):
+            for bound, sgn in ((self.lo[k], 1.0), (self.hi[k], -1.0)):
+                if not len(poly):
+                    return poly
+                out = []
+                for j in range(len(poly)):
+                    a, b = poly[j - 1], poly[j]
+                    da, db = sgn * (a[k] - bound), sgn * (b[k] - bound)
+                    if db >= 0:
+                        if da < 0:
+                            out.append(a + (b - a) * (da / (da - db)))
+                        out.append(b)
+                    elif da >= 0:
+                        out.append(a + (b - a) * (da / (da - db)))
+                poly = np.array(out).reshape(-1, 3)
+        return poly
+
+    def plane_polygon(self, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
+        """The plane through ``point`` with ``normal`` inside the box: a large square clipped."""
+        n = normal / np.linalg.norm(normal)
+        _a, e1, e2 = _circle_frame(n)
+        mid = 0.5 * (self.lo + self.hi)
+        c = mid - ((mid - point) @ n) * n  # the plane's point closest to the box centre
+        R = 4.0 * float(np.linalg.norm(self.hi - self.lo))
+        sq = np.array([c + R * (x * e1 + y * e2) for x, y in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+        return self.clip_polygon(sq)
+
+
+def _label(pic: Picture, moving: bool) -> str:
+    lab = f"{literal(pic.label)} (keep {pic.keep})"
+    return f"{lab}, t = {pic.t:.3g} s" if moving else lab
+
+
+def _same(a: Picture, b: Picture) -> bool:
+    return a.data.keys() == b.data.keys() and all(
+        np.array_equal(np.asarray(a.data[k]), np.asarray(b.data[k])) for k in a.data
+    )
+
+
+def _pictures(man: Any, cs: Any, runs: Sequence[SimResult]) -> list[tuple[Picture, bool, float]]:
+    """``(picture, moving, alpha)`` of every constraint, in the user's order; a moving one at
+    :data:`MOTION_TIMES` times of the run (fading in with time; a constraint of a moving block
+    whose picture does not change is drawn once)."""
+    out: list[tuple[int, Picture, bool, float]] = []
+    names = tuple(cs.names)
+    t_end = float(runs[0].t[-1]) if runs and len(runs[0].t) else 0.0
+    for blk in cs.blocks:
+        sub = tuple(names[i] for i in blk.index)
+        times = np.linspace(0.0, t_end, MOTION_TIMES) if blk.shape.moving else np.zeros(1)
+        per_t = [blk.shape.picture(man, float(t), sub) for t in times]
+        for j, i in enumerate(blk.index):
+            pics = [p[j] for p in per_t]
+            if all(_same(pics[0], p) for p in pics[1:]):
+                out.append((int(i), pics[0], False, 1.0))
+                continue
+            for n, pic in enumerate(pics):
+                out.append((int(i), pic, True, 0.35 + 0.65 * (n + 1) / len(pics)))
+    out.sort(key=lambda x: x[0])
+    return [(p, m, a) for _i, p, m, a in out]
+
+
+def _is_plane(pic: Picture) -> bool:
+    """A ``surface`` that is a plane (it carries its ``point`` and ``normal``): drawn as the
+    plane's polygon inside the scene box, not as its finite patch."""
+    return pic.kind == "surface" and "point" in pic.data and "normal" in pic.data
+
+
+def _refined(X: np.ndarray, n: int = 25) -> np.ndarray:
+    """A mesh coordinate linearly resampled to at least ``n`` points per direction (so that
+    masking it to the scene keeps the part inside: a cylinder drawn with 2 rings along its axis
+    is 25 rings after this)."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    for ax in (0, 1):
+        m = X.shape[ax]
+        if 1 < m < n:
+            s = np.linspace(0.0, m - 1.0, n)
+            k = np.minimum(s.astype(int), m - 2)
+            w = (s - k).reshape((-1, 1) if ax == 0 else (1, -1))
+            lo, hi = np.take(X, k, axis=ax), np.take(X, k + 1, axis=ax)
+            X = (1.0 - w) * lo + w * hi
+    return X
+
+
+def _mesh(pic: Picture, scene: _Scene | None) -> tuple[np.ndarray, ...]:
+    X, Y, Z = (_refined(pic.data[k]) for k in ("X", "Y", "Z"))
+    return scene.mask(X, Y, Z) if scene is not None else (X, Y, Z)
+
+
+def _trace_handles(ax: Any, pic: Picture, runs: Sequence[SimResult]) -> list[Any]:
+    """The trace ``R(t) b`` of a picture's ``body_axis`` on the unit sphere (o start, s end)."""
+    from matplotlib.lines import Line2D
+
+    b = np.asarray(pic.data["body_axis"], dtype=float)
+    out = []
+    for r in runs:
+        if np.ndim(r.q) != 3 or not len(r.q):
+            continue
+        tr = np.asarray(r.q) @ b
+        col = _COLORS.get(r.controller, "k")
+        ax.plot(*tr.T, color=col, lw=2.6, alpha=0.9)
+        ax.plot(*tr[:1].T, "ko", ms=5)
+        ax.plot(*tr[-1:].T, "ks", ms=5)
+        out.append(Line2D([], [], color=col, lw=2.6,
+                          label=f"{literal(r.controller)}: body axis of {literal(pic.label)}"))  # fmt: skip
+    return out
+
+
+def _draw_3d(ax: Any, pic: Picture, moving: bool, alpha: float, scene: _Scene | None,
+             runs: Sequence[SimResult]) -> list[Any]:  # fmt: skip
+    """Draw one picture on a 3-D axes; returns its legend handles (none if nothing is drawn).
+
+    Kinds: ``surface`` (a mesh ``X, Y, Z``; a plane when it carries ``point`` and ``normal``),
+    ``curve`` (polylines ``X, Y, Z``; with ``direction`` and ``half_angle`` a cone on the unit
+    sphere whose forbidden cap is shaded, with ``body_axis`` also that axis's trace),
+    ``attitude`` (``R``, ``half_angle``: the cones about the centre attitude's axes) and
+    ``none`` (nothing: e.g. ``speed``; its distance is still plotted).
+    """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    col = _keep_color(pic.keep)
+    d = pic.data
+    label = _label(pic, moving)
+    if _is_plane(pic):
+        if scene is None:
+            return []
+        poly = scene.plane_polygon(np.asarray(d["point"], float), np.asarray(d["normal"], float))
+        if len(poly) < 3:
+            return []
+        ax.add_collection3d(
+            Poly3DCollection([poly], facecolor=col, alpha=0.12 * alpha, edgecolor=col, lw=0.8)
+        )
+        return [Patch(facecolor=col, alpha=0.3 * alpha, label=f"{label}: plane")]
+    if pic.kind == "surface":
+        X, Y, Z = _mesh(pic, scene)
+        ax.plot_surface(X, Y, Z, color=col, alpha=0.18 * alpha, linewidth=0, shade=True)
+        ax.plot_wireframe(X, Y, Z, color=col, alpha=0.25 * alpha, lw=0.4, rstride=3, cstride=3)
+        return [Patch(facecolor=col, alpha=0.4 * alpha, label=label)]
+    if pic.kind == "curve":
+        X, Y, Z = (np.atleast_2d(np.asarray(d[k], dtype=float)) for k in ("X", "Y", "Z"))
+        for x, y, z in zip(X, Y, Z, strict=True):
+            ax.plot(x, y, z, color=col, lw=2, alpha=alpha)
+        out = [Line2D([], [], color=col, lw=2, alpha=alpha, label=label)]
+        if "direction" in d and "half_angle" in d:
+            # the forbidden region on the sphere: the cap itself (keep outside) or the rest
+            axis, th = np.asarray(d["direction"], float), float(d["half_angle"])
+            out_cap = pic.keep == "outside"
+            _cap_surface(ax, axis if out_cap else -axis, th if out_cap else np.pi - th,
+                         _UNSAFE, 0.22 * alpha)  # fmt: skip
+            out = [Patch(facecolor=_UNSAFE, alpha=0.35 * alpha, label=f"{label}: forbidden")]
+        if "body_axis" in d:
+            out += _trace_handles(ax, pic, runs)
+        return out
+    if pic.kind == "attitude":
+        # within angle theta of R_i every body axis R e_k is within theta of R_i e_k
+        R, th = np.asarray(d["R"], float), float(d["half_angle"])
+        for k, ls in enumerate(["-", "--", ":"]):
+            _cone_circle(ax, R[:, k], th, col, ls=ls, alpha=alpha)
+        return [Line2D([], [], color=col, lw=2, alpha=alpha,
+                       label=f"{label}: cones about its axes 1-3 (-, --, :)")]  # fmt: skip
+    return []  # "none" and kinds without a 3-D picture
+
+
+def _draw_2d(ax: Any, pic: Picture, alpha: float, dims: tuple[int, int],
+             scene: _Scene | None) -> None:  # fmt: skip
+    """One picture projected onto the coordinate plane ``dims`` (the convex hull of its points:
+    exact for the projection of a convex surface or of a planar polygon)."""
+    col = _keep_color(pic.keep)
+    d = pic.data
+    if _is_plane(pic):
+        if scene is None:
+            return
+        pts = scene.plane_polygon(np.asarray(d["point"], float), np.asarray(d["normal"], float))
+    elif pic.kind == "surface":
+        X, Y, Z = _mesh(pic, scene)
+        pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=-1)
+    elif pic.kind == "curve":
+        P = [np.asarray(d[k], dtype=float).ravel() for k in ("X", "Y", "Z")]
+        ax.plot(P[dims[0]], P[dims[1]], color=col, alpha=alpha)
+        return
+    else:
+        return
+    pts = pts[np.all(np.isfinite(pts), axis=-1)][:, list(dims)]
+    if len(pts) < 2:
+        return
+    hull = _hull(pts)
+    if hull is None:  # a plane seen edge-on: a segment
+        ax.plot(pts[:, 0], pts[:, 1], color=col, alpha=alpha, lw=2.0)
+        return
+    if pic.keep == "outside":  # the forbidden region filled; a keep-inside one outlined
+        ax.fill(hull[:, 0], hull[:, 1], color=col, alpha=0.15 * alpha, lw=0)
+    ax.plot(*np.vstack([hull, hull[:1]]).T, color=col, alpha=0.8 * alpha, lw=1.2)
+
+
+def _hull(pts: np.ndarray) -> np.ndarray | None:
+    """Convex hull vertices of 2-D points in order, or None when they are (nearly) collinear."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    span = pts.max(axis=0) - pts.min(axis=0)
+    if span.min() <= 1e-9 * max(1.0, float(span.max())):
+        return None
+    try:
+        h = ConvexHull(pts)
+    except QhullError:
+        return None
+    return np.asarray(pts[h.vertices])
+
+
+def _legend_outside(ax: Any, handles: list[Any] | None = None, title: str | None = None) -> None:
+    """The axes' legend to the right of it (never over the data), capped in rows."""
+    if handles is None:
+        handles, _labels = ax.get_legend_handles_labels()
+    if not handles:
+        return
+    extra = len(handles) - MAX_LEGEND_ROWS
+    if extra > 0:
+        from matplotlib.lines import Line2D
+
+        handles = [*handles[:MAX_LEGEND_ROWS], Line2D([], [], ls="", label=f"... and {extra} more")]
+    ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0),
+              borderaxespad=0.0, title=title, title_fontsize=7)  # fmt: skip
+
+
+def _distances(man: Any, cs: Any, r: SimResult) -> list[tuple[int, np.ndarray, str]]:
+    """``(constraint index, distance over time, unit)`` of every constraint along a run."""
+    out = []
+    if not len(r.t):
+        return out
+    for blk in cs.blocks:
+        vals, unit = blk.shape.natural_distance(man, np.asarray(r.t), r.q, r.v)
+        vals = np.asarray(vals, dtype=float).reshape(len(r.t), -1)
+        for j, i in enumerate(blk.index):
+            out.append((int(i), vals[:, j], str(unit)))
+    out.sort(key=lambda x: x[0])
+    return out
+
+
+def _plot_distances(fig: Any, where: Any, man: Any, cs: Any, runs: Sequence[SimResult]) -> None:
+    """One panel per unit: every constraint's distance to its boundary (>= 0 safe) against t."""
+    series = [(r, _distances(man, cs, r)) for r in runs]
+    units = list(dict.fromkeys(u for _r, ds in series for _i, _v, u in ds))
+    if not units:
+        ax = fig.add_subplot(where)
+        ax.set_title("no constraints", fontsize=9)
+        ax.set_axis_off()
+        return
+    sub = where.subgridspec(len(units), 1, hspace=0.8)
+    styles = ["-", "--", ":", "-."]
+    for k, unit in enumerate(units):
+        ax = fig.add_subplot(sub[k])
+        for r, ds in series:
+            c = _COLORS.get(r.controller)
+            rows = [(i, v) for i, v, u in ds if u == unit]
+            for n, (i, v) in enumerate(rows):
+                name = r.constraint_names[i] if r.constraint_names else cs.names[i]
+                lab = f"{literal(r.controller)}: {literal(name)}" if n < MAX_LEGEND_ROWS else None
+                ax.plot(r.t, v, styles[n % len(styles)], color=c, label=lab)
+        ax.axhline(0.0, color="r", lw=1.0)
+        what = unit or "g (no natural unit)"
+        ax.set_ylabel(f"distance [{what}]" if unit else what, fontsize=8)
+        ax.set_title(f"distance to each constraint's boundary, {what} (>= 0 safe)", fontsize=9)
+        ax.set_xlabel("t [s]")
+        _legend_outside(ax)
+
 
 @_plain_text
-def plot_motion_3d(runs: Sequence[SimResult], path: Path, spec: Any) -> None:
-    """3-D picture of the motion with the constraint surfaces.
+def plot_motion_3d(
+    runs: Sequence[SimResult], path: Path, spec: Any, constraints: Any = None
+) -> None:
+    """The motion with every constraint drawn from its shape's pictures, and the distances.
 
-    R3: the trajectory with the constraint spheres. S2: the path on the unit sphere with the cone
-    circles. SO3: the traces of the body axes ``R e_k`` on the unit sphere with the attitude cones
-    (the image of each constraint's centre axes, and circles of the constraint's rotation angle).
+    Panels: the 3-D scene (R3: the trajectory among the constraint surfaces, planes clipped to
+    the scene box, moving ones at several times, equal aspect; S2: the path on the unit sphere;
+    SO3: the body-axis traces, a pointing constraint's forbidden cap shaded); on a non-compact
+    manifold also its xy and xz projections; and each constraint's distance to its boundary in
+    natural units against time. Every panel has its legend outside the axes. The pictures come
+    from :meth:`Shape.picture <geocbf_spec.shapes.Shape.picture>` and are drawn by their
+    ``kind`` (``surface``, ``curve``, ``attitude``, ``none``: see ``_draw_3d``); the distances
+    from :meth:`Shape.natural_distance <geocbf_spec.shapes.Shape.natural_distance>`.
     """
-    man = manifold_entry(spec.system.manifold)
-    fig = plt.figure(figsize=(8, 7))
-    ax = fig.add_subplot(111, projection="3d")
-    cons = list(spec.constraints)
-    man.plot_motion(ax, _DRAW, cons, runs)
+    from .build import build_spec
+
+    ent = manifold_entry(spec.system.manifold)
+    built = build_spec(spec)
+    man = built.manifold
+    cs = constraints if constraints is not None else built.constraints
+    runs = [r for r in runs if len(r.t)] or list(runs)
+    flat = ent.point_form == "vector" and not ent.compact
+    fig = plt.figure(figsize=(17, 12) if flat else (13, 12))
+    gs = fig.add_gridspec(2, 2 if flat else 1, height_ratios=(1.6, 1.0), hspace=0.25, wspace=0.6)
+    ax = fig.add_subplot(gs[0, 0], projection="3d")
+    scene = None
+    if flat and runs:
+        pts = np.concatenate([np.asarray(r.q, float).reshape(-1, 3) for r in runs]
+                             + [np.asarray(runs[0].q_ref, float).reshape(-1, 3)])  # fmt: skip
+        scene = _Scene(pts)
+    ent.plot_motion(ax, _DRAW, [], runs)
+    handles, _labels = ax.get_legend_handles_labels()
+    pics = _pictures(man, cs, runs) if runs else []
+    shape_handles = []
+    for pic, moving, alpha in pics:
+        shape_handles += _draw_3d(ax, pic, moving, alpha, scene, runs)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")
-    try:
+    if scene is not None:
+        ax.set_xlim(scene.lo[0], scene.hi[0])
+        ax.set_ylim(scene.lo[1], scene.hi[1])
+        ax.set_zlim(scene.lo[2], scene.hi[2])
+        ax.set_box_aspect(tuple(scene.hi - scene.lo))
+    else:
+        for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+            setlim(-1.05, 1.05)
         ax.set_box_aspect((1, 1, 1))
-    except AttributeError:  # old matplotlib
-        pass
-    ax.legend(fontsize=7, loc="upper left")
-    ax.set_title(f"{literal(spec.name)}: motion and constraints")
+    ax.set_title("motion and constraints", fontsize=10)
+    _legend_outside(ax, handles + shape_handles)
+    if flat:
+        for k, (dims, name) in enumerate((((0, 1), "xy"), ((0, 2), "xz"))):
+            a2 = fig.add_subplot(gs[k, 1])
+            for pic, _moving, alpha in pics:
+                _draw_2d(a2, pic, alpha, dims, scene)
+            for r in runs:
+                q = np.asarray(r.q, float).reshape(-1, 3)
+                a2.plot(q[:, dims[0]], q[:, dims[1]], color=_COLORS.get(r.controller),
+                        label=literal(r.controller))  # fmt: skip
+                a2.plot(*q[0, list(dims)], "ko", ms=4)
+                a2.plot(*q[-1, list(dims)], "ks", ms=4)
+            if runs:
+                qr = np.asarray(runs[0].q_ref, float).reshape(-1, 3)
+                a2.plot(qr[:, dims[0]], qr[:, dims[1]], "k--", lw=1, label="reference")
+            if scene is not None:
+                a2.set_xlim(scene.lo[dims[0]], scene.hi[dims[0]])
+                a2.set_ylim(scene.lo[dims[1]], scene.hi[dims[1]])
+            a2.set_aspect("equal", adjustable="box")
+            a2.set_xlabel("xyz"[dims[0]])
+            a2.set_ylabel("xyz"[dims[1]])
+            a2.set_title(f"{name} projection (o start, s end)", fontsize=9)
+            h2, _l2 = a2.get_legend_handles_labels()
+            _legend_outside(a2, h2 + shape_handles)
+    _plot_distances(fig, gs[1, 0], man, cs, runs)
+    fig.suptitle(f"{literal(spec.name)}: motion and constraints")
     _save(fig, path)
 
 

@@ -132,13 +132,15 @@ def _special_points(centers: Array) -> list[Array]:
 
 
 def _plot_motion(ax: Any, draw: Any, cons: Sequence[Any], runs: Sequence[Any]) -> None:
-    # the trajectory with the constraint spheres
-    for c in cons:
-        radius = float(np.sqrt(2.0 * c.b))
-        draw.sphere_wire(ax, np.asarray(c.center), radius, "red" if c.keep == "outside" else "gray")
+    # the trajectories (o start, s end) and the reference; the constraints' pictures are drawn
+    # by geocbf_spec.plots from their shapes (``cons`` is not used here)
     for r in runs:
         ax.plot(*r.q.T, color=draw.color(r.controller), label=draw.literal(r.controller))
-    ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
+        if len(r.q):
+            ax.plot(*r.q[:1].T, "ko", ms=4)
+            ax.plot(*r.q[-1:].T, "ks", ms=4)
+    if runs:
+        ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
 
 
 ROTATION = RotationAction(

@@ -169,14 +169,16 @@ def _special_points(centers: Array) -> list[Array]:
 
 
 def _plot_motion(ax: Any, draw: Any, cons: Sequence[Any], runs: Sequence[Any]) -> None:
-    # the path on the unit sphere with the cone circles
+    # the path on the unit sphere (o start, s end) and the reference; the constraints' pictures
+    # are drawn by geocbf_spec.plots from their shapes (``cons`` is not used here)
     draw.sphere_wire(ax, np.zeros(3), 1.0, "gray")
-    for c in cons:
-        th = float(np.arccos(1.0 - c.b))
-        draw.cone_circle(ax, np.asarray(c.center), th, "red" if c.keep == "outside" else "k")
     for r in runs:
         ax.plot(*r.q.T, color=draw.color(r.controller), label=draw.literal(r.controller))
-    ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
+        if len(r.q):
+            ax.plot(*r.q[:1].T, "ko", ms=4)
+            ax.plot(*r.q[-1:].T, "ks", ms=4)
+    if runs:
+        ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
 
 
 def _fold(theta: Array) -> Array:

@@ -228,23 +228,26 @@ def _special_points(centers: Array) -> list[Array]:
 
 
 def _plot_motion(ax: Any, draw: Any, cons: Sequence[Any], runs: Sequence[Any]) -> None:
-    # the traces of the body axes R e_k on the unit sphere with the attitude cones. A rotation
-    # within angle theta of R_i moves each body axis by at most theta: draw, for each
-    # constraint, the cone of half-angle theta around R_i e_k (k = 1..3).
+    # the traces of the body axes R e_k on the unit sphere (o start, s end) and the reference
+    # attitude's axes R_d e_k (thin black); the constraints' pictures are drawn by
+    # geocbf_spec.plots from their shapes (``cons`` is not used here)
     draw.sphere_wire(ax, np.zeros(3), 1.0, "gray")
-    for c in cons:
-        th = float(np.arccos(1.0 - c.b))
-        Ri = np.asarray(c.center)
-        for k in range(3):
-            draw.cone_circle(ax, Ri[:, k], th, "red" if c.keep == "outside" else "k")
+    styles = ["-", "--", ":"]
     for r in runs:
-        for k, ls in enumerate(["-", "--", ":"]):
+        for k, ls in enumerate(styles):
             lab = (
-                f"{draw.literal(r.controller)}: body axis {k + 1}"
+                f"{draw.literal(r.controller)}: body axis {k + 1} ({ls})"
                 if len(runs) == 1
                 else (draw.literal(r.controller) if k == 0 else None)
             )
             ax.plot(*r.q[:, :, k].T, ls, color=draw.color(r.controller), label=lab)
+            if len(r.q):
+                ax.plot(*r.q[:1, :, k].T, "ko", ms=4)
+                ax.plot(*r.q[-1:, :, k].T, "ks", ms=4)
+    if runs:
+        for k, ls in enumerate(styles):
+            lab = "reference attitude: axes 1-3 (-, --, :)" if k == 0 else None
+            ax.plot(*runs[0].q_ref[:, :, k].T, ls, color="k", lw=0.8, label=lab)
 
 
 def _fold(theta: Array) -> Array:

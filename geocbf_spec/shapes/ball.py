@@ -314,6 +314,47 @@ class Ball(Shape):
                 text += f" (half-angle {np.degrees(r):.4g} deg)"
         return text
 
+    def rotated(self, action: Any, Qw: Array, Qb: Array) -> Ball:
+        """The balls moved by a rotation of the whole problem: every centre (and a moving
+        centre's whole trajectory) by the manifold's rotation ``action``; ``Psi`` is invariant
+        under it, so ``g`` at the rotated configuration is unchanged."""
+        motion = None
+        if self.motion is not None:
+            motion = tuple(
+                None if m is None else _rotated_trajectory(m, action, Qw, Qb) for m in self.motion
+            )
+        return Ball(self.man, action.point(self.centers, Qw, Qb), self.b, self.sign, motion)
+
+    def natural_distance(
+        self, man: Manifold, t: Any, q: Array, xi: Array | None = None
+    ) -> tuple[Array, str]:
+        """The geodesic clearance ``s_i (theta_i - d(q, p_i(t)))`` to the level set of radius
+        ``theta_i``: metres where the level form is a radius (R3), degrees where it is a
+        half-angle (S2, SO3)."""
+        q = np.asarray(q, dtype=float)
+        ent = manifold_entry(man)
+        theta = np.array([ent.level_radius(float(b)) for b in self.b])
+        d = man.distance(self._expand(man, q), self.positions(t))
+        val = self.sign * (theta - d)
+        if ent.level_form == "radius":
+            return np.asarray(val), "m"
+        return np.degrees(val), "deg"
+
+
+def _rotated_trajectory(m: Any, action: Any, Qw: Array, Qb: Array) -> Any:
+    """A centre trajectory moved by a rotation: ``p -> action.point``, rates by ``velocity``."""
+    from ..reference import ReferenceTrajectory
+
+    def fn(t: Array) -> tuple[Array, Array, Array]:
+        r = m(t)
+        return (
+            action.point(np.asarray(r.p), Qw, Qb),
+            action.velocity(np.asarray(r.xi), Qw, Qb),
+            action.velocity(np.asarray(r.a), Qw, Qb),
+        )
+
+    return ReferenceTrajectory(getattr(m, "kind", "rotated"), fn, True)
+
 
 def _fmt(x: Array) -> str:
     """``[1, 0, 0]`` (rows ``[[..], ..]`` for a matrix), 4 significant digits, rounding noise

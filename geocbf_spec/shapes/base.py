@@ -155,6 +155,38 @@ class Shape(ABC):
         """One line for ``geocbf check`` (shape, keep, parameters in natural units)."""
         return self.name
 
+    def rotated(self, action: Any, Qw: Array, Qb: Array) -> Shape | None:
+        """The block moved by a rotation of the whole problem, or None: no such symmetry.
+
+        ``action`` is the manifold's :class:`~geocbf_spec.manifolds.registry.RotationAction`
+        (``point``/``velocity`` map configurations and velocity coordinates; ``Qw`` world,
+        ``Qb`` body rotation). The rotated block must satisfy ``g'(t, action.point(q)) =
+        g(t, q)`` for every ``q`` and ``t`` (and likewise ``h`` with the velocity mapped): the
+        property tests then check that the rotated problem has the rotated solution. The default
+        None makes that check report "not applicable" for a spec with this shape.
+        """
+        return None
+
+    def natural_distance(
+        self, man: Manifold, t: Any, q: Array, xi: Array | None = None
+    ) -> tuple[Array, str]:
+        """``(values (*S, k), unit)``: each constraint's signed distance to its boundary in
+        natural units, ``>= 0`` on the safe side and 0 on the boundary (plots: metres of
+        clearance, degrees of angle to a direction); ``unit`` is a short label (``"m"``,
+        ``"deg"``, ``"m/s"``, or ``""`` for ``g`` itself).
+
+        The default is ``g`` itself (unit ``""``): :meth:`values` for a configuration shape, the
+        ``g`` of :meth:`rows` at the velocity ``xi`` (0 when None) for a relative-degree-1 one.
+        """
+        q = np.asarray(q, dtype=float)
+        if self.relative_degree == 2:
+            return np.asarray(self.values(man, t, q)), ""
+        basis = man.tangent_basis(q)
+        v = np.zeros(basis.shape[:-2] + basis.shape[-1:]) if xi is None else np.asarray(xi)
+        B = man.input_matrix(q)
+        g = self.rows(man, t, q, v, man.drift(q, v), B, np.zeros(self.size))[0]
+        return np.asarray(g), ""
+
 
 class AmbientShape(Shape):
     """A relative-degree-2 shape in the ambient general form of MATH.md section 8.

@@ -147,6 +147,16 @@ class HalfSpace(_R3Shape):
             f"unit normal n = {vec(self.normal[index])}"
         )
 
+    def rotated(self, action: Any, Qw: Array, Qb: Array) -> HalfSpace:
+        """The planes moved by a world rotation (``n -> Qw n``; the offset is a distance)."""
+        return HalfSpace(action.point(self.normal, Qw, Qb), self.offset)
+
+    def natural_distance(
+        self, man: Manifold, t: Any, q: Array, xi: Array | None = None
+    ) -> tuple[Array, str]:
+        """``g`` itself: the signed distance to the plane in metres."""
+        return self.values(man, t, np.asarray(q, dtype=float)), "m"
+
 
 class Ellipsoid(_R3Shape):
     """``k`` ellipsoids ``(q - c)^T A (q - c) <= 1`` with ``A = Q diag(1/a^2) Q^T``.
@@ -242,6 +252,25 @@ class Ellipsoid(_R3Shape):
             f"semi-axes {vec(self.semi_axes[i])} m"
         )
 
+    def rotated(self, action: Any, Qw: Array, Qb: Array) -> Ellipsoid:
+        """The ellipsoids moved by a world rotation (centre ``Qw c``, axes ``Qw Q``)."""
+        return Ellipsoid(
+            action.point(self.center, Qw, Qb), self.semi_axes, Qw @ self.orientation, self.sign
+        )
+
+    def natural_distance(
+        self, man: Manifold, t: Any, q: Array, xi: Array | None = None
+    ) -> tuple[Array, str]:
+        """The radial clearance in metres: ``s |q - c| (1/rho - 1)`` with ``rho^2 =
+        (q - c)^T A (q - c)``, the distance from ``q`` to the surface along the ray from the
+        centre (exact for a sphere; 0 exactly on the surface, > 0 on the safe side)."""
+        d = np.asarray(q, dtype=float)[..., None, :] - self.center
+        rho = np.sqrt(dot(d, matvec(self.A, d)))
+        n = np.linalg.norm(d, axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            val = np.where(rho > 0.0, n / np.where(rho > 0.0, rho, 1.0) - n, np.inf)
+        return self.sign * val, "m"
+
 
 class Cylinder(_R3Shape):
     """``k`` infinite cylinders: axis ``n`` (unit-normalised) through ``point``, ``radius``."""
@@ -324,6 +353,20 @@ class Cylinder(_R3Shape):
             f"cylinder keep {keep_word(self.sign[i])}, axis {vec(self.axis[i])} through "
             f"{vec(self.point[i])}, radius {float(self.radius[i]):.4g} m"
         )
+
+    def rotated(self, action: Any, Qw: Array, Qb: Array) -> Cylinder:
+        """The cylinders moved by a world rotation (point and axis by ``Qw``)."""
+        return Cylinder(
+            action.point(self.point, Qw, Qb), action.point(self.axis, Qw, Qb), self.radius,
+            self.sign,
+        )  # fmt: skip
+
+    def natural_distance(
+        self, man: Manifold, t: Any, q: Array, xi: Array | None = None
+    ) -> tuple[Array, str]:
+        """The clearance ``s (r - |P_n (q - p)|)`` to the cylinder's surface, in metres."""
+        d = np.linalg.norm(self._radial(np.asarray(q, dtype=float)), axis=-1)
+        return self.sign * (self.radius - d), "m"
 
 
 # ---------------------------------------------------------------------------------- registration

@@ -235,6 +235,36 @@ class Pointing(AmbientShape):
             f"{float(np.degrees(self.half_angle[i])):.4g} deg cone around the {r}"
         )
 
+    def rotated(self, action: Any, Qw: Array, Qb: Array) -> Pointing:
+        """The cones moved by ``R -> Qw R Qb``: the inertial direction (and a moving direction's
+        path) by ``Qw``, the body axis by ``Qb^T``; ``g`` is unchanged."""
+        motion = tuple(None if m is None else _rotated_path(m, Qw) for m in self.motion)
+        return Pointing(
+            self.body_axis @ Qb, self.direction @ Qw.T, self.half_angle, self.sign, motion
+        )
+
+    def natural_distance(
+        self, man: Manifold, t: Any, q: Array, xi: Array | None = None
+    ) -> tuple[Array, str]:
+        """``s (theta - angle(R b, r))`` in degrees: the angle by which the body axis is inside
+        (keep inside) or outside (keep outside) the cone."""
+        q = np.asarray(q, dtype=float)
+        r = self.directions(t)[0]
+        Rb = matvec(q[..., None, :, :], self.body_axis)
+        ang = np.arctan2(np.linalg.norm(cross(Rb, r), axis=-1), dot(Rb, r))
+        return np.degrees(self.sign * (self.half_angle - ang)), "deg"
+
+
+def _rotated_path(m: Any, Qw: Array) -> Any:
+    """An S2 direction path moved by the world rotation ``Qw`` (point and rates)."""
+    from ..reference import ReferenceTrajectory
+
+    def fn(t: Array) -> tuple[Array, Array, Array]:
+        r = m(t)
+        return (np.asarray(r.p) @ Qw.T, np.asarray(r.xi) @ Qw.T, np.asarray(r.a) @ Qw.T)
+
+    return ReferenceTrajectory(getattr(m, "kind", "rotated"), fn, True)
+
 
 # ---------------------------------------------------------------------------------- registration
 def _build(man: Manifold, models: list[Any], make_reference: Any) -> Pointing:

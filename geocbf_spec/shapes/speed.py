@@ -88,6 +88,24 @@ class Speed(Shape):
     def describe(self, index: int) -> str:
         return f"speed keep |v| <= {float(self.vmax[index]):.4g} (the body rate |W| on SO3)"
 
+    def rotated(self, action: Any, Qw: Array, Qb: Array) -> Speed:
+        """Rotations preserve ``|v|`` (and ``|W|``): the same limits."""
+        return self
+
+    def natural_distance(
+        self, man: Manifold, t: Any, q: Array, xi: Array | None = None
+    ) -> tuple[Array, str]:
+        """``vmax - |v|`` (``|W|`` on SO3): m/s where a configuration is a position (a radius
+        level form), rad/s where it is a direction or an attitude."""
+        from ..manifolds import entry as manifold_entry
+
+        q = np.asarray(q, dtype=float)
+        S = batch_shape(man, q)
+        v = np.zeros((*S, 1)) if xi is None else np.asarray(xi, dtype=float)
+        val = self.vmax - np.linalg.norm(v, axis=-1)[..., None]
+        unit = "m/s" if manifold_entry(man).level_form == "radius" else "rad/s"
+        return np.broadcast_to(val, (*S, self.size)).copy(), unit
+
 
 def _build(man: Manifold, models: list[Any], make_reference: Any) -> Speed:
     return Speed([m.max for m in models])

@@ -30,7 +30,9 @@ from ..manifolds import Manifold
 from ..manifolds import entry as manifold_entry
 from ..manifolds.base import Array, dot, matvec
 from ..reference import ReferenceTrajectory
-from ..rows import CLFParams, ConstraintSet, Rows, pd_feedback
+from ..rows import CLFParams, ConstraintSet, Rows, ShapeBlock, pd_feedback
+from ..shapes.ball import Ball
+from ..shapes.base import Picture, Shape, SingularComponent
 from .harness import Case, SpecHarness, rebuild
 
 __all__ = [
@@ -146,6 +148,74 @@ def _close(a: Array, b: Array, rtol: float) -> float:
     return float(np.linalg.norm(a - b)) / scale
 
 
+def _relative_degree(cs: ConstraintSet) -> Array:
+    """``(l,)`` relative degree of every constraint (its block shape's), in the user's order."""
+    out = np.full(cs.size, 2, dtype=int)
+    for blk in cs.blocks:
+        out[blk.index] = blk.shape.relative_degree
+    return out
+
+
+def _shape_of(cs: ConstraintSet, i: int) -> str:
+    """The shape name of constraint ``i`` (for messages)."""
+    for blk in cs.blocks:
+        if np.any(blk.index == i):
+            return blk.shape.name
+    return "?"
+
+
+def _with_blocks(
+    cs: ConstraintSet, blocks: tuple[ShapeBlock, ...], **params: Any
+) -> ConstraintSet:
+    """``cs`` with other blocks (same order and gains unless ``params`` replaces them: ``names``,
+    ``sign``, ``gamma``, ``mu``)."""
+    kw = {"names": cs.names, "sign": cs.sign, "gamma": cs.gamma, "mu": cs.mu, **params}
+    return ConstraintSet(kw.pop("names"), blocks=blocks, **kw)
+
+
+class _ScaledShape(Shape):
+    """A block whose ``g`` (so ``h``, ``phi0``, ``phi1``) is ``c`` times another block's,
+    evaluated on the manifold the block was built for (:func:`level_scaling_invariance`)."""
+
+    name = "scaled"
+
+    def __init__(self, inner: Shape, man: Manifold, c: float) -> None:
+        self.inner, self.man0, self.c = inner, man, float(c)
+        # the registered name of the wrapped shape (the controller checks where it is defined)
+        object.__setattr__(self, "name", inner.name)
+        self.sign = inner.sign
+        self.relative_degree = inner.relative_degree  # type: ignore[misc]
+
+    @property
+    def size(self) -> int:
+        return self.inner.size
+
+    @property
+    def moving(self) -> bool:
+        return self.inner.moving
+
+    def values(self, man: Manifold, t: Any, q: Array) -> Array:
+        return self.c * self.inner.values(self.man0, t, q)
+
+    def rows(
+        self, man: Manifold, t: Any, q: Array, xi: Array, a0: Array, B: Array, gamma: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        g, h, p0, p1 = self.inner.rows(self.man0, t, q, xi, a0, B, gamma)
+        return self.c * g, self.c * h, self.c * p0, self.c * p1
+
+    def singular_components(self, man: Manifold) -> list[SingularComponent]:
+        return self.inner.singular_components(self.man0)
+
+    def singular_distance(self, man: Manifold, t: Any, q: Array) -> Array:
+        return self.inner.singular_distance(self.man0, t, q)
+
+    def boundary_points(self, man: Manifold, t: Any, index: int, U: Array) -> Array:
+        return self.inner.boundary_points(self.man0, t, index, U)
+
+    def picture(self, man: Manifold, t: float, names: tuple[str, ...]) -> list[Picture]:
+        return self.inner.picture(self.man0, t, names)
+
+
 def closed_loop(
     ctrl: Controller, t0: float, q: Array, v: Array, T: float, dt: float
 ) -> dict[str, Any]:
@@ -245,6 +315,23 @@ def row_consistency(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
             f"(relative error {abs(dV - pV) / sV:.3g} > {tol.fd_rtol:g})",
         )
     if ctrl.constraints.size:
+        cs = ctrl.constraints
+        # g: dg/dt = gdot = h - gamma g for relative-degree-2 shapes (the time dependence of
+        # a moving shape included: the rows are evaluated at the shifted times)
+        rd2 = _relative_degree(cs) == 2
+        dg = (Rp.g - Rm.g) / (2 * h)
+        pg = R0.h - cs.gamma * R0.g
+        sg = 1.0 + np.abs(R0.h) + np.abs(cs.gamma * R0.g)
+        errg = np.where(rd2, np.abs(dg - pg) / sg, 0.0)
+        i = int(np.argmax(errg))
+        if not errg[i] <= tol.fd_rtol:
+            raise H.fail(
+                "row_consistency",
+                case,
+                f"dg/dt of constraint {cs.names[i]!r} ({_shape_of(cs, i)}) by central "
+                f"differences {dg[i]:.10g} != h - gamma g = {pg[i]:.10g} (relative error "
+                f"{errg[i]:.3g} > {tol.fd_rtol:g})",
+            )
         dh = (Rp.h - Rm.h) / (2 * h)
         ph = R0.phi0 @ u + R0.phi1
         sh = 1.0 + np.abs(R0.phi0 @ u) + np.abs(R0.phi1) + np.abs(R0.h) * 1e-3
@@ -254,7 +341,7 @@ def row_consistency(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
             raise H.fail(
                 "row_consistency",
                 case,
-                f"dh/dt of constraint {ctrl.constraints.names[i]!r} by central differences "
+                f"dh/dt of constraint {cs.names[i]!r} ({_shape_of(cs, i)}) by central differences "
                 f"{dh[i]:.10g} != phi0.u + phi1 = {ph[i]:.10g} (relative error {err[i]:.3g} > "
                 f"{tol.fd_rtol:g})",
             )
@@ -321,7 +408,8 @@ def qp_optimality(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
     rows = r.rows
     c, d = _rhs(ctrl, rows)
     has_clf = ctrl.kind != "safety_filter"
-    nz = 4 if has_clf else 3
+    n = int(ctrl.H.shape[0])  # the input dimension
+    nz = n + 1 if has_clf else n
     A_l, b_l = [], []
     if has_clf:
         A_l.append(np.append(rows.psi0, -1.0))
@@ -339,7 +427,7 @@ def qp_optimality(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
             A_l.append(np.append(-rows.phi0[i], 0.0)[:nz])
             b_l.append(d[i])
     if ctrl.bounds is not None:
-        for j in range(3):
+        for j in range(n):
             e = np.zeros(nz)
             e[j] = 1.0
             A_l.append(e)
@@ -351,10 +439,10 @@ def qp_optimality(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
     A, b = _unit_rows(A, b)
     z = np.append(r.v, r.delta) if has_clf else np.asarray(r.v, float)
     P = np.zeros((nz, nz))
-    P[:3, :3] = ctrl.H
+    P[:n, :n] = ctrl.H
     f = np.zeros(nz)
     if has_clf:
-        P[3, 3] = ctrl.lam
+        P[n, n] = ctrl.lam
     else:
         v_pd = pd_feedback(ctrl.manifold, case.q, rows.e_q, rows.e_v, ctrl.kp, ctrl.kd)
         f = -ctrl.H @ v_pd
@@ -493,7 +581,7 @@ def h_scaling_safety(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
     """
     c = float(case.params["c"])
     cs = H.ctrl.constraints
-    cs2 = ConstraintSet(cs.names, cs.centers, cs.b, cs.sign, cs.gamma, cs.mu * c * c)
+    cs2 = _with_blocks(cs, cs.blocks, mu=cs.mu * c * c)
     return _invariance(H, rebuild(H.ctrl, constraints=cs2), case, "h_scaling_safety", tol)
 
 
@@ -551,24 +639,50 @@ def rotation_symmetries(H: SpecHarness) -> st.SearchStrategy[dict[str, Any]]:
     return st.fixed_dictionaries({"Qw": world})
 
 
-def rotated_controller(ctrl: Controller, Qw: Array, Qb: Array | None = None) -> Controller:
-    """The whole problem rotated: manifold parameters, centres, reference, H (see
-    :func:`rotation_equivariance`)."""
+def rotated_constraints(
+    cs: ConstraintSet, act: Any, Qw: Array, Qb: Array
+) -> tuple[ConstraintSet | None, tuple[str, ...]]:
+    """Every block rotated by its shape's :meth:`~geocbf_spec.shapes.Shape.rotated`, or None and
+    the names of the shapes that have no such symmetry (``rotated`` returned None)."""
+    blocks, missing = [], []
+    for blk in cs.blocks:
+        s2 = blk.shape.rotated(act, Qw, Qb)
+        if s2 is None:
+            missing.append(blk.shape.name)
+        else:
+            blocks.append(ShapeBlock(s2, blk.index))
+    if missing:
+        return None, tuple(dict.fromkeys(missing))
+    return _with_blocks(cs, tuple(blocks)), ()
+
+
+def rotated_controller(
+    ctrl: Controller, Qw: Array, Qb: Array | None = None
+) -> Controller | None:
+    """The whole problem rotated: manifold parameters, constraint shapes (each block's
+    ``rotated``), reference, H (see :func:`rotation_equivariance`); None when some shape has no
+    rotation symmetry."""
     man, cs = ctrl.manifold, ctrl.constraints
     act = manifold_entry(man).rotation_action
     Qb = np.eye(3) if Qb is None else Qb
     man2 = act.manifold(man, Qw, Qb)
-    centers = act.point(cs.centers, Qw, Qb)
+    cs2, _missing = rotated_constraints(cs, act, Qw, Qb)
+    if cs2 is None:
+        return None
     ref = _rotated_reference(
         ctrl.reference, lambda p: act.point(p, Qw, Qb), lambda x: act.velocity(x, Qw, Qb)
     )
     Hm = act.weight(ctrl.H, Qw, Qb)
-    cs2 = ConstraintSet(cs.names, centers, cs.b, cs.sign, cs.gamma, cs.mu)
     return rebuild(ctrl, manifold=man2, constraints=cs2, reference=ref, H=Hm)
 
 
 def rotation_equivariance(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
     """Rotating the whole problem rotates the solution.
+
+    Every constraint shape moves with the rotation (:meth:`Shape.rotated
+    <geocbf_spec.shapes.Shape.rotated>`: a ball's centre and moving centre, a plane's normal, an
+    ellipsoid's axes, a pointing cone's body axis and direction); a spec with a shape whose
+    ``rotated`` is None (no symmetry) is not applicable, with the shape named.
 
     R3/S2: with ``Q`` a symmetry (:func:`rotation_symmetries`), the problem with centres
     ``Q q_i``, reference ``Q q_d(t)``, gravity ``Q g``, weight ``Q H Q^T`` at ``(Q q, Q v)`` has
@@ -580,9 +694,13 @@ def rotation_equivariance(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | N
     ctrl = H.ctrl
     Qw = np.asarray(case.params["Qw"], dtype=float)
     Qb = np.asarray(case.params.get("Qb", np.eye(3)), dtype=float)
-    c2 = rotated_controller(ctrl, Qw, Qb)
-    r1 = _step(ctrl, case)
     act = manifold_entry(ctrl.manifold).rotation_action
+    _cs2, missing = rotated_constraints(ctrl.constraints, act, Qw, Qb)
+    if missing:
+        return f"no rotation symmetry for the shape(s) {', '.join(missing)}"
+    c2 = rotated_controller(ctrl, Qw, Qb)
+    assert c2 is not None
+    r1 = _step(ctrl, case)
     q2 = act.point(case.q, Qw, Qb)
     v2, u_exp = act.velocity(case.v, Qw, Qb), act.velocity(r1.u, Qw, Qb)
     r2 = c2.step(case.t, q2, v2)
@@ -633,7 +751,8 @@ def _scaled_manifold(man: Manifold, c: float) -> Manifold:
 def level_scaling_invariance(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
     """Changing the level representation by a factor ``c > 0`` changes nothing.
 
-    Replace the error function by ``c Psi`` (so ``e_q -> c e_q``) and compensate ``b -> c b``,
+    Replace the error function by ``c Psi`` (so ``e_q -> c e_q``), every constraint's ``g`` by
+    ``c g`` (whatever its shape: a ball's ``b - Psi`` becomes ``c b - c Psi``), and compensate
     ``alpha -> alpha/c``, ``eps -> eps/c``, ``kp -> kp/c``, ``mu -> mu/c^2``. Then ``g -> c g``,
     ``h -> c h``, every CBF row is multiplied by ``c`` (``phi0, phi1 -> c phi0, c phi1`` and
     ``mu h^3 -> c mu h^3``): the same half-space in u, while V, the CLF row, ``u_ff`` and
@@ -646,7 +765,9 @@ def level_scaling_invariance(H: SpecHarness, case: Case, tol: Tol = TOL) -> str 
     r1 = _step(ctrl, case)
     if cs.size and float(np.linalg.norm(r1.rows.phi0, axis=-1).min()) < 1e-6 * max(1.0, 1.0 / c):
         return "within 1e-6 of D (the degenerate-row threshold is absolute)"
-    cs2 = ConstraintSet(cs.names, cs.centers, c * cs.b, cs.sign, cs.gamma, cs.mu / (c * c))
+    man = ctrl.manifold
+    scaled = tuple(ShapeBlock(_ScaledShape(b.shape, man, c), b.index) for b in cs.blocks)
+    cs2 = _with_blocks(cs, scaled, mu=cs.mu / (c * c))
     c2 = rebuild(
         ctrl,
         manifold=_scaled_manifold(ctrl.manifold, c),
@@ -695,13 +816,14 @@ def redundant_constraint(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | No
         p, b = np.asarray(man.retract(case.q, 2.0 * d)), 1.0 - math.cos(0.5)
     else:
         p, b = case.q + 3.0 * d, 0.5
-    cs2 = ConstraintSet(
-        (*cs.names, "redundant"),
-        np.concatenate([cs.centers, p[None]]),
-        np.append(cs.b, b),
-        np.append(cs.sign, -1.0),
-        np.append(cs.gamma, 5.0),
-        np.append(cs.mu, 100.0),
+    extra = ShapeBlock(Ball(man, p[None], [b], [-1.0]), np.array([cs.size]))
+    cs2 = _with_blocks(
+        cs,
+        (*cs.blocks, extra),
+        names=(*cs.names, "redundant"),
+        sign=np.append(cs.sign, -1.0),
+        gamma=np.append(cs.gamma, 5.0),
+        mu=np.append(cs.mu, 100.0),
     )
     c2 = rebuild(ctrl, constraints=cs2)
     r1 = _step(ctrl, case)

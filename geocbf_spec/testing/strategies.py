@@ -1,19 +1,28 @@
 """Hypothesis strategies built from a spec: points, tangent vectors, states in / near C and near D.
 
 Every random choice is a float drawn by hypothesis in ``[0, 1)`` and mapped through the
-manifold's measure-preserving primitives (``point_from_cube``, ``tangent_from_cube``,
-``critical_points``): there is no hidden RNG, so hypothesis replays and *shrinks* every case
-(towards the first special point, the zero velocity, ``t = 0``, zero perturbations).
+manifold's measure-preserving primitives (``point_from_cube``, ``tangent_from_cube``) and the
+constraint shapes' sampling hints (``Shape.boundary_points``, the ``sample`` of each
+``Shape.singular_components``): there is no hidden RNG, so hypothesis replays and *shrinks*
+every case (towards the first special point, the zero velocity, ``t = 0``, zero perturbations).
+
+Everything here is generic over the constraint shapes of :mod:`geocbf_spec.shapes`: a state is
+judged through the rows (``rows.cbf_rows`` at the drawn time, so moving shapes are seen where
+they are at ``t``), never through a shape's parameters.
 
 States in C are *constructed*, not filtered: a configuration is pulled into
-``G = {every g_i > 0}`` by bisection along the geodesic from an anchor known to be in G (the
-spec's initial state), and a velocity into ``{every h_i > 0}`` by shrinking it (``h_i`` is affine
-in v and ``h_i(q, 0) = gamma_i g_i > 0``). Boundary states put ``q`` within ~1e-3 of a
-constraint's level set (explicitly: the level set of ``Psi(., q_i) = b_i`` is the geodesic sphere
-of radius ``theta_i`` about ``q_i``) and/or set ``h_i`` to a tiny positive value by moving ``v``
-along ``dg_i``. States near D start from ``critical_points`` of a constraint centre (R3 the
-centre, S2 the centre and antipode, SO3 the centre and the pi-sheet) or from the CLF singular
-set ``{psi0 = 0}`` = ``{v = T v_d - eps M^-1 e_q}``, and move off by a distance in ``[0, 1e-3]``.
+``G = {every g_i > 0}`` (at the drawn t) by bisection along the geodesic from an anchor known to
+be in G, and a velocity into ``H = {every h_i > 0}`` by bisection on the segment from a velocity
+known to be in H (``v = 0`` where ``h_i(q, 0) = gamma_i g_i + g_t > 0``; otherwise one found by
+cyclic projections onto the half-spaces of the rows that are affine in v). ``H`` at ``q`` is
+convex (half-spaces of the relative-degree-2 shapes, the ball of ``speed``), so the segment leaves
+it once. Boundary states start at ``Shape.boundary_points`` of one constraint, move off along
+``dg`` (the gradient of ``g`` in the velocity coordinates, ``dh/dv`` of a relative-degree-2
+shape) by a signed distance in ``[-1e-3, 1e-3]`` and/or set ``h_i`` to a tiny positive value by
+moving ``v`` along ``dh_i/dv``. States near D start on a component of a constraint's singular set
+(its ``sample``; ``velocity_zero`` components at ``v = 0``) or on the CLF singular set
+``{psi0 = 0}`` = ``{v = T v_d - eps M^-1 e_q}``, and move off by a distance in ``[0, 1e-3]``.
+Moving shapes make every strategy draw ``t`` first and build the state at that t.
 """
 
 from __future__ import annotations
@@ -27,12 +36,17 @@ from ..controller import Controller
 from ..manifolds import entry as manifold_entry
 from ..manifolds.base import Array, Manifold, dot, matvec
 from ..rows import cbf_rows
+from ..shapes.base import Shape, SingularComponent
 from .harness import Case
 
 __all__ = ["SpecStrategies", "unit_floats"]
 
 _BISECT = 48  # bisection steps: the boundary is found to 2^-48 of the path length
 _G_MARGIN = 1e-12  # g kept by the bisection (robust to re-projection rounding)
+_GRID = 64  # velocity segment search: two levels of 64 points (resolution 1/4096)
+_POCS_ITER = 60  # cyclic projections onto the affine h rows (finding a velocity in H)
+_BOX_SAMPLES = 64  # boundary samples per constraint that size the sampling box of R3
+_NEWTON = 8  # Newton steps that put h_i on a tiny positive value (exact in one for affine h)
 
 
 def unit_floats(n: int) -> st.SearchStrategy[Array]:
@@ -47,9 +61,19 @@ def _geodesic(man: Manifold, q0: Array, q1: Array, s: float) -> Array:
     return manifold_entry(man).geodesic(man, q0, q1, s)
 
 
-def _level_radius(man: Manifold, b: float) -> float:
-    """Geodesic radius ``theta`` of ``{Psi(., p) = b}`` (R3 ``sqrt(2b)``, S2/SO3 ``acos(1-b)``)."""
-    return manifold_entry(man).level_radius(b)
+def _halton(m: int, d: int) -> Array:
+    """``m`` points of the Halton sequence in ``[0, 1)^d`` (deterministic, well spread)."""
+    primes = (2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37)[:d]
+    out = np.zeros((m, d))
+    for j, b in enumerate(primes):
+        for i in range(m):
+            f, r, k = 1.0, 0.0, i + 1
+            while k > 0:
+                f /= b
+                r += f * (k % b)
+                k //= b
+            out[i, j] = r
+    return out
 
 
 class SpecStrategies:
@@ -71,124 +95,257 @@ class SpecStrategies:
         ver = getattr(spec, "verification", None)
         self.speed = float(getattr(ver, "velocity_bound", 3.0))
         self.t_final = float(getattr(getattr(spec, "simulation", None), "t_final", 10.0))
-        if ctrl.bounds is not None:
-            self.u_box = (np.asarray(ctrl.bounds[0]), np.asarray(ctrl.bounds[1]))
-        else:
-            ub = float(getattr(ver, "input_bound", 50.0))
-            self.u_box = (np.full(3, -ub), np.full(3, ub))
         init = getattr(spec, "initial", None)
         if init is not None:
             q0 = np.asarray(init.q, dtype=float)
         else:
             q0 = np.asarray(ctrl.reference_at(0.0).p, dtype=float)
-        self.box = self._position_box(spec)
+        self.n_input = int(self.man.input_matrix(q0).shape[-1])
+        self.v_zero = np.zeros(self.man.tangent_basis(q0).shape[-1])
+        if ctrl.bounds is not None:
+            self.u_box = (np.asarray(ctrl.bounds[0]), np.asarray(ctrl.bounds[1]))
+        else:
+            ub = float(getattr(ver, "input_bound", 50.0))
+            self.u_box = (np.full(self.n_input, -ub), np.full(self.n_input, ub))
+        # (block shape, index in the block, index in the user's order) of every constraint
+        self.members: list[tuple[Shape, int, int]] = [
+            (blk.shape, j, int(i)) for blk in self.cs.blocks for j, i in enumerate(blk.index)
+        ]
+        self.members.sort(key=lambda m: m[2])
+        self.rel_degree = np.array([m[0].relative_degree for m in self.members], dtype=int)
+        self.singular: list[tuple[SingularComponent, Shape, int]] = [
+            (comp, blk.shape, int(blk.index[comp.index]))
+            for blk in self.cs.blocks
+            for comp in blk.shape.singular_components(self.man)
+        ]
+        self.box = self._position_box(spec, q0)
         self.specials = self._special_points(q0)
-        anchors = [q0, *self.specials] if self.in_G(q0) else list(self.specials)
-        good = [p for p in anchors if self.in_G(p, _G_MARGIN)]
-        self.anchor = good[0] if good else q0
+        self._anchors: dict[float, Array] = {}
+        self.anchor = self.anchor_at(0.0, q0)
 
     # ------------------------------------------------------------------ geometry helpers
-    def _position_box(self, spec: Any) -> tuple[Array, Array] | None:
+    def _boundary_sample(self, i: int, t: float, U: Array) -> Array:
+        shape, j, _ = self.members[i]
+        return np.asarray(shape.boundary_points(self.man, t, j, U), dtype=float)
+
+    def _position_box(self, spec: Any, q0: Array) -> tuple[Array, Array] | None:
+        """The sampling box of a non-compact manifold: the spec's ``position_bounds``; else the
+        tightest bounded keep-inside constraint (its boundary samples' box, 10 % wider: the
+        keep-inside ball of the paper's point mass); else every constraint's boundary samples,
+        the reference and ``q0``, with 1 m around them."""
         if manifold_entry(self.man).compact:
             return None
         pb = getattr(getattr(spec, "verification", None), "position_bounds", None)
         if pb is not None:
             return np.asarray(pb.lower, dtype=float), np.asarray(pb.upper, dtype=float)
-        cs = self.cs
-        inside = [i for i in range(cs.size) if cs.sign[i] > 0]
-        if inside:  # the smallest keep-inside ball bounds q
-            i = min(inside, key=lambda k: cs.b[k])
-            r = np.sqrt(2.0 * cs.b[i])
-            return cs.centers[i] - r, cs.centers[i] + r
-        ts = np.linspace(0.0, self.t_final, 64)
-        pts = [np.asarray(self.ctrl.reference(ts).p).reshape(-1, 3)]
-        if cs.size:
-            pts.append(cs.centers.reshape(-1, 3) + np.sqrt(2 * cs.b)[:, None])
-            pts.append(cs.centers.reshape(-1, 3) - np.sqrt(2 * cs.b)[:, None])
-        allp = np.concatenate(pts)
+        U = _halton(_BOX_SAMPLES, self.man.cube_dim)
+        times = np.linspace(0.0, self.t_final, 5) if self.cs.moving else np.zeros(1)
+        pts = [np.asarray(self.ctrl.reference(np.linspace(0.0, self.t_final, 64)).p)]
+        pts.append(q0[None])
+        best: tuple[float, Array, Array] | None = None
+        for i in range(self.cs.size):
+            if self.rel_degree[i] != 2:  # speed: its "boundary" is in the velocity
+                continue
+            bp = np.concatenate([self._boundary_sample(i, float(t), U) for t in times])
+            bp = bp[np.all(np.isfinite(bp), axis=-1)]
+            if not len(bp):
+                continue
+            pts.append(bp)
+            lo, hi = bp.min(axis=0), bp.max(axis=0)
+            if self.cs.sign[i] > 0 and not self.cs.moving and np.all(hi > lo):
+                mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+                corners = mid + 2.0 * half * np.array(
+                    [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
+                )
+                if np.all(self.g_of_all(corners, 0.0)[:, i] < 0.0):  # bounded: outside beyond
+                    vol = float(np.prod(hi - lo))
+                    if best is None or vol < best[0]:
+                        best = (vol, mid - 1.1 * half, mid + 1.1 * half)
+        if best is not None:
+            return best[1], best[2]
+        allp = np.concatenate([p.reshape(-1, q0.shape[-1]) for p in pts])
         return allp.min(axis=0) - 1.0, allp.max(axis=0) + 1.0
 
     def _special_points(self, q0: Array) -> list[Array]:
-        man, cs = self.man, self.cs
+        """The initial state, the reference at 0, the manifold's special points around every
+        constraint's first singular point (a ball's centre), one boundary point of each
+        constraint, and on a boxed manifold the box corners."""
+        man = self.man
         pts: list[Array] = [np.asarray(q0, dtype=float)]
-        p_ref = np.asarray(self.ctrl.reference_at(0.0).p, dtype=float)
-        pts.append(p_ref)
-        pts.extend(manifold_entry(man).special_points(cs.centers))
+        pts.append(np.asarray(self.ctrl.reference_at(0.0).p, dtype=float))
+        centres: list[Array] = []
+        seen: set[int] = set()
+        for comp, _shape, i in self.singular:
+            if i in seen or comp.velocity_zero:
+                continue
+            seen.add(i)
+            c = np.asarray(comp.sample(np.zeros((1, comp.cube_dim)), 0.0), dtype=float)[0]
+            centres.append(c)
+        ps = man.point_shape
+        cs_arr = np.array(centres).reshape(-1, *ps)
+        pts.extend(np.asarray(p, dtype=float) for p in manifold_entry(man).special_points(cs_arr))
+        half = np.full((1, man.cube_dim), 0.5)
+        for i in range(self.cs.size):
+            if self.rel_degree[i] != 2:
+                continue
+            bp = self._boundary_sample(i, 0.0, half)
+            if np.all(np.isfinite(bp)):
+                pts.append(bp[0])
         if self.box is not None:
             pts.extend([self.box[0].copy(), self.box[1].copy()])
         return pts
 
-    def g_of(self, q: Array) -> Array:
-        """``g_i(q)`` for every constraint, ``(l,)``."""
+    def _rows(self, q: Array, v: Array, t: Any) -> tuple[Array, Array, Array, Array]:
+        """``g, h, phi0, phi1`` of every constraint (batched over the leading axes of q, v)."""
+        man = self.man
+        return cbf_rows(man, self.cs, q, v, man.drift(q, v), man.input_matrix(q), t=t)
+
+    def g_of_all(self, q: Array, t: Any = 0.0) -> Array:
+        """``g_i`` for a batch of configurations ``(m, *point_shape) -> (m, l)``."""
+        q = np.asarray(q, dtype=float)
+        v = np.zeros((*q.shape[: q.ndim - len(self.man.point_shape)], self.v_zero.shape[0]))
+        if not self.cs.size:
+            return np.zeros((*v.shape[:-1], 0))
+        return self._rows(q, v, t)[0]
+
+    def g_of(self, q: Array, t: float = 0.0) -> Array:
+        """``g_i(t, q)`` for every constraint, ``(l,)`` (at ``v = 0``: ``speed`` sees rest)."""
         if not self.cs.size:
             return np.zeros(0)
-        z = np.zeros(3)
-        g, _h, _p0, _p1 = cbf_rows(self.man, self.cs, q, z, z, self.man.input_matrix(q))
-        return g
+        return self._rows(q, self.v_zero, t)[0]
 
-    def gh_of(self, q: Array, v: Array) -> tuple[Array, Array, Array]:
-        """``g``, ``h`` and ``dg`` (rows of the differentials, ``(l, 3)``) at ``(q, v)``."""
-        man, cs = self.man, self.cs
-        if not cs.size:
-            return np.zeros(0), np.zeros(0), np.zeros((0, 3))
-        nd = len(man.point_shape)
-        e = man.error(np.expand_dims(q, axis=-1 - nd), cs.centers)
-        dg = -cs.sign[:, None] * e
-        g = self.g_of(q)
-        return g, cs.gamma * g + dot(dg, v), dg
+    def h_grad(self, q: Array, v: Array, t: float = 0.0) -> Array:
+        """``dh_i/dv`` in the velocity coordinates, ``(l, 3)`` (tangent to the manifold).
 
-    def in_G(self, q: Array, margin: float = 0.0) -> bool:
-        """Every ``g_i(q) > margin``."""
-        return bool(np.all(self.g_of(q) > margin))
+        Central differences along the orthonormal tangent basis, with a step of 1e-3 (1 + |v|):
+        exact up to rounding, because ``h_i`` is affine in v (relative degree 2) or quadratic
+        (``speed``). For a relative-degree-2 shape this is the covector of ``dg_i``.
+        """
+        basis = np.asarray(self.man.tangent_basis(q), dtype=float)  # (dim, 3)
+        eps = 1e-3 * (1.0 + float(np.linalg.norm(v)))
+        vs = np.concatenate([v + eps * basis, v - eps * basis])  # (2 dim, 3)
+        qs = np.broadcast_to(q, (len(vs), *q.shape))
+        h = self._rows(qs, vs, t)[1]  # (2 dim, l)
+        d = len(basis)
+        slope = (h[:d] - h[d:]) / (2.0 * eps)  # (dim, l)
+        return np.asarray(slope.T @ basis)
 
-    def in_C(self, q: Array, v: Array) -> bool:
-        """``(q, v)`` in C: every ``g_i >= 0`` and ``h_i > 0``."""
-        g, h, _ = self.gh_of(q, v)
+    def gh_of(self, q: Array, v: Array, t: float = 0.0) -> tuple[Array, Array, Array]:
+        """``g``, ``h`` and ``dh/dv`` (rows ``(l, 3)``; ``dg`` for relative degree 2) at
+        ``(t, q, v)``."""
+        if not self.cs.size:
+            return np.zeros(0), np.zeros(0), np.zeros((0, self.v_zero.shape[0]))
+        g, h, _p0, _p1 = self._rows(q, v, t)
+        return g, h, self.h_grad(q, v, t)
+
+    def in_G(self, q: Array, margin: float = 0.0, t: float = 0.0) -> bool:
+        """Every relative-degree-2 ``g_i(t, q) > margin`` (``speed`` has no configuration part)."""
+        g = self.g_of(q, t)
+        return bool(np.all(g[self.rel_degree == 2] > margin))
+
+    def in_C(self, q: Array, v: Array, t: float = 0.0) -> bool:
+        """``(t, q, v)`` in C: every ``g_i >= 0`` and ``h_i > 0``."""
+        if not self.cs.size:
+            return True
+        g, h, _p0, _p1 = self._rows(q, v, t)
         return bool(np.all(g >= 0.0) and np.all(h > 0.0))
 
-    def pull_into_G(self, q: Array) -> Array:
-        """``q`` itself if in G, else the last point of G on the geodesic from the anchor.
+    def anchor_at(self, t: float, q0: Array | None = None) -> Array:
+        """A configuration in G at time ``t`` (cached per t): the first of the initial state,
+        the reference at t and the special points that is in G; the initial state if none is."""
+        key = float(t)
+        if key in self._anchors:
+            return self._anchors[key]
+        q0 = self.specials[0] if q0 is None else q0
+        ref = np.asarray(self.ctrl.reference_at(key).p, dtype=float)
+        anchor = next(
+            (p for p in (q0, ref, *self.specials) if self.in_G(p, _G_MARGIN, key)), q0
+        )
+        if len(self._anchors) < 4096:  # t is drawn: bound the cache
+            self._anchors[key] = anchor
+        return anchor
+
+    def pull_into_G(self, q: Array, t: float = 0.0) -> Array:
+        """``q`` itself if in G (at ``t``), else the last point of G on the geodesic from the
+        anchor.
 
         The bisection keeps ``g > 1e-12`` (not 0): re-projecting the point onto the manifold
         moves g by ~1e-16 and must not push a boundary point out of C.
         """
-        if self.in_G(q, _G_MARGIN):
+        if self.in_G(q, _G_MARGIN, t):
             return q
+        anchor = self.anchor_at(t)
         lo, hi = 0.0, 1.0
         for _ in range(_BISECT):
             mid = 0.5 * (lo + hi)
-            if self.in_G(_geodesic(self.man, self.anchor, q, mid), _G_MARGIN):
+            if self.in_G(_geodesic(self.man, anchor, q, mid), _G_MARGIN, t):
                 lo = mid
             else:
                 hi = mid
-        return _geodesic(self.man, self.anchor, q, lo)
+        return _geodesic(self.man, anchor, q, lo)
 
-    def shrink_into_H(self, q: Array, v: Array) -> Array:
-        """``v`` scaled by the largest ``s in [0, 1]`` (times 0.999) keeping every ``h_i > 0``."""
-        g, h, dg = self.gh_of(q, v)
+    def _velocity_in_H(self, q: Array, t: float) -> Array | None:
+        """A velocity with every ``h_i > 0`` at ``(t, q)``: 0 if it is one, else cyclic
+        projections onto ``{h_i >= tau_i}`` of the rows affine in v; None if none is found."""
+        v = self.v_zero.copy()
+        g, h, _p0, _p1 = self._rows(q, v, t)
         if np.all(h > 0.0):
             return v
-        a = self.cs.gamma * g
-        slope = dot(dg, v)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lim = np.where(slope < 0.0, a / -slope, np.inf)
-        s = float(np.clip(0.999 * np.min(lim), 0.0, 1.0))
-        return s * v
+        grad = self.h_grad(q, v, t)
+        tau = 1e-6 * (1.0 + np.abs(h))
+        for _ in range(_POCS_ITER):
+            hv = h + grad @ v  # affine model; exact for relative degree 2
+            bad = np.flatnonzero((hv < tau) & (self.rel_degree == 2))
+            if not len(bad):
+                break
+            for i in bad:
+                nn = float(dot(grad[i], grad[i]))
+                if nn > 1e-24:
+                    v = v + max(0.0, float(tau[i] - (h[i] + grad[i] @ v))) / nn * grad[i]
+        v = np.asarray(self.man.tangent_project(q, v), dtype=float)
+        if np.all(self._rows(q, v, t)[1] > 0.0):
+            return v
+        return None
+
+    def shrink_into_H(self, q: Array, v: Array, t: float = 0.0) -> Array:
+        """``v`` itself if every ``h_i > 0``, else the last point of H on the segment from a
+        velocity in H to ``v`` (two grids of 64 points; ``v`` unchanged if H is empty at q)."""
+        if not self.cs.size:
+            return v
+        h = self._rows(q, v, t)[1]
+        if np.all(h > 0.0):
+            return v
+        base = self._velocity_in_H(q, t)
+        if base is None:
+            return v
+        lo, hi = 0.0, 1.0
+        for _ in range(2):
+            s = np.linspace(lo, hi, _GRID + 1)
+            vs = base + s[:, None] * (v - base)
+            ok = np.all(self._rows(np.broadcast_to(q, (len(s), *q.shape)), vs, t)[1] > 0.0, -1)
+            k = int(np.argmin(ok)) - 1 if not ok.all() else len(s) - 1  # last ok before a fail
+            k = max(k, 0)
+            lo, hi = float(s[k]), float(s[min(k + 1, len(s) - 1)])
+        return np.asarray(base + 0.999 * lo * (v - base))
 
     def _bundle(self, q: Array, v: Array) -> tuple[Array, Array]:
         """Exactly on the tangent bundle (tiny rounding of constructions removed)."""
         qq, vv = self.man.project(q, v)
         return np.asarray(qq, dtype=float), np.asarray(vv, dtype=float)
 
-    def _settle(self, q: Array, v: Array) -> tuple[Array, Array]:
-        """``(q, v)`` on the bundle and in C: at the very boundary, rounding of the projection
-        can make ``h_i`` (~1e-15) non-positive; then ``v`` is halved, then zeroed (``h_i =
-        gamma_i g_i > 0``), and only as a last resort the anchor at rest is returned."""
+    def _settle(self, q: Array, v: Array, t: float = 0.0) -> tuple[Array, Array]:
+        """``(q, v)`` on the bundle and in C at ``t``: at the very boundary, rounding of the
+        projection can make ``h_i`` (~1e-15) non-positive; then ``v`` is moved half-way, then all
+        the way to a velocity of H, and only as a last resort the anchor is returned."""
+        base = self._velocity_in_H(q, t)
+        base = self.v_zero if base is None else base
         for s in (1.0, 0.5, 0.0):
-            qq, vv = self._bundle(q, s * v)
-            if self.in_C(qq, vv):
+            qq, vv = self._bundle(q, base + s * (v - base))
+            if self.in_C(qq, vv, t):
                 return qq, vv
-        return self._bundle(self.anchor, np.zeros(3))
+        anchor = self.anchor_at(t)
+        vb = self._velocity_in_H(anchor, t)
+        return self._bundle(anchor, self.v_zero if vb is None else vb)
 
     # ------------------------------------------------------------------ basic strategies
     def times(self) -> st.SearchStrategy[float]:
@@ -211,12 +368,12 @@ class SpecStrategies:
         man = self.man
         r = self.speed if radius is None else float(radius)
         ball = unit_floats(man.dim).map(lambda U: np.asarray(man.tangent_from_cube(q, U, r)))
-        return st.one_of(st.just(np.zeros(3)), ball)
+        return st.one_of(st.just(self.v_zero.copy()), ball)
 
     def inputs(self) -> st.SearchStrategy[Array]:
         """Inputs ``u`` in the spec's input box (bounds, or ``|u_j| <= input_bound``)."""
         lo, hi = self.u_box
-        return st.tuples(*(st.floats(float(lo[j]), float(hi[j])) for j in range(3))).map(
+        return st.tuples(*(st.floats(float(a), float(b)) for a, b in zip(lo, hi, strict=True))).map(
             lambda x: np.asarray(x, dtype=float)
         )
 
@@ -242,73 +399,104 @@ class SpecStrategies:
         return build()
 
     def safe_states(self) -> st.SearchStrategy[Case]:
-        """States in C (every ``g_i >= 0``, ``h_i > 0``), constructed (no filtering)."""
+        """States in C at their time (every ``g_i >= 0``, ``h_i > 0``), constructed."""
 
         @st.composite
         def build(draw: Any) -> Case:
-            q = self.pull_into_G(draw(self.points()))
-            v = self.shrink_into_H(q, draw(self.tangents(q)))
-            q, v = self._settle(q, v)
-            return Case(draw(self.times()), q, v, label="in_C")
+            t = draw(self.times())
+            q = self.pull_into_G(draw(self.points()), t)
+            v = self.shrink_into_H(q, draw(self.tangents(q)), t)
+            q, v = self._settle(q, v, t)
+            return Case(t, q, v, label="in_C")
 
         return build()
 
+    def _offset_along_dg(self, i: int, q: Array, t: float, off: float) -> Array:
+        """``q`` moved by the signed geodesic distance ``off`` along ``dg_i`` (g grows for
+        ``off > 0``); unchanged where ``dg_i = 0`` (on D) or for ``speed``."""
+        if self.rel_degree[i] != 2 or off == 0.0:
+            return q
+        n = self.man.tangent_project(q, self.h_grad(q, self.v_zero, t)[i])
+        nn = float(np.linalg.norm(n))
+        if nn <= 1e-12:
+            return q
+        return np.asarray(self.man.retract(q, (off / nn) * n), dtype=float)
+
+    def _h_to(self, i: int, q: Array, v: Array, t: float, tau: float) -> Array:
+        """``v`` moved along ``dh_i/dv`` until ``h_i = tau`` (Newton; exact at once when h_i is
+        affine in v); ``v`` itself if that leaves C."""
+        v2 = v
+        for _ in range(_NEWTON):
+            h = self._rows(q, v2, t)[1][i]
+            if abs(h - tau) <= 1e-3 * tau:
+                break
+            n = np.asarray(self.man.tangent_project(q, self.h_grad(q, v2, t)[i]))
+            nn = float(dot(n, n))
+            if nn <= 1e-12:
+                return v
+            v2 = v2 + ((tau - h) / nn) * n
+        return v2 if self.in_C(q, v2, t) else v
+
     def boundary_states(self) -> st.SearchStrategy[Case]:
-        """States in C within ~1e-3 of its boundary (``g_i ~ 0`` and/or ``h_i ~ 0``)."""
+        """States in C within ~1e-3 of its boundary (``g_i ~ 0`` and/or ``h_i ~ 0``): from a
+        constraint's ``boundary_points`` moved off along ``dg_i``; ``speed`` (relative degree
+        1, its boundary is in the velocity) always by ``h_i``."""
         man, cs = self.man, self.cs
         if not cs.size:
             return self.safe_states()
 
         @st.composite
         def build(draw: Any) -> Case:
+            t = draw(self.times())
             i = draw(st.integers(0, cs.size - 1))
-            c = cs.centers[i]
-            theta = _level_radius(man, float(cs.b[i]))
-            off = draw(st.floats(-1e-3, 1e-3))  # signed radial offset from the level set
-            U = draw(unit_floats(man.dim))
-            dirn = man.tangent_from_cube(c, np.concatenate([[1.0 - 1e-12], U[1:]]), 1.0)
-            dirn = dirn / max(float(np.linalg.norm(dirn)), 1e-300)
-            q = np.asarray(man.retract(c, max(theta + off, 0.0) * dirn), dtype=float)
-            q = self.pull_into_G(self._bundle(q, np.zeros(3))[0])
+            U = draw(unit_floats(man.cube_dim))
+            q = self._boundary_sample(i, t, U[None])[0]
+            off = draw(st.floats(-1e-3, 1e-3))  # signed geodesic offset from the level set
+            q = self._offset_along_dg(i, self._bundle(q, self.v_zero)[0], t, off)
+            q = self.pull_into_G(self._bundle(q, self.v_zero)[0], t)
             v = draw(self.tangents(q))
-            mode = draw(st.sampled_from(["g", "h"]))
-            if mode == "h":  # also put h_i on its boundary: move v along dg_i
-                _g, h, dg = self.gh_of(q, v)
-                n = man.tangent_project(q, dg[i])
-                nn = float(dot(n, n))
-                if nn > 1e-12:
-                    tau = draw(st.floats(0.0, 1e-3)) + 1e-9
-                    v2 = v + ((tau - h[i]) / nn) * n
-                    if self.in_C(q, v2):
-                        v = v2
-            q, v = self._settle(q, self.shrink_into_H(q, v))
-            return Case(draw(self.times()), q, v, label=f"boundary_{mode}[{cs.names[i]}]")
+            mode = "h" if self.rel_degree[i] != 2 else draw(st.sampled_from(["g", "h"]))
+            v = self.shrink_into_H(q, v, t)
+            if mode == "h":  # also put h_i on its boundary: move v along dh_i/dv
+                tau = draw(st.floats(0.0, 1e-3)) + 1e-9
+                v = self._h_to(i, q, v, t, tau)
+            q, v = self._settle(q, v, t)
+            return Case(t, q, v, label=f"boundary_{mode}[{cs.names[i]}]")
 
         return build()
 
     def singular_states(self) -> st.SearchStrategy[Case]:
-        """States on or within 1e-3 of D (constraint critical points, or ``psi0 = 0``).
+        """States on or within 1e-3 of D: a component of a constraint's ``D_CBF`` (its
+        ``sample`` at the drawn t), or ``psi0 = 0`` (D_CLF).
 
         They are not necessarily in C (a keep-outside centre is not); use :meth:`in_C`.
         """
         man, cs = self.man, self.cs
+        comps = self.singular
 
         @st.composite
         def build(draw: Any) -> Case:
             t = draw(self.times())
-            which = draw(st.integers(-1, cs.size - 1)) if cs.size else -1
+            which = draw(st.integers(-1, len(comps) - 1)) if comps else -1
             r = draw(st.one_of(st.just(0.0), st.floats(0.0, 1e-3)))
             if which >= 0:
-                U = draw(unit_floats(3))
-                p = np.asarray(man.critical_points(cs.centers[which], U[None, :])[0])
-                q = p
-                if r > 0.0:
-                    dq = man.tangent_from_cube(p, draw(unit_floats(man.dim)), 1.0)
-                    n = float(np.linalg.norm(dq))
-                    if n > 0:
-                        q = np.asarray(man.retract(p, r * dq / n))
-                v = draw(self.tangents(q))
-                label = f"near_D[{cs.names[which]}]"
+                comp, _shape, i = comps[which]
+                U = draw(unit_floats(comp.cube_dim)) if comp.cube_dim else np.zeros(0)
+                if comp.velocity_zero:  # D in the velocity (speed: v = 0), any configuration
+                    q = draw(self.points())
+                    dv = man.tangent_from_cube(q, draw(unit_floats(man.dim)), 1.0)
+                    n = float(np.linalg.norm(dv))
+                    v = r * dv / n if n > 0 else self.v_zero.copy()
+                else:
+                    p = np.asarray(comp.sample(U[None, :], t), dtype=float)[0]
+                    q = p
+                    if r > 0.0:
+                        dq = man.tangent_from_cube(p, draw(unit_floats(man.dim)), 1.0)
+                        n = float(np.linalg.norm(dq))
+                        if n > 0:
+                            q = np.asarray(man.retract(p, r * dq / n))
+                    v = draw(self.tangents(q))
+                label = f"near_D[{cs.names[i]}:{comp.label}]"
             else:  # D_CLF: e_v = -eps M^-1 e_q, i.e. psi0 = 0
                 q = draw(self.points())
                 ref = self.ctrl.reference_at(float(t))
