@@ -173,9 +173,7 @@ def _circle_frame(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return a, e1, np.cross(a, e1)
 
 
-def _cone_circle(
-    ax: Any, axis: np.ndarray, half_angle: float, color: str, **kw: Any
-) -> list[Any]:
+def _cone_circle(ax: Any, axis: np.ndarray, half_angle: float, color: str, **kw: Any) -> list[Any]:
     """The circle where a cone of half-angle ``half_angle`` about ``axis`` meets the unit sphere."""
     a, e1, e2 = _circle_frame(axis)
     s = np.linspace(0, 2 * np.pi, 200)
@@ -332,13 +330,26 @@ def _trace_handles(ax: Any, pic: Picture, runs: Sequence[SimResult]) -> list[Any
         ax.plot(*tr.T, color=col, lw=2.6, alpha=0.9)
         ax.plot(*tr[:1].T, "ko", ms=5)
         ax.plot(*tr[-1:].T, "ks", ms=5)
-        out.append(Line2D([], [], color=col, lw=2.6,
-                          label=f"{literal(r.controller)}: body axis of {literal(pic.label)}"))  # fmt: skip
+        out.append(
+            Line2D(
+                [],
+                [],
+                color=col,
+                lw=2.6,
+                label=f"{literal(r.controller)}: body axis of {literal(pic.label)}",
+            )
+        )
     return out
 
 
-def _draw_3d(ax: Any, pic: Picture, moving: bool, alpha: float, scene: _Scene | None,
-             runs: Sequence[SimResult]) -> list[Any]:  # fmt: skip
+def _draw_3d(
+    ax: Any,
+    pic: Picture,
+    moving: bool,
+    alpha: float,
+    scene: _Scene | None,
+    runs: Sequence[SimResult],
+) -> list[Any]:
     """Draw one picture on a 3-D axes; returns its legend handles (none if nothing is drawn).
 
     Kinds: ``surface`` (a mesh ``X, Y, Z``; a plane when it carries ``point`` and ``normal``),
@@ -373,13 +384,14 @@ def _draw_3d(ax: Any, pic: Picture, moving: bool, alpha: float, scene: _Scene | 
         X, Y, Z = (np.atleast_2d(np.asarray(d[k], dtype=float)) for k in ("X", "Y", "Z"))
         for x, y, z in zip(X, Y, Z, strict=True):
             ax.plot(x, y, z, color=col, lw=2, alpha=alpha)
-        out = [Line2D([], [], color=col, lw=2, alpha=alpha, label=label)]
+        out: list[Any] = [Line2D([], [], color=col, lw=2, alpha=alpha, label=label)]
         if "direction" in d and "half_angle" in d:
             # the forbidden region on the sphere: the cap itself (keep outside) or the rest
             axis, th = np.asarray(d["direction"], float), float(d["half_angle"])
             out_cap = pic.keep == "outside"
-            _cap_surface(ax, axis if out_cap else -axis, th if out_cap else np.pi - th,
-                         _UNSAFE, 0.22 * alpha)  # fmt: skip
+            _cap_surface(
+                ax, axis if out_cap else -axis, th if out_cap else np.pi - th, _UNSAFE, 0.22 * alpha
+            )
             out = [Patch(facecolor=_UNSAFE, alpha=0.35 * alpha, label=f"{label}: forbidden")]
         if "body_axis" in d:
             out += _trace_handles(ax, pic, runs)
@@ -389,13 +401,22 @@ def _draw_3d(ax: Any, pic: Picture, moving: bool, alpha: float, scene: _Scene | 
         R, th = np.asarray(d["R"], float), float(d["half_angle"])
         for k, ls in enumerate(["-", "--", ":"]):
             _cone_circle(ax, R[:, k], th, col, ls=ls, alpha=alpha)
-        return [Line2D([], [], color=col, lw=2, alpha=alpha,
-                       label=f"{label}: cones about its axes 1-3 (-, --, :)")]  # fmt: skip
+        return [
+            Line2D(
+                [],
+                [],
+                color=col,
+                lw=2,
+                alpha=alpha,
+                label=f"{label}: cones about its axes 1-3 (-, --, :)",
+            )
+        ]
     return []  # "none" and kinds without a 3-D picture
 
 
-def _draw_2d(ax: Any, pic: Picture, alpha: float, dims: tuple[int, int],
-             scene: _Scene | None) -> None:  # fmt: skip
+def _draw_2d(
+    ax: Any, pic: Picture, alpha: float, dims: tuple[int, int], scene: _Scene | None
+) -> None:
     """One picture projected onto the coordinate plane ``dims`` (the convex hull of its points:
     exact for the projection of a convex surface or of a planar polygon)."""
     col = _keep_color(pic.keep)
@@ -450,13 +471,20 @@ def _legend_outside(ax: Any, handles: list[Any] | None = None, title: str | None
         from matplotlib.lines import Line2D
 
         handles = [*handles[:MAX_LEGEND_ROWS], Line2D([], [], ls="", label=f"... and {extra} more")]
-    ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0),
-              borderaxespad=0.0, title=title, title_fontsize=7)  # fmt: skip
+    ax.legend(
+        handles=handles,
+        fontsize=7,
+        loc="upper left",
+        bbox_to_anchor=(1.02, 1.0),
+        borderaxespad=0.0,
+        title=title,
+        title_fontsize=7,
+    )
 
 
 def _distances(man: Any, cs: Any, r: SimResult) -> list[tuple[int, np.ndarray, str]]:
     """``(constraint index, distance over time, unit)`` of every constraint along a run."""
-    out = []
+    out: list[tuple[int, np.ndarray, str]] = []
     if not len(r.t):
         return out
     for blk in cs.blocks:
@@ -524,8 +552,10 @@ def plot_motion_3d(
     ax = fig.add_subplot(gs[0, 0], projection="3d")
     scene = None
     if flat and runs:
-        pts = np.concatenate([np.asarray(r.q, float).reshape(-1, 3) for r in runs]
-                             + [np.asarray(runs[0].q_ref, float).reshape(-1, 3)])  # fmt: skip
+        pts = np.concatenate(
+            [np.asarray(r.q, float).reshape(-1, 3) for r in runs]
+            + [np.asarray(runs[0].q_ref, float).reshape(-1, 3)]
+        )
         scene = _Scene(pts)
     ent.plot_motion(ax, _DRAW, [], runs)
     handles, _labels = ax.get_legend_handles_labels()
@@ -554,8 +584,12 @@ def plot_motion_3d(
                 _draw_2d(a2, pic, alpha, dims, scene)
             for r in runs:
                 q = np.asarray(r.q, float).reshape(-1, 3)
-                a2.plot(q[:, dims[0]], q[:, dims[1]], color=_COLORS.get(r.controller),
-                        label=literal(r.controller))  # fmt: skip
+                a2.plot(
+                    q[:, dims[0]],
+                    q[:, dims[1]],
+                    color=_COLORS.get(r.controller),
+                    label=literal(r.controller),
+                )
                 a2.plot(*q[0, list(dims)], "ko", ms=4)
                 a2.plot(*q[-1, list(dims)], "ks", ms=4)
             if runs:

@@ -183,8 +183,10 @@ def test_plot_hook_draws(case):
     )
     ctrl = gc.compile_spec(c.spec)
     run = gc.simulate(ctrl, t_final=0.01, dt=1e-3)
-    c.e.plot_motion(Ax(), draw, list(c.spec.constraints), [run])
-    assert "plot" in calls and ("sphere" in calls or "cone" in calls)
+    c.e.plot_motion(Ax(), draw, [], [run])
+    # the hook draws the runs (and a compact manifold's sphere); the constraints are drawn by
+    # geocbf_spec.plots from their shapes' pictures
+    assert "plot" in calls and (("sphere" in calls) == c.e.compact)
 
 
 def test_rotation_action_is_a_symmetry(case):
@@ -268,7 +270,7 @@ class _Unregistered(S2):
 
 def test_unknown_manifold_is_one_clear_error_everywhere():
     from geocbf_spec.plots import plot_motion_3d
-    from geocbf_spec.testing.strategies import _geodesic, _level_radius
+    from geocbf_spec.testing.strategies import _geodesic
     from geocbf_spec.verify.sampling import Domain
 
     man = _Unregistered(1.0, 1.0)
@@ -280,8 +282,6 @@ def test_unknown_manifold_is_one_clear_error_everywhere():
         distance_to_dcbf(man, q, q)
     with pytest.raises(UsageError, match=want):
         _geodesic(man, q[0], -q[0], 0.5)
-    with pytest.raises(UsageError, match=want):
-        _level_radius(man, 0.5)
     spec = _example_spec("S2")
     with pytest.raises(UsageError, match=want):
         Domain.from_spec(spec, man, 0)

@@ -164,9 +164,7 @@ def _shape_of(cs: ConstraintSet, i: int) -> str:
     return "?"
 
 
-def _with_blocks(
-    cs: ConstraintSet, blocks: tuple[ShapeBlock, ...], **params: Any
-) -> ConstraintSet:
+def _with_blocks(cs: ConstraintSet, blocks: tuple[ShapeBlock, ...], **params: Any) -> ConstraintSet:
     """``cs`` with other blocks (same order and gains unless ``params`` replaces them: ``names``,
     ``sign``, ``gamma``, ``mu``)."""
     kw = {"names": cs.names, "sign": cs.sign, "gamma": cs.gamma, "mu": cs.mu, **params}
@@ -656,9 +654,7 @@ def rotated_constraints(
     return _with_blocks(cs, tuple(blocks)), ()
 
 
-def rotated_controller(
-    ctrl: Controller, Qw: Array, Qb: Array | None = None
-) -> Controller | None:
+def rotated_controller(ctrl: Controller, Qw: Array, Qb: Array | None = None) -> Controller | None:
     """The whole problem rotated: manifold parameters, constraint shapes (each block's
     ``rotated``), reference, H (see :func:`rotation_equivariance`); None when some shape has no
     rotation symmetry."""

@@ -258,9 +258,7 @@ class SpecStrategies:
             return self._anchors[key]
         q0 = self.specials[0] if q0 is None else q0
         ref = np.asarray(self.ctrl.reference_at(key).p, dtype=float)
-        anchor = next(
-            (p for p in (q0, ref, *self.specials) if self.in_G(p, _G_MARGIN, key)), q0
-        )
+        anchor = next((p for p in (q0, ref, *self.specials) if self.in_G(p, _G_MARGIN, key)), q0)
         if len(self._anchors) < 4096:  # t is drawn: bound the cache
             self._anchors[key] = anchor
         return anchor
@@ -288,7 +286,7 @@ class SpecStrategies:
         """A velocity with every ``h_i > 0`` at ``(t, q)``: 0 if it is one, else cyclic
         projections onto ``{h_i >= tau_i}`` of the rows affine in v; None if none is found."""
         v = self.v_zero.copy()
-        g, h, _p0, _p1 = self._rows(q, v, t)
+        _g, h, _p0, _p1 = self._rows(q, v, t)
         if np.all(h > 0.0):
             return v
         grad = self.h_grad(q, v, t)
