@@ -202,6 +202,9 @@ _DRAW = SimpleNamespace(
 
 _SAFE, _UNSAFE = "tab:green", "tab:red"
 """Colours of keep-inside (the safe region drawn) and keep-outside (the forbidden region drawn)."""
+SCENE_REACH = 2.0
+"""A constraint's anchor point (a plane's foot, a surface's centre) within this many metres of
+the path's box (or the box's size, if larger) is brought into the R3 scene."""
 MOTION_TIMES = 4
 """Times (evenly spaced over the run) at which a moving constraint is drawn."""
 
@@ -213,9 +216,16 @@ def _keep_color(keep: str) -> str:
 class _Scene:
     """The scene box of a non-compact manifold's picture (trajectories with a margin)."""
 
-    def __init__(self, pts: np.ndarray) -> None:
+    def __init__(self, pts: np.ndarray, near: np.ndarray | None = None) -> None:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         lo, hi = pts.min(axis=0), pts.max(axis=0)
+        if near is not None and len(near):  # constraints' anchor points close to the path
+            reach = max(SCENE_REACH, float((hi - lo).max()))
+            near = near[np.all(np.isfinite(near), axis=1)]
+            gap = np.max(np.maximum(lo - near, near - hi), axis=1)
+            close = near[gap <= reach]
+            if len(close):
+                lo, hi = np.minimum(lo, close.min(axis=0)), np.maximum(hi, close.max(axis=0))
         mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
         half = np.full(3, 1.15 * float(half.max()) + 0.5)  # a cube: walls near the path show
         self.lo, self.hi = mid - half, mid + half
@@ -349,6 +359,7 @@ def _draw_3d(
     alpha: float,
     scene: _Scene | None,
     runs: Sequence[SimResult],
+    traced: set[str],
 ) -> list[Any]:
     """Draw one picture on a 3-D axes; returns its legend handles (none if nothing is drawn).
 
@@ -393,7 +404,8 @@ def _draw_3d(
                 ax, axis if out_cap else -axis, th if out_cap else np.pi - th, _UNSAFE, 0.22 * alpha
             )
             out = [Patch(facecolor=_UNSAFE, alpha=0.35 * alpha, label=f"{label}: forbidden")]
-        if "body_axis" in d:
+        if "body_axis" in d and pic.label not in traced:  # once per constraint
+            traced.add(pic.label)
             out += _trace_handles(ax, pic, runs)
         return out
     if pic.kind == "attitude":
@@ -556,13 +568,21 @@ def plot_motion_3d(
             [np.asarray(r.q, float).reshape(-1, 3) for r in runs]
             + [np.asarray(runs[0].q_ref, float).reshape(-1, 3)]
         )
-        scene = _Scene(pts)
+    pics = _pictures(man, cs, runs) if runs else []
+    if flat and runs:
+        anchors = [
+            np.asarray(p.data[k], float).reshape(3)
+            for p, _m, _a in pics
+            for k in ("point", "center")
+            if k in p.data
+        ]
+        scene = _Scene(pts, np.array(anchors).reshape(-1, 3))
     ent.plot_motion(ax, _DRAW, [], runs)
     handles, _labels = ax.get_legend_handles_labels()
-    pics = _pictures(man, cs, runs) if runs else []
-    shape_handles = []
+    shape_handles: list[Any] = []
+    traced: set[str] = set()
     for pic, moving, alpha in pics:
-        shape_handles += _draw_3d(ax, pic, moving, alpha, scene, runs)
+        shape_handles += _draw_3d(ax, pic, moving, alpha, scene, runs, traced)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")
