@@ -335,3 +335,44 @@ def test_rotation_equivariance_fails_when_a_shape_does_not_move_with_the_rotatio
     monkeypatch.setattr(Ball, "rotated", lambda self, act, Qw, Qb: self)
     with pytest.raises(PropertyFailure, match="rotated"):
         run_property(H, "rotation_equivariance", settings(FAST, max_examples=60), tol=SHORT)
+
+
+# ------------------------------------------------------------------------------ testgen
+ROOM = """
+name: "room \\"A\\"\\n"
+system: {manifold: R3, mass: 1.0, gravity: [0.0, 0.0, 0.0]}
+reference: {kind: constant, point: [2.0, 0.0, 0.2]}
+constraints:
+  - {name: kx_floor, shape: halfspace, normal: [0, 0, -1], offset: 1.0, gamma: 2, mu: 10}
+  - {name: kx_tank, shape: ellipsoid, center: [0, 0, 0], semi_axes: [5, 4, 3], keep: inside,
+     gamma: 2, mu: 10}
+  - {name: kx_pillar, shape: cylinder, point: [0, 2, 0], axis: [0, 0, 1], radius: 0.4,
+     keep: outside, gamma: 2, mu: 10}
+  - {name: kx_intruder, shape: ball, keep: outside, radius: 0.5, gamma: 2, mu: 10,
+     center: {kind: sines, x: {offset: 4, rate: -0.4}, y: 1.5, z: 0.2}}
+  - {name: kx_rate, shape: speed, max: 2.5, mu: 10}
+clf: {alpha: 4.0, eps: 1.0, eta: 1.0}
+qp: {H: identity, lambda: 1000.0, input_bounds: null, fallback: zero}
+controller: {kind: clf_cbf_qp, kp: 4.0, kd: 3.0}
+initial: {q: [2.0, 0.0, 0.0], v: [0.0, 0.0, 0.0]}
+simulation: {t_final: 6.0, dt: 0.002, control_period: null, project: false}
+"""
+
+
+def test_testgen_covers_every_shape_with_names_only_as_data(tmp_path):
+    import runpy
+
+    from geocbf_spec.testing.testgen import write_module
+
+    spec = tmp_path / "room.yaml"
+    spec.write_text(ROOM)
+    out = write_module(spec, tmp_path / "test_room.py")
+    text = out.read_text()
+    assert 'SPEC_SHAPES = ("halfspace", "ellipsoid", "cylinder", "ball", "speed")' in text
+    assert "def test_strategies_reach_every_constraint():" in text
+    assert "kx_" not in text  # constraint names are never spliced in
+    assert "SPEC_NAME = 'room \"A\"\\n'" in text  # the spec's name: one data literal
+    ns = runpy.run_path(str(out))
+    ns["test_strategies_reach_every_constraint"]()  # boundary states near each constraint
+    H = ns["H"]
+    assert H.strategies.unreached(5) != []  # 5 draws cannot reach all 5 constraints

@@ -118,7 +118,7 @@ def test_render_module_is_readable_pytest(tmp_path):
     out = tmp_path / "tests" / "test_fig2.py"
     text = render_module(R3_SPEC, out, "paper-fig2-point-mass")
     compile(text, str(out), "exec")
-    assert text.count("\ndef test_") == 11
+    assert text.count("\ndef test_") == 12  # 11 properties + the shape-coverage test
     assert "def test_forward_invariance(case):" in text
     assert '@property_settings("row_consistency")' in text
     assert "from geocbf_spec.testing import properties as P" in text

@@ -273,7 +273,10 @@ def _closed_loop(
 
 # ------------------------------------------------------------------------------------ properties
 def row_consistency(H: SpecHarness, case: Case, tol: Tol = TOL) -> str | None:
-    """``dh_i/dt = phi0_i.u + phi1_i`` and ``dV/dt = psi0.u + psi1`` along the true dynamics.
+    """``dg_i/dt = h_i - gamma_i g_i``, ``dh_i/dt = phi0_i.u + phi1_i``, ``dV/dt = psi0.u + psi1``.
+
+    All three along the true dynamics; ``g`` only for relative-degree-2 shapes (for ``speed``
+    ``h = g``), with every shape's time dependence (a moving centre or direction) included.
 
     The open-loop flow with the constant input ``case.params["u"]`` is integrated (RK4, on the
     manifold) ``+-fd_step`` around ``(t, q, v)`` and the rows are re-evaluated there (through

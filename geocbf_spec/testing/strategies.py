@@ -514,6 +514,35 @@ class SpecStrategies:
             parts += [self.singular_states(), self.states()]
         return st.one_of(*parts)
 
+    def unreached(self, max_examples: int = 200) -> list[str]:
+        """Names of the constraints :meth:`boundary_states` did not reach: no drawn state with
+        that constraint's label has its ``g`` or ``h`` within 2e-3 (1 + |v|) of 0 (hypothesis
+        ``find`` with ``max_examples`` per constraint, derandomised)."""
+        from hypothesis import HealthCheck, find, settings
+        from hypothesis.errors import NoSuchExample
+
+        cfg = settings(
+            max_examples=max_examples,
+            deadline=None,
+            derandomize=True,
+            database=None,
+            suppress_health_check=list(HealthCheck),
+        )
+        out = []
+        for i, name in enumerate(self.cs.names):
+
+            def near(c: Case, i: int = i, name: str = name) -> bool:
+                if not c.label.endswith(f"[{name}]"):
+                    return False
+                g, h, _dh = self.gh_of(c.q, c.v, c.t)
+                return bool(min(abs(g[i]), h[i]) <= 2e-3 * (1.0 + np.linalg.norm(c.v)))
+
+            try:
+                find(self.boundary_states(), near, settings=cfg)
+            except NoSuchExample:
+                out.append(name)
+        return out
+
     def with_params(
         self, states: st.SearchStrategy[Case], **params: st.SearchStrategy[Any]
     ) -> st.SearchStrategy[Case]:
