@@ -252,10 +252,20 @@ ALL = list(P.PROPERTIES)
 @pytest.mark.parametrize("prop", ALL)
 def test_properties_hold_on_mixed_shapes(which, prop):
     H = mixed_harness(which)
-    n = 2 if P.PROPERTIES[prop].cost > 1 else 8
-    counts = run_property(H, prop, settings(FAST, max_examples=n), tol=SHORT,
-                          require_applicable=prop not in ("rotation_equivariance",))  # fmt: skip
+    n = 3 if P.PROPERTIES[prop].cost > 1 else 8
+    counts = run_property(H, prop, settings(FAST, max_examples=n), tol=SHORT)
     assert counts["examples"] >= 1
+
+
+@pytest.mark.parametrize("which", list(MIXED))
+@pytest.mark.parametrize("prop", ["forward_invariance", "rotation_equivariance"])
+def test_invariance_and_symmetry_apply_to_mixed_shapes(which, prop):
+    """Every shape has its symmetry (``rotated``) and the closed loop stays in C from drawn
+    states, moving shapes included: most drawn cases are applicable, none fails."""
+    H = mixed_harness(which)
+    n = 6 if prop == "forward_invariance" else 25
+    counts = run_property(H, prop, settings(FAST, max_examples=n), tol=SHORT)
+    assert counts["applicable"] >= n // 2, counts
 
 
 @pytest.mark.parametrize("which", list(MIXED))
@@ -376,3 +386,28 @@ def test_testgen_covers_every_shape_with_names_only_as_data(tmp_path):
     ns["test_strategies_reach_every_constraint"]()  # boundary states near each constraint
     H = ns["H"]
     assert H.strategies.unreached(5) != []  # 5 draws cannot reach all 5 constraints
+
+
+class _StillCentre(Ball):
+    """A test double: a moving ball whose rows treat the centre as still at each instant
+    (``xi_p = a_p = 0``: the obstacle's velocity is missing from h and phi1) while g moves."""
+
+    def rows(self, man, t, q, xi, a0, B, gamma):
+        frozen = Ball(man, np.asarray(self.positions(t)), self.b, self.sign)
+        return frozen.rows(man, t, q, xi, a0, B, gamma)
+
+
+@pytest.mark.parametrize("which", ["R3", "S2"])
+def test_row_consistency_sees_a_moving_shape_whose_rows_ignore_its_motion(which):
+    base = mixed_harness(which)
+    cs = base.ctrl.constraints
+    blocks = tuple(
+        ShapeBlock(_StillCentre(b.shape.man, b.shape.centers, b.shape.b, b.shape.sign,
+                                b.shape.motion), b.index)
+        if isinstance(b.shape, Ball) and b.shape.moving else b
+        for b in cs.blocks
+    )  # fmt: skip
+    cs2 = ConstraintSet(cs.names, sign=cs.sign, gamma=cs.gamma, mu=cs.mu, blocks=blocks)
+    H = SpecHarness(base.spec, rebuild(base.ctrl, constraints=cs2), source="<mixed>")
+    with pytest.raises(PropertyFailure, match=r"d[gh]/dt of constraint '(intruder|keepout)'"):
+        run_property(H, "row_consistency", settings(FAST, max_examples=60), tol=SHORT)
