@@ -218,6 +218,8 @@ class _Scene:
 
     def __init__(self, pts: np.ndarray, near: np.ndarray | None = None) -> None:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if not len(pts):  # nothing recorded: a unit box at the origin
+            pts = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         if near is not None and len(near):  # constraints' anchor points close to the path
             reach = max(SCENE_REACH, float((hi - lo).max()))
@@ -514,7 +516,8 @@ def _plot_distances(fig: Any, where: Any, man: Any, cs: Any, runs: Sequence[SimR
     units = list(dict.fromkeys(u for _r, ds in series for _i, _v, u in ds))
     if not units:
         ax = fig.add_subplot(where)
-        ax.set_title("no constraints", fontsize=9)
+        empty = cs.size and not any(len(r.t) for r in runs)
+        ax.set_title("no samples recorded" if empty else "no constraints", fontsize=9)
         ax.set_axis_off()
         return
     sub = where.subgridspec(len(units), 1, hspace=0.8)
@@ -526,7 +529,7 @@ def _plot_distances(fig: Any, where: Any, man: Any, cs: Any, runs: Sequence[SimR
             rows = [(i, v) for i, v, u in ds if u == unit]
             for n, (i, v) in enumerate(rows):
                 name = r.constraint_names[i] if r.constraint_names else cs.names[i]
-                lab = f"{literal(r.controller)}: {literal(name)}" if n < MAX_LEGEND_ROWS else None
+                lab = f"{literal(r.controller)}: {literal(name)}"  # capped by the legend
                 ax.plot(r.t, v, styles[n % len(styles)], color=c, label=lab)
         ax.axhline(0.0, color="r", lw=1.0)
         what = unit or "g (no natural unit)"
@@ -610,8 +613,9 @@ def plot_motion_3d(
                     color=_COLORS.get(r.controller),
                     label=literal(r.controller),
                 )
-                a2.plot(*q[0, list(dims)], "ko", ms=4)
-                a2.plot(*q[-1, list(dims)], "ks", ms=4)
+                if len(q):
+                    a2.plot(*q[0, list(dims)], "ko", ms=4)
+                    a2.plot(*q[-1, list(dims)], "ks", ms=4)
             if runs:
                 qr = np.asarray(runs[0].q_ref, float).reshape(-1, 3)
                 a2.plot(qr[:, dims[0]], qr[:, dims[1]], "k--", lw=1, label="reference")

@@ -194,3 +194,21 @@ def test_rotated_shapes_keep_g(which):
             g1 = blk.shape.values(man, t, q)
             g2 = s2.values(act.manifold(man, Qw, Qb), t, act.point(q, Qw, Qb))
             assert np.allclose(g1, g2, atol=1e-12), blk.shape.name
+
+
+def test_motion_figure_of_runs_that_recorded_nothing(monkeypatch, tmp_path):
+    """Before: ``plot_motion_3d([], ...)`` raised IndexError (``runs[0].q_ref``), and a run
+    stopped before its first sample had no scene box."""
+    import dataclasses
+
+    H = mixed_harness("R3")
+    r = gc.simulate(H.ctrl, t_final=0.01, dt=5e-3)
+    keys = ("t", "q", "v", "u", "V", "g", "h", "status", "delta", "tracking_error",
+            "manifold_error", "solve_time", "q_ref")  # fmt: skip
+    empty = dataclasses.replace(r, **{k: getattr(r, k)[:0] for k in keys})
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig))
+    for runs in ([], [empty]):
+        plots.plot_motion_3d(runs, tmp_path / "m.png", H.spec, constraints=H.ctrl.constraints)
+    titles = [a.get_title() for a in figs[-1].axes]
+    assert "no samples recorded" in titles

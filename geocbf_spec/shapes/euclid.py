@@ -263,12 +263,13 @@ class Ellipsoid(_R3Shape):
     ) -> tuple[Array, str]:
         """The radial clearance in metres: ``s |q - c| (1/rho - 1)`` with ``rho^2 =
         (q - c)^T A (q - c)``, the distance from ``q`` to the surface along the ray from the
-        centre (exact for a sphere; 0 exactly on the surface, > 0 on the safe side)."""
+        centre (exact for a sphere; 0 exactly on the surface, > 0 on the safe side; at the
+        centre the smallest semi-axis, its distance to the surface)."""
         d = np.asarray(q, dtype=float)[..., None, :] - self.center
         rho = np.sqrt(dot(d, matvec(self.A, d)))
         n = np.linalg.norm(d, axis=-1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            val = np.where(rho > 0.0, n / np.where(rho > 0.0, rho, 1.0) - n, np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):  # at the centre: the nearest
+            val = np.where(rho > 0.0, n / np.where(rho > 0.0, rho, 1.0) - n, self.semi_axes.min(-1))
         return self.sign * val, "m"
 
 
