@@ -51,7 +51,7 @@ _COLORS = {
     "clf_min_norm": "tab:green",
     "clf_qp": "tab:purple",
     "clf_cbf_qp": "tab:blue",
-    "safety_filter": "tab:cyan",
+    "safety_filter": "tab:brown",  # told apart from clf_cbf_qp (issue 16)
 }
 
 
@@ -616,8 +616,10 @@ def plot_motion_3d(
                 if len(q):
                     a2.plot(*q[0, list(dims)], "ko", ms=4)
                     a2.plot(*q[-1, list(dims)], "ks", ms=4)
-            if runs:
-                qr = np.asarray(runs[0].q_ref, float).reshape(-1, 3)
+            qr = np.asarray(runs[0].q_ref, float).reshape(-1, 3) if runs else np.zeros((0, 3))
+            if len(qr) and np.allclose(qr, qr[0]):
+                a2.plot(qr[0, dims[0]], qr[0, dims[1]], "k*", ms=12, label="goal")
+            elif len(qr):
                 a2.plot(qr[:, dims[0]], qr[:, dims[1]], "k--", lw=1, label="reference")
             if scene is not None:
                 a2.set_xlim(scene.lo[dims[0]], scene.hi[dims[0]])

@@ -212,3 +212,19 @@ def test_motion_figure_of_runs_that_recorded_nothing(monkeypatch, tmp_path):
         plots.plot_motion_3d(runs, tmp_path / "m.png", H.spec, constraints=H.ctrl.constraints)
     titles = [a.get_title() for a in figs[-1].axes]
     assert "no samples recorded" in titles
+
+
+def test_a_constant_goal_is_a_marker(monkeypatch, tmp_path):
+    """Before: a constant reference was a 0-length dashed line (invisible)."""
+    from test_strategies_shapes import ROOM
+
+    spec = gc.loads_spec(ROOM)
+    r = gc.simulate(gc.compile_spec(spec), t_final=0.2, dt=5e-3)
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig))
+    plots.plot_motion_3d([r], tmp_path / "m.png", spec)
+    ax3d = next(a for a in figs[0].axes if a.name == "3d")
+    assert "goal (constant reference)" in _legend_texts(ax3d)
+    assert "reference" not in _legend_texts(ax3d)
+    xy = next(a for a in figs[0].axes if "xy projection" in a.get_title())
+    assert "goal" in _legend_texts(xy)

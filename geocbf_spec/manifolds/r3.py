@@ -139,8 +139,11 @@ def _plot_motion(ax: Any, draw: Any, cons: Sequence[Any], runs: Sequence[Any]) -
         if len(r.q):
             ax.plot(*r.q[:1].T, "ko", ms=4)
             ax.plot(*r.q[-1:].T, "ks", ms=4)
-    if runs:
-        ax.plot(*runs[0].q_ref.T, "k--", lw=1, label="reference")
+    qr = runs[0].q_ref if runs else np.zeros((0, 3))
+    if len(qr) and np.allclose(qr, qr[0]):  # a constant goal: a marker, not a 0-length line
+        ax.plot(*qr[:1].T, "k*", ms=12, label="goal (constant reference)")
+    elif len(qr):
+        ax.plot(*qr.T, "k--", lw=1, label="reference")
 
 
 ROTATION = RotationAction(

@@ -244,10 +244,14 @@ def _plot_motion(ax: Any, draw: Any, cons: Sequence[Any], runs: Sequence[Any]) -
             if len(r.q):
                 ax.plot(*r.q[:1, :, k].T, "ko", ms=4)
                 ax.plot(*r.q[-1:, :, k].T, "ks", ms=4)
-    if runs:
+    qr = runs[0].q_ref if runs else np.zeros((0, 3, 3))
+    if len(qr) and np.allclose(qr, qr[0]):  # a constant goal attitude: its axes as markers
+        for k, mk in enumerate("*PX"):
+            ax.plot(*qr[0, :, k], "k" + mk, ms=11, label=f"goal attitude: axis {k + 1}")
+    elif len(qr):
         for k, ls in enumerate(styles):
             lab = "reference attitude: axes 1-3 (-, --, :)" if k == 0 else None
-            ax.plot(*runs[0].q_ref[:, :, k].T, ls, color="k", lw=0.8, label=lab)
+            ax.plot(*qr[:, :, k].T, ls, color="k", lw=0.8, label=lab)
 
 
 def _fold(theta: Array) -> Array:
