@@ -411,3 +411,15 @@ def test_row_consistency_sees_a_moving_shape_whose_rows_ignore_its_motion(which)
     H = SpecHarness(base.spec, rebuild(base.ctrl, constraints=cs2), source="<mixed>")
     with pytest.raises(PropertyFailure, match=r"d[gh]/dt of constraint '(intruder|keepout)'"):
         run_property(H, "row_consistency", settings(FAST, max_examples=60), tol=SHORT)
+
+
+def test_level_scaling_applies_at_rest_with_a_speed_limit():
+    """Before: speed's row is exactly 0 at v = 0 (its D), so every state at rest was "within
+    1e-6 of D" and not applicable; an exactly-zero row stays exactly zero when scaled."""
+    from geocbf_spec.testing import Case
+
+    H = mixed_harness("R3")
+    q0 = np.asarray(H.spec.initial.q, dtype=float)
+    case = Case(0.0, q0, np.zeros(3), {"c": 3.0}, "rest")
+    assert float(np.linalg.norm(H.ctrl.evaluate(0.0, q0, np.zeros(3)).phi0, axis=-1).min()) == 0
+    assert P.level_scaling_invariance(H, case) is None

@@ -762,7 +762,10 @@ def level_scaling_invariance(H: SpecHarness, case: Case, tol: Tol = TOL) -> str 
     c = float(case.params["c"])
     cs, clf = ctrl.constraints, ctrl.clf
     r1 = _step(ctrl, case)
-    if cs.size and float(np.linalg.norm(r1.rows.phi0, axis=-1).min()) < 1e-6 * max(1.0, 1.0 / c):
+    n0 = np.linalg.norm(r1.rows.phi0, axis=-1)
+    # a row exactly on D (phi0 = 0: speed at rest) stays exactly there when scaled; one merely
+    # near D may cross the absolute degenerate-row threshold
+    if cs.size and np.any((n0 > 0.0) & (n0 < 1e-6 * max(1.0, 1.0 / c))):
         return "within 1e-6 of D (the degenerate-row threshold is absolute)"
     man = ctrl.manifold
     scaled = tuple(ShapeBlock(_ScaledShape(b.shape, man, c), b.index) for b in cs.blocks)
