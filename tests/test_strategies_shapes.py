@@ -384,8 +384,7 @@ def test_testgen_covers_every_shape_with_names_only_as_data(tmp_path):
     assert "SPEC_NAME = 'room \"A\"\\n'" in text  # the spec's name: one data literal
     ns = runpy.run_path(str(out))
     ns["test_strategies_reach_every_constraint"]()  # boundary states near each constraint
-    H = ns["H"]
-    assert H.strategies.unreached(5) != []  # 5 draws cannot reach all 5 constraints
+    assert ns["H"].strategies.unreached() == []
 
 
 class _StillCentre(Ball):

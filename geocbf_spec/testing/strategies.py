@@ -435,10 +435,11 @@ class SpecStrategies:
             v2 = v2 + ((tau - h) / nn) * n
         return v2 if self.in_C(q, v2, t) else v
 
-    def boundary_states(self) -> st.SearchStrategy[Case]:
+    def boundary_states(self, index: int | None = None) -> st.SearchStrategy[Case]:
         """States in C within ~1e-3 of its boundary (``g_i ~ 0`` and/or ``h_i ~ 0``): from a
         constraint's ``boundary_points`` moved off along ``dg_i``; ``speed`` (relative degree
-        1, its boundary is in the velocity) always by ``h_i``."""
+        1, its boundary is in the velocity) always by ``h_i``. ``index`` fixes the constraint
+        (in the user's order); by default it is drawn."""
         man, cs = self.man, self.cs
         if not cs.size:
             return self.safe_states()
@@ -446,7 +447,7 @@ class SpecStrategies:
         @st.composite
         def build(draw: Any) -> Case:
             t = draw(self.times())
-            i = draw(st.integers(0, cs.size - 1))
+            i = draw(st.integers(0, cs.size - 1)) if index is None else int(index)
             U = draw(unit_floats(man.cube_dim))
             q = self._boundary_sample(i, t, U[None])[0]
             off = draw(st.floats(-1e-3, 1e-3))  # signed geodesic offset from the level set
@@ -514,10 +515,10 @@ class SpecStrategies:
             parts += [self.singular_states(), self.states()]
         return st.one_of(*parts)
 
-    def unreached(self, max_examples: int = 200) -> list[str]:
-        """Names of the constraints :meth:`boundary_states` did not reach: no drawn state with
-        that constraint's label has its ``g`` or ``h`` within 2e-3 (1 + |v|) of 0 (hypothesis
-        ``find`` with ``max_examples`` per constraint, derandomised)."""
+    def unreached(self, max_examples: int = 50) -> list[str]:
+        """Names of the constraints :meth:`boundary_states` did not reach: no drawn state near
+        that constraint (``boundary_states(i)``, hypothesis ``find`` with ``max_examples`` per
+        constraint, derandomised) has its ``g`` or ``h`` within 2e-3 (1 + |v|) of 0."""
         from hypothesis import HealthCheck, find, settings
         from hypothesis.errors import NoSuchExample
 
@@ -538,7 +539,7 @@ class SpecStrategies:
                 return bool(min(abs(g[i]), h[i]) <= 2e-3 * (1.0 + np.linalg.norm(c.v)))
 
             try:
-                find(self.boundary_states(), near, settings=cfg)
+                find(self.boundary_states(i), near, settings=cfg)
             except NoSuchExample:
                 out.append(name)
         return out
