@@ -22,7 +22,7 @@ import geocbf_spec as gc
 from geocbf_spec.batch import simulate_many, step_batch
 from geocbf_spec.errors import UsageError
 from geocbf_spec.manifolds import dot, entry, matvec
-from geocbf_spec.reference import make_reference
+from geocbf_spec.reference import ReferenceTrajectory, make_reference
 from geocbf_spec.rows import ConstraintSet, ShapeBlock, cbf_rows, evaluate_rows
 from geocbf_spec.shapes import Ball, Shape, shape_entry
 from geocbf_spec.verify.context import distance_to_dcbf
@@ -363,7 +363,10 @@ def test_moving_set_runs_on_the_numpy_path_and_says_why(r3_ctrl):
     assert ctrl._fast is not None and ctrl.fast_reason is None
     cs = ctrl.constraints
     ball = cs.blocks[0].shape
-    motion = (_line(),) + (None,) * (cs.size - 1)
+    # a user-made trajectory (no family): the kernel cannot evaluate it (a built-in family
+    # is compiled: tests/test_fast_shapes.py)
+    line = _line()
+    motion = (ReferenceTrajectory("user", line.fn, True),) + (None,) * (cs.size - 1)
     mcs = ConstraintSet(
         cs.names,
         sign=cs.sign,

@@ -27,7 +27,7 @@ from ..tolerances import DEFAULT
 from . import cdaqp
 from . import kernels as K
 
-__all__ = ["FastStep", "StepOutput", "fast_support", "make_fast_step"]
+__all__ = ["FastStep", "StepOutput", "fast_support", "make_fast_step", "motion_params"]
 
 _KINDS = {
     "clf_qp": K.KIND_CLF_QP,
@@ -82,6 +82,44 @@ def _reference_params(ref: ReferenceTrajectory) -> tuple[int, np.ndarray]:
     return code, np.array(vals + [0.0] * 12, dtype=float)  # padding: reads never run off
 
 
+def motion_params(traj: Any) -> list[float] | None:
+    """``[reference code, *parameters]`` of a moving centre's or direction's trajectory for a
+    shape's kernel row (``Shape.kernel_params``); None for a user-made trajectory (no family:
+    the kernel cannot evaluate it)."""
+    if getattr(traj, "family", None) is None:
+        return None
+    code, rp = _reference_params(traj)
+    if code == K.REF_GIVEN:  # a family the kernel does not know
+        return None
+    return [float(code), *rp.tolist()]
+
+
+def _shape_rows(cs: Any) -> tuple[np.ndarray, np.ndarray] | list[str]:
+    """``(sc (l,), spar (l, w))`` of a constraint set from its shapes' ``kernel_params``, in the
+    user's order; or the descriptions of the blocks the kernel does not compute."""
+    l = cs.size
+    parts, missing = [], []
+    for blk in cs.blocks:
+        kp = blk.shape.kernel_params()
+        if kp is None:
+            missing.append(blk.shape.name + (" (moving)" if blk.shape.moving else ""))
+            continue
+        codes, rows = np.asarray(kp[0], dtype=np.int64), np.asarray(kp[1], dtype=float)
+        if codes.shape != (blk.shape.size,) or rows.ndim != 2 or rows.shape[0] != blk.shape.size:
+            missing.append(blk.shape.name + " (malformed kernel parameters)")
+            continue
+        parts.append((blk.index, codes, rows))
+    if missing:
+        return sorted(set(missing))
+    w = max([r.shape[1] for _, _, r in parts] + [1])
+    sc = np.zeros(l, dtype=np.int64)
+    spar = np.zeros((l, w))
+    for idx, codes, rows in parts:
+        sc[idx] = codes
+        spar[idx, : rows.shape[1]] = rows
+    return sc, spar
+
+
 class FastStep:
     """Flat arrays of one controller and the compiled step around its DAQP workspace.
 
@@ -123,13 +161,12 @@ class FastStep:
             gp[K.GP_UPPER : K.GP_UPPER + 3] = bounds[1]
         gp[K.GP_NEG_H : K.GP_NEG_H + 9] = (-ctrl.H).ravel()
         self.gp = gp
-        centers = np.zeros((l, 9))
-        npt = int(np.prod(self.point_shape))
-        centers[:, :npt] = np.asarray(constraints.centers, dtype=float).reshape(l, npt)
-        self.centers = centers
-        cpar = np.zeros((l, 4))
-        for k, x in enumerate((constraints.b, constraints.sign, constraints.gamma, constraints.mu)):
-            cpar[:, k] = x
+        packed = _shape_rows(constraints)
+        assert not isinstance(packed, list)  # make_fast_step asked fast_support first
+        self.sc, self.spar = packed
+        self.sw = int(np.shape(self.spar)[-1])  # width of a shape parameter row
+        cpar = np.zeros((l, 2))
+        cpar[:, 0], cpar[:, 1] = constraints.gamma, constraints.mu
         self.cpar = cpar
         gp[K.GP_H_INV : K.GP_H_INV + 9] = ctrl.H_inv.ravel()
         gp[K.GP_CLF_DEGENERATE] = DEFAULT.clf_degenerate  # what min_norm_feedback uses
@@ -180,7 +217,7 @@ class FastStep:
         ap = np.concatenate([self.ap, [qt.feasible, qt.lv_margin, qt.active]])
         n, M, mlp = ws.n, ws.M, ws.lp_A.shape[0]
         blocks = {
-            "mp": self.mp, "rp": self.rp, "given": self.sample, "centers": self.centers.ravel(),
+            "mp": self.mp, "rp": self.rp, "given": self.sample, "spar": self.spar.ravel(),
             "cpar": self.cpar.ravel(), "gp": self.gp, "ap": ap, "xq": np.zeros(n),
             "lamq": np.zeros(M), "xl": np.zeros(4), "laml": np.zeros(mlp),
             "resq": np.zeros(F.RES_SLOTS), "resl": np.zeros(F.RES_SLOTS), "first": np.zeros(2),
@@ -201,7 +238,7 @@ class FastStep:
             views["given"],
             views["gp"],
         )
-        self.centers = views["centers"].reshape(self.centers.shape)
+        self.spar = views["spar"].reshape(self.spar.shape)
         self.cpar = views["cpar"].reshape(self.cpar.shape)
         settings = cdaqp.make_settings(fns, backend.primal_tol, backend.iter_limit)
         fn = fns["daqp_quadprog"]
@@ -213,10 +250,12 @@ class FastStep:
             fn, settings, l_args, views["xl"], views["laml"], views["resl"].view(np.int64)
         )
         self._first = views["first"]
-        ib = np.zeros(F.I_SIZE, dtype=np.int64)
+        ib = np.zeros(F.I_SIZE + self.l, dtype=np.int64)
         ib[: K.IP_SIZE] = self.ip_nocheck
+        ib[F.I_SIZE :] = self.sc
+        ib[F.I_SW] = self.sw
         for i, name in (
-            (F.I_MP, "mp"), (F.I_RP, "rp"), (F.I_GIVEN, "given"), (F.I_CENTERS, "centers"),
+            (F.I_MP, "mp"), (F.I_RP, "rp"), (F.I_GIVEN, "given"), (F.I_SPAR, "spar"),
             (F.I_CPAR, "cpar"), (F.I_GP, "gp"), (F.I_AP, "ap"), (F.I_XQ, "xq"),
             (F.I_LAMQ, "lamq"), (F.I_XL, "xl"), (F.I_LAML, "laml"), (F.I_RESQ, "resq"),
             (F.I_RESL, "resl"), (F.I_FIRST, "first"),
@@ -279,7 +318,7 @@ class FastStep:
 
     def _bind(self) -> None:
         # the kernel's fixed arguments, bound once (14 attribute lookups per step otherwise)
-        fixed = (self.mp, self.rp, self.sample, self.centers, self.cpar, self.gp)
+        fixed = (self.mp, self.rp, self.sample, self.sc, self.spar, self.cpar, self.gp)
         qp = (self.A, self.b, self.f)
         self._args_check = (self.ip_check, *fixed, *qp)
         self._args_nocheck = (self.ip_nocheck, *fixed, *qp)
@@ -484,17 +523,18 @@ class FastStep:
 def fast_support(cs: Any) -> str | None:
     """Why the compiled step does not take the constraint set ``cs`` (None: it does).
 
-    The kernel computes the rows of fixed balls only; every other shape (and a moving centre)
-    runs on the reference numpy path, which is generic over shapes.
+    The kernel computes the rows of every shape whose :meth:`Shape.kernel_params
+    <geocbf_spec.shapes.base.Shape.kernel_params>` gives its parameters (the built-in shapes,
+    fixed or moving along a built-in reference family); any other block (a user-made shape or
+    trajectory, a subclass) runs on the reference numpy path, which is generic over shapes.
     """
-    if cs.fixed_balls:
+    packed = _shape_rows(cs)
+    if not isinstance(packed, list):
         return None
-    other = sorted(
-        {b.shape.name + (" (moving)" if b.shape.moving else "") for b in cs.blocks} - {"ball"}
-    ) or ["subclassed ball"]  # a Ball subclass may override what the kernel computes
     return (
-        "the compiled step handles fixed balls only; this constraint set has "
-        f"{', '.join(other)} constraints (they run on the numpy path)"
+        "the compiled step does not compute "
+        f"{', '.join(packed)} constraints (a user-made shape, subclass or trajectory): "
+        "this constraint set runs on the numpy path"
     )
 
 

@@ -37,12 +37,14 @@ ST_OPTIMAL, ST_INFEASIBLE = 0, 1
 # ``ib`` layout (int64): ip (IP_SIZE entries), then offsets into fb / byte offsets into the
 # workspace buffers, sizes and the two C calls' addresses
 (
-    I_MP, I_RP, I_GIVEN, I_CENTERS, I_CPAR, I_GP, I_AP, I_XQ, I_LAMQ, I_XL, I_LAML, I_RESQ,
+    I_MP, I_RP, I_GIVEN, I_SPAR, I_CPAR, I_GP, I_AP, I_XQ, I_LAMQ, I_XL, I_LAML, I_RESQ,
     I_RESL, I_P, I_F, I_A, I_B, I_LPA, I_LPB, I_LPF, I_N, I_M, I_MLP, I_L, I_ICBF, I_MB,
     I_CLF, I_LV, I_LPICBF, I_NMP, I_NRP, I_FIRST, I_CQ,
 ) = range(K.IP_SIZE, K.IP_SIZE + 33)  # fmt: skip
 I_CL = I_CQ + 4  # each C call: [daqp_quadprog, &result, &problem, &settings]
-I_SIZE = I_CL + 4
+I_SW = I_CL + 4  # width of a shape parameter row (``spar``)
+I_SIZE = I_SW + 1
+"""``ib`` holds ``I_SIZE`` entries, then the ``l`` shape codes (``kernels.SH_*``)."""
 # ``ap`` extension (after kernels.AP_*): tolerances of the recovery (compiler/qp.py)
 AP_FEASIBLE, AP_LV_MARGIN, AP_ACTIVE, AP_FULL = (
     K.AP_SIZE,
@@ -80,15 +82,17 @@ def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-un
     mp = fb[ib[I_MP] : ib[I_MP] + ib[I_NMP]]
     rp = fb[ib[I_RP] : ib[I_RP] + ib[I_NRP]]
     given = fb[ib[I_GIVEN] : ib[I_GIVEN] + 15]
-    centers = fb[ib[I_CENTERS] : ib[I_CENTERS] + 9 * l_all].reshape(l_all, 9)
-    cpar = fb[ib[I_CPAR] : ib[I_CPAR] + 4 * l_all].reshape(l_all, 4)
+    sw = ib[I_SW]
+    sc = ib[I_SIZE : I_SIZE + l_all]
+    spar = fb[ib[I_SPAR] : ib[I_SPAR] + sw * l_all].reshape(l_all, sw)
+    cpar = fb[ib[I_CPAR] : ib[I_CPAR] + 2 * l_all].reshape(l_all, 2)
     gp = fb[ib[I_GP] : ib[I_GP] + K.GP_SIZE]
     ap = fb[ib[I_AP] : ib[I_AP] + AP_FULL]
     P = _f64(qb, ib[I_P], n * n).reshape(n, n)
     f = _f64(qb, ib[I_F], n)
     A = _f64(qb, ib[I_A], M * n).reshape(M, n)
     b = _f64(qb, ib[I_B], M)
-    code = K.step_kernel(t, q, v, out, ip, mp, rp, given, centers, cpar, gp, A, b, f)
+    code = K.step_kernel(t, q, v, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f)
     if code != K.OK:
         return code
     x = fb[ib[I_XQ] : ib[I_XQ] + n]

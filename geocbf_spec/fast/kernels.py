@@ -57,6 +57,21 @@ GP_LOWER, GP_UPPER, GP_NEG_H, GP_SMALL_ANGLE, GP_H_INV, GP_CLF_DEGENERATE = 7, 1
 GP_SIZE = 33
 # Float parameters ``ap`` of accept_kernel
 AP_SF, AP_LAM_MAX, AP_I_CBF, AP_L, AP_NEG_ACTIVE, AP_RES_TOL, AP_KKT_TOL, AP_SIZE = range(8)
+# Constraint shape codes (``sc[i]``; each shape writes its own via ``Shape.kernel_params``) and
+# the layout of its float parameter row ``spar[i]`` (zero padded to the widest row):
+#   SH_BALL         sign, b, centre (9: a point, ``_point`` layout)
+#   SH_BALL_MOVING  sign, b, centre (9, unused), reference code, reference parameters (``rp``)
+#   SH_HALFSPACE    unit normal (3), offset (m)
+#   SH_ELLIPSOID    sign, centre (3), A = Q diag(1/a^2) Q^T (9)
+#   SH_CYLINDER     sign, radius, point (3), P = I - n n^T (9)
+#   SH_POINTING     sign, cos(theta), body axis (3), direction (3), reference code (-1: fixed),
+#                   reference parameters of an S2 family (the direction r(t))
+#   SH_SPEED        vmax
+SH_BALL, SH_BALL_MOVING, SH_HALFSPACE, SH_ELLIPSOID, SH_CYLINDER, SH_POINTING, SH_SPEED = range(7)
+BALL_REF, POINTING_REF = 11, 8
+"""Index of the reference code in a moving ball's / pointing's row (its parameters follow)."""
+REF_NONE = -1
+"""Reference code of a fixed pointing direction."""
 # Return codes of step_kernel
 OK, BAD_STATE, DEGENERATE_ROW, NOT_FINITE = 0, 1, 2, 3
 # Layout of the rows buffer ``out`` (CBF blocks of length l follow OUT_G)
@@ -417,9 +432,99 @@ reference_kernel = _reference
 a_p)`` (what :meth:`geocbf_spec.fast.FastStep.reference_sample` calls)."""
 
 
+# ---------------------------------------------------------------------- shapes (MATH.md 8)
+@njit(cache=True)
+def _dot9(a, b):  # type: ignore[no-untyped-def]
+    """The Frobenius product of two 9-tuples (R3/S2 points pad with zeros)."""
+    s = 0.0
+    for k in range(9):
+        s += a[k] * b[k]
+    return s
+
+
+@njit(cache=True)
+def _hat(w):  # type: ignore[no-untyped-def]
+    return (0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0)
+
+
+@njit(cache=True)
+def _ambient_velocity(mc, q, xi):  # type: ignore[no-untyped-def]
+    """``qd`` (``Manifold.ambient_velocity``): ``xi`` on R3/S2, ``R hat(W)`` on SO3."""
+    if mc == SO3:
+        return _mm(q, _hat(xi))
+    return _pad(xi)
+
+
+@njit(cache=True)
+def _ambient_drift(mc, q, xi, a0):  # type: ignore[no-untyped-def]
+    """The u-free ambient acceleration: ``a0`` on R3/S2, ``R (hat(W)^2 + hat(a0))`` on SO3."""
+    if mc == SO3:
+        K = _hat(xi)
+        KK = _mm(K, K)
+        H = _hat(a0)
+        S = (KK[0] + H[0], KK[1] + H[1], KK[2] + H[2], KK[3] + H[3], KK[4] + H[4],
+             KK[5] + H[5], KK[6] + H[6], KK[7] + H[7], KK[8] + H[8])  # fmt: skip
+        return _mm(q, S)
+    return _pad(a0)
+
+
+@njit(cache=True)
+def _covector(mc, q, G):  # type: ignore[no-untyped-def]
+    """``c`` with ``<G, qd> = c . xi`` (``Manifold.covector``): ``2 vee(R^T G)`` on SO3."""
+    if mc == SO3:
+        A = _tm(q, G)
+        return (A[7] - A[5], A[2] - A[6], A[3] - A[1])
+    return (G[0], G[1], G[2])
+
+
+@njit(cache=True)
+def _outer(s, r, b):  # type: ignore[no-untyped-def]
+    """``s r b^T`` as a row-major 9-tuple."""
+    return (s * r[0] * b[0], s * r[0] * b[1], s * r[0] * b[2],
+            s * r[1] * b[0], s * r[1] * b[1], s * r[1] * b[2],
+            s * r[2] * b[0], s * r[2] * b[1], s * r[2] * b[2])  # fmt: skip
+
+
+@njit(cache=True)
+def _ambient(code, par, given, t, q, qd, small):  # type: ignore[no-untyped-def]
+    """``g, g_t, g_tt, G, G_t, Hess g[qd, qd]`` of one ambient shape (``AmbientShape.ambient``
+    and ``hessian`` of ``shapes/euclid.py``, ``shapes/pointing.py``); ``G``, ``G_t`` 9-tuples."""
+    Z9 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    if code == SH_HALFSPACE:
+        n = _vec(par, 0)
+        g = par[3] - _dot(q, n)
+        return g, 0.0, 0.0, _pad(_scale(-1.0, n)), Z9, 0.0
+    if code == SH_ELLIPSOID:
+        s = par[0]
+        A = _mat(par, 4)
+        d = _sub(q, _vec(par, 1))
+        Ad = _mv(A, d)
+        g = 0.5 * s * (1.0 - _dot(d, Ad))
+        return g, 0.0, 0.0, _pad(_scale(-s, Ad)), Z9, -s * _dot(qd, _mv(A, qd))
+    if code == SH_CYLINDER:
+        s, r = par[0], par[1]
+        P = _mat(par, 5)
+        d = _mv(P, _sub(q, _vec(par, 2)))
+        w = _mv(P, qd)
+        g = 0.5 * s * (r * r - _dot(d, d))
+        return g, 0.0, 0.0, _pad(_scale(-s, d)), Z9, -s * _dot(w, w)
+    # SH_POINTING
+    s, cth = par[0], par[1]
+    b = _vec(par, 2)
+    rc = int(par[POINTING_REF])
+    if rc == REF_NONE:
+        r, rd, rdd = _vec(par, 5), _Z3, _Z3
+    else:
+        p, rd, rdd = _reference(rc, par[POINTING_REF + 1 :], given, t, S2, small)
+        r = (p[0], p[1], p[2])
+    Rb = _mv(q, b)
+    g = s * (_dot(r, Rb) - cth)
+    return g, s * _dot(rd, Rb), s * _dot(rdd, Rb), _outer(s, r, b), _outer(s, rd, b), 0.0
+
+
 # ---------------------------------------------------------------------- the step
 @njit(cache=True)
-def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, centers, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]
+def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]
     """Rows, QP data and the scaled canonical QP of one state, written in place.
 
     Parameters
@@ -432,8 +537,9 @@ def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, centers, cpar, gp, A, b, 
         Integer / float configuration (``IP_*``, ``GP_*`` layouts).
     mp, rp, given
         Manifold parameters, reference parameters, a given reference sample (``REF_GIVEN``).
-    centers, cpar
-        ``(l, 9)`` constraint centres and ``(l, 4)`` ``(b, sign, gamma, mu)``.
+    sc, spar, cpar
+        ``(l,)`` shape codes (``SH_*``), ``(l, w)`` shape parameter rows (layouts at ``SH_*``)
+        and ``(l, 2)`` ``(gamma, mu)``, in the user's constraint order.
     A, b, f
         The workspace's canonical arrays (``compiler.qp.QPWorkspace``), overwritten.
 
@@ -482,25 +588,55 @@ def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, centers, cpar, gp, A, b, 
         out[OUT_EV + k] = e_v[k]
         out[OUT_VREF + k] = v_ref[k]
 
-    # CBF rows (rows.cbf_rows) and d_i = phi0_i.u_ff + phi1_i + mu_i h_i^3
+    # CBF rows (rows.cbf_rows: each shape's rows) and d_i = phi0_i.u_ff + phi1_i + mu_i h_i^3
     og, oh, op1, op0, od = OUT_G, OUT_G + l, OUT_G + 2 * l, OUT_G + 3 * l, OUT_G + 6 * l
+    small = gp[GP_SMALL_ANGLE]
+    qd = _ambient_velocity(mc, q, xi)  # the general form's ambient velocity and drift (u-free)
+    qdd = _ambient_drift(mc, q, xi, a0)
     for i in range(l):
-        ci = _point(centers[i], 0, mc)
-        s, gam = cpar[i, 1], cpar[i, 2]
-        e = _error(mc, mp, q, ci)
-        ed = _error_rate(mc, mp, q, xi, ci, _Z3)
-        g = s * (cpar[i, 0] - _psi(mc, mp, q, ci))
-        dg = _scale(-s, e)
-        dgxi = _dot(dg, xi)
-        h = gam * g + dgxi
-        phi0 = _mtv(B, dg)
-        phi1 = gam * dgxi - s * (_dot(ed, xi) + _dot(e, a0))
+        code = sc[i]
+        par = spar[i]
+        gam = cpar[i, 0]
+        if code == SH_BALL:  # the paper's fixed ball (shapes/ball.py, fixed-centre form)
+            ci = _point(par, 2, mc)
+            s = par[0]
+            e = _error(mc, mp, q, ci)
+            ed = _error_rate(mc, mp, q, xi, ci, _Z3)
+            g = s * (par[1] - _psi(mc, mp, q, ci))
+            dg = _scale(-s, e)
+            dgxi = _dot(dg, xi)
+            h = gam * g + dgxi
+            phi0 = _mtv(B, dg)
+            phi1 = gam * dgxi - s * (_dot(ed, xi) + _dot(e, a0))
+        elif code == SH_BALL_MOVING:  # a centre along a reference family (shapes/ball.py)
+            s = par[0]
+            pc, xc, ac = _reference(int(par[BALL_REF]), par[BALL_REF + 1 :], given, t, mc, small)
+            e = _error(mc, mp, q, pc)
+            w = _sub(xi, _transport(mc, mp, q, pc, xc))
+            ed = _error_rate(mc, mp, q, xi, pc, xc)
+            Td = _transport_rate(mc, mp, q, xi, pc, xc, ac)
+            g = s * (par[1] - _psi(mc, mp, q, pc))
+            gdot = -s * _dot(e, w)
+            h = gam * g + gdot
+            phi0 = _mtv(B, _scale(-s, e))
+            phi1 = gam * gdot - s * (_dot(ed, w) + _dot(e, _sub(a0, Td)))
+        elif code == SH_SPEED:  # relative degree 1 (shapes/speed.py): h = g
+            g = par[0] * par[0] - _dot(xi, xi)
+            h = g
+            phi0 = _scale(-2.0, _mtv(B, xi))
+            phi1 = -2.0 * _dot(xi, a0)
+        else:  # the ambient general form, once for every ambient shape (AmbientShape.rows)
+            g, g_t, g_tt, G, G_t, hs = _ambient(code, par, given, t, q, qd, small)
+            gdot = g_t + _dot9(G, qd)
+            h = gam * g + gdot
+            phi0 = _mtv(B, _covector(mc, q, G))
+            phi1 = gam * gdot + g_tt + 2.0 * _dot9(G_t, qd) + hs + _dot9(G, qdd)
         out[og + i] = g
         out[oh + i] = h
         out[op1 + i] = phi1
         for k in range(3):
             out[op0 + 3 * i + k] = phi0[k]
-        out[od + i] = _dot(phi0, u_ff) + phi1 + cpar[i, 3] * h**3
+        out[od + i] = _dot(phi0, u_ff) + phi1 + cpar[i, 1] * h**3
 
     kind = ip[IP_KIND]
     if kind >= KIND_PD:

@@ -295,6 +295,39 @@ class Ball(Shape):
             out.append(Picture(kind, names[i], keep[i], float(t), data))
         return out
 
+    def kernel_params(self) -> tuple[Array, Array] | None:
+        """Fixed centres: ``SH_BALL`` rows; any moving centre: ``SH_BALL_MOVING`` rows for the
+        whole block (its fixed centres as constant references), as :meth:`rows` does."""
+        if type(self) is not Ball:  # a subclass may change what the kernel computes
+            return None
+        from ..fast import kernels as K
+        from ..fast import motion_params
+
+        k = self.size
+        flat = self.centers.reshape(k, -1)
+        if flat.shape[1] not in (3, 9):
+            return None
+        cen = np.zeros((k, 9))
+        cen[:, : flat.shape[1]] = flat
+        head = np.concatenate([self.sign[:, None], self.b[:, None], cen], axis=1)
+        if self.motion is None:
+            return np.full(k, K.SH_BALL), head
+        rows = []
+        for i, m in enumerate(self.motion):
+            ref = (
+                [float(K.REF_CONSTANT), *flat[i].tolist(), *([0.0] * 12)]
+                if m is None
+                else motion_params(m)
+            )
+            if ref is None:  # a user-made trajectory: the kernel cannot evaluate it
+                return None
+            rows.append(head[i].tolist() + ref)
+        w = max(len(r) for r in rows)
+        out = np.zeros((k, w))
+        for i, r in enumerate(rows):
+            out[i, : len(r)] = r
+        return np.full(k, K.SH_BALL_MOVING), out
+
     def describe(self, index: int) -> str:
         keep = "inside" if self.sign[index] > 0 else "outside"
         moving = self.motion is not None and self.motion[index] is not None

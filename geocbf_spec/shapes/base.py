@@ -154,6 +154,14 @@ class Shape(ABC):
         """One line for ``geocbf check`` (shape, keep, parameters in natural units)."""
         return self.name
 
+    def kernel_params(self) -> tuple[Array, Array] | None:
+        """The block for the compiled step: ``(codes (k,), rows (k, w))`` -- each constraint's
+        shape code and float parameter row (``geocbf_spec.fast.kernels``: ``SH_*`` and their
+        layouts) -- or None: the kernel does not compute this block (the default; the controller
+        then runs the numpy path). A subclass that changes the mathematics must return None
+        (the built-in shapes return None for any subclass)."""
+        return None
+
 
 class AmbientShape(Shape):
     """A relative-degree-2 shape in the ambient general form of MATH.md section 8.

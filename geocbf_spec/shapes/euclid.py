@@ -141,6 +141,14 @@ class HalfSpace(_R3Shape):
             out.append(Picture("surface", names[i], "inside", float(t), data))
         return out
 
+    def kernel_params(self) -> tuple[Array, Array] | None:
+        if type(self) is not HalfSpace:  # a subclass may change what the kernel computes
+            return None
+        from ..fast import kernels as K
+
+        rows = np.concatenate([self.normal, self.offset[:, None]], axis=1)
+        return np.full(self.size, K.SH_HALFSPACE), rows
+
     def describe(self, index: int) -> str:
         return (
             f"halfspace keep n.q <= {float(self.offset[index]):.4g} m, "
@@ -235,6 +243,16 @@ class Ellipsoid(_R3Shape):
             out.append(Picture("surface", names[i], keep_word(self.sign[i]), float(t), data))
         return out
 
+    def kernel_params(self) -> tuple[Array, Array] | None:
+        if type(self) is not Ellipsoid:
+            return None
+        from ..fast import kernels as K
+
+        rows = np.concatenate(
+            [self.sign[:, None], self.center, self.A.reshape(self.size, 9)], axis=1
+        )
+        return np.full(self.size, K.SH_ELLIPSOID), rows
+
     def describe(self, index: int) -> str:
         i = index
         return (
@@ -317,6 +335,17 @@ class Cylinder(_R3Shape):
             }
             out.append(Picture("surface", names[i], keep_word(self.sign[i]), float(t), data))
         return out
+
+    def kernel_params(self) -> tuple[Array, Array] | None:
+        if type(self) is not Cylinder:
+            return None
+        from ..fast import kernels as K
+
+        rows = np.concatenate(
+            [self.sign[:, None], self.radius[:, None], self.point, self.P.reshape(self.size, 9)],
+            axis=1,
+        )
+        return np.full(self.size, K.SH_CYLINDER), rows
 
     def describe(self, index: int) -> str:
         i = index

@@ -222,6 +222,21 @@ class Pointing(AmbientShape):
             out.append(Picture("curve", names[i], keep_word(self.sign[i]), float(t), data))
         return out
 
+    def kernel_params(self) -> tuple[Array, Array] | None:
+        if type(self) is not Pointing:
+            return None
+        from ..fast import kernels as K
+        from ..fast import motion_params
+
+        rows = []
+        for i, m in enumerate(self.motion):
+            ref = [float(K.REF_NONE)] if m is None else motion_params(m)
+            if ref is None:  # a user-made direction trajectory
+                return None
+            head = [self.sign[i], self.cos[i], *self.body_axis[i], *self.direction[i]]
+            rows.append(head + ref)
+        return np.full(self.size, K.SH_POINTING), _padded(rows)
+
     def describe(self, index: int) -> str:
         i = index
         m = self.motion[i]
@@ -234,6 +249,14 @@ class Pointing(AmbientShape):
             f"pointing keep body axis {vec(self.body_axis[i])} {keep_word(self.sign[i])} the "
             f"{float(np.degrees(self.half_angle[i])):.4g} deg cone around the {r}"
         )
+
+
+def _padded(rows: list[list[float]]) -> Array:
+    """Rows of different lengths as one zero-padded ``(k, w)`` array."""
+    out = np.zeros((len(rows), max(len(r) for r in rows)))
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = r
+    return out
 
 
 # ---------------------------------------------------------------------------------- registration

@@ -85,6 +85,13 @@ class Speed(Shape):
     def picture(self, man: Manifold, t: float, names: tuple[str, ...]) -> list[Picture]:
         return [Picture("none", names[i], "inside", float(t)) for i in range(self.size)]
 
+    def kernel_params(self) -> tuple[Array, Array] | None:
+        if type(self) is not Speed:
+            return None
+        from ..fast import kernels as K
+
+        return np.full(self.size, K.SH_SPEED), self.vmax[:, None].copy()
+
     def describe(self, index: int) -> str:
         return f"speed keep |v| <= {float(self.vmax[index]):.4g} (the body rate |W| on SO3)"
 
