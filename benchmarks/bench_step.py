@@ -5,6 +5,7 @@ Run::
     .venv/bin/python benchmarks/bench_step.py            # ~1 min
     .venv/bin/python benchmarks/bench_step.py --quick    # fewer repetitions
     .venv/bin/python benchmarks/bench_step.py --inputs-only   # table 3 only
+    .venv/bin/python benchmarks/bench_step.py --mixed-only    # the mixed-shapes table only
 
 Table 1: for every backend, l in {1, 4, 10} CBF rows, without and with input bounds, it times
 
@@ -25,6 +26,10 @@ reference), compiled and reference path.
 Table 3: the compiled step with the inputs a user naturally passes -- ``q`` and ``v`` as Python
 lists, tuples, float32 arrays, read-only arrays -- against float64 arrays, interleaved state by
 state in the same run, as the ratio of medians (issue 11 item 8: lists within 1.3x).
+
+Mixed shapes (issue 13): a drone-like R3 spec (6 halfspaces, 2 cylinders, a moving ball, a
+speed limit) and an SO3 spec (2 pointing, one with a moving direction, and a speed limit),
+compiled and on the numpy path, against a bare ``daqp.solve`` of the same QP in the same run.
 """
 
 from __future__ import annotations
@@ -268,6 +273,108 @@ def fused_table(reps: int) -> None:
     )
 
 
+MIXED_LIMIT = 3.0
+"""Issue 13: a step with 10 mixed shapes stays within this factor of a bare DAQP solve."""
+
+DRONE_SPEC = """
+# A drone in a 10 x 8 x 4 m room (6 walls), two pillars, a moving keep-out ball, a speed limit.
+name: bench-drone-room
+system: {manifold: R3, mass: 1.2, gravity: [0.0, 0.0, -9.81]}
+reference:
+  kind: sines
+  x: {terms: [{amplitude: 4.0, frequency: 0.5, phase: 0.0}]}
+  y: {terms: [{amplitude: 3.0, frequency: 0.7, phase: 1.0}]}
+  z: {offset: 2.0, terms: [{amplitude: 1.5, frequency: 0.9, phase: 0.0}]}
+constraints:
+  - {name: east, shape: halfspace, normal: [1, 0, 0], offset: 5.0, gamma: 2, mu: 10}
+  - {name: pillar_a, shape: cylinder, point: [2, 1, 0], axis: [0, 0, 1], radius: 0.5,
+     keep: outside, gamma: 2, mu: 10}
+  - {name: west, shape: halfspace, normal: [-1, 0, 0], offset: 5.0, gamma: 2, mu: 10}
+  - {name: north, shape: halfspace, normal: [0, 1, 0], offset: 4.0, gamma: 2, mu: 10}
+  - {name: intruder, shape: ball, keep: outside, radius: 0.6, gamma: 2, mu: 10,
+     center: {kind: sines, x: {offset: -3, rate: 0.8}, y: {terms: [{amplitude: 2.0,
+     frequency: 0.4, phase: 0.0}]}, z: 2.0}}
+  - {name: south, shape: halfspace, normal: [0, -1, 0], offset: 4.0, gamma: 2, mu: 10}
+  - {name: speed_limit, shape: speed, max: 4.0, mu: 5}
+  - {name: floor, shape: halfspace, normal: [0, 0, -1], offset: -0.2, gamma: 2, mu: 10}
+  - {name: pillar_b, shape: cylinder, point: [-2, -1, 0], axis: [0, 0, 1], radius: 0.5,
+     keep: outside, gamma: 2, mu: 10}
+  - {name: ceiling, shape: halfspace, normal: [0, 0, 1], offset: 4.0, gamma: 2, mu: 10}
+clf: {alpha: 4.0, eps: 1.0, eta: 1.0}
+qp: {H: identity, lambda: 1000.0, input_bounds: {max_abs: 40.0}, fallback: zero}
+controller: {kind: clf_cbf_qp, kp: 4.0, kd: 3.0}
+initial: {q: [0.0, -2.0, 2.0], v: [0.0, 0.0, 0.0]}
+simulation: {t_final: 10.0, dt: 0.001, control_period: null, project: false}
+verification: {samples: 2000, seed: 0, velocity_bound: 3.0, input_bound: 50.0}
+"""
+
+POINTING_SPEC = """
+# A spacecraft: keep the camera (body z) out of a 30 deg cone around a moving sun, keep the
+# antenna (body x) within 70 deg of the Earth direction, limit the body rate.
+name: bench-spacecraft-pointing
+system: {manifold: SO3, inertia: [1.0, 1.2, 1.5], gravity_torque: [0.0, 0.0, 0.0]}
+reference:
+  kind: zyx
+  yaw: {terms: [{amplitude: 1.9, frequency: 0.5, phase: 0.0}]}
+  pitch: {terms: [{amplitude: 0.4, frequency: 0.7, phase: 0.0}]}
+  roll: {terms: [{amplitude: 0.3, frequency: 1.0, phase: 0.0}]}
+constraints:
+  - {name: sun, shape: pointing, body_axis: [0, 0, 1], direction: {kind: circle,
+     axis: [0, 0, 1], half_angle_deg: 80, rate: 0.2}, half_angle: 0.5236, keep: outside,
+     gamma: 2, mu: 10}
+  - {name: rate_limit, shape: speed, max: 2.0, mu: 5}
+  - {name: earth, shape: pointing, body_axis: [1, 0, 0], direction: [1, 0, 0],
+     half_angle: 1.2217, keep: inside, gamma: 2, mu: 10}
+clf: {alpha: 4.0, eps: 0.5, eta: 1.0}
+qp: {H: identity, lambda: 1000.0, input_bounds: null, fallback: zero}
+controller: {kind: clf_cbf_qp, kp: 4.0, kd: 3.0}
+initial: {q: [[1, 0, 0], [0, 1, 0], [0, 0, 1]], v: [0, 0, 0]}
+simulation: {t_final: 10.0, dt: 0.001, control_period: null, project: false}
+verification: {samples: 2000, seed: 0, velocity_bound: 3.0, input_bound: 50.0}
+"""
+
+
+def cdaqp_line() -> str:
+    from geocbf_spec.fast import cdaqp
+
+    return "C path on" if cdaqp.state()[0] is not None else "C path off"
+
+
+def mixed_table(reps: int) -> None:
+    """Issue 13: the new shapes in the compiled step, against a bare daqp.solve of the same QP."""
+    from geocbf_spec.spec import parse_spec_text
+
+    print(f"\nIssue 13: mixed constraint shapes (microseconds; within {MIXED_LIMIT:g}x bare daqp)")
+    print(HEADER)
+    for label, text in (
+        ("10 mixed shapes (R3)", DRONE_SPEC),
+        ("2 pointing+speed SO3", POINTING_SPEC),
+    ):
+        spec = parse_spec_text(text, source="bench.yaml")
+        base = gc.compile_spec(spec)
+        if base.fast_reason is not None:
+            print(f"  {label}: NOT COMPILED ({base.fast_reason})")
+        states = closed_loop_states(base, spec)
+        shapes = ", ".join(f"{b.shape.size} {b.shape.name}" for b in base.constraints.blocks)
+        box = (np.full(3, -40.0), np.full(3, 40.0))
+        for compiled, bounds in ((True, box), (True, None), (False, box)):
+            ctrl = base.replace(compiled=compiled, bounds=bounds)
+            ctrl.step(*states[0])
+            st, bt = measure(ctrl, states, reps if compiled else 1)
+            ratio = statistics.median(st) / statistics.median(bt)
+            flag = ""
+            if compiled:
+                flag = "  ok" if ratio <= MIXED_LIMIT else f"  ABOVE {MIXED_LIMIT:g}x"
+            name = label if compiled else label[:20] + "-ref"
+            print(row(name, ctrl.constraints.size, ctrl.bounds is not None, st, bt) + flag)
+        res = [base.step(*x) for x in states]
+        n_act = sum(bool(r.active.any()) for r in res)
+        print(
+            f"  ({shapes}; statuses {sorted({r.status for r in res})}; "
+            f"{n_act}/{len(res)} states with an active CBF row; {cdaqp_line()})"
+        )
+
+
 def simulate_table() -> None:
     """Per-RK4-step cost of simulate, C path on and off (Fig. 3 spec, 4 s at dt = 1e-3)."""
     import geocbf_spec.fast as fast_mod
@@ -295,8 +402,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--inputs-only", action="store_true", help="only table 3 (input forms)")
     ap.add_argument("--fused-only", action="store_true", help="only the issue 17 tables")
+    ap.add_argument("--mixed-only", action="store_true", help="only the issue 13 table")
     args = ap.parse_args()
     reps = 3 if args.quick else 10
+    if args.mixed_only:
+        mixed_table(reps)
+        return
     if args.inputs_only:
         input_table(reps)
         return
@@ -346,6 +457,7 @@ def main() -> None:
             print(row(label, n, bounded, *measure(ctrl, states, reps if compiled else 1)))
 
     input_table(reps)
+    mixed_table(reps)
     fused_table(reps)
     simulate_table()
 

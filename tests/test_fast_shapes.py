@@ -11,6 +11,7 @@ for each shape alone on each of its manifolds, and for mixed sets of 10 shapes i
 from __future__ import annotations
 
 import zlib
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ import geocbf_spec as gc
 import geocbf_spec.fast as fast_mod
 from geocbf_spec.fast import kernels as K
 from geocbf_spec.lie import exp_so3
-from geocbf_spec.reference import ReferenceTrajectory
+from geocbf_spec.reference import ReferenceTrajectory, make_reference
 from geocbf_spec.rows import ConstraintSet, ShapeBlock
 from geocbf_spec.shapes import Ball, Shape
 from geocbf_spec.shapes.euclid import Cylinder, Ellipsoid, HalfSpace
@@ -389,3 +390,98 @@ def test_what_the_kernel_cannot_compute_runs_on_the_numpy_path_and_says_why():
     *_, p1 = sub.rows(r3, 0.0, q[0], v[0], r3.drift(q[0], v[0]),
                        r3.input_matrix(q[0]), cs.gamma)  # fmt: skip
     np.testing.assert_allclose(ctrl.step(0.0, q[0], v[0]).rows.phi1, p1)
+
+
+def _family(kind, **kw):
+    return make_reference(SimpleNamespace(kind=kind, **kw))
+
+
+def test_every_reference_family_moves_a_shape_compiled():
+    """Moving centres / directions along each compiled family (constant, sines, circle,
+    spherical, zyx, spin) at t != 0: compiled equals numpy."""
+    rng = np.random.default_rng(8)
+    sig = SimpleNamespace(offset=0.3, rate=0.2, terms=[SimpleNamespace(amplitude=0.5,
+                          frequency=1.3, phase=0.4)])  # fmt: skip
+    circle = _family("circle", axis=[0.2, 0.1, 1.0], half_angle=0.9, phase=0.3, rate=0.7)
+    cases = {
+        "R3": [_family("constant", point=[0.5, 0.2, 0.1]), _family("sines", x=sig, y=0.1, z=sig)],
+        "S2": [_family("constant", point=[0.0, 0.6, 0.8]), circle,
+               _family("spherical", theta=sig, phi=sig, frame=None)],
+        "SO3": [_family("spin", attitude=exp_so3(np.array([0.1, 0.2, 0.3])),
+                        omega=[0.3, -0.2, 0.5]),
+                _family("zyx", yaw=sig, pitch=sig, roll=0.2, frame=None),
+                _family("constant", attitude=np.eye(3))],
+    }  # fmt: skip
+    for mname, motion in cases.items():
+        man = make_manifold(mname)
+        k = len(motion)
+        c = man.random_point(rng, k, box=(-np.ones(3), np.ones(3)))
+        ball = Ball(man, c, _levels(man, rng, -np.ones(k)), -np.ones(k), motion=tuple(motion))
+        shapes: list[Shape] = [ball, _speed(man, rng, 1)]
+        if mname == "SO3":  # the S2 families as a pointing direction
+            dirs = tuple(cases["S2"])
+            shapes.append(Pointing(_unit(rng, 3), _unit(rng, 3), [0.5, 2.5, 0.4],
+                                   [-1.0, 1.0, -1.0], motion=dirs))  # fmt: skip
+        cs = _set(man, shapes, rng)
+        for kind in QP_KINDS:
+            fast, slow = _pair(man, cs, rng, kind=kind, bounds=TIGHT)
+            served, _, _ = _compare(fast, slow, rng, 40, t_max=8.0)
+            assert served >= 20
+
+
+class _Malformed(Shape):
+    """A user-made shape whose kernel_params break the layout contract."""
+
+    name = "malformed"
+
+    def __init__(self, params):
+        self.inner = HalfSpace([[1.0, 0.0, 0.0]], [2.0])
+        self.sign = self.inner.sign
+        self.params = params
+
+    size = property(lambda self: 1)
+
+    def values(self, man, t, q):
+        return self.inner.values(man, t, q)
+
+    def rows(self, man, t, q, xi, a0, B, gamma):
+        return self.inner.rows(man, t, q, xi, a0, B, gamma)
+
+    def singular_components(self, man):
+        return []
+
+    def singular_distance(self, man, t, q):
+        return self.inner.singular_distance(man, t, q)
+
+    def boundary_points(self, man, t, index, U):
+        return self.inner.boundary_points(man, t, index, U)
+
+    def picture(self, man, t, names):
+        return self.inner.picture(man, t, names)
+
+    def kernel_params(self):
+        return self.params
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        (np.array([99]), np.zeros((1, 20))),  # a code the kernel does not know
+        (np.array([-1]), np.zeros((1, 20))),
+        (np.array([K.SH_POINTING]), np.zeros((1, 3))),  # a row too short for its code
+        (np.array([K.SH_HALFSPACE, K.SH_HALFSPACE]), np.zeros((2, 4))),  # 2 codes for 1
+        (np.array([K.SH_HALFSPACE]), np.zeros(4)),  # not (k, w)
+        (np.array([K.SH_HALFSPACE]), np.array([[1.0, 0.0, np.nan, 2.0]])),
+    ],
+)
+def test_malformed_kernel_params_take_the_numpy_path(params):
+    rng = np.random.default_rng(4)
+    man = make_manifold("R3")
+    cs = _set(man, [_Malformed(params), _speed(man, rng, 1)], rng)
+    ctrl = gc.Controller(man, cs, random_clf(rng), random_reference("R3", rng))
+    assert ctrl._fast is None and "malformed kernel parameters" in ctrl.fast_reason
+    # a well-formed user row is compiled and gives the shape's own (numpy) answer
+    good = _Malformed((np.array([K.SH_HALFSPACE]), np.array([[1.0, 0.0, 0.0, 2.0]])))
+    fast, slow = _pair(man, _set(man, [good, _speed(man, rng, 1)], rng), rng)
+    served, _, _ = _compare(fast, slow, rng, 20)
+    assert served >= 10

@@ -105,7 +105,15 @@ def _shape_rows(cs: Any) -> tuple[np.ndarray, np.ndarray] | list[str]:
             missing.append(blk.shape.name + (" (moving)" if blk.shape.moving else ""))
             continue
         codes, rows = np.asarray(kp[0], dtype=np.int64), np.asarray(kp[1], dtype=float)
-        if codes.shape != (blk.shape.size,) or rows.ndim != 2 or rows.shape[0] != blk.shape.size:
+        k = blk.shape.size
+        if (
+            codes.shape != (k,)
+            or rows.ndim != 2
+            or rows.shape[0] != k
+            or not ((codes >= 0) & (codes < len(K.SHAPE_WIDTHS))).all()
+            or rows.shape[1] < max((K.SHAPE_WIDTHS[c] for c in codes), default=0)
+            or not np.isfinite(rows).all()
+        ):
             missing.append(blk.shape.name + " (malformed kernel parameters)")
             continue
         parts.append((blk.index, codes, rows))

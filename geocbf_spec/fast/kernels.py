@@ -68,6 +68,8 @@ AP_SF, AP_LAM_MAX, AP_I_CBF, AP_L, AP_NEG_ACTIVE, AP_RES_TOL, AP_KKT_TOL, AP_SIZ
 #                   reference parameters of an S2 family (the direction r(t))
 #   SH_SPEED        vmax
 SH_BALL, SH_BALL_MOVING, SH_HALFSPACE, SH_ELLIPSOID, SH_CYLINDER, SH_POINTING, SH_SPEED = range(7)
+SHAPE_WIDTHS = (11, 12, 4, 13, 14, 9, 1)
+"""The fixed part of each code's row (``fast_support`` refuses a shorter row or another code)."""
 BALL_REF, POINTING_REF = 11, 8
 """Index of the reference code in a moving ball's / pointing's row (its parameters follow)."""
 REF_NONE = -1
