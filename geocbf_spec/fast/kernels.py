@@ -11,7 +11,14 @@ What is written where (the coordinate-free construction is still written once):
   ``_error_rate``, ``_transport``, ``_transport_rate``, ``_drift``, ``_input``, ``_residual``),
   each a branch on the manifold code -- the same formulas as the numpy classes;
 * per reference family, its analytic ``(p, xi_p, a_p)`` (``_reference``), as in ``reference.py``;
-* once, generic over both: the CLF/CBF rows of MATH.md section 2 (``step_kernel``), the QP data
+* per constraint shape, only its ambient quantities ``g, g_t, g_tt, G, G_t, Hess`` (``_ambient``:
+  halfspace, ellipsoid, cylinder, pointing), as in ``shapes/*.py``; each constraint carries an
+  integer shape code and a float parameter row (``SH_*``), written by its shape's
+  ``Shape.kernel_params`` -- a moving centre or direction carries its reference family's code and
+  parameters in that row. The ball (the paper's form, fixed or moving) and speed (relative degree
+  1) keep their own rows, as in their modules;
+* once, generic over all of these: the general form of MATH.md section 8 (``h``, ``phi0 = B^T c``
+  with ``c = covector(q, G)``, ``phi1``; ``step_kernel``), the CLF rows, the QP data
   and the scaled canonical rows of ``compiler/qp.py`` (written straight into the workspace
   arrays), and the acceptance test (``accept_kernel``: recomputed residual and KKT).
 
