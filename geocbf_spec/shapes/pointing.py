@@ -222,6 +222,21 @@ class Pointing(AmbientShape):
             out.append(Picture("curve", names[i], keep_word(self.sign[i]), float(t), data))
         return out
 
+    def kernel_params(self) -> tuple[Array, Array] | None:
+        if type(self) is not Pointing:
+            return None
+        from ..fast import kernels as K
+        from ..fast import motion_params
+
+        rows = []
+        for i, m in enumerate(self.motion):
+            ref = [float(K.REF_NONE)] if m is None else motion_params(m)
+            if ref is None:  # a user-made direction trajectory
+                return None
+            head = [self.sign[i], self.cos[i], *self.body_axis[i], *self.direction[i]]
+            rows.append(head + ref)
+        return np.full(self.size, K.SH_POINTING), _padded(rows)
+
     def describe(self, index: int) -> str:
         i = index
         m = self.motion[i]
@@ -264,6 +279,14 @@ def _rotated_path(m: Any, Qw: Array) -> Any:
         return (np.asarray(r.p) @ Qw.T, np.asarray(r.xi) @ Qw.T, np.asarray(r.a) @ Qw.T)
 
     return ReferenceTrajectory(getattr(m, "kind", "rotated"), fn, True)
+
+
+def _padded(rows: list[list[float]]) -> Array:
+    """Rows of different lengths as one zero-padded ``(k, w)`` array."""
+    out = np.zeros((len(rows), max(len(r) for r in rows)))
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = r
+    return out
 
 
 # ---------------------------------------------------------------------------------- registration
