@@ -24,7 +24,9 @@ def _feasibility_problems(spec: Spec) -> list[tuple[str, str]]:
 
     built = build_spec(spec)
     rows, cs, bounds = built.initial_rows, built.constraints, built.bounds
-    ok, detail = hard_rows_feasibility(rows.phi0, rows.phi1 + cs.mu * rows.h**3, bounds)
+    ok, detail = hard_rows_feasibility(
+        rows.phi0, rows.phi1 + cs.mu * rows.h**3, bounds, input_dim=built.manifold.input_dim
+    )
     if ok is not False:
         return []
     within = " within qp.input_bounds" if bounds is not None else ""

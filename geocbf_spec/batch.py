@@ -45,8 +45,8 @@ class BatchStep:
 
     Attributes
     ----------
-    u, v : (N, 3)
-        Total input ``u_ff + v`` and feedback.
+    u, v : (N, n)
+        Total input ``u_ff + v`` and feedback (``n`` the manifold's ``input_dim``).
     delta : (N,)
         CLF relaxation (0 where there is none).
     status : (N,) object array of str
@@ -96,7 +96,8 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
     t
         A time, or ``(N,)`` times (one per state).
     Q, V
-        ``(N, *point_shape)`` configurations and ``(N, 3)`` velocities.
+        ``(N, *point_shape)`` configurations and ``(N, n)`` velocities (``n`` the manifold's
+        ``input_dim``).
     check
         Validate the states first (:func:`check_states`); off by default, like the simulator's
         stage evaluations.
@@ -113,8 +114,9 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
         Q = as_real_array(Q, "Q", "states")
         V = as_real_array(V, "V", "states")
         ps = ctrl.manifold.point_shape
-        if V.ndim != 2 or V.shape[1] != 3:
-            raise StateError(f"states: V: expected shape (N, 3), got {V.shape}")
+        n = ctrl.manifold.input_dim
+        if V.ndim != 2 or V.shape[1] != n:
+            raise StateError(f"states: V: expected shape (N, {n}), got {V.shape}")
         if Q.shape != (V.shape[0], *ps):
             raise StateError(
                 f"states: Q: expected shape {(V.shape[0], *ps)} on {ctrl.manifold.name} (N = "
@@ -268,7 +270,7 @@ def simulate_many(
     t_final, dt
         Horizon and RK4 step (default: the spec's ``simulation`` settings).
     Q0, V0
-        ``(N, *point_shape)`` and ``(N, 3)`` initial states, validated (default: the spec's
+        ``(N, *point_shape)`` and ``(N, n)`` initial states, validated (default: the spec's
         ``initial`` state, N = 1).
     control_period
         Zero-order hold period (rounded to whole steps), as in ``simulate``.
@@ -312,7 +314,7 @@ def simulate_many(
     q_fin = np.array(Q, dtype=float)
     v_fin = np.array(V, dtype=float)
     reason = ["completed"] * N
-    u_hold = np.zeros((N, man.input_matrix(q_fin[:1]).shape[-1]))
+    u_hold = np.zeros((N, man.input_dim))
     wall0 = time.perf_counter()
 
     def accel(qq: Array, vv: Array, u: Array) -> Array:

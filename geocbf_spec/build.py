@@ -158,7 +158,7 @@ def _build(spec: Any) -> BuiltSpec:
         manifold,
         cs,
         build_clf(spec),
-        make_reference(spec.reference),
+        make_reference(spec.reference, input_dim=manifold.input_dim),
         bounds,
         q0,
         v0,

@@ -155,9 +155,9 @@ class StepResult:
 
     Attributes
     ----------
-    u : (3,)
-        Total input ``u_ff + v``.
-    v : (3,)
+    u : (n,)
+        Total input ``u_ff + v`` (``n`` the manifold's ``input_dim``).
+    v : (n,)
         Feedback part.
     delta : float
         CLF relaxation (0 where there is none).
@@ -190,16 +190,18 @@ def validate_states(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Check states are numeric, finite and on the tangent bundle (residual <= ``tol``).
 
-    One state (``q`` of ``man.point_shape``, ``v`` of shape (3,)) or, with ``batch``, N of them
-    on a leading axis; messages name the first offending index. Raises :class:`StateError`.
+    One state (``q`` of ``man.point_shape``, ``v`` of shape ``(man.input_dim,)``) or, with
+    ``batch``, N of them on a leading axis; messages name the first offending index. Raises
+    :class:`StateError`.
     """
     what = "states" if batch else "state"
     q = as_real_array(q, "Q" if batch else "q", what)  # strings, bools, complex, None ...
     v = as_real_array(v, "V" if batch else "v", what)
     ps = man.point_shape
+    n = man.input_dim
     lead = q.shape[:1] if batch else ()
-    if q.shape != (*lead, *ps) or v.shape != (*lead, 3) or (batch and q.ndim != 1 + len(ps)):
-        shape = f"(N, {', '.join(map(str, ps))}) and (N, 3)" if batch else f"{ps} and (3,)"
+    if q.shape != (*lead, *ps) or v.shape != (*lead, n) or (batch and q.ndim != 1 + len(ps)):
+        shape = f"(N, {', '.join(map(str, ps))}) and (N, {n})" if batch else f"{ps} and ({n},)"
         raise StateError(
             f"{what}: expected q and v of shapes {shape} on {man.name}, got {q.shape} and {v.shape}"
         )
@@ -285,7 +287,7 @@ class Controller:
     ) -> None:
         _check_objects(manifold, constraints, clf, reference, tolerances, compiled, spec)
         kind, kp, kd, H, lam, fallback, backend = _check_settings(
-            kind, kp, kd, H, lam, fallback, backend
+            kind, kp, kd, H, lam, fallback, backend, manifold.input_dim
         )
         self.manifold = manifold
         # a private copy with read-only arrays: nothing can change the rows behind the
@@ -300,9 +302,7 @@ class Controller:
         self.lam = lam
         self.bounds = None
         if bounds is not None:
-            # the input width: B's columns at a point of the manifold (the reference at t = 0)
-            n_u = int(manifold.input_matrix(np.asarray(reference(0.0).p)).shape[-1])
-            self.bounds = _check_bounds(bounds, n_u)
+            self.bounds = _check_bounds(bounds, manifold.input_dim)
         self.fallback = fallback
         self.backend_name = backend
         self.tol = tolerances
@@ -316,11 +316,13 @@ class Controller:
                 n_cbf=constraints.size if kind != "clf_qp" else 0,
                 has_bounds=self.bounds is not None,
                 fallback=fallback,
+                input_dim=manifold.input_dim,
             )
             self._qp = make_backend(backend, structure)
         self.compiled = bool(compiled)
         self._fast = make_fast_step(self) if self.compiled else None
         self._no_active = np.zeros(constraints.size, dtype=bool)
+        self._u_shape = (manifold.input_dim,)
         # Memo of the last reference samples: RK4 evaluates stages 2 and 3 at the same time, and
         # stage 4 of one step at the time of stage 1 of the next. Pure function: safe to cache.
         self._ref_cache: dict[float, Reference] = {}
@@ -571,6 +573,11 @@ class Controller:
                 f"step_into: out: expected the StepOutput of this controller (ctrl.step_output()), "
                 f"got {_show(out)}"
             )
+        if out.u.shape != self._u_shape:  # StepOutput (geocbf_spec.fast) has a fixed input size
+            raise UsageError(
+                f"step_into: not available on {self.manifold.name} with {self._u_shape[0]} "
+                f"inputs (a StepOutput holds {out.u.size}); use ctrl.step"
+            )
         t0 = time.perf_counter()
         if type(t) is not float or t - t != 0.0:
             t = as_time(t, "step_into")
@@ -624,15 +631,28 @@ def _immutable(name: str) -> str:
     )
 
 
+_SPEC_INPUT_DIM = len(_models.IDENTITY)
+"""The input dimension of the spec's ``qp.H`` (the size of its identity). A manifold of another
+``input_dim`` has its ``H`` checked by :func:`_input_weight` (in the same forms)."""
+
+
 def _check_settings(
-    kind: Any, kp: Any, kd: Any, H: Any, lam: Any, fallback: Any, backend: Any
+    kind: Any, kp: Any, kd: Any, H: Any, lam: Any, fallback: Any, backend: Any, n: int
 ) -> tuple[Any, float, float, np.ndarray, float, Any, str]:
     """Validate the settings exactly as the spec's ``controller`` and ``qp`` keys are.
 
     The same pydantic fields (so the same messages: positive finite gains within the spec's
     magnitude limits, an SPD ``H`` -- any form ``qp.H`` accepts --, the known kinds, fallbacks and
-    backends). Raises :class:`UsageError` naming the argument.
+    backends). ``n`` is the input dimension (the manifold's ``input_dim``): ``H`` is ``n x n``.
+    Raises :class:`UsageError` naming the argument.
     """
+    problems: list[str] = []
+    Hn: np.ndarray | None = None
+    if n != _SPEC_INPUT_DIM:  # not the spec's qp.H: the same forms, checked for n inputs
+        Hn, why = _input_weight(H, n)
+        if why:
+            problems.append(f"H: {why}")
+        H = None  # the pydantic model checks the other fields
     if isinstance(H, np.ndarray):
         H = H.tolist()
     given = (
@@ -641,7 +661,6 @@ def _check_settings(
                       "backend": backend}),
     )  # fmt: skip
     done: list[Any] = []
-    problems: list[str] = []
     for model, data in given:
         try:
             done.append(model.model_validate(data))
@@ -653,8 +672,43 @@ def _check_settings(
     if problems:
         raise UsageError(f"Controller: {'; '.join(problems)}")
     c, qp = done
-    Hm = np.array(qp.H_matrix(), dtype=float)
+    Hm = np.array(qp.H_matrix() if Hn is None else Hn, dtype=float)
     return c.kind, c.kp, c.kd, 0.5 * (Hm + Hm.T), qp.lambda_, qp.fallback, qp.backend
+
+
+def _input_weight(H: Any, n: int) -> tuple[np.ndarray | None, str]:
+    """``H`` as an ``n x n`` SPD matrix from the forms ``qp.H`` takes (None or ``"identity"``, a
+    positive number, ``n`` positive diagonal entries, a symmetric positive definite ``n x n``
+    matrix); ``(None, why)`` for anything else."""
+    if H is None or (isinstance(H, str) and H == "identity"):
+        return np.eye(n), ""
+    if isinstance(H, str):
+        pass  # not a number, not a matrix: the message below
+    elif _is_real(H):
+        try:
+            s = float(H)
+        except (OverflowError, TypeError, ValueError):
+            s = math.nan
+        if math.isfinite(s) and s > 0.0:
+            return s * np.eye(n), ""
+    else:
+        try:
+            a: np.ndarray | None = as_real_array(H, "H", "Controller")
+        except StateError:
+            a = None
+        if a is not None and np.isfinite(a).all():
+            if a.shape == (n,) and np.all(a > 0.0):
+                return np.diag(a), ""
+            if a.shape == (n, n):
+                scale = float(np.max(np.abs(a)))
+                if float(np.max(np.abs(a - a.T))) <= _models.SYMMETRY_RTOL * scale:
+                    if np.linalg.eigvalsh(0.5 * (a + a.T))[0] > 0.0:
+                        return a, ""
+    return None, (
+        f"expected 'identity', a positive number, a list of {n} positive diagonal entries or a "
+        f"symmetric positive definite {n}x{n} matrix (the manifold has {n} inputs), got "
+        f"{_show(H)}"
+    )
 
 
 def _check_objects(

@@ -17,7 +17,13 @@ from .lie import exp_so3
 from .manifolds.base import Array, matvec, stack_last
 from .rows import Reference
 
-__all__ = ["ReferenceTrajectory", "SignalFn", "circle_frame", "make_reference"]
+__all__ = [
+    "ReferenceTrajectory",
+    "SignalFn",
+    "circle_frame",
+    "constant_reference",
+    "make_reference",
+]
 
 
 @dataclass(frozen=True)
@@ -88,20 +94,29 @@ def circle_frame(axis: ArrayLike) -> Array:
     return np.column_stack([e1, e2, n])
 
 
-def _const(point: Array, vel_shape: tuple[int, ...] = (3,)) -> Callable:
+def _const(point: Array, n: int) -> Callable:
     def fn(t: Array) -> tuple[Array, Array, Array]:
         S = t.shape
         p = np.broadcast_to(point, (*S, *point.shape))
-        z = np.zeros((*S, *vel_shape))
+        z = np.zeros((*S, n))
         return p, z, z
 
     return fn
 
 
+def constant_reference(point: ArrayLike, input_dim: int) -> ReferenceTrajectory:
+    """The constant reference at ``point`` on any manifold: ``(point, 0, 0)``, the rates having
+    ``input_dim`` velocity coordinates (the manifold's ``input_dim``)."""
+    target = np.asarray(point, dtype=float)
+    return ReferenceTrajectory(
+        "constant", _const(target, int(input_dim)), False, ("constant", (target,))
+    )
+
+
 def _sines(sx: SignalFn, sy: SignalFn, sz: SignalFn) -> Callable:
     def fn(t: Array) -> tuple[Array, Array, Array]:
-        x, y, z = sx(t), sy(t), sz(t)
-        return tuple(stack_last([x[k], y[k], z[k]]) for k in range(3))  # type: ignore[return-value]
+        # (value, rate, acceleration), each stacked over the x, y, z signals
+        return tuple(stack_last(list(c)) for c in zip(sx(t), sy(t), sz(t), strict=True))  # type: ignore[return-value]
 
     return fn
 
@@ -172,14 +187,21 @@ def _mat(x: Sequence | None) -> Array:
     return np.eye(3) if x is None else np.asarray(x, dtype=float)
 
 
-def make_reference(ref: Any) -> ReferenceTrajectory:
-    """Build a :class:`ReferenceTrajectory` from a spec ``reference`` model."""
+def make_reference(ref: Any, *, input_dim: int | None = None) -> ReferenceTrajectory:
+    """Build a :class:`ReferenceTrajectory` from a spec ``reference`` model.
+
+    ``input_dim`` is the manifold's velocity dimension (the rates of a constant reference); None
+    takes it from the point: a spec point is a 3-vector (R3, S2) or a rotation matrix (SO3),
+    whose last axis has as many entries as the velocity has coordinates on every spec manifold.
+    The other families are manifold specific (their dimensions are the family's own).
+    """
     kind = ref.kind
     S = SignalFn.from_spec
     if kind == "constant":
         point = getattr(ref, "point", None)
         target = np.asarray(point if point is not None else ref.attitude, dtype=float)
-        return ReferenceTrajectory(kind, _const(target), False, ("constant", (target,)))
+        n = int(target.shape[-1]) if input_dim is None else input_dim
+        return constant_reference(target, n)
     if kind == "sines":
         sig = (S(ref.x), S(ref.y), S(ref.z))
         return ReferenceTrajectory(kind, _sines(*sig), True, ("sines", sig))

@@ -91,29 +91,30 @@ class CvxpyBackend(QPBackendBase):
         self._settings = dict(qp_tol.clarabel_settings)
         self._retry_settings = {**self._settings, "equilibrate_enable": False}
         l = s.n_cbf
+        nu = ws.nu  # the input dimension: v in R^nu
 
         # ---- the QP: the canonical rows, in the canonical order and sign (one-sided "<="), so
         # that the duals are the canonical multipliers mu >= 0 as they are ----
-        self.v = cp.Variable(3, name="v")
+        self.v = cp.Variable(nu, name="v")
         objective = 0.5 * cp.quad_form(self.v, np.asarray(s.H))
         self._qp_cons: list[cp.Constraint] = []
         if s.has_bounds:
-            self.p_hi = cp.Parameter(3, name="upper")
-            self.p_nlo = cp.Parameter(3, name="minus_lower")
+            self.p_hi = cp.Parameter(nu, name="upper")
+            self.p_nlo = cp.Parameter(nu, name="minus_lower")
             self._qp_cons += [self.v <= self.p_hi, -self.v <= self.p_nlo]
         if ws.has_clf:
             self.delta = cp.Variable(name="delta")
             objective = objective + 0.5 * s.lam * cp.square(self.delta)
             # scaled CLF row a.v + k delta <= b (a = psi0/n_c, k = -1/n_c, b = -c/n_c)
-            self.p_a = cp.Parameter(3, name="clf_a")
+            self.p_a = cp.Parameter(nu, name="clf_a")
             self.p_k = cp.Parameter(nonpos=True, name="clf_k")
             self.p_b = cp.Parameter(name="clf_b")
             self._qp_cons.append(self.p_a @ self.v + self.p_k * self.delta <= self.p_b)
         else:
-            self.p_f = cp.Parameter(3, name="f")  # -H v_ref: the linear term of the filter
+            self.p_f = cp.Parameter(nu, name="f")  # -H v_ref: the linear term of the filter
             objective = objective + self.p_f @ self.v
         if l:
-            self.p_G = cp.Parameter((l, 3), name="cbf_rows")  # -phi0_i/|phi0_i|
+            self.p_G = cp.Parameter((l, nu), name="cbf_rows")  # -phi0_i/|phi0_i|
             self.p_r = cp.Parameter(l, name="cbf_rhs")  # d_i/|phi0_i|
             self._qp_cons.append(self.p_G @ self.v <= self.p_r)
         self.problem = cp.Problem(cp.Minimize(objective), self._qp_cons)
@@ -121,16 +122,16 @@ class CvxpyBackend(QPBackendBase):
             raise SolverError("CvxpyBackend: the QP is not DPP; this is a bug in geocbf")
 
         # ---- the least-violation LP: min t s.t. G v - t <= r, -t <= 0, box ----
-        self.lv = cp.Variable(3, name="v_lp")
+        self.lv = cp.Variable(nu, name="v_lp")
         self.t = cp.Variable(name="t")
         self._lp_cons: list[cp.Constraint] = []
         if s.has_bounds:
-            self.q_hi = cp.Parameter(3, name="lp_upper")
-            self.q_nlo = cp.Parameter(3, name="lp_minus_lower")
+            self.q_hi = cp.Parameter(nu, name="lp_upper")
+            self.q_nlo = cp.Parameter(nu, name="lp_minus_lower")
             self._lp_cons += [self.lv <= self.q_hi, -self.lv <= self.q_nlo]
         self._lp_cons.append(-self.t <= 0)
         if l:
-            self.q_G = cp.Parameter((l, 3), name="lp_cbf_rows")
+            self.q_G = cp.Parameter((l, nu), name="lp_cbf_rows")
             self.q_r = cp.Parameter(l, name="lp_cbf_rhs")
             self._lp_cons.append(self.q_G @ self.lv - self.t <= self.q_r)
         self.lp_problem = cp.Problem(cp.Minimize(self.t), self._lp_cons)
@@ -176,14 +177,15 @@ class CvxpyBackend(QPBackendBase):
 
     def _solve_qp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
         ws = self.ws
+        nu = ws.nu
         # Parameter values are copies: the workspace buffers are rewritten every step.
         if ws.mb:
-            self.p_hi.value = ws.b[0:3].copy()
-            self.p_nlo.value = ws.b[3:6].copy()
+            self.p_hi.value = ws.b[0:nu].copy()
+            self.p_nlo.value = ws.b[nu : ws.mb].copy()
         if ws.has_clf:
             assert ws.A_clf is not None  # the CLF row view exists when has_clf
-            self.p_a.value = ws.A_clf[:3].copy()
-            self.p_k.value = float(ws.A_clf[3])
+            self.p_a.value = ws.A_clf[:nu].copy()
+            self.p_k.value = float(ws.A_clf[nu])
             self.p_b.value = float(ws.b[ws.i_clf])
         else:
             self.p_f.value = ws.f.copy()
@@ -193,7 +195,8 @@ class CvxpyBackend(QPBackendBase):
         if ws.any_dropped:
             # A zero row (a dropped point-of-D row, 0 <= 1) stalls Clarabel's equilibration;
             # give it a unit direction: with the rhs capped below it stays inactive.
-            G[ws.dropped] = (1.0, 0.0, 0.0)
+            G[ws.dropped] = 0.0
+            G[ws.dropped, 0] = 1.0
         self.p_G.value = G
         # Rows are unit-norm in v, so a row whose right-hand side exceeds |v| is inactive.
         # Interior-point methods lose accuracy on such rows (rhs ~1e6 after scaling, MATH.md
@@ -212,13 +215,13 @@ class CvxpyBackend(QPBackendBase):
             self.p_r.value = np.where(capped, cap, r)
             z, mu, outcome, it, msg = self._solve_qp_once(capped)
             iters += it
-            if not capped.any() or (z is not None and np.linalg.norm(z[:3]) < 0.5 * cap):
+            if not capped.any() or (z is not None and np.linalg.norm(z[:nu]) < 0.5 * cap):
                 break
             # the cap might bind (or made the rows infeasible): relax it and re-solve
             cap *= 10.0
         else:
             if z is not None:  # |v| beyond every cap tried: not verified optimal
-                outcome, msg = INACCURATE, f"|v| = {np.linalg.norm(z[:3]):.3g} beyond the rhs cap"
+                outcome, msg = INACCURATE, f"|v| = {np.linalg.norm(z[:nu]):.3g} beyond the rhs cap"
                 z = mu = None
         return z, mu, outcome, iters, msg
 
@@ -232,9 +235,9 @@ class CvxpyBackend(QPBackendBase):
         if self.v.value is None or (ws.has_clf and self.delta.value is None):
             return None, None, ERROR, iters, msg + " without a primal value"
         z = np.empty(ws.n)
-        z[:3] = self.v.value
+        z[: ws.nu] = self.v.value
         if ws.has_clf:
-            z[3] = self.delta.value
+            z[ws.nu] = self.delta.value
         mu = self._duals(self._qp_cons, self._mu)
         if capped is not None and capped.any():
             mu[ws.i_cbf :][capped] = 0.0  # capped rows are inactive (checked by the caller)
@@ -242,17 +245,18 @@ class CvxpyBackend(QPBackendBase):
 
     def _solve_lp(self) -> tuple[np.ndarray | None, np.ndarray | None, str, int, str]:
         ws = self.ws
+        nu = ws.nu  # x = [v, t]
         if ws.mb:
-            self.q_hi.value = ws.lp_b[0:3].copy()
-            self.q_nlo.value = ws.lp_b[3:6].copy()
-        self.q_G.value = ws.lp_A[ws.lp_i_cbf :, :3].copy()
+            self.q_hi.value = ws.lp_b[0:nu].copy()
+            self.q_nlo.value = ws.lp_b[nu : ws.mb].copy()
+        self.q_G.value = ws.lp_A[ws.lp_i_cbf :, :nu].copy()
         self.q_r.value = ws.lp_b[ws.lp_i_cbf :].copy()
         outcome, iters, msg = self._run(self.lp_problem, self.lp_retry_problem)
         if outcome != OPTIMAL:
             return None, None, outcome, iters, msg
         if self.lv.value is None or self.t.value is None:
             return None, None, ERROR, iters, msg + " without a primal value"
-        x = np.empty(4)
-        x[:3] = self.lv.value
-        x[3] = self.t.value
+        x = np.empty(nu + 1)
+        x[:nu] = self.lv.value
+        x[nu] = self.t.value
         return x, self._duals(self._lp_cons, self._lp_mu), OPTIMAL, iters, ""

@@ -21,19 +21,23 @@ def hard_rows_feasibility(
     bounds: tuple[np.ndarray, np.ndarray] | None = None,
     *,
     backend: str = "daqp",
+    input_dim: int | None = None,
 ) -> tuple[bool | None, str]:
     """Decide whether ``{u : phi0_i.u + r_i >= 0 for all i, lower <= u <= upper}`` is non-empty.
 
     Parameters
     ----------
     phi0
-        (l, 3) u-coefficients of the CBF rows.
+        (l, n) u-coefficients of the CBF rows (``n`` the input dimension).
     r
         (l,) their u-free parts ``phi1_i + mu_i h_i^3``.
     bounds
         ``(u_min, u_max)`` or None.
     backend
         QP backend name (the verified least-violation LP of the QP layer decides).
+    input_dim
+        The input dimension ``n`` (the manifold's ``input_dim``); None takes it from ``phi0``'s
+        last axis.
 
     Returns
     -------
@@ -43,25 +47,28 @@ def hard_rows_feasibility(
     """
     from . import make_backend  # the package __init__ imports this module's siblings
 
-    phi0 = np.asarray(phi0, dtype=float).reshape(-1, 3)
-    r = np.asarray(r, dtype=float).reshape(-1)
-    if phi0.shape[0] == 0:
+    phi0 = np.asarray(phi0, dtype=float)
+    if phi0.size == 0:
         return True, ""
+    n = int(phi0.shape[-1]) if input_dim is None else input_dim
+    phi0 = phi0.reshape(-1, n)
+    r = np.asarray(r, dtype=float).reshape(-1)
     if not (np.isfinite(phi0).all() and np.isfinite(r).all()):
         return None, "non-finite rows"
     structure = QPStructure(
         kind="clf_cbf_qp",
-        H=np.eye(3),
+        H=np.eye(n),
         lam=1.0,
         n_cbf=phi0.shape[0],
         has_bounds=bounds is not None,
         fallback="least_violation",
+        input_dim=n,
     )
     lower = upper = None
     if bounds is not None:
         lower, upper = (np.asarray(b, dtype=float) for b in bounds)
     res = make_backend(backend, structure).solve(
-        QPData(psi0=np.zeros(3), c=-1.0, phi0=phi0, d=r, lower=lower, upper=upper)
+        QPData(psi0=np.zeros(n), c=-1.0, phi0=phi0, d=r, lower=lower, upper=upper)
     )
     if res.status == "optimal" or res.feasible:
         return True, ""

@@ -5,9 +5,11 @@ MATH.md section 4 is the contract. Every backend solves the same *canonical scal
 
     minimise   1/2 z^T P z + f^T z      subject to   A z <= b        (multipliers mu >= 0)
 
-with ``z = [v, delta]`` (``z = v`` for the safety filter). Every row is one-sided -- the box
-``lower <= v <= upper`` is written as 6 rows -- so a multiplier's sign is known a priori and the
-KKT test is three dot products (``P z + f + A^T mu = 0``, ``mu >= 0``, ``mu . (b - A z) = 0``).
+with ``z = [v, delta]`` (``z = v`` for the safety filter), ``v`` in R^n (``n`` the input
+dimension, :attr:`QPStructure.input_dim`: the manifold's ``input_dim``). Every row is one-sided
+-- the box ``lower <= v <= upper`` is written as 2n rows -- so a multiplier's sign is known a
+priori and the KKT test is three dot products (``P z + f + A^T mu = 0``, ``mu >= 0``,
+``mu . (b - A z) = 0``).
 
 Scaling (why): the cubic term ``mu h^3`` makes right-hand sides of inactive rows ~1e4, and rows
 whose coefficients are tiny are close to the singular set D. Dividing each CBF row by the norm of
@@ -28,7 +30,7 @@ import math
 import operator
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal, Protocol
+from typing import TYPE_CHECKING, Literal, Protocol, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -104,7 +106,7 @@ class QPTolerances:
     ten times our ``qp_residual``; with unit rows 1e-9 is far above rounding (~1e-12 for
     right-hand sides of 1e4) and far below the acceptance test."""
     daqp_iter_limit: int = 1000
-    """daqp iteration cap (a 4-variable QP needs a handful; hitting it means cycling)."""
+    """daqp iteration cap (an (n + 1)-variable QP needs a handful; hitting it means cycling)."""
     clarabel_settings: tuple[tuple[str, float | int], ...] = (
         ("tol_gap_abs", 1e-10),
         ("tol_gap_rel", 1e-10),
@@ -134,7 +136,7 @@ class QPStructure:
         ``"clf_qp"`` (relaxed CLF row only), ``"clf_cbf_qp"`` (the paper: relaxed CLF row and hard
         CBF rows) or ``"safety_filter"`` (track ``v_ref`` subject to the CBF rows; no delta).
     H
-        (3, 3) symmetric positive definite weight on ``v``.
+        (n, n) symmetric positive definite weight on ``v``.
     lam
         Weight ``lambda > 0`` of ``delta^2`` (used when the CLF row exists; ignored otherwise).
     n_cbf
@@ -144,6 +146,9 @@ class QPStructure:
     fallback
         What to apply when the hard rows cannot be satisfied: ``"zero"`` (``v = 0``, clipped into
         the bounds) or ``"least_violation"``.
+    input_dim
+        The input dimension ``n`` (the manifold's ``input_dim``); ``H`` must be ``(n, n)``. None
+        (the default) takes it from ``H``'s shape.
 
     Raises
     ------
@@ -157,6 +162,7 @@ class QPStructure:
     n_cbf: int = 0
     has_bounds: bool = False
     fallback: Fallback = "zero"
+    input_dim: int | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -165,9 +171,24 @@ class QPStructure:
             raise ValueError(
                 f"QPStructure.fallback: expected one of {FALLBACKS}, got {self.fallback!r}"
             )
+        nu = self.input_dim
+        if nu is not None:
+            try:
+                ok = not isinstance(nu, bool) and operator.index(nu) >= 1
+            except TypeError:
+                ok = False
+            if not ok:
+                raise ValueError(
+                    f"QPStructure.input_dim: expected an integer >= 1 (the number of inputs), "
+                    f"got {nu!r:.60}"
+                )
         H = np.array(self.H, dtype=float)
-        if H.shape != (3, 3) or not np.all(np.isfinite(H)):
-            raise ValueError(f"QPStructure.H: expected a finite 3x3 matrix, got shape {H.shape}")
+        if nu is None and H.ndim == 2 and H.shape[0] >= 1:
+            nu = H.shape[0]  # the input dimension is H's
+        if nu is None or H.shape != (nu, nu) or not np.all(np.isfinite(H)):
+            want = f"{nu}x{nu}" if nu is not None else "square n x n (n >= 1 inputs)"
+            raise ValueError(f"QPStructure.H: expected a finite {want} matrix, got shape {H.shape}")
+        object.__setattr__(self, "input_dim", int(nu))
         if not np.allclose(H, H.T, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(H).max()))):
             raise ValueError("QPStructure.H: expected a symmetric matrix; symmetrise it")
         H = 0.5 * (H + H.T)
@@ -200,6 +221,11 @@ class QPStructure:
         """Whether the problem has the relaxed CLF row and the variable ``delta``."""
         return self.kind != "safety_filter"
 
+    @property
+    def n_input(self) -> int:
+        """The input dimension ``n`` (:attr:`input_dim`, resolved: always an int)."""
+        return cast(int, self.input_dim)
+
 
 @dataclass(slots=True)
 class QPData:
@@ -208,18 +234,20 @@ class QPData:
     Parameters
     ----------
     psi0
-        (3,) u-coefficients of dV/dt (CLF row ``psi0.v - delta <= -c``); ignored by
+        (n,) u-coefficients of dV/dt (CLF row ``psi0.v - delta <= -c``); ignored by
         ``safety_filter``.
     c
         ``psi0.u_ff + psi1 + eta V``; ignored by ``safety_filter``.
     phi0
-        (l, 3) u-coefficients of the CBF rows ``-phi0_i.v <= d_i``.
+        (l, n) u-coefficients of the CBF rows ``-phi0_i.v <= d_i``.
     d
         (l,) ``phi0_i.u_ff + phi1_i + mu_i h_i^3``.
     lower, upper
-        (3,) bounds on ``v`` (``u_min - u_ff``, ``u_max - u_ff``), or None without bounds.
+        (n,) bounds on ``v`` (``u_min - u_ff``, ``u_max - u_ff``), or None without bounds.
     v_ref
-        (3,) target of ``safety_filter``; None means zeros; ignored by the CLF kinds.
+        (n,) target of ``safety_filter``; None means zeros; ignored by the CLF kinds.
+
+    ``n`` is :attr:`QPStructure.input_dim`.
     """
 
     psi0: np.ndarray
@@ -245,20 +273,21 @@ class QPData:
                 raise ValueError(f"QPData.{name}: expected shape {expected}, got {got}")
 
         l = structure.n_cbf
+        n = structure.n_input
         if structure.has_clf:
-            shape("psi0", self.psi0, (3,))
+            shape("psi0", self.psi0, (n,))
             shape("c", self.c, ())
-        shape("phi0", self.phi0, (l, 3))
+        shape("phi0", self.phi0, (l, n))
         shape("d", self.d, (l,))
         if structure.has_bounds:
-            shape("lower", self.lower, (3,))
-            shape("upper", self.upper, (3,))
+            shape("lower", self.lower, (n,))
+            shape("upper", self.upper, (n,))
             if np.any(np.asarray(self.lower) > np.asarray(self.upper)):
                 raise ValueError(
                     f"QPData.lower/upper: expected lower <= upper, got {self.lower} > {self.upper}"
                 )
         if structure.kind == "safety_filter" and self.v_ref is not None:
-            shape("v_ref", self.v_ref, (3,))
+            shape("v_ref", self.v_ref, (n,))
 
 
 @dataclass(slots=True)
@@ -268,7 +297,7 @@ class QPResult:
     Attributes
     ----------
     v
-        (3,) feedback (``u = u_ff + v``).
+        (n,) feedback (``u = u_ff + v``).
     delta
         CLF relaxation (0 for ``safety_filter``).
     status
@@ -337,11 +366,11 @@ def clf_min_norm(psi0: np.ndarray, c: float, H_inv: np.ndarray) -> tuple[np.ndar
     Parameters
     ----------
     psi0
-        (3,) u-coefficients of dV/dt.
+        (n,) u-coefficients of dV/dt.
     c
         ``psi0.u_ff + psi1 + eta V``.
     H_inv
-        (3, 3) inverse of the (SPD) weight H.
+        (n, n) inverse of the (SPD) weight H.
 
     Returns
     -------
@@ -354,11 +383,11 @@ def clf_min_norm(psi0: np.ndarray, c: float, H_inv: np.ndarray) -> tuple[np.ndar
     q = float(psi0 @ Hp)
     c = float(c)
     if not (math.isfinite(q) and math.isfinite(c) and np.all(np.isfinite(Hp))):
-        return np.zeros(3), False
+        return np.zeros(Hp.shape), False
     if q <= DEFAULT.clf_degenerate:
-        return np.zeros(3), c <= 0.0
+        return np.zeros(Hp.shape), c <= 0.0
     if c <= 0.0:
-        return np.zeros(3), True
+        return np.zeros(Hp.shape), True
     return Hp * (-c / q), True
 
 
@@ -442,7 +471,7 @@ class QPWorkspace:
         minimise 1/2 z^T P z + f^T z   s.t.   A z <= b
         KKT:  P z + f + A^T mu = 0,  mu >= 0,  mu . (b - A z) = 0
 
-    Rows, in order: the box ``v <= upper`` (3) and ``-v <= -lower`` (3) when bounded; the CLF row
+    Rows, in order: the box ``v <= upper`` (n) and ``-v <= -lower`` (n) when bounded; the CLF row
     ``(psi0.v - delta)/n_c <= -c/n_c`` with ``n_c = sqrt(1 + |psi0|^2)``; the CBF rows
     ``-(phi0_i/|phi0_i|).v <= d_i/|phi0_i|``. A dropped (degenerate, ``d_i >= 0``) row is
     ``0 <= 1``.
@@ -455,8 +484,9 @@ class QPWorkspace:
         self.qtol = qtol
         self.has_clf = s.has_clf
         self.sf = not s.has_clf
-        self.n = n = 4 if self.has_clf else 3
-        self.mb = mb = 6 if s.has_bounds else 0
+        self.nu = nu = s.n_input  # the input dimension: v in R^nu
+        self.n = n = nu + 1 if self.has_clf else nu  # variables: z = [v, delta] or v
+        self.mb = mb = 2 * nu if s.has_bounds else 0
         self.mc = mc = 1 if self.has_clf else 0
         self.l = l = s.n_cbf
         self.M = M = mb + mc + l
@@ -472,25 +502,25 @@ class QPWorkspace:
         )
         self._qp_copy, solver = _buffer(*qp_shapes)
         self._qp_args = tuple(solver)
-        self.P[:3, :3] = s.H
+        self.P[:nu, :nu] = s.H
         if self.has_clf:
-            self.P[3, 3] = s.lam
+            self.P[nu, nu] = s.lam
         self.lam_max = float(np.linalg.eigvalsh(self.P).max())
         self.negH = -np.asarray(s.H)
         if mb:
-            self.A[0:3, 0:3] = np.eye(3)
-            self.A[3:6, 0:3] = -np.eye(3)
+            self.A[0:nu, 0:nu] = np.eye(nu)
+            self.A[nu:mb, 0:nu] = -np.eye(nu)
         self.AT = self.A.T
         self.b_lower.fill(-BIG)  # daqp's blower: constant, never rewritten
         # views
-        self.b_hi = self.b[0:3] if mb else None
-        self.b_lo = self.b[3:6] if mb else None  # holds -lower
+        self.b_hi = self.b[0:nu] if mb else None
+        self.b_lo = self.b[nu:mb] if mb else None  # holds -lower
         self.A_clf = self.A[mb] if self.has_clf else None
-        self.A_cbf = self.A[self.i_cbf :, :3]  # holds -phi0_i / |phi0_i|
+        self.A_cbf = self.A[self.i_cbf :, :nu]  # holds -phi0_i / |phi0_i|
         self.b_cbf = self.b[self.i_cbf :]  # holds d_i / |phi0_i|
         # scratch
-        self._ones3 = np.ones(3)
-        self._sq = np.empty((l, 3))
+        self._ones = np.ones(nu)
+        self._sq = np.empty((l, nu))
         self.nrm = np.empty(l)
         self._nneg = np.empty(l)
         self._nneg_col = self._nneg[:, None]
@@ -507,18 +537,19 @@ class QPWorkspace:
 
         # Least-violation LP over x = [v, t]: min t s.t. -a_i.v - t <= r_i, -t <= 0, the box.
         mlp = mb + 1 + l
+        nlp = nu + 1  # x = [v, t]; t is x[nu]
         self.lp_i_cbf = mb + 1
-        lp_shapes = ((4, 4), (4,), (mlp, 4), (mlp,), (mlp,))
+        lp_shapes = ((nlp, nlp), (nlp,), (mlp, nlp), (mlp,), (mlp,))
         self._lp_buf, lp = _buffer(*lp_shapes)
         self.lp_P, self.lp_f, self.lp_A, self.lp_b, self.lp_b_lower, self.lp_sense = lp
         self._lp_copy, solver = _buffer(*lp_shapes)
         self._lp_args = tuple(solver)
-        self.lp_f[3] = 1.0
+        self.lp_f[nu] = 1.0
         if mb:
-            self.lp_A[0:3, 0:3] = np.eye(3)
-            self.lp_A[3:6, 0:3] = -np.eye(3)
-        self.lp_A[mb, 3] = -1.0
-        self.lp_A[mb + 1 :, 3] = -1.0
+            self.lp_A[0:nu, 0:nu] = np.eye(nu)
+            self.lp_A[nu:mb, 0:nu] = -np.eye(nu)
+        self.lp_A[mb, nu] = -1.0
+        self.lp_A[mb + 1 :, nu] = -1.0
         self.lp_b_lower.fill(-BIG)
 
     # ------------------------------------------------------------------ solver inputs
@@ -565,9 +596,14 @@ class QPWorkspace:
             np.negative(data.lower, out=self.b_lo)
         if self.has_clf:
             assert self.A_clf is not None  # the CLF row view exists when has_clf
-            p0, p1, p2 = data.psi0.tolist()  # scalar work is cheaper in Python than in numpy
-            inv = 1.0 / math.sqrt(1.0 + p0 * p0 + p1 * p1 + p2 * p2)
-            self.A_clf[:] = (p0 * inv, p1 * inv, p2 * inv, -inv)
+            ps = data.psi0.tolist()  # scalar work is cheaper in Python than in numpy
+            s2 = 1.0
+            for p in ps:  # 1 + p0^2 + p1^2 + ..., summed in that order
+                s2 += p * p
+            inv = 1.0 / math.sqrt(s2)
+            row = [p * inv for p in ps]
+            row.append(-inv)
+            self.A_clf[:] = row
             self.b[self.i_clf] = -float(data.c) * inv
         elif data.v_ref is None:
             self.f.fill(0.0)
@@ -578,7 +614,7 @@ class QPWorkspace:
             phi0 = data.phi0
             nrm = self.nrm
             np.multiply(phi0, phi0, out=self._sq)
-            np.dot(self._sq, self._ones3, out=nrm)
+            np.dot(self._sq, self._ones, out=nrm)
             np.sqrt(nrm, out=nrm)
             if self.any_dropped:  # rows dropped last step are rewritten below; reset the flags
                 self.dropped.fill(False)
@@ -693,7 +729,7 @@ class QPWorkspace:
         stationarity needs no scale.
         """
         viol = self.lp_A @ x - self.lp_b
-        scale = 1.0 + abs(float(x[3]))
+        scale = 1.0 + abs(float(x[self.nu]))
         residual = max(float(_max(viol)), 0.0) / scale
         stat = float(_max(np.abs(self.lp_f + self.lp_A.T @ mu)))
         gap = abs(float(mu @ viol)) / scale
@@ -704,10 +740,10 @@ class QPWorkspace:
 
     def load_lp(self) -> None:
         """Copy the scaled CBF rows and the box into the least-violation LP arrays."""
-        self.lp_A[self.lp_i_cbf :, :3] = self.A_cbf
+        self.lp_A[self.lp_i_cbf :, : self.nu] = self.A_cbf
         self.lp_b[self.lp_i_cbf :] = self.b_cbf
         if self.mb:
-            self.lp_b[:6] = self.b[:6]
+            self.lp_b[: self.mb] = self.b[: self.mb]
 
     # ------------------------------------------------------------------ results
     def optimal_result(
@@ -720,9 +756,10 @@ class QPWorkspace:
         if self.any_dropped:
             d = np.asarray(self.data.d, dtype=float)  # type: ignore[union-attr]
             active[self.dropped] = np.abs(d[self.dropped]) <= self.qtol.active
+        nu = self.nu
         return QPResult(
-            z[:3],
-            float(z[3]) if self.has_clf else 0.0,
+            z[:nu],
+            float(z[nu]) if self.has_clf else 0.0,
             "optimal",
             True,
             active,
@@ -749,9 +786,9 @@ class QPWorkspace:
 
         ``delta=None`` means "the best delta for this v": ``max(0, psi0.v + c)``.
         """
-        v = np.array(v, dtype=float).reshape(3)
+        v = np.array(v, dtype=float).reshape(self.nu)
         if not np.all(np.isfinite(v)):  # last line of defence: no NaN leaves this layer
-            v = np.zeros(3)
+            v = np.zeros(self.nu)
             message += "; non-finite v replaced by 0"
         if self.has_clf:
             if delta is None:
@@ -782,7 +819,7 @@ class QPWorkspace:
 
     def zero_v(self) -> np.ndarray:
         """The zero fallback: ``v = 0``, clipped into the bounds so that ``u`` respects them."""
-        v = np.zeros(3)
+        v = np.zeros(self.nu)
         if self.mb:
             assert self.b_lo is not None and self.b_hi is not None  # views exist when mb
             lo, hi = -self.b_lo, self.b_hi
@@ -960,21 +997,23 @@ class QPBackendBase:
             return None, 0, f"LP raised {type(exc).__name__}: {exc}"
         if outcome != OPTIMAL:
             return None, iters, f"LP {outcome} ({msg})"
-        x, lam, why = _answer(x, lam, 4, ws.lp_A.shape[0])
+        nu = ws.nu  # x = [v, t]
+        x, lam, why = _answer(x, lam, nu + 1, ws.lp_A.shape[0])
         if x is None or lam is None:
             return None, iters, f"LP unusable output: {why}"
         residual, kkt = ws.check_lp(x, lam)
         if not (residual <= self._res_tol and kkt <= self._kkt_tol):
             return None, iters, f"LP residual {residual:.3g} / KKT {kkt:.3g} failed"
-        v = ws.clip_to_box(x[:3])
+        v = ws.clip_to_box(x[:nu])
         s = ws.b_cbf - ws.A_cbf @ v
         if live is not None:
             s = s[live]
         t_star = max(0.0, -float(np.min(s)))
-        if not math.isfinite(t_star) or t_star > max(x[3], 0.0) + 10 * self._res_tol * (
-            1.0 + abs(x[3])
+        t_lp = x[nu]
+        if not math.isfinite(t_star) or t_star > max(t_lp, 0.0) + 10 * self._res_tol * (
+            1.0 + abs(t_lp)
         ):
-            return None, iters, f"LP value {x[3]:.6g} inconsistent with its point ({t_star:.6g})"
+            return None, iters, f"LP value {t_lp:.6g} inconsistent with its point ({t_star:.6g})"
         return t_star, iters, ""
 
     def _recover(
@@ -982,6 +1021,7 @@ class QPBackendBase:
     ) -> QPResult:
         """Everything that is not a verified optimum ends here (off the hot path)."""
         ws = self.ws
+        nu = ws.nu  # z = [v, delta]: v is z[:nu]
         fb = self.structure.fallback
         status: Status = _BASE_STATUS[outcome]
         if not ws.data_finite():
@@ -1014,7 +1054,7 @@ class QPBackendBase:
             iters += it
             if sol is not None and ws.residual(sol.z) <= self._res_tol:
                 return ws.general_result(
-                    sol.z[:3], float(sol.z[3]) if ws.has_clf else 0.0, "optimal", True, sol.kkt,
+                    sol.z[:nu], float(sol.z[nu]) if ws.has_clf else 0.0, "optimal", True, sol.kkt,
                     iters, t0, f"{reason}, but the least-violation LP gives t* = {t_star:.3g}: "
                     f"solved with the rows relaxed by {tau:.3g}", None, t_star,
                 )  # fmt: skip
@@ -1030,7 +1070,7 @@ class QPBackendBase:
             iters += it
             if sol is not None:
                 return ws.general_result(
-                    sol.z[:3], float(sol.z[3]) if ws.has_clf else 0.0, status, feasible, sol.kkt,
+                    sol.z[:nu], float(sol.z[nu]) if ws.has_clf else 0.0, status, feasible, sol.kkt,
                     iters, t0, f"{reason}; applied fallback 'least_violation' (rows relaxed by "
                     f"{tau:.3g})", "least_violation", t_star,
                 )  # fmt: skip
