@@ -680,6 +680,8 @@ def _input_weight(H: Any, n: int) -> tuple[np.ndarray | None, str]:
     """``H`` as an ``n x n`` SPD matrix from the forms ``qp.H`` takes (None or ``"identity"``, a
     positive number, ``n`` positive diagonal entries, a symmetric positive definite ``n x n``
     matrix); ``(None, why)`` for anything else."""
+    if isinstance(H, np.ndarray) and H.ndim == 0:
+        H = H.item()  # a 0-d array is its number (as qp.H reads H.tolist())
     if H is None or (isinstance(H, str) and H == "identity"):
         return np.eye(n), ""
     if isinstance(H, str):

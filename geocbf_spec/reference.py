@@ -177,8 +177,8 @@ def _zyx(sy: SignalFn, sp: SignalFn, sr: SignalFn, R0: Array) -> Callable:
 def _spin(R0: Array, omega: Array) -> Callable:
     def fn(t: Array) -> tuple[Array, Array, Array]:
         R = R0 @ exp_so3(t[..., None] * omega)
-        W = np.broadcast_to(omega, (*t.shape, 3))
-        return R, W, np.zeros((*t.shape, 3))
+        W = np.broadcast_to(omega, (*t.shape, *omega.shape))
+        return R, W, np.zeros(W.shape)
 
     return fn
 

@@ -303,7 +303,7 @@ def test_cvxpy_problem_is_built_once_with_n_variables():
     """The CVXPY problem has an n-vector v (and delta), is DPP, and is not rebuilt per step."""
     rng = np.random.default_rng(3)
     for n in DIMS:
-        s, data = _random_qp(rng, n, "clf_cbf_qp", l=2, bounds=True)
+        s, _ = _random_qp(rng, n, "clf_cbf_qp", l=2, bounds=True)
         be = make_backend("cvxpy", s)
         assert be.v.shape == (n,) and be.p_G.shape == (2, n) and be.lv.shape == (n,)
         assert be.problem.is_dpp() and be.lp_problem.is_dpp()
@@ -354,9 +354,9 @@ def test_structure_and_data_check_the_input_dimension():
     with pytest.raises(ValueError, match=r"QPStructure.H: expected a finite 2x2 matrix"):
         QPStructure(kind="clf_qp", H=np.eye(3), input_dim=2)
     for bad in (0, -1, 1.5, True, "2"):
-        with pytest.raises(ValueError, match="QPStructure.input_dim"):
+        with pytest.raises(ValueError, match=r"QPStructure\.input_dim"):
             QPStructure(kind="clf_qp", H=np.eye(2), input_dim=bad)
-    with pytest.raises(ValueError, match="QPStructure.H: expected a finite square"):
+    with pytest.raises(ValueError, match=r"QPStructure\.H: expected a finite square"):
         QPStructure(kind="clf_qp", H=np.ones(3))
     s = QPStructure(kind="clf_cbf_qp", H=np.eye(4), n_cbf=1, input_dim=4)
     with pytest.raises(ValueError, match=r"QPData.phi0: expected shape \(1, 4\)"):
@@ -426,6 +426,7 @@ def test_controller_settings_take_n_from_the_manifold(n):
         (None, np.eye(n)),
         ("identity", np.eye(n)),
         (2.5, 2.5 * np.eye(n)),
+        (np.array(2.5), 2.5 * np.eye(n)),  # a 0-d array is its number
         (diag.tolist(), np.diag(diag)),
         (np.diag(diag) + 0.1, np.diag(diag) + 0.1),
     ):
@@ -434,7 +435,7 @@ def test_controller_settings_take_n_from_the_manifold(n):
     for bad in (np.eye(3), [1.0] * 3, -1.0, "eye", np.ones((n, n)), [1.0] * (n - 1) + [0.0]):
         with pytest.raises(UsageError, match=rf"Controller: H: expected .* {n}x{n} matrix"):
             _controller(n, rng, H=bad)
-    with pytest.raises(UsageError, match=rf"Controller: H: .*; kp: "):
+    with pytest.raises(UsageError, match=r"Controller: H: .*; kp: "):
         _controller(n, rng, H=np.eye(3), kp=-1.0)  # every problem in one message
     with pytest.raises(UsageError, match=rf"two finite {n}-vectors"):
         _controller(n, rng, bounds=(-np.ones(3), np.ones(3)))
@@ -480,3 +481,9 @@ def test_short_closed_loop_on_the_toy(n):
     assert many.safe[0] and many.stop_reason[0] == "completed"
     assert np.allclose(many.min_g[0], run.g.min(axis=0), rtol=1e-9, atol=1e-12)
     assert many.final_tracking_error[0] == pytest.approx(run.tracking_error[-1], rel=1e-9)
+    # zero-order hold: the held input is an n-vector too
+    held = simulate(ctrl, t_final=0.5, dt=0.01, q0=q0, v0=np.zeros(n), control_period=0.05)
+    many = simulate_many(ctrl, 0.5, 0.01, q0[None], np.zeros((1, n)), control_period=0.05)
+    assert held.stop_reason == "completed" and many.stop_reason[0] == "completed"
+    assert np.allclose(many.min_g[0], held.g.min(axis=0), rtol=1e-9, atol=1e-12)
+    assert np.array_equal(held.u[1], held.u[4])  # held between control instants
