@@ -1,8 +1,9 @@
 """The generic CLF/CBF construction (MATH.md section 2), written once over the manifold protocol.
 
-Everything is batched: ``q`` has shape ``(..., *point_shape)`` and ``xi`` ``(..., 3)``; the ``l``
-constraint rows are obtained by broadcasting the state against the ``l`` centres. A single state is
-a batch with no leading axes -- there is no second copy of the mathematics.
+Everything is batched: ``q`` has shape ``(..., *point_shape)`` and ``xi`` ``(..., n)`` (``n`` the
+manifold's ``input_dim``); the ``l`` constraint rows are obtained by broadcasting the state against
+the ``l`` centres. A single state is a batch with no leading axes -- there is no second copy of the
+mathematics.
 
 Per-manifold formulas in MATH.md section 3 are *consequences* of these generic ones; the tests
 check them against each other and against finite differences.
@@ -303,16 +304,16 @@ class Rows:
     ----------
     V : (S)
         CLF value.
-    psi0 : (S, 3), psi1 : (S)
+    psi0 : (S, n), psi1 : (S)
         ``dV/dt = psi0 . u + psi1`` (psi1 excludes ``eta V``).
-    u_ff : (S, 3)
+    u_ff : (S, n)
         Feed-forward input.
     g, h : (S, l)
         Constraints and extended constraints.
-    phi0 : (S, l, 3), phi1 : (S, l)
+    phi0 : (S, l, n), phi1 : (S, l)
         ``dh_i/dt = phi0_i . u + phi1_i`` (phi1 excludes ``mu h^3``).
-    e_q, e_v : (S, 3)
-        Configuration and velocity tracking errors.
+    e_q, e_v : (S, n)
+        Configuration and velocity tracking errors (``n`` the manifold's ``input_dim``).
     psi : (S)
         ``Psi(q, q_d)``.
     """

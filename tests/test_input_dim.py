@@ -356,8 +356,9 @@ def test_structure_and_data_check_the_input_dimension():
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(ValueError, match=r"QPStructure\.input_dim"):
             QPStructure(kind="clf_qp", H=np.eye(2), input_dim=bad)
-    with pytest.raises(ValueError, match=r"QPStructure\.H: expected a finite square"):
-        QPStructure(kind="clf_qp", H=np.ones(3))
+    for bad in (np.ones(3), np.ones((2, 3)), np.zeros((0, 0)), np.full((2, 2), np.nan)):
+        with pytest.raises(ValueError, match=r"QPStructure\.H: expected a finite square"):
+            QPStructure(kind="clf_qp", H=bad)
     s = QPStructure(kind="clf_cbf_qp", H=np.eye(4), n_cbf=1, input_dim=4)
     with pytest.raises(ValueError, match=r"QPData.phi0: expected shape \(1, 4\)"):
         QPData(psi0=np.ones(4), c=0.0, phi0=np.ones((1, 3)), d=np.ones(1)).validate(s)

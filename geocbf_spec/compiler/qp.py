@@ -183,10 +183,10 @@ class QPStructure:
                     f"got {nu!r:.60}"
                 )
         H = np.array(self.H, dtype=float)
+        want = f"{nu}x{nu}" if nu is not None else "square n x n (n >= 1 inputs)"
         if nu is None and H.ndim == 2 and H.shape[0] >= 1:
             nu = H.shape[0]  # the input dimension is H's
         if nu is None or H.shape != (nu, nu) or not np.all(np.isfinite(H)):
-            want = f"{nu}x{nu}" if nu is not None else "square n x n (n >= 1 inputs)"
             raise ValueError(f"QPStructure.H: expected a finite {want} matrix, got shape {H.shape}")
         object.__setattr__(self, "input_dim", int(nu))
         if not np.allclose(H, H.T, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(H).max()))):
