@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import yaml
 
 from geocbf_spec.integrate import rk4_step
 from geocbf_spec.lie import exp_so3
@@ -13,6 +15,25 @@ from geocbf_spec.reference import ReferenceTrajectory, make_reference
 from geocbf_spec.rows import CLFParams, ConstraintSet
 
 MANIFOLDS = ["R3", "S2", "SO3"]
+
+EXAMPLE_SPECS = sorted((Path(__file__).resolve().parents[1] / "specs").glob("*.yaml"))
+"""Every example spec in ``specs/``."""
+
+
+def _fixed_balls_only(path: Path) -> bool:
+    def fixed_ball(c: dict) -> bool:
+        centre = c.get("center")
+        return c.get("shape", "ball") == "ball" and not (
+            isinstance(centre, dict) and "kind" in centre
+        )
+
+    return all(fixed_ball(c) for c in yaml.safe_load(path.read_text()).get("constraints") or [])
+
+
+BALL_SPECS = [p for p in EXAMPLE_SPECS if _fixed_balls_only(p)]
+"""The examples whose constraints are all the paper's fixed balls (the paper's figures and the
+SO3 cone examples): the tests of the paper's claims and of ball-specific facts run on these;
+the shape examples have their own claims (tests/test_examples_shapes.py)."""
 
 
 def make_manifold(name: str, rng: np.random.Generator | None = None) -> Manifold:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cases import BALL_SPECS
 
 import geocbf_spec as gc
 from geocbf_spec.build import build_clf, build_constraints, build_manifold
@@ -82,9 +83,19 @@ def test_closed_form_laws(spec, kind):
         r = ctrl.step(0.7, q[k], v[k])
         rows = r.rows
         v_pd = pd_feedback(ctrl.manifold, q[k], rows.e_q, rows.e_v, ctrl.kp, ctrl.kd)
+        u_pd = rows.u_ff + v_pd
+        # with input bounds, a law whose u leaves the box is clipped to it ("saturated")
+        lo, hi = ctrl.bounds if ctrl.bounds is not None else (-np.inf, np.inf)
+        inside = bool(np.all((u_pd >= lo) & (u_pd <= hi)))
         if kind == "geometric_pd":
-            assert np.allclose(r.v, v_pd)
+            if inside:
+                assert np.allclose(r.v, v_pd)
+            else:
+                assert r.status == "saturated" and np.allclose(r.u, np.clip(u_pd, lo, hi))
         elif kind == "clf_min_norm":
+            if r.status == "saturated":
+                assert np.all((r.u >= lo - 1e-12) & (r.u <= hi + 1e-12))
+                continue
             c = dot(rows.psi0, rows.u_ff) + rows.psi1 + ctrl.clf.eta * rows.V
             # hard CLF: psi0.v + c <= 0 with equality when c > 0; v = 0 when c <= 0
             if c <= 0:
@@ -95,7 +106,7 @@ def test_closed_form_laws(spec, kind):
                 w = ctrl.H_inv @ rows.psi0
                 assert np.allclose(np.cross(r.v, w), 0.0, atol=1e-9 * (1 + np.linalg.norm(r.v)))
         else:
-            if r.status == "optimal" and not r.active.any():
+            if r.status == "optimal" and not r.active.any() and inside:
                 assert np.allclose(r.v, v_pd, atol=1e-7 * (1 + np.linalg.norm(v_pd)))
 
 
@@ -103,7 +114,7 @@ def test_backends_agree_on_real_states():
     """daqp and cvxpy give the same u on random states of every manifold, incl. hard cases."""
     rng = np.random.default_rng(5)
     n_checked = 0
-    for path in SPECS:
+    for path in BALL_SPECS:  # plants states on D through the ball centres
         spec = gc.load_spec(path)
         for fallback in ("zero", "least_violation"):
             fast = gc.compile_spec(
@@ -134,9 +145,8 @@ def test_backends_agree_on_real_states():
 
 def test_planted_infeasible_state_falls_back():
     """At the centre of a keep-inside ball with |v|^2 > mu (gamma b)^3 the hard QP is infeasible."""
-    text = Path(SPECS[0]).read_text() if SPECS[0].stem.startswith("paper_fig2") else None
-    assert text is not None
-    spec = gc.load_spec(SPECS[0])
+    spec = gc.load_spec(BALL_SPECS[0])
+    assert BALL_SPECS[0].stem.startswith("paper_fig2")
     ctrl = gc.compile_spec(spec)
     man = ctrl.manifold
     cs = ctrl.constraints
@@ -201,7 +211,8 @@ def test_build_objects_match_spec(spec):
     assert clf.c1(man.lambda_min) > 0
     for i, c in enumerate(spec.constraints):
         assert cs.sign[i] == (1.0 if c.keep == "inside" else -1.0)
-        assert cs.b[i] == pytest.approx(c.b)
+        if cs.fixed_balls:
+            assert cs.b[i] == pytest.approx(c.b)
 
 
 @pytest.mark.parametrize(

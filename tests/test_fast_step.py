@@ -9,11 +9,11 @@ and without bounds. Agreement is to rounding (1e-10 relative), statuses and acti
 
 from __future__ import annotations
 
-from pathlib import Path
 from types import SimpleNamespace as NS
 
 import numpy as np
 import pytest
+from cases import BALL_SPECS
 
 import geocbf_spec as gc
 import geocbf_spec.fast as fast_mod
@@ -25,7 +25,12 @@ from geocbf_spec.reference import ReferenceTrajectory, make_reference
 from geocbf_spec.rows import Rows
 from geocbf_spec.tolerances import DEFAULT
 
-SPECS = sorted(Path(__file__).resolve().parents[1].joinpath("specs").glob("*.yaml"))
+# The paper's examples: the tests below plant states through ball centres and compare closed
+# loops to 1e-9. The shape examples are compared step by step in tests/test_fast_shapes.py;
+# their closed loops are not compared to 1e-9: drone_room's speed-limited phase amplifies a
+# 1e-12 change of q0 to 8e-6 in q within 1 s on the numpy path alone (measured), so 1e-14
+# per-step differences legitimately grow past 1e-9.
+SPECS = BALL_SPECS
 ROW_FIELDS = ("V", "psi0", "psi1", "u_ff", "g", "h", "phi0", "phi1", "e_q", "e_v", "psi")
 RTOL = 1e-10
 

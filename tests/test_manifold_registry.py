@@ -16,6 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from cases import BALL_SPECS
 
 import geocbf_spec as gc
 from geocbf_spec.build import build_constraints, build_manifold
@@ -31,7 +32,7 @@ TOL = 1e-9
 
 
 def _example_spec(name: str):
-    for path in sorted((ROOT / "specs").glob("*.yaml")):
+    for path in BALL_SPECS:  # the paper's examples (fixed balls: build_constraints has centers)
         spec = gc.load_spec(path)
         if spec.system.manifold == name:
             return spec

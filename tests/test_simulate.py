@@ -6,13 +6,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cases import BALL_SPECS
 
 import geocbf_spec as gc
 from geocbf_spec.build import initial_state
 from geocbf_spec.integrate import rk4_step
 from geocbf_spec.simulate import simulate
 
-SPECS = sorted(Path(__file__).resolve().parents[1].joinpath("specs").glob("*.yaml"))
+SPECS = BALL_SPECS  # the paper's examples (the shape examples: tests/test_examples_shapes.py)
 # The unsafe baselines cross a constraint before 3 s in every spec (measured: 0.24 s on S2,
 # 1.0-1.8 s on SO3, 2.5 s on R3), so they run 4 s; the safe controllers run 8 s.
 T_FINAL, T_BASELINE, DT = 8.0, 4.0, 2e-3

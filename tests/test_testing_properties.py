@@ -73,6 +73,10 @@ def test_every_property_is_registered_with_a_docstring():
 @pytest.mark.parametrize("prop", list(PROPERTIES))
 def test_properties_hold_on_example_specs(spec, prop):
     n = 2 if prop in SIMULATING else 5
+    if prop == "safety_filter_passthrough":
+        # applies only where PD's input is strictly inside the box with no row active: a
+        # minority of states on a spec with tight thrust bounds (drone_room), so draw more
+        n = 40
     counts = run_property(harness(spec), prop, quick(n), tol=FAST)
     assert counts["examples"] >= 1
 

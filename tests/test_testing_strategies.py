@@ -47,11 +47,11 @@ def test_state_strategies_keep_their_promises(spec):
     def run(data):
         c = data.draw(ss.safe_states())
         _on_manifold(H, c)
-        assert ss.in_C(c.q, c.v), c
+        assert ss.in_C(c.q, c.v, c.t), c
         b = data.draw(ss.boundary_states())
         _on_manifold(H, b)
-        assert ss.in_C(b.q, b.v), b
-        g, h, _ = ss.gh_of(b.q, b.v)
+        assert ss.in_C(b.q, b.v, b.t), b
+        g, h, _ = ss.gh_of(b.q, b.v, b.t)
         # within 1e-3 (geodesic) of a level set: |g| <= 1e-3 * |dPsi| (R3: up to radius 3)
         assert min(g.min(), h.min()) <= 4e-3 * (1 + np.linalg.norm(b.v)), b
         d = data.draw(ss.singular_states())
@@ -85,8 +85,9 @@ def test_special_points_are_drawn_and_shrunk_to(spec):
         assert any(np.isclose(np.trace(p), -1.0) for p in ss.specials)  # a pi-rotation
         for p in ss.specials:
             assert rotation_residual(p) < 1e-12
-    for c in H.ctrl.constraints.centers:
-        assert any(np.allclose(p, c) for p in ss.specials)
+    if H.ctrl.constraints.fixed_balls:  # the centres of fixed balls are special points
+        for c in H.ctrl.constraints.centers:
+            assert any(np.allclose(p, c) for p in ss.specials)
 
 
 def test_boundary_states_reach_every_constraint_boundary():
@@ -95,10 +96,10 @@ def test_boundary_states_reach_every_constraint_boundary():
     for i, name in enumerate(H.ctrl.constraints.names):
         c = find(
             ss.boundary_states(),
-            lambda c, i=i: abs(float(ss.gh_of(c.q, c.v)[0][i])) < 1e-3,
+            lambda c, i=i: abs(float(ss.gh_of(c.q, c.v, c.t)[0][i])) < 1e-3,
             settings=settings(FAST, max_examples=200),
         )
-        assert name in c.label or abs(float(ss.gh_of(c.q, c.v)[0][i])) < 1e-3
+        assert name in c.label or abs(float(ss.gh_of(c.q, c.v, c.t)[0][i])) < 1e-3
 
 
 def test_pull_into_G_and_shrink_into_H_construct_C():

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cases import BALL_SPECS
 
 import geocbf_spec as gc
 from geocbf_spec.spec import validate_spec_data
@@ -30,7 +31,7 @@ from geocbf_spec.verify.sampling import Domain
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "data" / "verify_golden"
-SPECS = sorted((ROOT / "specs").glob("*.yaml"))
+SPECS = BALL_SPECS  # the paper's examples (the shape examples: tests/test_examples_shapes.py)
 GOLDEN_SETTINGS = dict(
     samples=3000, seed=3, probes=64, lipschitz_pairs=8, margin_pairs=100, on_d_samples=400
 )

@@ -424,6 +424,7 @@ class SpecStrategies:
         """``v`` moved along ``dh_i/dv`` until ``h_i = tau`` (Newton; exact at once when h_i is
         affine in v); ``v`` itself if that leaves C."""
         v2 = v
+        nudged = False
         for _ in range(_NEWTON):
             h = self._rows(q, v2, t)[1][i]
             if abs(h - tau) <= 1e-3 * tau:
@@ -431,7 +432,13 @@ class SpecStrategies:
             n = np.asarray(self.man.tangent_project(q, self.h_grad(q, v2, t)[i]))
             nn = float(dot(n, n))
             if nn <= 1e-12:
-                return v
+                if nudged:
+                    return v
+                # a critical point of h_i in v (speed at rest: dh/dv = -2 v = 0): step off it
+                # along a tangent direction, then Newton again
+                v2 = v2 + 1e-2 * np.asarray(self.man.tangent_basis(q))[0]
+                nudged = True
+                continue
             v2 = v2 + ((tau - h) / nn) * n
         return v2 if self.in_C(q, v2, t) else v
 
