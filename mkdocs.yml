@@ -52,6 +52,9 @@ nav:
       - "Fig. 3: spherical pendulum in a cone band": tutorials/fig3-spherical-pendulum.md
       - "SO(3): rigid body with attitude cones": tutorials/so3-rigid-body-cones.md
       - "SO(3): 3D pendulum with gravity": tutorials/so3-3d-pendulum-gravity.md
+      - "SO(3): spacecraft slew around the Sun": tutorials/spacecraft-sun-avoidance.md
+      - "R3: drone crossing a room": tutorials/drone-room.md
+      - "S2: pendulum and a rotating keep-out cone": tutorials/pendulum-rotating-keepout.md
   - Reference:
       - Spec file: reference/spec.md
       - Command line: reference/cli.md

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import re
 import subprocess
 import sys
@@ -162,6 +163,20 @@ def test_awaited_entries_are_only_the_declared_ones() -> None:
     for cls_name, field in fielddocs.awaited_field_docs():
         assert cls_name in fielddocs.AWAITED_MODELS or (cls_name, field) in fielddocs.AWAITED_FIELDS
         assert not hasattr(models, cls_name) or (cls_name, field) in fielddocs.AWAITED_FIELDS
+
+
+def test_no_landed_model_is_still_awaited() -> None:
+    """A model that has landed leaves AWAITED_MODELS (its entries are then checked strictly):
+    the shape models of this round (halfspace, ellipsoid, cylinder, pointing, speed) and the
+    ``Constraint.shape`` field are in the package."""
+    landed = sorted(name for name in fielddocs.AWAITED_MODELS if hasattr(models, name))
+    assert not landed, f"remove from fielddocs.AWAITED_MODELS (they have landed): {landed}"
+    fields = sorted(
+        (c, f)
+        for c, f in fielddocs.AWAITED_FIELDS
+        if hasattr(models, c) and f in getattr(models, c).model_fields
+    )
+    assert not fields, f"remove from fielddocs.AWAITED_FIELDS (they have landed): {fields}"
 
 
 def test_an_awaited_model_that_lands_is_checked_strictly(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -323,6 +338,36 @@ def test_tutorial_per_example_spec() -> None:
             p for p in (DOCS / "tutorials").glob("*.md") if f"specs/{spec.name}" in p.read_text()
         ]
         assert hits, f"no tutorial uses specs/{spec.name}"
+
+
+def _quoted_outputs(command: str) -> list[tuple[str, str, str]]:
+    """``(page, argument, quoted output)`` of every ``$ geocbf COMMAND ARG`` in a text block of
+    the tutorials: the lines after it up to the block's end or the next ``$`` line."""
+    out = []
+    for page in sorted((DOCS / "tutorials").glob("*.md")):
+        for block in re.findall(r"```text\n(.*?)```", page.read_text(), flags=re.S):
+            for m in re.finditer(rf"^\$ geocbf {command} (\S+)\n((?:(?!\$ ).*\n)*)", block, re.M):
+                out.append((page.name, m.group(1), m.group(2).strip("\n").strip()))
+    return out
+
+
+def test_quoted_check_output_is_what_check_prints() -> None:
+    """Every ``geocbf check SPEC`` quoted in a tutorial is, line for line, what the current
+    code prints (the constraint table, the shape lines and any warning)."""
+    quoted = _quoted_outputs("check")
+    assert {arg for _p, arg, _o in quoted} >= {
+        f"specs/{p.name}" for p in (ROOT / "specs").glob("*.yaml")
+    }
+    for page, arg, text in quoted:
+        r = subprocess.run(
+            [sys.executable, "-m", "geocbf_spec.cli", "check", arg],
+            cwd=ROOT,
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 0, r.stderr
+        assert text == r.stdout.strip(), f"{page}: the quoted `geocbf check {arg}` is stale"
 
 
 def test_strict_build_or_generator() -> None:

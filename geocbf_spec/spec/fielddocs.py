@@ -440,19 +440,12 @@ FIELD_DOCS: dict[tuple[str, str], FieldDoc] = {
 
 _G = "1/s"
 _MU = "s/[g]^2 (see the shapes page)"
-AWAITED_MODELS: frozenset[str] = frozenset(
-    {
-        "HalfSpaceConstraint",
-        "EllipsoidConstraint",
-        "CylinderConstraint",
-        "PointingConstraint",
-        "SpeedConstraint",
-    }
-)
+AWAITED_MODELS: frozenset[str] = frozenset()
 """Models whose entries are written before the model is in the package (the constraint shapes of
 this development round). Until a model exists its entries are skipped; once it exists they are
-checked like every other entry. Remove a name once its model has landed."""
-AWAITED_FIELDS: frozenset[tuple[str, str]] = frozenset({("Constraint", "shape")})
+checked like every other entry. Remove a name once its model has landed. Empty: every shape model
+(halfspace, ellipsoid, cylinder, pointing, speed) has landed."""
+AWAITED_FIELDS: frozenset[tuple[str, str]] = frozenset()
 """Fields of existing models, documented before they land (same rule as :data:`AWAITED_MODELS`)."""
 
 FIELD_DOCS.update(
