@@ -333,17 +333,9 @@ class FastStep:
         self._kernel = K.step_kernel
         self._alloc = np.empty  # a fresh rows buffer per step (tests poison it with NaN)
 
-    def run(self, t: float, q: Any, v: Any, check: bool, t0: float) -> tuple[Any, ...] | None:
-        """One step: ``(rows, v_feedback, delta, status, feasible, active)``, or None.
-
-        ``q`` and ``v`` are float64 arrays (:meth:`Controller.step
-        <geocbf_spec.controller.Controller.step>` converts lists, tuples and other real dtypes).
-        None means "take the reference path" (nothing was solved yet): a misshapen input, a
-        state off the manifold (``check``), a degenerate CBF row or non-finite data. A solve
-        the compiled acceptance test does not pass is handed to the backend's
-        :meth:`~geocbf_spec.compiler.qp.QPBackendBase.conclude` (statuses and fallbacks live
-        there only).
-        """
+    def _kernel_inputs(self, t: float, q: Any, v: Any) -> tuple[Any, Any] | None:
+        """``(q, v)`` as the kernels take them (flat, C-contiguous float64), with a user-made
+        reference sampled into ``self.sample``; None when the shapes do not fit the kernel."""
         if q.shape != self.point_shape or v.shape != (3,):
             return None
         # One compiled specialisation, not one per layout: numba types read-only, unaligned
@@ -361,6 +353,23 @@ class FastStep:
             s[: ref.p.size] = ref.p.ravel()
             s[9:12] = ref.xi
             s[12:15] = ref.a
+        return q, v
+
+    def run(self, t: float, q: Any, v: Any, check: bool, t0: float) -> tuple[Any, ...] | None:
+        """One step: ``(rows, v_feedback, delta, status, feasible, active)``, or None.
+
+        ``q`` and ``v`` are float64 arrays (:meth:`Controller.step
+        <geocbf_spec.controller.Controller.step>` converts lists, tuples and other real dtypes).
+        None means "take the reference path" (nothing was solved yet): a misshapen input, a
+        state off the manifold (``check``), a degenerate CBF row or non-finite data. A solve
+        the compiled acceptance test does not pass is handed to the backend's
+        :meth:`~geocbf_spec.compiler.qp.QPBackendBase.conclude` (statuses and fallbacks live
+        there only).
+        """
+        qv = self._kernel_inputs(t, q, v)
+        if qv is None:
+            return None
+        q, v = qv
         out = self._alloc(self.nout)
         if self.c_path and self.backend.solves_through_daqp():
             ws = self.ws
@@ -436,20 +445,10 @@ class FastStep:
             self.closed_form or (self.c_path and self.backend.solves_through_daqp())
         ):
             return False
-        if q.shape != self.point_shape or v.shape != (3,):
+        qv = self._kernel_inputs(t, q, v)
+        if qv is None:
             return False
-        if not q.flags.carray:
-            q = q.copy()
-        if not v.flags.carray:
-            v = v.copy()
-        if q.ndim == 2:
-            q = q.reshape(9)
-        if self.given:
-            ref = self.reference(t)
-            s = self.sample
-            s[: ref.p.size] = ref.p.ravel()
-            s[9:12] = ref.xi
-            s[12:15] = ref.a
+        q, v = qv
         out = res.buffer
         if self.closed_form:
             code = self._kernel(t, q, v, out, *(self._args_check if check else self._args_nocheck))
