@@ -95,9 +95,15 @@ def cmd_check(args: argparse.Namespace) -> int:
     else:
         print(f"{'constraint':<20}{'gamma':>8}{'mu':>8}{'g(x0)':>12}{'h(x0)':>12}  shape")
         cs = ctrl.constraints
+        degree = [2] * cs.size
+        for blk in cs.blocks:
+            for i in blk.index:
+                degree[int(i)] = blk.shape.relative_degree
         for i in range(cs.size):
+            # a relative-degree-1 shape (speed) has no gamma: h = g
+            gamma = f"{cs.gamma[i]:>8.3g}" if degree[i] == 2 else f"{'-':>8}"
             print(
-                f"{for_terminal(cs.names[i]):<20}{cs.gamma[i]:>8.3g}{cs.mu[i]:>8.3g}"
+                f"{for_terminal(cs.names[i]):<20}{gamma}{cs.mu[i]:>8.3g}"
                 f"{float(rows.g[i]):>12.5g}{float(rows.h[i]):>12.5g}  "
                 f"{for_terminal(cs.describe(i))}"
             )
