@@ -10,8 +10,9 @@ manifold names, ``shapes/`` for shape names):
 * integer constants ``3`` (an over-count of hard-coded input/point dimensions: it also counts
   legitimate 3s such as RK4's stage count; the number to watch is the change).
 
-Run: ``python benchmarks/census.py [ROOT]`` (default: the repository of this file). It reads
-source only (no import), so it can census an old checkout too.
+Run: ``python benchmarks/census.py [ROOT] [-v]`` (ROOT defaults to the repository of this file;
+``-v`` also lists the 3s per file). It reads source only (no import), so it can census an old
+checkout too.
 """
 
 from __future__ import annotations
@@ -79,7 +80,8 @@ def census(root: Path) -> Counter[str]:
 
 
 def main() -> None:
-    root = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parents[1]
+    args = [a for a in sys.argv[1:] if a != "-v"]
+    root = Path(args[0]) if args else Path(__file__).resolve().parents[1]
     c = census(root)
     for key in sorted(c, key=lambda k: (k.startswith("  "), k)):
         if not key.startswith("  ") or "-v" in sys.argv:
