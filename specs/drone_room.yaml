@@ -40,4 +40,3 @@ verification:
   seed: 0
   velocity_bound: 2.0
   input_bound: 20.0
-  position_bounds: {lower: [-4.8, -4.8, 0.2], upper: [4.8, 4.8, 2.8]}

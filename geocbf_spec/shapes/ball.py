@@ -308,6 +308,21 @@ class Ball(Shape):
             out.append(Picture(kind, names[i], keep[i], float(t), data))
         return out
 
+    def sampling_box(self, man: Manifold) -> tuple[Array, Array] | None:
+        # a fixed keep-inside ball of a vector point form: its centre +- its radius
+        if self.centers.ndim != 2:
+            return None
+        lo = np.full(self.centers.shape[1], -np.inf)
+        hi = np.full(self.centers.shape[1], np.inf)
+        radius = manifold_entry(man).level_radius
+        for i in range(self.size):
+            fixed = self.motion is None or self.motion[i] is None
+            if fixed and self.sign[i] > 0:
+                r = radius(float(self.b[i]))
+                lo = np.maximum(lo, self.centers[i] - r)
+                hi = np.minimum(hi, self.centers[i] + r)
+        return (lo, hi) if np.isfinite(lo).any() else None
+
     def kernel_params(self) -> tuple[Array, Array] | None:
         """Fixed centres: ``SH_BALL`` rows; any moving centre: ``SH_BALL_MOVING`` rows for the
         whole block (its fixed centres as constant references), as :meth:`rows` does."""

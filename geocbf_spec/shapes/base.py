@@ -195,6 +195,13 @@ class Shape(ABC):
         g = self.rows(man, t, q, v, man.drift(q, v), B, np.zeros(self.size))[0]
         return np.asarray(g), ""
 
+    def sampling_box(self, man: Manifold) -> tuple[Array, Array] | None:
+        """An axis-aligned box ``(lo, hi)`` (``+-inf`` where unbounded) that contains the safe
+        set of every fixed constraint of the block whose safe set bounds a coordinate, for
+        ``verify``'s sampling box on a non-compact manifold; None (the default) when the block
+        bounds nothing (moving constraints never do: the box must not depend on t)."""
+        return None
+
     def kernel_params(self) -> tuple[Array, Array] | None:
         """The block for the compiled step: ``(codes (k,), rows (k, w))`` -- each constraint's
         shape code and float parameter row (``geocbf_spec.fast.kernels``: ``SH_*`` and their

@@ -141,6 +141,18 @@ class HalfSpace(_R3Shape):
             out.append(Picture("surface", names[i], "inside", float(t), data))
         return out
 
+    def sampling_box(self, man: Manifold) -> tuple[Array, Array] | None:
+        # an axis-aligned wall bounds its coordinate: n = +e_j gives q_j <= offset
+        lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
+        for n, off in zip(self.normal, self.offset, strict=True):
+            j = int(np.argmax(np.abs(n)))
+            if np.count_nonzero(n) == 1:
+                if n[j] > 0:
+                    hi[j] = min(hi[j], off / n[j])
+                else:
+                    lo[j] = max(lo[j], off / n[j])
+        return (lo, hi) if np.isfinite(lo).any() or np.isfinite(hi).any() else None
+
     def kernel_params(self) -> tuple[Array, Array] | None:
         if type(self) is not HalfSpace:  # a subclass may change what the kernel computes
             return None
@@ -252,6 +264,16 @@ class Ellipsoid(_R3Shape):
             data = {"X": P[..., 0], "Y": P[..., 1], "Z": P[..., 2], "center": self.center[i].copy()}
             out.append(Picture("surface", names[i], keep_word(self.sign[i]), float(t), data))
         return out
+
+    def sampling_box(self, man: Manifold) -> tuple[Array, Array] | None:
+        # a keep-inside ellipsoid lies in centre +- sqrt(diag(A^-1)) = sqrt(sum_k Q_jk^2 a_k^2)
+        lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
+        for i in range(self.size):
+            if self.sign[i] > 0:
+                w = np.sqrt(((self.orientation[i] * self.semi_axes[i]) ** 2).sum(axis=1))
+                lo = np.maximum(lo, self.center[i] - w)
+                hi = np.minimum(hi, self.center[i] + w)
+        return (lo, hi) if np.isfinite(lo).any() else None
 
     def kernel_params(self) -> tuple[Array, Array] | None:
         if type(self) is not Ellipsoid:

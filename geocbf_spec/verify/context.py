@@ -86,7 +86,11 @@ class VerifyContext:
         # refuse before any work
         self.candidates = check_margin_size(self.constraints.size, self.lo.shape[0])
         self.domain = Domain.from_spec(
-            spec, self.manifold, self.seed, self.t_final if self.moving else None
+            spec,
+            self.manifold,
+            self.seed,
+            self.t_final if self.moving else None,
+            constraints=self.constraints,
         )
 
     def aux_domain(self, stream: int) -> Domain:

@@ -75,12 +75,17 @@ class Domain:
 
     @classmethod
     def from_spec(
-        cls, spec: Any, manifold: Manifold, seed: int, t_final: float | None = None
+        cls,
+        spec: Any,
+        manifold: Manifold,
+        seed: int,
+        t_final: float | None = None,
+        constraints: Any = None,
     ) -> Domain:
         """The domain of ``spec.verification`` for ``seed`` (R3 box rules in :func:`r3_box`);
         ``t_final`` adds the time coordinate (moving constraints)."""
         vb = float(spec.verification.velocity_bound)
-        box = None if manifold_entry(manifold).compact else r3_box(spec)
+        box = None if manifold_entry(manifold).compact else r3_box(spec, manifold, constraints)
         d = manifold.cube_dim + manifold.dim + (t_final is not None)
         shift = np.random.default_rng([int(seed), 0x6765]).random(d)
         return cls(manifold, box, vb, shift, None if t_final is None else float(t_final))
@@ -145,34 +150,46 @@ class Domain:
         return "" if self.t_final is None else f", t uniform in [0, {self.t_final:g}]"
 
 
-def r3_box(spec) -> tuple[Array, Array]:
-    """The R3 sampling box: ``verification.position_bounds`` if given, else the bounding box of
-    the intersection of the fixed keep-inside balls; a :class:`UsageError` if there is neither.
+def r3_box(spec: Any, manifold: Manifold, constraints: Any = None) -> tuple[Array, Array]:
+    """The sampling box of a non-compact manifold: ``verification.position_bounds`` if given,
+    else the intersection of the boxes the fixed constraints bound (each shape's
+    :meth:`~geocbf_spec.shapes.Shape.sampling_box`: keep-inside balls and ellipsoids,
+    axis-aligned half-spaces); a :class:`UsageError` if a coordinate stays unbounded.
 
-    Other shapes (and moving balls) do not bound the box: a spec bounded only by them needs
-    ``verification.position_bounds``."""
+    ``constraints`` is the built :class:`~geocbf_spec.rows.ConstraintSet` (built from the spec
+    when None)."""
     pb = spec.verification.position_bounds
     if pb is not None:
         return np.asarray(pb.lower, dtype=float), np.asarray(pb.upper, dtype=float)
-    lo = np.full(3, -np.inf)
-    hi = np.full(3, np.inf)
-    for c in spec.constraints:
-        fixed_ball = getattr(c, "shape", "ball") == "ball" and not hasattr(c.center, "kind")
-        if fixed_ball and c.keep == "inside":
-            ctr = np.asarray(c.center, dtype=float)
-            r = float(np.sqrt(2.0 * c.b))
-            lo = np.maximum(lo, ctr - r)
-            hi = np.minimum(hi, ctr + r)
-    if not np.isfinite(lo).all():
+    if constraints is None:
+        from ..build import build_constraints  # verify may import build; build never imports us
+
+        constraints = build_constraints(spec, manifold)
+    n = int(np.prod(manifold.point_shape))
+    lo = np.full(n, -np.inf)
+    hi = np.full(n, np.inf)
+    for blk in constraints.blocks:
+        box = blk.shape.sampling_box(manifold)
+        if box is not None:
+            lo = np.maximum(lo, box[0])
+            hi = np.minimum(hi, box[1])
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        free = [
+            a
+            for a, lo_k, hi_k in zip("xyz", lo, hi, strict=False)
+            if not (np.isfinite(lo_k) and np.isfinite(hi_k))
+        ]
         raise UsageError(
-            "verification.position_bounds: R3 is unbounded and no fixed keep-inside ball bounds "
-            "q (other shapes and moving balls do not bound the sampling box); set "
-            "verification.position_bounds: {lower: [..], upper: [..]} in the spec"
+            f"verification.position_bounds: R3 is unbounded and the constraints do not bound "
+            f"{', '.join(free)} on both sides (fixed keep-inside balls and ellipsoids and "
+            "axis-aligned half-spaces bound the sampling box; other shapes and moving "
+            "constraints do not); set verification.position_bounds: {lower: [..], upper: [..]} "
+            "in the spec"
         )
     if not (hi > lo).all():
         raise UsageError(
-            "verification: the fixed keep-inside balls do not intersect, the safe set is empty; "
-            "check the constraints or set verification.position_bounds"
+            "verification: the constraints that bound the sampling box do not intersect, the "
+            "safe set is empty; check the constraints or set verification.position_bounds"
         )
     return lo, hi
 
