@@ -60,11 +60,30 @@ def campaign_reports():
 # -------------------------------------------------------------------- fixed balls: unchanged
 @pytest.mark.parametrize("path", SPECS, ids=[p.stem for p in SPECS])
 def test_example_spec_reports_are_unchanged(path):
-    """Byte for byte (timings and the version-dependent run key aside) what main's verify wrote
-    before verify went through the shape blocks."""
+    """What main's verify wrote before verify went through the shape blocks (timings and the
+    version-dependent run key aside): the same keys, strings, counts and verdicts, and floats to
+    1e-9 relative. On the tested pins the text is identical; at the lowest supported numpy/scipy
+    a float of a counterexample's state differs in its 12th digit (measured in CI)."""
     rep = verify_spec(gc.load_spec(str(path)), **GOLDEN_SETTINGS)
-    got = json.dumps(_strip(rep.data), indent=1) + "\n"
-    assert got == (GOLDEN / f"{path.stem}.json").read_text()
+    got = json.loads(json.dumps(_strip(rep.data)))
+    want = json.loads((GOLDEN / f"{path.stem}.json").read_text())
+    _same(got, want, "report")
+
+
+def _same(a, b, where):
+    if isinstance(b, float) or isinstance(a, float):
+        assert isinstance(a, int | float) and isinstance(b, int | float), where
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12), (where, a, b)
+    elif isinstance(b, dict):
+        assert isinstance(a, dict) and list(a) == list(b), (where, list(a), list(b))
+        for k in b:
+            _same(a[k], b[k], f"{where}.{k}")
+    elif isinstance(b, list):
+        assert isinstance(a, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, (where, a, b)
 
 
 def test_fixed_ball_reports_have_no_shape_fields():
