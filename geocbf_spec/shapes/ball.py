@@ -442,18 +442,10 @@ def _check_motion(man: Manifold, motion: tuple[Any, ...]) -> None:
 
 
 def _unit_tangent(man: Manifold, p: Array, U: Array) -> Array:
-    """Unit tangent vectors at ``p`` from ``U`` (``(m, >= dim - 1)`` in ``[0, 1)``): an angle on a
-    2-D manifold, a uniform direction on a 3-D one (in ``man.tangent_basis``)."""
-    E = man.tangent_basis(p)  # (..., dim, n)
-    if man.dim == 2:
-        ang = 2.0 * np.pi * U[..., 0]
-        c = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-    else:
-        z = 2.0 * U[..., 0] - 1.0
-        ang = 2.0 * np.pi * U[..., 1]
-        s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-        c = np.stack([s * np.cos(ang), s * np.sin(ang), z], axis=-1)
-    return np.einsum("...k,...kj->...j", c, E)
+    """Unit tangent vectors at ``p`` from ``U`` (``(m, >= dim - 1)`` in ``[0, 1)``): the
+    direction part of :meth:`Manifold.tangent_from_cube` (its radius coordinate set to 1)."""
+    U = np.asarray(U, dtype=float)[..., : man.dim - 1]
+    return man.tangent_from_cube(p, np.concatenate([np.ones((*U.shape[:-1], 1)), U], -1), 1.0)
 
 
 def _component_sampler(ball: Ball, man: Manifold, i: int, u0: float, cube: int) -> Any:
