@@ -412,6 +412,12 @@ class Controller:
             "available)"
         )
 
+    def compiled_loop(self) -> Any:
+        """The compiled closed loop :func:`geocbf_spec.simulate` runs on
+        (:class:`geocbf_spec.fast.simloop.SimLoop`), or None: it runs its Python loop (no
+        compiled step, a user-made reference, a QP kind off DAQP's C path)."""
+        return self._fast.sim_loop() if self._fast is not None else None
+
     def feedback_pd(self, rows: Rows, q: np.ndarray) -> np.ndarray:
         """Geometric PD feedback ``v_pd`` at the rows' tracking errors."""
         return pd_feedback(self.manifold, q, rows.e_q, rows.e_v, self.kp, self.kd)

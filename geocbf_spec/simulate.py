@@ -201,6 +201,82 @@ def run_options(
     return max(1, round(period / dt))
 
 
+_CHUNK = 4096
+"""Steps per call of the compiled loop (its records and events are allocated per call)."""
+
+
+def _compiled_loop(ctrl: Controller, project: bool) -> Any:
+    """The compiled loop for this run (``Controller.compiled_loop``), or None: re-projection
+    (``project``) and a subclass overriding what the loop below calls run the Python loop."""
+    cls = type(ctrl)
+    if project or any(
+        getattr(cls, name) is not getattr(Controller, name)
+        for name in ("step", "acceleration", "reference_at", "compiled_loop")
+    ):
+        return None
+    return ctrl.compiled_loop()
+
+
+def _next_progress(k: int, n_steps: int, nxt: float) -> int:
+    """The first step ``>= k`` after which the loop calls ``progress`` (``k/n_steps >= nxt``)."""
+    kp = max(k, math.ceil(nxt * n_steps))
+    while kp > k and (kp - 1) / n_steps >= nxt:
+        kp -= 1
+    while kp / n_steps < nxt:
+        kp += 1
+    return kp
+
+
+def _list_part(rec: dict[str, list], l: int) -> dict[str, Any]:
+    """The rows recorded by the Python loop as arrays (the lists emptied)."""
+    part: dict[str, Any] = {k: np.asarray(v) for k, v in rec.items() if k != "status"}
+    part["g"] = part["g"].reshape(len(rec["t"]), l)
+    part["h"] = part["h"].reshape(len(rec["t"]), l)
+    part["status"] = list(rec["status"])
+    for v in rec.values():
+        v.clear()
+    return part
+
+
+def _chunk_part(chunk: dict[str, np.ndarray], man: Any) -> dict[str, Any]:
+    """A compiled chunk's records in the Python loop's form (tracking error from them)."""
+    from .fast.simloop import STATUS_NAMES
+
+    m = len(chunk["t"])
+    q = chunk["q"].reshape(m, *man.point_shape)
+    qref = chunk["qref"].reshape(m, *man.point_shape)
+    part: dict[str, Any] = {k: chunk[k] for k in ("t", "v", "u", "V", "g", "h", "delta")}
+    part.update(
+        q=q,
+        qref=qref,
+        trk=np.asarray(man.distance(q, qref), dtype=float),
+        merr=chunk["merr"],
+        time=chunk["time"],
+        status=[STATUS_NAMES[c] for c in chunk["status"].tolist()],
+    )
+    return part
+
+
+def _chunk_events(
+    ev_i: np.ndarray, ev_f: np.ndarray, dt: float, last_status: str, names: tuple[str, ...]
+) -> list[dict[str, Any]]:
+    """A compiled chunk's events, worded as the loop below words them (``last_status``: the
+    status before the chunk, for a change from one the compiled loop has no code for)."""
+    from .fast.simloop import EV_STATUS, STATUS_NAMES
+
+    out: list[dict[str, Any]] = []
+    for e, (k, kind, a, b) in enumerate(ev_i.tolist()):
+        if kind == EV_STATUS:
+            old = last_status if a < 0 else STATUS_NAMES[a]
+            out.append({"t": k * dt, "kind": "qp_status", "detail": f"{old} -> {STATUS_NAMES[b]}"})
+        else:
+            g = float(ev_f[e])
+            out.append(
+                {"t": k * dt, "kind": "safety_violation", "detail": f"{names[a]}: g = {g:.3g}"}
+            )
+    return out
+
+
 def simulate(
     ctrl: Controller,
     *,
@@ -317,7 +393,57 @@ def simulate(
         rec["time"].append(r.solve_time)
         rec["qref"].append(ref.p)
 
-    for k in range(n_steps + 1):
+    # The compiled loop (geocbf_spec.fast.simloop) runs the steps it can conclude exactly as
+    # below; a step it hands back (a stop, a point of D, a solve it does not accept) runs here.
+    loop = _compiled_loop(ctrl, project)
+    parts: list[dict[str, np.ndarray]] = []  # the compiled chunks' records, in order
+    if loop is not None:
+        from .fast import simloop
+
+        xf, yf, uf = np.zeros(9), np.zeros(3), np.zeros(3)
+        st = np.zeros(simloop.ST_SIZE, dtype=np.int64)
+        tols = (float(ctrl.tol.diverged_manifold), float(ctrl.tol.diverged_speed))
+        chunk_len = _CHUNK  # shrinks while steps are handed back, so that stays cheap
+    k = 0
+    while k <= n_steps:
+        if loop is not None:
+            xf[: x.size] = x.ravel()
+            yf[:] = y
+            st[simloop.ST_LAST] = (
+                simloop.STATUS_NAMES.index(last_status)
+                if last_status in simloop.STATUS_NAMES
+                else -1
+            )
+            st[simloop.ST_HAS_HOLD] = u_hold is not None
+            if u_hold is not None:
+                uf[:] = u_hold
+            k_end = min(n_steps + 1, k + chunk_len)
+            k_prog = _next_progress(k, n_steps, next_progress) if progress is not None else None
+            if k_prog is not None and k_prog < n_steps:
+                k_end = min(k_end, k_prog + 1)
+            k_back, chunk, ev_i, ev_f, code = loop.run(
+                k, k_end, n_steps, dt, hold or 0, record_every, tols, xf, yf, uf, st, violated
+            )
+            x, y = xf[: x.size].reshape(x.shape).copy(), yf.copy()
+            if len(chunk["t"]):
+                if rec["t"]:  # rows recorded here since the last chunk come first
+                    parts.append(_list_part(rec, ctrl.constraints.size))
+                parts.append(_chunk_part(chunk, man))
+            events += _chunk_events(ev_i, ev_f, dt, last_status, ctrl.constraints.names)
+            if st[simloop.ST_LAST] >= 0:
+                last_status = simloop.STATUS_NAMES[st[simloop.ST_LAST]]
+            if st[simloop.ST_HAS_HOLD]:
+                u_hold = uf.copy()
+            if code == simloop.RUN_DONE:
+                break
+            chunk_len = min(_CHUNK, 2 * chunk_len) if k_back > k else max(1, chunk_len // 16)
+            k = k_back
+            if code == simloop.CHUNK_DONE:
+                if k_prog is not None and k == k_prog + 1 and k_prog < n_steps:
+                    progress(k_prog / n_steps)  # type: ignore[misc]
+                    next_progress += 0.01
+                continue
+            # HAND_BACK: step k runs here
         t = k * dt
         q, v = man.from_flow(x, y)
         # The integrated state is validated every step: divergence stops the run, data kept.
@@ -380,8 +506,17 @@ def simulate(
         if progress is not None and k / n_steps >= next_progress:
             progress(k / n_steps)
             next_progress += 0.01
+        k += 1
 
     l = ctrl.constraints.size
+    if parts:  # some steps ran compiled: their chunks and the rows recorded here, in order
+        if rec["t"]:
+            parts.append(_list_part(rec, l))
+        cols: dict[str, Any] = {
+            k: np.concatenate([p[k] for p in parts]) for k in rec if k != "status"
+        }
+        cols["status"] = [s for p in parts for s in p["status"]]
+        rec = cols
     return SimResult(
         controller=ctrl.kind,
         t=np.asarray(rec["t"]),

@@ -20,6 +20,7 @@ import geocbf_spec.fast as fast_mod
 from geocbf_spec.build import initial_state
 from geocbf_spec.errors import StateError
 from geocbf_spec.fast import kernels as K
+from geocbf_spec.fast import simloop
 from geocbf_spec.manifolds import R3, S2, SO3
 from geocbf_spec.reference import ReferenceTrajectory, make_reference
 from geocbf_spec.rows import Rows
@@ -373,7 +374,11 @@ def test_clean_closed_loops_never_leave_the_compiled_path(base, kind):
 
     fs.run = counting
     q0, v0 = initial_state(base.spec)
-    gc.simulate(ctrl, t_final=0.3, dt=1e-3, q0=q0, v0=v0)
+    simloop.ENABLED[0] = False  # the Python loop: every stage through ``step`` (the compiled
+    try:  # loop's hand-backs: tests/test_sim_loop.py)
+        gc.simulate(ctrl, t_final=0.3, dt=1e-3, q0=q0, v0=v0)
+    finally:
+        simloop.ENABLED[0] = True
     assert served[0] > 1000
     qp_rows = kind in ("clf_cbf_qp", "safety_filter")
     for t, q, v in declined:  # the initial attitude of so3_rigid_body_cones lies on D

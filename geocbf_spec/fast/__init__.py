@@ -49,7 +49,8 @@ def _manifold_params(man: Manifold) -> tuple[int, np.ndarray] | None:
     if type(man) is S2:
         return K.S2, np.array([man.mass, man.length, man.gravity], dtype=float)
     if type(man) is SO3:
-        return K.SO3, np.concatenate([man.J.ravel(), man.J_inv.ravel(), man.mgrho])
+        flow = [1.0 if man.lie_group_flow else 0.0]  # kernels.MP_LIE_FLOW
+        return K.SO3, np.concatenate([man.J.ravel(), man.J_inv.ravel(), man.mgrho, flow])
     return None
 
 
@@ -292,6 +293,21 @@ class FastStep:
         self._qp_kernel = F.qp_step
         self._handoff = F.HANDOFF
         self.c_path = True
+
+    def sim_loop(self) -> Any:
+        """The compiled closed loop of :func:`geocbf_spec.simulate` on this step
+        (:class:`.simloop.SimLoop`), or None where it does not apply: a user-made reference
+        (sampled in Python), a QP kind off the C path, no compiled loop here."""
+        from . import simloop
+
+        if not (simloop.AVAILABLE and simloop.ENABLED[0]) or self.given:
+            return None
+        if not self.closed_form and not (self.c_path and self.backend.solves_through_daqp()):
+            return None
+        loop = self.__dict__.get("_sim_loop")
+        if loop is None:
+            loop = self._sim_loop = simloop.SimLoop(self)
+        return loop
 
     def reference_sample(self, t: float) -> Reference | None:
         """The compiled reference sample at ``t`` (None for a user-made reference)."""

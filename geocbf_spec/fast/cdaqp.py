@@ -240,6 +240,12 @@ def check(symbols: Any = None) -> tuple[dict[str, int] | None, str]:
     """
     if not _NUMBA:
         return None, "numba is not installed"
+    from numba import config
+
+    if getattr(
+        config, "DISABLE_JIT", False
+    ):  # the C call is an intrinsic: it has no plain-Python form
+        return None, "numba's JIT is disabled (NUMBA_DISABLE_JIT)"
     try:
         import daqp
 

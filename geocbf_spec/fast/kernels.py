@@ -706,10 +706,84 @@ def accel_kernel(q_in, v_in, u, ip, mp):  # type: ignore[no-untyped-def]
     mc = ip[IP_MANIFOLD]
     q = _point(q_in, 0, mc)
     xi = (v_in[0], v_in[1], v_in[2])
-    a = _add(_drift(mc, mp, q, xi), _mv(_input(mc, mp, q)[0], (u[0], u[1], u[2])))
+    a = _accel(mc, mp, q, xi, (u[0], u[1], u[2]))
     out = np.empty(3)
     out[0], out[1], out[2] = a
     return out
+
+
+@njit(cache=True)
+def _accel(mc, mp, q, xi, u):  # type: ignore[no-untyped-def]
+    """``a0(q, xi) + B(q) u`` as a 3-tuple (``accel_kernel``, the simulator's stages)."""
+    return _add(_drift(mc, mp, q, xi), _mv(_input(mc, mp, q)[0], u))
+
+
+# ---------------------------------------------------------------------- closed-loop flow
+# The structure-preserving flow form ``(x, y)`` the simulator integrates (MATH.md section 5;
+# ``Manifold.to_flow`` ... ``flow_dexpinv``, ``integrate.rk4_step``): ``x`` a point (9-tuple,
+# ``_point`` layout), ``y`` a 3-tuple; an ``x`` increment is a 9-tuple (on SO3 with the
+# Lie-group flow, its first three entries are the body-frame increment theta).
+MP_LIE_FLOW = 21
+"""Index in SO3's ``mp`` of its ``lie_group_flow`` flag (1.0: RKMK4, 0.0: nine-entry RK4)."""
+
+
+@njit(cache=True)
+def _lie_flow(mc, mp):  # type: ignore[no-untyped-def]
+    return mc == SO3 and mp[MP_LIE_FLOW] != 0.0
+
+
+@njit(cache=True)
+def _from_flow(mc, x, y):  # type: ignore[no-untyped-def]
+    """``(q, xi)`` of a flow state (``Manifold.from_flow``): S2 carries ``w = q x v``."""
+    if mc == S2:
+        return x, _cross(y, x)
+    return x, y
+
+
+@njit(cache=True)
+def _flow(mc, lie, x, y, a):  # type: ignore[no-untyped-def]
+    """``(dx, dy)`` of the flow form under the acceleration ``a`` (``Manifold.flow``)."""
+    if mc == S2:
+        return _pad(_cross(y, x)), _cross(x, a)
+    if mc == SO3 and not lie:
+        return _mm(x, _hat(y)), a
+    return _pad(y), a
+
+
+@njit(cache=True)
+def _flow_update(lie, x, dx, small):  # type: ignore[no-untyped-def]
+    """``x`` moved by ``dx`` (``Manifold.flow_update``): ``x exp(hat(theta))`` on the group."""
+    if lie:
+        return _mm(x, _exp_so3(dx, small))
+    return (x[0] + dx[0], x[1] + dx[1], x[2] + dx[2], x[3] + dx[3], x[4] + dx[4],
+            x[5] + dx[5], x[6] + dx[6], x[7] + dx[7], x[8] + dx[8])  # fmt: skip
+
+
+@njit(cache=True)
+def _flow_dexpinv(lie, th, k):  # type: ignore[no-untyped-def]
+    """``Manifold.flow_dexpinv``: the RKMK correction on the group, else the identity."""
+    if not lie:
+        return k
+    tk = _cross(th, k)
+    c = _cross(th, tk)
+    return _pad((k[0] + 0.5 * tk[0] + c[0] / 12.0, k[1] + 0.5 * tk[1] + c[1] / 12.0,
+                 k[2] + 0.5 * tk[2] + c[2] / 12.0))  # fmt: skip
+
+
+@njit(cache=True)
+def _scale9(s, a):  # type: ignore[no-untyped-def]
+    return (s * a[0], s * a[1], s * a[2], s * a[3], s * a[4], s * a[5], s * a[6], s * a[7],
+            s * a[8])  # fmt: skip
+
+
+@njit(cache=True)
+def flow_residual(mc, x, y):  # type: ignore[no-untyped-def]
+    """``Manifold.flow_residual`` where the flow state is finite (inf where it is not): on S2
+    ``max(||x| - 1|, |x.w|)`` is ``_residual`` with ``w`` for ``xi``; on SO3 ``y`` does not
+    enter (the simulator stops on a non-finite state before it reads this)."""
+    if mc == SO3:
+        return _residual(mc, x, _Z3)
+    return _residual(mc, x, y)
 
 
 @njit(cache=True)
