@@ -59,6 +59,7 @@ nav:
       - Spec file: reference/spec.md
       - Command line: reference/cli.md
       - Verify report: reference/verify-report.md
+      - Compiled simulation loop: reference/compiled-loop.md
   - Python API:
       - api/index.md
       - Spec models: api/spec.md

@@ -376,14 +376,22 @@ def mixed_table(reps: int) -> None:
 
 
 def simulate_table() -> None:
-    """Per-RK4-step cost of simulate, C path on and off (Fig. 3 spec, 4 s at dt = 1e-3)."""
+    """Per-RK4-step cost of simulate (Fig. 3 spec, 4 s at dt = 1e-3): the compiled loop
+    (fast/simloop.py), the Python loop with the compiled step at each stage (C path on, off)."""
     import geocbf_spec.fast as fast_mod
+    from geocbf_spec.fast import simloop
 
     spec = gc.load_spec(ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml")
     q0, v0 = initial_state(spec)
     print("\nsimulate, per RK4 step (Fig. 3 spec, 4000 steps; microseconds)")
-    for label, on in (("C path", True), ("daqp.solve path", False)):
-        fast_mod._C_PATH[0] = on
+    rows = (
+        ("compiled loop", True, True),
+        ("Python loop, C path", False, True),
+        ("Python loop, daqp.solve", False, False),
+    )
+    for label, loop_on, c_on in rows:
+        fast_mod._C_PATH[0] = c_on
+        simloop.ENABLED[0] = loop_on
         try:
             ctrl = gc.compile_spec(spec)
             gc.simulate(ctrl, t_final=0.05, dt=1e-3, q0=q0, v0=v0)  # warm up
@@ -392,9 +400,45 @@ def simulate_table() -> None:
                 t0 = time.perf_counter()
                 run = gc.simulate(ctrl, t_final=4.0, dt=1e-3, q0=q0, v0=v0)
                 best = min(best, (time.perf_counter() - t0) / (len(run.t) - 1))
+            used = "compiled loop" if ctrl.compiled_loop() is not None else "Python loop"
         finally:
             fast_mod._C_PATH[0] = True
-        print(f"  {label:<18} {best * 1e6:8.1f}  (best of 3)")
+            simloop.ENABLED[0] = True
+        print(f"  {label:<24} {best * 1e6:8.1f}  (best of 3; {used})")
+
+
+def batch_table() -> None:
+    """step_batch throughput: the compiled loop over states against the numpy path (same run)."""
+    from geocbf_spec.batch import step_batch
+    from geocbf_spec.fast import simloop
+
+    print("\nstep_batch, states per second (random states, N = 20000; best of 3)")
+    for name in ("paper_fig3_spherical_pendulum", "so3_rigid_body_cones", "drone_room"):
+        spec = gc.load_spec(ROOT / "specs" / f"{name}.yaml")
+        for kind in ("clf_cbf_qp", "geometric_pd"):
+            ctrl = gc.compile_spec(spec, kind=kind)
+            man = ctrl.manifold
+            rng = np.random.default_rng(0)
+            Q = man.random_point(rng, 20000, box=(np.full(3, -4.0), np.full(3, 4.0)))
+            V = man.random_tangent(rng, Q, 3.0)
+            T = rng.uniform(0.0, 5.0, len(V))
+            rate = {}
+            for label, on in (("compiled", True), ("numpy", False)):
+                simloop.ENABLED[0] = on
+                try:
+                    step_batch(ctrl, T[:50], Q[:50], V[:50])  # warm up
+                    best = math.inf
+                    for _ in range(3):
+                        t0 = time.perf_counter()
+                        step_batch(ctrl, T, Q, V)
+                        best = min(best, time.perf_counter() - t0)
+                finally:
+                    simloop.ENABLED[0] = True
+                rate[label] = len(V) / best
+            print(
+                f"  {name[:24]:<24} {kind:<12} compiled {rate['compiled']:10.3g}  "
+                f"numpy {rate['numpy']:10.3g}  ({rate['compiled'] / rate['numpy']:.1f}x)"
+            )
 
 
 def main() -> None:
@@ -403,7 +447,15 @@ def main() -> None:
     ap.add_argument("--inputs-only", action="store_true", help="only table 3 (input forms)")
     ap.add_argument("--fused-only", action="store_true", help="only the issue 17 tables")
     ap.add_argument("--mixed-only", action="store_true", help="only the issue 13 table")
+    ap.add_argument("--simulate-only", action="store_true", help="only simulate per RK4 step")
+    ap.add_argument("--batch-only", action="store_true", help="only step_batch throughput")
     args = ap.parse_args()
+    if args.simulate_only:
+        simulate_table()
+        return
+    if args.batch_only:
+        batch_table()
+        return
     reps = 3 if args.quick else 10
     if args.mixed_only:
         mixed_table(reps)

@@ -1,9 +1,12 @@
 """The control law and the closed loop over a batch of N states (leading batch axis).
 
 * :func:`step_batch` is :meth:`Controller.step <geocbf_spec.controller.Controller.step>` for N
-  states at once: the rows in one batched :func:`~geocbf_spec.rows.evaluate_rows` call, the
-  closed-form laws (geometric_pd, clf_min_norm, bounds clipping) vectorised, and the QP kinds
-  solved per state in a tight loop over the controller's own backend. Both paths use the same
+  states at once. Where the controller has a compiled loop (:meth:`Controller.compiled_loop`),
+  one compiled call runs the compiled step at every state (``fast.simloop.step_many``: the same
+  kernel as ``step``, bit for bit); the states it does not conclude, and every state otherwise,
+  take the numpy path: the rows in one batched :func:`~geocbf_spec.rows.evaluate_rows` call,
+  the closed-form laws (geometric_pd, clf_min_norm, bounds clipping) vectorised, and the QP
+  kinds solved per state in a tight loop over the controller's own backend. Both use the same
   law pieces (:meth:`Controller.qp_inputs`, :meth:`Controller.closed_form`,
   :func:`~geocbf_spec.controller.closed_form_status`): same semantics, statuses and fallbacks.
 * :func:`simulate_many` integrates N initial states at once with the same RK4 (RKMK4 on SO3)
@@ -28,6 +31,9 @@ from numpy.typing import NDArray
 from .compiler import QPData
 from .controller import Controller, as_real_array, as_time, closed_form_status, validate_states
 from .errors import StateError
+from .fast.kernels import OUT_DELTA as K_OUT_DELTA
+from .fast.kernels import OUT_FB as K_OUT_FB
+from .fast.kernels import OUT_FEASIBLE as K_OUT_FEASIBLE
 from .integrate import rk4_step
 from .manifolds import matvec
 from .rows import Rows, evaluate_rows
@@ -133,6 +139,27 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
             f"step_batch: t: expected one finite time or {V.shape[0]} of them, got "
             f"{'shape ' + str(tt.shape) if tt.shape != V.shape[:1] else 'non-finite times'}"
         )
+    loop = _compiled_batch(ctrl)
+    if loop is not None and V.shape[0]:
+        u, fb, delta, status, active, feasible, rows = _compiled_step_batch(ctrl, loop, tt, Q, V)
+    else:
+        u, fb, delta, status, active, feasible, rows = _numpy_step_batch(ctrl, tt, Q, V, ref)
+    finite = np.isfinite(u).all(axis=-1)
+    return BatchStep(
+        u=u,
+        v=fb,
+        delta=delta,
+        status=status,
+        active=active,
+        feasible=np.asarray(feasible, dtype=bool),
+        finite=finite,
+        solve_time=time.perf_counter() - t0,
+        rows=rows,
+    )
+
+
+def _numpy_step_batch(ctrl: Controller, tt: Any, Q: Array, V: Array, ref: Any) -> tuple[Any, ...]:
+    """The batched law on the numpy path: ``(u, fb, delta, status, active, feasible, rows)``."""
     N = V.shape[0]
     l = ctrl.constraints.size
     with np.errstate(all="ignore"):
@@ -171,18 +198,59 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
                 if with_active:
                     active[i] = res.active
         u = u_ff + fb
-    finite = np.isfinite(u).all(axis=-1)
-    return BatchStep(
-        u=u,
-        v=fb,
-        delta=delta,
-        status=status,
-        active=active,
-        feasible=np.asarray(feasible, dtype=bool),
-        finite=finite,
-        solve_time=time.perf_counter() - t0,
-        rows=rows,
-    )
+    return u, fb, delta, status, active, feasible, rows
+
+
+_LAW_CALLS = {n: getattr(Controller, n) for n in ("qp_inputs", "closed_form", "reference_at")}
+"""The law pieces the numpy batch calls, as shipped (a subclass or a patch: the numpy path)."""
+
+
+def _compiled_batch(ctrl: Controller) -> Any:
+    """The compiled loop over states (``Controller.compiled_loop``), or None: a subclass or a
+    patch replacing a law piece ``step_batch`` calls keeps the numpy path."""
+    cls = type(ctrl)
+    if any(getattr(cls, n) is not f for n, f in _LAW_CALLS.items()):
+        return None
+    return ctrl.compiled_loop()
+
+
+def _compiled_step_batch(
+    ctrl: Controller, loop: Any, tt: Any, Q: Array, V: Array
+) -> tuple[Any, ...]:
+    """The compiled step at each state (:meth:`geocbf_spec.fast.simloop.SimLoop.step_many`);
+    the states it does not conclude (a point of D, non-finite data, a solve it does not
+    accept) on the numpy path, as ``Controller.step`` does."""
+    from .fast.simloop import STATUS_NAMES
+
+    N = V.shape[0]
+    T = np.empty(N)
+    T[:] = tt
+    Qf = np.ascontiguousarray(Q, dtype=float).reshape(N, -1)
+    Vf = np.ascontiguousarray(V, dtype=float)
+    OUT, ACT, codes = loop.step_many(T, Qf, Vf)
+    fields = loop.rows_of(OUT)
+    fb = np.ascontiguousarray(OUT[:, K_OUT_FB : K_OUT_FB + 3])
+    u = fields["u_ff"] + fb
+    qp = ctrl.qp_backend is not None
+    delta = OUT[:, K_OUT_DELTA].copy() if qp else np.zeros(N)
+    feasible = OUT[:, K_OUT_FEASIBLE] != 0.0
+    names = np.array(STATUS_NAMES, dtype=object)
+    status = names[np.maximum(codes, 0)]
+    active = np.zeros((N, ctrl.constraints.size), dtype=bool)
+    if qp and ctrl.kind != "clf_qp":
+        active[:] = ACT
+    miss = np.flatnonzero(codes < 0)
+    if miss.size:
+        t_miss = tt if np.ndim(tt) == 0 else tt[miss]
+        ref = ctrl.reference_at(t_miss) if np.ndim(tt) == 0 else ctrl.reference(t_miss)
+        mu, mfb, mdelta, mstatus, mactive, mfeas, mrows = _numpy_step_batch(
+            ctrl, t_miss, Q[miss], V[miss], ref
+        )
+        u[miss], fb[miss], delta[miss], status[miss] = mu, mfb, mdelta, mstatus
+        active[miss], feasible[miss] = mactive, mfeas
+        for name, a in fields.items():
+            a[miss] = getattr(mrows, name)
+    return u, fb, delta, status, active, feasible, Rows(**fields)
 
 
 @dataclass

@@ -205,14 +205,15 @@ _CHUNK = 4096
 """Steps per call of the compiled loop (its records and events are allocated per call)."""
 
 
+_LOOP_CALLS = {n: getattr(Controller, n) for n in ("step", "acceleration", "reference_at")}
+"""What the Python loop calls, as shipped (a subclass or a patch replacing one: that loop)."""
+
+
 def _compiled_loop(ctrl: Controller, project: bool) -> Any:
     """The compiled loop for this run (``Controller.compiled_loop``), or None: re-projection
-    (``project``) and a subclass overriding what the loop below calls run the Python loop."""
+    (``project``) and a subclass or patch replacing what the loop below calls run that loop."""
     cls = type(ctrl)
-    if project or any(
-        getattr(cls, name) is not getattr(Controller, name)
-        for name in ("step", "acceleration", "reference_at", "compiled_loop")
-    ):
+    if project or any(getattr(cls, n) is not f for n, f in _LOOP_CALLS.items()):
         return None
     return ctrl.compiled_loop()
 

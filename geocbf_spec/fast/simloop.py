@@ -1,4 +1,4 @@
-"""The simulator's closed loop in compiled code: RK4 steps with the compiled step at every stage.
+"""Compiled loops around the compiled step: the simulator's RK4 loop and a batch of states.
 
 :func:`run_chunk` advances :func:`geocbf_spec.simulate`'s loop over a range of steps without a
 Python round trip: at each step it checks the integrated state (finite, on the manifold, not
@@ -13,6 +13,10 @@ fails a divergence check, or at which any stage's compiled step declines or hand
 of D, non-finite data, a solve the compiled acceptance does not pass), is returned to the
 caller untouched (:data:`HAND_BACK`), and ``simulate`` runs that step on its Python path, which
 owns every stop message, status and fallback.
+
+:func:`step_many` runs the compiled step at N states for :func:`geocbf_spec.batch.step_batch`
+(the same kernel as ``Controller.step``); a state it does not conclude is marked, and the batch
+takes the numpy path for it.
 """
 
 from __future__ import annotations
@@ -27,7 +31,10 @@ from . import fused as F
 from . import kernels as K
 from .kernels import njit
 
-__all__ = ["CHUNK_DONE", "HAND_BACK", "RUN_DONE", "STATUS_NAMES", "now_ns", "run_chunk"]
+__all__ = [
+    "CHUNK_DONE", "HAND_BACK", "RUN_DONE", "STATUS_NAMES", "SimLoop", "now_ns", "run_chunk",
+    "step_many",
+]  # fmt: skip
 
 CHUNK_DONE, RUN_DONE, HAND_BACK = 0, 1, 2
 """Return codes of :func:`run_chunk`: the chunk's steps are done; the last step (``n_steps``)
@@ -283,6 +290,24 @@ def run_chunk(  # type: ignore[no-untyped-def]
     return k, j, ne, CHUNK_DONE
 
 
+@njit(cache=True)
+def step_many(  # type: ignore[no-untyped-def]
+    T, Q, V, OUT, ACT, codes,
+    qp, ib, fb, qb, qc, lb, lc, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f, qs, vs,
+):  # fmt: skip
+    """The compiled step at N states (``batch.step_batch``): rows buffer ``OUT[i]``, active set
+    ``ACT[i]`` and ``codes[i]``, the status code (``STATUS_NAMES``) or -1 where the compiled
+    step does not conclude (the caller takes the numpy path for those states)."""
+    npt = Q.shape[1]
+    for i in range(Q.shape[0]):
+        for e in range(npt):
+            qs[e] = Q[i, e]
+        for e in range(3):
+            vs[e] = V[i, e]
+        codes[i] = _control(T[i], qs, vs, OUT[i], ACT[i], qp, ib, fb, qb, qc, lb, lc, ip, mp,
+                            rp, given, sc, spar, cpar, gp, A, b, f)  # fmt: skip
+
+
 def new_records(n: int, l: int, npt: int) -> dict[str, np.ndarray]:
     """Record arrays for ``n`` rows (``run_chunk``'s ``r_*``)."""
     return {
@@ -325,16 +350,55 @@ class SimLoop:
         self.l = l
         self.npt = 9 if fast.mcode == K.SO3 else 3
 
+    def step_many(
+        self, T: np.ndarray, Q: np.ndarray, V: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`step_many` at ``(T[i], Q[i], V[i])`` (float64; ``Q`` flat ``(N, 3 or 9)``):
+        ``(OUT (N, nout), ACT (N, l), codes (N,))``."""
+        self._clear_dropped()
+        N = Q.shape[0]
+        OUT = np.empty((N, self.fast.nout))
+        ACT = np.zeros((N, self.work[2].size), dtype=bool)
+        codes = np.empty(N, dtype=np.int64)
+        qs, vs = self.work[4], self.work[5]
+        step_many(T, Q, V, OUT, ACT, codes, *self.solve, *self.kern, qs, vs)
+        return OUT, ACT, codes
+
+    def rows_of(self, OUT: np.ndarray) -> dict[str, np.ndarray]:
+        """The batched :class:`~geocbf_spec.rows.Rows` fields of rows buffers ``OUT (N, nout)``
+        (fresh arrays, as ``evaluate_rows`` gives them)."""
+        l, N, o = self.l, OUT.shape[0], K.OUT_G
+
+        def cols(a: int, w: int) -> np.ndarray:
+            return np.ascontiguousarray(OUT[:, a : a + w])
+
+        return {
+            "V": OUT[:, K.OUT_V].copy(),
+            "psi0": cols(K.OUT_PSI0, 3),
+            "psi1": OUT[:, K.OUT_PSI1].copy(),
+            "u_ff": cols(K.OUT_UFF, 3),
+            "g": cols(o, l),
+            "h": cols(o + l, l),
+            "phi0": cols(o + 3 * l, 3 * l).reshape(N, l, 3),
+            "phi1": cols(o + 2 * l, l),
+            "e_q": cols(K.OUT_EQ, 3),
+            "e_v": cols(K.OUT_EV, 3),
+            "psi": OUT[:, K.OUT_PSI].copy(),
+        }
+
+    def _clear_dropped(self) -> None:
+        ws = getattr(self.fast, "ws", None)
+        if ws is not None and ws.any_dropped:  # a degenerate step's flags (as FastStep.run)
+            ws.dropped.fill(False)
+            ws.any_dropped = False
+
     def run(
         self, k0: int, k_end: int, n_steps: int, dt: float, hold: int, record_every: int,
         tols: tuple[float, float], x: np.ndarray, y: np.ndarray, u_hold: np.ndarray,
         st: np.ndarray, violated: np.ndarray,
     ) -> tuple[int, dict[str, np.ndarray], np.ndarray, np.ndarray, int]:  # fmt: skip
         """:func:`run_chunk` over ``k0 .. k_end - 1``: ``(k, records, ev_i, ev_f, code)``."""
-        ws = getattr(self.fast, "ws", None)
-        if ws is not None and ws.any_dropped:  # a degenerate step's flags (as FastStep.run)
-            ws.dropped.fill(False)
-            ws.any_dropped = False
+        self._clear_dropped()
         n = k_end - k0
         rec = new_records(n // record_every + 2, self.l, self.npt)
         ev_i = np.empty((n + self.l + 1, 4), dtype=np.int64)  # rows [:n_events] are written
