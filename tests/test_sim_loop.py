@@ -176,7 +176,7 @@ def test_where_the_compiled_loop_does_not_apply():
 @pytest.mark.parametrize("name", ["R3", "S2", "SO3", "SO3-lie"])
 @pytest.mark.parametrize("off", [0.0, 1e-3])
 def test_flow_kernels_equal_the_manifold_flow(name, off):
-    """``kernels._from_flow``, ``_flow``, ``_flow_update``, ``_flow_dexpinv``,
+    """``kernels.from_flow``, ``flow``, ``flow_update``, ``flow_dexpinv``,
     ``flow_residual`` against the manifold's numpy methods, on and off the manifold."""
     J = np.array([[0.9, 0.1, 0.05], [0.1, 1.2, -0.1], [0.05, -0.1, 1.6]])
     man = {
@@ -186,7 +186,7 @@ def test_flow_kernels_equal_the_manifold_flow(name, off):
         "SO3-lie": SO3(J, (0.2, -0.4, 1.1), lie_group_flow=True),
     }[name]
     mc, mp = fast_mod._manifold_params(man)
-    lie = K._lie_flow(mc, mp)
+    lie = K.lie_flow(mc, mp)
     assert lie == (name == "SO3-lie")
     rng = np.random.default_rng(11)
     Q = man.random_point(rng, 40, box=(np.full(3, -3.0), np.full(3, 3.0)))
@@ -198,20 +198,20 @@ def test_flow_kernels_equal_the_manifold_flow(name, off):
         xt, yt = _pad(x), tuple(y.tolist())
         a = rng.standard_normal(3)
         qq, vv = man.from_flow(x, y)
-        kq, kv = K._from_flow(mc, xt, yt)
+        kq, kv = K.from_flow(mc, xt, yt)
         np.testing.assert_allclose(np.array(kq)[: x.size], qq.ravel(), rtol=0, atol=1e-15)
         np.testing.assert_allclose(kv, vv, rtol=0, atol=1e-15)
         dx, dy = man.flow(x, y, a)
-        kdx, kdy = K._flow(mc, lie, xt, yt, tuple(a.tolist()))
+        kdx, kdy = K.flow(mc, lie, xt, yt, tuple(a.tolist()))
         np.testing.assert_allclose(np.array(kdx)[: dx.size], dx.ravel(), atol=1e-14, rtol=0)
         np.testing.assert_allclose(kdy, dy, atol=1e-14, rtol=0)
         th = 1e-2 * dx
         up = man.flow_update(x, th)
-        kup = K._flow_update(lie, xt, _pad(th), DEFAULT.small_angle)
+        kup = K.flow_update(lie, xt, _pad(th), DEFAULT.small_angle)
         np.testing.assert_allclose(np.array(kup)[: up.size], up.ravel(), atol=1e-14, rtol=0)
         k = rng.standard_normal(dx.shape)
         di = man.flow_dexpinv(th, k)
-        kdi = K._flow_dexpinv(lie, _pad(th), _pad(k))
+        kdi = K.flow_dexpinv(lie, _pad(th), _pad(k))
         np.testing.assert_allclose(np.array(kdi)[: di.size], di.ravel(), atol=1e-14, rtol=0)
         res = float(man.flow_residual(x, y))
         assert abs(K.flow_residual(mc, xt, yt) - res) <= 1e-14

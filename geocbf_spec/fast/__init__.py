@@ -309,6 +309,11 @@ class FastStep:
             loop = self._sim_loop = simloop.SimLoop(self)
         return loop
 
+    def c_arrays(self) -> tuple[np.ndarray, ...]:
+        """``(ib, fb, qb, qc, lb, lc)`` of :func:`.fused.qp_step` without the state check (the
+        C path only): what a compiled loop passes to it at each step."""
+        return (self._ib_nocheck, self._fb, *self._bufs)
+
     def reference_sample(self, t: float) -> Reference | None:
         """The compiled reference sample at ``t`` (None for a user-made reference)."""
         if self.given:

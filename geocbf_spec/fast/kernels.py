@@ -706,16 +706,21 @@ def accel_kernel(q_in, v_in, u, ip, mp):  # type: ignore[no-untyped-def]
     mc = ip[IP_MANIFOLD]
     q = _point(q_in, 0, mc)
     xi = (v_in[0], v_in[1], v_in[2])
-    a = _accel(mc, mp, q, xi, (u[0], u[1], u[2]))
+    a = accel(mc, mp, q, xi, (u[0], u[1], u[2]))
     out = np.empty(3)
     out[0], out[1], out[2] = a
     return out
 
 
 @njit(cache=True)
-def _accel(mc, mp, q, xi, u):  # type: ignore[no-untyped-def]
+def accel(mc, mp, q, xi, u):  # type: ignore[no-untyped-def]
     """``a0(q, xi) + B(q) u`` as a 3-tuple (``accel_kernel``, the simulator's stages)."""
     return _add(_drift(mc, mp, q, xi), _mv(_input(mc, mp, q)[0], u))
+
+
+mat9, dot3, add3, scale3 = _mat, _dot, _add, _scale
+"""Public names of the tuple helpers the compiled loops (``simloop``) use: a 9-tuple read from
+an array, the dot product, sum and scaling of 3-tuples."""
 
 
 # ---------------------------------------------------------------------- closed-loop flow
@@ -728,12 +733,12 @@ MP_LIE_FLOW = 21
 
 
 @njit(cache=True)
-def _lie_flow(mc, mp):  # type: ignore[no-untyped-def]
+def lie_flow(mc, mp):  # type: ignore[no-untyped-def]
     return mc == SO3 and mp[MP_LIE_FLOW] != 0.0
 
 
 @njit(cache=True)
-def _from_flow(mc, x, y):  # type: ignore[no-untyped-def]
+def from_flow(mc, x, y):  # type: ignore[no-untyped-def]
     """``(q, xi)`` of a flow state (``Manifold.from_flow``): S2 carries ``w = q x v``."""
     if mc == S2:
         return x, _cross(y, x)
@@ -741,7 +746,7 @@ def _from_flow(mc, x, y):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _flow(mc, lie, x, y, a):  # type: ignore[no-untyped-def]
+def flow(mc, lie, x, y, a):  # type: ignore[no-untyped-def]
     """``(dx, dy)`` of the flow form under the acceleration ``a`` (``Manifold.flow``)."""
     if mc == S2:
         return _pad(_cross(y, x)), _cross(x, a)
@@ -751,7 +756,7 @@ def _flow(mc, lie, x, y, a):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _flow_update(lie, x, dx, small):  # type: ignore[no-untyped-def]
+def flow_update(lie, x, dx, small):  # type: ignore[no-untyped-def]
     """``x`` moved by ``dx`` (``Manifold.flow_update``): ``x exp(hat(theta))`` on the group."""
     if lie:
         return _mm(x, _exp_so3(dx, small))
@@ -760,7 +765,7 @@ def _flow_update(lie, x, dx, small):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _flow_dexpinv(lie, th, k):  # type: ignore[no-untyped-def]
+def flow_dexpinv(lie, th, k):  # type: ignore[no-untyped-def]
     """``Manifold.flow_dexpinv``: the RKMK correction on the group, else the identity."""
     if not lie:
         return k
@@ -771,7 +776,7 @@ def _flow_dexpinv(lie, th, k):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _scale9(s, a):  # type: ignore[no-untyped-def]
+def scale9(s, a):  # type: ignore[no-untyped-def]
     return (s * a[0], s * a[1], s * a[2], s * a[3], s * a[4], s * a[5], s * a[6], s * a[7],
             s * a[8])  # fmt: skip
 

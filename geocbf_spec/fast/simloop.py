@@ -5,7 +5,7 @@ Python round trip: at each step it checks the integrated state (finite, on the m
 too fast), runs the compiled control step (:func:`.fused.qp_step` on the C path, or
 :func:`.kernels.step_kernel` for the closed-form laws), records what ``simulate`` records, and
 takes one step of the same Runge-Kutta-Munthe-Kaas scheme as :func:`geocbf_spec.integrate.rk4_step`
-on the manifold's flow form (``kernels._flow``, ``_flow_update``, ``_flow_dexpinv``), with the
+on the manifold's flow form (``kernels.flow``, ``flow_update``, ``flow_dexpinv``), with the
 compiled step at every stage (or the held input, under zero-order hold).
 
 It concludes only what it can conclude the same way as the Python loop: a step whose state
@@ -144,22 +144,22 @@ def run_chunk(  # type: ignore[no-untyped-def]
     """
     mc = ip[K.IP_MANIFOLD]
     l = ip[K.IP_L]
-    lie = K._lie_flow(mc, mp)
+    lie = K.lie_flow(mc, mp)
     small = gp[K.GP_SMALL_ANGLE]
     rc = ip[K.IP_REFERENCE]
     npt = 9 if mc == K.SO3 else 3
     h2 = 0.5 * dt
-    x = K._mat(x_in, 0)
+    x = K.mat9(x_in, 0)
     y = (y_in[0], y_in[1], y_in[2])
     j = 0
     ne = 0
     k = k0
     while k < k_end:
         t = k * dt
-        q, xi = K._from_flow(mc, x, y)
+        q, xi = K.from_flow(mc, x, y)
         # the integrated state's checks (simulate): the Python loop words a stop
         merr = K.flow_residual(mc, x, y)
-        if not (merr <= tol_manifold and math.sqrt(K._dot(xi, xi)) <= tol_speed):
+        if not (merr <= tol_manifold and math.sqrt(K.dot3(xi, xi)) <= tol_speed):
             return k, j, ne, HAND_BACK
         _put(qs, q, 9)
         _put(vs, xi, 3)
@@ -181,19 +181,19 @@ def run_chunk(  # type: ignore[no-untyped-def]
         last = k == n_steps
         if not last:
             # RK4 (RKMK4 on SO3) as integrate.rk4_step; the first stage reuses the step above
-            k1x, k1y = K._flow(mc, lie, x, y, K._accel(mc, mp, q, xi, uh if hold > 0 else u1))
+            k1x, k1y = K.flow(mc, lie, x, y, K.accel(mc, mp, q, xi, uh if hold > 0 else u1))
             a1, b1 = k1x, k1y
-            th = K._scale9(h2, a1)
-            xs = K._flow_update(lie, x, th, small)
-            ys = K._add(y, K._scale(h2, b1))
+            th = K.scale9(h2, a1)
+            xs = K.flow_update(lie, x, th, small)
+            ys = K.add3(y, K.scale3(h2, b1))
             ok = True
             sl = (a1, a1, a1)  # the stage slopes a2, a3, a4 (filled below)
             sb = (b1, b1, b1)
             for stage in range(3):
                 ts = t + (h2 if stage < 2 else dt)
-                qq, vv = K._from_flow(mc, xs, ys)
+                qq, vv = K.from_flow(mc, xs, ys)
                 if hold > 0:
-                    acc = K._accel(mc, mp, qq, vv, uh)
+                    acc = K.accel(mc, mp, qq, vv, uh)
                 else:
                     _put(qs, qq, 9)
                     _put(vs, vv, 3)
@@ -201,26 +201,26 @@ def run_chunk(  # type: ignore[no-untyped-def]
                                 given, sc, spar, cpar, gp, A, b, f) < 0:  # fmt: skip
                         ok = False
                         break
-                    acc = K._accel(
+                    acc = K.accel(
                         mc, mp, qq, vv, (out2[K.OUT_U], out2[K.OUT_U + 1], out2[K.OUT_U + 2])
                     )
-                ak, bk = K._flow(mc, lie, xs, ys, acc)
-                ak = K._flow_dexpinv(lie, th, ak)
+                ak, bk = K.flow(mc, lie, xs, ys, acc)
+                ak = K.flow_dexpinv(lie, th, ak)
                 if stage == 0:
                     sl = (ak, sl[1], sl[2])
                     sb = (bk, sb[1], sb[2])
-                    th = K._scale9(h2, ak)
-                    ys = K._add(y, K._scale(h2, bk))
+                    th = K.scale9(h2, ak)
+                    ys = K.add3(y, K.scale3(h2, bk))
                 elif stage == 1:
                     sl = (sl[0], ak, sl[2])
                     sb = (sb[0], bk, sb[2])
-                    th = K._scale9(dt, ak)
-                    ys = K._add(y, K._scale(dt, bk))
+                    th = K.scale9(dt, ak)
+                    ys = K.add3(y, K.scale3(dt, bk))
                 else:
                     sl = (sl[0], sl[1], ak)
                     sb = (sb[0], sb[1], bk)
                 if stage < 2:
-                    xs = K._flow_update(lie, x, th, small)
+                    xs = K.flow_update(lie, x, th, small)
             if not ok:
                 return k, j, ne, HAND_BACK
             a2, a3, a4 = sl
@@ -237,7 +237,7 @@ def run_chunk(  # type: ignore[no-untyped-def]
                 c6 * (a1[7] + 2.0 * a2[7] + 2.0 * a3[7] + a4[7]),
                 c6 * (a1[8] + 2.0 * a2[8] + 2.0 * a3[8] + a4[8]),
             )
-            x_new = K._flow_update(lie, x, dx, small)
+            x_new = K.flow_update(lie, x, dx, small)
             y_new = (
                 y[0] + c6 * (b1[0] + 2.0 * b2[0] + 2.0 * b3[0] + b4[0]),
                 y[1] + c6 * (b1[1] + 2.0 * b2[1] + 2.0 * b3[1] + b4[1]),
@@ -277,7 +277,7 @@ def run_chunk(  # type: ignore[no-untyped-def]
             r_delta[j] = out1[K.OUT_DELTA] if qp else 0.0
             r_merr[j] = merr
             r_time[j] = (c1 - c0) * 1e-9
-            p = K._reference(rc, rp, given, t, mc, small)[0]
+            p = K.reference_kernel(rc, rp, given, t, mc, small)[0]
             for e in range(npt):
                 r_qref[j, e] = p[e]
             j += 1
@@ -335,8 +335,7 @@ class SimLoop:
         l = fast.l
         u8 = np.zeros(0, dtype=np.uint8)
         if self.qp:
-            qb, qc, lb, lc = fast._bufs
-            self.solve = (True, fast._ib_nocheck, fast._fb, qb, qc, lb, lc)
+            self.solve = (True, *fast.c_arrays())
             n_act = fast.l_qp
         else:
             self.solve = (False, np.zeros(F.I_SIZE, dtype=np.int64), np.zeros(1), u8, u8, u8, u8)
@@ -361,7 +360,8 @@ class SimLoop:
         ACT = np.zeros((N, self.work[2].size), dtype=bool)
         codes = np.empty(N, dtype=np.int64)
         qs, vs = self.work[4], self.work[5]
-        step_many(T, Q, V, OUT, ACT, codes, *self.solve, *self.kern, qs, vs)
+        kernel: Any = step_many  # a numba dispatcher (its signature is the kernel's)
+        kernel(T, Q, V, OUT, ACT, codes, *self.solve, *self.kern, qs, vs)
         return OUT, ACT, codes
 
     def rows_of(self, OUT: np.ndarray) -> dict[str, np.ndarray]:
@@ -403,7 +403,8 @@ class SimLoop:
         rec = new_records(n // record_every + 2, self.l, self.npt)
         ev_i = np.empty((n + self.l + 1, 4), dtype=np.int64)  # rows [:n_events] are written
         ev_f = np.empty(n + self.l + 1)
-        k, j, ne, code = run_chunk(
+        kernel: Any = run_chunk  # a numba dispatcher (its signature is the kernel's)
+        k, j, ne, code = kernel(
             k0, k_end, n_steps, dt, hold, record_every, tols[0], tols[1],
             x, y, u_hold, st, violated, *self.solve, *self.kern, *self.work,
             rec["t"], rec["q"], rec["v"], rec["u"], rec["V"], rec["g"], rec["h"],
