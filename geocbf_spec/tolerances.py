@@ -58,3 +58,16 @@ class Tolerances:
 
 
 DEFAULT = Tolerances()
+
+# --- branch-and-bound certificate (geocbf verify --certify) ---
+CERTIFY_EPS_D = 0.05
+"""Radius (geodesic, configuration) of the neighbourhood N_eps(D) of D_CBF that ``--certify``
+may exclude (cells wholly inside it are not certified, and their volume is reported)."""
+CERTIFY_CELLS = 200_000
+"""Default cell budget of ``--certify`` (cells evaluated; ``--cells`` sets it)."""
+MAX_CERTIFY_CELLS = 100_000_000
+"""Largest ``--cells`` accepted."""
+CERTIFY_BATCH = 4096
+"""Cells evaluated per vectorised batch (bounds the working memory)."""
+CERTIFY_LARGEST = 5
+"""Largest undecided cells listed in an INCONCLUSIVE certificate."""

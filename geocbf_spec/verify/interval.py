@@ -1,0 +1,549 @@
+"""A small vectorised interval type that the production row code runs on unchanged.
+
+:class:`Interval` holds two float64 arrays ``lo <= hi`` of one shape. It implements numpy's
+``__array_ufunc__`` and ``__array_function__`` protocols for the operations the rows of
+:mod:`geocbf_spec.rows` use (arithmetic, ``square``, ``sqrt``, ``sin``, ``cos``, integer
+``power``, ``matmul``, ``vecdot``, ``matvec``, sums, stacking and reshaping), so
+``rows.cbf_rows``, the shapes' ``rows`` and the manifold primitives evaluate *enclosures* when
+given intervals: there is one copy of every formula.
+
+Soundness (the rounding argument)
+---------------------------------
+Every operation returns an interval that contains the exact real result for every choice of reals
+in the operands' intervals:
+
+* ``+``, ``-``, ``*``, ``/`` are computed on the endpoints (the extreme values of a bilinear or
+  monotone map are at the endpoints) in IEEE-754 binary64 with round-to-nearest. A correctly
+  rounded result ``fl(x)`` is the float nearest to ``x``, so no float lies strictly between
+  ``x`` and ``fl(x)``: ``x`` lies in ``[prev(fl(x)), next(fl(x))]``. One ``np.nextafter`` step
+  outward on each endpoint (``lo`` towards ``-inf``, ``hi`` towards ``+inf``) therefore encloses
+  the exact endpoint value -- whatever the binade, subnormals included.
+* ``sqrt`` is correctly rounded by IEEE 754 (section 5.4.1; numpy calls the C ``sqrt`` or the
+  SIMD ``sqrtpd``, both correctly rounded): one step would do; we take
+  :data:`SQRT_ULPS` = 2 steps as a margin against a non-conforming platform.
+* ``sin`` and ``cos`` are *not* correctly rounded in numpy: glibc documents at most 1-2 ulp and
+  numpy's SIMD (SVML) float64 kernels at most 4 ulp for moderate arguments. Their endpoint values
+  are widened by :data:`TRIG_ULPS` = 8 steps *and* by the absolute amount
+  :data:`TRIG_ABS` = 8 * 2**-53, which is at least 8 ulp of any value in ``[-1, 1]`` (so the
+  bound also holds where an implementation measures its error in ulps of the exact result, near
+  zeros of sin and cos). Arguments beyond :data:`TRIG_MAX_ARG` (where argument reduction
+  accuracy is not documented) give ``[-1, 1]``. Extrema are handled exactly: when an interval
+  may contain a maximiser ``pi/2 + 2 k pi`` of sin (or ``2 k pi`` of cos) the upper end is 1,
+  and likewise -1 for minimisers; the test "may contain" is made on the endpoints widened by
+  ``TRIG_ABS (1 + |x|)`` (a critical point near an endpoint counts as inside: sound, not tight).
+* Integer powers ``x**n`` use the monotone pieces (``|x|`` for even ``n``): the endpoint value is
+  a product of ``n - 1`` roundings, each within one float step of its exact operand, hence within
+  ``n`` steps; it is widened by ``n`` steps.
+* ``0 * inf`` (an unbounded interval times an exact zero) is 0; a NaN endpoint becomes
+  ``-inf``/``+inf``. A divisor interval that contains 0 gives ``[-inf, inf]``.
+* Sums are evaluated one addition at a time (each rounded outward), never by numpy's pairwise
+  reduction, whose error is not bounded by one step.
+
+What is not supported raises ``TypeError`` (``__array__``, ``float()``, ``bool()`` and every
+unlisted ufunc or array function refuse): a production path that would silently turn an
+interval into floats fails loudly, and :mod:`.certify` then reports "not certifiable here".
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.lib.mixins import NDArrayOperatorsMixin
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "SQRT_ULPS",
+    "TRIG_ABS",
+    "TRIG_MAX_ARG",
+    "TRIG_ULPS",
+    "Interval",
+    "as_interval",
+    "down",
+    "up",
+]
+
+SQRT_ULPS = 2
+"""Outward steps after ``sqrt`` (correctly rounded: 1 is enough; 2 as a margin)."""
+TRIG_ULPS = 8
+"""Outward steps after ``sin``/``cos`` (numpy documents at most 4 ulp)."""
+TRIG_ABS = 8.0 * 2.0**-53
+"""Absolute widening of ``sin``/``cos`` values (at least 8 ulp of any value in [-1, 1])."""
+TRIG_MAX_ARG = 2.0**20
+"""Beyond this ``|x|``, ``sin``/``cos`` enclose by ``[-1, 1]``."""
+
+
+def down(x: Any, k: int = 1) -> Array:
+    """``x`` moved ``k`` floats towards ``-inf`` (NaN becomes ``-inf``)."""
+    x = np.asarray(x, dtype=float)
+    for _ in range(k):
+        x = np.nextafter(x, -np.inf)
+    return np.where(np.isnan(x), -np.inf, x)
+
+
+def up(x: Any, k: int = 1) -> Array:
+    """``x`` moved ``k`` floats towards ``+inf`` (NaN becomes ``+inf``)."""
+    x = np.asarray(x, dtype=float)
+    for _ in range(k):
+        x = np.nextafter(x, np.inf)
+    return np.where(np.isnan(x), np.inf, x)
+
+
+class Interval(NDArrayOperatorsMixin):
+    """An array of closed intervals ``[lo, hi]`` (float64, any shape).
+
+    Parameters
+    ----------
+    lo, hi
+        Lower and upper ends (broadcast to one shape; ``hi`` defaults to ``lo``: exact points).
+        ``lo <= hi`` is the caller's promise (checked only by :meth:`valid`).
+    """
+
+    __slots__ = ("hi", "lo")
+    __array_priority__ = 1000.0
+
+    lo: Array
+    hi: Array
+
+    def __init__(self, lo: Any, hi: Any = None) -> None:
+        lo_a = np.asarray(lo, dtype=float)
+        hi_a = lo_a if hi is None else np.asarray(hi, dtype=float)
+        if lo_a.shape != hi_a.shape:
+            lo_a, hi_a = np.broadcast_arrays(lo_a, hi_a)
+        self.lo = lo_a
+        self.hi = hi_a
+
+    # ------------------------------------------------------------------ array-like surface
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Shape of the interval array."""
+        return self.lo.shape
+
+    @property
+    def ndim(self) -> int:
+        """Number of axes."""
+        return self.lo.ndim
+
+    @property
+    def size(self) -> int:
+        """Number of intervals."""
+        return self.lo.size
+
+    def __len__(self) -> int:
+        return len(self.lo)
+
+    def __repr__(self) -> str:
+        return f"Interval(lo={self.lo!r}, hi={self.hi!r})"
+
+    def __getitem__(self, key: Any) -> Interval:
+        return Interval(self.lo[key], self.hi[key])
+
+    def __array__(self, *args: Any, **kw: Any) -> Any:
+        raise TypeError("an Interval cannot be converted to a float array (not certifiable)")
+
+    def __float__(self) -> float:
+        raise TypeError("an Interval has no float value (not certifiable)")
+
+    def __bool__(self) -> bool:
+        raise TypeError("an Interval has no truth value (a branch on it is not certifiable)")
+
+    def __iter__(self) -> Any:
+        return (self[i] for i in range(len(self)))
+
+    def tolist(self) -> Any:
+        raise TypeError("an Interval has no list of floats (not certifiable)")
+
+    def reshape(self, *shape: Any) -> Interval:
+        """Reshape both ends."""
+        return Interval(self.lo.reshape(*shape), self.hi.reshape(*shape))
+
+    def swapaxes(self, a: int, b: int) -> Interval:
+        """Swap two axes of both ends."""
+        return Interval(self.lo.swapaxes(a, b), self.hi.swapaxes(a, b))
+
+    def transpose(self, *axes: Any) -> Interval:
+        """Transpose both ends."""
+        return Interval(self.lo.transpose(*axes), self.hi.transpose(*axes))
+
+    @property
+    def T(self) -> Interval:
+        """Transpose."""
+        return self.transpose()
+
+    def copy(self) -> Interval:
+        """Independent copy."""
+        return Interval(self.lo.copy(), self.hi.copy())
+
+    def sum(self, axis: Any = None, keepdims: bool = False) -> Interval:
+        """Sum over ``axis`` (an int, a tuple or None), one outward-rounded addition at a time."""
+        return _sum(self, axis, keepdims)
+
+    @property
+    def mid(self) -> Array:
+        """Midpoints (floats; not an enclosure of anything)."""
+        return 0.5 * self.lo + 0.5 * self.hi
+
+    @property
+    def width(self) -> Array:
+        """``hi - lo`` (rounded up)."""
+        return up(self.hi - self.lo)
+
+    def contains(self, x: Any) -> NDArray[np.bool_]:
+        """``lo <= x <= hi`` elementwise."""
+        x = np.asarray(x, dtype=float)
+        return (self.lo <= x) & (x <= self.hi)
+
+    def valid(self) -> bool:
+        """``lo <= hi`` everywhere (no NaN)."""
+        return bool(np.all(self.lo <= self.hi))
+
+    # ------------------------------------------------------------------ numpy protocols
+    def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
+        if method != "__call__" or kwargs.get("out") is not None:
+            return NotImplemented
+        fn = _UFUNCS.get(ufunc)
+        if fn is None:
+            return NotImplemented
+        extra = {k: v for k, v in kwargs.items() if k not in ("out",)}
+        if extra:
+            return NotImplemented
+        return fn(*inputs)
+
+    def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
+        fn = _FUNCTIONS.get(func)
+        if fn is None:
+            return NotImplemented
+        return fn(*args, **kwargs)
+
+
+def as_interval(x: Any) -> Interval:
+    """``x`` as an :class:`Interval` (a float array becomes exact points)."""
+    if isinstance(x, Interval):
+        return x
+    return Interval(np.asarray(x, dtype=float))
+
+
+def _out(lo: Any, hi: Any, k: int = 1) -> Interval:
+    return Interval(down(lo, k), up(hi, k))
+
+
+# ------------------------------------------------------------------ arithmetic
+def _add(a: Any, b: Any) -> Interval:
+    x, y = as_interval(a), as_interval(b)
+    return _out(x.lo + y.lo, x.hi + y.hi)
+
+
+def _sub(a: Any, b: Any) -> Interval:
+    x, y = as_interval(a), as_interval(b)
+    return _out(x.lo - y.hi, x.hi - y.lo)
+
+
+def _neg(a: Any) -> Interval:
+    x = as_interval(a)
+    return Interval(-x.hi, -x.lo)  # exact
+
+
+def _pos(a: Any) -> Interval:
+    return as_interval(a)
+
+
+def _products(x: Interval, y: Interval) -> tuple[Array, Array]:
+    with np.errstate(invalid="ignore"):
+        p = [x.lo * y.lo, x.lo * y.hi, x.hi * y.lo, x.hi * y.hi]
+    p = [np.where(np.isnan(v), 0.0, v) for v in p]  # 0 * inf = 0 (reals times 0)
+    return np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3])), np.maximum(
+        np.maximum(p[0], p[1]), np.maximum(p[2], p[3])
+    )
+
+
+def _mul(a: Any, b: Any) -> Interval:
+    x, y = as_interval(a), as_interval(b)
+    lo, hi = _products(x, y)
+    return _out(lo, hi)
+
+
+def _div(a: Any, b: Any) -> Interval:
+    x, y = as_interval(a), as_interval(b)
+    zero = (y.lo <= 0.0) & (y.hi >= 0.0)
+    ylo = np.where(zero, 1.0, y.lo)
+    yhi = np.where(zero, 1.0, y.hi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = [x.lo / ylo, x.lo / yhi, x.hi / ylo, x.hi / yhi]
+    q = [np.where(np.isnan(v), 0.0, v) for v in q]  # inf / inf never occurs: y finite nonzero
+    lo = np.minimum(np.minimum(q[0], q[1]), np.minimum(q[2], q[3]))
+    hi = np.maximum(np.maximum(q[0], q[1]), np.maximum(q[2], q[3]))
+    lo, hi = down(lo), up(hi)
+    # a non-negative numerator over [0, y_hi]: the quotient is at least x_lo / y_hi (or 0)
+    half = zero & (y.lo >= 0.0) & (x.lo >= 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        hlo = np.where(y.hi > 0.0, x.lo / np.where(y.hi > 0.0, y.hi, 1.0), 0.0)
+    lo = np.where(half, np.maximum(down(hlo), 0.0), np.where(zero, -np.inf, lo))
+    return Interval(lo, np.where(zero, np.inf, hi))
+
+
+def _pow_points(x: Array, n: int) -> Array:
+    out = np.ones_like(x)
+    for _ in range(n):
+        out = out * x
+    return out
+
+
+def _square(a: Any) -> Interval:
+    return _ipow(as_interval(a), 2)
+
+
+def _ipow(x: Interval, n: int) -> Interval:
+    if n == 0:
+        return Interval(np.ones(x.shape))
+    if n == 1:
+        return x
+    if n % 2:  # odd: monotone increasing
+        return _out(_pow_points(x.lo, n), _pow_points(x.hi, n), n)
+    alo, ahi = np.abs(x.lo), np.abs(x.hi)
+    has0 = (x.lo <= 0.0) & (x.hi >= 0.0)
+    mn = np.where(has0, 0.0, np.minimum(alo, ahi))
+    mx = np.maximum(alo, ahi)
+    return Interval(np.maximum(down(_pow_points(mn, n), n), 0.0), up(_pow_points(mx, n), n))
+
+
+def _power(a: Any, b: Any) -> Interval:
+    if isinstance(b, Interval):
+        raise TypeError("Interval ** Interval is not supported (not certifiable)")
+    e = np.asarray(b)
+    if e.ndim or not float(e).is_integer() or not 0 <= float(e) <= 64:
+        raise TypeError(f"Interval ** {b!r}: only integer exponents 0..64 are supported")
+    return _ipow(as_interval(a), int(e))
+
+
+def _sqrt(a: Any) -> Interval:
+    x = as_interval(a)
+    empty = x.hi < 0.0
+    lo = np.sqrt(np.maximum(x.lo, 0.0))
+    hi = np.sqrt(np.maximum(x.hi, 0.0))
+    lo = np.maximum(down(lo, SQRT_ULPS), 0.0)
+    hi = up(hi, SQRT_ULPS)
+    # the argument is never negative at a real point of the formulas that take a root; an
+    # interval wholly below 0 has no real point: enclose by everything (never certifies)
+    return Interval(np.where(empty, -np.inf, lo), np.where(empty, np.inf, hi))
+
+
+def _may_contain(lo: Array, hi: Array, phase: float) -> NDArray[np.bool_]:
+    """Some ``phase + 2 k pi`` may lie in ``[lo, hi]`` (conservative: widened endpoints)."""
+    pad = TRIG_ABS * (1.0 + np.maximum(np.abs(lo), np.abs(hi))) * 64.0
+    two_pi = 2.0 * math.pi
+    k = np.ceil((lo - pad - phase) / two_pi)
+    return phase + k * two_pi <= hi + pad
+
+
+def _trig(a: Any, fn: Callable[[Array], Array], max_at: float, min_at: float) -> Interval:
+    x = as_interval(a)
+    lo, hi = x.lo, x.hi
+    big = ~(np.isfinite(lo) & np.isfinite(hi)) | (np.maximum(np.abs(lo), np.abs(hi)) > TRIG_MAX_ARG)
+    wide = big | (up(hi - lo) >= 2.0 * math.pi)
+    los = np.where(wide, 0.0, lo)
+    his = np.where(wide, 0.0, hi)
+    f1, f2 = fn(los), fn(his)
+    vlo = down(np.minimum(f1, f2) - TRIG_ABS, TRIG_ULPS)
+    vhi = up(np.maximum(f1, f2) + TRIG_ABS, TRIG_ULPS)
+    vhi = np.where(_may_contain(los, his, max_at), 1.0, vhi)
+    vlo = np.where(_may_contain(los, his, min_at), -1.0, vlo)
+    vlo = np.where(wide, -1.0, np.maximum(vlo, -1.0))
+    vhi = np.where(wide, 1.0, np.minimum(vhi, 1.0))
+    return Interval(vlo, vhi)
+
+
+def _sin(a: Any) -> Interval:
+    return _trig(a, np.sin, 0.5 * math.pi, -0.5 * math.pi)
+
+
+def _cos(a: Any) -> Interval:
+    return _trig(a, np.cos, 0.0, math.pi)
+
+
+def _abs(a: Any) -> Interval:
+    x = as_interval(a)
+    has0 = (x.lo <= 0.0) & (x.hi >= 0.0)
+    lo = np.where(has0, 0.0, np.minimum(np.abs(x.lo), np.abs(x.hi)))
+    return Interval(lo, np.maximum(np.abs(x.lo), np.abs(x.hi)))  # exact
+
+
+def _maximum(a: Any, b: Any) -> Interval:
+    x, y = as_interval(a), as_interval(b)
+    return Interval(np.maximum(x.lo, y.lo), np.maximum(x.hi, y.hi))  # exact
+
+
+def _minimum(a: Any, b: Any) -> Interval:
+    x, y = as_interval(a), as_interval(b)
+    return Interval(np.minimum(x.lo, y.lo), np.minimum(x.hi, y.hi))  # exact
+
+
+# ------------------------------------------------------------------ reductions and products
+def _sum(a: Any, axis: Any = None, keepdims: bool = False) -> Interval:
+    x = as_interval(a)
+    if axis is None:
+        axes = tuple(range(x.ndim))
+    elif isinstance(axis, int | np.integer):
+        axes = (int(axis),)
+    else:
+        axes = tuple(int(ax) for ax in axis)
+    axes = tuple(sorted({ax % x.ndim for ax in axes} if x.ndim else set(), reverse=True))
+    lo, hi = x.lo, x.hi
+    for ax in axes:
+        n = lo.shape[ax]
+        if n == 0:
+            lo = np.zeros(lo.shape[:ax] + lo.shape[ax + 1 :])
+            hi = lo.copy()
+            continue
+        slo = np.take(lo, 0, axis=ax)
+        shi = np.take(hi, 0, axis=ax)
+        for i in range(1, n):
+            slo = down(slo + np.take(lo, i, axis=ax))
+            shi = up(shi + np.take(hi, i, axis=ax))
+        lo, hi = slo, shi
+    if keepdims:
+        for ax in sorted(axes):
+            lo, hi = np.expand_dims(lo, ax), np.expand_dims(hi, ax)
+    return Interval(lo, hi)
+
+
+def _vecdot(a: Any, b: Any) -> Interval:
+    if a is b:  # <x, x>: a sum of squares (tight where a product would not be)
+        return _sum(_square(a), -1)
+    return _sum(_mul(a, b), -1)
+
+
+def _matmul(a: Any, b: Any) -> Interval:
+    x, y = as_interval(a), as_interval(b)
+    if x.ndim < 2 or y.ndim < 2:
+        vec_x, vec_y = x.ndim == 1, y.ndim == 1
+        xx = x.reshape(1, -1) if vec_x else x
+        yy = y.reshape(-1, 1) if vec_y else y
+        r = _matmul(xx, yy)
+        if vec_x:
+            r = Interval(r.lo[..., 0, :], r.hi[..., 0, :])
+        if vec_y:
+            r = Interval(r.lo[..., 0], r.hi[..., 0])
+        return r
+    # (..., m, k, 1) * (..., 1, k, n) summed over k
+    prod = _mul(x[..., :, :, None], y[..., None, :, :])
+    return _sum(prod, -2)
+
+
+def _matvec(A: Any, v: Any) -> Interval:
+    x, y = as_interval(A), as_interval(v)
+    return _sum(_mul(x, y[..., None, :]), -1)
+
+
+_UFUNCS: dict[Any, Callable[..., Interval]] = {
+    np.add: _add,
+    np.subtract: _sub,
+    np.multiply: _mul,
+    np.true_divide: _div,
+    np.negative: _neg,
+    np.positive: _pos,
+    np.square: _square,
+    np.power: _power,
+    np.sqrt: _sqrt,
+    np.sin: _sin,
+    np.cos: _cos,
+    np.absolute: _abs,
+    np.maximum: _maximum,
+    np.minimum: _minimum,
+    np.matmul: _matmul,
+}
+if hasattr(np, "vecdot") and isinstance(np.vecdot, np.ufunc):
+    _UFUNCS[np.vecdot] = _vecdot
+if hasattr(np, "matvec") and isinstance(np.matvec, np.ufunc):
+    _UFUNCS[np.matvec] = _matvec
+
+
+# ------------------------------------------------------------------ array functions
+def _ends(xs: Sequence[Any]) -> tuple[list[Array], list[Array]]:
+    ivs = [as_interval(x) for x in xs]
+    return [v.lo for v in ivs], [v.hi for v in ivs]
+
+
+def _stack(arrays: Sequence[Any], axis: int = 0) -> Interval:
+    lo, hi = _ends(arrays)
+    return Interval(np.stack(lo, axis=axis), np.stack(hi, axis=axis))
+
+
+def _concatenate(arrays: Sequence[Any], axis: int = 0) -> Interval:
+    lo, hi = _ends(arrays)
+    return Interval(np.concatenate(lo, axis=axis), np.concatenate(hi, axis=axis))
+
+
+def _shape(a: Any) -> tuple[int, ...]:
+    return tuple(as_interval(a).shape)
+
+
+def _ndim(a: Any) -> int:
+    return as_interval(a).ndim
+
+
+def _broadcast_to(a: Any, shape: Any, subok: bool = False) -> Interval:
+    x = as_interval(a)
+    return Interval(np.broadcast_to(x.lo, shape), np.broadcast_to(x.hi, shape))
+
+
+def _moveaxis(a: Any, source: Any, destination: Any) -> Interval:
+    x = as_interval(a)
+    return Interval(np.moveaxis(x.lo, source, destination), np.moveaxis(x.hi, source, destination))
+
+
+def _swapaxes(a: Any, a1: int, a2: int) -> Interval:
+    return as_interval(a).swapaxes(a1, a2)
+
+
+def _expand_dims(a: Any, axis: Any) -> Interval:
+    x = as_interval(a)
+    return Interval(np.expand_dims(x.lo, axis), np.expand_dims(x.hi, axis))
+
+
+def _reshape(a: Any, *args: Any, **kw: Any) -> Interval:
+    x = as_interval(a)
+    return Interval(np.reshape(x.lo, *args, **kw), np.reshape(x.hi, *args, **kw))
+
+
+def _squeeze(a: Any, axis: Any = None) -> Interval:
+    x = as_interval(a)
+    return Interval(np.squeeze(x.lo, axis), np.squeeze(x.hi, axis))
+
+
+def _transpose(a: Any, axes: Any = None) -> Interval:
+    x = as_interval(a)
+    return Interval(np.transpose(x.lo, axes), np.transpose(x.hi, axes))
+
+
+def _np_sum(a: Any, axis: Any = None, dtype: Any = None, out: Any = None, keepdims: bool = False,
+            **kw: Any) -> Interval:  # fmt: skip
+    if dtype is not None or out is not None or kw:
+        raise TypeError("np.sum of an Interval: dtype, out, initial and where are not supported")
+    return _sum(a, axis, keepdims)
+
+
+def _take(a: Any, indices: Any, axis: Any = None) -> Interval:
+    x = as_interval(a)
+    return Interval(np.take(x.lo, indices, axis=axis), np.take(x.hi, indices, axis=axis))
+
+
+_FUNCTIONS: dict[Any, Callable[..., Any]] = {
+    np.stack: _stack,
+    np.concatenate: _concatenate,
+    np.shape: _shape,
+    np.ndim: _ndim,
+    np.broadcast_to: _broadcast_to,
+    np.moveaxis: _moveaxis,
+    np.swapaxes: _swapaxes,
+    np.expand_dims: _expand_dims,
+    np.reshape: _reshape,
+    np.squeeze: _squeeze,
+    np.transpose: _transpose,
+    np.sum: _np_sum,
+    np.take: _take,
+    np.matmul: _matmul,
+}
