@@ -358,6 +358,13 @@ def cbf_rows(
     parts = [
         (blk.index, blk.shape.rows(man, t, q, xi, a0, B, cs.gamma[blk.index])) for blk in blocks
     ]
+    if not all(isinstance(x, np.ndarray) for _, r in parts for x in r):
+        # array-like rows (the interval enclosures of verify --certify): no in-place scatter;
+        # the blocks' rows side by side, then put in the user's order (floats take the path below)
+        inv = np.argsort(np.concatenate([idx for idx, _ in parts]))
+        g, h, phi0, phi1 = (np.concatenate([r[j] for _, r in parts], axis=-1 - (j == 2))
+                            for j in range(4))  # fmt: skip
+        return g[..., inv], h[..., inv], phi0[..., inv, :], phi1[..., inv]
     S = np.broadcast_shapes(*(r[0].shape[:-1] for _, r in parts))
     n = B.shape[-1]
     l = cs.size

@@ -195,7 +195,7 @@ def _certified(phi0: Interval, d: Interval, W: Array, lo: Array, hi: Array) -> A
     for j in range(W.shape[1]):
         P = (phi0 * (W[:, j, None, :] - mid)).sum(axis=-1)
         a_lo, p_lo = A.lo, P.lo
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             r = -a_lo / p_lo
         amin = np.max(np.where(p_lo > 0, r, -np.inf), axis=-1, initial=0.0)
         amax = np.min(np.where(p_lo < 0, r, np.inf), axis=-1, initial=1.0)
@@ -232,13 +232,19 @@ def _evaluate(ctx: Any, chart: Chart, lo: Array, hi: Array, vb: float) -> dict[s
 
 
 def certify(
-    ctx: Any, cells: int, eps: float = CERTIFY_EPS_D, max_refuted: int = 3
+    ctx: Any,
+    cells: int,
+    eps: float = CERTIFY_EPS_D,
+    max_refuted: int = 3,
+    record: list[tuple[Chart, Array, Array]] | None = None,
 ) -> CertifyResult:
     """Branch and bound over the chart cover of K with a budget of ``cells`` evaluated cells.
 
     Returns a :class:`CertifyResult` whose status is PASS (nothing undecided), FAIL (a refuted
     cell), INCONCLUSIVE (budget spent) or NOT_CERTIFIABLE (no chart cover, an operation the
     interval type does not support on this spec's rows, ...: the verdict is then sampling's).
+    ``record``, when given, receives ``(chart, lo, hi)`` of every batch of certified cells (for
+    the soundness tests).
     """
     t0 = time.perf_counter()
     charts = charts_for(ctx)
@@ -248,7 +254,7 @@ def certify(
     if ctx.constraints.size == 0:
         return _not_certifiable(base, "no constraints: nothing to certify (exact)", t0)
     try:
-        return _branch_and_bound(ctx, charts, int(cells), float(eps), max_refuted, base, t0)
+        return _branch_and_bound(ctx, charts, int(cells), float(eps), max_refuted, base, t0, record)
     except (TypeError, ValueError, NotImplementedError) as exc:
         return _not_certifiable(base, f"the rows of this spec use an operation the interval "
                                 f"arithmetic does not support ({str(exc)[:160]})", t0)  # fmt: skip
@@ -268,6 +274,7 @@ def _branch_and_bound(
     max_refuted: int,
     base: dict[str, Any],
     t0: float,
+    record: list[tuple[Chart, Array, Array]] | None = None,
 ) -> CertifyResult:
     vb = float(ctx.domain.velocity_bound)
     vb2 = float(up(vb * vb))
@@ -309,6 +316,9 @@ def _branch_and_bound(
                     count[name] += int(m.sum())
                 count["refuted"] += int((kind == "refuted").sum())
                 split[idx] = kind == "split"
+                if record is not None and (kind == "certified").any():
+                    m = kind == "certified"
+                    record.append((charts[ci], lo[idx][m], hi[idx][m]))
         evaluated += take
         undecided_vol = float(cell_vol[split].sum())
         for L in (leftover[0],):

@@ -121,6 +121,19 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="replace another run's --out folder or an existing --json file that is not a "
         "verify report",
     )
+    s.add_argument(
+        "--certify",
+        action="store_true",
+        help="also prove QP feasibility on K by interval branch and bound over charts of TM "
+        "(PASS only when every cell is decided; see --cells)",
+    )
+    s.add_argument(
+        "--cells",
+        type=_integer,
+        default=None,
+        metavar="N",
+        help="cell budget of --certify (cells evaluated; default 200000)",
+    )
     s.set_defaults(func=cmd_verify)
     return s
 
@@ -325,6 +338,17 @@ def cmd_verify(args: argparse.Namespace) -> int:
             f"{args.scheduler_timeout}"
         )
     json_path, out_dir = _check_outputs(args)
+    from ..tolerances import CERTIFY_CELLS, MAX_CERTIFY_CELLS
+
+    cells = getattr(args, "cells", None)
+    if cells is not None and not getattr(args, "certify", False):
+        raise UsageError("--cells: it is the budget of --certify; add --certify")
+    if cells is not None and not 1 <= cells <= MAX_CERTIFY_CELLS:
+        raise UsageError(
+            f"--cells: expected an integer in [1, {MAX_CERTIFY_CELLS:g}] (MAX_CERTIFY_CELLS), "
+            f"got {_shown(cells)}"
+        )
+    certify_cells = (CERTIFY_CELLS if cells is None else cells) if args.certify else None
     if args.scheduler is not None and args.workers > 1:
         raise UsageError("--scheduler and --workers: give one (the cluster has its own workers)")
     camp, spec, source = _load(args.target)
@@ -366,6 +390,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
         on_plan=None if args.quiet else plan,
         **options,
     )
+    if certify_cells is not None:
+        verify_kw["certify"] = certify_cells
     from .sweep import check_grid_size, parse_sweep, run_sweep
 
     grid = parse_sweep(args.sweep)

@@ -1210,6 +1210,45 @@ def _certificate(
     return out
 
 
+def _apply_certificate(
+    ctx: VerifyContext,
+    st: VerifySettings,
+    cells: int,
+    feas: dict[str, Any],
+    cert: dict[str, Any],
+    ces: list[dict[str, Any]],
+    qp: Controller,
+) -> None:
+    """Run the branch-and-bound certificate (:mod:`.certify`) and fold it into the feasibility
+    check: PASS (certified) when every cell is decided and sampling found nothing; FAIL with the
+    re-checked centre of a refuted cell; otherwise the sampling's status stands."""
+    from .certify import certify as run_certify
+
+    if not _is_int(cells) or not 1 <= cells:
+        raise UsageError(f"verify_spec: certify must be a positive integer budget, got {cells!r}")
+    res = run_certify(ctx, int(cells))
+    cert["branch_and_bound"] = res.data
+    if res.status == FAIL:
+        for q, v, m, lam in res.refuted:
+            if len(ces) >= max(1, st.max_counterexamples):
+                break
+            ces.append(
+                _counterexample(ctx, q, v, m, lam, qp=qp, where="centre of a refuted certify cell")
+            )
+        feas["status"] = FAIL
+        feas["summary"] = f"{res.data['summary']} (re-checked by linprog)"
+    elif res.status == PASS and feas["status"] != FAIL:
+        feas["status"] = PASS
+        feas["summary"] = f"{feas['summary'].split(';')[0]}; {res.data['summary']}"
+        cert["kind"] = "certified"
+        cert["statement"] = (
+            "certified by interval branch and bound on K minus N_eps(D) (eps "
+            f"{res.data['eps_D']:g}): {res.data['summary']}"
+        )
+    else:
+        feas["summary"] = f"{feas['summary']}; certify {res.status}: {res.data['summary']}"
+
+
 # --------------------------------------------------------------------------------- driver
 def verify_spec(
     spec: Any,
@@ -1224,6 +1263,7 @@ def verify_spec(
     on_shard: ShardHook | None = None,
     scheduler_timeout: float | None = None,
     on_plan: Callable[[dict[str, Any]], None] | None = None,
+    certify: int | None = None,
     **options: Any,
 ) -> VerifyReport:
     """Verify Proposition 2's assumptions and Remark 5 for ``spec`` (module doc).
@@ -1255,6 +1295,9 @@ def verify_spec(
         Called once before the sampling starts with the planned work (:func:`plan_text`):
         samples, shards, constraints, margin candidates per state, processes and an ETA measured
         on a short calibration run (only done when ``on_plan`` is given).
+    certify
+        A cell budget: also run the interval branch-and-bound certificate of
+        :mod:`.certify` (``certificate.branch_and_bound`` in the report); None: do not.
     **options
         Further :class:`VerifySettings` fields (``probes``, ``lipschitz_pairs``, ...).
 
@@ -1413,6 +1456,8 @@ def verify_spec(
             f"only statistical: fraction < {cert['fraction_upper_bound']:.3g} at "
             f"{st.confidence:g}"
         )
+    if certify is not None:
+        _apply_certificate(ctx, st, certify, feas, cert, ces, qp)
     sing, _ = _singular_set(ctx, st, merged, qp)
     lip = _lipschitz(ctx, st, worst_feasible)
     init = _initial_state(ctx)

@@ -252,7 +252,7 @@ def _pos(a: Any) -> Interval:
 
 
 def _products(x: Interval, y: Interval) -> tuple[Array, Array]:
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
         p = [x.lo * y.lo, x.lo * y.hi, x.hi * y.lo, x.hi * y.hi]
     p = [np.where(np.isnan(v), 0.0, v) for v in p]  # 0 * inf = 0 (reals times 0)
     return np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3])), np.maximum(
@@ -271,7 +271,7 @@ def _div(a: Any, b: Any) -> Interval:
     zero = (y.lo <= 0.0) & (y.hi >= 0.0)
     ylo = np.where(zero, 1.0, y.lo)
     yhi = np.where(zero, 1.0, y.hi)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         q = [x.lo / ylo, x.lo / yhi, x.hi / ylo, x.hi / yhi]
     q = [np.where(np.isnan(v), 0.0, v) for v in q]  # inf / inf never occurs: y finite nonzero
     lo = np.minimum(np.minimum(q[0], q[1]), np.minimum(q[2], q[3]))
@@ -279,7 +279,7 @@ def _div(a: Any, b: Any) -> Interval:
     lo, hi = down(lo), up(hi)
     # a non-negative numerator over [0, y_hi]: the quotient is at least x_lo / y_hi (or 0)
     half = zero & (y.lo >= 0.0) & (x.lo >= 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         hlo = np.where(y.hi > 0.0, x.lo / np.where(y.hi > 0.0, y.hi, 1.0), 0.0)
     lo = np.where(half, np.maximum(down(hlo), 0.0), np.where(zero, -np.inf, lo))
     return Interval(lo, np.where(zero, np.inf, hi))
@@ -531,7 +531,20 @@ def _take(a: Any, indices: Any, axis: Any = None) -> Interval:
     return Interval(np.take(x.lo, indices, axis=axis), np.take(x.hi, indices, axis=axis))
 
 
+def _zeros_like(a: Any, dtype: Any = None, order: Any = "K", subok: bool = True,
+                shape: Any = None) -> Array:  # fmt: skip
+    """Exact zeros of the interval's shape (a float array: a constant needs no enclosure)."""
+    return np.zeros(as_interval(a).shape if shape is None else shape)
+
+
+def _ones_like(a: Any, dtype: Any = None, order: Any = "K", subok: bool = True,
+               shape: Any = None) -> Array:  # fmt: skip
+    return np.ones(as_interval(a).shape if shape is None else shape)
+
+
 _FUNCTIONS: dict[Any, Callable[..., Any]] = {
+    np.zeros_like: _zeros_like,
+    np.ones_like: _ones_like,
     np.stack: _stack,
     np.concatenate: _concatenate,
     np.shape: _shape,

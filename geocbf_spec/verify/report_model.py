@@ -406,6 +406,51 @@ class InitialStateBlock(_Block):
     summary: str = _d("One line on why.")
 
 
+class CertifyLevel(_Block):
+    """One refinement depth of the branch and bound."""
+
+    depth: Count = _d("Refinement depth (splits from the chart boxes).")
+    cells: Count = _d("Cells evaluated at this depth.")
+    undecided_after: Count = _d("Cells left undecided (split) at this depth.")
+    certified_fraction: Fraction = _d("Certified share of the chart volume so far.")
+    undecided_fraction: float = _d("Undecided share of the chart volume after it.", ge=0)
+
+
+class CertifyCell(_Block):
+    """An undecided cell: its chart, volume, centre state and coordinate widths."""
+
+    chart: str = _d("The chart's name.")
+    volume: float = _d("Chart-coordinate volume.", ge=0)
+    q: Point = _d("Configuration at the centre.")
+    v: list[float] = _d("Velocity at the centre.")
+    widths: list[float] = _d("Widths of the cell's coordinates.")
+
+
+class BranchAndBoundBlock(_Block):
+    """The interval branch-and-bound certificate (``verify --certify``)."""
+
+    status: Literal["PASS", "FAIL", "INCONCLUSIVE", "NOT_CERTIFIABLE"] = _d(
+        "Certified, refuted, budget spent, or not certifiable here."
+    )
+    summary: str = _d("One line on why.")
+    budget_cells: Positive = _d("The cell budget.")
+    eps_D: float = _d("Radius of the excludable neighbourhood N_eps(D).", ge=0)
+    elapsed_s: float = _d("Wall time, seconds.", ge=0)
+    charts: list[str] | None = absent("Charts of the cover.")
+    chart_volume: float | None = absent("Total chart-coordinate volume.")
+    volume_note: str | None = absent("The measure of the volumes.")
+    cells_evaluated: Count | None = absent("Cells evaluated.")
+    max_depth: Count | None = absent("Deepest refinement reached.")
+    counts: dict[str, Count] | None = absent("Cells per outcome.")
+    volumes: dict[str, float] | None = absent("Chart volume per outcome.")
+    levels: list[CertifyLevel] | None = absent("Per-depth refinement record.")
+    cells_per_s: float | None = absent_or_null("Throughput (null: no time).")
+    largest_undecided: list[CertifyCell] | None = absent("Largest undecided cells.")
+    budget_estimate: int | None = absent_or_null(
+        "Cells likely needed to close (null: the refinement does not close at its rate)."
+    )
+
+
 class CertificateBlock(_Block):
     """What the feasibility evidence proves: a certificate or a statistical bound."""
 
@@ -421,6 +466,9 @@ class CertificateBlock(_Block):
     assumptions: list[str] = _d("Assumptions of the certificate.", min_length=1)
     kind: Literal["certified", "statistical"] = _d("Certified or only statistical.")
     statement: str = _d("The conclusion in words.")
+    branch_and_bound: BranchAndBoundBlock | None = absent(
+        "The interval branch-and-bound certificate (verify --certify)."
+    )
 
 
 class RunBlock(_Block):
