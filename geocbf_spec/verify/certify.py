@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from ..manifolds import entry as manifold_entry
 from ..rows import cbf_rows
 from ..tolerances import CERTIFY_BATCH, CERTIFY_EPS_D, CERTIFY_LARGEST
-from .interval import Interval, as_interval, up
+from .interval import Dual, Interval, as_interval, mean_value, seed_dual, up
 
 Array = NDArray[Any]
 """Any numpy array."""
@@ -181,54 +181,88 @@ def _directions(a: Array, lam: Array, lo: Array, hi: Array) -> Array:
     return np.stack(out, axis=1)
 
 
-def _certified(phi0: Interval, d: Interval, W: Array, lo: Array, hi: Array) -> Array:
+def _certified(lower: Callable[[Array], Array], W: Array, lo: Array, hi: Array) -> Array:
     """``(S,)``: some candidate ``u`` on a segment ``mid + alpha (w - mid)`` (``W (S, m, n)``)
-    satisfies ``phi0_i . u + d_i >= 0`` for every value of the enclosures.
+    has ``lower(u) >= 0`` for every row, ``lower(u) (S, l)`` being rigorous lower bounds of
+    ``phi0_i . u + d_i`` over each cell.
 
-    ``alpha`` is chosen from the linear lower bounds ``A_i + alpha P_i`` of the rows along the
-    segment (a 1-D LP solved in floats); the chosen ``u`` is then checked by interval arithmetic,
-    which alone decides (the float choice needs no rounding argument)."""
+    ``alpha`` is chosen by interpolating the bounds at the two ends of the segment (a 1-D LP
+    solved in floats); the chosen ``u`` is then checked by ``lower`` itself, which alone decides
+    (the float choice needs no rounding argument)."""
     mid = 0.5 * (lo + hi)
-    S = phi0.shape[0]
-    A = (phi0 * mid).sum(axis=-1) + d  # (S, l)
-    ok = np.zeros(S, dtype=bool)
+    S = W.shape[0]
+    l0 = lower(np.broadcast_to(mid, (S, mid.shape[0])))
+    ok = (l0 >= 0.0).all(axis=-1)
     for j in range(W.shape[1]):
-        P = (phi0 * (W[:, j, None, :] - mid)).sum(axis=-1)
-        a_lo, p_lo = A.lo, P.lo
+        if ok.all():
+            break
+        l1 = lower(W[:, j, :])
+        p = l1 - l0  # the bounds along the segment, interpolated: l0 + alpha p
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            r = -a_lo / p_lo
-        amin = np.max(np.where(p_lo > 0, r, -np.inf), axis=-1, initial=0.0)
-        amax = np.min(np.where(p_lo < 0, r, np.inf), axis=-1, initial=1.0)
-        stuck = ((p_lo == 0) & (a_lo < 0)).any(axis=-1)
+            r = -l0 / p
+        amin = np.max(np.where(p > 0, r, -np.inf), axis=-1, initial=0.0)
+        amax = np.min(np.where(p < 0, r, np.inf), axis=-1, initial=1.0)
         alpha = np.clip(np.where(amax >= amin, 0.5 * (amin + amax), amin), 0.0, 1.0)
         alpha = np.where(np.isfinite(alpha), alpha, 0.0)
-        u = mid + alpha[:, None] * (W[:, j, :] - mid)
-        u = np.clip(u, lo, hi)
-        val = (phi0 * u[:, None, :]).sum(axis=-1) + d
-        ok |= ~stuck & (val.lo >= 0.0).all(axis=-1)
+        u = np.clip(mid + alpha[:, None] * (W[:, j, :] - mid), lo, hi)
+        ok |= (lower(u) >= 0.0).all(axis=-1) | (l1 >= 0.0).all(axis=-1)
     return ok
 
 
-def _evaluate(ctx: Any, chart: Chart, lo: Array, hi: Array, vb: float) -> dict[str, Any]:
-    """Enclosures and centre analysis of a batch of cells of one chart."""
+def _rows_at(ctx: Any, chart: Chart, X: Any, vb: float) -> tuple[Any, ...]:
+    """``q, v0, g, h, phi0, d`` at chart points ``X`` (floats, intervals or duals), through the
+    production rows; ``d = phi1 + mu max(h, 0)^3`` (states with ``h_i < 0`` are not in C and
+    need no certificate: on the cell's states in C, ``h_i`` is its enclosure cut at 0 -- sound,
+    and it lets a cell that straddles the boundary of C be certified)."""
     man, cs = ctx.manifold, ctx.constraints
-    X = Interval(lo, hi)
-    qI, v0 = chart.state(X)
-    vI = _into_ball(v0, vb)
-    a0 = man.drift(qI, vI)
-    B = man.input_matrix(qI)
-    g, h, phi0, phi1 = (as_interval(x) for x in cbf_rows(man, cs, qI, vI, a0, B, 0.0))
-    # states with h_i < 0 are not in C and need no certificate: on the cell's states in C,
-    # h_i lies in its enclosure intersected with [0, inf) (sound; this is what lets a cell that
-    # straddles the boundary of C be certified)
-    h_in_c = Interval(np.maximum(h.lo, 0.0), np.maximum(h.hi, 0.0))
-    d = phi1 + cs.mu * h_in_c**3
-    speed2 = as_interval(np.vecdot(v0, v0))
+    q, v0 = chart.state(X)
+    v = _into_ball(v0, vb)
+    g, h, phi0, phi1 = cbf_rows(man, cs, q, v, man.drift(q, v), man.input_matrix(q), 0.0)
+    d = phi1 + cs.mu * np.maximum(h, 0.0) ** 3
+    return q, v0, g, h, phi0, d
+
+
+def _value(x: Any) -> Interval:
+    return x.val if isinstance(x, Dual) else as_interval(x)
+
+
+def _grad(x: Any, D: int, shape: tuple[int, ...]) -> Interval:
+    return x.der if isinstance(x, Dual) else Interval(np.zeros((D, *shape)))
+
+
+def _evaluate(ctx: Any, chart: Chart, lo: Array, hi: Array, vb: float) -> dict[str, Any]:
+    """Enclosures over a batch of cells of one chart: the natural interval extension and the
+    mean-value form (interval duals through the same production code), intersected."""
+    D = lo.shape[1]
+    qD, v0D, gD, hD, p0D, dD = _rows_at(ctx, chart, seed_dual(lo, hi), vb)
     xc = 0.5 * lo + 0.5 * hi
+    _, _, gc, hc, p0c, dc = (as_interval(x) for x in _rows_at(ctx, chart, Interval(xc), vb))
+    g_nat, h_nat, p0, d_nat = _value(gD), _value(hD), _value(p0D), _value(dD)
+
+    def tight(nat: Interval, c: Interval, x: Any) -> Interval:
+        mv = mean_value(c, _grad(x, D, nat.shape), lo, hi)
+        return Interval(np.maximum(nat.lo, mv.lo), np.minimum(nat.hi, mv.hi))
+
+    g, h = tight(g_nat, gc, gD), tight(h_nat, hc, hD)
+    Jp0, Jd = _grad(p0D, D, p0.shape), _grad(dD, D, d_nat.shape)
+
+    def lower(u: Array) -> Array:
+        """Rigorous lower bounds of ``phi0_i . u + d_i`` over each cell, ``(N, l)``."""
+        ub = u[:, None, :]
+        nat = (p0 * ub).sum(axis=-1) + d_nat
+        cen = (p0c * ub).sum(axis=-1) + dc
+        J = (Jp0 * ub[None]).sum(axis=-1) + Jd
+        return np.maximum(nat.lo, mean_value(cen, J, lo, hi).lo)
+
+    width = hi - lo  # (N, D)
+    mag_d = np.maximum(np.abs(Jd.lo), np.abs(Jd.hi)).sum(axis=-1)  # (D, N)
+    ubig = np.maximum(np.abs(ctx.lo), np.abs(ctx.hi))
+    mag_p = (np.maximum(np.abs(Jp0.lo), np.abs(Jp0.hi)) * ubig).sum(axis=(-1, -2))
+    smear = (mag_d + mag_p).T * width
     qc, vc0 = chart.state(xc)
-    vc = _into_ball(vc0, vb)
-    return {"q": as_interval(qI), "g": g, "h": h, "phi0": phi0, "d": d, "speed2": speed2,
-            "qc": np.asarray(qc), "vc": np.asarray(vc)}  # fmt: skip
+    return {"smear": smear, "q": _value(qD), "g": g, "h": h, "phi0": p0, "lower": lower, "d": d_nat,
+            "speed2": _value(np.vecdot(v0D, v0D)), "qc": np.asarray(qc),
+            "vc": np.asarray(_into_ball(vc0, vb))}  # fmt: skip
 
 
 def certify(
@@ -303,12 +337,13 @@ def _branch_and_bound(
             leftover = (lo[take:], hi[take:], chart[take:])
             lo, hi, chart = lo[:take], hi[:take], chart[:take]
         split = np.zeros(take, dtype=bool)
+        smear = np.zeros((take, D))
         cell_vol = np.prod(hi - lo, axis=1)
         for s in range(0, take, CERTIFY_BATCH):
             sl = slice(s, min(take, s + CERTIFY_BATCH))
             for ci in np.unique(chart[sl]):
                 idx = np.flatnonzero(chart[sl] == ci) + s
-                kind = _decide(ctx, charts[ci], lo[idx], hi[idx], vb, vb2, eps, refuted,
+                kind, smear[idx] = _decide(ctx, charts[ci], lo[idx], hi[idx], vb, vb2, eps, refuted,
                                max_refuted)  # fmt: skip
                 for name in vol:
                     m = kind == name
@@ -333,10 +368,17 @@ def _branch_and_bound(
             leftover = (np.zeros((0, D)), np.zeros((0, D)), np.zeros(0, np.intp))
             lo = lo[:0]
             break
-        # split the undecided cells at the midpoint of their widest relative coordinate
+        # split the undecided cells at the midpoint of the coordinate with the largest smear
+        # |J_d| w_d of the rows (cells without finite derivative bounds: the widest coordinate
+        # relative to the chart's extent)
         slo, shi, sch = lo[split], hi[split], chart[split]
         rel = (shi - slo) / extent[sch]
-        j = np.argmax(rel, axis=1)
+        sm = smear[split]
+        top = sm.max(axis=1, keepdims=True) if sm.shape[0] else np.zeros((0, 1))
+        good = np.isfinite(sm).all(axis=1, keepdims=True) & (top > 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            score = np.where(good, sm / np.where(good, top, 1.0), 0.0) + 1e-3 * rel
+        j = np.argmax(score, axis=1)
         r = np.arange(slo.shape[0])
         midp = 0.5 * slo[r, j] + 0.5 * shi[r, j]
         lo1, hi1 = slo.copy(), shi.copy()
@@ -413,8 +455,9 @@ def _decide(
     eps: float,
     refuted: list[tuple[Array, Array, float, Array]],
     max_refuted: int,
-) -> Array:
-    """Kind of each cell of one chart: outside_K, outside_C, certified, refuted, near_D, split."""
+) -> tuple[Array, Array]:
+    """Kind of each cell of one chart (outside_K, outside_C, certified, refuted, near_D,
+    split) and each coordinate's smear (how much the rows vary along it over the cell)."""
     ev = _evaluate(ctx, chart, lo, hi, vb)
     S = lo.shape[0]
     kind = np.full(S, "split", dtype=object)
@@ -424,7 +467,7 @@ def _decide(
     an = ctx.analyse(qc, vc)
     a, _ = ctx.scaled(an.rows)
     W = _directions(a, an.margin.lam, ctx.lo, ctx.hi)  # (S, m, n)
-    ok = _certified(ev["phi0"], ev["d"], W, ctx.lo, ctx.hi)
+    ok = _certified(ev["lower"], W, ctx.lo, ctx.hi)
     in_k = np.linalg.norm(vc, axis=-1) <= vb
     bad = an.in_c & in_k & (an.margin.margin < -ctx.tol.audit_margin)
     # the cell's geodesic radius in Q: geodesic <= factor * chord, chord from the enclosure
@@ -444,7 +487,7 @@ def _decide(
             refuted.append((qc[i], vc[i], float(an.margin.margin[i]), an.margin.lam[i]))
     rest &= ~bad
     kind[rest & near] = "near_D"
-    return kind
+    return kind, ev["smear"]
 
 
 def _largest(charts: list[Chart], lo: Array, hi: Array, ch: Array, vb: float) -> list[Any]:

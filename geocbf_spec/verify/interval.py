@@ -61,9 +61,13 @@ __all__ = [
     "TRIG_ABS",
     "TRIG_MAX_ARG",
     "TRIG_ULPS",
+    "Dual",
     "Interval",
+    "as_dual",
     "as_interval",
     "down",
+    "mean_value",
+    "seed_dual",
     "up",
 ]
 
@@ -205,6 +209,8 @@ class Interval(NDArrayOperatorsMixin):
     def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
         if method != "__call__" or kwargs.get("out") is not None:
             return NotImplemented
+        if any(isinstance(x, Dual) for x in inputs):  # the Dual's rules apply
+            return NotImplemented
         fn = _UFUNCS.get(ufunc)
         if fn is None:
             return NotImplemented
@@ -214,6 +220,8 @@ class Interval(NDArrayOperatorsMixin):
         return fn(*inputs)
 
     def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
+        if any(issubclass(t, Dual) for t in types):
+            return NotImplemented
         fn = _FUNCTIONS.get(func)
         if fn is None:
             return NotImplemented
@@ -560,3 +568,389 @@ _FUNCTIONS: dict[Any, Callable[..., Any]] = {
     np.take: _take,
     np.matmul: _matmul,
 }
+
+
+# ====================================================================== interval duals
+class Dual(NDArrayOperatorsMixin):
+    """Forward-mode derivatives over intervals: a value enclosure and a gradient enclosure.
+
+    ``val`` is an :class:`Interval` of shape ``S``; ``der`` an :class:`Interval` of shape
+    ``(D, *S)`` (the derivative axis first, so that indexing and broadcasting of the value carry
+    over to it unchanged). Run through the same production code as :class:`Interval`, a cell
+    ``X`` seeded with ``der = I`` gives enclosures of the functions *and* of their Jacobians
+    over the whole cell -- the ingredients of the mean-value form
+    ``f(X) in f(c) + J(X) (X - c)`` (:func:`mean_value`).
+
+    Non-smooth ``minimum``/``maximum``/``absolute`` take the hull of the one-sided derivatives
+    where the branch is undecided over the cell (the Clarke generalised gradient lies in it, and
+    the mean-value inclusion holds with it for Lipschitz functions).
+    """
+
+    __slots__ = ("der", "val")
+    __array_priority__ = 1001.0
+
+    val: Interval
+    der: Interval
+
+    def __init__(self, val: Interval, der: Interval) -> None:
+        self.val = val
+        self.der = der
+
+    @property
+    def nvar(self) -> int:
+        """Number ``D`` of variables."""
+        return self.der.shape[0]
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Shape of the value."""
+        return self.val.shape
+
+    @property
+    def ndim(self) -> int:
+        """Number of axes of the value."""
+        return self.val.ndim
+
+    def __len__(self) -> int:
+        return len(self.val)
+
+    def __repr__(self) -> str:
+        return f"Dual(val={self.val!r}, der=...)"
+
+    def __getitem__(self, key: Any) -> Dual:
+        k = key if isinstance(key, tuple) else (key,)
+        return Dual(self.val[key], self.der[(slice(None), *k)])
+
+    def __array__(self, *args: Any, **kw: Any) -> Any:
+        raise TypeError("a Dual cannot be converted to a float array (not certifiable)")
+
+    def __float__(self) -> float:
+        raise TypeError("a Dual has no float value (not certifiable)")
+
+    def __bool__(self) -> bool:
+        raise TypeError("a Dual has no truth value (a branch on it is not certifiable)")
+
+    def tolist(self) -> Any:
+        raise TypeError("a Dual has no list of floats (not certifiable)")
+
+    def reshape(self, *shape: Any) -> Dual:
+        """Reshape the value (and the derivative's value axes)."""
+        shp = shape[0] if len(shape) == 1 and isinstance(shape[0], tuple | list) else shape
+        val = self.val.reshape(*shp)
+        return Dual(val, self.der.reshape((self.nvar, *val.shape)))
+
+    def swapaxes(self, a: int, b: int) -> Dual:
+        """Swap two value axes."""
+        n = self.ndim
+        return Dual(self.val.swapaxes(a, b), self.der.swapaxes(a % n + 1, b % n + 1))
+
+    def sum(self, axis: Any = None, keepdims: bool = False) -> Dual:
+        """Sum over value axes."""
+        return _dsum(self, axis, keepdims)
+
+    def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
+        if method != "__call__" or kwargs:
+            return NotImplemented
+        fn = _DUFUNCS.get(ufunc)
+        if fn is None:
+            return NotImplemented
+        return fn(*inputs)
+
+    def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
+        fn = _DFUNCTIONS.get(func)
+        if fn is None:
+            return NotImplemented
+        return fn(*args, **kwargs)
+
+
+def _nvar(*xs: Any) -> int:
+    for x in xs:
+        if isinstance(x, Dual):
+            return x.nvar
+    raise TypeError("no Dual operand")  # pragma: no cover - dispatch guarantees one
+
+
+def as_dual(x: Any, nvar: int) -> Dual:
+    """``x`` as a :class:`Dual` (a constant or an :class:`Interval`: zero derivative)."""
+    if isinstance(x, Dual):
+        return x
+    v = as_interval(x)
+    z = np.zeros((nvar, *v.shape))
+    return Dual(v, Interval(z))
+
+
+def _lift(d: Dual, nd: int) -> Interval:
+    """The derivative with value axes padded on the left to ``nd`` (for broadcasting)."""
+    extra = nd - d.ndim
+    if extra <= 0:
+        return d.der
+    return d.der.reshape((d.nvar, *((1,) * extra), *d.val.shape))
+
+
+def _pair(a: Any, b: Any) -> tuple[Dual, Dual, int]:
+    n = _nvar(a, b)
+    x, y = as_dual(a, n), as_dual(b, n)
+    return x, y, max(x.ndim, y.ndim)
+
+
+def _dadd(a: Any, b: Any) -> Dual:
+    x, y, nd = _pair(a, b)
+    return Dual(_add(x.val, y.val), _add(_lift(x, nd), _lift(y, nd)))
+
+
+def _dsub(a: Any, b: Any) -> Dual:
+    x, y, nd = _pair(a, b)
+    return Dual(_sub(x.val, y.val), _sub(_lift(x, nd), _lift(y, nd)))
+
+
+def _dneg(a: Any) -> Dual:
+    return Dual(_neg(a.val), _neg(a.der))
+
+
+def _dpos(a: Any) -> Dual:
+    return a
+
+
+def _dmul(a: Any, b: Any) -> Dual:
+    if not isinstance(b, Dual):  # constant or interval factor: cheaper
+        v = as_interval(b)
+        nd = max(a.ndim, v.ndim)
+        return Dual(_mul(a.val, v), _mul(_lift(a, nd), v))
+    if not isinstance(a, Dual):
+        return _dmul(b, a)
+    x, y, nd = _pair(a, b)
+    return Dual(_mul(x.val, y.val), _add(_mul(_lift(x, nd), y.val), _mul(x.val, _lift(y, nd))))
+
+
+def _dchain(a: Dual, val: Interval, slope: Interval) -> Dual:
+    """``f(a)`` with ``f(a) in val`` and ``f'(a) in slope`` (shape of ``a``)."""
+    return Dual(val, _mul(a.der, slope))
+
+
+def _ddiv(a: Any, b: Any) -> Dual:
+    if not isinstance(b, Dual):
+        return _dmul(a, _div(1.0, as_interval(b)))
+    n = _nvar(a, b)
+    x = as_dual(a, n)
+    inv = _div(1.0, b.val)
+    inv_d = _dchain(b, inv, _neg(_square(inv)))  # d(1/b) = -db / b^2
+    if not isinstance(a, Dual):
+        return _dmul(inv_d, as_interval(a))
+    return _dmul(x, inv_d)
+
+
+def _dsquare(a: Any) -> Dual:
+    return _dchain(a, _square(a.val), _mul(2.0, a.val))
+
+
+def _dpower(a: Any, b: Any) -> Dual:
+    if isinstance(b, Dual | Interval):
+        raise TypeError("Dual ** (array of intervals) is not supported (not certifiable)")
+    e = np.asarray(b)
+    if e.ndim or not float(e).is_integer() or not 0 <= float(e) <= 64:
+        raise TypeError(f"Dual ** {b!r}: only integer exponents 0..64 are supported")
+    n = int(e)
+    if n == 0:
+        return as_dual(np.ones(a.shape), a.nvar)
+    return _dchain(a, _ipow(a.val, n), _mul(float(n), _ipow(a.val, n - 1)))
+
+
+def _dsqrt(a: Any) -> Dual:
+    r = _sqrt(a.val)
+    return _dchain(a, r, _div(0.5, r))
+
+
+def _dsin(a: Any) -> Dual:
+    return _dchain(a, _sin(a.val), _cos(a.val))
+
+
+def _dcos(a: Any) -> Dual:
+    return _dchain(a, _cos(a.val), _neg(_sin(a.val)))
+
+
+def _hull(x: Interval, y: Interval) -> Interval:
+    return Interval(np.minimum(x.lo, y.lo), np.maximum(x.hi, y.hi))
+
+
+def _dselect(x: Dual, y: Dual, nd: int, first: NDArray[np.bool_], second: NDArray[np.bool_],
+             val: Interval) -> Dual:  # fmt: skip
+    dx, dy = _lift(x, nd), _lift(y, nd)
+    h = _hull(dx, dy)
+    lo = np.where(first, dx.lo, np.where(second, dy.lo, h.lo))
+    hi = np.where(first, dx.hi, np.where(second, dy.hi, h.hi))
+    return Dual(val, Interval(lo, hi))
+
+
+def _dminimum(a: Any, b: Any) -> Dual:
+    x, y, nd = _pair(a, b)
+    return _dselect(x, y, nd, x.val.hi < y.val.lo, y.val.hi < x.val.lo, _minimum(x.val, y.val))
+
+
+def _dmaximum(a: Any, b: Any) -> Dual:
+    x, y, nd = _pair(a, b)
+    return _dselect(x, y, nd, x.val.lo > y.val.hi, y.val.lo > x.val.hi, _maximum(x.val, y.val))
+
+
+def _dabs(a: Any) -> Dual:
+    return _dmaximum(a, _dneg(a))
+
+
+def _dsum(a: Any, axis: Any = None, keepdims: bool = False) -> Dual:
+    x = a if isinstance(a, Dual) else None
+    if x is None:  # pragma: no cover - dispatch guarantees a Dual
+        raise TypeError("not a Dual")
+    nd = x.ndim
+    if axis is None:
+        axes: tuple[int, ...] = tuple(range(nd))
+    elif isinstance(axis, int | np.integer):
+        axes = (int(axis) % nd,)
+    else:
+        axes = tuple(int(ax) % nd for ax in axis)
+    return Dual(_sum(x.val, axes, keepdims), _sum(x.der, tuple(ax + 1 for ax in axes), keepdims))
+
+
+def _dvecdot(a: Any, b: Any) -> Dual:
+    if a is b:
+        return _dsum(_dsquare(a), -1)
+    return _dsum(_dmul(a, b), -1)
+
+
+def _dmatmul(a: Any, b: Any) -> Dual:
+    n = _nvar(a, b)
+    x, y = as_dual(a, n), as_dual(b, n)
+    if x.ndim < 2 or y.ndim < 2:
+        raise TypeError("matmul of a Dual with a 1-D operand is not supported (not certifiable)")
+    return _dsum(_dmul(x[..., :, :, None], y[..., None, :, :]), -2)
+
+
+def _dmatvec(A: Any, v: Any) -> Dual:
+    n = _nvar(A, v)
+    x, y = as_dual(A, n), as_dual(v, n)
+    return _dsum(_dmul(x, y[..., None, :]), -1)
+
+
+_DUFUNCS: dict[Any, Callable[..., Dual]] = {
+    np.add: _dadd,
+    np.subtract: _dsub,
+    np.multiply: _dmul,
+    np.true_divide: _ddiv,
+    np.negative: _dneg,
+    np.positive: _dpos,
+    np.square: _dsquare,
+    np.power: _dpower,
+    np.sqrt: _dsqrt,
+    np.sin: _dsin,
+    np.cos: _dcos,
+    np.absolute: _dabs,
+    np.maximum: _dmaximum,
+    np.minimum: _dminimum,
+    np.matmul: _dmatmul,
+}
+if hasattr(np, "vecdot") and isinstance(np.vecdot, np.ufunc):
+    _DUFUNCS[np.vecdot] = _dvecdot
+if hasattr(np, "matvec") and isinstance(np.matvec, np.ufunc):
+    _DUFUNCS[np.matvec] = _dmatvec
+
+
+def _dstack(arrays: Sequence[Any], axis: int = 0) -> Dual:
+    n = _nvar(*arrays)
+    ds = [as_dual(x, n) for x in arrays]
+    shape = np.broadcast_shapes(*(d.shape for d in ds))
+    ds = [_dbroadcast_to(d, shape) for d in ds]
+    ax = axis % (len(shape) + 1)
+    return Dual(_stack([d.val for d in ds], ax), _stack([d.der for d in ds], ax + 1))
+
+
+def _dconcatenate(arrays: Sequence[Any], axis: int = 0) -> Dual:
+    n = _nvar(*arrays)
+    ds = [as_dual(x, n) for x in arrays]
+    ax = axis % ds[0].ndim
+    return Dual(_concatenate([d.val for d in ds], ax), _concatenate([d.der for d in ds], ax + 1))
+
+
+def _dbroadcast_to(a: Any, shape: Any, subok: bool = False) -> Dual:
+    shape = tuple(shape)
+    d = a
+    der = _lift(d, len(shape))
+    return Dual(_broadcast_to(d.val, shape), _broadcast_to(der, (d.nvar, *shape)))
+
+
+def _dshape(a: Any) -> tuple[int, ...]:
+    return tuple(a.shape)
+
+
+def _dmoveaxis(a: Any, source: int, destination: int) -> Dual:
+    n = a.ndim
+    return Dual(
+        _moveaxis(a.val, source, destination), _moveaxis(a.der, source % n + 1, destination % n + 1)
+    )
+
+
+def _dswapaxes(a: Any, a1: int, a2: int) -> Dual:
+    return a.swapaxes(a1, a2)
+
+
+def _dexpand_dims(a: Any, axis: int) -> Dual:
+    ax = axis % (a.ndim + 1)
+    return Dual(_expand_dims(a.val, ax), _expand_dims(a.der, ax + 1))
+
+
+def _dzeros_like(a: Any, dtype: Any = None, order: Any = "K", subok: bool = True,
+                 shape: Any = None) -> Array:  # fmt: skip
+    return np.zeros(a.shape if shape is None else shape)
+
+
+def _dones_like(a: Any, dtype: Any = None, order: Any = "K", subok: bool = True,
+                shape: Any = None) -> Array:  # fmt: skip
+    return np.ones(a.shape if shape is None else shape)
+
+
+def _dnp_sum(a: Any, axis: Any = None, dtype: Any = None, out: Any = None,
+             keepdims: bool = False, **kw: Any) -> Dual:  # fmt: skip
+    if dtype is not None or out is not None or kw:
+        raise TypeError("np.sum of a Dual: dtype, out, initial and where are not supported")
+    return _dsum(a, axis, keepdims)
+
+
+def _dreshape(a: Any, shape: Any) -> Dual:
+    return a.reshape(shape)
+
+
+_DFUNCTIONS: dict[Any, Callable[..., Any]] = {
+    np.stack: _dstack,
+    np.concatenate: _dconcatenate,
+    np.shape: _dshape,
+    np.ndim: lambda a: a.ndim,
+    np.broadcast_to: _dbroadcast_to,
+    np.moveaxis: _dmoveaxis,
+    np.swapaxes: _dswapaxes,
+    np.expand_dims: _dexpand_dims,
+    np.reshape: _dreshape,
+    np.sum: _dnp_sum,
+    np.zeros_like: _dzeros_like,
+    np.ones_like: _dones_like,
+}
+
+
+def seed_dual(lo: Array, hi: Array) -> Dual:
+    """The cells ``[lo, hi]`` (``(N, D)``) as variables: ``der[d, :, d] = 1``."""
+    N, D = lo.shape
+    der = np.zeros((D, N, D))
+    der[np.arange(D), :, np.arange(D)] = 1.0
+    return Dual(Interval(lo, hi), Interval(der))
+
+
+def mean_value(centre: Interval, grad: Interval, lo: Array, hi: Array) -> Interval:
+    """The mean-value enclosure ``f(c) + sum_d J_d (X_d - c_d)`` over cells ``X = [lo, hi]``.
+
+    ``centre`` encloses ``f(c)`` (shape ``(N, *T)``), ``grad`` encloses the Jacobian over the
+    cell (shape ``(D, N, *T)``), ``c = (lo + hi) / 2`` rounded (any point of the cell works:
+    the offsets ``X - c`` are enclosed outward)."""
+    c = 0.5 * lo + 0.5 * hi
+    off = Interval(down(lo - c), up(hi - c))  # (N, D)
+    tail = centre.ndim - 1
+    out = centre
+    for d in range(lo.shape[1]):
+        od = off[:, d].reshape((lo.shape[0], *((1,) * tail)))
+        out = _add(out, _mul(grad[d], od))
+    return out
