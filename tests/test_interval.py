@@ -140,9 +140,7 @@ def _static_spec(name: str):
     from geocbf_spec.spec import validate_spec_data
 
     data = yaml.safe_load((SPECS / name).read_text())
-    data["constraints"] = [
-        c for c in data["constraints"] if not isinstance(c.get("center"), dict)
-    ]
+    data["constraints"] = [c for c in data["constraints"] if not isinstance(c.get("center"), dict)]
     return validate_spec_data(data)
 
 

@@ -206,7 +206,7 @@ def _certified(lower: Callable[[Array], Array], W: Array, lo: Array, hi: Array) 
         alpha = np.where(np.isfinite(alpha), alpha, 0.0)
         u = np.clip(mid + alpha[:, None] * (W[:, j, :] - mid), lo, hi)
         ok |= (lower(u) >= 0.0).all(axis=-1) | (l1 >= 0.0).all(axis=-1)
-    return ok
+    return np.asarray(ok)
 
 
 def _rows_at(ctx: Any, chart: Chart, X: Any, vb: float) -> tuple[Any, ...]:

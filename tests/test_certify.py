@@ -1,0 +1,208 @@
+"""The branch-and-bound certificate (verify --certify): soundness on planted infeasible pockets,
+truthful verdicts where it cannot certify, the report block and the CLI flags."""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from geocbf_spec.spec import load_spec, validate_spec_data
+from geocbf_spec.verify import certify as C
+from geocbf_spec.verify import verify_spec
+from geocbf_spec.verify.context import VerifyContext
+from geocbf_spec.verify.report_model import check_report_data
+
+ROOT = Path(__file__).resolve().parents[1]
+SPECS = ROOT / "specs"
+
+
+def _fig2(**changes: Any) -> Any:
+    data = yaml.safe_load((SPECS / "paper_fig2_point_mass.yaml").read_text())
+    data = copy.deepcopy(data)
+    for key, val in changes.items():
+        if key == "input_bound":
+            data["verification"]["input_bound"] = val
+        else:
+            i, field = key.split("__")
+            data["constraints"][int(i)][field] = val
+    return validate_spec_data(data)
+
+
+def _infeasible_states(ctx: VerifyContext, n: int = 200_000, seed: int = 0) -> int:
+    """Brute force: infeasible states of K in C among ``n`` uniform draws (box x velocity box)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = ctx.domain.box
+    vb = ctx.domain.velocity_bound
+    q = rng.uniform(lo, hi, (n, 3))
+    v = rng.uniform(-vb, vb, (n, 3))
+    an = ctx.analyse(q, v)
+    ok = an.in_c & (np.linalg.norm(v, axis=1) <= vb)
+    return int((an.margin.margin[ok] < -ctx.tol.audit_margin).sum())
+
+
+def _sample_certified(ctx: VerifyContext, record: list, per_cell: int = 8, seed: int = 1) -> tuple:
+    """Margins at random states inside every certified cell (on the manifold, in K)."""
+    rng = np.random.default_rng(seed)
+    vb = float(ctx.domain.velocity_bound)
+    worst, n = np.inf, 0
+    for chart, lo, hi in record:
+        for _ in range(per_cell):
+            x = lo + (hi - lo) * rng.random(lo.shape)
+            q, v0 = chart.state(x)
+            v = C._into_ball(v0, vb)
+            an = ctx.analyse(np.asarray(q), np.asarray(v))
+            m = an.margin.margin[an.in_c]
+            n += m.size
+            if m.size:
+                worst = min(worst, float(m.min()))
+    return worst, n
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"input_bound": 8.0},  # an input bound a hair too small: a thin pocket near the corner
+        {"input_bound": 8.0, "0__gamma": 0.5, "1__gamma": 6.0},  # unequal gammas, same box
+    ],
+)
+def test_planted_pocket_is_never_certified(changes: dict[str, Any]):
+    spec = _fig2(**changes)
+    ctx = VerifyContext(spec, 0)
+    assert _infeasible_states(ctx) > 0  # the pocket exists (a few in 1e5 states of K)
+    record: list = []
+    res = C.certify(ctx, 40_000, record=record)
+    assert res.status in ("FAIL", "INCONCLUSIVE")
+    worst, n = _sample_certified(ctx, record, per_cell=64)
+    if res.status == "INCONCLUSIVE":  # the test has teeth: cells were certified ...
+        assert res.data["counts"]["certified"] > 0 and n > 200
+    assert worst >= -ctx.tol.audit_margin  # ... and not one state in them is infeasible
+    if res.status == "FAIL":
+        for q, v, m, _ in res.refuted:
+            an = ctx.analyse(q[None], v[None])
+            assert an.in_c[0] and an.margin.margin[0] < 0 and m < 0
+
+
+@pytest.mark.parametrize(
+    "name,scale",
+    [("paper_fig3_spherical_pendulum.yaml", 0.004), ("paper_fig2_point_mass.yaml", 0.01)],
+)
+def test_cells_decided_certified_are_feasible(name: str, scale: float):
+    """Small cells at random places of every chart: those decided "certified" contain no
+    infeasible state, those "outside_C" no state of C (sampled inside them)."""
+    ctx = VerifyContext(load_spec(SPECS / name), 0)
+    vb = float(ctx.domain.velocity_bound)
+    rng = np.random.default_rng(3)
+    charts = C.charts_for(ctx)
+    assert not isinstance(charts, str)
+    certified = 0
+    for ch in charts:
+        x = ch.lo + (ch.hi - ch.lo) * rng.random((3000, ch.lo.shape[0]))
+        w = scale * (ch.hi - ch.lo)
+        lo, hi = np.maximum(ch.lo, x - w), np.minimum(ch.hi, x + w)
+        kind, _ = C._decide(ctx, ch, lo, hi, vb, vb * vb, 0.05, [], 3)
+        for label in ("certified", "outside_C"):
+            m = kind == label
+            if not m.any():
+                continue
+            rec = [(ch, lo[m], hi[m])]
+            if label == "certified":
+                certified += int(m.sum())
+                worst, _ = _sample_certified(ctx, rec, per_cell=4)
+                assert worst >= -ctx.tol.audit_margin
+            else:
+                for _ in range(4):
+                    xp = lo[m] + (hi[m] - lo[m]) * rng.random(lo[m].shape)
+                    q, v0 = ch.state(xp)
+                    an = ctx.analyse(np.asarray(q), np.asarray(C._into_ball(v0, vb)))
+                    assert not an.in_c.any()
+    assert certified > 50
+
+
+def test_refuted_cell_fails_with_a_rechecked_counterexample():
+    # an input box far too small: infeasible states everywhere near the spheres
+    spec = _fig2(input_bound=0.5)
+    rep = verify_spec(spec, samples=256, certify=2000, lipschitz_pairs=4, margin_pairs=16)
+    bb = rep.data["certificate"]["branch_and_bound"]
+    assert rep.data["verdict"] == "fail"
+    assert bb["status"] in ("FAIL", "INCONCLUSIVE")
+    assert rep.data["checks"]["feasibility"]["status"] == "FAIL"
+    for ce in rep.data["feasibility"]["counterexamples"]:
+        assert ce["margin"] < 0 and ce["linprog_margin"] < 0
+
+
+def test_so3_is_not_certifiable_and_verdict_is_sampling():
+    spec = load_spec(SPECS / "so3_rigid_body_cones.yaml")
+    rep = verify_spec(spec, samples=512, certify=100, lipschitz_pairs=4, margin_pairs=16)
+    bb = rep.data["certificate"]["branch_and_bound"]
+    assert bb["status"] == "NOT_CERTIFIABLE"
+    assert bb["summary"].startswith("not certifiable here:")
+    assert rep.data["verdict"] != "pass"  # D meets the boundary of C there: Prop. 2 (ii) fails
+    assert rep.data["checks"]["singular_set"]["status"] == "INCONCLUSIVE"
+    check_report_data(json.dumps(rep.data))
+
+
+def test_moving_constraints_are_not_certifiable():
+    ctx = VerifyContext(load_spec(SPECS / "pendulum_rotating_keepout.yaml"), 0)
+    res = C.certify(ctx, 100)
+    assert res.status == "NOT_CERTIFIABLE" and "moves" in res.data["summary"]
+
+
+def test_budget_spent_is_inconclusive_with_extrapolation_and_cells():
+    ctx = VerifyContext(load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml"), 0)
+    res = C.certify(ctx, 3000)
+    d = res.data
+    assert res.status == "INCONCLUSIVE"
+    assert d["cells_evaluated"] == 3000
+    assert d["volumes"]["undecided"] > 0 and d["counts"]["undecided"] > 0
+    assert 1 <= len(d["largest_undecided"]) <= 5
+    assert "budget_estimate" in d
+    total = sum(d["volumes"].values())
+    assert total == pytest.approx(d["chart_volume"], rel=1e-9)  # the cells partition the cover
+    assert [lv["depth"] for lv in d["levels"]] == list(range(len(d["levels"])))
+
+
+def test_report_block_validates_and_verdict_not_pass_when_undecided():
+    spec = load_spec(SPECS / "paper_fig2_point_mass.yaml")
+    rep = verify_spec(spec, samples=512, certify=500, lipschitz_pairs=4, margin_pairs=16)
+    bb = rep.data["certificate"]["branch_and_bound"]
+    assert bb["status"] == "INCONCLUSIVE"
+    assert rep.data["checks"]["feasibility"]["status"] != "PASS"
+    assert "certify INCONCLUSIVE" in rep.data["feasibility"]["summary"]
+    check_report_data(json.dumps(rep.data))
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "geocbf_spec.cli", "verify", *args],
+        cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin"},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+def test_cli_cells_needs_certify_and_a_valid_budget():
+    spec = str(SPECS / "paper_fig3_spherical_pendulum.yaml")
+    r = _cli(spec, "--cells", "10")
+    assert r.returncode == 2 and "--cells" in r.stderr and "--certify" in r.stderr
+    r = _cli(spec, "--certify", "--cells", "0")
+    assert r.returncode == 2 and "--cells" in r.stderr
+
+
+def test_cli_certify_writes_the_block(tmp_path: Path):
+    out = tmp_path / "r.json"
+    r = _cli(str(SPECS / "paper_fig3_spherical_pendulum.yaml"), "--quiet", "--samples", "256",
+             "--certify", "--cells", "300", "--json", str(out))  # fmt: skip
+    assert r.returncode == 3, r.stderr
+    data = json.loads(out.read_text())
+    assert data["certificate"]["branch_and_bound"]["budget_cells"] == 300
+    assert "certify INCONCLUSIVE" in r.stdout
