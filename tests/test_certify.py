@@ -206,3 +206,12 @@ def test_cli_certify_writes_the_block(tmp_path: Path):
     data = json.loads(out.read_text())
     assert data["certificate"]["branch_and_bound"]["budget_cells"] == 300
     assert "certify INCONCLUSIVE" in r.stdout
+
+
+def test_cli_out_writes_the_refinement_plot(tmp_path: Path):
+    out = tmp_path / "run"
+    r = _cli(str(SPECS / "paper_fig3_spherical_pendulum.yaml"), "--quiet", "--samples", "256",
+             "--certify", "--cells", "500", "--out", str(out))  # fmt: skip
+    assert r.returncode == 3, r.stderr
+    png = out / "certify_levels.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -512,3 +512,28 @@ def _extrapolate(evaluated: int, undecided: int, split_frac: float | None) -> in
     if split_frac is None or 2.0 * split_frac >= 1.0:
         return None
     return int(evaluated + math.ceil(2.0 * undecided / (1.0 - 2.0 * split_frac)))
+
+
+def save_levels_plot(data: dict[str, Any], path: Any) -> bool:
+    """Draw the certified and undecided shares of the chart volume against the refinement depth
+    (the ``levels`` of a ``branch_and_bound`` block) into the PNG ``path``; False when the block
+    has no levels (not certifiable) and nothing was drawn."""
+    levels = data.get("levels") or []
+    if not levels:
+        return False
+    import matplotlib.pyplot as plt
+
+    from ..plots import literal, save_figure  # sets up matplotlib as every plot does
+
+    depth = [lv["depth"] for lv in levels]
+    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    ax.plot(depth, [lv["certified_fraction"] for lv in levels], "g.-", label="certified")
+    ax.plot(depth, [lv["undecided_fraction"] for lv in levels], "r.-", label="undecided")
+    ax.set_ylim(0.0, 1.0)
+    ax.set_xlabel("refinement depth (splits)")
+    ax.set_ylabel("share of the chart volume")
+    ax.set_title(literal(f"verify --certify: {data.get('status', '')}"))
+    ax.legend()
+    ax.grid(True, alpha=0.3)
+    save_figure(fig, path, dpi=110, bbox_inches="tight")  # closes the figure
+    return True

@@ -457,6 +457,11 @@ def cmd_verify(args: argparse.Namespace) -> int:
             code = 0 if report.data["campaign"]["matches"] else 1
         if run is not None:
             report.write(run.staging / "report.json")
+            bb = report.data["certificate"].get("branch_and_bound")
+            if bb is not None:  # verify --certify --out: the refinement plot
+                from .certify import save_levels_plot
+
+                save_levels_plot(bb, run.staging / "certify_levels.png")
             run.commit({"kind": "report", "spec_name": spec.name})
     if json_path is not None:  # after the commit: never inside a folder about to be swapped
         report.write(json_path)
