@@ -215,3 +215,34 @@ def test_cli_out_writes_the_refinement_plot(tmp_path: Path):
     assert r.returncode == 3, r.stderr
     png = out / "certify_levels.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("bad", ["exp", "copy"])
+def test_an_unsupported_operation_is_not_certifiable_never_a_crash(monkeypatch, bad: str):
+    """A row path the interval types cannot carry (an unlisted ufunc, a missing method) gives
+    NOT_CERTIFIABLE with the reason; the sampling verdict stands."""
+    real = C.cbf_rows
+
+    def rows(man, cs, q, xi, a0, B, t):
+        out = real(man, cs, q, xi, a0, B, t)
+        if bad == "exp":
+            np.exp(q)
+        else:
+            q.no_such_method()
+        return out
+
+    monkeypatch.setattr(C, "cbf_rows", rows)
+    spec = load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml")
+    rep = verify_spec(spec, samples=256, certify=50, lipschitz_pairs=4, margin_pairs=16)
+    bb = rep.data["certificate"]["branch_and_bound"]
+    assert bb["status"] == "NOT_CERTIFIABLE" and "not certifiable here" in bb["summary"]
+    assert rep.data["checks"]["feasibility"]["status"] == "INCONCLUSIVE"
+
+
+@pytest.mark.parametrize("bad", [True, -5, 2.5, "10", 0])
+def test_verify_spec_refuses_a_bad_budget(bad: Any):
+    from geocbf_spec.errors import UsageError
+
+    with pytest.raises(UsageError, match="certify"):
+        verify_spec(load_spec(SPECS / "paper_fig2_point_mass.yaml"), samples=64, certify=bad,
+                    lipschitz_pairs=2, margin_pairs=4)  # fmt: skip

@@ -289,9 +289,15 @@ def certify(
         return _not_certifiable(base, "no constraints: nothing to certify (exact)", t0)
     try:
         return _branch_and_bound(ctx, charts, int(cells), float(eps), max_refuted, base, t0, record)
-    except (TypeError, ValueError, NotImplementedError) as exc:
-        return _not_certifiable(base, f"the rows of this spec use an operation the interval "
-                                f"arithmetic does not support ({str(exc)[:160]})", t0)  # fmt: skip
+    except (TypeError, ValueError, NotImplementedError, AttributeError, IndexError,
+            ArithmeticError) as exc:  # fmt: skip
+        # an operation of this spec's rows that the interval types do not carry: never a crash,
+        # never a PASS -- the verdict stays the sampling's
+        why = f"{type(exc).__name__}: {str(exc)[:160]}"
+        return _not_certifiable(
+            base, f"the rows of this spec use an operation the interval arithmetic does not "
+            f"support ({why})", t0,
+        )  # fmt: skip
 
 
 def _not_certifiable(base: dict[str, Any], reason: str, t0: float) -> CertifyResult:

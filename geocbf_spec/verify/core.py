@@ -1224,8 +1224,6 @@ def _apply_certificate(
     re-checked centre of a refuted cell; otherwise the sampling's status stands."""
     from .certify import certify as run_certify
 
-    if not _is_int(cells) or not 1 <= cells:
-        raise UsageError(f"verify_spec: certify must be a positive integer budget, got {cells!r}")
     res = run_certify(ctx, int(cells))
     cert["branch_and_bound"] = res.data
     if res.status == FAIL:
@@ -1335,6 +1333,14 @@ def verify_spec(
             raise UsageError(f"verify_spec: unknown options {sorted(unknown)}")
         st = replace(st, **options)
     st.validate()
+    if certify is not None:
+        from ..tolerances import MAX_CERTIFY_CELLS
+
+        if not _is_int(certify) or not 1 <= certify <= MAX_CERTIFY_CELLS:
+            raise UsageError(
+                f"verify_spec: certify must be an integer cell budget in [1, "
+                f"{MAX_CERTIFY_CELLS:g}] (MAX_CERTIFY_CELLS), got {_shown(certify)}"
+            )
     if scheduler is not None and isinstance(scheduler, str):
         check_scheduler_address(scheduler, "verify_spec: scheduler")
     if scheduler_timeout is not None and not (

@@ -639,6 +639,10 @@ class Dual(NDArrayOperatorsMixin):
         val = self.val.reshape(*shp)
         return Dual(val, self.der.reshape((self.nvar, *val.shape)))
 
+    def copy(self) -> Dual:
+        """Independent copy."""
+        return Dual(self.val.copy(), self.der.copy())
+
     def swapaxes(self, a: int, b: int) -> Dual:
         """Swap two value axes."""
         n = self.ndim
