@@ -172,3 +172,8 @@ def test_rows_enclosures_contain_point_rows(name: str, seed: int, scale: float):
             d = phi1 + cs.mu * np.maximum(h, 0.0) ** 3
             assert ev["d"].contains(d).all()
             assert ev["q"].contains(q).all()
+            # the mean-value lower bound of phi0 . u + d (intersected with the natural one) is
+            # below the row at every state of the cell, for any input u of the box
+            u = ctx.lo + (ctx.hi - ctx.lo) * rng.random((lo.shape[0], ctx.lo.shape[0]))
+            row = np.einsum("sln,sn->sl", phi0, u) + d
+            assert (ev["lower"](u) <= row).all()
