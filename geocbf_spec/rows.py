@@ -358,7 +358,7 @@ def cbf_rows(
     parts = [
         (blk.index, blk.shape.rows(man, t, q, xi, a0, B, cs.gamma[blk.index])) for blk in blocks
     ]
-    if not all(isinstance(x, np.ndarray) for _, r in parts for x in r):
+    if not all(isinstance(x, np.ndarray | np.generic) for _, r in parts for x in r):
         # array-like rows (the interval enclosures of verify --certify): no in-place scatter;
         # the blocks' rows side by side, then put in the user's order (floats take the path below)
         inv = np.argsort(np.concatenate([idx for idx, _ in parts]))
