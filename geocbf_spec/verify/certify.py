@@ -181,18 +181,23 @@ def _directions(a: Array, lam: Array, lo: Array, hi: Array) -> Array:
     return np.stack(out, axis=1)
 
 
-def _certified(lower: Callable[[Array], Array], W: Array, lo: Array, hi: Array) -> Array:
+def _certified(
+    lower: Callable[[Array], Array], W: Array, lo: Array, hi: Array
+) -> tuple[Array, Array]:
     """``(S,)``: some candidate ``u`` on a segment ``mid + alpha (w - mid)`` (``W (S, m, n)``)
     has ``lower(u) >= 0`` for every row, ``lower(u) (S, l)`` being rigorous lower bounds of
-    ``phi0_i . u + d_i`` over each cell.
+    ``phi0_i . u + d_i`` over each cell; and ``(S, n)`` the candidate with the largest smallest
+    bound (for the monotonicity refinement).
 
     ``alpha`` is chosen by interpolating the bounds at the two ends of the segment (a 1-D LP
     solved in floats); the chosen ``u`` is then checked by ``lower`` itself, which alone decides
     (the float choice needs no rounding argument)."""
     mid = 0.5 * (lo + hi)
     S = W.shape[0]
-    l0 = lower(np.broadcast_to(mid, (S, mid.shape[0])))
-    ok = (l0 >= 0.0).all(axis=-1)
+    u0 = np.broadcast_to(mid, (S, mid.shape[0])).copy()
+    l0 = lower(u0)
+    best_u, best = u0, l0.min(axis=-1)
+    ok = best >= 0.0
     for j in range(W.shape[1]):
         if ok.all():
             break
@@ -205,8 +210,12 @@ def _certified(lower: Callable[[Array], Array], W: Array, lo: Array, hi: Array) 
         alpha = np.clip(np.where(amax >= amin, 0.5 * (amin + amax), amin), 0.0, 1.0)
         alpha = np.where(np.isfinite(alpha), alpha, 0.0)
         u = np.clip(mid + alpha[:, None] * (W[:, j, :] - mid), lo, hi)
-        ok |= (lower(u) >= 0.0).all(axis=-1) | (l1 >= 0.0).all(axis=-1)
-    return np.asarray(ok)
+        for cand, val in ((u, lower(u).min(axis=-1)), (W[:, j, :], l1.min(axis=-1))):
+            better = val > best
+            best = np.where(better, val, best)
+            best_u = np.where(better[:, None], cand, best_u)
+        ok = best >= 0.0
+    return np.asarray(ok), best_u
 
 
 def _rows_at(ctx: Any, chart: Chart, X: Any, vb: float) -> tuple[Any, ...]:
@@ -259,8 +268,14 @@ def _evaluate(ctx: Any, chart: Chart, lo: Array, hi: Array, vb: float) -> dict[s
     ubig = np.maximum(np.abs(ctx.lo), np.abs(ctx.hi))
     mag_p = (np.maximum(np.abs(Jp0.lo), np.abs(Jp0.hi)) * ubig).sum(axis=(-1, -2))
     smear = (mag_d + mag_p).T * width
+
+    def jac(u: Array) -> Interval:
+        """Enclosure ``(D, N, l)`` of the gradient of ``phi0_i . u + d_i`` over each cell."""
+        return (Jp0 * u[None, :, None, :]).sum(axis=-1) + Jd
+
     qc, vc0 = chart.state(xc)
-    return {"smear": smear, "q": _value(qD), "g": g, "h": h, "phi0": p0, "lower": lower, "d": d_nat,
+    return {"smear": smear, "jac": jac,
+            "q": _value(qD), "g": g, "h": h, "phi0": p0, "lower": lower, "d": d_nat,
             "speed2": _value(np.vecdot(v0D, v0D)), "qc": np.asarray(qc),
             "vc": np.asarray(_into_ball(vc0, vb))}  # fmt: skip
 
@@ -473,7 +488,11 @@ def _decide(
     an = ctx.analyse(qc, vc)
     a, _ = ctx.scaled(an.rows)
     W = _directions(a, an.margin.lam, ctx.lo, ctx.hi)  # (S, m, n)
-    ok = _certified(ev["lower"], W, ctx.lo, ctx.hi)
+    ok, best_u = _certified(ev["lower"], W, ctx.lo, ctx.hi)
+    todo = np.flatnonzero(~ok & ~out_k & ~out_c)
+    if todo.size:
+        J = ev["jac"](best_u)[:, todo]
+        ok[todo] = _monotone(ctx, chart, lo[todo], hi[todo], vb, J, best_u[todo])
     in_k = np.linalg.norm(vc, axis=-1) <= vb
     bad = an.in_c & in_k & (an.margin.margin < -ctx.tol.audit_margin)
     # the cell's geodesic radius in Q: geodesic <= factor * chord, chord from the enclosure
@@ -494,6 +513,29 @@ def _decide(
     rest &= ~bad
     kind[rest & near] = "near_D"
     return kind, ev["smear"]
+
+
+def _monotone(
+    ctx: Any, chart: Chart, lo: Array, hi: Array, vb: float, J: Interval, u: Array
+) -> Array:
+    """The monotonicity test of interval branch and bound: where the gradient of row ``i``
+    (at the fixed input ``u``) has one sign along coordinate ``d`` over the whole cell, its
+    minimum over the cell lies on the face ``x_d = lo_d`` (or ``hi_d``); fixing every such
+    coordinate gives a thinner cell with the same minimum, and row ``i`` is bounded there
+    (sound: monotone along ``d`` on the cell implies monotone on any sub-box of it). ``(S,)``:
+    every row's bound on its thinned cell is ``>= 0``."""
+    S, l = lo.shape[0], J.shape[-1]
+    ok = np.ones(S, dtype=bool)
+    for i in range(l):
+        up_ = J.lo[:, :, i].T >= 0.0  # (S, D): increasing along d -> minimum at lo_d
+        dn_ = J.hi[:, :, i].T <= 0.0
+        if not (up_ | dn_).any():
+            return np.zeros(S, dtype=bool)
+        lo_i = np.where(dn_, hi, lo)
+        hi_i = np.where(up_, lo, hi)
+        ev = _evaluate(ctx, chart, lo_i, hi_i, vb)
+        ok &= ev["lower"](u)[:, i] >= 0.0
+    return ok
 
 
 def _largest(charts: list[Chart], lo: Array, hi: Array, ch: Array, vb: float) -> list[Any]:
