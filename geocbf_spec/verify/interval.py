@@ -295,8 +295,9 @@ def _div(a: Any, b: Any) -> Interval:
 
 def _pow_points(x: Array, n: int) -> Array:
     out = np.ones_like(x)
-    for _ in range(n):
-        out = out * x
+    with np.errstate(over="ignore"):  # an overflow is +-inf: still an outward bound
+        for _ in range(n):
+            out = out * x
     return out
 
 
