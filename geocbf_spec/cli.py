@@ -190,8 +190,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"--record-every: the run would keep about {records:.3g} recorded states in memory "
             f"(more than {MAX_RECORDS:.3g}, several GB); pass --record-every {every} or more"
         )
-    from .io import RunFolder
+    animate = args.animate or args.animate_speed is not None
+    if animate:  # a bad --animate-speed is refused before anything runs
+        from .animate import plan_frames
 
+        plan_frames(t_final, args.animate_speed)
+    from .io import RunFolder
+    from .report_html import INDEX, input_texts, simulate_page, write_page
+
+    texts = input_texts(args.spec)  # the spec as it was run (not as it is at the end)
     out = Path(args.out)
     with RunFolder(
         out,
@@ -251,6 +258,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
                 plot_all([r for r, _ in runs], base, spec, input_bounds(spec))
             write_json(base / "comparison.json", [s for _, s in runs])
+        anim = None
+        if animate:
+            from .animate import write_animation
+
+            anim = write_animation([r for r, _ in runs], base, spec, args.animate_speed)
+        body = simulate_page(base, spec, [s for _, s in runs], texts, anim)
+        write_page(base / INDEX, f"geocbf simulate: {spec.name}", body)
         run.commit({"spec_name": spec.name, "controllers": kinds})
     # One-screen summary table.
     print(
@@ -267,6 +281,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"{s['max_manifold_error']:>14.2e}{s['infeasible_steps']:>16d}{s['max_abs_u']:>10.3g}"
             f"{s['median_step_time_us']:>9.0f}  {s['stop_reason']}"
         )
+    if anim is not None:
+        from .animate import animation_note
+
+        print(f"animation {for_terminal(out / anim.name)} ({animation_note(out / anim.name)})")
+    print(f"report    {for_terminal(out / INDEX)} (one self-contained page)")
     return EXIT_OK
 
 
@@ -342,6 +361,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="replace the run already in --out, whole (never a folder of non-geocbf files)",
     )
     s.add_argument("--no-plots", action="store_true", dest="no_plots")
+    s.add_argument(
+        "--animate",
+        action="store_true",
+        help="also write animation.mp4 (animation.gif without ffmpeg) of the first QP "
+        "controller's motion",
+    )
+    s.add_argument(
+        "--animate-speed",
+        type=float,
+        dest="animate_speed",
+        metavar="X",
+        help="run seconds per animation second (implies --animate; default: real time, or the "
+        "speed-up that keeps the animation within 200 frames)",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress output")
     s.set_defaults(func=cmd_simulate)
 

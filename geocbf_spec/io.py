@@ -380,6 +380,9 @@ _TOP_FILES = {
     "sweep.csv",
     "sweep.json",
     "sweep.png",
+    "index.html",
+    "animation.mp4",
+    "animation.gif",
 }
 _RUN_FILES = {"summary.json", "trajectory.npz", "timeseries.png", "motion3d.png"}
 

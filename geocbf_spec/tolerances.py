@@ -55,6 +55,9 @@ class Tolerances:
     """A simulation stops as diverged when the manifold error of its state exceeds this."""
     diverged_speed: float = 1e6
     """... or when the speed ``|v|`` exceeds this."""
+    relaxed_delta: float = 1e-9
+    """An ``optimal`` QP step whose CLF slack ``delta`` exceeds this is shown as relaxed (the CLF
+    decrease given up for the constraints) in animations and the HTML report."""
 
 
 DEFAULT = Tolerances()

@@ -417,6 +417,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
                 shard_dir=run.shards,
                 shown=run.final,
             )
+            from ..report_html import INDEX, input_texts, sweep_page, write_page
+
+            body = sweep_page(
+                run.staging, spec.name, _rows, list(grid), input_texts(args.target, camp)
+            )
+            write_page(run.staging / INDEX, f"geocbf verify sweep: {spec.name}", body)
             run.commit({"kind": "sweep", "spec_name": spec.name})
             return code
         report = verify_spec(
@@ -429,12 +435,16 @@ def cmd_verify(args: argparse.Namespace) -> int:
         if camp is not None:
             report.data["campaign"] = compare(camp, report, args.target)
             code = 0 if report.data["campaign"]["matches"] else 1
+        replay = f"geocbf verify {shlex.quote(args.target)} --replay"
         if run is not None:
+            from ..report_html import INDEX, input_texts, verify_page, write_page
+
             report.write(run.staging / "report.json")
+            body = verify_page(report, input_texts(args.target, camp), replay)
+            write_page(run.staging / INDEX, f"geocbf verify: {spec.name}", body)
             run.commit({"kind": "report", "spec_name": spec.name})
     if json_path is not None:  # after the commit: never inside a folder about to be swapped
         report.write(json_path)
-    replay = f"geocbf verify {shlex.quote(args.target)} --replay"
     print(report.text(replay=replay))
     return code
 

@@ -1,0 +1,429 @@
+"""Animations of a closed-loop run: ``geocbf simulate SPEC --out DIR --animate``.
+
+The motion is drawn over the scene of :mod:`geocbf_spec.plots` (the same constraint pictures,
+from :meth:`Shape.picture <geocbf_spec.shapes.Shape.picture>`, drawn by the same functions; the
+manifold entry's ``plot_motion`` hook draws the whole path faintly behind), with the body on top:
+
+* a manifold of unit vectors (S2, the spherical pendulum): the rod from the pivot and the bob;
+* a manifold of attitudes (SO3, a rigid body): a box (half-sizes :data:`BOX_HALF_SIZES` along the
+  body axes, not to scale) and its three body axes reaching the unit sphere, where the pointing
+  constraints' caps are drawn;
+* any other manifold of points (R3): the point mass among the obstacles.
+
+What is drawn depends on the manifold entry's registered ``point_form`` and ``unit_points``, never
+on its name. The body is coloured by the step's status as the run recorded it
+(:func:`status_kind`: optimal, relaxed, saturated, fallback); the frame shows the time and the
+speed-up. A moving constraint is drawn at the time of each frame.
+
+Files. ``animation.mp4`` when matplotlib finds ffmpeg, else ``animation.gif`` (matplotlib's
+``PillowWriter``), written atomically with the mode of any other output
+(:func:`geocbf_spec.io.atomic_write`). At most :data:`MAX_FRAMES` frames at :data:`FPS` frames per
+second: the default speed-up is the smallest of :data:`SPEEDS` that fits the run in that many
+frames (real time when it fits as it is).
+
+Several controllers in one run: the animation shows one, :func:`pick_run` (the first one that
+solves a QP, else the first).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from .errors import UsageError
+from .simulate import SimResult
+from .tolerances import DEFAULT
+
+__all__ = [
+    "BOX_HALF_SIZES",
+    "FPS",
+    "MAX_FRAMES",
+    "MIN_FPS",
+    "SPEEDS",
+    "AnimationPlan",
+    "animation_format",
+    "animation_note",
+    "pick_run",
+    "plan_frames",
+    "status_kind",
+    "write_animation",
+]
+
+FPS = 20
+"""Frames per second of an animation (lowered, down to :data:`MIN_FPS`, to keep a user's
+``--animate-speed`` within :data:`MAX_FRAMES`)."""
+MIN_FPS = 4
+"""Fewest frames per second an animation is written with (below it, motion is unreadable)."""
+MAX_FRAMES = 200
+"""Most frames of an animation (keeps the file at a few MB and the rendering under a minute)."""
+SPEEDS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
+"""Speed-ups the default picks from (the smallest that fits :data:`MAX_FRAMES` at :data:`FPS`);
+beyond the last one, the exact speed-up that fits."""
+BOX_HALF_SIZES = (0.5, 0.32, 0.16)
+"""Half-sizes of the box drawn for a rigid body along its body axes 1-3 (not to scale: the axes
+it carries reach the unit sphere)."""
+
+_STATUS_COLORS = {
+    "optimal": "tab:green",
+    "relaxed": "tab:blue",
+    "saturated": "tab:orange",
+    "fallback": "tab:red",
+    "other": "tab:gray",
+}
+_STATUS_WORDS = {
+    "optimal": "optimal",
+    "relaxed": "relaxed (CLF slack delta > 0)",
+    "saturated": "saturated (input clipped)",
+    "fallback": "fallback",
+    "other": "other",
+}
+
+
+def status_kind(status: str, delta: float) -> str:
+    """The colour class of a recorded step: ``"fallback"`` (any ``*_fallback`` status, e.g.
+    ``infeasible_fallback``), ``"saturated"``, ``"relaxed"`` (an ``optimal`` QP step whose CLF
+    slack ``delta`` exceeds :attr:`Tolerances.relaxed_delta
+    <geocbf_spec.tolerances.Tolerances.relaxed_delta>``: the CLF decrease was given up for the
+    constraints), ``"optimal"``, else ``"other"``."""
+    s = str(status)
+    if s.endswith("_fallback"):
+        return "fallback"
+    if s == "saturated":
+        return "saturated"
+    if s == "optimal":
+        d = float(delta)
+        return "relaxed" if math.isfinite(d) and d > DEFAULT.relaxed_delta else "optimal"
+    return "other"
+
+
+def animation_format() -> str:
+    """``"mp4"`` when matplotlib can run ffmpeg, else ``"gif"``."""
+    from matplotlib import animation
+
+    return "mp4" if animation.writers.is_available("ffmpeg") else "gif"
+
+
+def pick_run(runs: Sequence[SimResult]) -> SimResult:
+    """The run an animation shows: the first whose controller solves a QP, else the first."""
+    from .controller import _QP_KINDS
+
+    if not runs:
+        raise UsageError("animate: expected at least one run, got none")
+    return next((r for r in runs if r.controller in _QP_KINDS), runs[0])
+
+
+@dataclass(frozen=True)
+class AnimationPlan:
+    """The frames of an animation: ``times`` (s of the run), ``fps`` and ``speed`` (run seconds
+    per animation second)."""
+
+    times: np.ndarray
+    fps: float
+    speed: float
+
+    @property
+    def speed_text(self) -> str:
+        """``"real time"``, ``"5x speed-up"`` or ``"0.5x (slow motion)"``."""
+        if self.speed == 1.0:
+            return "real time"
+        if self.speed > 1.0:
+            return f"{self.speed:.3g}x speed-up"
+        return f"{self.speed:.3g}x (slow motion)"
+
+
+def plan_frames(
+    t_end: float, speed: float | None = None, *, fps: float = FPS, max_frames: int = MAX_FRAMES
+) -> AnimationPlan:
+    """The frame times of a run of ``t_end`` seconds.
+
+    ``speed`` None: the smallest of :data:`SPEEDS` that fits ``max_frames`` frames at ``fps``
+    (else the exact one). A given ``speed`` (positive, finite) keeps it and lowers the frame rate
+    to fit, down to :data:`MIN_FPS`; beyond that a :class:`UsageError` names the smallest speed
+    that fits.
+    """
+    t_end = max(float(t_end), 0.0)
+    if speed is None:
+        need = t_end * fps / max(max_frames - 1, 1)
+        speed = next((s for s in SPEEDS if s >= need), need)
+    else:
+        if not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
+            raise UsageError(f"--animate-speed: expected a positive number, got {speed!r}")
+        speed = float(speed)
+        if t_end / speed * fps > max_frames - 1:
+            fps = (max_frames - 1) * speed / t_end
+            if fps < MIN_FPS:
+                least = t_end * MIN_FPS / (max_frames - 1)
+                raise UsageError(
+                    f"--animate-speed: expected at least {least:.3g} for a run of {t_end:g} s "
+                    f"(at most {max_frames} frames at {MIN_FPS} frames/s or more), got "
+                    f"{speed:g}; pass a larger speed-up or leave the option out"
+                )
+    step = speed / fps
+    n = math.floor(t_end / step + 1e-9) + 1 if t_end > 0 else 1
+    times = np.minimum(np.arange(n) * step, t_end)
+    if times[-1] < t_end:  # the final state is always shown
+        times = np.append(times, t_end)
+    return AnimationPlan(times=times, fps=float(fps), speed=float(speed))
+
+
+# ------------------------------------------------------------------------------------ drawing
+def _scene(ent: Any, run: SimResult, pics: list[Any]) -> Any:
+    """The scene box of a non-compact manifold of points (as ``plots.plot_motion_3d``)."""
+    from .plots import _Scene
+
+    if not (ent.point_form == "vector" and not ent.compact):
+        return None
+    pts = np.concatenate(
+        [np.asarray(run.q, float).reshape(-1, 3), np.asarray(run.q_ref, float).reshape(-1, 3)]
+    )
+    anchors = [
+        np.asarray(p.data[k], float).reshape(3)
+        for p, _m, _a in pics
+        for k in ("point", "center")
+        if k in p.data
+    ]
+    return _Scene(pts, np.array(anchors).reshape(-1, 3))
+
+
+def _box_faces(R: np.ndarray) -> list[np.ndarray]:
+    """The 6 faces of the box :data:`BOX_HALF_SIZES` turned by the attitude ``R``."""
+    h = np.asarray(BOX_HALF_SIZES)
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+    world = corners @ np.asarray(R, float).T
+    faces = []
+    for k in range(3):
+        for sgn in (-1, 1):
+            idx = [i for i in range(8) if np.sign(corners[i, k]) == sgn]
+            a, b = [j for j in range(3) if j != k]
+            # order the 4 corners of the face around it
+            idx.sort(key=lambda i: math.atan2(corners[i, b], corners[i, a]))
+            faces.append(world[idx])
+    return faces
+
+
+class _Body:
+    """The moving body of the animation (its artists, updated per frame)."""
+
+    def __init__(self, ax: Any, ent: Any, run: SimResult) -> None:
+        from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+        self.ax, self.run = ax, run
+        self.rotation = ent.point_form == "rotation"
+        self.pendulum = ent.point_form == "vector" and bool(ent.unit_points)
+        self.box = None
+        self.axes: list[Any] = []
+        self.rod = None
+        if self.rotation:
+            self.box = Poly3DCollection(
+                _box_faces(np.eye(3)), facecolor="0.6", edgecolor="k", alpha=0.55, lw=0.6
+            )
+            ax.add_collection3d(self.box)
+            for k, ls in enumerate(["-", "--", ":"]):
+                (ln,) = ax.plot([0, 1], [0, 0], [0, 0], ls, color="k", lw=2.4)
+                ln.set_label(f"body axis {k + 1} ({ls})")
+                self.axes.append(ln)
+        elif self.pendulum:
+            (self.rod,) = ax.plot([0, 0], [0, 0], [0, 0], "-", color="0.2", lw=2.0)
+        (self.trail,) = ax.plot([], [], [], "-", color="k", lw=1.6, alpha=0.8)
+        (self.marker,) = ax.plot([], [], [], "o", ms=11, mec="k", mew=1.0)
+
+    def tips(self, q: np.ndarray) -> np.ndarray:
+        """``(m, 3)`` points that stand for the configuration: the body axes or the point."""
+        q = np.asarray(q, float)
+        return q.T.copy() if self.rotation else q.reshape(1, 3)
+
+    def update(self, k: int, color: str) -> None:
+        q = np.asarray(self.run.q[k], float)
+        if self.rotation:
+            assert self.box is not None
+            self.box.set_verts(_box_faces(q))
+            tips = q.T  # body axis k is the column R e_k
+            for ln, tip in zip(self.axes, tips, strict=True):
+                ln.set_data_3d([0.0, tip[0]], [0.0, tip[1]], [0.0, tip[2]])
+            self.marker.set_data_3d(tips[:, 0], tips[:, 1], tips[:, 2])
+            trail = np.asarray(self.run.q[: k + 1], float)[:, :, 0]  # body axis 1's path
+        else:
+            p = q.reshape(3)
+            if self.rod is not None:
+                self.rod.set_data_3d([0.0, p[0]], [0.0, p[1]], [0.0, p[2]])
+            self.marker.set_data_3d([p[0]], [p[1]], [p[2]])
+            trail = np.asarray(self.run.q[: k + 1], float).reshape(-1, 3)
+        self.trail.set_data_3d(trail[:, 0], trail[:, 1], trail[:, 2])
+        self.marker.set_color(color)
+        self.marker.set_markeredgecolor("k")
+
+
+def _render(
+    run: SimResult, spec: Any, plan: AnimationPlan, writer: Any, target: Path, dpi: int
+) -> None:
+    """Draw every frame of ``plan`` into ``writer`` (saving to ``target``)."""
+    from matplotlib.patches import Patch
+
+    from .build import build_spec
+    from .manifolds import entry as manifold_entry
+    from .plots import _DRAW, _draw_3d, _legend_outside, _pictures, literal, plain_text
+
+    ent = manifold_entry(spec.system.manifold)
+    built = build_spec(spec)
+    man, cs = built.manifold, built.constraints
+    with plain_text():
+        fig = plt.figure(figsize=(9.6, 6.0))
+        ax = fig.add_axes((0.0, 0.07, 0.6, 0.83), projection="3d")
+        runs = [run]
+        pics = _pictures(man, cs, runs) if len(run.t) else []
+        scene = _scene(ent, run, pics)
+        before = set(ax.get_children())
+        ent.plot_motion(ax, _DRAW, [], runs)  # the whole path and the reference, faint
+        for art in ax.get_children():
+            if art not in before and hasattr(art, "set_alpha"):
+                art.set_alpha(0.3)
+        handles, _labels = ax.get_legend_handles_labels()
+        traced: set[str] = set()
+        moving_labels = {p.label for p, m, _a in pics if m}
+        for pic, moving, alpha in pics:
+            if not moving:
+                handles += _draw_3d(ax, pic, False, alpha, scene, runs, traced)
+        traced_all = {p.label for p, _m, _a in pics}  # body-axis traces: drawn once, above
+        moving_blocks = [
+            (blk, tuple(cs.names[i] for i in blk.index)) for blk in cs.blocks if blk.shape.moving
+        ]
+
+        def draw_moving(t: float) -> list[Any]:
+            new: list[Any] = []
+            for blk, names in moving_blocks:
+                for pic in blk.shape.picture(man, float(t), names):
+                    if pic.label in moving_labels:
+                        new += _draw_3d(ax, pic, False, 1.0, scene, runs, set(traced_all))
+            return new
+
+        body = _Body(ax, ent, run)
+        if scene is not None:
+            ax.set_xlim(scene.lo[0], scene.hi[0])
+            ax.set_ylim(scene.lo[1], scene.hi[1])
+            ax.set_zlim(scene.lo[2], scene.hi[2])
+            ax.set_box_aspect(tuple(scene.hi - scene.lo))
+        else:
+            for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+                setlim(-1.05, 1.05)
+            ax.set_box_aspect((1, 1, 1))
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        ax.set_zlabel("z")
+        kinds = [status_kind(s, d) for s, d in zip(run.status, run.delta, strict=True)]
+        seen = list(dict.fromkeys(kinds))
+        status_handles = [
+            Patch(
+                facecolor=_STATUS_COLORS[k],
+                edgecolor="k",
+                label=f"status {_STATUS_WORDS[k]}: {kinds.count(k)} steps",
+            )
+            for k in _STATUS_COLORS
+            if k in seen
+        ]
+        before = set(ax.get_children())
+        moving_handles = draw_moving(0.0)
+        moving_art = set(ax.get_children()) - before
+        _legend_outside(ax, status_handles + body.axes + handles + moving_handles)
+        fig.suptitle(
+            f"{literal(spec.name)}: {literal(run.controller)} ({plan.speed_text})", fontsize=11
+        )
+        clock = fig.text(0.02, 0.02, "", fontsize=10, family="monospace")
+        t_rec = np.asarray(run.t, float)
+        with writer.saving(fig, str(target), dpi):
+            for n, t in enumerate(plan.times):
+                if n and moving_blocks:  # the moving constraints at this frame's time
+                    for art in moving_art:
+                        art.remove()
+                    before = set(ax.get_children())
+                    draw_moving(float(t))
+                    moving_art = set(ax.get_children()) - before
+                k = int(np.clip(np.searchsorted(t_rec, t + 1e-12, side="right") - 1, 0, None))
+                k = min(k, len(t_rec) - 1)
+                kind = kinds[k] if kinds else "other"
+                body.update(k, _STATUS_COLORS[kind])
+                clock.set_text(
+                    f"t = {t:7.3f} s of {t_rec[-1]:.3g} s   [{plan.speed_text}]   "
+                    f"status: {literal(run.status[k])}"
+                    + (" (relaxed: CLF slack > 0)" if kind == "relaxed" else "")
+                )
+                clock.set_color(_STATUS_COLORS[kind] if kind != "optimal" else "k")
+                writer.grab_frame()
+        plt.close(fig)
+
+
+def write_animation(
+    runs: Sequence[SimResult],
+    out: Path,
+    spec: Any,
+    speed: float | None = None,
+    *,
+    fmt: str | None = None,
+    max_frames: int = MAX_FRAMES,
+    dpi: int = 80,
+) -> Path:
+    """Write ``out/animation.mp4`` (ffmpeg) or ``out/animation.gif``; returns its path.
+
+    Parameters
+    ----------
+    runs
+        The runs of one spec; :func:`pick_run` chooses the one shown.
+    out
+        The output folder (created if missing).
+    spec
+        The spec of the runs (its constraints are drawn).
+    speed
+        Run seconds per animation second (None: the default of :func:`plan_frames`).
+    fmt
+        ``"mp4"`` or ``"gif"``; None: :func:`animation_format`.
+    max_frames, dpi
+        Frame budget and resolution (a figure of 9.6 x 6 inches).
+    """
+    from matplotlib import animation
+
+    from .io import atomic_write
+
+    run = pick_run(runs)
+    if not len(run.t):
+        raise UsageError(
+            f"animate: the run of {run.controller} recorded no state; nothing to animate"
+        )
+    fmt = animation_format() if fmt is None else fmt
+    if fmt not in ("mp4", "gif"):
+        raise UsageError(f"animate: expected the format mp4 or gif, got {fmt!r}")
+    plan = plan_frames(float(run.t[-1]), speed, max_frames=max_frames)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"animation.{fmt}"
+    if fmt == "mp4":
+        writer: Any = animation.FFMpegWriter(
+            fps=plan.fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"]
+        )
+    else:
+        writer = animation.PillowWriter(fps=plan.fps)
+    # rendered in a private temporary folder, then written beside the other outputs atomically
+    with tempfile.TemporaryDirectory(prefix="geocbf-animation-") as tmp:
+        target = Path(tmp) / path.name
+        _render(run, spec, plan, writer, target, dpi)
+        data = target.read_bytes()
+    atomic_write(path, lambda fh: fh.write(data), mode="wb")
+    return path
+
+
+def animation_note(path: Path) -> str:
+    """A one-line description of a written animation for the terminal (size in kB)."""
+    try:
+        size = os.stat(path).st_size
+    except OSError:
+        size = 0
+    return f"{size / 1024:.0f} kB"
