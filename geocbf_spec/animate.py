@@ -129,7 +129,7 @@ class AnimationPlan:
     per animation second)."""
 
     times: np.ndarray
-    fps: float
+    fps: int
     speed: float
 
     @property
@@ -143,7 +143,7 @@ class AnimationPlan:
 
 
 def plan_frames(
-    t_end: float, speed: float | None = None, *, fps: float = FPS, max_frames: int = MAX_FRAMES
+    t_end: float, speed: float | None = None, *, fps: int = FPS, max_frames: int = MAX_FRAMES
 ) -> AnimationPlan:
     """The frame times of a run of ``t_end`` seconds.
 
@@ -161,7 +161,7 @@ def plan_frames(
             raise UsageError(f"--animate-speed: expected a positive number, got {speed!r}")
         speed = float(speed)
         if t_end / speed * fps > max_frames - 1:
-            fps = (max_frames - 1) * speed / t_end
+            fps = math.floor((max_frames - 1) * speed / t_end)
             if fps < MIN_FPS:
                 least = t_end * MIN_FPS / (max_frames - 1)
                 raise UsageError(
@@ -174,7 +174,7 @@ def plan_frames(
     times = np.minimum(np.arange(n) * step, t_end)
     if times[-1] < t_end:  # the final state is always shown
         times = np.append(times, t_end)
-    return AnimationPlan(times=times, fps=float(fps), speed=float(speed))
+    return AnimationPlan(times=times, fps=int(fps), speed=float(speed))
 
 
 # ------------------------------------------------------------------------------------ drawing
@@ -279,7 +279,7 @@ def _render(
     man, cs = built.manifold, built.constraints
     with plain_text():
         fig = plt.figure(figsize=(9.6, 6.0))
-        ax = fig.add_axes((0.0, 0.07, 0.6, 0.83), projection="3d")
+        ax: Any = fig.add_axes((0.0, 0.07, 0.6, 0.83), projection="3d")
         runs = [run]
         pics = _pictures(man, cs, runs) if len(run.t) else []
         scene = _scene(ent, run, pics)
