@@ -15,11 +15,11 @@ on its name. The body is coloured by the step's status as the run recorded it
 (:func:`status_kind`: optimal, relaxed, saturated, fallback); the frame shows the time and the
 speed-up. A moving constraint is drawn at the time of each frame.
 
-Files. ``animation.mp4`` when matplotlib finds ffmpeg, else ``animation.gif`` (matplotlib's
-``PillowWriter``), written atomically with the mode of any other output
-(:func:`geocbf_spec.io.atomic_write`). At most :data:`MAX_FRAMES` frames at :data:`FPS` frames per
-second: the default speed-up is the smallest of :data:`SPEEDS` that fits the run in that many
-frames (real time when it fits as it is).
+Files. ``animation.mp4`` when matplotlib finds ffmpeg (H.264), else ``animation.gif`` (Pillow,
+one palette for every frame, no dithering: :class:`_GifWriter`), written atomically with the mode
+of any other output (:func:`geocbf_spec.io.atomic_write`). At most :data:`MAX_FRAMES` frames at
+:data:`FPS` frames per second: the default speed-up is the smallest of :data:`SPEEDS` that fits the
+run in that many frames (real time when it fits as it is).
 
 Several controllers in one run: the animation shows one, :func:`pick_run` (the first one that
 solves a QP, else the first).
@@ -27,10 +27,12 @@ solves a QP, else the first).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -70,6 +72,8 @@ MAX_FRAMES = 200
 SPEEDS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
 """Speed-ups the default picks from (the smallest that fits :data:`MAX_FRAMES` at :data:`FPS`);
 beyond the last one, the exact speed-up that fits."""
+GIF_COLORS = 255
+"""Colours of a GIF animation's one palette."""
 BOX_HALF_SIZES = (0.5, 0.32, 0.16)
 """Half-sizes of the box drawn for a rigid body along its body axes 1-3 (not to scale: the axes
 it carries reach the unit sphere)."""
@@ -93,9 +97,8 @@ _STATUS_WORDS = {
 def status_kind(status: str, delta: float) -> str:
     """The colour class of a recorded step: ``"fallback"`` (any ``*_fallback`` status, e.g.
     ``infeasible_fallback``), ``"saturated"``, ``"relaxed"`` (an ``optimal`` QP step whose CLF
-    slack ``delta`` exceeds :attr:`Tolerances.relaxed_delta
-    <geocbf_spec.tolerances.Tolerances.relaxed_delta>``: the CLF decrease was given up for the
-    constraints), ``"optimal"``, else ``"other"``."""
+    slack ``delta`` exceeds ``Tolerances.relaxed_delta``: the CLF row used its slack, V
+    decreases more slowly than the CLF rate asks), ``"optimal"``, else ``"other"``."""
     s = str(status)
     if s.endswith("_fallback"):
         return "fallback"
@@ -362,6 +365,63 @@ def _render(
         plt.close(fig)
 
 
+class _GifWriter:
+    """Frames to a GIF with one palette for the whole animation and no dithering (matplotlib's
+    ``PillowWriter`` quantises each frame on its own with dithering: a shaded 3-D scene then
+    compresses badly, ~60 kB a frame, and its colours flicker). Same protocol as matplotlib's
+    movie writers (``saving``, ``grab_frame``)."""
+
+    def __init__(self, fps: int, colors: Sequence[str] = ()) -> None:
+        self.fps = fps
+        self.colors = list(colors)
+        self._frames: list[Any] = []
+
+    @contextlib.contextmanager
+    def saving(self, fig: Any, outfile: str, dpi: float) -> Iterator[None]:
+        self.fig, self.outfile, self.dpi = fig, outfile, dpi
+        self._frames = []
+        yield
+        self.finish()
+
+    def grab_frame(self) -> None:
+        from PIL import Image
+
+        buf = io.BytesIO()
+        self.fig.savefig(buf, format="rgba", dpi=self.dpi)
+        w, h = self.fig.get_size_inches()
+        size = (int(w * self.dpi), int(h * self.dpi))  # as the Agg renderer sizes it
+        self._frames.append(Image.frombuffer("RGBA", size, buf.getbuffer(), "raw", "RGBA", 0, 1))
+
+    def finish(self) -> None:
+        from matplotlib.colors import to_rgb
+        from PIL import Image
+
+        rgb = [f.convert("RGB") for f in self._frames]
+        # one palette from the first, middle and last frames together, and a band of each key
+        # colour (statuses, keep inside/outside, controllers): a small legend patch keeps its hue
+        picks = [rgb[0], rgb[len(rgb) // 2], rgb[-1]]
+        w, h = rgb[0].width, rgb[0].height
+        band = max(h // 8, 1)
+        sheet = Image.new("RGB", (w, h * len(picks) + band * len(self.colors)), "white")
+        for n, im in enumerate(picks):
+            sheet.paste(im, (0, n * h))
+        for n, c in enumerate(self.colors):
+            r, g, b = (round(255 * x) for x in to_rgb(c))
+            sheet.paste(
+                (r, g, b), (0, h * len(picks) + n * band, w, h * len(picks) + (n + 1) * band)
+            )
+        pal = sheet.quantize(colors=GIF_COLORS, dither=Image.Dither.NONE)
+        frames = [im.quantize(palette=pal, dither=Image.Dither.NONE) for im in rgb]
+        frames[0].save(
+            self.outfile,
+            format="GIF",
+            save_all=True,
+            append_images=frames[1:],
+            duration=round(1000 / self.fps),
+            loop=0,
+        )
+
+
 def write_animation(
     runs: Sequence[SimResult],
     out: Path,
@@ -401,6 +461,11 @@ def write_animation(
     fmt = animation_format() if fmt is None else fmt
     if fmt not in ("mp4", "gif"):
         raise UsageError(f"animate: expected the format mp4 or gif, got {fmt!r}")
+    if fmt == "mp4" and not animation.writers.is_available("ffmpeg"):
+        raise UsageError(
+            "animate: mp4 needs ffmpeg, which matplotlib cannot find (animation.ffmpeg_path); "
+            "install it or write a gif"
+        )
     plan = plan_frames(float(run.t[-1]), speed, max_frames=max_frames)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -410,7 +475,10 @@ def write_animation(
             fps=plan.fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"]
         )
     else:
-        writer = animation.PillowWriter(fps=plan.fps)
+        from .plots import _COLORS, _SAFE, _UNSAFE
+
+        key = [*_STATUS_COLORS.values(), _SAFE, _UNSAFE, *_COLORS.values()]
+        writer = _GifWriter(plan.fps, list(dict.fromkeys(key)))
     # rendered in a private temporary folder, then written beside the other outputs atomically
     with tempfile.TemporaryDirectory(prefix="geocbf-animation-") as tmp:
         target = Path(tmp) / path.name

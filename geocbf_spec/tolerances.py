@@ -56,8 +56,8 @@ class Tolerances:
     diverged_speed: float = 1e6
     """... or when the speed ``|v|`` exceeds this."""
     relaxed_delta: float = 1e-9
-    """An ``optimal`` QP step whose CLF slack ``delta`` exceeds this is shown as relaxed (the CLF
-    decrease given up for the constraints) in animations and the HTML report."""
+    """An ``optimal`` QP step whose CLF slack ``delta`` exceeds this is shown as relaxed in
+    animations (the CLF row used its slack: V decreases more slowly than the CLF rate asks)."""
 
 
 DEFAULT = Tolerances()

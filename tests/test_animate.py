@@ -149,6 +149,22 @@ def test_failed_render_leaves_nothing(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["animation.gif"]
 
 
+def test_mp4_when_ffmpeg_is_there_else_a_clear_error(tmp_path):
+    from matplotlib import animation
+
+    spec = gc.load_spec(SPECS / "so3_rigid_body_cones.yaml")
+    run = simulate_spec(spec, t_final=0.1, dt=0.01)
+    if animation.writers.is_available("ffmpeg"):
+        path = animate.write_animation([run], tmp_path, spec, fmt="mp4", dpi=40)
+        head = path.read_bytes()[:12]
+        assert path.name == "animation.mp4" and head[4:8] == b"ftyp"
+        assert stat.S_IMODE(path.stat().st_mode) == UMASK_MODE
+    else:
+        with pytest.raises(UsageError, match="mp4 needs ffmpeg"):
+            animate.write_animation([run], tmp_path, spec, fmt="mp4")
+    assert not list(tmp_path.glob(".*"))
+
+
 def test_unknown_format_and_empty_run(tmp_path):
     spec = gc.load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml")
     run = simulate_spec(spec, t_final=0.02, dt=0.01)

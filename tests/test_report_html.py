@@ -119,8 +119,11 @@ def test_simulate_page_embeds_every_plot_and_the_animation(simulate_run):
     embedded = {base64.b64decode(s.split(",", 1)[1]) for s in srcs}
     for name in pngs:
         assert (out / name).read_bytes() in embedded, name
-    assert (out / "animation.gif").read_bytes() in embedded
-    assert [s[:15] for s in srcs].count("data:image/gif;") == 1
+    (anim,) = out.glob("animation.*")  # a GIF, or an MP4 where ffmpeg is installed
+    videos = [a["src"] for t, a in page.tags if t == "video"]
+    embedded |= {base64.b64decode(s.split(",", 1)[1]) for s in videos}
+    assert anim.read_bytes() in embedded
+    assert [s[:15] for s in srcs].count("data:image/gif;") + len(videos) == 1
     # the summary table: one row per controller, their safe verdicts, the status counts
     text = "".join(page.data)
     for k in ("clf_cbf_qp", "geometric_pd"):
@@ -141,7 +144,8 @@ def test_simulate_page_shows_the_spec_text(simulate_run):
 def test_manifest_lists_the_page(simulate_run):
     _spec, out = simulate_run
     files = json.loads((out / "geocbf-run.json").read_text())["files"]
-    assert {"index.html", "animation.gif"} <= set(files)
+    (anim,) = out.glob("animation.*")
+    assert {"index.html", anim.name} <= set(files)
 
 
 def test_no_plots_page_says_so(tmp_path):
