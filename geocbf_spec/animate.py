@@ -390,7 +390,7 @@ class _GifWriter:
         self.fig.savefig(buf, format="rgba", dpi=self.dpi)
         w, h = self.fig.get_size_inches()
         size = (int(w * self.dpi), int(h * self.dpi))  # as the Agg renderer sizes it
-        self._frames.append(Image.frombuffer("RGBA", size, buf.getbuffer(), "raw", "RGBA", 0, 1))
+        self._frames.append(Image.frombuffer("RGBA", size, buf.getvalue(), "raw", "RGBA", 0, 1))
 
     def finish(self) -> None:
         from matplotlib.colors import to_rgb
