@@ -467,8 +467,9 @@ def write_animation(
             "install it or write a gif"
         )
     plan = plan_frames(float(run.t[-1]), speed, max_frames=max_frames)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    from .io import ensure_writable_dir
+
+    out = ensure_writable_dir(Path(out), "animate: out")  # a file there: a clear UsageError
     path = out / f"animation.{fmt}"
     if fmt == "mp4":
         writer: Any = animation.FFMpegWriter(

@@ -168,6 +168,9 @@ def test_mp4_when_ffmpeg_is_there_else_a_clear_error(tmp_path):
 def test_unknown_format_and_empty_run(tmp_path):
     spec = gc.load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml")
     run = simulate_spec(spec, t_final=0.02, dt=0.01)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(UsageError, match="animate: out: .*file exists and is not a folder"):
+        animate.write_animation([run], tmp_path / "file", spec, fmt="gif")
     with pytest.raises(UsageError, match="mp4 or gif, got 'avi'"):
         animate.write_animation([run], tmp_path, spec, fmt="avi")
     empty = type(run)(**{**run.__dict__, "t": run.t[:0]})
