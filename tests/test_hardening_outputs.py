@@ -306,7 +306,7 @@ def test_another_specs_run_is_refused_then_replaced_whole(tmp_path: Path, specs,
     assert _sim(b, out, "--force") == 0
     after = _tree(out)
     # the whole previous run is gone: no fig-a subfolder or comparison beside fig-b's files
-    assert sorted(after) == ["geocbf-run.json", "summary.json", "trajectory.npz"]
+    assert sorted(after) == ["geocbf-run.json", "index.html", "summary.json", "trajectory.npz"]
     assert json.loads(after["summary.json"])["spec"] == str(b)
     _no_leftovers(tmp_path)
 
@@ -353,7 +353,7 @@ def test_force_in_place_when_the_folder_is_the_current_directory(
     assert _sim(specs[0], out, "--controller", "geometric_pd,clf_qp") == 0
     monkeypatch.chdir(out)
     assert _sim(specs[1], Path("."), "--force") == 0
-    assert sorted(_tree(out)) == ["geocbf-run.json", "summary.json", "trajectory.npz"]
+    assert sorted(_tree(out)) == ["geocbf-run.json", "index.html", "summary.json", "trajectory.npz"]
     _no_leftovers(tmp_path)
 
 
@@ -364,7 +364,7 @@ def test_force_without_an_atomic_exchange_still_leaves_one_run(
     assert _sim(specs[0], out, "--controller", "geometric_pd,clf_qp") == 0
     monkeypatch.setattr(io, "_exchange", lambda a, b: False)
     assert _sim(specs[1], out, "--force") == 0
-    assert sorted(_tree(out)) == ["geocbf-run.json", "summary.json", "trajectory.npz"]
+    assert sorted(_tree(out)) == ["geocbf-run.json", "index.html", "summary.json", "trajectory.npz"]
     _no_leftovers(tmp_path)
 
 
@@ -505,7 +505,7 @@ def test_two_concurrent_simulate_runs_into_one_folder(tmp_path: Path, specs) -> 
             first.wait()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["spec"] == str(long)
-    assert sorted(_tree(out)) == ["geocbf-run.json", "summary.json", "trajectory.npz"]
+    assert sorted(_tree(out)) == ["geocbf-run.json", "index.html", "summary.json", "trajectory.npz"]
     _no_leftovers(tmp_path)
 
 
