@@ -241,11 +241,6 @@ class _Body:
         (self.trail,) = ax.plot([], [], [], "-", color="k", lw=1.6, alpha=0.8)
         (self.marker,) = ax.plot([], [], [], "o", ms=11, mec="k", mew=1.0)
 
-    def tips(self, q: np.ndarray) -> np.ndarray:
-        """``(m, 3)`` points that stand for the configuration: the body axes or the point."""
-        q = np.asarray(q, float)
-        return q.T.copy() if self.rotation else q.reshape(1, 3)
-
     def update(self, k: int, color: str) -> None:
         q = np.asarray(self.run.q[k], float)
         if self.rotation:
@@ -270,99 +265,111 @@ class _Body:
 def _render(
     run: SimResult, spec: Any, plan: AnimationPlan, writer: Any, target: Path, dpi: int
 ) -> None:
-    """Draw every frame of ``plan`` into ``writer`` (saving to ``target``)."""
+    """Draw every frame of ``plan`` into ``writer`` (saving to ``target``); the figure is closed
+    whatever happens."""
+    from .plots import plain_text
+
+    fig = plt.figure(figsize=(9.6, 6.0))
+    try:
+        with plain_text():
+            _draw_frames(fig, run, spec, plan, writer, target, dpi)
+    finally:
+        plt.close(fig)
+
+
+def _draw_frames(
+    fig: Any, run: SimResult, spec: Any, plan: AnimationPlan, writer: Any, target: Path, dpi: int
+) -> None:
+    """The scene (constraints, faint path), the body and the legend, then one frame per time."""
     from matplotlib.patches import Patch
 
     from .build import build_spec
     from .manifolds import entry as manifold_entry
-    from .plots import _DRAW, _draw_3d, _legend_outside, _pictures, literal, plain_text
+    from .plots import _DRAW, _draw_3d, _legend_outside, _pictures, literal
 
     ent = manifold_entry(spec.system.manifold)
     built = build_spec(spec)
     man, cs = built.manifold, built.constraints
-    with plain_text():
-        fig = plt.figure(figsize=(9.6, 6.0))
-        ax: Any = fig.add_axes((0.0, 0.07, 0.6, 0.83), projection="3d")
-        runs = [run]
-        pics = _pictures(man, cs, runs) if len(run.t) else []
-        scene = _scene(ent, run, pics)
-        before = set(ax.get_children())
-        ent.plot_motion(ax, _DRAW, [], runs)  # the whole path and the reference, faint
-        for art in ax.get_children():
-            if art not in before and hasattr(art, "set_alpha"):
-                art.set_alpha(0.3)
-        handles, _labels = ax.get_legend_handles_labels()
-        traced: set[str] = set()
-        moving_labels = {p.label for p, m, _a in pics if m}
-        for pic, moving, alpha in pics:
-            if not moving:
-                handles += _draw_3d(ax, pic, False, alpha, scene, runs, traced)
-        traced_all = {p.label for p, _m, _a in pics}  # body-axis traces: drawn once, above
-        moving_blocks = [
-            (blk, tuple(cs.names[i] for i in blk.index)) for blk in cs.blocks if blk.shape.moving
-        ]
+    ax: Any = fig.add_axes((0.0, 0.07, 0.6, 0.83), projection="3d")
+    runs = [run]
+    pics = _pictures(man, cs, runs) if len(run.t) else []
+    scene = _scene(ent, run, pics)
+    before = set(ax.get_children())
+    ent.plot_motion(ax, _DRAW, [], runs)  # the whole path and the reference, faint
+    for art in ax.get_children():
+        if art not in before and hasattr(art, "set_alpha"):
+            art.set_alpha(0.3)
+    handles, _labels = ax.get_legend_handles_labels()
+    traced: set[str] = set()
+    moving_labels = {p.label for p, m, _a in pics if m}
+    for pic, moving, alpha in pics:
+        if not moving:
+            handles += _draw_3d(ax, pic, False, alpha, scene, runs, traced)
+    traced_all = {p.label for p, _m, _a in pics}  # body-axis traces: drawn once, above
+    moving_blocks = [
+        (blk, tuple(cs.names[i] for i in blk.index)) for blk in cs.blocks if blk.shape.moving
+    ]
 
-        def draw_moving(t: float) -> list[Any]:
-            new: list[Any] = []
-            for blk, names in moving_blocks:
-                for pic in blk.shape.picture(man, float(t), names):
-                    if pic.label in moving_labels:
-                        new += _draw_3d(ax, pic, False, 1.0, scene, runs, set(traced_all))
-            return new
+    def draw_moving(t: float) -> list[Any]:
+        new: list[Any] = []
+        for blk, names in moving_blocks:
+            for pic in blk.shape.picture(man, float(t), names):
+                if pic.label in moving_labels:
+                    new += _draw_3d(ax, pic, False, 1.0, scene, runs, set(traced_all))
+        return new
 
-        body = _Body(ax, ent, run)
-        if scene is not None:
-            ax.set_xlim(scene.lo[0], scene.hi[0])
-            ax.set_ylim(scene.lo[1], scene.hi[1])
-            ax.set_zlim(scene.lo[2], scene.hi[2])
-            ax.set_box_aspect(tuple(scene.hi - scene.lo))
-        else:
-            for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
-                setlim(-1.05, 1.05)
-            ax.set_box_aspect((1, 1, 1))
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
-        ax.set_zlabel("z")
-        kinds = [status_kind(s, d) for s, d in zip(run.status, run.delta, strict=True)]
-        seen = list(dict.fromkeys(kinds))
-        status_handles = [
-            Patch(
-                facecolor=_STATUS_COLORS[k],
-                edgecolor="k",
-                label=f"status {_STATUS_WORDS[k]}: {kinds.count(k)} steps",
-            )
-            for k in _STATUS_COLORS
-            if k in seen
-        ]
-        before = set(ax.get_children())
-        moving_handles = draw_moving(0.0)
-        moving_art = set(ax.get_children()) - before
-        _legend_outside(ax, status_handles + body.axes + handles + moving_handles)
-        fig.suptitle(
-            f"{literal(spec.name)}: {literal(run.controller)} ({plan.speed_text})", fontsize=11
+    body = _Body(ax, ent, run)
+    if scene is not None:
+        ax.set_xlim(scene.lo[0], scene.hi[0])
+        ax.set_ylim(scene.lo[1], scene.hi[1])
+        ax.set_zlim(scene.lo[2], scene.hi[2])
+        ax.set_box_aspect(tuple(scene.hi - scene.lo))
+    else:
+        for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+            setlim(-1.05, 1.05)
+        ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_zlabel("z")
+    kinds = [status_kind(s, d) for s, d in zip(run.status, run.delta, strict=True)]
+    seen = list(dict.fromkeys(kinds))
+    status_handles = [
+        Patch(
+            facecolor=_STATUS_COLORS[k],
+            edgecolor="k",
+            label=f"status {_STATUS_WORDS[k]}: {kinds.count(k)} steps",
         )
-        clock = fig.text(0.02, 0.02, "", fontsize=10, family="monospace")
-        t_rec = np.asarray(run.t, float)
-        with writer.saving(fig, str(target), dpi):
-            for n, t in enumerate(plan.times):
-                if n and moving_blocks:  # the moving constraints at this frame's time
-                    for art in moving_art:
-                        art.remove()
-                    before = set(ax.get_children())
-                    draw_moving(float(t))
-                    moving_art = set(ax.get_children()) - before
-                k = int(np.clip(np.searchsorted(t_rec, t + 1e-12, side="right") - 1, 0, None))
-                k = min(k, len(t_rec) - 1)
-                kind = kinds[k] if kinds else "other"
-                body.update(k, _STATUS_COLORS[kind])
-                clock.set_text(
-                    f"t = {t:7.3f} s of {t_rec[-1]:.3g} s   [{plan.speed_text}]   "
-                    f"status: {literal(run.status[k])}"
-                    + (" (relaxed: CLF slack > 0)" if kind == "relaxed" else "")
-                )
-                clock.set_color(_STATUS_COLORS[kind] if kind != "optimal" else "k")
-                writer.grab_frame()
-        plt.close(fig)
+        for k in _STATUS_COLORS
+        if k in seen
+    ]
+    before = set(ax.get_children())
+    moving_handles = draw_moving(0.0)
+    moving_art = set(ax.get_children()) - before
+    _legend_outside(ax, status_handles + body.axes + handles + moving_handles)
+    fig.suptitle(
+        f"{literal(spec.name)}: {literal(run.controller)} ({plan.speed_text})", fontsize=11
+    )
+    clock = fig.text(0.02, 0.02, "", fontsize=10, family="monospace")
+    t_rec = np.asarray(run.t, float)
+    with writer.saving(fig, str(target), dpi):
+        for n, t in enumerate(plan.times):
+            if n and moving_blocks:  # the moving constraints at this frame's time
+                for art in moving_art:
+                    art.remove()
+                before = set(ax.get_children())
+                draw_moving(float(t))
+                moving_art = set(ax.get_children()) - before
+            k = int(np.clip(np.searchsorted(t_rec, t + 1e-12, side="right") - 1, 0, None))
+            k = min(k, len(t_rec) - 1)
+            kind = kinds[k] if kinds else "other"
+            body.update(k, _STATUS_COLORS[kind])
+            clock.set_text(
+                f"t = {t:7.3f} s of {t_rec[-1]:.3g} s   [{plan.speed_text}]   "
+                f"status: {literal(run.status[k])}"
+                + (" (relaxed: CLF slack > 0)" if kind == "relaxed" else "")
+            )
+            clock.set_color(_STATUS_COLORS[kind] if kind != "optimal" else "k")
+            writer.grab_frame()
 
 
 class _GifWriter:
