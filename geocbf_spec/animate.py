@@ -117,13 +117,17 @@ def animation_format() -> str:
     return "mp4" if animation.writers.is_available("ffmpeg") else "gif"
 
 
-def pick_run(runs: Sequence[SimResult]) -> SimResult:
-    """The run an animation shows: the first whose controller solves a QP, else the first."""
-    from .controller import _QP_KINDS
+def pick_run(runs: Sequence[SimResult], spec: Any) -> SimResult:
+    """The run an animation shows: the first whose controller solves a QP (its compiled
+    controller has a ``qp_backend``), else the first."""
+    from .api import compile_spec
 
     if not runs:
         raise UsageError("animate: expected at least one run, got none")
-    return next((r for r in runs if r.controller in _QP_KINDS), runs[0])
+    for r in runs:
+        if compile_spec(spec, kind=r.controller).qp_backend is not None:
+            return r
+    return runs[0]
 
 
 @dataclass(frozen=True)
@@ -460,7 +464,7 @@ def write_animation(
 
     from .io import atomic_write
 
-    run = pick_run(runs)
+    run = pick_run(runs, spec)
     if not len(run.t):
         raise UsageError(
             f"animate: the run of {run.controller} recorded no state; nothing to animate"

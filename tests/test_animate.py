@@ -78,10 +78,10 @@ def test_status_kinds():
 def test_pick_run_prefers_the_first_qp_controller():
     spec = gc.load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml")
     runs = [simulate_spec(spec, kind=k, t_final=0.01, dt=0.005) for k in ("geometric_pd", "clf_qp")]
-    assert animate.pick_run(runs).controller == "clf_qp"
-    assert animate.pick_run(runs[:1]).controller == "geometric_pd"
+    assert animate.pick_run(runs, spec).controller == "clf_qp"
+    assert animate.pick_run(runs[:1], spec).controller == "geometric_pd"
     with pytest.raises(UsageError, match="at least one run"):
-        animate.pick_run([])
+        animate.pick_run([], spec)
 
 
 def test_format_follows_ffmpeg(monkeypatch):
@@ -169,7 +169,7 @@ def test_unknown_format_and_empty_run(tmp_path):
     spec = gc.load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml")
     run = simulate_spec(spec, t_final=0.02, dt=0.01)
     (tmp_path / "file").write_text("x")
-    with pytest.raises(UsageError, match="animate: out: .*file exists and is not a folder"):
+    with pytest.raises(UsageError, match=r"animate: out: .*file exists and is not a folder"):
         animate.write_animation([run], tmp_path / "file", spec, fmt="gif")
     with pytest.raises(UsageError, match="mp4 or gif, got 'avi'"):
         animate.write_animation([run], tmp_path, spec, fmt="avi")
