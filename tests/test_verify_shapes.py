@@ -43,7 +43,13 @@ MOVING = ROOT / "verify" / "fault_moving_obstacle_overtakes.yaml"
 
 def _strip(data: dict) -> dict:
     d = json.loads(json.dumps(data))
-    for k in ("elapsed_s", "feasibility_s", "feasibility_samples_per_s", "run_key"):
+    for k in (
+        "elapsed_s",
+        "feasibility_s",
+        "feasibility_samples_per_s",
+        "run_key",
+        "falsification_s",
+    ):
         d["run"].pop(k, None)
     return d
 

@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError,
 
 from ..errors import SpecError
 from ..spec import parse_yaml, validate_spec_data
-from .limits import MAX_SAMPLES, MAX_SEED
+from .limits import MAX_FALSIFY_EVALUATIONS, MAX_SAMPLES, MAX_SEED
 
 __all__ = [
     "Campaign",
@@ -65,6 +65,7 @@ class CampaignSettings(_M):
     margin_pairs: int | None = Field(default=None, ge=0)
     on_d_samples: PositiveInt | None = None
     confidence: float | None = Field(default=None, gt=0, lt=1)
+    falsify_evaluations: int | None = Field(default=None, ge=0, le=MAX_FALSIFY_EVALUATIONS)
 
     def options(self) -> dict[str, Any]:
         """The non-null settings as keyword arguments of ``verify_spec``."""

@@ -109,6 +109,15 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
         "constraint), constraints[0].gamma=..., clf.eta=..., qp.input_bounds.max_abs=...; "
         "needs --out",
     )
+    s.add_argument(
+        "--falsify-evaluations",
+        type=_integer,
+        default=None,
+        metavar="N",
+        dest="falsify_evaluations",
+        help="budget of the falsification search before the verdict, in margin evaluations "
+        "(default 200000; 0 switches it off)",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress output on stderr")
     s.add_argument(
         "--replay",
@@ -299,7 +308,13 @@ def cmd_verify(args: argparse.Namespace) -> int:
     from ..textsafe import shown_value as _shown
     from .campaign import compare
     from .core import plan_text, verify_spec
-    from .limits import MAX_SAMPLES, MAX_SCHEDULER_TIMEOUT, MAX_SEED, MAX_WORKERS
+    from .limits import (
+        MAX_FALSIFY_EVALUATIONS,
+        MAX_SAMPLES,
+        MAX_SCHEDULER_TIMEOUT,
+        MAX_SEED,
+        MAX_WORKERS,
+    )
     from .shards import check_scheduler_address
 
     if args.samples is not None and not 1 <= args.samples <= MAX_SAMPLES:
@@ -351,6 +366,13 @@ def cmd_verify(args: argparse.Namespace) -> int:
     seed = args.seed if args.seed is not None else options.pop("seed", None)
     options.pop("samples", None)
     options.pop("seed", None)
+    if getattr(args, "falsify_evaluations", None) is not None:
+        if not 0 <= args.falsify_evaluations <= MAX_FALSIFY_EVALUATIONS:
+            raise UsageError(
+                f"--falsify-evaluations: expected an integer in [0, {MAX_FALSIFY_EVALUATIONS:g}], "
+                f"got {_shown(args.falsify_evaluations)}"
+            )
+        options["falsify_evaluations"] = args.falsify_evaluations
     progress = None if args.quiet else _progress("verify: feasibility sampling")
 
     def plan(p: dict[str, Any]) -> None:

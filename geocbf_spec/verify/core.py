@@ -57,8 +57,9 @@ from ..progress import format_duration
 from ..textsafe import shown_value as _shown
 from ..tolerances import DEFAULT
 from .context import VerifyContext
+from .falsify import falsify, start_states
 from .feasibility import CLUSTER_EDGES, ChunkSummary, merge_summaries
-from .limits import MAX_SCHEDULER_TIMEOUT, MAX_SEED
+from .limits import FALSIFY_BOUNDARY_POINTS, FALSIFY_EVALUATIONS, MAX_SCHEDULER_TIMEOUT, MAX_SEED
 from .margin import margin_linprog
 from .report import VerifyReport
 from .sampling import r_sequence_alpha, state_distance
@@ -117,6 +118,9 @@ class VerifySettings:
         Smallest ``|phi0|``/``|psi0|`` values kept for the scaling-exponent estimate.
     lipschitz_safety
         Factor applied to the largest observed margin slope to obtain ``L``.
+    falsify_evaluations
+        Budget (margin evaluations) of the falsification search before the verdict
+        (:mod:`.falsify`); 0 switches it off.
     """
 
     samples: int
@@ -134,12 +138,14 @@ class VerifySettings:
     shard_chunks: int = 4
     tail: int = 64
     lipschitz_safety: float = 2.0
+    falsify_evaluations: int = FALSIFY_EVALUATIONS
 
     def validate(self) -> VerifySettings:
         """Raise :class:`UsageError` on impossible settings (wrong types too); return self."""
         from .limits import (
             MAX_AUX_STATES,
             MAX_CHUNK,
+            MAX_FALSIFY_EVALUATIONS,
             MAX_PROBES,
             MAX_SAMPLES,
             MAX_SEED,
@@ -158,6 +164,7 @@ class VerifySettings:
             ("chunk", 16, MAX_CHUNK),
             ("shard_chunks", 1, 10**6),
             ("tail", 1, 10**5),
+            ("falsify_evaluations", 0, MAX_FALSIFY_EVALUATIONS),
         ]
         for name, lo, hi in ints:
             x = getattr(self, name)
@@ -420,6 +427,94 @@ def _counterexample(
     ce["h"] = r.h[0].tolist()
     ce.update(recheck_state(ctx, q, v, qp, t))
     return ce
+
+
+# ---------------------------------------------------------------------------- falsification
+FALSIFY_WHERE = "falsification: local minimum of the margin on K cap C"
+"""``where`` of a counterexample found by the falsification search."""
+
+
+def _falsification(
+    ctx: VerifyContext,
+    st: VerifySettings,
+    sampled: tuple[Array, Array, Any],
+    qp: Controller,
+) -> tuple[dict[str, Any] | None, list[dict[str, Any]], float]:
+    """The falsification search of :mod:`.falsify` before the verdict: its report block, the
+    counterexamples it found (re-checked, distinct states, worst first) and its wall time."""
+    t0 = time.perf_counter()
+    if st.falsify_evaluations == 0 or not ctx.constraints.size:
+        return None, [], 0.0
+    aux = _draw_in_c(ctx, 11, 64)[:3]
+    starts = start_states(ctx, sampled, aux, FALSIFY_BOUNDARY_POINTS)
+    res = falsify(ctx, starts, st.falsify_evaluations)
+    block: dict[str, Any] = {
+        "budget_evaluations": st.falsify_evaluations,
+        "method": (
+            "projected steepest descent of the exact margin in charts of TQ centred at each "
+            "iterate (retract / tangent_project), central finite differences, every iterate in "
+            "K cap C (g, h >= 0, |v| <= velocity_bound"
+            + (", the position box" if ctx.domain.box is not None else "")
+            + (", 0 <= t <= t_final" if ctx.moving else "")
+            + ")"
+        ),
+        "start_kinds": {k: int((starts.kind == i).sum()) for i, k in enumerate(starts.kinds)},
+    }
+    if res is None:
+        block.update(starts=0, iterations=0, evaluations=0, converged=0, found=0)
+        block["counterexamples"] = []
+        block["min_margin"] = None
+        block["summary"] = "no start in K cap C: nothing to search"
+        return block, [], time.perf_counter() - t0
+    bad = np.flatnonzero(res.margin < -ctx.tol.audit_margin)
+    bad = bad[np.lexsort((bad, res.margin[bad]))]
+    kept: list[int] = []
+    for j in bad.tolist():  # distinct states: several starts may reach the same minimum
+        if len(kept) >= st.max_counterexamples:
+            break
+        if kept:
+            qk, vk = res.q[kept], res.v[kept]
+            dist = state_distance(
+                ctx.manifold, qk, vk, res.q[[j] * len(kept)], res.v[[j] * len(kept)]
+            )
+            if ctx.moving:
+                dist = np.hypot(dist, res.t[kept] - res.t[j])
+            if dist.min() < 1e-3:
+                continue
+        kept.append(j)
+    ces: list[dict[str, Any]] = []
+    if kept:
+        an = ctx.analyse(res.q[kept], res.v[kept], res.t[kept] if ctx.moving else 0.0)
+        for k, j in enumerate(kept):
+            ce = _counterexample(
+                ctx,
+                res.q[j],
+                res.v[j],
+                an.margin.margin[k],
+                an.margin.lam[k],
+                qp=qp,
+                where=f"{FALSIFY_WHERE} (from a start of kind: {res.start_kind[j]})",
+                t=float(res.t[j]),
+            )
+            ces.append(ce)
+    i_min = int(np.argmin(res.margin))
+    block.update(
+        counterexamples=ces,
+        starts=res.starts,
+        iterations=res.iterations,
+        evaluations=res.evaluations,
+        converged=res.converged,
+        found=int(bad.size),
+        min_margin=_num(res.margin[i_min]),
+        min_margin_start=_num(res.start_margin.min()),
+        min_state=_state_json(ctx.manifold, res.q[i_min], res.v[i_min], float(res.t[i_min])),
+    )
+    block["summary"] = (
+        f"{bad.size}/{res.starts} starts reached a negative margin (min {res.margin[i_min]:.4g})"
+        if bad.size
+        else f"no negative margin from {res.starts} starts (min {res.margin[i_min]:.4g})"
+    ) + f" in {res.evaluations} evaluations"
+    return block, ces, time.perf_counter() - t0
 
 
 # ----------------------------------------------------------------------------- feasibility
@@ -1354,6 +1449,9 @@ def verify_spec(
             np.zeros((0, 3)),
             np.zeros(0) if ctx.moving else 0.0,
         )
+    fals, fals_ces, t_fals = _falsification(ctx, st, (wq, wv, wt), qp)
+    if fals_ces and not ces:  # counterexamples like any other (when sampling found none)
+        ces = fals_ces
     m_away = float(merged.min_margin_away)
     cap = 2.0 * m_away if np.isfinite(m_away) and m_away > 0 else np.inf
     if ctx.constraints.size:
@@ -1396,7 +1494,21 @@ def verify_spec(
     }
     if ctx.moving and worst_idx.size:  # feasibility depends on t: the time of the worst state
         feas["worst_t"] = float(_at(wt, 0))
-    if merged.infeasible:
+    if fals is not None:
+        feas["falsification"] = fals
+    if fals_ces and cert["kind"] == "certified":  # refuted: no certificate can stand
+        cert["kind"] = "statistical"
+        cert["statement"] = (
+            f"refuted by falsification: a state of K cap C with margin {fals_ces[0]['margin']:.4g}"
+        )
+    if fals is not None and fals_ces and not merged.infeasible:
+        feas["status"] = FAIL
+        feas["summary"] = (
+            f"0/{N} sampled states infeasible, but falsification found {fals['found']} "
+            f"start(s) reaching a negative margin, min {fals_ces[0]['margin']:.4g} (re-checked "
+            "counterexample in C)"
+        )
+    elif merged.infeasible:
         feas["status"] = FAIL
         feas["summary"] = (
             f"{merged.infeasible}/{N} states of C infeasible (fraction "
@@ -1455,6 +1567,7 @@ def verify_spec(
             "confidence": st.confidence,
             "chunk": st.chunk,
             "velocity_bound": ctx.domain.velocity_bound,
+            "falsify_evaluations": st.falsify_evaluations,
         },
         "domain": {
             "description": ctx.domain.volume_note(),
@@ -1497,6 +1610,7 @@ def verify_spec(
             "elapsed_s": elapsed,
             "feasibility_s": t_feas,
             "feasibility_samples_per_s": merged.drawn / t_feas if t_feas > 0 else None,
+            "falsification_s": t_fals,
             **shard_info,
         },
     }

@@ -10,6 +10,15 @@ from __future__ import annotations
 from ..spec.models import MAX_SAMPLES
 
 __all__ = [
+    "FALSIFY_ACTIVE",
+    "FALSIFY_BOUNDARY_POINTS",
+    "FALSIFY_EVALUATIONS",
+    "FALSIFY_FD_STEP",
+    "FALSIFY_LINE_STEPS",
+    "FALSIFY_MAX_ITERATIONS",
+    "FALSIFY_MAX_STARTS",
+    "FALSIFY_MIN_STEP",
+    "FALSIFY_START_STEP",
     "MARGIN_BLAND_AFTER",
     "MARGIN_BLOCK_BYTES",
     "MARGIN_BYTES_PER_CANDIDATE",
@@ -24,6 +33,7 @@ __all__ = [
     "MARGIN_SIMPLEX_BLOCK_BYTES",
     "MAX_AUX_STATES",
     "MAX_CHUNK",
+    "MAX_FALSIFY_EVALUATIONS",
     "MAX_MARGIN_SECONDS_PER_STATE",
     "MAX_PROBES",
     "MAX_REPLAY_CHARS",
@@ -124,3 +134,37 @@ SCHEDULER_TIMEOUT = 10.0
 
 MAX_SCHEDULER_TIMEOUT = 3600.0
 """Largest accepted ``--scheduler-timeout`` (seconds)."""
+
+FALSIFY_EVALUATIONS = 200_000
+"""Default budget of the falsification search (:mod:`.falsify`): margin evaluations in all
+(``VerifySettings.falsify_evaluations``, ``--falsify-evaluations``; 0 switches the search off).
+A count, not a time, so a seed gives one report; about 1-3 s on the example specs."""
+
+MAX_FALSIFY_EVALUATIONS = 10**8
+"""Largest accepted falsification budget."""
+
+FALSIFY_MAX_STARTS = 192
+"""Most starts of the search (each kind of start gets an equal quota of its lowest margins)."""
+
+FALSIFY_BOUNDARY_POINTS = 64
+"""Points drawn on each constraint's boundary ``g_i = 0`` as candidate starts."""
+
+FALSIFY_MAX_ITERATIONS = 400
+"""Most lock-step iterations of the search (the evaluation budget usually ends it first)."""
+
+FALSIFY_START_STEP = 0.25
+"""First (and largest) step of the search in chart units (configuration units and velocity
+units: the metric of :mod:`.sampling`)."""
+
+FALSIFY_MIN_STEP = 1e-7
+"""A start whose step shrinks below this has converged."""
+
+FALSIFY_LINE_STEPS = 6
+"""Step sizes tried per iteration (halvings of the current step)."""
+
+FALSIFY_FD_STEP = 1e-7
+"""Central finite-difference step of the gradients (chart units)."""
+
+FALSIFY_ACTIVE = 1.0
+"""A constraint ``c_j`` is nearly active (the step direction is projected off its decrease) when
+``c_j <= FALSIFY_ACTIVE * step * |grad c_j|``: a full step could take it to 0."""

@@ -133,6 +133,8 @@ class VerifyReport:
                 f"{_fmt(cl['max_distance_to_D'])}]; binding rows {f['binding_rows']}"
                 + (f"; worst at t = {f['worst_t']:.4g}" if "worst_t" in f else "")
             )
+        if "falsification" in f:
+            lines.append(f"             falsification: {f['falsification']['summary']}")
         sing = d["singular_set"]
         for pc in sing.get("per_constraint", []):
             parts = ", ".join(

@@ -129,6 +129,9 @@ class SettingsBlock(_Block):
     confidence: float = _d("Confidence of the statistical bound, in (0, 1).", gt=0, lt=1)
     chunk: Positive = _d("Fixed chunk size of the sampling.")
     velocity_bound: float = _d("Radius of the velocity ball of K.")
+    falsify_evaluations: Count | None = absent(
+        "Budget of the falsification search (margin evaluations; 0: off)."
+    )
 
 
 class InputBox(_Block):
@@ -221,6 +224,27 @@ class MarginLipschitz(_Block):
     pairs: Count = _d("Pairs compared in all.")
 
 
+class FalsificationBlock(_Block):
+    """The local search for a negative margin on K cap C run before the verdict."""
+
+    budget_evaluations: Count = _d("Budget: margin evaluations in all.")
+    method: str = _d("How the search moves (charts, constraints kept).")
+    start_kinds: dict[str, Count] = _d("Candidate starts per kind (before the choice).")
+    starts: Count = _d("Starts searched from.")
+    iterations: Count = _d("Lock-step iterations.")
+    evaluations: Count = _d("Margin evaluations done.")
+    converged: Count = _d("Starts whose step shrank to the minimum.")
+    found: Count = _d("Starts that reached a negative margin.")
+    counterexamples: list[Counterexample] = _d(
+        "Distinct re-checked states of negative margin it reached, worst first (also the "
+        "feasibility block's counterexamples when the sampling found none)."
+    )
+    min_margin: float | None = _d("Smallest margin reached (null: nothing searched).")
+    min_margin_start: float | None = absent("Smallest margin among the starts.")
+    min_state: State | None = absent("The state of the smallest margin reached.")
+    summary: str = _d("One line on the result.")
+
+
 class FeasibilityBlock(_Block):
     """QP feasibility over the sampled states of C."""
 
@@ -238,6 +262,9 @@ class FeasibilityBlock(_Block):
     margin_lipschitz: MarginLipschitz = _d("The margin's Lipschitz estimate.")
     worst_t: float | None = absent(
         "Time of the state of smallest margin (a constraint moves: states carry a time)."
+    )
+    falsification: FalsificationBlock | None = absent(
+        "The falsification search (absent: switched off or no constraints)."
     )
     status: Status = _d("Outcome of the check.")
     summary: str = _d("One line on why.")
@@ -430,6 +457,7 @@ class RunBlock(_Block):
     elapsed_s: float = _d("Wall time of the verification, seconds.", ge=0)
     feasibility_s: float = _d("Wall time of the feasibility sampling, seconds.", ge=0)
     feasibility_samples_per_s: float | None = _d("Drawn states per second (null: no time).")
+    falsification_s: float | None = absent("Wall time of the falsification search, seconds.")
     shards: Positive = _d("Shards of the sampling.")
     shards_resumed: Count = _d("Shards reused from the shard folder.")
     shard_samples: Positive = _d("States per shard.")
