@@ -19,6 +19,11 @@ __all__ = [
     "FALSIFY_MAX_STARTS",
     "FALSIFY_MIN_STEP",
     "FALSIFY_START_STEP",
+    "LOOP_CHATTER_REVERSALS",
+    "LOOP_JUMP_FRACTION",
+    "LOOP_SECONDS_INITIAL",
+    "LOOP_SECONDS_SAMPLED",
+    "LOOP_STATES_LISTED",
     "MARGIN_BLAND_AFTER",
     "MARGIN_BLOCK_BYTES",
     "MARGIN_BYTES_PER_CANDIDATE",
@@ -168,3 +173,21 @@ FALSIFY_FD_STEP = 1e-7
 FALSIFY_ACTIVE = 1.0
 """A constraint ``c_j`` is nearly active (the step direction is projected off its decrease) when
 ``c_j <= FALSIFY_ACTIVE * step * |grad c_j|``: a full step could take it to 0."""
+
+LOOP_SECONDS_INITIAL = 2.0
+"""The Lipschitz audit's closed loop from the spec's initial state runs this long (or
+``simulation.t_final`` if shorter)."""
+
+LOOP_SECONDS_SAMPLED = 0.5
+"""... and each closed loop from a sampled state of C this long."""
+
+LOOP_JUMP_FRACTION = 0.1
+"""A jump of the input between consecutive steps of a closed loop: ``|du|`` above this fraction
+of the widest side of the verification input box (8 N for bounds +-40 N)."""
+
+LOOP_CHATTER_REVERSALS = 5
+"""A closed loop chatters (the lipschitz check is flagged) when at least this many jumps are
+followed by a jump the other way."""
+
+LOOP_STATES_LISTED = 5
+"""States listed per loop where u jumps the most (with the active sets either side)."""

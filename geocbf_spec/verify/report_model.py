@@ -132,6 +132,7 @@ class SettingsBlock(_Block):
     falsify_evaluations: Count | None = absent(
         "Budget of the falsification search (margin evaluations; 0: off)."
     )
+    closed_loops: Count | None = absent("Closed loops of the Lipschitz audit (0: off).")
 
 
 class InputBox(_Block):
@@ -389,6 +390,53 @@ class JumpProbe(_Block):
     jump: bool = _d("A jump is confirmed.")
 
 
+class SwitchKinds(_Block):
+    """Active-set switches by kind."""
+
+    cbf: Count = _d("Only CBF rows entered or left the active set.")
+    bound: Count = _d("Only input-bound rows entered or left.")
+    bound_cbf: Count = _d("Both: an input-bound row and a CBF row traded places.")
+
+
+class SwitchState(_Block):
+    """A step of a closed loop where u jumps (the largest first)."""
+
+    x: State = _d("The state before the step.")
+    du: float = _d("|u_{k+1} - u_k|.", ge=0)
+    ratio: float | None = _d("|du| / d(x_k, x_{k+1}) (null: not finite).")
+    active_before: list[str] = _d("Active rows at x_k (CBF names, u[j] bounds).")
+    active_after: list[str] = _d("Active rows at x_{k+1}.")
+    switch: Literal["none", "cbf", "bound", "bound_cbf"] = _d("How the active set changed.")
+
+
+class ClosedLoop(_Block):
+    """One short closed loop of the controller."""
+
+    start: str = _d("Where it starts (the spec's initial state or a state of C).")
+    seconds: float = _d("Simulated time.", ge=0)
+    steps: Count = _d("Recorded steps.")
+    max_ratio: float | None = _d("Largest |du| / |dx| between consecutive steps (null: none).")
+    max_jump: float = _d("Largest |du| between consecutive steps.", ge=0)
+    jumps: Count = _d("Steps with |du| above the jump threshold.")
+    reversals: Count = _d("Jumps followed by a jump the other way.")
+    switches: Count = _d("Steps where the active set changes.")
+    switch_kinds: SwitchKinds = _d("The switches by kind.")
+    statuses: dict[str, Count] = _d("Controller statuses along the loop.")
+    switch_states: list[SwitchState] = _d("The steps of the largest jumps.")
+    chatter: bool = _d("The loop chatters (reversals at or above the limit).")
+    note: str | None = absent("Why the loop was not simulated.")
+
+
+class ClosedLoops(_Block):
+    """Closed loops of the Lipschitz audit (the controller as it runs)."""
+
+    what: str = _d("What is measured.")
+    jump_threshold: float = _d("|du| above this between steps is a jump.", ge=0)
+    dt: float = _d("Integration step.", gt=0)
+    max_ratio: float | None = _d("Largest |du| / |dx| over every loop (null: none).")
+    loops: list[ClosedLoop] = _d("The loops.")
+
+
 class LipschitzBlock(_Block):
     """Finite-difference audit of the control law's Lipschitz continuity.
 
@@ -407,12 +455,17 @@ class LipschitzBlock(_Block):
     licq_margin: float | None = absent_or_null("Smallest singular value of the active rows.")
     licq_states_with_active_rows: Count | None = absent("States with active rows.")
     licq_failures: Count | None = absent("States whose active rows are nearly dependent.")
-    active_set_switches: Count | None = absent("Pairs whose active sets differ.")
+    active_set_switches: Count | None = absent(
+        "Pairs whose active sets (CBF and input-bound rows) differ."
+    )
+    switch_kinds: SwitchKinds | None = absent("The pairs' switches by kind.")
     statuses: dict[str, Count] | None = absent("Controller statuses seen, with counts.")
     worst_pairs: list[WorstPair] | None = absent("Pairs with the largest ratios.")
     ratio_spread: float | None = absent("Largest over smallest max ratio over rho.")
     jump_probes: list[JumpProbe] | None = absent("Bisections of the worst pairs.")
     jumps_confirmed: Count | None = absent("Confirmed jumps.")
+    closed_loops: ClosedLoops | None = absent("Short closed loops of the controller.")
+    flagged: list[Literal["chatter"]] | None = absent("Warnings raised (chatter along a loop).")
     status: Status = _d("Outcome of the check.")
     summary: str = _d("One line on why.")
 
