@@ -171,6 +171,19 @@ class VerifyReport:
                 + f"; LICQ margin {_fmt(lip.get('licq_margin'))}, switches "
                 f"{lip.get('active_set_switches')}"
             )
+        for lp in lip.get("closed_loops", {}).get("loops", []):
+            lines.append(
+                f"             closed loop from the {lp['start']} ({lp['seconds']:g} s): max "
+                f"|du|/|dx| {_fmt(lp['max_ratio'])}, {lp['jumps']} jumps, {lp['reversals']} "
+                f"reversals, {lp['switches']} switches" + (" -- CHATTER" if lp["chatter"] else "")
+            )
+            if lp["chatter"]:
+                for ss in lp["switch_states"][:3]:
+                    lines.append(
+                        f"               |du| {ss['du']:.4g} at t = {ss['x']['t']:.4g}, "
+                        f"{ss['active_before']} -> {ss['active_after']}: "
+                        + json.dumps({"q": ss["x"]["q"], "v": ss["x"]["v"], "t": ss["x"]["t"]})
+                    )
         cert = d["certificate"]
         lines.append(f"certificate  {cert['statement']}")
         if cert["kind"] == "certified":
