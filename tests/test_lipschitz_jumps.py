@@ -1,9 +1,9 @@
 """The controller's continuity as it runs (issue 15 item 5, verify half).
 
 * the drone in a room (walls at +-5.5 m, thrust bounds +-40 N, clf_cbf_qp at lambda 1000,
-  ``specs/drone_room_chatter.yaml``) chatters: verify's lipschitz check is flagged, with the
-  states where u jumps and the active sets either side; the sampled pairs alone (closed loops
-  off) PASS it, as in the issue;
+  ``tests/data/chatter/drone_room_chatter.yaml``) chatters: verify's lipschitz check is
+  flagged, with the states where u jumps and the active sets either side; the sampled pairs
+  alone (closed loops off) PASS it, as in the issue;
 * the paper's Fig. 3 stays PASS with the loops on;
 * the switches include the input-bound rows (by kind), the reversal count tells chatter from a
   smooth ramp on a synthetic trajectory, the loops are deterministic and their count a setting.
@@ -24,7 +24,7 @@ from geocbf_spec.verify.context import VerifyContext
 from geocbf_spec.verify.core import _loop_stats, _switch_kind
 
 ROOT = Path(__file__).resolve().parents[1]
-CHATTER = ROOT / "specs" / "drone_room_chatter.yaml"
+CHATTER = ROOT / "tests" / "data" / "chatter" / "drone_room_chatter.yaml"
 FIG3 = ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml"
 SMALL = dict(probes=32, margin_pairs=50, on_d_samples=100, falsify_evaluations=0)
 

@@ -156,6 +156,20 @@ ROTATION = RotationAction(
 )
 
 
+def _unit_from_cube(U: Array) -> Array:
+    """Uniform directions on the unit sphere from ``U (m, 2)`` (Archimedes)."""
+    z = 2.0 * U[..., 0] - 1.0
+    ang = 2.0 * np.pi * U[..., 1]
+    s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    return np.stack([s * np.cos(ang), s * np.sin(ang), z], axis=-1)
+
+
+def _annulus(c: Array, r_lo: float, r_hi: float, U: Array) -> Array:
+    # the spherical shell: r^3 uniform in [r_lo^3, r_hi^3], the direction uniform
+    r = np.cbrt(r_lo**3 + (r_hi**3 - r_lo**3) * U[..., 0])
+    return np.asarray(c) + r[..., None] * _unit_from_cube(U[..., 1:3])
+
+
 ENTRY = register(
     ManifoldEntry(
         name=R3.name,
@@ -179,5 +193,7 @@ ENTRY = register(
         geodesic=_line,
         special_points=_special_points,
         plot_motion=_plot_motion,
+        annulus_from_cube=_annulus,
+        annulus_measure=lambda r_lo, r_hi: 4.0 / 3.0 * math.pi * (r_hi**3 - r_lo**3),
     )
 )

@@ -167,6 +167,14 @@ class ManifoldEntry:
         ``(ax, draw, constraints, runs) -> None``: the 3-D motion picture (``draw`` is the
         plotting toolkit of :mod:`geocbf_spec.plots`: ``sphere_wire``, ``cone_circle``,
         ``color``, ``literal``).
+    annulus_from_cube
+        Optional ``(centre, r_lo, r_hi, U) -> points``: a measure-preserving map of ``U`` in
+        ``[0, 1)^cube_dim`` onto the geodesic annulus ``{r_lo <= dist(q, centre) <= r_hi}``
+        (uniform U gives points uniform in it); ``verify`` samples inside C with it. None: not
+        available (verify samples all of K).
+    annulus_measure
+        Optional ``(r_lo, r_hi) -> measure`` of that annulus: its fraction of the manifold on a
+        compact one, its volume otherwise (``r_hi`` finite).
     """
 
     name: str = MISSING
@@ -190,6 +198,8 @@ class ManifoldEntry:
     geodesic: Callable[[Manifold, Array, Array, float], Array] = MISSING
     special_points: Callable[[Array], Sequence[Array]] = MISSING
     plot_motion: Callable[[Any, Any, Sequence[Any], Sequence[Any]], None] = MISSING
+    annulus_from_cube: Callable[[Array, float, float, Array], Array] | None = None
+    annulus_measure: Callable[[float, float], float] | None = None
 
     def __post_init__(self) -> None:
         _missing_fields(

@@ -201,6 +201,16 @@ ROTATION = RotationAction(
 )
 
 
+def _annulus(c: Array, r_lo: float, r_hi: float, U: Array) -> Array:
+    # the band about c: z = c.q uniform in [cos r_hi, cos r_lo] (Archimedes), longitude uniform
+    c = np.asarray(c, dtype=float)
+    z = np.cos(r_hi) + (np.cos(r_lo) - np.cos(r_hi)) * U[..., 0]
+    ang = 2.0 * np.pi * U[..., 1]
+    s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    e1, e2 = S2(1.0, 1.0).tangent_basis(c)  # the frame depends on c only
+    return z[..., None] * c + (s * np.cos(ang))[..., None] * e1 + (s * np.sin(ang))[..., None] * e2
+
+
 ENTRY = register(
     ManifoldEntry(
         name=S2.name,
@@ -224,5 +234,7 @@ ENTRY = register(
         geodesic=_great_circle,
         special_points=_special_points,
         plot_motion=_plot_motion,
+        annulus_from_cube=_annulus,
+        annulus_measure=lambda r_lo, r_hi: (float(np.cos(r_lo)) - float(np.cos(r_hi))) / 2.0,
     )
 )

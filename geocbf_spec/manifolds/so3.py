@@ -272,6 +272,32 @@ ROTATION = RotationAction(
 )
 
 
+def _haar_angle_cdf(theta: Any) -> Any:
+    """``P(angle <= theta)`` of a Haar rotation: ``(theta - sin theta) / pi``."""
+    return (theta - np.sin(theta)) / np.pi
+
+
+def _annulus(c: Array, r_lo: float, r_hi: float, U: Array) -> Array:
+    # R = C exp(theta hat(a)): the Haar angle law (density (1 - cos theta)/pi) restricted to
+    # [r_lo, r_hi] by inverting its CDF (bisection, to rounding), the axis uniform
+    p = _haar_angle_cdf(np.float64(r_lo)) + (
+        _haar_angle_cdf(np.float64(r_hi)) - _haar_angle_cdf(np.float64(r_lo))
+    ) * np.asarray(U[..., 0], dtype=float)
+    lo = np.full(p.shape, float(r_lo))
+    hi = np.full(p.shape, float(r_hi))
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        below = _haar_angle_cdf(mid) < p
+        lo = np.where(below, mid, lo)
+        hi = np.where(below, hi, mid)
+    theta = 0.5 * (lo + hi)
+    z = 2.0 * U[..., 1] - 1.0
+    ang = 2.0 * np.pi * U[..., 2]
+    s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    axis = np.stack([s * np.cos(ang), s * np.sin(ang), z], axis=-1)
+    return np.asarray(c) @ exp_so3(theta[..., None] * axis)
+
+
 ENTRY = register(
     ManifoldEntry(
         name=SO3.name,
@@ -295,5 +321,9 @@ ENTRY = register(
         geodesic=_geodesic,
         special_points=_special_points,
         plot_motion=_plot_motion,
+        annulus_from_cube=_annulus,
+        annulus_measure=lambda r_lo, r_hi: float(
+            _haar_angle_cdf(np.float64(r_hi)) - _haar_angle_cdf(np.float64(r_lo))
+        ),
     )
 )

@@ -17,6 +17,7 @@ manifold's registry entry; nothing here compares manifold names.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -322,6 +323,19 @@ class Ball(Shape):
                 lo = np.maximum(lo, self.centers[i] - r)
                 hi = np.minimum(hi, self.centers[i] + r)
         return (lo, hi) if np.isfinite(lo).any() else None
+
+    def sampling_regions(self, man: Manifold) -> list[tuple[Array, float, float]]:
+        # a fixed ball {Psi(q, c) <= b} is the geodesic ball of radius level_radius(b) about c;
+        # keep outside: the rest, up to the largest distance (level_radius(level_max))
+        ent = manifold_entry(man)
+        far = ent.level_radius(ent.level_max) if math.isfinite(ent.level_max) else math.inf
+        out = []
+        for i in range(self.size):
+            if self.motion is not None and self.motion[i] is not None:
+                continue
+            r = ent.level_radius(float(self.b[i]))
+            out.append((self.centers[i], 0.0, r) if self.sign[i] > 0 else (self.centers[i], r, far))
+        return out
 
     def kernel_params(self) -> tuple[Array, Array] | None:
         """Fixed centres: ``SH_BALL`` rows; any moving centre: ``SH_BALL_MOVING`` rows for the

@@ -202,6 +202,13 @@ class Shape(ABC):
         bounds nothing (moving constraints never do: the box must not depend on t)."""
         return None
 
+    def sampling_regions(self, man: Manifold) -> list[tuple[Array, float, float]]:
+        """Geodesic annuli ``(centre, r_lo, r_hi)`` (``dist(q, centre)`` in ``[r_lo, r_hi]``),
+        each containing the safe set ``g_i >= 0`` of one fixed constraint of the block, for
+        ``verify``'s sampling inside C (the manifold's ``annulus_from_cube``). The default: none
+        (the shape gives no such region; verify samples all of K for it)."""
+        return []
+
     def kernel_params(self) -> tuple[Array, Array] | None:
         """The block for the compiled step: ``(codes (k,), rows (k, w))`` -- each constraint's
         shape code and float parameter row (``geocbf_spec.fast.kernels``: ``SH_*`` and their

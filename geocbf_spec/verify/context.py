@@ -97,7 +97,7 @@ class VerifyContext:
         """A domain with another seed-derived shift (independent auxiliary point sets)."""
         d = self.domain
         shift = np.random.default_rng([self.seed, 0x6765, int(stream)]).random(d.dim)
-        return Domain(d.manifold, d.box, d.velocity_bound, shift, d.t_final)
+        return Domain(d.manifold, d.box, d.velocity_bound, shift, d.t_final, d.proposal)
 
     def times(self, t: Any) -> Any:
         """The time argument of the constraint rows: ``t`` when a constraint moves, else 0.0."""

@@ -522,6 +522,24 @@ def _falsification(
     return block, ces, time.perf_counter() - t0
 
 
+def _proposal_json(ctx: VerifyContext, accepted: int) -> dict[str, Any]:
+    """The domain block's sampling-inside-C keys (:mod:`.sampling`): the proposal, its share of
+    K's configurations and the effective sample size of the statistical statement."""
+    prop = ctx.domain.proposal
+    out: dict[str, Any] = {
+        "effective_sample_size": float(accepted),
+        "weights": (
+            "equal: the accepted states are uniform on C cap K (rejection from a uniform "
+            "proposal that contains C), so the Kish effective sample size is the number of "
+            "accepted states"
+        ),
+    }
+    if prop is not None:
+        out["proposal"] = prop.note()
+        out["proposal_fraction"] = prop.fraction
+    return out
+
+
 # ----------------------------------------------------------------------------- feasibility
 def _run_feasibility(
     ctx: VerifyContext,
@@ -847,7 +865,8 @@ def _singular_set(
         )
     out["near_D"] = near
     out["near_D_note"] = (
-        "fraction of the drawn states of K with |phi0_i| < tau (|psi0| < tau for D_CLF); "
+        "fraction of the drawn states of K (of the proposal annulus when verify samples "
+        "inside C) with |phi0_i| < tau (|psi0| < tau for D_CLF); "
         "exponent_hill is the Hill estimate of a in P(|phi0_i| < t) ~ c t^a from the "
         f"{st.tail} smallest values (a > 0: D has measure zero; expected = codimension)"
     )
@@ -1785,6 +1804,7 @@ def verify_spec(
             "drawn": merged.drawn,
             "accepted": N,
             "acceptance_ratio": N / merged.drawn if merged.drawn else 0.0,
+            **_proposal_json(ctx, N),
             "input_box": {
                 "lower": ctx.lo.tolist(),
                 "upper": ctx.hi.tolist(),

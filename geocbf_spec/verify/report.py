@@ -118,7 +118,18 @@ class VerifyReport:
             f"verify {for_terminal(repr(d['spec']['name']))} on {d['spec']['manifold']} "
             f"({d['spec']['source'] or '<spec>'})",
             f"domain      {dom['description']}; drawn {dom['drawn']}, in C {dom['accepted']} "
-            f"(acceptance {dom['acceptance_ratio']:.3f}), covering radius "
+            f"(acceptance {dom['acceptance_ratio']:.3f}"
+            + (
+                f", ESS {dom['effective_sample_size']:.0f}"
+                if "effective_sample_size" in dom
+                else ""
+            )
+            + (
+                f", sampled inside C: {dom['proposal_fraction']:.3g} of K"
+                if "proposal" in dom
+                else ""
+            )
+            + "), covering radius "
             f"{_fmt(dom['covering_radius'])}; input box {dom['input_box']['source']}",
         ]
         for name in ("feasibility", "singular_set", "lipschitz", "initial_state"):

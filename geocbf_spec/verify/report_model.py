@@ -151,6 +151,14 @@ class DomainBlock(_Block):
     drawn: Count = _d("States drawn from K.")
     accepted: Count = _d("Drawn states in C.")
     acceptance_ratio: Fraction = _d("accepted / drawn (0 if nothing was drawn).")
+    effective_sample_size: float | None = absent(
+        "Kish effective sample size of the accepted states (equal weights: their number)."
+    )
+    weights: str | None = absent("How the accepted states are weighted.")
+    proposal: str | None = absent(
+        "The region the configurations are drawn in when verify samples inside C."
+    )
+    proposal_fraction: Fraction | None = absent("Its share of K's configurations.")
     input_box: InputBox = _d("The input box.")
     metric: str = _d("The state metric of the covering radius and the Lipschitz ratios.")
     covering_radius: float | None = _d("Covering radius of the samples in C (null: unknown).")

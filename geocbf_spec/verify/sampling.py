@@ -17,6 +17,17 @@ with ``dist_Q`` the manifold's geodesic distance (R3: Euclidean; S2: great-circl
 rotation angle) and ``v`` compared as 3-vectors (embedded on S2, body rates on SO3), i.e. one
 second converts velocities to configuration units.
 
+Sampling inside C (issue 15 item 4): when the fixed constraints confine the configurations to a
+geodesic annulus ``P = {r_lo <= dist(q, c) <= r_hi}`` (each shape's ``sampling_regions``: a
+keep-inside ball is the ball of its radius, a keep-outside one the rest; annuli about one centre
+intersect) that is a small part of the configuration set of K, the configurations are drawn
+uniformly in ``P`` instead (the manifold's measure-preserving ``annulus_from_cube``) and only
+``P``'s complement is never drawn. ``C`` lies inside ``P``, so the accepted states are still
+uniform on ``C cap K``, every weight is equal and the effective sample size (Kish) is the
+number of accepted states; far fewer draws are thrown away (Fig. 3: the band between the
+cones is 18 % of the sphere). The annulus of smallest measure is used when it is at most
+``PROPOSAL_MAX_FRACTION`` of K's configurations (on R3 only when it lies inside the box).
+
 Moving constraints (MATH.md 8: feasibility then depends on ``t``): the domain has one more cube
 coordinate, the last, mapped to ``t = t_final U`` (uniform in ``[0, t_final]``), and the metric
 gains ``+ (t - t')^2`` (one second of time counts as one unit).
@@ -24,6 +35,7 @@ gains ``+ (t - t')^2`` (one second of time counts as one unit).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,7 +49,73 @@ from ..manifolds.base import Manifold
 Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
 
-__all__ = ["Domain", "r_sequence_alpha", "state_distance", "state_distance_matrix"]
+__all__ = [
+    "PROPOSAL_MAX_FRACTION",
+    "Domain",
+    "Proposal",
+    "choose_proposal",
+    "r_sequence_alpha",
+    "state_distance",
+    "state_distance_matrix",
+]
+
+PROPOSAL_MAX_FRACTION = 0.9
+"""A geodesic annulus replaces K's configurations as the sampling proposal when its measure is at
+most this fraction of theirs (a smaller gain is not worth a different sampling)."""
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """The configurations are drawn uniformly in the geodesic annulus ``r_lo <= dist(q, centre)
+    <= r_hi`` (module doc), a fraction ``fraction`` of K's configurations, containing C's."""
+
+    centre: Array
+    r_lo: float
+    r_hi: float
+    fraction: float
+
+    def note(self) -> str:
+        """The proposal in words."""
+        c = np.round(np.asarray(self.centre), 6).tolist()
+        return (
+            f"q uniform in the geodesic annulus {self.r_lo:.6g} <= dist(q, {c}) <= "
+            f"{self.r_hi:.6g} (it contains C's configurations; {self.fraction:.4g} of K's)"
+        )
+
+
+def choose_proposal(
+    manifold: Manifold, box: tuple[Array, Array] | None, constraints: Any
+) -> Proposal | None:
+    """The annulus of smallest measure that contains every configuration of C (module doc), or
+    None (no region, no gain, or the manifold has no ``annulus_from_cube``)."""
+    ent = manifold_entry(manifold)
+    if ent.annulus_from_cube is None or ent.annulus_measure is None or constraints is None:
+        return None
+    groups: list[list[Any]] = []  # [centre, r_lo, r_hi]
+    for blk in constraints.blocks:
+        for c, lo, hi in blk.shape.sampling_regions(manifold):
+            c = np.asarray(c, dtype=float)
+            for grp in groups:
+                if grp[0].shape == c.shape and np.array_equal(grp[0], c):
+                    grp[1], grp[2] = max(grp[1], lo), min(grp[2], hi)
+                    break
+            else:
+                groups.append([c, float(lo), float(hi)])
+    best: Proposal | None = None
+    for c, lo, hi in groups:
+        if not (math.isfinite(hi) and hi > lo >= 0.0):
+            continue
+        meas = float(ent.annulus_measure(lo, hi))
+        if box is not None:  # a box: the annulus must lie inside it (no box rejection needed)
+            flat = c.reshape(-1)
+            if flat.shape != box[0].shape or not (
+                (flat - hi >= box[0]).all() and (flat + hi <= box[1]).all()
+            ):
+                continue
+            meas /= float(np.prod(box[1] - box[0]))
+        if meas <= PROPOSAL_MAX_FRACTION and (best is None or meas < best.fraction):
+            best = Proposal(c, lo, hi, meas)
+    return best
 
 
 def r_sequence_alpha(d: int) -> Array:
@@ -72,6 +150,7 @@ class Domain:
     velocity_bound: float
     shift: Array
     t_final: float | None = None
+    proposal: Proposal | None = None
 
     @classmethod
     def from_spec(
@@ -88,7 +167,12 @@ class Domain:
         box = None if manifold_entry(manifold).compact else r3_box(spec, manifold, constraints)
         d = manifold.cube_dim + manifold.dim + (t_final is not None)
         shift = np.random.default_rng([int(seed), 0x6765]).random(d)
-        return cls(manifold, box, vb, shift, None if t_final is None else float(t_final))
+        if constraints is None:
+            from ..build import build_constraints  # verify may import build; never the reverse
+
+            constraints = build_constraints(spec, manifold)
+        prop = choose_proposal(manifold, box, constraints)
+        return cls(manifold, box, vb, shift, None if t_final is None else float(t_final), prop)
 
     @property
     def dim(self) -> int:
@@ -129,13 +213,21 @@ class Domain:
     def from_cube(self, U: Array) -> tuple[Array, Array]:
         """Map cube points to states (``point_from_cube`` then ``tangent_from_cube``)."""
         man = self.manifold
-        q = man.point_from_cube(U[:, : man.cube_dim], self.box)
+        if self.proposal is not None:
+            p = self.proposal
+            ann = manifold_entry(man).annulus_from_cube
+            assert ann is not None  # a proposal is only chosen when the manifold has one
+            q = ann(p.centre, p.r_lo, p.r_hi, U[:, : man.cube_dim])
+        else:
+            q = man.point_from_cube(U[:, : man.cube_dim], self.box)
         vcols = U[:, man.cube_dim : man.cube_dim + man.dim]
         v = man.tangent_from_cube(q, vcols, self.velocity_bound)
         return q, v
 
     def volume_note(self) -> str:
         """A one-line description of K."""
+        if self.proposal is not None:
+            return f"{self.proposal.note()}, |v| <= {self.velocity_bound:g}{self.time_note()}"
         if self.box is not None:
             lo, hi = self.box
             return (

@@ -4,7 +4,7 @@
 # of the wall and the input box: the QP's active set flips between the east wall's CBF row and
 # the thrust bound every few steps, and u jumps by tens of newtons between 1 ms steps while
 # every solve is "optimal". `geocbf verify` flags it in its lipschitz check (closed loops);
-# docs/verify-falsify.md explains why it happens and which settings reduce it.
+# docs/verify-falsify.md (the page "Falsification, sampling inside C, chatter") explains why it happens and which settings reduce it.
 name: drone-room-chatter
 system:
   manifold: R3
