@@ -228,7 +228,10 @@ def test_missing_fields_fail_at_registration_with_one_message():
     assert "\n" not in msg and msg.startswith("manifold entry 'T2' is missing the field(s) ")
     missing = msg.split("field(s) ")[1].split(":")[0].split(", ")
     given = {"name", "cls", "compact"}
-    assert set(missing) == {f.name for f in dataclasses.fields(reg.ManifoldEntry)} - given
+    optional = {"annulus_from_cube", "annulus_measure"}  # None by default: verify samples K
+    assert (
+        set(missing) == {f.name for f in dataclasses.fields(reg.ManifoldEntry)} - given - optional
+    )
     with pytest.raises(reg.RegistrationError, match="'<unnamed>' is missing"):
         reg.ManifoldEntry()
     with pytest.raises(reg.RegistrationError, match=r"rotation action is missing the field\(s\) "):

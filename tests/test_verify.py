@@ -3,6 +3,7 @@ independently, campaigns, the CLI, the JSON schema and worker-count independence
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -22,7 +23,7 @@ from geocbf_spec.verify import (
 )
 from geocbf_spec.verify.campaign import deep_merge, load_campaign
 from geocbf_spec.verify.context import VerifyContext
-from geocbf_spec.verify.core import _audit_controller
+from geocbf_spec.verify.core import FALSIFY_WHERE, _audit_controller
 from geocbf_spec.verify.sampling import Domain, r_sequence_alpha
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,8 +94,11 @@ def test_r_sequence_and_shards_are_index_based():
     man = VerifyContext(spec, 0).manifold
     assert float(man.residual(q_all, v_all).max()) < 1e-12
     assert np.linalg.norm(v_all, axis=-1).max() <= spec.verification.velocity_bound + 1e-12
-    # uniformity (Haar): the mean of R is ~0 and E[tr R] = 0
-    assert abs(np.trace(q_all, axis1=1, axis2=2).mean()) < 0.05
+    # uniformity (Haar) of K's sampling (without the proposal of sampling inside C, which
+    # draws in the annulus about the keep-in centre): the mean of R is ~0 and E[tr R] = 0
+    assert dom.proposal is not None
+    q_k, _ = dataclasses.replace(dom, proposal=None).states(np.arange(1000))
+    assert abs(np.trace(q_k, axis1=1, axis2=2).mean()) < 0.05
 
 
 def test_r3_box_rules():
@@ -171,9 +175,14 @@ def test_every_counterexample_is_real(fault_reports):
             a, b = ctx.scaled(r)
             assert margin_linprog(a[0], b[0], ctx.lo, ctx.hi) < 0
             assert abs(margin_linprog(a[0], b[0], ctx.lo, ctx.hi) - ce["margin"]) < 1e-8
+            # a falsification state may sit at a small negative margin, where a backend can
+            # report its failure as inaccurate rather than infeasible (never as feasible)
+            ok = ("infeasible_fallback",)
+            if ce["where"].startswith(FALSIFY_WHERE):
+                ok = ("infeasible_fallback", "inaccurate_fallback")
             for qp in qps:
                 res = qp.step(ce["t"], q, v)
-                assert not res.feasible and res.status == "infeasible_fallback"
+                assert not res.feasible and res.status in ok
             checked += 1
     assert checked >= 10
 
@@ -325,12 +334,21 @@ def test_lipschitz_audit_confirms_the_fallback_jump():
     """Where the hard QP turns infeasible the zero fallback makes u jump: the bisection of the
     worst pair keeps an O(1) change across a distance ~1e-11 (a confirmed discontinuity)."""
     _camp, spec, _ = load_campaign(ROOT / "verify/fault_unequal_gamma_spheres.yaml")
-    rep = verify_spec(spec, samples=4000, **dict(SMALL, lipschitz_pairs=60))
-    lip = rep.data["lipschitz"]
-    assert lip["status"] == "INCONCLUSIVE" and lip["jumps_confirmed"] >= 1
-    jp = max(lip["jump_probes"], key=lambda p: p["final_change"])
+    # whether the 3 worst sampled pairs straddle the infeasible set depends on the sample (main's
+    # code confirmed a jump at 2 of the seeds 0..5, this one at 3 of 1..5): a few seeds, pairs only
+    confirmed = []
+    for seed in range(4):
+        opts = dict(SMALL, lipschitz_pairs=60, closed_loops=0, falsify_evaluations=0)
+        lip = verify_spec(spec, samples=4000, seed=seed, **opts).data["lipschitz"]
+        assert lip["status"] == "INCONCLUSIVE"
+        confirmed += [p for p in lip["jump_probes"] if p["jump"]]
+    assert confirmed
+    jp = max(confirmed, key=lambda p: p["final_change"])
     assert jp["final_change"] > 1.0 and jp["final_distance"] < 1e-9
     assert "infeasible_fallback" in jp["statuses"]
+    # the closed loop from the initial state runs into the jump and chatters (deterministic)
+    lip = verify_spec(spec, samples=2000, **dict(SMALL, falsify_evaluations=0)).data["lipschitz"]
+    assert lip["status"] == "INCONCLUSIVE" and lip["flagged"] == ["chatter"]
     # clean specs: every probe collapses (Lipschitz)
     _, spec2, _ = load_campaign(ROOT / "verify/clean_fig2_point_mass.yaml")
     lip2 = verify_spec(spec2, samples=2000, **SMALL).data["lipschitz"]

@@ -865,8 +865,9 @@ def _singular_set(
         )
     out["near_D"] = near
     out["near_D_note"] = (
-        "fraction of the drawn states of K (of the proposal annulus when verify samples "
-        "inside C) with |phi0_i| < tau (|psi0| < tau for D_CLF); "
+        "fraction of the drawn states of K (uniform on K also when verify samples inside C: "
+        "the same indices mapped without the proposal) with |phi0_i| < tau (|psi0| < tau for "
+        "D_CLF); "
         "exponent_hill is the Hill estimate of a in P(|phi0_i| < t) ~ c t^a from the "
         f"{st.tail} smallest values (a > 0: D has measure zero; expected = codimension)"
     )

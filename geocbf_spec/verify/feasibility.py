@@ -9,7 +9,7 @@ reports whatever the parallelism.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -75,10 +75,16 @@ def run_chunk(
     l = ctx.constraints.size
     s = ChunkSummary(drawn=int(idx.size))
     taus_a = np.asarray(taus)
-    norms = np.concatenate([an.phi0_norm, an.psi0_norm[:, None]], axis=1)  # (S, l+1)
+    phi0_n, psi0_n = an.phi0_norm, an.psi0_norm
+    if ctx.domain.proposal is not None:  # sampling inside C: the near-D figures stay over K
+        qk, vk, tk = replace(ctx.domain, proposal=None).timed_states(idx)
+        rk = ctx.rows(qk, vk, tk)
+        phi0_n = np.linalg.norm(rk.phi0, axis=-1)
+        psi0_n = np.linalg.norm(rk.psi0, axis=-1)
+    norms = np.concatenate([phi0_n, psi0_n[:, None]], axis=1)  # (S, l+1)
     s.near_d_counts = (norms[:, :, None] < taus_a).sum(axis=0).astype(np.int64)
-    s.tail_phi0 = np.sort(an.phi0_norm, axis=0)[:tail].T.copy()
-    s.tail_psi0 = np.sort(an.psi0_norm)[:tail]
+    s.tail_phi0 = np.sort(phi0_n, axis=0)[:tail].T.copy()
+    s.tail_psi0 = np.sort(psi0_n)[:tail]
     inc = an.in_c
     s.accepted = int(inc.sum())
     m = an.margin.margin[inc]
