@@ -242,3 +242,18 @@ def test_pocket_campaign_fails_and_cli_replay_confirms(tmp_path):
     )
     assert proc.returncode == 1  # the campaign no longer matches: sampling alone misses it
     assert "DOES NOT MATCH" in proc.stdout
+
+
+def test_budget_is_capped_for_many_constraints():
+    """The time bound: a deterministic cap from the margin cost model (many rows: fewer
+    evaluations, with a note); the example specs keep the requested budget."""
+    from types import SimpleNamespace
+
+    from geocbf_spec.verify.falsify import evaluation_budget
+
+    big = SimpleNamespace(constraints=SimpleNamespace(size=3000), lo=np.zeros(3))
+    n, note = evaluation_budget(big, 200_000)
+    assert 0 < n < 200_000 and "capped" in note
+    assert evaluation_budget(big, 200_000) == (n, note)
+    ctx = VerifyContext(gc.load_spec(str(ROOT / "specs" / "paper_fig2_point_mass.yaml")), 0)
+    assert evaluation_budget(ctx, 200_000) == (200_000, None)

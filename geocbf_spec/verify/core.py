@@ -57,7 +57,7 @@ from ..progress import format_duration
 from ..textsafe import shown_value as _shown
 from ..tolerances import DEFAULT
 from .context import VerifyContext
-from .falsify import falsify, start_states
+from .falsify import evaluation_budget, falsify, start_states
 from .feasibility import CLUSTER_EDGES, ChunkSummary, merge_summaries
 from .limits import FALSIFY_BOUNDARY_POINTS, FALSIFY_EVALUATIONS, MAX_SCHEDULER_TIMEOUT, MAX_SEED
 from .margin import margin_linprog
@@ -452,9 +452,10 @@ def _falsification(
         return None, [], 0.0
     aux = _draw_in_c(ctx, 11, 64)[:3]
     starts = start_states(ctx, sampled, aux, FALSIFY_BOUNDARY_POINTS)
-    res = falsify(ctx, starts, st.falsify_evaluations)
+    budget, capped = evaluation_budget(ctx, st.falsify_evaluations)
+    res = falsify(ctx, starts, budget)
     block: dict[str, Any] = {
-        "budget_evaluations": st.falsify_evaluations,
+        "budget_evaluations": budget,
         "method": (
             "projected steepest descent of the exact margin in charts of TQ centred at each "
             "iterate (retract / tangent_project), central finite differences, every iterate in "
@@ -465,6 +466,8 @@ def _falsification(
         ),
         "start_kinds": {k: int((starts.kind == i).sum()) for i, k in enumerate(starts.kinds)},
     }
+    if capped is not None:
+        block["budget_note"] = capped
     if res is None:
         block.update(starts=0, iterations=0, evaluations=0, converged=0, found=0)
         block["counterexamples"] = []

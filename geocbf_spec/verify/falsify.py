@@ -57,7 +57,34 @@ from .limits import (
 Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
 
-__all__ = ["FalsifyResult", "StartSet", "falsify", "start_states"]
+__all__ = ["FalsifyResult", "StartSet", "evaluation_budget", "falsify", "start_states"]
+
+
+def evaluation_budget(ctx: VerifyContext, requested: int) -> tuple[int, str | None]:
+    """The evaluations the search may use: ``requested``, capped so that the estimated time of
+    the margins (the verify plan's cost model, plus ``FALSIFY_SECONDS_PER_STATE`` for the rows)
+    stays below ``FALSIFY_MAX_SECONDS``; a deterministic cap (the same spec always gets the
+    same budget). Returns the budget and a note when it was capped."""
+    from .limits import (
+        FALSIFY_MAX_SECONDS,
+        FALSIFY_SECONDS_PER_STATE,
+        MARGIN_SECONDS_PER_CANDIDATE,
+        MARGIN_SECONDS_PER_ENTRY_PIVOT,
+    )
+    from .margin import _uses_enumeration, margin_cost
+
+    l, n = ctx.constraints.size, int(ctx.lo.shape[0])
+    unit = (
+        MARGIN_SECONDS_PER_CANDIDATE if _uses_enumeration(l, n) else MARGIN_SECONDS_PER_ENTRY_PIVOT
+    )
+    per_state = FALSIFY_SECONDS_PER_STATE + margin_cost(l, n) * unit
+    cap = int(FALSIFY_MAX_SECONDS / per_state)
+    if requested <= cap:
+        return requested, None
+    return cap, (
+        f"capped from {requested} to {cap} evaluations: about {per_state:.3g} s per state "
+        f"({l} constraints), FALSIFY_MAX_SECONDS = {FALSIFY_MAX_SECONDS:g}"
+    )
 
 
 @dataclass

@@ -16,8 +16,10 @@ __all__ = [
     "FALSIFY_FD_STEP",
     "FALSIFY_LINE_STEPS",
     "FALSIFY_MAX_ITERATIONS",
+    "FALSIFY_MAX_SECONDS",
     "FALSIFY_MAX_STARTS",
     "FALSIFY_MIN_STEP",
+    "FALSIFY_SECONDS_PER_STATE",
     "FALSIFY_START_STEP",
     "LOOP_CHATTER_REVERSALS",
     "LOOP_JUMP_FRACTION",
@@ -191,3 +193,10 @@ followed by a jump the other way."""
 
 LOOP_STATES_LISTED = 5
 """States listed per loop where u jumps the most (with the active sets either side)."""
+
+FALSIFY_MAX_SECONDS = 20.0
+"""The falsification budget is capped so that its estimated time (the margin cost model of the
+verify plan) stays below this: a spec with many constraints gets fewer evaluations."""
+
+FALSIFY_SECONDS_PER_STATE = 5e-6
+"""Estimated time per state of the search besides the margin (rows, chart moves)."""

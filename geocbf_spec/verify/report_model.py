@@ -237,6 +237,7 @@ class FalsificationBlock(_Block):
     """The local search for a negative margin on K cap C run before the verdict."""
 
     budget_evaluations: Count = _d("Budget: margin evaluations in all.")
+    budget_note: str | None = absent("Why the budget is below the requested one (time cap).")
     method: str = _d("How the search moves (charts, constraints kept).")
     start_kinds: dict[str, Count] = _d("Candidate starts per kind (before the choice).")
     starts: Count = _d("Starts searched from.")
