@@ -1,3 +1,7 @@
+# A thin infeasible pocket (tests/test_falsify.py; the campaign verify/fault_thin_pocket_keepout.yaml
+# explains the formula): infeasible only near a coordinate axis at distance 3.23..3.35, moving
+# radially inward at about the speed bound with h ~ 0. Sampling: 0 of 950781 states of C
+# infeasible (1e6 draws, seed 0); the exact minimum margin is about -0.098.
 name: pocket-r3-keepout-thin
 system: {manifold: R3, mass: 1.0, gravity: [0.0, 0.0, 0.0]}
 reference: {kind: constant, point: [0.0, 0.0, 2.0]}

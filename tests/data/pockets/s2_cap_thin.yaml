@@ -1,3 +1,7 @@
+# A thin infeasible pocket on S2 (tests/test_falsify.py): a keep-out cap of 30 deg and a torque
+# bound 9 a little below the critical one (about 9.12) -- infeasible only near the cap at the
+# speed bound. Sampling: 0 of 836249 states of C infeasible (1e6 draws, seed 0, before sampling
+# inside C); falsification reaches a margin of -0.12.
 name: pocket-s2-cap-thin
 system: {manifold: S2, mass: 1.0, length: 1.0, gravity: 0.0}
 reference: {kind: constant, point: [1.0, 0.0, 0.0]}
