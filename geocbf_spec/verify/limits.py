@@ -10,6 +10,22 @@ from __future__ import annotations
 from ..spec.models import MAX_SAMPLES
 
 __all__ = [
+    "FALSIFY_ACTIVE",
+    "FALSIFY_BOUNDARY_POINTS",
+    "FALSIFY_EVALUATIONS",
+    "FALSIFY_FD_STEP",
+    "FALSIFY_LINE_STEPS",
+    "FALSIFY_MAX_ITERATIONS",
+    "FALSIFY_MAX_SECONDS",
+    "FALSIFY_MAX_STARTS",
+    "FALSIFY_MIN_STEP",
+    "FALSIFY_SECONDS_PER_STATE",
+    "FALSIFY_START_STEP",
+    "LOOP_CHATTER_REVERSALS",
+    "LOOP_JUMP_FRACTION",
+    "LOOP_SECONDS_INITIAL",
+    "LOOP_SECONDS_SAMPLED",
+    "LOOP_STATES_LISTED",
     "MARGIN_BLAND_AFTER",
     "MARGIN_BLOCK_BYTES",
     "MARGIN_BYTES_PER_CANDIDATE",
@@ -24,6 +40,7 @@ __all__ = [
     "MARGIN_SIMPLEX_BLOCK_BYTES",
     "MAX_AUX_STATES",
     "MAX_CHUNK",
+    "MAX_FALSIFY_EVALUATIONS",
     "MAX_MARGIN_SECONDS_PER_STATE",
     "MAX_PROBES",
     "MAX_REPLAY_CHARS",
@@ -124,3 +141,62 @@ SCHEDULER_TIMEOUT = 10.0
 
 MAX_SCHEDULER_TIMEOUT = 3600.0
 """Largest accepted ``--scheduler-timeout`` (seconds)."""
+
+FALSIFY_EVALUATIONS = 200_000
+"""Default budget of the falsification search (:mod:`.falsify`): margin evaluations in all
+(``VerifySettings.falsify_evaluations``, ``--falsify-evaluations``; 0 switches the search off).
+A count, not a time, so a seed gives one report; about 1-3 s on the example specs."""
+
+MAX_FALSIFY_EVALUATIONS = 10**8
+"""Largest accepted falsification budget."""
+
+FALSIFY_MAX_STARTS = 192
+"""Most starts of the search (each kind of start gets an equal quota of its lowest margins)."""
+
+FALSIFY_BOUNDARY_POINTS = 64
+"""Points drawn on each constraint's boundary ``g_i = 0`` as candidate starts."""
+
+FALSIFY_MAX_ITERATIONS = 400
+"""Most lock-step iterations of the search (the evaluation budget usually ends it first)."""
+
+FALSIFY_START_STEP = 0.25
+"""First (and largest) step of the search in chart units (configuration units and velocity
+units: the metric of :mod:`.sampling`)."""
+
+FALSIFY_MIN_STEP = 1e-7
+"""A start whose step shrinks below this has converged."""
+
+FALSIFY_LINE_STEPS = 6
+"""Step sizes tried per iteration (halvings of the current step)."""
+
+FALSIFY_FD_STEP = 1e-7
+"""Central finite-difference step of the gradients (chart units)."""
+
+FALSIFY_ACTIVE = 1.0
+"""A constraint ``c_j`` is nearly active (the step direction is projected off its decrease) when
+``c_j <= FALSIFY_ACTIVE * step * |grad c_j|``: a full step could take it to 0."""
+
+LOOP_SECONDS_INITIAL = 2.0
+"""The Lipschitz audit's closed loop from the spec's initial state runs this long (or
+``simulation.t_final`` if shorter)."""
+
+LOOP_SECONDS_SAMPLED = 0.5
+"""... and each closed loop from a sampled state of C this long."""
+
+LOOP_JUMP_FRACTION = 0.1
+"""A jump of the input between consecutive steps of a closed loop: ``|du|`` above this fraction
+of the widest side of the verification input box (8 N for bounds +-40 N)."""
+
+LOOP_CHATTER_REVERSALS = 5
+"""A closed loop chatters (the lipschitz check is flagged) when at least this many jumps are
+followed by a jump the other way."""
+
+LOOP_STATES_LISTED = 5
+"""States listed per loop where u jumps the most (with the active sets either side)."""
+
+FALSIFY_MAX_SECONDS = 20.0
+"""The falsification budget is capped so that its estimated time (the margin cost model of the
+verify plan) stays below this: a spec with many constraints gets fewer evaluations."""
+
+FALSIFY_SECONDS_PER_STATE = 5e-6
+"""Estimated time per state of the search besides the margin (rows, chart moves)."""

@@ -118,7 +118,18 @@ class VerifyReport:
             f"verify {for_terminal(repr(d['spec']['name']))} on {d['spec']['manifold']} "
             f"({d['spec']['source'] or '<spec>'})",
             f"domain      {dom['description']}; drawn {dom['drawn']}, in C {dom['accepted']} "
-            f"(acceptance {dom['acceptance_ratio']:.3f}), covering radius "
+            f"(acceptance {dom['acceptance_ratio']:.3f}"
+            + (
+                f", ESS {dom['effective_sample_size']:.0f}"
+                if "effective_sample_size" in dom
+                else ""
+            )
+            + (
+                f", sampled inside C: {dom['proposal_fraction']:.3g} of K"
+                if "proposal" in dom
+                else ""
+            )
+            + "), covering radius "
             f"{_fmt(dom['covering_radius'])}; input box {dom['input_box']['source']}",
         ]
         for name in ("feasibility", "singular_set", "lipschitz", "initial_state"):
@@ -133,6 +144,8 @@ class VerifyReport:
                 f"{_fmt(cl['max_distance_to_D'])}]; binding rows {f['binding_rows']}"
                 + (f"; worst at t = {f['worst_t']:.4g}" if "worst_t" in f else "")
             )
+        if "falsification" in f:
+            lines.append(f"             falsification: {f['falsification']['summary']}")
         sing = d["singular_set"]
         for pc in sing.get("per_constraint", []):
             parts = ", ".join(
@@ -169,6 +182,19 @@ class VerifyReport:
                 + f"; LICQ margin {_fmt(lip.get('licq_margin'))}, switches "
                 f"{lip.get('active_set_switches')}"
             )
+        for lp in lip.get("closed_loops", {}).get("loops", []):
+            lines.append(
+                f"             closed loop from the {lp['start']} ({lp['seconds']:g} s): max "
+                f"|du|/|dx| {_fmt(lp['max_ratio'])}, {lp['jumps']} jumps, {lp['reversals']} "
+                f"reversals, {lp['switches']} switches" + (" -- CHATTER" if lp["chatter"] else "")
+            )
+            if lp["chatter"]:
+                for ss in lp["switch_states"][:3]:
+                    lines.append(
+                        f"               |du| {ss['du']:.4g} at t = {ss['x']['t']:.4g}, "
+                        f"{ss['active_before']} -> {ss['active_after']}: "
+                        + json.dumps({"q": ss["x"]["q"], "v": ss["x"]["v"], "t": ss["x"]["t"]})
+                    )
         cert = d["certificate"]
         lines.append(f"certificate  {cert['statement']}")
         if cert["kind"] == "certified":

@@ -129,6 +129,10 @@ class SettingsBlock(_Block):
     confidence: float = _d("Confidence of the statistical bound, in (0, 1).", gt=0, lt=1)
     chunk: Positive = _d("Fixed chunk size of the sampling.")
     velocity_bound: float = _d("Radius of the velocity ball of K.")
+    falsify_evaluations: Count | None = absent(
+        "Budget of the falsification search (margin evaluations; 0: off)."
+    )
+    closed_loops: Count | None = absent("Closed loops of the Lipschitz audit (0: off).")
 
 
 class InputBox(_Block):
@@ -147,6 +151,14 @@ class DomainBlock(_Block):
     drawn: Count = _d("States drawn from K.")
     accepted: Count = _d("Drawn states in C.")
     acceptance_ratio: Fraction = _d("accepted / drawn (0 if nothing was drawn).")
+    effective_sample_size: float | None = absent(
+        "Kish effective sample size of the accepted states (equal weights: their number)."
+    )
+    weights: str | None = absent("How the accepted states are weighted.")
+    proposal: str | None = absent(
+        "The region the configurations are drawn in when verify samples inside C."
+    )
+    proposal_fraction: Fraction | None = absent("Its share of K's configurations.")
     input_box: InputBox = _d("The input box.")
     metric: str = _d("The state metric of the covering radius and the Lipschitz ratios.")
     covering_radius: float | None = _d("Covering radius of the samples in C (null: unknown).")
@@ -221,6 +233,28 @@ class MarginLipschitz(_Block):
     pairs: Count = _d("Pairs compared in all.")
 
 
+class FalsificationBlock(_Block):
+    """The local search for a negative margin on K cap C run before the verdict."""
+
+    budget_evaluations: Count = _d("Budget: margin evaluations in all.")
+    budget_note: str | None = absent("Why the budget is below the requested one (time cap).")
+    method: str = _d("How the search moves (charts, constraints kept).")
+    start_kinds: dict[str, Count] = _d("Candidate starts per kind (before the choice).")
+    starts: Count = _d("Starts searched from.")
+    iterations: Count = _d("Lock-step iterations.")
+    evaluations: Count = _d("Margin evaluations done.")
+    converged: Count = _d("Starts whose step shrank to the minimum.")
+    found: Count = _d("Starts that reached a negative margin.")
+    counterexamples: list[Counterexample] = _d(
+        "Distinct re-checked states of negative margin it reached, worst first (also the "
+        "feasibility block's counterexamples when the sampling found none)."
+    )
+    min_margin: float | None = _d("Smallest margin reached (null: nothing searched).")
+    min_margin_start: float | None = absent("Smallest margin among the starts.")
+    min_state: State | None = absent("The state of the smallest margin reached.")
+    summary: str = _d("One line on the result.")
+
+
 class FeasibilityBlock(_Block):
     """QP feasibility over the sampled states of C."""
 
@@ -238,6 +272,9 @@ class FeasibilityBlock(_Block):
     margin_lipschitz: MarginLipschitz = _d("The margin's Lipschitz estimate.")
     worst_t: float | None = absent(
         "Time of the state of smallest margin (a constraint moves: states carry a time)."
+    )
+    falsification: FalsificationBlock | None = absent(
+        "The falsification search (absent: switched off or no constraints)."
     )
     status: Status = _d("Outcome of the check.")
     summary: str = _d("One line on why.")
@@ -362,6 +399,53 @@ class JumpProbe(_Block):
     jump: bool = _d("A jump is confirmed.")
 
 
+class SwitchKinds(_Block):
+    """Active-set switches by kind."""
+
+    cbf: Count = _d("Only CBF rows entered or left the active set.")
+    bound: Count = _d("Only input-bound rows entered or left.")
+    bound_cbf: Count = _d("Both: an input-bound row and a CBF row traded places.")
+
+
+class SwitchState(_Block):
+    """A step of a closed loop where u jumps (the largest first)."""
+
+    x: State = _d("The state before the step.")
+    du: float = _d("|u_{k+1} - u_k|.", ge=0)
+    ratio: float | None = _d("|du| / d(x_k, x_{k+1}) (null: not finite).")
+    active_before: list[str] = _d("Active rows at x_k (CBF names, u[j] bounds).")
+    active_after: list[str] = _d("Active rows at x_{k+1}.")
+    switch: Literal["none", "cbf", "bound", "bound_cbf"] = _d("How the active set changed.")
+
+
+class ClosedLoop(_Block):
+    """One short closed loop of the controller."""
+
+    start: str = _d("Where it starts (the spec's initial state or a state of C).")
+    seconds: float = _d("Simulated time.", ge=0)
+    steps: Count = _d("Recorded steps.")
+    max_ratio: float | None = _d("Largest |du| / |dx| between consecutive steps (null: none).")
+    max_jump: float = _d("Largest |du| between consecutive steps.", ge=0)
+    jumps: Count = _d("Steps with |du| above the jump threshold.")
+    reversals: Count = _d("Jumps followed by a jump the other way.")
+    switches: Count = _d("Steps where the active set changes.")
+    switch_kinds: SwitchKinds = _d("The switches by kind.")
+    statuses: dict[str, Count] = _d("Controller statuses along the loop.")
+    switch_states: list[SwitchState] = _d("The steps of the largest jumps.")
+    chatter: bool = _d("The loop chatters (reversals at or above the limit).")
+    note: str | None = absent("Why the loop was not simulated.")
+
+
+class ClosedLoops(_Block):
+    """Closed loops of the Lipschitz audit (the controller as it runs)."""
+
+    what: str = _d("What is measured.")
+    jump_threshold: float = _d("|du| above this between steps is a jump.", ge=0)
+    dt: float = _d("Integration step.", gt=0)
+    max_ratio: float | None = _d("Largest |du| / |dx| over every loop (null: none).")
+    loops: list[ClosedLoop] = _d("The loops.")
+
+
 class LipschitzBlock(_Block):
     """Finite-difference audit of the control law's Lipschitz continuity.
 
@@ -380,12 +464,17 @@ class LipschitzBlock(_Block):
     licq_margin: float | None = absent_or_null("Smallest singular value of the active rows.")
     licq_states_with_active_rows: Count | None = absent("States with active rows.")
     licq_failures: Count | None = absent("States whose active rows are nearly dependent.")
-    active_set_switches: Count | None = absent("Pairs whose active sets differ.")
+    active_set_switches: Count | None = absent(
+        "Pairs whose active sets (CBF and input-bound rows) differ."
+    )
+    switch_kinds: SwitchKinds | None = absent("The pairs' switches by kind.")
     statuses: dict[str, Count] | None = absent("Controller statuses seen, with counts.")
     worst_pairs: list[WorstPair] | None = absent("Pairs with the largest ratios.")
     ratio_spread: float | None = absent("Largest over smallest max ratio over rho.")
     jump_probes: list[JumpProbe] | None = absent("Bisections of the worst pairs.")
     jumps_confirmed: Count | None = absent("Confirmed jumps.")
+    closed_loops: ClosedLoops | None = absent("Short closed loops of the controller.")
+    flagged: list[Literal["chatter"]] | None = absent("Warnings raised (chatter along a loop).")
     status: Status = _d("Outcome of the check.")
     summary: str = _d("One line on why.")
 
@@ -478,6 +567,7 @@ class RunBlock(_Block):
     elapsed_s: float = _d("Wall time of the verification, seconds.", ge=0)
     feasibility_s: float = _d("Wall time of the feasibility sampling, seconds.", ge=0)
     feasibility_samples_per_s: float | None = _d("Drawn states per second (null: no time).")
+    falsification_s: float | None = absent("Wall time of the falsification search, seconds.")
     shards: Positive = _d("Shards of the sampling.")
     shards_resumed: Count = _d("Shards reused from the shard folder.")
     shard_samples: Positive = _d("States per shard.")
