@@ -79,7 +79,8 @@ def test_example_spec_reports_are_unchanged(path):
 def _same(a, b, where):
     if isinstance(b, float) or isinstance(a, float):
         assert isinstance(a, int | float) and isinstance(b, int | float), where
-        assert a == pytest.approx(b, rel=1e-9, abs=1e-12), (where, a, b)
+        # abs 1e-9: a fitted slope near 0 (-2.7e-4) moves by 1e-11 when u moves by an ulp
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-9), (where, a, b)
     elif isinstance(b, dict):
         assert isinstance(a, dict) and list(a) == list(b), (where, list(a), list(b))
         for k in b:
