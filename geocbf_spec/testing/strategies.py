@@ -30,6 +30,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from hypothesis import assume
 from hypothesis import strategies as st
 
 from ..controller import Controller
@@ -420,9 +421,9 @@ class SpecStrategies:
             return q
         return np.asarray(self.man.retract(q, (off / nn) * n), dtype=float)
 
-    def _h_to(self, i: int, q: Array, v: Array, t: float, tau: float) -> Array:
+    def _h_to(self, i: int, q: Array, v: Array, t: float, tau: float) -> Array | None:
         """``v`` moved along ``dh_i/dv`` until ``h_i = tau`` (Newton; exact at once when h_i is
-        affine in v); ``v`` itself if that leaves C."""
+        affine in v); None if that leaves C or finds no such ``v``."""
         v2 = v
         nudged = False
         for _ in range(_NEWTON):
@@ -433,14 +434,14 @@ class SpecStrategies:
             nn = float(dot(n, n))
             if nn <= 1e-12:
                 if nudged:
-                    return v
+                    return None
                 # a critical point of h_i in v (speed at rest: dh/dv = -2 v = 0): step off it
                 # along a tangent direction, then Newton again
                 v2 = v2 + 1e-2 * np.asarray(self.man.tangent_basis(q))[0]
                 nudged = True
                 continue
             v2 = v2 + ((tau - h) / nn) * n
-        return v2 if self.in_C(q, v2, t) else v
+        return v2 if self.in_C(q, v2, t) else None
 
     def boundary_states(self, index: int | None = None) -> st.SearchStrategy[Case]:
         """States in C within ~1e-3 of its boundary (``g_i ~ 0`` and/or ``h_i ~ 0``): from a
@@ -465,7 +466,12 @@ class SpecStrategies:
             v = self.shrink_into_H(q, v, t)
             if mode == "h":  # also put h_i on its boundary: move v along dh_i/dv
                 tau = draw(st.floats(0.0, 1e-3)) + 1e-9
-                v = self._h_to(i, q, v, t, tau)
+                v_h = self._h_to(i, q, v, t, tau)
+                # None where h_i = tau is out of C along dh_i/dv (another row breaks first, e.g.
+                # a keep-out's h at the speed limit): that is no boundary state, so draw
+                # another rather than label an interior state "boundary_h"
+                assume(v_h is not None)
+                v = v_h
             q, v = self._settle(q, v, t)
             return Case(t, q, v, label=f"boundary_{mode}[{cs.names[i]}]")
 
