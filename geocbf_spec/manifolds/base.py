@@ -239,6 +239,14 @@ class Manifold(ABC):
     def flow_residual(self, x: Array, y: Array) -> Array:
         """Manifold error of the integrated form (MATH.md section 5); ``(...)``."""
 
+    # ------------------------------------------------------------------ position (products)
+    def position_part(self) -> tuple[int, float, bool] | None:
+        """Where the body's position in R^3 is in its ambient point (MATH.md 9, ``separation``):
+        ``(offset, scale, free)`` with position ``= scale * x[..., offset:offset + 3]`` of the
+        flattened ambient point ``x``, ``free`` when those entries may be set independently (a
+        point mass; not a pendulum bob on its sphere); None: the body has no position (SO3)."""
+        return None
+
     # ------------------------------------------------------------------ helpers
     def metric_norm2(self, xi: Array) -> Array:
         """``<<xi, xi>>`` (the M-norm squared)."""

@@ -105,6 +105,9 @@ class R3(Manifold):
     def critical_points(self, p: Array, U: Array) -> Array:
         return np.broadcast_to(p, (U.shape[0], 3)).copy()
 
+    def position_part(self) -> tuple[int, float, bool] | None:
+        return 0, 1.0, True  # the point mass is at q
+
     def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
         return q, xi
 

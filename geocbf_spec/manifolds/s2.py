@@ -133,6 +133,9 @@ class S2(Manifold):
         sign = np.where(U[..., 0] < 0.5, 1.0, -1.0)
         return sign[..., None] * p
 
+    def position_part(self) -> tuple[int, float, bool] | None:
+        return 0, self.length, False  # the bob is at l q (pivot at the origin)
+
     # Integrated form (q, w), w = q x v: |q| and q.w are invariants of this ODE.
     def to_flow(self, q: Array, xi: Array) -> tuple[Array, Array]:
         return q, cross(q, xi)
