@@ -143,7 +143,9 @@ class ProductManifold(Manifold):
         return int(np.prod(np.shape(dx)[1:]))
 
     def __repr__(self) -> str:
-        inner = ", ".join(f"{n}: {m.name}" for n, m in zip(self.body_names, self.body_manifolds))
+        inner = ", ".join(
+            f"{n}: {m.name}" for n, m in zip(self.body_names, self.body_manifolds, strict=True)
+        )
         return f"{type(self).__name__}({inner})"
 
     # ------------------------------------------------------------------ parts
@@ -396,7 +398,10 @@ class ProductManifold(Manifold):
     def critical_points(self, p: Array, U: Array) -> Array:
         """The product of the bodies' critical sets of ``p`` (``U (m, 3)`` used by every body)."""
         return self.join_points(
-            [m.critical_points(pj, U) for m, pj in zip(self.body_manifolds, self.point_parts(p))]
+            [
+                m.critical_points(pj, U)
+                for m, pj in zip(self.body_manifolds, self.point_parts(p), strict=True)
+            ]
         )
 
     # ------------------------------------------------------------------ integration form
