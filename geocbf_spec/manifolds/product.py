@@ -257,14 +257,14 @@ class ProductManifold(Manifold):
         return qd, dict(zip(self.body_names, self.vel_parts(v), strict=True))
 
     # ------------------------------------------------------------------ geometry
-    def _map_q(self, f: str, q: Array, *rest: Array) -> list[Array]:
+    def _map_q(self, f: str, q: Array, *rest: Sequence[Array]) -> list[Any]:
         qs = self.point_parts(q)
         return [
             getattr(m, f)(qs[j], *(r[j] for r in rest)) for j, m in enumerate(self.body_manifolds)
         ]
 
     def psi(self, q: Array, p: Array) -> Array:
-        return sum(self._map_q("psi", q, self.point_parts(p)))  # type: ignore[return-value]
+        return np.sum(self._map_q("psi", q, self.point_parts(p)), axis=0)
 
     def error(self, q: Array, p: Array) -> Array:
         return self.join_vels(self._map_q("error", q, self.point_parts(p)))
