@@ -18,7 +18,7 @@ from pydantic import ValidationError
 from .compiler import QPData, QPStructure, make_backend
 from .compiler.qp import Fallback, Kind
 from .errors import StateError, UsageError
-from .fast import StepOutput, fast_support, make_fast_step
+from .fast import StepOutput, fast_support, make_fast_step, manifold_support
 from .fast.kernels import out_size
 from .manifolds import Manifold, dot, matvec
 from .manifolds.registry import entry as manifold_entry
@@ -403,7 +403,7 @@ class Controller:
             return None
         if not self.compiled:
             return "compiled=False"
-        why = fast_support(self.constraints)
+        why = manifold_support(self.manifold) or fast_support(self.constraints)
         if why is not None:
             return why
         return (

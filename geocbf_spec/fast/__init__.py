@@ -27,7 +27,14 @@ from ..tolerances import DEFAULT
 from . import cdaqp
 from . import kernels as K
 
-__all__ = ["FastStep", "StepOutput", "fast_support", "make_fast_step", "motion_params"]
+__all__ = [
+    "FastStep",
+    "StepOutput",
+    "fast_support",
+    "make_fast_step",
+    "manifold_support",
+    "motion_params",
+]
 
 _KINDS = {
     "clf_qp": K.KIND_CLF_QP,
@@ -525,6 +532,19 @@ class FastStep:
             upper=upper,
             v_ref=out[K.OUT_VREF : K.OUT_VREF + 3],
         )
+
+
+def manifold_support(man: Manifold) -> str | None:
+    """Why the compiled step has no kernel for the manifold ``man`` (None: it has one).
+
+    The kernels cover R3, S2 and SO3 (exact types); a product or SE3 (issue 14) and any other
+    manifold run on the reference numpy path."""
+    if _manifold_params(man) is not None:
+        return None
+    return (
+        f"the compiled step has kernels for R3, S2 and SO3 only, not for {man!r} (input "
+        f"dimension {man.input_dim}): this controller runs on the numpy path"
+    )
 
 
 def fast_support(cs: Any) -> str | None:

@@ -195,14 +195,16 @@ class ProductManifold(Manifold):
         for man, p in zip(self.body_manifolds, parts, strict=True):
             p = np.asarray(p, dtype=float)
             nd = len(man.point_shape)
-            flat.append(p.reshape((*p.shape[: p.ndim - nd], -1)))
-        S = np.broadcast_shapes(*(f.shape[:-1] for f in flat))
-        return np.concatenate([np.broadcast_to(f, (*S, f.shape[-1])) for f in flat], axis=-1)
+            flat.append(p if nd == 1 else p.reshape((*p.shape[: p.ndim - nd], -1)))
+        return self.join_vels(flat)
 
     @staticmethod
     def join_vels(parts: Sequence[Array]) -> Array:
-        """Concatenate body velocity-coordinate vectors."""
+        """Concatenate body velocity-coordinate vectors (batch axes broadcast)."""
         arrs = [np.asarray(p, dtype=float) for p in parts]
+        lead = arrs[0].shape[:-1]
+        if all(a.shape[:-1] == lead for a in arrs):
+            return np.concatenate(arrs, axis=-1)
         S = np.broadcast_shapes(*(a.shape[:-1] for a in arrs))
         return np.concatenate([np.broadcast_to(a, (*S, a.shape[-1])) for a in arrs], axis=-1)
 
