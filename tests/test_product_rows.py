@@ -349,3 +349,38 @@ def test_se3_body_frame_feed_forward_tracks_a_moving_reference():
     )
     res = simulate(ctrl, t_final=2.0, dt=1e-3, q0=r0.p, v0=r0.xi)
     assert res.tracking_error.max() < 1e-6
+
+
+def test_batch_step_equals_single_steps_and_per_body_weights_and_bounds():
+    """``batch.step_batch`` on a product equals ``step`` state by state; ``block_weight`` and
+    ``stack_bounds`` assemble per-body ``H`` and input bounds of the stacked input."""
+    from geocbf_spec.batch import step_batch
+    from geocbf_spec.products import block_weight, stack_bounds
+
+    man = team()
+    cs = team_constraints(man)
+    ref = product_reference(man, np.random.default_rng(5))
+    H = block_weight(man, {"a": 2.0, "p": [1.0, 2.0, 3.0], "r": np.diag([1.0, 1.5, 2.0]), "s": 0.5})
+    assert H.shape == (15, 15) and np.allclose(np.diag(H)[3:6], [1, 2, 3])
+    lo, hi = stack_bounds(
+        man, {"a": 5.0, "p": [1.0, 2.0, 3.0], "r": ([-1, -1, -1], [2, 2, 2]), "s": 8.0}
+    )
+    assert lo.shape == (15,) and hi[3:6].tolist() == [1, 2, 3] and lo[6:9].tolist() == [-1] * 3
+    with pytest.raises(UsageError, match="missing \\['s'\\]"):
+        stack_bounds(man, {"a": 1, "p": 1, "r": 1})
+    ctrl = Controller(
+        man,
+        cs,
+        CLFParams(4.0, 0.5, 1.0),
+        ref,
+        kind="clf_cbf_qp",
+        H=H,
+        bounds=(lo, hi),
+        fallback="least_violation",
+    )
+    Q, V = states(man, np.random.default_rng(6), 12, 1.0)
+    batch = step_batch(ctrl, 0.4, Q, V)
+    for i in range(len(Q)):
+        one = ctrl.step(0.4, Q[i], V[i])
+        assert one.status == batch.status[i]
+        assert np.allclose(batch.u[i], one.u, rtol=1e-9, atol=1e-9)
