@@ -47,6 +47,7 @@ nav:
   - Home: index.md
   - Mathematics: math.md
   - Constraint shapes: shapes.md
+  - Product systems: products.md
   - Tutorials:
       - "Fig. 2: point mass between spheres": tutorials/fig2-point-mass.md
       - "Fig. 3: spherical pendulum in a cone band": tutorials/fig3-spherical-pendulum.md
