@@ -38,10 +38,11 @@ import numpy as np
 
 from .errors import UsageError
 from .manifolds.base import Array, Manifold
-from .manifolds.product import ProductManifold, block_diag
+from .manifolds.product import SE3, ProductManifold, block_diag
 from .reference import ReferenceTrajectory
 from .rows import ConstraintSet, Reference, ShapeBlock
 from .shapes.base import Shape
+from .tolerances import DEFAULT
 
 __all__ = [
     "block_weight",
@@ -165,3 +166,172 @@ def reference_sample(man: ProductManifold, samples: Sequence[Reference]) -> Refe
         man.join_vels([r.xi for r in samples]),
         man.join_vels([r.a for r in samples]),
     )
+
+
+# ---------------------------------------------------------------------------------- the spec form
+def build_product(spec: Any) -> tuple[Any, Array, Array]:
+    """``(controller, q0, v0)`` of a validated :class:`~geocbf_spec.spec.product.ProductSpec`.
+
+    The bodies' manifolds come from the manifold registry (R3, S2, SO3) or are :class:`SE3`;
+    each body constraint is built by its shape's registry entry on the body's manifold (an SE3
+    part's factor) and lifted with :class:`~geocbf_spec.shapes.product.OnBody`; ``separation``
+    becomes :class:`~geocbf_spec.shapes.product.Separation`. The initial state is checked to be
+    on the manifold and in the interior of the safe set (Prop. 2 (i)) and the CLF positive
+    (``c1 > 0``); a :class:`~geocbf_spec.errors.SpecError` names the key path otherwise.
+    """
+    from .controller import Controller
+    from .errors import SpecError
+    from .manifolds.registry import entry as manifold_entry
+    from .reference import make_reference
+    from .rows import CLFParams, evaluate_rows
+    from .shapes import shape_entry
+    from .shapes.product import OnBody, Separation
+    from .spec.product import (
+        PART_MANIFOLD,
+        ProductSystem,
+        SE3Initial,
+        SE3Reference,
+        SeparationConstraint,
+        constraint_part,
+    )
+
+    integrator = spec.simulation.integrator
+    lie = integrator == "rkmk4"
+
+    def make_body(b: Any) -> Manifold:
+        if b.manifold == "SE3":
+            return SE3(b.mass, b.inertia, b.force_frame, b.gravity, lie_group_flow=lie)
+        return manifold_entry(b.manifold).build(b, integrator)
+
+    def ref_of(bm: Manifold, r: Any) -> ReferenceTrajectory:
+        if isinstance(r, SE3Reference):
+            assert isinstance(bm, ProductManifold)
+            return product_reference(bm, (make_reference(r.position), make_reference(r.attitude)))
+        return make_reference(r, input_dim=bm.input_dim)
+
+    def state_of(bm: Manifold, init: Any) -> tuple[Array, Array]:
+        if isinstance(init, SE3Initial):
+            assert isinstance(bm, ProductManifold)
+            q, v = bm.stack((init.position, init.attitude), (init.velocity, init.omega))
+            return q, v
+        return (
+            np.asarray(init.q, dtype=float).reshape(-1),
+            np.asarray(init.v, dtype=float),
+        )
+
+    product = isinstance(spec.system, ProductSystem)
+    if product:
+        bodies = list(spec.system.bodies)
+        man: ProductManifold = ProductManifold([(b.name, make_body(b)) for b in bodies])
+        ref = product_reference(
+            man,
+            {
+                b.name: ref_of(man.body_manifolds[j], spec.reference[b.name])
+                for j, b in enumerate(bodies)
+            },
+        )
+        parts = [
+            state_of(man.body_manifolds[j], spec.initial[b.name]) for j, b in enumerate(bodies)
+        ]
+        q0, v0 = man.join_vels([p[0] for p in parts]), man.join_vels([p[1] for p in parts])
+    else:
+        se3 = make_body(spec.system)
+        assert isinstance(se3, SE3)
+        man = se3
+        ref = ref_of(se3, spec.reference)
+        q0, v0 = state_of(se3, spec.initial)
+
+    items: list[tuple[Sequence[str], Shape, Any, Any]] = []
+    for c in spec.constraints:
+        if isinstance(c, SeparationConstraint):
+            pairs = c.bodies if c.bodies == "all" else [tuple(p) for p in c.bodies]
+            sep = Separation(man, pairs, c.distance)
+            nm = [str(c.name)] if sep.size == 1 else [f"{c.name}[{a},{b}]" for a, b in sep.body_names]
+            items.append((nm, sep, c.gamma, c.mu))
+            continue
+        inner = c.constraint
+        j = man.index(c.body) if product else None
+        bm = man.body_manifolds[j] if j is not None else man
+        target: Manifold = bm
+        part = None
+        if isinstance(bm, SE3):
+            part = constraint_part(c)
+            target = bm.body_manifolds[bm.index(str(part))]
+            assert target.name == PART_MANIFOLD[str(part)]
+        block: Shape = shape_entry(inner.shape).build(target, [inner], make_reference)
+        if part is not None:
+            block = OnBody(bm, str(part), block)
+        if j is not None:
+            block = OnBody(man, j, block)
+        items.append(([str(inner.name)], block, inner.gamma or 0.0, inner.mu))
+    cs = constraint_set(items)
+
+    qp = spec.qp
+    H: Any = None
+    if isinstance(qp.H, dict):
+        H = block_weight(man, {k: qp.H[k] for k in man.body_names})
+    elif qp.H != "identity":
+        H = float(qp.H) * np.eye(man.input_dim)
+    bounds = None
+    if qp.input_bounds is not None:
+        ib = qp.input_bounds
+
+        def box(bb: Any, n: int) -> tuple[Array, Array]:
+            if bb.max_abs is not None:
+                return np.full(n, -bb.max_abs), np.full(n, bb.max_abs)
+            return np.asarray(bb.lower, dtype=float), np.asarray(bb.upper, dtype=float)
+
+        if product:
+            per = ib if isinstance(ib, dict) else {k: ib for k in man.body_names}
+            bounds = stack_bounds(
+                man,
+                {
+                    k: box(per[k], man.body_manifolds[j].input_dim)
+                    for j, k in enumerate(man.body_names)
+                },
+            )
+        else:
+            bounds = box(ib, man.input_dim)
+
+    clf = CLFParams(float(spec.clf.alpha), float(spec.clf.eps), float(spec.clf.eta))
+    lam_min = float(np.linalg.eigvalsh(man.M)[0])
+    if not clf.c1(lam_min) > 0:
+        raise SpecError(
+            f"clf: the CLF is not positive definite: c1 = {clf.c1(lam_min):.6g} <= 0 with alpha "
+            f"= {clf.alpha:g}, eps = {clf.eps:g}, lambda_min(M) = {lam_min:.6g}; increase alpha "
+            "or decrease eps",
+            path="clf",
+        )
+    res = float(man.residual(q0, v0))
+    if not res <= max(DEFAULT.unit_vector, DEFAULT.tangent, DEFAULT.rotation):
+        raise SpecError(
+            f"initial: expected a state on the product (every body on its manifold, tangent "
+            f"velocities), got residual {res:.3g}",
+            path="initial",
+        )
+    if cs.size:
+        rows = evaluate_rows(man, cs, clf, q0, v0, ref(0.0), 0.0)
+        for i, name in enumerate(cs.names):
+            g, h = float(rows.g[i]), float(rows.h[i])
+            if not (g >= 0 and h > 0):
+                raise SpecError(
+                    f"constraints: initial state is not in the interior of the safe set of "
+                    f"{name!r}: g = {g:.6g}, h = {h:.6g} (need g >= 0 and h > 0, Prop. 2 (i)); "
+                    "move the initial state or change the constraint",
+                    path="constraints",
+                )
+    ctrl = Controller(
+        man,
+        cs,
+        clf,
+        ref,
+        kind=spec.controller.kind,
+        kp=spec.controller.kp,
+        kd=spec.controller.kd,
+        H=H,
+        lam=qp.lambda_,
+        bounds=bounds,
+        fallback=qp.fallback,
+        backend=qp.backend,
+    )
+    return ctrl, q0, v0
