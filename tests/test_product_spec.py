@@ -171,3 +171,21 @@ def test_product_models_are_pure_frozen_data_with_described_fields():
             "ProductQP",
         }
     ], missing
+
+
+def test_load_spec_and_the_cli_point_product_specs_to_their_loader():
+    import subprocess
+    import sys
+
+    import geocbf_spec as gc
+
+    with pytest.raises(SpecError, match="'SE3' is a product system .*load_product_spec"):
+        gc.load_spec(SPECS / "se3_docking.yaml")
+    out = subprocess.run(
+        [sys.executable, "-m", "geocbf_spec.cli", "check", str(SPECS / "team_swap_8.yaml")],
+        cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 2 and "'product' is a product system" in out.stderr, out.stderr

@@ -440,6 +440,140 @@ FIELD_DOCS: dict[tuple[str, str], FieldDoc] = {
 
 _G = "1/s"
 _MU = "s/[g]^2 (see the shapes page)"
+# ---------------------------------------------------------------- product systems (MATH.md 9)
+_SE3_DOCS: dict[str, FieldDoc] = {
+    "manifold": _d(
+        "`SE3`: a rigid body in space (position and attitude, force and torque).", "-", "SE3"
+    ),
+    "mass": _d("Mass m of the body.", "kg", 20.0),
+    "inertia": _d(
+        "Inertia matrix J in the body frame: a positive diagonal or a symmetric positive "
+        "definite 3x3 matrix.",
+        "kg m^2",
+        [2.0, 2.5, 1.5],
+    ),
+    "force_frame": _d(
+        "Frame of the force input: `world` (B = blockdiag(I/m, J^-1)) or `body` (the force "
+        "block of B is R/m).",
+        "-",
+        "body",
+    ),
+    "gravity": _d(
+        "Gravity acceleration vector acting on the position (default 0).", "m/s^2", [0.0, 0.0, 0.0]
+    ),
+}
+_BODY_NAME_DOC = _d(
+    "The body's name, unique in the product (references, bounds and constraints name it).",
+    "-",
+    "agent0",
+)
+FIELD_DOCS.update({("SE3System", k): v for k, v in _SE3_DOCS.items()})
+FIELD_DOCS.update({("SE3Body", k): v for k, v in _SE3_DOCS.items()})
+for _body, _system in (("R3Body", "R3System"), ("S2Body", "S2System"), ("SO3Body", "SO3System")):
+    FIELD_DOCS.update({(_body, f): doc for (c, f), doc in list(FIELD_DOCS.items()) if c == _system})
+for _body in ("R3Body", "S2Body", "SO3Body", "SE3Body"):
+    FIELD_DOCS[(_body, "name")] = _BODY_NAME_DOC
+FIELD_DOCS.update(
+    {
+        ("ProductSystem", "manifold"): _d("`product`: several bodies under one controller.", "-",
+                                          "product"),
+        ("ProductSystem", "bodies"): _d(
+            "The bodies in order (each an R3, S2, SO3 or SE3 body with a unique `name`); the "
+            "state, velocity and input stack in this order.",
+            "-",
+            [{"name": "a", "manifold": "R3", "mass": 1.0}],
+        ),
+        ("SE3Reference", "position"): _d("R3 reference family of the position.", "m",
+                                         {"kind": "constant", "point": [1.6, 0.0, 0.0]}),
+        ("SE3Reference", "attitude"): _d("SO3 reference family of the attitude.", "-",
+                                         {"kind": "constant", "attitude": _ROT_EXAMPLE}),
+        ("SE3Initial", "position"): _d("Initial position.", "m", [-5.0, 0.6, 0.3]),
+        ("SE3Initial", "velocity"): _d("Initial velocity in the world frame (default 0).", "m/s",
+                                       [0.0, 0.0, 0.0]),
+        ("SE3Initial", "attitude"): _d("Initial attitude, a rotation in any accepted form "
+                                       "(default the identity).", "-", _ROT_EXAMPLE),
+        ("SE3Initial", "omega"): _d("Initial body rate (default 0).", "rad/s", [0.0, 0.0, 0.0]),
+        ("BodyConstraint", "body"): _d("The body the constraint applies to (absent for a "
+                                       "standalone SE3 system).", "-", "agent0"),
+        ("BodyConstraint", "part"): _d(
+            "On an SE3 body: `position` (R3 shapes) or `attitude` (SO3 shapes); chosen by the "
+            "shape when it is defined on one of them (a ball by its centre; speed needs it).",
+            "-",
+            "position",
+        ),
+        ("BodyConstraint", "constraint"): _d(
+            "The shape's own keys, written next to `body` (as in a single-manifold spec).",
+            "-",
+            {"shape": "speed", "max": 0.5, "mu": 2.0},
+        ),
+        ("SeparationConstraint", "name"): _d("Name shown in outputs (default `c<index>`; a "
+                                             "separation of several pairs adds `[a,b]`).", "-",
+                                             "apart"),
+        ("SeparationConstraint", "shape"): _d("`separation`: keep two body positions apart.",
+                                              "-", "separation"),
+        ("SeparationConstraint", "bodies"): _d(
+            "`all` (every pair of bodies with a position) or a list of pairs `[a, b]` (a pair "
+            "once).",
+            "-",
+            "all",
+        ),
+        ("SeparationConstraint", "distance"): _d("Separation distance d in g = (|p_a - p_b|^2 - "
+                                                 "d^2)/2.", "m", 0.5),
+        ("SeparationConstraint", "gamma"): _d("Gain of the extended constraint h = gamma g + "
+                                              "gdot (> 0).", "1/s", 2.0),
+        ("SeparationConstraint", "mu"): _d("CBF gain of the hard row (> 0).", "-", 10.0),
+        ("BodyBounds", "max_abs"): _d("Symmetric bound |u_j| <= max_abs on every input of the "
+                                      "body (or of every body).", "N or N m", 5.0),
+        ("BodyBounds", "lower"): _d("Lower bounds, one per input of the body (6 on SE3: force, "
+                                    "then torque).", "N or N m", [-5.0, -5.0, -5.0]),
+        ("BodyBounds", "upper"): _d("Upper bounds, one per input of the body.", "N or N m",
+                                    [5.0, 5.0, 5.0]),
+        ("ProductQP", "H"): _d(
+            "QP weight: `identity`, a positive number, or per body a positive number or its "
+            "diagonal (block diagonal H).",
+            "relative weight",
+            "identity",
+        ),
+        ("ProductQP", "lambda_"): _d("Weight of the CLF relaxation (YAML key `lambda`).",
+                                     "relative weight", 1000.0),
+        ("ProductQP", "input_bounds"): _d("Input bounds for every body, or a mapping body -> "
+                                          "bounds (null: none).", "N or N m", {"max_abs": 5.0}),
+        ("ProductQP", "fallback"): _d("What to apply when the QP is infeasible (`zero` or "
+                                      "`least_violation`).", "-", "zero"),
+        ("ProductQP", "backend"): _d("QP solver (`daqp` or `cvxpy`).", "-", "daqp"),
+        ("ProductSpec", "name"): _d("Name of the spec (free text).", "-", "team-swap-8"),
+        ("ProductSpec", "system"): _d("A `product` of bodies or a standalone `SE3` body.", "-",
+                                      {"manifold": "SE3", "mass": 20.0, "inertia": [2, 2, 2]}),
+        ("ProductSpec", "reference"): _d(
+            "Per body (a mapping by body name; an SE3 body takes {position, attitude}); a "
+            "standalone SE3 takes one {position, attitude}.",
+            "-",
+            {"a": {"kind": "constant", "point": [1.0, 0.0, 0.0]}},
+        ),
+        ("ProductSpec", "initial"): _d(
+            "Per body ({q, v}; an SE3 body {position, velocity, attitude, omega}); a standalone "
+            "SE3 takes one of the latter.",
+            "-",
+            {"a": {"q": [-1.0, 0.0, 0.0]}},
+        ),
+        ("ProductSpec", "constraints"): _d(
+            "Constraints of one body (with `body:`, any shape of its manifold) and "
+            "separations.",
+            "-",
+            [{"name": "apart", "shape": "separation", "bodies": "all", "distance": 0.5,
+              "gamma": 2.0, "mu": 10.0}],
+        ),
+        ("ProductSpec", "clf"): _d("The CLF gains (one CLF: the sum of the bodies' CLFs).", "-",
+                                   {"alpha": 4.0, "eps": 1.0, "eta": 1.0}),
+        ("ProductSpec", "qp"): _d("QP settings (H and input bounds per body).", "-",
+                                  {"input_bounds": {"max_abs": 5.0}}),
+        ("ProductSpec", "controller"): _d("The control law and its PD gains (one kp, kd for all "
+                                          "bodies).", "-", {"kind": "clf_cbf_qp"}),
+        ("ProductSpec", "simulation"): _d("Simulation settings (t_final, dt, integrator).", "-",
+                                          {"t_final": 20.0, "dt": 0.01}),
+    }
+)  # fmt: skip
+
 AWAITED_MODELS: frozenset[str] = frozenset()
 """Models whose entries are written before the model is in the package (the constraint shapes of
 this development round). Until a model exists its entries are skipped; once it exists they are

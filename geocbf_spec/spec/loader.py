@@ -39,6 +39,7 @@ from .models import (
     PROBLEM,
     REFERENCE_KINDS,
     SHAPES,
+    ProductSpec,
     Spec,
     all_keys,
     format_path,
@@ -709,7 +710,27 @@ def validation_problems(
     return out
 
 
+PRODUCT_MANIFOLDS = ("SE3", "product")
+"""``system.manifold`` values of the product spec form (:mod:`geocbf_spec.spec.product`)."""
+
+
 def _validate(data: Any, lines: LineMap, source: str, validators: Iterable[Validator]) -> Spec:
+    system = data.get("system") if isinstance(data, dict) else None
+    m = system.get("manifold") if isinstance(system, dict) else None
+    if isinstance(m, str) and m in PRODUCT_MANIFOLDS:
+        _raise(
+            [
+                {
+                    "path": "system.manifold",
+                    "line": _line_of(("system", "manifold"), lines),
+                    "message": f"{m!r} is a product system (MATH.md 9): read the spec with "
+                    "geocbf_spec.spec.product.load_product_spec and build it with "
+                    "geocbf_spec.products.build_product (the command line and verify do not run "
+                    "product specs yet)",
+                }
+            ],
+            source,
+        )
     try:
         spec = Spec.model_validate(data)
     except ValidationError as err:
@@ -946,6 +967,12 @@ def spec_json_schema() -> dict[str, Any]:
     body = _with_min_positive(Spec.model_json_schema(by_alias=True, mode="validation"))
     body.pop("title", None)
     body.pop("description", None)
+    # the product form (geocbf_spec.spec.product) as $defs.ProductSpec: documented, not the root
+    prod = _with_min_positive(ProductSpec.model_json_schema(by_alias=True, mode="validation"))
+    defs = body.setdefault("$defs", {})
+    for key, sub in prod.pop("$defs", {}).items():
+        defs.setdefault(key, sub)
+    defs.setdefault("ProductSpec", prod)
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "geocbf spec",
@@ -956,3 +983,10 @@ def spec_json_schema() -> dict[str, Any]:
         ),
         **body,
     }
+
+
+raise_problems = _raise
+"""Raise one :class:`SpecError` listing ``[{"path", "line", "message"}, ...]`` problems of a
+``source`` (sorted by line), as the loader does (other spec forms: geocbf_spec.spec.product)."""
+path_text = _path_text
+"""The text of a path argument, for messages."""
