@@ -209,20 +209,22 @@ class ProductManifold(Manifold):
         return np.concatenate([np.broadcast_to(a, (*S, a.shape[-1])) for a in arrs], axis=-1)
 
     # ------------------------------------------------------------------ states by name
-    def _pack_point(self, j: int, value: Any) -> Array:
+    def pack_point(self, j: int, value: Any) -> Array:
+        """Body ``j``'s configuration, flattened (an SE3 entry may be ``(position, attitude)``)."""
         man = self.body_manifolds[j]
         if isinstance(man, ProductManifold) and isinstance(value, tuple | list):
             if len(value) == man.size and not np.isscalar(value[0]):
-                return man.join_points([man._pack_point(i, v) for i, v in enumerate(value)])
+                return man.join_points([man.pack_point(i, v) for i, v in enumerate(value)])
         return np.asarray(value, dtype=float).reshape(
             (*np.shape(value)[: np.ndim(value) - len(man.point_shape)], -1)
         )
 
-    def _pack_vel(self, j: int, value: Any) -> Array:
+    def pack_vel(self, j: int, value: Any) -> Array:
+        """Body ``j``'s velocity (an SE3 entry may be ``(velocity, omega)``)."""
         man = self.body_manifolds[j]
         if isinstance(man, ProductManifold) and isinstance(value, tuple | list):
             if len(value) == man.size and not np.isscalar(value[0]):
-                return man.join_vels([man._pack_vel(i, v) for i, v in enumerate(value)])
+                return man.join_vels([man.pack_vel(i, v) for i, v in enumerate(value)])
         return np.asarray(value, dtype=float)
 
     def stack(self, q: Any, v: Any = None) -> Any:
@@ -245,10 +247,10 @@ class ProductManifold(Manifold):
                 raise UsageError(f"{what}: expected {self.size} entries (one per body)")
             return seq
 
-        qs = self.join_points([self._pack_point(j, x) for j, x in enumerate(by_body(q, "q"))])
+        qs = self.join_points([self.pack_point(j, x) for j, x in enumerate(by_body(q, "q"))])
         if v is None:
             return qs
-        vs = self.join_vels([self._pack_vel(j, x) for j, x in enumerate(by_body(v, "v"))])
+        vs = self.join_vels([self.pack_vel(j, x) for j, x in enumerate(by_body(v, "v"))])
         return qs, vs
 
     def split(self, q: Array, v: Array | None = None) -> Any:
