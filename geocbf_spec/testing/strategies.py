@@ -422,25 +422,57 @@ class SpecStrategies:
 
     def _h_to(self, i: int, q: Array, v: Array, t: float, tau: float) -> Array:
         """``v`` moved along ``dh_i/dv`` until ``h_i = tau`` (Newton; exact at once when h_i is
-        affine in v); ``v`` itself if that leaves C."""
-        v2 = v
-        nudged = False
-        for _ in range(_NEWTON):
-            h = self._rows(q, v2, t)[1][i]
-            if abs(h - tau) <= 1e-3 * tau:
+        affine in v); ``v`` itself if that leaves C.
+
+        At a critical point of ``h_i`` in ``v`` (speed at rest: ``dh/dv = -2 v = 0``) Newton
+        steps off it along a tangent direction; each of the directions ``+-`` the tangent
+        basis is tried in turn until the result is in C (one of them may leave C through
+        another constraint: a fast spin towards a keep-out cone)."""
+        basis = np.asarray(self.man.tangent_basis(q))
+        kicks = [basis[k] * sgn for k in range(basis.shape[0]) for sgn in (1.0, -1.0)]
+        for kick in kicks:
+            v2, nudged = v, False
+            for _ in range(_NEWTON):
+                h = self._rows(q, v2, t)[1][i]
+                if abs(h - tau) <= 1e-3 * tau:
+                    break
+                n = np.asarray(self.man.tangent_project(q, self.h_grad(q, v2, t)[i]))
+                nn = float(dot(n, n))
+                if nn <= 1e-12:
+                    if nudged:
+                        break
+                    # step off the critical point along the kick to h_i = tau by bisection
+                    # (Newton from near a critical point overshoots far)
+                    v2 = self._h_along(i, q, v2, kick, t, tau)
+                    nudged = True
+                    continue
+                v2 = v2 + ((tau - h) / nn) * n
+            if self.in_C(q, v2, t):
+                return v2
+            if not nudged:
+                break  # no critical point: the other kicks would give the same v2
+        return v
+
+    def _h_along(self, i: int, q: Array, v: Array, d: Array, t: float, tau: float) -> Array:
+        """``v + s d`` with ``h_i = tau`` (bisection on ``s >= 0``; ``v`` if ``h_i`` does not
+        fall to ``tau`` along ``d`` within ``2^40`` times ``|d|``)."""
+        h0 = self._rows(q, v, t)[1][i]
+        if not h0 > tau:
+            return v
+        lo, hi = 0.0, 1e-2
+        for _ in range(_BISECT):
+            if self._rows(q, v + hi * d, t)[1][i] < tau:
                 break
-            n = np.asarray(self.man.tangent_project(q, self.h_grad(q, v2, t)[i]))
-            nn = float(dot(n, n))
-            if nn <= 1e-12:
-                if nudged:
-                    return v
-                # a critical point of h_i in v (speed at rest: dh/dv = -2 v = 0): step off it
-                # along a tangent direction, then Newton again
-                v2 = v2 + 1e-2 * np.asarray(self.man.tangent_basis(q))[0]
-                nudged = True
-                continue
-            v2 = v2 + ((tau - h) / nn) * n
-        return v2 if self.in_C(q, v2, t) else v
+            lo, hi = hi, 2.0 * hi
+        else:
+            return v
+        for _ in range(_BISECT):
+            mid = 0.5 * (lo + hi)
+            if self._rows(q, v + mid * d, t)[1][i] > tau:
+                lo = mid
+            else:
+                hi = mid
+        return v + lo * d
 
     def boundary_states(self, index: int | None = None) -> st.SearchStrategy[Case]:
         """States in C within ~1e-3 of its boundary (``g_i ~ 0`` and/or ``h_i ~ 0``): from a
