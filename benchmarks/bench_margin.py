@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
                 if path == "enum":
                     limits.MARGIN_ENUMERATION_MAX_ROWS = l
                 try:
-                    name = "enum" if M._uses_enumeration(l, n) else "simplex"
+                    name = "enum" if M.uses_enumeration(l, n) else "simplex"
                     M.STATS.update(blocks=0, states=0, pivots=0, fallbacks=0)
                     t = _best(a, b, lo, hi, args.repeat)
                     piv = M.STATS["pivots"] / max(1, M.STATS["blocks"])

@@ -124,8 +124,8 @@ def test_simplex_agrees_with_the_enumeration(l, monkeypatch):
 
 def test_the_enumeration_is_kept_where_it_is_cheap():
     # example specs have l <= 2: their margins keep the earlier releases' bits
-    assert M._uses_enumeration(2, 3) and not M._uses_enumeration(3, 3)
-    assert not M._uses_enumeration(2, 6)
+    assert M.uses_enumeration(2, 3) and not M.uses_enumeration(3, 3)
+    assert not M.uses_enumeration(2, 6)
     assert M.margin_cost(2) == M.margin_candidates(2)
 
 

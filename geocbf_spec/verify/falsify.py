@@ -71,11 +71,11 @@ def evaluation_budget(ctx: VerifyContext, requested: int) -> tuple[int, str | No
         MARGIN_SECONDS_PER_CANDIDATE,
         MARGIN_SECONDS_PER_ENTRY_PIVOT,
     )
-    from .margin import _uses_enumeration, margin_cost
+    from .margin import margin_cost, uses_enumeration
 
     l, n = ctx.constraints.size, int(ctx.lo.shape[0])
     unit = (
-        MARGIN_SECONDS_PER_CANDIDATE if _uses_enumeration(l, n) else MARGIN_SECONDS_PER_ENTRY_PIVOT
+        MARGIN_SECONDS_PER_CANDIDATE if uses_enumeration(l, n) else MARGIN_SECONDS_PER_ENTRY_PIVOT
     )
     per_state = FALSIFY_SECONDS_PER_STATE + margin_cost(l, n) * unit
     cap = int(FALSIFY_MAX_SECONDS / per_state)

@@ -146,7 +146,7 @@ def margin_candidates(l: int) -> int:
     return l + 3 * comb(l, 2) + 3 * comb(l, 3) + comb(l, 4)
 
 
-def _uses_enumeration(l: int, n: int) -> bool:
+def uses_enumeration(l: int, n: int) -> bool:
     """The closed-form enumeration is used for ``n = 3`` and ``l <= MARGIN_ENUMERATION_MAX_ROWS``
     (where it is cheap); the batched simplex everywhere else."""
     from .limits import MARGIN_ENUMERATION_MAX_ROWS
@@ -172,7 +172,7 @@ def margin_cost(l: int, n: int = 3) -> int:
     plan): the candidate count on the enumeration path, else the tableau entries times a typical
     pivot count ``l + 2 n``. Polynomial: ``O((l + n)^2 n)``."""
     l, n = int(l), int(n)
-    if _uses_enumeration(l, n):
+    if uses_enumeration(l, n):
         return margin_candidates(l)
     return _tableau_entries(l, n) * (l + 2 * n + 1)
 
@@ -194,7 +194,7 @@ def check_margin_size(l: int, n: int = 3, *, what: str = "verify") -> int:
 
     l, n = int(l), int(n)
     cost = margin_cost(l, n)
-    if _uses_enumeration(l, n):
+    if uses_enumeration(l, n):
         return cost
     need = _tableau_entries(l, n) * MARGIN_BYTES_PER_ENTRY
     secs = cost * MARGIN_SECONDS_PER_ENTRY_PIVOT
@@ -260,7 +260,7 @@ def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
     if l == 0:
         return MarginResult(np.full(S, np.inf), np.zeros((S, 0)))
     check_margin_size(l, n, what="box_margin")
-    if _uses_enumeration(l, n):
+    if uses_enumeration(l, n):
         block, solve = _block_size(l), _enum_margin
     else:
         block, solve = _simplex_block_size(l, n), _simplex_margin
