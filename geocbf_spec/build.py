@@ -24,7 +24,7 @@ import numpy as np
 from .manifolds import Manifold
 from .manifolds import entry as manifold_entry
 from .reference import ReferenceTrajectory, make_reference
-from .rows import CLFParams, ConstraintSet, Rows, ShapeBlock, evaluate_rows
+from .rows import CLFParams, ConstraintSet, Rows, ShapeBlock, clf_rows, evaluate_rows
 from .shapes import shape_entry
 from .spec.models import DEFAULT_SHAPE, Spec
 from .tolerances import DEFAULT
@@ -299,4 +299,46 @@ def moving_reference_conflicts(
                     f"{bad.size} of {n} sampled times in [0, {t_final:g}]): the reference is "
                     "not safe there, so the controller must leave it"
                 )
+    return out
+
+
+def feedforward_bound_conflicts(
+    spec: Any, man: Manifold, clf: CLFParams, reference: ReferenceTrajectory
+) -> list[str]:
+    """Warnings for ``geocbf check``: where the feed-forward ``u_ff`` along the reference leaves
+    the input box ``qp.input_bounds``.
+
+    ``u_ff(t)`` is the input that holds the state on the reference (``q = q_d(t)``, the
+    reference velocity), e.g. ``-m g`` for a point mass hovering in gravity. It is sampled over
+    ``[0, t_final]`` (step ``simulation.dt``, at most :data:`MOVING_CHECK_MAX_SAMPLES`
+    samples). Where a component leaves the box no admissible input tracks the reference: the
+    run falls behind, and falls back or falls. One line per offending component, with the first
+    sampled time, the worst excess (input units) and its time. Not an error: a transient
+    manoeuvre may ask more than the box allows.
+    """
+    if spec.qp.input_bounds is None:
+        return []
+    lo, hi = input_bounds(spec)  # type: ignore[misc]
+    t_final, dt = float(spec.simulation.t_final), float(spec.simulation.dt)
+    n = min(MOVING_CHECK_MAX_SAMPLES, math.ceil(t_final / dt) + 1)
+    t = np.linspace(0.0, t_final, n)
+    ref = reference(t)
+    q = np.asarray(ref.p, dtype=float)
+    xi = np.asarray(man.transport(q, q, ref.xi), dtype=float)  # the reference velocity at q_d
+    u_ff = np.asarray(
+        clf_rows(man, clf, q, xi, ref, man.drift(q, xi), man.input_matrix(q))[3], dtype=float
+    )  # (n, input_dim)
+    excess = np.maximum(u_ff - hi, lo - u_ff)  # > 0 outside the box
+    out = []
+    for j in range(u_ff.shape[-1]):
+        bad = np.flatnonzero(excess[:, j] > 0)
+        if not bad.size:
+            continue
+        k, w = int(bad[0]), int(bad[np.argmax(excess[bad, j])])
+        out.append(
+            f"u_ff[{j}] along the reference leaves the input box [{lo[j]:g}, {hi[j]:g}] from "
+            f"t = {t[k]:.6g} (u_ff = {u_ff[k, j]:.4g}; worst {u_ff[w, j]:.4g} at t = {t[w]:.6g}, "
+            f"{excess[w, j]:.4g} outside; {bad.size} of {n} sampled times): no admissible input "
+            "tracks the reference there; widen qp.input_bounds or change the reference"
+        )
     return out

@@ -108,10 +108,12 @@ def cmd_check(args: argparse.Namespace) -> int:
                 f"{for_terminal(cs.describe(i))}"
             )
     print("initial state is in the interior of the safe set (Prop. 2 (i)): every g >= 0, h > 0")
-    from .build import moving_reference_conflicts
+    from .build import feedforward_bound_conflicts, moving_reference_conflicts
 
     for note in moving_reference_conflicts(spec, man, ctrl.constraints, ctrl.reference):
         print(f"warning   {for_terminal(note)}")  # moving constraints: a warning, not a failure
+    for note in feedforward_bound_conflicts(spec, man, ctrl.clf, ctrl.reference):
+        print(f"warning   {for_terminal(note)}")  # u_ff outside the box: a warning, not a failure
     return EXIT_OK
 
 
@@ -237,7 +239,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 q_ref=r.q_ref,
                 solve_time=r.solve_time,
             )
-            summary = r.summary()
+            summary = r.summary(
+                jump_threshold=spec.simulation.jump_threshold, input_bounds=input_bounds(spec)
+            )
             summary["spec"] = str(args.spec)
             if not args.no_plots:
                 from .plots import plot_all
@@ -258,15 +262,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     print(
         f"{'controller':<15}{'safe':<6}{'min g':>11}{'final err':>11}{'manifold err':>14}"
-        f"{'fallback steps':>16}{'max |u|':>10}{'step us':>9}  stop"
+        f"{'fallback steps':>16}{'max|u_j|':>10}{'jumps':>7}{'step us':>9}  stop"
     )
     for _r, s in runs:
         print(
             f"{s['controller']:<15}{'yes' if s['safe'] else 'NO':<6}"
             f"{min(s['min_g'], default=float('nan')):>11.4g}{s['final_tracking_error']:>11.3g}"
             f"{s['max_manifold_error']:>14.2e}{s['infeasible_steps']:>16d}{s['max_abs_u']:>10.3g}"
-            f"{s['median_step_time_us']:>9.0f}  {s['stop_reason']}"
+            f"{s['input_jumps']:>7d}{s['median_step_time_us']:>9.0f}  {s['stop_reason']}"
+            + ("  FLAGGED" if s["flags"] else "")
         )
+    print(
+        "max|u_j|: the largest input component over the run (inf-norm); jumps: steps where "
+        f"some u_j changes by more than {runs[0][1]['input_jump_threshold']:.3g} "
+        "(simulation.jump_threshold)"
+    )
+    for _r, s in runs:
+        for flag in s["flags"]:
+            print(f"flag      {s['controller']}: {for_terminal(flag)}")
     return EXIT_OK
 
 

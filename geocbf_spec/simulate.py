@@ -23,6 +23,7 @@ from .controller import show_input as _show
 from .errors import StateError, UsageError
 from .integrate import rk4_step
 from .spec.models import MAX_STEPS
+from .tolerances import DEFAULT
 
 __all__ = ["SimResult", "simulate"]
 
@@ -54,11 +55,43 @@ class SimResult:
     constraint_names: tuple[str, ...] = ()
     wall_time: float = 0.0
 
-    def summary(self, safe_tol: float = 1e-9) -> dict[str, Any]:
+    def summary(
+        self,
+        safe_tol: float = 1e-9,
+        *,
+        jump_threshold: float | None = None,
+        input_bounds: tuple[Any, Any] | None = None,
+    ) -> dict[str, Any]:
         """The ``summary.json`` content (SPEC.md "Outputs").
 
         A run that stopped before recording anything reports ``None`` for every statistic and
         ``safe = False`` (nothing was shown), never NaN.
+
+        Besides the contract's keys it reports (docs/simulate-summary.md):
+
+        * ``max_abs_u`` is the largest ``|u_j|`` over time and components (the inf-norm,
+          ``max_abs_u_norm = "inf"``), ``max_abs_u_per_component`` the same per component;
+        * input continuity over the recorded samples: ``input_total_variation`` (per component,
+          ``sum_k |u_j[k+1] - u_j[k]|``), ``input_jumps`` (samples where some ``|du_j|`` exceeds
+          ``input_jump_threshold``), ``largest_input_jump`` and ``max_input_rate``
+          (``max_k max_j |du_j| / dt_k``, input units per second);
+        * ``fallback_steps`` / ``fallback_fraction`` (steps whose status is a fallback);
+        * ``converged`` and ``stall`` (None, or why tracking did not converge: V stationary with
+          a constraint active, V's final value and rate);
+        * ``flags``: one line per thing a reader must not miss (a stall or no convergence, mostly
+          fallbacks or saturated steps, input jumps on more than
+          :attr:`Tolerances.input_jump_flag` of the steps), empty for a clean run.
+
+        Parameters
+        ----------
+        safe_tol
+            ``safe`` means every ``min_g >= -safe_tol``.
+        jump_threshold
+            Input jump threshold in input units (the spec's ``simulation.jump_threshold``);
+            None: :attr:`Tolerances.input_jump` of the widest component of ``input_bounds``,
+            else of the run's widest input range.
+        input_bounds
+            ``(lower, upper)`` of the input box, for the default jump threshold.
         """
         l = self.g.shape[1]
         n = len(self.t)
@@ -76,6 +109,30 @@ class SimResult:
                 if s != "optimal" and s != "saturated"
             )
         )
+        fallback = int(sum(c for s, c in zip(statuses, counts, strict=True) if "fallback" in s))
+        frac = fallback / n if n else None
+        cont = input_continuity(self.t, self.u, jump_threshold, input_bounds)
+        trk = tracking_check(self.t, self.V, self.g, self.constraint_names, self.stop_reason)
+        flags = []
+        if trk["stall"] is not None and trk["stall"]["kind"] != "not_converged_yet":
+            flags.append(trk["stall"]["reason"])
+        if frac is not None and frac > DEFAULT.fallback_flag:
+            flags.append(
+                f"mostly fallbacks: {fallback} of {n} steps ({100 * frac:.0f}%, above "
+                f"{100 * DEFAULT.fallback_flag:.0f}%) used the QP's fallback, not a solution"
+            )
+        saturated = int(sum(c for s, c in zip(statuses, counts, strict=True) if s == "saturated"))
+        if n and saturated / n > DEFAULT.fallback_flag:
+            flags.append(
+                f"mostly saturated: {saturated} of {n} steps ({100 * saturated / n:.0f}%) clipped "
+                "the input to its bounds"
+            )
+        if n > 1 and cont["input_jumps"] > DEFAULT.input_jump_flag * (n - 1):
+            flags.append(
+                f"input jumps: {cont['input_jumps']} steps change some u_j by more than "
+                f"{cont['input_jump_threshold']:.3g} (largest {cont['largest_input_jump']:.3g}, "
+                f"max rate {cont['max_input_rate']:.3g}/s)"
+            )
         return {
             "controller": self.controller,
             "constraints": list(self.constraint_names),
@@ -88,6 +145,16 @@ class SimResult:
             "infeasible_steps": non_opt,
             "status_counts": {str(s): int(c) for s, c in zip(statuses, counts, strict=True)},
             "max_abs_u": stat(lambda x: np.abs(x).max(), self.u),
+            "max_abs_u_norm": "inf",
+            "max_abs_u_per_component": (
+                [float(x) for x in np.abs(self.u).max(axis=0)] if n else None
+            ),
+            **cont,
+            "fallback_steps": fallback,
+            "fallback_fraction": frac,
+            "converged": trk["converged"],
+            "stall": trk["stall"],
+            "flags": flags,
             "t_final": stat(lambda x: x[-1], self.t),
             "steps": n,
             "stop_reason": self.stop_reason,
@@ -95,6 +162,113 @@ class SimResult:
             "wall_time_s": self.wall_time,
             "events": self.events[:200],
         }
+
+
+def input_continuity(
+    t: np.ndarray,
+    u: np.ndarray,
+    threshold: float | None = None,
+    bounds: tuple[Any, Any] | None = None,
+) -> dict[str, Any]:
+    """Continuity of a recorded input ``u`` (N, n) at times ``t`` (N): the summary's
+    ``input_*`` keys (see :meth:`SimResult.summary`); None statistics for fewer than 2 samples.
+    """
+    u = np.asarray(u, dtype=float).reshape(len(t), -1)
+    if threshold is None:
+        if bounds is not None:
+            width = np.asarray(bounds[1], dtype=float) - np.asarray(bounds[0], dtype=float)
+        elif len(t):
+            width = u.max(axis=0) - u.min(axis=0)
+        else:
+            width = np.zeros(1)
+        threshold = DEFAULT.input_jump * float(np.max(width, initial=0.0))
+    out: dict[str, Any] = {
+        "input_total_variation": None,
+        "input_jumps": 0,
+        "input_jump_threshold": float(threshold),
+        "largest_input_jump": None,
+        "max_input_rate": None,
+    }
+    if len(t) < 2:
+        return out
+    du = np.abs(np.diff(u, axis=0))  # (N-1, n)
+    step = du.max(axis=1)
+    dt = np.diff(np.asarray(t, dtype=float))
+    rate = np.divide(step, dt, out=np.zeros_like(step), where=dt > 0)
+    out.update(
+        input_total_variation=[float(x) for x in du.sum(axis=0)],
+        input_jumps=int(np.count_nonzero(step > threshold)) if threshold > 0 else 0,
+        largest_input_jump=float(step.max()),
+        max_input_rate=float(rate.max()),
+    )
+    return out
+
+
+def tracking_check(
+    t: np.ndarray,
+    V: np.ndarray,
+    g: np.ndarray,
+    names: tuple[str, ...],
+    stop_reason: str = "completed",
+) -> dict[str, Any]:
+    """Whether tracking converged over a recorded run, and if not, why (the summary's
+    ``converged`` and ``stall``).
+
+    Converged: the final V is at most :attr:`Tolerances.stall_converged` of the run's largest V.
+    Otherwise V's mean rate over the last :attr:`Tolerances.stall_window` of the time is
+    reported (``kind``: ``stalled``, ``not_converged``, ``diverging`` or ``not_converged_yet``
+    when V is still decreasing, which is not flagged), and the run has
+    *stalled* when V is stationary there (changed by at most
+    :attr:`Tolerances.stall_stationary` of its final value) with a constraint active (final g at
+    most :attr:`Tolerances.stall_active` of its largest g in the run): the controller holds the
+    state against that constraint. A run still decreasing or with no active constraint is
+    ``not converged`` with that reason. Computed on the recorded samples, so it works on any
+    horizon; None (unknown) for a run that stopped early or has fewer than 2 samples.
+    """
+    tol = DEFAULT
+    n = len(t)
+    if n < 2 or stop_reason != "completed":
+        return {"converged": None, "stall": None}
+    V = np.asarray(V, dtype=float)
+    v_end, v_max = float(V[-1]), float(V.max())
+    if v_end <= tol.stall_converged * v_max or v_max <= 0.0:
+        return {"converged": True, "stall": None}
+    t = np.asarray(t, dtype=float)
+    start = t[-1] - tol.stall_window * (t[-1] - t[0])
+    w0 = min(int(np.searchsorted(t, start)), n - 2)
+    span = float(t[-1] - t[w0])
+    change = v_end - float(V[w0])
+    rate = change / span if span > 0 else 0.0
+    stationary = abs(change) <= tol.stall_stationary * v_end
+    g = np.asarray(g, dtype=float).reshape(n, -1)
+    g_end, g_max = g[-1], g.max(axis=0)
+    active = [
+        i for i in range(g.shape[1]) if g_max[i] > 0 and g_end[i] <= tol.stall_active * g_max[i]
+    ]
+    what = f"V = {v_end:.3g} ({100 * v_end / v_max:.3g}% of its largest value), rate {rate:.3g}/s"
+    if stationary and active:
+        act = ", ".join(f"{names[i]} (g = {g_end[i]:.3g})" for i in active)
+        kind, reason = "stalled", f"stalled against {act}: {what}, stationary over the last "
+        reason += f"{span:.3g} s"
+    elif stationary:
+        kind = "not_converged"
+        reason = f"not converged: {what}, stationary with no constraint active"
+    elif change > 0:
+        kind = "diverging"
+        reason = f"not converged, V growing: {what} over the last {span:.3g} s"
+    else:  # still on its way: reported, not flagged
+        kind = "not_converged_yet"
+        reason = f"not converged (still decreasing): {what} over the last {span:.3g} s"
+    return {
+        "converged": False,
+        "stall": {
+            "kind": kind,
+            "active": [names[i] for i in active],
+            "V_final": v_end,
+            "V_rate": rate,
+            "reason": reason,
+        },
+    }
 
 
 def _positive(x: Any, name: str, who: str) -> float:

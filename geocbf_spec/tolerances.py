@@ -56,5 +56,25 @@ class Tolerances:
     diverged_speed: float = 1e6
     """... or when the speed ``|v|`` exceeds this."""
 
+    # --- simulate summary flags (relative: no units assumed) ---
+    stall_window: float = 0.1
+    """Stall check: the last ``stall_window`` fraction of the recorded time is the window over
+    which V must be stationary."""
+    stall_converged: float = 1e-2
+    """Tracking converged when the final V is at most this fraction of the largest V of the run."""
+    stall_stationary: float = 0.05
+    """V is stationary when it changes by at most this fraction of its final value over the
+    window."""
+    stall_active: float = 0.05
+    """A constraint is active at the end when its final g is at most this fraction of its largest
+    g in the run."""
+    fallback_flag: float = 0.5
+    """A run is flagged as mostly fallbacks when more than this fraction of its steps are."""
+    input_jump_flag: float = 0.01
+    """A run is flagged for input jumps when more than this fraction of its steps jump."""
+    input_jump: float = 0.1
+    """Default jump threshold: this fraction of the input box's widest component (else of the
+    run's widest input range)."""
+
 
 DEFAULT = Tolerances()

@@ -358,6 +358,13 @@ FIELD_DOCS: dict[tuple[str, str], FieldDoc] = {
         "-",
         "rk4",
     ),
+    ("Simulation", "jump_threshold"): _d(
+        "Input jump threshold of the simulate summary: `input_jumps` counts the recorded steps "
+        "where some input component changes by more than this. Null (default): a tenth of the "
+        "input box's widest component, else of the run's widest input range.",
+        "input units (N on R3 and S2, N m on SO3)",
+        8.0,
+    ),
     # ---------------------------------------------------------------- verification
     ("Verification", "samples"): _d(
         "Number of low-discrepancy states drawn by `geocbf verify` (at most 1e9).", "-", 20000

@@ -1748,6 +1748,9 @@ class Simulation(_Model):
         ``rk4`` (MATH.md section 5: classical RK4; on SO3 on R's nine entries) or ``rkmk4``
         (on SO3 the Runge-Kutta-Munthe-Kaas Lie-group method: R stays on SO(3) to rounding;
         elsewhere the same as rk4).
+    jump_threshold
+        Input jump threshold of the summary (input units, > 0), or None: a tenth of the input
+        box's widest component (else of the run's widest input range).
     """
 
     _WHAT: ClassVar[str] = "simulation"
@@ -1757,6 +1760,7 @@ class Simulation(_Model):
     control_period: PositiveFloat | None = None
     project: StrictBool = False
     integrator: Literal["rk4", "rkmk4"] = "rk4"
+    jump_threshold: PositiveFloat | None = None
 
     @model_validator(mode="after")
     def _check_steps(self) -> "Simulation":
