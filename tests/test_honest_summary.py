@@ -55,7 +55,7 @@ def test_stalled_slew_is_flagged_with_the_active_constraint():
 
 def test_converged_slew_is_not_flagged():
     """The same slew with the goal outside the cone converges: no stall, no flag."""
-    r, s = _summary(ROOT / "specs" / "spacecraft_sun_avoidance.yaml", kind="geometric_pd")
+    _r, s = _summary(ROOT / "specs" / "spacecraft_sun_avoidance.yaml", kind="geometric_pd")
     assert s["converged"] is True and s["stall"] is None
     assert not [f for f in s["flags"] if "converge" in f or "stall" in f]
 
@@ -103,9 +103,7 @@ def test_feedforward_warning_silent_with_room_and_without_bounds():
     spec = gc.load_spec(WEAK)
     ctrl = gc.compile_spec(spec)
     assert feedforward_bound_conflicts(spec, ctrl.manifold, ctrl.clf, ctrl.reference)
-    wide = spec.model_copy(
-        update={"qp": spec.qp.model_copy(update={"input_bounds": None})}
-    )
+    wide = spec.model_copy(update={"qp": spec.qp.model_copy(update={"input_bounds": None})})
     assert feedforward_bound_conflicts(wide, ctrl.manifold, ctrl.clf, ctrl.reference) == []
 
 
