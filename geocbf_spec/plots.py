@@ -102,57 +102,137 @@ def _save(fig: Any, path: Path) -> None:
     save_figure(fig, path, dpi=110, bbox_inches="tight")
 
 
+_QP_KINDS = ("clf_qp", "clf_cbf_qp", "safety_filter")
+"""Controller kinds that solve a QP (the others are closed-form laws, only ever clipped)."""
+_STATUS_CODES = {"optimal": 0, "saturated": 1}
+"""Rows of the status panel; every other status is a fallback (row 2)."""
+
+
+def _log_panel(ax: Any, t: np.ndarray, x: np.ndarray, **kw: Any) -> float | None:
+    """``x`` on a log axis, its non-positive samples left out (not clamped to a floor); returns
+    the smallest positive value drawn (None if none)."""
+    x = np.asarray(x, dtype=float)
+    pos = np.isfinite(x) & (x > 0)
+    ax.semilogy(t, np.where(pos, x, np.nan), **kw)
+    return float(x[pos].min()) if pos.any() else None
+
+
+def _log_floor(ax: Any, smallest: list[float | None]) -> None:
+    """Start a log axis at the data: a little below its smallest positive value."""
+    vals = [v for v in smallest if v is not None]
+    if vals:
+        ax.set_ylim(bottom=0.8 * min(vals))
+
+
 @_plain_text
 def plot_timeseries(
-    runs: Sequence[SimResult], path: Path, bounds: tuple[np.ndarray, np.ndarray] | None = None
+    runs: Sequence[SimResult],
+    path: Path,
+    bounds: tuple[np.ndarray, np.ndarray] | None = None,
+    *,
+    spec_name: str | None = None,
+    input_unit: str = "",
 ) -> None:
-    """g_i(t), h_i(t) with the zero line, tracking error (log), |u| and components, V(t), status."""
+    """g_i(t), h_i(t) with the zero line, tracking error and V (log axes starting at the data),
+    each input component against its bounds, and the controller status.
+
+    Parameters
+    ----------
+    runs
+        The runs, overlaid (one colour per controller).
+    path
+        The PNG written.
+    bounds
+        ``(lower, upper)`` of the input box, drawn on each component's panel.
+    spec_name
+        The spec's name, drawn as written in the title.
+    input_unit
+        The unit of an input component (the manifold entry's ``input_unit``).
+    """
     l = runs[0].g.shape[1]
-    fig, axes = plt.subplots(3, 2, figsize=(12, 10), sharex=True)
-    (ax_g, ax_h), (ax_e, ax_V), (ax_u, ax_s) = axes
+    n_in = max(
+        [int(np.asarray(r.u).reshape(len(r.t), -1).shape[1]) for r in runs if len(r.t)] or [1]
+    )
+    fig = plt.figure(figsize=(14, 11 + 0.8 * max(0, n_in - 3)))
+    gs = fig.add_gridspec(3, 2, hspace=0.3, wspace=0.55, top=0.94)
+    ax_g = fig.add_subplot(gs[0, 0])
+    ax_h = fig.add_subplot(gs[0, 1], sharex=ax_g)
+    ax_e = fig.add_subplot(gs[1, 0], sharex=ax_g)
+    ax_V = fig.add_subplot(gs[1, 1], sharex=ax_g)
+    sub = gs[2, 0].subgridspec(n_in, 1, hspace=0.15)
+    ax_us = [fig.add_subplot(sub[j], sharex=ax_g) for j in range(n_in)]
+    ax_s = fig.add_subplot(gs[2, 1], sharex=ax_g)
     styles = ["-", "--", ":", "-."]
+    low_e: list[float | None] = []
+    low_V: list[float | None] = []
+    shown_status = []
     for r in runs:
         c = _COLORS.get(r.controller, None)
         for i in range(l):
             name = r.constraint_names[i] if r.constraint_names else f"c{i}"
             ls = styles[i % len(styles)]
-            label = f"{literal(r.controller)}: {literal(name)}" if i < MAX_LEGEND_ROWS else None
+            label = f"{literal(r.controller)}: {literal(name)}"  # capped by the legend
             ax_g.plot(r.t, r.g[:, i], ls, color=c, label=label)
             ax_h.plot(r.t, r.h[:, i], ls, color=c)
-        ax_e.semilogy(
-            r.t, np.maximum(r.tracking_error, 1e-16), color=c, label=literal(r.controller)
+        low_e.append(_log_panel(ax_e, r.t, r.tracking_error, color=c, label=literal(r.controller)))
+        low_V.append(_log_panel(ax_V, r.t, r.V, color=c))
+        u = np.asarray(r.u, dtype=float).reshape(len(r.t), -1)
+        for j in range(u.shape[1]):
+            ax_us[j].plot(r.t, u[:, j], color=c, lw=1.0, label=literal(r.controller))
+        if r.controller in _QP_KINDS or any(st != "optimal" for st in r.status):
+            shown_status.append(r)
+    _log_floor(ax_e, low_e)
+    _log_floor(ax_V, low_V)
+    unit = f" [{input_unit}]" if input_unit else ""
+    for j, ax in enumerate(ax_us):
+        if bounds is not None and j < len(bounds[0]):
+            ax.axhline(float(bounds[0][j]), color="k", ls="--", lw=0.8, label="bounds")
+            ax.axhline(float(bounds[1][j]), color="k", ls="--", lw=0.8)
+        ax.set_ylabel(f"u{j + 1}{unit}", fontsize=8)
+        if j < n_in - 1:
+            ax.tick_params(labelbottom=False)
+    ax_us[0].set_title("input components against their bounds", fontsize=9)
+    h_u, _l = ax_us[0].get_legend_handles_labels()
+    _legend_outside(ax_us[0], h_u)
+    # The status panel: QP runs (optimal / fallback), and closed-form laws where they clipped.
+    for k, r in enumerate(shown_status):
+        y = np.array([_STATUS_CODES.get(st, 2) for st in r.status], dtype=float)
+        ax_s.step(
+            r.t,
+            y + 0.06 * k,
+            where="post",
+            color=_COLORS.get(r.controller),
+            label=literal(r.controller),
         )
-        ax_V.semilogy(r.t, np.maximum(r.V, 1e-16), color=c)
-        ax_u.plot(
-            r.t, np.linalg.norm(r.u, axis=1), color=c, lw=1.5, label=f"|u| {literal(r.controller)}"
+    if shown_status:
+        ax_s.set_yticks([0, 1, 2], ["optimal", "saturated", "fallback"])
+        ax_s.set_ylim(-0.3, 2.3 + 0.06 * len(shown_status))
+        _legend_outside(ax_s)
+        ax_s.set_title("controller status (saturated: a closed-form law clipped)", fontsize=9)
+    else:  # closed-form laws that never clipped: no panel, one line saying so
+        ax_s.set_axis_off()
+        ax_s.text(
+            0.5,
+            0.5,
+            "no QP, never clipped: " + ", ".join(literal(r.controller) for r in runs),
+            ha="center",
+            va="center",
+            transform=ax_s.transAxes,
+            fontsize=9,
         )
-        if len(runs) == 1:
-            for j in range(3):
-                ax_u.plot(r.t, r.u[:, j], lw=0.8, alpha=0.7, label=f"u{j + 1}")
-        codes = {"optimal": 0, "saturated": 1}
-        y = [codes.get(s, 2) for s in r.status]
-        ax_s.step(r.t, y, where="post", color=c)
-    if l > MAX_LEGEND_ROWS:  # a legend of every constraint grows the figure without bound
-        ax_g.plot([], [], " ", label=f"... and {l - MAX_LEGEND_ROWS} more constraints")
-    if bounds is not None:
-        for b in (bounds[0], bounds[1]):
-            for j in range(3):
-                ax_u.axhline(b[j], color="k", ls=":", lw=0.8)
+        ax_s.set_title("controller status", fontsize=9)
     for ax in (ax_g, ax_h):
         ax.axhline(0.0, color="r", lw=1.0)
     ax_g.set_ylabel("g_i(q)  (safe >= 0)")
     ax_h.set_ylabel("h_i(q, v)")
     ax_e.set_ylabel("tracking error d(q, q_d)")
     ax_V.set_ylabel("V")
-    ax_u.set_ylabel("input u")
-    ax_s.set_ylabel("QP status")
-    ax_s.set_yticks([0, 1, 2], ["optimal", "saturated", "fallback"])
-    ax_u.set_xlabel("t [s]")
+    ax_us[-1].set_xlabel("t [s]")
     ax_s.set_xlabel("t [s]")
-    ax_g.legend(fontsize=7, loc="best")
-    ax_e.legend(fontsize=7, loc="best")
-    ax_u.legend(fontsize=7, loc="best", ncol=2)
-    fig.suptitle("closed loop: " + ", ".join(literal(r.controller) for r in runs))
+    _legend_outside(ax_g)
+    _legend_outside(ax_e)
+    head = f"{literal(spec_name)}: " if spec_name is not None else ""
+    fig.suptitle(head + "closed loop, " + ", ".join(literal(r.controller) for r in runs))
     _save(fig, path)
 
 
@@ -643,6 +723,7 @@ def plot_all(
 ) -> list[Path]:
     """Write every figure for ``runs`` into ``out``; returns the paths written."""
     paths = [out / "timeseries.png", out / "motion3d.png"]
-    plot_timeseries(runs, paths[0], bounds)
+    ent = manifold_entry(spec.system.manifold)
+    plot_timeseries(runs, paths[0], bounds, spec_name=spec.name, input_unit=ent.input_unit)
     plot_motion_3d(runs, paths[1], spec)
     return paths

@@ -179,5 +179,6 @@ ENTRY = register(
         geodesic=_line,
         special_points=_special_points,
         plot_motion=_plot_motion,
+        input_unit="N",
     )
 )

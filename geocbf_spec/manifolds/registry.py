@@ -167,6 +167,9 @@ class ManifoldEntry:
         ``(ax, draw, constraints, runs) -> None``: the 3-D motion picture (``draw`` is the
         plotting toolkit of :mod:`geocbf_spec.plots`: ``sphere_wire``, ``cone_circle``,
         ``color``, ``literal``).
+
+    input_unit
+        The unit of an input component ``u_j`` in plots and messages (``"N"``, ``"N m"``).
     """
 
     name: str = MISSING
@@ -190,6 +193,7 @@ class ManifoldEntry:
     geodesic: Callable[[Manifold, Array, Array, float], Array] = MISSING
     special_points: Callable[[Array], Sequence[Array]] = MISSING
     plot_motion: Callable[[Any, Any, Sequence[Any], Sequence[Any]], None] = MISSING
+    input_unit: str = MISSING
 
     def __post_init__(self) -> None:
         _missing_fields(

@@ -224,5 +224,6 @@ ENTRY = register(
         geodesic=_great_circle,
         special_points=_special_points,
         plot_motion=_plot_motion,
+        input_unit="N",
     )
 )

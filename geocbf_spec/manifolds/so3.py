@@ -295,5 +295,6 @@ ENTRY = register(
         geodesic=_geodesic,
         special_points=_special_points,
         plot_motion=_plot_motion,
+        input_unit="N m",
     )
 )

@@ -1,8 +1,9 @@
 # A drone (point mass in gravity) in a room with walls at +-5.5 m is sent to a goal far beyond the
 # east wall, with thrust bounds of +-40 N and a CLF-CBF-QP at lambda 1000 (issue 15 item 5, issue
-# 16). From t ~ 1.1 s, as the east wall's CBF row brakes x, u_y and u_z chatter between the
-# +40 N bound and the interior: 487 jumps of u_y larger than 10 N between 1 ms steps in 4.5 s
-# (708 steps where some component jumps), every step "optimal". `geocbf simulate` counts them.
+# 16). From t ~ 1.1 s, as the east wall's CBF row brakes x, u_y chatters below its +40 N bound
+# and u_z bang-bang between -40 and +40 N: 487 jumps of u_y larger than 10 N between 1 ms steps
+# in 4.5 s (708 steps where some component jumps), every step "optimal". `geocbf simulate`
+# counts them.
 name: drone-room-chatter
 system:
   manifold: R3
