@@ -82,6 +82,11 @@ def cmd_check(args: argparse.Namespace) -> int:
         f"fallback {ctrl.fallback}, bounds "
         f"{'none' if ctrl.bounds is None else _fmt(ctrl.bounds[0]) + '..' + _fmt(ctrl.bounds[1])}"
     )
+    from .verify.cli import FALLBACK_MEANING
+
+    print(
+        f"fallback  {ctrl.fallback}: where the QP is infeasible, {FALLBACK_MEANING[ctrl.fallback]}"
+    )
     print(
         f"CLF       alpha={ctrl.clf.alpha:g} eps={ctrl.clf.eps:g} eta={ctrl.clf.eta:g}  "
         f"c1={c1:.4g} (> 0: V is positive definite)"

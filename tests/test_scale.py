@@ -225,7 +225,8 @@ def test_campaign_sweep_block(tmp_path, capsys):
         f"spec: {R3}\nsettings: {{samples: 1500, lipschitz_pairs: 6, margin_pairs: 100}}\n"
         "expect: {verdict: [pass, inconclusive]}\nsweep: {gamma: [1, 4]}\n"
     )
-    assert main(["verify", str(camp), "--quiet", "--out", str(tmp_path / "o")]) == 3
+    # a campaign exits as a campaign: 0 when every variant matches (issue 16; it was 3)
+    assert main(["verify", str(camp), "--quiet", "--out", str(tmp_path / "o")]) == 0
     rows = json.loads((tmp_path / "o/sweep.json").read_text())["rows"]
     assert [r["gamma"] for r in rows] == [1, 4]
     assert all(r["matches_expectation"] for r in rows)

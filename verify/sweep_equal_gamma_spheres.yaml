@@ -3,7 +3,8 @@
 # two mu. MATH.md 6: with equal gamma the antiparallel rows are always jointly feasible in C, so
 # no variant may fail and none may report a counterexample. Run it with
 #   geocbf verify verify/sweep_equal_gamma_spheres.yaml --out runs/sweep-equal-gamma
-# (table sweep.csv / sweep.json, plot sweep.png; exit 0 all pass, 1 any fail, 3 otherwise).
+# (table sweep.csv / sweep.json, plot sweep.png; as a campaign: exit 0 when every variant
+# matches the expectation below, 1 otherwise).
 # A sweep needs --out; loaded as a plain campaign (load_campaign, the tests) its base spec below
 # is what is checked.
 name: sweep-equal-gamma-spheres

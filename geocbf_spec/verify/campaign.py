@@ -23,6 +23,7 @@ is in the report and its JSON.
 from __future__ import annotations
 
 import copy
+import os
 from pathlib import Path
 from typing import Any, Literal
 
@@ -183,7 +184,11 @@ def load_campaign(path: str | Path, data: Any = None) -> tuple[Campaign, Any, st
     merged = deep_merge(base, camp.overrides)
     from ..build import initial_state_problems
 
-    source = f"{camp.spec} + overrides of {path}" if camp.overrides else str(camp.spec)
+    # the spec as the user can open it from here (the campaign's path is relative to the file)
+    shown = str(camp.spec) if Path(camp.spec).is_absolute() else os.path.relpath(spec_path)
+    if shown.startswith(os.pardir):  # outside the working directory: the absolute path
+        shown = str(spec_path)
+    source = f"{shown} + overrides of {path}" if camp.overrides else shown
     spec = validate_spec_data(merged, source=source, validators=(initial_state_problems,))
     return camp, spec, source
 

@@ -1,10 +1,12 @@
 """``geocbf verify SPEC_OR_CAMPAIGN``: the command-line front end of the verifier.
 
 Exit codes: a spec exits with its verdict's code (0 pass, 1 fail, 3 inconclusive); a campaign
-exits 0 when the result matches its expectation and 1 when it does not; a sweep (``--sweep`` or a
-campaign with a ``sweep:`` block) exits 0 if every variant passes, 1 if any fails and 3
-otherwise; ``--replay`` exits 1 when the replayed state is infeasible and 0 otherwise; 2 is
-invalid input (spec, campaign, options, a sweep variant that does not validate).
+exits 0 when the result matches its expectation and 1 when it does not, and so does a campaign
+with a ``sweep:`` block (0 when every variant matches); a plain sweep (``--sweep`` on a spec)
+exits 0 if every variant passes, 1 if any fails and 3 otherwise; ``--replay`` exits 1 when the
+replayed state is infeasible and 0 otherwise; 2 is invalid input (spec, campaign, options, a
+sweep variant that does not validate). A campaign's ``spec:`` path is relative to the campaign
+file (the report names the resolved file).
 
 Scale: ``--workers K`` (processes, at most one per shard) or ``--scheduler tcp://host:8786`` (an
 existing Dask cluster; ``--scheduler-timeout`` bounds the connection) run the deterministic
@@ -61,8 +63,10 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
             "Verify a spec (or run a campaign file from verify/): exact QP feasibility margins "
             "on sampled states of the safe set, the singular set D, a Lipschitz audit of the "
             "controller and the initial state. Exit 0 pass / 1 fail / 3 inconclusive (a "
-            "campaign: 0 when it matches its expectation, 1 when not; a sweep: 0 when every "
-            "variant passes, 1 when any fails, 3 otherwise; 2 invalid input). The report is "
+            "campaign, also a sweep campaign: 0 when it matches its expectation, 1 when not; "
+            "a plain --sweep: 0 when every variant passes, 1 when any fails, 3 otherwise; 2 "
+            "invalid input). A campaign's spec path is relative to the campaign file. The "
+            "report is "
             "identical for any --workers, --scheduler or resumed --out run."
         ),
     )
@@ -416,6 +420,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
                 verify_kw=verify_kw,
                 shard_dir=run.shards,
                 shown=run.final,
+                progress_for=None if args.quiet else _progress,
             )
             run.commit({"kind": "sweep", "spec_name": spec.name})
             return code
@@ -436,7 +441,29 @@ def cmd_verify(args: argparse.Namespace) -> int:
         report.write(json_path)
     replay = f"geocbf verify {shlex.quote(args.target)} --replay"
     print(report.text(replay=replay))
+    if report.counterexamples:
+        print(fallback_note(spec.qp.fallback))
     return code
+
+
+FALLBACK_MEANING = {
+    "zero": (
+        "v = 0, so the applied input is u = u_ff, the feed-forward alone (clipped into the "
+        "input bounds): the paper's choice, with no safety guarantee"
+    ),
+    "least_violation": (
+        "the v within the input bounds that minimises the largest CBF-row violation"
+    ),
+}
+"""What each ``qp.fallback`` applies at a state where the QP is infeasible (MATH.md 4)."""
+
+
+def fallback_note(fallback: str) -> str:
+    """The line printed after counterexamples: what the controller applies at those states."""
+    return (
+        f"note: at an infeasible state the controller applies its fallback (qp.fallback = "
+        f"{fallback}): {FALLBACK_MEANING.get(fallback, 'see the docs')}"
+    )
 
 
 def _is_verify_output(data: Any) -> bool:

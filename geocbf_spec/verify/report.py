@@ -20,6 +20,8 @@ __all__ = ["EXIT_CODES", "VerifyReport", "report_schema", "validate_report"]
 
 EXIT_CODES = {"pass": 0, "fail": 1, "inconclusive": 3}
 """SPEC.md exit codes of a verdict."""
+REPORT_COUNTEREXAMPLES_SHOWN = 5
+"""Counterexamples printed in the text report (the JSON report keeps every one listed)."""
 
 
 def report_schema() -> dict[str, Any]:
@@ -176,8 +178,15 @@ class VerifyReport:
             lines.extend(f"               - {a}" for a in cert["assumptions"])
         ces = self.counterexamples
         if ces:
-            lines.append(f"worst counterexamples ({len(ces)} listed):")
-            for ce in ces[:5]:
+            shown = min(len(ces), REPORT_COUNTEREXAMPLES_SHOWN)
+            if len(ces) > shown:
+                lines.append(
+                    f"worst counterexamples ({shown} shown of the {len(ces)} listed in the JSON "
+                    "report):"
+                )
+            else:
+                lines.append(f"worst counterexamples ({shown} listed):")
+            for ce in ces[:shown]:
                 lines.append(
                     f"  margin {ce['margin']:.4g} (linprog {_fmt(ce.get('linprog_margin'))}, QP "
                     f"{ce.get('qp_status')}) {ce['where']}, distance to D "

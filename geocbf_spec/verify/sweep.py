@@ -318,17 +318,22 @@ def run_sweep(
     echo: Any = print,
     shard_dir: Path | None = None,
     shown: Path | None = None,
+    progress_for: Any = None,
 ) -> tuple[int, list[dict[str, Any]]]:
     """Verify every variant of ``grid`` applied to the raw spec ``base``; write the outputs.
 
     Every variant is validated before the first verification runs (a bad variant fails fast).
     Shards go to ``shard_dir`` (default ``out/shards``); messages name ``shown`` (default
-    ``out``), the folder a staged ``out`` becomes.
+    ``out``), the folder a staged ``out`` becomes. ``progress_for(label)``, if given, makes a
+    fresh progress callback for each variant (a printer shared by the variants would stay
+    silent after the first reached 100%).
 
     Returns
     -------
     exit_code, rows
-        :func:`sweep_exit_code` of the verdicts and the table rows.
+        A campaign (``campaign`` given) exits as a campaign does: 0 when every variant matches
+        its expectation, 1 when one does not. A plain sweep: :func:`sweep_exit_code` of the
+        verdicts. Then the table rows.
     """
     from ..io import write_json, write_text
     from ..textsafe import for_terminal
@@ -345,11 +350,16 @@ def run_sweep(
     rows = []
     for k, (params, spec) in enumerate(zip(combos, specs, strict=True)):
         echo(f"sweep variant {k + 1}/{len(combos)}: {for_terminal(_label(params))}")
+        kw = dict(verify_kw)
+        if progress_for is not None:
+            kw["progress"] = progress_for(
+                f"verify variant {k + 1}/{len(combos)}: feasibility sampling"
+            )
         rep = verify_spec(
             spec,
             source=f"{source} [{_label(params)}]",
             shard_dir=out / "shards" if shard_dir is None else shard_dir,
-            **verify_kw,
+            **kw,
         )
         extra: dict[str, Any] = {}
         if campaign is not None:
@@ -359,7 +369,12 @@ def run_sweep(
         rep.data["sweep"] = {"variant": k, "parameters": params}
         rep.write(out / "variants" / f"variant_{k}.json")
         rows.append(_row(k, params, rep, extra))
-    code = sweep_exit_code([r["verdict"] for r in rows])
+    if campaign is not None:
+        code = 0 if all(r["matches_expectation"] for r in rows) else 1
+        rule = "0 if every variant matches the campaign's expectation, 1 otherwise"
+    else:
+        code = sweep_exit_code([r["verdict"] for r in rows])
+        rule = "0 if every variant passes, 1 if any fails, 3 otherwise"
     buf = io.StringIO()
     wr = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
     wr.writeheader()
@@ -372,16 +387,22 @@ def run_sweep(
             "source": source,
             "parameters": grid,
             "exit_code": code,
-            "exit_rule": "0 if every variant passes, 1 if any fails, 3 otherwise",
+            "exit_rule": rule,
             "rows": rows,
         },
     )
     _plot(rows, keys, out / "sweep.png")
     echo(_table_text(rows, keys))
     verdicts = [r["verdict"] for r in rows]
+    matched = (
+        ""
+        if campaign is None
+        else f", {sum(bool(r['matches_expectation']) for r in rows)} of {len(rows)} match the "
+        "campaign's expectation"
+    )
     echo(
         f"sweep: {len(rows)} variants, {verdicts.count('pass')} pass, {verdicts.count('fail')} "
-        f"fail, {verdicts.count('inconclusive')} inconclusive -> exit {code}; table and plot in "
-        f"{out if shown is None else shown}"
+        f"fail, {verdicts.count('inconclusive')} inconclusive{matched} -> exit {code} ({rule}); "
+        f"table and plot in {out if shown is None else shown}"
     )
     return code, rows
