@@ -16,6 +16,21 @@ from geocbf_spec.testing.testgen import default_output, render_module, write_mod
 
 pytest_plugins = ["pytester"]
 
+# pytester's in-process runs drop the modules first imported inside them, and numpy and numba
+# cannot be loaded twice in one process; geocbf_spec imports its public names on first use, so
+# they are loaded here, before any in-process run.
+import geocbf_spec as _gc  # noqa: E402
+
+for _name in _gc.__all__:
+    getattr(_gc, _name)
+# ... and numba's lazily imported parts, loaded by a compiled step (a duplicate registration of
+# numba's types otherwise fails the second in-process run that compiles or loads a kernel)
+_gc.simulate_spec(
+    _gc.load_spec(Path(__file__).resolve().parents[1] / "specs" / "paper_fig2_point_mass.yaml"),
+    t_final=0.02,
+    dt=0.01,
+)
+
 ROOT = Path(__file__).resolve().parents[1]
 R3_SPEC = ROOT / "specs" / "paper_fig2_point_mass.yaml"
 PLANTED = ROOT / "tests" / "data" / "testing" / "planted_unsafe_pd.yaml"

@@ -267,5 +267,5 @@ def test_passthrough_fails_when_the_filter_tracks_a_wrong_pd(monkeypatch):
 def test_vacuous_runs_are_reported():
     H = harness(R3_SPEC)
     never = dataclasses.replace(PROPERTIES["qp_optimality"], check=lambda h, c, t=TOL: "never")
-    with pytest.raises(AssertionError, match="vacuous"):
+    with pytest.raises(AssertionError, match="checked nothing"):
         run_property(H, never, quick(6))

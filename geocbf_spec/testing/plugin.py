@@ -9,8 +9,15 @@ the specs are collected in addition. ``--geocbf-properties a,b`` runs a subset.
 Hypothesis profiles ``geocbf-ci`` (the default for these items) and ``geocbf-thorough``
 (``--hypothesis-profile geocbf-thorough``) are registered here, unless already registered.
 
-Without ``--geocbf-specs`` (and without a ``geocbf-*`` profile) every hook returns at once and
-nothing heavy (numpy, hypothesis, geocbf) is imported: normal test runs do not pay for it.
+Node ids are pasteable: ``pytest specs/x.yaml::forward_invariance`` (a spec file given as a
+positional argument, with or without ``::property``) runs that item without ``--geocbf-specs``.
+A spec that does not load is one failed item ``<spec file>::load`` whose message is the CLI's
+``error: ...`` line, not a collection error that interrupts the session.
+
+Without ``--geocbf-specs`` (and without a ``geocbf-*`` profile or a spec file argument) every
+hook returns at once and nothing heavy (numpy, hypothesis, geocbf) is imported: normal test runs
+do not pay for it (importing this module costs about 20 ms: ``geocbf_spec`` imports its public
+names on first use).
 """
 
 from __future__ import annotations
@@ -46,9 +53,23 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     )
 
 
+def _spec_args(config: pytest.Config) -> list[Path]:
+    """Spec files named as positional arguments (a pasted node id ``x.yaml::prop`` included)."""
+    out = []
+    for a in config.args:
+        p = Path(str(a).split("::", 1)[0])
+        if p.suffix in _SUFFIXES and p.is_file():
+            out.append(p)
+    return out
+
+
 def _wants_profiles(config: pytest.Config) -> bool:
     prof = config.getoption("hypothesis_profile", None) if _has_option(config) else None
-    return bool(config.getoption(_OPT)) or (isinstance(prof, str) and prof.startswith("geocbf"))
+    return (
+        bool(config.getoption(_OPT))
+        or (isinstance(prof, str) and prof.startswith("geocbf"))
+        or bool(_spec_args(config))
+    )
 
 
 def _has_option(config: pytest.Config) -> bool:
@@ -67,13 +88,16 @@ def pytest_configure(config: pytest.Config) -> None:
     from .runner import register_profiles
 
     register_profiles()
+    named = [p.resolve() for p in _spec_args(config)]  # pasted node ids: collect those files
     paths = [str(Path(p)) for p in config.getoption(_OPT)]
     if not paths:
+        if named:
+            config.stash[_ROOTS] = named
         return
     for p in paths:
         if not Path(p).exists():
             raise pytest.UsageError(f"--geocbf-specs: {p} does not exist")
-    config.stash[_ROOTS] = [Path(p).resolve() for p in paths]
+    config.stash[_ROOTS] = [Path(p).resolve() for p in paths] + named
     explicit = getattr(config, "args_source", None) == pytest.Config.ArgsSource.ARGS
     config.args = [*config.args, *paths] if explicit else paths
 
@@ -108,11 +132,40 @@ class SpecFile(pytest.File):
     """One spec file: loads and compiles it, yields one item per property."""
 
     def collect(self) -> Any:
+        from ..errors import GeocbfError
+        from ..textsafe import message_for_terminal
         from .harness import SpecHarness
 
-        harness = SpecHarness.from_path(self.path)
+        try:
+            harness = SpecHarness.from_path(self.path)
+        except GeocbfError as exc:  # as the CLI says it: one failed item, the session goes on
+            yield SpecErrorItem.from_parent(
+                self, name="load", message=f"error: {message_for_terminal(exc)}"
+            )
+            return
         for name in _selected(self.config):
             yield PropertyItem.from_parent(self, name=name, harness=harness)
+
+
+class SpecLoadError(Exception):
+    """A spec of ``--geocbf-specs`` that does not load (its item fails with the message)."""
+
+
+class SpecErrorItem(pytest.Item):
+    """The one item of a spec file that does not load: it fails with the CLI's message."""
+
+    def __init__(self, *, message: str, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.message = message
+
+    def runtest(self) -> None:
+        raise SpecLoadError(self.message)
+
+    def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException], style: Any = None) -> Any:
+        return self.message
+
+    def reportinfo(self) -> tuple[Any, int | None, str]:
+        return self.path, None, f"{self.path.name}::{self.name}"
 
 
 class PropertyItem(pytest.Item):

@@ -909,8 +909,10 @@ class Property:
 
     @property
     def doc(self) -> str:
-        """First line of the check's docstring."""
-        return (self.check.__doc__ or "").strip().splitlines()[0]
+        """The first paragraph of the check's docstring, as one line (never cut mid-sentence)."""
+        text = (self.check.__doc__ or "").strip()
+        first = text.split("\n\n", 1)[0]
+        return " ".join(line.strip() for line in first.splitlines())
 
 
 def _u_cases(H: SpecHarness) -> st.SearchStrategy[Case]:

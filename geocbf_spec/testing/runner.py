@@ -7,6 +7,7 @@ with pytest's ``--hypothesis-profile``; without one, the properties run with ``g
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -115,6 +116,19 @@ def run_property(
     if strategy is None:
         strategy = p.strategy(harness)
 
+    # why the cases did not apply, for the vacuous-run message; counted around the property's
+    # check, so that ``check`` below (whose source seeds hypothesis' draws) stays as it is
+    reasons: dict[str, int] = {}
+    own = p.check
+
+    def counted(*args: Any, **kw: Any) -> str | None:
+        why = own(*args, **kw)
+        if why is not None:
+            reasons[why] = reasons.get(why, 0) + 1
+        return why
+
+    p = dataclasses.replace(p, check=counted)
+
     def check(case: Case) -> None:
         counts["examples"] += 1
         why = p.check(harness, case, tol)
@@ -133,9 +147,13 @@ def run_property(
         and counts["examples"] >= 5
         and counts["applicable"] == 0
     ):
+        why, k = max(reasons.items(), key=lambda kv: kv[1]) if reasons else ("?", 0)
         raise AssertionError(
-            f"geocbf property {p.name!r} was not applicable to any of {counts['examples']} "
-            f"cases of spec {harness.name!r}: the test is vacuous (check the strategy)"
+            f"geocbf property {p.name!r} checked nothing on spec {harness.name!r}: it did not "
+            f"apply to any of the {counts['examples']} states drawn from the spec (most often: "
+            f"{why}; {k} times). The property does not fit this spec as written: deselect it "
+            "(--geocbf-properties, or -k), or change the spec so that it applies; with a "
+            "strategy of your own (strategy=...), widen it"
         )
     return counts
 

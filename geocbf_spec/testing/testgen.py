@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+import textwrap
 from pathlib import Path
 
 from ..errors import UsageError
@@ -65,6 +66,21 @@ def _docstring(text: str) -> str:
         if not text.endswith('"'):
             return f'"""{text}"""'
     return _literal(text)
+
+
+DOC_WIDTH = 90
+"""Width of a generated test's docstring text: with the 4-space indent and the quotes, the
+lines stay within 100 columns."""
+
+
+def _wrapped(text: str) -> str:
+    """``text`` wrapped at word boundaries for a docstring indented 4 spaces (whole sentences:
+    nothing is cut), never inside a ````code```` span."""
+    keep = "\x00"  # a space inside a code span: not a break point
+    parts = text.split("``")
+    joined = "``".join(p.replace(" ", keep) if k % 2 else p for k, p in enumerate(parts))
+    out = textwrap.fill(joined, width=DOC_WIDTH, subsequent_indent="    ")
+    return out.replace(keep, " ")
 
 
 def _code_name(text: str) -> str:
@@ -149,7 +165,7 @@ def render_module(
             f"@property_settings({key})",
             f"@given(case=P.PROPERTIES[{key}].strategy(H))",
             f"def test_{_code_name(p)}(case):",
-            f"    {_docstring(prop.doc)}",
+            f"    {_docstring(_wrapped(prop.doc))}",
             f"    _applicable(P.{_code_name(prop.check.__name__)}(H, case))",
         ]
     return "\n".join(lines) + "\n"
