@@ -59,6 +59,7 @@ nav:
       - Spec file: reference/spec.md
       - Command line: reference/cli.md
       - Verify report: reference/verify-report.md
+      - "Flags, warnings and input continuity": summary.md
   - Python API:
       - api/index.md
       - Spec models: api/spec.md

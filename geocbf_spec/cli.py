@@ -277,10 +277,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"{s['input_jumps']:>7d}{s['median_step_time_us']:>9.0f}  {s['stop_reason']}"
             + ("  FLAGGED" if s["flags"] else "")
         )
+    limits = {f"{s['input_jump_threshold']:.3g}" for _r, s in runs}
+    if spec.simulation.jump_threshold is not None:
+        why = "simulation.jump_threshold"
+    elif spec.qp.input_bounds is not None:
+        why = "default: a tenth of the input box's widest component; simulation.jump_threshold"
+    else:
+        why = "default: a tenth of the run's input range; simulation.jump_threshold"
+    limit = (
+        f"{limits.pop()} ({why})"
+        if len(limits) == 1
+        else f"its run's input_jump_threshold in summary.json ({why})"
+    )
     print(
         "max|u_j|: the largest input component over the run (inf-norm); jumps: steps where "
-        f"some u_j changes by more than {runs[0][1]['input_jump_threshold']:.3g} "
-        "(simulation.jump_threshold)"
+        f"some u_j changes by more than {limit}"
     )
     for _r, s in runs:
         for flag in s["flags"]:

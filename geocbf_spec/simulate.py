@@ -67,7 +67,7 @@ class SimResult:
         A run that stopped before recording anything reports ``None`` for every statistic and
         ``safe = False`` (nothing was shown), never NaN.
 
-        Besides the contract's keys it reports (docs/simulate-summary.md):
+        Besides the contract's keys it reports (docs/summary.md):
 
         * ``max_abs_u`` is the largest ``|u_j|`` over time and components (the inf-norm,
           ``max_abs_u_norm = "inf"``), ``max_abs_u_per_component`` the same per component;
