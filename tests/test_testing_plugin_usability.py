@@ -64,12 +64,18 @@ def test_node_ids_can_be_pasted_back(pytester):
     assert "11 tests collected" in res.stdout.str()
 
 
-def test_a_plain_yaml_argument_without_the_plugin_is_untouched(pytester):
-    """A yaml file that is not a spec, passed as an argument: one failed load item, clear."""
+def test_yaml_arguments_that_are_not_specs_are_left_alone(pytester):
+    """A YAML file without a top-level ``system:`` key is not taken for a spec; one with it
+    that does not load is one failed load item."""
     (pytester.path / "other.yaml").write_text("just: data\n")
     res = pytester.runpytest(*BASE, "other.yaml")
+    # pytest's own answer for a file no plugin collects ("found no collectors"), as before
+    assert res.ret == pytest.ExitCode.USAGE_ERROR
+    assert "::load" not in res.stdout.str() and "geocbf" not in res.stdout.str()
+    (pytester.path / "broken.yaml").write_text("name: x\nsystem: {manifold: R4}\n")
+    res = pytester.runpytest(*BASE, "broken.yaml")
     res.assert_outcomes(failed=1)
-    assert "other.yaml::load" in res.stdout.str()
+    assert "broken.yaml::load" in res.stdout.str() and "error: " in res.stdout.str()
 
 
 def test_vacuous_run_message_speaks_to_users_without_a_strategy():

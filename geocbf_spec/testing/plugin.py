@@ -9,8 +9,9 @@ the specs are collected in addition. ``--geocbf-properties a,b`` runs a subset.
 Hypothesis profiles ``geocbf-ci`` (the default for these items) and ``geocbf-thorough``
 (``--hypothesis-profile geocbf-thorough``) are registered here, unless already registered.
 
-Node ids are pasteable: ``pytest specs/x.yaml::forward_invariance`` (a spec file given as a
-positional argument, with or without ``::property``) runs that item without ``--geocbf-specs``.
+Node ids are pasteable: ``pytest specs/x.yaml::forward_invariance`` (a spec file -- a YAML file
+with a top-level ``system:`` key -- given as a positional argument, with or without
+``::property``) runs that item without ``--geocbf-specs``.
 A spec that does not load is one failed item ``<spec file>::load`` whose message is the CLI's
 ``error: ...`` line, not a collection error that interrupts the session.
 
@@ -22,6 +23,7 @@ names on first use).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -53,13 +55,23 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     )
 
 
+_SPEC_KEY = re.compile(r"^system\s*:", re.M)
+"""A top-level ``system:`` key: a YAML file named on the command line is taken for a spec."""
+
+
 def _spec_args(config: pytest.Config) -> list[Path]:
-    """Spec files named as positional arguments (a pasted node id ``x.yaml::prop`` included)."""
+    """Spec files named as positional arguments (a pasted node id ``x.yaml::prop`` included):
+    YAML files with a top-level ``system:`` key (other YAML files are left to other plugins)."""
     out = []
     for a in config.args:
         p = Path(str(a).split("::", 1)[0])
         if p.suffix in _SUFFIXES and p.is_file():
-            out.append(p)
+            try:
+                text = p.read_text(encoding="utf-8", errors="replace")
+            except OSError:
+                continue
+            if _SPEC_KEY.search(text):
+                out.append(p)
     return out
 
 
