@@ -186,12 +186,16 @@ def plot_timeseries(
     unit = f" [{input_unit}]" if input_unit else ""
     for j, ax in enumerate(ax_us):
         if bounds is not None and j < len(bounds[0]):
-            ax.axhline(float(bounds[0][j]), color="k", ls="--", lw=0.8, label="bounds")
-            ax.axhline(float(bounds[1][j]), color="k", ls="--", lw=0.8)
+            kw: dict[str, Any] = {"color": "0.4", "ls": "--", "lw": 0.8, "zorder": 1}  # under data
+            ax.axhline(float(bounds[0][j]), label="bounds", **kw)
+            ax.axhline(float(bounds[1][j]), **kw)
         ax.set_ylabel(f"u{j + 1}{unit}", fontsize=8)
         if j < n_in - 1:
             ax.tick_params(labelbottom=False)
-    ax_us[0].set_title("input components against their bounds", fontsize=9)
+    ax_us[0].set_title(
+        "input components" + (" against their bounds" if bounds is not None else " (no bounds)"),
+        fontsize=9,
+    )
     h_u, _l = ax_us[0].get_legend_handles_labels()
     _legend_outside(ax_us[0], h_u)
     # The status panel: QP runs (optimal / fallback), and closed-form laws where they clipped.
