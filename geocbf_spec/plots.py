@@ -153,8 +153,8 @@ def plot_timeseries(
     n_in = max(
         [int(np.asarray(r.u).reshape(len(r.t), -1).shape[1]) for r in runs if len(r.t)] or [1]
     )
-    fig = plt.figure(figsize=(14, 11 + 0.8 * max(0, n_in - 3)))
-    gs = fig.add_gridspec(3, 2, hspace=0.3, wspace=0.55, top=0.94)
+    fig = plt.figure(figsize=(15, 11 + 0.8 * max(0, n_in - 3)))
+    gs = fig.add_gridspec(3, 2, hspace=0.3, wspace=0.8, top=0.94)  # room for the legends
     ax_g = fig.add_subplot(gs[0, 0])
     ax_h = fig.add_subplot(gs[0, 1], sharex=ax_g)
     ax_e = fig.add_subplot(gs[1, 0], sharex=ax_g)
