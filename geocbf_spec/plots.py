@@ -108,6 +108,14 @@ _STATUS_CODES = {"optimal": 0, "saturated": 1}
 """Rows of the status panel; every other status is a fallback (row 2)."""
 
 
+def _inputs(r: SimResult) -> np.ndarray:
+    """The recorded inputs as ``(N, n)`` (``(0, 0)`` for a run that recorded nothing)."""
+    u = np.asarray(r.u, dtype=float)
+    if not u.size:
+        return np.zeros((len(r.t), 0))
+    return u.reshape(len(r.t), u.shape[-1] if u.ndim > 1 else -1)
+
+
 def _log_panel(ax: Any, t: np.ndarray, x: np.ndarray, **kw: Any) -> float | None:
     """``x`` on a log axis, its non-positive samples left out (not clamped to a floor); returns
     the smallest positive value drawn (None if none)."""
@@ -150,9 +158,7 @@ def plot_timeseries(
         The unit of an input component (the manifold entry's ``input_unit``).
     """
     l = runs[0].g.shape[1]
-    n_in = max(
-        [int(np.asarray(r.u).reshape(len(r.t), -1).shape[1]) for r in runs if len(r.t)] or [1]
-    )
+    n_in = max([_inputs(r).shape[1] for r in runs] + [1])
     fig = plt.figure(figsize=(15, 11 + 0.8 * max(0, n_in - 3)))
     gs = fig.add_gridspec(3, 2, hspace=0.3, wspace=0.8, top=0.94)  # room for the legends
     ax_g = fig.add_subplot(gs[0, 0])
@@ -176,7 +182,7 @@ def plot_timeseries(
             ax_h.plot(r.t, r.h[:, i], ls, color=c)
         low_e.append(_log_panel(ax_e, r.t, r.tracking_error, color=c, label=literal(r.controller)))
         low_V.append(_log_panel(ax_V, r.t, r.V, color=c))
-        u = np.asarray(r.u, dtype=float).reshape(len(r.t), -1)
+        u = _inputs(r)
         for j in range(u.shape[1]):
             ax_us[j].plot(r.t, u[:, j], color=c, lw=1.0, label=literal(r.controller))
         if r.controller in _QP_KINDS or any(st != "optimal" for st in r.status):

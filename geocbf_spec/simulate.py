@@ -173,7 +173,8 @@ def input_continuity(
     """Continuity of a recorded input ``u`` (N, n) at times ``t`` (N): the summary's
     ``input_*`` keys (see :meth:`SimResult.summary`); None statistics for fewer than 2 samples.
     """
-    u = np.asarray(u, dtype=float).reshape(len(t), -1)
+    u = np.asarray(u, dtype=float)
+    u = u.reshape(len(t), u.shape[-1] if u.ndim > 1 else -1) if u.size else np.zeros((len(t), 0))
     if threshold is None:
         if bounds is not None:
             width = np.asarray(bounds[1], dtype=float) - np.asarray(bounds[0], dtype=float)

@@ -6,6 +6,7 @@ fallbacks), the input's continuity (total variation, jumps, rate) and the table'
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -22,9 +23,13 @@ from geocbf_spec.simulate import input_continuity, tracking_check
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
-STALL = DATA / "so3_slew_blocked.yaml"  # 120 s slew whose goal is inside the Sun keep-out
-WEAK = DATA / "r3_weak_thrust.yaml"  # 2 kg in gravity, 5 N per axis
-CHATTER = DATA / "drone_room_chatter.yaml"  # issue 15's room: walls +-5.5, +-40 N, lambda 1000
+STALL = (
+    DATA / "summary" / "so3_slew_blocked.yaml"
+)  # 120 s slew whose goal is inside the Sun keep-out
+WEAK = DATA / "summary" / "r3_weak_thrust.yaml"  # 2 kg in gravity, 5 N per axis
+CHATTER = (
+    DATA / "summary" / "drone_room_chatter.yaml"
+)  # issue 15's room: walls +-5.5, +-40 N, lambda 1000
 
 
 def _summary(path: Path, **kw):
@@ -170,3 +175,18 @@ def test_jump_threshold_is_validated(bad):
     d["simulation"]["jump_threshold"] = bad
     with pytest.raises(SpecError, match="jump_threshold"):
         gc.loads_spec(yaml.safe_dump(d))
+
+
+@pytest.mark.parametrize("n", [0, 1])
+def test_summary_of_a_run_with_0_or_1_samples_is_json_safe(n):
+    """The new keys of a run that recorded 0 or 1 samples: None statistics, no flags, no NaN."""
+    spec = gc.load_spec(CHATTER)
+    r = simulate_spec(spec, t_final=0.01, dt=0.01)
+    keys = ("t", "q", "v", "u", "V", "g", "h", "status", "delta", "tracking_error")
+    keys += ("manifold_error", "solve_time", "q_ref")
+    short = dataclasses.replace(r, **{k: getattr(r, k)[:n] for k in keys})
+    s = short.summary(input_bounds=input_bounds(spec))
+    assert s["input_jumps"] == 0 and s["max_input_rate"] is None
+    assert s["input_total_variation"] is None and s["converged"] is None
+    assert s["flags"] == [] and s["fallback_fraction"] == (None if n == 0 else 0.0)
+    json.dumps(s, allow_nan=False)

@@ -66,7 +66,7 @@ def test_status_panel_not_drawn_for_pd(figures, tmp_path):
 
 
 def test_status_panel_shows_saturated_pd(figures, tmp_path):
-    spec = gc.load_spec(ROOT / "tests" / "data" / "r3_weak_thrust.yaml")
+    spec = gc.load_spec(ROOT / "tests" / "data" / "summary" / "r3_weak_thrust.yaml")
     r = simulate_spec(spec, kind="geometric_pd", t_final=0.2, dt=0.01)
     assert set(r.status) == {"saturated"}
     plots.plot_timeseries([r], tmp_path / "t.png", input_bounds(spec))
