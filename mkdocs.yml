@@ -64,6 +64,7 @@ nav:
       - Command line: reference/cli.md
       - Verify report: reference/verify-report.md
       - Compiled simulation loop: reference/compiled-loop.md
+      - "Flags, warnings and input continuity": summary.md
   - Python API:
       - api/index.md
       - Spec models: api/spec.md

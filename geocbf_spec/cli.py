@@ -82,6 +82,11 @@ def cmd_check(args: argparse.Namespace) -> int:
         f"fallback {ctrl.fallback}, bounds "
         f"{'none' if ctrl.bounds is None else _fmt(ctrl.bounds[0]) + '..' + _fmt(ctrl.bounds[1])}"
     )
+    from .verify.cli import FALLBACK_MEANING
+
+    print(
+        f"fallback  {ctrl.fallback}: where the QP is infeasible, {FALLBACK_MEANING[ctrl.fallback]}"
+    )
     print(
         f"CLF       alpha={ctrl.clf.alpha:g} eps={ctrl.clf.eps:g} eta={ctrl.clf.eta:g}  "
         f"c1={c1:.4g} (> 0: V is positive definite)"
@@ -108,10 +113,12 @@ def cmd_check(args: argparse.Namespace) -> int:
                 f"{for_terminal(cs.describe(i))}"
             )
     print("initial state is in the interior of the safe set (Prop. 2 (i)): every g >= 0, h > 0")
-    from .build import moving_reference_conflicts
+    from .build import feedforward_bound_conflicts, moving_reference_conflicts
 
     for note in moving_reference_conflicts(spec, man, ctrl.constraints, ctrl.reference):
         print(f"warning   {for_terminal(note)}")  # moving constraints: a warning, not a failure
+    for note in feedforward_bound_conflicts(spec, man, ctrl.clf, ctrl.reference):
+        print(f"warning   {for_terminal(note)}")  # u_ff outside the box: a warning, not a failure
     return EXIT_OK
 
 
@@ -244,7 +251,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 q_ref=r.q_ref,
                 solve_time=r.solve_time,
             )
-            summary = r.summary()
+            summary = r.summary(
+                jump_threshold=spec.simulation.jump_threshold, input_bounds=input_bounds(spec)
+            )
             summary["spec"] = str(args.spec)
             if not args.no_plots:
                 from .plots import plot_all
@@ -272,15 +281,35 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     print(
         f"{'controller':<15}{'safe':<6}{'min g':>11}{'final err':>11}{'manifold err':>14}"
-        f"{'fallback steps':>16}{'max |u|':>10}{'step us':>9}  stop"
+        f"{'fallback steps':>16}{'max|u_j|':>10}{'jumps':>7}{'step us':>9}  stop"
     )
     for _r, s in runs:
         print(
             f"{s['controller']:<15}{'yes' if s['safe'] else 'NO':<6}"
             f"{min(s['min_g'], default=float('nan')):>11.4g}{s['final_tracking_error']:>11.3g}"
             f"{s['max_manifold_error']:>14.2e}{s['infeasible_steps']:>16d}{s['max_abs_u']:>10.3g}"
-            f"{s['median_step_time_us']:>9.0f}  {s['stop_reason']}"
+            f"{s['input_jumps']:>7d}{s['median_step_time_us']:>9.0f}  {s['stop_reason']}"
+            + ("  FLAGGED" if s["flags"] else "")
         )
+    limits = {f"{s['input_jump_threshold']:.3g}" for _r, s in runs}
+    if spec.simulation.jump_threshold is not None:
+        why = "simulation.jump_threshold"
+    elif spec.qp.input_bounds is not None:
+        why = "default: a tenth of the input box's widest component; simulation.jump_threshold"
+    else:
+        why = "default: a tenth of the run's input range; simulation.jump_threshold"
+    limit = (
+        f"{limits.pop()} ({why})"
+        if len(limits) == 1
+        else f"its run's input_jump_threshold in summary.json ({why})"
+    )
+    print(
+        "max|u_j|: the largest input component over the run (inf-norm); jumps: steps where "
+        f"some u_j changes by more than {limit}"
+    )
+    for _r, s in runs:
+        for flag in s["flags"]:
+            print(f"flag      {s['controller']}: {for_terminal(flag)}")
     if anim is not None:
         from .animate import animation_note
 

@@ -246,7 +246,11 @@ def build_product(spec: Any) -> tuple[Any, Array, Array]:
         if isinstance(c, SeparationConstraint):
             pairs = c.bodies if c.bodies == "all" else [tuple(p) for p in c.bodies]
             sep = Separation(man, pairs, c.distance)
-            nm = [str(c.name)] if sep.size == 1 else [f"{c.name}[{a},{b}]" for a, b in sep.body_names]
+            nm = (
+                [str(c.name)]
+                if sep.size == 1
+                else [f"{c.name}[{a},{b}]" for a, b in sep.body_names]
+            )
             items.append((nm, sep, c.gamma, c.mu))
             continue
         inner = c.constraint

@@ -198,5 +198,6 @@ ENTRY = register(
         plot_motion=_plot_motion,
         annulus_from_cube=_annulus,
         annulus_measure=lambda r_lo, r_hi: 4.0 / 3.0 * math.pi * (r_hi**3 - r_lo**3),
+        input_unit="N",
     )
 )

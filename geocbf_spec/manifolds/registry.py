@@ -175,6 +175,9 @@ class ManifoldEntry:
     annulus_measure
         Optional ``(r_lo, r_hi) -> measure`` of that annulus: its fraction of the manifold on a
         compact one, its volume otherwise (``r_hi`` finite).
+
+    input_unit
+        The unit of an input component ``u_j`` in plots and messages (``"N"``, ``"N m"``).
     """
 
     name: str = MISSING
@@ -200,6 +203,7 @@ class ManifoldEntry:
     plot_motion: Callable[[Any, Any, Sequence[Any], Sequence[Any]], None] = MISSING
     annulus_from_cube: Callable[[Array, float, float, Array], Array] | None = None
     annulus_measure: Callable[[float, float], float] | None = None
+    input_unit: str = MISSING
 
     def __post_init__(self) -> None:
         _missing_fields(

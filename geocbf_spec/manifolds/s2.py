@@ -239,5 +239,6 @@ ENTRY = register(
         plot_motion=_plot_motion,
         annulus_from_cube=_annulus,
         annulus_measure=lambda r_lo, r_hi: (float(np.cos(r_lo)) - float(np.cos(r_hi))) / 2.0,
+        input_unit="N",
     )
 )

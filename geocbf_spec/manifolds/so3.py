@@ -325,5 +325,6 @@ ENTRY = register(
         annulus_measure=lambda r_lo, r_hi: float(
             _haar_angle_cdf(np.float64(r_hi)) - _haar_angle_cdf(np.float64(r_lo))
         ),
+        input_unit="N m",
     )
 )
