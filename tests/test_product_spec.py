@@ -179,7 +179,7 @@ def test_load_spec_and_the_cli_point_product_specs_to_their_loader():
 
     import geocbf_spec as gc
 
-    with pytest.raises(SpecError, match="'SE3' is a product system .*load_product_spec"):
+    with pytest.raises(SpecError, match=r"'SE3' is a product system .*load_product_spec"):
         gc.load_spec(SPECS / "se3_docking.yaml")
     out = subprocess.run(
         [sys.executable, "-m", "geocbf_spec.cli", "check", str(SPECS / "team_swap_8.yaml")],
