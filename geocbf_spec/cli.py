@@ -216,6 +216,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     ) as run:  # refuses another run's folder before anything runs; swapped in whole at the end
         base = run.staging
         dirs = {k: base if len(kinds) == 1 else base / k for k in kinds}
+        if not args.quiet:
+            from .fast import kernels_cached
+
+            if not kernels_cached():
+                print(
+                    "compiling the control kernels (first use: 10-40 s; cached afterwards)",
+                    file=sys.stderr,
+                )
         runs = []
         for k in kinds:
             d = dirs[k]

@@ -13,6 +13,7 @@ backend's own recovery code. So the two paths cannot disagree on anything but ro
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any
 
@@ -645,6 +646,26 @@ class StepOutput:
 
 _C_PATH = [True]
 """Whether new compiled steps may use the C path (tests switch it off to compare the paths)."""
+
+
+def kernels_cached() -> bool:
+    """Whether numba's on-disk cache holds the compiled step and simulation loop (their index
+    files next to this package, or under ``NUMBA_CACHE_DIR``). False means the first compiled
+    step or simulation compiles them (tens of seconds, once); the CLI says so before it waits."""
+    from pathlib import Path
+
+    if not K.AVAILABLE:
+        return True  # nothing compiles
+    here = Path(__file__).resolve().parent
+    env = os.environ.get("NUMBA_CACHE_DIR")  # numba then caches there instead
+    roots = [Path(env)] if env else [here / "__pycache__"]
+    wanted = ("kernels.step_kernel-", "simloop.run_chunk-")
+    for root in roots:
+        if root.is_dir():
+            names = [p.name for p in root.rglob("*.nbi")]
+            if all(any(n.startswith(w) for n in names) for w in wanted):
+                return True
+    return False
 
 
 def make_fast_step(ctrl: Any) -> FastStep | None:
