@@ -13,7 +13,7 @@ import types
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from .api import compile_spec, load_spec, loads_spec, simulate_spec
+    from .api import compile_spec, load_any_spec, load_spec, loads_spec, simulate_spec
     from .batch import BatchStep, simulate_many, step_batch
     from .controller import CONTROLLER_KINDS, Controller, StepResult
     from .errors import GeocbfError, SolverError, SpecError, StateError, UsageError
@@ -29,6 +29,7 @@ if TYPE_CHECKING:
 # costs milliseconds, not the seconds of numpy, scipy, pydantic and the kernels.
 _EXPORTS = {
     "compile_spec": "api",
+    "load_any_spec": "api",
     "load_spec": "api",
     "loads_spec": "api",
     "simulate_spec": "api",
@@ -114,6 +115,7 @@ __all__ = [
     "VerifyReport",
     "compile_spec",
     "evaluate_rows",
+    "load_any_spec",
     "load_spec",
     "loads_spec",
     "simulate",

@@ -15,7 +15,14 @@ from .spec import Spec
 from .spec import load_spec as _load_spec
 from .spec import parse_spec_text as _parse_spec_text
 
-__all__ = ["compile_spec", "load_spec", "loads_spec", "simulate_spec"]
+__all__ = [
+    "compile_spec",
+    "load_any_spec",
+    "load_spec",
+    "loads_spec",
+    "simulate_product_spec",
+    "simulate_spec",
+]
 
 
 def _feasibility_problems(spec: Spec) -> list[tuple[str, str]]:
@@ -66,6 +73,22 @@ def loads_spec(text: str, source: str = "<string>") -> Spec:
     return _parse_spec_text(text, source=source, validators=_VALIDATORS)
 
 
+def load_any_spec(path: str | Path) -> Any:
+    """Load a spec file of either form: a :class:`~geocbf_spec.spec.product.ProductSpec` when
+    ``system.manifold`` is a product form (``product``, ``SE3``), else a :class:`Spec` as
+    :func:`load_spec` (every check). The spec layer tells the forms apart
+    (:func:`geocbf_spec.spec.loader.is_product_data`); the file is read once."""
+    from .spec.loader import is_product_data, parse_yaml, path_text, read_spec_bytes
+    from .spec.product import loads_product_spec
+
+    raw = read_spec_bytes(path)
+    source = path_text(path)
+    data, _ = parse_yaml(raw, source=source)
+    if is_product_data(data):
+        return loads_product_spec(raw, source)
+    return _parse_spec_text(raw, source=source, validators=_VALIDATORS)
+
+
 def compile_spec(spec: Spec, *, kind: str | None = None, backend: str | None = None) -> Controller:
     """Build the controller of ``spec`` once (immutable; the per-step path never re-validates).
 
@@ -97,6 +120,42 @@ def compile_spec(spec: Spec, *, kind: str | None = None, backend: str | None = N
         fallback=spec.qp.fallback,
         backend=backend or spec.qp.backend,
         spec=spec,
+    )
+
+
+def simulate_product_spec(
+    spec: Any,
+    *,
+    kind: str | None = None,
+    t_final: float | None = None,
+    dt: float | None = None,
+    record_every: int = 1,
+    progress: Any = None,
+    max_steps: int | None = None,
+) -> SimResult:
+    """:func:`simulate_spec` for a :class:`~geocbf_spec.spec.product.ProductSpec`: built by
+    :func:`geocbf_spec.products.build_product` (``kind`` overrides ``controller.kind``)."""
+    from .products import build_product
+    from .spec.product import ProductSpec
+
+    if not isinstance(spec, ProductSpec):
+        raise UsageError(
+            "simulate_product_spec: spec: expected a ProductSpec (from load_product_spec or "
+            f"load_any_spec), got {type(spec).__name__}"
+        )
+    ctrl, q0, v0 = build_product(spec, kind=kind)
+    sim = spec.simulation
+    return simulate(
+        ctrl,
+        t_final=t_final if t_final is not None else sim.t_final,
+        dt=dt if dt is not None else sim.dt,
+        q0=q0,
+        v0=v0,
+        control_period=sim.control_period,
+        project=sim.project,
+        record_every=record_every,
+        progress=progress,
+        max_steps=max_steps,
     )
 
 

@@ -61,10 +61,15 @@ def _fmt(x: Any) -> str:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from . import compile_spec, load_spec
+    from . import compile_spec, load_any_spec
     from .build import initial_state
+    from .spec.product import ProductSpec
 
-    spec = load_spec(args.spec)
+    spec = load_any_spec(args.spec)
+    if isinstance(spec, ProductSpec):  # the spec layer told the forms apart
+        from .cli_product import check_product
+
+        return check_product(args.spec, spec)
     ctrl = compile_spec(spec)
     q0, v0 = initial_state(spec)
     rows = ctrl.evaluate(0.0, q0, v0)
@@ -145,12 +150,16 @@ def _max_steps_option(api: Any, max_steps: int) -> dict[str, int]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from . import CONTROLLER_KINDS, load_spec
-    from .api import simulate_spec
+    from . import CONTROLLER_KINDS, load_any_spec
+    from .api import simulate_product_spec, simulate_spec
     from .build import input_bounds
     from .io import write_json, write_npz
+    from .products import product_input_bounds
+    from .spec.product import ProductSpec
 
-    spec = load_spec(args.spec)
+    spec = load_any_spec(args.spec)
+    product = isinstance(spec, ProductSpec)  # the spec layer told the forms apart
+    bounds = (product_input_bounds if product else input_bounds)(spec)
     kinds: list[str] = []
     for k in args.controller or [spec.controller.kind]:
         for part in k.split(","):
@@ -198,6 +207,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"(more than {MAX_RECORDS:.3g}, several GB); pass --record-every {every} or more"
         )
     animate = args.animate or args.animate_speed is not None
+    if animate and product:
+        raise UsageError("--animate: product specs are not animated yet; drop --animate")
     if animate:  # a bad --animate-speed is refused before anything runs
         from .animate import plan_frames
 
@@ -226,7 +237,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                     f"simulate {k}: {n_steps} steps (dt = {dt:g} s to t = {t_final:g} s)",
                     file=sys.stderr,
                 )
-            r = simulate_spec(
+            r = (simulate_product_spec if product else simulate_spec)(
                 spec,
                 kind=k,
                 t_final=args.t_final,
@@ -251,21 +262,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 q_ref=r.q_ref,
                 solve_time=r.solve_time,
             )
-            summary = r.summary(
-                jump_threshold=spec.simulation.jump_threshold, input_bounds=input_bounds(spec)
-            )
+            summary = r.summary(jump_threshold=spec.simulation.jump_threshold, input_bounds=bounds)
             summary["spec"] = str(args.spec)
-            if not args.no_plots:
+            if not args.no_plots and not product:
                 from .plots import plot_all
 
-                summary["plots"] = [str(p.name) for p in plot_all([r], d, spec, input_bounds(spec))]
+                summary["plots"] = [str(p.name) for p in plot_all([r], d, spec, bounds)]
             write_json(d / "summary.json", summary)
             runs.append((r, summary))
         if len(kinds) > 1:
-            if not args.no_plots:
+            if not args.no_plots and not product:
                 from .plots import plot_all
 
-                plot_all([r for r, _ in runs], base, spec, input_bounds(spec))
+                plot_all([r for r, _ in runs], base, spec, bounds)
             write_json(base / "comparison.json", [s for _, s in runs])
         anim = None
         if animate:
@@ -314,6 +323,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from .animate import animation_note
 
         print(f"animation {for_terminal(out / anim.name)} ({animation_note(out / anim.name)})")
+    if product and not args.no_plots:
+        print(
+            "plots     skipped: the plots do not draw product systems yet (data in trajectory.npz)"
+        )
     print(f"report    {for_terminal(out / INDEX)} (one self-contained page)")
     return EXIT_OK
 

@@ -46,7 +46,9 @@ from .tolerances import DEFAULT
 
 __all__ = [
     "block_weight",
+    "build_product",
     "constraint_set",
+    "product_input_bounds",
     "product_reference",
     "stack_bounds",
 ]
@@ -169,7 +171,7 @@ def reference_sample(man: ProductManifold, samples: Sequence[Reference]) -> Refe
 
 
 # ---------------------------------------------------------------------------------- the spec form
-def build_product(spec: Any) -> tuple[Any, Array, Array]:
+def build_product(spec: Any, kind: str | None = None) -> tuple[Any, Array, Array]:
     """``(controller, q0, v0)`` of a validated :class:`~geocbf_spec.spec.product.ProductSpec`.
 
     The bodies' manifolds come from the manifold registry (R3, S2, SO3) or are :class:`SE3`;
@@ -178,6 +180,7 @@ def build_product(spec: Any) -> tuple[Any, Array, Array]:
     becomes :class:`~geocbf_spec.shapes.product.Separation`. The initial state is checked to be
     on the manifold and in the interior of the safe set (Prop. 2 (i)) and the CLF positive
     (``c1 > 0``); a :class:`~geocbf_spec.errors.SpecError` names the key path otherwise.
+    ``kind`` overrides ``controller.kind`` (one of ``CONTROLLER_KINDS``).
     """
     from .controller import Controller
     from .errors import SpecError
@@ -329,7 +332,7 @@ def build_product(spec: Any) -> tuple[Any, Array, Array]:
         cs,
         clf,
         ref,
-        kind=spec.controller.kind,
+        kind=spec.controller.kind if kind is None else kind,
         kp=spec.controller.kp,
         kd=spec.controller.kd,
         H=H,
@@ -339,3 +342,12 @@ def build_product(spec: Any) -> tuple[Any, Array, Array]:
         backend=qp.backend,
     )
     return ctrl, q0, v0
+
+
+def product_input_bounds(spec: Any) -> tuple[Array, Array] | None:
+    """The stacked ``(u_min, u_max)`` of a ProductSpec's ``qp.input_bounds`` (body order), or
+    None; the box :func:`build_product` gives the controller."""
+    if spec.qp.input_bounds is None:
+        return None
+    bounds = build_product(spec)[0].bounds
+    return None if bounds is None else (np.asarray(bounds[0]), np.asarray(bounds[1]))

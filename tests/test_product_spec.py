@@ -173,19 +173,11 @@ def test_product_models_are_pure_frozen_data_with_described_fields():
     ], missing
 
 
-def test_load_spec_and_the_cli_point_product_specs_to_their_loader():
-    import subprocess
-    import sys
-
+def test_load_spec_points_product_specs_to_their_loader():
     import geocbf_spec as gc
 
     with pytest.raises(SpecError, match=r"'SE3' is a product system .*load_product_spec"):
         gc.load_spec(SPECS / "se3_docking.yaml")
-    out = subprocess.run(
-        [sys.executable, "-m", "geocbf_spec.cli", "check", str(SPECS / "team_swap_8.yaml")],
-        cwd=ROOT,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
-        capture_output=True,
-        text=True,
-    )
-    assert out.returncode == 2 and "'product' is a product system" in out.stderr, out.stderr
+    # the command line reads both forms (tests/test_product_cli.py)
+    assert type(gc.load_any_spec(SPECS / "se3_docking.yaml")).__name__ == "ProductSpec"
+    assert type(gc.load_any_spec(ROOT / "specs" / "paper_fig2_point_mass.yaml")).__name__ == "Spec"

@@ -714,10 +714,17 @@ PRODUCT_MANIFOLDS = ("SE3", "product")
 """``system.manifold`` values of the product spec form (:mod:`geocbf_spec.spec.product`)."""
 
 
-def _validate(data: Any, lines: LineMap, source: str, validators: Iterable[Validator]) -> Spec:
+def is_product_data(data: Any) -> bool:
+    """Whether parsed spec data is of the product form (``system.manifold`` in
+    :data:`PRODUCT_MANIFOLDS`): the one place that tells the two spec forms apart."""
     system = data.get("system") if isinstance(data, dict) else None
     m = system.get("manifold") if isinstance(system, dict) else None
-    if isinstance(m, str) and m in PRODUCT_MANIFOLDS:
+    return isinstance(m, str) and m in PRODUCT_MANIFOLDS
+
+
+def _validate(data: Any, lines: LineMap, source: str, validators: Iterable[Validator]) -> Spec:
+    if is_product_data(data):
+        m = data["system"]["manifold"]
         _raise(
             [
                 {
@@ -725,8 +732,8 @@ def _validate(data: Any, lines: LineMap, source: str, validators: Iterable[Valid
                     "line": _line_of(("system", "manifold"), lines),
                     "message": f"{m!r} is a product system (MATH.md 9): read the spec with "
                     "geocbf_spec.spec.product.load_product_spec and build it with "
-                    "geocbf_spec.products.build_product (the command line and verify do not run "
-                    "product specs yet)",
+                    "geocbf_spec.products.build_product, or use geocbf_spec.load_any_spec (the "
+                    "command line reads both forms)",
                 }
             ],
             source,
