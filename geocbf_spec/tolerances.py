@@ -94,3 +94,8 @@ CERTIFY_BATCH = 4096
 """Cells evaluated per vectorised batch (bounds the working memory)."""
 CERTIFY_LARGEST = 5
 """Largest undecided cells listed in an INCONCLUSIVE certificate."""
+
+PRODUCT_VERIFY_PAD = 1.0
+"""Metres added on every side of the box around the free bodies' initial and reference positions
+that ``geocbf verify`` samples the positions of a product in (a product spec has no
+``verification.position_bounds``)."""

@@ -92,3 +92,52 @@ def test_simulate_refuses_animating_a_product(tmp_path):
     )
     assert out.returncode == 2 and "--animate" in out.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_verify_a_product_spec_is_never_a_pass_on_sampling_alone(tmp_path):
+    rep_path = tmp_path / "rep.json"
+    out = _cli(
+        "verify", str(SPECS / "team_swap_8.yaml"), "--samples", "2000", "--json", str(rep_path)
+    )
+    assert out.returncode == 3, out.stderr  # INCONCLUSIVE
+    assert "verdict      INCONCLUSIVE" in out.stdout and "PASS" not in out.stdout
+    rep = json.loads(rep_path.read_text())
+    f = rep["feasibility"]
+    assert rep["verdict"] == "INCONCLUSIVE" and f["drawn"] == 2000
+    assert 0 < f["samples"] < 2000 and f["infeasible"] == 0 and f["min_margin"] > 0
+    assert "certify" in rep["not_run"]
+
+
+def test_verify_an_se3_spec_fails_with_certified_counterexamples(tmp_path):
+    from geocbf_spec.compiler.feasibility import hard_rows_feasibility
+    from geocbf_spec.products import build_product
+    from geocbf_spec.rows import evaluate_rows
+    from geocbf_spec.spec.product import load_product_spec
+
+    rep_path = tmp_path / "rep.json"
+    out = _cli(
+        "verify", str(SPECS / "se3_docking.yaml"), "--samples", "2000", "--json", str(rep_path)
+    )
+    assert out.returncode == 1, out.stderr  # FAIL
+    assert "verdict      FAIL" in out.stdout and "counterexample margin" in out.stdout
+    rep = json.loads(rep_path.read_text())
+    cexs = rep["feasibility"]["counterexamples"]
+    assert rep["verdict"] == "FAIL" and cexs and rep["feasibility"]["infeasible"] >= len(cexs)
+    ctrl, _, _ = build_product(load_product_spec(SPECS / "se3_docking.yaml"))
+    man, cs = ctrl.manifold, ctrl.constraints
+    for c in cexs:  # each one: in C, on SE3, and no input in the box satisfies every hard row
+        q, v = man.stack(
+            (c["q"]["position"], c["q"]["attitude"]), (c["v"]["position"], c["v"]["attitude"])
+        )
+        rows = evaluate_rows(man, cs, ctrl.clf, q, v, ctrl.reference(c["t"]), c["t"])
+        assert np.all(rows.g >= 0) and np.all(rows.h >= 0) and man.residual(q, v) < 1e-9
+        ok, _ = hard_rows_feasibility(rows.phi0, rows.phi1 + cs.mu * rows.h**3, ctrl.bounds)
+        assert ok is False
+
+
+def test_verify_refuses_what_products_do_not_support_yet(tmp_path):
+    for extra in (["--certify"], ["--out", str(tmp_path / "o")], ["--workers", "2"]):
+        out = _cli("verify", str(SPECS / "team_swap_8.yaml"), "--samples", "10", *extra)
+        assert out.returncode == 2, (extra, out.stderr)
+        assert out.stderr.startswith("error: ") and out.stderr.count("\n") == 1, out.stderr
+        assert "product" in out.stderr and extra[0] in out.stderr

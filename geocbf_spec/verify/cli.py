@@ -160,7 +160,7 @@ def _progress(label: str) -> Any:
 
 def _load(target: str) -> tuple[Any, Any, str]:
     """``(campaign or None, spec, source)``."""
-    from ..api import load_spec
+    from ..api import load_any_spec
     from ..spec import parse_yaml
     from .campaign import is_campaign, load_campaign, read_input
 
@@ -169,7 +169,7 @@ def _load(target: str) -> tuple[Any, Any, str]:
     if is_campaign(data):
         camp, spec, source = load_campaign(p, data)
         return camp, spec, source
-    return None, load_spec(p), target
+    return None, load_any_spec(p), target  # a ProductSpec for a product or SE3 spec
 
 
 def parse_replay(text: str) -> dict[str, Any]:
@@ -371,6 +371,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if args.scheduler is not None and args.workers > 1:
         raise UsageError("--scheduler and --workers: give one (the cluster has its own workers)")
     camp, spec, source = _load(args.target)
+    from ..spec.product import ProductSpec
+
+    if isinstance(spec, ProductSpec):  # sampled feasibility only, for now
+        from .product import product_verify_command
+
+        return product_verify_command(args, spec, json_path)
     if args.replay is not None:
         out = replay_state(spec, parse_replay(args.replay))
         from ..textsafe import for_terminal

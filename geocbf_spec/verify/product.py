@@ -136,3 +136,132 @@ def sample_feasibility(
             }
         )
     return ProductFeasibility(n, int(idx.size), int(bad.size), float(m.min()), cex)
+
+
+# ---------------------------------------------------------------------------------- command line
+def _free_positions(man: ProductManifold, q: Any) -> list[np.ndarray]:
+    """The R3 positions of the unbounded bodies (R3 bodies, SE3 positions) at the point ``q``."""
+    own = man.position_part()
+    parts = [own] if own is not None else [man.body_position(j) for j in range(man.size)]
+    x = np.asarray(q, dtype=float).reshape(-1)
+    return [scale * x[off : off + 3] for off, scale, free in filter(None, parts) if free]
+
+
+def position_box(ctrl: Any, q0: Any, pad: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The box around the free bodies' initial and reference (t = 0) positions, ``pad`` on every
+    side; None when no body is unbounded."""
+    pts = _free_positions(ctrl.manifold, q0) + _free_positions(ctrl.manifold, ctrl.reference(0.0).p)
+    if not pts:
+        return None
+    p = np.stack(pts)
+    return p.min(axis=0) - pad, p.max(axis=0) + pad
+
+
+UNSUPPORTED = ("replay", "sweep", "certify", "scheduler", "out")
+"""``geocbf verify`` options that product specs do not support yet (refused in one line)."""
+
+
+def verify_product_spec(
+    spec: Any, *, samples: int | None = None, seed: int | None = None
+) -> dict[str, Any]:
+    """``geocbf verify`` of a :class:`~geocbf_spec.spec.product.ProductSpec`: the sampled QP
+    feasibility check (:func:`sample_feasibility`) only, with an honest verdict.
+
+    States are drawn as :func:`sample_feasibility` draws them, the free positions in
+    :func:`position_box` (:data:`~geocbf_spec.tolerances.PRODUCT_VERIFY_PAD`), velocities of
+    ``verification.velocity_bound``'s default, ``u`` in the controller's input box (else
+    ``|u_j| <=`` the default ``verification.input_bound``). The verdict is ``FAIL`` when a
+    sampled state has no feasible input (counterexamples listed), else ``INCONCLUSIVE``:
+    sampling alone proves nothing, and the other checks of ``geocbf verify`` (singular set D,
+    Lipschitz audit, certification) do not run on products yet.
+    """
+    from ..products import build_product
+    from ..spec.models import Verification
+    from ..tolerances import PRODUCT_VERIFY_PAD
+
+    ctrl, q0, _ = build_product(spec)
+    d = Verification()
+    n = d.samples if samples is None else int(samples)
+    s = d.seed if seed is None else int(seed)
+    box = position_box(ctrl, q0, PRODUCT_VERIFY_PAD)
+    res = sample_feasibility(
+        ctrl,
+        n,
+        velocity_bound=d.velocity_bound,
+        position_box=box,
+        input_bound=d.input_bound,
+        t_final=spec.simulation.t_final,
+        seed=s,
+    )
+    verdict = "FAIL" if res.infeasible else "INCONCLUSIVE"
+    why = (
+        f"{res.infeasible} of {res.samples} sampled states of the safe set have no input in the "
+        "box satisfying every hard CBF row"
+        if res.infeasible
+        else f"no counterexample in {res.samples} sampled states of the safe set ({res.drawn} "
+        "drawn); sampling does not prove feasibility, and the singular set, Lipschitz and "
+        "--certify checks do not run on products yet"
+    )
+    return {
+        "verdict": verdict,
+        "reason": why,
+        "spec_name": spec.name,
+        "checks": {"feasibility": verdict},
+        "feasibility": {
+            "method": "sampling (geocbf_spec.verify.product.sample_feasibility)",
+            "drawn": res.drawn,
+            "samples": res.samples,
+            "infeasible": res.infeasible,
+            "min_margin": res.min_margin,
+            "seed": s,
+            "velocity_bound": d.velocity_bound,
+            "position_box": None if box is None else [box[0].tolist(), box[1].tolist()],
+            "input_bounds": "controller" if ctrl.bounds is not None else d.input_bound,
+            "counterexamples": res.counterexamples,
+        },
+        "not_run": ["singular_set", "lipschitz", "falsification", "certify"],
+    }
+
+
+def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
+    """``geocbf verify SPEC`` on a product spec: refuses the options products do not support
+    yet (one line each), runs :func:`verify_product_spec`, prints the verdict and exits 1
+    (FAIL) or 3 (INCONCLUSIVE)."""
+    import sys
+
+    from ..textsafe import for_terminal
+
+    for opt in UNSUPPORTED:
+        if getattr(args, opt, None):
+            raise UsageError(
+                f"--{opt}: not supported on product specs yet (verify runs the sampled "
+                f"feasibility check only); drop --{opt}"
+            )
+    if getattr(args, "workers", 1) != 1:
+        raise UsageError("--workers: product specs are verified in one process; drop --workers")
+    if getattr(args, "falsify_evaluations", None):
+        raise UsageError(
+            "--falsify-evaluations: falsification does not run on product specs yet; drop it"
+        )
+    if not getattr(args, "quiet", False):
+        print("verify: sampled feasibility on the product (the only check yet)", file=sys.stderr)
+    rep = verify_product_spec(spec, samples=args.samples, seed=args.seed)
+    f = rep["feasibility"]
+    print(f"verify {for_terminal(args.target)}: {for_terminal(repr(spec.name))}")
+    box = f["position_box"]
+    print(
+        f"feasibility  {rep['verdict']}: {f['samples']} of "
+        f"{f['drawn']} drawn states in the safe set, {f['infeasible']} infeasible, min margin "
+        f"{f['min_margin']:.4g} (seed {f['seed']}, |v| <= {f['velocity_bound']:g} per body"
+        + ("" if box is None else f", free positions in {box[0]}..{box[1]}")
+        + ")"
+    )
+    for c in f["counterexamples"]:
+        print(f"counterexample margin {c['margin']:.4g}: q {c['q']} v {c['v']} t {c['t']:g}")
+    print(f"not run      {', '.join(rep['not_run'])} (not supported on products yet)")
+    print(f"verdict      {rep['verdict']}: {rep['reason']}")
+    if json_path is not None:
+        from ..io import write_json
+
+        write_json(json_path, rep)
+    return 1 if rep["verdict"] == "FAIL" else 3
