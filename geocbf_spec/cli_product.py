@@ -67,4 +67,21 @@ def check_product(spec_path: Any, spec: Any) -> int:
                 f"{for_terminal(cs.describe(i))}"
             )
     print("initial state is in the interior of the safe set (Prop. 2 (i)): every g >= 0, h > 0")
+    if cs.size:
+        from .compiler.feasibility import hard_rows_feasibility
+        from .errors import SpecError
+
+        ok, detail = hard_rows_feasibility(
+            rows.phi0, rows.phi1 + cs.mu * rows.h**3, bounds, input_dim=man.input_dim
+        )
+        if ok is False:  # as load_spec refuses a single-body spec (geocbf_spec.api)
+            raise SpecError(
+                "constraints: the constraints are incompatible at the initial state: no input "
+                f"satisfies every CBF row phi0_i.u + phi1_i + mu_i h_i^3 >= 0 ({detail}), so "
+                "the QP is infeasible at t = 0; widen the input bounds, move the initial state "
+                "or change gamma / mu",
+                path="constraints",
+            )
+        state = "feasible" if ok else f"undecided ({detail})"
+        print(f"QP        the hard rows at the initial state: {state}")
     return 0

@@ -141,3 +141,36 @@ def test_verify_refuses_what_products_do_not_support_yet(tmp_path):
         assert out.returncode == 2, (extra, out.stderr)
         assert out.stderr.startswith("error: ") and out.stderr.count("\n") == 1, out.stderr
         assert "product" in out.stderr and extra[0] in out.stderr
+
+
+TWO = """
+name: two
+system:
+  manifold: product
+  bodies:
+    - {name: a, manifold: R3, mass: 1.0}
+    - {name: b, manifold: R3, mass: 1.0}
+reference:
+  a: {kind: constant, point: [-1.0, 0.0, 0.0]}
+  b: {kind: constant, point: [2.0, 0.0, 0.0]}
+initial:
+  a: {q: [0.0, 0.0, 0.0], v: [1.0, 0.0, 0.0]}
+  b: {q: [1.0, 0.0, 0.0]}
+constraints:
+  - {name: apart, shape: separation, bodies: all, distance: 0.5, gamma: 4.0, mu: 1.0}
+clf: {alpha: 4.0, eps: 1.0, eta: 1.0}
+qp: {input_bounds: {max_abs: MAXABS}}
+"""
+
+
+def test_check_refuses_a_product_whose_qp_is_infeasible_at_the_initial_state(tmp_path):
+    """a runs at b at 1 m/s: g = 0.375, h = 4 g - 1 = 0.5 > 0, and the row asks
+    u_ax - u_bx <= -3 + 0.125 = -2.875, out of reach of |u_j| <= 0.01 but not of 5."""
+    bad, good = tmp_path / "bad.yaml", tmp_path / "good.yaml"
+    bad.write_text(TWO.replace("MAXABS", "0.01"))
+    good.write_text(TWO.replace("MAXABS", "5.0"))
+    out = _cli("check", str(bad))
+    assert out.returncode == 2 and "incompatible at the initial state" in out.stderr, out.stderr
+    out = _cli("check", str(good))
+    assert out.returncode == 0, out.stderr
+    assert "hard rows at the initial state: feasible" in out.stdout

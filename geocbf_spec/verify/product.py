@@ -199,8 +199,8 @@ def verify_product_spec(
         "box satisfying every hard CBF row"
         if res.infeasible
         else f"no counterexample in {res.samples} sampled states of the safe set ({res.drawn} "
-        "drawn); sampling does not prove feasibility, and the singular set, Lipschitz and "
-        "--certify checks do not run on products yet"
+        "drawn); sampling does not prove feasibility, and the singular set, Lipschitz, "
+        "falsification and --certify checks do not run on products yet"
     )
     return {
         "verdict": verdict,
