@@ -433,7 +433,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_verify_parser(sub)
     add_testgen_parser(sub)
+
+    s = sub.add_parser("completion", help="print a shell completion script (bash)")
+    s.add_argument("shell", choices=["bash"], help="the shell (zsh: use bashcompinit)")
+    s.set_defaults(func=cmd_completion)
     return p
+
+
+def cmd_completion(args: argparse.Namespace) -> int:
+    from .completion import bash_script
+
+    sys.stdout.write(bash_script(build_parser()))
+    return EXIT_OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:
