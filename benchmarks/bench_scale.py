@@ -34,8 +34,9 @@ measure contention, not scaling: with no free core, 2 processes or 2 Dask worker
        fitted exponent 0.993 (local 0.965, 1.020): linear
     3. batched vs per-state loop  R3 186899/s vs 2331/s (80x), S2 222010/s vs 1849/s (120x),
                                   SO3 64566/s vs 747/s (86x)   (target >= 20x)
-    4. simulate_many (64 runs, 2 s, dt 1e-2): 5.5 s vs 38.4 s for the loop (7.0x), max
-       difference of the final tracking error 0.0
+    4. simulate_many (64 runs, 2 s, dt 1e-2), an early release: 5.5 s vs 38.4 s for the loop
+       (7.0x), max difference of the final tracking error 0.0 (now one compiled simulate per
+       state: on a par with the loop)
 """
 
 from __future__ import annotations

@@ -384,7 +384,7 @@ _LOOP_CALLS = {n: getattr(Controller, n) for n in ("step", "acceleration", "refe
 """What the Python loop calls, as shipped (a subclass or a patch replacing one: that loop)."""
 
 
-def _compiled_loop(ctrl: Controller, project: bool) -> Any:
+def compiled_loop_for(ctrl: Controller, project: bool) -> Any:
     """The compiled loop for this run (``Controller.compiled_loop``), or None: re-projection
     (``project``) and a subclass or patch replacing what the loop below calls run that loop."""
     cls = type(ctrl)
@@ -571,7 +571,7 @@ def simulate(
 
     # The compiled loop (geocbf_spec.fast.simloop) runs the steps it can conclude exactly as
     # below; a step it hands back (a stop, a point of D, a solve it does not accept) runs here.
-    loop = _compiled_loop(ctrl, project)
+    loop = compiled_loop_for(ctrl, project)
     parts: list[dict[str, np.ndarray]] = []  # the compiled chunks' records, in order
     if loop is not None:
         from .fast import simloop

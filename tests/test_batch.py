@@ -161,3 +161,31 @@ def test_a_diverging_trajectory_is_frozen_and_flagged():
     # a non-finite initial velocity is rejected up front instead
     with pytest.raises(StateError):
         simulate_many(calm, 0.5, 1e-2, Q, np.where(np.arange(3)[:, None] == 1, np.inf, V))
+
+
+@pytest.mark.parametrize("kind", ["clf_cbf_qp", "safety_filter", "geometric_pd"])
+def test_simulate_many_runs_the_compiled_loop_of_simulate(base, kind, monkeypatch):
+    """With a compiled loop, simulate_many is one simulate per state (12x the numpy batch):
+    its figures are simulate's exactly, and the numpy batch step is never called."""
+    import geocbf_spec.batch as B
+
+    ctrl = base.replace(kind=kind)
+    assert ctrl.compiled_loop() is not None
+    Q, V = _initials(ctrl, 3)
+
+    def no_batch(*a, **k):
+        raise AssertionError("the numpy batch ran")
+
+    monkeypatch.setattr(B, "step_batch", no_batch)
+    for hold in (None, 0.05):
+        res = simulate_many(ctrl, 0.5, 1e-2, Q, V, control_period=hold)
+        for i in range(3):
+            r = gc.simulate(ctrl, t_final=0.5, dt=1e-2, q0=Q[i], v0=V[i], control_period=hold)
+            s = r.summary()
+            assert res.min_g[i].tolist() == list(s["min_g"])
+            assert res.min_h[i].tolist() == list(s["min_h"])
+            assert res.final_tracking_error[i] == s["final_tracking_error"]
+            assert res.max_manifold_error[i] == s["max_manifold_error"]
+            assert res.infeasible_steps[i] == s["infeasible_steps"]
+            assert res.steps[i] == s["steps"] and res.stop_reason[i] == s["stop_reason"]
+            assert np.array_equal(res.q_final[i], r.q[-1]) and res.t_stop[i] == r.t[-1]

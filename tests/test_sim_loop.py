@@ -23,7 +23,7 @@ from geocbf_spec.fast import kernels as K
 from geocbf_spec.fast import simloop
 from geocbf_spec.manifolds import R3, S2, SO3
 from geocbf_spec.reference import ReferenceTrajectory
-from geocbf_spec.simulate import _compiled_loop
+from geocbf_spec.simulate import compiled_loop_for
 from geocbf_spec.tolerances import DEFAULT
 
 KINDS = ("clf_cbf_qp", "clf_qp", "safety_filter", "geometric_pd", "clf_min_norm")
@@ -167,8 +167,8 @@ def test_where_the_compiled_loop_does_not_apply():
 
     sub = Logged(**ctrl.config())
     assert sub.compiled_loop() is not None  # but simulate does not use it: step is overridden
-    assert _compiled_loop(sub, False) is None and _compiled_loop(ctrl, True) is None
-    assert _compiled_loop(ctrl, False) is not None
+    assert compiled_loop_for(sub, False) is None and compiled_loop_for(ctrl, True) is None
+    assert compiled_loop_for(ctrl, False) is not None
     kw = {"t_final": 0.05, "dt": 1e-3}
     _same(gc.simulate(sub, **kw), _pair(ctrl, **kw)[1], True)
 
