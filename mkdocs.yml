@@ -47,6 +47,7 @@ nav:
   - Home: index.md
   - Mathematics: math.md
   - Constraint shapes: shapes.md
+  - Verification: verification.md
   - Certified feasibility: certify.md
   - HTML report and animations: report.md
   - "Verify: falsification, sampling inside C, chatter": verify-falsify.md
@@ -65,6 +66,7 @@ nav:
       - Verify report: reference/verify-report.md
       - Compiled simulation loop: reference/compiled-loop.md
       - "Flags, warnings and input continuity": summary.md
+      - Backends and performance: performance.md
   - Python API:
       - api/index.md
       - Spec models: api/spec.md
