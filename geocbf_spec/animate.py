@@ -289,7 +289,7 @@ def _draw_frames(
 
     from .build import build_spec
     from .manifolds import entry as manifold_entry
-    from .plots import _DRAW, _draw_3d, _legend_outside, _pictures, literal
+    from .plots import _DRAW, _draw_3d, _legend_outside, _pictures, literal, set_scene_limits
 
     ent = manifold_entry(spec.system.manifold)
     built = build_spec(spec)
@@ -323,15 +323,7 @@ def _draw_frames(
         return new
 
     body = _Body(ax, ent, run)
-    if scene is not None:
-        ax.set_xlim(scene.lo[0], scene.hi[0])
-        ax.set_ylim(scene.lo[1], scene.hi[1])
-        ax.set_zlim(scene.lo[2], scene.hi[2])
-        ax.set_box_aspect(tuple(scene.hi - scene.lo))
-    else:
-        for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
-            setlim(-1.05, 1.05)
-        ax.set_box_aspect((1, 1, 1))
+    set_scene_limits(ax, scene)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")

@@ -145,6 +145,22 @@ def simulate_product_spec(
         )
     ctrl, q0, v0 = build_product(spec, kind=kind)
     sim = spec.simulation
+    return _simulate_with(ctrl, sim, q0, v0, t_final, dt, record_every, progress, max_steps)
+
+
+def _simulate_with(
+    ctrl: Any,
+    sim: Any,
+    q0: Any,
+    v0: Any,
+    t_final: float | None,
+    dt: float | None,
+    record_every: int,
+    progress: Any,
+    max_steps: int | None,
+) -> SimResult:
+    """:func:`simulate` with a spec's ``simulation`` settings, ``t_final`` and ``dt``
+    overridable (the one place both spec forms run their closed loop)."""
     return simulate(
         ctrl,
         t_final=t_final if t_final is not None else sim.t_final,
@@ -188,15 +204,4 @@ def simulate_spec(
     ctrl = compile_spec(spec, kind=kind)
     sim = spec.simulation
     q0, v0 = initial_state(spec)
-    return simulate(
-        ctrl,
-        t_final=t_final if t_final is not None else sim.t_final,
-        dt=dt if dt is not None else sim.dt,
-        q0=q0,
-        v0=v0,
-        control_period=sim.control_period,
-        project=sim.project,
-        record_every=record_every,
-        progress=progress,
-        max_steps=max_steps,
-    )
+    return _simulate_with(ctrl, sim, q0, v0, t_final, dt, record_every, progress, max_steps)

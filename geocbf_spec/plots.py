@@ -444,6 +444,19 @@ def _trace_handles(ax: Any, pic: Picture, runs: Sequence[SimResult]) -> list[Any
     return out
 
 
+def set_scene_limits(ax: Any, scene: _Scene | None) -> None:
+    """Equal-aspect 3-D limits: the scene's box, or the unit sphere's where there is none."""
+    if scene is not None:
+        ax.set_xlim(scene.lo[0], scene.hi[0])
+        ax.set_ylim(scene.lo[1], scene.hi[1])
+        ax.set_zlim(scene.lo[2], scene.hi[2])
+        ax.set_box_aspect(tuple(scene.hi - scene.lo))
+    else:
+        for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+            setlim(-1.05, 1.05)
+        ax.set_box_aspect((1, 1, 1))
+
+
 def _draw_3d(
     ax: Any,
     pic: Picture,
@@ -679,15 +692,7 @@ def plot_motion_3d(
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")
-    if scene is not None:
-        ax.set_xlim(scene.lo[0], scene.hi[0])
-        ax.set_ylim(scene.lo[1], scene.hi[1])
-        ax.set_zlim(scene.lo[2], scene.hi[2])
-        ax.set_box_aspect(tuple(scene.hi - scene.lo))
-    else:
-        for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
-            setlim(-1.05, 1.05)
-        ax.set_box_aspect((1, 1, 1))
+    set_scene_limits(ax, scene)
     ax.set_title("motion and constraints", fontsize=10)
     _legend_outside(ax, handles + shape_handles)
     if flat:

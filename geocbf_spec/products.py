@@ -31,7 +31,7 @@ from per-body mappings (an SE3 entry is ``(position, attitude)`` / ``(velocity, 
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -54,29 +54,13 @@ __all__ = [
 ]
 
 
-def _by_body(man: ProductManifold, x: Any, what: str) -> list[Any]:
-    if isinstance(x, Mapping):
-        extra = [k for k in x if k not in man.body_names]
-        missing = [n for n in man.body_names if n not in x]
-        if extra or missing:
-            raise UsageError(
-                f"{what}: expected one entry per body ({', '.join(man.body_names)}); unknown "
-                f"{extra or 'none'}, missing {missing or 'none'}"
-            )
-        return [x[n] for n in man.body_names]
-    seq = list(x)
-    if len(seq) != man.size:
-        raise UsageError(f"{what}: expected {man.size} entries (one per body), got {len(seq)}")
-    return seq
-
-
 def product_reference(man: ProductManifold, refs: Any) -> ReferenceTrajectory:
     """The stacked reference of the bodies' references (a mapping ``body -> reference`` or a
     sequence in body order). A body that is itself a product (SE3) takes a
     :class:`ReferenceTrajectory` of its own, or a pair / mapping of its parts' references
     (``(position, attitude)``)."""
     parts: list[ReferenceTrajectory] = []
-    for j, r in enumerate(_by_body(man, refs, "reference")):
+    for j, r in enumerate(man.by_body(refs, "reference")):
         bm = man.body_manifolds[j]
         if isinstance(r, ReferenceTrajectory):
             parts.append(r)
@@ -141,10 +125,7 @@ def stack_bounds(man: ProductManifold, bounds: Any) -> tuple[Array, Array]:
     """``(u_min, u_max)`` of the stacked input from per-body bounds: each a ``max_abs`` number,
     a per-component ``max_abs`` vector or a pair ``(lower, upper)`` of the body's inputs."""
     los, his = zip(
-        *(
-            _body_box(man.body_manifolds[j], b)
-            for j, b in enumerate(_by_body(man, bounds, "bounds"))
-        ),
+        *(_body_box(man.body_manifolds[j], b) for j, b in enumerate(man.by_body(bounds, "bounds"))),
         strict=True,
     )
     return np.concatenate(los), np.concatenate(his)
@@ -154,7 +135,7 @@ def block_weight(man: ProductManifold, weights: Any) -> Array:
     """The block-diagonal QP weight ``H`` of per-body weights (each a positive number, a
     diagonal list or a square matrix of the body's input dimension)."""
     blocks = []
-    for j, w in enumerate(_by_body(man, weights, "H")):
+    for j, w in enumerate(man.by_body(weights, "H")):
         n = man.body_manifolds[j].input_dim
         a = np.asarray(w, dtype=float)
         blocks.append(a * np.eye(n) if a.ndim == 0 else (np.diag(a) if a.ndim == 1 else a))

@@ -256,9 +256,15 @@ PENDING_PUBLIC = {
     for name in ("_Scene", "_DRAW", "_draw_3d", "_legend_outside", "_pictures", "_COLORS",
                  "_SAFE", "_UNSAFE")
 }  # fmt: skip
+# argparse has no public accessor for a parser's actions; the completion script is generated
+# from them so that it never drifts from the parser
+STDLIB_PRIVATE = {
+    "geocbf_spec/completion.py: p._actions",
+    "geocbf_spec/completion.py: argparse._SubParsersAction",
+}
 
 
 def test_no_module_reads_another_modules_private_names():
     found = [x for p in sorted((ROOT / "geocbf_spec").rglob("*.py")) for x in
              _foreign_private_uses(p)]  # fmt: skip
-    assert [x for x in found if x not in PENDING_PUBLIC] == []
+    assert [x for x in found if x not in PENDING_PUBLIC | STDLIB_PRIVATE] == []

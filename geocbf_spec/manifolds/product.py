@@ -227,30 +227,32 @@ class ProductManifold(Manifold):
                 return man.join_vels([man.pack_vel(i, v) for i, v in enumerate(value)])
         return np.asarray(value, dtype=float)
 
+    def by_body(self, x: Any, what: str) -> list[Any]:
+        """``x`` (a mapping ``body -> value``, or a sequence in body order) as a list in body
+        order; a UsageError names unknown and missing bodies or a wrong count."""
+        if isinstance(x, Mapping):
+            extra = [k for k in x if k not in self.body_names]
+            missing = [n for n in self.body_names if n not in x]
+            if extra or missing:
+                raise UsageError(
+                    f"{what}: expected one entry per body ({', '.join(self.body_names)}); "
+                    f"unknown {extra or 'none'}, missing {missing or 'none'}"
+                )
+            return [x[n] for n in self.body_names]
+        seq = list(x)
+        if len(seq) != self.size:
+            raise UsageError(f"{what}: expected {self.size} entries (one per body), got {len(seq)}")
+        return seq
+
     def stack(self, q: Any, v: Any = None) -> Any:
         """Stacked state from per-body values: ``q`` a mapping ``body -> q_j`` (or a sequence in
         body order), ``v`` likewise (optional). An SE3 body's entries may be the pairs
         ``(position, attitude)`` / ``(velocity, omega)``. Returns ``q`` or ``(q, v)``."""
 
-        def by_body(x: Any, what: str) -> list[Any]:
-            if isinstance(x, Mapping):
-                extra = [k for k in x if k not in self.body_names]
-                missing = [n for n in self.body_names if n not in x]
-                if extra or missing:
-                    raise UsageError(
-                        f"{what}: expected one entry per body ({', '.join(self.body_names)}); "
-                        f"unknown {extra or 'none'}, missing {missing or 'none'}"
-                    )
-                return [x[n] for n in self.body_names]
-            seq = list(x)
-            if len(seq) != self.size:
-                raise UsageError(f"{what}: expected {self.size} entries (one per body)")
-            return seq
-
-        qs = self.join_points([self.pack_point(j, x) for j, x in enumerate(by_body(q, "q"))])
+        qs = self.join_points([self.pack_point(j, x) for j, x in enumerate(self.by_body(q, "q"))])
         if v is None:
             return qs
-        vs = self.join_vels([self.pack_vel(j, x) for j, x in enumerate(by_body(v, "v"))])
+        vs = self.join_vels([self.pack_vel(j, x) for j, x in enumerate(self.by_body(v, "v"))])
         return qs, vs
 
     def split(self, q: Array, v: Array | None = None) -> Any:
