@@ -272,15 +272,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             )
             summary = r.summary(jump_threshold=spec.simulation.jump_threshold, input_bounds=bounds)
             summary["spec"] = str(args.spec)
-            if not args.no_plots and not product:
-                from .plots import plot_all
+            if not args.no_plots:
+                if product:
+                    from .plots_product import plot_product_all as plot_all
+                else:
+                    from .plots import plot_all
 
                 summary["plots"] = [str(p.name) for p in plot_all([r], d, spec, bounds)]
             write_json(d / "summary.json", summary)
             runs.append((r, summary))
         if len(kinds) > 1:
-            if not args.no_plots and not product:
-                from .plots import plot_all
+            if not args.no_plots:
+                if product:
+                    from .plots_product import plot_product_all as plot_all
+                else:
+                    from .plots import plot_all
 
                 plot_all([r for r, _ in runs], base, spec, bounds)
             write_json(base / "comparison.json", [s for _, s in runs])
@@ -331,10 +337,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from .animate import animation_note
 
         print(f"animation {for_terminal(out / anim.name)} ({animation_note(out / anim.name)})")
-    if product and not args.no_plots:
-        print(
-            "plots     skipped: the plots do not draw product systems yet (data in trajectory.npz)"
-        )
     print(f"report    {for_terminal(out / INDEX)} (one self-contained page)")
     return EXIT_OK
 

@@ -67,7 +67,10 @@ def test_simulate_a_product_spec_writes_the_run_folder(tmp_path):
         "--quiet",
     )
     assert out.returncode == 0, out.stderr
-    assert "plots     skipped" in out.stdout
+    assert "plots     skipped" not in out.stdout  # the product plots are drawn (issue 14 item 4)
+    for d in (out_dir, out_dir / "geometric_pd", out_dir / "clf_cbf_qp"):
+        for png in ("timeseries.png", "motion3d.png"):
+            assert (d / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", d / png
     lines = out.stdout.splitlines()
     assert any(ln.startswith("geometric_pd") for ln in lines)
     assert any(ln.startswith("clf_cbf_qp   ") for ln in lines)

@@ -1,0 +1,202 @@
+"""The product-system figures (issue 14 item 4): geocbf_spec.plots_product and the CLI's
+product simulate path writing them."""
+
+from __future__ import annotations
+
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from geocbf_spec.lie import exp_so3
+from geocbf_spec.manifolds import R3, SO3
+from geocbf_spec.manifolds.product import SE3, ProductManifold
+from geocbf_spec.plots import literal
+from geocbf_spec.plots_product import (
+    FRAMES_PER_RUN,
+    plot_product_motion_3d,
+    plot_product_timeseries,
+)
+from geocbf_spec.products import constraint_set
+from geocbf_spec.shapes.product import Separation
+from geocbf_spec.simulate import SimResult
+
+ROOT = Path(__file__).resolve().parents[1]
+SPECS = ROOT / "specs" / "products"
+
+HOSTILE_BODY = "$\\oops{ <b>&"  # unbalanced mathtext: drawn as mathtext, it would not render
+HOSTILE_SEP = "keep $apart^{"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC
+    return struct.unpack(">II", data[16:24])
+
+
+def _team() -> tuple[ProductManifold, object]:
+    man = ProductManifold(
+        [
+            (HOSTILE_BODY, R3(1.0)),
+            ("sat", SE3(2.0, [1.0, 1.0, 1.0])),
+            ("wheel", SO3([1.0, 2.0, 3.0])),
+        ]
+    )
+    sep = Separation(man, [[HOSTILE_BODY, "sat"]], 0.5)
+    cs = constraint_set([([HOSTILE_SEP], sep, 1.0, 1.0)])
+    return man, cs
+
+
+def _run(man: ProductManifold, n: int = 61) -> SimResult:
+    t = np.linspace(0.0, 6.0, n)
+    a = np.stack([2.0 - t / 3, np.zeros(n), np.zeros(n)], axis=1)  # along x towards the origin
+    p = np.stack([np.cos(t), np.sin(t), 0.1 * t], axis=1)  # a helix
+    R = exp_so3(np.stack([np.zeros(n), np.zeros(n), 0.5 * t], axis=1))
+    W = exp_so3(np.stack([0.2 * t, np.zeros(n), np.zeros(n)], axis=1))
+    q = np.concatenate([a, p, R.reshape(n, 9), W.reshape(n, 9)], axis=1)
+    q_ref = np.tile(q[-1], (n, 1))
+    dist = np.linalg.norm(a - p, axis=1)
+    g = (0.5 * (dist**2 - 0.25))[:, None]
+    m = man.input_dim
+    u = np.sin(t)[:, None] * np.ones((n, m))
+    return SimResult(
+        controller="clf_cbf_qp",
+        t=t,
+        q=q,
+        v=np.zeros((n, m)),
+        u=u,
+        V=np.exp(-t),
+        g=g,
+        h=g.copy(),
+        status=np.array(["optimal"] * n),
+        delta=np.zeros(n),
+        tracking_error=np.asarray(man.distance(q, q_ref), dtype=float),
+        manifold_error=np.zeros(n),
+        solve_time=np.zeros(n),
+        q_ref=q_ref,
+        constraint_names=(HOSTILE_SEP,),
+    )
+
+
+def _legend_texts(ax) -> list[str]:
+    leg = ax.get_legend()
+    return [] if leg is None else [tx.get_text() for tx in leg.get_texts()]
+
+
+def test_timeseries_has_its_panels_units_and_draws_hostile_names_literally(tmp_path):
+    man, cs = _team()
+    r = _run(man)
+    bounds = (-0.8 * np.ones(man.input_dim), 0.8 * np.ones(man.input_dim))
+    path = tmp_path / "timeseries.png"
+    fig = plot_product_timeseries([r], path, man, cs, bounds, spec_name="$team")
+    w, h = _png_size(path)
+    assert 600 < w < 3000 and 600 < h < 4000
+    assert path.stat().st_size > 20_000
+    axes = fig.get_axes()
+    # tracking error, separation, min g, then the input groups: the R3 body, the SE3 body's
+    # force and torque, the SO3 body
+    assert len(axes) == 3 + 4
+    ax_e, ax_d, ax_g, *ax_u = axes
+    assert ax_e.get_yscale() == "log"
+    assert ax_e.get_ylim()[0] > 0  # the log axis starts at the data
+    assert ax_d.get_ylabel() == "min pairwise distance [m]"
+    assert "g_i" in ax_g.get_ylabel()
+    assert [ax.get_ylabel() for ax in ax_u] == ["u [N]", "u [N]", "u [N m]", "u [N m]"]
+    assert ax_u[1].get_title() == "sat.position: inputs [N]"
+    assert ax_u[2].get_title() == "sat.attitude: inputs [N m]"
+    # each body's tracking error, the hostile name as written ($ escaped: no mathtext)
+    assert _legend_texts(ax_e) == [literal(HOSTILE_BODY), "sat", "wheel"]
+    assert literal(HOSTILE_BODY) == HOSTILE_BODY.replace("$", r"\$")
+    assert _legend_texts(ax_d) == [literal(HOSTILE_SEP)]  # the spec's constraint name
+    # the separation distance is drawn, and the minimum pairwise distance is the data's
+    dist_line = ax_d.get_lines()[0]
+    expected = np.linalg.norm(r.q[:, 0:3] - r.q[:, 3:6], axis=1)
+    np.testing.assert_allclose(dist_line.get_ydata(), expected)
+    assert any(np.allclose(ln.get_ydata(), 0.5) for ln in ax_d.get_lines()[1:])
+    # bounds drawn on an input panel
+    assert any(np.allclose(ln.get_ydata(), -0.8) for ln in ax_u[0].get_lines())
+    assert fig._suptitle.get_text().startswith(r"\$team: ")
+
+
+def test_timeseries_per_body_error_is_each_bodys_distance(tmp_path):
+    man, cs = _team()
+    r = _run(man)
+    fig = plot_product_timeseries([r], tmp_path / "ts.png", man, cs)
+    lines = fig.get_axes()[0].get_lines()
+    for j, line in enumerate(lines):
+        bm = man.body_manifolds[j]
+        q = man.point_part(r.q, j)
+        qd = man.point_part(r.q_ref, j)
+        want = np.asarray(bm.distance(q, qd), dtype=float)
+        got = np.asarray(line.get_ydata(), dtype=float)
+        pos = want > 0
+        np.testing.assert_allclose(got[pos], want[pos])
+        assert np.isnan(got[~pos]).all()  # zeros are left out of the log axis, not clamped
+
+
+def test_motion3d_draws_positioned_bodies_equal_aspect_and_se3_frames(tmp_path):
+    man, _cs = _team()
+    r = _run(man)
+    path = tmp_path / "motion3d.png"
+    fig = plot_product_motion_3d([r], path, man, spec_name="x")
+    w, h = _png_size(path)
+    assert 400 < w < 3000 and 400 < h < 3000
+    (ax,) = fig.get_axes()
+    assert ax.name == "3d"
+    labels = _legend_texts(ax)
+    # the SO3 body has no position: not drawn; the others by name, then the frame key
+    assert labels[:2] == [literal(HOSTILE_BODY), "sat"]
+    assert "wheel" not in labels
+    assert {"frame: body x", "frame: body y", "frame: body z", "start", "end"} <= set(labels)
+    spans = [np.ptp(lim) for lim in (ax.get_xlim(), ax.get_ylim(), ax.get_zlim())]
+    np.testing.assert_allclose(spans, spans[0])  # equal aspect
+    # the legend sits outside the axes
+    assert ax.get_legend().get_bbox_to_anchor().x0 > ax.bbox.x1 - 1
+    # frames: three short segments each, along the helix of the SE3 body, starting on its path
+    segs = [ln for ln in ax.get_lines() if len(ln.get_data_3d()[0]) == 2]
+    assert len(segs) % 3 == 0 and 3 * 4 <= len(segs) <= 3 * (FRAMES_PER_RUN + 1)
+    helix = r.q[:, 3:6]
+    for ln in segs:
+        start = np.array([c[0] for c in ln.get_data_3d()])
+        assert np.min(np.linalg.norm(helix - start, axis=1)) < 1e-9
+    # the first frame is R(0) = I: its x axis points along world x
+    x0 = np.array([c for c in segs[0].get_data_3d()])
+    d = x0[:, 1] - x0[:, 0]
+    np.testing.assert_allclose(d / np.linalg.norm(d), [1.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_cli_simulate_of_an_se3_spec_writes_both_pngs(tmp_path):
+    out_dir = tmp_path / "run"
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "geocbf_spec.cli",
+            "simulate",
+            str(SPECS / "se3_docking.yaml"),
+            "--out",
+            str(out_dir),
+            "--t-final",
+            "0.5",
+            "--quiet",
+        ],
+        cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "MPLBACKEND": "Agg"},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "skipped" not in out.stdout
+    for png in ("timeseries.png", "motion3d.png"):
+        w, h = _png_size(out_dir / png)
+        assert w > 400 and h > 400
+    import json
+
+    assert json.loads((out_dir / "summary.json").read_text())["plots"] == [
+        "timeseries.png",
+        "motion3d.png",
+    ]
