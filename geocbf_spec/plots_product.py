@@ -65,7 +65,7 @@ def _bodies(man: Manifold) -> list[tuple[str, Manifold, slice, slice]]:
 def _palette(bodies: Sequence[tuple[str, Manifold, slice, slice]]) -> list[Any]:
     """One colour per body, the same in both figures; without red, green and blue when a rigid
     body's frame (drawn in those) is in the scene."""
-    cmap: Any = plt.get_cmap("tab10" if len(bodies) <= 7 else "tab20")  # a ListedColormap
+    cmap: Any = plt.get_cmap("tab10" if len(bodies) <= 10 else "tab20")  # a ListedColormap
     base = list(cmap.colors)
     if any(isinstance(bm, SE3) for _n, bm, _p, _u in bodies) and len(bodies) <= 7:
         base = [c for i, c in enumerate(base) if i not in (0, 2, 3)]
@@ -194,7 +194,9 @@ def _timeseries(
     n_u_rows = math.ceil(len(groups) / 2)
     height = 3.0 * n_top + 2.2 * n_u_rows
     fig = plt.figure(figsize=(14, height))
-    gs = fig.add_gridspec(n_top + n_u_rows, 2, hspace=0.55, wspace=0.45, top=1.0 - 0.8 / height)
+    gs = fig.add_gridspec(
+        n_top + n_u_rows, 2, hspace=0.55, wspace=0.45, top=1.0 - 1.0 / height, bottom=0.6 / height
+    )
     ax_e = fig.add_subplot(gs[0, :])
     ax_d = fig.add_subplot(gs[1, :], sharex=ax_e) if seps else None
     ax_g = fig.add_subplot(gs[n_top - 1, :], sharex=ax_e)
@@ -204,8 +206,10 @@ def _timeseries(
     low_g = np.inf
     for ri, r in enumerate(runs):
         ls = _STYLES[ri % len(_STYLES)]
-        ctl = literal(r.controller)
-        tag = f" ({ctl})" if len(runs) > 1 else ""
+
+        def first(name: str, ri: int = ri) -> str | None:
+            return None if ri else literal(name)  # colours name bodies; styles, controllers
+
         q = np.asarray(r.q, dtype=float).reshape(len(r.t), -1)
         qr = np.asarray(r.q_ref, dtype=float).reshape(len(r.t), -1)
         for b, (nm, bm, psl, _usl) in enumerate(bodies):
@@ -215,23 +219,21 @@ def _timeseries(
                 else np.asarray(bm.distance(_point(bm, q, psl), _point(bm, qr, psl)), float)
             )
             low.append(
-                _log_line(
-                    ax_e, r.t, err, ls=ls, color=colors[b % len(colors)], label=literal(nm) + tag
-                )
+                _log_line(ax_e, r.t, err, ls=ls, color=colors[b % len(colors)], label=first(nm))
             )
         if ax_d is not None:
             for si, (sname, shape, _idx) in enumerate(seps):
                 gap, _unit = shape.natural_distance(man, r.t, q)
                 dist = np.asarray(gap, dtype=float) + np.asarray(shape.distance)
                 c = colors[si % len(colors)]
-                ax_d.plot(r.t, dist.min(axis=-1), ls=ls, color=c, label=literal(sname) + tag)
+                ax_d.plot(r.t, dist.min(axis=-1), ls=ls, color=c, label=first(sname))
                 if ri == 0:
                     for d in np.unique(np.asarray(shape.distance)):
                         ax_d.axhline(float(d), color=c, lw=0.9, ls="--", alpha=0.8)
         g = np.asarray(r.g, dtype=float)
         if g.ndim == 2 and g.shape[1]:
             low_g = min(low_g, float(np.nanmin(g)))
-            ax_g.plot(r.t, g.min(axis=1), ls=ls, color="tab:blue", label=f"min g{tag}")
+            ax_g.plot(r.t, g.min(axis=1), ls=ls, color="tab:blue", label=None if ri else "min g")
         u = _inputs(r)
         for ax, (_lab, k, _unit, col) in zip(ax_us, groups, strict=True):
             for c in range(k):
@@ -242,8 +244,16 @@ def _timeseries(
                         ls=ls,
                         lw=1.0,
                         color=_AXIS_COLORS[c % 3] if k <= 3 else colors[c % len(colors)],
-                        label=f"u{c + 1}{tag}",
+                        label=None if ri else f"u{c + 1}",
                     )
+    if len(runs) > 1:  # one key entry per controller (its line style) on every panel
+        for key_ax in [ax_e, ax_d, ax_g, *ax_us[:1]]:
+            if key_ax is None:
+                continue
+            for ri, r in enumerate(runs):
+                key_ax.plot(
+                    [], [], ls=_STYLES[ri % len(_STYLES)], color="0.3", label=literal(r.controller)
+                )
     vals = [v for v in low if v is not None]
     if vals:
         ax_e.set_ylim(bottom=0.8 * min(vals))
@@ -260,6 +270,8 @@ def _timeseries(
     ax_g.axhline(0.0, color="r", lw=1.0)
     ax_g.set_ylabel("min_i g_i  (safe >= 0)")
     ax_g.set_title("the smallest constraint value over time", fontsize=9)
+    if len(runs) > 1:
+        _legend_outside(ax_g)
     ax_g.set_yscale("symlog", linthresh=G_LINEAR_RANGE)
     bottom, _top = ax_g.get_ylim()
     ax_g.set_ylim(bottom=min(bottom, -G_LINEAR_RANGE) if low_g < 0 else -G_LINEAR_RANGE)
@@ -274,7 +286,17 @@ def _timeseries(
         ax.set_title(f"{literal(lab)}: inputs" + (f" [{unit}]" if unit else ""), fontsize=9)
         ax.tick_params(labelsize=7)
     if ax_us:
-        ax_us[0].legend(fontsize=7, loc="upper right", ncol=min(3, groups[0][1]))
+        handles, labels = ax_us[0].get_legend_handles_labels()
+        fig.legend(  # under the input panels, clear of the data
+            handles,
+            labels,
+            loc="upper center",
+            bbox_to_anchor=(0.5, 0.0),
+            ncol=len(handles),
+            fontsize=8,
+            title="input components",
+            title_fontsize=8,
+        )
         for ax in ax_us[-2:]:
             ax.set_xlabel("t [s]")
     else:
@@ -329,9 +351,9 @@ def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str
     pts: list[np.ndarray] = []
     frames: list[tuple[np.ndarray, np.ndarray]] = []
     drawn = 0
+    every = 0.0
     for ri, r in enumerate(runs):
         ls = _STYLES[ri % len(_STYLES)]
-        tag = f" ({literal(r.controller)})" if len(runs) > 1 else ""
         q = np.asarray(r.q, dtype=float).reshape(len(r.t), -1)
         qr = np.asarray(r.q_ref, dtype=float).reshape(len(r.t), -1)
         for b, (nm, bm, psl, _usl) in enumerate(bodies):
@@ -340,7 +362,9 @@ def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str
                 continue
             drawn += 1
             c = colors[b % len(colors)]
-            ax.plot(p[:, 0], p[:, 1], p[:, 2], ls=ls, color=c, lw=1.3, label=literal(nm) + tag)
+            ax.plot(
+                p[:, 0], p[:, 1], p[:, 2], ls=ls, color=c, lw=1.3, label=None if ri else literal(nm)
+            )
             ax.scatter(*p[0], color=c, marker="o", s=25)
             ax.scatter(*p[-1], color=c, marker="s", s=25)
             pr = _position(bm, qr, psl)
@@ -383,6 +407,9 @@ def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
+    if len(runs) > 1:  # colours name bodies, line styles controllers
+        for ri, r in enumerate(runs):
+            ax.plot([], [], ls=_STYLES[ri % len(_STYLES)], color="0.3", label=literal(r.controller))
     if frames:
         for a, nm in enumerate(("body x", "body y", "body z")):
             ax.plot([], [], color=_AXIS_COLORS[a], label=f"frame: {nm}")
@@ -403,7 +430,12 @@ def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str
             ncol=1 if len(handles) <= 20 else 2,
         )
     head = f"{literal(spec_name)}: " if spec_name is not None else ""
-    ax.set_title(head + "motion (o start, s end" + (", body frames" if frames else "") + ")")
+    ax.set_title(
+        head
+        + "motion (o start, s end"
+        + (f", body frames every {every:.3g} s" if frames else "")
+        + ")"
+    )
     save_figure(fig, path, dpi=100, bbox_inches="tight")
     return fig
 

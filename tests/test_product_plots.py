@@ -200,3 +200,22 @@ def test_cli_simulate_of_an_se3_spec_writes_both_pngs(tmp_path):
         "timeseries.png",
         "motion3d.png",
     ]
+
+
+def test_overlaid_runs_key_bodies_by_colour_and_controllers_by_style(tmp_path):
+    man, cs = _team()
+    a = _run(man)
+    b = _run(man)
+    b.controller = "geometric_pd"
+    fig = plot_product_timeseries([a, b], tmp_path / "ts.png", man, cs)
+    # one entry per body and one per controller, not one per (body, controller)
+    assert _legend_texts(fig.get_axes()[0]) == [
+        literal(HOSTILE_BODY),
+        "sat",
+        "wheel",
+        "clf_cbf_qp",
+        "geometric_pd",
+    ]
+    fig3 = plot_product_motion_3d([a, b], tmp_path / "m.png", man)
+    labels = _legend_texts(fig3.get_axes()[0])
+    assert labels.count("sat") == 1 and {"clf_cbf_qp", "geometric_pd"} <= set(labels)
