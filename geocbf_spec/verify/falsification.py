@@ -1,0 +1,109 @@
+"""The falsification search before the verdict (:mod:`.falsify`), as a report block with its
+re-checked counterexamples."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from ..controller import Controller
+from .context import VerifyContext
+from .draws import draw_in_c
+from .evidence import Array, counterexample, json_num, state_json
+from .falsify import evaluation_budget, falsify, start_states
+from .limits import FALSIFY_BOUNDARY_POINTS
+from .sampling import state_distance
+from .settings import VerifySettings
+
+__all__ = ["FALSIFY_WHERE", "falsification_block"]
+
+FALSIFY_WHERE = "falsification: local minimum of the margin on K cap C"
+"""``where`` of a counterexample found by the falsification search."""
+
+
+def falsification_block(
+    ctx: VerifyContext,
+    st: VerifySettings,
+    sampled: tuple[Array, Array, Any],
+    qp: Controller,
+) -> tuple[dict[str, Any] | None, list[dict[str, Any]], float]:
+    """The falsification search of :mod:`.falsify` before the verdict: its report block, the
+    counterexamples it found (re-checked, distinct states, worst first) and its wall time."""
+    t0 = time.perf_counter()
+    if st.falsify_evaluations == 0 or not ctx.constraints.size:
+        return None, [], 0.0
+    aux = draw_in_c(ctx, 11, 64)[:3]
+    starts = start_states(ctx, sampled, aux, FALSIFY_BOUNDARY_POINTS)
+    budget, capped = evaluation_budget(ctx, st.falsify_evaluations)
+    res = falsify(ctx, starts, budget)
+    block: dict[str, Any] = {
+        "budget_evaluations": budget,
+        "method": (
+            "projected steepest descent of the exact margin in charts of TQ centred at each "
+            "iterate (retract / tangent_project), central finite differences, every iterate in "
+            "K cap C (g, h >= 0, |v| <= velocity_bound"
+            + (", the position box" if ctx.domain.box is not None else "")
+            + (", 0 <= t <= t_final" if ctx.moving else "")
+            + ")"
+        ),
+        "start_kinds": {k: int((starts.kind == i).sum()) for i, k in enumerate(starts.kinds)},
+    }
+    if capped is not None:
+        block["budget_note"] = capped
+    if res is None:
+        block.update(starts=0, iterations=0, evaluations=0, converged=0, found=0)
+        block["counterexamples"] = []
+        block["min_margin"] = None
+        block["summary"] = "no start in K cap C: nothing to search"
+        return block, [], time.perf_counter() - t0
+    bad = np.flatnonzero(res.margin < -ctx.tol.audit_margin)
+    bad = bad[np.lexsort((bad, res.margin[bad]))]
+    kept: list[int] = []
+    for j in bad.tolist():  # distinct states: several starts may reach the same minimum
+        if len(kept) >= st.max_counterexamples:
+            break
+        if kept:
+            qk, vk = res.q[kept], res.v[kept]
+            dist = state_distance(
+                ctx.manifold, qk, vk, res.q[[j] * len(kept)], res.v[[j] * len(kept)]
+            )
+            if ctx.moving:
+                dist = np.hypot(dist, res.t[kept] - res.t[j])
+            if dist.min() < 1e-3:
+                continue
+        kept.append(j)
+    ces: list[dict[str, Any]] = []
+    if kept:
+        an = ctx.analyse(res.q[kept], res.v[kept], res.t[kept] if ctx.moving else 0.0)
+        for k, j in enumerate(kept):
+            ce = counterexample(
+                ctx,
+                res.q[j],
+                res.v[j],
+                an.margin.margin[k],
+                an.margin.lam[k],
+                qp=qp,
+                where=f"{FALSIFY_WHERE} (from a start of kind: {res.start_kind[j]})",
+                t=float(res.t[j]),
+            )
+            ces.append(ce)
+    i_min = int(np.argmin(res.margin))
+    block.update(
+        counterexamples=ces,
+        starts=res.starts,
+        iterations=res.iterations,
+        evaluations=res.evaluations,
+        converged=res.converged,
+        found=int(bad.size),
+        min_margin=json_num(res.margin[i_min]),
+        min_margin_start=json_num(res.start_margin.min()),
+        min_state=state_json(ctx.manifold, res.q[i_min], res.v[i_min], float(res.t[i_min])),
+    )
+    block["summary"] = (
+        f"{bad.size}/{res.starts} starts reached a negative margin (min {res.margin[i_min]:.4g})"
+        if bad.size
+        else f"no negative margin from {res.starts} starts (min {res.margin[i_min]:.4g})"
+    ) + f" in {res.evaluations} evaluations"
+    return block, ces, time.perf_counter() - t0
