@@ -12,7 +12,7 @@ from ..build import build_clf, build_constraints, build_manifold, input_bounds
 from ..manifolds import entry as manifold_entry
 from ..manifolds.base import Manifold
 from ..reference import make_reference
-from ..rows import CLFParams, ConstraintSet, Reference, Rows, evaluate_rows
+from ..rows import CLFParams, ConstraintSet, Reference, Rows, cbf_rows, evaluate_rows
 from ..tolerances import DEFAULT, Tolerances
 from .margin import MarginResult, box_margin, check_margin_size, scaled_rows
 from .sampling import Domain
@@ -109,27 +109,43 @@ class VerifyContext:
             self.manifold, self.constraints, self.clf, q, v, self.ref0, t=self.times(t)
         )
 
-    def analyse(self, q: Array, v: Array, t: Any = 0.0, *, only_in_c: bool = False) -> Analysis:
+    def cbf_rows(self, q: Array, v: Array, t: Any = 0.0) -> Rows:
+        """Batched rows with the CBF rows only (as :meth:`rows`; the CLF fields are NaN)."""
+        man = self.manifold
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+        B = man.input_matrix(q)
+        g, h, phi0, phi1 = cbf_rows(man, self.constraints, q, v, man.drift(q, v), B, self.times(t))
+        one, vec = np.full(g.shape[:-1], np.nan), np.full((*g.shape[:-1], B.shape[-1]), np.nan)
+        return Rows(one, vec, one, vec, g, h, phi0, phi1, vec, vec, one)
+
+    def analyse(
+        self, q: Array, v: Array, t: Any = 0.0, *, only_in_c: bool = False, clf: bool = True
+    ) -> Analysis:
         """Rows, membership of C, distances to D and margins at a batch of states (at ``t``).
 
         With ``only_in_c`` the margins are computed for the states in C only (NaN elsewhere,
-        multipliers 0): the sampling pipeline rejects the others anyway.
+        multipliers 0): the sampling pipeline rejects the others anyway. With ``clf=False`` the
+        CLF rows are not evaluated (NaN in ``rows`` and ``psi0_norm``; :meth:`cbf_rows`).
         """
-        r = self.rows(q, v, t)
+        r = self.rows(q, v, t) if clf or not self.constraints.size else self.cbf_rows(q, v, t)
         S = r.g.shape[0]
         if self.constraints.size:
             in_c = (r.g >= 0.0).all(axis=-1) & (r.h >= 0.0).all(axis=-1)
         else:
             in_c = np.ones(S, dtype=bool)
-        a, b, norm = scaled_rows(r.phi0, r.phi1, r.h, self.constraints.mu, self.tol.degenerate_row)
-        if only_in_c and not in_c.all():
-            sub = box_margin(a[in_c], b[in_c], self.lo, self.hi)
+        mu, deg = self.constraints.mu, self.tol.degenerate_row
+        if only_in_c and not in_c.all():  # the scaled rows of the states in C only
+            a, b, _ = scaled_rows(r.phi0[in_c], r.phi1[in_c], r.h[in_c], mu, deg)
+            norm = np.linalg.norm(r.phi0, axis=-1)  # the norm scaled_rows takes (same values)
+            sub = box_margin(a, b, self.lo, self.hi)
             margin = np.full(S, np.nan)
             margin[in_c] = sub.margin
-            lam = np.zeros(b.shape)
+            lam = np.zeros((S, b.shape[-1]))
             lam[in_c] = sub.lam
             m = MarginResult(margin, lam)
         else:
+            a, b, norm = scaled_rows(r.phi0, r.phi1, r.h, mu, deg)
             m = box_margin(a, b, self.lo, self.hi)
         return Analysis(r, np.asarray(in_c), norm, np.linalg.norm(r.psi0, axis=-1), m)
 

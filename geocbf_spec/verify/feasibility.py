@@ -71,7 +71,7 @@ def run_chunk(
     """Summary of the sample indices ``[n0, n1)`` (vectorised over the chunk)."""
     idx = np.arange(n0, n1, dtype=np.int64)
     q, v, t = ctx.domain.timed_states(idx)  # t: (S,) when a constraint moves, else 0.0
-    an = ctx.analyse(q, v, t, only_in_c=True)
+    an = ctx.analyse(q, v, t, only_in_c=True, clf=ctx.domain.proposal is None)  # CLF: over K
     l = ctx.constraints.size
     s = ChunkSummary(drawn=int(idx.size))
     taus_a = np.asarray(taus)
