@@ -318,7 +318,7 @@ def verify_spec(
     else:
         worst_feasible = (
             np.zeros((0, *man.point_shape)),
-            np.zeros((0, 3)),
+            np.zeros((0, man.input_dim)),
             np.zeros(0) if ctx.moving else 0.0,
         )
     fals, fals_ces, t_fals = falsification_block(ctx, st, (wq, wv, wt), qp)

@@ -77,15 +77,15 @@ def _active_rows(ctx: VerifyContext, ctrl: Controller, phi0: Array, active: Any,
             np.abs(u - hi) <= ctx.tol.audit_active_bound
         )
         if at.any():
-            rows.append(np.eye(3)[at])
-    return np.concatenate(rows) if rows else np.zeros((0, 3))
+            rows.append(np.eye(u.shape[-1])[at])
+    return np.concatenate(rows) if rows else np.zeros((0, u.shape[-1]))
 
 
 def _sigma_min(A: Array) -> float | None:
     k = A.shape[0]
     if k == 0:
         return None
-    if k > 3:
+    if k > A.shape[-1]:  # more active rows than inputs: linearly dependent
         return 0.0
     return float(np.linalg.svd(A, compute_uv=False)[-1])
 
