@@ -89,12 +89,18 @@ def load(man: str, l4: bool):
     return validate_spec_data(data, validators=(initial_state_problems,))
 
 
+CLOCK = [time.perf_counter]
+"""The clock of every figure: wall time, or the process's CPU time (``--clock cpu``, steadier on
+a shared, loaded machine: time spent waiting for a core is not counted)."""
+
+
 def best_of(fn, repeat: int) -> float:
     ts = []
+    clock = CLOCK[0]
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        ts.append(time.perf_counter() - t)
+        ts.append(clock() - t)
     return min(ts)
 
 
@@ -103,54 +109,67 @@ def main() -> None:
     ap.add_argument("--sizes", default="1000,10000,100000")
     ap.add_argument("--loop", type=int, default=300, help="states of the per-sample baseline")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument(
+        "--cases",
+        default="R3:2,R3:4,S2:2,S2:4,SO3:2,SO3:4",
+        help="MANIFOLD:L pairs (L = 2: the example spec, 4: two more constraints and bounds); "
+        "S2:2 is Fig. 3",
+    )
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
+    cases = []
+    for c in args.cases.split(","):
+        man, _, l = c.partition(":")
+        if man not in SPECS or l not in ("2", "4"):
+            ap.error(
+                f"--cases: expected MANIFOLD:L with MANIFOLD in {list(SPECS)}, L 2 or 4, got {c!r}"
+            )
+        cases.append((man, l == "4"))
+    if args.clock == "cpu":
+        CLOCK[0] = time.process_time
     print(
-        f"geocbf verify feasibility throughput (samples/s, 1 process; "
+        f"geocbf verify feasibility throughput (samples/s, 1 process, {args.clock} clock; "
         f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})"
     )
     head = f"{'case':<20}{'N':>7}{'accept':>7}{'drawn/s':>10}{'in C/s':>9}{'margin/s':>10}"
     print(head + f"{'loop/s':>8}{'ratio':>7}")
-    for man in ("R3", "S2", "SO3"):
-        for l4 in (False, True):
-            spec = load(man, l4)
-            ctx = VerifyContext(spec, 0)
-            l = ctx.constraints.size
-            bounds = "bounds" if spec.qp.input_bounds is not None else "box"
-            label = f"{man} l={l} {bounds}"
-            rng = np.random.default_rng(0)
-            pq, pv = ctx.domain.states(rng.integers(0, 10**6, 64))
-            # per-sample baseline
-            qs, vs = ctx.domain.states(np.arange(args.loop))
+    for man, l4 in cases:
+        spec = load(man, l4)
+        ctx = VerifyContext(spec, 0)
+        l = ctx.constraints.size
+        bounds = "bounds" if spec.qp.input_bounds is not None else "box"
+        label = f"{man} l={l} {bounds}"
+        rng = np.random.default_rng(0)
+        pq, pv = ctx.domain.states(rng.integers(0, 10**6, 64))
+        # per-sample baseline
+        qs, vs = ctx.domain.states(np.arange(args.loop))
 
-            def loop(qs=qs, vs=vs, ctx=ctx):
-                for j in range(qs.shape[0]):
-                    r = ctx.rows(qs[j][None], vs[j][None])
-                    a, b = ctx.scaled(r)
-                    margin_linprog(a[0], b[0], ctx.lo, ctx.hi)
+        def loop(qs=qs, vs=vs, ctx=ctx):
+            for j in range(qs.shape[0]):
+                r = ctx.rows(qs[j][None], vs[j][None])
+                a, b = ctx.scaled(r)
+                margin_linprog(a[0], b[0], ctx.lo, ctx.hi)
 
-            t_loop = best_of(loop, 1)
-            loop_rate = args.loop / t_loop
-            for N in sizes:
-                kw = dict(taus=(1e-1, 1e-2, 1e-3), keep=64, tail=64, tau_away=0.1, margin_tol=1e-9)
+        loop_rate = args.loop / best_of(loop, 1) if args.loop else float("nan")
+        for N in sizes:
+            kw = dict(taus=(1e-1, 1e-2, 1e-3), keep=64, tail=64, tau_away=0.1, margin_tol=1e-9)
 
-                def chunk(N=N, ctx=ctx, kw=kw, pq=pq, pv=pv):
-                    for n0 in range(0, N, 8192):
-                        run_chunk(ctx, n0, min(n0 + 8192, N), (pq, pv), **kw)
+            def chunk(N=N, ctx=ctx, kw=kw, pq=pq, pv=pv):
+                for n0 in range(0, N, 8192):
+                    run_chunk(ctx, n0, min(n0 + 8192, N), (pq, pv), **kw)
 
-                t_chunk = best_of(chunk, args.repeat)
-                q, v = ctx.domain.states(np.arange(N))
-                rows = ctx.rows(q, v)
-                acc = float(((rows.g >= 0).all(-1) & (rows.h >= 0).all(-1)).mean())
-                a, b = ctx.scaled(rows)
-                t_m = best_of(
-                    lambda a=a, b=b, ctx=ctx: box_margin(a, b, ctx.lo, ctx.hi), args.repeat
-                )
-                rate = N / t_chunk
-                print(
-                    f"{label:<20}{N:>7}{acc:>7.3f}{rate:>10.0f}{acc * rate:>9.0f}{N / t_m:>10.0f}"
-                    f"{loop_rate:>8.0f}{rate / loop_rate:>7.0f}"
-                )
+            t_chunk = best_of(chunk, args.repeat)
+            q, v = ctx.domain.states(np.arange(N))
+            rows = ctx.rows(q, v)
+            acc = float(((rows.g >= 0).all(-1) & (rows.h >= 0).all(-1)).mean())
+            a, b = ctx.scaled(rows)
+            t_m = best_of(lambda a=a, b=b, ctx=ctx: box_margin(a, b, ctx.lo, ctx.hi), args.repeat)
+            rate = N / t_chunk
+            print(
+                f"{label:<20}{N:>7}{acc:>7.3f}{rate:>10.0f}{acc * rate:>9.0f}{N / t_m:>10.0f}"
+                f"{loop_rate:>8.0f}{rate / loop_rate:>7.0f}"
+            )
 
 
 if __name__ == "__main__":
