@@ -28,6 +28,20 @@ Measured 2026-12-15 on the shared 2-core development box (load average ~3, so +-
     R3 l=2 box           100000  0.344    413777   142224   1183488     248   1668
 
 Run time is linear in N from 1e4 on (fixed 8192-state chunks); below that, fixed costs show.
+
+Options: ``--cases S2:2`` (MANIFOLD:L pairs; S2:2 is Fig. 3, the issue-12 target of 1e6 drawn/s
+per process), ``--clock cpu`` (the process's CPU time: on a loaded shared machine the wall clock
+mostly measures the wait for a core), ``--loop 0`` (skip the per-sample baseline).
+
+Measured 2026-12-17 19:28 UTC (load average 9.7 on 2 cores: 8 sessions), Fig. 3 (S2, l = 2),
+``--cases S2:2 --sizes 100000 --repeat 3 --loop 0 --clock cpu``, the tree before and after the
+round-5 change alternated three times: 290-313k drawn/s before, 332-358k after (x1.14). Where
+a 8192-state chunk's CPU time goes (before): the rows of the proposal states 26 %, the rows of
+the K states for the near-D figures 28 %, the covering-probe distances 14 %, drawing (both maps)
+14 %, scaled rows and margins 13 %, near-D counts 4 %. Numpy rows cost about 0.8 us per state
+and evaluation, and so does the compiled step (``SimLoop.step_many``, PD kind, measured in the
+same session): 1e6 drawn/s needs one compiled call per chunk that draws, evaluates the rows
+once per map and takes the margin and the probe distances (docs/performance.md).
 """
 
 from __future__ import annotations
