@@ -56,6 +56,8 @@ def certificate_block(
     r_cov: float | None,
     L_est: dict[str, Any],
 ) -> dict[str, Any]:
+    """The report's ``certificate`` block: the statistical statement and the ``min m - L r``
+    bound with its assumptions (module doc)."""
     N = merged.accepted
     k = merged.infeasible
     b = 1.0 - st.confidence

@@ -74,6 +74,7 @@ def perturb(ctx: VerifyContext, q: Array, v: Array, rho: float, U: Array) -> tup
 
 
 def rseq(seed: int, stream: int, n: int, d: int) -> Array:
+    """``n`` points of the ``d``-dimensional R-sequence with the shift of ``(seed, stream)``."""
     shift = np.random.default_rng([seed, 0x6765, stream]).random(d)
     x = shift + np.outer(np.arange(n, dtype=float), r_sequence_alpha(d))
     return x - np.floor(x)

@@ -43,10 +43,12 @@ def json_num(x: Any) -> float | None:
 
 
 def state_json(man: Any, q: Array, v: Array, t: float = 0.0) -> dict[str, Any]:
+    """A state as report JSON: ``{"q": ..., "v": ..., "t": ...}`` (lists and a float)."""
     return {"q": np.asarray(q).tolist(), "v": np.asarray(v).tolist(), "t": float(t)}
 
 
 def fit_slope(x: Array, y: Array) -> float | None:
+    """Least-squares slope of ``y`` against ``x`` over the finite pairs (None with fewer than 2)."""
     ok = np.isfinite(x) & np.isfinite(y)
     if ok.sum() < 2:
         return None
@@ -116,6 +118,9 @@ def counterexample(
     dist_d: float | None = None,
     t: float = 0.0,
 ) -> dict[str, Any]:
+    """The report entry of an infeasible state: the state, its margin and binding rows, ``where``
+    it was found, its distance to D, its rows and the independent re-check
+    (:func:`recheck_state`)."""
     t = float(ctx.times(t))
     r = ctx.rows(q[None], v[None], t)
     ce = state_json(ctx.manifold, q, v, t)

@@ -11,6 +11,7 @@ __all__ = ["initial_state_check"]
 
 
 def initial_state_check(ctx: VerifyContext) -> dict[str, Any]:
+    """The ``initial_state`` check (module doc): its report block."""
     from ..build import initial_state
 
     q0, v0 = initial_state(ctx.spec)

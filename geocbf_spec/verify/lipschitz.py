@@ -93,6 +93,7 @@ def _sigma_min(A: Array) -> float | None:
 def lipschitz_check(
     ctx: VerifyContext, st: VerifySettings, worst: tuple[Array, Array, Any]
 ) -> dict[str, Any]:
+    """The ``lipschitz`` check (module doc) of the spec's controller, with its closed loops."""
     from ..api import compile_spec
 
     ctrl = compile_spec(ctx.spec)

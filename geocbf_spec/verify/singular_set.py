@@ -186,6 +186,7 @@ def _per_constraint(
 def singular_set_check(
     ctx: VerifyContext, st: VerifySettings, merged: ChunkSummary, qp: Controller
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The ``singular_set`` check (module doc): its report block and the counterexamples on D."""
     man = ctx.manifold
     mentry = manifold_entry(man)
     cs = ctx.constraints
