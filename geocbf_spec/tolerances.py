@@ -99,3 +99,9 @@ PRODUCT_VERIFY_PAD = 1.0
 """Metres added on every side of the box around the free bodies' initial and reference positions
 that ``geocbf verify`` samples the positions of a product in (a product spec has no
 ``verification.position_bounds``)."""
+
+# --- sampling inside C (geocbf verify; geocbf_spec.shapes.Shape.sampling_sets) ---
+SAMPLING_SET_PAD = 1e-9
+"""Relative outward pad of a computed sampling set (a box bound, a cone's angle, an ellipsoid's
+level): the set must contain every configuration of the safe set, so rounding may only make it
+larger; a larger set only costs a few more rejected draws."""

@@ -34,6 +34,7 @@ __all__ = [
     "AmbientShape",
     "Picture",
     "RegistrationError",
+    "SamplingSet",
     "Shape",
     "ShapeEntry",
     "SingularComponent",
@@ -92,6 +93,39 @@ class Picture:
     keep: str
     t: float = 0.0
     data: dict[str, Array] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SamplingSet:
+    """A configuration set that contains the safe set ``g_i >= 0`` of one fixed constraint within
+    K's configurations, with a measure-preserving sampler (``verify`` samples inside C with it).
+
+    Attributes
+    ----------
+    label
+        The set in words, numbers only (never user text): ``"the ellipsoid ..."``.
+    fraction
+        Its share of K's configurations (the manifold's measure on a compact manifold, the
+        position box's volume otherwise), in ``(0, 1]``.
+    cube_dim
+        Unit-cube coordinates :attr:`sample` consumes (the manifold's ``cube_dim``).
+    sample
+        ``U (m, cube_dim) -> (m, *point_shape)``: uniform ``U`` in ``[0, 1)`` gives points uniform
+        in the set (the manifold's measure restricted to it, normalised).
+    contains
+        ``q (m, *point_shape) -> (m,)`` bool: ``q`` is in the set (closed; tests check that every
+        configuration of the safe set is).
+    box
+        ``(lo, hi)`` when the set is exactly this axis-aligned box (``verify`` intersects such
+        boxes of several constraints), else None.
+    """
+
+    label: str
+    fraction: float
+    cube_dim: int
+    sample: Callable[[Array], Array]
+    contains: Callable[[Array], Array]
+    box: tuple[Array, Array] | None = None
 
 
 class Shape(ABC):
@@ -207,6 +241,16 @@ class Shape(ABC):
         each containing the safe set ``g_i >= 0`` of one fixed constraint of the block, for
         ``verify``'s sampling inside C (the manifold's ``annulus_from_cube``). The default: none
         (the shape gives no such region; verify samples all of K for it)."""
+        return []
+
+    def sampling_sets(self, man: Manifold, box: tuple[Array, Array] | None) -> list[SamplingSet]:
+        """Sets that each contain the safe set ``g_i >= 0`` of one fixed constraint of the block
+        inside K's configurations (``box``: K's position box on a non-compact manifold, None on
+        a compact one), each with a measure-preserving sampler (:class:`SamplingSet`), for
+        ``verify``'s sampling inside C. On a boxed manifold every set lies inside ``box``.
+        Moving constraints give none (the set must not depend on t). The default: none (the
+        geodesic annuli of :meth:`sampling_regions` and the boxes of :meth:`sampling_box` are
+        used as they are)."""
         return []
 
     def kernel_params(self) -> tuple[Array, Array] | None:
@@ -330,6 +374,35 @@ def shape_entry(name: str) -> ShapeEntry:
         raise UsageError(
             f"unknown constraint shape {name!r}; registered shapes: {', '.join(_REGISTRY)}"
         ) from None
+
+
+def box_set(
+    man: Manifold, label: str, sub: tuple[Array, Array], box: tuple[Array, Array]
+) -> SamplingSet | None:
+    """The :class:`SamplingSet` of the axis-aligned box ``sub`` (cut to K's box ``box`` and
+    padded outward by ``SAMPLING_SET_PAD``), sampled by the manifold's ``point_from_cube``; None
+    when it is empty (no volume) or is all of ``box``."""
+    from ..tolerances import SAMPLING_SET_PAD
+
+    blo, bhi = np.asarray(box[0], dtype=float), np.asarray(box[1], dtype=float)
+    pad = SAMPLING_SET_PAD * (bhi - blo)
+    lo = np.maximum(blo, np.asarray(sub[0], dtype=float) - pad)
+    hi = np.minimum(bhi, np.asarray(sub[1], dtype=float) + pad)
+    if not (hi > lo).all():
+        return None
+    frac = float(np.prod((hi - lo) / (bhi - blo)))
+    if frac >= 1.0:
+        return None
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+
+    def sample(U: Array) -> Array:
+        return man.point_from_cube(U, (lo, hi))
+
+    def contains(q: Array) -> Array:
+        return np.asarray(((q >= lo) & (q <= hi)).all(axis=-1))
+
+    return SamplingSet(label, frac, int(man.cube_dim), sample, contains, (lo, hi))
 
 
 def read_only(*arrays: Array) -> None:

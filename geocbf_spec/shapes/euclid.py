@@ -22,13 +22,15 @@ import numpy as np
 from ..errors import UsageError
 from ..lie import rotation_residual
 from ..manifolds.base import Array, Manifold, cross, dot, matvec
-from ..tolerances import DEFAULT
+from ..tolerances import DEFAULT, SAMPLING_SET_PAD
 from .base import (
     SCENE_HALF_WIDTH,
     AmbientShape,
     Picture,
+    SamplingSet,
     ShapeEntry,
     SingularComponent,
+    box_set,
     finite_square,
     keep_sign,
     keep_word,
@@ -69,6 +71,16 @@ def _sphere_dirs(U: Array) -> Array:
 
 def _full(x: Array, S: tuple[int, ...]) -> Array:
     return np.broadcast_to(x, (*S, *x.shape))
+
+
+def _ball_from_cube(U: Array) -> Array:
+    """Points uniform in the unit ball from ``U (m, 3)`` (radius ``U_0^(1/3)``, an area-uniform
+    direction from ``U_1, U_2``: the map preserves the measure up to the ball's volume)."""
+    return np.cbrt(U[:, 0:1]) * _sphere_dirs(U[:, 1:3])
+
+
+def _box_note(lo: Array, hi: Array) -> str:
+    return f"{np.round(lo, 6).tolist()}..{np.round(hi, 6).tolist()}"
 
 
 class _R3Shape(AmbientShape):
@@ -152,6 +164,30 @@ class HalfSpace(_R3Shape):
                 else:
                     lo[j] = max(lo[j], off / n[j])
         return (lo, hi) if np.isfinite(lo).any() or np.isfinite(hi).any() else None
+
+    def sampling_sets(self, man: Manifold, box: tuple[Array, Array] | None) -> list[SamplingSet]:
+        """Per plane, the bounding box of ``box cap {n.q <= d}`` (exactly that set when ``n`` is
+        a coordinate axis): ``n_j q_j <= d - min over the box of sum_{k != j} n_k q_k``."""
+        if box is None:
+            return []
+        blo, bhi = np.asarray(box[0], dtype=float), np.asarray(box[1], dtype=float)
+        out = []
+        for n, d in zip(self.normal, self.offset, strict=True):
+            lo, hi = blo.copy(), bhi.copy()
+            low = np.minimum(n * blo, n * bhi)  # min over the box of n_k q_k, per k
+            for j in range(3):
+                if n[j] == 0.0:
+                    continue
+                rest = float(low.sum() - low[j])
+                bound = (float(d) - rest) / float(n[j])
+                if n[j] > 0:
+                    hi[j] = min(hi[j], bound)
+                else:
+                    lo[j] = max(lo[j], bound)
+            got = box_set(man, f"the box {_box_note(lo, hi)}", (lo, hi), box)
+            if got is not None:
+                out.append(got)
+        return out
 
     def kernel_params(self) -> tuple[Array, Array] | None:
         if type(self) is not HalfSpace:  # a subclass may change what the kernel computes
@@ -275,6 +311,39 @@ class Ellipsoid(_R3Shape):
                 hi = np.minimum(hi, self.center[i] + w)
         return (lo, hi) if np.isfinite(lo).any() else None
 
+    def sampling_sets(self, man: Manifold, box: tuple[Array, Array] | None) -> list[SamplingSet]:
+        """Per keep-inside ellipsoid: the ellipsoid itself when it lies inside ``box`` (``c + Q
+        (a * x)`` with ``x`` uniform in the unit ball: a linear map, so uniform), else its
+        bounding box cut to ``box``. A keep-outside one gives none (its complement is most of
+        K)."""
+        if box is None:
+            return []
+        blo, bhi = np.asarray(box[0], dtype=float), np.asarray(box[1], dtype=float)
+        vol = float(np.prod(bhi - blo))
+        out = []
+        for i in range(self.size):
+            if self.sign[i] < 0:
+                continue
+            c, a, Q, A = self.center[i], self.semi_axes[i], self.orientation[i], self.A[i]
+            w = np.sqrt(((Q * a) ** 2).sum(axis=1))
+            if (c - w >= blo).all() and (c + w <= bhi).all():
+
+                def sample(U: Array, c: Array = c, a: Array = a, Q: Array = Q) -> Array:
+                    return c + matvec(Q, a * _ball_from_cube(U))
+
+                def contains(q: Array, c: Array = c, A: Array = A) -> Array:
+                    d = q - c
+                    return np.asarray(dot(d, matvec(A, d)) <= 1.0 + SAMPLING_SET_PAD)
+
+                frac = 4.0 / 3.0 * np.pi * float(np.prod(a)) / vol
+                label = f"the ellipsoid centre {vec(c)}, semi-axes {vec(a)} m"
+                out.append(SamplingSet(label, frac, int(man.cube_dim), sample, contains))
+            else:
+                got = box_set(man, f"the box {_box_note(c - w, c + w)}", (c - w, c + w), box)
+                if got is not None:
+                    out.append(got)
+        return out
+
     def kernel_params(self) -> tuple[Array, Array] | None:
         if type(self) is not Ellipsoid:
             return None
@@ -386,6 +455,53 @@ class Cylinder(_R3Shape):
                 "axis": self.axis[i].copy(),
             }
             out.append(Picture("surface", names[i], keep_word(self.sign[i]), float(t), data))
+        return out
+
+    def sampling_sets(self, man: Manifold, box: tuple[Array, Array] | None) -> list[SamplingSet]:
+        """Per keep-inside cylinder: when its axis is a coordinate axis ``e_j`` and its disc lies
+        inside ``box``, the cylinder cut to the box (a uniform disc times a uniform ``q_j``);
+        otherwise the bounding box of ``cylinder cap box``: along the axis ``s = n.(q - p)``
+        ranges over its values on the box, and ``q_j`` lies within ``r sqrt(1 - n_j^2)`` of
+        ``p_j + s n_j``. A keep-outside one gives none."""
+        if box is None:
+            return []
+        blo, bhi = np.asarray(box[0], dtype=float), np.asarray(box[1], dtype=float)
+        out = []
+        for i in range(self.size):
+            if self.sign[i] < 0:
+                continue
+            p, n, r = self.point[i], self.axis[i], float(self.radius[i])
+            j = int(np.argmax(np.abs(n)))
+            k1, k2 = (k for k in range(3) if k != j)
+            axial = np.count_nonzero(n) == 1
+            if axial and all(p[k] - r >= blo[k] and p[k] + r <= bhi[k] for k in (k1, k2)):
+
+                def sample(
+                    U: Array, p: Array = p, r: float = r, j: int = j, k1: int = k1, k2: int = k2
+                ) -> Array:
+                    q = np.empty((U.shape[0], 3))
+                    rad, ang = r * np.sqrt(U[:, 0]), 2.0 * np.pi * U[:, 1]
+                    q[:, k1] = p[k1] + rad * np.cos(ang)
+                    q[:, k2] = p[k2] + rad * np.sin(ang)
+                    q[:, j] = blo[j] + (bhi[j] - blo[j]) * U[:, 2]
+                    return q
+
+                def contains(q: Array, i: int = i, r: float = r) -> Array:
+                    d = matvec(self.P[i], q - self.point[i])
+                    return np.asarray(dot(d, d) <= r * r * (1.0 + SAMPLING_SET_PAD))
+
+                frac = np.pi * r * r * float(bhi[j] - blo[j]) / float(np.prod(bhi - blo))
+                label = f"the cylinder axis {vec(n)} through {vec(p)}, radius {r:.4g} m, in K"
+                out.append(SamplingSet(label, frac, int(man.cube_dim), sample, contains))
+                continue
+            s = n * (blo - p), n * (bhi - p)
+            s_lo, s_hi = float(np.minimum(*s).sum()), float(np.maximum(*s).sum())
+            half = r * np.sqrt(np.maximum(0.0, 1.0 - n * n))
+            lo = p + np.minimum(s_lo * n, s_hi * n) - half
+            hi = p + np.maximum(s_lo * n, s_hi * n) + half
+            got = box_set(man, f"the box {_box_note(lo, hi)}", (lo, hi), box)
+            if got is not None:
+                out.append(got)
         return out
 
     def kernel_params(self) -> tuple[Array, Array] | None:

@@ -23,10 +23,11 @@ import numpy as np
 from ..errors import UsageError
 from ..lie import exp_so3
 from ..manifolds.base import Array, Manifold, cross, dot, matvec
-from ..tolerances import DEFAULT
+from ..tolerances import DEFAULT, SAMPLING_SET_PAD
 from .base import (
     AmbientShape,
     Picture,
+    SamplingSet,
     ShapeEntry,
     SingularComponent,
     keep_sign,
@@ -220,6 +221,61 @@ class Pointing(AmbientShape):
                 "half_angle": np.array(self.half_angle[i]),
             }
             out.append(Picture("curve", names[i], keep_word(self.sign[i]), float(t), data))
+        return out
+
+    def sampling_sets(self, man: Manifold, box: tuple[Array, Array] | None) -> list[SamplingSet]:
+        """Per fixed direction and body axis: the attitudes whose axis ``R b`` makes an angle in
+        ``[lo, hi]`` with ``r`` (``[0, theta]`` keep inside, ``[theta, pi]`` keep outside; the
+        constraints that share ``b`` and ``r`` intersect their ranges). Sampled as ``R = A(d)
+        exp(phi b)`` with ``d`` area-uniform in that band of the sphere, ``phi`` uniform in
+        ``[0, 2 pi)`` and ``A(d) b = d``: under Haar measure ``R b`` is uniform on the sphere and,
+        given ``R b = d``, ``R`` is uniform on the circle ``A(d) exp(phi b)`` (Haar measure is
+        invariant under the rotations about ``b`` on the right), so the map is measure-preserving
+        onto the set; its share is ``(cos lo - cos hi) / 2``."""
+        groups: list[list[Any]] = []  # [b, r, lo, hi]
+        for i in range(self.size):
+            if self.motion[i] is not None:
+                continue
+            b, r, th = self.body_axis[i], self.direction[i], float(self.half_angle[i])
+            lo, hi = (0.0, th) if self.sign[i] > 0 else (th, float(np.pi))
+            for grp in groups:
+                if np.array_equal(grp[0], b) and np.array_equal(grp[1], r):
+                    grp[2], grp[3] = max(grp[2], lo), min(grp[3], hi)
+                    break
+            else:
+                groups.append([b, r, lo, hi])
+        out = []
+        for b, r, lo, hi in groups:
+            pad = SAMPLING_SET_PAD * np.pi
+            lo, hi = max(0.0, lo - pad), min(float(np.pi), hi + pad)
+            if not hi > lo:
+                continue
+            c_lo, c_hi = float(np.cos(lo)), float(np.cos(hi))
+            F = _frame(r)
+
+            def sample(
+                U: Array, b: Array = b, F: Array = F, c_lo: float = c_lo, c_hi: float = c_hi
+            ) -> Array:
+                z = c_hi + (c_lo - c_hi) * U[:, 0]
+                az = 2.0 * np.pi * U[:, 1]
+                sz = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+                d = (sz * np.cos(az))[:, None] * F[:, 0] + (sz * np.sin(az))[:, None] * F[:, 1]
+                d = d + z[:, None] * F[:, 2]
+                return align(b, d) @ exp_so3(2.0 * np.pi * U[:, 2:3] * b)
+
+            def contains(
+                q: Array, b: Array = b, r: Array = r, lo: float = lo, hi: float = hi
+            ) -> Array:
+                Rb = matvec(q, b)
+                ang = np.arctan2(np.linalg.norm(cross(Rb, r), axis=-1), dot(Rb, r))
+                return np.asarray((ang >= lo) & (ang <= hi))
+
+            frac = (c_lo - c_hi) / 2.0
+            label = (
+                f"attitudes with the body axis {vec(b)} at {np.degrees(lo):.4g}.."
+                f"{np.degrees(hi):.4g} deg from {vec(r)}"
+            )
+            out.append(SamplingSet(label, frac, int(man.cube_dim), sample, contains))
         return out
 
     def kernel_params(self) -> tuple[Array, Array] | None:

@@ -28,6 +28,17 @@ number of accepted states; far fewer draws are thrown away (Fig. 3: the band bet
 cones is 18 % of the sphere). The annulus of smallest measure is used when it is at most
 ``PROPOSAL_MAX_FRACTION`` of K's configurations (on R3 only when it lies inside the box).
 
+Every other shape declares its sets through :meth:`~geocbf_spec.shapes.Shape.sampling_sets`
+(each contains the safe set of one fixed constraint within K's configurations, with a
+measure-preserving sampler): a keep-inside ellipsoid inside the box, a keep-inside cylinder
+along a coordinate axis, the band of attitudes a pointing cone allows, and, where no exact set
+is at hand, a bounding box (an oblique half-space or cylinder cut to the box). The boxes of all
+constraints -- with the :meth:`~geocbf_spec.shapes.Shape.sampling_box` hints -- intersect into
+one box. The set of smallest share is the proposal (:class:`SetProposal`). Every proposal is
+*uniform* on a set that contains C's configurations, so no importance weights are needed: the
+accepted states are uniform on ``C cap K`` and the Kish effective sample size stays the accepted
+count.
+
 Moving constraints (MATH.md 8: feasibility then depends on ``t``): the domain has one more cube
 coordinate, the last, mapped to ``t = t_final U`` (uniform in ``[0, t_final]``), and the metric
 gains ``+ (t - t')^2`` (one second of time counts as one unit).
@@ -45,6 +56,7 @@ from numpy.typing import NDArray
 from ..errors import UsageError
 from ..manifolds import entry as manifold_entry
 from ..manifolds.base import Manifold
+from ..shapes.base import SamplingSet
 
 Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
@@ -53,6 +65,7 @@ __all__ = [
     "PROPOSAL_MAX_FRACTION",
     "Domain",
     "Proposal",
+    "SetProposal",
     "choose_proposal",
     "r_sequence_alpha",
     "state_distance",
@@ -82,14 +95,99 @@ class Proposal:
             f"{self.r_hi:.6g} (it contains C's configurations; {self.fraction:.4g} of K's)"
         )
 
+    def sample(self, man: Manifold, U: Array) -> Array:
+        """Configurations uniform in the annulus from ``U (m, cube_dim)``."""
+        ann = manifold_entry(man).annulus_from_cube
+        assert ann is not None  # an annulus proposal is only chosen when the manifold has one
+        return ann(self.centre, self.r_lo, self.r_hi, U)
+
+    def contains(self, man: Manifold, q: Array) -> Array:
+        """``(m,)`` bool: ``q`` lies in the annulus (within 1e-12 of its radii)."""
+        d = man.distance(q, np.broadcast_to(self.centre, q.shape))
+        return np.asarray((d >= self.r_lo - 1e-12) & (d <= self.r_hi + 1e-12))
+
+
+@dataclass(frozen=True)
+class SetProposal:
+    """The configurations are drawn uniformly in a shape's :class:`SamplingSet` (module doc),
+    a fraction ``fraction`` of K's configurations, containing C's."""
+
+    set: SamplingSet
+    fraction: float
+
+    def note(self) -> str:
+        """The proposal in words."""
+        return (
+            f"q uniform in {self.set.label} (it contains C's configurations; "
+            f"{self.fraction:.4g} of K's)"
+        )
+
+    def sample(self, man: Manifold, U: Array) -> Array:
+        """Configurations uniform in the set from ``U (m, cube_dim)``."""
+        return self.set.sample(U)
+
+    def contains(self, man: Manifold, q: Array) -> Array:
+        """``(m,)`` bool: ``q`` lies in the set."""
+        return self.set.contains(q)
+
+
+AnyProposal = Proposal | SetProposal
+"""A sampling proposal: uniform on a configuration set that contains C's configurations."""
+
 
 def choose_proposal(
+    manifold: Manifold, box: tuple[Array, Array] | None, constraints: Any
+) -> AnyProposal | None:
+    """The proposal of smallest share that contains every configuration of C (module doc): a
+    geodesic annulus, a shape's sampling set or the intersection of the constraints' boxes; or
+    None (no set, or none with a share of at most ``PROPOSAL_MAX_FRACTION``). On a tie the
+    annulus wins (the earlier choice: the reports of the paper's examples do not change)."""
+    if constraints is None:
+        return None
+    best: AnyProposal | None = _annulus_proposal(manifold, box, constraints)
+    for cand in _set_candidates(manifold, box, constraints):
+        if cand.fraction <= PROPOSAL_MAX_FRACTION and (
+            best is None or cand.fraction < best.fraction
+        ):
+            best = SetProposal(cand, cand.fraction)
+    return best
+
+
+def _set_candidates(
+    manifold: Manifold, box: tuple[Array, Array] | None, constraints: Any
+) -> list[SamplingSet]:
+    """Every block's :meth:`~geocbf_spec.shapes.Shape.sampling_sets` that is not a box, and one
+    box: K's box cut by every box set and every fixed block's ``sampling_box``."""
+    from ..shapes.base import box_set
+
+    out: list[SamplingSet] = []
+    if box is not None:
+        lo, hi = np.asarray(box[0], dtype=float).copy(), np.asarray(box[1], dtype=float).copy()
+    for blk in constraints.blocks:  # the shapes leave their moving constraints out
+        for st in blk.shape.sampling_sets(manifold, box):
+            if st.box is not None and box is not None:
+                lo, hi = np.maximum(lo, st.box[0]), np.minimum(hi, st.box[1])
+            elif st.box is None:
+                out.append(st)
+        if box is not None:
+            hint = blk.shape.sampling_box(manifold)
+            if hint is not None and np.shape(hint[0]) == lo.shape:
+                lo, hi = np.maximum(lo, hint[0]), np.minimum(hi, hint[1])
+    if box is not None:
+        note = f"the box {np.round(lo, 6).tolist()}..{np.round(hi, 6).tolist()}"
+        sub = box_set(manifold, note, (lo, hi), box)
+        if sub is not None:
+            out.append(sub)
+    return out
+
+
+def _annulus_proposal(
     manifold: Manifold, box: tuple[Array, Array] | None, constraints: Any
 ) -> Proposal | None:
     """The annulus of smallest measure that contains every configuration of C (module doc), or
     None (no region, no gain, or the manifold has no ``annulus_from_cube``)."""
     ent = manifold_entry(manifold)
-    if ent.annulus_from_cube is None or ent.annulus_measure is None or constraints is None:
+    if ent.annulus_from_cube is None or ent.annulus_measure is None:
         return None
     groups: list[list[Any]] = []  # [centre, r_lo, r_hi]
     for blk in constraints.blocks:
@@ -150,7 +248,7 @@ class Domain:
     velocity_bound: float
     shift: Array
     t_final: float | None = None
-    proposal: Proposal | None = None
+    proposal: AnyProposal | None = None
 
     @classmethod
     def from_spec(
@@ -214,10 +312,7 @@ class Domain:
         """Map cube points to states (``point_from_cube`` then ``tangent_from_cube``)."""
         man = self.manifold
         if self.proposal is not None:
-            p = self.proposal
-            ann = manifold_entry(man).annulus_from_cube
-            assert ann is not None  # a proposal is only chosen when the manifold has one
-            q = ann(p.centre, p.r_lo, p.r_hi, U[:, : man.cube_dim])
+            q = self.proposal.sample(man, U[:, : man.cube_dim])
         else:
             q = man.point_from_cube(U[:, : man.cube_dim], self.box)
         vcols = U[:, man.cube_dim : man.cube_dim + man.dim]
