@@ -406,7 +406,11 @@ def verify_page(
     else:
         parts.append("<p>none</p>")
     if images:
-        parts.append("<h2>Figures</h2>")
+        parts.append("<h2>Figures</h2><ul>")
+        parts.extend(
+            f"<li><code>{text(Path(path).name)}</code>: {text(alt)}</li>" for path, alt in images
+        )
+        parts.append("</ul>")
         parts.extend(embed(path, alt) for path, alt in images)
     parts.append("<h2>Text report</h2>" + block(report.text(replay=replay)))
     parts.append(_inputs(texts))

@@ -508,6 +508,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
                 images.append(
                     (run.staging / "certify_levels.png", "certified and undecided volume by depth")
                 )
+            from .plots import save_verify_plots  # margins and states on the manifold
+
+            images.extend(save_verify_plots(spec, report.data, run.staging))
             body = verify_page(report, input_texts(args.target, camp), replay, images)
             write_page(run.staging / INDEX, f"geocbf verify: {spec.name}", body)
             run.commit({"kind": "report", "spec_name": spec.name})
