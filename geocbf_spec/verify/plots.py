@@ -123,7 +123,7 @@ def _sample(ctx: VerifyContext, n: int) -> dict[str, Any]:
     m = an.margin.margin[inc]
     a, b = ctx.scaled(an.rows)
     alone = b + np.maximum(a * ctx.lo, a * ctx.hi).sum(axis=-1)  # each row's margin on its own
-    order = np.argsort(m, kind="stable")[:LOWEST_SHOWN]
+    order = np.argsort(m, kind="stable")[: min(LOWEST_SHOWN, int(np.isfinite(m).sum()))]
     tt = t[inc] if np.ndim(t) else np.zeros(int(inc.sum()))
     return {
         "n": n,
@@ -179,11 +179,13 @@ def _margins_figure(
 
     names = _names(ctx)
     l = len(names)
-    m = s["margin"]
+    m = s["margin"][np.isfinite(s["margin"])]  # +inf: no constraint rows at all
     fig, axes = plt.subplots(3 if l else 1, 1, figsize=(9.0, 10.5 if l else 4.0), squeeze=False)
     ax = axes[0, 0]
     neg = int((m < 0).sum())
-    if m.size:
+    if not l:
+        ax.set_title("feasibility: no constraint rows (the margin is +inf)", fontsize=9)
+    elif m.size:
         edges, lt = _symlog_edges(m, HIST_BINS)
         ax.hist(m[m >= 0], bins=edges, color="tab:green", label=f"margin >= 0 ({m.size - neg})")
         if neg:
@@ -206,20 +208,23 @@ def _margins_figure(
         _legend_outside(ax)
     else:
         ax.set_title(f"feasibility: none of the first {s['n']} drawn states is in C", fontsize=9)
+        ax.text(0.5, 0.5, "nothing to show", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("exact margin (input units of the unit-scaled rows; symmetric log)")
     ax.set_ylabel("states (log)")
     if l:
         ax = axes[1, 0]
         shown = _capped(names)
         al = s["alone"]
-        if al.size:
-            e2, lt2 = _symlog_edges(al.ravel(), HIST_BINS)
+        fin = al[np.isfinite(al)]
+        if fin.size:
+            e2, lt2 = _symlog_edges(fin, HIST_BINS)
             for i in range(l):
-                bad = int((al[:, i] < 0).sum())
-                lab = f"{names[i]} (min {float(al[:, i].min()):.3g}; {bad} < 0)"
-                ax.hist(
-                    al[:, i], bins=e2, histtype="step", lw=1.4, label=lab if i in shown else None
-                )
+                col = al[:, i][np.isfinite(al[:, i])]
+                if not col.size:
+                    continue
+                bad = int((col < 0).sum())
+                lab = f"{names[i]} (min {float(col.min()):.3g}; {bad} < 0)"
+                ax.hist(col, bins=e2, histtype="step", lw=1.4, label=lab if i in shown else None)
             ax.set_xscale("symlog", linthresh=lt2)
             ax.set_yscale("log")
             ax.axvline(0.0, color="k", lw=1.2)
