@@ -247,3 +247,56 @@ def test_shapes_without_a_set_keep_plain_sampling():
         0,
     )
     assert ctx.domain.proposal is None
+
+
+SPEED_HEAD = R3_HEAD.replace("velocity_bound: 1.0", "velocity_bound: 3.0")
+
+
+@pytest.mark.parametrize(
+    "extra, inner",
+    [
+        ("", None),
+        (R3_CASES["ellipsoid_inside"][0], "ellipsoid"),
+    ],
+)
+def test_speed_limit_draws_the_velocities_in_its_ball(extra, inner):
+    """A speed limit below K's velocity bound: velocities uniform in its ball (share (1/3)^3 of
+    K's velocity ball), kept states with the law of plain rejection from K."""
+    from geocbf_spec.verify.sampling import SpeedProposal
+
+    spec = gc.loads_spec(
+        SPEED_HEAD + "  - {name: s, shape: speed, max: 1.0, mu: 1.0}\n"
+        "  - {name: t, shape: speed, max: 2.0, mu: 1.0}\n" + extra
+    )
+    ctx = VerifyContext(spec, 0)
+    prop = ctx.domain.proposal
+    assert isinstance(prop, SpeedProposal) and prop.speed == 1.0
+    assert prop.velocity_share == pytest.approx(1 / 27)
+    if inner is None:
+        assert prop.inner is None and prop.fraction == pytest.approx(1 / 27)
+    else:
+        assert prop.inner.set.label.startswith(f"the {inner}")
+        assert prop.fraction == pytest.approx(prop.inner.fraction / 27)
+    assert "v uniform in |v| <= 1" in ctx.domain.volume_note()
+    plain = dataclasses.replace(ctx.domain, proposal=None)
+
+    def kept(dom, n):
+        q, v = dom.states(np.arange(n))
+        assert (np.linalg.norm(v, axis=1) <= dom.velocity_bound + 1e-12).all()
+        an = ctx.analyse(q, v)
+        inc = an.in_c
+        return np.concatenate([q[inc], v[inc]], axis=1), inc.mean()
+
+    a, acc_a = kept(ctx.domain, 20000)
+    b, acc_b = kept(plain, 400000 if inner else 200000)
+    assert np.linalg.norm(a[:, 3:], axis=1).max() <= 1.0 + 1e-12
+    # acceptance of plain rejection = the proposal's acceptance times its share of K
+    se = (
+        np.sqrt(acc_b * (1 - acc_b) / 200000) + np.sqrt(acc_a * (1 - acc_a) / 20000) * prop.fraction
+    )
+    assert abs(acc_b - acc_a * prop.fraction) < 5 * se
+    crit = KS_COEF * np.sqrt((len(a) + len(b)) / (len(a) * len(b)))
+    assert _ks(np.linalg.norm(a[:, 3:], axis=1), np.linalg.norm(b[:, 3:], axis=1)) < crit
+    W = np.random.default_rng(8).normal(size=(6, 6))
+    for j in range(6):
+        assert _ks(a @ W[:, j], b @ W[:, j]) < crit, j

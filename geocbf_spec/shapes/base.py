@@ -253,6 +253,13 @@ class Shape(ABC):
         used as they are)."""
         return []
 
+    def sampling_speed(self, man: Manifold) -> float | None:
+        """The largest speed ``|v|`` (the norm of the velocity coordinates, as K's velocity ball
+        measures it) of every state of the safe set of the block's fixed constraints, or None
+        (the default: the block does not bound the velocity). ``verify`` then draws the
+        velocities in that ball when it is smaller than K's."""
+        return None
+
     def kernel_params(self) -> tuple[Array, Array] | None:
         """The block for the compiled step: ``(codes (k,), rows (k, w))`` -- each constraint's
         shape code and float parameter row (``geocbf_spec.fast.kernels``: ``SH_*`` and their

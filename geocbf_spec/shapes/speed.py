@@ -85,6 +85,11 @@ class Speed(Shape):
     def picture(self, man: Manifold, t: float, names: tuple[str, ...]) -> list[Picture]:
         return [Picture("none", names[i], "inside", float(t)) for i in range(self.size)]
 
+    def sampling_speed(self, man: Manifold) -> float | None:
+        """The smallest ``vmax``: ``g_i >= 0`` is ``|xi| <= vmax_i``, so every velocity of C is in
+        that ball."""
+        return float(self.vmax.min())
+
     def kernel_params(self) -> tuple[Array, Array] | None:
         if type(self) is not Speed:
             return None

@@ -34,7 +34,9 @@ measure-preserving sampler): a keep-inside ellipsoid inside the box, a keep-insi
 along a coordinate axis, the band of attitudes a pointing cone allows, and, where no exact set
 is at hand, a bounding box (an oblique half-space or cylinder cut to the box). The boxes of all
 constraints -- with the :meth:`~geocbf_spec.shapes.Shape.sampling_box` hints -- intersect into
-one box. The set of smallest share is the proposal (:class:`SetProposal`). Every proposal is
+one box. The set of smallest share is the proposal (:class:`SetProposal`). A speed limit below
+``velocity_bound`` also draws the velocities in its ball (:class:`SpeedProposal`, the share of K
+then counts the velocity ball too). Every proposal is
 *uniform* on a set that contains C's configurations, so no importance weights are needed: the
 accepted states are uniform on ``C cap K`` and the Kish effective sample size stays the accepted
 count.
@@ -47,7 +49,7 @@ gains ``+ (t - t')^2`` (one second of time counts as one unit).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -66,6 +68,7 @@ __all__ = [
     "Domain",
     "Proposal",
     "SetProposal",
+    "SpeedProposal",
     "choose_proposal",
     "r_sequence_alpha",
     "state_distance",
@@ -106,6 +109,10 @@ class Proposal:
         d = man.distance(q, np.broadcast_to(self.centre, q.shape))
         return np.asarray((d >= self.r_lo - 1e-12) & (d <= self.r_hi + 1e-12))
 
+    def velocity_radius(self, velocity_bound: float) -> float:
+        """The radius of the drawn velocity ball (K's: the proposal is on configurations)."""
+        return velocity_bound
+
 
 @dataclass(frozen=True)
 class SetProposal:
@@ -130,27 +137,87 @@ class SetProposal:
         """``(m,)`` bool: ``q`` lies in the set."""
         return self.set.contains(q)
 
+    def velocity_radius(self, velocity_bound: float) -> float:
+        """The radius of the drawn velocity ball (K's: the proposal is on configurations)."""
+        return velocity_bound
 
-AnyProposal = Proposal | SetProposal
-"""A sampling proposal: uniform on a configuration set that contains C's configurations."""
+
+@dataclass(frozen=True)
+class SpeedProposal:
+    """The velocities are drawn uniformly in the ball ``|v| <= speed``, smaller than K's
+    (``speed`` limits bound every velocity of C: each shape's
+    :meth:`~geocbf_spec.shapes.Shape.sampling_speed`), and the configurations by ``inner``
+    (None: K's, on ``box``). ``fraction`` is the share of K: ``inner``'s share times
+    ``(speed / velocity_bound)^dim`` (the tangent ball has the manifold's dimension)."""
+
+    inner: Proposal | SetProposal | None
+    box: tuple[Array, Array] | None
+    speed: float
+    velocity_share: float
+    fraction: float
+
+    def note(self) -> str:
+        """The proposal in words."""
+        head = f"{self.inner.note()}; " if self.inner is not None else ""
+        return (
+            f"{head}v uniform in |v| <= {self.speed:.6g} (a speed limit bounds C's velocities; "
+            f"{self.velocity_share:.4g} of K's velocity ball, {self.fraction:.4g} of K)"
+        )
+
+    def sample(self, man: Manifold, U: Array) -> Array:
+        """Configurations from ``U (m, cube_dim)``: ``inner``'s, else uniform on K's."""
+        if self.inner is not None:
+            return self.inner.sample(man, U)
+        return man.point_from_cube(U, self.box)
+
+    def contains(self, man: Manifold, q: Array) -> Array:
+        """``(m,)`` bool: ``q`` lies in ``inner``'s set (every configuration of K without)."""
+        if self.inner is not None:
+            return self.inner.contains(man, q)
+        return np.ones(q.shape[0], dtype=bool)
+
+    def velocity_radius(self, velocity_bound: float) -> float:
+        """The radius of the drawn velocity ball."""
+        return min(float(velocity_bound), self.speed)
+
+
+AnyProposal = Proposal | SetProposal | SpeedProposal
+"""A sampling proposal: uniform on a set of states that contains C's (within K)."""
 
 
 def choose_proposal(
-    manifold: Manifold, box: tuple[Array, Array] | None, constraints: Any
+    manifold: Manifold,
+    box: tuple[Array, Array] | None,
+    constraints: Any,
+    velocity_bound: float | None = None,
 ) -> AnyProposal | None:
     """The proposal of smallest share that contains every configuration of C (module doc): a
     geodesic annulus, a shape's sampling set or the intersection of the constraints' boxes; or
     None (no set, or none with a share of at most ``PROPOSAL_MAX_FRACTION``). On a tie the
-    annulus wins (the earlier choice: the reports of the paper's examples do not change)."""
+    annulus wins (the earlier choice: the reports of the paper's examples do not change). With
+    ``velocity_bound`` (K's) and a speed limit below it, the velocities are drawn in the limit's
+    ball too (:class:`SpeedProposal`)."""
     if constraints is None:
         return None
-    best: AnyProposal | None = _annulus_proposal(manifold, box, constraints)
+    best: Proposal | SetProposal | None = _annulus_proposal(manifold, box, constraints)
     for cand in _set_candidates(manifold, box, constraints):
         if cand.fraction <= PROPOSAL_MAX_FRACTION and (
             best is None or cand.fraction < best.fraction
         ):
             best = SetProposal(cand, cand.fraction)
-    return best
+    speeds = [
+        float(sp)
+        for blk in constraints.blocks
+        if (sp := blk.shape.sampling_speed(manifold)) is not None
+    ]
+    if velocity_bound is None or not speeds or not min(speeds) < velocity_bound:
+        return best
+    speed = min(speeds)
+    vshare = (speed / float(velocity_bound)) ** int(manifold.dim)
+    frac = (1.0 if best is None else best.fraction) * vshare
+    if frac > PROPOSAL_MAX_FRACTION:
+        return best
+    return SpeedProposal(best, box, speed, vshare, frac)
 
 
 def _set_candidates(
@@ -269,7 +336,7 @@ class Domain:
             from ..build import build_constraints  # verify may import build; never the reverse
 
             constraints = build_constraints(spec, manifold)
-        prop = choose_proposal(manifold, box, constraints)
+        prop = choose_proposal(manifold, box, constraints, vb)
         return cls(manifold, box, vb, shift, None if t_final is None else float(t_final), prop)
 
     @property
@@ -316,13 +383,19 @@ class Domain:
         else:
             q = man.point_from_cube(U[:, : man.cube_dim], self.box)
         vcols = U[:, man.cube_dim : man.cube_dim + man.dim]
-        v = man.tangent_from_cube(q, vcols, self.velocity_bound)
+        vb = self.velocity_bound
+        radius = vb if self.proposal is None else self.proposal.velocity_radius(vb)
+        v = man.tangent_from_cube(q, vcols, radius)
         return q, v
 
     def volume_note(self) -> str:
         """A one-line description of K."""
-        if self.proposal is not None:
-            return f"{self.proposal.note()}, |v| <= {self.velocity_bound:g}{self.time_note()}"
+        prop = self.proposal
+        if isinstance(prop, SpeedProposal) and prop.inner is None:  # q as K's, v in the limit
+            plain = replace(self, proposal=None).volume_note()
+            return f"{plain}; {prop.note()}"
+        if prop is not None:
+            return f"{prop.note()}, |v| <= {self.velocity_bound:g}{self.time_note()}"
         if self.box is not None:
             lo, hi = self.box
             return (
