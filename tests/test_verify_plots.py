@@ -57,6 +57,9 @@ def test_both_figures_on_every_manifold(name, tmp_path):
     for p, caption in got:
         assert p.parent == tmp_path and caption
         _png_ok(p)
+    panels = 3 + bool(rep.data["lipschitz"].get("per_rho"))  # + the Lipschitz ratios by rho
+    assert panels == 4
+    assert _png_ok(tmp_path / "verify_margins.png")[0] > 0.9 * 100 * 3.5 * panels  # dpi 100
     h, w = _png_ok(tmp_path / "verify_states.png")
     if name == "R3":
         assert w > 2 * h  # three planar slices side by side

@@ -3,9 +3,9 @@
 * ``verify_margins.png`` -- one panel per check that has a sampled distribution: the exact margin
   at the sampled states of C (feasibility; a symmetric-log axis with 0 marked, the counts in the
   title) with, below it, each constraint's row margin on its own (``max_u a_i . u + b_i`` over
-  the input box: which row is tight); and each
-  constraint's ``|phi0_i|`` at the drawn states of K on a log axis (singular_set: the near-D
-  tail), with the thresholds tau of the report marked.
+  the input box: which row is tight); each constraint's ``|phi0_i|`` at the drawn states of K
+  on a log axis (singular_set: the near-D tail), with the thresholds tau of the report marked;
+  and the Lipschitz audit's largest and median ratios against the radius (from the report).
 * ``verify_states.png`` -- the counterexamples of every check, the lowest-margin sampled states
   and, after ``--certify``, the centres of the largest undecided cells, drawn on the manifold with
   every constraint's picture: on the unit sphere for unit-vector points (S2), the body axes
@@ -100,7 +100,7 @@ def save_verify_plots(spec: Any, data: dict[str, Any], folder: Path) -> list[tup
             (
                 p,
                 f"exact margin of the first {sample['n_in_c']} sampled states of C, each "
-                "constraint's row margin on its own, |phi0_i| over K",
+                "constraint's row margin on its own, |phi0_i| over K, Lipschitz ratios by radius",
             )
         )
         p = folder / "verify_states.png"
@@ -180,7 +180,9 @@ def _margins_figure(
     names = _names(ctx)
     l = len(names)
     m = s["margin"][np.isfinite(s["margin"])]  # +inf: no constraint rows at all
-    fig, axes = plt.subplots(3 if l else 1, 1, figsize=(9.0, 10.5 if l else 4.0), squeeze=False)
+    lip = [r for r in data.get("lipschitz", {}).get("per_rho") or [] if r.get("max_ratio")]
+    rows = (3 if l else 1) + bool(lip)
+    fig, axes = plt.subplots(rows, 1, figsize=(9.0, 3.5 * rows), squeeze=False)
     ax = axes[0, 0]
     neg = int((m < 0).sum())
     if not l:
@@ -258,10 +260,37 @@ def _margins_figure(
         )
         ax.set_xlabel("|phi0_i| (log)")
         ax.set_ylabel("states (log)")
+    if lip:
+        _lipschitz_panel(axes[-1, 0], data["lipschitz"], lip)
     fig.suptitle(f"{literal(data['spec']['name'])}: verify margins", fontsize=11)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     save_figure(fig, path, dpi=100, bbox_inches="tight")
+
+
+def _lipschitz_panel(ax: Any, block: dict[str, Any], per_rho: list[dict[str, Any]]) -> None:
+    """The Lipschitz audit's largest and median ratio ``|du| / d`` against the radius (log-log:
+    a Lipschitz law stays flat as rho shrinks, a jump grows like 1/rho)."""
+    rho = np.array([float(r["rho"]) for r in per_rho])
+    mx = np.array([float(r["max_ratio"]) for r in per_rho])
+    med = np.array([np.nan if r.get("median_ratio") is None else float(r["median_ratio"])
+                    for r in per_rho])  # fmt: skip
+    ax.loglog(rho, mx, "o-", color="tab:blue", label="largest ratio")
+    ok = np.isfinite(med) & (med > 0)
+    if ok.any():
+        ax.loglog(rho[ok], med[ok], "s--", color="tab:gray", label="median ratio")
+    if len(rho) > 1:  # a pure jump: ratio ~ C / rho, through the largest point at the largest rho
+        i = int(np.argmax(rho))
+        ax.loglog(rho, mx[i] * rho[i] / rho, ":", color="tab:red", lw=1, label="slope -1 (a jump)")
+    slope = block.get("slope")
+    what = f"slope {float(slope):.3g}" if isinstance(slope, int | float) else "no slope"
+    ax.set_title(
+        f"lipschitz: |u(x') - u(x)| / d(x, x') by radius ({what}; {block.get('status', '')})",
+        fontsize=9,
+    )
+    ax.set_xlabel("perturbation radius rho (log)")
+    ax.set_ylabel("ratio (log)")
+    _legend_outside(ax)
 
 
 # ----------------------------------------------------------------------------------- states
