@@ -300,3 +300,28 @@ def test_speed_limit_draws_the_velocities_in_its_ball(extra, inner):
     W = np.random.default_rng(8).normal(size=(6, 6))
     for j in range(6):
         assert _ks(a @ W[:, j], b @ W[:, j]) < crit, j
+
+
+def test_infeasible_fraction_inside_a_pointing_band_is_the_one_of_plain_sampling():
+    """A planted fault of positive measure (a 60 deg keep-inside cone with torques |u_j| <= 0.25
+    at body rates up to 3 rad/s: about a quarter of C is infeasible): the infeasible fraction of
+    C estimated inside the band agrees with rejection from K, within binomial error, while the
+    band keeps about 4 times the draws."""
+    data = yaml.safe_load((ROOT / "specs" / "spacecraft_sun_avoidance.yaml").read_text())
+    data["constraints"] = [dict(data["constraints"][1], half_angle_deg=60)]
+    data["qp"] = dict(data["qp"], input_bounds={"max_abs": 0.25})
+    data["verification"] = dict(data["verification"], velocity_bound=3.0)
+    ctx = VerifyContext(validate_spec_data(data), 0)
+    assert isinstance(ctx.domain.proposal, SetProposal)
+
+    def fraction(dom, n):
+        q, v = dom.states(np.arange(n))
+        an = ctx.analyse(q, v)
+        bad = an.in_c & (an.margin.margin < -1e-9)
+        return bad.sum() / an.in_c.sum(), an.in_c.sum(), an.in_c.mean()
+
+    f_in, n_in, acc_in = fraction(ctx.domain, 20000)
+    f_k, n_k, acc_k = fraction(dataclasses.replace(ctx.domain, proposal=None), 80000)
+    se = np.sqrt(f_k * (1 - f_k) * (1 / n_in + 1 / n_k))
+    assert 0.05 < f_k < 0.95 and abs(f_in - f_k) < 5 * se
+    assert acc_in > 3 * acc_k
