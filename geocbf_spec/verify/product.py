@@ -1,31 +1,80 @@
-"""Sampling verification of the hard CBF rows on a product system (issue 14, MATH.md 6 and 9).
+"""Verification of a product system (issue 14, MATH.md sections 6 and 9).
 
-``geocbf verify`` is driven by a spec and the manifold registry, which products are not in yet;
-:func:`sample_feasibility` is the same check from Python for any controller whose manifold is
-a :class:`~geocbf_spec.manifolds.product.ProductManifold` (or SE3): states are sampled on the
-product (each body uniformly: Haar on SO3, area on S2, a box on R3; velocities uniform in each
-body's tangent ball of ``velocity_bound``), those in the extended safe set (every ``g_i >= 0``
-and ``h_i >= 0``) are kept, and the exact margin of the hard rows over the input box
-(:func:`geocbf_spec.verify.margin.box_margin`, any input dimension) is computed for each. A
-negative margin is a counterexample: no input in the box satisfies every hard row there.
-Feasibility is a property of the state alone for fixed constraints (MATH.md 6), so ``t = 0``;
-moving constraints are sampled over ``[0, t_final]``.
+``geocbf verify`` hands a :class:`~geocbf_spec.spec.product.ProductSpec` to
+:func:`product_verify_command`, which runs :func:`verify_product_spec`:
+
+* **feasibility** (Prop. 2 (iii)): :func:`sample_feasibility` -- states sampled on the product
+  (each body uniformly: Haar on SO3, area on S2, a box on R3; velocities uniform in each body's
+  tangent ball of ``velocity_bound``), those in the extended safe set (every ``g_i >= 0`` and
+  ``h_i >= 0``) kept, and the exact margin of the hard rows over the input box
+  (:func:`geocbf_spec.verify.margin.box_margin`, any input dimension) computed for each. A
+  negative margin is a counterexample (no input in the box satisfies every hard row there),
+  re-checked by HiGHS and the QP. Feasibility is a property of the state alone for fixed
+  constraints (MATH.md 6), so ``t = 0``; moving constraints are sampled over ``[0, t_final]``.
+* **singular set D** (Prop. 2 (ii)): :func:`singular_set_check`, per constraint.
+* **Lipschitz** (Remark 5): :func:`lipschitz_check`, sampled pairs and closed loops.
+* **initial state** (Prop. 2 (i)).
+
+The numerical context is :class:`ProductVerifyContext`, the single-body
+:class:`~geocbf_spec.verify.context.VerifyContext` built from the product controller: rows,
+margins and the re-check (:func:`geocbf_spec.verify.core.recheck_state`) are the single-body
+code. The D and Lipschitz helpers here are generic in the manifold (no name branches, any input
+dimension); each docstring names the single-body function it could replace.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from ..batch import step_batch
 from ..errors import UsageError
 from ..manifolds.product import ProductManifold
 from ..rows import evaluate_rows
-from ..tolerances import DEFAULT
-from .margin import box_margin, scaled_rows
+from ..shapes.product import OnBody
+from ..textsafe import for_terminal
+from ..tolerances import DEFAULT, Tolerances
+from .context import VerifyContext
+from .core import binding_names, recheck_state
+from .margin import box_margin, check_margin_size, scaled_rows
+from .sampling import Domain, r_sequence_alpha, state_distance
 
-__all__ = ["ProductFeasibility", "sample_feasibility"]
+Array = NDArray[Any]
+"""Any numpy array (float, bool or integer)."""
+
+__all__ = [
+    "ProductDomain",
+    "ProductFeasibility",
+    "ProductVerifyContext",
+    "bisect_jump",
+    "closed_loops",
+    "lipschitz_check",
+    "loop_stats",
+    "on_d_states",
+    "owned_slices",
+    "perturb_states",
+    "position_box",
+    "product_verify_command",
+    "sample_feasibility",
+    "singular_set_check",
+    "verify_product_spec",
+]
+
+PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
+
+PRODUCT_DRAW_CAP = 200
+"""States of C for the audits are drawn from at most this many times as many states of K."""
+
+
+def _num(x: Any) -> float | None:
+    """JSON-safe float (None for None, inf, NaN)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if np.isfinite(x) else None
 
 
 @dataclass(frozen=True)
@@ -138,7 +187,7 @@ def sample_feasibility(
     return ProductFeasibility(n, int(idx.size), int(bad.size), float(m.min()), cex)
 
 
-# ---------------------------------------------------------------------------------- command line
+# ---------------------------------------------------------------------------------- the context
 def _free_positions(man: ProductManifold, q: Any) -> list[np.ndarray]:
     """The R3 positions of the unbounded bodies (R3 bodies, SE3 positions) at the point ``q``."""
     own = man.position_part()
@@ -157,111 +206,1059 @@ def position_box(ctrl: Any, q0: Any, pad: float) -> tuple[np.ndarray, np.ndarray
     return p.min(axis=0) - pad, p.max(axis=0) + pad
 
 
-UNSUPPORTED = ("replay", "sweep", "certify", "scheduler", "out")
+class ProductDomain(Domain):
+    """The sampled domain K of a product: each body's configurations (the free positions in the
+    box of :func:`position_box`) times each body's tangent ball of ``velocity_bound``."""
+
+    def volume_note(self) -> str:
+        """A one-line description of K (no registry entry is needed for a product)."""
+        where = "every body on its manifold"
+        if self.box is not None:
+            lo, hi = self.box
+            where += (
+                f", the free positions in the box {np.round(lo, 6).tolist()}.."
+                f"{np.round(hi, 6).tolist()}"
+            )
+        return f"q: {where}; |v_j| <= {self.velocity_bound:g} per body{self.time_note()}"
+
+
+class ProductVerifyContext(VerifyContext):
+    """The :class:`~geocbf_spec.verify.context.VerifyContext` of a product spec.
+
+    The methods (rows, margins, membership of C, distance to D, auxiliary point sets) are the
+    single-body ones, unchanged: they only use the manifold and the constraint set. What differs
+    is how the pieces are built: from :func:`geocbf_spec.products.build_product` instead of the
+    single-body builders, the sampling box from :func:`position_box` (a product spec has no
+    ``verification`` block) and the input box from the controller (else ``|u_j| <=``
+    ``input_bound``).
+
+    Parameters
+    ----------
+    spec
+        A validated :class:`~geocbf_spec.spec.product.ProductSpec`.
+    seed
+        The verification seed.
+    velocity_bound, input_bound
+        Radius of each body's tangent ball; the box half-width when the controller has no
+        input bounds.
+    tolerances
+        Named tolerances.
+    """
+
+    def __init__(  # the parent's builders are single-body: every attribute is set here
+        self,
+        spec: Any,
+        seed: int,
+        *,
+        velocity_bound: float,
+        input_bound: float,
+        tolerances: Tolerances = DEFAULT,
+    ) -> None:
+        from ..products import build_product
+        from ..tolerances import PRODUCT_VERIFY_PAD
+
+        ctrl, q0, v0 = build_product(spec)
+        self.spec = spec
+        self.ctrl = ctrl
+        self.q0, self.v0 = q0, v0
+        self.seed = int(seed)
+        self.tol = tolerances
+        man = ctrl.manifold
+        if not isinstance(man, ProductManifold):  # build_product builds products only
+            raise UsageError(f"verify: expected a product system, got {man.name}")
+        self.manifold = man
+        self.product: ProductManifold = man
+        """The manifold, typed as the product it is."""
+        self.constraints = ctrl.constraints
+        self.moving = bool(self.constraints.moving)
+        self.t_final = float(spec.simulation.t_final)
+        self.clf = ctrl.clf
+        self.reference = ctrl.reference
+        self.ref0 = ctrl.reference(0.0)
+        if ctrl.bounds is None:
+            ib = float(input_bound)
+            self.lo, self.hi = np.full(man.input_dim, -ib), np.full(man.input_dim, ib)
+            self.box_source = (
+                f"|u_j| <= {ib:g} (the default verification.input_bound; no qp bounds)"
+            )
+        else:
+            self.lo, self.hi = (np.asarray(b, dtype=float) for b in ctrl.bounds)
+            self.box_source = "qp.input_bounds"
+        self.candidates = check_margin_size(self.constraints.size, man.input_dim)
+        box = position_box(ctrl, q0, PRODUCT_VERIFY_PAD)
+        tf = self.t_final if self.moving else None
+        d = man.cube_dim + man.dim + (tf is not None)
+        shift = np.random.default_rng([self.seed, 0x6765]).random(d)
+        self.domain = ProductDomain(man, box, float(velocity_bound), shift, tf, None)
+
+    def aux_domain(self, stream: int) -> Domain:
+        """A domain with another seed-derived shift (independent auxiliary point sets)."""
+        d = self.domain
+        shift = np.random.default_rng([self.seed, 0x6765, int(stream)]).random(d.dim)
+        return ProductDomain(d.manifold, d.box, d.velocity_bound, shift, d.t_final, None)
+
+    def state_json(self, q: Array, v: Array, t: float = 0.0) -> dict[str, Any]:
+        """A state as JSON: ``q``, ``v`` per body (:meth:`ProductManifold.split`) and ``t``."""
+        qs, vs = self.product.split(np.asarray(q), np.asarray(v))
+        return {
+            "t": float(t),
+            "q": {k: np.asarray(x).tolist() for k, x in qs.items()},
+            "v": {k: np.asarray(x).tolist() for k, x in vs.items()},
+        }
+
+    def audit_qp(self) -> Any:
+        """The paper's hard QP (``clf_cbf_qp``, ``fallback: zero``) in the verification box: the
+        independent re-check of a counterexample (as :func:`.core.audit_controller`)."""
+        return self.ctrl.replace(kind="clf_cbf_qp", bounds=(self.lo, self.hi), fallback="zero")
+
+    def counterexample(
+        self, q: Array, v: Array, t: float, margin: float, qp: Any, where: str
+    ) -> dict[str, Any]:
+        """One counterexample with its exact rows (g, h, |phi0|) and the independent re-check
+        (:func:`.core.recheck_state`: HiGHS margin and the QP's verdict)."""
+        an = self.analyse(q[None], v[None], t)
+        r = an.rows
+        ce = self.state_json(q, v, t)
+        ce.update(
+            margin=float(margin),
+            binding_rows=binding_names(self, an.margin.lam[0]),
+            where=where,
+            g=r.g[0].tolist(),
+            h=r.h[0].tolist(),
+            phi0_norm=np.linalg.norm(r.phi0[0], axis=-1).tolist(),
+        )
+        ce.update(recheck_state(self, q, v, qp, t))
+        return ce
+
+
+def confirmed(ce: dict[str, Any]) -> bool:
+    """A counterexample the re-check confirms: HiGHS' margin is negative (or, without scipy, the
+    QP is infeasible)."""
+    lp = ce.get("linprog_margin")
+    if lp is not None:
+        return bool(lp < 0)
+    return ce.get("qp_feasible") is False
+
+
+def _draw_in_c(ctx: ProductVerifyContext, stream: int, n: int) -> tuple[Array, Array, Array]:
+    """Up to ``n`` states ``(q, v, t)`` of C from the auxiliary sequence ``stream`` (t uniform in
+    ``[0, t_final]`` from the same sequence: the control law depends on t through the
+    reference)."""
+    dom = ctx.aux_domain(stream)
+    man = ctx.manifold
+    qs, vs, ts = [], [], []
+    got = drawn = 0
+    batch = max(256, 4 * n)
+    while got < n and drawn < PRODUCT_DRAW_CAP * max(n, 64):
+        idx = np.arange(drawn, drawn + batch)
+        U = dom.cube(idx)
+        q, v = dom.from_cube(U)
+        t = ctx.t_final * U[:, -1]
+        r = ctx.rows(q, v, t)
+        inc = (r.g >= 0).all(-1) & (r.h >= 0).all(-1)
+        qs.append(q[inc])
+        vs.append(v[inc])
+        ts.append(t[inc])
+        got += int(inc.sum())
+        drawn += batch
+    if not qs:
+        return np.zeros((0, *man.point_shape)), np.zeros((0, man.input_dim)), np.zeros(0)
+    return np.concatenate(qs)[:n], np.concatenate(vs)[:n], np.concatenate(ts)[:n]
+
+
+# ---------------------------------------------------------------------------- singular set D
+def owned_slices(man: Any, shape: Any) -> tuple[slice, slice] | None:
+    """The configuration and velocity entries of the body a one-body block lives on (the
+    innermost body of nested :class:`~geocbf_spec.shapes.product.OnBody` lifts, e.g. an SE3
+    body's position part), or None for a block over the whole product (a separation)."""
+    if not isinstance(shape, OnBody) or not isinstance(man, ProductManifold):
+        return None
+    j = shape.body
+    ps, vs = man.point_slice(j), man.input_slice(j)
+    inner = owned_slices(man.body_manifolds[j], shape.inner)
+    if inner is None:
+        return ps, vs
+    ip, iv = inner
+    return (
+        slice(ps.start + ip.start, ps.start + ip.stop),
+        slice(vs.start + iv.start, vs.start + iv.stop),
+    )
+
+
+def on_d_states(
+    ctx: ProductVerifyContext, shape: Any, comp: Any, n: int, stream: int
+) -> tuple[Array, Array, Any]:
+    """``n`` states on one component of ``D_CBF,i`` lifted to the product, ``(q, v, t)``.
+
+    A one-body block's component is its body's (``comp.sample``), lifted with the *other bodies
+    free*: their configurations and velocities are drawn on K like any state, and only the
+    owning body's entries (:func:`owned_slices`) are put on D (a ``velocity_zero`` component:
+    that body's velocity is 0, its configuration and everything else free). A block over the
+    whole product (a separation) samples its component as the shape does."""
+    man = ctx.manifold
+    Cd = max(2, comp.cube_dim)
+    U = _rseq(ctx.seed, stream, n, Cd + man.cube_dim + man.dim + 1)
+    t: Any = ctx.t_final * U[:, -1] if ctx.moving else 0.0
+    Uc, Uq = U[:, :Cd], U[:, Cd : Cd + man.cube_dim]
+    Uv = U[:, Cd + man.cube_dim : Cd + man.cube_dim + man.dim]
+    own = owned_slices(man, shape)
+    q = man.point_from_cube(Uq, ctx.domain.box)
+    if not comp.velocity_zero:
+        qc = np.asarray(comp.sample(Uc[:, : comp.cube_dim], t), dtype=float).reshape(q.shape)
+        if own is None:
+            q = qc
+        else:
+            q = q.copy()
+            q[:, own[0]] = qc[:, own[0]]
+    v = man.tangent_from_cube(q, Uv, ctx.domain.velocity_bound)
+    if comp.velocity_zero:
+        if own is None:
+            v = np.zeros_like(v)
+        else:
+            v = v.copy()
+            v[:, own[1]] = 0.0
+    return q, v, t
+
+
+def _rseq(seed: int, stream: int, n: int, d: int) -> Array:
+    """``n`` points of a randomly shifted R-sequence in ``[0, 1)^d`` (stream-specific shift)."""
+    shift = np.random.default_rng([seed, 0x6765, 0x9D, stream]).random(d)
+    x = shift + np.outer(np.arange(n, dtype=float), r_sequence_alpha(d))
+    return x - np.floor(x)
+
+
+def singular_set_check(
+    ctx: ProductVerifyContext, on_d_samples: int, qp: Any, keep: int
+) -> dict[str, Any]:
+    """Proposition 2 (ii) per constraint on the product (MATH.md 6 and 9).
+
+    Each constraint's ``D_CBF,i = {phi0_i = 0}`` is the union of its shape's
+    ``singular_components`` on the product: a one-body constraint's are its body's, lifted with
+    the other bodies free (:func:`on_d_states`); a separation's is ``{p_a = p_b}``, where
+    ``g = -d^2 / 2 < 0``, outside C. ``on_d_samples`` states are drawn on every component; per
+    component the report gives the states in C, whether D meets C and its boundary (states both
+    in and out of C, or in C with ``min(g, h)`` within ``audit_margin`` of 0: the component is
+    connected) and the states in C where no input satisfies the hard rows, each re-checked by
+    HiGHS and the QP (:func:`.core.recheck_state`). Status as the single-body check: FAIL on a
+    confirmed counterexample on D in C; INCONCLUSIVE when D meets the boundary of C, or a
+    component the shape says is outside C has sampled states in C; else PASS.
+    """
+    cs = ctx.constraints
+    tol = ctx.tol
+    per: list[dict[str, Any]] = []
+    ces: list[dict[str, Any]] = []
+    stream = 0
+    for blk in cs.blocks:
+        comps = blk.shape.singular_components(ctx.manifold)
+        for k, i in enumerate(blk.index.tolist()):
+            name = cs.names[i]
+            got: list[dict[str, Any]] = []
+            for comp in (c for c in comps if c.index == k):
+                stream += 1
+                q, v, t = on_d_states(ctx, blk.shape, comp, on_d_samples, stream)
+                an = ctx.analyse(q, v, t, only_in_c=True)
+                inc = an.in_c
+                nin = int(inc.sum())
+                gh = np.minimum(an.rows.g.min(-1), an.rows.h.min(-1))
+                m = an.margin.margin
+                bad = np.flatnonzero(inc & (m < -tol.audit_margin))
+                entry: dict[str, Any] = {
+                    "component": comp.label,
+                    "codimension": int(comp.codim),
+                    "lifted": (
+                        "the whole product"
+                        if owned_slices(ctx.manifold, blk.shape) is None
+                        else "its body on D, the other bodies free"
+                    ),
+                    "expected_in_C": comp.in_c,
+                    "samples": on_d_samples,
+                    "in_C": nin,
+                    "meets_C": nin > 0,
+                    "meets_boundary_of_C": bool(0 < nin < on_d_samples)
+                    or bool(nin and np.abs(gh[inc]).min() <= tol.audit_margin),
+                    "min_g_on_D": _num(an.rows.g[:, i].min()),
+                    "max_g_on_D": _num(an.rows.g[:, i].max()),
+                    "min_margin": _num(m[inc].min()) if nin else None,
+                }
+                found = []
+                for j in bad[np.argsort(m[bad])][:keep]:
+                    ce = ctx.counterexample(
+                        q[j],
+                        v[j],
+                        float(np.asarray(t)[j]) if np.ndim(t) else 0.0,
+                        m[j],
+                        qp,
+                        f"on D_CBF,{name} ({comp.label})",
+                    )
+                    if confirmed(ce):
+                        found.append(ce)
+                entry["infeasible"] = len(found)
+                entry["infeasible_sampled"] = int(bad.size)
+                got.append(entry)
+                ces.extend(found)
+            per.append(
+                {
+                    "constraint": name,
+                    "shape": blk.shape.name,
+                    "describe": cs.describe(i),
+                    "D_empty": not got,
+                    "components": got,
+                    "D_meets_C": any(c["meets_C"] for c in got),
+                    "D_meets_boundary_of_C": any(c["meets_boundary_of_C"] for c in got),
+                    "qp_feasible_on_D": all(c["infeasible"] == 0 for c in got),
+                    "contradicts_shape": any(
+                        c["expected_in_C"] is False and c["meets_C"] for c in got
+                    ),
+                }
+            )
+    out: dict[str, Any] = {
+        "per_constraint": per,
+        "method": (
+            f"{on_d_samples} states on each component of each constraint's D_CBF,i (the shape's "
+            "singular_components; a one-body constraint's lifted with the other bodies free), "
+            "velocities in K's tangent balls; margins exact, counterexamples re-checked by HiGHS "
+            "and the QP"
+        ),
+        "D_CLF": "not sampled: the CLF row is relaxed, so D_CLF cannot make the QP infeasible",
+        "counterexamples": ces[:keep],
+    }
+    n_bad = sum(c["infeasible"] for p in per for c in p["components"])
+    meets = [p["constraint"] for p in per if p["D_meets_boundary_of_C"]]
+    contra = [p["constraint"] for p in per if p["contradicts_shape"]]
+    if n_bad:
+        status = FAIL
+        why = f"the hard QP is infeasible at {n_bad} sampled states on D in C (re-checked)"
+    elif meets:
+        status = INCONCLUSIVE
+        why = (
+            f"D_CBF meets the boundary of C for {', '.join(meets)} (Prop. 2 (ii) fails; no "
+            "counterexample found on D)"
+        )
+    elif contra:
+        status = INCONCLUSIVE
+        why = f"sampled states of D in C where the shape says D lies outside C: {', '.join(contra)}"
+    else:
+        inside = [p["constraint"] for p in per if p["D_meets_C"]]
+        status = PASS
+        why = (
+            f"QP feasible at every sampled state of D in C ({', '.join(inside)}); D_CBF does not "
+            "meet the boundary of C"
+            if inside
+            else "D_CBF does not meet C (every constraint: no sampled state of D in C, as its "
+            "shape says)"
+        )
+    out["status"] = status
+    out["summary"] = why
+    return out
+
+
+# ------------------------------------------------------------------------------- Lipschitz
+def perturb_states(man: Any, q: Array, v: Array, rho: float, U: Array) -> tuple[Array, Array]:
+    """States at (about) distance ``rho`` from ``(q, v)`` in the product metric, along
+    directions of ``U (S, 2 dim + 1)``: a unit tangent direction for q, one for v (each
+    ``tangent_from_cube`` normalised) and the angle between them. Generic in the manifold (it
+    could replace ``verify.core._perturb``, which fixes the first cube coordinate instead)."""
+    d = man.dim
+    dq = man.tangent_from_cube(q, U[:, :d], 1.0)
+    dv = man.tangent_from_cube(q, U[:, d : 2 * d], 1.0)
+    dq = dq / np.maximum(np.linalg.norm(dq, axis=-1, keepdims=True), 1e-300)
+    dv = dv / np.maximum(np.linalg.norm(dv, axis=-1, keepdims=True), 1e-300)
+    ang = 0.5 * np.pi * U[:, 2 * d]
+    q2 = man.retract(q, rho * np.cos(ang)[:, None] * dq)
+    v2 = man.tangent_project(q2, v + rho * np.sin(ang)[:, None] * dv)
+    return q2, v2
+
+
+def bound_active(ctrl: Any, u: Array, tol: float) -> Array:
+    """``(..., 2 n)`` bool: the lower and upper input bounds active at ``u`` (any ``n``; all
+    False without bounds). The same as ``verify.core._bound_active``."""
+    u = np.asarray(u, dtype=float)
+    if ctrl.bounds is None:
+        return np.zeros((*u.shape[:-1], 2 * u.shape[-1]), dtype=bool)
+    lo, hi = ctrl.bounds
+    return np.concatenate([np.abs(u - lo) <= tol, np.abs(u - hi) <= tol], axis=-1)
+
+
+def switch_kind(b0: Array, b1: Array, c0: Any, c1: Any) -> str | None:
+    """How the active set changes between two solutions: ``"cbf"``, ``"bound"``,
+    ``"bound_cbf"`` or None (the same as ``verify.core._switch_kind``)."""
+    cb = not np.array_equal(np.asarray(c0, bool), np.asarray(c1, bool))
+    bb = not np.array_equal(np.asarray(b0), np.asarray(b1))
+    if cb and bb:
+        return "bound_cbf"
+    if cb:
+        return "cbf"
+    return "bound" if bb else None
+
+
+def licq_margin(phi0: Array, active: Any, u: Array, ctrl: Any, tol: float) -> float | None:
+    """Smallest singular value of the unit rows of the active CBF constraints and input bounds
+    at one solution (None: nothing active; 0 when more rows than inputs are active). Generic in
+    the input dimension: ``verify.core._active_rows`` / ``_sigma_min`` hold a literal 3."""
+    n = int(np.shape(u)[-1])
+    rows = []
+    if active is not None and np.any(active):
+        ph = np.asarray(phi0)[np.asarray(active, bool)]
+        rows.append(ph / np.maximum(np.linalg.norm(ph, axis=-1, keepdims=True), 1e-300))
+    if ctrl.bounds is not None:
+        lo, hi = ctrl.bounds
+        at = (np.abs(u - lo) <= tol) | (np.abs(u - hi) <= tol)
+        if at.any():
+            rows.append(np.eye(n)[at])
+    if not rows:
+        return None
+    A = np.concatenate(rows)
+    if A.shape[0] > n:
+        return 0.0
+    return float(np.linalg.svd(A, compute_uv=False)[-1])
+
+
+def bisect_jump(
+    ctx: ProductVerifyContext,
+    ctrl: Any,
+    q: Array,
+    v: Array,
+    U: Array,
+    rho: float,
+    t: float,
+    iters: int = 30,
+) -> dict[str, Any]:
+    """Bisect a pair's perturbation path keeping the half where u changes more (as
+    ``verify.core._bisect_jump``): a jump is confirmed when the final change is at least a
+    quarter of the initial one across ``d ~ rho 2^-iters``."""
+    man = ctx.manifold
+
+    def point(s: float) -> tuple[Array, Array]:
+        if s == 0.0:
+            return q, v
+        q2, v2 = perturb_states(man, q[None], v[None], s * rho, U[None])
+        return q2[0], v2[0]
+
+    def u_at(s: float) -> tuple[Array, str]:
+        qs, vs = point(s)
+        r = ctrl.step(t, qs, vs, check=False)
+        return r.u, r.status
+
+    a, b = 0.0, 1.0
+    (ua, sa), (ub, sb) = u_at(a), u_at(b)
+    du0 = float(np.linalg.norm(ub - ua))
+    for _ in range(iters):
+        mid = 0.5 * (a + b)
+        um, sm = u_at(mid)
+        if np.linalg.norm(um - ua) >= np.linalg.norm(ub - um):
+            b, ub, sb = mid, um, sm
+        else:
+            a, ua, sa = mid, um, sm
+    qa, va = point(a)
+    qb, vb = point(b)
+    d = float(state_distance(man, qa[None], va[None], qb[None], vb[None])[0])
+    du = float(np.linalg.norm(ub - ua))
+    return {
+        "rho": rho,
+        "initial_change": du0,
+        "final_change": du,
+        "final_distance": d,
+        "statuses": [str(sa), str(sb)],
+        "x": ctx.state_json(qa, va, t),
+        "x_prime": ctx.state_json(qb, vb, t),
+        "jump": bool(du0 > 0 and du >= 0.25 * du0 and du > 1e-6),
+    }
+
+
+def loop_stats(
+    ctx: ProductVerifyContext, ctrl: Any, run: Any, label: str, thr: float, listed: int
+) -> dict[str, Any]:
+    """The figures of one closed loop (as ``verify.core._loop_stats``, which it could replace:
+    this one is generic in the manifold and lists states per body): ``|du| / |dx|`` between
+    steps, the jumps ``|du| > thr``, the reversals (a jump followed by one the other way), the
+    active-set switches (recomputed by :func:`geocbf_spec.batch.step_batch` at the recorded
+    states) and the ``listed`` states with the largest jumps, with the active rows either side."""
+    man = ctx.manifold
+    n = len(run.t)
+    out: dict[str, Any] = {
+        "start": label,
+        "seconds": float(run.t[-1]) if n else 0.0,
+        "steps": n,
+        "max_ratio": None,
+        "max_jump": 0.0,
+        "jumps": 0,
+        "reversals": 0,
+        "first_jump_t": None,
+        "switches": 0,
+        "switch_kinds": {"cbf": 0, "bound": 0, "bound_cbf": 0},
+        "statuses": {},
+        "switch_states": [],
+    }
+    for s in run.status:
+        out["statuses"][str(s)] = out["statuses"].get(str(s), 0) + 1
+    if n < 2:
+        return out
+    u = np.asarray(run.u, dtype=float)
+    du_vec = np.diff(u, axis=0)
+    du = np.linalg.norm(du_vec, axis=-1)
+    Q, V, T = np.asarray(run.q), np.asarray(run.v), np.asarray(run.t, dtype=float)
+    dx = state_distance(man, Q[:-1], V[:-1], Q[1:], V[1:])
+    ratio = np.where(dx > 0, du / np.where(dx > 0, dx, 1.0), np.where(du > 0, np.inf, 0.0))
+    big = du > thr
+    rev = np.zeros_like(big)
+    rev[1:] = big[1:] & big[:-1] & ((du_vec[1:] * du_vec[:-1]).sum(-1) < 0)
+    b = step_batch(ctrl, T, Q, V)
+    bnd = bound_active(ctrl, b.u, ctx.tol.audit_active_bound)
+    kinds = {"cbf": 0, "bound": 0, "bound_cbf": 0}
+    kind_at: dict[int, str] = {}
+    for k in range(n - 1):
+        kind = switch_kind(bnd[k], bnd[k + 1], b.active[k], b.active[k + 1])
+        if kind is not None:
+            kinds[kind] += 1
+            kind_at[k] = kind
+    fin = ratio[np.isfinite(ratio)]
+    out.update(
+        max_ratio=_num(fin.max()) if fin.size else None,
+        max_jump=float(du.max()),
+        jumps=int(big.sum()),
+        reversals=int(rev.sum()),
+        first_jump_t=float(T[1:][big][0]) if big.any() else None,
+        switches=len(kind_at),
+        switch_kinds=kinds,
+    )
+    names = list(ctx.constraints.names)
+    nb = bnd.shape[-1] // 2
+
+    def rows_of(k: int) -> list[str]:
+        act = [names[i] for i in np.flatnonzero(np.asarray(b.active[k], bool))]
+        act += [f"u[{j}] >= lower" for j in np.flatnonzero(bnd[k, :nb])]
+        act += [f"u[{j}] <= upper" for j in np.flatnonzero(bnd[k, nb:])]
+        return act
+
+    order = np.argsort(-du, kind="stable")[:listed]
+    out["switch_states"] = [
+        {
+            "x": ctx.state_json(Q[k], V[k], float(T[k])),
+            "du": float(du[k]),
+            "ratio": _num(ratio[k]),
+            "active_before": rows_of(int(k)),
+            "active_after": rows_of(int(k) + 1),
+            "switch": kind_at.get(int(k), "none"),
+        }
+        for k in order.tolist()
+        if du[k] > 0
+    ]
+    return out
+
+
+def closed_loops(ctx: ProductVerifyContext, ctrl: Any, count: int) -> dict[str, Any]:
+    """Short closed loops of the spec's controller (as ``verify.core._closed_loops``): from the
+    spec's initial state over ``min(t_final, LOOP_SECONDS_INITIAL)`` and from ``count - 1``
+    states of C over ``LOOP_SECONDS_SAMPLED``; a loop chatters at ``LOOP_CHATTER_REVERSALS``
+    reversals (:func:`loop_stats`)."""
+    from ..errors import StateError
+    from ..simulate import simulate
+    from .limits import (
+        LOOP_CHATTER_REVERSALS,
+        LOOP_JUMP_FRACTION,
+        LOOP_SECONDS_INITIAL,
+        LOOP_SECONDS_SAMPLED,
+        LOOP_STATES_LISTED,
+    )
+
+    thr = LOOP_JUMP_FRACTION * float(np.max(ctx.hi - ctx.lo))
+    starts: list[tuple[str, Array, Array, float]] = []
+    if count:
+        starts.append(("spec's initial state", ctx.q0, ctx.v0, LOOP_SECONDS_INITIAL))
+    if count > 1:
+        qs, vs, _ = _draw_in_c(ctx, 14, count - 1)
+        for k in range(qs.shape[0]):
+            starts.append((f"state {k} of C", qs[k], vs[k], LOOP_SECONDS_SAMPLED))
+    dt = float(ctx.spec.simulation.dt)
+    loops: list[dict[str, Any]] = []
+    for label, q0, v0, secs in starts:
+        T = min(ctx.t_final, secs)
+        try:
+            run = simulate(ctrl, t_final=T, dt=dt, q0=q0, v0=v0)
+        except (StateError, UsageError) as exc:  # a start the controller refuses: say so
+            lp = loop_stats(ctx, ctrl, _NoRun(), label, thr, 0)
+            lp["note"] = f"not simulated: {str(exc)[:200]}"
+            lp["chatter"] = False
+            loops.append(lp)
+            continue
+        lp = loop_stats(ctx, ctrl, run, label, thr, LOOP_STATES_LISTED)
+        lp["chatter"] = lp["reversals"] >= LOOP_CHATTER_REVERSALS
+        loops.append(lp)
+    ratios = [lp["max_ratio"] for lp in loops if lp["max_ratio"] is not None]
+    return {
+        "what": (
+            "closed loops of the controller (the spec's integrator and dt): |u_{k+1} - u_k| / "
+            "d(x_k, x_{k+1}) between steps, jumps |du| > jump_threshold, reversals (a jump "
+            "followed by one the other way) and active-set switches of the CBF and input-bound "
+            f"rows; a loop chatters at >= {LOOP_CHATTER_REVERSALS} reversals"
+        ),
+        "jump_threshold": thr,
+        "dt": dt,
+        "max_ratio": _num(max(ratios)) if ratios else None,
+        "loops": loops,
+    }
+
+
+class _NoRun:
+    """A run with no steps (a start the simulator refused)."""
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.status: list[str] = []
+
+
+def lipschitz_check(
+    ctx: ProductVerifyContext, ctrl: Any, *, pairs: int, rhos: tuple[float, ...], loops: int
+) -> dict[str, Any]:
+    """Remark 5 on the product: the sampled-pair audit and the closed-loop jump audit.
+
+    ``pairs`` base states of C (times uniform in ``[0, t_final]``), each perturbed at every
+    ``rho`` (:func:`perturb_states`); ``|u(x) - u(x')| / d(x, x')`` per pair, the slope of
+    ``log max ratio`` against ``log rho``, bisection of the three worst pairs
+    (:func:`bisect_jump`), active-set switches and the LICQ margin (:func:`licq_margin`); then
+    :func:`closed_loops`. Status as ``verify.core._lipschitz``: INCONCLUSIVE on chatter (with
+    the states), a confirmed jump, a slope below -0.25, non-optimal solves or a ratio spread
+    over 10x; else PASS (finite differences cannot prove a jump, nor its absence)."""
+    man = ctx.manifold
+    q, v, T = _draw_in_c(ctx, 4, pairs)
+    out: dict[str, Any] = {"controller": ctrl.kind, "backend": ctrl.backend_name}
+    if q.shape[0] == 0:
+        out.update(status=INCONCLUSIVE, summary="no states in C to audit", pairs=0)
+        out["closed_loops"] = closed_loops(ctx, ctrl, loops)
+        return out
+    d = man.dim
+    U = _rseq(ctx.seed, 10_000, q.shape[0], 2 * d + 1)
+    base = step_batch(ctrl, T, q, v)
+    statuses: dict[str, int] = {}
+    for s in base.status:
+        statuses[str(s)] = statuses.get(str(s), 0) + 1
+    tol = ctx.tol.audit_active_bound
+    sig = [
+        s
+        for j in range(q.shape[0])
+        if (s := licq_margin(base.rows.phi0[j], base.active[j], base.u[j], ctrl, tol)) is not None
+    ]
+    per_rho = []
+    worst: list[dict[str, Any]] = []
+    switches = 0
+    kinds = {"cbf": 0, "bound": 0, "bound_cbf": 0}
+    total = 0
+    for rho in rhos:
+        q2, v2 = perturb_states(man, q, v, rho, U)
+        an2 = ctx.analyse(q2, v2, T, only_in_c=True)
+        dist = state_distance(man, q, v, q2, v2)
+        sel = np.flatnonzero(an2.in_c & (dist > 0))
+        r2 = step_batch(ctrl, T[sel], q2[sel], v2[sel])
+        ratios = []
+        for k, j in enumerate(sel.tolist()):
+            statuses[str(r2.status[k])] = statuses.get(str(r2.status[k]), 0) + 1
+            ratio = float(np.linalg.norm(r2.u[k] - base.u[j]) / dist[j])
+            ratios.append(ratio)
+            total += 1
+            kind = switch_kind(
+                bound_active(ctrl, base.u[j], tol),
+                bound_active(ctrl, r2.u[k], tol),
+                base.active[j],
+                r2.active[k],
+            )
+            if kind is not None:
+                switches += 1
+                kinds[kind] += 1
+            worst.append(
+                {
+                    "rho": rho,
+                    "ratio": ratio,
+                    "x": ctx.state_json(q[j], v[j], float(T[j])),
+                    "x_prime": ctx.state_json(q2[j], v2[j], float(T[j])),
+                    "distance": float(dist[j]),
+                    "status": [str(base.status[j]), str(r2.status[k])],
+                    "_j": j,
+                }
+            )
+        ra = np.asarray(ratios)
+        per_rho.append(
+            {
+                "rho": rho,
+                "pairs": int(ra.size),
+                "max_ratio": _num(ra.max()) if ra.size else None,
+                "median_ratio": _num(np.median(ra)) if ra.size else None,
+            }
+        )
+    mx = np.array([p["max_ratio"] if p["max_ratio"] is not None else np.nan for p in per_rho])
+    rh = np.asarray(rhos, dtype=float)
+    pos = np.isfinite(mx) & (mx > 0)
+    slope = float(np.polyfit(np.log(rh[pos]), np.log(mx[pos]), 1)[0]) if pos.sum() >= 2 else 0.0
+    worst.sort(key=lambda p: -p["ratio"])
+    probes = [
+        bisect_jump(ctx, ctrl, q[p["_j"]], v[p["_j"]], U[p["_j"]], p["rho"], float(T[p["_j"]]))
+        for p in worst[:3]
+        if p["ratio"] > 0
+    ]
+    for p in worst:
+        p.pop("_j")
+    jumps = [p for p in probes if p["jump"]]
+    finite = mx[pos]
+    spread = float(finite.max() / finite.min()) if finite.size >= 2 else 1.0
+    nonopt = sum(n for k, n in statuses.items() if k not in ("optimal", "saturated"))
+    loop_block = closed_loops(ctx, ctrl, loops)
+    out.update(
+        pairs=total,
+        base_states=int(q.shape[0]),
+        per_rho=per_rho,
+        slope=slope,
+        slope_note=(
+            "slope of log(max ratio) vs log(rho): ~0 Lipschitz, ~-1/2 LICQ failure, ~-1 jump"
+        ),
+        licq_margin=_num(min(sig)) if sig else None,
+        licq_states_with_active_rows=len(sig),
+        licq_failures=int(sum(1 for s in sig if s < ctx.tol.audit_licq)),
+        active_set_switches=switches,
+        switch_kinds=kinds,
+        statuses=statuses,
+        worst_pairs=worst[:5],
+        ratio_spread=spread,
+        jump_probes=probes,
+        jumps_confirmed=len(jumps),
+        closed_loops=loop_block,
+    )
+    chatter = [lp for lp in loop_block["loops"] if lp["chatter"]]
+    if chatter:
+        wl = max(chatter, key=lambda lp: lp["reversals"])
+        out["flagged"] = ["chatter"]
+        out["status"] = INCONCLUSIVE
+        at = wl["switch_states"][0]["x"] if wl["switch_states"] else None
+        out["summary"] = (
+            f"closed-loop chatter: {wl['jumps']} jumps |du| > {loop_block['jump_threshold']:.3g} "
+            f"({wl['reversals']} reversals) in {wl['seconds']:g} s from the {wl['start']}, the "
+            f"first at t = {wl['first_jump_t']:.3g} s"
+            + (f", the largest at t = {at['t']:.3g} s" if at is not None else "")
+            + f"; active set switches bound<->CBF {wl['switch_kinds']['bound_cbf']}, bound "
+            f"{wl['switch_kinds']['bound']}, CBF {wl['switch_kinds']['cbf']}"
+        )
+    elif jumps:
+        jp = max(jumps, key=lambda p: p["final_change"])
+        out["status"] = INCONCLUSIVE
+        out["summary"] = (
+            f"discontinuity: bisection keeps |du| = {jp['final_change']:.3g} across "
+            f"d = {jp['final_distance']:.2g} (statuses {jp['statuses']}); slope {slope:.2f}"
+        )
+    elif slope < -0.25:
+        kind = "jump" if slope < -0.75 else "LICQ failure"
+        out["status"] = INCONCLUSIVE
+        out["summary"] = f"slope {slope:.2f}: suspected {kind} (finite differences, not a proof)"
+    elif nonopt:
+        out["status"] = INCONCLUSIVE
+        out["summary"] = f"{nonopt} solves were not optimal (fallbacks): the law is not the QP's"
+    elif spread > 10.0:
+        out["status"] = INCONCLUSIVE
+        out["summary"] = (
+            f"max ratio varies {spread:.3g}x over rho (slope {slope:.2f}): a jump or kink "
+            "caught at the larger rho only"
+        )
+    else:
+        out["status"] = PASS
+        out["summary"] = f"slope {slope:.2f} (Lipschitz-consistent) over {total} pairs"
+    return out
+
+
+# --------------------------------------------------------------------------------------- driver
+UNSUPPORTED = ("replay", "sweep", "scheduler", "out", "shard_dir")
 """``geocbf verify`` options that product specs do not support yet (refused in one line)."""
+
+NOT_CERTIFIABLE_REASON = (
+    "the interval branch and bound (verify/certify.py) covers one body's chart cover (R3 boxes, "
+    "the S2 cube-face charts); a product's cover, the product of its bodies' charts, is not "
+    "built, and SO3 attitudes have none"
+)
+"""Why ``--certify`` cannot certify a product spec here."""
+
+FALSIFY_NOT_RUN = (
+    "the falsification search (verify/falsify.py) builds its start states with 3-vector "
+    "velocities, so it does not run on a product's stacked state yet"
+)
+"""Why falsification is not run on products (it could be, once its start states are generic)."""
+
+
+def _initial_state_check(ctx: ProductVerifyContext) -> dict[str, Any]:
+    """Prop. 2 (i): the initial state is on the product and in the interior of C (every
+    ``g_i >= 0``, ``h_i > 0``)."""
+    man = ctx.manifold
+    res = float(man.residual(ctx.q0, ctx.v0))
+    out: dict[str, Any] = {**ctx.state_json(ctx.q0, ctx.v0), "manifold_residual": res}
+    inside = True
+    if ctx.constraints.size:
+        r = ctx.rows(ctx.q0[None], ctx.v0[None], 0.0)
+        out.update(min_g=float(r.g.min()), min_h=float(r.h.min()))
+        inside = bool(r.h.min() > 0 and r.g.min() >= 0)
+    on = res <= ctx.tol.state_manifold
+    out["on_manifold"], out["in_interior"] = on, inside
+    out["status"] = PASS if on and inside else FAIL
+    out["summary"] = (
+        "on the product, min h > 0, min g >= 0"
+        if on and inside
+        else (f"manifold residual {res:.3g}" if not on else "x0 is not in the interior of C")
+    )
+    return out
 
 
 def verify_product_spec(
-    spec: Any, *, samples: int | None = None, seed: int | None = None
+    spec: Any,
+    *,
+    samples: int | None = None,
+    seed: int | None = None,
+    certify: int | None = None,
+    **options: Any,
 ) -> dict[str, Any]:
-    """``geocbf verify`` of a :class:`~geocbf_spec.spec.product.ProductSpec`: the sampled QP
-    feasibility check (:func:`sample_feasibility`) only, with an honest verdict.
+    """``geocbf verify`` of a :class:`~geocbf_spec.spec.product.ProductSpec` (MATH.md 6 and 9).
 
-    States are drawn as :func:`sample_feasibility` draws them, the free positions in
-    :func:`position_box` (:data:`~geocbf_spec.tolerances.PRODUCT_VERIFY_PAD`), velocities of
-    ``verification.velocity_bound``'s default, ``u`` in the controller's input box (else
-    ``|u_j| <=`` the default ``verification.input_bound``). The verdict is ``FAIL`` when a
-    sampled state has no feasible input (counterexamples listed), else ``INCONCLUSIVE``:
-    sampling alone proves nothing, and the other checks of ``geocbf verify`` (singular set D,
-    Lipschitz audit, certification) do not run on products yet.
+    Checks, each PASS / FAIL / INCONCLUSIVE with its evidence:
+
+    * ``feasibility`` (P2-iii): the sampled check of :func:`sample_feasibility` (the free
+      positions in :func:`position_box`, velocities of ``verification.velocity_bound``'s
+      default per body, the controller's input box or ``|u_j| <=`` the default
+      ``verification.input_bound``); every counterexample re-checked by HiGHS and the QP.
+      FAIL on a confirmed counterexample; PASS only without constraints (exact: the CLF row is
+      relaxed); otherwise INCONCLUSIVE (sampling proves nothing, falsification does not run on
+      products, ``certify`` says "not certifiable here").
+    * ``singular_set`` (P2-ii): :func:`singular_set_check`, per constraint.
+    * ``lipschitz`` (Remark 5): :func:`lipschitz_check` (sampled pairs and closed loops).
+    * ``initial_state`` (P2-i).
+
+    Verdict: FAIL if a check FAILs, PASS if every check PASSes, else INCONCLUSIVE.
+    ``options`` are :class:`~geocbf_spec.verify.core.VerifySettings` fields
+    (``lipschitz_pairs``, ``on_d_samples``, ``closed_loops``, ``rhos``,
+    ``max_counterexamples``).
     """
-    from ..products import build_product
     from ..spec.models import Verification
-    from ..tolerances import PRODUCT_VERIFY_PAD
+    from .core import VerifySettings
 
-    ctrl, q0, _ = build_product(spec)
     d = Verification()
-    n = d.samples if samples is None else int(samples)
-    s = d.seed if seed is None else int(seed)
-    box = position_box(ctrl, q0, PRODUCT_VERIFY_PAD)
+    st = VerifySettings(
+        samples=d.samples if samples is None else int(samples),
+        seed=d.seed if seed is None else int(seed),
+    )
+    allowed = {"lipschitz_pairs", "on_d_samples", "closed_loops", "rhos", "max_counterexamples"}
+    unknown = set(options) - allowed
+    if unknown:
+        raise UsageError(
+            f"verify_product_spec: unknown options {sorted(unknown)}; expected some of "
+            f"{sorted(allowed)}"
+        )
+    st = replace(st, **options).validate()
+    ctx = ProductVerifyContext(
+        spec, st.seed, velocity_bound=d.velocity_bound, input_bound=d.input_bound
+    )
+    ctrl = ctx.ctrl
+    qp = ctx.audit_qp()
+    box = ctx.domain.box
     res = sample_feasibility(
         ctrl,
-        n,
+        st.samples,
         velocity_bound=d.velocity_bound,
         position_box=box,
         input_bound=d.input_bound,
-        t_final=spec.simulation.t_final,
-        seed=s,
+        t_final=ctx.t_final,
+        seed=st.seed,
+        keep=st.max_counterexamples,
     )
-    verdict = "FAIL" if res.infeasible else "INCONCLUSIVE"
-    why = (
-        f"{res.infeasible} of {res.samples} sampled states of the safe set have no input in the "
-        "box satisfying every hard CBF row"
-        if res.infeasible
-        else f"no counterexample in {res.samples} sampled states of the safe set ({res.drawn} "
-        "drawn); sampling does not prove feasibility, and the singular set, Lipschitz, "
-        "falsification and --certify checks do not run on products yet"
+    man = ctx.product
+    ces = []
+    for c in res.counterexamples:
+        q, v = man.stack(c["q"], c["v"])
+        lam = ctx.analyse(q[None], v[None], c["t"]).margin.lam[0]
+        ce = {**c, "binding_rows": binding_names(ctx, lam), **recheck_state(ctx, q, v, qp, c["t"])}
+        ce["confirmed"] = confirmed(ce)
+        ces.append(ce)
+    n_conf = sum(c["confirmed"] for c in ces)
+    if n_conf:
+        f_status = FAIL
+        f_why = (
+            f"{res.infeasible} of {res.samples} sampled states of the safe set have no input in "
+            f"the box satisfying every hard CBF row (min margin {res.min_margin:.4g}; "
+            f"{n_conf} re-checked by HiGHS and the QP)"
+        )
+    elif res.infeasible:
+        f_status = INCONCLUSIVE
+        f_why = (
+            f"{res.infeasible} sampled states with a negative margin, none confirmed by the "
+            "re-check (HiGHS / the QP)"
+        )
+    elif ctx.constraints.size == 0:
+        f_status = PASS
+        f_why = "no constraints: the QP has no hard rows (the CLF row is relaxed), exact"
+    else:
+        f_status = INCONCLUSIVE
+        f_why = (
+            f"no counterexample in {res.samples} sampled states of the safe set ({res.drawn} "
+            "drawn); sampling does not prove feasibility (falsification does not run on "
+            "products, and a product is not certifiable here)"
+        )
+    feas: dict[str, Any] = {
+        "status": f_status,
+        "summary": f_why,
+        "method": "sampling (geocbf_spec.verify.product.sample_feasibility)",
+        "drawn": res.drawn,
+        "samples": res.samples,
+        "infeasible": res.infeasible,
+        "min_margin": res.min_margin,
+        "seed": st.seed,
+        "velocity_bound": d.velocity_bound,
+        "position_box": None if box is None else [box[0].tolist(), box[1].tolist()],
+        "input_bounds": "controller" if ctrl.bounds is not None else d.input_bound,
+        "counterexamples": ces,
+    }
+    sing = singular_set_check(ctx, st.on_d_samples, qp, st.max_counterexamples)
+    lip = lipschitz_check(
+        ctx, ctrl, pairs=st.lipschitz_pairs, rhos=tuple(st.rhos), loops=st.closed_loops
     )
+    init = _initial_state_check(ctx)
+    cert: dict[str, Any] = {
+        "kind": "statistical" if ctx.constraints.size else "exact",
+        "falsification": f"not run: {FALSIFY_NOT_RUN}",
+    }
+    if certify is not None:
+        cert["branch_and_bound"] = {
+            "status": "NOT_CERTIFIABLE",
+            "budget_cells": int(certify),
+            "summary": f"not certifiable here: {NOT_CERTIFIABLE_REASON}",
+        }
+    checks = {
+        "feasibility": f_status,
+        "singular_set": sing["status"],
+        "lipschitz": lip["status"],
+        "initial_state": init["status"],
+    }
+    if FAIL in checks.values():
+        verdict = FAIL
+    elif all(s == PASS for s in checks.values()):
+        verdict = PASS
+    else:
+        verdict = INCONCLUSIVE
+    blocks = {"feasibility": feas, "singular_set": sing, "lipschitz": lip, "initial_state": init}
+    reasons = [f"{k}: {b['summary']}" for k, b in blocks.items() if b["status"] != PASS]
     return {
         "verdict": verdict,
-        "reason": why,
+        "reason": "; ".join(reasons) if reasons else "every check passed",
+        "verdict_rule": (
+            "FAIL if any check FAILs (a re-checked counterexample); PASS if every check PASSes; "
+            "INCONCLUSIVE otherwise"
+        ),
         "spec_name": spec.name,
-        "checks": {"feasibility": verdict},
-        "feasibility": {
-            "method": "sampling (geocbf_spec.verify.product.sample_feasibility)",
-            "drawn": res.drawn,
-            "samples": res.samples,
-            "infeasible": res.infeasible,
-            "min_margin": res.min_margin,
-            "seed": s,
-            "velocity_bound": d.velocity_bound,
-            "position_box": None if box is None else [box[0].tolist(), box[1].tolist()],
-            "input_bounds": "controller" if ctrl.bounds is not None else d.input_bound,
-            "counterexamples": res.counterexamples,
+        "manifold": man.name,
+        "constraints": list(ctx.constraints.names),
+        "domain": {
+            "description": ctx.domain.volume_note(),
+            "input_box": {"lower": ctx.lo.tolist(), "upper": ctx.hi.tolist()},
+            "input_box_source": ctx.box_source,
         },
-        "not_run": ["singular_set", "lipschitz", "falsification", "certify"],
+        "checks": checks,
+        **blocks,
+        "certificate": cert,
+        "not_run": ["falsification", "certify"],
     }
+
+
+def _short(x: Any) -> str:
+    """A per-body state entry, rounded for the terminal."""
+    flat = np.asarray(x, dtype=float).reshape(-1)  # an attitude on one line
+    return np.array2string(flat, precision=4, suppress_small=True, max_line_width=400)
+
+
+def _state_text(x: dict[str, Any]) -> str:
+    q = ", ".join(f"{for_terminal(k)} {_short(val)}" for k, val in x["q"].items())
+    v = ", ".join(f"{for_terminal(k)} {_short(val)}" for k, val in x["v"].items())
+    return f"t {x['t']:.4g}: q {q}; v {v}"
+
+
+LISTED_CONSTRAINTS = 8
+"""Constraints listed by name in the terminal's singular-set lines (the JSON has them all)."""
 
 
 def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
     """``geocbf verify SPEC`` on a product spec: refuses the options products do not support
-    yet (one line each), runs :func:`verify_product_spec`, prints the verdict and exits 1
-    (FAIL) or 3 (INCONCLUSIVE)."""
+    yet (one line each), runs :func:`verify_product_spec`, prints each check with its evidence
+    and the verdict, and exits 0 (PASS), 1 (FAIL) or 3 (INCONCLUSIVE)."""
     import sys
-
-    from ..textsafe import for_terminal
 
     for opt in UNSUPPORTED:
         if getattr(args, opt, None):
             raise UsageError(
-                f"--{opt}: not supported on product specs yet (verify runs the sampled "
-                f"feasibility check only); drop --{opt}"
+                f"--{opt.replace('_', '-')}: not supported on product specs yet; drop it"
             )
     if getattr(args, "workers", 1) != 1:
         raise UsageError("--workers: product specs are verified in one process; drop --workers")
     if getattr(args, "falsify_evaluations", None):
         raise UsageError(
-            "--falsify-evaluations: falsification does not run on product specs yet; drop it"
+            f"--falsify-evaluations: falsification does not run on product specs yet "
+            f"({FALSIFY_NOT_RUN}); drop it"
         )
+    certify = None
+    if getattr(args, "certify", False):
+        from ..tolerances import CERTIFY_CELLS
+
+        certify = getattr(args, "cells", None) or CERTIFY_CELLS
     if not getattr(args, "quiet", False):
-        print("verify: sampled feasibility on the product (the only check yet)", file=sys.stderr)
-    rep = verify_product_spec(spec, samples=args.samples, seed=args.seed)
+        print(
+            "verify: product system: sampled feasibility, singular set D per constraint, "
+            "Lipschitz audit with closed loops",
+            file=sys.stderr,
+        )
+    rep = verify_product_spec(spec, samples=args.samples, seed=args.seed, certify=certify)
     f = rep["feasibility"]
     print(f"verify {for_terminal(args.target)}: {for_terminal(repr(spec.name))}")
     box = f["position_box"]
     print(
-        f"feasibility  {rep['verdict']}: {f['samples']} of "
+        f"feasibility  {f['status']}: {f['samples']} of "
         f"{f['drawn']} drawn states in the safe set, {f['infeasible']} infeasible, min margin "
         f"{f['min_margin']:.4g} (seed {f['seed']}, |v| <= {f['velocity_bound']:g} per body"
         + ("" if box is None else f", free positions in {box[0]}..{box[1]}")
         + ")"
     )
     for c in f["counterexamples"]:
-        print(f"counterexample margin {c['margin']:.4g}: q {c['q']} v {c['v']} t {c['t']:g}")
-    print(f"not run      {', '.join(rep['not_run'])} (not supported on products yet)")
-    print(f"verdict      {rep['verdict']}: {rep['reason']}")
+        lp = c.get("linprog_margin")
+        print(
+            f"counterexample margin {c['margin']:.4g}, binding "
+            f"{', '.join(map(for_terminal, c['binding_rows'])) or 'none'} (HiGHS "
+            f"{'n/a' if lp is None else format(lp, '.4g')}, QP {c.get('qp_status')}): "
+            f"{_state_text(c)}"
+        )
+    s = rep["singular_set"]
+    print(f"singular set {s['status']}: {for_terminal(s['summary'])}")
+    for p in s["per_constraint"][:LISTED_CONSTRAINTS]:
+        comps = "; ".join(
+            f"{for_terminal(c['component'])}: {c['in_C']}/{c['samples']} in C, "
+            f"{'meets' if c['meets_boundary_of_C'] else 'misses'} the boundary, "
+            f"{c['infeasible']} infeasible"
+            for c in p["components"]
+        )
+        print(f"  D_CBF,{for_terminal(p['constraint'])}: {comps or 'empty'}")
+    if len(s["per_constraint"]) > LISTED_CONSTRAINTS:
+        print(f"  ... {len(s['per_constraint']) - LISTED_CONSTRAINTS} more constraints in --json")
+    for c in s["counterexamples"]:
+        print(
+            f"counterexample on D, margin {c['margin']:.4g}, binding "
+            f"{', '.join(map(for_terminal, c['binding_rows'])) or 'none'}: {_state_text(c)}"
+        )
+    lip = rep["lipschitz"]
+    print(f"lipschitz    {lip['status']}: {for_terminal(lip['summary'])}")
+    for lp in lip["closed_loops"]["loops"]:
+        if not lp.get("chatter"):
+            continue
+        for w in lp["switch_states"][:3]:
+            print(
+                f"  jump |du| {w['du']:.3g} ({w['switch']}) at {_state_text(w['x'])}; active "
+                f"{', '.join(map(for_terminal, w['active_before'])) or 'none'} -> "
+                f"{', '.join(map(for_terminal, w['active_after'])) or 'none'}"
+            )
+    init = rep["initial_state"]
+    print(f"initial      {init['status']}: {init['summary']}")
+    bb = rep["certificate"].get("branch_and_bound")
+    if bb is not None:
+        print(f"certify      {bb['summary']}")
+    print(f"not run      falsification ({FALSIFY_NOT_RUN})")
+    print(f"verdict      {rep['verdict']}: {for_terminal(rep['reason'])}")
     if json_path is not None:
         from ..io import write_json
 
         write_json(json_path, rep)
-    return 1 if rep["verdict"] == "FAIL" else 3
+    return {PASS: 0, FAIL: 1}.get(rep["verdict"], 3)
