@@ -103,10 +103,11 @@ def test_verify_a_product_spec_is_never_a_pass_on_sampling_alone(tmp_path):
         "verify", str(SPECS / "team_swap_8.yaml"), "--samples", "2000", "--json", str(rep_path)
     )
     assert out.returncode == 3, out.stderr  # INCONCLUSIVE
-    assert "verdict      INCONCLUSIVE" in out.stdout and "PASS" not in out.stdout
+    assert "verdict      INCONCLUSIVE" in out.stdout and "feasibility  INCONCLUSIVE" in out.stdout
     rep = json.loads(rep_path.read_text())
     f = rep["feasibility"]
     assert rep["verdict"] == "INCONCLUSIVE" and f["drawn"] == 2000
+    assert f["status"] == "INCONCLUSIVE" and "sampling does not prove" in f["summary"]
     assert 0 < f["samples"] < 2000 and f["infeasible"] == 0 and f["min_margin"] > 0
     assert "certify" in rep["not_run"]
 
@@ -139,7 +140,7 @@ def test_verify_an_se3_spec_fails_with_certified_counterexamples(tmp_path):
 
 
 def test_verify_refuses_what_products_do_not_support_yet(tmp_path):
-    for extra in (["--certify"], ["--out", str(tmp_path / "o")], ["--workers", "2"]):
+    for extra in (["--out", str(tmp_path / "o")], ["--workers", "2"]):
         out = _cli("verify", str(SPECS / "team_swap_8.yaml"), "--samples", "10", *extra)
         assert out.returncode == 2, (extra, out.stderr)
         assert out.stderr.startswith("error: ") and out.stderr.count("\n") == 1, out.stderr

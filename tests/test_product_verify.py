@@ -1,6 +1,9 @@
-"""Sampling verification on products (``geocbf_spec.verify.product.sample_feasibility``)."""
+"""Verification of product systems (``geocbf_spec.verify.product``): sampled feasibility, the
+singular set D per constraint, the Lipschitz audit with closed loops and the verdict."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,15 +11,24 @@ import pytest
 from geocbf_spec.compiler.feasibility import hard_rows_feasibility
 from geocbf_spec.controller import Controller
 from geocbf_spec.errors import UsageError
-from geocbf_spec.manifolds import R3, S2
-from geocbf_spec.manifolds.product import ProductManifold
+from geocbf_spec.manifolds import R3, S2, SO3
+from geocbf_spec.manifolds.product import SE3, ProductManifold
 from geocbf_spec.product_examples import se3_docking
-from geocbf_spec.products import constraint_set, product_reference
+from geocbf_spec.products import build_product, constraint_set, product_reference
 from geocbf_spec.reference import constant_reference
 from geocbf_spec.rows import CLFParams, evaluate_rows
 from geocbf_spec.shapes import Ball
 from geocbf_spec.shapes.product import OnBody, Separation
-from geocbf_spec.verify.product import sample_feasibility
+from geocbf_spec.spec.product import load_product_spec, loads_product_spec
+from geocbf_spec.verify.product import (
+    ProductVerifyContext,
+    on_d_states,
+    owned_slices,
+    perturb_states,
+    sample_feasibility,
+    verify_product_spec,
+)
+from geocbf_spec.verify.sampling import state_distance
 
 BOX = (np.full(3, -2.0), np.full(3, 2.0))
 
@@ -74,3 +86,161 @@ def test_sample_feasibility_refuses_bad_input():
         sample_feasibility(ctrl, 10, velocity_bound=1.0, position_box=BOX)
     with pytest.raises(UsageError, match="position_box"):
         sample_feasibility(ctrl, 10, velocity_bound=1.0, input_bound=1.0)
+
+
+# ------------------------------------------------------------------ verify_product_spec (item 3)
+SPECS = Path(__file__).resolve().parents[1] / "specs" / "products"
+FAST = dict(lipschitz_pairs=12, on_d_samples=200, closed_loops=1)
+
+ROOM = """
+name: room-and-partner
+system:
+  manifold: product
+  bodies:
+    - {name: a, manifold: R3, mass: 1.0}
+    - {name: b, manifold: R3, mass: 1.0}
+reference:
+  a: {kind: constant, point: [0.5, 0.0, 0.0]}
+  b: {kind: constant, point: [-0.5, 0.0, 0.0]}
+initial:
+  a: {q: [0.4, 0.0, 0.0]}
+  b: {q: [-0.4, 0.0, 0.0]}
+constraints:
+  - {name: room, body: a, shape: ball, center: [0.0, 0.0, 0.0], radius: 1.5, keep: inside,
+     gamma: 1.0, mu: MU}
+  - {name: apart, shape: separation, bodies: all, distance: 0.3, gamma: 2.0, mu: 10.0}
+clf: {alpha: 4.0, eps: 1.0, eta: 1.0}
+qp: {input_bounds: {max_abs: 5.0}}
+controller: {kind: safety_filter, kp: 4.0, kd: 3.0}
+simulation: {t_final: 2.0, dt: 0.01}
+"""
+
+FREE = """
+name: free-pair
+system:
+  manifold: product
+  bodies:
+    - {name: a, manifold: R3, mass: 1.0}
+    - {name: b, manifold: S2, mass: 1.0, length: 1.0, gravity: 9.81}
+reference:
+  a: {kind: constant, point: [1.0, 0.0, 0.0]}
+  b: {kind: constant, point: [0.0, 0.0, -1.0]}
+initial:
+  a: {q: [0.0, 0.0, 0.0]}
+  b: {q: [0.0, 0.6, -0.8]}
+clf: {alpha: 4.0, eps: 1.0, eta: 1.0}
+controller: {kind: clf_cbf_qp, kp: 4.0, kd: 3.0}
+simulation: {t_final: 2.0, dt: 0.01}
+"""
+
+
+def test_team_swap_lipschitz_flags_the_chatter_with_its_states():
+    """The team's CLF-CBF-QP chatters between its +-5 N bounds (plots_product's 90 jumps):
+    the closed loop from the initial state has reversals, the check is flagged with the states
+    where u jumps (per body, with the active rows either side) and the verdict is no PASS."""
+    rep = verify_product_spec(load_product_spec(SPECS / "team_swap_8.yaml"), samples=500, **FAST)
+    lip = rep["lipschitz"]
+    assert lip["status"] == "INCONCLUSIVE" and lip["flagged"] == ["chatter"]
+    assert "closed-loop chatter" in lip["summary"] and "initial state" in lip["summary"]
+    (loop,) = lip["closed_loops"]["loops"]
+    assert loop["chatter"] and loop["reversals"] >= 5 and loop["jumps"] >= loop["reversals"]
+    thr = lip["closed_loops"]["jump_threshold"]
+    assert thr == pytest.approx(1.0)  # 10 % of the 10 N wide box
+    assert loop["switch_kinds"]["bound"] > 0  # the bounds switch on and off
+    states = loop["switch_states"]
+    assert states and all(w["du"] > thr for w in states)
+    assert sorted(states[0]["x"]["q"]) == [f"agent{k}" for k in range(8)]
+    assert any("<= upper" in r or ">= lower" in r for w in states for r in w["active_before"])
+    assert rep["verdict"] == "INCONCLUSIVE" and rep["checks"]["feasibility"] == "INCONCLUSIVE"
+
+
+def test_team_swap_separations_have_their_singular_set_outside_c():
+    """D of a separation is {p_a = p_b}, where g = -d^2/2 exactly: no state of D is in C."""
+    rep = verify_product_spec(load_product_spec(SPECS / "team_swap_8.yaml"), samples=200, **FAST)
+    sing = rep["singular_set"]
+    assert sing["status"] == "PASS" and len(sing["per_constraint"]) == 28
+    for p in sing["per_constraint"]:
+        (c,) = p["components"]
+        assert c["component"] == "coincident" and c["expected_in_C"] is False
+        assert c["in_C"] == 0 and not p["D_meets_C"] and not p["D_meets_boundary_of_C"]
+        assert c["min_g_on_D"] == pytest.approx(-0.125) and c["max_g_on_D"] == pytest.approx(-0.125)
+
+
+def test_one_body_singular_set_is_lifted_with_the_other_bodies_free():
+    """D of a keep-inside room on body a is {p_a = centre} x (b anywhere). With b free, some of
+    those states are in C (b away from a) and some are not (b within 0.3 of a): D meets C and
+    its boundary. Fixing b where the shape's own sample puts it (the scene centre, on a) would
+    leave every state outside C and miss both."""
+    spec = loads_product_spec(ROOM.replace("MU", "1.0"))
+    ctx = ProductVerifyContext(spec, 0, velocity_bound=1.0, input_bound=5.0)
+    blk = ctx.constraints.blocks[0]
+    (comp,) = blk.shape.singular_components(ctx.manifold)
+    q, _, _ = on_d_states(ctx, blk.shape, comp, 400, 1)
+    assert np.abs(q[:, :3]).max() == 0.0  # a on the centre
+    assert np.ptp(q[:, 3:], axis=0).min() > 1.0  # b spread over the box
+    assert np.abs(comp.sample(np.zeros((4, 0)), 0.0)[:, 3:]).max() == 0.0  # the shape's own: b on a
+    rep = verify_product_spec(spec, samples=200, **FAST)
+    (room,) = [p for p in rep["singular_set"]["per_constraint"] if p["constraint"] == "room"]
+    c = room["components"][0]
+    assert 0 < c["in_C"] < c["samples"] and room["D_meets_C"] and room["D_meets_boundary_of_C"]
+    assert rep["singular_set"]["status"] in ("INCONCLUSIVE", "FAIL")
+
+
+def test_keep_inside_centre_is_a_re_checked_counterexample_on_d():
+    """MATH.md 6: at the room's centre the row is -|v_a|^2 + mu (gamma b)^3 >= 0 for every input;
+    with mu = 0.05 and |v_a| up to 3 it fails: the D check FAILs with states on D in C, each one
+    re-checked from its JSON state (rows recomputed, HiGHS margin negative)."""
+    spec = loads_product_spec(ROOM.replace("MU", "0.05"))
+    rep = verify_product_spec(spec, samples=300, **FAST)
+    sing = rep["singular_set"]
+    assert sing["status"] == "FAIL" and rep["verdict"] == "FAIL"
+    ctrl, _, _ = build_product(spec)
+    man, cs = ctrl.manifold, ctrl.constraints
+    assert sing["counterexamples"]
+    for c in sing["counterexamples"]:
+        assert c["where"].startswith("on D_CBF,room") and c["linprog_margin"] < 0
+        q, v = man.stack(c["q"], c["v"])
+        assert np.abs(np.asarray(c["q"]["a"])).max() == 0.0
+        rows = evaluate_rows(man, cs, ctrl.clf, q, v, ctrl.reference(c["t"]), c["t"])
+        assert np.all(rows.g >= 0) and np.all(rows.h >= 0)
+        ok, _ = hard_rows_feasibility(rows.phi0, rows.phi1 + cs.mu * rows.h**3, ctrl.bounds)
+        assert ok is False
+
+
+def test_a_product_without_constraints_can_pass_and_certify_says_why_not():
+    """No hard rows: feasibility is exact, D is empty, the relaxed CLF-QP is Lipschitz: PASS,
+    the only way to a PASS. --certify does not change it and says it cannot certify here."""
+    spec = loads_product_spec(FREE)
+    rep = verify_product_spec(spec, samples=200, certify=100, **FAST)
+    assert rep["checks"] == {
+        "feasibility": "PASS",
+        "singular_set": "PASS",
+        "lipschitz": "PASS",
+        "initial_state": "PASS",
+    }
+    assert rep["verdict"] == "PASS" and rep["reason"] == "every check passed"
+    bb = rep["certificate"]["branch_and_bound"]
+    assert bb["status"] == "NOT_CERTIFIABLE" and bb["summary"].startswith("not certifiable here")
+
+
+def test_pendulum_mass_is_lipschitz_and_inconclusive_on_sampling_alone():
+    rep = verify_product_spec(load_product_spec(SPECS / "pendulum_mass.yaml"), samples=300, **FAST)
+    assert rep["lipschitz"]["status"] == "PASS" and "flagged" not in rep["lipschitz"]
+    assert rep["singular_set"]["status"] == "PASS"
+    assert rep["checks"]["feasibility"] == "INCONCLUSIVE" and rep["verdict"] == "INCONCLUSIVE"
+
+
+def test_owned_slices_of_an_se3_part_and_perturbation_distance():
+    man = ProductManifold([("m", R3(1.0)), ("sat", SE3(2.0, [1.0, 2.0, 3.0], "body"))])
+    inner = OnBody(man.body_manifolds[1], "attitude", Ball(SO3([1.0, 2.0, 3.0]), [np.eye(3)],
+                                                              [0.5], [-1.0]))  # fmt: skip
+    own = owned_slices(man, OnBody(man, "sat", inner))
+    assert own == (slice(6, 15), slice(6, 9))  # sat's attitude: after m (3) and its position (3)
+    assert owned_slices(man, Separation(man, "all", 0.1)) is None
+    rng = np.random.default_rng(1)
+    q = man.point_from_cube(rng.random((50, man.cube_dim)), BOX)
+    v = man.tangent_from_cube(q, rng.random((50, man.dim)), 1.0)
+    for rho in (1e-2, 1e-4):
+        q2, v2 = perturb_states(man, q, v, rho, rng.random((50, 2 * man.dim + 1)))
+        d = state_distance(man, q, v, q2, v2)
+        assert np.allclose(d, rho, rtol=0.05) and man.residual(q2, v2).max() < 1e-9
