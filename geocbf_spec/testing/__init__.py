@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from .harness import Case, PropertyFailure, SpecHarness, rebuild
+    from .product import PRODUCT_PROPERTIES, ProductHarness, ProductStrategies
     from .properties import PROPERTIES, TOL, Property, Tol, closed_loop
     from .runner import PROFILES, property_settings, register_profiles, replay, run_property
     from .strategies import SpecStrategies, unit_floats
@@ -28,6 +29,9 @@ _EXPORTS = {
     "PropertyFailure": "harness",
     "SpecHarness": "harness",
     "rebuild": "harness",
+    "PRODUCT_PROPERTIES": "product",
+    "ProductHarness": "product",
+    "ProductStrategies": "product",
     "PROPERTIES": "properties",
     "TOL": "properties",
     "Property": "properties",
@@ -43,10 +47,13 @@ _EXPORTS = {
 }
 
 __all__ = [
+    "PRODUCT_PROPERTIES",
     "PROFILES",
     "PROPERTIES",
     "TOL",
     "Case",
+    "ProductHarness",
+    "ProductStrategies",
     "Property",
     "PropertyFailure",
     "SpecHarness",

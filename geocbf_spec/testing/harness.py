@@ -132,17 +132,31 @@ class SpecHarness:
 
     @classmethod
     def from_path(cls, path: str | Path, ctrl_factory: Any = None) -> SpecHarness:
-        """Load and compile a spec file (``ctrl_factory(spec)`` may build a test double)."""
+        """Load and compile a spec file (``ctrl_factory(spec)`` may build a test double); a
+        product spec gives a :class:`~geocbf_spec.testing.product.ProductHarness`."""
         from .. import api
+        from ..spec.product import ProductSpec
 
-        spec = api.load_spec(path)
+        spec = api.load_any_spec(path)
         ctrl = ctrl_factory(spec) if ctrl_factory is not None else None
+        if isinstance(spec, ProductSpec):  # the spec layer told the forms apart
+            from .product import ProductHarness
+
+            return ProductHarness(spec, ctrl, source=path)
         return cls(spec, ctrl, source=path)
 
     @property
     def name(self) -> str:
         """The spec's name (or the controller's kind when there is no spec)."""
         return str(getattr(self.spec, "name", None) or f"<{self.ctrl.kind} controller>")
+
+    @property
+    def properties(self) -> dict[str, Any]:
+        """The properties that apply to this harness' spec, by name (single-body specs:
+        :data:`~geocbf_spec.testing.properties.PROPERTIES`)."""
+        from .properties import PROPERTIES
+
+        return PROPERTIES
 
     @property
     def strategies(self) -> Any:

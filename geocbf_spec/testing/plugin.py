@@ -1,7 +1,8 @@
 """pytest plugin ``geocbf`` (entry point ``pytest11``): run the spec properties as test items.
 
 ``pytest --geocbf-specs specs/`` collects every ``*.yaml`` / ``*.yml`` file under the given
-paths and runs every property of :data:`geocbf_spec.testing.properties.PROPERTIES` as one item
+paths and runs every property of :data:`geocbf_spec.testing.properties.PROPERTIES` (of
+:data:`geocbf_spec.testing.product.PRODUCT_PROPERTIES` for a product spec) as one item
 ``<spec file>::<property>``, with hypothesis shrinking; a failure prints the shrunk case and a
 ``replay(...)`` command. Without positional arguments only the specs are collected; with them,
 the specs are collected in addition. ``--geocbf-properties a,b`` runs a subset.
@@ -114,20 +115,24 @@ def pytest_configure(config: pytest.Config) -> None:
     config.args = [*config.args, *paths] if explicit else paths
 
 
-def _selected(config: pytest.Config) -> list[str]:
+def _selected(config: pytest.Config, available: Any) -> list[str]:
+    """The properties to run on one spec: ``available`` (its harness' properties), or those of
+    ``--geocbf-properties`` among them (a name no spec kind has is a usage error)."""
+    from .product import PRODUCT_PROPERTIES
     from .properties import PROPERTIES
 
     raw = config.getoption("geocbf_properties")
     if not raw:
-        return list(PROPERTIES)
+        return list(available)
+    known = {**PROPERTIES, **PRODUCT_PROPERTIES}
     names = [n.strip() for n in raw.split(",") if n.strip()]
-    unknown = [n for n in names if n not in PROPERTIES]
+    unknown = [n for n in names if n not in known]
     if unknown:
         raise pytest.UsageError(
             f"--geocbf-properties: unknown {', '.join(unknown)}; expected some of "
-            f"{', '.join(PROPERTIES)}"
+            f"{', '.join(known)}"
         )
-    return names
+    return [n for n in names if n in available]
 
 
 def pytest_collect_file(file_path: Path, parent: pytest.Collector) -> Any:
@@ -155,7 +160,7 @@ class SpecFile(pytest.File):
                 self, name="load", message=f"error: {message_for_terminal(exc)}"
             )
             return
-        for name in _selected(self.config):
+        for name in _selected(self.config, harness.properties):
             yield PropertyItem.from_parent(self, name=name, harness=harness)
 
 

@@ -105,13 +105,24 @@ def _unit_rows(A: Array, b: Array) -> tuple[Array, Array]:
     return A / n[:, None], b / n
 
 
+NNLS_ENUMERATION_ROWS = 8
+"""Up to this many active rows :func:`_nnls_small` enumerates the supports; beyond (a product's
+QP, n = 24 inputs with a dozen bounds active) it solves the NNLS by Lawson-Hanson (scipy)."""
+
+
 def _nnls_small(G: Array, r: Array) -> tuple[Array, float]:
-    """``min |G^T mu + r|`` over ``mu >= 0`` for a handful of rows (exact, by enumeration)."""
+    """``min |G^T mu + r|`` over ``mu >= 0`` (exact: by enumeration of the supports for a
+    handful of rows, by scipy's active-set NNLS for more)."""
     k = G.shape[0]
     best_mu, best = np.zeros(k), float(np.linalg.norm(r))
     if k == 0:
         return best_mu, best
-    for size in range(1, min(k, 8) + 1):
+    if k > NNLS_ENUMERATION_ROWS:  # enumerating the supports of size <= 8 would miss larger ones
+        from scipy.optimize import nnls
+
+        mu, res = nnls(np.asarray(G, dtype=float).T, -np.asarray(r, dtype=float))
+        return np.asarray(mu), float(res)
+    for size in range(1, min(k, NNLS_ENUMERATION_ROWS) + 1):
         for S in itertools.combinations(range(k), size):
             GS = G[list(S)]
             mu_s, *_ = np.linalg.lstsq(GS.T, -r, rcond=None)

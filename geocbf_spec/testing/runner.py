@@ -63,12 +63,22 @@ def _active_profile() -> str:
     return str(name or "default")
 
 
+def _by_name(prop: str) -> Property:
+    """A property by name: a single-body one, else a product one
+    (:data:`~geocbf_spec.testing.product.PRODUCT_PROPERTIES`)."""
+    if prop in PROPERTIES:
+        return PROPERTIES[prop]
+    from .product import PRODUCT_PROPERTIES
+
+    return PRODUCT_PROPERTIES[prop]
+
+
 def property_settings(prop: str | Property, base: settings | None = None) -> settings:
     """Settings for one property: ``base`` (default: the loaded profile, or ``geocbf-ci`` when
     hypothesis' own default profile is active), with the example count divided by the
     property's cost and the deadline / slow-data health checks off."""
     register_profiles()
-    p = PROPERTIES[prop] if isinstance(prop, str) else prop
+    p = _by_name(prop) if isinstance(prop, str) else prop
     if base is None:
         name = _active_profile()
         base = settings.get_profile("geocbf-ci") if name == "default" else settings.default
@@ -110,7 +120,7 @@ def run_property(
     dict
         ``{"examples": n, "applicable": k}``.
     """
-    p = PROPERTIES[prop] if isinstance(prop, str) else prop
+    p = harness.properties[prop] if isinstance(prop, str) else prop
     s = settings_ if settings_ is not None else property_settings(p)
     counts = {"examples": 0, "applicable": 0}
     if strategy is None:
@@ -171,5 +181,5 @@ def replay(
 
     Returns what the check returned (None: it held); raises its PropertyFailure otherwise.
     """
-    harness = SpecHarness.from_path(spec_path)
-    return PROPERTIES[prop].check(harness, Case.from_kwargs(t, q, v, params))
+    harness = SpecHarness.from_path(spec_path)  # a ProductHarness for a product spec
+    return harness.properties[prop].check(harness, Case.from_kwargs(t, q, v, params))

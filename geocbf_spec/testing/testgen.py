@@ -18,15 +18,16 @@ from ..errors import UsageError
 __all__ = ["default_output", "render_module", "write_module"]
 
 
-def _properties() -> dict:
+def _properties(product: bool = False) -> dict:
     try:
+        from .product import PRODUCT_PROPERTIES
         from .properties import PROPERTIES
     except ImportError as exc:  # hypothesis is a test dependency
         raise UsageError(
             f"testgen needs the test dependencies ({exc.name} is missing); "
             "install them with: pip install 'geocbf[test]'"
         ) from None
-    return PROPERTIES
+    return PRODUCT_PROPERTIES if product else PROPERTIES
 
 
 MAX_IDENT_LENGTH = 60
@@ -96,6 +97,7 @@ def render_module(
     name: str,
     properties: list[str] | None = None,
     shapes: tuple[str, ...] = (),
+    product: bool = False,
 ) -> str:
     """The source of the generated module (spec referenced relative to the module's folder).
 
@@ -104,8 +106,12 @@ def render_module(
     ``SPEC_FILE`` and ``SPEC_SHAPES`` (:func:`_literal`), so the module is the same code for
     every spec. The full module (no ``properties`` chosen) also checks that the strategies reach
     every constraint's boundary, whatever its shape.
+
+    ``product``: the spec is a product system; the module runs the properties of
+    :data:`~geocbf_spec.testing.product.PRODUCT_PROPERTIES` (the harness is a
+    :class:`~geocbf_spec.testing.product.ProductHarness`, states stacked per body).
     """
-    props = _properties()
+    props = _properties(product)
     chosen = list(props) if not properties else list(properties)
     unknown = [p for p in chosen if p not in props]
     if unknown:
@@ -133,6 +139,7 @@ def render_module(
         "",
         "from geocbf_spec.testing import SpecHarness, property_settings",
         "from geocbf_spec.testing import properties as P",
+        *(["from geocbf_spec.testing import product as PP"] if product else []),
         "",
         f"SPEC_NAME = {_literal(name)}",
         f"SPEC_FILE = {_literal(rel)}",
@@ -146,7 +153,16 @@ def render_module(
         "    if why is not None:",
         '        event(f"not applicable: {why}")',
     ]
-    if not properties:
+    if not properties and product:
+        lines += [
+            "",
+            "",
+            "def test_strategies_reach_every_constraint():",
+            '    """The boundary states of the product reach each constraint (g_i = 0)."""',
+            "    missed = H.strategies.unreached()",
+            '    assert not missed, f"no boundary state was drawn near {missed}"',
+        ]
+    elif not properties:
         lines += [
             "",
             "",
@@ -156,19 +172,27 @@ def render_module(
             "    missed = H.strategies.unreached()",
             '    assert not missed, f"no boundary state was drawn near {missed}"',
         ]
+    table = "PP.PRODUCT_PROPERTIES" if product else "P.PROPERTIES"
     for p in chosen:
         prop = props[p]
         key = _literal(p)
+        mod = "PP" if product and prop.check.__module__.endswith(".product") else "P"
         lines += [
             "",
             "",
-            f"@property_settings({key})",
-            f"@given(case=P.PROPERTIES[{key}].strategy(H))",
+            f"@property_settings({table}[{key}])" if product else f"@property_settings({key})",
+            f"@given(case={table}[{key}].strategy(H))",
             f"def test_{_code_name(p)}(case):",
             f"    {_docstring(_wrapped(prop.doc))}",
-            f"    _applicable(P.{_code_name(prop.check.__name__)}(H, case))",
+            f"    _applicable({mod}.{_code_name(prop.check.__name__)}(H, case))",
         ]
     return "\n".join(lines) + "\n"
+
+
+def _shape_name(c: object) -> str:
+    """The shape of a spec constraint (a product's one-body constraint wraps its own)."""
+    inner = getattr(c, "constraint", None)
+    return str(getattr(inner if inner is not None else c, "shape", "ball"))
 
 
 def write_module(
@@ -186,10 +210,12 @@ def write_module(
         If the output exists and ``force`` is false, is not a ``.py`` file, or its folder
         cannot be created.
     """
-    from ..api import load_spec
+    from ..api import load_any_spec
     from ..io import ensure_writable_dir, write_text
+    from ..spec.product import ProductSpec
 
-    spec = load_spec(spec_path)
+    spec = load_any_spec(spec_path)
+    product = isinstance(spec, ProductSpec)
     out = Path(out_path) if out_path is not None else default_output(spec_path)
     if out.suffix != ".py":
         raise UsageError(f"-o: expected a .py file, got {out}; e.g. {default_output(spec_path)}")
@@ -198,8 +224,8 @@ def write_module(
     if out.exists() and not out.is_file():
         raise UsageError(f"-o: {out} exists and is not a file; choose another path")
     ensure_writable_dir(out.parent if str(out.parent) else Path("."), "-o")
-    shapes = tuple(dict.fromkeys(getattr(c, "shape", "ball") for c in spec.constraints))
-    text = render_module(spec_path, out, spec.name, properties, shapes)
+    shapes = tuple(dict.fromkeys(_shape_name(c) for c in spec.constraints))
+    text = render_module(spec_path, out, spec.name, properties, shapes, product)
     compile(text, "<geocbf testgen>", "exec")  # never write a module that does not parse
     write_text(out, text)
     return out
