@@ -139,6 +139,26 @@ def test_verify_an_se3_spec_fails_with_certified_counterexamples(tmp_path):
         assert ok is False
 
 
+def test_verify_a_team_prints_every_check_and_certify_says_not_certifiable(tmp_path):
+    """The chatter of the team's CLF-CBF-QP is flagged by the lipschitz check with the states
+    where u jumps; --certify runs and says why it cannot certify a product."""
+    rep_path = tmp_path / "rep.json"
+    out = _cli(
+        "verify", str(SPECS / "team_swap_8.yaml"), "--samples", "300", "--certify",
+        "--json", str(rep_path),
+    )  # fmt: skip
+    assert out.returncode == 3, out.stderr
+    lines = out.stdout.splitlines()
+    assert any(ln.startswith("singular set PASS: D_CBF does not meet C") for ln in lines)
+    assert any(ln.startswith("lipschitz    INCONCLUSIVE: closed-loop chatter") for ln in lines)
+    jumps = [ln for ln in lines if ln.startswith("  jump |du| ")]
+    assert len(jumps) == 3 and all("agent7" in ln and "active" in ln for ln in jumps)
+    assert any(ln.startswith("certify      not certifiable here: ") for ln in lines)
+    rep = json.loads(rep_path.read_text())
+    assert rep["certificate"]["branch_and_bound"]["status"] == "NOT_CERTIFIABLE"
+    assert rep["checks"]["lipschitz"] == "INCONCLUSIVE" and rep["verdict"] == "INCONCLUSIVE"
+
+
 def test_verify_refuses_what_products_do_not_support_yet(tmp_path):
     for extra in (["--out", str(tmp_path / "o")], ["--workers", "2"]):
         out = _cli("verify", str(SPECS / "team_swap_8.yaml"), "--samples", "10", *extra)
