@@ -527,7 +527,12 @@ def singular_set_check(
     contra = [p["constraint"] for p in per if p["contradicts_shape"]]
     if n_bad:
         status = FAIL
-        why = f"the hard QP is infeasible at {n_bad} sampled states on D in C (re-checked)"
+        binding = sorted({r for c in ces for r in c["binding_rows"]})
+        on = sorted({p["constraint"] for p in per if not p["qp_feasible_on_D"]})
+        why = (
+            f"the hard QP is infeasible at {n_bad} sampled states on D in C (re-checked; on "
+            f"D_CBF of {', '.join(on)}; binding rows {', '.join(binding) or 'none'})"
+        )
     elif meets:
         status = INCONCLUSIVE
         why = (
@@ -537,6 +542,9 @@ def singular_set_check(
     elif contra:
         status = INCONCLUSIVE
         why = f"sampled states of D in C where the shape says D lies outside C: {', '.join(contra)}"
+    elif not per:
+        status = PASS
+        why = "no constraints: D_CBF is empty"
     else:
         inside = [p["constraint"] for p in per if p["D_meets_C"]]
         status = PASS
