@@ -970,7 +970,7 @@ def lipschitz_check(
 
 
 # --------------------------------------------------------------------------------------- driver
-UNSUPPORTED = ("replay", "sweep", "scheduler", "out", "shard_dir")
+UNSUPPORTED = ("replay", "sweep", "scheduler", "out")
 """``geocbf verify`` options that product specs do not support yet (refused in one line)."""
 
 NOT_CERTIFIABLE_REASON = (
