@@ -100,8 +100,9 @@ def test_simulate_refuses_animating_a_product(tmp_path):
 def test_verify_a_product_spec_is_never_a_pass_on_sampling_alone(tmp_path):
     rep_path = tmp_path / "rep.json"
     out = _cli(
-        "verify", str(SPECS / "team_swap_8.yaml"), "--samples", "2000", "--json", str(rep_path)
-    )
+        "verify", str(SPECS / "team_swap_8.yaml"), "--samples", "2000", "--json", str(rep_path),
+        "--falsify-evaluations", "0",
+    )  # fmt: skip
     assert out.returncode == 3, out.stderr  # INCONCLUSIVE
     assert "verdict      INCONCLUSIVE" in out.stdout and "feasibility  INCONCLUSIVE" in out.stdout
     rep = json.loads(rep_path.read_text())
@@ -145,7 +146,7 @@ def test_verify_a_team_prints_every_check_and_certify_says_not_certifiable(tmp_p
     rep_path = tmp_path / "rep.json"
     out = _cli(
         "verify", str(SPECS / "team_swap_8.yaml"), "--samples", "300", "--certify",
-        "--json", str(rep_path),
+        "--json", str(rep_path), "--falsify-evaluations", "0",
     )  # fmt: skip
     assert out.returncode == 3, out.stderr
     lines = out.stdout.splitlines()

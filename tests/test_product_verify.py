@@ -90,7 +90,7 @@ def test_sample_feasibility_refuses_bad_input():
 
 # ------------------------------------------------------------------ verify_product_spec (item 3)
 SPECS = Path(__file__).resolve().parents[1] / "specs" / "products"
-FAST = dict(lipschitz_pairs=12, on_d_samples=200, closed_loops=1)
+FAST = dict(lipschitz_pairs=12, on_d_samples=200, closed_loops=1, falsify_evaluations=0)
 
 ROOM = """
 name: room-and-partner
@@ -244,3 +244,21 @@ def test_owned_slices_of_an_se3_part_and_perturbation_distance():
         q2, v2 = perturb_states(man, q, v, rho, rng.random((50, 2 * man.dim + 1)))
         d = state_distance(man, q, v, q2, v2)
         assert np.allclose(d, rho, rtol=0.05) and man.residual(q2, v2).max() < 1e-9
+
+
+def test_falsification_on_the_product_finds_re_checked_states_of_c():
+    """se3_docking: the descent from states of C reaches states where the Sun row cannot be
+    kept with the torque bound; each is in C (rows recomputed) and HiGHS confirms it."""
+    spec = load_product_spec(SPECS / "se3_docking.yaml")
+    opts = {**FAST, "falsify_evaluations": 20000}
+    rep = verify_product_spec(spec, samples=300, **opts)
+    fb = rep["feasibility"]["falsification"]
+    assert fb["found"] > 0 and fb["evaluations"] <= 20000 and "falsification" not in rep["not_run"]
+    ctrl, _, _ = build_product(spec)
+    man, cs = ctrl.manifold, ctrl.constraints
+    for c in fb["counterexamples"]:
+        assert c["linprog_margin"] < 0 and c["where"].startswith("falsification")
+        q, v = man.stack(c["q"], c["v"])
+        rows = evaluate_rows(man, cs, ctrl.clf, q, v, ctrl.reference(c["t"]), c["t"])
+        assert np.all(rows.g >= 0) and np.all(rows.h >= 0) and man.residual(q, v) < 1e-9
+    assert rep["checks"]["feasibility"] == "FAIL"

@@ -969,6 +969,101 @@ def lipschitz_check(
     return out
 
 
+# ---------------------------------------------------------------------------- falsification
+PRODUCT_FALSIFY_STARTS = 256
+"""States of C the product falsification starts from (plus the sampled counterexamples)."""
+
+
+def falsification(
+    ctx: ProductVerifyContext, evaluations: int, qp: Any, keep: int, extra: list[dict[str, Any]]
+) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
+    """The falsification search of :mod:`.falsify` on the product: projected descent of the
+    exact margin in charts of the product's tangent bundle, from ``PRODUCT_FALSIFY_STARTS``
+    states of C and the sampled counterexamples ``extra``, within ``evaluations`` margin
+    evaluations (capped by :func:`.falsify.evaluation_budget`).
+
+    The search keeps every iterate in C with ``|v| <= velocity_bound sqrt(k)`` (the ball that
+    holds each body's tangent ball: :mod:`.falsify` bounds the whole velocity) and no position
+    box (``.falsify`` bounds a single body's position): a state it returns is a state of C,
+    not necessarily of K's per-body balls. Every one is re-checked (HiGHS and the QP); returns
+    the report block and the confirmed counterexamples (distinct states, worst first)."""
+    import copy
+    import dataclasses
+
+    from .falsify import StartSet, evaluation_budget, falsify
+
+    if evaluations == 0 or not ctx.constraints.size:
+        return None, []
+    man = ctx.product
+    q, v, t = _draw_in_c(ctx, 11, PRODUCT_FALSIFY_STARTS)
+    kind = [0] * q.shape[0]
+    for c in extra:
+        qe, ve = man.stack(c["q"], c["v"])
+        q, v = np.concatenate([q, qe[None]]), np.concatenate([v, ve[None]])
+        t = np.append(t, c["t"])
+        kind.append(1)
+    if not ctx.moving:
+        t = np.zeros_like(t)
+    starts = StartSet(q, v, t, np.asarray(kind, dtype=np.intp), ["state of C", "sampled"])
+    search = copy.copy(ctx)
+    search.domain = dataclasses.replace(
+        ctx.domain, box=None, velocity_bound=ctx.domain.velocity_bound * float(np.sqrt(man.size))
+    )
+    budget, capped = evaluation_budget(ctx, int(evaluations))
+    res = falsify(search, starts, budget)
+    block: dict[str, Any] = {
+        "budget_evaluations": budget,
+        "method": (
+            "projected steepest descent of the exact margin in charts of the product's tangent "
+            "bundle (geocbf_spec.verify.falsify), every iterate in C with |v| <= "
+            f"{search.domain.velocity_bound:.4g} (velocity_bound sqrt(k)), no position box"
+        ),
+    }
+    if capped is not None:
+        block["budget_note"] = capped
+    if res is None:
+        block.update(starts=0, evaluations=0, found=0, min_margin=None, counterexamples=[])
+        block["summary"] = "no start in C: nothing to search"
+        return block, []
+    bad = np.flatnonzero(res.margin < -ctx.tol.audit_margin)
+    bad = bad[np.lexsort((bad, res.margin[bad]))]
+    ces: list[dict[str, Any]] = []
+    kept: list[int] = []
+    for j in bad.tolist():
+        if len(ces) >= keep:
+            break
+        if kept:
+            d = state_distance(man, res.q[kept], res.v[kept], res.q[[j] * len(kept)],
+                               res.v[[j] * len(kept)])  # fmt: skip
+            if d.min() < 1e-3:
+                continue
+        ce = ctx.counterexample(
+            res.q[j], res.v[j], float(res.t[j]), float(res.margin[j]), qp,
+            f"falsification: local minimum of the margin on C (from a start of kind: "
+            f"{res.start_kind[j]})",
+        )  # fmt: skip
+        if confirmed(ce):
+            kept.append(j)
+            ces.append(ce)
+    i_min = int(np.argmin(res.margin))
+    block.update(
+        starts=res.starts,
+        iterations=res.iterations,
+        evaluations=res.evaluations,
+        found=len(ces),
+        min_margin=_num(res.margin[i_min]),
+        min_margin_start=_num(res.start_margin.min()),
+        counterexamples=ces,
+    )
+    block["summary"] = (
+        f"{bad.size}/{res.starts} starts reached a negative margin (min "
+        f"{res.margin[i_min]:.4g}, {len(ces)} distinct re-checked)"
+        if bad.size
+        else f"no negative margin from {res.starts} starts (min {res.margin[i_min]:.4g})"
+    ) + f" in {res.evaluations} evaluations"
+    return block, ces
+
+
 # --------------------------------------------------------------------------------------- driver
 UNSUPPORTED = ("replay", "sweep", "scheduler", "out")
 """``geocbf verify`` options that product specs do not support yet (refused in one line)."""
@@ -979,12 +1074,6 @@ NOT_CERTIFIABLE_REASON = (
     "built, and SO3 attitudes have none"
 )
 """Why ``--certify`` cannot certify a product spec here."""
-
-FALSIFY_NOT_RUN = (
-    "the falsification search (verify/falsify.py) builds its start states with 3-vector "
-    "velocities, so it does not run on a product's stacked state yet"
-)
-"""Why falsification is not run on products (it could be, once its start states are generic)."""
 
 
 def _initial_state_check(ctx: ProductVerifyContext) -> dict[str, Any]:
@@ -1045,7 +1134,14 @@ def verify_product_spec(
         samples=d.samples if samples is None else int(samples),
         seed=d.seed if seed is None else int(seed),
     )
-    allowed = {"lipschitz_pairs", "on_d_samples", "closed_loops", "rhos", "max_counterexamples"}
+    allowed = {
+        "lipschitz_pairs",
+        "on_d_samples",
+        "closed_loops",
+        "rhos",
+        "max_counterexamples",
+        "falsify_evaluations",
+    }
     unknown = set(options) - allowed
     if unknown:
         raise UsageError(
@@ -1078,12 +1174,22 @@ def verify_product_spec(
         ce["confirmed"] = confirmed(ce)
         ces.append(ce)
     n_conf = sum(c["confirmed"] for c in ces)
+    fals, fals_ces = falsification(
+        ctx, st.falsify_evaluations, qp, st.max_counterexamples, [c for c in ces if c["confirmed"]]
+    )
     if n_conf:
         f_status = FAIL
         f_why = (
             f"{res.infeasible} of {res.samples} sampled states of the safe set have no input in "
             f"the box satisfying every hard CBF row (min margin {res.min_margin:.4g}; "
             f"{n_conf} re-checked by HiGHS and the QP)"
+        )
+    elif fals_ces:
+        f_status = FAIL
+        f_why = (
+            f"0/{res.samples} sampled states infeasible, but falsification reached "
+            f"{len(fals_ces)} distinct states of C with a negative margin, min "
+            f"{fals_ces[0]['margin']:.4g} (re-checked by HiGHS and the QP)"
         )
     elif res.infeasible:
         f_status = INCONCLUSIVE
@@ -1098,8 +1204,9 @@ def verify_product_spec(
         f_status = INCONCLUSIVE
         f_why = (
             f"no counterexample in {res.samples} sampled states of the safe set ({res.drawn} "
-            "drawn); sampling does not prove feasibility (falsification does not run on "
-            "products, and a product is not certifiable here)"
+            "drawn)"
+            + ("" if fals is None else " nor by falsification")
+            + "; sampling does not prove feasibility (and a product is not certifiable here)"
         )
     feas: dict[str, Any] = {
         "status": f_status,
@@ -1115,15 +1222,14 @@ def verify_product_spec(
         "input_bounds": "controller" if ctrl.bounds is not None else d.input_bound,
         "counterexamples": ces,
     }
+    if fals is not None:
+        feas["falsification"] = fals
     sing = singular_set_check(ctx, st.on_d_samples, qp, st.max_counterexamples)
     lip = lipschitz_check(
         ctx, ctrl, pairs=st.lipschitz_pairs, rhos=tuple(st.rhos), loops=st.closed_loops
     )
     init = _initial_state_check(ctx)
-    cert: dict[str, Any] = {
-        "kind": "statistical" if ctx.constraints.size else "exact",
-        "falsification": f"not run: {FALSIFY_NOT_RUN}",
-    }
+    cert: dict[str, Any] = {"kind": "statistical" if ctx.constraints.size else "exact"}
     if certify is not None:
         cert["branch_and_bound"] = {
             "status": "NOT_CERTIFIABLE",
@@ -1162,7 +1268,7 @@ def verify_product_spec(
         "checks": checks,
         **blocks,
         "certificate": cert,
-        "not_run": ["falsification", "certify"],
+        "not_run": (["falsification"] if fals is None else []) + ["certify"],
     }
 
 
@@ -1195,11 +1301,6 @@ def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
             )
     if getattr(args, "workers", 1) != 1:
         raise UsageError("--workers: product specs are verified in one process; drop --workers")
-    if getattr(args, "falsify_evaluations", None):
-        raise UsageError(
-            f"--falsify-evaluations: falsification does not run on product specs yet "
-            f"({FALSIFY_NOT_RUN}); drop it"
-        )
     certify = None
     if getattr(args, "certify", False):
         from ..tolerances import CERTIFY_CELLS
@@ -1207,11 +1308,14 @@ def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
         certify = getattr(args, "cells", None) or CERTIFY_CELLS
     if not getattr(args, "quiet", False):
         print(
-            "verify: product system: sampled feasibility, singular set D per constraint, "
-            "Lipschitz audit with closed loops",
+            "verify: product system: sampled feasibility and falsification, singular set D per "
+            "constraint, Lipschitz audit with closed loops",
             file=sys.stderr,
         )
-    rep = verify_product_spec(spec, samples=args.samples, seed=args.seed, certify=certify)
+    opts: dict[str, Any] = {}
+    if getattr(args, "falsify_evaluations", None) is not None:
+        opts["falsify_evaluations"] = int(args.falsify_evaluations)
+    rep = verify_product_spec(spec, samples=args.samples, seed=args.seed, certify=certify, **opts)
     f = rep["feasibility"]
     print(f"verify {for_terminal(args.target)}: {for_terminal(repr(spec.name))}")
     box = f["position_box"]
@@ -1230,6 +1334,14 @@ def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
             f"{'n/a' if lp is None else format(lp, '.4g')}, QP {c.get('qp_status')}): "
             f"{_state_text(c)}"
         )
+    fb = f.get("falsification")
+    if fb is not None:
+        print(f"falsify      {fb['summary']}")
+        for c in fb["counterexamples"][:3]:
+            print(
+                f"counterexample margin {c['margin']:.4g}, binding "
+                f"{', '.join(map(for_terminal, c['binding_rows'])) or 'none'}: {_state_text(c)}"
+            )
     s = rep["singular_set"]
     print(f"singular set {s['status']}: {for_terminal(s['summary'])}")
     for p in s["per_constraint"][:LISTED_CONSTRAINTS]:
@@ -1263,7 +1375,8 @@ def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
     bb = rep["certificate"].get("branch_and_bound")
     if bb is not None:
         print(f"certify      {bb['summary']}")
-    print(f"not run      falsification ({FALSIFY_NOT_RUN})")
+    if fb is None:
+        print("not run      falsification (--falsify-evaluations 0, or no constraints)")
     print(f"verdict      {rep['verdict']}: {for_terminal(rep['reason'])}")
     if json_path is not None:
         from ..io import write_json
