@@ -100,13 +100,15 @@ def test_simulate_refuses_animating_a_product(tmp_path):
 def test_verify_a_product_spec_is_never_a_pass_on_sampling_alone(tmp_path):
     rep_path = tmp_path / "rep.json"
     out = _cli(
-        "verify", str(SPECS / "team_swap_8.yaml"), "--samples", "2000", "--json", str(rep_path)
-    )
+        "verify", str(SPECS / "team_swap_8.yaml"), "--samples", "2000", "--json", str(rep_path),
+        "--falsify-evaluations", "0",
+    )  # fmt: skip
     assert out.returncode == 3, out.stderr  # INCONCLUSIVE
-    assert "verdict      INCONCLUSIVE" in out.stdout and "PASS" not in out.stdout
+    assert "verdict      INCONCLUSIVE" in out.stdout and "feasibility  INCONCLUSIVE" in out.stdout
     rep = json.loads(rep_path.read_text())
     f = rep["feasibility"]
     assert rep["verdict"] == "INCONCLUSIVE" and f["drawn"] == 2000
+    assert f["status"] == "INCONCLUSIVE" and "sampling does not prove" in f["summary"]
     assert 0 < f["samples"] < 2000 and f["infeasible"] == 0 and f["min_margin"] > 0
     assert "certify" in rep["not_run"]
 
@@ -138,8 +140,28 @@ def test_verify_an_se3_spec_fails_with_certified_counterexamples(tmp_path):
         assert ok is False
 
 
+def test_verify_a_team_prints_every_check_and_certify_says_not_certifiable(tmp_path):
+    """The chatter of the team's CLF-CBF-QP is flagged by the lipschitz check with the states
+    where u jumps; --certify runs and says why it cannot certify a product."""
+    rep_path = tmp_path / "rep.json"
+    out = _cli(
+        "verify", str(SPECS / "team_swap_8.yaml"), "--samples", "300", "--certify",
+        "--json", str(rep_path), "--falsify-evaluations", "0",
+    )  # fmt: skip
+    assert out.returncode == 3, out.stderr
+    lines = out.stdout.splitlines()
+    assert any(ln.startswith("singular set PASS: D_CBF does not meet C") for ln in lines)
+    assert any(ln.startswith("lipschitz    INCONCLUSIVE: closed-loop chatter") for ln in lines)
+    jumps = [ln for ln in lines if ln.startswith("  jump |du| ")]
+    assert len(jumps) == 3 and all("agent7" in ln and "active" in ln for ln in jumps)
+    assert any(ln.startswith("certify      not certifiable here: ") for ln in lines)
+    rep = json.loads(rep_path.read_text())
+    assert rep["certificate"]["branch_and_bound"]["status"] == "NOT_CERTIFIABLE"
+    assert rep["checks"]["lipschitz"] == "INCONCLUSIVE" and rep["verdict"] == "INCONCLUSIVE"
+
+
 def test_verify_refuses_what_products_do_not_support_yet(tmp_path):
-    for extra in (["--certify"], ["--out", str(tmp_path / "o")], ["--workers", "2"]):
+    for extra in (["--out", str(tmp_path / "o")], ["--workers", "2"]):
         out = _cli("verify", str(SPECS / "team_swap_8.yaml"), "--samples", "10", *extra)
         assert out.returncode == 2, (extra, out.stderr)
         assert out.stderr.startswith("error: ") and out.stderr.count("\n") == 1, out.stderr
