@@ -23,7 +23,8 @@ import numpy as np
 
 from .manifolds import entry as manifold_entry
 from .manifolds.base import Manifold
-from .manifolds.product import SE3, ProductManifold
+from .manifolds.product import ProductManifold
+from .manifolds.registry import find_body_entry
 from .plots import literal, plain_text, save_figure
 from .shapes.product import Separation
 from .simulate import SimResult
@@ -67,9 +68,23 @@ def _palette(bodies: Sequence[tuple[str, Manifold, slice, slice]]) -> list[Any]:
     body's frame (drawn in those) is in the scene."""
     cmap: Any = plt.get_cmap("tab10" if len(bodies) <= 10 else "tab20")  # a ListedColormap
     base = list(cmap.colors)
-    if any(isinstance(bm, SE3) for _n, bm, _p, _u in bodies) and len(bodies) <= 7:
+    if any(_has_frames(bm) for _n, bm, _p, _u in bodies) and len(bodies) <= 7:
         base = [c for i, c in enumerate(base) if i not in (0, 2, 3)]
     return base
+
+
+def _has_frames(bm: Manifold) -> bool:
+    """The body has a frame drawn along its path (its composite body entry's ``frames``)."""
+    e = find_body_entry(bm)
+    return e is not None and e.frames is not None
+
+
+def _frames(bm: Manifold, q: np.ndarray) -> np.ndarray | None:
+    """The body frames ``(N, 3, 3)`` of a body's flat points ``q (N, P)``, or None."""
+    e = find_body_entry(bm)
+    if e is None or e.frames is None:
+        return None
+    return np.asarray(e.frames(bm, q), dtype=float)
 
 
 def _input_groups(man: Manifold, prefix: str) -> list[tuple[str, int, str]]:
@@ -372,8 +387,8 @@ def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str
                 ax.scatter(*pr[-1], color=c, marker="x", s=40)
                 pts.append(pr)
             pts.append(p)
-            if isinstance(bm, SE3):
-                R = np.asarray(bm.point_part(_point(bm, q, psl), 1), dtype=float)
+            R = _frames(bm, np.asarray(q, dtype=float)[..., psl])
+            if R is not None:
                 t = np.asarray(r.t, dtype=float)
                 span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
                 every = max(span / FRAMES_PER_RUN, 1e-12)

@@ -38,7 +38,7 @@ import numpy as np
 
 from .errors import UsageError
 from .manifolds.base import Array, Manifold
-from .manifolds.product import SE3, ProductManifold, block_diag
+from .manifolds.product import ProductManifold, block_diag
 from .reference import ReferenceTrajectory
 from .rows import ConstraintSet, Reference, ShapeBlock
 from .shapes.base import Shape
@@ -155,10 +155,13 @@ def reference_sample(man: ProductManifold, samples: Sequence[Reference]) -> Refe
 def build_product(spec: Any, kind: str | None = None) -> tuple[Any, Array, Array]:
     """``(controller, q0, v0)`` of a validated :class:`~geocbf_spec.spec.product.ProductSpec`.
 
-    The bodies' manifolds come from the manifold registry (R3, S2, SO3) or are :class:`SE3`;
-    each body constraint is built by its shape's registry entry on the body's manifold (an SE3
-    part's factor) and lifted with :class:`~geocbf_spec.shapes.product.OnBody`; ``separation``
-    becomes :class:`~geocbf_spec.shapes.product.Separation`. The initial state is checked to be
+    The bodies' manifolds come from the manifold registry: a simple manifold's entry or a
+    composite body's (:class:`~geocbf_spec.manifolds.registry.BodyEntry`, e.g. SE3, whose
+    reference is one family per part and whose initial state its ``initial_parts`` forms);
+    each body constraint is built by its shape's registry entry on the body's manifold (a
+    composite body's part factor) and lifted with
+    :class:`~geocbf_spec.shapes.product.OnBody`; ``separation`` becomes
+    :class:`~geocbf_spec.shapes.product.Separation`. The initial state is checked to be
     on the manifold and in the interior of the safe set (Prop. 2 (i)) and the CLF positive
     (``c1 > 0``); a :class:`~geocbf_spec.errors.SpecError` names the key path otherwise.
     ``kind`` overrides ``controller.kind`` (one of ``CONTROLLER_KINDS``).
@@ -166,37 +169,36 @@ def build_product(spec: Any, kind: str | None = None) -> tuple[Any, Array, Array
     from .controller import Controller
     from .errors import SpecError
     from .manifolds.registry import entry as manifold_entry
+    from .manifolds.registry import find_body_entry
     from .reference import make_reference
     from .rows import CLFParams, evaluate_rows
     from .shapes import shape_entry
     from .shapes.product import OnBody, Separation
-    from .spec.product import (
-        PART_MANIFOLD,
-        ProductSystem,
-        SE3Initial,
-        SE3Reference,
-        SeparationConstraint,
-        constraint_part,
-    )
+    from .spec.product import ProductSystem, SeparationConstraint, constraint_part
 
     integrator = spec.simulation.integrator
-    lie = integrator == "rkmk4"
 
     def make_body(b: Any) -> Manifold:
-        if b.manifold == "SE3":
-            return SE3(b.mass, b.inertia, b.force_frame, b.gravity, lie_group_flow=lie)
+        composite = find_body_entry(b.manifold)
+        if composite is not None:
+            return composite.build(b, integrator)
         return manifold_entry(b.manifold).build(b, integrator)
 
     def ref_of(bm: Manifold, r: Any) -> ReferenceTrajectory:
-        if isinstance(r, SE3Reference):
+        composite = find_body_entry(bm)
+        if composite is not None:  # one reference family per part
             assert isinstance(bm, ProductManifold)
-            return product_reference(bm, (make_reference(r.position), make_reference(r.attitude)))
+            return product_reference(
+                bm, tuple(make_reference(getattr(r, p)) for p in composite.part_names)
+            )
         return make_reference(r, input_dim=bm.input_dim)
 
     def state_of(bm: Manifold, init: Any) -> tuple[Array, Array]:
-        if isinstance(init, SE3Initial):
+        composite = find_body_entry(bm)
+        if composite is not None:
             assert isinstance(bm, ProductManifold)
-            q, v = bm.stack((init.position, init.attitude), (init.velocity, init.omega))
+            points, vels = composite.initial_parts(init)
+            q, v = bm.stack(points, vels)
             return q, v
         return (
             np.asarray(init.q, dtype=float).reshape(-1),
@@ -219,11 +221,11 @@ def build_product(spec: Any, kind: str | None = None) -> tuple[Any, Array, Array
         ]
         q0, v0 = man.join_vels([p[0] for p in parts]), man.join_vels([p[1] for p in parts])
     else:
-        se3 = make_body(spec.system)
-        assert isinstance(se3, SE3)
-        man = se3
-        ref = ref_of(se3, spec.reference)
-        q0, v0 = state_of(se3, spec.initial)
+        alone = make_body(spec.system)
+        assert isinstance(alone, ProductManifold)
+        man = alone
+        ref = ref_of(alone, spec.reference)
+        q0, v0 = state_of(alone, spec.initial)
 
     items: list[tuple[Sequence[str], Shape, Any, Any]] = []
     for c in spec.constraints:
@@ -242,10 +244,12 @@ def build_product(spec: Any, kind: str | None = None) -> tuple[Any, Array, Array
         bm = man.body_manifolds[j] if j is not None else man
         target: Manifold = bm
         part = None
-        if isinstance(bm, SE3):
-            part = constraint_part(c)
+        composite = find_body_entry(bm)
+        if composite is not None:
+            assert isinstance(bm, ProductManifold)
+            part = constraint_part(c, composite.parts)
             target = bm.body_manifolds[bm.index(str(part))]
-            assert target.name == PART_MANIFOLD[str(part)]
+            assert target.name == composite.part_manifold(str(part))
         block: Shape = shape_entry(inner.shape).build(target, [inner], make_reference)
         if part is not None:
             block = OnBody(bm, str(part), block)

@@ -23,9 +23,10 @@ States per body by name: :meth:`ProductManifold.stack` takes a mapping ``body ->
 entry is the pair ``(position (3,), attitude (3, 3))``) and returns the stacked vector;
 :meth:`ProductManifold.split` does the inverse.
 
-These manifolds are not (yet) in the manifold registry: a registry entry needs the spec layer's
-system model and example specs (``spec/models.py`` checks the tags at import), which the product
-spec (SPEC.md "Product systems") does not have yet. Build them in Python.
+:class:`SE3` is registered as a composite body (:class:`~geocbf_spec.manifolds.registry.BodyEntry`,
+``"SE3"``: parts ``position`` (R3) and ``attitude`` (SO3), built from a spec body, its initial
+state and its body frames); the product itself is assembled from its bodies by
+:func:`geocbf_spec.products.build_product`.
 """
 
 from __future__ import annotations
@@ -40,9 +41,10 @@ from numpy.typing import ArrayLike
 from ..errors import UsageError
 from .base import Array, Manifold
 from .r3 import R3
+from .registry import BodyEntry, register_body
 from .so3 import SO3
 
-__all__ = ["SE3", "ProductManifold", "block_diag"]
+__all__ = ["SE3", "SE3_ENTRY", "ProductManifold", "block_diag"]
 
 
 def block_diag(blocks: Sequence[Array]) -> Array:
@@ -536,3 +538,35 @@ class SE3(ProductManifold):
 
     def position_part(self) -> tuple[int, float, bool] | None:
         return 0, 1.0, True
+
+
+def _se3_build(body: Any, integrator: str) -> SE3:
+    return SE3(
+        body.mass,
+        np.asarray(body.inertia, dtype=float),
+        body.force_frame,
+        body.gravity,
+        lie_group_flow=integrator == "rkmk4",
+    )
+
+
+def _se3_initial(init: Any) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    return (init.position, init.attitude), (init.velocity, init.omega)
+
+
+def _se3_frames(man: Any, q: Array) -> Array:
+    return np.asarray(man.point_part(np.asarray(q, dtype=float), man.index("attitude")))
+
+
+SE3_ENTRY = register_body(
+    BodyEntry(
+        name=SE3.name,
+        cls=SE3,
+        parts=(("position", R3.name), ("attitude", SO3.name)),
+        build=_se3_build,
+        initial_parts=_se3_initial,
+        frames=_se3_frames,
+        position="position",
+    )
+)
+"""The registry entry of SE3 (a rigid body: position in R3, attitude in SO3)."""

@@ -15,6 +15,18 @@ the registry contract over it. The spec layer's pydantic system models (``spec/m
 there (pydantic needs a literal tag per model); ``spec/models.py`` checks at import that their
 tags are exactly the registered names.
 
+Composite bodies (SE3 = R3 x SO3) are registered separately, one :class:`BodyEntry` each
+(:func:`register_body`): a composite is made of *parts* that are registered manifolds, so the
+fields of :class:`ManifoldEntry` (level form, singular set, geodesic, sampling) belong to its
+parts and not to it, and the registry contract (``tests/test_manifold_registry.py``) runs over the
+simple manifolds only. A :class:`BodyEntry` says what the product layer needs: the parts, how a
+validated spec body builds the manifold, how its initial state is formed (its reference is one
+family per part, under the part's name), which part is its position and what frame the plots
+draw. A new composite body is one module with its ``register_body(BodyEntry(...))`` plus its
+module name in :data:`BODY_MODULES` (and its spec models, :mod:`geocbf_spec.spec.bodies`).
+:func:`body_kind_input_dim`, :func:`body_kind_has_position` and :func:`body_kind_parts` answer
+for any body kind name, simple or composite, so the spec layer never compares names.
+
 This module imports only numpy and :mod:`geocbf_spec.errors` (no spec, no matplotlib), so the
 spec layer may use it.
 """
@@ -22,6 +34,7 @@ spec layer may use it.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -30,13 +43,23 @@ from ..errors import GeocbfError, UsageError
 from .base import Array, Manifold
 
 __all__ = [
+    "BODY_MODULES",
+    "BodyEntry",
     "ManifoldEntry",
     "RegistrationError",
     "RotationAction",
+    "body_entry",
+    "body_kind_has_position",
+    "body_kind_input_dim",
+    "body_kind_parts",
+    "body_names",
     "entries",
     "entry",
+    "find_body_entry",
     "names",
     "register",
+    "register_body",
+    "unregister_body",
 ]
 
 
@@ -288,3 +311,173 @@ def entry(name: object) -> ManifoldEntry:
         f"unknown manifold {shown}: expected one of {', '.join(_REGISTRY)} (register a "
         "ManifoldEntry in geocbf_spec/manifolds/ to add one)"
     )
+
+
+# ------------------------------------------------------------------------------------------------
+# composite bodies
+# ------------------------------------------------------------------------------------------------
+BODY_MODULES: tuple[str, ...] = ("geocbf_spec.manifolds.product",)
+"""The modules that register a :class:`BodyEntry` (imported on the first body lookup)."""
+
+
+@dataclass(frozen=True)
+class BodyEntry:
+    """A composite body kind: a manifold made of parts that are registered manifolds.
+
+    Attributes
+    ----------
+    name
+        The registry name (the spec's ``manifold`` tag of the body), e.g. ``"SE3"``.
+    cls
+        The manifold class (``cls.name == name``); its instances are products of the parts.
+    parts
+        ``((part, manifold name), ...)`` in the body's stacking order, e.g.
+        ``(("position", "R3"), ("attitude", "SO3"))``. A constraint on the body names a part
+        and takes that manifold's shapes; the body's reference is one reference family per part
+        (the spec reference model has one field per part name).
+    build
+        ``(body, integrator) -> Manifold``: the manifold of a validated spec body (or standalone
+        system) model (``integrator`` is ``spec.simulation.integrator``).
+    initial_parts
+        ``initial -> (points, velocities)``: a validated spec initial state as one point and one
+        velocity per part, in part order (:meth:`ProductManifold.stack
+        <geocbf_spec.manifolds.product.ProductManifold.stack>` takes them).
+    frames
+        ``(man, q) -> R``: the body frames ``(N, 3, 3)`` (columns: the body axes in the world)
+        drawn along a path of flat points ``q (N, P)``; None: the body has no frame to draw.
+    position
+        The part that is the body's position (separations, the 3-D scene), or None.
+    """
+
+    name: str = MISSING
+    cls: type[Manifold] = MISSING
+    parts: tuple[tuple[str, str], ...] = MISSING
+    build: Callable[[Any, str], Manifold] = MISSING
+    initial_parts: Callable[[Any], tuple[tuple[Any, ...], tuple[Any, ...]]] = MISSING
+    frames: Callable[[Any, Array], Array] | None = MISSING
+    position: str | None = MISSING
+
+    def __post_init__(self) -> None:
+        _missing_fields(
+            self, f"body entry {self.name if self.name is not MISSING else '<unnamed>'!r}"
+        )
+        problems = []
+        if getattr(self.cls, "name", None) != self.name:
+            problems.append(
+                f"cls.name is {getattr(self.cls, 'name', None)!r}, expected {self.name!r}"
+            )
+        part_names = [p for p, _m in self.parts]
+        if not part_names or len(set(part_names)) != len(part_names):
+            problems.append(f"parts must be non-empty with unique names, got {part_names}")
+        if self.position is not None and self.position not in part_names:
+            problems.append(f"position {self.position!r} is not one of the parts {part_names}")
+        if problems:
+            raise RegistrationError(f"body entry {self.name!r}: " + "; ".join(problems))
+
+    @property
+    def part_names(self) -> tuple[str, ...]:
+        """The part names, in order."""
+        return tuple(p for p, _m in self.parts)
+
+    def part_manifold(self, part: str) -> str:
+        """The manifold name of ``part``."""
+        return dict(self.parts)[part]
+
+    @property
+    def input_groups(self) -> tuple[tuple[str, int, str], ...]:
+        """``(part, input size, unit)`` per part (from the parts' manifold entries)."""
+        return tuple((p, int(entry(m).cls.input_dim), entry(m).input_unit) for p, m in self.parts)
+
+    @property
+    def input_dim(self) -> int:
+        """The body's input dimension: the sum of its parts' (6 on SE3: force, torque)."""
+        return sum(k for _p, k, _u in self.input_groups)
+
+    @property
+    def input_units(self) -> tuple[str, ...]:
+        """The unit of each input component, in order (``N, N, N, N m, N m, N m`` on SE3)."""
+        return tuple(u for _p, k, u in self.input_groups for _ in range(k))
+
+
+_BODIES: dict[str, BodyEntry] = {}
+_BODIES_LOADED: list[bool] = []
+
+
+def register_body(e: BodyEntry) -> BodyEntry:
+    """Add the composite body ``e`` (a name registers once; its parts must be registered
+    manifolds and its name must not be one)."""
+    if not isinstance(e, BodyEntry):
+        raise RegistrationError(f"register_body() takes a BodyEntry, got {type(e).__name__}")
+    if e.name in _REGISTRY:
+        raise RegistrationError(f"body {e.name!r} is already a registered manifold")
+    unknown = [m for _p, m in e.parts if m not in _REGISTRY]
+    if unknown:
+        raise RegistrationError(
+            f"body entry {e.name!r}: its parts' manifolds {unknown} are not registered"
+        )
+    if e.name in _BODIES and _BODIES[e.name] is not e:
+        raise RegistrationError(f"body {e.name!r} is already registered")
+    _BODIES[e.name] = e
+    return e
+
+
+def unregister_body(name: str) -> None:
+    """Remove a composite body (for tests that register a fake one)."""
+    _BODIES.pop(name, None)
+
+
+def _load_bodies() -> None:
+    if not _BODIES_LOADED:
+        _BODIES_LOADED.append(True)
+        for mod in BODY_MODULES:
+            importlib.import_module(mod)
+
+
+def body_names() -> tuple[str, ...]:
+    """The registered composite body names, in registration order."""
+    _load_bodies()
+    return tuple(_BODIES)
+
+
+def find_body_entry(name: object) -> BodyEntry | None:
+    """The :class:`BodyEntry` of ``name`` (a name or a manifold instance), or None when it is
+    not a composite body (a simple manifold, a product of bodies)."""
+    _load_bodies()
+    key = getattr(name, "name", name)
+    return _BODIES.get(key) if isinstance(key, str) else None
+
+
+def body_entry(name: object) -> BodyEntry:
+    """The :class:`BodyEntry` of ``name``; a :class:`UsageError` naming the registered bodies
+    when there is none."""
+    e = find_body_entry(name)
+    if e is not None:
+        return e
+    key = getattr(name, "name", name)
+    shown = repr(key) if isinstance(key, str) and len(key) <= 40 else type(key).__name__
+    raise UsageError(
+        f"unknown composite body {shown}: expected one of {', '.join(_BODIES) or '(none)'} "
+        "(register a BodyEntry in geocbf_spec/manifolds/ to add one)"
+    )
+
+
+def body_kind_parts(name: str) -> tuple[tuple[str, str], ...]:
+    """The parts of a body kind (``()`` for a simple manifold)."""
+    e = find_body_entry(name)
+    return () if e is None else e.parts
+
+
+def body_kind_input_dim(name: str) -> int:
+    """The input dimension of a body kind, simple or composite, from its class or parts."""
+    e = find_body_entry(name)
+    return e.input_dim if e is not None else int(entry(name).cls.input_dim)
+
+
+def body_kind_has_position(name: str) -> bool:
+    """Whether a body kind has a position in R^3 (a separation may take it): a composite by its
+    ``position`` part, a simple manifold when its class defines
+    :meth:`~geocbf_spec.manifolds.base.Manifold.position_part`."""
+    e = find_body_entry(name)
+    if e is not None:
+        return e.position is not None
+    return entry(name).cls.position_part is not Manifold.position_part

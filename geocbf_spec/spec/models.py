@@ -22,6 +22,7 @@ model; the loader (:mod:`geocbf_spec.spec.loader`) turns them into one
 
 import difflib
 import math
+import sys
 from collections.abc import Callable, Iterable, Sequence
 from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, get_args
 
@@ -49,13 +50,21 @@ from ..manifolds.registry import names as manifold_names
 from ..tolerances import DEFAULT
 
 __all__ = [
+    "BODY_MODELS",
     "CLF",
+    "COMPOSITE_MODELS",
+    "PARTS",
+    "PART_MANIFOLD",
     "PROBLEM",
     "QP",
     "SHAPES",
+    "SIMPLE_BODIES",
     "AnyConstraint",
     "AxisAngle",
     "BallConstraint",
+    "Body",
+    "BodyBounds",
+    "BodyConstraint",
     "Box",
     "CircleReference",
     "ConstantReference",
@@ -65,14 +74,30 @@ __all__ = [
     "EllipsoidConstraint",
     "HalfSpaceConstraint",
     "Initial",
+    "InitialOrComposite",
+    "InitialOrSE3",
     "InputBounds",
     "Matrix3",
     "PointingConstraint",
+    "ProductConstraint",
+    "ProductQP",
+    "ProductSpec",
+    "ProductSystem",
     "QuaternionRotation",
+    "R3Body",
     "R3System",
+    "RefOrComposite",
+    "RefOrSE3",
     "Reference",
+    "S2Body",
     "S2System",
+    "SE3Body",
+    "SE3Initial",
+    "SE3Reference",
+    "SE3System",
+    "SO3Body",
     "SO3System",
+    "SeparationConstraint",
     "Signal",
     "Simulation",
     "SinesReference",
@@ -85,6 +110,7 @@ __all__ = [
     "Vector3",
     "Verification",
     "ZYXReference",
+    "body_manifold_name",
     "clf_c1",
     "format_path",
     "lambda_min_metric",
@@ -2134,389 +2160,6 @@ def all_keys() -> set[str]:
 
 
 # --------------------------------------------------------------------------------------------
-# product systems (SPEC.md "Product systems", MATH.md 9): the models; their manifold-dependent
-# rules and the loader are in geocbf_spec.spec.product
-# --------------------------------------------------------------------------------------------
-PARTS = ("position", "attitude")
-PART_MANIFOLD = {"position": "R3", "attitude": "SO3"}
-"""The manifold of each part of an SE3 body."""
-
-
-class SE3System(_Model):
-    """A rigid body in space, ``R3 x SO3`` (MATH.md 9), force and torque.
-
-    Attributes
-    ----------
-    manifold
-        ``"SE3"``.
-    mass, inertia
-        Mass m > 0 and inertia J (positive diagonal or SPD 3x3).
-    force_frame
-        ``world`` (``B = blockdiag(I/m, J^-1)``) or ``body`` (the force block is ``R/m``).
-    gravity
-        Gravity vector on the position (default 0).
-    """
-
-    _WHAT: ClassVar[str] = "an SE3 system"
-
-    manifold: Literal["SE3"] = Field(description="SE3: a rigid body in space (position, attitude)")
-    mass: PositiveFloat = Field(description="mass m > 0 (kg)")
-    inertia: Inertia = Field(description="inertia J: a positive diagonal or an SPD 3x3 matrix")
-    force_frame: Literal["world", "body"] = Field(
-        default="world", description="frame of the force input: world or body"
-    )
-    gravity: Vector3 = Field(default=ZERO3, description="gravity vector on the position (m/s^2)")
-
-
-_BODY_NAME = Field(description="the body's name (unique in the product)")
-
-
-class R3Body(R3System):
-    """An R3 body of a product (a point mass; :class:`~geocbf_spec.spec.models.R3System`)."""
-
-    _WHAT: ClassVar[str] = "an R3 body"
-    name: Name = _BODY_NAME
-
-
-class S2Body(S2System):
-    """An S2 body (a spherical pendulum, pivot at the origin: its bob is at ``l q``)."""
-
-    _WHAT: ClassVar[str] = "an S2 body"
-    name: Name = _BODY_NAME
-
-
-class SO3Body(SO3System):
-    """An SO3 body (a rigid body that only turns)."""
-
-    _WHAT: ClassVar[str] = "an SO3 body"
-    name: Name = _BODY_NAME
-
-
-class SE3Body(SE3System):
-    """An SE3 body (a rigid body in space)."""
-
-    _WHAT: ClassVar[str] = "an SE3 body"
-    name: Name = _BODY_NAME
-
-
-Body = Annotated[R3Body | S2Body | SO3Body | SE3Body, Field(discriminator="manifold")]
-
-
-class ProductSystem(_Model):
-    """A product of named bodies.
-
-    Attributes
-    ----------
-    manifold
-        ``"product"``.
-    bodies
-        The bodies, in order (names unique); the state, velocity and input stack in this order.
-    """
-
-    _WHAT: ClassVar[str] = "a product system"
-
-    manifold: Literal["product"] = Field(description="product: several bodies, one controller")
-    bodies: tuple[Body, ...] = Field(
-        min_length=1, description="the bodies (R3, S2, SO3, SE3), each with a unique name"
-    )
-
-    @model_validator(mode="after")
-    def _unique(self) -> "ProductSystem":
-        seen: dict[str, int] = {}
-        for i, b in enumerate(self.bodies):
-            if b.name in seen:
-                raise _problem(
-                    f"body name {b.name!r} is used twice (also bodies[{seen[b.name]}]); body "
-                    "names must be unique",
-                    "bodies",
-                    i,
-                    "name",
-                )
-            seen[b.name] = i
-        return self
-
-
-def body_manifold_name(body: Any) -> str:
-    """The manifold name of a body model (``R3``, ``S2``, ``SO3``, ``SE3``)."""
-    return str(body.manifold)
-
-
-class SE3Reference(_Model):
-    """The reference of an SE3 body: an R3 family for the position and an SO3 family for the
-    attitude.
-
-    Attributes
-    ----------
-    position, attitude
-        Reference families of R3 and SO3.
-    """
-
-    _WHAT: ClassVar[str] = "an SE3 reference {position, attitude}"
-
-    position: Reference = Field(description="R3 reference family of the position")
-    attitude: Reference = Field(description="SO3 reference family of the attitude")
-
-
-class SE3Initial(_Model):
-    """The initial state of an SE3 body.
-
-    Attributes
-    ----------
-    position, velocity
-        Position and world-frame velocity.
-    attitude, omega
-        Attitude (a rotation in any form) and body rate.
-    """
-
-    _WHAT: ClassVar[str] = "an SE3 initial state"
-
-    position: Vector3 = Field(description="initial position (m)")
-    velocity: Vector3 = Field(default=ZERO3, description="initial world-frame velocity (m/s)")
-    attitude: Rotation = Field(default=IDENTITY, description="initial attitude (a rotation)")
-    omega: Vector3 = Field(default=ZERO3, description="initial body rate (rad/s)")
-
-
-def _pair_tag(v: Any) -> str:
-    if isinstance(v, SE3Reference | SE3Initial):
-        return "se3"
-    if isinstance(v, dict) and ("position" in v or "attitude" in v) and "kind" not in v:
-        return "se3"
-    return "plain"
-
-
-RefOrSE3 = Annotated[
-    Annotated[Reference, Tag("plain")] | Annotated[SE3Reference, Tag("se3")],
-    Discriminator(_pair_tag),
-]
-InitialOrSE3 = Annotated[
-    Annotated[Initial, Tag("plain")] | Annotated[SE3Initial, Tag("se3")],
-    Discriminator(_pair_tag),
-]
-
-
-class BodyConstraint(_Model):
-    """A constraint of one body (any shape of the body's manifold, or of an SE3 part).
-
-    In YAML it is one flat mapping: ``body`` (and ``part``) next to the shape's own keys.
-
-    Attributes
-    ----------
-    body
-        The body's name (absent for a standalone SE3 system).
-    part
-        On an SE3 body: ``position`` or ``attitude`` (see the module doc for the default).
-    constraint
-        The shape's model (as in a single-manifold spec).
-    """
-
-    _WHAT: ClassVar[str] = "a body constraint"
-
-    body: Name | None = Field(default=None, description="the body the constraint applies to")
-    part: Literal["position", "attitude"] | None = Field(
-        default=None, description="SE3 bodies: the part (position: R3 shapes, attitude: SO3)"
-    )
-    constraint: AnyConstraint = Field(description="the shape's own keys")
-
-
-class SeparationConstraint(_Model):
-    """``g = (|p_a - p_b|^2 - d^2) / 2 >= 0`` between body positions (MATH.md 9).
-
-    Attributes
-    ----------
-    name, shape
-        Name and ``"separation"``.
-    bodies
-        ``all`` (every pair of bodies with a position) or a list of pairs ``[a, b]``.
-    distance, gamma, mu
-        The separation distance and the CBF gains, all > 0.
-    """
-
-    _WHAT: ClassVar[str] = "a separation"
-
-    name: Name | None = Field(default=None, description="constraint name")
-    shape: Literal["separation"] = Field(description="separation between two body positions")
-    bodies: Literal["all"] | tuple[tuple[Name, Name], ...] = Field(
-        description="all, or a list of body pairs [a, b]"
-    )
-    distance: PositiveFloat = Field(description="separation distance d > 0 (m)")
-    gamma: PositiveFloat = Field(description="gain of the extended constraint, > 0")
-    mu: PositiveFloat = Field(description="CBF gain, > 0")
-
-
-def _constraint_wrap(v: Any) -> Any:
-    if isinstance(v, dict) and v.get("shape") != "separation" and "constraint" not in v:
-        inner = {k: x for k, x in v.items() if k not in ("body", "part")}
-        out: dict[str, Any] = {"constraint": inner}
-        for k in ("body", "part"):
-            if k in v:
-                out[k] = v[k]
-        return out
-    return v
-
-
-def _constraint_kind(v: Any) -> str:
-    if isinstance(v, SeparationConstraint):
-        return "separation"
-    if isinstance(v, dict) and v.get("shape") == "separation":
-        return "separation"
-    return "body"
-
-
-ProductConstraint = Annotated[
-    Annotated[BodyConstraint, Tag("body")] | Annotated[SeparationConstraint, Tag("separation")],
-    Discriminator(_constraint_kind),
-]
-
-
-class BodyBounds(_Model):
-    """Input bounds of one body (or of every body): ``{max_abs: m}`` or ``{lower, upper}``
-    (lists of the body's input dimension: 3, or 6 on SE3 -- force then torque).
-
-    Attributes
-    ----------
-    max_abs
-        The symmetric bound ``|u_j| <= max_abs``.
-    lower, upper
-        Per-component bounds.
-    """
-
-    _WHAT: ClassVar[str] = "input bounds {max_abs} or {lower, upper}"
-
-    max_abs: PositiveFloat | None = Field(default=None, description="|u_j| <= max_abs")
-    lower: tuple[FiniteFloat, ...] | None = Field(default=None, description="lower bounds")
-    upper: tuple[FiniteFloat, ...] | None = Field(default=None, description="upper bounds")
-
-    @model_validator(mode="after")
-    def _one_form(self) -> "BodyBounds":
-        pair = self.lower is not None or self.upper is not None
-        if (self.max_abs is None) == (not pair):
-            raise _problem("give either max_abs, or lower and upper")
-        if pair:
-            if self.lower is None or self.upper is None or len(self.lower) != len(self.upper):
-                raise _problem("lower and upper must both be given, of equal length", "upper")
-            if not all(a < b for a, b in zip(self.lower, self.upper, strict=True)):
-                raise _problem("expected lower < upper in every component", "upper")
-        return self
-
-
-class ProductQP(_Model):
-    """The QP of a product.
-
-    Attributes
-    ----------
-    H
-        ``identity``, a positive number, or a mapping ``body -> positive number or list of
-        positive diagonal entries`` (block diagonal).
-    lambda_
-        Relaxation weight of delta (YAML ``lambda``).
-    input_bounds
-        None, one :class:`BodyBounds` for every body, or a mapping ``body -> BodyBounds``.
-    fallback, backend
-        As in a single-manifold spec.
-    """
-
-    model_config = ConfigDict(
-        validate_by_name=True, validate_by_alias=True, serialize_by_alias=True
-    )
-    _WHAT: ClassVar[str] = "qp"
-
-    H: (
-        Literal["identity"] | PositiveFloat | dict[Name, PositiveFloat | tuple[PositiveFloat, ...]]
-    ) = Field(default="identity", description="identity, a positive number, or per body")
-    lambda_: PositiveFloat = Field(
-        default=1000.0, alias="lambda", description="relaxation weight of delta"
-    )
-    input_bounds: BodyBounds | dict[Name, BodyBounds] | None = Field(
-        default=None, description="bounds for every body, or per body"
-    )
-    fallback: Literal["zero", "least_violation"] = Field(
-        default="zero", description="what an infeasible QP does"
-    )
-    backend: Literal["daqp", "cvxpy"] = Field(default="daqp", description="QP backend")
-
-
-class ProductSpec(_Model):
-    """A spec of a product system or of a standalone SE3 body (pure data).
-
-    Attributes
-    ----------
-    name
-        Free text.
-    system
-        :class:`ProductSystem` or :class:`SE3System`.
-    reference, initial
-        Per body (a mapping by body name); a standalone SE3 takes one :class:`SE3Reference`
-        and one :class:`SE3Initial`.
-    constraints
-        :class:`BodyConstraint` and :class:`SeparationConstraint` entries.
-    clf, qp, controller, simulation
-        As in a single-manifold spec (``qp`` per body: :class:`ProductQP`).
-    """
-
-    _WHAT: ClassVar[str] = "the product spec (top level)"
-
-    name: Name = Field(description="free text")
-    system: Annotated[ProductSystem | SE3System, Field(discriminator="manifold")] = Field(
-        description="product (bodies) or SE3"
-    )
-    reference: Annotated[
-        Annotated[dict[Name, RefOrSE3], Tag("plain")] | Annotated[SE3Reference, Tag("se3")],
-        Discriminator(_pair_tag),
-    ] = Field(description="per body (product) or {position, attitude} (SE3)")
-    initial: Annotated[
-        Annotated[dict[Name, InitialOrSE3], Tag("plain")] | Annotated[SE3Initial, Tag("se3")],
-        Discriminator(_pair_tag),
-    ] = Field(description="per body (product) or {position, velocity, attitude, omega} (SE3)")
-    constraints: tuple[ProductConstraint, ...] = Field(default=(), description="constraints")
-    clf: CLF = Field(description="CLF gains (one CLF: the sum of the bodies' CLFs)")
-    qp: ProductQP = Field(default_factory=ProductQP, description="QP settings")
-    controller: Controller = Field(default_factory=Controller, description="controller")
-    simulation: Simulation = Field(default_factory=Simulation, description="simulation")
-
-    @classmethod
-    def _prepare_input(cls, data: dict[str, Any]) -> dict[str, Any]:
-        cons = data.get("constraints")
-        if isinstance(cons, list | tuple):
-            filled = []
-            for i, c in enumerate(cons):
-                c = _constraint_wrap(c)
-                if isinstance(c, dict):
-                    inner = c.get("constraint", c)
-                    if isinstance(inner, dict) and inner.get("name") is None:
-                        inner = {**inner, "name": f"c{i}"}
-                        c = {**c, "constraint": inner} if "constraint" in c else inner
-                filled.append(c)
-            data["constraints"] = filled
-        elif cons is None and "constraints" in data:
-            data["constraints"] = ()
-        return data
-
-    # ------------------------------------------------------------------ structure
-    @property
-    def bodies(self) -> dict[str, str]:
-        """``{body name: manifold name}`` (empty for a standalone SE3)."""
-        if isinstance(self.system, ProductSystem):
-            return {b.name: body_manifold_name(b) for b in self.system.bodies}
-        return {}
-
-    @model_validator(mode="after")
-    def _check(self) -> "ProductSpec":
-        # the rules that need the bodies' manifolds live with the product form's loader
-        from .product import product_spec_problems
-
-        items = product_spec_problems(self)
-        if items:
-            raise _problems(items)
-        return self
-
-
-# Descriptions, units and examples of every field (docs and JSON Schema): spec/fielddocs.py
-from .fielddocs import apply_field_docs  # noqa: E402
-
-apply_field_docs(globals())
-
-
-# --------------------------------------------------------------------------------------------
 # the building blocks other spec forms reuse (geocbf_spec.spec.product: product systems)
 # --------------------------------------------------------------------------------------------
 SpecModel = _Model
@@ -2533,3 +2176,54 @@ check_initial = _check_initial
 """``(manifold, initial) -> problems``: an initial state checked against a manifold."""
 point_problem = _shape_problem
 """``(manifold, value) -> message | None``: a point of the wrong form for the manifold."""
+
+# --------------------------------------------------------------------------------------------
+# product systems (SPEC.md "Product systems", MATH.md 9): their models are in
+# geocbf_spec.spec.product_models (composite bodies: spec/bodies.py, spec/se3.py), their
+# manifold-dependent rules and the loader in geocbf_spec.spec.product; re-exported here
+# --------------------------------------------------------------------------------------------
+from .product_models import (  # noqa: E402
+    BODY_MODELS,
+    COMPOSITE_MODELS,
+    PART_MANIFOLD,
+    PARTS,
+    SIMPLE_BODIES,
+    Body,
+    BodyBounds,
+    BodyConstraint,
+    InitialOrComposite,
+    InitialOrSE3,
+    ProductConstraint,
+    ProductQP,
+    ProductSpec,
+    ProductSystem,
+    R3Body,
+    RefOrComposite,
+    RefOrSE3,
+    S2Body,
+    SeparationConstraint,
+    SO3Body,
+    body_manifold_name,
+)
+from .se3 import SE3Body, SE3Initial, SE3Reference, SE3System  # noqa: E402
+
+
+def _definition_order() -> dict[str, Any]:
+    """This module's names with the product models moved last, in their modules' definition
+    order (the field docs rebuild a model after every model it contains)."""
+    from . import product_models, se3
+
+    ns = dict(globals())
+    mods = [se3, *(sys.modules[b.system.__module__] for b in COMPOSITE_MODELS.values())]
+    for mod in dict.fromkeys([*mods, product_models]):
+        for k, v in vars(mod).items():
+            if isinstance(v, type) and v.__module__ == mod.__name__:
+                ns.pop(k, None)
+                ns[k] = v
+    return ns
+
+
+# Descriptions, units and examples of every field (docs and JSON Schema): spec/fielddocs.py
+from .fielddocs import apply_field_docs  # noqa: E402
+
+apply_field_docs(_definition_order())

@@ -29,6 +29,11 @@ On an SE3 body a constraint applies to its ``part``: ``position`` (R3 shapes) or
 (SO3 shapes). Shapes defined on one of them only choose it (``halfspace`` -> position,
 ``pointing`` -> attitude); a ``ball`` chooses by its centre (a point or a rotation); ``speed``
 needs ``part``. Every model is frozen with ``extra="forbid"``.
+
+Nothing here compares a manifold name: a body kind's parts, input dimension and position come
+from the manifold registry (:func:`~geocbf_spec.manifolds.registry.body_kind_parts`, ...), a
+composite body's spec models from :data:`~geocbf_spec.spec.product_models.COMPOSITE_MODELS`; the
+messages name the body kind as registered.
 """
 
 from __future__ import annotations
@@ -38,27 +43,27 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from ..manifolds.registry import (
+    body_entry,
+    body_kind_has_position,
+    body_kind_input_dim,
+    body_kind_parts,
+)
 from .loader import parse_yaml, path_text, raise_problems, read_spec_bytes, validation_problems
-from .models import (
+from .models import Constraint, Loc, check_constraint, check_initial, check_reference, point_problem
+from .product_models import (
+    COMPOSITE_MODELS,
     PART_MANIFOLD,
     PARTS,
     BodyBounds,
     BodyConstraint,
-    Constraint,
-    Loc,
     ProductQP,
     ProductSpec,
     ProductSystem,
-    SE3Initial,
-    SE3Reference,
-    SE3System,
     SeparationConstraint,
     body_manifold_name,
-    check_constraint,
-    check_initial,
-    check_reference,
-    point_problem,
 )
+from .se3 import SE3Initial, SE3Reference, SE3System
 
 __all__ = [
     "PARTS",
@@ -87,11 +92,12 @@ def product_spec_problems(spec: ProductSpec) -> list[tuple[Loc, str]]:
     items: list[tuple[Loc, str]] = []
     bodies = spec.bodies
     standalone = not isinstance(spec.system, ProductSystem)
+    kind = body_manifold_name(spec.system)  # a standalone composite body's kind
     # reference and initial: one per body, of the body's manifold
     for key, value in (("reference", spec.reference), ("initial", spec.initial)):
         if standalone:
             if isinstance(value, dict):
-                items.append(((key,), f"an SE3 system takes one {key} (not per body)"))
+                items.append(((key,), f"an {kind} system takes one {key} (not per body)"))
             continue
         if not isinstance(value, dict):
             items.append(((key,), f"expected a mapping body -> {key} for a product"))
@@ -103,8 +109,8 @@ def product_spec_problems(spec: ProductSpec) -> list[tuple[Loc, str]]:
             if b not in value:
                 items.append(((key,), f"missing the {key} of body {b!r}"))
     if standalone:
-        items += _check_se3_reference(("reference",), spec.reference)
-        items += _check_se3_initial(("initial",), spec.initial)
+        items += _check_composite_reference(kind, ("reference",), spec.reference)
+        items += _check_composite_initial(kind, ("initial",), spec.initial)
     else:
         assert isinstance(spec.reference, dict) and isinstance(spec.initial, dict)
         for b, m in bodies.items():
@@ -124,8 +130,8 @@ def product_spec_problems(spec: ProductSpec) -> list[tuple[Loc, str]]:
         if isinstance(c, SeparationConstraint):
             items += _check_separation(i, c, spec, bodies, standalone)
         else:
-            items += _check_body_constraint(i, c, bodies, standalone)
-    items += _check_qp(spec, bodies, standalone)
+            items += _check_body_constraint(i, c, bodies, kind if standalone else None)
+    items += _check_qp(spec, bodies, kind if standalone else None)
     return items
 
 
@@ -137,57 +143,79 @@ def _shift(prefix: Loc, items: list[tuple[Loc, str]], drop: int = 1) -> list[tup
     return [((*prefix, *loc[drop:]), msg) for loc, msg in items]
 
 
-def _check_se3_reference(loc: Loc, ref: Any) -> list[tuple[Loc, str]]:
-    if not isinstance(ref, SE3Reference):
-        return [(loc, "an SE3 body takes {position: <R3 family>, attitude: <SO3 family>}")]
-    return _shift((*loc, "position"), check_reference("R3", ref.position)) + _shift(
-        (*loc, "attitude"), check_reference("SO3", ref.attitude)
-    )
+def _is_composite_value(v: Any) -> bool:
+    """``v`` is a composite body's reference or initial state (a family per part)."""
+    return any(isinstance(v, m.reference | m.initial) for m in COMPOSITE_MODELS.values())
 
 
-def _check_se3_initial(loc: Loc, init: Any) -> list[tuple[Loc, str]]:
-    if not isinstance(init, SE3Initial):
-        return [(loc, "an SE3 body takes {position, velocity, attitude, omega}")]
+def _check_composite_reference(kind: str, loc: Loc, ref: Any) -> list[tuple[Loc, str]]:
+    parts = body_entry(kind).parts
+    if not isinstance(ref, COMPOSITE_MODELS[kind].reference):
+        shown = ", ".join(f"{p}: <{m} family>" for p, m in parts)
+        return [(loc, f"an {kind} body takes {{{shown}}}")]
+    items: list[tuple[Loc, str]] = []
+    for p, m in parts:
+        items += _shift((*loc, p), check_reference(m, getattr(ref, p)))
+    return items
+
+
+def _check_composite_initial(kind: str, loc: Loc, init: Any) -> list[tuple[Loc, str]]:
+    model = COMPOSITE_MODELS[kind].initial
+    if not isinstance(init, model):
+        return [(loc, f"an {kind} body takes {{{', '.join(model.model_fields)}}}")]
     return []
 
 
 def _check_body_reference(b: str, m: str, ref: Any) -> list[tuple[Loc, str]]:
-    if m == "SE3":
-        return _check_se3_reference(("reference", b), ref)
-    if isinstance(ref, SE3Reference):
+    if body_kind_parts(m):
+        return _check_composite_reference(m, ("reference", b), ref)
+    if _is_composite_value(ref):
         return [(("reference", b), f"body {b!r} is {m}: give one reference family, not a pair")]
     return _shift(("reference", b), check_reference(m, ref))
 
 
 def _check_body_initial(b: str, m: str, init: Any) -> list[tuple[Loc, str]]:
-    if m == "SE3":
-        return _check_se3_initial(("initial", b), init)
-    if isinstance(init, SE3Initial):
+    if body_kind_parts(m):
+        return _check_composite_initial(m, ("initial", b), init)
+    if _is_composite_value(init):
         return [(("initial", b), f"body {b!r} is {m}: give {{q, v}}")]
     return _shift(("initial", b), check_initial(m, init))
 
 
-def constraint_part(c: BodyConstraint) -> str | None:
-    """The SE3 part a body constraint applies to, from ``part`` or the shape (None: unknown)."""
+def constraint_part(
+    c: BodyConstraint, parts: tuple[tuple[str, str], ...] | None = None
+) -> str | None:
+    """The part of a composite body a body constraint applies to, from ``part`` or the shape
+    (None: unknown). ``parts`` are the body's ``(part, manifold)`` pairs (default: every
+    registered part, :data:`PART_MANIFOLD`): a shape defined on one part's manifold only chooses
+    it; a fixed ball chooses the part whose manifold takes its centre's form."""
     if c.part is not None:
         return c.part
+    pairs = tuple(PART_MANIFOLD.items()) if parts is None else parts
     inner = c.constraint
     on = type(inner).ON_MANIFOLDS
     if on is not None:
-        parts = [p for p, m in PART_MANIFOLD.items() if m in on]
-        return parts[0] if len(parts) == 1 else None
+        found = [p for p, m in pairs if m in on]
+        return found[0] if len(found) == 1 else None
     if isinstance(inner, Constraint) and not inner.moving:
-        return "attitude" if point_problem("SO3", inner.center) is None else "position"
+        found = [p for p, m in pairs if point_problem(m, inner.center) is None]
+        return found[0] if len(found) == 1 else None
     return None
 
 
+def _composite_names() -> str:
+    return ", ".join(COMPOSITE_MODELS)
+
+
 def _check_body_constraint(
-    i: int, c: BodyConstraint, bodies: Mapping[str, str], standalone: bool
+    i: int, c: BodyConstraint, bodies: Mapping[str, str], standalone: str | None
 ) -> list[tuple[Loc, str]]:
-    if standalone:
+    if standalone is not None:
         if c.body is not None:
-            return [(("constraints", i, "body"), "an SE3 system has no bodies: remove body")]
-        m = "SE3"
+            return [
+                (("constraints", i, "body"), f"an {standalone} system has no bodies: remove body")
+            ]
+        m = standalone
     else:
         if c.body is None:
             return [(("constraints", i), f"missing body: one of {_names(bodies)}")]
@@ -199,18 +227,27 @@ def _check_body_constraint(
                 )
             ]
         m = bodies[c.body]
-    where = "the SE3 system" if standalone else f"body {c.body!r}"
-    if m == "SE3":
-        part = constraint_part(c)
+    where = f"the {standalone} system" if standalone is not None else f"body {c.body!r}"
+    parts = body_kind_parts(m)
+    if parts:
+        names = [p for p, _m in parts]
+        part = constraint_part(c, parts)
         if part is None:
             return [
-                (("constraints", i, "part"), f"{c.constraint.shape} on {where} (SE3) needs part: "
-                 "position or attitude")
+                (("constraints", i, "part"), f"{c.constraint.shape} on {where} ({m}) needs part: "
+                 f"{' or '.join(names)}")
             ]  # fmt: skip
-        m = PART_MANIFOLD[part]
+        if part not in names:
+            return [
+                (("constraints", i, "part"), f"part {part!r} is not a part of {where} ({m}): "
+                 f"expected {' or '.join(names)}")
+            ]  # fmt: skip
+        m = dict(parts)[part]
         where += f" ({part}, {m})"
     elif c.part is not None:
-        return [(("constraints", i, "part"), f"part is for SE3 bodies; {where} is {m}")]
+        return [
+            (("constraints", i, "part"), f"part is for {_composite_names()} bodies; {where} is {m}")
+        ]
     items = check_constraint(m, i, c.constraint)
     return [
         (loc, f"{msg} [on {where}]") if loc[2:3] == ("shape",) else (loc, msg) for loc, msg in items
@@ -223,7 +260,7 @@ def _check_separation(
     if standalone:
         return [(("constraints", i, "shape"), "separation needs a product of bodies")]
     items: list[tuple[Loc, str]] = []
-    with_pos = [b for b, m in bodies.items() if m != "SO3"]
+    with_pos = [b for b, m in bodies.items() if body_kind_has_position(m)]
     if c.bodies == "all":
         if len(with_pos) < 2:
             items.append(
@@ -250,19 +287,25 @@ def _check_separation(
 
 
 def body_input_dim(m: str) -> int:
-    """Inputs of a body of manifold ``m`` (6 on SE3: force and torque)."""
-    return 6 if m == "SE3" else 3
+    """Inputs of a body of manifold ``m``, from the registry (6 on SE3: force and torque)."""
+    return body_kind_input_dim(m)
 
 
 def _check_qp(
-    spec: ProductSpec, bodies: Mapping[str, str], standalone: bool
+    spec: ProductSpec, bodies: Mapping[str, str], standalone: str | None
 ) -> list[tuple[Loc, str]]:
     items: list[tuple[Loc, str]] = []
-    dims = {"": 6} if standalone else {b: body_input_dim(m) for b, m in bodies.items()}
+    dims = (
+        {"": body_input_dim(standalone)}
+        if standalone is not None
+        else {b: body_input_dim(m) for b, m in bodies.items()}
+    )
     H = spec.qp.H
     if isinstance(H, dict):
-        if standalone:
-            items.append((("qp", "H"), "an SE3 system takes one H (identity or a number)"))
+        if standalone is not None:
+            items.append(
+                (("qp", "H"), f"an {standalone} system takes one H (identity or a number)")
+            )
         for b, w in H.items():
             if b not in dims:
                 items.append((("qp", "H", b), f"unknown body {b!r}: bodies are {_names(bodies)}"))
@@ -274,7 +317,7 @@ def _check_qp(
                     )
                 )
         for b in dims:
-            if b not in H and not standalone:
+            if b not in H and standalone is None:
                 items.append((("qp", "H"), f"missing the weight of body {b!r}"))
     ib = spec.qp.input_bounds
     per = ib if isinstance(ib, dict) else ({b: ib for b in dims} if ib is not None else {})
