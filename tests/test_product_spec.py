@@ -181,3 +181,18 @@ def test_load_spec_points_product_specs_to_their_loader():
     # the command line reads both forms (tests/test_product_cli.py)
     assert type(gc.load_any_spec(SPECS / "se3_docking.yaml")).__name__ == "ProductSpec"
     assert type(gc.load_any_spec(ROOT / "specs" / "paper_fig2_point_mass.yaml")).__name__ == "Spec"
+
+
+def test_a_missing_key_of_a_body_constraint_is_named_at_its_flat_path():
+    # the YAML form is flat ({body, part, shape keys}); the key path must not show the model's
+    # wrapper (it read "constraints[0].body.constraint.keep": the union tag "body" and the
+    # filled-in "constraint" key were taken for keys the user wrote)
+    d = _data("se3_docking.yaml")
+    del d["constraints"][0]["keep"]
+    err = _fails(d, "constraints[0].keep: missing required key 'keep'")
+    assert "body.constraint" not in str(err)
+    d = _data("team_swap_8.yaml")
+    d["constraints"].insert(0, {"name": "w", "body": "agent0", "shape": "halfspace",
+                                "normal": [1, 0, 0], "gamma": 1, "mu": 1})  # fmt: skip
+    _fails(d, "constraints[0].offset: missing required key 'offset'; add 'offset: ...' to "
+           "constraints[0]")  # fmt: skip

@@ -567,6 +567,7 @@ SE3_ENTRY = register_body(
         initial_parts=_se3_initial,
         frames=_se3_frames,
         position="position",
+        spec_module="geocbf_spec.spec.se3",
     )
 )
 """The registry entry of SE3 (a rigid body: position in R3, attitude in SO3)."""

@@ -23,7 +23,8 @@ simple manifolds only. A :class:`BodyEntry` says what the product layer needs: t
 validated spec body builds the manifold, how its initial state is formed (its reference is one
 family per part, under the part's name), which part is its position and what frame the plots
 draw. A new composite body is one module with its ``register_body(BodyEntry(...))`` plus its
-module name in :data:`BODY_MODULES` (and its spec models, :mod:`geocbf_spec.spec.bodies`).
+module name in :data:`BODY_MODULES`, and one spec module (named by the entry's ``spec_module``)
+that registers its spec models (:mod:`geocbf_spec.spec.bodies`).
 :func:`body_kind_input_dim`, :func:`body_kind_has_position` and :func:`body_kind_parts` answer
 for any body kind name, simple or composite, so the spec layer never compares names.
 
@@ -347,6 +348,10 @@ class BodyEntry:
         drawn along a path of flat points ``q (N, P)``; None: the body has no frame to draw.
     position
         The part that is the body's position (separations, the 3-D scene), or None.
+    spec_module
+        The module that defines and registers the body's spec models
+        (:func:`geocbf_spec.spec.bodies.register_body_models`), e.g. ``"geocbf_spec.spec.se3"``;
+        the spec layer imports it (this package never does).
     """
 
     name: str = MISSING
@@ -356,6 +361,7 @@ class BodyEntry:
     initial_parts: Callable[[Any], tuple[tuple[Any, ...], tuple[Any, ...]]] = MISSING
     frames: Callable[[Any, Array], Array] | None = MISSING
     position: str | None = MISSING
+    spec_module: str = MISSING
 
     def __post_init__(self) -> None:
         _missing_fields(

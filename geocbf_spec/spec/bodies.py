@@ -6,9 +6,9 @@ registered manifolds) needs four spec models, which pydantic needs as classes wi
 a product (with a ``name``), its reference (one reference family per part, a field per part
 name) and its initial state. A spec module defines them and registers them here with
 :func:`register_body_models`; :mod:`geocbf_spec.spec.product_models` builds its unions from the
-registered ones when it is imported. A new composite body is one manifold module
-(``manifolds/``), one spec module with its registration, and its module name in
-:data:`BODY_SPEC_MODULES`.
+registered ones when it is imported: it imports the ``spec_module`` of every registered
+:class:`~geocbf_spec.manifolds.registry.BodyEntry` first. A new composite body is one manifold
+module (``manifolds/``, with its entry) and one spec module with its registration.
 
 This module imports no spec model (so a body's spec module can import it first).
 """
@@ -19,18 +19,14 @@ import importlib
 from dataclasses import dataclass
 from typing import Any
 
-from ..manifolds.registry import RegistrationError, body_entry
+from ..manifolds.registry import RegistrationError, body_entry, body_names
 
 __all__ = [
-    "BODY_SPEC_MODULES",
     "BodyModels",
     "body_models",
     "composite_body_names",
     "register_body_models",
 ]
-
-BODY_SPEC_MODULES: tuple[str, ...] = ("geocbf_spec.spec.se3",)
-"""The spec modules that register a composite body's models (imported by ``product_models``)."""
 
 
 @dataclass(frozen=True)
@@ -92,10 +88,19 @@ def register_body_models(m: BodyModels) -> BodyModels:
 
 
 def body_models() -> tuple[BodyModels, ...]:
-    """The registered composite bodies' spec models, in registration order."""
-    for mod in BODY_SPEC_MODULES:
-        importlib.import_module(mod)
-    return tuple(_MODELS.values())
+    """The spec models of every registered composite body (each body entry's ``spec_module`` is
+    imported first), in the bodies' registration order; a :class:`RegistrationError` names a
+    body whose module registers no models."""
+    out = []
+    for name in body_names():
+        importlib.import_module(body_entry(name).spec_module)
+        if name not in _MODELS:
+            raise RegistrationError(
+                f"body {name!r}: its spec module {body_entry(name).spec_module!r} registers no "
+                "BodyModels (call register_body_models there)"
+            )
+        out.append(_MODELS[name])
+    return tuple(out)
 
 
 def composite_body_names() -> tuple[str, ...]:

@@ -2148,15 +2148,19 @@ def _check_initial(m: str, init: Initial) -> list[tuple[Loc, str]]:
 
 
 def all_keys() -> set[str]:
-    """Every YAML key of every spec model (used by the loader to tell keys from union tags)."""
+    """Every YAML key of every spec model (used by the loader to tell keys from union tags);
+    a model's ``_FILLED_KEYS`` (keys its own preparation fills in, which a user's flat form
+    does not write) are not counted."""
     keys: set[str] = set()
+    filled: set[str] = set()
     todo: list[type[_Model]] = [_Model]
     while todo:
         cls = todo.pop()
         todo.extend(cls.__subclasses__())
         if cls is not _Model:
             keys |= cls._accepted_keys()
-    return keys
+            filled |= set(getattr(cls, "_FILLED_KEYS", ()))
+    return keys - filled
 
 
 # --------------------------------------------------------------------------------------------

@@ -234,6 +234,8 @@ class BodyConstraint(SpecModel):
     """
 
     _WHAT: ClassVar[str] = "a body constraint"
+    # the YAML form is flat: the loader does not name the wrapper key in a key path
+    _FILLED_KEYS: ClassVar[frozenset[str]] = frozenset({"constraint"})
 
     body: Name | None = Field(default=None, description="the body the constraint applies to")
     part: PartName | None = Field(
@@ -283,11 +285,11 @@ def _constraint_kind(v: Any) -> str:
         return "separation"
     if isinstance(v, dict) and v.get("shape") == "separation":
         return "separation"
-    return "body"
+    return "one_body"
 
 
 ProductConstraint = Annotated[
-    Annotated[BodyConstraint, Tag("body")] | Annotated[SeparationConstraint, Tag("separation")],
+    Annotated[BodyConstraint, Tag("one_body")] | Annotated[SeparationConstraint, Tag("separation")],
     Discriminator(_constraint_kind),
 ]
 
