@@ -56,6 +56,7 @@ __all__ = [
     "AnimationPlan",
     "animation_format",
     "animation_note",
+    "draw_constraint_scene",
     "pick_run",
     "plan_frames",
     "status_kind",
@@ -185,6 +186,17 @@ def plan_frames(
 
 
 # ------------------------------------------------------------------------------------ drawing
+def _anchors(pics: Sequence[Any]) -> np.ndarray:
+    """The anchor points (a plane's foot, a surface's centre) of pictures ``(picture, ...)``."""
+    anchors = [
+        np.asarray(p.data[k], float).reshape(3)
+        for p, *_rest in pics
+        for k in ("point", "center")
+        if k in p.data
+    ]
+    return np.array(anchors).reshape(-1, 3)
+
+
 def _scene(ent: Any, run: SimResult, pics: list[Any]) -> Any:
     """The scene box of a non-compact manifold of points (as ``plots.plot_motion_3d``)."""
     from .plots import _Scene
@@ -194,13 +206,44 @@ def _scene(ent: Any, run: SimResult, pics: list[Any]) -> Any:
     pts = np.concatenate(
         [np.asarray(run.q, float).reshape(-1, 3), np.asarray(run.q_ref, float).reshape(-1, 3)]
     )
-    anchors = [
-        np.asarray(p.data[k], float).reshape(3)
-        for p, _m, _a in pics
-        for k in ("point", "center")
-        if k in p.data
-    ]
-    return _Scene(pts, np.array(anchors).reshape(-1, 3))
+    return _Scene(pts, _anchors(pics))
+
+
+def draw_constraint_scene(
+    ax: Any, man: Any, constraints: Any, runs: Sequence[SimResult], points: np.ndarray
+) -> tuple[Any, list[Any]]:
+    """Draw the pictures of ``constraints`` into the 3-D axes ``ax`` over a scene box around
+    ``points`` and the pictures' anchors (the drawing of :func:`geocbf_spec.plots.plot_motion_3d`:
+    surfaces masked to the box, planes clipped to it, a moving constraint at several times of
+    the run, fading in with time).
+
+    Parameters
+    ----------
+    ax
+        A matplotlib 3-D axes.
+    man, constraints
+        The manifold and a constraint set (``names`` and ``blocks``) whose pictures live in the
+        scene's coordinates (world positions).
+    runs
+        The runs (a moving constraint is drawn over the first one's time span).
+    points
+        ``(N, 3)`` world points the scene box must hold (the bodies' paths and references).
+
+    Returns
+    -------
+    tuple
+        The scene box (``lo``, ``hi``; :func:`geocbf_spec.plots.set_scene_limits` sets it) and
+        the pictures' legend handles.
+    """
+    from .plots import _draw_3d, _pictures, _Scene
+
+    pics = _pictures(man, constraints, runs) if runs and constraints.blocks else []
+    scene = _Scene(np.asarray(points, dtype=float).reshape(-1, 3), _anchors(pics))
+    handles: list[Any] = []
+    traced: set[str] = set()
+    for pic, moving, alpha in pics:
+        handles += _draw_3d(ax, pic, moving, alpha, scene, runs, traced)
+    return scene, handles
 
 
 def _box_faces(R: np.ndarray) -> list[np.ndarray]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import matplotlib
@@ -21,12 +22,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from .animate import draw_constraint_scene
 from .manifolds import entry as manifold_entry
 from .manifolds.base import Manifold
 from .manifolds.product import ProductManifold
 from .manifolds.registry import find_body_entry
-from .plots import literal, plain_text, save_figure
-from .shapes.product import Separation
+from .plots import literal, plain_text, save_figure, set_scene_limits
+from .shapes.product import OnBody, Separation
 from .simulate import SimResult
 
 __all__ = [
@@ -332,11 +334,14 @@ def plot_product_motion_3d(
     path: Path,
     man: Manifold,
     *,
+    constraints: Any = None,
     spec_name: str | None = None,
 ) -> Any:
     """Every body with a position in one 3-D scene (equal aspect; o start, s end, x its final
     reference), with each rigid body's frame (three short axes, red/green/blue = body x/y/z)
-    drawn every few seconds along its path; written to ``path``.
+    drawn every few seconds along its path, and each one-body constraint on a body's position
+    drawn from its shape's picture (keep-out balls, cylinders, planes, ellipsoids; a moving one
+    at several times, fading in with time); written to ``path``.
 
     Parameters
     ----------
@@ -346,6 +351,11 @@ def plot_product_motion_3d(
         The PNG written.
     man
         The product manifold the runs were simulated with.
+    constraints
+        Their constraint set (None: no constraint is drawn). Only constraints whose picture is
+        in world positions are drawn: those of a body (or a body's part) whose configuration is
+        its position (an R3 body, an SE3 body's ``position``); a pendulum's or an attitude's
+        constraints and separations are not (the timeseries figure has the separations).
     spec_name
         The spec's name, drawn as written.
 
@@ -355,10 +365,29 @@ def plot_product_motion_3d(
         The figure (saved and closed).
     """
     with plain_text():
-        return _motion(runs, Path(path), man, spec_name)
+        return _motion(runs, Path(path), man, constraints, spec_name)
 
 
-def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str | None) -> Any:
+def _world_blocks(man: Manifold, cs: Any) -> list[Any]:
+    """The blocks of ``cs`` whose pictures are drawn in world positions: through the
+    :class:`~geocbf_spec.shapes.product.OnBody` lifts, the shape's manifold has a free position
+    of scale 1 (its configuration is the position: R3, an SE3 body's position part)."""
+    out = []
+    for blk in getattr(cs, "blocks", ()):
+        m, shape = man, blk.shape
+        while isinstance(shape, OnBody) and isinstance(m, ProductManifold):
+            m, shape = m.body_manifolds[shape.body], shape.inner
+        if isinstance(m, ProductManifold):
+            continue  # a shape of a whole product (separation)
+        part = m.position_part()
+        if part is not None and part[2] and part[1] == 1.0 and tuple(m.point_shape) == (3,):
+            out.append(blk)
+    return out
+
+
+def _motion(
+    runs: Sequence[SimResult], path: Path, man: Manifold, cs: Any, spec_name: str | None
+) -> Any:
     bodies = _bodies(man)
     fig = plt.figure(figsize=(10, 8))
     ax = fig.add_subplot(111, projection="3d")
@@ -403,13 +432,22 @@ def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str
         allp = allp[np.isfinite(allp).all(axis=1)]
     else:
         allp = np.zeros((0, 3))
-    if len(allp):
+    world = _world_blocks(man, cs) if cs is not None else []
+    shape_handles: list[Any] = []
+    if world and len(allp):  # the constraints near the paths, in the scene box of plots.py
+        scene, shape_handles = draw_constraint_scene(
+            ax, man, SimpleNamespace(names=tuple(cs.names), blocks=tuple(world)), runs, allp
+        )
+        set_scene_limits(ax, scene)
+        half = 0.5 * float(np.max(scene.hi - scene.lo))
+    elif len(allp):
         lo, hi = allp.min(axis=0), allp.max(axis=0)
         mid = 0.5 * (lo + hi)
         half = max(0.5 * float((hi - lo).max()), 1e-3) * 1.08
         ax.set_xlim(mid[0] - half, mid[0] + half)
         ax.set_ylim(mid[1] - half, mid[1] + half)
         ax.set_zlim(mid[2] - half, mid[2] + half)
+    if len(allp):
         length = FRAME_AXIS_FRACTION * 2 * half
         for pos, R in frames:
             for a in range(3):
@@ -435,6 +473,8 @@ def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str
     else:
         ax.text2D(0.5, 0.5, "no body has a position", ha="center", transform=ax.transAxes)
     handles, labels = ax.get_legend_handles_labels()
+    handles += shape_handles
+    labels += [h.get_label() for h in shape_handles]
     if handles:
         ax.legend(
             handles,
@@ -489,5 +529,7 @@ def plot_product_all(
     plot_product_timeseries(
         runs, paths[0], ctrl.manifold, ctrl.constraints, bounds, spec_name=spec.name
     )
-    plot_product_motion_3d(runs, paths[1], ctrl.manifold, spec_name=spec.name)
+    plot_product_motion_3d(
+        runs, paths[1], ctrl.manifold, constraints=ctrl.constraints, spec_name=spec.name
+    )
     return paths

@@ -219,3 +219,92 @@ def test_overlaid_runs_key_bodies_by_colour_and_controllers_by_style(tmp_path):
     fig3 = plot_product_motion_3d([a, b], tmp_path / "m.png", man)
     labels = _legend_texts(fig3.get_axes()[0])
     assert labels.count("sat") == 1 and {"clf_cbf_qp", "geometric_pd"} <= set(labels)
+
+
+def _obstacles(man: ProductManifold) -> object:
+    from geocbf_spec.reference import ReferenceTrajectory
+    from geocbf_spec.shapes import Ball
+    from geocbf_spec.shapes.euclid import Cylinder, HalfSpace
+    from geocbf_spec.shapes.pointing import Pointing
+    from geocbf_spec.shapes.product import OnBody
+
+    a, sat = man.body_manifolds[0], man.body_manifolds[1]
+    assert isinstance(sat, SE3)
+
+    def drift(t):  # a keep-out ball moving along +y
+        t = np.asarray(t, dtype=float)
+        p = np.stack([np.full_like(t, 1.0), 0.5 * t, np.zeros_like(t)], axis=-1)
+        return p, np.broadcast_to([0.0, 0.5, 0.0], p.shape), np.zeros_like(p)
+
+    moving = ReferenceTrajectory("drift", drift, True, None)
+    return constraint_set(
+        [
+            (["$rock{"], OnBody(man, 0, Ball(a, [[0.5, 1.0, 0.0]], [0.045], [-1.0])), 1.0, 1.0),
+            (["wall"], OnBody(man, 0, HalfSpace([[1.0, 0.0, 0.0]], [3.0])), 1.0, 1.0),
+            (
+                ["tube"],
+                OnBody(
+                    man,
+                    1,
+                    OnBody(sat, "position", Cylinder([[0, 0, 0]], [[0, 0, 1.0]], [2.0], [1.0])),
+                ),
+                1.0,
+                1.0,
+            ),
+            (
+                ["sun"],
+                OnBody(
+                    man,
+                    1,
+                    OnBody(sat, "attitude", Pointing([[0, 0, 1.0]], [[0, 1.0, 0]], [0.5], [-1.0])),
+                ),
+                1.0,
+                1.0,
+            ),
+            (
+                ["drifter"],
+                OnBody(man, 0, Ball(a, [[1.0, 0.0, 0.0]], [0.02], [-1.0], [moving])),
+                1.0,
+                1.0,
+            ),
+            ([HOSTILE_SEP], Separation(man, [[HOSTILE_BODY, "sat"]], 0.5), 1.0, 1.0),
+        ]
+    )
+
+
+def test_motion3d_draws_one_body_obstacles_on_the_bodys_position(tmp_path):
+    from matplotlib.collections import PolyCollection
+
+    man, _cs = _team()
+    cs = _obstacles(man)
+    r = _run(man)
+    fig = plot_product_motion_3d([r], tmp_path / "m.png", man, constraints=cs, spec_name="x")
+    (ax,) = fig.get_axes()
+    labels = _legend_texts(ax)
+    # R3 body and SE3 position constraints are drawn (the names literally); the attitude's
+    # pointing and the separation are not (they have no picture in world positions)
+    assert f"{literal('$rock{')} (keep outside)" in labels
+    assert "wall (keep inside): plane" in labels
+    assert "tube (keep inside)" in labels
+    assert not [x for x in labels if x.startswith(("sun", literal(HOSTILE_SEP)))]
+    # the moving ball at several times of the run, fading in with time
+    moving = [x for x in labels if x.startswith("drifter")]
+    assert len(moving) == 4 and moving[-1].endswith("t = 6 s"), moving
+    # the keep-out ball's surface sits on its centre, in the scene's coordinates
+    surfaces = [c for c in ax.collections if isinstance(c, PolyCollection)]
+    assert surfaces
+    spans = [np.ptp(lim) for lim in (ax.get_xlim(), ax.get_ylim(), ax.get_zlim())]
+    np.testing.assert_allclose(spans, spans[0])  # equal aspect still
+    lo = np.array([ax.get_xlim()[0], ax.get_ylim()[0], ax.get_zlim()[0]])
+    hi = np.array([ax.get_xlim()[1], ax.get_ylim()[1], ax.get_zlim()[1]])
+    for p in ([0.5, 1.0, 0.0], r.q[0, :3], r.q[-1, 3:6]):  # the rock and the paths are in view
+        assert np.all(lo < p) and np.all(p < hi)
+
+
+def test_motion3d_without_constraints_is_unchanged(tmp_path):
+    man, _cs = _team()
+    r = _run(man)
+    a = plot_product_motion_3d([r], tmp_path / "a.png", man)
+    b = plot_product_motion_3d([r], tmp_path / "b.png", man, constraints=None)
+    assert _legend_texts(a.get_axes()[0]) == _legend_texts(b.get_axes()[0])
+    assert a.get_axes()[0].get_xlim() == b.get_axes()[0].get_xlim()

@@ -451,6 +451,9 @@ class _Model(BaseModel):
     """How messages name this mapping ("an S2 system", "a constraint", ...)."""
     _DEG_TWINS: ClassVar[tuple[str, ...]] = ()
     """Fields (radians) that also accept a ``<name>_deg`` twin (degrees)."""
+    FILLED_KEYS: ClassVar[frozenset[str]] = frozenset()
+    """Keys the model's own preparation fills in, never written in the YAML form (the loader
+    leaves them out of key paths; :func:`all_keys`)."""
 
     @classmethod
     def allowed_keys(cls) -> list[str]:
@@ -2149,7 +2152,7 @@ def _check_initial(m: str, init: Initial) -> list[tuple[Loc, str]]:
 
 def all_keys() -> set[str]:
     """Every YAML key of every spec model (used by the loader to tell keys from union tags);
-    a model's ``_FILLED_KEYS`` (keys its own preparation fills in, which a user's flat form
+    a model's ``FILLED_KEYS`` (keys its own preparation fills in, which a user's flat form
     does not write) are not counted."""
     keys: set[str] = set()
     filled: set[str] = set()
@@ -2159,7 +2162,7 @@ def all_keys() -> set[str]:
         todo.extend(cls.__subclasses__())
         if cls is not _Model:
             keys |= cls._accepted_keys()
-            filled |= set(getattr(cls, "_FILLED_KEYS", ()))
+            filled |= cls.FILLED_KEYS
     return keys - filled
 
 

@@ -235,7 +235,7 @@ class BodyConstraint(SpecModel):
 
     _WHAT: ClassVar[str] = "a body constraint"
     # the YAML form is flat: the loader does not name the wrapper key in a key path
-    _FILLED_KEYS: ClassVar[frozenset[str]] = frozenset({"constraint"})
+    FILLED_KEYS: ClassVar[frozenset[str]] = frozenset({"constraint"})
 
     body: Name | None = Field(default=None, description="the body the constraint applies to")
     part: PartName | None = Field(
