@@ -71,6 +71,7 @@ __all__ = [
     "Constraint",
     "Controller",
     "CylinderConstraint",
+    "Direction",
     "EllipsoidConstraint",
     "HalfSpaceConstraint",
     "Initial",
@@ -99,6 +100,7 @@ __all__ = [
     "SO3System",
     "SeparationConstraint",
     "Signal",
+    "SignalField",
     "Simulation",
     "SinesReference",
     "Spec",
@@ -746,238 +748,34 @@ def lambda_min_metric(system: R3System | S2System | SO3System) -> float:
 
 
 # --------------------------------------------------------------------------------------------
-# signals and references
+# signals and references: geocbf_spec.spec.references (re-exported here)
 # --------------------------------------------------------------------------------------------
+SpecModel = _Model
+"""The base of every spec model (frozen, ``extra="forbid"``, unknown keys named)."""
+spec_problem = _problem
+"""One validation problem at a key path (a pydantic custom error in the loader's words)."""
+spec_problems = _problems
+"""Several ``(key path, message)`` problems as one validation error."""
+plain_value = _unnumpy
+"""A numpy scalar or array as the plain Python value (floats, lists); anything else as is."""
+is_number = _is_number
+"""Whether a value is a real number (not a bool)."""
+fmt_vec = _fmt_vec
+"""A vector as ``[x, y, z]`` with short numbers (for messages)."""
 
-
-class Term(_Model):
-    """One sine term ``amplitude * sin(frequency * t + phase)`` (rad/s, rad).
-
-    Attributes
-    ----------
-    amplitude, frequency
-        Amplitude and angular frequency (rad/s).
-    phase
-        Phase in radians (default 0).
-    """
-
-    _WHAT: ClassVar[str] = "a sine term"
-
-    amplitude: FiniteFloat
-    frequency: FiniteFloat
-    phase: FiniteFloat = 0.0
-
-
-class Signal(_Model):
-    """Scalar signal ``offset + rate t + sum_k A_k sin(w_k t + p_k)``; a bare number is a constant.
-
-    Attributes
-    ----------
-    offset
-        Constant term (default 0).
-    rate
-        Linear rate (default 0).
-    terms
-        Sine terms (default none).
-    """
-
-    _WHAT: ClassVar[str] = "a signal"
-
-    offset: FiniteFloat = 0.0
-    rate: FiniteFloat = 0.0
-    terms: tuple[Term, ...] = ()
-
-    def evaluate(self, t: Any) -> tuple[Any, Any, Any]:
-        """Value and first and second time derivatives at ``t`` (a float or an array).
-
-        Parameters
-        ----------
-        t
-            Time(s); a scalar gives floats, an array gives arrays of its shape.
-
-        Returns
-        -------
-        tuple
-            ``(value, d/dt, d^2/dt^2)``.
-        """
-        ta = np.asarray(t, dtype=float)
-        value = self.offset + self.rate * ta
-        d1 = np.full_like(ta, self.rate)
-        d2 = np.zeros_like(ta)
-        for term in self.terms:
-            arg = term.frequency * ta + term.phase
-            s = np.sin(arg)
-            value = value + term.amplitude * s
-            d1 = d1 + term.amplitude * term.frequency * np.cos(arg)
-            d2 = d2 - term.amplitude * term.frequency**2 * s
-        if ta.ndim == 0:
-            return float(value), float(d1), float(d2)
-        return value, d1, d2
-
-
-def _signal_before(v: Any) -> Any:
-    v = _unnumpy(v)
-    if _is_number(v):
-        return {"offset": v}
-    if not isinstance(v, dict | Signal):
-        raise _problem(
-            "expected a signal: a number (a constant) or {offset: c, rate: r, terms: "
-            f"[{{amplitude: A, frequency: w, phase: p}}, ...]}}, got {show(v)}"
-        )
-    return v
-
-
-SignalField = Annotated[
-    Signal, BeforeValidator(_signal_before, json_schema_input_type=FiniteFloat | Signal)
-]
-"""A :class:`Signal`, or a bare number meaning the constant signal."""
-
-
-def _normalise_direction(v: Vec) -> Vec:
-    n = float(np.linalg.norm(v))
-    if not n > ZERO_NORM:
-        raise _problem(f"expected a nonzero direction, got {_fmt_vec(v)}")
-    return tuple(float(x) / n for x in v)  # type: ignore[return-value]
-
-
-Direction = Annotated[Vector3, AfterValidator(_normalise_direction)]
-"""A nonzero direction, stored normalised."""
-
-
-class ConstantReference(_Model):
-    """Constant reference: ``point`` (R3, S2; unit on S2) or ``attitude`` (SO3).
-
-    Attributes
-    ----------
-    kind
-        ``"constant"``.
-    point
-        The point (R3, S2), else None.
-    attitude
-        The attitude matrix (SO3), else None.
-    """
-
-    _WHAT: ClassVar[str] = "a constant reference"
-
-    kind: Literal["constant"]
-    point: Vector3 | None = None
-    attitude: Rotation | None = None
-
-
-class SinesReference(_Model):
-    """R3 reference ``q_d = (x(t), y(t), z(t))``; each coordinate a :class:`Signal` (default 0)."""
-
-    _WHAT: ClassVar[str] = "a sines reference"
-
-    kind: Literal["sines"]
-    x: SignalField = Signal()
-    y: SignalField = Signal()
-    z: SignalField = Signal()
-
-
-class SphericalReference(_Model):
-    """S2 reference ``q_d = R0 (sin th cos ph, sin th sin ph, cos th)``.
-
-    Attributes
-    ----------
-    theta, phi
-        Polar and azimuth angle signals (rad; default 0).
-    frame
-        The rotation R0 (default identity).
-    """
-
-    _WHAT: ClassVar[str] = "a spherical reference"
-
-    kind: Literal["spherical"]
-    theta: SignalField = Signal()
-    phi: SignalField = Signal()
-    frame: Rotation = IDENTITY
-
-
-class CircleReference(_Model):
-    """S2 circle: the spherical family with ``theta = half_angle``, ``phi = phase + rate t``.
-
-    Attributes
-    ----------
-    axis
-        The circle's axis (normalised).
-    half_angle
-        Cone half-angle in radians (``half_angle_deg`` accepted).
-    rate
-        Angular rate in rad/s about ``axis`` (``rate_deg`` in deg/s accepted; default 0).
-    phase
-        Initial phase in radians (``phase_deg`` accepted; default 0).
-    """
-
-    _WHAT: ClassVar[str] = "a circle reference"
-    _DEG_TWINS: ClassVar[tuple[str, ...]] = ("half_angle", "rate", "phase")
-
-    kind: Literal["circle"]
-    axis: Direction
-    half_angle: FiniteFloat
-    rate: FiniteFloat = 0.0
-    phase: FiniteFloat = 0.0
-
-    @model_validator(mode="after")
-    def _check_half_angle(self) -> "CircleReference":
-        if not 0.0 <= self.half_angle <= math.pi:
-            raise _problem(
-                f"expected a circle half-angle in [0, pi] radians ([0, 180] degrees), got "
-                f"{self.half_angle:.6g} rad ({math.degrees(self.half_angle):.6g} deg); the "
-                "polar angle from the axis (reverse the axis for the other side)",
-                "half_angle",
-            )
-        return self
-
-
-class ZYXReference(_Model):
-    """SO3 reference ``R_d = R0 Rz(yaw) Ry(pitch) Rx(roll)``.
-
-    Attributes
-    ----------
-    yaw, pitch, roll
-        Angle signals (rad; default 0).
-    frame
-        The rotation R0 (default identity).
-    """
-
-    _WHAT: ClassVar[str] = "a zyx reference"
-
-    kind: Literal["zyx"]
-    yaw: SignalField = Signal()
-    pitch: SignalField = Signal()
-    roll: SignalField = Signal()
-    frame: Rotation = IDENTITY
-
-
-class SpinReference(_Model):
-    """SO3 reference ``R_d = R0 exp(t hat(omega))``.
-
-    Attributes
-    ----------
-    attitude
-        R0 (default identity).
-    omega
-        Constant body rate (rad/s).
-    """
-
-    _WHAT: ClassVar[str] = "a spin reference"
-
-    kind: Literal["spin"]
-    attitude: Rotation = IDENTITY
-    omega: Vector3
-
-
-Reference = Annotated[
-    ConstantReference
-    | SinesReference
-    | SphericalReference
-    | CircleReference
-    | ZYXReference
-    | SpinReference,
-    Field(discriminator="kind"),
-]
-
+from .references import (  # noqa: E402
+    CircleReference,
+    ConstantReference,
+    Direction,
+    Reference,
+    Signal,
+    SignalField,
+    SinesReference,
+    SphericalReference,
+    SpinReference,
+    Term,
+    ZYXReference,
+)
 
 # --------------------------------------------------------------------------------------------
 # constraints
@@ -2169,12 +1967,6 @@ def all_keys() -> set[str]:
 # --------------------------------------------------------------------------------------------
 # the building blocks other spec forms reuse (geocbf_spec.spec.product: product systems)
 # --------------------------------------------------------------------------------------------
-SpecModel = _Model
-"""The base of every spec model (frozen, ``extra="forbid"``, unknown keys named)."""
-spec_problem = _problem
-"""One validation problem at a key path (a pydantic custom error in the loader's words)."""
-spec_problems = _problems
-"""Several ``(key path, message)`` problems as one validation error."""
 check_reference = _check_reference
 """``(manifold, reference) -> problems``: a reference family checked against a manifold."""
 check_constraint = _check_constraint
@@ -2216,17 +2008,27 @@ from .se3 import SE3Body, SE3Initial, SE3Reference, SE3System  # noqa: E402
 
 
 def _definition_order() -> dict[str, Any]:
-    """This module's names with the product models moved last, in their modules' definition
-    order (the field docs rebuild a model after every model it contains)."""
-    from . import product_models, se3
+    """This module's names with the models of the modules split from it in those modules'
+    definition order: the references where their import stands, the product models (composite
+    bodies first) last. The field docs rebuild a model after every model it contains."""
+    from . import product_models, references, se3
 
-    ns = dict(globals())
-    mods = [se3, *(sys.modules[b.system.__module__] for b in COMPOSITE_MODELS.values())]
-    for mod in dict.fromkeys([*mods, product_models]):
-        for k, v in vars(mod).items():
-            if isinstance(v, type) and v.__module__ == mod.__name__:
-                ns.pop(k, None)
-                ns[k] = v
+    def classes(mod: Any) -> dict[str, Any]:
+        own = mod.__name__
+        return {k: v for k, v in vars(mod).items() if isinstance(v, type) and v.__module__ == own}
+
+    composites = [sys.modules[b.system.__module__] for b in COMPOSITE_MODELS.values()]
+    last = list(dict.fromkeys([se3, *composites, product_models]))
+    refs = classes(references)
+    skip = set(refs) | {k for mod in last for k in classes(mod)}
+    ns: dict[str, Any] = {}
+    for k, v in globals().items():
+        if k in refs and refs.keys() - ns.keys():  # where the references' import stands
+            ns.update(refs)
+        if k not in skip:
+            ns[k] = v
+    for mod in last:
+        ns.update(classes(mod))
     return ns
 
 
