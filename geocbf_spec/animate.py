@@ -70,6 +70,8 @@ MIN_FPS = 4
 """Fewest frames per second an animation is written with (below it, motion is unreadable)."""
 MAX_FRAMES = 200
 """Most frames of an animation (keeps the file at a few MB and the rendering under a minute)."""
+FRAME_FRACTION = 0.06
+"""Length of a product body's drawn frame axis, as a fraction of the scene's size."""
 SPEEDS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
 """Speed-ups the default picks from (the smallest that fits :data:`MAX_FRAMES` at :data:`FPS`);
 beyond the last one, the exact speed-up that fits."""
@@ -120,15 +122,31 @@ def animation_format() -> str:
 
 def pick_run(runs: Sequence[SimResult], spec: Any) -> SimResult:
     """The run an animation shows: the first whose controller solves a QP (its compiled
-    controller has a ``qp_backend``), else the first."""
-    from .api import compile_spec
-
+    controller has a ``qp_backend``), else the first (a single-manifold or a product spec)."""
     if not runs:
         raise UsageError("animate: expected at least one run, got none")
+    if _is_product(spec):
+        from .products import build_product
+
+        def solves_qp(kind: str) -> bool:
+            return build_product(spec, kind=kind)[0].qp_backend is not None
+    else:
+        from .api import compile_spec
+
+        def solves_qp(kind: str) -> bool:
+            return compile_spec(spec, kind=kind).qp_backend is not None
+
     for r in runs:
-        if compile_spec(spec, kind=r.controller).qp_backend is not None:
+        if solves_qp(r.controller):
             return r
     return runs[0]
+
+
+def _is_product(spec: Any) -> bool:
+    """A spec of the product form (:class:`~geocbf_spec.spec.product.ProductSpec`)."""
+    from .spec.product_models import ProductSpec
+
+    return isinstance(spec, ProductSpec)
 
 
 @dataclass(frozen=True)
@@ -309,6 +327,93 @@ class _Body:
         self.marker.set_markeredgecolor("k")
 
 
+def _single_setup(ax: Any, run: SimResult, spec: Any) -> tuple[Any, Any, list[Any], Any, Any]:
+    """A single-manifold spec: its manifold, constraints, pictures and scene, the faint whole
+    path (the entry's motion picture) and the body's factory."""
+    from .build import build_spec
+    from .manifolds import entry as manifold_entry
+    from .plots import _DRAW, _pictures
+
+    ent = manifold_entry(spec.system.manifold)
+    built = build_spec(spec)
+    man, cs = built.manifold, built.constraints
+    runs = [run]
+    pics = _pictures(man, cs, runs) if len(run.t) else []
+    scene = _scene(ent, run, pics)
+    before = set(ax.get_children())
+    ent.plot_motion(ax, _DRAW, [], runs)  # the whole path and the reference, faint
+    for art in ax.get_children():
+        if art not in before and hasattr(art, "set_alpha"):
+            art.set_alpha(0.3)
+    return man, cs, pics, scene, lambda: _Body(ax, ent, run)
+
+
+def _product_setup(ax: Any, run: SimResult, spec: Any) -> tuple[Any, Any, list[Any], Any, Any]:
+    """A product spec: the constraints drawn in world positions
+    (:func:`geocbf_spec.plots_product.world_constraints`), the scene around every positioned
+    body's path and reference, each body's whole path faint in its colour, and the team's
+    factory."""
+    from .plots import _pictures, _Scene, literal
+    from .plots_product import body_tracks, world_constraints
+    from .products import build_product
+
+    ctrl = build_product(spec)[0]
+    man = ctrl.manifold
+    cs = world_constraints(man, ctrl.constraints)
+    runs = [run]
+    tracks = body_tracks(man, run.q)
+    refs = body_tracks(man, run.q_ref)
+    pts = [t.position for t in (*tracks, *refs)]
+    points = np.concatenate(pts) if pts else np.zeros((0, 3))
+    pics = _pictures(man, cs, runs) if len(run.t) and cs.blocks else []
+    scene = _Scene(points, _anchors(pics))
+    for tr, ref in zip(tracks, refs, strict=True):
+        p = tr.position
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color=tr.color, lw=1.0, alpha=0.3)
+        ax.plot(*ref.position[-1], "x", color=tr.color, ms=8, label=f"{literal(tr.name)}: goal")
+    return man, cs, pics, scene, lambda: _Team(ax, tracks, scene)
+
+
+class _Team:
+    """The moving bodies of a product's animation: per body a marker (coloured by status, edged
+    in the body's colour), its trail, and a body frame where the body has one."""
+
+    def __init__(self, ax: Any, tracks: Sequence[Any], scene: Any) -> None:
+        self.tracks = list(tracks)
+        self.length = FRAME_FRACTION * float(np.max(scene.hi - scene.lo))
+        self.trails, self.markers, self.frames = [], [], []
+        self.axes: list[Any] = []  # legend handles: the frame key (once)
+        for tr in self.tracks:
+            (trail,) = ax.plot([], [], [], "-", color=tr.color, lw=1.8, alpha=0.9)
+            (marker,) = ax.plot([], [], [], "o", ms=10, mec=tr.color, mew=2.0)
+            self.trails.append(trail)
+            self.markers.append(marker)
+            lines = []
+            if tr.frames is not None:
+                for a, ls in enumerate(["-", "--", ":"]):
+                    (ln,) = ax.plot([0, 0], [0, 0], [0, 0], ls, color="k", lw=2.0)
+                    lines.append(ln)
+                    if len(self.axes) < 3:
+                        ln.set_label(f"body axis {a + 1} ({ls})")
+                        self.axes.append(ln)
+            self.frames.append(lines)
+
+    def update(self, k: int, color: str) -> None:
+        for tr, trail, marker, lines in zip(
+            self.tracks, self.trails, self.markers, self.frames, strict=True
+        ):
+            p = tr.position
+            trail.set_data_3d(p[: k + 1, 0], p[: k + 1, 1], p[: k + 1, 2])
+            marker.set_data_3d([p[k, 0]], [p[k, 1]], [p[k, 2]])
+            marker.set_color(color)
+            marker.set_markeredgecolor(tr.color)
+            if lines:
+                assert tr.frames is not None
+                for a, ln in enumerate(lines):
+                    e = p[k] + self.length * tr.frames[k][:, a]
+                    ln.set_data_3d([p[k, 0], e[0]], [p[k, 1], e[1]], [p[k, 2], e[2]])
+
+
 def _render(
     run: SimResult, spec: Any, plan: AnimationPlan, writer: Any, target: Path, dpi: int
 ) -> None:
@@ -330,22 +435,12 @@ def _draw_frames(
     """The scene (constraints, faint path), the body and the legend, then one frame per time."""
     from matplotlib.patches import Patch
 
-    from .build import build_spec
-    from .manifolds import entry as manifold_entry
-    from .plots import _DRAW, _draw_3d, _legend_outside, _pictures, literal, set_scene_limits
+    from .plots import _draw_3d, _legend_outside, literal, set_scene_limits
 
-    ent = manifold_entry(spec.system.manifold)
-    built = build_spec(spec)
-    man, cs = built.manifold, built.constraints
     ax: Any = fig.add_axes((0.0, 0.07, 0.6, 0.83), projection="3d")
     runs = [run]
-    pics = _pictures(man, cs, runs) if len(run.t) else []
-    scene = _scene(ent, run, pics)
-    before = set(ax.get_children())
-    ent.plot_motion(ax, _DRAW, [], runs)  # the whole path and the reference, faint
-    for art in ax.get_children():
-        if art not in before and hasattr(art, "set_alpha"):
-            art.set_alpha(0.3)
+    setup = _product_setup if _is_product(spec) else _single_setup
+    man, cs, pics, scene, make_body = setup(ax, run, spec)
     handles, _labels = ax.get_legend_handles_labels()
     traced: set[str] = set()
     moving_labels = {p.label for p, m, _a in pics if m}
@@ -365,7 +460,7 @@ def _draw_frames(
                     new += _draw_3d(ax, pic, False, 1.0, scene, runs, set(traced_all))
         return new
 
-    body = _Body(ax, ent, run)
+    body = make_body()
     set_scene_limits(ax, scene)
     ax.set_xlabel("x")
     ax.set_ylabel("y")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -33,9 +34,12 @@ from .simulate import SimResult
 
 __all__ = [
     "FRAMES_PER_RUN",
+    "BodyTrack",
+    "body_tracks",
     "plot_product_all",
     "plot_product_motion_3d",
     "plot_product_timeseries",
+    "world_constraints",
 ]
 
 FRAMES_PER_RUN = 8
@@ -385,6 +389,38 @@ def _world_blocks(man: Manifold, cs: Any) -> list[Any]:
     return out
 
 
+def world_constraints(man: Manifold, cs: Any) -> Any:
+    """The part of the constraint set ``cs`` drawn in world positions (``names``, ``blocks``:
+    the blocks of one body whose configuration is its position, see
+    :func:`plot_product_motion_3d`), for the pictures of :mod:`geocbf_spec.plots`."""
+    return SimpleNamespace(names=tuple(cs.names), blocks=tuple(_world_blocks(man, cs)))
+
+
+@dataclass(frozen=True)
+class BodyTrack:
+    """One positioned body along a run: its ``name``, ``color`` (as in the figures),
+    ``position (N, 3)`` and body ``frames (N, 3, 3)`` (None: no frame drawn)."""
+
+    name: str
+    color: Any
+    position: np.ndarray
+    frames: np.ndarray | None
+
+
+def body_tracks(man: Manifold, q: Any) -> list[BodyTrack]:
+    """The bodies of ``man`` that have a position, along the recorded points ``q (N, P)``."""
+    bodies = _bodies(man)
+    colors = _palette(bodies)
+    q = np.asarray(q, dtype=float).reshape(np.shape(q)[0], -1)
+    out = []
+    for b, (nm, bm, psl, _usl) in enumerate(bodies):
+        p = _position(bm, q, psl)
+        if p is None:
+            continue
+        out.append(BodyTrack(nm, colors[b % len(colors)], p, _frames(bm, q[..., psl])))
+    return out
+
+
 def _motion(
     runs: Sequence[SimResult], path: Path, man: Manifold, cs: Any, spec_name: str | None
 ) -> Any:
@@ -436,7 +472,7 @@ def _motion(
     shape_handles: list[Any] = []
     if world and len(allp):  # the constraints near the paths, in the scene box of plots.py
         scene, shape_handles = draw_constraint_scene(
-            ax, man, SimpleNamespace(names=tuple(cs.names), blocks=tuple(world)), runs, allp
+            ax, man, world_constraints(man, cs), runs, allp
         )
         set_scene_limits(ax, scene)
         half = 0.5 * float(np.max(scene.hi - scene.lo))
