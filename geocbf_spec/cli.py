@@ -207,8 +207,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"(more than {MAX_RECORDS:.3g}, several GB); pass --record-every {every} or more"
         )
     animate = args.animate or args.animate_speed is not None
-    if animate and product:
-        raise UsageError("--animate: product specs are not animated yet; drop --animate")
     if animate:  # a bad --animate-speed is refused before anything runs
         from .animate import plan_frames
 

@@ -13,6 +13,7 @@ from PIL import Image
 
 from geocbf_spec import animate
 from geocbf_spec.api import simulate_product_spec
+from geocbf_spec.cli import main
 from geocbf_spec.plots_product import body_tracks, world_constraints
 from geocbf_spec.products import build_product
 from geocbf_spec.spec.product import load_product_spec, loads_product_spec
@@ -96,3 +97,17 @@ def test_a_moving_obstacle_of_a_body_is_redrawn_per_frame(tmp_path):
     run = simulate_product_spec(spec, t_final=0.3, dt=0.02)
     path = animate.write_animation([run], tmp_path, spec, fmt="gif", max_frames=4, dpi=40)
     assert len(_frames(path)) == 4
+
+
+def test_cli_simulate_animates_a_product_spec(tmp_path, capsys, monkeypatch):
+    from matplotlib import animation
+
+    monkeypatch.setattr(animation.writers, "is_available", lambda name: False)
+    out = tmp_path / "o"
+    argv = ["simulate", str(SPECS / "se3_docking.yaml"), "--out", str(out), "--t-final", "0.2",
+            "--quiet", "--no-plots", "--animate-speed", "1"]  # fmt: skip
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert f"animation {out / 'animation.gif'} (" in printed
+    assert len(_frames(out / "animation.gif")) == 5  # 0.2 s at 20 frames/s, real time
+    assert "animation" in (out / "index.html").read_text()

@@ -89,12 +89,14 @@ def test_simulate_a_product_spec_writes_the_run_folder(tmp_path):
     assert (out_dir / "index.html").is_file()
 
 
-def test_simulate_refuses_animating_a_product(tmp_path):
+def test_simulate_animates_a_product(tmp_path):
+    # products were refused with --animate before round 5 (geocbf_spec.animate draws them now)
     out = _cli(
-        "simulate", str(SPECS / "team_swap_8.yaml"), "--out", str(tmp_path / "r"), "--animate"
-    )
-    assert out.returncode == 2 and "--animate" in out.stderr
-    assert not (tmp_path / "r").exists()
+        "simulate", str(SPECS / "team_swap_8.yaml"), "--out", str(tmp_path / "r"), "--animate",
+        "--t-final", "0.2", "--quiet", "--no-plots",
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert [p.name for p in (tmp_path / "r").glob("animation.*")], out.stdout
 
 
 def test_verify_a_product_spec_is_never_a_pass_on_sampling_alone(tmp_path):
