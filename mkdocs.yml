@@ -52,6 +52,7 @@ nav:
   - HTML report and animations: report.md
   - "Verify: falsification, sampling inside C, chatter": verify-falsify.md
   - Product systems: products.md
+  - "Composite bodies: SE3 in the registry": composite-bodies.md
   - Tutorials:
       - "Fig. 2: point mass between spheres": tutorials/fig2-point-mass.md
       - "Fig. 3: spherical pendulum in a cone band": tutorials/fig3-spherical-pendulum.md
