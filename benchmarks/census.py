@@ -14,8 +14,8 @@ shape names):
   SE3 body's input dimension) outside ``manifolds/``.
 
 Run: ``python benchmarks/census.py [ROOT] [-v]`` (ROOT defaults to the repository of this file;
-``-v`` also lists the manifold names, 3s and 6s per file). It reads source only (no import), so it can census an old
-checkout too.
+``-v`` also lists the manifold names, 3s and 6s per file). It reads source only (no import), so
+it can census an old checkout too.
 """
 
 from __future__ import annotations

@@ -390,10 +390,11 @@ class _Team:
             self.markers.append(marker)
             lines = []
             if tr.frames is not None:
+                key = not self.axes  # the first framed body's axes carry the legend's key
                 for a, ls in enumerate(["-", "--", ":"]):
                     (ln,) = ax.plot([0, 0], [0, 0], [0, 0], ls, color="k", lw=2.0)
                     lines.append(ln)
-                    if len(self.axes) < 3:
+                    if key:
                         ln.set_label(f"body axis {a + 1} ({ls})")
                         self.axes.append(ln)
             self.frames.append(lines)
