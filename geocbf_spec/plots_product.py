@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import matplotlib
@@ -21,18 +23,23 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from .animate import draw_constraint_scene
 from .manifolds import entry as manifold_entry
 from .manifolds.base import Manifold
-from .manifolds.product import SE3, ProductManifold
-from .plots import literal, plain_text, save_figure
-from .shapes.product import Separation
+from .manifolds.product import ProductManifold
+from .manifolds.registry import find_body_entry
+from .plots import literal, plain_text, save_figure, set_scene_limits
+from .shapes.product import OnBody, Separation
 from .simulate import SimResult
 
 __all__ = [
     "FRAMES_PER_RUN",
+    "BodyTrack",
+    "body_tracks",
     "plot_product_all",
     "plot_product_motion_3d",
     "plot_product_timeseries",
+    "world_constraints",
 ]
 
 FRAMES_PER_RUN = 8
@@ -67,9 +74,23 @@ def _palette(bodies: Sequence[tuple[str, Manifold, slice, slice]]) -> list[Any]:
     body's frame (drawn in those) is in the scene."""
     cmap: Any = plt.get_cmap("tab10" if len(bodies) <= 10 else "tab20")  # a ListedColormap
     base = list(cmap.colors)
-    if any(isinstance(bm, SE3) for _n, bm, _p, _u in bodies) and len(bodies) <= 7:
+    if any(_has_frames(bm) for _n, bm, _p, _u in bodies) and len(bodies) <= 7:
         base = [c for i, c in enumerate(base) if i not in (0, 2, 3)]
     return base
+
+
+def _has_frames(bm: Manifold) -> bool:
+    """The body has a frame drawn along its path (its composite body entry's ``frames``)."""
+    e = find_body_entry(bm)
+    return e is not None and e.frames is not None
+
+
+def _frames(bm: Manifold, q: np.ndarray) -> np.ndarray | None:
+    """The body frames ``(N, 3, 3)`` of a body's flat points ``q (N, P)``, or None."""
+    e = find_body_entry(bm)
+    if e is None or e.frames is None:
+        return None
+    return np.asarray(e.frames(bm, q), dtype=float)
 
 
 def _input_groups(man: Manifold, prefix: str) -> list[tuple[str, int, str]]:
@@ -317,11 +338,14 @@ def plot_product_motion_3d(
     path: Path,
     man: Manifold,
     *,
+    constraints: Any = None,
     spec_name: str | None = None,
 ) -> Any:
     """Every body with a position in one 3-D scene (equal aspect; o start, s end, x its final
     reference), with each rigid body's frame (three short axes, red/green/blue = body x/y/z)
-    drawn every few seconds along its path; written to ``path``.
+    drawn every few seconds along its path, and each one-body constraint on a body's position
+    drawn from its shape's picture (keep-out balls, cylinders, planes, ellipsoids; a moving one
+    at several times, fading in with time); written to ``path``.
 
     Parameters
     ----------
@@ -331,6 +355,11 @@ def plot_product_motion_3d(
         The PNG written.
     man
         The product manifold the runs were simulated with.
+    constraints
+        Their constraint set (None: no constraint is drawn). Only constraints whose picture is
+        in world positions are drawn: those of a body (or a body's part) whose configuration is
+        its position (an R3 body, an SE3 body's ``position``); a pendulum's or an attitude's
+        constraints and separations are not (the timeseries figure has the separations).
     spec_name
         The spec's name, drawn as written.
 
@@ -340,10 +369,61 @@ def plot_product_motion_3d(
         The figure (saved and closed).
     """
     with plain_text():
-        return _motion(runs, Path(path), man, spec_name)
+        return _motion(runs, Path(path), man, constraints, spec_name)
 
 
-def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str | None) -> Any:
+def _world_blocks(man: Manifold, cs: Any) -> list[Any]:
+    """The blocks of ``cs`` whose pictures are drawn in world positions: through the
+    :class:`~geocbf_spec.shapes.product.OnBody` lifts, the shape's manifold has a free position
+    of scale 1 (its configuration is the position: R3, an SE3 body's position part)."""
+    out = []
+    for blk in getattr(cs, "blocks", ()):
+        m, shape = man, blk.shape
+        while isinstance(shape, OnBody) and isinstance(m, ProductManifold):
+            m, shape = m.body_manifolds[shape.body], shape.inner
+        if isinstance(m, ProductManifold):
+            continue  # a shape of a whole product (separation)
+        part = m.position_part()
+        if part is not None and part[2] and part[1] == 1.0 and tuple(m.point_shape) == (3,):
+            out.append(blk)
+    return out
+
+
+def world_constraints(man: Manifold, cs: Any) -> Any:
+    """The part of the constraint set ``cs`` drawn in world positions (``names``, ``blocks``:
+    the blocks of one body whose configuration is its position, see
+    :func:`plot_product_motion_3d`), for the pictures of :mod:`geocbf_spec.plots`."""
+    return SimpleNamespace(names=tuple(cs.names), blocks=tuple(_world_blocks(man, cs)))
+
+
+@dataclass(frozen=True)
+class BodyTrack:
+    """One positioned body along a run: its ``name``, ``color`` (as in the figures),
+    ``position (N, 3)`` and body ``frames (N, 3, 3)`` (None: no frame drawn)."""
+
+    name: str
+    color: Any
+    position: np.ndarray
+    frames: np.ndarray | None
+
+
+def body_tracks(man: Manifold, q: Any) -> list[BodyTrack]:
+    """The bodies of ``man`` that have a position, along the recorded points ``q (N, P)``."""
+    bodies = _bodies(man)
+    colors = _palette(bodies)
+    q = np.asarray(q, dtype=float).reshape(np.shape(q)[0], -1)
+    out = []
+    for b, (nm, bm, psl, _usl) in enumerate(bodies):
+        p = _position(bm, q, psl)
+        if p is None:
+            continue
+        out.append(BodyTrack(nm, colors[b % len(colors)], p, _frames(bm, q[..., psl])))
+    return out
+
+
+def _motion(
+    runs: Sequence[SimResult], path: Path, man: Manifold, cs: Any, spec_name: str | None
+) -> Any:
     bodies = _bodies(man)
     fig = plt.figure(figsize=(10, 8))
     ax = fig.add_subplot(111, projection="3d")
@@ -372,8 +452,8 @@ def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str
                 ax.scatter(*pr[-1], color=c, marker="x", s=40)
                 pts.append(pr)
             pts.append(p)
-            if isinstance(bm, SE3):
-                R = np.asarray(bm.point_part(_point(bm, q, psl), 1), dtype=float)
+            R = _frames(bm, np.asarray(q, dtype=float)[..., psl])
+            if R is not None:
                 t = np.asarray(r.t, dtype=float)
                 span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
                 every = max(span / FRAMES_PER_RUN, 1e-12)
@@ -388,13 +468,22 @@ def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str
         allp = allp[np.isfinite(allp).all(axis=1)]
     else:
         allp = np.zeros((0, 3))
-    if len(allp):
+    world = _world_blocks(man, cs) if cs is not None else []
+    shape_handles: list[Any] = []
+    if world and len(allp):  # the constraints near the paths, in the scene box of plots.py
+        scene, shape_handles = draw_constraint_scene(
+            ax, man, world_constraints(man, cs), runs, allp
+        )
+        set_scene_limits(ax, scene)
+        half = 0.5 * float(np.max(scene.hi - scene.lo))
+    elif len(allp):
         lo, hi = allp.min(axis=0), allp.max(axis=0)
         mid = 0.5 * (lo + hi)
         half = max(0.5 * float((hi - lo).max()), 1e-3) * 1.08
         ax.set_xlim(mid[0] - half, mid[0] + half)
         ax.set_ylim(mid[1] - half, mid[1] + half)
         ax.set_zlim(mid[2] - half, mid[2] + half)
+    if len(allp):
         length = FRAME_AXIS_FRACTION * 2 * half
         for pos, R in frames:
             for a in range(3):
@@ -420,6 +509,8 @@ def _motion(runs: Sequence[SimResult], path: Path, man: Manifold, spec_name: str
     else:
         ax.text2D(0.5, 0.5, "no body has a position", ha="center", transform=ax.transAxes)
     handles, labels = ax.get_legend_handles_labels()
+    handles += shape_handles
+    labels += [h.get_label() for h in shape_handles]
     if handles:
         ax.legend(
             handles,
@@ -474,5 +565,7 @@ def plot_product_all(
     plot_product_timeseries(
         runs, paths[0], ctrl.manifold, ctrl.constraints, bounds, spec_name=spec.name
     )
-    plot_product_motion_3d(runs, paths[1], ctrl.manifold, spec_name=spec.name)
+    plot_product_motion_3d(
+        runs, paths[1], ctrl.manifold, constraints=ctrl.constraints, spec_name=spec.name
+    )
     return paths

@@ -22,6 +22,7 @@ model; the loader (:mod:`geocbf_spec.spec.loader`) turns them into one
 
 import difflib
 import math
+import sys
 from collections.abc import Callable, Iterable, Sequence
 from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, get_args
 
@@ -49,31 +50,57 @@ from ..manifolds.registry import names as manifold_names
 from ..tolerances import DEFAULT
 
 __all__ = [
+    "BODY_MODELS",
     "CLF",
+    "COMPOSITE_MODELS",
+    "PARTS",
+    "PART_MANIFOLD",
     "PROBLEM",
     "QP",
     "SHAPES",
+    "SIMPLE_BODIES",
     "AnyConstraint",
     "AxisAngle",
     "BallConstraint",
+    "Body",
+    "BodyBounds",
+    "BodyConstraint",
     "Box",
     "CircleReference",
     "ConstantReference",
     "Constraint",
     "Controller",
     "CylinderConstraint",
+    "Direction",
     "EllipsoidConstraint",
     "HalfSpaceConstraint",
     "Initial",
+    "InitialOrComposite",
+    "InitialOrSE3",
     "InputBounds",
     "Matrix3",
     "PointingConstraint",
+    "ProductConstraint",
+    "ProductQP",
+    "ProductSpec",
+    "ProductSystem",
     "QuaternionRotation",
+    "R3Body",
     "R3System",
+    "RefOrComposite",
+    "RefOrSE3",
     "Reference",
+    "S2Body",
     "S2System",
+    "SE3Body",
+    "SE3Initial",
+    "SE3Reference",
+    "SE3System",
+    "SO3Body",
     "SO3System",
+    "SeparationConstraint",
     "Signal",
+    "SignalField",
     "Simulation",
     "SinesReference",
     "Spec",
@@ -85,6 +112,7 @@ __all__ = [
     "Vector3",
     "Verification",
     "ZYXReference",
+    "body_manifold_name",
     "clf_c1",
     "format_path",
     "lambda_min_metric",
@@ -425,6 +453,9 @@ class _Model(BaseModel):
     """How messages name this mapping ("an S2 system", "a constraint", ...)."""
     _DEG_TWINS: ClassVar[tuple[str, ...]] = ()
     """Fields (radians) that also accept a ``<name>_deg`` twin (degrees)."""
+    FILLED_KEYS: ClassVar[frozenset[str]] = frozenset()
+    """Keys the model's own preparation fills in, never written in the YAML form (the loader
+    leaves them out of key paths; :func:`all_keys`)."""
 
     @classmethod
     def allowed_keys(cls) -> list[str]:
@@ -717,238 +748,34 @@ def lambda_min_metric(system: R3System | S2System | SO3System) -> float:
 
 
 # --------------------------------------------------------------------------------------------
-# signals and references
+# signals and references: geocbf_spec.spec.references (re-exported here)
 # --------------------------------------------------------------------------------------------
+SpecModel = _Model
+"""The base of every spec model (frozen, ``extra="forbid"``, unknown keys named)."""
+spec_problem = _problem
+"""One validation problem at a key path (a pydantic custom error in the loader's words)."""
+spec_problems = _problems
+"""Several ``(key path, message)`` problems as one validation error."""
+plain_value = _unnumpy
+"""A numpy scalar or array as the plain Python value (floats, lists); anything else as is."""
+is_number = _is_number
+"""Whether a value is a real number (not a bool)."""
+fmt_vec = _fmt_vec
+"""A vector as ``[x, y, z]`` with short numbers (for messages)."""
 
-
-class Term(_Model):
-    """One sine term ``amplitude * sin(frequency * t + phase)`` (rad/s, rad).
-
-    Attributes
-    ----------
-    amplitude, frequency
-        Amplitude and angular frequency (rad/s).
-    phase
-        Phase in radians (default 0).
-    """
-
-    _WHAT: ClassVar[str] = "a sine term"
-
-    amplitude: FiniteFloat
-    frequency: FiniteFloat
-    phase: FiniteFloat = 0.0
-
-
-class Signal(_Model):
-    """Scalar signal ``offset + rate t + sum_k A_k sin(w_k t + p_k)``; a bare number is a constant.
-
-    Attributes
-    ----------
-    offset
-        Constant term (default 0).
-    rate
-        Linear rate (default 0).
-    terms
-        Sine terms (default none).
-    """
-
-    _WHAT: ClassVar[str] = "a signal"
-
-    offset: FiniteFloat = 0.0
-    rate: FiniteFloat = 0.0
-    terms: tuple[Term, ...] = ()
-
-    def evaluate(self, t: Any) -> tuple[Any, Any, Any]:
-        """Value and first and second time derivatives at ``t`` (a float or an array).
-
-        Parameters
-        ----------
-        t
-            Time(s); a scalar gives floats, an array gives arrays of its shape.
-
-        Returns
-        -------
-        tuple
-            ``(value, d/dt, d^2/dt^2)``.
-        """
-        ta = np.asarray(t, dtype=float)
-        value = self.offset + self.rate * ta
-        d1 = np.full_like(ta, self.rate)
-        d2 = np.zeros_like(ta)
-        for term in self.terms:
-            arg = term.frequency * ta + term.phase
-            s = np.sin(arg)
-            value = value + term.amplitude * s
-            d1 = d1 + term.amplitude * term.frequency * np.cos(arg)
-            d2 = d2 - term.amplitude * term.frequency**2 * s
-        if ta.ndim == 0:
-            return float(value), float(d1), float(d2)
-        return value, d1, d2
-
-
-def _signal_before(v: Any) -> Any:
-    v = _unnumpy(v)
-    if _is_number(v):
-        return {"offset": v}
-    if not isinstance(v, dict | Signal):
-        raise _problem(
-            "expected a signal: a number (a constant) or {offset: c, rate: r, terms: "
-            f"[{{amplitude: A, frequency: w, phase: p}}, ...]}}, got {show(v)}"
-        )
-    return v
-
-
-SignalField = Annotated[
-    Signal, BeforeValidator(_signal_before, json_schema_input_type=FiniteFloat | Signal)
-]
-"""A :class:`Signal`, or a bare number meaning the constant signal."""
-
-
-def _normalise_direction(v: Vec) -> Vec:
-    n = float(np.linalg.norm(v))
-    if not n > ZERO_NORM:
-        raise _problem(f"expected a nonzero direction, got {_fmt_vec(v)}")
-    return tuple(float(x) / n for x in v)  # type: ignore[return-value]
-
-
-Direction = Annotated[Vector3, AfterValidator(_normalise_direction)]
-"""A nonzero direction, stored normalised."""
-
-
-class ConstantReference(_Model):
-    """Constant reference: ``point`` (R3, S2; unit on S2) or ``attitude`` (SO3).
-
-    Attributes
-    ----------
-    kind
-        ``"constant"``.
-    point
-        The point (R3, S2), else None.
-    attitude
-        The attitude matrix (SO3), else None.
-    """
-
-    _WHAT: ClassVar[str] = "a constant reference"
-
-    kind: Literal["constant"]
-    point: Vector3 | None = None
-    attitude: Rotation | None = None
-
-
-class SinesReference(_Model):
-    """R3 reference ``q_d = (x(t), y(t), z(t))``; each coordinate a :class:`Signal` (default 0)."""
-
-    _WHAT: ClassVar[str] = "a sines reference"
-
-    kind: Literal["sines"]
-    x: SignalField = Signal()
-    y: SignalField = Signal()
-    z: SignalField = Signal()
-
-
-class SphericalReference(_Model):
-    """S2 reference ``q_d = R0 (sin th cos ph, sin th sin ph, cos th)``.
-
-    Attributes
-    ----------
-    theta, phi
-        Polar and azimuth angle signals (rad; default 0).
-    frame
-        The rotation R0 (default identity).
-    """
-
-    _WHAT: ClassVar[str] = "a spherical reference"
-
-    kind: Literal["spherical"]
-    theta: SignalField = Signal()
-    phi: SignalField = Signal()
-    frame: Rotation = IDENTITY
-
-
-class CircleReference(_Model):
-    """S2 circle: the spherical family with ``theta = half_angle``, ``phi = phase + rate t``.
-
-    Attributes
-    ----------
-    axis
-        The circle's axis (normalised).
-    half_angle
-        Cone half-angle in radians (``half_angle_deg`` accepted).
-    rate
-        Angular rate in rad/s about ``axis`` (``rate_deg`` in deg/s accepted; default 0).
-    phase
-        Initial phase in radians (``phase_deg`` accepted; default 0).
-    """
-
-    _WHAT: ClassVar[str] = "a circle reference"
-    _DEG_TWINS: ClassVar[tuple[str, ...]] = ("half_angle", "rate", "phase")
-
-    kind: Literal["circle"]
-    axis: Direction
-    half_angle: FiniteFloat
-    rate: FiniteFloat = 0.0
-    phase: FiniteFloat = 0.0
-
-    @model_validator(mode="after")
-    def _check_half_angle(self) -> "CircleReference":
-        if not 0.0 <= self.half_angle <= math.pi:
-            raise _problem(
-                f"expected a circle half-angle in [0, pi] radians ([0, 180] degrees), got "
-                f"{self.half_angle:.6g} rad ({math.degrees(self.half_angle):.6g} deg); the "
-                "polar angle from the axis (reverse the axis for the other side)",
-                "half_angle",
-            )
-        return self
-
-
-class ZYXReference(_Model):
-    """SO3 reference ``R_d = R0 Rz(yaw) Ry(pitch) Rx(roll)``.
-
-    Attributes
-    ----------
-    yaw, pitch, roll
-        Angle signals (rad; default 0).
-    frame
-        The rotation R0 (default identity).
-    """
-
-    _WHAT: ClassVar[str] = "a zyx reference"
-
-    kind: Literal["zyx"]
-    yaw: SignalField = Signal()
-    pitch: SignalField = Signal()
-    roll: SignalField = Signal()
-    frame: Rotation = IDENTITY
-
-
-class SpinReference(_Model):
-    """SO3 reference ``R_d = R0 exp(t hat(omega))``.
-
-    Attributes
-    ----------
-    attitude
-        R0 (default identity).
-    omega
-        Constant body rate (rad/s).
-    """
-
-    _WHAT: ClassVar[str] = "a spin reference"
-
-    kind: Literal["spin"]
-    attitude: Rotation = IDENTITY
-    omega: Vector3
-
-
-Reference = Annotated[
-    ConstantReference
-    | SinesReference
-    | SphericalReference
-    | CircleReference
-    | ZYXReference
-    | SpinReference,
-    Field(discriminator="kind"),
-]
-
+from .references import (  # noqa: E402
+    CircleReference,
+    ConstantReference,
+    Direction,
+    Reference,
+    Signal,
+    SignalField,
+    SinesReference,
+    SphericalReference,
+    SpinReference,
+    Term,
+    ZYXReference,
+)
 
 # --------------------------------------------------------------------------------------------
 # constraints
@@ -2122,409 +1949,24 @@ def _check_initial(m: str, init: Initial) -> list[tuple[Loc, str]]:
 
 
 def all_keys() -> set[str]:
-    """Every YAML key of every spec model (used by the loader to tell keys from union tags)."""
+    """Every YAML key of every spec model (used by the loader to tell keys from union tags);
+    a model's ``FILLED_KEYS`` (keys its own preparation fills in, which a user's flat form
+    does not write) are not counted."""
     keys: set[str] = set()
+    filled: set[str] = set()
     todo: list[type[_Model]] = [_Model]
     while todo:
         cls = todo.pop()
         todo.extend(cls.__subclasses__())
         if cls is not _Model:
             keys |= cls._accepted_keys()
-    return keys
-
-
-# --------------------------------------------------------------------------------------------
-# product systems (SPEC.md "Product systems", MATH.md 9): the models; their manifold-dependent
-# rules and the loader are in geocbf_spec.spec.product
-# --------------------------------------------------------------------------------------------
-PARTS = ("position", "attitude")
-PART_MANIFOLD = {"position": "R3", "attitude": "SO3"}
-"""The manifold of each part of an SE3 body."""
-
-
-class SE3System(_Model):
-    """A rigid body in space, ``R3 x SO3`` (MATH.md 9), force and torque.
-
-    Attributes
-    ----------
-    manifold
-        ``"SE3"``.
-    mass, inertia
-        Mass m > 0 and inertia J (positive diagonal or SPD 3x3).
-    force_frame
-        ``world`` (``B = blockdiag(I/m, J^-1)``) or ``body`` (the force block is ``R/m``).
-    gravity
-        Gravity vector on the position (default 0).
-    """
-
-    _WHAT: ClassVar[str] = "an SE3 system"
-
-    manifold: Literal["SE3"] = Field(description="SE3: a rigid body in space (position, attitude)")
-    mass: PositiveFloat = Field(description="mass m > 0 (kg)")
-    inertia: Inertia = Field(description="inertia J: a positive diagonal or an SPD 3x3 matrix")
-    force_frame: Literal["world", "body"] = Field(
-        default="world", description="frame of the force input: world or body"
-    )
-    gravity: Vector3 = Field(default=ZERO3, description="gravity vector on the position (m/s^2)")
-
-
-_BODY_NAME = Field(description="the body's name (unique in the product)")
-
-
-class R3Body(R3System):
-    """An R3 body of a product (a point mass; :class:`~geocbf_spec.spec.models.R3System`)."""
-
-    _WHAT: ClassVar[str] = "an R3 body"
-    name: Name = _BODY_NAME
-
-
-class S2Body(S2System):
-    """An S2 body (a spherical pendulum, pivot at the origin: its bob is at ``l q``)."""
-
-    _WHAT: ClassVar[str] = "an S2 body"
-    name: Name = _BODY_NAME
-
-
-class SO3Body(SO3System):
-    """An SO3 body (a rigid body that only turns)."""
-
-    _WHAT: ClassVar[str] = "an SO3 body"
-    name: Name = _BODY_NAME
-
-
-class SE3Body(SE3System):
-    """An SE3 body (a rigid body in space)."""
-
-    _WHAT: ClassVar[str] = "an SE3 body"
-    name: Name = _BODY_NAME
-
-
-Body = Annotated[R3Body | S2Body | SO3Body | SE3Body, Field(discriminator="manifold")]
-
-
-class ProductSystem(_Model):
-    """A product of named bodies.
-
-    Attributes
-    ----------
-    manifold
-        ``"product"``.
-    bodies
-        The bodies, in order (names unique); the state, velocity and input stack in this order.
-    """
-
-    _WHAT: ClassVar[str] = "a product system"
-
-    manifold: Literal["product"] = Field(description="product: several bodies, one controller")
-    bodies: tuple[Body, ...] = Field(
-        min_length=1, description="the bodies (R3, S2, SO3, SE3), each with a unique name"
-    )
-
-    @model_validator(mode="after")
-    def _unique(self) -> "ProductSystem":
-        seen: dict[str, int] = {}
-        for i, b in enumerate(self.bodies):
-            if b.name in seen:
-                raise _problem(
-                    f"body name {b.name!r} is used twice (also bodies[{seen[b.name]}]); body "
-                    "names must be unique",
-                    "bodies",
-                    i,
-                    "name",
-                )
-            seen[b.name] = i
-        return self
-
-
-def body_manifold_name(body: Any) -> str:
-    """The manifold name of a body model (``R3``, ``S2``, ``SO3``, ``SE3``)."""
-    return str(body.manifold)
-
-
-class SE3Reference(_Model):
-    """The reference of an SE3 body: an R3 family for the position and an SO3 family for the
-    attitude.
-
-    Attributes
-    ----------
-    position, attitude
-        Reference families of R3 and SO3.
-    """
-
-    _WHAT: ClassVar[str] = "an SE3 reference {position, attitude}"
-
-    position: Reference = Field(description="R3 reference family of the position")
-    attitude: Reference = Field(description="SO3 reference family of the attitude")
-
-
-class SE3Initial(_Model):
-    """The initial state of an SE3 body.
-
-    Attributes
-    ----------
-    position, velocity
-        Position and world-frame velocity.
-    attitude, omega
-        Attitude (a rotation in any form) and body rate.
-    """
-
-    _WHAT: ClassVar[str] = "an SE3 initial state"
-
-    position: Vector3 = Field(description="initial position (m)")
-    velocity: Vector3 = Field(default=ZERO3, description="initial world-frame velocity (m/s)")
-    attitude: Rotation = Field(default=IDENTITY, description="initial attitude (a rotation)")
-    omega: Vector3 = Field(default=ZERO3, description="initial body rate (rad/s)")
-
-
-def _pair_tag(v: Any) -> str:
-    if isinstance(v, SE3Reference | SE3Initial):
-        return "se3"
-    if isinstance(v, dict) and ("position" in v or "attitude" in v) and "kind" not in v:
-        return "se3"
-    return "plain"
-
-
-RefOrSE3 = Annotated[
-    Annotated[Reference, Tag("plain")] | Annotated[SE3Reference, Tag("se3")],
-    Discriminator(_pair_tag),
-]
-InitialOrSE3 = Annotated[
-    Annotated[Initial, Tag("plain")] | Annotated[SE3Initial, Tag("se3")],
-    Discriminator(_pair_tag),
-]
-
-
-class BodyConstraint(_Model):
-    """A constraint of one body (any shape of the body's manifold, or of an SE3 part).
-
-    In YAML it is one flat mapping: ``body`` (and ``part``) next to the shape's own keys.
-
-    Attributes
-    ----------
-    body
-        The body's name (absent for a standalone SE3 system).
-    part
-        On an SE3 body: ``position`` or ``attitude`` (see the module doc for the default).
-    constraint
-        The shape's model (as in a single-manifold spec).
-    """
-
-    _WHAT: ClassVar[str] = "a body constraint"
-
-    body: Name | None = Field(default=None, description="the body the constraint applies to")
-    part: Literal["position", "attitude"] | None = Field(
-        default=None, description="SE3 bodies: the part (position: R3 shapes, attitude: SO3)"
-    )
-    constraint: AnyConstraint = Field(description="the shape's own keys")
-
-
-class SeparationConstraint(_Model):
-    """``g = (|p_a - p_b|^2 - d^2) / 2 >= 0`` between body positions (MATH.md 9).
-
-    Attributes
-    ----------
-    name, shape
-        Name and ``"separation"``.
-    bodies
-        ``all`` (every pair of bodies with a position) or a list of pairs ``[a, b]``.
-    distance, gamma, mu
-        The separation distance and the CBF gains, all > 0.
-    """
-
-    _WHAT: ClassVar[str] = "a separation"
-
-    name: Name | None = Field(default=None, description="constraint name")
-    shape: Literal["separation"] = Field(description="separation between two body positions")
-    bodies: Literal["all"] | tuple[tuple[Name, Name], ...] = Field(
-        description="all, or a list of body pairs [a, b]"
-    )
-    distance: PositiveFloat = Field(description="separation distance d > 0 (m)")
-    gamma: PositiveFloat = Field(description="gain of the extended constraint, > 0")
-    mu: PositiveFloat = Field(description="CBF gain, > 0")
-
-
-def _constraint_wrap(v: Any) -> Any:
-    if isinstance(v, dict) and v.get("shape") != "separation" and "constraint" not in v:
-        inner = {k: x for k, x in v.items() if k not in ("body", "part")}
-        out: dict[str, Any] = {"constraint": inner}
-        for k in ("body", "part"):
-            if k in v:
-                out[k] = v[k]
-        return out
-    return v
-
-
-def _constraint_kind(v: Any) -> str:
-    if isinstance(v, SeparationConstraint):
-        return "separation"
-    if isinstance(v, dict) and v.get("shape") == "separation":
-        return "separation"
-    return "body"
-
-
-ProductConstraint = Annotated[
-    Annotated[BodyConstraint, Tag("body")] | Annotated[SeparationConstraint, Tag("separation")],
-    Discriminator(_constraint_kind),
-]
-
-
-class BodyBounds(_Model):
-    """Input bounds of one body (or of every body): ``{max_abs: m}`` or ``{lower, upper}``
-    (lists of the body's input dimension: 3, or 6 on SE3 -- force then torque).
-
-    Attributes
-    ----------
-    max_abs
-        The symmetric bound ``|u_j| <= max_abs``.
-    lower, upper
-        Per-component bounds.
-    """
-
-    _WHAT: ClassVar[str] = "input bounds {max_abs} or {lower, upper}"
-
-    max_abs: PositiveFloat | None = Field(default=None, description="|u_j| <= max_abs")
-    lower: tuple[FiniteFloat, ...] | None = Field(default=None, description="lower bounds")
-    upper: tuple[FiniteFloat, ...] | None = Field(default=None, description="upper bounds")
-
-    @model_validator(mode="after")
-    def _one_form(self) -> "BodyBounds":
-        pair = self.lower is not None or self.upper is not None
-        if (self.max_abs is None) == (not pair):
-            raise _problem("give either max_abs, or lower and upper")
-        if pair:
-            if self.lower is None or self.upper is None or len(self.lower) != len(self.upper):
-                raise _problem("lower and upper must both be given, of equal length", "upper")
-            if not all(a < b for a, b in zip(self.lower, self.upper, strict=True)):
-                raise _problem("expected lower < upper in every component", "upper")
-        return self
-
-
-class ProductQP(_Model):
-    """The QP of a product.
-
-    Attributes
-    ----------
-    H
-        ``identity``, a positive number, or a mapping ``body -> positive number or list of
-        positive diagonal entries`` (block diagonal).
-    lambda_
-        Relaxation weight of delta (YAML ``lambda``).
-    input_bounds
-        None, one :class:`BodyBounds` for every body, or a mapping ``body -> BodyBounds``.
-    fallback, backend
-        As in a single-manifold spec.
-    """
-
-    model_config = ConfigDict(
-        validate_by_name=True, validate_by_alias=True, serialize_by_alias=True
-    )
-    _WHAT: ClassVar[str] = "qp"
-
-    H: (
-        Literal["identity"] | PositiveFloat | dict[Name, PositiveFloat | tuple[PositiveFloat, ...]]
-    ) = Field(default="identity", description="identity, a positive number, or per body")
-    lambda_: PositiveFloat = Field(
-        default=1000.0, alias="lambda", description="relaxation weight of delta"
-    )
-    input_bounds: BodyBounds | dict[Name, BodyBounds] | None = Field(
-        default=None, description="bounds for every body, or per body"
-    )
-    fallback: Literal["zero", "least_violation"] = Field(
-        default="zero", description="what an infeasible QP does"
-    )
-    backend: Literal["daqp", "cvxpy"] = Field(default="daqp", description="QP backend")
-
-
-class ProductSpec(_Model):
-    """A spec of a product system or of a standalone SE3 body (pure data).
-
-    Attributes
-    ----------
-    name
-        Free text.
-    system
-        :class:`ProductSystem` or :class:`SE3System`.
-    reference, initial
-        Per body (a mapping by body name); a standalone SE3 takes one :class:`SE3Reference`
-        and one :class:`SE3Initial`.
-    constraints
-        :class:`BodyConstraint` and :class:`SeparationConstraint` entries.
-    clf, qp, controller, simulation
-        As in a single-manifold spec (``qp`` per body: :class:`ProductQP`).
-    """
-
-    _WHAT: ClassVar[str] = "the product spec (top level)"
-
-    name: Name = Field(description="free text")
-    system: Annotated[ProductSystem | SE3System, Field(discriminator="manifold")] = Field(
-        description="product (bodies) or SE3"
-    )
-    reference: Annotated[
-        Annotated[dict[Name, RefOrSE3], Tag("plain")] | Annotated[SE3Reference, Tag("se3")],
-        Discriminator(_pair_tag),
-    ] = Field(description="per body (product) or {position, attitude} (SE3)")
-    initial: Annotated[
-        Annotated[dict[Name, InitialOrSE3], Tag("plain")] | Annotated[SE3Initial, Tag("se3")],
-        Discriminator(_pair_tag),
-    ] = Field(description="per body (product) or {position, velocity, attitude, omega} (SE3)")
-    constraints: tuple[ProductConstraint, ...] = Field(default=(), description="constraints")
-    clf: CLF = Field(description="CLF gains (one CLF: the sum of the bodies' CLFs)")
-    qp: ProductQP = Field(default_factory=ProductQP, description="QP settings")
-    controller: Controller = Field(default_factory=Controller, description="controller")
-    simulation: Simulation = Field(default_factory=Simulation, description="simulation")
-
-    @classmethod
-    def _prepare_input(cls, data: dict[str, Any]) -> dict[str, Any]:
-        cons = data.get("constraints")
-        if isinstance(cons, list | tuple):
-            filled = []
-            for i, c in enumerate(cons):
-                c = _constraint_wrap(c)
-                if isinstance(c, dict):
-                    inner = c.get("constraint", c)
-                    if isinstance(inner, dict) and inner.get("name") is None:
-                        inner = {**inner, "name": f"c{i}"}
-                        c = {**c, "constraint": inner} if "constraint" in c else inner
-                filled.append(c)
-            data["constraints"] = filled
-        elif cons is None and "constraints" in data:
-            data["constraints"] = ()
-        return data
-
-    # ------------------------------------------------------------------ structure
-    @property
-    def bodies(self) -> dict[str, str]:
-        """``{body name: manifold name}`` (empty for a standalone SE3)."""
-        if isinstance(self.system, ProductSystem):
-            return {b.name: body_manifold_name(b) for b in self.system.bodies}
-        return {}
-
-    @model_validator(mode="after")
-    def _check(self) -> "ProductSpec":
-        # the rules that need the bodies' manifolds live with the product form's loader
-        from .product import product_spec_problems
-
-        items = product_spec_problems(self)
-        if items:
-            raise _problems(items)
-        return self
-
-
-# Descriptions, units and examples of every field (docs and JSON Schema): spec/fielddocs.py
-from .fielddocs import apply_field_docs  # noqa: E402
-
-apply_field_docs(globals())
+            filled |= cls.FILLED_KEYS
+    return keys - filled
 
 
 # --------------------------------------------------------------------------------------------
 # the building blocks other spec forms reuse (geocbf_spec.spec.product: product systems)
 # --------------------------------------------------------------------------------------------
-SpecModel = _Model
-"""The base of every spec model (frozen, ``extra="forbid"``, unknown keys named)."""
-spec_problem = _problem
-"""One validation problem at a key path (a pydantic custom error in the loader's words)."""
-spec_problems = _problems
-"""Several ``(key path, message)`` problems as one validation error."""
 check_reference = _check_reference
 """``(manifold, reference) -> problems``: a reference family checked against a manifold."""
 check_constraint = _check_constraint
@@ -2533,3 +1975,64 @@ check_initial = _check_initial
 """``(manifold, initial) -> problems``: an initial state checked against a manifold."""
 point_problem = _shape_problem
 """``(manifold, value) -> message | None``: a point of the wrong form for the manifold."""
+
+# --------------------------------------------------------------------------------------------
+# product systems (SPEC.md "Product systems", MATH.md 9): their models are in
+# geocbf_spec.spec.product_models (composite bodies: spec/bodies.py, spec/se3.py), their
+# manifold-dependent rules and the loader in geocbf_spec.spec.product; re-exported here
+# --------------------------------------------------------------------------------------------
+from .product_models import (  # noqa: E402
+    BODY_MODELS,
+    COMPOSITE_MODELS,
+    PART_MANIFOLD,
+    PARTS,
+    SIMPLE_BODIES,
+    Body,
+    BodyBounds,
+    BodyConstraint,
+    InitialOrComposite,
+    InitialOrSE3,
+    ProductConstraint,
+    ProductQP,
+    ProductSpec,
+    ProductSystem,
+    R3Body,
+    RefOrComposite,
+    RefOrSE3,
+    S2Body,
+    SeparationConstraint,
+    SO3Body,
+    body_manifold_name,
+)
+from .se3 import SE3Body, SE3Initial, SE3Reference, SE3System  # noqa: E402
+
+
+def _definition_order() -> dict[str, Any]:
+    """This module's names with the models of the modules split from it in those modules'
+    definition order: the references where their import stands, the product models (composite
+    bodies first) last. The field docs rebuild a model after every model it contains."""
+    from . import product_models, references, se3
+
+    def classes(mod: Any) -> dict[str, Any]:
+        own = mod.__name__
+        return {k: v for k, v in vars(mod).items() if isinstance(v, type) and v.__module__ == own}
+
+    composites = [sys.modules[b.system.__module__] for b in COMPOSITE_MODELS.values()]
+    last = list(dict.fromkeys([se3, *composites, product_models]))
+    refs = classes(references)
+    skip = set(refs) | {k for mod in last for k in classes(mod)}
+    ns: dict[str, Any] = {}
+    for k, v in globals().items():
+        if k in refs and refs.keys() - ns.keys():  # where the references' import stands
+            ns.update(refs)
+        if k not in skip:
+            ns[k] = v
+    for mod in last:
+        ns.update(classes(mod))
+    return ns
+
+
+# Descriptions, units and examples of every field (docs and JSON Schema): spec/fielddocs.py
+from .fielddocs import apply_field_docs  # noqa: E402
+
+apply_field_docs(_definition_order())
