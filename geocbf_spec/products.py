@@ -81,7 +81,8 @@ def product_reference(man: ProductManifold, refs: Any) -> ReferenceTrajectory:
         )
 
     varying = any(p.time_varying for p in parts)
-    return ReferenceTrajectory("product", fn, varying, None)
+    # the family carries the bodies' references: the compiled product step reads each body's
+    return ReferenceTrajectory("product", fn, varying, ("product", tuple(parts)))
 
 
 def constraint_set(items: Sequence[tuple[Sequence[str], Shape, Any, Any]]) -> ConstraintSet:

@@ -22,6 +22,7 @@ import numpy as np
 from ..compiler.daqp_backend import DaqpBackend
 from ..compiler.qp import OPTIMAL, QPData, QPResult
 from ..manifolds import R3, S2, SO3, Manifold
+from ..manifolds.product import ProductManifold
 from ..reference import ReferenceTrajectory, SignalFn
 from ..rows import Reference, Rows
 from ..tolerances import DEFAULT
@@ -563,6 +564,10 @@ def manifold_support(man: Manifold) -> str | None:
     manifold run on the reference numpy path."""
     if _manifold_params(man) is not None:
         return None
+    if isinstance(man, ProductManifold):  # issue 14: products have their own step (product.py)
+        from .product import manifold_reason
+
+        return manifold_reason(man)
     return (
         f"the compiled step has kernels for R3, S2 and SO3 only, not for {man!r} (input "
         f"dimension {man.input_dim}): this controller runs on the numpy path"
@@ -577,6 +582,10 @@ def fast_support(cs: Any) -> str | None:
     fixed or moving along a built-in reference family); any other block (a user-made shape or
     trajectory, a subclass) runs on the reference numpy path, which is generic over shapes.
     """
+    from .product import constraints_reason, is_product_set
+
+    if is_product_set(cs):  # issue 14: constraints of a product (product.py)
+        return constraints_reason(cs)
     packed = _shape_rows(cs)
     if not isinstance(packed, list):
         return None
@@ -679,6 +688,10 @@ def make_fast_step(ctrl: Any) -> FastStep | None:
         return None
     if backend is not None and type(backend) is not DaqpBackend:
         return None
+    if isinstance(ctrl.manifold, ProductManifold):  # issue 14: the compiled product step
+        from .product import make_product_step
+
+        return make_product_step(ctrl)  # type: ignore[return-value]
     mpar = _manifold_params(ctrl.manifold)
     if mpar is None or fast_support(ctrl.constraints) is not None:
         return None

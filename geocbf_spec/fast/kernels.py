@@ -896,3 +896,10 @@ def accept_kernel(z, mu, P, A, b, f, ap, active):  # type: ignore[no-untyped-def
     if not math.isfinite(kkt + residual):
         return False
     return residual <= res_tol and kkt <= kkt_tol
+
+
+# ---------------------------------------------------------------------- for the product step
+vec3, sub3, mtv3, point9, drift3, input_blocks = _vec, _sub, _mtv, _point, _drift, _input
+"""Public names of the primitives the compiled product step (``fast/product.py``) reads per
+body: a 3-tuple read from an array, difference and ``M^T x`` of 3-tuples, a point read in the
+``_point`` layout, the drift ``a0`` and the input blocks ``(B, B^+, M, M^-1)``."""

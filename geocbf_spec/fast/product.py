@@ -1,0 +1,864 @@
+"""The compiled step of a product system (MATH.md section 9; issue 14, latency and scale).
+
+A product (:class:`~geocbf_spec.manifolds.product.ProductManifold`, :class:`SE3` included,
+nested products too) is flattened into its *leaves*: the R3, S2 and SO3 factors, each with its
+offsets in the stacked configuration and velocity. One compiled call
+(:func:`product_step`) then does the whole step for any ``n`` (the sum of the bodies' input
+dimensions) and ``l`` rows:
+
+* per leaf, the single-body kernel :func:`~geocbf_spec.fast.kernels.step_kernel` itself on the
+  leaf's slice of the state (reference, errors, CLF rows, PD feedback, the rows of the shapes
+  lifted onto that leaf by :class:`~geocbf_spec.shapes.product.OnBody`) -- so every
+  single-body formula keeps one compiled source. Its CLF pieces add up (``V``, ``Psi``,
+  ``psi1`` and ``c`` are sums over the leaves); its vectors land in the leaf's columns. An SE3
+  body with ``force_frame: body`` has the force block ``R / m`` of ``B`` (``m R^T`` of
+  ``B^+``): the leaf kernel computes the world-frame block ``I / m`` and its ``psi0``,
+  ``u_ff``, ``v_ref`` and ``phi0`` are rotated by ``R^T`` here (``d_i`` and ``c`` are
+  invariant);
+* :class:`~geocbf_spec.shapes.product.Separation` rows, written once here
+  (:func:`_separation_rows`), from the two leaves' positions (a point mass, a pendulum bob ``l
+  q``, an SE3 position), in the ambient general form of MATH.md 8;
+* the closed-form laws or the scaled canonical QP of ``compiler/qp.py`` (written straight into
+  the DAQP workspace), DAQP's C solve (:mod:`.cdaqp`) and the acceptance test
+  (:func:`~geocbf_spec.fast.kernels.accept_kernel`).
+
+Anything the compiled code does not conclude -- an infeasible QP, another exit flag, a failed
+check -- is handed to the backend's own ``conclude`` (statuses and fallbacks live there only);
+anything unusual before the solve (a state off the manifold, a degenerate row, non-finite data)
+declines (``None``): the controller takes the numpy path, which stays the oracle
+(``tests/test_fast_product.py``).
+
+:func:`make_product_step` declines (returns None, the numpy path runs) on: a body manifold that
+is not exactly R3, S2, SO3, :class:`SE3` or :class:`ProductManifold` (a subclass may change a
+primitive); a reference without a built-in family on some leaf (a user-made trajectory); a
+shape without kernel parameters (:func:`fast_support` says which); a separation whose body
+position is not an R3 / S2 leaf; a backend other than DAQP. :func:`product_reason` gives the
+reason in one line.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from ..compiler.daqp_backend import DaqpBackend
+from ..compiler.qp import OPTIMAL, QPData, QPResult
+from ..manifolds.base import Manifold
+from ..manifolds.product import SE3, ProductManifold
+from ..rows import Rows
+from ..shapes.product import OnBody, Separation
+from ..tolerances import DEFAULT
+from . import _C_PATH, _KINDS, _manifold_params, _shape_rows, motion_params
+from . import cdaqp
+from . import kernels as K
+from .kernels import njit
+
+__all__ = [
+    "ProductStep",
+    "constraints_reason",
+    "is_product_set",
+    "make_product_step",
+    "manifold_reason",
+    "product_reason",
+]
+
+HANDOFF = 4
+"""Return code of :func:`product_step`: solved, not concluded here (``backend.conclude``)."""
+
+# ---------------------------------------------------------------------- layouts
+# ``ii`` (int64) header
+(
+    I_NLEAF, I_N, I_L, I_KIND, I_BOUNDS, I_NV, I_M, I_MB, I_ICBF, I_LQP, I_NSEP, I_SW, I_RW,
+    I_MW, I_NROWS, I_CHECK, I_LEAF, I_IPL, I_SC, I_RMAP, I_SEP, I_QP_P, I_QP_F, I_QP_A, I_QP_B,
+    F_MP, F_RP, F_SPAR, F_CPAR, F_GP, F_SEPF, F_LO, F_HI, F_NEGH, F_HINV, F_AP, F_LX, F_GIVEN,
+    F_DUMMY, F_X, F_LAM, F_RES, F_CLFDEG, I_CADDR,
+) = range(44)  # fmt: skip
+I_HEADER = I_CADDR + 4
+# leaf table (one row of LT_W per leaf)
+LT_MC, LT_PO, LT_IO, LT_FRAME, LT_R0, LT_NR, LT_OUT, LT_W = range(8)
+LX_W = 15
+"""Per leaf scratch: ``xi`` (3), ``a0`` (3), ``B`` (9, row-major) -- what separation rows read."""
+SEP_W = 5
+"""Separation float row: ``scale_a, scale_b, distance, gamma, mu`` (ints: ``row, leaf_a, leaf_b``)."""
+MP_W = 22
+"""Width of a leaf's manifold parameter row (SO3's: J, J^-1, mgrho, flow flag)."""
+# rows buffer ``out``: scalars, then the (n,) vectors, then the (l,) / (l, n) CBF blocks
+P_V, P_PSI, P_PSI1, P_C, P_DELTA, P_FEAS, P_STATUS, P_SAT, P_FLAG, P_ITERS, P_VEC = range(11)
+V_PSI0, V_UFF, V_EQ, V_EV, V_VREF, V_FB, V_U, V_COUNT = range(8)
+ST_OPTIMAL = 0
+_STATUS = ("infeasible_fallback", "infeasible_fallback", "optimal", "saturated")  # closed form
+_F64 = np.dtype(np.float64)
+_new = object.__new__
+
+
+def out_size(n: int, l: int) -> int:
+    """Length of the product rows buffer for ``n`` inputs and ``l`` rows."""
+    return P_VEC + V_COUNT * n + 4 * l + l * n
+
+
+# ---------------------------------------------------------------------- compiled code
+@njit(cache=True)
+def _f64(buf, off, size):  # type: ignore[no-untyped-def]
+    return buf[off : off + 8 * size].view(np.float64)
+
+
+@njit(cache=True)
+def _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l):  # type: ignore[no-untyped-def]
+    """``g = (|p_a - p_b|^2 - d^2) / 2`` of each separation row (``shapes/product.py``), in the
+    ambient general form: ``G = +-s (p_a - p_b)`` on the two positions (``p = s x``), ``qd =
+    xi`` and ``qdd = a0`` on R3 / S2 leaves, ``Hess g[qd, qd] = |pd_a - pd_b|^2``, ``phi0 =
+    B^T G`` per leaf."""
+    ns = ii[I_NSEP]
+    sep = ii[ii[I_SEP] : ii[I_SEP] + 3 * ns]
+    sf = ff[ii[F_SEPF] : ii[F_SEPF] + SEP_W * ns]
+    lt = ii[ii[I_LEAF] :]
+    for s in range(ns):
+        ui, la, lb = sep[3 * s], sep[3 * s + 1], sep[3 * s + 2]
+        sa, sb, dist, gam, mu = (
+            sf[SEP_W * s], sf[SEP_W * s + 1], sf[SEP_W * s + 2], sf[SEP_W * s + 3],
+            sf[SEP_W * s + 4],
+        )  # fmt: skip
+        pa_o, pb_o = lt[la * LT_W + LT_PO], lt[lb * LT_W + LT_PO]
+        ia, ib = lt[la * LT_W + LT_IO], lt[lb * LT_W + LT_IO]
+        diff = (
+            sa * q[pa_o] - sb * q[pb_o],
+            sa * q[pa_o + 1] - sb * q[pb_o + 1],
+            sa * q[pa_o + 2] - sb * q[pb_o + 2],
+        )
+        xa, xb = K.vec3(lx[la], 0), K.vec3(lx[lb], 0)
+        aa, ab = K.vec3(lx[la], 3), K.vec3(lx[lb], 3)
+        Ga = K.scale3(sa, diff)
+        Gb = K.scale3(-sb, diff)
+        g = 0.5 * (K.dot3(diff, diff) - dist * dist)
+        gdot = K.dot3(Ga, xa) + K.dot3(Gb, xb)
+        h = gam * g + gdot
+        dv = K.sub3(K.scale3(sa, xa), K.scale3(sb, xb))
+        phi1 = gam * gdot + K.dot3(dv, dv) + (K.dot3(Ga, aa) + K.dot3(Gb, ab))
+        pa = K.mtv3(K.mat9(lx[la], 6), Ga)
+        pb = K.mtv3(K.mat9(lx[lb], 6), Gb)
+        row = op0 + ui * n
+        for k in range(3):
+            out[row + ia + k] += pa[k]
+            out[row + ib + k] += pb[k]
+        uff = P_VEC + V_UFF * n
+        dd = 0.0
+        for k in range(3):
+            dd += out[row + ia + k] * out[uff + ia + k]
+        for k in range(3):
+            dd += out[row + ib + k] * out[uff + ib + k]
+        out[og + ui] = g
+        out[oh + ui] = h
+        out[op1 + ui] = phi1
+        out[od + ui] = dd + phi1 + mu * h**3
+
+
+@njit(cache=True)
+def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
+    """Rows, QP data and the scaled canonical QP (into the workspace buffer ``qb``) of one
+    product state; returns ``kernels.OK`` or why the caller must take the numpy path (the
+    closed-form laws are concluded here: ``out[P_VEC + V_FB * n:]``)."""
+    L, n, l = ii[I_NLEAF], ii[I_N], ii[I_L]
+    mw, rw, sw, nrows = ii[I_MW], ii[I_RW], ii[I_SW], ii[I_NROWS]
+    mp = ff[ii[F_MP] : ii[F_MP] + L * mw].reshape(L, mw)
+    rp = ff[ii[F_RP] : ii[F_RP] + L * rw].reshape(L, rw)
+    nr1 = max(nrows, 1)
+    spar = ff[ii[F_SPAR] : ii[F_SPAR] + nr1 * sw].reshape(nr1, sw)
+    cpar = ff[ii[F_CPAR] : ii[F_CPAR] + nr1 * 2].reshape(nr1, 2)
+    gp = ff[ii[F_GP] : ii[F_GP] + K.GP_SIZE]
+    given = ff[ii[F_GIVEN] : ii[F_GIVEN] + 15]
+    dA = ff[ii[F_DUMMY] : ii[F_DUMMY] + 1].reshape(1, 1)
+    db = ff[ii[F_DUMMY] : ii[F_DUMMY] + 1]
+    lx = ff[ii[F_LX] : ii[F_LX] + L * LX_W].reshape(L, LX_W)
+    ipl = ii[ii[I_IPL] : ii[I_IPL] + L * K.IP_SIZE].reshape(L, K.IP_SIZE)
+    sc = ii[ii[I_SC] : ii[I_SC] + nrows]
+    rmap = ii[ii[I_RMAP] : ii[I_RMAP] + nrows]
+    lt = ii[ii[I_LEAF] : ii[I_LEAF] + L * LT_W].reshape(L, LT_W)
+    o_psi0, o_uff, o_eq, o_ev, o_vref = (
+        P_VEC + V_PSI0 * n, P_VEC + V_UFF * n, P_VEC + V_EQ * n, P_VEC + V_EV * n,
+        P_VEC + V_VREF * n,
+    )  # fmt: skip
+    og = P_VEC + V_COUNT * n
+    oh, op1, op0 = og + l, og + 2 * l, og + 3 * l
+    od = op0 + l * n
+    for k in range(l * n):
+        out[op0 + k] = 0.0
+    V = psi = psi1 = c = 0.0
+    for j in range(L):
+        mc, po, io, fr = lt[j, LT_MC], lt[j, LT_PO], lt[j, LT_IO], lt[j, LT_FRAME]
+        r0, nr, so = lt[j, LT_R0], lt[j, LT_NR], lt[j, LT_OUT]
+        npt = 9 if mc == K.SO3 else 3
+        oj = ff[so : so + K.OUT_G + 7 * nr]
+        code = K.step_kernel(
+            t, q[po : po + npt], v[io : io + 3], oj, ipl[j], mp[j], rp[j], given,
+            sc[r0 : r0 + nr], spar[r0 : r0 + nr], cpar[r0 : r0 + nr], gp, dA, db, db,
+        )  # fmt: skip
+        if code != K.OK:
+            return code
+        V += oj[K.OUT_V]
+        psi += oj[K.OUT_PSI]
+        psi1 += oj[K.OUT_PSI1]
+        c += oj[K.OUT_C]
+        qj = K.point9(q, po, mc)
+        xi = (v[io], v[io + 1], v[io + 2])
+        a0 = K.drift3(mc, mp[j], qj, xi)
+        B = K.input_blocks(mc, mp[j], qj)[0]
+        p0 = K.vec3(oj, K.OUT_PSI0)
+        uf = K.vec3(oj, K.OUT_UFF)
+        vr = K.vec3(oj, K.OUT_VREF)
+        Rm = B
+        if fr >= 0:  # SE3 force in the body frame: B's block R / m, B^+'s m R^T
+            Rm = K.mat9(q, lt[fr, LT_PO])
+            B = K.scale9(1.0 / mp[j, 0], Rm)
+            p0, uf, vr = K.mtv3(Rm, p0), K.mtv3(Rm, uf), K.mtv3(Rm, vr)
+        for k in range(3):
+            out[o_psi0 + io + k] = p0[k]
+            out[o_uff + io + k] = uf[k]
+            out[o_eq + io + k] = oj[K.OUT_EQ + k]
+            out[o_ev + io + k] = oj[K.OUT_EV + k]
+            out[o_vref + io + k] = vr[k]
+            lx[j, k] = xi[k]
+            lx[j, 3 + k] = a0[k]
+        for k in range(9):
+            lx[j, 6 + k] = B[k]
+        g0 = K.OUT_G
+        for r in range(nr):
+            ui = rmap[r0 + r]
+            out[og + ui] = oj[g0 + r]
+            out[oh + ui] = oj[g0 + nr + r]
+            out[op1 + ui] = oj[g0 + 2 * nr + r]
+            ph = K.vec3(oj, g0 + 3 * nr + 3 * r)
+            if fr >= 0:
+                ph = K.mtv3(Rm, ph)
+            for k in range(3):
+                out[op0 + ui * n + io + k] = ph[k]
+            out[od + ui] = oj[g0 + 6 * nr + r]
+    out[P_V] = V
+    out[P_PSI] = psi
+    out[P_PSI1] = psi1
+    out[P_C] = c
+    _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l)
+
+    kind = ii[I_KIND]
+    if kind >= K.KIND_PD:
+        return _closed_form(out, ii, ff, n, kind, c)
+    # the scaled canonical QP (compiler.qp.QPWorkspace.load), n inputs
+    nv, M, mb, i_cbf = ii[I_NV], ii[I_M], ii[I_MB], ii[I_ICBF]
+    f = _f64(qb, ii[I_QP_F], nv)
+    A = _f64(qb, ii[I_QP_A], M * nv).reshape(M, nv)
+    b = _f64(qb, ii[I_QP_B], M)
+    if mb:
+        lo = ff[ii[F_LO] : ii[F_LO] + n]
+        hi = ff[ii[F_HI] : ii[F_HI] + n]
+        for k in range(n):
+            b[k] = hi[k] - out[o_uff + k]
+            b[n + k] = -(lo[k] - out[o_uff + k])
+    if kind == K.KIND_SAFETY_FILTER:
+        negH = ff[ii[F_NEGH] : ii[F_NEGH] + n * n].reshape(n, n)
+        for k in range(n):
+            s = 0.0
+            for m in range(n):
+                s += negH[k, m] * out[o_vref + m]
+            f[k] = s
+    else:
+        s2 = 1.0
+        for k in range(n):
+            s2 += out[o_psi0 + k] * out[o_psi0 + k]
+        inv = 1.0 / np.sqrt(s2)
+        for k in range(n):
+            A[mb, k] = out[o_psi0 + k] * inv
+        A[mb, n] = -inv
+        b[mb] = -c * inv
+    if kind != K.KIND_CLF_QP:
+        tol = gp[K.GP_DEGENERATE]
+        for i in range(l):
+            s = 0.0
+            for k in range(n):
+                x = out[op0 + i * n + k]
+                s += x * x
+            nrm = np.sqrt(s)
+            if not nrm >= tol:
+                return K.DEGENERATE_ROW
+            b[i_cbf + i] = out[od + i] / nrm
+            for k in range(n):
+                A[i_cbf + i, k] = out[op0 + i * n + k] / -nrm
+    # finite data, rhs below daqp's "no bound" (QPWorkspace.data_finite)
+    for r in range(M):
+        if not abs(b[r]) < 1e30:
+            return K.NOT_FINITE
+        for k in range(nv):
+            if not np.isfinite(A[r, k]):
+                return K.NOT_FINITE
+    for k in range(nv):
+        if not np.isfinite(f[k]):
+            return K.NOT_FINITE
+    for k in range(P_VEC + V_FB * n):  # the slots a QP step wrote
+        if k >= P_DELTA and k < P_VEC:
+            continue
+        if not np.isfinite(out[k]):
+            return K.NOT_FINITE
+    return K.OK
+
+
+@njit(cache=True)
+def _closed_form(out, ii, ff, n, kind, c):  # type: ignore[no-untyped-def]
+    """geometric_pd / clf_min_norm with the bounds clipping (``Controller.closed_form``), n-D."""
+    o_psi0, o_uff, o_vref = P_VEC + V_PSI0 * n, P_VEC + V_UFF * n, P_VEC + V_VREF * n
+    o_fb, o_u = P_VEC + V_FB * n, P_VEC + V_U * n
+    feasible = True
+    if kind == K.KIND_PD:
+        for k in range(n):
+            out[o_fb + k] = out[o_vref + k]
+    else:  # controller.min_norm_feedback
+        Hi = ff[ii[F_HINV] : ii[F_HINV] + n * n].reshape(n, n)
+        qn = 0.0
+        for k in range(n):
+            s = 0.0
+            for m in range(n):
+                s += Hi[k, m] * out[o_psi0 + m]
+            out[o_fb + k] = s  # H^-1 psi0 for now
+            qn += out[o_psi0 + k] * s
+        finite = np.isfinite(qn) and np.isfinite(c)
+        regular = qn > ff[ii[F_CLFDEG]]
+        scale = -c / qn if (finite and regular and c > 0.0) else 0.0
+        for k in range(n):
+            out[o_fb + k] = out[o_fb + k] * scale if scale != 0.0 else 0.0
+        feasible = finite and (regular or c <= 0.0)
+    saturated = False
+    if ii[I_BOUNDS] != 0:
+        lo = ff[ii[F_LO] : ii[F_LO] + n]
+        hi = ff[ii[F_HI] : ii[F_HI] + n]
+        for k in range(n):
+            u = out[o_uff + k] + out[o_fb + k]
+            if min(max(u, lo[k]), hi[k]) != u:
+                saturated = True
+        if saturated:
+            for k in range(n):
+                u = out[o_uff + k] + out[o_fb + k]
+                out[o_fb + k] = min(max(u, lo[k]), hi[k]) - out[o_uff + k]
+    for k in range(n):
+        if not np.isfinite(out[o_fb + k]):
+            return K.NOT_FINITE
+        out[o_u + k] = out[o_uff + k] + out[o_fb + k]
+    out[P_FEAS] = 1.0 if feasible else 0.0
+    out[P_SAT] = 1.0 if saturated else 0.0
+    out[P_DELTA] = 0.0
+    out[P_STATUS] = 0.0
+    for k in range(P_VEC + V_COUNT * n):
+        if not np.isfinite(out[k]):
+            return K.NOT_FINITE
+    return K.OK
+
+
+@njit(cache=True)
+def product_step(t, q, v, out, active, ii, ff, qb, qc):  # type: ignore[no-untyped-def]
+    """One product QP step in one call: :func:`product_rows`, DAQP's C solve of a copy of the
+    workspace buffer, the acceptance test. ``kernels.OK`` (a verified optimum in ``out``), a
+    decline code of :func:`product_rows`, or :data:`HANDOFF` (``out[P_FLAG]``,
+    ``out[P_ITERS]``: the solve's exit flag and iterations)."""
+    code = product_rows(t, q, v, out, ii, ff, qb)
+    if code != K.OK:
+        return code
+    n, nv, M = ii[I_N], ii[I_NV], ii[I_M]
+    qc[:] = qb  # the solver gets a copy: it cannot change what its answer is checked on
+    res = ff[ii[F_RES] : ii[F_RES] + 40].view(np.int32)
+    res[cdaqp.RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
+    c0 = I_CADDR
+    cdaqp.ccall3(ii[c0], ii[c0 + 1], ii[c0 + 2], ii[c0 + 3])
+    flag, iters = res[cdaqp.RES_EXIT // 4], res[cdaqp.RES_ITER // 4]
+    out[P_FLAG] = flag
+    out[P_ITERS] = iters
+    if flag != 1:
+        return HANDOFF
+    x = ff[ii[F_X] : ii[F_X] + nv]
+    lam = ff[ii[F_LAM] : ii[F_LAM] + M]
+    P = _f64(qb, ii[I_QP_P], nv * nv).reshape(nv, nv)
+    f = _f64(qb, ii[I_QP_F], nv)
+    A = _f64(qb, ii[I_QP_A], M * nv).reshape(M, nv)
+    b = _f64(qb, ii[I_QP_B], M)
+    ap = ff[ii[F_AP] : ii[F_AP] + K.AP_SIZE]
+    if not K.accept_kernel(x, lam, P, A, b, f, ap, active):
+        return HANDOFF
+    o_uff, o_fb, o_u = P_VEC + V_UFF * n, P_VEC + V_FB * n, P_VEC + V_U * n
+    for k in range(n):
+        out[o_fb + k] = x[k]
+        out[o_u + k] = out[o_uff + k] + x[k]
+    out[P_DELTA] = x[n] if nv > n else 0.0
+    out[P_FEAS] = 1.0
+    out[P_STATUS] = ST_OPTIMAL
+    return K.OK
+
+
+# ---------------------------------------------------------------------- packing
+class _Leaf:
+    __slots__ = ("io", "man", "mc", "mp", "po", "ref", "rows")
+
+    def __init__(self, man: Manifold, mc: int, mp: np.ndarray, po: int, io: int, ref: Any):
+        self.man, self.mc, self.mp, self.po, self.io, self.ref = man, mc, mp, po, io, ref
+        self.rows: list[tuple[int, int, np.ndarray]] = []  # (user row, shape code, spar row)
+
+
+class _Plan:
+    """A product controller flattened into leaves, leaf rows and separation rows."""
+
+    def __init__(self) -> None:
+        self.leaves: list[_Leaf] = []
+        self.frames: dict[int, int] = {}  # leaf -> leaf whose R multiplies its force (SE3 body)
+        self.seps: list[tuple[int, int, int, float, float, float]] = []
+
+
+def _flatten(man: Manifold, ref: Any, po: int, io: int, plan: _Plan) -> str | None:
+    t = type(man)
+    if t is ProductManifold or t is SE3:
+        assert isinstance(man, ProductManifold)
+        fam = getattr(ref, "family", None)
+        if not (fam is not None and fam[0] == "product" and len(fam[1]) == man.size):
+            return "a user-made reference on a product (no per-body reference families)"
+        first = len(plan.leaves)
+        for j, bm in enumerate(man.body_manifolds):
+            why = _flatten(
+                bm, fam[1][j], po + man.point_offsets[j], io + man.input_offsets[j], plan
+            )
+            if why is not None:
+                return why
+        if isinstance(man, SE3) and man.force_frame == "body":
+            plan.frames[first] = first + 1  # position leaf, attitude leaf
+        return None
+    mpar = _manifold_params(man)
+    if mpar is None:
+        return f"no compiled kernel for the body manifold {man!r}"
+    if motion_params(ref) is None:
+        return f"a user-made reference on a body {man.name} (no built-in reference family)"
+    plan.leaves.append(_Leaf(man, mpar[0], mpar[1], po, io, ref))
+    return None
+
+
+def _leaf_at(plan: _Plan, po: int) -> int | None:
+    for j, lf in enumerate(plan.leaves):
+        if lf.po == po:
+            return j
+    return None
+
+
+def _place(
+    shape: Any, man: Manifold, po: int, rows: np.ndarray, cs: Any, plan: _Plan
+) -> str | None:
+    """Assign the rows ``rows`` (user indices) of ``shape`` on ``man`` (at offset ``po``)."""
+    if type(shape) is OnBody:
+        if not isinstance(man, ProductManifold):
+            return "an on_body constraint on a body that is not a product"
+        j = shape.body
+        return _place(shape.inner, man.body_manifolds[j], po + man.point_offsets[j], rows, cs, plan)
+    if type(shape) is Separation:
+        if not isinstance(man, ProductManifold):
+            return "a separation on a body that is not a product"
+        for i, ui in enumerate(rows):
+            la = _leaf_at(plan, po + int(shape.offsets[i, 0]))
+            lb = _leaf_at(plan, po + int(shape.offsets[i, 1]))
+            if la is None or lb is None or la == lb:
+                return "a separation whose body position is not a point mass or a pendulum bob"
+            if plan.leaves[la].mc == K.SO3 or plan.leaves[lb].mc == K.SO3:
+                return "a separation on an SO3 body"
+            sa, sb = (float(x) for x in shape.scales[i])
+            plan.seps.append((int(ui), la, lb, sa, sb, float(shape.distance[i])))
+        return None
+    j = _leaf_at(plan, po)
+    if j is None or plan.leaves[j].man is not man:
+        return f"a {shape.name} constraint on a whole product (not on one R3, S2 or SO3 part)"
+    why = _shape_reason(shape)
+    if why is not None:
+        return why
+    k = shape.size
+    blk = SimpleNamespace(shape=shape, index=np.arange(k))
+    packed = _shape_rows(SimpleNamespace(size=k, blocks=(blk,)))
+    assert not isinstance(packed, list)
+    sc, spar = packed
+    for i, ui in enumerate(rows):
+        plan.leaves[j].rows.append((int(ui), int(sc[i]), spar[i]))
+    return None
+
+
+def _leaf_kinds(man: Manifold) -> str | None:
+    t = type(man)
+    if t is ProductManifold or t is SE3:
+        assert isinstance(man, ProductManifold)
+        for bm in man.body_manifolds:
+            why = _leaf_kinds(bm)
+            if why is not None:
+                return why
+        return None
+    if _manifold_params(man) is None:
+        return f"no compiled kernel for the body manifold {man!r}"
+    return None
+
+
+def manifold_reason(man: ProductManifold) -> str | None:
+    """Why the compiled product step has no kernel for some body of ``man`` (None: it has one
+    for every body)."""
+    why = _leaf_kinds(man)
+    if why is None:
+        return None
+    return f"the compiled product step declines: {why}; this controller runs on the numpy path"
+
+
+def _shape_reason(shape: Any) -> str | None:
+    if type(shape) is OnBody:
+        return _shape_reason(shape.inner)
+    if type(shape) is Separation:
+        return None
+    k = shape.size
+    blk = SimpleNamespace(shape=shape, index=np.arange(k))
+    packed = _shape_rows(SimpleNamespace(size=k, blocks=(blk,)))
+    if isinstance(packed, list):
+        return f"{', '.join(packed)} constraints (no compiled kernel for the shape)"
+    return None
+
+
+def is_product_set(cs: Any) -> bool:
+    """Whether a constraint set holds product blocks (``OnBody``, ``Separation``)."""
+    return any(type(b.shape) in (OnBody, Separation) for b in cs.blocks)
+
+
+def constraints_reason(cs: Any) -> str | None:
+    """Why the compiled product step does not compute some block of ``cs`` (None: it
+    computes every block's shape)."""
+    for blk in cs.blocks:
+        why = _shape_reason(blk.shape)
+        if why is not None:
+            return f"the compiled product step declines: {why}; this runs on the numpy path"
+    return None
+
+
+def _plan(ctrl: Any) -> _Plan | str:
+    plan = _Plan()
+    why = _flatten(ctrl.manifold, ctrl.reference, 0, 0, plan)
+    if why is not None:
+        return why
+    for blk in ctrl.constraints.blocks:
+        why = _place(blk.shape, ctrl.manifold, 0, np.asarray(blk.index), ctrl.constraints, plan)
+        if why is not None:
+            return why
+    return plan
+
+
+def product_reason(ctrl: Any) -> str | None:
+    """Why the compiled product step does not take ``ctrl`` (None: it does, where the state
+    allows): a body manifold, reference, shape or backend it has no kernel for."""
+    if not K.AVAILABLE:
+        return "numba is not available"
+    if ctrl.kind not in _KINDS:
+        return f"controller kind {ctrl.kind!r}"
+    backend = ctrl.qp_backend
+    if backend is not None and type(backend) is not DaqpBackend:
+        return f"the {ctrl.backend_name!r} backend (the compiled step solves with DAQP)"
+    plan = _plan(ctrl)
+    return plan if isinstance(plan, str) else None
+
+
+def make_product_step(ctrl: Any) -> ProductStep | None:
+    """The compiled step of a product controller, or None (the numpy path; see
+    :func:`product_reason`)."""
+    if product_reason(ctrl) is not None:
+        return None
+    plan = _plan(ctrl)
+    assert not isinstance(plan, str)
+    return ProductStep(ctrl, plan)
+
+
+def _pack(blocks: dict[str, np.ndarray], dtype: Any) -> tuple[np.ndarray, dict[str, int]]:
+    offs, o = {}, 0
+    for name, a in blocks.items():
+        offs[name] = o
+        o += a.size
+    buf = np.zeros(max(o, 1), dtype=dtype)
+    for name, a in blocks.items():
+        buf[offs[name] : offs[name] + a.size] = a.ravel()
+    return buf, offs
+
+
+class ProductStep:
+    """Flat arrays of one product controller and its compiled step (the interface of
+    :class:`geocbf_spec.fast.FastStep` that :class:`~geocbf_spec.Controller` uses).
+
+    Build it with :func:`make_product_step`.
+    """
+
+    def __init__(self, ctrl: Any, plan: _Plan) -> None:
+        man, cs, clf, tol = ctrl.manifold, ctrl.constraints, ctrl.clf, ctrl.tol
+        self.n = n = int(man.input_dim)
+        self.l = l = int(cs.size)
+        self.point_shape = tuple(man.point_shape)
+        self.bounds = ctrl.bounds
+        self.kind = ctrl.kind
+        kind = _KINDS[ctrl.kind]
+        leaves = plan.leaves
+        L = len(leaves)
+        # leaf rows in leaf order
+        sc_l, spar_l, cpar_l, rmap_l, lt = [], [], [], [], np.zeros((L, LT_W), dtype=np.int64)
+        sw = 1
+        for lf in leaves:
+            for _, _, row in lf.rows:
+                sw = max(sw, row.size)
+        gamma, mu = np.asarray(cs.gamma, dtype=float), np.asarray(cs.mu, dtype=float)
+        scr_sizes = []
+        for j, lf in enumerate(leaves):
+            lt[j, LT_MC], lt[j, LT_PO], lt[j, LT_IO] = lf.mc, lf.po, lf.io
+            lt[j, LT_FRAME] = plan.frames.get(j, -1)
+            lt[j, LT_R0], lt[j, LT_NR] = len(sc_l), len(lf.rows)
+            for ui, code, row in lf.rows:
+                sc_l.append(code)
+                r = np.zeros(sw)
+                r[: row.size] = row
+                spar_l.append(r)
+                cpar_l.append((gamma[ui], mu[ui]))
+                rmap_l.append(ui)
+            scr_sizes.append(K.out_size(len(lf.rows)))
+        nrows = len(sc_l)
+        rps = [np.asarray(motion_params(lf.ref), dtype=float) for lf in leaves]
+        rw = max(r.size - 1 for r in rps)
+        rp = np.zeros((L, rw))
+        mp = np.zeros((L, MP_W))
+        ipl = np.zeros((L, K.IP_SIZE), dtype=np.int64)
+        for j, lf in enumerate(leaves):
+            rp[j, : rps[j].size - 1] = rps[j][1:]
+            mp[j, : lf.mp.size] = lf.mp
+            ipl[j, K.IP_MANIFOLD] = lf.mc
+            ipl[j, K.IP_REFERENCE] = int(rps[j][0])
+            ipl[j, K.IP_KIND] = K.KIND_PD  # the leaf kernel stops after the rows
+            ipl[j, K.IP_L] = len(lf.rows)
+        gp = np.zeros(K.GP_SIZE)
+        gp[K.GP_ALPHA], gp[K.GP_EPS], gp[K.GP_ETA] = clf.alpha, clf.eps, clf.eta
+        gp[K.GP_KP], gp[K.GP_KD] = ctrl.kp, ctrl.kd
+        gp[K.GP_STATE_TOL] = tol.state_manifold
+        gp[K.GP_DEGENERATE] = tol.degenerate_row
+        gp[K.GP_SMALL_ANGLE] = DEFAULT.small_angle  # what lie.exp_so3 (the reference) uses
+        gp[K.GP_CLF_DEGENERATE] = DEFAULT.clf_degenerate
+        ns = len(plan.seps)
+        sep_i = np.array([s[:3] for s in plan.seps], dtype=np.int64).reshape(ns, 3)
+        sep_f = np.array(
+            [(s[3], s[4], s[5], gamma[s[0]], mu[s[0]]) for s in plan.seps], dtype=float
+        ).reshape(ns, SEP_W)
+        lo = hi = np.zeros(n)
+        if ctrl.bounds is not None:
+            lo, hi = np.asarray(ctrl.bounds[0], float), np.asarray(ctrl.bounds[1], float)
+        backend = ctrl.qp_backend
+        self.closed_form = backend is None
+        ws = backend.ws if backend is not None else None
+        nv = ws.n if ws is not None else n
+        M = ws.M if ws is not None else 0
+        ap = np.zeros(K.AP_SIZE)
+        if ws is not None:
+            ap[K.AP_SF] = float(ws.sf)
+            ap[K.AP_LAM_MAX] = ws.lam_max
+            ap[K.AP_I_CBF] = ws.i_cbf
+            ap[K.AP_L] = ws.l
+            ap[K.AP_NEG_ACTIVE] = -ws.qtol.active
+            ap[K.AP_RES_TOL] = tol.qp_residual
+            ap[K.AP_KKT_TOL] = tol.qp_optimality
+        fblocks = {
+            "mp": mp, "rp": rp, "spar": np.array(spar_l).reshape(nrows, sw) if nrows
+            else np.zeros((1, sw)), "cpar": np.array(cpar_l).reshape(nrows, 2) if nrows
+            else np.zeros((1, 2)), "gp": gp, "sep": sep_f, "lo": lo, "hi": hi,
+            "negH": -np.asarray(ctrl.H, float), "Hinv": np.asarray(ctrl.H_inv, float), "ap": ap,
+            "lx": np.zeros((L, LX_W)), "given": np.zeros(15), "dummy": np.zeros(1),
+            "x": np.zeros(nv), "lam": np.zeros(max(M, 1)), "res": np.zeros(40),
+            "clfdeg": np.array([DEFAULT.clf_degenerate]), "scr": np.zeros(sum(scr_sizes)),
+        }  # fmt: skip
+        ff, fo = _pack(fblocks, np.float64)
+        o = fo["scr"]
+        for j, size in enumerate(scr_sizes):
+            lt[j, LT_OUT] = o
+            o += size
+        iblocks = {
+            "head": np.zeros(I_HEADER, dtype=np.int64), "leaf": lt, "ipl": ipl,
+            "sc": np.array(sc_l, dtype=np.int64), "rmap": np.array(rmap_l, dtype=np.int64),
+            "sep": sep_i,
+        }  # fmt: skip
+        ii, io = _pack(iblocks, np.int64)
+        ii[I_NLEAF], ii[I_N], ii[I_L], ii[I_KIND] = L, n, l, kind
+        ii[I_BOUNDS] = ctrl.bounds is not None
+        ii[I_NV], ii[I_M] = nv, M
+        ii[I_NSEP], ii[I_SW], ii[I_RW], ii[I_MW], ii[I_NROWS] = ns, sw, rw, MP_W, nrows
+        for i, name in ((I_LEAF, "leaf"), (I_IPL, "ipl"), (I_SC, "sc"), (I_RMAP, "rmap"),
+                        (I_SEP, "sep")):  # fmt: skip
+            ii[i] = io[name]
+        for i, name in (
+            (F_MP, "mp"), (F_RP, "rp"), (F_SPAR, "spar"), (F_CPAR, "cpar"), (F_GP, "gp"),
+            (F_SEPF, "sep"), (F_LO, "lo"), (F_HI, "hi"), (F_NEGH, "negH"), (F_HINV, "Hinv"),
+            (F_AP, "ap"), (F_LX, "lx"), (F_GIVEN, "given"), (F_DUMMY, "dummy"), (F_X, "x"),
+            (F_LAM, "lam"), (F_RES, "res"), (F_CLFDEG, "clfdeg"),
+        ):  # fmt: skip
+            ii[i] = fo[name]
+        self._ff = ff
+        self._ap = ff[fo["ap"] : fo["ap"] + K.AP_SIZE]
+        self._x = ff[fo["x"] : fo["x"] + nv]
+        self._lam = ff[fo["lam"] : fo["lam"] + M]
+        self.c_path = False
+        self.nout = max(out_size(n, l), K.out_size(l))  # StepOutput reads its 3-vector slots
+        self.no_active = np.zeros(l, dtype=bool)
+        self._qb: np.ndarray = np.zeros(8, dtype=np.uint8)
+        self._qc: np.ndarray = self._qb
+        if ws is not None:
+            self.backend = backend
+            self.ws = ws
+            self.l_qp = int(ws.l)
+            self.has_clf = bool(ws.has_clf)
+            ii[I_MB], ii[I_ICBF], ii[I_LQP] = ws.mb, ws.i_cbf, ws.l
+            (qb, qc, q_args), _ = ws.solver_buffers()
+            for i, a in ((I_QP_P, ws.P), (I_QP_F, ws.f), (I_QP_A, ws.A), (I_QP_B, ws.b)):
+                off = a.ctypes.data - qb.ctypes.data
+                if not (0 <= off and off + a.nbytes <= qb.nbytes and a.flags.c_contiguous):
+                    raise RuntimeError("the QP workspace layout is not the one packed here")
+                ii[i] = off
+            self._qb, self._qc = qb, qc
+            fns = cdaqp.state()[0] if _C_PATH[0] else None
+            if fns is not None:
+                settings = cdaqp.make_settings(fns, backend.primal_tol, backend.iter_limit)
+                res = ff[fo["res"] : fo["res"] + 40].view(np.int64)
+                self._cq = cdaqp.CSolver(
+                    fns["daqp_quadprog"], settings, q_args, self._x, self._lam, res
+                )
+                ii[I_CADDR : I_CADDR + 4] = self._cq.addr
+                self.c_path = True
+        self._ii_nocheck = ii
+        ipl_view = ii[io["ipl"] : io["ipl"] + L * K.IP_SIZE].reshape(L, K.IP_SIZE)
+        ipl_view[:, K.IP_CHECK] = 0
+        self._ii_check = ii.copy()
+        self._ii_check[io["ipl"] : io["ipl"] + L * K.IP_SIZE].reshape(L, K.IP_SIZE)[
+            :, K.IP_CHECK
+        ] = 1
+        self._ii_check[I_CHECK] = 1
+        # views of the rows buffer
+        v0 = P_VEC
+        og = v0 + V_COUNT * n
+        self._sl = tuple(slice(v0 + k * n, v0 + (k + 1) * n) for k in range(V_COUNT)) + (
+            slice(og, og + l),
+            slice(og + l, og + 2 * l),
+            slice(og + 2 * l, og + 3 * l),
+            slice(og + 3 * l, og + 3 * l + l * n),
+            slice(og + 3 * l + l * n, og + 4 * l + l * n),
+        )
+
+    # ------------------------------------------------------------------ what the controller uses
+    def sim_loop(self) -> Any:
+        """None: :func:`geocbf_spec.simulate` runs its Python loop on this step."""
+        return None
+
+    def reference_sample(self, t: float) -> None:
+        """None: the controller samples the product reference itself."""
+        return None
+
+    def acceleration(self, q: Any, v: Any, u: Any) -> None:
+        """None: the controller computes ``a0 + B u`` on the numpy path."""
+        return None
+
+    def run_into(self, res: Any, t: float, q: Any, v: Any, check: bool, t0: float) -> bool:
+        """False: ``step_into`` copies the result of ``step`` (a StepOutput holds 3-vectors)."""
+        return False
+
+    def _rows(self, out: np.ndarray) -> Rows:
+        sl = self._sl
+        rows = _new(Rows)  # Rows is frozen: fill its dict (as FastStep._rows)
+        d = rows.__dict__
+        d["V"] = out[P_V]
+        d["psi0"] = out[sl[V_PSI0]]
+        d["psi1"] = out[P_PSI1]
+        d["u_ff"] = out[sl[V_UFF]]
+        d["g"] = out[sl[V_COUNT]]
+        d["h"] = out[sl[V_COUNT + 1]]
+        d["phi0"] = out[sl[V_COUNT + 3]].reshape(self.l, self.n)
+        d["phi1"] = out[sl[V_COUNT + 2]]
+        d["e_q"] = out[sl[V_EQ]]
+        d["e_v"] = out[sl[V_EV]]
+        d["psi"] = out[P_PSI]
+        return rows
+
+    def qp_data(self, out: np.ndarray) -> QPData:
+        """The :class:`QPData` of a rows buffer (what the numpy path hands the QP)."""
+        sl = self._sl
+        u_ff = out[sl[V_UFF]]
+        lower = upper = None
+        if self.bounds is not None:
+            lower, upper = self.bounds[0] - u_ff, self.bounds[1] - u_ff
+        v_ref = out[sl[V_VREF]] if self.kind == "safety_filter" else np.zeros(self.n)
+        return QPData(
+            psi0=out[sl[V_PSI0]],
+            c=float(out[P_C]),
+            phi0=out[sl[V_COUNT + 3]].reshape(self.l, self.n),
+            d=out[sl[V_COUNT + 4]],
+            lower=lower,
+            upper=upper,
+            v_ref=v_ref,
+        )
+
+    def _concluded(self, rows: Rows, res: QPResult) -> tuple[Any, ...]:
+        active = res.active if self.l_qp else self.no_active
+        return rows, res.v, float(res.delta), res.status, res.feasible, active
+
+    def run(self, t: float, q: Any, v: Any, check: bool, t0: float) -> tuple[Any, ...] | None:
+        """One step: ``(rows, v_feedback, delta, status, feasible, active)``, or None (the
+        numpy path decides: a misshapen input, a state off the manifold, a degenerate row,
+        non-finite data). A solve not concluded here goes to the backend's ``conclude``."""
+        if q.shape != self.point_shape or v.shape != (self.n,):
+            return None
+        if not q.flags.carray:
+            q = q.copy()
+        if not v.flags.carray:
+            v = v.copy()
+        ii = self._ii_check if check else self._ii_nocheck
+        out = np.empty(self.nout)
+        if self.closed_form:
+            if product_rows(t, q, v, out, ii, self._ff, self._qb) != K.OK:
+                return None
+            feasible = out[P_FEAS] != 0.0
+            status = _STATUS[2 * feasible + (out[P_SAT] != 0.0)]
+            return self._rows(out), out[self._sl[V_FB]], 0.0, status, bool(feasible), self.no_active
+        ws, backend = self.ws, self.backend
+        if ws.any_dropped:  # flags of a degenerate step on the numpy path: none here
+            ws.dropped.fill(False)
+            ws.any_dropped = False
+        active = np.empty(self.l_qp, dtype=bool)
+        if self.c_path and backend.solves_through_daqp():
+            code = product_step(t, q, v, out, active, ii, self._ff, self._qb, self._qc)
+            if code == K.OK:
+                return (
+                    self._rows(out), out[self._sl[V_FB]], float(out[P_DELTA]), "optimal", True,
+                    active if self.l_qp else self.no_active,
+                )  # fmt: skip
+            if code != HANDOFF:
+                return None
+            rows = self._rows(out)
+            ws.data = self.qp_data(out)  # what the recovery reads
+            solved = backend.answer(
+                self._x.copy(), self._lam.copy(), int(out[P_FLAG]), int(out[P_ITERS])
+            )
+            return self._concluded(rows, backend.conclude(solved, t0))
+        if product_rows(t, q, v, out, ii, self._ff, self._qb) != K.OK:
+            return None
+        rows = self._rows(out)
+        try:
+            solved = backend.solve_loaded()  # through the backend: one place talks to the solver
+        except Exception as exc:
+            ws.data = self.qp_data(out)
+            return self._concluded(rows, backend.conclude_exception(exc, t0))
+        x = mu = outcome = None
+        if type(solved) is tuple and len(solved) == 5:
+            x, mu, outcome = solved[0], solved[1], solved[2]
+        if outcome != OPTIMAL or not self._accept(x, mu, active):
+            ws.data = self.qp_data(out)
+            return self._concluded(rows, backend.conclude(solved, t0))
+        fb = x[: self.n]  # type: ignore[index]
+        delta = float(x[self.n]) if self.has_clf else 0.0  # type: ignore[index]
+        return rows, fb, delta, "optimal", True, active if self.l_qp else self.no_active
+
+    def _accept(self, x: Any, mu: Any, active: np.ndarray) -> bool:
+        ws = self.ws
+        if type(x) is not np.ndarray or x.shape != (ws.n,) or x.dtype != _F64:
+            return False
+        if type(mu) is not np.ndarray or mu.shape != (ws.M,) or mu.dtype != _F64:
+            return False
+        try:
+            return bool(K.accept_kernel(x, mu, ws.P, ws.A, ws.b, ws.f, self._ap, active))
+        except Exception:  # not float arrays of the right shape: the backend's checks decide
+            return False
