@@ -50,8 +50,7 @@ from ..manifolds.product import SE3, ProductManifold
 from ..rows import Rows
 from ..shapes.product import OnBody, Separation
 from ..tolerances import DEFAULT
-from . import _C_PATH, _KINDS, _manifold_params, _shape_rows, motion_params
-from . import cdaqp
+from . import _C_PATH, _KINDS, _manifold_params, _shape_rows, cdaqp, motion_params
 from . import kernels as K
 from .kernels import njit
 
@@ -81,7 +80,8 @@ LT_MC, LT_PO, LT_IO, LT_FRAME, LT_R0, LT_NR, LT_OUT, LT_W = range(8)
 LX_W = 15
 """Per leaf scratch: ``xi`` (3), ``a0`` (3), ``B`` (9, row-major) -- what separation rows read."""
 SEP_W = 5
-"""Separation float row: ``scale_a, scale_b, distance, gamma, mu`` (ints: ``row, leaf_a, leaf_b``)."""
+"""Separation float row: ``scale_a, scale_b, distance, gamma, mu`` (its ints: ``row, leaf_a,
+leaf_b``)."""
 MP_W = 22
 """Width of a leaf's manifold parameter row (SO3's: J, J^-1, mgrho, flow flag)."""
 # rows buffer ``out``: scalars, then the (n,) vectors, then the (l,) / (l, n) CBF blocks
@@ -199,7 +199,6 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
         V += oj[K.OUT_V]
         psi += oj[K.OUT_PSI]
         psi1 += oj[K.OUT_PSI1]
-        c += oj[K.OUT_C]
         qj = K.point9(q, po, mc)
         xi = (v[io], v[io + 1], v[io + 2])
         a0 = K.drift3(mc, mp[j], qj, xi)
@@ -212,6 +211,10 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
             Rm = K.mat9(q, lt[fr, LT_PO])
             B = K.scale9(1.0 / mp[j, 0], Rm)
             p0, uf, vr = K.mtv3(Rm, p0), K.mtv3(Rm, uf), K.mtv3(Rm, vr)
+            # psi0.u_ff = w^T R R^T (.) is not the leaf's off SO3 (RK4 stage points): recompute
+            c += K.dot3(p0, uf) + oj[K.OUT_PSI1] + gp[K.GP_ETA] * oj[K.OUT_V]
+        else:
+            c += oj[K.OUT_C]
         for k in range(3):
             out[o_psi0 + io + k] = p0[k]
             out[o_uff + io + k] = uf[k]
@@ -229,11 +232,17 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
             out[oh + ui] = oj[g0 + nr + r]
             out[op1 + ui] = oj[g0 + 2 * nr + r]
             ph = K.vec3(oj, g0 + 3 * nr + 3 * r)
-            if fr >= 0:
-                ph = K.mtv3(Rm, ph)
             for k in range(3):
                 out[op0 + ui * n + io + k] = ph[k]
-            out[od + ui] = oj[g0 + 6 * nr + r]
+            if fr >= 0:  # as c: d_i = phi0.u_ff + phi1 + mu h^3 recomputed in the body frame
+                ph = K.mtv3(Rm, ph)
+                for k in range(3):
+                    out[op0 + ui * n + io + k] = ph[k]
+                h = oj[g0 + nr + r]
+                mu = cpar[r0 + r, 1]
+                out[od + ui] = K.dot3(ph, uf) + oj[g0 + 2 * nr + r] + mu * h**3
+            else:
+                out[od + ui] = oj[g0 + 6 * nr + r]
     out[P_V] = V
     out[P_PSI] = psi
     out[P_PSI1] = psi1
@@ -463,8 +472,8 @@ def _place(
             sa, sb = (float(x) for x in shape.scales[i])
             plan.seps.append((int(ui), la, lb, sa, sb, float(shape.distance[i])))
         return None
-    j = _leaf_at(plan, po)
-    if j is None or plan.leaves[j].man is not man:
+    jl = _leaf_at(plan, po)
+    if jl is None or plan.leaves[jl].man is not man:
         return f"a {shape.name} constraint on a whole product (not on one R3, S2 or SO3 part)"
     why = _shape_reason(shape)
     if why is not None:
@@ -475,7 +484,7 @@ def _place(
     assert not isinstance(packed, list)
     sc, spar = packed
     for i, ui in enumerate(rows):
-        plan.leaves[j].rows.append((int(ui), int(sc[i]), spar[i]))
+        plan.leaves[jl].rows.append((int(ui), int(sc[i]), spar[i]))
     return None
 
 
@@ -595,7 +604,11 @@ class ProductStep:
         leaves = plan.leaves
         L = len(leaves)
         # leaf rows in leaf order
-        sc_l, spar_l, cpar_l, rmap_l, lt = [], [], [], [], np.zeros((L, LT_W), dtype=np.int64)
+        sc_l: list[int] = []
+        spar_l: list[np.ndarray] = []
+        cpar_l: list[tuple[float, float]] = []
+        rmap_l: list[int] = []
+        lt = np.zeros((L, LT_W), dtype=np.int64)
         sw = 1
         for lf in leaves:
             for _, _, row in lf.rows:
@@ -732,13 +745,10 @@ class ProductStep:
         # views of the rows buffer
         v0 = P_VEC
         og = v0 + V_COUNT * n
-        self._sl = tuple(slice(v0 + k * n, v0 + (k + 1) * n) for k in range(V_COUNT)) + (
-            slice(og, og + l),
-            slice(og + l, og + 2 * l),
-            slice(og + 2 * l, og + 3 * l),
-            slice(og + 3 * l, og + 3 * l + l * n),
-            slice(og + 3 * l + l * n, og + 4 * l + l * n),
-        )
+        vecs = [slice(v0 + k * n, v0 + (k + 1) * n) for k in range(V_COUNT)]
+        blocks = [(og, og + l), (og + l, og + 2 * l), (og + 2 * l, og + 3 * l)]
+        blocks += [(og + 3 * l, og + 3 * l + l * n), (og + 3 * l + l * n, og + 4 * l + l * n)]
+        self._sl = (*vecs, *(slice(a, b) for a, b in blocks))
 
     # ------------------------------------------------------------------ what the controller uses
     def sim_loop(self) -> Any:
