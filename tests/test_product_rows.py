@@ -256,8 +256,8 @@ def test_a_product_of_one_body_equals_the_body(case):
     bounds = (np.full(3, -30.0), np.full(3, 30.0))
     for kind in CONTROLLER_KINDS:
         cb = Controller(body, cs_b, clf, ref, kind=kind, bounds=bounds, compiled=False)
-        cp = Controller(prod, cs_p, clf, ref_p, kind=kind, bounds=bounds)
-        assert "kernels for R3, S2 and SO3 only" in cp.fast_reason, cp.fast_reason
+        # the numpy paths of both (tests/test_fast_product.py pins the compiled product step)
+        cp = Controller(prod, cs_p, clf, ref_p, kind=kind, bounds=bounds, compiled=False)
         rb, rp = cb.evaluate(0.2, q0, v0), cp.evaluate(0.2, qp0, v0)
         for f in ("V", "psi0", "psi1", "u_ff", "g", "h", "phi0", "phi1", "e_q", "e_v"):
             assert np.allclose(getattr(rp, f), getattr(rb, f), rtol=1e-12, atol=1e-12), f
