@@ -1,12 +1,28 @@
-"""Step cost of product systems (issue 14): teams of k point masses, a separation for every pair.
+"""Latency and scale of product systems (issue 14): the compiled step against a bare DAQP solve.
 
-For k = 2, 4, 8, 16, 32 (``geocbf_spec.product_examples.team_swap``: n = 3k inputs, l = k(k-1)/2
-rows, input bounds), the CLF-CBF-QP step on the numpy path (products have no compiled kernel:
-``ctrl.fast_reason``) against a bare ``daqp.solve`` of the very QP the step built, interleaved
-state by state over states of the closed loop; plus the growth exponent of the step cost against
-l (least squares on log-log). Run from the repo root::
+Run from the repo root::
 
-    PYTHONPATH=. python benchmarks/bench_products.py [--reps 3]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_products.py            # ~3 min
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_products.py --quick    # ~1 min
+
+Table 1, ``specs/products/team_swap_8.yaml`` (8 R3 bodies, n = 24 inputs, l = 28 separation
+rows, input box): on states of its own closed loop, interleaved state by state in the same run,
+
+* ``step``: the compiled product step ``ctrl.step(t, q, v)`` (:mod:`geocbf_spec.fast.product`:
+  state check, references, rows, QP scaling, DAQP's C solve, acceptance check, result);
+* ``bare``: one ``daqp.solve`` of the canonical arrays that very step built (the baseline);
+* ``numpy``: the same controller with ``compiled=False`` (the numpy path, the oracle);
+
+medians and p90 in microseconds, and the ratios (the issue's target: step <= 3x bare).
+
+Table 2: teams of k = 2, 4, 8, 16, 32 point masses (``product_examples.team_swap``, all pairs:
+n = 3k, l = k(k-1)/2), the same three timings, and the growth exponent of each cost against l
+(least squares on log-log).
+
+Table 3: ``verify`` throughput on ``specs/products/se3_docking.yaml`` (SE3, a 12-dimensional
+TM): :func:`geocbf_spec.verify.product.verify_product_spec` (sampling on the product, the exact
+box margin of the hard rows at every state of the safe set), states drawn per second and states
+of the safe set checked per second.
 """
 
 from __future__ import annotations
@@ -14,44 +30,125 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from pathlib import Path
+from typing import Any
 
 import daqp
 import numpy as np
 
+from geocbf_spec.api import load_any_spec
+from geocbf_spec.fast.cdaqp import status_line
 from geocbf_spec.product_examples import team_swap
+from geocbf_spec.products import build_product
 from geocbf_spec.simulate import simulate
+from geocbf_spec.verify.product import verify_product_spec
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def states(ctrl, q0, v0, n: int = 40) -> list:
-    res = simulate(ctrl, t_final=4.0, dt=0.01, q0=q0, v0=v0, record_every=max(1, 400 // n))
-    return [(float(t), q, v) for t, q, v in zip(res.t, res.q, res.v, strict=True)]
+def closed_loop_states(ctrl: Any, q0: Any, v0: Any, n: int) -> list[tuple[float, Any, Any]]:
+    """``n`` states of a 4 s closed loop (realistic active sets)."""
+    res = simulate(ctrl, t_final=4.0, dt=0.01, q0=q0, v0=v0)
+    idx = np.linspace(0, len(res.t) - 1, n).astype(int)
+    return [(float(res.t[i]), res.q[i], res.v[i]) for i in idx]
+
+
+def timings(ctrl: Any, states: list, reps: int) -> dict[str, list[float]]:
+    """Interleaved: compiled step, bare daqp.solve of the QP it built, numpy step."""
+    slow = ctrl.replace(compiled=False)
+    backend = ctrl.qp_backend
+    ws = backend.ws
+    tol, limit = backend.primal_tol, backend.iter_limit  # the backend's own daqp settings
+    out: dict[str, list[float]] = {"step": [], "bare": [], "numpy": []}
+    perf = time.perf_counter
+    for _ in range(reps):
+        for t, q, v in states:
+            t0 = perf()
+            r = ctrl.step(t, q, v)
+            t1 = perf()
+            daqp.solve(
+                ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense, primal_tol=tol, iter_limit=limit
+            )
+            t2 = perf()
+            out.setdefault(r.status, []).append(t1 - t0)
+            slow.step(t, q, v)
+            t3 = perf()
+            out["step"].append(t1 - t0)
+            out["bare"].append(t2 - t1)
+            out["numpy"].append(t3 - t2)
+    return out
+
+
+def med(x: list[float]) -> float:
+    return statistics.median(x) * 1e6
+
+
+def p90(x: list[float]) -> float:
+    return float(np.percentile(x, 90)) * 1e6
+
+
+def table1(n_states: int, reps: int) -> None:
+    spec = load_any_spec(ROOT / "specs" / "products" / "team_swap_8.yaml")
+    ctrl, q0, v0 = build_product(spec)
+    assert ctrl.fast_reason is None, ctrl.fast_reason
+    tm = timings(ctrl, closed_loop_states(ctrl, q0, v0, n_states), reps)
+    print(f"team_swap_8 (n = {ctrl.manifold.input_dim}, l = {ctrl.constraints.size}), "
+          f"{len(tm['step'])} steps of each, interleaved")  # fmt: skip
+    print(f"  {'':8} {'median us':>10} {'p90 us':>9}")
+    for k in ("step", "bare", "numpy"):
+        print(f"  {k:8} {med(tm[k]):>10.1f} {p90(tm[k]):>9.1f}")
+    s, b, n = med(tm["step"]), med(tm["bare"]), med(tm["numpy"])
+    print(
+        f"  step/bare {s / b:.2f} (target <= 3)   numpy/bare {n / b:.1f}   numpy/step {n / s:.1f}"
+    )
+
+
+def table2(n_states: int, reps: int) -> None:
+    print("\nteams of k point masses, a separation for every pair (medians, us)")
+    print(f"{'k':>3} {'n':>3} {'l':>4} {'step':>9} {'bare':>9} {'numpy':>10} {'step/bare':>9} "
+          f"{'numpy/bare':>10} {'optimal%':>8}")  # fmt: skip
+    ls, rows = [], []
+    for k in (2, 4, 8, 16, 32):
+        ctrl, q0, v0, _, _ = team_swap(k, radius=0.5 * k)
+        assert ctrl.fast_reason is None, ctrl.fast_reason
+        r = reps if k <= 8 else 1
+        tm = timings(ctrl, closed_loop_states(ctrl, q0, v0, n_states), r)
+        s, b, n = med(tm["step"]), med(tm["bare"]), med(tm["numpy"])
+        l = ctrl.constraints.size
+        ls.append(l)
+        rows.append((s, b, n))
+        share = len(tm.get("optimal", [])) / len(tm["step"])
+        print(f"{k:>3} {3 * k:>3} {l:>4} {s:>9.1f} {b:>9.1f} {n:>10.1f} {s / b:>9.2f} "
+              f"{n / b:>10.1f} {100 * share:>8.0f}")  # fmt: skip
+    x = np.log(ls)
+    for j, name in enumerate(("compiled step", "bare daqp.solve", "numpy step")):
+        slope = np.polyfit(x, np.log([r[j] for r in rows]), 1)[0]
+        slope_big = np.polyfit(x[2:], np.log([r[j] for r in rows][2:]), 1)[0]
+        print(f"growth exponent against l, {name}: {slope:.2f} (k = 2..32), "
+              f"{slope_big:.2f} (k = 8..32)")  # fmt: skip
+
+
+def table3(samples: int) -> None:
+    spec = load_any_spec(ROOT / "specs" / "products" / "se3_docking.yaml")
+    verify_product_spec(spec, samples=200, seed=1)  # warm-up
+    t0 = time.perf_counter()
+    rep = verify_product_spec(spec, samples=samples, seed=1)
+    wall = time.perf_counter() - t0
+    f = rep["feasibility"]
+    print(f"\nverify on se3_docking (SE3, 12-dimensional TM): {f['drawn']} drawn, "
+          f"{f['samples']} in the safe set, {wall:.2f} s: {f['drawn'] / wall:.3g} drawn states/s, "
+          f"{f['samples'] / wall:.3g} checked states/s; verdict {rep['verdict']}")  # fmt: skip
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="fewer states and repetitions")
     args = ap.parse_args()
-    print(f"{'k':>3} {'n':>3} {'l':>4} {'step ms':>9} {'bare daqp ms':>13} {'step/bare':>9}")
-    ls, meds = [], []
-    for k in (2, 4, 8, 16, 32):
-        ctrl, q0, v0, _, _ = team_swap(k, radius=0.5 * k)
-        ws = ctrl.qp_backend.ws
-        st, bt = [], []
-        for t, q, v in states(ctrl, q0, v0) * args.reps:
-            t0 = time.perf_counter()
-            ctrl.step(t, q, v)
-            t1 = time.perf_counter()
-            daqp.solve(ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense)
-            t2 = time.perf_counter()
-            st.append(t1 - t0)
-            bt.append(t2 - t1)
-        s, b = statistics.median(st) * 1e3, statistics.median(bt) * 1e3
-        l = ctrl.constraints.size
-        ls.append(l)
-        meds.append(s)
-        print(f"{k:>3} {3 * k:>3} {l:>4} {s:>9.3f} {b:>13.4f} {s / b:>9.1f}")
-    slope = np.polyfit(np.log(ls), np.log(meds), 1)[0]
-    print(f"growth exponent of the step cost against l: {slope:.2f} (numpy path)")
+    n_states, reps, samples = (40, 3, 20000) if args.quick else (100, 5, 100000)
+    print(status_line())
+    table1(n_states, reps)
+    table2(n_states, reps)
+    table3(samples)
 
 
 if __name__ == "__main__":
