@@ -130,17 +130,26 @@ def test_infeasible_states_and_fallbacks_agree(example, example_states, fallback
     the solve over and the backend concludes, as on the numpy path."""
     ctrl = example[0]
     n = ctrl.manifold.input_dim
-    statuses = set()
+    statuses: set[str] = set()
+    compiled: set[str] = set()
     for kind in ("clf_cbf_qp", "safety_filter"):
         fast, slow = _pair(
             ctrl, kind=kind, fallback=fallback, bounds=(np.full(n, -0.3), np.full(n, 0.3))
         )
+        fs = fast._fast
         for t, q, v in example_states:
             a, b = fast.step(t, q, 4.0 * v), slow.step(t, q, 4.0 * v)
             _same_step(a, b)
             statuses.add(a.status)
+            # where the compiled code concluded the step itself (the zero fallback's main line)
+            out, act = np.empty(fs.nout), np.empty(fs.l_qp, dtype=bool)
+            args = (fs._ii_check, fs._ff, fs._qb, fs._qc, fs._lb, fs._lc)
+            if FP.product_step(t, q, 4.0 * v, out, act, *args) == 0:
+                compiled.add(FP._QP_STATUS[int(out[FP.P_STATUS])])
     assert "infeasible_fallback" in statuses, statuses
     assert "optimal" in statuses, statuses
+    # the zero fallback is concluded compiled; least_violation is handed to the backend
+    assert ("infeasible_fallback" in compiled) == (fallback == "zero"), compiled
 
 
 def test_no_bounds_and_weights_agree(example, example_states):

@@ -74,7 +74,13 @@ HANDOFF = 4
     F_MP, F_RP, F_SPAR, F_CPAR, F_GP, F_SEPF, F_LO, F_HI, F_NEGH, F_HINV, F_AP, F_LX, F_GIVEN,
     F_DUMMY, F_X, F_LAM, F_RES, F_CLFDEG, I_CADDR,
 ) = range(44)  # fmt: skip
-I_HEADER = I_CADDR + 4
+I_CADDR_LP = I_CADDR + 4  # the LP's C call: [daqp_quadprog, &result, &problem, &settings]
+I_LP_A, I_LP_B, I_LP_F, I_MLP, I_LPICBF, I_LV, F_XL, F_LAML, F_RESL, F_REC = range(
+    I_CADDR_LP + 4, I_CADDR_LP + 14
+)
+I_HEADER = I_CADDR_LP + 14
+# ``ff[ii[F_REC]:]``: the recovery's tolerances (compiler/qp.py QPTolerances)
+REC_FEASIBLE, REC_LV_MARGIN, REC_ACTIVE = range(3)
 # leaf table (one row of LT_W per leaf)
 LT_MC, LT_PO, LT_IO, LT_FRAME, LT_R0, LT_NR, LT_OUT, LT_W = range(8)
 LX_W = 15
@@ -87,7 +93,8 @@ MP_W = 22
 # rows buffer ``out``: scalars, then the (n,) vectors, then the (l,) / (l, n) CBF blocks
 P_V, P_PSI, P_PSI1, P_C, P_DELTA, P_FEAS, P_STATUS, P_SAT, P_FLAG, P_ITERS, P_VEC = range(11)
 V_PSI0, V_UFF, V_EQ, V_EV, V_VREF, V_FB, V_U, V_COUNT = range(8)
-ST_OPTIMAL = 0
+ST_OPTIMAL, ST_INFEASIBLE = 0, 1
+_QP_STATUS = ("optimal", "infeasible_fallback")  # out[P_STATUS] of a QP step
 _STATUS = ("infeasible_fallback", "infeasible_fallback", "optimal", "saturated")  # closed form
 _F64 = np.dtype(np.float64)
 _new = object.__new__
@@ -361,7 +368,125 @@ def _closed_form(out, ii, ff, n, kind, c):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def product_step(t, q, v, out, active, ii, ff, qb, qc):  # type: ignore[no-untyped-def]
+def _c_solve(ii, ff, k, r, src, dst):  # type: ignore[no-untyped-def]
+    """Copy ``src`` into the solver's ``dst`` and call daqp_quadprog (addresses ``ii[k:k+4]``,
+    result struct at ``ff[ii[r]:]``); its exit flag and iterations."""
+    dst[:] = src  # the solver gets a copy: it cannot change what its answer is checked on
+    res = ff[ii[r] : ii[r] + 40].view(np.int32)
+    res[cdaqp.RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
+    cdaqp.ccall3(ii[k], ii[k + 1], ii[k + 2], ii[k + 3])
+    return res[cdaqp.RES_EXIT // 4], res[cdaqp.RES_ITER // 4]
+
+
+@njit(cache=True)
+def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no-untyped-def]
+    """``QPBackendBase._recover(INFEASIBLE)`` on its main line for n inputs (as
+    ``fused._infeasible`` for 3): the least-violation LP (its C solve, ``QPWorkspace.load_lp``),
+    ``check_lp``, ``t*`` at the box-clipped LP point, then the ``zero`` fallback (the default);
+    ``least_violation`` and anything off that line: HANDOFF."""
+    n, l, i_cbf, mb = ii[I_N], ii[I_LQP], ii[I_ICBF], ii[I_MB]
+    if l == 0:
+        return HANDOFF  # t* = 0: "feasible after all", the rare branch
+    if ii[I_LV] != 0:
+        # least_violation's answer is the QP on rows relaxed by t* + 1e-9 (1 + t*): a set that
+        # thin moves v by ~1e-8 relative under a rounding-level change of t* (measured), and
+        # t* here would be summed in another order than the backend's BLAS product: the
+        # backend concludes it, so both paths give the same answer to rounding
+        return HANDOFF
+    res_tol, kkt_tol = ap[K.AP_RES_TOL], ap[K.AP_KKT_TOL]
+    rec = ff[ii[F_REC] : ii[F_REC] + 3]
+    mlp, j0, nl = ii[I_MLP], ii[I_LPICBF], n + 1
+    lpA = _f64(lb, ii[I_LP_A], mlp * nl).reshape(mlp, nl)
+    lpb = _f64(lb, ii[I_LP_B], mlp)
+    lpf = _f64(lb, ii[I_LP_F], nl)
+    for i in range(l):
+        for k in range(n):
+            lpA[j0 + i, k] = A[i_cbf + i, k]
+        lpb[j0 + i] = b[i_cbf + i]
+    for r in range(mb):
+        lpb[r] = b[r]
+    flag, _ = _c_solve(ii, ff, I_CADDR_LP, F_RESL, lb, lc)
+    if flag != 1:
+        return HANDOFF
+    xl = ff[ii[F_XL] : ii[F_XL] + nl]
+    ml = ff[ii[F_LAML] : ii[F_LAML] + mlp]
+    # check_lp: residual and KKT relative to 1 + |t|
+    scale = 1.0 + abs(xl[n])
+    worst = -np.inf
+    gap = 0.0
+    dual = 0.0
+    g = np.empty(nl)
+    for k in range(nl):
+        g[k] = lpf[k]
+    for r in range(mlp):
+        w = 0.0
+        for k in range(nl):
+            w += lpA[r, k] * xl[k]
+        viol = w - lpb[r]
+        if viol > worst or viol != viol:
+            worst = viol
+        gap += ml[r] * viol
+        if -ml[r] > dual or ml[r] != ml[r]:
+            dual = -ml[r]
+        for k in range(nl):
+            g[k] += lpA[r, k] * ml[r]
+    stat = 0.0
+    for k in range(nl):
+        if abs(g[k]) > stat or g[k] != g[k]:
+            stat = abs(g[k])
+    residual = max(worst, 0.0) / scale
+    gap = abs(gap) / scale
+    if not np.isfinite(stat + gap + dual + residual):
+        return HANDOFF
+    if not (residual <= res_tol and max(stat, max(gap, dual)) <= kkt_tol):
+        return HANDOFF
+    # t* at the box-clipped LP point
+    vv = np.empty(n)
+    for k in range(n):
+        vv[k] = min(max(xl[k], -b[n + k]), b[k]) if mb else xl[k]
+    smin = np.inf
+    for i in range(l):
+        s = b[i_cbf + i]
+        for k in range(n):
+            s -= A[i_cbf + i, k] * vv[k]
+        if s < smin or s != s:
+            smin = s
+    t_star = max(0.0, -smin)
+    if not np.isfinite(t_star) or t_star > max(xl[n], 0.0) + 10 * res_tol * (1.0 + abs(xl[n])):
+        return HANDOFF
+    if t_star <= rec[REC_FEASIBLE]:
+        return HANDOFF  # the LP contradicts the solver's infeasibility claim: the rare branch
+    has_clf = ii[I_NV] > n
+    o_psi0, o_fb = P_VEC + V_PSI0 * n, P_VEC + V_FB * n
+    # zero: v = 0 clipped into the box, the best delta for it
+    for k in range(n):
+        vv[k] = min(max(0.0, -b[n + k]), b[k]) if mb else 0.0
+    delta = 0.0
+    if has_clf:
+        s = 0.0
+        for k in range(n):
+            s += out[o_psi0 + k] * vv[k]
+        delta = max(0.0, s + out[P_C])
+        if not np.isfinite(delta):
+            delta = 0.0
+    # general_result: the active set on the unrelaxed rows
+    for i in range(l):
+        s = b[i_cbf + i]
+        for k in range(n):
+            s -= A[i_cbf + i, k] * vv[k]
+        active[i] = abs(s) <= rec[REC_ACTIVE]
+    o_uff, o_u = P_VEC + V_UFF * n, P_VEC + V_U * n
+    for k in range(n):
+        out[o_fb + k] = vv[k]
+        out[o_u + k] = out[o_uff + k] + vv[k]
+    out[P_DELTA] = delta
+    out[P_FEAS] = 0.0
+    out[P_STATUS] = ST_INFEASIBLE
+    return K.OK
+
+
+@njit(cache=True)
+def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
     """One product QP step in one call: :func:`product_rows`, DAQP's C solve of a copy of the
     workspace buffer, the acceptance test. ``kernels.OK`` (a verified optimum in ``out``), a
     decline code of :func:`product_rows`, or :data:`HANDOFF` (``out[P_FLAG]``,
@@ -370,23 +495,23 @@ def product_step(t, q, v, out, active, ii, ff, qb, qc):  # type: ignore[no-untyp
     if code != K.OK:
         return code
     n, nv, M = ii[I_N], ii[I_NV], ii[I_M]
-    qc[:] = qb  # the solver gets a copy: it cannot change what its answer is checked on
-    res = ff[ii[F_RES] : ii[F_RES] + 40].view(np.int32)
-    res[cdaqp.RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
-    c0 = I_CADDR
-    cdaqp.ccall3(ii[c0], ii[c0 + 1], ii[c0 + 2], ii[c0 + 3])
-    flag, iters = res[cdaqp.RES_EXIT // 4], res[cdaqp.RES_ITER // 4]
-    out[P_FLAG] = flag
+    flag, iters = _c_solve(ii, ff, I_CADDR, F_RES, qb, qc)
+    out[P_FLAG] = flag  # what a HANDOFF hands over (later solves overwrite the result struct)
     out[P_ITERS] = iters
-    if flag != 1:
-        return HANDOFF
-    x = ff[ii[F_X] : ii[F_X] + nv]
-    lam = ff[ii[F_LAM] : ii[F_LAM] + M]
     P = _f64(qb, ii[I_QP_P], nv * nv).reshape(nv, nv)
     f = _f64(qb, ii[I_QP_F], nv)
     A = _f64(qb, ii[I_QP_A], M * nv).reshape(M, nv)
     b = _f64(qb, ii[I_QP_B], M)
     ap = ff[ii[F_AP] : ii[F_AP] + K.AP_SIZE]
+    if flag == -1:
+        code = _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap)
+        if code == HANDOFF:  # the first solve's answer, for backend.conclude
+            _c_solve(ii, ff, I_CADDR, F_RES, qb, qc)
+        return code
+    if flag != 1:
+        return HANDOFF
+    x = ff[ii[F_X] : ii[F_X] + nv]
+    lam = ff[ii[F_LAM] : ii[F_LAM] + M]
     if not K.accept_kernel(x, lam, P, A, b, f, ap, active):
         return HANDOFF
     o_uff, o_fb, o_u = P_VEC + V_UFF * n, P_VEC + V_FB * n, P_VEC + V_U * n
@@ -661,7 +786,15 @@ class ProductStep:
         nv = ws.n if ws is not None else n
         M = ws.M if ws is not None else 0
         ap = np.zeros(K.AP_SIZE)
+        mlp = int(ws.lp_A.shape[0]) if ws is not None else 1
+        rec = np.zeros(3)
         if ws is not None:
+            qt = ws.qtol
+            rec[REC_FEASIBLE], rec[REC_LV_MARGIN], rec[REC_ACTIVE] = (
+                qt.feasible,
+                qt.lv_margin,
+                qt.active,
+            )
             ap[K.AP_SF] = float(ws.sf)
             ap[K.AP_LAM_MAX] = ws.lam_max
             ap[K.AP_I_CBF] = ws.i_cbf
@@ -677,6 +810,7 @@ class ProductStep:
             "lx": np.zeros((L, LX_W)), "given": np.zeros(15), "dummy": np.zeros(1),
             "x": np.zeros(nv), "lam": np.zeros(max(M, 1)), "res": np.zeros(40),
             "clfdeg": np.array([DEFAULT.clf_degenerate]), "scr": np.zeros(sum(scr_sizes)),
+            "xl": np.zeros(n + 1), "laml": np.zeros(mlp), "resl": np.zeros(40), "rec": rec,
         }  # fmt: skip
         ff, fo = _pack(fblocks, np.float64)
         o = fo["scr"]
@@ -700,7 +834,8 @@ class ProductStep:
             (F_MP, "mp"), (F_RP, "rp"), (F_SPAR, "spar"), (F_CPAR, "cpar"), (F_GP, "gp"),
             (F_SEPF, "sep"), (F_LO, "lo"), (F_HI, "hi"), (F_NEGH, "negH"), (F_HINV, "Hinv"),
             (F_AP, "ap"), (F_LX, "lx"), (F_GIVEN, "given"), (F_DUMMY, "dummy"), (F_X, "x"),
-            (F_LAM, "lam"), (F_RES, "res"), (F_CLFDEG, "clfdeg"),
+            (F_LAM, "lam"), (F_RES, "res"), (F_CLFDEG, "clfdeg"), (F_XL, "xl"),
+            (F_LAML, "laml"), (F_RESL, "resl"), (F_REC, "rec"),
         ):  # fmt: skip
             ii[i] = fo[name]
         self._ff = ff
@@ -712,19 +847,26 @@ class ProductStep:
         self.no_active = np.zeros(l, dtype=bool)
         self._qb: np.ndarray = np.zeros(8, dtype=np.uint8)
         self._qc: np.ndarray = self._qb
+        self._lb: np.ndarray = self._qb
+        self._lc: np.ndarray = self._qb
         if ws is not None:
             self.backend = backend
             self.ws = ws
             self.l_qp = int(ws.l)
             self.has_clf = bool(ws.has_clf)
             ii[I_MB], ii[I_ICBF], ii[I_LQP] = ws.mb, ws.i_cbf, ws.l
-            (qb, qc, q_args), _ = ws.solver_buffers()
-            for i, a in ((I_QP_P, ws.P), (I_QP_F, ws.f), (I_QP_A, ws.A), (I_QP_B, ws.b)):
-                off = a.ctypes.data - qb.ctypes.data
-                if not (0 <= off and off + a.nbytes <= qb.nbytes and a.flags.c_contiguous):
+            (qb, qc, q_args), (lb, lc, l_args) = ws.solver_buffers()
+            for i, buf, a in (
+                (I_QP_P, qb, ws.P), (I_QP_F, qb, ws.f), (I_QP_A, qb, ws.A), (I_QP_B, qb, ws.b),
+                (I_LP_A, lb, ws.lp_A), (I_LP_B, lb, ws.lp_b), (I_LP_F, lb, ws.lp_f),
+            ):  # fmt: skip
+                off = a.ctypes.data - buf.ctypes.data
+                if not (0 <= off and off + a.nbytes <= buf.nbytes and a.flags.c_contiguous):
                     raise RuntimeError("the QP workspace layout is not the one packed here")
                 ii[i] = off
-            self._qb, self._qc = qb, qc
+            ii[I_MLP], ii[I_LPICBF] = mlp, ws.lp_i_cbf
+            ii[I_LV] = ctrl.fallback == "least_violation"
+            self._qb, self._qc, self._lb, self._lc = qb, qc, lb, lc
             fns = cdaqp.state()[0] if _C_PATH[0] else None
             if fns is not None:
                 settings = cdaqp.make_settings(fns, backend.primal_tol, backend.iter_limit)
@@ -733,6 +875,11 @@ class ProductStep:
                     fns["daqp_quadprog"], settings, q_args, self._x, self._lam, res
                 )
                 ii[I_CADDR : I_CADDR + 4] = self._cq.addr
+                xl = ff[fo["xl"] : fo["xl"] + n + 1]
+                laml = ff[fo["laml"] : fo["laml"] + mlp]
+                resl = ff[fo["resl"] : fo["resl"] + 40].view(np.int64)
+                self._cl = cdaqp.CSolver(fns["daqp_quadprog"], settings, l_args, xl, laml, resl)
+                ii[I_CADDR_LP : I_CADDR_LP + 4] = self._cl.addr
                 self.c_path = True
         self._ii_nocheck = ii
         ipl_view = ii[io["ipl"] : io["ipl"] + L * K.IP_SIZE].reshape(L, K.IP_SIZE)
@@ -830,10 +977,13 @@ class ProductStep:
             ws.any_dropped = False
         active = np.empty(self.l_qp, dtype=bool)
         if self.c_path and backend.solves_through_daqp():
-            code = product_step(t, q, v, out, active, ii, self._ff, self._qb, self._qc)
+            code = product_step(
+                t, q, v, out, active, ii, self._ff, self._qb, self._qc, self._lb, self._lc
+            )
             if code == K.OK:
                 return (
-                    self._rows(out), out[self._sl[V_FB]], float(out[P_DELTA]), "optimal", True,
+                    self._rows(out), out[self._sl[V_FB]], float(out[P_DELTA]),
+                    _QP_STATUS[int(out[P_STATUS])], bool(out[P_FEAS] != 0.0),
                     active if self.l_qp else self.no_active,
                 )  # fmt: skip
             if code != HANDOFF:
