@@ -13,11 +13,14 @@ rows, input box): on states of its own closed loop, interleaved state by state i
 * ``bare``: one ``daqp.solve`` of the canonical arrays that very step built (the baseline);
 * ``numpy``: the same controller with ``compiled=False`` (the numpy path, the oracle);
 
-medians and p90 in microseconds, and the ratios (the issue's target: step <= 3x bare).
+medians and p90 in microseconds, and the ratios (the issue's target: step <= 3x bare), also
+per status of the step: an infeasible step solves the least-violation LP too (two solves where
+the bare call does one).
 
 Table 2: teams of k = 2, 4, 8, 16, 32 point masses (``product_examples.team_swap``, all pairs:
 n = 3k, l = k(k-1)/2), the same three timings, and the growth exponent of each cost against l
-(least squares on log-log).
+(least squares on log-log); ``optimal%`` is the share of optimal steps, ``opt s/b`` the ratio
+on those alone.
 
 Table 3: ``verify`` throughput on ``specs/products/se3_docking.yaml`` (SE3, a 12-dimensional
 TM): :func:`geocbf_spec.verify.product.verify_product_spec` (sampling on the product, the exact
@@ -70,7 +73,8 @@ def timings(ctrl: Any, states: list, reps: int) -> dict[str, list[float]]:
                 ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense, primal_tol=tol, iter_limit=limit
             )
             t2 = perf()
-            out.setdefault(r.status, []).append(t1 - t0)
+            out.setdefault(r.status, []).append(t1 - t0)  # the step's cost by its status
+            out.setdefault("bare " + r.status, []).append(t2 - t1)
             slow.step(t, q, v)
             t3 = perf()
             out["step"].append(t1 - t0)
@@ -101,12 +105,15 @@ def table1(n_states: int, reps: int) -> None:
     print(
         f"  step/bare {s / b:.2f} (target <= 3)   numpy/bare {n / b:.1f}   numpy/step {n / s:.1f}"
     )
+    for k in sorted(x for x in tm if x not in ("step", "bare", "numpy") and " " not in x):
+        ratio = med(tm[k]) / med(tm["bare " + k])
+        print(f"  {k}: {len(tm[k])} steps, median {med(tm[k]):.1f} us, step/bare {ratio:.2f}")
 
 
 def table2(n_states: int, reps: int) -> None:
     print("\nteams of k point masses, a separation for every pair (medians, us)")
     print(f"{'k':>3} {'n':>3} {'l':>4} {'step':>9} {'bare':>9} {'numpy':>10} {'step/bare':>9} "
-          f"{'numpy/bare':>10} {'optimal%':>8}")  # fmt: skip
+          f"{'numpy/bare':>10} {'optimal%':>8} {'opt s/b':>9}")  # fmt: skip
     ls, rows = [], []
     for k in (2, 4, 8, 16, 32):
         ctrl, q0, v0, _, _ = team_swap(k, radius=0.5 * k)
@@ -118,8 +125,9 @@ def table2(n_states: int, reps: int) -> None:
         ls.append(l)
         rows.append((s, b, n))
         share = len(tm.get("optimal", [])) / len(tm["step"])
+        opt = med(tm["optimal"]) / med(tm["bare optimal"]) if "optimal" in tm else float("nan")
         print(f"{k:>3} {3 * k:>3} {l:>4} {s:>9.1f} {b:>9.1f} {n:>10.1f} {s / b:>9.2f} "
-              f"{n / b:>10.1f} {100 * share:>8.0f}")  # fmt: skip
+              f"{n / b:>10.1f} {100 * share:>8.0f} {opt:>9.2f}")  # fmt: skip
     x = np.log(ls)
     for j, name in enumerate(("compiled step", "bare daqp.solve", "numpy step")):
         slope = np.polyfit(x, np.log([r[j] for r in rows]), 1)[0]

@@ -371,7 +371,10 @@ def _closed_form(out, ii, ff, n, kind, c):  # type: ignore[no-untyped-def]
 def _c_solve(ii, ff, k, r, src, dst):  # type: ignore[no-untyped-def]
     """Copy ``src`` into the solver's ``dst`` and call daqp_quadprog (addresses ``ii[k:k+4]``,
     result struct at ``ff[ii[r]:]``); its exit flag and iterations."""
-    dst[:] = src  # the solver gets a copy: it cannot change what its answer is checked on
+    # the solver gets a copy: it cannot change what its answer is checked on (an explicit loop:
+    # numba's byte-slice assignment is ~10x slower on the 0.6 MB buffer of a 32-body team)
+    for i in range(src.size):
+        dst[i] = src[i]
     res = ff[ii[r] : ii[r] + 40].view(np.int32)
     res[cdaqp.RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
     cdaqp.ccall3(ii[k], ii[k + 1], ii[k + 2], ii[k + 3])
