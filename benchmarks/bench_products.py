@@ -31,7 +31,6 @@ of the safe set checked per second.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 from pathlib import Path
 from typing import Any
@@ -56,38 +55,44 @@ def closed_loop_states(ctrl: Any, q0: Any, v0: Any, n: int) -> list[tuple[float,
     return [(float(res.t[i]), res.q[i], res.v[i]) for i in idx]
 
 
-def timings(ctrl: Any, states: list, reps: int) -> dict[str, list[float]]:
-    """Interleaved: compiled step, bare daqp.solve of the QP it built, numpy step."""
+def timings(ctrl: Any, states: list, reps: int) -> dict[str, Any]:
+    """Interleaved, state by state: the compiled step, a bare daqp.solve of the QP it built, the
+    numpy step. Each state's figure is its fastest of ``reps`` (on a loaded machine a step of a
+    millisecond is often preempted for ~10 ms: the minimum over repetitions drops those)."""
     slow = ctrl.replace(compiled=False)
     backend = ctrl.qp_backend
     ws = backend.ws
     tol, limit = backend.primal_tol, backend.iter_limit  # the backend's own daqp settings
-    out: dict[str, list[float]] = {"step": [], "bare": [], "numpy": []}
+    raw = np.zeros((3, reps, len(states)))
+    status = [""] * len(states)
     perf = time.perf_counter
-    for _ in range(reps):
-        for t, q, v in states:
+    for r in range(reps):
+        for i, (t, q, v) in enumerate(states):
             t0 = perf()
-            r = ctrl.step(t, q, v)
+            res = ctrl.step(t, q, v)
             t1 = perf()
             daqp.solve(
                 ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense, primal_tol=tol, iter_limit=limit
             )
             t2 = perf()
-            out.setdefault(r.status, []).append(t1 - t0)  # the step's cost by its status
-            out.setdefault("bare " + r.status, []).append(t2 - t1)
             slow.step(t, q, v)
             t3 = perf()
-            out["step"].append(t1 - t0)
-            out["bare"].append(t2 - t1)
-            out["numpy"].append(t3 - t2)
+            raw[:, r, i] = (t1 - t0, t2 - t1, t3 - t2)
+            status[i] = res.status
+    best = raw.min(axis=1)
+    out: dict[str, Any] = {"step": best[0], "bare": best[1], "numpy": best[2]}
+    for st in sorted(set(status)):  # the step's cost by its status
+        sel = np.array([x == st for x in status])
+        out[st] = best[0][sel]
+        out["bare " + st] = best[1][sel]
     return out
 
 
-def med(x: list[float]) -> float:
-    return statistics.median(x) * 1e6
+def med(x: Any) -> float:
+    return float(np.median(x)) * 1e6
 
 
-def p90(x: list[float]) -> float:
+def p90(x: Any) -> float:
     return float(np.percentile(x, 90)) * 1e6
 
 
@@ -97,7 +102,8 @@ def table1(n_states: int, reps: int) -> None:
     assert ctrl.fast_reason is None, ctrl.fast_reason
     tm = timings(ctrl, closed_loop_states(ctrl, q0, v0, n_states), reps)
     print(f"team_swap_8 (n = {ctrl.manifold.input_dim}, l = {ctrl.constraints.size}), "
-          f"{len(tm['step'])} steps of each, interleaved")  # fmt: skip
+          f"{len(tm['step'])} states, the fastest of {reps} steps of each, "
+          "interleaved")  # fmt: skip
     print(f"  {'':8} {'median us':>10} {'p90 us':>9}")
     for k in ("step", "bare", "numpy"):
         print(f"  {k:8} {med(tm[k]):>10.1f} {p90(tm[k]):>9.1f}")
@@ -118,8 +124,7 @@ def table2(n_states: int, reps: int) -> None:
     for k in (2, 4, 8, 16, 32):
         ctrl, q0, v0, _, _ = team_swap(k, radius=0.5 * k)
         assert ctrl.fast_reason is None, ctrl.fast_reason
-        r = reps if k <= 8 else 1
-        tm = timings(ctrl, closed_loop_states(ctrl, q0, v0, n_states), r)
+        tm = timings(ctrl, closed_loop_states(ctrl, q0, v0, n_states), reps)
         s, b, n = med(tm["step"]), med(tm["bare"]), med(tm["numpy"])
         l = ctrl.constraints.size
         ls.append(l)
