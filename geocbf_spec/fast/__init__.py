@@ -560,8 +560,8 @@ class FastStep:
 def manifold_support(man: Manifold) -> str | None:
     """Why the compiled step has no kernel for the manifold ``man`` (None: it has one).
 
-    The kernels cover R3, S2 and SO3 (exact types); a product or SE3 (issue 14) and any other
-    manifold run on the reference numpy path."""
+    The kernels cover R3, S2 and SO3 (exact types), and products of them (SE3 included) through
+    :mod:`.product`; any other manifold runs on the reference numpy path."""
     if _manifold_params(man) is not None:
         return None
     if isinstance(man, ProductManifold):  # issue 14: products have their own step (product.py)
@@ -680,8 +680,9 @@ def kernels_cached() -> bool:
 def make_fast_step(ctrl: Any) -> FastStep | None:
     """The compiled step for a :class:`geocbf_spec.Controller`, or None where it does not apply.
 
-    It applies to the three built-in manifolds with the closed-form laws (no QP backend) or the
-    QP kinds on the DAQP backend; other controllers keep the reference path.
+    It applies to the three built-in manifolds and their products (:mod:`.product`) with the
+    closed-form laws (no QP backend) or the QP kinds on the DAQP backend; other controllers
+    keep the reference path.
     """
     backend = ctrl.qp_backend
     if not K.AVAILABLE or ctrl.kind not in _KINDS:
