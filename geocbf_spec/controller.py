@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import numbers
 import time
-from dataclasses import dataclass, field
+from dataclasses import FrozenInstanceError
 from typing import Any, cast
 
 import numpy as np
@@ -19,6 +19,10 @@ from .compiler import QPData, QPStructure, make_backend
 from .compiler.qp import Fallback, Kind
 from .errors import StateError, UsageError
 from .fast import StepOutput, fast_support, make_fast_step, manifold_support
+from .fast.kernels import OUT_DELTA as _OUT_DELTA
+from .fast.kernels import OUT_FB as _OUT_FB
+from .fast.kernels import OUT_FEASIBLE as _OUT_FEASIBLE
+from .fast.kernels import OUT_U as _OUT_U
 from .fast.kernels import out_size
 from .manifolds import Manifold, dot, matvec
 from .manifolds.registry import entry as manifold_entry
@@ -56,6 +60,10 @@ _QP_KINDS: tuple[Kind, ...] = ("clf_qp", "clf_cbf_qp", "safety_filter")  # narro
 _ndarray = np.ndarray
 _F64 = np.dtype(np.float64)
 _BOOL = np.bool_
+_clock = time.perf_counter
+_empty = np.empty
+_OK_INFEASIBLE = 6  # fast.fused.OK_INFEASIBLE / HANDOFF: codes of FastStep.c_step
+_HANDOFF = 4
 
 
 def _holds_bool(x: list | tuple) -> bool:
@@ -149,7 +157,13 @@ def as_time(t: Any, who: str = "step") -> float:
     return tf
 
 
-@dataclass(frozen=True)
+_FIELDS = ("u", "v", "delta", "status", "active", "solve_time", "feasible", "rows")
+
+
+def _frozen(self: StepResult, value: Any = None) -> None:
+    raise FrozenInstanceError("cannot assign to a field of a StepResult (it is immutable)")
+
+
 class StepResult:
     """One control step.
 
@@ -173,16 +187,125 @@ class StepResult:
         Whether the hard rows (CBF, and the hard CLF of clf_min_norm) were satisfiable.
     rows : Rows
         The rows the step used.
+
+    Notes
+    -----
+    Immutable: assigning or deleting a field raises ``dataclasses.FrozenInstanceError`` (an
+    AttributeError), and there is no room for other attributes (``__slots__``). Equality,
+    hashing and ``repr`` are a frozen dataclass's (``repr`` leaves out ``rows``); pickling and
+    copying give an equal result. A step concluded in the compiled code holds one fresh buffer:
+    ``u``, ``v`` and the arrays of ``rows`` are views of it, built on first read (so a step
+    costs less than a bare solver call), and each result has its own.
     """
 
-    u: np.ndarray
-    v: np.ndarray
-    delta: float
-    status: str
-    active: np.ndarray
-    solve_time: float
-    feasible: bool
-    rows: Rows = field(repr=False)
+    __slots__ = ("_active", "_delta", "_fast", "_feasible", "_out", "_rows", "_solve_time",
+                 "_status", "_u", "_v")  # fmt: skip
+    __match_args__ = ("u", "v", "delta", "status", "active", "solve_time", "feasible", "rows")
+    _u: np.ndarray | None
+    _v: np.ndarray | None
+    _delta: float | None
+    _status: str
+    _active: np.ndarray | None
+    _solve_time: float
+    _feasible: bool | None
+    _rows: Rows | None
+    _out: Any
+    _fast: Any
+
+    def __init__(
+        self,
+        u: np.ndarray,
+        v: np.ndarray,
+        delta: float,
+        status: str,
+        active: np.ndarray,
+        solve_time: float,
+        feasible: bool,
+        rows: Rows,
+    ) -> None:
+        self._u, self._v, self._delta, self._status = u, v, delta, status
+        self._active, self._solve_time, self._feasible, self._rows = (
+            active,
+            solve_time,
+            feasible,
+            rows,
+        )
+        self._out = self._fast = None
+
+    # fields: read-only properties (assigning one raises FrozenInstanceError); a compiled
+    # step's fields are built from its buffer on first read (None until then)
+    def _get_u(self) -> np.ndarray:
+        u = self._u
+        if u is None:
+            u = self._u = self._out[_OUT_U : _OUT_U + 3]
+        return u
+
+    def _get_v(self) -> np.ndarray:
+        v = self._v
+        if v is None:
+            v = self._v = self._out[_OUT_FB : _OUT_FB + 3]
+        return v
+
+    def _get_delta(self) -> float:
+        d = self._delta
+        if d is None:
+            d = self._delta = float(self._out[_OUT_DELTA])
+        return d
+
+    def _get_status(self) -> str:
+        return self._status
+
+    def _get_active(self) -> np.ndarray:
+        a = self._active
+        if a is None:
+            o = self._fast.nout
+            a = self._active = self._out[o : o + self._fast.l] != 0.0
+        return a
+
+    def _get_solve_time(self) -> float:
+        return self._solve_time
+
+    def _get_feasible(self) -> bool:
+        f = self._feasible
+        if f is None:
+            f = self._feasible = bool(self._out[_OUT_FEASIBLE] != 0.0)
+        return f
+
+    def _get_rows(self) -> Rows:
+        r = self._rows
+        if r is None:
+            r = self._rows = self._fast.rows_of(self._out)
+        return r
+
+    u = property(_get_u, _frozen, _frozen, "(n,) total input ``u_ff + v``.")
+    v = property(_get_v, _frozen, _frozen, "(n,) feedback part.")
+    delta = property(_get_delta, _frozen, _frozen, "CLF relaxation (0 where there is none).")
+    status = property(_get_status, _frozen, _frozen, "``optimal`` or a flagged fallback.")
+    active = property(_get_active, _frozen, _frozen, "(l,) bool, CBF rows active.")
+    solve_time = property(_get_solve_time, _frozen, _frozen, "Wall time of the step, s.")
+    feasible = property(_get_feasible, _frozen, _frozen, "Whether the hard rows were feasible.")
+    rows = property(_get_rows, _frozen, _frozen, "The rows the step used.")
+
+    def _fields(self) -> tuple[Any, ...]:
+        return tuple(getattr(self, f) for f in _FIELDS)
+
+    def __repr__(self) -> str:
+        return (
+            f"StepResult(u={self.u!r}, v={self.v!r}, delta={self.delta!r}, "
+            f"status={self.status!r}, active={self.active!r}, solve_time={self.solve_time!r}, "
+            f"feasible={self.feasible!r})"
+        )
+
+    def __eq__(self, other: object) -> bool:
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        return self._fields() == cast("StepResult", other)._fields()
+
+    def __hash__(self) -> int:
+        return hash(self._fields())
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return (StepResult, self._fields())
 
 
 def validate_states(
@@ -320,7 +443,10 @@ class Controller:
             )
             self._qp = make_backend(backend, structure)
         self.compiled = bool(compiled)
-        self._fast = make_fast_step(self) if self.compiled else None
+        self._fast = fast = make_fast_step(self) if self.compiled else None
+        # the one-call step of the C path (FastStep.c_step) and its buffer size, None elsewhere
+        self._lean = fast.c_step if fast is not None and fast.c_path else None
+        self._n_res = fast.n_res if fast is not None and fast.c_path else 0
         self._no_active = np.zeros(constraints.size, dtype=bool)
         self._u_shape = (manifold.input_dim,)
         # Memo of the last reference samples: RK4 evaluates stages 2 and 3 at the same time, and
@@ -486,16 +612,38 @@ class Controller:
         state itself is validated every step). The batch of many states is
         :func:`geocbf_spec.batch.step_batch` (same law pieces, same statuses).
         """
-        t0 = time.perf_counter()
+        t0 = _clock()
         # Inputs a user naturally passes (lists, tuples, float32 or int arrays) are converted
         # here, once, and stay on the compiled path; anything that is not real numbers is a
         # StateError naming t, q or v (whatever ``check`` says: it only skips the manifold test)
         if type(t) is not float or t - t != 0.0:
             t = as_time(t)
-        if type(q) is not _ndarray or q.dtype != _F64:
+        if type(q) is not _ndarray or (q.dtype is not _F64 and q.dtype != _F64):
             q = as_real_array(q, "q")
-        if type(v) is not _ndarray or v.dtype != _F64:
+        if type(v) is not _ndarray or (v.dtype is not _F64 and v.dtype != _F64):
             v = as_real_array(v, "v")
+        lean = self._lean
+        if lean is not None:
+            # the C path in one compiled call (FastStep.c_step) into one fresh buffer, which
+            # the result's fields are views of, built on first read
+            out = _empty(self._n_res)
+            code = lean(t, q, v, out, check)
+            if code == 0 or code == _OK_INFEASIBLE:
+                step = _new(StepResult)
+                step._out = out
+                step._fast = self._fast
+                step._status = "optimal" if code == 0 else "infeasible_fallback"
+                step._solve_time = _clock() - t0
+                step._u = step._v = step._delta = step._active = step._feasible = None
+                step._rows = None
+                return step
+            if code == _HANDOFF:  # solved, concluded by the backend
+                fs = cast("Any", self._fast)  # the FastStep of ``lean``
+                rows, fb, delta, status, feasible, active = fs.handed_over(out, t0)
+                return StepResult(
+                    rows.u_ff + fb, fb, delta, status, active, _clock() - t0, feasible, rows
+                )
+            # declined before solving, or the C path is not available: the general path
         fast = self._fast
         if fast is not None:
             # compiled rows + QP; None: it declined before solving (input of the wrong shape,
@@ -503,18 +651,10 @@ class Controller:
             r = fast.run(t, q, v, check, t0)
             if r is not None:
                 rows, fb, delta, status, feasible, active = r
-                # StepResult is frozen; filling its dict directly is ~1 us cheaper than __init__
-                step = _new(StepResult)
-                rec = step.__dict__
-                rec["u"] = rows.u_ff + fb
-                rec["v"] = fb
-                rec["delta"] = delta
-                rec["status"] = status
-                rec["active"] = active
-                rec["feasible"] = feasible
-                rec["rows"] = rows
-                rec["solve_time"] = time.perf_counter() - t0
-                return step
+                return StepResult(
+                    rows.u_ff + fb, fb, delta, status, active, time.perf_counter() - t0,
+                    feasible, rows,
+                )  # fmt: skip
         if check:
             q, v = self.check_state(q, v)
         rows = evaluate_rows(

@@ -16,11 +16,12 @@ import pytest
 from cases import BALL_SPECS
 
 import geocbf_spec as gc
+import geocbf_spec.controller as controller_module
 import geocbf_spec.fast as fast_mod
 from geocbf_spec.build import initial_state
 from geocbf_spec.errors import StateError
+from geocbf_spec.fast import fused, simloop
 from geocbf_spec.fast import kernels as K
-from geocbf_spec.fast import simloop
 from geocbf_spec.manifolds import R3, S2, SO3
 from geocbf_spec.reference import ReferenceTrajectory, make_reference
 from geocbf_spec.rows import Rows
@@ -314,9 +315,12 @@ def test_rows_built_by_the_fast_path_are_complete_rows(base):
     r = fast.step(0.0, np.asarray(q0, float), np.asarray(v0, float))
     assert r.status == "optimal"
     assert set(vars(r.rows)) == {f for f in ROW_FIELDS} == set(Rows.__dataclass_fields__)
-    assert set(vars(r)) == set(type(r).__dataclass_fields__)
+    assert r.__match_args__ == ("u", "v", "delta", "status", "active", "solve_time",
+                                "feasible", "rows")  # fmt: skip
     with pytest.raises(AttributeError):
         r.rows.V = 0.0  # still frozen
+    with pytest.raises(AttributeError):
+        r.u = r.u  # so is the result
     # a step's arrays are its own: the next step does not overwrite them
     u, g = r.u.copy(), r.rows.g.copy()
     fast.step(0.5, np.asarray(q0, float), -np.asarray(v0, float))
@@ -354,13 +358,18 @@ def test_only_supported_controllers_compile():
 
 
 @pytest.mark.parametrize("kind", gc.CONTROLLER_KINDS)
-def test_clean_closed_loops_never_leave_the_compiled_path(base, kind):
+def test_clean_closed_loops_never_leave_the_compiled_path(base, kind, monkeypatch):
     """On a closed loop every step is served compiled, but at points of D (there the reference
     path drops the degenerate row). The buffer is poisoned with NaN: nothing the kernel does not
     write may send a step to the slow path."""
     ctrl = base.replace(kind=kind)
     fs = ctrl._fast
-    fs._alloc = lambda n: np.full(n, np.nan)
+
+    def poison(n):
+        return np.full(n, np.nan)
+
+    fs._alloc = poison  # the general compiled path's buffer
+    monkeypatch.setattr(controller_module, "_empty", poison)  # the C path's (ctrl._lean)
     served, declined = [0], []
     real = fs.run
 
@@ -373,6 +382,17 @@ def test_clean_closed_loops_never_leave_the_compiled_path(base, kind):
         return r
 
     fs.run = counting
+    lean = ctrl._lean  # the QP kinds on the C path: one compiled call (FastStep.c_step)
+    assert (lean is None) == (kind in ("geometric_pd", "clf_min_norm"))
+    if lean is not None:
+
+        def counting_lean(t, q, v, out, check):
+            code = lean(t, q, v, out, check)
+            if code in (K.OK, fused.OK_INFEASIBLE, fused.HANDOFF):  # concluded
+                served[0] += 1
+            return code  # any other: the general path (``fs.run``) counts it
+
+        object.__setattr__(ctrl, "_lean", counting_lean)  # white box: Controller is frozen
     q0, v0 = initial_state(base.spec)
     simloop.ENABLED[0] = False  # the Python loop: every stage through ``step`` (the compiled
     try:  # loop's hand-backs: tests/test_sim_loop.py)

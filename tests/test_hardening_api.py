@@ -112,15 +112,15 @@ def test_natural_inputs_stay_on_the_compiled_path(base: str, form: str) -> None:
     calls = {"n": 0, "ok": 0}
 
     def counting(*args: Any) -> Any:
+        code = real(*args)  # a TypeError (a layout the C entry does not take) ran nothing
         calls["n"] += 1
-        code = real(*args)
         calls["ok"] += code == K.OK
         return code
 
     fs._kernel = counting  # the FastStep is internal (not frozen); the Controller is
-    if fs.c_path:  # issue 17: QP kinds run rows + C solve in the one fused kernel
-        real = fs._qp_kernel
-        fs._qp_kernel = counting
+    if fs.c_path:  # issue 17: QP kinds run rows + C solve in one compiled call
+        real = fs._step_entry
+        fs._step_entry = counting
     for t, q, v in states(ctrl):
         qq, vv = FORMS[form](q), FORMS[form](v)
         # the same numbers as float64 arrays (float32 rounds the state: compare like with like)

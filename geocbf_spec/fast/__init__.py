@@ -17,8 +17,10 @@ import os
 import time
 from typing import Any
 
+import daqp as _daqp
 import numpy as np
 
+from ..compiler import daqp_backend as _db
 from ..compiler.daqp_backend import DaqpBackend
 from ..compiler.qp import OPTIMAL, QPData, QPResult
 from ..manifolds import R3, S2, SO3, Manifold
@@ -48,6 +50,42 @@ _STATUS = ("infeasible_fallback", "infeasible_fallback", "optimal", "saturated")
 _QP_STATUS = ("optimal", "infeasible_fallback")  # fused.ST_* (QP steps concluded compiled)
 _F64 = np.dtype(np.float64)
 _new = object.__new__
+_empty = np.empty
+_clock = time.perf_counter
+# DaqpBackend.solves_through_daqp's predicate, with the same tables (the shipped daqp.solve and
+# hooks) and cheaper lookups: a class attribute through the type's cache instead of a
+# mappingproxy ``get`` (the MRO is DaqpBackend, QPBackendBase: the same answer). A step asks it
+# every time, so it costs ~0.2 us instead of ~0.4 us; tests/test_fast_cdaqp.py checks the two
+# agree under every replacement the backend's predicate names.
+_SHIPPED_SOLVE = _db._SHIPPED_SOLVE
+_HOOK = {name: fn for _, name, fn in _db._SHIPPED_HOOKS}
+_HOOK_NAMES = ("_call", "_solve_qp", "_solve_lp", "solve_loaded")
+FAST_SHIPPED_CHECK = set(_HOOK) == set(_HOOK_NAMES) and DaqpBackend.__mro__[1:] == (
+    _db.QPBackendBase,
+    object,
+)
+"""Whether :func:`shipped_solver` runs its own lookups (else it asks the backend): the backend
+names exactly the hooks it checks, and the class hierarchy is the one it was written for."""
+_H_CALL, _H_QP, _H_LP, _H_LOADED = (_HOOK.get(name) for name in _HOOK_NAMES)
+
+
+def shipped_solver(backend: DaqpBackend) -> bool:
+    """``backend.solves_through_daqp()`` (no replaced ``daqp.solve`` or solver hook, on the
+    instance or the classes), in ~0.2 us: whether the C call may stand in for its solves."""
+    if not FAST_SHIPPED_CHECK:
+        return backend.solves_through_daqp()
+    d = backend.__dict__
+    return (
+        _daqp.solve is _SHIPPED_SOLVE
+        and "_call" not in d
+        and "_solve_qp" not in d
+        and "_solve_lp" not in d
+        and "solve_loaded" not in d
+        and DaqpBackend._call is _H_CALL
+        and DaqpBackend._solve_qp is _H_QP
+        and DaqpBackend._solve_lp is _H_LP
+        and DaqpBackend.solve_loaded is _H_LOADED
+    )
 
 
 def _manifold_params(man: Manifold) -> tuple[int, np.ndarray] | None:
@@ -293,6 +331,16 @@ class FastStep:
         ib[F.I_NMP], ib[F.I_NRP] = self.mp.size, self.rp.size
         ib[F.I_CQ : F.I_CQ + 4] = self._cq.addr
         ib[F.I_CL : F.I_CL + 4] = self._cl.addr
+        # the entry points rebuild fb and the workspace buffers from these (this object keeps
+        # them alive: self._fb, self._bufs)
+        for k, a in enumerate((fb, qb, qc, lb, lc)):
+            if not (a.flags.carray and a.dtype in (np.float64, np.uint8)):
+                return  # not the layout the entry points were written for: today's path
+            ib[F.I_ADDR + k] = a.ctypes.data
+            ib[F.I_ADDR + 5 + k] = a.size
+        ps = self.point_shape
+        ib[F.I_QNDIM], ib[F.I_Q0], ib[F.I_Q1] = len(ps), ps[0], ps[-1]
+        ib[F.I_NOUT] = self.nout
         self._ib_nocheck = ib
         self._ib_check = ib.copy()
         self._ib_check[K.IP_CHECK] = 1
@@ -300,6 +348,10 @@ class FastStep:
         self._bufs = (qb, qc, lb, lc)
         self._qp_kernel = F.qp_step
         self._handoff = F.HANDOFF
+        self._step_entry = F.step_entry
+        self._into_entry = F.into_entry
+        self._ok_infeasible = F.OK_INFEASIBLE
+        self.n_res = self.nout + self.l  # rows buffer, then the active set (0.0 / 1.0)
         self.c_path = True
 
     def sim_loop(self) -> Any:
@@ -377,11 +429,7 @@ class FastStep:
         if q.ndim == 2:
             q = q.reshape(9)
         if self.given:
-            ref = self.reference(t)
-            s = self.sample
-            s[: ref.p.size] = ref.p.ravel()
-            s[9:12] = ref.xi
-            s[12:15] = ref.a
+            self._sample_given(t)
         return q, v
 
     def run(self, t: float, q: Any, v: Any, check: bool, t0: float) -> tuple[Any, ...] | None:
@@ -456,11 +504,74 @@ class FastStep:
             )
         if code != self._handoff:
             return None  # declined before solving: the reference path decides
+        return self._handed_over(out, t0)
+
+    def c_step(self, t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray, check: bool) -> int:
+        """:meth:`Controller.step <geocbf_spec.controller.Controller.step>` on the C path: one
+        compiled call of five arguments (:func:`.fused.step_entry`) into ``out`` (``n_res``
+        entries: the rows buffer, then the active set as 0.0 / 1.0).
+
+        Returns ``kernels.OK`` (concluded optimal), ``fused.OK_INFEASIBLE`` (a fallback
+        concluded in compiled code), ``fused.HANDOFF`` (solved; :meth:`handed_over` concludes),
+        or any other code: nothing was solved, the general path decides (the C path off or a
+        replaced solver: -1; a declined state or shape). ``q`` and ``v`` are float64 arrays; a
+        layout other than C-contiguous writable is a TypeError of the compiled entry (never a
+        new compilation), and copies are passed.
+        """
+        if FAST_SHIPPED_CHECK:  # shipped_solver, inlined (a step asks it every time)
+            d = self.backend.__dict__
+            if not (
+                _daqp.solve is _SHIPPED_SOLVE
+                and "_call" not in d
+                and "_solve_qp" not in d
+                and "_solve_lp" not in d
+                and "solve_loaded" not in d
+                and DaqpBackend._call is _H_CALL
+                and DaqpBackend._solve_qp is _H_QP
+                and DaqpBackend._solve_lp is _H_LP
+                and DaqpBackend.solve_loaded is _H_LOADED
+            ):
+                return -1
+        elif not self.backend.solves_through_daqp():
+            return -1
+        if self.given:
+            self._sample_given(t)
+        ib = self._ib_check if check else self._ib_nocheck
+        try:
+            return self._step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
+        except TypeError:  # not one of the entry's two signatures (layout, ndim): copies
+            try:
+                return self._step_entry(t, q.copy(), v.copy(), out, ib)  # type: ignore[no-any-return]
+            except TypeError:
+                return -1  # another ndim: the general path declines, the reference decides
+
+    def handed_over(self, out: np.ndarray, t0: float) -> tuple[Any, ...]:
+        """The backend's conclusion of a HANDOFF of the compiled call (``out`` its buffer):
+        ``(rows, v_feedback, delta, status, feasible, active)``."""
+        ws = self.ws
+        if ws.any_dropped:  # flags of a degenerate step on the reference path: none here
+            ws.dropped.fill(False)
+            ws.any_dropped = False
+        return self._handed_over(out, t0)
+
+    def _handed_over(self, out: np.ndarray, t0: float) -> tuple[Any, ...]:
         rows = self._rows(out)
         self.ws.data = self.qp_data(out)  # what the recovery reads (delta of a fallback v)
         flag, iters = int(self._first[0]), int(self._first[1])
         solved = self.backend.answer(self._cq.x.copy(), self._cq.lam.copy(), flag, iters)
         return self._concluded(rows, self.backend.conclude(solved, t0))
+
+    def solves_through_daqp(self) -> bool:
+        """Whether the C call may stand in for the backend's solve (C path packed, and the
+        backend's ``solves_through_daqp``: no replaced solver)."""
+        return self.c_path and shipped_solver(self.backend)
+
+    def _sample_given(self, t: float) -> None:
+        ref = self.reference(t)
+        s = self.sample
+        s[: ref.p.size] = ref.p.ravel()
+        s[9:12] = ref.xi
+        s[12:15] = ref.a
 
     def run_into(self, res: StepOutput, t: float, q: Any, v: Any, check: bool, t0: float) -> bool:
         """:meth:`run` writing into ``res`` (no arrays allocated); False: use ``step`` instead.
@@ -470,16 +581,14 @@ class FastStep:
         :meth:`Controller.step_into <geocbf_spec.controller.Controller.step_into>` copies the
         result of ``step``.
         """
-        if res.owner is not self or not (
-            self.closed_form or (self.c_path and self.backend.solves_through_daqp())
-        ):
+        if res.owner is not self:
             return False
-        qv = self._kernel_inputs(t, q, v)
-        if qv is None:
-            return False
-        q, v = qv
         out = res.buffer
         if self.closed_form:
+            qv = self._kernel_inputs(t, q, v)
+            if qv is None:
+                return False
+            q, v = qv
             code = self._kernel(t, q, v, out, *(self._args_check if check else self._args_nocheck))
             if code != K.OK:
                 return False
@@ -489,17 +598,27 @@ class FastStep:
             res.feasible = bool(feasible)
             res.solve_time = time.perf_counter() - t0
             return True
-        ws = self.ws
-        if ws.any_dropped:
-            ws.dropped.fill(False)
-            ws.any_dropped = False
-        ib = self._ib_check if check else self._ib_nocheck
-        if self._qp_kernel(t, q, v, out, res.active, ib, self._fb, *self._bufs) != K.OK:
+        if not self.solves_through_daqp():
             return False
-        res.status = _QP_STATUS[int(out[K.OUT_STATUS])]
+        if self.given:
+            self._sample_given(t)
+        ib = self._ib_check if check else self._ib_nocheck
+        try:
+            code = self._into_entry(t, q, v, out, res.active, ib)
+        except TypeError:  # not one of the entry's signatures (layout, ndim): copies
+            try:
+                code = self._into_entry(t, q.copy(), v.copy(), out, res.active, ib)
+            except TypeError:
+                return False
+        if code == 0:  # kernels.OK: optimal
+            res.status = "optimal"
+        elif code == self._ok_infeasible:
+            res.status = "infeasible_fallback"
+        else:
+            return False  # declined, or a HANDOFF: step() concludes (nothing was written out)
         res.delta = float(out[K.OUT_DELTA])
-        res.feasible = bool(out[K.OUT_FEASIBLE] != 0.0)
-        res.solve_time = time.perf_counter() - t0
+        res.feasible = code == 0
+        res.solve_time = _clock() - t0
         return True
 
     def _accept(self, x: Any, mu: Any, active: np.ndarray) -> bool:
@@ -513,6 +632,10 @@ class FastStep:
             return bool(K.accept_kernel(x, mu, ws.P, ws.A, ws.b, ws.f, self.ap, active))
         except Exception:  # not float arrays of the right shape: the backend's checks decide
             return False
+
+    def rows_of(self, out: np.ndarray) -> Rows:
+        """The :class:`~geocbf_spec.rows.Rows` of a rows buffer (views of it)."""
+        return self._rows(out)
 
     def _rows(self, out: np.ndarray) -> Rows:
         sl = self._sl

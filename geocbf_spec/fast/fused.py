@@ -26,8 +26,12 @@ import math
 import numpy as np
 
 from . import kernels as K
-from .cdaqp import RES_EXIT, RES_ITER, ccall3
+from .cdaqp import _NUMBA, RES_EXIT, RES_ITER, ccall3
 from .kernels import njit
+
+if _NUMBA:
+    from numba import carray, types
+    from numba.extending import intrinsic
 
 HANDOFF = 4
 """Return code: solved, but not concluded here (``backend.conclude`` decides)."""
@@ -43,7 +47,11 @@ ST_OPTIMAL, ST_INFEASIBLE = 0, 1
 ) = range(K.IP_SIZE, K.IP_SIZE + 33)  # fmt: skip
 I_CL = I_CQ + 4  # each C call: [daqp_quadprog, &result, &problem, &settings]
 I_SW = I_CL + 4  # width of a shape parameter row (``spar``)
-I_SIZE = I_SW + 1
+# the entry points (:func:`step_entry`, :func:`into_entry`): the addresses and sizes of fb and
+# of the four workspace buffers, the point shape (ndim, rows, columns) and the rows buffer size
+I_ADDR = I_SW + 1  # [fb, qb, qc, lb, lc] addresses, then their sizes (fb in float64 entries)
+I_QNDIM, I_Q0, I_Q1, I_NOUT = I_ADDR + 10, I_ADDR + 11, I_ADDR + 12, I_ADDR + 13
+I_SIZE = I_NOUT + 1
 """``ib`` holds ``I_SIZE`` entries, then the ``l`` shape codes (``kernels.SH_*``)."""
 # ``ap`` extension (after kernels.AP_*): tolerances of the recovery (compiler/qp.py)
 AP_FEASIBLE, AP_LV_MARGIN, AP_ACTIVE, AP_FULL = (
@@ -54,6 +62,12 @@ AP_FEASIBLE, AP_LV_MARGIN, AP_ACTIVE, AP_FULL = (
 )
 RES_SLOTS = 40
 """float64 slots reserved in ``fb`` for one C result struct (64 bytes and slack)."""
+OK_INFEASIBLE = 6
+"""Return code of the entry points: concluded in compiled code with ``infeasible_fallback``
+(``kernels.OK``: concluded ``optimal``)."""
+BAD_SHAPE = 5
+"""Return code of the entry points: ``q`` or ``v`` is not of the manifold's shapes (nothing
+was computed; the reference path gives the error)."""
 
 
 @njit(cache=True)
@@ -231,3 +245,88 @@ def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  
     out[K.OUT_FEASIBLE] = 0.0
     out[K.OUT_STATUS] = ST_INFEASIBLE
     return K.OK
+
+
+# ------------------------------------------------------------------ entry points from Python
+if _NUMBA:
+
+    @intrinsic
+    def _f64_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(double *) addr``: an int64 address as a pointer for ``numba.carray``."""
+        sig = types.CPointer(types.float64)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    @intrinsic
+    def _u8_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(uint8_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
+        sig = types.CPointer(types.uint8)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    # One compiled entry per point layout (a 3-vector, a 3x3 matrix), float64 C-contiguous
+    # writable arrays only: any other argument type is a TypeError at the call, never a new
+    # compilation (the caller then takes the general path, which copies or declines).
+    _ARR1, _ARR2, _IARR = types.float64[::1], types.float64[:, ::1], types.int64[::1]
+    _BARR = types.boolean[::1]
+    _STEP_SIGS = [types.int64(types.float64, qa, _ARR1, _ARR1, _IARR) for qa in (_ARR1, _ARR2)]
+    _INTO_SIGS = [
+        types.int64(types.float64, qa, _ARR1, _ARR1, _BARR, _IARR) for qa in (_ARR1, _ARR2)
+    ]
+else:  # pragma: no cover - numba is a declared dependency
+    _STEP_SIGS = _INTO_SIGS = []
+
+
+@njit(cache=True)
+def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
+    """:func:`qp_step` with every fixed array rebuilt from ``ib`` (addresses held by the
+    compiled step, which keeps the arrays alive), after the shape check of ``q`` and ``v``."""
+    if v.shape[0] != 3 or q.ndim != ib[I_QNDIM] or q.shape[0] != ib[I_Q0]:
+        return BAD_SHAPE
+    if q.ndim == 2 and q.shape[q.ndim - 1] != ib[I_Q1]:
+        return BAD_SHAPE
+    if out.shape[0] < ib[I_NOUT] or active.shape[0] < ib[I_L]:
+        return BAD_SHAPE
+    a = I_ADDR
+    fb = carray(_f64_at(ib[a]), ib[a + 5])
+    qb = carray(_u8_at(ib[a + 1]), ib[a + 6])
+    qc = carray(_u8_at(ib[a + 2]), ib[a + 7])
+    lb = carray(_u8_at(ib[a + 3]), ib[a + 8])
+    lc = carray(_u8_at(ib[a + 4]), ib[a + 9])
+    return qp_step(t, q.reshape(q.size), v, out, active, ib, fb, qb, qc, lb, lc)
+
+
+@njit(_STEP_SIGS, cache=True)
+def step_entry(t, q, v, out, ib):  # type: ignore[no-untyped-def]
+    """One QP step from Python in one call of five arguments (``ctrl.step``): :func:`qp_step`
+    with ``ib`` the controller's configuration, writing the active set as 0.0 / 1.0 into
+    ``out[nout : nout + l]`` (``out`` is then the step's only allocation). Returns the codes
+    of :func:`qp_step` (:data:`OK_INFEASIBLE` for a concluded infeasible step), or
+    :data:`BAD_SHAPE`."""
+    n_all = ib[K.IP_L]
+    if out.shape[0] < ib[I_NOUT] + n_all:
+        return BAD_SHAPE
+    act = np.zeros(ib[I_L], dtype=np.bool_)
+    code = _entry(t, q, v, out, act, ib)
+    if code == K.OK:
+        o = ib[I_NOUT]
+        for i in range(n_all):
+            out[o + i] = 1.0 if i < act.shape[0] and act[i] else 0.0
+        if out[K.OUT_STATUS] != ST_OPTIMAL:
+            return OK_INFEASIBLE
+    return code
+
+
+@njit(_INTO_SIGS, cache=True)
+def into_entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
+    """:func:`step_entry` for ``ctrl.step_into``: the active set into ``active`` in place."""
+    code = _entry(t, q, v, out, active, ib)
+    if code == K.OK and out[K.OUT_STATUS] != ST_OPTIMAL:
+        return OK_INFEASIBLE
+    return code
