@@ -286,3 +286,161 @@ def test_a_deep_copy_keeps_the_class(fig3):
     mine = Mine(**fig3.config())
     twin = copy.deepcopy(mine)
     assert type(twin) is Mine and twin.config().keys() == mine.config().keys()
+
+
+# ------------------------------------------------------------- the one-call step (step17)
+def _eager_twin(r):
+    """The same fields in a frozen dataclass (what StepResult was): repr and == to compare."""
+    import dataclasses
+
+    @dataclasses.dataclass(frozen=True)
+    class StepResult:
+        u: np.ndarray
+        v: np.ndarray
+        delta: float
+        status: str
+        active: np.ndarray
+        solve_time: float
+        feasible: bool
+        rows: object = dataclasses.field(repr=False)
+
+    return StepResult(r.u, r.v, r.delta, r.status, r.active, r.solve_time, r.feasible, r.rows)
+
+
+def test_the_one_call_step_serves_optimal_and_infeasible_steps(fig3, monkeypatch):
+    """Both conclusions of the compiled call come back through ``ctrl._lean`` (FastStep.c_step),
+    none through the general path, and they equal the reference path."""
+    for fallback in ("zero", "least_violation"):
+        ctrl, ref = _controller(fig3, fallback), _controller(fig3, fallback, compiled=False)
+        assert ctrl._lean is not None
+        general = []
+        real_run = ctrl._fast.run
+        monkeypatch.setattr(
+            ctrl._fast, "run", lambda *a, g=general, r=real_run: g.append(a) or r(*a)
+        )
+        codes: list[int] = []
+        lean = ctrl._lean
+
+        def counting(*args, lean=lean, codes=codes):
+            codes.append(lean(*args))
+            return codes[-1]
+
+        object.__setattr__(ctrl, "_lean", counting)  # white box: the Controller is frozen
+        for t, q, v in _random_states(fig3.manifold, 150, seed=21):
+            _same(ctrl.step(t, q, v), ref.step(t, q, v))
+        assert {K.OK, fast_mod.fused.OK_INFEASIBLE} <= set(codes), set(codes)
+        assert len(general) == sum(c not in (0, 4, 6) for c in codes)  # only declined ones
+
+
+def test_a_lean_step_result_behaves_as_the_dataclass_did(fig3):
+    import copy
+    import dataclasses
+    import pickle
+
+    ctrl = _controller(fig3)
+    ref = _controller(fig3, compiled=False)
+    t, q, v = _random_states(fig3.manifold, 1, seed=3)[0]
+    r, e = ctrl.step(t, q, v), ref.step(t, q, v)
+    assert r._out is not None and e._out is None  # lazy (one buffer) and eager results
+    for x in (r, e):
+        twin = _eager_twin(x)
+        assert repr(x) == repr(twin).replace("_eager_twin.<locals>.", "")  # the dataclass repr
+        assert repr(x).startswith("StepResult(u=array(") and "rows" not in repr(x)
+        assert x == x and not (x != x) and x != twin  # == is the dataclass's (same class only)
+        with pytest.raises(TypeError):
+            hash(x)  # like the frozen dataclass: its arrays are unhashable
+        for name in (*x.__match_args__, "other"):
+            with pytest.raises(AttributeError):
+                setattr(x, name, 1.0)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            x.u = x.u
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            del x.status
+        for y in (pickle.loads(pickle.dumps(x)), copy.copy(x), copy.deepcopy(x)):
+            _same(y, x)
+            assert y.rows.V == x.rows.V and y.solve_time == x.solve_time
+        assert type(x.delta) is float and type(x.feasible) is bool and type(x.status) is str
+        assert x.active.dtype == bool and x.active.shape == (4,)
+        assert x.rows.phi0.shape == (4, 3)
+    _same(r, e)
+    assert r.u is r.u and r.rows is r.rows  # built once
+    r2 = ctrl.step(t, q, -v)
+    assert not np.shares_memory(r.u, r2.u) and not np.shares_memory(r.rows.g, r2.rows.g)
+    assert r.u.base is r.v.base is r.rows.g.base is r.rows.phi0.base is r._out  # one buffer
+
+
+def test_the_shipped_solver_check_agrees_with_the_backend(fig3, monkeypatch):
+    """``fast.shipped_solver`` (the C path's per-step check) says what
+    ``DaqpBackend.solves_through_daqp`` says, under every replacement that predicate names; and
+    a replaced solver is what the step then calls."""
+    from geocbf_spec.compiler import daqp_backend as db
+
+    assert fast_mod.FAST_SHIPPED_CHECK
+    t, q, v = _random_states(fig3.manifold, 1, seed=5)[0]
+    hooks = [name for _, name, _ in db._SHIPPED_HOOKS]
+    assert sorted(hooks) == sorted(fast_mod._HOOK_NAMES)
+    cases = [("module", db.daqp, "solve")]
+    cases += [("instance", None, name) for name in hooks]
+    cases += [("class", db.DaqpBackend, name) for name in hooks]
+    cases += [("base", db.QPBackendBase, "solve_loaded")]
+    for where, owner, name in cases:
+        ctrl = _controller(fig3)
+        b = ctrl.qp_backend
+        assert fast_mod.shipped_solver(b) and b.solves_through_daqp()
+        calls = []
+        with monkeypatch.context() as m:
+            target = b if owner is None else owner
+            real = getattr(target, name)
+
+            def spy(*a, real=real, calls=calls, **k):
+                calls.append(1)
+                return real(*a, **k)
+
+            if owner is not None and isinstance(owner, type):
+                fn = vars(owner).get(name, getattr(owner, name))
+
+                def spy(*a, fn=fn, calls=calls, **k):  # a plain function, bound as the original
+                    calls.append(1)
+                    return fn(*a, **k)
+
+            m.setattr(target, name, spy)
+            assert fast_mod.shipped_solver(b) is False is b.solves_through_daqp(), (where, name)
+            out = np.empty(ctrl._n_res)
+            assert ctrl._lean(t, q, v, out, True) == -1  # the C path stands aside
+            r = ctrl.step(t, q, v)
+            assert r._out is None  # concluded on the general path
+            if name in ("solve", "_call", "_solve_qp", "solve_loaded"):
+                assert calls, (where, name)  # the replacement was called
+        assert fast_mod.shipped_solver(b) and b.solves_through_daqp()  # restored
+
+
+def test_layouts_the_entry_does_not_take_are_copied_never_compiled(fig3):
+    """Read-only, strided, Fortran-ordered, float32 inputs and lists: the same answers, and the
+    entry points keep their two signatures each (a TypeError, then a copy; never a compile)."""
+    F = fast_mod.fused
+    ctrl = _controller(fig3)
+    n_step, n_into = len(F.step_entry.signatures), len(F.into_entry.signatures)
+    assert n_step == n_into == 2
+    out = ctrl.step_output()
+
+    def ro(x):
+        y = np.array(x)
+        y.setflags(write=False)
+        return y
+
+    forms = (ro, lambda x: np.repeat(x, 2)[::2], np.asfortranarray, lambda x: x.astype(np.float32),
+             lambda x: x.tolist())  # fmt: skip
+    for t, q, v in _random_states(fig3.manifold, 10, seed=6):
+        want = ctrl.step(t, q, v)
+        for form in forms:
+            qq, vv = form(q), form(v)
+            exact = np.array(qq, dtype=float), np.array(vv, dtype=float)
+            _same(ctrl.step(t, qq, vv), ctrl.step(t, *exact))
+            ctrl.step_into(out, t, qq, vv)
+            _same(out, ctrl.step(t, *exact))
+        _same(ctrl.step(t, ro(q), ro(v)), want)
+    with pytest.raises(StateError, match="shapes"):
+        ctrl.step(0.0, np.zeros((1, 3)), np.zeros(3))  # another ndim: declined, then the error
+    with pytest.raises(StateError, match="shapes"):
+        ctrl.step(0.0, np.array([0.0, 0.0, 1.0]), np.zeros(4))
+    assert len(F.step_entry.signatures) == n_step and len(F.into_entry.signatures) == n_into
