@@ -6,6 +6,7 @@ Run::
     .venv/bin/python benchmarks/bench_step.py --quick    # fewer repetitions
     .venv/bin/python benchmarks/bench_step.py --inputs-only   # table 3 only
     .venv/bin/python benchmarks/bench_step.py --mixed-only    # the mixed-shapes table only
+    .venv/bin/python benchmarks/bench_step.py --examples-only # every example spec only
 
 Table 1: for every backend, l in {1, 4, 10} CBF rows, without and with input bounds, it times
 
@@ -81,28 +82,48 @@ def pct(xs: list[float], p: float) -> float:
     return float(np.percentile(np.asarray(xs), p))
 
 
+def bare_arrays(ctrl: gc.Controller) -> tuple[np.ndarray, ...]:
+    """The canonical arrays the step writes (the same objects at every step), bound once so the
+    bare call's timing holds the call only: ``daqp.solve(*arrays)``, daqp's default settings
+    (no keyword arguments: the cheapest bare call; the step solves to primal_tol 1e-9)."""
+    ws = ctrl.qp_backend.ws
+    return ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense
+
+
 def measure(ctrl: gc.Controller, states: list, reps: int) -> tuple[list[float], list[float]]:
-    """Step and bare-solve times (s), interleaved state by state."""
-    ws = ctrl._qp.ws  # the canonical arrays the step just built
+    """Step and bare-solve times (s), interleaved state by state: the bare call solves the QP
+    the step just built."""
+    arrays = bare_arrays(ctrl)
+    solve, clock, step = daqp.solve, time.perf_counter, ctrl.step
     step_t: list[float] = []
     bare_t: list[float] = []
     for t, q, v in states * reps:
-        t0 = time.perf_counter()
-        ctrl.step(t, q, v)
-        t1 = time.perf_counter()
-        daqp.solve(ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense)
-        t2 = time.perf_counter()
+        t0 = clock()
+        step(t, q, v)
+        t1 = clock()
+        solve(*arrays)
+        t2 = clock()
         step_t.append(t1 - t0)
         bare_t.append(t2 - t1)
     return step_t, bare_t
 
 
-def row(label: str, l: int, bounds: bool, step_t: list[float], bare_t: list[float]) -> str:
+STEP_LIMIT = 1.0
+"""Issue 17: the full compiled ``ctrl.step`` costs less than one bare ``daqp.solve`` call."""
+
+
+def row(
+    label: str, l: int, bounds: bool, step_t: list[float], bare_t: list[float], flag: bool = False
+) -> str:
     us = 1e6
     sm, bm = statistics.median(step_t), statistics.median(bare_t)
+    mark = ""
+    if flag:
+        mark = "  ok" if sm / bm < STEP_LIMIT else f"  ABOVE {STEP_LIMIT:g}x"
     return (
-        f"{label:<24} {l:>3} {'yes' if bounds else 'no':<6} {sm * us:9.1f} "
-        f"{pct(step_t, 99) * us:9.1f} {bm * us:9.1f} {pct(bare_t, 99) * us:9.1f} {sm / bm:10.1f}"
+        f"{label:<24} {l:>3} {'yes' if bounds else 'no':<6} {sm * us:9.2f} "
+        f"{pct(step_t, 99) * us:9.1f} {bm * us:9.2f} {pct(bare_t, 99) * us:9.1f} "
+        f"{sm / bm:10.2f}{mark}"
     )
 
 
@@ -189,6 +210,7 @@ def measure_fused(ctrl: gc.Controller, states: list, reps: int) -> dict[str, lis
     fs = ctrl._fast
     out = ctrl.step_output()
     clock = time.perf_counter
+    arrays, solve = bare_arrays(ctrl), daqp.solve
     rec: dict[str, list] = {k: [] for k in ("step", "into", "bare", "c", "c_in", "status")}
     cs = fs._cq if fs.c_path else None
     for t, q, v in states * reps:
@@ -197,7 +219,7 @@ def measure_fused(ctrl: gc.Controller, states: list, reps: int) -> dict[str, lis
         t1 = clock()
         ctrl.step_into(out, t, q, v)
         t2 = clock()
-        daqp.solve(ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense, primal_tol=1e-9, iter_limit=1000)
+        solve(*arrays)
         t3 = clock()
         if cs is not None:
             ws.solver_qp()  # the step's QP, fresh copy
@@ -364,7 +386,8 @@ def mixed_table(reps: int) -> None:
             ratio = statistics.median(st) / statistics.median(bt)
             flag = ""
             if compiled:
-                flag = "  ok" if ratio <= MIXED_LIMIT else f"  ABOVE {MIXED_LIMIT:g}x"
+                flag = "  ok" if ratio < STEP_LIMIT else f"  ABOVE {STEP_LIMIT:g}x"
+                flag += "" if ratio <= MIXED_LIMIT else f" (ABOVE issue 13's {MIXED_LIMIT:g}x)"
             name = label if compiled else label[:20] + "-ref"
             print(row(name, ctrl.constraints.size, ctrl.bounds is not None, st, bt) + flag)
         res = [base.step(*x) for x in states]
@@ -447,6 +470,7 @@ def main() -> None:
     ap.add_argument("--inputs-only", action="store_true", help="only table 3 (input forms)")
     ap.add_argument("--fused-only", action="store_true", help="only the issue 17 tables")
     ap.add_argument("--mixed-only", action="store_true", help="only the issue 13 table")
+    ap.add_argument("--examples-only", action="store_true", help="only the example specs")
     ap.add_argument("--simulate-only", action="store_true", help="only simulate per RK4 step")
     ap.add_argument("--batch-only", action="store_true", help="only step_batch throughput")
     args = ap.parse_args()
@@ -459,6 +483,9 @@ def main() -> None:
     reps = 3 if args.quick else 10
     if args.mixed_only:
         mixed_table(reps)
+        return
+    if args.examples_only:
+        examples_table(reps)
         return
     if args.inputs_only:
         input_table(reps)
@@ -490,28 +517,37 @@ def main() -> None:
                 )
                 ctrl.step(*states[0])  # compile / warm up outside the timing
                 n_reps = reps if backend != "cvxpy" else 1
-                print(row(backend, l, bounds is not None, *measure(ctrl, states, n_reps)))
+                times = measure(ctrl, states, n_reps)
+                print(row(backend, l, bounds is not None, *times, flag=compiled))
 
+    examples_table(reps)
+    input_table(reps)
+    mixed_table(reps)
+    fused_table(reps)
+    simulate_table()
+
+
+def examples_table(reps: int) -> None:
+    """Every example spec with its own controller, with and without input bounds (a spec
+    without them gets a box of 40 per input), compiled (flagged against STEP_LIMIT) and on the
+    reference path."""
     print("\nEvery example spec, its own controller (microseconds)")
     print(HEADER)
     for path in sorted((ROOT / "specs").glob("*.yaml")):
         spec = gc.load_spec(path)
         base = gc.compile_spec(spec)
         states = closed_loop_states(base, spec)
-        variants = [(True, base.bounds), (False, base.bounds)]
-        variants += [(True, None)] if base.bounds is not None else []
+        n_in = base.manifold.input_dim
+        other = None if base.bounds is not None else (np.full(n_in, -40.0), np.full(n_in, 40.0))
+        variants = [(True, base.bounds), (False, base.bounds), (True, other)]
         for compiled, bounds in variants:
             ctrl = base.replace(compiled=compiled, bounds=bounds)
             ctrl.step(*states[0])
             label = f"{path.stem[:19]}{'' if compiled else '-ref'}"
             bounded = ctrl.bounds is not None
             n = ctrl.constraints.size
-            print(row(label, n, bounded, *measure(ctrl, states, reps if compiled else 1)))
-
-    input_table(reps)
-    mixed_table(reps)
-    fused_table(reps)
-    simulate_table()
+            times = measure(ctrl, states, reps if compiled else 1)
+            print(row(label, n, bounded, *times, flag=compiled))
 
 
 if __name__ == "__main__":

@@ -76,10 +76,22 @@ def _f64(buf, off, size):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
+def _copy_bytes(dst, src):  # type: ignore[no-untyped-def]
+    """``dst[:] = src`` for two uint8 buffers of one size, by 8-byte words (a byte loop costs
+    ~1 ns a byte: ~1 us for the QP buffer of ten constraints with bounds), then the tail."""
+    n = src.shape[0]
+    w = n // 8
+    if w:
+        dst[: 8 * w].view(np.int64)[:] = src[: 8 * w].view(np.int64)
+    for k in range(8 * w, n):
+        dst[k] = src[k]
+
+
+@njit(cache=True)
 def _c_solve(ib, fb, k, r, src, dst):  # type: ignore[no-untyped-def]
     """Copy the problem buffer ``src`` into the solver's ``dst``, call daqp_quadprog with the
     addresses at ``ib[k:k+4]``; its exit flag and iterations (result struct at ``fb[ib[r]:]``)."""
-    dst[:] = src
+    _copy_bytes(dst, src)
     res = fb[ib[r] : ib[r] + RES_SLOTS].view(np.int32)
     res[RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
     ccall3(ib[k], ib[k + 1], ib[k + 2], ib[k + 3])
@@ -299,6 +311,8 @@ def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
     qc = carray(_u8_at(ib[a + 2]), ib[a + 7])
     lb = carray(_u8_at(ib[a + 3]), ib[a + 8])
     lc = carray(_u8_at(ib[a + 4]), ib[a + 9])
+    if q.ndim == 1:
+        return qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc)
     return qp_step(t, q.reshape(q.size), v, out, active, ib, fb, qb, qc, lb, lc)
 
 
