@@ -714,24 +714,26 @@ class Controller:
         fallbacks and errors as ``step``; where the compiled step does not conclude (a declined
         input, a rare recovery, the reference path), the result of ``step`` is copied in.
         """
-        if not isinstance(out, StepOutput) or out.active.shape != (self.constraints.size,):
+        t0 = _clock()
+        fast = self._fast
+        if type(out) is StepOutput and fast is not None and out.owner is fast:
+            pass  # this controller's output (ctrl.step_output()): its shapes are right
+        elif not isinstance(out, StepOutput) or out.active.shape != (self.constraints.size,):
             raise UsageError(
                 f"step_into: out: expected the StepOutput of this controller (ctrl.step_output()), "
                 f"got {_show(out)}"
             )
-        if out.u.shape != self._u_shape:  # StepOutput (geocbf_spec.fast) has a fixed input size
+        elif out.u.shape != self._u_shape:  # StepOutput (geocbf_spec.fast) has a fixed input size
             raise UsageError(
                 f"step_into: not available on {self.manifold.name} with {self._u_shape[0]} "
                 f"inputs (a StepOutput holds {out.u.size}); use ctrl.step"
             )
-        t0 = time.perf_counter()
         if type(t) is not float or t - t != 0.0:
             t = as_time(t, "step_into")
-        if type(q) is not _ndarray or q.dtype != _F64:
+        if type(q) is not _ndarray or (q.dtype is not _F64 and q.dtype != _F64):
             q = as_real_array(q, "q")
-        if type(v) is not _ndarray or v.dtype != _F64:
+        if type(v) is not _ndarray or (v.dtype is not _F64 and v.dtype != _F64):
             v = as_real_array(v, "v")
-        fast = self._fast
         if fast is not None and fast.run_into(out, t, q, v, check, t0):
             return out.status
         r = self.step(t, q, v, check=check)

@@ -506,7 +506,10 @@ class FastStep:
             return None  # declined before solving: the reference path decides
         return self._handed_over(out, t0)
 
-    def c_step(self, t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray, check: bool) -> int:
+    def c_step(
+        self, t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray, check: bool,
+        active: np.ndarray | None = None,
+    ) -> int:  # fmt: skip
         """:meth:`Controller.step <geocbf_spec.controller.Controller.step>` on the C path: one
         compiled call of five arguments (:func:`.fused.step_entry`) into ``out`` (``n_res``
         entries: the rows buffer, then the active set as 0.0 / 1.0).
@@ -516,7 +519,8 @@ class FastStep:
         or any other code: nothing was solved, the general path decides (the C path off or a
         replaced solver: -1; a declined state or shape). ``q`` and ``v`` are float64 arrays; a
         layout other than C-contiguous writable is a TypeError of the compiled entry (never a
-        new compilation), and copies are passed.
+        new compilation), and copies are passed. With ``active`` (a ``StepOutput``'s), the
+        active set goes there (:func:`.fused.into_entry`), and ``out`` is the rows buffer.
         """
         if FAST_SHIPPED_CHECK:  # shipped_solver, inlined (a step asks it every time)
             d = self.backend.__dict__
@@ -538,12 +542,17 @@ class FastStep:
             self._sample_given(t)
         ib = self._ib_check if check else self._ib_nocheck
         try:
-            return self._step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
+            if active is None:
+                return self._step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
+            return self._into_entry(t, q, v, out, active, ib)  # type: ignore[no-any-return]
         except TypeError:  # not one of the entry's two signatures (layout, ndim): copies
-            try:
-                return self._step_entry(t, q.copy(), v.copy(), out, ib)  # type: ignore[no-any-return]
-            except TypeError:
-                return -1  # another ndim: the general path declines, the reference decides
+            q, v = q.copy(), v.copy()
+        try:
+            if active is None:
+                return self._step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
+            return self._into_entry(t, q, v, out, active, ib)  # type: ignore[no-any-return]
+        except TypeError:
+            return -1  # another ndim: the general path declines, the reference decides
 
     def handed_over(self, out: np.ndarray, t0: float) -> tuple[Any, ...]:
         """The backend's conclusion of a HANDOFF of the compiled call (``out`` its buffer):
@@ -598,18 +607,9 @@ class FastStep:
             res.feasible = bool(feasible)
             res.solve_time = time.perf_counter() - t0
             return True
-        if not self.solves_through_daqp():
+        if not self.c_path:
             return False
-        if self.given:
-            self._sample_given(t)
-        ib = self._ib_check if check else self._ib_nocheck
-        try:
-            code = self._into_entry(t, q, v, out, res.active, ib)
-        except TypeError:  # not one of the entry's signatures (layout, ndim): copies
-            try:
-                code = self._into_entry(t, q.copy(), v.copy(), out, res.active, ib)
-            except TypeError:
-                return False
+        code = self.c_step(t, q, v, out, check, res.active)
         if code == 0:  # kernels.OK: optimal
             res.status = "optimal"
         elif code == self._ok_infeasible:
