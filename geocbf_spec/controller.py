@@ -81,6 +81,10 @@ def _holds_bool(x: list | tuple) -> bool:
     return False
 
 
+def _floats3(a: Any, b: Any, c: Any) -> bool:
+    return type(a) is float and type(b) is float and type(c) is float
+
+
 def as_real_array(x: Any, name: str, what: str = "state") -> np.ndarray:
     """``x`` as a float64 array, refusing anything that is not real numbers.
 
@@ -88,10 +92,13 @@ def as_real_array(x: Any, name: str, what: str = "state") -> np.ndarray:
     complex numbers, strings, None and other objects raise :class:`StateError` naming ``name``
     (``q``, ``v``, ``t``, ...). The result is ``x`` itself when it already is a float64 array.
     """
-    if type(x) is _ndarray:
+    tx = type(x)
+    if tx is _ndarray:
         if x.dtype == _F64:
             return x
         a = x
+    elif (tx is list or tx is tuple) and len(x) == 3 and _floats3(*x):
+        return np.array(x)  # three Python floats (a velocity, a point): nothing to refuse
     else:
         if isinstance(x, list | tuple) and _holds_bool(x):
             raise StateError(

@@ -416,11 +416,12 @@ def test_the_shipped_solver_check_agrees_with_the_backend(fig3, monkeypatch):
 
 def test_layouts_the_entry_does_not_take_are_copied_never_compiled(fig3):
     """Read-only, strided, Fortran-ordered, float32 inputs and lists: the same answers, and the
-    entry points keep their two signatures each (a TypeError, then a copy; never a compile)."""
+    entry points keep their four signatures each (C-contiguous writable points of 1 or 2
+    dimensions, and any layout, copied inside; never a new compilation)."""
     F = fast_mod.fused
     ctrl = _controller(fig3)
     n_step, n_into = len(F.step_entry.signatures), len(F.into_entry.signatures)
-    assert n_step == n_into == 2
+    assert n_step == n_into == 4
     out = ctrl.step_output()
 
     def ro(x):

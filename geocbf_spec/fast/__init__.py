@@ -517,10 +517,11 @@ class FastStep:
         Returns ``kernels.OK`` (concluded optimal), ``fused.OK_INFEASIBLE`` (a fallback
         concluded in compiled code), ``fused.HANDOFF`` (solved; :meth:`handed_over` concludes),
         or any other code: nothing was solved, the general path decides (the C path off or a
-        replaced solver: -1; a declined state or shape). ``q`` and ``v`` are float64 arrays; a
-        layout other than C-contiguous writable is a TypeError of the compiled entry (never a
-        new compilation), and copies are passed. With ``active`` (a ``StepOutput``'s), the
-        active set goes there (:func:`.fused.into_entry`), and ``out`` is the rows buffer.
+        replaced solver: -1; a declined state or shape). ``q`` and ``v`` are float64 arrays of
+        any layout (the entry copies what is not C-contiguous writable; another ndim is a
+        TypeError of the entry, never a new compilation: -1). With ``active`` (a
+        ``StepOutput``'s), the active set goes there (:func:`.fused.into_entry`), and ``out`` is
+        the rows buffer.
         """
         if FAST_SHIPPED_CHECK:  # shipped_solver, inlined (a step asks it every time)
             d = self.backend.__dict__
@@ -545,14 +546,8 @@ class FastStep:
             if active is None:
                 return self._step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
             return self._into_entry(t, q, v, out, active, ib)  # type: ignore[no-any-return]
-        except TypeError:  # not one of the entry's two signatures (layout, ndim): copies
-            q, v = q.copy(), v.copy()
-        try:
-            if active is None:
-                return self._step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
-            return self._into_entry(t, q, v, out, active, ib)  # type: ignore[no-any-return]
-        except TypeError:
-            return -1  # another ndim: the general path declines, the reference decides
+        except TypeError:  # not a float64 array of 1 or 2 dimensions: the general path decides
+            return -1
 
     def handed_over(self, out: np.ndarray, t0: float) -> tuple[Any, ...]:
         """The backend's conclusion of a HANDOFF of the compiled call (``out`` its buffer):

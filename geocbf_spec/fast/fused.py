@@ -31,7 +31,7 @@ from .kernels import njit
 
 if _NUMBA:
     from numba import carray, types
-    from numba.extending import intrinsic
+    from numba.extending import intrinsic, overload
 
 HANDOFF = 4
 """Return code: solved, but not concluded here (``backend.conclude`` decides)."""
@@ -260,6 +260,12 @@ def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  
 
 
 # ------------------------------------------------------------------ entry points from Python
+def _flat(a: np.ndarray) -> np.ndarray:  # compiled: the overload below
+    """``a`` as a flat C-contiguous writable float64 array: itself (or a reshaped view) when it
+    is one, else a copy in C order."""
+    return np.array(a, dtype=np.float64).reshape(-1)
+
+
 if _NUMBA:
 
     @intrinsic
@@ -282,15 +288,36 @@ if _NUMBA:
 
         return sig, codegen
 
-    # One compiled entry per point layout (a 3-vector, a 3x3 matrix), float64 C-contiguous
-    # writable arrays only: any other argument type is a TypeError at the call, never a new
-    # compilation (the caller then takes the general path, which copies or declines).
+    @overload(_flat)
+    def _flat_impl(a):  # type: ignore[no-untyped-def]
+        if a.layout == "C" and a.mutable and a.aligned:
+            if a.ndim == 1:
+                return lambda a: a
+            return lambda a: a.reshape(a.size)
+
+        def copy(a):  # type: ignore[no-untyped-def]  # read-only, strided, Fortran, unaligned
+            out = np.empty(a.size)
+            i = 0
+            for x in a.flat:  # C (row-major) order, as the reshape of a C array
+                out[i] = x
+                i += 1
+            return out
+
+        return copy
+
+    # The entries' signatures: a point of either layout (a 3-vector, a 3x3 matrix) as
+    # float64 C-contiguous writable arrays (the hot path, no copy), and as any float64 array
+    # (read-only, strided, Fortran-ordered, unaligned: copied inside; numba converts to it in
+    # its C dispatcher, cheaply after the first call). Anything else (another dtype or ndim) is
+    # a TypeError at the call, never a new compilation.
     _ARR1, _ARR2, _IARR = types.float64[::1], types.float64[:, ::1], types.int64[::1]
+    _ANY1, _ANY2 = (
+        types.Array(types.float64, nd, "A", readonly=True, aligned=False) for nd in (1, 2)
+    )
     _BARR = types.boolean[::1]
-    _STEP_SIGS = [types.int64(types.float64, qa, _ARR1, _ARR1, _IARR) for qa in (_ARR1, _ARR2)]
-    _INTO_SIGS = [
-        types.int64(types.float64, qa, _ARR1, _ARR1, _BARR, _IARR) for qa in (_ARR1, _ARR2)
-    ]
+    _LAYOUTS = ((_ARR1, _ARR1), (_ARR2, _ARR1), (_ANY1, _ANY1), (_ANY2, _ANY1))
+    _STEP_SIGS = [types.int64(types.float64, qa, va, _ARR1, _IARR) for qa, va in _LAYOUTS]
+    _INTO_SIGS = [types.int64(types.float64, qa, va, _ARR1, _BARR, _IARR) for qa, va in _LAYOUTS]
 else:  # pragma: no cover - numba is a declared dependency
     _STEP_SIGS = _INTO_SIGS = []
 
@@ -311,9 +338,7 @@ def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
     qc = carray(_u8_at(ib[a + 2]), ib[a + 7])
     lb = carray(_u8_at(ib[a + 3]), ib[a + 8])
     lc = carray(_u8_at(ib[a + 4]), ib[a + 9])
-    if q.ndim == 1:
-        return qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc)
-    return qp_step(t, q.reshape(q.size), v, out, active, ib, fb, qb, qc, lb, lc)
+    return qp_step(t, _flat(q), _flat(v), out, active, ib, fb, qb, qc, lb, lc)
 
 
 @njit(_STEP_SIGS, cache=True)
