@@ -1,9 +1,12 @@
 """The compiled real-time path of :meth:`geocbf_spec.Controller.step` (see :mod:`.kernels`).
 
 :func:`make_fast_step` packs a controller's numerical objects into flat arrays once;
-:meth:`FastStep.run` then does a step in one compiled call (:func:`.fused.qp_step`: rows, QP
-data, DAQP's C solver through :mod:`.cdaqp`, the acceptance test and, for an infeasible QP, the
-fallback). Where the C path is off (:func:`.cdaqp.state` says why) it does today's two compiled
+:meth:`FastStep.c_step` then does a step in one compiled call of five arguments
+(:func:`.fused.step_entry` around :func:`.fused.qp_step`: state check, rows, QP data, DAQP's C
+solver through :mod:`.cdaqp`, the acceptance test and, for an infeasible QP, the fallback),
+into one fresh buffer that the controller's ``StepResult`` reads lazily; :meth:`FastStep.run`
+is the general compiled path (closed-form laws, inputs the entry does not take). Where the C
+path is off (:func:`.cdaqp.state` says why) it does today's two compiled
 calls around the backend's ``daqp.solve``. Before the solve it declines (returns None) on
 anything unusual -- the controller then takes the reference numpy path, which owns every error
 message; after the solve, anything the compiled code does not conclude is concluded by the

@@ -17,6 +17,11 @@ answer to the backend's ``conclude``, the one place that concludes everything.
 
 All fixed data are views of two flat arrays (``ib``: int64 configuration and offsets, ``fb``:
 float64 parameters, solver outputs and the C result structs), so a call unboxes 11 arguments.
+From Python, :func:`step_entry` (``ctrl.step``) and :func:`into_entry` (``ctrl.step_into``) take
+five and six: ``ib`` also holds the addresses of ``fb`` and of the workspace buffers (the
+compiled step keeps them alive), which are rebuilt inside with ``numba.carray``. Numba unboxes
+~0.1 us per array argument, and the whole Python side of a step must cost less than daqp's own
+wrapper.
 """
 
 from __future__ import annotations
