@@ -293,6 +293,20 @@ class StepResult:
     feasible = property(_get_feasible, _frozen, _frozen, "Whether the hard rows were feasible.")
     rows = property(_get_rows, _frozen, _frozen, "The rows the step used.")
 
+    @classmethod
+    def from_buffer(cls, out: np.ndarray, fast: Any, status: str, solve_time: float) -> StepResult:
+        """The result of a step concluded in compiled code: ``out`` is its fresh buffer (the
+        rows buffer of :mod:`geocbf_spec.fast.kernels`, then the active set as 0.0 / 1.0),
+        ``fast`` the :class:`~geocbf_spec.fast.FastStep` that wrote it (its layout). The fields
+        are built from ``out`` when first read."""
+        self = _new(cls)
+        self._out = out
+        self._fast = fast
+        self._status = status
+        self._solve_time = solve_time
+        self._u = self._v = self._delta = self._active = self._feasible = self._rows = None
+        return self
+
     def _fields(self) -> tuple[Any, ...]:
         return tuple(getattr(self, f) for f in _FIELDS)
 
@@ -306,13 +320,20 @@ class StepResult:
     def __eq__(self, other: object) -> bool:
         if other.__class__ is not self.__class__:
             return NotImplemented
-        return self._fields() == cast("StepResult", other)._fields()
+        return self._fields() == _field_values(other)
 
     def __hash__(self) -> int:
         return hash(self._fields())
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
         return (StepResult, self._fields())
+
+
+_from_buffer = StepResult.from_buffer
+
+
+def _field_values(r: object) -> tuple[Any, ...]:
+    return tuple(getattr(r, f) for f in _FIELDS)
 
 
 def validate_states(
@@ -635,15 +656,10 @@ class Controller:
             # the result's fields are views of, built on first read
             out = _empty(self._n_res)
             code = lean(t, q, v, out, check)
-            if code == 0 or code == _OK_INFEASIBLE:
-                step = _new(StepResult)
-                step._out = out
-                step._fast = self._fast
-                step._status = "optimal" if code == 0 else "infeasible_fallback"
-                step._solve_time = _clock() - t0
-                step._u = step._v = step._delta = step._active = step._feasible = None
-                step._rows = None
-                return step
+            if code == 0:
+                return _from_buffer(out, self._fast, "optimal", _clock() - t0)
+            if code == _OK_INFEASIBLE:
+                return _from_buffer(out, self._fast, "infeasible_fallback", _clock() - t0)
             if code == _HANDOFF:  # solved, concluded by the backend
                 fs = cast("Any", self._fast)  # the FastStep of ``lean``
                 rows, fb, delta, status, feasible, active = fs.handed_over(out, t0)

@@ -369,16 +369,14 @@ def test_a_lean_step_result_behaves_as_the_dataclass_did(fig3):
     assert r.u.base is r.v.base is r.rows.g.base is r.rows.phi0.base is r._out  # one buffer
 
 
-def test_the_shipped_solver_check_agrees_with_the_backend(fig3, monkeypatch):
-    """``fast.shipped_solver`` (the C path's per-step check) says what
-    ``DaqpBackend.solves_through_daqp`` says, under every replacement that predicate names; and
-    a replaced solver is what the step then calls."""
+def test_a_replaced_solver_turns_the_one_call_step_aside(fig3, monkeypatch):
+    """Every replacement ``DaqpBackend.solves_through_daqp`` names (``daqp.solve``, a hook on the
+    instance, on the class, on the base class): the one-call step stands aside (-1, nothing
+    solved), the step runs on the general path, and the replacement is what solves."""
     from geocbf_spec.compiler import daqp_backend as db
 
-    assert fast_mod.FAST_SHIPPED_CHECK
     t, q, v = _random_states(fig3.manifold, 1, seed=5)[0]
-    hooks = [name for _, name, _ in db._SHIPPED_HOOKS]
-    assert sorted(hooks) == sorted(fast_mod._HOOK_NAMES)
+    hooks = ("_call", "_solve_qp", "_solve_lp", "solve_loaded")
     cases = [("module", db.daqp, "solve")]
     cases += [("instance", None, name) for name in hooks]
     cases += [("class", db.DaqpBackend, name) for name in hooks]
@@ -386,32 +384,35 @@ def test_the_shipped_solver_check_agrees_with_the_backend(fig3, monkeypatch):
     for where, owner, name in cases:
         ctrl = _controller(fig3)
         b = ctrl.qp_backend
-        assert fast_mod.shipped_solver(b) and b.solves_through_daqp()
-        calls = []
+        assert b.solves_through_daqp()
+        calls: list[int] = []
         with monkeypatch.context() as m:
             target = b if owner is None else owner
-            real = getattr(target, name)
-
-            def spy(*a, real=real, calls=calls, **k):
-                calls.append(1)
-                return real(*a, **k)
-
-            if owner is not None and isinstance(owner, type):
-                fn = vars(owner).get(name, getattr(owner, name))
+            if isinstance(target, type):
+                fn = vars(target).get(name, getattr(target, name))
 
                 def spy(*a, fn=fn, calls=calls, **k):  # a plain function, bound as the original
                     calls.append(1)
                     return fn(*a, **k)
 
+            else:
+                real = getattr(target, name)
+
+                def spy(*a, real=real, calls=calls, **k):
+                    calls.append(1)
+                    return real(*a, **k)
+
             m.setattr(target, name, spy)
-            assert fast_mod.shipped_solver(b) is False is b.solves_through_daqp(), (where, name)
+            assert not b.solves_through_daqp(), (where, name)
             out = np.empty(ctrl._n_res)
             assert ctrl._lean(t, q, v, out, True) == -1  # the C path stands aside
+            assert ctrl.step_into(ctrl.step_output(), t, q, v) == ctrl.step(t, q, v).status
             r = ctrl.step(t, q, v)
             assert r._out is None  # concluded on the general path
             if name in ("solve", "_call", "_solve_qp", "solve_loaded"):
                 assert calls, (where, name)  # the replacement was called
-        assert fast_mod.shipped_solver(b) and b.solves_through_daqp()  # restored
+        assert b.solves_through_daqp()  # restored
+        assert ctrl.step(t, q, v)._out is not None
 
 
 def test_layouts_the_entry_does_not_take_are_copied_never_compiled(fig3):

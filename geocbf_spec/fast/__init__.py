@@ -20,10 +20,8 @@ import os
 import time
 from typing import Any
 
-import daqp as _daqp
 import numpy as np
 
-from ..compiler import daqp_backend as _db
 from ..compiler.daqp_backend import DaqpBackend
 from ..compiler.qp import OPTIMAL, QPData, QPResult
 from ..manifolds import R3, S2, SO3, Manifold
@@ -55,40 +53,6 @@ _F64 = np.dtype(np.float64)
 _new = object.__new__
 _empty = np.empty
 _clock = time.perf_counter
-# DaqpBackend.solves_through_daqp's predicate, with the same tables (the shipped daqp.solve and
-# hooks) and cheaper lookups: a class attribute through the type's cache instead of a
-# mappingproxy ``get`` (the MRO is DaqpBackend, QPBackendBase: the same answer). A step asks it
-# every time, so it costs ~0.2 us instead of ~0.4 us; tests/test_fast_cdaqp.py checks the two
-# agree under every replacement the backend's predicate names.
-_SHIPPED_SOLVE = _db._SHIPPED_SOLVE
-_HOOK = {name: fn for _, name, fn in _db._SHIPPED_HOOKS}
-_HOOK_NAMES = ("_call", "_solve_qp", "_solve_lp", "solve_loaded")
-FAST_SHIPPED_CHECK = set(_HOOK) == set(_HOOK_NAMES) and DaqpBackend.__mro__[1:] == (
-    _db.QPBackendBase,
-    object,
-)
-"""Whether :func:`shipped_solver` runs its own lookups (else it asks the backend): the backend
-names exactly the hooks it checks, and the class hierarchy is the one it was written for."""
-_H_CALL, _H_QP, _H_LP, _H_LOADED = (_HOOK.get(name) for name in _HOOK_NAMES)
-
-
-def shipped_solver(backend: DaqpBackend) -> bool:
-    """``backend.solves_through_daqp()`` (no replaced ``daqp.solve`` or solver hook, on the
-    instance or the classes), in ~0.2 us: whether the C call may stand in for its solves."""
-    if not FAST_SHIPPED_CHECK:
-        return backend.solves_through_daqp()
-    d = backend.__dict__
-    return (
-        _daqp.solve is _SHIPPED_SOLVE
-        and "_call" not in d
-        and "_solve_qp" not in d
-        and "_solve_lp" not in d
-        and "solve_loaded" not in d
-        and DaqpBackend._call is _H_CALL
-        and DaqpBackend._solve_qp is _H_QP
-        and DaqpBackend._solve_lp is _H_LP
-        and DaqpBackend.solve_loaded is _H_LOADED
-    )
 
 
 def _manifold_params(man: Manifold) -> tuple[int, np.ndarray] | None:
@@ -526,21 +490,7 @@ class FastStep:
         ``StepOutput``'s), the active set goes there (:func:`.fused.into_entry`), and ``out`` is
         the rows buffer.
         """
-        if FAST_SHIPPED_CHECK:  # shipped_solver, inlined (a step asks it every time)
-            d = self.backend.__dict__
-            if not (
-                _daqp.solve is _SHIPPED_SOLVE
-                and "_call" not in d
-                and "_solve_qp" not in d
-                and "_solve_lp" not in d
-                and "solve_loaded" not in d
-                and DaqpBackend._call is _H_CALL
-                and DaqpBackend._solve_qp is _H_QP
-                and DaqpBackend._solve_lp is _H_LP
-                and DaqpBackend.solve_loaded is _H_LOADED
-            ):
-                return -1
-        elif not self.backend.solves_through_daqp():
+        if not self.backend.solves_through_daqp():  # a replaced solver: it solves instead
             return -1
         if self.given:
             self._sample_given(t)
@@ -571,7 +521,7 @@ class FastStep:
     def solves_through_daqp(self) -> bool:
         """Whether the C call may stand in for the backend's solve (C path packed, and the
         backend's ``solves_through_daqp``: no replaced solver)."""
-        return self.c_path and shipped_solver(self.backend)
+        return self.c_path and self.backend.solves_through_daqp()
 
     def _sample_given(self, t: float) -> None:
         ref = self.reference(t)

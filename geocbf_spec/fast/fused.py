@@ -31,12 +31,16 @@ import math
 import numpy as np
 
 from . import kernels as K
-from .cdaqp import _NUMBA, RES_EXIT, RES_ITER, ccall3
+from .cdaqp import RES_EXIT, RES_ITER, ccall3
 from .kernels import njit
 
-if _NUMBA:
+try:
     from numba import carray, types
     from numba.extending import intrinsic, overload
+except ImportError:  # pragma: no cover - numba is a declared dependency
+    _NUMBA = False
+else:
+    _NUMBA = True
 
 HANDOFF = 4
 """Return code: solved, but not concluded here (``backend.conclude`` decides)."""
