@@ -253,13 +253,13 @@ def fused_table(reps: int) -> None:
     import geocbf_spec.fast as fast_mod
 
     for fallback, c_on in (("zero", True), ("least_violation", True), ("zero", False)):
-        fast_mod._C_PATH[0] = c_on  # off: today's path (daqp.solve, numpy conclusion)
+        fast_mod.C_PATH[0] = c_on  # off: today's path (daqp.solve, numpy conclusion)
         ctrl = gc.Controller(
             base.manifold, constraint_set(base.constraints, 4), base.clf, base.reference,
             kind="clf_cbf_qp", H=base.H, lam=base.lam,
             bounds=(np.full(3, -40.0), np.full(3, 40.0)), fallback=fallback,
         )  # fmt: skip
-        fast_mod._C_PATH[0] = True
+        fast_mod.C_PATH[0] = True
         label_fb = fallback if c_on else f"{fallback} (no C)"
         # a state set in which 10% of the QPs are infeasible (uniform random states: ~45%)
         ok = [x for x in pool if ctrl.step(*x).status == "optimal"]
@@ -413,7 +413,7 @@ def simulate_table() -> None:
         ("Python loop, daqp.solve", False, False),
     )
     for label, loop_on, c_on in rows:
-        fast_mod._C_PATH[0] = c_on
+        fast_mod.C_PATH[0] = c_on
         simloop.ENABLED[0] = loop_on
         try:
             ctrl = gc.compile_spec(spec)
@@ -425,7 +425,7 @@ def simulate_table() -> None:
                 best = min(best, (time.perf_counter() - t0) / (len(run.t) - 1))
             used = "compiled loop" if ctrl.compiled_loop() is not None else "Python loop"
         finally:
-            fast_mod._C_PATH[0] = True
+            fast_mod.C_PATH[0] = True
             simloop.ENABLED[0] = True
         print(f"  {label:<24} {best * 1e6:8.1f}  (best of 3; {used})")
 

@@ -217,14 +217,14 @@ def _anchors(pics: Sequence[Any]) -> np.ndarray:
 
 def _scene(ent: Any, run: SimResult, pics: list[Any]) -> Any:
     """The scene box of a non-compact manifold of points (as ``plots.plot_motion_3d``)."""
-    from .plots import _Scene
+    from .plots import Scene
 
     if not (ent.point_form == "vector" and not ent.compact):
         return None
     pts = np.concatenate(
         [np.asarray(run.q, float).reshape(-1, 3), np.asarray(run.q_ref, float).reshape(-1, 3)]
     )
-    return _Scene(pts, _anchors(pics))
+    return Scene(pts, _anchors(pics))
 
 
 def draw_constraint_scene(
@@ -253,14 +253,14 @@ def draw_constraint_scene(
         The scene box (``lo``, ``hi``; :func:`geocbf_spec.plots.set_scene_limits` sets it) and
         the pictures' legend handles.
     """
-    from .plots import _draw_3d, _pictures, _Scene
+    from .plots import Scene, draw_3d, scene_pictures
 
-    pics = _pictures(man, constraints, runs) if runs and constraints.blocks else []
-    scene = _Scene(np.asarray(points, dtype=float).reshape(-1, 3), _anchors(pics))
+    pics = scene_pictures(man, constraints, runs) if runs and constraints.blocks else []
+    scene = Scene(np.asarray(points, dtype=float).reshape(-1, 3), _anchors(pics))
     handles: list[Any] = []
     traced: set[str] = set()
     for pic, moving, alpha in pics:
-        handles += _draw_3d(ax, pic, moving, alpha, scene, runs, traced)
+        handles += draw_3d(ax, pic, moving, alpha, scene, runs, traced)
     return scene, handles
 
 
@@ -332,16 +332,16 @@ def _single_setup(ax: Any, run: SimResult, spec: Any) -> tuple[Any, Any, list[An
     path (the entry's motion picture) and the body's factory."""
     from .build import build_spec
     from .manifolds import entry as manifold_entry
-    from .plots import _DRAW, _pictures
+    from .plots import DRAW, scene_pictures
 
     ent = manifold_entry(spec.system.manifold)
     built = build_spec(spec)
     man, cs = built.manifold, built.constraints
     runs = [run]
-    pics = _pictures(man, cs, runs) if len(run.t) else []
+    pics = scene_pictures(man, cs, runs) if len(run.t) else []
     scene = _scene(ent, run, pics)
     before = set(ax.get_children())
-    ent.plot_motion(ax, _DRAW, [], runs)  # the whole path and the reference, faint
+    ent.plot_motion(ax, DRAW, [], runs)  # the whole path and the reference, faint
     for art in ax.get_children():
         if art not in before and hasattr(art, "set_alpha"):
             art.set_alpha(0.3)
@@ -353,7 +353,7 @@ def _product_setup(ax: Any, run: SimResult, spec: Any) -> tuple[Any, Any, list[A
     (:func:`geocbf_spec.plots_product.world_constraints`), the scene around every positioned
     body's path and reference, each body's whole path faint in its colour, and the team's
     factory."""
-    from .plots import _pictures, _Scene, literal
+    from .plots import Scene, literal, scene_pictures
     from .plots_product import body_tracks, world_constraints
     from .products import build_product
 
@@ -365,8 +365,8 @@ def _product_setup(ax: Any, run: SimResult, spec: Any) -> tuple[Any, Any, list[A
     refs = body_tracks(man, run.q_ref)
     pts = [t.position for t in (*tracks, *refs)]
     points = np.concatenate(pts) if pts else np.zeros((0, 3))
-    pics = _pictures(man, cs, runs) if len(run.t) and cs.blocks else []
-    scene = _Scene(points, _anchors(pics))
+    pics = scene_pictures(man, cs, runs) if len(run.t) and cs.blocks else []
+    scene = Scene(points, _anchors(pics))
     for tr, ref in zip(tracks, refs, strict=True):
         p = tr.position
         ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color=tr.color, lw=1.0, alpha=0.3)
@@ -436,7 +436,7 @@ def _draw_frames(
     """The scene (constraints, faint path), the body and the legend, then one frame per time."""
     from matplotlib.patches import Patch
 
-    from .plots import _draw_3d, _legend_outside, literal, set_scene_limits
+    from .plots import draw_3d, legend_outside, literal, set_scene_limits
 
     ax: Any = fig.add_axes((0.0, 0.07, 0.6, 0.83), projection="3d")
     runs = [run]
@@ -447,7 +447,7 @@ def _draw_frames(
     moving_labels = {p.label for p, m, _a in pics if m}
     for pic, moving, alpha in pics:
         if not moving:
-            handles += _draw_3d(ax, pic, False, alpha, scene, runs, traced)
+            handles += draw_3d(ax, pic, False, alpha, scene, runs, traced)
     traced_all = {p.label for p, _m, _a in pics}  # body-axis traces: drawn once, above
     moving_blocks = [
         (blk, tuple(cs.names[i] for i in blk.index)) for blk in cs.blocks if blk.shape.moving
@@ -458,7 +458,7 @@ def _draw_frames(
         for blk, names in moving_blocks:
             for pic in blk.shape.picture(man, float(t), names):
                 if pic.label in moving_labels:
-                    new += _draw_3d(ax, pic, False, 1.0, scene, runs, set(traced_all))
+                    new += draw_3d(ax, pic, False, 1.0, scene, runs, set(traced_all))
         return new
 
     body = make_body()
@@ -480,7 +480,7 @@ def _draw_frames(
     before = set(ax.get_children())
     moving_handles = draw_moving(0.0)
     moving_art = set(ax.get_children()) - before
-    _legend_outside(ax, status_handles + body.axes + handles + moving_handles)
+    legend_outside(ax, status_handles + body.axes + handles + moving_handles)
     fig.suptitle(
         f"{literal(spec.name)}: {literal(run.controller)} ({plan.speed_text})", fontsize=11
     )
@@ -618,9 +618,9 @@ def write_animation(
             fps=plan.fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"]
         )
     else:
-        from .plots import _COLORS, _SAFE, _UNSAFE
+        from .plots import COLORS, SAFE, UNSAFE
 
-        key = [*_STATUS_COLORS.values(), _SAFE, _UNSAFE, *_COLORS.values()]
+        key = [*_STATUS_COLORS.values(), SAFE, UNSAFE, *COLORS.values()]
         writer = _GifWriter(plan.fps, list(dict.fromkeys(key)))
     # rendered in a private temporary folder, then written beside the other outputs atomically
     with tempfile.TemporaryDirectory(prefix="geocbf-animation-") as tmp:

@@ -46,7 +46,7 @@ MAX_FIGURE_TEXT = 100
 MAX_LEGEND_ROWS = 12
 """Constraints listed by name in a legend (per run); the others are counted in one more row."""
 
-_COLORS = {
+COLORS = {
     "geometric_pd": "tab:orange",
     "clf_min_norm": "tab:green",
     "clf_qp": "tab:purple",
@@ -173,7 +173,7 @@ def plot_timeseries(
     low_V: list[float | None] = []
     shown_status = []
     for r in runs:
-        c = _COLORS.get(r.controller, None)
+        c = COLORS.get(r.controller, None)
         for i in range(l):
             name = r.constraint_names[i] if r.constraint_names else f"c{i}"
             ls = styles[i % len(styles)]
@@ -203,7 +203,7 @@ def plot_timeseries(
         fontsize=9,
     )
     h_u, _l = ax_us[0].get_legend_handles_labels()
-    _legend_outside(ax_us[0], h_u)
+    legend_outside(ax_us[0], h_u)
     # The status panel: QP runs (optimal / fallback), and closed-form laws where they clipped.
     for k, r in enumerate(shown_status):
         y = np.array([_STATUS_CODES.get(st, 2) for st in r.status], dtype=float)
@@ -211,13 +211,13 @@ def plot_timeseries(
             r.t,
             y + 0.06 * k,
             where="post",
-            color=_COLORS.get(r.controller),
+            color=COLORS.get(r.controller),
             label=literal(r.controller),
         )
     if shown_status:
         ax_s.set_yticks([0, 1, 2], ["optimal", "saturated", "fallback"])
         ax_s.set_ylim(-0.3, 2.3 + 0.06 * len(shown_status))
-        _legend_outside(ax_s)
+        legend_outside(ax_s)
         ax_s.set_title("controller status (saturated: a closed-form law clipped)", fontsize=9)
     else:  # closed-form laws that never clipped: no panel, one line saying so
         ax_s.set_axis_off()
@@ -239,14 +239,14 @@ def plot_timeseries(
     ax_V.set_ylabel("V")
     ax_us[-1].set_xlabel("t [s]")
     ax_s.set_xlabel("t [s]")
-    _legend_outside(ax_g)
-    _legend_outside(ax_e)
+    legend_outside(ax_g)
+    legend_outside(ax_e)
     head = f"{literal(spec_name)}: " if spec_name is not None else ""
     fig.suptitle(head + "closed loop, " + ", ".join(literal(r.controller) for r in runs))
     _save(fig, path)
 
 
-def _sphere_wire(ax: Any, center: np.ndarray, radius: float, color: str) -> None:
+def sphere_wire(ax: Any, center: np.ndarray, radius: float, color: str) -> None:
     u, v = np.mgrid[0 : 2 * np.pi : 40j, 0 : np.pi : 20j]
     x = center[0] + radius * np.cos(u) * np.sin(v)
     y = center[1] + radius * np.sin(u) * np.sin(v)
@@ -285,12 +285,12 @@ def _cap_surface(ax: Any, axis: np.ndarray, half_angle: float, color: str, alpha
     ax.plot_surface(*pts, color=color, alpha=alpha, linewidth=0, shade=False)
 
 
-_DRAW = SimpleNamespace(
-    sphere_wire=_sphere_wire, cone_circle=_cone_circle, color=_COLORS.get, literal=literal
+DRAW = SimpleNamespace(
+    sphere_wire=sphere_wire, cone_circle=_cone_circle, color=COLORS.get, literal=literal
 )
 """The plotting toolkit handed to a manifold entry's ``plot_motion`` hook."""
 
-_SAFE, _UNSAFE = "tab:green", "tab:red"
+SAFE, UNSAFE = "tab:green", "tab:red"
 """Colours of keep-inside (the safe region drawn) and keep-outside (the forbidden region drawn)."""
 SCENE_REACH = 2.0
 """A constraint's anchor point (a plane's foot, a surface's centre) within this many metres of
@@ -300,10 +300,10 @@ MOTION_TIMES = 4
 
 
 def _keep_color(keep: str) -> str:
-    return _UNSAFE if keep == "outside" else _SAFE
+    return UNSAFE if keep == "outside" else SAFE
 
 
-class _Scene:
+class Scene:
     """The scene box of a non-compact manifold's picture (trajectories with a margin)."""
 
     def __init__(self, pts: np.ndarray, near: np.ndarray | None = None) -> None:
@@ -369,7 +369,9 @@ def _same(a: Picture, b: Picture) -> bool:
     )
 
 
-def _pictures(man: Any, cs: Any, runs: Sequence[SimResult]) -> list[tuple[Picture, bool, float]]:
+def scene_pictures(
+    man: Any, cs: Any, runs: Sequence[SimResult]
+) -> list[tuple[Picture, bool, float]]:
     """``(picture, moving, alpha)`` of every constraint, in the user's order; a moving one at
     :data:`MOTION_TIMES` times of the run (fading in with time; a constraint of a moving block
     whose picture does not change is drawn once)."""
@@ -413,7 +415,7 @@ def _refined(X: np.ndarray, n: int = 25) -> np.ndarray:
     return X
 
 
-def _mesh(pic: Picture, scene: _Scene | None) -> tuple[np.ndarray, ...]:
+def _mesh(pic: Picture, scene: Scene | None) -> tuple[np.ndarray, ...]:
     X, Y, Z = (_refined(pic.data[k]) for k in ("X", "Y", "Z"))
     return scene.mask(X, Y, Z) if scene is not None else (X, Y, Z)
 
@@ -428,7 +430,7 @@ def _trace_handles(ax: Any, pic: Picture, runs: Sequence[SimResult]) -> list[Any
         if np.ndim(r.q) != 3 or not len(r.q):
             continue
         tr = np.asarray(r.q) @ b
-        col = _COLORS.get(r.controller, "k")
+        col = COLORS.get(r.controller, "k")
         ax.plot(*tr.T, color=col, lw=2.6, alpha=0.9)
         ax.plot(*tr[:1].T, "ko", ms=5)
         ax.plot(*tr[-1:].T, "ks", ms=5)
@@ -444,7 +446,7 @@ def _trace_handles(ax: Any, pic: Picture, runs: Sequence[SimResult]) -> list[Any
     return out
 
 
-def set_scene_limits(ax: Any, scene: _Scene | None) -> None:
+def set_scene_limits(ax: Any, scene: Scene | None) -> None:
     """Equal-aspect 3-D limits: the scene's box, or the unit sphere's where there is none."""
     if scene is not None:
         ax.set_xlim(scene.lo[0], scene.hi[0])
@@ -457,12 +459,12 @@ def set_scene_limits(ax: Any, scene: _Scene | None) -> None:
         ax.set_box_aspect((1, 1, 1))
 
 
-def _draw_3d(
+def draw_3d(
     ax: Any,
     pic: Picture,
     moving: bool,
     alpha: float,
-    scene: _Scene | None,
+    scene: Scene | None,
     runs: Sequence[SimResult],
     traced: set[str],
 ) -> list[Any]:
@@ -506,9 +508,9 @@ def _draw_3d(
             axis, th = np.asarray(d["direction"], float), float(d["half_angle"])
             out_cap = pic.keep == "outside"
             _cap_surface(
-                ax, axis if out_cap else -axis, th if out_cap else np.pi - th, _UNSAFE, 0.22 * alpha
+                ax, axis if out_cap else -axis, th if out_cap else np.pi - th, UNSAFE, 0.22 * alpha
             )
-            out = [Patch(facecolor=_UNSAFE, alpha=0.35 * alpha, label=f"{label}: forbidden")]
+            out = [Patch(facecolor=UNSAFE, alpha=0.35 * alpha, label=f"{label}: forbidden")]
         if "body_axis" in d and pic.label not in traced:  # once per constraint
             traced.add(pic.label)
             out += _trace_handles(ax, pic, runs)
@@ -532,7 +534,7 @@ def _draw_3d(
 
 
 def _draw_2d(
-    ax: Any, pic: Picture, alpha: float, dims: tuple[int, int], scene: _Scene | None
+    ax: Any, pic: Picture, alpha: float, dims: tuple[int, int], scene: Scene | None
 ) -> None:
     """One picture projected onto the coordinate plane ``dims`` (the convex hull of its points:
     exact for the projection of a convex surface or of a planar polygon)."""
@@ -577,7 +579,7 @@ def _hull(pts: np.ndarray) -> np.ndarray | None:
     return np.asarray(pts[h.vertices])
 
 
-def _legend_outside(ax: Any, handles: list[Any] | None = None, title: str | None = None) -> None:
+def legend_outside(ax: Any, handles: list[Any] | None = None, title: str | None = None) -> None:
     """The axes' legend to the right of it (never over the data), capped in rows."""
     if handles is None:
         handles, _labels = ax.get_legend_handles_labels()
@@ -628,7 +630,7 @@ def _plot_distances(fig: Any, where: Any, man: Any, cs: Any, runs: Sequence[SimR
     for k, unit in enumerate(units):
         ax = fig.add_subplot(sub[k])
         for r, ds in series:
-            c = _COLORS.get(r.controller)
+            c = COLORS.get(r.controller)
             rows = [(i, v) for i, v, u in ds if u == unit]
             for n, (i, v) in enumerate(rows):
                 name = r.constraint_names[i] if r.constraint_names else cs.names[i]
@@ -639,7 +641,7 @@ def _plot_distances(fig: Any, where: Any, man: Any, cs: Any, runs: Sequence[SimR
         ax.set_ylabel(f"distance [{what}]" if unit else what, fontsize=8)
         ax.set_title(f"distance to each constraint's boundary, {what} (>= 0 safe)", fontsize=9)
         ax.set_xlabel("t [s]")
-        _legend_outside(ax)
+        legend_outside(ax)
 
 
 @_plain_text
@@ -654,7 +656,7 @@ def plot_motion_3d(
     manifold also its xy and xz projections; and each constraint's distance to its boundary in
     natural units against time. Every panel has its legend outside the axes. The pictures come
     from :meth:`Shape.picture <geocbf_spec.shapes.Shape.picture>` and are drawn by their
-    ``kind`` (``surface``, ``curve``, ``attitude``, ``none``: see ``_draw_3d``); the distances
+    ``kind`` (``surface``, ``curve``, ``attitude``, ``none``: see ``draw_3d``); the distances
     from :meth:`Shape.natural_distance <geocbf_spec.shapes.Shape.natural_distance>`.
     """
     from .build import build_spec
@@ -674,7 +676,7 @@ def plot_motion_3d(
             [np.asarray(r.q, float).reshape(-1, 3) for r in runs]
             + [np.asarray(runs[0].q_ref, float).reshape(-1, 3)]
         )
-    pics = _pictures(man, cs, runs) if runs else []
+    pics = scene_pictures(man, cs, runs) if runs else []
     if flat and runs:
         anchors = [
             np.asarray(p.data[k], float).reshape(3)
@@ -682,19 +684,19 @@ def plot_motion_3d(
             for k in ("point", "center")
             if k in p.data
         ]
-        scene = _Scene(pts, np.array(anchors).reshape(-1, 3))
-    ent.plot_motion(ax, _DRAW, [], runs)
+        scene = Scene(pts, np.array(anchors).reshape(-1, 3))
+    ent.plot_motion(ax, DRAW, [], runs)
     handles, _labels = ax.get_legend_handles_labels()
     shape_handles: list[Any] = []
     traced: set[str] = set()
     for pic, moving, alpha in pics:
-        shape_handles += _draw_3d(ax, pic, moving, alpha, scene, runs, traced)
+        shape_handles += draw_3d(ax, pic, moving, alpha, scene, runs, traced)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")
     set_scene_limits(ax, scene)
     ax.set_title("motion and constraints", fontsize=10)
-    _legend_outside(ax, handles + shape_handles)
+    legend_outside(ax, handles + shape_handles)
     if flat:
         for k, (dims, name) in enumerate((((0, 1), "xy"), ((0, 2), "xz"))):
             a2 = fig.add_subplot(gs[k, 1])
@@ -705,7 +707,7 @@ def plot_motion_3d(
                 a2.plot(
                     q[:, dims[0]],
                     q[:, dims[1]],
-                    color=_COLORS.get(r.controller),
+                    color=COLORS.get(r.controller),
                     label=literal(r.controller),
                 )
                 if len(q):
@@ -724,7 +726,7 @@ def plot_motion_3d(
             a2.set_ylabel("xyz"[dims[1]])
             a2.set_title(f"{name} projection (o start, s end)", fontsize=9)
             h2, _l2 = a2.get_legend_handles_labels()
-            _legend_outside(a2, h2 + shape_handles)
+            legend_outside(a2, h2 + shape_handles)
     _plot_distances(fig, gs[1, 0], man, cs, runs)
     fig.suptitle(f"{literal(spec.name)}: motion and constraints")
     _save(fig, path)

@@ -154,7 +154,7 @@ def _log_line(ax: Any, t: np.ndarray, x: np.ndarray, **kw: Any) -> float | None:
     return float(x[pos].min()) if pos.any() else None
 
 
-def _legend_outside(ax: Any, **kw: Any) -> None:
+def legend_outside(ax: Any, **kw: Any) -> None:
     handles, labels = ax.get_legend_handles_labels()
     if handles:
         ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, **kw)
@@ -280,19 +280,19 @@ def _timeseries(
         ax_e.set_ylim(bottom=0.8 * min(vals))
     ax_e.set_ylabel("tracking error")
     ax_e.set_title("tracking error per body (each body's distance to its reference)", fontsize=9)
-    _legend_outside(ax_e, ncol=1 if len(bodies) <= 12 else 2)
+    legend_outside(ax_e, ncol=1 if len(bodies) <= 12 else 2)
     if ax_d is not None:
         ax_d.set_ylabel("min pairwise distance [m]")
         ax_d.set_title(
             "separation: minimum over each constraint's pairs (dashed: its distance)", fontsize=9
         )
         ax_d.set_ylim(bottom=0.0)
-        _legend_outside(ax_d)
+        legend_outside(ax_d)
     ax_g.axhline(0.0, color="r", lw=1.0)
     ax_g.set_ylabel("min_i g_i  (safe >= 0)")
     ax_g.set_title("the smallest constraint value over time", fontsize=9)
     if len(runs) > 1:
-        _legend_outside(ax_g)
+        legend_outside(ax_g)
     ax_g.set_yscale("symlog", linthresh=G_LINEAR_RANGE)
     bottom, _top = ax_g.get_ylim()
     ax_g.set_ylim(bottom=min(bottom, -G_LINEAR_RANGE) if low_g < 0 else -G_LINEAR_RANGE)

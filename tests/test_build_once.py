@@ -248,14 +248,9 @@ def _foreign_private_uses(path: Path) -> list[str]:
     return [f"{path.relative_to(ROOT)}: {x}" for x in found]
 
 
-# Issue 16 (round 4): geocbf_spec/animate.py draws its scene with the helpers of plots.py, which
-# another helper owns this round; plots.py is to export them under public names at the merge,
-# and then this list goes. Nothing else may read another module's private names.
-PENDING_PUBLIC = {
-    f"geocbf_spec/animate.py: import {name}"
-    for name in ("_Scene", "_DRAW", "_draw_3d", "_legend_outside", "_pictures", "_COLORS",
-                 "_SAFE", "_UNSAFE")
-}  # fmt: skip
+# Round 4 left animate.py reading plots.py's private helpers; round 5 made them public, so the
+# list is empty. Nothing may read another module's private names.
+PENDING_PUBLIC: set[str] = set()
 # argparse has no public accessor for a parser's actions; the completion script is generated
 # from them so that it never drifts from the parser
 STDLIB_PRIVATE = {

@@ -212,7 +212,7 @@ def test_the_solver_gets_a_copy_and_the_check_reads_the_original(fig3):
 def test_closed_loop_is_unchanged(fig3, monkeypatch):
     q0, v0 = gc.build.initial_state(fig3.spec)
     a = gc.simulate(fig3, t_final=1.0, dt=2e-3, q0=q0, v0=v0)
-    monkeypatch.setattr(fast_mod, "_C_PATH", [False])
+    monkeypatch.setattr(fast_mod, "C_PATH", [False])
     ctrl = fig3.replace()
     assert not ctrl._fast.c_path
     b = gc.simulate(ctrl, t_final=1.0, dt=2e-3, q0=q0, v0=v0)

@@ -166,11 +166,11 @@ def test_no_bounds_and_weights_agree(example, example_states):
 
 def test_the_python_solve_path_agrees(example, example_states):
     """With DAQP's C path off, the same compiled rows are solved through the backend."""
-    fast_mod._C_PATH[0] = False
+    fast_mod.C_PATH[0] = False
     try:
         fast, slow = _pair(example[0])
     finally:
-        fast_mod._C_PATH[0] = True
+        fast_mod.C_PATH[0] = True
     assert not fast._fast.c_path
     for t, q, v in example_states[::2]:
         _same_step(fast.step(t, q, v), slow.step(t, q, v))

@@ -264,7 +264,7 @@ def _mixed(mname, rng):
 @pytest.mark.parametrize("kind", QP_KINDS)
 @pytest.mark.parametrize("c_path", [True, False], ids=["C", "daqp.solve"])
 def test_mixed_sets_of_ten_shapes(mname, kind, c_path, monkeypatch):
-    monkeypatch.setattr(fast_mod, "_C_PATH", [c_path])
+    monkeypatch.setattr(fast_mod, "C_PATH", [c_path])
     rng = np.random.default_rng(_seed(mname, kind, c_path))
     man, cs = _mixed(mname, rng)
     statuses: set[str] = set()

@@ -60,7 +60,7 @@ def _t3(x):
 
 
 def _mp(man):
-    return fast_mod._manifold_params(man)
+    return fast_mod.manifold_params(man)
 
 
 def _random_states(man, rng, n, off=0.0):

@@ -117,7 +117,7 @@ def test_plots_never_branch_on_a_shape_name():
 
 
 def test_scene_clips_a_plane_to_the_box():
-    scene = plots._Scene(np.array([[-1.0, -1, -1], [1, 1, 1]]))
+    scene = plots.Scene(np.array([[-1.0, -1, -1], [1, 1, 1]]))
     n = np.array([1.0, 2.0, 2.0]) / 3.0
     poly = scene.plane_polygon(0.5 * n, n)
     assert len(poly) >= 3

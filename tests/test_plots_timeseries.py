@@ -119,7 +119,7 @@ def test_plot_all_titles_with_the_spec_name_and_writes_0644(tmp_path):
 
 
 def test_cbf_qp_and_safety_filter_colours_are_far_apart():
-    a = np.array(mcolors.to_rgb(plots._COLORS["clf_cbf_qp"]))
-    b = np.array(mcolors.to_rgb(plots._COLORS["safety_filter"]))
+    a = np.array(mcolors.to_rgb(plots.COLORS["clf_cbf_qp"]))
+    b = np.array(mcolors.to_rgb(plots.COLORS["safety_filter"]))
     assert np.linalg.norm(a - b) > 0.4
-    assert len(set(plots._COLORS.values())) == len(plots._COLORS)
+    assert len(set(plots.COLORS.values())) == len(plots.COLORS)

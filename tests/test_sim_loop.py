@@ -154,12 +154,12 @@ def test_where_the_compiled_loop_does_not_apply():
     ref = ctrl.reference
     given = ctrl.replace(reference=ReferenceTrajectory(ref.kind, ref.fn, ref.time_varying))
     assert given.compiled_loop() is None  # a user-made reference is sampled in Python
-    old = fast_mod._C_PATH[0]
-    fast_mod._C_PATH[0] = False
+    old = fast_mod.C_PATH[0]
+    fast_mod.C_PATH[0] = False
     try:  # a QP kind off DAQP's C path
         assert ctrl.replace(kp=ctrl.kp).compiled_loop() is None
     finally:
-        fast_mod._C_PATH[0] = old
+        fast_mod.C_PATH[0] = old
 
     class Logged(gc.Controller):
         def step(self, t, q, v, *, check=True):  # type: ignore[no-untyped-def]
@@ -185,7 +185,7 @@ def test_flow_kernels_equal_the_manifold_flow(name, off):
         "SO3": SO3(J, (0.2, -0.4, 1.1)),
         "SO3-lie": SO3(J, (0.2, -0.4, 1.1), lie_group_flow=True),
     }[name]
-    mc, mp = fast_mod._manifold_params(man)
+    mc, mp = fast_mod.manifold_params(man)
     lie = K.lie_flow(mc, mp)
     assert lie == (name == "SO3-lie")
     rng = np.random.default_rng(11)

@@ -41,7 +41,7 @@ __all__ = [
     "motion_params",
 ]
 
-_KINDS = {
+KINDS = {
     "clf_qp": K.KIND_CLF_QP,
     "clf_cbf_qp": K.KIND_CLF_CBF_QP,
     "safety_filter": K.KIND_SAFETY_FILTER,
@@ -56,7 +56,7 @@ _empty = np.empty
 _clock = time.perf_counter
 
 
-def _manifold_params(man: Manifold) -> tuple[int, np.ndarray] | None:
+def manifold_params(man: Manifold) -> tuple[int, np.ndarray] | None:
     # exact types: a subclass may override a primitive the kernel would not see
     if type(man) is R3:
         return K.R3, np.array([man.mass, *man.gravity], dtype=float)
@@ -109,7 +109,7 @@ def motion_params(traj: Any) -> list[float] | None:
     return [float(code), *rp.tolist()]
 
 
-def _shape_rows(cs: Any) -> tuple[np.ndarray, np.ndarray] | list[str]:
+def shape_rows(cs: Any) -> tuple[np.ndarray, np.ndarray] | list[str]:
     """``(sc (l,), spar (l, w))`` of a constraint set from its shapes' ``kernel_params``, in the
     user's order; or the descriptions of the blocks the kernel does not compute."""
     l = cs.size
@@ -166,7 +166,7 @@ class FastStep:
         ip = np.zeros(K.IP_SIZE, dtype=np.int64)
         ip[K.IP_MANIFOLD] = mcode
         ip[K.IP_REFERENCE] = rcode
-        ip[K.IP_KIND] = _KINDS[ctrl.kind]
+        ip[K.IP_KIND] = KINDS[ctrl.kind]
         ip[K.IP_BOUNDS] = bounds is not None
         ip[K.IP_L] = l
         self.ip_check = ip.copy()
@@ -184,7 +184,7 @@ class FastStep:
             gp[K.GP_UPPER : K.GP_UPPER + 3] = bounds[1]
         gp[K.GP_NEG_H : K.GP_NEG_H + 9] = (-ctrl.H).ravel()
         self.gp = gp
-        packed = _shape_rows(constraints)
+        packed = shape_rows(constraints)
         assert not isinstance(packed, list)  # make_fast_step asked fast_support first
         self.sc, self.spar = packed
         self.sw = int(np.shape(self.spar)[-1])  # width of a shape parameter row
@@ -227,7 +227,7 @@ class FastStep:
         ap[K.AP_RES_TOL] = tol.qp_residual
         ap[K.AP_KKT_TOL] = tol.qp_optimality
         self.ap = ap
-        fns = cdaqp.state()[0] if _C_PATH[0] else None
+        fns = cdaqp.state()[0] if C_PATH[0] else None
         if fns is not None:
             self._pack_c(ws, backend, ctrl.fallback, fns)
         self._bind()
@@ -633,7 +633,7 @@ def manifold_support(man: Manifold) -> str | None:
 
     The kernels cover R3, S2 and SO3 (exact types), and products of them (SE3 included) through
     :mod:`.product`; any other manifold runs on the reference numpy path."""
-    if _manifold_params(man) is not None:
+    if manifold_params(man) is not None:
         return None
     if isinstance(man, ProductManifold):  # issue 14: products have their own step (product.py)
         from .product import manifold_reason
@@ -657,7 +657,7 @@ def fast_support(cs: Any) -> str | None:
 
     if is_product_set(cs):  # issue 14: constraints of a product (product.py)
         return constraints_reason(cs)
-    packed = _shape_rows(cs)
+    packed = shape_rows(cs)
     if not isinstance(packed, list):
         return None
     return (
@@ -724,7 +724,7 @@ class StepOutput:
         )
 
 
-_C_PATH = [True]
+C_PATH = [True]
 """Whether new compiled steps may use the C path (tests switch it off to compare the paths)."""
 
 
@@ -756,7 +756,7 @@ def make_fast_step(ctrl: Any) -> FastStep | None:
     keep the reference path.
     """
     backend = ctrl.qp_backend
-    if not K.AVAILABLE or ctrl.kind not in _KINDS:
+    if not K.AVAILABLE or ctrl.kind not in KINDS:
         return None
     if backend is not None and type(backend) is not DaqpBackend:
         return None
@@ -764,7 +764,7 @@ def make_fast_step(ctrl: Any) -> FastStep | None:
         from .product import make_product_step
 
         return make_product_step(ctrl)  # type: ignore[return-value]
-    mpar = _manifold_params(ctrl.manifold)
+    mpar = manifold_params(ctrl.manifold)
     if mpar is None or fast_support(ctrl.constraints) is not None:
         return None
     return FastStep(ctrl, *mpar)

@@ -50,7 +50,7 @@ from ..manifolds.product import SE3, ProductManifold
 from ..rows import Rows
 from ..shapes.product import OnBody, Separation
 from ..tolerances import DEFAULT
-from . import _C_PATH, _KINDS, _manifold_params, _shape_rows, cdaqp, motion_params
+from . import C_PATH, KINDS, cdaqp, manifold_params, motion_params, shape_rows
 from . import kernels as K
 from .kernels import njit
 
@@ -562,7 +562,7 @@ def _flatten(man: Manifold, ref: Any, po: int, io: int, plan: _Plan) -> str | No
         if isinstance(man, SE3) and man.force_frame == "body":
             plan.frames[first] = first + 1  # position leaf, attitude leaf
         return None
-    mpar = _manifold_params(man)
+    mpar = manifold_params(man)
     if mpar is None:
         return f"no compiled kernel for the body manifold {man!r}"
     if motion_params(ref) is None:
@@ -608,7 +608,7 @@ def _place(
         return why
     k = shape.size
     blk = SimpleNamespace(shape=shape, index=np.arange(k))
-    packed = _shape_rows(SimpleNamespace(size=k, blocks=(blk,)))
+    packed = shape_rows(SimpleNamespace(size=k, blocks=(blk,)))
     assert not isinstance(packed, list)
     sc, spar = packed
     for i, ui in enumerate(rows):
@@ -625,7 +625,7 @@ def _leaf_kinds(man: Manifold) -> str | None:
             if why is not None:
                 return why
         return None
-    if _manifold_params(man) is None:
+    if manifold_params(man) is None:
         return f"no compiled kernel for the body manifold {man!r}"
     return None
 
@@ -646,7 +646,7 @@ def _shape_reason(shape: Any) -> str | None:
         return None
     k = shape.size
     blk = SimpleNamespace(shape=shape, index=np.arange(k))
-    packed = _shape_rows(SimpleNamespace(size=k, blocks=(blk,)))
+    packed = shape_rows(SimpleNamespace(size=k, blocks=(blk,)))
     if isinstance(packed, list):
         return f"{', '.join(packed)} constraints (no compiled kernel for the shape)"
     return None
@@ -684,7 +684,7 @@ def product_reason(ctrl: Any) -> str | None:
     allows): a body manifold, reference, shape or backend it has no kernel for."""
     if not K.AVAILABLE:
         return "numba is not available"
-    if ctrl.kind not in _KINDS:
+    if ctrl.kind not in KINDS:
         return f"controller kind {ctrl.kind!r}"
     backend = ctrl.qp_backend
     if backend is not None and type(backend) is not DaqpBackend:
@@ -728,7 +728,7 @@ class ProductStep:
         self.point_shape = tuple(man.point_shape)
         self.bounds = ctrl.bounds
         self.kind = ctrl.kind
-        kind = _KINDS[ctrl.kind]
+        kind = KINDS[ctrl.kind]
         leaves = plan.leaves
         L = len(leaves)
         # leaf rows in leaf order
@@ -870,7 +870,7 @@ class ProductStep:
             ii[I_MLP], ii[I_LPICBF] = mlp, ws.lp_i_cbf
             ii[I_LV] = ctrl.fallback == "least_violation"
             self._qb, self._qc, self._lb, self._lc = qb, qc, lb, lc
-            fns = cdaqp.state()[0] if _C_PATH[0] else None
+            fns = cdaqp.state()[0] if C_PATH[0] else None
             if fns is not None:
                 settings = cdaqp.make_settings(fns, backend.primal_tol, backend.iter_limit)
                 res = ff[fo["res"] : fo["res"] + 40].view(np.int64)

@@ -36,12 +36,12 @@ from numpy.typing import NDArray
 from ..manifolds import entry as manifold_entry
 from ..plots import (
     MAX_LEGEND_ROWS,
-    _draw_3d,
-    _legend_outside,
-    _sphere_wire,
+    draw_3d,
+    legend_outside,
     literal,
     plain_text,
     save_figure,
+    sphere_wire,
 )
 from .context import VerifyContext
 
@@ -207,7 +207,7 @@ def _margins_figure(
             f"(min {float(m.min()):.4g}; {neg} < 0)",
             fontsize=9,
         )
-        _legend_outside(ax)
+        legend_outside(ax)
     else:
         ax.set_title(f"feasibility: none of the first {s['n']} drawn states is in C", fontsize=9)
         ax.text(0.5, 0.5, "nothing to show", ha="center", va="center", transform=ax.transAxes)
@@ -230,7 +230,7 @@ def _margins_figure(
             ax.set_xscale("symlog", linthresh=lt2)
             ax.set_yscale("log")
             ax.axvline(0.0, color="k", lw=1.2)
-            _legend_outside(ax)
+            legend_outside(ax)
         ax.set_title(
             "feasibility per constraint: the margin of its row alone, max over the input box of "
             "a_i . u + b_i (< 0: that row alone is infeasible)",
@@ -252,7 +252,7 @@ def _margins_figure(
             taus = [n.get("tau") for n in data.get("singular_set", {}).get("near_D", [])[:1]]
             for tau in taus[0] if taus and taus[0] else []:
                 ax.axvline(float(tau), color="gray", lw=0.6, ls=":")
-            _legend_outside(ax)
+            legend_outside(ax)
         ax.set_title(
             f"singular_set: |phi0_i| at the first {s['n']} drawn states of K (dotted: the tau "
             "of the near-D fractions)",
@@ -290,7 +290,7 @@ def _lipschitz_panel(ax: Any, block: dict[str, Any], per_rho: list[dict[str, Any
     )
     ax.set_xlabel("perturbation radius rho (log)")
     ax.set_ylabel("ratio (log)")
-    _legend_outside(ax)
+    legend_outside(ax)
 
 
 # ----------------------------------------------------------------------------------- states
@@ -369,11 +369,11 @@ def _states_figure(ctx: VerifyContext, data: dict[str, Any], s: dict[str, Any], 
     if ent.point_form == "rotation" or ent.unit_points:
         fig = plt.figure(figsize=(11.0, 8.0))
         ax = fig.add_subplot(projection="3d")
-        _sphere_wire(ax, np.zeros(3), 1.0, "gray")
+        sphere_wire(ax, np.zeros(3), 1.0, "gray")
         handles: list[Any] = []
         traced: set[str] = set()
-        for pic in _pictures(ctx, t):
-            handles += _draw_3d(ax, pic, ctx.moving, PICTURE_ALPHA, None, [], traced)
+        for pic in scene_pictures(ctx, t):
+            handles += draw_3d(ax, pic, ctx.moving, PICTURE_ALPHA, None, [], traced)
         handles += _sphere_states(ax, ent.point_form == "rotation", states)
         for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
             setlim(-1.05, 1.05)
@@ -383,7 +383,7 @@ def _states_figure(ctx: VerifyContext, data: dict[str, Any], s: dict[str, Any], 
         ax.set_zlabel("z")
         where = "body axes R e_1, R e_2, R e_3 (o, ^, s)" if ent.point_form == "rotation" else ""
         ax.set_title(f"on the unit sphere{': ' + where if where else ''}", fontsize=9)
-        _legend_outside(ax, handles)
+        legend_outside(ax, handles)
     else:
         fig = _slices(ctx, states, t)
     fig.suptitle(title, fontsize=11)
@@ -391,7 +391,7 @@ def _states_figure(ctx: VerifyContext, data: dict[str, Any], s: dict[str, Any], 
     save_figure(fig, path, dpi=100, bbox_inches="tight")
 
 
-def _pictures(ctx: VerifyContext, t: float) -> list[Any]:
+def scene_pictures(ctx: VerifyContext, t: float) -> list[Any]:
     cs = ctx.constraints
     names = tuple(cs.names)
     out: list[tuple[int, Any]] = []
@@ -488,6 +488,6 @@ def _slices(ctx: VerifyContext, states: list[tuple[str, Array, str]], t: float) 
             "projected)",
             fontsize=8,
         )
-    _legend_outside(axes[-1], legend)
+    legend_outside(axes[-1], legend)
     fig.tight_layout()
     return fig
