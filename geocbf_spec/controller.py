@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 import time
@@ -329,6 +330,23 @@ class StepResult:
         return (StepResult, self._fields())
 
 
+@dataclasses.dataclass(frozen=True)
+class _StepResultFields:
+    # the field table StepResult had as a frozen dataclass; lent to it below so that
+    # ``dataclasses.fields``, ``asdict``, ``astuple`` and ``replace`` keep working on results
+    u: np.ndarray
+    v: np.ndarray
+    delta: float
+    status: str
+    active: np.ndarray
+    solve_time: float
+    feasible: bool
+    rows: Rows = dataclasses.field(repr=False)
+
+
+assert tuple(f.name for f in dataclasses.fields(_StepResultFields)) == _FIELDS
+StepResult.__dataclass_fields__ = _StepResultFields.__dataclass_fields__  # type: ignore[attr-defined]
+StepResult.__dataclass_params__ = _StepResultFields.__dataclass_params__  # type: ignore[attr-defined]
 _from_buffer = StepResult.from_buffer
 
 

@@ -362,6 +362,15 @@ def test_a_lean_step_result_behaves_as_the_dataclass_did(fig3):
         assert type(x.delta) is float and type(x.feasible) is bool and type(x.status) is str
         assert x.active.dtype == bool and x.active.shape == (4,)
         assert x.rows.phi0.shape == (4, 3)
+        # the dataclass protocol still applies (fields, asdict, astuple, replace)
+        assert dataclasses.is_dataclass(x)
+        assert [f.name for f in dataclasses.fields(x)] == list(x.__match_args__)
+        d = dataclasses.asdict(x)
+        assert d.keys() == set(x.__match_args__) and np.array_equal(d["u"], x.u)
+        assert dataclasses.astuple(x)[3] == x.status
+        y = dataclasses.replace(x, status="inaccurate_fallback")
+        assert type(y) is type(x) and y.status == "inaccurate_fallback"
+        assert y.u is x.u and y.rows is x.rows and x.status != y.status
     _same(r, e)
     assert r.u is r.u and r.rows is r.rows  # built once
     r2 = ctrl.step(t, q, -v)
