@@ -118,12 +118,17 @@ class DaqpBackend(QPBackendBase):
         d = self.__dict__
         if daqp.solve is not _SHIPPED_SOLVE or "_solve_qp" in d or "_solve_lp" in d:
             return False
-        if "solve_loaded" in d or "_call" in d or "solve_loaded" in _OWN:
+        if "solve_loaded" in d or "_call" in d:
             return False
-        for cls_dict, name, fn in _SHIPPED_HOOKS:  # ~30 ns each: live views of the class dicts
-            if cls_dict.get(name) is not fn:
-                return False
-        return True
+        # plain class-attribute lookups (the MRO: a replacement on this class, a subclass or
+        # the base class is what they find), cheaper than reading the class dicts
+        cls = type(self)
+        return (
+            cls._call is _SHIPPED_CALL
+            and cls._solve_qp is _SHIPPED_SOLVE_QP
+            and cls._solve_lp is _SHIPPED_SOLVE_LP
+            and cls.solve_loaded is _SHIPPED_SOLVE_LOADED
+        )
 
     def answer(
         self, x: np.ndarray | None, lam: np.ndarray | None, exitflag: Any, iterations: Any
@@ -154,13 +159,7 @@ class DaqpBackend(QPBackendBase):
 
 
 _SHIPPED_SOLVE = daqp.solve
-_OWN = vars(DaqpBackend)
-_SHIPPED_HOOKS = tuple(
-    (vars(cls), name, vars(cls)[name])
-    for name, cls in (
-        ("_call", DaqpBackend),
-        ("_solve_qp", DaqpBackend),
-        ("_solve_lp", DaqpBackend),
-        ("solve_loaded", QPBackendBase),
-    )
-)
+_SHIPPED_CALL = DaqpBackend._call
+_SHIPPED_SOLVE_QP = DaqpBackend._solve_qp
+_SHIPPED_SOLVE_LP = DaqpBackend._solve_lp
+_SHIPPED_SOLVE_LOADED = QPBackendBase.solve_loaded
