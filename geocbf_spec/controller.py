@@ -491,8 +491,8 @@ class Controller:
         self.compiled = bool(compiled)
         self._fast = fast = make_fast_step(self) if self.compiled else None
         # the one-call step of the C path (FastStep.c_step) and its buffer size, None elsewhere
-        self._lean = fast.c_step if fast is not None and fast.c_path else None
-        self._n_res = fast.n_res if fast is not None and fast.c_path else 0
+        self._lean = fast.lean if fast is not None else None
+        self._n_res = fast.n_res if fast is not None and self._lean is not None else 0
         self._no_active = np.zeros(constraints.size, dtype=bool)
         self._u_shape = (manifold.input_dim,)
         # Memo of the last reference samples: RK4 evaluates stages 2 and 3 at the same time, and

@@ -474,6 +474,11 @@ class FastStep:
             return None  # declined before solving: the reference path decides
         return self._handed_over(out, t0)
 
+    @property
+    def lean(self) -> Any:
+        """:meth:`c_step` where the C path is on (the controller's one-call step), else None."""
+        return self.c_step if self.c_path else None
+
     def c_step(
         self, t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray, check: bool,
         active: np.ndarray | None = None,

@@ -34,7 +34,9 @@ re-runs the reference path, which owns every error message and fallback.
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -49,6 +51,44 @@ except ImportError:  # pragma: no cover - numba is a declared dependency
         return lambda f: f
 else:
     AVAILABLE = True
+
+
+def purge_stale_cache(src: Path, cache: Path) -> bool:
+    """Delete numba's cached compilations of the modules in ``src`` when any of them changed.
+
+    numba keys each cache entry on the stamp of the one file that defines the function, but a
+    compiled function inlines the njit functions it calls from the other modules here (the
+    step kernel in the simulation loop, the shape kernels in the step). So after an edit of
+    ``kernels.py`` alone, ``simloop.run_chunk`` would load a stale machine-code copy of the old
+    kernels. A SHA-256 of all of ``src/*.py``, kept beside the cache, detects that; on a
+    mismatch the cache files of these modules go (they recompile once). Returns whether it
+    purged. Best effort: an unwritable cache directory is left alone (numba then caches
+    elsewhere, see ``NUMBA_CACHE_DIR``).
+    """
+    digest = hashlib.sha256()
+    for f in sorted(src.glob("*.py")):
+        digest.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    stamp = cache / "geocbf_fast_sources.sha256"
+    try:
+        if stamp.read_text() == digest.hexdigest():
+            return False
+    except OSError:
+        pass  # no stamp yet: purge whatever an older tree left
+    modules = {f.stem for f in src.glob("*.py")}
+    try:
+        for f in cache.glob("*.nb[ic]"):
+            if f.name.split(".", 1)[0] in modules:
+                f.unlink(missing_ok=True)
+        cache.mkdir(exist_ok=True)
+        stamp.write_text(digest.hexdigest())
+    except OSError:
+        return False
+    return True
+
+
+if AVAILABLE:
+    _HERE = Path(__file__).resolve().parent
+    purge_stale_cache(_HERE, _HERE / "__pycache__")
 
 # Manifold codes
 R3, S2, SO3 = 0, 1, 2

@@ -721,6 +721,9 @@ class ProductStep:
     Build it with :func:`make_product_step`.
     """
 
+    lean: None = None
+    """No one-call step (:attr:`geocbf_spec.fast.FastStep.lean`) for products yet."""
+
     def __init__(self, ctrl: Any, plan: _Plan) -> None:
         man, cs, clf, tol = ctrl.manifold, ctrl.constraints, ctrl.clf, ctrl.tol
         self.n = n = int(man.input_dim)

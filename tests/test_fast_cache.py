@@ -1,0 +1,61 @@
+"""The numba cache of geocbf_spec/fast is dropped when any of its modules changes.
+
+numba's own invalidation looks at the defining file only, while the compiled simulation loop
+inlines the step kernels of another file: an edit of kernels.py alone used to leave
+``simloop.run_chunk`` running stale machine code (found when merging two branches).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from geocbf_spec.fast import kernels as K
+
+
+def _tree(tmp_path: Path) -> tuple[Path, Path]:
+    src = tmp_path / "fast"
+    cache = src / "__pycache__"
+    cache.mkdir(parents=True)
+    (src / "kernels.py").write_text("x = 1\n")
+    (src / "simloop.py").write_text("y = 2\n")
+    return src, cache
+
+
+def _entries(cache: Path) -> list[Path]:
+    files = [
+        cache / "simloop.run_chunk-40.py311.nbi",
+        cache / "simloop.run_chunk-40.py311.1.nbc",
+        cache / "kernels.step_kernel-9.py311.nbi",
+    ]
+    for f in files:
+        f.write_bytes(b"cached")
+    return files
+
+
+def test_a_change_in_one_module_drops_every_module_s_cache(tmp_path):
+    src, cache = _tree(tmp_path)
+    other = cache / "elsewhere.f-1.py311.nbi"  # not one of these modules: kept
+    other.write_bytes(b"cached")
+    assert K.purge_stale_cache(src, cache)  # no stamp yet: an older tree's cache goes
+    files = _entries(cache)
+    assert not K.purge_stale_cache(src, cache)  # unchanged sources: the cache stays
+    assert all(f.exists() for f in files)
+    (src / "kernels.py").write_text("x = 3\n")  # only kernels.py changes ...
+    assert K.purge_stale_cache(src, cache)
+    assert not any(f.exists() for f in files)  # ... and simloop's entries go too
+    assert other.exists()
+    assert not K.purge_stale_cache(src, cache)
+
+
+def test_an_unwritable_cache_is_left_alone(tmp_path):
+    src, cache = _tree(tmp_path)
+    cache.rmdir()
+    cache.write_text("not a directory")  # mkdir/unlink fail: no error, nothing purged
+    assert not K.purge_stale_cache(src, cache)
+
+
+def test_the_package_cache_carries_the_stamp_of_its_sources():
+    here = Path(K.__file__).resolve().parent
+    stamp = here / "__pycache__" / "geocbf_fast_sources.sha256"
+    if stamp.parent.is_dir() and stamp.exists():  # written at import where writable
+        assert not K.purge_stale_cache(here, here / "__pycache__")
