@@ -92,6 +92,9 @@ MAX_CERTIFY_CELLS = 100_000_000
 """Largest ``--cells`` accepted."""
 CERTIFY_BATCH = 4096
 """Cells evaluated per vectorised batch (bounds the working memory)."""
+CERTIFY_DUAL = True
+"""``--certify`` also tries the fixed candidate inputs on the interval duals' mean-value form
+before the affine input policy (off: the affine policy alone decides)."""
 CERTIFY_LARGEST = 5
 """Largest undecided cells listed in an INCONCLUSIVE certificate."""
 

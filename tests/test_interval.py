@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,9 +13,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from geocbf_spec.rows import cbf_rows
+from geocbf_spec.spec import load_spec
 from geocbf_spec.verify import certify as C
 from geocbf_spec.verify.context import VerifyContext
-from geocbf_spec.verify.interval import Interval
+from geocbf_spec.verify.interval import Interval, seed_affine
 
 SPECS = Path(__file__).resolve().parents[1] / "specs"
 
@@ -177,3 +179,124 @@ def test_rows_enclosures_contain_point_rows(name: str, seed: int, scale: float):
             u = ctx.lo + (ctx.hi - ctx.lo) * rng.random((lo.shape[0], ctx.lo.shape[0]))
             row = np.einsum("sln,sn->sl", phi0, u) + d
             assert (ev["lower"](u) <= row).all()
+
+
+# ---------------------------------------------------------------- affine forms (verify --certify)
+AFFINE_UNARY = [
+    (np.square, lambda v: v * v, -1e3),
+    (np.absolute, np.abs, -1e3),
+    (np.sqrt, np.sqrt, 0.0),
+    (np.sin, np.sin, -1e3),
+    (np.cos, np.cos, -1e3),
+    (lambda v: v**3, lambda v: v**3, -1e3),
+    (lambda v: 1.0 / v, lambda v: 1.0 / v, -1e3),
+    (lambda v: np.maximum(v, 0.0), lambda v: np.maximum(v, 0.0), -1e3),
+    (lambda v: np.minimum(v, 1.0), lambda v: np.minimum(v, 1.0), -1e3),
+]
+
+
+def _affine_cell(c: Any, w: Any):
+    """A 2-D cell ``[c - w, c + w]`` seeded as affine forms, and a function giving the point of
+    the cell at normalised coordinates ``t in [0, 1]^2``."""
+    lo, hi = (
+        np.asarray(c, float) - np.asarray(w, float),
+        np.asarray(c, float) + np.asarray(w, float),
+    )
+    A, _, _ = seed_affine(lo[None], hi[None])
+    return A, lambda t: lo + np.asarray(t) * (hi - lo)
+
+
+@settings(max_examples=400, deadline=None)
+@given(finite, finite, width, width, frac, frac, st.sampled_from(range(len(AFFINE_UNARY))))
+def test_affine_unary_ops_enclose(a: float, b: float, wa: float, wb: float, s: float, t: float,
+                                  k: int):  # fmt: skip
+    """``f(x0 + 0.3 x1 - x0 x1 / 50)`` on an affine cell contains the float value at a point."""
+    op, ref, least = AFFINE_UNARY[k]
+    A, point = _affine_cell([a / 100.0, b / 100.0], [wa / 10.0, wb / 10.0])
+    x0, x1 = A[:, 0], A[:, 1]
+    z = x0 + 0.3 * x1 - x0 * x1 / 50.0
+    p = point([s, t])
+    pz = p[0] + 0.3 * p[1] - p[0] * p[1] / 50.0
+    if pz < least or (k == 6 and pz == 0.0):
+        return
+    enc = op(z).hull()
+    with np.errstate(all="ignore"):
+        val = ref(np.array([pz]))
+    assert enc.lo[0] <= val[0] <= enc.hi[0]
+
+
+@settings(max_examples=300, deadline=None)
+@given(finite, finite, width, width, frac, frac, st.sampled_from(BINARY))
+def test_affine_binary_ops_enclose(a: float, b: float, wa: float, wb: float, s: float, t: float,
+                                   op):  # fmt: skip
+    A, point = _affine_cell([a, b], [wa, wb])
+    p = point([s, t])
+    x, y = A[:, 0] * A[:, 1] - A[:, 1], A[:, 0] + A[:, 1] * 0.5
+    px, py = p[0] * p[1] - p[1], p[0] + p[1] * 0.5
+    enc = op(x, y).hull()
+    assert enc.lo[0] <= op(px, py) <= enc.hi[0]
+
+
+@pytest.mark.parametrize("name", ROW_SPECS)
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), scale=st.sampled_from([1e-4, 1e-2, 0.2]))
+def test_affine_rows_contain_point_rows(name: str, seed: int, scale: float):
+    """The production rows run on affine forms of the chart cells enclose the float rows at
+    states sampled in the cells, on every chart (g, h, phi0, d and the speed)."""
+    ctx = VerifyContext(_static_spec(name), 0)
+    charts = C.charts_for(ctx)
+    assert not isinstance(charts, str), charts
+    rng = np.random.default_rng(seed)
+    vb = float(ctx.domain.velocity_bound)
+    for ch in charts:
+        x = ch.lo + (ch.hi - ch.lo) * rng.random((6, ch.lo.shape[0]))
+        w = scale * (ch.hi - ch.lo)
+        lo, hi = np.maximum(ch.lo, x - w), np.minimum(ch.hi, x + w)
+        A, _, _ = seed_affine(lo, hi)
+        with np.errstate(all="ignore"):
+            _, v0A, gA, hA, p0A, dA = C._rows_at(ctx, ch, A, vb)
+        encs = [v.hull() for v in (gA, hA, p0A, dA)]
+        for _ in range(4):
+            xp = lo + (hi - lo) * rng.random(lo.shape)
+            _, v0, g, h, p0, d = C._rows_at(ctx, ch, xp, vb)
+            for enc, val in zip(encs, (g, h, p0, d), strict=True):
+                assert enc.contains(val).all()
+            assert np.vecdot(v0A, v0A).hull().contains(np.vecdot(v0, v0)).all()
+
+
+@pytest.mark.parametrize(
+    "name", ["paper_fig2_point_mass.yaml", "paper_fig3_spherical_pendulum.yaml"]
+)
+def test_affine_policy_certified_cells_hold_feasible_states(name: str):
+    """Cells that the affine input policy certifies: the policy's input (inside the box) meets
+    every row at states of C sampled in them -- the bound the certificate used is a real bound."""
+    ctx = VerifyContext(load_spec(SPECS / name), 0)
+    vb = float(ctx.domain.velocity_bound)
+    rng = np.random.default_rng(5)
+    hits = 0
+    for ch in C.charts_for(ctx):  # type: ignore[union-attr]
+        x = ch.lo + (ch.hi - ch.lo) * rng.random((4000, ch.lo.shape[0]))
+        q, v0 = ch.state(x)
+        keep = ctx.analyse(np.asarray(q), np.asarray(C._into_ball(v0, vb))).in_c
+        x = x[keep & (np.linalg.norm(np.asarray(v0), axis=-1) < vb)][:100]  # cells about C
+        w = 0.006 * (ch.hi - ch.lo)
+        lo, hi = np.maximum(ch.lo, x - w), np.minimum(ch.hi, x + w)
+        qc, vc0 = ch.state(0.5 * lo + 0.5 * hi)
+        an = ctx.analyse(np.asarray(qc), np.asarray(C._into_ball(vc0, vb)))
+        a, b = ctx.scaled(an.rows)
+        A, m, half = seed_affine(lo, hi)
+        with np.errstate(all="ignore"):
+            _, _, _, _, p0A, dA = C._rows_at(ctx, ch, A, vb)
+        for u0 in C._centre_input(a, b, an.margin.margin, an.margin.lam, ctx.lo, ctx.hi):
+            with np.errstate(all="ignore"):
+                ok, _, Ub, _ = C._policy_for(ctx, A, p0A, dA, lo, u0)
+            hits += int(ok.sum())
+            for _ in range(4):
+                xp = lo + (hi - lo) * rng.random(lo.shape)
+                u = u0 + np.einsum("snd,sd->sn", Ub, (xp - m) / half)
+                _, _, g, h, p0, d = C._rows_at(ctx, ch, xp, vb)
+                row = np.einsum("sln,sn->sl", p0, u) + d
+                inc = (g >= 0).all(-1) & (h >= 0).all(-1)
+                assert (row[ok & inc] >= -1e-9).all()
+                assert ((u[ok] >= ctx.lo) & (u[ok] <= ctx.hi)).all()
+    assert hits > 50

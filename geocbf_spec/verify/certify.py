@@ -48,8 +48,17 @@ from numpy.typing import NDArray
 
 from ..manifolds import entry as manifold_entry
 from ..rows import cbf_rows
-from ..tolerances import CERTIFY_BATCH, CERTIFY_EPS_D, CERTIFY_LARGEST
-from .interval import Dual, Interval, as_interval, mean_value, seed_dual, up
+from ..tolerances import CERTIFY_BATCH, CERTIFY_DUAL, CERTIFY_EPS_D, CERTIFY_LARGEST
+from .interval import (
+    Affine,
+    Dual,
+    Interval,
+    as_interval,
+    mean_value,
+    seed_affine,
+    seed_dual,
+    up,
+)
 
 Array = NDArray[Any]
 """Any numpy array."""
@@ -274,7 +283,7 @@ def _evaluate(ctx: Any, chart: Chart, lo: Array, hi: Array, vb: float) -> dict[s
         return (Jp0 * u[None, :, None, :]).sum(axis=-1) + Jd
 
     qc, vc0 = chart.state(xc)
-    return {"smear": smear, "jac": jac,
+    return {"smear": smear, "jac": jac, "p0c": p0c, "dc": dc, "Jp0": Jp0, "Jd": Jd,
             "q": _value(qD), "g": g, "h": h, "phi0": p0, "lower": lower, "d": d_nat,
             "speed2": _value(np.vecdot(v0D, v0D)), "qc": np.asarray(qc),
             "vc": np.asarray(_into_ball(vc0, vb))}  # fmt: skip
@@ -286,8 +295,12 @@ def certify(
     eps: float = CERTIFY_EPS_D,
     max_refuted: int = 3,
     record: list[tuple[Chart, Array, Array]] | None = None,
+    workers: int = 1,
 ) -> CertifyResult:
     """Branch and bound over the chart cover of K with a budget of ``cells`` evaluated cells.
+
+    ``workers > 1`` evaluates each level's batches in a process pool (fork where available);
+    the batches and their merge order are fixed, so the result does not depend on ``workers``.
 
     Returns a :class:`CertifyResult` whose status is PASS (nothing undecided), FAIL (a refuted
     cell), INCONCLUSIVE (budget spent) or NOT_CERTIFIABLE (no chart cover, an operation the
@@ -302,8 +315,10 @@ def certify(
         return _not_certifiable(base, charts, t0)
     if ctx.constraints.size == 0:
         return _not_certifiable(base, "no constraints: nothing to certify (exact)", t0)
+    pool = _pool(ctx, int(workers)) if int(workers) > 1 else None
     try:
-        return _branch_and_bound(ctx, charts, int(cells), float(eps), max_refuted, base, t0, record)
+        return _branch_and_bound(ctx, charts, int(cells), float(eps), max_refuted, base, t0,
+                                 record, pool)  # fmt: skip
     except (TypeError, ValueError, NotImplementedError, AttributeError, IndexError,
             ArithmeticError) as exc:  # fmt: skip
         # an operation of this spec's rows that the interval types do not carry: never a crash,
@@ -313,6 +328,20 @@ def certify(
             base, f"the rows of this spec use an operation the interval arithmetic does not "
             f"support ({why})", t0,
         )  # fmt: skip
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+
+
+def _pool(ctx: Any, workers: int) -> Any:
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(method),
+                               initializer=_init_worker,
+                               initargs=(os.getpid(), ctx.spec, ctx.seed))  # fmt: skip
 
 
 def _not_certifiable(base: dict[str, Any], reason: str, t0: float) -> CertifyResult:
@@ -330,6 +359,7 @@ def _branch_and_bound(
     base: dict[str, Any],
     t0: float,
     record: list[tuple[Chart, Array, Array]] | None = None,
+    pool: Any = None,
 ) -> CertifyResult:
     vb = float(ctx.domain.velocity_bound)
     vb2 = float(up(vb * vb))
@@ -360,21 +390,26 @@ def _branch_and_bound(
         split = np.zeros(take, dtype=bool)
         smear = np.zeros((take, D))
         cell_vol = np.prod(hi - lo, axis=1)
+        tasks = []
         for s in range(0, take, CERTIFY_BATCH):
             sl = slice(s, min(take, s + CERTIFY_BATCH))
             for ci in np.unique(chart[sl]):
-                idx = np.flatnonzero(chart[sl] == ci) + s
-                kind, smear[idx] = _decide(ctx, charts[ci], lo[idx], hi[idx], vb, vb2, eps, refuted,
-                               max_refuted)  # fmt: skip
-                for name in vol:
-                    m = kind == name
-                    vol[name] += float(cell_vol[idx][m].sum())
-                    count[name] += int(m.sum())
-                count["refuted"] += int((kind == "refuted").sum())
-                split[idx] = kind == "split"
-                if record is not None and (kind == "certified").any():
-                    m = kind == "certified"
-                    record.append((charts[ci], lo[idx][m], hi[idx][m]))
+                tasks.append((int(ci), np.flatnonzero(chart[sl] == ci) + s))
+        args = [(ci, lo[idx], hi[idx], vb, vb2, eps, max_refuted) for ci, idx in tasks]
+        results = pool.map(_decide_task, args) if pool is not None and len(tasks) > 1 else map(
+            lambda a: _decide_task(a, ctx, charts), args)  # fmt: skip
+        for (ci, idx), (kind, sm, found) in zip(tasks, results, strict=True):
+            smear[idx] = sm
+            refuted.extend(found[: max(0, max_refuted - len(refuted))])
+            for name in vol:
+                m = kind == name
+                vol[name] += float(cell_vol[idx][m].sum())
+                count[name] += int(m.sum())
+            count["refuted"] += int((kind == "refuted").sum())
+            split[idx] = kind == "split"
+            if record is not None and (kind == "certified").any():
+                m = kind == "certified"
+                record.append((charts[ci], lo[idx][m], hi[idx][m]))
         evaluated += take
         undecided_vol = float(cell_vol[split].sum())
         for L in (leftover[0],):
@@ -466,6 +501,34 @@ def _branch_and_bound(
     return CertifyResult(status, data, refuted)
 
 
+_WORKER: dict[str, Any] = {}
+"""The context and charts of a certify worker process (:func:`_init_worker`)."""
+
+
+def _init_worker(parent: int, spec: Any, seed: int) -> None:
+    """Process-pool initializer: die with the driver, build the context and charts once."""
+    from .context import VerifyContext
+    from .shards import _die_with_parent
+
+    _die_with_parent(parent)
+    ctx = VerifyContext(spec, seed)
+    _WORKER.update(ctx=ctx, charts=charts_for(ctx))
+
+
+def _decide_task(
+    args: tuple[Any, ...], ctx: Any = None, charts: list[Chart] | None = None
+) -> tuple[Array, Array, list[tuple[Array, Array, float, Array]]]:
+    """One batch of cells of one chart: ``(kind, score, refuted)`` (in a worker process the
+    context is the one :func:`_init_worker` built). A batch's result depends on its cells only,
+    so the merged report is the same for any number of workers."""
+    ci, lo, hi, vb, vb2, eps, max_refuted = args
+    ctx = _WORKER["ctx"] if ctx is None else ctx
+    charts = _WORKER["charts"] if charts is None else charts
+    found: list[tuple[Array, Array, float, Array]] = []
+    kind, smear = _decide(ctx, charts[ci], lo, hi, vb, vb2, eps, found, max_refuted)
+    return kind, smear, found
+
+
 def _decide(
     ctx: Any,
     chart: Chart,
@@ -476,27 +539,61 @@ def _decide(
     eps: float,
     refuted: list[tuple[Array, Array, float, Array]],
     max_refuted: int,
+    dual: bool = CERTIFY_DUAL,
 ) -> tuple[Array, Array]:
     """Kind of each cell of one chart (outside_K, outside_C, certified, refuted, near_D,
-    split) and each coordinate's smear (how much the rows vary along it over the cell)."""
-    ev = _evaluate(ctx, chart, lo, hi, vb)
+    split) and each coordinate's split score (how much the rows vary along it over the cell).
+
+    The natural interval extension decides outside K and outside C (cheap, and the tighter of
+    the two on large cells); the affine input policy on affine forms (:func:`_affine_policy`)
+    certifies; with ``dual``, the cells where the affine forms' second-order radius exceeds
+    their centre value (large cells) also try the fixed candidate inputs on the mean-value
+    form of the interval duals (the previous round's test)."""
     S = lo.shape[0]
     kind = np.full(S, "split", dtype=object)
-    out_k = ev["speed2"].lo > vb2
-    out_c = ((ev["g"].hi < 0.0) | (ev["h"].hi < 0.0)).any(axis=-1)
-    qc, vc = ev["qc"], ev["vc"]
+    qI, v0I, gI, hI, p0I, dI = _rows_at(ctx, chart, Interval(lo, hi), vb)
+    out_k = np.vecdot(v0I, v0I).lo > vb2
+    out_c = ((gI.hi < 0.0) | (hI.hi < 0.0)).any(axis=-1)
+    xc = 0.5 * lo + 0.5 * hi
+    qc0, vc0 = chart.state(xc)
+    qc, vc = np.asarray(qc0), np.asarray(_into_ball(vc0, vb))
     an = ctx.analyse(qc, vc)
-    a, _ = ctx.scaled(an.rows)
-    W = _directions(a, an.margin.lam, ctx.lo, ctx.hi)  # (S, m, n)
-    ok, best_u = _certified(ev["lower"], W, ctx.lo, ctx.hi)
-    todo = np.flatnonzero(~ok & ~out_k & ~out_c)
+    a, b = ctx.scaled(an.rows)
+    ok = np.zeros(S, dtype=bool)
+    smear = np.zeros(lo.shape)
+    todo = np.flatnonzero(~out_k & ~out_c)
+    if todo.size:  # the fixed candidate inputs on the natural enclosures (cheap)
+        p0t, dt = p0I[todo], dI[todo]
+
+        def lower(u: Array) -> Array:
+            return ((p0t * u[:, None, :]).sum(axis=-1) + dt).lo
+
+        W = _directions(a[todo], an.margin.lam[todo], ctx.lo, ctx.hi)  # (S, m, n)
+        ok[todo], _ = _certified(lower, W, ctx.lo, ctx.hi)
+        todo = todo[~ok[todo]]
     if todo.size:
-        J = ev["jac"](best_u)[:, todo]
-        ok[todo] = _monotone(ctx, chart, lo[todo], hi[todo], vb, J, best_u[todo])
+        u0 = _centre_input(a[todo], b[todo], an.margin.margin[todo], an.margin.lam[todo],
+                           ctx.lo, ctx.hi)  # fmt: skip
+        pok, psm, (pout, pout_k), weak = _affine_policy(
+            ctx, chart, lo[todo], hi[todo], vb, vb2, u0, natural=(p0I[todo], dI[todo])
+        )
+        out_c[todo] |= pout
+        out_k[todo] |= pout_k
+        ok[todo] = pok
+        smear[todo] = psm
+        todo = todo[
+            ~pok & ~pout & ~pout_k & weak
+        ]  # large cells: the intervals' candidates may do better
+    if dual and todo.size:
+        ev = _evaluate(ctx, chart, lo[todo], hi[todo], vb)
+        W = _directions(a[todo], an.margin.lam[todo], ctx.lo, ctx.hi)  # (S, m, n)
+        ok[todo], _ = _certified(ev["lower"], W, ctx.lo, ctx.hi)
+        smear[todo] = np.where(np.isfinite(smear[todo]).all(axis=-1, keepdims=True) &
+                               (smear[todo].max(axis=-1, keepdims=True) > 0), smear[todo],
+                               ev["smear"])  # fmt: skip
     in_k = np.linalg.norm(vc, axis=-1) <= vb
     bad = an.in_c & in_k & (an.margin.margin < -ctx.tol.audit_margin)
     # the cell's geodesic radius in Q: geodesic <= factor * chord, chord from the enclosure
-    qI = ev["q"]
     dev = np.maximum(np.abs(qI.lo - qc), np.abs(qI.hi - qc)).reshape(S, -1)
     radius = chart.geodesic_per_chord * float(up(1.0, 4)) * np.sqrt((dev * dev).sum(axis=1))
     near = ctx.distance_to_d(qc) + radius + 1e-12 <= eps
@@ -512,30 +609,129 @@ def _decide(
             refuted.append((qc[i], vc[i], float(an.margin.margin[i]), an.margin.lam[i]))
     rest &= ~bad
     kind[rest & near] = "near_D"
-    return kind, ev["smear"]
+    return kind, smear
 
 
-def _monotone(
-    ctx: Any, chart: Chart, lo: Array, hi: Array, vb: float, J: Interval, u: Array
-) -> Array:
-    """The monotonicity test of interval branch and bound: where the gradient of row ``i``
-    (at the fixed input ``u``) has one sign along coordinate ``d`` over the whole cell, its
-    minimum over the cell lies on the face ``x_d = lo_d`` (or ``hi_d``); fixing every such
-    coordinate gives a thinner cell with the same minimum, and row ``i`` is bounded there
-    (sound: monotone along ``d`` on the cell implies monotone on any sub-box of it). ``(S,)``:
-    every row's bound on its thinned cell is ``>= 0``."""
-    S, l = lo.shape[0], J.shape[-1]
-    ok = np.ones(S, dtype=bool)
-    for i in range(l):
-        up_ = J.lo[:, :, i].T >= 0.0  # (S, D): increasing along d -> minimum at lo_d
-        dn_ = J.hi[:, :, i].T <= 0.0
-        if not (up_ | dn_).any():
-            return np.zeros(S, dtype=bool)
-        lo_i = np.where(dn_, hi, lo)
-        hi_i = np.where(up_, lo, hi)
-        ev = _evaluate(ctx, chart, lo_i, hi_i, vb)
-        ok &= ev["lower"](u)[:, i] >= 0.0
-    return ok
+def _centre_input(a: Array, b: Array, m: Array, lam: Array, lo: Array, hi: Array) -> Array:
+    """``(S, n)``: a candidate input at each cell's centre, from the centre's unit rows
+    ``a . u + b`` and exact margin ``m`` with multipliers ``lam``: ``u*`` attains ``m`` on the
+    active rows (least-norm solution there, clipped to the box); the candidate is the point
+    ``mid + theta (u* - mid)`` nearest the box centre that keeps half the margin on every row
+    (rows are affine along the segment). Floats: a candidate only, decided by
+    :func:`_affine_policy`, so that the affine input keeps room inside the box."""
+    mid = 0.5 * (lo + hi)
+    act = (lam > 0.0) & np.isfinite(m)[:, None]
+    t = np.where(act, np.nan_to_num(m)[:, None] - b, 0.0)
+    A = np.where(act[..., None], a, 0.0)
+    us = np.einsum("snl,sl->sn", np.linalg.pinv(A), t)
+    us = np.clip(np.where(np.isfinite(us), us, mid), lo, hi)
+    r1 = np.einsum("sln,sn->sl", a, us) + b
+    r0 = np.einsum("sln,n->sl", a, mid) + b
+    want = 0.5 * np.nan_to_num(m)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        th = np.where(r0 < want, (want - r0) / (r1 - r0), 0.0)
+    th = np.clip(np.where(np.isfinite(th), th, 1.0), 0.0, 1.0).max(axis=-1)
+    return np.stack([us, np.clip(mid + th[:, None] * (us - mid), lo, hi)])
+
+
+def _affine_policy(
+    ctx: Any,
+    chart: Chart,
+    lo: Array,
+    hi: Array,
+    vb: float,
+    vb2: float,
+    u0: Array,
+    keep: bool = False,
+    natural: tuple[Interval, Interval] | None = None,
+) -> Any:
+    """The affine input ``u(x) = u0 + sum_d U_d eps_d(x)`` over each cell, decided with affine
+    forms (:class:`~.interval.Affine`) of the production rows: ``(S,)`` certified, ``(S, D)``
+    the split score of each coordinate, ``(S,)`` outside C (a tighter test than the intervals').
+
+    (The third item is ``(outside C, outside K)`` when the affine forms decide it.)
+
+    ``U`` cancels the linear part (in the cell's coordinates ``eps``) of the near-active rows'
+    margins ``m_i(x) = phi0_i(x) . u(x) + d_i(x)`` (weighted least squares in floats, then
+    scaled so that ``u`` stays in the input box: a candidate, it only has to be good). What
+    decides is rigorous: ``m_i`` for that ``u`` is itself an affine form, and the cell is
+    certified when its lower bound ``c - sum_d |l_d| - rad`` is ``>= 0`` for every row and the
+    form of ``u`` lies in the box. The split score of coordinate ``d`` is the largest linear
+    coefficient ``|dm_i/d eps_d|`` of a failing row before the cancellation (the gradient term
+    that drives the second-order remainders)."""
+    A, _, _ = seed_affine(lo, hi)
+    _, v0, g, h, p0, d = _rows_at(ctx, chart, A, vb)
+    out_c = ((g.hull().hi < 0.0) | (h.hull().hi < 0.0)).any(axis=-1)
+    out_k = np.vecdot(v0, v0).hull().lo > vb2
+    out_c &= ~out_k
+    ok = np.zeros(lo.shape[0], dtype=bool)
+    score = np.zeros(lo.shape)
+    kept = []
+    weak = np.zeros(lo.shape[0], dtype=bool)
+    for j, u in enumerate(u0):  # candidate centre inputs: certified by any of them
+        okj, sc, Ub, wk = _policy_for(ctx, A, p0, d, lo, u, natural)
+        if j == 0:
+            score, weak = sc, wk
+        kept.append(Ub)
+        ok |= okj
+    if keep:  # the policies' coefficients too (for the tests)
+        return ok & ~out_c & ~out_k, score, (out_c, out_k), kept
+    return ok & ~out_c & ~out_k, score, (out_c, out_k), weak
+
+
+def _policy_for(
+    ctx: Any,
+    A: Any,
+    p0: Any,
+    d: Any,
+    lo: Array,
+    u0: Array,
+    natural: tuple[Interval, Interval] | None = None,
+) -> tuple[Array, ...]:
+    """One candidate centre input of :func:`_affine_policy`: certified, score, ``U``, weak.
+    ``natural``: the natural interval enclosures ``(phi0, d)`` of the cells; the bound of
+    ``m_i`` is then the larger of the affine one and ``phi0(X) . u(X) + d(X)`` (both sound;
+    the natural one is the tighter where a row is strongly convex over a large cell)."""
+    ulo, uhi = ctx.lo, ctx.hi
+    S = lo.shape[0]
+    n = u0.shape[1]
+    m0 = (p0 * u0[:, None, :]).sum(axis=-1) + d
+    G = np.moveaxis(m0.lin.mid, 0, -1)  # (S, l, D)
+    P0 = p0.c.mid
+    mc = m0.c.mid
+    slack = mc - mc.min(axis=-1, keepdims=True)
+    var = np.abs(G).sum(axis=-1) + 1e-300
+    with np.errstate(over="ignore", invalid="ignore"):
+        wt = np.sqrt(1.0 / (1.0 + (slack / var) ** 2))
+    wt = np.where(np.isfinite(wt), wt, 0.0)
+    Gf = np.where(np.isfinite(G), G, 0.0)
+    P0f = np.where(np.isfinite(P0), P0, 0.0)
+    Ub = -np.einsum("snl,sld->snd", np.linalg.pinv(wt[..., None] * P0f), wt[..., None] * Gf)
+    Ub = np.where(np.isfinite(Ub), Ub, 0.0)
+    room = np.minimum(uhi - u0, u0 - ulo)
+    need = np.abs(Ub).sum(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        theta = np.where(need > 0, np.minimum(1.0, 0.999 * room / need), 1.0)
+    Ub = Ub * theta[..., None]
+    lin = Interval(np.moveaxis(Ub, -1, 0)[:, :, None, :])  # (D, S, 1, n)
+    u = Affine(Interval(u0[:, None, :]), lin, np.zeros((S, 1, n)))
+    U = u.hull()
+    in_box = ((U.lo >= ulo) & (U.hi <= uhi)).reshape(S, n).all(axis=-1)
+    m = (p0 * u).sum(axis=-1) + d
+    low = m.hull().lo
+    if natural is not None:
+        p0n, dn = natural
+        low = np.maximum(low, ((p0n * U).sum(axis=-1) + dn).lo)
+    ok = in_box & (low >= 0.0).all(axis=-1)
+    # split score: the row's remaining linear coefficient along d, plus its second-order
+    # remainder (radius and the one-sided part in c) shared in proportion to |G_d|
+    share = np.abs(Gf) / (np.abs(Gf).sum(axis=-1, keepdims=True) + 1e-300)
+    second = (m.rad + 0.5 * (m.c.hi - m.c.lo))[..., None] * share
+    lin_left = np.moveaxis(np.maximum(np.abs(m.lin.lo), np.abs(m.lin.hi)), 0, -1)
+    sc = np.where(np.isfinite(lin_left + second), lin_left + second, np.inf)
+    score = np.where((low < 0.0)[..., None], sc, 0.0).max(axis=1)
+    weak = ((low < 0.0) & ~(m.rad < np.abs(m.c.mid))).any(axis=-1)
+    return ok, score, Ub, weak
 
 
 def _largest(charts: list[Chart], lo: Array, hi: Array, ch: Array, vb: float) -> list[Any]:

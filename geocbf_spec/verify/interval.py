@@ -61,12 +61,15 @@ __all__ = [
     "TRIG_ABS",
     "TRIG_MAX_ARG",
     "TRIG_ULPS",
+    "Affine",
     "Dual",
     "Interval",
+    "as_affine",
     "as_dual",
     "as_interval",
     "down",
     "mean_value",
+    "seed_affine",
     "seed_dual",
     "up",
 ]
@@ -209,7 +212,7 @@ class Interval(NDArrayOperatorsMixin):
     def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
         if method != "__call__" or kwargs.get("out") is not None:
             return NotImplemented
-        if any(isinstance(x, Dual) for x in inputs):  # the Dual's rules apply
+        if any(isinstance(x, Dual | Affine) for x in inputs):  # the Dual's rules apply
             return NotImplemented
         fn = _UFUNCS.get(ufunc)
         if fn is None:
@@ -220,7 +223,7 @@ class Interval(NDArrayOperatorsMixin):
         return fn(*inputs)
 
     def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
-        if any(issubclass(t, Dual) for t in types):
+        if any(issubclass(t, Dual | Affine) for t in types):
             return NotImplemented
         fn = _FUNCTIONS.get(func)
         if fn is None:
@@ -959,3 +962,458 @@ def mean_value(centre: Interval, grad: Interval, lo: Array, hi: Array) -> Interv
         od = off[:, d].reshape((lo.shape[0], *((1,) * tail)))
         out = _add(out, _mul(grad[d], od))
     return out
+
+
+# ====================================================================== affine forms
+def _mag(x: Interval) -> Array:
+    """``max |x|`` over each interval (exact)."""
+    return np.maximum(np.abs(x.lo), np.abs(x.hi))
+
+
+def _up_sum(x: Array, axis: int) -> Array:
+    """Sum over ``axis`` rounded up (one outward-rounded addition at a time)."""
+    return _sum(Interval(x), axis).hi
+
+
+class Affine(NDArrayOperatorsMixin):
+    """First-order affine forms over a cell: ``f(x) = c + sum_d l_d eps_d + r``.
+
+    ``eps_d = (x_d - m_d) / w_d in [-1, 1]`` are the cell's normalised coordinates (the seed of
+    :func:`seed_affine`). ``c`` is an :class:`Interval` of shape ``S``, ``lin`` an
+    :class:`Interval` of shape ``(D, *S)`` and ``rad`` a float array (shape ``S``, ``>= 0``).
+    Meaning: for every point ``x`` of the cell there are reals ``c* in c``, ``l*_d in lin_d``
+    and ``|r*| <= rad`` with ``f(x) = c* + sum_d l*_d eps_d(x) + r*``.
+
+    This is affine arithmetic (Comba and Stolfi; de Figueiredo and Stolfi 2004) with interval
+    coefficients: the *linear* dependence of every intermediate on the cell's coordinates is
+    carried exactly, so the products of the rows (``P(q) = I - q q^T``, ``e = (q . c) q - c``,
+    ...) cancel what the natural interval extension cannot (the dependency problem), and only
+    second-order terms go into ``rad``. Rounding: ``c`` and ``lin`` are computed with the
+    outward-rounded :class:`Interval` operations; ``rad`` with upward-rounded sums and products of
+    non-negative floats (each ``up`` step encloses the exact non-negative result, as argued in
+    the module doc). The rules (``X`` the hull of an operand, ``S_x = sum_d |lin_d|``):
+
+    * ``x +- y``: coefficients add, radii add;
+    * ``x * y``: ``c_x c_y + (c_x lin_y + c_y lin_x) eps`` with
+      ``rad = S_x S_y + r_x (|c_y| + S_y) + r_y (|c_x| + S_x) + r_x r_y`` (exact expansion);
+    * smooth ``f`` (``sqrt``, ``sin``, ``cos``, ``1/x``): linearised at the float ``m = mid(c)``
+      with slope ``a``: ``f(x) = f(m) + a (x - m) + (f'(xi) - a)(x - m)``, ``xi in X``, so the
+      remainder adds ``|a| r + max|f'(X) - a| max|X - m|`` (``f'`` enclosed by intervals);
+    * ``max(x, 0)`` with ``X = [lo, hi]``, ``lo < 0 < hi``: the chord ``a = hi / (hi - lo)``:
+      ``max(x, 0) - a x in [0, -a lo]``; ``max(x, y) = y + max(x - y, 0)``,
+      ``min(x, y) = x - max(x - y, 0)``, ``|x| = 2 max(x, 0) - x``; decided signs are exact.
+    """
+
+    __slots__ = ("c", "lin", "rad")
+    __array_priority__ = 1002.0
+
+    c: Interval
+    lin: Interval
+    rad: Array
+
+    def __init__(self, c: Interval, lin: Interval, rad: Any) -> None:
+        self.c = c
+        self.lin = lin
+        self.rad = np.broadcast_to(np.asarray(rad, dtype=float), c.shape)
+
+    @property
+    def nvar(self) -> int:
+        """Number ``D`` of noise symbols (cell coordinates)."""
+        return self.lin.shape[0]
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Shape of the value."""
+        return self.c.shape
+
+    @property
+    def ndim(self) -> int:
+        """Number of value axes."""
+        return self.c.ndim
+
+    def __len__(self) -> int:
+        return len(self.c)
+
+    def __repr__(self) -> str:
+        return f"Affine(c={self.c!r}, lin=..., rad=...)"
+
+    def __getitem__(self, key: Any) -> Affine:
+        k = key if isinstance(key, tuple) else (key,)
+        return Affine(self.c[key], self.lin[(slice(None), *k)], self.rad[key])
+
+    def __array__(self, *args: Any, **kw: Any) -> Any:
+        raise TypeError("an Affine form cannot be converted to a float array (not certifiable)")
+
+    def __float__(self) -> float:
+        raise TypeError("an Affine form has no float value (not certifiable)")
+
+    def __bool__(self) -> bool:
+        raise TypeError("an Affine form has no truth value (a branch on it is not certifiable)")
+
+    def tolist(self) -> Any:
+        raise TypeError("an Affine form has no list of floats (not certifiable)")
+
+    def reshape(self, *shape: Any) -> Affine:
+        """Reshape the value (and the coefficients' value axes)."""
+        shp = shape[0] if len(shape) == 1 and isinstance(shape[0], tuple | list) else shape
+        c = self.c.reshape(*shp)
+        return Affine(c, self.lin.reshape((self.nvar, *c.shape)), self.rad.reshape(c.shape))
+
+    def copy(self) -> Affine:
+        """Independent copy."""
+        return Affine(self.c.copy(), self.lin.copy(), self.rad.copy())
+
+    def swapaxes(self, a: int, b: int) -> Affine:
+        """Swap two value axes."""
+        n = self.ndim
+        return Affine(self.c.swapaxes(a, b), self.lin.swapaxes(a % n + 1, b % n + 1),
+                      self.rad.swapaxes(a, b))  # fmt: skip
+
+    def sum(self, axis: Any = None, keepdims: bool = False) -> Affine:
+        """Sum over value axes."""
+        return _asum(self, axis, keepdims)
+
+    def spread(self) -> Array:
+        """``sum_d max |lin_d|`` (rounded up)."""
+        return _up_sum(_mag(self.lin), 0)
+
+    def hull(self) -> Interval:
+        """An interval enclosure of the form's values over the cell."""
+        t = up(self.spread() + self.rad)
+        return Interval(down(self.c.lo - t), up(self.c.hi + t))
+
+    def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
+        if method != "__call__" or kwargs:
+            return NotImplemented
+        fn = _AUFUNCS.get(ufunc)
+        if fn is None:
+            return NotImplemented
+        return fn(*inputs)
+
+    def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
+        fn = _AFUNCTIONS.get(func)
+        if fn is None:
+            return NotImplemented
+        return fn(*args, **kwargs)
+
+
+def _anvar(*xs: Any) -> int:
+    for x in xs:
+        if isinstance(x, Affine):
+            return x.nvar
+    raise TypeError("no Affine operand")  # pragma: no cover - dispatch guarantees one
+
+
+def as_affine(x: Any, nvar: int) -> Affine:
+    """``x`` as an :class:`Affine` form (a constant or an :class:`Interval`: no linear part)."""
+    if isinstance(x, Affine):
+        return x
+    if isinstance(x, Dual):
+        raise TypeError("a Dual and an Affine form do not mix")
+    v = as_interval(x)
+    return Affine(v, Interval(np.zeros((nvar, *v.shape))), np.zeros(v.shape))
+
+
+def _alift(a: Affine, nd: int) -> Interval:
+    extra = nd - a.ndim
+    if extra <= 0:
+        return a.lin
+    return a.lin.reshape((a.nvar, *((1,) * extra), *a.c.shape))
+
+
+def _apair(a: Any, b: Any) -> tuple[Affine, Affine, int]:
+    n = _anvar(a, b)
+    x, y = as_affine(a, n), as_affine(b, n)
+    return x, y, max(x.ndim, y.ndim)
+
+
+def _radd(*rs: Any) -> Array:
+    out = np.asarray(rs[0], dtype=float)
+    for r in rs[1:]:
+        out = up(out + r)
+    return out
+
+
+def _rmul(a: Any, b: Any) -> Array:
+    """Product of non-negative upper bounds, rounded up (``0 * inf = inf``: never optimistic)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        p = np.asarray(a, dtype=float) * np.asarray(b, dtype=float)
+    return up(np.where(np.isnan(p), np.inf, p))
+
+
+def _aadd(a: Any, b: Any) -> Affine:
+    x, y, nd = _apair(a, b)
+    return Affine(_add(x.c, y.c), _add(_alift(x, nd), _alift(y, nd)), _radd(x.rad, y.rad))
+
+
+def _asub(a: Any, b: Any) -> Affine:
+    x, y, nd = _apair(a, b)
+    return Affine(_sub(x.c, y.c), _sub(_alift(x, nd), _alift(y, nd)), _radd(x.rad, y.rad))
+
+
+def _aneg(a: Any) -> Affine:
+    return Affine(_neg(a.c), _neg(a.lin), a.rad)
+
+
+def _apos(a: Any) -> Affine:
+    return a
+
+
+def _amul(a: Any, b: Any) -> Affine:
+    if not isinstance(b, Affine):
+        k = as_interval(b)
+        nd = max(a.ndim, k.ndim)
+        return Affine(_mul(a.c, k), _mul(_alift(a, nd), k), _rmul(a.rad, _mag(k)))
+    if not isinstance(a, Affine):
+        return _amul(b, a)
+    if a is b:
+        return _asquare(a)
+    x, y, nd = _apair(a, b)
+    sx, sy = x.spread(), y.spread()
+    lin = _add(_mul(_alift(x, nd), y.c), _mul(x.c, _alift(y, nd)))
+    rad = _radd(_rmul(sx, sy), _rmul(x.rad, _radd(_mag(y.c), sy)),
+                _rmul(y.rad, _radd(_mag(x.c), sx)), _rmul(x.rad, y.rad))  # fmt: skip
+    return Affine(_mul(x.c, y.c), lin, rad)
+
+
+def _alinearise(
+    a: Affine,
+    f: Callable[[Interval], Interval],
+    df: Callable[[Interval], Interval],
+    d2f: Callable[[Interval], Interval],
+) -> Affine:
+    """``f(a)`` by Taylor's formula at the float ``m = mid(c)`` with the Lagrange remainder:
+    ``f(x) = f(m) + f'(m) (x - m) + f''(xi) (x - m)^2 / 2``, ``xi`` in the hull ``X``, and
+    ``(x - m)^2 in [0, T^2]`` (``T = |c - m| + S + rad``). The second-order term is the
+    interval ``f''(X) [0, T^2] / 2`` (one-sided where ``f''`` has one sign on ``X``), put into
+    ``c``; the first-order term multiplies the form by the enclosure of ``f'(m)``."""
+    X = a.hull()
+    with np.errstate(invalid="ignore", over="ignore"):
+        m = np.where(np.isfinite(a.c.mid), a.c.mid, 0.0)
+    M = Interval(m)
+    F1 = df(M)
+    T = _radd(_mag(_sub(a.c, M)), a.spread(), a.rad)
+    T2 = _rmul(T, T)
+    Q = _mul(_mul(d2f(X), Interval(np.zeros(T2.shape), T2)), 0.5)
+    c = _add(_add(f(M), _mul(F1, _sub(a.c, M))), Q)
+    lin = _mul(_alift(a, a.ndim), F1)
+    rad = _rmul(_mag(F1), a.rad)
+    bad = ~(np.isfinite(c.lo) & np.isfinite(c.hi))
+    return Affine(c, lin, np.where(bad, np.inf, rad))
+
+
+def _recip(x: Interval) -> Interval:
+    return _div(1.0, x)
+
+
+def _arecip(a: Any) -> Affine:
+    return _alinearise(a, _recip, lambda x: _neg(_square(_recip(x))),
+                       lambda x: _mul(2.0, _ipow(_recip(x), 3)))  # fmt: skip
+
+
+def _adiv(a: Any, b: Any) -> Affine:
+    if not isinstance(b, Affine):
+        return _amul(a, _div(1.0, as_interval(b)))
+    n = _anvar(a, b)
+    return _amul(as_affine(a, n), _arecip(b))
+
+
+def _asquare(a: Any) -> Affine:
+    """``x^2 = c^2 + 2 c l . eps + (l . eps)^2 + 2 r (c + l . eps) + r^2`` with
+    ``(l . eps)^2 in [0, S^2]`` (one-sided, into ``c``)."""
+    S = a.spread()
+    c = _add(_square(a.c), Interval(np.zeros(S.shape), _rmul(S, S)))
+    lin = _mul(_alift(a, a.ndim), _mul(2.0, a.c))
+    rad = _radd(_rmul(_rmul(2.0, a.rad), _radd(_mag(a.c), S)), _rmul(a.rad, a.rad))
+    return Affine(c, lin, rad)
+
+
+def _apower(a: Any, b: Any) -> Affine:
+    if isinstance(b, Affine | Dual | Interval):
+        raise TypeError("Affine ** (array) is not supported (not certifiable)")
+    e = np.asarray(b)
+    if e.ndim or not float(e).is_integer() or not 0 <= float(e) <= 64:
+        raise TypeError(f"Affine ** {b!r}: only integer exponents 0..64 are supported")
+    n = int(e)
+    if n == 0:
+        return as_affine(np.ones(a.shape), a.nvar)
+    if n == 1:
+        return a
+    if n == 2:
+        return _asquare(a)
+    return _alinearise(a, lambda x: _ipow(x, n), lambda x: _mul(float(n), _ipow(x, n - 1)),
+                       lambda x: _mul(float(n * (n - 1)), _ipow(x, n - 2)))  # fmt: skip
+
+
+def _asqrt(a: Any) -> Affine:
+    return _alinearise(a, _sqrt, lambda x: _div(0.5, _sqrt(x)),
+                       lambda x: _div(-0.25, _mul(x, _sqrt(x))))  # fmt: skip
+
+
+def _asin(a: Any) -> Affine:
+    return _alinearise(a, _sin, _cos, lambda x: _neg(_sin(x)))
+
+
+def _acos(a: Any) -> Affine:
+    return _alinearise(a, _cos, lambda x: _neg(_sin(x)), lambda x: _neg(_cos(x)))
+
+
+def _arelu(a: Affine) -> Affine:
+    """``max(a, 0)`` (class doc: exact where the sign is decided, else the chord)."""
+    X = a.hull()
+    pos, neg = X.lo >= 0.0, X.hi <= 0.0
+    lo = np.where(pos | neg, -1.0, X.lo)
+    hi = np.where(pos | neg, 1.0, X.hi)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        alpha = hi / (hi - lo)  # a float slope in [0, 1]: any slope is sound with its bound
+    alpha = np.where(np.isfinite(alpha), np.clip(alpha, 0.0, 1.0), 0.5)
+    alpha = np.where(pos, 1.0, np.where(neg, 0.0, alpha))
+    t = np.where(pos | neg, 0.0, up(-alpha * np.where(np.isfinite(lo), lo, -np.inf)))
+    t = np.where(np.isnan(t), np.inf, t)
+    half = up(0.5 * t)
+    nd = a.ndim
+    c = _add(_mul(a.c, alpha), Interval(half))
+    return Affine(c, _mul(_alift(a, nd), alpha), _radd(_rmul(alpha, a.rad), half))
+
+
+def _amaximum(a: Any, b: Any) -> Affine:
+    x, y, _ = _apair(a, b)
+    return _aadd(y, _arelu(_asub(x, y)))
+
+
+def _aminimum(a: Any, b: Any) -> Affine:
+    x, y, _ = _apair(a, b)
+    return _asub(x, _arelu(_asub(x, y)))
+
+
+def _aabs(a: Any) -> Affine:
+    return _asub(_amul(_arelu(a), 2.0), a)
+
+
+def _asum(a: Any, axis: Any = None, keepdims: bool = False) -> Affine:
+    nd = a.ndim
+    if axis is None:
+        axes: tuple[int, ...] = tuple(range(nd))
+    elif isinstance(axis, int | np.integer):
+        axes = (int(axis) % nd,)
+    else:
+        axes = tuple(int(ax) % nd for ax in axis)
+    rad = _sum(Interval(a.rad), axes, keepdims).hi
+    return Affine(_sum(a.c, axes, keepdims), _sum(a.lin, tuple(ax + 1 for ax in axes), keepdims),
+                  rad)  # fmt: skip
+
+
+def _avecdot(a: Any, b: Any) -> Affine:
+    if a is b:  # a sum of squares: one-sided second-order terms
+        return _asum(_asquare(a), -1)
+    return _asum(_amul(a, b), -1)
+
+
+def _amatmul(a: Any, b: Any) -> Affine:
+    n = _anvar(a, b)
+    x, y = as_affine(a, n), as_affine(b, n)
+    if x.ndim < 2 or y.ndim < 2:
+        raise TypeError("matmul of an Affine form with a 1-D operand is not supported")
+    return _asum(_amul(x[..., :, :, None], y[..., None, :, :]), -2)
+
+
+def _amatvec(A: Any, v: Any) -> Affine:
+    n = _anvar(A, v)
+    x, y = as_affine(A, n), as_affine(v, n)
+    return _asum(_amul(x, y[..., None, :]), -1)
+
+
+_AUFUNCS: dict[Any, Callable[..., Affine]] = {
+    np.add: _aadd,
+    np.subtract: _asub,
+    np.multiply: _amul,
+    np.true_divide: _adiv,
+    np.negative: _aneg,
+    np.positive: _apos,
+    np.square: _asquare,
+    np.power: _apower,
+    np.sqrt: _asqrt,
+    np.sin: _asin,
+    np.cos: _acos,
+    np.absolute: _aabs,
+    np.maximum: _amaximum,
+    np.minimum: _aminimum,
+    np.matmul: _amatmul,
+}
+if hasattr(np, "vecdot") and isinstance(np.vecdot, np.ufunc):
+    _AUFUNCS[np.vecdot] = _avecdot
+if hasattr(np, "matvec") and isinstance(np.matvec, np.ufunc):
+    _AUFUNCS[np.matvec] = _amatvec
+
+
+def _abroadcast_to(a: Any, shape: Any, subok: bool = False) -> Affine:
+    shape = tuple(shape)
+    lin = _alift(a, len(shape))
+    return Affine(_broadcast_to(a.c, shape), _broadcast_to(lin, (a.nvar, *shape)),
+                  np.broadcast_to(a.rad, shape))  # fmt: skip
+
+
+def _astack(arrays: Sequence[Any], axis: int = 0) -> Affine:
+    n = _anvar(*arrays)
+    xs = [as_affine(x, n) for x in arrays]
+    shape = np.broadcast_shapes(*(x.shape for x in xs))
+    xs = [_abroadcast_to(x, shape) for x in xs]
+    ax = axis % (len(shape) + 1)
+    return Affine(_stack([x.c for x in xs], ax), _stack([x.lin for x in xs], ax + 1),
+                  np.stack([x.rad for x in xs], ax))  # fmt: skip
+
+
+def _aconcatenate(arrays: Sequence[Any], axis: int = 0) -> Affine:
+    n = _anvar(*arrays)
+    xs = [as_affine(x, n) for x in arrays]
+    ax = axis % xs[0].ndim
+    return Affine(_concatenate([x.c for x in xs], ax), _concatenate([x.lin for x in xs], ax + 1),
+                  np.concatenate([x.rad for x in xs], ax))  # fmt: skip
+
+
+def _amoveaxis(a: Any, source: int, destination: int) -> Affine:
+    n = a.ndim
+    return Affine(_moveaxis(a.c, source, destination),
+                  _moveaxis(a.lin, source % n + 1, destination % n + 1),
+                  np.moveaxis(a.rad, source, destination))  # fmt: skip
+
+
+def _aexpand_dims(a: Any, axis: int) -> Affine:
+    ax = axis % (a.ndim + 1)
+    return Affine(_expand_dims(a.c, ax), _expand_dims(a.lin, ax + 1), np.expand_dims(a.rad, ax))
+
+
+def _anp_sum(a: Any, axis: Any = None, dtype: Any = None, out: Any = None,
+             keepdims: bool = False, **kw: Any) -> Affine:  # fmt: skip
+    if dtype is not None or out is not None or kw:
+        raise TypeError("np.sum of an Affine form: dtype, out, initial and where are not supported")
+    return _asum(a, axis, keepdims)
+
+
+_AFUNCTIONS: dict[Any, Callable[..., Any]] = {
+    np.stack: _astack,
+    np.concatenate: _aconcatenate,
+    np.shape: lambda a: tuple(a.shape),
+    np.ndim: lambda a: a.ndim,
+    np.broadcast_to: _abroadcast_to,
+    np.moveaxis: _amoveaxis,
+    np.swapaxes: lambda a, a1, a2: a.swapaxes(a1, a2),
+    np.expand_dims: _aexpand_dims,
+    np.reshape: lambda a, shape: a.reshape(shape),
+    np.sum: _anp_sum,
+    np.zeros_like: _dzeros_like,
+    np.ones_like: _dones_like,
+}
+
+
+def seed_affine(lo: Array, hi: Array) -> tuple[Affine, Array, Array]:
+    """The cells ``[lo, hi]`` (``(N, D)``) as affine forms ``x_d = m_d + w_d eps_d``.
+
+    Returns the forms, the float centres ``m`` and half-widths ``w`` (``w`` rounded up so that
+    ``[m - w, m + w]`` contains the cell)."""
+    N, D = lo.shape
+    m = 0.5 * lo + 0.5 * hi
+    w = np.maximum(up(hi - m), up(m - lo))
+    lin = np.zeros((D, N, D))
+    lin[np.arange(D), :, np.arange(D)] = w.T
+    return Affine(Interval(m), Interval(lin), np.zeros((N, D))), m, w
