@@ -246,3 +246,36 @@ def test_verify_spec_refuses_a_bad_budget(bad: Any):
     with pytest.raises(UsageError, match="certify"):
         verify_spec(load_spec(SPECS / "paper_fig2_point_mass.yaml"), samples=64, certify=bad,
                     lipschitz_pairs=2, margin_pairs=4)  # fmt: skip
+
+
+def test_workers_give_the_same_certificate():
+    """The batches of a level run in a process pool with workers > 1; the merged certificate
+    (counts, volumes, levels, largest undecided cells) is the one of a single process."""
+    ctx = VerifyContext(load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml"), 0)
+    one = dict(C.certify(ctx, 9000).data)
+    two = dict(C.certify(ctx, 9000, workers=2).data)
+    for key in ("elapsed_s", "cells_per_s", "summary"):
+        one.pop(key), two.pop(key)
+    assert one == two
+    assert one["counts"]["outside_C"] > 0 and len(one["levels"]) > 5
+
+
+def test_small_cells_in_c_are_certified_by_the_affine_policy():
+    """Cells of 1.5 % of each chart extent around states of C (Fig. 3) are certified (the
+    previous round's test, one fixed input per cell, needed cells of about 1 %), and the
+    states of C sampled inside them are feasible."""
+    ctx = VerifyContext(load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml"), 0)
+    vb = float(ctx.domain.velocity_bound)
+    ch = C.charts_for(ctx)[0]  # type: ignore[index]
+    rng = np.random.default_rng(2)
+    x = ch.lo + (ch.hi - ch.lo) * rng.random((6000, 4))
+    q, v0 = ch.state(x)
+    an = ctx.analyse(np.asarray(q), np.asarray(C._into_ball(v0, vb)))
+    x = x[an.in_c & (np.linalg.norm(np.asarray(v0), axis=-1) < 0.95 * vb)][:300]
+    w = 0.0075 * (ch.hi - ch.lo)
+    lo, hi = x - w, x + w
+    with np.errstate(all="ignore"):
+        kind, _ = C._decide(ctx, ch, lo, hi, vb, vb * vb, 0.05, [], 3)
+    assert (kind == "certified").mean() > 0.95
+    worst, n = _sample_certified(ctx, [(ch, lo[kind == "certified"], hi[kind == "certified"])])
+    assert n > 300 and worst >= -ctx.tol.audit_margin
