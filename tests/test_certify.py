@@ -49,7 +49,7 @@ def _infeasible_states(ctx: VerifyContext, n: int = 200_000, seed: int = 0) -> i
 
 
 def _sample_certified(ctx: VerifyContext, record: list, per_cell: int = 8, seed: int = 1) -> tuple:
-    """Margins at random states inside every certified cell (on the manifold, in K)."""
+    """Margins at random states of K in C inside every certified cell (on the manifold)."""
     rng = np.random.default_rng(seed)
     vb = float(ctx.domain.velocity_bound)
     worst, n = np.inf, 0
@@ -57,9 +57,9 @@ def _sample_certified(ctx: VerifyContext, record: list, per_cell: int = 8, seed:
         for _ in range(per_cell):
             x = lo + (hi - lo) * rng.random(lo.shape)
             q, v0 = chart.state(x)
-            v = C._into_ball(v0, vb)
-            an = ctx.analyse(np.asarray(q), np.asarray(v))
-            m = an.margin.margin[an.in_c]
+            v = np.asarray(v0)  # the cell's states of K: |v0| <= vb (the claim: K is covered)
+            an = ctx.analyse(np.asarray(q), v)
+            m = an.margin.margin[an.in_c & (np.linalg.norm(v, axis=-1) <= vb)]
             n += m.size
             if m.size:
                 worst = min(worst, float(m.min()))

@@ -227,14 +227,16 @@ def _certified(
     return np.asarray(ok), best_u
 
 
-def _rows_at(ctx: Any, chart: Chart, X: Any, vb: float) -> tuple[Any, ...]:
+def _rows_at(ctx: Any, chart: Chart, X: Any, vb: float, project: bool = True) -> tuple[Any, ...]:
     """``q, v0, g, h, phi0, d`` at chart points ``X`` (floats, intervals or duals), through the
     production rows; ``d = phi1 + mu max(h, 0)^3`` (states with ``h_i < 0`` are not in C and
     need no certificate: on the cell's states in C, ``h_i`` is its enclosure cut at 0 -- sound,
-    and it lets a cell that straddles the boundary of C be certified)."""
+    and it lets a cell that straddles the boundary of C be certified). ``project=False``: the
+    rows at ``v0`` itself, not projected onto the velocity ball (a cell's states of K are then
+    among the states evaluated, with the others outside K: certifying them all is sound)."""
     man, cs = ctx.manifold, ctx.constraints
     q, v0 = chart.state(X)
-    v = _into_ball(v0, vb)
+    v = _into_ball(v0, vb) if project else v0
     g, h, phi0, phi1 = cbf_rows(man, cs, q, v, man.drift(q, v), man.input_matrix(q), 0.0)
     d = phi1 + cs.mu * np.maximum(h, 0.0) ** 3
     return q, v0, g, h, phi0, d
@@ -296,11 +298,13 @@ def certify(
     max_refuted: int = 3,
     record: list[tuple[Chart, Array, Array]] | None = None,
     workers: int = 1,
+    progress: Callable[[dict[str, Any]], None] | None = None,
 ) -> CertifyResult:
     """Branch and bound over the chart cover of K with a budget of ``cells`` evaluated cells.
 
     ``workers > 1`` evaluates each level's batches in a process pool (fork where available);
     the batches and their merge order are fixed, so the result does not depend on ``workers``.
+    ``progress``, when given, is called with each level's record as it ends.
 
     Returns a :class:`CertifyResult` whose status is PASS (nothing undecided), FAIL (a refuted
     cell), INCONCLUSIVE (budget spent) or NOT_CERTIFIABLE (no chart cover, an operation the
@@ -318,7 +322,7 @@ def certify(
     pool = _pool(ctx, int(workers)) if int(workers) > 1 else None
     try:
         return _branch_and_bound(ctx, charts, int(cells), float(eps), max_refuted, base, t0,
-                                 record, pool)  # fmt: skip
+                                 record, pool, progress)  # fmt: skip
     except (TypeError, ValueError, NotImplementedError, AttributeError, IndexError,
             ArithmeticError) as exc:  # fmt: skip
         # an operation of this spec's rows that the interval types do not carry: never a crash,
@@ -360,6 +364,7 @@ def _branch_and_bound(
     t0: float,
     record: list[tuple[Chart, Array, Array]] | None = None,
     pool: Any = None,
+    progress: Callable[[dict[str, Any]], None] | None = None,
 ) -> CertifyResult:
     vb = float(ctx.domain.velocity_bound)
     vb2 = float(up(vb * vb))
@@ -419,6 +424,8 @@ def _branch_and_bound(
             "certified_fraction": vol["certified"] / total_vol,
             "undecided_fraction": undecided_vol / total_vol,
         })  # fmt: skip
+        if progress is not None:
+            progress({**levels[-1], "evaluated": evaluated, "elapsed_s": time.perf_counter() - t0})
         last_split_frac = float(split.sum()) / take
         if refuted:
             leftover = (np.zeros((0, D)), np.zeros((0, D)), np.zeros(0, np.intp))
@@ -581,9 +588,16 @@ def _decide(
         out_k[todo] |= pout_k
         ok[todo] = pok
         smear[todo] = psm
-        todo = todo[
-            ~pok & ~pout & ~pout_k & weak
-        ]  # large cells: the intervals' candidates may do better
+        # cells across the velocity sphere: the rows at the unprojected velocities (no kink)
+        edge = np.flatnonzero(~pok & ~pout & ~pout_k & (np.vecdot(v0I, v0I).hi[todo] > vb2))
+        if edge.size:
+            e = todo[edge]
+            pok2 = _affine_policy(ctx, chart, lo[e], hi[e], vb, vb2, u0[:, edge], project=False)[0]
+            ok[e] |= pok2
+            pok = pok.copy()
+            pok[edge] |= pok2
+        # large cells: the intervals' candidates may do better
+        todo = todo[~pok & ~pout & ~pout_k & weak]
     if dual and todo.size:
         ev = _evaluate(ctx, chart, lo[todo], hi[todo], vb)
         W = _directions(a[todo], an.margin.lam[todo], ctx.lo, ctx.hi)  # (S, m, n)
@@ -644,6 +658,7 @@ def _affine_policy(
     u0: Array,
     keep: bool = False,
     natural: tuple[Interval, Interval] | None = None,
+    project: bool = True,
 ) -> Any:
     """The affine input ``u(x) = u0 + sum_d U_d eps_d(x)`` over each cell, decided with affine
     forms (:class:`~.interval.Affine`) of the production rows: ``(S,)`` certified, ``(S, D)``
@@ -660,7 +675,7 @@ def _affine_policy(
     coefficient ``|dm_i/d eps_d|`` of a failing row before the cancellation (the gradient term
     that drives the second-order remainders)."""
     A, _, _ = seed_affine(lo, hi)
-    _, v0, g, h, p0, d = _rows_at(ctx, chart, A, vb)
+    _, v0, g, h, p0, d = _rows_at(ctx, chart, A, vb, project)
     out_c = ((g.hull().hi < 0.0) | (h.hull().hi < 0.0)).any(axis=-1)
     out_k = np.vecdot(v0, v0).hull().lo > vb2
     out_c &= ~out_k
