@@ -581,9 +581,18 @@ def _decide(
     if todo.size:
         u0 = _centre_input(a[todo], b[todo], an.margin.margin[todo], an.margin.lam[todo],
                            ctx.lo, ctx.hi)  # fmt: skip
-        pok, psm, (pout, pout_k), weak = _affine_policy(
-            ctx, chart, lo[todo], hi[todo], vb, vb2, u0, natural=(p0I[todo], dI[todo])
-        )
+        # inside the velocity ball the projection is the identity: evaluated without it (no
+        # kink of v0 min(1, vb / |v0|), whose affine form is useless near v0 = 0)
+        inside = np.vecdot(v0I, v0I).hi[todo] <= vb2
+        nt = todo.size
+        pok, pout, pout_k, weak = (np.zeros(nt, dtype=bool) for _ in range(4))
+        psm = np.zeros((nt, lo.shape[1]))
+        for sel, proj in ((np.flatnonzero(inside), False), (np.flatnonzero(~inside), True)):
+            if sel.size:
+                t = todo[sel]
+                r = _affine_policy(ctx, chart, lo[t], hi[t], vb, vb2, u0[:, sel],
+                                   natural=(p0I[t], dI[t]), project=proj)  # fmt: skip
+                pok[sel], psm[sel], (pout[sel], pout_k[sel]), weak[sel] = r
         out_c[todo] |= pout
         out_k[todo] |= pout_k
         ok[todo] = pok
