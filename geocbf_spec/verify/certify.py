@@ -22,9 +22,12 @@ shape's ``rows``: one source), giving rigorous enclosures of ``g, h, phi0, phi1`
 
 * **outside K** when ``|v|^2 > vb^2`` on the whole cell (lower end of the enclosure);
 * **outside C** when some ``g_i < 0`` or ``h_i < 0`` on the whole cell (upper end);
-* **certified** when one of a few candidate inputs ``u`` (the box corner that maximises each
-  row at the cell's centre, the corner of the centre's optimal dual multiplier, the box centre)
-  has ``phi0_i . u + d_i >= 0`` for every value in the enclosures (interval lower end);
+* **certified** when an input policy satisfies every row at every state of the cell in C: a
+  fixed candidate ``u`` (the box corner that maximises each row at the cell's centre, the corner
+  of the centre's optimal dual multiplier, the box centre) bounded by the natural extension, or
+  the *affine input policy* ``u(x) = u0 + K (x - c)`` whose margins are bounded by affine forms
+  (:class:`~.interval.Affine`; :func:`_affine_policy`), or on large cells the candidates on the
+  interval duals' mean-value form;
 * **refuted** when its centre, a state of K in C, has a negative exact margin
   (:func:`.margin.box_margin`): ``verify`` re-checks it and reports FAIL with it;
 * **near D** when it lies in ``N_eps(D)`` (centre distance by the shapes' ``singular_distance``
