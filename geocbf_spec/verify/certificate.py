@@ -139,7 +139,7 @@ def apply_certificate(
     re-checked centre of a refuted cell; otherwise the sampling's status stands."""
     from .certify import certify as run_certify
 
-    res = run_certify(ctx, int(cells))
+    res = run_certify(ctx, int(cells), workers=max(1, int(st.workers)))
     cert["branch_and_bound"] = res.data
     if res.status == FAIL:
         for q, v, m, lam in res.refuted:
