@@ -157,6 +157,7 @@ def _perturb_solver(ctrl: Controller, fn) -> None:
     # the compiled step solves without backend.solve: take the wrapped path (a Controller is
     # immutable; this test reaches past that on purpose)
     object.__setattr__(ctrl, "_fast", None)
+    object.__setattr__(ctrl, "_lean", None)  # the one-call C step (FastStep.c_step) too
 
 
 def _nudge(res):

@@ -159,7 +159,7 @@ class DaqpBackend(QPBackendBase):
 
 
 _SHIPPED_SOLVE = daqp.solve
-_SHIPPED_CALL = DaqpBackend._call
-_SHIPPED_SOLVE_QP = DaqpBackend._solve_qp
-_SHIPPED_SOLVE_LP = DaqpBackend._solve_lp
+_SHIPPED_CALL = vars(DaqpBackend)["_call"]
+_SHIPPED_SOLVE_QP = vars(DaqpBackend)["_solve_qp"]
+_SHIPPED_SOLVE_LP = vars(DaqpBackend)["_solve_lp"]
 _SHIPPED_SOLVE_LOADED = QPBackendBase.solve_loaded

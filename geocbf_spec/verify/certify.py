@@ -518,9 +518,9 @@ _WORKER: dict[str, Any] = {}
 def _init_worker(parent: int, spec: Any, seed: int) -> None:
     """Process-pool initializer: die with the driver, build the context and charts once."""
     from .context import VerifyContext
-    from .shards import _die_with_parent
+    from .shards import die_with_parent
 
-    _die_with_parent(parent)
+    die_with_parent(parent)
     ctx = VerifyContext(spec, seed)
     _WORKER.update(ctx=ctx, charts=charts_for(ctx))
 

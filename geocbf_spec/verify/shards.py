@@ -440,7 +440,7 @@ _PR_SET_PDEATHSIG = 1
 """``prctl`` option of Linux: the signal a process gets when its parent dies."""
 
 
-def _die_with_parent(parent: int) -> None:
+def die_with_parent(parent: int) -> None:
     """Make this worker process end when the driver ``parent`` dies, even by SIGKILL.
 
     Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``. Everywhere: a daemon thread polling
@@ -473,7 +473,7 @@ def _die_with_parent(parent: int) -> None:
 
 def _init_pool_worker(parent: int, *args: Any) -> None:
     """Initializer of the pool's workers: die with the driver, then build the context."""
-    _die_with_parent(parent)
+    die_with_parent(parent)
     init_worker(*args)
 
 
