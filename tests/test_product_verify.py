@@ -4,6 +4,7 @@ singular set D per constraint, the Lipschitz audit with closed loops and the ver
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -20,11 +21,12 @@ from geocbf_spec.rows import CLFParams, evaluate_rows
 from geocbf_spec.shapes import Ball
 from geocbf_spec.shapes.product import OnBody, Separation
 from geocbf_spec.spec.product import load_product_spec, loads_product_spec
+from geocbf_spec.tolerances import DEFAULT
+from geocbf_spec.verify.draws import perturb
 from geocbf_spec.verify.product import (
     ProductVerifyContext,
     on_d_states,
     owned_slices,
-    perturb_states,
     sample_feasibility,
     verify_product_spec,
 )
@@ -241,7 +243,8 @@ def test_owned_slices_of_an_se3_part_and_perturbation_distance():
     q = man.point_from_cube(rng.random((50, man.cube_dim)), BOX)
     v = man.tangent_from_cube(q, rng.random((50, man.dim)), 1.0)
     for rho in (1e-2, 1e-4):
-        q2, v2 = perturb_states(man, q, v, rho, rng.random((50, 2 * man.dim + 1)))
+        ctx = SimpleNamespace(manifold=man, tol=DEFAULT)  # perturb reads these two only
+        q2, v2 = perturb(ctx, q, v, rho, rng.random((50, 2 * man.dim + 1)))
         d = state_distance(man, q, v, q2, v2)
         assert np.allclose(d, rho, rtol=0.05) and man.residual(q2, v2).max() < 1e-9
 

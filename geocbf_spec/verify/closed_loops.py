@@ -16,7 +16,17 @@ from .evidence import Array, json_num, state_json
 from .sampling import state_distance
 from .settings import VerifySettings
 
-__all__ = ["bound_active", "closed_loops", "loop_stats", "switch_kind"]
+__all__ = ["bound_active", "closed_loops", "loop_stats", "state_entry", "switch_kind"]
+
+
+def state_entry(ctx: VerifyContext, q: Array, v: Array, t: float = 0.0) -> dict[str, Any]:
+    """A state as report JSON in the context's own form where it has one (a product's, per
+    body: :meth:`.product.ProductVerifyContext.state_json`), else :func:`.evidence.state_json`
+    (flat lists)."""
+    own = getattr(ctx, "state_json", None)
+    if callable(own):
+        return dict(own(q, v, t))
+    return state_json(ctx.manifold, q, v, t)
 
 
 def bound_active(ctx: VerifyContext, ctrl: Controller, u: Array) -> Array:
@@ -42,10 +52,17 @@ def switch_kind(b0: Array, b1: Array, c0: Any, c1: Any) -> str | None:
     return "bound" if bb else None
 
 
-def closed_loops(ctx: VerifyContext, st: VerifySettings, ctrl: Controller) -> dict[str, Any]:
+def closed_loops(
+    ctx: VerifyContext,
+    st: VerifySettings,
+    ctrl: Controller,
+    x0: tuple[Array, Array] | None = None,
+) -> dict[str, Any]:
     """Short closed loops of the spec's controller (:func:`geocbf_spec.simulate.simulate`):
-    from the spec's initial state over ``min(t_final, LOOP_SECONDS_INITIAL)`` and from
-    ``closed_loops - 1`` states of C (stream 14) over ``LOOP_SECONDS_SAMPLED``.
+    from the initial state ``x0`` (default: the spec's, :func:`geocbf_spec.build.initial_state`)
+    over ``min(t_final, LOOP_SECONDS_INITIAL)`` and from ``closed_loops - 1`` states of C
+    (stream 14) over ``LOOP_SECONDS_SAMPLED``. Generic in the manifold and the input dimension
+    (single bodies and products alike).
 
     Along each: ``|du| / |dx|`` between consecutive steps (the product metric of
     :mod:`.sampling`), the jumps ``|du| > LOOP_JUMP_FRACTION * max_j (hi_j - lo_j)`` of the
@@ -66,7 +83,7 @@ def closed_loops(ctx: VerifyContext, st: VerifySettings, ctrl: Controller) -> di
     thr = LOOP_JUMP_FRACTION * float(np.max(ctx.hi - ctx.lo))
     starts: list[tuple[str, Array, Array, float]] = []
     if st.closed_loops:
-        q0, v0 = initial_state(ctx.spec)
+        q0, v0 = initial_state(ctx.spec) if x0 is None else x0
         starts.append(("spec's initial state", q0, v0, LOOP_SECONDS_INITIAL))
     if st.closed_loops > 1:
         qs, vs, _, _ = draw_in_c(ctx, 14, st.closed_loops - 1)
@@ -135,13 +152,14 @@ def loop_stats(
     u = np.asarray(run.u, dtype=float)
     du_vec = np.diff(u, axis=0)
     du = np.linalg.norm(du_vec, axis=-1)
-    dx = state_distance(man, run.q[:-1], run.v[:-1], run.q[1:], run.v[1:])
+    Q, V, T = np.asarray(run.q), np.asarray(run.v), np.asarray(run.t, dtype=float)
+    dx = state_distance(man, Q[:-1], V[:-1], Q[1:], V[1:])
     ratio = np.where(dx > 0, du / np.where(dx > 0, dx, 1.0), np.where(du > 0, np.inf, 0.0))
     big = du > thr
     rev = np.zeros_like(big)
     rev[1:] = big[1:] & big[:-1] & ((du_vec[1:] * du_vec[:-1]).sum(-1) < 0)
     # active sets at the recorded states (the same law as the steps: geocbf_spec.batch)
-    b = step_batch(ctrl, np.asarray(run.t, float), np.asarray(run.q), np.asarray(run.v))
+    b = step_batch(ctrl, T, Q, V)
     bnd = bound_active(ctx, ctrl, b.u)
     kinds = {"cbf": 0, "bound": 0, "bound_cbf": 0}
     sw_at: list[tuple[int, str]] = []
@@ -173,7 +191,7 @@ def loop_stats(
     kind_at = dict(sw_at)
     out["switch_states"] = [
         {
-            "x": state_json(man, run.q[k], run.v[k], float(run.t[k])),
+            "x": state_entry(ctx, Q[k], V[k], float(T[k])),
             "du": float(du[k]),
             "ratio": json_num(ratio[k]),
             "active_before": rows_of(int(k)),

@@ -56,8 +56,11 @@ def at_times(t: Any, sel: Any) -> Any:
 def perturb(ctx: VerifyContext, q: Array, v: Array, rho: float, U: Array) -> tuple[Array, Array]:
     """States at (about) distance ``rho`` from ``(q, v)`` along directions given by ``U``.
 
-    The direction is uniform on the unit sphere of ``T_q Q x T_q Q`` (via ``tangent_from_cube``
-    with radius 1 on the first coordinate set to 1), split between q and v.
+    ``U (S, 2 dim + 1)``: a unit tangent direction for q and one for v (``tangent_from_cube``
+    with radius 1 and the first coordinate set to 1), and the angle splitting ``rho`` between
+    them. On one body that is a direction uniform on its unit tangent sphere; on a product the
+    other bodies' radii stay drawn, and the direction is rescaled onto the unit sphere
+    (:func:`_unit`). Generic in the manifold: single bodies and products alike.
     """
     man = ctx.manifold
     d = man.dim
@@ -65,12 +68,19 @@ def perturb(ctx: VerifyContext, q: Array, v: Array, rho: float, U: Array) -> tup
     Uq[:, 0] = 1.0
     Uv = U[:, d : 2 * d].copy()
     Uv[:, 0] = 1.0
-    dq = man.tangent_from_cube(q, Uq, 1.0)
-    dv = man.tangent_from_cube(q, Uv, 1.0)
+    dq = _unit(man.tangent_from_cube(q, Uq, 1.0), ctx.tol.unit_vector)
+    dv = _unit(man.tangent_from_cube(q, Uv, 1.0), ctx.tol.unit_vector)
     ang = 0.5 * np.pi * U[:, 2 * d]
     q2 = man.retract(q, rho * np.cos(ang)[:, None] * dq)
     v2 = man.tangent_project(q2, v + rho * np.sin(ang)[:, None] * dv)
     return q2, v2
+
+
+def _unit(x: Array, tol: float) -> Array:
+    """The rows of ``x`` rescaled to unit length; rows already of unit length within ``tol``
+    are kept bit for bit (a body's own unit sphere is not re-rounded)."""
+    n = np.linalg.norm(x, axis=-1, keepdims=True)
+    return np.where(np.abs(n - 1.0) <= tol, x, x / np.maximum(n, 1e-300))
 
 
 def rseq(seed: int, stream: int, n: int, d: int) -> Array:

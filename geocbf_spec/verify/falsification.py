@@ -4,6 +4,7 @@ re-checked counterexamples."""
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -17,7 +18,7 @@ from .limits import FALSIFY_BOUNDARY_POINTS
 from .sampling import state_distance
 from .settings import VerifySettings
 
-__all__ = ["FALSIFY_WHERE", "falsification_block"]
+__all__ = ["FALSIFY_WHERE", "distinct_minima", "falsification_block"]
 
 FALSIFY_WHERE = "falsification: local minimum of the margin on K cap C"
 """``where`` of a counterexample found by the falsification search."""
@@ -58,22 +59,7 @@ def falsification_block(
         block["min_margin"] = None
         block["summary"] = "no start in K cap C: nothing to search"
         return block, [], time.perf_counter() - t0
-    bad = np.flatnonzero(res.margin < -ctx.tol.audit_margin)
-    bad = bad[np.lexsort((bad, res.margin[bad]))]
-    kept: list[int] = []
-    for j in bad.tolist():  # distinct states: several starts may reach the same minimum
-        if len(kept) >= st.max_counterexamples:
-            break
-        if kept:
-            qk, vk = res.q[kept], res.v[kept]
-            dist = state_distance(
-                ctx.manifold, qk, vk, res.q[[j] * len(kept)], res.v[[j] * len(kept)]
-            )
-            if ctx.moving:
-                dist = np.hypot(dist, res.t[kept] - res.t[j])
-            if dist.min() < 1e-3:
-                continue
-        kept.append(j)
+    bad, kept, _ = distinct_minima(ctx, res, st.max_counterexamples)
     ces: list[dict[str, Any]] = []
     if kept:
         an = ctx.analyse(res.q[kept], res.v[kept], res.t[kept] if ctx.moving else 0.0)
@@ -107,3 +93,42 @@ def falsification_block(
         else f"no negative margin from {res.starts} starts (min {res.margin[i_min]:.4g})"
     ) + f" in {res.evaluations} evaluations"
     return block, ces, time.perf_counter() - t0
+
+
+def distinct_minima(
+    ctx: VerifyContext,
+    res: Any,
+    keep: int,
+    check: Callable[[int], Any] | None = None,
+) -> tuple[Array, list[int], list[Any]]:
+    """The falsification's ends with a negative margin, worst first, and the distinct ones kept.
+
+    Several starts may reach the same minimum: an end is kept when it is at least
+    ``FALSIFY_DISTINCT_STATES`` from every end kept before it (the state distance of
+    :mod:`.sampling`, with the time difference when a constraint moves) and, given ``check``,
+    when ``check(end)`` is not None (e.g. the re-checked counterexample); at most ``keep``.
+    Returns every negative end (sorted), the kept ends and what ``check`` gave for them."""
+    from .limits import FALSIFY_DISTINCT_STATES
+
+    bad = np.flatnonzero(res.margin < -ctx.tol.audit_margin)
+    bad = bad[np.lexsort((bad, res.margin[bad]))]
+    kept: list[int] = []
+    got: list[Any] = []
+    for j in bad.tolist():
+        if len(kept) >= keep:
+            break
+        if kept:
+            qk, vk = res.q[kept], res.v[kept]
+            dist = state_distance(
+                ctx.manifold, qk, vk, res.q[[j] * len(kept)], res.v[[j] * len(kept)]
+            )
+            if ctx.moving:
+                dist = np.hypot(dist, res.t[kept] - res.t[j])
+            if dist.min() < FALSIFY_DISTINCT_STATES:
+                continue
+        item = True if check is None else check(j)
+        if item is None:
+            continue
+        kept.append(j)
+        got.append(item)
+    return bad, kept, got

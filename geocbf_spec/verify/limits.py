@@ -12,6 +12,7 @@ from ..spec.models import MAX_SAMPLES
 __all__ = [
     "FALSIFY_ACTIVE",
     "FALSIFY_BOUNDARY_POINTS",
+    "FALSIFY_DISTINCT_STATES",
     "FALSIFY_EVALUATIONS",
     "FALSIFY_FD_STEP",
     "FALSIFY_LINE_STEPS",
@@ -155,6 +156,10 @@ FALSIFY_MAX_STARTS = 192
 
 FALSIFY_BOUNDARY_POINTS = 64
 """Points drawn on each constraint's boundary ``g_i = 0`` as candidate starts."""
+
+FALSIFY_DISTINCT_STATES = 1e-3
+"""Ends of the falsification closer than this (state distance, and time when a constraint moves)
+to a reported counterexample are the same minimum and are not reported again."""
 
 FALSIFY_MAX_ITERATIONS = 400
 """Most lock-step iterations of the search (the evaluation budget usually ends it first)."""

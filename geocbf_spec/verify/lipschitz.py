@@ -9,14 +9,14 @@ import numpy as np
 
 from ..batch import step_batch
 from ..controller import Controller
-from .closed_loops import bound_active, closed_loops, switch_kind
+from .closed_loops import bound_active, closed_loops, state_entry, switch_kind
 from .context import VerifyContext
 from .draws import at_times, cat_times, draw_in_c, perturb, rseq
-from .evidence import INCONCLUSIVE, PASS, Array, fit_slope, json_num, state_json
+from .evidence import INCONCLUSIVE, PASS, Array, fit_slope, json_num
 from .sampling import state_distance
 from .settings import VerifySettings
 
-__all__ = ["lipschitz_check", "margin_lipschitz"]
+__all__ = ["lipschitz_audit", "lipschitz_check", "margin_lipschitz"]
 
 
 def margin_lipschitz(
@@ -93,7 +93,9 @@ def _sigma_min(A: Array) -> float | None:
 def lipschitz_check(
     ctx: VerifyContext, st: VerifySettings, worst: tuple[Array, Array, Any]
 ) -> dict[str, Any]:
-    """The ``lipschitz`` check (module doc) of the spec's controller, with its closed loops."""
+    """The ``lipschitz`` check (module doc) of the spec's controller, with its closed loops: half
+    of ``lipschitz_pairs`` base states uniform in C (stream 4), the rest from ``worst`` (the
+    sampled states of smallest margin), audited by :func:`lipschitz_audit`."""
     from ..api import compile_spec
 
     ctrl = compile_spec(ctx.spec)
@@ -103,6 +105,30 @@ def lipschitz_check(
     q = np.concatenate([worst[0][:nw], qu]) if nw > 0 else qu
     v = np.concatenate([worst[1][:nw], vu]) if nw > 0 else vu
     tc = cat_times(ctx, at_times(worst[2], slice(0, max(nw, 0))), tu) if nw > 0 else tu
+    return lipschitz_audit(ctx, st, ctrl, q, v, tc)
+
+
+def lipschitz_audit(
+    ctx: VerifyContext,
+    st: VerifySettings,
+    ctrl: Controller,
+    q: Array,
+    v: Array,
+    tc: Any,
+    x0: tuple[Array, Array] | None = None,
+) -> dict[str, Any]:
+    """Remark 5 for ``ctrl`` at the base states ``(q, v)`` of C (drawn at the times ``tc`` when
+    a constraint moves), generic in the manifold and the input dimension (single bodies and
+    products alike).
+
+    Each base state is perturbed at every ``rho`` of ``st.rhos`` (:func:`.draws.perturb`);
+    ``|u(x) - u(x')| / d(x, x')`` per pair, the slope of ``log max ratio`` against ``log rho``,
+    bisection of the three worst pairs (:func:`_bisect_jump`), the active-set switches and the
+    LICQ margin (:func:`_active_rows`, :func:`_sigma_min`); then the closed loops of
+    :func:`.closed_loops.closed_loops` from ``x0`` (default: the spec's initial state).
+    INCONCLUSIVE on chatter (with its states), a confirmed jump, a slope below -0.25,
+    non-optimal solves or a ratio spread over 10x; else PASS (finite differences cannot prove a
+    jump, nor its absence)."""
     out: dict[str, Any] = {
         "controller": ctrl.kind,
         "backend": ctrl.backend_name,
@@ -113,7 +139,7 @@ def lipschitz_check(
             else "t of each pair: low-discrepancy in [0, simulation.t_final] (u depends on t)"
         ),
     }
-    if q.shape[0] == 0 or (ctrl.kind == "geometric_pd" and False):
+    if q.shape[0] == 0:
         out.update(status=INCONCLUSIVE, summary="no states in C to audit", pairs=0)
         return out
     d = ctx.manifold.dim
@@ -127,7 +153,7 @@ def lipschitz_check(
     base = step_batch(ctrl, T, q, v)
     statuses: dict[str, int] = {}
     for stt in base.status:
-        statuses[stt] = statuses.get(stt, 0) + 1
+        statuses[str(stt)] = statuses.get(str(stt), 0) + 1
     sig = []
     for j in range(q.shape[0]):
         s = _sigma_min(_active_rows(ctx, ctrl, base.rows.phi0[j], base.active[j], base.u[j]))
@@ -140,13 +166,13 @@ def lipschitz_check(
     total = 0
     for rho in st.rhos:
         q2, v2 = perturb(ctx, q, v, rho, U)
-        an2 = ctx.analyse(q2, v2, T)
+        an2 = ctx.analyse(q2, v2, T, only_in_c=True)  # membership of C only
         dist = state_distance(ctx.manifold, q, v, q2, v2)
         sel = np.flatnonzero(an2.in_c & (dist > 0))
         r2 = step_batch(ctrl, T[sel], q2[sel], v2[sel])
         ratios = []
         for k, j in enumerate(sel.tolist()):
-            statuses[r2.status[k]] = statuses.get(r2.status[k], 0) + 1
+            statuses[str(r2.status[k])] = statuses.get(str(r2.status[k]), 0) + 1
             ratio = float(np.linalg.norm(r2.u[k] - base.u[j]) / dist[j])
             ratios.append(ratio)
             total += 1
@@ -163,8 +189,8 @@ def lipschitz_check(
                 {
                     "rho": rho,
                     "ratio": ratio,
-                    "x": state_json(ctx.manifold, q[j], v[j], T[j]),
-                    "x_prime": state_json(ctx.manifold, q2[j], v2[j], T[j]),
+                    "x": state_entry(ctx, q[j], v[j], float(T[j])),
+                    "x_prime": state_entry(ctx, q2[j], v2[j], float(T[j])),
                     "distance": float(dist[j]),
                     "status": [str(base.status[j]), str(r2.status[k])],
                     "_j": j,
@@ -181,7 +207,7 @@ def lipschitz_check(
         )
     mx = np.array([p["max_ratio"] if p["max_ratio"] is not None else np.nan for p in per_rho])
     rh = np.asarray(st.rhos, dtype=float)
-    pos = mx > 0
+    pos = np.isfinite(mx) & (mx > 0)
     slope = fit_slope(np.log(rh[pos]), np.log(mx[pos])) if pos.sum() >= 2 else 0.0
     worst_pairs.sort(key=lambda p: -p["ratio"])
     probes = [
@@ -192,7 +218,7 @@ def lipschitz_check(
     for p in worst_pairs:
         p.pop("_j")
     jumps = [p for p in probes if p["jump"]]
-    finite = mx[np.isfinite(mx) & (mx > 0)]
+    finite = mx[pos]
     spread = float(finite.max() / finite.min()) if finite.size >= 2 else 1.0
     licq_fail = int(sum(1 for s in sig if s < ctx.tol.audit_licq))
     nonopt = sum(n for k, n in statuses.items() if k not in ("optimal", "saturated"))
@@ -215,7 +241,7 @@ def lipschitz_check(
         jump_probes=probes,
         jumps_confirmed=len(jumps),
     )
-    loops = closed_loops(ctx, st, ctrl)
+    loops = closed_loops(ctx, st, ctrl, x0)
     out["closed_loops"] = loops
     chatter = [lp for lp in loops["loops"] if lp["chatter"]]
     if chatter:
@@ -310,8 +336,8 @@ def _bisect_jump(
         "initial_change": du0,
         "final_change": du,
         "final_distance": d,
-        "statuses": [sa, sb],
-        "x": state_json(ctx.manifold, qa, va, t),
-        "x_prime": state_json(ctx.manifold, qb, vb, t),
+        "statuses": [str(sa), str(sb)],
+        "x": state_entry(ctx, qa, va, t),
+        "x_prime": state_entry(ctx, qb, vb, t),
         "jump": bool(du0 > 0 and du >= 0.25 * du0 and du > 1e-6),
     }

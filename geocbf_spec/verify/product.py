@@ -30,7 +30,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..batch import step_batch
 from ..errors import UsageError
 from ..manifolds.product import ProductManifold
 from ..rows import evaluate_rows
@@ -38,9 +37,13 @@ from ..shapes.product import OnBody
 from ..textsafe import for_terminal
 from ..tolerances import DEFAULT, Tolerances
 from .context import VerifyContext
-from .core import binding_names, recheck_state
+from .draws import draw_in_c, rseq
+from .evidence import FAIL, INCONCLUSIVE, PASS, binding_names, json_num, recheck_state
+from .falsification import distinct_minima
+from .lipschitz import lipschitz_audit
 from .margin import box_margin, check_margin_size, scaled_rows
-from .sampling import Domain, r_sequence_alpha, state_distance
+from .sampling import Domain
+from .singular_set import states_on_component
 
 Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
@@ -49,32 +52,15 @@ __all__ = [
     "ProductDomain",
     "ProductFeasibility",
     "ProductVerifyContext",
-    "bisect_jump",
-    "closed_loops",
     "lipschitz_check",
-    "loop_stats",
     "on_d_states",
     "owned_slices",
-    "perturb_states",
     "position_box",
     "product_verify_command",
     "sample_feasibility",
     "singular_set_check",
     "verify_product_spec",
 ]
-
-PASS, FAIL, INCONCLUSIVE = "PASS", "FAIL", "INCONCLUSIVE"
-
-PRODUCT_DRAW_CAP = 200
-"""States of C for the audits are drawn from at most this many times as many states of K."""
-
-
-def _num(x: Any) -> float | None:
-    """JSON-safe float (None for None, inf, NaN)."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if np.isfinite(x) else None
 
 
 @dataclass(frozen=True)
@@ -340,32 +326,6 @@ def confirmed(ce: dict[str, Any]) -> bool:
     return ce.get("qp_feasible") is False
 
 
-def _draw_in_c(ctx: ProductVerifyContext, stream: int, n: int) -> tuple[Array, Array, Array]:
-    """Up to ``n`` states ``(q, v, t)`` of C from the auxiliary sequence ``stream`` (t uniform in
-    ``[0, t_final]`` from the same sequence: the control law depends on t through the
-    reference)."""
-    dom = ctx.aux_domain(stream)
-    man = ctx.manifold
-    qs, vs, ts = [], [], []
-    got = drawn = 0
-    batch = max(256, 4 * n)
-    while got < n and drawn < PRODUCT_DRAW_CAP * max(n, 64):
-        idx = np.arange(drawn, drawn + batch)
-        U = dom.cube(idx)
-        q, v = dom.from_cube(U)
-        t = ctx.t_final * U[:, -1]
-        r = ctx.rows(q, v, t)
-        inc = (r.g >= 0).all(-1) & (r.h >= 0).all(-1)
-        qs.append(q[inc])
-        vs.append(v[inc])
-        ts.append(t[inc])
-        got += int(inc.sum())
-        drawn += batch
-    if not qs:
-        return np.zeros((0, *man.point_shape)), np.zeros((0, man.input_dim)), np.zeros(0)
-    return np.concatenate(qs)[:n], np.concatenate(vs)[:n], np.concatenate(ts)[:n]
-
-
 # ---------------------------------------------------------------------------- singular set D
 def owned_slices(man: Any, shape: Any) -> tuple[slice, slice] | None:
     """The configuration and velocity entries of the body a one-body block lives on (the
@@ -397,34 +357,17 @@ def on_d_states(
     whole product (a separation) samples its component as the shape does."""
     man = ctx.manifold
     Cd = max(2, comp.cube_dim)
-    U = _rseq(ctx.seed, stream, n, Cd + man.cube_dim + man.dim + 1)
+    U = rseq(ctx.seed, PRODUCT_D_STREAMS + stream, n, Cd + man.cube_dim + man.dim + 1)
     t: Any = ctx.t_final * U[:, -1] if ctx.moving else 0.0
-    Uc, Uq = U[:, :Cd], U[:, Cd : Cd + man.cube_dim]
+    Uc, Uq = U[:, : comp.cube_dim], U[:, Cd : Cd + man.cube_dim]
     Uv = U[:, Cd + man.cube_dim : Cd + man.cube_dim + man.dim]
-    own = owned_slices(man, shape)
-    q = man.point_from_cube(Uq, ctx.domain.box)
-    if not comp.velocity_zero:
-        qc = np.asarray(comp.sample(Uc[:, : comp.cube_dim], t), dtype=float).reshape(q.shape)
-        if own is None:
-            q = qc
-        else:
-            q = q.copy()
-            q[:, own[0]] = qc[:, own[0]]
-    v = man.tangent_from_cube(q, Uv, ctx.domain.velocity_bound)
-    if comp.velocity_zero:
-        if own is None:
-            v = np.zeros_like(v)
-        else:
-            v = v.copy()
-            v[:, own[1]] = 0.0
+    q, v = states_on_component(ctx, comp, Uc, Uq, Uv, t, owned_slices(man, shape))
     return q, v, t
 
 
-def _rseq(seed: int, stream: int, n: int, d: int) -> Array:
-    """``n`` points of a randomly shifted R-sequence in ``[0, 1)^d`` (stream-specific shift)."""
-    shift = np.random.default_rng([seed, 0x6765, 0x9D, stream]).random(d)
-    x = shift + np.outer(np.arange(n, dtype=float), r_sequence_alpha(d))
-    return x - np.floor(x)
+PRODUCT_D_STREAMS = 1000
+"""The states on the k-th component of D (in block order) come from the stream
+``PRODUCT_D_STREAMS + k`` of :func:`.draws.rseq`, apart from the checks' own streams."""
 
 
 def singular_set_check(
@@ -476,9 +419,9 @@ def singular_set_check(
                     "meets_C": nin > 0,
                     "meets_boundary_of_C": bool(0 < nin < on_d_samples)
                     or bool(nin and np.abs(gh[inc]).min() <= tol.audit_margin),
-                    "min_g_on_D": _num(an.rows.g[:, i].min()),
-                    "max_g_on_D": _num(an.rows.g[:, i].max()),
-                    "min_margin": _num(m[inc].min()) if nin else None,
+                    "min_g_on_D": json_num(an.rows.g[:, i].min()),
+                    "max_g_on_D": json_num(an.rows.g[:, i].max()),
+                    "min_margin": json_num(m[inc].min()) if nin else None,
                 }
                 found = []
                 for j in bad[np.argsort(m[bad])][:keep]:
@@ -561,412 +504,12 @@ def singular_set_check(
 
 
 # ------------------------------------------------------------------------------- Lipschitz
-def perturb_states(man: Any, q: Array, v: Array, rho: float, U: Array) -> tuple[Array, Array]:
-    """States at (about) distance ``rho`` from ``(q, v)`` in the product metric, along
-    directions of ``U (S, 2 dim + 1)``: a unit tangent direction for q, one for v (each
-    ``tangent_from_cube`` normalised) and the angle between them. Generic in the manifold (it
-    could replace ``verify.core._perturb``, which fixes the first cube coordinate instead)."""
-    d = man.dim
-    dq = man.tangent_from_cube(q, U[:, :d], 1.0)
-    dv = man.tangent_from_cube(q, U[:, d : 2 * d], 1.0)
-    dq = dq / np.maximum(np.linalg.norm(dq, axis=-1, keepdims=True), 1e-300)
-    dv = dv / np.maximum(np.linalg.norm(dv, axis=-1, keepdims=True), 1e-300)
-    ang = 0.5 * np.pi * U[:, 2 * d]
-    q2 = man.retract(q, rho * np.cos(ang)[:, None] * dq)
-    v2 = man.tangent_project(q2, v + rho * np.sin(ang)[:, None] * dv)
-    return q2, v2
-
-
-def bound_active(ctrl: Any, u: Array, tol: float) -> Array:
-    """``(..., 2 n)`` bool: the lower and upper input bounds active at ``u`` (any ``n``; all
-    False without bounds). The same as ``verify.core._bound_active``."""
-    u = np.asarray(u, dtype=float)
-    if ctrl.bounds is None:
-        return np.zeros((*u.shape[:-1], 2 * u.shape[-1]), dtype=bool)
-    lo, hi = ctrl.bounds
-    return np.concatenate([np.abs(u - lo) <= tol, np.abs(u - hi) <= tol], axis=-1)
-
-
-def switch_kind(b0: Array, b1: Array, c0: Any, c1: Any) -> str | None:
-    """How the active set changes between two solutions: ``"cbf"``, ``"bound"``,
-    ``"bound_cbf"`` or None (the same as ``verify.core._switch_kind``)."""
-    cb = not np.array_equal(np.asarray(c0, bool), np.asarray(c1, bool))
-    bb = not np.array_equal(np.asarray(b0), np.asarray(b1))
-    if cb and bb:
-        return "bound_cbf"
-    if cb:
-        return "cbf"
-    return "bound" if bb else None
-
-
-def licq_margin(phi0: Array, active: Any, u: Array, ctrl: Any, tol: float) -> float | None:
-    """Smallest singular value of the unit rows of the active CBF constraints and input bounds
-    at one solution (None: nothing active; 0 when more rows than inputs are active). Generic in
-    the input dimension: ``verify.core._active_rows`` / ``_sigma_min`` hold a literal 3."""
-    n = int(np.shape(u)[-1])
-    rows = []
-    if active is not None and np.any(active):
-        ph = np.asarray(phi0)[np.asarray(active, bool)]
-        rows.append(ph / np.maximum(np.linalg.norm(ph, axis=-1, keepdims=True), 1e-300))
-    if ctrl.bounds is not None:
-        lo, hi = ctrl.bounds
-        at = (np.abs(u - lo) <= tol) | (np.abs(u - hi) <= tol)
-        if at.any():
-            rows.append(np.eye(n)[at])
-    if not rows:
-        return None
-    A = np.concatenate(rows)
-    if A.shape[0] > n:
-        return 0.0
-    return float(np.linalg.svd(A, compute_uv=False)[-1])
-
-
-def bisect_jump(
-    ctx: ProductVerifyContext,
-    ctrl: Any,
-    q: Array,
-    v: Array,
-    U: Array,
-    rho: float,
-    t: float,
-    iters: int = 30,
-) -> dict[str, Any]:
-    """Bisect a pair's perturbation path keeping the half where u changes more (as
-    ``verify.core._bisect_jump``): a jump is confirmed when the final change is at least a
-    quarter of the initial one across ``d ~ rho 2^-iters``."""
-    man = ctx.manifold
-
-    def point(s: float) -> tuple[Array, Array]:
-        if s == 0.0:
-            return q, v
-        q2, v2 = perturb_states(man, q[None], v[None], s * rho, U[None])
-        return q2[0], v2[0]
-
-    def u_at(s: float) -> tuple[Array, str]:
-        qs, vs = point(s)
-        r = ctrl.step(t, qs, vs, check=False)
-        return r.u, r.status
-
-    a, b = 0.0, 1.0
-    (ua, sa), (ub, sb) = u_at(a), u_at(b)
-    du0 = float(np.linalg.norm(ub - ua))
-    for _ in range(iters):
-        mid = 0.5 * (a + b)
-        um, sm = u_at(mid)
-        if np.linalg.norm(um - ua) >= np.linalg.norm(ub - um):
-            b, ub, sb = mid, um, sm
-        else:
-            a, ua, sa = mid, um, sm
-    qa, va = point(a)
-    qb, vb = point(b)
-    d = float(state_distance(man, qa[None], va[None], qb[None], vb[None])[0])
-    du = float(np.linalg.norm(ub - ua))
-    return {
-        "rho": rho,
-        "initial_change": du0,
-        "final_change": du,
-        "final_distance": d,
-        "statuses": [str(sa), str(sb)],
-        "x": ctx.state_json(qa, va, t),
-        "x_prime": ctx.state_json(qb, vb, t),
-        "jump": bool(du0 > 0 and du >= 0.25 * du0 and du > 1e-6),
-    }
-
-
-def loop_stats(
-    ctx: ProductVerifyContext, ctrl: Any, run: Any, label: str, thr: float, listed: int
-) -> dict[str, Any]:
-    """The figures of one closed loop (as ``verify.core._loop_stats``, which it could replace:
-    this one is generic in the manifold and lists states per body): ``|du| / |dx|`` between
-    steps, the jumps ``|du| > thr``, the reversals (a jump followed by one the other way), the
-    active-set switches (recomputed by :func:`geocbf_spec.batch.step_batch` at the recorded
-    states) and the ``listed`` states with the largest jumps, with the active rows either side."""
-    man = ctx.manifold
-    n = len(run.t)
-    out: dict[str, Any] = {
-        "start": label,
-        "seconds": float(run.t[-1]) if n else 0.0,
-        "steps": n,
-        "max_ratio": None,
-        "max_jump": 0.0,
-        "jumps": 0,
-        "reversals": 0,
-        "first_jump_t": None,
-        "switches": 0,
-        "switch_kinds": {"cbf": 0, "bound": 0, "bound_cbf": 0},
-        "statuses": {},
-        "switch_states": [],
-    }
-    for s in run.status:
-        out["statuses"][str(s)] = out["statuses"].get(str(s), 0) + 1
-    if n < 2:
-        return out
-    u = np.asarray(run.u, dtype=float)
-    du_vec = np.diff(u, axis=0)
-    du = np.linalg.norm(du_vec, axis=-1)
-    Q, V, T = np.asarray(run.q), np.asarray(run.v), np.asarray(run.t, dtype=float)
-    dx = state_distance(man, Q[:-1], V[:-1], Q[1:], V[1:])
-    ratio = np.where(dx > 0, du / np.where(dx > 0, dx, 1.0), np.where(du > 0, np.inf, 0.0))
-    big = du > thr
-    rev = np.zeros_like(big)
-    rev[1:] = big[1:] & big[:-1] & ((du_vec[1:] * du_vec[:-1]).sum(-1) < 0)
-    b = step_batch(ctrl, T, Q, V)
-    bnd = bound_active(ctrl, b.u, ctx.tol.audit_active_bound)
-    kinds = {"cbf": 0, "bound": 0, "bound_cbf": 0}
-    kind_at: dict[int, str] = {}
-    for k in range(n - 1):
-        kind = switch_kind(bnd[k], bnd[k + 1], b.active[k], b.active[k + 1])
-        if kind is not None:
-            kinds[kind] += 1
-            kind_at[k] = kind
-    fin = ratio[np.isfinite(ratio)]
-    out.update(
-        max_ratio=_num(fin.max()) if fin.size else None,
-        max_jump=float(du.max()),
-        jumps=int(big.sum()),
-        reversals=int(rev.sum()),
-        first_jump_t=float(T[1:][big][0]) if big.any() else None,
-        switches=len(kind_at),
-        switch_kinds=kinds,
-    )
-    names = list(ctx.constraints.names)
-    nb = bnd.shape[-1] // 2
-
-    def rows_of(k: int) -> list[str]:
-        act = [names[i] for i in np.flatnonzero(np.asarray(b.active[k], bool))]
-        act += [f"u[{j}] >= lower" for j in np.flatnonzero(bnd[k, :nb])]
-        act += [f"u[{j}] <= upper" for j in np.flatnonzero(bnd[k, nb:])]
-        return act
-
-    order = np.argsort(-du, kind="stable")[:listed]
-    out["switch_states"] = [
-        {
-            "x": ctx.state_json(Q[k], V[k], float(T[k])),
-            "du": float(du[k]),
-            "ratio": _num(ratio[k]),
-            "active_before": rows_of(int(k)),
-            "active_after": rows_of(int(k) + 1),
-            "switch": kind_at.get(int(k), "none"),
-        }
-        for k in order.tolist()
-        if du[k] > 0
-    ]
-    return out
-
-
-def closed_loops(ctx: ProductVerifyContext, ctrl: Any, count: int) -> dict[str, Any]:
-    """Short closed loops of the spec's controller (as ``verify.core._closed_loops``): from the
-    spec's initial state over ``min(t_final, LOOP_SECONDS_INITIAL)`` and from ``count - 1``
-    states of C over ``LOOP_SECONDS_SAMPLED``; a loop chatters at ``LOOP_CHATTER_REVERSALS``
-    reversals (:func:`loop_stats`)."""
-    from ..errors import StateError
-    from ..simulate import simulate
-    from .limits import (
-        LOOP_CHATTER_REVERSALS,
-        LOOP_JUMP_FRACTION,
-        LOOP_SECONDS_INITIAL,
-        LOOP_SECONDS_SAMPLED,
-        LOOP_STATES_LISTED,
-    )
-
-    thr = LOOP_JUMP_FRACTION * float(np.max(ctx.hi - ctx.lo))
-    starts: list[tuple[str, Array, Array, float]] = []
-    if count:
-        starts.append(("spec's initial state", ctx.q0, ctx.v0, LOOP_SECONDS_INITIAL))
-    if count > 1:
-        qs, vs, _ = _draw_in_c(ctx, 14, count - 1)
-        for k in range(qs.shape[0]):
-            starts.append((f"state {k} of C", qs[k], vs[k], LOOP_SECONDS_SAMPLED))
-    dt = float(ctx.spec.simulation.dt)
-    loops: list[dict[str, Any]] = []
-    for label, q0, v0, secs in starts:
-        T = min(ctx.t_final, secs)
-        try:
-            run = simulate(ctrl, t_final=T, dt=dt, q0=q0, v0=v0)
-        except (StateError, UsageError) as exc:  # a start the controller refuses: say so
-            lp = loop_stats(ctx, ctrl, _NoRun(), label, thr, 0)
-            lp["note"] = f"not simulated: {str(exc)[:200]}"
-            lp["chatter"] = False
-            loops.append(lp)
-            continue
-        lp = loop_stats(ctx, ctrl, run, label, thr, LOOP_STATES_LISTED)
-        lp["chatter"] = lp["reversals"] >= LOOP_CHATTER_REVERSALS
-        loops.append(lp)
-    ratios = [lp["max_ratio"] for lp in loops if lp["max_ratio"] is not None]
-    return {
-        "what": (
-            "closed loops of the controller (the spec's integrator and dt): |u_{k+1} - u_k| / "
-            "d(x_k, x_{k+1}) between steps, jumps |du| > jump_threshold, reversals (a jump "
-            "followed by one the other way) and active-set switches of the CBF and input-bound "
-            f"rows; a loop chatters at >= {LOOP_CHATTER_REVERSALS} reversals"
-        ),
-        "jump_threshold": thr,
-        "dt": dt,
-        "max_ratio": _num(max(ratios)) if ratios else None,
-        "loops": loops,
-    }
-
-
-class _NoRun:
-    """A run with no steps (a start the simulator refused)."""
-
-    def __init__(self) -> None:
-        self.t: list[float] = []
-        self.status: list[str] = []
-
-
-def lipschitz_check(
-    ctx: ProductVerifyContext, ctrl: Any, *, pairs: int, rhos: tuple[float, ...], loops: int
-) -> dict[str, Any]:
-    """Remark 5 on the product: the sampled-pair audit and the closed-loop jump audit.
-
-    ``pairs`` base states of C (times uniform in ``[0, t_final]``), each perturbed at every
-    ``rho`` (:func:`perturb_states`); ``|u(x) - u(x')| / d(x, x')`` per pair, the slope of
-    ``log max ratio`` against ``log rho``, bisection of the three worst pairs
-    (:func:`bisect_jump`), active-set switches and the LICQ margin (:func:`licq_margin`); then
-    :func:`closed_loops`. Status as ``verify.core._lipschitz``: INCONCLUSIVE on chatter (with
-    the states), a confirmed jump, a slope below -0.25, non-optimal solves or a ratio spread
-    over 10x; else PASS (finite differences cannot prove a jump, nor its absence)."""
-    man = ctx.manifold
-    q, v, T = _draw_in_c(ctx, 4, pairs)
-    out: dict[str, Any] = {"controller": ctrl.kind, "backend": ctrl.backend_name}
-    if q.shape[0] == 0:
-        out.update(status=INCONCLUSIVE, summary="no states in C to audit", pairs=0)
-        out["closed_loops"] = closed_loops(ctx, ctrl, loops)
-        return out
-    d = man.dim
-    U = _rseq(ctx.seed, 10_000, q.shape[0], 2 * d + 1)
-    base = step_batch(ctrl, T, q, v)
-    statuses: dict[str, int] = {}
-    for s in base.status:
-        statuses[str(s)] = statuses.get(str(s), 0) + 1
-    tol = ctx.tol.audit_active_bound
-    sig = [
-        s
-        for j in range(q.shape[0])
-        if (s := licq_margin(base.rows.phi0[j], base.active[j], base.u[j], ctrl, tol)) is not None
-    ]
-    per_rho = []
-    worst: list[dict[str, Any]] = []
-    switches = 0
-    kinds = {"cbf": 0, "bound": 0, "bound_cbf": 0}
-    total = 0
-    for rho in rhos:
-        q2, v2 = perturb_states(man, q, v, rho, U)
-        an2 = ctx.analyse(q2, v2, T, only_in_c=True)
-        dist = state_distance(man, q, v, q2, v2)
-        sel = np.flatnonzero(an2.in_c & (dist > 0))
-        r2 = step_batch(ctrl, T[sel], q2[sel], v2[sel])
-        ratios = []
-        for k, j in enumerate(sel.tolist()):
-            statuses[str(r2.status[k])] = statuses.get(str(r2.status[k]), 0) + 1
-            ratio = float(np.linalg.norm(r2.u[k] - base.u[j]) / dist[j])
-            ratios.append(ratio)
-            total += 1
-            kind = switch_kind(
-                bound_active(ctrl, base.u[j], tol),
-                bound_active(ctrl, r2.u[k], tol),
-                base.active[j],
-                r2.active[k],
-            )
-            if kind is not None:
-                switches += 1
-                kinds[kind] += 1
-            worst.append(
-                {
-                    "rho": rho,
-                    "ratio": ratio,
-                    "x": ctx.state_json(q[j], v[j], float(T[j])),
-                    "x_prime": ctx.state_json(q2[j], v2[j], float(T[j])),
-                    "distance": float(dist[j]),
-                    "status": [str(base.status[j]), str(r2.status[k])],
-                    "_j": j,
-                }
-            )
-        ra = np.asarray(ratios)
-        per_rho.append(
-            {
-                "rho": rho,
-                "pairs": int(ra.size),
-                "max_ratio": _num(ra.max()) if ra.size else None,
-                "median_ratio": _num(np.median(ra)) if ra.size else None,
-            }
-        )
-    mx = np.array([p["max_ratio"] if p["max_ratio"] is not None else np.nan for p in per_rho])
-    rh = np.asarray(rhos, dtype=float)
-    pos = np.isfinite(mx) & (mx > 0)
-    slope = float(np.polyfit(np.log(rh[pos]), np.log(mx[pos]), 1)[0]) if pos.sum() >= 2 else 0.0
-    worst.sort(key=lambda p: -p["ratio"])
-    probes = [
-        bisect_jump(ctx, ctrl, q[p["_j"]], v[p["_j"]], U[p["_j"]], p["rho"], float(T[p["_j"]]))
-        for p in worst[:3]
-        if p["ratio"] > 0
-    ]
-    for p in worst:
-        p.pop("_j")
-    jumps = [p for p in probes if p["jump"]]
-    finite = mx[pos]
-    spread = float(finite.max() / finite.min()) if finite.size >= 2 else 1.0
-    nonopt = sum(n for k, n in statuses.items() if k not in ("optimal", "saturated"))
-    loop_block = closed_loops(ctx, ctrl, loops)
-    out.update(
-        pairs=total,
-        base_states=int(q.shape[0]),
-        per_rho=per_rho,
-        slope=slope,
-        slope_note=(
-            "slope of log(max ratio) vs log(rho): ~0 Lipschitz, ~-1/2 LICQ failure, ~-1 jump"
-        ),
-        licq_margin=_num(min(sig)) if sig else None,
-        licq_states_with_active_rows=len(sig),
-        licq_failures=int(sum(1 for s in sig if s < ctx.tol.audit_licq)),
-        active_set_switches=switches,
-        switch_kinds=kinds,
-        statuses=statuses,
-        worst_pairs=worst[:5],
-        ratio_spread=spread,
-        jump_probes=probes,
-        jumps_confirmed=len(jumps),
-        closed_loops=loop_block,
-    )
-    chatter = [lp for lp in loop_block["loops"] if lp["chatter"]]
-    if chatter:
-        wl = max(chatter, key=lambda lp: lp["reversals"])
-        out["flagged"] = ["chatter"]
-        out["status"] = INCONCLUSIVE
-        at = wl["switch_states"][0]["x"] if wl["switch_states"] else None
-        out["summary"] = (
-            f"closed-loop chatter: {wl['jumps']} jumps |du| > {loop_block['jump_threshold']:.3g} "
-            f"({wl['reversals']} reversals) in {wl['seconds']:g} s from the {wl['start']}, the "
-            f"first at t = {wl['first_jump_t']:.3g} s"
-            + (f", the largest at t = {at['t']:.3g} s" if at is not None else "")
-            + f"; active set switches bound<->CBF {wl['switch_kinds']['bound_cbf']}, bound "
-            f"{wl['switch_kinds']['bound']}, CBF {wl['switch_kinds']['cbf']}"
-        )
-    elif jumps:
-        jp = max(jumps, key=lambda p: p["final_change"])
-        out["status"] = INCONCLUSIVE
-        out["summary"] = (
-            f"discontinuity: bisection keeps |du| = {jp['final_change']:.3g} across "
-            f"d = {jp['final_distance']:.2g} (statuses {jp['statuses']}); slope {slope:.2f}"
-        )
-    elif slope < -0.25:
-        kind = "jump" if slope < -0.75 else "LICQ failure"
-        out["status"] = INCONCLUSIVE
-        out["summary"] = f"slope {slope:.2f}: suspected {kind} (finite differences, not a proof)"
-    elif nonopt:
-        out["status"] = INCONCLUSIVE
-        out["summary"] = f"{nonopt} solves were not optimal (fallbacks): the law is not the QP's"
-    elif spread > 10.0:
-        out["status"] = INCONCLUSIVE
-        out["summary"] = (
-            f"max ratio varies {spread:.3g}x over rho (slope {slope:.2f}): a jump or kink "
-            "caught at the larger rho only"
-        )
-    else:
-        out["status"] = PASS
-        out["summary"] = f"slope {slope:.2f} (Lipschitz-consistent) over {total} pairs"
-    return out
+def lipschitz_check(ctx: ProductVerifyContext, st: Any) -> dict[str, Any]:
+    """Remark 5 on the product: :func:`.lipschitz.lipschitz_audit` (the single-body audit, generic
+    in the manifold) at ``lipschitz_pairs`` states of C (stream 4), with the closed loops from the
+    spec's initial state."""
+    q, v, t, _ = draw_in_c(ctx, 4, st.lipschitz_pairs)
+    return lipschitz_audit(ctx, st, ctx.ctrl, q, v, t, (ctx.q0, ctx.v0))
 
 
 # ---------------------------------------------------------------------------- falsification
@@ -995,7 +538,8 @@ def falsification(
     if evaluations == 0 or not ctx.constraints.size:
         return None, []
     man = ctx.product
-    q, v, t = _draw_in_c(ctx, 11, PRODUCT_FALSIFY_STARTS)
+    q, v, t, _ = draw_in_c(ctx, 11, PRODUCT_FALSIFY_STARTS)
+    t = np.broadcast_to(np.asarray(t, dtype=float), (q.shape[0],))
     kind = [0] * q.shape[0]
     for c in extra:
         qe, ve = man.stack(c["q"], c["v"])
@@ -1025,34 +569,24 @@ def falsification(
         block.update(starts=0, evaluations=0, found=0, min_margin=None, counterexamples=[])
         block["summary"] = "no start in C: nothing to search"
         return block, []
-    bad = np.flatnonzero(res.margin < -ctx.tol.audit_margin)
-    bad = bad[np.lexsort((bad, res.margin[bad]))]
-    ces: list[dict[str, Any]] = []
-    kept: list[int] = []
-    for j in bad.tolist():
-        if len(ces) >= keep:
-            break
-        if kept:
-            d = state_distance(man, res.q[kept], res.v[kept], res.q[[j] * len(kept)],
-                               res.v[[j] * len(kept)])  # fmt: skip
-            if d.min() < 1e-3:
-                continue
+
+    def recheck(j: int) -> dict[str, Any] | None:
         ce = ctx.counterexample(
             res.q[j], res.v[j], float(res.t[j]), float(res.margin[j]), qp,
             f"falsification: local minimum of the margin on C (from a start of kind: "
             f"{res.start_kind[j]})",
         )  # fmt: skip
-        if confirmed(ce):
-            kept.append(j)
-            ces.append(ce)
+        return ce if confirmed(ce) else None
+
+    bad, _, ces = distinct_minima(ctx, res, keep, recheck)
     i_min = int(np.argmin(res.margin))
     block.update(
         starts=res.starts,
         iterations=res.iterations,
         evaluations=res.evaluations,
         found=len(ces),
-        min_margin=_num(res.margin[i_min]),
-        min_margin_start=_num(res.start_margin.min()),
+        min_margin=json_num(res.margin[i_min]),
+        min_margin_start=json_num(res.start_margin.min()),
         counterexamples=ces,
     )
     block["summary"] = (
@@ -1127,7 +661,7 @@ def verify_product_spec(
     ``max_counterexamples``).
     """
     from ..spec.models import Verification
-    from .core import VerifySettings
+    from .settings import VerifySettings
 
     d = Verification()
     st = VerifySettings(
@@ -1225,9 +759,7 @@ def verify_product_spec(
     if fals is not None:
         feas["falsification"] = fals
     sing = singular_set_check(ctx, st.on_d_samples, qp, st.max_counterexamples)
-    lip = lipschitz_check(
-        ctx, ctrl, pairs=st.lipschitz_pairs, rhos=tuple(st.rhos), loops=st.closed_loops
-    )
+    lip = lipschitz_check(ctx, st)
     init = _initial_state_check(ctx)
     cert: dict[str, Any] = {"kind": "statistical" if ctx.constraints.size else "exact"}
     if certify is not None:

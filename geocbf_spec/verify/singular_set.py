@@ -16,7 +16,7 @@ from .evidence import FAIL, INCONCLUSIVE, PASS, Array, counterexample, fit_slope
 from .feasibility import ChunkSummary
 from .settings import VerifySettings
 
-__all__ = ["singular_set_check"]
+__all__ = ["singular_set_check", "states_on_component"]
 
 
 def _hill(tail: Array) -> float | None:
@@ -60,6 +60,41 @@ def _component_shares(man: Any, clist: list[Any]) -> Array:
     return np.cumsum(w / w.sum())
 
 
+def states_on_component(
+    ctx: VerifyContext,
+    comp: Any,
+    Uc: Array,
+    Uq: Array,
+    Uv: Array,
+    t: Any,
+    own: tuple[slice, slice] | None = None,
+) -> tuple[Array, Array]:
+    """States ``(q, v)`` on one component of D_CBF (generic in the manifold: single bodies and
+    products alike), from cube coordinates: ``Uc`` for ``comp.sample`` (at ``t``), ``Uq`` for a
+    configuration of K and ``Uv`` for a velocity uniform in K's tangent ball.
+
+    ``own`` is ``(configuration entries, velocity entries)`` of the part of the state the
+    component constrains (a product body's, :func:`.product.owned_slices`); None: the whole
+    state. Only those entries are put on the component (``comp.sample``'s; a ``velocity_zero``
+    component: the velocity entries set to 0), the rest is the free state of K.
+    """
+    man = ctx.manifold
+    if comp.velocity_zero:
+        q = man.point_from_cube(Uq, ctx.domain.box)
+    else:
+        qc = np.asarray(comp.sample(Uc, t), dtype=float)
+        q = qc.reshape((qc.shape[0], *man.point_shape))
+        if own is not None:  # the owned entries on D, the rest a configuration of K
+            free = np.array(man.point_from_cube(Uq, ctx.domain.box), dtype=float)
+            free[:, own[0]] = q[:, own[0]]
+            q = free
+    v = man.tangent_from_cube(q, Uv, ctx.domain.velocity_bound)
+    if comp.velocity_zero:
+        v = v.copy()
+        v[:, slice(None) if own is None else own[1]] = 0.0
+    return q, v
+
+
 def _on_d_states(
     ctx: VerifyContext,
     st: VerifySettings,
@@ -89,18 +124,19 @@ def _on_d_states(
     edges = _component_shares(man, clist)
     which = np.searchsorted(edges[:-1], U[:, 0], side="right")  # component of each sample
     qd = np.empty((U.shape[0], *man.point_shape))
+    vd = np.empty((U.shape[0], man.input_dim))
     for k, comp in enumerate(clist):
         sel = which == k
         if not sel.any():
             continue
-        if comp.velocity_zero:
-            qd[sel] = man.point_from_cube(U[sel, 1 : 1 + man.cube_dim], ctx.domain.box)
-        else:
-            qd[sel] = comp.sample(U[sel, 1 : 1 + comp.cube_dim], at_times(t, sel))
-    vd = man.tangent_from_cube(qd, U[:, 1 + C : 1 + C + d], ctx.domain.velocity_bound)
-    for k, comp in enumerate(clist):
-        if comp.velocity_zero:
-            vd[which == k] = 0.0
+        qd[sel], vd[sel] = states_on_component(
+            ctx,
+            comp,
+            U[sel, 1 : 1 + comp.cube_dim],
+            U[sel, 1 : 1 + man.cube_dim],
+            U[sel, 1 + C : 1 + C + d],
+            at_times(t, sel),
+        )
     an = ctx.analyse(qd, vd, t)
     m = an.margin.margin
     gh = np.minimum(an.rows.g.min(-1), an.rows.h.min(-1))
