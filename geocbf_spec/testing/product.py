@@ -30,7 +30,7 @@ from hypothesis import strategies as st
 from ..manifolds.base import Array
 from . import properties as P
 from .harness import Case, SpecHarness
-from .strategies import unit_floats
+from .strategies import CaseStrategies, unit_floats
 
 __all__ = ["PRODUCT_PROPERTIES", "ProductHarness", "ProductStrategies", "qp_feasibility"]
 
@@ -48,8 +48,9 @@ BISECT_STEPS = 60
 """Doublings and bisection steps that put a velocity on a relative-degree-1 boundary."""
 
 
-class ProductStrategies:
-    """Hypothesis strategies of the states of a product (per body, stacked).
+class ProductStrategies(CaseStrategies):
+    """Hypothesis strategies of the states of a product (per body, stacked); times, inputs and
+    drawn parameters are the single body's (:class:`~.strategies.CaseStrategies`).
 
     Parameters
     ----------
@@ -100,19 +101,6 @@ class ProductStrategies:
         return zero if self.in_C(q, zero, t) else None
 
     # ------------------------------------------------------------------ strategies
-    def times(self) -> st.SearchStrategy[float]:
-        """Times in ``[0, t_final]`` (0 and the end first)."""
-        return st.one_of(
-            st.sampled_from([0.0, self.t_final]), st.floats(0.0, self.t_final, allow_nan=False)
-        )
-
-    def inputs(self) -> st.SearchStrategy[Array]:
-        """Inputs ``u`` in the controller's input box (else ``|u_j| <= PRODUCT_INPUT_BOUND``)."""
-        lo, hi = self.u_box
-        return st.tuples(*(st.floats(float(a), float(b)) for a, b in zip(lo, hi, strict=True))).map(
-            lambda x: np.asarray(x, dtype=float)
-        )
-
     def states(self) -> st.SearchStrategy[Case]:
         """Any state of the product (per body on its manifold, stacked) at a time."""
         man = self.man
@@ -222,19 +210,6 @@ class ProductStrategies:
         if not in_C:
             parts.append(self.states())
         return st.one_of(*parts)
-
-    def with_params(
-        self, states: st.SearchStrategy[Case], **params: st.SearchStrategy[Any]
-    ) -> st.SearchStrategy[Case]:
-        """Attach drawn parameters to every case of ``states``."""
-
-        @st.composite
-        def build(draw: Any) -> Case:
-            c = draw(states)
-            extra = {k: draw(s) for k, s in params.items()}
-            return Case(c.t, c.q, c.v, {**c.params, **extra}, c.label)
-
-        return build()
 
     def unreached(self, max_examples: int = 50) -> list[str]:
         """Names of the constraints whose boundary :meth:`boundary_state` does not reach: none

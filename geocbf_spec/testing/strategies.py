@@ -40,7 +40,7 @@ from ..rows import cbf_rows
 from ..shapes.base import Shape, SingularComponent
 from .harness import Case
 
-__all__ = ["SpecStrategies", "unit_floats"]
+__all__ = ["CaseStrategies", "SpecStrategies", "unit_floats"]
 
 _BISECT = 48  # bisection steps: the boundary is found to 2^-48 of the path length
 _G_MARGIN = 1e-12  # g kept by the bisection (robust to re-projection rounding)
@@ -77,7 +77,43 @@ def _halton(m: int, d: int) -> Array:
     return out
 
 
-class SpecStrategies:
+class CaseStrategies:
+    """The strategies every system's strategies share (single bodies and products): times,
+    inputs and drawn parameters. A subclass sets ``t_final`` and ``u_box`` (``(lower, upper)``
+    of the drawn inputs)."""
+
+    t_final: float
+    u_box: tuple[Array, Array]
+
+    def times(self) -> st.SearchStrategy[float]:
+        """Times along the reference in ``[0, t_final]`` (shrinks to 0; 0 and the end first)."""
+        return st.one_of(
+            st.sampled_from([0.0, self.t_final]),
+            st.floats(0.0, self.t_final, allow_nan=False),
+        )
+
+    def inputs(self) -> st.SearchStrategy[Array]:
+        """Inputs ``u`` in the input box ``u_box`` (any input dimension)."""
+        lo, hi = self.u_box
+        return st.tuples(*(st.floats(float(a), float(b)) for a, b in zip(lo, hi, strict=True))).map(
+            lambda x: np.asarray(x, dtype=float)
+        )
+
+    def with_params(
+        self, states: st.SearchStrategy[Case], **params: st.SearchStrategy[Any]
+    ) -> st.SearchStrategy[Case]:
+        """Attach drawn parameters to every case of ``states``."""
+
+        @st.composite
+        def build(draw: Any) -> Case:
+            c = draw(states)
+            extra = {k: draw(s) for k, s in params.items()}
+            return Case(c.t, c.q, c.v, {**c.params, **extra}, c.label)
+
+        return build()
+
+
+class SpecStrategies(CaseStrategies):
     """Strategies for one compiled controller (and its spec's sampling settings).
 
     Parameters
@@ -347,13 +383,6 @@ class SpecStrategies:
         return self._bundle(anchor, self.v_zero if vb is None else vb)
 
     # ------------------------------------------------------------------ basic strategies
-    def times(self) -> st.SearchStrategy[float]:
-        """Times along the reference in ``[0, t_final]`` (shrinks to 0; includes the end)."""
-        return st.one_of(
-            st.sampled_from([0.0, self.t_final]),
-            st.floats(0.0, self.t_final, allow_nan=False),
-        )
-
     def points(self, special: bool = True) -> st.SearchStrategy[Array]:
         """Points of the manifold: the special points first, then cube-mapped ones."""
         man, box = self.man, self.box
@@ -368,13 +397,6 @@ class SpecStrategies:
         r = self.speed if radius is None else float(radius)
         ball = unit_floats(man.dim).map(lambda U: np.asarray(man.tangent_from_cube(q, U, r)))
         return st.one_of(st.just(self.v_zero.copy()), ball)
-
-    def inputs(self) -> st.SearchStrategy[Array]:
-        """Inputs ``u`` in the spec's input box (bounds, or ``|u_j| <= input_bound``)."""
-        lo, hi = self.u_box
-        return st.tuples(*(st.floats(float(a), float(b)) for a, b in zip(lo, hi, strict=True))).map(
-            lambda x: np.asarray(x, dtype=float)
-        )
 
     def rotations(self) -> st.SearchStrategy[Array]:
         """Rotation matrices (Haar from the cube) with the identity and pi-rotations first."""
@@ -588,16 +610,3 @@ class SpecStrategies:
             except NoSuchExample:
                 out.append(name)
         return out
-
-    def with_params(
-        self, states: st.SearchStrategy[Case], **params: st.SearchStrategy[Any]
-    ) -> st.SearchStrategy[Case]:
-        """Attach drawn parameters to every case of ``states``."""
-
-        @st.composite
-        def build(draw: Any) -> Case:
-            c = draw(states)
-            extra = {k: draw(s) for k, s in params.items()}
-            return Case(c.t, c.q, c.v, {**c.params, **extra}, c.label)
-
-        return build()
