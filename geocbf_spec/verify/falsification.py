@@ -10,15 +10,22 @@ from typing import Any
 import numpy as np
 
 from ..controller import Controller
+from .closed_loops import state_entry
 from .context import VerifyContext
 from .draws import draw_in_c
-from .evidence import Array, counterexample, json_num, state_json
-from .falsify import evaluation_budget, falsify, start_states
+from .evidence import Array, counterexample, json_num
+from .falsify import StartSet, evaluation_budget, falsify, start_states
 from .limits import FALSIFY_BOUNDARY_POINTS
 from .sampling import state_distance
 from .settings import VerifySettings
 
-__all__ = ["FALSIFY_WHERE", "distinct_minima", "falsification_block"]
+__all__ = [
+    "FALSIFY_WHERE",
+    "distinct_minima",
+    "falsification_block",
+    "run_search",
+    "search_results",
+]
 
 FALSIFY_WHERE = "falsification: local minimum of the margin on K cap C"
 """``where`` of a counterexample found by the falsification search."""
@@ -37,27 +44,16 @@ def falsification_block(
         return None, [], 0.0
     aux = draw_in_c(ctx, 11, 64)[:3]
     starts = start_states(ctx, sampled, aux, FALSIFY_BOUNDARY_POINTS)
-    budget, capped = evaluation_budget(ctx, st.falsify_evaluations)
-    res = falsify(ctx, starts, budget)
-    block: dict[str, Any] = {
-        "budget_evaluations": budget,
-        "method": (
-            "projected steepest descent of the exact margin in charts of TQ centred at each "
-            "iterate (retract / tangent_project), central finite differences, every iterate in "
-            "K cap C (g, h >= 0, |v| <= velocity_bound"
-            + (", the position box" if ctx.domain.box is not None else "")
-            + (", 0 <= t <= t_final" if ctx.moving else "")
-            + ")"
-        ),
-        "start_kinds": {k: int((starts.kind == i).sum()) for i, k in enumerate(starts.kinds)},
-    }
-    if capped is not None:
-        block["budget_note"] = capped
+    method = (
+        "projected steepest descent of the exact margin in charts of TQ centred at each "
+        "iterate (retract / tangent_project), central finite differences, every iterate in "
+        "K cap C (g, h >= 0, |v| <= velocity_bound"
+        + (", the position box" if ctx.domain.box is not None else "")
+        + (", 0 <= t <= t_final" if ctx.moving else "")
+        + ")"
+    )
+    res, block = run_search(ctx, ctx, starts, st.falsify_evaluations, method, "K cap C")
     if res is None:
-        block.update(starts=0, iterations=0, evaluations=0, converged=0, found=0)
-        block["counterexamples"] = []
-        block["min_margin"] = None
-        block["summary"] = "no start in K cap C: nothing to search"
         return block, [], time.perf_counter() - t0
     bad, kept, _ = distinct_minima(ctx, res, st.max_counterexamples)
     ces: list[dict[str, Any]] = []
@@ -75,6 +71,51 @@ def falsification_block(
                 t=float(res.t[j]),
             )
             ces.append(ce)
+    search_results(ctx, block, res, bad, ces, int(bad.size))
+    return block, ces, time.perf_counter() - t0
+
+
+def run_search(
+    ctx: VerifyContext,
+    search: VerifyContext,
+    starts: StartSet,
+    evaluations: int,
+    method: str,
+    where: str,
+) -> tuple[Any, dict[str, Any]]:
+    """Run :func:`.falsify.falsify` in ``search`` (``ctx`` or a copy with another domain) from
+    ``starts`` within ``evaluations`` margin evaluations (capped by
+    :func:`.falsify.evaluation_budget`): its result (None without a start in ``where``) and the
+    report block's first keys (complete when there is no result)."""
+    budget, capped = evaluation_budget(ctx, int(evaluations))
+    res = falsify(search, starts, budget)
+    block: dict[str, Any] = {
+        "budget_evaluations": budget,
+        "method": method,
+        "start_kinds": {k: int((starts.kind == i).sum()) for i, k in enumerate(starts.kinds)},
+    }
+    if capped is not None:
+        block["budget_note"] = capped
+    if res is None:
+        block.update(starts=0, iterations=0, evaluations=0, converged=0, found=0)
+        block["counterexamples"] = []
+        block["min_margin"] = None
+        block["summary"] = f"no start in {where}: nothing to search"
+    return res, block
+
+
+def search_results(
+    ctx: VerifyContext,
+    block: dict[str, Any],
+    res: Any,
+    bad: Array,
+    ces: list[dict[str, Any]],
+    found: int,
+    note: str = "",
+) -> None:
+    """The report block's figures of a search: its counterexamples ``ces``, the ends with a
+    negative margin ``bad`` (:func:`distinct_minima`), ``found`` and the smallest margin with its
+    state; ``note`` is added to the summary's parenthesis."""
     i_min = int(np.argmin(res.margin))
     block.update(
         counterexamples=ces,
@@ -82,17 +123,17 @@ def falsification_block(
         iterations=res.iterations,
         evaluations=res.evaluations,
         converged=res.converged,
-        found=int(bad.size),
+        found=found,
         min_margin=json_num(res.margin[i_min]),
         min_margin_start=json_num(res.start_margin.min()),
-        min_state=state_json(ctx.manifold, res.q[i_min], res.v[i_min], float(res.t[i_min])),
+        min_state=state_entry(ctx, res.q[i_min], res.v[i_min], float(res.t[i_min])),
     )
     block["summary"] = (
-        f"{bad.size}/{res.starts} starts reached a negative margin (min {res.margin[i_min]:.4g})"
+        f"{bad.size}/{res.starts} starts reached a negative margin (min "
+        f"{res.margin[i_min]:.4g}{note})"
         if bad.size
         else f"no negative margin from {res.starts} starts (min {res.margin[i_min]:.4g})"
     ) + f" in {res.evaluations} evaluations"
-    return block, ces, time.perf_counter() - t0
 
 
 def distinct_minima(

@@ -39,7 +39,7 @@ from ..tolerances import DEFAULT, Tolerances
 from .context import VerifyContext
 from .draws import draw_in_c, rseq
 from .evidence import FAIL, INCONCLUSIVE, PASS, binding_names, json_num, recheck_state
-from .falsification import distinct_minima
+from .falsification import distinct_minima, run_search, search_results
 from .lipschitz import lipschitz_audit
 from .margin import box_margin, check_margin_size, scaled_rows
 from .sampling import Domain
@@ -533,7 +533,7 @@ def falsification(
     import copy
     import dataclasses
 
-    from .falsify import StartSet, evaluation_budget, falsify
+    from .falsify import StartSet
 
     if evaluations == 0 or not ctx.constraints.size:
         return None, []
@@ -553,21 +553,13 @@ def falsification(
     search.domain = dataclasses.replace(
         ctx.domain, box=None, velocity_bound=ctx.domain.velocity_bound * float(np.sqrt(man.size))
     )
-    budget, capped = evaluation_budget(ctx, int(evaluations))
-    res = falsify(search, starts, budget)
-    block: dict[str, Any] = {
-        "budget_evaluations": budget,
-        "method": (
-            "projected steepest descent of the exact margin in charts of the product's tangent "
-            "bundle (geocbf_spec.verify.falsify), every iterate in C with |v| <= "
-            f"{search.domain.velocity_bound:.4g} (velocity_bound sqrt(k)), no position box"
-        ),
-    }
-    if capped is not None:
-        block["budget_note"] = capped
+    method = (
+        "projected steepest descent of the exact margin in charts of the product's tangent "
+        "bundle (geocbf_spec.verify.falsify), every iterate in C with |v| <= "
+        f"{search.domain.velocity_bound:.4g} (velocity_bound sqrt(k)), no position box"
+    )
+    res, block = run_search(ctx, search, starts, evaluations, method, "C")
     if res is None:
-        block.update(starts=0, evaluations=0, found=0, min_margin=None, counterexamples=[])
-        block["summary"] = "no start in C: nothing to search"
         return block, []
 
     def recheck(j: int) -> dict[str, Any] | None:
@@ -579,22 +571,7 @@ def falsification(
         return ce if confirmed(ce) else None
 
     bad, _, ces = distinct_minima(ctx, res, keep, recheck)
-    i_min = int(np.argmin(res.margin))
-    block.update(
-        starts=res.starts,
-        iterations=res.iterations,
-        evaluations=res.evaluations,
-        found=len(ces),
-        min_margin=json_num(res.margin[i_min]),
-        min_margin_start=json_num(res.start_margin.min()),
-        counterexamples=ces,
-    )
-    block["summary"] = (
-        f"{bad.size}/{res.starts} starts reached a negative margin (min "
-        f"{res.margin[i_min]:.4g}, {len(ces)} distinct re-checked)"
-        if bad.size
-        else f"no negative margin from {res.starts} starts (min {res.margin[i_min]:.4g})"
-    ) + f" in {res.evaluations} evaluations"
+    search_results(ctx, block, res, bad, ces, len(ces), f", {len(ces)} distinct re-checked")
     return block, ces
 
 
