@@ -134,3 +134,30 @@ def test_times_and_inputs_stay_in_range():
         assert rotation_residual(R) < 1e-12
 
     run()
+
+
+def test_ray_crossing_brackets_then_bisects_from_the_positive_side():
+    from geocbf_spec.testing.strategies import ray_crossing
+
+    calls = []
+
+    def f(s):
+        calls.append(s)
+        return 9.0 - s * s  # crosses 0 at s = 3
+
+    s = ray_crossing(f, 1e-2, 48)
+    assert s is not None and f(s) > 0.0 and 3.0 - 1e-9 < s < 3.0
+    assert calls[:3] == [1e-2, 2e-2, 4e-2]  # doubling from hi first
+    assert ray_crossing(lambda s: 1.0, 1.0, 10) is None  # never falls below 0
+    # f = 0 on (0, 1) and < 0 from 1 on: a zero is not kept (the point returned has f > 0)
+    assert ray_crossing(lambda s: -1.0 if s >= 1.0 else (0.0 if s > 0 else 1.0), 1.0, 10) == 0.0
+
+
+def test_products_and_single_bodies_share_the_basic_strategies():
+    from geocbf_spec.testing.product import ProductStrategies
+    from geocbf_spec.testing.strategies import CaseStrategies, SpecStrategies
+
+    for cls in (ProductStrategies, SpecStrategies):
+        assert issubclass(cls, CaseStrategies)
+        for name in ("times", "inputs", "with_params"):
+            assert name not in vars(cls), (cls, name)  # one copy, in CaseStrategies

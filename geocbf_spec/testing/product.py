@@ -30,7 +30,7 @@ from hypothesis import strategies as st
 from ..manifolds.base import Array
 from . import properties as P
 from .harness import Case, SpecHarness
-from .strategies import CaseStrategies, unit_floats
+from .strategies import CaseStrategies, ray_crossing, unit_floats
 
 __all__ = ["PRODUCT_PROPERTIES", "ProductHarness", "ProductStrategies", "qp_feasibility"]
 
@@ -152,17 +152,8 @@ class ProductStrategies(CaseStrategies):
 
         if not h(0.0) > 0.0:
             return None
-        lo, hi = 0.0, 1.0
-        for _ in range(BISECT_STEPS):
-            if h(hi) < 0.0:
-                break
-            lo, hi = hi, 2.0 * hi
-        else:
-            return None
-        for _ in range(BISECT_STEPS):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if h(mid) >= 0.0 else (lo, mid)
-        return lo * d
+        s = ray_crossing(h, 1.0, BISECT_STEPS)
+        return None if s is None else s * d
 
     def boundary_state(self, i: int, t: float, U: Array) -> tuple[Array, Array] | None:
         """A state on the boundary of constraint ``i`` at ``t`` from cube coordinates ``U``

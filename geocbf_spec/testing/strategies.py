@@ -27,6 +27,7 @@ Moving shapes make every strategy draw ``t`` first and build the state at that t
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -40,7 +41,7 @@ from ..rows import cbf_rows
 from ..shapes.base import Shape, SingularComponent
 from .harness import Case
 
-__all__ = ["CaseStrategies", "SpecStrategies", "unit_floats"]
+__all__ = ["CaseStrategies", "SpecStrategies", "ray_crossing", "unit_floats"]
 
 _BISECT = 48  # bisection steps: the boundary is found to 2^-48 of the path length
 _G_MARGIN = 1e-12  # g kept by the bisection (robust to re-projection rounding)
@@ -55,6 +56,26 @@ def unit_floats(n: int) -> st.SearchStrategy[Array]:
     return st.lists(
         st.floats(0.0, 1.0, exclude_max=True, allow_nan=False), min_size=n, max_size=n
     ).map(lambda xs: np.asarray(xs, dtype=float))
+
+
+def ray_crossing(f: Callable[[float], float], hi: float, steps: int) -> float | None:
+    """The last ``s`` found with ``f(s) > 0`` before ``f`` falls below 0 on the ray ``s >= 0``
+    (``f(0) > 0`` is the caller's): doubling from ``hi`` until ``f(hi) < 0``, then ``steps``
+    bisection steps; None when ``f`` stays ``>= 0`` over ``steps`` doublings."""
+    lo = 0.0
+    for _ in range(steps):
+        if f(hi) < 0.0:
+            break
+        lo, hi = hi, 2.0 * hi
+    else:
+        return None
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        if f(mid) > 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 def _geodesic(man: Manifold, q0: Array, q1: Array, s: float) -> Array:
@@ -482,20 +503,8 @@ class SpecStrategies(CaseStrategies):
         h0 = self._rows(q, v, t)[1][i]
         if not h0 > tau:
             return v
-        lo, hi = 0.0, 1e-2
-        for _ in range(_BISECT):
-            if self._rows(q, v + hi * d, t)[1][i] < tau:
-                break
-            lo, hi = hi, 2.0 * hi
-        else:
-            return v
-        for _ in range(_BISECT):
-            mid = 0.5 * (lo + hi)
-            if self._rows(q, v + mid * d, t)[1][i] > tau:
-                lo = mid
-            else:
-                hi = mid
-        return v + lo * d
+        s = ray_crossing(lambda s: self._rows(q, v + s * d, t)[1][i] - tau, 1e-2, _BISECT)
+        return v if s is None else v + s * d
 
     def boundary_states(self, index: int | None = None) -> st.SearchStrategy[Case]:
         """States in C within ~1e-3 of its boundary (``g_i ~ 0`` and/or ``h_i ~ 0``): from a
