@@ -3,6 +3,7 @@ singular set D per constraint, the Lipschitz audit with closed loops and the ver
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -265,3 +266,52 @@ def test_falsification_on_the_product_finds_re_checked_states_of_c():
         rows = evaluate_rows(man, cs, ctrl.clf, q, v, ctrl.reference(c["t"]), c["t"])
         assert np.all(rows.g >= 0) and np.all(rows.h >= 0) and man.residual(q, v) < 1e-9
     assert rep["checks"]["feasibility"] == "FAIL"
+    # the single-body search and its block (verify/falsification.py): the same keys
+    assert set(fb) == set(GOLDEN["feasibility"]["falsification"])
+    assert set(fb["min_state"]) == {"t", "q", "v"} and set(fb["min_state"]["q"]) == {
+        "position",
+        "attitude",
+    }
+
+
+GOLDEN_DIR = Path(__file__).resolve().parent / "data" / "verify_golden"
+GOLDEN = json.loads((GOLDEN_DIR / "paper_fig3_spherical_pendulum.json").read_text("utf-8"))
+"""A single-body verify report (Fig. 3): the product blocks come from the same code."""
+
+
+def test_product_lipschitz_block_is_the_single_body_audit():
+    """verify/product.py runs the single-body audit (lipschitz.lipschitz_audit, closed_loops,
+    loop_stats): the block, its closed loops, loops, pairs and probes have the single-body keys,
+    with the states per body."""
+    rep = verify_product_spec(load_product_spec(SPECS / "pendulum_mass.yaml"), samples=300, **FAST)
+    lip, one = rep["lipschitz"], GOLDEN["lipschitz"]
+    assert set(lip) == set(one)
+    assert set(lip["closed_loops"]) == set(one["closed_loops"])
+    assert set(lip["closed_loops"]["loops"][0]) == set(one["closed_loops"]["loops"][0])
+    assert lip["worst_pairs"] and lip["jump_probes"]
+    assert set(lip["worst_pairs"][0]) == set(one["worst_pairs"][0])
+    assert set(lip["jump_probes"][0]) == set(one["jump_probes"][0])
+    for x in (lip["worst_pairs"][0]["x"], lip["jump_probes"][0]["x_prime"]):
+        assert set(x) == {"t", "q", "v"} and set(x["q"]) == {"bob", "mass"}
+    assert lip["pairs"] > 0 and lip["base_states"] == FAST["lipschitz_pairs"]
+
+
+@pytest.mark.parametrize("man", [R3(1.0), S2(1.0, 1.0), SO3([1.0, 2.0, 3.0])], ids=repr)
+def test_perturb_keeps_a_body_s_own_unit_directions_bit_for_bit(man):
+    """draws.perturb is shared with products (which rescale their direction onto the unit
+    sphere); on one body it is the single-body formula to the bit: tangent_from_cube with the
+    first coordinate 1 is already a unit vector and is not re-rounded."""
+    rng = np.random.default_rng(3)
+    q = man.point_from_cube(rng.random((200, man.cube_dim)), BOX)
+    v = man.tangent_from_cube(q, rng.random((200, man.dim)), 2.0)
+    U = rng.random((200, 2 * man.dim + 1))
+    d = man.dim
+    Uq, Uv = U[:, :d].copy(), U[:, d : 2 * d].copy()
+    Uq[:, 0] = Uv[:, 0] = 1.0
+    dq, dv = man.tangent_from_cube(q, Uq, 1.0), man.tangent_from_cube(q, Uv, 1.0)
+    ang = 0.5 * np.pi * U[:, 2 * d]
+    q_old = man.retract(q, 1e-3 * np.cos(ang)[:, None] * dq)
+    v_old = man.tangent_project(q_old, v + 1e-3 * np.sin(ang)[:, None] * dv)
+    q2, v2 = perturb(SimpleNamespace(manifold=man, tol=DEFAULT), q, v, 1e-3, U)
+    assert np.array_equal(q2, q_old) and np.array_equal(v2, v_old)
+    assert (np.linalg.norm(dq, axis=-1) != 1.0).any()  # normalising would have changed bits
