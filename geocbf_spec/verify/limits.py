@@ -22,6 +22,7 @@ __all__ = [
     "FALSIFY_MIN_STEP",
     "FALSIFY_SECONDS_PER_STATE",
     "FALSIFY_START_STEP",
+    "LISTED_CONSTRAINTS",
     "LOOP_CHATTER_REVERSALS",
     "LOOP_JUMP_FRACTION",
     "LOOP_SECONDS_INITIAL",
@@ -50,6 +51,8 @@ __all__ = [
     "MAX_SEED",
     "MAX_SWEEP_VARIANTS",
     "MAX_WORKERS",
+    "PRODUCT_D_STREAMS",
+    "PRODUCT_FALSIFY_STARTS",
     "SCHEDULER_TIMEOUT",
 ]
 
@@ -205,3 +208,14 @@ verify plan) stays below this: a spec with many constraints gets fewer evaluatio
 
 FALSIFY_SECONDS_PER_STATE = 5e-6
 """Estimated time per state of the search besides the margin (rows, chart moves)."""
+
+# ------------------------------------------------------------------ product systems
+PRODUCT_FALSIFY_STARTS = 256
+"""States of C the product falsification starts from (plus the sampled counterexamples)."""
+
+PRODUCT_D_STREAMS = 1000
+"""The states on the k-th component of D (in block order) come from the stream
+``PRODUCT_D_STREAMS + k`` of :func:`.draws.rseq`, apart from the checks' own streams."""
+
+LISTED_CONSTRAINTS = 8
+"""Constraints listed by name in the terminal's singular-set lines (the JSON has them all)."""

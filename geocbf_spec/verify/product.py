@@ -17,9 +17,13 @@
 
 The numerical context is :class:`ProductVerifyContext`, the single-body
 :class:`~geocbf_spec.verify.context.VerifyContext` built from the product controller: rows,
-margins and the re-check (:func:`geocbf_spec.verify.core.recheck_state`) are the single-body
-code. The D and Lipschitz helpers here are generic in the manifold (no name branches, any input
-dimension); each docstring names the single-body function it could replace.
+margins and the re-check (:func:`geocbf_spec.verify.evidence.recheck_state`) are the
+single-body code, and so are the Lipschitz audit with its closed loops
+(:func:`.lipschitz.lipschitz_audit`), the states on a component of D
+(:func:`.singular_set.states_on_component`, given the entries a one-body block owns:
+:func:`owned_slices`) and the falsification search with its distinct minima
+(:mod:`.falsification`). What is here is what a product adds: the per-body sampling box, the
+per-body state JSON, one-body lifts of D and the report's per-constraint form.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from .context import VerifyContext
 from .draws import draw_in_c, rseq
 from .evidence import FAIL, INCONCLUSIVE, PASS, binding_names, json_num, recheck_state
 from .falsification import distinct_minima, run_search, search_results
+from .limits import LISTED_CONSTRAINTS, PRODUCT_D_STREAMS, PRODUCT_FALSIFY_STARTS
 from .lipschitz import lipschitz_audit
 from .margin import box_margin, check_margin_size, scaled_rows
 from .sampling import Domain
@@ -365,11 +370,6 @@ def on_d_states(
     return q, v, t
 
 
-PRODUCT_D_STREAMS = 1000
-"""The states on the k-th component of D (in block order) come from the stream
-``PRODUCT_D_STREAMS + k`` of :func:`.draws.rseq`, apart from the checks' own streams."""
-
-
 def singular_set_check(
     ctx: ProductVerifyContext, on_d_samples: int, qp: Any, keep: int
 ) -> dict[str, Any]:
@@ -513,8 +513,6 @@ def lipschitz_check(ctx: ProductVerifyContext, st: Any) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- falsification
-PRODUCT_FALSIFY_STARTS = 256
-"""States of C the product falsification starts from (plus the sampled counterexamples)."""
 
 
 def falsification(
@@ -633,7 +631,7 @@ def verify_product_spec(
     * ``initial_state`` (P2-i).
 
     Verdict: FAIL if a check FAILs, PASS if every check PASSes, else INCONCLUSIVE.
-    ``options`` are :class:`~geocbf_spec.verify.core.VerifySettings` fields
+    ``options`` are :class:`~geocbf_spec.verify.settings.VerifySettings` fields
     (``lipschitz_pairs``, ``on_d_samples``, ``closed_loops``, ``rhos``,
     ``max_counterexamples``).
     """
@@ -791,10 +789,6 @@ def _state_text(x: dict[str, Any]) -> str:
     q = ", ".join(f"{for_terminal(k)} {_short(val)}" for k, val in x["q"].items())
     v = ", ".join(f"{for_terminal(k)} {_short(val)}" for k, val in x["v"].items())
     return f"t {x['t']:.4g}: q {q}; v {v}"
-
-
-LISTED_CONSTRAINTS = 8
-"""Constraints listed by name in the terminal's singular-set lines (the JSON has them all)."""
 
 
 def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
