@@ -315,3 +315,36 @@ def test_perturb_keeps_a_body_s_own_unit_directions_bit_for_bit(man):
     q2, v2 = perturb(SimpleNamespace(manifold=man, tol=DEFAULT), q, v, 1e-3, U)
     assert np.array_equal(q2, q_old) and np.array_equal(v2, v_old)
     assert (np.linalg.norm(dq, axis=-1) != 1.0).any()  # normalising would have changed bits
+
+
+def test_falsify_start_states_and_search_take_the_product_s_shapes():
+    """verify/falsify.py on a product context (pendulum_mass: S2 x R3, 6 inputs, a position box
+    for the mass): the starts carry 6-vector velocities (the boundary and box starts were 3-vector
+    zeros) and the search runs with the box (it bounded the flattened point by a 3-vector box);
+    a product has no single free position, so the box adds no rows there."""
+    from geocbf_spec.verify.draws import draw_in_c
+    from geocbf_spec.verify.falsify import _box_entries, falsify, start_states
+
+    ctx = ProductVerifyContext(
+        load_product_spec(SPECS / "pendulum_mass.yaml"), 0, velocity_bound=1.0, input_bound=5.0
+    )
+    man = ctx.manifold
+    assert ctx.domain.box is not None and _box_entries(man, ctx.domain.box) is None
+    none = (np.zeros((0, *man.point_shape)), np.zeros((0, man.input_dim)), np.zeros(0))
+    starts = start_states(ctx, none, draw_in_c(ctx, 11, 16)[:3], 8)
+    assert starts.v.shape == (starts.q.shape[0], man.input_dim) == (starts.q.shape[0], 6)
+    assert {"states of C", "boundary g = 0", "velocity corners +-bound e_k"} <= set(starts.kinds)
+    res = falsify(ctx, starts, 4000)
+    assert res is not None and res.starts > 0 and res.evaluations <= 4000
+    assert man.residual(res.q, res.v).max() < 1e-9
+    r = ctx.rows(res.q, res.v, 0.0)
+    assert (r.g >= 0).all() and (r.h >= 0).all()  # every end is in C
+
+
+def test_falsify_box_rows_bound_the_position_of_a_single_body():
+    from geocbf_spec.verify.falsify import _box_entries
+
+    box = (np.full(3, -1.0), np.full(3, 1.0))
+    assert _box_entries(R3(1.0), box) == (slice(0, 3), 1.0)
+    assert _box_entries(S2(1.0, 2.0), box) is None  # the bob's position is not free
+    assert _box_entries(SO3([1.0, 2.0, 3.0]), box) is None and _box_entries(R3(1.0), None) is None

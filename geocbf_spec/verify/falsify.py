@@ -142,6 +142,7 @@ class _Problem:
         self.D = 2 * self.d + int(self.timed)
         self.vb = float(ctx.domain.velocity_bound)
         self.box = ctx.domain.box
+        self.box_entries = _box_entries(self.man, self.box)
         self.evaluations = 0
 
     def evaluate(self, q: Array, v: Array, t: Array) -> tuple[Array, Array]:
@@ -152,9 +153,11 @@ class _Problem:
         an = ctx.analyse(q, v, t if self.timed else 0.0)
         m = np.where(np.isfinite(an.margin.margin), an.margin.margin, np.inf)
         cols = [an.rows.g, an.rows.h, (self.vb - np.linalg.norm(v, axis=-1))[:, None]]
-        if self.box is not None:
-            flat = q.reshape(S, -1)
-            cols += [flat - self.box[0], self.box[1] - flat]
+        if self.box is not None and self.box_entries is not None:
+            lo, hi = self.box
+            sl, scale = self.box_entries
+            pos = scale * q.reshape(S, -1)[:, sl]  # the position the box bounds
+            cols += [pos - lo, hi - pos]
         if self.timed:
             cols += [t[:, None], (ctx.t_final - t)[:, None]]
         c = np.concatenate(cols, axis=1)
@@ -163,7 +166,7 @@ class _Problem:
     def move(self, q: Array, v: Array, t: Array, z: Array) -> tuple[Array, Array, Array]:
         """The chart centred at ``(q, v, t)``: the states at chart coordinates ``z (S, D)``."""
         d = self.d
-        E = self.man.tangent_basis(q)  # (S, d, 3)
+        E = self.man.tangent_basis(q)  # (S, d, ambient)
         dq = np.einsum("sk,skj->sj", z[:, :d], E)
         dv = np.einsum("sk,skj->sj", z[:, d : 2 * d], E)
         q2 = self.man.retract(q, dq)
@@ -355,13 +358,16 @@ def start_states(
             np.broadcast_to(np.asarray(x, dtype=float), (n,)).copy() if dom.timed else np.zeros(n)
         )
 
+    def zero_v(n: int) -> Array:
+        return np.zeros((n, man.input_dim))
+
     def add(kind: str, q: Array, v: Array, t: Array) -> None:
         if q.shape[0]:
             parts.append((kind, q, v, t))
 
     def corners(q: Array, t: Array) -> tuple[Array, Array, Array]:
         """``v = +-vb e_k`` along the tangent basis at every ``q``."""
-        E = man.tangent_basis(q)  # (n, d, 3)
+        E = man.tangent_basis(q)  # (n, d, ambient)
         vs = np.concatenate([s * vb * E[:, k] for k in range(d) for s in (1.0, -1.0)])
         return np.tile(q, (2 * d,) + (1,) * (q.ndim - 1)), vs, np.tile(t, 2 * d)
 
@@ -383,13 +389,18 @@ def start_states(
             base_t,
         )
         add("velocity corners +-bound e_k", *corners(base_q, base_t))
-    if dom.box is not None:  # the corners of the position box (a non-compact manifold)
+    entries = _box_entries(man, dom.box)
+    if dom.box is not None and entries is not None:  # the corners of the position box
         lo, hi = dom.box
+        sl, scale = entries
         n = lo.shape[0]
         bits = (np.arange(2**n)[:, None] >> np.arange(n)) & 1
-        cq = np.where(bits == 1, hi, lo).reshape(-1, *man.point_shape)
+        # the reference configuration at t = 0 with its position on each corner
+        cq = np.tile(np.asarray(ctx.ref0.p, dtype=float).reshape(1, -1), (2**n, 1))
+        cq[:, sl] = np.where(bits == 1, hi, lo) / scale
+        cq = cq.reshape(-1, *man.point_shape)
         ct = times(0.0, cq.shape[0])
-        add("position-box corners", cq, np.zeros((cq.shape[0], 3)), ct)
+        add("position-box corners", cq, zero_v(cq.shape[0]), ct)
         add("position-box corners", *corners(cq, ct))
     U = _cube(ctx.seed, 12, n_boundary, man.cube_dim + 1)
     tb = times(ctx.t_final * U[:, -1] if dom.timed else 0.0, n_boundary)
@@ -401,7 +412,7 @@ def start_states(
             )
             if qb.shape[0] == 0:
                 continue
-            add("boundary g = 0", qb, np.zeros((qb.shape[0], 3)), tb)
+            add("boundary g = 0", qb, zero_v(qb.shape[0]), tb)
             add("boundary g = 0", *corners(qb, tb))
     # h_i = 0: bisection on the speed along every velocity corner direction from the states
     if base_q.shape[0]:
@@ -413,12 +424,24 @@ def start_states(
             kinds.append(k)
     if not parts:
         z = np.zeros((0, *man.point_shape))
-        return StartSet(z, np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.intp), [])
+        return StartSet(z, zero_v(0), np.zeros(0), np.zeros(0, np.intp), [])
     q = np.concatenate([p[1] for p in parts])
     v = np.concatenate([p[2] for p in parts])
     t = np.concatenate([p[3] for p in parts])
     kind = np.concatenate([np.full(p[1].shape[0], kinds.index(p[0])) for p in parts])
     return StartSet(q, v, t, kind, kinds)
+
+
+def _box_entries(man: Any, box: Any) -> tuple[slice, float] | None:
+    """Where the position the box ``(lower, upper)`` bounds is in a flattened point:
+    ``(entries, scale)`` with position ``= scale * x[entries]`` (:meth:`Manifold.position_part`,
+    as many entries as the box has sides); None without a box or a free position (a product's
+    bodies: its search runs without the box, :func:`.product.falsification`)."""
+    part = man.position_part() if box is not None else None
+    if part is None or not part[2]:
+        return None
+    off, scale, _ = part
+    return slice(off, off + np.asarray(box[0]).shape[0]), float(scale)
 
 
 def _h_zero(
