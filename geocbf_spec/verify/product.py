@@ -44,12 +44,7 @@ from .context import VerifyContext
 from .draws import draw_in_c, rseq
 from .evidence import FAIL, INCONCLUSIVE, PASS, binding_names, json_num, recheck_state
 from .falsification import distinct_minima, run_search, search_results
-from .limits import (
-    FALSIFY_BOUNDARY_POINTS,
-    LISTED_CONSTRAINTS,
-    PRODUCT_D_STREAMS,
-    PRODUCT_FALSIFY_STARTS,
-)
+from .limits import LISTED_CONSTRAINTS, PRODUCT_D_STREAMS, PRODUCT_FALSIFY_STARTS
 from .lipschitz import lipschitz_audit
 from .margin import box_margin, check_margin_size, scaled_rows
 from .sampling import Domain
@@ -524,38 +519,44 @@ def falsification(
     ctx: ProductVerifyContext, evaluations: int, qp: Any, keep: int, extra: list[dict[str, Any]]
 ) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
     """The falsification search of :mod:`.falsify` on the product: projected descent of the
-    exact margin in charts of the product's tangent bundle, from the single body's start set
-    (:func:`.falsify.start_states`: the sampled counterexamples ``extra``,
-    ``PRODUCT_FALSIFY_STARTS`` states of C, their velocity faces and corners, the constraints'
-    boundary points and ``h = 0``), within ``evaluations`` margin evaluations (capped by
-    :func:`.falsify.evaluation_budget`).
+    exact margin in charts of the product's tangent bundle, from ``PRODUCT_FALSIFY_STARTS``
+    states of C and the sampled counterexamples ``extra``, within ``evaluations`` margin
+    evaluations (capped by :func:`.falsify.evaluation_budget`).
 
     The search keeps every iterate in C with ``|v| <= velocity_bound sqrt(k)`` (the ball that
     holds each body's tangent ball: :mod:`.falsify` bounds the whole velocity) and no position
-    box (the box bounds a manifold's own free position, and a product's positions are its
-    bodies'): a state it returns is a state of C, not necessarily of K's per-body balls. Every
-    one is re-checked (HiGHS and the QP); returns the report block and the confirmed
-    counterexamples (distinct states, worst first)."""
+    box (the box bounds a manifold's own free position; a product's positions are its bodies'):
+    a state it returns is a state of C, not necessarily of K's per-body balls. Every one is
+    re-checked (HiGHS and the QP); returns the report block and the confirmed counterexamples
+    (distinct states, worst first).
+
+    The single body's start set (:func:`.falsify.start_states`) works on a product too, but its
+    velocity corners (``2 dim`` per state) and boundary points of every constraint make it
+    grow with the product: ``team_swap_8`` (dim 24, 28 constraints) got 109k candidates, whose
+    scoring took the whole evaluation budget (verify 59 s instead of 16 s)."""
     import copy
     import dataclasses
 
-    from .falsify import start_states
+    from .falsify import StartSet
 
     if evaluations == 0 or not ctx.constraints.size:
         return None, []
     man = ctx.product
+    q, v, t, _ = draw_in_c(ctx, 11, PRODUCT_FALSIFY_STARTS)
+    t = np.broadcast_to(np.asarray(t, dtype=float), (q.shape[0],))
+    kind = [0] * q.shape[0]
+    for c in extra:
+        qe, ve = man.stack(c["q"], c["v"])
+        q, v = np.concatenate([q, qe[None]]), np.concatenate([v, ve[None]])
+        t = np.append(t, c["t"])
+        kind.append(1)
+    if not ctx.moving:
+        t = np.zeros_like(t)
+    starts = StartSet(q, v, t, np.asarray(kind, dtype=np.intp), ["state of C", "sampled"])
     search = copy.copy(ctx)
     search.domain = dataclasses.replace(
         ctx.domain, box=None, velocity_bound=ctx.domain.velocity_bound * float(np.sqrt(man.size))
     )
-    sq = [man.stack(c["q"], c["v"]) for c in extra]
-    sampled = (
-        np.array([x[0] for x in sq]).reshape(-1, *man.point_shape),
-        np.array([x[1] for x in sq]).reshape(-1, man.input_dim),
-        np.array([float(c["t"]) for c in extra]),
-    )
-    aux = draw_in_c(ctx, 11, PRODUCT_FALSIFY_STARTS)[:3]
-    starts = start_states(search, sampled, aux, FALSIFY_BOUNDARY_POINTS)
     method = (
         "projected steepest descent of the exact margin in charts of the product's tangent "
         "bundle (geocbf_spec.verify.falsify), every iterate in C with |v| <= "
