@@ -48,7 +48,7 @@ from .limits import LISTED_CONSTRAINTS, PRODUCT_D_STREAMS, PRODUCT_FALSIFY_START
 from .lipschitz import lipschitz_audit
 from .margin import box_margin, check_margin_size, scaled_rows
 from .sampling import Domain
-from .singular_set import states_on_component
+from .singular_set import on_d_figures, states_on_component
 
 Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
@@ -400,11 +400,9 @@ def singular_set_check(
                 stream += 1
                 q, v, t = on_d_states(ctx, blk.shape, comp, on_d_samples, stream)
                 an = ctx.analyse(q, v, t, only_in_c=True)
-                inc = an.in_c
-                nin = int(inc.sum())
-                gh = np.minimum(an.rows.g.min(-1), an.rows.h.min(-1))
+                inc, nin, on_edge, infeasible = on_d_figures(an, np.ones(len(an.in_c), bool), tol)
                 m = an.margin.margin
-                bad = np.flatnonzero(inc & (m < -tol.audit_margin))
+                bad = np.flatnonzero(infeasible)
                 entry: dict[str, Any] = {
                     "component": comp.label,
                     "codimension": int(comp.codim),
@@ -417,8 +415,7 @@ def singular_set_check(
                     "samples": on_d_samples,
                     "in_C": nin,
                     "meets_C": nin > 0,
-                    "meets_boundary_of_C": bool(0 < nin < on_d_samples)
-                    or bool(nin and np.abs(gh[inc]).min() <= tol.audit_margin),
+                    "meets_boundary_of_C": on_edge,
                     "min_g_on_D": json_num(an.rows.g[:, i].min()),
                     "max_g_on_D": json_num(an.rows.g[:, i].max()),
                     "min_margin": json_num(m[inc].min()) if nin else None,

@@ -10,13 +10,14 @@ import numpy as np
 from ..controller import Controller
 from ..manifolds import entry as manifold_entry
 from ..manifolds.base import matvec
-from .context import VerifyContext
+from ..tolerances import Tolerances
+from .context import Analysis, VerifyContext
 from .draws import at_times, rseq
 from .evidence import FAIL, INCONCLUSIVE, PASS, Array, counterexample, fit_slope, json_num
 from .feasibility import ChunkSummary
 from .settings import VerifySettings
 
-__all__ = ["singular_set_check", "states_on_component"]
+__all__ = ["on_d_figures", "singular_set_check", "states_on_component"]
 
 
 def _hill(tail: Array) -> float | None:
@@ -95,6 +96,20 @@ def states_on_component(
     return q, v
 
 
+def on_d_figures(an: Analysis, sel: Array, tol: Tolerances) -> tuple[Array, int, bool, Array]:
+    """Of the states ``sel`` on one component of D (single bodies and products alike): those in
+    C (mask), their number, whether the component meets the boundary of C (states both in and
+    out of C, or one in C with ``min(g, h)`` within ``audit_margin`` of 0: a component is
+    connected) and those in C where the hard QP is infeasible (margin below ``-audit_margin``).
+    """
+    n = int(sel.sum())
+    inc = an.in_c & sel
+    nin = int(inc.sum())
+    gh = np.minimum(an.rows.g.min(-1), an.rows.h.min(-1))
+    meets = bool(0 < nin < n) or bool(nin and np.abs(gh[inc]).min() <= tol.audit_margin)
+    return inc, nin, meets, inc & (an.margin.margin < -tol.audit_margin)
+
+
 def _on_d_states(
     ctx: VerifyContext,
     st: VerifySettings,
@@ -139,7 +154,6 @@ def _on_d_states(
         )
     an = ctx.analyse(qd, vd, t)
     m = an.margin.margin
-    gh = np.minimum(an.rows.g.min(-1), an.rows.h.min(-1))
     out: list[dict[str, Any]] = []
     ces: list[dict[str, Any]] = []
     for k, comp in enumerate(clist):
@@ -148,12 +162,7 @@ def _on_d_states(
         if n == 0:
             continue
         label = comp.label
-        inc = an.in_c & sel
-        nin = int(inc.sum())
-        bad = inc & (m < -tol.audit_margin)
-        meets_boundary = bool(0 < nin < n) or bool(
-            nin and np.abs(gh[inc]).min() <= tol.audit_margin
-        )
+        inc, nin, meets_boundary, bad = on_d_figures(an, sel, tol)
         entry: dict[str, Any] = {
             "set": f"D_CBF,{name}",
             "component": label,
