@@ -3,7 +3,9 @@ singular set D per constraint, the Lipschitz audit with closed loops and the ver
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -20,11 +22,12 @@ from geocbf_spec.rows import CLFParams, evaluate_rows
 from geocbf_spec.shapes import Ball
 from geocbf_spec.shapes.product import OnBody, Separation
 from geocbf_spec.spec.product import load_product_spec, loads_product_spec
+from geocbf_spec.tolerances import DEFAULT
+from geocbf_spec.verify.draws import perturb
 from geocbf_spec.verify.product import (
     ProductVerifyContext,
     on_d_states,
     owned_slices,
-    perturb_states,
     sample_feasibility,
     verify_product_spec,
 )
@@ -241,7 +244,8 @@ def test_owned_slices_of_an_se3_part_and_perturbation_distance():
     q = man.point_from_cube(rng.random((50, man.cube_dim)), BOX)
     v = man.tangent_from_cube(q, rng.random((50, man.dim)), 1.0)
     for rho in (1e-2, 1e-4):
-        q2, v2 = perturb_states(man, q, v, rho, rng.random((50, 2 * man.dim + 1)))
+        ctx = SimpleNamespace(manifold=man, tol=DEFAULT)  # perturb reads these two only
+        q2, v2 = perturb(ctx, q, v, rho, rng.random((50, 2 * man.dim + 1)))
         d = state_distance(man, q, v, q2, v2)
         assert np.allclose(d, rho, rtol=0.05) and man.residual(q2, v2).max() < 1e-9
 
@@ -262,3 +266,85 @@ def test_falsification_on_the_product_finds_re_checked_states_of_c():
         rows = evaluate_rows(man, cs, ctrl.clf, q, v, ctrl.reference(c["t"]), c["t"])
         assert np.all(rows.g >= 0) and np.all(rows.h >= 0) and man.residual(q, v) < 1e-9
     assert rep["checks"]["feasibility"] == "FAIL"
+    # the single-body search and its block (verify/falsification.py): the same keys
+    assert set(fb) == set(GOLDEN["feasibility"]["falsification"])
+    assert set(fb["min_state"]) == {"t", "q", "v"} and set(fb["min_state"]["q"]) == {
+        "position",
+        "attitude",
+    }
+
+
+GOLDEN_DIR = Path(__file__).resolve().parent / "data" / "verify_golden"
+GOLDEN = json.loads((GOLDEN_DIR / "paper_fig3_spherical_pendulum.json").read_text("utf-8"))
+"""A single-body verify report (Fig. 3): the product blocks come from the same code."""
+
+
+def test_product_lipschitz_block_is_the_single_body_audit():
+    """verify/product.py runs the single-body audit (lipschitz.lipschitz_audit, closed_loops,
+    loop_stats): the block, its closed loops, loops, pairs and probes have the single-body keys,
+    with the states per body."""
+    rep = verify_product_spec(load_product_spec(SPECS / "pendulum_mass.yaml"), samples=300, **FAST)
+    lip, one = rep["lipschitz"], GOLDEN["lipschitz"]
+    assert set(lip) == set(one)
+    assert set(lip["closed_loops"]) == set(one["closed_loops"])
+    assert set(lip["closed_loops"]["loops"][0]) == set(one["closed_loops"]["loops"][0])
+    assert lip["worst_pairs"] and lip["jump_probes"]
+    assert set(lip["worst_pairs"][0]) == set(one["worst_pairs"][0])
+    assert set(lip["jump_probes"][0]) == set(one["jump_probes"][0])
+    for x in (lip["worst_pairs"][0]["x"], lip["jump_probes"][0]["x_prime"]):
+        assert set(x) == {"t", "q", "v"} and set(x["q"]) == {"bob", "mass"}
+    assert lip["pairs"] > 0 and lip["base_states"] == FAST["lipschitz_pairs"]
+
+
+@pytest.mark.parametrize("man", [R3(1.0), S2(1.0, 1.0), SO3([1.0, 2.0, 3.0])], ids=repr)
+def test_perturb_keeps_a_body_s_own_unit_directions_bit_for_bit(man):
+    """draws.perturb is shared with products (which rescale their direction onto the unit
+    sphere); on one body it is the single-body formula to the bit: tangent_from_cube with the
+    first coordinate 1 is already a unit vector and is not re-rounded."""
+    rng = np.random.default_rng(3)
+    q = man.point_from_cube(rng.random((200, man.cube_dim)), BOX)
+    v = man.tangent_from_cube(q, rng.random((200, man.dim)), 2.0)
+    U = rng.random((200, 2 * man.dim + 1))
+    d = man.dim
+    Uq, Uv = U[:, :d].copy(), U[:, d : 2 * d].copy()
+    Uq[:, 0] = Uv[:, 0] = 1.0
+    dq, dv = man.tangent_from_cube(q, Uq, 1.0), man.tangent_from_cube(q, Uv, 1.0)
+    ang = 0.5 * np.pi * U[:, 2 * d]
+    q_old = man.retract(q, 1e-3 * np.cos(ang)[:, None] * dq)
+    v_old = man.tangent_project(q_old, v + 1e-3 * np.sin(ang)[:, None] * dv)
+    q2, v2 = perturb(SimpleNamespace(manifold=man, tol=DEFAULT), q, v, 1e-3, U)
+    assert np.array_equal(q2, q_old) and np.array_equal(v2, v_old)
+    assert (np.linalg.norm(dq, axis=-1) != 1.0).any()  # normalising would have changed bits
+
+
+def test_falsify_start_states_and_search_take_the_product_s_shapes():
+    """verify/falsify.py on a product context (pendulum_mass: S2 x R3, 6 inputs, a position box
+    for the mass): the starts carry 6-vector velocities (the boundary and box starts were 3-vector
+    zeros) and the search runs with the box (it bounded the flattened point by a 3-vector box);
+    a product has no single free position, so the box adds no rows there."""
+    from geocbf_spec.verify.draws import draw_in_c
+    from geocbf_spec.verify.falsify import _box_entries, falsify, start_states
+
+    ctx = ProductVerifyContext(
+        load_product_spec(SPECS / "pendulum_mass.yaml"), 0, velocity_bound=1.0, input_bound=5.0
+    )
+    man = ctx.manifold
+    assert ctx.domain.box is not None and _box_entries(man, ctx.domain.box) is None
+    none = (np.zeros((0, *man.point_shape)), np.zeros((0, man.input_dim)), np.zeros(0))
+    starts = start_states(ctx, none, draw_in_c(ctx, 11, 16)[:3], 8)
+    assert starts.v.shape == (starts.q.shape[0], man.input_dim) == (starts.q.shape[0], 6)
+    assert {"states of C", "boundary g = 0", "velocity corners +-bound e_k"} <= set(starts.kinds)
+    res = falsify(ctx, starts, 4000)
+    assert res is not None and res.starts > 0 and res.evaluations <= 4000
+    assert man.residual(res.q, res.v).max() < 1e-9
+    r = ctx.rows(res.q, res.v, 0.0)
+    assert (r.g >= 0).all() and (r.h >= 0).all()  # every end is in C
+
+
+def test_falsify_box_rows_bound_the_position_of_a_single_body():
+    from geocbf_spec.verify.falsify import _box_entries
+
+    box = (np.full(3, -1.0), np.full(3, 1.0))
+    assert _box_entries(R3(1.0), box) == (slice(0, 3), 1.0)
+    assert _box_entries(S2(1.0, 2.0), box) is None  # the bob's position is not free
+    assert _box_entries(SO3([1.0, 2.0, 3.0]), box) is None and _box_entries(R3(1.0), None) is None

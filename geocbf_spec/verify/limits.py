@@ -12,6 +12,7 @@ from ..spec.models import MAX_SAMPLES
 __all__ = [
     "FALSIFY_ACTIVE",
     "FALSIFY_BOUNDARY_POINTS",
+    "FALSIFY_DISTINCT_STATES",
     "FALSIFY_EVALUATIONS",
     "FALSIFY_FD_STEP",
     "FALSIFY_LINE_STEPS",
@@ -21,6 +22,7 @@ __all__ = [
     "FALSIFY_MIN_STEP",
     "FALSIFY_SECONDS_PER_STATE",
     "FALSIFY_START_STEP",
+    "LISTED_CONSTRAINTS",
     "LOOP_CHATTER_REVERSALS",
     "LOOP_JUMP_FRACTION",
     "LOOP_SECONDS_INITIAL",
@@ -49,6 +51,8 @@ __all__ = [
     "MAX_SEED",
     "MAX_SWEEP_VARIANTS",
     "MAX_WORKERS",
+    "PRODUCT_D_STREAMS",
+    "PRODUCT_FALSIFY_STARTS",
     "SCHEDULER_TIMEOUT",
 ]
 
@@ -156,6 +160,10 @@ FALSIFY_MAX_STARTS = 192
 FALSIFY_BOUNDARY_POINTS = 64
 """Points drawn on each constraint's boundary ``g_i = 0`` as candidate starts."""
 
+FALSIFY_DISTINCT_STATES = 1e-3
+"""Ends of the falsification closer than this (state distance, and time when a constraint moves)
+to a reported counterexample are the same minimum and are not reported again."""
+
 FALSIFY_MAX_ITERATIONS = 400
 """Most lock-step iterations of the search (the evaluation budget usually ends it first)."""
 
@@ -200,3 +208,14 @@ verify plan) stays below this: a spec with many constraints gets fewer evaluatio
 
 FALSIFY_SECONDS_PER_STATE = 5e-6
 """Estimated time per state of the search besides the margin (rows, chart moves)."""
+
+# ------------------------------------------------------------------ product systems
+PRODUCT_FALSIFY_STARTS = 256
+"""States of C the product falsification starts from (plus the sampled counterexamples)."""
+
+PRODUCT_D_STREAMS = 1000
+"""The states on the k-th component of D (in block order) come from the stream
+``PRODUCT_D_STREAMS + k`` of :func:`.draws.rseq`, apart from the checks' own streams."""
+
+LISTED_CONSTRAINTS = 8
+"""Constraints listed by name in the terminal's singular-set lines (the JSON has them all)."""

@@ -10,13 +10,14 @@ import numpy as np
 from ..controller import Controller
 from ..manifolds import entry as manifold_entry
 from ..manifolds.base import matvec
-from .context import VerifyContext
+from ..tolerances import Tolerances
+from .context import Analysis, VerifyContext
 from .draws import at_times, rseq
 from .evidence import FAIL, INCONCLUSIVE, PASS, Array, counterexample, fit_slope, json_num
 from .feasibility import ChunkSummary
 from .settings import VerifySettings
 
-__all__ = ["singular_set_check"]
+__all__ = ["on_d_figures", "singular_set_check", "states_on_component"]
 
 
 def _hill(tail: Array) -> float | None:
@@ -60,6 +61,55 @@ def _component_shares(man: Any, clist: list[Any]) -> Array:
     return np.cumsum(w / w.sum())
 
 
+def states_on_component(
+    ctx: VerifyContext,
+    comp: Any,
+    Uc: Array,
+    Uq: Array,
+    Uv: Array,
+    t: Any,
+    own: tuple[slice, slice] | None = None,
+) -> tuple[Array, Array]:
+    """States ``(q, v)`` on one component of D_CBF (generic in the manifold: single bodies and
+    products alike), from cube coordinates: ``Uc`` for ``comp.sample`` (at ``t``), ``Uq`` for a
+    configuration of K and ``Uv`` for a velocity uniform in K's tangent ball.
+
+    ``own`` is ``(configuration entries, velocity entries)`` of the part of the state the
+    component constrains (a product body's, :func:`.product.owned_slices`); None: the whole
+    state. Only those entries are put on the component (``comp.sample``'s; a ``velocity_zero``
+    component: the velocity entries set to 0), the rest is the free state of K.
+    """
+    man = ctx.manifold
+    if comp.velocity_zero:
+        q = man.point_from_cube(Uq, ctx.domain.box)
+    else:
+        qc = np.asarray(comp.sample(Uc, t), dtype=float)
+        q = qc.reshape((qc.shape[0], *man.point_shape))
+        if own is not None:  # the owned entries on D, the rest a configuration of K
+            free = np.array(man.point_from_cube(Uq, ctx.domain.box), dtype=float)
+            free[:, own[0]] = q[:, own[0]]
+            q = free
+    v = man.tangent_from_cube(q, Uv, ctx.domain.velocity_bound)
+    if comp.velocity_zero:
+        v = v.copy()
+        v[:, slice(None) if own is None else own[1]] = 0.0
+    return q, v
+
+
+def on_d_figures(an: Analysis, sel: Array, tol: Tolerances) -> tuple[Array, int, bool, Array]:
+    """Of the states ``sel`` on one component of D (single bodies and products alike): those in
+    C (mask), their number, whether the component meets the boundary of C (states both in and
+    out of C, or one in C with ``min(g, h)`` within ``audit_margin`` of 0: a component is
+    connected) and those in C where the hard QP is infeasible (margin below ``-audit_margin``).
+    """
+    n = int(sel.sum())
+    inc = an.in_c & sel
+    nin = int(inc.sum())
+    gh = np.minimum(an.rows.g.min(-1), an.rows.h.min(-1))
+    meets = bool(0 < nin < n) or bool(nin and np.abs(gh[inc]).min() <= tol.audit_margin)
+    return inc, nin, meets, inc & (an.margin.margin < -tol.audit_margin)
+
+
 def _on_d_states(
     ctx: VerifyContext,
     st: VerifySettings,
@@ -89,21 +139,21 @@ def _on_d_states(
     edges = _component_shares(man, clist)
     which = np.searchsorted(edges[:-1], U[:, 0], side="right")  # component of each sample
     qd = np.empty((U.shape[0], *man.point_shape))
+    vd = np.empty((U.shape[0], man.input_dim))
     for k, comp in enumerate(clist):
         sel = which == k
         if not sel.any():
             continue
-        if comp.velocity_zero:
-            qd[sel] = man.point_from_cube(U[sel, 1 : 1 + man.cube_dim], ctx.domain.box)
-        else:
-            qd[sel] = comp.sample(U[sel, 1 : 1 + comp.cube_dim], at_times(t, sel))
-    vd = man.tangent_from_cube(qd, U[:, 1 + C : 1 + C + d], ctx.domain.velocity_bound)
-    for k, comp in enumerate(clist):
-        if comp.velocity_zero:
-            vd[which == k] = 0.0
+        qd[sel], vd[sel] = states_on_component(
+            ctx,
+            comp,
+            U[sel, 1 : 1 + comp.cube_dim],
+            U[sel, 1 : 1 + man.cube_dim],
+            U[sel, 1 + C : 1 + C + d],
+            at_times(t, sel),
+        )
     an = ctx.analyse(qd, vd, t)
     m = an.margin.margin
-    gh = np.minimum(an.rows.g.min(-1), an.rows.h.min(-1))
     out: list[dict[str, Any]] = []
     ces: list[dict[str, Any]] = []
     for k, comp in enumerate(clist):
@@ -112,12 +162,7 @@ def _on_d_states(
         if n == 0:
             continue
         label = comp.label
-        inc = an.in_c & sel
-        nin = int(inc.sum())
-        bad = inc & (m < -tol.audit_margin)
-        meets_boundary = bool(0 < nin < n) or bool(
-            nin and np.abs(gh[inc]).min() <= tol.audit_margin
-        )
+        inc, nin, meets_boundary, bad = on_d_figures(an, sel, tol)
         entry: dict[str, Any] = {
             "set": f"D_CBF,{name}",
             "component": label,
