@@ -97,6 +97,9 @@ CERTIFY_DUAL = True
 before the affine input policy (off: the affine policy alone decides)."""
 CERTIFY_LARGEST = 5
 """Largest undecided cells listed in an INCONCLUSIVE certificate."""
+CERTIFY_ASPECT = 16.0
+"""Split rule's aspect cap: a cell whose chosen split coordinate is this many times thinner
+(relative to the chart's extents) than its widest coordinate is split along the widest."""
 
 PRODUCT_VERIFY_PAD = 1.0
 """Metres added on every side of the box around the free bodies' initial and reference positions

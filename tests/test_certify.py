@@ -279,3 +279,71 @@ def test_small_cells_in_c_are_certified_by_the_affine_policy():
     assert (kind == "certified").mean() > 0.95
     worst, n = _sample_certified(ctx, [(ch, lo[kind == "certified"], hi[kind == "certified"])])
     assert n > 300 and worst >= -ctx.tol.audit_margin
+
+
+def _sliver_region(ctx: VerifyContext) -> tuple[int, np.ndarray, np.ndarray]:
+    """A box of face -z around the states where the 4e6-cell Fig. 3 run left slivers:
+    q ~ (-0.57, -0.05, -0.82), v ~ (-0.85, 2.85, 0.41), on the velocity sphere |v| = 3."""
+    charts = C.charts_for(ctx)
+    assert not isinstance(charts, str)
+    ci = [c.name for c in charts].index("face -z")
+    centre = np.array([-0.695, -0.061, -1.135, 2.825])
+    q, v = (np.asarray(t)[0] for t in charts[ci].state(centre[None]))
+    assert np.allclose(q, [-0.57, -0.05, -0.82], atol=0.01)
+    assert np.allclose(v, [-0.85, 2.85, 0.41], atol=0.01)
+    w = np.array([0.1, 0.1, 1.5, 1.5])
+    return ci, centre - w, centre + w
+
+
+def test_aspect_cap_closes_the_sliver_region_the_score_alone_does_not():
+    """Started from one box around the Fig. 3 slivers (issue 15), the score-only split rule
+    keeps cutting the same coordinates and leaves slivers undecided within 6000 cells; with the
+    aspect cap the same box is certified whole (PASS), and the states of C sampled in its
+    certified cells are feasible."""
+    ctx = VerifyContext(load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml"), 0)
+    start = [_sliver_region(ctx)]
+    with np.errstate(all="ignore"):
+        old = C.certify(ctx, 6000, start=start, aspect=None)
+        record: list = []
+        new = C.certify(ctx, 6000, start=start, record=record)
+    assert old.status == "INCONCLUSIVE" and old.data["counts"]["undecided"] > 1000
+    chart = C.charts_for(ctx)[start[0][0]]  # type: ignore[index]
+    extent = chart.hi - chart.lo
+    rel = np.array(old.data["largest_undecided"][0]["widths"]) / extent
+    # the old rule's leftovers are slivers of an aspect the cap never lets a cell reach (from a
+    # box within the cap, a split along a coordinate within the cap at most doubles the aspect)
+    assert rel.max() > 2 * C.CERTIFY_ASPECT * rel.min()
+    assert new.status == "PASS", new.data["summary"]
+    assert new.data["cells_evaluated"] < 6000 and new.data["counts"]["certified"] > 100
+    assert new.data["chart_volume"] == pytest.approx(float(np.prod(start[0][2] - start[0][1])))
+    worst, n = _sample_certified(ctx, record, per_cell=2)
+    assert n > 100 and worst >= -ctx.tol.audit_margin
+
+
+def test_split_coordinate_caps_the_aspect_and_depends_on_the_cell_only():
+    sm = np.array([[10.0, 1.0, 0.5, 0.1], [10.0, 1.0, 0.5, 0.1], [np.inf, 0.0, 0.0, 0.0]])
+    rel = np.array([[1e-3, 1e-3, 0.5, 0.9], [0.5, 0.5, 0.5, 0.9], [0.1, 0.2, 0.3, 0.05]])
+    assert C._split_coordinate(sm, rel, None).tolist() == [0, 0, 2]  # score alone
+    assert C._split_coordinate(sm, rel, 16.0).tolist() == [3, 0, 2]  # the sliver: its widest
+    # per cell: the choice of a row does not depend on the other rows of the batch
+    for i in range(3):
+        assert (
+            C._split_coordinate(sm[i : i + 1], rel[i : i + 1], 16.0)[0]
+            == (C._split_coordinate(sm, rel, 16.0)[i])
+        )
+
+
+@pytest.mark.parametrize(
+    "start",
+    [
+        [(6, np.zeros(4), np.ones(4))],
+        [(0, np.ones(4), np.zeros(4))],
+        [(0, np.zeros(3), np.ones(3))],
+    ],
+)
+def test_certify_refuses_bad_start_boxes(start: list):
+    from geocbf_spec.errors import UsageError
+
+    ctx = VerifyContext(load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml"), 0)
+    with pytest.raises(UsageError, match="certify start"):
+        C.certify(ctx, 100, start=start)

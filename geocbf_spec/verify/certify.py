@@ -49,9 +49,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..errors import UsageError
 from ..manifolds import entry as manifold_entry
 from ..rows import cbf_rows
-from ..tolerances import CERTIFY_BATCH, CERTIFY_DUAL, CERTIFY_EPS_D, CERTIFY_LARGEST
+from ..tolerances import (
+    CERTIFY_ASPECT,
+    CERTIFY_BATCH,
+    CERTIFY_DUAL,
+    CERTIFY_EPS_D,
+    CERTIFY_LARGEST,
+)
 from .interval import (
     Affine,
     Dual,
@@ -302,8 +309,14 @@ def certify(
     record: list[tuple[Chart, Array, Array]] | None = None,
     workers: int = 1,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    start: list[tuple[int, Array, Array]] | None = None,
+    aspect: float | None = CERTIFY_ASPECT,
 ) -> CertifyResult:
     """Branch and bound over the chart cover of K with a budget of ``cells`` evaluated cells.
+
+    ``start``, when given, replaces the whole charts by these boxes ``(chart index, lo, hi)``
+    (a local certificate of their union; volumes are then relative to it). ``aspect`` is the
+    split rule's aspect cap (:func:`_split_coordinate`; ``None``: no cap, the score alone).
 
     ``workers > 1`` evaluates each level's batches in a process pool (fork where available);
     the batches and their merge order are fixed, so the result does not depend on ``workers``.
@@ -322,10 +335,19 @@ def certify(
         return _not_certifiable(base, charts, t0)
     if ctx.constraints.size == 0:
         return _not_certifiable(base, "no constraints: nothing to certify (exact)", t0)
+    if start is not None and not all(
+        0 <= int(ci) < len(charts) and np.shape(b0) == np.shape(b1) == charts[0].lo.shape
+        and bool(np.all(np.asarray(b0) <= np.asarray(b1)))
+        for ci, b0, b1 in start
+    ):  # fmt: skip
+        raise UsageError(
+            f"certify start: expected boxes (chart index in 0..{len(charts) - 1}, lo <= hi of "
+            f"{charts[0].lo.shape[0]} coordinates), given another; fix the start boxes"
+        )
     pool = _pool(ctx, int(workers)) if int(workers) > 1 else None
     try:
         return _branch_and_bound(ctx, charts, int(cells), float(eps), max_refuted, base, t0,
-                                 record, pool, progress)  # fmt: skip
+                                 record, pool, progress, start, aspect)  # fmt: skip
     except (TypeError, ValueError, NotImplementedError, AttributeError, IndexError,
             ArithmeticError) as exc:  # fmt: skip
         # an operation of this spec's rows that the interval types do not carry: never a crash,
@@ -368,15 +390,22 @@ def _branch_and_bound(
     record: list[tuple[Chart, Array, Array]] | None = None,
     pool: Any = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    start: list[tuple[int, Array, Array]] | None = None,
+    aspect: float | None = CERTIFY_ASPECT,
 ) -> CertifyResult:
     vb = float(ctx.domain.velocity_bound)
     vb2 = float(up(vb * vb))
     D = charts[0].lo.shape[0]
     extent = np.stack([c.hi - c.lo for c in charts])  # (charts, D)
-    total_vol = float(np.prod(extent, axis=1).sum())
-    lo = np.stack([c.lo for c in charts])
-    hi = np.stack([c.hi for c in charts])
-    chart = np.arange(len(charts))
+    if start is None:
+        lo = np.stack([c.lo for c in charts])
+        hi = np.stack([c.hi for c in charts])
+        chart = np.arange(len(charts))
+    else:
+        chart = np.array([int(ci) for ci, _, _ in start], dtype=np.intp)
+        lo = np.stack([np.asarray(b, float) for _, b, _ in start])
+        hi = np.stack([np.asarray(b, float) for _, _, b in start])
+    total_vol = float(np.prod(hi - lo, axis=1).sum())
     vol = {"certified": 0.0, "outside_C": 0.0, "outside_K": 0.0, "near_D": 0.0}
     count = {"certified": 0, "outside_C": 0, "outside_K": 0, "near_D": 0, "refuted": 0}
     levels: list[dict[str, Any]] = []
@@ -438,13 +467,7 @@ def _branch_and_bound(
         # |J_d| w_d of the rows (cells without finite derivative bounds: the widest coordinate
         # relative to the chart's extent)
         slo, shi, sch = lo[split], hi[split], chart[split]
-        rel = (shi - slo) / extent[sch]
-        sm = smear[split]
-        top = sm.max(axis=1, keepdims=True) if sm.shape[0] else np.zeros((0, 1))
-        good = np.isfinite(sm).all(axis=1, keepdims=True) & (top > 0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            score = np.where(good, sm / np.where(good, top, 1.0), 0.0) + 1e-3 * rel
-        j = np.argmax(score, axis=1)
+        j = _split_coordinate(smear[split], (shi - slo) / extent[sch], aspect)
         r = np.arange(slo.shape[0])
         midp = 0.5 * slo[r, j] + 0.5 * shi[r, j]
         lo1, hi1 = slo.copy(), shi.copy()
@@ -759,6 +782,28 @@ def _policy_for(
     score = np.where((low < 0.0)[..., None], sc, 0.0).max(axis=1)
     weak = ((low < 0.0) & ~(m.rad < np.abs(m.c.mid))).any(axis=-1)
     return ok, score, Ub, weak
+
+
+def _split_coordinate(sm: Array, rel: Array, aspect: float | None) -> Array:
+    """``(S,)`` the coordinate to split each undecided cell along: the largest split score
+    ``sm`` (normalised per cell; ``rel``, the widths relative to the chart's extents, breaks
+    ties and decides where the scores are not finite), unless that coordinate is more than
+    ``aspect`` times thinner than the cell's widest (relative widths): then the widest.
+
+    The cap stops slivers: the score shares a row's second-order remainder in proportion to its
+    linear coefficients, so a coordinate the rows are steep along keeps the largest score while
+    the remainder really comes from the wide ones, and the same two coordinates are cut forever.
+    Any choice is sound (both children cover the cell); this one depends on the cell alone."""
+    top = sm.max(axis=1, keepdims=True) if sm.shape[0] else np.zeros((0, 1))
+    good = np.isfinite(sm).all(axis=1, keepdims=True) & (top > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        score = np.where(good, sm / np.where(good, top, 1.0), 0.0) + 1e-3 * rel
+    j = np.argmax(score, axis=1)
+    if aspect is not None and rel.shape[0]:
+        r = np.arange(rel.shape[0])
+        wide = np.argmax(rel, axis=1)
+        j = np.where(rel[r, j] * aspect < rel[r, wide], wide, j)
+    return j
 
 
 def _largest(charts: list[Chart], lo: Array, hi: Array, ch: Array, vb: float) -> list[Any]:
