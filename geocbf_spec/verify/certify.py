@@ -32,8 +32,10 @@ shape's ``rows``: one source), giving rigorous enclosures of ``g, h, phi0, phi1`
   (:func:`.margin.box_margin`): ``verify`` re-checks it and reports FAIL with it;
 * **near D** when it lies in ``N_eps(D)`` (centre distance by the shapes' ``singular_distance``
   plus a bound of the cell's geodesic radius);
-* **split** otherwise, at the midpoint of its widest coordinate (widths relative to the chart's
-  extent), until the cell budget is spent.
+* **split** otherwise, at the midpoint of the coordinate with the largest split score (how
+  much the failing rows vary along it over the cell), or of its widest coordinate (widths
+  relative to the chart's extents) when the scored one is more than ``CERTIFY_ASPECT`` times
+  thinner (:func:`_split_coordinate`), until the cell budget is spent.
 
 Volumes are in chart coordinates (Lebesgue measure of the boxes; on S2 per face).
 """
