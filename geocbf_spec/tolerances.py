@@ -97,7 +97,7 @@ CERTIFY_DUAL = True
 before the affine input policy (off: the affine policy alone decides)."""
 CERTIFY_LARGEST = 5
 """Largest undecided cells listed in an INCONCLUSIVE certificate."""
-CERTIFY_ASPECT = 16.0
+CERTIFY_ASPECT = 4.0
 """Split rule's aspect cap: a cell whose chosen split coordinate is this many times thinner
 (relative to the chart's extents) than its widest coordinate is split along the widest."""
 
