@@ -47,6 +47,15 @@ def test_a_change_in_one_module_drops_every_module_s_cache(tmp_path):
     assert not K.purge_stale_cache(src, cache)
 
 
+def test_another_numba_version_drops_the_cache(tmp_path):
+    src, cache = _tree(tmp_path)
+    assert K.purge_stale_cache(src, cache, "numba 0.68.0 llvmlite 0.46.0")
+    files = _entries(cache)
+    assert not K.purge_stale_cache(src, cache, "numba 0.68.0 llvmlite 0.46.0")
+    assert K.purge_stale_cache(src, cache, "numba 0.61.2 llvmlite 0.44.0")  # same sources
+    assert not any(f.exists() for f in files)
+
+
 def test_an_unwritable_cache_is_left_alone(tmp_path):
     src, cache = _tree(tmp_path)
     cache.rmdir()
@@ -58,4 +67,8 @@ def test_the_package_cache_carries_the_stamp_of_its_sources():
     here = Path(K.__file__).resolve().parent
     stamp = here / "__pycache__" / "geocbf_fast_sources.sha256"
     if stamp.parent.is_dir() and stamp.exists():  # written at import where writable
-        assert not K.purge_stale_cache(here, here / "__pycache__")
+        import llvmlite
+        import numba
+
+        salt = f"numba {numba.__version__} llvmlite {llvmlite.__version__}"
+        assert not K.purge_stale_cache(here, here / "__pycache__", salt)

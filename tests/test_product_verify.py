@@ -296,7 +296,7 @@ def test_product_lipschitz_block_is_the_single_body_audit():
     assert lip["pairs"] > 0 and lip["base_states"] == FAST["lipschitz_pairs"]
 
 
-@pytest.mark.parametrize("man", [R3(1.0), S2(1.0, 1.0), SO3([1.0, 2.0, 3.0])], ids=repr)
+@pytest.mark.parametrize("man", [R3(1.0), S2(1.0, 1.0), SO3([1.0, 2.0, 3.0])], ids=lambda m: m.name)
 def test_perturb_keeps_a_body_s_own_unit_directions_bit_for_bit(man):
     """draws.perturb is shared with products (which rescale their direction onto the unit
     sphere); on one body it is the single-body formula to the bit: tangent_from_cube with the

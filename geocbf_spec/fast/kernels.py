@@ -53,7 +53,7 @@ else:
     AVAILABLE = True
 
 
-def purge_stale_cache(src: Path, cache: Path) -> bool:
+def purge_stale_cache(src: Path, cache: Path, salt: str = "") -> bool:
     """Delete numba's cached compilations of the modules in ``src`` when any of them changed.
 
     numba keys each cache entry on the stamp of the one file that defines the function, but a
@@ -64,8 +64,13 @@ def purge_stale_cache(src: Path, cache: Path) -> bool:
     mismatch the cache files of these modules go (they recompile once). Returns whether it
     purged. Best effort: an unwritable cache directory is left alone (numba then caches
     elsewhere, see ``NUMBA_CACHE_DIR``).
+
+    ``salt`` enters the stamp too: the numba and llvmlite versions. numba's index does notice
+    another version, but it rewrites the index *before* the data file, so a second process of
+    the new version can read the old version's machine code in between ("LLVM bitcode parsing
+    error"): seen with two pytest-xdist workers on a tree another numba version had cached.
     """
-    digest = hashlib.sha256()
+    digest = hashlib.sha256(salt.encode())
     for f in sorted(src.glob("*.py")):
         digest.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
     stamp = cache / "geocbf_fast_sources.sha256"
@@ -87,8 +92,13 @@ def purge_stale_cache(src: Path, cache: Path) -> bool:
 
 
 if AVAILABLE:
+    import llvmlite
+    import numba
+
     _HERE = Path(__file__).resolve().parent
-    purge_stale_cache(_HERE, _HERE / "__pycache__")
+    purge_stale_cache(
+        _HERE, _HERE / "__pycache__", f"numba {numba.__version__} llvmlite {llvmlite.__version__}"
+    )
 
 # Manifold codes
 R3, S2, SO3 = 0, 1, 2
