@@ -106,8 +106,10 @@ def _patch_rows(monkeypatch, fn):
 
     monkeypatch.setattr(controller_mod, "evaluate_rows", broken)
     # the compiled step has its own rows (pinned to evaluate_rows by tests/test_fast_step.py):
-    # steps must take the reference path to see the planted fault
+    # steps must take the reference path to see the planted fault (and controllers built
+    # after this call have no one-call C step either)
     monkeypatch.setattr(FastStep, "run", lambda self, *a: None)
+    monkeypatch.setattr(FastStep, "lean", property(lambda self: None))
 
 
 def test_row_consistency_fails_when_phi1_sign_is_flipped(monkeypatch):
@@ -201,8 +203,8 @@ def test_forward_invariance_fails_on_planted_fault_specs(name):
 
 def test_forward_invariance_fails_when_phi0_sign_is_flipped(monkeypatch):
     # (a flipped phi1 alone is not unsafe here: phi1 ~ 0 at slow boundary states)
-    H = SpecHarness.from_path(R3_SPEC)
     _patch_rows(monkeypatch, lambda r: dataclasses.replace(r, phi0=-r.phi0))
+    H = SpecHarness.from_path(R3_SPEC)  # built after the patch: its steps see the fault
     _fails(H, "forward_invariance", n=10)
 
 
@@ -258,10 +260,11 @@ def test_redundant_constraint_fails_for_a_mu_indexing_bug():
 
 
 def test_passthrough_fails_when_the_filter_tracks_a_wrong_pd(monkeypatch):
-    H = SpecHarness.from_path(S2_SPEC)
     real = Controller.feedback_pd
     monkeypatch.setattr(Controller, "feedback_pd", lambda self, rows, q: 0.9 * real(self, rows, q))
     monkeypatch.setattr(FastStep, "run", lambda self, *a: None)  # its PD target is compiled
+    monkeypatch.setattr(FastStep, "lean", property(lambda self: None))  # and the one-call step
+    H = SpecHarness.from_path(S2_SPEC)
     assert "safety filter returns" in str(_fails(H, "safety_filter_passthrough"))
 
 
