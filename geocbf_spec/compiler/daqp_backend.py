@@ -115,11 +115,15 @@ class DaqpBackend(QPBackendBase):
         ``solve_loaded``) was replaced -- on the instance or the class, as fault-injection tests
         do. The compiled step's C call stands in for ``daqp.solve`` only while this is True.
         """
+        if daqp.solve is not _SHIPPED_SOLVE:
+            return False
+        # a hook set on the instance counts as replaced unless it is the shipped method bound
+        # to this instance (what some monkeypatch versions leave behind when they undo)
         d = self.__dict__
-        if daqp.solve is not _SHIPPED_SOLVE or "_solve_qp" in d or "_solve_lp" in d:
-            return False
-        if "solve_loaded" in d or "_call" in d:
-            return False
+        for name, fn in _INSTANCE_HOOKS:
+            x = d.get(name)
+            if x is not None and (getattr(x, "__func__", None) is not fn or x.__self__ is not self):
+                return False
         # plain class-attribute lookups (the MRO: a replacement on this class, a subclass or
         # the base class is what they find), cheaper than reading the class dicts
         cls = type(self)
@@ -163,3 +167,9 @@ _SHIPPED_CALL = vars(DaqpBackend)["_call"]
 _SHIPPED_SOLVE_QP = vars(DaqpBackend)["_solve_qp"]
 _SHIPPED_SOLVE_LP = vars(DaqpBackend)["_solve_lp"]
 _SHIPPED_SOLVE_LOADED = QPBackendBase.solve_loaded
+_INSTANCE_HOOKS = (
+    ("_call", _SHIPPED_CALL),
+    ("_solve_qp", _SHIPPED_SOLVE_QP),
+    ("_solve_lp", _SHIPPED_SOLVE_LP),
+    ("solve_loaded", _SHIPPED_SOLVE_LOADED),
+)

@@ -110,6 +110,10 @@ NNLS_ENUMERATION_ROWS = 8
 QP, n = 24 inputs with a dozen bounds active) it solves the NNLS by Lawson-Hanson (scipy)."""
 
 
+NNLS_MAX_ITER = 50
+"""Iterations per row allowed to scipy's NNLS (its default is 3 per column)."""
+
+
 def _nnls_small(G: Array, r: Array) -> tuple[Array, float]:
     """``min |G^T mu + r|`` over ``mu >= 0`` (exact: by enumeration of the supports for a
     handful of rows, by scipy's active-set NNLS for more)."""
@@ -118,9 +122,16 @@ def _nnls_small(G: Array, r: Array) -> tuple[Array, float]:
     if k == 0:
         return best_mu, best
     if k > NNLS_ENUMERATION_ROWS:  # enumerating the supports of size <= 8 would miss larger ones
-        from scipy.optimize import nnls
+        from scipy.optimize import lsq_linear, nnls
 
-        mu, res = nnls(np.asarray(G, dtype=float).T, -np.asarray(r, dtype=float))
+        A, y = np.asarray(G, dtype=float).T, -np.asarray(r, dtype=float)
+        try:
+            mu, res = nnls(A, y, maxiter=NNLS_MAX_ITER * k)
+        except RuntimeError:
+            # scipy 1.12-1.13's rewritten nnls can stop at its iteration limit on degenerate
+            # problems; bounded-variable least squares (also an exact active-set method) does not
+            mu = lsq_linear(A, y, bounds=(0.0, np.inf), method="bvls").x
+            res = np.linalg.norm(A @ mu - y)
         return np.asarray(mu), float(res)
     for size in range(1, min(k, NNLS_ENUMERATION_ROWS) + 1):
         for S in itertools.combinations(range(k), size):
