@@ -47,8 +47,8 @@ interval into floats fails loudly, and :mod:`.certify` then reports "not certifi
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from typing import Any
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.lib.mixins import NDArrayOperatorsMixin
@@ -575,7 +575,30 @@ _FUNCTIONS: dict[Any, Callable[..., Any]] = {
 
 
 # ====================================================================== interval duals
-class Dual(NDArrayOperatorsMixin):
+class _TableDispatch(NDArrayOperatorsMixin):
+    """numpy's ufunc and function protocols through a class's tables (``ufunc_table``,
+    ``function_table``: filled in once the operations below are defined); anything not in them is
+    NotImplemented, so numpy raises instead of silently dropping the enclosure."""
+
+    ufunc_table: ClassVar[Mapping[Any, Callable[..., Any]]] = {}
+    function_table: ClassVar[Mapping[Any, Callable[..., Any]]] = {}
+
+    def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
+        if method != "__call__" or kwargs:
+            return NotImplemented
+        fn = self.ufunc_table.get(ufunc)
+        if fn is None:
+            return NotImplemented
+        return fn(*inputs)
+
+    def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
+        fn = self.function_table.get(func)
+        if fn is None:
+            return NotImplemented
+        return fn(*args, **kwargs)
+
+
+class Dual(_TableDispatch):
     """Forward-mode derivatives over intervals: a value enclosure and a gradient enclosure.
 
     ``val`` is an :class:`Interval` of shape ``S``; ``der`` an :class:`Interval` of shape
@@ -655,20 +678,6 @@ class Dual(NDArrayOperatorsMixin):
     def sum(self, axis: Any = None, keepdims: bool = False) -> Dual:
         """Sum over value axes."""
         return _dsum(self, axis, keepdims)
-
-    def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
-        if method != "__call__" or kwargs:
-            return NotImplemented
-        fn = _DUFUNCS.get(ufunc)
-        if fn is None:
-            return NotImplemented
-        return fn(*inputs)
-
-    def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
-        fn = _DFUNCTIONS.get(func)
-        if fn is None:
-            return NotImplemented
-        return fn(*args, **kwargs)
 
 
 def _nvar(*xs: Any) -> int:
@@ -938,6 +947,8 @@ _DFUNCTIONS: dict[Any, Callable[..., Any]] = {
     np.zeros_like: _dzeros_like,
     np.ones_like: _dones_like,
 }
+Dual.ufunc_table = _DUFUNCS
+Dual.function_table = _DFUNCTIONS
 
 
 def seed_dual(lo: Array, hi: Array) -> Dual:
@@ -975,7 +986,7 @@ def _up_sum(x: Array, axis: int) -> Array:
     return _sum(Interval(x), axis).hi
 
 
-class Affine(NDArrayOperatorsMixin):
+class Affine(_TableDispatch):
     """First-order affine forms over a cell: ``f(x) = c + sum_d l_d eps_d + r``.
 
     ``eps_d = (x_d - m_d) / w_d in [-1, 1]`` are the cell's normalised coordinates (the seed of
@@ -1081,20 +1092,6 @@ class Affine(NDArrayOperatorsMixin):
         """An interval enclosure of the form's values over the cell."""
         t = up(self.spread() + self.rad)
         return Interval(down(self.c.lo - t), up(self.c.hi + t))
-
-    def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
-        if method != "__call__" or kwargs:
-            return NotImplemented
-        fn = _AUFUNCS.get(ufunc)
-        if fn is None:
-            return NotImplemented
-        return fn(*inputs)
-
-    def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
-        fn = _AFUNCTIONS.get(func)
-        if fn is None:
-            return NotImplemented
-        return fn(*args, **kwargs)
 
 
 def _anvar(*xs: Any) -> int:
@@ -1404,6 +1401,8 @@ _AFUNCTIONS: dict[Any, Callable[..., Any]] = {
     np.zeros_like: _dzeros_like,
     np.ones_like: _dones_like,
 }
+Affine.ufunc_table = _AUFUNCS
+Affine.function_table = _AFUNCTIONS
 
 
 def seed_affine(lo: Array, hi: Array) -> tuple[Affine, Array, Array]:
