@@ -347,3 +347,26 @@ def test_certify_refuses_bad_start_boxes(start: list):
     ctx = VerifyContext(load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml"), 0)
     with pytest.raises(UsageError, match="certify start"):
         C.certify(ctx, 100, start=start)
+
+
+def test_nan_enclosures_are_never_certified_and_warn_nothing(monkeypatch):
+    """An enclosure that overflows or reaches inf - inf has NaN bounds. Every decision compares
+    bounds so that NaN means "unknown": such cells are split, never certified (sound), and the
+    floating-point warnings are not shown (they carry no information for the user)."""
+    import warnings
+
+    real = C.cbf_rows
+
+    def rows(man, cs, q, xi, a0, B, t):
+        g, h, phi0, phi1 = real(man, cs, q, xi, a0, B, t)
+        if isinstance(phi1, np.ndarray):  # the float centres stay exact (refutation uses them)
+            return g, h, phi0, phi1
+        return g, h, phi0, phi1 * np.inf - phi1 * np.inf  # inf - inf: NaN bounds
+
+    monkeypatch.setattr(C, "cbf_rows", rows)
+    ctx = VerifyContext(load_spec(SPECS / "paper_fig3_spherical_pendulum.yaml"), 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = C.certify(ctx, 3000)
+    assert res.status == "INCONCLUSIVE"
+    assert res.data["counts"]["certified"] == 0 and res.data["counts"]["outside_C"] > 0

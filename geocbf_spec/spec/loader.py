@@ -32,6 +32,7 @@ import yaml
 from pydantic import ValidationError
 
 from ..errors import SpecError
+from ..manifolds.registry import body_names
 from .models import (
     MANIFOLDS,
     MAX_MAGNITUDE,
@@ -710,16 +711,22 @@ def validation_problems(
     return out
 
 
-PRODUCT_MANIFOLDS = ("SE3", "product")
-"""``system.manifold`` values of the product spec form (:mod:`geocbf_spec.spec.product`)."""
+PRODUCT_FORM = "product"
+"""``system.manifold`` of a product of bodies (:mod:`geocbf_spec.spec.product`)."""
+
+
+def product_manifold_names() -> tuple[str, ...]:
+    """``system.manifold`` values of the product spec form: ``product`` and every registered
+    composite body (one body alone, e.g. ``SE3``), from the registry."""
+    return (PRODUCT_FORM, *body_names())
 
 
 def is_product_data(data: Any) -> bool:
     """Whether parsed spec data is of the product form (``system.manifold`` in
-    :data:`PRODUCT_MANIFOLDS`): the one place that tells the two spec forms apart."""
+    :func:`product_manifold_names`): the one place that tells the two spec forms apart."""
     system = data.get("system") if isinstance(data, dict) else None
     m = system.get("manifold") if isinstance(system, dict) else None
-    return isinstance(m, str) and m in PRODUCT_MANIFOLDS
+    return isinstance(m, str) and m in product_manifold_names()
 
 
 def _validate(data: Any, lines: LineMap, source: str, validators: Iterable[Validator]) -> Spec:

@@ -158,5 +158,15 @@ def apply_certificate(
             "certified by interval branch and bound on K minus N_eps(D) (eps "
             f"{res.data['eps_D']:g}): {res.data['summary']}"
         )
+        # the proof rests on these alone: the covering bound's L and r (estimates) and the
+        # tau-neighbourhood are not used, so they are not listed as its assumptions
+        cert["assumptions"] = [
+            *cert["assumptions"][:3],
+            f"N_eps(D) = {{dist_Q(q, D_CBF) <= {res.data['eps_D']:g}}} is excluded (volume "
+            f"{res.data['volumes']['near_D']:.4g} of {res.data['chart_volume']:.4g}, chart "
+            "coordinates)",
+            "the enclosures are rigorous: outward-rounded interval and affine arithmetic "
+            f"through the production rows, over the charts {', '.join(res.data['charts'])}",
+        ]
     else:
         feas["summary"] = f"{feas['summary']}; certify {res.status}: {res.data['summary']}"

@@ -560,7 +560,12 @@ def _decide_task(
     ctx = _WORKER["ctx"] if ctx is None else ctx
     charts = _WORKER["charts"] if charts is None else charts
     found: list[tuple[Array, Array, float, Array]] = []
-    kind, smear = _decide(ctx, charts[ci], lo, hi, vb, vb2, eps, found, max_refuted)
+    # an enclosure may overflow or reach inf - inf (a cell across the velocity sphere's centre,
+    # 1/x across 0): its bounds are then inf or NaN, and every decision above compares them so
+    # that NaN is False (never outside C or K, never certified, never near D): such a cell is
+    # split, which is sound, so the floating-point warnings carry no information for the user
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        kind, smear = _decide(ctx, charts[ci], lo, hi, vb, vb2, eps, found, max_refuted)
     return kind, smear, found
 
 

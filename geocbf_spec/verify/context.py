@@ -78,7 +78,8 @@ class VerifyContext:
         bounds = input_bounds(spec)
         if bounds is None:
             ib = float(spec.verification.input_bound)
-            self.lo, self.hi = np.full(3, -ib), np.full(3, ib)
+            n = self.manifold.input_dim
+            self.lo, self.hi = np.full(n, -ib), np.full(n, ib)
             self.box_source = f"verification.input_bound = {ib:g} (qp.input_bounds is null)"
         else:
             self.lo, self.hi = bounds
