@@ -370,3 +370,13 @@ def test_nan_enclosures_are_never_certified_and_warn_nothing(monkeypatch):
         res = C.certify(ctx, 3000)
     assert res.status == "INCONCLUSIVE"
     assert res.data["counts"]["certified"] == 0 and res.data["counts"]["outside_C"] > 0
+
+
+def test_cli_certify_prints_a_line_per_level_unless_quiet(tmp_path: Path):
+    args = (str(SPECS / "paper_fig3_spherical_pendulum.yaml"), "--samples", "256", "--certify",
+            "--cells", "300")  # fmt: skip
+    r = _cli(*args)
+    assert r.returncode == 3, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("verify: certify depth ")]
+    assert len(lines) > 3 and "/300 cells" in lines[-1] and "Traceback" not in r.stderr
+    assert "verify: certify" not in _cli(*args, "--quiet").stderr

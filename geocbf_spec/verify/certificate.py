@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -133,13 +134,15 @@ def apply_certificate(
     cert: dict[str, Any],
     ces: list[dict[str, Any]],
     qp: Controller,
+    on_level: Callable[[dict[str, Any]], None] | None = None,
 ) -> None:
     """Run the branch-and-bound certificate (:mod:`.certify`) and fold it into the feasibility
     check: PASS (certified) when every cell is decided and sampling found nothing; FAIL with the
-    re-checked centre of a refuted cell; otherwise the sampling's status stands."""
+    re-checked centre of a refuted cell; otherwise the sampling's status stands. ``on_level``
+    receives each refinement level's record as it ends (progress)."""
     from .certify import certify as run_certify
 
-    res = run_certify(ctx, int(cells), workers=max(1, int(st.workers)))
+    res = run_certify(ctx, int(cells), workers=max(1, int(st.workers)), progress=on_level)
     cert["branch_and_bound"] = res.data
     if res.status == FAIL:
         for q, v, m, lam in res.refuted:

@@ -151,6 +151,21 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
     return s
 
 
+def _certify_progress(budget: int) -> Any:
+    """A line on stderr per refinement level of ``--certify`` (a long run says where it is)."""
+
+    def show(lv: dict[str, Any]) -> None:
+        print(
+            f"verify: certify depth {lv['depth']}: {lv['evaluated']}/{budget} cells, undecided "
+            f"{lv['undecided_fraction']:.3g} of the chart volume, certified "
+            f"{lv['certified_fraction']:.3g} ({lv['elapsed_s']:.0f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return show
+
+
 def _progress(label: str) -> Any:
     """Verify's progress on stderr (a line every 25% off a terminal, with an ETA)."""
     from ..progress import progress_printer
@@ -424,6 +439,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
     )
     if certify_cells is not None:
         verify_kw["certify"] = certify_cells
+        if not args.quiet:
+            verify_kw["on_certify_level"] = _certify_progress(certify_cells)
     from .sweep import check_grid_size, parse_sweep, run_sweep
 
     grid = parse_sweep(args.sweep)

@@ -180,6 +180,7 @@ def verify_spec(
     scheduler_timeout: float | None = None,
     on_plan: Callable[[dict[str, Any]], None] | None = None,
     certify: int | None = None,
+    on_certify_level: Callable[[dict[str, Any]], None] | None = None,
     **options: Any,
 ) -> VerifyReport:
     """Verify Proposition 2's assumptions and Remark 5 for ``spec`` (module doc).
@@ -214,6 +215,9 @@ def verify_spec(
     certify
         A cell budget: also run the interval branch-and-bound certificate of
         :mod:`.certify` (``certificate.branch_and_bound`` in the report); None: do not.
+    on_certify_level
+        Called with each refinement level's record of the certificate as it ends (depth,
+        cells, evaluated, undecided and certified shares, elapsed seconds).
     **options
         Further :class:`VerifySettings` fields (``probes``, ``lipschitz_pairs``, ...).
 
@@ -230,7 +234,9 @@ def verify_spec(
                 f"verify_spec: {name} must be an integer, got {_shown(x)}; pass e.g. "
                 f"{name}={int(x) if _is_real(x) and float(x).is_integer() else 1}"
             )
-    for name, fn in (("progress", progress), ("on_shard", on_shard), ("on_plan", on_plan)):
+    hooks = (("progress", progress), ("on_shard", on_shard), ("on_plan", on_plan),
+             ("on_certify_level", on_certify_level))  # fmt: skip
+    for name, fn in hooks:
         if fn is not None and not callable(fn):
             raise UsageError(f"verify_spec: {name} must be a callable or None, got {_shown(fn)}")
     if shard_dir is not None and not isinstance(shard_dir, str | os.PathLike):
@@ -398,7 +404,7 @@ def verify_spec(
             f"{st.confidence:g}"
         )
     if certify is not None:
-        apply_certificate(ctx, st, certify, feas, cert, ces, qp)
+        apply_certificate(ctx, st, certify, feas, cert, ces, qp, on_certify_level)
     sing, _ = singular_set_check(ctx, st, merged, qp)
     lip = lipschitz_check(ctx, st, worst_feasible)
     init = initial_state_check(ctx)
