@@ -246,12 +246,32 @@ def _rows_at(ctx: Any, chart: Chart, X: Any, vb: float, project: bool = True) ->
     and it lets a cell that straddles the boundary of C be certified). ``project=False``: the
     rows at ``v0`` itself, not projected onto the velocity ball (a cell's states of K are then
     among the states evaluated, with the others outside K: certifying them all is sound)."""
+    q, v0, g, h, phi0, phi1 = _parts_at(ctx, chart, X, vb, project)
+    d = phi1 + ctx.constraints.mu * np.maximum(h, 0.0) ** 3
+    return q, v0, g, h, phi0, d
+
+
+def _parts_at(ctx: Any, chart: Chart, X: Any, vb: float, project: bool = True) -> tuple[Any, ...]:
+    """``q, v0, g, h, phi0, phi1`` at chart points ``X`` (:func:`_rows_at` without ``d``)."""
     man, cs = ctx.manifold, ctx.constraints
     q, v0 = chart.state(X)
     v = _into_ball(v0, vb) if project else v0
     g, h, phi0, phi1 = cbf_rows(man, cs, q, v, man.drift(q, v), man.input_matrix(q), 0.0)
-    d = phi1 + cs.mu * np.maximum(h, 0.0) ** 3
-    return q, v0, g, h, phi0, d
+    return q, v0, g, h, phi0, phi1
+
+
+def _d_minorant(mu: Array, h: Affine, phi1: Affine) -> Affine:
+    """An affine form below ``d = phi1 + mu max(h, 0)^3`` at every state of the cell: the
+    tangent of the convex ``t -> max(t, 0)^3`` at ``t0 = max(lo(h), 0)``,
+    ``max(t, 0)^3 >= t0^3 + 3 t0^2 (t - t0)`` for every real ``t`` (``t0 >= 0``), evaluated with
+    outward rounding. It is exact at the cell's lowest ``h`` and has no remainder, so a row
+    whose slack sits in ``mu h^3`` gets a lower bound that does not swing with ``h`` across the
+    cell (the Taylor form at the centre's ``h`` carries ``3 mu h_c^2`` times the spread of
+    ``h``, and over a large cell one input cannot follow that). Lower bounds only: the
+    certificate uses nothing else of ``d``."""
+    t0 = Interval(np.maximum(h.hull().lo, 0.0))
+    t0 = Interval(np.where(np.isfinite(t0.lo), t0.lo, 0.0))
+    return phi1 + mu * (t0**3 + 3.0 * t0**2 * (h - t0))
 
 
 def _value(x: Any) -> Interval:
@@ -717,7 +737,9 @@ def _affine_policy(
     coefficient ``|dm_i/d eps_d|`` of a failing row before the cancellation (the gradient term
     that drives the second-order remainders)."""
     A, _, _ = seed_affine(lo, hi)
-    _, v0, g, h, p0, d = _rows_at(ctx, chart, A, vb, project)
+    _, v0, g, h, p0, phi1 = _parts_at(ctx, chart, A, vb, project)
+    mu = ctx.constraints.mu
+    d = phi1 + mu * np.maximum(h, 0.0) ** 3
     out_c = ((g.hull().hi < 0.0) | (h.hull().hi < 0.0)).any(axis=-1)
     out_k = np.vecdot(v0, v0).hull().lo > vb2
     out_c &= ~out_k
@@ -731,6 +753,16 @@ def _affine_policy(
             score, weak = sc, wk
         kept.append(Ub)
         ok |= okj
+    # the same candidates on the tangent minorant of mu h^3 at the cell's lowest h (a second
+    # sound lower bound of d, better where the slack of a row is in mu h^3: two rows with
+    # h_1 + h_2 constant, e.g. concentric spheres or coaxial cones)
+    rest = np.flatnonzero(~ok & ~out_c & ~out_k)
+    if rest.size and not keep:
+        dm = _d_minorant(mu, h[rest], phi1[rest])
+        nat = None if natural is None else (natural[0][rest], natural[1][rest])
+        for u in u0:
+            okj = _policy_for(ctx, A[rest], p0[rest], dm, lo[rest], u[rest], nat)[0]
+            ok[rest] |= okj
     if keep:  # the policies' coefficients too (for the tests)
         return ok & ~out_c & ~out_k, score, (out_c, out_k), kept
     return ok & ~out_c & ~out_k, score, (out_c, out_k), weak
