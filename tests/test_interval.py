@@ -300,3 +300,33 @@ def test_affine_policy_certified_cells_hold_feasible_states(name: str):
                 assert (row[ok & inc] >= -1e-9).all()
                 assert ((u[ok] >= ctx.lo) & (u[ok] <= ctx.hi)).all()
     assert hits > 50
+
+
+@pytest.mark.parametrize(
+    "name", ["paper_fig2_point_mass.yaml", "paper_fig3_spherical_pendulum.yaml"]
+)
+@pytest.mark.parametrize("scale", [0.004, 0.05, 0.3])
+def test_tangent_minorant_of_d_is_below_d_at_every_sampled_state(name: str, scale: float):
+    """certify's second lower bound of ``d = phi1 + mu max(h, 0)^3`` (the tangent of the cube
+    at the cell's lowest h): at sampled states of the cell, the form's lower end at that
+    state's own coordinates is below the exact d -- a pointwise check, stronger than the hull."""
+    ctx = VerifyContext(load_spec(SPECS / name), 0)
+    vb = float(ctx.domain.velocity_bound)
+    rng = np.random.default_rng(11)
+    for ch in C.charts_for(ctx):  # type: ignore[union-attr]
+        x = ch.lo + (ch.hi - ch.lo) * rng.random((60, ch.lo.shape[0]))
+        w = scale * (ch.hi - ch.lo)
+        lo, hi = np.maximum(ch.lo, x - w), np.minimum(ch.hi, x + w)
+        A, m, half = seed_affine(lo, hi)
+        with np.errstate(all="ignore"):
+            _, _, _, hA, _, phi1A = C._parts_at(ctx, ch, A, vb)
+            dm = C._d_minorant(ctx.constraints.mu, hA, phi1A)
+        for _ in range(6):
+            xp = lo + (hi - lo) * rng.random(lo.shape)
+            eps = (xp - m) / half  # (S, D) in [-1, 1]
+            e = eps.T[:, :, None]  # (D, S, 1)
+            lin = np.minimum(dm.lin.lo * e, dm.lin.hi * e).sum(axis=0)
+            low = dm.c.lo + lin - dm.rad
+            _, _, _, h, _, d = C._rows_at(ctx, ch, xp, vb)
+            slack = d - low
+            assert (slack >= -1e-9 * (1.0 + np.abs(d))).all(), float(slack.min())
