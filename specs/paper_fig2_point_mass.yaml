@@ -37,3 +37,4 @@ verification:
   seed: 0
   velocity_bound: 3.0
   input_bound: 50.0
+  certify_cells: 3000000          # budget of `geocbf verify --certify` (PASS: every cell decided)

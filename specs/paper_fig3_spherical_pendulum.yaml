@@ -39,3 +39,4 @@ verification:
   seed: 0
   velocity_bound: 3.0
   input_bound: 50.0
+  certify_cells: 1500000          # budget of `geocbf verify --certify` (PASS: every cell decided)

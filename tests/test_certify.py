@@ -380,3 +380,27 @@ def test_cli_certify_prints_a_line_per_level_unless_quiet(tmp_path: Path):
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("verify: certify depth ")]
     assert len(lines) > 3 and "/300 cells" in lines[-1] and "Traceback" not in r.stderr
     assert "verify: certify" not in _cli(*args, "--quiet").stderr
+
+
+def test_the_spec_carries_its_certify_budget_and_cells_overrides_it(tmp_path: Path):
+    data = yaml.safe_load((SPECS / "paper_fig3_spherical_pendulum.yaml").read_text())
+    assert data["verification"]["certify_cells"] == 1_500_000  # the budget of its PASS
+    data["verification"]["certify_cells"] = 250
+    spec = tmp_path / "fig3.yaml"
+    spec.write_text(yaml.safe_dump(data))
+    for extra, budget in (((), 250), (("--cells", "120"), 120)):
+        out = tmp_path / f"r{budget}.json"
+        r = _cli(str(spec), "--quiet", "--samples", "256", "--certify", *extra, "--json", str(out))
+        assert r.returncode == 3, r.stderr
+        bb = json.loads(out.read_text())["certificate"]["branch_and_bound"]
+        assert bb["budget_cells"] == budget
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, "many", True, 10**12])
+def test_a_bad_certify_budget_in_the_spec_names_the_field(bad: Any):
+    from geocbf_spec.errors import SpecError
+
+    data = yaml.safe_load((SPECS / "paper_fig3_spherical_pendulum.yaml").read_text())
+    data["verification"]["certify_cells"] = bad
+    with pytest.raises(SpecError, match="verification.certify_cells"):
+        validate_spec_data(data)

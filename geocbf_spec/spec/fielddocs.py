@@ -385,6 +385,12 @@ FIELD_DOCS: dict[tuple[str, str], FieldDoc] = {
         "m",
         {"lower": [-4.0, -4.0, -1.0], "upper": [4.0, 4.0, 1.0]},
     ),
+    ("Verification", "certify_cells"): _d(
+        "Cell budget of `geocbf verify --certify` for this spec (`--cells` overrides it; null: "
+        "200000). PASS needs every cell of K decided within it.",
+        "cells",
+        1500000,
+    ),
     # ---------------------------------------------------------------- top level
     ("Spec", "name"): _d(
         "Name of the spec, shown in outputs (free text, at most 200 characters).",

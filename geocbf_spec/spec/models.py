@@ -47,7 +47,7 @@ from ..lie import exp_so3, quaternion_to_matrix, rotation_residual
 from ..manifolds.registry import RegistrationError
 from ..manifolds.registry import entry as manifold_entry
 from ..manifolds.registry import names as manifold_names
-from ..tolerances import DEFAULT
+from ..tolerances import DEFAULT, MAX_CERTIFY_CELLS
 
 __all__ = [
     "BODY_MODELS",
@@ -1634,6 +1634,9 @@ class Verification(_Model):
         Per-component bound on u when ``qp.input_bounds`` is null, > 0.
     position_bounds
         R3 only: a box sampled for q when no keep-inside ball bounds it.
+    certify_cells
+        Cell budget of ``geocbf verify --certify`` for this spec (``--cells`` overrides it;
+        None: the CLI's default, ``CERTIFY_CELLS``).
     """
 
     _WHAT: ClassVar[str] = "verification"
@@ -1645,6 +1648,10 @@ class Verification(_Model):
     velocity_bound: PositiveFloat = 3.0
     input_bound: PositiveFloat = 50.0
     position_bounds: Box | None = None
+    certify_cells: (
+        Annotated[int, Strict(), Field(gt=0, le=MAX_CERTIFY_CELLS), BeforeValidator(_unnumpy)]
+        | None
+    ) = None
 
 
 # --------------------------------------------------------------------------------------------

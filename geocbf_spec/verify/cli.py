@@ -145,7 +145,8 @@ def add_verify_parser(subparsers: Any) -> argparse.ArgumentParser:
         type=_integer,
         default=None,
         metavar="N",
-        help="cell budget of --certify (cells evaluated; default 200000)",
+        help="cell budget of --certify (cells evaluated; default: the spec's "
+        "verification.certify_cells, else 200000)",
     )
     s.set_defaults(func=cmd_verify)
     return s
@@ -386,6 +387,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if args.scheduler is not None and args.workers > 1:
         raise UsageError("--scheduler and --workers: give one (the cluster has its own workers)")
     camp, spec, source = _load(args.target)
+    if certify_cells is not None and cells is None:  # the spec's budget, else the default
+        own = getattr(getattr(spec, "verification", None), "certify_cells", None)
+        certify_cells = own if own is not None else certify_cells
     from ..spec.product import ProductSpec
 
     if isinstance(spec, ProductSpec):  # sampled feasibility only, for now
