@@ -305,3 +305,75 @@ def status_line() -> str:
     if fns is not None:
         return f"compiled step: DAQP's C solver, daqp {version}"
     return f"compiled step: daqp.solve through Python, daqp {version}; the C path is off: {note}"
+
+
+# ------------------------------------------------------------------ simple bounds (fast/product.py)
+def bounded_solver(
+    fn: int,
+    settings: np.ndarray,
+    arrays: tuple[np.ndarray, ...],
+    ms: int,
+    x: np.ndarray,
+    lam: np.ndarray,
+    result: np.ndarray | None = None,
+) -> CSolver:
+    """A :class:`CSolver` whose first ``ms`` entries of ``bupper`` / ``blower`` are DAQP's
+    *simple bounds* on ``x[:ms]`` (``DAQPProblem.ms``): ``lower_k <= x_k <= upper_k``, with one
+    multiplier each (positive: the upper bound is active, negative: the lower one).
+
+    ``arrays`` are those of :class:`CSolver`, with ``A`` an ``(m, n)`` storage of which DAQP
+    reads the first ``m - ms`` rows: the general rows, ``blower <= A x <= bupper`` on entries
+    ``ms..m-1``. The layout of ``ms`` is checked once by :func:`bounded_note`.
+    """
+    cs = CSolver(fn, settings, arrays, x, lam, result)
+    if not 0 <= ms <= min(cs.m, cs.n):
+        raise ValueError(f"bounded_solver: ms: expected 0..{min(cs.m, cs.n)}, got {ms}")
+    cs.problem.view(np.int32)[PROB_MS // 4] = ms
+    return cs
+
+
+def _check_bounded(fns: dict[str, int]) -> str:
+    """A known QP with simple bounds (some active at either end) through :func:`bounded_solver`
+    against the wrapper given more bounds than rows: the same x, multipliers, flag, iterations."""
+    import daqp
+
+    r = np.random.default_rng(11)
+    ms, mg, n = 4, 6, 5
+    H = np.diag([1.0, 2.0, 1.0, 3.0, 1000.0])
+    f = r.normal(size=n) * 3.0
+    Ag = r.normal(size=(mg, n))
+    bu = np.concatenate([np.full(ms, 0.4), r.normal(size=mg) + 0.5])
+    bl = np.concatenate([np.full(ms, -0.3), np.full(mg, -1e30)])
+    A = np.zeros((ms + mg, n))
+    A[:mg] = Ag
+    x, lam = np.full(n, np.nan), np.full(ms + mg, np.nan)
+    sense = np.zeros(ms + mg, dtype=np.int32)
+    settings = make_settings(fns, 1e-9, 1000)
+    cs = bounded_solver(fns["daqp_quadprog"], settings, (H, f, A, bu, bl, sense), ms, x, lam)
+    flag, iters = cs.solve()
+    wx, _, wflag, info = daqp.solve(
+        H, f, Ag, bu, bl, np.zeros(ms + mg, dtype=np.int32), primal_tol=1e-9, iter_limit=1000
+    )
+    wl = info["lam"]
+    same = flag == wflag == 1 and iters == info["iterations"]
+    same = same and np.array_equal(x, wx) and np.array_equal(lam, wl)
+    if same and not ((wl[:ms] > 0).any() and (wl[:ms] < 0).any()):
+        return "the simple-bounds check QP has no bound active at each end (a test defect)"
+    if not same:
+        return (
+            f"the simple-bounds QP: the C call gave exit flag {flag}, {iters} iterations, the "
+            f"wrapper {wflag}, {info['iterations']} (or other x / multipliers)"
+        )
+    return ""
+
+
+_BOUNDED: list[str] = []
+
+
+def bounded_note() -> str:
+    """``""`` if :func:`bounded_solver` may be used (the C path is on and DAQP's simple bounds
+    give the wrapper's answers bit for bit), else why not; checked once, on first use."""
+    if not _BOUNDED:
+        fns, note = state()
+        _BOUNDED.append(note if fns is None else _check_bounded(fns))
+    return _BOUNDED[0]

@@ -45,6 +45,7 @@ import numpy as np
 
 from ..compiler.daqp_backend import DaqpBackend
 from ..compiler.qp import OPTIMAL, QPData, QPResult
+from ..compiler.qp_problem import BIG
 from ..manifolds.base import Manifold
 from ..manifolds.product import SE3, ProductManifold
 from ..rows import Rows
@@ -78,7 +79,13 @@ I_CADDR_LP = I_CADDR + 4  # the LP's C call: [daqp_quadprog, &result, &problem, 
 I_LP_A, I_LP_B, I_LP_F, I_MLP, I_LPICBF, I_LV, F_XL, F_LAML, F_RESL, F_REC = range(
     I_CADDR_LP + 4, I_CADDR_LP + 14
 )
-I_HEADER = I_CADDR_LP + 14
+# the simple-bounds form of a bounded QP (:func:`_bounded_solve`): on/off, its m, its arrays in
+# ``ff`` (H, f, the general rows' A, bupper, blower, sense as int32, x, multipliers, result)
+I_SB, I_SM, F_SH, F_SF, F_SA, F_SBU, F_SBL, F_SSENSE, F_SX, F_SLAM, F_SRES = range(
+    I_CADDR_LP + 14, I_CADDR_LP + 25
+)
+I_CADDR_SB = I_CADDR_LP + 25  # its C call: [daqp_quadprog, &result, &problem, &settings]
+I_HEADER = I_CADDR_SB + 4
 # ``ff[ii[F_REC]:]``: the recovery's tolerances (compiler/qp.py QPTolerances)
 REC_FEASIBLE, REC_LV_MARGIN, REC_ACTIVE = range(3)
 # leaf table (one row of LT_W per leaf)
@@ -489,27 +496,102 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
 
 
 @njit(cache=True)
+def _bounded_solve(ii, ff, P, f, A, b):  # type: ignore[no-untyped-def]
+    """DAQP's C solve of the canonical QP ``(P, f, A, b)`` in its simple-bounds form: the box
+    rows ``v_k <= b_k``, ``-v_k <= b_{n+k}`` as DAQP's bounds ``-b_{n+k} <= v_k <= b_k`` (one
+    multiplier each), the other rows as they are. The same problem, the same iterations (the box
+    rows are unit rows: DAQP picks the same constraints in the same order), without the ``2 n``
+    dense box rows in DAQP's setup and products (~30 % of the solve of an 8-body team). The
+    solver gets its own copy (written here from the canonical arrays). Its exit flag and
+    iterations; on an optimum, ``x`` and the canonical multipliers in ``ff[F_X:]``,
+    ``ff[F_LAM:]`` (where the acceptance test reads them)."""
+    n, nv, M, mb, sm = ii[I_N], ii[I_NV], ii[I_M], ii[I_MB], ii[I_SM]
+    g = M - mb
+    sH = ff[ii[F_SH] : ii[F_SH] + nv * nv]
+    for i in range(nv):
+        for k in range(nv):
+            sH[i * nv + k] = P[i, k]
+    sf = ff[ii[F_SF] : ii[F_SF] + nv]
+    for k in range(nv):
+        sf[k] = f[k]
+    sA = ff[ii[F_SA] : ii[F_SA] + g * nv]
+    for r in range(g):
+        for k in range(nv):
+            sA[r * nv + k] = A[mb + r, k]
+    bu = ff[ii[F_SBU] : ii[F_SBU] + sm]
+    bl = ff[ii[F_SBL] : ii[F_SBL] + sm]
+    for k in range(n):
+        bu[k] = b[k]
+        bl[k] = -b[n + k]
+    for r in range(g):
+        bu[n + r] = b[mb + r]
+        bl[n + r] = -BIG
+    sense = ff[ii[F_SSENSE] : ii[F_SSENSE] + (sm + 1) // 2].view(np.int32)
+    for k in range(sm):
+        sense[k] = 0
+    res = ff[ii[F_SRES] : ii[F_SRES] + 40].view(np.int32)
+    res[cdaqp.RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
+    c = I_CADDR_SB
+    cdaqp.ccall3(ii[c], ii[c + 1], ii[c + 2], ii[c + 3])
+    flag, iters = res[cdaqp.RES_EXIT // 4], res[cdaqp.RES_ITER // 4]
+    if flag == 1:
+        sx = ff[ii[F_SX] : ii[F_SX] + nv]
+        sl = ff[ii[F_SLAM] : ii[F_SLAM] + sm]
+        x = ff[ii[F_X] : ii[F_X] + nv]
+        lam = ff[ii[F_LAM] : ii[F_LAM] + M]
+        for k in range(nv):
+            x[k] = sx[k]
+        for k in range(n):  # a bound's multiplier: > 0 its upper row, < 0 its lower row
+            lam[k] = max(sl[k], 0.0)
+            lam[n + k] = max(-sl[k], 0.0)
+        for r in range(g):
+            lam[mb + r] = sl[n + r]
+    return flag, iters
+
+
+@njit(cache=True)
 def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
     """One product QP step in one call: :func:`product_rows`, DAQP's C solve of a copy of the
     workspace buffer, the acceptance test. ``kernels.OK`` (a verified optimum in ``out``), a
     decline code of :func:`product_rows`, or :data:`HANDOFF` (``out[P_FLAG]``,
-    ``out[P_ITERS]``: the solve's exit flag and iterations)."""
+    ``out[P_ITERS]``: the solve's exit flag and iterations).
+
+    With input bounds (``ii[I_SB]``), the first solve is :func:`_bounded_solve`: an optimum it
+    finds is checked on the canonical arrays as any; an infeasible QP goes to the recovery as
+    any; anything else (another exit flag, a failed check) is solved again in the canonical
+    form, and what follows is the path without it (so a HANDOFF always hands over the canonical
+    solve, the one the backend would have made)."""
     code = product_rows(t, q, v, out, ii, ff, qb)
     if code != K.OK:
         return code
     n, nv, M = ii[I_N], ii[I_NV], ii[I_M]
-    flag, iters = _c_solve(ii, ff, I_CADDR, F_RES, qb, qc)
-    out[P_FLAG] = flag  # what a HANDOFF hands over (later solves overwrite the result struct)
-    out[P_ITERS] = iters
     P = _f64(qb, ii[I_QP_P], nv * nv).reshape(nv, nv)
     f = _f64(qb, ii[I_QP_F], nv)
     A = _f64(qb, ii[I_QP_A], M * nv).reshape(M, nv)
     b = _f64(qb, ii[I_QP_B], M)
     ap = ff[ii[F_AP] : ii[F_AP] + K.AP_SIZE]
+    flag = 0
+    if ii[I_SB] != 0:
+        flag, iters = _bounded_solve(ii, ff, P, f, A, b)
+        out[P_FLAG] = flag
+        out[P_ITERS] = iters
+        if flag == 1:
+            x = ff[ii[F_X] : ii[F_X] + nv]
+            lam = ff[ii[F_LAM] : ii[F_LAM] + M]
+            if K.accept_kernel(x, lam, P, A, b, f, ap, active):
+                return _optimum(out, x, n, nv)
+        if flag != -1:
+            flag = 0  # not concluded in this form: the canonical solve below
+    if flag == 0:
+        flag, iters = _c_solve(ii, ff, I_CADDR, F_RES, qb, qc)
+        out[P_FLAG] = flag  # what a HANDOFF hands over (later solves overwrite the result struct)
+        out[P_ITERS] = iters
     if flag == -1:
         code = _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap)
-        if code == HANDOFF:  # the first solve's answer, for backend.conclude
-            _c_solve(ii, ff, I_CADDR, F_RES, qb, qc)
+        if code == HANDOFF:  # the canonical solve's answer, for backend.conclude
+            flag, iters = _c_solve(ii, ff, I_CADDR, F_RES, qb, qc)
+            out[P_FLAG] = flag
+            out[P_ITERS] = iters
         return code
     if flag != 1:
         return HANDOFF
@@ -517,6 +599,12 @@ def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[
     lam = ff[ii[F_LAM] : ii[F_LAM] + M]
     if not K.accept_kernel(x, lam, P, A, b, f, ap, active):
         return HANDOFF
+    return _optimum(out, x, n, nv)
+
+
+@njit(cache=True)
+def _optimum(out, x, n, nv):  # type: ignore[no-untyped-def]
+    """Write a verified optimum ``x`` of the QP into the rows buffer; ``kernels.OK``."""
     o_uff, o_fb, o_u = P_VEC + V_UFF * n, P_VEC + V_FB * n, P_VEC + V_U * n
     for k in range(n):
         out[o_fb + k] = x[k]
@@ -794,6 +882,8 @@ class ProductStep:
         ap = np.zeros(K.AP_SIZE)
         mlp = int(ws.lp_A.shape[0]) if ws is not None else 1
         rec = np.zeros(3)
+        mb = int(ws.mb) if ws is not None else 0
+        sm = n + M - mb  # the simple-bounds form's m: n bounds, then the general rows
         if ws is not None:
             qt = ws.qtol
             rec[REC_FEASIBLE], rec[REC_LV_MARGIN], rec[REC_ACTIVE] = (
@@ -817,6 +907,9 @@ class ProductStep:
             "x": np.zeros(nv), "lam": np.zeros(max(M, 1)), "res": np.zeros(40),
             "clfdeg": np.array([DEFAULT.clf_degenerate]), "scr": np.zeros(sum(scr_sizes)),
             "xl": np.zeros(n + 1), "laml": np.zeros(mlp), "resl": np.zeros(40), "rec": rec,
+            "sH": np.zeros(nv * nv), "sf": np.zeros(nv), "sA": np.zeros(sm * nv),
+            "sbu": np.zeros(sm), "sbl": np.zeros(sm), "ssense": np.zeros((sm + 1) // 2),
+            "sx": np.zeros(nv), "slam": np.zeros(sm), "sres": np.zeros(40),
         }  # fmt: skip
         ff, fo = _pack(fblocks, np.float64)
         o = fo["scr"]
@@ -841,7 +934,9 @@ class ProductStep:
             (F_SEPF, "sep"), (F_LO, "lo"), (F_HI, "hi"), (F_NEGH, "negH"), (F_HINV, "Hinv"),
             (F_AP, "ap"), (F_LX, "lx"), (F_GIVEN, "given"), (F_DUMMY, "dummy"), (F_X, "x"),
             (F_LAM, "lam"), (F_RES, "res"), (F_CLFDEG, "clfdeg"), (F_XL, "xl"),
-            (F_LAML, "laml"), (F_RESL, "resl"), (F_REC, "rec"),
+            (F_LAML, "laml"), (F_RESL, "resl"), (F_REC, "rec"), (F_SH, "sH"), (F_SF, "sf"),
+            (F_SA, "sA"), (F_SBU, "sbu"), (F_SBL, "sbl"), (F_SSENSE, "ssense"), (F_SX, "sx"),
+            (F_SLAM, "slam"), (F_SRES, "sres"),
         ):  # fmt: skip
             ii[i] = fo[name]
         self._ff = ff
@@ -887,6 +982,17 @@ class ProductStep:
                 self._cl = cdaqp.CSolver(fns["daqp_quadprog"], settings, l_args, xl, laml, resl)
                 ii[I_CADDR_LP : I_CADDR_LP + 4] = self._cl.addr
                 self.c_path = True
+                ii[I_SM] = sm
+                if mb and cdaqp.bounded_note() == "":
+                    at = {k: ff[o : o + fblocks[k].size] for k, o in fo.items()}
+                    self._cb = cdaqp.bounded_solver(
+                        fns["daqp_quadprog"], settings,
+                        (at["sH"].reshape(nv, nv), at["sf"], at["sA"].reshape(sm, nv),
+                         at["sbu"], at["sbl"], at["ssense"].view(np.int32)[:sm]),
+                        n, at["sx"], at["slam"], at["sres"].view(np.int64),
+                    )  # fmt: skip
+                    ii[I_CADDR_SB : I_CADDR_SB + 4] = self._cb.addr
+                    ii[I_SB] = 1
         self._ii_nocheck = ii
         ipl_view = ii[io["ipl"] : io["ipl"] + L * K.IP_SIZE].reshape(L, K.IP_SIZE)
         ipl_view[:, K.IP_CHECK] = 0
