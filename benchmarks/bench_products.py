@@ -56,9 +56,13 @@ def closed_loop_states(ctrl: Any, q0: Any, v0: Any, n: int) -> list[tuple[float,
 
 
 def timings(ctrl: Any, states: list, reps: int) -> dict[str, Any]:
-    """Interleaved, state by state: the compiled step, a bare daqp.solve of the QP it built, the
-    numpy step. Each state's figure is its fastest of ``reps`` (on a loaded machine a step of a
-    millisecond is often preempted for ~10 ms: the minimum over repetitions drops those)."""
+    """Interleaved, state by state: the compiled step and a bare daqp.solve of the QP it built
+    (in alternating order: each runs first in every other repetition, so neither always finds
+    the other's DAQP code and data in the caches); the numpy step in a pass of its own (its
+    ~1 ms of Python between the two evicts the caches the compiled step then refills: measured
+    on a 2-body team, 18 us a step after a numpy step against 10 us without). Each state's
+    figure is its fastest of ``reps`` (on a loaded machine a step of a millisecond is often
+    preempted for ~10 ms: the minimum over repetitions drops those)."""
     slow = ctrl.replace(compiled=False)
     backend = ctrl.qp_backend
     ws = backend.ws
@@ -66,19 +70,35 @@ def timings(ctrl: Any, states: list, reps: int) -> dict[str, Any]:
     raw = np.zeros((3, reps, len(states)))
     status = [""] * len(states)
     perf = time.perf_counter
+    for r in range(2 * reps):
+        for i, (t, q, v) in enumerate(states):
+            if r % 2:  # the QP of this state first, then the bare solve before the step
+                ctrl.step(t, q, v)
+                args = (ws.P.copy(), ws.f.copy(), ws.A.copy(), ws.b.copy())
+                t0 = perf()
+                daqp.solve(*args, ws.b_lower, ws.sense, primal_tol=tol, iter_limit=limit)
+                t1 = perf()
+                res = ctrl.step(t, q, v)
+                t2 = perf()
+                dt_step, dt_bare = t2 - t1, t1 - t0
+            else:
+                t0 = perf()
+                res = ctrl.step(t, q, v)
+                t1 = perf()
+                daqp.solve(
+                    ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense, primal_tol=tol, iter_limit=limit
+                )
+                t2 = perf()
+                dt_step, dt_bare = t1 - t0, t2 - t1
+            k = r // 2
+            raw[0, k, i] = dt_step if r % 2 == 0 else min(raw[0, k, i], dt_step)
+            raw[1, k, i] = dt_bare if r % 2 == 0 else min(raw[1, k, i], dt_bare)
+            status[i] = res.status
     for r in range(reps):
         for i, (t, q, v) in enumerate(states):
             t0 = perf()
-            res = ctrl.step(t, q, v)
-            t1 = perf()
-            daqp.solve(
-                ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense, primal_tol=tol, iter_limit=limit
-            )
-            t2 = perf()
             slow.step(t, q, v)
-            t3 = perf()
-            raw[:, r, i] = (t1 - t0, t2 - t1, t3 - t2)
-            status[i] = res.status
+            raw[2, r, i] = perf() - t0
     best = raw.min(axis=1)
     out: dict[str, Any] = {"step": best[0], "bare": best[1], "numpy": best[2]}
     for st in sorted(set(status)):  # the step's cost by its status

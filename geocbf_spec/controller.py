@@ -166,6 +166,9 @@ def as_time(t: Any, who: str = "step") -> float:
 
 
 _FIELDS = ("u", "v", "delta", "status", "active", "solve_time", "feasible", "rows")
+_SPANS = (_OUT_U, _OUT_FB, 3, _OUT_DELTA, _OUT_FEASIBLE)
+"""Where a compiled step's buffer holds u and v (offsets, length), delta and feasible; a step
+laid out otherwise (``fast.product.ProductStep``: n inputs) gives its own as ``spans``."""
 
 
 def _frozen(self: StepResult, value: Any = None) -> None:
@@ -245,19 +248,21 @@ class StepResult:
     def _get_u(self) -> np.ndarray:
         u = self._u
         if u is None:
-            u = self._u = self._out[_OUT_U : _OUT_U + 3]
+            s = getattr(self._fast, "spans", _SPANS)
+            u = self._u = self._out[s[0] : s[0] + s[2]]
         return u
 
     def _get_v(self) -> np.ndarray:
         v = self._v
         if v is None:
-            v = self._v = self._out[_OUT_FB : _OUT_FB + 3]
+            s = getattr(self._fast, "spans", _SPANS)
+            v = self._v = self._out[s[1] : s[1] + s[2]]
         return v
 
     def _get_delta(self) -> float:
         d = self._delta
         if d is None:
-            d = self._delta = float(self._out[_OUT_DELTA])
+            d = self._delta = float(self._out[getattr(self._fast, "spans", _SPANS)[3]])
         return d
 
     def _get_status(self) -> str:
@@ -276,7 +281,7 @@ class StepResult:
     def _get_feasible(self) -> bool:
         f = self._feasible
         if f is None:
-            f = self._feasible = bool(self._out[_OUT_FEASIBLE] != 0.0)
+            f = self._feasible = bool(self._out[getattr(self._fast, "spans", _SPANS)[4]] != 0.0)
         return f
 
     def _get_rows(self) -> Rows:

@@ -85,7 +85,8 @@ I_SB, I_SM, F_SH, F_SF, F_SA, F_SBU, F_SBL, F_SSENSE, F_SX, F_SLAM, F_SRES = ran
     I_CADDR_LP + 14, I_CADDR_LP + 25
 )
 I_CADDR_SB = I_CADDR_LP + 25  # its C call: [daqp_quadprog, &result, &problem, &settings]
-I_HEADER = I_CADDR_SB + 4
+I_NOUT = I_CADDR_SB + 4  # where product_entry writes the active set (the rows buffer's size)
+I_HEADER = I_NOUT + 1
 # ``ff[ii[F_REC]:]``: the recovery's tolerances (compiler/qp.py QPTolerances)
 REC_FEASIBLE, REC_LV_MARGIN, REC_ACTIVE = range(3)
 # leaf table (one row of LT_W per leaf)
@@ -615,6 +616,29 @@ def _optimum(out, x, n, nv):  # type: ignore[no-untyped-def]
     return K.OK
 
 
+OK_INFEASIBLE = 6
+"""Return code of :func:`product_entry`: concluded in compiled code with ``infeasible_fallback``
+(``kernels.OK``: concluded ``optimal``; the codes of ``fast.fused``, which the controller's
+one-call step reads)."""
+
+
+@njit(cache=True)
+def product_entry(t, q, v, out, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
+    """:func:`product_step` for the controller's one-call step (``ProductStep.lean``): the
+    active set as 0.0 / 1.0 after the rows buffer (``out[nout : nout + l]``, ``nout =
+    ii[I_NOUT]``), so that ``out`` is the step's only allocation. The codes of
+    :func:`product_step`, :data:`OK_INFEASIBLE` for a concluded infeasible step."""
+    l_qp, l, o = ii[I_LQP], ii[I_L], ii[I_NOUT]
+    active = np.zeros(l_qp, dtype=np.bool_)
+    code = product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc)
+    if code == K.OK:
+        for i in range(l):
+            out[o + i] = 1.0 if i < l_qp and active[i] else 0.0
+        if out[P_STATUS] != ST_OPTIMAL:
+            return OK_INFEASIBLE
+    return code
+
+
 # ---------------------------------------------------------------------- packing
 class _Leaf:
     __slots__ = ("io", "man", "mc", "mp", "po", "ref", "rows")
@@ -809,14 +833,18 @@ class ProductStep:
     Build it with :func:`make_product_step`.
     """
 
-    lean: None = None
-    """No one-call step (:attr:`geocbf_spec.fast.FastStep.lean`) for products yet."""
+    n_res: int
+    """Size of the one-call step's buffer: the rows buffer, then the active set (0.0 / 1.0)."""
+    spans: tuple[int, int, int, int, int]
+    """Where the rows buffer holds ``u`` and ``v`` (offsets, length ``n``), ``delta`` and
+    ``feasible`` (what a :class:`~geocbf_spec.controller.StepResult` of :attr:`lean` reads)."""
 
     def __init__(self, ctrl: Any, plan: _Plan) -> None:
         man, cs, clf, tol = ctrl.manifold, ctrl.constraints, ctrl.clf, ctrl.tol
         self.n = n = int(man.input_dim)
         self.l = l = int(cs.size)
         self.point_shape = tuple(man.point_shape)
+        self._v_shape = (n,)
         self.bounds = ctrl.bounds
         self.kind = ctrl.kind
         kind = KINDS[ctrl.kind]
@@ -945,6 +973,9 @@ class ProductStep:
         self._lam = ff[fo["lam"] : fo["lam"] + M]
         self.c_path = False
         self.nout = max(out_size(n, l), K.out_size(l))  # StepOutput reads its 3-vector slots
+        self.n_res = self.nout + l
+        ii[I_NOUT] = self.nout
+        self.spans = (P_VEC + V_U * n, P_VEC + V_FB * n, n, P_DELTA, P_FEAS)
         self.no_active = np.zeros(l, dtype=bool)
         self._qb: np.ndarray = np.zeros(8, dtype=np.uint8)
         self._qc: np.ndarray = self._qb
@@ -1025,6 +1056,51 @@ class ProductStep:
     def run_into(self, res: Any, t: float, q: Any, v: Any, check: bool, t0: float) -> bool:
         """False: ``step_into`` copies the result of ``step`` (a StepOutput holds 3-vectors)."""
         return False
+
+    @property
+    def lean(self) -> Any:
+        """:meth:`c_step` where DAQP's C path is on for a QP controller (the controller's one-call
+        step, as :attr:`geocbf_spec.fast.FastStep.lean`), else None."""
+        return self.c_step if self.c_path else None
+
+    def c_step(self, t: float, q: Any, v: Any, out: np.ndarray, check: bool) -> int:
+        """:meth:`Controller.step <geocbf_spec.controller.Controller.step>` on the C path: one
+        compiled call (:func:`product_entry`) into ``out`` (:attr:`n_res` entries).
+
+        Returns ``kernels.OK`` (concluded optimal), :data:`OK_INFEASIBLE` (the zero fallback
+        concluded in compiled code), :data:`HANDOFF` (solved; :meth:`handed_over` concludes), or
+        any other code: nothing was solved, the general path (:meth:`run`, then the numpy path)
+        decides -- a replaced solver (-1), an input of another shape (-1), a declined state."""
+        if not self.backend.solves_through_daqp():  # a replaced solver: it solves instead
+            return -1
+        if q.shape != self.point_shape or v.shape != self._v_shape:
+            return -1
+        if not q.flags.carray:
+            q = q.copy()
+        if not v.flags.carray:
+            v = v.copy()
+        ii = self._ii_check if check else self._ii_nocheck
+        return product_entry(  # type: ignore[no-any-return]
+            t, q, v, out, ii, self._ff, self._qb, self._qc, self._lb, self._lc
+        )
+
+    def handed_over(self, out: np.ndarray, t0: float) -> tuple[Any, ...]:
+        """The backend's conclusion of a HANDOFF of :meth:`c_step` (``out`` its buffer):
+        ``(rows, v_feedback, delta, status, feasible, active)``."""
+        ws, backend = self.ws, self.backend
+        if ws.any_dropped:  # flags of a degenerate step on the numpy path: none here
+            ws.dropped.fill(False)
+            ws.any_dropped = False
+        rows = self._rows(out)
+        ws.data = self.qp_data(out)  # what the recovery reads
+        solved = backend.answer(
+            self._x.copy(), self._lam.copy(), int(out[P_FLAG]), int(out[P_ITERS])
+        )
+        return self._concluded(rows, backend.conclude(solved, t0))
+
+    def rows_of(self, out: np.ndarray) -> Rows:
+        """The :class:`~geocbf_spec.rows.Rows` of a rows buffer (views of it)."""
+        return self._rows(out)
 
     def _rows(self, out: np.ndarray) -> Rows:
         sl = self._sl
