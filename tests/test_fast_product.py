@@ -470,3 +470,164 @@ def test_numba_disable_jit_runs_the_same_source():
     got = json.loads(p.stdout.strip().splitlines()[-1])
     assert got["err"] <= 1e-12 * 10
     assert len(got["statuses"]) == 6
+
+
+# ---------------------------------------------------------------------- the one-call step
+def _team_pair(**changes):
+    ctrl = _example("team_swap_8")[0]
+    return _pair(ctrl, **changes)
+
+
+@pytest.fixture(scope="module")
+def team_states():
+    ctrl, q0, v0, _ = _example("team_swap_8")
+    return _states(ctrl.replace(compiled=False), q0, v0, 16, seed=9)
+
+
+def test_the_one_call_step_concludes_and_reads_lazily(team_states):
+    """ctrl.step of a product QP controller is the one compiled call (ProductStep.lean): its
+    result is built from one buffer, field by field on first read, with n-input u and v."""
+    fast, slow = _team_pair()
+    fs = fast._fast
+    assert fs.c_path and fast._lean is not None and fast._n_res == fs.n_res
+    n = fast.manifold.input_dim
+    for t, q, v in team_states:
+        r = fast.step(t, q, v)
+        assert r._out is not None and r._rows is None  # concluded in the one call, not read yet
+        assert r.u.shape == r.v.shape == (n,)
+        _same_step(r, slow.step(t, q, v))
+        # the same as the general path (ProductStep.run) of the same compiled code
+        rows, fb, delta, status, feasible, active = fs.run(t, q, v, True, 0.0)
+        assert status == r.status and feasible == r.feasible and delta == r.delta
+        assert np.array_equal(fb, r.v) and np.array_equal(active, r.active)
+        assert np.array_equal(rows.u_ff + fb, r.u)
+    # the dataclass protocol and value semantics hold on a lazily built result
+    import dataclasses
+    import pickle
+
+    t, q, v = team_states[0]
+    r = fast.step(t, q, v)
+    assert [f.name for f in dataclasses.fields(r)][:3] == ["u", "v", "delta"]
+    back = pickle.loads(pickle.dumps(r))
+    assert back.status == r.status and np.array_equal(back.u, r.u)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.u = np.zeros(n)  # type: ignore[misc]
+
+
+def test_the_one_call_step_takes_other_layouts_and_declines_misshapen_input(team_states):
+    fast, slow = _team_pair()
+    t, q, v = team_states[1]
+    ro_q, ro_v = q.copy(), v.copy()
+    ro_q.flags.writeable = False
+    ro_v.flags.writeable = False
+    _same_step(fast.step(t, ro_q, ro_v), slow.step(t, q, v))
+    wide = np.zeros((2, q.size))
+    wide[0] = q
+    _same_step(fast.step(t, wide[:, :][0], v[::1]), slow.step(t, q, v))
+    strided = np.repeat(q, 2)[::2]  # not contiguous
+    _same_step(fast.step(t, strided, v), slow.step(t, q, v))
+    out = np.empty(fast._fast.n_res)
+    assert fast._fast.c_step(t, q[:-1], v, out, True) == -1  # the general path decides
+    with pytest.raises(StateError) as e1:
+        fast.step(t, q[:-1], v)
+    with pytest.raises(StateError) as e2:
+        slow.step(t, q[:-1], v)
+    assert str(e1.value) == str(e2.value)
+
+
+def test_the_simple_bounds_form_takes_the_canonical_path(team_states):
+    """With input bounds the first C solve is DAQP's simple-bounds form of the same QP: the same
+    iterations and the same answer as the canonical form, to rounding."""
+    fast, _ = _team_pair()
+    fs = fast._fast
+    assert fs._ii_check[FP.I_SB] == 1
+    canon = fs._ii_check.copy()
+    canon[FP.I_SB] = 0
+    nb = 0
+    for t, q, v in team_states:
+        a, b = np.empty(fs.n_res), np.empty(fs.n_res)
+        ca = FP.product_entry(t, q, v, a, fs._ii_check, fs._ff, fs._qb, fs._qc, fs._lb, fs._lc)
+        cb = FP.product_entry(t, q, v, b, canon, fs._ff, fs._qb, fs._qc, fs._lb, fs._lc)
+        assert ca == cb
+        if ca in (0, FP.OK_INFEASIBLE):
+            _close(a[: fs.nout], b[: fs.nout], what="rows buffer")
+            assert a[FP.P_ITERS] == b[FP.P_ITERS] or ca == FP.OK_INFEASIBLE
+            assert np.array_equal(a[fs.nout :], b[fs.nout :])
+            nb += 1
+    assert nb >= len(team_states) // 2
+    # without bounds there is no simple-bounds form
+    assert _team_pair(bounds=None)[0]._fast._ii_check[FP.I_SB] == 0
+
+
+def test_a_bounded_solve_that_fails_or_lies_goes_to_the_canonical_solve(team_states):
+    """Whatever the simple-bounds solve says -- an iteration limit, or a wrong answer (its
+    bounds dropped: ms = 0) -- the acceptance test on the canonical arrays catches it and the
+    canonical solve concludes, as without it."""
+    from geocbf_spec.fast import cdaqp
+
+    fast, slow = _team_pair()
+    fs = fast._fast
+    cb = fs._cb
+    ms_field = cb.problem.view(np.int32)[cdaqp.PROB_MS // 4 : cdaqp.PROB_MS // 4 + 1]
+    fns = cdaqp.state()[0]
+    bad = cdaqp.make_settings(fns, fast.qp_backend.primal_tol, 1)  # one iteration allowed
+    one_iter = cdaqp.bounded_solver(
+        fns["daqp_quadprog"], bad, cb.keep[1], fast.manifold.input_dim, cb.x, cb.lam,
+        cb.result_buf,
+    )  # fmt: skip
+    addr = fs._ii_check[FP.I_CADDR_SB : FP.I_CADDR_SB + 4].copy()
+    try:
+        for sabotage in ("iterations", "no bounds"):
+            if sabotage == "iterations":
+                for ii in (fs._ii_check, fs._ii_nocheck):
+                    ii[FP.I_CADDR_SB : FP.I_CADDR_SB + 4] = one_iter.addr
+            else:
+                for ii in (fs._ii_check, fs._ii_nocheck):
+                    ii[FP.I_CADDR_SB : FP.I_CADDR_SB + 4] = addr
+                ms_field[0] = 0
+            caught = 0
+            for t, q, v in team_states:
+                r, s = fast.step(t, q, v), slow.step(t, q, v)
+                _same_step(r, s)
+                # the sabotaged solve's own answer (its x in ff) is not what the step returned
+                sx = fs._ff[fs._ii_check[FP.F_SX] : fs._ii_check[FP.F_SX] + r.v.size]
+                caught += r.status == "optimal" and not np.allclose(sx, r.v, atol=1e-9)
+            assert caught >= 3, (sabotage, caught)
+    finally:
+        for ii in (fs._ii_check, fs._ii_nocheck):
+            ii[FP.I_CADDR_SB : FP.I_CADDR_SB + 4] = addr
+        ms_field[0] = fast.manifold.input_dim
+
+
+def test_without_the_simple_bounds_check_the_canonical_form_runs(team_states, monkeypatch):
+    from geocbf_spec.fast import cdaqp
+
+    monkeypatch.setattr(cdaqp, "_BOUNDED", ["a faked layout mismatch"])
+    assert cdaqp.bounded_note() == "a faked layout mismatch"
+    fast, slow = _team_pair()
+    assert fast._fast.c_path and fast._fast._ii_check[FP.I_SB] == 0
+    for t, q, v in team_states[::2]:
+        _same_step(fast.step(t, q, v), slow.step(t, q, v))
+
+
+def test_bounded_solver_layout_and_arguments():
+    from geocbf_spec.fast import cdaqp
+
+    fns = cdaqp.state()[0]
+    assert fns is not None and cdaqp._check_bounded(fns) == ""
+    assert cdaqp.bounded_note() == ""
+    n, m = 3, 5
+    arrays = (np.eye(n), np.zeros(n), np.zeros((m, n)), np.ones(m), -np.ones(m),
+              np.zeros(m, dtype=np.int32))  # fmt: skip
+    settings = cdaqp.make_settings(fns, 1e-9, 100)
+    for ms in (-1, 4):
+        with pytest.raises(ValueError, match=r"ms: expected 0\.\.3"):
+            cdaqp.bounded_solver(fns["daqp_quadprog"], settings, arrays, ms, np.zeros(n),
+                                 np.zeros(m))  # fmt: skip
+    # three bounds and two (zero) general rows: min |x - 2|^2 in [-1, 1]^3 is x = 1
+    H, f = np.eye(n), -2.0 * np.ones(n)
+    arrays = (H, f, *arrays[2:])
+    x, lam = np.zeros(n), np.zeros(m)
+    cs = cdaqp.bounded_solver(fns["daqp_quadprog"], settings, arrays, n, x, lam)
+    flag, _ = cs.solve()
+    assert flag == 1 and np.allclose(x, 1.0) and (lam[:n] > 0).all()
