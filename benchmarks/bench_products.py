@@ -120,20 +120,25 @@ def table1(n_states: int, reps: int) -> None:
     spec = load_any_spec(ROOT / "specs" / "products" / "team_swap_8.yaml")
     ctrl, q0, v0 = build_product(spec)
     assert ctrl.fast_reason is None, ctrl.fast_reason
-    tm = timings(ctrl, closed_loop_states(ctrl, q0, v0, n_states), reps)
+    states = closed_loop_states(ctrl, q0, v0, n_states)
     print(f"team_swap_8 (n = {ctrl.manifold.input_dim}, l = {ctrl.constraints.size}), "
-          f"{len(tm['step'])} states, the fastest of {reps} steps of each, "
-          "interleaved")  # fmt: skip
-    print(f"  {'':8} {'median us':>10} {'p90 us':>9}")
-    for k in ("step", "bare", "numpy"):
-        print(f"  {k:8} {med(tm[k]):>10.1f} {p90(tm[k]):>9.1f}")
-    s, b, n = med(tm["step"]), med(tm["bare"]), med(tm["numpy"])
-    print(
-        f"  step/bare {s / b:.2f} (target <= 3)   numpy/bare {n / b:.1f}   numpy/step {n / s:.1f}"
-    )
-    for k in sorted(x for x in tm if x not in ("step", "bare", "numpy") and " " not in x):
-        ratio = med(tm[k]) / med(tm["bare " + k])
-        print(f"  {k}: {len(tm[k])} steps, median {med(tm[k]):.1f} us, step/bare {ratio:.2f}")
+          f"{len(states)} states of its closed loop, the fastest of {reps} steps of each, "
+          "step and bare interleaved")  # fmt: skip
+    for label, c in (
+        ("with its input box", ctrl),
+        ("without input bounds", ctrl.replace(bounds=None)),
+    ):
+        tm = timings(c, states, reps)
+        print(f"  {label}:")
+        print(f"    {'':8} {'median us':>10} {'p90 us':>9}")
+        for k in ("step", "bare", "numpy"):
+            print(f"    {k:8} {med(tm[k]):>10.1f} {p90(tm[k]):>9.1f}")
+        s, b, n = med(tm["step"]), med(tm["bare"]), med(tm["numpy"])
+        print(f"    step/bare {s / b:.2f} (target < 1)   numpy/bare {n / b:.1f}   "
+              f"numpy/step {n / s:.1f}")  # fmt: skip
+        for k in sorted(x for x in tm if x not in ("step", "bare", "numpy") and " " not in x):
+            ratio = med(tm[k]) / med(tm["bare " + k])
+            print(f"    {k}: {len(tm[k])} steps, median {med(tm[k]):.1f} us, step/bare {ratio:.2f}")
 
 
 def table2(n_states: int, reps: int) -> None:

@@ -540,9 +540,10 @@ def test_the_simple_bounds_form_takes_the_canonical_path(team_states):
     iterations and the same answer as the canonical form, to rounding."""
     fast, _ = _team_pair()
     fs = fast._fast
-    assert fs._ii_check[FP.I_SB] == 1
+    assert fs._ii_check[FP.I_SB] == 1 and fs._ii_check[FP.SB_LP + FP.B_ON] == 1
     canon = fs._ii_check.copy()
-    canon[FP.I_SB] = 0
+    canon[FP.I_SB] = canon[FP.SB_LP + FP.B_ON] = 0
+    n_infeasible = 0
     nb = 0
     for t, q, v in team_states:
         a, b = np.empty(fs.n_res), np.empty(fs.n_res)
@@ -554,7 +555,8 @@ def test_the_simple_bounds_form_takes_the_canonical_path(team_states):
             assert a[FP.P_ITERS] == b[FP.P_ITERS] or ca == FP.OK_INFEASIBLE
             assert np.array_equal(a[fs.nout :], b[fs.nout :])
             nb += 1
-    assert nb >= len(team_states) // 2
+            n_infeasible += ca == FP.OK_INFEASIBLE  # through the LP's simple-bounds form
+    assert nb >= len(team_states) // 2 and n_infeasible >= 3, (nb, n_infeasible)
     # without bounds there is no simple-bounds form
     assert _team_pair(bounds=None)[0]._fast._ii_check[FP.I_SB] == 0
 
@@ -569,6 +571,7 @@ def test_a_bounded_solve_that_fails_or_lies_goes_to_the_canonical_solve(team_sta
     fs = fast._fast
     cb = fs._cb
     ms_field = cb.problem.view(np.int32)[cdaqp.PROB_MS // 4 : cdaqp.PROB_MS // 4 + 1]
+    ms_lp = fs._cbl.problem.view(np.int32)[cdaqp.PROB_MS // 4 : cdaqp.PROB_MS // 4 + 1]
     fns = cdaqp.state()[0]
     bad = cdaqp.make_settings(fns, fast.qp_backend.primal_tol, 1)  # one iteration allowed
     one_iter = cdaqp.bounded_solver(
@@ -584,19 +587,20 @@ def test_a_bounded_solve_that_fails_or_lies_goes_to_the_canonical_solve(team_sta
             else:
                 for ii in (fs._ii_check, fs._ii_nocheck):
                     ii[FP.I_CADDR_SB : FP.I_CADDR_SB + 4] = addr
-                ms_field[0] = 0
-            caught = 0
+                ms_field[0] = ms_lp[0] = 0
+            caught = infeasible = 0
             for t, q, v in team_states:
                 r, s = fast.step(t, q, v), slow.step(t, q, v)
                 _same_step(r, s)
                 # the sabotaged solve's own answer (its x in ff) is not what the step returned
                 sx = fs._ff[fs._ii_check[FP.F_SX] : fs._ii_check[FP.F_SX] + r.v.size]
                 caught += r.status == "optimal" and not np.allclose(sx, r.v, atol=1e-9)
-            assert caught >= 3, (sabotage, caught)
+                infeasible += r.status == "infeasible_fallback"
+            assert caught >= 3 and infeasible >= 3, (sabotage, caught, infeasible)
     finally:
         for ii in (fs._ii_check, fs._ii_nocheck):
             ii[FP.I_CADDR_SB : FP.I_CADDR_SB + 4] = addr
-        ms_field[0] = fast.manifold.input_dim
+        ms_field[0] = ms_lp[0] = fast.manifold.input_dim
 
 
 def test_without_the_simple_bounds_check_the_canonical_form_runs(team_states, monkeypatch):

@@ -79,14 +79,18 @@ I_CADDR_LP = I_CADDR + 4  # the LP's C call: [daqp_quadprog, &result, &problem, 
 I_LP_A, I_LP_B, I_LP_F, I_MLP, I_LPICBF, I_LV, F_XL, F_LAML, F_RESL, F_REC = range(
     I_CADDR_LP + 4, I_CADDR_LP + 14
 )
-# the simple-bounds form of a bounded QP (:func:`_bounded_solve`): on/off, its m, its arrays in
-# ``ff`` (H, f, the general rows' A, bupper, blower, sense as int32, x, multipliers, result)
-I_SB, I_SM, F_SH, F_SF, F_SA, F_SBU, F_SBL, F_SSENSE, F_SX, F_SLAM, F_SRES = range(
-    I_CADDR_LP + 14, I_CADDR_LP + 25
-)
-I_CADDR_SB = I_CADDR_LP + 25  # its C call: [daqp_quadprog, &result, &problem, &settings]
-I_NOUT = I_CADDR_SB + 4  # where product_entry writes the active set (the rows buffer's size)
-I_HEADER = I_NOUT + 1
+# the simple-bounds forms (:func:`_bounded_solve`) of the QP and of the least-violation LP: one
+# block of B_W entries each -- on/off, the form's m, the offsets in ``ff`` of its arrays (H, f,
+# the general rows' A, bupper, blower, sense as int32, x, multipliers, result struct) and its C
+# call [daqp_quadprog, &result, &problem, &settings]
+B_ON, B_M, B_H, B_F, B_A, B_BU, B_BL, B_SENSE, B_X, B_LAM, B_RES, B_ADDR = range(12)
+B_W = B_ADDR + 4
+SB_QP = I_CADDR_LP + 14
+SB_LP = SB_QP + B_W
+I_SB, I_SM, F_SX, I_CADDR_SB = SB_QP + B_ON, SB_QP + B_M, SB_QP + B_X, SB_QP + B_ADDR
+I_NOUT = SB_LP + B_W  # where product_entry writes the active set (the rows buffer's size)
+I_LP_P = I_NOUT + 1  # the LP's Hessian (zero) in its workspace buffer
+I_HEADER = I_NOUT + 2
 # ``ff[ii[F_REC]:]``: the recovery's tolerances (compiler/qp.py QPTolerances)
 REC_FEASIBLE, REC_LV_MARGIN, REC_ACTIVE = range(3)
 # leaf table (one row of LT_W per leaf)
@@ -416,7 +420,14 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         lpb[j0 + i] = b[i_cbf + i]
     for r in range(mb):
         lpb[r] = b[r]
-    flag, _ = _c_solve(ii, ff, I_CADDR_LP, F_RESL, lb, lc)
+    flag = 0
+    if ii[SB_LP + B_ON] != 0:  # the simple-bounds form first; any other answer than an optimum:
+        lpP = _f64(lb, ii[I_LP_P], nl * nl).reshape(nl, nl)  # the canonical LP decides
+        flag, _ = _bounded_solve(ii, ff, SB_LP, lpP, lpf, lpA, lpb, n, ii[F_XL], ii[F_LAML])
+        if flag != 1:
+            flag = 0
+    if flag == 0:
+        flag, _ = _c_solve(ii, ff, I_CADDR_LP, F_RESL, lb, lc)
     if flag != 1:
         return HANDOFF
     xl = ff[ii[F_XL] : ii[F_XL] + nl]
@@ -497,49 +508,52 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
 
 
 @njit(cache=True)
-def _bounded_solve(ii, ff, P, f, A, b):  # type: ignore[no-untyped-def]
-    """DAQP's C solve of the canonical QP ``(P, f, A, b)`` in its simple-bounds form: the box
-    rows ``v_k <= b_k``, ``-v_k <= b_{n+k}`` as DAQP's bounds ``-b_{n+k} <= v_k <= b_k`` (one
-    multiplier each), the other rows as they are. The same problem, the same iterations (the box
-    rows are unit rows: DAQP picks the same constraints in the same order), without the ``2 n``
-    dense box rows in DAQP's setup and products (~30 % of the solve of an 8-body team). The
-    solver gets its own copy (written here from the canonical arrays). Its exit flag and
-    iterations; on an optimum, ``x`` and the canonical multipliers in ``ff[F_X:]``,
-    ``ff[F_LAM:]`` (where the acceptance test reads them)."""
-    n, nv, M, mb, sm = ii[I_N], ii[I_NV], ii[I_M], ii[I_MB], ii[I_SM]
+def _bounded_solve(ii, ff, blk, P, f, A, b, n, ox, olam):  # type: ignore[no-untyped-def]
+    """DAQP's C solve of a canonical problem ``(P, f, A, b)`` (the QP, or the least-violation
+    LP) in its simple-bounds form (the block ``ii[blk:]``): the box rows ``v_k <= b_k``,
+    ``-v_k <= b_{n+k}`` (its first ``2 n`` rows) as DAQP's bounds ``-b_{n+k} <= v_k <= b_k``
+    (one multiplier each), the other rows as they are. The same problem, the same iterations
+    (the box rows are unit rows: DAQP picks the same constraints in the same order; measured:
+    the same x to the last bit), without the ``2 n`` dense box rows in DAQP's setup and
+    products (~30 % of the QP solve of an 8-body team). The solver gets its own copy, written
+    here from the canonical arrays. Its exit flag and iterations; on an optimum, ``x`` and the
+    canonical multipliers at ``ff[ox:]``, ``ff[olam:]`` (where the checks read them)."""
+    M, nv = A.shape
+    mb = 2 * n
+    sm = ii[blk + B_M]
     g = M - mb
-    sH = ff[ii[F_SH] : ii[F_SH] + nv * nv]
+    sH = ff[ii[blk + B_H] : ii[blk + B_H] + nv * nv]
     for i in range(nv):
         for k in range(nv):
             sH[i * nv + k] = P[i, k]
-    sf = ff[ii[F_SF] : ii[F_SF] + nv]
+    sf = ff[ii[blk + B_F] : ii[blk + B_F] + nv]
     for k in range(nv):
         sf[k] = f[k]
-    sA = ff[ii[F_SA] : ii[F_SA] + g * nv]
+    sA = ff[ii[blk + B_A] : ii[blk + B_A] + g * nv]
     for r in range(g):
         for k in range(nv):
             sA[r * nv + k] = A[mb + r, k]
-    bu = ff[ii[F_SBU] : ii[F_SBU] + sm]
-    bl = ff[ii[F_SBL] : ii[F_SBL] + sm]
+    bu = ff[ii[blk + B_BU] : ii[blk + B_BU] + sm]
+    bl = ff[ii[blk + B_BL] : ii[blk + B_BL] + sm]
     for k in range(n):
         bu[k] = b[k]
         bl[k] = -b[n + k]
     for r in range(g):
         bu[n + r] = b[mb + r]
         bl[n + r] = -BIG
-    sense = ff[ii[F_SSENSE] : ii[F_SSENSE] + (sm + 1) // 2].view(np.int32)
+    sense = ff[ii[blk + B_SENSE] : ii[blk + B_SENSE] + (sm + 1) // 2].view(np.int32)
     for k in range(sm):
         sense[k] = 0
-    res = ff[ii[F_SRES] : ii[F_SRES] + 40].view(np.int32)
+    res = ff[ii[blk + B_RES] : ii[blk + B_RES] + 40].view(np.int32)
     res[cdaqp.RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
-    c = I_CADDR_SB
+    c = blk + B_ADDR
     cdaqp.ccall3(ii[c], ii[c + 1], ii[c + 2], ii[c + 3])
     flag, iters = res[cdaqp.RES_EXIT // 4], res[cdaqp.RES_ITER // 4]
     if flag == 1:
-        sx = ff[ii[F_SX] : ii[F_SX] + nv]
-        sl = ff[ii[F_SLAM] : ii[F_SLAM] + sm]
-        x = ff[ii[F_X] : ii[F_X] + nv]
-        lam = ff[ii[F_LAM] : ii[F_LAM] + M]
+        sx = ff[ii[blk + B_X] : ii[blk + B_X] + nv]
+        sl = ff[ii[blk + B_LAM] : ii[blk + B_LAM] + sm]
+        x = ff[ox : ox + nv]
+        lam = ff[olam : olam + M]
         for k in range(nv):
             x[k] = sx[k]
         for k in range(n):  # a bound's multiplier: > 0 its upper row, < 0 its lower row
@@ -573,7 +587,7 @@ def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[
     ap = ff[ii[F_AP] : ii[F_AP] + K.AP_SIZE]
     flag = 0
     if ii[I_SB] != 0:
-        flag, iters = _bounded_solve(ii, ff, P, f, A, b)
+        flag, iters = _bounded_solve(ii, ff, SB_QP, P, f, A, b, n, ii[F_X], ii[F_LAM])
         out[P_FLAG] = flag
         out[P_ITERS] = iters
         if flag == 1:
@@ -911,7 +925,8 @@ class ProductStep:
         mlp = int(ws.lp_A.shape[0]) if ws is not None else 1
         rec = np.zeros(3)
         mb = int(ws.mb) if ws is not None else 0
-        sm = n + M - mb  # the simple-bounds form's m: n bounds, then the general rows
+        sm = n + M - mb  # the simple-bounds forms' m: n bounds, then the general rows
+        sml = n + mlp - mb
         if ws is not None:
             qt = ws.qtol
             rec[REC_FEASIBLE], rec[REC_LV_MARGIN], rec[REC_ACTIVE] = (
@@ -935,10 +950,15 @@ class ProductStep:
             "x": np.zeros(nv), "lam": np.zeros(max(M, 1)), "res": np.zeros(40),
             "clfdeg": np.array([DEFAULT.clf_degenerate]), "scr": np.zeros(sum(scr_sizes)),
             "xl": np.zeros(n + 1), "laml": np.zeros(mlp), "resl": np.zeros(40), "rec": rec,
-            "sH": np.zeros(nv * nv), "sf": np.zeros(nv), "sA": np.zeros(sm * nv),
-            "sbu": np.zeros(sm), "sbl": np.zeros(sm), "ssense": np.zeros((sm + 1) // 2),
-            "sx": np.zeros(nv), "slam": np.zeros(sm), "sres": np.zeros(40),
         }  # fmt: skip
+        for pre, nvar, m in (("sbq_", nv, sm), ("sbl_", n + 1, sml)):  # the simple-bounds forms
+            assert not any(k.startswith(pre) for k in fblocks)
+            fblocks |= {
+                pre + "H": np.zeros(nvar * nvar), pre + "f": np.zeros(nvar),
+                pre + "A": np.zeros(m * nvar), pre + "bu": np.zeros(m), pre + "bl": np.zeros(m),
+                pre + "sense": np.zeros((m + 1) // 2), pre + "x": np.zeros(nvar),
+                pre + "lam": np.zeros(m), pre + "res": np.zeros(40),
+            }  # fmt: skip
         ff, fo = _pack(fblocks, np.float64)
         o = fo["scr"]
         for j, size in enumerate(scr_sizes):
@@ -962,11 +982,14 @@ class ProductStep:
             (F_SEPF, "sep"), (F_LO, "lo"), (F_HI, "hi"), (F_NEGH, "negH"), (F_HINV, "Hinv"),
             (F_AP, "ap"), (F_LX, "lx"), (F_GIVEN, "given"), (F_DUMMY, "dummy"), (F_X, "x"),
             (F_LAM, "lam"), (F_RES, "res"), (F_CLFDEG, "clfdeg"), (F_XL, "xl"),
-            (F_LAML, "laml"), (F_RESL, "resl"), (F_REC, "rec"), (F_SH, "sH"), (F_SF, "sf"),
-            (F_SA, "sA"), (F_SBU, "sbu"), (F_SBL, "sbl"), (F_SSENSE, "ssense"), (F_SX, "sx"),
-            (F_SLAM, "slam"), (F_SRES, "sres"),
+            (F_LAML, "laml"), (F_RESL, "resl"), (F_REC, "rec"),
         ):  # fmt: skip
             ii[i] = fo[name]
+        names = ((B_H, "H"), (B_F, "f"), (B_A, "A"), (B_BU, "bu"), (B_BL, "bl"),
+                 (B_SENSE, "sense"), (B_X, "x"), (B_LAM, "lam"), (B_RES, "res"))  # fmt: skip
+        for blk, pre in ((SB_QP, "sbq_"), (SB_LP, "sbl_")):
+            for k, name in names:
+                ii[blk + k] = fo[pre + name]
         self._ff = ff
         self._ap = ff[fo["ap"] : fo["ap"] + K.AP_SIZE]
         self._x = ff[fo["x"] : fo["x"] + nv]
@@ -991,6 +1014,7 @@ class ProductStep:
             for i, buf, a in (
                 (I_QP_P, qb, ws.P), (I_QP_F, qb, ws.f), (I_QP_A, qb, ws.A), (I_QP_B, qb, ws.b),
                 (I_LP_A, lb, ws.lp_A), (I_LP_B, lb, ws.lp_b), (I_LP_F, lb, ws.lp_f),
+                (I_LP_P, lb, ws.lp_P),
             ):  # fmt: skip
                 off = a.ctypes.data - buf.ctypes.data
                 if not (0 <= off and off + a.nbytes <= buf.nbytes and a.flags.c_contiguous):
@@ -1013,17 +1037,22 @@ class ProductStep:
                 self._cl = cdaqp.CSolver(fns["daqp_quadprog"], settings, l_args, xl, laml, resl)
                 ii[I_CADDR_LP : I_CADDR_LP + 4] = self._cl.addr
                 self.c_path = True
-                ii[I_SM] = sm
+                ii[SB_QP + B_M], ii[SB_LP + B_M] = sm, sml
                 if mb and cdaqp.bounded_note() == "":
                     at = {k: ff[o : o + fblocks[k].size] for k, o in fo.items()}
-                    self._cb = cdaqp.bounded_solver(
-                        fns["daqp_quadprog"], settings,
-                        (at["sH"].reshape(nv, nv), at["sf"], at["sA"].reshape(sm, nv),
-                         at["sbu"], at["sbl"], at["ssense"].view(np.int32)[:sm]),
-                        n, at["sx"], at["slam"], at["sres"].view(np.int64),
-                    )  # fmt: skip
-                    ii[I_CADDR_SB : I_CADDR_SB + 4] = self._cb.addr
-                    ii[I_SB] = 1
+                    solvers = []
+                    for blk, pre, nvar, m in ((SB_QP, "sbq_", nv, sm), (SB_LP, "sbl_", n + 1, sml)):
+                        cs = cdaqp.bounded_solver(
+                            fns["daqp_quadprog"], settings,
+                            (at[pre + "H"].reshape(nvar, nvar), at[pre + "f"],
+                             at[pre + "A"].reshape(m, nvar), at[pre + "bu"], at[pre + "bl"],
+                             at[pre + "sense"].view(np.int32)[:m]),
+                            n, at[pre + "x"], at[pre + "lam"], at[pre + "res"].view(np.int64),
+                        )  # fmt: skip
+                        ii[blk + B_ADDR : blk + B_ADDR + 4] = cs.addr
+                        ii[blk + B_ON] = 1
+                        solvers.append(cs)
+                    self._cb, self._cbl = solvers
         self._ii_nocheck = ii
         ipl_view = ii[io["ipl"] : io["ipl"] + L * K.IP_SIZE].reshape(L, K.IP_SIZE)
         ipl_view[:, K.IP_CHECK] = 0
