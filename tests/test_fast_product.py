@@ -635,3 +635,17 @@ def test_bounded_solver_layout_and_arguments():
     cs = cdaqp.bounded_solver(fns["daqp_quadprog"], settings, arrays, n, x, lam)
     flag, _ = cs.solve()
     assert flag == 1 and np.allclose(x, 1.0) and (lam[:n] > 0).all()
+
+
+def test_a_degenerate_box_agrees(team_states):
+    """A box with lower == upper on one input and a 1e-13-thin one on another: DAQP takes such
+    simple bounds as equalities; the answers still equal the numpy path (and the canonical
+    form concludes whatever the bounded form does not)."""
+    ctrl = _example("team_swap_8")[0]
+    lo, hi = (np.array(b, dtype=float) for b in ctrl.bounds)
+    lo[0] = hi[0] = 0.3
+    hi[1] = lo[1] + 1e-13
+    fast, slow = _pair(ctrl, bounds=(lo, hi))
+    assert fast._fast._ii_check[FP.I_SB] == 1
+    for t, q, v in team_states:
+        _same_step(fast.step(t, q, v), slow.step(t, q, v))
