@@ -6,16 +6,19 @@ Run from the repo root::
     PYTHONPATH=. .venv/bin/python benchmarks/bench_products.py --quick    # ~1 min
 
 Table 1, ``specs/products/team_swap_8.yaml`` (8 R3 bodies, n = 24 inputs, l = 28 separation
-rows, input box): on states of its own closed loop, interleaved state by state in the same run,
+rows), with its input box and without input bounds, on the same states of its own closed loop:
 
-* ``step``: the compiled product step ``ctrl.step(t, q, v)`` (:mod:`geocbf_spec.fast.product`:
-  state check, references, rows, QP scaling, DAQP's C solve, acceptance check, result);
-* ``bare``: one ``daqp.solve`` of the canonical arrays that very step built (the baseline);
+* ``step``: the full ``ctrl.step(t, q, v)``, the compiled product step's one call
+  (:mod:`geocbf_spec.fast.product`: state check, references, rows, QP scaling, DAQP's C solve,
+  acceptance check, result);
+* ``bare``: one ``daqp.solve`` of the canonical arrays that very step built (the baseline),
+  with the backend's own settings;
 * ``numpy``: the same controller with ``compiled=False`` (the numpy path, the oracle);
 
-medians and p90 in microseconds, and the ratios (the issue's target: step <= 3x bare), also
-per status of the step: an infeasible step solves the least-violation LP too (two solves where
-the bare call does one).
+``step`` and ``bare`` interleaved state by state, in alternating order; ``numpy`` in a pass of
+its own (see :func:`timings`). Medians and p90 in microseconds, and the ratios (issue 17's
+target: step < 1x bare), also per status of the step: an infeasible step solves the
+least-violation LP too (two solves where the bare call does one).
 
 Table 2: teams of k = 2, 4, 8, 16, 32 point masses (``product_examples.team_swap``, all pairs:
 n = 3k, l = k(k-1)/2), the same three timings, and the growth exponent of each cost against l

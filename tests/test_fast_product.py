@@ -649,3 +649,19 @@ def test_a_degenerate_box_agrees(team_states):
     assert fast._fast._ii_check[FP.I_SB] == 1
     for t, q, v in team_states:
         _same_step(fast.step(t, q, v), slow.step(t, q, v))
+
+
+def test_a_step_depends_on_its_state_alone(team_states):
+    """No solver state carries over between steps (no warm start): the same states in another
+    order, interleaved with a second controller, give bit-identical results."""
+    a, _ = _team_pair()
+    b, _ = _team_pair(bounds=None)
+    first = [a.step(t, q, v) for t, q, v in team_states]
+    again = []
+    for t, q, v in reversed(team_states):
+        b.step(t, q, v)
+        again.append(a.step(t, q, v))
+    for r, s in zip(first, reversed(again), strict=True):
+        assert r.status == s.status
+        assert np.array_equal(r.u, s.u) and r.delta == s.delta
+        assert np.array_equal(r.active, s.active)

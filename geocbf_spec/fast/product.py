@@ -311,10 +311,12 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
             b[i_cbf + i] = out[od + i] / nrm
             for k in range(n):
                 A[i_cbf + i, k] = out[op0 + i * n + k] / -nrm
-    # finite data, rhs below daqp's "no bound" (QPWorkspace.data_finite)
+    # finite data, rhs below daqp's "no bound" (QPWorkspace.data_finite); the box rows of A
+    # are the workspace's constant unit rows (written once, by QPWorkspace): their b only
     for r in range(M):
         if not abs(b[r]) < 1e30:
             return K.NOT_FINITE
+    for r in range(mb, M):
         for k in range(nv):
             if not np.isfinite(A[r, k]):
                 return K.NOT_FINITE
