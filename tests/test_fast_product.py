@@ -665,3 +665,27 @@ def test_a_step_depends_on_its_state_alone(team_states):
         assert r.status == s.status
         assert np.array_equal(r.u, s.u) and r.delta == s.delta
         assert np.array_equal(r.active, s.active)
+
+
+def test_a_replaced_solver_turns_the_one_call_product_step_aside(team_states, monkeypatch):
+    """With daqp.solve replaced (as fault-injection tests do), the one-call step stands aside
+    (-1, nothing solved) and the replacement solves, on the compiled rows."""
+    from geocbf_spec.compiler import daqp_backend as db
+
+    fast, slow = _team_pair()
+    t, q, v = team_states[2]
+    calls: list[int] = []
+    real = db.daqp.solve
+
+    def spy(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    with monkeypatch.context() as m:
+        m.setattr(db.daqp, "solve", spy)
+        assert not fast.qp_backend.solves_through_daqp()
+        assert fast._lean(t, q, v, np.empty(fast._n_res), True) == -1
+        r = fast.step(t, q, v)
+        assert calls and r._out is None  # the general path, through the replacement
+        _same_step(r, slow.step(t, q, v))
+    assert fast.step(t, q, v)._out is not None  # restored: the one call again
