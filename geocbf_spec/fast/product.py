@@ -22,6 +22,12 @@ dimensions) and ``l`` rows:
   the DAQP workspace), DAQP's C solve (:mod:`.cdaqp`) and the acceptance test
   (:func:`~geocbf_spec.fast.kernels.accept_kernel`).
 
+With input bounds, the first C solve of the QP (and of the least-violation LP) takes the box
+as DAQP's simple bounds (:func:`_bounded_solve`): the same problem and iterations, ~30 % less
+solve; anything that form does not conclude is solved again in the canonical form.
+:func:`product_entry` is the whole step from Python in one call (``ProductStep.lean``, the
+controller's one-call step), its result read from one buffer (``ProductStep.spans``).
+
 Anything the compiled code does not conclude -- an infeasible QP, another exit flag, a failed
 check -- is handed to the backend's own ``conclude`` (statuses and fallbacks live there only);
 anything unusual before the solve (a state off the manifold, a degenerate row, non-finite data)
