@@ -6,16 +6,19 @@ Run from the repo root::
     PYTHONPATH=. .venv/bin/python benchmarks/bench_products.py --quick    # ~1 min
 
 Table 1, ``specs/products/team_swap_8.yaml`` (8 R3 bodies, n = 24 inputs, l = 28 separation
-rows, input box): on states of its own closed loop, interleaved state by state in the same run,
+rows), with its input box and without input bounds, on the same states of its own closed loop:
 
-* ``step``: the compiled product step ``ctrl.step(t, q, v)`` (:mod:`geocbf_spec.fast.product`:
-  state check, references, rows, QP scaling, DAQP's C solve, acceptance check, result);
-* ``bare``: one ``daqp.solve`` of the canonical arrays that very step built (the baseline);
+* ``step``: the full ``ctrl.step(t, q, v)``, the compiled product step's one call
+  (:mod:`geocbf_spec.fast.product`: state check, references, rows, QP scaling, DAQP's C solve,
+  acceptance check, result);
+* ``bare``: one ``daqp.solve`` of the canonical arrays that very step built (the baseline),
+  with the backend's own settings;
 * ``numpy``: the same controller with ``compiled=False`` (the numpy path, the oracle);
 
-medians and p90 in microseconds, and the ratios (the issue's target: step <= 3x bare), also
-per status of the step: an infeasible step solves the least-violation LP too (two solves where
-the bare call does one).
+``step`` and ``bare`` interleaved state by state, in alternating order; ``numpy`` in a pass of
+its own (see :func:`timings`). Medians and p90 in microseconds, and the ratios (issue 17's
+target: step < 1x bare), also per status of the step: an infeasible step solves the
+least-violation LP too (two solves where the bare call does one).
 
 Table 2: teams of k = 2, 4, 8, 16, 32 point masses (``product_examples.team_swap``, all pairs:
 n = 3k, l = k(k-1)/2), the same three timings, and the growth exponent of each cost against l
@@ -56,9 +59,13 @@ def closed_loop_states(ctrl: Any, q0: Any, v0: Any, n: int) -> list[tuple[float,
 
 
 def timings(ctrl: Any, states: list, reps: int) -> dict[str, Any]:
-    """Interleaved, state by state: the compiled step, a bare daqp.solve of the QP it built, the
-    numpy step. Each state's figure is its fastest of ``reps`` (on a loaded machine a step of a
-    millisecond is often preempted for ~10 ms: the minimum over repetitions drops those)."""
+    """Interleaved, state by state: the compiled step and a bare daqp.solve of the QP it built
+    (in alternating order: each runs first in every other repetition, so neither always finds
+    the other's DAQP code and data in the caches); the numpy step in a pass of its own (its
+    ~1 ms of Python between the two evicts the caches the compiled step then refills: measured
+    on a 2-body team, 18 us a step after a numpy step against 10 us without). Each state's
+    figure is its fastest of ``reps`` (on a loaded machine a step of a millisecond is often
+    preempted for ~10 ms: the minimum over repetitions drops those)."""
     slow = ctrl.replace(compiled=False)
     backend = ctrl.qp_backend
     ws = backend.ws
@@ -66,19 +73,35 @@ def timings(ctrl: Any, states: list, reps: int) -> dict[str, Any]:
     raw = np.zeros((3, reps, len(states)))
     status = [""] * len(states)
     perf = time.perf_counter
+    for r in range(2 * reps):
+        for i, (t, q, v) in enumerate(states):
+            if r % 2:  # the QP of this state first, then the bare solve before the step
+                ctrl.step(t, q, v)
+                args = (ws.P.copy(), ws.f.copy(), ws.A.copy(), ws.b.copy())
+                t0 = perf()
+                daqp.solve(*args, ws.b_lower, ws.sense, primal_tol=tol, iter_limit=limit)
+                t1 = perf()
+                res = ctrl.step(t, q, v)
+                t2 = perf()
+                dt_step, dt_bare = t2 - t1, t1 - t0
+            else:
+                t0 = perf()
+                res = ctrl.step(t, q, v)
+                t1 = perf()
+                daqp.solve(
+                    ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense, primal_tol=tol, iter_limit=limit
+                )
+                t2 = perf()
+                dt_step, dt_bare = t1 - t0, t2 - t1
+            k = r // 2
+            raw[0, k, i] = dt_step if r % 2 == 0 else min(raw[0, k, i], dt_step)
+            raw[1, k, i] = dt_bare if r % 2 == 0 else min(raw[1, k, i], dt_bare)
+            status[i] = res.status
     for r in range(reps):
         for i, (t, q, v) in enumerate(states):
             t0 = perf()
-            res = ctrl.step(t, q, v)
-            t1 = perf()
-            daqp.solve(
-                ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense, primal_tol=tol, iter_limit=limit
-            )
-            t2 = perf()
             slow.step(t, q, v)
-            t3 = perf()
-            raw[:, r, i] = (t1 - t0, t2 - t1, t3 - t2)
-            status[i] = res.status
+            raw[2, r, i] = perf() - t0
     best = raw.min(axis=1)
     out: dict[str, Any] = {"step": best[0], "bare": best[1], "numpy": best[2]}
     for st in sorted(set(status)):  # the step's cost by its status
@@ -100,20 +123,25 @@ def table1(n_states: int, reps: int) -> None:
     spec = load_any_spec(ROOT / "specs" / "products" / "team_swap_8.yaml")
     ctrl, q0, v0 = build_product(spec)
     assert ctrl.fast_reason is None, ctrl.fast_reason
-    tm = timings(ctrl, closed_loop_states(ctrl, q0, v0, n_states), reps)
+    states = closed_loop_states(ctrl, q0, v0, n_states)
     print(f"team_swap_8 (n = {ctrl.manifold.input_dim}, l = {ctrl.constraints.size}), "
-          f"{len(tm['step'])} states, the fastest of {reps} steps of each, "
-          "interleaved")  # fmt: skip
-    print(f"  {'':8} {'median us':>10} {'p90 us':>9}")
-    for k in ("step", "bare", "numpy"):
-        print(f"  {k:8} {med(tm[k]):>10.1f} {p90(tm[k]):>9.1f}")
-    s, b, n = med(tm["step"]), med(tm["bare"]), med(tm["numpy"])
-    print(
-        f"  step/bare {s / b:.2f} (target <= 3)   numpy/bare {n / b:.1f}   numpy/step {n / s:.1f}"
-    )
-    for k in sorted(x for x in tm if x not in ("step", "bare", "numpy") and " " not in x):
-        ratio = med(tm[k]) / med(tm["bare " + k])
-        print(f"  {k}: {len(tm[k])} steps, median {med(tm[k]):.1f} us, step/bare {ratio:.2f}")
+          f"{len(states)} states of its closed loop, the fastest of {reps} steps of each, "
+          "step and bare interleaved")  # fmt: skip
+    for label, c in (
+        ("with its input box", ctrl),
+        ("without input bounds", ctrl.replace(bounds=None)),
+    ):
+        tm = timings(c, states, reps)
+        print(f"  {label}:")
+        print(f"    {'':8} {'median us':>10} {'p90 us':>9}")
+        for k in ("step", "bare", "numpy"):
+            print(f"    {k:8} {med(tm[k]):>10.1f} {p90(tm[k]):>9.1f}")
+        s, b, n = med(tm["step"]), med(tm["bare"]), med(tm["numpy"])
+        print(f"    step/bare {s / b:.2f} (target < 1)   numpy/bare {n / b:.1f}   "
+              f"numpy/step {n / s:.1f}")  # fmt: skip
+        for k in sorted(x for x in tm if x not in ("step", "bare", "numpy") and " " not in x):
+            ratio = med(tm[k]) / med(tm["bare " + k])
+            print(f"    {k}: {len(tm[k])} steps, median {med(tm[k]):.1f} us, step/bare {ratio:.2f}")
 
 
 def table2(n_states: int, reps: int) -> None:

@@ -22,6 +22,12 @@ dimensions) and ``l`` rows:
   the DAQP workspace), DAQP's C solve (:mod:`.cdaqp`) and the acceptance test
   (:func:`~geocbf_spec.fast.kernels.accept_kernel`).
 
+With input bounds, the first C solve of the QP (and of the least-violation LP) takes the box
+as DAQP's simple bounds (:func:`_bounded_solve`): the same problem and iterations, ~30 % less
+solve; anything that form does not conclude is solved again in the canonical form.
+:func:`product_entry` is the whole step from Python in one call (``ProductStep.lean``, the
+controller's one-call step), its result read from one buffer (``ProductStep.spans``).
+
 Anything the compiled code does not conclude -- an infeasible QP, another exit flag, a failed
 check -- is handed to the backend's own ``conclude`` (statuses and fallbacks live there only);
 anything unusual before the solve (a state off the manifold, a degenerate row, non-finite data)
@@ -45,6 +51,7 @@ import numpy as np
 
 from ..compiler.daqp_backend import DaqpBackend
 from ..compiler.qp import OPTIMAL, QPData, QPResult
+from ..compiler.qp_problem import BIG
 from ..manifolds.base import Manifold
 from ..manifolds.product import SE3, ProductManifold
 from ..rows import Rows
@@ -78,7 +85,18 @@ I_CADDR_LP = I_CADDR + 4  # the LP's C call: [daqp_quadprog, &result, &problem, 
 I_LP_A, I_LP_B, I_LP_F, I_MLP, I_LPICBF, I_LV, F_XL, F_LAML, F_RESL, F_REC = range(
     I_CADDR_LP + 4, I_CADDR_LP + 14
 )
-I_HEADER = I_CADDR_LP + 14
+# the simple-bounds forms (:func:`_bounded_solve`) of the QP and of the least-violation LP: one
+# block of B_W entries each -- on/off, the form's m, the offsets in ``ff`` of its arrays (H, f,
+# the general rows' A, bupper, blower, sense as int32, x, multipliers, result struct) and its C
+# call [daqp_quadprog, &result, &problem, &settings]
+B_ON, B_M, B_H, B_F, B_A, B_BU, B_BL, B_SENSE, B_X, B_LAM, B_RES, B_ADDR = range(12)
+B_W = B_ADDR + 4
+SB_QP = I_CADDR_LP + 14
+SB_LP = SB_QP + B_W
+I_SB, I_SM, F_SX, I_CADDR_SB = SB_QP + B_ON, SB_QP + B_M, SB_QP + B_X, SB_QP + B_ADDR
+I_NOUT = SB_LP + B_W  # where product_entry writes the active set (the rows buffer's size)
+I_LP_P = I_NOUT + 1  # the LP's Hessian (zero) in its workspace buffer
+I_HEADER = I_NOUT + 2
 # ``ff[ii[F_REC]:]``: the recovery's tolerances (compiler/qp.py QPTolerances)
 REC_FEASIBLE, REC_LV_MARGIN, REC_ACTIVE = range(3)
 # leaf table (one row of LT_W per leaf)
@@ -299,10 +317,12 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
             b[i_cbf + i] = out[od + i] / nrm
             for k in range(n):
                 A[i_cbf + i, k] = out[op0 + i * n + k] / -nrm
-    # finite data, rhs below daqp's "no bound" (QPWorkspace.data_finite)
+    # finite data, rhs below daqp's "no bound" (QPWorkspace.data_finite); the box rows of A
+    # are the workspace's constant unit rows (written once, by QPWorkspace): their b only
     for r in range(M):
         if not abs(b[r]) < 1e30:
             return K.NOT_FINITE
+    for r in range(mb, M):
         for k in range(nv):
             if not np.isfinite(A[r, k]):
                 return K.NOT_FINITE
@@ -408,7 +428,14 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         lpb[j0 + i] = b[i_cbf + i]
     for r in range(mb):
         lpb[r] = b[r]
-    flag, _ = _c_solve(ii, ff, I_CADDR_LP, F_RESL, lb, lc)
+    flag = 0
+    if ii[SB_LP + B_ON] != 0:  # the simple-bounds form first; any other answer than an optimum:
+        lpP = _f64(lb, ii[I_LP_P], nl * nl).reshape(nl, nl)  # the canonical LP decides
+        flag, _ = _bounded_solve(ii, ff, SB_LP, lpP, lpf, lpA, lpb, n, ii[F_XL], ii[F_LAML])
+        if flag != 1:
+            flag = 0
+    if flag == 0:
+        flag, _ = _c_solve(ii, ff, I_CADDR_LP, F_RESL, lb, lc)
     if flag != 1:
         return HANDOFF
     xl = ff[ii[F_XL] : ii[F_XL] + nl]
@@ -489,27 +516,105 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
 
 
 @njit(cache=True)
+def _bounded_solve(ii, ff, blk, P, f, A, b, n, ox, olam):  # type: ignore[no-untyped-def]
+    """DAQP's C solve of a canonical problem ``(P, f, A, b)`` (the QP, or the least-violation
+    LP) in its simple-bounds form (the block ``ii[blk:]``): the box rows ``v_k <= b_k``,
+    ``-v_k <= b_{n+k}`` (its first ``2 n`` rows) as DAQP's bounds ``-b_{n+k} <= v_k <= b_k``
+    (one multiplier each), the other rows as they are. The same problem, the same iterations
+    (the box rows are unit rows: DAQP picks the same constraints in the same order; measured:
+    the same x to the last bit), without the ``2 n`` dense box rows in DAQP's setup and
+    products (~30 % of the QP solve of an 8-body team). The solver gets its own copy, written
+    here from the canonical arrays. Its exit flag and iterations; on an optimum, ``x`` and the
+    canonical multipliers at ``ff[ox:]``, ``ff[olam:]`` (where the checks read them)."""
+    M, nv = A.shape
+    mb = 2 * n
+    sm = ii[blk + B_M]
+    g = M - mb
+    sH = ff[ii[blk + B_H] : ii[blk + B_H] + nv * nv]
+    for i in range(nv):
+        for k in range(nv):
+            sH[i * nv + k] = P[i, k]
+    sf = ff[ii[blk + B_F] : ii[blk + B_F] + nv]
+    for k in range(nv):
+        sf[k] = f[k]
+    sA = ff[ii[blk + B_A] : ii[blk + B_A] + g * nv]
+    for r in range(g):
+        for k in range(nv):
+            sA[r * nv + k] = A[mb + r, k]
+    bu = ff[ii[blk + B_BU] : ii[blk + B_BU] + sm]
+    bl = ff[ii[blk + B_BL] : ii[blk + B_BL] + sm]
+    for k in range(n):
+        bu[k] = b[k]
+        bl[k] = -b[n + k]
+    for r in range(g):
+        bu[n + r] = b[mb + r]
+        bl[n + r] = -BIG
+    sense = ff[ii[blk + B_SENSE] : ii[blk + B_SENSE] + (sm + 1) // 2].view(np.int32)
+    for k in range(sm):
+        sense[k] = 0
+    res = ff[ii[blk + B_RES] : ii[blk + B_RES] + 40].view(np.int32)
+    res[cdaqp.RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
+    c = blk + B_ADDR
+    cdaqp.ccall3(ii[c], ii[c + 1], ii[c + 2], ii[c + 3])
+    flag, iters = res[cdaqp.RES_EXIT // 4], res[cdaqp.RES_ITER // 4]
+    if flag == 1:
+        sx = ff[ii[blk + B_X] : ii[blk + B_X] + nv]
+        sl = ff[ii[blk + B_LAM] : ii[blk + B_LAM] + sm]
+        x = ff[ox : ox + nv]
+        lam = ff[olam : olam + M]
+        for k in range(nv):
+            x[k] = sx[k]
+        for k in range(n):  # a bound's multiplier: > 0 its upper row, < 0 its lower row
+            lam[k] = max(sl[k], 0.0)
+            lam[n + k] = max(-sl[k], 0.0)
+        for r in range(g):
+            lam[mb + r] = sl[n + r]
+    return flag, iters
+
+
+@njit(cache=True)
 def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
     """One product QP step in one call: :func:`product_rows`, DAQP's C solve of a copy of the
     workspace buffer, the acceptance test. ``kernels.OK`` (a verified optimum in ``out``), a
     decline code of :func:`product_rows`, or :data:`HANDOFF` (``out[P_FLAG]``,
-    ``out[P_ITERS]``: the solve's exit flag and iterations)."""
+    ``out[P_ITERS]``: the solve's exit flag and iterations).
+
+    With input bounds (``ii[I_SB]``), the first solve is :func:`_bounded_solve`: an optimum it
+    finds is checked on the canonical arrays as any; an infeasible QP goes to the recovery as
+    any; anything else (another exit flag, a failed check) is solved again in the canonical
+    form, and what follows is the path without it (so a HANDOFF always hands over the canonical
+    solve, the one the backend would have made)."""
     code = product_rows(t, q, v, out, ii, ff, qb)
     if code != K.OK:
         return code
     n, nv, M = ii[I_N], ii[I_NV], ii[I_M]
-    flag, iters = _c_solve(ii, ff, I_CADDR, F_RES, qb, qc)
-    out[P_FLAG] = flag  # what a HANDOFF hands over (later solves overwrite the result struct)
-    out[P_ITERS] = iters
     P = _f64(qb, ii[I_QP_P], nv * nv).reshape(nv, nv)
     f = _f64(qb, ii[I_QP_F], nv)
     A = _f64(qb, ii[I_QP_A], M * nv).reshape(M, nv)
     b = _f64(qb, ii[I_QP_B], M)
     ap = ff[ii[F_AP] : ii[F_AP] + K.AP_SIZE]
+    flag = 0
+    if ii[I_SB] != 0:
+        flag, iters = _bounded_solve(ii, ff, SB_QP, P, f, A, b, n, ii[F_X], ii[F_LAM])
+        out[P_FLAG] = flag
+        out[P_ITERS] = iters
+        if flag == 1:
+            x = ff[ii[F_X] : ii[F_X] + nv]
+            lam = ff[ii[F_LAM] : ii[F_LAM] + M]
+            if K.accept_kernel(x, lam, P, A, b, f, ap, active):
+                return _optimum(out, x, n, nv)
+        if flag != -1:
+            flag = 0  # not concluded in this form: the canonical solve below
+    if flag == 0:
+        flag, iters = _c_solve(ii, ff, I_CADDR, F_RES, qb, qc)
+        out[P_FLAG] = flag  # what a HANDOFF hands over (later solves overwrite the result struct)
+        out[P_ITERS] = iters
     if flag == -1:
         code = _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap)
-        if code == HANDOFF:  # the first solve's answer, for backend.conclude
-            _c_solve(ii, ff, I_CADDR, F_RES, qb, qc)
+        if code == HANDOFF:  # the canonical solve's answer, for backend.conclude
+            flag, iters = _c_solve(ii, ff, I_CADDR, F_RES, qb, qc)
+            out[P_FLAG] = flag
+            out[P_ITERS] = iters
         return code
     if flag != 1:
         return HANDOFF
@@ -517,6 +622,12 @@ def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[
     lam = ff[ii[F_LAM] : ii[F_LAM] + M]
     if not K.accept_kernel(x, lam, P, A, b, f, ap, active):
         return HANDOFF
+    return _optimum(out, x, n, nv)
+
+
+@njit(cache=True)
+def _optimum(out, x, n, nv):  # type: ignore[no-untyped-def]
+    """Write a verified optimum ``x`` of the QP into the rows buffer; ``kernels.OK``."""
     o_uff, o_fb, o_u = P_VEC + V_UFF * n, P_VEC + V_FB * n, P_VEC + V_U * n
     for k in range(n):
         out[o_fb + k] = x[k]
@@ -525,6 +636,29 @@ def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[
     out[P_FEAS] = 1.0
     out[P_STATUS] = ST_OPTIMAL
     return K.OK
+
+
+OK_INFEASIBLE = 6
+"""Return code of :func:`product_entry`: concluded in compiled code with ``infeasible_fallback``
+(``kernels.OK``: concluded ``optimal``; the codes of ``fast.fused``, which the controller's
+one-call step reads)."""
+
+
+@njit(cache=True)
+def product_entry(t, q, v, out, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
+    """:func:`product_step` for the controller's one-call step (``ProductStep.lean``): the
+    active set as 0.0 / 1.0 after the rows buffer (``out[nout : nout + l]``, ``nout =
+    ii[I_NOUT]``), so that ``out`` is the step's only allocation. The codes of
+    :func:`product_step`, :data:`OK_INFEASIBLE` for a concluded infeasible step."""
+    l_qp, l, o = ii[I_LQP], ii[I_L], ii[I_NOUT]
+    active = np.zeros(l_qp, dtype=np.bool_)
+    code = product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc)
+    if code == K.OK:
+        for i in range(l):
+            out[o + i] = 1.0 if i < l_qp and active[i] else 0.0
+        if out[P_STATUS] != ST_OPTIMAL:
+            return OK_INFEASIBLE
+    return code
 
 
 # ---------------------------------------------------------------------- packing
@@ -721,14 +855,18 @@ class ProductStep:
     Build it with :func:`make_product_step`.
     """
 
-    lean: None = None
-    """No one-call step (:attr:`geocbf_spec.fast.FastStep.lean`) for products yet."""
+    n_res: int
+    """Size of the one-call step's buffer: the rows buffer, then the active set (0.0 / 1.0)."""
+    spans: tuple[int, int, int, int, int]
+    """Where the rows buffer holds ``u`` and ``v`` (offsets, length ``n``), ``delta`` and
+    ``feasible`` (what a :class:`~geocbf_spec.controller.StepResult` of :attr:`lean` reads)."""
 
     def __init__(self, ctrl: Any, plan: _Plan) -> None:
         man, cs, clf, tol = ctrl.manifold, ctrl.constraints, ctrl.clf, ctrl.tol
         self.n = n = int(man.input_dim)
         self.l = l = int(cs.size)
         self.point_shape = tuple(man.point_shape)
+        self._v_shape = (n,)
         self.bounds = ctrl.bounds
         self.kind = ctrl.kind
         kind = KINDS[ctrl.kind]
@@ -794,6 +932,9 @@ class ProductStep:
         ap = np.zeros(K.AP_SIZE)
         mlp = int(ws.lp_A.shape[0]) if ws is not None else 1
         rec = np.zeros(3)
+        mb = int(ws.mb) if ws is not None else 0
+        sm = n + M - mb  # the simple-bounds forms' m: n bounds, then the general rows
+        sml = n + mlp - mb
         if ws is not None:
             qt = ws.qtol
             rec[REC_FEASIBLE], rec[REC_LV_MARGIN], rec[REC_ACTIVE] = (
@@ -818,6 +959,14 @@ class ProductStep:
             "clfdeg": np.array([DEFAULT.clf_degenerate]), "scr": np.zeros(sum(scr_sizes)),
             "xl": np.zeros(n + 1), "laml": np.zeros(mlp), "resl": np.zeros(40), "rec": rec,
         }  # fmt: skip
+        for pre, nvar, m in (("sbq_", nv, sm), ("sbl_", n + 1, sml)):  # the simple-bounds forms
+            assert not any(k.startswith(pre) for k in fblocks)
+            fblocks |= {
+                pre + "H": np.zeros(nvar * nvar), pre + "f": np.zeros(nvar),
+                pre + "A": np.zeros(m * nvar), pre + "bu": np.zeros(m), pre + "bl": np.zeros(m),
+                pre + "sense": np.zeros((m + 1) // 2), pre + "x": np.zeros(nvar),
+                pre + "lam": np.zeros(m), pre + "res": np.zeros(40),
+            }  # fmt: skip
         ff, fo = _pack(fblocks, np.float64)
         o = fo["scr"]
         for j, size in enumerate(scr_sizes):
@@ -844,12 +993,20 @@ class ProductStep:
             (F_LAML, "laml"), (F_RESL, "resl"), (F_REC, "rec"),
         ):  # fmt: skip
             ii[i] = fo[name]
+        names = ((B_H, "H"), (B_F, "f"), (B_A, "A"), (B_BU, "bu"), (B_BL, "bl"),
+                 (B_SENSE, "sense"), (B_X, "x"), (B_LAM, "lam"), (B_RES, "res"))  # fmt: skip
+        for blk, pre in ((SB_QP, "sbq_"), (SB_LP, "sbl_")):
+            for k, name in names:
+                ii[blk + k] = fo[pre + name]
         self._ff = ff
         self._ap = ff[fo["ap"] : fo["ap"] + K.AP_SIZE]
         self._x = ff[fo["x"] : fo["x"] + nv]
         self._lam = ff[fo["lam"] : fo["lam"] + M]
         self.c_path = False
         self.nout = max(out_size(n, l), K.out_size(l))  # StepOutput reads its 3-vector slots
+        self.n_res = self.nout + l
+        ii[I_NOUT] = self.nout
+        self.spans = (P_VEC + V_U * n, P_VEC + V_FB * n, n, P_DELTA, P_FEAS)
         self.no_active = np.zeros(l, dtype=bool)
         self._qb: np.ndarray = np.zeros(8, dtype=np.uint8)
         self._qc: np.ndarray = self._qb
@@ -865,6 +1022,7 @@ class ProductStep:
             for i, buf, a in (
                 (I_QP_P, qb, ws.P), (I_QP_F, qb, ws.f), (I_QP_A, qb, ws.A), (I_QP_B, qb, ws.b),
                 (I_LP_A, lb, ws.lp_A), (I_LP_B, lb, ws.lp_b), (I_LP_F, lb, ws.lp_f),
+                (I_LP_P, lb, ws.lp_P),
             ):  # fmt: skip
                 off = a.ctypes.data - buf.ctypes.data
                 if not (0 <= off and off + a.nbytes <= buf.nbytes and a.flags.c_contiguous):
@@ -887,6 +1045,22 @@ class ProductStep:
                 self._cl = cdaqp.CSolver(fns["daqp_quadprog"], settings, l_args, xl, laml, resl)
                 ii[I_CADDR_LP : I_CADDR_LP + 4] = self._cl.addr
                 self.c_path = True
+                ii[SB_QP + B_M], ii[SB_LP + B_M] = sm, sml
+                if mb and cdaqp.bounded_note() == "":
+                    at = {k: ff[o : o + fblocks[k].size] for k, o in fo.items()}
+                    solvers = []
+                    for blk, pre, nvar, m in ((SB_QP, "sbq_", nv, sm), (SB_LP, "sbl_", n + 1, sml)):
+                        cs = cdaqp.bounded_solver(
+                            fns["daqp_quadprog"], settings,
+                            (at[pre + "H"].reshape(nvar, nvar), at[pre + "f"],
+                             at[pre + "A"].reshape(m, nvar), at[pre + "bu"], at[pre + "bl"],
+                             at[pre + "sense"].view(np.int32)[:m]),
+                            n, at[pre + "x"], at[pre + "lam"], at[pre + "res"].view(np.int64),
+                        )  # fmt: skip
+                        ii[blk + B_ADDR : blk + B_ADDR + 4] = cs.addr
+                        ii[blk + B_ON] = 1
+                        solvers.append(cs)
+                    self._cb, self._cbl = solvers
         self._ii_nocheck = ii
         ipl_view = ii[io["ipl"] : io["ipl"] + L * K.IP_SIZE].reshape(L, K.IP_SIZE)
         ipl_view[:, K.IP_CHECK] = 0
@@ -919,6 +1093,51 @@ class ProductStep:
     def run_into(self, res: Any, t: float, q: Any, v: Any, check: bool, t0: float) -> bool:
         """False: ``step_into`` copies the result of ``step`` (a StepOutput holds 3-vectors)."""
         return False
+
+    @property
+    def lean(self) -> Any:
+        """:meth:`c_step` where DAQP's C path is on for a QP controller (the controller's one-call
+        step, as :attr:`geocbf_spec.fast.FastStep.lean`), else None."""
+        return self.c_step if self.c_path else None
+
+    def c_step(self, t: float, q: Any, v: Any, out: np.ndarray, check: bool) -> int:
+        """:meth:`Controller.step <geocbf_spec.controller.Controller.step>` on the C path: one
+        compiled call (:func:`product_entry`) into ``out`` (:attr:`n_res` entries).
+
+        Returns ``kernels.OK`` (concluded optimal), :data:`OK_INFEASIBLE` (the zero fallback
+        concluded in compiled code), :data:`HANDOFF` (solved; :meth:`handed_over` concludes), or
+        any other code: nothing was solved, the general path (:meth:`run`, then the numpy path)
+        decides -- a replaced solver (-1), an input of another shape (-1), a declined state."""
+        if not self.backend.solves_through_daqp():  # a replaced solver: it solves instead
+            return -1
+        if q.shape != self.point_shape or v.shape != self._v_shape:
+            return -1
+        if not q.flags.carray:
+            q = q.copy()
+        if not v.flags.carray:
+            v = v.copy()
+        ii = self._ii_check if check else self._ii_nocheck
+        return product_entry(  # type: ignore[no-any-return]
+            t, q, v, out, ii, self._ff, self._qb, self._qc, self._lb, self._lc
+        )
+
+    def handed_over(self, out: np.ndarray, t0: float) -> tuple[Any, ...]:
+        """The backend's conclusion of a HANDOFF of :meth:`c_step` (``out`` its buffer):
+        ``(rows, v_feedback, delta, status, feasible, active)``."""
+        ws, backend = self.ws, self.backend
+        if ws.any_dropped:  # flags of a degenerate step on the numpy path: none here
+            ws.dropped.fill(False)
+            ws.any_dropped = False
+        rows = self._rows(out)
+        ws.data = self.qp_data(out)  # what the recovery reads
+        solved = backend.answer(
+            self._x.copy(), self._lam.copy(), int(out[P_FLAG]), int(out[P_ITERS])
+        )
+        return self._concluded(rows, backend.conclude(solved, t0))
+
+    def rows_of(self, out: np.ndarray) -> Rows:
+        """The :class:`~geocbf_spec.rows.Rows` of a rows buffer (views of it)."""
+        return self._rows(out)
 
     def _rows(self, out: np.ndarray) -> Rows:
         sl = self._sl
