@@ -953,3 +953,65 @@ vec3, sub3, mtv3, point9, drift3, input_blocks = _vec, _sub, _mtv, _point, _drif
 """Public names of the primitives the compiled product step (``fast/product.py``) reads per
 body: a 3-tuple read from an array, difference and ``M^T x`` of 3-tuples, a point read in the
 ``_point`` layout, the drift ``a0`` and the input blocks ``(B, B^+, M, M^-1)``."""
+
+
+# ---------------------------------------------------------------------- rows only (verify)
+@njit(cache=True)
+def rows_frame(mc, mp, q, xi):  # type: ignore[no-untyped-def]
+    """``(a0, B, M, qd, qdd)`` of a state ``q`` (``_point`` layout), ``xi`` (3-tuples): what
+    :func:`cbf_row` and :func:`clf_psi0` read (as in :func:`step_kernel`)."""
+    a0 = _drift(mc, mp, q, xi)
+    B, _Bp, M, _Mi = _input(mc, mp, q)
+    return a0, B, M, _ambient_velocity(mc, q, xi), _ambient_drift(mc, q, xi, a0)
+
+
+@njit(cache=True)
+def cbf_row(code, par, gam, mc, mp, q, xi, a0, B, qd, qdd, t, given, small):  # type: ignore[no-untyped-def]
+    """``(g, h, phi0, phi1)`` of one constraint row (shape code ``code``, parameter row ``par``,
+    ``gamma``): the formulas of :func:`step_kernel`'s CBF loop, for the rows-only verify chunk
+    (``fast/verify_chunk.py``). ``step_kernel`` keeps its own copy of the loop body (owned
+    elsewhere); ``tests/test_verify_chunk.py`` checks both against the numpy rows."""
+    if code == SH_BALL:
+        ci = _point(par, 2, mc)
+        s = par[0]
+        e = _error(mc, mp, q, ci)
+        ed = _error_rate(mc, mp, q, xi, ci, _Z3)
+        g = s * (par[1] - _psi(mc, mp, q, ci))
+        dg = _scale(-s, e)
+        dgxi = _dot(dg, xi)
+        h = gam * g + dgxi
+        phi0 = _mtv(B, dg)
+        phi1 = gam * dgxi - s * (_dot(ed, xi) + _dot(e, a0))
+    elif code == SH_BALL_MOVING:
+        s = par[0]
+        pc, xc, ac = _reference(int(par[BALL_REF]), par[BALL_REF + 1 :], given, t, mc, small)
+        e = _error(mc, mp, q, pc)
+        w = _sub(xi, _transport(mc, mp, q, pc, xc))
+        ed = _error_rate(mc, mp, q, xi, pc, xc)
+        Td = _transport_rate(mc, mp, q, xi, pc, xc, ac)
+        g = s * (par[1] - _psi(mc, mp, q, pc))
+        gdot = -s * _dot(e, w)
+        h = gam * g + gdot
+        phi0 = _mtv(B, _scale(-s, e))
+        phi1 = gam * gdot - s * (_dot(ed, w) + _dot(e, _sub(a0, Td)))
+    elif code == SH_SPEED:
+        g = par[0] * par[0] - _dot(xi, xi)
+        h = g
+        phi0 = _scale(-2.0, _mtv(B, xi))
+        phi1 = -2.0 * _dot(xi, a0)
+    else:
+        g, g_t, g_tt, G, G_t, hs = _ambient(code, par, given, t, q, qd, small)
+        gdot = g_t + _dot9(G, qd)
+        h = gam * g + gdot
+        phi0 = _mtv(B, _covector(mc, q, G))
+        phi1 = gam * gdot + g_tt + 2.0 * _dot9(G_t, qd) + hs + _dot9(G, qdd)
+    return g, h, phi0, phi1
+
+
+@njit(cache=True)
+def clf_psi0(mc, mp, q, xi, B, M, p, xi_p, eps):  # type: ignore[no-untyped-def]
+    """``psi0 = B^T (M e_v + eps e_q)`` at the reference sample ``(p, xi_p)`` (the CLF row's
+    input coefficients, as in :func:`step_kernel`)."""
+    e_q = _error(mc, mp, q, p)
+    e_v = _sub(xi, _transport(mc, mp, q, p, xi_p))
+    return _mtv(B, _add(_mv(M, e_v), _scale(eps, e_q)))

@@ -9,6 +9,7 @@ reports whatever the parallelism.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -21,10 +22,28 @@ from .sampling import state_distance_matrix
 Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
 
-__all__ = ["CLUSTER_EDGES", "ChunkSummary", "merge_summaries", "run_chunk"]
+__all__ = [
+    "BINDING_LAMBDA",
+    "CLUSTER_EDGES",
+    "COMPILED",
+    "ChunkPlan",
+    "ChunkSummary",
+    "chunk_plan",
+    "chunk_support",
+    "merge_summaries",
+    "numpy_chunk",
+    "run_chunk",
+]
 
 CLUSTER_EDGES = (0.0, 1e-3, 1e-2, 1e-1, 3e-1, 1.0, np.inf)
 """Bins of the configuration distance to D_CBF of infeasible samples."""
+
+BINDING_LAMBDA = 1e-9
+"""A row binds at an infeasible state when its optimal multiplier exceeds this."""
+
+COMPILED = [True]
+"""Run a chunk in one compiled call (:mod:`geocbf_spec.fast.verify_chunk`) where it applies;
+False: always the numpy pipeline (the oracle; the tests compare the two)."""
 
 
 @dataclass
@@ -68,7 +87,31 @@ def run_chunk(
     tau_away: float,
     margin_tol: float,
 ) -> ChunkSummary:
-    """Summary of the sample indices ``[n0, n1)`` (vectorised over the chunk)."""
+    """Summary of the sample indices ``[n0, n1)``: one compiled call where it applies
+    (:func:`compiled_chunk`), else the numpy pipeline (:func:`numpy_chunk`), the same summary
+    (to the last bits of the rows; module :mod:`geocbf_spec.fast.verify_chunk`)."""
+    if COMPILED[0]:
+        plan = chunk_plan(ctx)
+        if plan is not None:
+            s = plan.run(n0, n1, probes, taus, keep, tail, tau_away, margin_tol)
+            if s is not None:
+                return s
+    return numpy_chunk(ctx, n0, n1, probes, taus, keep, tail, tau_away, margin_tol)
+
+
+def numpy_chunk(
+    ctx: VerifyContext,
+    n0: int,
+    n1: int,
+    probes: tuple[Array, ...] | None,
+    taus: tuple[float, ...],
+    keep: int,
+    tail: int,
+    tau_away: float,
+    margin_tol: float,
+) -> ChunkSummary:
+    """Summary of the sample indices ``[n0, n1)``, vectorised over the chunk in numpy (the
+    oracle of :func:`run_chunk`'s compiled path, and its fallback)."""
     idx = np.arange(n0, n1, dtype=np.int64)
     q, v, t = ctx.domain.timed_states(idx)  # t: (S,) when a constraint moves, else 0.0
     an = ctx.analyse(q, v, t, only_in_c=True, clf=ctx.domain.proposal is None)  # CLF: over K
@@ -96,7 +139,7 @@ def run_chunk(
         away = (an.phi0_norm[inc] >= tau_away).all(axis=-1)
         s.min_margin_away = float(m[away].min()) if away.any() else np.inf
         bad = m < -margin_tol
-        s.binding = (an.margin.lam[inc][bad] > 1e-9).sum(axis=0).astype(np.int64)
+        s.binding = (an.margin.lam[inc][bad] > BINDING_LAMBDA).sum(axis=0).astype(np.int64)
         if bad.any():
             qi = q[inc][bad]
             ti = t[inc][bad] if np.ndim(t) else t
@@ -164,3 +207,188 @@ def run_ranges(ranges: list[tuple[int, int]]) -> list[ChunkSummary]:
     """Task of an initialised worker process: the summaries of ``ranges`` (in order)."""
     ctx = _WORKER["ctx"]
     return [run_chunk(ctx, n0, n1, _WORKER["probes"], **_WORKER["kw"]) for n0, n1 in ranges]
+
+
+# ---------------------------------------------------------------------- the compiled chunk
+_PLANS: weakref.WeakKeyDictionary[VerifyContext, ChunkPlan | None] = weakref.WeakKeyDictionary()
+
+
+def chunk_plan(ctx: VerifyContext) -> ChunkPlan | None:
+    """The compiled chunk of ``ctx`` (built once per context), or None where it does not apply
+    (see :func:`chunk_support`)."""
+    try:
+        return _PLANS[ctx]
+    except KeyError:
+        pass
+    plan = ChunkPlan(ctx) if chunk_support(ctx) is None else None
+    if plan is not None and not plan.usable:
+        plan = None
+    _PLANS[ctx] = plan
+    return plan
+
+
+def chunk_support(ctx: VerifyContext) -> str | None:
+    """Why the compiled chunk does not apply to ``ctx`` (None: it does). It covers one body with
+    compiled kernels (:func:`geocbf_spec.fast.manifold_params`), fixed constraints whose shapes
+    all have kernel rows, ``1 <= l <= 2`` rows and a 3-D input box (the closed-form margin);
+    and it needs numba (under ``NUMBA_DISABLE_JIT=1`` the numpy chunk is far faster)."""
+    from .. import fast
+    from ..fast import kernels as K
+
+    if not K.AVAILABLE:
+        return "numba is not installed"
+    import numba
+
+    if getattr(numba.config, "DISABLE_JIT", False):
+        return "NUMBA_DISABLE_JIT is set (the numpy chunk is faster than the interpreted loop)"
+    if fast.manifold_params(ctx.manifold) is None:
+        return f"the manifold {type(ctx.manifold).__name__} has no compiled kernels"
+    if ctx.moving:
+        return "a constraint moves (the states carry a time)"
+    l = ctx.constraints.size
+    if not 1 <= l <= 2 or ctx.lo.shape != (3,) or ctx.manifold.input_dim != 3:
+        return f"{l} constraint rows with a {ctx.lo.shape[0]}-D input (the chunk: 1-2 rows, 3-D)"
+    if isinstance(fast.shape_rows(ctx.constraints), list):
+        return "a constraint shape has no kernel rows"
+    return None
+
+
+class ChunkPlan:
+    """The flat arrays of :func:`geocbf_spec.fast.verify_chunk.chunk_kernel` for one context,
+    and the conversion of its outputs into a :class:`ChunkSummary`."""
+
+    def __init__(self, ctx: VerifyContext) -> None:
+        from dataclasses import replace as _replace
+
+        from .. import fast
+        from ..fast import verify_chunk as V
+        from ..tolerances import DEFAULT
+        from .margin import LAMBDA_TOL, SUPPORT_RATIO
+        from .sampling import Proposal, r_sequence_alpha
+
+        self.ctx = ctx
+        man, dom = ctx.manifold, ctx.domain
+        mp_ = fast.manifold_params(man)
+        packed = fast.shape_rows(ctx.constraints)
+        assert mp_ is not None and not isinstance(packed, list)  # chunk_support checked it
+        mc, self.mp = mp_
+        self.sc, self.spar = packed
+        l = ctx.constraints.size
+        self.l = l
+        self.cpar = np.zeros((l, 2))
+        self.cpar[:, 0], self.cpar[:, 1] = ctx.constraints.gamma, ctx.constraints.mu
+        self.given = np.zeros(15)
+        self.shift = np.asarray(dom.shift, dtype=float)
+        self.alpha = r_sequence_alpha(dom.dim)
+        prop = dom.proposal
+        vb = float(dom.velocity_bound)
+        plain = V.draw_params(mc, "plain", man, dom.box, None, 0.0, 0.0)
+        if prop is None:
+            (mode_a, self.dpa), (mode_k, self.dpk) = plain, (-1, np.zeros(V.DP_SIZE))
+        else:
+            if isinstance(prop, Proposal):
+                annulus = V.draw_params(mc, "annulus", man, dom.box, prop.centre, prop.r_lo,
+                                        prop.r_hi)  # fmt: skip
+            else:
+                annulus = (V.DRAW_GIVEN, np.zeros(V.DP_SIZE))
+            (mode_a, self.dpa), (mode_k, self.dpk) = annulus, plain
+        self.usable = mode_k != V.DRAW_GIVEN  # K's map is drawn in the loop (never passed in)
+        self.domain = dom
+        self.plain_domain = _replace(dom, proposal=None)
+        ii = np.zeros(V.II_SIZE, dtype=np.int64)
+        ii[V.II_MC], ii[V.II_L], ii[V.II_MODE_A], ii[V.II_MODE_K] = mc, l, mode_a, mode_k
+        ii[V.II_CUBE], ii[V.II_DIM] = man.cube_dim, man.dim
+        self.ii = ii
+        ff = np.zeros(V.FF_SIZE)
+        ff[V.FF_SMALL] = DEFAULT.small_angle
+        ff[V.FF_DEGENERATE] = ctx.tol.degenerate_row
+        ff[V.FF_EPS] = ctx.clf.eps
+        ff[V.FF_RADIUS_A] = vb if prop is None else prop.velocity_radius(vb)
+        ff[V.FF_RADIUS_K] = vb
+        ff[V.FF_LAMBDA_TOL], ff[V.FF_SUPPORT_RATIO] = LAMBDA_TOL, SUPPORT_RATIO
+        ff[V.FF_BINDING] = BINDING_LAMBDA
+        p = np.asarray(ctx.ref0.p, dtype=float).reshape(-1)
+        ff[V.FF_P : V.FF_P + p.size] = p
+        ff[V.FF_XI_P : V.FF_XI_P + 3] = np.asarray(ctx.ref0.xi, dtype=float).reshape(-1)
+        ff[V.FF_LO : V.FF_LO + 3], ff[V.FF_HI : V.FF_HI + 3] = ctx.lo, ctx.hi
+        self.ff = ff
+        self.kernel = V.chunk_kernel
+        self.V = V
+        self.npt = int(np.prod(man.point_shape))
+        self._probes: tuple[Any, Any, Any] | None = None
+
+    def _probe_arrays(self, probes: tuple[Array, ...] | None) -> tuple[Array, Array]:
+        """``(P, 9)`` / ``(P, 3)`` probe arrays (cached for the last probes seen)."""
+        if probes is None:
+            return np.zeros((0, 9)), np.zeros((0, 3))
+        if self._probes is not None and self._probes[0] is probes:
+            return self._probes[1], self._probes[2]
+        pq = np.zeros((probes[0].shape[0], 9))
+        pq[:, : self.npt] = np.asarray(probes[0], dtype=float).reshape(-1, self.npt)
+        pv = np.ascontiguousarray(probes[1], dtype=float)
+        self._probes = (probes, pq, pv)
+        return pq, pv
+
+    def run(
+        self,
+        n0: int,
+        n1: int,
+        probes: tuple[Array, ...] | None,
+        taus: tuple[float, ...],
+        keep: int,
+        tail: int,
+        tau_away: float,
+        margin_tol: float,
+    ) -> ChunkSummary | None:
+        """The summary of ``[n0, n1)`` as :func:`numpy_chunk` computes it, or None when the
+        compiled loop stopped (a degenerate or non-finite row: the numpy chunk decides)."""
+        V, l, S = self.V, self.l, n1 - n0
+        ii, ff = self.ii.copy(), self.ff.copy()
+        ff[V.FF_TAU_AWAY], ff[V.FF_MARGIN_TOL] = tau_away, margin_tol
+        taus_a = np.asarray(taus, dtype=float)
+        ii[V.II_KEEP], ii[V.II_TAIL], ii[V.II_NTAU] = keep, tail, taus_a.size
+        if ii[V.II_MODE_A] == V.DRAW_GIVEN:
+            q, v, _ = self.domain.timed_states(np.arange(n0, n1, dtype=np.int64))
+            qa = np.zeros((S, 9))
+            qa[:, : self.npt] = q.reshape(S, self.npt)
+            va = np.ascontiguousarray(v, dtype=float)
+        else:
+            qa, va = np.zeros((0, 9)), np.zeros((0, 3))
+        pq, pv = self._probe_arrays(probes)
+        near = np.zeros((l + 1, taus_a.size), dtype=np.int64)
+        tail_phi0 = np.zeros((l, tail))
+        ntail = np.zeros(l, dtype=np.int64)
+        tail_psi0 = np.zeros(tail)
+        worst_m, worst_i = np.zeros(keep), np.zeros(keep, dtype=np.int64)
+        binding = np.zeros(l, dtype=np.int64)
+        best = np.zeros(pq.shape[0])
+        bad_q = np.zeros((S, 9))
+        res = np.zeros(V.RES_SIZE)
+        self.kernel(
+            n0, n1, ii, ff, self.mp, self.shift, self.alpha, self.dpa, self.dpk, qa, va,
+            self.sc, self.spar, self.cpar, self.given, pq, pv, taus_a, near, tail_phi0, ntail,
+            tail_psi0, worst_m, worst_i, binding, best, bad_q, res,
+        )  # fmt: skip
+        if res[V.RES_STATUS] != V.ST_OK:
+            return None
+        s = ChunkSummary(drawn=S)
+        s.accepted = int(res[V.RES_ACCEPTED])
+        s.infeasible = int(res[V.RES_INFEASIBLE])
+        s.marginal = int(res[V.RES_MARGINAL])
+        s.near_d_counts = near
+        nt = int(min(S, tail))
+        s.tail_phi0 = tail_phi0[:, :nt].copy()
+        s.tail_psi0 = tail_psi0[: int(res[V.RES_NTAIL])].copy()
+        nw = int(res[V.RES_NWORST])
+        s.worst_m, s.worst_idx = worst_m[:nw].copy(), worst_i[:nw].copy()
+        s.min_margin_away = float(res[V.RES_MIN_AWAY])
+        s.binding = binding
+        nbad = int(res[V.RES_NBAD])
+        if nbad:
+            qi = bad_q[:nbad, : self.npt].reshape(nbad, *self.ctx.manifold.point_shape)
+            dd = self.ctx.distance_to_d(qi, 0.0)
+            s.cluster = np.histogram(dd, bins=np.asarray(CLUSTER_EDGES))[0].astype(np.int64)
+            s.dist_d_min, s.dist_d_max = float(dd.min()), float(dd.max())
+        if probes is not None:
+            s.probe_nn = np.sqrt(best) if s.accepted else np.full(pq.shape[0], np.inf)
+        return s

@@ -48,6 +48,8 @@ Array = NDArray[Any]
 """Any numpy array (float, bool or integer)."""
 
 __all__ = [
+    "LAMBDA_TOL",
+    "SUPPORT_RATIO",
     "MarginResult",
     "box_margin",
     "check_margin_size",
@@ -58,8 +60,11 @@ __all__ = [
     "scaled_rows",
 ]
 
-_LAMBDA_TOL = 1e-12
-"""A candidate multiplier counts as non-negative when ``lambda_i >= -_LAMBDA_TOL``."""
+LAMBDA_TOL = 1e-12
+"""A candidate multiplier counts as non-negative when ``lambda_i >= -LAMBDA_TOL``."""
+
+SUPPORT_RATIO = 1e-13
+"""A candidate support is singular (unusable) when ``|s| <= SUPPORT_RATIO * sum |w|``."""
 
 
 def scaled_rows(
@@ -132,10 +137,10 @@ def _group_eval(
 def _normalise(w: Array, s: Array) -> tuple[Array, Array]:
     """``lambda = w / s`` and the mask of usable candidates (``s`` not ~0, ``lambda >= 0``)."""
     scale = _sum_last(np.abs(w))
-    ok = np.abs(s) > 1e-13 * np.maximum(scale, 1e-300)
+    ok = np.abs(s) > SUPPORT_RATIO * np.maximum(scale, 1e-300)
     lam = w / np.where(ok, s, 1.0)[..., None]
     for i in range(w.shape[-1]):
-        ok &= lam[..., i] >= -_LAMBDA_TOL
+        ok &= lam[..., i] >= -LAMBDA_TOL
     return lam, ok
 
 

@@ -1,0 +1,504 @@
+"""One compiled call per chunk of ``geocbf verify``'s sampled feasibility check (issue 12).
+
+The numpy pipeline (``verify/feasibility.py: run_chunk``) draws a chunk of states, evaluates the
+rows once per map, scales them, takes the exact margins and reduces everything to a
+:class:`~geocbf_spec.verify.feasibility.ChunkSummary`, with a few dozen temporaries of the chunk's
+size per stage. Here the same stages run state by state inside one compiled loop:
+
+1. the cube point of index ``n`` (the shifted R-sequence, the same arithmetic as
+   ``Domain.cube``: the RNG stream is unchanged);
+2. the states of both maps (the proposal's and K's) from that point: the manifold's
+   measure-preserving maps written in the same order of operations as ``manifolds/*.py``
+   (``DRAW_*``), or, where no compiled map exists, the numpy draws passed in (``DRAW_GIVEN``);
+3. the CBF rows (``kernels.cbf_row``, the compiled row kernels) and ``psi0`` (``clf_psi0``);
+4. membership of C, the unit-scaled rows and the exact margin of ``l <= 2`` rows with a 3-D
+   input box: the closed-form dual candidates of ``verify/margin.py`` in its order;
+5. the per-chunk statistics (near-D counts, the smallest ``|phi0_i|`` and ``|psi0|``, the
+   lowest margins with their indices, the binding rows, the nearest sample of every covering
+   probe) in bounded sorted buffers, with no array of the chunk's size.
+
+Anything this loop does not do (a degenerate or non-finite row of a state of C) stops it with a
+status, and the caller runs the numpy chunk instead; what it cannot do at all (moving
+constraints, products, shapes without kernels, more rows or inputs) never reaches it.
+
+Only the arithmetic order of a few reductions differs from numpy's: the covering-probe dot
+products (numpy uses BLAS) and, through the rows kernels, the last bits of the rows. The tests
+(``tests/test_verify_chunk.py``) hold the two paths' summaries and reports to 1e-12 relative and
+their counts, verdicts and indices equal.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from . import kernels as K
+from .kernels import njit
+
+__all__ = [
+    "DRAW_BOX",
+    "DRAW_CAP",
+    "DRAW_GIVEN",
+    "DRAW_HAAR",
+    "DRAW_SHELL",
+    "DRAW_SPHERE",
+    "FF_SIZE",
+    "II_SIZE",
+    "RES_SIZE",
+    "chunk_kernel",
+    "draw_params",
+]
+
+# Draw modes of a map (the parameters ``dp`` each one reads)
+DRAW_GIVEN = 0  # the numpy draws are passed in
+DRAW_SPHERE = 1  # S2 point_from_cube: no parameters
+DRAW_CAP = 2  # S2 annulus: cos(r_hi), cos(r_lo) - cos(r_hi), centre (3), e1 (3), e2 (3)
+DRAW_BOX = 3  # R3 point_from_cube: lower (3), upper - lower (3)
+DRAW_SHELL = 4  # R3 annulus: r_lo^3, r_hi^3 - r_lo^3, centre (3)
+DRAW_HAAR = 5  # SO3 point_from_cube (Shoemake): no parameters
+DP_SIZE = 11
+
+# Integer configuration ``ii``
+II_MC, II_L, II_MODE_A, II_MODE_K, II_KEEP, II_TAIL, II_NTAU, II_NPROBE, II_CUBE, II_DIM = range(10)
+II_SIZE = 10
+# Float configuration ``ff``
+FF_SMALL, FF_DEGENERATE, FF_EPS, FF_RADIUS_A, FF_RADIUS_K, FF_TAU_AWAY, FF_MARGIN_TOL = range(7)
+FF_LAMBDA_TOL, FF_SUPPORT_RATIO, FF_BINDING = 7, 8, 9
+FF_P, FF_XI_P, FF_LO, FF_HI = 10, 19, 22, 25
+FF_SIZE = 28
+# Results ``res``
+RES_ACCEPTED, RES_INFEASIBLE, RES_MARGINAL, RES_MIN_AWAY, RES_NBAD, RES_STATUS = range(6)
+RES_NTAIL, RES_NWORST = 6, 7
+RES_SIZE = 8
+# Status: the chunk is complete, or why the caller must run the numpy chunk
+ST_OK, ST_DEGENERATE, ST_NOT_FINITE = 0, 1, 2
+
+_TWO_PI = 2.0 * np.pi  # numpy's ``2.0 * np.pi * U`` multiplies left to right
+_PROBE_SLACK = 1e-12
+"""Relative and absolute slack of the covering-probe pruning bound (a candidate is skipped only
+when its lower bound exceeds the best squared distance by more than rounding)."""
+
+
+def draw_params(mcode: int, kind: str, man: Any, box: Any, centre: Any, r_lo: float,
+                r_hi: float) -> tuple[int, np.ndarray]:  # fmt: skip
+    """The draw mode and its parameters for one map: ``kind`` ``"plain"`` (the manifold's
+    ``point_from_cube``) or ``"annulus"`` (``annulus_from_cube`` about ``centre``); modes the
+    loop lacks are ``DRAW_GIVEN`` (the caller passes the numpy draws). Constants are computed
+    here with numpy exactly as the numpy maps compute them."""
+    dp = np.zeros(DP_SIZE)
+    if kind == "plain":
+        if mcode == K.S2:
+            return DRAW_SPHERE, dp
+        if mcode == K.SO3:
+            return DRAW_HAAR, dp
+        if mcode == K.R3 and box is not None:
+            lo, hi = (np.asarray(b, dtype=float) for b in box)
+            dp[0:3], dp[3:6] = lo, hi - lo
+            return DRAW_BOX, dp
+        return DRAW_GIVEN, dp
+    c = np.asarray(centre, dtype=float).reshape(-1)
+    if mcode == K.S2:
+        dp[0] = np.cos(r_hi)
+        dp[1] = np.cos(r_lo) - np.cos(r_hi)
+        e1, e2 = man.tangent_basis(c)
+        dp[2:5], dp[5:8], dp[8:11] = c, e1, e2
+        return DRAW_CAP, dp
+    if mcode == K.R3:
+        dp[0] = r_lo**3
+        dp[1] = r_hi**3 - r_lo**3
+        dp[2:5] = c
+        return DRAW_SHELL, dp
+    return DRAW_GIVEN, dp
+
+
+# ---------------------------------------------------------------------- draws
+@njit(cache=True)
+def _unit3(u0, u1):  # type: ignore[no-untyped-def]
+    """Archimedes' uniform direction (``z = 2 u0 - 1``, longitude ``2 pi u1``)."""
+    z = 2.0 * u0 - 1.0
+    ang = _TWO_PI * u1
+    s = math.sqrt(max(0.0, 1.0 - z * z))
+    return (s * math.cos(ang), s * math.sin(ang), z)
+
+
+@njit(cache=True)
+def _draw_point(mode, dp, U):  # type: ignore[no-untyped-def]
+    """The configuration (``_point`` layout) of cube point ``U`` (module doc, ``DRAW_*``)."""
+    if mode == DRAW_SPHERE:
+        x = _unit3(U[0], U[1])
+        return (x[0], x[1], x[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    if mode == DRAW_CAP:
+        z = dp[0] + dp[1] * U[0]
+        ang = _TWO_PI * U[1]
+        s = math.sqrt(max(0.0, 1.0 - z * z))
+        sc, ss = s * math.cos(ang), s * math.sin(ang)
+        return (
+            z * dp[2] + sc * dp[5] + ss * dp[8],
+            z * dp[3] + sc * dp[6] + ss * dp[9],
+            z * dp[4] + sc * dp[7] + ss * dp[10],
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        )  # fmt: skip
+    if mode == DRAW_BOX:
+        return (
+            dp[0] + dp[3] * U[0], dp[1] + dp[4] * U[1], dp[2] + dp[5] * U[2],
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        )  # fmt: skip
+    if mode == DRAW_SHELL:
+        r = np.cbrt(dp[0] + dp[1] * U[0])
+        x = _unit3(U[1], U[2])
+        return (
+            dp[2] + r * x[0], dp[3] + r * x[1], dp[4] + r * x[2],
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        )  # fmt: skip
+    # DRAW_HAAR: Shoemake's quaternion, then lie.quaternion_to_matrix (normalised)
+    a, b = math.sqrt(1.0 - U[0]), math.sqrt(U[0])
+    t2, t3 = _TWO_PI * U[1], _TWO_PI * U[2]
+    w, x, y, z = b * math.cos(t3), a * math.sin(t2), a * math.cos(t2), b * math.sin(t3)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _draw_velocity(mc, q, U, k, dim, radius):  # type: ignore[no-untyped-def]
+    """``Manifold.tangent_from_cube`` of ``U[k:k+dim]`` at ``q`` (``manifolds/base.py``)."""
+    if dim == 2:  # S2: the tangent frame of ``S2.tangent_basis``; numpy's ``x ** 0.5`` is sqrt
+        r = radius * math.sqrt(U[k])
+        ang = _TWO_PI * U[k + 1]
+        c0, c1 = math.cos(ang), math.sin(ang)
+        if abs(q[0]) > 0.9:
+            ref = (0.0, 1.0, 0.0)
+        else:
+            ref = (1.0, 0.0, 0.0)
+        d = ref[0] * q[0] + ref[1] * q[1] + ref[2] * q[2]
+        e = (ref[0] - d * q[0], ref[1] - d * q[1], ref[2] - d * q[2])
+        nrm = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        e = (e[0] / nrm, e[1] / nrm, e[2] / nrm)
+        f = (q[1] * e[2] - q[2] * e[1], q[2] * e[0] - q[0] * e[2], q[0] * e[1] - q[1] * e[0])
+        return (
+            r * (c0 * e[0] + c1 * f[0]),
+            r * (c0 * e[1] + c1 * f[1]),
+            r * (c0 * e[2] + c1 * f[2]),
+        )
+    # R3 / SO3: the identity frame (the einsum's products with 1 and 0, in its order)
+    r = radius * U[k] ** (1.0 / 3.0)
+    x = _unit3(U[k + 1], U[k + 2])
+    return (
+        r * (x[0] * 1.0 + x[1] * 0.0 + x[2] * 0.0),
+        r * (x[0] * 0.0 + x[1] * 1.0 + x[2] * 0.0),
+        r * (x[0] * 0.0 + x[1] * 0.0 + x[2] * 1.0),
+    )
+
+
+# ---------------------------------------------------------------------- bounded sorted buffers
+@njit(cache=True)
+def _insert(vals, idxs, cnt, x, ix):  # type: ignore[no-untyped-def]
+    """Keep the ``len(vals)`` smallest ``(x, ix)`` sorted ascending (indices arrive increasing,
+    so a tie goes after the earlier index: numpy's ``lexsort((idx, values))``). Returns the new
+    count."""
+    k = vals.shape[0]
+    if k == 0:
+        return cnt
+    if cnt == k:
+        if not x < vals[k - 1]:
+            return cnt
+        pos = k - 1
+    else:
+        pos = cnt
+        cnt += 1
+    while pos > 0 and x < vals[pos - 1]:
+        vals[pos] = vals[pos - 1]
+        idxs[pos] = idxs[pos - 1]
+        pos -= 1
+    vals[pos] = x
+    idxs[pos] = ix
+    return cnt
+
+
+@njit(cache=True)
+def _insert_value(vals, cnt, x):  # type: ignore[no-untyped-def]
+    """:func:`_insert` for values alone (``np.sort(x)[:k]``)."""
+    k = vals.shape[0]
+    if k == 0:
+        return cnt
+    if cnt == k:
+        if not x < vals[k - 1]:
+            return cnt
+        pos = k - 1
+    else:
+        pos = cnt
+        cnt += 1
+    while pos > 0 and x < vals[pos - 1]:
+        vals[pos] = vals[pos - 1]
+        pos -= 1
+    vals[pos] = x
+    return cnt
+
+
+# ---------------------------------------------------------------------- the exact margin, l <= 2
+@njit(cache=True)
+def _sum_box(c0, c1, c2, lo, hi):  # type: ignore[no-untyped-def]
+    """``sum_j max(lo_j c_j, hi_j c_j)`` in numpy's order (``margin._sum_last``)."""
+    return (max(lo[0] * c0, hi[0] * c0) + max(lo[1] * c1, hi[1] * c1)) + max(lo[2] * c2, hi[2] * c2)
+
+
+@njit(cache=True)
+def _margin(l, a, b, lo, hi, lam_tol, ratio, lam):  # type: ignore[no-untyped-def]
+    """``margin._box_margin`` of one state with ``l <= 2`` rows ``a (l, 3)``, ``b (l,)``: the
+    same candidates in the same order and arithmetic; writes the multipliers into ``lam``."""
+    best = math.inf
+    # k = 1: lambda = e_i (the first smallest F)
+    j1 = 0
+    f1 = math.inf
+    for i in range(l):
+        F = b[i] + _sum_box(a[i, 0], a[i, 1], a[i, 2], lo, hi)
+        if i == 0 or F < f1:
+            f1, j1 = F, i
+    if f1 < best:
+        best = f1
+        for i in range(l):
+            lam[i] = 0.0
+        lam[j1] = 1.0
+    if l < 2:
+        return best
+    # k = 2, the pair (0, 1), coordinate j of c zero: w = (a_1j, -a_0j), s = a_1j - a_0j
+    f2 = math.inf
+    l0 = l1 = 0.0
+    for j in range(3):
+        w0, w1 = a[1, j], -a[0, j]
+        s = a[1, j] - a[0, j]
+        ok = abs(s) > ratio * max(abs(w0) + abs(w1), 1e-300)
+        d = s if ok else 1.0
+        x0, x1 = w0 / d, w1 / d
+        ok = ok and x0 >= -lam_tol and x1 >= -lam_tol
+        x0, x1 = max(x0, 0.0), max(x1, 0.0)
+        tot = max(x0 + x1, 1e-300)
+        x0, x1 = x0 / tot, x1 / tot
+        c0 = x0 * a[0, 0] + x1 * a[1, 0]
+        c1 = x0 * a[0, 1] + x1 * a[1, 1]
+        c2 = x0 * a[0, 2] + x1 * a[1, 2]
+        F = (x0 * b[0] + x1 * b[1]) + _sum_box(c0, c1, c2, lo, hi)
+        if not ok:
+            F = math.inf
+        if j == 0 or F < f2:
+            f2, l0, l1 = F, x0, x1
+    if f2 < best:
+        best = f2
+        lam[0], lam[1] = l0, l1
+    return best
+
+
+# ---------------------------------------------------------------------- covering probes
+@njit(cache=True)
+def _probe_cos(mc, p, q):  # type: ignore[no-untyped-def]
+    """The cosine of the geodesic angle (S2, SO3) or ``|p - q|^2`` (R3), as
+    ``pairwise_sq_distance`` forms them (sequential sums here, BLAS there)."""
+    if mc == K.SO3:
+        s = 0.0
+        for k in range(9):
+            s += p[k] * q[k]
+        return (s - 1.0) / 2.0
+    s = p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+    if mc == K.S2:
+        return s
+    d2 = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) + (q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+    return max(d2 - 2.0 * s, 0.0)
+
+
+@njit(cache=True)
+def _probes(mc, q, v, pq, pv, pv2, best):  # type: ignore[no-untyped-def]
+    """Lower ``best[p]`` (squared product-metric distances) by the state ``(q, v)``. On S2/SO3
+    the arccos is skipped when the bound ``2 (1 - cos) <= angle^2`` already exceeds ``best``."""
+    vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    for p in range(pq.shape[0]):
+        dv2 = (pv2[p] + vv) - 2.0 * (pv[p, 0] * v[0] + pv[p, 1] * v[1] + pv[p, 2] * v[2])
+        dv2 = max(dv2, 0.0)
+        bp = best[p]
+        if dv2 > bp * (1.0 + _PROBE_SLACK) + _PROBE_SLACK:
+            continue
+        c = _probe_cos(mc, pq[p], q)
+        if mc == K.R3:
+            d2 = c + dv2
+        else:
+            if (2.0 - 2.0 * c) + dv2 > bp * (1.0 + _PROBE_SLACK) + _PROBE_SLACK:
+                continue
+            th = math.acos(min(max(c, -1.0), 1.0))
+            d2 = th * th + dv2
+        if d2 < bp:
+            best[p] = d2
+
+
+# ---------------------------------------------------------------------- the chunk
+@njit(cache=True)
+def chunk_kernel(  # type: ignore[no-untyped-def]
+    n0, n1, ii, ff, mp, shift, alpha, dpa, dpk, qa, va, sc, spar, cpar, given,
+    pq, pv, taus, near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q, res,
+):  # fmt: skip
+    """The summary arrays of the sample indices ``[n0, n1)`` (module doc), written in place.
+
+    Parameters
+    ----------
+    ii, ff
+        Integer / float configuration (``II_*``, ``FF_*``).
+    mp, sc, spar, cpar, given
+        Manifold parameters and the rows' shape codes, parameter rows, ``(gamma, mu)`` and
+        reference sample (``kernels.py`` layouts).
+    shift, alpha
+        The Cranley-Patterson shift and the R-sequence increments of the domain.
+    dpa, dpk
+        Draw parameters of the analysed map (the proposal's) and of K's (``II_MODE_K < 0``:
+        one map, K's); ``qa (S, 9)``, ``va (S, 3)``: the numpy draws of a ``DRAW_GIVEN`` map A.
+    pq, pv
+        ``(P, 9)``, ``(P, 3)`` covering probes.
+    taus
+        Near-D thresholds.
+    near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q, res
+        Outputs: ``(l + 1, ntau)`` counts, ``(l, tail)`` smallest ``|phi0_i|`` (``ntail`` filled),
+        ``(tail,)`` smallest ``|psi0|``, ``(keep,)`` lowest margins and indices, ``(l,)`` binding
+        counts, ``(P,)`` squared probe distances, ``(S, 9)`` configurations of infeasible
+        states, and the scalars ``RES_*``.
+    """
+    mc, l = ii[II_MC], ii[II_L]
+    mode_a, mode_k = ii[II_MODE_A], ii[II_MODE_K]
+    cube, dim = ii[II_CUBE], ii[II_DIM]
+    two = mode_k >= 0
+    small, deg, eps = ff[FF_SMALL], ff[FF_DEGENERATE], ff[FF_EPS]
+    rad_a, rad_k = ff[FF_RADIUS_A], ff[FF_RADIUS_K]
+    tau_away, mtol = ff[FF_TAU_AWAY], ff[FF_MARGIN_TOL]
+    lam_tol, ratio, bind = ff[FF_LAMBDA_TOL], ff[FF_SUPPORT_RATIO], ff[FF_BINDING]
+    p = K.point9(ff, FF_P, mc)
+    xi_p = (ff[FF_XI_P], ff[FF_XI_P + 1], ff[FF_XI_P + 2])
+    lo, hi = ff[FF_LO : FF_LO + 3], ff[FF_HI : FF_HI + 3]
+    ntau = taus.shape[0]
+    nprobe = pq.shape[0]
+    pv2 = np.empty(nprobe)
+    for k in range(nprobe):
+        pv2[k] = pv[k, 0] * pv[k, 0] + pv[k, 1] * pv[k, 1] + pv[k, 2] * pv[k, 2]
+        best[k] = math.inf
+    d = alpha.shape[0]
+    U = np.empty(d)
+    a = np.empty((l, 3))
+    b = np.empty(l)
+    nrm_a = np.empty(l)
+    nrm_k = np.empty(l)
+    lam = np.zeros(l)
+    accepted = infeasible = marginal = nbad = 0
+    n_tail_psi = 0
+    nworst = 0
+    min_away = math.inf
+    for i in range(l):
+        ntail[i] = 0
+        binding[i] = 0
+        for t in range(ntau):
+            near[i, t] = 0
+    for t in range(ntau):
+        near[l, t] = 0
+    for n in range(n0, n1):
+        for j in range(d):
+            x = shift[j] + float(n) * alpha[j]
+            U[j] = x - math.floor(x)
+        # map A: the analysed states (the proposal's when there is one)
+        if mode_a == DRAW_GIVEN:
+            qr = qa[n - n0]
+            q = K.point9(qr, 0, mc)
+            xi = (va[n - n0, 0], va[n - n0, 1], va[n - n0, 2])
+        else:
+            q = _draw_point(mode_a, dpa, U)
+            xi = _draw_velocity(mc, q, U, cube, dim, rad_a)
+        a0, B, M, qd, qdd = K.rows_frame(mc, mp, q, xi)
+        in_c = True
+        finite = True
+        for i in range(l):
+            g, h, phi0, phi1 = K.cbf_row(
+                sc[i], spar[i], cpar[i, 0], mc, mp, q, xi, a0, B, qd, qdd, 0.0, given, small
+            )
+            if not (g >= 0.0 and h >= 0.0):
+                in_c = False
+            nr = math.sqrt(phi0[0] * phi0[0] + phi0[1] * phi0[1] + phi0[2] * phi0[2])
+            nrm_a[i] = nr
+            rhs = phi1 + cpar[i, 1] * h**3.0
+            for k in range(3):
+                a[i, k] = phi0[k] / nr
+            b[i] = rhs / nr
+            if not (math.isfinite(nr) and math.isfinite(rhs)):
+                finite = False
+        # the near-D figures: over K's states (map K, or map A when it is K's)
+        if two:
+            qk = _draw_point(mode_k, dpk, U)
+            xk = _draw_velocity(mc, qk, U, cube, dim, rad_k)
+            a0k, Bk, Mk, qdk, qddk = K.rows_frame(mc, mp, qk, xk)
+            for i in range(l):
+                g, h, phi0, phi1 = K.cbf_row(
+                    sc[i], spar[i], cpar[i, 0], mc, mp, qk, xk, a0k, Bk, qdk, qddk, 0.0, given,
+                    small,
+                )  # fmt: skip
+                nrm_k[i] = math.sqrt(phi0[0] * phi0[0] + phi0[1] * phi0[1] + phi0[2] * phi0[2])
+            ps = K.clf_psi0(mc, mp, qk, xk, Bk, Mk, p, xi_p, eps)
+        else:
+            for i in range(l):
+                nrm_k[i] = nrm_a[i]
+            ps = K.clf_psi0(mc, mp, q, xi, B, M, p, xi_p, eps)
+        psn = math.sqrt(ps[0] * ps[0] + ps[1] * ps[1] + ps[2] * ps[2])
+        if not math.isfinite(psn):
+            res[RES_STATUS] = ST_NOT_FINITE
+            return
+        for i in range(l):
+            x = nrm_k[i]
+            if not math.isfinite(x):
+                res[RES_STATUS] = ST_NOT_FINITE
+                return
+            for t in range(ntau):
+                if x < taus[t]:
+                    near[i, t] += 1
+            ntail[i] = _insert_value(tail_phi0[i], ntail[i], x)
+        for t in range(ntau):
+            if psn < taus[t]:
+                near[l, t] += 1
+        n_tail_psi = _insert_value(tail_psi0, n_tail_psi, psn)
+        if not in_c:
+            continue
+        if not finite:
+            res[RES_STATUS] = ST_NOT_FINITE
+            return
+        for i in range(l):
+            if not nrm_a[i] >= deg:
+                res[RES_STATUS] = ST_DEGENERATE
+                return
+        accepted += 1
+        m = _margin(l, a, b, lo, hi, lam_tol, ratio, lam)
+        if not math.isfinite(m):
+            res[RES_STATUS] = ST_NOT_FINITE
+            return
+        if m < -mtol:
+            infeasible += 1
+            for i in range(l):
+                if lam[i] > bind:
+                    binding[i] += 1
+            for k in range(9):
+                bad_q[nbad, k] = q[k]
+            nbad += 1
+        if abs(m) <= mtol:
+            marginal += 1
+        nworst = _insert(worst_m, worst_i, nworst, m, n)
+        away = True
+        for i in range(l):
+            if not nrm_a[i] >= tau_away:
+                away = False
+        if away and m < min_away:
+            min_away = m
+        if nprobe:
+            _probes(mc, q, xi, pq, pv, pv2, best)
+    res[RES_ACCEPTED] = accepted
+    res[RES_INFEASIBLE] = infeasible
+    res[RES_MARGINAL] = marginal
+    res[RES_MIN_AWAY] = min_away
+    res[RES_NBAD] = nbad
+    res[RES_NTAIL] = n_tail_psi
+    res[RES_NWORST] = nworst
+    res[RES_STATUS] = ST_OK
