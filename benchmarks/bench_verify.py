@@ -59,6 +59,7 @@ sys.path.insert(0, str(ROOT))
 
 from geocbf_spec.build import initial_state_problems  # noqa: E402
 from geocbf_spec.spec import parse_yaml, validate_spec_data  # noqa: E402
+from geocbf_spec.verify import feasibility  # noqa: E402
 from geocbf_spec.verify.campaign import deep_merge  # noqa: E402
 from geocbf_spec.verify.context import VerifyContext  # noqa: E402
 from geocbf_spec.verify.feasibility import run_chunk  # noqa: E402
@@ -118,6 +119,23 @@ def best_of(fn, repeat: int) -> float:
     return min(ts)
 
 
+def alternated(fn, repeat: int) -> tuple[float, float]:
+    """Best times of ``fn`` on the numpy chunk and on the compiled chunk, the two alternated
+    ``repeat`` times in the same run (``feasibility.COMPILED``)."""
+    clock = CLOCK[0]
+    t_np, t_c = [], []
+    try:
+        for _ in range(repeat):
+            for flag, ts in ((False, t_np), (True, t_c)):
+                feasibility.COMPILED[0] = flag
+                t = clock()
+                fn()
+                ts.append(clock() - t)
+    finally:
+        feasibility.COMPILED[0] = True
+    return min(t_np), min(t_c)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1000,10000,100000")
@@ -146,8 +164,8 @@ def main() -> None:
         f"geocbf verify feasibility throughput (samples/s, 1 process, {args.clock} clock; "
         f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})"
     )
-    head = f"{'case':<20}{'N':>7}{'accept':>7}{'drawn/s':>10}{'in C/s':>9}{'margin/s':>10}"
-    print(head + f"{'loop/s':>8}{'ratio':>7}")
+    head = f"{'case':<20}{'N':>7}{'accept':>7}{'drawn/s':>10}{'in C/s':>9}{'numpy/s':>9}"
+    print(head + f"{'x':>6}{'path':>9}{'margin/s':>10}{'loop/s':>8}{'ratio':>7}")
     for man, l4 in cases:
         spec = load(man, l4)
         ctx = VerifyContext(spec, 0)
@@ -173,7 +191,9 @@ def main() -> None:
                 for n0 in range(0, N, 8192):
                     run_chunk(ctx, n0, min(n0 + 8192, N), (pq, pv), **kw)
 
-            t_chunk = best_of(chunk, args.repeat)
+            chunk(N=min(N, 64))  # load (or compile) the compiled chunk before timing
+            t_np, t_chunk = alternated(chunk, args.repeat)
+            path = "compiled" if feasibility.chunk_plan(ctx) is not None else "numpy"
             q, v = ctx.domain.states(np.arange(N))
             rows = ctx.rows(q, v)
             acc = float(((rows.g >= 0).all(-1) & (rows.h >= 0).all(-1)).mean())
@@ -181,8 +201,9 @@ def main() -> None:
             t_m = best_of(lambda a=a, b=b, ctx=ctx: box_margin(a, b, ctx.lo, ctx.hi), args.repeat)
             rate = N / t_chunk
             print(
-                f"{label:<20}{N:>7}{acc:>7.3f}{rate:>10.0f}{acc * rate:>9.0f}{N / t_m:>10.0f}"
-                f"{loop_rate:>8.0f}{rate / loop_rate:>7.0f}"
+                f"{label:<20}{N:>7}{acc:>7.3f}{rate:>10.0f}{acc * rate:>9.0f}{N / t_np:>9.0f}"
+                f"{t_np / t_chunk:>6.2f}{path:>9}{N / t_m:>10.0f}{loop_rate:>8.0f}"
+                f"{rate / loop_rate:>7.0f}"
             )
 
 

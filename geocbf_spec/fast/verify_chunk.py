@@ -502,3 +502,33 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     res[RES_NTAIL] = n_tail_psi
     res[RES_NWORST] = nworst
     res[RES_STATUS] = ST_OK
+
+
+# ---------------------------------------------------------------------- the stages, batched
+@njit(cache=True)
+def draw_chunk(n0, n1, mc, mode, dp, shift, alpha, cube, dim, radius, uo, qo, vo):  # type: ignore[no-untyped-def]
+    """The cube points ``uo (S, d)`` and states ``qo (S, 9)``, ``vo (S, 3)`` of indices
+    ``[n0, n1)`` by one compiled map, as :func:`chunk_kernel` draws them (for the tests: the
+    same numbers as ``Domain.cube`` and ``Domain.timed_states``)."""
+    d = alpha.shape[0]
+    for n in range(n0, n1):
+        U = uo[n - n0]
+        for j in range(d):
+            x = shift[j] + float(n) * alpha[j]
+            U[j] = x - math.floor(x)
+        q = _draw_point(mode, dp, U)
+        xi = _draw_velocity(mc, q, U, cube, dim, radius)
+        for k in range(9):
+            qo[n - n0, k] = q[k]
+        for k in range(3):
+            vo[n - n0, k] = xi[k]
+
+
+@njit(cache=True)
+def margins(a, b, lo, hi, lam_tol, ratio, m_out, lam_out):  # type: ignore[no-untyped-def]
+    """The loop's exact margin of every state of ``a (S, l, 3)``, ``b (S, l)`` (``l <= 2``),
+    into ``m_out (S,)`` and ``lam_out (S, l)`` (for the tests: ``verify.margin.box_margin``'s
+    numbers, bit for bit)."""
+    l = b.shape[1]
+    for s in range(b.shape[0]):
+        m_out[s] = _margin(l, a[s], b[s], lo, hi, lam_tol, ratio, lam_out[s])

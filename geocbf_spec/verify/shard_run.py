@@ -114,6 +114,7 @@ def _plan(
 
     l = ctx.constraints.size
     n_cal = int(min(st.samples, st.chunk, max(64, min(2048, 200_000 // max(ctx.candidates, 1)))))
+    run_chunk(ctx, 0, 1, probes, **kw)  # load (or compile) the compiled chunk outside the timing
     t0 = time.perf_counter()
     run_chunk(ctx, 0, n_cal, probes, **kw)
     rate = n_cal / max(time.perf_counter() - t0, 1e-9)  # states per second and process

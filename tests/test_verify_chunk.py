@@ -1,0 +1,299 @@
+"""The compiled verify chunk (``fast/verify_chunk.py``) against the numpy pipeline, its oracle.
+
+What is the same arithmetic is compared bit for bit (the R-sequence cube points, the exact
+margin of given rows); what is not (the rows kernels' last bits, the covering-probe dot
+products, which numpy takes from BLAS) to 1e-12 relative, and every count, index and verdict
+exactly, on the summaries of chunks and on whole ``verify`` reports.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import geocbf_spec as gc
+from geocbf_spec.fast import kernels as K
+from geocbf_spec.fast import verify_chunk as V
+from geocbf_spec.tolerances import DEFAULT
+from geocbf_spec.verify import feasibility as F
+from geocbf_spec.verify import verify_spec
+from geocbf_spec.verify.campaign import load_campaign
+from geocbf_spec.verify.context import VerifyContext
+from geocbf_spec.verify.margin import LAMBDA_TOL, SUPPORT_RATIO, box_margin
+from geocbf_spec.verify.sampling import Proposal
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = dict(probes=64, lipschitz_pairs=12, margin_pairs=200, on_d_samples=300)
+KW = dict(taus=(1e-1, 1e-2, 1e-3), keep=64, tail=64, tau_away=0.1, margin_tol=1e-9)
+REL = 1e-12
+"""The agreement of numbers the two paths compute in a different order (module doc)."""
+
+pytestmark = pytest.mark.skipif(not K.AVAILABLE, reason="numba is a declared dependency")
+
+
+def _spec(name: str) -> Any:
+    if name.startswith("verify/"):
+        return load_campaign(ROOT / name)[1]
+    return gc.load_spec(ROOT / name)
+
+
+# one spec per compiled draw mode and manifold, with and without infeasible states
+CASES = [
+    "specs/paper_fig3_spherical_pendulum.yaml",  # S2 cap + sphere (Fig. 3)
+    "specs/paper_fig2_point_mass.yaml",  # R3 shell + box (Fig. 2)
+    "specs/so3_rigid_body_cones.yaml",  # SO3: numpy annulus draws + Haar
+    "verify/fault_unequal_gamma_cones.yaml",  # S2, infeasible states
+    "verify/fault_unequal_gamma_spheres.yaml",  # R3, infeasible states (distances to D)
+    "verify/fault_pointing_keepout_small_torque.yaml",  # SO3 pointing shape, infeasible
+    "verify/fault_thin_pocket_keepout.yaml",  # R3 box, one map (no proposal)
+    "verify/control_pointing_keepout_speed_limit.yaml",  # speed shape
+]
+
+
+def _rel(x: Any, y: Any) -> float:
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    assert x.shape == y.shape
+    fin = np.isfinite(y)
+    assert np.array_equal(np.isfinite(x), fin) and np.array_equal(x[~fin], y[~fin])
+    if not fin.any():
+        return 0.0
+    return float(np.max(np.abs(x[fin] - y[fin]) / np.maximum(np.abs(y[fin]), 1e-300)))
+
+
+def _probes(ctx: VerifyContext) -> tuple[Any, Any]:
+    rng = np.random.default_rng(5)
+    return ctx.domain.states(rng.integers(10**6, 2 * 10**6, 64))
+
+
+def _assert_same_summary(a: F.ChunkSummary, b: F.ChunkSummary) -> None:
+    for f in ("drawn", "accepted", "infeasible", "marginal"):
+        assert getattr(a, f) == getattr(b, f), f
+    for f in ("worst_idx", "near_d_counts", "binding", "cluster"):
+        x, y = getattr(a, f), getattr(b, f)
+        assert x.shape == y.shape and np.array_equal(x, y), f
+    for f in ("worst_m", "tail_phi0", "tail_psi0", "min_margin_away", "dist_d_min", "dist_d_max"):
+        assert _rel(getattr(a, f), getattr(b, f)) <= REL, f
+    if b.probe_nn is None:
+        assert a.probe_nn is None
+    else:  # a distance ~0 is sqrt(rounding) through arccos: compared absolutely there
+        x, y = a.probe_nn, b.probe_nn
+        big = y > 1e-6
+        assert _rel(x[big], y[big]) <= REL
+        assert np.all(np.abs(x[~big] - y[~big]) <= 1e-7)
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_chunk_summary_is_the_numpy_summary(name):
+    ctx = VerifyContext(_spec(name), 3)
+    plan = F.chunk_plan(ctx)
+    assert plan is not None, F.chunk_support(ctx)
+    probes = _probes(ctx)
+    for n0, n1 in ((0, 4096), (4096, 4133), (10, 40), (7, 8)):  # short chunks: short buffers
+        a = plan.run(n0, n1, probes, **KW)
+        assert a is not None
+        _assert_same_summary(a, F.numpy_chunk(ctx, n0, n1, probes, **KW))
+    # and the dispatch takes the compiled path
+    a = F.run_chunk(ctx, 0, 512, probes, **KW)
+    _assert_same_summary(a, F.numpy_chunk(ctx, 0, 512, probes, **KW))
+
+
+def test_infeasible_chunks_exercise_every_statistic():
+    ctx = VerifyContext(_spec("verify/fault_unequal_gamma_spheres.yaml"), 0)
+    s = F.chunk_plan(ctx).run(0, 8192, _probes(ctx), **KW)  # type: ignore[union-attr]
+    assert s is not None and s.infeasible > 100 and s.binding.sum() > 0
+    assert s.cluster.sum() == s.infeasible and 0.0 < s.dist_d_min <= s.dist_d_max < np.inf
+    assert s.worst_m[0] < 0 and np.all(np.diff(s.worst_m) >= 0)
+
+
+def _draw_modes(ctx: VerifyContext) -> list[tuple[Any, int, np.ndarray, float]]:
+    """(domain, mode, parameters, radius) of the maps the chunk compiles for ``ctx``."""
+    plan = F.chunk_plan(ctx)
+    assert plan is not None
+    dom = ctx.domain
+    out = []
+    if plan.ii[V.II_MODE_K] >= 0:
+        out.append((plan.plain_domain, int(plan.ii[V.II_MODE_K]), plan.dpk, dom.velocity_bound))
+    if plan.ii[V.II_MODE_A] != V.DRAW_GIVEN:
+        rad = plan.ff[V.FF_RADIUS_A]
+        out.append((dom, int(plan.ii[V.II_MODE_A]), plan.dpa, rad))
+    return out
+
+
+@pytest.mark.parametrize("name", [*CASES[:3], "verify/fault_thin_pocket_keepout.yaml"])
+def test_compiled_draws_are_the_sampler_stream(name):
+    """The RNG stream is unchanged: the cube points are Domain.cube's bit for bit, and the
+    states the compiled maps make are the numpy maps' to rounding (the same formulas in the same
+    order; libm's sin/cos against numpy's may differ by an ulp)."""
+    ctx = VerifyContext(_spec(name), 11)
+    man = ctx.manifold
+    mc = F.chunk_plan(ctx).ii[V.II_MC]  # type: ignore[union-attr]
+    modes = _draw_modes(ctx)
+    assert modes
+    n0, n1 = 123_456, 123_456 + 3000
+    idx = np.arange(n0, n1)
+    npt = int(np.prod(man.point_shape))
+    for dom, mode, dp, rad in modes:
+        S = n1 - n0
+        uo, qo, vo = np.zeros((S, dom.dim)), np.zeros((S, 9)), np.zeros((S, 3))
+        alpha = np.asarray(F.ChunkPlan(ctx).alpha)
+        V.draw_chunk(n0, n1, mc, mode, dp, dom.shift, alpha, man.cube_dim, man.dim, rad, uo, qo, vo)
+        assert np.array_equal(uo, dom.cube(idx))
+        q, v, _ = dom.timed_states(idx)
+        assert np.max(np.abs(qo[:, :npt] - q.reshape(S, npt))) <= 1e-14
+        assert np.max(np.abs(vo - v)) <= 1e-14 * max(1.0, rad)
+        assert np.mean(qo[:, :npt] == q.reshape(S, npt)) > 0.5  # mostly the very same bits
+
+
+def test_compiled_margin_is_box_margin_bit_for_bit():
+    """The loop's margin is verify.margin's enumeration for l <= 2, in its order: the same
+    numbers, also on hostile rows (antiparallel, parallel, axis-aligned, duplicated, tiny)."""
+    rng = np.random.default_rng(0)
+    S = 4000
+    for l in (1, 2):
+        a = rng.normal(size=(S, l, 3))
+        a /= np.linalg.norm(a, axis=-1, keepdims=True)
+        b = rng.normal(size=(S, l)) * rng.choice([1e-6, 0.1, 1.0, 50.0], size=(S, 1))
+        if l == 2:
+            k = S // 5
+            a[:k, 1] = -a[:k, 0]  # antiparallel
+            a[k : 2 * k, 1] = a[k : 2 * k, 0]  # duplicated direction
+            a[2 * k : 3 * k] = 0.0
+            a[2 * k : 3 * k, :, 0] = [1.0, -1.0]  # axis-aligned, opposite
+            a[3 * k : 3 * k + 50, 1] = a[3 * k : 3 * k + 50, 0] * (1 + 1e-14)  # near-parallel
+        boxes = (
+            (np.full(3, -1.0), np.full(3, 1.0)),
+            (np.array([-2.0, 0, -1]), np.array([0.5, 3, 1])),
+        )
+        for lo, hi in boxes:
+            ref = box_margin(a, b, lo, hi)
+            m, lam = np.zeros(S), np.zeros((S, l))
+            V.margins(a, b, lo, hi, LAMBDA_TOL, SUPPORT_RATIO, m, lam)
+            assert np.array_equal(m, ref.margin)
+            assert np.array_equal(lam, ref.lam)
+
+
+def test_a_chunk_the_loop_declines_goes_to_numpy():
+    """A degenerate row in C (here: every row, by a huge degenerate_row tolerance) stops the
+    compiled loop; run_chunk then returns the numpy chunk itself."""
+    spec = _spec("specs/paper_fig3_spherical_pendulum.yaml")
+    ctx = VerifyContext(spec, 0, tolerances=dataclasses.replace(DEFAULT, degenerate_row=1e9))
+    plan = F.chunk_plan(ctx)
+    assert plan is not None
+    probes = _probes(ctx)
+    assert plan.run(0, 2000, probes, **KW) is None
+    a = F.run_chunk(ctx, 0, 2000, probes, **KW)
+    b = F.numpy_chunk(ctx, 0, 2000, probes, **KW)
+    assert a.accepted == b.accepted > 0
+    assert np.array_equal(a.worst_m, b.worst_m) and np.array_equal(a.probe_nn, b.probe_nn)
+
+
+@pytest.mark.parametrize(
+    "name, why",
+    [
+        ("specs/drone_room.yaml", "moves"),
+        ("specs/spacecraft_sun_avoidance.yaml", "3 constraint rows"),
+        ("verify/fault_moving_obstacle_overtakes.yaml", "moves"),
+    ],
+)
+def test_the_chunk_says_why_it_does_not_apply(name, why):
+    ctx = VerifyContext(_spec(name), 0)
+    reason = F.chunk_support(ctx)
+    assert reason is not None and why in reason
+    assert F.chunk_plan(ctx) is None
+
+
+def test_chunk_support_of_the_figures():
+    for name in CASES[:3]:
+        ctx = VerifyContext(_spec(name), 0)
+        assert F.chunk_support(ctx) is None
+    ctx = VerifyContext(_spec(CASES[0]), 0)
+    assert isinstance(ctx.domain.proposal, Proposal)
+
+
+NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
+
+
+def _float_agrees(x: float, y: float) -> bool:
+    return x == y or abs(x - y) <= REL * max(abs(y), 1e-300)
+
+
+def _numbers_agree(x: Any, y: Any, path: str = "") -> None:
+    """The same JSON structure, ints and bools; floats to REL, also inside strings (a text
+    that quotes a float at full precision); the rest of every string the same."""
+    if isinstance(y, dict):
+        assert isinstance(x, dict) and sorted(x) == sorted(y), path
+        for k in y:
+            _numbers_agree(x[k], y[k], f"{path}.{k}")
+    elif isinstance(y, list):
+        assert isinstance(x, list) and len(x) == len(y), path
+        for i, (u, w) in enumerate(zip(x, y, strict=True)):
+            _numbers_agree(u, w, f"{path}[{i}]")
+    elif isinstance(y, float) and not isinstance(y, bool):
+        assert isinstance(x, float), path
+        assert _float_agrees(x, y), (path, x, y)
+    elif isinstance(y, str):
+        assert isinstance(x, str) and NUMBER.split(x) == NUMBER.split(y), (path, x, y)
+        for u, w in zip(NUMBER.findall(x), NUMBER.findall(y), strict=True):
+            assert u == w or _float_agrees(float(u), float(w)), (path, u, w)
+    else:
+        assert x == y and type(x) is type(y), (path, x, y)
+
+
+def _report(spec: Any, monkeypatch: Any, compiled: bool, **opts: Any) -> dict[str, Any]:
+    monkeypatch.setattr(F, "COMPILED", [compiled])
+    rep = verify_spec(spec, **opts).to_json()
+    rep.pop("run")
+    return json.loads(json.dumps(rep))
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["specs/paper_fig3_spherical_pendulum.yaml", "verify/fault_unequal_gamma_spheres.yaml"],
+)
+def test_the_verify_report_is_unchanged(name, monkeypatch):
+    spec = _spec(name)
+    opts = dict(SMALL, samples=2 * 8192 + 77, seed=2)
+    a = _report(spec, monkeypatch, True, **opts)
+    b = _report(spec, monkeypatch, False, **opts)
+    assert a["verdict"] == b["verdict"]
+    _numbers_agree(a, b)
+
+
+def test_numba_disable_jit_runs_the_numpy_chunk():
+    """NUMBA_DISABLE_JIT=1: verify runs (the numpy chunk: the interpreted loop would be slow),
+    with the report of the compiled path."""
+    code = (
+        "import json, sys; import geocbf_spec as gc; from geocbf_spec.verify import verify_spec;"
+        "from geocbf_spec.verify import feasibility as F; from geocbf_spec.verify.context import "
+        "VerifyContext; spec = gc.load_spec(sys.argv[1]);"
+        "print(F.chunk_support(VerifyContext(spec, 2)));"
+        f"r = verify_spec(spec, samples=3000, seed=2, **{SMALL!r}).to_json(); r.pop('run');"
+        "print(json.dumps(r))"
+    )
+    spec_path = ROOT / "specs/paper_fig3_spherical_pendulum.yaml"
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(spec_path)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+    ).stdout.splitlines()
+    assert "NUMBA_DISABLE_JIT" in out[0]
+    compiled = verify_spec(gc.load_spec(spec_path), samples=3000, seed=2, **SMALL).to_json()
+    plain = json.loads(out[1])
+    # the sampled feasibility is this chunk's; other sections run other compiled code (the
+    # Lipschitz audit's fitted slope differs at 1e-9 with the interpreted controller kernels)
+    assert compiled["verdict"] == plain["verdict"]
+    _numbers_agree(json.loads(json.dumps(compiled["feasibility"])), plain["feasibility"])
