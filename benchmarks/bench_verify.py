@@ -35,13 +35,22 @@ mostly measures the wait for a core), ``--loop 0`` (skip the per-sample baseline
 
 Measured 2026-12-17 19:28 UTC (load average 9.7 on 2 cores: 8 sessions), Fig. 3 (S2, l = 2),
 ``--cases S2:2 --sizes 100000 --repeat 3 --loop 0 --clock cpu``, the tree before and after the
-round-5 change alternated three times: 290-313k drawn/s before, 332-358k after (x1.14). Where
-a 8192-state chunk's CPU time goes (before): the rows of the proposal states 26 %, the rows of
-the K states for the near-D figures 28 %, the covering-probe distances 14 %, drawing (both maps)
-14 %, scaled rows and margins 13 %, near-D counts 4 %. Numpy rows cost about 0.8 us per state
-and evaluation, and so does the compiled step (``SimLoop.step_many``, PD kind, measured in the
-same session): 1e6 drawn/s needs one compiled call per chunk that draws, evaluates the rows
-once per map and takes the margin and the probe distances (docs/performance.md).
+round-5 change alternated three times: 290-313k drawn/s before, 332-358k after (x1.14).
+
+Since round 6 a chunk is one compiled call where it applies (``fast/verify_chunk.py``; the
+``path`` column), and every case times both paths, alternated in the same run
+(``feasibility.COMPILED``): ``numpy/s`` is the numpy chunk (the oracle and the fallback),
+``drawn/s`` the path ``verify`` takes, ``x`` their ratio. Measured 2026-12-17 22:26 UTC (load
+average 6.2 on 2 cores), ``--cases S2:2,R3:2,SO3:2 --sizes 100000 --repeat 3 --loop 0 --clock
+cpu``::
+
+    case                      N accept   drawn/s   in C/s  numpy/s     x     path
+    S2 l=2 box           100000  0.324   1497974   485209   352655  4.25 compiled
+    R3 l=2 box           100000  0.682   1134991   773701   148616  7.64 compiled
+    SO3 l=2 box          100000  0.633    355852   225236    91802  3.88 compiled
+
+(``accept`` is the share of K's states in C; SO3 still draws its geodesic-ball proposal in
+numpy, see docs/performance.md.)
 """
 
 from __future__ import annotations

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -68,8 +69,10 @@ def campaign_reports():
 def test_example_spec_reports_are_unchanged(path):
     """What main's verify wrote before verify went through the shape blocks (timings and the
     version-dependent run key aside): the same keys, strings, counts and verdicts, and floats to
-    1e-9 relative. On the tested pins the text is identical; at the lowest supported numpy/scipy
-    a float of a counterexample's state differs in its 12th digit (measured in CI)."""
+    1e-9 relative. On the tested pins the text is identical apart from the floats it quotes at
+    full precision (compared as floats: the compiled verify chunk's last bits); at the lowest
+    supported numpy/scipy a float of a counterexample's state differs in its 12th digit
+    (measured in CI)."""
     rep = verify_spec(gc.load_spec(str(path)), **GOLDEN_SETTINGS)
     got = json.loads(json.dumps(_strip(rep.data)))
     want = json.loads((GOLDEN / f"{path.stem}.json").read_text())
@@ -89,8 +92,18 @@ def _same(a, b, where):
         assert isinstance(a, list) and len(a) == len(b), where
         for i, (x, y) in enumerate(zip(a, b, strict=True)):
             _same(x, y, f"{where}[{i}]")
+    elif isinstance(b, str) and isinstance(a, str):
+        # a float quoted at full precision in a text (the certificate's cap and covering
+        # radius) is compared as the floats are: the compiled verify chunk's rows differ from
+        # numpy's in the last bits (docs/performance.md); the rest of the text is the same
+        assert _NUMBER.split(a) == _NUMBER.split(b), (where, a, b)
+        for x, y in zip(_NUMBER.findall(a), _NUMBER.findall(b), strict=True):
+            assert x == y or float(x) == pytest.approx(float(y), rel=1e-9, abs=1e-9), (where, x, y)
     else:
         assert a == b, (where, a, b)
+
+
+_NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 
 
 def test_fixed_ball_reports_have_no_shape_fields():
