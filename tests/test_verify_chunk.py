@@ -56,6 +56,8 @@ CASES = [
     "verify/fault_pointing_keepout_small_torque.yaml",  # SO3 pointing shape, infeasible
     "verify/fault_thin_pocket_keepout.yaml",  # R3 box, one map (no proposal)
     "verify/control_pointing_keepout_speed_limit.yaml",  # speed shape
+    "specs/pendulum_rotating_keepout.yaml",  # S2, a moving cone: states with a time
+    "verify/fault_moving_obstacle_overtakes.yaml",  # R3, moving, infeasible states at t
 ]
 
 
@@ -69,9 +71,11 @@ def _rel(x: Any, y: Any) -> float:
     return float(np.max(np.abs(x[fin] - y[fin]) / np.maximum(np.abs(y[fin]), 1e-300)))
 
 
-def _probes(ctx: VerifyContext) -> tuple[Any, Any]:
+def _probes(ctx: VerifyContext) -> tuple[Any, ...]:
+    """Covering probes as verify makes them: with their times when a constraint moves."""
     rng = np.random.default_rng(5)
-    return ctx.domain.states(rng.integers(10**6, 2 * 10**6, 64))
+    q, v, t = ctx.domain.timed_states(rng.integers(10**6, 2 * 10**6, 64))
+    return (q, v, t) if ctx.moving else (q, v)
 
 
 def _assert_same_summary(a: F.ChunkSummary, b: F.ChunkSummary) -> None:
@@ -128,7 +132,7 @@ def _draw_modes(ctx: VerifyContext) -> list[tuple[Any, int, np.ndarray, float]]:
     return out
 
 
-@pytest.mark.parametrize("name", [*CASES[:3], "verify/fault_thin_pocket_keepout.yaml"])
+@pytest.mark.parametrize("name", [*CASES[:3], CASES[6], CASES[8]])
 def test_compiled_draws_are_the_sampler_stream(name):
     """The RNG stream is unchanged: the cube points are Domain.cube's bit for bit, and the
     states the compiled maps make are the numpy maps' to rounding (the same formulas in the same
@@ -199,9 +203,8 @@ def test_a_chunk_the_loop_declines_goes_to_numpy():
 @pytest.mark.parametrize(
     "name, why",
     [
-        ("specs/drone_room.yaml", "moves"),
+        ("specs/drone_room.yaml", "10 constraint rows"),
         ("specs/spacecraft_sun_avoidance.yaml", "3 constraint rows"),
-        ("verify/fault_moving_obstacle_overtakes.yaml", "moves"),
     ],
 )
 def test_the_chunk_says_why_it_does_not_apply(name, why):
@@ -257,7 +260,11 @@ def _report(spec: Any, monkeypatch: Any, compiled: bool, **opts: Any) -> dict[st
 
 @pytest.mark.parametrize(
     "name",
-    ["specs/paper_fig3_spherical_pendulum.yaml", "verify/fault_unequal_gamma_spheres.yaml"],
+    [
+        "specs/paper_fig3_spherical_pendulum.yaml",
+        "verify/fault_unequal_gamma_spheres.yaml",
+        "verify/fault_moving_obstacle_overtakes.yaml",
+    ],
 )
 def test_the_verify_report_is_unchanged(name, monkeypatch):
     spec = _spec(name)

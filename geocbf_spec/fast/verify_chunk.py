@@ -62,12 +62,13 @@ DP_SIZE = 11
 
 # Integer configuration ``ii``
 II_MC, II_L, II_MODE_A, II_MODE_K, II_KEEP, II_TAIL, II_NTAU, II_NPROBE, II_CUBE, II_DIM = range(10)
-II_SIZE = 10
+II_TIMED = 10  # the states carry a time t = t_final U_last (moving constraints)
+II_SIZE = 11
 # Float configuration ``ff``
 FF_SMALL, FF_DEGENERATE, FF_EPS, FF_RADIUS_A, FF_RADIUS_K, FF_TAU_AWAY, FF_MARGIN_TOL = range(7)
 FF_LAMBDA_TOL, FF_SUPPORT_RATIO, FF_BINDING = 7, 8, 9
-FF_P, FF_XI_P, FF_LO, FF_HI = 10, 19, 22, 25
-FF_SIZE = 28
+FF_P, FF_XI_P, FF_LO, FF_HI, FF_T_FINAL = 10, 19, 22, 25, 28
+FF_SIZE = 29
 # Results ``res``
 RES_ACCEPTED, RES_INFEASIBLE, RES_MARGINAL, RES_MIN_AWAY, RES_NBAD, RES_STATUS = range(6)
 RES_NTAIL, RES_NWORST = 6, 7
@@ -312,24 +313,32 @@ def _probe_cos(mc, p, q):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _probes(mc, q, v, pq, pv, pv2, best):  # type: ignore[no-untyped-def]
-    """Lower ``best[p]`` (squared product-metric distances) by the state ``(q, v)``. On S2/SO3
-    the arccos is skipped when the bound ``2 (1 - cos) <= angle^2`` already exceeds ``best``."""
+def _probes(mc, q, v, t, timed, pq, pv, pt, pv2, best):  # type: ignore[no-untyped-def]
+    """Lower ``best[p]`` (squared product-metric distances, ``+ (t_p - t)^2`` on a timed
+    domain) by the state ``(q, v, t)``. On S2/SO3 the arccos is skipped when the bound
+    ``2 (1 - cos) <= angle^2`` already exceeds ``best``."""
     vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
     for p in range(pq.shape[0]):
         dv2 = (pv2[p] + vv) - 2.0 * (pv[p, 0] * v[0] + pv[p, 1] * v[1] + pv[p, 2] * v[2])
         dv2 = max(dv2, 0.0)
+        dt2 = 0.0
+        if timed:
+            dt = pt[p] - t
+            dt2 = dt * dt
         bp = best[p]
-        if dv2 > bp * (1.0 + _PROBE_SLACK) + _PROBE_SLACK:
+        bound = bp * (1.0 + _PROBE_SLACK) + _PROBE_SLACK
+        if dv2 + dt2 > bound:
             continue
         c = _probe_cos(mc, pq[p], q)
         if mc == K.R3:
             d2 = c + dv2
         else:
-            if (2.0 - 2.0 * c) + dv2 > bp * (1.0 + _PROBE_SLACK) + _PROBE_SLACK:
+            if (2.0 - 2.0 * c) + dv2 + dt2 > bound:
                 continue
             th = math.acos(min(max(c, -1.0), 1.0))
             d2 = th * th + dv2
+        if timed:
+            d2 = d2 + dt2
         if d2 < bp:
             best[p] = d2
 
@@ -338,7 +347,8 @@ def _probes(mc, q, v, pq, pv, pv2, best):  # type: ignore[no-untyped-def]
 @njit(cache=True)
 def chunk_kernel(  # type: ignore[no-untyped-def]
     n0, n1, ii, ff, mp, shift, alpha, dpa, dpk, qa, va, sc, spar, cpar, given,
-    pq, pv, taus, near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q, res,
+    pq, pv, pt, taus, near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q,
+    bad_t, res,
 ):  # fmt: skip
     """The summary arrays of the sample indices ``[n0, n1)`` (module doc), written in place.
 
@@ -354,19 +364,21 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     dpa, dpk
         Draw parameters of the analysed map (the proposal's) and of K's (``II_MODE_K < 0``:
         one map, K's); ``qa (S, 9)``, ``va (S, 3)``: the numpy draws of a ``DRAW_GIVEN`` map A.
-    pq, pv
-        ``(P, 9)``, ``(P, 3)`` covering probes.
+    pq, pv, pt
+        ``(P, 9)``, ``(P, 3)``, ``(P,)`` covering probes (their times: read on a timed domain).
     taus
         Near-D thresholds.
-    near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q, res
+    near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q, bad_t, res
         Outputs: ``(l + 1, ntau)`` counts, ``(l, tail)`` smallest ``|phi0_i|`` (``ntail`` filled),
         ``(tail,)`` smallest ``|psi0|``, ``(keep,)`` lowest margins and indices, ``(l,)`` binding
-        counts, ``(P,)`` squared probe distances, ``(S, 9)`` configurations of infeasible
-        states, and the scalars ``RES_*``.
+        counts, ``(P,)`` squared probe distances, ``(S, 9)`` configurations and ``(S,)`` times
+        of infeasible states, and the scalars ``RES_*``.
     """
     mc, l = ii[II_MC], ii[II_L]
     mode_a, mode_k = ii[II_MODE_A], ii[II_MODE_K]
     cube, dim = ii[II_CUBE], ii[II_DIM]
+    timed = ii[II_TIMED] != 0
+    t_final = ff[FF_T_FINAL]
     two = mode_k >= 0
     small, deg, eps = ff[FF_SMALL], ff[FF_DEGENERATE], ff[FF_EPS]
     rad_a, rad_k = ff[FF_RADIUS_A], ff[FF_RADIUS_K]
@@ -395,14 +407,15 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     for i in range(l):
         ntail[i] = 0
         binding[i] = 0
-        for t in range(ntau):
-            near[i, t] = 0
-    for t in range(ntau):
-        near[l, t] = 0
+        for it in range(ntau):
+            near[i, it] = 0
+    for it in range(ntau):
+        near[l, it] = 0
     for n in range(n0, n1):
         for j in range(d):
             x = shift[j] + float(n) * alpha[j]
             U[j] = x - math.floor(x)
+        t = t_final * U[d - 1] if timed else 0.0  # Domain.times
         # map A: the analysed states (the proposal's when there is one)
         if mode_a == DRAW_GIVEN:
             qr = qa[n - n0]
@@ -416,7 +429,7 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
         finite = True
         for i in range(l):
             g, h, phi0, phi1 = K.cbf_row(
-                sc[i], spar[i], cpar[i, 0], mc, mp, q, xi, a0, B, qd, qdd, 0.0, given, small
+                sc[i], spar[i], cpar[i, 0], mc, mp, q, xi, a0, B, qd, qdd, t, given, small
             )
             if not (g >= 0.0 and h >= 0.0):
                 in_c = False
@@ -435,7 +448,7 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
             a0k, Bk, Mk, qdk, qddk = K.rows_frame(mc, mp, qk, xk)
             for i in range(l):
                 g, h, phi0, phi1 = K.cbf_row(
-                    sc[i], spar[i], cpar[i, 0], mc, mp, qk, xk, a0k, Bk, qdk, qddk, 0.0, given,
+                    sc[i], spar[i], cpar[i, 0], mc, mp, qk, xk, a0k, Bk, qdk, qddk, t, given,
                     small,
                 )  # fmt: skip
                 nrm_k[i] = math.sqrt(phi0[0] * phi0[0] + phi0[1] * phi0[1] + phi0[2] * phi0[2])
@@ -453,13 +466,13 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
             if not math.isfinite(x):
                 res[RES_STATUS] = ST_NOT_FINITE
                 return
-            for t in range(ntau):
-                if x < taus[t]:
-                    near[i, t] += 1
+            for it in range(ntau):
+                if x < taus[it]:
+                    near[i, it] += 1
             ntail[i] = _insert_value(tail_phi0[i], ntail[i], x)
-        for t in range(ntau):
-            if psn < taus[t]:
-                near[l, t] += 1
+        for it in range(ntau):
+            if psn < taus[it]:
+                near[l, it] += 1
         n_tail_psi = _insert_value(tail_psi0, n_tail_psi, psn)
         if not in_c:
             continue
@@ -482,6 +495,7 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
                     binding[i] += 1
             for k in range(9):
                 bad_q[nbad, k] = q[k]
+            bad_t[nbad] = t
             nbad += 1
         if abs(m) <= mtol:
             marginal += 1
@@ -493,7 +507,7 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
         if away and m < min_away:
             min_away = m
         if nprobe:
-            _probes(mc, q, xi, pq, pv, pv2, best)
+            _probes(mc, q, xi, t, timed, pq, pv, pt, pv2, best)
     res[RES_ACCEPTED] = accepted
     res[RES_INFEASIBLE] = infeasible
     res[RES_MARGINAL] = marginal

@@ -229,9 +229,9 @@ def chunk_plan(ctx: VerifyContext) -> ChunkPlan | None:
 
 def chunk_support(ctx: VerifyContext) -> str | None:
     """Why the compiled chunk does not apply to ``ctx`` (None: it does). It covers one body with
-    compiled kernels (:func:`geocbf_spec.fast.manifold_params`), fixed constraints whose shapes
-    all have kernel rows, ``1 <= l <= 2`` rows and a 3-D input box (the closed-form margin);
-    and it needs numba (under ``NUMBA_DISABLE_JIT=1`` the numpy chunk is far faster)."""
+    compiled kernels (:func:`geocbf_spec.fast.manifold_params`), constraints (fixed or moving)
+    whose shapes all have kernel rows, ``1 <= l <= 2`` rows and a 3-D input box (the closed-form
+    margin); and it needs numba (under ``NUMBA_DISABLE_JIT=1`` the numpy chunk is far faster)."""
     from .. import fast
     from ..fast import kernels as K
 
@@ -243,8 +243,6 @@ def chunk_support(ctx: VerifyContext) -> str | None:
         return "NUMBA_DISABLE_JIT is set (the numpy chunk is faster than the interpreted loop)"
     if fast.manifold_params(ctx.manifold) is None:
         return f"the manifold {type(ctx.manifold).__name__} has no compiled kernels"
-    if ctx.moving:
-        return "a constraint moves (the states carry a time)"
     l = ctx.constraints.size
     if not 1 <= l <= 2 or ctx.lo.shape != (3,) or ctx.manifold.input_dim != 3:
         return f"{l} constraint rows with a {ctx.lo.shape[0]}-D input (the chunk: 1-2 rows, 3-D)"
@@ -298,6 +296,7 @@ class ChunkPlan:
         ii = np.zeros(V.II_SIZE, dtype=np.int64)
         ii[V.II_MC], ii[V.II_L], ii[V.II_MODE_A], ii[V.II_MODE_K] = mc, l, mode_a, mode_k
         ii[V.II_CUBE], ii[V.II_DIM] = man.cube_dim, man.dim
+        ii[V.II_TIMED] = dom.t_final is not None
         self.ii = ii
         ff = np.zeros(V.FF_SIZE)
         ff[V.FF_SMALL] = DEFAULT.small_angle
@@ -311,23 +310,29 @@ class ChunkPlan:
         ff[V.FF_P : V.FF_P + p.size] = p
         ff[V.FF_XI_P : V.FF_XI_P + 3] = np.asarray(ctx.ref0.xi, dtype=float).reshape(-1)
         ff[V.FF_LO : V.FF_LO + 3], ff[V.FF_HI : V.FF_HI + 3] = ctx.lo, ctx.hi
+        ff[V.FF_T_FINAL] = 0.0 if dom.t_final is None else dom.t_final
         self.ff = ff
         self.kernel = V.chunk_kernel
         self.V = V
         self.npt = int(np.prod(man.point_shape))
-        self._probes: tuple[Any, Any, Any] | None = None
+        self._probes: tuple[Any, tuple[Array, Array, Array]] | None = None
 
-    def _probe_arrays(self, probes: tuple[Array, ...] | None) -> tuple[Array, Array]:
-        """``(P, 9)`` / ``(P, 3)`` probe arrays (cached for the last probes seen)."""
+    def _probe_arrays(self, probes: tuple[Array, ...] | None) -> tuple[Array, Array, Array]:
+        """``(P, 9)`` / ``(P, 3)`` / ``(P,)`` probe arrays (cached for the last probes seen;
+        the times are zero without a time coordinate)."""
         if probes is None:
-            return np.zeros((0, 9)), np.zeros((0, 3))
+            return np.zeros((0, 9)), np.zeros((0, 3)), np.zeros(0)
         if self._probes is not None and self._probes[0] is probes:
-            return self._probes[1], self._probes[2]
-        pq = np.zeros((probes[0].shape[0], 9))
+            return self._probes[1]
+        P = probes[0].shape[0]
+        pq = np.zeros((P, 9))
         pq[:, : self.npt] = np.asarray(probes[0], dtype=float).reshape(-1, self.npt)
         pv = np.ascontiguousarray(probes[1], dtype=float)
-        self._probes = (probes, pq, pv)
-        return pq, pv
+        pt = np.zeros(P)
+        if len(probes) > 2:  # timed probes only when a constraint moves
+            pt[:] = np.broadcast_to(np.asarray(probes[2], dtype=float), (P,))
+        self._probes = (probes, (pq, pv, pt))
+        return pq, pv, pt
 
     def run(
         self,
@@ -354,7 +359,7 @@ class ChunkPlan:
             va = np.ascontiguousarray(v, dtype=float)
         else:
             qa, va = np.zeros((0, 9)), np.zeros((0, 3))
-        pq, pv = self._probe_arrays(probes)
+        pq, pv, pt = self._probe_arrays(probes)
         near = np.zeros((l + 1, taus_a.size), dtype=np.int64)
         tail_phi0 = np.zeros((l, tail))
         ntail = np.zeros(l, dtype=np.int64)
@@ -362,12 +367,12 @@ class ChunkPlan:
         worst_m, worst_i = np.zeros(keep), np.zeros(keep, dtype=np.int64)
         binding = np.zeros(l, dtype=np.int64)
         best = np.zeros(pq.shape[0])
-        bad_q = np.zeros((S, 9))
+        bad_q, bad_t = np.zeros((S, 9)), np.zeros(S)
         res = np.zeros(V.RES_SIZE)
         self.kernel(
             n0, n1, ii, ff, self.mp, self.shift, self.alpha, self.dpa, self.dpk, qa, va,
-            self.sc, self.spar, self.cpar, self.given, pq, pv, taus_a, near, tail_phi0, ntail,
-            tail_psi0, worst_m, worst_i, binding, best, bad_q, res,
+            self.sc, self.spar, self.cpar, self.given, pq, pv, pt, taus_a, near, tail_phi0,
+            ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q, bad_t, res,
         )  # fmt: skip
         if res[V.RES_STATUS] != V.ST_OK:
             return None
@@ -386,7 +391,7 @@ class ChunkPlan:
         nbad = int(res[V.RES_NBAD])
         if nbad:
             qi = bad_q[:nbad, : self.npt].reshape(nbad, *self.ctx.manifold.point_shape)
-            dd = self.ctx.distance_to_d(qi, 0.0)
+            dd = self.ctx.distance_to_d(qi, bad_t[:nbad] if self.ctx.moving else 0.0)
             s.cluster = np.histogram(dd, bins=np.asarray(CLUSTER_EDGES))[0].astype(np.int64)
             s.dist_d_min, s.dist_d_max = float(dd.min()), float(dd.max())
         if probes is not None:
