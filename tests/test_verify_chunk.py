@@ -304,3 +304,92 @@ def test_numba_disable_jit_runs_the_numpy_chunk():
     # Lipschitz audit's fitted slope differs at 1e-9 with the interpreted controller kernels)
     assert compiled["verdict"] == plain["verdict"]
     _numbers_agree(json.loads(json.dumps(compiled["feasibility"])), plain["feasibility"])
+
+
+# ------------------------------------------------------- the rows-only kernels = step_kernel's
+@K.njit(cache=False)
+def _both_rows(ts, qs, vs, ip, mp, rp, given, sc, spar, cpar, gp, small, p, xi_p, eps, out, a, b):  # type: ignore[no-untyped-def]
+    """Rows of every state by step_kernel (into ``a``) and by rows_frame/cbf_row/clf_psi0
+    (into ``b``), in the layout ``[g, h, phi1, phi0 (3)] * l + psi0 (3)``."""
+    mc, l = ip[K.IP_MANIFOLD], ip[K.IP_L]
+    A0, b0, f0 = np.zeros((0, 4)), np.zeros(0), np.zeros(0)
+    for s in range(qs.shape[0]):
+        K.step_kernel(ts[s], qs[s], vs[s], out, ip, mp, rp, given, sc, spar, cpar, gp, A0, b0, f0)
+        o = K.OUT_G
+        for i in range(l):
+            a[s, 6 * i] = out[o + i]
+            a[s, 6 * i + 1] = out[o + l + i]
+            a[s, 6 * i + 2] = out[o + 2 * l + i]
+            for k in range(3):
+                a[s, 6 * i + 3 + k] = out[o + 3 * l + 3 * i + k]
+        for k in range(3):
+            a[s, 6 * l + k] = out[K.OUT_PSI0 + k]
+        q = K.point9(qs[s], 0, mc)
+        xi = (vs[s, 0], vs[s, 1], vs[s, 2])
+        a0, B, M, qd, qdd = K.rows_frame(mc, mp, q, xi)
+        for i in range(l):
+            g, h, phi0, phi1 = K.cbf_row(
+                sc[i], spar[i], cpar[i, 0], mc, mp, q, xi, a0, B, qd, qdd, ts[s], given, small
+            )
+            b[s, 6 * i], b[s, 6 * i + 1], b[s, 6 * i + 2] = g, h, phi1
+            for k in range(3):
+                b[s, 6 * i + 3 + k] = phi0[k]
+        ps = K.clf_psi0(mc, mp, q, xi, B, M, p, xi_p, eps)
+        for k in range(3):
+            b[s, 6 * l + k] = ps[k]
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "specs/paper_fig3_spherical_pendulum.yaml",
+        "specs/paper_fig2_point_mass.yaml",
+        "specs/so3_rigid_body_cones.yaml",
+        "specs/drone_room.yaml",  # halfspaces, ellipsoid, cylinders, moving balls, speed
+        "specs/spacecraft_sun_avoidance.yaml",  # pointing cones
+        "specs/pendulum_rotating_keepout.yaml",  # a moving cone on S2
+    ],
+)
+def test_rows_only_kernels_are_the_step_kernels_rows(name):
+    """``cbf_row`` restates step_kernel's CBF loop (kernels.py keeps both): the same numbers
+    bit for bit, and ``clf_psi0`` is the step's psi0 at the same reference sample; and both
+    are the numpy rows to 1e-12."""
+    from geocbf_spec import fast
+
+    ctx = VerifyContext(_spec(name), 0)
+    man, cs = ctx.manifold, ctx.constraints
+    mc, mp = fast.manifold_params(man)  # type: ignore[misc]
+    sc, spar = fast.shape_rows(cs)  # type: ignore[misc]
+    l = cs.size
+    S = 400
+    rng = np.random.default_rng(1)
+    U = rng.random((S, man.cube_dim + man.dim))
+    box = ctx.domain.box
+    q = man.point_from_cube(U[:, : man.cube_dim], box)
+    v = man.tangent_from_cube(q, U[:, man.cube_dim :], ctx.domain.velocity_bound)
+    ts = rng.random(S) * ctx.t_final if ctx.moving else np.zeros(S)
+    npt = int(np.prod(man.point_shape))
+    qs = np.zeros((S, 9))
+    qs[:, :npt] = q.reshape(S, npt)
+    ip = np.zeros(K.IP_SIZE, dtype=np.int64)
+    ip[K.IP_MANIFOLD], ip[K.IP_REFERENCE], ip[K.IP_KIND], ip[K.IP_L] = mc, K.REF_GIVEN, K.KIND_PD, l
+    gp = np.zeros(K.GP_SIZE)
+    gp[K.GP_ALPHA], gp[K.GP_EPS], gp[K.GP_ETA] = ctx.clf.alpha, ctx.clf.eps, ctx.clf.eta
+    gp[K.GP_SMALL_ANGLE] = DEFAULT.small_angle
+    p9 = np.zeros(9)
+    p = np.asarray(ctx.ref0.p, dtype=float).reshape(-1)
+    p9[: p.size] = p
+    given = np.concatenate([p9, ctx.ref0.xi, ctx.ref0.a]).astype(float)
+    cpar = np.stack([cs.gamma, cs.mu], axis=1).astype(float)
+    a, b = np.zeros((S, 6 * l + 3)), np.zeros((S, 6 * l + 3))
+    pt = K.point9(p9, 0, mc)
+    _both_rows(ts, qs, v, ip, mp, np.zeros(12), given, sc, spar, cpar, gp,
+               DEFAULT.small_angle, pt, tuple(ctx.ref0.xi), ctx.clf.eps, np.zeros(K.out_size(l)),
+               a, b)  # fmt: skip
+    assert np.array_equal(a, b)
+    r = ctx.rows(q, v, ts if ctx.moving else 0.0)
+    for i, ref in ((0, r.g), (1, r.h), (2, r.phi1)):
+        assert np.allclose(b[:, i : 6 * l : 6], ref, rtol=REL, atol=REL)
+    phi0 = np.stack([b[:, 3 + k : 6 * l : 6] for k in range(3)], axis=-1)
+    assert np.allclose(phi0, r.phi0, rtol=REL, atol=REL)
+    assert np.allclose(b[:, 6 * l :], r.psi0, rtol=REL, atol=REL)
