@@ -393,3 +393,16 @@ def test_rows_only_kernels_are_the_step_kernels_rows(name):
     phi0 = np.stack([b[:, 3 + k : 6 * l : 6] for k in range(3)], axis=-1)
     assert np.allclose(phi0, r.phi0, rtol=REL, atol=REL)
     assert np.allclose(b[:, 6 * l :], r.psi0, rtol=REL, atol=REL)
+
+
+def test_a_context_and_its_plan_are_freed_together():
+    """The plan cache is keyed weakly on the context and the plan does not hold it."""
+    import gc as pygc
+    import weakref
+
+    ctx = VerifyContext(_spec(CASES[0]), 0)
+    assert F.chunk_plan(ctx) is not None
+    ref = weakref.ref(ctx)
+    del ctx
+    pygc.collect()
+    assert ref() is None

@@ -264,7 +264,8 @@ class ChunkPlan:
         from .margin import LAMBDA_TOL, SUPPORT_RATIO
         from .sampling import Proposal, r_sequence_alpha
 
-        self.ctx = ctx
+        # a weak reference: the plan is the value of a WeakKeyDictionary keyed on ctx
+        self._ctx = weakref.ref(ctx)
         man, dom = ctx.manifold, ctx.domain
         mp_ = fast.manifold_params(man)
         packed = fast.shape_rows(ctx.constraints)
@@ -390,8 +391,10 @@ class ChunkPlan:
         s.binding = binding
         nbad = int(res[V.RES_NBAD])
         if nbad:
-            qi = bad_q[:nbad, : self.npt].reshape(nbad, *self.ctx.manifold.point_shape)
-            dd = self.ctx.distance_to_d(qi, bad_t[:nbad] if self.ctx.moving else 0.0)
+            ctx = self._ctx()
+            assert ctx is not None  # run_chunk passes the context of the plan
+            qi = bad_q[:nbad, : self.npt].reshape(nbad, *ctx.manifold.point_shape)
+            dd = ctx.distance_to_d(qi, bad_t[:nbad] if ctx.moving else 0.0)
             s.cluster = np.histogram(dd, bins=np.asarray(CLUSTER_EDGES))[0].astype(np.int64)
             s.dist_d_min, s.dist_d_max = float(dd.min()), float(dd.max())
         if probes is not None:
