@@ -38,6 +38,7 @@ from . import kernels as K
 from .kernels import njit
 
 __all__ = [
+    "DP_SIZE",
     "DRAW_BOX",
     "DRAW_CAP",
     "DRAW_GIVEN",
@@ -48,7 +49,9 @@ __all__ = [
     "II_SIZE",
     "RES_SIZE",
     "chunk_kernel",
+    "draw_chunk",
     "draw_params",
+    "margins",
 ]
 
 # Draw modes of a map (the parameters ``dp`` each one reads)
