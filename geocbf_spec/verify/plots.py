@@ -7,11 +7,13 @@
   on a log axis (singular_set: the near-D tail), with the thresholds tau of the report marked;
   and the Lipschitz audit's largest and median ratios against the radius (from the report).
 * ``verify_states.png`` -- the counterexamples of every check, the lowest-margin sampled states
-  and, after ``--certify``, the centres of the largest undecided cells, drawn on the manifold with
-  every constraint's picture: on the unit sphere for unit-vector points (S2), the body axes
-  ``R e_k`` on the unit sphere for attitudes (SO3), and three planar slices through the worst
-  state for vector points in a box (R3), each with every constraint's zero level ``g_i = 0`` on
-  the slice (the shapes' ``values``: no shape is named here).
+  and, after ``--certify``, the largest undecided cells (their centres, and their boxes: the
+  position part of each cell's chart box mapped through the chart, :func:`cell_edges`), drawn on
+  the manifold with every constraint's picture: on the unit sphere for unit-vector points (S2;
+  a cell is a curved quadrilateral), the body axes ``R e_k`` on the unit sphere for attitudes
+  (SO3), and three planar slices through the worst state for vector points in a box (R3; a cell
+  is its rectangle in each slice), each with every constraint's zero level ``g_i = 0`` on the
+  slice (the shapes' ``values``: no shape is named here).
 
 The sampled margins are *recomputed* from the report's settings: the same seed gives the same
 sampling sequence (:mod:`.sampling`), so the first ``MAX_PLOT_STATES`` indices are the states
@@ -48,7 +50,15 @@ from .context import VerifyContext
 Array = NDArray[Any]
 """Any numpy array."""
 
-__all__ = ["LOWEST_SHOWN", "MAX_PLOT_STATES", "save_verify_plots"]
+__all__ = [
+    "LOWEST_SHOWN",
+    "MAX_CELLS_DRAWN",
+    "MAX_PLOT_STATES",
+    "cell_box",
+    "cell_edges",
+    "position_coordinates",
+    "save_verify_plots",
+]
 
 MAX_PLOT_STATES = 20000
 """Sampled states whose margins the histograms show (the first indices of the run's sequence)."""
@@ -60,6 +70,14 @@ PICTURE_ALPHA = 0.5
 """Opacity scale of the constraints' pictures (the states stay visible over a shaded region)."""
 HIST_BINS = 60
 """Bins of a histogram."""
+MAX_CELLS_DRAWN = 5
+"""Undecided certify cells drawn as boxes (the largest first; the legend says how many of all)."""
+CELL_EDGE_SAMPLES = 24
+"""Points per edge of a drawn cell (its edges are curves on a curved chart)."""
+CELL_CHART_TOL = 1e-9
+"""Largest distance between a cell's recorded centre and the chart point found for it."""
+CELL_CHART_STEPS = 50
+"""Gauss-Newton steps that find a cell's chart coordinates from its recorded centre."""
 
 _KINDS = {
     "counterexample": ("tab:red", "X", 80),
@@ -316,6 +334,130 @@ def _refuted(ce: dict[str, Any]) -> bool:
     return "refuted certify cell" in str(ce.get("where", ""))
 
 
+# ----------------------------------------------------------------------------- certify cells
+def position_coordinates(chart: Any) -> list[int]:
+    """The coordinates of a certify chart (:class:`~.certify.Chart`) that the configuration
+    ``q`` depends on, its position part: each coordinate is moved at three points of the chart's
+    box and kept when ``q`` changes (the chart map decides; no chart is named here)."""
+    lo, hi = np.asarray(chart.lo, dtype=float), np.asarray(chart.hi, dtype=float)
+    pts = lo + (hi - lo) * np.array([[0.5], [0.3], [0.7]])  # (3, D), inside the box
+    q0 = np.asarray(chart.state(pts)[0], dtype=float).reshape(len(pts), -1)
+    out = []
+    for j in range(lo.shape[0]):
+        X = pts.copy()
+        X[:, j] += 0.1 * (hi[j] - lo[j])
+        q1 = np.asarray(chart.state(X)[0], dtype=float).reshape(len(pts), -1)
+        if np.abs(q1 - q0).max() > 0.0:
+            out.append(j)
+    return out
+
+
+def cell_box(chart: Any, cell: dict[str, Any]) -> tuple[Array, Array] | None:
+    """The chart box ``(lo, hi)`` of a certify cell of the report (``largest_undecided``: its
+    chart, ``widths`` and centre ``q``), or None when no chart point maps to its centre.
+
+    The report keeps a cell's centre on the manifold, not in the chart: the position
+    coordinates (:func:`position_coordinates`) are found by Gauss-Newton on the chart map from
+    the chart's centre, within the chart's box, to :data:`CELL_CHART_TOL`. The other coordinates
+    (velocities, not drawn) are centred on the chart's centre. A cell that records its chart
+    corner ``lo`` is taken as it is."""
+    w = np.asarray(cell["widths"], dtype=float)
+    clo, chi = np.asarray(chart.lo, dtype=float), np.asarray(chart.hi, dtype=float)
+    if cell.get("lo") is not None:
+        lo = np.asarray(cell["lo"], dtype=float)
+        return lo, lo + w
+    P = position_coordinates(chart)
+    target = np.asarray(cell["q"], dtype=float).reshape(-1)
+    x = 0.5 * (clo + chi)
+
+    def q_at(xp: Array) -> Array:
+        X = np.repeat(x[None], len(xp), axis=0)
+        X[:, P] = xp
+        return np.asarray(chart.state(X)[0], dtype=float).reshape(len(xp), -1)
+
+    xp = x[P].copy()
+    step = 1e-6 * (chi - clo)[P]
+    for _ in range(CELL_CHART_STEPS):
+        r = q_at(xp[None])[0] - target
+        if np.linalg.norm(r) <= CELL_CHART_TOL:
+            break
+        E = np.diag(step)
+        J = ((q_at(xp + E) - q_at(xp - E)) / (2.0 * step[:, None])).T  # (point size, |P|)
+        xp = np.clip(xp + np.linalg.lstsq(J, -r, rcond=None)[0], clo[P], chi[P])
+    if not np.linalg.norm(q_at(xp[None])[0] - target) <= CELL_CHART_TOL:
+        return None
+    c = x.copy()
+    c[P] = xp
+    return c - 0.5 * w, c + 0.5 * w
+
+
+def cell_edges(chart: Any, lo: Array, hi: Array, n: int = CELL_EDGE_SAMPLES) -> list[Array]:
+    """The edges of a cell's position part mapped onto the manifold: ``(n, *point)`` polylines.
+
+    The position coordinates (:func:`position_coordinates`) span a box; each of its edges (one
+    coordinate moving, the others at a corner) is sampled ``n`` times through the chart map,
+    the other coordinates at the cell's centre. With two position coordinates (a surface chart)
+    the four edges come in order around the rectangle, so their concatenation is the closed
+    boundary of the curved quadrilateral; with three (a box in R^3) they are the box's 12
+    edges, whose projection onto a coordinate plane is the box's rectangle there."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    P = position_coordinates(chart)
+    c = 0.5 * (lo + hi)
+    s = np.linspace(0.0, 1.0, int(n))
+    runs: list[tuple[int, dict[int, float], bool]] = []  # (moving coordinate, corner, reversed)
+    if len(P) == 2:
+        a, b = P
+        runs = [(a, {b: lo[b]}, False), (b, {a: hi[a]}, False),
+                (a, {b: hi[b]}, True), (b, {a: lo[a]}, True)]  # fmt: skip
+    else:
+        for a in P:
+            others = [j for j in P if j != a]
+            for corner in range(2 ** len(others)):
+                fixed = {j: (hi[j] if corner >> k & 1 else lo[j]) for k, j in enumerate(others)}
+                runs.append((a, fixed, False))
+    out = []
+    for a, fixed, rev in runs:
+        X = np.repeat(c[None], len(s), axis=0)
+        for j, val in fixed.items():
+            X[:, j] = val
+        X[:, a] = lo[a] + (hi[a] - lo[a]) * (s[::-1] if rev else s)
+        out.append(np.asarray(chart.state(X)[0], dtype=float))
+    return out
+
+
+def _cell_patches(ctx: VerifyContext, data: dict[str, Any]) -> tuple[list[list[Array]], str]:
+    """The edges of the largest undecided certify cells (at most :data:`MAX_CELLS_DRAWN`, cells
+    of the same position box drawn once) and their legend label."""
+    bb = data.get("certificate", {}).get("branch_and_bound") or {}
+    cells = sorted(bb.get("largest_undecided") or [], key=lambda c: -float(c["volume"]))
+    if not cells:
+        return [], ""
+    from .certify import charts_for
+
+    charts = charts_for(ctx)
+    by_name = {} if isinstance(charts, str) else {c.name: c for c in charts}
+    out: list[list[Array]] = []
+    seen: set[tuple[Any, ...]] = set()
+    drawn = 0
+    for cell in cells[:MAX_CELLS_DRAWN]:
+        chart = by_name.get(cell.get("chart"))
+        box = None if chart is None else cell_box(chart, cell)
+        if chart is None or box is None:
+            continue
+        drawn += 1
+        P = position_coordinates(chart)
+        key = (str(cell.get("chart")), *(round(float(x), 12) for x in (*box[0][P], *box[1][P])))
+        if key in seen:
+            continue
+        seen.add(key)
+        out.append(cell_edges(chart, *box))
+    total = int((bb.get("counts") or {}).get("undecided", len(cells)))
+    label = f"undecided certify cells as boxes: the {drawn} largest of {total}" + (
+        f" ({len(out)} distinct position boxes)" if len(out) < drawn else ""
+    )
+    return out, label
+
+
 def _states(
     ctx: VerifyContext, data: dict[str, Any], s: dict[str, Any]
 ) -> list[tuple[str, Array, str]]:
@@ -342,9 +484,8 @@ def _states(
     if cells:
         q = np.array([np.asarray(c["q"], dtype=float) for c in cells]).reshape(-1, *shape)
         vol = sum(float(c["volume"]) for c in cells)
-        out.append(
-            ("undecided", q, f"largest undecided certify cells ({len(cells)}; volume {vol:.3g})")
-        )
+        lab = f"centres of the largest undecided certify cells ({len(cells)}; volume {vol:.3g})"
+        out.append(("undecided", q, lab))
     from ..build import initial_state
 
     q0 = np.asarray(initial_state(ctx.spec)[0], dtype=float)
@@ -362,45 +503,85 @@ def _worst_t(data: dict[str, Any], s: dict[str, Any]) -> float:
 def _states_figure(ctx: VerifyContext, data: dict[str, Any], s: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
-    ent = manifold_entry(ctx.manifold)
     states = _states(ctx, data, s)
+    patches, patch_label = _cell_patches(ctx, data)
     t = _worst_t(data, s) if ctx.moving else 0.0
     title = f"{literal(data['spec']['name'])}: verify states (verdict {data['verdict']})"
-    if ent.point_form == "rotation" or ent.unit_points:
+    blocks = [(blk.shape, np.asarray(blk.index)) for blk in ctx.constraints.blocks]
+    names = _names(ctx)
+    if on_sphere(ctx.manifold):
         fig = plt.figure(figsize=(11.0, 8.0))
         ax = fig.add_subplot(projection="3d")
-        sphere_wire(ax, np.zeros(3), 1.0, "gray")
-        handles: list[Any] = []
-        traced: set[str] = set()
-        for pic in scene_pictures(ctx, t):
-            handles += draw_3d(ax, pic, ctx.moving, PICTURE_ALPHA, None, [], traced)
-        handles += _sphere_states(ax, ent.point_form == "rotation", states)
-        for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
-            setlim(-1.05, 1.05)
-        ax.set_box_aspect((1, 1, 1))
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
-        ax.set_zlabel("z")
-        where = "body axes R e_1, R e_2, R e_3 (o, ^, s)" if ent.point_form == "rotation" else ""
-        ax.set_title(f"on the unit sphere{': ' + where if where else ''}", fontsize=9)
-        legend_outside(ax, handles)
+        sphere_panel(ax, ctx.manifold, blocks, names, t, ctx.moving, states, patches, patch_label)
     else:
-        fig = _slices(ctx, states, t)
+        fig, axes = plt.subplots(1, 3, figsize=(17.0, 5.6))
+        box = ctx.domain.box
+        slice_panels(list(axes), ctx.manifold, blocks, names, box, t, states, patches, patch_label)
+        fig.tight_layout()
     fig.suptitle(title, fontsize=11)
     path.parent.mkdir(parents=True, exist_ok=True)
     save_figure(fig, path, dpi=100, bbox_inches="tight")
 
 
-def scene_pictures(ctx: VerifyContext, t: float) -> list[Any]:
-    cs = ctx.constraints
-    names = tuple(cs.names)
+def on_sphere(man: Any) -> bool:
+    """The manifold's points are drawn on the unit sphere: unit vectors (the points) or
+    attitudes (their body axes), by the registry's ``point_form`` and ``unit_points``."""
+    ent = manifold_entry(man)
+    return bool(ent.point_form == "rotation" or ent.unit_points)
+
+
+def _pictures(
+    man: Any, blocks: list[tuple[Any, Array]], names: tuple[str, ...], t: float
+) -> list[Any]:
     out: list[tuple[int, Any]] = []
-    for blk in cs.blocks:
-        sub = tuple(names[i] for i in blk.index)
-        for j, pic in enumerate(blk.shape.picture(ctx.manifold, float(t), sub)):
-            out.append((int(blk.index[j]), pic))
+    for shape, index in blocks:
+        sub = tuple(names[int(i)] for i in index)
+        for j, pic in enumerate(shape.picture(man, float(t), sub)):
+            out.append((int(index[j]), pic))
     out.sort(key=lambda x: x[0])
     return [p for _i, p in out]
+
+
+def sphere_panel(
+    ax: Any,
+    man: Any,
+    blocks: list[tuple[Any, Array]],
+    names: list[str],
+    t: float,
+    moving: bool,
+    states: list[tuple[str, Array, str]],
+    patches: list[list[Array]],
+    patch_label: str,
+    heading: str = "",
+) -> None:
+    """One 3-D axes: the unit sphere with the constraints' pictures (``blocks``: ``(shape,
+    constraint indices)`` on ``man``), the states (unit vectors, or an attitude's body axes) and
+    the cells' boundaries ``patches`` (polylines on the sphere)."""
+    from matplotlib.lines import Line2D
+
+    attitudes = manifold_entry(man).point_form == "rotation"
+    sphere_wire(ax, np.zeros(3), 1.0, "gray")
+    handles: list[Any] = []
+    traced: set[str] = set()
+    for pic in _pictures(man, blocks, tuple(names), t):
+        handles += draw_3d(ax, pic, moving, PICTURE_ALPHA, None, [], traced)
+    handles += _sphere_states(ax, attitudes, states)
+    col = _KINDS["undecided"][0]
+    for edges in patches:
+        for e in edges:
+            p = np.asarray(e, dtype=float).reshape(len(e), -1)
+            ax.plot(p[:, 0], p[:, 1], p[:, 2], color=col, lw=1.6)
+    if patches:
+        handles.append(Line2D([], [], color=col, lw=1.6, label=patch_label))
+    for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+        setlim(-1.05, 1.05)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_zlabel("z")
+    where = "body axes R e_1, R e_2, R e_3 (o, ^, s)" if attitudes else ""
+    ax.set_title(f"{heading}on the unit sphere{': ' + where if where else ''}", fontsize=9)
+    legend_outside(ax, handles)
 
 
 def _sphere_states(ax: Any, attitudes: bool, states: list[tuple[str, Array, str]]) -> list[Any]:
@@ -429,14 +610,25 @@ def _sphere_states(ax: Any, attitudes: bool, states: list[tuple[str, Array, str]
     return handles
 
 
-def _slices(ctx: VerifyContext, states: list[tuple[str, Array, str]], t: float) -> Any:
-    """Three coordinate-plane slices of the position box through the worst state, with every
-    constraint's zero level and forbidden side on the slice."""
+def slice_panels(
+    axes: list[Any],
+    man: Any,
+    blocks: list[tuple[Any, Array]],
+    names: list[str],
+    box: tuple[Any, Any] | None,
+    t: float,
+    states: list[tuple[str, Array, str]],
+    patches: list[list[Array]],
+    patch_label: str,
+    heading: str = "",
+) -> None:
+    """Three coordinate-plane slices (``axes``) of the position box through the worst state,
+    with every constraint's zero level and forbidden side on the slice (``blocks``: ``(shape,
+    constraint indices)`` on the vector manifold ``man``), the states projected and the cells'
+    boxes ``patches`` projected (each box's edges: its rectangle in the plane)."""
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
-    man = ctx.manifold
-    box = ctx.domain.box
     pts = np.concatenate([q.reshape(len(q), -1) for _k, q, _l in states]) if states else None
     if box is None:  # a vector manifold without a box: the drawn states' extent
         base = pts if pts is not None and len(pts) else np.zeros((1, 3))
@@ -445,11 +637,10 @@ def _slices(ctx: VerifyContext, states: list[tuple[str, Array, str]], t: float) 
         lo, hi = np.asarray(box[0], float), np.asarray(box[1], float)
     worst = next((q.reshape(len(q), -1)[0] for k, q, _l in states if k != "initial"), None)
     through = 0.5 * (lo + hi) if worst is None else worst
-    names = _names(ctx)
-    fig, axes = plt.subplots(1, 3, figsize=(17.0, 5.6))
     cmap = plt.get_cmap("tab10")
     axis_names = "xyz"
     legend: list[Any] = []
+    cell_col = _KINDS["undecided"][0]
     for k, (a, dims) in enumerate(zip(axes, ((0, 1), (0, 2), (1, 2)), strict=True)):
         third = 3 - dims[0] - dims[1]
         xs = np.linspace(lo[dims[0]], hi[dims[0]], SLICE_GRID)
@@ -458,11 +649,11 @@ def _slices(ctx: VerifyContext, states: list[tuple[str, Array, str]], t: float) 
         Q = np.empty((*X.shape, 3))
         Q[..., dims[0]], Q[..., dims[1]], Q[..., third] = X, Y, through[third]
         flat = Q.reshape(-1, 3)
-        for blk in ctx.constraints.blocks:
-            if blk.shape.relative_degree != 2:
+        for shape, index in blocks:
+            if shape.relative_degree != 2:
                 continue  # a velocity limit has no configuration level
-            g = np.asarray(blk.shape.values(man, ctx.times(t), flat)).reshape(*X.shape, -1)
-            for j, i in enumerate(blk.index):
+            g = np.asarray(shape.values(man, t, flat)).reshape(*X.shape, -1)
+            for j, i in enumerate(index):
                 rgba = cmap(int(i) % 10)
                 gi = g[..., j]
                 if (gi < 0).any():
@@ -471,6 +662,12 @@ def _slices(ctx: VerifyContext, states: list[tuple[str, Array, str]], t: float) 
                     a.contour(X, Y, gi, levels=[0.0], colors=[rgba], linewidths=1.4)
                 if k == 0 and int(i) < MAX_LEGEND_ROWS:
                     legend.append(Line2D([], [], color=rgba, lw=1.4, label=f"{names[i]}: g = 0"))
+        for edges in patches:
+            for e in edges:
+                p = np.asarray(e, dtype=float).reshape(len(e), -1)
+                a.plot(p[:, dims[0]], p[:, dims[1]], color=cell_col, lw=1.4, zorder=2)
+        if k == 0 and patches:
+            legend.append(Line2D([], [], color=cell_col, lw=1.4, label=patch_label))
         for kind, q, label in states:
             col, mk, size = _KINDS[kind]
             p = q.reshape(len(q), -1)
@@ -484,10 +681,8 @@ def _slices(ctx: VerifyContext, states: list[tuple[str, Array, str]], t: float) 
         a.set_xlabel(axis_names[dims[0]])
         a.set_ylabel(axis_names[dims[1]])
         a.set_title(
-            f"slice {axis_names[third]} = {through[third]:.4g} (shaded: g_i < 0; all states "
-            "projected)",
+            f"{heading}slice {axis_names[third]} = {through[third]:.4g} (shaded: g_i < 0; all "
+            "states projected)",
             fontsize=8,
         )
     legend_outside(axes[-1], legend)
-    fig.tight_layout()
-    return fig
