@@ -32,6 +32,7 @@ __all__ = [
     "MAX_EMBED_BYTES",
     "input_texts",
     "page",
+    "product_verify_page",
     "simulate_page",
     "sweep_page",
     "text",
@@ -413,6 +414,82 @@ def verify_page(
         parts.append("</ul>")
         parts.extend(embed(path, alt) for path, alt in images)
     parts.append("<h2>Text report</h2>" + block(report.text(replay=replay)))
+    parts.append(_inputs(texts))
+    return "".join(parts)
+
+
+def product_verify_page(
+    rep: dict[str, Any],
+    texts: Sequence[tuple[str, str]],
+    images: Sequence[tuple[Path, str]] = (),
+) -> str:
+    """The body of a product spec's ``verify --out`` page (the report ``rep`` of
+    :func:`geocbf_spec.verify.product.verify_product_spec`): the verdict, the checks, the
+    certificate, every check's counterexamples with their per-body states, the figures
+    ``images`` and the input."""
+    dom = rep.get("domain", {})
+    lines = [
+        f"product manifold {text(rep.get('manifold', ''))}",
+        f"domain {text(dom.get('description', ''))}; input box "
+        f"{text(dom.get('input_box_source', ''))}",
+    ]
+    parts = [
+        _header(f"verify: {text(rep.get('spec_name', ''))} {badge(str(rep['verdict']))}", lines),
+        f"<p>{text(rep.get('reason', ''))}</p><h2>Checks</h2>",
+    ]
+    rows = [
+        [text(name), badge(str(status)), text(rep.get(name, {}).get("summary", ""))]
+        for name, status in rep.get("checks", {}).items()
+    ]
+    parts.append(table(["check", "status", "summary"], rows))
+    cert = rep.get("certificate", {})
+    bb = cert.get("branch_and_bound") or {}
+    parts.append(
+        f"<h2>Certificate</h2><p>{text(cert.get('kind', ''))}"
+        + (f"; certify: {text(bb.get('summary', ''))}" if bb else "")
+        + "</p>"
+    )
+    feas = rep.get("feasibility", {})
+    ces = [
+        *(("sampling", c) for c in feas.get("counterexamples", [])),
+        *(
+            ("falsification", c)
+            for c in (feas.get("falsification") or {}).get("counterexamples", [])
+        ),
+        *(("on D", c) for c in rep.get("singular_set", {}).get("counterexamples", [])),
+    ]
+    parts.append(f"<h2>Counterexamples ({len(ces)})</h2>")
+    if ces:
+        crow = [
+            [
+                number(k + 1),
+                number(ce.get("margin")),
+                number(ce.get("linprog_margin")),
+                text(ce.get("qp_status")),
+                text(found),
+                text(", ".join(map(str, ce.get("binding_rows", [])))),
+                f"<code>{text(_replay(None, ce), None)}</code>",
+            ]
+            for k, (found, ce) in enumerate(ces[:MAX_LISTED])
+        ]
+        parts.append(
+            table(
+                ["#", "margin", "linprog", "QP status", "found by", "rows", "state per body"],
+                crow,
+                numeric=(0, 1, 2),
+            )
+        )
+        if len(ces) > MAX_LISTED:
+            parts.append(f'<p class="note">... and {len(ces) - MAX_LISTED} more in report.json</p>')
+    else:
+        parts.append("<p>none</p>")
+    if images:
+        parts.append("<h2>Figures</h2><ul>")
+        parts.extend(
+            f"<li><code>{text(Path(path).name)}</code>: {text(alt)}</li>" for path, alt in images
+        )
+        parts.append("</ul>")
+        parts.extend(embed(path, alt) for path, alt in images)
     parts.append(_inputs(texts))
     return "".join(parts)
 

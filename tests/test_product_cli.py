@@ -163,7 +163,7 @@ def test_verify_a_team_prints_every_check_and_certify_says_not_certifiable(tmp_p
 
 
 def test_verify_refuses_what_products_do_not_support_yet(tmp_path):
-    for extra in (["--out", str(tmp_path / "o")], ["--workers", "2"]):
+    for extra in (["--replay", '{"q": 0}'], ["--workers", "2"]):  # --out: supported now
         out = _cli("verify", str(SPECS / "team_swap_8.yaml"), "--samples", "10", *extra)
         assert out.returncode == 2, (extra, out.stderr)
         assert out.stderr.startswith("error: ") and out.stderr.count("\n") == 1, out.stderr

@@ -176,3 +176,27 @@ def test_largest_undecided_cells_of_a_run_are_drawn_as_boxes(name):
         assert any(inside)
     # nothing to draw without a certificate
     assert _cell_patches(ctx, {"certificate": {}}) == ([], "")
+
+
+def test_certify_out_links_the_refinement_plot_and_the_boxes(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    r = subprocess.run(
+        [sys.executable, "-m", "geocbf_spec.cli", "verify", SPECS["R3"], "--quiet", "--samples",
+         "500", "--falsify-evaluations", "0", "--certify", "--cells", "2000", "--out", str(out)],
+        cwd=ROOT, env={"PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin"},
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert r.returncode == 3, r.stderr
+    rep = json.loads((out / "report.json").read_text())
+    levels = rep["certificate"]["branch_and_bound"]["levels"]
+    assert len(levels) >= 2 and [lv["depth"] for lv in levels] == list(range(len(levels)))
+    cert = [lv["certified_fraction"] for lv in levels]
+    assert cert == sorted(cert)  # certified volume only grows with depth
+    page = (out / "index.html").read_text()
+    for png in ("certify_levels.png", "verify_margins.png", "verify_states.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f"<li><code>{png}</code>" in page

@@ -29,8 +29,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,17 +48,27 @@ from ..plots import (
 )
 from .context import VerifyContext
 
+if TYPE_CHECKING:
+    from .product import ProductVerifyContext
+
 Array = NDArray[Any]
 """Any numpy array."""
 
 __all__ = [
     "LOWEST_SHOWN",
     "MAX_CELLS_DRAWN",
+    "MAX_PARTS_DRAWN",
     "MAX_PLOT_STATES",
+    "body_parts",
     "cell_box",
     "cell_edges",
+    "on_sphere",
     "position_coordinates",
+    "product_sample",
+    "save_product_verify_plots",
     "save_verify_plots",
+    "slice_panels",
+    "sphere_panel",
 ]
 
 MAX_PLOT_STATES = 20000
@@ -113,7 +124,7 @@ def save_verify_plots(spec: Any, data: dict[str, Any], folder: Path) -> list[tup
     out: list[tuple[Path, str]] = []
     with plain_text():
         p = folder / "verify_margins.png"
-        _margins_figure(ctx, data, sample, p)
+        _margins_figure(ctx, data, sample, p, data["spec"]["name"])
         out.append(
             (
                 p,
@@ -133,22 +144,26 @@ def _sample(ctx: VerifyContext, n: int) -> dict[str, Any]:
     over K (the same indices mapped without the proposal, as the report's near-D figures)."""
     idx = np.arange(n, dtype=np.int64)
     q, v, t = ctx.domain.timed_states(idx)
-    an = ctx.analyse(q, v, t, only_in_c=True)
-    inc = an.in_c
     plain = dataclasses.replace(ctx.domain, proposal=None)
     qk, vk, tk = plain.timed_states(idx)
     phi0_k = np.linalg.norm(ctx.rows(qk, vk, tk).phi0, axis=-1)
+    return {**_margins_at(ctx, q, v, t), "n": n, "phi0_k": phi0_k}
+
+
+def _margins_at(ctx: VerifyContext, q: Array, v: Array, t: Any) -> dict[str, Any]:
+    """The exact margins of the states ``(q, v, t)`` that are in C, each row's margin on its
+    own and the lowest-margin states (any context: one body or a product)."""
+    an = ctx.analyse(q, v, t, only_in_c=True)
+    inc = an.in_c
     m = an.margin.margin[inc]
     a, b = ctx.scaled(an.rows)
     alone = b + np.maximum(a * ctx.lo, a * ctx.hi).sum(axis=-1)  # each row's margin on its own
     order = np.argsort(m, kind="stable")[: min(LOWEST_SHOWN, int(np.isfinite(m).sum()))]
-    tt = t[inc] if np.ndim(t) else np.zeros(int(inc.sum()))
+    tt = np.broadcast_to(np.asarray(t, dtype=float), inc.shape)[inc]
     return {
-        "n": n,
         "n_in_c": int(inc.sum()),
         "margin": m,
         "alone": alone[inc],
-        "phi0_k": phi0_k,
         "low_q": q[inc][order],
         "low_m": m[order],
         "low_t": tt[order],
@@ -191,15 +206,18 @@ def _capped(labels: list[str]) -> list[int]:
 
 # ---------------------------------------------------------------------------------- margins
 def _margins_figure(
-    ctx: VerifyContext, data: dict[str, Any], s: dict[str, Any], path: Path
+    ctx: VerifyContext, data: dict[str, Any], s: dict[str, Any], path: Path, name: str
 ) -> None:
+    """The margins figure (module doc); ``s["phi0_k"]`` None: no near-D panel."""
     import matplotlib.pyplot as plt
 
     names = _names(ctx)
     l = len(names)
     m = s["margin"][np.isfinite(s["margin"])]  # +inf: no constraint rows at all
     lip = [r for r in data.get("lipschitz", {}).get("per_rho") or [] if r.get("max_ratio")]
-    rows = (3 if l else 1) + bool(lip)
+    near_d = s.get("phi0_k") is not None
+    drawn = s.get("drawn_note") or f"first {s['n']} drawn"
+    rows = (1 + (1 + near_d if l else 0)) + bool(lip)
     fig, axes = plt.subplots(rows, 1, figsize=(9.0, 3.5 * rows), squeeze=False)
     ax = axes[0, 0]
     neg = int((m < 0).sum())
@@ -221,13 +239,13 @@ def _margins_figure(
             lo_x = min(ax.get_xlim()[0], 2.0 * worst)
             ax.set_xlim(lo_x, ax.get_xlim()[1])
         ax.set_title(
-            f"feasibility: exact margin, {m.size} states of C of the first {s['n']} drawn "
+            f"feasibility: exact margin, {m.size} states of C of the {drawn} "
             f"(min {float(m.min()):.4g}; {neg} < 0)",
             fontsize=9,
         )
         legend_outside(ax)
     else:
-        ax.set_title(f"feasibility: none of the first {s['n']} drawn states is in C", fontsize=9)
+        ax.set_title(f"feasibility: none of the {drawn} states is in C", fontsize=9)
         ax.text(0.5, 0.5, "nothing to show", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("exact margin (input units of the unit-scaled rows; symmetric log)")
     ax.set_ylabel("states (log)")
@@ -256,6 +274,7 @@ def _margins_figure(
         )
         ax.set_xlabel("row margin (symmetric log)")
         ax.set_ylabel("states (log)")
+    if l and near_d:
         ax = axes[2, 0]
         ph = s["phi0_k"]
         pos = ph[ph > 0]
@@ -280,7 +299,7 @@ def _margins_figure(
         ax.set_ylabel("states (log)")
     if lip:
         _lipschitz_panel(axes[-1, 0], data["lipschitz"], lip)
-    fig.suptitle(f"{literal(data['spec']['name'])}: verify margins", fontsize=11)
+    fig.suptitle(f"{literal(name)}: verify margins", fontsize=11)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     save_figure(fig, path, dpi=100, bbox_inches="tight")
@@ -459,10 +478,22 @@ def _cell_patches(ctx: VerifyContext, data: dict[str, Any]) -> tuple[list[list[A
 
 
 def _states(
-    ctx: VerifyContext, data: dict[str, Any], s: dict[str, Any]
+    ctx: VerifyContext,
+    data: dict[str, Any],
+    s: dict[str, Any],
+    point: Callable[[Any], Array] | None = None,
+    q0: Array | None = None,
 ) -> list[tuple[str, Array, str]]:
-    """``(kind, configurations (m, *point_shape), legend label)`` of what is drawn."""
+    """``(kind, configurations (m, *point_shape), legend label)`` of what is drawn; ``point``
+    maps a report's ``q`` entry to a configuration (default: reshaped to the point shape; a
+    product's per-body mapping is stacked), ``q0`` is the initial configuration (default: the
+    spec's)."""
     shape = tuple(ctx.manifold.point_shape)
+    if point is None:
+
+        def point(x: Any) -> Array:
+            return np.asarray(x, dtype=float).reshape(shape)
+
     out: list[tuple[str, Array, str]] = []
     every = _counterexamples(data)
     for kind, ces, what in (
@@ -470,7 +501,7 @@ def _states(
         ("refuted", [c for c in every if _refuted(c)], "centres of refuted certify cells"),
     ):
         if ces:
-            q = np.array([np.asarray(c["q"], dtype=float) for c in ces]).reshape(-1, *shape)
+            q = np.array([point(c["q"]) for c in ces]).reshape(-1, *shape)
             lo = min(float(c["margin"]) for c in ces)
             out.append((kind, q, f"{what} ({len(ces)}; min margin {lo:.4g})"))
     if len(s["low_q"]):
@@ -486,9 +517,10 @@ def _states(
         vol = sum(float(c["volume"]) for c in cells)
         lab = f"centres of the largest undecided certify cells ({len(cells)}; volume {vol:.3g})"
         out.append(("undecided", q, lab))
-    from ..build import initial_state
+    if q0 is None:
+        from ..build import initial_state
 
-    q0 = np.asarray(initial_state(ctx.spec)[0], dtype=float)
+        q0 = np.asarray(initial_state(ctx.spec)[0], dtype=float)
     out.append(("initial", q0.reshape(1, *shape), "initial state"))
     return out
 
@@ -686,3 +718,168 @@ def slice_panels(
             fontsize=8,
         )
     legend_outside(axes[-1], legend)
+
+
+# --------------------------------------------------------------------------------- products
+def save_product_verify_plots(
+    spec: Any, rep: dict[str, Any], folder: Path
+) -> list[tuple[Path, str]]:
+    """Write the verify figures of a product spec's report ``rep``
+    (:func:`~.product.verify_product_spec`) into ``folder``: the same two figures as one body's,
+    drawn per body with the same panels.
+
+    * ``verify_margins.png`` -- the exact margin of every checked state (the report's own
+      sample, drawn again from its seed by :func:`~.product.sample_feasibility`), each
+      constraint's row margin on its own, and the Lipschitz ratios by radius;
+    * ``verify_states.png`` -- one row per part of a body (an SE3 body has a position and an
+      attitude): positions in three R3 slices with that part's constraints, unit vectors and
+      attitudes (their body axes) on the unit sphere; the counterexamples of every check, the
+      lowest-margin checked states and the initial state. Constraints between bodies
+      (separations) have no level in one body's slice and are not drawn there.
+
+    Returns the figures written with their captions (for ``index.html``).
+    """
+    folder = Path(folder)
+    ctx, s = product_sample(spec, rep)
+    name = str(rep.get("spec_name", spec.name))
+    out: list[tuple[Path, str]] = []
+    with plain_text():
+        p = folder / "verify_margins.png"
+        _margins_figure(ctx, rep, s, p, name)
+        what = (
+            f"exact margin of the {len(s['margin'])} checked states of the safe set, each "
+            "constraint's row margin on its own, Lipschitz ratios by radius"
+        )
+        out.append((p, what))
+        p = folder / "verify_states.png"
+        _product_states_figure(ctx, rep, s, p, name)
+        out.append((p, "counterexamples and lowest-margin states per body"))
+    return out
+
+
+def product_sample(spec: Any, rep: dict[str, Any]) -> tuple[ProductVerifyContext, dict[str, Any]]:
+    """The context of a product report and its sampled states drawn again from the report's
+    seed: ``margin`` holds every checked state's margin (the report's ``min_margin`` is its
+    minimum), the row margins and lowest states are those of the first
+    :data:`MAX_PLOT_STATES` checked states."""
+    from ..spec.models import Verification
+    from .product import ProductVerifyContext, sample_feasibility
+
+    f = rep["feasibility"]
+    ctx = ProductVerifyContext(spec, int(f["seed"]), velocity_bound=float(f["velocity_bound"]),
+                               input_bound=Verification().input_bound)  # fmt: skip
+    res = sample_feasibility(
+        ctx.ctrl,
+        int(f["drawn"]),
+        velocity_bound=float(f["velocity_bound"]),
+        position_box=ctx.domain.box,
+        input_bound=Verification().input_bound,
+        t_final=ctx.t_final,
+        seed=int(f["seed"]),
+        keep=0,
+        keep_checked=True,
+    )
+    if res.checked is None:  # nothing of the sample is in C
+        zq = np.zeros((0, int(np.prod(ctx.manifold.point_shape))))
+        zv = np.zeros((0, int(ctx.manifold.dim)))
+        checked: tuple[Array, ...] = (zq, zv, np.zeros(0), np.zeros(0))
+    else:
+        checked = res.checked
+    q, v, t, margin = checked
+    k = min(len(q), MAX_PLOT_STATES)
+    s = _margins_at(ctx, q[:k], v[:k], t[:k]) if k else _empty_margins(ctx)
+    s.update(margin=margin, n=res.drawn, phi0_k=None,
+             drawn_note=f"{res.drawn} drawn (the report's sample)")  # fmt: skip
+    return ctx, s
+
+
+def _empty_margins(ctx: VerifyContext) -> dict[str, Any]:
+    l, P = len(ctx.constraints.names), tuple(ctx.manifold.point_shape)
+    return {"n_in_c": 0, "margin": np.zeros(0), "alone": np.zeros((0, l)),
+            "low_q": np.zeros((0, *P)), "low_m": np.zeros(0), "low_t": np.zeros(0)}  # fmt: skip
+
+
+MAX_PARTS_DRAWN = 8
+"""Parts of bodies drawn in a product's ``verify_states.png`` (one row each; the title says how
+many are left out)."""
+
+
+def body_parts(man: Any) -> list[tuple[str, Any, int, tuple[int, ...]]]:
+    """The leaves of a product manifold: ``(label, manifold, offset in the flat point, path of
+    body indices)``, a composite body (SE3) giving its parts (``name.position``, ...)."""
+    from ..manifolds.product import ProductManifold
+
+    out: list[tuple[str, Any, int, tuple[int, ...]]] = []
+
+    def walk(m: Any, label: str, offset: int, path: tuple[int, ...]) -> None:
+        if not isinstance(m, ProductManifold):
+            out.append((label, m, offset, path))
+            return
+        for j, (nm, sub) in enumerate(zip(m.body_names, m.body_manifolds, strict=True)):
+            walk(sub, f"{label}.{nm}" if label else str(nm), offset + int(m.point_offsets[j]),
+                 (*path, j))  # fmt: skip
+
+    walk(man, "", 0, ())
+    return out
+
+
+def _part_blocks(ctx: VerifyContext, path: tuple[int, ...]) -> list[tuple[Any, Array]]:
+    """``(shape, constraint indices)`` of the one-body constraints on the part at ``path``
+    (the :class:`~geocbf_spec.shapes.product.OnBody` lifts unwrapped down to it)."""
+    from ..manifolds.product import ProductManifold
+    from ..shapes.product import OnBody
+
+    out = []
+    for blk in ctx.constraints.blocks:
+        m, shape = ctx.manifold, blk.shape
+        where: tuple[int, ...] = ()
+        while isinstance(shape, OnBody) and isinstance(m, ProductManifold):
+            where = (*where, int(shape.body))
+            m, shape = m.body_manifolds[shape.body], shape.inner
+        if where == path and not isinstance(m, ProductManifold):
+            out.append((shape, np.asarray(blk.index)))
+    return out
+
+
+def _product_states_figure(
+    ctx: ProductVerifyContext, rep: dict[str, Any], s: dict[str, Any], path: Path, name: str
+) -> None:
+    import matplotlib.pyplot as plt
+
+    man = ctx.product
+    flat_n = int(np.prod(man.point_shape))
+
+    def point(x: Any) -> Array:
+        return np.asarray(man.stack(x), dtype=np.float64).reshape(flat_n)
+
+    q0 = np.asarray(ctx.q0, dtype=float).reshape(flat_n)
+    states = _states(ctx, rep, s, point=point, q0=q0)
+    parts = body_parts(man)
+    shown = parts[:MAX_PARTS_DRAWN]
+    t = _worst_t(rep, s) if ctx.moving else 0.0
+    names = _names(ctx)
+    fig = plt.figure(figsize=(17.0, 5.0 * len(shown)))
+    grid = fig.add_gridspec(len(shown), 3)
+    on_parts = {int(i) for _l, _p, _o, w in parts for _s, idx in _part_blocks(ctx, w) for i in idx}
+    for r, (label, part, off, where) in enumerate(shown):
+        size = int(np.prod(part.point_shape))
+        mine = [(k, q.reshape(len(q), -1)[:, off : off + size].reshape(len(q), *part.point_shape),
+                 lab) for k, q, lab in states]  # fmt: skip
+        blocks = _part_blocks(ctx, where)
+        head = f"{literal(label)}: "
+        if on_sphere(part):
+            ax = fig.add_subplot(grid[r, 0:2], projection="3d")
+            sphere_panel(ax, part, blocks, names, t, ctx.moving, mine, [], "", heading=head)
+        else:
+            axes = [fig.add_subplot(grid[r, c]) for c in range(3)]
+            slice_panels(axes, part, blocks, names, ctx.domain.box, t, mine, [], "", heading=head)
+    left = len(parts) - len(shown)
+    more = f"; {left} more parts not drawn" if left else ""
+    between = len(names) - len(on_parts)
+    if between:
+        more += f"; {between} constraint rows between bodies, not drawn in one body's panels"
+    fig.suptitle(f"{literal(name)}: verify states per body (verdict {rep['verdict']}{more})",
+                 fontsize=11)  # fmt: skip
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, path, dpi=100, bbox_inches="tight")

@@ -28,6 +28,7 @@ per-body state JSON, one-body lifts of D and the report's per-constraint form.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -92,6 +93,8 @@ class ProductFeasibility:
     infeasible: int
     min_margin: float
     counterexamples: list[dict[str, Any]] = field(default_factory=list)
+    checked: tuple[Array, Array, Array, Array] | None = None
+    """With ``keep_checked``: ``(q, v, t, margin)`` of every checked state (for the plots)."""
 
 
 def sample_feasibility(
@@ -105,6 +108,7 @@ def sample_feasibility(
     seed: int = 0,
     keep: int = 5,
     degenerate: float = DEFAULT.degenerate_row,
+    keep_checked: bool = False,
 ) -> ProductFeasibility:
     """Sample ``samples`` states of ``ctrl``'s product and check the hard rows' feasibility.
 
@@ -125,6 +129,8 @@ def sample_feasibility(
         Moving constraints: ``t`` is sampled in ``[0, t_final]``.
     seed, keep, degenerate
         Random seed, counterexamples kept, and the row norm below which a row is a point of D.
+    keep_checked
+        Also return every checked state with its margin (:attr:`ProductFeasibility.checked`).
     """
     man = ctrl.manifold
     if not isinstance(man, ProductManifold):
@@ -175,7 +181,8 @@ def sample_feasibility(
                 "margin": float(m[j]),
             }
         )
-    return ProductFeasibility(n, int(idx.size), int(bad.size), float(m.min()), cex)
+    kept = (q[idx], v[idx], t[idx], m) if keep_checked else None
+    return ProductFeasibility(n, int(idx.size), int(bad.size), float(m.min()), cex, kept)
 
 
 # ---------------------------------------------------------------------------------- the context
@@ -577,7 +584,7 @@ def falsification(
 
 
 # --------------------------------------------------------------------------------------- driver
-UNSUPPORTED = ("replay", "sweep", "scheduler", "out")
+UNSUPPORTED = ("replay", "sweep", "scheduler")
 """``geocbf verify`` options that product specs do not support yet (refused in one line)."""
 
 NOT_CERTIFIABLE_REASON = (
@@ -794,6 +801,20 @@ def _state_text(x: dict[str, Any]) -> str:
     return f"t {x['t']:.4g}: q {q}; v {v}"
 
 
+def _write_run(run: Any, target: str, spec: Any, rep: dict[str, Any]) -> None:
+    """``verify --out DIR`` of a product: ``report.json``, the figures
+    (:func:`.plots.save_product_verify_plots`) and ``index.html``, then the commit."""
+    from ..io import write_json
+    from ..report_html import INDEX, input_texts, product_verify_page, write_page
+    from .plots import save_product_verify_plots
+
+    write_json(run.staging / "report.json", rep)
+    images = save_product_verify_plots(spec, rep, run.staging)
+    body = product_verify_page(rep, input_texts(target), images)
+    write_page(run.staging / INDEX, f"geocbf verify: {spec.name}", body)
+    run.commit({"kind": "report", "spec_name": spec.name})
+
+
 def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
     """``geocbf verify SPEC`` on a product spec: refuses the options products do not support
     yet (one line each), runs :func:`verify_product_spec`, prints each check with its evidence
@@ -821,7 +842,18 @@ def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
     opts: dict[str, Any] = {}
     if getattr(args, "falsify_evaluations", None) is not None:
         opts["falsify_evaluations"] = int(args.falsify_evaluations)
-    rep = verify_product_spec(spec, samples=args.samples, seed=args.seed, certify=certify, **opts)
+    run = None
+    if getattr(args, "out", None) is not None:  # checked by the verify command; swapped in whole
+        from ..io import RunFolder
+
+        run = RunFolder(args.out, command="verify", spec_path=args.target, force=args.force,
+                        argv=getattr(args, "argv", None))  # fmt: skip
+    with run if run is not None else contextlib.nullcontext():
+        rep = verify_product_spec(
+            spec, samples=args.samples, seed=args.seed, certify=certify, **opts
+        )
+        if run is not None:
+            _write_run(run, args.target, spec, rep)
     f = rep["feasibility"]
     print(f"verify {for_terminal(args.target)}: {for_terminal(repr(spec.name))}")
     box = f["position_box"]
