@@ -150,13 +150,20 @@ def _sample(ctx: VerifyContext, n: int) -> dict[str, Any]:
     return {**_margins_at(ctx, q, v, t), "n": n, "phi0_k": phi0_k}
 
 
-def _margins_at(ctx: VerifyContext, q: Array, v: Array, t: Any) -> dict[str, Any]:
+def _margins_at(
+    ctx: VerifyContext, q: Array, v: Array, t: Any, margin: Array | None = None
+) -> dict[str, Any]:
     """The exact margins of the states ``(q, v, t)`` that are in C, each row's margin on its
-    own and the lowest-margin states (any context: one body or a product)."""
-    an = ctx.analyse(q, v, t, only_in_c=True)
-    inc = an.in_c
-    m = an.margin.margin[inc]
-    a, b = ctx.scaled(an.rows)
+    own and the lowest-margin states (any context: one body or a product). ``margin``: the
+    states are all in C and these are their exact margins (not computed again)."""
+    if margin is None:
+        an = ctx.analyse(q, v, t, only_in_c=True)
+        inc, rows = an.in_c, an.rows
+        m = an.margin.margin[inc]
+    else:
+        rows = ctx.rows(q, v, t)
+        inc, m = np.ones(len(q), dtype=bool), np.asarray(margin, dtype=float)
+    a, b = ctx.scaled(rows)
     alone = b + np.maximum(a * ctx.lo, a * ctx.hi).sum(axis=-1)  # each row's margin on its own
     order = np.argsort(m, kind="stable")[: min(LOWEST_SHOWN, int(np.isfinite(m).sum()))]
     tt = np.broadcast_to(np.asarray(t, dtype=float), inc.shape)[inc]
@@ -787,7 +794,7 @@ def product_sample(spec: Any, rep: dict[str, Any]) -> tuple[ProductVerifyContext
         checked = res.checked
     q, v, t, margin = checked
     k = min(len(q), MAX_PLOT_STATES)
-    s = _margins_at(ctx, q[:k], v[:k], t[:k]) if k else _empty_margins(ctx)
+    s = _margins_at(ctx, q[:k], v[:k], t[:k], margin[:k]) if k else _empty_margins(ctx)
     s.update(margin=margin, n=res.drawn, phi0_k=None,
              drawn_note=f"{res.drawn} drawn (the report's sample)")  # fmt: skip
     return ctx, s
