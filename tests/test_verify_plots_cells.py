@@ -200,3 +200,24 @@ def test_certify_out_links_the_refinement_plot_and_the_boxes(tmp_path):
     for png in ("certify_levels.png", "verify_margins.png", "verify_states.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert f"<li><code>{png}</code>" in page
+
+
+def test_a_certify_without_levels_lists_no_refinement_plot(tmp_path):
+    """SO3 is not certifiable here: the block has no levels and no certify_levels.png is written;
+    the page listed it anyway and said "could not be read: No such file or directory"."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    r = subprocess.run(
+        [sys.executable, "-m", "geocbf_spec.cli", "verify", "specs/spacecraft_sun_avoidance.yaml",
+         "--quiet", "--samples", "300", "--falsify-evaluations", "0", "--certify", "--cells",
+         "100", "--out", str(out)],
+        cwd=ROOT, env={"PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin"},
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert r.returncode == 3, r.stderr
+    page = (out / "index.html").read_text()
+    assert not (out / "certify_levels.png").exists()
+    assert "certify_levels.png" not in page and "could not be read" not in page
+    assert "<li><code>verify_states.png</code>" in page

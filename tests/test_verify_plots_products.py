@@ -199,3 +199,27 @@ def test_hostile_names_render_literally_in_figures_and_page(tmp_path, monkeypatc
     page = (out / "index.html").read_text()
     assert "<script>" not in page and "</li><b>" not in page and "<b>&" not in page
     assert "&lt;script&gt;" in page and "{0} $x^$ &lt;/li&gt;&lt;b&gt;" in page
+
+
+def test_a_product_without_constraints_writes_its_report_and_figures(tmp_path):
+    """No rows: every margin is +inf. The report said ``min_margin: inf``, which no JSON
+    writer takes (``--json`` and ``--out`` ended in an internal error, exit 4)."""
+    text = (PRODUCTS / "pendulum_mass.yaml").read_text()
+    start = text.index("constraints:")
+    text = text[:start] + "constraints: []\n" + text[text.index("clf:") :]
+    spec = tmp_path / "free.yaml"
+    spec.write_text(text)
+    out, js = tmp_path / "run", tmp_path / "r.json"
+    res = _cli("verify", str(spec), "--samples", "500", "--falsify-evaluations", "0", "--out",
+               str(out), "--json", str(js))  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert "min margin n/a" in res.stdout
+    for rep in (json.loads(js.read_text()), json.loads((out / "report.json").read_text())):
+        assert rep["verdict"] == "PASS" and rep["feasibility"]["min_margin"] is None
+    for png in ("verify_margins.png", "verify_states.png"):
+        _png_ok(out / png)
+    # the same spec again into its own folder: replaced, as a single body's verify run is
+    res = _cli("verify", str(spec), "--samples", "300", "--falsify-evaluations", "0", "--out",
+               str(out), "--quiet")  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert json.loads((out / "report.json").read_text())["feasibility"]["drawn"] == 300

@@ -504,10 +504,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
             if bb is not None:  # verify --certify --out: the refinement plot
                 from .certify import save_levels_plot
 
-                save_levels_plot(bb, run.staging / "certify_levels.png")
-                images.append(
-                    (run.staging / "certify_levels.png", "certified and undecided volume by depth")
-                )
+                levels = run.staging / "certify_levels.png"
+                if save_levels_plot(bb, levels):  # False: not certifiable, no levels, no file
+                    images.append((levels, "certified and undecided volume by depth"))
             from .plots import save_verify_plots  # margins and states on the manifold
 
             images.extend(save_verify_plots(spec, report.data, run.staging))

@@ -865,7 +865,8 @@ def _product_states_figure(
     shown = parts[:MAX_PARTS_DRAWN]
     t = _worst_t(rep, s) if ctx.moving else 0.0
     names = _names(ctx)
-    fig = plt.figure(figsize=(17.0, 5.0 * len(shown)))
+    height = 5.0 * len(shown)
+    fig = plt.figure(figsize=(17.0, height))
     grid = fig.add_gridspec(len(shown), 3)
     on_parts = {int(i) for _l, _p, _o, w in parts for _s, idx in _part_blocks(ctx, w) for i in idx}
     for r, (label, part, off, where) in enumerate(shown):
@@ -887,6 +888,6 @@ def _product_states_figure(
         more += f"; {between} constraint rows between bodies, not drawn in one body's panels"
     fig.suptitle(f"{literal(name)}: verify states per body (verdict {rep['verdict']}{more})",
                  fontsize=11)  # fmt: skip
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.6 / height))  # room for the title
     path.parent.mkdir(parents=True, exist_ok=True)
     save_figure(fig, path, dpi=100, bbox_inches="tight")

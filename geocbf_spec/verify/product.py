@@ -734,7 +734,7 @@ def verify_product_spec(
         "drawn": res.drawn,
         "samples": res.samples,
         "infeasible": res.infeasible,
-        "min_margin": res.min_margin,
+        "min_margin": json_num(res.min_margin),  # None: nothing checked, or no rows (inf)
         "seed": st.seed,
         "velocity_bound": d.velocity_bound,
         "position_box": None if box is None else [box[0].tolist(), box[1].tolist()],
@@ -847,7 +847,7 @@ def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
         from ..io import RunFolder
 
         run = RunFolder(args.out, command="verify", spec_path=args.target, force=args.force,
-                        argv=getattr(args, "argv", None))  # fmt: skip
+                        argv=getattr(args, "argv", None), resumable=True)  # fmt: skip
     with run if run is not None else contextlib.nullcontext():
         rep = verify_product_spec(
             spec, samples=args.samples, seed=args.seed, certify=certify, **opts
@@ -857,10 +857,11 @@ def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
     f = rep["feasibility"]
     print(f"verify {for_terminal(args.target)}: {for_terminal(repr(spec.name))}")
     box = f["position_box"]
+    low = "n/a" if f["min_margin"] is None else format(f["min_margin"], ".4g")
     print(
         f"feasibility  {f['status']}: {f['samples']} of "
         f"{f['drawn']} drawn states in the safe set, {f['infeasible']} infeasible, min margin "
-        f"{f['min_margin']:.4g} (seed {f['seed']}, |v| <= {f['velocity_bound']:g} per body"
+        f"{low} (seed {f['seed']}, |v| <= {f['velocity_bound']:g} per body"
         + ("" if box is None else f", free positions in {box[0]}..{box[1]}")
         + ")"
     )
