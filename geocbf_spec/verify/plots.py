@@ -605,11 +605,19 @@ def sphere_panel(
     for pic in _pictures(man, blocks, tuple(names), t):
         handles += draw_3d(ax, pic, moving, PICTURE_ALPHA, None, [], traced)
     handles += _sphere_states(ax, attitudes, states)
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
     col = _KINDS["undecided"][0]
     for edges in patches:
-        for e in edges:
-            p = np.asarray(e, dtype=float).reshape(len(e), -1)
+        loop = [np.asarray(e, dtype=float).reshape(len(e), -1) for e in edges]
+        for p in loop:
             ax.plot(p[:, 0], p[:, 1], p[:, 2], color=col, lw=1.6)
+        closed = all(
+            np.allclose(a[-1], b[0]) for a, b in zip(loop, loop[1:] + loop[:1], strict=True)
+        )
+        if closed:  # a surface chart's cell: its quadrilateral shaded
+            ax.add_collection3d(Poly3DCollection([np.concatenate(loop)], facecolor=col,
+                                                 alpha=0.2, edgecolor="none"))  # fmt: skip
     if patches:
         handles.append(Line2D([], [], color=col, lw=1.6, label=patch_label))
     for setlim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
