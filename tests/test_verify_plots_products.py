@@ -115,8 +115,14 @@ def test_parts_and_their_constraints():
 @pytest.mark.parametrize("name", ["pendulum_mass", "se3_docking"])
 def test_histogram_is_the_reports_sample(name):
     spec = load_any_spec(str(PRODUCTS / f"{name}.yaml"))
-    rep = verify_product_spec(spec, samples=2000, seed=5, falsify_evaluations=0, **SMALL)
-    _ctx, s = product_sample(spec, rep)
+    kept: dict = {}
+    rep = verify_product_spec(
+        spec, samples=2000, seed=5, falsify_evaluations=0, sample_out=kept, **SMALL
+    )
+    _ctx, s = product_sample(spec, rep)  # drawn again from the report's seed
+    _ctx, s2 = product_sample(spec, rep, kept["checked"])  # the run's own (verify --out)
+    for key in ("margin", "alone", "low_q", "low_m"):
+        assert np.array_equal(s[key], s2[key]), key
     f = rep["feasibility"]
     assert len(s["margin"]) == f["samples"] and s["n"] == f["drawn"]
     assert float(np.min(s["margin"])) == pytest.approx(f["min_margin"], rel=1e-12)

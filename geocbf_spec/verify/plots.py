@@ -737,7 +737,7 @@ def slice_panels(
 
 # --------------------------------------------------------------------------------- products
 def save_product_verify_plots(
-    spec: Any, rep: dict[str, Any], folder: Path
+    spec: Any, rep: dict[str, Any], folder: Path, checked: tuple[Array, ...] | None = None
 ) -> list[tuple[Path, str]]:
     """Write the verify figures of a product spec's report ``rep``
     (:func:`~.product.verify_product_spec`) into ``folder``: the same two figures as one body's,
@@ -752,10 +752,13 @@ def save_product_verify_plots(
       lowest-margin checked states and the initial state. Constraints between bodies
       (separations) have no level in one body's slice and are not drawn there.
 
+    ``checked``: the run's own checked states ``(q, v, t, margin)`` when the caller kept them
+    (:func:`~.product.verify_product_spec`'s ``sample_out``); otherwise drawn again.
+
     Returns the figures written with their captions (for ``index.html``).
     """
     folder = Path(folder)
-    ctx, s = product_sample(spec, rep)
+    ctx, s = product_sample(spec, rep, checked)
     name = str(rep.get("spec_name", spec.name))
     out: list[tuple[Path, str]] = []
     with plain_text():
@@ -772,10 +775,12 @@ def save_product_verify_plots(
     return out
 
 
-def product_sample(spec: Any, rep: dict[str, Any]) -> tuple[ProductVerifyContext, dict[str, Any]]:
-    """The context of a product report and its sampled states drawn again from the report's
-    seed: ``margin`` holds every checked state's margin (the report's ``min_margin`` is its
-    minimum), the row margins and lowest states are those of the first
+def product_sample(
+    spec: Any, rep: dict[str, Any], checked: tuple[Array, ...] | None = None
+) -> tuple[ProductVerifyContext, dict[str, Any]]:
+    """The context of a product report and its checked states (``checked``, or drawn again from
+    the report's seed): ``margin`` holds every checked state's margin (the report's
+    ``min_margin`` is its minimum), the row margins and lowest states are those of the first
     :data:`MAX_PLOT_STATES` checked states."""
     from ..spec.models import Verification
     from .product import ProductVerifyContext, sample_feasibility
@@ -783,28 +788,28 @@ def product_sample(spec: Any, rep: dict[str, Any]) -> tuple[ProductVerifyContext
     f = rep["feasibility"]
     ctx = ProductVerifyContext(spec, int(f["seed"]), velocity_bound=float(f["velocity_bound"]),
                                input_bound=Verification().input_bound)  # fmt: skip
-    res = sample_feasibility(
-        ctx.ctrl,
-        int(f["drawn"]),
-        velocity_bound=float(f["velocity_bound"]),
-        position_box=ctx.domain.box,
-        input_bound=Verification().input_bound,
-        t_final=ctx.t_final,
-        seed=int(f["seed"]),
-        keep=0,
-        keep_checked=True,
-    )
-    if res.checked is None:  # nothing of the sample is in C
+    drawn = int(f["drawn"])
+    if checked is None:
+        checked = sample_feasibility(
+            ctx.ctrl,
+            drawn,
+            velocity_bound=float(f["velocity_bound"]),
+            position_box=ctx.domain.box,
+            input_bound=Verification().input_bound,
+            t_final=ctx.t_final,
+            seed=int(f["seed"]),
+            keep=0,
+            keep_checked=True,
+        ).checked
+    if checked is None:  # nothing of the sample is in C
         zq = np.zeros((0, int(np.prod(ctx.manifold.point_shape))))
         zv = np.zeros((0, int(ctx.manifold.dim)))
-        checked: tuple[Array, ...] = (zq, zv, np.zeros(0), np.zeros(0))
-    else:
-        checked = res.checked
+        checked = (zq, zv, np.zeros(0), np.zeros(0))
     q, v, t, margin = checked
     k = min(len(q), MAX_PLOT_STATES)
     s = _margins_at(ctx, q[:k], v[:k], t[:k], margin[:k]) if k else _empty_margins(ctx)
-    s.update(margin=margin, n=res.drawn, phi0_k=None,
-             drawn_note=f"{res.drawn} drawn (the report's sample)")  # fmt: skip
+    s.update(margin=margin, n=drawn, phi0_k=None,
+             drawn_note=f"{drawn} drawn (the report's sample)")  # fmt: skip
     return ctx, s
 
 

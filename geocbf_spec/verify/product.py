@@ -623,6 +623,7 @@ def verify_product_spec(
     samples: int | None = None,
     seed: int | None = None,
     certify: int | None = None,
+    sample_out: dict[str, Any] | None = None,
     **options: Any,
 ) -> dict[str, Any]:
     """``geocbf verify`` of a :class:`~geocbf_spec.spec.product.ProductSpec` (MATH.md 6 and 9).
@@ -643,7 +644,8 @@ def verify_product_spec(
     Verdict: FAIL if a check FAILs, PASS if every check PASSes, else INCONCLUSIVE.
     ``options`` are :class:`~geocbf_spec.verify.settings.VerifySettings` fields
     (``lipschitz_pairs``, ``on_d_samples``, ``closed_loops``, ``rhos``,
-    ``max_counterexamples``).
+    ``max_counterexamples``). ``sample_out``, when given, receives the checked states of the
+    feasibility sample as ``"checked"`` (:attr:`ProductFeasibility.checked`: for the plots).
     """
     from ..spec.models import Verification
     from .settings import VerifySettings
@@ -683,7 +685,10 @@ def verify_product_spec(
         t_final=ctx.t_final,
         seed=st.seed,
         keep=st.max_counterexamples,
+        keep_checked=sample_out is not None,
     )
+    if sample_out is not None:
+        sample_out["checked"] = res.checked
     man = ctx.product
     ces = []
     for c in res.counterexamples:
@@ -801,7 +806,7 @@ def _state_text(x: dict[str, Any]) -> str:
     return f"t {x['t']:.4g}: q {q}; v {v}"
 
 
-def _write_run(run: Any, target: str, spec: Any, rep: dict[str, Any]) -> None:
+def _write_run(run: Any, target: str, spec: Any, rep: dict[str, Any], checked: Any = None) -> None:
     """``verify --out DIR`` of a product: ``report.json``, the figures
     (:func:`.plots.save_product_verify_plots`) and ``index.html``, then the commit."""
     from ..io import write_json
@@ -809,7 +814,7 @@ def _write_run(run: Any, target: str, spec: Any, rep: dict[str, Any]) -> None:
     from .plots import save_product_verify_plots
 
     write_json(run.staging / "report.json", rep)
-    images = save_product_verify_plots(spec, rep, run.staging)
+    images = save_product_verify_plots(spec, rep, run.staging, checked)
     body = product_verify_page(rep, input_texts(target), images)
     write_page(run.staging / INDEX, f"geocbf verify: {spec.name}", body)
     run.commit({"kind": "report", "spec_name": spec.name})
@@ -849,11 +854,12 @@ def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
         run = RunFolder(args.out, command="verify", spec_path=args.target, force=args.force,
                         argv=getattr(args, "argv", None), resumable=True)  # fmt: skip
     with run if run is not None else contextlib.nullcontext():
+        sample: dict[str, Any] | None = None if run is None else {}
         rep = verify_product_spec(
-            spec, samples=args.samples, seed=args.seed, certify=certify, **opts
+            spec, samples=args.samples, seed=args.seed, certify=certify, sample_out=sample, **opts
         )
-        if run is not None:
-            _write_run(run, args.target, spec, rep)
+        if run is not None and sample is not None:
+            _write_run(run, args.target, spec, rep, sample.get("checked"))
     f = rep["feasibility"]
     print(f"verify {for_terminal(args.target)}: {for_terminal(repr(spec.name))}")
     box = f["position_box"]
