@@ -28,6 +28,7 @@ per-body state JSON, one-body lifts of D and the report's per-constraint form.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -92,6 +93,8 @@ class ProductFeasibility:
     infeasible: int
     min_margin: float
     counterexamples: list[dict[str, Any]] = field(default_factory=list)
+    checked: tuple[Array, Array, Array, Array] | None = None
+    """With ``keep_checked``: ``(q, v, t, margin)`` of every checked state (for the plots)."""
 
 
 def sample_feasibility(
@@ -105,6 +108,7 @@ def sample_feasibility(
     seed: int = 0,
     keep: int = 5,
     degenerate: float = DEFAULT.degenerate_row,
+    keep_checked: bool = False,
 ) -> ProductFeasibility:
     """Sample ``samples`` states of ``ctrl``'s product and check the hard rows' feasibility.
 
@@ -125,6 +129,8 @@ def sample_feasibility(
         Moving constraints: ``t`` is sampled in ``[0, t_final]``.
     seed, keep, degenerate
         Random seed, counterexamples kept, and the row norm below which a row is a point of D.
+    keep_checked
+        Also return every checked state with its margin (:attr:`ProductFeasibility.checked`).
     """
     man = ctrl.manifold
     if not isinstance(man, ProductManifold):
@@ -175,7 +181,8 @@ def sample_feasibility(
                 "margin": float(m[j]),
             }
         )
-    return ProductFeasibility(n, int(idx.size), int(bad.size), float(m.min()), cex)
+    kept = (q[idx], v[idx], t[idx], m) if keep_checked else None
+    return ProductFeasibility(n, int(idx.size), int(bad.size), float(m.min()), cex, kept)
 
 
 # ---------------------------------------------------------------------------------- the context
@@ -577,7 +584,7 @@ def falsification(
 
 
 # --------------------------------------------------------------------------------------- driver
-UNSUPPORTED = ("replay", "sweep", "scheduler", "out")
+UNSUPPORTED = ("replay", "sweep", "scheduler")
 """``geocbf verify`` options that product specs do not support yet (refused in one line)."""
 
 NOT_CERTIFIABLE_REASON = (
@@ -616,6 +623,7 @@ def verify_product_spec(
     samples: int | None = None,
     seed: int | None = None,
     certify: int | None = None,
+    sample_out: dict[str, Any] | None = None,
     **options: Any,
 ) -> dict[str, Any]:
     """``geocbf verify`` of a :class:`~geocbf_spec.spec.product.ProductSpec` (MATH.md 6 and 9).
@@ -636,7 +644,8 @@ def verify_product_spec(
     Verdict: FAIL if a check FAILs, PASS if every check PASSes, else INCONCLUSIVE.
     ``options`` are :class:`~geocbf_spec.verify.settings.VerifySettings` fields
     (``lipschitz_pairs``, ``on_d_samples``, ``closed_loops``, ``rhos``,
-    ``max_counterexamples``).
+    ``max_counterexamples``). ``sample_out``, when given, receives the checked states of the
+    feasibility sample as ``"checked"`` (:attr:`ProductFeasibility.checked`: for the plots).
     """
     from ..spec.models import Verification
     from .settings import VerifySettings
@@ -676,7 +685,10 @@ def verify_product_spec(
         t_final=ctx.t_final,
         seed=st.seed,
         keep=st.max_counterexamples,
+        keep_checked=sample_out is not None,
     )
+    if sample_out is not None:
+        sample_out["checked"] = res.checked
     man = ctx.product
     ces = []
     for c in res.counterexamples:
@@ -727,7 +739,7 @@ def verify_product_spec(
         "drawn": res.drawn,
         "samples": res.samples,
         "infeasible": res.infeasible,
-        "min_margin": res.min_margin,
+        "min_margin": json_num(res.min_margin),  # None: nothing checked, or no rows (inf)
         "seed": st.seed,
         "velocity_bound": d.velocity_bound,
         "position_box": None if box is None else [box[0].tolist(), box[1].tolist()],
@@ -794,6 +806,20 @@ def _state_text(x: dict[str, Any]) -> str:
     return f"t {x['t']:.4g}: q {q}; v {v}"
 
 
+def _write_run(run: Any, target: str, spec: Any, rep: dict[str, Any], checked: Any = None) -> None:
+    """``verify --out DIR`` of a product: ``report.json``, the figures
+    (:func:`.plots.save_product_verify_plots`) and ``index.html``, then the commit."""
+    from ..io import write_json
+    from ..report_html import INDEX, input_texts, product_verify_page, write_page
+    from .plots import save_product_verify_plots
+
+    write_json(run.staging / "report.json", rep)
+    images = save_product_verify_plots(spec, rep, run.staging, checked)
+    body = product_verify_page(rep, input_texts(target), images)
+    write_page(run.staging / INDEX, f"geocbf verify: {spec.name}", body)
+    run.commit({"kind": "report", "spec_name": spec.name})
+
+
 def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
     """``geocbf verify SPEC`` on a product spec: refuses the options products do not support
     yet (one line each), runs :func:`verify_product_spec`, prints each check with its evidence
@@ -821,14 +847,27 @@ def product_verify_command(args: Any, spec: Any, json_path: Any) -> int:
     opts: dict[str, Any] = {}
     if getattr(args, "falsify_evaluations", None) is not None:
         opts["falsify_evaluations"] = int(args.falsify_evaluations)
-    rep = verify_product_spec(spec, samples=args.samples, seed=args.seed, certify=certify, **opts)
+    run = None
+    if getattr(args, "out", None) is not None:  # checked by the verify command; swapped in whole
+        from ..io import RunFolder
+
+        run = RunFolder(args.out, command="verify", spec_path=args.target, force=args.force,
+                        argv=getattr(args, "argv", None), resumable=True)  # fmt: skip
+    with run if run is not None else contextlib.nullcontext():
+        sample: dict[str, Any] | None = None if run is None else {}
+        rep = verify_product_spec(
+            spec, samples=args.samples, seed=args.seed, certify=certify, sample_out=sample, **opts
+        )
+        if run is not None and sample is not None:
+            _write_run(run, args.target, spec, rep, sample.get("checked"))
     f = rep["feasibility"]
     print(f"verify {for_terminal(args.target)}: {for_terminal(repr(spec.name))}")
     box = f["position_box"]
+    low = "n/a" if f["min_margin"] is None else format(f["min_margin"], ".4g")
     print(
         f"feasibility  {f['status']}: {f['samples']} of "
         f"{f['drawn']} drawn states in the safe set, {f['infeasible']} infeasible, min margin "
-        f"{f['min_margin']:.4g} (seed {f['seed']}, |v| <= {f['velocity_bound']:g} per body"
+        f"{low} (seed {f['seed']}, |v| <= {f['velocity_bound']:g} per body"
         + ("" if box is None else f", free positions in {box[0]}..{box[1]}")
         + ")"
     )
