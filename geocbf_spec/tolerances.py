@@ -86,6 +86,8 @@ DEFAULT = Tolerances()
 CERTIFY_EPS_D = 0.05
 """Radius (geodesic, configuration) of the neighbourhood N_eps(D) of D_CBF that ``--certify``
 may exclude (cells wholly inside it are not certified, and their volume is reported)."""
+CERTIFY_PLOT_FLOOR = 1e-9
+"""Smallest volume share drawn on the log axis of ``certify_levels.png`` (0 is drawn there)."""
 CERTIFY_CELLS = 200_000
 """Default cell budget of ``--certify`` (cells evaluated; ``--cells`` sets it)."""
 MAX_CERTIFY_CELLS = 100_000_000

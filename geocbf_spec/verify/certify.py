@@ -60,6 +60,7 @@ from ..tolerances import (
     CERTIFY_DUAL,
     CERTIFY_EPS_D,
     CERTIFY_LARGEST,
+    CERTIFY_PLOT_FLOOR,
 )
 from .interval import (
     Affine,
@@ -881,10 +882,15 @@ def save_levels_plot(data: dict[str, Any], path: Any) -> bool:
     from ..plots import literal, save_figure  # sets up matplotlib as every plot does
 
     depth = [lv["depth"] for lv in levels]
+    # a log axis: the last levels of a proof leave shares of 1e-6 and less, which a linear axis
+    # draws as 0; an exact 0 (every cell decided) is drawn at the floor and said in the legend
+    floor = CERTIFY_PLOT_FLOOR
+    und = [max(float(lv["undecided_fraction"]), floor) for lv in levels]
+    cer = [max(float(lv["certified_fraction"]), floor) for lv in levels]
     fig, ax = plt.subplots(figsize=(6.0, 3.6))
-    ax.plot(depth, [lv["certified_fraction"] for lv in levels], "g.-", label="certified")
-    ax.plot(depth, [lv["undecided_fraction"] for lv in levels], "r.-", label="undecided")
-    ax.set_ylim(0.0, 1.0)
+    ax.semilogy(depth, cer, "g.-", label="certified")
+    ax.semilogy(depth, und, "r.-", label=f"undecided (0 drawn at {floor:g})")
+    ax.set_ylim(floor / 2.0, 1.5)
     ax.set_xlabel("refinement depth (splits)")
     ax.set_ylabel("share of the chart volume")
     ax.set_title(literal(f"verify --certify: {data.get('status', '')}"))
