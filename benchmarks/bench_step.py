@@ -7,6 +7,7 @@ Run::
     .venv/bin/python benchmarks/bench_step.py --inputs-only   # table 3 only
     .venv/bin/python benchmarks/bench_step.py --mixed-only    # the mixed-shapes table only
     .venv/bin/python benchmarks/bench_step.py --examples-only # every example spec only
+    .venv/bin/python benchmarks/bench_step.py --summary-only  # issue 17's table, every spec
 
 Table 1: for every backend, l in {1, 4, 10} CBF rows, without and with input bounds, it times
 
@@ -464,6 +465,107 @@ def batch_table() -> None:
             )
 
 
+def _c_floor(fs: object, reps: int = 2000) -> float:
+    """Seconds per solve of the step's last QP, in a compiled loop (no Python, no dispatch):
+    the copy into the solver's buffer and the C solve, as the step does them (the floor)."""
+    from numba import njit  # importable: the C path is on
+
+    from geocbf_spec.fast.cdaqp import ws_solve
+    from geocbf_spec.fast.fused import _copy_bytes
+
+    global _FLOOR_LOOP
+    if _FLOOR_LOOP is None:
+
+        @njit
+        def loop(addr, src, dst, n):  # type: ignore[no-untyped-def]
+            for _ in range(n):
+                _copy_bytes(dst, src)
+                ws_solve(addr)
+
+        _FLOOR_LOOP = loop
+    qb, qc, _, _ = fs._bufs  # type: ignore[attr-defined]
+    addr = fs._cq.waddr  # type: ignore[attr-defined]
+    _FLOOR_LOOP(addr, qb, qc, 10)
+    best = math.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        _FLOOR_LOOP(addr, qb, qc, reps)
+        best = min(best, (time.perf_counter() - t0) / reps)
+    return best
+
+
+_FLOOR_LOOP = None
+
+
+def summary_specs() -> list[tuple[str, object]]:
+    """Every example spec, the 10-shape drone spec and the SO3 pointing spec of table 4."""
+    from geocbf_spec.spec import parse_spec_text
+
+    out: list[tuple[str, object]] = [
+        (p.stem, gc.load_spec(p)) for p in sorted((ROOT / "specs").glob("*.yaml"))
+    ]
+    out.append(("10 mixed shapes (R3)", parse_spec_text(DRONE_SPEC, source="bench.yaml")))
+    out.append(("2 pointing+speed SO3", parse_spec_text(POINTING_SPEC, source="bench.yaml")))
+    return out
+
+
+def summary_table(reps: int) -> None:
+    """Issue 17's must-show in one table: for every example spec, the 10-shape spec and the
+    SO3 pointing spec, with and without input bounds, on closed-loop states: ``ctrl.step``
+    median / p99 / mean, ``step_into`` median, a bare ``daqp.solve`` of the same QP (median),
+    step / bare, into / bare (ratios of medians, interleaved state by state in one run), and
+    the C floor (the step's QP copied and solved in a compiled loop)."""
+    from geocbf_spec.fast import cdaqp
+
+    print(f"\nIssue 17 summary (microseconds). {cdaqp.status_line()}")
+    print(
+        f"{'spec':<24} {'l':>3} {'bounds':<6} {'step med':>9} {'p99':>7} {'mean':>7} "
+        f"{'into med':>9} {'bare med':>9} {'step/bare':>9} {'into/bare':>9} {'C floor':>8}"
+    )
+    worst = 0.0
+    for name, spec in summary_specs():
+        base = gc.compile_spec(spec)  # type: ignore[arg-type]
+        states = closed_loop_states(base, spec, 200)
+        n_in = base.manifold.input_dim
+        box = (np.full(n_in, -40.0), np.full(n_in, 40.0))
+        for bounds in (base.bounds, None if base.bounds is not None else box):
+            ctrl = base.replace(bounds=bounds)
+            if not ctrl._fast or not ctrl._fast.c_path:
+                print(f"{name[:24]:<24} (not on the C path)")
+                continue
+            out = ctrl.step_output()
+            arrays, solve, clock = bare_arrays(ctrl), daqp.solve, time.perf_counter
+            step, into = ctrl.step, ctrl.step_into
+            for x in states[:10]:
+                step(*x)
+                into(out, *x)
+            st: list[float] = []
+            it: list[float] = []
+            bt: list[float] = []
+            for t, q, v in states * reps:
+                t0 = clock()
+                step(t, q, v)
+                t1 = clock()
+                solve(*arrays)
+                t2 = clock()
+                into(out, t, q, v)
+                t3 = clock()
+                st.append(t1 - t0)
+                bt.append(t2 - t1)
+                it.append(t3 - t2)
+            floor = _c_floor(ctrl._fast)
+            sm, bm, im = statistics.median(st), statistics.median(bt), statistics.median(it)
+            worst = max(worst, sm / bm)
+            flag = "  ok" if sm / bm < STEP_LIMIT else f"  ABOVE {STEP_LIMIT:g}x"
+            print(
+                f"{name[:24]:<24} {ctrl.constraints.size:>3} "
+                f"{'yes' if ctrl.bounds is not None else 'no':<6} {sm * 1e6:9.2f} "
+                f"{pct(st, 99) * 1e6:7.1f} {statistics.fmean(st) * 1e6:7.2f} {im * 1e6:9.2f} "
+                f"{bm * 1e6:9.2f} {sm / bm:9.2f} {im / bm:9.2f} {floor * 1e6:8.2f}{flag}"
+            )
+    print(f"  (worst step/bare: {worst:.2f}; the 10 %-infeasible state sets: --fused-only)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
@@ -473,6 +575,9 @@ def main() -> None:
     ap.add_argument("--examples-only", action="store_true", help="only the example specs")
     ap.add_argument("--simulate-only", action="store_true", help="only simulate per RK4 step")
     ap.add_argument("--batch-only", action="store_true", help="only step_batch throughput")
+    ap.add_argument(
+        "--summary-only", action="store_true", help="only issue 17's table over every spec"
+    )
     args = ap.parse_args()
     if args.simulate_only:
         simulate_table()
@@ -481,6 +586,9 @@ def main() -> None:
         batch_table()
         return
     reps = 3 if args.quick else 10
+    if args.summary_only:
+        summary_table(reps)
+        return
     if args.mixed_only:
         mixed_table(reps)
         return
@@ -523,6 +631,7 @@ def main() -> None:
     examples_table(reps)
     input_table(reps)
     mixed_table(reps)
+    summary_table(reps)
     fused_table(reps)
     simulate_table()
 

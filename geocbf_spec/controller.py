@@ -492,6 +492,8 @@ class Controller:
         self._fast = fast = make_fast_step(self) if self.compiled else None
         # the one-call step of the C path (FastStep.c_step) and its buffer size, None elsewhere
         self._lean = fast.lean if fast is not None else None
+        # ... and what it calls, bound once (None where it samples a user-made reference)
+        self._direct = fast.direct if fast is not None and self._lean is not None else None
         self._n_res = fast.n_res if fast is not None and self._lean is not None else 0
         self._no_active = np.zeros(constraints.size, dtype=bool)
         self._u_shape = (manifold.input_dim,)
@@ -673,7 +675,16 @@ class Controller:
             # the C path in one compiled call (FastStep.c_step) into one fresh buffer, which
             # the result's fields are views of, built on first read
             out = _empty(self._n_res)
-            code = lean(t, q, v, out, check)
+            direct = self._direct
+            if direct is None:
+                code = lean(t, q, v, out, check)
+            elif direct[3]():  # FastStep.c_step inlined: no replaced solver
+                try:
+                    code = direct[0](t, q, v, out, direct[2] if check else direct[1])
+                except TypeError:  # not a float64 array of 1 or 2 dimensions
+                    code = -1
+            else:
+                code = -1  # a replaced solver: the general path, which calls it
             if code == 0:
                 return _from_buffer(out, self._fast, "optimal", _clock() - t0)
             if code == _OK_INFEASIBLE:

@@ -105,7 +105,8 @@ def _count_conclude(ctrl, monkeypatch):
 # ------------------------------------------------------------------------------- the C call
 def test_the_pinned_daqp_passes_the_layout_check():
     fns, note = cdaqp.state()
-    assert fns is not None and note == "" and set(fns) == set(cdaqp.SYMBOLS)
+    assert fns is not None and note == ""
+    assert set(fns) == set(cdaqp.SYMBOLS) | set(cdaqp.WS_SYMBOLS)  # a workspace is kept
     assert cdaqp.check()[1] == ""
     assert "C solver" in cdaqp.status_line()
 
@@ -326,6 +327,7 @@ def test_the_one_call_step_serves_optimal_and_infeasible_steps(fig3, monkeypatch
             return codes[-1]
 
         object.__setattr__(ctrl, "_lean", counting)  # white box: the Controller is frozen
+        object.__setattr__(ctrl, "_direct", None)  # the inlined c_step: through ``_lean``
         for t, q, v in _random_states(fig3.manifold, 150, seed=21):
             _same(ctrl.step(t, q, v), ref.step(t, q, v))
         assert {K.OK, fast_mod.fused.OK_INFEASIBLE} <= set(codes), set(codes)

@@ -393,6 +393,7 @@ def test_clean_closed_loops_never_leave_the_compiled_path(base, kind, monkeypatc
             return code  # any other: the general path (``fs.run``) counts it
 
         object.__setattr__(ctrl, "_lean", counting_lean)  # white box: Controller is frozen
+        object.__setattr__(ctrl, "_direct", None)  # the inlined c_step: through ``_lean``
     q0, v0 = initial_state(base.spec)
     simloop.ENABLED[0] = False  # the Python loop: every stage through ``step`` (the compiled
     try:  # loop's hand-backs: tests/test_sim_loop.py)

@@ -267,11 +267,13 @@ class FastStep:
         fn = fns["daqp_quadprog"]
         (qb, qc, q_args), (lb, lc, l_args) = ws.solver_buffers()
         self._cq = cdaqp.CSolver(
-            fn, settings, q_args, views["xq"], views["lamq"], views["resq"].view(np.int64)
-        )
+            fn, settings, q_args, views["xq"], views["lamq"], views["resq"].view(np.int64),
+            workspace=fns,
+        )  # fmt: skip
         self._cl = cdaqp.CSolver(
-            fn, settings, l_args, views["xl"], views["laml"], views["resl"].view(np.int64)
-        )
+            fn, settings, l_args, views["xl"], views["laml"], views["resl"].view(np.int64),
+            workspace=fns,
+        )  # fmt: skip
         self._first = views["first"]
         ib = np.zeros(F.I_SIZE + self.l, dtype=np.int64)
         ib[: K.IP_SIZE] = self.ip_nocheck
@@ -297,8 +299,8 @@ class FastStep:
         ib[F.I_LV] = fallback == "least_violation"
         ib[F.I_LPICBF] = ws.lp_i_cbf
         ib[F.I_NMP], ib[F.I_NRP] = self.mp.size, self.rp.size
-        ib[F.I_CQ : F.I_CQ + 4] = self._cq.addr
-        ib[F.I_CL : F.I_CL + 4] = self._cl.addr
+        ib[F.I_CQ : F.I_CQ + cdaqp.ADDR_SIZE] = self._cq.waddr
+        ib[F.I_CL : F.I_CL + cdaqp.ADDR_SIZE] = self._cl.waddr
         # the entry points rebuild fb and the workspace buffers from these (this object keeps
         # them alive: self._fb, self._bufs)
         for k, a in enumerate((fb, qb, qc, lb, lc)):
@@ -478,6 +480,23 @@ class FastStep:
     def lean(self) -> Any:
         """:meth:`c_step` where the C path is on (the controller's one-call step), else None."""
         return self.c_step if self.c_path else None
+
+    @property
+    def direct(self) -> tuple[Any, np.ndarray, np.ndarray, Any] | None:
+        """What :meth:`c_step` calls, bound once for ``Controller.step``'s hot path:
+        ``(step_entry, ib_nocheck, ib_check, solves_through_daqp)`` (the backend's bound
+        method, asked before every call: a replaced solver solves instead), or None where the
+        one-call step needs Python per step (a user-made reference is sampled first) or the C
+        path is off. The caller does what :meth:`c_step` does: ask ``solves_through_daqp``,
+        then ``step_entry(t, q, v, out, ib)`` (-1 for a TypeError)."""
+        if not self.c_path or self.given:
+            return None
+        return (
+            self._step_entry,
+            self._ib_nocheck,
+            self._ib_check,
+            self.backend.solves_through_daqp,
+        )
 
     def c_step(
         self, t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray, check: bool,

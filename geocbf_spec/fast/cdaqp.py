@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import ctypes
 import inspect
+import weakref
 from importlib import metadata
 from typing import Any
 
 import numpy as np
 
-__all__ = ["SUPPORTED_DAQP", "CSolver", "ccall3", "check", "state", "status_line"]
+__all__ = ["SUPPORTED_DAQP", "CSolver", "ccall3", "check", "state", "status_line", "ws_solve"]
 
 SUPPORTED_DAQP: tuple[str, ...] = ("0.11.0",)
 """daqp versions whose struct layouts (below) were read off and verified (x86-64, LP64)."""
@@ -36,7 +37,7 @@ PROB_PTRS = (16, 24, 32, 40, 48, 56)  # H, f, A, bupper, blower, sense
 PROB_BREAK, PROB_NH, PROB_TYPE, PROB_BYTES = 64, 72, 76, 80
 # DAQPResult: double *x, *lam, fval, soft_slack; int exitflag, iter, nodes; double solve_time,
 # setup_time (64 bytes)
-RES_X, RES_LAM, RES_EXIT, RES_ITER, RES_BYTES = 0, 8, 32, 36, 64
+RES_X, RES_LAM, RES_FVAL, RES_EXIT, RES_ITER, RES_BYTES = 0, 8, 16, 32, 36, 64
 # DAQPSettings (136 bytes in 0.11.0): name, byte offset, C type -- in the wrapper's order
 SETTINGS: tuple[tuple[str, int, str], ...] = (
     ("primal_tol", 0, "d"),
@@ -62,10 +63,31 @@ SETTINGS: tuple[tuple[str, int, str], ...] = (
 SETTINGS_BYTES = 136
 _SLACK = 256  # bytes beyond a struct: a longer struct than pinned cannot write past our buffer
 SYMBOLS = ("daqp_quadprog", "daqp_default_settings")
+# A workspace kept across solves (:class:`CSolver` with ``keep_workspace``): DAQPWorkspace of
+# 0.11.0 (328 bytes; byte offsets of the fields a fresh workspace initialises)
+WS_SYMBOLS = ("setup_daqp_main", "daqp_update_ldp", "daqp_solve", "free_daqp_workspace",
+              "free_daqp_ldp")  # fmt: skip
+WS_BYTES = 328 + _SLACK
+WS_U, WS_REUSE, WS_N_ACTIVE, WS_SING, WS_PROX_MASK, WS_N_PROX = 120, 168, 184, 192, 200, 208
+WS_SOFT_SLACK, WS_SETTINGS, WS_BNB, WS_OUTER, WS_HIER, WS_AVI, WS_EQ = (
+    216, 224, 232, 240, 248, 256, 264,
+)  # fmt: skip
+WS_STATE = 320
+WS_RESET = ((WS_REUSE, 0), (WS_N_ACTIVE, 0), (WS_SING, -1), (WS_N_PROX, 0), (WS_OUTER, 1),
+            (WS_STATE, 0))  # fmt: skip
+"""int fields of a fresh workspace (allocate_daqp_workspace, reset_daqp_workspace): reuse_ind,
+n_active, sing_ind (DAQP_EMPTY_IND), n_prox, outer_iter, state."""
+WS_MASK = 1 | 2 | 4 | 8 | 16 | 64 | 128
+"""daqp_quadprog's update mask for a QP with H and f: Rinv, M, v, d, sense, unconstrained,
+eliminate (DAQP_UPDATE_*)."""
+A_WORK, A_UPDATE, A_SOLVE, A_N = 4, 5, 6, 7
+ADDR_SIZE = 8
+"""``CSolver.waddr``: [daqp_quadprog, &result, &problem, &settings, &workspace (0: none),
+daqp_update_ldp, daqp_solve, n]."""
 
 try:
     from llvmlite import ir
-    from numba import njit, types
+    from numba import carray, njit, types
     from numba.extending import intrinsic
 except ImportError:  # pragma: no cover - numba is a declared dependency
     _NUMBA = False
@@ -92,6 +114,107 @@ if _NUMBA:
     def _solve(addr):  # type: ignore[no-untyped-def]
         ccall3(addr[0], addr[1], addr[2], addr[3])
 
+    @intrinsic
+    def ccall2(typingctx, fn, a, b):  # type: ignore[no-untyped-def]
+        """``((void (*)(void *, void *)) fn)(a, b)``: addresses as int64."""
+        sig = types.void(fn, a, b)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            vp = ir.IntType(8).as_pointer()
+            fnty = ir.FunctionType(ir.VoidType(), [vp, vp])
+            f = builder.inttoptr(args[0], fnty.as_pointer())
+            builder.call(f, [builder.inttoptr(x, vp) for x in args[1:]])
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    @intrinsic
+    def ccall_ipp(typingctx, fn, i, a, b):  # type: ignore[no-untyped-def]
+        """``((int (*)(int, void *, void *)) fn)(i, a, b)`` as int64: ``i`` an int, ``a`` and
+        ``b`` addresses as int64."""
+        sig = types.int64(fn, i, a, b)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            vp, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+            fnty = ir.FunctionType(i32, [i32, vp, vp])
+            f = builder.inttoptr(args[0], fnty.as_pointer())
+            r = builder.call(
+                f, [builder.trunc(args[1], i32), *(builder.inttoptr(x, vp) for x in args[2:])]
+            )
+            return builder.sext(r, ir.IntType(64))
+
+        return sig, codegen
+
+    @intrinsic
+    def _i32_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(int32_t *) addr`` for ``numba.carray``."""
+        sig = types.CPointer(types.int32)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    @intrinsic
+    def _f64_ptr(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(double *) addr`` for ``numba.carray``."""
+        sig = types.CPointer(types.float64)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    @intrinsic
+    def _i64_ptr(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(int64_t *) addr`` for ``numba.carray``."""
+        sig = types.CPointer(types.int64)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    @njit(cache=True)
+    def ws_solve(addr):  # type: ignore[no-untyped-def]
+        """One solve on a kept workspace (``addr``: :attr:`CSolver.waddr`, :data:`ADDR_SIZE`
+        entries), exactly as ``daqp_quadprog`` solves on a fresh one: every field a fresh
+        workspace starts from is reset (:data:`WS_RESET`), the LDP is formed with
+        daqp_quadprog's mask (:data:`WS_MASK`), then ``daqp_solve``. A workspace that is not
+        in its plain state (an equality elimination, branch and bound, an AVI or a hierarchy
+        was set up: daqp never does for the step's problems) is left alone and the call is
+        ``daqp_quadprog``'s. The exit flag goes to the result struct (``RES_EXIT``); its
+        ``fval``, ``soft_slack``, ``iter`` and ``nodes`` start at 0, as in daqp's wrapper (a
+        setup that fails writes none of them)."""
+        res = carray(_i32_at(addr[1]), RES_BYTES // 4)
+        for j in range(RES_FVAL // 4, RES_EXIT // 4):
+            res[j] = 0
+        res[RES_ITER // 4] = 0
+        res[RES_ITER // 4 + 1] = 0  # nodes
+        w = addr[A_WORK]
+        if w == 0:
+            ccall3(addr[0], addr[1], addr[2], addr[3])
+            return
+        wp = carray(_i64_ptr(w), WS_BYTES // 8)
+        if wp[WS_EQ // 8] | wp[WS_BNB // 8] | wp[WS_AVI // 8] | wp[WS_HIER // 8]:
+            ccall3(addr[0], addr[1], addr[2], addr[3])
+            return
+        wi = carray(_i32_at(w), WS_BYTES // 4)
+        n = addr[A_N]
+        u = carray(_f64_ptr(wp[WS_U // 8]), n)
+        pm = carray(_i32_at(wp[WS_PROX_MASK // 8]), n)
+        for j in range(n):
+            u[j] = 0.0  # the iterate (calloc'ed in a fresh workspace)
+            pm[j] = 0
+        wp[WS_SOFT_SLACK // 8] = 0  # 0.0 as a double
+        for off, val in WS_RESET:
+            wi[off // 4] = val
+        flag = ccall_ipp(addr[A_UPDATE], WS_MASK, w, addr[2])
+        if flag < 0:  # what daqp_quadprog reports when its setup fails
+            res[RES_EXIT // 4] = flag
+            return
+        ccall2(addr[A_SOLVE], addr[1], w)
+
 else:  # pragma: no cover
 
     def ccall3(*args: Any) -> None:  # type: ignore[misc]
@@ -100,23 +223,48 @@ else:  # pragma: no cover
     def _solve(addr: Any) -> None:  # type: ignore[misc]
         raise RuntimeError("numba is not installed")
 
+    def ws_solve(addr: Any) -> None:  # type: ignore[misc]
+        raise RuntimeError("numba is not installed")
+
 
 def _symbols() -> dict[str, int]:
-    """Addresses of :data:`SYMBOLS` in the installed daqp extension (KeyError if one is missing)."""
+    """Addresses of :data:`SYMBOLS` in the installed daqp extension (KeyError if one is
+    missing), and of those of :data:`WS_SYMBOLS` it exports (a workspace is kept across solves
+    only if all of them are there)."""
     import daqp
 
     lib = ctypes.CDLL(daqp.__file__)
     out = {}
-    for name in SYMBOLS:
+    for name in (*SYMBOLS, *WS_SYMBOLS):
         try:
             fn = getattr(lib, name)
         except AttributeError:
-            raise KeyError(name) from None
+            if name in SYMBOLS:
+                raise KeyError(name) from None
+            continue
         addr = ctypes.cast(fn, ctypes.c_void_p).value
         if not addr:
-            raise KeyError(name)
+            if name in SYMBOLS:
+                raise KeyError(name)
+            continue
         out[name] = int(addr)
     return out
+
+
+def _free_workspace(fns: dict[str, int], work: np.ndarray) -> None:
+    """Free what ``setup_daqp_main`` allocated in ``work`` (not the settings: ours)."""
+    work[WS_SETTINGS // 8] = 0
+    for name in ("free_daqp_workspace", "free_daqp_ldp"):  # daqp_quadprog's order
+        ctypes.CFUNCTYPE(None, ctypes.c_void_p)(fns[name])(work.ctypes.data)
+
+
+LIVE_WORKSPACES = [0]
+"""How many kept DAQP workspaces are allocated now (set up, not yet freed): for the tests."""
+
+
+def _release(fns: dict[str, int], work: np.ndarray) -> None:
+    _free_workspace(fns, work)
+    LIVE_WORKSPACES[0] -= 1
 
 
 class CSolver:
@@ -125,9 +273,21 @@ class CSolver:
     The arrays handed to the solver (``H, f, A, bupper, blower, sense``: C-contiguous float64,
     int32 ``sense``) and the outputs ``x`` (n) and ``lam`` (m) must outlive this object (it keeps
     references; ``result``, an int64 buffer for the result struct, may be given).
-    ``addr`` is ``[daqp_quadprog, &result, &problem, &settings]`` for
-    :func:`ccall3`; ``result`` is an int32 view of the result struct (``RES_EXIT // 4`` is the
-    exit flag, ``RES_ITER // 4`` the iterations).
+    ``addr`` is ``[daqp_quadprog, &result, &problem, &settings]`` for :func:`ccall3`,
+    ``waddr`` the same with the kept workspace's (:data:`ADDR_SIZE` entries) for
+    :func:`ws_solve`; ``result`` is an int32 view of the result struct (``RES_EXIT // 4`` is
+    the exit flag, ``RES_ITER // 4`` the iterations).
+
+    With ``workspace`` (the addresses of :func:`check`, holding :data:`WS_SYMBOLS`), a DAQP
+    workspace is set up here once and kept: :func:`ws_solve` resets it to what a fresh one
+    holds and solves on it, with the answers of ``daqp_quadprog`` bit for bit (checked by
+    :func:`check`) and without its ~20 allocations per call. It is freed when this object is
+    collected (:meth:`close` frees it now). Without the symbols, or if daqp's setup refuses the
+    arrays, ``addr[A_WORK]`` is 0 and every solve is a ``daqp_quadprog`` call.
+
+    Thread safety: the workspace, like the arrays, belongs to this one solver; the compiled
+    calls that use it hold the GIL from start to end (no ``nogil``), so two threads' solves on
+    one controller run one after the other, never interleaved.
     """
 
     def __init__(
@@ -138,6 +298,7 @@ class CSolver:
         x: np.ndarray,
         lam: np.ndarray,
         result: np.ndarray | None = None,
+        workspace: dict[str, int] | None = None,
     ) -> None:
         H, f, A, bu, bl, sense = arrays
         for a in (*arrays, x, lam):
@@ -171,11 +332,48 @@ class CSolver:
             [fn, self.result_buf.ctypes.data, self.problem.ctypes.data, settings.ctypes.data],
             dtype=np.int64,
         )
+        self.waddr = np.zeros(ADDR_SIZE, dtype=np.int64)
+        self.waddr[:4] = self.addr
+        self.waddr[A_N] = n
+        self.work: np.ndarray | None = None
+        self._finalizer: Any = None
+        if workspace is not None and all(k in workspace for k in WS_SYMBOLS) and n > 0:
+            self._set_up(workspace, settings, arrays)
+
+    def _set_up(
+        self, fns: dict[str, int], settings: np.ndarray, arrays: tuple[np.ndarray, ...]
+    ) -> None:
+        work = np.zeros(WS_BYTES // 8, dtype=np.int64)
+        work[WS_SETTINGS // 8] = settings.ctypes.data
+        saved = [a.copy() for a in arrays]  # daqp reads them only; restored all the same
+        setup = ctypes.CFUNCTYPE(
+            ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int
+        )(fns["setup_daqp_main"])
+        flag = setup(self.problem.ctypes.data, work.ctypes.data, None, WS_MASK & (64 | 128))
+        for a, b in zip(arrays, saved, strict=True):
+            a[...] = b
+        if flag < 0:  # daqp freed what it had allocated: no workspace, a quadprog per solve
+            return
+        LIVE_WORKSPACES[0] += 1
+        self.work = work
+        self.waddr[A_WORK] = work.ctypes.data
+        self.waddr[A_UPDATE] = fns["daqp_update_ldp"]
+        self.waddr[A_SOLVE] = fns["daqp_solve"]
+        self._finalizer = weakref.finalize(self, _release, fns, work)
+
+    def close(self) -> None:
+        """Free the kept workspace now; later solves through :meth:`solve` are
+        ``daqp_quadprog`` calls. Only for a solver whose ``waddr`` was not copied elsewhere (a
+        compiled step's ``ib`` holds a copy: its solvers are freed with it, when collected)."""
+        self.waddr[A_WORK] = 0
+        if self._finalizer is not None:
+            self._finalizer()
 
     def solve(self) -> tuple[int, int]:
-        """Solve (from Python; the compiled step calls :func:`ccall3` itself): exit flag, iters."""
+        """Solve (from Python; the compiled step calls :func:`ws_solve` itself): exit flag,
+        iterations."""
         self.result[RES_EXIT // 4] = -99
-        _solve(self.addr)
+        ws_solve(self.waddr)
         return int(self.result[RES_EXIT // 4]), int(self.result[RES_ITER // 4])
 
 
@@ -247,7 +445,7 @@ def check(symbols: Any = None) -> tuple[dict[str, int] | None, str]:
     ):  # the C call is an intrinsic: it has no plain-Python form
         return None, "numba's JIT is disabled (NUMBA_DISABLE_JIT)"
     try:
-        import daqp
+        import daqp  # noqa: F401  (importable: what the C path stands in for)
 
         version = metadata.version("daqp")
     except Exception as exc:
@@ -262,25 +460,85 @@ def check(symbols: Any = None) -> tuple[dict[str, int] | None, str]:
     if why:
         return None, why
     settings = make_settings(fns, 1e-9, 1000)
-    for k, (H, f, A, b) in enumerate(_known_problems()):
-        M, n = A.shape
-        bl = np.full(M, -1e30)
-        sense = np.zeros(M, dtype=np.int32)
+    known = _known_problems()
+    for k, qp in enumerate(known):
+        why = _agrees(fns, settings, qp, None)
+        if why:
+            return None, f"known QP {k}: {why}"
+    WS_NOTE[0] = _check_workspace(fns, settings, known)
+    if WS_NOTE[0]:
+        fns = {k: a for k, a in fns.items() if k not in WS_SYMBOLS}
+    return fns, ""
+
+
+def _agrees(
+    fns: dict[str, int], settings: np.ndarray, qp: tuple[np.ndarray, ...], cs: CSolver | None
+) -> str:
+    """ "" if the C call (on ``cs``, whose arrays are then overwritten with ``qp``, or on a new
+    :class:`CSolver` without a kept workspace) gives the wrapper's answer bit for bit, else
+    what differs."""
+    import daqp
+
+    H, f, A, b = qp
+    M, n = A.shape
+    if cs is None:
+        bl, sense = np.full(M, -1e30), np.zeros(M, dtype=np.int32)
         x, lam = np.full(n, np.nan), np.full(M, np.nan)
         cs = CSolver(fns["daqp_quadprog"], settings, (H, f, A, b, bl, sense), x, lam)
-        flag, iters = cs.solve()
-        wx, _, wflag, info = daqp.solve(
-            H, f, A, b, bl, np.zeros(M, dtype=np.int32), primal_tol=1e-9, iter_limit=1000
+    else:
+        for dst, src in zip(
+            cs.keep[1], (*qp, np.full(M, -1e30), np.zeros(M, np.int32)), strict=True
+        ):
+            dst[...] = src
+        cs.x[:] = np.nan
+        cs.lam[:] = np.nan
+    flag, iters = cs.solve()
+    wx, _, wflag, info = daqp.solve(
+        H, f, A, b, np.full(M, -1e30), np.zeros(M, dtype=np.int32), primal_tol=1e-9,
+        iter_limit=1000,
+    )  # fmt: skip
+    same = flag == wflag and iters == info["iterations"]
+    if same and flag == 1:
+        same = np.array_equal(cs.x, wx) and np.array_equal(cs.lam, info["lam"])
+    if same:
+        return ""
+    return (
+        f"the C call gave exit flag {flag}, {iters} iterations, the wrapper {wflag}, "
+        f"{info['iterations']} (or other x / multipliers)"
+    )
+
+
+WS_NOTE = [""]
+"""Why a workspace is not kept across solves ("" if it is): set by :func:`check`."""
+
+
+def _check_workspace(
+    fns: dict[str, int], settings: np.ndarray, known: list[tuple[np.ndarray, ...]]
+) -> str:
+    """ "" if a kept workspace answers as the wrapper does, bit for bit, on each known QP and on
+    each again after another QP of its size was solved on it (no state kept between solves:
+    optimal after infeasible, and the reverse)."""
+    missing = [k for k in WS_SYMBOLS if k not in fns]
+    if missing:
+        return f"daqp's shared library does not export {missing[0]}"
+    for k, qp in enumerate(known):
+        H, f, A, b = (a.copy() for a in qp)
+        M, n = A.shape
+        arrays = (H, f, A, b, np.full(M, -1e30), np.zeros(M, dtype=np.int32))
+        cs = CSolver(
+            fns["daqp_quadprog"], settings, arrays, np.zeros(n), np.zeros(M), workspace=fns
         )
-        same = flag == wflag and iters == info["iterations"]
-        if same and flag == 1:
-            same = np.array_equal(x, wx) and np.array_equal(lam, info["lam"])
-        if not same:
-            return None, (
-                f"known QP {k}: the C call gave exit flag {flag}, {iters} iterations, the "
-                f"wrapper {wflag}, {info['iterations']} (or other x / multipliers)"
-            )
-    return fns, ""
+        if cs.work is None:
+            return f"known QP {k}: daqp's setup refused it"
+        other = (qp[0], qp[1], qp[2][::-1].copy(), qp[3][::-1] - 1.0)  # another, infeasible
+        try:
+            for j, case in enumerate((qp, other, qp, other, qp)):
+                why = _agrees(fns, settings, case, cs)
+                if why:
+                    return f"known QP {k}, solve {j} on a kept workspace: {why}"
+        finally:
+            cs.close()
+    return ""
 
 
 _STATE: list[tuple[dict[str, int] | None, str]] = []
@@ -303,5 +561,10 @@ def status_line() -> str:
         version = "?"
     fns, note = state()
     if fns is not None:
+        if WS_NOTE[0]:
+            return (
+                f"compiled step: DAQP's C solver, daqp {version}; a daqp_quadprog per solve, "
+                f"no kept workspace: {WS_NOTE[0]}"
+            )
         return f"compiled step: DAQP's C solver, daqp {version}"
     return f"compiled step: daqp.solve through Python, daqp {version}; the C path is off: {note}"

@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from . import kernels as K
-from .cdaqp import RES_EXIT, RES_ITER, ccall3
+from .cdaqp import ADDR_SIZE, RES_EXIT, RES_ITER, ws_solve
 from .kernels import njit
 
 try:
@@ -54,8 +54,8 @@ ST_OPTIMAL, ST_INFEASIBLE = 0, 1
     I_RESL, I_P, I_F, I_A, I_B, I_LPA, I_LPB, I_LPF, I_N, I_M, I_MLP, I_L, I_ICBF, I_MB,
     I_CLF, I_LV, I_LPICBF, I_NMP, I_NRP, I_FIRST, I_CQ,
 ) = range(K.IP_SIZE, K.IP_SIZE + 33)  # fmt: skip
-I_CL = I_CQ + 4  # each C call: [daqp_quadprog, &result, &problem, &settings]
-I_SW = I_CL + 4  # width of a shape parameter row (``spar``)
+I_CL = I_CQ + ADDR_SIZE  # each C call: CSolver.waddr (daqp_quadprog, &result, &problem,
+I_SW = I_CL + ADDR_SIZE  # &settings, the kept workspace); then the width of a ``spar`` row
 # the entry points (:func:`step_entry`, :func:`into_entry`): the addresses and sizes of fb and
 # of the four workspace buffers, the point shape (ndim, rows, columns) and the rows buffer size
 I_ADDR = I_SW + 1  # [fb, qb, qc, lb, lc] addresses, then their sizes (fb in float64 entries)
@@ -98,12 +98,13 @@ def _copy_bytes(dst, src):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def _c_solve(ib, fb, k, r, src, dst):  # type: ignore[no-untyped-def]
-    """Copy the problem buffer ``src`` into the solver's ``dst``, call daqp_quadprog with the
-    addresses at ``ib[k:k+4]``; its exit flag and iterations (result struct at ``fb[ib[r]:]``)."""
+    """Copy the problem buffer ``src`` into the solver's ``dst``, solve with the addresses at
+    ``ib[k:k+ADDR_SIZE]`` (``cdaqp.ws_solve``: on the solver's kept workspace, or a
+    daqp_quadprog call); its exit flag and iterations (result struct at ``fb[ib[r]:]``)."""
     _copy_bytes(dst, src)
     res = fb[ib[r] : ib[r] + RES_SLOTS].view(np.int32)
     res[RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
-    ccall3(ib[k], ib[k + 1], ib[k + 2], ib[k + 3])
+    ws_solve(ib[k : k + ADDR_SIZE])
     return res[RES_EXIT // 4], res[RES_ITER // 4]
 
 
