@@ -680,7 +680,7 @@ class Controller:
                 code = lean(t, q, v, out, check)
             elif direct[3]():  # FastStep.c_step inlined: no replaced solver
                 try:
-                    code = direct[0](t, q, v, out, direct[2] if check else direct[1])
+                    code = direct[0].step_entry(t, q, v, out, direct[2] if check else direct[1])
                 except TypeError:  # not a float64 array of 1 or 2 dimensions
                     code = -1
             else:
@@ -786,7 +786,21 @@ class Controller:
             q = as_real_array(q, "q")
         if type(v) is not _ndarray or (v.dtype is not _F64 and v.dtype != _F64):
             v = as_real_array(v, "v")
-        if fast is not None and fast.run_into(out, t, q, v, check, t0):
+        direct = self._direct
+        if direct is not None and out.owner is fast and direct[3]():
+            # FastStep.run_into's C path inlined (as in step): no replaced solver
+            try:
+                code = direct[0].into_entry(t, q, v, out.buffer, direct[2] if check else direct[1])
+            except TypeError:  # not a float64 array of 1 or 2 dimensions
+                code = -1
+            if code == 0 or code == _OK_INFEASIBLE:
+                out.status = "optimal" if code == 0 else "infeasible_fallback"
+                out.feasible = code == 0
+                out.delta = float(out.buffer[_OUT_DELTA])
+                out.solve_time = _clock() - t0
+                return out.status
+            # declined, or a HANDOFF: step() concludes, its result is copied in below
+        elif fast is not None and fast.run_into(out, t, q, v, check, t0):
             return out.status
         r = self.step(t, q, v, check=check)
         out.u[:] = r.u

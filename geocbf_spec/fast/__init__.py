@@ -244,6 +244,7 @@ class FastStep:
             "cpar": self.cpar.ravel(), "gp": self.gp, "ap": ap, "xq": np.zeros(n),
             "lamq": np.zeros(M), "xl": np.zeros(4), "laml": np.zeros(mlp),
             "resq": np.zeros(F.RES_SLOTS), "resl": np.zeros(F.RES_SLOTS), "first": np.zeros(2),
+            "gs": np.zeros(4),
         }  # fmt: skip
         offs, o = {}, 0
         for name, a in blocks.items():
@@ -283,7 +284,7 @@ class FastStep:
             (F.I_MP, "mp"), (F.I_RP, "rp"), (F.I_GIVEN, "given"), (F.I_SPAR, "spar"),
             (F.I_CPAR, "cpar"), (F.I_GP, "gp"), (F.I_AP, "ap"), (F.I_XQ, "xq"),
             (F.I_LAMQ, "lamq"), (F.I_XL, "xl"), (F.I_LAML, "laml"), (F.I_RESQ, "resq"),
-            (F.I_RESL, "resl"), (F.I_FIRST, "first"),
+            (F.I_RESL, "resl"), (F.I_FIRST, "first"), (F.I_GS, "gs"),
         ):  # fmt: skip
             ib[i] = offs[name]
         for i, buf, a in (
@@ -311,9 +312,14 @@ class FastStep:
         ps = self.point_shape
         ib[F.I_QNDIM], ib[F.I_Q0], ib[F.I_Q1] = len(ps), ps[0], ps[-1]
         ib[F.I_NOUT] = self.nout
+        self._act = np.zeros(max(ws.l, 1), dtype=bool)  # step_entry's scratch active set
+        ib[F.I_ACT] = self._act.ctypes.data
         self._ib_nocheck = ib
         self._ib_check = ib.copy()
         self._ib_check[K.IP_CHECK] = 1
+        # the entries take ``ib`` by address (this object keeps both arrays alive)
+        self._iba_nocheck = int(ib.ctypes.data)
+        self._iba_check = int(self._ib_check.ctypes.data)
         self._fb = fb
         self._bufs = (qb, qc, lb, lc)
         self._qp_kernel = F.qp_step
@@ -482,25 +488,31 @@ class FastStep:
         return self.c_step if self.c_path else None
 
     @property
-    def direct(self) -> tuple[Any, np.ndarray, np.ndarray, Any] | None:
-        """What :meth:`c_step` calls, bound once for ``Controller.step``'s hot path:
-        ``(step_entry, ib_nocheck, ib_check, solves_through_daqp)`` (the backend's bound
-        method, asked before every call: a replaced solver solves instead), or None where the
-        one-call step needs Python per step (a user-made reference is sampled first) or the C
-        path is off. The caller does what :meth:`c_step` does: ask ``solves_through_daqp``,
-        then ``step_entry(t, q, v, out, ib)`` (-1 for a TypeError)."""
+    def step_entry(self) -> Any:
+        """:func:`.fused.step_entry` (the attribute :meth:`c_step` calls; tests may wrap it)."""
+        return self._step_entry
+
+    @property
+    def into_entry(self) -> Any:
+        """:func:`.fused.into_entry` (the attribute :meth:`c_step` calls; tests may wrap it)."""
+        return self._into_entry
+
+    @property
+    def direct(self) -> tuple[FastStep, int, int, Any] | None:
+        """What :meth:`c_step` uses, bound once for the controller's hot paths (``step``,
+        ``step_into``): ``(self, ib_nocheck, ib_check, solves_through_daqp)``, the ``ib``
+        arrays by address and the backend's bound method, asked before every call (a replaced
+        solver solves instead); None where the one-call step needs Python per step (a
+        user-made reference is sampled first) or the C path is off. The caller does what
+        :meth:`c_step` does: ask ``solves_through_daqp``, then call :attr:`step_entry` or
+        :attr:`into_entry` (read at each call) with the address; -1 for a TypeError."""
         if not self.c_path or self.given:
             return None
-        return (
-            self._step_entry,
-            self._ib_nocheck,
-            self._ib_check,
-            self.backend.solves_through_daqp,
-        )
+        return (self, self._iba_nocheck, self._iba_check, self.backend.solves_through_daqp)
 
     def c_step(
         self, t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray, check: bool,
-        active: np.ndarray | None = None,
+        into: bool = False,
     ) -> int:  # fmt: skip
         """:meth:`Controller.step <geocbf_spec.controller.Controller.step>` on the C path: one
         compiled call of five arguments (:func:`.fused.step_entry`) into ``out`` (``n_res``
@@ -511,19 +523,19 @@ class FastStep:
         or any other code: nothing was solved, the general path decides (the C path off or a
         replaced solver: -1; a declined state or shape). ``q`` and ``v`` are float64 arrays of
         any layout (the entry copies what is not C-contiguous writable; another ndim is a
-        TypeError of the entry, never a new compilation: -1). With ``active`` (a
-        ``StepOutput``'s), the active set goes there (:func:`.fused.into_entry`), and ``out`` is
-        the rows buffer.
+        TypeError of the entry, never a new compilation: -1). With ``into``, ``out`` is a
+        ``StepOutput``'s buffer: the rows buffer, then its ``active`` array as bytes
+        (:func:`.fused.into_entry`).
         """
         if not self.backend.solves_through_daqp():  # a replaced solver: it solves instead
             return -1
         if self.given:
             self._sample_given(t)
-        ib = self._ib_check if check else self._ib_nocheck
+        ib = self._iba_check if check else self._iba_nocheck
         try:
-            if active is None:
+            if not into:
                 return self._step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
-            return self._into_entry(t, q, v, out, active, ib)  # type: ignore[no-any-return]
+            return self._into_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
         except TypeError:  # not a float64 array of 1 or 2 dimensions: the general path decides
             return -1
 
@@ -582,7 +594,7 @@ class FastStep:
             return True
         if not self.c_path:
             return False
-        code = self.c_step(t, q, v, out, check, res.active)
+        code = self.c_step(t, q, v, out, check, into=True)
         if code == 0:  # kernels.OK: optimal
             res.status = "optimal"
         elif code == self._ok_infeasible:
@@ -706,10 +718,12 @@ class StepOutput:
 
     def __init__(self, owner: FastStep | None, n_active: int, nout: int) -> None:
         self._owner = owner
-        self._buffer = np.zeros(nout)
+        # the rows buffer, then the active set as bools (``fused.into_entry`` writes both)
+        nb = (n_active + 7) // 8
+        self._buffer = np.zeros(nout + nb)
         self._u = self._buffer[K.OUT_U : K.OUT_U + 3]
         self._v = self._buffer[K.OUT_FB : K.OUT_FB + 3]
-        self._active = np.zeros(n_active, dtype=bool)
+        self._active = self._buffer[nout : nout + nb].view(np.bool_)[:n_active]
         self.delta = 0.0
         self.status = ""
         self.feasible = False

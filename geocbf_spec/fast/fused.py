@@ -18,8 +18,9 @@ answer to the backend's ``conclude``, the one place that concludes everything.
 All fixed data are views of two flat arrays (``ib``: int64 configuration and offsets, ``fb``:
 float64 parameters, solver outputs and the C result structs), so a call unboxes 11 arguments.
 From Python, :func:`step_entry` (``ctrl.step``) and :func:`into_entry` (``ctrl.step_into``) take
-five and six: ``ib`` also holds the addresses of ``fb`` and of the workspace buffers (the
-compiled step keeps them alive), which are rebuilt inside with ``numba.carray``. Numba unboxes
+five and six, ``ib`` as its address: ``ib`` also holds the addresses of ``fb``, of the workspace
+buffers and of a scratch active set (the compiled step keeps them alive), which are rebuilt
+inside with ``numba.carray``. Numba unboxes
 ~0.1 us per array argument, and the whole Python side of a step must cost less than daqp's own
 wrapper.
 """
@@ -60,7 +61,9 @@ I_SW = I_CL + ADDR_SIZE  # &settings, the kept workspace); then the width of a `
 # of the four workspace buffers, the point shape (ndim, rows, columns) and the rows buffer size
 I_ADDR = I_SW + 1  # [fb, qb, qc, lb, lc] addresses, then their sizes (fb in float64 entries)
 I_QNDIM, I_Q0, I_Q1, I_NOUT = I_ADDR + 10, I_ADDR + 11, I_ADDR + 12, I_ADDR + 13
-I_SIZE = I_NOUT + 1
+I_ACT = I_NOUT + 1  # address of a scratch bool array of l entries (step_entry's active set)
+I_GS = I_ACT + 1  # offset in fb of the acceptance test's gradient scratch (4 entries)
+I_SIZE = I_GS + 1
 """``ib`` holds ``I_SIZE`` entries, then the ``l`` shape codes (``kernels.SH_*``)."""
 # ``ap`` extension (after kernels.AP_*): tolerances of the recovery (compiler/qp.py)
 AP_FEASIBLE, AP_LV_MARGIN, AP_ACTIVE, AP_FULL = (
@@ -138,7 +141,7 @@ def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-un
     fb[ib[I_FIRST] + 1] = iters
     has_clf = ib[I_CLF] != 0
     if flag == 1:
-        if K.accept_kernel(x, lam, P, A, b, f, ap, active):
+        if K.accept_into(x, lam, P, A, b, f, ap, active, fb[ib[I_GS] : ib[I_GS] + 4]):
             for k in range(3):
                 out[K.OUT_FB + k] = x[k]
                 out[K.OUT_U + k] = out[K.OUT_UFF + k] + x[k]
@@ -231,7 +234,9 @@ def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  
         flag, _ = _c_solve(ib, fb, I_CQ, I_RESQ, qb, qc)
         x = fb[ib[I_XQ] : ib[I_XQ] + ib[I_N]]
         lam = fb[ib[I_LAMQ] : ib[I_LAMQ] + ib[I_M]]
-        ok = flag == 1 and K.accept_kernel(x, lam, P, A, b, f, ap, active)
+        ok = flag == 1 and K.accept_into(
+            x, lam, P, A, b, f, ap, active, fb[ib[I_GS] : ib[I_GS] + 4]
+        )
         b[i_cbf:] = saved
         if not ok:
             return HANDOFF
@@ -298,6 +303,26 @@ if _NUMBA:
 
         return sig, codegen
 
+    @intrinsic
+    def _b_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(bool *) addr``: an int64 address as a pointer for ``numba.carray``."""
+        sig = types.CPointer(types.boolean)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    @intrinsic
+    def _i64_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(int64_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
+        sig = types.CPointer(types.int64)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
     @overload(_flat)
     def _flat_impl(a):  # type: ignore[no-untyped-def]
         if a.layout == "C" and a.mutable and a.aligned:
@@ -324,10 +349,11 @@ if _NUMBA:
     _ANY1, _ANY2 = (
         types.Array(types.float64, nd, "A", readonly=True, aligned=False) for nd in (1, 2)
     )
-    _BARR = types.boolean[::1]
     _LAYOUTS = ((_ARR1, _ARR1), (_ARR2, _ARR1), (_ANY1, _ANY1), (_ANY2, _ANY1))
-    _STEP_SIGS = [types.int64(types.float64, qa, va, _ARR1, _IARR) for qa, va in _LAYOUTS]
-    _INTO_SIGS = [types.int64(types.float64, qa, va, _ARR1, _BARR, _IARR) for qa, va in _LAYOUTS]
+    # ``ib`` goes in as its address (an int64: ~0.1 us less to unbox than an array)
+    _I64 = types.int64
+    _STEP_SIGS = [types.int64(types.float64, qa, va, _ARR1, _I64) for qa, va in _LAYOUTS]
+    _INTO_SIGS = [types.int64(types.float64, qa, va, _ARR1, _I64) for qa, va in _LAYOUTS]
 else:  # pragma: no cover - numba is a declared dependency
     _STEP_SIGS = _INTO_SIGS = []
 
@@ -351,17 +377,25 @@ def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
     return qp_step(t, _flat(q), _flat(v), out, active, ib, fb, qb, qc, lb, lc)
 
 
+@njit(cache=True)
+def _ib_at(iba):  # type: ignore[no-untyped-def]
+    """The ``ib`` array at address ``iba`` (``I_SIZE`` entries, then ``l`` shape codes)."""
+    head = carray(_i64_at(iba), I_SIZE)
+    return carray(_i64_at(iba), I_SIZE + head[K.IP_L])
+
+
 @njit(_STEP_SIGS, cache=True)
-def step_entry(t, q, v, out, ib):  # type: ignore[no-untyped-def]
+def step_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
     """One QP step from Python in one call of five arguments (``ctrl.step``): :func:`qp_step`
-    with ``ib`` the controller's configuration, writing the active set as 0.0 / 1.0 into
-    ``out[nout : nout + l]`` (``out`` is then the step's only allocation). Returns the codes
-    of :func:`qp_step` (:data:`OK_INFEASIBLE` for a concluded infeasible step), or
-    :data:`BAD_SHAPE`."""
+    with ``ib`` the controller's configuration (``iba`` its address: the compiled step keeps
+    it alive), writing the active set as 0.0 / 1.0 into ``out[nout : nout + l]`` (``out`` is
+    then the step's only allocation). Returns the codes of :func:`qp_step`
+    (:data:`OK_INFEASIBLE` for a concluded infeasible step), or :data:`BAD_SHAPE`."""
+    ib = _ib_at(iba)
     n_all = ib[K.IP_L]
     if out.shape[0] < ib[I_NOUT] + n_all:
         return BAD_SHAPE
-    act = np.zeros(ib[I_L], dtype=np.bool_)
+    act = carray(_b_at(ib[I_ACT]), ib[I_L])  # scratch (the GIL is held: one step at a time)
     code = _entry(t, q, v, out, act, ib)
     if code == K.OK:
         o = ib[I_NOUT]
@@ -373,8 +407,15 @@ def step_entry(t, q, v, out, ib):  # type: ignore[no-untyped-def]
 
 
 @njit(_INTO_SIGS, cache=True)
-def into_entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
-    """:func:`step_entry` for ``ctrl.step_into``: the active set into ``active`` in place."""
+def into_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
+    """:func:`step_entry` for ``ctrl.step_into``: ``out`` is a ``StepOutput``'s buffer, the
+    rows buffer and then the active set as bools in ``out[nout:]`` (``(l + 7) // 8`` float64
+    slots viewed as bytes: the output's ``active`` array), written in place."""
+    ib = _ib_at(iba)
+    o, nb = ib[I_NOUT], (ib[K.IP_L] + 7) // 8
+    if out.shape[0] < o + nb:
+        return BAD_SHAPE
+    active = out[o : o + nb].view(np.bool_)[: ib[K.IP_L]]
     code = _entry(t, q, v, out, active, ib)
     if code == K.OK and out[K.OUT_STATUS] != ST_OPTIMAL:
         return OK_INFEASIBLE

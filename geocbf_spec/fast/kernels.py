@@ -894,6 +894,13 @@ def accept_kernel(z, mu, P, A, b, f, ap, active):  # type: ignore[no-untyped-def
     primal residual is ``<= res_tol`` and the relative KKT residual ``<= kkt_tol`` (NaN anywhere
     fails).
     """
+    return accept_into(z, mu, P, A, b, f, ap, active, np.empty(z.shape[0]))
+
+
+@njit(cache=True)
+def accept_into(z, mu, P, A, b, f, ap, active, g):  # type: ignore[no-untyped-def]
+    """:func:`accept_kernel` with the gradient's scratch ``g`` (``z.shape[0]`` entries or
+    more) given: the compiled step passes one of its own instead of allocating one."""
     sf = ap[AP_SF] != 0.0
     lam_max = ap[AP_LAM_MAX]
     i_cbf = int(ap[AP_I_CBF])
@@ -903,10 +910,9 @@ def accept_kernel(z, mu, P, A, b, f, ap, active):  # type: ignore[no-untyped-def
     kkt_tol = ap[AP_KKT_TOL]
     n = z.shape[0]
     m = A.shape[0]
-    if mu.shape[0] != m:
+    if mu.shape[0] != m or g.shape[0] < n:
         return False
     zPz = 0.0
-    g = np.empty(n)
     for i in range(n):
         s = 0.0
         for j in range(n):
