@@ -13,6 +13,14 @@ LP) must give bit for bit the wrapper's ``x``, multipliers, exit flag and iterat
 any mismatch, a missing symbol or another daqp version, :func:`state` says why in one line
 (``geocbf --version`` and the benchmark print it) and the compiled step keeps today's path
 (``daqp.solve``).
+
+A compiled step keeps one DAQP workspace per solver (:class:`CSolver` with ``workspace``): set
+up once with daqp's ``setup_daqp_main``, reset before every solve to what a fresh workspace
+holds, and solved with ``daqp_update_ldp`` and ``daqp_solve`` (:func:`ws_solve`) -- the answers
+of ``daqp_quadprog``, bit for bit, without its allocations and frees. :func:`check` verifies
+that on the known QPs, each solved again on a kept workspace after other QPs of its size;
+without those symbols, or on a mismatch, each solve is a ``daqp_quadprog`` call
+(:data:`WS_NOTE` says why, and so does :func:`status_line`).
 """
 
 from __future__ import annotations
@@ -63,8 +71,8 @@ SETTINGS: tuple[tuple[str, int, str], ...] = (
 SETTINGS_BYTES = 136
 _SLACK = 256  # bytes beyond a struct: a longer struct than pinned cannot write past our buffer
 SYMBOLS = ("daqp_quadprog", "daqp_default_settings")
-# A workspace kept across solves (:class:`CSolver` with ``keep_workspace``): DAQPWorkspace of
-# 0.11.0 (328 bytes; byte offsets of the fields a fresh workspace initialises)
+# A workspace kept across solves (:class:`CSolver` with ``workspace``): DAQPWorkspace of 0.11.0
+# (328 bytes; byte offsets of the fields a fresh workspace initialises, read off its types.h)
 WS_SYMBOLS = ("setup_daqp_main", "daqp_update_ldp", "daqp_solve", "free_daqp_workspace",
               "free_daqp_ldp")  # fmt: skip
 WS_BYTES = 328 + _SLACK

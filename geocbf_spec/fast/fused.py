@@ -3,9 +3,10 @@
 :func:`qp_step` runs :func:`~geocbf_spec.fast.kernels.step_kernel` (state check, reference,
 rows, the scaled canonical QP written into the workspace arrays), copies those arrays into the
 solver's own buffer (so a solver writing into its inputs cannot change what its answer is
-checked on), calls ``daqp_quadprog`` (:mod:`.cdaqp`) and runs the acceptance test
-(:func:`~geocbf_spec.fast.kernels.accept_kernel`). A verified optimum is written to the rows
-buffer (``OUT_FB``, ``OUT_DELTA``, ``OUT_FEASIBLE``, ``OUT_STATUS``).
+checked on), solves it with DAQP's C functions on the solver's kept workspace
+(:func:`.cdaqp.ws_solve`: ``daqp_quadprog``'s answer without its allocations) and runs the
+acceptance test (:func:`~geocbf_spec.fast.kernels.accept_into`). A verified optimum is
+written to the rows buffer (``OUT_FB``, ``OUT_DELTA``, ``OUT_FEASIBLE``, ``OUT_STATUS``).
 
 An infeasible QP (daqp exit flag -1) is concluded here too, on the main line of
 ``QPBackendBase._recover``: the least-violation LP (its own C solve, the same arrays as
