@@ -513,8 +513,9 @@ def summary_table(reps: int) -> None:
     """Issue 17's must-show in one table: for every example spec, the 10-shape spec and the
     SO3 pointing spec, with and without input bounds, on closed-loop states: ``ctrl.step``
     median / p99 / mean, ``step_into`` median, a bare ``daqp.solve`` of the same QP (median),
-    step / bare, into / bare (ratios of medians, interleaved state by state in one run), and
-    the C floor (the step's QP copied and solved in a compiled loop)."""
+    step / bare, into / bare (ratios of medians, interleaved state by state in one run, the
+    three taking turns at going first on each state), and the C floor (the step's QP copied
+    and solved in a compiled loop). The lambdas add the same call to all three."""
     from geocbf_spec.fast import cdaqp
 
     print(f"\nIssue 17 summary (microseconds). {cdaqp.status_line()}")
@@ -539,20 +540,21 @@ def summary_table(reps: int) -> None:
             for x in states[:10]:
                 step(*x)
                 into(out, *x)
-            st: list[float] = []
-            it: list[float] = []
-            bt: list[float] = []
-            for t, q, v in states * reps:
-                t0 = clock()
-                step(t, q, v)
-                t1 = clock()
-                solve(*arrays)
-                t2 = clock()
-                into(out, t, q, v)
-                t3 = clock()
-                st.append(t1 - t0)
-                bt.append(t2 - t1)
-                it.append(t3 - t2)
+            times: list[list[float]] = [[], [], []]  # step, bare, into
+            calls = (
+                lambda t, q, v, step=step: step(t, q, v),
+                lambda t, q, v, solve=solve, a=arrays: solve(*a),
+                lambda t, q, v, into=into, out=out: into(out, t, q, v),
+            )
+            for k, (t, q, v) in enumerate(states * reps):
+                # the three take turns at going first: the first call on a new state pays for
+                # the caches and branch predictors the next ones find warm (0.05-0.2 us here)
+                for j in range(3):
+                    which = (k + j) % 3
+                    t0 = clock()
+                    calls[which](t, q, v)
+                    times[which].append(clock() - t0)
+            st, bt, it = times
             floor = _c_floor(ctrl._fast)
             sm, bm, im = statistics.median(st), statistics.median(bt), statistics.median(it)
             worst = max(worst, sm / bm)

@@ -266,8 +266,7 @@ class StepResult:
     def _get_active(self) -> np.ndarray:
         a = self._active
         if a is None:
-            o = self._fast.nout
-            a = self._active = self._out[o : o + self._fast.l] != 0.0
+            a = self._active = self._fast.active_of(self._out)
         return a
 
     def _get_solve_time(self) -> float:
@@ -297,7 +296,7 @@ class StepResult:
     @classmethod
     def from_buffer(cls, out: np.ndarray, fast: Any, status: str, solve_time: float) -> StepResult:
         """The result of a step concluded in compiled code: ``out`` is its fresh buffer (the
-        rows buffer of :mod:`geocbf_spec.fast.kernels`, then the active set as 0.0 / 1.0),
+        rows buffer of :mod:`geocbf_spec.fast.kernels`, then the active set as bools),
         ``fast`` the :class:`~geocbf_spec.fast.FastStep` that wrote it (its layout). The fields
         are built from ``out`` when first read."""
         self = _new(cls)

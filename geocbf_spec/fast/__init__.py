@@ -327,7 +327,8 @@ class FastStep:
         self._step_entry = F.step_entry
         self._into_entry = F.into_entry
         self._ok_infeasible = F.OK_INFEASIBLE
-        self.n_res = self.nout + self.l  # rows buffer, then the active set (0.0 / 1.0)
+        # rows buffer, then the active set as bools (float64 slots viewed as bytes)
+        self.n_res = self.nout + (self.l + 7) // 8
         self.c_path = True
 
     def sim_loop(self) -> Any:
@@ -516,7 +517,7 @@ class FastStep:
     ) -> int:  # fmt: skip
         """:meth:`Controller.step <geocbf_spec.controller.Controller.step>` on the C path: one
         compiled call of five arguments (:func:`.fused.step_entry`) into ``out`` (``n_res``
-        entries: the rows buffer, then the active set as 0.0 / 1.0).
+        entries: the rows buffer, then the active set as bools, :meth:`active_of`).
 
         Returns ``kernels.OK`` (concluded optimal), ``fused.OK_INFEASIBLE`` (a fallback
         concluded in compiled code), ``fused.HANDOFF`` (solved; :meth:`handed_over` concludes),
@@ -617,6 +618,10 @@ class FastStep:
             return bool(K.accept_kernel(x, mu, ws.P, ws.A, ws.b, ws.f, self.ap, active))
         except Exception:  # not float arrays of the right shape: the backend's checks decide
             return False
+
+    def active_of(self, out: np.ndarray) -> np.ndarray:
+        """The ``(l,)`` bool active set of a one-call step's buffer (a view of it)."""
+        return out[self.nout : self.nout + (self.l + 7) // 8].view(np.bool_)[: self.l]
 
     def rows_of(self, out: np.ndarray) -> Rows:
         """The :class:`~geocbf_spec.rows.Rows` of a rows buffer (views of it)."""

@@ -385,39 +385,37 @@ def _ib_at(iba):  # type: ignore[no-untyped-def]
     return carray(_i64_at(iba), I_SIZE + head[K.IP_L])
 
 
-@njit(_STEP_SIGS, cache=True)
-def step_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
-    """One QP step from Python in one call of five arguments (``ctrl.step``): :func:`qp_step`
-    with ``ib`` the controller's configuration (``iba`` its address: the compiled step keeps
-    it alive), writing the active set as 0.0 / 1.0 into ``out[nout : nout + l]`` (``out`` is
-    then the step's only allocation). Returns the codes of :func:`qp_step`
-    (:data:`OK_INFEASIBLE` for a concluded infeasible step), or :data:`BAD_SHAPE`."""
+@njit(cache=True)
+def _entry_at(t, q, v, out, iba):  # type: ignore[no-untyped-def]
+    """:func:`_entry` with ``ib`` at address ``iba``, the active set as bools in ``out[nout:]``
+    (``(l + 7) // 8`` float64 slots viewed as bytes; all ``l`` written on a concluded step)."""
     ib = _ib_at(iba)
-    n_all = ib[K.IP_L]
-    if out.shape[0] < ib[I_NOUT] + n_all:
+    o, n_all = ib[I_NOUT], ib[K.IP_L]
+    nb = (n_all + 7) // 8
+    if out.shape[0] < o + nb:
         return BAD_SHAPE
-    act = carray(_b_at(ib[I_ACT]), ib[I_L])  # scratch (the GIL is held: one step at a time)
-    code = _entry(t, q, v, out, act, ib)
+    active = out[o : o + nb].view(np.bool_)[:n_all]
+    code = _entry(t, q, v, out, active, ib)
     if code == K.OK:
-        o = ib[I_NOUT]
-        for i in range(n_all):
-            out[o + i] = 1.0 if i < act.shape[0] and act[i] else 0.0
+        for i in range(ib[I_L], n_all):  # rows the QP has none of (clf_qp): not active
+            active[i] = False
         if out[K.OUT_STATUS] != ST_OPTIMAL:
             return OK_INFEASIBLE
     return code
 
 
+@njit(_STEP_SIGS, cache=True)
+def step_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
+    """One QP step from Python in one call of five arguments (``ctrl.step``): :func:`qp_step`
+    with ``ib`` the controller's configuration (``iba`` its address: the compiled step keeps
+    it alive), writing the active set as bools into ``out[nout:]`` (``out`` is then the
+    step's only allocation; ``FastStep.n_res`` entries). Returns the codes of :func:`qp_step`
+    (:data:`OK_INFEASIBLE` for a concluded infeasible step), or :data:`BAD_SHAPE`."""
+    return _entry_at(t, q, v, out, iba)
+
+
 @njit(_INTO_SIGS, cache=True)
 def into_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
-    """:func:`step_entry` for ``ctrl.step_into``: ``out`` is a ``StepOutput``'s buffer, the
-    rows buffer and then the active set as bools in ``out[nout:]`` (``(l + 7) // 8`` float64
-    slots viewed as bytes: the output's ``active`` array), written in place."""
-    ib = _ib_at(iba)
-    o, nb = ib[I_NOUT], (ib[K.IP_L] + 7) // 8
-    if out.shape[0] < o + nb:
-        return BAD_SHAPE
-    active = out[o : o + nb].view(np.bool_)[: ib[K.IP_L]]
-    code = _entry(t, q, v, out, active, ib)
-    if code == K.OK and out[K.OUT_STATUS] != ST_OPTIMAL:
-        return OK_INFEASIBLE
-    return code
+    """:func:`step_entry` for ``ctrl.step_into``: ``out`` is a ``StepOutput``'s buffer, whose
+    ``active`` array is the bytes at ``out[nout:]``, written in place."""
+    return _entry_at(t, q, v, out, iba)
