@@ -91,21 +91,51 @@ def bare_arrays(ctrl: gc.Controller) -> tuple[np.ndarray, ...]:
     return ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense
 
 
+class StateQPs:
+    """The canonical arrays the step builds at each state (copies taken before the timing)
+    and one set of arrays the bare call solves: :meth:`load` copies state ``k``'s QP into
+    them, outside the timer, so the bare call finds its data in cache as the step does."""
+
+    def __init__(self, ctrl: gc.Controller, states: list) -> None:
+        self.qps = []
+        for t, q, v in states:
+            ctrl.step(t, q, v)
+            self.qps.append(tuple(np.array(a) for a in bare_arrays(ctrl)))
+        self.arrays = tuple(np.array(a) for a in self.qps[0])
+
+    def load(self, k: int) -> None:
+        for dst, src in zip(self.arrays, self.qps[k % len(self.qps)], strict=True):
+            np.copyto(dst, src)
+
+
 def measure(ctrl: gc.Controller, states: list, reps: int) -> tuple[list[float], list[float]]:
     """Step and bare-solve times (s), interleaved state by state: the bare call solves the QP
-    the step just built."""
-    arrays = bare_arrays(ctrl)
+    the step builds at that state (:class:`StateQPs`), and at every other state it goes
+    first -- the first call on a new state pays for the caches and branch predictors the
+    second finds warm (0.05-0.2 us here)."""
+    qps = StateQPs(ctrl, states)
     solve, clock, step = daqp.solve, time.perf_counter, ctrl.step
     step_t: list[float] = []
     bare_t: list[float] = []
-    for t, q, v in states * reps:
-        t0 = clock()
-        step(t, q, v)
-        t1 = clock()
-        solve(*arrays)
-        t2 = clock()
-        step_t.append(t1 - t0)
-        bare_t.append(t2 - t1)
+    qp = qps.arrays
+    for k, (t, q, v) in enumerate(states * reps):
+        qps.load(k)
+        if k % 2:
+            t0 = clock()
+            solve(*qp)
+            t1 = clock()
+            step(t, q, v)
+            t2 = clock()
+            bare_t.append(t1 - t0)
+            step_t.append(t2 - t1)
+        else:
+            t0 = clock()
+            step(t, q, v)
+            t1 = clock()
+            solve(*qp)
+            t2 = clock()
+            step_t.append(t1 - t0)
+            bare_t.append(t2 - t1)
     return step_t, bare_t
 
 
@@ -206,22 +236,32 @@ def random_states(man: object, n: int, seed: int) -> list:
 
 
 def measure_fused(ctrl: gc.Controller, states: list, reps: int) -> dict[str, list]:
-    """step, step_into, bare daqp.solve, the C solve alone; interleaved state by state."""
+    """step, step_into, bare daqp.solve, the C solve alone; interleaved state by state (the
+    first three taking turns at going first)."""
     ws = ctrl.qp_backend.ws
     fs = ctrl._fast
     out = ctrl.step_output()
     clock = time.perf_counter
-    arrays, solve = bare_arrays(ctrl), daqp.solve
+    solve = daqp.solve
     rec: dict[str, list] = {k: [] for k in ("step", "into", "bare", "c", "c_in", "status")}
     cs = fs._cq if fs.c_path else None
-    for t, q, v in states * reps:
-        t0 = clock()
-        r = ctrl.step(t, q, v)
-        t1 = clock()
-        ctrl.step_into(out, t, q, v)
-        t2 = clock()
-        solve(*arrays)
-        t3 = clock()
+    step, into = ctrl.step, ctrl.step_into
+    qps = StateQPs(ctrl, states)
+    calls = (
+        lambda t, q, v: step(t, q, v),
+        lambda t, q, v: into(out, t, q, v),
+        lambda t, q, v: solve(*qps.arrays),
+    )
+    for k, (t, q, v) in enumerate(states * reps):
+        took = [0.0, 0.0, 0.0]  # step, into, bare: taking turns at going first (see summary)
+        for j in range(3):
+            which = (k + j) % 3
+            if which == 2:
+                qps.load(k)
+            t0 = clock()
+            calls[which](t, q, v)
+            took[which] = clock() - t0
+        r = step(t, q, v)
         if cs is not None:
             ws.solver_qp()  # the step's QP, fresh copy
             t4 = clock()
@@ -229,10 +269,10 @@ def measure_fused(ctrl: gc.Controller, states: list, reps: int) -> dict[str, lis
             t5 = clock()
             rec["c"].append(t5 - t4)
             res = cs.result_buf.view(np.float64)
-            rec["c_in"].append(res[6] + res[7])  # daqp's own solve_time + setup_time
-        rec["step"].append(t1 - t0)
-        rec["into"].append(t2 - t1)
-        rec["bare"].append(t3 - t2)
+            rec["c_in"].append(res[6])  # daqp's own solve_time (a kept workspace: no setup)
+        rec["step"].append(took[0])
+        rec["into"].append(took[1])
+        rec["bare"].append(took[2])
         rec["status"].append(r.status)
     return rec
 
@@ -291,8 +331,9 @@ def fused_table(reps: int) -> None:
                 f"{np.percentile(b, 99) * us:9.1f} {np.median(s) / np.median(b):9.2f} {c}"
             )
     print(
-        "  (step/bare: ratio of medians; 'C call': one daqp_quadprog through the compiled "
-        "call from Python; 'C in': daqp's own solve+setup time, the floor)"
+        "  (step/bare: ratio of medians, the three taking turns at going first; 'C call': one "
+        "solve on the kept workspace through the compiled call from Python; 'C in': daqp's "
+        "own solve time, the floor)"
     )
 
 
@@ -535,22 +576,26 @@ def summary_table(reps: int) -> None:
                 print(f"{name[:24]:<24} (not on the C path)")
                 continue
             out = ctrl.step_output()
-            arrays, solve, clock = bare_arrays(ctrl), daqp.solve, time.perf_counter
+            solve, clock = daqp.solve, time.perf_counter
             step, into = ctrl.step, ctrl.step_into
             for x in states[:10]:
                 step(*x)
                 into(out, *x)
+            qps = StateQPs(ctrl, states)
             times: list[list[float]] = [[], [], []]  # step, bare, into
             calls = (
                 lambda t, q, v, step=step: step(t, q, v),
-                lambda t, q, v, solve=solve, a=arrays: solve(*a),
+                lambda t, q, v, solve=solve, a=qps.arrays: solve(*a),
                 lambda t, q, v, into=into, out=out: into(out, t, q, v),
             )
             for k, (t, q, v) in enumerate(states * reps):
                 # the three take turns at going first: the first call on a new state pays for
-                # the caches and branch predictors the next ones find warm (0.05-0.2 us here)
+                # the branch predictors the next ones find warm (0.05-0.2 us here); the bare
+                # call solves this state's QP (StateQPs, loaded outside the timer)
                 for j in range(3):
                     which = (k + j) % 3
+                    if which == 1:
+                        qps.load(k)
                     t0 = clock()
                     calls[which](t, q, v)
                     times[which].append(clock() - t0)
