@@ -236,8 +236,8 @@ def random_states(man: object, n: int, seed: int) -> list:
 
 
 def measure_fused(ctrl: gc.Controller, states: list, reps: int) -> dict[str, list]:
-    """step, step_into, bare daqp.solve, the C solve alone; interleaved state by state (the
-    first three taking turns at going first)."""
+    """step, step_into, bare daqp.solve, the C solve alone; interleaved state by state (step
+    and bare taking turns at going first; step_into after them)."""
     ws = ctrl.qp_backend.ws
     fs = ctrl._fast
     out = ctrl.step_output()
@@ -247,21 +247,26 @@ def measure_fused(ctrl: gc.Controller, states: list, reps: int) -> dict[str, lis
     cs = fs._cq if fs.c_path else None
     step, into = ctrl.step, ctrl.step_into
     qps = StateQPs(ctrl, states)
-    calls = (
-        lambda t, q, v: step(t, q, v),
-        lambda t, q, v: into(out, t, q, v),
-        lambda t, q, v: solve(*qps.arrays),
-    )
+    qp = qps.arrays
     for k, (t, q, v) in enumerate(states * reps):
-        took = [0.0, 0.0, 0.0]  # step, into, bare: taking turns at going first (see summary)
-        for j in range(3):
-            which = (k + j) % 3
-            if which == 2:
-                qps.load(k)
+        qps.load(k)
+        if k % 2:  # step and bare take turns at going first (see summary_table)
             t0 = clock()
-            calls[which](t, q, v)
-            took[which] = clock() - t0
-        r = step(t, q, v)
+            solve(*qp)
+            t1 = clock()
+            r = step(t, q, v)
+            t2 = clock()
+            took = [t2 - t1, 0.0, t1 - t0]
+        else:
+            t0 = clock()
+            r = step(t, q, v)
+            t1 = clock()
+            solve(*qp)
+            t2 = clock()
+            took = [t1 - t0, 0.0, t2 - t1]
+        t0 = clock()
+        into(out, t, q, v)  # third: warm
+        took[1] = clock() - t0
         if cs is not None:
             ws.solver_qp()  # the step's QP, fresh copy
             t4 = clock()
@@ -331,9 +336,9 @@ def fused_table(reps: int) -> None:
                 f"{np.percentile(b, 99) * us:9.1f} {np.median(s) / np.median(b):9.2f} {c}"
             )
     print(
-        "  (step/bare: ratio of medians, the three taking turns at going first; 'C call': one "
-        "solve on the kept workspace through the compiled call from Python; 'C in': daqp's "
-        "own solve time, the floor)"
+        "  (step/bare: ratio of medians, the two taking turns at going first; 'into': timed "
+        "after them, warm; 'C call': one solve on the kept workspace through the compiled call "
+        "from Python; 'C in': daqp's own solve time, the floor)"
     )
 
 
@@ -554,9 +559,9 @@ def summary_table(reps: int) -> None:
     """Issue 17's must-show in one table: for every example spec, the 10-shape spec and the
     SO3 pointing spec, with and without input bounds, on closed-loop states: ``ctrl.step``
     median / p99 / mean, ``step_into`` median, a bare ``daqp.solve`` of the same QP (median),
-    step / bare, into / bare (ratios of medians, interleaved state by state in one run, the
-    three taking turns at going first on each state), and the C floor (the step's QP copied
-    and solved in a compiled loop). The lambdas add the same call to all three."""
+    step / bare, into / bare (ratios of medians, interleaved state by state in one run, each
+    pair taking turns at going first), and the C floor (the step's QP copied and solved in a
+    compiled loop)."""
     from geocbf_spec.fast import cdaqp
 
     print(f"\nIssue 17 summary (microseconds). {cdaqp.status_line()}")
@@ -582,33 +587,44 @@ def summary_table(reps: int) -> None:
                 step(*x)
                 into(out, *x)
             qps = StateQPs(ctrl, states)
-            times: list[list[float]] = [[], [], []]  # step, bare, into
-            calls = (
-                lambda t, q, v, step=step: step(t, q, v),
-                lambda t, q, v, solve=solve, a=qps.arrays: solve(*a),
-                lambda t, q, v, into=into, out=out: into(out, t, q, v),
-            )
-            for k, (t, q, v) in enumerate(states * reps):
-                # the three take turns at going first: the first call on a new state pays for
-                # the branch predictors the next ones find warm (0.05-0.2 us here); the bare
-                # call solves this state's QP (StateQPs, loaded outside the timer)
-                for j in range(3):
-                    which = (k + j) % 3
-                    if which == 1:
-                        qps.load(k)
-                    t0 = clock()
-                    calls[which](t, q, v)
-                    times[which].append(clock() - t0)
-            st, bt, it = times
+            qp = qps.arrays
+            st: list[float] = []
+            bt: list[float] = []
+            it: list[float] = []
+            bi: list[float] = []
+            # two passes, each a call of the compiled step against a bare call of the same QP
+            # (StateQPs, loaded outside the timer), which goes first at every other state: the
+            # first call on a new state pays for the branch predictors and caches the second
+            # finds warm (0.05-0.2 us here)
+            for fn, mine, bare in ((step, st, bt), (None, it, bi)):
+                for k, (t, q, v) in enumerate(states * reps):
+                    qps.load(k)
+                    if k % 2:
+                        t0 = clock()
+                        solve(*qp)
+                        t1 = clock()
+                        fn(t, q, v) if fn is not None else into(out, t, q, v)
+                        t2 = clock()
+                        bare.append(t1 - t0)
+                        mine.append(t2 - t1)
+                    else:
+                        t0 = clock()
+                        fn(t, q, v) if fn is not None else into(out, t, q, v)
+                        t1 = clock()
+                        solve(*qp)
+                        t2 = clock()
+                        mine.append(t1 - t0)
+                        bare.append(t2 - t1)
             floor = _c_floor(ctrl._fast)
             sm, bm, im = statistics.median(st), statistics.median(bt), statistics.median(it)
+            bim = statistics.median(bi)  # the bare calls of the step_into pass
             worst = max(worst, sm / bm)
             flag = "  ok" if sm / bm < STEP_LIMIT else f"  ABOVE {STEP_LIMIT:g}x"
             print(
                 f"{name[:24]:<24} {ctrl.constraints.size:>3} "
                 f"{'yes' if ctrl.bounds is not None else 'no':<6} {sm * 1e6:9.2f} "
                 f"{pct(st, 99) * 1e6:7.1f} {statistics.fmean(st) * 1e6:7.2f} {im * 1e6:9.2f} "
-                f"{bm * 1e6:9.2f} {sm / bm:9.2f} {im / bm:9.2f} {floor * 1e6:8.2f}{flag}"
+                f"{bm * 1e6:9.2f} {sm / bm:9.2f} {im / bim:9.2f} {floor * 1e6:8.2f}{flag}"
             )
     print(f"  (worst step/bare: {worst:.2f}; the 10 %-infeasible state sets: --fused-only)")
 
