@@ -324,8 +324,8 @@ class FastStep:
         self._bufs = (qb, qc, lb, lc)
         self._qp_kernel = F.qp_step
         self._handoff = F.HANDOFF
-        self._step_entry = F.step_entry
-        self._into_entry = F.into_entry
+        self.step_entry = F.step_entry
+        self.into_entry = F.into_entry
         self._ok_infeasible = F.OK_INFEASIBLE
         # rows buffer, then the active set as bools (float64 slots viewed as bytes)
         self.n_res = self.nout + (self.l + 7) // 8
@@ -488,15 +488,24 @@ class FastStep:
         """:meth:`c_step` where the C path is on (the controller's one-call step), else None."""
         return self.c_step if self.c_path else None
 
+    # ``step_entry`` / ``into_entry`` are plain attributes (:func:`.fused.step_entry`, read on
+    # every step); ``_step_entry`` / ``_into_entry`` name the same attributes, for code that
+    # wraps them under those names
     @property
-    def step_entry(self) -> Any:
-        """:func:`.fused.step_entry` (the attribute :meth:`c_step` calls; tests may wrap it)."""
-        return self._step_entry
+    def _step_entry(self) -> Any:
+        return self.step_entry
+
+    @_step_entry.setter
+    def _step_entry(self, fn: Any) -> None:
+        self.step_entry = fn
 
     @property
-    def into_entry(self) -> Any:
-        """:func:`.fused.into_entry` (the attribute :meth:`c_step` calls; tests may wrap it)."""
-        return self._into_entry
+    def _into_entry(self) -> Any:
+        return self.into_entry
+
+    @_into_entry.setter
+    def _into_entry(self, fn: Any) -> None:
+        self.into_entry = fn
 
     @property
     def direct(self) -> tuple[FastStep, int, int, Any] | None:
@@ -535,8 +544,8 @@ class FastStep:
         ib = self._iba_check if check else self._iba_nocheck
         try:
             if not into:
-                return self._step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
-            return self._into_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
+                return self.step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
+            return self.into_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
         except TypeError:  # not a float64 array of 1 or 2 dimensions: the general path decides
             return -1
 
