@@ -7,6 +7,7 @@ Run::
     .venv/bin/python benchmarks/bench_step.py --inputs-only   # table 3 only
     .venv/bin/python benchmarks/bench_step.py --mixed-only    # the mixed-shapes table only
     .venv/bin/python benchmarks/bench_step.py --examples-only # every example spec only
+    .venv/bin/python benchmarks/bench_step.py --summary-only  # issue 17's table, every spec
 
 Table 1: for every backend, l in {1, 4, 10} CBF rows, without and with input bounds, it times
 
@@ -90,21 +91,51 @@ def bare_arrays(ctrl: gc.Controller) -> tuple[np.ndarray, ...]:
     return ws.P, ws.f, ws.A, ws.b, ws.b_lower, ws.sense
 
 
+class StateQPs:
+    """The canonical arrays the step builds at each state (copies taken before the timing)
+    and one set of arrays the bare call solves: :meth:`load` copies state ``k``'s QP into
+    them, outside the timer, so the bare call finds its data in cache as the step does."""
+
+    def __init__(self, ctrl: gc.Controller, states: list) -> None:
+        self.qps = []
+        for t, q, v in states:
+            ctrl.step(t, q, v)
+            self.qps.append(tuple(np.array(a) for a in bare_arrays(ctrl)))
+        self.arrays = tuple(np.array(a) for a in self.qps[0])
+
+    def load(self, k: int) -> None:
+        for dst, src in zip(self.arrays, self.qps[k % len(self.qps)], strict=True):
+            np.copyto(dst, src)
+
+
 def measure(ctrl: gc.Controller, states: list, reps: int) -> tuple[list[float], list[float]]:
     """Step and bare-solve times (s), interleaved state by state: the bare call solves the QP
-    the step just built."""
-    arrays = bare_arrays(ctrl)
+    the step builds at that state (:class:`StateQPs`), and at every other state it goes
+    first -- the first call on a new state pays for the caches and branch predictors the
+    second finds warm (0.05-0.2 us here)."""
+    qps = StateQPs(ctrl, states)
     solve, clock, step = daqp.solve, time.perf_counter, ctrl.step
     step_t: list[float] = []
     bare_t: list[float] = []
-    for t, q, v in states * reps:
-        t0 = clock()
-        step(t, q, v)
-        t1 = clock()
-        solve(*arrays)
-        t2 = clock()
-        step_t.append(t1 - t0)
-        bare_t.append(t2 - t1)
+    qp = qps.arrays
+    for k, (t, q, v) in enumerate(states * reps):
+        qps.load(k)
+        if k % 2:
+            t0 = clock()
+            solve(*qp)
+            t1 = clock()
+            step(t, q, v)
+            t2 = clock()
+            bare_t.append(t1 - t0)
+            step_t.append(t2 - t1)
+        else:
+            t0 = clock()
+            step(t, q, v)
+            t1 = clock()
+            solve(*qp)
+            t2 = clock()
+            step_t.append(t1 - t0)
+            bare_t.append(t2 - t1)
     return step_t, bare_t
 
 
@@ -205,22 +236,37 @@ def random_states(man: object, n: int, seed: int) -> list:
 
 
 def measure_fused(ctrl: gc.Controller, states: list, reps: int) -> dict[str, list]:
-    """step, step_into, bare daqp.solve, the C solve alone; interleaved state by state."""
+    """step, step_into, bare daqp.solve, the C solve alone; interleaved state by state (step
+    and bare taking turns at going first; step_into after them)."""
     ws = ctrl.qp_backend.ws
     fs = ctrl._fast
     out = ctrl.step_output()
     clock = time.perf_counter
-    arrays, solve = bare_arrays(ctrl), daqp.solve
+    solve = daqp.solve
     rec: dict[str, list] = {k: [] for k in ("step", "into", "bare", "c", "c_in", "status")}
     cs = fs._cq if fs.c_path else None
-    for t, q, v in states * reps:
+    step, into = ctrl.step, ctrl.step_into
+    qps = StateQPs(ctrl, states)
+    qp = qps.arrays
+    for k, (t, q, v) in enumerate(states * reps):
+        qps.load(k)
+        if k % 2:  # step and bare take turns at going first (see summary_table)
+            t0 = clock()
+            solve(*qp)
+            t1 = clock()
+            r = step(t, q, v)
+            t2 = clock()
+            took = [t2 - t1, 0.0, t1 - t0]
+        else:
+            t0 = clock()
+            r = step(t, q, v)
+            t1 = clock()
+            solve(*qp)
+            t2 = clock()
+            took = [t1 - t0, 0.0, t2 - t1]
         t0 = clock()
-        r = ctrl.step(t, q, v)
-        t1 = clock()
-        ctrl.step_into(out, t, q, v)
-        t2 = clock()
-        solve(*arrays)
-        t3 = clock()
+        into(out, t, q, v)  # third: warm
+        took[1] = clock() - t0
         if cs is not None:
             ws.solver_qp()  # the step's QP, fresh copy
             t4 = clock()
@@ -228,10 +274,10 @@ def measure_fused(ctrl: gc.Controller, states: list, reps: int) -> dict[str, lis
             t5 = clock()
             rec["c"].append(t5 - t4)
             res = cs.result_buf.view(np.float64)
-            rec["c_in"].append(res[6] + res[7])  # daqp's own solve_time + setup_time
-        rec["step"].append(t1 - t0)
-        rec["into"].append(t2 - t1)
-        rec["bare"].append(t3 - t2)
+            rec["c_in"].append(res[6])  # daqp's own solve_time (a kept workspace: no setup)
+        rec["step"].append(took[0])
+        rec["into"].append(took[1])
+        rec["bare"].append(took[2])
         rec["status"].append(r.status)
     return rec
 
@@ -290,8 +336,9 @@ def fused_table(reps: int) -> None:
                 f"{np.percentile(b, 99) * us:9.1f} {np.median(s) / np.median(b):9.2f} {c}"
             )
     print(
-        "  (step/bare: ratio of medians; 'C call': one daqp_quadprog through the compiled "
-        "call from Python; 'C in': daqp's own solve+setup time, the floor)"
+        "  (step/bare: ratio of medians, the two taking turns at going first; 'into': timed "
+        "after them, warm; 'C call': one solve on the kept workspace through the compiled call "
+        "from Python; 'C in': daqp's own solve time, the floor)"
     )
 
 
@@ -464,6 +511,124 @@ def batch_table() -> None:
             )
 
 
+def _c_floor(fs: object, reps: int = 2000) -> float:
+    """Seconds per solve of the step's last QP, in a compiled loop (no Python, no dispatch):
+    the copy into the solver's buffer and the C solve, as the step does them (the floor)."""
+    from numba import njit  # importable: the C path is on
+
+    from geocbf_spec.fast.cdaqp import ws_solve
+    from geocbf_spec.fast.fused import _copy_bytes
+
+    global _FLOOR_LOOP
+    if _FLOOR_LOOP is None:
+
+        @njit
+        def loop(addr, src, dst, n):  # type: ignore[no-untyped-def]
+            for _ in range(n):
+                _copy_bytes(dst, src)
+                ws_solve(addr)
+
+        _FLOOR_LOOP = loop
+    qb, qc, _, _ = fs._bufs  # type: ignore[attr-defined]
+    addr = fs._cq.waddr  # type: ignore[attr-defined]
+    _FLOOR_LOOP(addr, qb, qc, 10)
+    best = math.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        _FLOOR_LOOP(addr, qb, qc, reps)
+        best = min(best, (time.perf_counter() - t0) / reps)
+    return best
+
+
+_FLOOR_LOOP = None
+
+
+def summary_specs() -> list[tuple[str, object]]:
+    """Every example spec, the 10-shape drone spec and the SO3 pointing spec of table 4."""
+    from geocbf_spec.spec import parse_spec_text
+
+    out: list[tuple[str, object]] = [
+        (p.stem, gc.load_spec(p)) for p in sorted((ROOT / "specs").glob("*.yaml"))
+    ]
+    out.append(("10 mixed shapes (R3)", parse_spec_text(DRONE_SPEC, source="bench.yaml")))
+    out.append(("2 pointing+speed SO3", parse_spec_text(POINTING_SPEC, source="bench.yaml")))
+    return out
+
+
+def summary_table(reps: int) -> None:
+    """Issue 17's must-show in one table: for every example spec, the 10-shape spec and the
+    SO3 pointing spec, with and without input bounds, on closed-loop states: ``ctrl.step``
+    median / p99 / mean, ``step_into`` median, a bare ``daqp.solve`` of the same QP (median),
+    step / bare, into / bare (ratios of medians, interleaved state by state in one run, each
+    pair taking turns at going first), and the C floor (the step's QP copied and solved in a
+    compiled loop)."""
+    from geocbf_spec.fast import cdaqp
+
+    print(f"\nIssue 17 summary (microseconds). {cdaqp.status_line()}")
+    print(
+        f"{'spec':<24} {'l':>3} {'bounds':<6} {'step med':>9} {'p99':>7} {'mean':>7} "
+        f"{'into med':>9} {'bare med':>9} {'step/bare':>9} {'into/bare':>9} {'C floor':>8}"
+    )
+    worst = 0.0
+    for name, spec in summary_specs():
+        base = gc.compile_spec(spec)  # type: ignore[arg-type]
+        states = closed_loop_states(base, spec, 200)
+        n_in = base.manifold.input_dim
+        box = (np.full(n_in, -40.0), np.full(n_in, 40.0))
+        for bounds in (base.bounds, None if base.bounds is not None else box):
+            ctrl = base.replace(bounds=bounds)
+            if not ctrl._fast or not ctrl._fast.c_path:
+                print(f"{name[:24]:<24} (not on the C path)")
+                continue
+            out = ctrl.step_output()
+            solve, clock = daqp.solve, time.perf_counter
+            step, into = ctrl.step, ctrl.step_into
+            for x in states[:10]:
+                step(*x)
+                into(out, *x)
+            qps = StateQPs(ctrl, states)
+            qp = qps.arrays
+            st: list[float] = []
+            bt: list[float] = []
+            it: list[float] = []
+            bi: list[float] = []
+            # two passes, each a call of the compiled step against a bare call of the same QP
+            # (StateQPs, loaded outside the timer), which goes first at every other state: the
+            # first call on a new state pays for the branch predictors and caches the second
+            # finds warm (0.05-0.2 us here)
+            for fn, mine, bare in ((step, st, bt), (None, it, bi)):
+                for k, (t, q, v) in enumerate(states * reps):
+                    qps.load(k)
+                    if k % 2:
+                        t0 = clock()
+                        solve(*qp)
+                        t1 = clock()
+                        fn(t, q, v) if fn is not None else into(out, t, q, v)
+                        t2 = clock()
+                        bare.append(t1 - t0)
+                        mine.append(t2 - t1)
+                    else:
+                        t0 = clock()
+                        fn(t, q, v) if fn is not None else into(out, t, q, v)
+                        t1 = clock()
+                        solve(*qp)
+                        t2 = clock()
+                        mine.append(t1 - t0)
+                        bare.append(t2 - t1)
+            floor = _c_floor(ctrl._fast)
+            sm, bm, im = statistics.median(st), statistics.median(bt), statistics.median(it)
+            bim = statistics.median(bi)  # the bare calls of the step_into pass
+            worst = max(worst, sm / bm)
+            flag = "  ok" if sm / bm < STEP_LIMIT else f"  ABOVE {STEP_LIMIT:g}x"
+            print(
+                f"{name[:24]:<24} {ctrl.constraints.size:>3} "
+                f"{'yes' if ctrl.bounds is not None else 'no':<6} {sm * 1e6:9.2f} "
+                f"{pct(st, 99) * 1e6:7.1f} {statistics.fmean(st) * 1e6:7.2f} {im * 1e6:9.2f} "
+                f"{bm * 1e6:9.2f} {sm / bm:9.2f} {im / bim:9.2f} {floor * 1e6:8.2f}{flag}"
+            )
+    print(f"  (worst step/bare: {worst:.2f}; the 10 %-infeasible state sets: --fused-only)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
@@ -473,6 +638,9 @@ def main() -> None:
     ap.add_argument("--examples-only", action="store_true", help="only the example specs")
     ap.add_argument("--simulate-only", action="store_true", help="only simulate per RK4 step")
     ap.add_argument("--batch-only", action="store_true", help="only step_batch throughput")
+    ap.add_argument(
+        "--summary-only", action="store_true", help="only issue 17's table over every spec"
+    )
     args = ap.parse_args()
     if args.simulate_only:
         simulate_table()
@@ -481,6 +649,9 @@ def main() -> None:
         batch_table()
         return
     reps = 3 if args.quick else 10
+    if args.summary_only:
+        summary_table(reps)
+        return
     if args.mixed_only:
         mixed_table(reps)
         return
@@ -523,6 +694,7 @@ def main() -> None:
     examples_table(reps)
     input_table(reps)
     mixed_table(reps)
+    summary_table(reps)
     fused_table(reps)
     simulate_table()
 

@@ -271,8 +271,7 @@ class StepResult:
     def _get_active(self) -> np.ndarray:
         a = self._active
         if a is None:
-            o = self._fast.nout
-            a = self._active = self._out[o : o + self._fast.l] != 0.0
+            a = self._active = self._fast.active_of(self._out)
         return a
 
     def _get_solve_time(self) -> float:
@@ -302,7 +301,7 @@ class StepResult:
     @classmethod
     def from_buffer(cls, out: np.ndarray, fast: Any, status: str, solve_time: float) -> StepResult:
         """The result of a step concluded in compiled code: ``out`` is its fresh buffer (the
-        rows buffer of :mod:`geocbf_spec.fast.kernels`, then the active set as 0.0 / 1.0),
+        rows buffer of :mod:`geocbf_spec.fast.kernels`, then the active set as bools),
         ``fast`` the :class:`~geocbf_spec.fast.FastStep` that wrote it (its layout). The fields
         are built from ``out`` when first read."""
         self = _new(cls)
@@ -497,6 +496,8 @@ class Controller:
         self._fast = fast = make_fast_step(self) if self.compiled else None
         # the one-call step of the C path (FastStep.c_step) and its buffer size, None elsewhere
         self._lean = fast.lean if fast is not None else None
+        # ... and what it calls, bound once (None where it samples a user-made reference)
+        self._direct = fast.direct if fast is not None and self._lean is not None else None
         self._n_res = fast.n_res if fast is not None and self._lean is not None else 0
         self._no_active = np.zeros(constraints.size, dtype=bool)
         self._u_shape = (manifold.input_dim,)
@@ -678,7 +679,16 @@ class Controller:
             # the C path in one compiled call (FastStep.c_step) into one fresh buffer, which
             # the result's fields are views of, built on first read
             out = _empty(self._n_res)
-            code = lean(t, q, v, out, check)
+            direct = self._direct
+            if direct is None:
+                code = lean(t, q, v, out, check)
+            elif direct[3]():  # FastStep.c_step inlined: no replaced solver
+                try:
+                    code = direct[0].step_entry(t, q, v, out, direct[2] if check else direct[1])
+                except TypeError:  # not a float64 array of 1 or 2 dimensions
+                    code = -1
+            else:
+                code = -1  # a replaced solver: the general path, which calls it
             if code == 0:
                 return _from_buffer(out, self._fast, "optimal", _clock() - t0)
             if code == _OK_INFEASIBLE:
@@ -780,7 +790,21 @@ class Controller:
             q = as_real_array(q, "q")
         if type(v) is not _ndarray or (v.dtype is not _F64 and v.dtype != _F64):
             v = as_real_array(v, "v")
-        if fast is not None and fast.run_into(out, t, q, v, check, t0):
+        direct = self._direct
+        if direct is not None and out.owner is fast and direct[3]():
+            # FastStep.run_into's C path inlined (as in step): no replaced solver
+            try:
+                code = direct[0].into_entry(t, q, v, out.buffer, direct[2] if check else direct[1])
+            except TypeError:  # not a float64 array of 1 or 2 dimensions
+                code = -1
+            if code == 0 or code == _OK_INFEASIBLE:
+                out.status = "optimal" if code == 0 else "infeasible_fallback"
+                out.feasible = code == 0
+                out.delta = float(out.buffer[_OUT_DELTA])
+                out.solve_time = _clock() - t0
+                return out.status
+            # declined, or a HANDOFF: step() concludes, its result is copied in below
+        elif fast is not None and fast.run_into(out, t, q, v, check, t0):
             return out.status
         r = self.step(t, q, v, check=check)
         out.u[:] = r.u

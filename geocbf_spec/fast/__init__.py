@@ -244,6 +244,7 @@ class FastStep:
             "cpar": self.cpar.ravel(), "gp": self.gp, "ap": ap, "xq": np.zeros(n),
             "lamq": np.zeros(M), "xl": np.zeros(4), "laml": np.zeros(mlp),
             "resq": np.zeros(F.RES_SLOTS), "resl": np.zeros(F.RES_SLOTS), "first": np.zeros(2),
+            "gs": np.zeros(4),
         }  # fmt: skip
         offs, o = {}, 0
         for name, a in blocks.items():
@@ -267,11 +268,13 @@ class FastStep:
         fn = fns["daqp_quadprog"]
         (qb, qc, q_args), (lb, lc, l_args) = ws.solver_buffers()
         self._cq = cdaqp.CSolver(
-            fn, settings, q_args, views["xq"], views["lamq"], views["resq"].view(np.int64)
-        )
+            fn, settings, q_args, views["xq"], views["lamq"], views["resq"].view(np.int64),
+            workspace=fns,
+        )  # fmt: skip
         self._cl = cdaqp.CSolver(
-            fn, settings, l_args, views["xl"], views["laml"], views["resl"].view(np.int64)
-        )
+            fn, settings, l_args, views["xl"], views["laml"], views["resl"].view(np.int64),
+            workspace=fns,
+        )  # fmt: skip
         self._first = views["first"]
         ib = np.zeros(F.I_SIZE + self.l, dtype=np.int64)
         ib[: K.IP_SIZE] = self.ip_nocheck
@@ -281,7 +284,7 @@ class FastStep:
             (F.I_MP, "mp"), (F.I_RP, "rp"), (F.I_GIVEN, "given"), (F.I_SPAR, "spar"),
             (F.I_CPAR, "cpar"), (F.I_GP, "gp"), (F.I_AP, "ap"), (F.I_XQ, "xq"),
             (F.I_LAMQ, "lamq"), (F.I_XL, "xl"), (F.I_LAML, "laml"), (F.I_RESQ, "resq"),
-            (F.I_RESL, "resl"), (F.I_FIRST, "first"),
+            (F.I_RESL, "resl"), (F.I_FIRST, "first"), (F.I_GS, "gs"),
         ):  # fmt: skip
             ib[i] = offs[name]
         for i, buf, a in (
@@ -297,8 +300,8 @@ class FastStep:
         ib[F.I_LV] = fallback == "least_violation"
         ib[F.I_LPICBF] = ws.lp_i_cbf
         ib[F.I_NMP], ib[F.I_NRP] = self.mp.size, self.rp.size
-        ib[F.I_CQ : F.I_CQ + 4] = self._cq.addr
-        ib[F.I_CL : F.I_CL + 4] = self._cl.addr
+        ib[F.I_CQ : F.I_CQ + cdaqp.ADDR_SIZE] = self._cq.waddr
+        ib[F.I_CL : F.I_CL + cdaqp.ADDR_SIZE] = self._cl.waddr
         # the entry points rebuild fb and the workspace buffers from these (this object keeps
         # them alive: self._fb, self._bufs)
         for k, a in enumerate((fb, qb, qc, lb, lc)):
@@ -309,17 +312,23 @@ class FastStep:
         ps = self.point_shape
         ib[F.I_QNDIM], ib[F.I_Q0], ib[F.I_Q1] = len(ps), ps[0], ps[-1]
         ib[F.I_NOUT] = self.nout
+        self._act = np.zeros(max(ws.l, 1), dtype=bool)  # step_entry's scratch active set
+        ib[F.I_ACT] = self._act.ctypes.data
         self._ib_nocheck = ib
         self._ib_check = ib.copy()
         self._ib_check[K.IP_CHECK] = 1
+        # the entries take ``ib`` by address (this object keeps both arrays alive)
+        self._iba_nocheck = int(ib.ctypes.data)
+        self._iba_check = int(self._ib_check.ctypes.data)
         self._fb = fb
         self._bufs = (qb, qc, lb, lc)
         self._qp_kernel = F.qp_step
         self._handoff = F.HANDOFF
-        self._step_entry = F.step_entry
-        self._into_entry = F.into_entry
+        self.step_entry = F.step_entry
+        self.into_entry = F.into_entry
         self._ok_infeasible = F.OK_INFEASIBLE
-        self.n_res = self.nout + self.l  # rows buffer, then the active set (0.0 / 1.0)
+        # rows buffer, then the active set as bools (float64 slots viewed as bytes)
+        self.n_res = self.nout + (self.l + 7) // 8
         self.c_path = True
 
     def sim_loop(self) -> Any:
@@ -479,32 +488,64 @@ class FastStep:
         """:meth:`c_step` where the C path is on (the controller's one-call step), else None."""
         return self.c_step if self.c_path else None
 
+    # ``step_entry`` / ``into_entry`` are plain attributes (:func:`.fused.step_entry`, read on
+    # every step); ``_step_entry`` / ``_into_entry`` name the same attributes, for code that
+    # wraps them under those names
+    @property
+    def _step_entry(self) -> Any:
+        return self.step_entry
+
+    @_step_entry.setter
+    def _step_entry(self, fn: Any) -> None:
+        self.step_entry = fn
+
+    @property
+    def _into_entry(self) -> Any:
+        return self.into_entry
+
+    @_into_entry.setter
+    def _into_entry(self, fn: Any) -> None:
+        self.into_entry = fn
+
+    @property
+    def direct(self) -> tuple[FastStep, int, int, Any] | None:
+        """What :meth:`c_step` uses, bound once for the controller's hot paths (``step``,
+        ``step_into``): ``(self, ib_nocheck, ib_check, solves_through_daqp)``, the ``ib``
+        arrays by address and the backend's bound method, asked before every call (a replaced
+        solver solves instead); None where the one-call step needs Python per step (a
+        user-made reference is sampled first) or the C path is off. The caller does what
+        :meth:`c_step` does: ask ``solves_through_daqp``, then call :attr:`step_entry` or
+        :attr:`into_entry` (read at each call) with the address; -1 for a TypeError."""
+        if not self.c_path or self.given:
+            return None
+        return (self, self._iba_nocheck, self._iba_check, self.backend.solves_through_daqp)
+
     def c_step(
         self, t: float, q: np.ndarray, v: np.ndarray, out: np.ndarray, check: bool,
-        active: np.ndarray | None = None,
+        into: bool = False,
     ) -> int:  # fmt: skip
         """:meth:`Controller.step <geocbf_spec.controller.Controller.step>` on the C path: one
         compiled call of five arguments (:func:`.fused.step_entry`) into ``out`` (``n_res``
-        entries: the rows buffer, then the active set as 0.0 / 1.0).
+        entries: the rows buffer, then the active set as bools, :meth:`active_of`).
 
         Returns ``kernels.OK`` (concluded optimal), ``fused.OK_INFEASIBLE`` (a fallback
         concluded in compiled code), ``fused.HANDOFF`` (solved; :meth:`handed_over` concludes),
         or any other code: nothing was solved, the general path decides (the C path off or a
         replaced solver: -1; a declined state or shape). ``q`` and ``v`` are float64 arrays of
         any layout (the entry copies what is not C-contiguous writable; another ndim is a
-        TypeError of the entry, never a new compilation: -1). With ``active`` (a
-        ``StepOutput``'s), the active set goes there (:func:`.fused.into_entry`), and ``out`` is
-        the rows buffer.
+        TypeError of the entry, never a new compilation: -1). With ``into``, ``out`` is a
+        ``StepOutput``'s buffer: the rows buffer, then its ``active`` array as bytes
+        (:func:`.fused.into_entry`).
         """
         if not self.backend.solves_through_daqp():  # a replaced solver: it solves instead
             return -1
         if self.given:
             self._sample_given(t)
-        ib = self._ib_check if check else self._ib_nocheck
+        ib = self._iba_check if check else self._iba_nocheck
         try:
-            if active is None:
-                return self._step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
-            return self._into_entry(t, q, v, out, active, ib)  # type: ignore[no-any-return]
+            if not into:
+                return self.step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
+            return self.into_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
         except TypeError:  # not a float64 array of 1 or 2 dimensions: the general path decides
             return -1
 
@@ -563,7 +604,7 @@ class FastStep:
             return True
         if not self.c_path:
             return False
-        code = self.c_step(t, q, v, out, check, res.active)
+        code = self.c_step(t, q, v, out, check, into=True)
         if code == 0:  # kernels.OK: optimal
             res.status = "optimal"
         elif code == self._ok_infeasible:
@@ -586,6 +627,10 @@ class FastStep:
             return bool(K.accept_kernel(x, mu, ws.P, ws.A, ws.b, ws.f, self.ap, active))
         except Exception:  # not float arrays of the right shape: the backend's checks decide
             return False
+
+    def active_of(self, out: np.ndarray) -> np.ndarray:
+        """The ``(l,)`` bool active set of a one-call step's buffer (a view of it)."""
+        return out[self.nout : self.nout + (self.l + 7) // 8].view(np.bool_)[: self.l]
 
     def rows_of(self, out: np.ndarray) -> Rows:
         """The :class:`~geocbf_spec.rows.Rows` of a rows buffer (views of it)."""
@@ -687,10 +732,12 @@ class StepOutput:
 
     def __init__(self, owner: FastStep | None, n_active: int, nout: int) -> None:
         self._owner = owner
-        self._buffer = np.zeros(nout)
+        # the rows buffer, then the active set as bools (``fused.into_entry`` writes both)
+        nb = (n_active + 7) // 8
+        self._buffer = np.zeros(nout + nb)
         self._u = self._buffer[K.OUT_U : K.OUT_U + 3]
         self._v = self._buffer[K.OUT_FB : K.OUT_FB + 3]
-        self._active = np.zeros(n_active, dtype=bool)
+        self._active = self._buffer[nout : nout + nb].view(np.bool_)[:n_active]
         self.delta = 0.0
         self.status = ""
         self.feasible = False

@@ -3,9 +3,10 @@
 :func:`qp_step` runs :func:`~geocbf_spec.fast.kernels.step_kernel` (state check, reference,
 rows, the scaled canonical QP written into the workspace arrays), copies those arrays into the
 solver's own buffer (so a solver writing into its inputs cannot change what its answer is
-checked on), calls ``daqp_quadprog`` (:mod:`.cdaqp`) and runs the acceptance test
-(:func:`~geocbf_spec.fast.kernels.accept_kernel`). A verified optimum is written to the rows
-buffer (``OUT_FB``, ``OUT_DELTA``, ``OUT_FEASIBLE``, ``OUT_STATUS``).
+checked on), solves it with DAQP's C functions on the solver's kept workspace
+(:func:`.cdaqp.ws_solve`: ``daqp_quadprog``'s answer without its allocations) and runs the
+acceptance test (:func:`~geocbf_spec.fast.kernels.accept_into`). A verified optimum is
+written to the rows buffer (``OUT_FB``, ``OUT_DELTA``, ``OUT_FEASIBLE``, ``OUT_STATUS``).
 
 An infeasible QP (daqp exit flag -1) is concluded here too, on the main line of
 ``QPBackendBase._recover``: the least-violation LP (its own C solve, the same arrays as
@@ -18,8 +19,9 @@ answer to the backend's ``conclude``, the one place that concludes everything.
 All fixed data are views of two flat arrays (``ib``: int64 configuration and offsets, ``fb``:
 float64 parameters, solver outputs and the C result structs), so a call unboxes 11 arguments.
 From Python, :func:`step_entry` (``ctrl.step``) and :func:`into_entry` (``ctrl.step_into``) take
-five and six: ``ib`` also holds the addresses of ``fb`` and of the workspace buffers (the
-compiled step keeps them alive), which are rebuilt inside with ``numba.carray``. Numba unboxes
+five and six, ``ib`` as its address: ``ib`` also holds the addresses of ``fb``, of the workspace
+buffers and of a scratch active set (the compiled step keeps them alive), which are rebuilt
+inside with ``numba.carray``. Numba unboxes
 ~0.1 us per array argument, and the whole Python side of a step must cost less than daqp's own
 wrapper.
 """
@@ -31,7 +33,7 @@ import math
 import numpy as np
 
 from . import kernels as K
-from .cdaqp import RES_EXIT, RES_ITER, ccall3
+from .cdaqp import ADDR_SIZE, RES_EXIT, RES_ITER, ws_solve
 from .kernels import njit
 
 try:
@@ -54,13 +56,15 @@ ST_OPTIMAL, ST_INFEASIBLE = 0, 1
     I_RESL, I_P, I_F, I_A, I_B, I_LPA, I_LPB, I_LPF, I_N, I_M, I_MLP, I_L, I_ICBF, I_MB,
     I_CLF, I_LV, I_LPICBF, I_NMP, I_NRP, I_FIRST, I_CQ,
 ) = range(K.IP_SIZE, K.IP_SIZE + 33)  # fmt: skip
-I_CL = I_CQ + 4  # each C call: [daqp_quadprog, &result, &problem, &settings]
-I_SW = I_CL + 4  # width of a shape parameter row (``spar``)
+I_CL = I_CQ + ADDR_SIZE  # each C call: CSolver.waddr (daqp_quadprog, &result, &problem,
+I_SW = I_CL + ADDR_SIZE  # &settings, the kept workspace); then the width of a ``spar`` row
 # the entry points (:func:`step_entry`, :func:`into_entry`): the addresses and sizes of fb and
 # of the four workspace buffers, the point shape (ndim, rows, columns) and the rows buffer size
 I_ADDR = I_SW + 1  # [fb, qb, qc, lb, lc] addresses, then their sizes (fb in float64 entries)
 I_QNDIM, I_Q0, I_Q1, I_NOUT = I_ADDR + 10, I_ADDR + 11, I_ADDR + 12, I_ADDR + 13
-I_SIZE = I_NOUT + 1
+I_ACT = I_NOUT + 1  # address of a scratch bool array of l entries (step_entry's active set)
+I_GS = I_ACT + 1  # offset in fb of the acceptance test's gradient scratch (4 entries)
+I_SIZE = I_GS + 1
 """``ib`` holds ``I_SIZE`` entries, then the ``l`` shape codes (``kernels.SH_*``)."""
 # ``ap`` extension (after kernels.AP_*): tolerances of the recovery (compiler/qp.py)
 AP_FEASIBLE, AP_LV_MARGIN, AP_ACTIVE, AP_FULL = (
@@ -98,12 +102,13 @@ def _copy_bytes(dst, src):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def _c_solve(ib, fb, k, r, src, dst):  # type: ignore[no-untyped-def]
-    """Copy the problem buffer ``src`` into the solver's ``dst``, call daqp_quadprog with the
-    addresses at ``ib[k:k+4]``; its exit flag and iterations (result struct at ``fb[ib[r]:]``)."""
+    """Copy the problem buffer ``src`` into the solver's ``dst``, solve with the addresses at
+    ``ib[k:k+ADDR_SIZE]`` (``cdaqp.ws_solve``: on the solver's kept workspace, or a
+    daqp_quadprog call); its exit flag and iterations (result struct at ``fb[ib[r]:]``)."""
     _copy_bytes(dst, src)
     res = fb[ib[r] : ib[r] + RES_SLOTS].view(np.int32)
     res[RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
-    ccall3(ib[k], ib[k + 1], ib[k + 2], ib[k + 3])
+    ws_solve(ib[k : k + ADDR_SIZE])
     return res[RES_EXIT // 4], res[RES_ITER // 4]
 
 
@@ -137,7 +142,7 @@ def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-un
     fb[ib[I_FIRST] + 1] = iters
     has_clf = ib[I_CLF] != 0
     if flag == 1:
-        if K.accept_kernel(x, lam, P, A, b, f, ap, active):
+        if K.accept_into(x, lam, P, A, b, f, ap, active, fb[ib[I_GS] : ib[I_GS] + 4]):
             for k in range(3):
                 out[K.OUT_FB + k] = x[k]
                 out[K.OUT_U + k] = out[K.OUT_UFF + k] + x[k]
@@ -230,7 +235,9 @@ def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  
         flag, _ = _c_solve(ib, fb, I_CQ, I_RESQ, qb, qc)
         x = fb[ib[I_XQ] : ib[I_XQ] + ib[I_N]]
         lam = fb[ib[I_LAMQ] : ib[I_LAMQ] + ib[I_M]]
-        ok = flag == 1 and K.accept_kernel(x, lam, P, A, b, f, ap, active)
+        ok = flag == 1 and K.accept_into(
+            x, lam, P, A, b, f, ap, active, fb[ib[I_GS] : ib[I_GS] + 4]
+        )
         b[i_cbf:] = saved
         if not ok:
             return HANDOFF
@@ -297,6 +304,26 @@ if _NUMBA:
 
         return sig, codegen
 
+    @intrinsic
+    def _b_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(bool *) addr``: an int64 address as a pointer for ``numba.carray``."""
+        sig = types.CPointer(types.boolean)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    @intrinsic
+    def _i64_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(int64_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
+        sig = types.CPointer(types.int64)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
     @overload(_flat)
     def _flat_impl(a):  # type: ignore[no-untyped-def]
         if a.layout == "C" and a.mutable and a.aligned:
@@ -323,10 +350,11 @@ if _NUMBA:
     _ANY1, _ANY2 = (
         types.Array(types.float64, nd, "A", readonly=True, aligned=False) for nd in (1, 2)
     )
-    _BARR = types.boolean[::1]
     _LAYOUTS = ((_ARR1, _ARR1), (_ARR2, _ARR1), (_ANY1, _ANY1), (_ANY2, _ANY1))
-    _STEP_SIGS = [types.int64(types.float64, qa, va, _ARR1, _IARR) for qa, va in _LAYOUTS]
-    _INTO_SIGS = [types.int64(types.float64, qa, va, _ARR1, _BARR, _IARR) for qa, va in _LAYOUTS]
+    # ``ib`` goes in as its address (an int64: ~0.1 us less to unbox than an array)
+    _I64 = types.int64
+    _STEP_SIGS = [types.int64(types.float64, qa, va, _ARR1, _I64) for qa, va in _LAYOUTS]
+    _INTO_SIGS = [types.int64(types.float64, qa, va, _ARR1, _I64) for qa, va in _LAYOUTS]
 else:  # pragma: no cover - numba is a declared dependency
     _STEP_SIGS = _INTO_SIGS = []
 
@@ -350,31 +378,44 @@ def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
     return qp_step(t, _flat(q), _flat(v), out, active, ib, fb, qb, qc, lb, lc)
 
 
-@njit(_STEP_SIGS, cache=True)
-def step_entry(t, q, v, out, ib):  # type: ignore[no-untyped-def]
-    """One QP step from Python in one call of five arguments (``ctrl.step``): :func:`qp_step`
-    with ``ib`` the controller's configuration, writing the active set as 0.0 / 1.0 into
-    ``out[nout : nout + l]`` (``out`` is then the step's only allocation). Returns the codes
-    of :func:`qp_step` (:data:`OK_INFEASIBLE` for a concluded infeasible step), or
-    :data:`BAD_SHAPE`."""
-    n_all = ib[K.IP_L]
-    if out.shape[0] < ib[I_NOUT] + n_all:
+@njit(cache=True)
+def _ib_at(iba):  # type: ignore[no-untyped-def]
+    """The ``ib`` array at address ``iba`` (``I_SIZE`` entries, then ``l`` shape codes)."""
+    head = carray(_i64_at(iba), I_SIZE)
+    return carray(_i64_at(iba), I_SIZE + head[K.IP_L])
+
+
+@njit(cache=True)
+def _entry_at(t, q, v, out, iba):  # type: ignore[no-untyped-def]
+    """:func:`_entry` with ``ib`` at address ``iba``, the active set as bools in ``out[nout:]``
+    (``(l + 7) // 8`` float64 slots viewed as bytes; all ``l`` written on a concluded step)."""
+    ib = _ib_at(iba)
+    o, n_all = ib[I_NOUT], ib[K.IP_L]
+    nb = (n_all + 7) // 8
+    if out.shape[0] < o + nb:
         return BAD_SHAPE
-    act = np.zeros(ib[I_L], dtype=np.bool_)
-    code = _entry(t, q, v, out, act, ib)
+    active = out[o : o + nb].view(np.bool_)[:n_all]
+    code = _entry(t, q, v, out, active, ib)
     if code == K.OK:
-        o = ib[I_NOUT]
-        for i in range(n_all):
-            out[o + i] = 1.0 if i < act.shape[0] and act[i] else 0.0
+        for i in range(ib[I_L], n_all):  # rows the QP has none of (clf_qp): not active
+            active[i] = False
         if out[K.OUT_STATUS] != ST_OPTIMAL:
             return OK_INFEASIBLE
     return code
 
 
+@njit(_STEP_SIGS, cache=True)
+def step_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
+    """One QP step from Python in one call of five arguments (``ctrl.step``): :func:`qp_step`
+    with ``ib`` the controller's configuration (``iba`` its address: the compiled step keeps
+    it alive), writing the active set as bools into ``out[nout:]`` (``out`` is then the
+    step's only allocation; ``FastStep.n_res`` entries). Returns the codes of :func:`qp_step`
+    (:data:`OK_INFEASIBLE` for a concluded infeasible step), or :data:`BAD_SHAPE`."""
+    return _entry_at(t, q, v, out, iba)
+
+
 @njit(_INTO_SIGS, cache=True)
-def into_entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
-    """:func:`step_entry` for ``ctrl.step_into``: the active set into ``active`` in place."""
-    code = _entry(t, q, v, out, active, ib)
-    if code == K.OK and out[K.OUT_STATUS] != ST_OPTIMAL:
-        return OK_INFEASIBLE
-    return code
+def into_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
+    """:func:`step_entry` for ``ctrl.step_into``: ``out`` is a ``StepOutput``'s buffer, whose
+    ``active`` array is the bytes at ``out[nout:]``, written in place."""
+    return _entry_at(t, q, v, out, iba)
