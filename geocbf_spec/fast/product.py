@@ -1100,6 +1100,14 @@ class ProductStep:
         step, as :attr:`geocbf_spec.fast.FastStep.lean`), else None."""
         return self.c_step if self.c_path else None
 
+    direct: None = None
+    """No inlined entry (:attr:`geocbf_spec.fast.FastStep.direct`): the controller calls
+    :attr:`lean`, which checks the input's shape first (``n`` inputs, any number of bodies)."""
+
+    def active_of(self, out: np.ndarray) -> np.ndarray:
+        """The ``(l,)`` bool active set of a :meth:`c_step` buffer (stored as floats)."""
+        return out[self.nout : self.nout + self.l] != 0.0
+
     def c_step(self, t: float, q: Any, v: Any, out: np.ndarray, check: bool) -> int:
         """:meth:`Controller.step <geocbf_spec.controller.Controller.step>` on the C path: one
         compiled call (:func:`product_entry`) into ``out`` (:attr:`n_res` entries).
