@@ -652,44 +652,10 @@ def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b,
     small = gp[GP_SMALL_ANGLE]
     qd = _ambient_velocity(mc, q, xi)  # the general form's ambient velocity and drift (u-free)
     qdd = _ambient_drift(mc, q, xi, a0)
-    for i in range(l):
-        code = sc[i]
-        par = spar[i]
-        gam = cpar[i, 0]
-        if code == SH_BALL:  # the paper's fixed ball (shapes/ball.py, fixed-centre form)
-            ci = _point(par, 2, mc)
-            s = par[0]
-            e = _error(mc, mp, q, ci)
-            ed = _error_rate(mc, mp, q, xi, ci, _Z3)
-            g = s * (par[1] - _psi(mc, mp, q, ci))
-            dg = _scale(-s, e)
-            dgxi = _dot(dg, xi)
-            h = gam * g + dgxi
-            phi0 = _mtv(B, dg)
-            phi1 = gam * dgxi - s * (_dot(ed, xi) + _dot(e, a0))
-        elif code == SH_BALL_MOVING:  # a centre along a reference family (shapes/ball.py)
-            s = par[0]
-            pc, xc, ac = _reference(int(par[BALL_REF]), par[BALL_REF + 1 :], given, t, mc, small)
-            e = _error(mc, mp, q, pc)
-            w = _sub(xi, _transport(mc, mp, q, pc, xc))
-            ed = _error_rate(mc, mp, q, xi, pc, xc)
-            Td = _transport_rate(mc, mp, q, xi, pc, xc, ac)
-            g = s * (par[1] - _psi(mc, mp, q, pc))
-            gdot = -s * _dot(e, w)
-            h = gam * g + gdot
-            phi0 = _mtv(B, _scale(-s, e))
-            phi1 = gam * gdot - s * (_dot(ed, w) + _dot(e, _sub(a0, Td)))
-        elif code == SH_SPEED:  # relative degree 1 (shapes/speed.py): h = g
-            g = par[0] * par[0] - _dot(xi, xi)
-            h = g
-            phi0 = _scale(-2.0, _mtv(B, xi))
-            phi1 = -2.0 * _dot(xi, a0)
-        else:  # the ambient general form, once for every ambient shape (AmbientShape.rows)
-            g, g_t, g_tt, G, G_t, hs = _ambient(code, par, given, t, q, qd, small)
-            gdot = g_t + _dot9(G, qd)
-            h = gam * g + gdot
-            phi0 = _mtv(B, _covector(mc, q, G))
-            phi1 = gam * gdot + g_tt + 2.0 * _dot9(G_t, qd) + hs + _dot9(G, qdd)
+    for i in range(l):  # each shape's rows: cbf_row (one copy, shared with the verify chunk)
+        g, h, phi0, phi1 = cbf_row(
+            sc[i], spar[i], cpar[i, 0], mc, mp, q, xi, a0, B, qd, qdd, t, given, small
+        )
         out[og + i] = g
         out[oh + i] = h
         out[op1 + i] = phi1
@@ -971,12 +937,12 @@ def rows_frame(mc, mp, q, xi):  # type: ignore[no-untyped-def]
     return a0, B, M, _ambient_velocity(mc, q, xi), _ambient_drift(mc, q, xi, a0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def cbf_row(code, par, gam, mc, mp, q, xi, a0, B, qd, qdd, t, given, small):  # type: ignore[no-untyped-def]
     """``(g, h, phi0, phi1)`` of one constraint row (shape code ``code``, parameter row ``par``,
-    ``gamma``): the formulas of :func:`step_kernel`'s CBF loop, for the rows-only verify chunk
-    (``fast/verify_chunk.py``). ``step_kernel`` keeps its own copy of the loop body (owned
-    elsewhere); ``tests/test_verify_chunk.py`` checks both against the numpy rows."""
+    ``gamma``): each shape's rows (rows.cbf_rows), the one compiled copy, called by
+    :func:`step_kernel`'s CBF loop and by the rows-only verify chunk (``fast/verify_chunk.py``);
+    inlined into both (no call per row)."""
     if code == SH_BALL:
         ci = _point(par, 2, mc)
         s = par[0]
