@@ -26,11 +26,30 @@ def test_kernels_cached_reads_numba_cache_dir(tmp_path, monkeypatch):
 
 def test_simulate_says_when_it_compiles(tmp_path, capsys, monkeypatch):
     args = ["simulate", str(FIG3), "--t-final", "0.01", "--no-plots"]
-    monkeypatch.setattr(fast, "kernels_cached", lambda: False)
+    monkeypatch.setattr(fast, "kernels_cached", lambda *a: False)
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     assert NOTE in capsys.readouterr().err
     assert main([*args, "--out", str(tmp_path / "b"), "--quiet"]) == 0
     assert NOTE not in capsys.readouterr().err
-    monkeypatch.setattr(fast, "kernels_cached", lambda: True)
+    monkeypatch.setattr(fast, "kernels_cached", lambda *a: True)
     assert main([*args, "--out", str(tmp_path / "c")]) == 0
     assert NOTE not in capsys.readouterr().err
+
+
+def test_verify_says_when_its_chunk_kernel_compiles(capsys, monkeypatch):
+    note = "compiling the verify kernels (first use"
+    asked: list[tuple[str, ...]] = []
+
+    def cached(wanted: tuple[str, ...] = ()) -> bool:
+        asked.append(wanted)
+        return False
+
+    args = ["verify", str(FIG3), "--samples", "64", "--falsify-evaluations", "0"]
+    monkeypatch.setattr(fast, "kernels_cached", cached)
+    main(args)
+    assert note in capsys.readouterr().err and asked == [("verify_chunk.chunk_kernel-",)]
+    main([*args, "--quiet"])
+    assert note not in capsys.readouterr().err
+    monkeypatch.setattr(fast, "kernels_cached", lambda wanted=(): True)
+    main(args)
+    assert note not in capsys.readouterr().err

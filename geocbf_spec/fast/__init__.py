@@ -780,10 +780,14 @@ C_PATH = [True]
 """Whether new compiled steps may use the C path (tests switch it off to compare the paths)."""
 
 
-def kernels_cached() -> bool:
+def kernels_cached(
+    wanted: tuple[str, ...] = ("kernels.step_kernel-", "simloop.run_chunk-"),
+) -> bool:
     """Whether numba's on-disk cache holds the compiled step and simulation loop (their index
     files next to this package, or under ``NUMBA_CACHE_DIR``). False means the first compiled
-    step or simulation compiles them (tens of seconds, once); the CLI says so before it waits."""
+    step or simulation compiles them (tens of seconds, once); the CLI says so before it waits.
+    ``wanted``: the index-file prefixes to look for (``verify_chunk.chunk_kernel-`` for verify's
+    compiled chunk)."""
     from pathlib import Path
 
     if not K.AVAILABLE:
@@ -791,7 +795,6 @@ def kernels_cached() -> bool:
     here = Path(__file__).resolve().parent
     env = os.environ.get("NUMBA_CACHE_DIR")  # numba then caches there instead
     roots = [Path(env)] if env else [here / "__pycache__"]
-    wanted = ("kernels.step_kernel-", "simloop.run_chunk-")
     for root in roots:
         if root.is_dir():
             names = [p.name for p in root.rglob("*.nbi")]

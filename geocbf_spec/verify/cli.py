@@ -427,6 +427,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
             )
         options["falsify_evaluations"] = args.falsify_evaluations
     progress = None if args.quiet else _progress("verify: feasibility sampling")
+    if not args.quiet:
+        from ..fast import kernels_cached
+
+        if not kernels_cached(("verify_chunk.chunk_kernel-",)):
+            print(
+                "compiling the verify kernels (first use: 10-40 s; cached afterwards)",
+                file=sys.stderr,
+            )
 
     def plan(p: dict[str, Any]) -> None:
         print(plan_text(p), file=sys.stderr, flush=True)
