@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
 import re
 import subprocess
 import sys
@@ -351,23 +350,25 @@ def _quoted_outputs(command: str) -> list[tuple[str, str, str]]:
     return out
 
 
-def test_quoted_check_output_is_what_check_prints() -> None:
+def test_quoted_check_output_is_what_check_prints(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Every ``geocbf check SPEC`` quoted in a tutorial is, line for line, what the current
-    code prints (the constraint table, the shape lines and any warning)."""
+    code prints (the constraint table, the shape lines and any warning). The CLI's ``main``
+    runs in this process (what ``geocbf`` runs; a process per quote only re-imported it)."""
+    from geocbf_spec.cli import main
+
     quoted = _quoted_outputs("check")
     assert {arg for _p, arg, _o in quoted} >= {
         f"specs/{p.name}" for p in (ROOT / "specs").glob("*.yaml")
     }
+    monkeypatch.chdir(ROOT)  # the quoted paths are relative to the repository
     for page, arg, text in quoted:
-        r = subprocess.run(
-            [sys.executable, "-m", "geocbf_spec.cli", "check", arg],
-            cwd=ROOT,
-            env={**os.environ, "PYTHONPATH": str(ROOT)},
-            capture_output=True,
-            text=True,
-        )
-        assert r.returncode == 0, r.stderr
-        assert text == r.stdout.strip(), f"{page}: the quoted `geocbf check {arg}` is stale"
+        capsys.readouterr()
+        code = main(["check", arg])
+        out, err = capsys.readouterr()
+        assert code == 0, err
+        assert text == out.strip(), f"{page}: the quoted `geocbf check {arg}` is stale"
 
 
 def test_strict_build_or_generator() -> None:

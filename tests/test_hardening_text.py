@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ast
 import io
+import json
 import os
 import re
 import shlex
@@ -337,7 +338,6 @@ def test_every_output_follows_the_umask(tmp_path, umask):
     """simulate (PNGs were 0600), verify --out (shards were 0600), a sweep and testgen."""
     spec = _write_spec(tmp_path / "s.yaml", t_final=0.05)
     out = tmp_path / "out"
-    cli = [sys.executable, "-m", "geocbf_spec.cli"]
     runs = [
         ["simulate", str(spec), "--out", str(out / "sim"), "--quiet",
          "--controller", "clf_cbf_qp,geometric_pd"],
@@ -347,12 +347,20 @@ def test_every_output_follows_the_umask(tmp_path, umask):
          "--sweep", "gamma=1,2"],
         ["testgen", str(spec), "-o", str(out / "tests" / "test_s.py")],
     ]  # fmt: skip
-    for argv in runs:
-        r = subprocess.run(
-            cli + argv, env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=600,
-            preexec_fn=lambda: os.umask(umask),
-        )  # fmt: skip
-        assert r.returncode in (0, 1, 3), r.stderr
+    # one process under the umask runs the four commands (the CLI's main, as `geocbf` does):
+    # the umask is read when geocbf_spec is imported, so it has to be a fresh process, but
+    # not one per command (each would import numpy, numba and matplotlib again)
+    driver = (
+        "import json, sys\nfrom geocbf_spec.cli import main\n"
+        "print(json.dumps([main(argv) for argv in json.loads(sys.argv[1])]))"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", driver, json.dumps(runs)], env=_env(), cwd=ROOT,
+        capture_output=True, text=True, timeout=600, preexec_fn=lambda: os.umask(umask),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    codes = json.loads(r.stdout.splitlines()[-1])
+    assert len(codes) == len(runs) and all(c in (0, 1, 3) for c in codes), (codes, r.stderr)
     files = [p for p in out.rglob("*") if p.is_file()]
     assert {p.suffix for p in files} >= {".png", ".json", ".npz", ".csv", ".py"}
     assert any(p.parent.name == "shards" for p in files)

@@ -54,18 +54,41 @@ def _refused(data: dict[str, Any]) -> None:
         validate_report(json.loads(text))
 
 
+def _spec_report(p: Path) -> dict[str, Any]:
+    return verify_spec(gc.load_spec(p), source=str(p), **TINY).to_json()
+
+
+def _campaign_report(p: Path) -> dict[str, Any]:
+    camp, spec, source = load_campaign(p)
+    rep = verify_spec(spec, source=source, **{**camp.settings.options(), **TINY})
+    rep.data["campaign"] = compare(camp, rep, p)
+    return rep.to_json()
+
+
+# the reports the per-field tests edit (one spec, one failing campaign, no constraints); the
+# ones of every other spec and campaign (about 25 core-s) are made by ``all_reports`` alone
+FIELD_SPEC, FIELD_CAMPAIGN = "paper_fig2_point_mass", "fault_unequal_gamma_spheres"
+
+
 @pytest.fixture(scope="module")
 def reports() -> dict[str, dict[str, Any]]:
-    out = {}
-    for p in SPECS:
-        out[f"spec:{p.stem}"] = verify_spec(gc.load_spec(p), source=str(p), **TINY).to_json()
-    for p in CAMPAIGNS:
-        camp, spec, source = load_campaign(p)
-        rep = verify_spec(spec, source=source, **{**camp.settings.options(), **TINY})
-        rep.data["campaign"] = compare(camp, rep, p)
-        out[f"campaign:{p.stem}"] = rep.to_json()
     spec = gc.load_spec(ROOT / "tests/data/s2_minimal.yaml")  # no constraints at all
-    out["no-constraints"] = verify_spec(spec, **TINY).to_json()
+    return {
+        f"spec:{FIELD_SPEC}": _spec_report(ROOT / "specs" / f"{FIELD_SPEC}.yaml"),
+        f"campaign:{FIELD_CAMPAIGN}": _campaign_report(ROOT / "verify" / f"{FIELD_CAMPAIGN}.yaml"),
+        "no-constraints": verify_spec(spec, **TINY).to_json(),
+    }
+
+
+@pytest.fixture(scope="module")
+def all_reports(reports) -> dict[str, dict[str, Any]]:
+    out = dict(reports)
+    for p in SPECS:
+        if f"spec:{p.stem}" not in out:
+            out[f"spec:{p.stem}"] = _spec_report(p)
+    for p in CAMPAIGNS:
+        if f"campaign:{p.stem}" not in out:
+            out[f"campaign:{p.stem}"] = _campaign_report(p)
     return out
 
 
@@ -166,7 +189,8 @@ def test_contract_of_the_hand_written_schema_is_kept():
 
 
 # ------------------------------------------------------------------------------ real reports
-def test_every_example_report_validates(reports):
+def test_every_example_report_validates(all_reports):
+    reports = all_reports
     assert len(reports) == len(SPECS) + len(CAMPAIGNS) + 1
     for name, data in reports.items():
         try:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, find, given, settings
+from hypothesis import HealthCheck, Phase, find, given, settings
 from hypothesis import strategies as st
 
 from geocbf_spec.reference import ReferenceTrajectory
@@ -38,6 +38,11 @@ FAST = settings(
     print_blob=False,
     report_multiple_bugs=False,
 )
+# ``find`` and the planted-fault runs only need hypothesis to *find* a case: shrinking it (and
+# the explain phase after it) re-draws the strategy hundreds of times and changes nothing that
+# is asserted (``find`` returns the first drawn case that satisfies the predicate; a planted
+# fault raises the same PropertyFailure from the first failing case)
+FOUND = settings(FAST, phases=(Phase.explicit, Phase.reuse, Phase.generate))
 SHORT = dataclasses.replace(TOL, horizon=0.1)
 
 
@@ -189,7 +194,7 @@ def test_boundary_states_reach_every_constraint_of_every_shape(which):
             g, h, _ = ss.gh_of(c.q, c.v, c.t)
             return min(abs(float(g[i])), float(h[i])) <= 2e-3 * (1.0 + np.linalg.norm(c.v))
 
-        c = find(ss.boundary_states(), near, settings=settings(FAST, max_examples=300))
+        c = find(ss.boundary_states(), near, settings=settings(FOUND, max_examples=300))
         assert ss.in_C(c.q, c.v, c.t)
 
 
@@ -205,7 +210,7 @@ def test_singular_states_reach_every_component_of_D(which):
         c = find(
             ss.singular_states(),
             lambda c, lab=lab: c.label == lab,
-            settings=settings(FAST, max_examples=400),
+            settings=settings(FOUND, max_examples=400),
         )
         name = lab[len("near_D[") :].split(":")[0]
         i = cs.names.index(name)
@@ -326,14 +331,14 @@ def test_row_consistency_checks_g_per_shape(which):
     cs2 = ConstraintSet(cs.names, sign=cs.sign, gamma=cs.gamma, mu=cs.mu, blocks=blocks)
     H = SpecHarness(base.spec, rebuild(base.ctrl, constraints=cs2), source="<mixed>")
     with pytest.raises(PropertyFailure, match=r"dg/dt of constraint .* != h - gamma g"):
-        run_property(H, "row_consistency", settings(FAST, max_examples=20), tol=SHORT)
+        run_property(H, "row_consistency", settings(FOUND, max_examples=20), tol=SHORT)
 
 
 def test_symmetry_is_skipped_only_for_shapes_without_one(monkeypatch):
     """A shape whose ``rotated`` is None makes rotation_equivariance not applicable, named."""
     H = mixed_harness("R3")
     case = find(P.PROPERTIES["rotation_equivariance"].strategy(H), lambda c: True,
-                settings=FAST)  # fmt: skip
+                settings=FOUND)  # fmt: skip
     monkeypatch.setattr(Ball, "rotated", lambda self, *a: None)
     why = P.rotation_equivariance(H, case)
     assert why is not None and "no rotation symmetry for the shape(s) ball" in why
@@ -344,7 +349,7 @@ def test_rotation_equivariance_fails_when_a_shape_does_not_move_with_the_rotatio
     H = mixed_harness("S2")
     monkeypatch.setattr(Ball, "rotated", lambda self, act, Qw, Qb: self)
     with pytest.raises(PropertyFailure, match="rotated"):
-        run_property(H, "rotation_equivariance", settings(FAST, max_examples=60), tol=SHORT)
+        run_property(H, "rotation_equivariance", settings(FOUND, max_examples=60), tol=SHORT)
 
 
 # ------------------------------------------------------------------------------ testgen
@@ -383,8 +388,14 @@ def test_testgen_covers_every_shape_with_names_only_as_data(tmp_path):
     assert "kx_" not in text  # constraint names are never spliced in
     assert "SPEC_NAME = 'room \"A\"\\n'" in text  # the spec's name: one data literal
     ns = runpy.run_path(str(out))
+    # the generated test asserts that no constraint is unreached; what it was told is recorded
+    # here and checked as well (so a generated test that stopped asserting it is still caught),
+    # without a second hypothesis search of every constraint
+    ss, seen = ns["H"].strategies, []
+    unreached = ss.unreached
+    ss.unreached = lambda *a, **kw: seen.append(unreached(*a, **kw)) or seen[-1]
     ns["test_strategies_reach_every_constraint"]()  # boundary states near each constraint
-    assert ns["H"].strategies.unreached() == []
+    assert seen == [[]]
 
 
 class _StillCentre(Ball):
@@ -409,7 +420,7 @@ def test_row_consistency_sees_a_moving_shape_whose_rows_ignore_its_motion(which)
     cs2 = ConstraintSet(cs.names, sign=cs.sign, gamma=cs.gamma, mu=cs.mu, blocks=blocks)
     H = SpecHarness(base.spec, rebuild(base.ctrl, constraints=cs2), source="<mixed>")
     with pytest.raises(PropertyFailure, match=r"d[gh]/dt of constraint '(intruder|keepout)'"):
-        run_property(H, "row_consistency", settings(FAST, max_examples=60), tol=SHORT)
+        run_property(H, "row_consistency", settings(FOUND, max_examples=60), tol=SHORT)
 
 
 def test_level_scaling_applies_at_rest_with_a_speed_limit():
