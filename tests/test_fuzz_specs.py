@@ -14,6 +14,7 @@ reproducible batch of 1000 cases and prints its counts, ``test_zz_counts`` the m
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import json
 import math
@@ -370,12 +371,16 @@ def test_specs_from_the_json_schema(data: dict[str, Any]) -> None:
     run_case(dump(data))
 
 
-_SECTION = st.sampled_from(SECTIONS).flatmap(
-    lambda k: st.tuples(
-        st.just(k),
-        from_schema({**SCHEMA["properties"][k], "$defs": SCHEMA["$defs"], "$schema": DRAFT7}),
-    )
-)
+@functools.cache
+def _section_strategy(key: str) -> st.SearchStrategy[tuple[str, Any]]:
+    """One section's strategy, built once per section (hypothesis-jsonschema canonicalises
+    the schema when the strategy is built: that took most of the test's time when the
+    strategy was rebuilt on every draw; the drawn values are the same)."""
+    sub = {**SCHEMA["properties"][key], "$defs": SCHEMA["$defs"], "$schema": DRAFT7}
+    return st.tuples(st.just(key), from_schema(sub))
+
+
+_SECTION = st.sampled_from(SECTIONS).flatmap(_section_strategy)
 
 
 @settings(FUZZ, max_examples=60)
