@@ -366,7 +366,7 @@ def test_corpus_is_valid(text: str) -> None:
 # hypothesis-jsonschema needs ~0.3 s per whole spec (its object strategy is slow on a schema of
 # this size), so the two schema-driven tests draw fewer examples than the mutation tests.
 @settings(FUZZ, max_examples=25)
-@given(from_schema(SCHEMA))
+@given(st.deferred(lambda: from_schema(SCHEMA)))  # built when first drawn, not at import
 def test_specs_from_the_json_schema(data: dict[str, Any]) -> None:
     run_case(dump(data))
 
