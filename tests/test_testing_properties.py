@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, Phase, settings
 from hypothesis import strategies as st
 
 import geocbf_spec.controller as controller_mod
@@ -51,9 +51,15 @@ def harness(path: Path) -> SpecHarness:
     return _HARNESS[path]
 
 
+# hypothesis' explain phase (after shrinking a failure: which parts of the case did not
+# matter) cost about 95 % of a planted-fault test; the shrunk case, which the tests check, stays
+NO_EXPLAIN = tuple(p for p in Phase if p is not Phase.explain)
+
+
 def quick(n: int) -> settings:
     return settings(
         max_examples=n,
+        phases=NO_EXPLAIN,
         deadline=None,
         derandomize=True,
         database=None,

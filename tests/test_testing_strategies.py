@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, find, given, settings
+from hypothesis import HealthCheck, Phase, find, given, settings
 from hypothesis import strategies as st
 
 from geocbf_spec.lie import rotation_residual
@@ -21,6 +21,9 @@ FAST = settings(
     database=None,
     suppress_health_check=list(HealthCheck),
 )
+# ``find`` returns the first drawn state that satisfies its predicate; shrinking it (and the
+# explain phase after it) only re-draws the strategy, and what is asserted holds for any such state
+FOUND = settings(FAST, phases=(Phase.explicit, Phase.reuse, Phase.generate))
 _H: dict[Path, SpecHarness] = {}
 
 
@@ -97,7 +100,7 @@ def test_boundary_states_reach_every_constraint_boundary():
         c = find(
             ss.boundary_states(),
             lambda c, i=i: abs(float(ss.gh_of(c.q, c.v, c.t)[0][i])) < 1e-3,
-            settings=settings(FAST, max_examples=200),
+            settings=settings(FOUND, max_examples=200),
         )
         assert name in c.label or abs(float(ss.gh_of(c.q, c.v, c.t)[0][i])) < 1e-3
 
