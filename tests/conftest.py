@@ -10,15 +10,16 @@ import pytest
 # an id holding an object's address (``ids=repr`` on objects without a repr) differs per process
 _ADDRESS = re.compile(r" at 0x[0-9a-f]+")
 
-# The ``slow`` set (pyproject.toml's markers; .ci/run's header says why): the end-to-end tests
-# that cost the most core time, each item about 1.5 core-s or more on the 2-core CI machine
-# (xdist worker CPU plus its subprocesses, measured on the whole suite). They are whole CLI runs
-# in fresh processes, long closed loops, whole-campaign or whole-example regenerations, bulk
-# fuzz batches and cross-checks against a second solver; the library calls they make are each
-# covered by a fast test that is not in this set. The tested-versions job runs every test; the
-# lowest-versions job runs the suite without these (`-m "not slow"`). Every name listed must be
-# a test function of its module (checked when the module is collected), so a rename cannot
-# silently move a test out of the set.
+# The ``slow`` set (pyproject.toml's markers; .ci/run's header says why). The rule: the test
+# functions whose items cost 1.4 core-s or more on average and 2.5 core-s or more in all (xdist
+# worker CPU plus subprocesses, measured per test on a whole-suite run of the 2-core CI
+# machine), after the speed-ups of this round; about 110 items and a little over half of the
+# suite's core time. They are whole CLI runs in fresh processes, long closed loops, regenerated
+# reports of every example and campaign, the bulk fuzz batch and cross-checks against a second
+# solver; the library calls they make are each also made by a faster test outside the set. The
+# tested-versions job runs every test; the lowest-versions job runs the suite without these
+# (`-m "not slow"`). Every name listed must be a test function of its module (checked when the
+# module is collected), so a rename cannot silently drop a test from the set.
 SLOW: dict[str, tuple[str, ...]] = {
     "tests/test_hardening_text.py": (
         "test_every_output_follows_the_umask",  # a fresh process per umask, 4 commands in each
