@@ -38,11 +38,10 @@ FAST = settings(
     print_blob=False,
     report_multiple_bugs=False,
 )
-# ``find`` and the planted-fault runs only need hypothesis to *find* a case: shrinking it (and
-# the explain phase after it) re-draws the strategy hundreds of times and changes nothing that
-# is asserted (``find`` returns the first drawn case that satisfies the predicate; a planted
-# fault raises the same PropertyFailure from the first failing case)
-FOUND = settings(FAST, phases=(Phase.explicit, Phase.reuse, Phase.generate))
+# ``find`` and the planted-fault runs without hypothesis' explain phase: after shrinking a found
+# case it re-draws the strategy hundreds of times only to say which parts of the case did not
+# matter (most of these tests' time); the shrunk case, which is what is asserted on, is the same
+FOUND = settings(FAST, phases=tuple(p for p in Phase if p is not Phase.explain))
 SHORT = dataclasses.replace(TOL, horizon=0.1)
 
 

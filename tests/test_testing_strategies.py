@@ -21,9 +21,9 @@ FAST = settings(
     database=None,
     suppress_health_check=list(HealthCheck),
 )
-# ``find`` returns the first drawn state that satisfies its predicate; shrinking it (and the
-# explain phase after it) only re-draws the strategy, and what is asserted holds for any such state
-FOUND = settings(FAST, phases=(Phase.explicit, Phase.reuse, Phase.generate))
+# ``find`` without hypothesis' explain phase (after shrinking the found state it re-draws the
+# strategy only to say which parts of it did not matter); the shrunk state is the same
+FOUND = settings(FAST, phases=tuple(p for p in Phase if p is not Phase.explain))
 _H: dict[Path, SpecHarness] = {}
 
 
