@@ -65,10 +65,29 @@ def test_an_unwritable_cache_is_left_alone(tmp_path):
 
 def test_the_package_cache_carries_the_stamp_of_its_sources():
     here = Path(K.__file__).resolve().parent
-    stamp = here / "__pycache__" / "geocbf_fast_sources.sha256"
+    stamp = K.numba_cache_dir(here) / "geocbf_fast_sources.sha256"
     if stamp.parent.is_dir() and stamp.exists():  # written at import where writable
         import llvmlite
         import numba
 
         salt = f"numba {numba.__version__} llvmlite {llvmlite.__version__}"
-        assert not K.purge_stale_cache(here, here / "__pycache__", salt)
+        assert not K.purge_stale_cache(here, K.numba_cache_dir(here), salt)
+
+
+def test_numba_cache_dir_is_purged_where_numba_caches(tmp_path):
+    """With NUMBA_CACHE_DIR set, numba caches below it, and the stamp and the purge go there
+    too (they used to go to fast/__pycache__, so that cache was never purged)."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "from pathlib import Path; import geocbf_spec.fast.kernels as K; "
+        "d = K.numba_cache_dir(Path(K.__file__).resolve().parent); "
+        "print(d); print((d / 'geocbf_fast_sources.sha256').exists())"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300, check=True).stdout.split()  # fmt: skip
+    assert Path(out[0]).parent == tmp_path and out[0].split("/")[-1].startswith("fast_")
+    assert out[1] == "True"

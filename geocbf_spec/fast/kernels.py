@@ -37,6 +37,7 @@ from __future__ import annotations
 import hashlib
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -91,13 +92,34 @@ def purge_stale_cache(src: Path, cache: Path, salt: str = "") -> bool:
     return True
 
 
+def numba_cache_dir(here: Path) -> Path:
+    """Where numba caches the compiled functions of the modules in ``here``: its subfolder of
+    ``NUMBA_CACHE_DIR`` when that is set (numba's own rule for the name), else ``__pycache__``
+    beside the sources."""
+    try:
+        from numba.core import caching, config
+
+        root = getattr(config, "CACHE_DIR", "")
+        if root:
+            loc: Any = getattr(caching, "UserProvidedCacheLocator", None)  # the current name
+            if loc is None:  # an older numba's
+                loc = getattr(caching, "_UserProvidedCacheLocator", None)
+            if loc is not None:
+                return Path(root) / loc.get_suitable_cache_subpath(str(here / "kernels.py"))
+    except (ImportError, AttributeError):  # another numba layout: the default folder
+        pass
+    return here / "__pycache__"
+
+
 if AVAILABLE:
     import llvmlite
     import numba
 
     _HERE = Path(__file__).resolve().parent
     purge_stale_cache(
-        _HERE, _HERE / "__pycache__", f"numba {numba.__version__} llvmlite {llvmlite.__version__}"
+        _HERE,
+        numba_cache_dir(_HERE),
+        f"numba {numba.__version__} llvmlite {llvmlite.__version__}",
     )
 
 # Manifold codes
