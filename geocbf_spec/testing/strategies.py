@@ -595,7 +595,7 @@ class SpecStrategies(CaseStrategies):
         """Names of the constraints :meth:`boundary_states` did not reach: no drawn state near
         that constraint (``boundary_states(i)``, hypothesis ``find`` with ``max_examples`` per
         constraint, derandomised) has its ``g`` or ``h`` within 2e-3 (1 + |v|) of 0."""
-        from hypothesis import HealthCheck, find, settings
+        from hypothesis import HealthCheck, Phase, find, settings
         from hypothesis.errors import NoSuchExample
 
         cfg = settings(
@@ -604,6 +604,9 @@ class SpecStrategies(CaseStrategies):
             derandomize=True,
             database=None,
             suppress_health_check=list(HealthCheck),
+            # only whether a state is found matters: hypothesis' explain phase (about 85 % of
+            # the time here) reports which parts of a failing case matter, for nobody
+            phases=[p for p in Phase if p.name != "explain"],
         )
         out = []
         for i, name in enumerate(self.cs.names):
