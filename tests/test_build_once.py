@@ -257,9 +257,15 @@ STDLIB_PRIVATE = {
     "geocbf_spec/completion.py: p._actions",
     "geocbf_spec/completion.py: argparse._SubParsersAction",
 }
+THIRD_PARTY_PRIVATE = {
+    # numba's cache locator for NUMBA_CACHE_DIR is private in 0.61.2 (the lowest pin), public in
+    # 0.68.1 (the tested pin): the public name is used where it exists
+    "geocbf_spec/fast/kernels.py: getattr(caching, '_UserProvidedCacheLocator', None)",
+}
 
 
 def test_no_module_reads_another_modules_private_names():
     found = [x for p in sorted((ROOT / "geocbf_spec").rglob("*.py")) for x in
              _foreign_private_uses(p)]  # fmt: skip
-    assert [x for x in found if x not in PENDING_PUBLIC | STDLIB_PRIVATE] == []
+    allowed = PENDING_PUBLIC | STDLIB_PRIVATE | THIRD_PARTY_PRIVATE
+    assert [x for x in found if x not in allowed] == []

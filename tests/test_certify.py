@@ -402,5 +402,5 @@ def test_a_bad_certify_budget_in_the_spec_names_the_field(bad: Any):
 
     data = yaml.safe_load((SPECS / "paper_fig3_spherical_pendulum.yaml").read_text())
     data["verification"]["certify_cells"] = bad
-    with pytest.raises(SpecError, match="verification.certify_cells"):
+    with pytest.raises(SpecError, match=r"verification\.certify_cells"):
         validate_spec_data(data)

@@ -327,6 +327,6 @@ def test_tangent_minorant_of_d_is_below_d_at_every_sampled_state(name: str, scal
             e = eps.T[:, :, None]  # (D, S, 1)
             lin = np.minimum(dm.lin.lo * e, dm.lin.hi * e).sum(axis=0)
             low = dm.c.lo + lin - dm.rad
-            _, _, _, h, _, d = C._rows_at(ctx, ch, xp, vb)
+            d = C._rows_at(ctx, ch, xp, vb)[5]
             slack = d - low
             assert (slack >= -1e-9 * (1.0 + np.abs(d))).all(), float(slack.min())
