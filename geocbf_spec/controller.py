@@ -21,9 +21,6 @@ from .compiler.qp import Fallback, Kind
 from .errors import StateError, UsageError
 from .fast import StepOutput, fast_support, make_fast_step, manifold_support
 from .fast.kernels import OUT_DELTA as _OUT_DELTA
-from .fast.kernels import OUT_FB as _OUT_FB
-from .fast.kernels import OUT_FEASIBLE as _OUT_FEASIBLE
-from .fast.kernels import OUT_U as _OUT_U
 from .fast.kernels import out_size
 from .manifolds import Manifold, dot, matvec
 from .manifolds.registry import entry as manifold_entry
@@ -166,9 +163,6 @@ def as_time(t: Any, who: str = "step") -> float:
 
 
 _FIELDS = ("u", "v", "delta", "status", "active", "solve_time", "feasible", "rows")
-_SPANS = (_OUT_U, _OUT_FB, 3, _OUT_DELTA, _OUT_FEASIBLE)
-"""Where a compiled step's buffer holds u and v (offsets, length), delta and feasible; a step
-laid out otherwise (``fast.product.ProductStep``: n inputs) gives its own as ``spans``."""
 
 
 def _frozen(self: StepResult, value: Any = None) -> None:
@@ -248,21 +242,21 @@ class StepResult:
     def _get_u(self) -> np.ndarray:
         u = self._u
         if u is None:
-            s = getattr(self._fast, "spans", _SPANS)
+            s = self._fast.spans
             u = self._u = self._out[s[0] : s[0] + s[2]]
         return u
 
     def _get_v(self) -> np.ndarray:
         v = self._v
         if v is None:
-            s = getattr(self._fast, "spans", _SPANS)
+            s = self._fast.spans
             v = self._v = self._out[s[1] : s[1] + s[2]]
         return v
 
     def _get_delta(self) -> float:
         d = self._delta
         if d is None:
-            d = self._delta = float(self._out[getattr(self._fast, "spans", _SPANS)[3]])
+            d = self._delta = float(self._out[self._fast.spans[3]])
         return d
 
     def _get_status(self) -> str:
@@ -280,7 +274,7 @@ class StepResult:
     def _get_feasible(self) -> bool:
         f = self._feasible
         if f is None:
-            f = self._feasible = bool(self._out[getattr(self._fast, "spans", _SPANS)[4]] != 0.0)
+            f = self._feasible = bool(self._out[self._fast.spans[4]] != 0.0)
         return f
 
     def _get_rows(self) -> Rows:

@@ -197,6 +197,9 @@ class FastStep:
         self.c_path = False  # set by _pack_c (QP kinds, the C path available)
         self.no_active = np.zeros(l, dtype=bool)
         self.nout = K.out_size(l)
+        self.spans = (K.OUT_U, K.OUT_FB, manifold.input_dim, K.OUT_DELTA, K.OUT_FEASIBLE)
+        """Where a one-call step's buffer holds ``u`` and ``v`` (offsets, length), ``delta``
+        and ``feasible`` (what a lean :class:`~geocbf_spec.controller.StepResult` reads)."""
         o = K.OUT_G
         self._sl = (
             slice(K.OUT_PSI0, K.OUT_PSI0 + 3),

@@ -33,7 +33,19 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SUPPORTED_DAQP", "CSolver", "ccall3", "check", "state", "status_line", "ws_solve"]
+__all__ = [
+    "SUPPORTED_DAQP",
+    "CSolver",
+    "ccall3",
+    "check",
+    "f64_at",
+    "i32_at",
+    "i64_at",
+    "state",
+    "status_line",
+    "u8_at",
+    "ws_solve",
+]
 
 SUPPORTED_DAQP: tuple[str, ...] = ("0.11.0",)
 """daqp versions whose struct layouts (below) were read off and verified (x86-64, LP64)."""
@@ -153,19 +165,10 @@ if _NUMBA:
 
         return sig, codegen
 
+    # the pointer casts of the compiled code (here and in fused.py): one copy each
     @intrinsic
-    def _i32_at(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(int32_t *) addr`` for ``numba.carray``."""
-        sig = types.CPointer(types.int32)(addr)
-
-        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-        return sig, codegen
-
-    @intrinsic
-    def _f64_ptr(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(double *) addr`` for ``numba.carray``."""
+    def f64_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(double *) addr``: an int64 address as a pointer for ``numba.carray``."""
         sig = types.CPointer(types.float64)(addr)
 
         def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
@@ -174,9 +177,29 @@ if _NUMBA:
         return sig, codegen
 
     @intrinsic
-    def _i64_ptr(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(int64_t *) addr`` for ``numba.carray``."""
+    def i32_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(int32_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
+        sig = types.CPointer(types.int32)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    @intrinsic
+    def i64_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(int64_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
         sig = types.CPointer(types.int64)(addr)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    @intrinsic
+    def u8_at(typingctx, addr):  # type: ignore[no-untyped-def]
+        """``(uint8_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
+        sig = types.CPointer(types.uint8)(addr)
 
         def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
             return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
@@ -194,7 +217,7 @@ if _NUMBA:
         ``daqp_quadprog``'s. The exit flag goes to the result struct (``RES_EXIT``); its
         ``fval``, ``soft_slack``, ``iter`` and ``nodes`` start at 0, as in daqp's wrapper (a
         setup that fails writes none of them)."""
-        res = carray(_i32_at(addr[1]), RES_BYTES // 4)
+        res = carray(i32_at(addr[1]), RES_BYTES // 4)
         for j in range(RES_FVAL // 4, RES_EXIT // 4):
             res[j] = 0
         res[RES_ITER // 4] = 0
@@ -203,14 +226,14 @@ if _NUMBA:
         if w == 0:
             ccall3(addr[0], addr[1], addr[2], addr[3])
             return
-        wp = carray(_i64_ptr(w), WS_BYTES // 8)
+        wp = carray(i64_at(w), WS_BYTES // 8)
         if wp[WS_EQ // 8] | wp[WS_BNB // 8] | wp[WS_AVI // 8] | wp[WS_HIER // 8]:
             ccall3(addr[0], addr[1], addr[2], addr[3])
             return
-        wi = carray(_i32_at(w), WS_BYTES // 4)
+        wi = carray(i32_at(w), WS_BYTES // 4)
         n = addr[A_N]
-        u = carray(_f64_ptr(wp[WS_U // 8]), n)
-        pm = carray(_i32_at(wp[WS_PROX_MASK // 8]), n)
+        u = carray(f64_at(wp[WS_U // 8]), n)
+        pm = carray(i32_at(wp[WS_PROX_MASK // 8]), n)
         for j in range(n):
             u[j] = 0.0  # the iterate (calloc'ed in a fresh workspace)
             pm[j] = 0

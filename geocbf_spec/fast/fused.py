@@ -38,11 +38,12 @@ from .kernels import njit
 
 try:
     from numba import carray, types
-    from numba.extending import intrinsic, overload
+    from numba.extending import overload
 except ImportError:  # pragma: no cover - numba is a declared dependency
     _NUMBA = False
 else:
     _NUMBA = True
+    from .cdaqp import f64_at, i64_at, u8_at
 
 HANDOFF = 4
 """Return code: solved, but not concluded here (``backend.conclude`` decides)."""
@@ -284,46 +285,6 @@ def _flat(a: np.ndarray) -> np.ndarray:  # compiled: the overload below
 
 if _NUMBA:
 
-    @intrinsic
-    def _f64_at(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(double *) addr``: an int64 address as a pointer for ``numba.carray``."""
-        sig = types.CPointer(types.float64)(addr)
-
-        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-        return sig, codegen
-
-    @intrinsic
-    def _u8_at(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(uint8_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
-        sig = types.CPointer(types.uint8)(addr)
-
-        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-        return sig, codegen
-
-    @intrinsic
-    def _b_at(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(bool *) addr``: an int64 address as a pointer for ``numba.carray``."""
-        sig = types.CPointer(types.boolean)(addr)
-
-        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-        return sig, codegen
-
-    @intrinsic
-    def _i64_at(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(int64_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
-        sig = types.CPointer(types.int64)(addr)
-
-        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-        return sig, codegen
-
     @overload(_flat)
     def _flat_impl(a):  # type: ignore[no-untyped-def]
         if a.layout == "C" and a.mutable and a.aligned:
@@ -370,19 +331,19 @@ def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
     if out.shape[0] < ib[I_NOUT] or active.shape[0] < ib[I_L]:
         return BAD_SHAPE
     a = I_ADDR
-    fb = carray(_f64_at(ib[a]), ib[a + 5])
-    qb = carray(_u8_at(ib[a + 1]), ib[a + 6])
-    qc = carray(_u8_at(ib[a + 2]), ib[a + 7])
-    lb = carray(_u8_at(ib[a + 3]), ib[a + 8])
-    lc = carray(_u8_at(ib[a + 4]), ib[a + 9])
+    fb = carray(f64_at(ib[a]), ib[a + 5])
+    qb = carray(u8_at(ib[a + 1]), ib[a + 6])
+    qc = carray(u8_at(ib[a + 2]), ib[a + 7])
+    lb = carray(u8_at(ib[a + 3]), ib[a + 8])
+    lc = carray(u8_at(ib[a + 4]), ib[a + 9])
     return qp_step(t, _flat(q), _flat(v), out, active, ib, fb, qb, qc, lb, lc)
 
 
 @njit(cache=True)
 def _ib_at(iba):  # type: ignore[no-untyped-def]
     """The ``ib`` array at address ``iba`` (``I_SIZE`` entries, then ``l`` shape codes)."""
-    head = carray(_i64_at(iba), I_SIZE)
-    return carray(_i64_at(iba), I_SIZE + head[K.IP_L])
+    head = carray(i64_at(iba), I_SIZE)
+    return carray(i64_at(iba), I_SIZE + head[K.IP_L])
 
 
 @njit(cache=True)

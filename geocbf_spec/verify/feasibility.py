@@ -88,7 +88,7 @@ def run_chunk(
     margin_tol: float,
 ) -> ChunkSummary:
     """Summary of the sample indices ``[n0, n1)``: one compiled call where it applies
-    (:func:`compiled_chunk`), else the numpy pipeline (:func:`numpy_chunk`), the same summary
+    (:meth:`ChunkPlan.run`), else the numpy pipeline (:func:`numpy_chunk`), the same summary
     (to the last bits of the rows; module :mod:`geocbf_spec.fast.verify_chunk`)."""
     if COMPILED[0]:
         plan = chunk_plan(ctx)
