@@ -79,13 +79,21 @@ class SingularComponent:
     velocity_zero: bool = False
 
 
+PICTURE_KINDS = ("surface", "curve", "attitude", "none")
+"""The drawing primitives of :mod:`geocbf_spec.plots` a :class:`Picture` may name."""
+
+
 @dataclass(frozen=True)
 class Picture:
     """What a plot draws for one constraint (in the manifold's plot space at time ``t``).
 
-    ``kind`` is a drawing primitive of :mod:`geocbf_spec.plots` (``"surface"``: ``X, Y, Z`` mesh
-    arrays in ``data``; ``"curve"``: ``X, Y, Z`` polylines; ``"none"``: nothing to draw, e.g.
-    ``speed``). ``label`` is literal text (the constraint's name: data, never markup).
+    ``kind`` is a drawing primitive of :mod:`geocbf_spec.plots` (:data:`PICTURE_KINDS`):
+    ``"surface"``: ``X, Y, Z`` mesh arrays in ``data``; ``"curve"``: ``X, Y, Z`` polylines;
+    ``"attitude"``: a set of attitudes, ``R`` (its centre) and ``half_angle`` in ``data``, drawn
+    as the cones of the body axes; ``"none"``: nothing to draw, e.g. ``speed``. ``label`` is
+    literal text (the constraint's name: data, never markup); ``keep`` is ``"inside"`` or
+    ``"outside"``. Any other kind or keep is refused here, where the shape makes it, rather than
+    drawn as nothing.
     """
 
     kind: str
@@ -93,6 +101,17 @@ class Picture:
     keep: str
     t: float = 0.0
     data: dict[str, Array] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.kind not in PICTURE_KINDS:
+            raise RegistrationError(
+                f"Picture: kind {self.kind!r} is not a drawing primitive; use one of "
+                f"{', '.join(PICTURE_KINDS)}"
+            )
+        if self.keep not in ("inside", "outside"):
+            raise RegistrationError(
+                f"Picture: keep must be 'inside' or 'outside', got {self.keep!r}"
+            )
 
 
 @dataclass(frozen=True)
