@@ -28,7 +28,7 @@ from geocbf_spec.verify import feasibility as F
 from geocbf_spec.verify import verify_spec
 from geocbf_spec.verify.campaign import load_campaign
 from geocbf_spec.verify.context import VerifyContext
-from geocbf_spec.verify.margin import LAMBDA_TOL, SUPPORT_RATIO, box_margin
+from geocbf_spec.verify.margin import box_margin, compiled_params
 from geocbf_spec.verify.sampling import Proposal
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -179,8 +179,9 @@ def test_compiled_margin_is_box_margin_bit_for_bit():
         )
         for lo, hi in boxes:
             ref = box_margin(a, b, lo, hi)
-            m, lam = np.zeros(S), np.zeros((S, l))
-            V.margins(a, b, lo, hi, LAMBDA_TOL, SUPPORT_RATIO, m, lam)
+            m, lam, ok = np.zeros(S), np.zeros((S, l)), np.zeros(S, dtype=bool)
+            V.margins(a, b, lo, hi, *compiled_params(l, 3), m, lam, ok)  # type: ignore[misc]
+            assert ok.all()
             assert np.array_equal(m, ref.margin)
             assert np.array_equal(lam, ref.lam)
 
@@ -200,17 +201,25 @@ def test_a_chunk_the_loop_declines_goes_to_numpy():
     assert np.array_equal(a.worst_m, b.worst_m) and np.array_equal(a.probe_nn, b.probe_nn)
 
 
-@pytest.mark.parametrize(
-    "name, why",
-    [
-        ("specs/drone_room.yaml", "10 constraint rows"),
-        ("specs/spacecraft_sun_avoidance.yaml", "3 constraint rows"),
-    ],
-)
-def test_the_chunk_says_why_it_does_not_apply(name, why):
+@pytest.mark.parametrize("name", ["specs/drone_room.yaml", "specs/spacecraft_sun_avoidance.yaml"])
+def test_the_chunk_covers_many_rows(name):
+    """10 rows (R3: halfspaces, ellipsoid, cylinders, moving balls, speed) and 3 pointing cones
+    (SO3): the compiled chunk with its simplex margin (issue 12 item 4)."""
     ctx = VerifyContext(_spec(name), 0)
+    assert ctx.constraints.size >= 3
+    assert F.chunk_support(ctx) is None
+    assert F.chunk_plan(ctx) is not None
+
+
+def test_the_chunk_says_why_it_does_not_apply(monkeypatch):
+    """The compiled margin has the closed form for 1-2 rows only: with the enumeration raised to
+    three rows (a 3-row spec would take it in numpy) the chunk declines and says why."""
+    from geocbf_spec.verify import limits
+
+    monkeypatch.setattr(limits, "MARGIN_ENUMERATION_MAX_ROWS", 3)
+    ctx = VerifyContext(_spec("specs/spacecraft_sun_avoidance.yaml"), 0)
     reason = F.chunk_support(ctx)
-    assert reason is not None and why in reason
+    assert reason is not None and "3 constraint rows on the enumeration path" in reason
     assert F.chunk_plan(ctx) is None
 
 

@@ -69,15 +69,14 @@ II_TIMED = 10  # the states carry a time t = t_final U_last (moving constraints)
 II_SIZE = 11
 # Float configuration ``ff``
 FF_SMALL, FF_DEGENERATE, FF_EPS, FF_RADIUS_A, FF_RADIUS_K, FF_TAU_AWAY, FF_MARGIN_TOL = range(7)
-FF_LAMBDA_TOL, FF_SUPPORT_RATIO, FF_BINDING = 7, 8, 9
-FF_P, FF_XI_P, FF_LO, FF_HI, FF_T_FINAL = 10, 19, 22, 25, 28
-FF_SIZE = 29
+FF_BINDING, FF_P, FF_XI_P, FF_T_FINAL = 7, 8, 17, 20
+FF_SIZE = 21
 # Results ``res``
 RES_ACCEPTED, RES_INFEASIBLE, RES_MARGINAL, RES_MIN_AWAY, RES_NBAD, RES_STATUS = range(6)
 RES_NTAIL, RES_NWORST = 6, 7
 RES_SIZE = 8
 # Status: the chunk is complete, or why the caller must run the numpy chunk
-ST_OK, ST_DEGENERATE, ST_NOT_FINITE = 0, 1, 2
+ST_OK, ST_DEGENERATE, ST_NOT_FINITE, ST_UNCERTIFIED, ST_INPUT = 0, 1, 2, 3, 4
 
 _TWO_PI = 2.0 * np.pi  # numpy's ``2.0 * np.pi * U`` multiplies left to right
 _PROBE_SLACK = 1e-12
@@ -203,12 +202,14 @@ def _draw_velocity(mc, q, U, k, dim, radius):  # type: ignore[no-untyped-def]
 # ---------------------------------------------------------------------- bounded sorted buffers
 @njit(cache=True)
 def _insert(vals, idxs, cnt, x, ix):  # type: ignore[no-untyped-def]
-    """Keep the ``len(vals)`` smallest ``(x, ix)`` sorted ascending (indices arrive increasing,
-    so a tie goes after the earlier index: numpy's ``lexsort((idx, values))``). Returns the new
+    """Keep the ``len(vals)`` smallest ``x`` sorted ascending, with their indices ``ix`` in
+    ``idxs`` (an empty ``idxs``: values alone, ``np.sort(x)[:k]``). Indices arrive increasing,
+    so a tie goes after the earlier index: numpy's ``lexsort((idx, values))``. Returns the new
     count."""
     k = vals.shape[0]
     if k == 0:
         return cnt
+    with_idx = idxs.shape[0] > 0
     if cnt == k:
         if not x < vals[k - 1]:
             return cnt
@@ -218,50 +219,56 @@ def _insert(vals, idxs, cnt, x, ix):  # type: ignore[no-untyped-def]
         cnt += 1
     while pos > 0 and x < vals[pos - 1]:
         vals[pos] = vals[pos - 1]
-        idxs[pos] = idxs[pos - 1]
+        if with_idx:
+            idxs[pos] = idxs[pos - 1]
         pos -= 1
     vals[pos] = x
-    idxs[pos] = ix
+    if with_idx:
+        idxs[pos] = ix
     return cnt
 
 
+# ---------------------------------------------------------------------- the exact margin
 @njit(cache=True)
-def _insert_value(vals, cnt, x):  # type: ignore[no-untyped-def]
-    """:func:`_insert` for values alone (``np.sort(x)[:k]``)."""
-    k = vals.shape[0]
-    if k == 0:
-        return cnt
-    if cnt == k:
-        if not x < vals[k - 1]:
-            return cnt
-        pos = k - 1
-    else:
-        pos = cnt
-        cnt += 1
-    while pos > 0 and x < vals[pos - 1]:
-        vals[pos] = vals[pos - 1]
-        pos -= 1
-    vals[pos] = x
-    return cnt
+def _norm(x):  # type: ignore[no-untyped-def]
+    """``|x|`` of a float tuple of any length (the rows' ``phi0``, ``psi0``), summed left to
+    right."""
+    s = x[0] * x[0]
+    for k in range(1, len(x)):
+        s += x[k] * x[k]
+    return math.sqrt(s)
 
 
-# ---------------------------------------------------------------------- the exact margin, l <= 2
-@njit(cache=True)
-def _sum_box(c0, c1, c2, lo, hi):  # type: ignore[no-untyped-def]
-    """``sum_j max(lo_j c_j, hi_j c_j)`` in numpy's order (``margin._sum_last``)."""
-    return (max(lo[0] * c0, hi[0] * c0) + max(lo[1] * c1, hi[1] * c1)) + max(lo[2] * c2, hi[2] * c2)
+# Configuration of the margin (``margin.compiled_params`` fills both from verify/limits.py)
+MI_ENUM, MI_MAXIT, MI_BLAND_AT = range(3)
+MI_SIZE = 3
+MF_LAMBDA_TOL, MF_SUPPORT_RATIO, MF_PIVOT_TOL, MF_RATIO_TIE, MF_RC_TOL, MF_GAP = range(6)
+MF_SIZE = 6
 
 
 @njit(cache=True)
-def _margin(l, a, b, lo, hi, lam_tol, ratio, lam):  # type: ignore[no-untyped-def]
-    """``margin._box_margin`` of one state with ``l <= 2`` rows ``a (l, 3)``, ``b (l,)``: the
-    same candidates in the same order and arithmetic; writes the multipliers into ``lam``."""
+def _sum_box(c, lo, hi):  # type: ignore[no-untyped-def]
+    """``sum_j max(lo_j c_j, hi_j c_j)`` in numpy's order (``margin._sum_last``: left to
+    right), for any input dimension ``n = len(c)``."""
+    s = max(lo[0] * c[0], hi[0] * c[0])
+    for j in range(1, c.shape[0]):
+        s += max(lo[j] * c[j], hi[j] * c[j])
+    return s
+
+
+@njit(cache=True)
+def _closed_form(a, b, lo, hi, lam_tol, ratio, lam, c):  # type: ignore[no-untyped-def]
+    """``margin._box_margin`` (the enumeration) of one state with ``l <= 2`` rows ``a (l, n)``,
+    ``b (l,)``: the same candidates in the same order and arithmetic (a support of one row, then
+    for the pair ``(0, 1)`` one candidate per coordinate ``j`` of ``c`` set to zero); writes the
+    multipliers into ``lam`` (``c (n,)``: workspace)."""
+    l, n = a.shape
     best = math.inf
     # k = 1: lambda = e_i (the first smallest F)
     j1 = 0
     f1 = math.inf
     for i in range(l):
-        F = b[i] + _sum_box(a[i, 0], a[i, 1], a[i, 2], lo, hi)
+        F = b[i] + _sum_box(a[i], lo, hi)
         if i == 0 or F < f1:
             f1, j1 = F, i
     if f1 < best:
@@ -274,7 +281,7 @@ def _margin(l, a, b, lo, hi, lam_tol, ratio, lam):  # type: ignore[no-untyped-de
     # k = 2, the pair (0, 1), coordinate j of c zero: w = (a_1j, -a_0j), s = a_1j - a_0j
     f2 = math.inf
     l0 = l1 = 0.0
-    for j in range(3):
+    for j in range(n):
         w0, w1 = a[1, j], -a[0, j]
         s = a[1, j] - a[0, j]
         ok = abs(s) > ratio * max(abs(w0) + abs(w1), 1e-300)
@@ -284,10 +291,9 @@ def _margin(l, a, b, lo, hi, lam_tol, ratio, lam):  # type: ignore[no-untyped-de
         x0, x1 = max(x0, 0.0), max(x1, 0.0)
         tot = max(x0 + x1, 1e-300)
         x0, x1 = x0 / tot, x1 / tot
-        c0 = x0 * a[0, 0] + x1 * a[1, 0]
-        c1 = x0 * a[0, 1] + x1 * a[1, 1]
-        c2 = x0 * a[0, 2] + x1 * a[1, 2]
-        F = (x0 * b[0] + x1 * b[1]) + _sum_box(c0, c1, c2, lo, hi)
+        for k in range(n):
+            c[k] = x0 * a[0, k] + x1 * a[1, k]
+        F = (x0 * b[0] + x1 * b[1]) + _sum_box(c, lo, hi)
         if not ok:
             F = math.inf
         if j == 0 or F < f2:
@@ -296,6 +302,209 @@ def _margin(l, a, b, lo, hi, lam_tol, ratio, lam):  # type: ignore[no-untyped-de
         best = f2
         lam[0], lam[1] = l0, l1
     return best
+
+
+@njit(cache=True)
+def workspace(l, n):  # type: ignore[no-untyped-def]
+    """``(T, labels, vec)``: the workspace of :func:`margin_state` for ``l`` rows and an
+    ``n``-D input (allocated once per chunk, reused for every state: ``O((l + n) n)``)."""
+    T = np.zeros((l + n + 1, n + 2))
+    labels = np.zeros(l + 2 * n + 1, dtype=np.int64)  # basic (l + n), then nonbasic (n + 1)
+    vec = np.zeros(5 * n + l + 2 * n + 3 + 1)  # corner, sgn, w, u, c; pivot column and row
+    return T, labels, vec
+
+
+@njit(cache=True)
+def _pivot(T, basic, nonb, r, k, pcol, prow):  # type: ignore[no-untyped-def]
+    """``margin._pivot`` of one compact tableau on ``(r, k)``, in place, in its arithmetic."""
+    nr, nc = T.shape
+    p = T[r, k]
+    for j in range(nc):
+        prow[j] = T[r, j] / p
+    prow[k] = 1.0 / p
+    for i in range(nr):
+        pcol[i] = T[i, k]
+    for i in range(nr):
+        x = pcol[i]
+        for j in range(nc):
+            T[i, j] -= x * prow[j]
+    for i in range(nr):
+        T[i, k] = -pcol[i] / p
+    for j in range(nc):
+        T[r, j] = prow[j]
+    lab = basic[r]
+    basic[r] = nonb[k]
+    nonb[k] = lab
+
+
+@njit(cache=True)
+def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-untyped-def]
+    """``margin._simplex_margin`` of ONE state (its tableau, start corner, pivot rules and
+    certificate, module doc of ``verify/margin.py``): returns ``(margin, certified)``. A state
+    that is not certified (no blocking row, out of pivots, or a dual-primal gap above
+    ``MF_GAP``) returns ``certified = False``: the caller solves it by HiGHS."""
+    l, n = a.shape
+    R = l + n
+    rhs = n + 1
+    pivot_tol, tie, rc_tol = mf[MF_PIVOT_TOL], mf[MF_RATIO_TIE], mf[MF_RC_TOL]
+    basic = labels[:R]
+    nonb = labels[R : R + n + 1]
+    corner, sgn, w, u = vec[:n], vec[n : 2 * n], vec[2 * n : 3 * n], vec[3 * n : 4 * n]
+    c = vec[4 * n : 5 * n]
+    pcol = vec[5 * n : 5 * n + R + 1]
+    prow = vec[5 * n + R + 1 : 5 * n + R + n + 3]
+    # the start corner: maximise the row whose single-row bound F(e_i) is smallest
+    i1 = 0
+    f1 = math.inf
+    for i in range(l):
+        F = b[i] + _sum_box(a[i], lo, hi)
+        if i == 0 or F < f1:
+            f1, i1 = F, i
+    for j in range(n):
+        up = a[i1, j] > 0.0
+        corner[j] = hi[j] if up else lo[j]
+        sgn[j] = -1.0 if up else 1.0
+    T[:, :] = 0.0
+    srow = 0
+    r0min = math.inf
+    for i in range(l):
+        r0 = 0.0
+        for j in range(n):
+            r0 += a[i, j] * corner[j]
+        r0 += b[i]
+        T[i, 0] = 1.0
+        for j in range(n):
+            T[i, 1 + j] = -(a[i, j] * sgn[j])
+        T[i, rhs] = r0
+        if r0 < r0min:
+            r0min, srow = r0, i
+    for j in range(n):
+        T[l + j, 1 + j] = 1.0
+        T[l + j, rhs] = hi[j] - lo[j]
+    T[R, 0] = -1.0
+    # labels: s = 0, w_j = 1 + j, y_i = 1 + n + i, z_j = 1 + n + l + j
+    for r in range(R):
+        basic[r] = 1 + n + r
+    for k in range(n + 1):
+        nonb[k] = k
+    _pivot(T, basic, nonb, srow, 0, pcol, prow)  # s enters on the lowest row (never leaves)
+    maxit, bland_at = mi[MI_MAXIT], mi[MI_BLAND_AT]
+    it = 0
+    solved = False
+    extract = False
+    while it < maxit:
+        k = -1
+        if it < bland_at:  # Dantzig: the most negative reduced cost (the first of equals)
+            dmin = math.inf
+            for j in range(n + 1):
+                if T[R, j] < dmin:
+                    dmin, k = T[R, j], j
+            if not dmin < -rc_tol:
+                k = -1
+        else:  # Bland: the smallest label among the improving columns
+            lab = -1
+            for j in range(n + 1):
+                if T[R, j] < -rc_tol and (lab < 0 or nonb[j] < lab):
+                    lab, k = nonb[j], j
+        if k < 0:  # optimal
+            solved = extract = True
+            break
+        # the ratio test: the smallest ratio, a near-tie to the smallest label
+        rmin = math.inf
+        found = False
+        for r in range(R):
+            if r != srow and T[r, k] > pivot_tol:
+                found = True
+                x = max(T[r, rhs], 0.0) / T[r, k]
+                if x < rmin:
+                    rmin = x
+        if not found:  # no blocking row: rounding (the LP is bounded): not certified
+            extract = True
+            break
+        lim = rmin * (1.0 + tie) + 1e-300
+        rr = -1
+        for r in range(R):
+            if r != srow and T[r, k] > pivot_tol:
+                x = max(T[r, rhs], 0.0) / T[r, k]
+                if x <= lim and (rr < 0 or basic[r] < basic[rr]):
+                    rr = r
+        _pivot(T, basic, nonb, rr, k, pcol, prow)
+        it += 1
+    for i in range(l):
+        lam[i] = 0.0
+    if not extract:  # out of pivots
+        return math.nan, False
+    # the multipliers (reduced costs of the nonbasic row slacks) and w of the basic box slots
+    for j in range(n):
+        w[j] = 0.0
+    for k in range(n + 1):
+        lab = nonb[k]
+        if lab > n and lab <= n + l:
+            lam[lab - 1 - n] = T[R, k]
+    for r in range(R):
+        lab = basic[r]
+        if lab >= 1 and lab <= n:
+            w[lab - 1] = T[r, n + 1]
+    # certify: the primal point u (clipped to the box) and the dual multipliers
+    for j in range(n):
+        u[j] = min(max(corner[j] + sgn[j] * w[j], lo[j]), hi[j])
+    P = math.inf
+    for i in range(l):
+        v = 0.0
+        for j in range(n):
+            v += a[i, j] * u[j]
+        v += b[i]
+        if v < P:
+            P = v
+    tot = 0.0
+    for i in range(l):
+        lam[i] = max(lam[i], 0.0)
+        tot += lam[i]
+    if not (solved and tot > 0.5):
+        return math.nan, False
+    F = 0.0
+    for i in range(l):
+        lam[i] /= tot
+        F += lam[i] * b[i]
+    for j in range(n):
+        x = 0.0
+        for i in range(l):
+            x += lam[i] * a[i, j]
+        c[j] = x
+    F += _sum_box(c, lo, hi)
+    scale = 1.0
+    for i in range(l):
+        size = abs(b[i])
+        for j in range(n):
+            size += abs(a[i, j]) * max(abs(lo[j]), abs(hi[j]))
+        scale += lam[i] * size
+    if not abs(F - P) / scale <= mf[MF_GAP]:
+        return math.nan, False
+    return F, True
+
+
+@njit(cache=True)
+def margin_state(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-untyped-def]
+    """The exact margin of one state, rows ``a (l, n)``, ``b (l,)`` (any ``l >= 1``, any ``n``
+    read from the shapes), the path ``verify.margin.box_margin`` takes: the closed form where it
+    enumerates (``mi[MI_ENUM]``, ``l <= 2``), else the certified simplex. Returns
+    ``(margin, certified)``; the multipliers are written into ``lam``. The workspace is
+    :func:`workspace`'s for these ``l`` and ``n``."""
+    l, n = a.shape
+    if l == 0:
+        return math.inf, True
+    for i in range(l):  # rows that are not finite have no margin (NaN, no binding rows)
+        ok = math.isfinite(b[i])
+        for j in range(n):
+            ok = ok and math.isfinite(a[i, j])
+        if not ok:
+            for k in range(l):
+                lam[k] = 0.0
+            return math.nan, True
+    if mi[MI_ENUM] != 0:
+        c = vec[4 * a.shape[1] : 5 * a.shape[1]]
+        return _closed_form(a, b, lo, hi, mf[MF_LAMBDA_TOL], mf[MF_SUPPORT_RATIO], lam, c), True
+    return _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec)
 
 
 # ---------------------------------------------------------------------- covering probes
@@ -349,7 +558,7 @@ def _probes(mc, q, v, t, timed, pq, pv, pt, pv2, best):  # type: ignore[no-untyp
 # ---------------------------------------------------------------------- the chunk
 @njit(cache=True)
 def chunk_kernel(  # type: ignore[no-untyped-def]
-    n0, n1, ii, ff, mp, shift, alpha, dpa, dpk, qa, va, sc, spar, cpar, given,
+    n0, n1, ii, ff, mi, mf, lo, hi, mp, shift, alpha, dpa, dpk, qa, va, sc, spar, cpar, given,
     pq, pv, pt, taus, near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q,
     bad_t, res,
 ):  # fmt: skip
@@ -359,6 +568,9 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     ----------
     ii, ff
         Integer / float configuration (``II_*``, ``FF_*``).
+    mi, mf, lo, hi
+        The exact margin's configuration (``MI_*``, ``MF_*``) and the input box ``(n,)``: ``n``
+        must be the length of the rows' ``phi0`` (else the status ``ST_INPUT``).
     mp, sc, spar, cpar, given
         Manifold parameters and the rows' shape codes, parameter rows, ``(gamma, mu)`` and
         reference sample (``kernels.py`` layouts).
@@ -386,10 +598,10 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     small, deg, eps = ff[FF_SMALL], ff[FF_DEGENERATE], ff[FF_EPS]
     rad_a, rad_k = ff[FF_RADIUS_A], ff[FF_RADIUS_K]
     tau_away, mtol = ff[FF_TAU_AWAY], ff[FF_MARGIN_TOL]
-    lam_tol, ratio, bind = ff[FF_LAMBDA_TOL], ff[FF_SUPPORT_RATIO], ff[FF_BINDING]
+    bind = ff[FF_BINDING]
     p = K.point9(ff, FF_P, mc)
     xi_p = (ff[FF_XI_P], ff[FF_XI_P + 1], ff[FF_XI_P + 2])
-    lo, hi = ff[FF_LO : FF_LO + 3], ff[FF_HI : FF_HI + 3]
+    nu = lo.shape[0]
     ntau = taus.shape[0]
     nprobe = pq.shape[0]
     pv2 = np.empty(nprobe)
@@ -398,15 +610,17 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
         best[k] = math.inf
     d = alpha.shape[0]
     U = np.empty(d)
-    a = np.empty((l, 3))
+    a = np.empty((l, nu))
     b = np.empty(l)
     nrm_a = np.empty(l)
     nrm_k = np.empty(l)
     lam = np.zeros(l)
+    T, labels, vec = workspace(l, nu)
     accepted = infeasible = marginal = nbad = 0
     n_tail_psi = 0
     nworst = 0
     min_away = math.inf
+    no_idx = np.zeros(0, dtype=np.int64)
     for i in range(l):
         ntail[i] = 0
         binding[i] = 0
@@ -436,10 +650,13 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
             )
             if not (g >= 0.0 and h >= 0.0):
                 in_c = False
-            nr = math.sqrt(phi0[0] * phi0[0] + phi0[1] * phi0[1] + phi0[2] * phi0[2])
+            if len(phi0) != nu:
+                res[RES_STATUS] = ST_INPUT
+                return
+            nr = _norm(phi0)
             nrm_a[i] = nr
             rhs = phi1 + cpar[i, 1] * h**3.0
-            for k in range(3):
+            for k in range(nu):
                 a[i, k] = phi0[k] / nr
             b[i] = rhs / nr
             if not (math.isfinite(nr) and math.isfinite(rhs)):
@@ -454,13 +671,13 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
                     sc[i], spar[i], cpar[i, 0], mc, mp, qk, xk, a0k, Bk, qdk, qddk, t, given,
                     small,
                 )  # fmt: skip
-                nrm_k[i] = math.sqrt(phi0[0] * phi0[0] + phi0[1] * phi0[1] + phi0[2] * phi0[2])
+                nrm_k[i] = _norm(phi0)
             ps = K.clf_psi0(mc, mp, qk, xk, Bk, Mk, p, xi_p, eps)
         else:
             for i in range(l):
                 nrm_k[i] = nrm_a[i]
             ps = K.clf_psi0(mc, mp, q, xi, B, M, p, xi_p, eps)
-        psn = math.sqrt(ps[0] * ps[0] + ps[1] * ps[1] + ps[2] * ps[2])
+        psn = _norm(ps)
         if not math.isfinite(psn):
             res[RES_STATUS] = ST_NOT_FINITE
             return
@@ -472,11 +689,11 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
             for it in range(ntau):
                 if x < taus[it]:
                     near[i, it] += 1
-            ntail[i] = _insert_value(tail_phi0[i], ntail[i], x)
+            ntail[i] = _insert(tail_phi0[i], no_idx, ntail[i], x, 0)
         for it in range(ntau):
             if psn < taus[it]:
                 near[l, it] += 1
-        n_tail_psi = _insert_value(tail_psi0, n_tail_psi, psn)
+        n_tail_psi = _insert(tail_psi0, no_idx, n_tail_psi, psn, 0)
         if not in_c:
             continue
         if not finite:
@@ -487,7 +704,10 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
                 res[RES_STATUS] = ST_DEGENERATE
                 return
         accepted += 1
-        m = _margin(l, a, b, lo, hi, lam_tol, ratio, lam)
+        m, certified = margin_state(a, b, lo, hi, mi, mf, lam, T, labels, vec)
+        if not certified:  # the numpy chunk re-solves it (by HiGHS)
+            res[RES_STATUS] = ST_UNCERTIFIED
+            return
         if not math.isfinite(m):
             res[RES_STATUS] = ST_NOT_FINITE
             return
@@ -542,10 +762,14 @@ def draw_chunk(n0, n1, mc, mode, dp, shift, alpha, cube, dim, radius, uo, qo, vo
 
 
 @njit(cache=True)
-def margins(a, b, lo, hi, lam_tol, ratio, m_out, lam_out):  # type: ignore[no-untyped-def]
-    """The loop's exact margin of every state of ``a (S, l, 3)``, ``b (S, l)`` (``l <= 2``),
-    into ``m_out (S,)`` and ``lam_out (S, l)`` (for the tests: ``verify.margin.box_margin``'s
-    numbers, bit for bit)."""
-    l = b.shape[1]
-    for s in range(b.shape[0]):
-        m_out[s] = _margin(l, a[s], b[s], lo, hi, lam_tol, ratio, lam_out[s])
+def margins(a, b, lo, hi, mi, mf, m_out, lam_out, certified):  # type: ignore[no-untyped-def]
+    """The chunk's exact margin (:func:`margin_state`) of every state of ``a (S, l, n)``,
+    ``b (S, l)``, into ``m_out (S,)``, ``lam_out (S, l)`` and ``certified (S,)`` (bool; False:
+    the caller re-solves the state, ``verify.margin.compiled_box_margin``). One workspace for
+    all states: memory ``O(S l + (l + n) n)``."""
+    S, l = b.shape
+    n = lo.shape[0]
+    T, labels, vec = workspace(l, n)
+    for s in range(S):
+        m_out[s], certified[s] = margin_state(a[s], b[s], lo, hi, mi, mf, lam_out[s], T, labels,
+                                              vec)  # fmt: skip

@@ -230,8 +230,10 @@ def chunk_plan(ctx: VerifyContext) -> ChunkPlan | None:
 def chunk_support(ctx: VerifyContext) -> str | None:
     """Why the compiled chunk does not apply to ``ctx`` (None: it does). It covers one body with
     compiled kernels (:func:`geocbf_spec.fast.manifold_params`), constraints (fixed or moving)
-    whose shapes all have kernel rows, ``1 <= l <= 2`` rows and a 3-D input box (the closed-form
-    margin); and it needs numba (under ``NUMBA_DISABLE_JIT=1`` the numpy chunk is far faster)."""
+    whose shapes all have kernel rows, and any number ``l >= 1`` of rows with the input box of
+    the body's input dimension (the exact margin of :mod:`.margin`, compiled: its closed form or
+    its certified simplex); and it needs numba (under ``NUMBA_DISABLE_JIT=1`` the numpy chunk is
+    far faster)."""
     from .. import fast
     from ..fast import kernels as K
 
@@ -243,9 +245,15 @@ def chunk_support(ctx: VerifyContext) -> str | None:
         return "NUMBA_DISABLE_JIT is set (the numpy chunk is faster than the interpreted loop)"
     if fast.manifold_params(ctx.manifold) is None:
         return f"the manifold {type(ctx.manifold).__name__} has no compiled kernels"
-    l = ctx.constraints.size
-    if not 1 <= l <= 2 or ctx.lo.shape != (3,) or ctx.manifold.input_dim != 3:
-        return f"{l} constraint rows with a {ctx.lo.shape[0]}-D input (the chunk: 1-2 rows, 3-D)"
+    from .margin import compiled_params
+
+    l, n = ctx.constraints.size, ctx.lo.shape[0]
+    if l < 1:
+        return "no constraint rows (there is no margin to take)"
+    if n != ctx.manifold.input_dim:
+        return f"a {n}-D input box for the {ctx.manifold.input_dim}-D input of the body"
+    if compiled_params(l, n) is None:
+        return f"{l} constraint rows on the enumeration path (the compiled margin: 1-2 rows)"
     if isinstance(fast.shape_rows(ctx.constraints), list):
         return "a constraint shape has no kernel rows"
     return None
@@ -261,7 +269,6 @@ class ChunkPlan:
         from .. import fast
         from ..fast import verify_chunk as V
         from ..tolerances import DEFAULT
-        from .margin import LAMBDA_TOL, SUPPORT_RATIO
         from .sampling import Proposal, r_sequence_alpha
 
         # a weak reference: the plan is the value of a WeakKeyDictionary keyed on ctx
@@ -305,12 +312,12 @@ class ChunkPlan:
         ff[V.FF_EPS] = ctx.clf.eps
         ff[V.FF_RADIUS_A] = vb if prop is None else prop.velocity_radius(vb)
         ff[V.FF_RADIUS_K] = vb
-        ff[V.FF_LAMBDA_TOL], ff[V.FF_SUPPORT_RATIO] = LAMBDA_TOL, SUPPORT_RATIO
         ff[V.FF_BINDING] = BINDING_LAMBDA
         p = np.asarray(ctx.ref0.p, dtype=float).reshape(-1)
         ff[V.FF_P : V.FF_P + p.size] = p
         ff[V.FF_XI_P : V.FF_XI_P + 3] = np.asarray(ctx.ref0.xi, dtype=float).reshape(-1)
-        ff[V.FF_LO : V.FF_LO + 3], ff[V.FF_HI : V.FF_HI + 3] = ctx.lo, ctx.hi
+        self.lo = np.ascontiguousarray(ctx.lo, dtype=float)
+        self.hi = np.ascontiguousarray(ctx.hi, dtype=float)
         ff[V.FF_T_FINAL] = 0.0 if dom.t_final is None else dom.t_final
         self.ff = ff
         self.kernel = V.chunk_kernel
@@ -347,9 +354,16 @@ class ChunkPlan:
         margin_tol: float,
     ) -> ChunkSummary | None:
         """The summary of ``[n0, n1)`` as :func:`numpy_chunk` computes it, or None when the
-        compiled loop stopped (a degenerate or non-finite row: the numpy chunk decides)."""
+        compiled loop stopped (a degenerate or non-finite row, or a margin whose certificate
+        failed: the numpy chunk decides, re-solving that state by HiGHS)."""
+        from .margin import compiled_params
+
         V, l, S = self.V, self.l, n1 - n0
         ii, ff = self.ii.copy(), self.ff.copy()
+        params = compiled_params(l, self.lo.shape[0])  # the limits as they are now
+        if params is None:
+            return None
+        mi, mf = params
         ff[V.FF_TAU_AWAY], ff[V.FF_MARGIN_TOL] = tau_away, margin_tol
         taus_a = np.asarray(taus, dtype=float)
         ii[V.II_KEEP], ii[V.II_TAIL], ii[V.II_NTAU] = keep, tail, taus_a.size
@@ -371,9 +385,10 @@ class ChunkPlan:
         bad_q, bad_t = np.zeros((S, 9)), np.zeros(S)
         res = np.zeros(V.RES_SIZE)
         self.kernel(
-            n0, n1, ii, ff, self.mp, self.shift, self.alpha, self.dpa, self.dpk, qa, va,
-            self.sc, self.spar, self.cpar, self.given, pq, pv, pt, taus_a, near, tail_phi0,
-            ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q, bad_t, res,
+            n0, n1, ii, ff, mi, mf, self.lo, self.hi, self.mp, self.shift, self.alpha,
+            self.dpa, self.dpk, qa, va, self.sc, self.spar, self.cpar, self.given, pq, pv, pt,
+            taus_a, near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q,
+            bad_t, res,
         )  # fmt: skip
         if res[V.RES_STATUS] != V.ST_OK:
             return None

@@ -53,6 +53,8 @@ __all__ = [
     "MarginResult",
     "box_margin",
     "check_margin_size",
+    "compiled_box_margin",
+    "compiled_params",
     "dual_value",
     "margin_candidates",
     "margin_cost",
@@ -242,26 +244,9 @@ def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
     -------
     MarginResult
     """
-    from ..errors import UsageError
-
-    b = np.asarray(b, dtype=float)
-    if b.ndim != 2:
-        raise UsageError(f"box_margin: expected b of shape (S, l), got shape {b.shape}")
+    a, b, lo, hi = _box_inputs(a, b, lo, hi, "box_margin")
     S, l = b.shape
-    lo = np.asarray(lo, dtype=float).reshape(-1)
-    hi = np.asarray(hi, dtype=float).reshape(-1)
     n = lo.shape[0]
-    a = np.asarray(a, dtype=float)
-    if a.shape != (S, l, n) or hi.shape != (n,):
-        raise UsageError(
-            f"box_margin: expected a of shape (S, l, n) = ({S}, {l}, {n}) and lo, hi of shape "
-            f"({n},), got a {a.shape}, lo {lo.shape}, hi {hi.shape}"
-        )
-    if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
-        raise UsageError(
-            "box_margin: expected a finite input box with lo <= hi, got "
-            f"lo {np.array2string(lo, precision=4)}, hi {np.array2string(hi, precision=4)}"
-        )
     if l == 0:
         return MarginResult(np.full(S, np.inf), np.zeros((S, 0)))
     check_margin_size(l, n, what="box_margin")
@@ -275,6 +260,88 @@ def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
             np.concatenate([p.margin for p in parts]), np.concatenate([p.lam for p in parts])
         )
     return solve(a, b, lo, hi)
+
+
+def _box_inputs(a: Array, b: Array, lo: Array, hi: Array, what: str) -> tuple[Array, ...]:
+    """``(a, b, lo, hi)`` as float arrays of shapes ``(S, l, n)``, ``(S, l)``, ``(n,)``, ``(n,)``
+    with a finite box ``lo <= hi`` (else :class:`~geocbf_spec.errors.UsageError`)."""
+    from ..errors import UsageError
+
+    b = np.asarray(b, dtype=float)
+    if b.ndim != 2:
+        raise UsageError(f"{what}: expected b of shape (S, l), got shape {b.shape}")
+    S, l = b.shape
+    lo = np.asarray(lo, dtype=float).reshape(-1)
+    hi = np.asarray(hi, dtype=float).reshape(-1)
+    n = lo.shape[0]
+    a = np.asarray(a, dtype=float)
+    if a.shape != (S, l, n) or hi.shape != (n,):
+        raise UsageError(
+            f"{what}: expected a of shape (S, l, n) = ({S}, {l}, {n}) and lo, hi of shape "
+            f"({n},), got a {a.shape}, lo {lo.shape}, hi {hi.shape}"
+        )
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+        raise UsageError(
+            f"{what}: expected a finite input box with lo <= hi, got "
+            f"lo {np.array2string(lo, precision=4)}, hi {np.array2string(hi, precision=4)}"
+        )
+    return a, b, lo, hi
+
+
+def compiled_params(l: int, n: int) -> tuple[Array, Array] | None:
+    """The configuration ``(mi, mf)`` of the compiled margin
+    (:func:`geocbf_spec.fast.verify_chunk.margin_state`) for ``l`` rows and an ``n``-D input:
+    the path :func:`box_margin` takes (enumeration or simplex), the pivot budget, the switch to
+    Bland's rule and the tolerances, read from :mod:`.limits` now. None where the compiled
+    margin does not take that path (the enumeration beyond two rows, if
+    ``MARGIN_ENUMERATION_MAX_ROWS`` is raised)."""
+    from ..fast import verify_chunk as V
+    from . import limits as L
+
+    l, n = int(l), int(n)
+    enum = uses_enumeration(l, n)
+    if enum and l > 2:
+        return None
+    mi = np.zeros(V.MI_SIZE, dtype=np.int64)
+    mi[V.MI_ENUM] = enum
+    mi[V.MI_MAXIT] = _max_pivots(l, n)
+    mi[V.MI_BLAND_AT] = L.MARGIN_BLAND_AFTER * (l + 2 * n) + 20
+    mf = np.zeros(V.MF_SIZE)
+    mf[V.MF_LAMBDA_TOL], mf[V.MF_SUPPORT_RATIO] = LAMBDA_TOL, SUPPORT_RATIO
+    mf[V.MF_PIVOT_TOL], mf[V.MF_RATIO_TIE] = L.MARGIN_PIVOT_TOL, L.MARGIN_RATIO_TIE
+    mf[V.MF_RC_TOL], mf[V.MF_GAP] = L.MARGIN_REDUCED_COST_TOL, L.MARGIN_CERTIFICATE_GAP
+    return mi, mf
+
+
+def compiled_box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
+    """:func:`box_margin` by the compiled margin of the verify chunk, one state at a time
+    (:func:`geocbf_spec.fast.verify_chunk.margins`): the same candidates or the same simplex
+    (tableau, start corner, Dantzig then Bland, certificate), so the same margins and
+    multipliers to rounding; a state whose certificate fails is re-solved here by HiGHS, as on
+    the numpy path. Memory: the outputs and one state's tableau.
+
+    Parameters and result as :func:`box_margin`.
+    """
+    a, b, lo, hi = _box_inputs(a, b, lo, hi, "compiled_box_margin")
+    S, l = b.shape
+    n = lo.shape[0]
+    if l == 0:
+        return MarginResult(np.full(S, np.inf), np.zeros((S, 0)))
+    check_margin_size(l, n, what="compiled_box_margin")
+    params = compiled_params(l, n)
+    if params is None:
+        return box_margin(a, b, lo, hi)
+    from ..fast import verify_chunk as V
+
+    margin, lam = np.zeros(S), np.zeros((S, l))
+    certified = np.zeros(S, dtype=np.bool_)
+    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+    V.margins(a, b, np.ascontiguousarray(lo), np.ascontiguousarray(hi), *params, margin, lam,
+              certified)  # fmt: skip
+    for s in np.flatnonzero(~certified):
+        STATS["fallbacks"] += 1
+        margin[s], lam[s] = _linprog_state(a[s], b[s], lo, hi)
+    return MarginResult(margin, lam)
 
 
 STATS: dict[str, float] = {"blocks": 0, "states": 0, "pivots": 0, "fallbacks": 0, "gap": 0.0}
