@@ -211,6 +211,88 @@ def test_the_chunk_covers_many_rows(name):
     assert F.chunk_plan(ctx) is not None
 
 
+def _r3_spec(l: int, fault: bool = False) -> Any:
+    """Fig. 2 (R3) with ``l - 2`` more spherical obstacles, spread over the sphere of radius 2
+    (a golden spiral, away from the initial state); ``fault``: the unequal-gamma thin shell of
+    ``verify/fault_unequal_gamma_spheres.yaml`` (infeasible states) with the obstacles in it."""
+    from geocbf_spec.build import initial_state_problems
+    from geocbf_spec.spec import parse_yaml, validate_spec_data
+    from geocbf_spec.verify.campaign import deep_merge
+
+    data, _ = parse_yaml((ROOT / "specs/paper_fig2_point_mass.yaml").read_bytes())
+    r_in, r_out, rad = (1.0, 1.2, 0.04) if fault else (1.0, 3.0, 0.15)
+    g_in, g_out, mu = (4.0, 1.0, 1.0) if fault else (2.0, 2.0, 10.0)
+    cons = [
+        {"name": "inner", "center": [0, 0, 0], "keep": "outside", "radius": r_in,
+         "gamma": g_in, "mu": mu},
+        {"name": "outer", "center": [0, 0, 0], "keep": "inside", "radius": r_out,
+         "gamma": g_out, "mu": mu},
+    ]  # fmt: skip
+    q0 = np.array([0.5 * (r_in + r_out), 0.0, 0.0])
+    k, i = l - 2, 0
+    while len(cons) < l:
+        z = 1.0 - (2.0 * i + 1.0) / (2.0 * k + 2.0)
+        th = np.pi * (3.0 - np.sqrt(5.0)) * i
+        c = 0.5 * (r_in + r_out) * np.array([np.sqrt(1 - z * z) * np.cos(th),
+                                             np.sqrt(1 - z * z) * np.sin(th), z])  # fmt: skip
+        i += 1
+        if np.linalg.norm(c - q0) > 4 * rad:
+            cons.append({"name": f"obs{i}", "center": c.tolist(), "keep": "outside",
+                         "radius": rad, "gamma": 2.0, "mu": mu})  # fmt: skip
+    data = deep_merge(data, {"constraints": cons, "initial": {"q": q0.tolist()}})
+    return validate_spec_data(data, validators=(initial_state_problems,))
+
+
+@pytest.mark.parametrize("l", [3, 5, 10])
+@pytest.mark.parametrize("fault", [False, True])
+def test_chunk_summary_with_many_rows(l, fault):
+    """l = 3..10 rows: the compiled chunk (its simplex margin) is the numpy chunk's summary;
+    with the thin shell, infeasible states and their binding rows too."""
+    ctx = VerifyContext(_r3_spec(l, fault), 4)
+    assert ctx.constraints.size == l
+    plan = F.chunk_plan(ctx)
+    assert plan is not None, F.chunk_support(ctx)
+    probes = _probes(ctx)
+    for n0, n1 in ((0, 4096), (4096, 4133), (7, 8)):
+        a = plan.run(n0, n1, probes, **KW)
+        assert a is not None
+        _assert_same_summary(a, F.numpy_chunk(ctx, n0, n1, probes, **KW))
+    if fault:
+        assert a is not None
+        s = plan.run(0, 8192, probes, **KW)
+        assert s is not None and s.infeasible > 0 and s.binding.sum() > 0
+
+
+@pytest.mark.parametrize("name", ["specs/drone_room.yaml", "specs/spacecraft_sun_avoidance.yaml"])
+def test_chunk_summary_of_the_many_row_specs(name):
+    ctx = VerifyContext(_spec(name), 3)
+    plan = F.chunk_plan(ctx)
+    assert plan is not None
+    probes = _probes(ctx)
+    for n0, n1 in ((0, 4096), (10, 40)):
+        a = plan.run(n0, n1, probes, **KW)
+        assert a is not None
+        _assert_same_summary(a, F.numpy_chunk(ctx, n0, n1, probes, **KW))
+
+
+def test_a_failed_certificate_sends_the_chunk_to_numpy(monkeypatch):
+    """A planted certificate failure (a negative gap) stops the compiled loop at the first
+    simplex margin; run_chunk then returns the numpy chunk, which re-solves by HiGHS."""
+    from geocbf_spec.verify import limits
+
+    ctx = VerifyContext(_r3_spec(4, fault=True), 0)
+    plan = F.chunk_plan(ctx)
+    assert plan is not None
+    probes = _probes(ctx)
+    assert plan.run(0, 600, probes, **KW) is not None
+    monkeypatch.setattr(limits, "MARGIN_CERTIFICATE_GAP", -1.0)
+    assert plan.run(0, 600, probes, **KW) is None
+    a = F.run_chunk(ctx, 0, 600, probes, **KW)
+    b = F.numpy_chunk(ctx, 0, 600, probes, **KW)
+    assert a.accepted == b.accepted > 0
+    assert np.array_equal(a.worst_m, b.worst_m) and np.array_equal(a.binding, b.binding)
+
+
 def test_the_chunk_says_why_it_does_not_apply(monkeypatch):
     """The compiled margin has the closed form for 1-2 rows only: with the enumeration raised to
     three rows (a 3-row spec would take it in numpy) the chunk declines and says why."""
@@ -278,6 +360,18 @@ def _report(spec: Any, monkeypatch: Any, compiled: bool, **opts: Any) -> dict[st
 def test_the_verify_report_is_unchanged(name, monkeypatch):
     spec = _spec(name)
     opts = dict(SMALL, samples=2 * 8192 + 77, seed=2)
+    a = _report(spec, monkeypatch, True, **opts)
+    b = _report(spec, monkeypatch, False, **opts)
+    assert a["verdict"] == b["verdict"]
+    _numbers_agree(a, b)
+
+
+@pytest.mark.parametrize("l, fault", [(3, True), (6, False), (10, True)])
+def test_the_verify_report_with_many_rows_is_unchanged(l, fault, monkeypatch):
+    """Whole reports of R3 specs with 3-10 constraints (the compiled simplex margin): counts
+    and verdicts identical, floats to 1e-12."""
+    spec = _r3_spec(l, fault)
+    opts = dict(SMALL, samples=8192 + 77, seed=1)
     a = _report(spec, monkeypatch, True, **opts)
     b = _report(spec, monkeypatch, False, **opts)
     assert a["verdict"] == b["verdict"]
