@@ -204,7 +204,7 @@ def test_the_workspace_is_one_state_and_bounded():
     """Memory of the compiled margin: one tableau ``(l + n + 1) x (n + 2)`` whatever the number
     of states (the issue's 139 GiB came from a state-by-candidate array)."""
     T, labels, vec = V.workspace(500, 3)
-    assert T.shape == (504, 5) and labels.shape == (507,) and vec.size < 600
+    assert T.shape == (504, 5) and labels.shape == (2, 503) and vec.shape == (6, 504)
 
 
 def test_numba_disable_jit_runs_the_same_source():

@@ -203,13 +203,12 @@ def _draw_velocity(mc, q, U, k, dim, radius):  # type: ignore[no-untyped-def]
 @njit(cache=True)
 def _insert(vals, idxs, cnt, x, ix):  # type: ignore[no-untyped-def]
     """Keep the ``len(vals)`` smallest ``x`` sorted ascending, with their indices ``ix`` in
-    ``idxs`` (an empty ``idxs``: values alone, ``np.sort(x)[:k]``). Indices arrive increasing,
-    so a tie goes after the earlier index: numpy's ``lexsort((idx, values))``. Returns the new
-    count."""
+    ``idxs`` (``idxs`` None: values alone, ``np.sort(x)[:k]``; numba compiles that case without
+    the index branches). Indices arrive increasing, so a tie goes after the earlier index:
+    numpy's ``lexsort((idx, values))``. Returns the new count."""
     k = vals.shape[0]
     if k == 0:
         return cnt
-    with_idx = idxs.shape[0] > 0
     if cnt == k:
         if not x < vals[k - 1]:
             return cnt
@@ -219,11 +218,11 @@ def _insert(vals, idxs, cnt, x, ix):  # type: ignore[no-untyped-def]
         cnt += 1
     while pos > 0 and x < vals[pos - 1]:
         vals[pos] = vals[pos - 1]
-        if with_idx:
+        if idxs is not None:
             idxs[pos] = idxs[pos - 1]
         pos -= 1
     vals[pos] = x
-    if with_idx:
+    if idxs is not None:
         idxs[pos] = ix
     return cnt
 
@@ -244,31 +243,36 @@ MI_ENUM, MI_MAXIT, MI_BLAND_AT = range(3)
 MI_SIZE = 3
 MF_LAMBDA_TOL, MF_SUPPORT_RATIO, MF_PIVOT_TOL, MF_RATIO_TIE, MF_RC_TOL, MF_GAP = range(6)
 MF_SIZE = 6
+# Rows of the workspace ``vec``: the start corner, its signs, w, u, the pivot column and row
+V_CORNER, V_SGN, V_W, V_U, V_PCOL, V_PROW = range(6)
+
+# No array views are taken per state below (a view costs two atomic reference counts): rows are
+# read as ``a[i, j]`` and the workspace as ``vec[V_*, j]``.
 
 
 @njit(cache=True)
-def _sum_box(c, lo, hi):  # type: ignore[no-untyped-def]
-    """``sum_j max(lo_j c_j, hi_j c_j)`` in numpy's order (``margin._sum_last``: left to
-    right), for any input dimension ``n = len(c)``."""
-    s = max(lo[0] * c[0], hi[0] * c[0])
-    for j in range(1, c.shape[0]):
-        s += max(lo[j] * c[j], hi[j] * c[j])
+def _sum_row(a, i, lo, hi):  # type: ignore[no-untyped-def]
+    """``sum_j max(lo_j a_ij, hi_j a_ij)`` in numpy's order (``margin._sum_last``: left to
+    right), for any input dimension ``n = len(lo)``."""
+    s = max(lo[0] * a[i, 0], hi[0] * a[i, 0])
+    for j in range(1, len(lo)):
+        s += max(lo[j] * a[i, j], hi[j] * a[i, j])
     return s
 
 
 @njit(cache=True)
-def _closed_form(a, b, lo, hi, lam_tol, ratio, lam, c):  # type: ignore[no-untyped-def]
+def _closed_form(a, b, lo, hi, lam_tol, ratio, lam):  # type: ignore[no-untyped-def]
     """``margin._box_margin`` (the enumeration) of one state with ``l <= 2`` rows ``a (l, n)``,
     ``b (l,)``: the same candidates in the same order and arithmetic (a support of one row, then
     for the pair ``(0, 1)`` one candidate per coordinate ``j`` of ``c`` set to zero); writes the
-    multipliers into ``lam`` (``c (n,)``: workspace)."""
-    l, n = a.shape
+    multipliers into ``lam``."""
+    l, n = a.shape[0], len(lo)
     best = math.inf
     # k = 1: lambda = e_i (the first smallest F)
     j1 = 0
     f1 = math.inf
     for i in range(l):
-        F = b[i] + _sum_box(a[i], lo, hi)
+        F = b[i] + _sum_row(a, i, lo, hi)
         if i == 0 or F < f1:
             f1, j1 = F, i
     if f1 < best:
@@ -291,9 +295,12 @@ def _closed_form(a, b, lo, hi, lam_tol, ratio, lam, c):  # type: ignore[no-untyp
         x0, x1 = max(x0, 0.0), max(x1, 0.0)
         tot = max(x0 + x1, 1e-300)
         x0, x1 = x0 / tot, x1 / tot
-        for k in range(n):
-            c[k] = x0 * a[0, k] + x1 * a[1, k]
-        F = (x0 * b[0] + x1 * b[1]) + _sum_box(c, lo, hi)
+        ck = x0 * a[0, 0] + x1 * a[1, 0]  # c = x0 a_0 + x1 a_1, summed as _sum_row does
+        sb = max(lo[0] * ck, hi[0] * ck)
+        for k in range(1, n):
+            ck = x0 * a[0, k] + x1 * a[1, k]
+            sb += max(lo[k] * ck, hi[k] * ck)
+        F = (x0 * b[0] + x1 * b[1]) + sb
         if not ok:
             F = math.inf
         if j == 0 or F < f2:
@@ -306,35 +313,38 @@ def _closed_form(a, b, lo, hi, lam_tol, ratio, lam, c):  # type: ignore[no-untyp
 
 @njit(cache=True)
 def workspace(l, n):  # type: ignore[no-untyped-def]
-    """``(T, labels, vec)``: the workspace of :func:`margin_state` for ``l`` rows and an
-    ``n``-D input (allocated once per chunk, reused for every state: ``O((l + n) n)``)."""
-    T = np.zeros((l + n + 1, n + 2))
-    labels = np.zeros(l + 2 * n + 1, dtype=np.int64)  # basic (l + n), then nonbasic (n + 1)
-    vec = np.zeros(5 * n + l + 2 * n + 3 + 1)  # corner, sgn, w, u, c; pivot column and row
+    """``(T, labels, vec)``: the workspace of :func:`margin_state` for ``l >= 1`` rows and an
+    ``n``-D input (allocated once per chunk, reused for every state: ``O((l + n) n)``): the
+    compact tableau ``(l + n + 1, n + 2)``, the basic labels ``labels[0, :l + n]`` and the
+    nonbasic ones ``labels[1, :n + 1]``, and the vectors ``vec[V_*]``."""
+    R = l + n
+    T = np.zeros((R + 1, n + 2))
+    labels = np.zeros((2, R), dtype=np.int64)
+    vec = np.zeros((6, R + 1))
     return T, labels, vec
 
 
 @njit(cache=True)
-def _pivot(T, basic, nonb, r, k, pcol, prow):  # type: ignore[no-untyped-def]
+def _pivot(T, labels, r, k, vec):  # type: ignore[no-untyped-def]
     """``margin._pivot`` of one compact tableau on ``(r, k)``, in place, in its arithmetic."""
     nr, nc = T.shape
     p = T[r, k]
     for j in range(nc):
-        prow[j] = T[r, j] / p
-    prow[k] = 1.0 / p
+        vec[V_PROW, j] = T[r, j] / p
+    vec[V_PROW, k] = 1.0 / p
     for i in range(nr):
-        pcol[i] = T[i, k]
+        vec[V_PCOL, i] = T[i, k]
     for i in range(nr):
-        x = pcol[i]
+        x = vec[V_PCOL, i]
         for j in range(nc):
-            T[i, j] -= x * prow[j]
+            T[i, j] -= x * vec[V_PROW, j]
     for i in range(nr):
-        T[i, k] = -pcol[i] / p
+        T[i, k] = -vec[V_PCOL, i] / p
     for j in range(nc):
-        T[r, j] = prow[j]
-    lab = basic[r]
-    basic[r] = nonb[k]
-    nonb[k] = lab
+        T[r, j] = vec[V_PROW, j]
+    lab = labels[0, r]
+    labels[0, r] = labels[1, k]
+    labels[1, k] = lab
 
 
 @njit(cache=True)
@@ -343,38 +353,32 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
     certificate, module doc of ``verify/margin.py``): returns ``(margin, certified)``. A state
     that is not certified (no blocking row, out of pivots, or a dual-primal gap above
     ``MF_GAP``) returns ``certified = False``: the caller solves it by HiGHS."""
-    l, n = a.shape
+    l, n = a.shape[0], len(lo)
     R = l + n
     rhs = n + 1
     pivot_tol, tie, rc_tol = mf[MF_PIVOT_TOL], mf[MF_RATIO_TIE], mf[MF_RC_TOL]
-    basic = labels[:R]
-    nonb = labels[R : R + n + 1]
-    corner, sgn, w, u = vec[:n], vec[n : 2 * n], vec[2 * n : 3 * n], vec[3 * n : 4 * n]
-    c = vec[4 * n : 5 * n]
-    pcol = vec[5 * n : 5 * n + R + 1]
-    prow = vec[5 * n + R + 1 : 5 * n + R + n + 3]
     # the start corner: maximise the row whose single-row bound F(e_i) is smallest
     i1 = 0
     f1 = math.inf
     for i in range(l):
-        F = b[i] + _sum_box(a[i], lo, hi)
+        F = b[i] + _sum_row(a, i, lo, hi)
         if i == 0 or F < f1:
             f1, i1 = F, i
     for j in range(n):
         up = a[i1, j] > 0.0
-        corner[j] = hi[j] if up else lo[j]
-        sgn[j] = -1.0 if up else 1.0
+        vec[V_CORNER, j] = hi[j] if up else lo[j]
+        vec[V_SGN, j] = -1.0 if up else 1.0
     T[:, :] = 0.0
     srow = 0
     r0min = math.inf
     for i in range(l):
         r0 = 0.0
         for j in range(n):
-            r0 += a[i, j] * corner[j]
+            r0 += a[i, j] * vec[V_CORNER, j]
         r0 += b[i]
         T[i, 0] = 1.0
         for j in range(n):
-            T[i, 1 + j] = -(a[i, j] * sgn[j])
+            T[i, 1 + j] = -(a[i, j] * vec[V_SGN, j])
         T[i, rhs] = r0
         if r0 < r0min:
             r0min, srow = r0, i
@@ -384,10 +388,10 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
     T[R, 0] = -1.0
     # labels: s = 0, w_j = 1 + j, y_i = 1 + n + i, z_j = 1 + n + l + j
     for r in range(R):
-        basic[r] = 1 + n + r
+        labels[0, r] = 1 + n + r
     for k in range(n + 1):
-        nonb[k] = k
-    _pivot(T, basic, nonb, srow, 0, pcol, prow)  # s enters on the lowest row (never leaves)
+        labels[1, k] = k
+    _pivot(T, labels, srow, 0, vec)  # s enters on the lowest row (and never leaves)
     maxit, bland_at = mi[MI_MAXIT], mi[MI_BLAND_AT]
     it = 0
     solved = False
@@ -404,8 +408,8 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
         else:  # Bland: the smallest label among the improving columns
             lab = -1
             for j in range(n + 1):
-                if T[R, j] < -rc_tol and (lab < 0 or nonb[j] < lab):
-                    lab, k = nonb[j], j
+                if T[R, j] < -rc_tol and (lab < 0 or labels[1, j] < lab):
+                    lab, k = labels[1, j], j
         if k < 0:  # optimal
             solved = extract = True
             break
@@ -426,9 +430,9 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
         for r in range(R):
             if r != srow and T[r, k] > pivot_tol:
                 x = max(T[r, rhs], 0.0) / T[r, k]
-                if x <= lim and (rr < 0 or basic[r] < basic[rr]):
+                if x <= lim and (rr < 0 or labels[0, r] < labels[0, rr]):
                     rr = r
-        _pivot(T, basic, nonb, rr, k, pcol, prow)
+        _pivot(T, labels, rr, k, vec)
         it += 1
     for i in range(l):
         lam[i] = 0.0
@@ -436,23 +440,24 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
         return math.nan, False
     # the multipliers (reduced costs of the nonbasic row slacks) and w of the basic box slots
     for j in range(n):
-        w[j] = 0.0
+        vec[V_W, j] = 0.0
     for k in range(n + 1):
-        lab = nonb[k]
+        lab = labels[1, k]
         if lab > n and lab <= n + l:
             lam[lab - 1 - n] = T[R, k]
     for r in range(R):
-        lab = basic[r]
+        lab = labels[0, r]
         if lab >= 1 and lab <= n:
-            w[lab - 1] = T[r, n + 1]
+            vec[V_W, lab - 1] = T[r, n + 1]
     # certify: the primal point u (clipped to the box) and the dual multipliers
     for j in range(n):
-        u[j] = min(max(corner[j] + sgn[j] * w[j], lo[j]), hi[j])
+        x = vec[V_CORNER, j] + vec[V_SGN, j] * vec[V_W, j]
+        vec[V_U, j] = min(max(x, lo[j]), hi[j])
     P = math.inf
     for i in range(l):
         v = 0.0
         for j in range(n):
-            v += a[i, j] * u[j]
+            v += a[i, j] * vec[V_U, j]
         v += b[i]
         if v < P:
             P = v
@@ -466,12 +471,14 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
     for i in range(l):
         lam[i] /= tot
         F += lam[i] * b[i]
+    sb = 0.0  # sum_j max(lo_j c_j, hi_j c_j), c = lambda^T a
     for j in range(n):
-        x = 0.0
+        cj = 0.0
         for i in range(l):
-            x += lam[i] * a[i, j]
-        c[j] = x
-    F += _sum_box(c, lo, hi)
+            cj += lam[i] * a[i, j]
+        sj = max(lo[j] * cj, hi[j] * cj)
+        sb = sj if j == 0 else sb + sj
+    F += sb
     scale = 1.0
     for i in range(l):
         size = abs(b[i])
@@ -485,12 +492,12 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
 
 @njit(cache=True)
 def margin_state(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-untyped-def]
-    """The exact margin of one state, rows ``a (l, n)``, ``b (l,)`` (any ``l >= 1``, any ``n``
-    read from the shapes), the path ``verify.margin.box_margin`` takes: the closed form where it
-    enumerates (``mi[MI_ENUM]``, ``l <= 2``), else the certified simplex. Returns
-    ``(margin, certified)``; the multipliers are written into ``lam``. The workspace is
-    :func:`workspace`'s for these ``l`` and ``n``."""
-    l, n = a.shape
+    """The exact margin of one state, rows ``a (l, n)``, ``b (l,)`` (any ``l``, any ``n``: read
+    from the box ``lo``, ``hi``, arrays or tuples), the path ``verify.margin.box_margin`` takes:
+    the closed form where it enumerates (``mi[MI_ENUM]``, ``l <= 2``), else the certified
+    simplex. Returns ``(margin, certified)``; the multipliers are written into ``lam``. The
+    workspace is :func:`workspace`'s for these ``l`` and ``n``."""
+    l, n = a.shape[0], len(lo)
     if l == 0:
         return math.inf, True
     for i in range(l):  # rows that are not finite have no margin (NaN, no binding rows)
@@ -501,9 +508,14 @@ def margin_state(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-
             for k in range(l):
                 lam[k] = 0.0
             return math.nan, True
+    return _margin_finite(a, b, lo, hi, mi, mf, lam, T, labels, vec)
+
+
+@njit(cache=True)
+def _margin_finite(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-untyped-def]
+    """:func:`margin_state` of finite rows, ``l >= 1`` (the chunk checks both itself)."""
     if mi[MI_ENUM] != 0:
-        c = vec[4 * a.shape[1] : 5 * a.shape[1]]
-        return _closed_form(a, b, lo, hi, mf[MF_LAMBDA_TOL], mf[MF_SUPPORT_RATIO], lam, c), True
+        return _closed_form(a, b, lo, hi, mf[MF_LAMBDA_TOL], mf[MF_SUPPORT_RATIO], lam), True
     return _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec)
 
 
@@ -601,7 +613,7 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     bind = ff[FF_BINDING]
     p = K.point9(ff, FF_P, mc)
     xi_p = (ff[FF_XI_P], ff[FF_XI_P + 1], ff[FF_XI_P + 2])
-    nu = lo.shape[0]
+    nu = len(lo)
     ntau = taus.shape[0]
     nprobe = pq.shape[0]
     pv2 = np.empty(nprobe)
@@ -616,11 +628,12 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     nrm_k = np.empty(l)
     lam = np.zeros(l)
     T, labels, vec = workspace(l, nu)
+    enum = mi[MI_ENUM] != 0
+    lam_tol, ratio = mf[MF_LAMBDA_TOL], mf[MF_SUPPORT_RATIO]
     accepted = infeasible = marginal = nbad = 0
     n_tail_psi = 0
     nworst = 0
     min_away = math.inf
-    no_idx = np.zeros(0, dtype=np.int64)
     for i in range(l):
         ntail[i] = 0
         binding[i] = 0
@@ -689,11 +702,11 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
             for it in range(ntau):
                 if x < taus[it]:
                     near[i, it] += 1
-            ntail[i] = _insert(tail_phi0[i], no_idx, ntail[i], x, 0)
+            ntail[i] = _insert(tail_phi0[i], None, ntail[i], x, 0)
         for it in range(ntau):
             if psn < taus[it]:
                 near[l, it] += 1
-        n_tail_psi = _insert(tail_psi0, no_idx, n_tail_psi, psn, 0)
+        n_tail_psi = _insert(tail_psi0, None, n_tail_psi, psn, 0)
         if not in_c:
             continue
         if not finite:
@@ -704,7 +717,10 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
                 res[RES_STATUS] = ST_DEGENERATE
                 return
         accepted += 1
-        m, certified = margin_state(a, b, lo, hi, mi, mf, lam, T, labels, vec)
+        if enum:  # the closed form (l <= 2), else the simplex
+            m, certified = _closed_form(a, b, lo, hi, lam_tol, ratio, lam), True
+        else:
+            m, certified = _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec)
         if not certified:  # the numpy chunk re-solves it (by HiGHS)
             res[RES_STATUS] = ST_UNCERTIFIED
             return

@@ -318,6 +318,8 @@ class ChunkPlan:
         ff[V.FF_XI_P : V.FF_XI_P + 3] = np.asarray(ctx.ref0.xi, dtype=float).reshape(-1)
         self.lo = np.ascontiguousarray(ctx.lo, dtype=float)
         self.hi = np.ascontiguousarray(ctx.hi, dtype=float)
+        # the box as tuples: the kernel is compiled for the input dimension (its loops unroll)
+        self.lo_t, self.hi_t = tuple(map(float, self.lo)), tuple(map(float, self.hi))
         ff[V.FF_T_FINAL] = 0.0 if dom.t_final is None else dom.t_final
         self.ff = ff
         self.kernel = V.chunk_kernel
@@ -385,7 +387,7 @@ class ChunkPlan:
         bad_q, bad_t = np.zeros((S, 9)), np.zeros(S)
         res = np.zeros(V.RES_SIZE)
         self.kernel(
-            n0, n1, ii, ff, mi, mf, self.lo, self.hi, self.mp, self.shift, self.alpha,
+            n0, n1, ii, ff, mi, mf, self.lo_t, self.hi_t, self.mp, self.shift, self.alpha,
             self.dpa, self.dpk, qa, va, self.sc, self.spar, self.cpar, self.given, pq, pv, pt,
             taus_a, near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q,
             bad_t, res,
