@@ -16,6 +16,11 @@ random unit rows ``a_i`` and offsets ``b_i ~ N(0.5, 1)`` (mixed signs of the mar
   ``err``: ``max |m - m_HiGHS|`` on the HiGHS states (exactness check);
 * for ``n = 3``, ``l = 4`` the enumeration is also timed (``enum`` row) for the crossover.
 
+Then (or alone, ``--quick``: ``n`` in {3, 24}, ``l`` in {3, 10, 20, 100}) the compiled margin
+of the verify chunk (``compiled/s``: :func:`compiled_box_margin`, the same closed form or
+simplex one state at a time in numba) against the numpy path (``numpy/s``), alternated in the
+same run, with their largest differences of margins and multipliers and the load average.
+
 No timing is asserted in the tests.
 
 Measured 2026-12-17 on the shared 2-core development box (other jobs running, so +-30%)::
@@ -44,6 +49,7 @@ was refused beyond 16 constraints. The fast path (enumeration, n = 3, l <= 2) is
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -63,14 +69,46 @@ def _rows(rng: np.random.Generator, S: int, l: int, n: int) -> tuple[np.ndarray,
     return a, rng.normal(size=(S, l)) + 0.5
 
 
-def _best(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, repeat: int) -> float:
-    """Best wall time of :func:`box_margin` over ``repeat`` runs."""
+def _best(
+    a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, repeat: int, fn=None
+) -> float:
+    """Best wall time of ``fn`` (:func:`box_margin`) over ``repeat`` runs."""
+    fn = M.box_margin if fn is None else fn
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
-        M.box_margin(a, b, lo, hi)
+        fn(a, b, lo, hi)
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+def compiled_vs_numpy(dims: list[int], rows: list[int], states: int, repeat: int) -> None:
+    """The compiled margin of the verify chunk (:func:`compiled_box_margin`, one state at a time
+    in numba) against the numpy path (:func:`box_margin`), alternated in the same run."""
+    rng = np.random.default_rng(1)
+    M.compiled_box_margin(*_rows(rng, 4, 3, 3), -np.ones(3), np.ones(3))  # load / compile
+    print(f"compiled margin vs numpy (load average {os.getloadavg()[0]:.2f})")
+    head = f"{'n':>3} {'l':>4} {'path':<8} {'S':>6} {'numpy/s':>10} {'compiled/s':>11}"
+    print(head + f" {'x':>6} {'max|dm|':>8} {'max|dlam|':>9}")
+    for n in dims:
+        for l in rows:
+            entries = M._tableau_entries(l, n) * (l + 2 * n + 1)
+            S = int(max(300, min(states, states * 2000 // entries)))
+            a, b = _rows(rng, S, l, n)
+            lo, hi = np.full(n, -2.0), np.full(n, 2.0)
+            t_np = t_c = np.inf
+            for _ in range(repeat):  # alternated: the same load for both
+                t_np = min(t_np, _best(a, b, lo, hi, 1))
+                t_c = min(t_c, _best(a, b, lo, hi, 1, M.compiled_box_margin))
+            r, c = M.box_margin(a, b, lo, hi), M.compiled_box_margin(a, b, lo, hi)
+            dm = float(np.abs(r.margin - c.margin).max())
+            dl = float(np.abs(r.lam - c.lam).max())
+            name = "enum" if M.uses_enumeration(l, n) else "simplex"
+            print(
+                f"{n:>3} {l:>4} {name:<8} {S:>6} {S / t_np:>10.4g} {S / t_c:>11.4g} "
+                f"{t_np / t_c:>6.3g} {dm:>8.1e} {dl:>9.1e}",
+                flush=True,
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,7 +120,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--dims", type=int, nargs="*", default=[3, 6, 24])
     ap.add_argument("--rows", type=int, nargs="*", default=[1, 4, 20, 100])
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="only the compiled margin against numpy, n in {3, 24}, l in {3, 10, 20, 100}",
+    )
+    ap.add_argument("--no-compiled", action="store_true", help="skip the compiled-vs-numpy table")
     args = ap.parse_args(argv)
+    if args.quick:
+        compiled_vs_numpy([3, 24], [3, 10, 20, 100], min(args.states, 5000), args.repeat)
+        return 0
+    if not args.no_compiled:
+        compiled_vs_numpy(args.dims, args.rows, args.states, args.repeat)
+        print()
     rng = np.random.default_rng(0)
     head = f"{'n':>3} {'l':>4} {'path':<8} {'S':>6} {'margin/s':>10} {'highs/s':>9} {'ratio':>7}"
     print(head + f" {'pivots':>7} {'fallback':>8} {'err':>8}")

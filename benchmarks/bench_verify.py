@@ -105,11 +105,32 @@ EXTRA = {  # two more constraints per manifold (l = 4), chosen so that C stays n
 }
 
 
-def load(man: str, l4: bool):
+def r3_obstacles(k: int) -> list[dict]:
+    """``k`` spherical obstacles of radius 0.15 on the sphere of radius 2 of Fig. 2 (a golden
+    spiral), away from its initial state ``(2, 0, 0)``: the ``R3:L`` cases for ``L > 4``."""
+    out: list[dict] = []
+    i = 0
+    while len(out) < k:
+        z = 1.0 - (2.0 * i + 1.0) / (2.0 * k + 2.0)
+        th = np.pi * (3.0 - np.sqrt(5.0)) * i
+        r = np.sqrt(1.0 - z * z)
+        c = 2.0 * np.array([r * np.cos(th), r * np.sin(th), z])
+        i += 1
+        if np.linalg.norm(c - [2.0, 0.0, 0.0]) > 0.6:
+            out.append({"name": f"obs{i}", "center": c.tolist(), "keep": "outside",
+                        "radius": 0.15, "gamma": 2.0, "mu": 10.0})  # fmt: skip
+    return out
+
+
+def load(man: str, l: int):
+    """The example spec of ``man`` (``l = 2``), with two more constraints and input bounds
+    (``l = 4``), or, on R3, with ``l - 2`` spherical obstacles (:func:`r3_obstacles`)."""
     data, _ = parse_yaml((ROOT / SPECS[man]).read_bytes())
-    if l4:
+    if l == 4:
         cons = list(data["constraints"]) + [dict(c, gamma=2.0, mu=10.0) for c in EXTRA[man]]
         data = deep_merge(data, {"constraints": cons, "qp": {"input_bounds": {"max_abs": 20.0}}})
+    elif l > 2:
+        data = deep_merge(data, {"constraints": list(data["constraints"]) + r3_obstacles(l - 2)})
     return validate_spec_data(data, validators=(initial_state_problems,))
 
 
@@ -153,8 +174,8 @@ def main() -> None:
     ap.add_argument(
         "--cases",
         default="R3:2,R3:4,S2:2,S2:4,SO3:2,SO3:4",
-        help="MANIFOLD:L pairs (L = 2: the example spec, 4: two more constraints and bounds); "
-        "S2:2 is Fig. 3",
+        help="MANIFOLD:L pairs (L = 2: the example spec, 4: two more constraints and bounds; "
+        "R3 takes any L >= 2: L - 2 spherical obstacles); S2:2 is Fig. 3",
     )
     ap.add_argument("--clock", choices=("wall", "cpu"), default="wall")
     args = ap.parse_args()
@@ -162,21 +183,24 @@ def main() -> None:
     cases = []
     for c in args.cases.split(","):
         man, _, l = c.partition(":")
-        if man not in SPECS or l not in ("2", "4"):
+        ok = man in SPECS and (l in ("2", "4") or (man == "R3" and l.isdigit() and int(l) >= 2))
+        if not ok:
             ap.error(
-                f"--cases: expected MANIFOLD:L with MANIFOLD in {list(SPECS)}, L 2 or 4, got {c!r}"
+                f"--cases: expected MANIFOLD:L with MANIFOLD in {list(SPECS)}, L 2 or 4 (R3: any "
+                f"L >= 2), got {c!r}"
             )
-        cases.append((man, l == "4"))
+        cases.append((man, int(l)))
     if args.clock == "cpu":
         CLOCK[0] = time.process_time
     print(
         f"geocbf verify feasibility throughput (samples/s, 1 process, {args.clock} clock; "
-        f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})"
+        f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}; load average "
+        f"{os.getloadavg()[0]:.2f})"
     )
     head = f"{'case':<20}{'N':>7}{'accept':>7}{'drawn/s':>10}{'in C/s':>9}{'numpy/s':>9}"
     print(head + f"{'x':>6}{'path':>9}{'margin/s':>10}{'loop/s':>8}{'ratio':>7}")
-    for man, l4 in cases:
-        spec = load(man, l4)
+    for man, lc in cases:
+        spec = load(man, lc)
         ctx = VerifyContext(spec, 0)
         l = ctx.constraints.size
         bounds = "bounds" if spec.qp.input_bounds is not None else "box"

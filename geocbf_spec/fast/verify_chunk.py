@@ -416,22 +416,22 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
         # the ratio test: the smallest ratio, a near-tie to the smallest label
         rmin = math.inf
         found = False
-        for r in range(R):
+        for r in range(R):  # the ratios go into the pivot-column row (the pivot rewrites it)
+            x = math.inf
             if r != srow and T[r, k] > pivot_tol:
                 found = True
                 x = max(T[r, rhs], 0.0) / T[r, k]
                 if x < rmin:
                     rmin = x
+            vec[V_PCOL, r] = x
         if not found:  # no blocking row: rounding (the LP is bounded): not certified
             extract = True
             break
         lim = rmin * (1.0 + tie) + 1e-300
         rr = -1
         for r in range(R):
-            if r != srow and T[r, k] > pivot_tol:
-                x = max(T[r, rhs], 0.0) / T[r, k]
-                if x <= lim and (rr < 0 or labels[0, r] < labels[0, rr]):
-                    rr = r
+            if vec[V_PCOL, r] <= lim and (rr < 0 or labels[0, r] < labels[0, rr]):
+                rr = r
         _pivot(T, labels, rr, k, vec)
         it += 1
     for i in range(l):
