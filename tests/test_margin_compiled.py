@@ -220,13 +220,6 @@ def test_numba_disable_jit_runs_the_same_source():
         "import numba; print(numba.config.DISABLE_JIT, max(out))"
     )
     env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(ROOT))
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=True,
-    ).stdout.split()
+    out = subprocess.check_output([sys.executable, "-c", code], cwd=ROOT, env=env, text=True)
+    out = out.split()
     assert out[0] in ("1", "True") and float(out[1]) <= TOL

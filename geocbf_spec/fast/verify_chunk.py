@@ -261,6 +261,28 @@ def _sum_row(a, i, lo, hi):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
+def _first_row(a, b, lo, hi):  # type: ignore[no-untyped-def]
+    """``(F, i)``: the smallest single-row bound ``F(e_i) = b_i + sum_j max(lo_j a_ij, hi_j
+    a_ij)`` and its row (the first of equals, numpy's ``argmin``)."""
+    i1 = 0
+    f1 = math.inf
+    for i in range(a.shape[0]):
+        F = b[i] + _sum_row(a, i, lo, hi)
+        if i == 0 or F < f1:
+            f1, i1 = F, i
+    return f1, i1
+
+
+@njit(cache=True)
+def _row_value(a, b, i, vec, row):  # type: ignore[no-untyped-def]
+    """``a_i . x + b_i`` of the workspace vector ``x = vec[row]`` (numpy's einsum, then ``+ b``)."""
+    v = 0.0
+    for j in range(a.shape[1]):
+        v += a[i, j] * vec[row, j]
+    return v + b[i]
+
+
+@njit(cache=True)
 def _closed_form(a, b, lo, hi, lam_tol, ratio, lam):  # type: ignore[no-untyped-def]
     """``margin._box_margin`` (the enumeration) of one state with ``l <= 2`` rows ``a (l, n)``,
     ``b (l,)``: the same candidates in the same order and arithmetic (a support of one row, then
@@ -268,13 +290,7 @@ def _closed_form(a, b, lo, hi, lam_tol, ratio, lam):  # type: ignore[no-untyped-
     multipliers into ``lam``."""
     l, n = a.shape[0], len(lo)
     best = math.inf
-    # k = 1: lambda = e_i (the first smallest F)
-    j1 = 0
-    f1 = math.inf
-    for i in range(l):
-        F = b[i] + _sum_row(a, i, lo, hi)
-        if i == 0 or F < f1:
-            f1, j1 = F, i
+    f1, j1 = _first_row(a, b, lo, hi)  # k = 1: lambda = e_i
     if f1 < best:
         best = f1
         for i in range(l):
@@ -358,12 +374,7 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
     rhs = n + 1
     pivot_tol, tie, rc_tol = mf[MF_PIVOT_TOL], mf[MF_RATIO_TIE], mf[MF_RC_TOL]
     # the start corner: maximise the row whose single-row bound F(e_i) is smallest
-    i1 = 0
-    f1 = math.inf
-    for i in range(l):
-        F = b[i] + _sum_row(a, i, lo, hi)
-        if i == 0 or F < f1:
-            f1, i1 = F, i
+    _f1, i1 = _first_row(a, b, lo, hi)
     for j in range(n):
         up = a[i1, j] > 0.0
         vec[V_CORNER, j] = hi[j] if up else lo[j]
@@ -372,10 +383,7 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
     srow = 0
     r0min = math.inf
     for i in range(l):
-        r0 = 0.0
-        for j in range(n):
-            r0 += a[i, j] * vec[V_CORNER, j]
-        r0 += b[i]
+        r0 = _row_value(a, b, i, vec, V_CORNER)
         T[i, 0] = 1.0
         for j in range(n):
             T[i, 1 + j] = -(a[i, j] * vec[V_SGN, j])
@@ -455,12 +463,7 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
         vec[V_U, j] = min(max(x, lo[j]), hi[j])
     P = math.inf
     for i in range(l):
-        v = 0.0
-        for j in range(n):
-            v += a[i, j] * vec[V_U, j]
-        v += b[i]
-        if v < P:
-            P = v
+        P = min(P, _row_value(a, b, i, vec, V_U))
     tot = 0.0
     for i in range(l):
         lam[i] = max(lam[i], 0.0)

@@ -249,7 +249,6 @@ def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
     n = lo.shape[0]
     if l == 0:
         return MarginResult(np.full(S, np.inf), np.zeros((S, 0)))
-    check_margin_size(l, n, what="box_margin")
     if uses_enumeration(l, n):
         block, solve = _block_size(l), _enum_margin
     else:
@@ -264,7 +263,8 @@ def box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResult:
 
 def _box_inputs(a: Array, b: Array, lo: Array, hi: Array, what: str) -> tuple[Array, ...]:
     """``(a, b, lo, hi)`` as float arrays of shapes ``(S, l, n)``, ``(S, l)``, ``(n,)``, ``(n,)``
-    with a finite box ``lo <= hi`` (else :class:`~geocbf_spec.errors.UsageError`)."""
+    with a finite box ``lo <= hi`` and a size :func:`check_margin_size` accepts (else
+    :class:`~geocbf_spec.errors.UsageError`)."""
     from ..errors import UsageError
 
     b = np.asarray(b, dtype=float)
@@ -285,6 +285,8 @@ def _box_inputs(a: Array, b: Array, lo: Array, hi: Array, what: str) -> tuple[Ar
             f"{what}: expected a finite input box with lo <= hi, got "
             f"lo {np.array2string(lo, precision=4)}, hi {np.array2string(hi, precision=4)}"
         )
+    if l:
+        check_margin_size(l, n, what=what)
     return a, b, lo, hi
 
 
@@ -327,7 +329,6 @@ def compiled_box_margin(a: Array, b: Array, lo: Array, hi: Array) -> MarginResul
     n = lo.shape[0]
     if l == 0:
         return MarginResult(np.full(S, np.inf), np.zeros((S, 0)))
-    check_margin_size(l, n, what="compiled_box_margin")
     params = compiled_params(l, n)
     if params is None:
         return box_margin(a, b, lo, hi)
