@@ -171,21 +171,40 @@ def test_a_failed_certificate_goes_to_highs(monkeypatch):
     assert np.array_equal(got.margin, ref.margin) and np.array_equal(got.lam, ref.lam)
 
 
+def _fallback_states(monkeypatch: Any, fn: Any, a: Any, b: Any, lo: Any, hi: Any) -> set[int]:
+    """The states that ``fn`` re-solves by HiGHS (recorded by their row offsets)."""
+    seen: set[int] = set()
+    solve = M._linprog_state
+    index = {b[s].tobytes(): s for s in range(b.shape[0])}
+
+    def record(a1: Any, b1: Any, lo1: Any, hi1: Any) -> Any:
+        seen.add(index[np.ascontiguousarray(b1).tobytes()])
+        return solve(a1, b1, lo1, hi1)
+
+    monkeypatch.setattr(M, "_linprog_state", record)
+    fn(a, b, lo, hi)
+    monkeypatch.setattr(M, "_linprog_state", solve)
+    return seen
+
+
 def test_blands_rule_and_the_pivot_budget_are_the_numpy_paths(monkeypatch):
-    """Bland's rule after 20 pivots (``MARGIN_BLAND_AFTER = 0``), and a pivot budget of 50
-    (``MARGIN_PIVOTS_PER_ROW = 0``: large states run out and go to HiGHS): the same margins and
-    multipliers on both paths."""
+    """The same pivots, state by state: with Bland's rule from pivot 20 on
+    (``MARGIN_BLAND_AFTER = 0``) and a budget of 50 pivots (``MARGIN_PIVOTS_PER_ROW = 0``),
+    the states that run out of pivots (and go to HiGHS) are the very same on both paths, and
+    the margins and multipliers agree."""
     rng = np.random.default_rng(5)
-    a, b = _rows(rng, 40, 100, 24)
+    a, b = _rows(rng, 300, 20, 24)
     lo, hi = np.full(24, -2.0), np.full(24, 2.0)
     monkeypatch.setattr(limits, "MARGIN_BLAND_AFTER", 0)
     M.STATS["pivots"] = M.STATS["blocks"] = 0
     _assert_same(a, b, lo, hi)
     assert M.STATS["pivots"] > 20  # Bland's rule was reached
     monkeypatch.setattr(limits, "MARGIN_PIVOTS_PER_ROW", 0)
-    before = M.STATS["fallbacks"]
+    ref = _fallback_states(monkeypatch, M.box_margin, a, b, lo, hi)
+    got = _fallback_states(monkeypatch, M.compiled_box_margin, a, b, lo, hi)
+    assert 10 < len(ref) < 290  # some states ran out, most did not
+    assert got == ref
     _assert_same(a, b, lo, hi)
-    assert M.STATS["fallbacks"] - before > 0  # some ran out of pivots (on both paths)
 
 
 def test_the_compiled_margin_refuses_what_box_margin_refuses():
