@@ -23,6 +23,18 @@ same run, with their largest differences of margins and multipliers and the load
 
 No timing is asserted in the tests.
 
+Measured 2026-12-18 01:29 UTC, ``--quick`` (load average 4.8 on 2 cores)::
+
+      n    l path          S    numpy/s  compiled/s      x  max|dm| max|dlam|
+      3    3 simplex    5000  3.812e+05   1.339e+06   3.51  4.4e-16   0.0e+00
+      3   10 simplex    5000  1.601e+05   7.493e+05   4.68  8.9e-16   1.1e-16
+      3   20 simplex    3086  9.873e+04    4.63e+05   4.69  6.7e-16   1.7e-16
+      3  100 simplex     300  2.662e+04   1.275e+05   4.79  1.1e-15   1.1e-16
+     24    3 simplex     300  2.279e+04   2.205e+05   9.68  2.7e-15   0.0e+00
+     24   10 simplex     300   1.08e+04   8.554e+04   7.92  1.3e-15   1.1e-16
+     24   20 simplex     300       6025   4.634e+04   7.69  8.9e-16   1.1e-16
+     24  100 simplex     300       1586        9797   6.18  4.4e-16   8.3e-17
+
 Measured 2026-12-17 on the shared 2-core development box (other jobs running, so +-30%)::
 
       n    l path          S   margin/s   highs/s   ratio  pivots fallback      err

@@ -49,6 +49,17 @@ cpu``::
     R3 l=2 box           100000  0.682   1134991   773701   148616  7.64 compiled
     SO3 l=2 box          100000  0.633    355852   225236    91802  3.88 compiled
 
+Since round 7 the compiled chunk also takes any number of constraints (its exact margin is the
+certified simplex of ``verify/margin.py``, compiled): ``R3:L`` is Fig. 2 with ``L - 2`` more
+spherical obstacles. Measured 2026-12-18 01:38 UTC (load average 3.3), ``--cases
+R3:3,R3:10,R3:20,R3:100 --sizes 20000 --repeat 3 --loop 0 --clock cpu``::
+
+    case                      N accept   drawn/s   in C/s  numpy/s     x     path
+    R3 l=3 box            20000  0.647   1154841   746836   290133  3.98 compiled
+    R3 l=10 box           20000  0.459    594350   272777   184405  3.22 compiled
+    R3 l=20 box           20000  0.366    356384   130597   117725  3.03 compiled
+    R3 l=100 box          20000  0.271     78564    21306    28049  2.80 compiled
+
 (``accept`` is the share of K's states in C; SO3 still draws its geodesic-ball proposal in
 numpy, see docs/performance.md.)
 """
