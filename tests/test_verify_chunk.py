@@ -243,7 +243,7 @@ def _r3_spec(l: int, fault: bool = False) -> Any:
     return validate_spec_data(data, validators=(initial_state_problems,))
 
 
-@pytest.mark.parametrize("l", [3, 5, 10])
+@pytest.mark.parametrize("l", [3, 5, 10, 20, 100])
 @pytest.mark.parametrize("fault", [False, True])
 def test_chunk_summary_with_many_rows(l, fault):
     """l = 3..10 rows: the compiled chunk (its simplex margin) is the numpy chunk's summary;
