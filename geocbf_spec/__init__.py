@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from .api import compile_spec, load_any_spec, load_spec, loads_spec, simulate_spec
-    from .batch import BatchStep, simulate_many, step_batch
+    from .batch import BatchStep, evaluate_batch, simulate_many, step_batch
     from .controller import CONTROLLER_KINDS, Controller, StepResult
     from .errors import GeocbfError, SolverError, SpecError, StateError, UsageError
     from .manifolds import R3, S2, SO3, Manifold
@@ -34,6 +34,7 @@ _EXPORTS = {
     "loads_spec": "api",
     "simulate_spec": "api",
     "BatchStep": "batch",
+    "evaluate_batch": "batch",
     "simulate_many": "batch",
     "step_batch": "batch",
     "CONTROLLER_KINDS": "controller",
@@ -114,6 +115,7 @@ __all__ = [
     "UsageError",
     "VerifyReport",
     "compile_spec",
+    "evaluate_batch",
     "evaluate_rows",
     "load_any_spec",
     "load_spec",

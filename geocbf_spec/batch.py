@@ -9,6 +9,10 @@
   kinds solved per state in a tight loop over the controller's own backend. Both use the same
   law pieces (:meth:`Controller.qp_inputs`, :meth:`Controller.closed_form`,
   :func:`~geocbf_spec.controller.closed_form_status`): same semantics, statuses and fallbacks.
+* :func:`evaluate_batch` is :meth:`Controller.evaluate
+  <geocbf_spec.controller.Controller.evaluate>` for N states: the rows only, in one compiled
+  call where the controller has its compiled step (``fast.rows_batch.rows_many``), numpy
+  :func:`~geocbf_spec.rows.evaluate_rows` otherwise and for the states it does not conclude.
 * :func:`simulate_many` integrates N initial states at once with the same RK4 (RKMK4 on SO3)
   and flow forms as :func:`geocbf_spec.simulate.simulate`, the batched step evaluated at every
   stage. A trajectory that diverges is frozen and flagged; the others continue.
@@ -42,7 +46,7 @@ from .simulate import compiled_loop_for, run_options, run_settings, simulate
 Array = NDArray[Any]
 """Any numpy array."""
 
-__all__ = ["BatchSimResult", "BatchStep", "simulate_many", "step_batch"]
+__all__ = ["BatchSimResult", "BatchStep", "evaluate_batch", "simulate_many", "step_batch"]
 
 
 @dataclass(frozen=True)
@@ -114,31 +118,8 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
         ``u[i]`` equals ``ctrl.step(t[i], Q[i], V[i]).u`` (to rounding) with the same status.
     """
     t0 = time.perf_counter()
-    if check:
-        Q, V = check_states(ctrl, Q, V)
-    else:  # real numbers of the right shapes even unchecked (no manifold test)
-        Q = as_real_array(Q, "Q", "states")
-        V = as_real_array(V, "V", "states")
-        ps = ctrl.manifold.point_shape
-        n = ctrl.manifold.input_dim
-        if V.ndim != 2 or V.shape[1] != n:
-            raise StateError(f"states: V: expected shape (N, {n}), got {V.shape}")
-        if Q.shape != (V.shape[0], *ps):
-            raise StateError(
-                f"states: Q: expected shape {(V.shape[0], *ps)} on {ctrl.manifold.name} (N = "
-                f"{V.shape[0]} velocities), got {Q.shape}"
-            )
-    tt = as_real_array(t, "t", "step_batch") if isinstance(t, list | tuple | np.ndarray) else t
-    if np.ndim(tt) == 0:
-        tt = as_time(tt, "step_batch")
-        ref = ctrl.reference_at(tt)
-    elif tt.shape == V.shape[:1] and np.isfinite(tt).all():
-        ref = ctrl.reference(tt)
-    else:
-        raise StateError(
-            f"step_batch: t: expected one finite time or {V.shape[0]} of them, got "
-            f"{'shape ' + str(tt.shape) if tt.shape != V.shape[:1] else 'non-finite times'}"
-        )
+    Q, V, tt = _batch_inputs(ctrl, t, Q, V, check, "step_batch")
+    ref = ctrl.reference_at(tt) if np.ndim(tt) == 0 else ctrl.reference(tt)
     loop = _compiled_batch(ctrl)
     if loop is not None and V.shape[0]:
         u, fb, delta, status, active, feasible, rows = _compiled_step_batch(ctrl, loop, tt, Q, V)
@@ -156,6 +137,108 @@ def step_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False)
         solve_time=time.perf_counter() - t0,
         rows=rows,
     )
+
+
+def evaluate_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = False) -> Rows:
+    """:meth:`Controller.evaluate <geocbf_spec.controller.Controller.evaluate>` at N states at
+    once: the CLF/CBF rows, no QP solved.
+
+    Where the controller has its compiled step (single body), one compiled call computes the
+    rows of every state (:func:`geocbf_spec.fast.rows_batch.rows_many`: the kernel of ``step``,
+    in a rows-only mode). The states it does not conclude (some row not finite) take the numpy
+    :func:`~geocbf_spec.rows.evaluate_rows`, at those indices only. Controllers without the
+    compiled step (products, ``compiled=False``, a manifold or shape it does not take), or
+    whose ``reference_at`` a subclass or a patch replaces, take numpy for every state.
+
+    Parameters
+    ----------
+    ctrl
+        The compiled controller.
+    t
+        A time, or ``(N,)`` times (one per state): the reference's time and that of moving
+        constraints.
+    Q, V
+        ``(N, *point_shape)`` configurations and ``(N, n)`` velocities (``n`` the manifold's
+        ``input_dim``).
+    check
+        Validate the states first (:func:`check_states`: finite, on the tangent bundle); off by
+        default, as in :func:`step_batch`.
+
+    Returns
+    -------
+    Rows
+        With leading axis N: ``V (N,)``, ``psi0 (N, n)``, ``g (N, l)``, ``phi0 (N, l, n)`` ...;
+        row ``i`` equals ``ctrl.evaluate(t[i], Q[i], V[i])`` to rounding (``evaluate_rows``
+        at those states, to 1e-12 relative).
+
+    Raises
+    ------
+    StateError
+        Misshapen or non-real ``Q``, ``V`` or ``t`` (and, with ``check``, a state that is not
+        finite or off the tangent bundle), naming the first offending index.
+    """
+    Q, V, tt = _batch_inputs(ctrl, t, Q, V, check, "evaluate_batch")
+    rb = _compiled_rows(ctrl)
+    if rb is not None and V.shape[0]:
+        return rb.rows(tt, Q, V, lambda idx: _numpy_rows(ctrl, tt, Q, V, idx))
+    return _numpy_rows(ctrl, tt, Q, V, None)
+
+
+_ROW_CALLS = {"reference_at": Controller.reference_at}
+"""What the numpy rows call on the controller, as shipped (replaced: numpy for every state)."""
+
+
+def _compiled_rows(ctrl: Controller) -> Any:
+    """The compiled rows of ``ctrl`` (:func:`geocbf_spec.fast.rows_batch.for_controller`), or
+    None (no compiled step, a product, a replaced law piece)."""
+    from .fast.rows_batch import for_controller
+
+    cls = type(ctrl)
+    if any(getattr(cls, n) is not f for n, f in _ROW_CALLS.items()):
+        return None
+    return for_controller(ctrl)
+
+
+def _numpy_rows(ctrl: Controller, tt: Any, Q: Array, V: Array, idx: Array | None) -> Rows:
+    """``evaluate_rows`` at the states ``idx`` (all with None), with the reference sample the
+    numpy step batch takes (``reference_at`` for one time, ``reference`` for many)."""
+    if idx is not None:
+        Q, V = Q[idx], V[idx]
+        if np.ndim(tt):
+            tt = tt[idx]
+    ref = ctrl.reference_at(tt) if np.ndim(tt) == 0 else ctrl.reference(tt)
+    with np.errstate(all="ignore"):
+        return evaluate_rows(ctrl.manifold, ctrl.constraints, ctrl.clf, Q, V, ref, tt)
+
+
+def _batch_inputs(
+    ctrl: Controller, t: Any, Q: Any, V: Any, check: bool, who: str
+) -> tuple[Array, Array, Any]:
+    """``(Q, V, t)`` of a batch, validated: real arrays of the manifold's shapes (on the tangent
+    bundle with ``check``) and one finite time or one per state."""
+    if check:
+        Q, V = check_states(ctrl, Q, V)
+    else:  # real numbers of the right shapes even unchecked (no manifold test)
+        Q = as_real_array(Q, "Q", "states")
+        V = as_real_array(V, "V", "states")
+        ps = ctrl.manifold.point_shape
+        n = ctrl.manifold.input_dim
+        if V.ndim != 2 or V.shape[1] != n:
+            raise StateError(f"states: V: expected shape (N, {n}), got {V.shape}")
+        if Q.shape != (V.shape[0], *ps):
+            raise StateError(
+                f"states: Q: expected shape {(V.shape[0], *ps)} on {ctrl.manifold.name} (N = "
+                f"{V.shape[0]} velocities), got {Q.shape}"
+            )
+    tt = as_real_array(t, "t", who) if isinstance(t, list | tuple | np.ndarray) else t
+    if np.ndim(tt) == 0:
+        return Q, V, as_time(tt, who)
+    if tt.shape != V.shape[:1] or not np.isfinite(tt).all():
+        raise StateError(
+            f"{who}: t: expected one finite time or {V.shape[0]} of them, got "
+            f"{'shape ' + str(tt.shape) if tt.shape != V.shape[:1] else 'non-finite times'}"
+        )
+    return Q, V, tt
 
 
 def _numpy_step_batch(ctrl: Controller, tt: Any, Q: Array, V: Array, ref: Any) -> tuple[Any, ...]:

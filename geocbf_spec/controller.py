@@ -22,6 +22,7 @@ from .errors import StateError, UsageError
 from .fast import StepOutput, fast_support, make_fast_step, manifold_support
 from .fast.kernels import OUT_DELTA as _OUT_DELTA
 from .fast.kernels import out_size
+from .fast.rows_batch import for_controller as compiled_rows_of
 from .manifolds import Manifold, dot, matvec
 from .manifolds.registry import entry as manifold_entry
 from .reference import ReferenceTrajectory
@@ -560,9 +561,23 @@ class Controller:
         return validate_states(self.manifold, q, v, self.tol.state_manifold)
 
     def evaluate(self, t: float, q: Any, v: Any) -> Rows:
-        """The CLF/CBF rows at ``(t, q, v)`` (MATH.md section 2)."""
+        """The CLF/CBF rows at ``(t, q, v)`` (MATH.md section 2).
+
+        The state is validated as :meth:`step` validates it. With the compiled step, the rows
+        are those of the compiled rows loop (:mod:`geocbf_spec.fast.rows_batch`, the kernel of
+        ``step``); a state it does not conclude (non-finite rows), a controller without the
+        compiled step, or one whose ``reference_at`` is replaced (a subclass or a patch) gets the
+        numpy :func:`~geocbf_spec.rows.evaluate_rows`. Many states at once:
+        :func:`geocbf_spec.batch.evaluate_batch`.
+        """
         t = as_time(t, "evaluate")
         q, v = self.check_state(q, v)
+        if type(self).reference_at is _SHIPPED_REFERENCE_AT:
+            rb = compiled_rows_of(self)
+            if rb is not None:
+                rows = rb.rows_one(t, q, v)
+                if rows is not None:
+                    return rows
         return evaluate_rows(
             self.manifold, self.constraints, self.clf, q, v, self.reference_at(t), t
         )
@@ -829,6 +844,11 @@ class Controller:
 
 
 _SPEC_KEYS = {"lambda": "lam", "input_bounds": "bounds"}  # spec key -> Controller argument
+
+
+_SHIPPED_REFERENCE_AT = Controller.reference_at
+"""The reference sample as shipped (``evaluate`` takes numpy where a subclass or patch replaced
+it: the compiled rows sample the reference themselves)."""
 
 
 def _rebuild(cls: type[Controller], config: dict[str, Any]) -> Controller:

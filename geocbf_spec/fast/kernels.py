@@ -128,6 +128,8 @@ R3, S2, SO3 = 0, 1, 2
 REF_CONSTANT, REF_SINES, REF_SPHERICAL, REF_ZYX, REF_SPIN, REF_GIVEN = 0, 1, 2, 3, 4, 5
 # Controller kinds: three with a QP, then the closed-form laws
 KIND_CLF_QP, KIND_CLF_CBF_QP, KIND_SAFETY_FILTER, KIND_PD, KIND_MIN_NORM = 0, 1, 2, 3, 4
+KIND_ROWS = 5
+"""Rows only (``rows_batch.rows_many``): :func:`step_kernel` returns after writing the rows."""
 # Integer configuration vector ``ip``
 IP_MANIFOLD, IP_REFERENCE, IP_KIND, IP_BOUNDS, IP_L, IP_CHECK, IP_SIZE = 0, 1, 2, 3, 4, 5, 6
 # Float configuration vector ``gp``
@@ -686,6 +688,8 @@ def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b,
         out[od + i] = _dot(phi0, u_ff) + phi1 + cpar[i, 1] * h**3
 
     kind = ip[IP_KIND]
+    if kind == KIND_ROWS:  # rows only (fast/rows_batch.py): no law, no QP data
+        return OK
     if kind >= KIND_PD:
         return _closed_form(kind, psi0, c, v_ref, u_ff, ip, gp, out)
 

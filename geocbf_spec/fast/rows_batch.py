@@ -1,0 +1,257 @@
+"""The compiled rows of N states: every :class:`~geocbf_spec.rows.Rows` field, no QP solved.
+
+:func:`rows_many` is one compiled call over N states (and N times, or one). It runs
+:func:`.kernels.step_kernel` at each state with the rows-only kind (``ip[IP_KIND] =
+KIND_ROWS``). The kernel writes every row field into its buffer exactly as the control step
+does, then returns before the law and the QP data. So this loop is built from the kernel, not
+from the pieces (``rows_frame``, ``cbf_row``, ``clf_psi0``), because the pieces cover only the
+CBF rows and ``psi0``. The CLF rows (``V``, ``psi1``, ``u_ff``, ``e_q``, ``e_v``, ``psi``) are
+written once, inside ``step_kernel``, and a loop over the pieces would have to write them a
+second time. The rows of a batch therefore come from the same compiled source as the step's
+rows (and the CBF rows from ``cbf_row``, the copy the verify chunk inlines too).
+
+What it concludes: a state whose row fields are all finite. Anything else (non-finite input,
+an overflow) gets the code :data:`MISS`, and the caller evaluates those states with the numpy
+:func:`~geocbf_spec.rows.evaluate_rows`, which then gives its own NaN and inf patterns. A
+point of D is concluded: the rows there are finite values of the same formulas, and the
+degeneracy of a row matters only to the QP's row scaling, which is not done here. The states
+are not checked against the manifold (the callers validate first, as ``evaluate`` does).
+
+Under ``NUMBA_DISABLE_JIT=1`` the same source runs as plain Python, state by state. Then
+:data:`JIT` is False, and the bulk callers (verify's rows, the test strategies) keep numpy,
+which is faster than an interpreted loop. ``evaluate_batch`` runs the interpreted loop, as
+``step_batch`` does.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from typing import Any
+
+import numpy as np
+
+from ..rows import Reference, Rows
+from ..tolerances import DEFAULT
+from . import kernels as K
+from . import manifold_params, motion_params, shape_rows
+from .kernels import njit
+
+__all__ = ["JIT", "MISS", "RowsBatch", "for_controller", "rows_many"]
+
+MISS = 1
+"""Code of a state :func:`rows_many` does not conclude (some row field is not finite)."""
+
+
+def _jit_enabled() -> bool:
+    if not K.AVAILABLE:
+        return False
+    from numba import config
+
+    return not getattr(config, "DISABLE_JIT", False)
+
+
+JIT = _jit_enabled()
+"""Whether :func:`rows_many` runs compiled here (numba present and its JIT not disabled)."""
+
+
+@njit(cache=True)
+def rows_many(T, Q, V, G, OUT, codes, ip, mp, rp, sc, spar, cpar, gp, A, b, f, qs, vs):  # type: ignore[no-untyped-def]
+    """The rows of state ``i`` at time ``T[i]`` into ``OUT[i]`` (``kernels.OUT_*`` layout).
+
+    ``Q`` is ``(N, 3 or 9)``, ``V`` ``(N, 3)``, ``G`` the reference samples for a user-made
+    reference (``REF_GIVEN``): one row for every state, or one per state. ``codes[i]`` is 0 where
+    every row field is finite, else :data:`MISS`.
+    """
+    npt = Q.shape[1]
+    one = G.shape[0] == 1
+    l = ip[K.IP_L]
+    og = K.OUT_G
+    for i in range(Q.shape[0]):
+        for e in range(npt):
+            qs[e] = Q[i, e]
+        for e in range(3):
+            vs[e] = V[i, e]
+        out = OUT[i]
+        given = G[0] if one else G[i]
+        code = K.step_kernel(T[i], qs, vs, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f)
+        ok = code == K.OK
+        if ok:  # the Rows fields: V, psi, psi1, psi0, u_ff, e_q, e_v, then g, h, phi1, phi0
+            for k in range(K.OUT_VREF):
+                if k != K.OUT_C and not math.isfinite(out[k]):
+                    ok = False
+            for k in range(og, og + 6 * l):
+                if not math.isfinite(out[k]):
+                    ok = False
+        codes[i] = 0 if ok else MISS
+
+
+class RowsBatch:
+    """The packed arrays of :func:`rows_many` for one manifold, constraint set and CLF.
+
+    Parameters
+    ----------
+    man, cs, clf
+        A single-body manifold the kernels know (R3, S2, SO3) and a constraint set they
+        compute (:func:`geocbf_spec.fast.fast_support`); see :meth:`build`.
+    reference
+        The reference trajectory of the CLF rows. A built-in family is evaluated in compiled
+        code at each state's time; a user-made one is sampled in numpy (``reference(T)``) and
+        passed in.
+    fixed
+        A reference sample used at every state instead (verify's CLF rows take the reference at
+        ``t = 0`` while the CBF rows take each state's time).
+    """
+
+    def __init__(self, man: Any, cs: Any, clf: Any, reference: Any, fixed: Reference | None):
+        mpar = manifold_params(man)
+        packed = shape_rows(cs)
+        if mpar is None or isinstance(packed, list):
+            raise ValueError("RowsBatch: use RowsBatch.build (it declines what it cannot pack)")
+        mc, mp = mpar
+        self.mcode, self.mp = mc, mp
+        self.reference = reference
+        self.fixed = fixed
+        self.l = l = cs.size
+        self.input_dim = int(man.input_dim)
+        fam = None if fixed is not None else motion_params(reference)
+        if fam is None:  # a user-made reference (or a fixed sample): passed in per state
+            rcode, rp = K.REF_GIVEN, np.zeros(12)
+        else:
+            rcode, rp = int(fam[0]), np.array(fam[1:], dtype=float)
+        self.given = rcode == K.REF_GIVEN
+        ip = np.zeros(K.IP_SIZE, dtype=np.int64)
+        ip[K.IP_MANIFOLD] = mc
+        ip[K.IP_REFERENCE] = rcode
+        ip[K.IP_KIND] = K.KIND_ROWS
+        ip[K.IP_L] = l
+        gp = np.zeros(K.GP_SIZE)
+        gp[K.GP_ALPHA], gp[K.GP_EPS], gp[K.GP_ETA] = clf.alpha, clf.eps, clf.eta
+        gp[K.GP_SMALL_ANGLE] = DEFAULT.small_angle  # what lie.exp_so3 (the reference) uses
+        cpar = np.zeros((l, 2))
+        cpar[:, 0], cpar[:, 1] = cs.gamma, cs.mu
+        sc, spar = packed
+        self.args = (ip, mp, rp, sc, np.ascontiguousarray(spar), cpar, gp,
+                     np.zeros((0, 4)), np.zeros(0), np.zeros(0))  # fmt: skip
+        self.nout = K.out_size(l)
+        self._given0 = self._sample(fixed) if fixed is not None else None
+
+    @classmethod
+    def build(
+        cls, man: Any, cs: Any, clf: Any, reference: Any, fixed: Reference | None = None
+    ) -> RowsBatch | None:
+        """The batch for these objects, or None where the kernels do not apply (no numba, a
+        manifold or shape they do not know: the caller keeps numpy)."""
+        if not K.AVAILABLE or manifold_params(man) is None:
+            return None
+        if isinstance(shape_rows(cs), list):
+            return None
+        return cls(man, cs, clf, reference, fixed)
+
+    @staticmethod
+    def _sample(ref: Reference) -> np.ndarray:
+        """One reference sample as a ``REF_GIVEN`` row (``p`` (3 or 9), ``xi``, ``a``)."""
+        s = np.zeros((1, 15))
+        p = np.asarray(ref.p, dtype=float).ravel()
+        s[0, : p.size] = p
+        s[0, 9:12] = ref.xi
+        s[0, 12:15] = ref.a
+        return s
+
+    def _samples(self, T: np.ndarray, scalar: bool) -> np.ndarray:
+        if self._given0 is not None:
+            return self._given0
+        if not self.given:
+            return np.zeros((1, 15))
+        if scalar:
+            return self._sample(self.reference(float(T[0])))
+        ref = self.reference(T)
+        N = T.shape[0]
+        s = np.zeros((N, 15))
+        s[:, : int(np.prod(np.shape(ref.p)[1:]))] = np.asarray(ref.p, dtype=float).reshape(N, -1)
+        s[:, 9:12] = ref.xi
+        s[:, 12:15] = ref.a
+        return s
+
+    def run(self, t: Any, Q: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`rows_many` at ``(t, Q[i], V[i])``: ``(OUT (N, nout), codes (N,))``.
+
+        ``t`` is one time or ``(N,)`` times; ``Q`` ``(N, *point_shape)`` and ``V`` ``(N, 3)``
+        real arrays (any layout; copied to the kernel's).
+        """
+        N = V.shape[0]
+        scalar = np.ndim(t) == 0
+        T = np.empty(N)
+        T[:] = t
+        Qf = np.ascontiguousarray(Q, dtype=float).reshape(N, -1)
+        Vf = np.ascontiguousarray(V, dtype=float)
+        G = self._samples(T if not scalar else np.array([float(t)]), scalar)
+        OUT = np.empty((N, self.nout))
+        codes = np.empty(N, dtype=np.int64)
+        kernel: Any = rows_many  # a numba dispatcher (its signature is the kernel's)
+        kernel(T, Qf, Vf, G, OUT, codes, *self.args, np.zeros(9), np.zeros(3))
+        return OUT, codes
+
+    def fields(self, OUT: np.ndarray) -> dict[str, np.ndarray]:
+        """The batched :class:`Rows` fields of rows buffers ``OUT (N, nout)`` (fresh arrays)."""
+        l, N, o, n = self.l, OUT.shape[0], K.OUT_G, self.input_dim
+
+        def cols(a: int, w: int) -> np.ndarray:
+            return np.ascontiguousarray(OUT[:, a : a + w])
+
+        return {
+            "V": OUT[:, K.OUT_V].copy(),
+            "psi0": cols(K.OUT_PSI0, n),
+            "psi1": OUT[:, K.OUT_PSI1].copy(),
+            "u_ff": cols(K.OUT_UFF, n),
+            "g": cols(o, l),
+            "h": cols(o + l, l),
+            "phi0": cols(o + 3 * l, n * l).reshape(N, l, n),
+            "phi1": cols(o + 2 * l, l),
+            "e_q": cols(K.OUT_EQ, n),
+            "e_v": cols(K.OUT_EV, n),
+            "psi": OUT[:, K.OUT_PSI].copy(),
+        }
+
+    def rows(self, t: Any, Q: np.ndarray, V: np.ndarray, fallback: Any) -> Rows:
+        """The batched rows at ``(t, Q[i], V[i])``; the states :func:`rows_many` does not
+        conclude are evaluated by ``fallback(idx) -> Rows`` (numpy, at those indices only)."""
+        N = V.shape[0]
+        if N == 0:
+            return fallback(np.zeros(0, dtype=np.intp))
+        OUT, codes = self.run(t, Q, V)
+        fields = self.fields(OUT)
+        miss = np.flatnonzero(codes != 0)
+        if miss.size:
+            sub = fallback(miss)
+            for name, a in fields.items():
+                a[miss] = getattr(sub, name)
+        return Rows(**fields)
+
+    def rows_one(self, t: float, q: np.ndarray, v: np.ndarray) -> Rows | None:
+        """The rows of one state (shapes as ``evaluate_rows`` gives them), or None where the
+        kernel does not conclude it (the caller takes numpy)."""
+        OUT, codes = self.run(t, q[None], v[None])
+        if codes[0] != 0:
+            return None
+        f = self.fields(OUT)
+        return Rows(**{k: a[0] for k, a in f.items()})
+
+
+_CACHE: weakref.WeakKeyDictionary[Any, RowsBatch | None] = weakref.WeakKeyDictionary()
+"""One :class:`RowsBatch` (or None) per controller (controllers are immutable)."""
+
+
+def for_controller(ctrl: Any) -> RowsBatch | None:
+    """The compiled rows of a :class:`geocbf_spec.Controller` that has its compiled step
+    (``fast_reason`` None) on a single body; None otherwise (products, ``compiled=False``, a
+    manifold, shape or backend the compiled step does not take: numpy)."""
+    try:
+        return _CACHE[ctrl]
+    except KeyError:
+        pass
+    rb = None
+    if ctrl.fast_reason is None:
+        rb = RowsBatch.build(ctrl.manifold, ctrl.constraints, ctrl.clf, ctrl.reference)
+    _CACHE[ctrl] = rb
+    return rb
