@@ -7,8 +7,9 @@ constraint shapes' sampling hints (``Shape.boundary_points``, the ``sample`` of 
 every case (towards the first special point, the zero velocity, ``t = 0``, zero perturbations).
 
 Everything here is generic over the constraint shapes of :mod:`geocbf_spec.shapes`: a state is
-judged through the rows (``rows.cbf_rows`` at the drawn time, so moving shapes are seen where
-they are at ``t``), never through a shape's parameters.
+judged through the rows (at the drawn time, so moving shapes are seen where they are at ``t``;
+the compiled rows of ``evaluate_batch`` where the controller has them, the rows
+``ctrl.evaluate`` gives, else ``rows.cbf_rows``), never through a shape's parameters.
 
 States in C are *constructed*, not filtered: a configuration is pulled into
 ``G = {every g_i > 0}`` (at the drawn t) by bisection along the geodesic from an anchor known to
@@ -34,7 +35,9 @@ import numpy as np
 from hypothesis import assume
 from hypothesis import strategies as st
 
+from ..batch import evaluate_batch
 from ..controller import Controller
+from ..fast import rows_batch
 from ..manifolds import entry as manifold_entry
 from ..manifolds.base import Array, Manifold, dot, matvec
 from ..rows import cbf_rows
@@ -150,6 +153,9 @@ class SpecStrategies(CaseStrategies):
         self.ctrl = ctrl
         self.man = ctrl.manifold
         self.cs = ctrl.constraints
+        # the compiled rows of the controller (geocbf_spec.batch.evaluate_batch: the rows
+        # ctrl.evaluate gives), or None: numpy (no compiled step, numba's JIT disabled)
+        self._compiled = rows_batch.for_controller(ctrl) if rows_batch.JIT else None
         ver = getattr(spec, "verification", None)
         self.speed = float(getattr(ver, "velocity_bound", 3.0))
         self.t_final = float(getattr(getattr(spec, "simulation", None), "t_final", 10.0))
@@ -254,9 +260,23 @@ class SpecStrategies(CaseStrategies):
         return pts
 
     def _rows(self, q: Array, v: Array, t: Any) -> tuple[Array, Array, Array, Array]:
-        """``g, h, phi0, phi1`` of every constraint (batched over the leading axes of q, v)."""
+        """``g, h, phi0, phi1`` of every constraint (batched over the leading axes of q, v): one
+        compiled call where the controller has its compiled rows, else numpy ``cbf_rows``."""
         man = self.man
-        return cbf_rows(man, self.cs, q, v, man.drift(q, v), man.input_matrix(q), t=t)
+        if self._compiled is None:
+            return cbf_rows(man, self.cs, q, v, man.drift(q, v), man.input_matrix(q), t=t)
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+        ps = man.point_shape
+        lead = np.broadcast_shapes(q.shape[: q.ndim - len(ps)], v.shape[:-1])
+        N = int(np.prod(lead, dtype=np.int64))
+        Q = np.broadcast_to(q, (*lead, *ps)).reshape(N, *ps)
+        V = np.broadcast_to(v, (*lead, v.shape[-1])).reshape(N, v.shape[-1])
+        T = np.broadcast_to(np.asarray(t, dtype=float), lead).reshape(N)
+        r = evaluate_batch(self.ctrl, T, Q, V)
+        l = self.cs.size
+        return (r.g.reshape(*lead, l), r.h.reshape(*lead, l),
+                r.phi0.reshape(*lead, l, r.phi0.shape[-1]), r.phi1.reshape(*lead, l))  # fmt: skip
 
     def g_of_all(self, q: Array, t: Any = 0.0) -> Array:
         """``g_i`` for a batch of configurations ``(m, *point_shape) -> (m, l)``."""

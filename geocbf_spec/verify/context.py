@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..build import build_clf, build_constraints, build_manifold, input_bounds
+from ..fast import rows_batch
 from ..manifolds import entry as manifold_entry
 from ..manifolds.base import Manifold
 from ..reference import make_reference
@@ -104,32 +106,90 @@ class VerifyContext:
         """The time argument of the constraint rows: ``t`` when a constraint moves, else 0.0."""
         return t if self.moving else 0.0
 
-    def rows(self, q: Array, v: Array, t: Any = 0.0) -> Rows:
-        """Batched rows; the constraints at ``t`` (float or ``(S,)``) when one moves."""
-        return evaluate_rows(
-            self.manifold, self.constraints, self.clf, q, v, self.ref0, t=self.times(t)
+    @cached_property
+    def compiled_rows(self) -> rows_batch.RowsBatch | None:
+        """The compiled rows of this context's objects (:mod:`geocbf_spec.fast.rows_batch`, the
+        CLF at :attr:`ref0`), or None: the numpy rows (a product, a manifold or shape the
+        kernels do not take, numba's JIT disabled: the interpreted loop is slower than numpy)."""
+        if not rows_batch.JIT:
+            return None
+        return rows_batch.RowsBatch.build(
+            self.manifold, self.constraints, self.clf, self.reference, fixed=self.ref0
         )
 
-    def cbf_rows(self, q: Array, v: Array, t: Any = 0.0) -> Rows:
-        """Batched rows with the CBF rows only (as :meth:`rows`; the CLF fields are NaN)."""
-        man = self.manifold
+    def rows(self, q: Array, v: Array, t: Any = 0.0, *, compiled: bool = False) -> Rows:
+        """Batched rows; the constraints at ``t`` (float or ``(S,)``) when one moves.
+
+        With ``compiled``, one compiled call where :attr:`compiled_rows` applies (the states it
+        does not conclude by the numpy :func:`~geocbf_spec.rows.evaluate_rows`); the rows then
+        agree with numpy's to rounding (1e-12 relative), not bit for bit. The default is numpy:
+        the falsification search differentiates the margin by finite differences and follows
+        the result, so a last-bit change of the rows moves its path and its report (evaluation
+        counts); a caller opts in where its figures do not depend on the last bits."""
+        tt = self.times(t)
+        rb = self.compiled_rows if compiled else None
+        if rb is None:
+            return evaluate_rows(self.manifold, self.constraints, self.clf, q, v, self.ref0, t=tt)
         q = np.asarray(q, dtype=float)
         v = np.asarray(v, dtype=float)
-        B = man.input_matrix(q)
-        g, h, phi0, phi1 = cbf_rows(man, self.constraints, q, v, man.drift(q, v), B, self.times(t))
-        one, vec = np.full(g.shape[:-1], np.nan), np.full((*g.shape[:-1], B.shape[-1]), np.nan)
+        lead = v.shape[:-1]
+        N = int(np.prod(lead, dtype=np.int64))
+        Q = q.reshape(N, *self.manifold.point_shape)
+        V = v.reshape(N, v.shape[-1])
+        T = np.broadcast_to(np.asarray(tt, dtype=float), lead).reshape(N)
+
+        def numpy_rows(idx: Array) -> Rows:
+            with np.errstate(all="ignore"):
+                return evaluate_rows(
+                    self.manifold, self.constraints, self.clf, Q[idx], V[idx], self.ref0, T[idx]
+                )
+
+        r = rb.rows(T, Q, V, numpy_rows)
+        if lead == (N,):
+            return r
+        if not lead:  # one state: numpy's scalars and arrays
+            return Rows(**{k: a[0] for k, a in r.__dict__.items()})
+        return Rows(**{k: a.reshape(*lead, *a.shape[1:]) for k, a in r.__dict__.items()})
+
+    def cbf_rows(self, q: Array, v: Array, t: Any = 0.0, *, compiled: bool = False) -> Rows:
+        """Batched rows with the CBF rows only (as :meth:`rows`; the CLF fields are NaN)."""
+        man = self.manifold
+        if compiled and self.compiled_rows is not None:  # one compiled call computes them all
+            r = self.rows(q, v, t, compiled=True)
+            g, h, phi0, phi1 = r.g, r.h, r.phi0, r.phi1
+            n = phi0.shape[-1]
+        else:
+            q = np.asarray(q, dtype=float)
+            v = np.asarray(v, dtype=float)
+            B = man.input_matrix(q)
+            g, h, phi0, phi1 = cbf_rows(
+                man, self.constraints, q, v, man.drift(q, v), B, self.times(t)
+            )
+            n = B.shape[-1]
+        one, vec = np.full(g.shape[:-1], np.nan), np.full((*g.shape[:-1], n), np.nan)
         return Rows(one, vec, one, vec, g, h, phi0, phi1, vec, vec, one)
 
     def analyse(
-        self, q: Array, v: Array, t: Any = 0.0, *, only_in_c: bool = False, clf: bool = True
+        self,
+        q: Array,
+        v: Array,
+        t: Any = 0.0,
+        *,
+        only_in_c: bool = False,
+        clf: bool = True,
+        compiled: bool = False,
     ) -> Analysis:
         """Rows, membership of C, distances to D and margins at a batch of states (at ``t``).
 
         With ``only_in_c`` the margins are computed for the states in C only (NaN elsewhere,
         multipliers 0): the sampling pipeline rejects the others anyway. With ``clf=False`` the
         CLF rows are not evaluated (NaN in ``rows`` and ``psi0_norm``; :meth:`cbf_rows`).
+        ``compiled``: the compiled rows (see :meth:`rows`).
         """
-        r = self.rows(q, v, t) if clf or not self.constraints.size else self.cbf_rows(q, v, t)
+        if clf or not self.constraints.size:
+            r = self.rows(q, v, t, compiled=compiled)
+        else:
+            r = self.cbf_rows(q, v, t, compiled=compiled)
         S = r.g.shape[0]
         if self.constraints.size:
             in_c = (r.g >= 0.0).all(axis=-1) & (r.h >= 0.0).all(axis=-1)

@@ -37,6 +37,8 @@ def margin_lipschitz(
     per_rho = []
     if q.shape[0] == 0:
         return {"estimate": None, "per_rho": [], "pairs": 0}
+    # the numpy rows (ctx.analyse's default): a slope at rho = 1e-4 divides the rows' last bits
+    # by rho, so the compiled rows (equal to rounding) would move the estimate by ~1e-12
     a0 = ctx.analyse(q, v, t)
     d = ctx.manifold.dim
     U = rseq(ctx.seed, 9, q.shape[0], 2 * d + 1)
@@ -166,7 +168,8 @@ def lipschitz_audit(
     total = 0
     for rho in st.rhos:
         q2, v2 = perturb(ctx, q, v, rho, U)
-        an2 = ctx.analyse(q2, v2, T, only_in_c=True)  # membership of C only
+        # membership of C only: the compiled rows (a sign of g and h, not a difference quotient)
+        an2 = ctx.analyse(q2, v2, T, only_in_c=True, compiled=True)
         dist = state_distance(ctx.manifold, q, v, q2, v2)
         sel = np.flatnonzero(an2.in_c & (dist > 0))
         r2 = step_batch(ctrl, T[sel], q2[sel], v2[sel])
