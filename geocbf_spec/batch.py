@@ -148,7 +148,8 @@ def evaluate_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = Fa
     in a rows-only mode). The states it does not conclude (some row not finite) take the numpy
     :func:`~geocbf_spec.rows.evaluate_rows`, at those indices only. Controllers without the
     compiled step (products, ``compiled=False``, a manifold or shape it does not take), or
-    whose ``reference_at`` a subclass or a patch replaces, take numpy for every state.
+    whose ``reference_at`` a subclass or a patch replaces (or with this module's
+    ``evaluate_rows`` patched), take numpy for every state.
 
     Parameters
     ----------
@@ -186,6 +187,8 @@ def evaluate_batch(ctrl: Controller, t: Any, Q: Any, V: Any, *, check: bool = Fa
 
 _ROW_CALLS = {"reference_at": Controller.reference_at}
 """What the numpy rows call on the controller, as shipped (replaced: numpy for every state)."""
+_SHIPPED_ROWS = evaluate_rows
+"""This module's numpy rows as shipped (a patch of ``batch.evaluate_rows``: numpy too)."""
 
 
 def _compiled_rows(ctrl: Controller) -> Any:
@@ -194,6 +197,8 @@ def _compiled_rows(ctrl: Controller) -> Any:
     from .fast.rows_batch import for_controller
 
     cls = type(ctrl)
+    if evaluate_rows is not _SHIPPED_ROWS:
+        return None
     if any(getattr(cls, n) is not f for n, f in _ROW_CALLS.items()):
         return None
     return for_controller(ctrl)

@@ -566,13 +566,14 @@ class Controller:
         The state is validated as :meth:`step` validates it. With the compiled step, the rows
         are those of the compiled rows loop (:mod:`geocbf_spec.fast.rows_batch`, the kernel of
         ``step``); a state it does not conclude (non-finite rows), a controller without the
-        compiled step, or one whose ``reference_at`` is replaced (a subclass or a patch) gets the
-        numpy :func:`~geocbf_spec.rows.evaluate_rows`. Many states at once:
+        compiled step, or one whose ``reference_at`` or rows function is replaced (a subclass or
+        a patch of this module's ``evaluate_rows``) gets the numpy
+        :func:`~geocbf_spec.rows.evaluate_rows`. Many states at once:
         :func:`geocbf_spec.batch.evaluate_batch`.
         """
         t = as_time(t, "evaluate")
         q, v = self.check_state(q, v)
-        if type(self).reference_at is _SHIPPED_REFERENCE_AT:
+        if type(self).reference_at is _SHIPPED[0] and evaluate_rows is _SHIPPED[1]:
             rb = compiled_rows_of(self)
             if rb is not None:
                 rows = rb.rows_one(t, q, v)
@@ -846,9 +847,9 @@ class Controller:
 _SPEC_KEYS = {"lambda": "lam", "input_bounds": "bounds"}  # spec key -> Controller argument
 
 
-_SHIPPED_REFERENCE_AT = Controller.reference_at
-"""The reference sample as shipped (``evaluate`` takes numpy where a subclass or patch replaced
-it: the compiled rows sample the reference themselves)."""
+_SHIPPED = (Controller.reference_at, evaluate_rows)
+"""The reference sample and the numpy rows as shipped: ``evaluate`` takes numpy where a subclass
+or a patch replaced either (the compiled rows sample the reference themselves)."""
 
 
 def _rebuild(cls: type[Controller], config: dict[str, Any]) -> Controller:

@@ -35,6 +35,7 @@ from geocbf_spec.fast import rows_batch
 from geocbf_spec.products import build_product
 from geocbf_spec.reference import ReferenceTrajectory
 from geocbf_spec.rows import evaluate_rows
+from geocbf_spec.verify.context import VerifyContext
 
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = ("V", "psi0", "psi1", "u_ff", "g", "h", "phi0", "phi1", "e_q", "e_v", "psi")
@@ -89,11 +90,14 @@ def _states(ctrl, n, seed):
 def _check_batch(ctrl, T, Q, V, bad):
     rb = rows_batch.for_controller(ctrl)
     assert rb is not None
-    _, codes = rb.run(T, Q, V)
+    OUT, codes = rb.run(T, Q, V)
     assert np.flatnonzero(codes).tolist() == bad.tolist()  # points of D are concluded
     good = np.setdiff1d(np.arange(len(V)), bad)
     for t in (T, 1.7):
         r = evaluate_batch(ctrl, t, Q, V)
+        if t is T:  # the compiled loop served the other states (its own bits)
+            for f, a in rb.fields(OUT).items():
+                np.testing.assert_array_equal(getattr(r, f)[good], a[good], err_msg=f)
         tt = T if t is T else np.full(len(V), t)
         ref = _oracle(ctrl, tt[good], Q[good], V[good])
         for f in FIELDS:
@@ -121,7 +125,9 @@ def test_every_example_spec_rows_equal_the_oracle(spec):
     slow = ctrl.replace(compiled=False)
     for i in range(0, 300, 29):
         a, b = ctrl.evaluate(T[i], Q[i], V[i]), slow.evaluate(T[i], Q[i], V[i])
+        c = rows_batch.for_controller(ctrl).rows_one(float(T[i]), Q[i], V[i])
         for f in FIELDS:
+            assert np.array_equal(getattr(a, f), getattr(c, f)), f  # the compiled rows
             x, y = getattr(a, f), getattr(b, f)
             assert type(x) is type(y) and np.shape(x) == np.shape(y), f
             _close(x, y, f)
@@ -192,6 +198,27 @@ def test_a_replaced_reference_sample_keeps_numpy(monkeypatch):
     assert batch._compiled_rows(ctrl) is None
     np.testing.assert_array_equal(evaluate_batch(ctrl, 0.5, Q, V).V, want.V)
     assert ctrl.evaluate(0.5, Q[0], V[0]).V == one.V
+
+
+def test_a_patched_numpy_rows_function_is_what_evaluate_uses(monkeypatch):
+    """A test double of the numpy rows (``controller.evaluate_rows``, ``batch.evaluate_rows``):
+    ``ctrl.evaluate`` and ``evaluate_batch`` call it, as they did before the compiled rows."""
+    import geocbf_spec.controller as controller_mod
+
+    spec = gc.load_spec(ROOT / "specs" / "paper_fig3_spherical_pendulum.yaml")
+    ctrl = gc.compile_spec(spec)
+    q, v = np.array([0.0, 0.6, 0.8]), np.array([0.1, 0.0, 0.0])
+    real = evaluate_rows
+
+    def flipped(*a, **k):
+        r = real(*a, **k)
+        return gc.Rows(**{**r.__dict__, "phi1": -r.phi1})
+
+    want = -ctrl.evaluate(0.2, q, v).phi1
+    monkeypatch.setattr(controller_mod, "evaluate_rows", flipped)
+    _close(ctrl.evaluate(0.2, q, v).phi1, want, "phi1")
+    monkeypatch.setattr(batch, "evaluate_rows", flipped)
+    _close(evaluate_batch(ctrl, 0.2, q[None], v[None]).phi1[0], want, "phi1")
 
 
 def test_without_the_compiled_step_numpy_rows():
@@ -286,3 +313,38 @@ def test_numba_disable_jit_runs_the_same_source():
         assert got[name]["codes"] == [0] * 25
         for f in FIELDS:
             _close(np.array(got[name][f]), getattr(r, f), f)
+
+
+@pytest.mark.parametrize(
+    "name", ["paper_fig3_spherical_pendulum", "drone_room", "spacecraft_sun_avoidance"]
+)
+def test_verify_context_rows_numpy_by_default_compiled_on_request(name):
+    ctx = VerifyContext(gc.load_spec(ROOT / "specs" / f"{name}.yaml"), 0)
+    assert ctx.compiled_rows is not None
+    rng = np.random.default_rng(9)
+    man = ctx.manifold
+    q = man.random_point(rng, 60, box=(np.full(3, -3.0), np.full(3, 3.0)))
+    v = man.random_tangent(rng, q, 2.0)
+    t = rng.uniform(0.0, ctx.t_final, 60)
+    want = evaluate_rows(man, ctx.constraints, ctx.clf, q, v, ctx.ref0, ctx.times(t))
+    r0, r1 = ctx.rows(q, v, t), ctx.rows(q, v, t, compiled=True)
+    c0, c1 = ctx.cbf_rows(q, v, t), ctx.cbf_rows(q, v, t, compiled=True)
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(r0, f), getattr(want, f))  # the default: numpy
+        _close(getattr(r1, f), getattr(want, f), f)
+        if f in ("g", "h", "phi0", "phi1"):
+            _close(getattr(c1, f), getattr(c0, f), f)
+        else:
+            assert np.isnan(getattr(c1, f)).all() and getattr(c1, f).shape == getattr(c0, f).shape
+    # one state, and two leading axes: numpy's shapes
+    one, one0 = ctx.rows(q[0], v[0], t[0], compiled=True), ctx.rows(q[0], v[0], t[0])
+    two = ctx.rows(
+        q.reshape(3, 20, *q.shape[1:]), v.reshape(3, 20, 3), t.reshape(3, 20), compiled=True
+    )
+    for f in FIELDS:
+        assert np.shape(getattr(one, f)) == np.shape(getattr(one0, f)), f
+        _close(getattr(one, f), getattr(one0, f), f)
+        _close(getattr(two, f).reshape(getattr(r1, f).shape), getattr(r1, f), f)
+    a0, a1 = ctx.analyse(q, v, t), ctx.analyse(q, v, t, compiled=True)
+    np.testing.assert_array_equal(a0.in_c, a1.in_c)
+    _close(a1.margin.margin, a0.margin.margin, "margin")
