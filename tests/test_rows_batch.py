@@ -239,6 +239,10 @@ def test_a_product_takes_numpy():
     ctrl, q0, v0 = build_product(gc.load_any_spec(path))
     assert ctrl.fast_reason is None  # the compiled product step: its rows stay numpy here
     assert rows_batch.for_controller(ctrl) is None
+    parts = (ctrl.manifold, ctrl.constraints, ctrl.clf, ctrl.reference)
+    assert rows_batch.RowsBatch.build(*parts) is None
+    with pytest.raises(gc.UsageError, match=r"RowsBatch\.build"):
+        rows_batch.RowsBatch(*parts, None)
     Q, V = np.stack([q0, q0]), np.stack([v0, v0])
     r = evaluate_batch(ctrl, 0.0, Q, V)
     np.testing.assert_array_equal(r.g[1], ctrl.evaluate(0.0, q0, v0).g)

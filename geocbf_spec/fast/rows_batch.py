@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import UsageError
 from ..rows import Reference, Rows
 from ..tolerances import DEFAULT
 from . import kernels as K
@@ -107,7 +108,11 @@ class RowsBatch:
         mpar = manifold_params(man)
         packed = shape_rows(cs)
         if mpar is None or isinstance(packed, list):
-            raise ValueError("RowsBatch: use RowsBatch.build (it declines what it cannot pack)")
+            raise UsageError(
+                "RowsBatch: expected a manifold and constraints the kernels compute (R3, S2, SO3; "
+                "shapes with kernel parameters), got others; use RowsBatch.build, which returns "
+                "None for them"
+            )
         mc, mp = mpar
         self.mcode, self.mp = mc, mp
         self.reference = reference
