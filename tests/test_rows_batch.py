@@ -90,13 +90,13 @@ def _states(ctrl, n, seed):
 def _check_batch(ctrl, T, Q, V, bad):
     rb = rows_batch.for_controller(ctrl)
     assert rb is not None
-    OUT, codes = rb.run(T, Q, V)
+    fields, codes = rb.run(T, Q, V)
     assert np.flatnonzero(codes).tolist() == bad.tolist()  # points of D are concluded
     good = np.setdiff1d(np.arange(len(V)), bad)
     for t in (T, 1.7):
         r = evaluate_batch(ctrl, t, Q, V)
         if t is T:  # the compiled loop served the other states (its own bits)
-            for f, a in rb.fields(OUT).items():
+            for f, a in fields.items():
                 np.testing.assert_array_equal(getattr(r, f)[good], a[good], err_msg=f)
         tt = T if t is T else np.full(len(V), t)
         ref = _oracle(ctrl, tt[good], Q[good], V[good])

@@ -38,7 +38,7 @@ from . import kernels as K
 from . import manifold_params, motion_params, shape_rows
 from .kernels import njit
 
-__all__ = ["JIT", "MISS", "RowsBatch", "for_controller", "rows_many"]
+__all__ = ["JIT", "MISS", "RowsBatch", "for_controller", "rows_many", "rows_one"]
 
 MISS = 1
 """Code of a state :func:`rows_many` does not conclude (some row field is not finite)."""
@@ -57,34 +57,60 @@ JIT = _jit_enabled()
 
 
 @njit(cache=True)
-def rows_many(T, Q, V, G, OUT, codes, ip, mp, rp, sc, spar, cpar, gp, A, b, f, qs, vs):  # type: ignore[no-untyped-def]
-    """The rows of state ``i`` at time ``T[i]`` into ``OUT[i]`` (``kernels.OUT_*`` layout).
+def rows_one(t, q, v, out, given, ip, mp, rp, sc, spar, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]
+    """The rows of one state into ``out`` (``kernels.OUT_*`` layout): ``step_kernel`` with the
+    rows-only kind, then 0 where every ``Rows`` field is finite, else :data:`MISS`."""
+    if K.step_kernel(t, q, v, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f) != K.OK:
+        return MISS
+    # the Rows fields: V, psi, psi1, psi0, u_ff, e_q, e_v, then g, h, phi1 and phi0
+    for k in range(K.OUT_VREF):
+        if k != K.OUT_C and not math.isfinite(out[k]):
+            return MISS
+    for k in range(K.OUT_G, K.OUT_G + (3 + v.shape[0]) * ip[K.IP_L]):
+        if not math.isfinite(out[k]):
+            return MISS
+    return 0
 
-    ``Q`` is ``(N, 3 or 9)``, ``V`` ``(N, 3)``, ``G`` the reference samples for a user-made
+
+@njit(cache=True)
+def rows_many(  # type: ignore[no-untyped-def]
+    T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev, rpsi,
+    ip, mp, rp, sc, spar, cpar, gp, A, b, f, out, qs, vs,
+):  # fmt: skip
+    """The rows of state ``i`` at time ``T[i]`` into row ``i`` of the ``Rows`` field arrays
+    ``rV (N,) .. rpsi (N,)`` (the kernel writes its buffer ``out``, ``kernels.OUT_*`` layout,
+    which is copied out: the fields come out contiguous, with no (N, nout) buffer to copy).
+
+    ``Q`` is ``(N, 3 or 9)``, ``V`` ``(N, n)``, ``G`` the reference samples for a user-made
     reference (``REF_GIVEN``): one row for every state, or one per state. ``codes[i]`` is 0 where
     every row field is finite, else :data:`MISS`.
     """
     npt = Q.shape[1]
+    n = V.shape[1]
     one = G.shape[0] == 1
     l = ip[K.IP_L]
     og = K.OUT_G
     for i in range(Q.shape[0]):
         for e in range(npt):
             qs[e] = Q[i, e]
-        for e in range(3):
+        for e in range(n):
             vs[e] = V[i, e]
-        out = OUT[i]
         given = G[0] if one else G[i]
-        code = K.step_kernel(T[i], qs, vs, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f)
-        ok = code == K.OK
-        if ok:  # the Rows fields: V, psi, psi1, psi0, u_ff, e_q, e_v, then g, h, phi1, phi0
-            for k in range(K.OUT_VREF):
-                if k != K.OUT_C and not math.isfinite(out[k]):
-                    ok = False
-            for k in range(og, og + 6 * l):
-                if not math.isfinite(out[k]):
-                    ok = False
-        codes[i] = 0 if ok else MISS
+        codes[i] = rows_one(T[i], qs, vs, out, given, ip, mp, rp, sc, spar, cpar, gp, A, b, f)
+        rV[i] = out[K.OUT_V]
+        rpsi1[i] = out[K.OUT_PSI1]
+        rpsi[i] = out[K.OUT_PSI]
+        for k in range(n):
+            rpsi0[i, k] = out[K.OUT_PSI0 + k]
+            ruff[i, k] = out[K.OUT_UFF + k]
+            req[i, k] = out[K.OUT_EQ + k]
+            rev[i, k] = out[K.OUT_EV + k]
+        for j in range(l):
+            rg[i, j] = out[og + j]
+            rh[i, j] = out[og + l + j]
+            rphi1[i, j] = out[og + 2 * l + j]
+            for k in range(n):
+                rphi0[i, j, k] = out[og + 3 * l + n * j + k]
 
 
 class RowsBatch:
@@ -178,10 +204,11 @@ class RowsBatch:
         s[:, 12:15] = ref.a
         return s
 
-    def run(self, t: Any, Q: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`rows_many` at ``(t, Q[i], V[i])``: ``(OUT (N, nout), codes (N,))``.
+    def run(self, t: Any, Q: np.ndarray, V: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """:func:`rows_many` at ``(t, Q[i], V[i])``: ``(fields, codes (N,))``, ``fields`` the
+        batched :class:`Rows` fields (fresh arrays, as ``evaluate_rows`` gives them).
 
-        ``t`` is one time or ``(N,)`` times; ``Q`` ``(N, *point_shape)`` and ``V`` ``(N, 3)``
+        ``t`` is one time or ``(N,)`` times; ``Q`` ``(N, *point_shape)`` and ``V`` ``(N, n)``
         real arrays (any layout; copied to the kernel's).
         """
         N = V.shape[0]
@@ -191,32 +218,18 @@ class RowsBatch:
         Qf = np.ascontiguousarray(Q, dtype=float).reshape(N, -1)
         Vf = np.ascontiguousarray(V, dtype=float)
         G = self._samples(T if not scalar else np.array([float(t)]), scalar)
-        OUT = np.empty((N, self.nout))
+        l, n = self.l, self.input_dim
+        f = {
+            "V": np.empty(N), "psi0": np.empty((N, n)), "psi1": np.empty(N),
+            "u_ff": np.empty((N, n)), "g": np.empty((N, l)), "h": np.empty((N, l)),
+            "phi0": np.empty((N, l, n)), "phi1": np.empty((N, l)), "e_q": np.empty((N, n)),
+            "e_v": np.empty((N, n)), "psi": np.empty(N),
+        }  # fmt: skip
         codes = np.empty(N, dtype=np.int64)
         kernel: Any = rows_many  # a numba dispatcher (its signature is the kernel's)
-        kernel(T, Qf, Vf, G, OUT, codes, *self.args, np.zeros(9), np.zeros(3))
-        return OUT, codes
-
-    def fields(self, OUT: np.ndarray) -> dict[str, np.ndarray]:
-        """The batched :class:`Rows` fields of rows buffers ``OUT (N, nout)`` (fresh arrays)."""
-        l, N, o, n = self.l, OUT.shape[0], K.OUT_G, self.input_dim
-
-        def cols(a: int, w: int) -> np.ndarray:
-            return np.ascontiguousarray(OUT[:, a : a + w])
-
-        return {
-            "V": OUT[:, K.OUT_V].copy(),
-            "psi0": cols(K.OUT_PSI0, n),
-            "psi1": OUT[:, K.OUT_PSI1].copy(),
-            "u_ff": cols(K.OUT_UFF, n),
-            "g": cols(o, l),
-            "h": cols(o + l, l),
-            "phi0": cols(o + 3 * l, n * l).reshape(N, l, n),
-            "phi1": cols(o + 2 * l, l),
-            "e_q": cols(K.OUT_EQ, n),
-            "e_v": cols(K.OUT_EV, n),
-            "psi": OUT[:, K.OUT_PSI].copy(),
-        }
+        kernel(T, Qf, Vf, G, codes, *f.values(), *self.args, np.empty(self.nout), np.zeros(9),
+               np.zeros(n))  # fmt: skip
+        return f, codes
 
     def rows(self, t: Any, Q: np.ndarray, V: np.ndarray, fallback: Any) -> Rows:
         """The batched rows at ``(t, Q[i], V[i])``; the states :func:`rows_many` does not
@@ -224,8 +237,7 @@ class RowsBatch:
         N = V.shape[0]
         if N == 0:
             return fallback(np.zeros(0, dtype=np.intp))
-        OUT, codes = self.run(t, Q, V)
-        fields = self.fields(OUT)
+        fields, codes = self.run(t, Q, V)
         miss = np.flatnonzero(codes != 0)
         if miss.size:
             sub = fallback(miss)
@@ -234,13 +246,31 @@ class RowsBatch:
         return Rows(**fields)
 
     def rows_one(self, t: float, q: np.ndarray, v: np.ndarray) -> Rows | None:
-        """The rows of one state (shapes as ``evaluate_rows`` gives them), or None where the
-        kernel does not conclude it (the caller takes numpy)."""
-        OUT, codes = self.run(t, q[None], v[None])
-        if codes[0] != 0:
+        """The rows of one state (float64 arrays of the manifold's shapes; the shapes and types
+        ``evaluate_rows`` gives, views of one fresh buffer), or None where :func:`rows_one`
+        does not conclude it (the caller takes numpy)."""
+        q = np.ascontiguousarray(q, dtype=float).reshape(-1)
+        v = np.ascontiguousarray(v, dtype=float)
+        given = self._samples(np.array([t]), True)[0]
+        out = np.empty(self.nout)
+        a = self.args
+        kernel: Any = rows_one  # a numba dispatcher
+        if kernel(t, q, v, out, given, *a) != 0:
             return None
-        f = self.fields(OUT)
-        return Rows(**{k: a[0] for k, a in f.items()})
+        l, n, o = self.l, self.input_dim, K.OUT_G
+        return Rows(
+            V=out[K.OUT_V],
+            psi0=out[K.OUT_PSI0 : K.OUT_PSI0 + n],
+            psi1=out[K.OUT_PSI1],
+            u_ff=out[K.OUT_UFF : K.OUT_UFF + n],
+            g=out[o : o + l],
+            h=out[o + l : o + 2 * l],
+            phi0=out[o + 3 * l : o + (3 + n) * l].reshape(l, n),
+            phi1=out[o + 2 * l : o + 3 * l],
+            e_q=out[K.OUT_EQ : K.OUT_EQ + n],
+            e_v=out[K.OUT_EV : K.OUT_EV + n],
+            psi=out[K.OUT_PSI],
+        )
 
 
 _CACHE: weakref.WeakKeyDictionary[Any, RowsBatch | None] = weakref.WeakKeyDictionary()
