@@ -352,3 +352,20 @@ def test_verify_context_rows_numpy_by_default_compiled_on_request(name):
     a0, a1 = ctx.analyse(q, v, t), ctx.analyse(q, v, t, compiled=True)
     np.testing.assert_array_equal(a0.in_c, a1.in_c)
     _close(a1.margin.margin, a0.margin.margin, "margin")
+
+
+def test_an_overflowing_state_takes_numpy_in_evaluate():
+    """A finite state whose rows overflow (V = inf): the compiled rows do not conclude it, and
+    ``ctrl.evaluate`` returns numpy's rows (inf and NaN where numpy has them)."""
+    spec = gc.load_spec(ROOT / "specs" / "paper_fig2_point_mass.yaml")
+    ctrl = gc.compile_spec(spec)
+    q, v = np.array([0.5, -1.0, 0.2]), np.array([1e200, 0.0, 0.0])
+    assert rows_batch.for_controller(ctrl).rows_one(0.3, q, v) is None
+    with np.errstate(all="ignore"):
+        got = ctrl.evaluate(0.3, q, v)
+        want = evaluate_rows(
+            ctrl.manifold, ctrl.constraints, ctrl.clf, q, v, ctrl.reference_at(0.3), 0.3
+        )
+    assert not np.isfinite(got.V)
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(got, f), getattr(want, f), err_msg=f)

@@ -9,6 +9,8 @@ CBF rows and ``psi0``. The CLF rows (``V``, ``psi1``, ``u_ff``, ``e_q``, ``e_v``
 written once, inside ``step_kernel``, and a loop over the pieces would have to write them a
 second time. The rows of a batch therefore come from the same compiled source as the step's
 rows (and the CBF rows from ``cbf_row``, the copy the verify chunk inlines too).
+:func:`rows_one` is the same for one state (``Controller.evaluate``), and :func:`rows_many`
+calls it at each state.
 
 What it concludes: a state whose row fields are all finite. Anything else (non-finite input,
 an overflow) gets the code :data:`MISS`, and the caller evaluates those states with the numpy
