@@ -15,10 +15,11 @@ which goes first:
   reference samples.
 
 Each figure is the best of the repetitions, and the ratio numpy / compiled is taken within the
-same run. The issue's target is >= 10x at 1e5 states. The specs are the paper's Fig. 2 and Fig. 3
-(the repository has no Fig. 1 spec), the two SO(3) examples, ``drone_room`` and the 10-shape
-drone spec of ``bench_step.py``. The first line prints the load average: the machine is shared,
-so absolute times are noisy and the ratios are what counts.
+same run. The issue's target is >= 10x at 1e5 states. A second table times ``ctrl.evaluate`` at
+one state (200 states in turn) against the same controller with ``compiled=False``. The specs
+are the paper's Fig. 2 and Fig. 3 (the repository has no Fig. 1 spec), the two SO(3) examples,
+``drone_room`` and the 10-shape drone spec of ``bench_step.py``. The first line prints the load
+average: the machine is shared, so absolute times are noisy and the ratios are what counts.
 """
 
 from __future__ import annotations
@@ -102,6 +103,27 @@ def main() -> None:
             tc, tn = measure(ctrl, T, Q, V, reps)
             print(f"{name:32s} {ctrl.constraints.size:3d} {n:7d} {1e3 * tc:12.2f} "
                   f"{1e3 * tn:10.2f} {n / tc:10.3g} {tn / tc:6.1f}x")  # fmt: skip
+    one_state_table(specs, reps)
+
+
+def one_state_table(specs: list, reps: int) -> None:
+    """``ctrl.evaluate`` at one state: compiled rows against ``compiled=False`` (numpy), in us."""
+    print(
+        f"\n{'ctrl.evaluate, one state':32s} {'compiled us':>12s} {'numpy us':>10s} {'ratio':>7s}"
+    )
+    for name, spec in specs:
+        ctrl = gc.compile_spec(spec)
+        slow = ctrl.replace(compiled=False)
+        T, Q, V = states(ctrl, 200, float(spec.simulation.t_final), 1)
+        best = [np.inf, np.inf]
+        for k in range(max(reps, 2)):
+            for c in (ctrl, slow) if k % 2 == 0 else (slow, ctrl):
+                j = 0 if c is ctrl else 1
+                t0 = time.perf_counter()
+                for i in range(len(T)):
+                    c.evaluate(T[i], Q[i], V[i])
+                best[j] = min(best[j], (time.perf_counter() - t0) / len(T))
+        print(f"{name:32s} {1e6 * best[0]:12.1f} {1e6 * best[1]:10.1f} {best[1] / best[0]:6.1f}x")
 
 
 if __name__ == "__main__":
