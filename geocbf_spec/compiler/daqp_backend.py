@@ -114,18 +114,39 @@ class DaqpBackend(QPBackendBase):
         False when ``daqp.solve`` or a solver hook (``_call``, ``_solve_qp``, ``_solve_lp``,
         ``solve_loaded``) was replaced -- on the instance or the class, as fault-injection tests
         do. The compiled step's C call stands in for ``daqp.solve`` only while this is True.
+        Asked before every compiled step: the common case (nothing on the instance, the shipped
+        class attributes) is one expression of identity tests and dict lookups (~0.15 us, a
+        third of a loop over the hooks); anything else is decided by :meth:`_unreplaced`.
         """
+        d = self.__dict__
+        cls = type(self)
+        if (
+            daqp.solve is _SHIPPED_SOLVE
+            and "_call" not in d
+            and "_solve_qp" not in d
+            and "_solve_lp" not in d
+            and "solve_loaded" not in d
+            and cls._call is _SHIPPED_CALL
+            and cls._solve_qp is _SHIPPED_SOLVE_QP
+            and cls._solve_lp is _SHIPPED_SOLVE_LP
+            and cls.solve_loaded is _SHIPPED_SOLVE_LOADED
+        ):
+            return True
+        return self._unreplaced()
+
+    def _unreplaced(self) -> bool:
+        """:meth:`solves_through_daqp` in full: a hook in the instance dict counts as replaced
+        unless it is the shipped method bound to this instance (what some monkeypatch versions
+        leave behind when they undo)."""
         if daqp.solve is not _SHIPPED_SOLVE:
             return False
-        # a hook set on the instance counts as replaced unless it is the shipped method bound
-        # to this instance (what some monkeypatch versions leave behind when they undo)
         d = self.__dict__
         for name, fn in _INSTANCE_HOOKS:
             x = d.get(name)
             if x is not None and (getattr(x, "__func__", None) is not fn or x.__self__ is not self):
                 return False
         # plain class-attribute lookups (the MRO: a replacement on this class, a subclass or
-        # the base class is what they find), cheaper than reading the class dicts
+        # the base class is what they find)
         cls = type(self)
         return (
             cls._call is _SHIPPED_CALL

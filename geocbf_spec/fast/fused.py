@@ -43,7 +43,7 @@ except ImportError:  # pragma: no cover - numba is a declared dependency
     _NUMBA = False
 else:
     _NUMBA = True
-    from .cdaqp import f64_at, i64_at, u8_at
+    from .cdaqp import f64_at, i32_at, i64_at, u8_at
 
 HANDOFF = 4
 """Return code: solved, but not concluded here (``backend.conclude`` decides)."""
@@ -84,19 +84,39 @@ BAD_SHAPE = 5
 was computed; the reference path gives the error)."""
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _addr(a):  # type: ignore[no-untyped-def]
+    """The address of ``a``'s first element as an int64 (``ctypes.data`` is unsigned: mixed with
+    signed offsets numba would make a float of it)."""
+    return np.int64(a.ctypes.data)
+
+
+@njit(cache=True, inline="always")
 def _f64(buf, off, size):  # type: ignore[no-untyped-def]
-    return buf[off : off + 8 * size].view(np.float64)
+    """The ``size`` float64 at byte ``off`` of ``buf`` (a C-contiguous buffer the caller keeps
+    alive; offsets checked when packed). ``numba.carray`` on the address: a slice's
+    ``.view(np.float64)`` costs ~60 ns in numba (its layout checks), this ~1 ns."""
+    return carray(f64_at(_addr(buf) + off), size)
+
+
+@njit(cache=True, inline="always")
+def _f64m(buf, off, rows, cols):  # type: ignore[no-untyped-def]
+    """:func:`_f64` as a C-ordered ``(rows, cols)`` matrix (a slice's ``.reshape`` costs ~40 ns)."""
+    return carray(f64_at(_addr(buf) + off), (rows, cols))
 
 
 @njit(cache=True)
 def _copy_bytes(dst, src):  # type: ignore[no-untyped-def]
-    """``dst[:] = src`` for two uint8 buffers of one size, by 8-byte words (a byte loop costs
-    ~1 ns a byte: ~1 us for the QP buffer of ten constraints with bounds), then the tail."""
+    """``dst[:] = src`` for two uint8 buffers of one size (distinct, both kept alive), by 8-byte
+    words, then the tail (numba's slice assignment checks for overlap and may copy through a
+    temporary; a byte loop costs ~1 ns a byte)."""
     n = src.shape[0]
     w = n // 8
     if w:
-        dst[: 8 * w].view(np.int64)[:] = src[: 8 * w].view(np.int64)
+        d = carray(i64_at(_addr(dst)), w)
+        s = carray(i64_at(_addr(src)), w)
+        for k in range(w):
+            d[k] = s[k]
     for k in range(8 * w, n):
         dst[k] = src[k]
 
@@ -107,7 +127,7 @@ def _c_solve(ib, fb, k, r, src, dst):  # type: ignore[no-untyped-def]
     ``ib[k:k+ADDR_SIZE]`` (``cdaqp.ws_solve``: on the solver's kept workspace, or a
     daqp_quadprog call); its exit flag and iterations (result struct at ``fb[ib[r]:]``)."""
     _copy_bytes(dst, src)
-    res = fb[ib[r] : ib[r] + RES_SLOTS].view(np.int32)
+    res = carray(i32_at(_addr(fb) + 8 * ib[r]), 2 * RES_SLOTS)
     res[RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
     ws_solve(ib[k : k + ADDR_SIZE])
     return res[RES_EXIT // 4], res[RES_ITER // 4]
@@ -125,13 +145,14 @@ def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-un
     given = fb[ib[I_GIVEN] : ib[I_GIVEN] + 15]
     sw = ib[I_SW]
     sc = ib[I_SIZE : I_SIZE + l_all]
-    spar = fb[ib[I_SPAR] : ib[I_SPAR] + sw * l_all].reshape(l_all, sw)
-    cpar = fb[ib[I_CPAR] : ib[I_CPAR] + 2 * l_all].reshape(l_all, 2)
+    fa = _addr(fb)
+    spar = carray(f64_at(fa + 8 * ib[I_SPAR]), (l_all, sw))
+    cpar = carray(f64_at(fa + 8 * ib[I_CPAR]), (l_all, 2))
     gp = fb[ib[I_GP] : ib[I_GP] + K.GP_SIZE]
     ap = fb[ib[I_AP] : ib[I_AP] + AP_FULL]
-    P = _f64(qb, ib[I_P], n * n).reshape(n, n)
+    P = _f64m(qb, ib[I_P], n, n)
     f = _f64(qb, ib[I_F], n)
-    A = _f64(qb, ib[I_A], M * n).reshape(M, n)
+    A = _f64m(qb, ib[I_A], M, n)
     b = _f64(qb, ib[I_B], M)
     code = K.step_kernel(t, q, v, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f)
     if code != K.OK:
@@ -166,7 +187,7 @@ def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  
     res_tol, kkt_tol = ap[K.AP_RES_TOL], ap[K.AP_KKT_TOL]
     # least-violation LP over [v, t] (QPWorkspace.load_lp)
     mlp, j0 = ib[I_MLP], ib[I_LPICBF]
-    lpA = _f64(lb, ib[I_LPA], mlp * 4).reshape(mlp, 4)
+    lpA = _f64m(lb, ib[I_LPA], mlp, 4)
     lpb = _f64(lb, ib[I_LPB], mlp)
     lpf = _f64(lb, ib[I_LPF], 4)
     for i in range(l):
@@ -185,7 +206,7 @@ def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  
     worst = -math.inf
     gap = 0.0
     dual = 0.0
-    g = np.empty(4)
+    g = fb[ib[I_GS] : ib[I_GS] + 4]  # the acceptance test's scratch (not in use here)
     for k in range(4):
         g[k] = lpf[k]
     for r in range(mlp):
@@ -230,8 +251,7 @@ def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  
         return HANDOFF  # the LP contradicts the solver's infeasibility claim: the rare branch
     tau = t_star + ap[AP_LV_MARGIN] * (1.0 + t_star)
     if ib[I_LV] != 0:  # least_violation: the QP with the CBF rows relaxed by tau, verified
-        saved = b[i_cbf:].copy()
-        for i in range(l):
+        for i in range(l):  # lpb[j0 + i] keeps b[i_cbf + i] (the LP solved a copy of it)
             b[i_cbf + i] += tau
         flag, _ = _c_solve(ib, fb, I_CQ, I_RESQ, qb, qc)
         x = fb[ib[I_XQ] : ib[I_XQ] + ib[I_N]]
@@ -239,7 +259,8 @@ def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  
         ok = flag == 1 and K.accept_into(
             x, lam, P, A, b, f, ap, active, fb[ib[I_GS] : ib[I_GS] + 4]
         )
-        b[i_cbf:] = saved
+        for i in range(l):
+            b[i_cbf + i] = lpb[j0 + i]
         if not ok:
             return HANDOFF
         v0, v1, v2 = x[0], x[1], x[2]
@@ -290,7 +311,8 @@ if _NUMBA:
         if a.layout == "C" and a.mutable and a.aligned:
             if a.ndim == 1:
                 return lambda a: a
-            return lambda a: a.reshape(a.size)
+            # the C-ordered entries as a vector (``a.reshape(a.size)`` costs ~40 ns in numba)
+            return lambda a: carray(f64_at(_addr(a)), a.size)
 
         def copy(a):  # type: ignore[no-untyped-def]  # read-only, strided, Fortran, unaligned
             out = np.empty(a.size)
@@ -355,7 +377,8 @@ def _entry_at(t, q, v, out, iba):  # type: ignore[no-untyped-def]
     nb = (n_all + 7) // 8
     if out.shape[0] < o + nb:
         return BAD_SHAPE
-    active = out[o : o + nb].view(np.bool_)[:n_all]
+    # the bools as bytes (0 / 1) at out[o:], a carray (a slice's ``.view`` costs ~60 ns)
+    active = carray(u8_at(_addr(out) + 8 * o), n_all)
     code = _entry(t, q, v, out, active, ib)
     if code == K.OK:
         for i in range(ib[I_L], n_all):  # rows the QP has none of (clf_qp): not active
