@@ -527,7 +527,11 @@ def test_the_one_call_step_takes_other_layouts_and_declines_misshapen_input(team
     strided = np.repeat(q, 2)[::2]  # not contiguous
     _same_step(fast.step(t, strided, v), slow.step(t, q, v))
     out = np.empty(fast._fast.n_res)
-    assert fast._fast.c_step(t, q[:-1], v, out, True) == -1  # the general path decides
+    # nothing solved, the general path decides: another size is BAD_SHAPE, another ndim -1
+    assert fast._fast.c_step(t, q[:-1], v, out, True) == FP.BAD_SHAPE
+    assert fast._fast.c_step(t, q[None, :], v, out, True) == -1
+    assert fast._fast.c_step(t, q, v[:-1], out, True) == FP.BAD_SHAPE
+    assert fast._fast.c_step(t, q, v, out[:-1], True) == FP.BAD_SHAPE
     with pytest.raises(StateError) as e1:
         fast.step(t, q[:-1], v)
     with pytest.raises(StateError) as e2:

@@ -36,11 +36,15 @@ import numpy as np
 __all__ = [
     "SUPPORTED_DAQP",
     "CSolver",
+    "addr_of",
     "ccall3",
     "check",
     "f64_at",
+    "f64_mat",
+    "f64_vec",
     "i32_at",
     "i64_at",
+    "i64_mat",
     "state",
     "status_line",
     "u8_at",
@@ -256,6 +260,57 @@ else:  # pragma: no cover
 
     def ws_solve(addr: Any) -> None:  # type: ignore[misc]
         raise RuntimeError("numba is not installed")
+
+
+# ------------------------------------------------------------------ arrays at addresses
+# Views of the compiled step's fixed arrays by address (``numba.carray``): a slice's
+# ``.view(np.float64)`` costs ~60 ns in numba (its layout checks) and a ``.reshape`` ~40 ns,
+# these ~1 ns. Under NUMBA_DISABLE_JIT (the pure-Python run of the same source) they are the
+# plain slices.
+_JIT_OFF = not _NUMBA
+if _NUMBA:
+    from numba import config as _config
+
+    _JIT_OFF = bool(getattr(_config, "DISABLE_JIT", False))
+
+if not _JIT_OFF:
+
+    @njit(cache=True, inline="always")
+    def addr_of(a):  # type: ignore[no-untyped-def]
+        """The address of array ``a``'s data as an int64 (``ctypes.data`` is unsigned: mixed
+        with signed offsets numba would make a float of it)."""
+        return np.int64(a.ctypes.data)
+
+    @njit(cache=True, inline="always")
+    def f64_vec(buf, off, size):  # type: ignore[no-untyped-def]
+        """The ``size`` float64 at byte ``off`` of array ``buf`` (C-contiguous, kept alive by
+        the caller; offsets checked where they were packed)."""
+        return carray(f64_at(addr_of(buf) + off), size)
+
+    @njit(cache=True, inline="always")
+    def f64_mat(buf, off, rows, cols):  # type: ignore[no-untyped-def]
+        """:func:`f64_vec` as a C-ordered ``(rows, cols)`` matrix."""
+        return carray(f64_at(addr_of(buf) + off), (rows, cols))
+
+    @njit(cache=True, inline="always")
+    def i64_mat(buf, off, rows, cols):  # type: ignore[no-untyped-def]
+        """:func:`f64_mat` for int64 entries."""
+        return carray(i64_at(addr_of(buf) + off), (rows, cols))
+
+else:
+
+    def addr_of(a: np.ndarray) -> int:  # type: ignore[misc]
+        return int(a.ctypes.data)
+
+    def f64_vec(buf: np.ndarray, off: int, size: int) -> np.ndarray:  # type: ignore[misc]
+        return buf.reshape(-1).view(np.uint8)[off : off + 8 * size].view(np.float64)
+
+    def f64_mat(buf: np.ndarray, off: int, rows: int, cols: int) -> np.ndarray:  # type: ignore[misc]
+        return f64_vec(buf, off, rows * cols).reshape(rows, cols)
+
+    def i64_mat(buf: np.ndarray, off: int, rows: int, cols: int) -> np.ndarray:  # type: ignore[misc]
+        raw = buf.reshape(-1).view(np.uint8)[off : off + 8 * rows * cols]
+        return raw.view(np.int64).reshape(rows, cols)
 
 
 def _symbols() -> dict[str, int]:

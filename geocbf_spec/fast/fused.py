@@ -43,7 +43,8 @@ except ImportError:  # pragma: no cover - numba is a declared dependency
     _NUMBA = False
 else:
     _NUMBA = True
-    from .cdaqp import f64_at, i32_at, i64_at, u8_at
+    from .cdaqp import addr_of as _addr
+    from .cdaqp import f64_at, f64_mat, f64_vec, i32_at, i64_at, u8_at
 
 HANDOFF = 4
 """Return code: solved, but not concluded here (``backend.conclude`` decides)."""
@@ -82,27 +83,6 @@ OK_INFEASIBLE = 6
 BAD_SHAPE = 5
 """Return code of the entry points: ``q`` or ``v`` is not of the manifold's shapes (nothing
 was computed; the reference path gives the error)."""
-
-
-@njit(cache=True, inline="always")
-def _addr(a):  # type: ignore[no-untyped-def]
-    """The address of ``a``'s first element as an int64 (``ctypes.data`` is unsigned: mixed with
-    signed offsets numba would make a float of it)."""
-    return np.int64(a.ctypes.data)
-
-
-@njit(cache=True, inline="always")
-def _f64(buf, off, size):  # type: ignore[no-untyped-def]
-    """The ``size`` float64 at byte ``off`` of ``buf`` (a C-contiguous buffer the caller keeps
-    alive; offsets checked when packed). ``numba.carray`` on the address: a slice's
-    ``.view(np.float64)`` costs ~60 ns in numba (its layout checks), this ~1 ns."""
-    return carray(f64_at(_addr(buf) + off), size)
-
-
-@njit(cache=True, inline="always")
-def _f64m(buf, off, rows, cols):  # type: ignore[no-untyped-def]
-    """:func:`_f64` as a C-ordered ``(rows, cols)`` matrix (a slice's ``.reshape`` costs ~40 ns)."""
-    return carray(f64_at(_addr(buf) + off), (rows, cols))
 
 
 @njit(cache=True)
@@ -150,10 +130,10 @@ def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-un
     cpar = carray(f64_at(fa + 8 * ib[I_CPAR]), (l_all, 2))
     gp = fb[ib[I_GP] : ib[I_GP] + K.GP_SIZE]
     ap = fb[ib[I_AP] : ib[I_AP] + AP_FULL]
-    P = _f64m(qb, ib[I_P], n, n)
-    f = _f64(qb, ib[I_F], n)
-    A = _f64m(qb, ib[I_A], M, n)
-    b = _f64(qb, ib[I_B], M)
+    P = f64_mat(qb, ib[I_P], n, n)
+    f = f64_vec(qb, ib[I_F], n)
+    A = f64_mat(qb, ib[I_A], M, n)
+    b = f64_vec(qb, ib[I_B], M)
     code = K.step_kernel(t, q, v, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f)
     if code != K.OK:
         return code
@@ -187,9 +167,9 @@ def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  
     res_tol, kkt_tol = ap[K.AP_RES_TOL], ap[K.AP_KKT_TOL]
     # least-violation LP over [v, t] (QPWorkspace.load_lp)
     mlp, j0 = ib[I_MLP], ib[I_LPICBF]
-    lpA = _f64m(lb, ib[I_LPA], mlp, 4)
-    lpb = _f64(lb, ib[I_LPB], mlp)
-    lpf = _f64(lb, ib[I_LPF], 4)
+    lpA = f64_mat(lb, ib[I_LPA], mlp, 4)
+    lpb = f64_vec(lb, ib[I_LPB], mlp)
+    lpf = f64_vec(lb, ib[I_LPF], 4)
     for i in range(l):
         for k in range(3):
             lpA[j0 + i, k] = A[i_cbf + i, k]

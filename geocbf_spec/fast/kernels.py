@@ -922,8 +922,9 @@ def accept_into(z, mu, P, A, b, f, ap, active, g):  # type: ignore[no-untyped-de
         gap += mu[r] * viol
         if -mu[r] > dual:
             dual = -mu[r]
-        for j in range(n):
-            g[j] += A[r, j] * mu[r]
+        if mu[r] != 0.0:  # an inactive row adds +-0 to g: skipped (g's sign of zero is squared)
+            for j in range(n):
+                g[j] += A[r, j] * mu[r]
         if r >= i_cbf and r < i_cbf + l:
             active[r - i_cbf] = viol >= neg_active
     if sf:

@@ -59,7 +59,17 @@ from ..shapes.product import OnBody, Separation
 from ..tolerances import DEFAULT
 from . import C_PATH, KINDS, cdaqp, manifold_params, motion_params, shape_rows
 from . import kernels as K
+from .cdaqp import addr_of, f64_mat, f64_vec, i64_mat
 from .kernels import njit
+
+try:
+    from numba import carray, types
+except ImportError:  # pragma: no cover - numba is a declared dependency
+    _NUMBA = False
+else:
+    _NUMBA = True
+    from .cdaqp import f64_at, i32_at, i64_at, u8_at
+    from .fused import _copy_bytes, _flat
 
 __all__ = [
     "ProductStep",
@@ -81,9 +91,11 @@ HANDOFF = 4
     F_MP, F_RP, F_SPAR, F_CPAR, F_GP, F_SEPF, F_LO, F_HI, F_NEGH, F_HINV, F_AP, F_LX, F_GIVEN,
     F_DUMMY, F_X, F_LAM, F_RES, F_CLFDEG, I_CADDR,
 ) = range(44)  # fmt: skip
-I_CADDR_LP = I_CADDR + 4  # the LP's C call: [daqp_quadprog, &result, &problem, &settings]
+# the QP's and the LP's C calls: ``CSolver.waddr`` each (cdaqp.ADDR_SIZE entries: with a kept
+# DAQP workspace, as the single-body step; daqp_quadprog where there is none)
+I_CADDR_LP = I_CADDR + cdaqp.ADDR_SIZE
 I_LP_A, I_LP_B, I_LP_F, I_MLP, I_LPICBF, I_LV, F_XL, F_LAML, F_RESL, F_REC = range(
-    I_CADDR_LP + 4, I_CADDR_LP + 14
+    I_CADDR_LP + cdaqp.ADDR_SIZE, I_CADDR_LP + cdaqp.ADDR_SIZE + 10
 )
 # the simple-bounds forms (:func:`_bounded_solve`) of the QP and of the least-violation LP: one
 # block of B_W entries each -- on/off, the form's m, the offsets in ``ff`` of its arrays (H, f,
@@ -91,12 +103,18 @@ I_LP_A, I_LP_B, I_LP_F, I_MLP, I_LPICBF, I_LV, F_XL, F_LAML, F_RESL, F_REC = ran
 # call [daqp_quadprog, &result, &problem, &settings]
 B_ON, B_M, B_H, B_F, B_A, B_BU, B_BL, B_SENSE, B_X, B_LAM, B_RES, B_ADDR = range(12)
 B_W = B_ADDR + 4
-SB_QP = I_CADDR_LP + 14
+SB_QP = F_REC + 1
 SB_LP = SB_QP + B_W
 I_SB, I_SM, F_SX, I_CADDR_SB = SB_QP + B_ON, SB_QP + B_M, SB_QP + B_X, SB_QP + B_ADDR
 I_NOUT = SB_LP + B_W  # where product_entry writes the active set (the rows buffer's size)
 I_LP_P = I_NOUT + 1  # the LP's Hessian (zero) in its workspace buffer
-I_HEADER = I_NOUT + 2
+# :func:`product_entry_at` (the controller's one call): the addresses of ff and of the four
+# workspace buffers, then their sizes (ff in float64 entries, the buffers in bytes); the length
+# of ``q``; the address of a scratch active set (``l`` bytes); the size of ``ii``; the offset in
+# ``ff`` of the acceptance test's gradient scratch (``nv + 1`` entries, and ``n`` more)
+I_ADDR = I_NOUT + 2
+I_QLEN, I_ACT, I_IISIZE, F_GS = I_ADDR + 10, I_ADDR + 11, I_ADDR + 12, I_ADDR + 13
+I_HEADER = I_ADDR + 14
 # ``ff[ii[F_REC]:]``: the recovery's tolerances (compiler/qp.py QPTolerances)
 REC_FEASIBLE, REC_LV_MARGIN, REC_ACTIVE = range(3)
 # leaf table (one row of LT_W per leaf)
@@ -124,9 +142,17 @@ def out_size(n: int, l: int) -> int:
 
 
 # ---------------------------------------------------------------------- compiled code
-@njit(cache=True)
-def _f64(buf, off, size):  # type: ignore[no-untyped-def]
-    return buf[off : off + 8 * size].view(np.float64)
+@njit(cache=True, inline="always")
+def _fm(ff, off, rows, cols):  # type: ignore[no-untyped-def]
+    """``ff[off : off + rows * cols]`` as a C-ordered matrix (``numba.carray`` on its address:
+    a slice's ``.reshape`` costs ~40 ns in numba)."""
+    return f64_mat(ff, 8 * off, rows, cols)
+
+
+@njit(cache=True, inline="always")
+def _im(ii, off, rows, cols):  # type: ignore[no-untyped-def]
+    """:func:`_fm` for the int64 ``ii``."""
+    return i64_mat(ii, 8 * off, rows, cols)
 
 
 @njit(cache=True)
@@ -186,20 +212,20 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
     closed-form laws are concluded here: ``out[P_VEC + V_FB * n:]``)."""
     L, n, l = ii[I_NLEAF], ii[I_N], ii[I_L]
     mw, rw, sw, nrows = ii[I_MW], ii[I_RW], ii[I_SW], ii[I_NROWS]
-    mp = ff[ii[F_MP] : ii[F_MP] + L * mw].reshape(L, mw)
-    rp = ff[ii[F_RP] : ii[F_RP] + L * rw].reshape(L, rw)
+    mp = _fm(ff, ii[F_MP], L, mw)
+    rp = _fm(ff, ii[F_RP], L, rw)
     nr1 = max(nrows, 1)
-    spar = ff[ii[F_SPAR] : ii[F_SPAR] + nr1 * sw].reshape(nr1, sw)
-    cpar = ff[ii[F_CPAR] : ii[F_CPAR] + nr1 * 2].reshape(nr1, 2)
+    spar = _fm(ff, ii[F_SPAR], nr1, sw)
+    cpar = _fm(ff, ii[F_CPAR], nr1, 2)
     gp = ff[ii[F_GP] : ii[F_GP] + K.GP_SIZE]
     given = ff[ii[F_GIVEN] : ii[F_GIVEN] + 15]
-    dA = ff[ii[F_DUMMY] : ii[F_DUMMY] + 1].reshape(1, 1)
+    dA = _fm(ff, ii[F_DUMMY], 1, 1)
     db = ff[ii[F_DUMMY] : ii[F_DUMMY] + 1]
-    lx = ff[ii[F_LX] : ii[F_LX] + L * LX_W].reshape(L, LX_W)
-    ipl = ii[ii[I_IPL] : ii[I_IPL] + L * K.IP_SIZE].reshape(L, K.IP_SIZE)
+    lx = _fm(ff, ii[F_LX], L, LX_W)
+    ipl = _im(ii, ii[I_IPL], L, K.IP_SIZE)
     sc = ii[ii[I_SC] : ii[I_SC] + nrows]
     rmap = ii[ii[I_RMAP] : ii[I_RMAP] + nrows]
-    lt = ii[ii[I_LEAF] : ii[I_LEAF] + L * LT_W].reshape(L, LT_W)
+    lt = _im(ii, ii[I_LEAF], L, LT_W)
     o_psi0, o_uff, o_eq, o_ev, o_vref = (
         P_VEC + V_PSI0 * n, P_VEC + V_UFF * n, P_VEC + V_EQ * n, P_VEC + V_EV * n,
         P_VEC + V_VREF * n,
@@ -207,8 +233,7 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
     og = P_VEC + V_COUNT * n
     oh, op1, op0 = og + l, og + 2 * l, og + 3 * l
     od = op0 + l * n
-    for k in range(l * n):
-        out[op0 + k] = 0.0
+    out[op0 : op0 + l * n] = 0.0  # (a slice fill: ~4x faster than indexing out[op0 + k])
     V = psi = psi1 = c = 0.0
     for j in range(L):
         mc, po, io, fr = lt[j, LT_MC], lt[j, LT_PO], lt[j, LT_IO], lt[j, LT_FRAME]
@@ -279,9 +304,9 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
         return _closed_form(out, ii, ff, n, kind, c)
     # the scaled canonical QP (compiler.qp.QPWorkspace.load), n inputs
     nv, M, mb, i_cbf = ii[I_NV], ii[I_M], ii[I_MB], ii[I_ICBF]
-    f = _f64(qb, ii[I_QP_F], nv)
-    A = _f64(qb, ii[I_QP_A], M * nv).reshape(M, nv)
-    b = _f64(qb, ii[I_QP_B], M)
+    f = f64_vec(qb, ii[I_QP_F], nv)
+    A = f64_mat(qb, ii[I_QP_A], M, nv)
+    b = f64_vec(qb, ii[I_QP_B], M)
     if mb:
         lo = ff[ii[F_LO] : ii[F_LO] + n]
         hi = ff[ii[F_HI] : ii[F_HI] + n]
@@ -289,7 +314,7 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
             b[k] = hi[k] - out[o_uff + k]
             b[n + k] = -(lo[k] - out[o_uff + k])
     if kind == K.KIND_SAFETY_FILTER:
-        negH = ff[ii[F_NEGH] : ii[F_NEGH] + n * n].reshape(n, n)
+        negH = _fm(ff, ii[F_NEGH], n, n)
         for k in range(n):
             s = 0.0
             for m in range(n):
@@ -304,28 +329,37 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
             A[mb, k] = out[o_psi0 + k] * inv
         A[mb, n] = -inv
         b[mb] = -c * inv
+    nonfinite = False  # a row of A with an entry that is not finite (decided after the loop)
     if kind != K.KIND_CLF_QP:
         tol = gp[K.GP_DEGENERATE]
         for i in range(l):
+            row = out[op0 + i * n : op0 + (i + 1) * n]
             s = 0.0
             for k in range(n):
-                x = out[op0 + i * n + k]
-                s += x * x
+                s += row[k] * row[k]
             nrm = np.sqrt(s)
             if not nrm >= tol:
                 return K.DEGENERATE_ROW
             b[i_cbf + i] = out[od + i] / nrm
+            Ai = A[i_cbf + i]
             for k in range(n):
-                A[i_cbf + i, k] = out[op0 + i * n + k] / -nrm
+                x = row[k]
+                # x / -nrm is -x for x = +-0 and nrm > 0 (bit for bit): most of a product's
+                # rows are zero outside the bodies they name, and a division costs ~15 cycles
+                Ai[k] = -x if (x == 0.0 and nrm > 0.0) else x / -nrm
+            if s == np.inf:  # an entry of inf, or a square that overflowed: look at the row
+                for k in range(n):
+                    nonfinite = nonfinite or not np.isfinite(Ai[k])
     # finite data, rhs below daqp's "no bound" (QPWorkspace.data_finite); the box rows of A
-    # are the workspace's constant unit rows (written once, by QPWorkspace): their b only
+    # are the workspace's constant unit rows (written once, by QPWorkspace): their b only.
+    # The CBF rows of A are finite where their squares' sum is (an inf entry makes it inf; a
+    # NaN makes it NaN, a degenerate row above); the CLF row psi0 / sqrt(1 + |psi0|^2) where
+    # psi0 is, which the last loop checks -- so A's rows need no entry by entry test
+    if nonfinite:
+        return K.NOT_FINITE
     for r in range(M):
         if not abs(b[r]) < 1e30:
             return K.NOT_FINITE
-    for r in range(mb, M):
-        for k in range(nv):
-            if not np.isfinite(A[r, k]):
-                return K.NOT_FINITE
     for k in range(nv):
         if not np.isfinite(f[k]):
             return K.NOT_FINITE
@@ -347,7 +381,7 @@ def _closed_form(out, ii, ff, n, kind, c):  # type: ignore[no-untyped-def]
         for k in range(n):
             out[o_fb + k] = out[o_vref + k]
     else:  # controller.min_norm_feedback
-        Hi = ff[ii[F_HINV] : ii[F_HINV] + n * n].reshape(n, n)
+        Hi = _fm(ff, ii[F_HINV], n, n)
         qn = 0.0
         for k in range(n):
             s = 0.0
@@ -389,15 +423,15 @@ def _closed_form(out, ii, ff, n, kind, c):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def _c_solve(ii, ff, k, r, src, dst):  # type: ignore[no-untyped-def]
-    """Copy ``src`` into the solver's ``dst`` and call daqp_quadprog (addresses ``ii[k:k+4]``,
+    """Copy ``src`` into the solver's ``dst`` and solve (``cdaqp.ws_solve`` on the addresses
+    ``ii[k : k + ADDR_SIZE]``: on the solver's kept workspace, or a daqp_quadprog call; the
     result struct at ``ff[ii[r]:]``); its exit flag and iterations."""
-    # the solver gets a copy: it cannot change what its answer is checked on (an explicit loop:
+    # the solver gets a copy: it cannot change what its answer is checked on (by 8-byte words:
     # numba's byte-slice assignment is ~10x slower on the 0.6 MB buffer of a 32-body team)
-    for i in range(src.size):
-        dst[i] = src[i]
-    res = ff[ii[r] : ii[r] + 40].view(np.int32)
+    _copy_bytes(dst, src)
+    res = carray(i32_at(addr_of(ff) + 8 * ii[r]), 80)
     res[cdaqp.RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
-    cdaqp.ccall3(ii[k], ii[k + 1], ii[k + 2], ii[k + 3])
+    cdaqp.ws_solve(ii[k : k + cdaqp.ADDR_SIZE])
     return res[cdaqp.RES_EXIT // 4], res[cdaqp.RES_ITER // 4]
 
 
@@ -419,9 +453,9 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     res_tol, kkt_tol = ap[K.AP_RES_TOL], ap[K.AP_KKT_TOL]
     rec = ff[ii[F_REC] : ii[F_REC] + 3]
     mlp, j0, nl = ii[I_MLP], ii[I_LPICBF], n + 1
-    lpA = _f64(lb, ii[I_LP_A], mlp * nl).reshape(mlp, nl)
-    lpb = _f64(lb, ii[I_LP_B], mlp)
-    lpf = _f64(lb, ii[I_LP_F], nl)
+    lpA = f64_mat(lb, ii[I_LP_A], mlp, nl)
+    lpb = f64_vec(lb, ii[I_LP_B], mlp)
+    lpf = f64_vec(lb, ii[I_LP_F], nl)
     for i in range(l):
         for k in range(n):
             lpA[j0 + i, k] = A[i_cbf + i, k]
@@ -430,7 +464,7 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         lpb[r] = b[r]
     flag = 0
     if ii[SB_LP + B_ON] != 0:  # the simple-bounds form first; any other answer than an optimum:
-        lpP = _f64(lb, ii[I_LP_P], nl * nl).reshape(nl, nl)  # the canonical LP decides
+        lpP = f64_mat(lb, ii[I_LP_P], nl, nl)  # the canonical LP decides
         flag, _ = _bounded_solve(ii, ff, SB_LP, lpP, lpf, lpA, lpb, n, ii[F_XL], ii[F_LAML])
         if flag != 1:
             flag = 0
@@ -445,7 +479,8 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     worst = -np.inf
     gap = 0.0
     dual = 0.0
-    g = np.empty(nl)
+    gs = ff[ii[F_GS] : ii[F_GS] + nl + n]  # scratch: nv + 1 >= nl entries, then n more
+    g = gs[:nl]
     for k in range(nl):
         g[k] = lpf[k]
     for r in range(mlp):
@@ -471,7 +506,7 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     if not (residual <= res_tol and max(stat, max(gap, dual)) <= kkt_tol):
         return HANDOFF
     # t* at the box-clipped LP point
-    vv = np.empty(n)
+    vv = gs[nl : nl + n]
     for k in range(n):
         vv[k] = min(max(xl[k], -b[n + k]), b[k]) if mb else xl[k]
     smin = np.inf
@@ -511,6 +546,7 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         out[o_u + k] = out[o_uff + k] + vv[k]
     out[P_DELTA] = delta
     out[P_FEAS] = 0.0
+    out[P_SAT] = 0.0
     out[P_STATUS] = ST_INFEASIBLE
     return K.OK
 
@@ -549,10 +585,10 @@ def _bounded_solve(ii, ff, blk, P, f, A, b, n, ox, olam):  # type: ignore[no-unt
     for r in range(g):
         bu[n + r] = b[mb + r]
         bl[n + r] = -BIG
-    sense = ff[ii[blk + B_SENSE] : ii[blk + B_SENSE] + (sm + 1) // 2].view(np.int32)
+    sense = carray(i32_at(addr_of(ff) + 8 * ii[blk + B_SENSE]), sm)
     for k in range(sm):
         sense[k] = 0
-    res = ff[ii[blk + B_RES] : ii[blk + B_RES] + 40].view(np.int32)
+    res = carray(i32_at(addr_of(ff) + 8 * ii[blk + B_RES]), 80)
     res[cdaqp.RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
     c = blk + B_ADDR
     cdaqp.ccall3(ii[c], ii[c + 1], ii[c + 2], ii[c + 3])
@@ -588,11 +624,12 @@ def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[
     if code != K.OK:
         return code
     n, nv, M = ii[I_N], ii[I_NV], ii[I_M]
-    P = _f64(qb, ii[I_QP_P], nv * nv).reshape(nv, nv)
-    f = _f64(qb, ii[I_QP_F], nv)
-    A = _f64(qb, ii[I_QP_A], M * nv).reshape(M, nv)
-    b = _f64(qb, ii[I_QP_B], M)
+    P = f64_mat(qb, ii[I_QP_P], nv, nv)
+    f = f64_vec(qb, ii[I_QP_F], nv)
+    A = f64_mat(qb, ii[I_QP_A], M, nv)
+    b = f64_vec(qb, ii[I_QP_B], M)
     ap = ff[ii[F_AP] : ii[F_AP] + K.AP_SIZE]
+    gs = ff[ii[F_GS] : ii[F_GS] + nv]  # the acceptance test's gradient (no allocation)
     flag = 0
     if ii[I_SB] != 0:
         flag, iters = _bounded_solve(ii, ff, SB_QP, P, f, A, b, n, ii[F_X], ii[F_LAM])
@@ -601,7 +638,7 @@ def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[
         if flag == 1:
             x = ff[ii[F_X] : ii[F_X] + nv]
             lam = ff[ii[F_LAM] : ii[F_LAM] + M]
-            if K.accept_kernel(x, lam, P, A, b, f, ap, active):
+            if K.accept_into(x, lam, P, A, b, f, ap, active, gs):
                 return _optimum(out, x, n, nv)
         if flag != -1:
             flag = 0  # not concluded in this form: the canonical solve below
@@ -620,7 +657,7 @@ def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[
         return HANDOFF
     x = ff[ii[F_X] : ii[F_X] + nv]
     lam = ff[ii[F_LAM] : ii[F_LAM] + M]
-    if not K.accept_kernel(x, lam, P, A, b, f, ap, active):
+    if not K.accept_into(x, lam, P, A, b, f, ap, active, gs):
         return HANDOFF
     return _optimum(out, x, n, nv)
 
@@ -634,6 +671,7 @@ def _optimum(out, x, n, nv):  # type: ignore[no-untyped-def]
         out[o_u + k] = out[o_uff + k] + x[k]
     out[P_DELTA] = x[n] if nv > n else 0.0
     out[P_FEAS] = 1.0
+    out[P_SAT] = 0.0  # (the closed forms' slot: a concluded step's buffer is all written)
     out[P_STATUS] = ST_OPTIMAL
     return K.OK
 
@@ -645,13 +683,8 @@ one-call step reads)."""
 
 
 @njit(cache=True)
-def product_entry(t, q, v, out, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
-    """:func:`product_step` for the controller's one-call step (``ProductStep.lean``): the
-    active set as 0.0 / 1.0 after the rows buffer (``out[nout : nout + l]``, ``nout =
-    ii[I_NOUT]``), so that ``out`` is the step's only allocation. The codes of
-    :func:`product_step`, :data:`OK_INFEASIBLE` for a concluded infeasible step."""
+def _entry_core(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
     l_qp, l, o = ii[I_LQP], ii[I_L], ii[I_NOUT]
-    active = np.zeros(l_qp, dtype=np.bool_)
     code = product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc)
     if code == K.OK:
         for i in range(l):
@@ -659,6 +692,59 @@ def product_entry(t, q, v, out, ii, ff, qb, qc, lb, lc):  # type: ignore[no-unty
         if out[P_STATUS] != ST_OPTIMAL:
             return OK_INFEASIBLE
     return code
+
+
+@njit(cache=True)
+def product_entry(t, q, v, out, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
+    """:func:`product_step` for the controller's one-call step (``ProductStep.lean``): the
+    active set as 0.0 / 1.0 after the rows buffer (``out[nout : nout + l]``, ``nout =
+    ii[I_NOUT]``), so that ``out`` is the step's only allocation. The codes of
+    :func:`product_step`, :data:`OK_INFEASIBLE` for a concluded infeasible step.
+    :func:`product_entry_at` is the same with ``ii`` by address (what the controller calls)."""
+    active = np.zeros(ii[I_LQP], dtype=np.bool_)
+    return _entry_core(t, q, v, out, active, ii, ff, qb, qc, lb, lc)
+
+
+BAD_SHAPE = 5
+"""Return code of :func:`product_entry_at`: ``q``, ``v`` or ``out`` is not of the step's
+sizes (nothing was computed; the general path decides, the numpy path gives the error)."""
+
+
+@njit(cache=True)
+def _entry_at(t, q, v, out, iia):  # type: ignore[no-untyped-def]
+    head = carray(i64_at(iia), I_HEADER)
+    ii = carray(i64_at(iia), head[I_IISIZE])
+    if q.shape[0] != ii[I_QLEN] or v.shape[0] != ii[I_N] or out.shape[0] < ii[I_NOUT] + ii[I_L]:
+        return BAD_SHAPE
+    a = I_ADDR
+    ff = carray(f64_at(ii[a]), ii[a + 5])
+    qb = carray(u8_at(ii[a + 1]), ii[a + 6])
+    qc = carray(u8_at(ii[a + 2]), ii[a + 7])
+    lb = carray(u8_at(ii[a + 3]), ii[a + 8])
+    lc = carray(u8_at(ii[a + 4]), ii[a + 9])
+    active = carray(u8_at(ii[I_ACT]), max(ii[I_LQP], 1))  # every entry a concluded step reads
+    return _entry_core(t, _flat(q), _flat(v), out, active, ii, ff, qb, qc, lb, lc)  # is written
+
+
+if _NUMBA:
+    # (t, q, v, out, address of ii): float64 C-contiguous writable vectors (the hot path) or
+    # any float64 vectors (copied inside); anything else is a TypeError, never a compilation
+    _V1 = types.float64[::1]
+    _A1 = types.Array(types.float64, 1, "A", readonly=True, aligned=False)
+    _ENTRY_SIGS = [
+        types.int64(types.float64, qa, va, _V1, types.int64) for qa, va in ((_V1, _V1), (_A1, _A1))
+    ]
+else:  # pragma: no cover - numba is a declared dependency
+    _ENTRY_SIGS = []
+
+
+@njit(_ENTRY_SIGS, cache=True)
+def product_entry_at(t, q, v, out, iia):  # type: ignore[no-untyped-def]
+    """:func:`product_entry` in one call of five arguments, ``ii`` by its address ``iia`` (it
+    holds the addresses of ``ff``, of the workspace buffers and of a scratch active set, which
+    the :class:`ProductStep` keeps alive): ~0.1 us of unboxing per array argument less. The
+    codes of :func:`product_entry`, or :data:`BAD_SHAPE`."""
+    return _entry_at(t, q, v, out, iia)
 
 
 # ---------------------------------------------------------------------- packing
@@ -958,6 +1044,7 @@ class ProductStep:
             "x": np.zeros(nv), "lam": np.zeros(max(M, 1)), "res": np.zeros(40),
             "clfdeg": np.array([DEFAULT.clf_degenerate]), "scr": np.zeros(sum(scr_sizes)),
             "xl": np.zeros(n + 1), "laml": np.zeros(mlp), "resl": np.zeros(40), "rec": rec,
+            "gs": np.zeros(nv + 1 + n),
         }  # fmt: skip
         for pre, nvar, m in (("sbq_", nv, sm), ("sbl_", n + 1, sml)):  # the simple-bounds forms
             assert not any(k.startswith(pre) for k in fblocks)
@@ -990,7 +1077,7 @@ class ProductStep:
             (F_SEPF, "sep"), (F_LO, "lo"), (F_HI, "hi"), (F_NEGH, "negH"), (F_HINV, "Hinv"),
             (F_AP, "ap"), (F_LX, "lx"), (F_GIVEN, "given"), (F_DUMMY, "dummy"), (F_X, "x"),
             (F_LAM, "lam"), (F_RES, "res"), (F_CLFDEG, "clfdeg"), (F_XL, "xl"),
-            (F_LAML, "laml"), (F_RESL, "resl"), (F_REC, "rec"),
+            (F_LAML, "laml"), (F_RESL, "resl"), (F_REC, "rec"), (F_GS, "gs"),
         ):  # fmt: skip
             ii[i] = fo[name]
         names = ((B_H, "H"), (B_F, "f"), (B_A, "A"), (B_BU, "bu"), (B_BL, "bl"),
@@ -1036,14 +1123,17 @@ class ProductStep:
                 settings = cdaqp.make_settings(fns, backend.primal_tol, backend.iter_limit)
                 res = ff[fo["res"] : fo["res"] + 40].view(np.int64)
                 self._cq = cdaqp.CSolver(
-                    fns["daqp_quadprog"], settings, q_args, self._x, self._lam, res
-                )
-                ii[I_CADDR : I_CADDR + 4] = self._cq.addr
+                    fns["daqp_quadprog"], settings, q_args, self._x, self._lam, res,
+                    workspace=fns,
+                )  # fmt: skip
+                ii[I_CADDR : I_CADDR + cdaqp.ADDR_SIZE] = self._cq.waddr
                 xl = ff[fo["xl"] : fo["xl"] + n + 1]
                 laml = ff[fo["laml"] : fo["laml"] + mlp]
                 resl = ff[fo["resl"] : fo["resl"] + 40].view(np.int64)
-                self._cl = cdaqp.CSolver(fns["daqp_quadprog"], settings, l_args, xl, laml, resl)
-                ii[I_CADDR_LP : I_CADDR_LP + 4] = self._cl.addr
+                self._cl = cdaqp.CSolver(
+                    fns["daqp_quadprog"], settings, l_args, xl, laml, resl, workspace=fns
+                )
+                ii[I_CADDR_LP : I_CADDR_LP + cdaqp.ADDR_SIZE] = self._cl.waddr
                 self.c_path = True
                 ii[SB_QP + B_M], ii[SB_LP + B_M] = sm, sml
                 if mb and cdaqp.bounded_note() == "":
@@ -1061,6 +1151,14 @@ class ProductStep:
                         ii[blk + B_ON] = 1
                         solvers.append(cs)
                     self._cb, self._cbl = solvers
+        # product_entry_at's addresses and sizes (this object keeps the arrays alive)
+        self._act = np.zeros(max(self.l_qp if ws is not None else 0, 1), dtype=np.uint8)
+        for k, a in enumerate((ff, self._qb, self._qc, self._lb, self._lc)):
+            ii[I_ADDR + k] = a.ctypes.data
+            ii[I_ADDR + 5 + k] = a.size
+        ii[I_QLEN] = self.point_shape[0]
+        ii[I_ACT] = self._act.ctypes.data
+        ii[I_IISIZE] = ii.size
         self._ii_nocheck = ii
         ipl_view = ii[io["ipl"] : io["ipl"] + L * K.IP_SIZE].reshape(L, K.IP_SIZE)
         ipl_view[:, K.IP_CHECK] = 0
@@ -1069,6 +1167,9 @@ class ProductStep:
             :, K.IP_CHECK
         ] = 1
         self._ii_check[I_CHECK] = 1
+        self._iia_nocheck = int(self._ii_nocheck.ctypes.data)
+        self._iia_check = int(self._ii_check.ctypes.data)
+        self.step_entry = product_entry_at  # read by the controller at each step
         # views of the rows buffer
         v0 = P_VEC
         og = v0 + V_COUNT * n
@@ -1100,9 +1201,22 @@ class ProductStep:
         step, as :attr:`geocbf_spec.fast.FastStep.lean`), else None."""
         return self.c_step if self.c_path else None
 
-    direct: None = None
-    """No inlined entry (:attr:`geocbf_spec.fast.FastStep.direct`): the controller calls
-    :attr:`lean`, which checks the input's shape first (``n`` inputs, any number of bodies)."""
+    @property
+    def direct(self) -> tuple[ProductStep, int, int, Any] | None:
+        """What :meth:`c_step` uses, bound once for the controller's ``step`` (as
+        :attr:`geocbf_spec.fast.FastStep.direct`): ``(self, ii_nocheck, ii_check,
+        solves_through_daqp)``, the ``ii`` arrays by address, the backend's bound method asked
+        before every call; None where the C path is off. The controller calls
+        :attr:`step_entry` (:func:`product_entry_at`, which checks the sizes itself) and
+        :attr:`into_entry` (-1: ``step_into`` copies the result of ``step``)."""
+        if not self.c_path:
+            return None
+        return (self, self._iia_nocheck, self._iia_check, self.backend.solves_through_daqp)
+
+    @staticmethod
+    def into_entry(t: float, q: Any, v: Any, out: np.ndarray, iia: int) -> int:
+        """-1: a product's ``step_into`` is ``step``'s result copied in (see :meth:`run_into`)."""
+        return -1
 
     def active_of(self, out: np.ndarray) -> np.ndarray:
         """The ``(l,)`` bool active set of a :meth:`c_step` buffer (stored as floats)."""
@@ -1110,24 +1224,22 @@ class ProductStep:
 
     def c_step(self, t: float, q: Any, v: Any, out: np.ndarray, check: bool) -> int:
         """:meth:`Controller.step <geocbf_spec.controller.Controller.step>` on the C path: one
-        compiled call (:func:`product_entry`) into ``out`` (:attr:`n_res` entries).
+        compiled call of five arguments (:func:`product_entry_at`) into ``out`` (:attr:`n_res`
+        entries).
 
         Returns ``kernels.OK`` (concluded optimal), :data:`OK_INFEASIBLE` (the zero fallback
         concluded in compiled code), :data:`HANDOFF` (solved; :meth:`handed_over` concludes), or
         any other code: nothing was solved, the general path (:meth:`run`, then the numpy path)
-        decides -- a replaced solver (-1), an input of another shape (-1), a declined state."""
+        decides -- a replaced solver (-1), an input that is not a float64 vector (-1), one of
+        another size (:data:`BAD_SHAPE`), a declined state."""
         if not self.backend.solves_through_daqp():  # a replaced solver: it solves instead
             return -1
-        if q.shape != self.point_shape or v.shape != self._v_shape:
+        try:  # q, v of another layout are copied inside; other sizes: BAD_SHAPE
+            return product_entry_at(  # type: ignore[no-any-return]
+                t, q, v, out, self._iia_check if check else self._iia_nocheck
+            )
+        except TypeError:  # not float64 vectors: the general path decides
             return -1
-        if not q.flags.carray:
-            q = q.copy()
-        if not v.flags.carray:
-            v = v.copy()
-        ii = self._ii_check if check else self._ii_nocheck
-        return product_entry(  # type: ignore[no-any-return]
-            t, q, v, out, ii, self._ff, self._qb, self._qc, self._lb, self._lc
-        )
 
     def handed_over(self, out: np.ndarray, t0: float) -> tuple[Any, ...]:
         """The backend's conclusion of a HANDOFF of :meth:`c_step` (``out`` its buffer):
