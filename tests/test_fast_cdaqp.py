@@ -457,3 +457,40 @@ def test_layouts_the_entry_does_not_take_are_copied_never_compiled(fig3):
     with pytest.raises(StateError, match="shapes"):
         ctrl.step(0.0, np.array([0.0, 0.0, 1.0]), np.zeros(4))
     assert len(F.step_entry.signatures) == n_step and len(F.into_entry.signatures) == n_into
+
+
+_CACHED = r"""
+import json
+import numpy as np
+from geocbf_spec.fast import cdaqp, fused
+fns, note = cdaqp.state()  # solves the known QPs through ws_solve (i32_at, i64_at, f64_at)
+src, dst = np.arange(20, dtype=np.uint8), np.zeros(20, dtype=np.uint8)
+fused._copy_bytes(dst, src)  # i64_at through numba.carray
+fns = (cdaqp.ws_solve, fused._copy_bytes)
+print(json.dumps({
+    "note": note, "copied": bool((dst == src).all()),
+    "hits": [sum(f.stats.cache_hits.values()) for f in fns],
+    "misses": [sum(f.stats.cache_misses.values()) for f in fns],
+}))
+"""
+
+
+def test_the_pointer_casts_made_by_one_factory_load_from_numba_s_cache(tmp_path):
+    """The pointer-cast intrinsics come from one factory (closures): the functions that use
+    them are cached on disk all the same -- a second process loads them, compiling nothing."""
+    import json
+    import os
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "PYTHONPATH": str(ROOT)}
+    runs = []
+    for _ in range(2):
+        p = subprocess.run(
+            [sys.executable, "-c", _CACHED], cwd=ROOT, env=env, capture_output=True, text=True,
+            timeout=600,
+        )  # fmt: skip
+        assert p.returncode == 0, p.stderr[-2000:]
+        runs.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    first, second = runs
+    assert first["note"] == second["note"] == "" and first["copied"] and second["copied"]
+    assert all(m >= 1 for m in first["misses"]), first  # compiled (a fresh cache)
+    assert second["misses"] == [0, 0] and all(h >= 1 for h in second["hits"]), second

@@ -169,46 +169,28 @@ if _NUMBA:
 
         return sig, codegen
 
-    # the pointer casts of the compiled code (here and in fused.py): one copy each
-    @intrinsic
-    def f64_at(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(double *) addr``: an int64 address as a pointer for ``numba.carray``."""
-        sig = types.CPointer(types.float64)(addr)
+    # the pointer casts of the compiled code (here, fused.py, product.py): one factory. An
+    # intrinsic made in a closure caches as one at module level does (tests/test_fast_cdaqp.py:
+    # a second process loads the functions that use them from numba's cache, compiling nothing)
+    def _pointer_cast(dtype: Any, ctype: str) -> Any:
+        """An intrinsic ``addr -> (ctype *) addr``: an int64 address as a pointer for
+        ``numba.carray``."""
 
-        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+        def cast(typingctx, addr):  # type: ignore[no-untyped-def]
+            sig = types.CPointer(dtype)(addr)
 
-        return sig, codegen
+            def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+                return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
 
-    @intrinsic
-    def i32_at(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(int32_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
-        sig = types.CPointer(types.int32)(addr)
+            return sig, codegen
 
-        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+        cast.__doc__ = f"``({ctype} *) addr``: an int64 address as a pointer for ``numba.carray``."
+        return intrinsic(cast)
 
-        return sig, codegen
-
-    @intrinsic
-    def i64_at(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(int64_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
-        sig = types.CPointer(types.int64)(addr)
-
-        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-        return sig, codegen
-
-    @intrinsic
-    def u8_at(typingctx, addr):  # type: ignore[no-untyped-def]
-        """``(uint8_t *) addr``: an int64 address as a pointer for ``numba.carray``."""
-        sig = types.CPointer(types.uint8)(addr)
-
-        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-        return sig, codegen
+    f64_at = _pointer_cast(types.float64, "double")
+    i32_at = _pointer_cast(types.int32, "int32_t")
+    i64_at = _pointer_cast(types.int64, "int64_t")
+    u8_at = _pointer_cast(types.uint8, "uint8_t")
 
     @njit(cache=True)
     def ws_solve(addr):  # type: ignore[no-untyped-def]
