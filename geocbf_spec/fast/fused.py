@@ -332,13 +332,22 @@ def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
         return BAD_SHAPE
     if out.shape[0] < ib[I_NOUT] or active.shape[0] < ib[I_L]:
         return BAD_SHAPE
-    a = I_ADDR
-    fb = carray(f64_at(ib[a]), ib[a + 5])
-    qb = carray(u8_at(ib[a + 1]), ib[a + 6])
-    qc = carray(u8_at(ib[a + 2]), ib[a + 7])
-    lb = carray(u8_at(ib[a + 3]), ib[a + 8])
-    lc = carray(u8_at(ib[a + 4]), ib[a + 9])
+    fb, qb, qc, lb, lc = buffers_at(ib, I_ADDR)
     return qp_step(t, _flat(q), _flat(v), out, active, ib, fb, qb, qc, lb, lc)
+
+
+@njit(cache=True, inline="always")
+def buffers_at(ib, a):  # type: ignore[no-untyped-def]
+    """``(fb, qb, qc, lb, lc)`` from ``ib[a : a + 10]``: the addresses of the float64 parameter
+    array and of the four uint8 workspace buffers, then their sizes (the single-body and the
+    product entry points; the compiled step keeps the arrays alive)."""
+    return (
+        carray(f64_at(ib[a]), ib[a + 5]),
+        carray(u8_at(ib[a + 1]), ib[a + 6]),
+        carray(u8_at(ib[a + 2]), ib[a + 7]),
+        carray(u8_at(ib[a + 3]), ib[a + 8]),
+        carray(u8_at(ib[a + 4]), ib[a + 9]),
+    )
 
 
 @njit(cache=True)

@@ -68,8 +68,8 @@ except ImportError:  # pragma: no cover - numba is a declared dependency
     _NUMBA = False
 else:
     _NUMBA = True
-    from .cdaqp import f64_at, i32_at, i64_at, u8_at
-    from .fused import _copy_bytes, _flat
+    from .cdaqp import i32_at, i64_at, u8_at
+    from .fused import _copy_bytes, _flat, buffers_at
 
 __all__ = [
     "ProductStep",
@@ -716,12 +716,7 @@ def _entry_at(t, q, v, out, iia):  # type: ignore[no-untyped-def]
     ii = carray(i64_at(iia), head[I_IISIZE])
     if q.shape[0] != ii[I_QLEN] or v.shape[0] != ii[I_N] or out.shape[0] < ii[I_NOUT] + ii[I_L]:
         return BAD_SHAPE
-    a = I_ADDR
-    ff = carray(f64_at(ii[a]), ii[a + 5])
-    qb = carray(u8_at(ii[a + 1]), ii[a + 6])
-    qc = carray(u8_at(ii[a + 2]), ii[a + 7])
-    lb = carray(u8_at(ii[a + 3]), ii[a + 8])
-    lc = carray(u8_at(ii[a + 4]), ii[a + 9])
+    ff, qb, qc, lb, lc = buffers_at(ii, I_ADDR)
     active = carray(u8_at(ii[I_ACT]), max(ii[I_LQP], 1))  # every entry a concluded step reads
     return _entry_core(t, _flat(q), _flat(v), out, active, ii, ff, qb, qc, lb, lc)  # is written
 
