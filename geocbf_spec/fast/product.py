@@ -343,10 +343,7 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
             b[i_cbf + i] = out[od + i] / nrm
             Ai = A[i_cbf + i]
             for k in range(n):
-                x = row[k]
-                # x / -nrm is -x for x = +-0 and nrm > 0 (bit for bit): most of a product's
-                # rows are zero outside the bodies they name, and a division costs ~15 cycles
-                Ai[k] = -x if (x == 0.0 and nrm > 0.0) else x / -nrm
+                Ai[k] = row[k] / -nrm
             if s == np.inf:  # an entry of inf, or a square that overflowed: look at the row
                 for k in range(n):
                     nonfinite = nonfinite or not np.isfinite(Ai[k])
@@ -493,8 +490,9 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         gap += ml[r] * viol
         if -ml[r] > dual or ml[r] != ml[r]:
             dual = -ml[r]
-        for k in range(nl):
-            g[k] += lpA[r, k] * ml[r]
+        if ml[r] != 0.0:  # an inactive row adds +-0 to g (|g| is what is read): skipped
+            for k in range(nl):
+                g[k] += lpA[r, k] * ml[r]
     stat = 0.0
     for k in range(nl):
         if abs(g[k]) > stat or g[k] != g[k]:
@@ -534,11 +532,17 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         delta = max(0.0, s + out[P_C])
         if not np.isfinite(delta):
             delta = 0.0
-    # general_result: the active set on the unrelaxed rows
+    # general_result: the active set on the unrelaxed rows. Where v = 0 (the box holds 0),
+    # every product of A's finite rows with it is +-0: not computed, as only |s| is read
+    nz = 0
+    for k in range(n):
+        if vv[k] != 0.0:
+            nz += 1
     for i in range(l):
         s = b[i_cbf + i]
-        for k in range(n):
-            s -= A[i_cbf + i, k] * vv[k]
+        if nz:
+            for k in range(n):
+                s -= A[i_cbf + i, k] * vv[k]
         active[i] = abs(s) <= rec[REC_ACTIVE]
     o_uff, o_u = P_VEC + V_UFF * n, P_VEC + V_U * n
     for k in range(n):
