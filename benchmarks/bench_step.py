@@ -517,7 +517,7 @@ def _c_floor(fs: object, reps: int = 2000) -> float:
     from numba import njit  # importable: the C path is on
 
     from geocbf_spec.fast.cdaqp import ws_solve
-    from geocbf_spec.fast.fused import _copy_bytes
+    from geocbf_spec.fast.fused import copy_bytes
 
     global _FLOOR_LOOP
     if _FLOOR_LOOP is None:
@@ -525,7 +525,7 @@ def _c_floor(fs: object, reps: int = 2000) -> float:
         @njit
         def loop(addr, src, dst, n):  # type: ignore[no-untyped-def]
             for _ in range(n):
-                _copy_bytes(dst, src)
+                copy_bytes(dst, src)
                 ws_solve(addr)
 
         _FLOOR_LOOP = loop

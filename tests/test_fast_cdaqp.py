@@ -465,8 +465,8 @@ import numpy as np
 from geocbf_spec.fast import cdaqp, fused
 fns, note = cdaqp.state()  # solves the known QPs through ws_solve (i32_at, i64_at, f64_at)
 src, dst = np.arange(20, dtype=np.uint8), np.zeros(20, dtype=np.uint8)
-fused._copy_bytes(dst, src)  # i64_at through numba.carray
-fns = (cdaqp.ws_solve, fused._copy_bytes)
+fused.copy_bytes(dst, src)  # i64_at through numba.carray
+fns = (cdaqp.ws_solve, fused.copy_bytes)
 print(json.dumps({
     "note": note, "copied": bool((dst == src).all()),
     "hits": [sum(f.stats.cache_hits.values()) for f in fns],

@@ -86,7 +86,7 @@ was computed; the reference path gives the error)."""
 
 
 @njit(cache=True)
-def _copy_bytes(dst, src):  # type: ignore[no-untyped-def]
+def copy_bytes(dst, src):  # type: ignore[no-untyped-def]
     """``dst[:] = src`` for two uint8 buffers of one size (distinct, both kept alive), by 8-byte
     words, then the tail (numba's slice assignment checks for overlap and may copy through a
     temporary; a byte loop costs ~1 ns a byte)."""
@@ -106,7 +106,7 @@ def _c_solve(ib, fb, k, r, src, dst):  # type: ignore[no-untyped-def]
     """Copy the problem buffer ``src`` into the solver's ``dst``, solve with the addresses at
     ``ib[k:k+ADDR_SIZE]`` (``cdaqp.ws_solve``: on the solver's kept workspace, or a
     daqp_quadprog call); its exit flag and iterations (result struct at ``fb[ib[r]:]``)."""
-    _copy_bytes(dst, src)
+    copy_bytes(dst, src)
     res = carray(i32_at(_addr(fb) + 8 * ib[r]), 2 * RES_SLOTS)
     res[RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
     ws_solve(ib[k : k + ADDR_SIZE])
@@ -278,7 +278,7 @@ def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  
 
 
 # ------------------------------------------------------------------ entry points from Python
-def _flat(a: np.ndarray) -> np.ndarray:  # compiled: the overload below
+def as_flat(a: np.ndarray) -> np.ndarray:  # compiled: the overload below
     """``a`` as a flat C-contiguous writable float64 array: itself (or a reshaped view) when it
     is one, else a copy in C order."""
     return np.array(a, dtype=np.float64).reshape(-1)
@@ -286,7 +286,7 @@ def _flat(a: np.ndarray) -> np.ndarray:  # compiled: the overload below
 
 if _NUMBA:
 
-    @overload(_flat)
+    @overload(as_flat)
     def _flat_impl(a):  # type: ignore[no-untyped-def]
         if a.layout == "C" and a.mutable and a.aligned:
             if a.ndim == 1:
@@ -333,7 +333,7 @@ def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
     if out.shape[0] < ib[I_NOUT] or active.shape[0] < ib[I_L]:
         return BAD_SHAPE
     fb, qb, qc, lb, lc = buffers_at(ib, I_ADDR)
-    return qp_step(t, _flat(q), _flat(v), out, active, ib, fb, qb, qc, lb, lc)
+    return qp_step(t, as_flat(q), as_flat(v), out, active, ib, fb, qb, qc, lb, lc)
 
 
 @njit(cache=True, inline="always")

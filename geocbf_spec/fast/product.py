@@ -69,7 +69,7 @@ except ImportError:  # pragma: no cover - numba is a declared dependency
 else:
     _NUMBA = True
     from .cdaqp import i32_at, i64_at, u8_at
-    from .fused import _copy_bytes, _flat, buffers_at
+    from .fused import as_flat, buffers_at, copy_bytes
 
 __all__ = [
     "ProductStep",
@@ -425,7 +425,7 @@ def _c_solve(ii, ff, k, r, src, dst):  # type: ignore[no-untyped-def]
     result struct at ``ff[ii[r]:]``); its exit flag and iterations."""
     # the solver gets a copy: it cannot change what its answer is checked on (by 8-byte words:
     # numba's byte-slice assignment is ~10x slower on the 0.6 MB buffer of a 32-body team)
-    _copy_bytes(dst, src)
+    copy_bytes(dst, src)
     res = carray(i32_at(addr_of(ff) + 8 * ii[r]), 80)
     res[cdaqp.RES_EXIT // 4] = -99  # a call that wrote nothing is not an answer
     cdaqp.ws_solve(ii[k : k + cdaqp.ADDR_SIZE])
@@ -722,7 +722,7 @@ def _entry_at(t, q, v, out, iia):  # type: ignore[no-untyped-def]
         return BAD_SHAPE
     ff, qb, qc, lb, lc = buffers_at(ii, I_ADDR)
     active = carray(u8_at(ii[I_ACT]), max(ii[I_LQP], 1))  # every entry a concluded step reads
-    return _entry_core(t, _flat(q), _flat(v), out, active, ii, ff, qb, qc, lb, lc)  # is written
+    return _entry_core(t, as_flat(q), as_flat(v), out, active, ii, ff, qb, qc, lb, lc)  # is written
 
 
 if _NUMBA:
