@@ -494,3 +494,24 @@ def test_the_pointer_casts_made_by_one_factory_load_from_numba_s_cache(tmp_path)
     assert first["note"] == second["note"] == "" and first["copied"] and second["copied"]
     assert all(m >= 1 for m in first["misses"]), first  # compiled (a fresh cache)
     assert second["misses"] == [0, 0] and all(h >= 1 for h in second["hits"]), second
+
+
+def test_the_replacement_check_s_short_form_defers_to_the_full_one(fig3):
+    """``solves_through_daqp`` answers the common case in one expression and hands anything
+    else to the full check: the shipped method bound to this instance in its dict (what some
+    monkeypatch versions leave behind) is not a replacement; the shipped function bound to
+    another instance, or a plain function, is; and the one-call step follows the answer."""
+    t, q, v = _random_states(fig3.manifold, 1, seed=7)[0]
+    ctrl = _controller(fig3)
+    b = ctrl.qp_backend
+    assert b.solves_through_daqp() and ctrl.step(t, q, v)._out is not None
+    other = _controller(fig3).qp_backend
+    for name in ("_call", "_solve_qp", "_solve_lp", "solve_loaded"):
+        setattr(b, name, getattr(b, name))  # the shipped method, bound to b: not a replacement
+        assert name in vars(b) and b.solves_through_daqp(), name
+        assert ctrl.step(t, q, v)._out is not None, name  # the one call
+        setattr(b, name, getattr(other, name))  # bound to another backend: a replacement
+        assert not b.solves_through_daqp(), name
+        assert ctrl.step(t, q, v)._out is None, name  # the general path
+        delattr(b, name)
+        assert b.solves_through_daqp(), name
