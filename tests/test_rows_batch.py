@@ -148,13 +148,19 @@ def test_every_shape_rows_equal_the_oracle(mname, shape):
     _check_batch(ctrl, T, Q, V, bad)
 
 
-def test_no_constraints_and_empty_batches():
+@pytest.mark.parametrize("form", ["blocks", "balls"])
+def test_no_constraints_and_empty_batches(form):
+    """No constraint: no block at all, or the ball form with no centres (an empty Ball block;
+    its kernel parameters once failed with a bare ValueError from ``reshape(0, -1)``)."""
     man = make_manifold("S2")
     rng = np.random.default_rng(1)
-    # (the ball form with no centres, ConstraintSet((), centers=np.zeros((0, 3)), ...), fails in
-    # Ball.kernel_params: reshape of an empty array; a spec with no constraints has no block)
-    cs = gc.ConstraintSet((), sign=[], gamma=[], mu=[], blocks=())
+    if form == "blocks":
+        cs = gc.ConstraintSet((), sign=[], gamma=[], mu=[], blocks=())
+    else:
+        cs = gc.ConstraintSet((), centers=np.zeros((0, 3)), b=[], sign=[], gamma=[], mu=[])
+        assert [blk.shape.size for blk in cs.blocks] == [0]
     ctrl = gc.Controller(man, cs, random_clf(rng), random_reference("S2", rng))
+    assert ctrl.fast_reason is None  # the compiled step takes the empty block
     T, Q, V, bad = _states(ctrl, 40, seed=2)
     _check_batch(ctrl, T, Q, V, bad)
     r = evaluate_batch(ctrl, 0.0, Q[:0], V[:0])

@@ -346,7 +346,8 @@ class Ball(Shape):
         from ..fast import motion_params
 
         k = self.size
-        flat = self.centers.reshape(k, -1)
+        # the point size from the trailing axes: reshape(k, -1) has no answer for k = 0
+        flat = self.centers.reshape(k, int(np.prod(self.centers.shape[1:], dtype=np.int64)))
         if flat.shape[1] not in (3, 9):
             return None
         cen = np.zeros((k, 9))
