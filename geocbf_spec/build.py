@@ -132,6 +132,9 @@ class BuiltSpec:
     @cached_property
     def initial_rows(self) -> Rows:
         """The rows at ``(t = 0, q0, v0)`` (evaluated once, for the load-time checks)."""
+        # numpy on purpose: one state, read at load time before any controller exists (also for
+        # compiled=False and `geocbf validate`); the compiled rows would load their kernels for
+        # it (a cold compile: seconds) and gain nothing on one state
         return evaluate_rows(
             self.manifold, self.constraints, self.clf, self.q0, self.v0, self.reference(0.0)
         )

@@ -304,7 +304,7 @@ def verify_spec(
     ces: list[dict[str, Any]] = []
     worst_feasible: tuple[Array, Array, Any]
     if worst_idx.size:
-        an = ctx.analyse(wq, wv, wt)
+        an = ctx.analyse(wq, wv, wt, compiled=True)  # the worst states' margins, as reported
         for j in range(worst_idx.size):
             if merged.worst_m[j] < -ctx.tol.audit_margin and len(ces) < st.max_counterexamples:
                 ce = counterexample(

@@ -26,7 +26,9 @@ def draw_in_c(
     while got < n and drawn < cap_factor * max(n, 64):
         idx = np.arange(drawn, drawn + batch)
         q, v, t = dom.timed_states(idx)
-        r = ctx.rows(q, v, t)
+        # membership of C only (signs of g and h): the compiled rows, equal to numpy's to
+        # rounding; a state within an ulp of the boundary is the only one that could differ
+        r = ctx.rows(q, v, t, compiled=True)
         inc = (
             (r.g >= 0).all(-1) & (r.h >= 0).all(-1)
             if ctx.constraints.size

@@ -152,7 +152,7 @@ def _on_d_states(
             U[sel, 1 + C : 1 + C + d],
             at_times(t, sel),
         )
-    an = ctx.analyse(qd, vd, t)
+    an = ctx.analyse(qd, vd, t, compiled=True)  # figures of states, not difference quotients
     m = an.margin.margin
     out: list[dict[str, Any]] = []
     ces: list[dict[str, Any]] = []
@@ -289,7 +289,7 @@ def singular_set_check(
     vc = man.transport(qc, ref.p, ref.xi) - ctx.clf.eps * matvec(man.M_inv, e_q)
     vc = man.tangent_project(qc, vc)
     within = np.linalg.norm(vc, axis=-1) <= ctx.domain.velocity_bound
-    an = ctx.analyse(qc, vc)
+    an = ctx.analyse(qc, vc, compiled=True)
     inc = an.in_c & within
     nin = int(inc.sum())
     m = an.margin.margin
