@@ -360,6 +360,59 @@ def test_verify_context_rows_numpy_by_default_compiled_on_request(name):
     _close(a1.margin.margin, a0.margin.margin, "margin")
 
 
+def _same_report(a, b, where="report"):
+    """Keys, strings, counts and verdicts equal; floats to 1e-12 relative (by max(1, |x|))."""
+    if isinstance(a, float) or isinstance(b, float):
+        assert isinstance(a, int | float) and isinstance(b, int | float), where
+        assert a == b or (np.isnan(a) and np.isnan(b)) or abs(a - b) <= 1e-12 * max(1, abs(b)), (
+            where,
+            a,
+            b,
+        )
+    elif isinstance(b, dict):
+        assert isinstance(a, dict) and list(a) == list(b), where
+        for k in b:
+            _same_report(a[k], b[k], f"{where}.{k}")
+    elif isinstance(b, list):
+        assert isinstance(a, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same_report(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, (where, a, b)
+
+
+_TIMINGS = ("elapsed_s", "feasibility_s", "feasibility_samples_per_s", "falsification_s")
+
+
+@pytest.mark.parametrize("name", ["drone_room", "pendulum_rotating_keepout"])
+def test_the_verifiers_compiled_rows_leave_the_report_unchanged(name, monkeypatch):
+    """The verifier's draws in C, its samples of D and its worst states take the compiled rows
+    (verify/draws.py, singular_set.py, core.py); the report equals the all-numpy one (the
+    compiled rows switched off) to 1e-12, and the compiled rows were used."""
+    from geocbf_spec.verify.core import verify_spec
+
+    spec = gc.load_spec(ROOT / "specs" / f"{name}.yaml")
+    small = dict(samples=2000, seed=5, probes=32, lipschitz_pairs=4, margin_pairs=50)
+    calls = []
+    real = rows_batch.RowsBatch.rows
+
+    def counted(self, *a, **k):
+        calls.append(1)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(rows_batch.RowsBatch, "rows", counted)
+    got = json.loads(json.dumps(verify_spec(spec, **small, on_d_samples=200).data))
+    assert calls  # the compiled rows ran
+    n = len(calls)
+    monkeypatch.setattr(VerifyContext, "compiled_rows", property(lambda self: None))
+    want = json.loads(json.dumps(verify_spec(spec, **small, on_d_samples=200).data))
+    assert len(calls) == n  # all numpy
+    for d in (got, want):
+        for k in _TIMINGS:
+            d["run"].pop(k)
+    _same_report(got, want)
+
+
 def test_an_overflowing_state_takes_numpy_in_evaluate():
     """A finite state whose rows overflow (V = inf): the compiled rows do not conclude it, and
     ``ctrl.evaluate`` returns numpy's rows (inf and NaN where numpy has them)."""
