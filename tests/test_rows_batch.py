@@ -148,13 +148,19 @@ def test_every_shape_rows_equal_the_oracle(mname, shape):
     _check_batch(ctrl, T, Q, V, bad)
 
 
-def test_no_constraints_and_empty_batches():
+@pytest.mark.parametrize("form", ["blocks", "balls"])
+def test_no_constraints_and_empty_batches(form):
+    """No constraint: no block at all, or the ball form with no centres (an empty Ball block;
+    its kernel parameters once failed with a bare ValueError from ``reshape(0, -1)``)."""
     man = make_manifold("S2")
     rng = np.random.default_rng(1)
-    # (the ball form with no centres, ConstraintSet((), centers=np.zeros((0, 3)), ...), fails in
-    # Ball.kernel_params: reshape of an empty array; a spec with no constraints has no block)
-    cs = gc.ConstraintSet((), sign=[], gamma=[], mu=[], blocks=())
+    if form == "blocks":
+        cs = gc.ConstraintSet((), sign=[], gamma=[], mu=[], blocks=())
+    else:
+        cs = gc.ConstraintSet((), centers=np.zeros((0, 3)), b=[], sign=[], gamma=[], mu=[])
+        assert [blk.shape.size for blk in cs.blocks] == [0]
     ctrl = gc.Controller(man, cs, random_clf(rng), random_reference("S2", rng))
+    assert ctrl.fast_reason is None  # the compiled step takes the empty block
     T, Q, V, bad = _states(ctrl, 40, seed=2)
     _check_batch(ctrl, T, Q, V, bad)
     r = evaluate_batch(ctrl, 0.0, Q[:0], V[:0])
@@ -352,6 +358,59 @@ def test_verify_context_rows_numpy_by_default_compiled_on_request(name):
     a0, a1 = ctx.analyse(q, v, t), ctx.analyse(q, v, t, compiled=True)
     np.testing.assert_array_equal(a0.in_c, a1.in_c)
     _close(a1.margin.margin, a0.margin.margin, "margin")
+
+
+def _same_report(a, b, where="report"):
+    """Keys, strings, counts and verdicts equal; floats to 1e-12 relative (by max(1, |x|))."""
+    if isinstance(a, float) or isinstance(b, float):
+        assert isinstance(a, int | float) and isinstance(b, int | float), where
+        assert a == b or (np.isnan(a) and np.isnan(b)) or abs(a - b) <= 1e-12 * max(1, abs(b)), (
+            where,
+            a,
+            b,
+        )
+    elif isinstance(b, dict):
+        assert isinstance(a, dict) and list(a) == list(b), where
+        for k in b:
+            _same_report(a[k], b[k], f"{where}.{k}")
+    elif isinstance(b, list):
+        assert isinstance(a, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same_report(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, (where, a, b)
+
+
+_TIMINGS = ("elapsed_s", "feasibility_s", "feasibility_samples_per_s", "falsification_s")
+
+
+@pytest.mark.parametrize("name", ["drone_room", "pendulum_rotating_keepout"])
+def test_the_verifiers_compiled_rows_leave_the_report_unchanged(name, monkeypatch):
+    """The verifier's draws in C, its samples of D and its worst states take the compiled rows
+    (verify/draws.py, singular_set.py, core.py); the report equals the all-numpy one (the
+    compiled rows switched off) to 1e-12, and the compiled rows were used."""
+    from geocbf_spec.verify.core import verify_spec
+
+    spec = gc.load_spec(ROOT / "specs" / f"{name}.yaml")
+    small = dict(samples=2000, seed=5, probes=32, lipschitz_pairs=4, margin_pairs=50)
+    calls = []
+    real = rows_batch.RowsBatch.rows
+
+    def counted(self, *a, **k):
+        calls.append(1)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(rows_batch.RowsBatch, "rows", counted)
+    got = json.loads(json.dumps(verify_spec(spec, **small, on_d_samples=200).data))
+    assert calls  # the compiled rows ran
+    n = len(calls)
+    monkeypatch.setattr(VerifyContext, "compiled_rows", property(lambda self: None))
+    want = json.loads(json.dumps(verify_spec(spec, **small, on_d_samples=200).data))
+    assert len(calls) == n  # all numpy
+    for d in (got, want):
+        for k in _TIMINGS:
+            d["run"].pop(k)
+    _same_report(got, want)
 
 
 def test_an_overflowing_state_takes_numpy_in_evaluate():
