@@ -693,3 +693,23 @@ def test_a_replaced_solver_turns_the_one_call_product_step_aside(team_states, mo
         assert calls and r._out is None  # the general path, through the replacement
         _same_step(r, slow.step(t, q, v))
     assert fast.step(t, q, v)._out is not None  # restored: the one call again
+
+
+def test_a_leaf_with_overflowing_rows_is_declined_and_agrees(team_states):
+    """The leaves run rows only (KIND_ROWS); the finiteness check of their closed form is made
+    in the product's loop: finite but huge velocities (the rows overflow) are declined by the
+    one call as not finite (nothing solved), and the general path gives the reference's step."""
+    from geocbf_spec.fast import kernels as K
+
+    fast, slow = _team_pair()
+    t, q, v = team_states[3]
+    for j, x in ((7, 1e308), (0, -1e300), (3, 1e200)):
+        vb = v.copy()
+        vb[3 * j] = x
+        with np.errstate(over="ignore", invalid="ignore"):
+            assert fast._lean(t, q, vb, np.empty(fast._n_res), True) == K.NOT_FINITE, (j, x)
+            a, b = fast.step(t, q, vb), slow.step(t, q, vb)
+        assert a._out is None and a.status == b.status == "solver_error_fallback"
+        assert np.array_equal(a.u, b.u) and a.feasible == b.feasible
+        for f in ROW_FIELDS:  # inf where the reference has inf (_close would take inf - inf)
+            np.testing.assert_allclose(getattr(a.rows, f), getattr(b.rows, f), rtol=RTOL)

@@ -44,6 +44,7 @@ reason in one line.
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 from typing import Any
 
@@ -246,6 +247,14 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
         )  # fmt: skip
         if code != K.OK:
             return code
+        # the leaf runs rows only (KIND_ROWS); the finiteness check its geometric_pd closed
+        # form made (no bounds: fb = v_ref, u = u_ff + v_ref), so the statuses are unchanged
+        for k in range(K.OUT_FB):
+            if not math.isfinite(oj[k]):
+                return K.NOT_FINITE
+        for k in range(3):
+            if not math.isfinite(oj[K.OUT_UFF + k] + oj[K.OUT_VREF + k]):
+                return K.NOT_FINITE
         V += oj[K.OUT_V]
         psi += oj[K.OUT_PSI]
         psi1 += oj[K.OUT_PSI1]
@@ -992,7 +1001,7 @@ class ProductStep:
             mp[j, : lf.mp.size] = lf.mp
             ipl[j, K.IP_MANIFOLD] = lf.mc
             ipl[j, K.IP_REFERENCE] = int(rps[j][0])
-            ipl[j, K.IP_KIND] = K.KIND_PD  # the leaf kernel stops after the rows
+            ipl[j, K.IP_KIND] = K.KIND_ROWS  # the leaf kernel stops after the rows
             ipl[j, K.IP_L] = len(lf.rows)
         gp = np.zeros(K.GP_SIZE)
         gp[K.GP_ALPHA], gp[K.GP_EPS], gp[K.GP_ETA] = clf.alpha, clf.eps, clf.eta
