@@ -383,7 +383,7 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
     srow = 0
     r0min = math.inf
     for i in range(l):
-        r0 = _row_value(a, b, i, vec, V_CORNER)
+        r0 = _row_value(a, b, i, vec, np.int64(V_CORNER))
         T[i, 0] = 1.0
         for j in range(n):
             T[i, 1 + j] = -(a[i, j] * vec[V_SGN, j])
@@ -399,7 +399,9 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
         labels[0, r] = 1 + n + r
     for k in range(n + 1):
         labels[1, k] = k
-    _pivot(T, labels, srow, 0, vec)  # s enters on the lowest row (and never leaves)
+    # s enters on the lowest row (and never leaves); a literal column would compile a
+    # specialisation of _pivot of its own (numba specialises on literal arguments)
+    _pivot(T, labels, srow, np.int64(0), vec)
     maxit, bland_at = mi[MI_MAXIT], mi[MI_BLAND_AT]
     it = 0
     solved = False
@@ -463,7 +465,7 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
         vec[V_U, j] = min(max(x, lo[j]), hi[j])
     P = math.inf
     for i in range(l):
-        P = min(P, _row_value(a, b, i, vec, V_U))
+        P = min(P, _row_value(a, b, i, vec, np.int64(V_U)))
     tot = 0.0
     for i in range(l):
         lam[i] = max(lam[i], 0.0)
@@ -573,7 +575,7 @@ def _probes(mc, q, v, t, timed, pq, pv, pt, pv2, best):  # type: ignore[no-untyp
 # ---------------------------------------------------------------------- the chunk
 @njit(cache=True)
 def chunk_kernel(  # type: ignore[no-untyped-def]
-    n0, n1, ii, ff, mi, mf, lo, hi, mp, shift, alpha, dpa, dpk, qa, va, sc, spar, cpar, given,
+    n0, n1, ii, ff, mi, mf, ws, lo, hi, mp, shift, alpha, dpa, dpk, qa, va, sc, spar, cpar, given,
     pq, pv, pt, taus, near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q,
     bad_t, res,
 ):  # fmt: skip
@@ -583,9 +585,11 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     ----------
     ii, ff
         Integer / float configuration (``II_*``, ``FF_*``).
-    mi, mf, lo, hi
-        The exact margin's configuration (``MI_*``, ``MF_*``) and the input box ``(n,)``: ``n``
-        must be the length of the rows' ``phi0`` (else the status ``ST_INPUT``).
+    mi, mf, ws, lo, hi
+        The exact margin's configuration (``MI_*``, ``MF_*``), the simplex workspace
+        (:func:`workspace`'s ``(T, labels, vec)``; None: the closed form, ``mi[MI_ENUM]`` set)
+        and the input box ``(n,)``: ``n`` must be the length of the rows' ``phi0`` (else the
+        status ``ST_INPUT``).
     mp, sc, spar, cpar, given
         Manifold parameters and the rows' shape codes, parameter rows, ``(gamma, mu)`` and
         reference sample (``kernels.py`` layouts).
@@ -614,7 +618,7 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     rad_a, rad_k = ff[FF_RADIUS_A], ff[FF_RADIUS_K]
     tau_away, mtol = ff[FF_TAU_AWAY], ff[FF_MARGIN_TOL]
     bind = ff[FF_BINDING]
-    p = K.point9(ff, FF_P, mc)
+    p = K.point9(ff, np.int64(FF_P), mc)  # no literal offsets: one compile of point9
     xi_p = (ff[FF_XI_P], ff[FF_XI_P + 1], ff[FF_XI_P + 2])
     nu = len(lo)
     ntau = taus.shape[0]
@@ -630,12 +634,11 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     nrm_a = np.empty(l)
     nrm_k = np.empty(l)
     lam = np.zeros(l)
-    T, labels, vec = workspace(l, nu)
-    enum = mi[MI_ENUM] != 0
     lam_tol, ratio = mf[MF_LAMBDA_TOL], mf[MF_SUPPORT_RATIO]
     accepted = infeasible = marginal = nbad = 0
-    n_tail_psi = 0
-    nworst = 0
+    # int64 counts from the start: a literal 0 would type the first _insert call on its own
+    n_tail_psi = np.int64(0)
+    nworst = np.int64(0)
     min_away = math.inf
     for i in range(l):
         ntail[i] = 0
@@ -652,7 +655,7 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
         # map A: the analysed states (the proposal's when there is one)
         if mode_a == DRAW_GIVEN:
             qr = qa[n - n0]
-            q = K.point9(qr, 0, mc)
+            q = K.point9(qr, np.int64(0), mc)
             xi = (va[n - n0, 0], va[n - n0, 1], va[n - n0, 2])
         else:
             q = _draw_point(mode_a, dpa, U)
@@ -705,11 +708,11 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
             for it in range(ntau):
                 if x < taus[it]:
                     near[i, it] += 1
-            ntail[i] = _insert(tail_phi0[i], None, ntail[i], x, 0)
+            ntail[i] = _insert(tail_phi0[i], None, ntail[i], x, n)
         for it in range(ntau):
             if psn < taus[it]:
                 near[l, it] += 1
-        n_tail_psi = _insert(tail_psi0, None, n_tail_psi, psn, 0)
+        n_tail_psi = _insert(tail_psi0, None, n_tail_psi, psn, n)
         if not in_c:
             continue
         if not finite:
@@ -720,10 +723,12 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
                 res[RES_STATUS] = ST_DEGENERATE
                 return
         accepted += 1
-        if enum:  # the closed form (l <= 2), else the simplex
+        # the closed form (l <= 2: no workspace), else the simplex; numba prunes the branch
+        # on None before typing, so a chunk compiles only the margin its spec takes
+        if ws is None:
             m, certified = _closed_form(a, b, lo, hi, lam_tol, ratio, lam), True
         else:
-            m, certified = _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec)
+            m, certified = _simplex(a, b, lo, hi, mi, mf, lam, ws[0], ws[1], ws[2])
         if not certified:  # the numpy chunk re-solves it (by HiGHS)
             res[RES_STATUS] = ST_UNCERTIFIED
             return

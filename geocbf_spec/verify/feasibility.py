@@ -366,6 +366,8 @@ class ChunkPlan:
         if params is None:
             return None
         mi, mf = params
+        # the closed form needs no workspace: None compiles the chunk without the simplex
+        ws = None if mi[V.MI_ENUM] else V.workspace(l, self.lo.shape[0])
         ff[V.FF_TAU_AWAY], ff[V.FF_MARGIN_TOL] = tau_away, margin_tol
         taus_a = np.asarray(taus, dtype=float)
         ii[V.II_KEEP], ii[V.II_TAIL], ii[V.II_NTAU] = keep, tail, taus_a.size
@@ -387,7 +389,7 @@ class ChunkPlan:
         bad_q, bad_t = np.zeros((S, 9)), np.zeros(S)
         res = np.zeros(V.RES_SIZE)
         self.kernel(
-            n0, n1, ii, ff, mi, mf, self.lo_t, self.hi_t, self.mp, self.shift, self.alpha,
+            n0, n1, ii, ff, mi, mf, ws, self.lo_t, self.hi_t, self.mp, self.shift, self.alpha,
             self.dpa, self.dpk, qa, va, self.sc, self.spar, self.cpar, self.given, pq, pv, pt,
             taus_a, near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q,
             bad_t, res,
