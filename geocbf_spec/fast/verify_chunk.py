@@ -380,7 +380,7 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
         vec[V_CORNER, j] = hi[j] if up else lo[j]
         vec[V_SGN, j] = -1.0 if up else 1.0
     T[:, :] = 0.0
-    srow = 0
+    srow = np.int64(0)  # int64 from the start (see _pivot's calls)
     r0min = math.inf
     for i in range(l):
         r0 = _row_value(a, b, i, vec, np.int64(V_CORNER))
@@ -399,22 +399,23 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
         labels[0, r] = 1 + n + r
     for k in range(n + 1):
         labels[1, k] = k
-    # s enters on the lowest row (and never leaves); a literal column would compile a
-    # specialisation of _pivot of its own (numba specialises on literal arguments)
+    # s enters on the lowest row (and never leaves). No literal reaches _pivot: numba compiles
+    # a callee once per literal value, and once per type a variable passes through while the
+    # caller is typed (``k = -1`` first types ``k`` as the literal -1)
     _pivot(T, labels, srow, np.int64(0), vec)
     maxit, bland_at = mi[MI_MAXIT], mi[MI_BLAND_AT]
     it = 0
     solved = False
     extract = False
     while it < maxit:
-        k = -1
+        k = np.int64(-1)
         if it < bland_at:  # Dantzig: the most negative reduced cost (the first of equals)
             dmin = math.inf
             for j in range(n + 1):
                 if T[R, j] < dmin:
                     dmin, k = T[R, j], j
             if not dmin < -rc_tol:
-                k = -1
+                k = np.int64(-1)
         else:  # Bland: the smallest label among the improving columns
             lab = -1
             for j in range(n + 1):
@@ -438,7 +439,7 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
             extract = True
             break
         lim = rmin * (1.0 + tie) + 1e-300
-        rr = -1
+        rr = np.int64(-1)
         for r in range(R):
             if vec[V_PCOL, r] <= lim and (rr < 0 or labels[0, r] < labels[0, rr]):
                 rr = r
@@ -618,7 +619,7 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
     rad_a, rad_k = ff[FF_RADIUS_A], ff[FF_RADIUS_K]
     tau_away, mtol = ff[FF_TAU_AWAY], ff[FF_MARGIN_TOL]
     bind = ff[FF_BINDING]
-    p = K.point9(ff, np.int64(FF_P), mc)  # no literal offsets: one compile of point9
+    p = K.point9(ff, np.int64(FF_P), mc)  # int64 offsets: no literal specialisations here
     xi_p = (ff[FF_XI_P], ff[FF_XI_P + 1], ff[FF_XI_P + 2])
     nu = len(lo)
     ntau = taus.shape[0]
