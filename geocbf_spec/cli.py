@@ -40,6 +40,50 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message} (see --help)")
 
 
+# Start-up: building the parser imports nothing heavy (tests/test_cli_startup.py), so that
+# ``--help``, ``--version`` and a mistyped option answer in a fraction of a second; numba, scipy,
+# pydantic and the models are imported by the command that needs them. The two texts below that
+# need such a module are computed when they are shown.
+class _VersionAction(argparse.Action):
+    """``--version``: the package's version and which solve the compiled step uses (issue 17);
+    the latter asks :mod:`geocbf_spec.fast.cdaqp` (numba), so only when the option is given."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, help: str | None = None) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_args: Any, **_kw: Any) -> None:
+        from .fast.cdaqp import status_line
+
+        # as argparse's own "version" action prints it: filled to the width, on stdout, exit 0
+        formatter = parser.formatter_class(prog=parser.prog)
+        formatter.add_text(f"geocbf {package_version()} ({status_line()})")
+        sys.stdout.write(formatter.format_help())
+        parser.exit()
+
+
+class _MaxStepsAction(argparse.Action):
+    """``--max-steps`` (stores its value): the help names the default limit, read from the spec
+    models' module (pydantic) when the help is formatted, not when the parser is built."""
+
+    def __call__(
+        self, _parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, *_: Any
+    ) -> None:
+        setattr(namespace, self.dest, values)
+
+    @property  # type: ignore[override]
+    def help(self) -> str:
+        from .spec.models import INTERACTIVE_MAX_STEPS
+
+        return (
+            "refuse runs of more integration steps (t_final/dt times the number of "
+            f"controllers) than this; default {INTERACTIVE_MAX_STEPS:.3g}"
+        )
+
+    @help.setter
+    def help(self, _value: str | None) -> None:
+        pass  # argparse.Action.__init__ assigns it; the text is the property's
+
+
 # ---------------------------------------------------------------------------------------- schema
 def cmd_schema(args: argparse.Namespace) -> int:
     from .io import write_text
@@ -363,17 +407,13 @@ def _stdout_full(exc: BaseException) -> bool:
 
 # ---------------------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
-    from .spec.models import INTERACTIVE_MAX_STEPS
-
     p = _Parser(
         prog="geocbf",
         description="Geometric CLF-CBF-QP controllers: check, simulate, verify a YAML spec.",
     )
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    from .fast.cdaqp import status_line  # which solve the compiled step uses (issue 17)
-
     p.add_argument(
-        "--version", action="version", version=f"geocbf {package_version()} ({status_line()})"
+        "--version", action=_VersionAction, help="show program's version number and exit"
     )
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -402,8 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-steps",
         type=_count,
         dest="max_steps",
-        help="refuse runs of more integration steps (t_final/dt times the number of "
-        f"controllers) than this; default {INTERACTIVE_MAX_STEPS:.3g}",
+        action=_MaxStepsAction,
     )
     s.add_argument(
         "--force",

@@ -7,9 +7,31 @@
 >>> rep.verdict, rep.to_json()["feasibility"]["min_margin"]  # doctest: +SKIP
 """
 
-from .core import VerifySettings, recheck_state, verify_spec
-from .margin import box_margin, margin_linprog, scaled_rows
-from .report import EXIT_CODES, VerifyReport, report_schema, validate_report
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .core import VerifySettings, recheck_state, verify_spec
+    from .margin import box_margin, margin_linprog, scaled_rows
+    from .report import EXIT_CODES, VerifyReport, report_schema, validate_report
+
+# The names below are imported on first use (PEP 562), as the package's own: building the
+# ``geocbf`` parser imports ``verify.cli``, and so this package, for every command (``--help``,
+# a mistyped option), which must not pay for numba and scipy (tests/test_cli_startup.py).
+_EXPORTS = {
+    "VerifySettings": "core",
+    "recheck_state": "core",
+    "verify_spec": "core",
+    "box_margin": "margin",
+    "margin_linprog": "margin",
+    "scaled_rows": "margin",
+    "EXIT_CODES": "report",
+    "VerifyReport": "report",
+    "report_schema": "report",
+    "validate_report": "report",
+}
 
 __all__ = [
     "EXIT_CODES",
@@ -23,3 +45,16 @@ __all__ = [
     "validate_report",
     "verify_spec",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    mod = _EXPORTS.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])
