@@ -100,8 +100,8 @@ def _setup_and_call(case: str) -> tuple[Any, Any]:
     if case == "verify":
         from geocbf_spec.tolerances import DEFAULT
         from geocbf_spec.verify.context import VerifyContext
+        from geocbf_spec.verify.draws import draw_in_c
         from geocbf_spec.verify.feasibility import run_chunk
-        from geocbf_spec.verify.sampling import draw_in_c
         from geocbf_spec.verify.settings import VerifySettings
 
         spec = gc.load_spec(FIG3)
