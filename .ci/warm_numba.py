@@ -1,7 +1,9 @@
 """CI: compile geocbf's numba kernels into the cache once, before a test job's workers start.
 
-Run by .ci/run in each test venv (``NUMBA_CACHE_DIR`` set to that venv's own cache), from the
-repo root: ``.ci-venv/tested/bin/python .ci/warm_numba.py``. Without it, each of the two
+Run by .ci/run with each test venv, in that job's source tree (the lowest-versions job has its
+own copy, so the two numba versions never share a cache):
+``.ci-venv/tested/bin/python .ci/warm_numba.py``; the kernels go where numba caches them
+(``__pycache__`` beside ``geocbf_spec/fast``, or ``NUMBA_CACHE_DIR``). Without it, each of the two
 pytest-xdist workers compiles the kernels its first tests need on its own (numba has no lock
 between processes: a second process compiling the same function does the work again), and so
 does every CLI subprocess a test starts before the kernels are cached: about 40 core-s for the
@@ -95,7 +97,9 @@ PARTS: dict[str, Callable[[], None]] = {
 
 def main() -> int:
     os.chdir(ROOT)
-    print(f"warm_numba: NUMBA_CACHE_DIR={os.environ.get('NUMBA_CACHE_DIR', '(unset)')}")
+    from geocbf_spec.fast.kernels import numba_cache_dir
+
+    print(f"warm_numba: into {numba_cache_dir(ROOT / 'geocbf_spec' / 'fast')}")
     _timed("import geocbf_spec.fast (fused)", lambda: __import__("geocbf_spec.fast.fused"))
     for label, part in PARTS.items():
         _timed(label, part)
