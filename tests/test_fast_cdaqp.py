@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -515,3 +516,31 @@ def test_the_replacement_check_s_short_form_defers_to_the_full_one(fig3):
         assert ctrl.step(t, q, v)._out is None, name  # the general path
         delattr(b, name)
         assert b.solves_through_daqp(), name
+
+
+_SINGLE_BODY = r"""
+import sys
+import numpy as np
+import geocbf_spec as gc
+from geocbf_spec.build import initial_state
+from geocbf_spec.fast import fused
+spec = gc.load_spec("specs/paper_fig3_spherical_pendulum.yaml")
+ctrl = gc.compile_spec(spec)
+res = ctrl.step(0.0, *initial_state(spec))
+assert ctrl.fast_reason is None and np.isfinite(res.u).all()
+print("product" if "geocbf_spec.fast.product" in sys.modules else "no product")
+print("alias" if fused.into_entry is fused.step_entry else "two entries")
+"""
+
+
+def test_a_single_body_controller_never_imports_the_product_step():
+    """The product module's entry point compiles when the module is imported (13 s of a cold
+    first step): a single body's build and step must not import it, and ``step_into`` shares
+    ``step``'s compiled entry (one compile, not two)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run(
+        [sys.executable, "-c", _SINGLE_BODY], cwd=ROOT, env=env, capture_output=True, text=True,
+        timeout=600,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split("\n")[:2] == ["no product", "alias"], out.stdout

@@ -698,6 +698,15 @@ def manifold_support(man: Manifold) -> str | None:
     )
 
 
+def is_product_set(cs: Any) -> bool:
+    """Whether a constraint set holds product blocks (``OnBody``, ``Separation``). Here rather
+    than in :mod:`.product`, so that a single body's controller never imports that module (its
+    entry point compiles when the module is imported: 13 s of a cold first step)."""
+    from ..shapes.product import OnBody, Separation
+
+    return any(type(b.shape) in (OnBody, Separation) for b in cs.blocks)
+
+
 def fast_support(cs: Any) -> str | None:
     """Why the compiled step does not take the constraint set ``cs`` (None: it does).
 
@@ -706,9 +715,9 @@ def fast_support(cs: Any) -> str | None:
     fixed or moving along a built-in reference family); any other block (a user-made shape or
     trajectory, a subclass) runs on the reference numpy path, which is generic over shapes.
     """
-    from .product import constraints_reason, is_product_set
-
     if is_product_set(cs):  # issue 14: constraints of a product (product.py)
+        from .product import constraints_reason  # imported (and compiled) for products only
+
         return constraints_reason(cs)
     packed = shape_rows(cs)
     if not isinstance(packed, list):

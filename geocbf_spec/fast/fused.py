@@ -317,9 +317,8 @@ if _NUMBA:
     # ``ib`` goes in as its address (an int64: ~0.1 us less to unbox than an array)
     _I64 = types.int64
     _STEP_SIGS = [types.int64(types.float64, qa, va, _ARR1, _I64) for qa, va in _LAYOUTS]
-    _INTO_SIGS = [types.int64(types.float64, qa, va, _ARR1, _I64) for qa, va in _LAYOUTS]
 else:  # pragma: no cover - numba is a declared dependency
-    _STEP_SIGS = _INTO_SIGS = []
+    _STEP_SIGS = []
 
 
 @njit(cache=True)
@@ -387,8 +386,7 @@ def step_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
     return _entry_at(t, q, v, out, iba)
 
 
-@njit(_INTO_SIGS, cache=True)
-def into_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
-    """:func:`step_entry` for ``ctrl.step_into``: ``out`` is a ``StepOutput``'s buffer, whose
-    ``active`` array is the bytes at ``out[nout:]``, written in place."""
-    return _entry_at(t, q, v, out, iba)
+into_entry = step_entry
+""":func:`step_entry` for ``ctrl.step_into``: ``out`` is a ``StepOutput``'s buffer, whose
+``active`` array is the bytes at ``out[nout:]``, written in place. The same compiled function
+(a second one with the same body cost 2.5 s of a cold first step)."""

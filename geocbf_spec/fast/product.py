@@ -75,7 +75,6 @@ else:
 __all__ = [
     "ProductStep",
     "constraints_reason",
-    "is_product_set",
     "make_product_step",
     "manifold_reason",
     "product_reason",
@@ -878,11 +877,6 @@ def _shape_reason(shape: Any) -> str | None:
     if isinstance(packed, list):
         return f"{', '.join(packed)} constraints (no compiled kernel for the shape)"
     return None
-
-
-def is_product_set(cs: Any) -> bool:
-    """Whether a constraint set holds product blocks (``OnBody``, ``Separation``)."""
-    return any(type(b.shape) in (OnBody, Separation) for b in cs.blocks)
 
 
 def constraints_reason(cs: Any) -> str | None:
