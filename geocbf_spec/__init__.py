@@ -7,10 +7,11 @@
 >>> res = ctrl.step(0.0, spec.initial.q, spec.initial.v)             # doctest: +SKIP
 """
 
-import importlib
 import sys
 import types
 from typing import TYPE_CHECKING, Any
+
+from .lazy import lazy_exports
 
 if TYPE_CHECKING:
     from .api import compile_spec, load_any_spec, load_spec, loads_spec, simulate_spec
@@ -63,18 +64,7 @@ _EXPORTS = {
 }
 _RENAMED = {"TOLERANCES": "DEFAULT"}
 
-
-def __getattr__(name: str) -> Any:
-    mod = _EXPORTS.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{mod}", __name__), _RENAMED.get(name, name))
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_EXPORTS])
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, _RENAMED)
 
 
 class _Package(types.ModuleType):

@@ -119,8 +119,8 @@ def test_natural_inputs_stay_on_the_compiled_path(base: str, form: str) -> None:
 
     fs._kernel = counting  # the FastStep is internal (not frozen); the Controller is
     if fs.c_path:  # issue 17: QP kinds run rows + C solve in one compiled call
-        real = fs._step_entry
-        fs._step_entry = counting
+        real = fs.step_entry
+        fs.step_entry = counting
     for t, q, v in states(ctrl):
         qq, vv = FORMS[form](q), FORMS[form](v)
         # the same numbers as float64 arrays (float32 rounds the state: compare like with like)

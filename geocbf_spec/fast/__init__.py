@@ -491,25 +491,6 @@ class FastStep:
         """:meth:`c_step` where the C path is on (the controller's one-call step), else None."""
         return self.c_step if self.c_path else None
 
-    # ``step_entry`` / ``into_entry`` are plain attributes (:func:`.fused.step_entry`, read on
-    # every step); ``_step_entry`` / ``_into_entry`` name the same attributes, for code that
-    # wraps them under those names
-    @property
-    def _step_entry(self) -> Any:
-        return self.step_entry
-
-    @_step_entry.setter
-    def _step_entry(self, fn: Any) -> None:
-        self.step_entry = fn
-
-    @property
-    def _into_entry(self) -> Any:
-        return self.into_entry
-
-    @_into_entry.setter
-    def _into_entry(self, fn: Any) -> None:
-        self.into_entry = fn
-
     @property
     def direct(self) -> tuple[FastStep, int, int, Any] | None:
         """What :meth:`c_step` uses, bound once for the controller's hot paths (``step``,
