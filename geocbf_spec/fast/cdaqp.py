@@ -113,6 +113,8 @@ try:
     from llvmlite import ir
     from numba import carray, njit, types
     from numba.extending import intrinsic
+
+    from .kernels import kernel
 except ImportError:  # pragma: no cover - numba is a declared dependency
     _NUMBA = False
 else:
@@ -134,7 +136,7 @@ if _NUMBA:
 
         return sig, codegen
 
-    @njit(cache=True)
+    @kernel
     def _solve(addr):  # type: ignore[no-untyped-def]
         ccall3(addr[0], addr[1], addr[2], addr[3])
 
@@ -192,7 +194,7 @@ if _NUMBA:
     i64_at = _pointer_cast(types.int64, "int64_t")
     u8_at = _pointer_cast(types.uint8, "uint8_t")
 
-    @njit(cache=True)
+    @njit(cache=True)  # not @kernel: numba.carray needs NRT
     def ws_solve(addr):  # type: ignore[no-untyped-def]
         """One solve on a kept workspace (``addr``: :attr:`CSolver.waddr`, :data:`ADDR_SIZE`
         entries), exactly as ``daqp_quadprog`` solves on a fresh one: every field a fresh
@@ -257,24 +259,24 @@ if _NUMBA:
 
 if not _JIT_OFF:
 
-    @njit(cache=True, inline="always")
+    @njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
     def addr_of(a):  # type: ignore[no-untyped-def]
         """The address of array ``a``'s data as an int64 (``ctypes.data`` is unsigned: mixed
         with signed offsets numba would make a float of it)."""
         return np.int64(a.ctypes.data)
 
-    @njit(cache=True, inline="always")
+    @njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
     def f64_vec(buf, off, size):  # type: ignore[no-untyped-def]
         """The ``size`` float64 at byte ``off`` of array ``buf`` (C-contiguous, kept alive by
         the caller; offsets checked where they were packed)."""
         return carray(f64_at(addr_of(buf) + off), size)
 
-    @njit(cache=True, inline="always")
+    @njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
     def f64_mat(buf, off, rows, cols):  # type: ignore[no-untyped-def]
         """:func:`f64_vec` as a C-ordered ``(rows, cols)`` matrix."""
         return carray(f64_at(addr_of(buf) + off), (rows, cols))
 
-    @njit(cache=True, inline="always")
+    @njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
     def i64_mat(buf, off, rows, cols):  # type: ignore[no-untyped-def]
         """:func:`f64_mat` for int64 entries."""
         return carray(i64_at(addr_of(buf) + off), (rows, cols))

@@ -85,7 +85,7 @@ BAD_SHAPE = 5
 was computed; the reference path gives the error)."""
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
 def copy_bytes(dst, src):  # type: ignore[no-untyped-def]
     """``dst[:] = src`` for two uint8 buffers of one size (distinct, both kept alive), by 8-byte
     words, then the tail (numba's slice assignment checks for overlap and may copy through a
@@ -101,7 +101,7 @@ def copy_bytes(dst, src):  # type: ignore[no-untyped-def]
         dst[k] = src[k]
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
 def _c_solve(ib, fb, k, r, src, dst):  # type: ignore[no-untyped-def]
     """Copy the problem buffer ``src`` into the solver's ``dst``, solve with the addresses at
     ``ib[k:k+ADDR_SIZE]`` (``cdaqp.ws_solve``: on the solver's kept workspace, or a
@@ -113,7 +113,7 @@ def _c_solve(ib, fb, k, r, src, dst):  # type: ignore[no-untyped-def]
     return res[RES_EXIT // 4], res[RES_ITER // 4]
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
 def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
     """One QP step (see the module docstring). Returns ``kernels.OK`` (concluded), a decline
     code of ``step_kernel`` (nothing solved: the reference path decides) or :data:`HANDOFF`."""
@@ -158,7 +158,7 @@ def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-un
     return _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf)
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
 def _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf):  # type: ignore[no-untyped-def]
     """``_recover(INFEASIBLE)`` on its main line (``compiler/qp.py``); HANDOFF off it."""
     l, i_cbf, mb = ib[I_L], ib[I_ICBF], ib[I_MB]
@@ -321,7 +321,7 @@ else:  # pragma: no cover - numba is a declared dependency
     _STEP_SIGS = []
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: as_flat may copy
 def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
     """:func:`qp_step` with every fixed array rebuilt from ``ib`` (addresses held by the
     compiled step, which keeps the arrays alive), after the shape check of ``q`` and ``v``."""
@@ -335,7 +335,7 @@ def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
     return qp_step(t, as_flat(q), as_flat(v), out, active, ib, fb, qb, qc, lb, lc)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
 def buffers_at(ib, a):  # type: ignore[no-untyped-def]
     """``(fb, qb, qc, lb, lc)`` from ``ib[a : a + 10]``: the addresses of the float64 parameter
     array and of the four uint8 workspace buffers, then their sizes (the single-body and the
@@ -349,14 +349,14 @@ def buffers_at(ib, a):  # type: ignore[no-untyped-def]
     )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
 def _ib_at(iba):  # type: ignore[no-untyped-def]
     """The ``ib`` array at address ``iba`` (``I_SIZE`` entries, then ``l`` shape codes)."""
     head = carray(i64_at(iba), I_SIZE)
     return carray(i64_at(iba), I_SIZE + head[K.IP_L])
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: calls _entry
 def _entry_at(t, q, v, out, iba):  # type: ignore[no-untyped-def]
     """:func:`_entry` with ``ib`` at address ``iba``, the active set as bools in ``out[nout:]``
     (``(l + 7) // 8`` float64 slots viewed as bytes; all ``l`` written on a concluded step)."""
@@ -376,7 +376,7 @@ def _entry_at(t, q, v, out, iba):  # type: ignore[no-untyped-def]
     return code
 
 
-@njit(_STEP_SIGS, cache=True)
+@njit(_STEP_SIGS, cache=True)  # not @kernel: as_flat may copy
 def step_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
     """One QP step from Python in one call of five arguments (``ctrl.step``): :func:`qp_step`
     with ``ib`` the controller's configuration (``iba`` its address: the compiled step keeps

@@ -54,6 +54,28 @@ else:
     AVAILABLE = True
 
 
+def kernel(arg: Any = None, *, inline: str = "never") -> Any:
+    """``numba.njit`` as the compiled code of this package uses it: cached on disk, and
+    without numba's reference counting (``_nrt=False``).
+
+    Why: numba counts references to every array a compiled function is passed, with an atomic
+    increment and decrement (~5 ns each), unless LLVM inlines the call. The step kernel takes
+    15 arrays and calls primitives that take more, so one state's rows paid more in counts
+    than in arithmetic (``benchmarks/bench_rows.py``: a batch of rows ran 3x faster without).
+    The counts do nothing here: none of these functions allocates (one that does fails to
+    compile, loudly: it keeps ``njit(cache=True)``), and every array they read is kept alive by
+    their caller for the whole call.
+
+    A kernel calls kernels only: ``numba.carray`` and the functions that use it (the solver's
+    buffers in ``fused.py`` and ``product.py``) need NRT, and so does a function that calls
+    them. Use as ``@kernel``, ``@kernel(inline="always")`` or ``@kernel(signatures)``.
+    """
+    opts: dict[str, Any] = {"cache": True, "inline": inline, "_nrt": False}
+    if callable(arg):
+        return njit(**opts)(arg)
+    return njit(**opts) if arg is None else njit(arg, **opts)
+
+
 def purge_stale_cache(src: Path, cache: Path, salt: str = "") -> bool:
     """Delete numba's cached compilations of the modules in ``src`` when any of them changed.
 
@@ -172,32 +194,32 @@ def out_size(l: int) -> int:
 
 
 # ---------------------------------------------------------------------- small linear algebra
-@njit(cache=True)
+@kernel
 def _dot(a, b):  # type: ignore[no-untyped-def]
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True)
+@kernel
 def _cross(a, b):  # type: ignore[no-untyped-def]
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@njit(cache=True)
+@kernel
 def _add(a, b):  # type: ignore[no-untyped-def]
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit(cache=True)
+@kernel
 def _sub(a, b):  # type: ignore[no-untyped-def]
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-@njit(cache=True)
+@kernel
 def _scale(s, a):  # type: ignore[no-untyped-def]
     return (s * a[0], s * a[1], s * a[2])
 
 
-@njit(cache=True)
+@kernel
 def _mv(M, x):  # type: ignore[no-untyped-def]
     """``M @ x`` for a row-major 9-tuple ``M``."""
     return (
@@ -207,7 +229,7 @@ def _mv(M, x):  # type: ignore[no-untyped-def]
     )
 
 
-@njit(cache=True)
+@kernel
 def _mtv(M, x):  # type: ignore[no-untyped-def]
     """``M^T @ x``."""
     return (
@@ -217,7 +239,7 @@ def _mtv(M, x):  # type: ignore[no-untyped-def]
     )
 
 
-@njit(cache=True)
+@kernel
 def _mm(A, B):  # type: ignore[no-untyped-def]
     """``A @ B``."""
     return (
@@ -233,7 +255,7 @@ def _mm(A, B):  # type: ignore[no-untyped-def]
     )
 
 
-@njit(cache=True)
+@kernel
 def _tm(A, B):  # type: ignore[no-untyped-def]
     """``A^T @ B``."""
     return (
@@ -249,18 +271,18 @@ def _tm(A, B):  # type: ignore[no-untyped-def]
     )
 
 
-@njit(cache=True)
+@kernel
 def _mat(a, k):  # type: ignore[no-untyped-def]
     """The row-major 9-tuple ``a[k:k+9]``."""
     return (a[k], a[k + 1], a[k + 2], a[k + 3], a[k + 4], a[k + 5], a[k + 6], a[k + 7], a[k + 8])
 
 
-@njit(cache=True)
+@kernel
 def _vec(a, k):  # type: ignore[no-untyped-def]
     return (a[k], a[k + 1], a[k + 2])
 
 
-@njit(cache=True)
+@kernel
 def _point(a, k, mc):  # type: ignore[no-untyped-def]
     """A point read from ``a[k:]``: 9 entries on SO3, 3 (zero padded) otherwise."""
     if mc == SO3:
@@ -273,7 +295,7 @@ _Z3 = (0.0, 0.0, 0.0)
 
 # ---------------------------------------------------------------------- manifold primitives
 # mp: R3 (m, g_vec); S2 (m, l, g); SO3 (J (9), J^-1 (9), mgrho (3)). Formulas: manifolds/*.py.
-@njit(cache=True)
+@kernel
 def _psi(mc, mp, q, p):  # type: ignore[no-untyped-def]
     if mc == R3:
         d = _sub(q, p)
@@ -284,7 +306,7 @@ def _psi(mc, mp, q, p):  # type: ignore[no-untyped-def]
     return 0.5 * (3.0 - (E[0] + E[4] + E[8]))
 
 
-@njit(cache=True)
+@kernel
 def _error(mc, mp, q, p):  # type: ignore[no-untyped-def]
     if mc == R3:
         return _sub(q, p)
@@ -294,7 +316,7 @@ def _error(mc, mp, q, p):  # type: ignore[no-untyped-def]
     return (0.5 * (E[7] - E[5]), 0.5 * (E[2] - E[6]), 0.5 * (E[3] - E[1]))
 
 
-@njit(cache=True)
+@kernel
 def _error_rate(mc, mp, q, xi, p, xi_p):  # type: ignore[no-untyped-def]
     if mc == R3:
         return _sub(xi, xi_p)
@@ -313,7 +335,7 @@ def _error_rate(mc, mp, q, xi, p, xi_p):  # type: ignore[no-untyped-def]
     )
 
 
-@njit(cache=True)
+@kernel
 def _transport(mc, mp, q, p, xi_p):  # type: ignore[no-untyped-def]
     if mc == R3:
         return xi_p
@@ -322,7 +344,7 @@ def _transport(mc, mp, q, p, xi_p):  # type: ignore[no-untyped-def]
     return _mv(_tm(q, p), xi_p)
 
 
-@njit(cache=True)
+@kernel
 def _transport_rate(mc, mp, q, xi, p, xi_p, a_p):  # type: ignore[no-untyped-def]
     if mc == R3:
         return a_p
@@ -332,7 +354,7 @@ def _transport_rate(mc, mp, q, xi, p, xi_p, a_p):  # type: ignore[no-untyped-def
     return _sub(_mv(Et, a_p), _cross(xi, _mv(Et, xi_p)))
 
 
-@njit(cache=True)
+@kernel
 def _drift(mc, mp, q, xi):  # type: ignore[no-untyped-def]
     if mc == R3:
         return (mp[1], mp[2], mp[3])
@@ -345,7 +367,7 @@ def _drift(mc, mp, q, xi):  # type: ignore[no-untyped-def]
     return _mv(_mat(mp, 9), _add(_cross(_mv(J, xi), xi), tau))
 
 
-@njit(cache=True)
+@kernel
 def _input(mc, mp, q):  # type: ignore[no-untyped-def]
     """``(B, B_pinv, M, M^-1)`` at ``q`` as 9-tuples."""
     if mc == R3:
@@ -372,7 +394,7 @@ def _input(mc, mp, q):  # type: ignore[no-untyped-def]
     return Ji, J, J, Ji
 
 
-@njit(cache=True)
+@kernel
 def _residual(mc, q, xi):  # type: ignore[no-untyped-def]
     """Distance from the tangent bundle (inf when not finite); ``Manifold.residual``."""
     s = 0.0
@@ -400,7 +422,7 @@ def _residual(mc, q, xi):  # type: ignore[no-untyped-def]
 
 
 # ---------------------------------------------------------------------- reference families
-@njit(cache=True)
+@kernel
 def _signal(rp, k, t):  # type: ignore[no-untyped-def]
     """``offset + rate t + sum A sin(w t + phase)`` and derivatives from ``rp[k:]``; next index.
 
@@ -423,7 +445,7 @@ def _signal(rp, k, t):  # type: ignore[no-untyped-def]
     return f, df, ddf, k
 
 
-@njit(cache=True)
+@kernel
 def _rot(axis, c, s):  # type: ignore[no-untyped-def]
     if axis == 0:
         return (1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
@@ -432,7 +454,7 @@ def _rot(axis, c, s):  # type: ignore[no-untyped-def]
     return (c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 
 
-@njit(cache=True)
+@kernel
 def _exp_so3(w, small):  # type: ignore[no-untyped-def]
     """Rodrigues (``lie.exp_so3``), series below ``small``."""
     th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
@@ -452,12 +474,12 @@ def _exp_so3(w, small):  # type: ignore[no-untyped-def]
     )  # fmt: skip
 
 
-@njit(cache=True)
+@kernel
 def _pad(a):  # type: ignore[no-untyped-def]
     return (a[0], a[1], a[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-@njit(cache=True)
+@kernel
 def _reference(rc, rp, given, t, mc, small):  # type: ignore[no-untyped-def]
     """The reference sample ``(p, xi_p, a_p)`` at ``t`` (``reference.py``)."""
     if rc == REF_CONSTANT:
@@ -516,7 +538,7 @@ a_p)`` (what :meth:`geocbf_spec.fast.FastStep.reference_sample` calls)."""
 
 
 # ---------------------------------------------------------------------- shapes (MATH.md 8)
-@njit(cache=True)
+@kernel
 def _dot9(a, b):  # type: ignore[no-untyped-def]
     """The Frobenius product of two 9-tuples (R3/S2 points pad with zeros)."""
     s = 0.0
@@ -525,12 +547,12 @@ def _dot9(a, b):  # type: ignore[no-untyped-def]
     return s
 
 
-@njit(cache=True)
+@kernel
 def _hat(w):  # type: ignore[no-untyped-def]
     return (0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0)
 
 
-@njit(cache=True)
+@kernel
 def _ambient_velocity(mc, q, xi):  # type: ignore[no-untyped-def]
     """``qd`` (``Manifold.ambient_velocity``): ``xi`` on R3/S2, ``R hat(W)`` on SO3."""
     if mc == SO3:
@@ -538,7 +560,7 @@ def _ambient_velocity(mc, q, xi):  # type: ignore[no-untyped-def]
     return _pad(xi)
 
 
-@njit(cache=True)
+@kernel
 def _ambient_drift(mc, q, xi, a0):  # type: ignore[no-untyped-def]
     """The u-free ambient acceleration: ``a0`` on R3/S2, ``R (hat(W)^2 + hat(a0))`` on SO3."""
     if mc == SO3:
@@ -551,7 +573,7 @@ def _ambient_drift(mc, q, xi, a0):  # type: ignore[no-untyped-def]
     return _pad(a0)
 
 
-@njit(cache=True)
+@kernel
 def _covector(mc, q, G):  # type: ignore[no-untyped-def]
     """``c`` with ``<G, qd> = c . xi`` (``Manifold.covector``): ``2 vee(R^T G)`` on SO3."""
     if mc == SO3:
@@ -560,7 +582,7 @@ def _covector(mc, q, G):  # type: ignore[no-untyped-def]
     return (G[0], G[1], G[2])
 
 
-@njit(cache=True)
+@kernel
 def _outer(s, r, b):  # type: ignore[no-untyped-def]
     """``s r b^T`` as a row-major 9-tuple."""
     return (s * r[0] * b[0], s * r[0] * b[1], s * r[0] * b[2],
@@ -568,7 +590,7 @@ def _outer(s, r, b):  # type: ignore[no-untyped-def]
             s * r[2] * b[0], s * r[2] * b[1], s * r[2] * b[2])  # fmt: skip
 
 
-@njit(cache=True, inline="always")  # inlined into the row loop: ~25 ns less per row
+@kernel(inline="always")  # inlined into the row loop: ~25 ns less per row
 def _ambient(code, par, given, t, q, qd, small):  # type: ignore[no-untyped-def]
     """``g, g_t, g_tt, G, G_t, Hess g[qd, qd]`` of one ambient shape (``AmbientShape.ambient``
     and ``hessian`` of ``shapes/euclid.py``, ``shapes/pointing.py``); ``G``, ``G_t`` 9-tuples."""
@@ -606,7 +628,7 @@ def _ambient(code, par, given, t, q, qd, small):  # type: ignore[no-untyped-def]
 
 
 # ---------------------------------------------------------------------- the step
-@njit(cache=True)
+@kernel
 def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]
     """Rows, QP data and the scaled canonical QP of one state, written in place.
 
@@ -742,7 +764,7 @@ def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b,
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: allocates
 def accel_kernel(q_in, v_in, u, ip, mp):  # type: ignore[no-untyped-def]
     """``a0(q, v) + B(q) u``: the closed-loop acceleration the simulator integrates."""
     mc = ip[IP_MANIFOLD]
@@ -754,7 +776,7 @@ def accel_kernel(q_in, v_in, u, ip, mp):  # type: ignore[no-untyped-def]
     return out
 
 
-@njit(cache=True)
+@kernel
 def accel(mc, mp, q, xi, u):  # type: ignore[no-untyped-def]
     """``a0(q, xi) + B(q) u`` as a 3-tuple (``accel_kernel``, the simulator's stages)."""
     return _add(_drift(mc, mp, q, xi), _mv(_input(mc, mp, q)[0], u))
@@ -774,12 +796,12 @@ MP_LIE_FLOW = 21
 """Index in SO3's ``mp`` of its ``lie_group_flow`` flag (1.0: RKMK4, 0.0: nine-entry RK4)."""
 
 
-@njit(cache=True)
+@kernel
 def lie_flow(mc, mp):  # type: ignore[no-untyped-def]
     return mc == SO3 and mp[MP_LIE_FLOW] != 0.0
 
 
-@njit(cache=True)
+@kernel
 def from_flow(mc, x, y):  # type: ignore[no-untyped-def]
     """``(q, xi)`` of a flow state (``Manifold.from_flow``): S2 carries ``w = q x v``."""
     if mc == S2:
@@ -787,7 +809,7 @@ def from_flow(mc, x, y):  # type: ignore[no-untyped-def]
     return x, y
 
 
-@njit(cache=True)
+@kernel
 def flow(mc, lie, x, y, a):  # type: ignore[no-untyped-def]
     """``(dx, dy)`` of the flow form under the acceleration ``a`` (``Manifold.flow``)."""
     if mc == S2:
@@ -797,7 +819,7 @@ def flow(mc, lie, x, y, a):  # type: ignore[no-untyped-def]
     return _pad(y), a
 
 
-@njit(cache=True)
+@kernel
 def flow_update(lie, x, dx, small):  # type: ignore[no-untyped-def]
     """``x`` moved by ``dx`` (``Manifold.flow_update``): ``x exp(hat(theta))`` on the group."""
     if lie:
@@ -806,7 +828,7 @@ def flow_update(lie, x, dx, small):  # type: ignore[no-untyped-def]
             x[5] + dx[5], x[6] + dx[6], x[7] + dx[7], x[8] + dx[8])  # fmt: skip
 
 
-@njit(cache=True)
+@kernel
 def flow_dexpinv(lie, th, k):  # type: ignore[no-untyped-def]
     """``Manifold.flow_dexpinv``: the RKMK correction on the group, else the identity."""
     if not lie:
@@ -817,13 +839,13 @@ def flow_dexpinv(lie, th, k):  # type: ignore[no-untyped-def]
                  k[2] + 0.5 * tk[2] + c[2] / 12.0))  # fmt: skip
 
 
-@njit(cache=True)
+@kernel
 def scale9(s, a):  # type: ignore[no-untyped-def]
     return (s * a[0], s * a[1], s * a[2], s * a[3], s * a[4], s * a[5], s * a[6], s * a[7],
             s * a[8])  # fmt: skip
 
 
-@njit(cache=True)
+@kernel
 def flow_residual(mc, x, y):  # type: ignore[no-untyped-def]
     """``Manifold.flow_residual`` where the flow state is finite (inf where it is not): on S2
     ``max(||x| - 1|, |x.w|)`` is ``_residual`` with ``w`` for ``xi``; on SO3 ``y`` does not
@@ -833,7 +855,7 @@ def flow_residual(mc, x, y):  # type: ignore[no-untyped-def]
     return _residual(mc, x, y)
 
 
-@njit(cache=True)
+@kernel
 def _closed_form(kind, psi0, c, v_ref, u_ff, ip, gp, out):  # type: ignore[no-untyped-def]
     """geometric_pd / clf_min_norm with the bounds clipping (``Controller.closed_form``)."""
     if kind == KIND_PD:
@@ -877,7 +899,7 @@ def _closed_form(kind, psi0, c, v_ref, u_ff, ip, gp, out):  # type: ignore[no-un
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: allocates
 def accept_kernel(z, mu, P, A, b, f, ap, active):  # type: ignore[no-untyped-def]
     """The acceptance test of ``QPWorkspace.check`` on a solver's ``(z, mu)``; fills ``active``.
 
@@ -889,7 +911,7 @@ def accept_kernel(z, mu, P, A, b, f, ap, active):  # type: ignore[no-untyped-def
     return accept_into(z, mu, P, A, b, f, ap, active, np.empty(z.shape[0]))
 
 
-@njit(cache=True)
+@kernel
 def accept_into(z, mu, P, A, b, f, ap, active, g):  # type: ignore[no-untyped-def]
     """:func:`accept_kernel` with the gradient's scratch ``g`` (``z.shape[0]`` entries or
     more) given: the compiled step passes one of its own instead of allocating one."""
@@ -955,7 +977,7 @@ body: a 3-tuple read from an array, difference and ``M^T x`` of 3-tuples, a poin
 
 
 # ---------------------------------------------------------------------- rows only (verify)
-@njit(cache=True)
+@kernel
 def rows_frame(mc, mp, q, xi):  # type: ignore[no-untyped-def]
     """``(a0, B, M, qd, qdd)`` of a state ``q`` (``_point`` layout), ``xi`` (3-tuples): what
     :func:`cbf_row` and :func:`clf_psi0` read (as in :func:`step_kernel`)."""
@@ -964,7 +986,7 @@ def rows_frame(mc, mp, q, xi):  # type: ignore[no-untyped-def]
     return a0, B, M, _ambient_velocity(mc, q, xi), _ambient_drift(mc, q, xi, a0)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def cbf_row(code, par, gam, mc, mp, q, xi, a0, B, qd, qdd, t, given, small):  # type: ignore[no-untyped-def]
     """``(g, h, phi0, phi1)`` of one constraint row (shape code ``code``, parameter row ``par``,
     ``gamma``): each shape's rows (rows.cbf_rows), the one compiled copy, called by
@@ -1007,7 +1029,7 @@ def cbf_row(code, par, gam, mc, mp, q, xi, a0, B, qd, qdd, t, given, small):  # 
     return g, h, phi0, phi1
 
 
-@njit(cache=True)
+@kernel
 def clf_psi0(mc, mp, q, xi, B, M, p, xi_p, eps):  # type: ignore[no-untyped-def]
     """``psi0 = B^T (M e_v + eps e_q)`` at the reference sample ``(p, xi_p)`` (the CLF row's
     input coefficients, as in :func:`step_kernel`)."""

@@ -61,7 +61,7 @@ from ..tolerances import DEFAULT
 from . import C_PATH, KINDS, cdaqp, manifold_params, motion_params, shape_rows
 from . import kernels as K
 from .cdaqp import addr_of, f64_mat, f64_vec, i64_mat
-from .kernels import njit
+from .kernels import kernel, njit
 
 try:
     from numba import carray, types
@@ -142,20 +142,20 @@ def out_size(n: int, l: int) -> int:
 
 
 # ---------------------------------------------------------------------- compiled code
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
 def _fm(ff, off, rows, cols):  # type: ignore[no-untyped-def]
     """``ff[off : off + rows * cols]`` as a C-ordered matrix (``numba.carray`` on its address:
     a slice's ``.reshape`` costs ~40 ns in numba)."""
     return f64_mat(ff, 8 * off, rows, cols)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
 def _im(ii, off, rows, cols):  # type: ignore[no-untyped-def]
     """:func:`_fm` for the int64 ``ii``."""
     return i64_mat(ii, 8 * off, rows, cols)
 
 
-@njit(cache=True)
+@kernel
 def _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l):  # type: ignore[no-untyped-def]
     """``g = (|p_a - p_b|^2 - d^2) / 2`` of each separation row (``shapes/product.py``), in the
     ambient general form: ``G = +-s (p_a - p_b)`` on the two positions (``p = s x``), ``qd =
@@ -205,7 +205,7 @@ def _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l):  # type: i
         out[od + ui] = dd + phi1 + mu * h**3
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
 def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
     """Rows, QP data and the scaled canonical QP (into the workspace buffer ``qb``) of one
     product state; returns ``kernels.OK`` or why the caller must take the numpy path (the
@@ -376,7 +376,7 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
     return K.OK
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
 def _closed_form(out, ii, ff, n, kind, c):  # type: ignore[no-untyped-def]
     """geometric_pd / clf_min_norm with the bounds clipping (``Controller.closed_form``), n-D."""
     o_psi0, o_uff, o_vref = P_VEC + V_PSI0 * n, P_VEC + V_UFF * n, P_VEC + V_VREF * n
@@ -426,7 +426,7 @@ def _closed_form(out, ii, ff, n, kind, c):  # type: ignore[no-untyped-def]
     return K.OK
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
 def _c_solve(ii, ff, k, r, src, dst):  # type: ignore[no-untyped-def]
     """Copy ``src`` into the solver's ``dst`` and solve (``cdaqp.ws_solve`` on the addresses
     ``ii[k : k + ADDR_SIZE]``: on the solver's kept workspace, or a daqp_quadprog call; the
@@ -440,7 +440,7 @@ def _c_solve(ii, ff, k, r, src, dst):  # type: ignore[no-untyped-def]
     return res[cdaqp.RES_EXIT // 4], res[cdaqp.RES_ITER // 4]
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
 def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no-untyped-def]
     """``QPBackendBase._recover(INFEASIBLE)`` on its main line for n inputs (as
     ``fused._infeasible`` for 3): the least-violation LP (its C solve, ``QPWorkspace.load_lp``),
@@ -563,7 +563,7 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     return K.OK
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
 def _bounded_solve(ii, ff, blk, P, f, A, b, n, ox, olam):  # type: ignore[no-untyped-def]
     """DAQP's C solve of a canonical problem ``(P, f, A, b)`` (the QP, or the least-violation
     LP) in its simple-bounds form (the block ``ii[blk:]``): the box rows ``v_k <= b_k``,
@@ -620,7 +620,7 @@ def _bounded_solve(ii, ff, blk, P, f, A, b, n, ox, olam):  # type: ignore[no-unt
     return flag, iters
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
 def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
     """One product QP step in one call: :func:`product_rows`, DAQP's C solve of a copy of the
     workspace buffer, the acceptance test. ``kernels.OK`` (a verified optimum in ``out``), a
@@ -674,7 +674,7 @@ def product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[
     return _optimum(out, x, n, nv)
 
 
-@njit(cache=True)
+@kernel
 def _optimum(out, x, n, nv):  # type: ignore[no-untyped-def]
     """Write a verified optimum ``x`` of the QP into the rows buffer; ``kernels.OK``."""
     o_uff, o_fb, o_u = P_VEC + V_UFF * n, P_VEC + V_FB * n, P_VEC + V_U * n
@@ -694,7 +694,7 @@ OK_INFEASIBLE = 6
 one-call step reads)."""
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: calls product_step (NRT)
 def _entry_core(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
     l_qp, l, o = ii[I_LQP], ii[I_L], ii[I_NOUT]
     code = product_step(t, q, v, out, active, ii, ff, qb, qc, lb, lc)
@@ -706,7 +706,7 @@ def _entry_core(t, q, v, out, active, ii, ff, qb, qc, lb, lc):  # type: ignore[n
     return code
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: allocates
 def product_entry(t, q, v, out, ii, ff, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
     """:func:`product_step` for the controller's one-call step (``ProductStep.lean``): the
     active set as 0.0 / 1.0 after the rows buffer (``out[nout : nout + l]``, ``nout =
@@ -722,7 +722,7 @@ BAD_SHAPE = 5
 sizes (nothing was computed; the general path decides, the numpy path gives the error)."""
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: as_flat may copy
 def _entry_at(t, q, v, out, iia):  # type: ignore[no-untyped-def]
     head = carray(i64_at(iia), I_HEADER)
     ii = carray(i64_at(iia), head[I_IISIZE])
@@ -745,7 +745,7 @@ else:  # pragma: no cover - numba is a declared dependency
     _ENTRY_SIGS = []
 
 
-@njit(_ENTRY_SIGS, cache=True)
+@njit(_ENTRY_SIGS, cache=True)  # not @kernel: as_flat may copy
 def product_entry_at(t, q, v, out, iia):  # type: ignore[no-untyped-def]
     """:func:`product_entry` in one call of five arguments, ``ii`` by its address ``iia`` (it
     holds the addresses of ``ff``, of the workspace buffers and of a scratch active set, which

@@ -38,7 +38,7 @@ from ..rows import Reference, Rows
 from ..tolerances import DEFAULT
 from . import kernels as K
 from . import manifold_params, motion_params, shape_rows
-from .kernels import njit
+from .kernels import kernel
 
 __all__ = ["JIT", "MISS", "RowsBatch", "for_controller", "rows_many", "rows_one"]
 
@@ -58,7 +58,7 @@ JIT = _jit_enabled()
 """Whether :func:`rows_many` runs compiled here (numba present and its JIT not disabled)."""
 
 
-@njit(cache=True)
+@kernel
 def rows_one(t, q, v, out, given, ip, mp, rp, sc, spar, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]
     """The rows of one state into ``out`` (``kernels.OUT_*`` layout): ``step_kernel`` with the
     rows-only kind, then 0 where every ``Rows`` field is finite, else :data:`MISS`."""
@@ -74,7 +74,7 @@ def rows_one(t, q, v, out, given, ip, mp, rp, sc, spar, cpar, gp, A, b, f):  # t
     return 0
 
 
-@njit(cache=True)
+@kernel
 def rows_many(  # type: ignore[no-untyped-def]
     T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev, rpsi,
     ip, mp, rp, sc, spar, cpar, gp, A, b, f, out, qs, vs,

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import fused as F
 from . import kernels as K
-from .kernels import njit
+from .kernels import kernel, njit
 
 __all__ = [
     "CHUNK_DONE", "HAND_BACK", "RUN_DONE", "STATUS_NAMES", "SimLoop", "now_ns", "run_chunk",
@@ -98,7 +98,7 @@ ENABLED = [True]
 oracle)."""
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: calls fused.qp_step (NRT)
 def _control(  # type: ignore[no-untyped-def]
     t, q, v, out, active, qp, ib, fb, qb, qc, lb, lc, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f
 ):
@@ -115,13 +115,13 @@ def _control(  # type: ignore[no-untyped-def]
     return 2 if out[K.OUT_SATURATED] != 0.0 else 0
 
 
-@njit(cache=True)
+@kernel
 def _put(a, vals, n):  # type: ignore[no-untyped-def]
     for i in range(n):
         a[i] = vals[i]
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: calls fused.qp_step (NRT)
 def run_chunk(  # type: ignore[no-untyped-def]
     k0, k_end, n_steps, dt, hold, record_every, tol_manifold, tol_speed,
     x_in, y_in, u_hold, st, violated,
@@ -290,7 +290,7 @@ def run_chunk(  # type: ignore[no-untyped-def]
     return k, j, ne, CHUNK_DONE
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: calls fused.qp_step (NRT)
 def step_many(  # type: ignore[no-untyped-def]
     T, Q, V, OUT, ACT, codes,
     qp, ib, fb, qb, qc, lb, lc, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f, qs, vs,

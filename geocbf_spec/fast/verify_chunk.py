@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from . import kernels as K
-from .kernels import njit
+from .kernels import kernel, njit
 
 __all__ = [
     "DP_SIZE",
@@ -117,7 +117,7 @@ def draw_params(mcode: int, kind: str, man: Any, box: Any, centre: Any, r_lo: fl
 
 
 # ---------------------------------------------------------------------- draws
-@njit(cache=True)
+@kernel
 def _unit3(u0, u1):  # type: ignore[no-untyped-def]
     """Archimedes' uniform direction (``z = 2 u0 - 1``, longitude ``2 pi u1``)."""
     z = 2.0 * u0 - 1.0
@@ -126,7 +126,7 @@ def _unit3(u0, u1):  # type: ignore[no-untyped-def]
     return (s * math.cos(ang), s * math.sin(ang), z)
 
 
-@njit(cache=True)
+@kernel
 def _draw_point(mode, dp, U):  # type: ignore[no-untyped-def]
     """The configuration (``_point`` layout) of cube point ``U`` (module doc, ``DRAW_*``)."""
     if mode == DRAW_SPHERE:
@@ -168,7 +168,7 @@ def _draw_point(mode, dp, U):  # type: ignore[no-untyped-def]
     )  # fmt: skip
 
 
-@njit(cache=True)
+@kernel
 def _draw_velocity(mc, q, U, k, dim, radius):  # type: ignore[no-untyped-def]
     """``Manifold.tangent_from_cube`` of ``U[k:k+dim]`` at ``q`` (``manifolds/base.py``)."""
     if dim == 2:  # S2: the tangent frame of ``S2.tangent_basis``; numpy's ``x ** 0.5`` is sqrt
@@ -200,7 +200,7 @@ def _draw_velocity(mc, q, U, k, dim, radius):  # type: ignore[no-untyped-def]
 
 
 # ---------------------------------------------------------------------- bounded sorted buffers
-@njit(cache=True)
+@kernel
 def _insert(vals, idxs, cnt, x, ix):  # type: ignore[no-untyped-def]
     """Keep the ``len(vals)`` smallest ``x`` sorted ascending, with their indices ``ix`` in
     ``idxs`` (``idxs`` None: values alone, ``np.sort(x)[:k]``; numba compiles that case without
@@ -228,7 +228,7 @@ def _insert(vals, idxs, cnt, x, ix):  # type: ignore[no-untyped-def]
 
 
 # ---------------------------------------------------------------------- the exact margin
-@njit(cache=True)
+@kernel
 def _norm(x):  # type: ignore[no-untyped-def]
     """``|x|`` of a float tuple of any length (the rows' ``phi0``, ``psi0``), summed left to
     right."""
@@ -250,7 +250,7 @@ V_CORNER, V_SGN, V_W, V_U, V_PCOL, V_PROW = range(6)
 # read as ``a[i, j]`` and the workspace as ``vec[V_*, j]``.
 
 
-@njit(cache=True)
+@kernel
 def _sum_row(a, i, lo, hi):  # type: ignore[no-untyped-def]
     """``sum_j max(lo_j a_ij, hi_j a_ij)`` in numpy's order (``margin._sum_last``: left to
     right), for any input dimension ``n = len(lo)``."""
@@ -260,7 +260,7 @@ def _sum_row(a, i, lo, hi):  # type: ignore[no-untyped-def]
     return s
 
 
-@njit(cache=True)
+@kernel
 def _first_row(a, b, lo, hi):  # type: ignore[no-untyped-def]
     """``(F, i)``: the smallest single-row bound ``F(e_i) = b_i + sum_j max(lo_j a_ij, hi_j
     a_ij)`` and its row (the first of equals, numpy's ``argmin``)."""
@@ -273,7 +273,7 @@ def _first_row(a, b, lo, hi):  # type: ignore[no-untyped-def]
     return f1, i1
 
 
-@njit(cache=True)
+@kernel
 def _row_value(a, b, i, vec, row):  # type: ignore[no-untyped-def]
     """``a_i . x + b_i`` of the workspace vector ``x = vec[row]`` (numpy's einsum, then ``+ b``)."""
     v = 0.0
@@ -282,7 +282,7 @@ def _row_value(a, b, i, vec, row):  # type: ignore[no-untyped-def]
     return v + b[i]
 
 
-@njit(cache=True)
+@kernel
 def _closed_form(a, b, lo, hi, lam_tol, ratio, lam):  # type: ignore[no-untyped-def]
     """``margin._box_margin`` (the enumeration) of one state with ``l <= 2`` rows ``a (l, n)``,
     ``b (l,)``: the same candidates in the same order and arithmetic (a support of one row, then
@@ -327,7 +327,7 @@ def _closed_form(a, b, lo, hi, lam_tol, ratio, lam):  # type: ignore[no-untyped-
     return best
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: allocates
 def workspace(l, n):  # type: ignore[no-untyped-def]
     """``(T, labels, vec)``: the workspace of :func:`margin_state` for ``l >= 1`` rows and an
     ``n``-D input (allocated once per chunk, reused for every state: ``O((l + n) n)``): the
@@ -340,7 +340,7 @@ def workspace(l, n):  # type: ignore[no-untyped-def]
     return T, labels, vec
 
 
-@njit(cache=True)
+@kernel
 def _pivot(T, labels, r, k, vec):  # type: ignore[no-untyped-def]
     """``margin._pivot`` of one compact tableau on ``(r, k)``, in place, in its arithmetic."""
     nr, nc = T.shape
@@ -363,7 +363,7 @@ def _pivot(T, labels, r, k, vec):  # type: ignore[no-untyped-def]
     labels[1, k] = lab
 
 
-@njit(cache=True)
+@kernel
 def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-untyped-def]
     """``margin._simplex_margin`` of ONE state (its tableau, start corner, pivot rules and
     certificate, module doc of ``verify/margin.py``): returns ``(margin, certified)``. A state
@@ -496,7 +496,7 @@ def _simplex(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-unty
     return F, True
 
 
-@njit(cache=True)
+@kernel
 def margin_state(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-untyped-def]
     """The exact margin of one state, rows ``a (l, n)``, ``b (l,)`` (any ``l``, any ``n``: read
     from the box ``lo``, ``hi``, arrays or tuples), the path ``verify.margin.box_margin`` takes:
@@ -517,7 +517,7 @@ def margin_state(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-
     return _margin_finite(a, b, lo, hi, mi, mf, lam, T, labels, vec)
 
 
-@njit(cache=True)
+@kernel
 def _margin_finite(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[no-untyped-def]
     """:func:`margin_state` of finite rows, ``l >= 1`` (the chunk checks both itself)."""
     if mi[MI_ENUM] != 0:
@@ -526,7 +526,7 @@ def _margin_finite(a, b, lo, hi, mi, mf, lam, T, labels, vec):  # type: ignore[n
 
 
 # ---------------------------------------------------------------------- covering probes
-@njit(cache=True)
+@kernel
 def _probe_cos(mc, p, q):  # type: ignore[no-untyped-def]
     """The cosine of the geodesic angle (S2, SO3) or ``|p - q|^2`` (R3), as
     ``pairwise_sq_distance`` forms them (sequential sums here, BLAS there)."""
@@ -542,7 +542,7 @@ def _probe_cos(mc, p, q):  # type: ignore[no-untyped-def]
     return max(d2 - 2.0 * s, 0.0)
 
 
-@njit(cache=True)
+@kernel
 def _probes(mc, q, v, t, timed, pq, pv, pt, pv2, best):  # type: ignore[no-untyped-def]
     """Lower ``best[p]`` (squared product-metric distances, ``+ (t_p - t)^2`` on a timed
     domain) by the state ``(q, v, t)``. On S2/SO3 the arccos is skipped when the bound
@@ -574,7 +574,7 @@ def _probes(mc, q, v, t, timed, pq, pv, pt, pv2, best):  # type: ignore[no-untyp
 
 
 # ---------------------------------------------------------------------- the chunk
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: allocates
 def chunk_kernel(  # type: ignore[no-untyped-def]
     n0, n1, ii, ff, mi, mf, ws, lo, hi, mp, shift, alpha, dpa, dpk, qa, va, sc, spar, cpar, given,
     pq, pv, pt, taus, near, tail_phi0, ntail, tail_psi0, worst_m, worst_i, binding, best, bad_q,
@@ -767,7 +767,7 @@ def chunk_kernel(  # type: ignore[no-untyped-def]
 
 
 # ---------------------------------------------------------------------- the stages, batched
-@njit(cache=True)
+@kernel
 def draw_chunk(n0, n1, mc, mode, dp, shift, alpha, cube, dim, radius, uo, qo, vo):  # type: ignore[no-untyped-def]
     """The cube points ``uo (S, d)`` and states ``qo (S, 9)``, ``vo (S, 3)`` of indices
     ``[n0, n1)`` by one compiled map, as :func:`chunk_kernel` draws them (for the tests: the
@@ -786,7 +786,7 @@ def draw_chunk(n0, n1, mc, mode, dp, shift, alpha, cube, dim, radius, uo, qo, vo
             vo[n - n0, k] = xi[k]
 
 
-@njit(cache=True)
+@njit(cache=True)  # not @kernel: allocates
 def margins(a, b, lo, hi, mi, mf, m_out, lam_out, certified):  # type: ignore[no-untyped-def]
     """The chunk's exact margin (:func:`margin_state`) of every state of ``a (S, l, n)``,
     ``b (S, l)``, into ``m_out (S,)``, ``lam_out (S, l)`` and ``certified (S,)`` (bool; False:
