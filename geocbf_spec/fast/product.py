@@ -114,13 +114,17 @@ I_LP_P = I_NOUT + 1  # the LP's Hessian (zero) in its workspace buffer
 # ``ff`` of the acceptance test's gradient scratch (``nv + 1`` entries, and ``n`` more)
 I_ADDR = I_NOUT + 2
 I_QLEN, I_ACT, I_IISIZE, F_GS = I_ADDR + 10, I_ADDR + 11, I_ADDR + 12, I_ADDR + 13
-I_HEADER = I_ADDR + 14
+I_COLS = I_ADDR + 14  # the CBF rows' nonzero input columns (:func:`_qp_rows`)
+I_HEADER = I_ADDR + 15
 # ``ff[ii[F_REC]:]``: the recovery's tolerances (compiler/qp.py QPTolerances)
 REC_FEASIBLE, REC_LV_MARGIN, REC_ACTIVE = range(3)
 # leaf table (one row of LT_W per leaf)
 LT_MC, LT_PO, LT_IO, LT_FRAME, LT_R0, LT_NR, LT_OUT, LT_W = range(8)
 LX_W = 15
 """Per leaf scratch: ``xi`` (3), ``a0`` (3), ``B`` (9, row-major) -- what separation rows read."""
+COL_W = 7
+"""A CBF row's entry in the columns table: how many input columns it reaches, then those
+columns in increasing order (3 for a row on one leaf, 6 for a separation)."""
 SEP_W = 5
 """Separation float row: ``scale_a, scale_b, distance, gamma, mu`` (its ints: ``row, leaf_a,
 leaf_b``)."""
@@ -209,23 +213,51 @@ def _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l):  # type: i
 def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
     """Rows, QP data and the scaled canonical QP (into the workspace buffer ``qb``) of one
     product state; returns ``kernels.OK`` or why the caller must take the numpy path (the
-    closed-form laws are concluded here: ``out[P_VEC + V_FB * n:]``)."""
+    closed-form laws are concluded here: ``out[P_VEC + V_FB * n:]``).
+
+    Here only the views of the packed arrays are made (``numba.carray``, which needs NRT); the
+    work is in kernels without reference counts (:func:`_leaf_rows`, :func:`_separation_rows`,
+    :func:`_qp_rows`): a slice in a function with NRT costs two atomic counts, and the leaves'
+    loop makes a dozen per leaf."""
     L, n, l = ii[I_NLEAF], ii[I_N], ii[I_L]
     mw, rw, sw, nrows = ii[I_MW], ii[I_RW], ii[I_SW], ii[I_NROWS]
-    mp = _fm(ff, ii[F_MP], L, mw)
-    rp = _fm(ff, ii[F_RP], L, rw)
     nr1 = max(nrows, 1)
-    spar = _fm(ff, ii[F_SPAR], nr1, sw)
-    cpar = _fm(ff, ii[F_CPAR], nr1, 2)
+    code = _leaf_rows(
+        t, q, v, out, ii, ff, _fm(ff, ii[F_MP], L, mw), _fm(ff, ii[F_RP], L, rw),
+        _fm(ff, ii[F_SPAR], nr1, sw), _fm(ff, ii[F_CPAR], nr1, 2), _fm(ff, ii[F_DUMMY], 1, 1),
+        _fm(ff, ii[F_LX], L, LX_W), _im(ii, ii[I_IPL], L, K.IP_SIZE),
+        _im(ii, ii[I_LEAF], L, LT_W),
+    )  # fmt: skip
+    if code != K.OK:
+        return code
+    og = P_VEC + V_COUNT * n
+    oh, op1, op0 = og + l, og + 2 * l, og + 3 * l
+    od = op0 + l * n
+    _separation_rows(q, out, ii, ff, _fm(ff, ii[F_LX], L, LX_W), og, oh, op1, op0, od, n, l)
+    kind = ii[I_KIND]
+    if kind >= K.KIND_PD:
+        return _closed_form(out, ii, ff, n, kind, out[P_C])
+    # the scaled canonical QP (compiler.qp.QPWorkspace.load), n inputs
+    nv, M = ii[I_NV], ii[I_M]
+    return _qp_rows(
+        out, ii, ff, f64_vec(qb, ii[I_QP_F], nv), f64_mat(qb, ii[I_QP_A], M, nv),
+        f64_vec(qb, ii[I_QP_B], M), _fm(ff, ii[F_NEGH], n, n),
+        _im(ii, ii[I_COLS], max(l, 1), COL_W),
+    )  # fmt: skip
+
+
+@kernel
+def _leaf_rows(t, q, v, out, ii, ff, mp, rp, spar, cpar, dA, lx, ipl, lt):  # type: ignore[no-untyped-def]
+    """Per leaf, the single-body kernel (rows only) on its slice of the state, its pieces moved
+    into the product's rows buffer (``c`` and the vectors in the body frame of an SE3 body with
+    ``force_frame: body``); the CLF sums in ``out[P_V:P_C + 1]``; ``lx`` what the separation
+    rows read. ``kernels.OK`` or the leaf's decline code."""
+    L, n, l, nrows = ii[I_NLEAF], ii[I_N], ii[I_L], ii[I_NROWS]
     gp = ff[ii[F_GP] : ii[F_GP] + K.GP_SIZE]
     given = ff[ii[F_GIVEN] : ii[F_GIVEN] + 15]
-    dA = _fm(ff, ii[F_DUMMY], 1, 1)
     db = ff[ii[F_DUMMY] : ii[F_DUMMY] + 1]
-    lx = _fm(ff, ii[F_LX], L, LX_W)
-    ipl = _im(ii, ii[I_IPL], L, K.IP_SIZE)
     sc = ii[ii[I_SC] : ii[I_SC] + nrows]
     rmap = ii[ii[I_RMAP] : ii[I_RMAP] + nrows]
-    lt = _im(ii, ii[I_LEAF], L, LT_W)
     o_psi0, o_uff, o_eq, o_ev, o_vref = (
         P_VEC + V_PSI0 * n, P_VEC + V_UFF * n, P_VEC + V_EQ * n, P_VEC + V_EV * n,
         P_VEC + V_VREF * n,
@@ -305,16 +337,24 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
     out[P_PSI] = psi
     out[P_PSI1] = psi1
     out[P_C] = c
-    _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l)
+    return K.OK
 
-    kind = ii[I_KIND]
-    if kind >= K.KIND_PD:
-        return _closed_form(out, ii, ff, n, kind, c)
-    # the scaled canonical QP (compiler.qp.QPWorkspace.load), n inputs
+
+@kernel
+def _qp_rows(out, ii, ff, f, A, b, negH, cols):  # type: ignore[no-untyped-def]
+    """The scaled canonical QP of a product state (``compiler.qp.QPWorkspace.load``) into the
+    workspace's ``f``, ``A``, ``b``, and the finiteness checks; ``kernels.OK`` or the decline
+    code. A CBF row's input coefficients are nonzero only in the columns of its leaf (or of
+    its separation's two leaves), listed in ``cols`` (a count, then the columns in increasing
+    order): its norm sums their squares in the order of the full row (the others add exact
+    zeros: the same sum to the last bit), and each other entry of ``A``'s row is ``0 /
+    -|phi0_i| = -0.0``, as the numpy path writes it."""
+    n, l, kind = ii[I_N], ii[I_L], ii[I_KIND]
     nv, M, mb, i_cbf = ii[I_NV], ii[I_M], ii[I_MB], ii[I_ICBF]
-    f = f64_vec(qb, ii[I_QP_F], nv)
-    A = f64_mat(qb, ii[I_QP_A], M, nv)
-    b = f64_vec(qb, ii[I_QP_B], M)
+    o_psi0, o_uff, o_vref = P_VEC + V_PSI0 * n, P_VEC + V_UFF * n, P_VEC + V_VREF * n
+    op0 = P_VEC + V_COUNT * n + 3 * l
+    od = op0 + l * n
+    gp = ff[ii[F_GP] : ii[F_GP] + K.GP_SIZE]
     if mb:
         lo = ff[ii[F_LO] : ii[F_LO] + n]
         hi = ff[ii[F_HI] : ii[F_HI] + n]
@@ -322,7 +362,6 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
             b[k] = hi[k] - out[o_uff + k]
             b[n + k] = -(lo[k] - out[o_uff + k])
     if kind == K.KIND_SAFETY_FILTER:
-        negH = _fm(ff, ii[F_NEGH], n, n)
         for k in range(n):
             s = 0.0
             for m in range(n):
@@ -336,25 +375,30 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
         for k in range(n):
             A[mb, k] = out[o_psi0 + k] * inv
         A[mb, n] = -inv
-        b[mb] = -c * inv
+        b[mb] = -out[P_C] * inv
     nonfinite = False  # a row of A with an entry that is not finite (decided after the loop)
     if kind != K.KIND_CLF_QP:
         tol = gp[K.GP_DEGENERATE]
         for i in range(l):
             row = out[op0 + i * n : op0 + (i + 1) * n]
+            nc = cols[i, 0]
             s = 0.0
-            for k in range(n):
-                s += row[k] * row[k]
+            for j in range(1, nc + 1):
+                x = row[cols[i, j]]
+                s += x * x
             nrm = np.sqrt(s)
             if not nrm >= tol:
                 return K.DEGENERATE_ROW
             b[i_cbf + i] = out[od + i] / nrm
             Ai = A[i_cbf + i]
             for k in range(n):
+                Ai[k] = -0.0
+            for j in range(1, nc + 1):
+                k = cols[i, j]
                 Ai[k] = row[k] / -nrm
             if s == np.inf:  # an entry of inf, or a square that overflowed: look at the row
-                for k in range(n):
-                    nonfinite = nonfinite or not np.isfinite(Ai[k])
+                for j in range(1, nc + 1):
+                    nonfinite = nonfinite or not np.isfinite(Ai[cols[i, j]])
     # finite data, rhs below daqp's "no bound" (QPWorkspace.data_finite); the box rows of A
     # are the workspace's constant unit rows (written once, by QPWorkspace): their b only.
     # The CBF rows of A are finite where their squares' sum is (an inf entry makes it inf; a
@@ -1061,10 +1105,18 @@ class ProductStep:
         for j, size in enumerate(scr_sizes):
             lt[j, LT_OUT] = o
             o += size
+        # each CBF row's input columns: its leaf's, or its separation's two leaves' (_qp_rows)
+        cols = np.zeros((max(l, 1), COL_W), dtype=np.int64)
+        for lf in leaves:
+            for ui, _, _ in lf.rows:
+                cols[ui, 0], cols[ui, 1:4] = 3, range(lf.io, lf.io + 3)
+        for ui, la, lb, *_ in plan.seps:
+            ia, ib = leaves[la].io, leaves[lb].io
+            cols[ui, 0], cols[ui, 1:7] = 6, sorted({*range(ia, ia + 3), *range(ib, ib + 3)})
         iblocks = {
             "head": np.zeros(I_HEADER, dtype=np.int64), "leaf": lt, "ipl": ipl,
             "sc": np.array(sc_l, dtype=np.int64), "rmap": np.array(rmap_l, dtype=np.int64),
-            "sep": sep_i,
+            "sep": sep_i, "cols": cols,
         }  # fmt: skip
         ii, io = _pack(iblocks, np.int64)
         ii[I_NLEAF], ii[I_N], ii[I_L], ii[I_KIND] = L, n, l, kind
@@ -1072,7 +1124,7 @@ class ProductStep:
         ii[I_NV], ii[I_M] = nv, M
         ii[I_NSEP], ii[I_SW], ii[I_RW], ii[I_MW], ii[I_NROWS] = ns, sw, rw, MP_W, nrows
         for i, name in ((I_LEAF, "leaf"), (I_IPL, "ipl"), (I_SC, "sc"), (I_RMAP, "rmap"),
-                        (I_SEP, "sep")):  # fmt: skip
+                        (I_SEP, "sep"), (I_COLS, "cols")):  # fmt: skip
             ii[i] = io[name]
         for i, name in (
             (F_MP, "mp"), (F_RP, "rp"), (F_SPAR, "spar"), (F_CPAR, "cpar"), (F_GP, "gp"),
