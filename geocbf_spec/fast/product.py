@@ -45,7 +45,7 @@ reason in one line.
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
+from types import FunctionType, SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -246,6 +246,24 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
     )  # fmt: skip
 
 
+def _inlined(fn: Any, name: str) -> Any:
+    """The compiled function ``fn`` (a dispatcher of :mod:`.kernels`) as a :func:`kernel` that
+    numba inlines into its caller: the same Python source (one formula, one source), compiled
+    in the caller's body instead of called. Its own name keeps numba's cache files apart."""
+    src = getattr(fn, "py_func", fn)  # (NUMBA_DISABLE_JIT or no numba: the function itself)
+    if src is fn:
+        return fn
+    copy = FunctionType(src.__code__, src.__globals__, name, src.__defaults__, src.__closure__)
+    copy.__qualname__ = name
+    copy.__doc__ = src.__doc__
+    return kernel(copy, inline="always")
+
+
+_leaf_step = _inlined(K.step_kernel, "_product_leaf_step_kernel")
+"""``kernels.step_kernel`` inlined into the leaves' loop (its call of 15 array arguments cost
+~30 ns a leaf: measured on an 8-body team, 1.10 -> 0.85 us for its 8 leaves)."""
+
+
 @kernel
 def _leaf_rows(t, q, v, out, ii, ff, mp, rp, spar, cpar, dA, lx, ipl, lt):  # type: ignore[no-untyped-def]
     """Per leaf, the single-body kernel (rows only) on its slice of the state, its pieces moved
@@ -272,7 +290,7 @@ def _leaf_rows(t, q, v, out, ii, ff, mp, rp, spar, cpar, dA, lx, ipl, lt):  # ty
         r0, nr, so = lt[j, LT_R0], lt[j, LT_NR], lt[j, LT_OUT]
         npt = 9 if mc == K.SO3 else 3
         oj = ff[so : so + K.OUT_G + 7 * nr]
-        code = K.step_kernel(
+        code = _leaf_step(
             t, q[po : po + npt], v[io : io + 3], oj, ipl[j], mp[j], rp[j], given,
             sc[r0 : r0 + nr], spar[r0 : r0 + nr], cpar[r0 : r0 + nr], gp, dA, db, db,
         )  # fmt: skip
@@ -391,8 +409,7 @@ def _qp_rows(out, ii, ff, f, A, b, negH, cols):  # type: ignore[no-untyped-def]
                 return K.DEGENERATE_ROW
             b[i_cbf + i] = out[od + i] / nrm
             Ai = A[i_cbf + i]
-            for k in range(n):
-                Ai[k] = -0.0
+            Ai[:n] = -0.0
             for j in range(1, nc + 1):
                 k = cols[i, j]
                 Ai[k] = row[k] / -nrm
@@ -404,20 +421,17 @@ def _qp_rows(out, ii, ff, f, A, b, negH, cols):  # type: ignore[no-untyped-def]
     # The CBF rows of A are finite where their squares' sum is (an inf entry makes it inf; a
     # NaN makes it NaN, a degenerate row above); the CLF row psi0 / sqrt(1 + |psi0|^2) where
     # psi0 is, which the last loop checks -- so A's rows need no entry by entry test
-    if nonfinite:
-        return K.NOT_FINITE
+    # (each loop without an early exit, so that it vectorises; |x| < inf is finite x)
+    ok = not nonfinite
     for r in range(M):
-        if not abs(b[r]) < 1e30:
-            return K.NOT_FINITE
+        ok &= abs(b[r]) < 1e30
     for k in range(nv):
-        if not np.isfinite(f[k]):
-            return K.NOT_FINITE
-    for k in range(P_VEC + V_FB * n):  # the slots a QP step wrote
-        if k >= P_DELTA and k < P_VEC:
-            continue
-        if not np.isfinite(out[k]):
-            return K.NOT_FINITE
-    return K.OK
+        ok &= abs(f[k]) < np.inf
+    for k in range(P_DELTA):  # the slots a QP step wrote (P_DELTA..P_VEC: not yet)
+        ok &= abs(out[k]) < np.inf
+    for k in range(P_VEC, P_VEC + V_FB * n):
+        ok &= abs(out[k]) < np.inf
+    return K.OK if ok else K.NOT_FINITE
 
 
 @njit(cache=True)  # not @kernel: numba.carray needs NRT
