@@ -503,7 +503,12 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     """``QPBackendBase._recover(INFEASIBLE)`` on its main line for n inputs (as
     ``fused._infeasible`` for 3): the least-violation LP (its C solve, ``QPWorkspace.load_lp``),
     ``check_lp``, ``t*`` at the box-clipped LP point, then the ``zero`` fallback (the default);
-    ``least_violation`` and anything off that line: HANDOFF."""
+    ``least_violation`` and anything off that line: HANDOFF.
+
+    The sums over a CBF row (the LP's check, ``t*``, the active set) run over its nonzero
+    input columns (``_qp_rows``' table: the other terms are exact zeros, so the same sums to the
+    last bit), the LP's ``t`` column last as in the full row; an LP point with an entry that is
+    not finite is handed over (as the full sums' NaN would)."""
     n, l, i_cbf, mb = ii[I_N], ii[I_LQP], ii[I_ICBF], ii[I_MB]
     if l == 0:
         return HANDOFF  # t* = 0: "feasible after all", the rare branch
@@ -516,6 +521,7 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     res_tol, kkt_tol = ap[K.AP_RES_TOL], ap[K.AP_KKT_TOL]
     rec = ff[ii[F_REC] : ii[F_REC] + 3]
     mlp, j0, nl = ii[I_MLP], ii[I_LPICBF], n + 1
+    cols = _im(ii, ii[I_COLS], max(l, 1), COL_W)
     lpA = f64_mat(lb, ii[I_LP_A], mlp, nl)
     lpb = f64_vec(lb, ii[I_LP_B], mlp)
     lpf = f64_vec(lb, ii[I_LP_F], nl)
@@ -537,6 +543,11 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         return HANDOFF
     xl = ff[ii[F_XL] : ii[F_XL] + nl]
     ml = ff[ii[F_LAML] : ii[F_LAML] + mlp]
+    finite = True
+    for k in range(nl):
+        finite &= abs(xl[k]) < np.inf
+    if not finite:
+        return HANDOFF
     # check_lp: residual and KKT relative to 1 + |t|
     scale = 1.0 + abs(xl[n])
     worst = -np.inf
@@ -548,8 +559,14 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         g[k] = lpf[k]
     for r in range(mlp):
         w = 0.0
-        for k in range(nl):
-            w += lpA[r, k] * xl[k]
+        if r < j0:  # the box and -t <= 0: the full row
+            for k in range(nl):
+                w += lpA[r, k] * xl[k]
+        else:
+            i = r - j0
+            for j in range(1, cols[i, 0] + 1):
+                w += lpA[r, cols[i, j]] * xl[cols[i, j]]
+            w += lpA[r, n] * xl[n]
         viol = w - lpb[r]
         if viol > worst or viol != viol:
             worst = viol
@@ -557,8 +574,14 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         if -ml[r] > dual or ml[r] != ml[r]:
             dual = -ml[r]
         if ml[r] != 0.0:  # an inactive row adds +-0 to g (|g| is what is read): skipped
-            for k in range(nl):
-                g[k] += lpA[r, k] * ml[r]
+            if r < j0:
+                for k in range(nl):
+                    g[k] += lpA[r, k] * ml[r]
+            else:  # (g's other entries: +-0 added, the same |g|; a NaN ml is in dual)
+                i = r - j0
+                for j in range(1, cols[i, 0] + 1):
+                    g[cols[i, j]] += lpA[r, cols[i, j]] * ml[r]
+                g[n] += lpA[r, n] * ml[r]
     stat = 0.0
     for k in range(nl):
         if abs(g[k]) > stat or g[k] != g[k]:
@@ -576,8 +599,8 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     smin = np.inf
     for i in range(l):
         s = b[i_cbf + i]
-        for k in range(n):
-            s -= A[i_cbf + i, k] * vv[k]
+        for j in range(1, cols[i, 0] + 1):
+            s -= A[i_cbf + i, cols[i, j]] * vv[cols[i, j]]
         if s < smin or s != s:
             smin = s
     t_star = max(0.0, -smin)
@@ -607,8 +630,8 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     for i in range(l):
         s = b[i_cbf + i]
         if nz:
-            for k in range(n):
-                s -= A[i_cbf + i, k] * vv[k]
+            for j in range(1, cols[i, 0] + 1):
+                s -= A[i_cbf + i, cols[i, j]] * vv[cols[i, j]]
         active[i] = abs(s) <= rec[REC_ACTIVE]
     o_uff, o_u = P_VEC + V_UFF * n, P_VEC + V_U * n
     for k in range(n):
