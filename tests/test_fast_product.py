@@ -12,6 +12,7 @@ and it declines (numpy path) where it has no kernel.
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -162,6 +163,43 @@ def test_no_bounds_and_weights_agree(example, example_states):
         fast, slow = _pair(ctrl, kind=kind, bounds=None, H=H, kp=2.5, kd=1.5)
         for t, q, v in example_states[::3]:
             _same_step(fast.step(t, q, v), slow.step(t, q, v))
+
+
+@pytest.mark.parametrize("bounded", [True, False])
+def test_the_scaled_cbf_rows_are_the_full_rows_bit_for_bit(example, example_states, bounded):
+    """The compiled step sums a CBF row's squares over its nonzero input columns only
+    (``_qp_rows``' column table) and writes the other entries of A's row as -0.0: the canonical
+    A and b it writes are bit for bit those of the full row, ``sum_k phi0_ik^2`` in column
+    order and ``phi0_i / -|phi0_i|`` entry by entry (signs of zero included), and every entry
+    outside the table is an exact zero of phi0."""
+    ctrl = example[0]
+    n = ctrl.manifold.input_dim
+    bounds = (np.full(n, -2.0), np.full(n, 2.0)) if bounded else None
+    fast, _ = _pair(ctrl, kind="clf_cbf_qp", bounds=bounds)
+    fs, ws = fast._fast, fast.qp_backend.ws
+    cols = fs._ii_nocheck[fs._ii_nocheck[FP.I_COLS] :][: ws.l * FP.COL_W].reshape(ws.l, -1)
+    out = np.empty(fs.n_res)
+    checked = zeros = 0
+    for t, q, v in example_states:
+        if fs.c_step(t, q, v, out, True) not in (0, FP.OK_INFEASIBLE, FP.HANDOFF):
+            continue  # declined before the QP data (a point of D): nothing written
+        data = fs.qp_data(out)
+        for i in range(ws.l):
+            row = data.phi0[i]
+            s = 0.0
+            for x in row.tolist():
+                s += x * x
+            nrm = math.sqrt(s)
+            a = ws.A[ws.i_cbf + i, :n]
+            assert a.tobytes() == (row / -nrm).tobytes(), (i, a, row)
+            assert ws.b[ws.i_cbf + i] == data.d[i] / nrm
+            off = np.ones(n, dtype=bool)
+            off[cols[i, 1 : 1 + cols[i, 0]]] = False
+            assert np.all(row[off] == 0.0) and np.all(np.signbit(a[off]))
+            zeros += int(off.sum())
+        checked += 1
+    assert checked >= len(example_states) - 2, checked
+    assert zeros > 0 or np.all(cols[:, 0] == n), zeros  # (a two-body team: every row is full)
 
 
 def test_the_python_solve_path_agrees(example, example_states):
