@@ -45,7 +45,7 @@ reason in one line.
 from __future__ import annotations
 
 import math
-from types import FunctionType, SimpleNamespace
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -246,24 +246,6 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
     )  # fmt: skip
 
 
-def _inlined(fn: Any, name: str) -> Any:
-    """The compiled function ``fn`` (a dispatcher of :mod:`.kernels`) as a :func:`kernel` that
-    numba inlines into its caller: the same Python source (one formula, one source), compiled
-    in the caller's body instead of called. Its own name keeps numba's cache files apart."""
-    src = getattr(fn, "py_func", fn)  # (NUMBA_DISABLE_JIT or no numba: the function itself)
-    if src is fn:
-        return fn
-    copy = FunctionType(src.__code__, src.__globals__, name, src.__defaults__, src.__closure__)
-    copy.__qualname__ = name
-    copy.__doc__ = src.__doc__
-    return kernel(copy, inline="always")
-
-
-_leaf_step = _inlined(K.step_kernel, "_product_leaf_step_kernel")
-"""``kernels.step_kernel`` inlined into the leaves' loop (its call of 15 array arguments cost
-~30 ns a leaf: measured on an 8-body team, 1.10 -> 0.85 us for its 8 leaves)."""
-
-
 @kernel
 def _leaf_rows(t, q, v, out, ii, ff, mp, rp, spar, cpar, dA, lx, ipl, lt):  # type: ignore[no-untyped-def]
     """Per leaf, the single-body kernel (rows only) on its slice of the state, its pieces moved
@@ -290,7 +272,7 @@ def _leaf_rows(t, q, v, out, ii, ff, mp, rp, spar, cpar, dA, lx, ipl, lt):  # ty
         r0, nr, so = lt[j, LT_R0], lt[j, LT_NR], lt[j, LT_OUT]
         npt = 9 if mc == K.SO3 else 3
         oj = ff[so : so + K.OUT_G + 7 * nr]
-        code = _leaf_step(
+        code = K.step_kernel(
             t, q[po : po + npt], v[io : io + 3], oj, ipl[j], mp[j], rp[j], given,
             sc[r0 : r0 + nr], spar[r0 : r0 + nr], cpar[r0 : r0 + nr], gp, dA, db, db,
         )  # fmt: skip
