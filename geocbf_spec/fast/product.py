@@ -182,8 +182,9 @@ def _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l):  # type: i
             sa * q[pa_o + 1] - sb * q[pb_o + 1],
             sa * q[pa_o + 2] - sb * q[pb_o + 2],
         )
-        xa, xb = K.vec3(lx[la], 0), K.vec3(lx[lb], 0)
-        aa, ab = K.vec3(lx[la], 3), K.vec3(lx[lb], 3)
+        la_, lb_ = lx[la], lx[lb]
+        xa, xb = K.vec3(la_, 0), K.vec3(lb_, 0)
+        aa, ab = K.vec3(la_, 3), K.vec3(lb_, 3)
         Ga = K.scale3(sa, diff)
         Gb = K.scale3(-sb, diff)
         g = 0.5 * (K.dot3(diff, diff) - dist * dist)
@@ -191,18 +192,19 @@ def _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l):  # type: i
         h = gam * g + gdot
         dv = K.sub3(K.scale3(sa, xa), K.scale3(sb, xb))
         phi1 = gam * gdot + K.dot3(dv, dv) + (K.dot3(Ga, aa) + K.dot3(Gb, ab))
-        pa = K.mtv3(K.mat9(lx[la], 6), Ga)
-        pb = K.mtv3(K.mat9(lx[lb], 6), Gb)
+        pa = K.mtv3(K.mat9(la_, 6), Ga)
+        pb = K.mtv3(K.mat9(lb_, 6), Gb)
         row = op0 + ui * n
-        for k in range(3):
-            out[row + ia + k] += pa[k]
-            out[row + ib + k] += pb[k]
         uff = P_VEC + V_UFF * n
         dd = 0.0
+        for k in range(3):  # (the row's entries, summed as they are written)
+            w = out[row + ia + k] + pa[k]
+            out[row + ia + k] = w
+            dd += w * out[uff + ia + k]
         for k in range(3):
-            dd += out[row + ia + k] * out[uff + ia + k]
-        for k in range(3):
-            dd += out[row + ib + k] * out[uff + ib + k]
+            w = out[row + ib + k] + pb[k]
+            out[row + ib + k] = w
+            dd += w * out[uff + ib + k]
         out[og + ui] = g
         out[oh + ui] = h
         out[op1 + ui] = phi1
