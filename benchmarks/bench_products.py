@@ -14,6 +14,8 @@ rows), with its input box and without input bounds, on the same states of its ow
 * ``bare``: one ``daqp.solve`` of the canonical arrays that very step built (the baseline),
   with the backend's own settings;
 * ``numpy``: the same controller with ``compiled=False`` (the numpy path, the oracle);
+* ``C solve``: DAQP's C solve alone of the QP that very step built, on the step's kept
+  workspace, from compiled code (the floor: what the step's own solve costs);
 
 ``step`` and ``bare`` interleaved state by state, in alternating order; ``numpy`` in a pass of
 its own (see :func:`timings`). Medians and p90 in microseconds, and the ratios (issue 17's
@@ -40,15 +42,43 @@ from typing import Any
 
 import daqp
 import numpy as np
+from numba import njit
 
 from geocbf_spec.api import load_any_spec
+from geocbf_spec.fast import cdaqp
 from geocbf_spec.fast.cdaqp import status_line
+from geocbf_spec.fast.product import I_CADDR
 from geocbf_spec.product_examples import team_swap
 from geocbf_spec.products import build_product
 from geocbf_spec.simulate import simulate
 from geocbf_spec.verify.product import verify_product_spec
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@njit(cache=False)
+def _c_solves(addr: Any, reps: int) -> None:
+    for _ in range(reps):
+        cdaqp.ws_solve(addr)
+
+
+def c_solve_times(ctrl: Any, states: list, reps: int) -> np.ndarray:
+    """DAQP's C solve alone of each state's QP (the one its step built and copied for the
+    solver, without input bounds: with them the step solves the simple-bounds form), on the
+    step's kept workspace: the fastest of ``reps`` compiled loops of 10 solves, per solve."""
+    fs = ctrl._fast
+    addr = fs._ii_nocheck[I_CADDR : I_CADDR + cdaqp.ADDR_SIZE].copy()
+    out = np.zeros(len(states))
+    for i, (t, q, v) in enumerate(states):
+        ctrl.step(t, q, v)
+        _c_solves(addr, 1)
+        best = np.inf
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            _c_solves(addr, 10)
+            best = min(best, (time.perf_counter() - t0) / 10)
+        out[i] = best
+    return out
 
 
 def closed_loop_states(ctrl: Any, q0: Any, v0: Any, n: int) -> list[tuple[float, Any, Any]]:
@@ -132,13 +162,21 @@ def table1(n_states: int, reps: int) -> None:
         ("without input bounds", ctrl.replace(bounds=None)),
     ):
         tm = timings(c, states, reps)
+        keys = ["step", "bare", "numpy"]
+        if c.bounds is None:  # (with bounds the step's first solve is another form)
+            tm["C solve"] = c_solve_times(c, states, reps)
+            keys.append("C solve")
         print(f"  {label}:")
         print(f"    {'':8} {'median us':>10} {'p90 us':>9}")
-        for k in ("step", "bare", "numpy"):
+        for k in keys:
             print(f"    {k:8} {med(tm[k]):>10.1f} {p90(tm[k]):>9.1f}")
         s, b, n = med(tm["step"]), med(tm["bare"]), med(tm["numpy"])
         print(f"    step/bare {s / b:.2f} (target < 1)   numpy/bare {n / b:.1f}   "
               f"numpy/step {n / s:.1f}")  # fmt: skip
+        if "C solve" in tm:
+            f = med(tm["C solve"])
+            print(f"    C solve/bare {f / b:.2f}: outside DAQP's solve, the step {s - f:.1f} us, "
+                  f"the bare call {b - f:.1f} us")  # fmt: skip
         for k in sorted(x for x in tm if x not in ("step", "bare", "numpy") and " " not in x):
             ratio = med(tm[k]) / med(tm["bare " + k])
             print(f"    {k}: {len(tm[k])} steps, median {med(tm[k]):.1f} us, step/bare {ratio:.2f}")
