@@ -114,13 +114,17 @@ I_LP_P = I_NOUT + 1  # the LP's Hessian (zero) in its workspace buffer
 # ``ff`` of the acceptance test's gradient scratch (``nv + 1`` entries, and ``n`` more)
 I_ADDR = I_NOUT + 2
 I_QLEN, I_ACT, I_IISIZE, F_GS = I_ADDR + 10, I_ADDR + 11, I_ADDR + 12, I_ADDR + 13
-I_HEADER = I_ADDR + 14
+I_COLS = I_ADDR + 14  # the CBF rows' nonzero input columns (:func:`_qp_rows`)
+I_HEADER = I_ADDR + 15
 # ``ff[ii[F_REC]:]``: the recovery's tolerances (compiler/qp.py QPTolerances)
 REC_FEASIBLE, REC_LV_MARGIN, REC_ACTIVE = range(3)
 # leaf table (one row of LT_W per leaf)
 LT_MC, LT_PO, LT_IO, LT_FRAME, LT_R0, LT_NR, LT_OUT, LT_W = range(8)
 LX_W = 15
 """Per leaf scratch: ``xi`` (3), ``a0`` (3), ``B`` (9, row-major) -- what separation rows read."""
+COL_W = 7
+"""A CBF row's entry in the columns table: how many input columns it reaches, then those
+columns in increasing order (3 for a row on one leaf, 6 for a separation)."""
 SEP_W = 5
 """Separation float row: ``scale_a, scale_b, distance, gamma, mu`` (its ints: ``row, leaf_a,
 leaf_b``)."""
@@ -178,8 +182,9 @@ def _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l):  # type: i
             sa * q[pa_o + 1] - sb * q[pb_o + 1],
             sa * q[pa_o + 2] - sb * q[pb_o + 2],
         )
-        xa, xb = K.vec3(lx[la], 0), K.vec3(lx[lb], 0)
-        aa, ab = K.vec3(lx[la], 3), K.vec3(lx[lb], 3)
+        la_, lb_ = lx[la], lx[lb]
+        xa, xb = K.vec3(la_, 0), K.vec3(lb_, 0)
+        aa, ab = K.vec3(la_, 3), K.vec3(lb_, 3)
         Ga = K.scale3(sa, diff)
         Gb = K.scale3(-sb, diff)
         g = 0.5 * (K.dot3(diff, diff) - dist * dist)
@@ -187,18 +192,19 @@ def _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l):  # type: i
         h = gam * g + gdot
         dv = K.sub3(K.scale3(sa, xa), K.scale3(sb, xb))
         phi1 = gam * gdot + K.dot3(dv, dv) + (K.dot3(Ga, aa) + K.dot3(Gb, ab))
-        pa = K.mtv3(K.mat9(lx[la], 6), Ga)
-        pb = K.mtv3(K.mat9(lx[lb], 6), Gb)
+        pa = K.mtv3(K.mat9(la_, 6), Ga)
+        pb = K.mtv3(K.mat9(lb_, 6), Gb)
         row = op0 + ui * n
-        for k in range(3):
-            out[row + ia + k] += pa[k]
-            out[row + ib + k] += pb[k]
         uff = P_VEC + V_UFF * n
         dd = 0.0
+        for k in range(3):  # (the row's entries, summed as they are written)
+            w = out[row + ia + k] + pa[k]
+            out[row + ia + k] = w
+            dd += w * out[uff + ia + k]
         for k in range(3):
-            dd += out[row + ia + k] * out[uff + ia + k]
-        for k in range(3):
-            dd += out[row + ib + k] * out[uff + ib + k]
+            w = out[row + ib + k] + pb[k]
+            out[row + ib + k] = w
+            dd += w * out[uff + ib + k]
         out[og + ui] = g
         out[oh + ui] = h
         out[op1 + ui] = phi1
@@ -209,23 +215,51 @@ def _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l):  # type: i
 def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
     """Rows, QP data and the scaled canonical QP (into the workspace buffer ``qb``) of one
     product state; returns ``kernels.OK`` or why the caller must take the numpy path (the
-    closed-form laws are concluded here: ``out[P_VEC + V_FB * n:]``)."""
+    closed-form laws are concluded here: ``out[P_VEC + V_FB * n:]``).
+
+    Here only the views of the packed arrays are made (``numba.carray``, which needs NRT); the
+    work is in kernels without reference counts (:func:`_leaf_rows`, :func:`_separation_rows`,
+    :func:`_qp_rows`): a slice in a function with NRT costs two atomic counts, and the leaves'
+    loop makes a dozen per leaf."""
     L, n, l = ii[I_NLEAF], ii[I_N], ii[I_L]
     mw, rw, sw, nrows = ii[I_MW], ii[I_RW], ii[I_SW], ii[I_NROWS]
-    mp = _fm(ff, ii[F_MP], L, mw)
-    rp = _fm(ff, ii[F_RP], L, rw)
     nr1 = max(nrows, 1)
-    spar = _fm(ff, ii[F_SPAR], nr1, sw)
-    cpar = _fm(ff, ii[F_CPAR], nr1, 2)
+    code = _leaf_rows(
+        t, q, v, out, ii, ff, _fm(ff, ii[F_MP], L, mw), _fm(ff, ii[F_RP], L, rw),
+        _fm(ff, ii[F_SPAR], nr1, sw), _fm(ff, ii[F_CPAR], nr1, 2), _fm(ff, ii[F_DUMMY], 1, 1),
+        _fm(ff, ii[F_LX], L, LX_W), _im(ii, ii[I_IPL], L, K.IP_SIZE),
+        _im(ii, ii[I_LEAF], L, LT_W),
+    )  # fmt: skip
+    if code != K.OK:
+        return code
+    og = P_VEC + V_COUNT * n
+    oh, op1, op0 = og + l, og + 2 * l, og + 3 * l
+    od = op0 + l * n
+    _separation_rows(q, out, ii, ff, _fm(ff, ii[F_LX], L, LX_W), og, oh, op1, op0, od, n, l)
+    kind = ii[I_KIND]
+    if kind >= K.KIND_PD:
+        return _closed_form(out, ii, ff, n, kind, out[P_C])
+    # the scaled canonical QP (compiler.qp.QPWorkspace.load), n inputs
+    nv, M = ii[I_NV], ii[I_M]
+    return _qp_rows(
+        out, ii, ff, f64_vec(qb, ii[I_QP_F], nv), f64_mat(qb, ii[I_QP_A], M, nv),
+        f64_vec(qb, ii[I_QP_B], M), _fm(ff, ii[F_NEGH], n, n),
+        _im(ii, ii[I_COLS], max(l, 1), COL_W),
+    )  # fmt: skip
+
+
+@kernel
+def _leaf_rows(t, q, v, out, ii, ff, mp, rp, spar, cpar, dA, lx, ipl, lt):  # type: ignore[no-untyped-def]
+    """Per leaf, the single-body kernel (rows only) on its slice of the state, its pieces moved
+    into the product's rows buffer (``c`` and the vectors in the body frame of an SE3 body with
+    ``force_frame: body``); the CLF sums in ``out[P_V:P_C + 1]``; ``lx`` what the separation
+    rows read. ``kernels.OK`` or the leaf's decline code."""
+    L, n, l, nrows = ii[I_NLEAF], ii[I_N], ii[I_L], ii[I_NROWS]
     gp = ff[ii[F_GP] : ii[F_GP] + K.GP_SIZE]
     given = ff[ii[F_GIVEN] : ii[F_GIVEN] + 15]
-    dA = _fm(ff, ii[F_DUMMY], 1, 1)
     db = ff[ii[F_DUMMY] : ii[F_DUMMY] + 1]
-    lx = _fm(ff, ii[F_LX], L, LX_W)
-    ipl = _im(ii, ii[I_IPL], L, K.IP_SIZE)
     sc = ii[ii[I_SC] : ii[I_SC] + nrows]
     rmap = ii[ii[I_RMAP] : ii[I_RMAP] + nrows]
-    lt = _im(ii, ii[I_LEAF], L, LT_W)
     o_psi0, o_uff, o_eq, o_ev, o_vref = (
         P_VEC + V_PSI0 * n, P_VEC + V_UFF * n, P_VEC + V_EQ * n, P_VEC + V_EV * n,
         P_VEC + V_VREF * n,
@@ -305,16 +339,24 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
     out[P_PSI] = psi
     out[P_PSI1] = psi1
     out[P_C] = c
-    _separation_rows(q, out, ii, ff, lx, og, oh, op1, op0, od, n, l)
+    return K.OK
 
-    kind = ii[I_KIND]
-    if kind >= K.KIND_PD:
-        return _closed_form(out, ii, ff, n, kind, c)
-    # the scaled canonical QP (compiler.qp.QPWorkspace.load), n inputs
+
+@kernel
+def _qp_rows(out, ii, ff, f, A, b, negH, cols):  # type: ignore[no-untyped-def]
+    """The scaled canonical QP of a product state (``compiler.qp.QPWorkspace.load``) into the
+    workspace's ``f``, ``A``, ``b``, and the finiteness checks; ``kernels.OK`` or the decline
+    code. A CBF row's input coefficients are nonzero only in the columns of its leaf (or of
+    its separation's two leaves), listed in ``cols`` (a count, then the columns in increasing
+    order): its norm sums their squares in the order of the full row (the others add exact
+    zeros: the same sum to the last bit), and each other entry of ``A``'s row is ``0 /
+    -|phi0_i| = -0.0``, as the numpy path writes it."""
+    n, l, kind = ii[I_N], ii[I_L], ii[I_KIND]
     nv, M, mb, i_cbf = ii[I_NV], ii[I_M], ii[I_MB], ii[I_ICBF]
-    f = f64_vec(qb, ii[I_QP_F], nv)
-    A = f64_mat(qb, ii[I_QP_A], M, nv)
-    b = f64_vec(qb, ii[I_QP_B], M)
+    o_psi0, o_uff, o_vref = P_VEC + V_PSI0 * n, P_VEC + V_UFF * n, P_VEC + V_VREF * n
+    op0 = P_VEC + V_COUNT * n + 3 * l
+    od = op0 + l * n
+    gp = ff[ii[F_GP] : ii[F_GP] + K.GP_SIZE]
     if mb:
         lo = ff[ii[F_LO] : ii[F_LO] + n]
         hi = ff[ii[F_HI] : ii[F_HI] + n]
@@ -322,7 +364,6 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
             b[k] = hi[k] - out[o_uff + k]
             b[n + k] = -(lo[k] - out[o_uff + k])
     if kind == K.KIND_SAFETY_FILTER:
-        negH = _fm(ff, ii[F_NEGH], n, n)
         for k in range(n):
             s = 0.0
             for m in range(n):
@@ -336,44 +377,45 @@ def product_rows(t, q, v, out, ii, ff, qb):  # type: ignore[no-untyped-def]
         for k in range(n):
             A[mb, k] = out[o_psi0 + k] * inv
         A[mb, n] = -inv
-        b[mb] = -c * inv
+        b[mb] = -out[P_C] * inv
     nonfinite = False  # a row of A with an entry that is not finite (decided after the loop)
     if kind != K.KIND_CLF_QP:
         tol = gp[K.GP_DEGENERATE]
         for i in range(l):
             row = out[op0 + i * n : op0 + (i + 1) * n]
+            nc = cols[i, 0]
             s = 0.0
-            for k in range(n):
-                s += row[k] * row[k]
+            for j in range(1, nc + 1):
+                x = row[cols[i, j]]
+                s += x * x
             nrm = np.sqrt(s)
             if not nrm >= tol:
                 return K.DEGENERATE_ROW
             b[i_cbf + i] = out[od + i] / nrm
             Ai = A[i_cbf + i]
-            for k in range(n):
+            Ai[:n] = -0.0
+            for j in range(1, nc + 1):
+                k = cols[i, j]
                 Ai[k] = row[k] / -nrm
             if s == np.inf:  # an entry of inf, or a square that overflowed: look at the row
-                for k in range(n):
-                    nonfinite = nonfinite or not np.isfinite(Ai[k])
+                for j in range(1, nc + 1):
+                    nonfinite = nonfinite or not np.isfinite(Ai[cols[i, j]])
     # finite data, rhs below daqp's "no bound" (QPWorkspace.data_finite); the box rows of A
     # are the workspace's constant unit rows (written once, by QPWorkspace): their b only.
     # The CBF rows of A are finite where their squares' sum is (an inf entry makes it inf; a
     # NaN makes it NaN, a degenerate row above); the CLF row psi0 / sqrt(1 + |psi0|^2) where
     # psi0 is, which the last loop checks -- so A's rows need no entry by entry test
-    if nonfinite:
-        return K.NOT_FINITE
+    # (each loop without an early exit, so that it vectorises; |x| < inf is finite x)
+    ok = not nonfinite
     for r in range(M):
-        if not abs(b[r]) < 1e30:
-            return K.NOT_FINITE
+        ok &= abs(b[r]) < 1e30
     for k in range(nv):
-        if not np.isfinite(f[k]):
-            return K.NOT_FINITE
-    for k in range(P_VEC + V_FB * n):  # the slots a QP step wrote
-        if k >= P_DELTA and k < P_VEC:
-            continue
-        if not np.isfinite(out[k]):
-            return K.NOT_FINITE
-    return K.OK
+        ok &= abs(f[k]) < np.inf
+    for k in range(P_DELTA):  # the slots a QP step wrote (P_DELTA..P_VEC: not yet)
+        ok &= abs(out[k]) < np.inf
+    for k in range(P_VEC, P_VEC + V_FB * n):
+        ok &= abs(out[k]) < np.inf
+    return K.OK if ok else K.NOT_FINITE
 
 
 @njit(cache=True)  # not @kernel: numba.carray needs NRT
@@ -445,7 +487,12 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     """``QPBackendBase._recover(INFEASIBLE)`` on its main line for n inputs (as
     ``fused._infeasible`` for 3): the least-violation LP (its C solve, ``QPWorkspace.load_lp``),
     ``check_lp``, ``t*`` at the box-clipped LP point, then the ``zero`` fallback (the default);
-    ``least_violation`` and anything off that line: HANDOFF."""
+    ``least_violation`` and anything off that line: HANDOFF.
+
+    The sums over a CBF row (the LP's check, ``t*``, the active set) run over its nonzero
+    input columns (``_qp_rows``' table: the other terms are exact zeros, so the same sums to the
+    last bit), the LP's ``t`` column last as in the full row; an LP point with an entry that is
+    not finite is handed over (as the full sums' NaN would)."""
     n, l, i_cbf, mb = ii[I_N], ii[I_LQP], ii[I_ICBF], ii[I_MB]
     if l == 0:
         return HANDOFF  # t* = 0: "feasible after all", the rare branch
@@ -458,6 +505,7 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     res_tol, kkt_tol = ap[K.AP_RES_TOL], ap[K.AP_KKT_TOL]
     rec = ff[ii[F_REC] : ii[F_REC] + 3]
     mlp, j0, nl = ii[I_MLP], ii[I_LPICBF], n + 1
+    cols = _im(ii, ii[I_COLS], max(l, 1), COL_W)
     lpA = f64_mat(lb, ii[I_LP_A], mlp, nl)
     lpb = f64_vec(lb, ii[I_LP_B], mlp)
     lpf = f64_vec(lb, ii[I_LP_F], nl)
@@ -479,6 +527,11 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         return HANDOFF
     xl = ff[ii[F_XL] : ii[F_XL] + nl]
     ml = ff[ii[F_LAML] : ii[F_LAML] + mlp]
+    finite = True
+    for k in range(nl):
+        finite &= abs(xl[k]) < np.inf
+    if not finite:
+        return HANDOFF
     # check_lp: residual and KKT relative to 1 + |t|
     scale = 1.0 + abs(xl[n])
     worst = -np.inf
@@ -490,8 +543,14 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         g[k] = lpf[k]
     for r in range(mlp):
         w = 0.0
-        for k in range(nl):
-            w += lpA[r, k] * xl[k]
+        if r < j0:  # the box and -t <= 0: the full row
+            for k in range(nl):
+                w += lpA[r, k] * xl[k]
+        else:
+            i = r - j0
+            for j in range(1, cols[i, 0] + 1):
+                w += lpA[r, cols[i, j]] * xl[cols[i, j]]
+            w += lpA[r, n] * xl[n]
         viol = w - lpb[r]
         if viol > worst or viol != viol:
             worst = viol
@@ -499,8 +558,14 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
         if -ml[r] > dual or ml[r] != ml[r]:
             dual = -ml[r]
         if ml[r] != 0.0:  # an inactive row adds +-0 to g (|g| is what is read): skipped
-            for k in range(nl):
-                g[k] += lpA[r, k] * ml[r]
+            if r < j0:
+                for k in range(nl):
+                    g[k] += lpA[r, k] * ml[r]
+            else:  # (g's other entries: +-0 added, the same |g|; a NaN ml is in dual)
+                i = r - j0
+                for j in range(1, cols[i, 0] + 1):
+                    g[cols[i, j]] += lpA[r, cols[i, j]] * ml[r]
+                g[n] += lpA[r, n] * ml[r]
     stat = 0.0
     for k in range(nl):
         if abs(g[k]) > stat or g[k] != g[k]:
@@ -518,8 +583,8 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     smin = np.inf
     for i in range(l):
         s = b[i_cbf + i]
-        for k in range(n):
-            s -= A[i_cbf + i, k] * vv[k]
+        for j in range(1, cols[i, 0] + 1):
+            s -= A[i_cbf + i, cols[i, j]] * vv[cols[i, j]]
         if s < smin or s != s:
             smin = s
     t_star = max(0.0, -smin)
@@ -549,8 +614,8 @@ def _infeasible(out, active, ii, ff, lb, lc, P, A, b, f, ap):  # type: ignore[no
     for i in range(l):
         s = b[i_cbf + i]
         if nz:
-            for k in range(n):
-                s -= A[i_cbf + i, k] * vv[k]
+            for j in range(1, cols[i, 0] + 1):
+                s -= A[i_cbf + i, cols[i, j]] * vv[cols[i, j]]
         active[i] = abs(s) <= rec[REC_ACTIVE]
     o_uff, o_u = P_VEC + V_UFF * n, P_VEC + V_U * n
     for k in range(n):
@@ -1061,10 +1126,18 @@ class ProductStep:
         for j, size in enumerate(scr_sizes):
             lt[j, LT_OUT] = o
             o += size
+        # each CBF row's input columns: its leaf's, or its separation's two leaves' (_qp_rows)
+        cols = np.zeros((max(l, 1), COL_W), dtype=np.int64)
+        for lf in leaves:
+            for ui, _, _ in lf.rows:
+                cols[ui, 0], cols[ui, 1:4] = 3, range(lf.io, lf.io + 3)
+        for ui, la, lb, *_ in plan.seps:
+            ia, ib = leaves[la].io, leaves[lb].io
+            cols[ui, 0], cols[ui, 1:7] = 6, sorted({*range(ia, ia + 3), *range(ib, ib + 3)})
         iblocks = {
             "head": np.zeros(I_HEADER, dtype=np.int64), "leaf": lt, "ipl": ipl,
             "sc": np.array(sc_l, dtype=np.int64), "rmap": np.array(rmap_l, dtype=np.int64),
-            "sep": sep_i,
+            "sep": sep_i, "cols": cols,
         }  # fmt: skip
         ii, io = _pack(iblocks, np.int64)
         ii[I_NLEAF], ii[I_N], ii[I_L], ii[I_KIND] = L, n, l, kind
@@ -1072,7 +1145,7 @@ class ProductStep:
         ii[I_NV], ii[I_M] = nv, M
         ii[I_NSEP], ii[I_SW], ii[I_RW], ii[I_MW], ii[I_NROWS] = ns, sw, rw, MP_W, nrows
         for i, name in ((I_LEAF, "leaf"), (I_IPL, "ipl"), (I_SC, "sc"), (I_RMAP, "rmap"),
-                        (I_SEP, "sep")):  # fmt: skip
+                        (I_SEP, "sep"), (I_COLS, "cols")):  # fmt: skip
             ii[i] = io[name]
         for i, name in (
             (F_MP, "mp"), (F_RP, "rp"), (F_SPAR, "spar"), (F_CPAR, "cpar"), (F_GP, "gp"),
