@@ -654,6 +654,18 @@ def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b,
         ``OK``, or why the caller must take the reference path.
     """
     mc = ip[IP_MANIFOLD]
+    return step_body(mc, t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f)
+
+
+@kernel(inline="always")
+def step_body(mc, t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]
+    """The body of :func:`step_kernel` (its one source), the manifold code ``mc`` an argument.
+
+    ``step_kernel`` passes ``ip[IP_MANIFOLD]``. The rows batch (``fast/rows_batch.py``) passes a
+    constant in each of its three state loops, one per manifold: inlined there, every ``if mc ==``
+    of the primitives folds at compile time (the same operations on the same floats, so the same
+    bits), and a state of the batch runs only its manifold's arithmetic.
+    """
     l = ip[IP_L]
     q = _point(q_in, 0, mc)
     xi = (v_in[0], v_in[1], v_in[2])

@@ -74,45 +74,119 @@ def rows_one(t, q, v, out, given, ip, mp, rp, sc, spar, cpar, gp, A, b, f):  # t
     return 0
 
 
-@kernel
-def rows_many(  # type: ignore[no-untyped-def]
-    T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev, rpsi,
-    ip, mp, rp, sc, spar, cpar, gp, A, b, f, out, qs, vs,
+@kernel(inline="always")
+def _rows_loop(  # type: ignore[no-untyped-def]
+    mc, T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev, rpsi,
+    ip, mp, rp, sc, spar, cpar, gp, A, b, f, out,
 ):  # fmt: skip
-    """The rows of state ``i`` at time ``T[i]`` into row ``i`` of the ``Rows`` field arrays
-    ``rV (N,) .. rpsi (N,)`` (the kernel writes its buffer ``out``, ``kernels.OUT_*`` layout,
-    which is copied out: the fields come out contiguous, with no (N, nout) buffer to copy).
-
-    ``Q`` is ``(N, 3 or 9)``, ``V`` ``(N, n)``, ``G`` the reference samples for a user-made
-    reference (``REF_GIVEN``): one row for every state, or one per state. ``codes[i]`` is 0 where
-    every row field is finite, else :data:`MISS`.
-    """
-    npt = Q.shape[1]
+    """The state loop of :func:`rows_many` for the manifold code ``mc`` (a constant in each of
+    :data:`ROWS_MANY`'s loops, so that the kernel inlined here folds its manifold branches)."""
     n = V.shape[1]
     one = G.shape[0] == 1
     l = ip[K.IP_L]
     og = K.OUT_G
     for i in range(Q.shape[0]):
-        for e in range(npt):
-            qs[e] = Q[i, e]
-        for e in range(n):
-            vs[e] = V[i, e]
         given = G[0] if one else G[i]
-        codes[i] = rows_one(T[i], qs, vs, out, given, ip, mp, rp, sc, spar, cpar, gp, A, b, f)
-        rV[i] = out[K.OUT_V]
-        rpsi1[i] = out[K.OUT_PSI1]
-        rpsi[i] = out[K.OUT_PSI]
+        code = K.step_body(mc, T[i], Q[i], V[i], out, ip, mp, rp, given, sc, spar, cpar, gp,
+                           A, b, f)  # fmt: skip
+        # the copy out, with a sum of what is copied: finite only where every entry is
+        x0, x1, x2 = out[K.OUT_V], out[K.OUT_PSI1], out[K.OUT_PSI]
+        rV[i] = x0
+        rpsi1[i] = x1
+        rpsi[i] = x2
+        s0 = x0 + x1 + x2
         for k in range(n):
-            rpsi0[i, k] = out[K.OUT_PSI0 + k]
-            ruff[i, k] = out[K.OUT_UFF + k]
-            req[i, k] = out[K.OUT_EQ + k]
-            rev[i, k] = out[K.OUT_EV + k]
+            y0, y1 = out[K.OUT_PSI0 + k], out[K.OUT_UFF + k]
+            y2, y3 = out[K.OUT_EQ + k], out[K.OUT_EV + k]
+            rpsi0[i, k] = y0
+            ruff[i, k] = y1
+            req[i, k] = y2
+            rev[i, k] = y3
+            s0 += (y0 + y1) + (y2 + y3)
+        s1 = 0.0
         for j in range(l):
-            rg[i, j] = out[og + j]
-            rh[i, j] = out[og + l + j]
-            rphi1[i, j] = out[og + 2 * l + j]
+            z0, z1, z2 = out[og + j], out[og + l + j], out[og + 2 * l + j]
+            rg[i, j] = z0
+            rh[i, j] = z1
+            rphi1[i, j] = z2
+            s1 += z0 + z1 + z2
             for k in range(n):
-                rphi0[i, j, k] = out[og + 3 * l + n * j + k]
+                z = out[og + 3 * l + n * j + k]
+                rphi0[i, j, k] = z
+                s1 += z
+        if code != K.OK:
+            codes[i] = MISS
+        elif math.isfinite(s0 + s1):
+            codes[i] = 0
+        else:  # some entry is not finite, or the sum overflowed: look at each
+            codes[i] = _finite_code(out, n, l)
+
+
+@kernel
+def _finite_code(out, n, l):  # type: ignore[no-untyped-def]
+    """0 where every ``Rows`` field in ``out`` is finite, else :data:`MISS`: V, psi, psi1,
+    psi0, u_ff, e_q, e_v, then g, h, phi1 and phi0."""
+    for k in range(K.OUT_VREF):
+        if k != K.OUT_C and not math.isfinite(out[k]):
+            return MISS
+    for k in range(K.OUT_G, K.OUT_G + (3 + n) * l):
+        if not math.isfinite(out[k]):
+            return MISS
+    return 0
+
+
+@kernel
+def rows_many_r3(  # type: ignore[no-untyped-def]
+    T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev, rpsi,
+    ip, mp, rp, sc, spar, cpar, gp, A, b, f, out,
+):  # fmt: skip
+    """:func:`rows_many` on R3."""
+    _rows_loop(K.R3, T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev,
+               rpsi, ip, mp, rp, sc, spar, cpar, gp, A, b, f, out)  # fmt: skip
+
+
+@kernel
+def rows_many_s2(  # type: ignore[no-untyped-def]
+    T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev, rpsi,
+    ip, mp, rp, sc, spar, cpar, gp, A, b, f, out,
+):  # fmt: skip
+    """:func:`rows_many` on S2."""
+    _rows_loop(K.S2, T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev,
+               rpsi, ip, mp, rp, sc, spar, cpar, gp, A, b, f, out)  # fmt: skip
+
+
+@kernel
+def rows_many_so3(  # type: ignore[no-untyped-def]
+    T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev, rpsi,
+    ip, mp, rp, sc, spar, cpar, gp, A, b, f, out,
+):  # fmt: skip
+    """:func:`rows_many` on SO3."""
+    _rows_loop(K.SO3, T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req,
+               rev, rpsi, ip, mp, rp, sc, spar, cpar, gp, A, b, f, out)  # fmt: skip
+
+
+ROWS_MANY = (rows_many_r3, rows_many_s2, rows_many_so3)
+"""The compiled :func:`rows_many` of each manifold code (``kernels.R3, S2, SO3``)."""
+
+
+def rows_many(  # type: ignore[no-untyped-def]
+    T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev, rpsi,
+    ip, mp, rp, sc, spar, cpar, gp, A, b, f, out,
+):  # fmt: skip
+    """The rows of state ``i`` at time ``T[i]`` into row ``i`` of the ``Rows`` field arrays
+    ``rV (N,) .. rpsi (N,)`` (the kernel writes its buffer ``out``, ``kernels.OUT_*`` layout,
+    which is copied out: the fields come out contiguous, with no (N, nout) buffer to copy).
+
+    ``Q`` is ``(N, 3 or 9)`` and ``V`` ``(N, n)`` (C-contiguous), ``G`` the reference samples
+    for a user-made reference (``REF_GIVEN``): one row for every state, or one per state.
+    ``codes[i]`` is 0 where every row field is finite, else :data:`MISS`.
+
+    One compiled call: that of :data:`ROWS_MANY` for ``ip[IP_MANIFOLD]``, whose state loop has
+    the manifold code as a constant (only the manifold in use is compiled).
+    """
+    fn: Any = ROWS_MANY[int(ip[K.IP_MANIFOLD])]
+    fn(T, Q, V, G, codes, rV, rpsi0, rpsi1, ruff, rg, rh, rphi0, rphi1, req, rev, rpsi,
+       ip, mp, rp, sc, spar, cpar, gp, A, b, f, out)  # fmt: skip
 
 
 class RowsBatch:
@@ -167,6 +241,9 @@ class RowsBatch:
         self.args = (ip, mp, rp, sc, np.ascontiguousarray(spar), cpar, gp,
                      np.zeros((0, 4)), np.zeros(0), np.zeros(0))  # fmt: skip
         self.nout = K.out_size(l)
+        ipg = ip.copy()
+        ipg[K.IP_REFERENCE] = K.REF_GIVEN
+        self._args_given = (ipg, *self.args[1:])
         self._given0 = self._sample(fixed) if fixed is not None else None
 
     @classmethod
@@ -206,6 +283,34 @@ class RowsBatch:
         s[:, 12:15] = ref.a
         return s
 
+    def fields(self, N: int) -> dict[str, np.ndarray]:
+        """Empty ``Rows`` field arrays for ``N`` states: C-contiguous views of one fresh buffer,
+        one after the other (one allocation: the large buffer gets huge pages where the system
+        gives them; eleven separate arrays took ~55 ns a state in page faults at 1e5 states)."""
+        l, n = self.l, self.input_dim
+        shapes = {"V": (), "psi0": (n,), "psi1": (), "u_ff": (n,), "g": (l,), "h": (l,),
+                  "phi0": (l, n), "phi1": (l,), "e_q": (n,), "e_v": (n,), "psi": ()}  # fmt: skip
+        sizes = [int(np.prod(s, dtype=np.int64)) for s in shapes.values()]
+        buf = np.empty(N * sum(sizes))
+        out, k = {}, 0
+        for (name, shape), m in zip(shapes.items(), sizes, strict=True):
+            out[name] = buf[k : k + N * m].reshape(N, *shape)
+            k += N * m
+        return out
+
+    def _shared(self, t: float) -> np.ndarray:
+        """The reference sample at ``t`` as a ``REF_GIVEN`` row, computed by the kernels' own
+        ``reference_kernel`` (the numbers each state would compute, bit for bit)."""
+        ip = self.args[0]
+        ref: Any = K.reference_kernel
+        p, xi, a = ref(int(ip[K.IP_REFERENCE]), self.args[2], np.zeros(15), t,
+                       self.mcode, float(self.args[6][K.GP_SMALL_ANGLE]))  # fmt: skip
+        s = np.zeros((1, 15))
+        s[0, :9] = p
+        s[0, 9:12] = xi
+        s[0, 12:15] = a
+        return s
+
     def run(self, t: Any, Q: np.ndarray, V: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """:func:`rows_many` at ``(t, Q[i], V[i])``: ``(fields, codes (N,))``, ``fields`` the
         batched :class:`Rows` fields (fresh arrays, as ``evaluate_rows`` gives them).
@@ -215,22 +320,19 @@ class RowsBatch:
         """
         N = V.shape[0]
         scalar = np.ndim(t) == 0
-        T = np.empty(N)
-        T[:] = t
+        T = np.full(N, float(t)) if scalar else np.ascontiguousarray(t, dtype=float)
         Qf = np.ascontiguousarray(Q, dtype=float).reshape(N, -1)
         Vf = np.ascontiguousarray(V, dtype=float)
-        G = self._samples(T if not scalar else np.array([float(t)]), scalar)
-        l, n = self.l, self.input_dim
-        f = {
-            "V": np.empty(N), "psi0": np.empty((N, n)), "psi1": np.empty(N),
-            "u_ff": np.empty((N, n)), "g": np.empty((N, l)), "h": np.empty((N, l)),
-            "phi0": np.empty((N, l, n)), "phi1": np.empty((N, l)), "e_q": np.empty((N, n)),
-            "e_v": np.empty((N, n)), "psi": np.empty(N),
-        }  # fmt: skip
-        codes = np.empty(N, dtype=np.int64)
-        kernel: Any = rows_many  # a numba dispatcher (its signature is the kernel's)
-        kernel(T, Qf, Vf, G, codes, *f.values(), *self.args, np.empty(self.nout), np.zeros(9),
-               np.zeros(n))  # fmt: skip
+        args = self.args
+        if scalar and self._given0 is None and not self.given:
+            # one time for every state: the reference sample once, passed in as a given one
+            G, args = self._shared(float(t)), self._args_given
+        else:
+            G = self._samples(T if not scalar else np.array([float(t)]), scalar)
+        f = self.fields(N)
+        codes = np.empty(N, dtype=np.uint8)
+        many: Any = rows_many  # the fields and packed arrays in its order
+        many(T, Qf, Vf, G, codes, *f.values(), *args, np.empty(self.nout))
         return f, codes
 
     def rows(self, t: Any, Q: np.ndarray, V: np.ndarray, fallback: Any) -> Rows:
