@@ -31,6 +31,7 @@ from test_fast_shapes import FACTORIES, ON, _seed, _set
 import geocbf_spec as gc
 from geocbf_spec import batch
 from geocbf_spec.batch import evaluate_batch
+from geocbf_spec.fast import kernels as K
 from geocbf_spec.fast import rows_batch
 from geocbf_spec.products import build_product
 from geocbf_spec.reference import ReferenceTrajectory
@@ -87,6 +88,34 @@ def _states(ctrl, n, seed):
     return T, Q, V, np.sort(bad)
 
 
+def _step_kernel_rows(rb, t, Q, V, idx):
+    """The rows of the states ``idx`` by ``kernels.step_kernel`` itself, called state by state
+    with the batch's packed arrays (its manifold code read at run time, the step's path)."""
+    N = len(V)
+    T = np.broadcast_to(np.asarray(t, dtype=float), (N,))
+    G = rb._samples(np.array(T), np.ndim(t) == 0)
+    Qf = np.ascontiguousarray(Q, dtype=float).reshape(N, -1)
+    ip, mp, rp, sc, spar, cpar, gp, A, b, f = rb.args
+    l, n, o = rb.l, rb.input_dim, K.OUT_G
+    rows = {name: [] for name in FIELDS}
+    out = np.empty(rb.nout)
+    for i in idx:
+        given = G[0] if G.shape[0] == 1 else G[i]
+        code = K.step_kernel(T[i], Qf[i], np.ascontiguousarray(V[i], dtype=float), out, ip,
+                             mp, rp, given, sc, spar, cpar, gp, A, b, f)  # fmt: skip
+        assert code == K.OK
+        got = {
+            "V": out[K.OUT_V], "psi": out[K.OUT_PSI], "psi1": out[K.OUT_PSI1],
+            "psi0": out[K.OUT_PSI0 : K.OUT_PSI0 + n], "u_ff": out[K.OUT_UFF : K.OUT_UFF + n],
+            "e_q": out[K.OUT_EQ : K.OUT_EQ + n], "e_v": out[K.OUT_EV : K.OUT_EV + n],
+            "g": out[o : o + l], "h": out[o + l : o + 2 * l], "phi1": out[o + 2 * l : o + 3 * l],
+            "phi0": out[o + 3 * l : o + (3 + n) * l].reshape(l, n),
+        }  # fmt: skip
+        for name in FIELDS:
+            rows[name].append(np.array(got[name]))
+    return {name: np.array(a).reshape(len(idx), *np.shape(a)[1:]) for name, a in rows.items()}
+
+
 def _check_batch(ctrl, T, Q, V, bad):
     rb = rows_batch.for_controller(ctrl)
     assert rb is not None
@@ -98,6 +127,11 @@ def _check_batch(ctrl, T, Q, V, bad):
         if t is T:  # the compiled loop served the other states (its own bits)
             for f, a in fields.items():
                 np.testing.assert_array_equal(getattr(r, f)[good], a[good], err_msg=f)
+        # bit for bit the rows of the step's own kernel (the batch's loops are specialised
+        # per manifold, and one time shares its reference sample: neither changes a bit)
+        step = _step_kernel_rows(rb, t, Q, V, good)
+        for f in FIELDS:
+            np.testing.assert_array_equal(getattr(r, f)[good], step[f], err_msg=f)
         tt = T if t is T else np.full(len(V), t)
         ref = _oracle(ctrl, tt[good], Q[good], V[good])
         for f in FIELDS:
