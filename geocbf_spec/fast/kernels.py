@@ -654,17 +654,20 @@ def step_kernel(t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b,
         ``OK``, or why the caller must take the reference path.
     """
     mc = ip[IP_MANIFOLD]
-    return step_body(mc, t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f)
+    return step_body(mc, False, t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f)
 
 
 @kernel(inline="always")
-def step_body(mc, t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]
+def step_body(mc, fields, t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]
     """The body of :func:`step_kernel` (its one source), the manifold code ``mc`` an argument.
 
-    ``step_kernel`` passes ``ip[IP_MANIFOLD]``. The rows batch (``fast/rows_batch.py``) passes a
-    constant in each of its three state loops, one per manifold: inlined there, every ``if mc ==``
-    of the primitives folds at compile time (the same operations on the same floats, so the same
-    bits), and a state of the batch runs only its manifold's arithmetic.
+    ``step_kernel`` passes ``ip[IP_MANIFOLD]`` and ``fields=False``. The rows batch
+    (``fast/rows_batch.py``) passes constants: ``mc`` in each of its three state loops, one per
+    manifold, and ``fields=True``: write the ``Rows`` fields only (not ``c``, ``v_ref``, ``d``)
+    and return ``OK`` after them, whatever ``ip[IP_KIND]``. Inlined there, every ``if mc ==`` of
+    the primitives folds at compile time (the same operations on the same floats: the same
+    bits), the arithmetic of the other slots is dead code, and a state of the batch runs only
+    its manifold's rows.
     """
     l = ip[IP_L]
     q = _point(q_in, 0, mc)
@@ -697,13 +700,15 @@ def step_body(mc, t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, 
     out[OUT_V] = V
     out[OUT_PSI] = psi
     out[OUT_PSI1] = psi1
-    out[OUT_C] = c
     for k in range(3):
         out[OUT_PSI0 + k] = psi0[k]
         out[OUT_UFF + k] = u_ff[k]
         out[OUT_EQ + k] = e_q[k]
         out[OUT_EV + k] = e_v[k]
-        out[OUT_VREF + k] = v_ref[k]
+    if not fields:
+        out[OUT_C] = c
+        for k in range(3):
+            out[OUT_VREF + k] = v_ref[k]
 
     # CBF rows (rows.cbf_rows: each shape's rows) and d_i = phi0_i.u_ff + phi1_i + mu_i h_i^3
     og, oh, op1, op0, od = OUT_G, OUT_G + l, OUT_G + 2 * l, OUT_G + 3 * l, OUT_G + 6 * l
@@ -719,8 +724,11 @@ def step_body(mc, t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar, gp, A, 
         out[op1 + i] = phi1
         for k in range(3):
             out[op0 + 3 * i + k] = phi0[k]
-        out[od + i] = _dot(phi0, u_ff) + phi1 + cpar[i, 1] * h**3
+        if not fields:
+            out[od + i] = _dot(phi0, u_ff) + phi1 + cpar[i, 1] * h**3
 
+    if fields:  # the Rows fields only (fast/rows_batch.py)
+        return OK
     kind = ip[IP_KIND]
     if kind == KIND_ROWS:  # rows only (fast/rows_batch.py): no law, no QP data
         return OK

@@ -87,8 +87,8 @@ def _rows_loop(  # type: ignore[no-untyped-def]
     og = K.OUT_G
     for i in range(Q.shape[0]):
         given = G[0] if one else G[i]
-        code = K.step_body(mc, T[i], Q[i], V[i], out, ip, mp, rp, given, sc, spar, cpar, gp,
-                           A, b, f)  # fmt: skip
+        code = K.step_body(mc, True, T[i], Q[i], V[i], out, ip, mp, rp, given, sc, spar,
+                           cpar, gp, A, b, f)  # fmt: skip
         # the copy out, with a sum of what is copied: finite only where every entry is
         x0, x1, x2 = out[K.OUT_V], out[K.OUT_PSI1], out[K.OUT_PSI]
         rV[i] = x0
