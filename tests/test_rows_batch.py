@@ -462,3 +462,28 @@ def test_an_overflowing_state_takes_numpy_in_evaluate():
     assert not np.isfinite(got.V)
     for f in FIELDS:
         np.testing.assert_array_equal(getattr(got, f), getattr(want, f), err_msg=f)
+
+
+def test_the_fields_are_fresh_disjoint_contiguous_arrays():
+    """The fields of a batch are views of one buffer (one allocation): each C-contiguous, of
+    numpy's shapes, none overlapping another, and none shared with an earlier call's."""
+    spec = gc.load_spec(ROOT / "specs" / "drone_room.yaml")
+    ctrl = gc.compile_spec(spec)
+    T, Q, V, bad = _states(ctrl, 50, seed=8)
+    good = np.setdiff1d(np.arange(len(V)), bad)
+    a = evaluate_batch(ctrl, T, Q, V)
+    b = evaluate_batch(ctrl, T, Q, V)
+    want = _oracle(ctrl, T[good], Q[good], V[good])
+    for f in FIELDS:
+        x = getattr(a, f)
+        assert x.flags.c_contiguous and x.dtype == np.float64, f
+        assert x.shape == (len(V), *np.shape(getattr(want, f))[1:]), f
+        assert not np.shares_memory(x, getattr(b, f)), f
+        for g in FIELDS:
+            assert g == f or not np.shares_memory(x, getattr(a, g)), (f, g)
+    before = {f: getattr(a, f).copy() for f in FIELDS}
+    a.g[...] = -7.0  # writing one field leaves the others (and the other call) alone
+    for f in FIELDS:
+        if f != "g":
+            np.testing.assert_array_equal(getattr(a, f), before[f], err_msg=f)
+        np.testing.assert_array_equal(getattr(b, f), before[f], err_msg=f)

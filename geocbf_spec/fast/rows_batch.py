@@ -1,16 +1,25 @@
 """The compiled rows of N states: every :class:`~geocbf_spec.rows.Rows` field, no QP solved.
 
-:func:`rows_many` is one compiled call over N states (and N times, or one). It runs
-:func:`.kernels.step_kernel` at each state with the rows-only kind (``ip[IP_KIND] =
-KIND_ROWS``). The kernel writes every row field into its buffer exactly as the control step
-does, then returns before the law and the QP data. So this loop is built from the kernel, not
-from the pieces (``rows_frame``, ``cbf_row``, ``clf_psi0``), because the pieces cover only the
-CBF rows and ``psi0``. The CLF rows (``V``, ``psi1``, ``u_ff``, ``e_q``, ``e_v``, ``psi``) are
-written once, inside ``step_kernel``, and a loop over the pieces would have to write them a
-second time. The rows of a batch therefore come from the same compiled source as the step's
-rows (and the CBF rows from ``cbf_row``, the copy the verify chunk inlines too).
-:func:`rows_one` is the same for one state (``Controller.evaluate``), and :func:`rows_many`
-calls it at each state.
+:func:`rows_many` is one compiled call over N states (and N times, or one). Its state loop runs
+the body of the step's kernel, :func:`.kernels.step_body` (what :func:`.kernels.step_kernel`
+runs), in its rows-only mode (``fields=True``): the body writes every row field into its buffer
+exactly as the control step does, then returns before ``c``, the PD target, the ``d`` column,
+the law and the QP data. So this loop is built from the kernel, not from the pieces
+(``rows_frame``, ``cbf_row``, ``clf_psi0``), because the pieces cover only the CBF rows and
+``psi0``. The CLF rows (``V``, ``psi1``, ``u_ff``, ``e_q``, ``e_v``, ``psi``) are written once,
+inside the kernel's body, and a loop over the pieces would have to write them a second time.
+The rows of a batch therefore come from the same compiled source as the step's rows (and the
+CBF rows from ``cbf_row``, the copy the verify chunk inlines too).
+
+There is one loop per manifold (:data:`ROWS_MANY`), each with its manifold code a constant:
+the body is inlined there, so every ``if mc == ...`` of the manifold primitives folds when it
+is compiled, and only the manifold in use is compiled. Same operations on the same floats:
+the rows are those of ``step_kernel`` bit for bit (``tests/test_rows_batch.py`` checks it).
+Around the kernel, per state, only a copy into the field arrays (views of one buffer, one
+allocation) and a running sum of what is copied (the finiteness test; each entry is looked at
+only where the sum is not finite). A batch at one time computes its reference sample once, by
+the same compiled ``reference_kernel``, and passes it in as a given sample.
+:func:`rows_one` is the same for one state (``Controller.evaluate``), through ``step_kernel``.
 
 What it concludes: a state whose row fields are all finite. Anything else (non-finite input,
 an overflow) gets the code :data:`MISS`, and the caller evaluates those states with the numpy
@@ -61,7 +70,8 @@ JIT = _jit_enabled()
 @kernel
 def rows_one(t, q, v, out, given, ip, mp, rp, sc, spar, cpar, gp, A, b, f):  # type: ignore[no-untyped-def]
     """The rows of one state into ``out`` (``kernels.OUT_*`` layout): ``step_kernel`` with the
-    rows-only kind, then 0 where every ``Rows`` field is finite, else :data:`MISS`."""
+    rows-only kind (``ip[IP_KIND] = KIND_ROWS``), then 0 where every ``Rows`` field is finite,
+    else :data:`MISS`."""
     if K.step_kernel(t, q, v, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f) != K.OK:
         return MISS
     # the Rows fields: V, psi, psi1, psi0, u_ff, e_q, e_v, then g, h, phi1 and phi0
@@ -284,9 +294,13 @@ class RowsBatch:
         return s
 
     def fields(self, N: int) -> dict[str, np.ndarray]:
-        """Empty ``Rows`` field arrays for ``N`` states: C-contiguous views of one fresh buffer,
-        one after the other (one allocation: the large buffer gets huge pages where the system
-        gives them; eleven separate arrays took ~55 ns a state in page faults at 1e5 states)."""
+        """Empty ``Rows`` field arrays for ``N`` states: C-contiguous, disjoint views of one
+        fresh buffer, one after the other.
+
+        One allocation, because of first-touch page faults: with eleven arrays, glibc's malloc
+        handed back fresh pages at each call (~55 ns a state at 1e5 states, Fig. 2), while one
+        buffer of the same size is served from memory the previous call freed (under glibc's
+        mmap threshold, at most 32 MB; a larger batch gets fresh pages either way)."""
         l, n = self.l, self.input_dim
         shapes = {"V": (), "psi0": (n,), "psi1": (), "u_ff": (n,), "g": (l,), "h": (l,),
                   "phi0": (l, n), "phi1": (l,), "e_q": (n,), "e_v": (n,), "psi": ()}  # fmt: skip
@@ -313,14 +327,15 @@ class RowsBatch:
 
     def run(self, t: Any, Q: np.ndarray, V: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """:func:`rows_many` at ``(t, Q[i], V[i])``: ``(fields, codes (N,))``, ``fields`` the
-        batched :class:`Rows` fields (fresh arrays, as ``evaluate_rows`` gives them).
+        batched :class:`Rows` fields (fresh arrays of ``evaluate_rows``'s shapes, views of one
+        buffer: :meth:`fields`).
 
         ``t`` is one time or ``(N,)`` times; ``Q`` ``(N, *point_shape)`` and ``V`` ``(N, n)``
         real arrays (any layout; copied to the kernel's).
         """
         N = V.shape[0]
         scalar = np.ndim(t) == 0
-        T = np.full(N, float(t)) if scalar else np.ascontiguousarray(t, dtype=float)
+        T = np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=float), (N,)))
         Qf = np.ascontiguousarray(Q, dtype=float).reshape(N, -1)
         Vf = np.ascontiguousarray(V, dtype=float)
         args = self.args
