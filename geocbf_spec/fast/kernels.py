@@ -730,7 +730,7 @@ def step_body(mc, fields, t, q_in, v_in, out, ip, mp, rp, given, sc, spar, cpar,
     if fields:  # the Rows fields only (fast/rows_batch.py)
         return OK
     kind = ip[IP_KIND]
-    if kind == KIND_ROWS:  # rows only (fast/rows_batch.py): no law, no QP data
+    if kind == KIND_ROWS:  # rows only (rows_batch.rows_one, product leaves): no law, no QP
         return OK
     if kind >= KIND_PD:
         return _closed_form(kind, psi0, c, v_ref, u_ff, ip, gp, out)
