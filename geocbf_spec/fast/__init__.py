@@ -329,6 +329,7 @@ class FastStep:
         self._handoff = F.HANDOFF
         self.step_entry = F.step_entry
         self.into_entry = F.into_entry
+        self._any_layouts = F.any_layouts
         self._ok_infeasible = F.OK_INFEASIBLE
         # rows buffer, then the active set as bools (float64 slots viewed as bytes)
         self.n_res = self.nout + (self.l + 7) // 8
@@ -423,6 +424,8 @@ class FastStep:
         :meth:`~geocbf_spec.compiler.qp.QPBackendBase.conclude` (statuses and fallbacks live
         there only).
         """
+        if self.c_path and self.backend.solves_through_daqp() and self._any_layouts(q, v):
+            return self._entry_run(t, q, v, check, t0)  # the entry takes this layout from now
         qv = self._kernel_inputs(t, q, v)
         if qv is None:
             return None
@@ -526,12 +529,37 @@ class FastStep:
         if self.given:
             self._sample_given(t)
         ib = self._iba_check if check else self._iba_nocheck
+        entry = self.into_entry if into else self.step_entry
         try:
-            if not into:
-                return self.step_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
-            return self.into_entry(t, q, v, out, ib)  # type: ignore[no-any-return]
+            return entry(t, q, v, out, ib)  # type: ignore[no-any-return]
         except TypeError:  # not a float64 array of 1 or 2 dimensions: the general path decides
+            if not self._any_layouts(q, v):  # or of a layout the entry now compiles (once)
+                return -1
+        try:
+            return entry(t, q, v, out, ib)  # type: ignore[no-any-return]
+        except TypeError:
             return -1
+
+    def _entry_run(
+        self, t: float, q: Any, v: Any, check: bool, t0: float
+    ) -> tuple[Any, ...] | None:
+        """:meth:`run` through the one-call entry (:meth:`c_step`), as the controller's direct
+        path concludes it: the first input of a layout the entry compiles on first use
+        (:func:`.fused.any_layouts`) declined there, and is taken here."""
+        out = np.empty(self.n_res)
+        code = self.c_step(t, q, v, out, check)
+        if code == K.OK or code == self._ok_infeasible:
+            return (
+                self.rows_of(out),
+                out[K.OUT_FB : K.OUT_FB + 3],
+                float(out[K.OUT_DELTA]),
+                _QP_STATUS[int(out[K.OUT_STATUS])],
+                bool(out[K.OUT_FEASIBLE] != 0.0),
+                self.active_of(out),
+            )
+        if code == self._handoff:
+            return self.handed_over(out, t0)
+        return None  # declined before solving: the reference path decides
 
     def handed_over(self, out: np.ndarray, t0: float) -> tuple[Any, ...]:
         """The backend's conclusion of a HANDOFF of the compiled call (``out`` its buffer):

@@ -305,23 +305,31 @@ if _NUMBA:
         return copy
 
     # The entries' signatures: a point of either layout (a 3-vector, a 3x3 matrix) as
-    # float64 C-contiguous writable arrays (the hot path, no copy), and as any float64 array
-    # (read-only, strided, Fortran-ordered, unaligned: copied inside; numba converts to it in
-    # its C dispatcher, cheaply after the first call). Anything else (another dtype or ndim) is
-    # a TypeError at the call, never a new compilation.
+    # float64 C-contiguous writable arrays (the hot path, no copy; compiled when this module
+    # is imported), and as any float64 array (read-only, strided, Fortran-ordered, unaligned:
+    # copied inside; numba converts to it in its C dispatcher, cheaply after the first call;
+    # compiled on the first such input, :func:`any_layouts`: ~1 s each of a cold first step
+    # that does not need them). Anything else (another dtype or ndim) is a TypeError at the
+    # call, never a new compilation.
     _ARR1, _ARR2, _IARR = types.float64[::1], types.float64[:, ::1], types.int64[::1]
     _ANY1, _ANY2 = (
         types.Array(types.float64, nd, "A", readonly=True, aligned=False) for nd in (1, 2)
     )
-    _LAYOUTS = ((_ARR1, _ARR1), (_ARR2, _ARR1), (_ANY1, _ANY1), (_ANY2, _ANY1))
     # ``ib`` goes in as its address (an int64: ~0.1 us less to unbox than an array)
     _I64 = types.int64
-    _STEP_SIGS = [types.int64(types.float64, qa, va, _ARR1, _I64) for qa, va in _LAYOUTS]
+    _STEP_SIGS = [
+        types.int64(types.float64, qa, va, _ARR1, _I64)
+        for qa, va in ((_ARR1, _ARR1), (_ARR2, _ARR1))
+    ]
+    _ANY_SIGS = [
+        types.int64(types.float64, qa, va, _ARR1, _I64)
+        for qa, va in ((_ANY1, _ANY1), (_ANY2, _ANY1))
+    ]
 else:  # pragma: no cover - numba is a declared dependency
-    _STEP_SIGS = []
+    _STEP_SIGS = _ANY_SIGS = []
 
 
-@njit(cache=True)  # not @kernel: as_flat may copy
+@njit(cache=True, inline="always")  # not @kernel: as_flat may copy
 def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
     """:func:`qp_step` with every fixed array rebuilt from ``ib`` (addresses held by the
     compiled step, which keeps the arrays alive), after the shape check of ``q`` and ``v``."""
@@ -356,7 +364,7 @@ def _ib_at(iba):  # type: ignore[no-untyped-def]
     return carray(i64_at(iba), I_SIZE + head[K.IP_L])
 
 
-@njit(cache=True)  # not @kernel: calls _entry
+@njit(cache=True, inline="always")  # not @kernel: calls _entry
 def _entry_at(t, q, v, out, iba):  # type: ignore[no-untyped-def]
     """:func:`_entry` with ``ib`` at address ``iba``, the active set as bools in ``out[nout:]``
     (``(l + 7) // 8`` float64 slots viewed as bytes; all ``l`` written on a concluded step)."""
@@ -390,3 +398,28 @@ into_entry = step_entry
 """:func:`step_entry` for ``ctrl.step_into``: ``out`` is a ``StepOutput``'s buffer, whose
 ``active`` array is the bytes at ``out[nout:]``, written in place. The same compiled function
 (a second one with the same body cost 2.5 s of a cold first step)."""
+
+
+def any_layouts(q: object, v: object) -> bool:
+    """Compile :func:`step_entry` for inputs of any float64 layout (read-only, strided,
+    Fortran-ordered, unaligned), once, when ``q`` and ``v`` are such arrays of the entry's
+    dimensions (what numba refused with a TypeError). True when it added them (the caller
+    calls the entry again: it now takes them, copied inside); False when they were there
+    already or ``q``, ``v`` are not float64 arrays of 1 or 2 and 1 dimensions (another dtype
+    or ndim stays a TypeError, never a compilation)."""
+    if not (type(q) is np.ndarray and type(v) is np.ndarray):
+        return False
+    if q.dtype != np.float64 or v.dtype != np.float64 or q.ndim not in (1, 2) or v.ndim != 1:
+        return False
+    if q.flags.carray and v.flags.carray:
+        return False  # what the eager signatures take: not a layout that was missing
+    sigs = getattr(step_entry, "signatures", None)  # None: plain Python (NUMBA_DISABLE_JIT)
+    if sigs is None or len(sigs) >= len(_STEP_SIGS) + len(_ANY_SIGS):
+        return False
+    step_entry.disable_compile(False)
+    try:
+        for sig in _ANY_SIGS:
+            step_entry.compile(sig)
+    finally:
+        step_entry.disable_compile(True)
+    return True
