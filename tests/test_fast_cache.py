@@ -145,10 +145,11 @@ print(json.dumps({
 
 
 def test_the_entry_compiles_other_layouts_on_first_use_and_nothing_else():
-    """A fresh interpreter compiles the one-call step for C-contiguous float64 points only
-    (1 and 2 dimensions); the first read-only (or strided) input adds the any-layout pair,
-    once, and is answered through it bit for bit like its C-contiguous copy; float32 inputs
-    (converted first) and another ndim (a TypeError, declined) compile nothing more."""
+    """A fresh interpreter compiles the one-call step on the first step, for C-contiguous
+    float64 points only (1 and 2 dimensions); the first read-only (or strided) input adds
+    the any-layout pair, once, and is answered through it bit for bit like its C-contiguous
+    copy; float32 inputs (converted first) and another ndim (a TypeError, declined) compile
+    nothing more."""
     import json
     import os
     import subprocess
@@ -160,8 +161,87 @@ def test_the_entry_compiles_other_layouts_on_first_use_and_nothing_else():
                        capture_output=True, text=True, timeout=600)  # fmt: skip
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(p.stdout.strip().splitlines()[-1])
-    assert res["n"] == [2, 2, 4, 4], res
+    assert res["n"] == [0, 2, 4, 4], res  # built: nothing; stepped: the C layouts
     # the first through FastStep.run (the direct call declined it), the rest in the one call
     assert res["one_call"] == [False, True, True, True], res
     assert res["same"] == [True] * 4 and res["into"] == [True] * 4, res
     assert res["err"] == "StateError", res
+
+
+_LAZY_RARE = r"""
+import json
+import numpy as np
+import geocbf_spec as gc
+from geocbf_spec.fast import fused
+from geocbf_spec.rows import ConstraintSet
+seen = {"import": [len(fused.step_entry.signatures), len(fused._PREPARED),
+                   len(fused._INFEASIBLE)]}
+base = gc.compile_spec(gc.load_spec("specs/paper_fig3_spherical_pendulum.yaml"))
+seen["build"] = [len(fused.step_entry.signatures), len(fused._PREPARED)]
+cs = base.constraints  # the Fig. 3 cones and two keep-out cones (tests/test_fast_cdaqp.py)
+ang = np.array([0.0, np.pi])
+c = np.stack([0.5 * np.cos(ang), 0.5 * np.sin(ang), np.full(2, 0.75)], axis=-1)
+c /= np.linalg.norm(c, axis=-1, keepdims=True)
+four = ConstraintSet(
+    (*cs.names, "k0", "k1"), np.concatenate([cs.centers, c]),
+    np.concatenate([cs.b, np.full(2, 1 - np.cos(np.radians(10)))]),
+    np.concatenate([cs.sign, -np.ones(2)]), np.concatenate([cs.gamma, np.full(2, 3.0)]),
+    np.concatenate([cs.mu, np.full(2, 10.0)]),
+)
+rng = np.random.default_rng(5)
+Q = base.manifold.random_point(rng, 120)
+V = base.manifold.random_tangent(rng, Q, 4.0)
+T = rng.uniform(0.0, 5.0, 120)
+res = {}
+for fallback in ("zero", "least_violation"):
+    def make(compiled):
+        return gc.Controller(base.manifold, four, base.clf, base.reference, H=base.H,
+                             lam=base.lam, bounds=(np.full(3, -40.0), np.full(3, 40.0)),
+                             fallback=fallback, compiled=compiled)
+    fast, slow = make(True), make(False)
+    concluded = []
+    real = fast.qp_backend.conclude
+    fast.qp_backend.conclude = lambda s, t0: concluded.append(s[2]) or real(s, t0)
+    runs = []
+    for _ in range(2):  # the first infeasible QP compiles the conclusion: the same answers
+        runs.append([fast.step(float(t), q, v) for t, q, v in zip(T, Q, V)])
+    ref = [slow.step(float(t), q, v) for t, q, v in zip(T, Q, V)]
+    worst = max(float(np.abs(a.u - b.u).max()) for a, b in zip(runs[0], ref))
+    res[fallback] = {
+        "statuses": sorted({r.status for r in runs[0]}),
+        "same_status": [a.status for a in runs[0]] == [b.status for b in ref],
+        "bitwise": all(a.u.tolist() == b.u.tolist() and a.delta == b.delta
+                       and a.active.tolist() == b.active.tolist()
+                       for a, b in zip(*runs)),
+        "worst": worst, "concluded": len(concluded),
+    }
+seen["after"] = [len(fused.step_entry.signatures), len(fused._PREPARED),
+                 len(fused._INFEASIBLE)]
+print(json.dumps({"seen": seen, "res": res}))
+"""
+
+
+def test_the_step_compiles_on_first_use_and_the_infeasible_conclusion_when_needed():
+    """A fresh interpreter: importing the compiled step and building a controller compiles
+    nothing (``fused.prepare`` runs on the first step); the first infeasible QP compiles its
+    conclusion, which concludes that step as it concludes every later one (the same numbers
+    on a second pass, the reference path's to 1e-12) and the backend concludes none."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    p = subprocess.run([sys.executable, "-c", _LAZY_RARE], cwd=root, env=env,
+                       capture_output=True, text=True, timeout=900)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    seen, res = out["seen"], out["res"]
+    assert seen["import"] == [0, 0, 0] and seen["build"] == [0, 0], seen
+    assert seen["after"] == [2, 1, 1], seen
+    for fallback, r in res.items():
+        assert r["statuses"] == ["infeasible_fallback", "optimal"], (fallback, r)
+        assert r["same_status"] and r["bitwise"], (fallback, r)
+        assert r["worst"] <= 1e-9, (fallback, r)
+        assert r["concluded"] == 0, (fallback, r)

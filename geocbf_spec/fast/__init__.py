@@ -247,7 +247,7 @@ class FastStep:
             "cpar": self.cpar.ravel(), "gp": self.gp, "ap": ap, "xq": np.zeros(n),
             "lamq": np.zeros(M), "xl": np.zeros(4), "laml": np.zeros(mlp),
             "resq": np.zeros(F.RES_SLOTS), "resl": np.zeros(F.RES_SLOTS), "first": np.zeros(2),
-            "gs": np.zeros(4),
+            "gs": np.zeros(4), "qs": np.zeros(12),
         }  # fmt: skip
         offs, o = {}, 0
         for name, a in blocks.items():
@@ -287,7 +287,7 @@ class FastStep:
             (F.I_MP, "mp"), (F.I_RP, "rp"), (F.I_GIVEN, "given"), (F.I_SPAR, "spar"),
             (F.I_CPAR, "cpar"), (F.I_GP, "gp"), (F.I_AP, "ap"), (F.I_XQ, "xq"),
             (F.I_LAMQ, "lamq"), (F.I_XL, "xl"), (F.I_LAML, "laml"), (F.I_RESQ, "resq"),
-            (F.I_RESL, "resl"), (F.I_FIRST, "first"), (F.I_GS, "gs"),
+            (F.I_RESL, "resl"), (F.I_FIRST, "first"), (F.I_GS, "gs"), (F.I_QS, "qs"),
         ):  # fmt: skip
             ib[i] = offs[name]
         for i, buf, a in (
@@ -315,6 +315,8 @@ class FastStep:
         ps = self.point_shape
         ib[F.I_QNDIM], ib[F.I_Q0], ib[F.I_Q1] = len(ps), ps[0], ps[-1]
         ib[F.I_NOUT] = self.nout
+        ib[F.I_BODY] = F.body_address()  # the compiled body the entries call (0: not yet)
+        ib[F.I_INF] = F.infeasible_address(make=False)  # 0 until an infeasible step needs it
         self._act = np.zeros(max(ws.l, 1), dtype=bool)  # step_entry's scratch active set
         ib[F.I_ACT] = self._act.ctypes.data
         self._ib_nocheck = ib
@@ -327,9 +329,13 @@ class FastStep:
         self._bufs = (qb, qc, lb, lc)
         self._qp_kernel = F.qp_step
         self._handoff = F.HANDOFF
-        self.step_entry = F.step_entry
-        self.into_entry = F.into_entry
+        # the entries (read at each call): the compiled one once it is prepared, else the
+        # first call's, which compiles it (fused.prepare: not for a controller never stepped)
+        ready = ib[F.I_BODY] != 0
+        self.step_entry = F.step_entry if ready else self._first_entry
+        self.into_entry = F.into_entry if ready else self._first_entry
         self._any_layouts = F.any_layouts
+        self._i_inf = F.I_INF
         self._ok_infeasible = F.OK_INFEASIBLE
         # rows buffer, then the active set as bools (float64 slots viewed as bytes)
         self.n_res = self.nout + (self.l + 7) // 8
@@ -540,6 +546,20 @@ class FastStep:
         except TypeError:
             return -1
 
+    def _first_entry(self, t: float, q: Any, v: Any, out: np.ndarray, iba: int) -> int:
+        """:attr:`step_entry` and :attr:`into_entry` until the first call: compile the entry
+        and its body (``fused.prepare``, or load them from numba's cache), give the body's
+        address to both ``ib`` arrays, become the compiled entry and call it."""
+        from . import fused as F
+
+        addr = F.prepare()
+        self._ib_nocheck[F.I_BODY] = self._ib_check[F.I_BODY] = addr
+        if self.step_entry == self._first_entry:
+            self.step_entry = F.step_entry
+        if self.into_entry == self._first_entry:
+            self.into_entry = F.into_entry
+        return F.step_entry(t, q, v, out, iba)  # type: ignore[no-any-return]
+
     def _entry_run(
         self, t: float, q: Any, v: Any, check: bool, t0: float
     ) -> tuple[Any, ...] | None:
@@ -568,7 +588,38 @@ class FastStep:
         if ws.any_dropped:  # flags of a degenerate step on the reference path: none here
             ws.dropped.fill(False)
             ws.any_dropped = False
+        if self._first[0] == -1 and self._ib_nocheck[self._i_inf] == 0:
+            done = self._first_infeasible(out)
+            if done is not None:
+                return done
         return self._handed_over(out, t0)
+
+    def _first_infeasible(self, out: np.ndarray) -> tuple[Any, ...] | None:
+        """The first infeasible QP of the one-call entry: its compiled body hands it over
+        while the infeasible conclusion is not compiled (``fused.infeasible_address``: ~2 s
+        of a cold first step, compiled when first needed). Compile it now, give its address
+        to both ``ib`` arrays (every later step concludes in the body) and conclude this step
+        with it, from the buffers the step left (the workspace holds its QP): what the body
+        would have returned, or None (a HANDOFF of the conclusion: the backend decides)."""
+        from . import fused as F
+
+        addr = F.infeasible_address()
+        if addr == 0:
+            return None
+        self._ib_nocheck[self._i_inf] = self._ib_check[self._i_inf] = addr
+        oa = int(out.ctypes.data)
+        if F.conclude_infeasible(oa, oa + 8 * self.nout, self._iba_nocheck) != K.OK:
+            return None
+        active = self.active_of(out)
+        active[self.ws.l :] = False  # rows the QP has none of (clf_qp), as the entry writes
+        return (
+            self._rows(out),
+            out[K.OUT_FB : K.OUT_FB + 3],
+            float(out[K.OUT_DELTA]),
+            _QP_STATUS[int(out[K.OUT_STATUS])],
+            bool(out[K.OUT_FEASIBLE] != 0.0),
+            active,
+        )
 
     def _handed_over(self, out: np.ndarray, t0: float) -> tuple[Any, ...]:
         rows = self._rows(out)

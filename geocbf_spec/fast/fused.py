@@ -24,11 +24,27 @@ buffers and of a scratch active set (the compiled step keeps them alive), which 
 inside with ``numba.carray``. Numba unboxes
 ~0.1 us per array argument, and the whole Python side of a step must cost less than daqp's own
 wrapper.
+
+What compiles when (the cold first step; ``benchmarks/bench_compile.py``). numba links every
+njit function a compiled function calls into it and optimises and compiles the whole again,
+so each argument layout of an entry point used to cost as much as the step itself. Here:
+
+* the step's body (:func:`_body`: the state check, rows, solve and verdict) is one C function
+  (a numba ``cfunc``, cached on disk), which the entry points call by its address;
+* :func:`step_entry` (shape checks, a copy of a non-contiguous point, the call) is compiled
+  for C-contiguous float64 points of 1 and 2 dimensions on the first step (:func:`prepare`,
+  not when this module is imported), for any other float64 layout on the first such input
+  (:func:`any_layouts`), and never for anything else (a TypeError);
+* the infeasible conclusion (:func:`_infeasible`) is a second C function, compiled on the first
+  infeasible QP (:func:`infeasible_address`; ``FastStep.handed_over`` concludes that step with
+  it, and gives its address to ``ib`` for every later one). The compiled loops (``simloop``)
+  call :func:`qp_step`, which calls it directly.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -37,17 +53,22 @@ from .cdaqp import ADDR_SIZE, RES_EXIT, RES_ITER, ws_solve
 from .kernels import njit
 
 try:
-    from numba import carray, types
-    from numba.extending import overload
+    from llvmlite import ir
+    from numba import carray, cfunc, types
+    from numba.extending import intrinsic, overload
 except ImportError:  # pragma: no cover - numba is a declared dependency
     _NUMBA = False
 else:
     _NUMBA = True
+    from numba import config as _config
+
     from .cdaqp import addr_of as _addr
     from .cdaqp import f64_at, f64_mat, f64_vec, i32_at, i64_at, u8_at
 
 HANDOFF = 4
 """Return code: solved, but not concluded here (``backend.conclude`` decides)."""
+PENDING = 7
+"""Internal code of :func:`_first_solve`: daqp says infeasible, the recovery concludes."""
 ST_OPTIMAL, ST_INFEASIBLE = 0, 1
 """Status codes in ``out[OUT_STATUS]``: ``optimal``, ``infeasible_fallback``."""
 
@@ -66,7 +87,10 @@ I_ADDR = I_SW + 1  # [fb, qb, qc, lb, lc] addresses, then their sizes (fb in flo
 I_QNDIM, I_Q0, I_Q1, I_NOUT = I_ADDR + 10, I_ADDR + 11, I_ADDR + 12, I_ADDR + 13
 I_ACT = I_NOUT + 1  # address of a scratch bool array of l entries (step_entry's active set)
 I_GS = I_ACT + 1  # offset in fb of the acceptance test's gradient scratch (4 entries)
-I_SIZE = I_GS + 1
+I_BODY = I_GS + 1  # address of the compiled step's body (:func:`body_address`)
+I_QS = I_BODY + 1  # offset in fb of a copy of q and v (12 entries) for the any-layout entry
+I_INF = I_QS + 1  # address of the compiled infeasible conclusion (0: not compiled yet)
+I_SIZE = I_INF + 1
 """``ib`` holds ``I_SIZE`` entries, then the ``l`` shape codes (``kernels.SH_*``)."""
 # ``ap`` extension (after kernels.AP_*): tolerances of the recovery (compiler/qp.py)
 AP_FEASIBLE, AP_LV_MARGIN, AP_ACTIVE, AP_FULL = (
@@ -80,6 +104,9 @@ RES_SLOTS = 40
 OK_INFEASIBLE = 6
 """Return code of the entry points: concluded in compiled code with ``infeasible_fallback``
 (``kernels.OK``: concluded ``optimal``)."""
+NOT_READY = 8
+"""Return code of the entry points: the body is not compiled (``ib[I_BODY]`` is 0; the
+caller's first call, ``FastStep``, compiles it with :func:`prepare`)."""
 BAD_SHAPE = 5
 """Return code of the entry points: ``q`` or ``v`` is not of the manifold's shapes (nothing
 was computed; the reference path gives the error)."""
@@ -101,7 +128,7 @@ def copy_bytes(dst, src):  # type: ignore[no-untyped-def]
         dst[k] = src[k]
 
 
-@njit(cache=True)  # not @kernel: numba.carray needs NRT
+@K.unliteral(nrt=True)  # not @kernel: numba.carray needs NRT; one copy for every offset
 def _c_solve(ib, fb, k, r, src, dst):  # type: ignore[no-untyped-def]
     """Copy the problem buffer ``src`` into the solver's ``dst``, solve with the addresses at
     ``ib[k:k+ADDR_SIZE]`` (``cdaqp.ws_solve``: on the solver's kept workspace, or a
@@ -113,10 +140,10 @@ def _c_solve(ib, fb, k, r, src, dst):  # type: ignore[no-untyped-def]
     return res[RES_EXIT // 4], res[RES_ITER // 4]
 
 
-@njit(cache=True)  # not @kernel: numba.carray needs NRT
-def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
-    """One QP step (see the module docstring). Returns ``kernels.OK`` (concluded), a decline
-    code of ``step_kernel`` (nothing solved: the reference path decides) or :data:`HANDOFF`."""
+@njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
+def _first_solve(t, q, v, out, active, ib, fb, qb, qc):  # type: ignore[no-untyped-def]
+    """:func:`qp_step` up to the first solve's verdict: its codes, or :data:`PENDING` (daqp
+    says infeasible: the recovery below concludes)."""
     ip = ib[0 : K.IP_SIZE]
     l_all = ip[K.IP_L]
     n, M = ib[I_N], ib[I_M]
@@ -155,7 +182,31 @@ def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-un
         return HANDOFF
     if flag != -1:
         return HANDOFF
-    return _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, has_clf)
+    return PENDING
+
+
+@njit(cache=True)  # not @kernel: numba.carray needs NRT
+def qp_step(t, q, v, out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
+    """One QP step (see the module docstring). Returns ``kernels.OK`` (concluded), a decline
+    code of ``step_kernel`` (nothing solved: the reference path decides) or :data:`HANDOFF`.
+    The compiled loops call it (``simloop``); the entry points take :func:`_body`, the same
+    step with the infeasible conclusion called by its address."""
+    code = _first_solve(t, q, v, out, active, ib, fb, qb, qc)
+    if code != PENDING:
+        return code
+    return _infeasible_at(out, active, ib, fb, qb, qc, lb, lc)
+
+
+@njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
+def _infeasible_at(out, active, ib, fb, qb, qc, lb, lc):  # type: ignore[no-untyped-def]
+    """:func:`_infeasible` with the QP arrays rebuilt from ``ib``."""
+    n, M = ib[I_N], ib[I_M]
+    ap = fb[ib[I_AP] : ib[I_AP] + AP_FULL]
+    P = f64_mat(qb, ib[I_P], n, n)
+    f = f64_vec(qb, ib[I_F], n)
+    A = f64_mat(qb, ib[I_A], M, n)
+    b = f64_vec(qb, ib[I_B], M)
+    return _infeasible(out, active, ib, fb, qb, qc, lb, lc, ap, P, A, b, f, ib[I_CLF] != 0)
 
 
 @njit(cache=True)  # not @kernel: numba.carray needs NRT
@@ -308,10 +359,9 @@ if _NUMBA:
     # float64 C-contiguous writable arrays (the hot path, no copy; compiled when this module
     # is imported), and as any float64 array (read-only, strided, Fortran-ordered, unaligned:
     # copied inside; numba converts to it in its C dispatcher, cheaply after the first call;
-    # compiled on the first such input, :func:`any_layouts`: ~1 s each of a cold first step
-    # that does not need them). Anything else (another dtype or ndim) is a TypeError at the
-    # call, never a new compilation.
-    _ARR1, _ARR2, _IARR = types.float64[::1], types.float64[:, ::1], types.int64[::1]
+    # compiled on the first such input, :func:`any_layouts`). Anything else (another dtype or
+    # ndim) is a TypeError at the call, never a new compilation.
+    _ARR1, _ARR2 = types.float64[::1], types.float64[:, ::1]
     _ANY1, _ANY2 = (
         types.Array(types.float64, nd, "A", readonly=True, aligned=False) for nd in (1, 2)
     )
@@ -325,22 +375,92 @@ if _NUMBA:
         types.int64(types.float64, qa, va, _ARR1, _I64)
         for qa, va in ((_ANY1, _ANY1), (_ANY2, _ANY1))
     ]
+
+    def flat_at(a, scratch):  # type: ignore[no-untyped-def]  # compiled: the overload below
+        """The address of ``a``'s entries in C order: ``a``'s own when it is C-contiguous,
+        writable and aligned, else of ``scratch`` holding a copy (``a.size`` entries)."""
+
+    @overload(flat_at)
+    def _flat_at_impl(a, scratch):  # type: ignore[no-untyped-def]
+        if a.layout == "C" and a.mutable and a.aligned:
+            return lambda a, scratch: _addr(a)
+
+        def copy(a, scratch):  # type: ignore[no-untyped-def]  # read-only, strided, Fortran
+            i = 0
+            for x in a.flat:  # C (row-major) order, as the reshape of a C array
+                scratch[i] = x
+                i += 1
+            return _addr(scratch)
+
+        return copy
+
+    @intrinsic
+    def _call_body(typingctx, fn, t, qa, va, oa, iba):  # type: ignore[no-untyped-def]
+        """``((int64_t (*)(double, int64_t, int64_t, int64_t, int64_t)) fn)(t, qa, va, oa,
+        iba)``: the compiled body (:func:`_body`) called by its address."""
+        sig = types.int64(fn, t, qa, va, oa, iba)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            i64 = ir.IntType(64)
+            fnty = ir.FunctionType(i64, [ir.DoubleType(), i64, i64, i64, i64])
+            f = builder.inttoptr(args[0], fnty.as_pointer())
+            return builder.call(f, list(args[1:]))
+
+        return sig, codegen
+
 else:  # pragma: no cover - numba is a declared dependency
     _STEP_SIGS = _ANY_SIGS = []
 
 
-@njit(cache=True, inline="always")  # not @kernel: as_flat may copy
-def _entry(t, q, v, out, active, ib):  # type: ignore[no-untyped-def]
-    """:func:`qp_step` with every fixed array rebuilt from ``ib`` (addresses held by the
-    compiled step, which keeps the arrays alive), after the shape check of ``q`` and ``v``."""
-    if v.shape[0] != 3 or q.ndim != ib[I_QNDIM] or q.shape[0] != ib[I_Q0]:
-        return BAD_SHAPE
-    if q.ndim == 2 and q.shape[q.ndim - 1] != ib[I_Q1]:
-        return BAD_SHAPE
-    if out.shape[0] < ib[I_NOUT] or active.shape[0] < ib[I_L]:
-        return BAD_SHAPE
-    fb, qb, qc, lb, lc = buffers_at(ib, I_ADDR)
-    return qp_step(t, as_flat(q), as_flat(v), out, active, ib, fb, qb, qc, lb, lc)
+_PREPARED: list[Any] = []
+"""The compiled body (a numba ``cfunc``), once :func:`prepare` made it."""
+
+
+def body_address() -> int:
+    """The address of the compiled step's body (``ib[I_BODY]``): 0 until :func:`prepare`."""
+    return int(_PREPARED[0].address) if _PREPARED else 0
+
+
+def prepare() -> int:
+    """Compile (or load from numba's cache) the one-call step on its first use, not when this
+    module is imported (a controller that ``simulate``, ``verify`` or a product builds never
+    calls it): the body (:func:`_body`) and :func:`step_entry` for C-contiguous float64
+    points of 1 and 2 dimensions. Returns the body's address (0 without the compiled body:
+    ``NUMBA_DISABLE_JIT``, where the C path is off)."""
+    if not _BODY:
+        return 0
+    if not _PREPARED:
+        body = cfunc(types.int64(types.float64, _I64, _I64, _I64, _I64), cache=True)(_body)
+        step_entry.disable_compile(False)
+        try:
+            for sig in _STEP_SIGS:
+                step_entry.compile(sig)
+        finally:
+            step_entry.disable_compile(True)
+        _PREPARED.append(body)
+    return body_address()
+
+
+_INFEASIBLE: list[Any] = []
+"""The compiled infeasible conclusion, once :func:`infeasible_address` made it."""
+
+
+def infeasible_address(make: bool = True) -> int:
+    """The address of the compiled infeasible conclusion (``ib[I_INF]``), compiled (or loaded
+    from numba's cache) on the first call with ``make``; 0 without the compiled body, or when
+    it is not compiled yet and not ``make``."""
+    if not _BODY or not (make or _INFEASIBLE):
+        return 0
+    if not _INFEASIBLE:
+        _INFEASIBLE.append(cfunc(types.int64(_I64, _I64, _I64), cache=True)(_conclude_infeasible))
+    return int(_INFEASIBLE[0].address)
+
+
+def conclude_infeasible(oa: int, aa: int, iba: int) -> int:
+    """:func:`_conclude_infeasible` called from Python (the step whose compiled body found
+    ``ib[I_INF]`` still 0): ``kernels.OK`` (concluded) or :data:`HANDOFF`."""
+    infeasible_address()
+    return int(_INFEASIBLE[0].ctypes(oa, aa, iba))
 
 
 @njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
@@ -364,19 +484,79 @@ def _ib_at(iba):  # type: ignore[no-untyped-def]
     return carray(i64_at(iba), I_SIZE + head[K.IP_L])
 
 
-@njit(cache=True, inline="always")  # not @kernel: calls _entry
+_BODY = _NUMBA and not getattr(_config, "DISABLE_JIT", False)
+"""Whether the body is compiled (under ``NUMBA_DISABLE_JIT`` the C path is off: cdaqp.check)."""
+if _BODY:
+
+    def _conclude_infeasible(oa, aa, iba):  # type: ignore[no-untyped-def]
+        """The infeasible conclusion of the step whose buffer is at ``oa`` (the rows), ``aa``
+        (its active set as bytes) and ``ib`` at ``iba``: :func:`_infeasible` on the arrays it
+        reads (the workspace still holds the step's QP). Compiled as a C function on the
+        first infeasible step (:func:`infeasible_address`): rare, and ~2 s of a cold first
+        step that does not need it."""
+        ib = _ib_at(iba)
+        out = carray(f64_at(oa), ib[I_NOUT])
+        active = carray(u8_at(aa), ib[I_L])
+        fb, qb, qc, lb, lc = buffers_at(ib, I_ADDR)
+        return _infeasible_at(out, active, ib, fb, qb, qc, lb, lc)
+
+    @intrinsic
+    def _call3(typingctx, fn, a, b, c):  # type: ignore[no-untyped-def]
+        """``((int64_t (*)(int64_t, int64_t, int64_t)) fn)(a, b, c)``."""
+        sig = types.int64(fn, a, b, c)
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            i64 = ir.IntType(64)
+            f = builder.inttoptr(args[0], ir.FunctionType(i64, [i64, i64, i64]).as_pointer())
+            return builder.call(f, list(args[1:]))
+
+        return sig, codegen
+
+    def _body(t, qa, va, oa, iba):  # type: ignore[no-untyped-def]
+        """:func:`qp_step` on the arrays at these addresses: ``q`` (flat) and ``v``, the
+        buffer ``out`` (the rows, then the active set as bytes at ``out[nout:]``) and ``ib``
+        (every fixed array's address). A C function compiled once (:func:`prepare`), which
+        the entry points call by its address (``ib[I_BODY]``): numba links a called njit
+        function into its caller and optimises and compiles the whole again, ~1 s for each
+        of the entry's argument layouts."""
+        ib = _ib_at(iba)
+        nq = ib[I_Q0] * (ib[I_Q1] if ib[I_QNDIM] == 2 else 1)
+        q = carray(f64_at(qa), nq)
+        v = carray(f64_at(va), 3)
+        o = ib[I_NOUT]
+        out = carray(f64_at(oa), o)
+        active = carray(u8_at(oa + 8 * o), ib[K.IP_L])
+        fb, qb, qc, _, _ = buffers_at(ib, I_ADDR)
+        code = _first_solve(t, q, v, out, active, ib, fb, qb, qc)
+        if code != PENDING:
+            return code
+        if ib[I_INF] == 0:  # the recovery is not compiled yet: FastStep.handed_over does it
+            return HANDOFF
+        return _call3(ib[I_INF], oa, oa + 8 * o, iba)
+
+
+@njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
 def _entry_at(t, q, v, out, iba):  # type: ignore[no-untyped-def]
-    """:func:`_entry` with ``ib`` at address ``iba``, the active set as bools in ``out[nout:]``
+    """The shape checks of ``q``, ``v`` and ``out``, then the compiled body (:func:`_body`, by
+    its address) on ``ib`` at address ``iba``, with the active set as bools in ``out[nout:]``
     (``(l + 7) // 8`` float64 slots viewed as bytes; all ``l`` written on a concluded step)."""
     ib = _ib_at(iba)
     o, n_all = ib[I_NOUT], ib[K.IP_L]
-    nb = (n_all + 7) // 8
-    if out.shape[0] < o + nb:
+    if out.shape[0] < o + (n_all + 7) // 8 or n_all < ib[I_L]:
         return BAD_SHAPE
-    # the bools as bytes (0 / 1) at out[o:], a carray (a slice's ``.view`` costs ~60 ns)
-    active = carray(u8_at(_addr(out) + 8 * o), n_all)
-    code = _entry(t, q, v, out, active, ib)
+    if v.shape[0] != 3 or q.ndim != ib[I_QNDIM] or q.shape[0] != ib[I_Q0]:
+        return BAD_SHAPE
+    if q.ndim == 2 and q.shape[q.ndim - 1] != ib[I_Q1]:
+        return BAD_SHAPE
+    # q and v by address: their own entries, or a copy in fb (the compiled step keeps it alive)
+    qs = carray(f64_at(ib[I_ADDR] + 8 * ib[I_QS]), 12)
+    qa = flat_at(q, qs[:9])
+    va = flat_at(v, qs[9:])
+    if ib[I_BODY] == 0:  # not prepared (FastStep's first call does): the general path
+        return NOT_READY
+    code = _call_body(ib[I_BODY], t, qa, va, _addr(out), iba)
     if code == K.OK:
+        active = carray(u8_at(_addr(out) + 8 * o), n_all)
         for i in range(ib[I_L], n_all):  # rows the QP has none of (clf_qp): not active
             active[i] = False
         if out[K.OUT_STATUS] != ST_OPTIMAL:
@@ -384,13 +564,16 @@ def _entry_at(t, q, v, out, iba):  # type: ignore[no-untyped-def]
     return code
 
 
-@njit(_STEP_SIGS, cache=True)  # not @kernel: as_flat may copy
+# Compiled by prepare() (which then locks it: another type is a TypeError, never a new
+# compilation) and any_layouts(); call it only after prepare() (FastStep does).
+@njit(cache=True)  # not @kernel: flat_at may copy
 def step_entry(t, q, v, out, iba):  # type: ignore[no-untyped-def]
     """One QP step from Python in one call of five arguments (``ctrl.step``): :func:`qp_step`
     with ``ib`` the controller's configuration (``iba`` its address: the compiled step keeps
     it alive), writing the active set as bools into ``out[nout:]`` (``out`` is then the
     step's only allocation; ``FastStep.n_res`` entries). Returns the codes of :func:`qp_step`
-    (:data:`OK_INFEASIBLE` for a concluded infeasible step), or :data:`BAD_SHAPE`."""
+    (:data:`OK_INFEASIBLE` for a concluded infeasible step), :data:`BAD_SHAPE` or
+    :data:`NOT_READY`."""
     return _entry_at(t, q, v, out, iba)
 
 
@@ -413,8 +596,9 @@ def any_layouts(q: object, v: object) -> bool:
         return False
     if q.flags.carray and v.flags.carray:
         return False  # what the eager signatures take: not a layout that was missing
-    sigs = getattr(step_entry, "signatures", None)  # None: plain Python (NUMBA_DISABLE_JIT)
-    if sigs is None or len(sigs) >= len(_STEP_SIGS) + len(_ANY_SIGS):
+    if not prepare():  # the C-contiguous layouts first (plain Python: NUMBA_DISABLE_JIT)
+        return False
+    if len(step_entry.signatures) >= len(_STEP_SIGS) + len(_ANY_SIGS):
         return False
     step_entry.disable_compile(False)
     try:

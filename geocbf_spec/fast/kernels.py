@@ -76,6 +76,26 @@ def kernel(arg: Any = None, *, inline: str = "never") -> Any:
     return njit(**opts) if arg is None else njit(arg, **opts)
 
 
+def unliteral(fn: Any = None, *, nrt: bool = False) -> Any:
+    """:func:`kernel` for a small function that callers pass constant integers (an offset
+    into a parameter array, an axis): one compiled copy per argument types, not one per value.
+
+    numba types a constant argument as its literal value (``Literal[int](9)``), and a
+    dispatcher compiles a copy for each (``_mat`` was compiled 7 times for one step, ``_vec``
+    9 times). As an ``@overload`` (``register_jitable``, without reference counting) it is
+    typed with plain ``int64`` first; the caller inlines it as before. Callable from compiled
+    code; from Python it is the plain function. ``@unliteral(nrt=True)``: with reference
+    counting, for a function that needs NRT (``numba.carray``).
+    """
+    if fn is None:
+        return lambda f: unliteral(f, nrt=nrt)
+    if not AVAILABLE:
+        return fn
+    from numba.extending import register_jitable
+
+    return register_jitable(_nrt=nrt)(fn)
+
+
 def purge_stale_cache(src: Path, cache: Path, salt: str = "") -> bool:
     """Delete numba's cached compilations of the modules in ``src`` when any of them changed.
 
@@ -271,18 +291,18 @@ def _tm(A, B):  # type: ignore[no-untyped-def]
     )
 
 
-@kernel
+@unliteral
 def _mat(a, k):  # type: ignore[no-untyped-def]
     """The row-major 9-tuple ``a[k:k+9]``."""
     return (a[k], a[k + 1], a[k + 2], a[k + 3], a[k + 4], a[k + 5], a[k + 6], a[k + 7], a[k + 8])
 
 
-@kernel
+@unliteral
 def _vec(a, k):  # type: ignore[no-untyped-def]
     return (a[k], a[k + 1], a[k + 2])
 
 
-@kernel
+@unliteral
 def _point(a, k, mc):  # type: ignore[no-untyped-def]
     """A point read from ``a[k:]``: 9 entries on SO3, 3 (zero padded) otherwise."""
     if mc == SO3:
@@ -422,7 +442,7 @@ def _residual(mc, q, xi):  # type: ignore[no-untyped-def]
 
 
 # ---------------------------------------------------------------------- reference families
-@kernel
+@unliteral
 def _signal(rp, k, t):  # type: ignore[no-untyped-def]
     """``offset + rate t + sum A sin(w t + phase)`` and derivatives from ``rp[k:]``; next index.
 
@@ -445,7 +465,7 @@ def _signal(rp, k, t):  # type: ignore[no-untyped-def]
     return f, df, ddf, k
 
 
-@kernel
+@unliteral
 def _rot(axis, c, s):  # type: ignore[no-untyped-def]
     if axis == 0:
         return (1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
@@ -620,7 +640,8 @@ def _ambient(code, par, given, t, q, qd, small):  # type: ignore[no-untyped-def]
     if rc == REF_NONE:
         r, rd, rdd = _vec(par, 5), _Z3, _Z3
     else:
-        p, rd, rdd = _reference(rc, par[POINTING_REF + 1 :], given, t, S2, small)
+        # an int64 manifold code, as in the step's own call: one compiled _reference
+        p, rd, rdd = _reference(rc, par[POINTING_REF + 1 :], given, t, np.int64(S2), small)
         r = (p[0], p[1], p[2])
     Rb = _mv(q, b)
     g = s * (_dot(r, Rb) - cth)
