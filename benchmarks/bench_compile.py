@@ -22,7 +22,8 @@ call, what a user waits for after the imports. The cases:
 
 Under the table, for each cold case, the functions whose compilation took the most CPU (numba's
 ``numba:compile`` events: "self" sums the function's compiles -- one per signature -- without
-the compiles nested inside them; "incl." is its largest single compile, nested ones included).
+the compiles nested inside them; "incl." is its largest single compile, nested ones included;
+a numba ``cfunc`` has no such event: its compile is timed here the same way, marked "(cfunc)").
 The machine's load is printed; the absolute figures scale with it, the cold/warm ratio less so.
 """
 
@@ -79,6 +80,35 @@ def _compile_recorder() -> list[dict[str, Any]]:
             events.append({"name": name, "incl": incl, "self": incl - nested, "depth": len(stack)})
 
     event.register("numba:compile", Recorder())
+
+    # a numba ``cfunc`` (the compiled step's body and its infeasible conclusion, fast/fused.py)
+    # compiles without a ``numba:compile`` event: recorded here the same way
+    from numba.core import ccallback
+
+    plain = ccallback.CFunc.compile
+
+    def compile_cfunc(self: Any) -> Any:
+        hits = self._cache_hits
+        stack.append([time.process_time(), 0.0])
+        try:
+            return plain(self)
+        finally:
+            t0, nested = stack.pop()
+            incl = time.process_time() - t0
+            if stack:
+                stack[-1][1] += incl
+            if self._cache_hits == hits:  # compiled, not loaded from the cache
+                py = self._pyfunc
+                events.append(
+                    {
+                        "name": f"{py.__module__}.{py.__qualname__} (cfunc)",
+                        "incl": incl,
+                        "self": incl - nested,
+                        "depth": len(stack),
+                    }
+                )
+
+    ccallback.CFunc.compile = compile_cfunc
     return events
 
 
