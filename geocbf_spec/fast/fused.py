@@ -458,9 +458,13 @@ def infeasible_address(make: bool = True) -> int:
 
 def conclude_infeasible(oa: int, aa: int, iba: int) -> int:
     """:func:`_conclude_infeasible` called from Python (the step whose compiled body found
-    ``ib[I_INF]`` still 0): ``kernels.OK`` (concluded) or :data:`HANDOFF`."""
-    infeasible_address()
-    return int(_INFEASIBLE[0].ctypes(oa, aa, iba))
+    ``ib[I_INF]`` still 0): ``kernels.OK`` (concluded) or :data:`HANDOFF`. Called holding the
+    GIL, as the compiled step runs (``ctypes.PYFUNCTYPE``: a plain ctypes call releases it)."""
+    import ctypes
+
+    i64 = ctypes.c_int64
+    fn = ctypes.PYFUNCTYPE(i64, i64, i64, i64)(infeasible_address())
+    return int(fn(oa, aa, iba))
 
 
 @njit(cache=True, inline="always")  # not @kernel: numba.carray needs NRT
