@@ -277,26 +277,34 @@ def falsify(ctx: VerifyContext, starts: StartSet, evaluations: int) -> FalsifyRe
         best_m = ma.copy()
         best = (qa.copy(), va.copy(), ta.copy(), ca.copy())
         improved = np.zeros(idx.size, dtype=bool)
-        for k in range(FALSIFY_LINE_STEPS):
-            s = step[idx] * 0.5**k
-            z = s[:, None] * dirn
-            q2, v2, t2 = P.move(qa, va, ta, z)
-            m2, c2 = P.evaluate(q2, v2, t2)
-            out = ~(c2 >= 0).all(axis=1)
-            if out.any():  # correct along the violated constraints' gradients, re-evaluate
-                # the constraint values at the trial, mapped back by the base point's gradients
-                z2 = _restore(gc[out], c2[out], z[out])
-                q3, v3, t3 = P.move(qa[out], va[out], ta[out], z2)
-                m3, c3 = P.evaluate(q3, v3, t3)
-                q2[out], v2[out], m2[out], c2[out] = q3, v3, m3, c3
-                if P.timed:
-                    t2[out] = t3
-            ok = (c2 >= 0).all(axis=1) & (m2 < best_m) & ~flat
+        # the FALSIFY_LINE_STEPS trials of every start, evaluated in one batch (and their
+        # corrections in a second): the trials do not depend on each other, every state's
+        # margin and constraints are computed independently of the rest of its batch, so this
+        # is the step-by-step search with one call per stage instead of one per halving
+        K, n = FALSIFY_LINE_STEPS, idx.size
+        s = np.concatenate([step[idx] * 0.5**k for k in range(K)])  # (K n,), k-major
+        z = s[:, None] * np.concatenate([dirn] * K)
+        qK, vK, tK = (np.concatenate([x] * K) for x in (qa, va, ta))
+        q2, v2, t2 = P.move(qK, vK, tK, z)
+        m2, c2 = P.evaluate(q2, v2, t2)
+        out = ~(c2 >= 0).all(axis=1)
+        if out.any():  # correct along the violated constraints' gradients, re-evaluate
+            # the constraint values at the trial, mapped back by the base point's gradients
+            z2 = _restore(np.concatenate([gc] * K)[out], c2[out], z[out])
+            q3, v3, t3 = P.move(qK[out], vK[out], tK[out], z2)
+            m3, c3 = P.evaluate(q3, v3, t3)
+            q2[out], v2[out], m2[out], c2[out] = q3, v3, m3, c3
+            if P.timed:
+                t2[out] = t3
+        for k in range(K):  # the halvings in order: the best feasible decrease so far wins
+            r = slice(k * n, (k + 1) * n)
+            qk, vk, tk, mk, ck = q2[r], v2[r], t2[r], m2[r], c2[r]
+            ok = (ck >= 0).all(axis=1) & (mk < best_m) & ~flat
             if ok.any():
-                best_m = np.where(ok, m2, best_m)
-                best[0][ok], best[1][ok], best[3][ok] = q2[ok], v2[ok], c2[ok]
+                best_m = np.where(ok, mk, best_m)
+                best[0][ok], best[1][ok], best[3][ok] = qk[ok], vk[ok], ck[ok]
                 if P.timed:
-                    best[2][ok] = t2[ok]
+                    best[2][ok] = tk[ok]
                 improved |= ok
         q[idx], v[idx], t[idx], c[idx], m[idx] = best[0], best[1], best[2], best[3], best_m
         # a success keeps (and slowly grows) its step; a failure shrinks it
