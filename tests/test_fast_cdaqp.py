@@ -476,12 +476,45 @@ print(json.dumps({
 """
 
 
+_CACHED_FUNCTIONS = ("cdaqp.ws_solve-", "fused.copy_bytes-")
+"""The cache files (name prefixes) of the two functions :data:`_CACHED` checks."""
+
+
+def _seed_cache(root: Path) -> int:
+    """Copy this process's cached compilations of ``geocbf_spec.fast`` into the folder a process
+    with ``NUMBA_CACHE_DIR=root`` caches them in, all but those of :data:`_CACHED_FUNCTIONS`;
+    returns the number of files copied (0 when this process has none yet).
+
+    Importing ``fused`` compiles the one-call step's entries (about 25 s cold), which the cache
+    test does not look at: seeded, the first process compiles only the two functions checked
+    (fresh in the copy: their misses are counted), the rest loads."""
+    import shutil
+
+    from numba.core import caching
+
+    here = ROOT / "geocbf_spec" / "fast"
+    # numba's locator for NUMBA_CACHE_DIR: public from numba 0.68, private in 0.61 (lowest pin)
+    loc = getattr(caching, "UserProvidedCacheLocator", None)
+    loc = loc or getattr(caching, "_UserProvidedCacheLocator", None)
+    if loc is None:  # another numba layout: no seed, the first process compiles everything
+        return 0
+    dst = root / loc.get_suitable_cache_subpath(str(here / "kernels.py"))
+    dst.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for f in sorted(K.numba_cache_dir(here).glob("*")):
+        if f.suffix in (".nbi", ".nbc", ".sha256") and not f.name.startswith(_CACHED_FUNCTIONS):
+            shutil.copy2(f, dst / f.name)
+            n += 1
+    return n
+
+
 def test_the_pointer_casts_made_by_one_factory_load_from_numba_s_cache(tmp_path):
     """The pointer-cast intrinsics come from one factory (closures): the functions that use
     them are cached on disk all the same -- a second process loads them, compiling nothing."""
     import json
     import os
 
+    _seed_cache(tmp_path)  # the rest of the package's kernels: the two checked start fresh
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "PYTHONPATH": str(ROOT)}
     runs = []
     for _ in range(2):
