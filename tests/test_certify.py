@@ -6,13 +6,13 @@ from __future__ import annotations
 import copy
 import json
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import yaml
+from cli_inproc import run_cli
 
 from geocbf_spec.spec import load_spec, validate_spec_data
 from geocbf_spec.verify import certify as C
@@ -180,14 +180,9 @@ def test_report_block_validates_and_verdict_not_pass_when_undecided():
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "geocbf_spec.cli", "verify", *args],
-        cwd=ROOT,
-        env={"PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin"},
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    """``geocbf verify ARGS`` (in this process: what is checked is the command's output and
+    files, not a fresh interpreter; tests/cli_inproc.py)."""
+    return run_cli("verify", *args)
 
 
 def test_cli_cells_needs_certify_and_a_valid_budget():

@@ -15,12 +15,12 @@ from __future__ import annotations
 import base64
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from cli_inproc import run_cli
 from matplotlib.text import Text
 
 import geocbf_spec.verify.plots as vplots
@@ -51,14 +51,9 @@ def _png_ok(path: Path) -> tuple[int, int]:
 
 
 def _cli(*argv: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "geocbf_spec.cli", *argv],
-        cwd=ROOT,
-        env={"PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin"},
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    """``geocbf ARGV`` (in this process: the subject is what ``--out`` writes, not a fresh
+    interpreter; tests/cli_inproc.py)."""
+    return run_cli(*argv)
 
 
 @pytest.mark.parametrize("name", ["pendulum_mass", "se3_docking", "team_swap_8"])
