@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from cli_inproc import run_cli
 
 import geocbf_spec as gc
 from geocbf_spec.errors import UsageError
@@ -33,7 +32,6 @@ from geocbf_spec.verify.falsify import falsify, start_states
 
 ROOT = Path(__file__).resolve().parents[1]
 POCKETS = ROOT / "tests" / "data" / "pockets"
-CLI = [sys.executable, "-m", "geocbf_spec.cli", "verify"]
 SMALL = dict(probes=32, lipschitz_pairs=4, margin_pairs=50, on_d_samples=100)
 
 
@@ -206,13 +204,8 @@ def test_budget_setting_and_refusals(tmp_path):
     for bad in (-1, 1.5, True, 10**9):
         with pytest.raises(UsageError, match="falsify_evaluations"):
             verify_spec(spec, samples=100, falsify_evaluations=bad)
-    proc = subprocess.run(
-        [*CLI, "specs/paper_fig2_point_mass.yaml", "--falsify-evaluations", "-3", "--quiet"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "MPLBACKEND": "Agg"},
-    )
+    proc = run_cli("verify", "specs/paper_fig2_point_mass.yaml", "--falsify-evaluations", "-3",
+                   "--quiet")  # fmt: skip
     assert proc.returncode == 2 and "--falsify-evaluations" in proc.stderr
 
 
@@ -223,23 +216,11 @@ def test_pocket_campaign_fails_and_cli_replay_confirms(tmp_path):
     assert compare(camp, rep, path)["matches"]
     ce = rep.data["feasibility"]["counterexamples"][0]
     state = json.dumps({"q": ce["q"], "v": ce["v"], "t": ce["t"]})
-    env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "MPLBACKEND": "Agg"}
-    proc = subprocess.run(
-        [*CLI, str(path), "--replay", state],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        env=env,
-    )
+    # the command's output is checked, not a fresh process: in this one (tests/cli_inproc.py)
+    proc = run_cli("verify", str(path), "--replay", state)
     assert proc.returncode == 1, proc.stderr
     assert "in C True" in proc.stdout and "INFEASIBLE" in proc.stdout
-    proc = subprocess.run(
-        [*CLI, str(path), "--quiet", "--falsify-evaluations", "0"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        env=env,
-    )
+    proc = run_cli("verify", str(path), "--quiet", "--falsify-evaluations", "0")
     assert proc.returncode == 1  # the campaign no longer matches: sampling alone misses it
     assert "DOES NOT MATCH" in proc.stdout
 

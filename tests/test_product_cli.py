@@ -1,27 +1,23 @@
-"""``geocbf check`` / ``simulate`` / ``verify`` on product specs (issue 14), in a subprocess."""
+"""``geocbf check`` / ``simulate`` / ``verify`` on product specs (issue 14), through the
+command's entry point (``geocbf_spec.cli.main``) with its output captured."""
 
 from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
+from cli_inproc import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 SPECS = ROOT / "specs" / "products"
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "geocbf_spec.cli", *args],
-        cwd=ROOT,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "MPLBACKEND": "Agg"},
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    """``geocbf ARGS``: exit code, stdout, stderr and files are checked, so the command runs in
+    this process (``geocbf_spec.cli.main``; tests/cli_inproc.py) rather than a fresh one."""
+    return run_cli(*args)
 
 
 def test_check_a_product_spec_prints_its_28_separation_rows():

@@ -8,15 +8,14 @@ end-to-end load, check and step of one spec per shape.
 from __future__ import annotations
 
 import math
-import os
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import jsonschema
 import numpy as np
 import pytest
+from cli_inproc import run_cli
 from test_spec_bad_inputs import R3, S2, SO3
 
 from geocbf_spec.errors import SpecError
@@ -699,15 +698,8 @@ def test_initial_h_rule_for_a_moving_ball() -> None:
 
 
 def _geocbf(*args: str) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
-    return subprocess.run(
-        [sys.executable, "-m", "geocbf_spec.cli", *args],
-        cwd=ROOT,
-        env=env,
-        timeout=120,
-        capture_output=True,
-        text=True,
-    )
+    """``geocbf ARGS`` (in this process: the command's output is checked; tests/cli_inproc.py)."""
+    return run_cli(*args)
 
 
 def test_check_warns_when_a_moving_obstacle_meets_the_reference(tmp_path: Path) -> None:

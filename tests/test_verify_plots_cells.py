@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_inproc import run_cli
 
 import geocbf_spec as gc
 from geocbf_spec.verify import verify_spec
@@ -180,16 +181,10 @@ def test_largest_undecided_cells_of_a_run_are_drawn_as_boxes(name):
 
 def test_certify_out_links_the_refinement_plot_and_the_boxes(tmp_path):
     import json
-    import subprocess
-    import sys
 
-    out = tmp_path / "run"
-    r = subprocess.run(
-        [sys.executable, "-m", "geocbf_spec.cli", "verify", SPECS["R3"], "--quiet", "--samples",
-         "500", "--falsify-evaluations", "0", "--certify", "--cells", "2000", "--out", str(out)],
-        cwd=ROOT, env={"PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin"},
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+    out = tmp_path / "run"  # what --out writes is checked: in this process (tests/cli_inproc.py)
+    r = run_cli("verify", SPECS["R3"], "--quiet", "--samples", "500", "--falsify-evaluations",
+                "0", "--certify", "--cells", "2000", "--out", str(out))  # fmt: skip
     assert r.returncode == 3, r.stderr
     rep = json.loads((out / "report.json").read_text())
     levels = rep["certificate"]["branch_and_bound"]["levels"]
@@ -205,17 +200,10 @@ def test_certify_out_links_the_refinement_plot_and_the_boxes(tmp_path):
 def test_a_certify_without_levels_lists_no_refinement_plot(tmp_path):
     """SO3 is not certifiable here: the block has no levels and no certify_levels.png is written;
     the page listed it anyway and said "could not be read: No such file or directory"."""
-    import subprocess
-    import sys
-
     out = tmp_path / "run"
-    r = subprocess.run(
-        [sys.executable, "-m", "geocbf_spec.cli", "verify", "specs/spacecraft_sun_avoidance.yaml",
-         "--quiet", "--samples", "300", "--falsify-evaluations", "0", "--certify", "--cells",
-         "100", "--out", str(out)],
-        cwd=ROOT, env={"PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin"},
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+    r = run_cli("verify", "specs/spacecraft_sun_avoidance.yaml", "--quiet", "--samples", "300",
+                "--falsify-evaluations", "0", "--certify", "--cells", "100", "--out",
+                str(out))  # fmt: skip
     assert r.returncode == 3, r.stderr
     page = (out / "index.html").read_text()
     assert not (out / "certify_levels.png").exists()

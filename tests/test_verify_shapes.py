@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cases import BALL_SPECS
+from cli_inproc import run_cli
 
 import geocbf_spec as gc
 from geocbf_spec.spec import validate_spec_data
@@ -331,9 +332,6 @@ def test_per_constraint_moving_flag_is_per_constraint():
 
 
 def test_replay_of_a_moving_spec_without_t_says_so():
-    import os
-    import subprocess
-    import sys
 
     _, spec, _ = load_campaign(MOVING)
     state = {"q": [2.9, 0.0, 0.0], "v": [1.0, 0.0, 0.0]}
@@ -341,11 +339,8 @@ def test_replay_of_a_moving_spec_without_t_says_so():
     assert "t_note" not in replay_state(spec, {**state, "t": 1.5})
     static = gc.load_spec(str(SPECS[0]))
     assert "t_note" not in replay_state(static, {"q": [2.0, 0, 0], "v": [0, 0, 0]})
-    r = subprocess.run(
-        [sys.executable, "-m", "geocbf_spec.cli", "verify", str(MOVING), "--replay",
-         json.dumps(state)],
-        cwd=ROOT, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
-    )  # fmt: skip
+    # the command's output is checked, not a fresh process (tests/cli_inproc.py)
+    r = run_cli("verify", str(MOVING), "--replay", json.dumps(state))
     assert r.returncode in (0, 1) and "no t was given" in r.stderr
 
 
