@@ -34,6 +34,10 @@ SPECS = sorted((ROOT / "specs").glob("*.yaml"))
 CAMPAIGNS = sorted((ROOT / "verify").glob("*.yaml"))
 SHIPPED = ROOT / "geocbf_spec" / "schemas" / "verify_report.schema.json"
 HAND = json.loads((ROOT / "tests" / "data" / "verify_report_hand_v1.schema.json").read_text())
+_HAND = jsonschema.validators.validator_for(HAND)
+_HAND.check_schema(HAND)
+HAND_VALIDATOR = _HAND(HAND)
+"""``jsonschema.validate(x, HAND)`` checks the schema on every call; checked once here."""
 TINY = dict(samples=300, probes=32, lipschitz_pairs=8, margin_pairs=100, on_d_samples=100)
 
 
@@ -42,7 +46,9 @@ def _both(data: dict[str, Any]) -> None:
     text = json.dumps(data)
     check_report_data(text)
     validate_report(json.loads(text))
-    jsonschema.validate(json.loads(text), HAND)
+    error = jsonschema.exceptions.best_match(HAND_VALIDATOR.iter_errors(json.loads(text)))
+    if error is not None:  # what jsonschema.validate raises
+        raise error
 
 
 def _refused(data: dict[str, Any]) -> None:

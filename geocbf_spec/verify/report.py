@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import json
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -35,9 +36,25 @@ def validate_report(data: dict[str, Any]) -> None:
 
     (The producer checks its reports against the typed model instead: :meth:`VerifyReport.check`.)
     """
-    import jsonschema
+    from jsonschema.exceptions import best_match
 
-    jsonschema.validate(data, report_schema())
+    # what jsonschema.validate does, with the schema checked and the validator built once per
+    # process (checking the schema was 95 % of a call: 0.13 s -> 0.006 s a report)
+    error = best_match(_report_validator().iter_errors(data))
+    if error is not None:
+        raise error
+
+
+@lru_cache(maxsize=1)
+def _report_validator() -> Any:
+    """The validator of :func:`report_schema` (its schema checked first, as
+    ``jsonschema.validate`` does)."""
+    from jsonschema.validators import validator_for
+
+    schema = report_schema()
+    cls = validator_for(schema)
+    cls.check_schema(schema)
+    return cls(schema)
 
 
 def _fmt(x: Any, spec: str = ".4g") -> str:
