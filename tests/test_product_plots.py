@@ -4,11 +4,10 @@ product simulate path writing them."""
 from __future__ import annotations
 
 import struct
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
+from cli_inproc import run_cli
 
 from geocbf_spec.lie import exp_so3
 from geocbf_spec.manifolds import R3, SO3
@@ -170,25 +169,9 @@ def test_motion3d_draws_positioned_bodies_equal_aspect_and_se3_frames(tmp_path):
 
 def test_cli_simulate_of_an_se3_spec_writes_both_pngs(tmp_path):
     out_dir = tmp_path / "run"
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "geocbf_spec.cli",
-            "simulate",
-            str(SPECS / "se3_docking.yaml"),
-            "--out",
-            str(out_dir),
-            "--t-final",
-            "0.5",
-            "--quiet",
-        ],
-        cwd=ROOT,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "MPLBACKEND": "Agg"},
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    # what the command writes is checked, not a fresh process: in this one (tests/cli_inproc.py)
+    out = run_cli("simulate", str(SPECS / "se3_docking.yaml"), "--out", str(out_dir),
+                  "--t-final", "0.5", "--quiet")  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert "skipped" not in out.stdout
     for png in ("timeseries.png", "motion3d.png"):
