@@ -150,7 +150,9 @@ class _Problem:
         ctx = self.ctx
         S = q.shape[0]
         self.evaluations += S
-        an = ctx.analyse(q, v, t if self.timed else 0.0)
+        # the margin needs the CBF rows only: the CLF rows (40 % of the rows' cost) are skipped;
+        # the CBF rows and so the margins are the same numbers either way
+        an = ctx.analyse(q, v, t if self.timed else 0.0, clf=False)
         m = np.where(np.isfinite(an.margin.margin), an.margin.margin, np.inf)
         cols = [an.rows.g, an.rows.h, (self.vb - np.linalg.norm(v, axis=-1))[:, None]]
         if self.box is not None and self.box_entries is not None:
@@ -458,8 +460,8 @@ def _h_zero(
     """States ``(q, s v)`` with ``s in (0, 1]`` where some ``h_i`` crosses 0 (bisection on ``s``,
     the safe side kept): the starts on ``h_i = 0`` along the velocity directions ``v``."""
     tt = t if ctx.domain.timed else 0.0
-    h1 = ctx.rows(q, v, tt).h
-    h0 = ctx.rows(q, np.zeros_like(v), tt).h
+    h1 = ctx.cbf_rows(q, v, tt).h  # h only: the CBF rows (the same numbers as ctx.rows')
+    h0 = ctx.cbf_rows(q, np.zeros_like(v), tt).h
     cross = (h0 >= 0).all(-1) & (h1 < 0).any(-1)
     if not cross.any():
         return q[:0], v[:0], t[:0]
@@ -469,7 +471,7 @@ def _h_zero(
     hi = np.ones(q.shape[0])
     for _ in range(iters):
         mid = 0.5 * (lo + hi)
-        ok = (ctx.rows(q, mid[:, None] * v, tt).h >= 0).all(-1)
+        ok = (ctx.cbf_rows(q, mid[:, None] * v, tt).h >= 0).all(-1)
         lo = np.where(ok, mid, lo)
         hi = np.where(ok, hi, mid)
     return q, lo[:, None] * v, t
