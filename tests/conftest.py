@@ -18,8 +18,13 @@ _ADDRESS = re.compile(r" at 0x[0-9a-f]+")
 # reports of every example and campaign, the bulk fuzz batch and cross-checks against a second
 # solver; the library calls they make are each also made by a faster test outside the set. The
 # tested-versions job runs every test; the lowest-versions job runs the suite without these
-# (`-m "not slow"`). Every name listed must be a test function of its module (checked when the
-# module is collected), so a rename cannot silently drop a test from the set.
+# (`-m "not slow"`). Round 8 ran the CLI tests whose subject is a command's output in the test
+# process (tests/cli_inproc.py) and batched the falsification search: the tests that fell far
+# below the rule (0.02-1.2 core-s in all: test_falsify's two, the CLI usage errors of
+# test_certify and test_product_cli, test_spec_shapes' check warning, test_certify's feasible
+# certified cells) left the set, so the lowest job runs them again. Every name listed must be a
+# test function of its module (checked when the module is collected), so a rename cannot
+# silently drop a test from the set.
 SLOW: dict[str, tuple[str, ...]] = {
     "tests/test_hardening_text.py": (
         "test_every_output_follows_the_umask",  # a fresh process per umask, 4 commands in each
@@ -58,8 +63,6 @@ SLOW: dict[str, tuple[str, ...]] = {
         "test_planted_pocket_is_never_certified",
         "test_cli_out_writes_the_refinement_plot",
         "test_cli_certify_writes_the_block",
-        "test_cells_decided_certified_are_feasible",
-        "test_cli_cells_needs_certify_and_a_valid_budget",
     ),
     "tests/test_scale.py": (
         "test_shards_of_another_spec_or_settings_are_not_reused",
@@ -80,11 +83,7 @@ SLOW: dict[str, tuple[str, ...]] = {
         "test_halfspace_empty_d_and_speed_rows",
     ),
     "tests/test_controller.py": ("test_backends_agree_on_real_states",),
-    "tests/test_product_cli.py": (
-        "test_simulate_a_product_spec_writes_the_run_folder",
-        "test_verify_refuses_what_products_do_not_support_yet",
-        "test_check_refuses_a_product_whose_qp_is_infeasible_at_the_initial_state",
-    ),
+    "tests/test_product_cli.py": ("test_simulate_a_product_spec_writes_the_run_folder",),
     "tests/test_hardening_loader.py": (
         "test_long_problem_lists_are_capped",
         "test_fifo_is_refused_without_blocking",
@@ -106,13 +105,8 @@ SLOW: dict[str, tuple[str, ...]] = {
         "test_stdout_closed_early_exits_quietly",
     ),
     "tests/test_testing_plugin.py": ("test_plugin_profiles_and_a_user_defined_profile",),
-    "tests/test_falsify.py": (
-        "test_pocket_campaign_fails_and_cli_replay_confirms",
-        "test_thin_pocket_missed_by_sampling_found_by_falsification",
-    ),
     "tests/test_cli.py": ("test_simulate_several_controllers_go_to_subfolders",),
     "tests/test_product_plots.py": ("test_cli_simulate_of_an_se3_spec_writes_both_pngs",),
-    "tests/test_spec_shapes.py": ("test_check_warns_when_a_moving_obstacle_meets_the_reference",),
     "tests/test_hardening_verify.py": ("test_fifo_target_is_refused_without_blocking",),
 }
 
