@@ -13,7 +13,7 @@ _ADDRESS = re.compile(r" at 0x[0-9a-f]+")
 # The ``slow`` set (pyproject.toml's markers; .ci/run's header says why). The rule: the test
 # functions whose items cost 1.4 core-s or more on average and 2.5 core-s or more in all (xdist
 # worker CPU plus subprocesses, measured per test on a whole-suite run of the 2-core CI
-# machine), after the speed-ups of this round; about 110 items and a little over half of the
+# machine), after the speed-ups of this round; about 105 items and a little over half of the
 # suite's core time. They are whole CLI runs in fresh processes, long closed loops, regenerated
 # reports of every example and campaign, the bulk fuzz batch and cross-checks against a second
 # solver; the library calls they make are each also made by a faster test outside the set. The
