@@ -492,12 +492,18 @@ def test_two_concurrent_simulate_runs_into_one_folder(tmp_path: Path, specs) -> 
             if first.poll() is not None:
                 break
             time.sleep(0.05)
+        done_before = (out / "summary.json").exists()
         second = _geocbf("simulate", str(specs[0]), "--out", str(out), "--quiet", "--no-plots")
-        if first.poll() is None:  # the normal case: the first run is still running
-            assert second.returncode == 2
-            _one_error(second.stderr, f"in use by another geocbf run (pid {first.pid})")
-        else:  # the first run was faster than us: the second finds its results instead
-            assert second.returncode == 2 and "--force" in second.stderr
+        in_use = f"in use by another geocbf run (pid {first.pid})"
+        assert second.returncode == 2
+        if done_before:  # the first run was faster than us: the second finds its results
+            assert "--force" in second.stderr
+        elif first.poll() is None and not (out / "summary.json").exists():
+            _one_error(second.stderr, in_use)  # the normal case: the first is still running
+        else:  # the first published its results while the second ran (CI saw it, with the
+            # first process still exiting): either answer is the one clean error line
+            assert in_use in second.stderr or "--force" in second.stderr, second.stderr
+            assert second.stderr.count("\n") == 1 and "Traceback" not in second.stderr
         assert first.wait(300) == 0, first.stderr.read() if first.stderr else ""
     finally:
         if first.poll() is None:
