@@ -429,10 +429,16 @@ def test_a_replaced_solver_turns_the_one_call_step_aside(fig3, monkeypatch):
 
 def test_layouts_the_entry_does_not_take_are_copied_never_compiled(fig3):
     """Read-only, strided, Fortran-ordered, float32 inputs and lists: the same answers, and the
-    entry points keep their four signatures each (C-contiguous writable points of 1 or 2
-    dimensions, and any layout, copied inside; never a new compilation)."""
+    entry points keep their four signatures each once a C-contiguous and a read-only input have
+    been stepped (C-contiguous writable points of 1 or 2 dimensions, and any layout, copied
+    inside; never a new compilation)."""
     F = fast_mod.fused
     ctrl = _controller(fig3)
+    t0, q0, v0 = _random_states(fig3.manifold, 1, seed=6)[0]
+    ctrl.step(t0, q0.copy(), v0.copy())  # C-contiguous: compiles the entry's two layouts
+    q1, v1 = q0.copy(), v0.copy()
+    q1.setflags(write=False)
+    ctrl.step(t0, q1, v1)  # read-only: adds the any-layout pair (fused.any_layouts), once
     n_step, n_into = len(F.step_entry.signatures), len(F.into_entry.signatures)
     assert n_step == n_into == 4
     out = ctrl.step_output()
