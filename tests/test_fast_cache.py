@@ -144,12 +144,9 @@ print(json.dumps({
 """
 
 
-def test_the_entry_compiles_other_layouts_on_first_use_and_nothing_else():
-    """A fresh interpreter compiles the one-call step on the first step, for C-contiguous
-    float64 points only (1 and 2 dimensions); the first read-only (or strided) input adds
-    the any-layout pair, once, and is answered through it bit for bit like its C-contiguous
-    copy; float32 inputs (converted first) and another ndim (a TypeError, declined) compile
-    nothing more."""
+def _fresh_json(code: str) -> dict:
+    """Run ``code`` in a fresh interpreter from the repository root (this tree's package, the
+    shared numba cache) and return the JSON object its last line prints."""
     import json
     import os
     import subprocess
@@ -157,10 +154,19 @@ def test_the_entry_compiles_other_layouts_on_first_use_and_nothing_else():
 
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root)}
-    p = subprocess.run([sys.executable, "-c", _LAZY_LAYOUTS], cwd=root, env=env,
-                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    p = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True,
+                       text=True, timeout=900)  # fmt: skip
     assert p.returncode == 0, p.stderr[-2000:]
-    res = json.loads(p.stdout.strip().splitlines()[-1])
+    return json.loads(p.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
+def test_the_entry_compiles_other_layouts_on_first_use_and_nothing_else():
+    """A fresh interpreter compiles the one-call step on the first step, for C-contiguous
+    float64 points only (1 and 2 dimensions); the first read-only (or strided) input adds
+    the any-layout pair, once, and is answered through it bit for bit like its C-contiguous
+    copy; float32 inputs (converted first) and another ndim (a TypeError, declined) compile
+    nothing more."""
+    res = _fresh_json(_LAZY_LAYOUTS)
     assert res["n"] == [0, 2, 4, 4], res  # built: nothing; stepped: the C layouts
     # the first through FastStep.run (the direct call declined it), the rest in the one call
     assert res["one_call"] == [False, True, True, True], res
@@ -226,17 +232,7 @@ def test_the_step_compiles_on_first_use_and_the_infeasible_conclusion_when_neede
     nothing (``fused.prepare`` runs on the first step); the first infeasible QP compiles its
     conclusion, which concludes that step as it concludes every later one (the same numbers
     on a second pass, the reference path's to 1e-12) and the backend concludes none."""
-    import json
-    import os
-    import subprocess
-    import sys
-
-    root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "PYTHONPATH": str(root)}
-    p = subprocess.run([sys.executable, "-c", _LAZY_RARE], cwd=root, env=env,
-                       capture_output=True, text=True, timeout=900)  # fmt: skip
-    assert p.returncode == 0, p.stderr[-2000:]
-    out = json.loads(p.stdout.strip().splitlines()[-1])
+    out = _fresh_json(_LAZY_RARE)
     seen, res = out["seen"], out["res"]
     assert seen["import"] == [0, 0, 0] and seen["build"] == [0, 0], seen
     assert seen["after"] == [2, 1, 1], seen

@@ -483,14 +483,7 @@ class FastStep:
         ib = self._ib_check if check else self._ib_nocheck
         code = self._qp_kernel(t, q, v, out, active, ib, self._fb, *self._bufs)
         if code == K.OK:
-            return (
-                self._rows(out),
-                out[K.OUT_FB : K.OUT_FB + 3],
-                float(out[K.OUT_DELTA]),
-                _QP_STATUS[int(out[K.OUT_STATUS])],
-                bool(out[K.OUT_FEASIBLE] != 0.0),
-                active if self.l_qp else self.no_active,
-            )
+            return self._from_buffer(out, self._rows(out), active if self.l_qp else self.no_active)
         if code != self._handoff:
             return None  # declined before solving: the reference path decides
         return self._handed_over(out, t0)
@@ -569,14 +562,7 @@ class FastStep:
         out = np.empty(self.n_res)
         code = self.c_step(t, q, v, out, check)
         if code == K.OK or code == self._ok_infeasible:
-            return (
-                self.rows_of(out),
-                out[K.OUT_FB : K.OUT_FB + 3],
-                float(out[K.OUT_DELTA]),
-                _QP_STATUS[int(out[K.OUT_STATUS])],
-                bool(out[K.OUT_FEASIBLE] != 0.0),
-                self.active_of(out),
-            )
+            return self._from_buffer(out, self.rows_of(out), self.active_of(out))
         if code == self._handoff:
             return self.handed_over(out, t0)
         return None  # declined before solving: the reference path decides
@@ -612,8 +598,14 @@ class FastStep:
             return None
         active = self.active_of(out)
         active[self.ws.l :] = False  # rows the QP has none of (clf_qp), as the entry writes
+        return self._from_buffer(out, self._rows(out), active)
+
+    @staticmethod
+    def _from_buffer(out: np.ndarray, rows: Any, active: np.ndarray) -> tuple[Any, ...]:
+        """``(rows, v_feedback, delta, status, feasible, active)`` of a step the compiled
+        code concluded, read from its buffer ``out``."""
         return (
-            self._rows(out),
+            rows,
             out[K.OUT_FB : K.OUT_FB + 3],
             float(out[K.OUT_DELTA]),
             _QP_STATUS[int(out[K.OUT_STATUS])],

@@ -431,12 +431,7 @@ def prepare() -> int:
         return 0
     if not _PREPARED:
         body = cfunc(types.int64(types.float64, _I64, _I64, _I64, _I64), cache=True)(_body)
-        step_entry.disable_compile(False)
-        try:
-            for sig in _STEP_SIGS:
-                step_entry.compile(sig)
-        finally:
-            step_entry.disable_compile(True)
+        _compile_entry(_STEP_SIGS)
         _PREPARED.append(body)
     return body_address()
 
@@ -604,10 +599,16 @@ def any_layouts(q: object, v: object) -> bool:
         return False
     if len(step_entry.signatures) >= len(_STEP_SIGS) + len(_ANY_SIGS):
         return False
+    _compile_entry(_ANY_SIGS)
+    return True
+
+
+def _compile_entry(sigs: list[Any]) -> None:
+    """Compile (or load from numba's cache) :func:`step_entry` for ``sigs``; it compiles
+    nothing else on its own (a call of another type is a TypeError, never a compilation)."""
     step_entry.disable_compile(False)
     try:
-        for sig in _ANY_SIGS:
+        for sig in sigs:
             step_entry.compile(sig)
     finally:
         step_entry.disable_compile(True)
-    return True
