@@ -63,6 +63,17 @@ def test_an_unwritable_cache_is_left_alone(tmp_path):
     assert not K.purge_stale_cache(src, cache)
 
 
+def test_a_cache_folder_that_does_not_exist_yet_gets_its_stamp(tmp_path):
+    """``NUMBA_CACHE_DIR=/some/new/dir``: numba makes the folders when it first writes; the
+    stamp must be written then too, or the next process finds no stamp and purges (and
+    recompiles) everything once more."""
+    src, _ = _tree(tmp_path)
+    cache = tmp_path / "new" / "deeper" / "cache"
+    assert K.purge_stale_cache(src, cache)  # no stamp: purged (nothing there)
+    assert (cache / "geocbf_fast_sources.sha256").exists()
+    assert not K.purge_stale_cache(src, cache)  # the next process keeps the cache
+
+
 def test_the_package_cache_carries_the_stamp_of_its_sources():
     here = Path(K.__file__).resolve().parent
     stamp = K.numba_cache_dir(here) / "geocbf_fast_sources.sha256"

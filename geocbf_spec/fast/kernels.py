@@ -127,7 +127,7 @@ def purge_stale_cache(src: Path, cache: Path, salt: str = "") -> bool:
         for f in cache.glob("*.nb[ic]"):
             if f.name.split(".", 1)[0] in modules:
                 f.unlink(missing_ok=True)
-        cache.mkdir(exist_ok=True)
+        cache.mkdir(parents=True, exist_ok=True)  # NUMBA_CACHE_DIR may not exist yet
         stamp.write_text(digest.hexdigest())
     except OSError:
         return False
