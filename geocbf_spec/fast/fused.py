@@ -335,6 +335,17 @@ def as_flat(a: np.ndarray) -> np.ndarray:  # compiled: the overload below
     return np.array(a, dtype=np.float64).reshape(-1)
 
 
+@njit(cache=True, inline="always")
+def _copy_c_order(a, dst):  # type: ignore[no-untyped-def]
+    """``a``'s entries into ``dst`` in C (row-major) order, as the reshape of a C array
+    reads them; ``dst``: the copy of a read-only, strided, Fortran or unaligned point."""
+    i = 0
+    for x in a.flat:
+        dst[i] = x
+        i += 1
+    return dst
+
+
 if _NUMBA:
 
     @overload(as_flat)
@@ -346,12 +357,7 @@ if _NUMBA:
             return lambda a: carray(f64_at(_addr(a)), a.size)
 
         def copy(a):  # type: ignore[no-untyped-def]  # read-only, strided, Fortran, unaligned
-            out = np.empty(a.size)
-            i = 0
-            for x in a.flat:  # C (row-major) order, as the reshape of a C array
-                out[i] = x
-                i += 1
-            return out
+            return _copy_c_order(a, np.empty(a.size))
 
         return copy
 
@@ -386,11 +392,7 @@ if _NUMBA:
             return lambda a, scratch: _addr(a)
 
         def copy(a, scratch):  # type: ignore[no-untyped-def]  # read-only, strided, Fortran
-            i = 0
-            for x in a.flat:  # C (row-major) order, as the reshape of a C array
-                scratch[i] = x
-                i += 1
-            return _addr(scratch)
+            return _addr(_copy_c_order(a, scratch))
 
         return copy
 

@@ -74,14 +74,7 @@ def rows_one(t, q, v, out, given, ip, mp, rp, sc, spar, cpar, gp, A, b, f):  # t
     else :data:`MISS`."""
     if K.step_kernel(t, q, v, out, ip, mp, rp, given, sc, spar, cpar, gp, A, b, f) != K.OK:
         return MISS
-    # the Rows fields: V, psi, psi1, psi0, u_ff, e_q, e_v, then g, h, phi1 and phi0
-    for k in range(K.OUT_VREF):
-        if k != K.OUT_C and not math.isfinite(out[k]):
-            return MISS
-    for k in range(K.OUT_G, K.OUT_G + (3 + v.shape[0]) * ip[K.IP_L]):
-        if not math.isfinite(out[k]):
-            return MISS
-    return 0
+    return _finite_code(out, v.shape[0], ip[K.IP_L])
 
 
 @kernel(inline="always")
